@@ -1,0 +1,14 @@
+"""`vhma decode` (not implemented yet)."""
+
+from __future__ import annotations
+
+from vhma.errors import UnsupportedFeatureError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("decode", help="(not implemented yet)")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    raise UnsupportedFeatureError("'vhma decode' is not implemented yet")

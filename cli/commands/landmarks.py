@@ -1,0 +1,14 @@
+"""`vhma landmarks` (not implemented yet)."""
+
+from __future__ import annotations
+
+from vhma.errors import UnsupportedFeatureError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("landmarks", help="(not implemented yet)")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    raise UnsupportedFeatureError("'vhma landmarks' is not implemented yet")

@@ -1,0 +1,14 @@
+"""`vhma preview` (not implemented yet)."""
+
+from __future__ import annotations
+
+from vhma.errors import UnsupportedFeatureError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("preview", help="(not implemented yet)")
+    p.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    raise UnsupportedFeatureError("'vhma preview' is not implemented yet")

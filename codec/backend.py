@@ -1,0 +1,69 @@
+"""Backend policy for basis evaluation: ``VHMA_BACKEND=auto|numpy|opencl``.
+
+``auto`` (the default) uses OpenCL when pyopencl finds a device and falls back to the numpy
+reference with a one-line notice otherwise; ``numpy`` forces the reference; ``opencl`` asks for
+OpenCL and still falls back, with the notice, when no device is available.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+
+from .errors import UsageError
+
+__all__ = ["backend", "resolve_backend", "BACKENDS"]
+
+BACKENDS = ("auto", "numpy", "opencl")
+_notified: set[str] = set()
+
+
+def _notice(message: str) -> None:
+    if message not in _notified:
+        _notified.add(message)
+        print(f"vhma: {message}", file=sys.stderr)
+
+
+def requested_backend(name: str | None = None) -> str:
+    """The backend asked for, by argument or ``VHMA_BACKEND``, validated."""
+    name = (name or os.environ.get("VHMA_BACKEND") or "auto").strip().lower()
+    if name not in BACKENDS:
+        raise UsageError(f"unknown backend '{name}' (VHMA_BACKEND must be one of {', '.join(BACKENDS)})")
+    return name
+
+
+@functools.lru_cache(maxsize=1)
+def _opencl_context():
+    """An OpenCL context and queue, or the reason there is none."""
+    try:
+        from . import opencl
+    except Exception as exc:  # pyopencl missing or broken
+        return None, f"OpenCL backend unavailable ({type(exc).__name__}: {exc}); using numpy"
+    try:
+        return opencl.create_context(), None
+    except Exception as exc:
+        return None, f"no OpenCL device ({type(exc).__name__}: {exc}); using numpy"
+
+
+def backend(name: str | None = None) -> str:
+    """Name of the backend basis evaluations use now: ``"numpy"`` or ``"opencl"``."""
+    choice = requested_backend(name)
+    if choice == "numpy":
+        return "numpy"
+    ctx, reason = _opencl_context()
+    if ctx is None:
+        _notice(reason)
+        return "numpy"
+    return "opencl"
+
+
+def resolve_backend(name: str | None, geometry):
+    """``(backend name, evaluator or None)`` for a cage geometry; ``None`` means the numpy path."""
+    chosen = backend(name)
+    if chosen == "numpy":
+        return "numpy", None
+    from . import opencl
+
+    ctx, _ = _opencl_context()
+    return "opencl", opencl.OpenCLEvaluator(geometry, ctx)

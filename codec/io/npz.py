@@ -1,0 +1,68 @@
+"""``.npz`` sequences: ``frames`` (F, m, 3) with optional ``faces``, ``tets``, ``fps``, ``reference``,
+``polygon_indices``/``polygon_offsets`` and ``components``."""
+
+from __future__ import annotations
+
+import io
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_write
+from ..errors import InvalidInputError
+from ..sequence import Sequence, register_format
+
+_KEYS = ("frames", "reference", "faces", "tets", "fps", "polygon_indices", "polygon_offsets", "components")
+
+
+def read_npz(path: Path, reference=None, fps: float | None = None, **_options) -> Sequence:
+    """Read a ``.npz`` sequence (no pickled objects are ever loaded)."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: np.asarray(data[k]) for k in _KEYS if k in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise InvalidInputError(f"cannot read {path.name}: {exc}") from None
+    if "frames" not in arrays:
+        raise InvalidInputError(f"{path.name} has no 'frames' array")
+    polygons = None
+    if "polygon_indices" in arrays and "polygon_offsets" in arrays:
+        polygons = (arrays["polygon_indices"], arrays["polygon_offsets"])
+    ref = arrays.get("reference")
+    if reference is not None:
+        ref = reference if not isinstance(reference, str | Path) else _reference_from(reference)
+    return Sequence(
+        frames=arrays["frames"],
+        reference=ref,
+        faces=arrays.get("faces"),
+        tets=arrays.get("tets"),
+        polygons=polygons,
+        components=arrays.get("components"),
+        fps=float(fps if fps is not None else arrays.get("fps", 30.0)),
+    )
+
+
+def _reference_from(path) -> np.ndarray:
+    from ..sequence import load_sequence
+
+    return load_sequence(path).frames[0]
+
+
+def write_npz(seq: Sequence, path: Path, **_options) -> None:
+    """Write ``seq`` as ``.npz`` (compressed), atomically."""
+    arrays = {"frames": seq.frames, "reference": seq.reference, "fps": np.float64(seq.fps)}
+    if seq.faces is not None:
+        arrays["faces"] = seq.faces
+    if seq.tets is not None:
+        arrays["tets"] = seq.tets
+    if seq.polygons is not None:
+        arrays["polygon_indices"], arrays["polygon_offsets"] = seq.polygons
+    if seq.components is not None:
+        arrays["components"] = seq.components
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    with atomic_write(path) as fh:
+        fh.write(buf.getvalue())
+
+
+register_format("npz", (".npz",), read_npz, write_npz, "numpy archive: frames (F, m, 3) + connectivity")

@@ -1,0 +1,230 @@
+"""Animation sequences in memory, and the format registry that reads and writes them.
+
+A :class:`Sequence` is a reference shape and ``F`` keyframes of the same ``m`` points, with optional
+connectivity: triangles, tetrahedra, general polygons, and a component layout. Formats register a
+reader and/or a writer with :func:`register_format`; :func:`load_sequence` and :func:`save_sequence`
+pick one by extension (or by an explicit ``format``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InvalidInputError, UnsupportedFeatureError
+
+__all__ = ["Sequence", "load_sequence", "save_sequence", "register_format", "formats"]
+
+
+@dataclass
+class Sequence:
+    """A deforming shape: ``frames`` (F, m, 3) of the points of ``reference`` (m, 3).
+
+    Attributes
+    ----------
+    frames : ndarray, shape (F, m, 3)
+        Keyframe positions (float64).
+    reference : ndarray, shape (m, 3), optional
+        Rest pose; the first frame when not given.
+    faces : ndarray, shape (k, 3), optional
+        Triangles (vertex indices).
+    tets : ndarray, shape (k, 4), optional
+        Tetrahedra.
+    polygons : tuple of ndarray, optional
+        General polygons as ``(indices, offsets)``: polygon ``i`` is
+        ``indices[offsets[i]:offsets[i + 1]]``.
+    components : ndarray, optional
+        Point offsets of components (``c + 1`` increasing values from 0 to m).
+    fps : float
+        Frames per second.
+    metadata : dict
+        Free-form string metadata carried through (source names, component names).
+    """
+
+    frames: np.ndarray
+    reference: np.ndarray | None = None
+    faces: np.ndarray | None = None
+    tets: np.ndarray | None = None
+    polygons: tuple[np.ndarray, np.ndarray] | None = None
+    components: np.ndarray | None = None
+    fps: float = 30.0
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        frames = np.asarray(self.frames, dtype=np.float64)
+        if frames.ndim == 2 and frames.shape[-1] == 3:
+            frames = frames[None]
+        if frames.ndim != 3 or frames.shape[2] != 3:
+            raise InvalidInputError(f"frames must have shape (F, m, 3), got {frames.shape}")
+        if frames.shape[0] == 0 or frames.shape[1] == 0:
+            raise InvalidInputError(f"empty sequence: {frames.shape[0]} frames of {frames.shape[1]} points")
+        self.frames = frames
+        m = frames.shape[1]
+        if self.reference is None:
+            self.reference = frames[0].copy()
+        else:
+            ref = np.asarray(self.reference, dtype=np.float64)
+            if ref.shape != (m, 3):
+                raise InvalidInputError(f"reference has shape {ref.shape}; the frames have {m} points")
+            self.reference = ref
+        self.faces = _index_array(self.faces, 3, m, "faces")
+        self.tets = _index_array(self.tets, 4, m, "tets")
+        if self.polygons is not None:
+            idx, off = (np.asarray(x, dtype=np.int64) for x in self.polygons)
+            if off.ndim != 1 or off.size < 1 or off[0] != 0 or off[-1] != idx.size or np.any(np.diff(off) < 1):
+                raise InvalidInputError("polygon offsets must rise from 0 to the number of indices")
+            if idx.size and (idx.min() < 0 or idx.max() >= m):
+                raise InvalidInputError(f"polygons index points outside 0..{m - 1}")
+            self.polygons = (idx, off)
+        if self.components is not None:
+            comp = np.asarray(self.components, dtype=np.int64)
+            if comp.ndim != 1 or comp.size < 2 or comp[0] != 0 or comp[-1] != m or np.any(np.diff(comp) < 0):
+                raise InvalidInputError("component offsets must rise from 0 to the number of points")
+            self.components = comp
+        fps = float(self.fps)
+        if not np.isfinite(fps) or fps <= 0:
+            raise InvalidInputError(f"fps must be a positive number, got {self.fps}")
+        self.fps = fps
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.frames.shape[0])
+
+    @property
+    def n_points(self) -> int:
+        return int(self.frames.shape[1])
+
+    def validate_finite(self) -> None:
+        """Refuse NaN or infinite coordinates, naming the first frame and point."""
+        for name, arr in (("reference", self.reference[None]), ("frames", self.frames)):
+            bad = ~np.isfinite(arr).all(axis=2)
+            if bad.any():
+                f, p = (int(v[0]) for v in np.nonzero(bad))
+                where = f"point {p}" if name == "reference" else f"frame {f}, point {p}"
+                raise InvalidInputError(f"non-finite coordinate in {name} at {where}")
+
+    def replace(self, **changes) -> Sequence:
+        """A copy with some fields replaced."""
+        return dataclasses.replace(self, **changes)
+
+
+def _index_array(arr, width: int, m: int, name: str):
+    if arr is None:
+        return None
+    a = np.asarray(arr)
+    if a.size == 0:
+        return None
+    if a.ndim != 2 or a.shape[1] != width:
+        raise InvalidInputError(f"{name} must have shape (k, {width}), got {a.shape}")
+    if not np.issubdtype(a.dtype, np.integer):
+        if not np.all(np.mod(a, 1) == 0):
+            raise InvalidInputError(f"{name} must hold integer indices")
+    a = a.astype(np.int64)
+    if a.min() < 0 or a.max() >= m:
+        bad = int(np.flatnonzero((a < 0).any(1) | (a >= m).any(1))[0])
+        raise InvalidInputError(f"{name} row {bad} indexes a point outside 0..{m - 1}: {a[bad].tolist()}")
+    return a
+
+
+# ---- format registry ------------------------------------------------------------------------------
+
+Reader = Callable[..., Sequence]
+Writer = Callable[..., None]
+
+
+@dataclass
+class _Format:
+    name: str
+    extensions: tuple[str, ...]
+    reader: Reader | None
+    writer: Writer | None
+    description: str
+
+
+_FORMATS: dict[str, _Format] = {}
+
+
+def register_format(
+    name: str,
+    extensions: tuple[str, ...],
+    reader: Reader | None = None,
+    writer: Writer | None = None,
+    description: str = "",
+) -> None:
+    """Register a sequence format: ``reader(path, **options) -> Sequence``, ``writer(seq, path, **options)``.
+
+    Extensions are matched case-insensitively against the end of the file name (``".tar.xz"`` works);
+    ``"/"`` stands for a folder.
+    """
+    _FORMATS[name] = _Format(name, tuple(e.lower() for e in extensions), reader, writer, description)
+
+
+def _ensure_registered() -> None:
+    from . import io  # noqa: F401  (importing registers the built-in formats)
+
+
+def formats() -> dict[str, _Format]:
+    """Registered formats by name."""
+    _ensure_registered()
+    return dict(_FORMATS)
+
+
+def _pick(path: Path, fmt: str | None, want: str) -> _Format:
+    _ensure_registered()
+    if fmt is not None:
+        f = _FORMATS.get(fmt.lower())
+        if f is None:
+            raise InvalidInputError(f"unknown format '{fmt}'; supported: {', '.join(sorted(_FORMATS))}")
+        return f
+    name = path.name.lower()
+    candidates = []
+    for f in _FORMATS.values():
+        if getattr(f, want) is None:
+            continue
+        for ext in f.extensions:
+            if ext == "/" and (path.is_dir() or (want == "writer" and str(path).endswith(("/", "\\")))):
+                candidates.append((1, f))
+            elif ext != "/" and name.endswith(ext):
+                candidates.append((len(ext), f))
+    if candidates:
+        return max(candidates, key=lambda c: c[0])[1]
+    if want == "reader" and any(ch in str(path) for ch in "*?["):
+        glob_fmt = _FORMATS.get("obj-sequence")
+        if glob_fmt is not None:
+            return glob_fmt
+    supported = sorted({e for f in _FORMATS.values() if getattr(f, want) for e in f.extensions})
+    verb = "read" if want == "reader" else "write"
+    raise UnsupportedFeatureError(
+        f"cannot {verb} '{path.name}': unknown format; supported: {', '.join(supported)} (or --format NAME)"
+    )
+
+
+def load_sequence(path: str | PathLike, format: str | None = None, **options) -> Sequence:
+    """Read an animation from ``path`` (format by extension unless ``format`` names one).
+
+    Parameters
+    ----------
+    path : str or path-like
+        A file, a folder or a glob pattern.
+    format : str, optional
+        A registered format name (see :func:`formats`) that overrides the extension.
+    **options
+        Passed to the format's reader (``reference=``, ``fps=``, ``animation=`` ...).
+    """
+    path = Path(path)
+    f = _pick(path, format, "reader")
+    if not any(ch in str(path) for ch in "*?[") and not path.exists():
+        raise InvalidInputError(f"input not found: {path}")
+    return f.reader(path, **options)
+
+
+def save_sequence(seq: Sequence, path: str | PathLike, format: str | None = None, **options) -> None:
+    """Write ``seq`` to ``path``, format chosen by extension unless ``format`` names one (atomic)."""
+    path = Path(path)
+    f = _pick(path, format, "writer")
+    f.writer(seq, path, **options)
