@@ -1,0 +1,639 @@
+"""OBJ (and OFF) frame sequences: a folder, a glob pattern or a tar archive of mesh files, one per frame.
+
+Where the frames come from
+--------------------------
+``load_sequence(path)`` accepts
+
+* a folder: every ``.obj`` (or ``.off``) file in it is a frame;
+* a glob pattern: ``"anim/frame_*.obj"``;
+* a tar archive (``.tar``, ``.tar.gz``/``.tgz``, ``.tar.xz``, ``.tar.bz2``), read in place with
+  :mod:`tarfile` in a single streaming pass (nothing is unpacked to disk);
+* a path *into* an archive, as a glob: ``"his_horse-gallop.tar.xz/models/horse-gallop/*.obj"``
+  (the part up to the archive file name is the archive; the rest is matched against member names),
+  or the ``member=`` option (a member folder ``"models/horse-gallop/"`` or a glob
+  ``"cat-poses/cat-0*.obj"``). A direct call also takes ``"archive.tar.xz#models/horse-gallop/"``.
+
+Frames are ordered by *natural* sort of their names (``2.obj`` before ``10.obj``). Without ``member=``,
+an archive's frames are the mesh files of the folder that holds the most of them.
+
+The reference (rest) pose
+-------------------------
+``reference=`` names a mesh file on disk, a member of the archive, or gives an (m, 3) array. When it is
+not given, a file in the frame folder whose stem is ``reference`` or ends in ``-reference`` /
+``_reference`` (Sumner's ``cat-reference.obj``; this writer's ``reference.obj``) is the reference and
+not a frame; in an archive, a mesh ``<folder>.obj`` beside the frame folder (the layout of the
+Hyperspectral-Inverse-Skinning archives: ``models/horse-gallop.obj`` next to
+``models/horse-gallop/0001.obj``) is the reference. Otherwise the first frame is. The choice is recorded
+in ``Sequence.metadata["reference_source"]``.
+
+From the command line, point ``vhma encode`` at the archive (auto-detection as above) or at a glob into
+it, quoted so the shell leaves it alone::
+
+    vhma encode his_horse-gallop.tar.xz -o horse.vhma
+    vhma encode 'cat-poses.tgz/cat-poses/cat-0*.obj' --reference cat-poses.tgz/cat-poses/cat-reference.obj
+
+(``reference=`` accepts ``ARCHIVE/member`` paths too.)
+
+Parsing
+-------
+Vertices are kept exactly as written: no merging, no reordering, no removal of unreferenced points.
+Only ``v`` and ``f`` records are used (``vt``/``vn`` indices in ``f 1/2/3`` are dropped; negative indices
+are resolved). Every frame must have the first frame's point count and identical faces; a frame that
+differs raises :class:`~vhma.errors.InvalidInputError` naming the frame file. Triangle-only meshes give
+``Sequence.faces``. Meshes with quads or n-gons keep every face exactly in ``Sequence.polygons``
+(``(indices, offsets)``) and also get a fan triangulation in ``faces`` (polygon ``[a, b, c, d]`` gives
+``[a, b, c]``, ``[a, c, d]``) for code that needs triangles; the writer writes ``polygons`` when present.
+
+The writer produces a folder ``frame_0001.obj`` ... (``%.17g`` coordinates, so float64 values read
+back bit for bit) and, when the reference differs from the first frame, ``reference.obj``.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import glob as globmod
+import re
+import tarfile
+from os import PathLike
+from pathlib import Path, PurePosixPath
+
+import numpy as np
+
+from ..atomic import atomic_write
+from ..errors import InvalidInputError
+from ..sequence import Sequence, register_format
+
+__all__ = [
+    "MeshFrame",
+    "parse_obj",
+    "parse_off",
+    "read_mesh_file",
+    "read_obj_sequence",
+    "read_obj",
+    "write_obj_sequence",
+    "write_obj",
+    "natural_key",
+]
+
+_ARCHIVE_EXTS = (".tar", ".tar.gz", ".tgz", ".tar.xz", ".txz", ".tar.bz2", ".tbz2")
+_MESH_EXTS = (".obj", ".off")
+_GLOB_CHARS = "*?["
+
+
+class MeshFrame:
+    """One parsed mesh file: ``points`` (m, 3) and its faces as ``(indices, offsets)``.
+
+    ``face_key`` is the raw bytes of the face records, used to compare connectivity across frames
+    without re-parsing faces when files are written identically (the common case).
+    """
+
+    __slots__ = ("points", "indices", "offsets", "face_key", "name")
+
+    def __init__(self, points, indices, offsets, face_key: bytes, name: str) -> None:
+        self.points = points
+        self.indices = indices
+        self.offsets = offsets
+        self.face_key = face_key
+        self.name = name
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.offsets.size - 1)
+
+
+def natural_key(name: str) -> list:
+    """Sort key ordering embedded numbers by value: ``2.obj`` < ``10.obj``."""
+    return [(0, int(tok), "") if tok.isdigit() else (1, 0, tok.lower()) for tok in re.split(r"(\d+)", name)]
+
+
+# ---- parsers ---------------------------------------------------------------------------------------
+
+_SLASH_TAIL = re.compile(rb"/[^\s]*")
+
+
+def parse_obj(data: bytes, name: str = "<obj>", like: MeshFrame | None = None) -> MeshFrame:
+    """Parse OBJ text: ``v`` records in file order and ``f`` records (polygons of any size).
+
+    Parameters
+    ----------
+    data : bytes
+        The file's contents.
+    name : str
+        Used in error messages.
+    like : MeshFrame, optional
+        A mesh whose faces are reused (not re-parsed) when this file's face records are byte-identical.
+
+    Returns
+    -------
+    MeshFrame
+    """
+    lines = data.replace(b"\r", b"").split(b"\n")
+    v_lines = [ln[2:] for ln in lines if ln[:2] == b"v " or ln[:2] == b"v\t"]
+    f_lines = [ln[2:] for ln in lines if ln[:2] == b"f " or ln[:2] == b"f\t"]
+    nv = len(v_lines)
+    if nv == 0:
+        raise InvalidInputError(f"{name}: no vertices ('v' records)")
+    points = _parse_points(v_lines, name)
+    face_key = b"\n".join(f_lines)
+    if like is not None and like.face_key == face_key and like.points.shape[0] == nv:
+        return MeshFrame(points, like.indices, like.offsets, face_key, name)
+    indices, offsets = _parse_faces(f_lines, nv, name)
+    return MeshFrame(points, indices, offsets, face_key, name)
+
+
+def _parse_points(v_lines: list[bytes], name: str) -> np.ndarray:
+    nv = len(v_lines)
+    try:
+        flat = np.array(b" ".join(v_lines).split(), dtype=np.float64)
+    except ValueError:
+        flat = None
+    if flat is not None and flat.size == 3 * nv:
+        return flat.reshape(nv, 3)
+    # Slow path: 4-component (w) or coloured vertices; keep x y z.
+    points = np.empty((nv, 3))
+    for i, ln in enumerate(v_lines):
+        tok = ln.split()
+        try:
+            points[i] = [float(t) for t in tok[:3]]
+        except ValueError:
+            raise InvalidInputError(f"{name}: vertex {i + 1} is not three numbers: {ln[:60]!r}") from None
+        if len(tok) < 3:
+            raise InvalidInputError(f"{name}: vertex {i + 1} has {len(tok)} coordinates, expected 3")
+    return points
+
+
+def _parse_faces(f_lines: list[bytes], nv: int, name: str) -> tuple[np.ndarray, np.ndarray]:
+    if not f_lines:
+        return np.zeros(0, np.int64), np.zeros(1, np.int64)
+    block = b"\n".join(f_lines)
+    if b"/" in block:
+        block = _SLASH_TAIL.sub(b"", block)
+    rows = block.split(b"\n")
+    counts = np.fromiter((r.count(b" ") + r.count(b"\t") for r in rows), np.int64, len(rows))
+    try:
+        flat = np.array(block.split(), dtype=np.int64)
+    except ValueError:
+        raise InvalidInputError(f"{name}: a face ('f' record) holds a non-integer index") from None
+    if counts.sum() + len(rows) != flat.size:  # irregular whitespace: count tokens per row exactly
+        counts = np.fromiter((len(r.split()) for r in rows), np.int64, len(rows))
+    else:
+        counts = counts + 1
+    if np.any(counts < 3):
+        bad = int(np.flatnonzero(counts < 3)[0])
+        raise InvalidInputError(f"{name}: face {bad + 1} has {int(counts[bad])} vertices (at least 3 needed)")
+    offsets = np.zeros(len(rows) + 1, np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    # OBJ indices are 1-based; negative ones count back from the last vertex read so far. All 'v'
+    # records normally come first; resolving relative to the total count is the common convention.
+    indices = np.where(flat < 0, flat + nv, flat - 1)
+    if np.any(flat == 0) or indices.min() < 0 or indices.max() >= nv:
+        bad_pos = int(np.flatnonzero((flat == 0) | (indices < 0) | (indices >= nv))[0])
+        face = int(np.searchsorted(offsets, bad_pos, side="right") - 1)
+        raise InvalidInputError(
+            f"{name}: face {face + 1} indexes vertex {int(flat[bad_pos])}; the file has {nv} vertices"
+        )
+    return indices, offsets
+
+
+def parse_off(data: bytes, name: str = "<off>") -> MeshFrame:
+    """Parse an ASCII OFF file (``OFF``/``COFF``/``NOFF`` header, then counts, vertices, faces)."""
+    text = re.sub(rb"#[^\n]*", b"", data)
+    tokens = text.split()
+    if not tokens or not tokens[0].endswith(b"OFF"):
+        raise InvalidInputError(f"{name}: not an OFF file (no 'OFF' header)")
+    if tokens[0] != b"OFF":
+        raise InvalidInputError(f"{name}: OFF variant {tokens[0].decode(errors='replace')} is not supported")
+    try:
+        nv, nf = int(tokens[1]), int(tokens[2])
+        pos = 4
+        points = np.array(tokens[pos : pos + 3 * nv], dtype=np.float64)
+        if points.size != 3 * nv:
+            raise ValueError
+        points = points.reshape(nv, 3)
+        pos += 3 * nv
+        rest = np.array(tokens[pos:], dtype=np.int64)
+    except (ValueError, IndexError):
+        raise InvalidInputError(f"{name}: malformed OFF (counts, vertices or faces)") from None
+    indices, offsets, p = [], [0], 0
+    for _ in range(nf):
+        if p >= rest.size:
+            raise InvalidInputError(f"{name}: OFF ends after {len(offsets) - 1} of {nf} faces")
+        k = int(rest[p])
+        face = rest[p + 1 : p + 1 + k]
+        if k < 3 or face.size != k:
+            raise InvalidInputError(f"{name}: OFF face {len(offsets)} is malformed")
+        indices.append(face)
+        offsets.append(offsets[-1] + k)
+        p += 1 + k
+    idx = np.concatenate(indices) if indices else np.zeros(0, np.int64)
+    if idx.size and (idx.min() < 0 or idx.max() >= nv):
+        raise InvalidInputError(f"{name}: OFF faces index vertices outside 0..{nv - 1}")
+    return MeshFrame(points, idx, np.asarray(offsets, np.int64), idx.tobytes(), name)
+
+
+def _parse(data: bytes, name: str, like: MeshFrame | None = None) -> MeshFrame:
+    if name.lower().endswith(".off"):
+        return parse_off(data, name)
+    return parse_obj(data, name, like)
+
+
+def read_mesh_file(path: str | PathLike) -> MeshFrame:
+    """Read one ``.obj`` or ``.off`` file from disk (or ``ARCHIVE/member`` inside a tar archive)."""
+    path = Path(path)
+    if path.is_file():
+        return _parse(path.read_bytes(), path.name)
+    split = _split_archive_path(str(path))
+    if split is not None:
+        archive, inner = split
+        found = _read_archive(archive, lambda n: n == inner)
+        if inner in found:
+            return _parse(found[inner], f"{archive.name}/{inner}")
+        raise InvalidInputError(f"{archive.name} has no member '{inner}'")
+    raise InvalidInputError(f"mesh file not found: {path}")
+
+
+# ---- sources: folders, globs, archives ------------------------------------------------------------
+
+
+def _is_archive(name: str) -> bool:
+    return name.lower().endswith(_ARCHIVE_EXTS)
+
+
+def _is_mesh(name: str) -> bool:
+    return name.lower().endswith(_MESH_EXTS)
+
+
+def _split_archive_path(text: str) -> tuple[Path, str] | None:
+    """``"a/b.tar.xz/models/x/*.obj"`` -> (``a/b.tar.xz``, ``"models/x/*.obj"``); also ``#`` as separator."""
+    if "#" in text:
+        head, _, inner = text.partition("#")
+        if _is_archive(head):
+            return Path(head), inner.lstrip("/")
+    parts = PurePosixPath(text.replace("\\", "/")).parts
+    for i in range(len(parts) - 1, 0, -1):
+        head = Path(*parts[:i])
+        if _is_archive(parts[i - 1]) and head.is_file():
+            return head, "/".join(parts[i:])
+    return None
+
+
+def _read_archive(archive: Path, wanted) -> dict[str, bytes]:
+    """Stream through a tar archive once, returning the bytes of the members whose name ``wanted`` accepts.
+
+    A solid ``.tar.xz`` cannot seek, so one sequential pass is the fast way; members are read as they
+    come and ordered later.
+    """
+    out: dict[str, bytes] = {}
+    try:
+        with tarfile.open(archive, "r:*") as tf:
+            for member in tf:
+                if not member.isfile() or not wanted(member.name):
+                    continue
+                fh = tf.extractfile(member)
+                if fh is not None:
+                    out[member.name] = fh.read()
+    except (tarfile.TarError, OSError, EOFError) as exc:
+        raise InvalidInputError(f"cannot read archive {archive.name}: {exc}") from None
+    return out
+
+
+def _is_reference_name(name: str) -> bool:
+    stem = PurePosixPath(name).stem.lower()
+    return stem == "reference" or stem.endswith(("-reference", "_reference", ".reference"))
+
+
+def _collect(path: Path, member: str | None) -> tuple[list[tuple[str, bytes | Path]], dict, str]:
+    """Frame sources as ``(display name, bytes or file path)`` in natural order, plus reference candidates.
+
+    Returns ``(frames, reference_candidates, source_description)``; ``reference_candidates`` maps
+    member names (or paths) to their bytes (or path) for the automatic reference rule.
+    """
+    text = str(path)
+    archive, inner = None, member
+    if _is_archive(path.name) and path.is_file():
+        archive = path
+    else:
+        split = _split_archive_path(text)
+        if split is not None:
+            archive, inner_from_path = split
+            inner = inner_from_path if member is None else f"{inner_from_path.rstrip('/')}/{member}"
+    if archive is not None:
+        return _collect_archive(archive, inner)
+    if member is not None:
+        raise InvalidInputError(f"member= needs a tar archive; {path} is not one")
+    if path.is_dir():
+        files = [p for p in path.iterdir() if p.is_file() and _is_mesh(p.name)]
+        where = f"folder {path}"
+    elif any(ch in text for ch in _GLOB_CHARS):
+        files = [Path(p) for p in globmod.glob(text) if Path(p).is_file() and _is_mesh(p)]
+        where = f"pattern {text}"
+    elif path.is_file() and _is_mesh(path.name):
+        files = [path]
+        where = str(path)
+    else:
+        raise InvalidInputError(f"input not found: {path}")
+    refs = {str(p): p for p in files if _is_reference_name(p.name)} if len(files) > 1 else {}
+    frames = sorted((p for p in files if str(p) not in refs), key=lambda p: natural_key(p.name))
+    if not frames:
+        raise InvalidInputError(f"no .obj or .off frames in {where}")
+    return [(p.name, p) for p in frames], refs, where
+
+
+def _collect_archive(archive: Path, inner: str | None):
+    """Select the frames (and reference candidates) of a tar archive in one pass."""
+    if inner:
+        pattern = inner if any(ch in inner for ch in _GLOB_CHARS) else inner.rstrip("/") + "/*"
+        # fnmatch's '*' crosses '/', so a folder pattern must not pick up files in sub-folders
+        depth = pattern.count("/")
+
+        def wanted(name: str) -> bool:
+            return _is_mesh(name) and (
+                (fnmatch.fnmatchcase(name, pattern) and name.count("/") == depth)
+                or _sibling_reference(name, pattern)
+            )
+    else:
+
+        def wanted(name: str) -> bool:
+            return _is_mesh(name)
+
+    found = _read_archive(archive, wanted)
+    if inner:
+        selected = [n for n in found if fnmatch.fnmatchcase(n, pattern) and n.count("/") == depth]
+        folder = str(PurePosixPath(pattern).parent)
+    else:
+        by_folder: dict[str, list[str]] = {}
+        for n in found:
+            by_folder.setdefault(str(PurePosixPath(n).parent), []).append(n)
+        if not by_folder:
+            raise InvalidInputError(f"archive {archive.name} holds no .obj or .off files")
+        folder = max(by_folder, key=lambda k: (len(by_folder[k]), k))
+        selected = by_folder[folder]
+    where = f"{archive.name}/{inner or folder + '/'}"
+    refs = {n: found[n] for n in selected if _is_reference_name(n)} if len(selected) > 1 else {}
+    sibling = f"{folder}.obj" if folder not in (".", "") else None
+    if not refs and sibling in found:
+        refs = {sibling: found[sibling]}
+    frames = sorted((n for n in selected if n not in refs), key=natural_key)
+    if not frames:
+        raise InvalidInputError(f"no .obj or .off frames in {where}")
+    return [(f"{archive.name}/{n}", found[n]) for n in frames], refs, where
+
+
+def _sibling_reference(name: str, pattern: str) -> bool:
+    folder = str(PurePosixPath(pattern).parent)
+    return name == f"{folder}.obj"
+
+
+# ---- readers ---------------------------------------------------------------------------------------
+
+
+def read_obj_sequence(
+    path: str | PathLike,
+    reference=None,
+    member: str | None = None,
+    fps: float | None = None,
+    **_options,
+) -> Sequence:
+    """Read a folder, glob or tar archive of OBJ/OFF frames (see the module docstring).
+
+    Parameters
+    ----------
+    path : str or path-like
+        Folder, glob pattern, single mesh file, tar archive, or ``ARCHIVE/inner/glob``.
+    reference : str, path-like or array_like (m, 3), optional
+        Rest pose: a mesh file, an archive member name, ``ARCHIVE/member``, or points. ``False``
+        disables the automatic reference rule (the first frame is the reference).
+    member : str, optional
+        Inside an archive: a member folder (``"models/horse-gallop/"``) or glob (``"cat-poses/cat-0*.obj"``).
+    fps : float, optional
+        Frames per second (OBJ carries none; default 30).
+
+    Returns
+    -------
+    Sequence
+        ``frames`` (F, m, 3), ``reference``, ``faces`` and, for non-triangle meshes, ``polygons``.
+
+    Raises
+    ------
+    InvalidInputError
+        No frames, unparsable files, or a frame whose point count or faces differ from the first.
+    """
+    path = Path(path)
+    sources, ref_candidates, where = _collect(path, member)
+    first = None
+    frames = np.empty((len(sources), 0, 3))
+    for i, (name, src) in enumerate(sources):
+        data = src.read_bytes() if isinstance(src, Path) else src
+        mesh = _parse(data, name, first)
+        if first is None:
+            first = mesh
+            frames = np.empty((len(sources), mesh.points.shape[0], 3))
+        else:
+            _check_same(first, mesh)
+        frames[i] = mesh.points
+    assert first is not None
+    ref_points, ref_source = _resolve_reference(reference, ref_candidates, path, first)
+    seq = _sequence_from(first, frames, ref_points, fps)
+    seq.metadata.update({"source": where, "reference_source": ref_source, "first_frame": sources[0][0]})
+    return seq
+
+
+def _check_same(first: MeshFrame, mesh: MeshFrame) -> None:
+    m0, m = first.points.shape[0], mesh.points.shape[0]
+    if m != m0:
+        raise InvalidInputError(f"{mesh.name} has {m} points; {first.name} (the first frame) has {m0}")
+    if mesh.face_key == first.face_key:
+        return
+    if np.array_equal(mesh.offsets, first.offsets) and np.array_equal(mesh.indices, first.indices):
+        return  # same faces, written differently (e.g. with and without /vt/vn)
+    if mesh.n_faces != first.n_faces:
+        detail = f"{mesh.n_faces} faces; {first.name} (the first frame) has {first.n_faces}"
+    else:
+        bad = _first_different_face(first, mesh)
+        detail = f"different faces from {first.name} (the first frame), first at face {bad + 1}"
+    raise InvalidInputError(
+        f"{mesh.name} has {detail}: a sequence needs the same connectivity in every frame"
+    )
+
+
+def _first_different_face(a: MeshFrame, b: MeshFrame) -> int:
+    if not np.array_equal(a.offsets, b.offsets):
+        return int(np.flatnonzero(a.offsets != b.offsets)[0]) - 1
+    pos = int(np.flatnonzero(a.indices != b.indices)[0])
+    return int(np.searchsorted(a.offsets, pos, side="right") - 1)
+
+
+def _resolve_reference(reference, candidates: dict, path: Path, first: MeshFrame):
+    m = first.points.shape[0]
+    if reference is False:
+        return None, "first frame"
+    if reference is None:
+        if len(candidates) > 1:
+            names = ", ".join(sorted(candidates))
+            raise InvalidInputError(f"several reference candidates ({names}); choose one with reference=")
+        if not candidates:
+            return None, "first frame"
+        (name, src), = candidates.items()
+        mesh = _parse(src.read_bytes() if isinstance(src, Path) else src, str(name))
+        label = str(name)
+    elif isinstance(reference, str | PathLike):
+        mesh, label = _reference_mesh(reference, path), str(reference)
+    else:
+        ref = np.asarray(reference, dtype=np.float64)
+        if ref.shape != (m, 3):
+            raise InvalidInputError(f"reference array has shape {ref.shape}; the frames have {m} points")
+        return ref, "array"
+    if mesh.points.shape[0] != m:
+        raise InvalidInputError(f"reference {label} has {mesh.points.shape[0]} points; the frames have {m}")
+    if mesh.n_faces and mesh.face_key != first.face_key and not (
+        np.array_equal(mesh.offsets, first.offsets) and np.array_equal(mesh.indices, first.indices)
+    ):
+        raise InvalidInputError(f"reference {label} has different faces from the frames ({first.name})")
+    return mesh.points, label
+
+
+def _reference_mesh(reference, path: Path) -> MeshFrame:
+    ref = str(reference)
+    if Path(ref).is_file():
+        if _is_mesh(ref):
+            return read_mesh_file(ref)
+        from ..sequence import load_sequence
+
+        seq = load_sequence(ref)
+        idx = seq.polygons[0] if seq.polygons is not None else (
+            seq.faces.reshape(-1) if seq.faces is not None else np.zeros(0, np.int64))
+        off = seq.polygons[1] if seq.polygons is not None else (
+            np.arange(0, idx.size + 1, 3) if seq.faces is not None else np.zeros(1, np.int64))
+        return MeshFrame(seq.reference, idx, off, b"", ref)
+    if _split_archive_path(ref) is not None:
+        return read_mesh_file(ref)
+    archive = path if _is_archive(path.name) and path.is_file() else None
+    if archive is None:
+        split = _split_archive_path(str(path))
+        archive = split[0] if split else None
+    if archive is not None:  # a member name of the same archive
+        found = _read_archive(archive, lambda n: n == ref.lstrip("/"))
+        if found:
+            return _parse(next(iter(found.values())), f"{archive.name}/{ref}")
+    raise InvalidInputError(f"reference not found: {ref}")
+
+
+def _sequence_from(mesh: MeshFrame, frames: np.ndarray, reference, fps) -> Sequence:
+    faces, polygons = None, None
+    if mesh.n_faces:
+        counts = np.diff(mesh.offsets)
+        if np.all(counts == 3):
+            faces = mesh.indices.reshape(-1, 3)
+        else:
+            polygons = (mesh.indices.copy(), mesh.offsets.copy())
+            faces = fan_triangulate(mesh.indices, mesh.offsets)
+    return Sequence(
+        frames=frames,
+        reference=reference,
+        faces=faces,
+        polygons=polygons,
+        fps=30.0 if fps is None else fps,
+    )
+
+
+def fan_triangulate(indices: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Fan triangles ``[p0, p_j, p_j+1]`` of every polygon, in polygon order (k_total - 2 per polygon)."""
+    counts = np.diff(offsets)
+    n_tri = counts - 2
+    poly = np.repeat(np.arange(counts.size), n_tri)
+    local = np.arange(n_tri.sum()) - np.repeat(np.cumsum(n_tri) - n_tri, n_tri)
+    start = offsets[:-1][poly]
+    return np.stack([indices[start], indices[start + local + 1], indices[start + local + 2]], axis=1)
+
+
+def read_obj(path: str | PathLike, reference=None, fps: float | None = None, **_options) -> Sequence:
+    """A single ``.obj``/``.off`` file as a one-frame sequence (``reference=`` as for sequences).
+
+    A glob (``"frames/*.obj"``, ``"archive.tar.xz/models/x/*.obj"``) is read as a sequence.
+    """
+    path = Path(path)
+    if any(ch in str(path) for ch in _GLOB_CHARS) or not path.is_file():
+        return read_obj_sequence(path, reference=reference, fps=fps, **_options)
+    mesh = read_mesh_file(path)
+    ref_points, ref_source = _resolve_reference(reference, {}, path, mesh)
+    seq = _sequence_from(mesh, mesh.points[None], ref_points, fps)
+    seq.metadata.update({"source": str(path), "reference_source": ref_source})
+    return seq
+
+
+# ---- writers ---------------------------------------------------------------------------------------
+
+
+def _obj_bytes(points: np.ndarray, face_block: bytes) -> bytes:
+    flat = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    vtext = "".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in flat.tolist())
+    return vtext.encode() + face_block
+
+
+def _face_block(seq: Sequence) -> bytes:
+    if seq.polygons is not None:
+        idx, off = seq.polygons
+        idx1 = (idx + 1).tolist()
+        rows = [" ".join(map(str, idx1[off[i] : off[i + 1]])) for i in range(off.size - 1)]
+    elif seq.faces is not None:
+        rows = [f"{a} {b} {c}" for a, b, c in (seq.faces + 1).tolist()]
+    else:
+        return b""
+    return ("f " + "\nf ".join(rows) + "\n").encode()
+
+
+def write_obj_sequence(seq: Sequence, path: str | PathLike, **_options) -> None:
+    """Write a folder of ``frame_0001.obj``... (and ``reference.obj`` when it differs from frame 1).
+
+    Coordinates use Python's shortest round-trip ``repr``, so the float64 values read back exactly.
+    Existing ``frame_*.obj`` files beyond the new frame count are removed so the folder reads back as
+    this sequence.
+    """
+    folder = Path(path)
+    folder.mkdir(parents=True, exist_ok=True)
+    block = _face_block(seq)
+    width = max(4, len(str(seq.n_frames)))
+    names = set()
+    for i, frame in enumerate(seq.frames):
+        name = f"frame_{i + 1:0{width}d}.obj"
+        names.add(name)
+        with atomic_write(folder / name) as fh:
+            fh.write(_obj_bytes(frame, block))
+    for stale in folder.glob("frame_*.obj"):
+        if stale.name not in names:
+            stale.unlink()
+    ref_path = folder / "reference.obj"
+    if not np.array_equal(seq.reference, seq.frames[0]):
+        with atomic_write(ref_path) as fh:
+            fh.write(_obj_bytes(seq.reference, block))
+    elif ref_path.exists():
+        ref_path.unlink()
+
+
+def write_obj(seq: Sequence, path: str | PathLike, frame: int | None = None, **_options) -> None:
+    """Write one frame of ``seq`` as a single ``.obj`` file.
+
+    A sequence of several frames needs ``frame=`` (which one) or a folder path instead.
+    """
+    if frame is None:
+        if seq.n_frames > 1:
+            raise InvalidInputError(
+                f"{Path(path).name}: one .obj holds one frame and the sequence has {seq.n_frames}; "
+                "write to a folder (OUT/) or pass frame="
+            )
+        frame = 0
+    if not -seq.n_frames <= frame < seq.n_frames:
+        raise InvalidInputError(f"frame {frame} out of range for {seq.n_frames} frames")
+    with atomic_write(path) as fh:
+        fh.write(_obj_bytes(seq.frames[frame], _face_block(seq)))
+
+
+register_format(
+    "obj-sequence",
+    ("/",) + _ARCHIVE_EXTS,
+    read_obj_sequence,
+    write_obj_sequence,
+    "folder, glob or tar archive of OBJ/OFF frames (natural order; ARCHIVE/inner/*.obj; member=, reference=)",
+)
+register_format("obj", (".obj",), read_obj, write_obj, "a single OBJ mesh (one frame)")
+register_format("off", (".off",), read_obj, None, "a single OFF mesh (one frame)")
