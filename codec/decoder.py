@@ -1,0 +1,371 @@
+"""The ``.vhma`` decoder: strict parsing, random access by frame group, harmonic coefficients.
+
+``vhma.open(path)`` parses and checks the whole container up front (signature, version, chunk
+order, CRCs, every declared size) but decodes nothing heavy; the basis matrix is evaluated on first
+use (optionally cached on disk, keyed by the content hash of reference and cage) and each frame
+group is decoded on demand.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+
+from .basis import HarmonicBasis
+from .cage import Cage
+from .container import FORMAT_MAJOR, FORMAT_MINOR, Reader, read_container
+from .entropy import decode_ints
+from .errors import CorruptDataError, InvalidInputError
+from .header import (
+    RESIDUALS_DELTA,
+    RESIDUALS_NONE,
+    Header,
+    coefficient_steps,
+    unpack_cage,
+    unpack_fgrp_prefix,
+    unpack_gidx,
+    unpack_qpar,
+)
+from .refshape import Connectivity, decode_connectivity, decode_reference
+from .sequence import Sequence
+
+__all__ = ["open", "VhmaFile", "MAX_FILE_BYTES"]
+
+#: files larger than this are refused (they would not fit the decoder's memory model)
+MAX_FILE_BYTES = 1 << 34
+_CRITICAL_ORDER = ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "GIDX", "FGRP")
+_OPTIONAL = {"CONN"}
+_BASIS_CACHE_VERSION = b"vhma-basis-1"
+
+
+def open(path: str | PathLike, reference=None, cache: bool | str | None = None) -> VhmaFile:  # noqa: A001
+    """Open a ``.vhma`` file for decoding.
+
+    Parameters
+    ----------
+    path : str or path-like
+    reference : array_like (m, 3) or path, optional
+        The reference shape, required for files written with an external reference.
+    cache : bool or str, optional
+        Cache the basis matrix on disk (a folder, or True for ``$VHMA_CACHE_DIR`` /
+        ``~/.cache/vhma``). Default: on when ``VHMA_CACHE_DIR`` is set.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InvalidInputError(f"file not found: {path}")
+    size = path.stat().st_size
+    if size > MAX_FILE_BYTES:
+        raise CorruptDataError(f"{path.name} is {size} bytes, larger than this decoder accepts")
+    data = path.read_bytes()
+    if isinstance(reference, str | PathLike):
+        from .sequence import load_sequence
+
+        reference = load_sequence(reference).reference
+    return VhmaFile(data, name=path.name, reference=reference, cache=cache)
+
+
+class VhmaFile:
+    """A parsed ``.vhma`` file.
+
+    Attributes
+    ----------
+    header : Header
+    cage : Cage
+    reference : ndarray (m, 3)
+        The decoded reference shape (the points the basis is evaluated at).
+    faces, tets, polygons, components
+        Connectivity, or None.
+    fps : float
+    n_frames, n_points : int
+    sha256 : str
+        Hex digest of the file's bytes.
+    """
+
+    def __init__(self, data: bytes, name: str = "<bytes>", reference=None, cache: bool | str | None = None) -> None:
+        self.name = name
+        self.size = len(data)
+        self.sha256 = hashlib.sha256(data).hexdigest()
+        self.version, chunks = read_container(data)
+        self._chunk_sizes: dict[str, int] = {}
+        self.ancillary: dict[str, bytes] = {}
+        critical = []
+        for c in chunks:
+            self._chunk_sizes[c.type] = self._chunk_sizes.get(c.type, 0) + len(c.payload) + 12
+            if c.ancillary:
+                if not critical:
+                    raise CorruptDataError(f"ancillary chunk {c.type} before HEAD")
+                if c.type in self.ancillary:
+                    raise CorruptDataError(f"ancillary chunk {c.type} repeated")
+                self.ancillary[c.type] = c.payload
+            else:
+                critical.append(c)
+        self._check_order(critical)
+        by_type: dict[str, list] = {}
+        for c in critical:
+            by_type.setdefault(c.type, []).append(c)
+        self.header = Header.unpack(by_type["HEAD"][0].payload)
+        h = self.header
+        self.reference, draco_faces, self.reference_method = decode_reference(
+            by_type["REFS"][0].payload, h.n_points, external=reference)
+        if (self.reference_method == "external") != bool(h.flags & 2):
+            raise CorruptDataError("REFS coding method disagrees with the HEAD external-reference flag")
+        conn = Connectivity()
+        if "CONN" in by_type:
+            conn = decode_connectivity(by_type["CONN"][0].payload, h.n_points)
+        if draco_faces is not None and conn.faces is not None:
+            raise CorruptDataError("faces stored twice (REFS Draco mesh and CONN)")
+        self.faces = draco_faces if draco_faces is not None else conn.faces
+        self.tets, self.polygons, self.components = conn.tets, conn.polygons, conn.components
+        verts, cfaces = unpack_cage(by_type["CAGE"][0].payload, h)
+        try:
+            self.cage = Cage(verts, cfaces)
+        except InvalidInputError as exc:
+            raise CorruptDataError(f"CAGE: {exc}") from None
+        if not np.array_equal(self.cage.faces, cfaces):
+            raise CorruptDataError("CAGE: stored faces are not outward-oriented")
+        self._exponents = unpack_qpar(by_type["QPAR"][0].payload, h)
+        if np.abs(self._exponents).max(initial=0) > 100:
+            raise CorruptDataError("QPAR: step exponent out of range")
+        self._steps = coefficient_steps(h.coefficient_step, self._exponents)[:, None]
+        entries = unpack_gidx(by_type["GIDX"][0].payload, h)
+        groups = by_type.get("FGRP", [])
+        if len(groups) != h.n_groups:
+            raise CorruptDataError(f"file holds {len(groups)} frame groups; HEAD declares {h.n_groups}")
+        for g, (entry, chunk) in enumerate(zip(entries, groups)):
+            if entry[2] != chunk.offset or entry[3] != len(chunk.payload):
+                raise CorruptDataError(f"GIDX entry {g} does not point at frame group {g}")
+        self._groups = [c.payload for c in groups]
+        self._entries = entries
+        self.meta = self._json("meta")
+        self.provenance = self._json("prov")
+        self._basis: HarmonicBasis | None = None
+        self._phi: np.ndarray | None = None
+        self._w_id: np.ndarray | None = None
+        self._cache = cache
+
+    # -- structure ----------------------------------------------------------------------------------
+    @staticmethod
+    def _check_order(critical) -> None:
+        kinds = [c.type for c in critical]
+        if not kinds or kinds[0] != "HEAD":
+            raise CorruptDataError("the first chunk must be HEAD")
+        rank = {k: i for i, k in enumerate(_CRITICAL_ORDER)}
+        last = -1
+        for c in critical:
+            if c.type not in rank:
+                raise CorruptDataError(f"unknown critical chunk {c.type} at offset {c.offset}")
+            r = rank[c.type]
+            if r < last or (r == last and c.type != "FGRP"):
+                raise CorruptDataError(f"chunk {c.type} at offset {c.offset} is out of order or repeated")
+            last = r
+        for required in _CRITICAL_ORDER:
+            if required not in _OPTIONAL and required != "FGRP" and required not in kinds:
+                raise CorruptDataError(f"required chunk {required} is missing")
+
+    def _json(self, kind: str):
+        raw = self.ancillary.get(kind)
+        if raw is None:
+            return None
+        try:
+            return json.loads(raw.decode("utf-8"))
+        except (UnicodeDecodeError, ValueError):
+            raise CorruptDataError(f"ancillary chunk {kind} is not valid JSON") from None
+
+    # -- properties ---------------------------------------------------------------------------------
+    @property
+    def n_frames(self) -> int:
+        return self.header.n_frames
+
+    @property
+    def n_points(self) -> int:
+        return self.header.n_points
+
+    @property
+    def fps(self) -> float:
+        return self.header.fps
+
+    @property
+    def basis(self) -> HarmonicBasis:
+        """The harmonic basis of the file's cage (built on first use)."""
+        if self._basis is None:
+            self._basis = HarmonicBasis(self.cage)
+        return self._basis
+
+    def _cache_path(self) -> Path | None:
+        cache = self._cache
+        if cache is None:
+            cache = os.environ.get("VHMA_CACHE_DIR") or False
+        if not cache:
+            return None
+        folder = Path(cache) if isinstance(cache, str | PathLike) else Path(
+            os.environ.get("VHMA_CACHE_DIR") or Path.home() / ".cache" / "vhma")
+        key = hashlib.sha256(_BASIS_CACHE_VERSION)
+        key.update(np.ascontiguousarray(self.reference, "<f8").tobytes())
+        key.update(np.ascontiguousarray(self.cage.vertices, "<f8").tobytes())
+        key.update(np.ascontiguousarray(self.cage.faces, "<i8").tobytes())
+        return folder / f"basis-{key.hexdigest()[:32]}.npy"
+
+    @property
+    def basis_matrix(self) -> np.ndarray:
+        """``Phi`` (m, a): the basis at the reference points (evaluated once, optionally cached)."""
+        if self._phi is None:
+            cache = self._cache_path()
+            phi = None
+            if cache is not None and cache.is_file():
+                try:
+                    phi = np.load(cache, allow_pickle=False)
+                    if phi.shape != (self.n_points, self.header.n_functions):
+                        phi = None
+                except (OSError, ValueError):
+                    phi = None
+            if phi is None:
+                phi = self.basis.values(self.reference)
+                if cache is not None:
+                    from .atomic import atomic_write
+
+                    try:
+                        cache.parent.mkdir(parents=True, exist_ok=True)
+                        with atomic_write(cache) as fh:
+                            np.save(fh, phi, allow_pickle=False)
+                    except OSError:
+                        pass
+            self._phi = np.ascontiguousarray(phi)
+        return self._phi
+
+    def _identity(self) -> np.ndarray:
+        if self._w_id is None:
+            self._w_id = self.basis.affine_coefficients(np.eye(3), np.zeros(3))
+        return self._w_id
+
+    # -- decoding -----------------------------------------------------------------------------------
+    def _group_of(self, frame: int) -> int:
+        return frame // self.header.frames_per_group
+
+    def _decode_group(self, g: int, want_residuals: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(coefficients (n, a, 3), residual integers (n, m, 3) or None)`` of group g."""
+        h = self.header
+        n = self._entries[g][1]
+        a, m = h.n_functions, h.n_points
+        r = Reader(self._groups[g], f"FGRP {g}")
+        mode = unpack_fgrp_prefix(r, g, h)
+        dk, used = decode_ints(r.data[r.pos :], n * a * 3, f"FGRP {g} coefficients")
+        r.take(used)
+        k = np.cumsum(dk.reshape(n, a, 3), axis=0)
+        W = self._identity() + k * self._steps
+        res = None
+        if mode != RESIDUALS_NONE:
+            if want_residuals:
+                rv, used = decode_ints(r.data[r.pos :], n * m * 3, f"FGRP {g} residuals")
+                r.take(used)
+                res = rv.reshape(n, m, 3)
+                if mode == RESIDUALS_DELTA:
+                    res = np.cumsum(res, axis=0)
+            else:
+                r.pos = len(r.data)
+        r.done()
+        return W, res
+
+    def _frames_of_group(self, g: int) -> np.ndarray:
+        W, res = self._decode_group(g)
+        n = W.shape[0]
+        Phi = self.basis_matrix
+        out = (Phi @ W.transpose(1, 0, 2).reshape(Phi.shape[1], 3 * n)).reshape(self.n_points, n, 3)
+        out = out.transpose(1, 0, 2)
+        if res is not None:
+            out = out + res * self.header.residual_step
+        return np.ascontiguousarray(out)
+
+    def frame(self, i: int) -> np.ndarray:
+        """Decoded frame ``i`` (m, 3); decodes only its group."""
+        i = self._check_frame(i)
+        g = self._group_of(i)
+        return self._frames_of_group(g)[i - g * self.header.frames_per_group]
+
+    def frames(self, start: int = 0, stop: int | None = None) -> np.ndarray:
+        """Decoded frames ``start:stop`` as (n, m, 3) float64."""
+        F = self.n_frames
+        stop = F if stop is None else stop
+        if not (0 <= start <= stop <= F):
+            raise InvalidInputError(f"frame range {start}:{stop} outside 0:{F}")
+        if start == stop:
+            return np.zeros((0, self.n_points, 3))
+        G = self.header.frames_per_group
+        parts = []
+        for g in range(start // G, (stop - 1) // G + 1):
+            block = self._frames_of_group(g)
+            lo = max(start - g * G, 0)
+            hi = min(stop - g * G, block.shape[0])
+            parts.append(block[lo:hi])
+        return np.concatenate(parts, axis=0)
+
+    def coefficients(self) -> np.ndarray:
+        """Harmonic coefficients ``w`` of every frame, (F, a, 3): the map is ``x -> W^T h(x)``."""
+        return np.concatenate([self._decode_group(g, want_residuals=False)[0]
+                               for g in range(self.header.n_groups)], axis=0)
+
+    def _check_frame(self, i) -> int:
+        if isinstance(i, bool) or not isinstance(i, int | np.integer):
+            raise InvalidInputError(f"frame index must be an integer, got {i!r}")
+        i = int(i)
+        if i < 0:
+            i += self.n_frames
+        if not 0 <= i < self.n_frames:
+            raise InvalidInputError(f"frame {i} outside 0..{self.n_frames - 1}")
+        return i
+
+    def to_sequence(self, start: int = 0, stop: int | None = None) -> Sequence:
+        """The decoded frames as a :class:`Sequence` with the file's connectivity."""
+        return Sequence(self.frames(start, stop), reference=self.reference, faces=self.faces,
+                        tets=self.tets, polygons=self.polygons, components=self.components, fps=self.fps,
+                        metadata=dict((self.meta or {}).get("metadata", {})))
+
+    # -- reporting ----------------------------------------------------------------------------------
+    def chunk_sizes(self) -> dict:
+        """Bytes per chunk type (payload + 12 bytes framing each), plus the 16-byte header."""
+        return {"header": 16, **self._chunk_sizes, "IEND": 12}
+
+    def info(self) -> dict:
+        """A summary of the file: counts, sizes, bounds, cage and basis."""
+        h = self.header
+        F, m = h.n_frames, h.n_points
+        lo, hi = self.reference.min(0), self.reference.max(0)
+        info = {
+            "format_version": f"{self.version[0]}.{self.version[1]}",
+            "decoder_format_version": f"{FORMAT_MAJOR}.{FORMAT_MINOR}",
+            "encoder": (self.meta or {}).get("encoder"),
+            "frames": F,
+            "points": m,
+            "faces": None if self.faces is None else int(self.faces.shape[0]),
+            "tets": None if self.tets is None else int(self.tets.shape[0]),
+            "polygons": None if self.polygons is None else int(self.polygons[1].size - 1),
+            "components": None if self.components is None else int(self.components.size - 1),
+            "fps": h.fps,
+            "duration_seconds": F / h.fps,
+            "reference_bounding_box": [lo.tolist(), hi.tolist()],
+            "diagonal": h.diagonal,
+            "cage_vertices": h.n_cage_vertices,
+            "cage_faces": h.n_cage_faces,
+            "basis_functions": h.n_functions,
+            "frames_per_group": h.frames_per_group,
+            "groups": h.n_groups,
+            "residuals": h.has_residuals,
+            "max_error": h.max_error if h.has_residuals else None,
+            "max_error_percent": 100 * h.max_error / h.diagonal if h.has_residuals else None,
+            "residual_step": h.residual_step if h.has_residuals else None,
+            "coefficient_step": h.coefficient_step,
+            "jacobian_error": (self.meta or {}).get("jacobian_error"),
+            "reference_coding": self.reference_method,
+            "bytes": self.size,
+            "chunk_bytes": self.chunk_sizes(),
+            "bpvf": 8.0 * self.size / (F * m),
+            "ratio_float32": 12.0 * F * m / self.size,
+            "crc": "ok",
+            "sha256": self.sha256,
+            "transferred": self.provenance is not None,
+        }
+        return info

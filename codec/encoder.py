@@ -1,0 +1,460 @@
+"""The ``.vhma`` encoder.
+
+Data flow: code the reference (its decoded form is what the basis is evaluated at) -> cage (given,
+or generated) -> basis matrix ``Phi`` at the decoded reference -> least-squares coefficients per
+frame -> coefficients quantized per basis function (integer deltas along time within a group) ->
+residuals against exactly what the decoder reconstructs, quantized so that every point lies within
+the error bound -> integer streams entropy-coded -> container, written atomically.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .analysis import Projector
+from .atomic import atomic_write
+from .basis import HarmonicBasis
+from .cage import Cage
+from .container import write_container
+from .entropy import encode_ints
+from .errors import InvalidInputError, OutsideCageError
+from .header import (
+    FLAG_EXTERNAL_REFERENCE,
+    FLAG_RESIDUALS,
+    MAX_FRAMES_PER_GROUP,
+    RESIDUALS_ABSOLUTE,
+    RESIDUALS_DELTA,
+    RESIDUALS_NONE,
+    Header,
+    coefficient_steps,
+    pack_cage,
+    pack_fgrp_prefix,
+    pack_gidx,
+    pack_qpar,
+)
+from .refshape import Connectivity, encode_connectivity, encode_reference
+from .sequence import Sequence
+
+__all__ = ["encode", "encode_coefficients", "EncodeReport", "parse_error_bound", "DEFAULT_MAX_ERROR"]
+
+#: the default error bound: 0.02 % of the sequence's bounding-box diagonal
+DEFAULT_MAX_ERROR = "0.02%"
+DEFAULT_FRAMES_PER_GROUP = 32
+DEFAULT_CAGE_FACES = 300
+#: coefficient step as a fraction of the error bound (with residuals)
+COEFFICIENT_STEP_RATIO = 0.25
+#: coefficient step as a fraction of the bbox diagonal (without residuals)
+COEFFICIENT_STEP_NO_RESIDUALS = 2e-5
+#: relative disagreement allowed between basis evaluations on different machines and backends
+BASIS_RELATIVE_TOLERANCE = 1e-8
+
+
+@dataclass
+class EncodeReport:
+    """What :func:`encode` wrote and measured."""
+
+    path: str
+    bytes: int
+    chunk_bytes: dict
+    n_frames: int
+    n_points: int
+    bpvf: float
+    ratio_float32: float
+    diagonal: float
+    max_error_bound: float | None
+    max_error: float
+    rms_error: float
+    max_error_percent: float
+    rms_error_percent: float
+    cage_faces: int
+    basis_functions: int
+    condition_number: float
+    jacobian_error: float
+    encode_seconds: float
+    timings: dict = field(default_factory=dict)
+    reference: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def parse_error_bound(value, diagonal: float) -> float:
+    """An absolute error bound from a float, or a string ``"0.02%"`` (of the bbox diagonal) or ``"0.001"``."""
+    if isinstance(value, str):
+        text = value.strip()
+        try:
+            if text.endswith("%"):
+                bound = float(text[:-1]) / 100.0 * diagonal
+            else:
+                bound = float(text)
+        except ValueError:
+            raise InvalidInputError(f"invalid error bound {value!r} (use e.g. 0.02% or 0.001)") from None
+    else:
+        bound = float(value)
+    if not math.isfinite(bound) or bound <= 0:
+        raise InvalidInputError(f"the error bound must be positive, got {value!r}")
+    return bound
+
+
+def _sequence_from(seq) -> Sequence:
+    if isinstance(seq, Sequence):
+        return seq
+    if isinstance(seq, str | PathLike):
+        from .sequence import load_sequence
+
+        return load_sequence(seq)
+    return Sequence(np.asarray(seq))
+
+
+def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | None) -> Cage:
+    if isinstance(cage, Cage):
+        return cage
+    if isinstance(cage, str | PathLike):
+        return Cage.load(cage)
+    if cage is not None:
+        vertices, faces = cage
+        return Cage(vertices, faces)
+    max_faces = int(cage_faces or DEFAULT_CAGE_FACES)
+    shape = Sequence(reference[None], reference=reference, faces=seq.faces, tets=seq.tets,
+                     polygons=seq.polygons, components=seq.components)
+    try:
+        from .cagegen import make_cage
+    except ImportError:
+        make_cage = None
+    if make_cage is not None:
+        return make_cage(shape, max_faces=max_faces)
+    return fallback_cage(reference)
+
+
+def fallback_cage(points: np.ndarray, divisions: int = 4) -> Cage:
+    """A padded bounding box cage: always encloses ``points``, whatever their shape."""
+    from .synthetic import box_cage
+
+    lo, hi = points.min(0), points.max(0)
+    pad = 0.05 * float(np.linalg.norm(hi - lo)) + 1e-9 * (1.0 + float(np.abs(points).max()))
+    return box_cage(lo - pad, hi + pad, divisions)
+
+
+def check_inside(basis: HarmonicBasis, points: np.ndarray, what: str = "points") -> None:
+    """Raise :class:`OutsideCageError` naming how many and which points are not strictly inside."""
+    inside = basis.inside(points)
+    if not inside.all():
+        bad = np.flatnonzero(~inside)
+        first = ", ".join(f"{int(i)} at {np.array2string(points[i], precision=4)}" for i in bad[:3])
+        raise OutsideCageError(
+            f"{bad.size} of {points.shape[0]} {what} lie outside the cage (first: {first}); "
+            "use a larger cage or let vhma generate one (--cage-faces N)"
+        )
+
+
+def _coefficient_exponents(Phi: np.ndarray) -> np.ndarray:
+    """Per-function step exponents: step_j = base * 2**-e_j with 2**e_j ~ max_i |Phi_ij|."""
+    peak = np.abs(Phi).max(axis=0)
+    peak[peak == 0] = 1.0
+    return np.clip(np.round(np.log2(peak)), -100, 100).astype(np.int64)
+
+
+def _jacobian_error(basis: HarmonicBasis, reference: np.ndarray, W: np.ndarray, W_hat: np.ndarray) -> float:
+    """Relative RMS Jacobian error caused by coefficient quantization, at up to 256 reference points."""
+    idx = np.linspace(0, reference.shape[0] - 1, min(256, reference.shape[0])).astype(int)
+    G = basis.gradients(reference[idx])  # (n, a, 3)
+    frames = np.linspace(0, W.shape[0] - 1, min(8, W.shape[0])).astype(int)
+    J = np.einsum("naj,fak->fnkj", G, W[frames])
+    dJ = np.einsum("naj,fak->fnkj", G, W_hat[frames] - W[frames])
+    denom = float(np.sqrt((J**2).sum()))
+    return float(np.sqrt((dJ**2).sum()) / denom) if denom > 0 else 0.0
+
+
+def _progress(total: int, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="frame", disable=not sys.stderr.isatty(), leave=False)
+
+
+def encode(
+    seq,
+    path: str | PathLike,
+    max_error=DEFAULT_MAX_ERROR,
+    cage=None,
+    *,
+    cage_faces: int | None = None,
+    residuals: bool = True,
+    frames_per_group: int = DEFAULT_FRAMES_PER_GROUP,
+    external_reference: bool = False,
+    reference_bits: int = 16,
+    coefficient_step: float | None = None,
+    level: int = 19,
+    provenance: dict | None = None,
+    backend: str | None = None,
+) -> EncodeReport:
+    """Encode an animation to a ``.vhma`` file with every decoded point within ``max_error``.
+
+    Parameters
+    ----------
+    seq : Sequence, path or array (F, m, 3)
+        The animation; its ``reference`` is the rest pose the basis is evaluated at.
+    path : str or path-like
+        Output file, written atomically.
+    max_error : float or str
+        Absolute bound, or a string such as ``"0.02%"`` of the frames' bounding-box diagonal.
+        Ignored (no bound) when ``residuals`` is False.
+    cage : Cage, path, (vertices, faces) or None
+        The cage; generated with ``make_cage(reference, max_faces=cage_faces)`` when None.
+    cage_faces : int, optional
+        Face budget of the generated cage (default 300).
+    residuals : bool
+        Store residuals that guarantee the bound (default). False stores the harmonic
+        approximation alone.
+    frames_per_group : int
+        Frames per independently decodable group.
+    external_reference : bool
+        Store only a hash of the reference; the decoder must be given the reference.
+    reference_bits : int
+        Draco quantization bits for the reference positions.
+    coefficient_step : float, optional
+        Base quantization step of the coefficients (length units); chosen from the bound by default.
+    level : int
+        zstd compression level.
+    provenance : dict, optional
+        JSON-serialisable provenance stored in an ancillary ``prov`` chunk.
+    backend : str, optional
+        Basis backend (``numpy``, ``opencl``, ``auto``).
+
+    Returns
+    -------
+    EncodeReport
+    """
+    t_start = time.perf_counter()
+    seq = _sequence_from(seq)
+    seq.validate_finite()
+    frames = seq.frames
+    F, m, _ = frames.shape
+    if not 1 <= int(frames_per_group) <= MAX_FRAMES_PER_GROUP:
+        raise InvalidInputError(f"frames per group must be in 1..{MAX_FRAMES_PER_GROUP}, got {frames_per_group}")
+    G = min(int(frames_per_group), F)
+    lo = np.minimum(frames.min(axis=(0, 1)), seq.reference.min(0))
+    hi = np.maximum(frames.max(axis=(0, 1)), seq.reference.max(0))
+    diagonal = float(np.linalg.norm(hi - lo))
+    if not diagonal > 0:
+        raise InvalidInputError("the sequence has zero extent (all points coincide)")
+    timings: dict = {}
+
+    # reference shape: what the decoder will see
+    t = time.perf_counter()
+    method = "external" if external_reference else "auto"
+    refs_payload, reference, faces_carried, ref_stats = encode_reference(
+        seq.reference, seq.faces, method=method, bits=reference_bits)
+    conn = Connectivity(
+        faces=None if faces_carried else seq.faces, tets=seq.tets, polygons=seq.polygons,
+        components=seq.components)
+    timings["reference"] = time.perf_counter() - t
+
+    # cage and basis
+    t = time.perf_counter()
+    cage_obj = _resolve_cage(cage, seq, reference, cage_faces)
+    timings["cage"] = time.perf_counter() - t
+    t = time.perf_counter()
+    basis = HarmonicBasis(cage_obj, backend=backend)
+    check_inside(basis, reference, "reference points")
+    Phi = basis.values(reference)
+    timings["basis"] = time.perf_counter() - t
+
+    # analysis
+    t = time.perf_counter()
+    projector = Projector(Phi)
+    W = projector.solve_frames(frames)
+    timings["analysis"] = time.perf_counter() - t
+
+    if residuals:
+        bound = parse_error_bound(max_error, diagonal)
+        base_step = coefficient_step or COEFFICIENT_STEP_RATIO * bound
+    else:
+        bound = None
+        base_step = coefficient_step or COEFFICIENT_STEP_NO_RESIDUALS * diagonal
+    if not (math.isfinite(base_step) and base_step > 0):
+        raise InvalidInputError(f"coefficient step must be positive, got {base_step}")
+    return _write(
+        path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
+        base_step, G, diagonal, level, provenance, external_reference, timings, t_start)
+
+
+def encode_coefficients(
+    template: Sequence,
+    cage: Cage,
+    coefficients: np.ndarray,
+    path: str | PathLike,
+    *,
+    provenance: dict | None = None,
+    coefficient_step: float | None = None,
+    frames_per_group: int = DEFAULT_FRAMES_PER_GROUP,
+    reference_bits: int = 16,
+    level: int = 19,
+    backend: str | None = None,
+) -> EncodeReport:
+    """Write a ``.vhma`` whose frames are the harmonic map of ``coefficients`` at ``template.reference``.
+
+    Used by transfer: the file holds the given coefficient stream (quantized) and no residuals.
+
+    Parameters
+    ----------
+    template : Sequence
+        Its ``reference`` and connectivity define the shape; its frames are ignored.
+    cage : Cage
+        The cage the coefficients live on.
+    coefficients : ndarray, shape (F, a, 3)
+    path : str or path-like
+    provenance : dict, optional
+        Stored in the ancillary ``prov`` chunk.
+    """
+    t_start = time.perf_counter()
+    W = np.asarray(coefficients, dtype=np.float64)
+    if W.ndim != 3 or W.shape[1] != cage.n_functions or W.shape[2] != 3:
+        raise InvalidInputError(f"coefficients must have shape (F, {cage.n_functions}, 3), got {W.shape}")
+    if not np.all(np.isfinite(W)):
+        raise InvalidInputError("coefficients hold non-finite values")
+    timings: dict = {}
+    refs_payload, reference, faces_carried, ref_stats = encode_reference(
+        template.reference, template.faces, bits=reference_bits)
+    conn = Connectivity(faces=None if faces_carried else template.faces, tets=template.tets,
+                        polygons=template.polygons, components=template.components)
+    basis = HarmonicBasis(cage, backend=backend)
+    check_inside(basis, reference, "reference points")
+    Phi = basis.values(reference)
+    frames = np.einsum("ma,fak->fmk", Phi, W)
+    seq = template.replace(frames=frames, reference=template.reference)
+    lo, hi = frames.min(axis=(0, 1)), frames.max(axis=(0, 1))
+    diagonal = float(np.linalg.norm(hi - lo)) or 1.0
+    base_step = coefficient_step or COEFFICIENT_STEP_NO_RESIDUALS * diagonal
+    G = min(int(frames_per_group), W.shape[0])
+    return _write(path, seq, reference, refs_payload, ref_stats, conn, cage, basis, Phi, None, W, None,
+                  base_step, G, diagonal, level, provenance, False, timings, t_start)
+
+
+def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
+           base_step, G, diagonal, level, provenance, external_reference, timings, t_start) -> EncodeReport:
+    frames = seq.frames
+    F, m, _ = frames.shape
+    a = cage_obj.n_functions
+    t = time.perf_counter()
+    exponents = _coefficient_exponents(Phi)
+    steps = coefficient_steps(base_step, exponents)[:, None]  # (a, 1)
+    W_id = basis.affine_coefficients(np.eye(3), np.zeros(3))
+    k = np.round((W - W_id) / steps)
+    if np.abs(k).max(initial=0) >= 2**62:
+        raise InvalidInputError("coefficients too large for the chosen step (coordinates far beyond the cage?)")
+    k = k.astype(np.int64)
+    W_hat = W_id + k * steps
+    jac_error = _jacobian_error(basis, reference, W, W_hat)
+    timings["quantize"] = time.perf_counter() - t
+
+    # closed-loop reconstruction as the decoder computes it, with a margin for basis differences
+    n_groups = -(-F // G)
+    residual_step = 0.0
+    margin = 0.0
+    if bound is not None:
+        absphi = np.abs(Phi)
+        scale = 0.0
+        for f0 in range(0, F, 64):
+            mag = absphi @ np.abs(W_hat[f0:f0 + 64]).transpose(1, 0, 2).reshape(a, -1)
+            scale = max(scale, float(mag.max()))
+        margin = BASIS_RELATIVE_TOLERANCE * scale + 1e-12 * diagonal
+        if margin >= 0.5 * bound:
+            raise InvalidInputError(
+                f"error bound {bound:g} is too small for float64 at this scale (margin {margin:g})")
+        residual_step = 2.0 * (bound - margin) / math.sqrt(3.0)
+
+    group_payloads = []
+    max_err = 0.0
+    sq_err = 0.0
+    t = time.perf_counter()
+    with _progress(F, "encode") as bar:
+        for g in range(n_groups):
+            f0, f1 = g * G, min(F, (g + 1) * G)
+            kg = k[f0:f1]
+            coef_block = encode_ints(np.diff(kg, axis=0, prepend=0), level)
+            approx = np.einsum("ma,fak->fmk", Phi, W_hat[f0:f1])
+            if bound is not None:
+                r = np.round((frames[f0:f1] - approx) / residual_step).astype(np.int64)
+                recon = approx + r * residual_step
+                absolute = encode_ints(r, level)
+                delta = encode_ints(np.diff(r, axis=0, prepend=0), level) if f1 - f0 > 1 else absolute
+                mode, block = ((RESIDUALS_DELTA, delta) if len(delta) < len(absolute)
+                               else (RESIDUALS_ABSOLUTE, absolute))
+                payload = pack_fgrp_prefix(g, mode) + coef_block + block
+            else:
+                recon = approx
+                payload = pack_fgrp_prefix(g, RESIDUALS_NONE) + coef_block
+            err = np.linalg.norm(recon - frames[f0:f1], axis=2)
+            max_err = max(max_err, float(err.max()))
+            sq_err += float((err**2).sum())
+            group_payloads.append(payload)
+            bar.update(f1 - f0)
+    timings["streams"] = time.perf_counter() - t
+    if bound is not None and max_err > bound - 0.5 * margin:
+        raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
+
+    flags = (FLAG_RESIDUALS if bound is not None else 0) | (FLAG_EXTERNAL_REFERENCE if external_reference else 0)
+    header = Header(F, m, G, n_groups, cage_obj.n_vertices, cage_obj.n_faces, seq.fps,
+                    bound or 0.0, residual_step, base_step, diagonal, flags)
+    meta = {
+        "encoder": f"vhma {__version__}",
+        "backend": basis.backend,
+        "jacobian_error": jac_error,
+        "condition_number": projector.condition_number if projector is not None else None,
+        "reference_coding": ref_stats,
+        "metadata": {k_: v for k_, v in seq.metadata.items() if isinstance(v, str | int | float)},
+    }
+    chunks: list[tuple[str, bytes]] = [("HEAD", header.pack()), ("REFS", refs_payload)]
+    if not conn.empty():
+        chunks.append(("CONN", encode_connectivity(conn)))
+    chunks += [("CAGE", pack_cage(cage_obj.vertices, cage_obj.faces)), ("QPAR", pack_qpar(exponents))]
+    chunks.append(("meta", json.dumps(meta, sort_keys=True, allow_nan=False).encode()))
+    if provenance is not None:
+        chunks.append(("prov", json.dumps(provenance, sort_keys=True, allow_nan=False).encode()))
+    # GIDX offsets: absolute file offsets of the FGRP chunks, known once the prefix is laid out
+    prefix = write_container(chunks + [("GIDX", b"\0" * (20 * n_groups))])
+    offset = len(prefix) - 12  # minus the IEND chunk write_container appended
+    entries = []
+    for g, payload in enumerate(group_payloads):
+        f0 = g * G
+        entries.append((f0, min(G, F - f0), offset, len(payload)))
+        offset += 12 + len(payload)
+    chunks.append(("GIDX", pack_gidx(entries)))
+    chunks += [("FGRP", p) for p in group_payloads]
+    data = write_container(chunks)
+    path = Path(path)
+    with atomic_write(path) as fh:
+        fh.write(data)
+
+    chunk_bytes: dict = {}
+    for kind, payload in chunks + [("IEND", b"")]:
+        chunk_bytes[kind] = chunk_bytes.get(kind, 0) + len(payload) + 12
+    chunk_bytes["header"] = 16
+    rms = math.sqrt(sq_err / (F * m))
+    return EncodeReport(
+        path=str(path), bytes=len(data), chunk_bytes=chunk_bytes, n_frames=F, n_points=m,
+        bpvf=8.0 * len(data) / (F * m), ratio_float32=(12.0 * F * m) / len(data), diagonal=diagonal,
+        max_error_bound=bound, max_error=max_err, rms_error=rms,
+        max_error_percent=100 * max_err / diagonal, rms_error_percent=100 * rms / diagonal,
+        cage_faces=cage_obj.n_faces, basis_functions=a,
+        condition_number=float(meta["condition_number"] or 0.0), jacobian_error=jac_error,
+        encode_seconds=time.perf_counter() - t_start, timings=timings, reference=ref_stats)
+
+
+def file_sha256(path: str | PathLike) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

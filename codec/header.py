@@ -1,0 +1,185 @@
+"""The fixed-layout chunks of format 1: ``HEAD``, ``CAGE``, ``QPAR``, ``GIDX`` and the ``FGRP`` prefix.
+
+Shared by the encoder and the decoder so the two cannot disagree on a byte. The normative
+description is ``format_spec/vhma-format.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from .container import Reader, pack_blob
+from .entropy import compress, decode_ints, decompress, encode_ints
+from .errors import CorruptDataError
+
+FLAG_RESIDUALS = 1 << 0
+FLAG_EXTERNAL_REFERENCE = 1 << 1
+KNOWN_FLAGS = FLAG_RESIDUALS | FLAG_EXTERNAL_REFERENCE
+
+# Sanity limits a decoder enforces before allocating anything.
+MAX_FRAMES = 1 << 24
+MAX_POINTS = 1 << 26
+MAX_FRAMES_PER_GROUP = 1 << 12
+MAX_CAGE_VERTICES = 1 << 17
+MAX_CAGE_FACES = 200_000
+
+_HEAD = struct.Struct("<6I5d2I")
+HEAD_SIZE = _HEAD.size
+
+RESIDUALS_NONE, RESIDUALS_ABSOLUTE, RESIDUALS_DELTA = 0, 1, 2
+
+
+@dataclass
+class Header:
+    """Decoded ``HEAD`` chunk."""
+
+    n_frames: int
+    n_points: int
+    frames_per_group: int
+    n_groups: int
+    n_cage_vertices: int
+    n_cage_faces: int
+    fps: float
+    max_error: float
+    residual_step: float
+    coefficient_step: float
+    diagonal: float
+    flags: int
+
+    @property
+    def has_residuals(self) -> bool:
+        return bool(self.flags & FLAG_RESIDUALS)
+
+    @property
+    def n_functions(self) -> int:
+        return self.n_cage_vertices + self.n_cage_faces
+
+    def pack(self) -> bytes:
+        return _HEAD.pack(
+            self.n_frames, self.n_points, self.frames_per_group, self.n_groups, self.n_cage_vertices,
+            self.n_cage_faces, self.fps, self.max_error, self.residual_step, self.coefficient_step,
+            self.diagonal, self.flags, 0,
+        )
+
+    @classmethod
+    def unpack(cls, payload: bytes) -> Header:
+        if len(payload) != HEAD_SIZE:
+            raise CorruptDataError(f"HEAD chunk has {len(payload)} bytes, expected {HEAD_SIZE}")
+        (F, m, G, ng, nv, nf, fps, max_error, rstep, cstep, diag, flags, reserved) = _HEAD.unpack(payload)
+        if reserved != 0:
+            raise CorruptDataError("HEAD: reserved field must be 0")
+        if flags & ~KNOWN_FLAGS:
+            raise CorruptDataError(f"HEAD: unknown flag bits {flags & ~KNOWN_FLAGS:#x}")
+        if not 1 <= F <= MAX_FRAMES:
+            raise CorruptDataError(f"HEAD: frame count {F} outside 1..{MAX_FRAMES}")
+        if not 1 <= m <= MAX_POINTS:
+            raise CorruptDataError(f"HEAD: point count {m} outside 1..{MAX_POINTS}")
+        if not 1 <= G <= MAX_FRAMES_PER_GROUP:
+            raise CorruptDataError(f"HEAD: frames per group {G} outside 1..{MAX_FRAMES_PER_GROUP}")
+        if ng != -(-F // G):
+            raise CorruptDataError(f"HEAD: {ng} groups cannot hold {F} frames of {G} per group")
+        if not 4 <= nv <= MAX_CAGE_VERTICES or not 4 <= nf <= MAX_CAGE_FACES:
+            raise CorruptDataError(f"HEAD: cage size {nv} vertices / {nf} faces is impossible")
+        for name, value in (("fps", fps), ("coefficient step", cstep), ("diagonal", diag)):
+            if not (math.isfinite(value) and value > 0):
+                raise CorruptDataError(f"HEAD: {name} must be a positive finite number, got {value}")
+        has_res = bool(flags & FLAG_RESIDUALS)
+        for name, value in (("max error", max_error), ("residual step", rstep)):
+            if not math.isfinite(value) or value < 0 or (value > 0) != has_res:
+                raise CorruptDataError(f"HEAD: {name} {value} is inconsistent with the residual flag")
+        return cls(F, m, G, ng, nv, nf, fps, max_error, rstep, cstep, diag, flags)
+
+
+# ---- CAGE ----------------------------------------------------------------------------------------
+
+def pack_cage(vertices: np.ndarray, faces: np.ndarray) -> bytes:
+    """Exact cage: float64 vertices (zstd) and delta-coded face indices."""
+    v = compress(np.ascontiguousarray(vertices, dtype="<f8").tobytes())
+    f = encode_ints(np.diff(np.asarray(faces, np.int64).reshape(-1), prepend=0))
+    return struct.pack("<II", vertices.shape[0], faces.shape[0]) + pack_blob(v) + f
+
+
+def unpack_cage(payload: bytes, header: Header) -> tuple[np.ndarray, np.ndarray]:
+    r = Reader(payload, "CAGE")
+    nv, nf = r.u32(), r.u32()
+    if (nv, nf) != (header.n_cage_vertices, header.n_cage_faces):
+        raise CorruptDataError(f"CAGE holds {nv}/{nf} vertices/faces; HEAD declares "
+                               f"{header.n_cage_vertices}/{header.n_cage_faces}")
+    vblob = r.blob()
+    if 24 * nv > 1024 * max(len(vblob), 1):
+        raise CorruptDataError("CAGE: vertex data too short for the declared size")
+    verts = np.frombuffer(decompress(vblob, 24 * nv, "CAGE vertices"), dtype="<f8").reshape(nv, 3).copy()
+    flat, used = decode_ints(r.data[r.pos :], 3 * nf, "CAGE faces")
+    r.take(used)
+    r.done()
+    faces = np.cumsum(flat).reshape(nf, 3)
+    if faces.min() < 0 or faces.max() >= nv:
+        raise CorruptDataError("CAGE: face indices out of range")
+    if not np.all(np.isfinite(verts)):
+        raise CorruptDataError("CAGE: non-finite vertex coordinates")
+    return verts, faces
+
+
+# ---- QPAR: per-function step exponents -------------------------------------------------------------
+
+def pack_qpar(exponents: np.ndarray) -> bytes:
+    return np.asarray(exponents, dtype=np.int8).tobytes()
+
+
+def unpack_qpar(payload: bytes, header: Header) -> np.ndarray:
+    if len(payload) != header.n_functions:
+        raise CorruptDataError(f"QPAR has {len(payload)} bytes; the cage has {header.n_functions} functions")
+    return np.frombuffer(payload, dtype=np.int8).astype(np.int64)
+
+
+def coefficient_steps(base_step: float, exponents: np.ndarray) -> np.ndarray:
+    """Quantization step of each basis function: ``base_step * 2**-exponent``."""
+    return base_step * np.ldexp(1.0, -np.asarray(exponents, dtype=np.int64))
+
+
+# ---- GIDX ---------------------------------------------------------------------------------------
+
+_GIDX = struct.Struct("<IIQI")
+
+
+def pack_gidx(entries: list[tuple[int, int, int, int]]) -> bytes:
+    return b"".join(_GIDX.pack(*e) for e in entries)
+
+
+def unpack_gidx(payload: bytes, header: Header) -> list[tuple[int, int, int, int]]:
+    if len(payload) != _GIDX.size * header.n_groups:
+        raise CorruptDataError(f"GIDX has {len(payload)} bytes for {header.n_groups} groups")
+    entries = [_GIDX.unpack_from(payload, i * _GIDX.size) for i in range(header.n_groups)]
+    for g, (first, count, _offset, _length) in enumerate(entries):
+        expect_first = g * header.frames_per_group
+        expect_count = min(header.frames_per_group, header.n_frames - expect_first)
+        if first != expect_first or count != expect_count:
+            raise CorruptDataError(f"GIDX entry {g} covers frames {first}+{count}, expected "
+                                   f"{expect_first}+{expect_count}")
+    return entries
+
+
+# ---- FGRP prefix ----------------------------------------------------------------------------------
+
+_FGRP = struct.Struct("<IBBH")
+FGRP_PREFIX = _FGRP.size
+
+
+def pack_fgrp_prefix(group: int, residual_mode: int) -> bytes:
+    return _FGRP.pack(group, 0, residual_mode, 0)
+
+
+def unpack_fgrp_prefix(r: Reader, group: int, header: Header) -> int:
+    index, coef_mode, residual_mode, reserved = r.unpack("IBBH")
+    if index != group:
+        raise CorruptDataError(f"FGRP {group} is labelled as group {index}")
+    if coef_mode != 0 or reserved != 0:
+        raise CorruptDataError(f"FGRP {group}: unknown coefficient mode {coef_mode} or reserved bits set")
+    allowed = (RESIDUALS_ABSOLUTE, RESIDUALS_DELTA) if header.has_residuals else (RESIDUALS_NONE,)
+    if residual_mode not in allowed:
+        raise CorruptDataError(f"FGRP {group}: residual mode {residual_mode} not allowed here")
+    return residual_mode

@@ -1,0 +1,261 @@
+"""Coding of the reference shape (``REFS`` chunk) and of its connectivity (``CONN`` chunk).
+
+The decoded reference has exactly the input's point count and order, duplicates included. Methods:
+
+* ``RAW`` (0): float64 coordinates, zstd-compressed: exact.
+* ``DRACO_MESH`` (1): a Draco triangle mesh with ``preserve_order`` (points and faces in input order).
+* ``DRACO_POINTS`` (2): a Draco point cloud with ``preserve_order``; connectivity, if any, in ``CONN``.
+* ``EXTERNAL`` (3): only the SHA-256 of the float64 reference; the user supplies the reference.
+
+The encoder tries the Draco variants that apply and keeps the smallest whose decoded point count and
+order match; connectivity Draco does not carry (tets, polygons, components, or faces when the point
+cloud variant wins) goes to ``CONN``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from .container import Reader, pack_blob
+from .entropy import compress, decode_ints, decompress, encode_ints
+from .errors import CorruptDataError, InvalidInputError
+
+__all__ = ["encode_reference", "decode_reference", "encode_connectivity", "decode_connectivity",
+           "reference_digest", "Connectivity"]
+
+RAW, DRACO_MESH, DRACO_POINTS, EXTERNAL = 0, 1, 2, 3
+METHOD_NAMES = {RAW: "raw", DRACO_MESH: "draco-mesh", DRACO_POINTS: "draco-points", EXTERNAL: "external"}
+#: a raw float stream may expand at most this much when inflated (bounds hostile allocations)
+_MAX_FLOAT_EXPANSION = 1024
+#: Draco cannot code this many points per byte: more declared points than that is corrupt
+_MAX_DRACO_POINTS_PER_BYTE = 64
+
+
+def reference_digest(points: np.ndarray) -> bytes:
+    """SHA-256 of the reference coordinates as little-endian float64 in C order."""
+    return hashlib.sha256(np.ascontiguousarray(points, dtype="<f8").tobytes()).digest()
+
+
+@dataclass
+class Connectivity:
+    """What ``CONN`` carries: any of faces, tets, polygons and component offsets."""
+
+    faces: np.ndarray | None = None
+    tets: np.ndarray | None = None
+    polygons: tuple[np.ndarray, np.ndarray] | None = None
+    components: np.ndarray | None = None
+
+    def empty(self) -> bool:
+        return self.faces is None and self.tets is None and self.polygons is None and self.components is None
+
+
+def _draco(points: np.ndarray, faces: np.ndarray | None, bits: int) -> tuple[bytes, np.ndarray] | None:
+    import DracoPy
+
+    try:
+        if faces is not None:
+            data = DracoPy.encode(points, faces, quantization_bits=bits, compression_level=7, preserve_order=True)
+        else:
+            data = DracoPy.encode(points, quantization_bits=bits, compression_level=7, preserve_order=True)
+        decoded = DracoPy.decode(data)
+    except Exception:
+        return None
+    pts = np.asarray(decoded.points, dtype=np.float64).reshape(-1, 3)
+    if pts.shape != points.shape:
+        return None
+    if faces is not None:
+        dfaces = np.asarray(getattr(decoded, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+        if not np.array_equal(dfaces, faces):
+            return None
+    return bytes(data), pts
+
+
+def encode_reference(
+    points: np.ndarray, faces: np.ndarray | None, method: str = "auto", bits: int = 16
+) -> tuple[bytes, np.ndarray, bool, dict]:
+    """Code the reference points.
+
+    Returns ``(REFS payload, decoded points, faces_carried, stats)``: ``faces_carried`` tells whether
+    the payload already holds ``faces`` (then ``CONN`` need not).
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    m = points.shape[0]
+    stats: dict = {}
+    candidates: list[tuple[int, bytes, np.ndarray, bool]] = []
+    if method in ("external",):
+        payload = struct.pack("<BI", EXTERNAL, m) + reference_digest(points)
+        return payload, points.copy(), False, {"method": "external"}
+    if method in ("auto", "draco") and m >= 1 and 4 <= bits <= 30:
+        if faces is not None and faces.shape[0] > 0:
+            got = _draco(points, faces, bits)
+            if got is not None:
+                candidates.append((DRACO_MESH, got[0], got[1], True))
+                stats["draco_mesh_bytes"] = len(got[0])
+        got = _draco(points, None, bits)
+        if got is not None:
+            extra = 0
+            if faces is not None and faces.shape[0] > 0:
+                extra = len(encode_connectivity(Connectivity(faces=faces)))
+            candidates.append((DRACO_POINTS, got[0], got[1], False))
+            stats["draco_points_bytes"] = len(got[0]) + extra
+            stats["draco_points_faces_bytes"] = extra
+    if method in ("auto", "raw") or not candidates:
+        raw = compress(points.astype("<f8").tobytes())
+        candidates.append((RAW, raw, points.copy(), False))
+        stats["raw_bytes"] = len(raw)
+
+    def cost(c):
+        kind, data, _, carried = c
+        if kind == DRACO_POINTS:
+            return stats["draco_points_bytes"]
+        if kind == RAW and faces is not None and faces.shape[0] > 0 and method == "auto":
+            return len(data) + len(encode_connectivity(Connectivity(faces=faces)))
+        return len(data)
+
+    kind, data, decoded, carried = min(candidates, key=cost)
+    stats["method"] = METHOD_NAMES[kind]
+    stats["bits"] = bits if kind in (DRACO_MESH, DRACO_POINTS) else 64
+    payload = struct.pack("<BI", kind, m) + pack_blob(data)
+    return payload, decoded, carried, stats
+
+
+def decode_reference(
+    payload: bytes, n_points: int, external: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray | None, str]:
+    """Decode a ``REFS`` payload to ``(points (m, 3), faces or None, method name)``."""
+    r = Reader(payload, "REFS")
+    kind = r.u8()
+    m = r.u32()
+    if m != n_points:
+        raise CorruptDataError(f"REFS holds {m} points but HEAD declares {n_points}")
+    if kind == EXTERNAL:
+        digest = r.take(32)
+        r.done()
+        if external is None:
+            raise InvalidInputError(
+                "this file stores only a hash of its reference shape; pass the reference (reference=...)"
+            )
+        ext = np.ascontiguousarray(external, dtype=np.float64)
+        if ext.shape != (m, 3):
+            raise InvalidInputError(f"the supplied reference has shape {ext.shape}; the file needs ({m}, 3)")
+        if reference_digest(ext) != digest:
+            raise InvalidInputError("the supplied reference does not match the hash stored in the file")
+        return ext.copy(), None, "external"
+    data = r.blob()
+    r.done()
+    if kind == RAW:
+        if 24 * m > _MAX_FLOAT_EXPANSION * max(len(data), 1):
+            raise CorruptDataError(f"REFS declares {m} points but holds only {len(data)} bytes")
+        pts = np.frombuffer(decompress(data, 24 * m, "REFS"), dtype="<f8").reshape(m, 3).astype(np.float64)
+        faces = None
+    elif kind in (DRACO_MESH, DRACO_POINTS):
+        if m > _MAX_DRACO_POINTS_PER_BYTE * max(len(data), 1):
+            raise CorruptDataError(f"REFS declares {m} points but holds only {len(data)} bytes of Draco data")
+        import DracoPy
+
+        try:
+            decoded = DracoPy.decode(data)
+        except Exception as exc:
+            raise CorruptDataError(f"REFS: invalid Draco data ({type(exc).__name__})") from None
+        pts = np.asarray(decoded.points, dtype=np.float64).reshape(-1, 3)
+        if pts.shape[0] != m:
+            raise CorruptDataError(f"REFS Draco data holds {pts.shape[0]} points, expected {m}")
+        faces = None
+        if kind == DRACO_MESH:
+            faces = np.asarray(getattr(decoded, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+            if faces.size == 0:
+                raise CorruptDataError("REFS Draco mesh holds no faces")
+            if faces.min() < 0 or faces.max() >= m:
+                raise CorruptDataError("REFS Draco mesh faces index points out of range")
+    else:
+        raise CorruptDataError(f"REFS: unknown reference coding method {kind}")
+    if not np.all(np.isfinite(pts)):
+        raise CorruptDataError("REFS: reference holds non-finite coordinates")
+    return pts, faces, METHOD_NAMES[kind]
+
+
+# ---- connectivity ----------------------------------------------------------------------------------
+
+_TAG_FACES, _TAG_TETS, _TAG_POLY_INDICES, _TAG_POLY_SIZES, _TAG_COMPONENTS = 1, 2, 3, 4, 5
+_MAX_CONN_ROWS = 1 << 28
+
+
+def _delta_flat(arr: np.ndarray) -> np.ndarray:
+    flat = np.asarray(arr, dtype=np.int64).reshape(-1)
+    return np.diff(flat, prepend=0)
+
+
+def encode_connectivity(conn: Connectivity) -> bytes:
+    """Code connectivity as tagged integer blocks (indices delta-coded in flat order)."""
+    parts = []
+
+    def add(tag: int, rows: int, width: int, values: np.ndarray) -> None:
+        parts.append(struct.pack("<BII", tag, rows, width) + encode_ints(values))
+
+    if conn.faces is not None:
+        add(_TAG_FACES, conn.faces.shape[0], 3, _delta_flat(conn.faces))
+    if conn.tets is not None:
+        add(_TAG_TETS, conn.tets.shape[0], 4, _delta_flat(conn.tets))
+    if conn.polygons is not None:
+        idx, off = conn.polygons
+        add(_TAG_POLY_INDICES, idx.size, 1, _delta_flat(idx))
+        add(_TAG_POLY_SIZES, off.size - 1, 1, np.diff(off))
+    if conn.components is not None:
+        add(_TAG_COMPONENTS, conn.components.size - 1, 1, np.diff(conn.components))
+    return struct.pack("<B", len(parts)) + b"".join(parts)
+
+
+def decode_connectivity(payload: bytes, n_points: int) -> Connectivity:
+    """Decode a ``CONN`` payload, checking every index against ``n_points``."""
+    r = Reader(payload, "CONN")
+    count = r.u8()
+    conn = Connectivity()
+    seen: set[int] = set()
+    poly_idx = None
+    poly_sizes = None
+    for _ in range(count):
+        tag, rows, width = r.unpack("BII")
+        if tag in seen:
+            raise CorruptDataError(f"CONN: block {tag} repeated")
+        seen.add(tag)
+        expected_width = {_TAG_FACES: 3, _TAG_TETS: 4}.get(tag, 1)
+        if tag not in (_TAG_FACES, _TAG_TETS, _TAG_POLY_INDICES, _TAG_POLY_SIZES, _TAG_COMPONENTS):
+            raise CorruptDataError(f"CONN: unknown block tag {tag}")
+        if width != expected_width or rows > _MAX_CONN_ROWS or rows * width > 64 * len(payload) + 64:
+            raise CorruptDataError(f"CONN: block {tag} declares an impossible size ({rows} x {width})")
+        values, used = decode_ints(r.data[r.pos :], rows * width, f"CONN block {tag}")
+        r.take(used)
+        if tag in (_TAG_FACES, _TAG_TETS, _TAG_POLY_INDICES):
+            flat = np.cumsum(values)
+            if flat.size and (flat.min() < 0 or flat.max() >= n_points):
+                raise CorruptDataError(f"CONN: block {tag} indexes points outside 0..{n_points - 1}")
+            if tag == _TAG_FACES:
+                conn.faces = flat.reshape(rows, 3)
+            elif tag == _TAG_TETS:
+                conn.tets = flat.reshape(rows, 4)
+            else:
+                poly_idx = flat
+        elif tag == _TAG_POLY_SIZES:
+            if values.size and values.min() < 1:
+                raise CorruptDataError("CONN: polygon sizes must be positive")
+            poly_sizes = values
+        else:
+            if values.size and values.min() < 0:
+                raise CorruptDataError("CONN: component sizes must not be negative")
+            offsets = np.concatenate([[0], np.cumsum(values)])
+            if offsets[-1] != n_points:
+                raise CorruptDataError("CONN: components do not cover the points")
+            conn.components = offsets
+    r.done()
+    if (poly_idx is None) != (poly_sizes is None):
+        raise CorruptDataError("CONN: polygon indices and sizes must come together")
+    if poly_idx is not None:
+        offsets = np.concatenate([[0], np.cumsum(poly_sizes)])
+        if offsets[-1] != poly_idx.size:
+            raise CorruptDataError("CONN: polygon sizes do not add up to the index count")
+        conn.polygons = (poly_idx, offsets)
+    return conn
