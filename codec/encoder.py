@@ -56,7 +56,7 @@ COEFFICIENT_STEP_RATIO = 0.25
 #: coefficient step as a fraction of the bbox diagonal (without residuals)
 COEFFICIENT_STEP_NO_RESIDUALS = 2e-5
 #: relative disagreement allowed between basis evaluations on different machines and backends
-BASIS_RELATIVE_TOLERANCE = 1e-8
+BASIS_RELATIVE_TOLERANCE = 1e-9
 
 
 @dataclass
@@ -362,12 +362,20 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
     residual_step = 0.0
     margin = 0.0
     if bound is not None:
+        # Backends agree on each basis value to BASIS_RELATIVE_TOLERANCE, and every backend keeps the
+        # partition of unity to rounding, so a common translation costs no margin: measure the
+        # coefficient magnitude relative to the frames' centre.
+        centre = 0.5 * (frames.min(axis=(0, 1)) + frames.max(axis=(0, 1)))
         absphi = np.abs(Phi)
+        nv = cage_obj.n_vertices
         scale = 0.0
         for f0 in range(0, F, 64):
-            mag = absphi @ np.abs(W_hat[f0:f0 + 64]).transpose(1, 0, 2).reshape(a, -1)
+            Wc = W_hat[f0:f0 + 64].copy()
+            Wc[:, :nv] -= centre
+            mag = absphi @ np.abs(Wc).transpose(1, 0, 2).reshape(a, -1)
             scale = max(scale, float(mag.max()))
-        margin = BASIS_RELATIVE_TOLERANCE * scale + 1e-12 * diagonal
+        margin = (BASIS_RELATIVE_TOLERANCE * scale + 1e-12 * diagonal
+                  + 64 * np.finfo(float).eps * float(np.abs(centre).max()))
         if margin >= 0.5 * bound:
             raise InvalidInputError(
                 f"error bound {bound:g} is too small for float64 at this scale (margin {margin:g})")

@@ -1,14 +1,61 @@
-"""`vhma decode` (not implemented yet)."""
+"""`vhma decode IN.vhma -o OUT`: decode frames to any writable sequence format."""
 
 from __future__ import annotations
 
-from vhma.errors import UnsupportedFeatureError
+
+def parse_range(text: str | None, n: int) -> tuple[int, int]:
+    """``A:B`` (either side optional, negative counts from the end) -> (start, stop)."""
+    from vhma.errors import UsageError
+
+    if text is None:
+        return 0, n
+    try:
+        if ":" in text:
+            a, b = text.split(":", 1)
+            start = int(a) if a.strip() else 0
+            stop = int(b) if b.strip() else n
+        else:
+            start = int(text)
+            stop = start + 1
+    except ValueError:
+        raise UsageError(f"invalid frame range {text!r} (use A:B)") from None
+    start = start + n if start < 0 else start
+    stop = stop + n if stop < 0 else stop
+    if not 0 <= start < stop <= n:
+        raise UsageError(f"frame range {text!r} is empty or outside 0:{n}")
+    return start, stop
 
 
 def register(sub) -> None:
-    p = sub.add_parser("decode", help="(not implemented yet)")
+    p = sub.add_parser("decode", help="decode a .vhma to frames",
+                       description="Decode a .vhma file to .npz, a folder of OBJ frames, or another format.")
+    p.add_argument("input", help=".vhma file")
+    p.add_argument("-o", "--output", required=True, help="output (.npz, folder/ of OBJ, .glb, .pc2, ...)")
+    p.add_argument("--frames", default=None, metavar="A:B", help="frame range to decode")
+    p.add_argument("--format", help="output format name (overrides the extension)")
+    p.add_argument("--reference", help="the reference shape, for files encoded with --external-reference")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(handler=run)
 
 
 def run(args) -> int:
-    raise UnsupportedFeatureError("'vhma decode' is not implemented yet")
+    import time
+
+    import vhma
+    from vhma.sequence import save_sequence
+
+    t0 = time.perf_counter()
+    f = vhma.open(args.input, reference=args.reference)
+    start, stop = parse_range(args.frames, f.n_frames)
+    seq = f.to_sequence(start, stop)
+    save_sequence(seq, args.output, format=args.format)
+    summary = {"input": args.input, "output": args.output, "frames": [start, stop], "points": f.n_points,
+               "seconds": time.perf_counter() - t0}
+    if args.json:
+        from vhma.cli.output import print_json
+
+        print_json("decode", summary)
+    else:
+        print(f"{args.output}: frames {start}:{stop} of {f.n_frames}, {f.n_points} points "
+              f"({summary['seconds']:.2f} s)")
+    return 0

@@ -1,14 +1,81 @@
-"""`vhma info` (not implemented yet)."""
+"""`vhma info IN.vhma`: what a user asks of a compressed file."""
 
 from __future__ import annotations
 
-from vhma.errors import UnsupportedFeatureError
-
 
 def register(sub) -> None:
-    p = sub.add_parser("info", help="(not implemented yet)")
+    p = sub.add_parser("info", help="describe a .vhma file", description="Describe a .vhma file.")
+    p.add_argument("input", help=".vhma file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--verify", metavar="SOURCE", help="decode and measure the error against a source animation")
+    p.add_argument("--reference", help="the reference shape, for files encoded with --external-reference")
     p.set_defaults(handler=run)
 
 
+def verify(f, source_path: str) -> dict:
+    """Decode every frame and compare with ``source_path``: max / RMS / KG error."""
+    import numpy as np
+
+    from vhma.errors import InvalidInputError
+    from vhma.sequence import load_sequence
+
+    src = load_sequence(source_path).frames
+    if src.shape != (f.n_frames, f.n_points, 3):
+        raise InvalidInputError(f"source has shape {src.shape}; the file decodes to "
+                                f"({f.n_frames}, {f.n_points}, 3)")
+    dec = f.frames()
+    err = np.linalg.norm(dec - src, axis=2)
+    diag = float(np.linalg.norm(src.max((0, 1)) - src.min((0, 1))))
+    centred = src - src.mean(axis=1, keepdims=True)
+    kg = 100.0 * float(np.linalg.norm(dec - src) / np.linalg.norm(centred))
+    bound = f.header.max_error if f.header.has_residuals else None
+    return {
+        "max_error": float(err.max()), "rms_error": float(np.sqrt((err**2).mean())),
+        "max_error_percent": 100 * float(err.max()) / diag,
+        "rms_error_percent": 100 * float(np.sqrt((err**2).mean())) / diag,
+        "kg_error": kg, "within_bound": None if bound is None else bool(err.max() <= bound),
+    }
+
+
 def run(args) -> int:
-    raise UnsupportedFeatureError("'vhma info' is not implemented yet")
+    import vhma
+
+    f = vhma.open(args.input, reference=args.reference)
+    info = f.info()
+    info["file"] = args.input
+    info["backend"] = vhma.backend()
+    if args.verify:
+        info["verify"] = verify(f, args.verify)
+    if args.json:
+        from vhma.cli.output import print_json
+
+        print_json("info", info)
+        return 0 if not args.verify or info["verify"]["within_bound"] is not False else 1
+    def pct(v):
+        return "none" if v is None else f"{v:.4g}%"
+
+    print(f"{args.input}: vhma format {info['format_version']} ({info['encoder']})")
+    conn = [f"{info[k]} {k}" for k in ("faces", "tets", "polygons", "components") if info[k]]
+    print(f"  {info['frames']} frames x {info['points']} points" + (f", {', '.join(conn)}" if conn else "")
+          + f", {info['fps']:g} fps, {info['duration_seconds']:.3g} s")
+    lo, hi = info["reference_bounding_box"]
+    print(f"  bounding box {[round(v, 6) for v in lo]} .. {[round(v, 6) for v in hi]}, "
+          f"diagonal {info['diagonal']:.6g}")
+    print(f"  cage {info['cage_vertices']} vertices / {info['cage_faces']} faces, "
+          f"{info['basis_functions']} basis functions")
+    print(f"  error bound {pct(info['max_error_percent'])} of the diagonal"
+          + (f" ({info['max_error']:.4g} absolute)" if info["max_error"] else " (no residuals)")
+          + f"; Jacobian error from quantization {info['jacobian_error']:.2e}"
+          if info["jacobian_error"] is not None else "")
+    print(f"  {info['bytes']} bytes, {info['bpvf']:.3f} bpvf, {info['ratio_float32']:.1f}x smaller than "
+          f"float32; {info['groups']} groups of {info['frames_per_group']} frames; CRC {info['crc']}")
+    print("  chunks: " + ", ".join(f"{k} {v}" for k, v in info["chunk_bytes"].items()))
+    if info["transferred"]:
+        print("  transferred animation (provenance chunk present)")
+    if args.verify:
+        v = info["verify"]
+        status = {None: "no bound stored", True: "within the bound", False: "EXCEEDS THE BOUND"}[v["within_bound"]]
+        print(f"  verify: max {pct(v['max_error_percent'])} rms {pct(v['rms_error_percent'])} "
+              f"KG {v['kg_error']:.4g}: {status}")
+        return 0 if v["within_bound"] is not False else 1
+    return 0
