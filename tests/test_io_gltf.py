@@ -308,7 +308,7 @@ def test_corpus_fox_animations(corpus):
     for name, duration in (("Survey", 3.41), ("Walk", 0.70), ("Run", 1.15)):
         seq = read_gltf(path, animation=name, fps=30)
         assert float(seq.metadata["duration"]) == pytest.approx(duration, abs=0.02)
-        assert seq.n_frames == int(np.floor(float(seq.metadata["duration"]) * 30 + 1e-6)) + 1
+        assert seq.n_frames == int(np.floor(float(seq.metadata["duration"]) * 30 + 1e-3)) + 1
         assert seq.n_points == 1728 and seq.faces.shape == (576, 3)
         assert np.array_equal(seq.faces.reshape(-1), np.arange(1728))  # non-indexed soup kept as stored
 
@@ -384,4 +384,4 @@ def _raw(path, g, index):
 @pytest.mark.slow
 def test_corpus_brainstem_full(corpus):
     seq = read_gltf(corpus / "gltf-skinned" / "BrainStem_threejs-reexport.glb", fps=30)
-    assert seq.n_frames == int(np.floor(34.88 * 30 + 1e-6)) + 1
+    assert seq.n_frames == int(np.floor(34.88 * 30 + 1e-3)) + 1

@@ -254,6 +254,19 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
+#: sample times this close to a keyframe time (seconds) are taken as the keyframe itself
+SNAP_SECONDS = 1e-5
+
+
+def _snap_to_keys(times: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """Key times are float32: a frame at ``i / fps`` may fall a hair before its key, and a STEP
+    sampler would then return the previous key. Times within :data:`SNAP_SECONDS` snap to the key."""
+    j = np.clip(np.searchsorted(keys, times), 1, max(keys.size - 1, 1))
+    lo, hi = keys[j - 1], keys[np.minimum(j, keys.size - 1)]
+    nearest = np.where(np.abs(times - lo) <= np.abs(hi - times), lo, hi)
+    return np.where(np.abs(nearest - times) <= SNAP_SECONDS, nearest, times)
+
+
 def sample_channel(
     times: np.ndarray, keys: np.ndarray, values: np.ndarray, interpolation: str, rotation: bool = False
 ) -> np.ndarray:
@@ -277,6 +290,7 @@ def sample_channel(
     """
     keys = np.asarray(keys, dtype=np.float64).reshape(-1)
     k = keys.size
+    times = _snap_to_keys(np.asarray(times, dtype=np.float64), keys)
     if interpolation == "CUBICSPLINE":
         v = values.reshape(k, 3, -1)
         in_tan, val, out_tan = v[:, 0], v[:, 1], v[:, 2]
@@ -425,6 +439,9 @@ class _Scene:
             mesh = meshes[node.mesh]
             for pi, prim in enumerate(mesh.primitives):
                 label = f"{node.name or f'node{ni}'}/{mesh.name or f'mesh{node.mesh}'}/{pi}"
+                extras = prim.extras if isinstance(prim.extras, dict) else {}
+                if isinstance(extras.get("name"), str):  # vhma's writer keeps component names here
+                    label = extras["name"]
                 out.append(self._primitive(ni, node, mesh, prim, label))
         return out
 
@@ -620,7 +637,8 @@ def read_gltf(
         t0, t1 = float(time_range[0]), float(time_range[1])
         if not (np.isfinite(t0) and np.isfinite(t1) and t1 >= t0):
             raise InvalidInputError(f"time_range must be (start, end) with end >= start, got {time_range}")
-    n_frames = int(np.floor((t1 - t0) * fps + 1e-6)) + 1
+    # key times are float32: 13.3 s may be stored as 13.2999992; a thousandth of a frame of slack
+    n_frames = int(np.floor((t1 - t0) * fps + 1e-3)) + 1
     if n_frames > _MAX_FRAMES:
         raise InvalidInputError(f"{path.name}: {n_frames} frames at {fps} fps is more than {_MAX_FRAMES}")
     times = t0 + np.arange(n_frames) / fps
@@ -753,10 +771,16 @@ def _reference(doc, scene: _Scene, prims, reference, frames) -> np.ndarray | Non
     return np.asarray(reference, dtype=np.float64)
 
 
+def _write_gltf(seq: Sequence, path, **options) -> None:
+    from .gltf_write import write_gltf
+
+    write_gltf(seq, path, **options)
+
+
 register_format(
     "gltf",
     (".glb", ".gltf"),
     read_gltf,
-    None,
-    "glTF 2.0: skins (LBS), morph targets, node animation baked at fps=; animation=, time_range=",
+    _write_gltf,
+    "glTF 2.0: read skins (LBS), morphs, node animation at fps=; write morph-target animation (max_error=)",
 )
