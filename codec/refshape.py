@@ -6,6 +6,10 @@ The decoded reference has exactly the input's point count and order, duplicates 
 * ``DRACO_MESH`` (1): a Draco triangle mesh with ``preserve_order`` (points and faces in input order).
 * ``DRACO_POINTS`` (2): a Draco point cloud with ``preserve_order``; connectivity, if any, in ``CONN``.
 * ``EXTERNAL`` (3): only the SHA-256 of the float64 reference; the user supplies the reference.
+* ``DRACO_MAPPED`` (4): a Draco triangle mesh in Draco's own (edgebreaker) order, plus the maps back
+  to the input's order: for each input point its Draco vertex, for each input face its Draco face,
+  and the corner rotation that restores the input's first corner. Points that Draco merged map to
+  the same Draco vertex (their positions coincide after quantization).
 
 The encoder tries the Draco variants that apply and keeps the smallest whose decoded point count and
 order match; connectivity Draco does not carry (tets, polygons, components, or faces when the point
@@ -27,8 +31,9 @@ from .errors import CorruptDataError, InvalidInputError
 __all__ = ["encode_reference", "decode_reference", "encode_connectivity", "decode_connectivity",
            "reference_digest", "Connectivity"]
 
-RAW, DRACO_MESH, DRACO_POINTS, EXTERNAL = 0, 1, 2, 3
-METHOD_NAMES = {RAW: "raw", DRACO_MESH: "draco-mesh", DRACO_POINTS: "draco-points", EXTERNAL: "external"}
+RAW, DRACO_MESH, DRACO_POINTS, EXTERNAL, DRACO_MAPPED = 0, 1, 2, 3, 4
+METHOD_NAMES = {RAW: "raw", DRACO_MESH: "draco-mesh", DRACO_POINTS: "draco-points", EXTERNAL: "external",
+                DRACO_MAPPED: "draco-mapped"}
 #: a raw float stream may expand at most this much when inflated (bounds hostile allocations)
 _MAX_FLOAT_EXPANSION = 1024
 #: Draco cannot code this many points per byte: more declared points than that is corrupt
@@ -74,6 +79,58 @@ def _draco(points: np.ndarray, faces: np.ndarray | None, bits: int) -> tuple[byt
     return bytes(data), pts
 
 
+def _draco_mapped(points: np.ndarray, faces: np.ndarray, bits: int) -> tuple[bytes, np.ndarray] | None:
+    """Edgebreaker Draco mesh plus the vertex map, face map and corner rotations back to input order."""
+    import DracoPy
+    from scipy.spatial import cKDTree
+
+    try:
+        data = bytes(DracoPy.encode(points, faces, quantization_bits=bits, compression_level=7))
+        decoded = DracoPy.decode(data)
+    except Exception:
+        return None
+    dpts = np.asarray(decoded.points, dtype=np.float64).reshape(-1, 3)
+    dfaces = np.asarray(decoded.faces, dtype=np.int64).reshape(-1, 3)
+    if dpts.shape[0] != points.shape[0] or dfaces.shape[0] != faces.shape[0]:
+        return None  # Draco merged points or dropped faces: this method cannot restore the order
+    _, vmap = cKDTree(dpts).query(points)
+    vmap = np.asarray(vmap, dtype=np.int64)
+    if np.unique(vmap).size != vmap.size:
+        return None
+    # each input face, expressed in Draco vertices, must be one of Draco's faces up to a rotation
+    mapped = vmap[faces]
+    def canonical(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rot = np.argmin(f, axis=1)
+        rows = np.arange(f.shape[0])
+        return np.stack([f[rows, (rot + k) % 3] for k in range(3)], axis=1), rot
+    ckey, crot = canonical(mapped)
+    dkey, drot = canonical(dfaces)
+    nd = dpts.shape[0]
+    kin = (ckey[:, 0] * nd + ckey[:, 1]) * nd + ckey[:, 2]
+    kd = (dkey[:, 0] * nd + dkey[:, 1]) * nd + dkey[:, 2]
+    order = np.argsort(kd, kind="stable")
+    pos = np.searchsorted(kd[order], kin)
+    pos = np.minimum(pos, kd.size - 1)
+    fmap = order[pos]
+    if not np.array_equal(kd[fmap], kin) or np.unique(fmap).size != fmap.size:
+        return None
+    # input face i = Draco face fmap[i] rotated left by rotation[i]
+    rotation = (crot - drot[fmap]) % 3
+    recon = _apply_maps(dfaces, vmap, fmap, rotation)
+    if recon is None or not np.array_equal(vmap[faces], recon):
+        return None
+    extra = (encode_ints(np.diff(vmap, prepend=0)) + encode_ints(np.diff(fmap, prepend=0))
+             + encode_ints(rotation))
+    return pack_blob(data) + extra, dpts[vmap]
+
+
+def _apply_maps(dfaces: np.ndarray, vmap: np.ndarray, fmap: np.ndarray, rotation: np.ndarray):
+    """Input faces in Draco vertex indices: Draco face ``fmap[i]`` rotated by ``rotation[i]``."""
+    f = dfaces[fmap]
+    rows = np.arange(f.shape[0])
+    return np.stack([f[rows, (k - rotation) % 3] for k in range(3)], axis=1)
+
+
 def encode_reference(
     points: np.ndarray, faces: np.ndarray | None, method: str = "auto", bits: int = 16
 ) -> tuple[bytes, np.ndarray, bool, dict]:
@@ -93,18 +150,22 @@ def encode_reference(
         if faces is not None and faces.shape[0] > 0:
             got = _draco(points, faces, bits)
             if got is not None:
-                candidates.append((DRACO_MESH, got[0], got[1], True))
+                candidates.append((DRACO_MESH, pack_blob(got[0]), got[1], True))
                 stats["draco_mesh_bytes"] = len(got[0])
+            got = _draco_mapped(points, faces, bits)
+            if got is not None:
+                candidates.append((DRACO_MAPPED, got[0], got[1], True))
+                stats["draco_mapped_bytes"] = len(got[0])
         got = _draco(points, None, bits)
         if got is not None:
             extra = 0
             if faces is not None and faces.shape[0] > 0:
                 extra = len(encode_connectivity(Connectivity(faces=faces)))
-            candidates.append((DRACO_POINTS, got[0], got[1], False))
+            candidates.append((DRACO_POINTS, pack_blob(got[0]), got[1], False))
             stats["draco_points_bytes"] = len(got[0]) + extra
             stats["draco_points_faces_bytes"] = extra
     if method in ("auto", "raw") or not candidates:
-        raw = compress(points.astype("<f8").tobytes())
+        raw = pack_blob(compress(points.astype("<f8").tobytes()))
         candidates.append((RAW, raw, points.copy(), False))
         stats["raw_bytes"] = len(raw)
 
@@ -118,8 +179,8 @@ def encode_reference(
 
     kind, data, decoded, carried = min(candidates, key=cost)
     stats["method"] = METHOD_NAMES[kind]
-    stats["bits"] = bits if kind in (DRACO_MESH, DRACO_POINTS) else 64
-    payload = struct.pack("<BI", kind, m) + pack_blob(data)
+    stats["bits"] = bits if kind in (DRACO_MESH, DRACO_POINTS, DRACO_MAPPED) else 64
+    payload = struct.pack("<BI", kind, m) + data
     return payload, decoded, carried, stats
 
 
@@ -146,13 +207,13 @@ def decode_reference(
             raise InvalidInputError("the supplied reference does not match the hash stored in the file")
         return ext.copy(), None, "external"
     data = r.blob()
-    r.done()
     if kind == RAW:
+        r.done()
         if 24 * m > _MAX_FLOAT_EXPANSION * max(len(data), 1):
             raise CorruptDataError(f"REFS declares {m} points but holds only {len(data)} bytes")
         pts = np.frombuffer(decompress(data, 24 * m, "REFS"), dtype="<f8").reshape(m, 3).astype(np.float64)
         faces = None
-    elif kind in (DRACO_MESH, DRACO_POINTS):
+    elif kind in (DRACO_MESH, DRACO_POINTS, DRACO_MAPPED):
         if m > _MAX_DRACO_POINTS_PER_BYTE * max(len(data), 1):
             raise CorruptDataError(f"REFS declares {m} points but holds only {len(data)} bytes of Draco data")
         import DracoPy
@@ -165,12 +226,32 @@ def decode_reference(
         if pts.shape[0] != m:
             raise CorruptDataError(f"REFS Draco data holds {pts.shape[0]} points, expected {m}")
         faces = None
-        if kind == DRACO_MESH:
+        if kind in (DRACO_MESH, DRACO_MAPPED):
             faces = np.asarray(getattr(decoded, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
             if faces.size == 0:
                 raise CorruptDataError("REFS Draco mesh holds no faces")
             if faces.min() < 0 or faces.max() >= m:
                 raise CorruptDataError("REFS Draco mesh faces index points out of range")
+        if kind == DRACO_MAPPED:
+            k = faces.shape[0]
+            vals = []
+            for count, what in ((m, "vertex map"), (k, "face map"), (k, "corner rotations")):
+                v, used = decode_ints(r.data[r.pos :], count, f"REFS {what}")
+                r.take(used)
+                vals.append(v)
+            r.done()
+            vmap, fmap, rotation = np.cumsum(vals[0]), np.cumsum(vals[1]), vals[2]
+            for arr, n, what in ((vmap, m, "vertex map"), (fmap, k, "face map")):
+                if arr.min() < 0 or arr.max() >= n or np.unique(arr).size != n:
+                    raise CorruptDataError(f"REFS {what} is not a permutation")
+            if rotation.min() < 0 or rotation.max() > 2:
+                raise CorruptDataError("REFS corner rotations must be 0, 1 or 2")
+            inverse = np.empty(m, dtype=np.int64)
+            inverse[vmap] = np.arange(m)
+            faces = inverse[_apply_maps(faces, vmap, fmap, rotation)]
+            pts = pts[vmap]
+        else:
+            r.done()
     else:
         raise CorruptDataError(f"REFS: unknown reference coding method {kind}")
     if not np.all(np.isfinite(pts)):
