@@ -192,6 +192,7 @@ def encode(
     frames_per_group: int = DEFAULT_FRAMES_PER_GROUP,
     external_reference: bool = False,
     reference_bits: int = 16,
+    reference_coding: str = "auto",
     coefficient_step: float | None = None,
     level: int = 19,
     provenance: dict | None = None,
@@ -221,6 +222,9 @@ def encode(
         Store only a hash of the reference; the decoder must be given the reference.
     reference_bits : int
         Draco quantization bits for the reference positions.
+    reference_coding : str
+        ``auto`` (the smallest that restores the exact order), ``raw`` (exact float64), ``draco``,
+        or one Draco variant: ``draco-mesh``, ``draco-points``, ``draco-mapped``.
     coefficient_step : float, optional
         Base quantization step of the coefficients (length units); chosen from the bound by default.
     level : int
@@ -251,7 +255,7 @@ def encode(
 
     # reference shape: what the decoder will see
     t = time.perf_counter()
-    method = "external" if external_reference else "auto"
+    method = "external" if external_reference else reference_coding
     refs_payload, reference, faces_carried, ref_stats = encode_reference(
         seq.reference, seq.faces, method=method, bits=reference_bits)
     conn = Connectivity(

@@ -146,7 +146,11 @@ def encode_reference(
     if method in ("external",):
         payload = struct.pack("<BI", EXTERNAL, m) + reference_digest(points)
         return payload, points.copy(), False, {"method": "external"}
-    if method in ("auto", "draco") and m >= 1 and 4 <= bits <= 30:
+    if not 4 <= bits <= 30:
+        raise InvalidInputError(f"reference quantization bits must be within 4..30, got {bits}")
+    if method not in ("auto", "raw", "draco", "draco-mesh", "draco-points", "draco-mapped"):
+        raise InvalidInputError(f"unknown reference coding '{method}'")
+    if method != "raw":
         if faces is not None and faces.shape[0] > 0:
             got = _draco(points, faces, bits)
             if got is not None:
@@ -164,7 +168,7 @@ def encode_reference(
             candidates.append((DRACO_POINTS, pack_blob(got[0]), got[1], False))
             stats["draco_points_bytes"] = len(got[0]) + extra
             stats["draco_points_faces_bytes"] = extra
-    if method in ("auto", "raw") or not candidates:
+    if method in ("auto", "raw") or (method == "draco" and not candidates):
         raw = pack_blob(compress(points.astype("<f8").tobytes()))
         candidates.append((RAW, raw, points.copy(), False))
         stats["raw_bytes"] = len(raw)
@@ -177,6 +181,11 @@ def encode_reference(
             return len(data) + len(encode_connectivity(Connectivity(faces=faces)))
         return len(data)
 
+    if method in METHOD_NAMES.values() and method not in ("raw", "external"):
+        forced = [c for c in candidates if METHOD_NAMES[c[0]] == method]
+        if not forced:
+            raise InvalidInputError(f"reference coding '{method}' does not apply to this shape")
+        candidates = forced
     kind, data, decoded, carried = min(candidates, key=cost)
     stats["method"] = METHOD_NAMES[kind]
     stats["bits"] = bits if kind in (DRACO_MESH, DRACO_POINTS, DRACO_MAPPED) else 64

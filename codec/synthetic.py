@@ -115,7 +115,7 @@ def box_cage(lo, hi, divisions: int = 3) -> Cage:
         for side in (0, n):
             for i in range(n):
                 for j in range(n):
-                    def corner(di: int, dj: int) -> int:
+                    def corner(di: int, dj: int, axis=axis, side=side, u_ax=u_ax, v_ax=v_ax, i=i, j=j) -> int:
                         ijk = [0, 0, 0]
                         ijk[axis] = side
                         ijk[u_ax] = i + di

@@ -1,0 +1,79 @@
+"""Generate the format's test vectors: ``python -m vhma.bench.vectors --write``.
+
+Each vector is a small ``.vhma`` file plus ``.expected.npz`` with the decoded ``frames`` and the
+harmonic ``coefficients``. Vectors are written once per released format version and then only read:
+``tests/test_vectors.py`` decodes them on every run.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+VECTOR_DIR = Path(__file__).resolve().parent.parent / "format_spec" / "vectors"
+
+
+def _cases():
+    from vhma.sequence import Sequence
+    from vhma.synthetic import bending_tube, box_cage, twisting_blocks
+
+    tube = bending_tube(n_frames=6, rings=6, segments=8)
+    cage = box_cage([-1.0, -0.5, -0.3], [1.0, 0.5, 2.4], 1)
+    yield "tube-residuals-delta", tube, cage, {"max_error": "0.05%", "frames_per_group": 4}
+    yield "tube-no-residuals", tube, cage, {"residuals": False, "frames_per_group": 3}
+    blocks = twisting_blocks(n_frames=4)
+    bcage = box_cage([-1.0, -0.5, -0.5], [1.0, 0.5, 0.5], 1)
+    yield "blocks-components", blocks, bcage, {"max_error": 1e-3}
+    rng = np.random.default_rng(7)
+    pts = rng.uniform(-0.4, 0.4, size=(40, 3))
+    from scipy.spatial import Delaunay
+
+    tets = Delaunay(pts).simplices
+    frames = np.stack([pts * (1 + 0.05 * k) + 0.02 * np.sin(5 * pts + k) for k in range(3)])
+    tet_seq = Sequence(frames, reference=pts, tets=tets, fps=10.0)
+    yield "tets-raw-points", tet_seq, box_cage([-0.6] * 3, [0.6] * 3, 1), {"max_error": "0.02%"}
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(2, radius=0.5)
+    V, Fc = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    waves = np.stack([V * (1 + 0.1 * np.sin(3 * V[:, [1]] + k)) for k in range(5)])
+    sph = Sequence(waves, reference=V, faces=Fc, fps=25.0)
+    scage = box_cage([-0.8] * 3, [0.8] * 3, 2)
+    yield "sphere-draco-mapped", sph, scage, {"max_error": "0.05%", "reference_coding": "draco-mapped",
+                                              "reference_bits": 12}
+    yield "sphere-draco-mesh", sph, scage, {"max_error": "0.1%", "reference_coding": "draco-mesh",
+                                            "frames_per_group": 2}
+
+
+def write_vectors(folder: Path = VECTOR_DIR) -> list[Path]:
+    """Encode every case and store the decoded values next to it."""
+    import vhma
+
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, seq, cage, options in _cases():
+        path = folder / f"{name}.vhma"
+        vhma.encode(seq, path, cage=cage, backend="numpy", **options)
+        f = vhma.open(path)
+        np.savez_compressed(folder / f"{name}.expected.npz", frames=f.frames(), coefficients=f.coefficients(),
+                            source=seq.frames)
+        written.append(path)
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--write", action="store_true", help="(re)write the vectors (only for a new format version)")
+    parser.add_argument("--out", type=Path, default=VECTOR_DIR)
+    args = parser.parse_args(argv)
+    if not args.write:
+        parser.error("pass --write to regenerate the vectors")
+    for p in write_vectors(args.out):
+        print(p, p.stat().st_size, "bytes")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
