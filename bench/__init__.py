@@ -1,0 +1,1 @@
+"""Benchmarks of vhma against baseline coders (``vhma bench``): metrics, baselines, rate-distortion."""

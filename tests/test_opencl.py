@@ -1,0 +1,217 @@
+"""The OpenCL backend against the numpy reference, and the backend policy.
+
+The comparison tests skip (with the reason) where pyopencl or an OpenCL float64 device is missing;
+the policy tests run everywhere (they monkeypatch the OpenCL module).
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import sys
+
+import numpy as np
+import pytest
+from cages import CAGES, exterior_points, interior_points
+
+import vhma
+from vhma.basis import CageGeometry
+
+# the module (``vhma.backend`` the attribute is the function of the same name)
+backend_mod = importlib.import_module("vhma.backend")
+
+
+@functools.lru_cache(maxsize=1)
+def _context():
+    """The OpenCL context, or the reason there is none."""
+    try:
+        from vhma import opencl
+    except Exception as exc:
+        return None, f"pyopencl unavailable: {type(exc).__name__}: {exc}"
+    try:
+        return opencl.create_context(), None
+    except Exception as exc:
+        return None, f"no OpenCL device: {type(exc).__name__}: {exc}"
+
+
+@pytest.fixture(scope="module")
+def cl_context():
+    ctx, reason = _context()
+    if ctx is None:
+        pytest.skip(reason)
+    return ctx
+
+
+@functools.cache
+def _cage(name):
+    return CAGES[name]()
+
+
+@functools.cache
+def _reference(name):
+    cage = _cage(name)
+    X = np.vstack([interior_points(cage, 45, min_dist=0.01, seed=4), exterior_points(cage, 12, seed=6)])
+    return X, vhma.HarmonicBasis(cage, backend="numpy").evaluate(X, 2)
+
+
+def _rel(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.abs(a - b).max() / np.abs(b).max())
+
+
+@pytest.mark.parametrize("schedule", ["blocked", "wide"])
+@pytest.mark.parametrize("name", list(CAGES))
+def test_matches_numpy(cl_context, name, schedule):
+    from vhma.opencl import OpenCLEvaluator
+
+    X, ref = _reference(name)
+    ev = OpenCLEvaluator(CageGeometry(_cage(name)), cl_context, schedule=schedule)
+    for order in (0, 1, 2):
+        out = ev.evaluate(X, order)
+        assert out[0].shape == ref[0].shape
+        assert _rel(out[0], ref[0]) < 1e-10
+        if order >= 1:
+            assert out[1].shape == ref[1].shape and _rel(out[1], ref[1]) < 1e-10
+        else:
+            assert out[1] is None
+        if order == 2:
+            assert out[2].shape == ref[2].shape and _rel(out[2], ref[2]) < 1e-10
+            np.testing.assert_array_equal(out[2], out[2].transpose(0, 1, 3, 2))
+        else:
+            assert out[2] is None
+
+
+@pytest.mark.parametrize("schedule", ["blocked", "wide"])
+def test_chunks_and_padding(cl_context, monkeypatch, schedule):
+    """Many small chunks (and point counts that are not a multiple of the vector width)."""
+    from vhma import opencl
+
+    X, ref = _reference("jittered2")
+    ev = opencl.OpenCLEvaluator(CageGeometry(_cage("jittered2")), cl_context, schedule=schedule)
+    monkeypatch.setattr(opencl, "CHUNK_BYTES", 1)  # one block of 8 points per chunk
+    assert ev.chunk_points(2) == opencl.VECTOR_WIDTH
+    for n in (0, 1, 9, X.shape[0]):
+        out = ev.evaluate(X[:n], 2)
+        assert out[0].shape == (n, ref[0].shape[1]) and out[2].shape == (n,) + ref[2].shape[1:]
+        if n:
+            assert _rel(out[0], ref[0][:n]) < 1e-10
+            assert _rel(out[1], ref[1][:n]) < 1e-10
+            assert _rel(out[2], ref[2][:n]) < 1e-10
+
+
+def test_chunk_bound(cl_context):
+    """The device buffers of one chunk stay within the byte budget, for a big cage too."""
+    import trimesh
+
+    from vhma import opencl
+
+    m = trimesh.creation.icosphere(subdivisions=4)  # a = 7682: Hessians are 553 KB per point
+    ev = opencl.OpenCLEvaluator(CageGeometry(vhma.Cage(m.vertices, m.faces)), cl_context)
+    g = ev.geometry
+    a = g.n_vertices + g.n_faces
+    for order in (0, 1, 2):
+        c = ev.chunk_points(order)
+        assert c % opencl.VECTOR_WIDTH == 0 and c >= opencl.VECTOR_WIDTH
+        device = 8 * c * (
+            3
+            + g.n_edges * opencl._EDGE_COMPONENTS[order]
+            + 3 * g.n_faces * opencl._CORNER_COMPONENTS[order]
+            + a * opencl._OUTPUT_COMPONENTS[order]
+        )
+        assert device <= opencl.CHUNK_BYTES
+
+
+def test_affine_reproduction_opencl(cl_context, monkeypatch):
+    """Through the public API with the OpenCL backend: affine maps exactly, partition of unity."""
+    monkeypatch.setattr(backend_mod, "_opencl_context", lambda: (cl_context, None))
+    cage = _cage("stellated")
+    basis = vhma.HarmonicBasis(cage, backend="opencl")
+    assert basis.backend == "opencl"
+    X = interior_points(cage, 200, min_dist=0.02, seed=2)
+    rng = np.random.default_rng(3)
+    A, b = rng.normal(size=(3, 3)), rng.normal(size=3)
+    W = basis.affine_coefficients(A, b)
+    h, G, H = basis.evaluate(X, 2)
+    u = X @ A.T + b
+    assert np.abs(h @ W - u).max() / np.abs(u).max() < 1e-12
+    assert np.abs(np.einsum("nja,jb->nba", G, W) - A).max() / np.abs(A).max() < 1e-12
+    scale = np.einsum("njcd,ja->nacd", np.abs(H), np.abs(W)).max()
+    assert np.abs(np.einsum("njcd,ja->nacd", H, W)).max() / scale < 1e-12
+    assert np.abs(h[:, : cage.n_vertices].sum(1) - 1).max() < 1e-13
+
+
+def test_unknown_schedule(cl_context):
+    from vhma.opencl import OpenCLEvaluator
+
+    with pytest.raises(vhma.UsageError, match="schedule"):
+        OpenCLEvaluator(CageGeometry(_cage("cube")), cl_context, schedule="fast")
+
+
+def test_program_built_once(cl_context):
+    from vhma.opencl import OpenCLEvaluator
+
+    ev1 = OpenCLEvaluator(CageGeometry(_cage("cube")), cl_context)
+    ev2 = OpenCLEvaluator(CageGeometry(_cage("l_prism")), cl_context)
+    assert ev1.context.program is ev2.context.program
+    assert cl_context.kernel("blocked0") is cl_context.kernel("blocked0")
+
+
+# --------------------------------------------------------------------------------------------------
+# backend policy (runs without any OpenCL device)
+@pytest.fixture
+def fresh_policy(monkeypatch):
+    """Forget the cached OpenCL context and the notices already printed, before and after."""
+    cached = backend_mod._opencl_context  # the lru_cache'd original (tests may patch it)
+    cached.cache_clear()
+    monkeypatch.setattr(backend_mod, "_notified", set())
+    yield
+    cached.cache_clear()
+
+
+def test_env_numpy_forces_numpy(monkeypatch, fresh_policy):
+    monkeypatch.setenv("VHMA_BACKEND", "numpy")
+    calls = []
+    monkeypatch.setattr(backend_mod, "_opencl_context", lambda: calls.append(1) or (None, "x"))
+    assert vhma.backend() == "numpy"
+    assert vhma.HarmonicBasis(_cage("cube")).backend == "numpy"
+    assert calls == []  # OpenCL not even probed
+
+
+def test_bad_backend_name(monkeypatch, fresh_policy):
+    monkeypatch.setenv("VHMA_BACKEND", "cuda")
+    with pytest.raises(vhma.UsageError, match="VHMA_BACKEND"):
+        vhma.backend()
+
+
+@pytest.mark.parametrize("requested", ["auto", "opencl"])
+def test_broken_opencl_falls_back(monkeypatch, capsys, fresh_policy, requested):
+    from vhma import opencl
+
+    def broken():
+        raise RuntimeError("clGetPlatformIDs failed")
+
+    monkeypatch.setattr(opencl, "create_context", broken)
+    monkeypatch.setenv("VHMA_BACKEND", requested)
+    basis = vhma.HarmonicBasis(_cage("cube"))
+    assert basis.backend == "numpy" and vhma.backend() == "numpy"
+    X = interior_points(_cage("cube"), 5)
+    assert np.abs(basis.values(X)[:, :8].sum(1) - 1).max() < 1e-13
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1  # one notice, once
+    assert err[0].startswith("vhma: ") and "clGetPlatformIDs failed" in err[0] and "numpy" in err[0]
+
+
+def test_missing_pyopencl_falls_back(monkeypatch, capsys, fresh_policy):
+    monkeypatch.setitem(sys.modules, "vhma.opencl", None)  # import vhma.opencl -> ImportError
+    monkeypatch.delattr(vhma, "opencl", raising=False)
+    monkeypatch.delenv("VHMA_BACKEND", raising=False)
+    assert vhma.backend() == "numpy"
+    assert vhma.HarmonicBasis(_cage("cube")).backend == "numpy"
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unavailable" in err[0]
+
+
+def test_auto_uses_opencl_when_present(cl_context, monkeypatch, fresh_policy):
+    monkeypatch.delenv("VHMA_BACKEND", raising=False)
+    monkeypatch.setattr(backend_mod, "_opencl_context", lambda: (cl_context, None))
+    assert vhma.backend() == "opencl"
+    assert vhma.HarmonicBasis(_cage("cube")).backend == "opencl"
