@@ -274,11 +274,14 @@ class VhmaFile:
         W, res = self._decode_group(g)
         n = W.shape[0]
         Phi = self.basis_matrix
+        # one GEMM for the whole group: (m, a) @ (a, 3n)
         out = (Phi @ W.transpose(1, 0, 2).reshape(Phi.shape[1], 3 * n)).reshape(self.n_points, n, 3)
-        out = out.transpose(1, 0, 2)
+        out = np.ascontiguousarray(out.transpose(1, 0, 2))
         if res is not None:
-            out = out + res * self.header.residual_step
-        return np.ascontiguousarray(out)
+            step = self.header.residual_step
+            for t in range(n):  # frame by frame keeps the float temporaries small
+                out[t] += res[t] * step
+        return out
 
     def frame(self, i: int) -> np.ndarray:
         """Decoded frame ``i`` (m, 3); decodes only its group."""

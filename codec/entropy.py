@@ -34,9 +34,17 @@ def zigzag(values: np.ndarray) -> np.ndarray:
 
 
 def unzigzag(values: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`zigzag`."""
-    u = np.asarray(values, dtype=np.uint64)
-    return ((u >> np.uint64(1)).astype(np.int64)) ^ (-(u & np.uint64(1)).astype(np.int64))
+    """Inverse of :func:`zigzag` (any unsigned dtype in, int64 out)."""
+    u = np.asarray(values)
+    if u.dtype != np.uint64:
+        v = u.astype(np.int64)  # widths below 8 bytes fit int64 without wrapping
+    else:
+        v = u.view(np.int64)  # logical shift below, so the sign bit is harmless
+        v = (v >> 1) & np.int64(0x7FFFFFFFFFFFFFFF) ^ -(v & 1)
+        return v
+    out = v >> 1
+    out ^= -(v & 1)
+    return out
 
 
 def compress(data: bytes, level: int = DEFAULT_LEVEL) -> bytes:
@@ -110,5 +118,4 @@ def decode_ints(block: bytes, expected_count: int, what: str) -> tuple[np.ndarra
     arr = np.frombuffer(raw, dtype=np.uint8)
     if layout == 1:
         arr = arr.reshape(width, count).T.copy()
-    u = arr.view(f"<u{width}").reshape(-1).astype(np.uint64)
-    return unzigzag(u), 10 + zlen
+    return unzigzag(arr.view(f"<u{width}").reshape(-1)), 10 + zlen
