@@ -8,6 +8,7 @@ import struct
 
 import numpy as np
 import pytest
+
 from vhma.errors import InvalidInputError, UnsupportedFeatureError
 from vhma.sequence import load_sequence
 

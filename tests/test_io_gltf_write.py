@@ -10,6 +10,7 @@ import subprocess
 
 import numpy as np
 import pytest
+
 from vhma.errors import InvalidInputError
 from vhma.sequence import Sequence, load_sequence, save_sequence
 

@@ -7,6 +7,7 @@ import tarfile
 
 import numpy as np
 import pytest
+
 from vhma.errors import InvalidInputError
 from vhma.io.obj import fan_triangulate, natural_key, parse_obj, read_obj_sequence
 from vhma.sequence import Sequence, load_sequence, save_sequence

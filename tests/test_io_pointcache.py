@@ -6,6 +6,7 @@ import struct
 
 import numpy as np
 import pytest
+
 from vhma.errors import InvalidInputError, TruncatedError
 from vhma.sequence import Sequence, load_sequence, save_sequence
 

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+
 from vhma.errors import InvalidInputError
 from vhma.sequence import Sequence, load_sequence, save_sequence
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from vhma.errors import InvalidInputError
 from vhma.sequence import Sequence, load_sequence, save_sequence
 
