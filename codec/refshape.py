@@ -225,19 +225,16 @@ def decode_reference(
     elif kind in (DRACO_MESH, DRACO_POINTS, DRACO_MAPPED):
         if m > _MAX_DRACO_POINTS_PER_BYTE * max(len(data), 1):
             raise CorruptDataError(f"REFS declares {m} points but holds only {len(data)} bytes of Draco data")
-        import DracoPy
+        from . import draco_guard
 
-        try:
-            decoded = DracoPy.decode(data)
-        except Exception as exc:
-            raise CorruptDataError(f"REFS: invalid Draco data ({type(exc).__name__})") from None
-        pts = np.asarray(decoded.points, dtype=np.float64).reshape(-1, 3)
+        # header checked against HEAD, then decoded in a memory- and time-limited child process
+        geometry = draco_guard.POINT_CLOUD if kind == DRACO_POINTS else draco_guard.TRIANGULAR_MESH
+        method = draco_guard.EDGEBREAKER if kind == DRACO_MAPPED else draco_guard.SEQUENTIAL
+        pts, faces = draco_guard.decode(data, geometry, method, m)
         if pts.shape[0] != m:
             raise CorruptDataError(f"REFS Draco data holds {pts.shape[0]} points, expected {m}")
-        faces = None
         if kind in (DRACO_MESH, DRACO_MAPPED):
-            faces = np.asarray(getattr(decoded, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
-            if faces.size == 0:
+            if faces is None or faces.size == 0:
                 raise CorruptDataError("REFS Draco mesh holds no faces")
             if faces.min() < 0 or faces.max() >= m:
                 raise CorruptDataError("REFS Draco mesh faces index points out of range")
@@ -265,6 +262,8 @@ def decode_reference(
         raise CorruptDataError(f"REFS: unknown reference coding method {kind}")
     if not np.all(np.isfinite(pts)):
         raise CorruptDataError("REFS: reference holds non-finite coordinates")
+    if np.abs(pts).max() > 1e30:
+        raise CorruptDataError("REFS: reference coordinates beyond +-1e30")
     return pts, faces, METHOD_NAMES[kind]
 
 
