@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
+import warnings
 from os import PathLike
 from pathlib import Path
 
@@ -22,9 +24,11 @@ from .container import FORMAT_MAJOR, FORMAT_MINOR, Reader, read_container
 from .entropy import decode_ints
 from .errors import CorruptDataError, InvalidInputError
 from .header import (
+    MAX_MAGNITUDE,
     RESIDUALS_DELTA,
     RESIDUALS_NONE,
     Header,
+    check_work,
     coefficient_steps,
     unpack_cage,
     unpack_fgrp_prefix,
@@ -41,6 +45,10 @@ MAX_FILE_BYTES = 1 << 34
 _CRITICAL_ORDER = ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "GIDX", "FGRP")
 _OPTIONAL = {"CONN"}
 _BASIS_CACHE_VERSION = b"vhma-basis-1"
+
+
+def _refuse_constant(name: str):
+    raise ValueError(f"{name} is not JSON")
 
 
 def open(path: str | PathLike, reference=None, cache: bool | str | None = None) -> VhmaFile:  # noqa: A001
@@ -110,6 +118,7 @@ class VhmaFile:
             by_type.setdefault(c.type, []).append(c)
         self.header = Header.unpack(by_type["HEAD"][0].payload)
         h = self.header
+        check_work(h, self.size)  # before anything proportional to the declared counts is decoded
         self.reference, draco_faces, self.reference_method = decode_reference(
             by_type["REFS"][0].payload, h.n_points, external=reference)
         if (self.reference_method == "external") != bool(h.flags & 2):
@@ -123,7 +132,9 @@ class VhmaFile:
         self.tets, self.polygons, self.components = conn.tets, conn.polygons, conn.components
         verts, cfaces = unpack_cage(by_type["CAGE"][0].payload, h)
         try:
-            self.cage = Cage(verts, cfaces)
+            with warnings.catch_warnings(), np.errstate(all="ignore"):
+                warnings.simplefilter("ignore")  # an inward cage is refused below, not flipped with a warning
+                self.cage = Cage(verts, cfaces)
         except InvalidInputError as exc:
             raise CorruptDataError(f"CAGE: {exc}") from None
         if not np.array_equal(self.cage.faces, cfaces):
@@ -143,6 +154,7 @@ class VhmaFile:
         self._entries = entries
         self.meta = self._json("meta")
         self.provenance = self._json("prov")
+        self._check_meta()
         self._basis: HarmonicBasis | None = None
         self._phi: np.ndarray | None = None
         self._w_id: np.ndarray | None = None
@@ -172,9 +184,23 @@ class VhmaFile:
         if raw is None:
             return None
         try:
-            return json.loads(raw.decode("utf-8"))
-        except (UnicodeDecodeError, ValueError):
+            value = json.loads(raw.decode("utf-8"), parse_constant=_refuse_constant)
+        except (UnicodeDecodeError, ValueError, RecursionError):
             raise CorruptDataError(f"ancillary chunk {kind} is not valid JSON") from None
+        if not isinstance(value, dict):
+            raise CorruptDataError(f"ancillary chunk {kind} must hold a JSON object")
+        return value
+
+    def _check_meta(self) -> None:
+        """The ``meta`` fields this decoder reads must have their documented types."""
+        meta = self.meta or {}
+        if meta.get("encoder") is not None and not isinstance(meta["encoder"], str):
+            raise CorruptDataError("meta: 'encoder' must be a string")
+        jac = meta.get("jacobian_error")
+        if jac is not None and (isinstance(jac, bool) or not isinstance(jac, int | float) or not math.isfinite(jac)):
+            raise CorruptDataError("meta: 'jacobian_error' must be a finite number")
+        if not isinstance(meta.get("metadata", {}), dict):
+            raise CorruptDataError("meta: 'metadata' must be an object")
 
     # -- properties ---------------------------------------------------------------------------------
     @property
@@ -224,7 +250,11 @@ class VhmaFile:
                 except (OSError, ValueError):
                     phi = None
             if phi is None:
-                phi = self.basis.values(self.reference)
+                with np.errstate(all="ignore"):
+                    phi = self.basis.values(self.reference)
+                if not np.all(np.isfinite(phi)):
+                    raise CorruptDataError("the basis is not finite at the reference points "
+                                           "(reference points on the cage?)")
                 if cache is not None:
                     from .atomic import atomic_write
 
@@ -256,7 +286,10 @@ class VhmaFile:
         dk, used = decode_ints(r.data[r.pos :], n * a * 3, f"FGRP {g} coefficients")
         r.take(used)
         k = np.cumsum(dk.reshape(n, a, 3), axis=0)
-        W = self._identity() + k * self._steps
+        with np.errstate(all="ignore"):
+            W = self._identity() + k * self._steps
+        if not np.all(np.abs(W) <= MAX_MAGNITUDE):
+            raise CorruptDataError(f"FGRP {g}: coefficients beyond +-{MAX_MAGNITUDE:g}")
         res = None
         if mode != RESIDUALS_NONE:
             if want_residuals:
@@ -274,13 +307,16 @@ class VhmaFile:
         W, res = self._decode_group(g)
         n = W.shape[0]
         Phi = self.basis_matrix
-        # one GEMM for the whole group: (m, a) @ (a, 3n)
-        out = (Phi @ W.transpose(1, 0, 2).reshape(Phi.shape[1], 3 * n)).reshape(self.n_points, n, 3)
-        out = np.ascontiguousarray(out.transpose(1, 0, 2))
-        if res is not None:
-            step = self.header.residual_step
-            for t in range(n):  # frame by frame keeps the float temporaries small
-                out[t] += res[t] * step
+        with np.errstate(all="ignore"):  # hostile coefficients may overflow: refused just below
+            # one GEMM for the whole group: (m, a) @ (a, 3n)
+            out = (Phi @ W.transpose(1, 0, 2).reshape(Phi.shape[1], 3 * n)).reshape(self.n_points, n, 3)
+            out = np.ascontiguousarray(out.transpose(1, 0, 2))
+            if res is not None:
+                step = self.header.residual_step
+                for t in range(n):  # frame by frame keeps the float temporaries small
+                    out[t] += res[t] * step
+        if not np.all(np.isfinite(out)):
+            raise CorruptDataError(f"FGRP {g}: decoded positions are not finite")
         return out
 
     def frame(self, i: int) -> np.ndarray:

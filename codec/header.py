@@ -26,6 +26,18 @@ MAX_POINTS = 1 << 26
 MAX_FRAMES_PER_GROUP = 1 << 12
 MAX_CAGE_VERTICES = 1 << 17
 MAX_CAGE_FACES = 200_000
+#: coordinates, steps, lengths and rates beyond this magnitude (or positive ones below its inverse) are
+#: refused: products and squares of them must stay finite in float64
+MAX_MAGNITUDE = 1e30
+#: basis evaluation (points x functions, about 0.4 us each) a file may demand: a floor plus this much per
+#: byte of the file. A real file pays at least a byte per point (REFS) and per function (QPAR), so its
+#: ratio is at most min(points, functions); 4096 admits any cage up to ~2700 faces at any point count.
+BASIS_WORK_FLOOR = 1 << 20
+BASIS_WORK_PER_BYTE = 4096
+#: integers one frame group may decode to ((points + functions) x 3 per frame): a floor plus this many
+#: per byte of the file (a real file pays a byte per point in REFS; 3 values x frames per group per point)
+GROUP_VALUES_FLOOR = 1 << 20
+GROUP_VALUES_PER_BYTE = 4096
 
 _HEAD = struct.Struct("<6I5d2I")
 HEAD_SIZE = _HEAD.size
@@ -85,12 +97,15 @@ class Header:
         if not 4 <= nv <= MAX_CAGE_VERTICES or not 4 <= nf <= MAX_CAGE_FACES:
             raise CorruptDataError(f"HEAD: cage size {nv} vertices / {nf} faces is impossible")
         for name, value in (("fps", fps), ("coefficient step", cstep), ("diagonal", diag)):
-            if not (math.isfinite(value) and value > 0):
-                raise CorruptDataError(f"HEAD: {name} must be a positive finite number, got {value}")
+            if not (math.isfinite(value) and 1 / MAX_MAGNITUDE <= value <= MAX_MAGNITUDE):
+                raise CorruptDataError(f"HEAD: {name} must be a positive number within "
+                                       f"{1 / MAX_MAGNITUDE:g}..{MAX_MAGNITUDE:g}, got {value}")
         has_res = bool(flags & FLAG_RESIDUALS)
         for name, value in (("max error", max_error), ("residual step", rstep)):
             if not math.isfinite(value) or value < 0 or (value > 0) != has_res:
                 raise CorruptDataError(f"HEAD: {name} {value} is inconsistent with the residual flag")
+            if value and not 1 / MAX_MAGNITUDE <= value <= MAX_MAGNITUDE:
+                raise CorruptDataError(f"HEAD: {name} {value} is outside {1 / MAX_MAGNITUDE:g}..{MAX_MAGNITUDE:g}")
         return cls(F, m, G, ng, nv, nf, fps, max_error, rstep, cstep, diag, flags)
 
 
@@ -112,6 +127,8 @@ def unpack_cage(payload: bytes, header: Header) -> tuple[np.ndarray, np.ndarray]
     vblob = r.blob()
     if 24 * nv > 1024 * max(len(vblob), 1):
         raise CorruptDataError("CAGE: vertex data too short for the declared size")
+    if nf > 64 * len(payload):  # delta-coded faces of a real cage take far more than 1/64 byte each
+        raise CorruptDataError(f"CAGE: {nf} faces cannot fit in {len(payload)} bytes")
     verts = np.frombuffer(decompress(vblob, 24 * nv, "CAGE vertices"), dtype="<f8").reshape(nv, 3).copy()
     flat, used = decode_ints(r.data[r.pos :], 3 * nf, "CAGE faces")
     r.take(used)
@@ -121,7 +138,34 @@ def unpack_cage(payload: bytes, header: Header) -> tuple[np.ndarray, np.ndarray]
         raise CorruptDataError("CAGE: face indices out of range")
     if not np.all(np.isfinite(verts)):
         raise CorruptDataError("CAGE: non-finite vertex coordinates")
+    if np.abs(verts).max() > MAX_MAGNITUDE:
+        raise CorruptDataError(f"CAGE: vertex coordinates beyond +-{MAX_MAGNITUDE:g}")
     return verts, faces
+
+
+def check_work(header: Header, file_size: int) -> None:
+    """Refuse a file whose basis evaluation or frame-group decoding exceeds what its size justifies.
+
+    Raises
+    ------
+    CorruptDataError
+        When ``points x functions`` exceeds ``BASIS_WORK_FLOOR + BASIS_WORK_PER_BYTE * file_size``, or
+        the largest group's ``frames x (points + functions) x 3`` exceeds the group limit.
+    """
+    m, a = header.n_points, header.n_functions
+    work = m * a
+    allowed = BASIS_WORK_FLOOR + BASIS_WORK_PER_BYTE * file_size
+    if work > allowed:
+        raise CorruptDataError(
+            f"HEAD: evaluating {a} basis functions at {m} points ({work:.3g} terms) is more work than a "
+            f"{file_size}-byte file can justify (at most {allowed:.3g})")
+    n = min(header.frames_per_group, header.n_frames)
+    values = 3 * n * (m + a)
+    allowed = GROUP_VALUES_FLOOR + GROUP_VALUES_PER_BYTE * file_size
+    if values > allowed:
+        raise CorruptDataError(
+            f"HEAD: a frame group of {n} frames x {m} points decodes to {values:.3g} values, more than a "
+            f"{file_size}-byte file can justify (at most {allowed:.3g})")
 
 
 # ---- QPAR: per-function step exponents -------------------------------------------------------------
