@@ -472,8 +472,12 @@ def _write_mp4(images: list[np.ndarray], path: Path, fps: float) -> None:
 
     with tempfile.TemporaryDirectory(prefix="vhma-mp4-") as tmp:
         out = Path(tmp) / "anim.mp4"
-        even = [im[: im.shape[0] // 2 * 2, : im.shape[1] // 2 * 2] for im in images]  # yuv420 needs even sizes
-        iio.imwrite(out, np.stack(even), fps=fps, codec="libx264")
+        # H.264 players want sizes in multiples of 16: pad with white rather than let ffmpeg rescale
+        h, w = images[0].shape[:2]
+        padded = np.full((len(images), -(-h // 16) * 16, -(-w // 16) * 16, 3), 255, dtype=np.uint8)
+        for k, im in enumerate(images):
+            padded[k, :h, :w] = im
+        iio.imwrite(out, padded, fps=fps, codec="libx264")
         with atomic_write(path) as fh:
             fh.write(out.read_bytes())
 
@@ -489,9 +493,10 @@ def preview(
 ) -> Path:
     """Render ``input_path`` (a ``.vhma`` or any sequence) to ``output`` (``.png`` sheet, ``.gif``/``.mp4``).
 
-    With ``compare`` (a source animation of the same points), the source is drawn in a second row
-    (sheet) or beside it (animation), and the input is coloured by its per-point error unless
-    ``error_colors`` is False.
+    With ``compare`` (a source animation), the source is drawn in a second row (sheet) or beside it
+    (animation); when both have the same points the input is coloured by its per-point error unless
+    ``error_colors`` is False (different shapes, such as a transfer and its source, are drawn side by
+    side without colours).
     """
     output = Path(output)
     rows = [open_animation(input_path)]
@@ -500,6 +505,8 @@ def preview(
         rows.append(open_animation(compare))
         labels.append(f"source: {Path(compare).name}")
     error_reference = 1 if compare is not None and error_colors else None
+    if error_reference is not None and rows[0].n_points != rows[1].n_points:
+        error_reference = None  # different shapes (a transfer and its source): side by side, no colours
     if output.suffix.lower() in (".gif", ".mp4"):
         return render_animation(rows, output, labels=labels, error_reference=error_reference, **options)
     return render_contact_sheet(

@@ -75,6 +75,15 @@ def test_gif(tmp_path):
     assert im.n_frames == 5 and im.info["duration"] > 0
 
 
+def test_mp4(tmp_path):
+    pytest.importorskip("imageio_ffmpeg", reason="MP4 needs imageio-ffmpeg (pip install 'vhma[video]')")
+    import imageio.v3 as iio
+
+    out = render_animation(_tube(), tmp_path / "a.mp4", max_frames=4, dpi=40, panel_inches=1.5)
+    video = iio.imread(out)
+    assert video.shape[0] == 4 and video.shape[1] % 16 == 0 and video.shape[2] % 16 == 0
+
+
 def test_bad_requests(tmp_path):
     with pytest.raises(InvalidInputError, match="point counts"):
         render_contact_sheet([_tube(), _tube().frames[:, :50]], tmp_path / "x.png", error_reference=0)

@@ -51,7 +51,12 @@ def _frames(text: str | None):
         raise UsageError(f"--frames must be a list '0,10,20' or a range 'A:B[:STEP]', got {text!r}") from None
 
 
+def _points(animation) -> int:
+    return int(animation.n_points)
+
+
 def run(args) -> int:
+    import sys
     import time
     from pathlib import Path
 
@@ -69,6 +74,11 @@ def run(args) -> int:
         rows.append(open_animation(args.compare))
         labels.append(f"source: {Path(args.compare).name}")
     error_reference = 1 if args.compare and not args.no_error_colors else None
+    if error_reference is not None and _points(rows[0]) != _points(rows[1]):
+        # a transferred animation beside its source: different shapes, so side by side without colours
+        print(f"vhma preview: {Path(args.input).name} and {Path(args.compare).name} have different point "
+              "counts; drawing them side by side without error colours", file=sys.stderr)
+        error_reference = None
     common = {
         "labels": labels,
         "error_reference": error_reference,
