@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import threading
 import traceback
 
 from vhma import __version__
@@ -42,8 +44,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line(exc: BaseException) -> str:
+    """An error message on one line (messages quoting file content may hold line breaks)."""
+    return " ".join(str(exc).split())
+
+
+def _terminate(signum, frame) -> None:
+    # SIGTERM unwinds like Ctrl-C, so atomic writes remove their temporaries
+    raise SystemExit(128 + signum)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the ``vhma`` command line; returns the process exit code."""
+    if threading.current_thread() is not threading.main_thread():
+        return _main(argv)
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return _main(argv)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -59,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     except VhmaError as exc:
         if debug:
             traceback.print_exc()
-        print(f"vhma {args.command}: error: {exc}", file=sys.stderr)
+        print(f"vhma {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print(f"vhma {args.command}: interrupted", file=sys.stderr)
@@ -72,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # an unexpected failure: still one line unless --debug
         if debug:
             traceback.print_exc()
-        line = str(exc).splitlines()[0] if str(exc) else ""
+        line = _one_line(exc)
         print(f"vhma {args.command}: internal error: {type(exc).__name__}: {line}", file=sys.stderr)
         return 1
 
