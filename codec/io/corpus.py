@@ -16,10 +16,12 @@ from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
 
+import numpy as np
+
 from ..errors import InvalidInputError
 from ..sequence import Sequence
 
-__all__ = ["corpus_dir", "load_corpus_sequence", "corpus_sequences", "CorpusEntry"]
+__all__ = ["corpus_dir", "load_corpus_sequence", "corpus_sequences", "CorpusEntry", "read_dmat"]
 
 
 @dataclass(frozen=True)
@@ -34,6 +36,9 @@ class CorpusEntry:
     frames: int
     points: int
     description: str
+    #: "obj-archive" (frames in a tar archive), "lbs" (libigl mesh + weights + bone animation baked by
+    #: linear blend skinning) or "gltf" (baked at 30 fps; ``member`` names the animation)
+    kind: str = "obj-archive"
 
 
 _ENTRIES: dict[str, CorpusEntry] = {
@@ -69,6 +74,13 @@ _ENTRIES: dict[str, CorpusEntry] = {
     "dance-pdance": CorpusEntry(
         "dance-pdance/his_pdance.tar.xz", "models/pdance/", "models/pdance.obj",
         201, 7061, "Dance, classic compression benchmark; reference == frame 1"),
+    "elephant-lbs": CorpusEntry(
+        "elephant-lbs-libigl/elephant.obj", "", None,
+        457, 6034, "libigl elephant, 24-bone animation baked by linear blend skinning; reference = rest",
+        kind="lbs"),
+    "cesium-man": CorpusEntry(
+        "gltf-skinned/CesiumMan.glb", "", None,
+        61, 3273, "Khronos CesiumMan walk cycle (glTF skin), 2 s baked at 30 fps", kind="gltf"),
 }
 
 #: short names people use, mapped to the corpus folder names
@@ -131,9 +143,61 @@ def load_corpus_sequence(name: str, corpus_dir: str | PathLike | None = None) ->
     archive = root / entry.archive
     if not archive.is_file():
         raise InvalidInputError(f"corpus archive missing: {archive}")
-    from .obj import read_obj_sequence
+    if entry.kind == "lbs":
+        seq = _bake_libigl_lbs(archive)
+    elif entry.kind == "gltf":
+        from .gltf import read_gltf
 
-    seq = read_obj_sequence(archive, member=entry.member,
-                            reference=entry.reference if entry.reference else False)
+        seq = read_gltf(archive, animation=entry.member or None, fps=30.0)
+    else:
+        from .obj import read_obj_sequence
+
+        seq = read_obj_sequence(archive, member=entry.member,
+                                reference=entry.reference if entry.reference else False)
     seq.metadata["corpus_name"] = key
     return seq
+
+
+def read_dmat(path: str | PathLike) -> np.ndarray:
+    """A libigl ``.dmat`` matrix (ASCII, or binary after a ``0 0`` line), column-major on disk."""
+    raw = Path(path).read_bytes()
+    first = raw.find(b"\n")
+    head = raw[:first].split()
+    try:
+        if head == [b"0", b"0"]:
+            second = raw.find(b"\n", first + 1)
+            cols, rows = (int(v) for v in raw[first + 1 : second].split())
+            if len(raw) - (second + 1) != 8 * cols * rows:
+                raise ValueError("size")
+            data = np.frombuffer(raw, "<f8", count=cols * rows, offset=second + 1)
+        else:
+            cols, rows = (int(v) for v in head)
+            data = np.array(raw[first + 1 :].split(), dtype=np.float64)
+            if data.size != cols * rows:
+                raise ValueError("size")
+    except ValueError:
+        raise InvalidInputError(f"{Path(path).name}: malformed .dmat") from None
+    return data.reshape(cols, rows).T
+
+
+def _bake_libigl_lbs(mesh_path: Path) -> Sequence:
+    """libigl's elephant: ``v' = sum_j w_ij [v 1] T_j(f)`` with T_j the 4x3 affine of bone j."""
+    from .obj import read_obj
+
+    folder = mesh_path.parent
+    rest = read_obj(mesh_path)
+    weights = read_dmat(folder / "elephant-weights.dmat")  # (m, bones)
+    anim = read_dmat(folder / "elephant-anim.dmat")  # (4 * bones * 3, F): column f = (4 bones, 3) stacked
+    m, bones = weights.shape
+    if m != rest.n_points or anim.shape[0] != 12 * bones:
+        raise InvalidInputError(f"{folder.name}: weights {weights.shape} / animation {anim.shape} do not fit "
+                                f"{rest.n_points} points")
+    n_frames = anim.shape[1]
+    transforms = anim.T.reshape(n_frames, 3, 4 * bones).transpose(0, 2, 1).reshape(n_frames, bones, 4, 3)
+    homogeneous = np.column_stack([rest.reference, np.ones(m)])
+    # sum_j w_nj sum_k h_nk T_fjkc as one matrix product: (m, bones*4) @ (bones*4, F*3)
+    lifted = (weights[:, :, None] * homogeneous[:, None, :]).reshape(m, bones * 4)
+    stacked = transforms.transpose(1, 2, 0, 3).reshape(bones * 4, n_frames * 3)
+    frames = (lifted @ stacked).reshape(m, n_frames, 3).transpose(1, 0, 2).copy()
+    return Sequence(frames=frames, reference=rest.reference, faces=rest.faces, fps=30.0,
+                    metadata={"source": str(folder)})
