@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .analysis import Projector
+from .analysis import DEFAULT_REGULARIZATION, Projector
 from .atomic import atomic_write
 from .basis import HarmonicBasis
 from .cage import Cage
@@ -32,6 +32,7 @@ from .header import (
     FLAG_EXTERNAL_REFERENCE,
     FLAG_RESIDUALS,
     MAX_FRAMES_PER_GROUP,
+    MAX_MAGNITUDE,
     RESIDUALS_ABSOLUTE,
     RESIDUALS_DELTA,
     RESIDUALS_NONE,
@@ -113,7 +114,19 @@ def _sequence_from(seq) -> Sequence:
         from .sequence import load_sequence
 
         return load_sequence(seq)
-    return Sequence(np.asarray(seq))
+    return Sequence(seq)  # Sequence names the first frame whose shape differs
+
+
+def _check_magnitudes(seq: Sequence) -> None:
+    """Refuse what the format cannot store: coordinates beyond +-1e30, fps outside 1e-30..1e30."""
+    for name, arr in (("reference", seq.reference[None]), ("frames", seq.frames)):
+        big = np.abs(arr).max(axis=2) > MAX_MAGNITUDE
+        if big.any():
+            f, p = (int(v[0]) for v in np.nonzero(big))
+            where = f"point {p}" if name == "reference" else f"frame {f}, point {p}"
+            raise InvalidInputError(f"coordinate beyond +-{MAX_MAGNITUDE:g} in {name} at {where}")
+    if not 1 / MAX_MAGNITUDE <= seq.fps <= MAX_MAGNITUDE:
+        raise InvalidInputError(f"fps {seq.fps} is outside {1 / MAX_MAGNITUDE:g}..{MAX_MAGNITUDE:g}")
 
 
 def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | None) -> Cage:
@@ -194,6 +207,7 @@ def encode(
     reference_bits: int = 16,
     reference_coding: str = "auto",
     coefficient_step: float | None = None,
+    regularization: float = DEFAULT_REGULARIZATION,
     level: int = 19,
     provenance: dict | None = None,
     backend: str | None = None,
@@ -227,6 +241,8 @@ def encode(
         or one Draco variant: ``draco-mesh``, ``draco-points``, ``draco-mapped``.
     coefficient_step : float, optional
         Base quantization step of the coefficients (length units); chosen from the bound by default.
+    regularization : float
+        Relative Tikhonov parameter of the fit (see :mod:`vhma.analysis`); 0 is plain least squares.
     level : int
         zstd compression level.
     provenance : dict, optional
@@ -241,6 +257,7 @@ def encode(
     t_start = time.perf_counter()
     seq = _sequence_from(seq)
     seq.validate_finite()
+    _check_magnitudes(seq)
     frames = seq.frames
     F, m, _ = frames.shape
     if not 1 <= int(frames_per_group) <= MAX_FRAMES_PER_GROUP:
@@ -249,7 +266,7 @@ def encode(
     lo = np.minimum(frames.min(axis=(0, 1)), seq.reference.min(0))
     hi = np.maximum(frames.max(axis=(0, 1)), seq.reference.max(0))
     diagonal = float(np.linalg.norm(hi - lo))
-    if not diagonal > 0:
+    if not diagonal >= 1 / MAX_MAGNITUDE:
         raise InvalidInputError("the sequence has zero extent (all points coincide)")
     timings: dict = {}
 
@@ -275,7 +292,7 @@ def encode(
 
     # analysis
     t = time.perf_counter()
-    projector = Projector(Phi)
+    projector = Projector(Phi, reference, basis.affine_coefficients, regularization)
     W = projector.solve_frames(frames)
     timings["analysis"] = time.perf_counter() - t
 

@@ -56,7 +56,12 @@ class Sequence:
     metadata: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        frames = np.asarray(self.frames, dtype=np.float64)
+        try:
+            frames = np.asarray(self.frames, dtype=np.float64)
+        except (ValueError, TypeError):
+            raise InvalidInputError(_describe_bad_frames(self.frames)) from None
+        if frames.size == 0:
+            raise InvalidInputError(f"empty sequence: frames of shape {frames.shape} hold no points")
         if frames.ndim == 2 and frames.shape[-1] == 3:
             frames = frames[None]
         if frames.ndim != 3 or frames.shape[2] != 3:
@@ -111,6 +116,26 @@ class Sequence:
     def replace(self, **changes) -> Sequence:
         """A copy with some fields replaced."""
         return dataclasses.replace(self, **changes)
+
+
+def _describe_bad_frames(frames) -> str:
+    """Why a list of frames does not stack into (F, m, 3): the first frame whose shape differs, or bad values."""
+    try:
+        items = list(frames)
+    except TypeError:
+        return f"frames must be an array of shape (F, m, 3), got {type(frames).__name__}"
+    shapes = []
+    for i, item in enumerate(items):
+        try:
+            shapes.append(np.asarray(item, dtype=np.float64).shape)
+        except (ValueError, TypeError):
+            return f"frame {i} holds values that are not numbers (or rows of different lengths)"
+        if shapes[i] != shapes[0]:
+            if len(shapes[i]) == 2 and len(shapes[0]) == 2:
+                return (f"frame {i} has {shapes[i][0]} points; frame 0 has {shapes[0][0]} "
+                        "(every frame needs the same points)")
+            return f"frame {i} has shape {shapes[i]}; frame 0 has shape {shapes[0]}"
+    return "frames do not form an array of shape (F, m, 3)"
 
 
 def _index_array(arr, width: int, m: int, name: str):
