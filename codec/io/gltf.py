@@ -743,8 +743,18 @@ def _pose(doc, p: _Primitive, glob: np.ndarray, weights, n_frames: int) -> np.nd
         m = glob[:, p.node]
         return np.einsum("fij,fnj->fni", m[:, :3, :3], pos) + m[:, None, :3, 3]
     jm = _joint_matrices(doc, p, glob)
-    out = np.empty((n_frames,) + p.positions.shape)
     w = p.weights
+    n = p.positions.shape[0]
+    if p.targets is None:
+        # v'_f = sum_j W_nj (J_fj @ [v 1]) for all frames as one product (n, 4J) @ (4J, 3F)
+        n_joints = jm.shape[1]
+        dense = np.zeros((n, n_joints))
+        np.add.at(dense, (np.repeat(np.arange(n), p.joints.shape[1]), p.joints.reshape(-1)), w.reshape(-1))
+        homogeneous = np.column_stack([p.positions, np.ones(n)])
+        lifted = (dense[:, :, None] * homogeneous[:, None, :]).reshape(n, n_joints * 4)
+        stacked = jm[:, :, :3, :].transpose(1, 3, 0, 2).reshape(n_joints * 4, n_frames * 3)
+        return (lifted @ stacked).reshape(n, n_frames, 3).transpose(1, 0, 2)
+    out = np.empty((n_frames,) + p.positions.shape)
     for f in range(n_frames):
         blended = np.einsum("nk,nkij->nij", w, jm[f][p.joints][..., :3, :])  # (n, 3, 4)
         out[f] = np.einsum("nij,nj->ni", blended[:, :, :3], pos[f]) + blended[:, :, 3]

@@ -44,8 +44,10 @@ differs raises :class:`~vhma.errors.InvalidInputError` naming the frame file. Tr
 (``(indices, offsets)``) and also get a fan triangulation in ``faces`` (polygon ``[a, b, c, d]`` gives
 ``[a, b, c]``, ``[a, c, d]``) for code that needs triangles; the writer writes ``polygons`` when present.
 
-The writer produces a folder ``frame_0001.obj`` ... (``%.17g`` coordinates, so float64 values read
-back bit for bit) and, when the reference differs from the first frame, ``reference.obj``.
+The writer produces a folder ``frame_0001.obj`` ... (shortest round-trip ``repr`` coordinates, so
+float64 values read back bit for bit) and, when the reference differs from the first frame,
+``reference.obj``. It writes ``polygons`` when present, else ``faces``; OBJ cannot hold tetrahedra,
+so a tet-only sequence gets its boundary triangles (use ``.npz``, ``.vtu`` or ``.usd`` to keep tets).
 """
 
 from __future__ import annotations
@@ -577,6 +579,10 @@ def _face_block(seq: Sequence) -> bytes:
         rows = [" ".join(map(str, idx1[off[i] : off[i + 1]])) for i in range(off.size - 1)]
     elif seq.faces is not None:
         rows = [f"{a} {b} {c}" for a, b, c in (seq.faces + 1).tolist()]
+    elif seq.tets is not None:  # OBJ has no tetrahedra: their boundary, so the shape can be looked at
+        from .volume import tet_boundary
+
+        rows = [f"{a} {b} {c}" for a, b, c in (tet_boundary(seq.tets) + 1).tolist()]
     else:
         return b""
     return ("f " + "\nf ".join(rows) + "\n").encode()
