@@ -1,14 +1,53 @@
-"""`vhma landmarks` (not implemented yet)."""
+"""`vhma landmarks SHAPE -o candidates.json`: propose interior landmarks on the medial axis."""
 
 from __future__ import annotations
 
-from vhma.errors import UnsupportedFeatureError
-
 
 def register(sub) -> None:
-    p = sub.add_parser("landmarks", help="(not implemented yet)")
+    p = sub.add_parser(
+        "landmarks", help="propose interior medial-axis landmarks of a shape",
+        description="Voxelise the shape, skeletonize it (scikit-image) and write farthest-point samples of the "
+                    "skeleton as candidate interior landmarks, for pairing into a transfer landmark file.")
+    p.add_argument("shape", help="shape: a mesh file, .npz, tet mesh, point set or .vhma (its reference)")
+    p.add_argument("-o", "--output", help="candidates JSON file (default: print to stdout)")
+    p.add_argument("-n", "--count", type=int, default=40, help="number of candidates (default 40)")
+    p.add_argument("--resolution", type=int, default=96, help="voxels along the longest side (default 96)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(handler=run)
 
 
 def run(args) -> int:
-    raise UnsupportedFeatureError("'vhma landmarks' is not implemented yet")
+    import json
+    from pathlib import Path
+
+    from vhma.errors import UsageError
+    from vhma.landmarks import propose_landmarks
+
+    if args.count < 1:
+        raise UsageError("--count must be positive")
+    if not 8 <= args.resolution <= 512:
+        raise UsageError("--resolution must be within 8..512")
+    if str(args.shape).lower().endswith(".vhma"):
+        from vhma.decoder import open as open_vhma
+
+        shape = open_vhma(args.shape)
+    else:
+        from vhma.sequence import load_sequence
+
+        shape = load_sequence(args.shape)
+    doc = propose_landmarks(shape, n=args.count, resolution=args.resolution)
+    text = json.dumps(doc, indent=1) + "\n"
+    if args.output:
+        from vhma.atomic import atomic_write
+
+        with atomic_write(Path(args.output)) as fh:
+            fh.write(text.encode())
+    if args.json:
+        from vhma.cli.output import print_json
+
+        print_json("landmarks", {"output": args.output, "count": len(doc["candidates"]), "voxel": doc["voxel"]})
+    elif args.output:
+        print(f"{args.output}: {len(doc['candidates'])} candidate landmarks (voxel {doc['voxel']:.4g})")
+    else:
+        print(text, end="")
+    return 0

@@ -1,0 +1,632 @@
+"""Spatial deformation transfer as an affine operator between two cages' coefficient spaces.
+
+The method is Ben-Chen, Weber and Gotsman's *Spatial Deformation Transfer* (SCA 2009), sections 2-3
+and 5, on the harmonic basis of :mod:`vhma.basis`:
+
+* **Analysis.** A source frame is its coefficients ``W_S`` (a_S, 3) on the source cage. Its Jacobian
+  at a source landmark ``q_i`` is ``J_i = W_S^T G_S(q_i)`` with ``G_S`` the basis gradients (a_S, 3):
+  linear in ``W_S``, read from the stored coefficients, no frame is decoded.
+* **Synthesis** (equation (2) of the paper). Target coefficients ``W_T`` minimise
+
+  .. math::
+
+     \\sum_i \\omega_i \\|W_T^T G_T(r_i) - J_i\\|_F^2
+     + \\lambda \\, \\frac{D^2}{|\\Omega|} \\int_{\\Omega} \\|\\mathrm{Hess}\\, f_T\\|_F^2 \\, dV
+
+  subject to the positional constraints ``f_T(r_c) = y_c``. The Hessian integral runs over the
+  interior of the target cage (:func:`regularization_samples`: a regular grid strictly inside, kept
+  away from the cage by a fraction of its edge length, each sample carrying an equal share of the
+  volume). ``D`` is the target cage's bounding-box diagonal: ``|Hess f|^2`` has units of 1/length^2,
+  so ``D^2`` times the volume *mean* is dimensionless and ``lambda`` (``smoothness``) depends neither
+  on the shape's units nor on the number of samples.
+* **Positional constraints.** Jacobian and Hessian terms are blind to translation. The anchor pair
+  (and every ``fixed`` pair) follows its source landmark: ``y_c = r_c + s (f_S(q_c) - q_c)``, where
+  ``s`` (``anchor_scale``, by default the ratio of the RMS spreads of the target and source landmarks)
+  converts source displacements to target size. Pinned points (``fixed`` entries with a target point
+  only) stay where they are. The constraints are exact (a Lagrange/Schur step on one Cholesky factor).
+* **Rest-pose frames.** As in the paper (section 4.2) and in Sumner-Popovic, Jacobians are transferred
+  as they are: each is the deformation gradient relative to the source reference pose and becomes the
+  target's deformation gradient relative to the target reference pose. Differences between the two
+  rest poses (a tail held differently) therefore persist in every transferred pose, as the paper notes.
+
+Every quadratic term separates over the three coordinates with one shared matrix ``Q``, so the whole
+transfer is ``W_T[:, k] = T W_S[:, k] + c[:, k]`` with ``T`` (a_T, a_S) shared by the three columns
+and ``c`` (a_T, 3): :class:`TransferOperator` factors ``Q`` once (Cholesky), forms ``T`` and ``c``, and
+then maps a stream of frames with one matrix product.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from collections.abc import Sequence as SequenceABC
+from dataclasses import dataclass, field
+from os import PathLike
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import scipy.linalg as sla
+
+from .basis import HarmonicBasis
+from .cage import Cage
+from .errors import InvalidInputError, OutsideCageError, UsageError
+
+__all__ = [
+    "TransferOperator",
+    "TransferReport",
+    "regularization_samples",
+    "check_inside",
+    "transfer",
+    "DEFAULT_SMOOTHNESS",
+    "DEFAULT_SAMPLES",
+]
+
+#: default ``lambda`` of the Hessian energy (dimensionless, see the module docstring)
+DEFAULT_SMOOTHNESS = 1e-3
+#: default number of regularisation samples inside the target cage
+DEFAULT_SAMPLES = 1500
+#: samples keep this fraction of the mean cage edge length away from the cage
+DEFAULT_SAMPLE_CLEARANCE = 0.2
+#: landmarks must keep this fraction of the cage diagonal away from the cage ("strictly inside")
+LANDMARK_CLEARANCE = 1e-6
+#: Hessian samples evaluated per chunk (bounds the (chunk, a, 3, 3) temporary)
+_HESSIAN_CHUNK = 128
+
+
+def regularization_samples(
+    cage: Cage,
+    n_samples: int = DEFAULT_SAMPLES,
+    clearance: float = DEFAULT_SAMPLE_CLEARANCE,
+    basis: HarmonicBasis | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Points strictly inside ``cage`` for the Hessian energy, with their volume weights.
+
+    A regular grid aligned with the cage's bounding box, its spacing chosen so that about
+    ``n_samples`` nodes fall inside; nodes closer to the cage than ``clearance`` times the mean cage
+    edge length are dropped (basis Hessians grow like 1/distance near cage edges, vhm-basis.md 2.7).
+    The construction is covariant under translation and uniform scaling of the cage, so transfers do
+    not depend on units or placement.
+
+    Parameters
+    ----------
+    cage : Cage
+    n_samples : int
+        Target number of samples (the result is within a few tens of percent of it).
+    clearance : float
+        Minimum distance to the cage, as a fraction of the mean cage edge length.
+    basis : HarmonicBasis, optional
+        The cage's basis, reused for the inside test.
+
+    Returns
+    -------
+    points : ndarray, shape (N, 3)
+    weights : ndarray, shape (N,)
+        Equal shares of the sampled volume; they sum to 1 (a volume mean).
+    """
+    if n_samples < 1:
+        raise InvalidInputError(f"n_samples must be positive, got {n_samples}")
+    basis = basis or HarmonicBasis(cage)
+    V = cage.vertices
+    lo, hi = V.min(0), V.max(0)
+    ext = hi - lo
+    geom = basis.geometry
+    edge = float(geom.edge_length.mean())
+    volume = cage.volume()
+    points = np.zeros((0, 3))
+    spacing = (volume / n_samples) ** (1.0 / 3.0)
+    for _ in range(8):
+        counts = np.maximum(1, np.round(ext / spacing).astype(int))
+        # cell centres of a grid that exactly tiles the box: covariant under similarity transforms
+        axes = [lo[d] + ext[d] * (np.arange(counts[d]) + 0.5) / counts[d] for d in range(3)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        mask = basis.inside(grid, clearance=clearance * edge)
+        points = grid[mask]
+        found = points.shape[0]
+        if 0.75 * n_samples <= found <= 1.4 * n_samples:
+            break
+        # adjust the spacing by the missing (or excess) factor and try again
+        spacing *= (max(found, 1) / n_samples) ** (1.0 / 3.0)
+    if points.shape[0] == 0:
+        raise InvalidInputError(
+            "no regularisation sample fits inside the target cage with the requested clearance"
+        )
+    weights = np.full(points.shape[0], 1.0 / points.shape[0])
+    return points, weights
+
+
+def check_inside(
+    basis: HarmonicBasis, points: np.ndarray, what: str, names: SequenceABC[str] | None = None
+) -> None:
+    """Raise :class:`OutsideCageError` naming the first of ``points`` not strictly inside the cage.
+
+    "Strictly" means inside by the partition-of-unity test and farther than ``LANDMARK_CLEARANCE``
+    times the cage diagonal from every cage face (the basis is undefined on the cage).
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if points.shape[0] == 0:
+        return
+    mask = basis.inside(points, clearance=LANDMARK_CLEARANCE * basis.cage.diagonal)
+    if not mask.all():
+        bad = np.flatnonzero(~mask)
+        i = int(bad[0])
+        label = f"{what} {i}"
+        if names is not None and i < len(names) and names[i]:
+            label += f" ({names[i]})"
+        coords = ", ".join(f"{c:.6g}" for c in points[i])
+        raise OutsideCageError(
+            f"{label} at ({coords}) is not strictly inside its cage"
+            + (f" ({bad.size} of {points.shape[0]} are outside)" if bad.size > 1 else "")
+        )
+
+
+def _hessian_gram(basis: HarmonicBasis, samples: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """``sum_k w_k sum_bc H_k,bc H_k,bc^T`` (a, a) accumulated over chunks of samples."""
+    a = basis.n_functions
+    gram = np.zeros((a, a))
+    for start in range(0, samples.shape[0], _HESSIAN_CHUNK):
+        sl = slice(start, start + _HESSIAN_CHUNK)
+        H = basis.hessians(samples[sl])  # (n, a, 3, 3)
+        n = H.shape[0]
+        Hm = np.sqrt(weights[sl])[:, None, None, None] * H
+        Hm = Hm.transpose(1, 0, 2, 3).reshape(a, n * 9)
+        gram += Hm @ Hm.T
+    return gram
+
+
+def _stack_gradients(G: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Gradients (k, a, 3) -> (a, 3k) with each landmark's columns scaled by sqrt(weight)."""
+    k, a, _ = G.shape
+    return (np.sqrt(weights)[:, None, None] * G).transpose(1, 0, 2).reshape(a, 3 * k)
+
+
+def _rms_spread(points: np.ndarray) -> float:
+    return float(np.sqrt(((points - points.mean(0)) ** 2).sum(1).mean()))
+
+
+class TransferOperator:
+    """The factorised synthesis of spatial deformation transfer between two cages.
+
+    Maps source coefficient frames ``W_S`` (F, a_S, 3) to target coefficient frames
+    ``W_T = T W_S + c`` (F, a_T, 3): one matrix ``T`` (a_T, a_S) shared by the three coordinate
+    columns and one offset ``c`` (a_T, 3). See the module docstring for the energy.
+
+    Parameters
+    ----------
+    source_cage, target_cage : Cage
+        Cages enclosing the source and target reference shapes.
+    source_points, target_points : array_like, shape (k, 3)
+        Corresponding landmarks, strictly inside their cages (moved to the medial region already).
+    anchor : int
+        Index of the landmark pair that carries the positional constraint.
+    fixed : sequence of int, optional
+        Further pairs constrained to follow their source landmark (section 5: feet on the ground).
+    pinned : array_like, shape (p, 3), optional
+        Target points held at their rest position in every frame.
+    weights : array_like, shape (k,), optional
+        Per-pair weights of the Jacobian term (default 1).
+    smoothness : float
+        ``lambda``, the dimensionless weight of the Hessian energy.
+    n_samples : int
+        Number of regularisation samples inside the target cage (ignored when ``samples`` is given).
+    samples : tuple of ndarray, optional
+        Explicit ``(points (N, 3), weights (N,))`` for the Hessian energy; weights are normalised to
+        sum to 1.
+    anchor_scale : float or "auto"
+        Factor converting source displacements of constrained landmarks into target displacements;
+        ``"auto"``: RMS spread of the target landmarks over that of the source landmarks (with a
+        single landmark: the ratio of cage diagonals).
+    source_basis, target_basis : HarmonicBasis, optional
+        Precomputed bases (to share evaluation caches or pick a backend).
+
+    Attributes
+    ----------
+    T : ndarray, shape (a_T, a_S)
+    c : ndarray, shape (a_T, 3)
+    setup_seconds : float
+        Wall time the construction took.
+
+    Examples
+    --------
+    >>> import numpy as np, vhma
+    >>> from vhma.synthetic import box_cage
+    >>> S = box_cage([-1, -1, -1], [1, 1, 1], 1); T = box_cage([-2, -1, -1], [2, 1, 1], 2)
+    >>> q = np.array([[0.0, 0, 0], [0.5, 0.2, 0.1], [-0.4, 0.3, -0.2]]); r = q * [1.8, 0.9, 0.9]
+    >>> from vhma.transfer import TransferOperator
+    >>> op = TransferOperator(S, T, q, r, n_samples=200)
+    >>> W = vhma.HarmonicBasis(S).affine_coefficients(2 * np.eye(3), [0, 0, 0])
+    >>> bool(np.allclose(vhma.HarmonicBasis(T).gradients(r[:1])[0].T @ op.apply(W), 2 * np.eye(3)))
+    True
+    """
+
+    def __init__(
+        self,
+        source_cage: Cage,
+        target_cage: Cage,
+        source_points,
+        target_points,
+        anchor: int = 0,
+        fixed: SequenceABC[int] = (),
+        pinned=None,
+        weights=None,
+        smoothness: float = DEFAULT_SMOOTHNESS,
+        n_samples: int = DEFAULT_SAMPLES,
+        samples: tuple[np.ndarray, np.ndarray] | None = None,
+        anchor_scale: float | str = "auto",
+        source_basis: HarmonicBasis | None = None,
+        target_basis: HarmonicBasis | None = None,
+        names: SequenceABC[str] | None = None,
+    ) -> None:
+        t0 = time.perf_counter()
+        q = np.asarray(source_points, dtype=np.float64).reshape(-1, 3)
+        r = np.asarray(target_points, dtype=np.float64).reshape(-1, 3)
+        if q.shape != r.shape or q.shape[0] == 0:
+            raise InvalidInputError(
+                f"need matching non-empty landmark sets, got {q.shape[0]} source and {r.shape[0]} target"
+            )
+        if not (np.isfinite(q).all() and np.isfinite(r).all()):
+            raise InvalidInputError("landmarks hold non-finite coordinates")
+        k = q.shape[0]
+        if not math.isfinite(smoothness) or smoothness <= 0:
+            raise InvalidInputError(f"smoothness must be a positive number, got {smoothness}")
+        anchor = int(anchor)
+        if not 0 <= anchor < k:
+            raise InvalidInputError(f"anchor {anchor} is not a landmark pair index (0..{k - 1})")
+        follow = [anchor] + [int(i) for i in fixed if int(i) != anchor]
+        for i in follow:
+            if not 0 <= i < k:
+                raise InvalidInputError(f"fixed landmark {i} is not a pair index (0..{k - 1})")
+        follow = list(dict.fromkeys(follow))
+        pinned = np.zeros((0, 3)) if pinned is None else np.asarray(pinned, dtype=np.float64).reshape(-1, 3)
+        w = np.ones(k) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
+        if w.shape != (k,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+            raise InvalidInputError("landmark weights must be k non-negative numbers, not all zero")
+
+        self.source_cage = source_cage
+        self.target_cage = target_cage
+        self.source_basis = source_basis or HarmonicBasis(source_cage)
+        self.target_basis = target_basis or HarmonicBasis(target_cage)
+        bs, bt = self.source_basis, self.target_basis
+        check_inside(bs, q, "source landmark", names)
+        check_inside(bt, r, "target landmark", names)
+        check_inside(bt, pinned, "pinned target point")
+
+        if anchor_scale == "auto":
+            ss, st = _rms_spread(q), _rms_spread(r)
+            scale = st / ss if k > 1 and ss > 0 and st > 0 else target_cage.diagonal / source_cage.diagonal
+        else:
+            scale = float(anchor_scale)
+            if not math.isfinite(scale) or scale <= 0:
+                raise InvalidInputError(f"anchor_scale must be positive or 'auto', got {anchor_scale}")
+
+        if samples is None:
+            s_pts, s_w = regularization_samples(target_cage, n_samples, basis=bt)
+        else:
+            s_pts = np.asarray(samples[0], dtype=np.float64).reshape(-1, 3)
+            s_w = np.asarray(samples[1], dtype=np.float64).reshape(-1)
+            if s_w.shape[0] != s_pts.shape[0] or np.any(s_w < 0) or s_w.sum() <= 0:
+                raise InvalidInputError("sample weights must be non-negative, one per sample, not all zero")
+            s_w = s_w / s_w.sum()
+            check_inside(bt, s_pts, "regularisation sample")
+
+        D = target_cage.diagonal
+        a_S = bs.n_functions
+        G_T = _stack_gradients(bt.gradients(r), w)  # (a_T, 3k)
+        G_S = _stack_gradients(bs.gradients(q), w)  # (a_S, 3k)
+        Q = G_T @ G_T.T
+        Q_H = _hessian_gram(bt, s_pts, s_w)
+        Q += (smoothness * D * D) * Q_H
+        # constraint rows: basis values at the constrained target points
+        C_pts = np.vstack([r[follow], pinned])
+        C = bt.values(C_pts).T  # (a_T, p)
+        # a soft copy of the constraints removes the translation null direction so that Q is SPD;
+        # on the constraint set it adds a constant, so the constrained minimiser is unchanged
+        Q += (1.0 / (D * D)) * (C @ C.T)
+        try:
+            factor = sla.cho_factor(Q, lower=False, check_finite=False)
+        except np.linalg.LinAlgError:
+            raise InvalidInputError(
+                "the synthesis matrix is singular: use more regularisation samples or a larger smoothness"
+            ) from None
+        B = G_T @ G_S.T  # (a_T, a_S): right-hand side per unit source coefficient
+        X = sla.cho_solve(factor, B, check_finite=False)
+        Z = sla.cho_solve(factor, C, check_finite=False)  # (a_T, p)
+        Schur = C.T @ Z
+        # constraint targets y = Y_lin W_S + y_const, per coordinate column
+        p_follow = len(follow)
+        Y_lin = np.zeros((C.shape[1], a_S))
+        Y_lin[:p_follow] = scale * bs.values(q[follow])
+        y_const = np.vstack([r[follow] - scale * q[follow], pinned])  # (p, 3)
+        S_inv = np.linalg.inv(Schur)
+        self.T = X - Z @ (S_inv @ (C.T @ X - Y_lin))
+        self.c = Z @ (S_inv @ y_const)
+        self._factor = factor
+        self._C = C
+        self._Z = Z
+        self._S_inv = S_inv
+        self._G_T = G_T
+        self.landmarks_source = q
+        self.landmarks_target = r
+        self.landmark_weights = w
+        self.anchor = anchor
+        self.fixed = follow[1:]
+        self.pinned = pinned
+        self.smoothness = float(smoothness)
+        self.anchor_scale = float(scale)
+        self.samples = s_pts
+        self.sample_weights = s_w
+        # squared ratio of the Cholesky factor's extreme pivots: a cheap lower bound on cond(Q)
+        pivots = np.abs(np.diag(factor[0]))
+        self.condition_estimate = float((pivots.max() / pivots.min()) ** 2)
+        self.setup_seconds = time.perf_counter() - t0
+
+    # -- sizes ------------------------------------------------------------------------------------
+    @property
+    def n_source_functions(self) -> int:
+        return int(self.T.shape[1])
+
+    @property
+    def n_target_functions(self) -> int:
+        return int(self.T.shape[0])
+
+    # -- application ------------------------------------------------------------------------------
+    def apply(self, coefficients) -> np.ndarray:
+        """Target coefficients for source coefficients (a_S, 3) or (F, a_S, 3).
+
+        Returns an array of the same leading shape with ``a_T`` rows per frame.
+        """
+        W = np.asarray(coefficients, dtype=np.float64)
+        single = W.ndim == 2
+        if single:
+            W = W[None]
+        if W.ndim != 3 or W.shape[1:] != (self.n_source_functions, 3):
+            raise InvalidInputError(
+                f"source coefficients must have shape (F, {self.n_source_functions}, 3), got {W.shape}"
+            )
+        F = W.shape[0]
+        # one GEMM for the whole stream: (a_T, a_S) @ (a_S, 3F)
+        flat = W.transpose(1, 0, 2).reshape(self.n_source_functions, 3 * F)
+        out = (self.T @ flat).reshape(self.n_target_functions, F, 3).transpose(1, 0, 2) + self.c
+        return out[0] if single else out
+
+    __call__ = apply
+
+    def synthesize(self, jacobians, positions) -> np.ndarray:
+        """Target coefficients (a_T, 3) from Jacobians (k, 3, 3) and constraint positions (p, 3).
+
+        The lower-level form of :meth:`apply` (Jacobians given directly instead of read from source
+        coefficients); ``positions`` are the targets of the anchor, the fixed pairs and the pinned
+        points, in that order.
+        """
+        J = np.asarray(jacobians, dtype=np.float64)
+        k = self.landmarks_target.shape[0]
+        if J.shape != (k, 3, 3):
+            raise InvalidInputError(f"jacobians must have shape ({k}, 3, 3), got {J.shape}")
+        y = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        if y.shape[0] != self._C.shape[1]:
+            raise InvalidInputError(f"need {self._C.shape[1]} constraint positions, got {y.shape[0]}")
+        sw = np.sqrt(self.landmark_weights)[:, None, None]
+        # b[:, col] = sum_i w_i G_T(r_i) J_i[col, :]^T
+        rhs = self._G_T @ (sw * np.swapaxes(J, 1, 2)).reshape(3 * k, 3)
+        Xb = sla.cho_solve(self._factor, rhs, check_finite=False)
+        return Xb - self._Z @ (self._S_inv @ (self._C.T @ Xb - y))
+
+    def parameters(self) -> dict[str, Any]:
+        """JSON-serialisable description of the operator (for the provenance chunk)."""
+        return {
+            "method": "spatial-deformation-transfer (Ben-Chen, Weber, Gotsman 2009), eq. (2)",
+            "smoothness": self.smoothness,
+            "smoothness_normalisation": "lambda * diag(target cage)^2 * volume mean of |Hess f|_F^2",
+            "n_samples": int(self.samples.shape[0]),
+            "sample_clearance": DEFAULT_SAMPLE_CLEARANCE,
+            "anchor": self.anchor,
+            "fixed": list(self.fixed),
+            "pinned": self.pinned.tolist(),
+            "anchor_scale": self.anchor_scale,
+            "n_landmarks": int(self.landmarks_target.shape[0]),
+            "source_functions": self.n_source_functions,
+            "target_functions": self.n_target_functions,
+        }
+
+
+# ---- the file-level API ---------------------------------------------------------------------------
+
+
+@dataclass
+class TransferReport:
+    """What :func:`transfer` did."""
+
+    out_path: str
+    n_frames: int
+    n_landmarks: int
+    source_functions: int
+    target_functions: int
+    target_cage_faces: int
+    setup_seconds: float
+    apply_seconds: float
+    total_seconds: float
+    parameters: dict = field(default_factory=dict)
+    decoded_path: str | None = None
+
+    def to_dict(self) -> dict:
+        from dataclasses import asdict
+
+        return asdict(self)
+
+
+def _load_target(target):
+    """A :class:`vhma.Sequence` from a path, a Sequence, or an (m, 3) point array."""
+    from .sequence import Sequence, load_sequence
+
+    if isinstance(target, Sequence):
+        return target
+    if isinstance(target, (str, PathLike)):
+        return load_sequence(target)
+    if isinstance(target, np.ndarray):
+        return Sequence(target[None] if target.ndim == 2 else target)
+    raise UsageError(f"target must be a path, a vhma.Sequence or an (m, 3) array, not {type(target).__name__}")
+
+
+def target_cage_for(seq, max_faces: int = 500) -> Cage:
+    """A cage for the target reference: :func:`vhma.make_cage` when available, else the fallback."""
+    try:
+        from .cagegen import make_cage  # another module of the package; may not exist yet
+    except ImportError:
+        make_cage = None
+    if make_cage is not None:
+        return make_cage(seq, max_faces=max_faces)
+    from .transfer_cage import fallback_cage
+
+    return fallback_cage(seq.reference, max_faces=max_faces)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def transfer(
+    source_path: str | PathLike,
+    target,
+    landmarks,
+    out_path: str | PathLike,
+    target_cage: Cage | str | PathLike | None = None,
+    smoothness: float = DEFAULT_SMOOTHNESS,
+    n_samples: int = DEFAULT_SAMPLES,
+    anchor_scale: float | str = "auto",
+    target_cage_faces: int = 500,
+    decode: str | PathLike | None = None,
+) -> TransferReport:
+    """Retarget the animation of a ``.vhma`` file onto another shape; write a new ``.vhma``.
+
+    Parameters
+    ----------
+    source_path : path
+        The source ``.vhma`` file; its stored harmonic coefficients are the source deformation.
+    target : path, vhma.Sequence or ndarray
+        The target shape (anything :func:`vhma.load_sequence` reads; its reference pose is used).
+    landmarks : path or Landmarks
+        Landmark pairs (see :mod:`vhma.landmarks`).
+    out_path : path
+        Where to write the transferred ``.vhma``.
+    target_cage : Cage or path, optional
+        Cage of the target; generated when omitted.
+    smoothness : float
+        ``lambda`` of equation (2), dimensionless.
+    n_samples : int
+        Number of regularisation samples.
+    anchor_scale : float or "auto"
+        See :class:`TransferOperator`.
+    target_cage_faces : int
+        Face budget of a generated target cage.
+    decode : path, optional
+        Also write the transferred frames there (any format :func:`vhma.save_sequence` writes).
+
+    Returns
+    -------
+    TransferReport
+    """
+    from .decoder import open as open_vhma
+    from .encoder import encode_coefficients
+    from .landmarks import Landmarks, load_landmarks
+
+    t0 = time.perf_counter()
+    source_path = Path(source_path)
+    src = open_vhma(source_path)
+    tgt = _load_target(target)
+    if isinstance(landmarks, (str, PathLike)):
+        lm_path = str(landmarks)
+        landmarks = load_landmarks(landmarks)
+    elif isinstance(landmarks, Landmarks):
+        lm_path = None
+    else:
+        raise UsageError("landmarks must be a path or a vhma.Landmarks")
+    if target_cage is None:
+        cage_T = target_cage_for(tgt, target_cage_faces)
+    elif isinstance(target_cage, Cage):
+        cage_T = target_cage
+    else:
+        cage_T = Cage.load(target_cage)
+    from .landmarks import shape_of
+
+    src_shape = shape_of(src)
+    tgt_shape = shape_of(tgt)
+    op = operator_from_landmarks(
+        landmarks, src.cage, cage_T, src_shape, tgt_shape,
+        smoothness=smoothness, n_samples=n_samples, anchor_scale=anchor_scale,
+    )
+    t1 = time.perf_counter()
+    W_T = op.apply(src.coefficients())
+    apply_seconds = time.perf_counter() - t1
+    params = op.parameters()
+    provenance = {
+        "kind": "transfer",
+        "source_sha256": getattr(src, "sha256", None) or _sha256(source_path),
+        "source_file": source_path.name,
+        "landmarks": landmarks.to_dict(),
+        "landmarks_file": Path(lm_path).name if lm_path else None,
+        "landmarks_resolved": {
+            "source": op.landmarks_source.tolist(),
+            "target": op.landmarks_target.tolist(),
+        },
+        "lambda": op.smoothness,
+        "operator": params,
+    }
+    out_path = Path(out_path)
+    encode_coefficients(tgt, cage_T, W_T, out_path, provenance=json.loads(json.dumps(provenance)))
+    decoded = None
+    if decode is not None:
+        from .sequence import Sequence, save_sequence
+
+        Phi = op.target_basis.values(tgt.reference)
+        frames = np.einsum("ma,fak->fmk", Phi, W_T)
+        seq = Sequence(frames, reference=tgt.reference, faces=tgt.faces, tets=tgt.tets,
+                       polygons=tgt.polygons, components=tgt.components, fps=float(getattr(src, "fps", 30.0)))
+        save_sequence(seq, decode)
+        decoded = str(decode)
+    return TransferReport(
+        out_path=str(out_path),
+        n_frames=int(W_T.shape[0]),
+        n_landmarks=int(op.landmarks_target.shape[0]),
+        source_functions=op.n_source_functions,
+        target_functions=op.n_target_functions,
+        target_cage_faces=cage_T.n_faces,
+        setup_seconds=op.setup_seconds,
+        apply_seconds=apply_seconds,
+        total_seconds=time.perf_counter() - t0,
+        parameters=params,
+        decoded_path=decoded,
+    )
+
+
+def operator_from_landmarks(
+    landmarks,
+    source_cage: Cage,
+    target_cage: Cage,
+    source_shape,
+    target_shape,
+    **options,
+) -> TransferOperator:
+    """Resolve :class:`~vhma.landmarks.Landmarks` on the two shapes and build the operator.
+
+    ``source_shape`` / ``target_shape`` are :class:`~vhma.landmarks.Shape` (reference points and
+    surface triangles); ``options`` go to :class:`TransferOperator`.
+    """
+    resolved = landmarks.resolve(source_shape, target_shape)
+    return TransferOperator(
+        source_cage,
+        target_cage,
+        resolved.source,
+        resolved.target,
+        anchor=resolved.anchor,
+        fixed=resolved.fixed,
+        pinned=resolved.pinned,
+        weights=resolved.weights,
+        names=resolved.names,
+        **options,
+    )
