@@ -3,8 +3,8 @@
 Throughput is counted in point x function evaluations per second (``N * a / seconds``) for values
 (order 0), values + gradients (order 1) and values + gradients + Hessians (order 2), on icosphere
 cages with ``a`` of about 500 (subdivision 2, a = 482) and 2000 (subdivision 3, a = 1922), at random
-points inside the cage. For each cage and order the backends run back to back in the same process
-(the machine may be shared: compare the ratios, which the table reports as ``opencl / numpy``). Each
+points inside the cage. For each cage and order the backends run alternately in the same process (the
+machine may be shared: compare the ratios, which the table reports as ``opencl / numpy``). Each
 timing is the best of ``--repeat`` runs of at least ``--min-time`` seconds, each run repeating
 calls on a fixed set of points (1024, 512 and 128 points for orders 0, 1, 2).
 """
@@ -38,6 +38,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeat", type=int, default=3, help="timed runs, best kept (default 3)")
 
 
+def _cpu_model() -> str | None:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
+
+
 def machine_info() -> dict:
     """CPU count, platform, library versions and the OpenCL device (if any)."""
     import numpy as np
@@ -45,7 +56,7 @@ def machine_info() -> dict:
     info = {
         "cpu_count": os.cpu_count(),
         "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
+        "processor": _cpu_model() or platform.processor() or platform.machine(),
         "python": platform.python_version(),
         "numpy": np.__version__,
         "pyopencl": None,
@@ -87,20 +98,24 @@ def _points(n: int, seed: int = 0):
 POINTS = (1024, 512, 128)
 
 
-def _time(basis, order: int, min_time: float, repeat: int) -> tuple[int, float]:
-    """(points evaluated, best seconds) of runs of repeated ``basis.evaluate`` calls at ``order``."""
+def _time(bases: dict, order: int, min_time: float, repeat: int) -> dict[str, tuple[int, float]]:
+    """Per backend, (points evaluated, seconds) of its fastest run of repeated ``evaluate`` calls.
+
+    The backends alternate run by run, so a change in the machine's load hits them alike.
+    """
     X = _points(POINTS[order])
-    best_rate, best = 0.0, (0, 1.0)
+    best: dict[str, tuple[int, float]] = {}
     for _ in range(repeat):
-        calls, t0 = 0, time.perf_counter()
-        while True:
-            basis.evaluate(X, order)
-            calls += 1
-            dt = time.perf_counter() - t0
-            if dt >= min_time:
-                break
-        if calls / dt > best_rate:
-            best_rate, best = calls / dt, (calls * X.shape[0], dt)
+        for name, basis in bases.items():
+            calls, t0 = 0, time.perf_counter()
+            while True:
+                basis.evaluate(X, order)
+                calls += 1
+                dt = time.perf_counter() - t0
+                if dt >= min_time:
+                    break
+            if name not in best or calls / dt > best[name][0] / best[name][1] / X.shape[0]:
+                best[name] = (calls * X.shape[0], dt)
     return best
 
 
@@ -131,8 +146,9 @@ def benchmark(
                 basis.evaluate(_points(16), order)
             bases[b] = basis
         for order in ORDERS:
-            for b, basis in bases.items():
-                n, sec = _time(basis, order, min_time, repeat)
+            timings = _time(bases, order, min_time, repeat)
+            for b in bases:
+                n, sec = timings[b]
                 row = {
                     "cage": name,
                     "a": cage.n_functions,
@@ -213,7 +229,8 @@ def run(args: argparse.Namespace) -> int:
     print(_table(rows, backends))
     print()
     print(
-        f"machine: {machine['cpu_count']} CPUs, {machine['platform']}, numpy {machine['numpy']}, "
+        f"machine: {machine['cpu_count']} CPUs ({machine['processor']}), {machine['platform']}, "
+        f"numpy {machine['numpy']}, "
         f"pyopencl {machine['pyopencl'] or '-'}, OpenCL device: {machine['opencl_device'] or 'none'}"
     )
     for note in notes:

@@ -34,7 +34,7 @@ LOCAL_ELEMENTS = 64
 #: kernel schedules: "blocked" (one work item per block of points, for CPUs), "wide" (for GPUs)
 SCHEDULES = ("blocked", "wide")
 #: components per edge, per corner and per output entry, by order
-_EDGE_COMPONENTS = (1, 7, 16)
+_EDGE_COMPONENTS = (1, 2, 2)
 _CORNER_COMPONENTS = (1, 4, 10)
 _OUTPUT_COMPONENTS = (1, 4, 10)
 #: expansion of the stored symmetric entries (xx xy xz yy yz zz) to a full 3x3
@@ -147,7 +147,6 @@ class OpenCLEvaluator:
             "EL": g.edge_length,
             "FV": g.faces.astype(np.int32),
             "FE": g.face_edges.astype(np.int32),
-            "FS": g.face_edge_sign,
             "FN": g.normal,
             "FM": g.edge_normal,
             "FG": g.bary_gradient,
@@ -211,7 +210,7 @@ class OpenCLEvaluator:
         if self.schedule == "blocked":
             k = self.context.kernel(f"blocked{order}")
             k.set_args(
-                d_x, c["V"], c["EV"], c["EL"], c["FV"], c["FE"], c["FS"], c["FN"], c["FM"], c["FG"],
+                d_x, c["V"], c["EV"], c["EL"], c["FV"], c["FE"], c["FN"], c["FM"], c["FG"],
                 c["FC"], c["VP"], c["VC"], C, i32(nv), i32(ne), i32(nf), d_es, d_cb, d_v, d_g, d_h,
             )  # fmt: skip
             launches = [(k, (blocks,), (1,))]
@@ -222,7 +221,7 @@ class OpenCLEvaluator:
             k_v = self.context.kernel(f"vertices{order}")
             k_e.set_args(d_x, c["V"], c["EV"], c["EL"], C, i32(ne), d_es)
             k_f.set_args(
-                d_x, c["V"], c["FV"], c["FE"], c["FS"], c["FN"], c["FM"], c["FG"], c["FC"],
+                d_x, c["V"], c["FV"], c["FE"], c["EL"], c["FN"], c["FM"], c["FG"], c["FC"],
                 C, i32(nv), i32(a), i32(nf), d_es, d_cb, d_v, d_g, d_h,
             )  # fmt: skip
             k_v.set_args(c["VP"], c["VC"], C, i32(a), i32(nv), d_cb, d_v, d_g, d_h)

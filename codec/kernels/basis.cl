@@ -9,9 +9,10 @@
  * of VW = 8 consecutive points held in double8 lanes (CPU OpenCL implementations such as PoCL do
  * not vectorize the math built-ins across work items, but do implement them on double8).
  *
- *   edge_terms    I, grad I, K (Biot-Savart), q = grad f / f, Hess I            -> edge scratch ES
- *   face_terms    Omega, S, W_k and their derivatives; writes the face columns of the output and
- *                 the three corner terms of the face                             -> corner scratch CB
+ *   edge_terms    I and 1/E (the log1p edge form with the E switch)          -> edge scratch ES
+ *   face_terms    Omega, S, W_k and their derivatives, with grad I, K (Biot-Savart), Hess I of
+ *                 the face's edges rebuilt from its corner vectors and 1/E; writes the face
+ *                 columns of the output and the three corner terms of the face  -> corner scratch CB
  *   vertex_terms  sums the corner terms of each vertex (CSR of corner ids 3 t + k) and writes the
  *                 vertex columns (wide schedule; the blocked one accumulates per vertex as it goes).
  *                 No atomics: every output entry and accumulator has exactly one writer.
@@ -108,6 +109,16 @@ inline sym3 sym_scale(real s, sym3 a)
     r.zz = s * a.zz;
     return r;
 }
+/* (L/E) [ -ia Id + (Pa + Pb) / 2 + se u u^T ] with Pa, Pb twice the corner outer products */
+inline sym3 edge_hessian(real LE, real ia, real se, sym3 Pa, sym3 Pb, v3 u)
+{
+    sym3 r = sym_axpy(0.5 * se, sym_outer2(u, u), sym_scale(0.5, sym_add(Pa, Pb)));
+    r.xx -= ia;
+    r.yy -= ia;
+    r.zz -= ia;
+    return sym_scale(LE, r);
+}
+
 inline sym3 sym_load(__global const double *p, int stride)
 {
     sym3 r;
@@ -178,10 +189,10 @@ inline v3 load_points(__global const double *X, int C, int blk)
 #define NEC 1
 #define NCC 1
 #elif ORDER == 1
-#define NEC 7
+#define NEC 2
 #define NCC 4
 #else
-#define NEC 16
+#define NEC 2
 #define NCC 10
 #endif
 
@@ -190,7 +201,8 @@ inline v3 load_points(__global const double *X, int C, int blk)
  * component for the block's 8 lanes; `cs` is the stride between components (C in the wide
  * layout, VW in the blocked one). */
 
-/* edge e for the points x: I, grad I, K, q, Hess I */
+/* edge e for the points x: I and (orders 1, 2) 1 / E, the only edge terms the faces cannot form
+ * from their own corner vectors */
 inline void CAT(edge_terms, ORDER)(v3 x, int e, __global const double *V, __global const int *EV,
                                    __global const double *EL, __global double *out, int cs)
 {
@@ -209,29 +221,7 @@ inline void CAT(edge_terms, ORDER)(v3 x, int e, __global const double *V, __glob
     const real LE = L * iE;
     vstore8(log1p(LE * (s + L)), 0, out);
 #if ORDER >= 1
-    const real iP = 1.0 / P;
-    const real ia = Rb * iP, ib = Ra * iP; /* 1 / Ra, 1 / Rb */
-    const v3 ah = v3_scale(ia, a);
-    const v3 bh = v3_scale(ib, b);
-    const v3 u = v3_add(ah, bh);
-    const real f = s * iP * iE;
-    v3_store(out + cs, cs, v3_scale(LE, u));      /* grad I = L (ah + bh) / E */
-    v3_store(out + 4 * cs, cs, v3_scale(f, axb)); /* K = (a x b) s / (P E) */
-#endif
-#if ORDER >= 2
-    /* dK = f [l]x + K q^T with q = grad f / f; the faces keep only the symmetric part of the
-     * loop sum (the [l]x terms are antisymmetric), so q is all they need. */
-    const real cu = s * iE - 1.0 / s;
-    v3_store(out + 7 * cs, cs, v3_add(v3_scale(cu, u), v3_add(v3_scale(ia, ah), v3_scale(ib, bh))));
-    /* Hess I = (L/E) [ -((1/Ra + 1/Rb) Id - ah ah^T / Ra - bh bh^T / Rb) + (s/E) u u^T ] */
-    const real se = s * iE, iab = ia + ib;
-    __global double *hi = out + 10 * cs;
-    vstore8(LE * (-iab + ia * ah.x * ah.x + ib * bh.x * bh.x + se * u.x * u.x), 0, hi);
-    vstore8(LE * (ia * ah.x * ah.y + ib * bh.x * bh.y + se * u.x * u.y), 0, hi + cs);
-    vstore8(LE * (ia * ah.x * ah.z + ib * bh.x * bh.z + se * u.x * u.z), 0, hi + 2 * cs);
-    vstore8(LE * (-iab + ia * ah.y * ah.y + ib * bh.y * bh.y + se * u.y * u.y), 0, hi + 3 * cs);
-    vstore8(LE * (ia * ah.y * ah.z + ib * bh.y * bh.z + se * u.y * u.z), 0, hi + 4 * cs);
-    vstore8(LE * (-iab + ia * ah.z * ah.z + ib * bh.z * bh.z + se * u.z * u.z), 0, hi + 5 * cs);
+    vstore8(iE, 0, out + cs); /* the faces rebuild grad I, K, Hess I from 1/E and their corners */
 #endif
 }
 
@@ -239,7 +229,7 @@ inline void CAT(edge_terms, ORDER)(v3 x, int e, __global const double *V, __glob
  * entry nv + t), and the three corner terms stored at (accumulate = 0) or added to (1) k1, k2, k3,
  * whose components are kcs apart */
 inline void CAT(face_terms, ORDER)(v3 x, int t, __global const double *V, __global const int *FV,
-                                   __global const int *FE, __global const double *FS,
+                                   __global const int *FE, __global const double *EL,
                                    __global const double *FN, __global const double *FM,
                                    __global const double *FG, __global const double *FC,
                                    __global const double *es, int cs, __global double *k1,
@@ -281,11 +271,20 @@ inline void CAT(face_terms, ORDER)(v3 x, int t, __global const double *V, __glob
     put8(k2, accumulate, phi2 * Omega + h * cI2);
     put8(k3, accumulate, phi3 * Omega + h * cI3);
 #if ORDER >= 1
-    const v3 gI1 = v3_load(e1 + cs, cs), gI2 = v3_load(e2 + cs, cs), gI3 = v3_load(e3 + cs, cs);
-    /* K of the face's traversal direction: the stored one times sigma */
-    const v3 K1 = v3_scalec(FS[3 * t], v3_load(e1 + 4 * cs, cs));
-    const v3 K2 = v3_scalec(FS[3 * t + 1], v3_load(e2 + 4 * cs, cs));
-    const v3 K3 = v3_scalec(FS[3 * t + 2], v3_load(e3 + 4 * cs, cs));
+    /* Edge k runs from corner k to k+1 in the face's own direction, so with the corner vectors
+     * (a_k, a_k+1) and the stored 1/E of the (undirected) edge:
+     *   grad I_k = (L/E) u_k, u_k = ^a_k + ^a_k+1,   K_k = (a_k x a_k+1) s_k / (R_k R_k+1 E),
+     * the Biot-Savart vector of the face's traversal (no sign flip needed). */
+    const real i1 = 1.0 / R1, i2 = 1.0 / R2, i3 = 1.0 / R3;
+    const v3 h1 = v3_scale(i1, a1), h2 = v3_scale(i2, a2), h3 = v3_scale(i3, a3);
+    const v3 u1 = v3_add(h1, h2), u2 = v3_add(h2, h3), u3 = v3_add(h3, h1);
+    const real iE1 = vload8(0, e1 + cs), iE2 = vload8(0, e2 + cs), iE3 = vload8(0, e3 + cs);
+    const real LE1 = EL[FE[3 * t]] * iE1, LE2 = EL[FE[3 * t + 1]] * iE2, LE3 = EL[FE[3 * t + 2]] * iE3;
+    const v3 gI1 = v3_scale(LE1, u1), gI2 = v3_scale(LE2, u2), gI3 = v3_scale(LE3, u3);
+    const real s1 = R1 + R2, s2 = R2 + R3, s3 = R3 + R1;
+    const v3 K1 = v3_scale(s1 * i1 * i2 * iE1, v3_cross(a1, a2));
+    const v3 K2 = v3_scale(s2 * i2 * i3 * iE2, v3_cross(a2, a3));
+    const v3 K3 = v3_scale(s3 * i3 * i1 * iE3, v3_cross(a3, a1));
     const v3 gO = v3_add(K1, v3_add(K2, K3));
     /* grad S = Omega n - sum_e I_e m_e */
     const v3 gS = v3_sub(v3_scale(Omega, n),
@@ -306,8 +305,14 @@ inline void CAT(face_terms, ORDER)(v3 x, int t, __global const double *V, __glob
                                              v3_add(v3_scale(cI3, n), v3_scale(h, cg3))));
 #endif
 #if ORDER >= 2
-    /* Hess Omega = sym(sum_e sigma_e K_e q_e^T) (sigma is in K_e); sym_outer2 is twice sym */
-    const v3 q1 = v3_load(e1 + 7 * cs, cs), q2 = v3_load(e2 + 7 * cs, cs), q3 = v3_load(e3 + 7 * cs, cs);
+    /* dK_k = f_k [l_k]x + K_k q_k^T with q_k = grad f_k / f_k; the [l]x terms are antisymmetric and
+     * drop out of Hess Omega = sym(sum_k dK_k) (sym_outer2 is twice sym):
+     *   q_k = (s_k / E_k - 1 / s_k) u_k + ^a_k / R_k + ^a_k+1 / R_k+1 */
+    const real se1 = s1 * iE1, se2 = s2 * iE2, se3 = s3 * iE3;
+    const v3 w1 = v3_scale(i1, h1), w2 = v3_scale(i2, h2), w3 = v3_scale(i3, h3);
+    const v3 q1 = v3_add(v3_scale(se1 - 1.0 / s1, u1), v3_add(w1, w2));
+    const v3 q2 = v3_add(v3_scale(se2 - 1.0 / s2, u2), v3_add(w2, w3));
+    const v3 q3 = v3_add(v3_scale(se3 - 1.0 / s3, u3), v3_add(w3, w1));
     const sym3 HO =
         sym_scale(0.5, sym_add(sym_outer2(K1, q1), sym_add(sym_outer2(K2, q2), sym_outer2(K3, q3))));
     /* Hess S = sym(n gO^T - sum_e m_e gI_e^T) */
@@ -320,9 +325,12 @@ inline void CAT(face_terms, ORDER)(v3 x, int t, __global const double *V, __glob
     store_rows(OH + 6 * row + 3, 6 * na, HS.yy);
     store_rows(OH + 6 * row + 4, 6 * na, HS.yz);
     store_rows(OH + 6 * row + 5, 6 * na, HS.zz);
-    const sym3 HI1 = sym_load(e1 + 10 * cs, cs);
-    const sym3 HI2 = sym_load(e2 + 10 * cs, cs);
-    const sym3 HI3 = sym_load(e3 + 10 * cs, cs);
+    /* Hess I_k = (L/E) [ -(1/R_k + 1/R_k+1) Id + ^a ^a^T / R_k + ^b ^b^T / R_k+1 + (s/E) u u^T ];
+     * P_k = ^a_k ^a_k^T / R_k is shared by the two edges at corner k (sym_outer2 is twice it) */
+    const sym3 P1 = sym_outer2(w1, h1), P2 = sym_outer2(w2, h2), P3 = sym_outer2(w3, h3);
+    const sym3 HI1 = edge_hessian(LE1, i1 + i2, se1, P1, P2, u1);
+    const sym3 HI2 = edge_hessian(LE2, i2 + i3, se2, P2, P3, u2);
+    const sym3 HI3 = edge_hessian(LE3, i3 + i1, se3, P3, P1, u3);
     /* Hess W_k = sym2(g_k, gO) + phi_k HO + sym2(n, cg_k) + h sum_e c_ke HI_e */
     sym3 H1 = sym_axpy(phi1, HO, sym_add(sym_outer2(g1, gO), sym_outer2(n, cg1)));
     H1 = sym_axpy(h * c[0], HI1, sym_axpy(h * c[1], HI2, sym_axpy(h * c[2], HI3, H1)));
@@ -372,7 +380,6 @@ __kernel void CAT(blocked, ORDER)(__global const double *X,    /* (3, C) points 
                                   __global const double *EL,   /* (ne,) edge lengths */
                                   __global const int *FV,      /* (nf, 3) corners */
                                   __global const int *FE,      /* (nf, 3) edge of face edge k */
-                                  __global const double *FS,   /* (nf, 3) +-1 edge direction */
                                   __global const double *FN,   /* (nf, 3) outward unit normal */
                                   __global const double *FM,   /* (nf, 3, 3) edge normals m_e */
                                   __global const double *FG,   /* (nf, 3, 3) barycentric gradients */
@@ -398,7 +405,7 @@ __kernel void CAT(blocked, ORDER)(__global const double *X,    /* (3, C) points 
         CAT(edge_terms, ORDER)(x, e, V, EV, EL, es + e * NEC * VW, VW);
     /* the corner terms go straight into the block's vertex accumulators */
     for (int t = 0; t < nf; ++t)
-        CAT(face_terms, ORDER)(x, t, V, FV, FE, FS, FN, FM, FG, FC, es, VW,
+        CAT(face_terms, ORDER)(x, t, V, FV, FE, EL, FN, FM, FG, FC, es, VW,
                                vb + FV[3 * t] * NCC * VW, vb + FV[3 * t + 1] * NCC * VW,
                                vb + FV[3 * t + 2] * NCC * VW, VW, 1, na, row + nv + t, OV, OG, OH);
     for (int v = 0; v < nv; ++v) {
@@ -432,7 +439,7 @@ __kernel void CAT(edges, ORDER)(__global const double *X, __global const double 
 
 __kernel void CAT(faces, ORDER)(__global const double *X, __global const double *V,
                                 __global const int *FV, __global const int *FE,
-                                __global const double *FS, __global const double *FN,
+                                __global const double *EL, __global const double *FN,
                                 __global const double *FM, __global const double *FG,
                                 __global const double *FC, const int C, const int nv, const int na,
                                 const int count, __global const double *ES, __global double *CB,
@@ -443,7 +450,7 @@ __kernel void CAT(faces, ORDER)(__global const double *X, __global const double 
     if (t >= count)
         return;
     __global double *k1 = CB + 3 * t * NCC * C + VW * blk;
-    CAT(face_terms, ORDER)(load_points(X, C, blk), t, V, FV, FE, FS, FN, FM, FG, FC, ES + VW * blk, C,
+    CAT(face_terms, ORDER)(load_points(X, C, blk), t, V, FV, FE, EL, FN, FM, FG, FC, ES + VW * blk, C,
                            k1, k1 + NCC * C, k1 + 2 * NCC * C, C, 0, na, VW * blk * na + nv + t, OV,
                            OG, OH);
 }
