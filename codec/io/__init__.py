@@ -1,3 +1,3 @@
 """Sequence formats. Importing this package registers every built-in reader and writer."""
 
-from . import gltf, npz, obj, pointcache, usd, volume  # noqa: F401
+from . import gltf, npz, obj, pointcache, usd, vhma_format, volume  # noqa: F401

@@ -1,0 +1,36 @@
+"""``.vhma`` files as a sequence format: ``load_sequence("x.vhma")`` decodes every frame (with the
+file's connectivity, components and fps), ``save_sequence(seq, "x.vhma", max_error=...)`` encodes.
+
+Readers that need only some frames should use :func:`vhma.open` and ``frame(i)`` instead.
+"""
+
+from __future__ import annotations
+
+from os import PathLike
+
+from ..sequence import Sequence, register_format
+
+__all__ = ["read_vhma", "write_vhma"]
+
+
+def read_vhma(path: str | PathLike, reference=None, frames: tuple[int, int] | None = None,
+              **_options) -> Sequence:
+    """Decode a ``.vhma`` file (``frames=(start, stop)`` for a range; ``reference=`` for files written
+    with an external reference)."""
+    from ..decoder import open as open_vhma
+
+    f = open_vhma(path, reference=reference)
+    start, stop = frames if frames is not None else (0, None)
+    seq = f.to_sequence(start, stop)
+    seq.metadata.setdefault("source", str(path))
+    return seq
+
+
+def write_vhma(seq: Sequence, path: str | PathLike, **options) -> None:
+    """Encode ``seq`` to ``path`` with :func:`vhma.encode` (options such as ``max_error=``, ``cage=``)."""
+    from ..encoder import encode
+
+    encode(seq, path, **options)
+
+
+register_format("vhma", (".vhma",), read_vhma, write_vhma, "vhma compressed animation (decode / encode)")
