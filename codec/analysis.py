@@ -1,55 +1,80 @@
 """Analysis: least-squares projection of frames onto a harmonic basis, factorised once.
 
-The basis matrix ``Phi = [h_j(p_i)]`` is ill-conditioned (condition numbers of 1e3 to 1e5), so the
-fit uses a column-scaled SVD rather than normal equations: ``Phi D = U S V^T`` with ``D`` the inverse
-column norms, and ``W = D V S^+ U^T P``. Singular values below ``rcond * s_max`` are truncated, which
-keeps coefficients bounded along directions the reference points do not determine.
+The basis matrix ``Phi = [h_j(p_i)]`` is ill-conditioned (condition numbers of 1e3 to 1e10 for
+cages that the points do not fill), so the fit never uses normal equations. With column scaling
+``D`` (inverse column norms) and the SVD ``Phi D = U S V^T``, each frame is fitted as the best
+affine map plus a Tikhonov-filtered correction:
+
+    W = W_affine + D V diag(s / (s^2 + mu)) U^T (P - Phi W_affine),   mu = (regularization * s_max)^2
+
+The affine part is exact (the basis reproduces affine maps), so affine motion is recovered without
+bias whatever ``regularization``; the filter damps only the directions the reference points barely
+determine, which otherwise cost bits and make the map oscillate between the points (and so spoil
+the Jacobians that transfer reads).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Projector"]
+__all__ = ["Projector", "DEFAULT_REGULARIZATION"]
+
+#: default relative Tikhonov parameter of the fit
+DEFAULT_REGULARIZATION = 1e-4
 
 
 class Projector:
-    """Least-squares solver for ``min_W ||Phi W - P||`` with one factorisation shared by all frames.
+    """Regularised least-squares solver for ``Phi W ~ P`` with one factorisation for all frames.
 
     Parameters
     ----------
     Phi : ndarray, shape (m, a)
         Basis matrix at the reference points.
-    rcond : float
-        Relative cut-off for singular values of the column-scaled matrix.
+    reference : ndarray, shape (m, 3)
+        The points ``Phi`` was evaluated at (for the affine part of the fit).
+    affine_coefficients : callable
+        ``(A, b) -> W`` of the basis (:meth:`HarmonicBasis.affine_coefficients`).
+    regularization : float
+        Relative Tikhonov parameter; 0 gives the plain least-squares fit (singular values below
+        1e-12 of the largest are then dropped).
     """
 
-    def __init__(self, Phi: np.ndarray, rcond: float = 1e-6) -> None:
+    def __init__(self, Phi: np.ndarray, reference: np.ndarray, affine_coefficients,
+                 regularization: float = DEFAULT_REGULARIZATION) -> None:
         Phi = np.asarray(Phi, dtype=np.float64)
+        if not regularization >= 0:
+            raise ValueError("regularization must be non-negative")
+        self.Phi = Phi
         norms = np.linalg.norm(Phi, axis=0)
         norms[norms == 0] = 1.0
-        self.scale = 1.0 / norms
-        U, s, Vt = np.linalg.svd(Phi * self.scale, full_matrices=False)
-        keep = s > rcond * s[0]
-        self.rank = int(keep.sum())
+        scale = 1.0 / norms
+        U, s, Vt = np.linalg.svd(Phi * scale, full_matrices=False)
         self.singular_values = s
-        self._U = U[:, keep]
-        self._right = (Vt[keep].T / s[keep]) * self.scale[:, None]  # D V S^-1  (a, r)
+        mu = (regularization * s[0]) ** 2
+        with np.errstate(divide="ignore"):
+            filt = np.where(s > 1e-12 * s[0], s / (s * s + mu), 0.0)
+        self._U = U
+        self._right = (Vt.T * filt) * scale[:, None]  # D V diag(filter)  (a, a)
+        self.regularization = regularization
+        # affine part: least squares of [p 1] -> P, mapped to coefficients linearly
+        m = reference.shape[0]
+        X = np.hstack([reference, np.ones((m, 1))])
+        self._affine_solve = np.linalg.pinv(X)  # (4, m)
+        self._affine_coefficients = affine_coefficients
 
     @property
     def condition_number(self) -> float:
         """Condition number of the column-scaled basis matrix."""
-        return float(self.singular_values[0] / self.singular_values[-1])
-
-    def solve(self, P: np.ndarray) -> np.ndarray:
-        """Coefficients for targets ``P`` of shape (m, ...) -> (a, ...)."""
-        P = np.asarray(P, dtype=np.float64)
-        flat = P.reshape(P.shape[0], -1)
-        W = self._right @ (self._U.T @ flat)
-        return W.reshape((self._right.shape[0],) + P.shape[1:])
+        s = self.singular_values
+        return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
 
     def solve_frames(self, frames: np.ndarray) -> np.ndarray:
         """Coefficients (F, a, 3) of frames (F, m, 3)."""
+        frames = np.asarray(frames, dtype=np.float64)
         F, m, _ = frames.shape
-        W = self.solve(np.transpose(frames, (1, 0, 2)).reshape(m, 3 * F))
-        return np.transpose(W.reshape(-1, F, 3), (1, 0, 2))
+        flat = np.transpose(frames, (1, 0, 2)).reshape(m, 3 * F)
+        Aff = (self._affine_solve @ flat).reshape(4, F, 3)
+        W_aff = np.stack([self._affine_coefficients(Aff[:3, f].T, Aff[3, f]) for f in range(F)])  # (F, a, 3)
+        residual = flat - self.Phi @ np.transpose(W_aff, (1, 0, 2)).reshape(-1, 3 * F)
+        dW = self._right @ (self._U.T @ residual)
+        return W_aff + np.transpose(dW.reshape(-1, F, 3), (1, 0, 2))
