@@ -193,6 +193,19 @@ def test_archive_layout_with_sibling_reference(tmp_path, suffix, mode):
     np.testing.assert_array_equal(seq4.reference, ref)
 
 
+@pytest.mark.parametrize("name", ["out.tar.gz", "out.tar"])
+def test_archive_writer_round_trip(tmp_path, name):
+    rng = np.random.default_rng(7)
+    seq = _random_seq(rng, frames=3)
+    seq = seq.replace(reference=seq.frames[0] + 1.0)
+    save_sequence(seq, tmp_path / name)
+    assert (tmp_path / name).is_file()
+    back = load_sequence(tmp_path / name)
+    np.testing.assert_array_equal(back.frames, seq.frames)
+    np.testing.assert_array_equal(back.reference, seq.reference)
+    np.testing.assert_array_equal(back.faces, seq.faces)
+
+
 @pytest.mark.corpus
 def test_corpus_horse_gallop(corpus):
     from vhma.io.corpus import load_corpus_sequence

@@ -44,7 +44,8 @@ differs raises :class:`~vhma.errors.InvalidInputError` naming the frame file. Tr
 (``(indices, offsets)``) and also get a fan triangulation in ``faces`` (polygon ``[a, b, c, d]`` gives
 ``[a, b, c]``, ``[a, c, d]``) for code that needs triangles; the writer writes ``polygons`` when present.
 
-The writer produces a folder ``frame_0001.obj`` ... (shortest round-trip ``repr`` coordinates, so
+The writer produces a folder (or, for an archive name such as ``out.tar.xz``, a tar archive holding
+a folder) of ``frame_0001.obj`` ... (shortest round-trip ``repr`` coordinates, so
 float64 values read back bit for bit) and, when the reference differs from the first frame,
 ``reference.obj``. It writes ``polygons`` when present, else ``faces``; OBJ cannot hold tetrahedra,
 so a tet-only sequence gets its boundary triangles (use ``.npz``, ``.vtu`` or ``.usd`` to keep tets).
@@ -596,6 +597,9 @@ def write_obj_sequence(seq: Sequence, path: str | PathLike, **_options) -> None:
     this sequence.
     """
     folder = Path(path)
+    if _is_archive(folder.name):
+        _write_obj_archive(seq, folder)
+        return
     folder.mkdir(parents=True, exist_ok=True)
     block = _face_block(seq)
     width = max(4, len(str(seq.n_frames)))
@@ -614,6 +618,38 @@ def write_obj_sequence(seq: Sequence, path: str | PathLike, **_options) -> None:
             fh.write(_obj_bytes(seq.reference, block))
     elif ref_path.exists():
         ref_path.unlink()
+
+
+def _write_obj_archive(seq: Sequence, path: Path) -> None:
+    """The same files as the folder writer, inside a tar archive (compression by extension), atomically.
+
+    Members are ``<stem>/frame_0001.obj``... and ``<stem>/reference.obj`` (stem: the archive name
+    without its extension), so the archive reads back through the automatic layout rules.
+    """
+    import io
+
+    lower = path.name.lower()
+    ext = next(e for e in sorted(_ARCHIVE_EXTS, key=len, reverse=True) if lower.endswith(e))
+    mode = {".tar": "w", ".tar.gz": "w:gz", ".tgz": "w:gz", ".tar.xz": "w:xz", ".txz": "w:xz",
+            ".tar.bz2": "w:bz2", ".tbz2": "w:bz2"}[ext]
+    stem = path.name[: -len(ext)] or "frames"
+    block = _face_block(seq)
+    width = max(4, len(str(seq.n_frames)))
+    buf = io.BytesIO()
+
+    def add(tf, name: str, data: bytes) -> None:
+        info = tarfile.TarInfo(f"{stem}/{name}")
+        info.size = len(data)
+        info.mode = 0o644
+        tf.addfile(info, io.BytesIO(data))
+
+    with tarfile.open(fileobj=buf, mode=mode) as tf:
+        for i, frame in enumerate(seq.frames):
+            add(tf, f"frame_{i + 1:0{width}d}.obj", _obj_bytes(frame, block))
+        if not np.array_equal(seq.reference, seq.frames[0]):
+            add(tf, "reference.obj", _obj_bytes(seq.reference, block))
+    with atomic_write(path) as fh:
+        fh.write(buf.getvalue())
 
 
 def write_obj(seq: Sequence, path: str | PathLike, frame: int | None = None, **_options) -> None:
