@@ -8,21 +8,27 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import sys
 
 #: suite name -> module implementing it (``add_arguments(parser)``, ``run(args) -> int``)
 SUITES: dict[str, str] = {
     "basis": "vhma.bench.basis",
+    "cage": "vhma.bench.cage",
+    "rd": "vhma.bench.rd",
+    "transfer": "vhma.bench.transfer",
 }
+#: the suite a bare ``vhma bench`` runs (its options are accepted there too)
+DEFAULT_SUITE = "rd"
 
 _HELP = {
     "basis": "throughput of the harmonic basis (values, gradients, Hessians) per backend",
+    "rd": "rate-distortion of vhma against every baseline (the default suite)",
 }
 
 
 def register(sub) -> None:
     """Add ``vhma bench`` and one sub-command per suite."""
     p = sub.add_parser("bench", help="run a benchmark suite", description="Run a benchmark suite.")
+    importlib.import_module(SUITES[DEFAULT_SUITE]).add_arguments(p)
     suites = p.add_subparsers(dest="suite", metavar="SUITE", parser_class=type(p))
     for name, module_name in SUITES.items():
         sp = suites.add_parser(name, help=_HELP.get(name, f"the {name} benchmark"))
@@ -34,8 +40,5 @@ def register(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Dispatch to the chosen suite's ``run``."""
-    module_name = getattr(args, "suite_module", None)
-    if module_name is None:
-        args.bench_parser.print_help(sys.stderr)
-        return 2
+    module_name = getattr(args, "suite_module", None) or SUITES[DEFAULT_SUITE]
     return int(importlib.import_module(module_name).run(args) or 0)

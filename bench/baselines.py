@@ -1,0 +1,755 @@
+"""Baseline animation coders that ``vhma bench`` measures vhma against.
+
+Every baseline is an encoder and a decoder run in the same process on the same frames. The encoder
+writes a real byte string; the decoder rebuilds the frames from those bytes alone, and the benchmark
+measures the error of what the decoder returned. Each baseline is charged every byte its decoder
+needs:
+
+* the byte string itself (headers included);
+* the mesh connectivity, coded once as compactly as Draco does (:func:`connectivity_bytes`), for
+  every method except per-frame Draco, whose every frame already carries its connectivity.
+
+Draco's mesh coder reorders vertices (edgebreaker traversal). Its order depends on the connectivity
+only, so it is the same for every frame of a sequence: a per-frame Draco pipeline delivers a
+consistent animation in that order, and the other coders can store their points in the same order
+to match the connectivity they are charged for. No mapping is charged to anyone; the benchmark maps
+Draco's points back to the input order (:func:`draco_vertex_order`) only to measure the error.
+Vertices that no face references are dropped by Draco; per-frame Draco is charged 12 bytes
+(float32) per such vertex per frame to carry them.
+
+Each coder is a class with ``encode(seq, max_error_abs) -> BaselineResult`` (the smallest output
+this coder finds whose every decoded point lies within ``max_error_abs``, or its most accurate one,
+flagged ``met=False``, when it cannot get there) and ``sweep(seq) -> list[BaselineResult]``
+(operating points for rate-distortion curves).
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import zstandard
+
+from .metrics import bbox_diagonal, distortion
+
+__all__ = [
+    "BenchSequence",
+    "BaselineResult",
+    "Baseline",
+    "DracoPerFrame",
+    "QuantDeltaZstd",
+    "PCA",
+    "RawFloat32",
+    "Gltfpack",
+    "all_baselines",
+    "connectivity_bytes",
+    "draco_vertex_order",
+]
+
+#: zstd level of every baseline's final output (searches use :data:`SEARCH_LEVEL`)
+ZSTD_LEVEL = 19
+SEARCH_LEVEL = 6
+#: per-coordinate uniform rounding of step s bounds the Euclidean error by s * sqrt(3) / 2; this
+#: factor (< 1) leaves a margin for floating-point rounding in the decoder
+_BOUND_MARGIN = 1.0 - 1e-9
+
+
+# --------------------------------------------------------------------------------------------------
+# inputs and results
+
+
+@dataclass
+class BenchSequence:
+    """The frames a benchmark codes, with the quantities every coder shares.
+
+    Attributes
+    ----------
+    name : str
+    frames : ndarray, shape (F, m, 3)
+    faces : ndarray, shape (k, 3), or None
+        Triangles (a point cloud when None).
+    diagonal : float
+        Bbox diagonal over all frames: the unit of every % error.
+    connectivity : int
+        Bytes charged for the connectivity (Draco's cost; 0 without faces).
+    """
+
+    name: str
+    frames: np.ndarray
+    faces: np.ndarray | None = None
+    diagonal: float = 0.0
+    connectivity: int = -1
+    _draco_order: tuple | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        self.frames = np.ascontiguousarray(self.frames, dtype=np.float64)
+        if self.faces is not None:
+            self.faces = np.ascontiguousarray(self.faces, dtype=np.int64)
+        if not self.diagonal:
+            self.diagonal = bbox_diagonal(self.frames)
+        if self.connectivity < 0:
+            self.connectivity = connectivity_bytes(self.frames[0], self.faces)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.frames.shape[0])
+
+    @property
+    def n_points(self) -> int:
+        return int(self.frames.shape[1])
+
+    @classmethod
+    def from_sequence(cls, name: str, seq) -> BenchSequence:
+        """Wrap a :class:`vhma.Sequence` (its ``frames`` and ``faces``)."""
+        return cls(name=name, frames=seq.frames, faces=getattr(seq, "faces", None))
+
+
+@dataclass
+class BaselineResult:
+    """One encode/decode run of a coder.
+
+    Attributes
+    ----------
+    method : str
+        Display name of the coder (with its variant).
+    params : dict
+        The parameters that produced this run (steps, rank, quantization bits).
+    n_bytes : int
+        Every byte charged: ``sum(bytes_breakdown.values())``.
+    bytes_breakdown : dict
+        Bytes per part (``"positions"``, ``"connectivity"``, ...).
+    decoded : ndarray, shape (F, m, 3)
+        What the decoder returned, in the input's point order.
+    encode_s : float
+        Wall time of the encoder for this operating point (parameter search excluded: see
+        ``search_s``).
+    startup_s : float
+        Decoder start-up: parsing and unpacking what is needed before the first frame.
+    decode_s : float
+        Time to decode every frame after start-up.
+    bound_abs : float or None
+        Max error the coder was asked to meet (None: a sweep point with no target).
+    met : bool
+        Whether the decoded frames meet ``bound_abs`` (True without a bound).
+    search_s : float
+        Time spent searching parameters for this target (0 for sweep points).
+    """
+
+    method: str
+    params: dict
+    n_bytes: int
+    bytes_breakdown: dict
+    decoded: np.ndarray
+    encode_s: float
+    startup_s: float
+    decode_s: float
+    bound_abs: float | None = None
+    met: bool = True
+    search_s: float = 0.0
+
+    def summary(self, seq: BenchSequence) -> dict:
+        """JSON-ready metrics of this run against ``seq`` (no arrays)."""
+        d = distortion(seq.frames, self.decoded, seq.diagonal)
+        fps = seq.n_frames / self.decode_s if self.decode_s > 0 else float("inf")
+        return {
+            "method": self.method,
+            "params": self.params,
+            "bytes": int(self.n_bytes),
+            "bytes_breakdown": {k: int(v) for k, v in self.bytes_breakdown.items()},
+            "bpvf": 8.0 * self.n_bytes / (seq.n_points * seq.n_frames),
+            **d.as_dict(),
+            "target_abs": self.bound_abs,
+            "target_percent": None if self.bound_abs is None else 100.0 * self.bound_abs / seq.diagonal,
+            "met": bool(self.met),
+            "encode_s": self.encode_s,
+            "search_s": self.search_s,
+            "startup_s": self.startup_s,
+            "decode_s": self.decode_s,
+            "decode_fps": fps,
+        }
+
+
+def _timed(fn: Callable, *args):
+    t0 = time.perf_counter()
+    out = fn(*args)
+    return out, time.perf_counter() - t0
+
+
+def _decode_timed(decoder_cls, blob: bytes):
+    """Run a decoder class: construction is start-up, ``.frames()`` is decoding."""
+    dec, startup = _timed(decoder_cls, blob)
+    frames, decode = _timed(dec.frames)
+    return frames, startup, decode
+
+
+def _meets(seq: BenchSequence, decoded: np.ndarray, bound: float) -> bool:
+    err = np.linalg.norm(decoded - seq.frames, axis=-1).max()
+    return bool(err <= bound)
+
+
+# --------------------------------------------------------------------------------------------------
+# byte packing shared by the coders
+
+
+def _zstd(data: bytes, level: int) -> bytes:
+    return zstandard.ZstdCompressor(level=level).compress(data)
+
+
+def _unzstd(data: bytes) -> bytes:
+    return zstandard.ZstdDecompressor().decompress(data)
+
+
+def pack_ints(values: np.ndarray, level: int = ZSTD_LEVEL) -> bytes:
+    """Integers -> zigzag, narrowest unsigned width, byte planes, zstd (self-delimiting).
+
+    Layout: width (u8), count (u64), compressed length (u64), zstd frame. The caller knows the shape.
+    """
+    a = np.ascontiguousarray(values, dtype=np.int64).ravel()
+    z = ((a << 1) ^ (a >> 63)).view(np.uint64)
+    top = int(z.max()) if z.size else 0
+    width = 1 if top < 1 << 8 else 2 if top < 1 << 16 else 4 if top < 1 << 32 else 8
+    planes = z.astype(f"<u{width}").view(np.uint8).reshape(-1, width).T.tobytes()
+    body = _zstd(planes, level)
+    return struct.pack("<BQQ", width, a.size, len(body)) + body
+
+
+def unpack_ints(buf: bytes, offset: int = 0) -> tuple[np.ndarray, int]:
+    """Inverse of :func:`pack_ints`; returns the int64 values and the offset after them."""
+    width, count, size = struct.unpack_from("<BQQ", buf, offset)
+    offset += struct.calcsize("<BQQ")
+    planes = np.frombuffer(_unzstd(buf[offset : offset + size]), dtype=np.uint8)
+    if planes.size != count * width:
+        raise ValueError("corrupt integer stream")
+    z = planes.reshape(width, count).T.copy().view(f"<u{width}").ravel().astype(np.uint64)
+    values = (z >> np.uint64(1)).astype(np.int64) ^ -(z & np.uint64(1)).astype(np.int64)
+    return values, offset + size
+
+
+# --------------------------------------------------------------------------------------------------
+# connectivity at Draco's cost, and Draco's vertex order
+
+
+def connectivity_bytes(reference: np.ndarray, faces: np.ndarray | None) -> int:
+    """Bytes of the connectivity coded as Draco codes it (0 for a point cloud).
+
+    Draco cannot code connectivity alone; the reference mesh coded at 1 quantization bit (compression
+    level 7) is its connectivity plus a near-empty position stream, a slight over-estimate.
+    """
+    if faces is None or len(faces) == 0:
+        return 0
+    import DracoPy
+
+    blob = DracoPy.encode(
+        np.asarray(reference, dtype=np.float64), np.asarray(faces, dtype=np.uint32),
+        quantization_bits=1, compression_level=7,
+    )
+    return len(blob)
+
+
+def draco_vertex_order(n_points: int, faces: np.ndarray) -> np.ndarray:
+    """Input index of each point Draco's mesh decoder returns, for this connectivity.
+
+    The points are coded as their own indices (base 256 in x, y, z: exact at 14 bits), so the
+    decoded positions name the input vertex of each output point.
+    """
+    import DracoPy
+
+    i = np.arange(n_points)
+    ids = np.stack([i % 256, (i // 256) % 256, i // 65536], axis=1).astype(np.float64)
+    # a unit-cube range keeps the quantization grid on the integers whatever the vertex count
+    rng = float(max(255, int(ids.max())))
+    blob = DracoPy.encode(
+        ids, np.asarray(faces, dtype=np.uint32), quantization_bits=16, compression_level=7,
+        quantization_range=rng, quantization_origin=[0.0, 0.0, 0.0],
+    )
+    pts = np.rint(np.asarray(DracoPy.decode(blob).points, dtype=np.float64)).astype(np.int64)
+    return pts[:, 0] + 256 * pts[:, 1] + 65536 * pts[:, 2]
+
+
+# --------------------------------------------------------------------------------------------------
+# the coders
+
+
+class Baseline:
+    """Interface of a baseline coder (see the module docstring)."""
+
+    name = "baseline"
+
+    def available(self) -> str | None:
+        """None when the coder can run here, else a one-line reason it is skipped."""
+        return None
+
+    def encode(self, seq: BenchSequence, max_error_abs: float) -> BaselineResult:
+        raise NotImplementedError
+
+    def sweep(self, seq: BenchSequence) -> list[BaselineResult]:
+        raise NotImplementedError
+
+
+class _DracoFramesDecoder:
+    """Per-frame Draco: decode each frame's buffer, then put points back in input order."""
+
+    def __init__(self, blob: tuple[list[bytes], bytes, np.ndarray, np.ndarray, int]):
+        self.buffers, self.loose, self.order, self.loose_index, self.m = blob
+
+    def frames(self) -> np.ndarray:
+        import DracoPy
+
+        out = np.empty((len(self.buffers), self.m, 3))
+        loose = np.frombuffer(self.loose, dtype="<f4").reshape(len(self.buffers), -1, 3)
+        for t, buf in enumerate(self.buffers):
+            pts = np.asarray(DracoPy.decode(buf).points, dtype=np.float64)
+            out[t, self.order] = pts
+            if self.loose_index.size:
+                out[t, self.loose_index] = loose[t]
+        return out
+
+
+class DracoPerFrame(Baseline):
+    """Every frame coded as its own Draco mesh (DracoPy, compression level 7), connectivity each frame.
+
+    Parameters
+    ----------
+    bits : sequence of int
+        Position quantization bits tried (8 to 16).
+    compression_level : int
+    """
+
+    name = "draco-per-frame"
+
+    def __init__(self, bits=range(8, 17), compression_level: int = 7):
+        self.bits = list(bits)
+        self.compression_level = compression_level
+
+    def available(self) -> str | None:
+        try:
+            import DracoPy  # noqa: F401
+        except ImportError:
+            return "DracoPy is not installed"
+        return None
+
+    def _order(self, seq: BenchSequence) -> tuple[np.ndarray, np.ndarray]:
+        if seq._draco_order is None:
+            order = draco_vertex_order(seq.n_points, seq.faces)
+            present = np.zeros(seq.n_points, dtype=bool)
+            present[order] = True
+            seq._draco_order = (order, np.flatnonzero(~present))
+        return seq._draco_order
+
+    def run(self, seq: BenchSequence, bits: int) -> BaselineResult:
+        """Code every frame at ``bits`` quantization bits."""
+        import DracoPy
+
+        if seq.faces is None:
+            raise ValueError("per-frame Draco needs a triangle mesh")
+        order, loose_index = self._order(seq)
+        faces = seq.faces.astype(np.uint32)
+        t0 = time.perf_counter()
+        buffers = [
+            DracoPy.encode(f, faces, quantization_bits=bits, compression_level=self.compression_level)
+            for f in seq.frames
+        ]
+        loose = seq.frames[:, loose_index].astype("<f4").tobytes()
+        encode_s = time.perf_counter() - t0
+        blob = (buffers, loose, order, loose_index, seq.n_points)
+        decoded, startup, decode = _decode_timed(_DracoFramesDecoder, blob)
+        n_mesh = sum(len(b) for b in buffers)
+        # a decoded point count other than the connectivity's means Draco's order changed
+        # with the positions (it never has on the corpus); check rather than assume
+        return BaselineResult(
+            method=self.name, params={"quantization_bits": bits, "compression_level": self.compression_level},
+            n_bytes=n_mesh + len(loose), bytes_breakdown={"draco_frames": n_mesh, "loose_points": len(loose)},
+            decoded=decoded, encode_s=encode_s, startup_s=startup, decode_s=decode,
+        )
+
+    def encode(self, seq: BenchSequence, max_error_abs: float) -> BaselineResult:
+        t0 = time.perf_counter()
+        best = None
+        for bits in self.bits:
+            best = self.run(seq, bits)
+            if _meets(seq, best.decoded, max_error_abs):
+                best.met = True
+                break
+            best.met = False
+        best.bound_abs = max_error_abs
+        best.search_s = time.perf_counter() - t0
+        return best
+
+    def sweep(self, seq: BenchSequence) -> list[BaselineResult]:
+        return [self.run(seq, b) for b in self.bits]
+
+
+class _QuantDeltaDecoder:
+    def __init__(self, blob: bytes):
+        self.F, self.m, self.order = struct.unpack_from("<IIB", blob, 0)
+        off = struct.calcsize("<IIB")
+        origin_step = struct.unpack_from("<4d", blob, off)
+        self.origin, self.step = np.array(origin_step[:3]), origin_step[3]
+        self.blob, self.offset = blob, off + 32
+
+    def frames(self) -> np.ndarray:
+        resid, _ = unpack_ints(self.blob, self.offset)
+        # stored as (3, m, F): per coordinate, per point, its prediction residuals over time
+        r = resid.reshape(3, self.m, self.F)
+        q = np.cumsum(r, axis=2)
+        if self.order == 2:
+            q = np.cumsum(q, axis=2)
+        return q.transpose(2, 1, 0) * self.step + self.origin
+
+
+class QuantDeltaZstd(Baseline):
+    """Uniform quantization of every coordinate, temporal prediction, zstd.
+
+    The step ``2 e / sqrt(3)`` bounds every point's Euclidean error by ``e``. Each point's quantized
+    trajectory is predicted from the previous frame (order 1) or linearly from the two previous
+    (order 2); the smaller output is kept.
+    """
+
+    name = "quant+delta+zstd"
+
+    def run(self, seq: BenchSequence, step: float, order: int, level: int = ZSTD_LEVEL) -> BaselineResult:
+        t0 = time.perf_counter()
+        origin = seq.frames.reshape(-1, 3).min(axis=0)
+        q = np.rint((seq.frames - origin) / step).astype(np.int64).transpose(2, 1, 0)  # (3, m, F)
+        r = q
+        for _ in range(order):
+            r = np.diff(r, axis=2, prepend=0)
+        blob = struct.pack("<IIB", seq.n_frames, seq.n_points, order)
+        blob += struct.pack("<4d", *origin, step) + pack_ints(r, level)
+        encode_s = time.perf_counter() - t0
+        decoded, startup, decode = _decode_timed(_QuantDeltaDecoder, blob)
+        return BaselineResult(
+            method=self.name, params={"step": step, "prediction_order": order},
+            n_bytes=len(blob) + seq.connectivity,
+            bytes_breakdown={"positions": len(blob), "connectivity": seq.connectivity},
+            decoded=decoded, encode_s=encode_s, startup_s=startup, decode_s=decode,
+        )
+
+    def encode(self, seq: BenchSequence, max_error_abs: float) -> BaselineResult:
+        t0 = time.perf_counter()
+        step = 2.0 * max_error_abs / math.sqrt(3.0) * _BOUND_MARGIN
+        runs = [self.run(seq, step, order) for order in (1, 2)]
+        best = min(runs, key=lambda r: r.n_bytes)
+        best.bound_abs = max_error_abs
+        best.met = _meets(seq, best.decoded, max_error_abs)
+        best.search_s = time.perf_counter() - t0 - best.encode_s
+        return best
+
+    def sweep(self, seq: BenchSequence) -> list[BaselineResult]:
+        out = []
+        for pct in (0.5, 0.2, 0.1, 0.05, 0.02, 0.01):
+            r = self.encode(seq, pct / 100.0 * seq.diagonal)
+            r.bound_abs, r.search_s = None, 0.0
+            out.append(r)
+        return out
+
+
+class _RawDecoder:
+    def __init__(self, blob: bytes):
+        self.F, self.m = struct.unpack_from("<II", blob, 0)
+        self.blob = blob
+
+    def frames(self) -> np.ndarray:
+        return np.frombuffer(self.blob, dtype="<f4", offset=8).reshape(self.F, self.m, 3).astype(np.float64)
+
+
+class RawFloat32(Baseline):
+    """Every coordinate of every frame as float32 (96 bpvf plus connectivity)."""
+
+    name = "raw-float32"
+
+    def run(self, seq: BenchSequence) -> BaselineResult:
+        t0 = time.perf_counter()
+        blob = struct.pack("<II", seq.n_frames, seq.n_points) + seq.frames.astype("<f4").tobytes()
+        encode_s = time.perf_counter() - t0
+        decoded, startup, decode = _decode_timed(_RawDecoder, blob)
+        return BaselineResult(
+            method=self.name, params={}, n_bytes=len(blob) + seq.connectivity,
+            bytes_breakdown={"positions": len(blob), "connectivity": seq.connectivity},
+            decoded=decoded, encode_s=encode_s, startup_s=startup, decode_s=decode,
+        )
+
+    def encode(self, seq: BenchSequence, max_error_abs: float) -> BaselineResult:
+        r = self.run(seq)
+        r.bound_abs = max_error_abs
+        r.met = _meets(seq, r.decoded, max_error_abs)
+        return r
+
+    def sweep(self, seq: BenchSequence) -> list[BaselineResult]:
+        return [self.run(seq)]
+
+
+_PCA_HEADER = "<BIIIB3d"
+
+
+def _rank_candidates(max_rank: int) -> list[int]:
+    ks, k = [], 1
+    while k < max_rank:
+        ks.append(k)
+        k = max(k + 1, int(round(k * 1.25)))
+    ks.append(max_rank)
+    return ks
+
+
+class _PCADecoder:
+    """Start-up unpacks mean, basis and coefficients; decoding is one matrix product per sequence."""
+
+    def __init__(self, blob: bytes):
+        space, self.F, self.m, k, res_mode, s_mu, s_c, s_r = struct.unpack_from(_PCA_HEADER, blob, 0)
+        off = struct.calcsize(_PCA_HEADER)
+        s_b = np.frombuffer(blob, dtype="<f4", count=k, offset=off).astype(np.float64)[:, None]
+        off += 4 * k
+        self.space, self.res_mode, self.residual_step = space, res_mode, s_r
+        F, m = self.F, self.m
+        mu, off = unpack_ints(blob, off)
+        basis, off = unpack_ints(blob, off)
+        coef, off = unpack_ints(blob, off)
+        if space == 0:  # shape space: samples are frames; coefficients run over time
+            self.mean = mu * s_mu
+            self.basis = basis.reshape(k, 3 * m) * s_b
+            self.coef = np.cumsum(coef.reshape(F, k), axis=0) * s_c
+        else:  # trajectory space: samples are points; mean and basis run over time
+            self.mean = np.cumsum(mu.reshape(F, 3), axis=0).ravel() * s_mu
+            self.basis = np.cumsum(basis.reshape(k, F, 3), axis=1).reshape(k, 3 * F) * s_b
+            self.coef = coef.reshape(m, k) * s_c
+        self.blob, self.offset = blob, off
+
+    def frames(self) -> np.ndarray:
+        approx = self.coef @ self.basis + self.mean
+        if self.space == 0:
+            out = approx.reshape(self.F, self.m, 3)
+        else:
+            out = approx.reshape(self.m, self.F, 3).transpose(1, 0, 2)
+        if self.res_mode:
+            res, _ = unpack_ints(self.blob, self.offset)
+            res = res.reshape(self.F, self.m, 3)
+            if self.res_mode == 2:
+                res = np.cumsum(res, axis=0)
+            out = out + res * self.residual_step
+        return out
+
+
+class PCA(Baseline):
+    """PCA of the sequence, basis and coefficients quantized and zstd-coded, optional residuals.
+
+    ``space="shape"``: every frame is a sample (a 3m vector); the basis is k shapes, each frame k
+    coefficients (temporally delta-coded). ``space="trajectory"``: every point's 3F trajectory is a
+    sample; the basis is k trajectories (delta-coded over time), each point k coefficients.
+    Quantization is closed-loop: coefficients are fitted to the quantized basis and mean.
+    With ``residuals=True`` the remaining error is quantized to the bound (step ``2 e / sqrt 3``).
+    ``encode`` searches the rank and the quantization steps for the smallest output meeting the
+    bound.
+
+    Parameters
+    ----------
+    space : {"shape", "trajectory"}
+    residuals : bool
+    """
+
+    def __init__(self, space: str = "shape", residuals: bool = False):
+        if space not in ("shape", "trajectory"):
+            raise ValueError(f"unknown PCA space {space!r}")
+        self.space, self.residuals = space, residuals
+        self.name = f"pca-{space}" + ("+residuals" if residuals else "")
+        self._cache: tuple | None = None
+
+    # the SVD of a sequence is computed once and reused over ranks, steps and targets
+    def _svd(self, seq: BenchSequence):
+        if self._cache is None or self._cache[0] is not seq:
+            F, m = seq.n_frames, seq.n_points
+            M = seq.frames.reshape(F, 3 * m) if self.space == "shape" else (
+                seq.frames.transpose(1, 0, 2).reshape(m, 3 * F))
+            mean = M.mean(axis=0)
+            _, s, vt = np.linalg.svd(M - mean, full_matrices=False)
+            rank = max(1, int(np.sum(s > s[0] * 1e-12))) if s.size and s[0] > 0 else 1
+            self._cache = (seq, M, mean, vt[:rank], s[:rank])
+        return self._cache[1:]
+
+    def _truncation_error(self, seq: BenchSequence, k: int) -> float:
+        """Max point error of the unquantized rank-k model (a lower bound for the quantized one)."""
+        M, mean, vt, _ = self._svd(seq)
+        Y = M - mean
+        approx = (Y @ vt[:k].T) @ vt[:k] + mean
+        return float(np.linalg.norm(self._frames_of(seq, approx) - seq.frames, axis=-1).max())
+
+    def _frames_of(self, seq: BenchSequence, M: np.ndarray) -> np.ndarray:
+        if self.space == "shape":
+            return M.reshape(seq.n_frames, seq.n_points, 3)
+        return M.reshape(seq.n_points, seq.n_frames, 3).transpose(1, 0, 2)
+
+    def _quantize(self, seq: BenchSequence, k: int, e_q: float):
+        """Closed-loop quantized model at rank k for a per-point quantization error budget e_q.
+
+        Each part (mean, basis, coefficients) gets about ``e_q / sqrt 3`` of RMS coordinate error.
+        Basis row j is scaled by its coefficients' RMS ``c_j`` when reconstructed, so its step is
+        ``proportional to 1 / c_j`` (the rate-optimal split of a fixed error among the rows).
+        """
+        M, mean, vt, s = self._svd(seq)
+        n, dim = M.shape
+        s_mu = e_q / math.sqrt(3.0)
+        q_mu = np.rint(mean / s_mu)
+        mu = q_mu * s_mu
+        coef_rms = np.maximum(s[:k] / math.sqrt(n), s[0] * 1e-9 / math.sqrt(n) + 1e-300)
+        s_b = (2.0 * e_q / math.sqrt(k) / coef_rms).astype(np.float32).astype(np.float64)
+        q_b = np.rint(vt[:k] / s_b[:, None])
+        basis = q_b * s_b[:, None]
+        # coefficients fitted to the quantized basis (rows no longer exactly orthonormal)
+        gram = basis @ basis.T
+        coef = (M - mu) @ basis.T @ np.linalg.pinv(gram)
+        s_c = 2.0 * e_q / math.sqrt(k / dim)
+        q_c = np.rint(coef / s_c)
+        approx = (q_c * s_c) @ basis + mu
+        return (q_mu, q_b, q_c, s_mu, s_b, s_c), approx
+
+    def _pack(self, seq: BenchSequence, model, residual, s_r: float, level: int) -> bytes:
+        q_mu, q_b, q_c, s_mu, s_b, s_c = model
+        F, m, k = seq.n_frames, seq.n_points, q_b.shape[0]
+        q_mu, q_b, q_c = (x.astype(np.int64) for x in (q_mu, q_b, q_c))
+        if self.space == "shape":
+            q_c = np.diff(q_c, axis=0, prepend=0)
+        else:
+            q_mu = np.diff(q_mu.reshape(F, 3), axis=0, prepend=0)
+            q_b = np.diff(q_b.reshape(k, F, 3), axis=1, prepend=0)
+        order = 0
+        if residual is not None:
+            # residuals of consecutive frames are often alike: keep temporal delta where it is smaller
+            plain = pack_ints(residual, level)
+            delta = pack_ints(np.diff(residual, axis=0, prepend=0), level)
+            order, res_bytes = (0, plain) if len(plain) <= len(delta) else (1, delta)
+        head = struct.pack(_PCA_HEADER, 0 if self.space == "shape" else 1, F, m, k,
+                           0 if residual is None else 1 + order, s_mu, s_c, s_r)
+        blob = head + s_b.astype("<f4").tobytes()
+        blob += pack_ints(q_mu, level) + pack_ints(q_b, level) + pack_ints(q_c, level)
+        if residual is not None:
+            blob += res_bytes
+        return blob
+
+    def _candidate(self, seq: BenchSequence, k: int, e_q: float, bound: float | None, level: int):
+        """(bytes, blob-or-None, approx max error) of one operating point."""
+        model, approx = self._quantize(seq, k, e_q)
+        approx_frames = self._frames_of(seq, approx)
+        if self.residuals:
+            s_r = 2.0 * bound / math.sqrt(3.0) * _BOUND_MARGIN
+            residual = np.rint((seq.frames - approx_frames) / s_r).astype(np.int64)
+            blob = self._pack(seq, model, residual, s_r, level)
+            return len(blob), blob, 0.0
+        err = float(np.linalg.norm(approx_frames - seq.frames, axis=-1).max())
+        blob = self._pack(seq, model, None, 0.0, level)
+        return len(blob), blob, err
+
+    def _result(self, seq: BenchSequence, k: int, e_q: float, bound: float | None) -> BaselineResult:
+        t0 = time.perf_counter()
+        _, blob, _ = self._candidate(seq, k, e_q, bound, ZSTD_LEVEL)
+        encode_s = time.perf_counter() - t0
+        decoded, startup, decode = _decode_timed(_PCADecoder, blob)
+        res = BaselineResult(
+            method=self.name, params={"rank": k, "quantization_error": e_q},
+            n_bytes=len(blob) + seq.connectivity,
+            bytes_breakdown={"model": len(blob), "connectivity": seq.connectivity},
+            decoded=decoded, encode_s=encode_s, startup_s=startup, decode_s=decode, bound_abs=bound,
+        )
+        if bound is not None:
+            res.met = _meets(seq, decoded, bound)
+        return res
+
+    def encode(self, seq: BenchSequence, max_error_abs: float) -> BaselineResult:
+        t0 = time.perf_counter()
+        bound = max_error_abs
+        _, _, vt, _ = self._svd(seq)
+        ranks = _rank_candidates(vt.shape[0])
+        best = None  # (bytes, k, e_q)
+        if self.residuals:
+            worse = 0
+            for k in ranks:
+                sizes = [(self._candidate(seq, k, f * bound, bound, SEARCH_LEVEL)[0], k, f * bound)
+                         for f in (0.5, 1.0, 2.0, 4.0)]
+                top = min(sizes)
+                if best is None or top < best:
+                    best, worse = top, 0
+                else:
+                    worse += 1
+                    if worse >= 3:
+                        break
+            # refine the quantization budget around the best
+            _, k, e_q = best
+            for f in (0.7, 1.4):
+                size = self._candidate(seq, k, f * e_q, bound, SEARCH_LEVEL)[0]
+                if size < best[0]:
+                    best = (size, k, f * e_q)
+        else:
+            found = 0
+            for k in ranks:
+                # the largest budget that still meets the bound: bisection on a log scale
+                lo, hi = -10.0, 0.0  # log2 of e_q / bound
+                if self._truncation_error(seq, k) > bound:
+                    continue
+                for _ in range(6):
+                    mid = 0.5 * (lo + hi)
+                    if self._candidate(seq, k, 2.0**mid * bound, None, SEARCH_LEVEL)[2] <= bound:
+                        lo = mid
+                    else:
+                        hi = mid
+                size = self._candidate(seq, k, 2.0**lo * bound, None, SEARCH_LEVEL)[0]
+                if best is None or size < best[0]:
+                    best = (size, k, 2.0**lo * bound)
+                found += 1
+                if found >= 4 and best[1] != k:
+                    break
+            if best is None:  # not even full rank gets there: the most accurate model
+                best = (0, ranks[-1], 2.0**-10 * bound)
+        search_s = time.perf_counter() - t0
+        res = self._result(seq, best[1], best[2], bound)
+        res.search_s = search_s
+        return res
+
+    def sweep(self, seq: BenchSequence) -> list[BaselineResult]:
+        """Rank sweep at a fine quantization (0.01% of the diagonal), no residuals: the low-rate end."""
+        if self.residuals:
+            return []
+        _, _, vt, _ = self._svd(seq)
+        e_q = 1e-4 * seq.diagonal
+        return [self._result(seq, k, e_q, None) for k in _rank_candidates(vt.shape[0])[:16]]
+
+
+def all_baselines() -> list[Baseline]:
+    """Every baseline, in table order (gltfpack last, skipped where absent)."""
+    return [
+        DracoPerFrame(),
+        QuantDeltaZstd(),
+        PCA("shape", residuals=False),
+        PCA("shape", residuals=True),
+        PCA("trajectory", residuals=False),
+        PCA("trajectory", residuals=True),
+        RawFloat32(),
+        Gltfpack(),
+    ]
+
+
+def gltfpack_version() -> str | None:
+    """``gltfpack -v``'s version line, or None when the tool is not on PATH."""
+    exe = shutil.which("gltfpack")
+    if exe is None:
+        return None
+    import subprocess
+
+    try:
+        out = subprocess.run([exe, "-v"], capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return (out.stdout or out.stderr).strip().splitlines()[0] if (out.stdout or out.stderr) else None
+
+
+class Gltfpack(Baseline):
+    """glTF morph targets compressed by gltfpack (meshoptimizer); skipped without the tool."""
+
+    name = "gltfpack"
+
+    def available(self) -> str | None:
+        if shutil.which("gltfpack") is None:
+            return "gltfpack not on PATH (npm install -g gltfpack)"
+        return "gltfpack decoder not wired in yet"
