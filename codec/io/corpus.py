@@ -94,12 +94,13 @@ def corpus_dir() -> Path | None:
 
 
 def _locate_corpus() -> Path | None:
-    """The corpus folder: ``$VHMA_CORPUS`` if set, else ``../shared/corpus`` relative to the repository
-    (then to the working directory); ``None`` when none exists."""
+    """The corpus folder: ``$VHMA_CORPUS`` if set (None when it is not a folder), else
+    ``../shared/corpus`` relative to the repository, then to the working directory; else ``None``."""
     env = os.environ.get("VHMA_CORPUS")
-    candidates = [Path(env)] if env else []
+    if env:  # an explicit setting wins, even when it names nothing (tests run "without corpus" so)
+        return Path(env) if Path(env).is_dir() else None
     repo = Path(__file__).resolve().parents[2]
-    candidates += [repo.parent / "shared" / "corpus", Path.cwd().parent / "shared" / "corpus"]
+    candidates = [repo.parent / "shared" / "corpus", Path.cwd().parent / "shared" / "corpus"]
     for c in candidates:
         if c.is_dir():
             return c
