@@ -40,7 +40,9 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import sys
 import time
+import types
 from collections.abc import Sequence as SequenceABC
 from dataclasses import dataclass, field
 from os import PathLike
@@ -531,6 +533,13 @@ def transfer(
     -------
     TransferReport
     """
+    return _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothness, n_samples,
+                         anchor_scale, target_cage_faces, decode)[0]
+
+
+def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothness, n_samples, anchor_scale,
+                  target_cage_faces, decode) -> tuple[TransferReport, TransferOperator]:
+    """:func:`transfer`, also returning the operator (for benchmarks)."""
     from .decoder import open as open_vhma
     from .encoder import encode_coefficients
     from .landmarks import Landmarks, load_landmarks
@@ -589,7 +598,7 @@ def transfer(
                        polygons=tgt.polygons, components=tgt.components, fps=float(getattr(src, "fps", 30.0)))
         save_sequence(seq, decode)
         decoded = str(decode)
-    return TransferReport(
+    report = TransferReport(
         out_path=str(out_path),
         n_frames=int(W_T.shape[0]),
         n_landmarks=int(op.landmarks_target.shape[0]),
@@ -602,6 +611,7 @@ def transfer(
         parameters=params,
         decoded_path=decoded,
     )
+    return report, op
 
 
 def operator_from_landmarks(
@@ -630,3 +640,14 @@ def operator_from_landmarks(
         names=resolved.names,
         **options,
     )
+
+
+class _CallableModule(types.ModuleType):
+    """``vhma.transfer`` names both this module and :func:`transfer`; importing the submodule makes
+    Python bind the package attribute to the module, so the module forwards calls to the function."""
+
+    def __call__(self, *args, **kwargs) -> TransferReport:
+        return transfer(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule

@@ -1,0 +1,208 @@
+"""``vhma bench transfer``: deformation transfer against Sumner-Popovic ground truth, and its speed.
+
+Accuracy. For each pair (cat-poses -> lion-poses with the corpus marker file ``markers-cat-lion.yml``,
+horse-poses -> elephant-poses with the project's ``bench/landmarks/horse-elephant.json``) the source
+sequence is encoded to a ``.vhma`` on a generated cage (:func:`vhma.make_cage`), transferred through
+the whole file pipeline onto the target reference pose and a generated target cage, decoded, and
+compared with the target poses that Sumner and Popovic's deformation transfer produced (dense
+correspondence). The error is the mean per-vertex distance after removing each frame's translation
+(both frames centred on their centroids), in % of the target reference's bounding-box diagonal,
+averaged over frames; next to it is the same error of leaving the target static (its reference pose).
+
+Speed. On the cat -> lion operator (source cage of about 500 faces), or on synthetic box cages of
+about 500 faces when the corpus is absent: the one-time operator set-up (landmark gradients, Hessian
+Gram matrix, Cholesky factorisation, forming ``T``), and the marginal cost of one more transferred
+pose, measured as the time to apply the operator to a batch of 1000 coefficient frames divided by
+1000 (best of several runs), with a single-frame call beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+__all__ = ["add_arguments", "run", "PAIRS", "ground_truth_error", "speed"]
+
+_LANDMARKS = Path(__file__).resolve().parent / "landmarks"
+
+#: pair name -> (source corpus sequence, target corpus sequence, landmark file relative to the corpus or
+#: to bench/landmarks)
+PAIRS = {
+    "cat-lion": ("cat-poses", "lion-poses", ("corpus", "dt-markers-correspondences/markers-cat-lion.yml")),
+    "horse-elephant": ("horse-poses", "elephant-poses", ("bench", "horse-elephant.json")),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``vhma bench transfer``."""
+    parser.add_argument("--pairs", default=",".join(PAIRS), help=f"comma-separated pairs (default {','.join(PAIRS)})")
+    parser.add_argument("--cage-faces", type=int, default=500, help="face budget of both cages (default 500)")
+    parser.add_argument("--smoothness", type=float, default=None, help="lambda (default: the library default)")
+    parser.add_argument("--samples", type=int, default=None, help="regularisation samples (default: library)")
+    parser.add_argument("--no-speed", action="store_true", help="skip the speed measurement")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+
+
+def ground_truth_error(transferred, truth, reference) -> tuple[float, float, list[float]]:
+    """Mean per-vertex error after removing each frame's translation, in % of the reference's diagonal.
+
+    Returns ``(transfer error, static error, per-frame transfer errors)``.
+    """
+    import numpy as np
+
+    diag = float(np.linalg.norm(reference.max(0) - reference.min(0)))
+
+    def per_frame(frames):
+        out = []
+        for a, b in zip(frames, truth):
+            out.append(float(np.linalg.norm((a - a.mean(0)) - (b - b.mean(0)), axis=1).mean()) / diag * 100)
+        return out
+
+    ours = per_frame(transferred)
+    static = per_frame([reference] * len(truth))
+    return float(np.mean(ours)), float(np.mean(static)), ours
+
+
+def _landmark_path(kind: str, rel: str, corpus: Path) -> Path:
+    return (corpus / rel) if kind == "corpus" else (_LANDMARKS / rel)
+
+
+def _run_pair(name: str, corpus: Path, args) -> dict:
+    import vhma
+    from vhma.encoder import encode
+    from vhma.io.corpus import load_corpus_sequence
+    from vhma.transfer import DEFAULT_SAMPLES, DEFAULT_SMOOTHNESS, _run_transfer, target_cage_for
+
+    src_name, tgt_name, (kind, rel) = PAIRS[name]
+    t0 = time.perf_counter()
+    src = load_corpus_sequence(src_name)
+    tgt = load_corpus_sequence(tgt_name)
+    t_load = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    cage_S = target_cage_for(src, args.cage_faces)
+    cage_T = target_cage_for(tgt, args.cage_faces)
+    t_cages = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory(prefix="vhma-bench-transfer-") as tmp:
+        src_path = Path(tmp) / f"{src_name}.vhma"
+        out_path = Path(tmp) / f"{tgt_name}-transferred.vhma"
+        t0 = time.perf_counter()
+        encode(src, src_path, cage=cage_S)
+        t_encode = time.perf_counter() - t0
+        template = tgt.replace(frames=tgt.reference[None])
+        report, op = _run_transfer(
+            src_path, template, _landmark_path(kind, rel, corpus), out_path, cage_T,
+            DEFAULT_SMOOTHNESS if args.smoothness is None else args.smoothness,
+            DEFAULT_SAMPLES if args.samples is None else args.samples, "auto", args.cage_faces, None)
+        t0 = time.perf_counter()
+        frames = vhma.open(out_path).frames()
+        t_decode = time.perf_counter() - t0
+    err, static, per_frame = ground_truth_error(frames, tgt.frames, tgt.reference)
+    return {
+        "pair": name,
+        "source": src_name,
+        "target": tgt_name,
+        "frames": int(frames.shape[0]),
+        "landmarks": report.n_landmarks,
+        "landmark_file": rel,
+        "source_cage_faces": cage_S.n_faces,
+        "target_cage_faces": cage_T.n_faces,
+        "smoothness": op.smoothness,
+        "error_percent": err,
+        "static_error_percent": static,
+        "per_frame_error_percent": per_frame,
+        "setup_seconds": op.setup_seconds,
+        "seconds": {"load": t_load, "cages": t_cages, "encode_source": t_encode,
+                    "transfer_total": report.total_seconds, "decode": t_decode},
+        "_operator": op,
+    }
+
+
+def speed(op=None, batch: int = 1000, repeat: int = 5) -> dict:
+    """Set-up time and marginal cost per transferred pose of an operator (built here when ``op`` is None)."""
+    import numpy as np
+
+    if op is None:
+        from vhma.synthetic import box_cage
+        from vhma.transfer import TransferOperator
+
+        cage_S = box_cage([-1, -1, -1], [1, 1, 1], 6)  # 432 faces
+        cage_T = box_cage([-1.5, -0.8, -1], [1.5, 0.8, 1], 7)  # 588 faces
+        rng = np.random.default_rng(0)
+        q = rng.uniform(-0.6, 0.6, (40, 3))
+        op = TransferOperator(cage_S, cage_T, q, q * [1.4, 0.75, 0.9])
+    rng = np.random.default_rng(1)
+    W = rng.normal(size=(batch, op.n_source_functions, 3))
+    op.apply(W[:2])  # warm up
+    best_batch = min(_timed(lambda: op.apply(W)) for _ in range(repeat)) / batch
+    one = W[0]
+    best_one = min(_timed(lambda: op.apply(one), loops=50) for _ in range(repeat))
+    return {
+        "source_cage_faces": op.source_cage.n_faces,
+        "source_functions": op.n_source_functions,
+        "target_functions": op.n_target_functions,
+        "setup_seconds": op.setup_seconds,
+        "marginal_ms_per_pose": 1e3 * best_batch,
+        "single_frame_call_ms": 1e3 * best_one,
+        "batch": batch,
+    }
+
+
+def _timed(fn, loops: int = 1) -> float:
+    t0 = time.perf_counter()
+    for _ in range(loops):
+        fn()
+    return (time.perf_counter() - t0) / loops
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the suite; print a Markdown table (or JSON)."""
+    from vhma.errors import UsageError
+    from vhma.io.corpus import corpus_dir
+
+    names = [n.strip() for n in args.pairs.split(",") if n.strip()]
+    for n in names:
+        if n not in PAIRS:
+            raise UsageError(f"unknown pair '{n}' (choose from {', '.join(PAIRS)})")
+    corpus = corpus_dir()
+    results, skipped = [], None
+    if corpus is None:
+        skipped = "corpus not found (../shared/corpus or $VHMA_CORPUS): ground-truth pairs skipped"
+        print(f"vhma bench transfer: {skipped}", file=sys.stderr)
+    else:
+        for n in names:
+            print(f"vhma bench transfer: {n} ...", file=sys.stderr)
+            results.append(_run_pair(n, Path(corpus), args))
+    speed_result = None
+    if not args.no_speed:
+        op = next((r["_operator"] for r in results if r["pair"] == "cat-lion"), None)
+        speed_result = speed(op)
+    for r in results:
+        r.pop("_operator", None)
+    from vhma.bench.basis import machine_info
+
+    doc = {"pairs": results, "speed": speed_result, "skipped": skipped, "machine": machine_info()}
+    if args.json:
+        from vhma.cli.output import print_json
+
+        print_json("bench-transfer", json.loads(json.dumps(doc, default=str)))
+        return 0
+    if results:
+        print("| pair | landmarks | cages (S/T faces) | lambda | error % diag | static % diag | set-up s |")
+        print("|---|---|---|---|---|---|---|")
+        for r in results:
+            print(f"| {r['source']} -> {r['target']} | {r['landmarks']} | {r['source_cage_faces']}/"
+                  f"{r['target_cage_faces']} | {r['smoothness']:g} | {r['error_percent']:.2f} | "
+                  f"{r['static_error_percent']:.2f} | {r['setup_seconds']:.2f} |")
+        print("\nerror: mean per-vertex distance to the Sumner-Popovic result after removing each frame's "
+              "translation, % of the target's bounding-box diagonal; static: the target left in its rest pose")
+    if speed_result:
+        s = speed_result
+        print(f"\nspeed (source cage {s['source_cage_faces']} faces, a_S={s['source_functions']}, "
+              f"a_T={s['target_functions']}): set-up {s['setup_seconds']:.2f} s, marginal "
+              f"{s['marginal_ms_per_pose']:.4f} ms per pose (batch of {s['batch']}), single-frame call "
+              f"{s['single_frame_call_ms']:.4f} ms")
+    return 0
