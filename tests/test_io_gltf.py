@@ -36,9 +36,7 @@ class _Builder:
         }
 
     def accessor(self, array, kind, component=5126):
-        arr = np.ascontiguousarray(
-            array, dtype={5126: "<f4", 5125: "<u4", 5123: "<u2", 5121: "u1"}[component]
-        )
+        arr = np.ascontiguousarray(array, dtype={5126: "<f4", 5125: "<u4", 5123: "<u2", 5121: "u1"}[component])
         while len(self.blob) % 4:
             self.blob.append(0)
         self.doc["bufferViews"].append({"buffer": 0, "byteOffset": len(self.blob), "byteLength": arr.nbytes})
@@ -123,9 +121,7 @@ def test_cubicspline_hermite(tmp_path):
 
 def test_sample_channel_cubicspline_rotation_normalized():
     keys = np.array([0.0, 1.0])
-    q = np.array(
-        [[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 0], [0, 0, 0, 0], [0, 0, 0.7071, 0.7071], [0, 0, 0, 0]]
-    )
+    q = np.array([[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 1, 0], [0, 0, 0, 0], [0, 0, 0.7071, 0.7071], [0, 0, 0, 0]])
     out = sample_channel(np.linspace(0, 1, 5), keys, q, "CUBICSPLINE", rotation=True)
     np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1)
 
@@ -145,9 +141,7 @@ def _skinned_and_morphed(tmp_path):
     pos = b.accessor(strip, "VEC3")
     idx = b.accessor(np.array([0, 1, 2, 1, 3, 2], np.uint16), "SCALAR", 5123)
     joints = b.accessor(np.array([[0, 1, 0, 0]] * 4, np.uint8), "VEC4", 5121)
-    weights = b.accessor(
-        np.array([[1, 0, 0, 0], [1, 0, 0, 0], [0.5, 0.5, 0, 0], [0, 1, 0, 0]], np.float32), "VEC4"
-    )
+    weights = b.accessor(np.array([[1, 0, 0, 0], [1, 0, 0, 0], [0.5, 0.5, 0, 0], [0, 1, 0, 0]], np.float32), "VEC4")
     ibm = np.stack([np.eye(4), np.eye(4)])
     ibm[1, 3, 1] = -2.0  # joint 1 sits at y = 2 (column-major: translation in the last row here)
     ibm_acc = b.accessor(ibm.reshape(2, 16), "MAT4")
@@ -156,9 +150,7 @@ def _skinned_and_morphed(tmp_path):
     b.doc["meshes"] = [
         {
             "name": "strip",
-            "primitives": [
-                {"attributes": {"POSITION": pos, "JOINTS_0": joints, "WEIGHTS_0": weights}, "indices": idx}
-            ],
+            "primitives": [{"attributes": {"POSITION": pos, "JOINTS_0": joints, "WEIGHTS_0": weights}, "indices": idx}],
         },
         {
             "name": "tri",
@@ -229,6 +221,51 @@ def test_choose_animation_and_errors(tmp_path):
     (tmp_path / "junk.glb").write_bytes(b"glTF" + struct.pack("<II", 2, 99) + b"\0" * 40)
     with pytest.raises(InvalidInputError):
         read_gltf(tmp_path / "junk.glb")
+
+
+def test_sparse_morph_target_and_normalized_short_positions(tmp_path):
+    b = _Builder()
+    q = np.array([[0, 0, 0], [32767, 0, 0], [0, -32767, 0]], np.int16)
+    raw = np.zeros((3, 4), np.int16)  # 8-byte stride, as vertex attributes need
+    raw[:, :3] = q
+    b.doc["bufferViews"].append({"buffer": 0, "byteOffset": len(b.blob), "byteLength": raw.nbytes, "byteStride": 8})
+    b.blob += raw.tobytes()
+    b.doc["accessors"].append(
+        {
+            "bufferView": len(b.doc["bufferViews"]) - 1,
+            "componentType": 5122,
+            "normalized": True,
+            "count": 3,
+            "type": "VEC3",
+            "min": [0, -32767, 0],
+            "max": [32767, 0, 0],
+        }
+    )
+    pos = len(b.doc["accessors"]) - 1
+    ids = b.accessor(np.array([2], np.uint16), "SCALAR", 5123)
+    vals = b.accessor(np.array([[0, 0, 5]], np.float32), "VEC3")
+    b.doc["accessors"].append(
+        {
+            "componentType": 5126,
+            "count": 3,
+            "type": "VEC3",
+            "min": [0, 0, 0],
+            "max": [0, 0, 5],
+            "sparse": {
+                "count": 1,
+                "indices": {"bufferView": b.doc["accessors"][ids]["bufferView"], "componentType": 5123},
+                "values": {"bufferView": b.doc["accessors"][vals]["bufferView"]},
+            },
+        }
+    )
+    target = len(b.doc["accessors"]) - 1
+    b.doc["meshes"] = [
+        {"primitives": [{"attributes": {"POSITION": pos}, "targets": [{"POSITION": target}]}], "weights": [0.5]}
+    ]
+    b.doc["nodes"] = [{"mesh": 0, "scale": [2, 2, 2]}]
+    b.doc["extensionsUsed"] = b.doc["extensionsRequired"] = ["KHR_mesh_quantization"]
+    seq = read_gltf(b.write(tmp_path / "q.gltf"))
+    np.testing.assert_allclose(seq.frames[0], [[0, 0, 0], [2, 0, 0], [0, -2, 5]], atol=1e-12)
 
 
 # ---- corpus ---------------------------------------------------------------------------------------
@@ -367,9 +404,7 @@ def test_corpus_simple_morph_values(corpus):
     t1 = _raw(path, g, g.meshes[0].primitives[0].targets[1]["POSITION"]).reshape(-1, 3)
     for k, t in enumerate(times):
         if float(t).is_integer():
-            np.testing.assert_allclose(
-                seq.frames[int(t)], base + weights[k, 0] * t0 + weights[k, 1] * t1, atol=1e-6
-            )
+            np.testing.assert_allclose(seq.frames[int(t)], base + weights[k, 0] * t0 + weights[k, 1] * t1, atol=1e-6)
     np.testing.assert_allclose(doc.reference, base + 0.5 * t0 + 0.5 * t1, atol=1e-6)  # mesh default weights
 
 

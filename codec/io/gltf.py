@@ -373,7 +373,10 @@ class _Scene:
                 self.parent[c] = i
         scenes = g.scenes or []
         if scenes:
-            scene = scenes[g.scene if g.scene is not None else 0]
+            index = g.scene if g.scene is not None else 0
+            if not 0 <= index < len(scenes):
+                raise InvalidInputError(f"{doc.path.name}: default scene {index} does not exist")
+            scene = scenes[index]
             roots = list(scene.nodes or [])
         else:
             roots = [i for i in range(n) if self.parent[i] == -1]
