@@ -74,14 +74,7 @@ def _constant(attr, name: str, where: str):
     return value
 
 
-def read_usd(
-    path: str | PathLike,
-    prim: str | None = None,
-    reference=None,
-    world: bool = True,
-    fps: float | None = None,
-    **_options,
-) -> Sequence:
+def read_usd(path: str | PathLike, **options) -> Sequence:
     """Read point time samples of the Mesh/Points/TetMesh prims of a USD stage.
 
     Parameters
@@ -101,6 +94,27 @@ def read_usd(
     -------
     Sequence
     """
+    from ..errors import VhmaError
+
+    try:
+        return _read_usd(path, **options)
+    except VhmaError:
+        raise
+    except (RuntimeError, UnicodeError, ValueError, TypeError) as exc:  # pxr's Tf.ErrorException is a RuntimeError
+        lines = [ln.strip() for ln in str(exc).strip().splitlines() if ln.strip()]
+        raise InvalidInputError(
+            f"cannot read {Path(path).name} as USD: {type(exc).__name__}: {lines[-1] if lines else ''}"
+        ) from None
+
+
+def _read_usd(
+    path: str | PathLike,
+    prim: str | None = None,
+    reference=None,
+    world: bool = True,
+    fps: float | None = None,
+    **_options,
+) -> Sequence:
     Usd, UsdGeom, _Sdf, _Vt = _pxr()
     path = Path(path)
     try:
