@@ -35,6 +35,7 @@ from .header import (
     unpack_gidx,
     unpack_qpar,
 )
+from .quantize import LowRankModel
 from .refshape import Connectivity, decode_connectivity, decode_reference
 from .sequence import Sequence
 
@@ -42,8 +43,8 @@ __all__ = ["open", "VhmaFile", "MAX_FILE_BYTES"]
 
 #: files larger than this are refused (they would not fit the decoder's memory model)
 MAX_FILE_BYTES = 1 << 34
-_CRITICAL_ORDER = ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "GIDX", "FGRP")
-_OPTIONAL = {"CONN"}
+_CRITICAL_ORDER = ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS", "GIDX", "FGRP")
+_OPTIONAL = {"CONN", "CBAS"}
 _BASIS_CACHE_VERSION = b"vhma-basis-1"
 
 
@@ -143,6 +144,9 @@ class VhmaFile:
         if np.abs(self._exponents).max(initial=0) > 100:
             raise CorruptDataError("QPAR: step exponent out of range")
         self._steps = coefficient_steps(h.coefficient_step, self._exponents)[:, None]
+        self._low_rank = None
+        if "CBAS" in by_type:
+            self._low_rank = LowRankModel.unpack(by_type["CBAS"][0].payload, h.n_functions)
         entries = unpack_gidx(by_type["GIDX"][0].payload, h)
         groups = by_type.get("FGRP", [])
         if len(groups) != h.n_groups:
@@ -158,6 +162,7 @@ class VhmaFile:
         self._basis: HarmonicBasis | None = None
         self._phi: np.ndarray | None = None
         self._w_id: np.ndarray | None = None
+        self._lr_positions: tuple[np.ndarray, np.ndarray] | None = None
         self._cache = cache
 
     # -- structure ----------------------------------------------------------------------------------
@@ -276,20 +281,20 @@ class VhmaFile:
     def _group_of(self, frame: int) -> int:
         return frame // self.header.frames_per_group
 
-    def _decode_group(self, g: int, want_residuals: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-        """``(coefficients (n, a, 3), residual integers (n, m, 3) or None)`` of group g."""
+    def _decode_group_ints(self, g: int, want_residuals: bool = True):
+        """``(coefficient integers, residual integers (n, m, 3) or None)`` of group g.
+
+        Coefficient integers are ``k`` (n, a, 3) in direct mode, weights ``c`` (n, r) in low-rank mode.
+        """
         h = self.header
         n = self._entries[g][1]
         a, m = h.n_functions, h.n_points
         r = Reader(self._groups[g], f"FGRP {g}")
-        mode = unpack_fgrp_prefix(r, g, h)
-        dk, used = decode_ints(r.data[r.pos :], n * a * 3, f"FGRP {g} coefficients")
+        _, mode = unpack_fgrp_prefix(r, g, h, self._low_rank is not None)
+        shape = (n, self._low_rank.rank) if self._low_rank is not None else (n, a, 3)
+        dk, used = decode_ints(r.data[r.pos :], int(np.prod(shape)), f"FGRP {g} coefficients")
         r.take(used)
-        k = np.cumsum(dk.reshape(n, a, 3), axis=0)
-        with np.errstate(all="ignore"):
-            W = self._identity() + k * self._steps
-        if not np.all(np.abs(W) <= MAX_MAGNITUDE):
-            raise CorruptDataError(f"FGRP {g}: coefficients beyond +-{MAX_MAGNITUDE:g}")
+        k = np.cumsum(dk.reshape(shape), axis=0)
         res = None
         if mode != RESIDUALS_NONE:
             if want_residuals:
@@ -301,22 +306,46 @@ class VhmaFile:
             else:
                 r.pos = len(r.data)
         r.done()
-        return W, res
+        return k, res
+
+    def _coefficients_of(self, k: np.ndarray) -> np.ndarray:
+        if self._low_rank is not None:
+            return self._identity() + self._low_rank.reconstruct(k) * self._steps
+        return self._identity() + k * self._steps
+
+    def _decode_group(self, g: int, want_residuals: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(coefficients (n, a, 3), residual integers (n, m, 3) or None)`` of group g."""
+        k, res = self._decode_group_ints(g, want_residuals)
+        return self._coefficients_of(k), res
+
+    def _low_rank_positions(self) -> tuple[np.ndarray, np.ndarray]:
+        """``Phi`` applied to the low-rank model once: base (m, 3) and components (r, m*3)."""
+        if self._lr_positions is None:
+            model = self._low_rank
+            Phi = self.basis_matrix
+            base = Phi @ (self._identity() + model.mean * self._steps)
+            comps = np.einsum("ma,rak->rmk", Phi, model.basis * self._steps) * model.weight_step
+            self._lr_positions = (base, comps.reshape(model.rank, -1))
+        return self._lr_positions
 
     def _frames_of_group(self, g: int) -> np.ndarray:
-        W, res = self._decode_group(g)
-        n = W.shape[0]
-        Phi = self.basis_matrix
-        with np.errstate(all="ignore"):  # hostile coefficients may overflow: refused just below
+        k, res = self._decode_group_ints(g)
+        n = k.shape[0]
+        if self._low_rank is not None:
+            # one (n x r) (r x 3m) product: the basis was applied to the model's components at start-up
+            base, comps = self._low_rank_positions()
+            out = (k.astype(np.float64) @ comps).reshape(n, self.n_points, 3)
+            out += base
+        else:
+            W = self._coefficients_of(k)
+            Phi = self.basis_matrix
             # one GEMM for the whole group: (m, a) @ (a, 3n)
             out = (Phi @ W.transpose(1, 0, 2).reshape(Phi.shape[1], 3 * n)).reshape(self.n_points, n, 3)
             out = np.ascontiguousarray(out.transpose(1, 0, 2))
-            if res is not None:
-                step = self.header.residual_step
-                for t in range(n):  # frame by frame keeps the float temporaries small
-                    out[t] += res[t] * step
-        if not np.all(np.isfinite(out)):
-            raise CorruptDataError(f"FGRP {g}: decoded positions are not finite")
+        if res is not None:
+            step = self.header.residual_step
+            for t in range(n):  # frame by frame keeps the float temporaries small
+                out[t] += res[t] * step
         return out
 
     def frame(self, i: int) -> np.ndarray:
@@ -397,6 +426,8 @@ class VhmaFile:
             "max_error_percent": 100 * h.max_error / h.diagonal if h.has_residuals else None,
             "residual_step": h.residual_step if h.has_residuals else None,
             "coefficient_step": h.coefficient_step,
+            "coefficient_model": "low-rank" if self._low_rank is not None else "direct",
+            "coefficient_rank": self._low_rank.rank if self._low_rank is not None else None,
             "jacobian_error": (self.meta or {}).get("jacobian_error"),
             "reference_coding": self.reference_method,
             "bytes": self.size,

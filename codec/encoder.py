@@ -29,6 +29,8 @@ from .container import write_container
 from .entropy import encode_ints
 from .errors import InvalidInputError, OutsideCageError
 from .header import (
+    COEFFICIENTS_DIRECT,
+    COEFFICIENTS_LOW_RANK,
     FLAG_EXTERNAL_REFERENCE,
     FLAG_RESIDUALS,
     MAX_FRAMES_PER_GROUP,
@@ -43,6 +45,7 @@ from .header import (
     pack_gidx,
     pack_qpar,
 )
+from .quantize import fit_low_rank
 from .refshape import Connectivity, encode_connectivity, encode_reference
 from .sequence import Sequence
 
@@ -208,6 +211,7 @@ def encode(
     reference_coding: str = "auto",
     coefficient_step: float | None = None,
     regularization: float = DEFAULT_REGULARIZATION,
+    coefficient_model: str = "auto",
     level: int = 19,
     provenance: dict | None = None,
     backend: str | None = None,
@@ -243,6 +247,9 @@ def encode(
         Base quantization step of the coefficients (length units); chosen from the bound by default.
     regularization : float
         Relative Tikhonov parameter of the fit (see :mod:`vhma.analysis`); 0 is plain least squares.
+    coefficient_model : str
+        ``auto`` (the smaller file), ``direct`` (integers per frame) or ``low-rank`` (a basis over
+        time, see :mod:`vhma.quantize`).
     level : int
         zstd compression level.
     provenance : dict, optional
@@ -302,11 +309,13 @@ def encode(
     else:
         bound = None
         base_step = coefficient_step or COEFFICIENT_STEP_NO_RESIDUALS * diagonal
+    if coefficient_model not in ("auto", "direct", "low-rank"):
+        raise InvalidInputError(f"unknown coefficient model '{coefficient_model}' (auto, direct, low-rank)")
     if not (math.isfinite(base_step) and base_step > 0):
         raise InvalidInputError(f"coefficient step must be positive, got {base_step}")
     return _write(
         path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
-        base_step, G, diagonal, level, provenance, external_reference, timings, t_start)
+        base_step, G, diagonal, level, provenance, external_reference, timings, t_start, coefficient_model)
 
 
 def encode_coefficients(
@@ -361,8 +370,92 @@ def encode_coefficients(
                   base_step, G, diagonal, level, provenance, False, timings, t_start)
 
 
+@dataclass
+class _Streams:
+    """One candidate coding of the frame groups."""
+
+    mode: str
+    W_hat: np.ndarray
+    group_payloads: list
+    cbas: bytes | None
+    residual_step: float
+    margin: float
+    max_err: float
+    sq_err: float
+
+    @property
+    def size(self) -> int:
+        return sum(len(p) for p in self.group_payloads) + (len(self.cbas) + 12 if self.cbas else 0)
+
+
+def _precision_margin(Phi, W_hat, frames, n_vertices, diagonal) -> float:
+    """Bound on the float64 disagreement of ``Phi W`` between machines and backends.
+
+    Backends agree on each basis value to BASIS_RELATIVE_TOLERANCE, and every backend keeps the
+    partition of unity to rounding, so a common translation costs no margin: the coefficient magnitude
+    is measured relative to the frames' centre.
+    """
+    F, a, _ = W_hat.shape
+    centre = 0.5 * (frames.min(axis=(0, 1)) + frames.max(axis=(0, 1)))
+    absphi = np.abs(Phi)
+    scale = 0.0
+    for f0 in range(0, F, 64):
+        Wc = W_hat[f0:f0 + 64].copy()
+        Wc[:, :n_vertices] -= centre
+        mag = absphi @ np.abs(Wc).transpose(1, 0, 2).reshape(a, -1)
+        scale = max(scale, float(mag.max()))
+    return (BASIS_RELATIVE_TOLERANCE * scale + 1e-12 * diagonal
+            + 64 * np.finfo(float).eps * float(np.abs(centre).max()))
+
+
+def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertices, diagonal, level,
+                  show_progress, factored_scale: float = 0.0) -> _Streams:
+    """Residuals against exactly what the decoder reconstructs (closed loop), all groups.
+
+    ``factored_scale`` bounds the magnitude of the terms the decoder sums when it evaluates a
+    low-rank model in factored form (its rounding joins the margin).
+    """
+    F = frames.shape[0]
+    residual_step = margin = 0.0
+    if bound is not None:
+        margin = _precision_margin(Phi, W_hat, frames, n_vertices, diagonal)
+        margin += 256 * np.finfo(float).eps * factored_scale
+        if margin >= 0.5 * bound:
+            raise InvalidInputError(
+                f"error bound {bound:g} is too small for float64 at this scale (margin {margin:g})")
+        residual_step = 2.0 * (bound - margin) / math.sqrt(3.0)
+    coef_mode = COEFFICIENTS_LOW_RANK if mode == "low-rank" else COEFFICIENTS_DIRECT
+    payloads = []
+    max_err = sq_err = 0.0
+    with _progress(F if show_progress else 0, "encode") as bar:
+        for g in range(-(-F // G)):
+            f0, f1 = g * G, min(F, (g + 1) * G)
+            coef_block = encode_ints(np.diff(coef_ints[f0:f1], axis=0, prepend=0), level)
+            approx = np.einsum("ma,fak->fmk", Phi, W_hat[f0:f1])
+            if bound is not None:
+                r = np.round((frames[f0:f1] - approx) / residual_step).astype(np.int64)
+                recon = approx + r * residual_step
+                absolute = encode_ints(r, level)
+                delta = encode_ints(np.diff(r, axis=0, prepend=0), level) if f1 - f0 > 1 else absolute
+                res_mode, block = ((RESIDUALS_DELTA, delta) if len(delta) < len(absolute)
+                                   else (RESIDUALS_ABSOLUTE, absolute))
+                payload = pack_fgrp_prefix(g, res_mode, coef_mode) + coef_block + block
+            else:
+                recon = approx
+                payload = pack_fgrp_prefix(g, RESIDUALS_NONE, coef_mode) + coef_block
+            err = np.linalg.norm(recon - frames[f0:f1], axis=2)
+            max_err = max(max_err, float(err.max()))
+            sq_err += float((err**2).sum())
+            payloads.append(payload)
+            bar.update(f1 - f0)
+    if bound is not None and max_err > bound - 0.5 * margin:
+        raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
+    return _Streams(mode, W_hat, payloads, cbas, residual_step, margin, max_err, sq_err)
+
+
 def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
-           base_step, G, diagonal, level, provenance, external_reference, timings, t_start) -> EncodeReport:
+           base_step, G, diagonal, level, provenance, external_reference, timings, t_start,
+           coefficient_model: str = "auto") -> EncodeReport:
     frames = seq.frames
     F, m, _ = frames.shape
     a = cage_obj.n_functions
@@ -370,67 +463,36 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
     exponents = _coefficient_exponents(Phi)
     steps = coefficient_steps(base_step, exponents)[:, None]  # (a, 1)
     W_id = basis.affine_coefficients(np.eye(3), np.zeros(3))
-    k = np.round((W - W_id) / steps)
-    if np.abs(k).max(initial=0) >= 2**62:
+    Z = (W - W_id) / steps
+    if np.abs(Z).max(initial=0) >= 2**52:
         raise InvalidInputError("coefficients too large for the chosen step (coordinates far beyond the cage?)")
-    k = k.astype(np.int64)
-    W_hat = W_id + k * steps
-    jac_error = _jacobian_error(basis, reference, W, W_hat)
+    candidates = []
+    if coefficient_model in ("auto", "direct"):
+        k = np.round(Z).astype(np.int64)
+        candidates.append(("direct", W_id + k * steps, k, None, 0.0))
+    if coefficient_model in ("auto", "low-rank"):
+        fitted = fit_low_rank(Z)
+        if fitted is not None:
+            model, weights = fitted
+            W_lr = W_id + model.reconstruct(weights) * steps
+            comps = np.abs(np.einsum("ma,rak->rmk", Phi, model.basis * steps)).reshape(model.rank, -1)
+            factored = float((np.abs(weights) * model.weight_step @ comps).max())
+            candidates.append(("low-rank", W_lr, weights, model.pack(level), factored))
+        elif coefficient_model == "low-rank":
+            raise InvalidInputError("a low-rank coefficient model does not apply to so few frames")
     timings["quantize"] = time.perf_counter() - t
-
-    # closed-loop reconstruction as the decoder computes it, with a margin for basis differences
-    n_groups = -(-F // G)
-    residual_step = 0.0
-    margin = 0.0
-    if bound is not None:
-        # Backends agree on each basis value to BASIS_RELATIVE_TOLERANCE, and every backend keeps the
-        # partition of unity to rounding, so a common translation costs no margin: measure the
-        # coefficient magnitude relative to the frames' centre.
-        centre = 0.5 * (frames.min(axis=(0, 1)) + frames.max(axis=(0, 1)))
-        absphi = np.abs(Phi)
-        nv = cage_obj.n_vertices
-        scale = 0.0
-        for f0 in range(0, F, 64):
-            Wc = W_hat[f0:f0 + 64].copy()
-            Wc[:, :nv] -= centre
-            mag = absphi @ np.abs(Wc).transpose(1, 0, 2).reshape(a, -1)
-            scale = max(scale, float(mag.max()))
-        margin = (BASIS_RELATIVE_TOLERANCE * scale + 1e-12 * diagonal
-                  + 64 * np.finfo(float).eps * float(np.abs(centre).max()))
-        if margin >= 0.5 * bound:
-            raise InvalidInputError(
-                f"error bound {bound:g} is too small for float64 at this scale (margin {margin:g})")
-        residual_step = 2.0 * (bound - margin) / math.sqrt(3.0)
-
-    group_payloads = []
-    max_err = 0.0
-    sq_err = 0.0
     t = time.perf_counter()
-    with _progress(F, "encode") as bar:
-        for g in range(n_groups):
-            f0, f1 = g * G, min(F, (g + 1) * G)
-            kg = k[f0:f1]
-            coef_block = encode_ints(np.diff(kg, axis=0, prepend=0), level)
-            approx = np.einsum("ma,fak->fmk", Phi, W_hat[f0:f1])
-            if bound is not None:
-                r = np.round((frames[f0:f1] - approx) / residual_step).astype(np.int64)
-                recon = approx + r * residual_step
-                absolute = encode_ints(r, level)
-                delta = encode_ints(np.diff(r, axis=0, prepend=0), level) if f1 - f0 > 1 else absolute
-                mode, block = ((RESIDUALS_DELTA, delta) if len(delta) < len(absolute)
-                               else (RESIDUALS_ABSOLUTE, absolute))
-                payload = pack_fgrp_prefix(g, mode) + coef_block + block
-            else:
-                recon = approx
-                payload = pack_fgrp_prefix(g, RESIDUALS_NONE) + coef_block
-            err = np.linalg.norm(recon - frames[f0:f1], axis=2)
-            max_err = max(max_err, float(err.max()))
-            sq_err += float((err**2).sum())
-            group_payloads.append(payload)
-            bar.update(f1 - f0)
+    streams = [_code_streams(mode, Phi, frames, W_hat, ints, cbas, bound, G, cage_obj.n_vertices, diagonal,
+                             level, show_progress=(i == 0), factored_scale=factored)
+               for i, (mode, W_hat, ints, cbas, factored) in enumerate(candidates)]
+    best = min(streams, key=lambda s: s.size)
     timings["streams"] = time.perf_counter() - t
-    if bound is not None and max_err > bound - 0.5 * margin:
-        raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
+    W_hat = best.W_hat
+    group_payloads = best.group_payloads
+    residual_step = best.residual_step
+    max_err, sq_err = best.max_err, best.sq_err
+    n_groups = len(group_payloads)
+    jac_error = _jacobian_error(basis, reference, W, W_hat)
 
     flags = (FLAG_RESIDUALS if bound is not None else 0) | (FLAG_EXTERNAL_REFERENCE if external_reference else 0)
     header = Header(F, m, G, n_groups, cage_obj.n_vertices, cage_obj.n_faces, seq.fps,
@@ -441,12 +503,16 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
         "jacobian_error": jac_error,
         "condition_number": projector.condition_number if projector is not None else None,
         "reference_coding": ref_stats,
+        "coefficient_model": best.mode,
+        "candidate_bytes": {s.mode: s.size for s in streams},
         "metadata": {k_: v for k_, v in seq.metadata.items() if isinstance(v, str | int | float)},
     }
     chunks: list[tuple[str, bytes]] = [("HEAD", header.pack()), ("REFS", refs_payload)]
     if not conn.empty():
         chunks.append(("CONN", encode_connectivity(conn)))
     chunks += [("CAGE", pack_cage(cage_obj.vertices, cage_obj.faces)), ("QPAR", pack_qpar(exponents))]
+    if best.cbas is not None:
+        chunks.append(("CBAS", best.cbas))
     chunks.append(("meta", json.dumps(meta, sort_keys=True, allow_nan=False).encode()))
     if provenance is not None:
         chunks.append(("prov", json.dumps(provenance, sort_keys=True, allow_nan=False).encode()))

@@ -43,6 +43,7 @@ _HEAD = struct.Struct("<6I5d2I")
 HEAD_SIZE = _HEAD.size
 
 RESIDUALS_NONE, RESIDUALS_ABSOLUTE, RESIDUALS_DELTA = 0, 1, 2
+COEFFICIENTS_DIRECT, COEFFICIENTS_LOW_RANK = 0, 1
 
 
 @dataclass
@@ -213,17 +214,20 @@ _FGRP = struct.Struct("<IBBH")
 FGRP_PREFIX = _FGRP.size
 
 
-def pack_fgrp_prefix(group: int, residual_mode: int) -> bytes:
-    return _FGRP.pack(group, 0, residual_mode, 0)
+def pack_fgrp_prefix(group: int, residual_mode: int, coefficient_mode: int = COEFFICIENTS_DIRECT) -> bytes:
+    return _FGRP.pack(group, coefficient_mode, residual_mode, 0)
 
 
-def unpack_fgrp_prefix(r: Reader, group: int, header: Header) -> int:
+def unpack_fgrp_prefix(r: Reader, group: int, header: Header, low_rank: bool) -> tuple[int, int]:
+    """``(coefficient mode, residual mode)`` of a group, checked against the file's structure."""
     index, coef_mode, residual_mode, reserved = r.unpack("IBBH")
     if index != group:
         raise CorruptDataError(f"FGRP {group} is labelled as group {index}")
-    if coef_mode != 0 or reserved != 0:
-        raise CorruptDataError(f"FGRP {group}: unknown coefficient mode {coef_mode} or reserved bits set")
+    expected = COEFFICIENTS_LOW_RANK if low_rank else COEFFICIENTS_DIRECT
+    if coef_mode != expected or reserved != 0:
+        raise CorruptDataError(f"FGRP {group}: coefficient mode {coef_mode} (expected {expected}) "
+                               "or reserved bits set")
     allowed = (RESIDUALS_ABSOLUTE, RESIDUALS_DELTA) if header.has_residuals else (RESIDUALS_NONE,)
     if residual_mode not in allowed:
         raise CorruptDataError(f"FGRP {group}: residual mode {residual_mode} not allowed here")
-    return residual_mode
+    return coef_mode, residual_mode

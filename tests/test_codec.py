@@ -181,3 +181,20 @@ def test_info_reports_sizes(tmp_path):
     assert info["frames"] == 4 and info["points"] == seq.n_points
     assert np.isclose(info["bpvf"], 8 * report.bytes / (4 * seq.n_points))
     assert info["max_error_percent"] == pytest.approx(0.02)
+
+
+@pytest.mark.parametrize("model", ["direct", "low-rank"])
+def test_coefficient_models_keep_the_bound(tmp_path, model):
+    seq = bending_tube(n_frames=16, rings=12, segments=10)
+    cage = fallback_cage(seq.frames.reshape(-1, 3))
+    report = encode(seq, tmp_path / "m.vhma", cage=cage, max_error="0.02%", coefficient_model=model,
+                    frames_per_group=6)
+    f = vhma.open(tmp_path / "m.vhma")
+    assert f.info()["coefficient_model"] == model
+    frames = f.frames()
+    assert np.linalg.norm(frames - seq.frames, axis=2).max() <= f.header.max_error
+    assert np.array_equal(f.frame(7), frames[7])
+    W = f.coefficients()
+    basis = vhma.HarmonicBasis(f.cage)
+    harmonic = np.einsum("ma,fak->fmk", basis.values(f.reference), W)
+    assert np.abs(harmonic - frames).max() <= 0.05 * report.diagonal
