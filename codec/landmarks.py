@@ -621,7 +621,8 @@ def propose_landmarks(shape, n: int = 40, resolution: int = 96) -> dict:
     """Candidate interior landmarks on the medial axis of ``shape`` (SDT section 2).
 
     The shape is voxelised (surface samples, closing, hole filling), its voxel skeleton computed with
-    :func:`skimage.morphology.skeletonize`, and ``n`` skeleton voxels chosen by farthest-point sampling.
+    :func:`skimage.morphology.skeletonize` (or, where thinning leaves fewer than ``n`` voxels, the
+    ridge of the distance transform), and ``n`` skeleton voxels chosen by farthest-point sampling.
     Each candidate carries its medial radius (distance to the voxelised surface).
 
     Returns
@@ -665,9 +666,16 @@ def propose_landmarks(shape, n: int = 40, resolution: int = 96) -> dict:
     occ = ndimage.binary_fill_holes(occ)
     dist = ndimage.distance_transform_edt(occ) * pitch
     skel = skeletonize(occ) > 0
+    method = "voxel skeleton (skimage.morphology.skeletonize)"
+    if skel.sum() < n:
+        # Lee's thinning can erase symmetric, even-width parts entirely; the ridge of the distance
+        # transform (voxels at least as deep as their 26 neighbours) is a cruder medial set that cannot
+        # vanish
+        skel = occ & (dist >= ndimage.maximum_filter(dist, size=3)) & (dist > 0)
+        method = "ridge of the voxel distance transform (the skeleton was too small)"
     pts_idx = np.argwhere(skel)
     if pts_idx.shape[0] == 0:
-        raise InvalidInputError("the voxel skeleton is empty (shape too thin for the resolution?)")
+        raise InvalidInputError("the voxelised shape has no interior (too thin for the resolution?)")
     pts = lo_g + (pts_idx + 0.5) * pitch
     radius = dist[tuple(pts_idx.T)]
     # farthest-point sampling, starting from the deepest skeleton voxel
@@ -680,7 +688,7 @@ def propose_landmarks(shape, n: int = 40, resolution: int = 96) -> dict:
         d = np.minimum(d, np.linalg.norm(pts - pts[nxt], axis=1))
     return {
         "version": SCHEMA_VERSION,
-        "method": "voxel skeleton (skimage.morphology.skeletonize) + farthest-point sampling",
+        "method": f"{method} + farthest-point sampling",
         "voxel": pitch,
         "candidates": [{"point": pts[i].tolist(), "radius": float(radius[i])} for i in chosen],
     }
