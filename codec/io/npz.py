@@ -22,7 +22,7 @@ def read_npz(path: Path, reference=None, fps: float | None = None, **_options) -
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: np.asarray(data[k]) for k in _KEYS if k in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error) as exc:
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error, NotImplementedError, KeyError) as exc:
         raise InvalidInputError(f"cannot read {path.name}: {exc}") from None
     if "frames" not in arrays:
         raise InvalidInputError(f"{path.name} has no 'frames' array")
