@@ -623,7 +623,20 @@ def read_gltf(
         Frames (F, m, 3), faces, ``components`` (one per primitive) and metadata ``animation``,
         ``duration``, ``component_names``, ``up_axis`` ("Y", glTF's convention).
     """
-    path = Path(path)
+    from ..errors import VhmaError
+
+    try:
+        return _read_gltf(Path(path), animation, fps, reference, time_range)
+    except VhmaError:
+        raise
+    except (TypeError, KeyError, AttributeError, IndexError, ValueError) as exc:
+        # a JSON document with fields missing or of the wrong type (pygltflib leaves them None)
+        raise InvalidInputError(
+            f"{Path(path).name}: malformed glTF ({type(exc).__name__}: {str(exc)[:120]})"
+        ) from None
+
+
+def _read_gltf(path: Path, animation, fps, reference, time_range) -> Sequence:
     fps = 30.0 if fps is None else float(fps)
     if not np.isfinite(fps) or fps <= 0:
         raise InvalidInputError(f"fps must be positive, got {fps}")
