@@ -76,6 +76,8 @@ _HARMLESS_PREFIXES = ("KHR_materials_", "KHR_texture_", "KHR_lights_", "EXT_text
 _SUPPORTED_REQUIRED = {"KHR_mesh_quantization", "KHR_draco_mesh_compression"}
 #: cap on the frames one read may sample (prevents a hostile duration from exhausting memory)
 _MAX_FRAMES = 1_000_000
+#: cap on values in one array the file's header alone sizes (zero accessors, baked frames): 2**31
+_MAX_VALUES = 1 << 31
 
 
 def _pygltflib():
@@ -193,6 +195,8 @@ class GltfDocument:
         if acc.count is None or acc.count < 0:
             raise InvalidInputError(f"{self.path.name}: accessor {index} has an invalid count")
         if acc.bufferView is None:
+            if acc.count * width > _MAX_VALUES:  # all-zero (sparse) accessors: sized by the header alone
+                raise InvalidInputError(f"{self.path.name}: accessor {index} declares {acc.count} elements")
             arr = np.zeros((acc.count, width), dtype=dtype)
         else:
             arr = self._read_elements(acc.bufferView, acc.byteOffset, acc.count, dtype, width).copy()
@@ -657,6 +661,12 @@ def _read_gltf(path: Path, animation, fps, reference, time_range) -> Sequence:
     n_frames = int(np.floor((t1 - t0) * fps + 1e-3)) + 1
     if n_frames > _MAX_FRAMES:
         raise InvalidInputError(f"{path.name}: {n_frames} frames at {fps} fps is more than {_MAX_FRAMES}")
+    total_points = sum(p.positions.shape[0] for p in prims)
+    if n_frames * total_points * 3 > _MAX_VALUES:
+        raise InvalidInputError(
+            f"{path.name}: {n_frames} frames x {total_points} points is too large to bake at once; "
+            "use time_range= or a lower fps"
+        )
     times = t0 + np.arange(n_frames) / fps
 
     frames = _evaluate(doc, scene, prims, channels, times)
