@@ -96,7 +96,6 @@ def fit_low_rank(Z: np.ndarray, discard: float = 0.25, max_rank: int = 64) -> tu
     C = U[:, :rank] * s[:rank]  # (F, r)
     peak = np.abs(C).max(axis=0)
     peak[peak == 0] = 1.0
-    weights = C / peak
     basis = np.round(Vt[:rank] * peak[:, None]).reshape((rank,) + shape)
     top = max(1.0, float(np.abs(basis).max()))
     exponent = int(math.ceil(math.log2(top))) + 1
