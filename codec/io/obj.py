@@ -643,7 +643,9 @@ def _write_obj_archive(seq: Sequence, path: Path) -> None:
         info.mode = 0o644
         tf.addfile(info, io.BytesIO(data))
 
-    with tarfile.open(fileobj=buf, mode=mode) as tf:
+    # fast presets: frames are text and compress well anyway; xz's default (6) is ~20x slower
+    level = {"w:xz": {"preset": 1}, "w:gz": {"compresslevel": 6}, "w:bz2": {"compresslevel": 9}}.get(mode, {})
+    with tarfile.open(fileobj=buf, mode=mode, **level) as tf:
         for i, frame in enumerate(seq.frames):
             add(tf, f"frame_{i + 1:0{width}d}.obj", _obj_bytes(frame, block))
         if not np.array_equal(seq.reference, seq.frames[0]):
@@ -661,7 +663,7 @@ def write_obj(seq: Sequence, path: str | PathLike, frame: int | None = None, **_
         if seq.n_frames > 1:
             raise InvalidInputError(
                 f"{Path(path).name}: one .obj holds one frame and the sequence has {seq.n_frames}; "
-                "write to a folder (OUT/) or pass frame="
+                "write a folder (--format obj-sequence) or select one frame (frame=, or --frames I:I+1)"
             )
         frame = 0
     if not -seq.n_frames <= frame < seq.n_frames:

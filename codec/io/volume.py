@@ -161,7 +161,7 @@ def write_volume(seq: Sequence, path: str | PathLike, frame: int | None = None, 
         if seq.n_frames > 1:
             raise InvalidInputError(
                 f"{path.name}: a volume mesh file holds one frame and the sequence has "
-                f"{seq.n_frames}; pass frame="
+                f"{seq.n_frames}; select one (frame=, or --frames I:I+1)"
             )
         frame = 0
     if not -seq.n_frames <= frame < seq.n_frames:
