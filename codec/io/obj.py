@@ -345,7 +345,8 @@ def _collect(path: Path, member: str | None) -> tuple[list[tuple[str, bytes | Pa
 def _collect_archive(archive: Path, inner: str | None):
     """Select the frames (and reference candidates) of a tar archive in one pass."""
     if inner:
-        pattern = inner if any(ch in inner for ch in _GLOB_CHARS) else inner.rstrip("/") + "/*"
+        exact = _is_mesh(inner) or any(ch in inner for ch in _GLOB_CHARS)  # a member file or a glob
+        pattern = inner if exact else inner.rstrip("/") + "/*"
         # fnmatch's '*' crosses '/', so a folder pattern must not pick up files in sub-folders
         depth = pattern.count("/")
 
