@@ -11,14 +11,20 @@ and 5, on the harmonic basis of :mod:`vhma.basis`:
   .. math::
 
      \\sum_i \\omega_i \\|W_T^T G_T(r_i) - J_i\\|_F^2
-     + \\lambda \\, \\frac{D^2}{|\\Omega|} \\int_{\\Omega} \\|\\mathrm{Hess}\\, f_T\\|_F^2 \\, dV
+     + \\lambda \\, \\frac{D^2}{|\\partial\\Omega'|} \\oint_{\\partial\\Omega'} \\|\\mathrm{Hess}\\, f_T\\|_F^2 \\, dA
 
-  subject to the positional constraints ``f_T(r_c) = y_c``. The Hessian integral runs over the
-  interior of the target cage (:func:`regularization_samples`: a regular grid strictly inside, kept
-  away from the cage by a fraction of its edge length, each sample carrying an equal share of the
-  volume). ``D`` is the target cage's bounding-box diagonal: ``|Hess f|^2`` has units of 1/length^2,
-  so ``D^2`` times the volume *mean* is dimensionless and ``lambda`` (``smoothness``) depends neither
-  on the shape's units nor on the number of samples.
+  subject to the positional constraints ``f_T(r_c) = y_c``. As in equation (2) the Hessian
+  integral runs over the cage's boundary, moved just inside it (the basis is singular on the cage):
+  :func:`surface_regularization_samples` puts fixed barycentric samples on every face, offset inward
+  by a tenth of the face's size (less where the cage is thin), each weighted by its share of the
+  cage's area. Every entry of ``Hess f`` is harmonic, so by the maximum principle a small Hessian on
+  that closed surface bounds it everywhere inside. ``D`` is the target cage's bounding-box diagonal:
+  ``|Hess f|^2`` has units of 1/length^2, so ``D^2`` times an area (or volume) *mean* is dimensionless
+  and ``lambda`` (``smoothness``) depends neither on the shape's units nor on the number of samples.
+  ``regularization="volume"`` uses a regular grid of the cage's interior instead
+  (:func:`regularization_samples`). On tight cages a grid misses thin parts such as legs, leaving
+  ``Q`` nearly singular (cond ~1e12 on the corpus cat's 500-face cage against 7e4 with the surface
+  samples), so the default is ``surface``.
 * **Positional constraints.** Jacobian and Hessian terms are blind to translation. The anchor pair
   (and every ``fixed`` pair) follows its source landmark: ``y_c = r_c + s (f_S(q_c) - q_c)``, where
   ``s`` (``anchor_scale``, by default the ratio of the RMS spreads of the target and source landmarks)
@@ -60,6 +66,7 @@ __all__ = [
     "TransferOperator",
     "TransferReport",
     "regularization_samples",
+    "surface_regularization_samples",
     "check_inside",
     "transfer",
     "DEFAULT_SMOOTHNESS",
@@ -139,6 +146,69 @@ def regularization_samples(
     return points, weights
 
 
+#: barycentric sample patterns on a cage face, by number of samples per face
+_FACE_PATTERNS = {
+    1: np.array([[1 / 3, 1 / 3, 1 / 3]]),
+    3: np.array([[2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3]]),
+    4: np.array([[1 / 3, 1 / 3, 1 / 3], [0.6, 0.2, 0.2], [0.2, 0.6, 0.2], [0.2, 0.2, 0.6]]),
+}
+#: surface samples sit this fraction of sqrt(face area) inside the cage ...
+DEFAULT_SURFACE_OFFSET = 0.1
+#: ... but never deeper than this fraction of the cage's local thickness along the inward normal
+_THICKNESS_FRACTION = 0.3
+
+
+def surface_regularization_samples(
+    cage: Cage,
+    n_samples: int = DEFAULT_SAMPLES,
+    offset: float = DEFAULT_SURFACE_OFFSET,
+    basis: HarmonicBasis | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Points on an inward offset of the cage for the Hessian energy, with their area weights.
+
+    Equation (2) of the paper integrates the Hessian energy over the cage's boundary. The basis is
+    singular on the cage, so each face is sampled at fixed barycentric points moved inward along the
+    face normal by ``offset * sqrt(face area)``, or by 30 % of the cage's thickness there (a ray cast
+    against the other faces) where the cage is thinner. Every part of the cage is sampled, however
+    thin (legs, tails, ears), which a volume grid cannot guarantee. Each sample carries its share of
+    the face's area over the total area. The weights sum to 1. The construction is covariant under
+    translation and uniform scaling.
+
+    Returns
+    -------
+    points : ndarray, shape (N, 3)
+    weights : ndarray, shape (N,)
+    """
+    from .landmarks import _first_hit
+
+    if n_samples < 1:
+        raise InvalidInputError(f"n_samples must be positive, got {n_samples}")
+    basis = basis or HarmonicBasis(cage)
+    geom = basis.geometry
+    nf = cage.n_faces
+    per_face = max((k for k in _FACE_PATTERNS if k * nf <= max(n_samples, nf)), default=1)
+    bary = _FACE_PATTERNS[per_face]
+    tri = cage.vertices[cage.faces]  # (nf, 3, 3)
+    pts = np.einsum("sk,fkd->fsd", bary, tri)  # (nf, s, 3)
+    n = geom.normal
+    depth = offset * np.sqrt(geom.area)
+    out = np.empty_like(pts)
+    for f in range(nf):
+        skip = np.zeros(nf, bool)
+        skip[f] = True
+        for j in range(per_face):
+            t = _first_hit(pts[f, j], -n[f], tri, skip)
+            d = min(depth[f], _THICKNESS_FRACTION * t)
+            out[f, j] = pts[f, j] - d * n[f]
+    points = out.reshape(-1, 3)
+    weights = np.repeat(geom.area / per_face, per_face)
+    keep = basis.inside(points, clearance=1e-6 * cage.diagonal)
+    if not keep.any():
+        raise InvalidInputError("no regularisation sample fits inside the target cage")
+    points, weights = points[keep], weights[keep]
+    return points, weights / weights.sum()
+
+
 def check_inside(
     basis: HarmonicBasis, points: np.ndarray, what: str, names: SequenceABC[str] | None = None
 ) -> None:
@@ -213,6 +283,9 @@ class TransferOperator:
         ``lambda``, the dimensionless weight of the Hessian energy.
     n_samples : int
         Number of regularisation samples inside the target cage (ignored when ``samples`` is given).
+    regularization : {"surface", "volume"}
+        Where the Hessian energy is sampled: an inward offset of the cage surface (area weights,
+        the paper's choice, default) or a grid of its interior (volume weights).
     samples : tuple of ndarray, optional
         Explicit ``(points (N, 3), weights (N,))`` for the Hessian energy; weights are normalised to
         sum to 1.
@@ -256,6 +329,7 @@ class TransferOperator:
         smoothness: float = DEFAULT_SMOOTHNESS,
         n_samples: int = DEFAULT_SAMPLES,
         samples: tuple[np.ndarray, np.ndarray] | None = None,
+        regularization: str = "surface",
         anchor_scale: float | str = "auto",
         source_basis: HarmonicBasis | None = None,
         target_basis: HarmonicBasis | None = None,
@@ -303,7 +377,11 @@ class TransferOperator:
             if not math.isfinite(scale) or scale <= 0:
                 raise InvalidInputError(f"anchor_scale must be positive or 'auto', got {anchor_scale}")
 
-        if samples is None:
+        if regularization not in ("surface", "volume"):
+            raise InvalidInputError(f"regularization must be 'surface' or 'volume', got {regularization!r}")
+        if samples is None and regularization == "surface":
+            s_pts, s_w = surface_regularization_samples(target_cage, n_samples, basis=bt)
+        elif samples is None:
             s_pts, s_w = regularization_samples(target_cage, n_samples, basis=bt)
         else:
             s_pts = np.asarray(samples[0], dtype=np.float64).reshape(-1, 3)
@@ -357,6 +435,7 @@ class TransferOperator:
         self.pinned = pinned
         self.smoothness = float(smoothness)
         self.anchor_scale = float(scale)
+        self.regularization = regularization if samples is None else "explicit"
         self.samples = s_pts
         self.sample_weights = s_w
         # squared ratio of the Cholesky factor's extreme pivots: a cheap lower bound on cond(Q)
@@ -420,9 +499,9 @@ class TransferOperator:
         return {
             "method": "spatial-deformation-transfer (Ben-Chen, Weber, Gotsman 2009), eq. (2)",
             "smoothness": self.smoothness,
-            "smoothness_normalisation": "lambda * diag(target cage)^2 * volume mean of |Hess f|_F^2",
+            "smoothness_normalisation": "lambda * diag(target cage)^2 * area (surface) or volume mean of |Hess f|_F^2",
+            "regularization": self.regularization,
             "n_samples": int(self.samples.shape[0]),
-            "sample_clearance": DEFAULT_SAMPLE_CLEARANCE,
             "anchor": self.anchor,
             "fixed": list(self.fixed),
             "pinned": self.pinned.tolist(),

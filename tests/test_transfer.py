@@ -130,6 +130,32 @@ def test_regularization_samples_are_covariant_and_inside():
     np.testing.assert_allclose(moved, 3 * pts + 5, atol=1e-12)
 
 
+def test_surface_samples_are_covariant_inside_and_cover_thin_parts():
+    from vhma.transfer import surface_regularization_samples
+
+    # an L-shaped cage with a thin arm: every face gets samples, all strictly inside
+    cage = box_cage([0, 0, 0], [2, 0.1, 0.1], 2)
+    pts, w = surface_regularization_samples(cage, 4 * cage.n_faces)
+    assert len(pts) == 4 * cage.n_faces
+    assert w.sum() == pytest.approx(1.0)
+    assert vhma.HarmonicBasis(cage).inside(pts, clearance=1e-4).all()
+    assert np.all((pts[:, 1] > 0) & (pts[:, 1] < 0.1))
+    moved, w2 = surface_regularization_samples(vhma.Cage(7 * cage.vertices - 2, cage.faces), 4 * cage.n_faces)
+    np.testing.assert_allclose(moved, 7 * pts - 2, atol=1e-12)
+    np.testing.assert_allclose(w2, w, atol=1e-15)
+
+
+def test_sample_count_barely_changes_the_result(tube, tube_self):
+    """lambda weights an area mean: 1, 3 or 4 samples per face give nearly the same transfer."""
+    seq, cage, W, axis = tube
+    cage_T, _, frames = tube_self
+    diag = np.linalg.norm(np.ptp(seq.reference, axis=0))
+    for n in (cage_T.n_faces, 3 * cage_T.n_faces):
+        op = TransferOperator(cage, cage_T, axis, axis, n_samples=n)
+        other = _synthesise(cage_T, seq.reference, op.apply(W))
+        assert np.linalg.norm(other - frames, axis=2).mean() / diag < 2e-3
+
+
 def test_synthesize_from_jacobians_matches_apply(tube):
     seq, cage, W, axis = tube
     cage_T = box_cage([-0.5, -0.5, -0.25], [0.5, 0.5, 2.25], 2)
