@@ -1,9 +1,11 @@
 """``.npz`` sequences: ``frames`` (F, m, 3) with optional ``faces``, ``tets``, ``fps``, ``reference``,
-``polygon_indices``/``polygon_offsets`` and ``components``."""
+``polygon_indices``/``polygon_offsets``, ``components`` and ``metadata`` (a JSON object stored as a
+0-d unicode string array, so no pickle is ever needed)."""
 
 from __future__ import annotations
 
 import io
+import json
 import zipfile
 import zlib
 from pathlib import Path
@@ -14,7 +16,8 @@ from ..atomic import atomic_write
 from ..errors import InvalidInputError
 from ..sequence import Sequence, register_format
 
-_KEYS = ("frames", "reference", "faces", "tets", "fps", "polygon_indices", "polygon_offsets", "components")
+_KEYS = ("frames", "reference", "faces", "tets", "fps", "polygon_indices", "polygon_offsets", "components",
+         "metadata")
 
 
 def read_npz(path: Path, reference=None, fps: float | None = None, **_options) -> Sequence:
@@ -32,7 +35,16 @@ def read_npz(path: Path, reference=None, fps: float | None = None, **_options) -
     ref = arrays.get("reference")
     if reference is not None:
         ref = reference if not isinstance(reference, str | Path) else _reference_from(reference)
+    metadata = {}
+    if "metadata" in arrays:
+        try:
+            metadata = json.loads(str(arrays["metadata"]))
+        except ValueError:
+            raise InvalidInputError(f"{path.name}: 'metadata' is not a JSON object") from None
+        if not isinstance(metadata, dict):
+            raise InvalidInputError(f"{path.name}: 'metadata' is not a JSON object")
     return Sequence(
+        metadata=metadata,
         frames=arrays["frames"],
         reference=ref,
         faces=arrays.get("faces"),
@@ -60,6 +72,11 @@ def write_npz(seq: Sequence, path: Path, **_options) -> None:
         arrays["polygon_indices"], arrays["polygon_offsets"] = seq.polygons
     if seq.components is not None:
         arrays["components"] = seq.components
+    if seq.metadata:
+        try:
+            arrays["metadata"] = np.array(json.dumps(seq.metadata, default=str))
+        except (TypeError, ValueError):
+            pass  # metadata that JSON cannot hold is not carried (the arrays are what matters)
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     with atomic_write(path) as fh:
