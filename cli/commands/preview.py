@@ -19,8 +19,8 @@ def register(sub) -> None:
         help="render a contact sheet (.png) or animation (.gif/.mp4) of an animation",
         description="Render frames of a .vhma file or any sequence offscreen: a contact sheet (.png) or a "
         "short animation (.gif, or .mp4 where imageio-ffmpeg is installed). With --compare, the "
-        "source is drawn beside it and the input coloured by per-point error (%% of the source's "
-        "bounding-box diagonal).",
+        "source is drawn beside it and the input coloured by per-point error (percent of the bounding-box "
+        "diagonal the .vhma file states, else the source's).",
     )
     p.add_argument("input", help=".vhma file or any sequence (.npz, OBJ folder/archive, .glb, .pc2, ...)")
     p.add_argument("-o", "--output", required=True, help="output image: .png (sheet), .gif or .mp4 (animation)")
