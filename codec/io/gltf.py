@@ -460,6 +460,12 @@ class _Scene:
         joints_w: list[tuple[np.ndarray, np.ndarray]] = []
         if draco is not None:
             positions, faces, attr_data = _decode_draco(doc, draco, where)
+            declared = getattr(attrs, "POSITION", None)
+            accessors = doc.gltf.accessors or []
+            if declared is not None and 0 <= declared < len(accessors) and \
+                    accessors[declared].count != positions.shape[0]:
+                raise InvalidInputError(f"{where}: Draco stream decodes {positions.shape[0]} points; the "
+                                        f"POSITION accessor declares {accessors[declared].count}")
             for k in range(8):
                 jn, wn = f"JOINTS_{k}", f"WEIGHTS_{k}"
                 if jn in attr_data and wn in attr_data:
