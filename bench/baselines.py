@@ -25,6 +25,7 @@ flagged ``met=False``, when it cannot get there) and ``sweep(seq) -> list[Baseli
 
 from __future__ import annotations
 
+import functools
 import math
 import shutil
 import struct
@@ -53,7 +54,7 @@ __all__ = [
 
 #: zstd level of every baseline's final output (searches use :data:`SEARCH_LEVEL`)
 ZSTD_LEVEL = 19
-SEARCH_LEVEL = 6
+SEARCH_LEVEL = 3
 #: per-coordinate uniform rounding of step s bounds the Euclidean error by s * sqrt(3) / 2; this
 #: factor (< 1) leaves a margin for floating-point rounding in the decoder
 _BOUND_MARGIN = 1.0 - 1e-9
@@ -85,6 +86,8 @@ class BenchSequence:
     diagonal: float = 0.0
     connectivity: int = -1
     _draco_order: tuple | None = field(default=None, repr=False)
+    _stored: BenchSequence | None = field(default=None, repr=False)
+    _order: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.frames = np.ascontiguousarray(self.frames, dtype=np.float64)
@@ -102,6 +105,40 @@ class BenchSequence:
     @property
     def n_points(self) -> int:
         return int(self.frames.shape[1])
+
+    def draco_order(self) -> tuple[np.ndarray, np.ndarray]:
+        """(input index of each point Draco returns, input indices of points Draco drops)."""
+        if self._draco_order is None:
+            if self.faces is None:
+                self._draco_order = (np.arange(self.n_points), np.zeros(0, dtype=np.int64))
+            else:
+                order = draco_vertex_order(self.n_points, self.faces)
+                present = np.zeros(self.n_points, dtype=bool)
+                present[order] = True
+                self._draco_order = (order, np.flatnonzero(~present))
+        return self._draco_order
+
+    def storage_order(self) -> np.ndarray:
+        """The point order the position coders store: Draco's (spatially coherent, and the order of
+        the connectivity they are charged for), then the points no face references."""
+        order, loose = self.draco_order()
+        _, first = np.unique(order, return_index=True)
+        return np.concatenate([order[np.sort(first)], loose]).astype(np.int64)
+
+    def stored(self) -> BenchSequence:
+        """This sequence with its points in :meth:`storage_order` (cached; no faces)."""
+        if self._stored is None:
+            order = self.storage_order()
+            self._stored = BenchSequence(name=self.name, frames=self.frames[:, order], faces=None,
+                                         diagonal=self.diagonal, connectivity=self.connectivity)
+            self._stored._order = order
+        return self._stored
+
+    def unpermute(self, decoded_stored: np.ndarray) -> np.ndarray:
+        """Frames decoded in :meth:`storage_order` back in input order (for measuring only)."""
+        out = np.empty_like(decoded_stored)
+        out[:, self.stored()._order] = decoded_stored
+        return out
 
     @classmethod
     def from_sequence(cls, name: str, seq) -> BenchSequence:
@@ -333,21 +370,13 @@ class DracoPerFrame(Baseline):
             return "DracoPy is not installed"
         return None
 
-    def _order(self, seq: BenchSequence) -> tuple[np.ndarray, np.ndarray]:
-        if seq._draco_order is None:
-            order = draco_vertex_order(seq.n_points, seq.faces)
-            present = np.zeros(seq.n_points, dtype=bool)
-            present[order] = True
-            seq._draco_order = (order, np.flatnonzero(~present))
-        return seq._draco_order
-
     def run(self, seq: BenchSequence, bits: int) -> BaselineResult:
         """Code every frame at ``bits`` quantization bits."""
         import DracoPy
 
         if seq.faces is None:
             raise ValueError("per-frame Draco needs a triangle mesh")
-        order, loose_index = self._order(seq)
+        order, loose_index = seq.draco_order()
         faces = seq.faces.astype(np.uint32)
         t0 = time.perf_counter()
         buffers = [
@@ -394,12 +423,11 @@ class _QuantDeltaDecoder:
 
     def frames(self) -> np.ndarray:
         resid, _ = unpack_ints(self.blob, self.offset)
-        # stored as (3, m, F): per coordinate, per point, its prediction residuals over time
-        r = resid.reshape(3, self.m, self.F)
-        q = np.cumsum(r, axis=2)
-        if self.order == 2:
-            q = np.cumsum(q, axis=2)
-        return q.transpose(2, 1, 0) * self.step + self.origin
+        # stored as (3, F, m): per coordinate, per frame, the prediction residual of every point
+        q = resid.reshape(3, self.F, self.m)
+        for _ in range(self.order):
+            q = np.cumsum(q, axis=1)
+        return q.transpose(1, 2, 0) * self.step + self.origin
 
 
 class QuantDeltaZstd(Baseline):
@@ -407,19 +435,20 @@ class QuantDeltaZstd(Baseline):
 
     The step ``2 e / sqrt(3)`` bounds every point's Euclidean error by ``e``. Each point's quantized
     trajectory is predicted from the previous frame (order 1) or linearly from the two previous
-    (order 2); the smaller output is kept.
+    (order 2); the smaller output is kept. Points are stored in Draco's order, coordinate planes
+    frame by frame (what zstd compresses best of the layouts measured).
     """
 
     name = "quant+delta+zstd"
 
     def run(self, seq: BenchSequence, step: float, order: int, level: int = ZSTD_LEVEL) -> BaselineResult:
+        work = seq.stored()
         t0 = time.perf_counter()
-        origin = seq.frames.reshape(-1, 3).min(axis=0)
-        q = np.rint((seq.frames - origin) / step).astype(np.int64).transpose(2, 1, 0)  # (3, m, F)
-        r = q
+        origin = work.frames.reshape(-1, 3).min(axis=0)
+        r = np.rint((work.frames - origin) / step).astype(np.int64).transpose(2, 0, 1)  # (3, F, m)
         for _ in range(order):
-            r = np.diff(r, axis=2, prepend=0)
-        blob = struct.pack("<IIB", seq.n_frames, seq.n_points, order)
+            r = np.diff(r, axis=1, prepend=0)
+        blob = struct.pack("<IIB", work.n_frames, work.n_points, order)
         blob += struct.pack("<4d", *origin, step) + pack_ints(r, level)
         encode_s = time.perf_counter() - t0
         decoded, startup, decode = _decode_timed(_QuantDeltaDecoder, blob)
@@ -427,7 +456,7 @@ class QuantDeltaZstd(Baseline):
             method=self.name, params={"step": step, "prediction_order": order},
             n_bytes=len(blob) + seq.connectivity,
             bytes_breakdown={"positions": len(blob), "connectivity": seq.connectivity},
-            decoded=decoded, encode_s=encode_s, startup_s=startup, decode_s=decode,
+            decoded=seq.unpermute(decoded), encode_s=encode_s, startup_s=startup, decode_s=decode,
         )
 
     def encode(self, seq: BenchSequence, max_error_abs: float) -> BaselineResult:
@@ -487,11 +516,11 @@ class RawFloat32(Baseline):
 _PCA_HEADER = "<BIIIB3d"
 
 
-def _rank_candidates(max_rank: int) -> list[int]:
+def _rank_candidates(max_rank: int, ratio: float = 1.25) -> list[int]:
     ks, k = [], 1
     while k < max_rank:
         ks.append(k)
-        k = max(k + 1, int(round(k * 1.25)))
+        k = max(k + 1, int(round(k * ratio)))
     ks.append(max_rank)
     return ks
 
@@ -527,10 +556,10 @@ class _PCADecoder:
             out = approx.reshape(self.m, self.F, 3).transpose(1, 0, 2)
         if self.res_mode:
             res, _ = unpack_ints(self.blob, self.offset)
-            res = res.reshape(self.F, self.m, 3)
+            res = res.reshape(3, self.F, self.m)
             if self.res_mode == 2:
-                res = np.cumsum(res, axis=0)
-            out = out + res * self.residual_step
+                res = np.cumsum(res, axis=1)
+            out = out + res.transpose(1, 2, 0) * self.residual_step
         return out
 
 
@@ -541,9 +570,10 @@ class PCA(Baseline):
     coefficients (temporally delta-coded). ``space="trajectory"``: every point's 3F trajectory is a
     sample; the basis is k trajectories (delta-coded over time), each point k coefficients.
     Quantization is closed-loop: coefficients are fitted to the quantized basis and mean.
-    With ``residuals=True`` the remaining error is quantized to the bound (step ``2 e / sqrt 3``).
-    ``encode`` searches the rank and the quantization steps for the smallest output meeting the
-    bound.
+    With ``residuals=True`` the remaining error is quantized to the bound (step ``2 e / sqrt 3``,
+    coordinate planes, temporal delta where smaller). Points are stored in Draco's order.
+    ``encode`` searches the rank, the quantization error budget and the split of that budget over
+    the basis rows for the smallest output meeting the bound.
 
     Parameters
     ----------
@@ -559,56 +589,59 @@ class PCA(Baseline):
         self._cache: tuple | None = None
 
     # the SVD of a sequence is computed once and reused over ranks, steps and targets
-    def _svd(self, seq: BenchSequence):
-        if self._cache is None or self._cache[0] is not seq:
-            F, m = seq.n_frames, seq.n_points
-            M = seq.frames.reshape(F, 3 * m) if self.space == "shape" else (
-                seq.frames.transpose(1, 0, 2).reshape(m, 3 * F))
+    def _svd(self, work: BenchSequence):
+        if self._cache is None or self._cache[0] is not work:
+            F, m = work.n_frames, work.n_points
+            M = work.frames.reshape(F, 3 * m) if self.space == "shape" else (
+                work.frames.transpose(1, 0, 2).reshape(m, 3 * F))
             mean = M.mean(axis=0)
             _, s, vt = np.linalg.svd(M - mean, full_matrices=False)
             rank = max(1, int(np.sum(s > s[0] * 1e-12))) if s.size and s[0] > 0 else 1
-            self._cache = (seq, M, mean, vt[:rank], s[:rank])
+            self._cache = (work, M, mean, vt[:rank], s[:rank])
         return self._cache[1:]
 
-    def _truncation_error(self, seq: BenchSequence, k: int) -> float:
-        """Max point error of the unquantized rank-k model (a lower bound for the quantized one)."""
-        M, mean, vt, _ = self._svd(seq)
-        Y = M - mean
-        approx = (Y @ vt[:k].T) @ vt[:k] + mean
-        return float(np.linalg.norm(self._frames_of(seq, approx) - seq.frames, axis=-1).max())
-
-    def _frames_of(self, seq: BenchSequence, M: np.ndarray) -> np.ndarray:
+    def _frames_of(self, work: BenchSequence, M: np.ndarray) -> np.ndarray:
         if self.space == "shape":
-            return M.reshape(seq.n_frames, seq.n_points, 3)
-        return M.reshape(seq.n_points, seq.n_frames, 3).transpose(1, 0, 2)
+            return M.reshape(work.n_frames, work.n_points, 3)
+        return M.reshape(work.n_points, work.n_frames, 3).transpose(1, 0, 2)
 
-    def _quantize(self, seq: BenchSequence, k: int, e_q: float):
+    def _truncation_error(self, work: BenchSequence, k: int) -> float:
+        """Max point error of the unquantized rank-k model (a lower bound for the quantized one)."""
+        M, mean, vt, _ = self._svd(work)
+        approx = ((M - mean) @ vt[:k].T) @ vt[:k] + mean
+        return float(np.linalg.norm(self._frames_of(work, approx) - work.frames, axis=-1).max())
+
+    def _quantize(self, work: BenchSequence, k: int, e_q: float, split: int):
         """Closed-loop quantized model at rank k for a per-point quantization error budget e_q.
 
-        Each part (mean, basis, coefficients) gets about ``e_q / sqrt 3`` of RMS coordinate error.
-        Basis row j is scaled by its coefficients' RMS ``c_j`` when reconstructed, so its step is
-        ``proportional to 1 / c_j`` (the rate-optimal split of a fixed error among the rows).
+        Mean, basis and coefficients each get about ``e_q / sqrt 3`` of RMS coordinate error. Basis
+        row j is multiplied by coefficients of RMS ``c_j``: ``split=1`` gives row j a step
+        proportional to ``1 / c_j`` (each row the same share of the error), ``split=0`` one step for
+        all rows (the error concentrated in the strong rows).
         """
-        M, mean, vt, s = self._svd(seq)
+        M, mean, vt, s = self._svd(work)
         n, dim = M.shape
         s_mu = e_q / math.sqrt(3.0)
         q_mu = np.rint(mean / s_mu)
         mu = q_mu * s_mu
-        coef_rms = np.maximum(s[:k] / math.sqrt(n), s[0] * 1e-9 / math.sqrt(n) + 1e-300)
-        s_b = (2.0 * e_q / math.sqrt(k) / coef_rms).astype(np.float32).astype(np.float64)
+        c = np.maximum(s[:k] / math.sqrt(n), 1e-300)
+        if split:
+            s_b = 2.0 * e_q / math.sqrt(k) / c
+        else:
+            s_b = np.full(k, 2.0 * e_q / float(np.sqrt(np.sum(c**2))))
+        s_b = s_b.astype(np.float32).astype(np.float64)  # stored as float32
         q_b = np.rint(vt[:k] / s_b[:, None])
         basis = q_b * s_b[:, None]
         # coefficients fitted to the quantized basis (rows no longer exactly orthonormal)
-        gram = basis @ basis.T
-        coef = (M - mu) @ basis.T @ np.linalg.pinv(gram)
+        coef = (M - mu) @ basis.T @ np.linalg.pinv(basis @ basis.T)
         s_c = 2.0 * e_q / math.sqrt(k / dim)
         q_c = np.rint(coef / s_c)
         approx = (q_c * s_c) @ basis + mu
         return (q_mu, q_b, q_c, s_mu, s_b, s_c), approx
 
-    def _pack(self, seq: BenchSequence, model, residual, s_r: float, level: int) -> bytes:
+    def _pack(self, work: BenchSequence, model, residual, s_r: float, level: int) -> bytes:
         q_mu, q_b, q_c, s_mu, s_b, s_c = model
-        F, m, k = seq.n_frames, seq.n_points, q_b.shape[0]
+        F, m, k = work.n_frames, work.n_points, q_b.shape[0]
         q_mu, q_b, q_c = (x.astype(np.int64) for x in (q_mu, q_b, q_c))
         if self.space == "shape":
             q_c = np.diff(q_c, axis=0, prepend=0)
@@ -617,9 +650,10 @@ class PCA(Baseline):
             q_b = np.diff(q_b.reshape(k, F, 3), axis=1, prepend=0)
         order = 0
         if residual is not None:
-            # residuals of consecutive frames are often alike: keep temporal delta where it is smaller
-            plain = pack_ints(residual, level)
-            delta = pack_ints(np.diff(residual, axis=0, prepend=0), level)
+            # coordinate planes frame by frame; temporal delta where it is smaller
+            planes = residual.transpose(2, 0, 1)
+            plain = pack_ints(planes, level)
+            delta = pack_ints(np.diff(planes, axis=1, prepend=0), level)
             order, res_bytes = (0, plain) if len(plain) <= len(delta) else (1, delta)
         head = struct.pack(_PCA_HEADER, 0 if self.space == "shape" else 1, F, m, k,
                            0 if residual is None else 1 + order, s_mu, s_c, s_r)
@@ -629,26 +663,29 @@ class PCA(Baseline):
             blob += res_bytes
         return blob
 
-    def _candidate(self, seq: BenchSequence, k: int, e_q: float, bound: float | None, level: int):
-        """(bytes, blob-or-None, approx max error) of one operating point."""
-        model, approx = self._quantize(seq, k, e_q)
-        approx_frames = self._frames_of(seq, approx)
+    def _candidate(self, work: BenchSequence, k: int, e_q: float, split: int, bound: float | None,
+                   level: int):
+        """(bytes, blob, max error of the model before residuals) of one operating point."""
+        model, approx = self._quantize(work, k, e_q, split)
+        approx_frames = self._frames_of(work, approx)
         if self.residuals:
             s_r = 2.0 * bound / math.sqrt(3.0) * _BOUND_MARGIN
-            residual = np.rint((seq.frames - approx_frames) / s_r).astype(np.int64)
-            blob = self._pack(seq, model, residual, s_r, level)
+            residual = np.rint((work.frames - approx_frames) / s_r).astype(np.int64)
+            blob = self._pack(work, model, residual, s_r, level)
             return len(blob), blob, 0.0
-        err = float(np.linalg.norm(approx_frames - seq.frames, axis=-1).max())
-        blob = self._pack(seq, model, None, 0.0, level)
+        err = float(np.linalg.norm(approx_frames - work.frames, axis=-1).max())
+        blob = self._pack(work, model, None, 0.0, level)
         return len(blob), blob, err
 
-    def _result(self, seq: BenchSequence, k: int, e_q: float, bound: float | None) -> BaselineResult:
+    def _result(self, seq: BenchSequence, k: int, e_q: float, split: int, bound: float | None):
+        work = seq.stored()
         t0 = time.perf_counter()
-        _, blob, _ = self._candidate(seq, k, e_q, bound, ZSTD_LEVEL)
+        _, blob, _ = self._candidate(work, k, e_q, split, bound, ZSTD_LEVEL)
         encode_s = time.perf_counter() - t0
         decoded, startup, decode = _decode_timed(_PCADecoder, blob)
+        decoded = seq.unpermute(decoded)
         res = BaselineResult(
-            method=self.name, params={"rank": k, "quantization_error": e_q},
+            method=self.name, params={"rank": k, "quantization_error": e_q, "basis_split": split},
             n_bytes=len(blob) + seq.connectivity,
             bytes_breakdown={"model": len(blob), "connectivity": seq.connectivity},
             decoded=decoded, encode_s=encode_s, startup_s=startup, decode_s=decode, bound_abs=bound,
@@ -657,53 +694,57 @@ class PCA(Baseline):
             res.met = _meets(seq, decoded, bound)
         return res
 
-    def encode(self, seq: BenchSequence, max_error_abs: float) -> BaselineResult:
-        t0 = time.perf_counter()
-        bound = max_error_abs
-        _, _, vt, _ = self._svd(seq)
+    def _search_residuals(self, work: BenchSequence, bound: float):
+        _, _, vt, _ = self._svd(work)
+        size = functools.partial(self._size, work, bound)
+        # coarse: every rank at ratio 1.5, two budgets; fine: ranks around the best, more budgets
+        coarse = min(min(size(k, bound, 1), size(k, 2 * bound, 1))
+                     for k in _rank_candidates(vt.shape[0], 1.5))
+        k0 = coarse[1]
+        fine = [k for k in _rank_candidates(vt.shape[0]) if k0 / 1.6 <= k <= k0 * 1.6]
+        best = min(size(k, f * bound, split) for k in fine for f in (0.5, 1.0, 2.0, 4.0) for split in (0, 1))
+        best = min(best, coarse)
+        _, k, e_q, split = best
+        for f in (0.7, 1.4):
+            best = min(best, size(k, f * e_q, split))
+        return best
+
+    def _size(self, work: BenchSequence, bound: float, k: int, e_q: float, split: int):
+        return (self._candidate(work, k, e_q, split, bound, SEARCH_LEVEL)[0], k, e_q, split)
+
+    def _search_plain(self, work: BenchSequence, bound: float):
+        _, _, vt, _ = self._svd(work)
         ranks = _rank_candidates(vt.shape[0])
-        best = None  # (bytes, k, e_q)
-        if self.residuals:
-            worse = 0
-            for k in ranks:
-                sizes = [(self._candidate(seq, k, f * bound, bound, SEARCH_LEVEL)[0], k, f * bound)
-                         for f in (0.5, 1.0, 2.0, 4.0)]
-                top = min(sizes)
-                if best is None or top < best:
-                    best, worse = top, 0
-                else:
-                    worse += 1
-                    if worse >= 3:
-                        break
-            # refine the quantization budget around the best
-            _, k, e_q = best
-            for f in (0.7, 1.4):
-                size = self._candidate(seq, k, f * e_q, bound, SEARCH_LEVEL)[0]
-                if size < best[0]:
-                    best = (size, k, f * e_q)
-        else:
-            found = 0
-            for k in ranks:
+        best, feasible = None, 0
+        for k in ranks:
+            if self._truncation_error(work, k) > bound:
+                continue
+            feasible += 1
+            for split in (0, 1):
                 # the largest budget that still meets the bound: bisection on a log scale
                 lo, hi = -10.0, 0.0  # log2 of e_q / bound
-                if self._truncation_error(seq, k) > bound:
-                    continue
                 for _ in range(6):
                     mid = 0.5 * (lo + hi)
-                    if self._candidate(seq, k, 2.0**mid * bound, None, SEARCH_LEVEL)[2] <= bound:
+                    if self._candidate(work, k, 2.0**mid * bound, split, None, SEARCH_LEVEL)[2] <= bound:
                         lo = mid
                     else:
                         hi = mid
-                size = self._candidate(seq, k, 2.0**lo * bound, None, SEARCH_LEVEL)[0]
+                size = self._candidate(work, k, 2.0**lo * bound, split, None, SEARCH_LEVEL)[0]
                 if best is None or size < best[0]:
-                    best = (size, k, 2.0**lo * bound)
-                found += 1
-                if found >= 4 and best[1] != k:
-                    break
-            if best is None:  # not even full rank gets there: the most accurate model
-                best = (0, ranks[-1], 2.0**-10 * bound)
+                    best = (size, k, 2.0**lo * bound, split)
+            if feasible >= 4 and best[1] != k:
+                break
+        if best is None:  # not even full rank gets there: the most accurate model
+            best = (0, ranks[-1], 2.0**-10 * bound, 1)
+        return best
+
+    def encode(self, seq: BenchSequence, max_error_abs: float) -> BaselineResult:
+        t0 = time.perf_counter()
+        work = seq.stored()
+        search = self._search_residuals if self.residuals else self._search_plain
+        _, k, e_q, split = search(work, max_error_abs)
         search_s = time.perf_counter() - t0
-        res = self._result(seq, best[1], best[2], bound)
+        res = self._result(seq, k, e_q, split, max_error_abs)
         res.search_s = search_s
         return res
 
@@ -711,9 +752,9 @@ class PCA(Baseline):
         """Rank sweep at a fine quantization (0.01% of the diagonal), no residuals: the low-rate end."""
         if self.residuals:
             return []
-        _, _, vt, _ = self._svd(seq)
+        _, _, vt, _ = self._svd(seq.stored())
         e_q = 1e-4 * seq.diagonal
-        return [self._result(seq, k, e_q, None) for k in _rank_candidates(vt.shape[0])[:16]]
+        return [self._result(seq, k, e_q, 1, None) for k in _rank_candidates(vt.shape[0], 1.5)[:12]]
 
 
 def all_baselines() -> list[Baseline]:
