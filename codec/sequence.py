@@ -249,7 +249,14 @@ def load_sequence(path: str | PathLike, format: str | None = None, **options) ->
 
 
 def save_sequence(seq: Sequence, path: str | PathLike, format: str | None = None, **options) -> None:
-    """Write ``seq`` to ``path``, format chosen by extension unless ``format`` names one (atomic)."""
+    """Write ``seq`` to ``path``, format chosen by extension unless ``format`` names one (atomic).
+
+    A path ending in ``/`` (or an existing folder) selects the folder writer (OBJ frames).
+    """
+    text = str(path)
+    wants_folder = text.endswith(("/", "\\"))
     path = Path(path)
+    if wants_folder and format is None and not path.is_dir():
+        format = "obj-sequence"
     f = _pick(path, format, "writer")
     f.writer(seq, path, **options)

@@ -48,7 +48,14 @@ def run(args) -> int:
     f = vhma.open(args.input, reference=args.reference)
     start, stop = parse_range(args.frames, f.n_frames)
     seq = f.to_sequence(start, stop)
-    save_sequence(seq, args.output, format=args.format)
+    options = {}
+    fmt = (args.format or "").lower()
+    if fmt in ("gltf", "glb") or str(args.output).lower().endswith((".glb", ".gltf")):
+        # KHR_mesh_quantization adds at most a tenth of the file's bound on top of it (float32 when
+        # the file has no bound)
+        if f.header.has_residuals:
+            options["max_error"] = 0.1 * f.header.max_error
+    save_sequence(seq, args.output, format=args.format, **options)
     summary = {"input": args.input, "output": args.output, "frames": [start, stop], "points": f.n_points,
                "seconds": time.perf_counter() - t0}
     if args.json:
