@@ -85,7 +85,6 @@ class OpenCLContext:
         self.context = cl.Context([self.device])
         self.queue = cl.CommandQueue(self.context)
         self.program = cl.Program(self.context, kernel_source()).build(options=["-cl-mad-enable"])
-        self._kernels: dict[str, cl.Kernel] = {}
 
     @property
     def device_name(self) -> str:
@@ -93,11 +92,9 @@ class OpenCLContext:
         return f"{self.device.name.strip()} ({self.device.platform.name.strip()})"
 
     def kernel(self, name: str) -> cl.Kernel:
-        """The kernel ``name`` of the program (cached)."""
-        k = self._kernels.get(name)
-        if k is None:
-            k = self._kernels[name] = cl.Kernel(self.program, name)
-        return k
+        """A new kernel object for ``name`` (kernel arguments are per object: one per call keeps
+        concurrent evaluations from different threads apart; the program is built once)."""
+        return cl.Kernel(self.program, name)
 
 
 def create_context() -> OpenCLContext:

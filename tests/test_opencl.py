@@ -152,7 +152,8 @@ def test_program_built_once(cl_context):
     ev1 = OpenCLEvaluator(CageGeometry(_cage("cube")), cl_context)
     ev2 = OpenCLEvaluator(CageGeometry(_cage("l_prism")), cl_context)
     assert ev1.context.program is ev2.context.program
-    assert cl_context.kernel("blocked0") is cl_context.kernel("blocked0")
+    names = {k.function_name for k in cl_context.program.all_kernels()}
+    assert {f"{k}{o}" for k in ("blocked", "edges", "faces", "vertices") for o in (0, 1, 2)} <= names
 
 
 # --------------------------------------------------------------------------------------------------
@@ -215,3 +216,49 @@ def test_auto_uses_opencl_when_present(cl_context, monkeypatch, fresh_policy):
     monkeypatch.setattr(backend_mod, "_opencl_context", lambda: (cl_context, None))
     assert vhma.backend() == "opencl"
     assert vhma.HarmonicBasis(_cage("cube")).backend == "opencl"
+
+
+def test_concurrent_evaluations(cl_context):
+    """Two threads evaluating two cages on one context get their own results."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from vhma.opencl import OpenCLEvaluator
+
+    names = ["stellated", "jittered2"]
+    evs = [OpenCLEvaluator(CageGeometry(_cage(n)), cl_context) for n in names]
+    with ThreadPoolExecutor(2) as pool:
+        outs = list(pool.map(lambda i: [evs[i].evaluate(_reference(names[i])[0], 1) for _ in range(3)], [0, 1]))
+    for name, runs in zip(names, outs):
+        ref = _reference(name)[1]
+        for v, g, _ in runs:
+            assert _rel(v, ref[0]) < 1e-10 and _rel(g, ref[1]) < 1e-10
+
+
+def test_bench_basis_cli(capsys):
+    """`vhma bench basis --json`: one JSON object with a rate per backend and order."""
+    import json
+
+    from vhma.cli.main import main
+
+    code = main(["bench", "basis", "--cages", "icosphere-2", "--min-time", "0.01", "--repeat", "1", "--json"])
+    assert code == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["kind"] == "bench.basis" and doc["machine"]["cpu_count"] >= 1
+    rows = doc["results"]
+    backends = {r["backend"] for r in rows}
+    assert "numpy" in backends
+    for b in backends:
+        assert sorted(r["order"] for r in rows if r["backend"] == b) == [0, 1, 2]
+    assert all(r["a"] == 482 and r["rate"] > 0 for r in rows)
+    if "opencl" in backends:
+        assert set(doc["speedup"]["icosphere-2"]["opencl"]) == {"values", "+gradients", "+hessians"}
+    else:
+        assert doc["notes"]
+
+
+def test_bench_usage(capsys):
+    from vhma.cli.main import main
+
+    assert main(["bench", "basis", "--backends", "cuda"]) == 2
+    assert "unknown backend 'cuda'" in capsys.readouterr().err
+    assert main(["bench", "basis", "--cages", "teapot"]) == 2
