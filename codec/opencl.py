@@ -1,15 +1,27 @@
 """OpenCL backend of the harmonic basis (pyopencl; float64 through ``cl_khr_fp64``).
 
 The kernels (``kernels/basis.cl``) evaluate the same closed forms and stable forms as the numpy
-reference :func:`vhma.basis.evaluate_numpy`, in three passes per chunk of points: edge terms, face
-terms (which also write the face columns and the per-corner terms) and a per-vertex gather of the
-corner terms through a CSR list of (face, corner) pairs. Every output entry has exactly one writer,
-so there are no atomics. Points are processed in chunks sized so that the device buffers of one
-chunk stay below :data:`CHUNK_BYTES` whatever ``N`` and ``a`` are.
+reference :func:`vhma.basis.evaluate_numpy` (relative vectors, atan2 solid angle, the log1p edge
+form with the E switch, the compact Biot-Savart form), on blocks of 8 points held in double8 lanes.
+Per block: edge terms (I and 1/E per undirected edge), then face terms (solid angle, single layer,
+the three linear double layers and their derivatives, rebuilding grad I, K and Hess I of the face's
+edges from its corner vectors), then the vertex functions as sums of their faces' corner terms.
+Two schedules of the same code:
+
+* ``blocked`` (CPU devices, the default there): one work item per block walks the whole cage with
+  its own scratch and adds corner terms straight into its own per-vertex accumulators;
+* ``wide`` (GPUs): three 2D passes over (cage element, block) with a per-vertex gather through a CSR
+  list of (face, corner) pairs.
+
+Every output entry and accumulator has exactly one writer, so there are no atomics. Points are
+processed in chunks sized so that the buffers of one chunk stay below :data:`CHUNK_BYTES` whatever
+``N`` and ``a`` are; the program is built once per context and the cage constants are uploaded once
+per evaluator.
 
 :func:`create_context` picks a device (``VHMA_OPENCL_DEVICE=<substring>`` selects by name; otherwise
-a GPU with float64 if there is one, else the first float64 device) and builds the program once; the
-backend policy in :mod:`vhma.backend` caches the context for the process.
+a GPU with float64 if there is one, else the first float64 device); the backend policy in
+:mod:`vhma.backend` caches the context for the process. ``VHMA_OPENCL_SCHEDULE=blocked|wide``
+overrides the schedule.
 """
 
 from __future__ import annotations
@@ -133,7 +145,6 @@ class OpenCLEvaluator:
             raise UsageError(f"unknown OpenCL schedule '{schedule}' (use one of {', '.join(SCHEDULES)})")
         self.schedule = schedule
         g = geometry
-        nf = g.n_faces
         corner_vertex = g.faces.reshape(-1)
         order = np.argsort(corner_vertex, kind="stable")
         ptr = np.zeros(g.n_vertices + 1, np.int64)
@@ -155,10 +166,9 @@ class OpenCLEvaluator:
         self._const = {
             k: cl.Buffer(context.context, flags, hostbuf=np.ascontiguousarray(v)) for k, v in arrays.items()
         }
-        self._nf = nf
 
     def chunk_points(self, order: int) -> int:
-        """Points per chunk for ``order``: a multiple of the work-group size within :data:`CHUNK_BYTES`."""
+        """Points per chunk for ``order``: a multiple of 8 within :data:`CHUNK_BYTES` (at least 8)."""
         g = self.geometry
         a = g.n_vertices + g.n_faces
         per_point = 8 * (
