@@ -26,7 +26,9 @@ flagged ``met=False``, when it cannot get there) and ``sweep(seq) -> list[Baseli
 from __future__ import annotations
 
 import functools
+import json
 import math
+import os
 import shutil
 import struct
 import time
@@ -785,12 +787,269 @@ def gltfpack_version() -> str | None:
     return (out.stdout or out.stderr).strip().splitlines()[0] if (out.stdout or out.stderr) else None
 
 
+_MESHOPT_DECODE_JS = r"""
+// Decode every EXT/KHR_meshopt_compression bufferView of a .glb with meshoptimizer's reference
+// JavaScript decoder; write the plain glTF JSON and one binary buffer; print timings as JSON.
+import { readFileSync, writeFileSync } from "fs";
+import { pathToFileURL } from "url";
+const [decoderPath, input, outJson, outBin] = process.argv.slice(2);
+const t0 = performance.now();
+const { MeshoptDecoder } = await import(pathToFileURL(decoderPath).href);
+await MeshoptDecoder.ready;
+const startup = performance.now() - t0;
+const glb = readFileSync(input);
+const t1 = performance.now();
+const jsonLen = glb.readUInt32LE(12);
+const doc = JSON.parse(glb.subarray(20, 20 + jsonLen).toString("utf8"));
+const binAt = 20 + jsonLen;
+const bin = glb.subarray(binAt + 8, binAt + 8 + glb.readUInt32LE(binAt));
+const parts = [];
+let offset = 0;
+for (const view of doc.bufferViews) {
+  const ext = view.extensions && (view.extensions.EXT_meshopt_compression || view.extensions.KHR_meshopt_compression);
+  let data;
+  if (ext) {
+    const at = ext.byteOffset || 0;
+    data = new Uint8Array(ext.count * ext.byteStride);
+    MeshoptDecoder.decodeGltfBuffer(data, ext.count, ext.byteStride, bin.subarray(at, at + ext.byteLength),
+                                    ext.mode, ext.filter);
+    delete view.extensions;
+  } else {
+    const at = view.byteOffset || 0;
+    data = bin.subarray(at, at + view.byteLength);
+  }
+  view.buffer = 0;
+  view.byteOffset = offset;
+  view.byteLength = data.length;
+  parts.push(data);
+  const pad = (4 - (data.length % 4)) % 4;
+  if (pad) parts.push(new Uint8Array(pad));
+  offset += data.length + pad;
+}
+const decode = performance.now() - t1;
+doc.buffers = [{ byteLength: offset }];
+writeFileSync(outJson, JSON.stringify(doc));
+writeFileSync(outBin, Buffer.concat(parts));
+console.log(JSON.stringify({ startup_ms: startup, decode_ms: decode }));
+"""
+
+_GLTF_COMPONENTS = {5120: ("<i1", 127.0), 5121: ("<u1", 255.0), 5122: ("<i2", 32767.0),
+                    5123: ("<u2", 65535.0), 5125: ("<u4", None), 5126: ("<f4", None)}
+_GLTF_WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
+
+
+def _gltf_accessor(doc: dict, binary: bytes, index: int) -> np.ndarray:
+    """An accessor's values as float64, (count, width), normalized integers mapped as glTF says."""
+    acc = doc["accessors"][index]
+    view = doc["bufferViews"][acc["bufferView"]]
+    dtype, norm = _GLTF_COMPONENTS[acc["componentType"]]
+    width = _GLTF_WIDTH[acc["type"]]
+    item = np.dtype(dtype).itemsize
+    stride = view.get("byteStride") or item * width
+    start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+    raw = np.frombuffer(binary, dtype=np.uint8, count=stride * (acc["count"] - 1) + item * width, offset=start)
+    rows = np.lib.stride_tricks.as_strided(raw, shape=(acc["count"], item * width), strides=(stride, 1))
+    values = np.ascontiguousarray(rows).view(dtype).reshape(acc["count"], width).astype(np.float64)
+    if acc.get("normalized") and norm is not None:
+        values = np.maximum(values / norm, -1.0)
+    return values
+
+
+def _gltf_node_matrix(node: dict) -> np.ndarray:
+    if "matrix" in node:
+        return np.asarray(node["matrix"], dtype=np.float64).reshape(4, 4).T
+    x, y, z, w = node.get("rotation", [0.0, 0.0, 0.0, 1.0])
+    rot = np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+    out = np.eye(4)
+    out[:3, :3] = rot * np.asarray(node.get("scale", [1.0, 1.0, 1.0]))[None, :]
+    out[:3, 3] = node.get("translation", [0.0, 0.0, 0.0])
+    return out
+
+
+def _gltf_morph_frames(doc: dict, binary: bytes, n_frames: int, fps: float) -> np.ndarray:
+    """Frames of the first mesh's morph animation: node transform (base + weights(t) @ targets)."""
+    nodes = doc["nodes"]
+    parent = {c: i for i, n in enumerate(nodes) for c in n.get("children", [])}
+    node = next(i for i, n in enumerate(nodes) if "mesh" in n)
+    world, i = np.eye(4), node
+    while i is not None:
+        world = _gltf_node_matrix(nodes[i]) @ world
+        i = parent.get(i)
+    prim = doc["meshes"][nodes[node]["mesh"]]["primitives"][0]
+    base = _gltf_accessor(doc, binary, prim["attributes"]["POSITION"])
+    targets = np.stack([_gltf_accessor(doc, binary, t["POSITION"]) for t in prim.get("targets", [])])
+    n_targets = targets.shape[0]
+    weights = np.eye(n_targets)[:n_frames]
+    for anim in doc.get("animations", []):
+        for ch in anim["channels"]:
+            if ch["target"].get("path") == "weights" and ch["target"].get("node") == node:
+                sampler = anim["samplers"][ch["sampler"]]
+                times = _gltf_accessor(doc, binary, sampler["input"]).ravel()
+                values = _gltf_accessor(doc, binary, sampler["output"]).reshape(times.size, -1)
+                # STEP interpolation sampled at each frame's time
+                at = np.arange(n_frames) / fps
+                key = np.clip(np.searchsorted(times, at + 1e-6, side="right") - 1, 0, times.size - 1)
+                weights = values[key][:, :n_targets]
+    local = base[None] + np.einsum("ft,tmc->fmc", weights, targets)
+    linear, shift = world[:3, :3], world[:3, 3]
+    return local @ linear.T + shift
+
+
+def _glb(doc: dict, binary: bytes) -> bytes:
+    js = json.dumps(doc, separators=(",", ":")).encode("utf-8")
+    js += b" " * (-len(js) % 4)
+    binary += b"\0" * (-len(binary) % 4)
+    total = 12 + 8 + len(js) + 8 + len(binary)
+    return (struct.pack("<III", 0x46546C67, 2, total) + struct.pack("<II", len(js), 0x4E4F534A) + js
+            + struct.pack("<II", len(binary), 0x004E4942) + binary)
+
+
+def morph_target_glb(frames: np.ndarray, faces: np.ndarray, fps: float = 30.0) -> bytes:
+    """A .glb of the animation as morph targets: frame 0 as the base mesh, one target per frame
+    (its offset from frame 0), and a STEP weights animation selecting target t at frame t."""
+    F = frames.shape[0]
+    chunks, views, accessors = [], [], []
+
+    def add(arr: np.ndarray, kind: str, ctype: int, target: int | None, bounds: bool) -> int:
+        data = np.ascontiguousarray(arr).tobytes()
+        offset = sum(len(c) for c in chunks)
+        chunks.append(data + b"\0" * (-len(data) % 4))
+        view = {"buffer": 0, "byteOffset": offset, "byteLength": len(data)}
+        if target is not None:
+            view["target"] = target
+        views.append(view)
+        acc = {"bufferView": len(views) - 1, "componentType": ctype, "count": int(arr.shape[0]), "type": kind}
+        if bounds:
+            flat = np.asarray(arr, dtype=np.float64).reshape(arr.shape[0], -1)
+            acc["min"], acc["max"] = flat.min(axis=0).tolist(), flat.max(axis=0).tolist()
+        accessors.append(acc)
+        return len(accessors) - 1
+
+    pos = add(frames[0].astype("<f4"), "VEC3", 5126, 34962, True)
+    idx = add(np.asarray(faces, dtype="<u4").ravel(), "SCALAR", 5125, 34963, False)
+    targets = [{"POSITION": add((frames[t] - frames[0]).astype("<f4"), "VEC3", 5126, 34962, True)}
+               for t in range(F)]
+    times = add((np.arange(F) / fps).astype("<f4"), "SCALAR", 5126, None, True)
+    weights = add(np.eye(F, dtype="<f4").ravel(), "SCALAR", 5126, None, False)
+    binary = b"".join(chunks)
+    doc = {
+        "asset": {"version": "2.0", "generator": "vhma bench"},
+        "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": pos}, "indices": idx, "targets": targets}],
+                    "weights": [0.0] * F}],
+        "animations": [{"samplers": [{"input": times, "output": weights, "interpolation": "STEP"}],
+                        "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}]}],
+        "accessors": accessors, "bufferViews": views, "buffers": [{"byteLength": len(binary)}],
+    }
+    return _glb(doc, binary)
+
+
+def _meshopt_decoder_js() -> str | None:
+    """Path of meshoptimizer's ``meshopt_decoder.mjs`` (npm package ``meshoptimizer``), or None."""
+    import subprocess
+
+    candidates = []
+    if os.environ.get("VHMA_MESHOPT_DECODER"):
+        candidates.append(os.environ["VHMA_MESHOPT_DECODER"])
+    npm = shutil.which("npm")
+    if npm:
+        try:
+            root = subprocess.run([npm, "root", "-g"], capture_output=True, text=True, timeout=60).stdout.strip()
+            candidates.append(os.path.join(root, "meshoptimizer", "meshopt_decoder.mjs"))
+        except (OSError, subprocess.SubprocessError):
+            pass
+    return next((c for c in candidates if c and os.path.isfile(c)), None)
+
+
 class Gltfpack(Baseline):
-    """glTF morph targets compressed by gltfpack (meshoptimizer); skipped without the tool."""
+    """glTF morph targets compressed by gltfpack (meshoptimizer), decoded by meshoptimizer's decoder.
+
+    The animation is written as a .glb of morph targets (:func:`morph_target_glb`), packed with
+    ``gltfpack -cc -vp BITS -af 0`` (position bits 8 to 16), and the whole output file is charged (it
+    carries its own connectivity). Decoding runs meshoptimizer's JavaScript decoder under node (the
+    npm package ``meshoptimizer``) and rebuilds every frame from the base mesh, the targets and the
+    weights animation; decode time is the decoder's own time plus that rebuild. gltfpack reorders
+    vertices; they are matched back to the input by nearest trajectory, for measuring only.
+    Skipped with a notice when ``gltfpack``, ``node`` or the decoder is missing.
+    """
 
     name = "gltfpack"
+
+    def __init__(self, bits=range(8, 17)):
+        self.bits = list(bits)
 
     def available(self) -> str | None:
         if shutil.which("gltfpack") is None:
             return "gltfpack not on PATH (npm install -g gltfpack)"
-        return "gltfpack decoder not wired in yet"
+        if shutil.which("node") is None:
+            return "node not on PATH (needed for meshoptimizer's decoder)"
+        if _meshopt_decoder_js() is None:
+            return "meshoptimizer's decoder not found (npm install -g meshoptimizer, or set VHMA_MESHOPT_DECODER)"
+        return None
+
+    def run(self, seq: BenchSequence, bits: int) -> BaselineResult:
+        """Pack at ``bits`` position bits; decode; map points back to the input order."""
+        import subprocess
+        import tempfile
+
+        if seq.faces is None:
+            raise ValueError("gltfpack needs a triangle mesh")
+        with tempfile.TemporaryDirectory(prefix="vhma-gltfpack-") as tmp:
+            src, out = os.path.join(tmp, "in.glb"), os.path.join(tmp, "out.glb")
+            with open(src, "wb") as fh:
+                fh.write(morph_target_glb(seq.frames, seq.faces))
+            t0 = time.perf_counter()
+            subprocess.run(["gltfpack", "-i", src, "-o", out, "-cc", "-vp", str(bits), "-af", "0"],
+                           check=True, capture_output=True, timeout=600)
+            encode_s = time.perf_counter() - t0
+            n_bytes = os.path.getsize(out)
+            script = os.path.join(tmp, "decode.mjs")
+            with open(script, "w", encoding="utf-8") as fh:
+                fh.write(_MESHOPT_DECODE_JS)
+            js_out, bin_out = os.path.join(tmp, "dec.json"), os.path.join(tmp, "dec.bin")
+            proc = subprocess.run(["node", script, _meshopt_decoder_js(), out, js_out, bin_out],
+                                  check=True, capture_output=True, text=True, timeout=600)
+            timing = json.loads(proc.stdout.strip().splitlines()[-1])
+            with open(js_out, encoding="utf-8") as fh:
+                doc = json.load(fh)
+            with open(bin_out, "rb") as fh:
+                binary = fh.read()
+        t0 = time.perf_counter()
+        packed = _gltf_morph_frames(doc, binary, seq.n_frames, 30.0)
+        rebuild = time.perf_counter() - t0
+        decoded = _match_trajectories(seq.frames, packed)
+        return BaselineResult(
+            method=self.name, params={"position_bits": bits, "flags": "-cc -af 0"},
+            n_bytes=n_bytes, bytes_breakdown={"glb": n_bytes}, decoded=decoded, encode_s=encode_s,
+            startup_s=timing["startup_ms"] / 1000.0, decode_s=timing["decode_ms"] / 1000.0 + rebuild,
+        )
+
+    def encode(self, seq: BenchSequence, max_error_abs: float) -> BaselineResult:
+        t0 = time.perf_counter()
+        best = None
+        for bits in self.bits:
+            best = self.run(seq, bits)
+            best.met = _meets(seq, best.decoded, max_error_abs)
+            if best.met:
+                break
+        best.bound_abs = max_error_abs
+        best.search_s = time.perf_counter() - t0 - best.encode_s
+        return best
+
+    def sweep(self, seq: BenchSequence) -> list[BaselineResult]:
+        return [self.run(seq, b) for b in self.bits[::2]]
+
+
+def _match_trajectories(original: np.ndarray, decoded: np.ndarray) -> np.ndarray:
+    """``decoded`` (F, m', 3) in some point order, rearranged to ``original``'s (F, m, 3) order by
+    nearest trajectory (a few frames' positions together)."""
+    from scipy.spatial import cKDTree
+
+    pick = np.unique(np.linspace(0, original.shape[0] - 1, min(6, original.shape[0])).astype(int))
+    feats = lambda a: a[pick].transpose(1, 0, 2).reshape(a.shape[1], -1)  # noqa: E731
+    _, nearest = cKDTree(feats(decoded)).query(feats(original))
+    return decoded[:, nearest]

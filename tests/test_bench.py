@@ -150,3 +150,23 @@ def test_vhma_bench_quick_json(capsys):
         assert r["bpvf"] > 0 and r["max_percent"] >= 0
         if r["met"]:
             assert r["max_percent"] <= r["target_percent"] * (1 + 1e-9)
+
+
+def test_gltfpack_decodes_within_its_bound(tube):
+    coder = bl.Gltfpack(bits=range(10, 17, 2))
+    reason = coder.available()
+    if reason:
+        pytest.skip(reason)
+    bound = 0.001 * tube.diagonal
+    r = coder.encode(tube, bound)
+    assert r.met
+    assert np.linalg.norm(r.decoded - tube.frames, axis=-1).max() <= bound
+
+
+def test_morph_target_glb_round_trip(tube):
+    glb = bl.morph_target_glb(tube.frames, tube.faces)
+    json_len = int.from_bytes(glb[12:16], "little")
+    doc = json.loads(glb[20 : 20 + json_len])
+    binary = glb[20 + json_len + 8 :]
+    frames = bl._gltf_morph_frames(doc, binary, tube.n_frames, 30.0)
+    np.testing.assert_allclose(frames, tube.frames, atol=1e-5 * tube.diagonal)
