@@ -153,7 +153,15 @@ def _child(data: bytes, want_faces: bool, write_fd: int, memory: int, seconds: f
     """Runs in the forked child: limits, decode, results on the pipe, ``_exit`` (never returns)."""
     status = 3
     try:
+        import faulthandler
         import resource
+
+        # a crash here is reported by the parent in one line: no fault dump, no C++ chatter on the
+        # caller's terminal
+        faulthandler.disable()
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
 
         used = _data_segment_bytes()
         if used is not None:
