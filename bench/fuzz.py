@@ -1,0 +1,468 @@
+"""Fuzzing the ``.vhma`` decoder: seed files, mutators that keep CRCs valid, one target, a long run.
+
+The target (:func:`decode_everything`) opens bytes as a file, asks for ``info()``, every frame and the
+coefficients. The contract it checks: a hostile input either decodes or raises a
+:class:`vhma.VhmaError` subclass; nothing else escapes, nothing hangs, nothing allocates without a bound.
+
+Most random damage is caught by the chunk CRCs, so the mutators here also *re-CRC*: they change a
+chunk's payload and recompute its CRC (:func:`mutate_chunk`, :func:`fix_crcs`), which drives the
+damage past the container into the payload parsers (HEAD, REFS with Draco, CONN, CAGE, QPAR, GIDX,
+FGRP, the JSON ancillaries).
+
+Long run (coverage-guided with atheris when it is installed, else hypothesis with a large budget)::
+
+    python -m vhma.bench.fuzz --seconds 600                 # atheris, findings in tests/regressions/
+    python -m vhma.bench.fuzz --engine hypothesis --examples 100000
+    python -m vhma.bench.fuzz --replay tests/regressions    # re-run saved findings
+
+Every finding (an escaping exception, a timeout, an over-budget allocation) is written as
+``finding-<kind>-<sha256[:12]>.vhma`` into the output folder; ``tests/test_fuzz.py`` replays every file
+under ``tests/regressions/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import random
+import struct
+import sys
+import tempfile
+import time
+import zlib
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "seed_files",
+    "split_chunks",
+    "join_chunks",
+    "mutate_chunk",
+    "fix_crcs",
+    "random_mutation",
+    "decode_everything",
+    "main",
+]
+
+HEADER_SIZE = 16
+
+
+# ---- seed files ----------------------------------------------------------------------------------
+
+def small_sequence(n_frames: int = 4, n_points: int = 40, seed: int = 0, faces: bool = False):
+    """A tiny deforming point set (or triangle mesh) inside the box ``[-0.5, 0.5]^3``."""
+    import vhma
+
+    rng = np.random.default_rng(seed)
+    if faces:
+        # an octahedron-like closed fan: a ring of points and two poles, triangulated
+        k = n_points - 2
+        theta = np.linspace(0, 2 * np.pi, k, endpoint=False)
+        ring = np.column_stack([0.4 * np.cos(theta), 0.4 * np.sin(theta), 0.05 * np.sin(3 * theta)])
+        pts = np.vstack([ring, [[0, 0, 0.4], [0, 0, -0.4]]])
+        tri = []
+        for i in range(k):
+            j = (i + 1) % k
+            tri += [[i, j, k], [j, i, k + 1]]
+        face_array = np.asarray(tri, dtype=np.int64)
+    else:
+        pts = rng.uniform(-0.4, 0.4, (n_points, 3))
+        face_array = None
+    frames = np.stack([pts * (1 + 0.04 * t) + 0.005 * rng.standard_normal(pts.shape) for t in range(n_frames)])
+    return vhma.Sequence(frames, reference=pts, faces=face_array)
+
+
+def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
+    """Small valid files covering the decoder's paths, by name.
+
+    ``points`` (Draco point cloud, residuals), ``mesh`` (faces), ``raw`` (no residuals, one group per
+    frame) and ``external``-free variants; each is a few hundred bytes to 2 KB.
+    """
+    import vhma
+    from vhma.synthetic import box_cage
+
+    cage = box_cage(np.full(3, -1.0), np.full(3, 1.0), 1)
+    out: dict[str, bytes] = {}
+    with tempfile.TemporaryDirectory(prefix="vhma-fuzz-seed-") as tmp:
+        folder = Path(folder or tmp)
+        specs = {
+            "points": (small_sequence(4, 40), {"frames_per_group": 2}),
+            "mesh": (small_sequence(3, 26, faces=True), {"frames_per_group": 2}),
+            "nores": (small_sequence(3, 24, seed=1), {"residuals": False, "frames_per_group": 1}),
+        }
+        for name, (seq, options) in specs.items():
+            path = folder / f"{name}.vhma"
+            vhma.encode(seq, path, cage=cage, level=3, **options)
+            out[name] = path.read_bytes()
+    return out
+
+
+# ---- chunk surgery ---------------------------------------------------------------------------------
+
+def split_chunks(data: bytes) -> tuple[bytes, list[tuple[bytes, bytes]]] | None:
+    """``(16-byte header, [(type, payload), ...])`` including ``IEND``, or None where lengths do not parse.
+
+    CRCs are not checked (this is a tool for making hostile files, not a decoder).
+    """
+    if len(data) < HEADER_SIZE:
+        return None
+    pos, chunks = HEADER_SIZE, []
+    while pos + 12 <= len(data):
+        kind = data[pos : pos + 4]
+        (length,) = struct.unpack_from("<I", data, pos + 4)
+        end = pos + 8 + length
+        if end + 4 > len(data):
+            return None
+        chunks.append((kind, data[pos + 8 : end]))
+        pos = end + 4
+    if pos != len(data):
+        return None
+    return data[:HEADER_SIZE], chunks
+
+
+def join_chunks(header: bytes, chunks: list[tuple[bytes, bytes]]) -> bytes:
+    """Serialise chunks with freshly computed lengths and CRCs."""
+    parts = [header]
+    for kind, payload in chunks:
+        crc = zlib.crc32(payload, zlib.crc32(kind)) & 0xFFFFFFFF
+        parts.append(kind + struct.pack("<I", len(payload)) + payload + struct.pack("<I", crc))
+    return b"".join(parts)
+
+
+def reindex(header: bytes, chunks: list[tuple[bytes, bytes]]) -> list[tuple[bytes, bytes]]:
+    """``chunks`` with the ``GIDX`` offsets and lengths rewritten to point at the ``FGRP`` chunks.
+
+    Lets a mutation change an earlier chunk's length without the frame index giving it away.
+    """
+    offsets, pos = [], len(header)
+    for kind, payload in chunks:
+        if kind == b"FGRP":
+            offsets.append((pos, len(payload)))
+        pos += 12 + len(payload)
+    out = []
+    for kind, payload in chunks:
+        if kind == b"GIDX" and len(payload) == 20 * len(offsets):
+            entries = bytearray(payload)
+            for g, (offset, length) in enumerate(offsets):
+                struct.pack_into("<QI", entries, 20 * g + 8, offset, length)
+            payload = bytes(entries)
+        out.append((kind, payload))
+    return out
+
+
+def fix_crcs(data: bytes) -> bytes:
+    """``data`` with every chunk CRC recomputed (unchanged where the chunk lengths do not parse)."""
+    parsed = split_chunks(data)
+    if parsed is None:
+        return data
+    return join_chunks(*parsed)
+
+
+def mutate_chunk(data: bytes, kind: str | int, change: Callable[[bytes], bytes]) -> bytes:
+    """Replace one chunk's payload by ``change(payload)`` and recompute its length and CRC.
+
+    ``kind`` is a chunk type (the first chunk of that type) or an index into the chunk list.
+    """
+    parsed = split_chunks(data)
+    if parsed is None:
+        raise ValueError("data does not parse as chunks")
+    header, chunks = parsed
+    if isinstance(kind, int):
+        index = kind
+    else:
+        index = next(i for i, (k, _) in enumerate(chunks) if k == kind.encode("ascii"))
+    chunks = list(chunks)
+    chunks[index] = (chunks[index][0], change(chunks[index][1]))
+    return join_chunks(header, reindex(header, chunks))
+
+
+def _flip(payload: bytes, rng: random.Random) -> bytes:
+    if not payload:
+        return payload
+    b = bytearray(payload)
+    i = rng.randrange(len(b))
+    b[i] ^= 1 << rng.randrange(8)
+    return bytes(b)
+
+
+def _overwrite(payload: bytes, rng: random.Random) -> bytes:
+    if not payload:
+        return payload
+    b = bytearray(payload)
+    i = rng.randrange(len(b))
+    n = min(len(b) - i, rng.choice((1, 2, 4, 8)))
+    value = rng.choice((0, 0xFF, 0x7F, 0x80, rng.randrange(256)))
+    b[i : i + n] = bytes([value]) * n if rng.random() < 0.5 else rng.randbytes(n)
+    return bytes(b)
+
+
+def _interesting_int(payload: bytes, rng: random.Random) -> bytes:
+    """Write a boundary integer (0, 1, 2^k, 2^k - 1, 0xFFFFFFFF ...) as u8/u16/u32/u64 at a random offset."""
+    size = rng.choice((1, 2, 4, 8))
+    if len(payload) < size:
+        return payload
+    bits = 8 * size
+    value = rng.choice((0, 1, 2, 3, 255, 1 << (bits - 1), (1 << bits) - 1, (1 << rng.randrange(bits)),
+                        (1 << rng.randrange(bits)) - 1)) & ((1 << bits) - 1)
+    i = rng.randrange(len(payload) - size + 1)
+    return payload[:i] + value.to_bytes(size, "little") + payload[i + size :]
+
+
+def _delete(payload: bytes, rng: random.Random) -> bytes:
+    if not payload:
+        return payload
+    i = rng.randrange(len(payload))
+    return payload[:i] + payload[i + rng.randint(1, 8) :]
+
+
+def _insert(payload: bytes, rng: random.Random) -> bytes:
+    i = rng.randrange(len(payload) + 1)
+    return payload[:i] + rng.randbytes(rng.randint(1, 8)) + payload[i:]
+
+
+_PAYLOAD_MUTATORS = (_flip, _overwrite, _interesting_int, _delete, _insert)
+
+
+def random_mutation(data: bytes, rng: random.Random) -> bytes:
+    """One hostile variant of a valid file: raw damage, or payload damage behind a recomputed CRC."""
+    if not data:
+        return rng.randbytes(rng.randint(1, 32))
+    op = rng.randrange(10)
+    if op == 0:  # truncate
+        return data[: rng.randrange(len(data))]
+    if op == 1:  # raw flip / overwrite / delete / insert anywhere (the CRC usually catches it)
+        return rng.choice(_PAYLOAD_MUTATORS)(data, rng)
+    parsed = split_chunks(data)
+    if parsed is None or not parsed[1]:
+        return _flip(data, rng)
+    header, chunks = parsed
+    chunks = list(chunks)
+    if op == 2 and len(chunks) > 2:  # drop, duplicate or swap whole chunks
+        i, j = rng.randrange(len(chunks)), rng.randrange(len(chunks))
+        choice = rng.randrange(3)
+        if choice == 0:
+            del chunks[i]
+        elif choice == 1:
+            chunks.insert(j, chunks[i])
+        else:
+            chunks[i], chunks[j] = chunks[j], chunks[i]
+        return join_chunks(header, chunks)
+    if op == 3:  # the file header
+        return _interesting_int(header, rng) + data[HEADER_SIZE:]
+    # payload damage with a valid CRC, one to three edits in one chunk
+    i = rng.randrange(len(chunks))
+    payload = chunks[i][1]
+    for _ in range(rng.randint(1, 3)):
+        payload = rng.choice(_PAYLOAD_MUTATORS)(payload, rng)
+    chunks[i] = (chunks[i][0], payload)
+    if rng.random() < 0.7:
+        chunks = reindex(header, chunks)
+    return join_chunks(header, chunks)
+
+
+# ---- the target ------------------------------------------------------------------------------------
+
+def decode_everything(data: bytes) -> str:
+    """Open ``data`` and decode everything in it; ``"ok"`` or ``"rejected"`` (a :class:`VhmaError`).
+
+    Any other exception propagates: that is a finding.
+    """
+    import warnings
+
+    from vhma.decoder import VhmaFile
+    from vhma.errors import VhmaError
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a warning on a hostile file would be a second stderr line
+        try:
+            f = VhmaFile(bytes(data), name="fuzz")
+            json.dumps(f.info(), allow_nan=False)
+            frames = f.frames()
+            if not np.all(np.isfinite(frames)):
+                raise AssertionError("decoded frames hold non-finite values without an error")
+            f.frame(f.n_frames - 1)
+            f.coefficients()
+        except VhmaError:
+            return "rejected"
+    return "ok"
+
+
+def save_finding(data: bytes, kind: str, folder: Path) -> Path:
+    """Write ``data`` as ``finding-<kind>-<sha>.vhma`` in ``folder`` (idempotent)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"finding-{kind}-{hashlib.sha256(data).hexdigest()[:12]}.vhma"
+    if not path.exists():
+        path.write_bytes(data)
+    return path
+
+
+# ---- engines ---------------------------------------------------------------------------------------
+
+class _Stats:
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.tried = 0
+        self.outcomes: dict[str, int] = {"ok": 0, "rejected": 0}
+        self.findings: list[str] = []
+        self.slowest = 0.0
+        self.t0 = time.time()
+
+    def record(self, data: bytes) -> None:
+        self.tried += 1
+        t = time.perf_counter()
+        try:
+            outcome = decode_everything(data)
+        except Exception as exc:  # a finding: anything but a VhmaError
+            kind = type(exc).__name__
+            path = save_finding(data, kind, self.out)
+            self.findings.append(f"{path.name}: {kind}: {str(exc)[:200]}")
+            outcome = "finding"
+        dt = time.perf_counter() - t
+        self.slowest = max(self.slowest, dt)
+        if dt > 5.0:
+            path = save_finding(data, "slow", self.out)
+            self.findings.append(f"{path.name}: took {dt:.1f} s")
+        self.outcomes[outcome] = self.outcomes.get(outcome, 0) + 1
+        if self.tried % 2000 == 0:
+            self.dump()
+
+    def dump(self) -> dict:
+        doc = {"inputs_tried": self.tried, "outcomes": self.outcomes, "findings": sorted(set(self.findings)),
+               "slowest_seconds": round(self.slowest, 3), "elapsed_seconds": round(time.time() - self.t0, 1)}
+        (self.out / "fuzz-stats.json").write_text(json.dumps(doc, indent=2) + "\n")
+        return doc
+
+
+def run_random(seeds: list[bytes], seconds: float, stats: _Stats, seed: int = 0) -> None:
+    """Plain random mutation of the seed files (one to four stacked mutations)."""
+    rng = random.Random(seed)
+    deadline = time.time() + seconds
+    while time.time() < deadline:
+        data = rng.choice(seeds)
+        for _ in range(rng.randint(1, 4)):
+            data = random_mutation(data, rng)
+            if len(data) < HEADER_SIZE:
+                break
+        stats.record(data)
+
+
+def run_hypothesis(seeds: list[bytes], examples: int, stats: _Stats) -> None:
+    """Hypothesis-driven mutations (shrinks nothing: every example is recorded by :class:`_Stats`)."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    @settings(max_examples=examples, deadline=None, database=None, derandomize=False,
+              suppress_health_check=list(HealthCheck))
+    @given(st.sampled_from(seeds), st.lists(st.integers(0, 2**32 - 1), min_size=1, max_size=4))
+    def target(seed_file: bytes, rng_seeds: list[int]) -> None:
+        data = seed_file
+        for s in rng_seeds:
+            data = random_mutation(data, random.Random(s))
+        stats.record(data)
+
+    target()
+
+
+def run_atheris(seeds: list[bytes], seconds: int, stats: _Stats, workdir: Path) -> None:
+    """Coverage-guided run with atheris/libFuzzer; the custom mutator re-CRCs most mutants."""
+    import atheris
+
+    corpus = workdir / "corpus"
+    corpus.mkdir(parents=True, exist_ok=True)
+    for i, s in enumerate(seeds):
+        (corpus / f"seed-{i}.vhma").write_bytes(s)
+
+    def one_input(data: bytes) -> None:
+        stats.record(data)
+
+    def mutator(data: bytes, max_size: int, seed: int) -> bytes:
+        rng = random.Random(seed)
+        if rng.random() < 0.4:
+            out = random_mutation(data if len(data) >= HEADER_SIZE else rng.choice(seeds), rng)
+        else:
+            out = atheris.Mutate(data, max_size)
+            if rng.random() < 0.8:
+                out = fix_crcs(out)
+        return out[:max_size]
+
+    import vhma.decoder  # noqa: F401  (loads every module the target reaches)
+    import vhma.draco_guard  # noqa: F401
+
+    # the vhma modules are already imported (the seeds were encoded): instrument their code in place
+    for name, module in list(sys.modules.items()):
+        if name.startswith("vhma.") and not name.startswith(("vhma.bench", "vhma.cli")):
+            for obj in list(vars(module).values()):
+                if getattr(obj, "__module__", None) != name:
+                    continue
+                if isinstance(obj, type):
+                    for attr, member in list(vars(obj).items()):
+                        if callable(member) and hasattr(member, "__code__"):
+                            setattr(obj, attr, atheris.instrument_func(member))
+                elif callable(obj) and hasattr(obj, "__code__"):
+                    setattr(module, obj.__name__, atheris.instrument_func(obj))
+    argv = [sys.argv[0], str(corpus), f"-max_total_time={int(seconds)}", "-timeout=20", "-rss_limit_mb=3072",
+            "-max_len=65536", "-print_final_stats=1", f"-artifact_prefix={stats.out}/"]
+    atheris.Setup(argv, one_input, custom_mutator=mutator)
+    try:
+        atheris.Fuzz()
+    finally:
+        stats.dump()
+
+
+def replay(folder: Path) -> list[tuple[str, str]]:
+    """Outcome of every ``*.vhma`` under ``folder``: ``(name, "ok" | "rejected" | "error: ...")``."""
+    results = []
+    for path in sorted(folder.glob("*.vhma")):
+        try:
+            results.append((path.name, decode_everything(path.read_bytes())))
+        except Exception as exc:
+            results.append((path.name, f"error: {type(exc).__name__}: {exc}"))
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m vhma.bench.fuzz", description=__doc__.splitlines()[0])
+    parser.add_argument("--engine", choices=("auto", "atheris", "hypothesis", "random"), default="auto")
+    parser.add_argument("--seconds", type=float, default=float(os.environ.get("VHMA_FUZZ_SECONDS", 300)))
+    parser.add_argument("--examples", type=int, default=int(os.environ.get("VHMA_FUZZ_EXAMPLES", 20000)),
+                        help="hypothesis example budget")
+    parser.add_argument("--out", default="fuzz-findings", help="folder for findings and fuzz-stats.json")
+    parser.add_argument("--replay", metavar="FOLDER", help="replay saved inputs instead of fuzzing")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    if args.replay:
+        bad = 0
+        for name, outcome in replay(Path(args.replay)):
+            print(f"{name}: {outcome}")
+            bad += outcome.startswith("error")
+        return 1 if bad else 0
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stats = _Stats(out)
+    seeds = list(seed_files().values())
+    engine = args.engine
+    if engine == "auto":
+        try:
+            import atheris  # noqa: F401
+
+            engine = "atheris"
+        except ImportError:
+            engine = "hypothesis"
+    print(f"fuzzing with {engine}; findings go to {out}/", file=sys.stderr)
+    if engine == "atheris":
+        run_atheris(seeds, int(args.seconds), stats, out / "work")
+    elif engine == "hypothesis":
+        run_hypothesis(seeds, args.examples, stats)
+    else:
+        run_random(seeds, args.seconds, stats, args.seed)
+    doc = stats.dump()
+    print(json.dumps(doc, indent=2))
+    return 1 if doc["findings"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
