@@ -83,8 +83,8 @@ def _run_pair(name: str, corpus: Path, args) -> dict:
     tgt = load_corpus_sequence(tgt_name)
     t_load = time.perf_counter() - t0
     t0 = time.perf_counter()
-    cage_S = target_cage_for(src, args.cage_faces)
-    cage_T = target_cage_for(tgt, args.cage_faces)
+    cage_S, gen_S = target_cage_for(src, args.cage_faces, return_generator=True)
+    cage_T, gen_T = target_cage_for(tgt, args.cage_faces, return_generator=True)
     t_cages = time.perf_counter() - t0
     with tempfile.TemporaryDirectory(prefix="vhma-bench-transfer-") as tmp:
         src_path = Path(tmp) / f"{src_name}.vhma"
@@ -110,6 +110,7 @@ def _run_pair(name: str, corpus: Path, args) -> dict:
         "landmark_file": rel,
         "source_cage_faces": cage_S.n_faces,
         "target_cage_faces": cage_T.n_faces,
+        "cage_generators": [gen_S, gen_T],
         "smoothness": op.smoothness,
         "error_percent": err,
         "static_error_percent": static,
@@ -191,11 +192,12 @@ def run(args: argparse.Namespace) -> int:
         print_json("bench-transfer", json.loads(json.dumps(doc, default=str)))
         return 0
     if results:
-        print("| pair | landmarks | cages (S/T faces) | lambda | error % diag | static % diag | set-up s |")
+        print("| pair | landmarks | cages (S/T faces, generator) | lambda | error % diag | static % diag | set-up s |")
         print("|---|---|---|---|---|---|---|")
         for r in results:
             print(f"| {r['source']} -> {r['target']} | {r['landmarks']} | {r['source_cage_faces']}/"
-                  f"{r['target_cage_faces']} | {r['smoothness']:g} | {r['error_percent']:.2f} | "
+                  f"{r['target_cage_faces']} ({', '.join(dict.fromkeys(r['cage_generators']))}) | "
+                  f"{r['smoothness']:g} | {r['error_percent']:.2f} | "
                   f"{r['static_error_percent']:.2f} | {r['setup_seconds']:.2f} |")
         print("\nerror: mean per-vertex distance to the Sumner-Popovic result after removing each frame's "
               "translation, % of the target's bounding-box diagonal; static: the target left in its rest pose")

@@ -550,17 +550,43 @@ def _load_target(target):
     raise UsageError(f"target must be a path, a vhma.Sequence or an (m, 3) array, not {type(target).__name__}")
 
 
-def target_cage_for(seq, max_faces: int = 500) -> Cage:
-    """A cage for the target reference: :func:`vhma.make_cage` when available, else the fallback."""
+def target_cage_for(seq, max_faces: int = 500, return_generator: bool = False):
+    """A cage for the target reference: :func:`vhma.make_cage`, else the transfer fallback.
+
+    The fallback (:func:`vhma.transfer_cage.fallback_cage`) is used when ``make_cage`` is unavailable,
+    fails, or warns that it could only return a padded bounding box (a box is a valid cage but a poor
+    one for transfer: it couples parts that lie near each other).
+
+    Returns
+    -------
+    Cage, or ``(Cage, generator name)`` when ``return_generator``.
+    """
+    import warnings
+
+    from .errors import VhmaError
+    from .transfer_cage import fallback_cage
+
+    cage, generator = None, "make_cage"
     try:
-        from .cagegen import make_cage  # another module of the package; may not exist yet
+        from .cagegen import make_cage
     except ImportError:
         make_cage = None
     if make_cage is not None:
-        return make_cage(seq, max_faces=max_faces)
-    from .transfer_cage import fallback_cage
-
-    return fallback_cage(seq.reference, max_faces=max_faces)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                cage = make_cage(seq, max_faces=max_faces)
+            except VhmaError:
+                cage = None
+        if any("bounding box" in str(w.message) for w in caught):
+            cage = None
+        for w in caught:
+            if cage is not None:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    if cage is None:
+        faces = getattr(seq, "faces", None)
+        cage, generator = fallback_cage(seq.reference, faces, max_faces=max_faces), "transfer fallback"
+    return (cage, generator) if return_generator else cage
 
 
 def _sha256(path: Path) -> str:
@@ -582,6 +608,7 @@ def transfer(
     anchor_scale: float | str = "auto",
     target_cage_faces: int = 500,
     decode: str | PathLike | None = None,
+    regularization: str = "surface",
 ) -> TransferReport:
     """Retarget the animation of a ``.vhma`` file onto another shape; write a new ``.vhma``.
 
@@ -607,17 +634,20 @@ def transfer(
         Face budget of a generated target cage.
     decode : path, optional
         Also write the transferred frames there (any format :func:`vhma.save_sequence` writes).
+    regularization : {"surface", "volume"}
+        Where the Hessian energy is sampled (see :class:`TransferOperator`).
 
     Returns
     -------
     TransferReport
     """
     return _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothness, n_samples,
-                         anchor_scale, target_cage_faces, decode)[0]
+                         anchor_scale, target_cage_faces, decode, regularization)[0]
 
 
 def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothness, n_samples, anchor_scale,
-                  target_cage_faces, decode) -> tuple[TransferReport, TransferOperator]:
+                  target_cage_faces, decode, regularization: str = "surface",
+                  ) -> tuple[TransferReport, TransferOperator]:
     """:func:`transfer`, also returning the operator (for benchmarks)."""
     from .decoder import open as open_vhma
     from .encoder import encode_coefficients
@@ -646,7 +676,7 @@ def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothn
     tgt_shape = shape_of(tgt)
     op = operator_from_landmarks(
         landmarks, src.cage, cage_T, src_shape, tgt_shape,
-        smoothness=smoothness, n_samples=n_samples, anchor_scale=anchor_scale,
+        smoothness=smoothness, n_samples=n_samples, anchor_scale=anchor_scale, regularization=regularization,
     )
     t1 = time.perf_counter()
     W_T = op.apply(src.coefficients())

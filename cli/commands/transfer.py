@@ -21,6 +21,8 @@ def register(sub) -> None:
                    help="lambda of the Hessian energy, dimensionless (default 1e-3)")
     p.add_argument("--samples", type=int, default=None, metavar="N",
                    help="regularisation samples inside the target cage (default 1500)")
+    p.add_argument("--regularization", choices=("surface", "volume"), default="surface",
+                   help="Hessian energy on an inward offset of the cage surface (default) or a volume grid")
     p.add_argument("--anchor-scale", default="auto",
                    help="factor from source to target displacements of the anchor ('auto': landmark spread ratio)")
     p.add_argument("--index-base", type=int, choices=(0, 1), default=None,
@@ -49,7 +51,8 @@ def run(args) -> int:
         args.source, args.target, landmarks, args.output, target_cage=args.target_cage,
         smoothness=DEFAULT_SMOOTHNESS if args.smoothness is None else args.smoothness,
         n_samples=DEFAULT_SAMPLES if args.samples is None else args.samples,
-        anchor_scale=anchor_scale, target_cage_faces=args.target_cage_faces, decode=args.decode)
+        anchor_scale=anchor_scale, target_cage_faces=args.target_cage_faces, decode=args.decode,
+        regularization=args.regularization)
     if args.json:
         from vhma.cli.output import print_json
 
