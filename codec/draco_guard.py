@@ -69,16 +69,17 @@ def _varint(data: bytes, pos: int) -> tuple[int, int]:
             return value, pos
 
 
-def check_header(data: bytes, geometry: int, method: int, n_points: int) -> DracoHeader:
+def check_header(data: bytes, geometry: int, method: int | tuple[int, ...], n_points: int) -> DracoHeader:
     """Validate a Draco payload's header against what ``REFS`` and ``HEAD`` declare.
 
     Parameters
     ----------
     data : bytes
         The Draco bitstream.
-    geometry, method : int
-        Expected geometry type (``POINT_CLOUD`` / ``TRIANGULAR_MESH``) and method (``SEQUENTIAL`` /
-        ``EDGEBREAKER``).
+    geometry : int
+        Expected geometry type (``POINT_CLOUD`` / ``TRIANGULAR_MESH``).
+    method : int or tuple of int
+        Accepted method(s): ``SEQUENTIAL`` (the only order-preserving one) / ``EDGEBREAKER``.
     n_points : int
         The point count ``HEAD`` declares (sequential encodings must hold exactly that many).
 
@@ -93,7 +94,8 @@ def check_header(data: bytes, geometry: int, method: int, n_points: int) -> Drac
     (flags,) = struct.unpack_from("<H", data, 9)
     if (major, minor) not in KNOWN_VERSIONS:
         raise CorruptDataError(f"REFS: unsupported Draco bitstream version {major}.{minor}")
-    if got_geometry != geometry or got_method != method:
+    methods = method if isinstance(method, tuple) else (method,)
+    if got_geometry != geometry or got_method not in methods:
         raise CorruptDataError(
             f"REFS: Draco geometry type {got_geometry} / method {got_method} does not match the REFS "
             f"method (expected {geometry} / {method})")
@@ -101,6 +103,7 @@ def check_header(data: bytes, geometry: int, method: int, n_points: int) -> Drac
         raise CorruptDataError(f"REFS: unexpected Draco header flags {flags:#x} (metadata is not used)")
     pos = 11
     points = faces = None
+    method = got_method
     if method == SEQUENTIAL and geometry == POINT_CLOUD:
         if len(data) < pos + 4:
             raise CorruptDataError("REFS: Draco header is truncated")
@@ -262,7 +265,8 @@ def _decode_forked(data: bytes, n_points: int, want_faces: bool) -> tuple[np.nda
     return points, faces
 
 
-def decode(data: bytes, geometry: int, method: int, n_points: int) -> tuple[np.ndarray, np.ndarray | None]:
+def decode(data: bytes, geometry: int, method: int | tuple[int, ...], n_points: int
+           ) -> tuple[np.ndarray, np.ndarray | None]:
     """Decode a Draco payload after :func:`check_header`, in a resource-limited child process.
 
     Returns ``(points (k, 3) float64, faces (f, 3) int64 or None)``; faces only for meshes. The caller

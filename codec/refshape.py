@@ -229,7 +229,9 @@ def decode_reference(
 
         # header checked against HEAD, then decoded in a memory- and time-limited child process
         geometry = draco_guard.POINT_CLOUD if kind == DRACO_POINTS else draco_guard.TRIANGULAR_MESH
-        method = draco_guard.EDGEBREAKER if kind == DRACO_MAPPED else draco_guard.SEQUENTIAL
+        # methods 1 and 2 preserve the order, which only Draco's sequential coding does; 4 may be either
+        method = ((draco_guard.SEQUENTIAL, draco_guard.EDGEBREAKER) if kind == DRACO_MAPPED
+                  else draco_guard.SEQUENTIAL)
         pts, faces = draco_guard.decode(data, geometry, method, m)
         if pts.shape[0] != m:
             raise CorruptDataError(f"REFS Draco data holds {pts.shape[0]} points, expected {m}")

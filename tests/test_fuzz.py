@@ -508,3 +508,15 @@ def test_draco_header_checks(seeds, edit, message, monkeypatch):
     with pytest.raises(CorruptDataError, match=message):
         draco_guard.decode(edit(_draco_payload(seeds["points"])), draco_guard.POINT_CLOUD, draco_guard.SEQUENTIAL,
                            40)
+
+
+@pytest.mark.parametrize("coding", ["draco-mapped", "draco-mesh", "draco-points", "raw"])
+def test_every_reference_coding_passes_the_guard(tmp_path, coding):
+    """The header checks and the sandbox accept what the encoder writes, for every REFS method."""
+    seq = small_sequence(2, 26, faces=True)
+    cage = box_cage(np.full(3, -1.0), np.full(3, 1.0), 1)
+    report = vhma.encode(seq, tmp_path / "a.vhma", cage=cage, reference_coding=coding, level=3)
+    f = vhma.open(tmp_path / "a.vhma")
+    assert f.reference_method == coding
+    assert np.abs(f.frames() - seq.frames).max() <= report.max_error_bound
+    assert np.array_equal(f.faces, seq.faces)
