@@ -278,6 +278,15 @@ def test_huge_counts_refused_before_allocation(seeds):
         VhmaFile(wide)
 
 
+def test_big_cage_refused_before_basis_evaluation(seeds):
+    """A HEAD (and CAGE) claiming a 200k-face cage for this small file: the basis work is refused up front."""
+    big = _with_head(seeds["points"], n_cage_vertices=100_002, n_cage_faces=200_000)
+    t = time.perf_counter()
+    with pytest.raises(CorruptDataError, match=r"evaluating 300002 basis functions at 40 points"):
+        VhmaFile(big)
+    assert time.perf_counter() - t < 0.5
+
+
 def test_width_zero_block_declaring_huge_count():
     block = struct.pack("<BBI", 0, 0, 0xFFFFFFFF)
     with pytest.raises(CorruptDataError, match="holds 4294967295 values, expected 12"):
