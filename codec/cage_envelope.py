@@ -1,0 +1,143 @@
+"""The envelope step of cage generation: a distance field of the shape, thresholded and meshed.
+
+The shape is a dense set of surface samples (and its points). Its unsigned distance is sampled on a
+regular grid (KD-tree queries, exact to the sample spacing); the envelope solid is every node within
+the offset of the shape, with enclosed cavities filled, and its boundary is extracted with marching
+cubes. Because the solid is a set of grid cells padded by empty space, the surface is closed and
+oriented by construction, whatever the input was (a soup, several components, bare points).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["sample_triangles", "DistanceGrid", "envelope_surface"]
+
+
+def sample_triangles(vertices: np.ndarray, triangles: np.ndarray, spacing: float) -> np.ndarray:
+    """Deterministic samples of triangles on a barycentric lattice no coarser than ``spacing``.
+
+    Every point of every triangle lies within about ``spacing`` of a sample. Triangles are grouped
+    by their lattice size so each group is one vectorised product.
+    """
+    V = np.asarray(vertices, dtype=np.float64)
+    T = V[np.asarray(triangles, dtype=np.int64)]
+    if T.shape[0] == 0:
+        return np.zeros((0, 3))
+    longest = np.linalg.norm(T - np.roll(T, -1, axis=1), axis=2).max(axis=1)
+    steps = np.clip(np.ceil(longest / spacing), 1, 256).astype(np.int64)
+    out = []
+    for n in np.unique(steps):
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        b1, b2 = i[keep] / n, j[keep] / n
+        bary = np.stack([1 - b1 - b2, b1, b2], axis=1)  # (s, 3)
+        group = T[steps == n]  # (g, 3, 3)
+        out.append(np.einsum("sk,gkd->gsd", bary, group).reshape(-1, 3))
+    return np.concatenate(out)
+
+
+@dataclass
+class DistanceGrid:
+    """Unsigned distance from the nodes of a regular grid to a point set.
+
+    Attributes
+    ----------
+    origin : (3,) float
+        Position of node ``(0, 0, 0)``.
+    step : float
+        Node spacing.
+    distance : (nx, ny, nz) float
+        Distance to the nearest sample, capped at ``cutoff``.
+    cutoff : float
+    direction : (nx, ny, nz, 3) float
+        Unit vector from the nearest sample to the node (zero beyond the cutoff or on a sample).
+    """
+
+    origin: np.ndarray
+    step: float
+    distance: np.ndarray
+    cutoff: float
+    direction: np.ndarray
+
+    @classmethod
+    def build(cls, samples: np.ndarray, step: float, margin: float, cutoff: float) -> DistanceGrid:
+        """Grid covering the samples' bounding box plus ``margin`` (and two empty layers)."""
+        from scipy.spatial import cKDTree
+
+        lo = samples.min(axis=0) - margin - 2 * step
+        hi = samples.max(axis=0) + margin + 2 * step
+        shape = np.ceil((hi - lo) / step).astype(np.int64) + 1
+        # Only nodes near a sample can be closer than the cutoff: query that narrow band.
+        from scipy import ndimage
+
+        cell = np.floor((samples - lo) / step).astype(np.int64)
+        near = np.zeros(tuple(shape), bool)
+        near[cell[:, 0], cell[:, 1], cell[:, 2]] = True
+        reach = int(np.ceil(cutoff / step)) + 1
+        near = ndimage.binary_dilation(near, structure=np.ones((3, 3, 3), bool), iterations=reach)
+        ijk = np.argwhere(near)
+        tree = cKDTree(samples, compact_nodes=False, balanced_tree=False)
+        where = lo + step * ijk
+        dist, nearest = tree.query(where, k=1, distance_upper_bound=cutoff)
+        d = np.full(tuple(shape), float(cutoff))
+        d[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = np.minimum(dist, cutoff)
+        direction = np.zeros(tuple(shape) + (3,))
+        found = np.isfinite(dist) & (dist > 0)
+        u = where[found] - samples[nearest[found]]
+        sel = ijk[found]
+        direction[sel[:, 0], sel[:, 1], sel[:, 2]] = u / dist[found, None]
+        return cls(lo, float(step), d, float(cutoff), direction)
+
+    def nodes_to_world(self, ijk: np.ndarray) -> np.ndarray:
+        return self.origin + self.step * np.asarray(ijk, dtype=np.float64)
+
+    def world_to_nodes(self, X: np.ndarray) -> np.ndarray:
+        return (np.asarray(X, dtype=np.float64) - self.origin) / self.step
+
+    def sample(self, field: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """Trilinear interpolation of a node field at world points ``X`` (clamped to the grid)."""
+        from scipy.ndimage import map_coordinates
+
+        coords = self.world_to_nodes(X).T
+        return map_coordinates(field, coords, order=1, mode="nearest")
+
+
+def envelope_surface(grid: DistanceGrid, offset: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closed outward surface of ``{x : distance(x) <= offset(x)}`` with its cavities filled.
+
+    Parameters
+    ----------
+    grid : DistanceGrid
+    offset : float or array of the grid's shape
+        Offset distance per node.
+
+    Returns
+    -------
+    vertices : (n, 3) float
+    faces : (k, 3) int, outward
+    solid : bool array of the grid's shape
+        The filled envelope solid (nodes).
+    """
+    from scipy import ndimage
+    from skimage.measure import marching_cubes
+
+    field = grid.distance - offset
+    solid = ndimage.binary_fill_holes(field <= 0)
+    # Filled cavities must not produce a level set of their own: make them negative. Nodes exactly
+    # on the level would give zero-area triangles, so nudge them inside.
+    level = np.where(solid & (field > 0), -grid.step, field)
+    # A light blur removes the grid's staircase, which otherwise trips the quick decimator into
+    # non-manifold collapses; the final cage is pushed out to the clearance anyway.
+    level = ndimage.gaussian_filter(level, sigma=0.8, mode="nearest")
+    level[level == 0] = -1e-9 * grid.step
+    verts, faces, _, _ = marching_cubes(level, level=0.0, spacing=(grid.step,) * 3, allow_degenerate=False)
+    verts = verts + grid.origin
+    faces = faces.astype(np.int64)
+    T = verts[faces]
+    volume = np.einsum("ij,ij->", T[:, 0], np.cross(T[:, 1], T[:, 2])) / 6.0
+    if volume < 0:
+        faces = faces[:, ::-1].copy()
+    return verts, faces, solid

@@ -1,0 +1,547 @@
+"""Automatic cage generation: a closed, coarse triangle cage that strictly encloses any shape.
+
+This is the loop of *Spatial Deformation Transfer*, section 4.1, built from well-kept parts and made
+robust:
+
+1. **Points and normals.** The input (a mesh, several meshes, a polygon soup, a tet mesh's boundary,
+   bare points) becomes its points plus dense samples of its triangles.
+2. **Envelope.** The unsigned distance to the samples on a regular grid, thresholded at an offset and
+   with cavities filled, is meshed with marching cubes (scikit-image). The offset varies: where two
+   parts of the shape lie closer than twice the offset (legs, fingers), it shrinks to a fraction of
+   the local gap, so the envelope keeps the parts apart.
+3. **Simplify.** Quadric decimation (``fast-simplification``) to a few thousand faces, then a
+   topology-safe quadric edge collapse (:mod:`vhma.cage_decimate`) to the face budget.
+4. **Offset.** Vertices move outward along their area-weighted normals, by as much as the points
+   near their faces need to lie strictly inside with the requested clearance.
+5. **Repeat** with a coarser grid and a larger offset when the budget or a guarantee is not met.
+
+Before returning, every guarantee is checked exactly: the cage is closed, 2-manifold and outward
+(:class:`vhma.Cage`), has no degenerate and no self-intersecting faces, has at most ``max_faces``
+faces, and every input point has winding number 1 (the partition of unity of the harmonic basis: the
+exact solid-angle sum of the cage) and lies at least ``clearance`` from every face.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from os import PathLike
+
+import numpy as np
+
+from .cage import Cage
+from .errors import DegenerateCageError, InvalidInputError, VhmaError
+
+__all__ = ["make_cage", "CageReport", "shape_geometry"]
+
+#: default clearance, as a fraction of the shape's bounding-box diagonal
+DEFAULT_CLEARANCE = 0.002
+#: faces of fast-simplification's output before the topology-safe decimator takes over
+_HANDOFF_FACES = 2500
+#: largest mesh the (pure Python) topology-safe decimator is given
+_MAX_SAFE_DECIMATION = 40_000
+#: faces below which a cage cannot be more than a tetrahedron or an octahedron
+_MIN_ENVELOPE_FACES = 20
+#: smallest face quality (height / longest edge) a returned cage may have
+MIN_FACE_QUALITY = 1e-3
+
+
+@dataclass
+class CageReport:
+    """What :func:`make_cage` did (returned with ``return_report=True``).
+
+    Attributes
+    ----------
+    attempts : list of dict
+        Per attempt: grid step, offset, face count and the reason it was refused (if it was).
+    clearance : float
+        The clearance that was guaranteed (absolute).
+    min_distance : float
+        Smallest distance from an input point to the cage.
+    min_winding : float
+        Smallest winding number of an input point (1 inside).
+    """
+
+    attempts: list
+    clearance: float
+    min_distance: float
+    min_winding: float
+
+
+# ---- input ---------------------------------------------------------------------------------------
+
+
+def _tet_boundary(tets: np.ndarray) -> np.ndarray:
+    """Triangles that belong to exactly one tetrahedron."""
+    T = np.asarray(tets, dtype=np.int64)
+    tri = np.concatenate([T[:, [0, 1, 2]], T[:, [0, 1, 3]], T[:, [0, 2, 3]], T[:, [1, 2, 3]]])
+    key = np.sort(tri, axis=1)
+    _, first, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
+    return tri[first[counts == 1]]
+
+
+def _fan_triangulate(indices: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    tris = []
+    for i in range(offsets.size - 1):
+        poly = indices[offsets[i] : offsets[i + 1]]
+        for k in range(1, poly.size - 1):
+            tris.append((poly[0], poly[k], poly[k + 1]))
+    return np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+
+
+def shape_geometry(shape, faces=None, tets=None) -> tuple[np.ndarray, np.ndarray]:
+    """The points a cage must enclose and the triangles to sample, from any accepted input.
+
+    Parameters
+    ----------
+    shape : trimesh.Trimesh, trimesh.PointCloud, trimesh.Scene, Sequence, array_like or path
+        A mesh, a point set (``(m, 3)``, optionally with ``faces`` (k, 3) or ``tets`` (k, 4)), a
+        :class:`vhma.Sequence` (its reference shape and connectivity), or a path that
+        :func:`vhma.load_sequence` (or, for plain mesh files, trimesh) reads.
+
+    Returns
+    -------
+    points : (m, 3) float64
+    triangles : (k, 3) int64, indexing ``points`` (possibly empty)
+    """
+    from .sequence import Sequence
+
+    triangles: list[np.ndarray] = []
+    if isinstance(shape, (str, PathLike)):
+        shape = _load_path(shape)
+    if isinstance(shape, Sequence):
+        points = shape.reference
+        if shape.faces is not None:
+            triangles.append(shape.faces)
+        if shape.tets is not None:
+            triangles.append(_tet_boundary(shape.tets))
+        if shape.polygons is not None:
+            triangles.append(_fan_triangulate(*shape.polygons))
+    elif hasattr(shape, "dump") and hasattr(shape, "geometry"):  # trimesh.Scene
+        return shape_geometry(shape.dump(concatenate=True), faces, tets)
+    elif hasattr(shape, "vertices"):  # trimesh.Trimesh, PointCloud, or anything alike
+        points = np.asarray(shape.vertices, dtype=np.float64)
+        mesh_faces = getattr(shape, "faces", None)
+        if mesh_faces is not None and len(mesh_faces):
+            triangles.append(np.asarray(mesh_faces, dtype=np.int64))
+    else:
+        points = np.asarray(shape, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise InvalidInputError(f"shape points must have shape (m, 3), got {points.shape}")
+    if points.shape[0] == 0:
+        raise InvalidInputError("shape has no points")
+    if not np.all(np.isfinite(points)):
+        bad = int(np.flatnonzero(~np.isfinite(points).all(axis=1))[0])
+        raise InvalidInputError(f"shape point {bad} has a non-finite coordinate")
+    m = points.shape[0]
+    for arr, width, name in ((faces, 3, "faces"), (tets, 4, "tets")):
+        if arr is None:
+            continue
+        a = np.asarray(arr)
+        if a.size == 0:
+            continue
+        if a.ndim != 2 or a.shape[1] != width or not np.issubdtype(a.dtype, np.integer):
+            raise InvalidInputError(f"{name} must be integer indices of shape (k, {width}), got {a.shape}")
+        triangles.append(a.astype(np.int64) if width == 3 else _tet_boundary(a))
+    tri = np.concatenate(triangles) if triangles else np.zeros((0, 3), np.int64)
+    if tri.size and (tri.min() < 0 or tri.max() >= m):
+        raise InvalidInputError(f"shape connectivity indexes points outside 0..{m - 1}")
+    return np.ascontiguousarray(points), tri
+
+
+def _load_path(path):
+    from .errors import UnsupportedFeatureError
+    from .sequence import load_sequence
+
+    try:
+        return load_sequence(path)
+    except (InvalidInputError, UnsupportedFeatureError) as exc:
+        # Plain mesh and point files (.ply, .off, .stl, ...) that no sequence reader claims.
+        import trimesh
+
+        try:
+            loaded = trimesh.load(str(path), process=False)
+        except Exception:
+            raise exc from None
+        return loaded
+
+
+# ---- geometry helpers ----------------------------------------------------------------------------
+
+
+def _vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals (unit)."""
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    vn = np.zeros_like(V)
+    for k in range(3):
+        np.add.at(vn, F[:, k], fn)
+    norm = np.linalg.norm(vn, axis=1, keepdims=True)
+    return vn / np.where(norm > 0, norm, 1.0)
+
+
+def _face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    norm = np.linalg.norm(fn, axis=1, keepdims=True)
+    return fn / np.where(norm > 0, norm, 1.0)
+
+
+def _signed_distances(points, V, F, radius):
+    """Signed distance (positive inside) for points nearer than ``radius``; others get ``inf``."""
+    from .cage_checks import closest_faces
+
+    dist, face = closest_faces(points, V, F, radius)
+    return dist, face
+
+
+def _enclose(
+    V: np.ndarray, F: np.ndarray, points: np.ndarray, clearance: float, max_rounds: int = 60
+) -> tuple[np.ndarray, bool]:
+    """Push cage vertices outward until every point is inside with ``clearance`` to spare.
+
+    The faces nearest to a violating point move out along the area-weighted vertex normals by what
+    that point needs (the paper's offset step, applied where it is needed). Winding numbers are
+    recomputed only for points the moving surface came near.
+    """
+    from .cage_checks import closest_faces, winding_numbers
+
+    V = V.copy()
+    target = 1.25 * clearance
+    inside = winding_numbers(points, V, F) > 0.5
+    moved = np.inf
+    for _ in range(max_rounds):
+        radius = max(2.0 * target, 1.5 * moved) if np.isfinite(moved) else 2.0 * target
+        dist, face = closest_faces(points, V, F, radius)
+        near = np.isfinite(dist)
+        if np.isfinite(moved) and near.any():
+            inside[near] = winding_numbers(points[near], V, F) > 0.5
+        outside = ~inside
+        if outside.any():
+            # outside points may be far from every face: measure them with a wider reach
+            far = outside & ~near
+            if far.any():
+                import trimesh
+
+                mesh = trimesh.Trimesh(V, F, process=False)
+                _, d_far, f_far = trimesh.proximity.closest_point(mesh, points[far])
+                dist[far], face[far] = d_far, f_far
+        signed = np.where(inside, dist, -dist)
+        violating = signed < clearance
+        if not violating.any():
+            return V, True
+        idx = np.flatnonzero(violating)
+        need = target - signed[idx]
+        vn = _vertex_normals(V, F)
+        fn = _face_normals(V, F)[face[idx]]
+        push = np.zeros(V.shape[0])
+        for k in range(3):
+            corner = F[face[idx], k]
+            cos = np.maximum(np.einsum("ij,ij->i", vn[corner], fn), 0.3)
+            np.maximum.at(push, corner, need / cos)
+        V += push[:, None] * vn
+        moved = float(push.max())
+        inside_prev = inside
+        inside = inside_prev.copy()
+    return V, False
+
+
+# ---- envelope offsets ----------------------------------------------------------------------------
+
+
+def _offset_field(grid, base: float, separation: float, floor: float) -> np.ndarray:
+    """Offset per grid node: ``base``, reduced where parts of the shape face each other closely.
+
+    A node lies on the exterior's medial surface (between two parts, or in a deep concave crease)
+    when its nearest shape point and a neighbour's lie on surfaces facing each other: the unit
+    vectors from those points to the nodes point more than 120 degrees apart, the points are more
+    than 1.5 grid steps apart (not the same spot seen from both sides of one surface), and the
+    node is outside the shape's own (voxelised, filled) solid. There,
+    the gap is about twice the node's distance ``d``; every node within ``base`` of such a ridge
+    gets the offset ``separation * d`` (at least ``floor``), so the envelope keeps the parts apart.
+    """
+    from scipy import ndimage
+
+    d = grid.distance
+    offset = np.full(d.shape, base)
+    if separation <= 0:
+        return offset
+    U = grid.direction
+    # nearest shape point of every node, in grid units
+    idx = np.indices(d.shape).transpose(1, 2, 3, 0).astype(np.float64)
+    foot = idx - (d / grid.step)[..., None] * U
+    ridge = np.full(d.shape, np.inf)
+    for axis in range(3):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis] = slice(0, -1)
+        hi[axis] = slice(1, None)
+        lo, hi = tuple(lo), tuple(hi)
+        facing = np.einsum("...k,...k->...", U[lo], U[hi]) < -0.5
+        # ... and far apart: two nodes on either side of one surface have the same nearest point
+        apart = foot[lo] - foot[hi]
+        facing &= np.einsum("...k,...k->...", apart, apart) > 1.5**2
+        # both nodes must have a nearest point within reach (zero vectors never face)
+        value = np.where(facing, np.minimum(d[lo], d[hi]), np.inf)
+        ridge[lo] = np.minimum(ridge[lo], value)
+        ridge[hi] = np.minimum(ridge[hi], value)
+    ridge[ridge >= base / separation] = np.inf
+    # Only gaps outside the shape count: the shape's own medial surface (inside a closed part)
+    # would shrink the offset of every thin part.
+    ridge[ndimage.binary_fill_holes(d <= 0.87 * grid.step)] = np.inf
+    if not np.isfinite(ridge).any():
+        return offset
+    reach = int(np.ceil(base / grid.step)) + 1
+    zz, yy, xx = np.mgrid[-reach : reach + 1, -reach : reach + 1, -reach : reach + 1]
+    ball = zz * zz + yy * yy + xx * xx <= reach * reach
+    nearby = ndimage.minimum_filter(ridge, footprint=ball, mode="constant", cval=np.inf)
+    local = np.clip(separation * nearby, floor, base)
+    return np.where(np.isfinite(nearby), local, offset)
+
+
+# ---- the generator -------------------------------------------------------------------------------
+
+
+def _box_cage(points: np.ndarray, pad: float) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = points.min(0) - pad, points.max(0) + pad
+    V = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    F = np.array(
+        [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+         [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]],
+        dtype=np.int64,
+    )
+    return V, F
+
+
+def _tetra_cage(points: np.ndarray, pad: float) -> tuple[np.ndarray, np.ndarray]:
+    centre = 0.5 * (points.min(0) + points.max(0))
+    radius = float(np.linalg.norm(points - centre, axis=1).max()) + pad
+    # a regular tetrahedron whose inscribed sphere has this radius
+    unit = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], float) / np.sqrt(3.0)
+    V = centre + 3.0 * radius * unit
+    F = np.array([[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2]], dtype=np.int64)
+    if np.einsum("ij,ij->", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])) < 0:
+        F = F[:, ::-1].copy()
+    return V, F
+
+
+def _quick_decimate(V: np.ndarray, F: np.ndarray, target: int) -> tuple[np.ndarray, np.ndarray]:
+    import fast_simplification
+
+    V1, F1 = fast_simplification.simplify(
+        np.array(V, dtype=np.float64, order="C"), np.array(F, dtype=np.int32, order="C"), target_count=target
+    )
+    return np.asarray(V1, dtype=np.float64), np.asarray(F1, dtype=np.int64)
+
+
+def _is_closed_manifold(V: np.ndarray, F: np.ndarray) -> bool:
+    """Closed, edge- and vertex-manifold and consistently oriented (areas are not checked here:
+    the intermediate meshes may keep slivers that the final decimation removes)."""
+    if F.shape[0] < 4:
+        return False
+    nv = V.shape[0]
+    heads = F.reshape(-1).astype(np.int64)
+    tails = np.roll(F, -1, axis=1).reshape(-1).astype(np.int64)
+    if (heads == tails).any():
+        return False
+    directed = heads * nv + tails
+    if np.unique(directed).size != directed.size:
+        return False  # an edge used twice in one direction: non-manifold or inconsistent
+    # every directed edge needs its twin
+    if not np.isin(tails * nv + heads, directed).all():
+        return False
+    try:
+        Cage._check_vertex_manifold(F.astype(np.int64), nv)
+    except VhmaError:
+        return False
+    return True
+
+
+def _check(V, F, points, clearance, max_faces) -> tuple[Cage | None, str, float, float]:
+    """Every guarantee, exactly. Returns ``(cage or None, reason, min distance, min winding)``."""
+    from .cage_checks import closest_faces, face_quality, self_intersections, winding_numbers
+
+    if F.shape[0] > max_faces:
+        return None, f"{F.shape[0]} faces exceed the budget of {max_faces}", np.nan, np.nan
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cage = Cage(V, F)
+    except VhmaError as exc:
+        return None, f"not a valid cage: {exc}", np.nan, np.nan
+    q = face_quality(cage.vertices, cage.faces)
+    if q.min() < MIN_FACE_QUALITY:
+        return None, f"face {int(q.argmin())} is degenerate (quality {q.min():.2e})", np.nan, np.nan
+    pairs = self_intersections(cage.vertices, cage.faces)
+    if pairs.size:
+        return None, f"{len(pairs)} pairs of faces intersect (first: {pairs[0].tolist()})", np.nan, np.nan
+    w = winding_numbers(points, cage.vertices, cage.faces)
+    if w.min() <= 0.5:
+        i = int(w.argmin())
+        return None, f"point {i} lies outside (winding number {w[i]:.3f})", np.nan, float(w.min())
+    dist, _ = closest_faces(points, cage.vertices, cage.faces, 4 * clearance)
+    if not np.isfinite(dist.min()):
+        import trimesh
+
+        _, dist, _ = trimesh.proximity.closest_point(cage.to_trimesh(), points)
+    if dist.min() < clearance:
+        i = int(dist.argmin())
+        return None, f"point {i} lies {dist[i]:.3g} from the cage (< clearance {clearance:.3g})", float(
+            dist.min()
+        ), float(w.min())
+    return cage, "", float(dist.min()), float(w.min())
+
+
+def make_cage(
+    shape,
+    max_faces: int = 500,
+    *,
+    faces=None,
+    tets=None,
+    clearance: float | None = None,
+    resolution: int | None = None,
+    offset: float | None = None,
+    separation: float = 0.6,
+    max_attempts: int = 6,
+    return_report: bool = False,
+):
+    """A closed triangle cage with at most ``max_faces`` faces that strictly encloses a shape.
+
+    Parameters
+    ----------
+    shape : trimesh.Trimesh, array_like (m, 3), Sequence or path
+        The shape: a triangle mesh (one or several components, or a soup), a point set (with
+        optional ``faces`` or ``tets``), a :class:`vhma.Sequence` (its reference) or a file path.
+    max_faces : int, default 500
+        Face budget (at least 4).
+    faces : array_like (k, 3), optional
+        Triangles over the points of an array ``shape``.
+    tets : array_like (k, 4), optional
+        Tetrahedra over the points of an array ``shape``; their boundary is used.
+    clearance : float, optional
+        Smallest distance every point keeps from the cage (absolute units); default
+        ``0.002 *`` the shape's bounding-box diagonal.
+    resolution : int, optional
+        Grid cells along the bounding-box diagonal for the envelope; default from the budget.
+    offset : float, optional
+        Envelope offset (absolute); default two grid steps plus the clearance.
+    separation : float, default 0.6
+        Where parts lie closer than twice the offset, the offset becomes ``separation`` times half
+        the gap so the parts stay apart. 0 gives a uniform offset.
+    max_attempts : int, default 6
+        Rounds of the envelope-simplify-offset loop, each coarser and with a larger offset.
+    return_report : bool, default False
+        Also return a :class:`CageReport`.
+
+    Returns
+    -------
+    Cage
+        (and a :class:`CageReport` when ``return_report``).
+
+    Raises
+    ------
+    InvalidInputError
+        If the shape is empty, non-finite or a single point, or the budget is below 4 faces.
+    DegenerateCageError
+        If no attempt produced a cage that meets every guarantee (the message says which failed).
+
+    Examples
+    --------
+    >>> import numpy as np, vhma
+    >>> pts = np.random.default_rng(0).normal(size=(500, 3))
+    >>> cage = vhma.make_cage(pts, max_faces=200)
+    >>> bool(vhma.HarmonicBasis(cage, backend="numpy").inside(pts).all())
+    True
+    """
+    from .cage_decimate import decimate
+    from .cage_envelope import DistanceGrid, envelope_surface, sample_triangles
+
+    max_faces = int(max_faces)
+    if max_faces < 4:
+        raise InvalidInputError(f"a closed cage needs at least 4 faces; max_faces={max_faces} is impossible")
+    points, triangles = shape_geometry(shape, faces, tets)
+    diag = float(np.linalg.norm(points.max(0) - points.min(0)))
+    if diag == 0.0:
+        raise InvalidInputError("shape has no extent: all its points coincide")
+    clearance = DEFAULT_CLEARANCE * diag if clearance is None else float(clearance)
+    if not np.isfinite(clearance) or clearance <= 0:
+        raise InvalidInputError(f"clearance must be a positive distance, got {clearance}")
+    attempts: list[dict] = []
+
+    def finish(V, F, note):
+        cage, reason, dmin, wmin = _check(V, F, points, clearance, max_faces)
+        attempts.append({**note, "faces": int(F.shape[0]), "refused": reason or None})
+        return cage, reason, dmin, wmin
+
+    result = None
+    if max_faces < _MIN_ENVELOPE_FACES:
+        V, F = (_box_cage(points, 2 * clearance) if max_faces >= 12 else _tetra_cage(points, 2 * clearance))
+        cage, reason, dmin, wmin = finish(V, F, {"kind": "box" if max_faces >= 12 else "tetrahedron"})
+        if cage is not None:
+            result = (cage, dmin, wmin)
+    else:
+        if resolution is None:
+            resolution = int(np.clip(7.0 * np.sqrt(max_faces), 90, 220))
+        # Point sets without faces need an offset that bridges their sampling gaps.
+        if triangles.shape[0] == 0:
+            from scipy.spatial import cKDTree
+
+            # every point's ball must reach its nearest neighbour (no one-point components)
+            nn, _ = cKDTree(points).query(points, k=2)
+            spacing = float(nn[:, 1].max()) if points.shape[0] > 1 else 0.0
+        else:
+            spacing = 0.0
+        for attempt in range(max_attempts):
+            step = diag / (resolution / 1.35**attempt)
+            base = (2.0 * step + clearance) * 1.5**attempt if offset is None else float(offset) * 1.5**attempt
+            base = max(base, 0.75 * spacing)
+            samples = points
+            if triangles.shape[0]:
+                samples = np.concatenate([points, sample_triangles(points, triangles, 0.5 * step)])
+            cutoff = base / separation if separation > 0 else base
+            grid = DistanceGrid.build(samples, step, margin=cutoff + 2 * step, cutoff=cutoff + 2 * step)
+            field = _offset_field(grid, base, separation, floor=max(0.75 * step, 0.75 * spacing))
+            V, F, _ = envelope_surface(grid, field)
+            note = {"attempt": attempt, "step": step, "offset": base, "envelope_faces": int(F.shape[0])}
+            # Quick quadric decimation straight to the hand-off size; near small targets it can
+            # pinch thin parts, so larger targets are tried in turn and the first closed manifold
+            # result goes to the topology-safe decimator.
+            handoff = max(_HANDOFF_FACES, 4 * max_faces)
+            if F.shape[0] > handoff:
+                for target in (handoff, 2 * handoff, 4 * handoff, 8 * handoff):
+                    if target >= F.shape[0]:
+                        break
+                    V1, F1 = _quick_decimate(V, F, target)
+                    if _is_closed_manifold(V1, F1):
+                        V, F = V1, F1
+                        break
+            if F.shape[0] > _MAX_SAFE_DECIMATION:
+                attempts.append({**note, "faces": int(F.shape[0]), "refused": "quick decimation broke topology"})
+                continue
+            V, F = decimate(V, F, max_faces)
+            if F.shape[0] > max_faces:
+                attempts.append({**note, "faces": int(F.shape[0]), "refused": "decimation stopped above budget"})
+                continue
+            V, ok = _enclose(V, F, points, clearance)
+            cage, reason, dmin, wmin = finish(V, F, note)
+            if cage is not None:
+                result = (cage, dmin, wmin)
+                break
+        if result is None and max_faces >= 12:
+            # Last resort that always meets every guarantee: the padded bounding box.
+            V, F = _box_cage(points, 2 * clearance)
+            cage, reason, dmin, wmin = finish(V, F, {"kind": "box"})
+            if cage is not None:
+                warnings.warn(
+                    "make_cage: no envelope cage met every guarantee "
+                    f"({attempts[-2]['refused']}); returning the padded bounding box",
+                    stacklevel=2,
+                )
+                result = (cage, dmin, wmin)
+    if result is None:
+        raise DegenerateCageError(
+            f"could not build a cage with at most {max_faces} faces that meets every guarantee: "
+            f"{attempts[-1]['refused']}"
+        )
+    cage, dmin, wmin = result
+    if return_report:
+        return cage, CageReport(attempts, clearance, dmin, wmin)
+    return cage

@@ -1,0 +1,188 @@
+"""Tests of :func:`vhma.make_cage`: every guarantee on many shape representations, determinism,
+refusals, the ``vhma cage`` command, and (with the corpus) the projection quality on horse-gallop."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+import vhma
+from vhma.cage_checks import closest_faces, self_intersections, winding_numbers
+from vhma.cagegen import make_cage
+
+CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
+
+
+def assert_guarantees(cage: vhma.Cage, points: np.ndarray, max_faces: int, clearance: float) -> None:
+    """Every promise of make_cage, checked independently of its own final check."""
+    assert isinstance(cage, vhma.Cage)  # closed, 2-manifold, oriented, non-degenerate, outward
+    assert cage.n_faces <= max_faces
+    assert cage.volume() > 0
+    assert self_intersections(cage.vertices, cage.faces).shape[0] == 0
+    # partition of unity of the basis itself: the vertex functions sum to 1 strictly inside
+    basis = vhma.HarmonicBasis(cage, backend="numpy")
+    pick = np.linspace(0, points.shape[0] - 1, min(points.shape[0], 400)).astype(int)
+    total = basis.values(points[pick])[:, : cage.n_vertices].sum(axis=1)
+    np.testing.assert_allclose(total, 1.0, atol=1e-8)
+    assert winding_numbers(points, cage.vertices, cage.faces).min() > 0.999
+    dist, _ = closest_faces(points, cage.vertices, cage.faces, 2 * clearance)
+    assert dist.min() >= clearance
+    _, exact, _ = trimesh.proximity.closest_point(cage.to_trimesh(), points[pick])
+    assert exact.min() >= clearance
+
+
+def _diag(points: np.ndarray) -> float:
+    return float(np.linalg.norm(points.max(0) - points.min(0)))
+
+
+def _check(shape, max_faces=120, **kw):
+    cage, report = make_cage(shape, max_faces=max_faces, return_report=True, **kw)
+    points, _ = vhma.cagegen.shape_geometry(shape, kw.get("faces"), kw.get("tets"))
+    assert_guarantees(cage, points, max_faces, report.clearance)
+    return cage, report
+
+
+def test_single_mesh_and_report():
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    cage, report = _check(mesh, max_faces=80)
+    assert report.min_winding > 0.999
+    assert report.clearance == pytest.approx(0.002 * _diag(np.asarray(mesh.vertices)))
+
+
+def test_multi_component_mesh():
+    a = trimesh.creation.box((1.0, 1.0, 1.0))
+    b = trimesh.creation.icosphere(subdivisions=2, radius=0.4)
+    b.apply_translation((2.0, 0.0, 0.0))
+    c = trimesh.creation.cylinder(radius=0.2, height=1.5, sections=16)
+    c.apply_translation((0.0, 2.0, 0.0))
+    mesh = trimesh.util.concatenate([a, b, c])
+    cage, _ = _check(mesh, max_faces=150)
+    # three well separated parts keep three separate cage components
+    assert len(cage.to_trimesh().split(only_watertight=False)) == 3
+
+
+def test_polygon_soup():
+    rng = np.random.default_rng(1)
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    tris = np.asarray(sphere.vertices)[np.asarray(sphere.faces)]  # unshared vertices
+    tris += rng.normal(scale=0.02, size=(tris.shape[0], 1, 3))  # shuffled, overlapping pieces
+    extra = rng.uniform(-0.3, 0.3, size=(30, 3, 3))  # stray triangles inside
+    soup = np.concatenate([tris, extra]).reshape(-1, 3)
+    faces = np.arange(soup.shape[0]).reshape(-1, 3)
+    _check(soup, max_faces=100, faces=faces)
+
+
+def test_tet_mesh_uses_its_boundary():
+    n = 4
+    g = np.stack(np.meshgrid(*[np.linspace(0.0, 1.0, n + 1)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    idx = np.arange((n + 1) ** 3).reshape(n + 1, n + 1, n + 1)
+    tets = []
+    for i in range(n):
+        for j in range(n):
+            for k in range(n):
+                c = [idx[i + a, j + b, k + e] for a in (0, 1) for b in (0, 1) for e in (0, 1)]
+                # six tetrahedra of a cube (Kuhn subdivision)
+                for t in ((0, 1, 3, 7), (0, 1, 5, 7), (0, 2, 3, 7), (0, 2, 6, 7), (0, 4, 5, 7), (0, 4, 6, 7)):
+                    tets.append([c[t[0]], c[t[1]], c[t[2]], c[t[3]]])
+    tets = np.asarray(tets)
+    g[:, 0] *= 2.0  # a brick, with interior points (the tet mesh's inner nodes) to enclose too
+    _check(g, max_faces=60, tets=tets)
+    seq = vhma.Sequence(g[None], tets=tets)
+    _check(seq, max_faces=60)
+
+
+def test_point_cloud():
+    rng = np.random.default_rng(2)
+    theta, phi = rng.uniform(0, 2 * np.pi, (2, 3000))
+    torus = np.stack([(1 + 0.35 * np.cos(phi)) * np.cos(theta), (1 + 0.35 * np.cos(phi)) * np.sin(theta),
+                      0.35 * np.sin(phi)], 1)
+    cage, _ = _check(torus, max_faces=200)
+    # the hole of the torus stays outside the cage
+    assert winding_numbers(np.zeros((1, 3)), cage.vertices, cage.faces)[0] < 0.5
+
+
+def test_thin_and_nearly_touching_parts():
+    thin = trimesh.creation.box((1.0, 1.0, 0.004))  # a sheet 0.3% of its diagonal thick
+    _check(thin, max_faces=60)
+    a = trimesh.creation.box((1.0, 1.0, 0.2))
+    b = trimesh.creation.box((1.0, 1.0, 0.2))
+    b.apply_translation((0.0, 0.0, 0.3))  # a gap of 0.1 (7% of the diagonal)
+    plates = trimesh.util.concatenate([a, b])
+    cage, _ = _check(plates, max_faces=200)
+    mid_gap = np.array([[0.0, 0.0, 0.15], [0.3, -0.3, 0.15]])
+    assert winding_numbers(mid_gap, cage.vertices, cage.faces).max() < 0.5  # kept apart
+    # nearly touching: the guarantees hold whatever happens to the gap
+    c = trimesh.creation.box((1.0, 1.0, 0.2))
+    c.apply_translation((0.0, 0.0, 0.205))
+    _check(trimesh.util.concatenate([a, c]), max_faces=100)
+
+
+def test_clearance_parameter():
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    cage, report = _check(mesh, max_faces=60, clearance=0.05)
+    assert report.clearance == 0.05
+
+
+def test_deterministic():
+    rng = np.random.default_rng(3)
+    pts = rng.normal(size=(800, 3)) * (1.0, 0.5, 0.3)
+    first = make_cage(pts, max_faces=90)
+    second = make_cage(pts.copy(), max_faces=90)
+    assert first == second
+
+
+def test_tiny_budgets_give_valid_simple_cages():
+    pts = np.random.default_rng(4).uniform(-1, 1, size=(300, 3))
+    for budget in (4, 8, 12):
+        cage = make_cage(pts, max_faces=budget)
+        assert_guarantees(cage, pts, budget, 0.002 * _diag(pts))
+
+
+def test_impossible_budget_and_bad_input():
+    pts = np.random.default_rng(5).uniform(size=(50, 3))
+    with pytest.raises(vhma.InvalidInputError, match="at least 4 faces"):
+        make_cage(pts, max_faces=3)
+    with pytest.raises(vhma.InvalidInputError, match="coincide"):
+        make_cage(np.ones((10, 3)), max_faces=50)
+    with pytest.raises(vhma.InvalidInputError, match="no points"):
+        make_cage(np.zeros((0, 3)), max_faces=50)
+    bad = pts.copy()
+    bad[7, 1] = np.nan
+    with pytest.raises(vhma.InvalidInputError, match="point 7"):
+        make_cage(bad, max_faces=50)
+    with pytest.raises(vhma.InvalidInputError, match="clearance"):
+        make_cage(pts, max_faces=50, clearance=-1.0)
+
+
+def test_cli_writes_a_loadable_cage(tmp_path, capsys):
+    from vhma.cli.main import main
+
+    mesh = trimesh.creation.capsule(height=1.0, radius=0.3)
+    src = tmp_path / "shape.ply"
+    mesh.export(src)
+    out = tmp_path / "cage.obj"
+    assert main(["cage", str(src), "-o", str(out), "--faces", "64", "--json"]) == 0
+    import json
+
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["kind"] == "cage" and doc["cage_faces"] <= 64
+    cage = vhma.Cage.load(out)
+    assert cage.n_faces <= 64
+    assert winding_numbers(np.asarray(mesh.vertices), cage.vertices, cage.faces).min() > 0.999
+    assert main(["cage", str(src), "-o", str(tmp_path / "c.obj"), "--faces", "2"]) == 2
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not CORPUS.is_dir(), reason="needs ../shared/corpus (third-party data, not in the repo)")
+def test_horse_gallop_projection_error_within_paper_figure():
+    from vhma.bench.cage import projection_error
+    from vhma.io.corpus import load_corpus_sequence
+
+    seq = load_corpus_sequence("horse-gallop", CORPUS)
+    cage = make_cage(seq, max_faces=500)
+    assert_guarantees(cage, seq.reference, 500, 0.002 * _diag(seq.reference))
+    mean, _ = projection_error(cage, seq.reference, seq.frames, backend="numpy")
+    assert mean <= 0.1
