@@ -28,6 +28,7 @@ from .header import (
     RESIDUALS_DELTA,
     RESIDUALS_NONE,
     Header,
+    check_low_rank_work,
     check_work,
     coefficient_steps,
     unpack_cage,
@@ -147,6 +148,7 @@ class VhmaFile:
         self._low_rank = None
         if "CBAS" in by_type:
             self._low_rank = LowRankModel.unpack(by_type["CBAS"][0].payload, h.n_functions)
+            check_low_rank_work(h, self._low_rank.rank, self.size)
         entries = unpack_gidx(by_type["GIDX"][0].payload, h)
         groups = by_type.get("FGRP", [])
         if len(groups) != h.n_groups:
@@ -309,9 +311,14 @@ class VhmaFile:
         return k, res
 
     def _coefficients_of(self, k: np.ndarray) -> np.ndarray:
-        if self._low_rank is not None:
-            return self._identity() + self._low_rank.reconstruct(k) * self._steps
-        return self._identity() + k * self._steps
+        with np.errstate(all="ignore"):  # hostile integers may overflow: refused just below
+            if self._low_rank is not None:
+                W = self._identity() + self._low_rank.reconstruct(k) * self._steps
+            else:
+                W = self._identity() + k * self._steps
+        if not np.all(np.abs(W) <= MAX_MAGNITUDE):
+            raise CorruptDataError(f"coefficients beyond +-{MAX_MAGNITUDE:g} (or not finite)")
+        return W
 
     def _decode_group(self, g: int, want_residuals: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """``(coefficients (n, a, 3), residual integers (n, m, 3) or None)`` of group g."""
@@ -323,8 +330,11 @@ class VhmaFile:
         if self._lr_positions is None:
             model = self._low_rank
             Phi = self.basis_matrix
-            base = Phi @ (self._identity() + model.mean * self._steps)
-            comps = np.einsum("ma,rak->rmk", Phi, model.basis * self._steps) * model.weight_step
+            with np.errstate(all="ignore"):  # a hostile CBAS may overflow: refused just below
+                base = Phi @ (self._identity() + model.mean * self._steps)
+                comps = np.einsum("ma,rak->rmk", Phi, model.basis * self._steps) * model.weight_step
+            if not (np.all(np.isfinite(base)) and np.all(np.isfinite(comps))):
+                raise CorruptDataError("CBAS: the low-rank model's positions are not finite")
             self._lr_positions = (base, comps.reshape(model.rank, -1))
         return self._lr_positions
 
@@ -334,18 +344,23 @@ class VhmaFile:
         if self._low_rank is not None:
             # one (n x r) (r x 3m) product: the basis was applied to the model's components at start-up
             base, comps = self._low_rank_positions()
-            out = (k.astype(np.float64) @ comps).reshape(n, self.n_points, 3)
-            out += base
+            with np.errstate(all="ignore"):
+                out = (k.astype(np.float64) @ comps).reshape(n, self.n_points, 3)
+                out += base
         else:
             W = self._coefficients_of(k)
             Phi = self.basis_matrix
-            # one GEMM for the whole group: (m, a) @ (a, 3n)
-            out = (Phi @ W.transpose(1, 0, 2).reshape(Phi.shape[1], 3 * n)).reshape(self.n_points, n, 3)
-            out = np.ascontiguousarray(out.transpose(1, 0, 2))
+            with np.errstate(all="ignore"):
+                # one GEMM for the whole group: (m, a) @ (a, 3n)
+                out = (Phi @ W.transpose(1, 0, 2).reshape(Phi.shape[1], 3 * n)).reshape(self.n_points, n, 3)
+                out = np.ascontiguousarray(out.transpose(1, 0, 2))
         if res is not None:
             step = self.header.residual_step
-            for t in range(n):  # frame by frame keeps the float temporaries small
-                out[t] += res[t] * step
+            with np.errstate(all="ignore"):
+                for t in range(n):  # frame by frame keeps the float temporaries small
+                    out[t] += res[t] * step
+        if not np.all(np.isfinite(out)):  # hostile coefficients or residuals overflowed
+            raise CorruptDataError(f"FGRP {g}: decoded positions are not finite")
         return out
 
     def frame(self, i: int) -> np.ndarray:

@@ -231,3 +231,15 @@ def unpack_fgrp_prefix(r: Reader, group: int, header: Header, low_rank: bool) ->
     if residual_mode not in allowed:
         raise CorruptDataError(f"FGRP {group}: residual mode {residual_mode} not allowed here")
     return coef_mode, residual_mode
+
+
+def check_low_rank_work(header: Header, rank: int, file_size: int) -> None:
+    """Refuse a low-rank model (``CBAS``) whose ``rank x (points + functions) x 3`` values exceed the
+    group limit of :func:`check_work` (the decoder applies the basis to every component once).
+    """
+    values = 3 * rank * (header.n_points + header.n_functions)
+    allowed = GROUP_VALUES_FLOOR + GROUP_VALUES_PER_BYTE * file_size
+    if values > allowed:
+        raise CorruptDataError(
+            f"CBAS: a rank-{rank} model over {header.n_points} points needs {values:.3g} values, more than a "
+            f"{file_size}-byte file can justify (at most {allowed:.3g})")

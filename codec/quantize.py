@@ -63,7 +63,9 @@ class LowRankModel:
             raise CorruptDataError(f"CBAS: rank {rank} outside 1..{MAX_RANK}")
         if not -64 <= exponent <= 64:
             raise CorruptDataError(f"CBAS: weight exponent {exponent} out of range")
-        if rank * n_functions * 3 > 64 * len(payload) + (1 << 16):
+        # the basis holds rank x a x 3 rounded SVD components, almost all non-zero: a real one takes well
+        # over 1/16 byte per value, so a larger claim is a hostile (zero-filled) block
+        if rank * n_functions * 3 > 16 * len(payload) + 4096:
             raise CorruptDataError(f"CBAS: rank {rank} impossible for {len(payload)} bytes")
         mean, used = decode_ints(r.data[r.pos :], n_functions * 3, "CBAS mean")
         r.take(used)
