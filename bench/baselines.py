@@ -121,11 +121,24 @@ class BenchSequence:
         return self._draco_order
 
     def storage_order(self) -> np.ndarray:
-        """The point order the position coders store: Draco's (spatially coherent, and the order of
-        the connectivity they are charged for), then the points no face references."""
+        """The point order the position coders store: the input's, or Draco's (the order of the
+        connectivity they are charged for, then the points no face references), whichever codes
+        smaller (measured once per sequence on temporal deltas at 0.05% of the diagonal)."""
+        if self._order is not None:
+            return self._order
+        identity = np.arange(self.n_points)
+        if self.faces is None:
+            self._order = identity
+            return identity
         order, loose = self.draco_order()
         _, first = np.unique(order, return_index=True)
-        return np.concatenate([order[np.sort(first)], loose]).astype(np.int64)
+        draco = np.concatenate([order[np.sort(first)], loose]).astype(np.int64)
+        step = 2.0 * 5e-4 * self.diagonal / math.sqrt(3.0)
+        q = np.rint(self.frames / step).astype(np.int64)
+        d = np.diff(q, axis=0, prepend=0).transpose(2, 0, 1)
+        sizes = [len(pack_ints(d[:, :, o], SEARCH_LEVEL)) for o in (identity, draco)]
+        self._order = identity if sizes[0] <= sizes[1] else draco
+        return self._order
 
     def stored(self) -> BenchSequence:
         """This sequence with its points in :meth:`storage_order` (cached; no faces)."""
@@ -133,13 +146,12 @@ class BenchSequence:
             order = self.storage_order()
             self._stored = BenchSequence(name=self.name, frames=self.frames[:, order], faces=None,
                                          diagonal=self.diagonal, connectivity=self.connectivity)
-            self._stored._order = order
         return self._stored
 
     def unpermute(self, decoded_stored: np.ndarray) -> np.ndarray:
         """Frames decoded in :meth:`storage_order` back in input order (for measuring only)."""
         out = np.empty_like(decoded_stored)
-        out[:, self.stored()._order] = decoded_stored
+        out[:, self.storage_order()] = decoded_stored
         return out
 
     @classmethod
@@ -1031,7 +1043,11 @@ class Gltfpack(Baseline):
     def encode(self, seq: BenchSequence, max_error_abs: float) -> BaselineResult:
         t0 = time.perf_counter()
         best = None
-        for bits in self.bits:
+        # a grid of 2^b steps over the largest extent needs about this many bits; start a little
+        # below (each gltfpack run costs a process) and go up until the bound is met
+        extent = float(np.ptp(seq.frames.reshape(-1, 3), axis=0).max())
+        estimate = math.ceil(math.log2(max(extent * math.sqrt(3.0) / (2.0 * max_error_abs), 1.0)))
+        for bits in [b for b in self.bits if b >= estimate - 1] or self.bits[-1:]:
             best = self.run(seq, bits)
             best.met = _meets(seq, best.decoded, max_error_abs)
             if best.met:

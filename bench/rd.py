@@ -194,7 +194,8 @@ def run_vhma(seq, bench: BenchSequence, max_error_abs: float | None, workdir: Pa
     t0 = time.perf_counter()
     decoded = np.asarray(f.frames(), dtype=np.float64)
     decode = time.perf_counter() - t0
-    params = {k: v for k, v in encode_options.items() if isinstance(v, (int, float, str, bool))}
+    params = {k: (v if isinstance(v, (int, float, str, bool)) else type(v).__name__)
+              for k, v in encode_options.items()}
     to_dict = getattr(report, "to_dict", None)
     if callable(to_dict):
         info = to_dict()
@@ -214,8 +215,19 @@ def run_vhma(seq, bench: BenchSequence, max_error_abs: float | None, workdir: Pa
 # the benchmark
 
 
+def quick_cage(seq):
+    """A box cage around the reference, 10% of its diagonal away: ``--quick`` gives vhma this cage
+    so the smoke run skips cage generation (the full benchmark always uses vhma's own cage)."""
+    from vhma.synthetic import box_cage
+
+    ref = np.asarray(seq.reference, dtype=np.float64)
+    lo, hi = ref.min(axis=0), ref.max(axis=0)
+    pad = 0.1 * float(np.linalg.norm(hi - lo)) + 1e-9
+    return box_cage(lo - pad, hi + pad, divisions=2)
+
+
 def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool = True,
-                  include_vhma: bool = True) -> dict:
+                  include_vhma: bool = True, quick: bool = False, on_sequence=None) -> dict:
     """Run every coder on every sequence at every target.
 
     Parameters
@@ -229,6 +241,10 @@ def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool 
     sweep : bool
         Also run each coder's rate sweep for the plots.
     include_vhma : bool
+    quick : bool
+        Give vhma a box cage (:func:`quick_cage`) instead of generating one.
+    on_sequence : callable, optional
+        Called with the results so far after each sequence (to save partial results).
 
     Returns
     -------
@@ -259,6 +275,7 @@ def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool 
         "versions": library_versions(),
         "targets_percent": list(targets),
         "notices": notices,
+        "quick": bool(quick),
         "sequences": [],
     }
     with tempfile.TemporaryDirectory(prefix="vhma-bench-") as tmp:
@@ -284,7 +301,8 @@ def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool 
                         bound = pct / 100.0 * bench.diagonal
                         t0 = time.perf_counter()
                         if label == VHMA:
-                            r = run_vhma(seq, bench, bound, Path(tmp))
+                            options = {"cage": quick_cage(seq)} if quick else {}
+                            r = run_vhma(seq, bench, bound, Path(tmp), **options)
                         else:
                             r = coder.encode(bench, bound)
                         row = r.summary(bench)
@@ -298,6 +316,8 @@ def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool 
                     entry["errors"][label] = f"{type(exc).__name__}: {exc}"
                     _log(f"{name} {label} failed: {type(exc).__name__}: {exc}")
             results["sequences"].append(entry)
+            if on_sequence is not None:
+                on_sequence(results)
     return results
 
 
@@ -437,7 +457,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="DIR", help="write results.json, results.md and PNG plots here")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--quick", action="store_true",
-                        help="synthetic sequences only, no sweeps: well under a minute")
+                        help="synthetic sequences only, no sweeps, vhma on a box cage: a smoke run")
     parser.add_argument("--sequences", metavar="NAMES",
                         help="comma-separated sequence names (default: the corpus six and the synthetic set)")
     parser.add_argument("--targets", metavar="PCTS", default=",".join(f"{t:g}" for t in DEFAULT_TARGETS),
@@ -465,11 +485,17 @@ def run(args: argparse.Namespace) -> int:
     methods = set(n.strip() for n in args.methods.split(",")) if getattr(args, "methods", None) else None
     corpus = Path(args.corpus) if getattr(args, "corpus", None) else _default_corpus()
     sequences = load_sequences(names, corpus, args.quick)
-    results = run_benchmark(sequences, targets, methods, sweep=not (args.quick or args.no_sweep))
+    out = Path(args.out) if getattr(args, "out", None) else None
+
+    def save_partial(partial: dict) -> None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "results.partial.json").write_text(json.dumps(partial, indent=1) + "\n", encoding="utf-8")
+
+    results = run_benchmark(sequences, targets, methods, sweep=not (args.quick or args.no_sweep),
+                            quick=args.quick, on_sequence=save_partial if out else None)
     results["corpus"] = str(corpus)
     text = markdown(results)
-    if getattr(args, "out", None):
-        out = Path(args.out)
+    if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         results["plots"] = plot(results, out)
         (out / "results.json").write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
