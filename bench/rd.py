@@ -426,7 +426,13 @@ def plot(results: dict, out_dir: Path) -> list[str]:
         for m in methods:
             pts = sorted((r for r in rows if r["method"] == m), key=lambda r: r["bpvf"])
             x = [r["bpvf"] for r in pts]
+            if m == "raw-float32":  # error ~1e-6 %: a reference line, not a curve
+                for ax in axes:
+                    ax.axvline(x[0], color="grey", linestyle="--", linewidth=0.8, label=m)
+                continue
             style = dict(marker="o", markersize=4, linewidth=2.2 if m == VHMA else 1.2, label=m)
+            if m == VHMA:
+                style["color"] = "black"
             axes[0].plot(x, [max(r["kg"], 1e-6) for r in pts], **style)
             axes[1].plot(x, [max(r["max_percent"], 1e-6) for r in pts], **style)
         for ax, ylabel in zip(axes, ("KG error", "max error (% of bbox diagonal)")):
