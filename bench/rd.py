@@ -270,7 +270,7 @@ def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool 
     results = {
         "schema": SCHEMA,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "command": " ".join(["vhma", "bench", "rd", *sys.argv[1:]]) if sys.argv else None,
+        "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv else None,
         "machine": machine_info(),
         "versions": library_versions(),
         "targets_percent": list(targets),
@@ -319,6 +319,19 @@ def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool 
             if on_sequence is not None:
                 on_sequence(results)
     return results
+
+
+def json_ready(value):
+    """``value`` with non-finite floats as None, so the output is strict JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_ready(v) for v in value]
+    if isinstance(value, np.generic):
+        return json_ready(value.item())
+    return value
 
 
 def _vhma_sweep(seq, bench: BenchSequence, workdir: Path) -> list[BaselineResult]:
@@ -495,7 +508,7 @@ def run(args: argparse.Namespace) -> int:
 
     def save_partial(partial: dict) -> None:
         out.mkdir(parents=True, exist_ok=True)
-        (out / "results.partial.json").write_text(json.dumps(partial, indent=1) + "\n", encoding="utf-8")
+        (out / "results.partial.json").write_text(json.dumps(json_ready(partial), indent=1) + "\n", encoding="utf-8")
 
     results = run_benchmark(sequences, targets, methods, sweep=not (args.quick or args.no_sweep),
                             quick=args.quick, on_sequence=save_partial if out else None)
@@ -504,11 +517,11 @@ def run(args: argparse.Namespace) -> int:
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         results["plots"] = plot(results, out)
-        (out / "results.json").write_text(json.dumps(results, indent=1) + "\n", encoding="utf-8")
+        (out / "results.json").write_text(json.dumps(json_ready(results), indent=1) + "\n", encoding="utf-8")
         (out / "results.md").write_text(text, encoding="utf-8")
         _log(f"wrote {out / 'results.json'}, {out / 'results.md'} and {len(results['plots'])} plots")
     if args.json:
-        print(json.dumps(results))
+        print(json.dumps(json_ready(results), allow_nan=False))
     else:
         print(text, end="")
     return 0

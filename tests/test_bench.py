@@ -138,7 +138,10 @@ def test_vhma_bench_quick_json(capsys):
     code = main(["bench", "--quick", "--json"])
     out = capsys.readouterr().out
     assert code == 0
-    doc = json.loads(out)
+    def strict(name):
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    doc = json.loads(out, parse_constant=strict)
     assert doc["schema"].startswith("vhma.bench.rd/")
     assert {"machine", "versions", "sequences", "targets_percent"} <= doc.keys()
     names = [s["name"] for s in doc["sequences"]]
