@@ -43,6 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cage-faces", type=int, default=500, help="face budget of both cages (default 500)")
     parser.add_argument("--smoothness", type=float, default=None, help="lambda (default: the library default)")
     parser.add_argument("--samples", type=int, default=None, help="regularisation samples (default: library)")
+    parser.add_argument("--cage-cache", metavar="DIR",
+                        help="reuse generated cages saved in DIR (written there on first use)")
     parser.add_argument("--no-speed", action="store_true", help="skip the speed measurement")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
 
@@ -75,7 +77,7 @@ def _run_pair(name: str, corpus: Path, args) -> dict:
     import vhma
     from vhma.encoder import encode
     from vhma.io.corpus import load_corpus_sequence
-    from vhma.transfer import DEFAULT_SAMPLES, DEFAULT_SMOOTHNESS, _run_transfer, target_cage_for
+    from vhma.transfer import DEFAULT_SAMPLES, DEFAULT_SMOOTHNESS, _run_transfer
 
     src_name, tgt_name, (kind, rel) = PAIRS[name]
     t0 = time.perf_counter()
@@ -83,15 +85,17 @@ def _run_pair(name: str, corpus: Path, args) -> dict:
     tgt = load_corpus_sequence(tgt_name)
     t_load = time.perf_counter() - t0
     t0 = time.perf_counter()
-    cage_S, gen_S = target_cage_for(src, args.cage_faces, return_generator=True)
-    cage_T, gen_T = target_cage_for(tgt, args.cage_faces, return_generator=True)
+    cage_S, gen_S = _cage(src, src_name, args)
+    cage_T, gen_T = _cage(tgt, tgt_name, args)
     t_cages = time.perf_counter() - t0
+    print(f"vhma bench transfer:   loaded in {t_load:.1f} s, cages in {t_cages:.1f} s", file=sys.stderr)
     with tempfile.TemporaryDirectory(prefix="vhma-bench-transfer-") as tmp:
         src_path = Path(tmp) / f"{src_name}.vhma"
         out_path = Path(tmp) / f"{tgt_name}-transferred.vhma"
         t0 = time.perf_counter()
         encode(src, src_path, cage=cage_S)
         t_encode = time.perf_counter() - t0
+        print(f"vhma bench transfer:   source encoded in {t_encode:.1f} s", file=sys.stderr)
         template = tgt.replace(frames=tgt.reference[None])
         report, op = _run_transfer(
             src_path, template, _landmark_path(kind, rel, corpus), out_path, cage_T,
@@ -120,6 +124,22 @@ def _run_pair(name: str, corpus: Path, args) -> dict:
                     "transfer_total": report.total_seconds, "decode": t_decode},
         "_operator": op,
     }
+
+
+def _cage(seq, name: str, args):
+    """The cage of a corpus sequence: from ``--cage-cache`` when there, else generated (and cached)."""
+    import vhma
+    from vhma.transfer import target_cage_for
+
+    cache = getattr(args, "cage_cache", None)
+    path = Path(cache) / f"{name}-{args.cage_faces}.obj" if cache else None
+    if path is not None and path.is_file():
+        return vhma.Cage.load(path), f"cached {path.name}"
+    cage, generator = target_cage_for(seq, args.cage_faces, return_generator=True)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        cage.save(path)
+    return cage, generator
 
 
 def speed(op=None, batch: int = 1000, repeat: int = 5) -> dict:

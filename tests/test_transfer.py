@@ -310,6 +310,6 @@ def test_cat_to_lion_beats_the_static_target():
 
     from vhma.bench.transfer import _run_pair
 
-    args = argparse.Namespace(cage_faces=500, smoothness=None, samples=None)
+    args = argparse.Namespace(cage_faces=500, smoothness=None, samples=None, cage_cache=None)
     r = _run_pair("cat-lion", corpus, args)
     assert r["error_percent"] < 0.5 * r["static_error_percent"]
