@@ -76,11 +76,23 @@ def small_sequence(n_frames: int = 4, n_points: int = 40, seed: int = 0, faces: 
     return vhma.Sequence(frames, reference=pts, faces=face_array)
 
 
+def _low_rank_sequence(n_frames: int = 8, n_points: int = 24):
+    """A breathing, swaying point set: two modes over time, so the low-rank coefficient model applies."""
+    import vhma
+
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-0.35, 0.35, (n_points, 3))
+    t = np.arange(n_frames)[:, None, None]
+    frames = pts * (1 + 0.05 * np.sin(t)) + 0.03 * np.cos(0.7 * t) * np.array([1.0, 0.0, 0.0])
+    return vhma.Sequence(frames, reference=pts)
+
+
 def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
     """Small valid files covering the decoder's paths, by name.
 
-    ``points`` (Draco point cloud, residuals), ``mesh`` (faces), ``raw`` (no residuals, one group per
-    frame) and ``external``-free variants; each is a few hundred bytes to 2 KB.
+    ``points`` (Draco point cloud, residuals), ``mesh`` (faces), ``nores`` (no residuals, one group
+    per frame) and ``lowrank`` (low-rank coefficient model, CBAS chunk, raw reference); each is a few
+    hundred bytes to 2 KB.
     """
     import vhma
     from vhma.synthetic import box_cage
@@ -93,6 +105,8 @@ def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
             "points": (small_sequence(4, 40), {"frames_per_group": 2}),
             "mesh": (small_sequence(3, 26, faces=True), {"frames_per_group": 2}),
             "nores": (small_sequence(3, 24, seed=1), {"residuals": False, "frames_per_group": 1}),
+            "lowrank": (_low_rank_sequence(), {"coefficient_model": "low-rank", "frames_per_group": 4,
+                                                        "reference_coding": "raw"}),
         }
         for name, (seq, options) in specs.items():
             path = folder / f"{name}.vhma"

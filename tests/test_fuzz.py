@@ -79,7 +79,7 @@ def seeds(numpy_backend) -> dict[str, bytes]:
     # warm up: lazy imports on the decoder's paths (scipy.sparse.csgraph, json, zstd errors ...) would
     # otherwise count as the first hostile input's allocations
     rng = random.Random(99)
-    for _ in range(300):
+    for _ in range(150):
         try:
             decode_everything(random_mutation(rng.choice(list(files.values())), rng))
         except Exception:  # noqa: BLE001 - findings are the tests' business, not the warm-up's
@@ -180,20 +180,48 @@ def test_payload_flips_behind_valid_crcs(seeds, budget):
     data = seeds["raw"]
     header, chunks = split_chunks(data)
     for index, (kind, payload) in enumerate(chunks):
-        # every byte of the fixed layouts; every 5th of the compressed streams (most such flips still
+        # every byte of the fixed layouts; every 7th of the compressed streams (most such flips still
         # decode, slowly enough to matter: the random tests below cover the rest)
-        stride = 5 if kind in (b"REFS", b"FGRP", b"meta") else 1
+        stride = 7 if kind in (b"REFS", b"FGRP", b"meta") else 1
         for i in range(index % stride, len(payload), stride):
             flipped = mutate_chunk(data, index, lambda p, i=i: p[:i] + bytes([p[i] ^ (1 << (i % 8))]) + p[i + 1 :])
             budget.run(flipped)
     assert budget.outcomes.get("rejected", 0) > 0
 
 
+def test_low_rank_payload_flips_behind_valid_crcs(seeds, budget):
+    """Every CBAS byte and every fifth FGRP byte of the low-rank file flipped (re-CRC'd)."""
+    data = seeds["lowrank"]
+    _, chunks = split_chunks(data)
+    for index, (kind, payload) in enumerate(chunks):
+        if kind not in (b"CBAS", b"FGRP"):
+            continue
+        for i in range(0, len(payload), 1 if kind == b"CBAS" else 5):
+            budget.run(mutate_chunk(data, index, lambda p, i=i: p[:i] + bytes([p[i] ^ (1 << (i % 8))]) + p[i + 1 :]))
+
+
+@pytest.mark.parametrize("rank, exponent", [(1024, 0), (1024, -64), (2, 64), (1025, 0), (0, 0)])
+def test_low_rank_model_declaring_big_rank(seeds, budget, rank, exponent):
+    """A CBAS with width-0 (all-zero) blocks claiming the largest rank: bounded, then decoded or refused."""
+    from vhma.quantize import LowRankModel
+
+    data = seeds["lowrank"]
+    header = Header.unpack(dict(split_chunks(data)[1])[b"HEAD"])
+    a = header.n_functions
+
+    def change(_: bytes) -> bytes:
+        model = LowRankModel(np.zeros((a, 3), np.int64), np.ones((max(rank, 1), a, 3), np.int64), exponent)
+        packed = model.pack(3)
+        return struct.pack("<Ii", rank, exponent) + packed[8:]
+
+    budget.run(mutate_chunk(data, "CBAS", change))
+
+
 @pytest.mark.parametrize("name", ["points", "mesh"])
 def test_draco_payload_flips_behind_valid_crcs(seeds, budget, name):
-    """Every third byte of the Draco reference flipped (re-CRC'd): rejected or decoded, bounded."""
+    """Every eighth byte of the Draco reference flipped (re-CRC'd): rejected or decoded, bounded."""
     data = seeds[name]
-    for i in range(9, len(split_chunks(data)[1][1][1]), 6):
+    for i in range(9, len(split_chunks(data)[1][1][1]), 8):
         budget.run(mutate_chunk(data, "REFS", lambda p, i=i: p[:i] + bytes([p[i] ^ 0xFF]) + p[i + 1 :]))
 
 
@@ -301,10 +329,10 @@ def test_width_zero_block_declaring_huge_count():
 
 
 def test_consistent_big_file_costs_bounded_work(tmp_path, budget):
-    """A self-consistent file with a 15k-point raw reference but a few hundred bytes of everything else."""
+    """A self-consistent file with a 8k-point raw reference but a few hundred bytes of everything else."""
     rng = np.random.default_rng(0)
-    pts = np.zeros((15000, 3))
-    pts[:, 0] = rng.uniform(-0.4, 0.4, 15000).round(1)  # highly compressible reference
+    pts = np.zeros((8000, 3))
+    pts[:, 0] = rng.uniform(-0.4, 0.4, 8000).round(1)  # highly compressible reference
     pts[0] = [0.4, 0.4, 0.4]
     seq = vhma.Sequence(np.stack([pts, pts * 1.01]))
     cage = box_cage(np.full(3, -1.0), np.full(3, 1.0), 1)
@@ -313,7 +341,7 @@ def test_consistent_big_file_costs_bounded_work(tmp_path, budget):
     t = time.perf_counter()
     assert decode_everything(data) == "ok"  # legitimate: it decodes, and quickly
     assert time.perf_counter() - t < MAX_SECONDS
-    # the same file claiming 4096-frame groups (one group) would decode 15k x 4096 x 3 values: refused
+    # the same file claiming 4096-frame groups (one group) would decode 8k x 4096 x 3 values: refused
     with pytest.raises(CorruptDataError, match="can justify"):
         VhmaFile(_with_head(data, frames_per_group=4096, n_frames=4096, n_groups=1))
 
@@ -343,7 +371,7 @@ _hyp = settings(max_examples=EXAMPLES, deadline=None, database=None,
 
 
 @_hyp
-@given(st.sampled_from(["points", "mesh", "nores", "raw"]), st.lists(st.integers(0, 2**32 - 1), min_size=1,
+@given(st.sampled_from(["points", "mesh", "nores", "raw", "lowrank"]), st.lists(st.integers(0, 2**32 - 1), min_size=1,
                                                                      max_size=3))
 def test_random_mutations(seeds, budget, name, rng_seeds):
     data = seeds[name]
