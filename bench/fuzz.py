@@ -11,13 +11,15 @@ FGRP, the JSON ancillaries).
 
 Long run (coverage-guided with atheris when it is installed, else hypothesis with a large budget)::
 
-    python -m vhma.bench.fuzz --seconds 600                 # atheris, findings in tests/regressions/
-    python -m vhma.bench.fuzz --engine hypothesis --examples 100000
-    python -m vhma.bench.fuzz --replay tests/regressions    # re-run saved findings
+    python -m vhma.bench.fuzz --seconds 600 --out findings/   # atheris (VHMA_FUZZ_SECONDS)
+    python -m vhma.bench.fuzz --engine hypothesis --examples 100000   # (VHMA_FUZZ_EXAMPLES)
+    python -m vhma.bench.fuzz --replay tests/regressions       # re-run saved findings
 
 Every finding (an escaping exception, a timeout, an over-budget allocation) is written as
-``finding-<kind>-<sha256[:12]>.vhma`` into the output folder; ``tests/test_fuzz.py`` replays every file
-under ``tests/regressions/``.
+``finding-<kind>-<sha256[:12]>.vhma`` into the output folder, with ``fuzz-stats.json`` (inputs tried,
+outcomes, findings). Fix the decoder, then move the file to ``tests/regressions/`` under a name that
+says what it found: ``tests/test_fuzz.py`` replays every file there. libFuzzer's own artifacts
+(``crash-*``, ``timeout-*``, ``oom-*``: a hard crash, a hang, a memory blow-up) land in the same folder.
 """
 
 from __future__ import annotations
@@ -468,7 +470,8 @@ def main(argv: list[str] | None = None) -> int:
             engine = "hypothesis"
     print(f"fuzzing with {engine}; findings go to {out}/", file=sys.stderr)
     if engine == "atheris":
-        run_atheris(seeds, int(args.seconds), stats, out / "work")
+        with tempfile.TemporaryDirectory(prefix="vhma-fuzz-corpus-") as work:
+            run_atheris(seeds, int(args.seconds), stats, Path(work))
     elif engine == "hypothesis":
         run_hypothesis(seeds, args.examples, stats)
     else:
