@@ -27,7 +27,7 @@ from .basis import HarmonicBasis
 from .cage import Cage
 from .container import write_container
 from .entropy import encode_ints
-from .errors import InvalidInputError, OutsideCageError
+from .errors import CorruptDataError, InvalidInputError, OutsideCageError
 from .header import (
     COEFFICIENTS_DIRECT,
     COEFFICIENTS_LOW_RANK,
@@ -39,6 +39,7 @@ from .header import (
     RESIDUALS_DELTA,
     RESIDUALS_NONE,
     Header,
+    check_work,
     coefficient_steps,
     pack_cage,
     pack_fgrp_prefix,
@@ -527,6 +528,11 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
     chunks.append(("GIDX", pack_gidx(entries)))
     chunks += [("FGRP", p) for p in group_payloads]
     data = write_container(chunks)
+    try:  # never write a file the decoder's work limits would refuse (degenerate, extremely compressible input)
+        check_work(header, len(data))
+    except CorruptDataError as exc:
+        raise InvalidInputError(f"this input would make a file the decoder refuses ({exc}); "
+                                "use fewer frames per group") from None
     path = Path(path)
     with atomic_write(path) as fh:
         fh.write(data)
