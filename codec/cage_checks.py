@@ -204,18 +204,21 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray, tolerance: float
     T = V[F]
     lo, hi = T.min(axis=1), T.max(axis=1)
     pad = tolerance * diag
-    pairs = []
-    block = max(1, (1 << 22) // max(nf, 1))
-    for start in range(0, nf, block):
-        i = np.arange(start, min(nf, start + block))
-        overlap = np.all(lo[i, None, :] <= hi[None, :, :] + pad, axis=2) & np.all(
-            hi[i, None, :] + pad >= lo[None, :, :], axis=2
-        )
-        ii, jj = np.nonzero(overlap)
-        ii = ii + start
-        keep = jj > ii
-        pairs.append(np.stack([ii[keep], jj[keep]], axis=1))
-    P = np.concatenate(pairs) if pairs else np.zeros((0, 2), np.int64)
+    # sweep and prune along x: after sorting by the boxes' low x, the faces whose boxes can meet
+    # face i's are the ones that follow it up to its high x
+    order = np.argsort(lo[:, 0], kind="stable")
+    lo_s, hi_s = lo[order], hi[order]
+    stop = np.searchsorted(lo_s[:, 0], hi_s[:, 0] + pad, side="right")
+    counts = np.maximum(stop - np.arange(nf) - 1, 0)
+    first = np.repeat(np.arange(nf), counts)
+    offsets = np.arange(first.size) - np.repeat(np.cumsum(counts) - counts, counts)
+    second = first + 1 + offsets
+    overlap = np.all(lo_s[first, 1:] <= hi_s[second, 1:] + pad, axis=1) & np.all(
+        hi_s[first, 1:] + pad >= lo_s[second, 1:], axis=1
+    )
+    a, b = order[first[overlap]], order[second[overlap]]
+    P = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1).astype(np.int64)
+    P = P[np.lexsort((P[:, 1], P[:, 0]))]
     if P.size == 0:
         return P
     fi, fj = F[P[:, 0]], F[P[:, 1]]

@@ -14,7 +14,7 @@ import heapq
 
 import numpy as np
 
-__all__ = ["decimate"]
+__all__ = ["decimate", "flip_slivers"]
 
 #: smallest (height / longest edge) a face may have after a collapse
 _MIN_QUALITY = 0.04
@@ -82,7 +82,9 @@ def _quadric_minimiser(q):
     )
 
 
-def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int) -> tuple[np.ndarray, np.ndarray]:
+def decimate(
+    vertices: np.ndarray, faces: np.ndarray, target_faces: int, hull_slack: float | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Collapse edges of a closed manifold mesh until it has at most ``target_faces`` faces.
 
     Parameters
@@ -91,6 +93,10 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int) -> tupl
     faces : (k, 3) int
         A closed, 2-manifold, consistently oriented triangle mesh.
     target_faces : int
+    hull_slack : float, optional
+        When given, every new vertex must lie outside the planes of the faces it replaces, by at
+        least ``-hull_slack`` (a distance): the decimated mesh then (nearly) encloses the input, as
+        in Sander et al.'s progressive hulls. Collapses with no such position are refused.
 
     Returns
     -------
@@ -133,6 +139,32 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int) -> tupl
         out.discard(u)
         return out
 
+    def planes(u: int, v: int) -> list[tuple[tuple, float]]:
+        """Unit normal and offset of every face around the edge (the hull constraints)."""
+        out = []
+        for f in vfaces[u] | vfaces[v]:
+            a, b, c = (V[t] for t in F[f])
+            n = _cross(_sub(b, a), _sub(c, a))
+            norm = _dot(n, n) ** 0.5
+            if norm > 0:
+                n = (n[0] / norm, n[1] / norm, n[2] / norm)
+                out.append((n, _dot(n, a)))
+        return out
+
+    def outside_all(x, constraints, slack: float):
+        """``x`` moved onto the outer side of every plane (within ``slack``), or None."""
+        for _ in range(12):
+            worst, worst_n, worst_gap = 0.0, None, 0.0
+            for n, off in constraints:
+                gap = off - slack - _dot(n, x)
+                if gap > worst:
+                    worst, worst_n, worst_gap = gap, n, gap
+            if worst_n is None:
+                return x
+            step = worst_gap * 1.0001 + 1e-15
+            x = (x[0] + step * worst_n[0], x[1] + step * worst_n[1], x[2] + step * worst_n[2])
+        return None
+
     def placement(u: int, v: int) -> tuple[float, tuple]:
         q = tuple(a + b for a, b in zip(Q[u], Q[v]))
         pu, pv = V[u], V[v]
@@ -145,6 +177,12 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int) -> tupl
             d = _sub(x, mid)
             if _dot(d, d) <= 4.0 * length2:
                 candidates.insert(0, x)
+        if hull_slack is not None:
+            # progressive hull: the new vertex stays outside the planes of the faces it replaces,
+            # so the coarse mesh keeps enclosing the envelope (and the shape inside it)
+            constraints = planes(u, v)
+            moved = [outside_all(x, constraints, hull_slack) for x in candidates]
+            candidates = [x for x in moved if x is not None]
         best, best_x = np.inf, mid
         for x in candidates:
             c = _quadric_cost(q, x)
@@ -155,10 +193,23 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int) -> tupl
 
     heap: list[tuple[float, int, int, int, int]] = []
 
+    # The shortest edge of each sliver the input brings goes first: collapsing it removes the sliver.
+    T0 = V0[F0]
+    lengths = np.linalg.norm(T0 - np.roll(T0, -1, axis=1), axis=2)
+    area2 = np.linalg.norm(np.cross(T0[:, 1] - T0[:, 0], T0[:, 2] - T0[:, 0]), axis=1)
+    sliver = area2 < _MIN_QUALITY * lengths.max(axis=1) ** 2
+    k = lengths[sliver].argmin(axis=1)
+    a_, b_ = F0[sliver, k], F0[sliver, (k + 1) % 3]
+    priority = set(zip(np.minimum(a_, b_).tolist(), np.maximum(a_, b_).tolist()))
+
     def push(u: int, v: int) -> None:
         if u > v:
             u, v = v, u
         cost, _ = placement(u, v)
+        if cost == np.inf:
+            return
+        if (u, v) in priority:
+            cost = -1.0 / (1.0 + cost)
         heapq.heappush(heap, (cost, u, v, stamp[u], stamp[v]))
 
     edges = np.unique(np.sort(np.concatenate([F0[:, [0, 1]], F0[:, [1, 2]], F0[:, [2, 0]]]), axis=1), axis=0)
@@ -181,7 +232,9 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int) -> tupl
             opposite -= {u, v}
             if neighbours(u) & neighbours(v) != opposite:
                 continue  # link condition: the collapse would pinch the surface
-            _, x = placement(u, v)
+            cost_now, x = placement(u, v)
+            if cost_now == np.inf:
+                continue  # no position keeps the hull
             ok = True
             changed = []
             for f in (vfaces[u] | vfaces[v]) - shared:
@@ -241,3 +294,63 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int) -> tupl
     remap = np.full(nv, -1, dtype=np.int64)
     remap[used] = np.arange(used.size)
     return Vk[used], remap[Fk]
+
+
+def flip_slivers(vertices: np.ndarray, faces: np.ndarray, min_quality: float = 0.02) -> np.ndarray:
+    """Flip the longest edge of sliver faces where that makes both faces better and keeps the mesh
+    manifold and the surface nearly unchanged (the two faces almost coplanar or the flip convex).
+
+    Returns the new faces (same vertices).
+    """
+    V = [tuple(r) for r in np.asarray(vertices, dtype=np.float64).tolist()]
+    F = [list(r) for r in np.asarray(faces, dtype=np.int64).tolist()]
+    edge_faces: dict[tuple[int, int], list[int]] = {}
+    for f, tri in enumerate(F):
+        for k in range(3):
+            edge_faces.setdefault(tuple(sorted((tri[k], tri[(k + 1) % 3]))), []).append(f)
+    for _ in range(3):
+        changed = False
+        for f in range(len(F)):
+            a, b, c = F[f]
+            q, _ = _quality(V[a], V[b], V[c])
+            if q >= min_quality:
+                continue
+            tri = F[f]
+            sides = [_sub(V[tri[k]], V[tri[(k + 1) % 3]]) for k in range(3)]
+            lengths = [_dot(e, e) for e in sides]
+            k = int(np.argmax(lengths))
+            i, j, o1 = tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
+            key = tuple(sorted((i, j)))
+            pair = [g for g in edge_faces.get(key, []) if g != f]
+            if len(pair) != 1:
+                continue
+            g = pair[0]
+            o2 = [t for t in F[g] if t not in (i, j)][0]
+            if tuple(sorted((o1, o2))) in edge_faces:
+                continue  # the flipped edge exists already: flipping would break the manifold
+            new_f, new_g = [o1, i, o2], [o2, j, o1]  # keeps the orientation of (i -> j) in f
+            qf, nf = _quality(*(V[t] for t in new_f))
+            qg, ng = _quality(*(V[t] for t in new_g))
+            if min(qf, qg) <= q:
+                continue
+            _, n1 = _quality(*(V[t] for t in F[f]))
+            _, n2 = _quality(*(V[t] for t in F[g]))
+            nn = (_dot(n1, n1) * _dot(n2, n2)) ** 0.5
+            mm = (_dot(nf, nf) * _dot(ng, ng)) ** 0.5
+            if nn <= 0 or mm <= 0 or _dot(nf, ng) < 0.5 * mm:
+                continue  # the flip would fold the surface
+            for t in range(3):
+                for face_id, tri_old in ((f, F[f]), (g, F[g])):
+                    e = tuple(sorted((tri_old[t], tri_old[(t + 1) % 3])))
+                    if face_id in edge_faces.get(e, []):
+                        edge_faces[e].remove(face_id)
+            del edge_faces[key]
+            F[f], F[g] = new_f, new_g
+            for face_id in (f, g):
+                tri_new = F[face_id]
+                for t in range(3):
+                    edge_faces.setdefault(tuple(sorted((tri_new[t], tri_new[(t + 1) % 3]))), []).append(face_id)
+            changed = True
+        if not changed:
+            break
+    return np.asarray(F, dtype=np.int64)

@@ -19,8 +19,10 @@ __all__ = ["sample_triangles", "DistanceGrid", "envelope_surface"]
 def sample_triangles(vertices: np.ndarray, triangles: np.ndarray, spacing: float) -> np.ndarray:
     """Deterministic samples of triangles on a barycentric lattice no coarser than ``spacing``.
 
-    Every point of every triangle lies within about ``spacing`` of a sample. Triangles are grouped
-    by their lattice size so each group is one vectorised product.
+    Every point of every triangle lies within about ``spacing`` of a sample or of a triangle corner
+    (triangles smaller than ``spacing`` give only their centroid: callers add the corners, which are
+    the shape's points). Triangles are grouped by their lattice size so each group is one
+    vectorised product.
     """
     V = np.asarray(vertices, dtype=np.float64)
     T = V[np.asarray(triangles, dtype=np.int64)]
@@ -28,8 +30,8 @@ def sample_triangles(vertices: np.ndarray, triangles: np.ndarray, spacing: float
         return np.zeros((0, 3))
     longest = np.linalg.norm(T - np.roll(T, -1, axis=1), axis=2).max(axis=1)
     steps = np.clip(np.ceil(longest / spacing), 1, 256).astype(np.int64)
-    out = []
-    for n in np.unique(steps):
+    out = [T[steps == 1].mean(axis=1)]  # small triangles: the centroid (the corners are points already)
+    for n in np.unique(steps[steps > 1]):
         i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
         keep = i + j <= n
         b1, b2 = i[keep] / n, j[keep] / n

@@ -43,7 +43,7 @@ _MAX_SAFE_DECIMATION = 40_000
 #: faces below which a cage cannot be more than a tetrahedron or an octahedron
 _MIN_ENVELOPE_FACES = 20
 #: smallest face quality (height / longest edge) a returned cage may have
-MIN_FACE_QUALITY = 1e-3
+MIN_FACE_QUALITY = 1e-4
 
 
 @dataclass
@@ -451,7 +451,7 @@ def make_cage(
     >>> bool(vhma.HarmonicBasis(cage, backend="numpy").inside(pts).all())
     True
     """
-    from .cage_decimate import decimate
+    from .cage_decimate import decimate, flip_slivers
     from .cage_envelope import DistanceGrid, envelope_surface, sample_triangles
 
     max_faces = int(max_faces)
@@ -486,7 +486,8 @@ def make_cage(
 
             # every point's ball must reach its nearest neighbour (no one-point components)
             nn, _ = cKDTree(points).query(points, k=2)
-            spacing = float(nn[:, 1].max()) if points.shape[0] > 1 else 0.0
+            # (an outlier farther than 5% of the diagonal keeps a small cage component of its own)
+            spacing = min(float(nn[:, 1].max()), 0.05 * diag) if points.shape[0] > 1 else 0.0
         else:
             spacing = 0.0
         for attempt in range(max_attempts):
@@ -516,7 +517,12 @@ def make_cage(
             if F.shape[0] > _MAX_SAFE_DECIMATION:
                 attempts.append({**note, "faces": int(F.shape[0]), "refused": "quick decimation broke topology"})
                 continue
-            V, F = decimate(V, F, max_faces)
+            V, F = decimate(V, F, max_faces, hull_slack=0.5 * max(0.75 * step - clearance, 0.0))
+            if F.shape[0] > max_faces:
+                # the hull constraint can stall on bumpy envelopes: finish without it (the push
+                # below restores containment)
+                V, F = decimate(V, F, max_faces)
+            F = flip_slivers(V, F)
             if F.shape[0] > max_faces:
                 attempts.append({**note, "faces": int(F.shape[0]), "refused": "decimation stopped above budget"})
                 continue

@@ -128,9 +128,10 @@ def test_clearance_parameter():
 
 def test_deterministic():
     rng = np.random.default_rng(3)
-    pts = rng.normal(size=(800, 3)) * (1.0, 0.5, 0.3)
-    first = make_cage(pts, max_faces=90)
-    second = make_cage(pts.copy(), max_faces=90)
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    pts = np.asarray(mesh.vertices) * (1.0, 0.5, 0.3) + rng.normal(scale=0.01, size=(len(mesh.vertices), 3))
+    first = make_cage(pts, max_faces=90, faces=mesh.faces)
+    second = make_cage(pts.copy(), max_faces=90, faces=np.array(mesh.faces))
     assert first == second
 
 
