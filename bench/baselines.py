@@ -13,7 +13,10 @@ Draco's mesh coder reorders vertices (edgebreaker traversal). Its order depends 
 only, so it is the same for every frame of a sequence: a per-frame Draco pipeline delivers a
 consistent animation in that order, and the other coders can store their points in the same order
 to match the connectivity they are charged for. No mapping is charged to anyone; the benchmark maps
-Draco's points back to the input order (:func:`draco_vertex_order`) only to measure the error.
+Draco's points back to the input order (:func:`draco_vertex_order`; where Draco merged points of
+equal position, by nearest decoded point) only to measure the error. The position coders store
+points in whichever of the input's order and Draco's codes smaller
+(:meth:`BenchSequence.storage_order`).
 Vertices that no face references are dropped by Draco; per-frame Draco is charged 12 bytes
 (float32) per such vertex per frame to carry them.
 
@@ -343,22 +346,36 @@ class Baseline:
 
 
 class _DracoFramesDecoder:
-    """Per-frame Draco: decode each frame's buffer, then put points back in input order."""
+    """Per-frame Draco: each frame's points as Draco returns them, plus the points no face uses."""
 
-    def __init__(self, blob: tuple[list[bytes], bytes, np.ndarray, np.ndarray, int]):
-        self.buffers, self.loose, self.order, self.loose_index, self.m = blob
+    def __init__(self, blob: tuple[list[bytes], bytes, int]):
+        self.buffers, self.loose, self.n_loose = blob
 
-    def frames(self) -> np.ndarray:
+    def frames(self) -> list[tuple[np.ndarray, np.ndarray]]:
         import DracoPy
 
-        out = np.empty((len(self.buffers), self.m, 3))
-        loose = np.frombuffer(self.loose, dtype="<f4").reshape(len(self.buffers), -1, 3)
-        for t, buf in enumerate(self.buffers):
-            pts = np.asarray(DracoPy.decode(buf).points, dtype=np.float64)
-            out[t, self.order] = pts
-            if self.loose_index.size:
-                out[t, self.loose_index] = loose[t]
-        return out
+        loose = np.frombuffer(self.loose, dtype="<f4").reshape(len(self.buffers), self.n_loose, 3)
+        return [(np.asarray(DracoPy.decode(buf).points, dtype=np.float64), loose[t])
+                for t, buf in enumerate(self.buffers)]
+
+
+def _draco_to_input_order(seq: BenchSequence, decoded: list) -> np.ndarray:
+    """Per-frame Draco output back in input order, for measuring: by the connectivity's vertex
+    order where Draco returned every point, else (it merged points of equal position) each input
+    point's nearest decoded point."""
+    from scipy.spatial import cKDTree
+
+    order, loose_index = seq.draco_order()
+    out = np.empty_like(seq.frames)
+    for t, (pts, loose) in enumerate(decoded):
+        if pts.shape[0] == order.size:
+            out[t, order] = pts
+            out[t, loose_index] = loose
+        else:
+            _, nearest = cKDTree(pts).query(seq.frames[t])
+            out[t] = pts[nearest]
+            out[t, loose_index] = loose
+    return out
 
 
 class DracoPerFrame(Baseline):
@@ -390,7 +407,7 @@ class DracoPerFrame(Baseline):
 
         if seq.faces is None:
             raise ValueError("per-frame Draco needs a triangle mesh")
-        order, loose_index = seq.draco_order()
+        _, loose_index = seq.draco_order()
         faces = seq.faces.astype(np.uint32)
         t0 = time.perf_counter()
         buffers = [
@@ -399,11 +416,10 @@ class DracoPerFrame(Baseline):
         ]
         loose = seq.frames[:, loose_index].astype("<f4").tobytes()
         encode_s = time.perf_counter() - t0
-        blob = (buffers, loose, order, loose_index, seq.n_points)
-        decoded, startup, decode = _decode_timed(_DracoFramesDecoder, blob)
+        blob = (buffers, loose, loose_index.size)
+        per_frame, startup, decode = _decode_timed(_DracoFramesDecoder, blob)
+        decoded = _draco_to_input_order(seq, per_frame)
         n_mesh = sum(len(b) for b in buffers)
-        # a decoded point count other than the connectivity's means Draco's order changed
-        # with the positions (it never has on the corpus); check rather than assume
         return BaselineResult(
             method=self.name, params={"quantization_bits": bits, "compression_level": self.compression_level},
             n_bytes=n_mesh + len(loose), bytes_breakdown={"draco_frames": n_mesh, "loose_points": len(loose)},
