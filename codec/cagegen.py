@@ -7,10 +7,13 @@ robust:
    bare points) becomes its points plus dense samples of its triangles.
 2. **Envelope.** The unsigned distance to the samples on a regular grid, thresholded at an offset and
    with cavities filled, is meshed with marching cubes (scikit-image). The offset varies: where two
-   parts of the shape lie closer than twice the offset (legs, fingers), it shrinks to a fraction of
-   the local gap, so the envelope keeps the parts apart.
+   parts of the shape face each other closer than twice the offset (legs, fingers), it shrinks to a
+   fraction of the local gap (detected on the exterior's medial surface), so the envelope keeps the
+   parts apart.
 3. **Simplify.** Quadric decimation (``fast-simplification``) to a few thousand faces, then a
-   topology-safe quadric edge collapse (:mod:`vhma.cage_decimate`) to the face budget.
+   topology-safe quadric edge collapse (:mod:`vhma.cage_decimate`) to the face budget, constrained
+   like a progressive hull (each new vertex stays outside the planes of the faces it replaces), so
+   the coarse cage keeps enclosing the envelope; sliver faces are flipped away.
 4. **Offset.** Vertices move outward along their area-weighted normals, by as much as the points
    near their faces need to lie strictly inside with the requested clearance.
 5. **Repeat** with a coarser grid and a larger offset when the budget or a guarantee is not met.
@@ -117,8 +120,8 @@ def shape_geometry(shape, faces=None, tets=None) -> tuple[np.ndarray, np.ndarray
             triangles.append(_tet_boundary(shape.tets))
         if shape.polygons is not None:
             triangles.append(_fan_triangulate(*shape.polygons))
-    elif hasattr(shape, "dump") and hasattr(shape, "geometry"):  # trimesh.Scene
-        return shape_geometry(shape.dump(concatenate=True), faces, tets)
+    elif hasattr(shape, "to_geometry") and hasattr(shape, "geometry"):  # trimesh.Scene
+        return shape_geometry(shape.to_geometry(), faces, tets)
     elif hasattr(shape, "vertices"):  # trimesh.Trimesh, PointCloud, or anything alike
         points = np.asarray(shape.vertices, dtype=np.float64)
         mesh_faces = getattr(shape, "faces", None)
@@ -185,14 +188,6 @@ def _face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return fn / np.where(norm > 0, norm, 1.0)
 
 
-def _signed_distances(points, V, F, radius):
-    """Signed distance (positive inside) for points nearer than ``radius``; others get ``inf``."""
-    from .cage_checks import closest_faces
-
-    dist, face = closest_faces(points, V, F, radius)
-    return dist, face
-
-
 def _enclose(
     V: np.ndarray, F: np.ndarray, points: np.ndarray, clearance: float, max_rounds: int = 60
 ) -> tuple[np.ndarray, bool]:
@@ -239,8 +234,6 @@ def _enclose(
             np.maximum.at(push, corner, need / cos)
         V += push[:, None] * vn
         moved = float(push.max())
-        inside_prev = inside
-        inside = inside_prev.copy()
     return V, False
 
 

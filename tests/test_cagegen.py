@@ -62,6 +62,9 @@ def test_multi_component_mesh():
     cage, _ = _check(mesh, max_faces=150)
     # three well separated parts keep three separate cage components
     assert len(cage.to_trimesh().split(only_watertight=False)) == 3
+    # a trimesh.Scene of the same parts is read as one shape
+    points, triangles = vhma.cagegen.shape_geometry(trimesh.Scene([a, b, c]))
+    assert points.shape == mesh.vertices.shape and triangles.shape == mesh.faces.shape
 
 
 def test_polygon_soup():
