@@ -46,7 +46,7 @@ from .header import (
     pack_gidx,
     pack_qpar,
 )
-from .quantize import fit_low_rank
+from .quantize import fit_low_rank, quantize_error_feedback
 from .refshape import Connectivity, encode_connectivity, encode_reference
 from .sequence import Sequence
 
@@ -57,7 +57,7 @@ DEFAULT_MAX_ERROR = "0.02%"
 DEFAULT_FRAMES_PER_GROUP = 32
 DEFAULT_CAGE_FACES = 300
 #: coefficient step as a fraction of the error bound (with residuals)
-COEFFICIENT_STEP_RATIO = 0.25
+COEFFICIENT_STEP_RATIO = 0.5
 #: coefficient step as a fraction of the bbox diagonal (without residuals)
 COEFFICIENT_STEP_NO_RESIDUALS = 2e-5
 #: relative disagreement allowed between basis evaluations on different machines and backends
@@ -468,11 +468,13 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
     if np.abs(Z).max(initial=0) >= 2**52:
         raise InvalidInputError("coefficients too large for the chosen step (coordinates far beyond the cage?)")
     candidates = []
+    Phi_steps = Phi * steps[:, 0]
     if coefficient_model in ("auto", "direct"):
-        k = np.round(Z).astype(np.int64)
+        flat = quantize_error_feedback(Z.transpose(1, 0, 2).reshape(a, -1), Phi_steps)
+        k = flat.reshape(a, F, 3).transpose(1, 0, 2)
         candidates.append(("direct", W_id + k * steps, k, None, 0.0))
     if coefficient_model in ("auto", "low-rank"):
-        fitted = fit_low_rank(Z)
+        fitted = fit_low_rank(Z, Phi_steps)
         if fitted is not None:
             model, weights = fitted
             W_lr = W_id + model.reconstruct(weights) * steps

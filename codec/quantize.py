@@ -75,19 +75,22 @@ class LowRankModel:
         return cls(mean.reshape(n_functions, 3), basis.reshape(rank, n_functions, 3), exponent)
 
 
-def fit_low_rank(Z: np.ndarray, discard: float = 0.25, max_rank: int = 64) -> tuple[LowRankModel, np.ndarray] | None:
+def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: float = 0.25,
+                 max_rank: int = 64) -> tuple[LowRankModel, np.ndarray] | None:
     """Fit the low-rank model to step-unit coefficients ``Z`` (F, a, 3).
 
     The rank is the smallest whose discarded energy is at most ``discard`` times the energy of plain
-    rounding (1/12 per value). Returns ``(model, integer weights (F, r))``, or None when a low-rank
-    model cannot pay off (rank would not be below the frame count).
+    rounding (1/12 per value). With ``Phi_steps`` (the basis matrix scaled by the steps), the integer
+    basis is rounded with error feedback and the weights are fitted to the positions rather than to
+    the coefficients. Returns ``(model, integer weights (F, r))``, or None when a low-rank model
+    cannot pay off (rank would not be below the frame count).
     """
     F = Z.shape[0]
     shape = Z.shape[1:]
-    mean = np.round(Z.mean(axis=0))
-    Zc = (Z - mean).reshape(F, -1)
     if F < 3:
         return None
+    mean = np.round(Z.mean(axis=0))
+    Zc = (Z - mean).reshape(F, -1)
     U, s, Vt = np.linalg.svd(Zc, full_matrices=False)
     budget = discard * Zc.size / 12.0
     tail = np.concatenate([np.cumsum((s**2)[::-1])[::-1], [0.0]])  # tail[r] = energy beyond rank r
@@ -98,12 +101,59 @@ def fit_low_rank(Z: np.ndarray, discard: float = 0.25, max_rank: int = 64) -> tu
     C = U[:, :rank] * s[:rank]  # (F, r)
     peak = np.abs(C).max(axis=0)
     peak[peak == 0] = 1.0
-    basis = np.round(Vt[:rank] * peak[:, None]).reshape((rank,) + shape)
+    scaled = (Vt[:rank] * peak[:, None]).reshape((rank,) + shape)  # (r, a, 3)
+    if Phi_steps is not None:
+        a = shape[0]
+        flat = quantize_error_feedback(scaled.transpose(1, 0, 2).reshape(a, -1), Phi_steps)
+        basis = flat.reshape(a, rank, 3).transpose(1, 0, 2)
+        # weights that best reproduce each frame's positions from the integer basis
+        M = np.einsum("ma,rak->mkr", Phi_steps, basis).reshape(-1, rank)
+        target = np.einsum("ma,fak->mkf", Phi_steps, Z - mean).reshape(-1, F)
+        w, *_ = np.linalg.lstsq(M, target, rcond=None)
+    else:
+        basis = np.round(scaled).astype(np.int64)
+        w, *_ = np.linalg.lstsq(basis.reshape(rank, -1).T.astype(float), Zc.T, rcond=None)
     top = max(1.0, float(np.abs(basis).max()))
     exponent = int(math.ceil(math.log2(top))) + 1
     tau = math.ldexp(1.0, -exponent)
-    # refit the weights to the integer basis (least squares), then round to the weight grid
-    Bf = basis.reshape(rank, -1)
-    w, *_ = np.linalg.lstsq(Bf.T, Zc.T, rcond=None)
     wi = np.round(w.T / tau).astype(np.int64)
     return LowRankModel(mean.astype(np.int64), basis.astype(np.int64), exponent), wi
+
+def quantize_error_feedback(Z: np.ndarray, Phi_steps: np.ndarray, damping: float = 1e-2) -> np.ndarray:
+    """Round step-unit coefficients to integers while shaping the error away from the positions.
+
+    Coefficients are rounded one basis function at a time; after each rounding the still unrounded
+    coefficients are corrected to cancel, in the least-squares sense, the position error it caused
+    (the optimal-brain-quantization / GPTQ update with the Gram matrix ``H = Phi_q^T Phi_q``). On a
+    redundant, ill-conditioned basis this leaves a position error several times smaller than plain
+    rounding at the same step, so steps can be coarser for the same accuracy.
+
+    Parameters
+    ----------
+    Z : ndarray, shape (a, n)
+        Coefficients in step units, one column per right-hand side (frame and coordinate).
+    Phi_steps : ndarray, shape (m, a)
+        The basis matrix with column j multiplied by the step of function j.
+    damping : float
+        Relative diagonal loading of ``H`` (keeps the updates bounded on near-null directions).
+
+    Returns
+    -------
+    ndarray of int64, shape (a, n)
+    """
+    import scipy.linalg
+
+    a = Z.shape[0]
+    H = Phi_steps.T @ Phi_steps
+    H[np.diag_indices(a)] += damping * float(np.mean(np.diag(H)))
+    Hinv = scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), np.eye(a))
+    U = scipy.linalg.cholesky(Hinv, lower=False)
+    work = np.array(Z, dtype=np.float64, copy=True)
+    out = np.empty(work.shape, dtype=np.int64)
+    for j in range(a):
+        q = np.round(work[j])
+        out[j] = q
+        err = (work[j] - q) / U[j, j]
+        if j + 1 < a:
+            work[j + 1 :] -= np.outer(U[j, j + 1 :], err)
+    return out
