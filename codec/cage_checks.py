@@ -142,6 +142,12 @@ def closest_faces(
         return dist, nearest
     pts = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if h])
     tri = np.repeat(np.arange(T.shape[0]), counts)
+    # cheap second screen: a point farther than the radius from a face's plane is farther from it
+    n = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    height = np.abs(np.einsum("ij,ij->i", X[pts] - T[tri, 0], n[tri]))
+    close = height < radius
+    pts, tri = pts[close], tri[close]
     d = point_triangle_distances(X[pts], T[tri])
     keep = d < radius
     pts, tri, d = pts[keep], tri[keep], d[keep]

@@ -189,19 +189,32 @@ def _face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 
 
 def _enclose(
-    V: np.ndarray, F: np.ndarray, points: np.ndarray, clearance: float, max_rounds: int = 60
+    V: np.ndarray,
+    F: np.ndarray,
+    points: np.ndarray,
+    clearance: float,
+    max_rounds: int = 60,
+    hull: bool = False,
 ) -> tuple[np.ndarray, bool]:
     """Push cage vertices outward until every point is inside with ``clearance`` to spare.
 
     The faces nearest to a violating point move out along the area-weighted vertex normals by what
     that point needs (the paper's offset step, applied where it is needed). Winding numbers are
-    recomputed only for points the moving surface came near.
+    recomputed only for points the moving surface came near. With ``hull`` (the cage came from the
+    hull-constrained decimation, which keeps the envelope inside) points far from the cage are
+    taken to be inside without computing their winding numbers; the caller's final check is exact.
     """
     from .cage_checks import closest_faces, winding_numbers
 
     V = V.copy()
     target = 1.25 * clearance
-    inside = winding_numbers(points, V, F) > 0.5
+    if hull:
+        inside = np.ones(points.shape[0], bool)
+        dist, _ = closest_faces(points, V, F, 2.0 * target)
+        near = np.isfinite(dist)
+        inside[near] = winding_numbers(points[near], V, F) > 0.5
+    else:
+        inside = winding_numbers(points, V, F) > 0.5
     moved = np.inf
     for _ in range(max_rounds):
         radius = max(2.0 * target, 1.5 * moved) if np.isfinite(moved) else 2.0 * target
@@ -348,9 +361,32 @@ def _is_closed_manifold(V: np.ndarray, F: np.ndarray) -> bool:
     return True
 
 
+def _exact_winding(points: np.ndarray, cage: Cage, dist: np.ndarray, reach: float) -> np.ndarray:
+    """Winding number of every point: the exact solid-angle sum, evaluated once per cluster.
+
+    A point at least ``reach`` from the cage has the same winding number as every point within
+    ``reach`` of it (the segment between them stays in a ball free of the cage). So points farther
+    than ``reach`` (``dist`` is ``inf`` for them) are binned in cubes of diagonal below ``reach``
+    and each cube's first point is evaluated for all; nearer points are all evaluated.
+    """
+    from .cage_checks import winding_numbers
+
+    w = np.empty(points.shape[0])
+    near = np.isfinite(dist)
+    if near.any():
+        w[near] = winding_numbers(points[near], cage.vertices, cage.faces)
+    far = np.flatnonzero(~near)
+    if far.size:
+        side = 0.99 * reach / np.sqrt(3.0)
+        cells = np.floor((points[far] - points.min(0)) / side).astype(np.int64)
+        _, first, inverse = np.unique(cells, axis=0, return_index=True, return_inverse=True)
+        w[far] = winding_numbers(points[far[first]], cage.vertices, cage.faces)[inverse.reshape(-1)]
+    return w
+
+
 def _check(V, F, points, clearance, max_faces) -> tuple[Cage | None, str, float, float]:
     """Every guarantee, exactly. Returns ``(cage or None, reason, min distance, min winding)``."""
-    from .cage_checks import closest_faces, face_quality, self_intersections, winding_numbers
+    from .cage_checks import closest_faces, face_quality, self_intersections
 
     if F.shape[0] > max_faces:
         return None, f"{F.shape[0]} faces exceed the budget of {max_faces}", np.nan, np.nan
@@ -366,11 +402,12 @@ def _check(V, F, points, clearance, max_faces) -> tuple[Cage | None, str, float,
     pairs = self_intersections(cage.vertices, cage.faces)
     if pairs.size:
         return None, f"{len(pairs)} pairs of faces intersect (first: {pairs[0].tolist()})", np.nan, np.nan
-    w = winding_numbers(points, cage.vertices, cage.faces)
+    reach = 4 * clearance
+    dist, _ = closest_faces(points, cage.vertices, cage.faces, reach)
+    w = _exact_winding(points, cage, dist, reach)
     if w.min() <= 0.5:
         i = int(w.argmin())
         return None, f"point {i} lies outside (winding number {w[i]:.3f})", np.nan, float(w.min())
-    dist, _ = closest_faces(points, cage.vertices, cage.faces, 4 * clearance)
     if not np.isfinite(dist.min()):
         import trimesh
 
@@ -511,7 +548,8 @@ def make_cage(
                 attempts.append({**note, "faces": int(F.shape[0]), "refused": "quick decimation broke topology"})
                 continue
             V, F = decimate(V, F, max_faces, hull_slack=0.5 * max(0.75 * step - clearance, 0.0))
-            if F.shape[0] > max_faces:
+            hull = F.shape[0] <= max_faces
+            if not hull:
                 # the hull constraint can stall on bumpy envelopes: finish without it (the push
                 # below restores containment)
                 V, F = decimate(V, F, max_faces)
@@ -519,7 +557,7 @@ def make_cage(
             if F.shape[0] > max_faces:
                 attempts.append({**note, "faces": int(F.shape[0]), "refused": "decimation stopped above budget"})
                 continue
-            V, ok = _enclose(V, F, points, clearance)
+            V, ok = _enclose(V, F, points, clearance, hull=hull)
             cage, reason, dmin, wmin = finish(V, F, note)
             if cage is not None:
                 result = (cage, dmin, wmin)
