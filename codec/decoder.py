@@ -24,6 +24,7 @@ from .container import FORMAT_MAJOR, FORMAT_MINOR, Reader, read_container
 from .entropy import decode_ints
 from .errors import CorruptDataError, InvalidInputError
 from .header import (
+    FLAG_BCC_RESIDUALS,
     MAX_MAGNITUDE,
     RESIDUALS_DELTA,
     RESIDUALS_NONE,
@@ -36,7 +37,7 @@ from .header import (
     unpack_gidx,
     unpack_qpar,
 )
-from .quantize import LowRankModel
+from .quantize import LowRankModel, bcc_points
 from .refshape import Connectivity, decode_connectivity, decode_reference
 from .sequence import Sequence
 
@@ -356,9 +357,10 @@ class VhmaFile:
                 out = np.ascontiguousarray(out.transpose(1, 0, 2))
         if res is not None:
             step = self.header.residual_step
+            bcc = bool(self.header.flags & FLAG_BCC_RESIDUALS)
             with np.errstate(all="ignore"):
                 for t in range(n):  # frame by frame keeps the float temporaries small
-                    out[t] += res[t] * step
+                    out[t] += bcc_points(res[t], step) if bcc else res[t] * step
         if not np.all(np.isfinite(out)):  # hostile coefficients or residuals overflowed
             raise CorruptDataError(f"FGRP {g}: decoded positions are not finite")
         return out

@@ -31,6 +31,7 @@ from .errors import CorruptDataError, InvalidInputError, OutsideCageError
 from .header import (
     COEFFICIENTS_DIRECT,
     COEFFICIENTS_LOW_RANK,
+    FLAG_BCC_RESIDUALS,
     FLAG_EXTERNAL_REFERENCE,
     FLAG_RESIDUALS,
     MAX_FRAMES_PER_GROUP,
@@ -46,7 +47,7 @@ from .header import (
     pack_gidx,
     pack_qpar,
 )
-from .quantize import fit_low_rank, quantize_error_feedback
+from .quantize import BCC_COVERING_RADIUS, bcc_points, bcc_quantize, fit_low_rank, quantize_error_feedback
 from .refshape import Connectivity, encode_connectivity, encode_reference
 from .sequence import Sequence
 
@@ -424,7 +425,8 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
         if margin >= 0.5 * bound:
             raise InvalidInputError(
                 f"error bound {bound:g} is too small for float64 at this scale (margin {margin:g})")
-        residual_step = 2.0 * (bound - margin) / math.sqrt(3.0)
+        # body-centred cubic lattice: covering radius sqrt(5)/4 of its cell
+        residual_step = (bound - margin) / BCC_COVERING_RADIUS
     coef_mode = COEFFICIENTS_LOW_RANK if mode == "low-rank" else COEFFICIENTS_DIRECT
     payloads = []
     max_err = sq_err = 0.0
@@ -434,8 +436,8 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
             coef_block = encode_ints(np.diff(coef_ints[f0:f1], axis=0, prepend=0), level)
             approx = np.einsum("ma,fak->fmk", Phi, W_hat[f0:f1])
             if bound is not None:
-                r = np.round((frames[f0:f1] - approx) / residual_step).astype(np.int64)
-                recon = approx + r * residual_step
+                r = bcc_quantize(frames[f0:f1] - approx, residual_step)
+                recon = approx + bcc_points(r, residual_step)
                 absolute = encode_ints(r, level)
                 delta = encode_ints(np.diff(r, axis=0, prepend=0), level) if f1 - f0 > 1 else absolute
                 res_mode, block = ((RESIDUALS_DELTA, delta) if len(delta) < len(absolute)
@@ -497,7 +499,8 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
     n_groups = len(group_payloads)
     jac_error = _jacobian_error(basis, reference, W, W_hat)
 
-    flags = (FLAG_RESIDUALS if bound is not None else 0) | (FLAG_EXTERNAL_REFERENCE if external_reference else 0)
+    flags = ((FLAG_RESIDUALS | FLAG_BCC_RESIDUALS if bound is not None else 0)
+             | (FLAG_EXTERNAL_REFERENCE if external_reference else 0))
     header = Header(F, m, G, n_groups, cage_obj.n_vertices, cage_obj.n_faces, seq.fps,
                     bound or 0.0, residual_step, base_step, diagonal, flags)
     meta = {

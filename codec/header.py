@@ -18,7 +18,9 @@ from .errors import CorruptDataError
 
 FLAG_RESIDUALS = 1 << 0
 FLAG_EXTERNAL_REFERENCE = 1 << 1
-KNOWN_FLAGS = FLAG_RESIDUALS | FLAG_EXTERNAL_REFERENCE
+#: residuals are points of the body-centred cubic lattice (cell = residual step), not the cube lattice
+FLAG_BCC_RESIDUALS = 1 << 2
+KNOWN_FLAGS = FLAG_RESIDUALS | FLAG_EXTERNAL_REFERENCE | FLAG_BCC_RESIDUALS
 
 # Sanity limits a decoder enforces before allocating anything.
 MAX_FRAMES = 1 << 24

@@ -157,3 +157,32 @@ def quantize_error_feedback(Z: np.ndarray, Phi_steps: np.ndarray, damping: float
         if j + 1 < a:
             work[j + 1 :] -= np.outer(U[j, j + 1 :], err)
     return out
+
+
+# ---- residual lattices ------------------------------------------------------------------------------
+#: covering radius of the body-centred cubic lattice with cubic cell side 1 (the deep holes)
+BCC_COVERING_RADIUS = math.sqrt(5.0) / 4.0
+
+
+def bcc_quantize(R: np.ndarray, cell: float) -> np.ndarray:
+    """Nearest points of the body-centred cubic lattice of cubic cell ``cell`` to vectors R (..., 3).
+
+    Returns integer coordinates ``n`` in the basis ``cell/2 * (-1, 1, 1), (1, -1, 1), (1, 1, -1)``. Every
+    vector lies within ``BCC_COVERING_RADIUS * cell`` of its lattice point, a cell 1.86 times larger
+    in volume than the cube lattice with the same Euclidean bound.
+    """
+    x = np.asarray(R, dtype=np.float64) / cell
+    even = np.round(x)  # the cube corners
+    odd = np.floor(x) + 0.5  # the cube centres
+    d_even = ((x - even) ** 2).sum(axis=-1)
+    d_odd = ((x - odd) ** 2).sum(axis=-1)
+    v = np.where((d_odd < d_even)[..., None], 2.0 * odd, 2.0 * even).astype(np.int64)  # same parity
+    return np.stack([(v[..., 1] + v[..., 2]) // 2, (v[..., 0] + v[..., 2]) // 2,
+                     (v[..., 0] + v[..., 1]) // 2], axis=-1)
+
+
+def bcc_points(n: np.ndarray, cell: float) -> np.ndarray:
+    """Positions of BCC lattice coordinates ``n`` (..., 3) (inverse of :func:`bcc_quantize`)."""
+    n = np.asarray(n, dtype=np.float64)
+    n1, n2, n3 = n[..., 0], n[..., 1], n[..., 2]
+    return np.stack([-n1 + n2 + n3, n1 - n2 + n3, n1 + n2 - n3], axis=-1) * (0.5 * cell)
