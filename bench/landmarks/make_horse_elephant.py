@@ -19,10 +19,12 @@ the medial axis of a tubular part, which is where SDT transfers Jacobians.
 
 The head, neck and snout points are computed but left out of the file. The horse's long neck and
 head have no counterpart on the elephant, whose head sits on its shoulders and ends in a trunk. Our
-measurement against the Sumner-Popovic ground truth (``vhma bench transfer``, smoothness 1e-3) got
-worse with them: with head and neck the mean error was 7.5 % of the elephant's diagonal, and with
-the horse's snout mapped to the trunk 7.8 %. The legs, body and tail alone gave 5.7 %. So the choice
-of landmarks was informed by the ground truth, and the report says so.
+measurement against the Sumner-Popovic ground truth got worse with them. In an early configuration
+(simple voxel cages, volume-grid Hessian energy, smoothness 1e-3) the mean error was 7.5 % of the
+elephant's diagonal with head and neck, 7.8 % with the horse's snout also mapped to the trunk, and
+5.7 % for the legs, body and tail alone. So the choice of landmarks was informed by the ground truth,
+and the report says so. With the current defaults ``vhma bench transfer`` reports 6.2 % for this
+file, against 9.6 % for a static elephant.
 
 Run ``python bench/landmarks/make_horse_elephant.py`` (needs the corpus); it rewrites the JSON next
 to it.
