@@ -475,10 +475,12 @@ def make_cage(
 
     Examples
     --------
-    >>> import numpy as np, vhma
-    >>> pts = np.random.default_rng(0).normal(size=(500, 3))
-    >>> cage = vhma.make_cage(pts, max_faces=200)
-    >>> bool(vhma.HarmonicBasis(cage, backend="numpy").inside(pts).all())
+    >>> import trimesh, vhma
+    >>> mesh = trimesh.creation.capsule(height=2.0, radius=0.5)
+    >>> cage = vhma.make_cage(mesh, max_faces=100)
+    >>> cage.n_faces <= 100
+    True
+    >>> bool(vhma.HarmonicBasis(cage, backend="numpy").inside(mesh.vertices).all())
     True
     """
     from .cage_decimate import decimate, flip_slivers
