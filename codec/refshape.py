@@ -316,7 +316,10 @@ def decode_connectivity(payload: bytes, n_points: int) -> Connectivity:
         expected_width = {_TAG_FACES: 3, _TAG_TETS: 4}.get(tag, 1)
         if tag not in (_TAG_FACES, _TAG_TETS, _TAG_POLY_INDICES, _TAG_POLY_SIZES, _TAG_COMPONENTS):
             raise CorruptDataError(f"CONN: unknown block tag {tag}")
-        if width != expected_width or rows > _MAX_CONN_ROWS or rows * width > 64 * len(payload) + 64:
+        # delta-coded indices of a soup compress to almost nothing, so bound the count by the points
+        # (no legitimate mesh references each point more than 64 times per corner slot)
+        limit = 64 * n_points * width + (1 << 16)
+        if width != expected_width or rows > _MAX_CONN_ROWS or rows * width > limit:
             raise CorruptDataError(f"CONN: block {tag} declares an impossible size ({rows} x {width})")
         values, used = decode_ints(r.data[r.pos :], rows * width, f"CONN block {tag}")
         r.take(used)

@@ -198,3 +198,13 @@ def test_coefficient_models_keep_the_bound(tmp_path, model):
     basis = vhma.HarmonicBasis(f.cage)
     harmonic = np.einsum("ma,fak->fmk", basis.values(f.reference), W)
     assert np.abs(harmonic - frames).max() <= 0.05 * report.diagonal
+
+
+def test_large_polygon_soup_roundtrip(tmp_path):
+    """Unshared corners: delta-coded face indices compress to almost nothing and must still decode."""
+    tube = bending_tube(n_frames=3)
+    corners = tube.faces.reshape(-1)
+    soup = Sequence(tube.frames[:, corners], reference=tube.reference[corners],
+                    faces=np.arange(corners.size).reshape(-1, 3))
+    f, _, _ = _check_roundtrip(soup, tmp_path / "soup.vhma", max_error="0.1%")
+    assert f.n_points == corners.size
