@@ -20,7 +20,7 @@ import numpy as np
 __all__ = ["Projector", "DEFAULT_REGULARIZATION"]
 
 #: default relative Tikhonov parameter of the fit
-DEFAULT_REGULARIZATION = 1e-4
+DEFAULT_REGULARIZATION = 1e-3
 
 
 class Projector:

@@ -56,9 +56,20 @@ __all__ = ["encode", "encode_coefficients", "EncodeReport", "parse_error_bound",
 #: the default error bound: 0.02 % of the sequence's bounding-box diagonal
 DEFAULT_MAX_ERROR = "0.02%"
 DEFAULT_FRAMES_PER_GROUP = 32
-DEFAULT_CAGE_FACES = 300
+#: the generated cage's face budget: about one face per ten points, within these limits
+CAGE_FACES_PER_POINT = 0.1
+MIN_CAGE_FACES, MAX_CAGE_FACES = 100, 1000
+
+
+def default_cage_faces(n_points: int) -> int:
+    """Face budget of the generated cage for a shape of ``n_points`` points.
+
+    More functions lower the residual cost and raise the coefficient cost; on the corpus about one
+    face per ten points balanced them (horse-gallop: 800 faces beat 500 at every error bound).
+    """
+    return int(min(MAX_CAGE_FACES, max(MIN_CAGE_FACES, round(CAGE_FACES_PER_POINT * n_points))))
 #: coefficient step as a fraction of the error bound (with residuals)
-COEFFICIENT_STEP_RATIO = 0.5
+COEFFICIENT_STEP_RATIO = 0.25
 #: coefficient step as a fraction of the bbox diagonal (without residuals)
 COEFFICIENT_STEP_NO_RESIDUALS = 2e-5
 #: relative disagreement allowed between basis evaluations on different machines and backends
@@ -142,7 +153,7 @@ def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | 
     if cage is not None:
         vertices, faces = cage
         return Cage(vertices, faces)
-    max_faces = int(cage_faces or DEFAULT_CAGE_FACES)
+    max_faces = int(cage_faces or default_cage_faces(reference.shape[0]))
     shape = Sequence(reference[None], reference=reference, faces=seq.faces, tets=seq.tets,
                      polygons=seq.polygons, components=seq.components)
     try:
@@ -232,7 +243,7 @@ def encode(
     cage : Cage, path, (vertices, faces) or None
         The cage; generated with ``make_cage(reference, max_faces=cage_faces)`` when None.
     cage_faces : int, optional
-        Face budget of the generated cage (default 300).
+        Face budget of the generated cage (default: :func:`default_cage_faces`).
     residuals : bool
         Store residuals that guarantee the bound (default). False stores the harmonic
         approximation alone.
