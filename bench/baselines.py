@@ -681,10 +681,13 @@ class PCA(Baseline):
         order = 0
         if residual is not None:
             # coordinate planes frame by frame; temporal delta where it is smaller
+            # (searches compare plain residuals only: the choice rarely changes which model wins)
             planes = residual.transpose(2, 0, 1)
-            plain = pack_ints(planes, level)
-            delta = pack_ints(np.diff(planes, axis=1, prepend=0), level)
-            order, res_bytes = (0, plain) if len(plain) <= len(delta) else (1, delta)
+            res_bytes = pack_ints(planes, level)
+            if level != SEARCH_LEVEL:
+                delta = pack_ints(np.diff(planes, axis=1, prepend=0), level)
+                if len(delta) < len(res_bytes):
+                    order, res_bytes = 1, delta
         head = struct.pack(_PCA_HEADER, 0 if self.space == "shape" else 1, F, m, k,
                            0 if residual is None else 1 + order, s_mu, s_c, s_r)
         blob = head + s_b.astype("<f4").tobytes()
@@ -728,8 +731,7 @@ class PCA(Baseline):
         _, _, vt, _ = self._svd(work)
         size = functools.partial(self._size, work, bound)
         # coarse: every rank at ratio 1.5, two budgets; fine: ranks around the best, more budgets
-        coarse = min(min(size(k, bound, 1), size(k, 2 * bound, 1))
-                     for k in _rank_candidates(vt.shape[0], 1.5))
+        coarse = min(size(k, 1.5 * bound, 1) for k in _rank_candidates(vt.shape[0], 1.5))
         k0 = coarse[1]
         fine = [k for k in _rank_candidates(vt.shape[0]) if k0 / 1.6 <= k <= k0 * 1.6]
         best = min(size(k, f * bound, split) for k in fine for f in (0.5, 1.0, 2.0, 4.0) for split in (0, 1))
