@@ -22,6 +22,7 @@ def _cases():
     tube = bending_tube(n_frames=6, rings=6, segments=8)
     cage = box_cage([-1.0, -0.5, -0.3], [1.0, 0.5, 2.4], 1)
     yield "tube-residuals-delta", tube, cage, {"max_error": "0.05%", "frames_per_group": 4}
+    yield "tube-cube-lattice", tube, cage, {"max_error": "0.05%", "residual_lattice": "cube"}
     yield "tube-no-residuals", tube, cage, {"residuals": False, "frames_per_group": 3}
     blocks = twisting_blocks(n_frames=4)
     bcage = box_cage([-1.0, -0.5, -0.5], [1.0, 0.5, 0.5], 1)
@@ -43,6 +44,9 @@ def _cases():
     scage = box_cage([-0.8] * 3, [0.8] * 3, 2)
     yield "sphere-draco-mapped", sph, scage, {"max_error": "0.05%", "reference_coding": "draco-mapped",
                                               "reference_bits": 12}
+    long_tube = bending_tube(n_frames=20, rings=8, segments=8)
+    yield "tube-low-rank-bcc", long_tube, cage, {"max_error": "0.05%", "coefficient_model": "low-rank",
+                                                 "frames_per_group": 8}
     yield "sphere-draco-mesh", sph, scage, {"max_error": "0.1%", "reference_coding": "draco-mesh",
                                             "frames_per_group": 2}
 

@@ -225,6 +225,7 @@ def encode(
     coefficient_step: float | None = None,
     regularization: float = DEFAULT_REGULARIZATION,
     coefficient_model: str = "auto",
+    residual_lattice: str = "bcc",
     level: int = 19,
     provenance: dict | None = None,
     backend: str | None = None,
@@ -263,6 +264,8 @@ def encode(
     coefficient_model : str
         ``auto`` (the smaller file), ``direct`` (integers per frame) or ``low-rank`` (a basis over
         time, see :mod:`vhma.quantize`).
+    residual_lattice : str
+        ``bcc`` (body-centred cubic, the default: larger cells for the same bound) or ``cube``.
     level : int
         zstd compression level.
     provenance : dict, optional
@@ -328,7 +331,8 @@ def encode(
         raise InvalidInputError(f"coefficient step must be positive, got {base_step}")
     return _write(
         path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
-        base_step, G, diagonal, level, provenance, external_reference, timings, t_start, coefficient_model)
+        base_step, G, diagonal, level, provenance, external_reference, timings, t_start, coefficient_model,
+        residual_lattice)
 
 
 def encode_coefficients(
@@ -422,7 +426,7 @@ def _precision_margin(Phi, W_hat, frames, n_vertices, diagonal) -> float:
 
 
 def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertices, diagonal, level,
-                  show_progress, factored_scale: float = 0.0) -> _Streams:
+                  show_progress, factored_scale: float = 0.0, bcc: bool = True) -> _Streams:
     """Residuals against exactly what the decoder reconstructs (closed loop), all groups.
 
     ``factored_scale`` bounds the magnitude of the terms the decoder sums when it evaluates a
@@ -436,8 +440,8 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
         if margin >= 0.5 * bound:
             raise InvalidInputError(
                 f"error bound {bound:g} is too small for float64 at this scale (margin {margin:g})")
-        # body-centred cubic lattice: covering radius sqrt(5)/4 of its cell
-        residual_step = (bound - margin) / BCC_COVERING_RADIUS
+        # body-centred cubic lattice: covering radius sqrt(5)/4 of its cell; cube lattice: sqrt(3)/2
+        residual_step = (bound - margin) / (BCC_COVERING_RADIUS if bcc else math.sqrt(3.0) / 2.0)
     coef_mode = COEFFICIENTS_LOW_RANK if mode == "low-rank" else COEFFICIENTS_DIRECT
     payloads = []
     max_err = sq_err = 0.0
@@ -447,8 +451,12 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
             coef_block = encode_ints(np.diff(coef_ints[f0:f1], axis=0, prepend=0), level)
             approx = np.einsum("ma,fak->fmk", Phi, W_hat[f0:f1])
             if bound is not None:
-                r = bcc_quantize(frames[f0:f1] - approx, residual_step)
-                recon = approx + bcc_points(r, residual_step)
+                if bcc:
+                    r = bcc_quantize(frames[f0:f1] - approx, residual_step)
+                    recon = approx + bcc_points(r, residual_step)
+                else:
+                    r = np.round((frames[f0:f1] - approx) / residual_step).astype(np.int64)
+                    recon = approx + r * residual_step
                 absolute = encode_ints(r, level)
                 delta = encode_ints(np.diff(r, axis=0, prepend=0), level) if f1 - f0 > 1 else absolute
                 res_mode, block = ((RESIDUALS_DELTA, delta) if len(delta) < len(absolute)
@@ -469,7 +477,7 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
 
 def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
            base_step, G, diagonal, level, provenance, external_reference, timings, t_start,
-           coefficient_model: str = "auto") -> EncodeReport:
+           coefficient_model: str = "auto", residual_lattice: str = "bcc") -> EncodeReport:
     frames = seq.frames
     F, m, _ = frames.shape
     a = cage_obj.n_functions
@@ -482,6 +490,9 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
         raise InvalidInputError("coefficients too large for the chosen step (coordinates far beyond the cage?)")
     candidates = []
     Phi_steps = Phi * steps[:, 0]
+    if residual_lattice not in ("bcc", "cube"):
+        raise InvalidInputError(f"unknown residual lattice '{residual_lattice}' (bcc or cube)")
+    bcc = residual_lattice == "bcc"
     if coefficient_model in ("auto", "direct"):
         flat = quantize_error_feedback(Z.transpose(1, 0, 2).reshape(a, -1), Phi_steps)
         k = flat.reshape(a, F, 3).transpose(1, 0, 2)
@@ -499,7 +510,7 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
     timings["quantize"] = time.perf_counter() - t
     t = time.perf_counter()
     streams = [_code_streams(mode, Phi, frames, W_hat, ints, cbas, bound, G, cage_obj.n_vertices, diagonal,
-                             level, show_progress=(i == 0), factored_scale=factored)
+                             level, show_progress=(i == 0), factored_scale=factored, bcc=bcc)
                for i, (mode, W_hat, ints, cbas, factored) in enumerate(candidates)]
     best = min(streams, key=lambda s: s.size)
     timings["streams"] = time.perf_counter() - t
@@ -510,7 +521,7 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
     n_groups = len(group_payloads)
     jac_error = _jacobian_error(basis, reference, W, W_hat)
 
-    flags = ((FLAG_RESIDUALS | FLAG_BCC_RESIDUALS if bound is not None else 0)
+    flags = ((FLAG_RESIDUALS | (FLAG_BCC_RESIDUALS if bcc else 0) if bound is not None else 0)
              | (FLAG_EXTERNAL_REFERENCE if external_reference else 0))
     header = Header(F, m, G, n_groups, cage_obj.n_vertices, cage_obj.n_faces, seq.fps,
                     bound or 0.0, residual_step, base_step, diagonal, flags)
