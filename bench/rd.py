@@ -422,7 +422,8 @@ def summary_table(results: dict) -> list[str]:
 
 
 def plot(results: dict, out_dir: Path) -> list[str]:
-    """One PNG per sequence: bpvf (log) against KG error and against max error, every method."""
+    """One PNG per sequence: bpvf (log) against KG error and against max error, every method
+    (solid: the runs at the max-error targets; dotted: each coder's rate sweep)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -430,24 +431,30 @@ def plot(results: dict, out_dir: Path) -> list[str]:
 
     written = []
     for seq in results["sequences"]:
-        rows = seq["results"] + seq["sweep"]
         methods = []
-        for r in rows:
+        for r in seq["results"] + seq["sweep"]:
             if r["method"] not in methods:
                 methods.append(r["method"])
         fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
-        for m in methods:
-            pts = sorted((r for r in rows if r["method"] == m), key=lambda r: r["bpvf"])
-            x = [r["bpvf"] for r in pts]
+        colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+        for n, m in enumerate(methods):
+            targeted = sorted((r for r in seq["results"] if r["method"] == m), key=lambda r: r["bpvf"])
+            swept = sorted((r for r in seq["sweep"] if r["method"] == m), key=lambda r: r["bpvf"])
             if m == "raw-float32":  # error ~1e-6 %: a reference line, not a curve
                 for ax in axes:
-                    ax.axvline(x[0], color="grey", linestyle="--", linewidth=0.8, label=m)
+                    ax.axvline((targeted or swept)[0]["bpvf"], color="grey", linestyle="--", linewidth=0.8,
+                               label=m)
                 continue
-            style = dict(marker="o", markersize=4, linewidth=2.2 if m == VHMA else 1.2, label=m)
-            if m == VHMA:
-                style["color"] = "black"
-            axes[0].plot(x, [max(r["kg"], 1e-6) for r in pts], **style)
-            axes[1].plot(x, [max(r["max_percent"], 1e-6) for r in pts], **style)
+            colour = "black" if m == VHMA else colours[n % len(colours)]
+            # solid: the runs at each max-error target; dotted: the coder's own rate sweep
+            for pts, line, label in ((targeted, "-", m), (swept, ":", None if targeted else m)):
+                if not pts:
+                    continue
+                style = dict(marker="o", markersize=4 if line == "-" else 2.5, linestyle=line, color=colour,
+                             linewidth=2.2 if m == VHMA else 1.2, label=label)
+                x = [r["bpvf"] for r in pts]
+                axes[0].plot(x, [max(r["kg"], 1e-6) for r in pts], **style)
+                axes[1].plot(x, [max(r["max_percent"], 1e-6) for r in pts], **style)
         for ax, ylabel in zip(axes, ("KG error", "max error (% of bbox diagonal)")):
             ax.set_xscale("log")
             ax.set_yscale("log")
