@@ -924,7 +924,7 @@ def _gltf_morph_frames(doc: dict, binary: bytes, n_frames: int, fps: float) -> n
                 at = np.arange(n_frames) / fps
                 key = np.clip(np.searchsorted(times, at + 1e-6, side="right") - 1, 0, times.size - 1)
                 weights = values[key][:, :n_targets]
-    local = base[None] + np.einsum("ft,tmc->fmc", weights, targets)
+    local = base[None] + (weights @ targets.reshape(n_targets, -1)).reshape(n_frames, -1, 3)
     linear, shift = world[:3, :3], world[:3, 3]
     return local @ linear.T + shift
 
@@ -1065,11 +1065,23 @@ class Gltfpack(Baseline):
         # below (each gltfpack run costs a process) and go up until the bound is met
         extent = float(np.ptp(seq.frames.reshape(-1, 3), axis=0).max())
         estimate = math.ceil(math.log2(max(extent * math.sqrt(3.0) / (2.0 * max_error_abs), 1.0)))
-        for bits in [b for b in self.bits if b >= estimate - 1] or self.bits[-1:]:
-            best = self.run(seq, bits)
-            best.met = _meets(seq, best.decoded, max_error_abs)
-            if best.met:
-                break
+        tried: dict[int, BaselineResult] = {}
+
+        def attempt(bits: int) -> BaselineResult:
+            if bits not in tried:
+                tried[bits] = self.run(seq, bits)
+                tried[bits].met = _meets(seq, tried[bits].decoded, max_error_abs)
+            return tried[bits]
+
+        start = min((b for b in self.bits if b >= estimate - 1), default=self.bits[-1])
+        bits = start
+        while not attempt(bits).met and bits < self.bits[-1]:
+            bits += 1
+        while bits == start and bits > self.bits[0] and attempt(bits - 1).met:
+            bits -= 1
+            start = bits
+        met = [b for b, r in tried.items() if r.met]
+        best = tried[min(met)] if met else tried[max(tried)]
         best.bound_abs = max_error_abs
         best.search_s = time.perf_counter() - t0 - best.encode_s
         return best
