@@ -165,6 +165,21 @@ def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | 
     return fallback_cage(reference)
 
 
+def _single_precision(cage: Cage) -> Cage:
+    """The cage with its vertices rounded to float32 (stored in half the bytes), when still valid.
+
+    The basis is evaluated at the rounded cage, so the error bound is unaffected; containment is
+    checked afterwards as for any cage.
+    """
+    rounded = cage.vertices.astype(np.float32).astype(np.float64)
+    if np.array_equal(rounded, cage.vertices):
+        return cage
+    try:
+        return Cage(rounded, cage.faces)
+    except InvalidInputError:
+        return cage
+
+
 def fallback_cage(points: np.ndarray, divisions: int = 4) -> Cage:
     """A padded bounding box cage: always encloses ``points``, whatever their shape."""
     from .synthetic import box_cage
@@ -305,7 +320,7 @@ def encode(
 
     # cage and basis
     t = time.perf_counter()
-    cage_obj = _resolve_cage(cage, seq, reference, cage_faces)
+    cage_obj = _single_precision(_resolve_cage(cage, seq, reference, cage_faces))
     timings["cage"] = time.perf_counter() - t
     t = time.perf_counter()
     basis = HarmonicBasis(cage_obj, backend=backend)

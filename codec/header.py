@@ -115,10 +115,14 @@ class Header:
 # ---- CAGE ----------------------------------------------------------------------------------------
 
 def pack_cage(vertices: np.ndarray, faces: np.ndarray) -> bytes:
-    """Exact cage: float64 vertices (zstd) and delta-coded face indices."""
-    v = compress(np.ascontiguousarray(vertices, dtype="<f8").tobytes())
+    """Exact cage: vertices as float32 when that is exact (else float64), zstd; delta-coded faces."""
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    single = vertices.astype(np.float32)
+    width = 4 if np.array_equal(single.astype(np.float64), vertices) else 8
+    raw = single.astype("<f4").tobytes() if width == 4 else vertices.astype("<f8").tobytes()
+    v = compress(raw)
     f = encode_ints(np.diff(np.asarray(faces, np.int64).reshape(-1), prepend=0))
-    return struct.pack("<II", vertices.shape[0], faces.shape[0]) + pack_blob(v) + f
+    return struct.pack("<IIB", vertices.shape[0], faces.shape[0], width) + pack_blob(v) + f
 
 
 def unpack_cage(payload: bytes, header: Header) -> tuple[np.ndarray, np.ndarray]:
@@ -127,12 +131,17 @@ def unpack_cage(payload: bytes, header: Header) -> tuple[np.ndarray, np.ndarray]
     if (nv, nf) != (header.n_cage_vertices, header.n_cage_faces):
         raise CorruptDataError(f"CAGE holds {nv}/{nf} vertices/faces; HEAD declares "
                                f"{header.n_cage_vertices}/{header.n_cage_faces}")
+    width = r.u8()
+    if width not in (4, 8):
+        raise CorruptDataError(f"CAGE: vertex width {width} must be 4 or 8 bytes")
     vblob = r.blob()
-    if 24 * nv > 1024 * max(len(vblob), 1):
+    if 3 * width * nv > 1024 * max(len(vblob), 1):
         raise CorruptDataError("CAGE: vertex data too short for the declared size")
     if nf > 64 * len(payload):  # delta-coded faces of a real cage take far more than 1/64 byte each
         raise CorruptDataError(f"CAGE: {nf} faces cannot fit in {len(payload)} bytes")
-    verts = np.frombuffer(decompress(vblob, 24 * nv, "CAGE vertices"), dtype="<f8").reshape(nv, 3).copy()
+    dtype = "<f4" if width == 4 else "<f8"
+    verts = np.frombuffer(decompress(vblob, 3 * width * nv, "CAGE vertices"), dtype=dtype)
+    verts = verts.reshape(nv, 3).astype(np.float64)
     flat, used = decode_ints(r.data[r.pos :], 3 * nf, "CAGE faces")
     r.take(used)
     r.done()
