@@ -235,7 +235,7 @@ def encode(
     residuals: bool = True,
     frames_per_group: int = DEFAULT_FRAMES_PER_GROUP,
     external_reference: bool = False,
-    reference_bits: int = 16,
+    reference_bits: int | None = None,
     reference_coding: str = "auto",
     coefficient_step: float | None = None,
     regularization: float = DEFAULT_REGULARIZATION,
@@ -267,8 +267,9 @@ def encode(
         Frames per independently decodable group.
     external_reference : bool
         Store only a hash of the reference; the decoder must be given the reference.
-    reference_bits : int
-        Draco quantization bits for the reference positions.
+    reference_bits : int, optional
+        Draco quantization bits for the reference positions: 12 by default with residuals (they absorb
+        the rounding; 12 gave the smallest horse-gallop files, against 11, 14 and 16), 16 without.
     reference_coding : str
         ``auto`` (the smallest that restores the exact order), ``raw`` (exact float64), ``draco``,
         or one Draco variant: ``draco-mesh``, ``draco-points``, ``draco-mapped``.
@@ -311,6 +312,8 @@ def encode(
     # reference shape: what the decoder will see
     t = time.perf_counter()
     method = "external" if external_reference else reference_coding
+    if reference_bits is None:
+        reference_bits = 12 if residuals else 16
     refs_payload, reference, faces_carried, ref_stats = encode_reference(
         seq.reference, seq.faces, method=method, bits=reference_bits)
     conn = Connectivity(

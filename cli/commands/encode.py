@@ -18,7 +18,8 @@ def register(sub) -> None:
     p.add_argument("--reference", help="rest-pose mesh (default: the first frame)")
     p.add_argument("--external-reference", action="store_true",
                    help="store only a hash of the reference; decoding needs --reference")
-    p.add_argument("--reference-bits", type=int, default=16, help="Draco quantization bits of the reference")
+    p.add_argument("--reference-bits", type=int, default=None,
+                   help="Draco quantization bits of the reference (default 12 with residuals, 16 without)")
     p.add_argument("--format", help="input format name (overrides the extension)")
     p.add_argument("--fps", type=float, default=None, help="frames per second (overrides the input's)")
     p.add_argument("-l", "--level", type=int, default=19, help="zstd level (1-22)")
