@@ -14,8 +14,7 @@ def register(sub) -> None:
 
 def verify(f, source_path: str) -> dict:
     """Decode every frame and compare with ``source_path``: max / RMS / KG error."""
-    import numpy as np
-
+    from vhma.bench.metrics import distortion
     from vhma.errors import InvalidInputError
     from vhma.sequence import load_sequence
 
@@ -23,17 +22,12 @@ def verify(f, source_path: str) -> dict:
     if src.shape != (f.n_frames, f.n_points, 3):
         raise InvalidInputError(f"source has shape {src.shape}; the file decodes to "
                                 f"({f.n_frames}, {f.n_points}, 3)")
-    dec = f.frames()
-    err = np.linalg.norm(dec - src, axis=2)
-    diag = float(np.linalg.norm(src.max((0, 1)) - src.min((0, 1))))
-    centred = src - src.mean(axis=1, keepdims=True)
-    kg = 100.0 * float(np.linalg.norm(dec - src) / np.linalg.norm(centred))
+    d = distortion(src, f.frames())
     bound = f.header.max_error if f.header.has_residuals else None
     return {
-        "max_error": float(err.max()), "rms_error": float(np.sqrt((err**2).mean())),
-        "max_error_percent": 100 * float(err.max()) / diag,
-        "rms_error_percent": 100 * float(np.sqrt((err**2).mean())) / diag,
-        "kg_error": kg, "within_bound": None if bound is None else bool(err.max() <= bound),
+        "max_error": d.max_abs, "rms_error": d.rms_percent * d.diagonal / 100.0,
+        "max_error_percent": d.max_percent, "rms_error_percent": d.rms_percent, "kg_error": d.kg,
+        "within_bound": None if bound is None else bool(d.max_abs <= bound),
     }
 
 

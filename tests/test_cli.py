@@ -1,0 +1,47 @@
+"""The encode / decode / info commands end to end, with their exit codes and JSON."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from vhma.cli.main import main
+from vhma.encoder import fallback_cage
+from vhma.sequence import load_sequence, save_sequence
+from vhma.synthetic import bending_tube
+
+
+def test_encode_decode_info_verify(tmp_path, capsys):
+    seq = bending_tube(n_frames=6, rings=10, segments=8)
+    src = tmp_path / "tube.npz"
+    save_sequence(seq, src)
+    cage = tmp_path / "cage.obj"
+    fallback_cage(seq.frames.reshape(-1, 3)).save(cage)
+    out = tmp_path / "tube.vhma"
+    assert main(["encode", str(src), "-o", str(out), "--cage", str(cage), "--max-error", "0.05%", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["schema_version"] == 1 and report["bytes"] == out.stat().st_size
+    assert main(["info", str(out), "--verify", str(src), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["frames"] == 6 and info["verify"]["within_bound"] is True
+    assert info["verify"]["max_error_percent"] <= 0.05
+    dec = tmp_path / "dec.npz"
+    assert main(["decode", str(out), "-o", str(dec), "--frames", "2:5"]) == 0
+    capsys.readouterr()
+    decoded = load_sequence(dec)
+    assert decoded.frames.shape == (3, seq.n_points, 3)
+    assert np.array_equal(decoded.faces, seq.faces)
+    assert np.linalg.norm(decoded.frames - seq.frames[2:5], axis=2).max() <= info["max_error"]
+
+
+def test_errors_are_one_line_with_exit_codes(tmp_path, capsys):
+    assert main(["info", str(tmp_path / "missing.vhma")]) == 3
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "not found" in err
+    bad = tmp_path / "bad.vhma"
+    bad.write_bytes(b"\x89VHMA\r\n\x1a" + b"\0" * 20)
+    assert main(["info", str(bad)]) == 3
+    assert capsys.readouterr().err.count("\n") == 1
+    assert main(["encode"]) == 2
+    assert "usage" in capsys.readouterr().err
