@@ -156,13 +156,11 @@ def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | 
     max_faces = int(cage_faces or default_cage_faces(reference.shape[0]))
     shape = Sequence(reference[None], reference=reference, faces=seq.faces, tets=seq.tets,
                      polygons=seq.polygons, components=seq.components)
-    try:
-        from .cagegen import make_cage
-    except ImportError:
-        make_cage = None
-    if make_cage is not None:
-        return make_cage(shape, max_faces=max_faces)
-    return fallback_cage(reference)
+    # make_cage, or the voxel fallback where make_cage can only offer a bounding box (one policy
+    # for encode and transfer)
+    from .transfer import target_cage_for
+
+    return target_cage_for(shape, max_faces=max_faces)
 
 
 def _single_precision(cage: Cage) -> Cage:
