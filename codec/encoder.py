@@ -68,8 +68,9 @@ def default_cage_faces(n_points: int) -> int:
     face per ten points balanced them (horse-gallop: 800 faces beat 500 at every error bound).
     """
     return int(min(MAX_CAGE_FACES, max(MIN_CAGE_FACES, round(CAGE_FACES_PER_POINT * n_points))))
-#: coefficient step as a fraction of the error bound (with residuals)
-COEFFICIENT_STEP_RATIO = 0.25
+#: coefficient steps tried, as fractions of the error bound (with residuals); the smallest file wins.
+#: 0.25 won on horse-gallop at every bound and on dance-pdance at 0.1%, 0.5 on dance-pdance at 0.02%.
+COEFFICIENT_STEP_RATIOS = (0.25, 0.5)
 #: coefficient step as a fraction of the bbox diagonal (without residuals)
 COEFFICIENT_STEP_NO_RESIDUALS = 2e-5
 #: relative disagreement allowed between basis evaluations on different machines and backends
@@ -337,7 +338,7 @@ def encode(
 
     if residuals:
         bound = parse_error_bound(max_error, diagonal)
-        base_step = coefficient_step or COEFFICIENT_STEP_RATIO * bound
+        base_step = coefficient_step or COEFFICIENT_STEP_RATIOS[0] * bound
     else:
         bound = None
         base_step = coefficient_step or COEFFICIENT_STEP_NO_RESIDUALS * diagonal
@@ -345,10 +346,22 @@ def encode(
         raise InvalidInputError(f"unknown coefficient model '{coefficient_model}' (auto, direct, low-rank)")
     if not (math.isfinite(base_step) and base_step > 0):
         raise InvalidInputError(f"coefficient step must be positive, got {base_step}")
-    return _write(
-        path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
-        base_step, G, diagonal, level, provenance, external_reference, timings, t_start, coefficient_model,
-        residual_lattice)
+    args = (path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound)
+    rest = (G, diagonal, level, provenance, external_reference, timings, t_start, coefficient_model,
+            residual_lattice)
+    if bound is None or coefficient_step is not None:
+        return _write(*args, base_step, *rest)
+    # rate-distortion choice of the coefficient step: code with each candidate, keep the smallest file
+    best = None
+    for ratio in COEFFICIENT_STEP_RATIOS:
+        report, data = _write(*args, ratio * bound, *rest, dry_run=True)
+        if best is None or len(data) < len(best[1]):
+            best = (report, data)
+    report, data = best
+    with atomic_write(Path(path)) as fh:
+        fh.write(data)
+    report.encode_seconds = time.perf_counter() - t_start
+    return report
 
 
 def encode_coefficients(
@@ -493,7 +506,8 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
 
 def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
            base_step, G, diagonal, level, provenance, external_reference, timings, t_start,
-           coefficient_model: str = "auto", residual_lattice: str = "bcc") -> EncodeReport:
+           coefficient_model: str = "auto", residual_lattice: str = "bcc", dry_run: bool = False):
+    """Code and write the file; with ``dry_run`` return ``(report, bytes)`` and write nothing."""
     frames = seq.frames
     F, m, _ = frames.shape
     a = cage_obj.n_functions
@@ -577,15 +591,16 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
         raise InvalidInputError(f"this input would make a file the decoder refuses ({exc}); "
                                 "use fewer frames per group") from None
     path = Path(path)
-    with atomic_write(path) as fh:
-        fh.write(data)
+    if not dry_run:
+        with atomic_write(path) as fh:
+            fh.write(data)
 
     chunk_bytes: dict = {}
     for kind, payload in chunks + [("IEND", b"")]:
         chunk_bytes[kind] = chunk_bytes.get(kind, 0) + len(payload) + 12
     chunk_bytes["header"] = 16
     rms = math.sqrt(sq_err / (F * m))
-    return EncodeReport(
+    report = EncodeReport(
         path=str(path), bytes=len(data), chunk_bytes=chunk_bytes, n_frames=F, n_points=m,
         bpvf=8.0 * len(data) / (F * m), ratio_float32=(12.0 * F * m) / len(data), diagonal=diagonal,
         max_error_bound=bound, max_error=max_err, rms_error=rms,
@@ -593,6 +608,7 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
         cage_faces=cage_obj.n_faces, basis_functions=a,
         condition_number=float(meta["condition_number"] or 0.0), jacobian_error=jac_error,
         encode_seconds=time.perf_counter() - t_start, timings=timings, reference=ref_stats)
+    return (report, data) if dry_run else report
 
 
 def file_sha256(path: str | PathLike) -> str:
