@@ -16,6 +16,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from vhma.geometry import bounding_box_diagonal
+
 __all__ = [
     "Distortion",
     "bbox_diagonal",
@@ -46,9 +48,7 @@ def bbox_diagonal(frames) -> float:
     -------
     float
     """
-    arr = _frames(frames)
-    extent = arr.reshape(-1, 3).max(axis=0) - arr.reshape(-1, 3).min(axis=0)
-    return float(np.linalg.norm(extent))
+    return bounding_box_diagonal(_frames(frames))
 
 
 def point_errors(original, decoded) -> np.ndarray:

@@ -9,7 +9,6 @@ the error bound -> integer streams entropy-coded -> container, written atomicall
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import sys
@@ -28,6 +27,7 @@ from .cage import Cage
 from .container import write_container
 from .entropy import encode_ints
 from .errors import CorruptDataError, InvalidInputError, OutsideCageError
+from .geometry import bounding_box_diagonal
 from .header import (
     COEFFICIENTS_DIRECT,
     COEFFICIENTS_LOW_RANK,
@@ -64,8 +64,9 @@ MIN_CAGE_FACES, MAX_CAGE_FACES = 100, 1000
 def default_cage_faces(n_points: int) -> int:
     """Face budget of the generated cage for a shape of ``n_points`` points.
 
-    More functions lower the residual cost and raise the coefficient cost; on the corpus about one
-    face per ten points balanced them (horse-gallop: 800 faces beat 500 at every error bound).
+    More functions lower the residual cost and raise the coefficient cost; about one face per ten
+    points balanced them on horse-gallop (800 faces: 2.88 / 6.27 bpvf at 0.1% / 0.02%, against 3.13 / 6.56
+    with 500).
     """
     return int(min(MAX_CAGE_FACES, max(MIN_CAGE_FACES, round(CAGE_FACES_PER_POINT * n_points))))
 #: coefficient steps tried, as fractions of the error bound (with residuals); the smallest file wins.
@@ -162,6 +163,17 @@ def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | 
     from .transfer import target_cage_for
 
     return target_cage_for(shape, max_faces=max_faces)
+
+
+def _code_reference(seq: Sequence, method: str, bits: int):
+    """``(REFS payload, decoded reference, CONN connectivity, stats)`` for a sequence's shape.
+
+    ``CONN`` carries whatever connectivity the chosen reference coding does not.
+    """
+    payload, reference, faces_carried, stats = encode_reference(seq.reference, seq.faces, method=method, bits=bits)
+    conn = Connectivity(faces=None if faces_carried else seq.faces, tets=seq.tets, polygons=seq.polygons,
+                        components=seq.components)
+    return payload, reference, conn, stats
 
 
 def _single_precision(cage: Cage) -> Cage:
@@ -268,7 +280,7 @@ def encode(
         Store only a hash of the reference; the decoder must be given the reference.
     reference_bits : int, optional
         Draco quantization bits for the reference positions: 12 by default with residuals (they absorb
-        the rounding; 12 gave the smallest horse-gallop files, against 11, 14 and 16), 16 without.
+        the rounding; 12 gave the smallest horse-gallop files, against 11 and 14), 16 without.
     reference_coding : str
         ``auto`` (the smallest that restores the exact order), ``raw`` (exact float64), ``draco``,
         or one Draco variant: ``draco-mesh``, ``draco-points``, ``draco-mapped``.
@@ -301,9 +313,7 @@ def encode(
     if not 1 <= int(frames_per_group) <= MAX_FRAMES_PER_GROUP:
         raise InvalidInputError(f"frames per group must be in 1..{MAX_FRAMES_PER_GROUP}, got {frames_per_group}")
     G = min(int(frames_per_group), F)
-    lo = np.minimum(frames.min(axis=(0, 1)), seq.reference.min(0))
-    hi = np.maximum(frames.max(axis=(0, 1)), seq.reference.max(0))
-    diagonal = float(np.linalg.norm(hi - lo))
+    diagonal = bounding_box_diagonal(frames)  # percentages are of the frames' box, as metrics report them
     if not diagonal >= 1 / MAX_MAGNITUDE:
         raise InvalidInputError("the sequence has zero extent (all points coincide)")
     timings: dict = {}
@@ -313,11 +323,7 @@ def encode(
     method = "external" if external_reference else reference_coding
     if reference_bits is None:
         reference_bits = 12 if residuals else 16
-    refs_payload, reference, faces_carried, ref_stats = encode_reference(
-        seq.reference, seq.faces, method=method, bits=reference_bits)
-    conn = Connectivity(
-        faces=None if faces_carried else seq.faces, tets=seq.tets, polygons=seq.polygons,
-        components=seq.components)
+    refs_payload, reference, conn, ref_stats = _code_reference(seq, method, reference_bits)
     timings["reference"] = time.perf_counter() - t
 
     # cage and basis
@@ -399,17 +405,13 @@ def encode_coefficients(
     if not np.all(np.isfinite(W)):
         raise InvalidInputError("coefficients hold non-finite values")
     timings: dict = {}
-    refs_payload, reference, faces_carried, ref_stats = encode_reference(
-        template.reference, template.faces, bits=reference_bits)
-    conn = Connectivity(faces=None if faces_carried else template.faces, tets=template.tets,
-                        polygons=template.polygons, components=template.components)
+    refs_payload, reference, conn, ref_stats = _code_reference(template, "auto", reference_bits)
     basis = HarmonicBasis(cage, backend=backend)
     check_inside(basis, reference, "reference points")
     Phi = basis.values(reference)
     frames = np.einsum("ma,fak->fmk", Phi, W)
     seq = template.replace(frames=frames, reference=template.reference)
-    lo, hi = frames.min(axis=(0, 1)), frames.max(axis=(0, 1))
-    diagonal = float(np.linalg.norm(hi - lo)) or 1.0
+    diagonal = bounding_box_diagonal(frames) or 1.0
     base_step = coefficient_step or COEFFICIENT_STEP_NO_RESIDUALS * diagonal
     G = min(int(frames_per_group), W.shape[0])
     return _write(path, seq, reference, refs_payload, ref_stats, conn, cage, basis, Phi, None, W, None,
@@ -610,11 +612,3 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
         encode_seconds=time.perf_counter() - t_start, timings=timings, reference=ref_stats)
     return (report, data) if dry_run else report
 
-
-def file_sha256(path: str | PathLike) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()

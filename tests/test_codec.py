@@ -127,7 +127,7 @@ def test_affine_motion_coefficients_are_affine(tmp_path):
     x = f.reference[::50]
     J = np.einsum("naj,fak->fnkj", basis.gradients(x), W)
     for k, A in enumerate(mats):
-        assert np.abs(J[k] - A).max() < 1e-2
+        assert np.abs(J[k] - A).max() < 2e-3  # measured 2.3e-4: coefficient quantization only
 
 
 @pytest.mark.parametrize("scale,offset", [(1e-4, 0.0), (1e4, 0.0), (1.0, 1e5), (3e3, -2e6)])
