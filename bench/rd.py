@@ -177,10 +177,16 @@ def vhma_available() -> str | None:
 
 def run_vhma(seq, bench: BenchSequence, max_error_abs: float | None, workdir: Path,
              **encode_options) -> BaselineResult:
-    """Encode with ``vhma.encode`` to a file, decode with ``vhma.open``; charge the whole file."""
+    """Encode with ``vhma.encode`` to a file, decode with ``vhma.open``; charge the whole file.
+
+    vhma stores a mesh's points in Draco's order (``vertex_order="coder"``), the rule every baseline
+    plays by (see :mod:`vhma.bench.baselines`); the decoded frames are mapped back to the input's
+    order with the encoder's ``point_order`` only to measure them.
+    """
     import vhma
 
     path = workdir / f"{bench.name}.vhma"
+    encode_options = {"vertex_order": "coder", **encode_options}
     if max_error_abs is not None:
         encode_options = {"max_error": max_error_abs, **encode_options}
     t0 = time.perf_counter()
@@ -194,6 +200,11 @@ def run_vhma(seq, bench: BenchSequence, max_error_abs: float | None, workdir: Pa
     t0 = time.perf_counter()
     decoded = np.asarray(f.frames(), dtype=np.float64)
     decode = time.perf_counter() - t0
+    order = getattr(report, "point_order", None)
+    if order is not None:
+        restored = np.empty_like(decoded)
+        restored[:, order] = decoded
+        decoded = restored
     params = {k: (v if isinstance(v, (int, float, str, bool)) else type(v).__name__)
               for k, v in encode_options.items()}
     to_dict = getattr(report, "to_dict", None)

@@ -37,7 +37,7 @@ from .header import (
     unpack_gidx,
     unpack_qpar,
 )
-from .quantize import LowRankModel, bcc_points
+from .quantize import DetailModel, LowRankModel, bcc_points
 from .refshape import Connectivity, decode_connectivity, decode_reference
 from .sequence import Sequence
 
@@ -45,8 +45,8 @@ __all__ = ["open", "VhmaFile", "MAX_FILE_BYTES"]
 
 #: files larger than this are refused (they would not fit the decoder's memory model)
 MAX_FILE_BYTES = 1 << 34
-_CRITICAL_ORDER = ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS", "GIDX", "FGRP")
-_OPTIONAL = {"CONN", "CBAS"}
+_CRITICAL_ORDER = ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS", "RBAS", "GIDX", "FGRP")
+_OPTIONAL = {"CONN", "CBAS", "RBAS"}
 _BASIS_CACHE_VERSION = b"vhma-basis-1"
 
 
@@ -150,6 +150,13 @@ class VhmaFile:
         if "CBAS" in by_type:
             self._low_rank = LowRankModel.unpack(by_type["CBAS"][0].payload, h.n_functions)
             check_low_rank_work(h, self._low_rank.rank, self.size)
+        self._detail = None
+        if "RBAS" in by_type:
+            self._detail = DetailModel.unpack(by_type["RBAS"][0].payload, h.n_points, h.n_frames)
+            check_low_rank_work(h, self._detail.rank, self.size, "RBAS")
+            self._detail_parts = self._detail.parts()
+            if not all(np.all(np.isfinite(p)) for p in self._detail_parts):
+                raise CorruptDataError("RBAS: the residual model's positions are not finite")
         entries = unpack_gidx(by_type["GIDX"][0].payload, h)
         groups = by_type.get("FGRP", [])
         if len(groups) != h.n_groups:
@@ -355,6 +362,13 @@ class VhmaFile:
                 # one GEMM for the whole group: (m, a) @ (a, 3n)
                 out = (Phi @ W.transpose(1, 0, 2).reshape(Phi.shape[1], 3 * n)).reshape(self.n_points, n, 3)
                 out = np.ascontiguousarray(out.transpose(1, 0, 2))
+        if self._detail is not None:
+            f0 = g * self.header.frames_per_group
+            mean, comps = self._detail_parts
+            with np.errstate(all="ignore"):
+                detail = self._detail.weights[f0:f0 + n].astype(np.float64) @ comps
+                detail += mean
+                out += detail.reshape(n, self.n_points, 3)
         if res is not None:
             step = self.header.residual_step
             bcc = bool(self.header.flags & FLAG_BCC_RESIDUALS)

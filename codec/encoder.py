@@ -47,7 +47,15 @@ from .header import (
     pack_gidx,
     pack_qpar,
 )
-from .quantize import BCC_COVERING_RADIUS, bcc_points, bcc_quantize, fit_low_rank, quantize_error_feedback
+from .quantize import (
+    BCC_COVERING_RADIUS,
+    DetailFitter,
+    DetailModel,
+    bcc_points,
+    bcc_quantize,
+    fit_low_rank,
+    quantize_error_feedback,
+)
 from .refshape import Connectivity, encode_connectivity, encode_reference
 from .sequence import Sequence
 
@@ -74,6 +82,8 @@ def default_cage_faces(n_points: int) -> int:
 COEFFICIENT_STEP_RATIOS = (0.25, 0.5)
 #: coefficient step as a fraction of the bbox diagonal (without residuals)
 COEFFICIENT_STEP_NO_RESIDUALS = 2e-5
+#: largest rank of the residual trajectory model the encoder tries
+MAX_DETAIL_RANK = 128
 #: relative disagreement allowed between basis evaluations on different machines and backends
 BASIS_RELATIVE_TOLERANCE = 1e-9
 
@@ -102,9 +112,14 @@ class EncodeReport:
     encode_seconds: float
     timings: dict = field(default_factory=dict)
     reference: dict = field(default_factory=dict)
+    #: with ``vertex_order="coder"``, the input index of each stored point (None: input order kept)
+    point_order: np.ndarray | None = None
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        """JSON-ready fields (``point_order`` becomes a flag, ``reordered``)."""
+        out = asdict(self)
+        out["reordered"] = out.pop("point_order") is not None
+        return out
 
 
 def parse_error_bound(value, diagonal: float) -> float:
@@ -165,15 +180,27 @@ def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | 
     return target_cage_for(shape, max_faces=max_faces)
 
 
-def _code_reference(seq: Sequence, method: str, bits: int):
-    """``(REFS payload, decoded reference, CONN connectivity, stats)`` for a sequence's shape.
+def _code_reference(seq: Sequence, method: str, bits: int, order: str = "input"):
+    """``(REFS payload, decoded reference, CONN connectivity, stats, seq, permutation)`` for a shape.
 
-    ``CONN`` carries whatever connectivity the chosen reference coding does not.
+    ``CONN`` carries whatever connectivity the chosen reference coding does not. With ``order="coder"``
+    and a plain triangle mesh, the points may come back in Draco's order: then ``seq`` is the input
+    with its points in that order (its faces Draco's) and ``permutation`` the input index of each
+    file point; otherwise ``seq`` is the input and ``permutation`` None.
     """
-    payload, reference, faces_carried, stats = encode_reference(seq.reference, seq.faces, method=method, bits=bits)
+    if order not in ("input", "coder"):
+        raise InvalidInputError(f"unknown vertex order '{order}' (input or coder)")
+    plain_mesh = (seq.faces is not None and seq.tets is None and seq.polygons is None
+                  and seq.components is None)
+    payload, reference, faces_carried, stats, perm = encode_reference(
+        seq.reference, seq.faces, method=method, bits=bits, order=order if plain_mesh else "input")
+    if perm is not None:
+        inverse = np.empty_like(perm)
+        inverse[perm] = np.arange(perm.size)
+        seq = seq.replace(frames=seq.frames[:, perm], reference=seq.reference[perm], faces=inverse[seq.faces])
     conn = Connectivity(faces=None if faces_carried else seq.faces, tets=seq.tets, polygons=seq.polygons,
                         components=seq.components)
-    return payload, reference, conn, stats
+    return payload, reference, conn, stats, seq, perm
 
 
 def _single_precision(cage: Cage) -> Cage:
@@ -252,6 +279,8 @@ def encode(
     regularization: float = DEFAULT_REGULARIZATION,
     coefficient_model: str = "auto",
     residual_lattice: str = "bcc",
+    residual_model: str | int = "auto",
+    vertex_order: str = "input",
     level: int = 19,
     provenance: dict | None = None,
     backend: str | None = None,
@@ -293,6 +322,14 @@ def encode(
         time, see :mod:`vhma.quantize`).
     residual_lattice : str
         ``bcc`` (body-centred cubic, the default: larger cells for the same bound) or ``cube``.
+    residual_model : str or int
+        ``auto`` (default) adds a low-rank model of the residual trajectories (``RBAS``) where it makes
+        the file smaller; ``none`` never does; an integer forces that rank (with residuals).
+    vertex_order : str
+        ``input`` (default) keeps the input's point and face order. ``coder`` lets a triangle mesh's
+        points and faces be stored in Draco's edgebreaker order, as Draco and glTF compressors do: the
+        decoder then returns them in that order (``EncodeReport.point_order`` maps them back), and the
+        file saves the order maps (27 of the 47 KB of horse-gallop's reference).
     level : int
         zstd compression level.
     provenance : dict, optional
@@ -323,7 +360,9 @@ def encode(
     method = "external" if external_reference else reference_coding
     if reference_bits is None:
         reference_bits = 12 if residuals else 16
-    refs_payload, reference, conn, ref_stats = _code_reference(seq, method, reference_bits)
+    refs_payload, reference, conn, ref_stats, seq, point_order = _code_reference(
+        seq, method, reference_bits, vertex_order)
+    frames = seq.frames
     timings["reference"] = time.perf_counter() - t
 
     # cage and basis
@@ -355,17 +394,24 @@ def encode(
     args = (path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound)
     rest = (G, diagonal, level, provenance, external_reference, timings, t_start, coefficient_model,
             residual_lattice)
+    if isinstance(residual_model, bool) or not (
+            residual_model in ("auto", "none") or (isinstance(residual_model, int) and 0 <= residual_model <= 1024)):
+        raise InvalidInputError(f"unknown residual model {residual_model!r} (auto, none or a rank 0..1024)")
+    detail = residual_model != "none" and (residual_model if isinstance(residual_model, int) else True)
     if bound is None or coefficient_step is not None:
-        return _write(*args, base_step, *rest)
+        report = _write(*args, base_step, *rest, detail_model=detail)
+        report.point_order = point_order
+        return report
     # rate-distortion choice of the coefficient step: code with each candidate, keep the smallest file
     best = None
     for ratio in COEFFICIENT_STEP_RATIOS:
-        report, data = _write(*args, ratio * bound, *rest, dry_run=True)
+        report, data = _write(*args, ratio * bound, *rest, dry_run=True, detail_model=detail)
         if best is None or len(data) < len(best[1]):
             best = (report, data)
     report, data = best
     with atomic_write(Path(path)) as fh:
         fh.write(data)
+    report.point_order = point_order
     report.encode_seconds = time.perf_counter() - t_start
     return report
 
@@ -405,7 +451,7 @@ def encode_coefficients(
     if not np.all(np.isfinite(W)):
         raise InvalidInputError("coefficients hold non-finite values")
     timings: dict = {}
-    refs_payload, reference, conn, ref_stats = _code_reference(template, "auto", reference_bits)
+    refs_payload, reference, conn, ref_stats, template, _ = _code_reference(template, "auto", reference_bits)
     basis = HarmonicBasis(cage, backend=backend)
     check_inside(basis, reference, "reference points")
     Phi = basis.values(reference)
@@ -430,10 +476,13 @@ class _Streams:
     margin: float
     max_err: float
     sq_err: float
+    rbas: bytes | None = None
+    detail_rank: int = -1
 
     @property
     def size(self) -> int:
-        return sum(len(p) for p in self.group_payloads) + (len(self.cbas) + 12 if self.cbas else 0)
+        return (sum(len(p) for p in self.group_payloads) + (len(self.cbas) + 12 if self.cbas else 0)
+                + (len(self.rbas) + 12 if self.rbas else 0))
 
 
 def _precision_margin(Phi, W_hat, frames, n_vertices, diagonal) -> float:
@@ -456,23 +505,31 @@ def _precision_margin(Phi, W_hat, frames, n_vertices, diagonal) -> float:
             + 64 * np.finfo(float).eps * float(np.abs(centre).max()))
 
 
+def _residual_step(bound: float, margin: float, bcc: bool) -> float:
+    # body-centred cubic lattice: covering radius sqrt(5)/4 of its cell; cube lattice: sqrt(3)/2
+    return (bound - margin) / (BCC_COVERING_RADIUS if bcc else math.sqrt(3.0) / 2.0)
+
+
 def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertices, diagonal, level,
-                  show_progress, factored_scale: float = 0.0, bcc: bool = True) -> _Streams:
+                  show_progress, factored_scale: float = 0.0, bcc: bool = True,
+                  detail: DetailModel | None = None) -> _Streams:
     """Residuals against exactly what the decoder reconstructs (closed loop), all groups.
 
     ``factored_scale`` bounds the magnitude of the terms the decoder sums when it evaluates a
-    low-rank model in factored form (its rounding joins the margin).
+    low-rank model in factored form (its rounding joins the margin); ``detail`` is the residual
+    trajectory model (``RBAS``) added to the harmonic map before the lattice residuals.
     """
     F = frames.shape[0]
     residual_step = margin = 0.0
     if bound is not None:
         margin = _precision_margin(Phi, W_hat, frames, n_vertices, diagonal)
         margin += 256 * np.finfo(float).eps * factored_scale
+        if detail is not None:
+            margin += 256 * np.finfo(float).eps * detail.scale()
         if margin >= 0.5 * bound:
             raise InvalidInputError(
                 f"error bound {bound:g} is too small for float64 at this scale (margin {margin:g})")
-        # body-centred cubic lattice: covering radius sqrt(5)/4 of its cell; cube lattice: sqrt(3)/2
-        residual_step = (bound - margin) / (BCC_COVERING_RADIUS if bcc else math.sqrt(3.0) / 2.0)
+        residual_step = _residual_step(bound, margin, bcc)
     coef_mode = COEFFICIENTS_LOW_RANK if mode == "low-rank" else COEFFICIENTS_DIRECT
     payloads = []
     max_err = sq_err = 0.0
@@ -481,6 +538,8 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
             f0, f1 = g * G, min(F, (g + 1) * G)
             coef_block = encode_ints(np.diff(coef_ints[f0:f1], axis=0, prepend=0), level)
             approx = np.einsum("ma,fak->fmk", Phi, W_hat[f0:f1])
+            if detail is not None:
+                approx += detail.positions(f0, f1)
             if bound is not None:
                 if bcc:
                     r = bcc_quantize(frames[f0:f1] - approx, residual_step)
@@ -503,12 +562,81 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
             bar.update(f1 - f0)
     if bound is not None and max_err > bound - 0.5 * margin:
         raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
-    return _Streams(mode, W_hat, payloads, cbas, residual_step, margin, max_err, sq_err)
+    rbas = detail.pack(level) if detail is not None else None
+    return _Streams(mode, W_hat, payloads, cbas, residual_step, margin, max_err, sq_err, rbas,
+                    detail.rank if detail is not None else -1)
+
+
+#: ranks of the residual trajectory model tried first (then refined around the best)
+DETAIL_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128)
+#: basis steps of the residual trajectory model tried, as fractions of the lattice cell
+DETAIL_STEP_FRACTIONS = (0.25, 0.125, 0.5)
+#: zstd level of the size estimates in the search
+_SEARCH_LEVEL = 3
+
+
+def _residual_bytes(R: np.ndarray, step: float, G: int, bcc: bool, level: int) -> int:
+    """Bytes of the lattice residuals of R (F, m, 3), group by group (absolute or delta, the smaller)."""
+    total = 0
+    for f0 in range(0, R.shape[0], G):
+        block = R[f0:f0 + G]
+        r = bcc_quantize(block, step) if bcc else np.round(block / step).astype(np.int64)
+        absolute = len(encode_ints(r, level))
+        total += min(absolute, len(encode_ints(np.diff(r, axis=0, prepend=0), level))) if r.shape[0] > 1 else absolute
+    return total
+
+
+def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool) -> DetailModel | None:
+    """The residual trajectory model that minimises model plus lattice residual bytes (None: none pays).
+
+    ``E`` (F, m, 3) is what the harmonic map leaves; sizes are estimated at a fast zstd level.
+    """
+    F = E.shape[0]
+    if F < 4:
+        return None
+    step = _residual_step(bound, 0.0, bcc)
+    base = _residual_bytes(E, step, G, bcc, _SEARCH_LEVEL)
+    fitter = DetailFitter(E)
+    max_rank = min(F - 1, fitter.s.size, MAX_DETAIL_RANK)
+    cache: dict = {}
+
+    def cost(rank: int, fraction: float):
+        key = (rank, fraction)
+        if key not in cache:
+            model = fitter.fit(rank, fraction * step)
+            modelled = model.positions(0, F)
+            size = len(model.pack(_SEARCH_LEVEL)) + _residual_bytes(E - modelled, step, G, bcc, _SEARCH_LEVEL)
+            cache[key] = (size, model)
+        return cache[key]
+
+    best = (base, None)
+    worse = 0
+    fraction = DETAIL_STEP_FRACTIONS[0]
+    for rank in DETAIL_RANKS:
+        if rank > max_rank:
+            break
+        got = cost(rank, fraction)
+        if got[0] < best[0]:
+            best, worse = got, 0
+        else:
+            worse += 1
+            if worse >= 2:
+                break
+    if best[1] is None:
+        return None
+    rank = max(best[1].rank, 1)
+    for f in DETAIL_STEP_FRACTIONS[1:]:
+        best = min(best, cost(rank, f), key=lambda c: c[0])
+    fraction = best[1].step / step
+    for r in sorted({max(1, round(rank * 0.75)), min(max_rank, round(rank * 1.33))} - {rank}):
+        best = min(best, cost(r, fraction), key=lambda c: c[0])
+    return best[1]
 
 
 def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
            base_step, G, diagonal, level, provenance, external_reference, timings, t_start,
-           coefficient_model: str = "auto", residual_lattice: str = "bcc", dry_run: bool = False):
+           coefficient_model: str = "auto", residual_lattice: str = "bcc", dry_run: bool = False,
+           detail_model: bool | int = True):
     """Code and write the file; with ``dry_run`` return ``(report, bytes)`` and write nothing."""
     frames = seq.frames
     F, m, _ = frames.shape
@@ -541,9 +669,20 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
             raise InvalidInputError("a low-rank coefficient model does not apply to so few frames")
     timings["quantize"] = time.perf_counter() - t
     t = time.perf_counter()
-    streams = [_code_streams(mode, Phi, frames, W_hat, ints, cbas, bound, G, cage_obj.n_vertices, diagonal,
-                             level, show_progress=(i == 0), factored_scale=factored, bcc=bcc)
-               for i, (mode, W_hat, ints, cbas, factored) in enumerate(candidates)]
+    streams = []
+    for i, (mode, W_hat, ints, cbas, factored) in enumerate(candidates):
+        detail = None
+        if bound is not None and detail_model is not False:
+            remainder = frames - np.einsum("ma,fak->fmk", Phi, W_hat)
+            if detail_model is True:
+                detail = _search_detail(remainder, bound, G, bcc)
+            else:  # a forced rank
+                detail = DetailFitter(remainder).fit(int(detail_model),
+                                                     DETAIL_STEP_FRACTIONS[0] * _residual_step(bound, 0.0, bcc))
+            del remainder
+        streams.append(_code_streams(mode, Phi, frames, W_hat, ints, cbas, bound, G, cage_obj.n_vertices,
+                                     diagonal, level, show_progress=(i == 0), factored_scale=factored, bcc=bcc,
+                                     detail=detail))
     best = min(streams, key=lambda s: s.size)
     timings["streams"] = time.perf_counter() - t
     W_hat = best.W_hat
@@ -564,6 +703,7 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
         "condition_number": projector.condition_number if projector is not None else None,
         "reference_coding": ref_stats,
         "coefficient_model": best.mode,
+        "detail_rank": best.detail_rank,
         "candidate_bytes": {s.mode: s.size for s in streams},
         "metadata": {k_: v for k_, v in seq.metadata.items() if isinstance(v, str | int | float)},
     }
@@ -573,6 +713,8 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
     chunks += [("CAGE", pack_cage(cage_obj.vertices, cage_obj.faces)), ("QPAR", pack_qpar(exponents))]
     if best.cbas is not None:
         chunks.append(("CBAS", best.cbas))
+    if best.rbas is not None:
+        chunks.append(("RBAS", best.rbas))
     chunks.append(("meta", json.dumps(meta, sort_keys=True, allow_nan=False).encode()))
     if provenance is not None:
         chunks.append(("prov", json.dumps(provenance, sort_keys=True, allow_nan=False).encode()))

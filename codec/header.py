@@ -244,13 +244,13 @@ def unpack_fgrp_prefix(r: Reader, group: int, header: Header, low_rank: bool) ->
     return coef_mode, residual_mode
 
 
-def check_low_rank_work(header: Header, rank: int, file_size: int) -> None:
-    """Refuse a low-rank model (``CBAS``) whose ``rank x (points + functions) x 3`` values exceed the
-    group limit of :func:`check_work` (the decoder applies the basis to every component once).
+def check_low_rank_work(header: Header, rank: int, file_size: int, chunk: str = "CBAS") -> None:
+    """Refuse a low-rank model (``CBAS`` or ``RBAS``) whose ``rank x (points + functions) x 3`` values
+    exceed the group limit of :func:`check_work` (the decoder holds every component in positions).
     """
     values = 3 * rank * (header.n_points + header.n_functions)
     allowed = GROUP_VALUES_FLOOR + GROUP_VALUES_PER_BYTE * file_size
     if values > allowed:
         raise CorruptDataError(
-            f"CBAS: a rank-{rank} model over {header.n_points} points needs {values:.3g} values, more than a "
+            f"{chunk}: a rank-{rank} model over {header.n_points} points needs {values:.3g} values, more than a "
             f"{file_size}-byte file can justify (at most {allowed:.3g})")

@@ -23,7 +23,7 @@ from .container import Reader
 from .entropy import decode_ints, encode_ints
 from .errors import CorruptDataError
 
-__all__ = ["LowRankModel", "fit_low_rank", "MAX_RANK"]
+__all__ = ["LowRankModel", "fit_low_rank", "MAX_RANK", "DetailModel", "DetailFitter"]
 
 #: the largest rank a file may declare
 MAX_RANK = 1024
@@ -186,3 +186,117 @@ def bcc_points(n: np.ndarray, cell: float) -> np.ndarray:
     n = np.asarray(n, dtype=np.float64)
     n1, n2, n3 = n[..., 0], n[..., 1], n[..., 2]
     return np.stack([-n1 + n2 + n3, n1 - n2 + n3, n1 + n2 - n3], axis=-1) * (0.5 * cell)
+
+
+# ---- low-rank model of the residual trajectories (RBAS, format 1.1) -------------------------------
+
+
+@dataclass
+class DetailModel:
+    """Low-rank model of what the harmonic map leaves over: ``E_t = s (mean + tau sum_k w_tk B_k)``.
+
+    The remainder of a harmonic fit (fine detail the cage basis cannot express) is still strongly
+    correlated over time; a few dense components capture most of it, so the lattice residuals that
+    remain are smaller and cheaper. ``mean`` (m, 3) and ``basis`` (k, m, 3) are integers in units of
+    the step ``s``; ``weights`` (F, k) are integers in units of ``tau = 2 ** -weight_exponent``.
+    """
+
+    step: float
+    weight_exponent: int
+    mean: np.ndarray  # (m, 3) int64
+    basis: np.ndarray  # (k, m, 3) int64
+    weights: np.ndarray  # (F, k) int64
+
+    @property
+    def rank(self) -> int:
+        return int(self.basis.shape[0])
+
+    def parts(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(mean positions (m*3,), component positions (k, m*3))``, each exact in float64."""
+        tau = math.ldexp(1.0, -self.weight_exponent)
+        mean = self.mean.reshape(-1).astype(np.float64) * self.step
+        comps = self.basis.reshape(self.rank, self.mean.size).astype(np.float64) * (self.step * tau)
+        return mean, comps
+
+    def positions(self, f0: int, f1: int) -> np.ndarray:
+        """The modelled detail of frames ``f0:f1``, (n, m, 3); the decoder computes exactly this."""
+        mean, comps = self.parts()
+        out = self.weights[f0:f1].astype(np.float64) @ comps
+        out += mean
+        return out.reshape(f1 - f0, -1, 3)
+
+    def scale(self) -> float:
+        """Bound on the magnitude of the terms summed per coordinate (for the rounding margin)."""
+        mean, comps = self.parts()
+        peak = np.abs(comps).max(axis=1) if self.rank else np.zeros(0)
+        return float(np.abs(mean).max(initial=0.0) + (np.abs(self.weights) @ peak).max(initial=0.0))
+
+    def pack(self, level: int) -> bytes:
+        return (struct.pack("<Idi", self.rank, self.step, self.weight_exponent) + encode_ints(self.mean, level)
+                + encode_ints(self.basis, level) + encode_ints(np.diff(self.weights, axis=0, prepend=0), level))
+
+    @classmethod
+    def unpack(cls, payload: bytes, n_points: int, n_frames: int) -> DetailModel:
+        r = Reader(payload, "RBAS")
+        rank, step, exponent = r.unpack("Idi")
+        if rank > min(MAX_RANK, n_frames):
+            raise CorruptDataError(f"RBAS: rank {rank} outside 0..{min(MAX_RANK, n_frames)}")
+        if not (math.isfinite(step) and 1e-30 <= step <= 1e30):
+            raise CorruptDataError(f"RBAS: step {step!r} outside 1e-30..1e30")
+        if not -64 <= exponent <= 64:
+            raise CorruptDataError(f"RBAS: weight exponent {exponent} out of range")
+        # like CBAS: a real basis is rounded data, far from free to code; a larger claim is hostile
+        if rank * n_points * 3 > 64 * len(payload) + 4096:
+            raise CorruptDataError(f"RBAS: rank {rank} over {n_points} points impossible for {len(payload)} bytes")
+        mean, used = decode_ints(r.data[r.pos :], n_points * 3, "RBAS mean")
+        r.take(used)
+        basis, used = decode_ints(r.data[r.pos :], rank * n_points * 3, "RBAS basis")
+        r.take(used)
+        dw, used = decode_ints(r.data[r.pos :], n_frames * rank, "RBAS weights")
+        r.take(used)
+        r.done()
+        if max(np.abs(mean).max(initial=0), np.abs(basis).max(initial=0)) >= 2**52:
+            raise CorruptDataError("RBAS: values beyond 2^52")
+        with np.errstate(over="ignore"):
+            weights = np.cumsum(dw.reshape(n_frames, rank), axis=0)
+        if np.abs(weights).max(initial=0) >= 2**52:
+            raise CorruptDataError("RBAS: weights beyond 2^52")
+        return cls(step, exponent, mean.reshape(n_points, 3), basis.reshape(rank, n_points, 3), weights)
+
+
+class DetailFitter:
+    """Fits :class:`DetailModel` at several ranks and steps from one SVD of the remainder ``E`` (F, m, 3)."""
+
+    def __init__(self, E: np.ndarray):
+        self.shape = E.shape
+        F = E.shape[0]
+        flat = E.reshape(F, -1)
+        self.flat = flat
+        self.mu = flat.mean(axis=0)
+        U, s, Vt = np.linalg.svd(flat - self.mu, full_matrices=False)
+        self.U, self.s, self.Vt = U, s, Vt
+
+    def fit(self, rank: int, step: float) -> DetailModel:
+        """The model at ``rank`` with basis step ``step`` (position units), weights refitted to it."""
+        F, m, _ = self.shape
+        rank = int(min(rank, self.s.size))
+        C = self.U[:, :rank] * self.s[:rank]
+        peak = np.abs(C).max(axis=0)
+        peak[peak == 0] = 1.0
+        qmu = np.round(self.mu / step)
+        qB = np.round(self.Vt[:rank] * peak[:, None] / step)
+        keep = np.abs(qB).max(axis=1) > 0
+        qB = qB[keep]
+        rank = qB.shape[0]
+        top = max(1.0, float(np.abs(qB).max(initial=1.0)))
+        exponent = int(math.ceil(math.log2(top))) + 1
+        tau = math.ldexp(1.0, -exponent)
+        if rank:
+            B = qB * step
+            target = self.flat - qmu * step
+            w, *_ = np.linalg.lstsq(B.T, target.T, rcond=None)
+            qw = np.round(w.T / tau).astype(np.int64)
+        else:
+            qw = np.zeros((F, 0), dtype=np.int64)
+        return DetailModel(float(step), exponent, qmu.astype(np.int64).reshape(m, 3),
+                           qB.astype(np.int64).reshape(rank, m, 3), qw)

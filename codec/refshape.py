@@ -10,6 +10,10 @@ The decoded reference has exactly the input's point count and order, duplicates 
   to the input's order: for each input point its Draco vertex, for each input face its Draco face,
   and the corner rotation that restores the input's first corner. Points that Draco merged map to
   the same Draco vertex (their positions coincide after quantization).
+* ``DRACO_REORDERED`` (5): a Draco triangle mesh in Draco's own (edgebreaker) order and nothing else:
+  the file's points and faces are in that order (format 1.1). Only written when the caller allows the
+  coder to reorder the points (``order="coder"``), as Draco and glTF compressors do; it saves the maps
+  of method 4 (on horse-gallop, 27 of its 47 KB).
 
 The encoder tries the Draco variants that apply and keeps the smallest whose decoded point count and
 order match; connectivity Draco does not carry (tets, polygons, components, or faces when the point
@@ -31,9 +35,11 @@ from .errors import CorruptDataError, InvalidInputError
 __all__ = ["encode_reference", "decode_reference", "encode_connectivity", "decode_connectivity",
            "reference_digest", "Connectivity"]
 
-RAW, DRACO_MESH, DRACO_POINTS, EXTERNAL, DRACO_MAPPED = 0, 1, 2, 3, 4
+RAW, DRACO_MESH, DRACO_POINTS, EXTERNAL, DRACO_MAPPED, DRACO_REORDERED = 0, 1, 2, 3, 4, 5
 METHOD_NAMES = {RAW: "raw", DRACO_MESH: "draco-mesh", DRACO_POINTS: "draco-points", EXTERNAL: "external",
-                DRACO_MAPPED: "draco-mapped"}
+                DRACO_MAPPED: "draco-mapped", DRACO_REORDERED: "draco-reordered"}
+#: methods whose bitstream is a Draco triangle mesh
+_DRACO_MESHES = (DRACO_MESH, DRACO_MAPPED, DRACO_REORDERED)
 #: a raw float stream may expand at most this much when inflated (bounds hostile allocations)
 _MAX_FLOAT_EXPANSION = 1024
 #: Draco cannot code this many points per byte: more declared points than that is corrupt
@@ -79,8 +85,13 @@ def _draco(points: np.ndarray, faces: np.ndarray | None, bits: int) -> tuple[byt
     return bytes(data), pts
 
 
-def _draco_mapped(points: np.ndarray, faces: np.ndarray, bits: int) -> tuple[bytes, np.ndarray] | None:
-    """Edgebreaker Draco mesh plus the vertex map, face map and corner rotations back to input order."""
+def _draco_edgebreaker(points: np.ndarray, faces: np.ndarray, bits: int):
+    """Edgebreaker Draco mesh of ``(points, faces)`` and the maps from the input to Draco's order.
+
+    Returns ``(bitstream, Draco points, vmap, fmap, rotation)`` with ``vmap[i]`` the Draco vertex of
+    input point ``i`` and input face ``i`` = Draco face ``fmap[i]`` rotated left by ``rotation[i]``
+    (in Draco vertices), or None where Draco merged or dropped points or faces.
+    """
     import DracoPy
     from scipy.spatial import cKDTree
 
@@ -92,17 +103,19 @@ def _draco_mapped(points: np.ndarray, faces: np.ndarray, bits: int) -> tuple[byt
     dpts = np.asarray(decoded.points, dtype=np.float64).reshape(-1, 3)
     dfaces = np.asarray(decoded.faces, dtype=np.int64).reshape(-1, 3)
     if dpts.shape[0] != points.shape[0] or dfaces.shape[0] != faces.shape[0]:
-        return None  # Draco merged points or dropped faces: this method cannot restore the order
+        return None  # Draco merged points or dropped faces: the order cannot be restored
     _, vmap = cKDTree(dpts).query(points)
     vmap = np.asarray(vmap, dtype=np.int64)
     if np.unique(vmap).size != vmap.size:
         return None
     # each input face, expressed in Draco vertices, must be one of Draco's faces up to a rotation
     mapped = vmap[faces]
+
     def canonical(f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rot = np.argmin(f, axis=1)
         rows = np.arange(f.shape[0])
         return np.stack([f[rows, (rot + k) % 3] for k in range(3)], axis=1), rot
+
     ckey, crot = canonical(mapped)
     dkey, drot = canonical(dfaces)
     nd = dpts.shape[0]
@@ -114,11 +127,19 @@ def _draco_mapped(points: np.ndarray, faces: np.ndarray, bits: int) -> tuple[byt
     fmap = order[pos]
     if not np.array_equal(kd[fmap], kin) or np.unique(fmap).size != fmap.size:
         return None
-    # input face i = Draco face fmap[i] rotated left by rotation[i]
     rotation = (crot - drot[fmap]) % 3
     recon = _apply_maps(dfaces, vmap, fmap, rotation)
-    if recon is None or not np.array_equal(vmap[faces], recon):
+    if not np.array_equal(vmap[faces], recon):
         return None
+    return data, dpts, dfaces, vmap, fmap, rotation
+
+
+def _draco_mapped(points: np.ndarray, faces: np.ndarray, bits: int) -> tuple[bytes, np.ndarray] | None:
+    """Edgebreaker Draco mesh plus the vertex map, face map and corner rotations back to input order."""
+    got = _draco_edgebreaker(points, faces, bits)
+    if got is None:
+        return None
+    data, dpts, _, vmap, fmap, rotation = got
     extra = (encode_ints(np.diff(vmap, prepend=0)) + encode_ints(np.diff(fmap, prepend=0))
              + encode_ints(rotation))
     return pack_blob(data) + extra, dpts[vmap]
@@ -132,12 +153,36 @@ def _apply_maps(dfaces: np.ndarray, vmap: np.ndarray, fmap: np.ndarray, rotation
 
 
 def encode_reference(
-    points: np.ndarray, faces: np.ndarray | None, method: str = "auto", bits: int = 16
-) -> tuple[bytes, np.ndarray, bool, dict]:
+    points: np.ndarray, faces: np.ndarray | None, method: str = "auto", bits: int = 16, order: str = "input"
+) -> tuple[bytes, np.ndarray, bool, dict, np.ndarray | None]:
     """Code the reference points.
 
-    Returns ``(REFS payload, decoded points, faces_carried, stats)``: ``faces_carried`` tells whether
-    the payload already holds ``faces`` (then ``CONN`` need not).
+    Parameters
+    ----------
+    points : ndarray, shape (m, 3)
+    faces : ndarray, shape (k, 3), or None
+    method : str
+        ``auto``, ``raw``, ``draco`` or one method name (``draco-mesh``, ``draco-points``,
+        ``draco-mapped``, ``draco-reordered``, ``external``).
+    bits : int
+        Draco quantization bits.
+    order : str
+        ``input`` keeps the input's point and face order; ``coder`` also lets Draco's edgebreaker order
+        stand (method 5), where that is smaller.
+
+    Returns
+    -------
+    payload : bytes
+        The ``REFS`` payload.
+    decoded : ndarray, shape (m, 3)
+        The points the decoder will see, in the file's order.
+    faces_carried : bool
+        Whether the payload already holds the faces (then ``CONN`` need not).
+    stats : dict
+        JSON-serialisable sizes of the candidates and the chosen method.
+    permutation : ndarray or None
+        For method 5, the input index of each file point (the file's faces are then
+        ``inverse[faces]`` up to face order and rotation); None when the input order is kept.
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     m = points.shape[0]
@@ -145,21 +190,34 @@ def encode_reference(
     candidates: list[tuple[int, bytes, np.ndarray, bool]] = []
     if method in ("external",):
         payload = struct.pack("<BI", EXTERNAL, m) + reference_digest(points)
-        return payload, points.copy(), False, {"method": "external"}
+        return payload, points.copy(), False, {"method": "external"}, None
     if not 4 <= bits <= 30:
         raise InvalidInputError(f"reference quantization bits must be within 4..30, got {bits}")
-    if method not in ("auto", "raw", "draco", "draco-mesh", "draco-points", "draco-mapped"):
+    if method not in ("auto", "raw", "draco", "draco-mesh", "draco-points", "draco-mapped", "draco-reordered"):
         raise InvalidInputError(f"unknown reference coding '{method}'")
+    if order not in ("input", "coder"):
+        raise InvalidInputError(f"unknown point order '{order}' (input or coder)")
+    if method == "draco-reordered" and order != "coder":
+        raise InvalidInputError("reference coding 'draco-reordered' needs the coder's point order (order='coder')")
+    permutation = None
     if method != "raw":
         if faces is not None and faces.shape[0] > 0:
             got = _draco(points, faces, bits)
             if got is not None:
                 candidates.append((DRACO_MESH, pack_blob(got[0]), got[1], True))
                 stats["draco_mesh_bytes"] = len(got[0])
-            got = _draco_mapped(points, faces, bits)
+            got = _draco_edgebreaker(points, faces, bits)
             if got is not None:
-                candidates.append((DRACO_MAPPED, got[0], got[1], True))
-                stats["draco_mapped_bytes"] = len(got[0])
+                data, dpts, _, vmap, fmap, rotation = got
+                mapped = pack_blob(data) + (encode_ints(np.diff(vmap, prepend=0))
+                                            + encode_ints(np.diff(fmap, prepend=0)) + encode_ints(rotation))
+                candidates.append((DRACO_MAPPED, mapped, dpts[vmap], True))
+                stats["draco_mapped_bytes"] = len(mapped)
+                if order == "coder":
+                    candidates.append((DRACO_REORDERED, pack_blob(data), dpts, True))
+                    stats["draco_reordered_bytes"] = len(data) + 4
+                    permutation = np.empty(m, dtype=np.int64)
+                    permutation[vmap] = np.arange(m)
         got = _draco(points, None, bits)
         if got is not None:
             extra = 0
@@ -188,9 +246,9 @@ def encode_reference(
         candidates = forced
     kind, data, decoded, carried = min(candidates, key=cost)
     stats["method"] = METHOD_NAMES[kind]
-    stats["bits"] = bits if kind in (DRACO_MESH, DRACO_POINTS, DRACO_MAPPED) else 64
+    stats["bits"] = bits if kind in (DRACO_POINTS,) + _DRACO_MESHES else 64
     payload = struct.pack("<BI", kind, m) + data
-    return payload, decoded, carried, stats
+    return payload, decoded, carried, stats, (permutation if kind == DRACO_REORDERED else None)
 
 
 def decode_reference(
@@ -222,20 +280,20 @@ def decode_reference(
             raise CorruptDataError(f"REFS declares {m} points but holds only {len(data)} bytes")
         pts = np.frombuffer(decompress(data, 24 * m, "REFS"), dtype="<f8").reshape(m, 3).astype(np.float64)
         faces = None
-    elif kind in (DRACO_MESH, DRACO_POINTS, DRACO_MAPPED):
+    elif kind in (DRACO_POINTS,) + _DRACO_MESHES:
         if m > _MAX_DRACO_POINTS_PER_BYTE * max(len(data), 1):
             raise CorruptDataError(f"REFS declares {m} points but holds only {len(data)} bytes of Draco data")
         from . import draco_guard
 
         # header checked against HEAD, then decoded in a memory- and time-limited child process
         geometry = draco_guard.POINT_CLOUD if kind == DRACO_POINTS else draco_guard.TRIANGULAR_MESH
-        # methods 1 and 2 preserve the order, which only Draco's sequential coding does; 4 may be either
-        method = ((draco_guard.SEQUENTIAL, draco_guard.EDGEBREAKER) if kind == DRACO_MAPPED
-                  else draco_guard.SEQUENTIAL)
+        # methods 1 and 2 preserve the order, which only Draco's sequential coding does; 4, 5 may be either
+        either = (draco_guard.SEQUENTIAL, draco_guard.EDGEBREAKER)
+        method = either if kind in (DRACO_MAPPED, DRACO_REORDERED) else draco_guard.SEQUENTIAL
         pts, faces = draco_guard.decode(data, geometry, method, m)
         if pts.shape[0] != m:
             raise CorruptDataError(f"REFS Draco data holds {pts.shape[0]} points, expected {m}")
-        if kind in (DRACO_MESH, DRACO_MAPPED):
+        if kind in _DRACO_MESHES:
             if faces is None or faces.size == 0:
                 raise CorruptDataError("REFS Draco mesh holds no faces")
             if faces.min() < 0 or faces.max() >= m:

@@ -20,6 +20,9 @@ def register(sub) -> None:
                    help="store only a hash of the reference; decoding needs --reference")
     p.add_argument("--reference-bits", type=int, default=None,
                    help="Draco quantization bits of the reference (default 12 with residuals, 16 without)")
+    p.add_argument("--reorder", action="store_true",
+                   help="store a triangle mesh's points and faces in the coder's (Draco's) order, as Draco and "
+                        "glTF compressors do: smaller files; decoded points then come in that order")
     p.add_argument("--format", help="input format name (overrides the extension)")
     p.add_argument("--fps", type=float, default=None, help="frames per second (overrides the input's)")
     p.add_argument("-l", "--level", type=int, default=19, help="zstd level (1-22)")
@@ -46,7 +49,7 @@ def run(args) -> int:
         seq, args.output, max_error=args.max_error or DEFAULT_MAX_ERROR, cage=args.cage,
         cage_faces=args.cage_faces, residuals=not args.no_residuals,
         frames_per_group=args.group or DEFAULT_FRAMES_PER_GROUP, external_reference=args.external_reference,
-        reference_bits=args.reference_bits, level=args.level)
+        reference_bits=args.reference_bits, vertex_order="coder" if args.reorder else "input", level=args.level)
     if args.json:
         from vhma.cli.output import print_json
 
@@ -60,4 +63,6 @@ def run(args) -> int:
               f"of the bbox diagonal ({bound})")
         print(f"  cage {report.cage_faces} faces, {report.basis_functions} basis functions, "
               f"Jacobian error {report.jacobian_error:.2e}, {report.encode_seconds:.2f} s")
+        if report.point_order is not None:
+            print("  points and faces stored in the coder's order (--reorder)")
     return 0

@@ -1,0 +1,190 @@
+"""Format 1.1: the coder's point order (REFS method 5) and the residual trajectory model (RBAS)."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+import vhma
+from vhma.bench.fuzz import mutate_chunk, split_chunks
+from vhma.decoder import VhmaFile
+from vhma.encoder import encode
+from vhma.errors import CorruptDataError, InvalidInputError
+from vhma.quantize import DetailFitter, DetailModel
+from vhma.sequence import Sequence
+from vhma.synthetic import bending_tube, box_cage
+
+
+def _detail_sequence(n_frames: int = 24, n_points: int = 300, seed: int = 0) -> Sequence:
+    """Smooth motion plus per-point detail that no cage basis expresses but that is rank 3 over time."""
+    rng = np.random.default_rng(seed)
+    ref = rng.uniform(-0.4, 0.4, (n_points, 3))
+    modes = rng.standard_normal((3, n_points, 3)) * 0.01
+    frames = []
+    for i in range(n_frames):
+        angle = 0.3 * np.sin(2 * np.pi * i / n_frames)
+        c, s = np.cos(angle), np.sin(angle)
+        R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        w = np.array([np.sin(0.4 * i), np.cos(0.25 * i), 0.5 * np.sin(0.9 * i)])
+        frames.append(ref @ R.T + np.tensordot(w, modes, axes=1))
+    return Sequence(np.stack(frames), reference=ref)
+
+
+CAGE = box_cage(np.full(3, -1.0), np.full(3, 1.0), 2)
+TUBE_CAGE = box_cage(np.array([-1.5, -1.5, -0.5]), np.array([1.5, 1.5, 2.5]), 2)
+
+
+# ---- the coder's point order -------------------------------------------------------------------------
+
+
+def _inverse(perm: np.ndarray) -> np.ndarray:
+    inv = np.empty_like(perm)
+    inv[perm] = np.arange(perm.size)
+    return inv
+
+
+def _face_set(faces: np.ndarray) -> np.ndarray:
+    """Faces as a sorted set of cyclically normalised rows (orientation kept)."""
+    rot = np.argmin(faces, axis=1)
+    rows = np.arange(faces.shape[0])
+    canon = np.stack([faces[rows, (rot + k) % 3] for k in range(3)], axis=1)
+    return np.unique(canon, axis=0)
+
+
+def _irregular_tube(n_frames: int) -> Sequence:
+    """The bending tube with jittered points (a regular grid codes smaller raw than with Draco)."""
+    seq = bending_tube(n_frames=n_frames)
+    jitter = np.random.default_rng(5).normal(0.0, 2e-3, seq.reference.shape)
+    return seq.replace(frames=seq.frames + jitter, reference=seq.reference + jitter)
+
+
+def test_coder_order_bound_faces_and_size(tmp_path):
+    seq = _irregular_tube(8)
+    kept = encode(seq, tmp_path / "kept.vhma", max_error="0.05%", cage=TUBE_CAGE)
+    report = encode(seq, tmp_path / "coder.vhma", max_error="0.05%", cage=TUBE_CAGE, vertex_order="coder")
+    assert kept.point_order is None
+    perm = report.point_order
+    assert perm is not None and np.array_equal(np.sort(perm), np.arange(seq.n_points))
+    assert not np.array_equal(perm, np.arange(seq.n_points))  # Draco did reorder
+    f = vhma.open(tmp_path / "coder.vhma")
+    assert f.reference_method == "draco-reordered"
+    assert f.version == (1, 1)
+    decoded = f.frames()
+    err = np.linalg.norm(decoded - seq.frames[:, perm], axis=2)
+    assert err.max() <= f.header.max_error
+    # the same triangles with the same orientation, in the file's point numbering
+    assert np.array_equal(_face_set(f.faces), _face_set(_inverse(perm)[seq.faces]))
+    assert report.chunk_bytes["REFS"] < kept.chunk_bytes["REFS"]
+    assert report.to_dict()["reordered"] is True and kept.to_dict()["reordered"] is False
+
+
+def test_coder_order_keeps_order_where_it_cannot_apply(tmp_path):
+    """Point clouds and tet meshes keep the input order even when reordering is allowed."""
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-0.4, 0.4, (60, 3))
+    seq = Sequence(np.stack([pts, pts * 1.01]), reference=pts)
+    report = encode(seq, tmp_path / "pts.vhma", max_error="0.1%", cage=CAGE, vertex_order="coder")
+    assert report.point_order is None
+    f = vhma.open(tmp_path / "pts.vhma")
+    assert np.linalg.norm(f.frames() - seq.frames, axis=2).max() <= f.header.max_error
+
+
+def test_unknown_vertex_order_refused(tmp_path):
+    with pytest.raises(InvalidInputError, match="vertex order"):
+        encode(bending_tube(n_frames=3), tmp_path / "x.vhma", cage=TUBE_CAGE, vertex_order="sorted")
+    assert not (tmp_path / "x.vhma").exists()
+
+
+# ---- the residual trajectory model ----------------------------------------------------------------
+
+
+def test_detail_model_pays_and_keeps_the_bound(tmp_path):
+    seq = _detail_sequence()
+    plain = encode(seq, tmp_path / "plain.vhma", max_error="0.05%", cage=CAGE, residual_model="none")
+    report = encode(seq, tmp_path / "detail.vhma", max_error="0.05%", cage=CAGE)
+    assert "RBAS" not in plain.chunk_bytes
+    assert "RBAS" in report.chunk_bytes
+    assert report.bytes < 0.8 * plain.bytes
+    f = vhma.open(tmp_path / "detail.vhma")
+    assert f.meta["detail_rank"] >= 3
+    decoded = f.frames()
+    err = np.linalg.norm(decoded - seq.frames, axis=2)
+    assert err.max() <= f.header.max_error
+    assert np.isclose(err.max(), report.max_error, rtol=1e-9)
+    for i in (0, 11, 23):  # random access: one group alone reproduces the full decode
+        assert np.array_equal(f.frame(i), decoded[i])
+
+
+@pytest.mark.parametrize("rank", [0, 1, 5])
+def test_forced_detail_ranks_keep_the_bound(tmp_path, rank):
+    seq = _detail_sequence(n_frames=10, n_points=120, seed=rank)
+    report = encode(seq, tmp_path / "r.vhma", max_error="0.1%", cage=CAGE, residual_model=rank,
+                    frames_per_group=3)
+    f = vhma.open(tmp_path / "r.vhma")
+    assert f.meta["detail_rank"] <= rank
+    assert np.linalg.norm(f.frames() - seq.frames, axis=2).max() <= report.max_error_bound
+
+
+def test_detail_model_reconstruction_is_exact_arithmetic():
+    """The integer model reproduces what it was fitted to within its quantization steps."""
+    rng = np.random.default_rng(1)
+    E = np.einsum("fk,kmc->fmc", rng.standard_normal((30, 4)), rng.standard_normal((4, 50, 3)))
+    model = DetailFitter(E).fit(4, 1e-4)
+    got = model.positions(0, 30)
+    assert np.abs(got - E).max() < 2e-3 * np.abs(E).max()
+    again = DetailModel.unpack(model.pack(3), 50, 30)
+    assert np.array_equal(again.positions(0, 30), got)
+
+
+@pytest.mark.parametrize("value", ["full", -1, True, 2000])
+def test_unknown_residual_model_refused(tmp_path, value):
+    with pytest.raises(InvalidInputError, match="residual model"):
+        encode(_detail_sequence(n_frames=4, n_points=30), tmp_path / "x.vhma", cage=CAGE, residual_model=value)
+
+
+def _detail_file(tmp_path) -> bytes:
+    seq = _detail_sequence(n_frames=6, n_points=40)
+    encode(seq, tmp_path / "d.vhma", max_error="0.1%", cage=CAGE, residual_model=3, level=3,
+           frames_per_group=2, reference_coding="raw")
+    return (tmp_path / "d.vhma").read_bytes()
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("rank", 7, "RBAS: rank"),
+    ("rank", 1 << 30, "RBAS: rank"),
+    ("step", 0.0, "RBAS: step"),
+    ("step", float("nan"), "RBAS: step"),
+    ("exponent", 65, "RBAS: weight exponent"),
+])
+def test_hostile_rbas_fields_refused(tmp_path, field, value, match):
+    data = _detail_file(tmp_path)
+
+    def change(payload: bytes) -> bytes:
+        rank, step, exponent = struct.unpack_from("<Idi", payload)
+        values = {"rank": rank, "step": step, "exponent": exponent, field: value}
+        return struct.pack("<Idi", values["rank"], values["step"], values["exponent"]) + payload[16:]
+
+    with pytest.raises(CorruptDataError, match=match):
+        VhmaFile(mutate_chunk(data, "RBAS", change))
+
+
+def test_rbas_trailing_bytes_and_truncation_refused(tmp_path):
+    data = _detail_file(tmp_path)
+    with pytest.raises(CorruptDataError):
+        VhmaFile(mutate_chunk(data, "RBAS", lambda p: p + b"\0"))
+    with pytest.raises(CorruptDataError):
+        VhmaFile(mutate_chunk(data, "RBAS", lambda p: p[:-3]))
+    kinds = [k for k, _ in split_chunks(data)[1]]
+    assert b"RBAS" in kinds and kinds.index(b"RBAS") < kinds.index(b"GIDX")
+
+
+def test_rbas_weights_beyond_range_refused(tmp_path):
+    data = _detail_file(tmp_path)
+    f = VhmaFile(data)
+    model = f._detail
+    hostile = DetailModel(model.step, model.weight_exponent, model.mean, model.basis,
+                          np.full_like(model.weights, 1 << 55))
+    with pytest.raises(CorruptDataError, match="RBAS"):
+        VhmaFile(mutate_chunk(data, "RBAS", lambda _: hostile.pack(3)))
