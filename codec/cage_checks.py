@@ -14,6 +14,7 @@ __all__ = [
     "point_triangle_distances",
     "closest_faces",
     "self_intersections",
+    "triangle_pairs_intersect",
     "face_quality",
 ]
 
@@ -161,9 +162,20 @@ def closest_faces(
     return dist, nearest
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (n, 3) arrays (cheaper than ``np.cross`` for short arrays)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
+
+
+def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.einsum("ij,ij->i", a, b)
+
+
 def _orient(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
     """Signed volume (times 6) of tetrahedra ``(a, b, c, d)``, row by row."""
-    return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a)
+    return _rowdot(_cross(b - a, c - a), d - a)
 
 
 def _segment_hits_triangle(
@@ -174,16 +186,18 @@ def _segment_hits_triangle(
     An end point within distance ``tol`` of the triangle's plane counts as touching it (so near
     misses are reported); a segment lying in the plane is left to the coplanar tests.
     """
-    n = np.cross(b - a, c - a)
-    scale = np.linalg.norm(n, axis=1)
+    n = _cross(b - a, c - a)
+    scale = np.sqrt(_rowdot(n, n))
     scale = np.where(scale > 0, scale, 1.0)
-    sp = np.einsum("ij,ij->i", n, p - a) / scale
-    sq = np.einsum("ij,ij->i", n, q - a) / scale
+    sp = _rowdot(n, p - a) / scale
+    sq = _rowdot(n, q - a) / scale
     near_p, near_q = np.abs(sp) <= tol, np.abs(sq) <= tol
     crosses = ((sp * sq <= 0) | near_p | near_q) & ~(near_p & near_q)
-    e1 = _orient(p, q, a, b)
-    e2 = _orient(p, q, b, c)
-    e3 = _orient(p, q, c, a)
+    # the line pq passes through the triangle: the three edge orientations agree
+    d, pa, pb, pc = q - p, a - p, b - p, c - p
+    e1 = _rowdot(d, _cross(pa, pb))
+    e2 = _rowdot(d, _cross(pb, pc))
+    e3 = _rowdot(d, _cross(pc, pa))
     inside = ((e1 >= 0) & (e2 >= 0) & (e3 >= 0)) | ((e1 <= 0) & (e2 <= 0) & (e3 <= 0))
     return crosses & inside
 
@@ -191,11 +205,16 @@ def _segment_hits_triangle(
 def self_intersections(vertices: np.ndarray, faces: np.ndarray, tolerance: float = 1e-9) -> np.ndarray:
     """Pairs of faces ``(i, j)``, ``i < j``, of a closed manifold mesh that intersect improperly.
 
-    Faces that share no vertex intersect if an edge of one meets the other. Faces that share one
-    vertex ``s`` (and are not coplanar) can only meet along a segment from ``s`` whose far end lies
-    on an edge opposite ``s``, so only those edges are tested. Faces that share an edge intersect
-    only when they fold onto each other (dihedral angle near zero), detected from their normals.
-    Touching within ``tolerance`` (relative to the bounding-box diagonal) counts as intersecting.
+    Candidate pairs are the faces whose bounding boxes meet (found with a KD-tree); each is tested
+    exactly by :func:`triangle_pairs_intersect`. Touching within ``tolerance`` (relative to the
+    bounding-box diagonal) counts as intersecting.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (k, 3) int
+    tolerance : float, default 1e-9
+        Relative to the bounding-box diagonal of ``vertices``.
 
     Returns
     -------
@@ -205,75 +224,189 @@ def self_intersections(vertices: np.ndarray, faces: np.ndarray, tolerance: float
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
     nf = F.shape[0]
+    if nf == 0:
+        return np.zeros((0, 2), np.int64)
     diag = float(np.linalg.norm(V.max(0) - V.min(0)))
     tol = tolerance * diag
     T = V[F]
-    lo, hi = T.min(axis=1), T.max(axis=1)
-    pad = tolerance * diag
-    # sweep and prune along x: after sorting by the boxes' low x, the faces whose boxes can meet
-    # face i's are the ones that follow it up to its high x
-    order = np.argsort(lo[:, 0], kind="stable")
-    lo_s, hi_s = lo[order], hi[order]
-    stop = np.searchsorted(lo_s[:, 0], hi_s[:, 0] + pad, side="right")
-    counts = np.maximum(stop - np.arange(nf) - 1, 0)
-    first = np.repeat(np.arange(nf), counts)
-    offsets = np.arange(first.size) - np.repeat(np.cumsum(counts) - counts, counts)
-    second = first + 1 + offsets
-    overlap = np.all(lo_s[first, 1:] <= hi_s[second, 1:] + pad, axis=1) & np.all(
-        hi_s[first, 1:] + pad >= lo_s[second, 1:], axis=1
-    )
-    a, b = order[first[overlap]], order[second[overlap]]
-    P = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1).astype(np.int64)
-    P = P[np.lexsort((P[:, 1], P[:, 0]))]
+    P = _box_pairs(T.min(axis=1) - 0.5 * tol, T.max(axis=1) + 0.5 * tol)
     if P.size == 0:
         return P
-    fi, fj = F[P[:, 0]], F[P[:, 1]]
-    share = (fi[:, :, None] == fj[:, None, :])  # (p, 3, 3)
-    n_shared = share.sum(axis=(1, 2))
-    bad = np.zeros(P.shape[0], bool)
+    bad = triangle_pairs_intersect(T[P[:, 0]], T[P[:, 1]], F[P[:, 0]], F[P[:, 1]], tol)
+    return P[bad]
 
-    # --- disjoint faces: six edge-triangle tests
-    m = np.flatnonzero(n_shared == 0)
+
+def _box_pairs(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Pairs ``(i, j)``, ``i < j``, of boxes that meet, sorted.
+
+    Boxes are found through a KD-tree of their centres: two boxes meet only if their centres are
+    closer than the sum of their half diagonals, so the pairs of "small" boxes (half diagonal up to
+    the 90th percentile) come from one pair query and each larger box is queried on its own.
+    """
+    n = lo.shape[0]
+    if n < 2:
+        return np.zeros((0, 2), np.int64)
+    from scipy.spatial import cKDTree
+
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * np.linalg.norm(hi - lo, axis=1)
+    small = float(np.quantile(half, 0.9))
+    tree = cKDTree(centre)
+    found = [tree.query_pairs(2.0 * small * (1 + 1e-9), output_type="ndarray")]
+    big = np.flatnonzero(half > small)
+    if big.size:
+        hits = tree.query_ball_point(centre[big], (half[big] + half.max()) * (1 + 1e-9))
+        counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=big.size)
+        if counts.sum():
+            other = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if h])
+            found.append(np.stack([np.repeat(big, counts), other], axis=1))
+    P = np.concatenate(found).astype(np.int64)
+    P = np.stack([P.min(axis=1), P.max(axis=1)], axis=1)
+    P = P[P[:, 0] != P[:, 1]]
+    meet = np.all(lo[P[:, 0]] <= hi[P[:, 1]], axis=1) & np.all(hi[P[:, 0]] >= lo[P[:, 1]], axis=1)
+    P = np.unique(P[meet], axis=0)
+    return P
+
+
+def triangle_pairs_intersect(
+    A: np.ndarray, B: np.ndarray, FA: np.ndarray, FB: np.ndarray, tol: float
+) -> np.ndarray:
+    """Whether triangle ``A[i]`` and triangle ``B[i]`` of one mesh intersect improperly, row by row.
+
+    Faces that share no vertex intersect if an edge of one meets the other or, when they lie in one
+    plane, if their interiors overlap (no in-plane separating axis). Faces that share one vertex
+    ``s`` (and are not coplanar) can only meet along a segment from ``s`` whose far end lies on an
+    edge opposite ``s``, so only those edges are tested; coplanar ones intersect when their sectors
+    at ``s`` overlap. Faces that share an edge intersect only when they fold onto each other
+    (dihedral angle near zero), detected from their normals. Touching within ``tol`` (a distance)
+    counts as intersecting.
+
+    Parameters
+    ----------
+    A, B : (p, 3, 3) float
+        Corner coordinates of the two faces of each pair.
+    FA, FB : (p, 3) int
+        Their vertex indices (which vertices they share decides the test).
+    tol : float
+        Absolute distance below which faces count as touching.
+
+    Returns
+    -------
+    (p,) bool
+    """
+    A = np.asarray(A, dtype=np.float64)
+    B = np.asarray(B, dtype=np.float64)
+    share = np.asarray(FA)[:, :, None] == np.asarray(FB)[:, None, :]  # (p, 3, 3)
+    n_shared = share.sum(axis=(1, 2))
+    bad = np.zeros(A.shape[0], bool)
+    # Screen: faces sharing at most a vertex cannot meet improperly when the unshared corners of one
+    # lie strictly on one side of the other's plane.
+    todo = n_shared <= 1
+    if todo.any():
+        todo[todo] = ~(
+            _strictly_one_side(A[todo], B[todo], share[todo].any(axis=1), tol)
+            | _strictly_one_side(B[todo], A[todo], share[todo].any(axis=2), tol)
+        )
+
+    # --- disjoint faces: six edge-triangle tests, and the coplanar overlap
+    m = np.flatnonzero((n_shared == 0) & todo)
     if m.size:
-        A, B = T[P[m, 0]], T[P[m, 1]]
-        hit = np.zeros(m.size, bool)
-        for k in range(3):
-            hit |= _segment_hits_triangle(A[:, k], A[:, (k + 1) % 3], B[:, 0], B[:, 1], B[:, 2], tol)
-            hit |= _segment_hits_triangle(B[:, k], B[:, (k + 1) % 3], A[:, 0], A[:, 1], A[:, 2], tol)
+        a, b = A[m], B[m]
+        # the six edge-triangle tests as one batch: edges of a against b, then edges of b against a
+        ends_p = np.concatenate([a, b], axis=1).transpose(1, 0, 2).reshape(-1, 3)
+        ends_q = np.concatenate([np.roll(a, -1, axis=1), np.roll(b, -1, axis=1)], axis=1)
+        ends_q = ends_q.transpose(1, 0, 2).reshape(-1, 3)
+        other = np.concatenate([np.broadcast_to(b, (3,) + b.shape), np.broadcast_to(a, (3,) + a.shape)])
+        other = other.reshape(-1, 3, 3)
+        hit = _segment_hits_triangle(ends_p, ends_q, other[:, 0], other[:, 1], other[:, 2], tol)
+        hit = hit.reshape(6, m.size).any(axis=0)
+        rest = np.flatnonzero(~hit)
+        if rest.size:
+            hit[rest] = _coplanar_overlap(a[rest], b[rest], tol)
         bad[m] = hit
 
     # --- one shared vertex: opposite edges against the other face, plus coplanar overlap
-    m = np.flatnonzero(n_shared == 1)
+    m = np.flatnonzero((n_shared == 1) & todo)
     if m.size:
         s = share[m]
         ki = s.any(axis=2).argmax(axis=1)  # corner of face i at the shared vertex
         kj = s.any(axis=1).argmax(axis=1)
-        A, B = T[P[m, 0]], T[P[m, 1]]
+        a, b = A[m], B[m]
         r = np.arange(m.size)
-        a1, a2 = A[r, (ki + 1) % 3], A[r, (ki + 2) % 3]
-        b1, b2 = B[r, (kj + 1) % 3], B[r, (kj + 2) % 3]
-        hit = _segment_hits_triangle(a1, a2, B[:, 0], B[:, 1], B[:, 2], tol)
-        hit |= _segment_hits_triangle(b1, b2, A[:, 0], A[:, 1], A[:, 2], tol)
+        a1, a2 = a[r, (ki + 1) % 3], a[r, (ki + 2) % 3]
+        b1, b2 = b[r, (kj + 1) % 3], b[r, (kj + 2) % 3]
+        both = np.concatenate([b, a])
+        hit = _segment_hits_triangle(
+            np.concatenate([a1, b1]), np.concatenate([a2, b2]), both[:, 0], both[:, 1], both[:, 2], tol
+        )
+        hit = hit[: m.size] | hit[m.size :]
         # both faces in one plane and on the same side of the shared vertex: overlapping fans
-        na = np.cross(A[:, 1] - A[:, 0], A[:, 2] - A[:, 0])
-        nb = np.cross(B[:, 1] - B[:, 0], B[:, 2] - B[:, 0])
-        cosang = np.einsum("ij,ij->i", na, nb) / (np.linalg.norm(na, axis=1) * np.linalg.norm(nb, axis=1))
-        scale = np.linalg.norm(na, axis=1)
-        coplanar = np.abs(_orient(A[:, 0], A[:, 1], A[:, 2], b1)) <= tol * scale
-        coplanar &= np.abs(_orient(A[:, 0], A[:, 1], A[:, 2], b2)) <= tol * scale
-        hit |= coplanar & (np.abs(cosang) > 1 - 1e-9) & _coplanar_fans_overlap(A, ki, B, kj)
+        na = _cross(a[:, 1] - a[:, 0], a[:, 2] - a[:, 0])
+        scale = np.sqrt(_rowdot(na, na))
+        coplanar = np.abs(_orient(a[:, 0], a[:, 1], a[:, 2], b1)) <= tol * scale
+        coplanar &= np.abs(_orient(a[:, 0], a[:, 1], a[:, 2], b2)) <= tol * scale
+        c = np.flatnonzero(coplanar & ~hit)
+        if c.size:
+            nb = _cross(b[c, 1] - b[c, 0], b[c, 2] - b[c, 0])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                cosang = _rowdot(na[c], nb) / (scale[c] * np.sqrt(_rowdot(nb, nb)))
+            hit[c] = (np.abs(cosang) > 1 - 1e-9) & _coplanar_fans_overlap(a[c], ki[c], b[c], kj[c])
         bad[m] = hit
 
     # --- shared edge: folded onto each other
     m = np.flatnonzero(n_shared == 2)
     if m.size:
-        A, B = T[P[m, 0]], T[P[m, 1]]
-        na = np.cross(A[:, 1] - A[:, 0], A[:, 2] - A[:, 0])
-        nb = np.cross(B[:, 1] - B[:, 0], B[:, 2] - B[:, 0])
-        cosang = np.einsum("ij,ij->i", na, nb) / (np.linalg.norm(na, axis=1) * np.linalg.norm(nb, axis=1))
+        a, b = A[m], B[m]
+        na = _cross(a[:, 1] - a[:, 0], a[:, 2] - a[:, 0])
+        nb = _cross(b[:, 1] - b[:, 0], b[:, 2] - b[:, 0])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cosang = _rowdot(na, nb) / np.sqrt(_rowdot(na, na) * _rowdot(nb, nb))
         bad[m] = cosang < -1 + 1e-6
-    bad |= n_shared == 3  # duplicated face
-    return P[bad]
+    bad |= n_shared >= 3  # duplicated face
+    return bad
+
+
+def _strictly_one_side(A: np.ndarray, B: np.ndarray, shared_b: np.ndarray, tol: float) -> np.ndarray:
+    """Whether the corners of ``B`` not shared with ``A`` all lie farther than ``tol`` on one side
+    of ``A``'s plane (``shared_b``: (p, 3) which corners of ``B`` are corners of ``A``)."""
+    n = _cross(A[:, 1] - A[:, 0], A[:, 2] - A[:, 0])
+    lim = tol * np.sqrt(_rowdot(n, n))[:, None]
+    h = np.einsum("pkj,pj->pk", B - A[:, None, 0], n)
+    above = ((h > lim) | shared_b).all(axis=1)
+    below = ((h < -lim) | shared_b).all(axis=1)
+    return (above | below) & ~shared_b.all(axis=1)
+
+
+def _coplanar_overlap(A: np.ndarray, B: np.ndarray, tol: float) -> np.ndarray:
+    """For faces sharing no vertex: whether they lie in one plane (within ``tol``) and overlap there.
+
+    Two coplanar triangles are disjoint exactly when one of the six in-plane edge normals separates
+    them (the separating axis theorem); a gap of at most ``tol`` along it counts as touching.
+    """
+    n = _cross(A[:, 1] - A[:, 0], A[:, 2] - A[:, 0])
+    norm = np.sqrt(_rowdot(n, n))
+    ok = norm > 0
+    unit = n / np.where(ok, norm, 1.0)[:, None]
+    height = np.einsum("ikj,ij->ik", B - A[:, None, 0], unit)  # (p, 3) heights of B over A's plane
+    coplanar = ok & (np.abs(height) <= tol).all(axis=1)
+    out = np.zeros(A.shape[0], bool)
+    idx = np.flatnonzero(coplanar)
+    if idx.size == 0:
+        return out
+    a, b, u = A[idx], B[idx], unit[idx]
+    separated = np.zeros(idx.size, bool)
+    for tri in (a, b):
+        for k in range(3):
+            axis = _cross(tri[:, (k + 1) % 3] - tri[:, k], u)
+            length = np.sqrt(_rowdot(axis, axis))
+            usable = length > 0
+            axis = axis / np.where(usable, length, 1.0)[:, None]
+            pa = np.einsum("ikj,ij->ik", a, axis)
+            pb = np.einsum("ikj,ij->ik", b, axis)
+            gap = np.maximum(pb.min(axis=1) - pa.max(axis=1), pa.min(axis=1) - pb.max(axis=1))
+            separated |= usable & (gap > tol)
+    out[idx] = ~separated
+    return out
 
 
 def _coplanar_fans_overlap(A: np.ndarray, ki: np.ndarray, B: np.ndarray, kj: np.ndarray) -> np.ndarray:
@@ -282,11 +415,11 @@ def _coplanar_fans_overlap(A: np.ndarray, ki: np.ndarray, B: np.ndarray, kj: np.
     s = A[r, ki]
     u1, u2 = A[r, (ki + 1) % 3] - s, A[r, (ki + 2) % 3] - s
     w1, w2 = B[r, (kj + 1) % 3] - s, B[r, (kj + 2) % 3] - s
-    n = np.cross(u1, u2)
+    n = _cross(u1, u2)
 
     def within(x: np.ndarray) -> np.ndarray:
         # x strictly inside the sector spanned by u1, u2 (same side tests about n)
-        return (np.einsum("ij,ij->i", np.cross(u1, x), n) > 0) & (np.einsum("ij,ij->i", np.cross(x, u2), n) > 0)
+        return (_rowdot(_cross(u1, x), n) > 0) & (_rowdot(_cross(x, u2), n) > 0)
 
     return within(w1) | within(w2) | within(w1 + w2)
 

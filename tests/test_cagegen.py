@@ -190,3 +190,46 @@ def test_horse_gallop_projection_error_within_paper_figure():
     assert_guarantees(cage, seq.reference, 500, 0.002 * _diag(seq.reference))
     mean, _ = projection_error(cage, seq.reference, seq.frames, backend="numpy")
     assert mean <= 0.1
+
+
+def _star_of_david() -> tuple[np.ndarray, np.ndarray]:
+    angle = np.pi / 2 + np.arange(3) * 2 * np.pi / 3
+    up = np.stack([np.cos(angle), np.sin(angle), np.zeros(3)], axis=1)
+    return up, -up
+
+
+def test_self_intersections_finds_coplanar_overlap_without_shared_vertex():
+    up, down = _star_of_david()
+    faces = np.array([[0, 1, 2], [3, 4, 5]])
+    # two triangles in one plane, no shared vertex: crossing edges (a star), and one inside the other
+    np.testing.assert_array_equal(self_intersections(np.concatenate([up, down]), faces), [[0, 1]])
+    np.testing.assert_array_equal(self_intersections(np.concatenate([up, 0.3 * up + [0.05, 0, 0]]), faces), [[0, 1]])
+    # the same triangles apart in the plane, or stacked a little above each other, do not intersect
+    assert self_intersections(np.concatenate([up, up + [3.0, 0, 0]]), faces).size == 0
+    assert self_intersections(np.concatenate([up, down + [0, 0, 1e-3]]), faces).size == 0
+
+
+def test_self_intersections_in_a_closed_mesh_with_coplanar_overlap():
+    # two tetrahedra glued face to face (rotated, no shared vertex), one above the plane, one below
+    up, down = _star_of_david()
+    V = np.concatenate([up, [[0, 0, -1.0]], down, [[0, 0, 1.0]]])
+    F = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [2, 0, 3], [4, 5, 6], [4, 7, 5], [5, 7, 6], [6, 7, 4]])
+    pairs = self_intersections(V, F).tolist()
+    assert [0, 4] in pairs  # the two coplanar bases
+    V[4:, 2] += 1e-3  # lifted clear of each other: nothing left
+    assert self_intersections(V, F).size == 0
+
+
+def test_triangle_pairs_intersect_shared_vertex_and_edge_cases():
+    from vhma.cage_checks import triangle_pairs_intersect
+
+    a = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    pierce = np.array([[0.0, 0, 0], [0.3, 0.3, -1], [0.3, 0.3, 1]])  # shares vertex 0, cuts through a
+    fan_apart = np.array([[0.0, 0, 0], [-1, 0, 0], [0, -1, 0]])  # coplanar, opposite sector
+    fan_over = np.array([[0.0, 0, 0], [1, 1, 0], [0.2, 1, 0]])  # coplanar, overlapping sector
+    folded = np.array([[0.0, 1, 0], [1, 0, 0], [0.4, 0.4, 1e-9]])  # shares edge 1-2, folded back onto a
+    A = np.stack([a] * 4)
+    B = np.stack([pierce, fan_apart, fan_over, folded])
+    FA = np.array([[0, 1, 2]] * 4)
+    FB = np.array([[0, 3, 4], [0, 5, 6], [0, 7, 8], [2, 1, 9]])
+    np.testing.assert_array_equal(triangle_pairs_intersect(A, B, FA, FB, 1e-12), [True, False, True, True])
