@@ -6,6 +6,13 @@ Garland-Heckbert quadric error metric plus the checks a cage needs: the link con
 keeps the mesh a closed 2-manifold), no flipped or sliver faces, and at least a tetrahedron per
 component. It works on a few thousand faces, so plain Python with a heap is fast enough, and its
 heap is ordered by ``(cost, u, v)``, so it is deterministic.
+
+Given the points a cage must enclose, every collapse (and every sliver flip) is also checked
+locally and exactly before it is made (:class:`LocalGuard`): the new faces may not intersect any
+nearby face of the mesh, no point may cross the surface (the region swept between the old and the
+new faces contains no point) and the new faces keep the clearance from every point that had it.
+Candidate collapse positions are tried cheapest first until one passes. So the mesh keeps every guarantee it started with, and the
+caller's exact final check finds nothing new to refuse.
 """
 
 from __future__ import annotations
@@ -14,12 +21,222 @@ import heapq
 
 import numpy as np
 
-__all__ = ["decimate", "flip_slivers"]
+__all__ = ["decimate", "flip_slivers", "LocalGuard"]
 
 #: smallest (height / longest edge) a face may have after a collapse
 _MIN_QUALITY = 0.04
 #: a face normal may turn by at most this much (cosine) in one collapse
 _MIN_NORMAL_COS = 0.2
+
+
+def _cone_winding(P: np.ndarray, faces: np.ndarray, apex: np.ndarray) -> np.ndarray:
+    """Signed count of the tetrahedra ``(apex, face)`` that contain each point.
+
+    For the closed surface made of ``faces`` and of triangles that all have ``apex`` as a corner
+    (their cones are flat), this is its winding number at every point off the tetrahedra's sides.
+    """
+    a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
+    volume = np.einsum("ij,ij->i", np.cross(b - a, c - a), apex - a)
+    scale = np.linalg.norm(b - a, axis=1) * np.linalg.norm(c - a, axis=1) * np.linalg.norm(apex - a, axis=1)
+    solid = np.abs(volume) > 1e-12 * scale
+    if not solid.any():
+        return np.zeros(P.shape[0])
+    a, b, c, volume = a[solid], b[solid], c[solid], volume[solid]
+    x = np.broadcast_to(apex, a.shape)
+    sign = np.sign(volume)
+    # the four faces of each tetrahedron, normals pointing inwards (to the opposite corner)
+    normals, offsets = [], []
+    for p, q, r in ((a, b, c), (a, x, b), (b, x, c), (c, x, a)):
+        n = np.cross(q - p, r - p) * sign[:, None]
+        normals.append(n)
+        offsets.append(np.einsum("ij,ij->i", n, p))
+    N = np.stack(normals, axis=1)  # (t, 4, 3)
+    D = np.stack(offsets, axis=1)  # (t, 4)
+    values = P @ N.reshape(-1, 3).T - D.reshape(-1)
+    inside = (values.reshape(P.shape[0], -1, 4) > 0).all(axis=2)
+    return inside.astype(np.float64) @ sign
+
+
+def _near_pairs(Q: np.ndarray, tris: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """(point, triangle) index pairs that may be closer than ``reach``: within reach of the
+    triangle's plane and of its bounding box."""
+    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    height = np.abs(Q @ n.T - np.einsum("ij,ij->i", n, tris[:, 0]))
+    lo, hi = tris.min(axis=1) - reach, tris.max(axis=1) + reach
+    inside = np.ones(height.shape, bool)
+    for k in range(3):
+        inside &= (Q[:, None, k] >= lo[None, :, k]) & (Q[:, None, k] <= hi[None, :, k])
+    return np.nonzero(inside & (height < reach))
+
+
+class LocalGuard:
+    """Exact local checks that keep a changing mesh free of self-intersections and around its points.
+
+    The guard holds a copy of the faces (indices and corner coordinates) and, optionally, the points
+    the mesh must keep enclosed. A local change replaces some faces by new ones with the same
+    boundary (an edge collapse, an edge flip); :meth:`allows` says whether it keeps the guarantees:
+
+    * no new face intersects another new face or any live face outside the change (candidates
+      are the faces whose bounding boxes meet the new faces'; exact tests of
+      :func:`vhma.cage_checks.triangle_pairs_intersect`, touching within ``1e-7`` of the diagonal
+      counts as intersecting);
+    * no point changes side: the old faces and the reversed new ones bound the swept region, which
+      must contain no point (its winding number, the signed count of the tetrahedra from a corner
+      common to the new faces to the old faces, is 0 at every point);
+    * the new faces stay at least ``clearance`` from every point that was at least ``clearance``
+      from the mesh when the guard was made (the others are left to the caller's offset step).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (k, 3) int
+    points : (m, 3) float, optional
+        Points the mesh must keep on their side (inside, for a cage).
+    clearance : float, default 0
+    intersections : bool, default True
+        Check self-intersections of new faces.
+    """
+
+    def __init__(
+        self,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        points: np.ndarray | None = None,
+        clearance: float = 0.0,
+        intersections: bool = True,
+    ) -> None:
+        V = np.asarray(vertices, dtype=np.float64)
+        F = np.asarray(faces, dtype=np.int64)
+        self.faces = F.copy()
+        self.corners = V[F]
+        self.lo = self.corners.min(axis=1)
+        self.hi = self.corners.max(axis=1)
+        self.alive = np.ones(F.shape[0], bool)
+        self.tol = 1e-7 * float(np.linalg.norm(V.max(0) - V.min(0))) if V.size else 0.0
+        self.intersections = bool(intersections)
+        if self.intersections:
+            self._index_faces()
+        self.clearance = float(clearance)
+        self.points = None
+        if points is not None and len(points):
+            from scipy.spatial import cKDTree
+
+            from .cage_checks import closest_faces
+
+            self.points = np.ascontiguousarray(points, dtype=np.float64)
+            self.tree = cKDTree(self.points)
+            if self.clearance > 0:
+                dist, _ = closest_faces(self.points, V, F, self.clearance)
+                self.strict = ~np.isfinite(dist)
+            else:
+                self.strict = np.zeros(self.points.shape[0], bool)
+
+    def _index_faces(self) -> None:
+        """KD-tree of the live faces' box centres; faces changed since are kept in a short list."""
+        from scipy.spatial import cKDTree
+
+        self.indexed = np.flatnonzero(self.alive)
+        lo, hi = self.lo[self.indexed], self.hi[self.indexed]
+        self.face_tree = cKDTree(0.5 * (lo + hi)) if self.indexed.size else None
+        self.reach = 0.5 * float(np.linalg.norm(hi - lo, axis=1).max()) if self.indexed.size else 0.0
+        self.dirty = np.zeros(self.alive.size, bool)
+        self.dirty_list: list[int] = []
+
+    def _nearby_faces(self, qlo: np.ndarray, qhi: np.ndarray) -> np.ndarray:
+        """Live faces whose bounding boxes meet the box ``[qlo, qhi]``, sorted."""
+        parts = []
+        if self.face_tree is not None:
+            radius = 0.5 * float(np.linalg.norm(qhi - qlo)) + self.reach
+            hits = self.face_tree.query_ball_point(0.5 * (qlo + qhi), radius)
+            if hits:
+                idx = self.indexed[hits]
+                parts.append(idx[~self.dirty[idx]])  # changed faces are looked at in the list below
+        if self.dirty_list:
+            parts.append(np.asarray(self.dirty_list, dtype=np.int64))
+        if not parts:
+            return np.zeros(0, np.int64)
+        idx = np.concatenate(parts)
+        idx = idx[self.alive[idx]]
+        lo, hi = self.lo[idx], self.hi[idx]
+        meet = np.all(lo <= qhi, axis=1) & np.all(hi >= qlo, axis=1)
+        return np.sort(idx[meet])
+
+    def allows(
+        self, old: list[int], new_faces: list[list[int]], new_corners: np.ndarray, apex: np.ndarray
+    ) -> bool:
+        """Whether replacing faces ``old`` by ``new_faces`` (corners ``new_corners``, (k, 3, 3)) is safe.
+
+        ``apex`` is a corner that every new face has (the collapsed vertex, or an end of a flipped
+        edge): the swept region is the signed union of the tetrahedra from it to the old faces.
+        """
+        from .cage_checks import point_triangle_distances, triangle_pairs_intersect
+
+        old_corners = self.corners[old]
+        if self.points is not None:
+            lo = np.minimum(old_corners.min(axis=(0, 1)), new_corners.min(axis=(0, 1)))
+            hi = np.maximum(old_corners.max(axis=(0, 1)), new_corners.max(axis=(0, 1)))
+            c = self.clearance
+            idx = self.tree.query_ball_point(0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo)) + c)
+            if idx:
+                P = self.points[idx]
+                box = np.all((P >= lo - c) & (P <= hi + c), axis=1)
+                strict = self.strict[idx][box]
+                P = P[box]
+                if P.shape[0] and np.abs(_cone_winding(P, old_corners, apex)).max() > 0.5:
+                    return False  # a point would cross the surface
+                if c > 0 and strict.any():
+                    Q = P[strict]
+                    near = _near_pairs(Q, new_corners, c)
+                    if near[0].size and point_triangle_distances(Q[near[0]], new_corners[near[1]]).min() < c:
+                        return False
+        if self.intersections:
+            tol = self.tol
+            nlo = new_corners.min(axis=1) - tol
+            nhi = new_corners.max(axis=1) + tol
+            qlo, qhi = nlo.min(axis=0), nhi.max(axis=0)
+            cand = self._nearby_faces(qlo, qhi)
+            if cand.size:
+                cand = cand[~np.isin(cand, old)]
+            NF = np.asarray(new_faces, dtype=np.int64)
+            k = NF.shape[0]
+            ia, ib = np.triu_indices(k, 1)
+            A_list, B_list, FA_list, FB_list = [new_corners[ia]], [new_corners[ib]], [NF[ia]], [NF[ib]]
+            if cand.size:
+                meet = np.all(nlo[:, None, :] <= self.hi[cand][None], axis=2) & np.all(
+                    nhi[:, None, :] >= self.lo[cand][None], axis=2
+                )
+                pa, pb = np.nonzero(meet)
+                if pa.size:
+                    A_list.append(new_corners[pa])
+                    B_list.append(self.corners[cand[pb]])
+                    FA_list.append(NF[pa])
+                    FB_list.append(self.faces[cand[pb]])
+            A = np.concatenate(A_list)
+            if A.shape[0] and triangle_pairs_intersect(
+                A, np.concatenate(B_list), np.concatenate(FA_list), np.concatenate(FB_list), tol
+            ).any():
+                return False
+        return True
+
+    def apply(
+        self, removed: list[int], changed: list[int], new_faces: list[list[int]], new_corners: np.ndarray
+    ) -> None:
+        """Record a change :meth:`allows` accepted: faces ``removed`` die, ``changed`` get new corners."""
+        if removed:
+            self.alive[removed] = False
+        if changed:
+            self.faces[changed] = np.asarray(new_faces, dtype=np.int64)
+            self.corners[changed] = new_corners
+            self.lo[changed] = new_corners.min(axis=1)
+            self.hi[changed] = new_corners.max(axis=1)
+            if self.intersections:
+                for f in changed:
+                    if not self.dirty[f]:
+                        self.dirty[f] = True
+                        self.dirty_list.append(f)
+                if len(self.dirty_list) > max(256, self.indexed.size // 8):
+                    self._index_faces()
 
 
 def _face_quadrics(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -83,7 +300,13 @@ def _quadric_minimiser(q):
 
 
 def decimate(
-    vertices: np.ndarray, faces: np.ndarray, target_faces: int, hull_slack: float | None = None
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    target_faces: int,
+    hull_slack: float | None = None,
+    points: np.ndarray | None = None,
+    clearance: float = 0.0,
+    intersections: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Collapse edges of a closed manifold mesh until it has at most ``target_faces`` faces.
 
@@ -97,6 +320,13 @@ def decimate(
         When given, every new vertex must lie outside the planes of the faces it replaces, by at
         least ``-hull_slack`` (a distance): the decimated mesh then (nearly) encloses the input, as
         in Sander et al.'s progressive hulls. Collapses with no such position are refused.
+    points : (m, 3) float, optional
+        Points the mesh must keep enclosing: a collapse that would move the surface across one, or
+        bring it closer than ``clearance`` to one that had the clearance, is refused.
+    clearance : float, default 0
+    intersections : bool, default True
+        Refuse collapses whose new faces would intersect other faces (the input must be free of
+        self-intersections for the output to be).
 
     Returns
     -------
@@ -125,6 +355,7 @@ def decimate(
         vfaces[c].add(f)
     stamp = [0] * nv
     n_alive = len(F)
+    guard = LocalGuard(V0, F0, points, clearance, intersections) if (points is not None or intersections) else None
     # component sizes: never collapse a component below a tetrahedron
     rows = np.concatenate([F0[:, 0], F0[:, 1], F0[:, 2]])
     cols = np.concatenate([F0[:, 1], F0[:, 2], F0[:, 0]])
@@ -139,33 +370,48 @@ def decimate(
         out.discard(u)
         return out
 
+    face_plane: list = [None] * len(F)  # cached (unit normal, offset) or False for a degenerate face
+
     def planes(u: int, v: int) -> list[tuple[tuple, float]]:
         """Unit normal and offset of every face around the edge (the hull constraints)."""
         out = []
-        for f in vfaces[u] | vfaces[v]:
-            a, b, c = (V[t] for t in F[f])
-            n = _cross(_sub(b, a), _sub(c, a))
-            norm = _dot(n, n) ** 0.5
-            if norm > 0:
-                n = (n[0] / norm, n[1] / norm, n[2] / norm)
-                out.append((n, _dot(n, a)))
+        for f in sorted(vfaces[u] | vfaces[v]):
+            plane = face_plane[f]
+            if plane is None:
+                a, b, c = (V[t] for t in F[f])
+                n = _cross(_sub(b, a), _sub(c, a))
+                norm = _dot(n, n) ** 0.5
+                if norm > 0:
+                    n = (n[0] / norm, n[1] / norm, n[2] / norm)
+                    plane = (n, _dot(n, a))
+                else:
+                    plane = False
+                face_plane[f] = plane
+            if plane:
+                out.append(plane)
         return out
 
     def outside_all(x, constraints, slack: float):
         """``x`` moved onto the outer side of every plane (within ``slack``), or None."""
+        x0, x1, x2 = x
         for _ in range(12):
-            worst, worst_n, worst_gap = 0.0, None, 0.0
+            worst, worst_n = 0.0, None
             for n, off in constraints:
-                gap = off - slack - _dot(n, x)
+                gap = off - slack - (n[0] * x0 + n[1] * x1 + n[2] * x2)
                 if gap > worst:
-                    worst, worst_n, worst_gap = gap, n, gap
+                    worst, worst_n = gap, n
             if worst_n is None:
-                return x
-            step = worst_gap * 1.0001 + 1e-15
-            x = (x[0] + step * worst_n[0], x[1] + step * worst_n[1], x[2] + step * worst_n[2])
+                return (x0, x1, x2)
+            step = worst * 1.0001 + 1e-15
+            x0, x1, x2 = x0 + step * worst_n[0], x1 + step * worst_n[1], x2 + step * worst_n[2]
         return None
 
     def placement(u: int, v: int) -> tuple[float, tuple]:
+        options = placements(u, v)
+        return options[0] if options else (np.inf, None)
+
+    def placements(u: int, v: int) -> list[tuple[float, tuple]]:
+        """Candidate positions of the collapsed vertex with their costs, cheapest first."""
         q = tuple(a + b for a, b in zip(Q[u], Q[v]))
         pu, pv = V[u], V[v]
         mid = ((pu[0] + pv[0]) * 0.5, (pu[1] + pv[1]) * 0.5, (pu[2] + pv[2]) * 0.5)
@@ -183,13 +429,10 @@ def decimate(
             constraints = planes(u, v)
             moved = [outside_all(x, constraints, hull_slack) for x in candidates]
             candidates = [x for x in moved if x is not None]
-        best, best_x = np.inf, mid
-        for x in candidates:
-            c = _quadric_cost(q, x)
-            if c < best:
-                best, best_x = c, x
         # among equal-cost (flat) collapses prefer short edges
-        return max(best, 0.0) + 1e-12 * length2, best_x
+        options = [(max(_quadric_cost(q, x), 0.0) + 1e-12 * length2, k, x) for k, x in enumerate(candidates)]
+        options.sort()
+        return [(c, x) for c, _, x in options]
 
     heap: list[tuple[float, int, int, int, int]] = []
 
@@ -232,27 +475,38 @@ def decimate(
             opposite -= {u, v}
             if neighbours(u) & neighbours(v) != opposite:
                 continue  # link condition: the collapse would pinch the surface
-            cost_now, x = placement(u, v)
-            if cost_now == np.inf:
+            options = placements(u, v)
+            if not options:
                 continue  # no position keeps the hull
-            ok = True
-            changed = []
-            for f in (vfaces[u] | vfaces[v]) - shared:
-                tri = F[f]
-                _, n_old = _quality(V[tri[0]], V[tri[1]], V[tri[2]])
-                new = [u if t == v else t for t in tri]
-                P = [x if t == u else V[t] for t in new]
-                q, n_new = _quality(P[0], P[1], P[2])
-                if q < min_quality:
-                    ok = False
-                    break
-                denom = (_dot(n_old, n_old) * _dot(n_new, n_new)) ** 0.5
-                if denom <= 0 or _dot(n_old, n_new) < min_normal_cos * denom:
-                    ok = False
-                    break
-                changed.append((f, new))
-            if not ok:
+            star = sorted(vfaces[u] | vfaces[v])
+            kept = [f for f in star if f not in shared]
+            new_faces = [[u if t == v else t for t in F[f]] for f in kept]
+            old_normals = [_quality(*(V[t] for t in F[f]))[1] for f in kept]
+            found = None
+            for _, x in options:
+                ok = True
+                for new, n_old in zip(new_faces, old_normals):
+                    q, n_new = _quality(*(x if t == u else V[t] for t in new))
+                    if q < min_quality:
+                        ok = False
+                        break
+                    denom = (_dot(n_old, n_old) * _dot(n_new, n_new)) ** 0.5
+                    if denom <= 0 or _dot(n_old, n_new) < min_normal_cos * denom:
+                        ok = False
+                        break
+                if not ok:
+                    continue
+                if guard is not None:
+                    corners = np.array([[x if t == u else V[t] for t in new] for new in new_faces])
+                    if not guard.allows(star, new_faces, corners, np.asarray(x)):
+                        continue
+                    guard.apply(sorted(shared), kept, new_faces, corners)
+                found = x
+                break
+            if found is None:
                 continue
+            x = found
+            changed = list(zip(kept, new_faces))
             for f in shared:
                 alive[f] = False
                 for w in F[f]:
@@ -260,6 +514,7 @@ def decimate(
             n_alive -= 2
             for f, new in changed:
                 F[f] = new
+                face_plane[f] = None
             vfaces[u] |= vfaces[v]
             vfaces[v] = set()
             V[u] = x
@@ -296,14 +551,37 @@ def decimate(
     return Vk[used], remap[Fk]
 
 
-def flip_slivers(vertices: np.ndarray, faces: np.ndarray, min_quality: float = 0.02) -> np.ndarray:
+def flip_slivers(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    min_quality: float = 0.02,
+    points: np.ndarray | None = None,
+    clearance: float = 0.0,
+    intersections: bool = True,
+) -> np.ndarray:
     """Flip the longest edge of sliver faces where that makes both faces better and keeps the mesh
     manifold and the surface nearly unchanged (the two faces almost coplanar or the flip convex).
 
-    Returns the new faces (same vertices).
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (k, 3) int
+    min_quality : float, default 0.02
+        Faces below this quality (height over longest edge) are flipped where possible.
+    points, clearance, intersections
+        As for :func:`decimate`: flips that would let a point cross the surface, come closer than
+        ``clearance`` or make faces intersect are refused.
+
+    Returns
+    -------
+    (k, 3) int
+        The new faces (same vertices).
     """
     V = [tuple(r) for r in np.asarray(vertices, dtype=np.float64).tolist()]
     F = [list(r) for r in np.asarray(faces, dtype=np.int64).tolist()]
+    guard = None
+    if points is not None or intersections:
+        guard = LocalGuard(vertices, faces, points, clearance, intersections)
     edge_faces: dict[tuple[int, int], list[int]] = {}
     for f, tri in enumerate(F):
         for k in range(3):
@@ -339,6 +617,11 @@ def flip_slivers(vertices: np.ndarray, faces: np.ndarray, min_quality: float = 0
             mm = (_dot(nf, nf) * _dot(ng, ng)) ** 0.5
             if nn <= 0 or mm <= 0 or _dot(nf, ng) < 0.5 * mm:
                 continue  # the flip would fold the surface
+            if guard is not None:
+                corners = np.array([[V[t] for t in new_f], [V[t] for t in new_g]])
+                if not guard.allows(sorted((f, g)), [new_f, new_g], corners, np.asarray(V[o1])):
+                    continue
+                guard.apply([], [f, g], [new_f, new_g], corners)
             for t in range(3):
                 for face_id, tri_old in ((f, F[f]), (g, F[g])):
                     e = tuple(sorted((tri_old[t], tri_old[(t + 1) % 3])))
