@@ -11,8 +11,8 @@ Given the points a cage must enclose, every collapse (and every sliver flip) is 
 locally and exactly before it is made (:class:`LocalGuard`): the new faces may not intersect any
 nearby face of the mesh, no point may cross the surface (the region swept between the old and the
 new faces contains no point) and the new faces keep the clearance from every point that had it.
-Candidate collapse positions are tried cheapest first until one passes. So the mesh keeps every guarantee it started with, and the
-caller's exact final check finds nothing new to refuse.
+So the mesh keeps every guarantee it started with, and the caller's exact final check finds
+nothing new to refuse. Candidate positions of a collapse are tried cheapest first until one passes.
 """
 
 from __future__ import annotations
