@@ -134,6 +134,41 @@ def _draco_edgebreaker(points: np.ndarray, faces: np.ndarray, bits: int):
     return data, dpts, dfaces, vmap, fmap, rotation
 
 
+def _separate_coincident(points: np.ndarray, bits: int) -> np.ndarray:
+    """The points with those that share a Draco quantization cell moved a few cells apart.
+
+    Draco merges or arbitrarily orders points that quantize alike, which would make the points' order
+    unrecoverable; for the coder's order (method 5) such points are pushed apart along x by whole
+    quantization steps (a few steps of the reference's 2^-bits resolution; the basis is evaluated at
+    the decoded reference, and residuals absorb the difference like any quantization error).
+    """
+    lo = points.min(axis=0)
+    extent = float((points.max(axis=0) - lo).max())
+    if extent <= 0:
+        return points
+    quantum = extent / ((1 << bits) - 1)
+    cells = np.round((points - lo) / quantum).astype(np.int64)
+    out = points
+    for _ in range(8):
+        _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+        inverse = inverse.reshape(-1)
+        clash = counts[inverse] > 1
+        if not clash.any():
+            return out
+        # within each clashing cell, the k-th point (in input order) moves k steps along x
+        idx = np.flatnonzero(clash)
+        order = idx[np.argsort(inverse[idx], kind="stable")]
+        groups = inverse[order]
+        starts = np.r_[0, np.flatnonzero(np.diff(groups)) + 1]
+        rank = np.arange(order.size) - np.repeat(starts, np.diff(np.r_[starts, order.size]))
+        moved = order[rank > 0]
+        shift = 2 * rank[rank > 0]  # two steps: distinct cells however Draco's grid is aligned
+        cells[moved, 0] += shift
+        out = out.copy()
+        out[moved, 0] += shift * quantum
+    return out
+
+
 def _draco_mapped(points: np.ndarray, faces: np.ndarray, bits: int) -> tuple[bytes, np.ndarray] | None:
     """Edgebreaker Draco mesh plus the vertex map, face map and corner rotations back to input order."""
     got = _draco_edgebreaker(points, faces, bits)
@@ -213,7 +248,12 @@ def encode_reference(
                                             + encode_ints(np.diff(fmap, prepend=0)) + encode_ints(rotation))
                 candidates.append((DRACO_MAPPED, mapped, dpts[vmap], True))
                 stats["draco_mapped_bytes"] = len(mapped)
-                if order == "coder":
+            if order == "coder":
+                separated = _separate_coincident(points, bits)
+                if separated is not points:
+                    got = _draco_edgebreaker(separated, faces, bits)
+                if got is not None:
+                    data, dpts, _, vmap, _, _ = got
                     candidates.append((DRACO_REORDERED, pack_blob(data), dpts, True))
                     stats["draco_reordered_bytes"] = len(data) + 4
                     permutation = np.empty(m, dtype=np.int64)

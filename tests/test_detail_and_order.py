@@ -188,3 +188,23 @@ def test_rbas_weights_beyond_range_refused(tmp_path):
                           np.full_like(model.weights, 1 << 55))
     with pytest.raises(CorruptDataError, match="RBAS"):
         VhmaFile(mutate_chunk(data, "RBAS", lambda _: hostile.pack(3)))
+
+
+def test_coder_order_with_coincident_points(tmp_path):
+    """A second part touching the first at one point (two points, one position) keeps exact order."""
+    seq = _irregular_tube(4)
+    m = seq.n_points
+    tip = seq.reference[0]
+    tetra = np.array([tip, tip + [0.05, 0, 0], tip + [0, 0.05, 0], tip + [0, 0, 0.05]])
+    tetra_faces = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]) + m
+    faces = np.concatenate([seq.faces, tetra_faces])
+    frames = np.concatenate([seq.frames, np.broadcast_to(tetra, (seq.n_frames, 4, 3))], axis=1).copy()
+    frames[1:, m] += 1e-3  # the coincident points part after the first frame
+    touching = Sequence(frames, reference=frames[0], faces=faces)
+    assert np.array_equal(touching.reference[0], touching.reference[m])
+    report = encode(touching, tmp_path / "t.vhma", max_error="0.05%", cage=TUBE_CAGE, vertex_order="coder")
+    perm = report.point_order
+    assert perm is not None
+    f = vhma.open(tmp_path / "t.vhma")
+    assert np.linalg.norm(f.frames() - touching.frames[:, perm], axis=2).max() <= f.header.max_error
+    assert np.array_equal(_face_set(f.faces), _face_set(_inverse(perm)[faces]))
