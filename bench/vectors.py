@@ -49,32 +49,51 @@ def _cases():
                                                  "frames_per_group": 8}
     yield "sphere-draco-mesh", sph, scage, {"max_error": "0.1%", "reference_coding": "draco-mesh",
                                             "frames_per_group": 2}
+    # format 1.1
+    yield "sphere-draco-reordered", sph, scage, {"max_error": "0.05%", "vertex_order": "coder",
+                                                 "reference_bits": 12, "frames_per_group": 4}
+    rng = np.random.default_rng(11)
+    ref = rng.uniform(-0.4, 0.4, (60, 3))
+    modes = 0.01 * rng.standard_normal((2, 60, 3))
+    detail = np.stack([ref * (1 + 0.03 * k) + np.sin(0.7 * k) * modes[0] + np.cos(0.4 * k) * modes[1]
+                       for k in range(8)])
+    yield "points-residual-model", Sequence(detail, reference=ref), box_cage([-0.6] * 3, [0.6] * 3, 1), {
+        "max_error": "0.05%", "residual_model": 2, "frames_per_group": 3, "reference_coding": "raw"}
 
 
-def write_vectors(folder: Path = VECTOR_DIR) -> list[Path]:
-    """Encode every case and store the decoded values next to it."""
+def write_vectors(folder: Path = VECTOR_DIR, rewrite: bool = False) -> list[Path]:
+    """Encode every case not yet written (every case with ``rewrite``) and store its decoded values.
+
+    ``source`` holds the encoded frames in the file's point order.
+    """
     import vhma
 
     folder.mkdir(parents=True, exist_ok=True)
     written = []
     for name, seq, cage, options in _cases():
         path = folder / f"{name}.vhma"
-        vhma.encode(seq, path, cage=cage, backend="numpy", **options)
+        if path.exists() and not rewrite:
+            continue
+        report = vhma.encode(seq, path, cage=cage, backend="numpy", **options)
         f = vhma.open(path)
+        source = seq.frames if report.point_order is None else seq.frames[:, report.point_order]
         np.savez_compressed(folder / f"{name}.expected.npz", frames=f.frames(), coefficients=f.coefficients(),
-                            source=seq.frames)
+                            source=source)
         written.append(path)
     return written
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--write", action="store_true", help="(re)write the vectors (only for a new format version)")
+    parser.add_argument("--write", action="store_true",
+                        help="write the vectors not yet written (a new format version's)")
+    parser.add_argument("--rewrite", action="store_true",
+                        help="also rewrite the existing ones (never for a released version)")
     parser.add_argument("--out", type=Path, default=VECTOR_DIR)
     args = parser.parse_args(argv)
     if not args.write:
         parser.error("pass --write to regenerate the vectors")
-    for p in write_vectors(args.out):
+    for p in write_vectors(args.out, rewrite=args.rewrite):
         print(p, p.stat().st_size, "bytes")
     return 0
 

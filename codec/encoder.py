@@ -478,6 +478,7 @@ class _Streams:
     sq_err: float
     rbas: bytes | None = None
     detail_rank: int = -1
+    coefficient_bytes: int = 0
 
     @property
     def size(self) -> int:
@@ -533,10 +534,12 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
     coef_mode = COEFFICIENTS_LOW_RANK if mode == "low-rank" else COEFFICIENTS_DIRECT
     payloads = []
     max_err = sq_err = 0.0
+    coef_bytes = 0
     with _progress(F if show_progress else 0, "encode") as bar:
         for g in range(-(-F // G)):
             f0, f1 = g * G, min(F, (g + 1) * G)
             coef_block = encode_ints(np.diff(coef_ints[f0:f1], axis=0, prepend=0), level)
+            coef_bytes += len(coef_block)
             approx = np.einsum("ma,fak->fmk", Phi, W_hat[f0:f1])
             if detail is not None:
                 approx += detail.positions(f0, f1)
@@ -564,7 +567,7 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
         raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
     rbas = detail.pack(level) if detail is not None else None
     return _Streams(mode, W_hat, payloads, cbas, residual_step, margin, max_err, sq_err, rbas,
-                    detail.rank if detail is not None else -1)
+                    detail.rank if detail is not None else -1, coef_bytes)
 
 
 #: ranks of the residual trajectory model tried first (then refined around the best)
@@ -704,6 +707,7 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
         "reference_coding": ref_stats,
         "coefficient_model": best.mode,
         "detail_rank": best.detail_rank,
+        "frame_group_coefficient_bytes": best.coefficient_bytes,
         "candidate_bytes": {s.mode: s.size for s in streams},
         "metadata": {k_: v for k_, v in seq.metadata.items() if isinstance(v, str | int | float)},
     }
