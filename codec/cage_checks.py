@@ -183,23 +183,35 @@ def _segment_hits_triangle(
 ) -> np.ndarray:
     """Whether segment ``pq`` meets triangle ``abc``, row by row.
 
-    An end point within distance ``tol`` of the triangle's plane counts as touching it (so near
-    misses are reported); a segment lying in the plane is left to the coplanar tests.
+    A segment crossing the triangle's plane is tested where it crosses; an end point within
+    distance ``tol`` of the plane (the other end farther) is tested itself, so touching counts. A
+    segment lying in the plane is left to the coplanar tests. The point-in-triangle test allows
+    ``tol`` too.
     """
     n = _cross(b - a, c - a)
-    scale = np.sqrt(_rowdot(n, n))
-    scale = np.where(scale > 0, scale, 1.0)
+    norm = np.sqrt(_rowdot(n, n))
+    scale = np.where(norm > 0, norm, 1.0)
     sp = _rowdot(n, p - a) / scale
     sq = _rowdot(n, q - a) / scale
     near_p, near_q = np.abs(sp) <= tol, np.abs(sq) <= tol
-    crosses = ((sp * sq <= 0) | near_p | near_q) & ~(near_p & near_q)
-    # the line pq passes through the triangle: the three edge orientations agree
-    d, pa, pb, pc = q - p, a - p, b - p, c - p
-    e1 = _rowdot(d, _cross(pa, pb))
-    e2 = _rowdot(d, _cross(pb, pc))
-    e3 = _rowdot(d, _cross(pc, pa))
-    inside = ((e1 >= 0) & (e2 >= 0) & (e3 >= 0)) | ((e1 <= 0) & (e2 <= 0) & (e3 <= 0))
-    return crosses & inside
+    proper = (sp * sq < 0) & ~near_p & ~near_q
+    candidate = proper | (near_p ^ near_q)
+    out = np.zeros(p.shape[0], bool)
+    idx = np.flatnonzero(candidate)
+    if idx.size == 0:
+        return out
+    sp, sq = sp[idx], sq[idx]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(proper[idx], sp / (sp - sq), np.where(near_p[idx], 0.0, 1.0))
+    x = p[idx] + t[:, None] * (q[idx] - p[idx])
+    n, norm = n[idx], norm[idx]
+    inside = np.ones(idx.size, bool)
+    for u, v in ((a, b), (b, c), (c, a)):
+        e = v[idx] - u[idx]
+        side = _rowdot(_cross(e, x - u[idx]), n)  # |e| |n| times the in-plane distance from the edge
+        inside &= side >= -tol * np.sqrt(_rowdot(e, e)) * norm
+    out[idx] = inside
+    return out
 
 
 def self_intersections(vertices: np.ndarray, faces: np.ndarray, tolerance: float = 1e-9) -> np.ndarray:
