@@ -107,7 +107,9 @@ class DistanceGrid:
         return map_coordinates(field, coords, order=1, mode="nearest")
 
 
-def envelope_surface(grid: DistanceGrid, offset: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def envelope_surface(
+    grid: DistanceGrid, offset: np.ndarray | float, inside: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closed outward surface of ``{x : distance(x) <= offset(x)}`` with its cavities filled.
 
     Parameters
@@ -115,6 +117,11 @@ def envelope_surface(grid: DistanceGrid, offset: np.ndarray | float) -> tuple[np
     grid : DistanceGrid
     offset : float or array of the grid's shape
         Offset distance per node.
+    inside : (s, 3) float, optional
+        Points the surface must enclose whatever the offset (the shape's samples). The eight nodes
+        of each one's grid cell are put a grid step deep inside the solid, so a thin part that the
+        offset and the smoothing would lose (a sheet, a thin tail) stays in the envelope, about half
+        a step inside it.
 
     Returns
     -------
@@ -127,6 +134,15 @@ def envelope_surface(grid: DistanceGrid, offset: np.ndarray | float) -> tuple[np
     from skimage.measure import marching_cubes
 
     field = grid.distance - offset
+    stamp = None
+    if inside is not None and len(inside):
+        shape = np.array(field.shape)
+        cell = np.clip(np.floor(grid.world_to_nodes(inside)).astype(np.int64), 0, shape - 2)
+        stamp = np.zeros(field.shape, bool)
+        for corner in np.ndindex(2, 2, 2):
+            c = cell + np.array(corner)
+            stamp[c[:, 0], c[:, 1], c[:, 2]] = True
+        field = np.where(stamp, np.minimum(field, -grid.step), field)
     solid = ndimage.binary_fill_holes(field <= 0)
     # Filled cavities must not produce a level set of their own: make them negative. Nodes exactly
     # on the level would give zero-area triangles, so nudge them inside.
@@ -134,6 +150,12 @@ def envelope_surface(grid: DistanceGrid, offset: np.ndarray | float) -> tuple[np
     # A light blur removes the grid's staircase, which otherwise trips the quick decimator into
     # non-manifold collapses; the final cage is pushed out to the clearance anyway.
     level = ndimage.gaussian_filter(level, sigma=0.8, mode="nearest")
+    if stamp is not None:
+        # the blur must not thin the stamped cells away, nor leave cavities behind them
+        level[stamp] = np.minimum(level[stamp], -grid.step)
+        cavity = ndimage.binary_fill_holes(level <= 0) & (level > 0)
+        level[cavity] = -0.5 * grid.step
+        solid |= stamp | cavity
     level[level == 0] = -1e-9 * grid.step
     verts, faces, _, _ = marching_cubes(level, level=0.0, spacing=(grid.step,) * 3, allow_degenerate=False)
     verts = verts + grid.origin

@@ -9,14 +9,22 @@ robust:
    with cavities filled, is meshed with marching cubes (scikit-image). The offset varies: where two
    parts of the shape face each other closer than twice the offset (legs, fingers), it shrinks to a
    fraction of the local gap (detected on the exterior's medial surface), so the envelope keeps the
-   parts apart.
-3. **Simplify.** Quadric decimation (``fast-simplification``) to a few thousand faces, then a
-   topology-safe quadric edge collapse (:mod:`vhma.cage_decimate`) to the face budget, constrained
-   like a progressive hull (each new vertex stays outside the planes of the faces it replaces), so
-   the coarse cage keeps enclosing the envelope; sliver faces are flipped away.
+   parts apart. The grid cell of every sample is kept inside the solid, so thin parts (sheets,
+   feathers) that the offset and the smoothing would lose stay enclosed.
+3. **Simplify.** Quadric decimation (``fast-simplification``) to a few thousand faces; where it
+   pinches thin parts or narrow tunnels into non-manifold places or folds faces through each other,
+   the envelope around them is kept and the rest decimated again. Then a topology-safe quadric edge
+   collapse (:mod:`vhma.cage_decimate`) to the face budget, constrained like a progressive hull
+   (each new vertex stays outside the planes of the faces it replaces) and checked locally and
+   exactly: no collapse may make faces intersect, let a point cross the surface or bring the surface
+   within the clearance of a point; sliver faces are flipped away under the same checks.
 4. **Offset.** Vertices move outward along their area-weighted normals, by as much as the points
-   near their faces need to lie strictly inside with the requested clearance.
-5. **Repeat** with a coarser grid and a larger offset when the budget or a guarantee is not met.
+   near their faces need to lie strictly inside with the requested clearance (rarely needed: the
+   checked decimation keeps every point that the envelope enclosed with the clearance).
+5. **Repeat** with a coarser grid and a larger offset when the budget or a guarantee is not met; an
+   envelope with more separate parts than the budget can hold (four faces each) is refused at once.
+   Where no attempt succeeds, the padded bounding box (which meets every guarantee) is returned with
+   a warning that says why.
 
 Before returning, every guarantee is checked exactly: the cage is closed, 2-manifold and outward
 (:class:`vhma.Cage`), has no degenerate and no self-intersecting faces, has at most ``max_faces``
@@ -26,6 +34,7 @@ exact solid-angle sum of the cage) and lies at least ``clearance`` from every fa
 
 from __future__ import annotations
 
+import time
 import warnings
 from dataclasses import dataclass
 from os import PathLike
@@ -47,6 +56,8 @@ _MAX_SAFE_DECIMATION = 40_000
 _MIN_ENVELOPE_FACES = 20
 #: smallest face quality (height / longest edge) a returned cage may have
 MIN_FACE_QUALITY = 1e-4
+#: largest radius (grid steps) of the ball over which the offset field takes its minimum exactly
+_MAX_BALL_REACH = 8
 
 
 @dataclass
@@ -56,7 +67,8 @@ class CageReport:
     Attributes
     ----------
     attempts : list of dict
-        Per attempt: grid step, offset, face count and the reason it was refused (if it was).
+        Per attempt: grid step, offset, face count, the reason it was refused (if it was) and the
+        seconds it took.
     clearance : float
         The clearance that was guaranteed (absolute).
     min_distance : float
@@ -296,9 +308,14 @@ def _offset_field(grid, base: float, separation: float, floor: float) -> np.ndar
     if not np.isfinite(ridge).any():
         return offset
     reach = int(np.ceil(base / grid.step)) + 1
-    zz, yy, xx = np.mgrid[-reach : reach + 1, -reach : reach + 1, -reach : reach + 1]
-    ball = zz * zz + yy * yy + xx * xx <= reach * reach
-    nearby = ndimage.minimum_filter(ridge, footprint=ball, mode="constant", cval=np.inf)
+    if reach <= _MAX_BALL_REACH:
+        zz, yy, xx = np.mgrid[-reach : reach + 1, -reach : reach + 1, -reach : reach + 1]
+        ball = zz * zz + yy * yy + xx * xx <= reach * reach
+        nearby = ndimage.minimum_filter(ridge, footprint=ball, mode="constant", cval=np.inf)
+    else:
+        # a ball this large costs its volume per node: the enclosing cube is separable (and only
+        # shrinks the offset a little farther out)
+        nearby = ndimage.minimum_filter(ridge, size=2 * reach + 1, mode="constant", cval=np.inf)
     local = np.clip(separation * nearby, floor, base)
     return np.where(np.isfinite(nearby), local, offset)
 
@@ -336,6 +353,119 @@ def _quick_decimate(V: np.ndarray, F: np.ndarray, target: int) -> tuple[np.ndarr
         np.array(V, dtype=np.float64, order="C"), np.array(F, dtype=np.int32, order="C"), target_count=target
     )
     return np.asarray(V1, dtype=np.float64), np.asarray(F1, dtype=np.int64)
+
+
+def _count_components(n_vertices: int, F: np.ndarray) -> int:
+    """Connected components of a mesh (through shared vertices)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    rows = np.concatenate([F[:, 0], F[:, 1]])
+    cols = np.concatenate([F[:, 1], F[:, 2]])
+    graph = coo_matrix((np.ones(rows.size), (rows, cols)), shape=(n_vertices, n_vertices))
+    return int(connected_components(graph, directed=False)[0])
+
+
+def _defect_vertices(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Vertices where a mesh is not a closed, oriented 2-manifold: on edges used other than once in
+    each direction, on repeated faces, or where several face fans meet (sorted indices)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    nv = V.shape[0]
+    heads = F.reshape(-1).astype(np.int64)
+    tails = np.roll(F, -1, axis=1).reshape(-1).astype(np.int64)
+    directed = heads * nv + tails
+    uniq, inverse, counts = np.unique(directed, return_inverse=True, return_counts=True)
+    bad_edge = (counts[inverse.reshape(-1)] != 1) | ~np.isin(tails * nv + heads, directed) | (heads == tails)
+    bad = [heads[bad_edge], tails[bad_edge]]
+    key = np.sort(F, axis=1)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    bad.append(F[cnt[inv.reshape(-1)] > 1].reshape(-1))
+    if not bad_edge.any():
+        # edge-manifold: count the face fans around each vertex (as Cage does)
+        prev = np.roll(F, 1, axis=1).reshape(-1).astype(np.int64)
+        order = np.argsort(directed)
+        neighbour = order[np.searchsorted(directed[order], heads * nv + prev)]
+        n = heads.size
+        _, labels = connected_components(coo_matrix((np.ones(n), (np.arange(n), neighbour)), shape=(n, n)))
+        fans = np.unique(np.stack([heads, labels], 1), axis=0)[:, 0]
+        bad.append(np.flatnonzero(np.bincount(fans, minlength=nv) > 1))
+    return np.unique(np.concatenate(bad))
+
+
+def _simplify_unprotected(
+    V: np.ndarray, F: np.ndarray, protect: np.ndarray, target: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric decimation of the faces not in ``protect``, their border to the protected faces kept
+    in place, then the protected faces put back as they were."""
+    import fast_simplification
+
+    free = F[~protect]
+    used = np.unique(free)
+    remap = np.full(V.shape[0], -1, dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    n_target = max(int(target) - int(protect.sum()), free.shape[0] // 8, 4)
+    if n_target >= free.shape[0]:
+        return V, F
+    V1, F1 = fast_simplification.simplify(
+        np.ascontiguousarray(V[used]), remap[free].astype(np.int32), target_count=n_target, preserve_border=True
+    )
+    V1 = np.asarray(V1, dtype=np.float64)
+    F1 = np.asarray(F1, dtype=np.int64)
+    # the border vertices keep their exact coordinates: match the protected faces' vertices to them
+    lookup = {tuple(p): k for k, p in enumerate(V1.tolist())}
+    kept = F[protect]
+    kept_vertices = np.unique(kept)
+    index = np.empty(kept_vertices.size, dtype=np.int64)
+    extra = []
+    for n, (v, p) in enumerate(zip(kept_vertices.tolist(), V[kept_vertices].tolist())):
+        k = lookup.get(tuple(p))
+        if k is None:
+            k = V1.shape[0] + len(extra)
+            extra.append(v)
+        index[n] = k
+    V2 = np.concatenate([V1, V[np.asarray(extra, dtype=np.int64)].reshape(-1, 3)])
+    F2 = np.concatenate([F1, index[np.searchsorted(kept_vertices, kept)]])
+    return V2, F2
+
+
+def _quick_reduce(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.ndarray, np.ndarray]:
+    """Quadric decimation towards ``handoff`` faces that keeps a closed manifold free of
+    self-intersections.
+
+    Near small targets quadric decimation can pinch thin parts and narrow tunnels into
+    non-manifold edges and vertices, or fold faces through each other. Where it does, the envelope's
+    faces around those places are protected (kept as they are, and their border with them) and
+    the rest decimated again; a few rounds find every such place. The topology-safe decimator then
+    deals with the protected parts. Returns the envelope itself when no round succeeds.
+    """
+    from scipy.spatial import cKDTree
+
+    from .cage_checks import self_intersections
+
+    if F.shape[0] <= handoff:
+        return V, F
+    T = V[F]
+    area = 0.5 * float(np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1).sum())
+    # edge length of a mesh with the hand-off number of equilateral faces
+    reach = 2.0 * np.sqrt(4.0 * area / (np.sqrt(3.0) * handoff))
+    tree = cKDTree(T.mean(axis=1))
+    protect = np.zeros(F.shape[0], bool)
+    V1, F1 = _quick_decimate(V, F, handoff)
+    for _ in range(6):
+        bad = _defect_vertices(V1, F1)
+        if bad.size == 0:
+            pairs = self_intersections(V1, F1)
+            if pairs.size == 0:
+                return V1, F1
+            bad = np.unique(F1[pairs.reshape(-1)])
+        hits = tree.query_ball_point(V1[bad], reach)
+        protect[np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])] = True
+        if protect.mean() > 0.5:
+            break
+        V1, F1 = _simplify_unprotected(V, F, protect, handoff)
+    return V, F
 
 
 def _is_closed_manifold(V: np.ndarray, F: np.ndarray) -> bool:
@@ -500,8 +630,13 @@ def make_cage(
 
     def finish(V, F, note):
         cage, reason, dmin, wmin = _check(V, F, points, clearance, max_faces)
-        attempts.append({**note, "faces": int(F.shape[0]), "refused": reason or None})
+        refuse(note, F, reason or None)
         return cage, reason, dmin, wmin
+
+    def refuse(note, F, reason):
+        now = time.perf_counter()
+        seconds = now - note.pop("_t0", now)
+        attempts.append({**note, "faces": int(F.shape[0]), "refused": reason, "seconds": seconds})
 
     result = None
     if max_faces < _MIN_ENVELOPE_FACES:
@@ -523,6 +658,7 @@ def make_cage(
         else:
             spacing = 0.0
         for attempt in range(max_attempts):
+            t0 = time.perf_counter()
             step = diag / (resolution / 1.35**attempt)
             base = (2.0 * step + clearance) * 1.5**attempt if offset is None else float(offset) * 1.5**attempt
             base = max(base, 0.75 * spacing)
@@ -532,32 +668,31 @@ def make_cage(
             cutoff = base / separation if separation > 0 else base
             grid = DistanceGrid.build(samples, step, margin=cutoff + 2 * step, cutoff=cutoff + 2 * step)
             field = _offset_field(grid, base, separation, floor=max(0.75 * step, 0.75 * spacing))
-            V, F, _ = envelope_surface(grid, field)
-            note = {"attempt": attempt, "step": step, "offset": base, "envelope_faces": int(F.shape[0])}
-            # Quick quadric decimation straight to the hand-off size; near small targets it can
-            # pinch thin parts, so larger targets are tried in turn and the first closed manifold
-            # result goes to the topology-safe decimator.
-            handoff = max(_HANDOFF_FACES, 4 * max_faces)
-            if F.shape[0] > handoff:
-                for target in (handoff, 2 * handoff, 4 * handoff, 8 * handoff):
-                    if target >= F.shape[0]:
-                        break
-                    V1, F1 = _quick_decimate(V, F, target)
-                    if _is_closed_manifold(V1, F1):
-                        V, F = V1, F1
-                        break
-            if F.shape[0] > _MAX_SAFE_DECIMATION:
-                attempts.append({**note, "faces": int(F.shape[0]), "refused": "quick decimation broke topology"})
+            V, F, _ = envelope_surface(grid, field, inside=samples)
+            note = {"attempt": attempt, "step": step, "offset": base, "envelope_faces": int(F.shape[0]), "_t0": t0}
+            parts = _count_components(V.shape[0], F)
+            if 4 * parts > max_faces:
+                # every closed part needs a tetrahedron at least: no decimation can meet the budget
+                # until a larger offset merges parts
+                refuse(note, F, f"the envelope has {parts} separate parts, more than a {max_faces}-face cage can hold")
                 continue
-            V, F = decimate(V, F, max_faces, hull_slack=0.5 * max(0.75 * step - clearance, 0.0))
+            # Quick quadric decimation to the hand-off size, protecting the places where it would
+            # break the manifold; the topology-safe decimator finishes.
+            handoff = max(_HANDOFF_FACES, 4 * max_faces)
+            V, F = _quick_reduce(V, F, handoff)
+            if F.shape[0] > _MAX_SAFE_DECIMATION:
+                refuse(note, F, "quick decimation broke topology")
+                continue
+            slack = 0.5 * max(0.75 * step - clearance, 0.0)
+            V, F = decimate(V, F, max_faces, hull_slack=slack, points=points, clearance=clearance)
             hull = F.shape[0] <= max_faces
             if not hull:
-                # the hull constraint can stall on bumpy envelopes: finish without it (the push
-                # below restores containment)
-                V, F = decimate(V, F, max_faces)
-            F = flip_slivers(V, F)
+                # the hull constraint can stall on bumpy envelopes: finish without it (the points
+                # stay enclosed all the same)
+                V, F = decimate(V, F, max_faces, points=points, clearance=clearance)
+            F = flip_slivers(V, F, points=points, clearance=clearance)
             if F.shape[0] > max_faces:
-                attempts.append({**note, "faces": int(F.shape[0]), "refused": "decimation stopped above budget"})
+                refuse(note, F, f"decimation stopped at {F.shape[0]} faces, above the budget")
                 continue
             V, ok = _enclose(V, F, points, clearance, hull=hull)
             cage, reason, dmin, wmin = finish(V, F, note)
@@ -570,8 +705,9 @@ def make_cage(
             cage, reason, dmin, wmin = finish(V, F, {"kind": "box"})
             if cage is not None:
                 warnings.warn(
-                    "make_cage: no envelope cage met every guarantee "
-                    f"({attempts[-2]['refused']}); returning the padded bounding box",
+                    f"make_cage: no envelope cage with at most {max_faces} faces met every guarantee in "
+                    f"{len(attempts) - 1} attempts (last: {attempts[-2]['refused']}); returning the padded "
+                    "bounding box",
                     stacklevel=2,
                 )
                 result = (cage, dmin, wmin)
