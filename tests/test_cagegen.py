@@ -233,3 +233,144 @@ def test_triangle_pairs_intersect_shared_vertex_and_edge_cases():
     FA = np.array([[0, 1, 2]] * 4)
     FB = np.array([[0, 3, 4], [0, 5, 6], [0, 7, 8], [2, 1, 9]])
     np.testing.assert_array_equal(triangle_pairs_intersect(A, B, FA, FB, 1e-12), [True, False, True, True])
+
+
+# ---- thin and nearly touching parts, the checked decimation, failing fast ------------------------
+
+
+def _rotation(axis, angle):
+    return trimesh.transformations.rotation_matrix(angle, axis)
+
+
+def _feathers(n: int = 12, thick: float = 0.003) -> trimesh.Trimesh:
+    """A ball with a fan of thin tilted plates, nearly touching at their roots (like a bird's tail)."""
+    parts = [trimesh.creation.icosphere(subdivisions=2, radius=0.15)]
+    for i in range(n):
+        plate = trimesh.creation.box((0.8, 0.12, thick))
+        plate.apply_translation((0.5, 0.0, 0.0))
+        plate.apply_transform(_rotation([1, 0, 0], 0.3 + 0.05 * i))
+        plate.apply_transform(_rotation([0, 0, 1], (i - n / 2) * 0.4 / n))
+        plate.apply_transform(_rotation([0, 1, 0], 0.2 * np.sin(i)))
+        parts.append(plate)
+    return trimesh.util.concatenate(parts)
+
+
+def test_feathers_get_a_cage_at_the_first_attempt():
+    # Before the decimation was checked, every attempt on this shape (like chicken-crossing's tail)
+    # ended in self-intersecting or leaking cages.
+    cage, report = _check(_feathers(), max_faces=80)
+    assert report.attempts[0]["refused"] is None
+    assert cage.n_faces > 12  # not the bounding box
+
+
+def test_nearly_touching_legs_stay_valid():
+    a = trimesh.creation.capsule(height=1.0, radius=0.1)
+    b = trimesh.creation.capsule(height=1.0, radius=0.1)
+    b.apply_translation((0.203, 0.0, 0.0))  # a gap of 0.003 (0.2% of the diagonal)
+    body = trimesh.creation.box((0.6, 0.3, 0.2))
+    body.apply_translation((0.1, 0.0, 0.7))
+    cage, report = _check(trimesh.util.concatenate([a, b, body]), max_faces=60)
+    assert report.attempts[0]["refused"] is None
+
+
+def test_envelope_keeps_thin_sheets_inside():
+    from vhma.cage_envelope import DistanceGrid, envelope_surface, sample_triangles
+
+    u, v = np.meshgrid(np.linspace(0, 1, 25), np.linspace(0, 1, 25))
+    P = np.stack([u, v, 0.3 * u + 0.05 * np.sin(6 * v)], -1).reshape(-1, 3)  # an open sheet
+    idx = np.arange(625).reshape(25, 25)
+    F = np.concatenate([
+        np.stack([idx[:-1, :-1], idx[1:, :-1], idx[:-1, 1:]], -1).reshape(-1, 3),
+        np.stack([idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]], -1).reshape(-1, 3),
+    ])
+    step = 0.05
+    samples = np.concatenate([P, sample_triangles(P, F, 0.5 * step)])
+    grid = DistanceGrid.build(samples, step, margin=3 * step, cutoff=3 * step)
+    V, T, _ = envelope_surface(grid, 0.75 * step)
+    some = samples[::5]
+    assert (winding_numbers(some, V, T) < 0.5).any()  # the offset alone loses parts of the sheet
+    V, T, _ = envelope_surface(grid, 0.75 * step, inside=samples)
+    assert winding_numbers(some, V, T).min() > 0.5
+
+
+def test_local_guard_refuses_intersections_and_escaping_points():
+    from vhma.cage_decimate import LocalGuard
+
+    # two unit tetrahedra side by side, and a point inside the first
+    tet = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    V = np.concatenate([tet, tet + [1.2, 0, 0]])
+    F = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
+    F = np.concatenate([F, F + 4])
+    point = np.array([[0.2, 0.2, 0.2]])
+    guard = LocalGuard(V, F, point, clearance=0.01)
+    star = [1, 2, 3]  # the faces at vertex 3 of the first tetrahedron
+
+    def move_vertex_3(to):
+        new = [F[f].tolist() for f in star]
+        corners = np.where((F[star] == 3)[..., None], to, V[F[star]])
+        return guard.allows(star, new, corners, np.asarray(to, float))
+
+    assert move_vertex_3([0.1, 0.1, 1.3])  # outward: fine
+    assert not move_vertex_3([0.1, 0.1, 0.15])  # the point would end up outside
+    assert not move_vertex_3([0.15, 0.15, 0.21])  # within the clearance of the point
+    assert not move_vertex_3([1.6, 0.2, 0.2])  # into the second tetrahedron
+
+
+def test_checked_decimation_keeps_points_inside_and_faces_apart():
+    from vhma.cage_checks import closest_faces
+    from vhma.cage_decimate import decimate
+
+    mesh = trimesh.creation.icosphere(subdivisions=4)
+    V = np.asarray(mesh.vertices) * (1.0, 1.0, 0.25)  # a flat ellipsoid: decimation wants to cut in
+    rng = np.random.default_rng(6)
+    pts = rng.normal(size=(2000, 3))
+    pts = 0.9 * pts / np.linalg.norm(pts, axis=1, keepdims=True) * (1.0, 1.0, 0.25)
+    V1, F1 = decimate(V, mesh.faces, 60, intersections=False)  # unchecked: cuts within the clearance
+    assert np.isfinite(closest_faces(pts, V1, F1, 0.005)[0]).any()
+    V2, F2 = decimate(V, mesh.faces, 60, points=pts, clearance=0.005)
+    assert F2.shape[0] <= 60
+    assert self_intersections(V2, F2).size == 0
+    assert winding_numbers(pts, V2, F2).min() > 0.5
+    dist, _ = closest_faces(pts, V2, F2, 0.005)
+    assert not np.isfinite(dist).any()
+
+
+def test_too_many_parts_for_the_budget_fails_fast_with_the_reason():
+    import time
+    import warnings
+
+    rng = np.random.default_rng(7)
+    parts = []
+    for _ in range(20):
+        ball = trimesh.creation.icosphere(subdivisions=2, radius=0.05)
+        ball.apply_translation(rng.uniform(-3, 3, 3))
+        parts.append(ball)
+    mesh = trimesh.util.concatenate(parts)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        cage, report = make_cage(mesh, max_faces=40, return_report=True)
+    seconds = time.perf_counter() - t0
+    assert cage.n_faces == 12  # the padded bounding box, which meets every guarantee
+    assert_guarantees(cage, np.asarray(mesh.vertices), 40, report.clearance)
+    assert any("bounding box" in str(w.message) for w in caught)
+    assert "separate parts" in report.attempts[0]["refused"]
+    assert seconds < 30  # no decimation was attempted on envelopes that cannot fit
+
+
+@pytest.mark.parametrize("name, budget", [("chicken-crossing", 150)])
+def test_corpus_shape_with_thin_parts_gets_a_real_cage(corpus, name, budget):
+    from vhma.io.corpus import load_corpus_sequence
+
+    seq = load_corpus_sequence(name, corpus)
+    cage, report = make_cage(seq, max_faces=budget, return_report=True)
+    assert cage.n_faces > 12, report.attempts  # not the bounding-box fallback
+    assert_guarantees(cage, seq.reference, budget, report.clearance)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "name, budget", [("chicken-crossing", 300), ("chicken-crossing", 500), ("elephant-poses", 300)]
+)
+def test_corpus_shapes_with_thin_parts_get_real_cages_slow(corpus, name, budget):
+    test_corpus_shape_with_thin_parts_gets_a_real_cage(corpus, name, budget)
