@@ -35,23 +35,27 @@ def _cone_winding(P: np.ndarray, faces: np.ndarray, apex: np.ndarray) -> np.ndar
     For the closed surface made of ``faces`` and of triangles that all have ``apex`` as a corner
     (their cones are flat), this is its winding number at every point off the tetrahedra's sides.
     """
+    from .cage_checks import _cross as cross
+    from .cage_checks import _rowdot as dot
+
     a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
-    volume = np.einsum("ij,ij->i", np.cross(b - a, c - a), apex - a)
-    scale = np.linalg.norm(b - a, axis=1) * np.linalg.norm(c - a, axis=1) * np.linalg.norm(apex - a, axis=1)
-    solid = np.abs(volume) > 1e-12 * scale
-    if not solid.any():
-        return np.zeros(P.shape[0])
-    a, b, c, volume = a[solid], b[solid], c[solid], volume[solid]
     x = np.broadcast_to(apex, a.shape)
+    ab, ac, ax = b - a, c - a, x - a
+    volume = dot(cross(ab, ac), ax)
+    scale = np.sqrt(dot(ab, ab) * dot(ac, ac) * dot(ax, ax))
+    solid = np.abs(volume) > 1e-12 * scale
+    if not solid.all():
+        if not solid.any():
+            return np.zeros(P.shape[0])
+        a, b, c, x, volume = a[solid], b[solid], c[solid], x[solid], volume[solid]
     sign = np.sign(volume)
     # the four faces of each tetrahedron, normals pointing inwards (to the opposite corner)
-    normals, offsets = [], []
-    for p, q, r in ((a, b, c), (a, x, b), (b, x, c), (c, x, a)):
-        n = np.cross(q - p, r - p) * sign[:, None]
-        normals.append(n)
-        offsets.append(np.einsum("ij,ij->i", n, p))
-    N = np.stack(normals, axis=1)  # (t, 4, 3)
-    D = np.stack(offsets, axis=1)  # (t, 4)
+    N = np.empty((a.shape[0], 4, 3))
+    D = np.empty((a.shape[0], 4))
+    for k, (p, q, r) in enumerate(((a, b, c), (a, x, b), (b, x, c), (c, x, a))):
+        n = cross(q - p, r - p) * sign[:, None]
+        N[:, k] = n
+        D[:, k] = dot(n, p)
     values = P @ N.reshape(-1, 3).T - D.reshape(-1)
     inside = (values.reshape(P.shape[0], -1, 4) > 0).all(axis=2)
     return inside.astype(np.float64) @ sign
@@ -60,14 +64,17 @@ def _cone_winding(P: np.ndarray, faces: np.ndarray, apex: np.ndarray) -> np.ndar
 def _near_pairs(Q: np.ndarray, tris: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
     """(point, triangle) index pairs that may be closer than ``reach``: within reach of the
     triangle's plane and of its bounding box."""
-    n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    height = np.abs(Q @ n.T - np.einsum("ij,ij->i", n, tris[:, 0]))
+    from .cage_checks import _cross as cross
+    from .cage_checks import _rowdot as dot
+
+    n = cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
+    n /= np.maximum(np.sqrt(dot(n, n)), 1e-300)[:, None]
+    height = np.abs(Q @ n.T - dot(n, tris[:, 0]))
     lo, hi = tris.min(axis=1) - reach, tris.max(axis=1) + reach
-    inside = np.ones(height.shape, bool)
+    inside = height < reach
     for k in range(3):
         inside &= (Q[:, None, k] >= lo[None, :, k]) & (Q[:, None, k] <= hi[None, :, k])
-    return np.nonzero(inside & (height < reach))
+    return np.nonzero(inside)
 
 
 class LocalGuard:
