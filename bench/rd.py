@@ -237,6 +237,18 @@ def quick_cage(seq):
     return box_cage(lo - pad, hi + pad, divisions=2)
 
 
+def vhma_cage(seq):
+    """The cage ``vhma.encode`` would generate for this sequence (its default face budget and policy)."""
+    from vhma.encoder import default_cage_faces
+    from vhma.sequence import Sequence
+    from vhma.transfer import target_cage_for
+
+    ref = np.asarray(seq.reference, dtype=np.float64)
+    shape = Sequence(ref[None], reference=ref, faces=seq.faces, tets=seq.tets, polygons=seq.polygons,
+                     components=seq.components)
+    return target_cage_for(shape, max_faces=default_cage_faces(ref.shape[0]))
+
+
 def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool = True,
                   include_vhma: bool = True, quick: bool = False, on_sequence=None) -> dict:
     """Run every coder on every sequence at every target.
@@ -305,15 +317,21 @@ def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool 
                 "sweep": [],
                 "errors": {},
             }
+            vhma_options: dict = {}
             for coder in coders + ([VHMA] if use_vhma else []):
                 label = coder if isinstance(coder, str) else coder.name
                 try:
+                    if label == VHMA:
+                        # one cage per sequence, made by the encoder's own policy, shared by every run
+                        t0 = time.perf_counter()
+                        vhma_options = {"cage": quick_cage(seq) if quick else vhma_cage(seq)}
+                        entry["vhma_cage_seconds"] = time.perf_counter() - t0
+                        entry["vhma_cage_faces"] = int(vhma_options["cage"].n_faces)
                     for pct in targets:
                         bound = pct / 100.0 * bench.diagonal
                         t0 = time.perf_counter()
                         if label == VHMA:
-                            options = {"cage": quick_cage(seq)} if quick else {}
-                            r = run_vhma(seq, bench, bound, Path(tmp), **options)
+                            r = run_vhma(seq, bench, bound, Path(tmp), **vhma_options)
                         else:
                             r = coder.encode(bench, bound)
                         row = r.summary(bench)
@@ -321,7 +339,8 @@ def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool 
                         _log(f"{name} {label} @ {pct:g}%: {row['bpvf']:.2f} bpvf, max {row['max_percent']:.4f}%"
                              f"{'' if row['met'] else ' (target not met)'} ({time.perf_counter() - t0:.1f} s)")
                     if sweep:
-                        points = _vhma_sweep(seq, bench, Path(tmp)) if label == VHMA else coder.sweep(bench)
+                        points = (_vhma_sweep(seq, bench, Path(tmp), **vhma_options) if label == VHMA
+                                  else coder.sweep(bench))
                         entry["sweep"].extend(p.summary(bench) for p in points)
                 except Exception as exc:  # one coder failing must not lose the others' results
                     entry["errors"][label] = f"{type(exc).__name__}: {exc}"
@@ -345,12 +364,15 @@ def json_ready(value):
     return value
 
 
-def _vhma_sweep(seq, bench: BenchSequence, workdir: Path) -> list[BaselineResult]:
-    """vhma without residuals (the low-rate end), where the encoder supports it."""
-    try:
-        return [run_vhma(seq, bench, None, workdir, residuals=False)]
-    except TypeError:  # the encoder has no such option (yet)
-        return []
+#: looser max-error bounds (% of the diagonal) of vhma's rate sweep, for the low-rate end of the plots
+SWEEP_BOUNDS = (2.0, 1.0, 0.5, 0.3)
+
+
+def _vhma_sweep(seq, bench: BenchSequence, workdir: Path, **options) -> list[BaselineResult]:
+    """vhma at looser bounds and without residuals (the low-rate end)."""
+    points = [run_vhma(seq, bench, pct / 100.0 * bench.diagonal, workdir, **options) for pct in SWEEP_BOUNDS]
+    points.append(run_vhma(seq, bench, None, workdir, residuals=False, **options))
+    return points
 
 
 # --------------------------------------------------------------------------------------------------

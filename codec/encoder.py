@@ -82,6 +82,8 @@ def default_cage_faces(n_points: int) -> int:
 COEFFICIENT_STEP_RATIOS = (0.25, 0.5)
 #: coefficient step as a fraction of the bbox diagonal (without residuals)
 COEFFICIENT_STEP_NO_RESIDUALS = 2e-5
+#: frames from which the rest-pose candidate (no harmonic motion, all in the residual model) is tried
+REST_MIN_FRAMES = 32
 #: largest rank of the residual trajectory model the encoder tries
 MAX_DETAIL_RANK = 128
 #: relative disagreement allowed between basis evaluations on different machines and backends
@@ -404,8 +406,9 @@ def encode(
         return report
     # rate-distortion choice of the coefficient step: code with each candidate, keep the smallest file
     best = None
+    memo: dict = {}
     for ratio in COEFFICIENT_STEP_RATIOS:
-        report, data = _write(*args, ratio * bound, *rest, dry_run=True, detail_model=detail)
+        report, data = _write(*args, ratio * bound, *rest, dry_run=True, detail_model=detail, memo=memo)
         if best is None or len(data) < len(best[1]):
             best = (report, data)
     report, data = best
@@ -589,7 +592,7 @@ def _residual_bytes(R: np.ndarray, step: float, G: int, bcc: bool, level: int) -
     return total
 
 
-def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool) -> DetailModel | None:
+def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool, level: int = 19) -> DetailModel | None:
     """The residual trajectory model that minimises model plus lattice residual bytes (None: none pays).
 
     ``E`` (F, m, 3) is what the harmonic map leaves; sizes are estimated at a fast zstd level.
@@ -607,9 +610,12 @@ def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool) -> DetailMode
         key = (rank, fraction)
         if key not in cache:
             model = fitter.fit(rank, fraction * step)
-            modelled = model.positions(0, F)
-            size = len(model.pack(_SEARCH_LEVEL)) + _residual_bytes(E - modelled, step, G, bcc, _SEARCH_LEVEL)
-            cache[key] = (size, model)
+            packed = len(model.pack(_SEARCH_LEVEL))
+            if not DetailModel.plausible(model.rank, E.shape[1], packed):
+                cache[key] = (math.inf, None)  # more compressible than a decoder accepts: not written
+            else:
+                modelled = model.positions(0, F)
+                cache[key] = (packed + _residual_bytes(E - modelled, step, G, bcc, _SEARCH_LEVEL), model)
         return cache[key]
 
     best = (base, None)
@@ -621,7 +627,7 @@ def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool) -> DetailMode
         got = cost(rank, fraction)
         if got[0] < best[0]:
             best, worse = got, 0
-        else:
+        elif best[1] is not None:  # past the best rank (low ranks may lose while higher ones win)
             worse += 1
             if worse >= 2:
                 break
@@ -633,13 +639,15 @@ def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool) -> DetailMode
     fraction = best[1].step / step
     for r in sorted({max(1, round(rank * 0.75)), min(max_rank, round(rank * 1.33))} - {rank}):
         best = min(best, cost(r, fraction), key=lambda c: c[0])
-    return best[1]
+    model = best[1]
+    # the file's zstd level may code it smaller than the search did: the decoder's bound holds on that
+    return model if DetailModel.plausible(model.rank, E.shape[1], len(model.pack(level))) else None
 
 
 def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
            base_step, G, diagonal, level, provenance, external_reference, timings, t_start,
            coefficient_model: str = "auto", residual_lattice: str = "bcc", dry_run: bool = False,
-           detail_model: bool | int = True):
+           detail_model: bool | int = True, memo: dict | None = None):
     """Code and write the file; with ``dry_run`` return ``(report, bytes)`` and write nothing."""
     frames = seq.frames
     F, m, _ = frames.shape
@@ -670,6 +678,13 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
             candidates.append(("low-rank", W_lr, weights, model.pack(level), factored))
         elif coefficient_model == "low-rank":
             raise InvalidInputError("a low-rank coefficient model does not apply to so few frames")
+    if (coefficient_model == "auto" and bound is not None and detail_model is True and F >= REST_MIN_FRAMES
+            and not (memo or {}).get("rest_tried")):
+        if memo is not None:  # it does not depend on the coefficient step: one try per encode
+            memo["rest_tried"] = True
+        # the rest pose alone (all coefficient integers zero), every motion left to the residual
+        # trajectory model: a PCA of the sequence, which long low-rank sequences can favour
+        candidates.append(("rest", np.broadcast_to(W_id, W.shape), np.zeros(W.shape, dtype=np.int64), None, 0.0))
     timings["quantize"] = time.perf_counter() - t
     t = time.perf_counter()
     streams = []
@@ -678,10 +693,12 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
         if bound is not None and detail_model is not False:
             remainder = frames - np.einsum("ma,fak->fmk", Phi, W_hat)
             if detail_model is True:
-                detail = _search_detail(remainder, bound, G, bcc)
+                detail = _search_detail(remainder, bound, G, bcc, level)
             else:  # a forced rank
                 detail = DetailFitter(remainder).fit(int(detail_model),
                                                      DETAIL_STEP_FRACTIONS[0] * _residual_step(bound, 0.0, bcc))
+                if not DetailModel.plausible(detail.rank, m, len(detail.pack(level))):
+                    detail = None
             del remainder
         streams.append(_code_streams(mode, Phi, frames, W_hat, ints, cbas, bound, G, cage_obj.n_vertices,
                                      diagonal, level, show_progress=(i == 0), factored_scale=factored, bcc=bcc,

@@ -191,6 +191,11 @@ def bcc_points(n: np.ndarray, cell: float) -> np.ndarray:
 # ---- low-rank model of the residual trajectories (RBAS, format 1.1) -------------------------------
 
 
+#: most basis values per payload byte a residual model may declare (zstd inflates long zero runs
+#: about this much; a coarse model at a loose bound measured 118 on horse-gallop)
+DETAIL_VALUES_PER_BYTE = 1024
+
+
 @dataclass
 class DetailModel:
     """Low-rank model of what the harmonic map leaves over: ``E_t = s (mean + tau sum_k w_tk B_k)``.
@@ -235,6 +240,12 @@ class DetailModel:
         return (struct.pack("<Idi", self.rank, self.step, self.weight_exponent) + encode_ints(self.mean, level)
                 + encode_ints(self.basis, level) + encode_ints(np.diff(self.weights, axis=0, prepend=0), level))
 
+    @staticmethod
+    def plausible(rank: int, n_points: int, payload_bytes: int) -> bool:
+        """Whether ``rank x n_points x 3`` basis values can come from ``payload_bytes`` bytes (the
+        decoder's allocation bound; the encoder writes no model beyond it)."""
+        return rank * n_points * 3 <= DETAIL_VALUES_PER_BYTE * payload_bytes + 4096
+
     @classmethod
     def unpack(cls, payload: bytes, n_points: int, n_frames: int) -> DetailModel:
         r = Reader(payload, "RBAS")
@@ -245,8 +256,8 @@ class DetailModel:
             raise CorruptDataError(f"RBAS: step {step!r} outside 1e-30..1e30")
         if not -64 <= exponent <= 64:
             raise CorruptDataError(f"RBAS: weight exponent {exponent} out of range")
-        # like CBAS: a real basis is rounded data, far from free to code; a larger claim is hostile
-        if rank * n_points * 3 > 64 * len(payload) + 4096:
+        # a real basis is rounded data, never nearly free to code; a larger claim is hostile
+        if not cls.plausible(rank, n_points, len(payload)):
             raise CorruptDataError(f"RBAS: rank {rank} over {n_points} points impossible for {len(payload)} bytes")
         mean, used = decode_ints(r.data[r.pos :], n_points * 3, "RBAS mean")
         r.take(used)

@@ -208,3 +208,31 @@ def test_coder_order_with_coincident_points(tmp_path):
     f = vhma.open(tmp_path / "t.vhma")
     assert np.linalg.norm(f.frames() - touching.frames[:, perm], axis=2).max() <= f.header.max_error
     assert np.array_equal(_face_set(f.faces), _face_set(_inverse(perm)[faces]))
+
+
+def test_rest_pose_candidate_for_long_pure_detail_sequences(tmp_path):
+    """With no motion a cage can express, the rest pose plus the residual model (a PCA) wins."""
+    rng = np.random.default_rng(4)
+    ref = rng.uniform(-0.4, 0.4, (150, 3))
+    modes = 0.01 * rng.standard_normal((2, 150, 3))
+    frames = np.stack([ref + np.sin(0.3 * t) * modes[0] + np.cos(0.2 * t) * modes[1] for t in range(40)])
+    seq = Sequence(frames, reference=ref)
+    report = encode(seq, tmp_path / "rest.vhma", max_error="0.05%", cage=CAGE)
+    f = vhma.open(tmp_path / "rest.vhma")
+    assert f.meta["coefficient_model"] == "rest"
+    assert f.meta["detail_rank"] >= 2
+    assert np.abs(f.coefficients() - f.coefficients()[:1]).max() == 0  # the rest pose in every frame
+    assert np.linalg.norm(f.frames() - frames, axis=2).max() <= report.max_error_bound
+
+
+@pytest.mark.parametrize("max_error", ["0.5%", "2%"])
+def test_loose_bounds_write_only_models_the_decoder_accepts(tmp_path, max_error):
+    """At loose bounds a residual model is nearly all zeros (very compressible): the encoder keeps
+    only what the decoder's allocation bound accepts, and the file always opens."""
+    seq = _detail_sequence(n_frames=12, n_points=4000, seed=2)
+    for model in ("auto", 5):
+        report = encode(seq, tmp_path / "loose.vhma", max_error=max_error, cage=CAGE, residual_model=model)
+        f = vhma.open(tmp_path / "loose.vhma")
+        assert np.linalg.norm(f.frames() - seq.frames, axis=2).max() <= report.max_error_bound
+        if f._detail is not None:
+            assert DetailModel.plausible(f._detail.rank, seq.n_points, report.chunk_bytes["RBAS"] - 12)
