@@ -581,15 +581,22 @@ DETAIL_STEP_FRACTIONS = (0.25, 0.125, 0.5)
 _SEARCH_LEVEL = 3
 
 
-def _residual_bytes(R: np.ndarray, step: float, G: int, bcc: bool, level: int) -> int:
-    """Bytes of the lattice residuals of R (F, m, 3), group by group (absolute or delta, the smaller)."""
+def _residual_bytes(R: np.ndarray, step: float, G: int, bcc: bool, level: int, starts=None) -> int:
+    """Bytes of the lattice residuals of R (F, m, 3), group by group (absolute or delta, the smaller).
+
+    ``starts`` (first frames of the groups to code) restricts the estimate to those groups.
+    """
     total = 0
-    for f0 in range(0, R.shape[0], G):
+    for f0 in range(0, R.shape[0], G) if starts is None else starts:
         block = R[f0:f0 + G]
         r = bcc_quantize(block, step) if bcc else np.round(block / step).astype(np.int64)
         absolute = len(encode_ints(r, level))
         total += min(absolute, len(encode_ints(np.diff(r, axis=0, prepend=0), level))) if r.shape[0] > 1 else absolute
     return total
+
+
+#: frame groups whose residuals the residual-model search codes (evenly spread; the rest extrapolated)
+_SEARCH_GROUPS = 4
 
 
 def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool, level: int = 19) -> DetailModel | None:
@@ -601,7 +608,20 @@ def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool, level: int = 
     if F < 4:
         return None
     step = _residual_step(bound, 0.0, bcc)
-    base = _residual_bytes(E, step, G, bcc, _SEARCH_LEVEL)
+    starts = list(range(0, F, G))
+    scale = 1.0
+    if len(starts) > _SEARCH_GROUPS:  # estimate on a few groups spread over the sequence
+        chosen = [starts[round(i * (len(starts) - 1) / (_SEARCH_GROUPS - 1))] for i in range(_SEARCH_GROUPS)]
+        scale = F / sum(min(G, F - f0) for f0 in chosen)
+        starts = chosen
+    frames_used = np.concatenate([np.arange(f0, min(F, f0 + G)) for f0 in starts])
+    E_used = E[frames_used]
+    starts_used = np.cumsum([0] + [min(G, F - f0) for f0 in starts[:-1]]).tolist()
+
+    def residual_bytes(R: np.ndarray) -> float:
+        return scale * _residual_bytes(R, step, G, bcc, _SEARCH_LEVEL, starts_used)
+
+    base = residual_bytes(E_used)
     fitter = DetailFitter(E)
     max_rank = min(F - 1, fitter.s.size, MAX_DETAIL_RANK)
     cache: dict = {}
@@ -614,8 +634,9 @@ def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool, level: int = 
             if not DetailModel.plausible(model.rank, E.shape[1], packed):
                 cache[key] = (math.inf, None)  # more compressible than a decoder accepts: not written
             else:
-                modelled = model.positions(0, F)
-                cache[key] = (packed + _residual_bytes(E - modelled, step, G, bcc, _SEARCH_LEVEL), model)
+                mean, comps = model.parts()
+                modelled = (model.weights[frames_used].astype(np.float64) @ comps + mean).reshape(E_used.shape)
+                cache[key] = (packed + residual_bytes(E_used - modelled), model)
         return cache[key]
 
     best = (base, None)
