@@ -5,7 +5,10 @@ frame is fitted onto the cage's harmonic basis at the reference points by least 
 residuals, one QR-grade ``lstsq`` for all frames). The harmonic projection error is the per-point
 Euclidean distance between each frame and its fit, reported as mean and max in percent of the
 sequence's bounding-box diagonal. The seed paper (Figure 2) reports about 0.1% mean on horse-gallop
-for its own cages. Times are those of ``make_cage`` alone, on this machine.
+for its own cages. Times are those of ``make_cage`` alone, on this machine; the table also says how
+many envelope attempts it made and whether it fell back to the padded bounding box. Shapes with thin
+or nearly touching parts (``--sequences chicken-crossing,elephant-poses``) exercise the checked
+decimation.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 
 __all__ = ["add_arguments", "run", "projection_error", "benchmark"]
 
@@ -66,8 +70,11 @@ def benchmark(sequences, budgets, corpus=None, save=None, log=None) -> list[dict
         seq = load_corpus_sequence(name, corpus)
         for budget in budgets:
             t0 = time.perf_counter()
-            cage = vhma.make_cage(seq, max_faces=budget)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                cage, report = vhma.make_cage(seq, max_faces=budget, return_report=True)
             seconds = time.perf_counter() - t0
+            fallback = any("bounding box" in str(w.message) for w in caught)
             mean, worst = projection_error(cage, seq.reference, seq.frames)
             row = {
                 "sequence": name,
@@ -77,6 +84,8 @@ def benchmark(sequences, budgets, corpus=None, save=None, log=None) -> list[dict
                 "cage_faces": cage.n_faces,
                 "cage_vertices": cage.n_vertices,
                 "seconds": seconds,
+                "attempts": sum(1 for a in report.attempts if "attempt" in a),
+                "bounding_box_fallback": fallback,
                 "mean_error_percent": mean,
                 "max_error_percent": worst,
             }
@@ -85,19 +94,24 @@ def benchmark(sequences, budgets, corpus=None, save=None, log=None) -> list[dict
                 Path(save).mkdir(parents=True, exist_ok=True)
                 cage.save(Path(save) / f"{name}-{budget}.obj")
             if log is not None:
-                log(f"{name} {budget}: {cage.n_faces} faces, {seconds:.1f} s, mean {mean:.4f}% max {worst:.4f}%")
+                log(
+                    f"{name} {budget}: {cage.n_faces} faces{' (bounding box)' if fallback else ''}, {seconds:.1f} s, "
+                    f"mean {mean:.4f}% max {worst:.4f}%"
+                )
     return rows
 
 
 def _table(rows: list[dict]) -> str:
     lines = [
-        "| sequence | frames x points | max faces | cage faces | make_cage s | mean error % | max error % |",
-        "|---|---|---|---|---|---|---|",
+        "| sequence | frames x points | max faces | cage faces | attempts | make_cage s | mean error % | max error % |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        faces = f"{r['cage_faces']} (box)" if r.get("bounding_box_fallback") else f"{r['cage_faces']}"
         lines.append(
-            f"| {r['sequence']} | {r['frames']} x {r['points']} | {r['max_faces']} | {r['cage_faces']} | "
-            f"{r['seconds']:.1f} | {r['mean_error_percent']:.4f} | {r['max_error_percent']:.3f} |"
+            f"| {r['sequence']} | {r['frames']} x {r['points']} | {r['max_faces']} | {faces} | "
+            f"{r.get('attempts', '')} | {r['seconds']:.1f} | {r['mean_error_percent']:.4f} | "
+            f"{r['max_error_percent']:.3f} |"
         )
     return "\n".join(lines)
 
