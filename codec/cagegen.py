@@ -681,7 +681,7 @@ def make_cage(
             handoff = max(_HANDOFF_FACES, 4 * max_faces)
             V, F = _quick_reduce(V, F, handoff)
             if F.shape[0] > _MAX_SAFE_DECIMATION:
-                refuse(note, F, "quick decimation broke topology")
+                refuse(note, F, f"quick decimation kept no closed manifold below {_MAX_SAFE_DECIMATION} faces")
                 continue
             slack = 0.5 * max(0.75 * step - clearance, 0.0)
             V, F = decimate(V, F, max_faces, hull_slack=slack, points=points, clearance=clearance)
