@@ -59,6 +59,14 @@ def _cases():
                        for k in range(8)])
     yield "points-residual-model", Sequence(detail, reference=ref), box_cage([-0.6] * 3, [0.6] * 3, 1), {
         "max_error": "0.05%", "residual_model": 2, "frames_per_group": 3, "reference_coding": "raw"}
+    # per-point amplitudes of three shared trajectories: the trajectory-space residual model wins
+    amp = rng.standard_normal((120, 3))
+    paths = 0.01 * np.stack([np.stack([np.sin(0.2 * k * (j + 1) + j * np.arange(3)) for k in range(48)])
+                             for j in range(3)])  # (3, F, 3)
+    ref2 = rng.uniform(-0.4, 0.4, (120, 3))
+    traj = ref2[None] * (1 + 0.01 * np.arange(48)[:, None, None]) + np.einsum("ij,jtc->tic", amp, paths)
+    yield "points-trajectory-model", Sequence(traj, reference=ref2), box_cage([-0.7] * 3, [0.7] * 3, 1), {
+        "max_error": "0.05%", "frames_per_group": 16, "reference_coding": "raw"}
 
 
 def write_vectors(folder: Path = VECTOR_DIR, rewrite: bool = False) -> list[Path]:

@@ -364,11 +364,8 @@ class VhmaFile:
                 out = np.ascontiguousarray(out.transpose(1, 0, 2))
         if self._detail is not None:
             f0 = g * self.header.frames_per_group
-            mean, comps = self._detail_parts
             with np.errstate(all="ignore"):
-                detail = self._detail.weights[f0:f0 + n].astype(np.float64) @ comps
-                detail += mean
-                out += detail.reshape(n, self.n_points, 3)
+                out += self._detail.positions(f0, f0 + n)
         if res is not None:
             step = self.header.residual_step
             bcc = bool(self.header.flags & FLAG_BCC_RESIDUALS)

@@ -49,6 +49,8 @@ from .header import (
 )
 from .quantize import (
     BCC_COVERING_RADIUS,
+    SHAPE_SPACE,
+    TRAJECTORY_SPACE,
     DetailFitter,
     DetailModel,
     bcc_points,
@@ -622,8 +624,20 @@ def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool, level: int = 
         return scale * _residual_bytes(R, step, G, bcc, _SEARCH_LEVEL, starts_used)
 
     base = residual_bytes(E_used)
-    fitter = DetailFitter(E)
-    max_rank = min(F - 1, fitter.s.size, MAX_DETAIL_RANK)
+    best_overall = (base, None)
+    for space in (SHAPE_SPACE, TRAJECTORY_SPACE):
+        got = _search_detail_space(DetailFitter(E, space), E_used, frames_used, step, residual_bytes, level)
+        if got[0] < best_overall[0]:
+            best_overall = got
+    return best_overall[1]
+
+
+def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float, residual_bytes, level: int):
+    """``(estimated bytes, model)`` of the best model in one space (model None: none beat no model)."""
+    F, m, _ = fitter.shape
+    samples = fitter.flat.shape[0]
+    max_rank = min(samples - 1, fitter.s.size, MAX_DETAIL_RANK)
+    base = residual_bytes(E_used)
     cache: dict = {}
 
     def cost(rank: int, fraction: float):
@@ -631,12 +645,10 @@ def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool, level: int = 
         if key not in cache:
             model = fitter.fit(rank, fraction * step)
             packed = len(model.pack(_SEARCH_LEVEL))
-            if not DetailModel.plausible(model.rank, E.shape[1], packed):
+            if not model.within_bounds(packed):
                 cache[key] = (math.inf, None)  # more compressible than a decoder accepts: not written
             else:
-                mean, comps = model.parts()
-                modelled = (model.weights[frames_used].astype(np.float64) @ comps + mean).reshape(E_used.shape)
-                cache[key] = (packed + residual_bytes(E_used - modelled), model)
+                cache[key] = (packed + residual_bytes(E_used - model.positions_at(frames_used)), model)
         return cache[key]
 
     best = (base, None)
@@ -653,7 +665,7 @@ def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool, level: int = 
             if worse >= 2:
                 break
     if best[1] is None:
-        return None
+        return best
     rank = max(best[1].rank, 1)
     for f in DETAIL_STEP_FRACTIONS[1:]:
         best = min(best, cost(rank, f), key=lambda c: c[0])
@@ -662,7 +674,7 @@ def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool, level: int = 
         best = min(best, cost(r, fraction), key=lambda c: c[0])
     model = best[1]
     # the file's zstd level may code it smaller than the search did: the decoder's bound holds on that
-    return model if DetailModel.plausible(model.rank, E.shape[1], len(model.pack(level))) else None
+    return best if model.within_bounds(len(model.pack(level))) else (base, None)
 
 
 def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
@@ -718,7 +730,7 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
             else:  # a forced rank
                 detail = DetailFitter(remainder).fit(int(detail_model),
                                                      DETAIL_STEP_FRACTIONS[0] * _residual_step(bound, 0.0, bcc))
-                if not DetailModel.plausible(detail.rank, m, len(detail.pack(level))):
+                if not detail.within_bounds(len(detail.pack(level))):
                     detail = None
             del remainder
         streams.append(_code_streams(mode, Phi, frames, W_hat, ints, cbas, bound, G, cage_obj.n_vertices,

@@ -23,7 +23,8 @@ from .container import Reader
 from .entropy import decode_ints, encode_ints
 from .errors import CorruptDataError
 
-__all__ = ["LowRankModel", "fit_low_rank", "MAX_RANK", "DetailModel", "DetailFitter"]
+__all__ = ["LowRankModel", "fit_low_rank", "MAX_RANK", "DetailModel", "DetailFitter", "SHAPE_SPACE",
+           "TRAJECTORY_SPACE"]
 
 #: the largest rank a file may declare
 MAX_RANK = 1024
@@ -194,94 +195,139 @@ def bcc_points(n: np.ndarray, cell: float) -> np.ndarray:
 #: most basis values per payload byte a residual model may declare (zstd inflates long zero runs
 #: about this much; a coarse model at a loose bound measured 118 on horse-gallop)
 DETAIL_VALUES_PER_BYTE = 1024
+#: the two spaces of the residual trajectory model
+SHAPE_SPACE, TRAJECTORY_SPACE = 0, 1
 
 
 @dataclass
 class DetailModel:
-    """Low-rank model of what the harmonic map leaves over: ``E_t = s (mean + tau sum_k w_tk B_k)``.
+    """Low-rank model of what the harmonic map leaves over, in shape or trajectory space.
 
     The remainder of a harmonic fit (fine detail the cage basis cannot express) is still strongly
-    correlated over time; a few dense components capture most of it, so the lattice residuals that
-    remain are smaller and cheaper. ``mean`` (m, 3) and ``basis`` (k, m, 3) are integers in units of
-    the step ``s``; ``weights`` (F, k) are integers in units of ``tau = 2 ** -weight_exponent``.
+    correlated; a few dense components capture most of it, so the lattice residuals that remain are
+    smaller and cheaper. With ``s`` the step and ``tau = 2 ** -weight_exponent``:
+
+    * shape space (0): ``E[t, i] = s mean[i] + sum_k weights[t, k] (s tau basis[k, i])``, ``mean``
+      (m, 3), ``basis`` (k, m, 3), ``weights`` (F, k): components over the points, weights per frame;
+    * trajectory space (1): ``E[t, i] = s mean[t] + sum_k weights[i, k] (s tau basis[k, t])``, ``mean``
+      (F, 3), ``basis`` (k, F, 3), ``weights`` (m, k): components over time, weights per point (a
+      point's x, y and z share them).
     """
 
     step: float
     weight_exponent: int
-    mean: np.ndarray  # (m, 3) int64
-    basis: np.ndarray  # (k, m, 3) int64
-    weights: np.ndarray  # (F, k) int64
+    mean: np.ndarray  # int64
+    basis: np.ndarray  # int64
+    weights: np.ndarray  # int64
+    space: int = SHAPE_SPACE
+
+    def __post_init__(self) -> None:
+        self._parts: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def rank(self) -> int:
         return int(self.basis.shape[0])
 
     def parts(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(mean positions (m*3,), component positions (k, m*3))``, each exact in float64."""
-        tau = math.ldexp(1.0, -self.weight_exponent)
-        mean = self.mean.reshape(-1).astype(np.float64) * self.step
-        comps = self.basis.reshape(self.rank, self.mean.size).astype(np.float64) * (self.step * tau)
-        return mean, comps
+        """``(s * mean, s * tau * basis)`` as float64, each product exact (cached)."""
+        if self._parts is None:
+            tau = math.ldexp(1.0, -self.weight_exponent)
+            with np.errstate(all="ignore"):
+                self._parts = (self.mean.astype(np.float64) * self.step,
+                               self.basis.astype(np.float64) * (self.step * tau))
+        return self._parts
 
     def positions(self, f0: int, f1: int) -> np.ndarray:
         """The modelled detail of frames ``f0:f1``, (n, m, 3); the decoder computes exactly this."""
+        return self.positions_at(np.arange(f0, f1))
+
+    def positions_at(self, frames: np.ndarray) -> np.ndarray:
+        """The modelled detail of the given frames, (n, m, 3)."""
         mean, comps = self.parts()
-        out = self.weights[f0:f1].astype(np.float64) @ comps
-        out += mean
-        return out.reshape(f1 - f0, -1, 3)
+        with np.errstate(all="ignore"):
+            if self.space == SHAPE_SPACE:
+                out = (self.weights[frames].astype(np.float64) @ comps.reshape(self.rank, mean.size)).reshape(
+                    len(frames), -1, 3)
+                out += mean
+                return out
+            out = np.einsum("ik,knc->nic", self.weights.astype(np.float64), comps[:, frames], optimize=False)
+            out += mean[frames, None, :]
+            return out
 
     def scale(self) -> float:
         """Bound on the magnitude of the terms summed per coordinate (for the rounding margin)."""
         mean, comps = self.parts()
-        peak = np.abs(comps).max(axis=1) if self.rank else np.zeros(0)
+        peak = np.abs(comps).reshape(self.rank, -1).max(axis=1) if self.rank else np.zeros(0)
         return float(np.abs(mean).max(initial=0.0) + (np.abs(self.weights) @ peak).max(initial=0.0))
 
+    def within_bounds(self, payload_bytes: int) -> bool:
+        """Whether a decoder accepts this model from ``payload_bytes`` bytes (see :meth:`plausible`)."""
+        along, across = self.basis.shape[1], self.weights.shape[0]
+        return (self.plausible(self.rank, 3 * along, payload_bytes)
+                and self.plausible(self.rank, across, payload_bytes))
+
     def pack(self, level: int) -> bytes:
-        return (struct.pack("<Idi", self.rank, self.step, self.weight_exponent) + encode_ints(self.mean, level)
-                + encode_ints(self.basis, level) + encode_ints(np.diff(self.weights, axis=0, prepend=0), level))
+        if self.space == SHAPE_SPACE:
+            mean, basis, weights = self.mean, self.basis, np.diff(self.weights, axis=0, prepend=0)
+        else:  # trajectories are smooth in time: delta along it
+            mean = np.diff(self.mean, axis=0, prepend=0)
+            basis, weights = np.diff(self.basis, axis=1, prepend=0), self.weights
+        return (struct.pack("<IBdi", self.rank, self.space, self.step, self.weight_exponent)
+                + encode_ints(mean, level) + encode_ints(basis, level) + encode_ints(weights, level))
 
     @staticmethod
-    def plausible(rank: int, n_points: int, payload_bytes: int) -> bool:
-        """Whether ``rank x n_points x 3`` basis values can come from ``payload_bytes`` bytes (the
-        decoder's allocation bound; the encoder writes no model beyond it)."""
-        return rank * n_points * 3 <= DETAIL_VALUES_PER_BYTE * payload_bytes + 4096
+    def plausible(rank: int, n_values: int, payload_bytes: int) -> bool:
+        """Whether ``rank x n_values`` values can come from ``payload_bytes`` bytes (the decoder's
+        allocation bound; the encoder writes no model beyond it)."""
+        return rank * n_values <= DETAIL_VALUES_PER_BYTE * payload_bytes + 4096
 
     @classmethod
     def unpack(cls, payload: bytes, n_points: int, n_frames: int) -> DetailModel:
         r = Reader(payload, "RBAS")
-        rank, step, exponent = r.unpack("Idi")
-        if rank > min(MAX_RANK, n_frames):
-            raise CorruptDataError(f"RBAS: rank {rank} outside 0..{min(MAX_RANK, n_frames)}")
+        rank, space, step, exponent = r.unpack("IBdi")
+        if space not in (SHAPE_SPACE, TRAJECTORY_SPACE):
+            raise CorruptDataError(f"RBAS: unknown space {space}")
+        along, across = (n_points, n_frames) if space == SHAPE_SPACE else (n_frames, n_points)
+        limit = min(MAX_RANK, across)
+        if rank > limit:
+            raise CorruptDataError(f"RBAS: rank {rank} outside 0..{limit}")
         if not (math.isfinite(step) and 1e-30 <= step <= 1e30):
             raise CorruptDataError(f"RBAS: step {step!r} outside 1e-30..1e30")
         if not -64 <= exponent <= 64:
             raise CorruptDataError(f"RBAS: weight exponent {exponent} out of range")
         # a real basis is rounded data, never nearly free to code; a larger claim is hostile
-        if not cls.plausible(rank, n_points, len(payload)):
-            raise CorruptDataError(f"RBAS: rank {rank} over {n_points} points impossible for {len(payload)} bytes")
-        mean, used = decode_ints(r.data[r.pos :], n_points * 3, "RBAS mean")
+        if not (cls.plausible(rank, 3 * along, len(payload)) and cls.plausible(rank, across, len(payload))):
+            raise CorruptDataError(f"RBAS: rank {rank} over {along} x 3 values impossible for {len(payload)} bytes")
+        mean, used = decode_ints(r.data[r.pos :], 3 * along, "RBAS mean")
         r.take(used)
-        basis, used = decode_ints(r.data[r.pos :], rank * n_points * 3, "RBAS basis")
+        basis, used = decode_ints(r.data[r.pos :], rank * along * 3, "RBAS basis")
         r.take(used)
-        dw, used = decode_ints(r.data[r.pos :], n_frames * rank, "RBAS weights")
+        w, used = decode_ints(r.data[r.pos :], across * rank, "RBAS weights")
         r.take(used)
         r.done()
-        if max(np.abs(mean).max(initial=0), np.abs(basis).max(initial=0)) >= 2**52:
-            raise CorruptDataError("RBAS: values beyond 2^52")
         with np.errstate(over="ignore"):
-            weights = np.cumsum(dw.reshape(n_frames, rank), axis=0)
-        if np.abs(weights).max(initial=0) >= 2**52:
-            raise CorruptDataError("RBAS: weights beyond 2^52")
-        return cls(step, exponent, mean.reshape(n_points, 3), basis.reshape(rank, n_points, 3), weights)
+            if space == SHAPE_SPACE:
+                mean, basis = mean.reshape(n_points, 3), basis.reshape(rank, n_points, 3)
+                weights = np.cumsum(w.reshape(n_frames, rank), axis=0)
+            else:
+                mean = np.cumsum(mean.reshape(n_frames, 3), axis=0)
+                basis = np.cumsum(basis.reshape(rank, n_frames, 3), axis=1)
+                weights = w.reshape(n_points, rank)
+        for arr, what in ((mean, "mean"), (basis, "basis"), (weights, "weights")):
+            if np.abs(arr).max(initial=0) >= 2**52:
+                raise CorruptDataError(f"RBAS: {what} beyond 2^52")
+        return cls(step, exponent, mean, basis, weights, space)
 
 
 class DetailFitter:
     """Fits :class:`DetailModel` at several ranks and steps from one SVD of the remainder ``E`` (F, m, 3)."""
 
-    def __init__(self, E: np.ndarray):
+    def __init__(self, E: np.ndarray, space: int = SHAPE_SPACE):
         self.shape = E.shape
-        F = E.shape[0]
-        flat = E.reshape(F, -1)
+        self.space = space
+        F, m, _ = E.shape
+        # samples: frames (shape space) or points' trajectories (trajectory space)
+        flat = E.reshape(F, -1) if space == SHAPE_SPACE else E.transpose(1, 0, 2).reshape(m, -1)
         self.flat = flat
         self.mu = flat.mean(axis=0)
         U, s, Vt = np.linalg.svd(flat - self.mu, full_matrices=False)
@@ -290,24 +336,25 @@ class DetailFitter:
     def fit(self, rank: int, step: float) -> DetailModel:
         """The model at ``rank`` with basis step ``step`` (position units), weights refitted to it."""
         F, m, _ = self.shape
+        n_samples = self.flat.shape[0]
         rank = int(min(rank, self.s.size))
         C = self.U[:, :rank] * self.s[:rank]
         peak = np.abs(C).max(axis=0)
         peak[peak == 0] = 1.0
         qmu = np.round(self.mu / step)
         qB = np.round(self.Vt[:rank] * peak[:, None] / step)
-        keep = np.abs(qB).max(axis=1) > 0
-        qB = qB[keep]
+        qB = qB[np.abs(qB).max(axis=1) > 0]
         rank = qB.shape[0]
         top = max(1.0, float(np.abs(qB).max(initial=1.0)))
         exponent = int(math.ceil(math.log2(top))) + 1
         tau = math.ldexp(1.0, -exponent)
         if rank:
-            B = qB * step
-            target = self.flat - qmu * step
-            w, *_ = np.linalg.lstsq(B.T, target.T, rcond=None)
+            w, *_ = np.linalg.lstsq((qB * step).T, (self.flat - qmu * step).T, rcond=None)
             qw = np.round(w.T / tau).astype(np.int64)
         else:
-            qw = np.zeros((F, 0), dtype=np.int64)
-        return DetailModel(float(step), exponent, qmu.astype(np.int64).reshape(m, 3),
-                           qB.astype(np.int64).reshape(rank, m, 3), qw)
+            qw = np.zeros((n_samples, 0), dtype=np.int64)
+        if self.space == SHAPE_SPACE:
+            mean, basis = qmu.reshape(m, 3), qB.reshape(rank, m, 3)
+        else:
+            mean, basis = qmu.reshape(F, 3), qB.reshape(rank, F, 3)
+        return DetailModel(float(step), exponent, mean.astype(np.int64), basis.astype(np.int64), qw, self.space)

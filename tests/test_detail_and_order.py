@@ -157,14 +157,16 @@ def _detail_file(tmp_path) -> bytes:
     ("step", 0.0, "RBAS: step"),
     ("step", float("nan"), "RBAS: step"),
     ("exponent", 65, "RBAS: weight exponent"),
+    ("space", 2, "RBAS: unknown space"),
 ])
 def test_hostile_rbas_fields_refused(tmp_path, field, value, match):
     data = _detail_file(tmp_path)
 
     def change(payload: bytes) -> bytes:
-        rank, step, exponent = struct.unpack_from("<Idi", payload)
-        values = {"rank": rank, "step": step, "exponent": exponent, field: value}
-        return struct.pack("<Idi", values["rank"], values["step"], values["exponent"]) + payload[16:]
+        rank, space, step, exponent = struct.unpack_from("<IBdi", payload)
+        values = {"rank": rank, "space": space, "step": step, "exponent": exponent, field: value}
+        head = struct.pack("<IBdi", values["rank"], values["space"], values["step"], values["exponent"])
+        return head + payload[17:]
 
     with pytest.raises(CorruptDataError, match=match):
         VhmaFile(mutate_chunk(data, "RBAS", change))
@@ -236,3 +238,27 @@ def test_loose_bounds_write_only_models_the_decoder_accepts(tmp_path, max_error)
         assert np.linalg.norm(f.frames() - seq.frames, axis=2).max() <= report.max_error_bound
         if f._detail is not None:
             assert DetailModel.plausible(f._detail.rank, seq.n_points, report.chunk_bytes["RBAS"] - 12)
+
+
+def test_trajectory_space_model_roundtrip_and_choice(tmp_path):
+    """Per-point amplitudes of a few shared trajectories: the trajectory-space model is exact
+    arithmetic, survives pack/unpack, and the encoder picks it where it is the smaller."""
+    from vhma.quantize import TRAJECTORY_SPACE
+
+    rng = np.random.default_rng(8)
+    F, m = 48, 200
+    amp = rng.standard_normal((m, 3))
+    paths = 0.01 * rng.standard_normal((3, F, 3)).cumsum(axis=1) / 4
+    E = np.einsum("ij,jtc->tic", amp, paths)
+    model = DetailFitter(E, TRAJECTORY_SPACE).fit(3, 1e-4)
+    assert model.space == TRAJECTORY_SPACE and model.basis.shape == (3, F, 3) and model.weights.shape == (m, 3)
+    got = model.positions(0, F)
+    assert np.abs(got - E).max() < 1e-2 * np.abs(E).max()
+    again = DetailModel.unpack(model.pack(3), m, F)
+    assert np.array_equal(again.positions(5, 20), got[5:20])
+    ref = rng.uniform(-0.4, 0.4, (m, 3))
+    seq = Sequence(ref[None] + E, reference=ref)
+    report = encode(seq, tmp_path / "traj.vhma", max_error="0.05%", cage=CAGE)
+    f = vhma.open(tmp_path / "traj.vhma")
+    assert f._detail is not None and f._detail.space == TRAJECTORY_SPACE
+    assert np.linalg.norm(f.frames() - seq.frames, axis=2).max() <= report.max_error_bound
