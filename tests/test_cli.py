@@ -45,3 +45,19 @@ def test_errors_are_one_line_with_exit_codes(tmp_path, capsys):
     assert capsys.readouterr().err.count("\n") == 1
     assert main(["encode"]) == 2
     assert "usage" in capsys.readouterr().err
+
+
+def test_reordered_encode_and_verify(tmp_path, capsys):
+    seq = bending_tube(n_frames=4, rings=10, segments=8)
+    jitter = np.random.default_rng(1).normal(0.0, 2e-3, seq.reference.shape)
+    seq = seq.replace(frames=seq.frames + jitter, reference=seq.reference + jitter)
+    src = tmp_path / "tube.npz"
+    save_sequence(seq, src)
+    cage = tmp_path / "cage.obj"
+    fallback_cage(seq.frames.reshape(-1, 3)).save(cage)
+    out = tmp_path / "tube.vhma"
+    assert main(["encode", str(src), "-o", str(out), "--cage", str(cage), "--max-error", "0.05%", "--reorder"]) == 0
+    assert "coder's order" in capsys.readouterr().out
+    assert main(["info", str(out), "--verify", str(src), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["verify"]["within_bound"] is True and info["verify"]["max_error_percent"] <= 0.05

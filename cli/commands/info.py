@@ -12,16 +12,41 @@ def register(sub) -> None:
     p.set_defaults(handler=run)
 
 
+def _point_order(stored, source_reference):
+    """Source index of each stored point of a reordered file: the nearest unclaimed source point
+    (coincident source points were stored a few quantization steps apart)."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from vhma.errors import InvalidInputError
+
+    k = min(8, len(source_reference))
+    dist, idx = cKDTree(source_reference).query(stored, k=k)
+    dist, idx = dist.reshape(len(stored), k), idx.reshape(len(stored), k)
+    order = np.full(len(stored), -1)
+    taken = np.zeros(len(source_reference), dtype=bool)
+    for i in np.argsort(dist[:, 0], kind="stable"):
+        free = [j for j in idx[i] if not taken[j]]
+        if not free:
+            raise InvalidInputError("cannot match the file's points to the source's (is it the same shape?)")
+        order[i] = free[0]
+        taken[free[0]] = True
+    return order
+
+
 def verify(f, source_path: str) -> dict:
     """Decode every frame and compare with ``source_path``: max / RMS / KG error."""
     from vhma.bench.metrics import distortion
     from vhma.errors import InvalidInputError
     from vhma.sequence import load_sequence
 
-    src = load_sequence(source_path).frames
+    source = load_sequence(source_path)
+    src = source.frames
     if src.shape != (f.n_frames, f.n_points, 3):
         raise InvalidInputError(f"source has shape {src.shape}; the file decodes to "
                                 f"({f.n_frames}, {f.n_points}, 3)")
+    if f.reference_method == "draco-reordered":  # the file keeps Draco's point order: match points
+        src = src[:, _point_order(f.reference, source.reference)]
     d = distortion(src, f.frames())
     bound = f.header.max_error if f.header.has_residuals else None
     return {
