@@ -78,7 +78,8 @@ def default_cage_faces(n_points: int) -> int:
     points balanced them on horse-gallop (800 faces: 2.88 / 6.27 bpvf at 0.1% / 0.02%, against 3.13 / 6.56
     with 500).
     """
-    return int(min(MAX_CAGE_FACES, max(MIN_CAGE_FACES, round(CAGE_FACES_PER_POINT * n_points))))
+    floor = min(MIN_CAGE_FACES, max(12, n_points // 2))  # tiny shapes: no more functions than points
+    return int(min(MAX_CAGE_FACES, max(floor, round(CAGE_FACES_PER_POINT * n_points))))
 #: coefficient steps tried, as fractions of the error bound (with residuals); the smallest file wins.
 #: 0.25 won on horse-gallop at every bound and on dance-pdance at 0.1%, 0.5 on dance-pdance at 0.02%.
 COEFFICIENT_STEP_RATIOS = (0.25, 0.5)
@@ -87,7 +88,7 @@ COEFFICIENT_STEP_NO_RESIDUALS = 2e-5
 #: frames from which the rest-pose candidate (no harmonic motion, all in the residual model) is tried
 REST_MIN_FRAMES = 32
 #: largest rank of the residual trajectory model the encoder tries
-MAX_DETAIL_RANK = 128
+MAX_DETAIL_RANK = 384
 #: relative disagreement allowed between basis evaluations on different machines and backends
 BASIS_RELATIVE_TOLERANCE = 1e-9
 
@@ -576,9 +577,9 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
 
 
 #: ranks of the residual trajectory model tried first (then refined around the best)
-DETAIL_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128)
-#: basis steps of the residual trajectory model tried, as fractions of the lattice cell
-DETAIL_STEP_FRACTIONS = (0.25, 0.125, 0.5)
+DETAIL_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384)
+#: basis steps of the residual trajectory model tried, as fractions of the lattice cell over sqrt(rank)
+DETAIL_STEP_FRACTIONS = (0.5, 0.25, 1.0, 0.35, 0.7)
 #: zstd level of the size estimates in the search
 _SEARCH_LEVEL = 3
 
@@ -641,23 +642,25 @@ def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float,
     cache: dict = {}
 
     def cost(rank: int, fraction: float):
+        """(bytes, model, rank, fraction); the basis step is ``fraction`` of the cell over sqrt(rank)
+        (every component adds its rounding error)."""
         key = (rank, fraction)
         if key not in cache:
-            model = fitter.fit(rank, fraction * step)
+            model = fitter.fit(rank, fraction * step / math.sqrt(rank))
             packed = len(model.pack(_SEARCH_LEVEL))
             if not model.within_bounds(packed):
-                cache[key] = (math.inf, None)  # more compressible than a decoder accepts: not written
+                cache[key] = (math.inf, None, rank, fraction)  # more compressible than a decoder accepts
             else:
-                cache[key] = (packed + residual_bytes(E_used - model.positions_at(frames_used)), model)
+                size = packed + residual_bytes(E_used - model.positions_at(frames_used))
+                cache[key] = (size, model, rank, fraction)
         return cache[key]
 
-    best = (base, None)
+    best = (base, None, 0, 0.0)
     worse = 0
-    fraction = DETAIL_STEP_FRACTIONS[0]
     for rank in DETAIL_RANKS:
         if rank > max_rank:
             break
-        got = cost(rank, fraction)
+        got = cost(rank, DETAIL_STEP_FRACTIONS[0])
         if got[0] < best[0]:
             best, worse = got, 0
         elif best[1] is not None:  # past the best rank (low ranks may lose while higher ones win)
@@ -665,16 +668,15 @@ def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float,
             if worse >= 2:
                 break
     if best[1] is None:
-        return best
-    rank = max(best[1].rank, 1)
+        return best[:2]
+    rank = best[2]
     for f in DETAIL_STEP_FRACTIONS[1:]:
         best = min(best, cost(rank, f), key=lambda c: c[0])
-    fraction = best[1].step / step
     for r in sorted({max(1, round(rank * 0.75)), min(max_rank, round(rank * 1.33))} - {rank}):
-        best = min(best, cost(r, fraction), key=lambda c: c[0])
+        best = min(best, cost(r, best[3]), key=lambda c: c[0])
     model = best[1]
     # the file's zstd level may code it smaller than the search did: the decoder's bound holds on that
-    return best if model.within_bounds(len(model.pack(level))) else (base, None)
+    return best[:2] if model.within_bounds(len(model.pack(level))) else (base, None)
 
 
 def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
@@ -728,8 +730,9 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
             if detail_model is True:
                 detail = _search_detail(remainder, bound, G, bcc, level)
             else:  # a forced rank
-                detail = DetailFitter(remainder).fit(int(detail_model),
-                                                     DETAIL_STEP_FRACTIONS[0] * _residual_step(bound, 0.0, bcc))
+                rank = int(detail_model)
+                detail = DetailFitter(remainder).fit(
+                    rank, DETAIL_STEP_FRACTIONS[0] * _residual_step(bound, 0.0, bcc) / math.sqrt(max(rank, 1)))
                 if not detail.within_bounds(len(detail.pack(level))):
                     detail = None
             del remainder
@@ -754,11 +757,9 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
         "backend": basis.backend,
         "jacobian_error": jac_error,
         "condition_number": projector.condition_number if projector is not None else None,
-        "reference_coding": ref_stats,
+        "reference_coding": {k: ref_stats[k] for k in ("method", "bits") if k in ref_stats},
         "coefficient_model": best.mode,
         "detail_rank": best.detail_rank,
-        "frame_group_coefficient_bytes": best.coefficient_bytes,
-        "candidate_bytes": {s.mode: s.size for s in streams},
         "metadata": {k_: v for k_, v in seq.metadata.items() if isinstance(v, str | int | float)},
     }
     chunks: list[tuple[str, bytes]] = [("HEAD", header.pack()), ("REFS", refs_payload)]

@@ -205,17 +205,18 @@ class DetailModel:
 
     The remainder of a harmonic fit (fine detail the cage basis cannot express) is still strongly
     correlated; a few dense components capture most of it, so the lattice residuals that remain are
-    smaller and cheaper. With ``s`` the step and ``tau = 2 ** -weight_exponent``:
+    smaller and cheaper. With ``s`` the step and ``tau_k = 2 ** -weight_exponents[k]`` (per component,
+    so that rounding a weight and rounding a basis value cost each component about the same error):
 
-    * shape space (0): ``E[t, i] = s mean[i] + sum_k weights[t, k] (s tau basis[k, i])``, ``mean``
+    * shape space (0): ``E[t, i] = s mean[i] + sum_k weights[t, k] (s tau_k basis[k, i])``, ``mean``
       (m, 3), ``basis`` (k, m, 3), ``weights`` (F, k): components over the points, weights per frame;
-    * trajectory space (1): ``E[t, i] = s mean[t] + sum_k weights[i, k] (s tau basis[k, t])``, ``mean``
+    * trajectory space (1): ``E[t, i] = s mean[t] + sum_k weights[i, k] (s tau_k basis[k, t])``, ``mean``
       (F, 3), ``basis`` (k, F, 3), ``weights`` (m, k): components over time, weights per point (a
       point's x, y and z share them).
     """
 
     step: float
-    weight_exponent: int
+    weight_exponents: np.ndarray  # (k,) int64
     mean: np.ndarray  # int64
     basis: np.ndarray  # int64
     weights: np.ndarray  # int64
@@ -229,12 +230,12 @@ class DetailModel:
         return int(self.basis.shape[0])
 
     def parts(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(s * mean, s * tau * basis)`` as float64, each product exact (cached)."""
+        """``(s * mean, s * tau_k * basis[k])`` as float64, each product exact (cached)."""
         if self._parts is None:
-            tau = math.ldexp(1.0, -self.weight_exponent)
+            scales = np.ldexp(self.step, -np.asarray(self.weight_exponents, dtype=np.int64))
             with np.errstate(all="ignore"):
                 self._parts = (self.mean.astype(np.float64) * self.step,
-                               self.basis.astype(np.float64) * (self.step * tau))
+                               self.basis.astype(np.float64) * scales[:, None, None])
         return self._parts
 
     def positions(self, f0: int, f1: int) -> np.ndarray:
@@ -272,8 +273,9 @@ class DetailModel:
         else:  # trajectories are smooth in time: delta along it
             mean = np.diff(self.mean, axis=0, prepend=0)
             basis, weights = np.diff(self.basis, axis=1, prepend=0), self.weights
-        return (struct.pack("<IBdi", self.rank, self.space, self.step, self.weight_exponent)
-                + encode_ints(mean, level) + encode_ints(basis, level) + encode_ints(weights, level))
+        head = struct.pack("<IBd", self.rank, self.space, self.step)
+        exponents = np.asarray(self.weight_exponents, dtype="<i1").tobytes()
+        return head + exponents + encode_ints(mean, level) + encode_ints(basis, level) + encode_ints(weights, level)
 
     @staticmethod
     def plausible(rank: int, n_values: int, payload_bytes: int) -> bool:
@@ -284,7 +286,7 @@ class DetailModel:
     @classmethod
     def unpack(cls, payload: bytes, n_points: int, n_frames: int) -> DetailModel:
         r = Reader(payload, "RBAS")
-        rank, space, step, exponent = r.unpack("IBdi")
+        rank, space, step = r.unpack("IBd")
         if space not in (SHAPE_SPACE, TRAJECTORY_SPACE):
             raise CorruptDataError(f"RBAS: unknown space {space}")
         along, across = (n_points, n_frames) if space == SHAPE_SPACE else (n_frames, n_points)
@@ -293,11 +295,12 @@ class DetailModel:
             raise CorruptDataError(f"RBAS: rank {rank} outside 0..{limit}")
         if not (math.isfinite(step) and 1e-30 <= step <= 1e30):
             raise CorruptDataError(f"RBAS: step {step!r} outside 1e-30..1e30")
-        if not -64 <= exponent <= 64:
-            raise CorruptDataError(f"RBAS: weight exponent {exponent} out of range")
         # a real basis is rounded data, never nearly free to code; a larger claim is hostile
         if not (cls.plausible(rank, 3 * along, len(payload)) and cls.plausible(rank, across, len(payload))):
             raise CorruptDataError(f"RBAS: rank {rank} over {along} x 3 values impossible for {len(payload)} bytes")
+        exponents = np.frombuffer(r.take(rank), dtype="<i1").astype(np.int64)
+        if exponents.size and np.abs(exponents).max() > 64:
+            raise CorruptDataError("RBAS: weight exponent out of -64..64")
         mean, used = decode_ints(r.data[r.pos :], 3 * along, "RBAS mean")
         r.take(used)
         basis, used = decode_ints(r.data[r.pos :], rank * along * 3, "RBAS basis")
@@ -316,7 +319,7 @@ class DetailModel:
         for arr, what in ((mean, "mean"), (basis, "basis"), (weights, "weights")):
             if np.abs(arr).max(initial=0) >= 2**52:
                 raise CorruptDataError(f"RBAS: {what} beyond 2^52")
-        return cls(step, exponent, mean, basis, weights, space)
+        return cls(step, exponents, mean, basis, weights, space)
 
 
 class DetailFitter:
@@ -338,16 +341,18 @@ class DetailFitter:
         F, m, _ = self.shape
         n_samples = self.flat.shape[0]
         rank = int(min(rank, self.s.size))
-        C = self.U[:, :rank] * self.s[:rank]
-        peak = np.abs(C).max(axis=0)
-        peak[peak == 0] = 1.0
+        C = self.U[:, :rank] * self.s[:rank]  # weights (samples, rank)
+        rms = np.sqrt(np.mean(C**2, axis=0))
+        rms[rms == 0] = 1.0
         qmu = np.round(self.mu / step)
-        qB = np.round(self.Vt[:rank] * peak[:, None] / step)
+        # rows scaled by their weights' RMS: unit-RMS weights, every row rounded with the same step
+        qB = np.round(self.Vt[:rank] * rms[:, None] / step)
         qB = qB[np.abs(qB).max(axis=1) > 0]
         rank = qB.shape[0]
-        top = max(1.0, float(np.abs(qB).max(initial=1.0)))
-        exponent = int(math.ceil(math.log2(top))) + 1
-        tau = math.ldexp(1.0, -exponent)
+        # weight step per component: rounding a weight costs about what rounding a basis value does
+        row_rms = np.sqrt(np.mean(qB**2, axis=1)) if rank else np.zeros(0)
+        exponents = np.clip(np.round(np.log2(np.maximum(row_rms, 2.0**-64))), -64, 64).astype(np.int64)
+        tau = np.ldexp(1.0, -exponents)
         if rank:
             w, *_ = np.linalg.lstsq((qB * step).T, (self.flat - qmu * step).T, rcond=None)
             qw = np.round(w.T / tau).astype(np.int64)
@@ -357,4 +362,4 @@ class DetailFitter:
             mean, basis = qmu.reshape(m, 3), qB.reshape(rank, m, 3)
         else:
             mean, basis = qmu.reshape(F, 3), qB.reshape(rank, F, 3)
-        return DetailModel(float(step), exponent, mean.astype(np.int64), basis.astype(np.int64), qw, self.space)
+        return DetailModel(float(step), exponents, mean.astype(np.int64), basis.astype(np.int64), qw, self.space)

@@ -157,16 +157,20 @@ def _detail_file(tmp_path) -> bytes:
     ("step", 0.0, "RBAS: step"),
     ("step", float("nan"), "RBAS: step"),
     ("exponent", 65, "RBAS: weight exponent"),
+    ("exponent", -70, "RBAS: weight exponent"),
     ("space", 2, "RBAS: unknown space"),
 ])
 def test_hostile_rbas_fields_refused(tmp_path, field, value, match):
     data = _detail_file(tmp_path)
 
     def change(payload: bytes) -> bytes:
-        rank, space, step, exponent = struct.unpack_from("<IBdi", payload)
-        values = {"rank": rank, "space": space, "step": step, "exponent": exponent, field: value}
-        head = struct.pack("<IBdi", values["rank"], values["space"], values["step"], values["exponent"])
-        return head + payload[17:]
+        rank, space, step = struct.unpack_from("<IBd", payload)
+        values = {"rank": rank, "space": space, "step": step, field: value}
+        head = struct.pack("<IBd", values["rank"], values["space"], values["step"])
+        exponents = bytearray(payload[13:13 + rank])
+        if field == "exponent":
+            exponents[0] = value & 0xFF
+        return head + bytes(exponents) + payload[13 + rank:]
 
     with pytest.raises(CorruptDataError, match=match):
         VhmaFile(mutate_chunk(data, "RBAS", change))
@@ -186,7 +190,7 @@ def test_rbas_weights_beyond_range_refused(tmp_path):
     data = _detail_file(tmp_path)
     f = VhmaFile(data)
     model = f._detail
-    hostile = DetailModel(model.step, model.weight_exponent, model.mean, model.basis,
+    hostile = DetailModel(model.step, model.weight_exponents, model.mean, model.basis,
                           np.full_like(model.weights, 1 << 55))
     with pytest.raises(CorruptDataError, match="RBAS"):
         VhmaFile(mutate_chunk(data, "RBAS", lambda _: hostile.pack(3)))
