@@ -59,6 +59,12 @@ def _cases():
                        for k in range(8)])
     yield "points-residual-model", Sequence(detail, reference=ref), box_cage([-0.6] * 3, [0.6] * 3, 1), {
         "max_error": "0.05%", "residual_model": 2, "frames_per_group": 3, "reference_coding": "raw"}
+    # smooth per-point amplitudes on a mesh: the residual model with mesh-neighbour prediction
+    amp2 = np.stack([np.sin(4 * V[:, 2]), np.cos(3 * V[:, 0])], axis=1)
+    wob = np.stack([V + 0.01 * np.outer(amp2[:, 0], [1, 0, 0]) * np.sin(0.5 * k)
+                    + 0.01 * np.outer(amp2[:, 1], [0, 1, 0]) * np.cos(0.3 * k) for k in range(40)])
+    yield "sphere-residual-prediction", Sequence(wob, reference=V, faces=Fc, fps=25.0), scage, {
+        "max_error": "0.02%", "frames_per_group": 16}
     # per-point amplitudes of three shared trajectories: the trajectory-space residual model wins
     amp = rng.standard_normal((120, 3))
     paths = 0.01 * np.stack([np.stack([np.sin(0.2 * k * (j + 1) + j * np.arange(3)) for k in range(48)])

@@ -37,7 +37,7 @@ from .header import (
     unpack_gidx,
     unpack_qpar,
 )
-from .quantize import DetailModel, LowRankModel, bcc_points
+from .quantize import DetailModel, LowRankModel, bcc_points, earlier_neighbours
 from .refshape import Connectivity, decode_connectivity, decode_reference
 from .sequence import Sequence
 
@@ -152,7 +152,8 @@ class VhmaFile:
             check_low_rank_work(h, self._low_rank.rank, self.size)
         self._detail = None
         if "RBAS" in by_type:
-            self._detail = DetailModel.unpack(by_type["RBAS"][0].payload, h.n_points, h.n_frames)
+            self._detail = DetailModel.unpack(by_type["RBAS"][0].payload, h.n_points, h.n_frames,
+                                              earlier_neighbours(h.n_points, self.faces, self.tets))
             check_low_rank_work(h, self._detail.rank, self.size, "RBAS")
             self._detail_parts = self._detail.parts()
             if not all(np.all(np.isfinite(p)) for p in self._detail_parts):

@@ -55,6 +55,7 @@ from .quantize import (
     DetailModel,
     bcc_points,
     bcc_quantize,
+    earlier_neighbours,
     fit_low_rank,
     quantize_error_feedback,
 )
@@ -519,7 +520,7 @@ def _residual_step(bound: float, margin: float, bcc: bool) -> float:
 
 def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertices, diagonal, level,
                   show_progress, factored_scale: float = 0.0, bcc: bool = True,
-                  detail: DetailModel | None = None) -> _Streams:
+                  detail: DetailModel | None = None, neighbours=None) -> _Streams:
     """Residuals against exactly what the decoder reconstructs (closed loop), all groups.
 
     ``factored_scale`` bounds the magnitude of the terms the decoder sums when it evaluates a
@@ -571,7 +572,7 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
             bar.update(f1 - f0)
     if bound is not None and max_err > bound - 0.5 * margin:
         raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
-    rbas = detail.pack(level) if detail is not None else None
+    rbas = detail.pack(level, neighbours) if detail is not None else None
     return _Streams(mode, W_hat, payloads, cbas, residual_step, margin, max_err, sq_err, rbas,
                     detail.rank if detail is not None else -1, coef_bytes)
 
@@ -602,7 +603,8 @@ def _residual_bytes(R: np.ndarray, step: float, G: int, bcc: bool, level: int, s
 _SEARCH_GROUPS = 4
 
 
-def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool, level: int = 19) -> DetailModel | None:
+def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool, level: int = 19,
+                   neighbours=None) -> DetailModel | None:
     """The residual trajectory model that minimises model plus lattice residual bytes (None: none pays).
 
     ``E`` (F, m, 3) is what the harmonic map leaves; sizes are estimated at a fast zstd level.
@@ -627,13 +629,15 @@ def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool, level: int = 
     base = residual_bytes(E_used)
     best_overall = (base, None)
     for space in (SHAPE_SPACE, TRAJECTORY_SPACE):
-        got = _search_detail_space(DetailFitter(E, space), E_used, frames_used, step, residual_bytes, level)
+        got = _search_detail_space(DetailFitter(E, space), E_used, frames_used, step, residual_bytes, level,
+                                   neighbours)
         if got[0] < best_overall[0]:
             best_overall = got
     return best_overall[1]
 
 
-def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float, residual_bytes, level: int):
+def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float, residual_bytes, level: int,
+                         neighbours=None):
     """``(estimated bytes, model)`` of the best model in one space (model None: none beat no model)."""
     F, m, _ = fitter.shape
     samples = fitter.flat.shape[0]
@@ -648,6 +652,13 @@ def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float,
         if key not in cache:
             model = fitter.fit(rank, fraction * step / math.sqrt(rank))
             packed = len(model.pack(_SEARCH_LEVEL))
+            if neighbours is not None:  # per-point values predicted over the mesh, where smaller
+                model.prediction = 1
+                predicted = len(model.pack(_SEARCH_LEVEL, neighbours))
+                if predicted < packed:
+                    packed = predicted
+                else:
+                    model.prediction = 0
             if not model.within_bounds(packed):
                 cache[key] = (math.inf, None, rank, fraction)  # more compressible than a decoder accepts
             else:
@@ -676,7 +687,7 @@ def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float,
         best = min(best, cost(r, best[3]), key=lambda c: c[0])
     model = best[1]
     # the file's zstd level may code it smaller than the search did: the decoder's bound holds on that
-    return best[:2] if model.within_bounds(len(model.pack(level))) else (base, None)
+    return best[:2] if model.within_bounds(len(model.pack(level, neighbours))) else (base, None)
 
 
 def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
@@ -723,22 +734,24 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
     timings["quantize"] = time.perf_counter() - t
     t = time.perf_counter()
     streams = []
+    neighbours = earlier_neighbours(m, seq.faces, seq.tets) if bound is not None and detail_model is not False \
+        else None
     for i, (mode, W_hat, ints, cbas, factored) in enumerate(candidates):
         detail = None
         if bound is not None and detail_model is not False:
             remainder = frames - np.einsum("ma,fak->fmk", Phi, W_hat)
             if detail_model is True:
-                detail = _search_detail(remainder, bound, G, bcc, level)
+                detail = _search_detail(remainder, bound, G, bcc, level, neighbours)
             else:  # a forced rank
                 rank = int(detail_model)
                 detail = DetailFitter(remainder).fit(
                     rank, DETAIL_STEP_FRACTIONS[0] * _residual_step(bound, 0.0, bcc) / math.sqrt(max(rank, 1)))
-                if not detail.within_bounds(len(detail.pack(level))):
+                if not detail.within_bounds(len(detail.pack(level, neighbours))):
                     detail = None
             del remainder
         streams.append(_code_streams(mode, Phi, frames, W_hat, ints, cbas, bound, G, cage_obj.n_vertices,
                                      diagonal, level, show_progress=(i == 0), factored_scale=factored, bcc=bcc,
-                                     detail=detail))
+                                     detail=detail, neighbours=neighbours))
     best = min(streams, key=lambda s: s.size)
     timings["streams"] = time.perf_counter() - t
     W_hat = best.W_hat

@@ -24,7 +24,7 @@ from .entropy import decode_ints, encode_ints
 from .errors import CorruptDataError
 
 __all__ = ["LowRankModel", "fit_low_rank", "MAX_RANK", "DetailModel", "DetailFitter", "SHAPE_SPACE",
-           "TRAJECTORY_SPACE"]
+           "TRAJECTORY_SPACE", "earlier_neighbours", "predict_residuals", "unpredict"]
 
 #: the largest rank a file may declare
 MAX_RANK = 1024
@@ -197,6 +197,64 @@ def bcc_points(n: np.ndarray, cell: float) -> np.ndarray:
 DETAIL_VALUES_PER_BYTE = 1024
 #: the two spaces of the residual trajectory model
 SHAPE_SPACE, TRAJECTORY_SPACE = 0, 1
+#: earlier neighbours a point's prediction averages at most (the highest-numbered ones)
+MAX_PREDICTORS = 8
+
+
+def earlier_neighbours(n_points: int, faces: np.ndarray | None, tets: np.ndarray | None):
+    """``(ptr, idx)``: for point ``i``, ``idx[ptr[i]:ptr[i + 1]]`` are its mesh neighbours ``j < i``
+    (edges of the triangles and tetrahedra), the highest-numbered first, at most ``MAX_PREDICTORS``.
+    None without faces or tetrahedra."""
+    edges = []
+    if faces is not None and len(faces):
+        f = np.asarray(faces, dtype=np.int64)
+        edges += [f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]
+    if tets is not None and len(tets):
+        t = np.asarray(tets, dtype=np.int64)
+        edges += [t[:, [a, b]] for a, b in ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))]
+    if not edges:
+        return None
+    e = np.concatenate(edges)
+    e = e[e[:, 0] != e[:, 1]]
+    hi, lo = e.max(axis=1), e.min(axis=1)
+    pairs = np.unique(np.stack([hi, -lo], axis=1), axis=0)  # by point, then highest neighbour first
+    point, nb = pairs[:, 0], -pairs[:, 1]
+    starts = np.searchsorted(point, np.arange(n_points))
+    rank_in = np.arange(point.size) - starts[point]
+    keep = rank_in < MAX_PREDICTORS
+    point, nb = point[keep], nb[keep]
+    ptr = np.concatenate([[0], np.cumsum(np.bincount(point, minlength=n_points))])
+    return ptr, nb
+
+
+def _predictions(values: np.ndarray, neighbours) -> np.ndarray:
+    """``floor(mean of values at the earlier neighbours)`` per point (0 without any), from known values."""
+    ptr, idx = neighbours
+    counts = np.diff(ptr)
+    owner = np.repeat(np.arange(counts.size), counts)
+    sums = np.zeros(values.shape, dtype=np.int64)
+    np.add.at(sums, owner, values[idx])
+    return np.where(counts[:, None] > 0, np.floor_divide(sums, np.maximum(counts, 1)[:, None]), 0)
+
+
+def predict_residuals(values: np.ndarray, neighbours) -> np.ndarray:
+    """Per-point integer values (m, c) as differences from their earlier neighbours' mean."""
+    values = np.asarray(values, dtype=np.int64)
+    return values - _predictions(values, neighbours)
+
+
+def unpredict(residuals: np.ndarray, neighbours, what: str) -> np.ndarray:
+    """Inverse of :func:`predict_residuals`, point by point (each needs its earlier neighbours)."""
+    ptr, idx = neighbours
+    out = np.array(residuals, dtype=np.int64)
+    for i in range(out.shape[0]):
+        a, b = ptr[i], ptr[i + 1]
+        if b > a:
+            row = out[i] + np.floor_divide(out[idx[a:b]].sum(axis=0), b - a)
+            if np.abs(row).max(initial=0) >= 2**52:
+                raise CorruptDataError(f"{what}: predicted values beyond 2^52")
+            out[i] = row
+    return out
 
 
 @dataclass
@@ -221,6 +279,8 @@ class DetailModel:
     basis: np.ndarray  # int64
     weights: np.ndarray  # int64
     space: int = SHAPE_SPACE
+    #: 1: per-point values coded as differences from the mean of earlier mesh neighbours
+    prediction: int = 0
 
     def __post_init__(self) -> None:
         self._parts: tuple[np.ndarray, np.ndarray] | None = None
@@ -267,13 +327,22 @@ class DetailModel:
         return (self.plausible(self.rank, 3 * along, payload_bytes)
                 and self.plausible(self.rank, across, payload_bytes))
 
-    def pack(self, level: int) -> bytes:
+    def pack(self, level: int, neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> bytes:
+        """The ``RBAS`` payload; ``neighbours`` (see :func:`earlier_neighbours`) are needed when
+        ``prediction`` is 1."""
         if self.space == SHAPE_SPACE:
             mean, basis, weights = self.mean, self.basis, np.diff(self.weights, axis=0, prepend=0)
+            if self.prediction:
+                mean = predict_residuals(mean, neighbours)
+                k, m, _ = basis.shape
+                basis = predict_residuals(basis.transpose(1, 0, 2).reshape(m, 3 * k), neighbours).reshape(
+                    m, k, 3).transpose(1, 0, 2)
         else:  # trajectories are smooth in time: delta along it
             mean = np.diff(self.mean, axis=0, prepend=0)
             basis, weights = np.diff(self.basis, axis=1, prepend=0), self.weights
-        head = struct.pack("<IBd", self.rank, self.space, self.step)
+            if self.prediction:
+                weights = predict_residuals(weights, neighbours)
+        head = struct.pack("<IBBd", self.rank, self.space, self.prediction, self.step)
         exponents = np.asarray(self.weight_exponents, dtype="<i1").tobytes()
         return head + exponents + encode_ints(mean, level) + encode_ints(basis, level) + encode_ints(weights, level)
 
@@ -284,11 +353,16 @@ class DetailModel:
         return rank * n_values <= DETAIL_VALUES_PER_BYTE * payload_bytes + 4096
 
     @classmethod
-    def unpack(cls, payload: bytes, n_points: int, n_frames: int) -> DetailModel:
+    def unpack(cls, payload: bytes, n_points: int, n_frames: int,
+               neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> DetailModel:
         r = Reader(payload, "RBAS")
-        rank, space, step = r.unpack("IBd")
+        rank, space, prediction, step = r.unpack("IBBd")
         if space not in (SHAPE_SPACE, TRAJECTORY_SPACE):
             raise CorruptDataError(f"RBAS: unknown space {space}")
+        if prediction not in (0, 1):
+            raise CorruptDataError(f"RBAS: unknown prediction {prediction}")
+        if prediction and neighbours is None:
+            raise CorruptDataError("RBAS: mesh-neighbour prediction in a file without faces or tetrahedra")
         along, across = (n_points, n_frames) if space == SHAPE_SPACE else (n_frames, n_points)
         limit = min(MAX_RANK, across)
         if rank > limit:
@@ -308,18 +382,28 @@ class DetailModel:
         w, used = decode_ints(r.data[r.pos :], across * rank, "RBAS weights")
         r.take(used)
         r.done()
+        for arr, what in ((mean, "mean"), (basis, "basis"), (w, "weights")):
+            if np.abs(arr).max(initial=0) >= 2**52:
+                raise CorruptDataError(f"RBAS: {what} beyond 2^52")
         with np.errstate(over="ignore"):
             if space == SHAPE_SPACE:
                 mean, basis = mean.reshape(n_points, 3), basis.reshape(rank, n_points, 3)
                 weights = np.cumsum(w.reshape(n_frames, rank), axis=0)
+                if prediction:
+                    mean = unpredict(mean, neighbours, "RBAS mean")
+                    basis = unpredict(basis.transpose(1, 0, 2).reshape(n_points, 3 * rank), neighbours,
+                                      "RBAS basis").reshape(n_points, rank, 3).transpose(1, 0, 2)
             else:
                 mean = np.cumsum(mean.reshape(n_frames, 3), axis=0)
                 basis = np.cumsum(basis.reshape(rank, n_frames, 3), axis=1)
                 weights = w.reshape(n_points, rank)
+                if prediction:
+                    weights = unpredict(weights, neighbours, "RBAS weights")
         for arr, what in ((mean, "mean"), (basis, "basis"), (weights, "weights")):
             if np.abs(arr).max(initial=0) >= 2**52:
                 raise CorruptDataError(f"RBAS: {what} beyond 2^52")
-        return cls(step, exponents, mean, basis, weights, space)
+        return cls(step, exponents, np.ascontiguousarray(mean), np.ascontiguousarray(basis),
+                   np.ascontiguousarray(weights), space, prediction)
 
 
 class DetailFitter:

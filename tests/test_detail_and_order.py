@@ -159,18 +159,20 @@ def _detail_file(tmp_path) -> bytes:
     ("exponent", 65, "RBAS: weight exponent"),
     ("exponent", -70, "RBAS: weight exponent"),
     ("space", 2, "RBAS: unknown space"),
+    ("prediction", 2, "RBAS: unknown prediction"),
+    ("prediction", 1, "RBAS: mesh-neighbour prediction in a file without"),
 ])
 def test_hostile_rbas_fields_refused(tmp_path, field, value, match):
     data = _detail_file(tmp_path)
 
     def change(payload: bytes) -> bytes:
-        rank, space, step = struct.unpack_from("<IBd", payload)
-        values = {"rank": rank, "space": space, "step": step, field: value}
-        head = struct.pack("<IBd", values["rank"], values["space"], values["step"])
-        exponents = bytearray(payload[13:13 + rank])
+        rank, space, prediction, step = struct.unpack_from("<IBBd", payload)
+        values = {"rank": rank, "space": space, "prediction": prediction, "step": step, field: value}
+        head = struct.pack("<IBBd", values["rank"], values["space"], values["prediction"], values["step"])
+        exponents = bytearray(payload[14:14 + rank])
         if field == "exponent":
             exponents[0] = value & 0xFF
-        return head + bytes(exponents) + payload[13 + rank:]
+        return head + bytes(exponents) + payload[14 + rank:]
 
     with pytest.raises(CorruptDataError, match=match):
         VhmaFile(mutate_chunk(data, "RBAS", change))
@@ -266,3 +268,26 @@ def test_trajectory_space_model_roundtrip_and_choice(tmp_path):
     f = vhma.open(tmp_path / "traj.vhma")
     assert f._detail is not None and f._detail.space == TRAJECTORY_SPACE
     assert np.linalg.norm(f.frames() - seq.frames, axis=2).max() <= report.max_error_bound
+
+
+def test_mesh_neighbour_prediction_roundtrip_and_choice(tmp_path):
+    """Per-point values predicted from earlier mesh neighbours decode exactly; a smooth detail field on
+    a mesh chooses the prediction and keeps the bound."""
+    from vhma.quantize import earlier_neighbours, predict_residuals, unpredict
+
+    seq = _irregular_tube(40)
+    nb = earlier_neighbours(seq.n_points, seq.faces, None)
+    values = np.random.default_rng(2).integers(-1000, 1000, (seq.n_points, 5))
+    assert np.array_equal(unpredict(predict_residuals(values, nb), nb, "test"), values)
+    ptr, idx = nb
+    assert all((idx[ptr[i]:ptr[i + 1]] < i).all() for i in range(seq.n_points))
+    # smooth per-point amplitudes of shared trajectories (a detail the box cage cannot express)
+    ref = seq.reference
+    amp = np.stack([np.sin(4 * ref[:, 2]), np.cos(3 * ref[:, 2] + ref[:, 0]), ref[:, 1]], axis=1)
+    paths = 0.004 * np.random.default_rng(3).standard_normal((3, 40, 3)).cumsum(axis=1)
+    frames = ref[None] + np.einsum("ij,jtc->tic", amp, paths)
+    mesh = Sequence(frames, reference=ref, faces=seq.faces)
+    report = encode(mesh, tmp_path / "p.vhma", max_error="0.02%", cage=TUBE_CAGE)
+    f = vhma.open(tmp_path / "p.vhma")
+    assert f._detail is not None and f._detail.prediction == 1
+    assert np.linalg.norm(f.frames() - frames, axis=2).max() <= report.max_error_bound

@@ -14,7 +14,7 @@ NAMES = sorted(p.stem for p in VECTORS.glob("*.vhma"))
 
 
 def test_vectors_present():
-    assert len(NAMES) >= 11  # every vector listed in format_spec/vectors/README.md
+    assert len(NAMES) >= 12  # every vector listed in format_spec/vectors/README.md
 
 
 @pytest.mark.parametrize("name", NAMES)
