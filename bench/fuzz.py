@@ -55,6 +55,17 @@ HEADER_SIZE = 16
 
 # ---- seed files ----------------------------------------------------------------------------------
 
+def _detail_sequence():
+    """A small fan mesh whose points carry a smooth detail (mesh-neighbour prediction pays)."""
+    base = small_sequence(2, 42, faces=True)
+    ref = base.reference
+    theta = np.arctan2(ref[:, 1], ref[:, 0])
+    amp = np.stack([np.cos(theta), np.sin(2 * theta)], axis=1) * 0.02
+    frames = np.stack([ref * (1 + 0.02 * t) + np.outer(amp[:, 0] * np.sin(t) + amp[:, 1] * np.cos(0.7 * t),
+                                                     [0, 0, 1]) for t in range(6)])
+    return base.replace(frames=frames)
+
+
 def small_sequence(n_frames: int = 4, n_points: int = 40, seed: int = 0, faces: bool = False):
     """A tiny deforming point set (or triangle mesh) inside the box ``[-0.5, 0.5]^3``."""
     import vhma
@@ -93,8 +104,9 @@ def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
     """Small valid files covering the decoder's paths, by name.
 
     ``points`` (Draco point cloud, residuals), ``mesh`` (faces), ``nores`` (no residuals, one group
-    per frame) and ``lowrank`` (low-rank coefficient model, CBAS chunk, raw reference); each is a few
-    hundred bytes to 2 KB.
+    per frame), ``lowrank`` (low-rank coefficient model, CBAS chunk, raw reference) and ``detail``
+    (format 1.1: residual model, RBAS chunk, points in Draco's order); each is a few hundred bytes
+    to 2 KB.
     """
     import vhma
     from vhma.synthetic import box_cage
@@ -109,6 +121,7 @@ def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
             "nores": (small_sequence(3, 24, seed=1), {"residuals": False, "frames_per_group": 1}),
             "lowrank": (_low_rank_sequence(), {"coefficient_model": "low-rank", "frames_per_group": 4,
                                                         "reference_coding": "raw"}),
+            "detail": (_detail_sequence(), {"residual_model": 2, "frames_per_group": 3, "vertex_order": "coder"}),
         }
         for name, (seq, options) in specs.items():
             path = folder / f"{name}.vhma"

@@ -746,6 +746,11 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
                 rank = int(detail_model)
                 detail = DetailFitter(remainder).fit(
                     rank, DETAIL_STEP_FRACTIONS[0] * _residual_step(bound, 0.0, bcc) / math.sqrt(max(rank, 1)))
+                if neighbours is not None:
+                    plain = len(detail.pack(level))
+                    detail.prediction = 1
+                    if len(detail.pack(level, neighbours)) >= plain:
+                        detail.prediction = 0
                 if not detail.within_bounds(len(detail.pack(level, neighbours))):
                     detail = None
             del remainder

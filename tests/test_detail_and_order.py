@@ -291,3 +291,15 @@ def test_mesh_neighbour_prediction_roundtrip_and_choice(tmp_path):
     f = vhma.open(tmp_path / "p.vhma")
     assert f._detail is not None and f._detail.prediction == 1
     assert np.linalg.norm(f.frames() - frames, axis=2).max() <= report.max_error_bound
+
+
+def test_unpredict_refuses_values_growing_beyond_range():
+    """Hostile residuals that add up along a chain of neighbours are refused, never wrap around."""
+    from vhma.quantize import earlier_neighbours, unpredict
+
+    n = 64
+    chain = np.stack([np.arange(n - 2), np.arange(1, n - 1), np.arange(2, n)], axis=1)  # a strip
+    nb = earlier_neighbours(n, chain, None)
+    hostile = np.full((n, 2), 1 << 50, dtype=np.int64)
+    with pytest.raises(CorruptDataError, match="beyond 2"):
+        unpredict(hostile, nb, "RBAS weights")

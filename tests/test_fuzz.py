@@ -200,6 +200,19 @@ def test_low_rank_payload_flips_behind_valid_crcs(seeds, budget):
             budget.run(mutate_chunk(data, index, lambda p, i=i: p[:i] + bytes([p[i] ^ (1 << (i % 8))]) + p[i + 1 :]))
 
 
+def test_residual_model_payload_flips_behind_valid_crcs(seeds, budget):
+    """Every RBAS byte and every third REFS byte of the 1.1 file flipped (re-CRC'd): decoded or refused."""
+    data = seeds["detail"]
+    _, chunks = split_chunks(data)
+    kinds = [k for k, _ in chunks]
+    assert b"RBAS" in kinds
+    for index, (kind, payload) in enumerate(chunks):
+        if kind not in (b"RBAS", b"REFS"):
+            continue
+        for i in range(0, len(payload), 1 if kind == b"RBAS" else 3):
+            budget.run(mutate_chunk(data, index, lambda p, i=i: p[:i] + bytes([p[i] ^ (1 << (i % 8))]) + p[i + 1 :]))
+
+
 @pytest.mark.parametrize("rank, exponent", [(1024, 0), (1024, -64), (2, 64), (1025, 0), (0, 0)])
 def test_low_rank_model_declaring_big_rank(seeds, budget, rank, exponent):
     """A CBAS with width-0 (all-zero) blocks claiming the largest rank: bounded, then decoded or refused."""
