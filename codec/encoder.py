@@ -579,8 +579,10 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
 
 #: ranks of the residual trajectory model tried first (then refined around the best)
 DETAIL_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384)
-#: basis steps of the residual trajectory model tried, as fractions of the lattice cell over sqrt(rank)
-DETAIL_STEP_FRACTIONS = (0.5, 0.25, 1.0, 0.35, 0.7)
+#: basis steps of the residual model tried in trajectory space, as fractions of the lattice cell over
+#: sqrt(rank) (balanced components), and in shape space, as fractions of the cell
+DETAIL_STEP_FRACTIONS = (0.5, 0.25, 1.0, 2.0, 0.35, 0.7, 1.4)
+SHAPE_STEP_FRACTIONS = (0.25, 0.125, 0.5, 1.0)
 #: zstd level of the size estimates in the search
 _SEARCH_LEVEL = 3
 
@@ -650,7 +652,9 @@ def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float,
         (every component adds its rounding error)."""
         key = (rank, fraction)
         if key not in cache:
-            model = fitter.fit(rank, fraction * step / math.sqrt(rank))
+            # balanced components (trajectory space) each add their rounding error: step over sqrt(rank)
+            base_step = step / math.sqrt(rank) if fitter.space == TRAJECTORY_SPACE else step
+            model = fitter.fit(rank, fraction * base_step)
             packed = len(model.pack(_SEARCH_LEVEL))
             if neighbours is not None:  # per-point values predicted over the mesh, where smaller
                 model.prediction = 1
@@ -668,10 +672,11 @@ def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float,
 
     best = (base, None, 0, 0.0)
     worse = 0
+    fractions = DETAIL_STEP_FRACTIONS if fitter.space == TRAJECTORY_SPACE else SHAPE_STEP_FRACTIONS
     for rank in DETAIL_RANKS:
         if rank > max_rank:
             break
-        got = cost(rank, DETAIL_STEP_FRACTIONS[0])
+        got = cost(rank, fractions[0])
         if got[0] < best[0]:
             best, worse = got, 0
         elif best[1] is not None:  # past the best rank (low ranks may lose while higher ones win)
@@ -681,7 +686,7 @@ def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float,
     if best[1] is None:
         return best[:2]
     rank = best[2]
-    for f in DETAIL_STEP_FRACTIONS[1:]:
+    for f in fractions[1:]:
         best = min(best, cost(rank, f), key=lambda c: c[0])
     for r in sorted({max(1, round(rank * 0.75)), min(max_rank, round(rank * 1.33))} - {rank}):
         best = min(best, cost(r, best[3]), key=lambda c: c[0])
@@ -745,7 +750,7 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
             else:  # a forced rank
                 rank = int(detail_model)
                 detail = DetailFitter(remainder).fit(
-                    rank, DETAIL_STEP_FRACTIONS[0] * _residual_step(bound, 0.0, bcc) / math.sqrt(max(rank, 1)))
+                    rank, SHAPE_STEP_FRACTIONS[0] * _residual_step(bound, 0.0, bcc))
                 if neighbours is not None:
                     plain = len(detail.pack(level))
                     detail.prediction = 1

@@ -420,22 +420,33 @@ class DetailFitter:
         U, s, Vt = np.linalg.svd(flat - self.mu, full_matrices=False)
         self.U, self.s, self.Vt = U, s, Vt
 
-    def fit(self, rank: int, step: float) -> DetailModel:
-        """The model at ``rank`` with basis step ``step`` (position units), weights refitted to it."""
+    def fit(self, rank: int, step: float, balanced: bool | None = None) -> DetailModel:
+        """The model at ``rank`` with basis step ``step`` (position units), weights refitted to it.
+
+        ``balanced`` (default: in trajectory space) gives each component the weight step that makes
+        its weight rounding cost about what its basis rounding does, on rows scaled to unit-RMS
+        weights; otherwise rows are scaled to weights within [-1, 1] and every weight gets the finest
+        step (cheap where weights are few: one per frame in shape space).
+        """
+        if balanced is None:
+            balanced = self.space == TRAJECTORY_SPACE
         F, m, _ = self.shape
         n_samples = self.flat.shape[0]
         rank = int(min(rank, self.s.size))
         C = self.U[:, :rank] * self.s[:rank]  # weights (samples, rank)
-        rms = np.sqrt(np.mean(C**2, axis=0))
-        rms[rms == 0] = 1.0
+        scale = np.sqrt(np.mean(C**2, axis=0)) if balanced else np.abs(C).max(axis=0)
+        scale[scale == 0] = 1.0
         qmu = np.round(self.mu / step)
-        # rows scaled by their weights' RMS: unit-RMS weights, every row rounded with the same step
-        qB = np.round(self.Vt[:rank] * rms[:, None] / step)
+        # rows scaled by their weights' RMS (balanced) or peak, every row rounded with the same step
+        qB = np.round(self.Vt[:rank] * scale[:, None] / step)
         qB = qB[np.abs(qB).max(axis=1) > 0]
         rank = qB.shape[0]
-        # weight step per component: rounding a weight costs about what rounding a basis value does
-        row_rms = np.sqrt(np.mean(qB**2, axis=1)) if rank else np.zeros(0)
-        exponents = np.clip(np.round(np.log2(np.maximum(row_rms, 2.0**-64))), -64, 64).astype(np.int64)
+        if balanced:  # per component: rounding a weight costs about what rounding a basis value does
+            row_rms = np.sqrt(np.mean(qB**2, axis=1)) if rank else np.zeros(0)
+            exponents = np.clip(np.round(np.log2(np.maximum(row_rms, 2.0**-64))), -64, 64).astype(np.int64)
+        else:  # one fine step: a weight's rounding moves no component by more than a quarter step
+            top = max(1.0, float(np.abs(qB).max(initial=1.0)))
+            exponents = np.full(rank, min(64, int(math.ceil(math.log2(top))) + 1), dtype=np.int64)
         tau = np.ldexp(1.0, -exponents)
         if rank:
             w, *_ = np.linalg.lstsq((qB * step).T, (self.flat - qmu * step).T, rcond=None)
