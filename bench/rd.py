@@ -238,15 +238,10 @@ def quick_cage(seq):
 
 
 def vhma_cage(seq):
-    """The cage ``vhma.encode`` would generate for this sequence (its default face budget and policy)."""
-    from vhma.encoder import default_cage_faces
-    from vhma.sequence import Sequence
-    from vhma.transfer import target_cage_for
+    """The cage ``vhma.encode`` would generate for this sequence (its own face budget and policy)."""
+    from vhma.encoder import _resolve_cage
 
-    ref = np.asarray(seq.reference, dtype=np.float64)
-    shape = Sequence(ref[None], reference=ref, faces=seq.faces, tets=seq.tets, polygons=seq.polygons,
-                     components=seq.components)
-    return target_cage_for(shape, max_faces=default_cage_faces(ref.shape[0]))
+    return _resolve_cage(None, seq, np.asarray(seq.reference, dtype=np.float64), None)
 
 
 def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool = True,

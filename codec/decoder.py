@@ -155,8 +155,7 @@ class VhmaFile:
             self._detail = DetailModel.unpack(by_type["RBAS"][0].payload, h.n_points, h.n_frames,
                                               earlier_neighbours(h.n_points, self.faces, self.tets))
             check_low_rank_work(h, self._detail.rank, self.size, "RBAS")
-            self._detail_parts = self._detail.parts()
-            if not all(np.all(np.isfinite(p)) for p in self._detail_parts):
+            if not all(np.all(np.isfinite(p)) for p in self._detail.parts()):
                 raise CorruptDataError("RBAS: the residual model's positions are not finite")
         entries = unpack_gidx(by_type["GIDX"][0].payload, h)
         groups = by_type.get("FGRP", [])

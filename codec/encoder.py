@@ -485,7 +485,6 @@ class _Streams:
     sq_err: float
     rbas: bytes | None = None
     detail_rank: int = -1
-    coefficient_bytes: int = 0
 
     @property
     def size(self) -> int:
@@ -511,6 +510,21 @@ def _precision_margin(Phi, W_hat, frames, n_vertices, diagonal) -> float:
         scale = max(scale, float(mag.max()))
     return (BASIS_RELATIVE_TOLERANCE * scale + 1e-12 * diagonal
             + 64 * np.finfo(float).eps * float(np.abs(centre).max()))
+
+
+def _lattice_ints(R: np.ndarray, step: float, bcc: bool) -> np.ndarray:
+    """Integer coordinates of the nearest lattice points (body-centred cubic or cube) to R (..., 3)."""
+    return bcc_quantize(R, step) if bcc else np.round(R / step).astype(np.int64)
+
+
+def _residual_block(r: np.ndarray, level: int) -> tuple[int, bytes]:
+    """``(residual mode, integer block)`` of a group's lattice integers: absolute or temporal delta,
+    the smaller."""
+    absolute = encode_ints(r, level)
+    if r.shape[0] < 2:
+        return RESIDUALS_ABSOLUTE, absolute
+    delta = encode_ints(np.diff(r, axis=0, prepend=0), level)
+    return (RESIDUALS_DELTA, delta) if len(delta) < len(absolute) else (RESIDUALS_ABSOLUTE, absolute)
 
 
 def _residual_step(bound: float, margin: float, bcc: bool) -> float:
@@ -541,26 +555,17 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
     coef_mode = COEFFICIENTS_LOW_RANK if mode == "low-rank" else COEFFICIENTS_DIRECT
     payloads = []
     max_err = sq_err = 0.0
-    coef_bytes = 0
     with _progress(F if show_progress else 0, "encode") as bar:
         for g in range(-(-F // G)):
             f0, f1 = g * G, min(F, (g + 1) * G)
             coef_block = encode_ints(np.diff(coef_ints[f0:f1], axis=0, prepend=0), level)
-            coef_bytes += len(coef_block)
             approx = np.einsum("ma,fak->fmk", Phi, W_hat[f0:f1])
             if detail is not None:
                 approx += detail.positions(f0, f1)
             if bound is not None:
-                if bcc:
-                    r = bcc_quantize(frames[f0:f1] - approx, residual_step)
-                    recon = approx + bcc_points(r, residual_step)
-                else:
-                    r = np.round((frames[f0:f1] - approx) / residual_step).astype(np.int64)
-                    recon = approx + r * residual_step
-                absolute = encode_ints(r, level)
-                delta = encode_ints(np.diff(r, axis=0, prepend=0), level) if f1 - f0 > 1 else absolute
-                res_mode, block = ((RESIDUALS_DELTA, delta) if len(delta) < len(absolute)
-                                   else (RESIDUALS_ABSOLUTE, absolute))
+                r = _lattice_ints(frames[f0:f1] - approx, residual_step, bcc)
+                recon = approx + (bcc_points(r, residual_step) if bcc else r * residual_step)
+                res_mode, block = _residual_block(r, level)
                 payload = pack_fgrp_prefix(g, res_mode, coef_mode) + coef_block + block
             else:
                 recon = approx
@@ -574,7 +579,7 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
         raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
     rbas = detail.pack(level, neighbours) if detail is not None else None
     return _Streams(mode, W_hat, payloads, cbas, residual_step, margin, max_err, sq_err, rbas,
-                    detail.rank if detail is not None else -1, coef_bytes)
+                    detail.rank if detail is not None else -1)
 
 
 #: ranks of the residual trajectory model tried first (then refined around the best)
@@ -592,13 +597,8 @@ def _residual_bytes(R: np.ndarray, step: float, G: int, bcc: bool, level: int, s
 
     ``starts`` (first frames of the groups to code) restricts the estimate to those groups.
     """
-    total = 0
-    for f0 in range(0, R.shape[0], G) if starts is None else starts:
-        block = R[f0:f0 + G]
-        r = bcc_quantize(block, step) if bcc else np.round(block / step).astype(np.int64)
-        absolute = len(encode_ints(r, level))
-        total += min(absolute, len(encode_ints(np.diff(r, axis=0, prepend=0), level))) if r.shape[0] > 1 else absolute
-    return total
+    return sum(len(_residual_block(_lattice_ints(R[f0:f0 + G], step, bcc), level)[1])
+               for f0 in (range(0, R.shape[0], G) if starts is None else starts))
 
 
 #: frame groups whose residuals the residual-model search codes (evenly spread; the rest extrapolated)
@@ -631,20 +631,19 @@ def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool, level: int = 
     base = residual_bytes(E_used)
     best_overall = (base, None)
     for space in (SHAPE_SPACE, TRAJECTORY_SPACE):
-        got = _search_detail_space(DetailFitter(E, space), E_used, frames_used, step, residual_bytes, level,
-                                   neighbours)
+        got = _search_detail_space(DetailFitter(E, space), E_used, frames_used, step, residual_bytes, base,
+                                   level, neighbours)
         if got[0] < best_overall[0]:
             best_overall = got
     return best_overall[1]
 
 
-def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float, residual_bytes, level: int,
-                         neighbours=None):
+def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float, residual_bytes, base: float,
+                         level: int, neighbours=None):
     """``(estimated bytes, model)`` of the best model in one space (model None: none beat no model)."""
     F, m, _ = fitter.shape
     samples = fitter.flat.shape[0]
     max_rank = min(samples - 1, fitter.s.size, MAX_DETAIL_RANK)
-    base = residual_bytes(E_used)
     cache: dict = {}
 
     def cost(rank: int, fraction: float):

@@ -169,17 +169,6 @@ def _separate_coincident(points: np.ndarray, bits: int) -> np.ndarray:
     return out
 
 
-def _draco_mapped(points: np.ndarray, faces: np.ndarray, bits: int) -> tuple[bytes, np.ndarray] | None:
-    """Edgebreaker Draco mesh plus the vertex map, face map and corner rotations back to input order."""
-    got = _draco_edgebreaker(points, faces, bits)
-    if got is None:
-        return None
-    data, dpts, _, vmap, fmap, rotation = got
-    extra = (encode_ints(np.diff(vmap, prepend=0)) + encode_ints(np.diff(fmap, prepend=0))
-             + encode_ints(rotation))
-    return pack_blob(data) + extra, dpts[vmap]
-
-
 def _apply_maps(dfaces: np.ndarray, vmap: np.ndarray, fmap: np.ndarray, rotation: np.ndarray):
     """Input faces in Draco vertex indices: Draco face ``fmap[i]`` rotated by ``rotation[i]``."""
     f = dfaces[fmap]

@@ -12,13 +12,18 @@ from vhma.sequence import load_sequence, save_sequence
 from vhma.synthetic import bending_tube
 
 
-def test_encode_decode_info_verify(tmp_path, capsys):
-    seq = bending_tube(n_frames=6, rings=10, segments=8)
+def _tube_files(tmp_path, seq):
+    """``(source .npz, cage .obj, output .vhma)`` paths for a sequence, the first two written."""
     src = tmp_path / "tube.npz"
     save_sequence(seq, src)
     cage = tmp_path / "cage.obj"
     fallback_cage(seq.frames.reshape(-1, 3)).save(cage)
-    out = tmp_path / "tube.vhma"
+    return src, cage, tmp_path / "tube.vhma"
+
+
+def test_encode_decode_info_verify(tmp_path, capsys):
+    seq = bending_tube(n_frames=6, rings=10, segments=8)
+    src, cage, out = _tube_files(tmp_path, seq)
     assert main(["encode", str(src), "-o", str(out), "--cage", str(cage), "--max-error", "0.05%", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["schema_version"] == 1 and report["bytes"] == out.stat().st_size
@@ -51,11 +56,7 @@ def test_reordered_encode_and_verify(tmp_path, capsys):
     seq = bending_tube(n_frames=4, rings=10, segments=8)
     jitter = np.random.default_rng(1).normal(0.0, 2e-3, seq.reference.shape)
     seq = seq.replace(frames=seq.frames + jitter, reference=seq.reference + jitter)
-    src = tmp_path / "tube.npz"
-    save_sequence(seq, src)
-    cage = tmp_path / "cage.obj"
-    fallback_cage(seq.frames.reshape(-1, 3)).save(cage)
-    out = tmp_path / "tube.vhma"
+    src, cage, out = _tube_files(tmp_path, seq)
     assert main(["encode", str(src), "-o", str(out), "--cage", str(cage), "--max-error", "0.05%", "--reorder"]) == 0
     assert "coder's order" in capsys.readouterr().out
     assert main(["info", str(out), "--verify", str(src), "--json"]) == 0
