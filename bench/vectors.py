@@ -73,6 +73,15 @@ def _cases():
     traj = ref2[None] * (1 + 0.01 * np.arange(48)[:, None, None]) + np.einsum("ij,jtc->tic", amp, paths)
     yield "points-trajectory-model", Sequence(traj, reference=ref2), box_cage([-0.7] * 3, [0.7] * 3, 1), {
         "max_error": "0.05%", "frames_per_group": 16, "reference_coding": "raw"}
+    # (format 1.2) per-point amplitudes over a mesh, of scale varying over it, on eight shared
+    # trajectories: the residual model's basis and weights are context-coded
+    amp3 = np.exp(2.0 * np.sin(3 * V[:, :1])) * np.stack([np.sin(5 * V[:, 0] + j) * np.cos(4 * V[:, 1] - j)
+                                                          for j in range(8)], axis=1)
+    paths3 = 0.004 * np.stack([np.stack([np.sin(0.15 * k * (j + 1) + j * np.arange(3)) for k in range(40)])
+                               for j in range(8)])
+    ctx = V[None] + np.einsum("ij,jtc->tic", amp3, paths3)
+    yield "sphere-residual-context", Sequence(ctx, reference=V, faces=Fc, fps=25.0), scage, {
+        "max_error": "0.005%", "frames_per_group": 16}
 
 
 def write_vectors(folder: Path = VECTOR_DIR, rewrite: bool = False) -> list[Path]:

@@ -404,6 +404,28 @@ class VhmaFile:
         return np.concatenate([self._decode_group(g, want_residuals=False)[0]
                                for g in range(self.header.n_groups)], axis=0)
 
+    def motion_coefficients(self) -> np.ndarray:
+        """Harmonic coefficients of the file's whole modelled motion, (F, a, 3): what transfer carries.
+
+        The same as :meth:`coefficients` unless the file has a residual model (``RBAS``): the motion it
+        holds (a rest-pose file keeps all of its motion there) is then projected onto the cage basis
+        (least squares, as the encoder fits frames) and added, so that a transfer carries it too.
+        """
+        W = self.coefficients()
+        if self._detail is None:
+            return W
+        from .analysis import Projector
+
+        Phi = self.basis_matrix
+        projector = Projector(Phi, self.reference, self.basis.affine_coefficients)
+        G = self.header.frames_per_group
+        out = np.empty_like(W)
+        for f0 in range(0, self.n_frames, G):
+            f1 = min(self.n_frames, f0 + G)
+            motion = np.einsum("ma,fak->fmk", Phi, W[f0:f1]) + self._detail.positions(f0, f1)
+            out[f0:f1] = projector.solve_frames(motion)
+        return out
+
     def _check_frame(self, i) -> int:
         if isinstance(i, bool) or not isinstance(i, int | np.integer):
             raise InvalidInputError(f"frame index must be an integer, got {i!r}")

@@ -224,6 +224,37 @@ def _single_precision(cage: Cage) -> Cage:
         return cage
 
 
+#: Draco quantization bits tried for the stored cage, coarsest first
+CAGE_DRACO_BITS = (14, 16)
+
+
+def _draco_cage(cage: Cage, reference: np.ndarray, backend: str | None):
+    """``(cage, basis, CAGE payload)`` with the cage as a Draco mesh where that keeps it valid and every
+    reference point inside (a fifth of the bytes of exact float32 vertices); None where it does not.
+
+    The basis is evaluated on the decoded cage, so the error bound is unaffected.
+    """
+    import DracoPy
+
+    from .header import pack_cage_draco
+
+    for bits in CAGE_DRACO_BITS:
+        try:
+            data = bytes(DracoPy.encode(cage.vertices, cage.faces, quantization_bits=bits, compression_level=7))
+            decoded = DracoPy.decode(data)
+            verts = np.asarray(decoded.points, dtype=np.float64).reshape(-1, 3)
+            faces = np.asarray(decoded.faces, dtype=np.int64).reshape(-1, 3)
+            if verts.shape[0] != cage.n_vertices or faces.shape[0] != cage.n_faces:
+                continue  # Draco merged vertices or dropped faces
+            stored = Cage(verts, faces)
+        except (InvalidInputError, ValueError, RuntimeError):
+            continue
+        basis = HarmonicBasis(stored, backend=backend)
+        if basis.inside(reference).all():
+            return stored, basis, pack_cage_draco(stored.n_vertices, stored.n_faces, data)
+    return None
+
+
 def fallback_cage(points: np.ndarray, divisions: int = 4) -> Cage:
     """A padded bounding box cage: always encloses ``points``, whatever their shape."""
     from .synthetic import box_cage
@@ -287,6 +318,7 @@ def encode(
     residual_lattice: str = "bcc",
     residual_model: str | int = "auto",
     vertex_order: str = "input",
+    cage_coding: str = "auto",
     level: int = 19,
     provenance: dict | None = None,
     backend: str | None = None,
@@ -336,6 +368,11 @@ def encode(
         points and faces be stored in Draco's edgebreaker order, as Draco and glTF compressors do: the
         decoder then returns them in that order (``EncodeReport.point_order`` maps them back), and the
         file saves the order maps (27 of the 47 KB of horse-gallop's reference).
+    cage_coding : str
+        ``auto`` (default) stores the cage as a Draco mesh (14-16 bit vertices, in Draco's order) where
+        every reference point stays inside it; the file's cage (``vhma.open(path).cage``) is then that
+        quantized cage, on which the basis was evaluated. ``exact`` stores the cage's vertices as given
+        (float32 where exact).
     level : int
         zstd compression level.
     provenance : dict, optional
@@ -376,8 +413,14 @@ def encode(
     cage_obj = _single_precision(_resolve_cage(cage, seq, reference, cage_faces))
     timings["cage"] = time.perf_counter() - t
     t = time.perf_counter()
-    basis = HarmonicBasis(cage_obj, backend=backend)
-    check_inside(basis, reference, "reference points")
+    if cage_coding not in ("auto", "exact"):
+        raise InvalidInputError(f"unknown cage coding '{cage_coding}' (auto or exact)")
+    compact = _draco_cage(cage_obj, reference, backend) if cage_coding == "auto" else None
+    if compact is not None:
+        cage_obj, basis, cage_chunk = compact
+    else:
+        basis, cage_chunk = HarmonicBasis(cage_obj, backend=backend), None
+        check_inside(basis, reference, "reference points")
     Phi = basis.values(reference)
     timings["basis"] = time.perf_counter() - t
 
@@ -400,19 +443,20 @@ def encode(
     args = (path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound)
     rest = (G, diagonal, level, provenance, external_reference, timings, t_start, coefficient_model,
             residual_lattice)
+    cage_kw = {"cage_chunk": cage_chunk}
     if isinstance(residual_model, bool) or not (
             residual_model in ("auto", "none") or (isinstance(residual_model, int) and 0 <= residual_model <= 1024)):
         raise InvalidInputError(f"unknown residual model {residual_model!r} (auto, none or a rank 0..1024)")
     detail = residual_model != "none" and (residual_model if isinstance(residual_model, int) else True)
     if bound is None or coefficient_step is not None:
-        report = _write(*args, base_step, *rest, detail_model=detail)
+        report = _write(*args, base_step, *rest, detail_model=detail, **cage_kw)
         report.point_order = point_order
         return report
     # rate-distortion choice of the coefficient step: code with each candidate, keep the smallest file
     best = None
     memo: dict = {}
     for ratio in COEFFICIENT_STEP_RATIOS:
-        report, data = _write(*args, ratio * bound, *rest, dry_run=True, detail_model=detail, memo=memo)
+        report, data = _write(*args, ratio * bound, *rest, dry_run=True, detail_model=detail, memo=memo, **cage_kw)
         if best is None or len(data) < len(best[1]):
             best = (report, data)
     report, data = best
@@ -654,14 +698,8 @@ def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float,
             # balanced components (trajectory space) each add their rounding error: step over sqrt(rank)
             base_step = step / math.sqrt(rank) if fitter.space == TRAJECTORY_SPACE else step
             model = fitter.fit(rank, fraction * base_step)
-            packed = len(model.pack(_SEARCH_LEVEL))
-            if neighbours is not None:  # per-point values predicted over the mesh, where smaller
-                model.prediction = 1
-                predicted = len(model.pack(_SEARCH_LEVEL, neighbours))
-                if predicted < packed:
-                    packed = predicted
-                else:
-                    model.prediction = 0
+            # mesh prediction of per-point values and context coding, where smaller
+            packed = model.choose_coding(_SEARCH_LEVEL, neighbours)
             if not model.within_bounds(packed):
                 cache[key] = (math.inf, None, rank, fraction)  # more compressible than a decoder accepts
             else:
@@ -697,7 +735,7 @@ def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float,
 def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
            base_step, G, diagonal, level, provenance, external_reference, timings, t_start,
            coefficient_model: str = "auto", residual_lattice: str = "bcc", dry_run: bool = False,
-           detail_model: bool | int = True, memo: dict | None = None):
+           detail_model: bool | int = True, memo: dict | None = None, cage_chunk: bytes | None = None):
     """Code and write the file; with ``dry_run`` return ``(report, bytes)`` and write nothing."""
     frames = seq.frames
     F, m, _ = frames.shape
@@ -750,11 +788,7 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
                 rank = int(detail_model)
                 detail = DetailFitter(remainder).fit(
                     rank, SHAPE_STEP_FRACTIONS[0] * _residual_step(bound, 0.0, bcc))
-                if neighbours is not None:
-                    plain = len(detail.pack(level))
-                    detail.prediction = 1
-                    if len(detail.pack(level, neighbours)) >= plain:
-                        detail.prediction = 0
+                detail.choose_coding(level, neighbours)
                 if not detail.within_bounds(len(detail.pack(level, neighbours))):
                     detail = None
             del remainder
@@ -787,7 +821,7 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
     chunks: list[tuple[str, bytes]] = [("HEAD", header.pack()), ("REFS", refs_payload)]
     if not conn.empty():
         chunks.append(("CONN", encode_connectivity(conn)))
-    chunks += [("CAGE", pack_cage(cage_obj.vertices, cage_obj.faces)), ("QPAR", pack_qpar(exponents))]
+    chunks += [("CAGE", cage_chunk or pack_cage(cage_obj.vertices, cage_obj.faces)), ("QPAR", pack_qpar(exponents))]
     if best.cbas is not None:
         chunks.append(("CBAS", best.cbas))
     if best.rbas is not None:

@@ -125,6 +125,15 @@ def pack_cage(vertices: np.ndarray, faces: np.ndarray) -> bytes:
     return struct.pack("<IIB", vertices.shape[0], faces.shape[0], width) + pack_blob(v) + f
 
 
+#: CAGE vertex width 0 (format 1.2): the cage is a Draco mesh, its vertices and faces in Draco's order
+CAGE_DRACO = 0
+
+
+def pack_cage_draco(n_vertices: int, n_faces: int, bitstream: bytes) -> bytes:
+    """A cage stored as a Draco mesh (the encoder evaluates its basis on the decoded cage)."""
+    return struct.pack("<IIB", n_vertices, n_faces, CAGE_DRACO) + pack_blob(bitstream)
+
+
 def unpack_cage(payload: bytes, header: Header) -> tuple[np.ndarray, np.ndarray]:
     r = Reader(payload, "CAGE")
     nv, nf = r.u32(), r.u32()
@@ -132,8 +141,21 @@ def unpack_cage(payload: bytes, header: Header) -> tuple[np.ndarray, np.ndarray]
         raise CorruptDataError(f"CAGE holds {nv}/{nf} vertices/faces; HEAD declares "
                                f"{header.n_cage_vertices}/{header.n_cage_faces}")
     width = r.u8()
+    if width == CAGE_DRACO:
+        from . import draco_guard
+
+        data = r.blob()
+        r.done()
+        verts, faces = draco_guard.decode(data, draco_guard.TRIANGULAR_MESH, draco_guard.EDGEBREAKER, nv)
+        if faces is None or verts.shape != (nv, 3) or faces.shape != (nf, 3):
+            raise CorruptDataError(f"CAGE: the Draco mesh does not hold {nv} vertices and {nf} faces")
+        if faces.min(initial=0) < 0 or faces.max(initial=0) >= nv:
+            raise CorruptDataError("CAGE: face indices out of range")
+        if not np.all(np.isfinite(verts)) or np.abs(verts).max(initial=0) > MAX_MAGNITUDE:
+            raise CorruptDataError("CAGE: vertex coordinates not finite or too large")
+        return np.asarray(verts, dtype=np.float64), np.asarray(faces, dtype=np.int64)
     if width not in (4, 8):
-        raise CorruptDataError(f"CAGE: vertex width {width} must be 4 or 8 bytes")
+        raise CorruptDataError(f"CAGE: vertex width {width} must be 0 (Draco), 4 or 8 bytes")
     vblob = r.blob()
     if 3 * width * nv > 1024 * max(len(vblob), 1):
         raise CorruptDataError("CAGE: vertex data too short for the declared size")

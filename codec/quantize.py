@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .container import Reader
+from .context_coding import chain_neighbours, decode_rows, encode_rows
 from .entropy import decode_ints, encode_ints
 from .errors import CorruptDataError
 
@@ -281,6 +282,8 @@ class DetailModel:
     space: int = SHAPE_SPACE
     #: 1: per-point values coded as differences from the mean of earlier mesh neighbours
     prediction: int = 0
+    #: 1: basis and weights range-coded under neighbour contexts (:mod:`vhma.context_coding`)
+    context: int = 0
 
     def __post_init__(self) -> None:
         self._parts: tuple[np.ndarray, np.ndarray] | None = None
@@ -329,7 +332,7 @@ class DetailModel:
 
     def pack(self, level: int, neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> bytes:
         """The ``RBAS`` payload; ``neighbours`` (see :func:`earlier_neighbours`) are needed when
-        ``prediction`` is 1."""
+        ``prediction`` is 1, and give the context coder its point contexts (``context`` 1)."""
         if self.space == SHAPE_SPACE:
             mean, basis, weights = self.mean, self.basis, np.diff(self.weights, axis=0, prepend=0)
             if self.prediction:
@@ -342,9 +345,32 @@ class DetailModel:
             basis, weights = np.diff(self.basis, axis=1, prepend=0), self.weights
             if self.prediction:
                 weights = predict_residuals(weights, neighbours)
-        head = struct.pack("<IBBd", self.rank, self.space, self.prediction, self.step)
+        head = struct.pack("<IBBd", self.rank, self.space, self.prediction | (self.context << 1), self.step)
         exponents = np.asarray(self.weight_exponents, dtype="<i1").tobytes()
-        return head + exponents + encode_ints(mean, level) + encode_ints(basis, level) + encode_ints(weights, level)
+        if not self.context:
+            return (head + exponents + encode_ints(mean, level) + encode_ints(basis, level)
+                    + encode_ints(weights, level))
+        return head + exponents + encode_ints(mean, level) + b"".join(
+            encode_rows(rows, nb, level) for rows, nb in self._context_rows(basis, weights, neighbours))
+
+    def _context_rows(self, basis: np.ndarray, weights: np.ndarray, neighbours):
+        """The basis and weights as the context coder's rows, each with its earlier-neighbour rows."""
+        k = self.rank
+        if self.space == SHAPE_SPACE:  # basis over the points, weights over time
+            m = basis.shape[1]
+            return ((basis.transpose(1, 0, 2).reshape(m, 3 * k), neighbours),
+                    (weights, chain_neighbours(weights.shape[0])))
+        F = basis.shape[1]  # basis over time, weights over the points
+        return ((basis.transpose(1, 0, 2).reshape(F, 3 * k), chain_neighbours(F)), (weights, neighbours))
+
+    def choose_coding(self, level: int, neighbours=None) -> int:
+        """Set ``prediction`` and ``context`` to the smallest coding; returns its payload size."""
+        options = [(p, c) for p in ((0, 1) if neighbours is not None else (0,)) for c in (0, 1)]
+        sizes = {}
+        for self.prediction, self.context in options:
+            sizes[(self.prediction, self.context)] = len(self.pack(level, neighbours))
+        (self.prediction, self.context), size = min(sizes.items(), key=lambda kv: (kv[1], kv[0]))
+        return size
 
     @staticmethod
     def plausible(rank: int, n_values: int, payload_bytes: int) -> bool:
@@ -356,11 +382,12 @@ class DetailModel:
     def unpack(cls, payload: bytes, n_points: int, n_frames: int,
                neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> DetailModel:
         r = Reader(payload, "RBAS")
-        rank, space, prediction, step = r.unpack("IBBd")
+        rank, space, coding, step = r.unpack("IBBd")
         if space not in (SHAPE_SPACE, TRAJECTORY_SPACE):
             raise CorruptDataError(f"RBAS: unknown space {space}")
-        if prediction not in (0, 1):
-            raise CorruptDataError(f"RBAS: unknown prediction {prediction}")
+        if coding not in (0, 1, 2, 3):
+            raise CorruptDataError(f"RBAS: unknown coding flags {coding}")
+        prediction, context = coding & 1, coding >> 1
         if prediction and neighbours is None:
             raise CorruptDataError("RBAS: mesh-neighbour prediction in a file without faces or tetrahedra")
         along, across = (n_points, n_frames) if space == SHAPE_SPACE else (n_frames, n_points)
@@ -377,10 +404,13 @@ class DetailModel:
             raise CorruptDataError("RBAS: weight exponent out of -64..64")
         mean, used = decode_ints(r.data[r.pos :], 3 * along, "RBAS mean")
         r.take(used)
-        basis, used = decode_ints(r.data[r.pos :], rank * along * 3, "RBAS basis")
-        r.take(used)
-        w, used = decode_ints(r.data[r.pos :], across * rank, "RBAS weights")
-        r.take(used)
+        if context:
+            basis, w = cls._decode_context(r, rank, space, n_points, n_frames, neighbours)
+        else:
+            basis, used = decode_ints(r.data[r.pos :], rank * along * 3, "RBAS basis")
+            r.take(used)
+            w, used = decode_ints(r.data[r.pos :], across * rank, "RBAS weights")
+            r.take(used)
         r.done()
         for arr, what in ((mean, "mean"), (basis, "basis"), (w, "weights")):
             if np.abs(arr).max(initial=0) >= 2**52:
@@ -403,7 +433,26 @@ class DetailModel:
             if np.abs(arr).max(initial=0) >= 2**52:
                 raise CorruptDataError(f"RBAS: {what} beyond 2^52")
         return cls(step, exponents, np.ascontiguousarray(mean), np.ascontiguousarray(basis),
-                   np.ascontiguousarray(weights), space, prediction)
+                   np.ascontiguousarray(weights), space, prediction, context)
+
+    @staticmethod
+    def _decode_context(r: Reader, rank: int, space: int, n_points: int, n_frames: int, neighbours):
+        """Context-coded basis and weights, flattened as the integer blocks would hold them."""
+        if space == SHAPE_SPACE:
+            shapes = ((n_points, 3 * rank, neighbours, "RBAS basis"),
+                      (n_frames, rank, chain_neighbours(n_frames), "RBAS weights"))
+        else:
+            shapes = ((n_frames, 3 * rank, chain_neighbours(n_frames), "RBAS basis"),
+                      (n_points, rank, neighbours, "RBAS weights"))
+        out = []
+        for n, c, nb, what in shapes:
+            rows, used = decode_rows(r.data[r.pos :], n, c, nb, what)
+            r.take(used)
+            out.append(rows)
+        rows, w = out
+        # basis rows (along, rank x 3) back to (rank, along, 3)
+        basis = rows.reshape(rows.shape[0], rank, 3).transpose(1, 0, 2).reshape(-1)
+        return basis, w.reshape(-1)
 
 
 class DetailFitter:

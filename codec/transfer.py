@@ -678,7 +678,7 @@ def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothn
         landmarks, src.cage, cage_T, src_shape, tgt_shape,
         smoothness=smoothness, n_samples=n_samples, anchor_scale=anchor_scale, regularization=regularization,
     )
-    W_S = src.coefficients()
+    W_S = src.motion_coefficients()  # with the motion a residual model holds
     t1 = time.perf_counter()
     W_T = op.apply(W_S)
     apply_seconds = time.perf_counter() - t1

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 import vhma
+from vhma.analysis import Projector
 from vhma.bench.fuzz import mutate_chunk, split_chunks
+from vhma.container import FORMAT_MINOR
 from vhma.decoder import VhmaFile
 from vhma.encoder import encode
 from vhma.errors import CorruptDataError, InvalidInputError
@@ -70,7 +72,7 @@ def test_coder_order_bound_faces_and_size(tmp_path):
     assert not np.array_equal(perm, np.arange(seq.n_points))  # Draco did reorder
     f = vhma.open(tmp_path / "coder.vhma")
     assert f.reference_method == "draco-reordered"
-    assert f.version == (1, 1)
+    assert f.version == (1, FORMAT_MINOR)
     decoded = f.frames()
     err = np.linalg.norm(decoded - seq.frames[:, perm], axis=2)
     assert err.max() <= f.header.max_error
@@ -159,7 +161,8 @@ def _detail_file(tmp_path) -> bytes:
     ("exponent", 65, "RBAS: weight exponent"),
     ("exponent", -70, "RBAS: weight exponent"),
     ("space", 2, "RBAS: unknown space"),
-    ("prediction", 2, "RBAS: unknown prediction"),
+    ("prediction", 4, "RBAS: unknown coding flags"),
+    ("prediction", 2, "RBAS"),  # integer blocks read as context-coded ones
     ("prediction", 1, "RBAS: mesh-neighbour prediction in a file without"),
 ])
 def test_hostile_rbas_fields_refused(tmp_path, field, value, match):
@@ -231,6 +234,11 @@ def test_rest_pose_candidate_for_long_pure_detail_sequences(tmp_path):
     assert f.meta["detail_rank"] >= 2
     assert np.abs(f.coefficients() - f.coefficients()[:1]).max() == 0  # the rest pose in every frame
     assert np.linalg.norm(f.frames() - frames, axis=2).max() <= report.max_error_bound
+    # what transfer carries: the motion the residual model holds, projected onto the cage basis
+    motion = f.motion_coefficients()
+    fitted = Projector(f.basis_matrix, f.reference, f.basis.affine_coefficients).solve_frames(f.frames())
+    assert np.abs(motion - motion[:1]).max() > 0.5 * np.abs(fitted - fitted[:1]).max() > 0
+    assert np.abs(motion - fitted).max() <= 0.1 * np.abs(fitted - fitted[:1]).max()
 
 
 @pytest.mark.parametrize("max_error", ["0.5%", "2%"])

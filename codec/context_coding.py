@@ -1,0 +1,252 @@
+"""Context-adaptive range coding of integer rows (the residual model's per-point and per-frame values).
+
+A *context block* codes an integer array ``(n, c)`` row by row. Each value's magnitude is one symbol
+of a small alphabet, coded with a range coder (``constriction``) under the probability table of its
+*class*; the sign and the low mantissa bits go to a raw bit stream. The class predicts the value's
+scale from what the decoder already has: the magnitudes of the same column in the row's *earlier
+neighbours* (mesh neighbours of a point, or the previous frame), blended with the column's mean
+magnitude. Values of one column of a point's neighbourhood share their scale, so this costs 10-20 %
+less than zstd on the residual model's weights (dance-pdance: 114 KB against 141 KB).
+
+Layout::
+
+    u8   alphabet     magnitude symbols (8..106)
+    u8   classes      N_CLASSES
+    f2   scale[c]     mean magnitude of each column (float16, finite, >= 0)
+    ...  table        integer block (N_CLASSES x alphabet counts, each 0..65535)
+    u32  words        range coder words, then the words (u32 little-endian)
+    u32  bits         raw bits, then ceil(bits / 8) bytes
+
+Magnitude ``a`` is its own symbol below 8; above, ``e`` its bit length and ``t`` the bit below the
+leading one give symbol ``8 + 2 (e - 4) + t``, and the ``e - 2`` bits below follow raw, after the sign
+bit (present for every non-zero value). All arithmetic that picks a class is exact or correctly
+rounded IEEE, so every machine decodes the same classes.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+from .entropy import decode_ints, encode_ints
+from .errors import CorruptDataError
+
+__all__ = ["encode_rows", "decode_rows", "chain_neighbours", "N_CLASSES"]
+
+N_CLASSES = 32
+_DIRECT = 8
+_MAX_BITS = 52
+_MAX_ALPHABET = _DIRECT + 2 * (_MAX_BITS - 3)
+_MAX_COUNT = 65535
+#: weight of the neighbours' mean magnitude against the column's (the rest)
+_NEIGHBOUR_WEIGHT = 0.7
+#: class thresholds: sigma >= 2 ** (j / 2 - 3) for j = 0 .. N_CLASSES - 2 (exact: ldexp and sqrt)
+_THRESHOLDS = np.array([np.ldexp(np.sqrt(2.0) if j % 2 else 1.0, j // 2 - 3) for j in range(N_CLASSES - 1)])
+#: rows coded per range coder call by the encoder (bounds its probability table's memory)
+_ENCODE_CHUNK = 4096
+
+
+def chain_neighbours(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(ptr, idx)`` where row ``t`` has the single earlier neighbour ``t - 1`` (a time series)."""
+    return np.concatenate([[0], np.arange(n, dtype=np.int64)]), np.arange(max(n - 1, 0), dtype=np.int64)
+
+
+def _no_neighbours(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.zeros(n + 1, dtype=np.int64), np.zeros(0, dtype=np.int64)
+
+
+def _bit_length(a: np.ndarray) -> np.ndarray:
+    """Bit length of non-negative int64 values below 2**52 (exact through float64)."""
+    return np.frexp(a.astype(np.float64))[1].astype(np.int64)
+
+
+def _classes(scale: np.ndarray, sums: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Class of each value from its column scale and the summed magnitudes of its earlier neighbours."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        mean = sums.astype(np.float64) / np.maximum(counts, 1)[..., None]
+        sigma = np.where(counts[..., None] > 0, _NEIGHBOUR_WEIGHT * mean + (1.0 - _NEIGHBOUR_WEIGHT) * scale,
+                         scale)
+    return np.searchsorted(_THRESHOLDS, sigma, side="right")
+
+
+def _neighbour_sums(mag: np.ndarray, neighbours) -> tuple[np.ndarray, np.ndarray]:
+    ptr, idx = neighbours
+    counts = np.diff(ptr)
+    owner = np.repeat(np.arange(counts.size), counts)
+    sums = np.zeros(mag.shape, dtype=np.int64)
+    np.add.at(sums, owner, mag[idx])
+    return sums, counts
+
+
+def _probabilities(table: np.ndarray) -> np.ndarray:
+    probs = table.astype(np.float64)
+    empty = probs.sum(axis=1) == 0
+    probs[empty] = 1.0  # a class no value uses (a hostile file may still name it)
+    return probs
+
+
+def _check_neighbours(neighbours, n: int) -> tuple[np.ndarray, np.ndarray]:
+    if neighbours is None:
+        return _no_neighbours(n)
+    ptr, idx = neighbours
+    if ptr.shape != (n + 1,):
+        raise ValueError(f"neighbour structure for {ptr.size - 1} rows, expected {n}")
+    return ptr, idx
+
+
+def encode_rows(values: np.ndarray, neighbours=None, level: int = 19) -> bytes:
+    """Code an integer array ``(n, c)`` (|values| < 2**52) as one context block.
+
+    ``neighbours`` is ``(ptr, idx)``: the earlier rows ``idx[ptr[i]:ptr[i + 1]]`` (all ``< i``) whose
+    magnitudes predict row ``i``'s scale; None: the column scales alone.
+    """
+    import constriction
+
+    v = np.asarray(values, dtype=np.int64)
+    if v.ndim != 2:
+        raise ValueError("encode_rows takes a 2-D array")
+    n, c = v.shape
+    ptr, idx = _check_neighbours(neighbours, n)
+    a = np.abs(v)
+    if a.size and int(a.max()) >= 1 << _MAX_BITS:
+        raise ValueError("values beyond 2**52")
+    with np.errstate(over="ignore"):
+        scale = (a.mean(axis=0) if n else np.zeros(c)).astype(np.float16)
+    scale = np.where(np.isfinite(scale), scale, np.float16(65504.0)).astype(np.float16)
+    if neighbours is None:  # each column's class is its scale's
+        cls = np.broadcast_to(np.searchsorted(_THRESHOLDS, scale.astype(np.float64), side="right"), (n, c)).reshape(-1)
+    else:
+        sums, counts = _neighbour_sums(a, (ptr, idx))
+        cls = _classes(scale.astype(np.float64)[None, :], sums, counts).reshape(-1)
+    flat = a.reshape(-1)
+    e = _bit_length(flat)
+    big = flat >= _DIRECT
+    sym = np.where(big, _DIRECT + 2 * (e - 4) + ((flat >> np.maximum(e - 2, 0)) & 1), flat)
+    alphabet = int(max(_DIRECT, sym.max(initial=0) + 1))
+    alphabet += alphabet % 2  # symbols above the direct ones come in pairs
+    table = np.zeros((N_CLASSES, alphabet), dtype=np.int64)
+    np.add.at(table, (cls, sym), 1)
+    peak = table.max(axis=1, keepdims=True)
+    scaled = np.where(peak > _MAX_COUNT, np.ceil(table * (_MAX_COUNT / np.maximum(peak, 1))), table)
+    table = np.where(table > 0, np.maximum(scaled, 1), 0).astype(np.int64)
+    probs = _probabilities(table)
+    encoder = constriction.stream.queue.RangeEncoder()
+    if c == 1 and neighbours is None:  # one class for every value: one fixed model (the same coding)
+        if sym.size:
+            encoder.encode(sym.astype(np.int32), constriction.stream.model.Categorical(probs[cls[0]], perfect=False))
+    else:
+        model = constriction.stream.model.Categorical(perfect=False)
+        for s0 in range(0, sym.size, _ENCODE_CHUNK):
+            s1 = min(sym.size, s0 + _ENCODE_CHUNK)
+            encoder.encode(sym[s0:s1].astype(np.int32), model, probs[cls[s0:s1]])
+    words = np.asarray(encoder.get_compressed(), dtype="<u4")
+    # raw bits: the sign of every non-zero value, then the mantissa below the top two bits
+    nbits = np.where(flat > 0, 1, 0) + np.where(big, e - 2, 0)
+    negative = (v.reshape(-1) < 0).astype(np.int64)
+    low = np.maximum(nbits - 1, 0)
+    field = (negative << low) | (flat & ((np.int64(1) << low) - 1))
+    total = int(nbits.sum())
+    bits = np.zeros(total, dtype=np.uint8)
+    start = np.cumsum(nbits) - nbits
+    for j in range(int(nbits.max(initial=0))):  # bit j of every field that long, most significant first
+        has = np.flatnonzero(nbits > j)
+        bits[start[has] + j] = (field[has] >> (nbits[has] - 1 - j)) & 1
+    return (struct.pack("<BB", alphabet, N_CLASSES) + scale.astype("<f2").tobytes()
+            + encode_ints(table, level, range_coded=False) + struct.pack("<I", words.size) + words.tobytes()
+            + struct.pack("<I", total) + np.packbits(bits).tobytes())
+
+
+def _values(sym: np.ndarray, raw: np.ndarray, bit: int, total: int, what: str) -> tuple[np.ndarray, int]:
+    """Signed values of magnitude symbols ``sym``, their raw bits read from ``raw[bit:]``."""
+    out = sym.copy()
+    nz = np.flatnonzero(sym)
+    if not nz.size:
+        return out, bit
+    s = sym[nz]
+    big = s >= _DIRECT
+    e = np.where(big, (s - _DIRECT) // 2 + 4, 0)
+    nbits = 1 + np.where(big, e - 2, 0)  # the sign, then the mantissa below the top two bits
+    width = int(nbits.sum())
+    if bit + width > total:
+        raise CorruptDataError(f"{what}: raw bits overrun their stream")
+    start = bit + np.cumsum(nbits) - nbits
+    field = raw[start]
+    for j in range(1, int(nbits.max())):  # bit j of every field that long, most significant first
+        has = np.flatnonzero(nbits > j)
+        field[has] = (field[has] << 1) | raw[start[has] + j]
+    low = nbits - 1
+    top = (np.int64(1) << np.maximum(e - 1, 0)) | (((s - _DIRECT) & 1) << np.maximum(e - 2, 0))
+    a = np.where(big, top | (field & ((np.int64(1) << low) - 1)), s)
+    out[nz] = np.where((field >> low) == 1, -a, a)
+    return out, bit + width
+
+
+def decode_rows(block: bytes, n: int, c: int, neighbours, what: str) -> tuple[np.ndarray, int]:
+    """Decode a context block of ``(n, c)`` values from the start of ``block``; ``(values, bytes used)``.
+
+    ``neighbours`` must be what the encoder was given (None: none). Every malformation, including a
+    range-coded stream that does not end where it should, raises :class:`CorruptDataError`.
+    """
+    import constriction
+
+    ptr, idx = _check_neighbours(neighbours, n)
+    pos = 0
+
+    def take(size: int) -> bytes:
+        nonlocal pos
+        if pos + size > len(block):
+            raise CorruptDataError(f"{what}: context block truncated")
+        out = block[pos:pos + size]
+        pos += size
+        return out
+
+    alphabet, classes = struct.unpack("<BB", take(2))
+    if classes != N_CLASSES:
+        raise CorruptDataError(f"{what}: {classes} context classes, expected {N_CLASSES}")
+    if not (_DIRECT <= alphabet <= _MAX_ALPHABET and alphabet % 2 == 0):
+        raise CorruptDataError(f"{what}: invalid alphabet size {alphabet}")
+    scale = np.frombuffer(take(2 * c), dtype="<f2").astype(np.float64)
+    if not (np.all(np.isfinite(scale)) and np.all(scale >= 0)):
+        raise CorruptDataError(f"{what}: invalid column scales")
+    table, used = decode_ints(block[pos:], N_CLASSES * alphabet, f"{what} table")
+    pos += used
+    if table.size and (table.min() < 0 or table.max() > _MAX_COUNT):
+        raise CorruptDataError(f"{what}: probability table counts outside 0..{_MAX_COUNT}")
+    probs = _probabilities(table.reshape(N_CLASSES, alphabet))
+    (n_words,) = struct.unpack("<I", take(4))
+    words = np.frombuffer(take(4 * n_words), dtype="<u4").astype(np.uint32)
+    (total,) = struct.unpack("<I", take(4))
+    raw = np.unpackbits(np.frombuffer(take(-(-total // 8)), dtype=np.uint8))[:total].astype(np.int64)
+    try:
+        decoder = constriction.stream.queue.RangeDecoder(words)
+    except Exception as exc:  # noqa: BLE001 (any failure of the coder on hostile data)
+        raise CorruptDataError(f"{what}: invalid range-coded data ({exc})") from None
+
+    def decode(count: int, model, *args) -> np.ndarray:
+        try:
+            return np.asarray(decoder.decode(model, *args), dtype=np.int64).reshape(count)
+        except Exception as exc:  # noqa: BLE001
+            raise CorruptDataError(f"{what}: invalid range-coded data ({exc})") from None
+
+    if c == 1 and neighbours is None:  # every value in the same class: one call, one fixed model
+        cls = int(np.searchsorted(_THRESHOLDS, scale[0], side="right"))  # no neighbours: the scale's
+        sym = decode(n, constriction.stream.model.Categorical(probs[cls], perfect=False), n) if n else \
+            np.zeros(0, dtype=np.int64)
+        out, bit = _values(sym, raw, 0, total, what)
+        out = out.reshape(n, 1)
+    else:
+        model = constriction.stream.model.Categorical(perfect=False)
+        out = np.zeros((n, c), dtype=np.int64)
+        mag = np.zeros((n, c), dtype=np.int64)
+        counts = np.diff(ptr)
+        bit = 0
+        for i in range(n):
+            cls = _classes(scale, mag[idx[ptr[i]:ptr[i + 1]]].sum(axis=0), counts[i])
+            out[i], bit = _values(decode(c, model, probs[cls]), raw, bit, total, what)
+            mag[i] = np.abs(out[i])
+    if bit != total:
+        raise CorruptDataError(f"{what}: {total - bit} raw bits left over")
+    if not decoder.maybe_exhausted():
+        raise CorruptDataError(f"{what}: range-coded data does not end where it should")
+    return out, pos

@@ -1,0 +1,69 @@
+"""The stored cage: a Draco mesh by default (format 1.2), exact on request, strictly decoded."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+import vhma
+from vhma.bench.fuzz import mutate_chunk, split_chunks
+from vhma.decoder import VhmaFile
+from vhma.encoder import encode
+from vhma.errors import CorruptDataError
+from vhma.header import CAGE_DRACO
+from vhma.synthetic import bending_tube, box_cage
+
+TUBE_CAGE = box_cage(np.array([-1.5, -1.5, -0.5]), np.array([1.5, 1.5, 2.5]), 3)
+
+
+@pytest.fixture(scope="module")
+def tube():
+    return bending_tube(n_frames=6)
+
+
+def _cage_width(path) -> int:
+    _, chunks = split_chunks(path.read_bytes())
+    payload = next(p for kind, p in chunks if kind == b"CAGE")
+    return payload[8]
+
+
+def test_draco_cage_is_the_basis_of_the_file(tmp_path, tube):
+    report = encode(tube, tmp_path / "d.vhma", max_error="0.05%", cage=TUBE_CAGE)
+    exact = encode(tube, tmp_path / "e.vhma", max_error="0.05%", cage=TUBE_CAGE, cage_coding="exact")
+    assert _cage_width(tmp_path / "d.vhma") == CAGE_DRACO and _cage_width(tmp_path / "e.vhma") == 4
+    assert report.chunk_bytes["CAGE"] < 0.6 * exact.chunk_bytes["CAGE"]
+    f, g = vhma.open(tmp_path / "d.vhma"), vhma.open(tmp_path / "e.vhma")
+    assert np.array_equal(g.cage.vertices, TUBE_CAGE.vertices) and np.array_equal(g.cage.faces, TUBE_CAGE.faces)
+    # the same cage up to Draco's order and 14-bit rounding of its vertices
+    assert f.cage.n_vertices == TUBE_CAGE.n_vertices and f.cage.n_faces == TUBE_CAGE.n_faces
+    extent = np.ptp(TUBE_CAGE.vertices, axis=0).max()
+    gap = np.array([np.linalg.norm(TUBE_CAGE.vertices - v, axis=1).min() for v in f.cage.vertices])
+    assert gap.max() <= extent * 2.0**-13
+    for h in (f, g):  # the bound holds on every point and the affine map is reproduced by the stored cage
+        assert np.linalg.norm(h.frames() - tube.frames, axis=2).max() <= report.max_error_bound
+        W_id = h.basis.affine_coefficients(np.eye(3), np.zeros(3))
+        assert np.abs(h.basis_matrix @ W_id - h.reference).max() <= 1e-9
+
+
+def test_hostile_draco_cage_refused(tmp_path, tube):
+    encode(tube, tmp_path / "d.vhma", max_error="0.05%", cage=TUBE_CAGE)
+    data = (tmp_path / "d.vhma").read_bytes()
+
+    def garbage(payload: bytes) -> bytes:
+        n = struct.unpack_from("<I", payload, 9)[0]
+        body = bytearray(payload[13:13 + n])
+        body[len(body) // 2:] = bytes(len(body) - len(body) // 2)
+        return payload[:13] + bytes(body)
+
+    for change in (garbage, lambda p: p[:20], lambda p: p[:9] + struct.pack("<I", 1 << 30) + p[13:]):
+        with pytest.raises(CorruptDataError):
+            VhmaFile(mutate_chunk(data, "CAGE", change))
+
+
+def test_unknown_cage_width_refused(tmp_path, tube):
+    encode(tube, tmp_path / "d.vhma", max_error="0.05%", cage=TUBE_CAGE)
+    data = (tmp_path / "d.vhma").read_bytes()
+    with pytest.raises(CorruptDataError, match="vertex width"):
+        VhmaFile(mutate_chunk(data, "CAGE", lambda p: p[:8] + bytes([3]) + p[9:]))
