@@ -205,13 +205,26 @@ def check_work(header: Header, file_size: int) -> None:
 # ---- QPAR: per-function step exponents -------------------------------------------------------------
 
 def pack_qpar(exponents: np.ndarray) -> bytes:
-    return np.asarray(exponents, dtype=np.int8).tobytes()
+    """One i8 per function, or (format 1.2) the integer block of their deltas where smaller (it is
+    never exactly one byte per function long, which marks the raw form)."""
+    raw = np.asarray(exponents, dtype=np.int8).tobytes()
+    block = encode_ints(np.diff(np.asarray(exponents, dtype=np.int64), prepend=0))
+    return block if len(block) < len(raw) else raw
 
 
 def unpack_qpar(payload: bytes, header: Header) -> np.ndarray:
-    if len(payload) != header.n_functions:
-        raise CorruptDataError(f"QPAR has {len(payload)} bytes; the cage has {header.n_functions} functions")
-    return np.frombuffer(payload, dtype=np.int8).astype(np.int64)
+    a = header.n_functions
+    if len(payload) == a:
+        return np.frombuffer(payload, dtype=np.int8).astype(np.int64)
+    deltas, used = decode_ints(payload, a, "QPAR")
+    if used != len(payload):
+        raise CorruptDataError(f"QPAR: {len(payload) - used} bytes after its integer block")
+    if np.abs(deltas).max(initial=0) > 255:
+        raise CorruptDataError("QPAR: exponent steps outside -255..255")
+    exponents = np.cumsum(deltas)
+    if np.abs(exponents).max(initial=0) > 127:
+        raise CorruptDataError("QPAR: exponents outside -127..127")
+    return exponents
 
 
 def coefficient_steps(base_step: float, exponents: np.ndarray) -> np.ndarray:

@@ -67,3 +67,25 @@ def test_unknown_cage_width_refused(tmp_path, tube):
     data = (tmp_path / "d.vhma").read_bytes()
     with pytest.raises(CorruptDataError, match="vertex width"):
         VhmaFile(mutate_chunk(data, "CAGE", lambda p: p[:8] + bytes([3]) + p[9:]))
+
+
+def test_qpar_integer_block_round_trip_and_refusals():
+    from vhma.entropy import encode_ints
+    from vhma.header import pack_qpar, unpack_qpar
+
+    class H:
+        n_functions = 300
+
+    exponents = np.repeat([-7, -3, 0, -2], 75)
+    packed = pack_qpar(exponents)
+    assert len(packed) < 300 and np.array_equal(unpack_qpar(packed, H), exponents)
+    noisy = np.random.default_rng(1).integers(-100, 101, 300)
+    assert len(pack_qpar(noisy)) == 300 and np.array_equal(unpack_qpar(pack_qpar(noisy), H), noisy)
+    with pytest.raises(CorruptDataError, match="after its integer block"):
+        unpack_qpar(packed + b"\0", H)
+    with pytest.raises(CorruptDataError, match="exponent steps"):
+        unpack_qpar(encode_ints(np.full(300, 300)), H)
+    with pytest.raises(CorruptDataError, match="exponents outside"):
+        unpack_qpar(encode_ints(np.full(300, 1)), H)
+    with pytest.raises(CorruptDataError):
+        unpack_qpar(packed[:-2], H)
