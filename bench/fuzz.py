@@ -104,9 +104,10 @@ def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
     """Small valid files covering the decoder's paths, by name.
 
     ``points`` (Draco point cloud, residuals), ``mesh`` (faces), ``nores`` (no residuals, one group
-    per frame), ``lowrank`` (low-rank coefficient model, CBAS chunk, raw reference) and ``detail``
-    (format 1.1: residual model, RBAS chunk, points in Draco's order); each is a few hundred bytes
-    to 2 KB.
+    per frame), ``lowrank`` (low-rank coefficient model, CBAS chunk, raw reference), ``detail``
+    (format 1.1: residual model, RBAS chunk, points in Draco's order) and ``context`` (format 1.2:
+    ``detail`` with its residual model context-coded); each is a few hundred bytes to 2 KB. Every
+    cage is stored as a Draco mesh (format 1.2).
     """
     import vhma
     from vhma.synthetic import box_cage
@@ -127,7 +128,20 @@ def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
             path = folder / f"{name}.vhma"
             vhma.encode(seq, path, cage=cage, level=3, **options)
             out[name] = path.read_bytes()
+    out["context"] = _with_context_coding(out["detail"])
     return out
+
+
+def _with_context_coding(data: bytes) -> bytes:
+    """The file with its RBAS re-packed as context blocks (format 1.2; the same model and frames)."""
+    from vhma.decoder import VhmaFile
+    from vhma.quantize import earlier_neighbours
+
+    f = VhmaFile(data)
+    model = f._detail
+    neighbours = earlier_neighbours(f.n_points, f.faces, f.tets)
+    model.context = 1
+    return mutate_chunk(data, "RBAS", lambda _: model.pack(3, neighbours))
 
 
 # ---- chunk surgery ---------------------------------------------------------------------------------

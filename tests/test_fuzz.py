@@ -213,6 +213,21 @@ def test_residual_model_payload_flips_behind_valid_crcs(seeds, budget):
             budget.run(mutate_chunk(data, index, lambda p, i=i: p[:i] + bytes([p[i] ^ (1 << (i % 8))]) + p[i + 1 :]))
 
 
+def test_context_coded_and_cage_payload_flips_behind_valid_crcs(seeds, budget):
+    """Every byte of the context-coded RBAS and of the Draco cage of the 1.2 file flipped (re-CRC'd):
+    decoded or refused."""
+    data = seeds["context"]
+    f = VhmaFile(data)
+    assert f._detail.context == 1
+    assert np.array_equal(f.frames(), VhmaFile(seeds["detail"]).frames())
+    _, chunks = split_chunks(data)
+    for index, (kind, payload) in enumerate(chunks):
+        if kind not in (b"RBAS", b"CAGE"):
+            continue
+        for i in range(len(payload)):
+            budget.run(mutate_chunk(data, index, lambda p, i=i: p[:i] + bytes([p[i] ^ (1 << (i % 8))]) + p[i + 1 :]))
+
+
 @pytest.mark.parametrize("rank, exponent", [(1024, 0), (1024, -64), (2, 64), (1025, 0), (0, 0)])
 def test_low_rank_model_declaring_big_rank(seeds, budget, rank, exponent):
     """A CBAS with width-0 (all-zero) blocks claiming the largest rank: bounded, then decoded or refused."""
