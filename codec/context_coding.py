@@ -128,8 +128,9 @@ def encode_rows(values: np.ndarray, neighbours=None, level: int = 19) -> bytes:
     table = np.zeros((N_CLASSES, alphabet), dtype=np.int64)
     np.add.at(table, (cls, sym), 1)
     peak = table.max(axis=1, keepdims=True)
-    scaled = np.where(peak > _MAX_COUNT, np.ceil(table * (_MAX_COUNT / np.maximum(peak, 1))), table)
+    scaled = np.where(peak > _MAX_COUNT, (table * _MAX_COUNT) // np.maximum(peak, 1), table)  # exact integers
     table = np.where(table > 0, np.maximum(scaled, 1), 0).astype(np.int64)
+    assert table.max(initial=0) <= _MAX_COUNT
     probs = _probabilities(table)
     encoder = constriction.stream.queue.RangeEncoder()
     if c == 1 and neighbours is None:  # one class for every value: one fixed model (the same coding)

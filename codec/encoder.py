@@ -128,6 +128,24 @@ class EncodeReport:
         return out
 
 
+#: the default reference quantization step (Draco's, over the largest extent) as a fraction of the bound
+REFERENCE_STEP_PER_BOUND = 1.0
+MIN_REFERENCE_BITS, MAX_REFERENCE_BITS = 10, 16
+
+
+def reference_bits_for(reference: np.ndarray, bound: float) -> int:
+    """Draco bits for the reference when residuals keep every point within ``bound``: the fewest whose
+    step (the largest extent over ``2**bits - 1``) is at most ``REFERENCE_STEP_PER_BOUND * bound``.
+
+    A coarser reference costs residual bits, a finer one reference bits; the step near the bound
+    balanced them on horse-gallop (12 bits at 0.02%) and chicken-crossing (10 bits at 0.1%).
+    """
+    extent = float(np.ptp(np.asarray(reference, dtype=np.float64), axis=0).max(initial=0.0))
+    levels = extent / (REFERENCE_STEP_PER_BOUND * bound) + 1.0
+    bits = math.ceil(math.log2(levels)) if math.isfinite(levels) and levels > 1 else MIN_REFERENCE_BITS
+    return int(min(MAX_REFERENCE_BITS, max(MIN_REFERENCE_BITS, bits)))
+
+
 def parse_error_bound(value, diagonal: float) -> float:
     """An absolute error bound from a float, or a string ``"0.02%"`` (of the bbox diagonal) or ``"0.001"``."""
     if isinstance(value, str):
@@ -346,8 +364,9 @@ def encode(
     external_reference : bool
         Store only a hash of the reference; the decoder must be given the reference.
     reference_bits : int, optional
-        Draco quantization bits for the reference positions: 12 by default with residuals (they absorb
-        the rounding; 12 gave the smallest horse-gallop files, against 11 and 14), 16 without.
+        Draco quantization bits for the reference positions. By default with residuals (they absorb
+        the rounding), the fewest bits whose step is at most the error bound (:func:`reference_bits_for`;
+        12 at 0.02% on horse-gallop, which beat 11 and 14 there); 16 without.
     reference_coding : str
         ``auto`` (the smallest that restores the exact order), ``raw`` (exact float64), ``draco``,
         or one Draco variant: ``draco-mesh``, ``draco-points``, ``draco-mapped``.
@@ -402,7 +421,8 @@ def encode(
     t = time.perf_counter()
     method = "external" if external_reference else reference_coding
     if reference_bits is None:
-        reference_bits = 12 if residuals else 16
+        reference_bits = (reference_bits_for(seq.reference, parse_error_bound(max_error, diagonal)) if residuals
+                          else 16)
     refs_payload, reference, conn, ref_stats, seq, point_order = _code_reference(
         seq, method, reference_bits, vertex_order)
     frames = seq.frames
@@ -622,6 +642,13 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
     if bound is not None and max_err > bound - 0.5 * margin:
         raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
     rbas = detail.pack(level, neighbours) if detail is not None else None
+    if rbas is not None:  # the decoder must read back exactly this model (never write what it refuses)
+        try:
+            back = DetailModel.unpack(rbas, frames.shape[1], frames.shape[0], neighbours)
+        except CorruptDataError as exc:
+            raise RuntimeError(f"internal error: the residual model was coded unreadably ({exc})") from None
+        if not all(np.array_equal(getattr(back, k), getattr(detail, k)) for k in ("mean", "basis", "weights")):
+            raise RuntimeError("internal error: the residual model does not decode to what was coded")
     return _Streams(mode, W_hat, payloads, cbas, residual_step, margin, max_err, sq_err, rbas,
                     detail.rank if detail is not None else -1)
 

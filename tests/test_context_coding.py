@@ -152,3 +152,13 @@ def test_sparse_integer_blocks_are_range_coded():
     assert used == len(block) and np.array_equal(decoded, values)
     dense = rng.integers(-1000, 1000, 5000)  # uniform values: zstd's layouts are as small
     assert encode_ints(dense)[1] in (0, 1)
+
+
+@pytest.mark.parametrize("n", [65535, 65536, 70001, 131071, 196608 + 7, 250_000])
+def test_counts_beyond_the_table_range_are_scaled_into_it(n):
+    """Frequent symbols are counted far beyond 65535: the stored table is scaled, never refused."""
+    rng = np.random.default_rng(n)
+    values = np.where(rng.random(n) < 0.01, rng.integers(-3, 4, n), 0)[:, None]
+    for neighbours in (None, chain_neighbours(n)):
+        block = encode_rows(values, neighbours)
+        assert np.array_equal(decode_rows(block, n, 1, neighbours, "t")[0], values)

@@ -311,3 +311,19 @@ def test_unpredict_refuses_values_growing_beyond_range():
     hostile = np.full((n, 2), 1 << 50, dtype=np.int64)
     with pytest.raises(CorruptDataError, match="beyond 2"):
         unpredict(hostile, nb, "RBAS weights")
+
+
+@pytest.mark.parametrize("bound", [1e-5, 3e-4, 2e-3, 0.05, 1.0])
+def test_default_reference_bits_are_the_fewest_with_a_step_within_the_bound(bound):
+    from vhma.encoder import MAX_REFERENCE_BITS, MIN_REFERENCE_BITS, reference_bits_for
+
+    ref = np.random.default_rng(1).uniform(-0.3, 0.7, (50, 3)) * [1.0, 2.0, 0.5]
+    bits = reference_bits_for(ref, bound)
+    extent = np.ptp(ref, axis=0).max()
+    assert MIN_REFERENCE_BITS <= bits <= MAX_REFERENCE_BITS
+    if MIN_REFERENCE_BITS < bits < MAX_REFERENCE_BITS:
+        assert extent / (2**bits - 1) <= bound < extent / (2 ** (bits - 1) - 1)
+    elif bits == MIN_REFERENCE_BITS:
+        assert extent / (2**bits - 1) <= bound
+    else:  # capped: fewer bits would not do
+        assert extent / (2 ** (bits - 1) - 1) > bound

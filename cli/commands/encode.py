@@ -19,7 +19,8 @@ def register(sub) -> None:
     p.add_argument("--external-reference", action="store_true",
                    help="store only a hash of the reference; decoding needs --reference")
     p.add_argument("--reference-bits", type=int, default=None,
-                   help="Draco quantization bits of the reference (default 12 with residuals, 16 without)")
+                   help="Draco quantization bits of the reference (default: with residuals, the fewest whose step is "
+                        "at most the error bound, 10-16; 16 without)")
     p.add_argument("--reorder", action="store_true",
                    help="store a triangle mesh's points and faces in the coder's (Draco's) order, as Draco and "
                         "glTF compressors do: smaller files; decoded points then come in that order")
