@@ -478,6 +478,9 @@ class VhmaFile:
             "coefficient_step": h.coefficient_step,
             "coefficient_model": "low-rank" if self._low_rank is not None else "direct",
             "coefficient_rank": self._low_rank.rank if self._low_rank is not None else None,
+            "residual_model": None if self._detail is None else {
+                "space": "shape" if self._detail.space == 0 else "trajectory", "rank": self._detail.rank,
+                "mesh_prediction": bool(self._detail.prediction), "context_coded": bool(self._detail.context)},
             "jacobian_error": (self.meta or {}).get("jacobian_error"),
             "reference_coding": self.reference_method,
             "bytes": self.size,

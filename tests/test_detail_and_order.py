@@ -232,6 +232,8 @@ def test_rest_pose_candidate_for_long_pure_detail_sequences(tmp_path):
     f = vhma.open(tmp_path / "rest.vhma")
     assert f.meta["coefficient_model"] == "rest"
     assert f.meta["detail_rank"] >= 2
+    summary = f.info()["residual_model"]
+    assert summary["rank"] == f.meta["detail_rank"] and summary["mesh_prediction"] is False  # no mesh
     assert np.abs(f.coefficients() - f.coefficients()[:1]).max() == 0  # the rest pose in every frame
     assert np.linalg.norm(f.frames() - frames, axis=2).max() <= report.max_error_bound
     # what transfer carries: the motion the residual model holds, projected onto the cage basis
