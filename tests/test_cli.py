@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 
+import vhma
 from vhma.cli.main import main
 from vhma.encoder import fallback_cage
 from vhma.sequence import load_sequence, save_sequence
@@ -62,3 +63,13 @@ def test_reordered_encode_and_verify(tmp_path, capsys):
     assert main(["info", str(out), "--verify", str(src), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["verify"]["within_bound"] is True and info["verify"]["max_error_percent"] <= 0.05
+
+
+def test_exact_cage_flag_keeps_the_given_cage(tmp_path, capsys):
+    seq = bending_tube(n_frames=3, rings=8, segments=8)
+    src, cage, out = _tube_files(tmp_path, seq)
+    given = vhma.Cage.load(cage)
+    assert main(["encode", str(src), "-o", str(out), "--cage", str(cage), "--max-error", "0.05%", "--exact-cage"]) == 0
+    f = vhma.open(out)
+    assert np.array_equal(f.cage.faces, given.faces)
+    assert np.allclose(f.cage.vertices, given.vertices, rtol=0, atol=1e-6 * np.abs(given.vertices).max())

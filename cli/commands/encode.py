@@ -24,6 +24,9 @@ def register(sub) -> None:
     p.add_argument("--reorder", action="store_true",
                    help="store a triangle mesh's points and faces in the coder's (Draco's) order, as Draco and "
                         "glTF compressors do: smaller files; decoded points then come in that order")
+    p.add_argument("--exact-cage", action="store_true",
+                   help="store the cage's vertices as given (default: a Draco mesh, its vertices rounded to 14-16 "
+                        "bits and in Draco's order, where every point stays inside it)")
     p.add_argument("--format", help="input format name (overrides the extension)")
     p.add_argument("--fps", type=float, default=None, help="frames per second (overrides the input's)")
     p.add_argument("-l", "--level", type=int, default=19, help="zstd level (1-22)")
@@ -50,7 +53,8 @@ def run(args) -> int:
         seq, args.output, max_error=args.max_error or DEFAULT_MAX_ERROR, cage=args.cage,
         cage_faces=args.cage_faces, residuals=not args.no_residuals,
         frames_per_group=args.group or DEFAULT_FRAMES_PER_GROUP, external_reference=args.external_reference,
-        reference_bits=args.reference_bits, vertex_order="coder" if args.reorder else "input", level=args.level)
+        reference_bits=args.reference_bits, vertex_order="coder" if args.reorder else "input",
+        cage_coding="exact" if args.exact_cage else "auto", level=args.level)
     if args.json:
         from vhma.cli.output import print_json
 
