@@ -32,7 +32,7 @@ import numpy as np
 from .entropy import decode_ints, encode_ints
 from .errors import CorruptDataError
 
-__all__ = ["encode_rows", "decode_rows", "chain_neighbours", "N_CLASSES"]
+__all__ = ["encode_rows", "decode_rows", "chain_neighbours", "N_CLASSES", "MAX_ROWS"]
 
 N_CLASSES = 32
 _DIRECT = 8
@@ -43,6 +43,9 @@ _MAX_COUNT = 65535
 _NEIGHBOUR_WEIGHT = 0.7
 #: class thresholds: sigma >= 2 ** (j / 2 - 3) for j = 0 .. N_CLASSES - 2 (exact: ldexp and sqrt)
 _THRESHOLDS = np.array([np.ldexp(np.sqrt(2.0) if j % 2 else 1.0, j // 2 - 3) for j in range(N_CLASSES - 1)])
+#: most rows of a block decoded row by row (about 50 us a row in Python: a 2^18-row block, 10-15 s);
+#: a single column without neighbours is decoded in one call and has no such limit
+MAX_ROWS = 1 << 18
 #: rows coded per range coder call by the encoder (bounds its probability table's memory)
 _ENCODE_CHUNK = 4096
 
@@ -107,6 +110,8 @@ def encode_rows(values: np.ndarray, neighbours=None, level: int = 19) -> bytes:
     if v.ndim != 2:
         raise ValueError("encode_rows takes a 2-D array")
     n, c = v.shape
+    if n > MAX_ROWS and not (c == 1 and neighbours is None):
+        raise ValueError(f"{n} rows: a context block decoded row by row holds at most {MAX_ROWS}")
     ptr, idx = _check_neighbours(neighbours, n)
     a = np.abs(v)
     if a.size and int(a.max()) >= 1 << _MAX_BITS:
@@ -191,6 +196,8 @@ def decode_rows(block: bytes, n: int, c: int, neighbours, what: str) -> tuple[np
     """
     import constriction
 
+    if n > MAX_ROWS and not (c == 1 and neighbours is None):
+        raise CorruptDataError(f"{what}: {n} rows, more than a context block may hold ({MAX_ROWS})")
     ptr, idx = _check_neighbours(neighbours, n)
     pos = 0
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .container import Reader
-from .context_coding import chain_neighbours, decode_rows, encode_rows
+from .context_coding import MAX_ROWS, chain_neighbours, decode_rows, encode_rows
 from .entropy import decode_ints, encode_ints
 from .errors import CorruptDataError
 
@@ -365,7 +365,9 @@ class DetailModel:
 
     def choose_coding(self, level: int, neighbours=None) -> int:
         """Set ``prediction`` and ``context`` to the smallest coding; returns its payload size."""
-        options = [(p, c) for p in ((0, 1) if neighbours is not None else (0,)) for c in (0, 1)]
+        rows = max(self.basis.shape[1], self.weights.shape[0])
+        contexts = (0, 1) if rows <= MAX_ROWS else (0,)  # the row-by-row decoder's limit
+        options = [(p, c) for p in ((0, 1) if neighbours is not None else (0,)) for c in contexts]
         sizes = {}
         for self.prediction, self.context in options:
             sizes[(self.prediction, self.context)] = len(self.pack(level, neighbours))

@@ -162,3 +162,14 @@ def test_counts_beyond_the_table_range_are_scaled_into_it(n):
     for neighbours in (None, chain_neighbours(n)):
         block = encode_rows(values, neighbours)
         assert np.array_equal(decode_rows(block, n, 1, neighbours, "t")[0], values)
+
+
+def test_row_limit_of_row_by_row_blocks():
+    from vhma.context_coding import MAX_ROWS
+
+    with pytest.raises(ValueError, match="at most"):
+        encode_rows(np.zeros((MAX_ROWS + 1, 2), dtype=np.int64), None)
+    with pytest.raises(CorruptDataError, match="more than a context block"):
+        decode_rows(encode_rows(np.zeros((4, 2), dtype=np.int64), None), MAX_ROWS + 1, 2, None, "t")
+    one = np.zeros((MAX_ROWS + 1, 1), dtype=np.int64)  # one column, no neighbours: one call, no limit
+    assert np.array_equal(decode_rows(encode_rows(one, None), MAX_ROWS + 1, 1, None, "t")[0], one)
