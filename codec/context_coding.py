@@ -29,10 +29,11 @@ import struct
 
 import numpy as np
 
+from .container import Reader
 from .entropy import decode_ints, encode_ints
 from .errors import CorruptDataError
 
-__all__ = ["encode_rows", "decode_rows", "chain_neighbours", "N_CLASSES", "MAX_ROWS"]
+__all__ = ["encode_rows", "decode_rows", "chain_neighbours", "neighbour_sums", "N_CLASSES", "MAX_ROWS"]
 
 N_CLASSES = 32
 _DIRECT = 8
@@ -43,7 +44,8 @@ _MAX_COUNT = 65535
 _NEIGHBOUR_WEIGHT = 0.7
 #: class thresholds: sigma >= 2 ** (j / 2 - 3) for j = 0 .. N_CLASSES - 2 (exact: ldexp and sqrt)
 _THRESHOLDS = np.array([np.ldexp(np.sqrt(2.0) if j % 2 else 1.0, j // 2 - 3) for j in range(N_CLASSES - 1)])
-#: most rows of a block decoded row by row (about 50 us a row in Python: a 2^18-row block, 10-15 s);
+#: most rows of a block decoded row by row (dance-pdance's 7061 weight rows took 0.33 s, 47 us a row:
+#: about 12 s for 2^18 rows at that rate);
 #: a single column without neighbours is decoded in one call and has no such limit
 MAX_ROWS = 1 << 18
 #: rows coded per range coder call by the encoder (bounds its probability table's memory)
@@ -73,12 +75,13 @@ def _classes(scale: np.ndarray, sums: np.ndarray, counts: np.ndarray) -> np.ndar
     return np.searchsorted(_THRESHOLDS, sigma, side="right")
 
 
-def _neighbour_sums(mag: np.ndarray, neighbours) -> tuple[np.ndarray, np.ndarray]:
+def neighbour_sums(values: np.ndarray, neighbours) -> tuple[np.ndarray, np.ndarray]:
+    """``(sums, counts)``: per row, the sum of ``values`` (n, c) over its earlier neighbours, and how many."""
     ptr, idx = neighbours
     counts = np.diff(ptr)
     owner = np.repeat(np.arange(counts.size), counts)
-    sums = np.zeros(mag.shape, dtype=np.int64)
-    np.add.at(sums, owner, mag[idx])
+    sums = np.zeros(values.shape, dtype=np.int64)
+    np.add.at(sums, owner, values[idx])
     return sums, counts
 
 
@@ -122,7 +125,7 @@ def encode_rows(values: np.ndarray, neighbours=None, level: int = 19) -> bytes:
     if neighbours is None:  # each column's class is its scale's
         cls = np.broadcast_to(np.searchsorted(_THRESHOLDS, scale.astype(np.float64), side="right"), (n, c)).reshape(-1)
     else:
-        sums, counts = _neighbour_sums(a, (ptr, idx))
+        sums, counts = neighbour_sums(a, (ptr, idx))
         cls = _classes(scale.astype(np.float64)[None, :], sums, counts).reshape(-1)
     flat = a.reshape(-1)
     e = _bit_length(flat)
@@ -135,7 +138,6 @@ def encode_rows(values: np.ndarray, neighbours=None, level: int = 19) -> bytes:
     peak = table.max(axis=1, keepdims=True)
     scaled = np.where(peak > _MAX_COUNT, (table * _MAX_COUNT) // np.maximum(peak, 1), table)  # exact integers
     table = np.where(table > 0, np.maximum(scaled, 1), 0).astype(np.int64)
-    assert table.max(initial=0) <= _MAX_COUNT
     probs = _probabilities(table)
     encoder = constriction.stream.queue.RangeEncoder()
     if c == 1 and neighbours is None:  # one class for every value: one fixed model (the same coding)
@@ -199,33 +201,23 @@ def decode_rows(block: bytes, n: int, c: int, neighbours, what: str) -> tuple[np
     if n > MAX_ROWS and not (c == 1 and neighbours is None):
         raise CorruptDataError(f"{what}: {n} rows, more than a context block may hold ({MAX_ROWS})")
     ptr, idx = _check_neighbours(neighbours, n)
-    pos = 0
-
-    def take(size: int) -> bytes:
-        nonlocal pos
-        if pos + size > len(block):
-            raise CorruptDataError(f"{what}: context block truncated")
-        out = block[pos:pos + size]
-        pos += size
-        return out
-
-    alphabet, classes = struct.unpack("<BB", take(2))
+    r = Reader(block, what)
+    alphabet, classes = r.unpack("BB")
     if classes != N_CLASSES:
         raise CorruptDataError(f"{what}: {classes} context classes, expected {N_CLASSES}")
     if not (_DIRECT <= alphabet <= _MAX_ALPHABET and alphabet % 2 == 0):
         raise CorruptDataError(f"{what}: invalid alphabet size {alphabet}")
-    scale = np.frombuffer(take(2 * c), dtype="<f2").astype(np.float64)
+    scale = np.frombuffer(r.take(2 * c), dtype="<f2").astype(np.float64)
     if not (np.all(np.isfinite(scale)) and np.all(scale >= 0)):
         raise CorruptDataError(f"{what}: invalid column scales")
-    table, used = decode_ints(block[pos:], N_CLASSES * alphabet, f"{what} table")
-    pos += used
+    table, used = decode_ints(r.data[r.pos:], N_CLASSES * alphabet, f"{what} table")
+    r.take(used)
     if table.size and (table.min() < 0 or table.max() > _MAX_COUNT):
         raise CorruptDataError(f"{what}: probability table counts outside 0..{_MAX_COUNT}")
     probs = _probabilities(table.reshape(N_CLASSES, alphabet))
-    (n_words,) = struct.unpack("<I", take(4))
-    words = np.frombuffer(take(4 * n_words), dtype="<u4").astype(np.uint32)
-    (total,) = struct.unpack("<I", take(4))
-    raw = np.unpackbits(np.frombuffer(take(-(-total // 8)), dtype=np.uint8))[:total].astype(np.int64)
+    words = np.frombuffer(r.take(4 * r.u32()), dtype="<u4").astype(np.uint32)
+    total = r.u32()
+    raw = np.unpackbits(np.frombuffer(r.take(-(-total // 8)), dtype=np.uint8))[:total].astype(np.int64)
     try:
         decoder = constriction.stream.queue.RangeDecoder(words)
     except Exception as exc:  # noqa: BLE001 (any failure of the coder on hostile data)
@@ -257,4 +249,4 @@ def decode_rows(block: bytes, n: int, c: int, neighbours, what: str) -> tuple[np
         raise CorruptDataError(f"{what}: {total - bit} raw bits left over")
     if not decoder.maybe_exhausted():
         raise CorruptDataError(f"{what}: range-coded data does not end where it should")
-    return out, pos
+    return out, r.pos

@@ -137,8 +137,9 @@ def reference_bits_for(reference: np.ndarray, bound: float) -> int:
     """Draco bits for the reference when residuals keep every point within ``bound``: the fewest whose
     step (the largest extent over ``2**bits - 1``) is at most ``REFERENCE_STEP_PER_BOUND * bound``.
 
-    A coarser reference costs residual bits, a finer one reference bits; the step near the bound
-    balanced them on horse-gallop (12 bits at 0.02%) and chicken-crossing (10 bits at 0.1%).
+    A coarser reference costs residual bits, a finer one reference bits. At 0.1%, 10 bits beat 12 on
+    horse-gallop (1.477 against 1.540 bpvf) and on chicken-crossing (0.528 against 0.541; 11 bits:
+    0.532); at 0.02% chicken-crossing's 10 bits cost about 1% against 12 (1.001 against 0.99).
     """
     extent = float(np.ptp(np.asarray(reference, dtype=np.float64), axis=0).max(initial=0.0))
     levels = extent / (REFERENCE_STEP_PER_BOUND * bound) + 1.0
@@ -248,24 +249,22 @@ CAGE_DRACO_BITS = (14, 16)
 
 def _draco_cage(cage: Cage, reference: np.ndarray, backend: str | None):
     """``(cage, basis, CAGE payload)`` with the cage as a Draco mesh where that keeps it valid and every
-    reference point inside (a fifth of the bytes of exact float32 vertices); None where it does not.
+    reference point inside (chicken-crossing: 903 B against 2424 B of exact float32 vertices); None
+    where it does not.
 
     The basis is evaluated on the decoded cage, so the error bound is unaffected.
     """
-    import DracoPy
-
     from .header import pack_cage_draco
+    from .refshape import _draco_edgebreaker
 
     for bits in CAGE_DRACO_BITS:
+        coded = _draco_edgebreaker(cage.vertices, cage.faces, bits)  # None where Draco merged or dropped any
+        if coded is None:
+            continue
+        data, verts, faces = coded[:3]
         try:
-            data = bytes(DracoPy.encode(cage.vertices, cage.faces, quantization_bits=bits, compression_level=7))
-            decoded = DracoPy.decode(data)
-            verts = np.asarray(decoded.points, dtype=np.float64).reshape(-1, 3)
-            faces = np.asarray(decoded.faces, dtype=np.int64).reshape(-1, 3)
-            if verts.shape[0] != cage.n_vertices or faces.shape[0] != cage.n_faces:
-                continue  # Draco merged vertices or dropped faces
             stored = Cage(verts, faces)
-        except (InvalidInputError, ValueError, RuntimeError):
+        except InvalidInputError:
             continue
         basis = HarmonicBasis(stored, backend=backend)
         if basis.inside(reference).all():
@@ -365,8 +364,8 @@ def encode(
         Store only a hash of the reference; the decoder must be given the reference.
     reference_bits : int, optional
         Draco quantization bits for the reference positions. By default with residuals (they absorb
-        the rounding), the fewest bits whose step is at most the error bound (:func:`reference_bits_for`;
-        12 at 0.02% on horse-gallop, which beat 11 and 14 there); 16 without.
+        the rounding), the fewest bits whose step is at most the error bound (:func:`reference_bits_for`);
+        16 without.
     reference_coding : str
         ``auto`` (the smallest that restores the exact order), ``raw`` (exact float64), ``draco``,
         or one Draco variant: ``draco-mesh``, ``draco-points``, ``draco-mapped``.
@@ -420,9 +419,9 @@ def encode(
     # reference shape: what the decoder will see
     t = time.perf_counter()
     method = "external" if external_reference else reference_coding
+    bound = parse_error_bound(max_error, diagonal) if residuals else None
     if reference_bits is None:
-        reference_bits = (reference_bits_for(seq.reference, parse_error_bound(max_error, diagonal)) if residuals
-                          else 16)
+        reference_bits = reference_bits_for(seq.reference, bound) if residuals else 16
     refs_payload, reference, conn, ref_stats, seq, point_order = _code_reference(
         seq, method, reference_bits, vertex_order)
     frames = seq.frames
@@ -451,10 +450,8 @@ def encode(
     timings["analysis"] = time.perf_counter() - t
 
     if residuals:
-        bound = parse_error_bound(max_error, diagonal)
         base_step = coefficient_step or COEFFICIENT_STEP_RATIOS[0] * bound
     else:
-        bound = None
         base_step = coefficient_step or COEFFICIENT_STEP_NO_RESIDUALS * diagonal
     if coefficient_model not in ("auto", "direct", "low-rank"):
         raise InvalidInputError(f"unknown coefficient model '{coefficient_model}' (auto, direct, low-rank)")
@@ -463,20 +460,20 @@ def encode(
     args = (path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound)
     rest = (G, diagonal, level, provenance, external_reference, timings, t_start, coefficient_model,
             residual_lattice)
-    cage_kw = {"cage_chunk": cage_chunk}
     if isinstance(residual_model, bool) or not (
             residual_model in ("auto", "none") or (isinstance(residual_model, int) and 0 <= residual_model <= 1024)):
         raise InvalidInputError(f"unknown residual model {residual_model!r} (auto, none or a rank 0..1024)")
     detail = residual_model != "none" and (residual_model if isinstance(residual_model, int) else True)
     if bound is None or coefficient_step is not None:
-        report = _write(*args, base_step, *rest, detail_model=detail, **cage_kw)
+        report = _write(*args, base_step, *rest, detail_model=detail, cage_chunk=cage_chunk)
         report.point_order = point_order
         return report
     # rate-distortion choice of the coefficient step: code with each candidate, keep the smallest file
     best = None
     memo: dict = {}
     for ratio in COEFFICIENT_STEP_RATIOS:
-        report, data = _write(*args, ratio * bound, *rest, dry_run=True, detail_model=detail, memo=memo, **cage_kw)
+        report, data = _write(*args, ratio * bound, *rest, dry_run=True, detail_model=detail, memo=memo,
+                              cage_chunk=cage_chunk)
         if best is None or len(data) < len(best[1]):
             best = (report, data)
     report, data = best
@@ -548,7 +545,11 @@ class _Streams:
     max_err: float
     sq_err: float
     rbas: bytes | None = None
-    detail_rank: int = -1
+    detail: DetailModel | None = None
+
+    @property
+    def detail_rank(self) -> int:
+        return self.detail.rank if self.detail is not None else -1
 
     @property
     def size(self) -> int:
@@ -642,15 +643,7 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
     if bound is not None and max_err > bound - 0.5 * margin:
         raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
     rbas = detail.pack(level, neighbours) if detail is not None else None
-    if rbas is not None:  # the decoder must read back exactly this model (never write what it refuses)
-        try:
-            back = DetailModel.unpack(rbas, frames.shape[1], frames.shape[0], neighbours)
-        except CorruptDataError as exc:
-            raise RuntimeError(f"internal error: the residual model was coded unreadably ({exc})") from None
-        if not all(np.array_equal(getattr(back, k), getattr(detail, k)) for k in ("mean", "basis", "weights")):
-            raise RuntimeError("internal error: the residual model does not decode to what was coded")
-    return _Streams(mode, W_hat, payloads, cbas, residual_step, margin, max_err, sq_err, rbas,
-                    detail.rank if detail is not None else -1)
+    return _Streams(mode, W_hat, payloads, cbas, residual_step, margin, max_err, sq_err, rbas, detail)
 
 
 #: ranks of the residual trajectory model tried first (then refined around the best)
@@ -759,6 +752,16 @@ def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float,
     return best[:2] if model.within_bounds(len(model.pack(level, neighbours))) else (base, None)
 
 
+def _check_detail_round_trip(rbas: bytes, detail: DetailModel, m: int, F: int, neighbours) -> None:
+    """Raise an internal error unless ``rbas`` decodes to exactly ``detail``'s integers."""
+    try:
+        back = DetailModel.unpack(rbas, m, F, neighbours)
+    except CorruptDataError as exc:
+        raise RuntimeError(f"internal error: the residual model was coded unreadably ({exc})") from None
+    if not all(np.array_equal(getattr(back, k), getattr(detail, k)) for k in ("mean", "basis", "weights")):
+        raise RuntimeError("internal error: the residual model does not decode to what was coded")
+
+
 def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
            base_step, G, diagonal, level, provenance, external_reference, timings, t_start,
            coefficient_model: str = "auto", residual_lattice: str = "bcc", dry_run: bool = False,
@@ -823,6 +826,8 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
                                      diagonal, level, show_progress=(i == 0), factored_scale=factored, bcc=bcc,
                                      detail=detail, neighbours=neighbours))
     best = min(streams, key=lambda s: s.size)
+    if best.rbas is not None:  # the decoder must read back exactly this model (never write what it refuses)
+        _check_detail_round_trip(best.rbas, best.detail, m, F, neighbours)
     timings["streams"] = time.perf_counter() - t
     W_hat = best.W_hat
     group_payloads = best.group_payloads

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .container import Reader
-from .context_coding import MAX_ROWS, chain_neighbours, decode_rows, encode_rows
+from .context_coding import MAX_ROWS, chain_neighbours, decode_rows, encode_rows, neighbour_sums
 from .entropy import decode_ints, encode_ints
 from .errors import CorruptDataError
 
@@ -230,11 +230,7 @@ def earlier_neighbours(n_points: int, faces: np.ndarray | None, tets: np.ndarray
 
 def _predictions(values: np.ndarray, neighbours) -> np.ndarray:
     """``floor(mean of values at the earlier neighbours)`` per point (0 without any), from known values."""
-    ptr, idx = neighbours
-    counts = np.diff(ptr)
-    owner = np.repeat(np.arange(counts.size), counts)
-    sums = np.zeros(values.shape, dtype=np.int64)
-    np.add.at(sums, owner, values[idx])
+    sums, counts = neighbour_sums(values, neighbours)
     return np.where(counts[:, None] > 0, np.floor_divide(sums, np.maximum(counts, 1)[:, None]), 0)
 
 

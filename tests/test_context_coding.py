@@ -86,11 +86,11 @@ def _fields(block: bytes, c: int = 4):
     (lambda b, f: bytes([200]) + b[1:], "alphabet"),
     (lambda b, f: b[:2] + np.array([np.nan], dtype="<f2").tobytes() + b[4:], "column scales"),
     (lambda b, f: b[:2] + np.array([-1.0], dtype="<f2").tobytes() + b[4:], "column scales"),
-    (lambda b, f: b[:f[1]] + struct.pack("<I", 1 << 30) + b[f[1] + 4:], "truncated"),
-    (lambda b, f: b[:f[2]] + struct.pack("<I", 8 * (len(b) - f[2] - 4) + 8) + b[f[2] + 4:], "truncated"),
+    (lambda b, f: b[:f[1]] + struct.pack("<I", 1 << 30) + b[f[1] + 4:], "overruns the payload"),
+    (lambda b, f: b[:f[2]] + struct.pack("<I", 8 * (len(b) - f[2] - 4) + 8) + b[f[2] + 4:], "overruns the payload"),
     (lambda b, f: b[:f[2]] + struct.pack("<I", struct.unpack_from("<I", b, f[2])[0] + 3) + b[f[2] + 4:] + b"\0",
      "raw bits left over"),
-    (lambda b, f: b[:-3], "truncated|raw bits"),
+    (lambda b, f: b[:-3], "overruns the payload|raw bits"),
 ])
 def test_malformed_blocks_refused(change, match):
     values, block = _block()
