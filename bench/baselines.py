@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zstandard
 
-from .metrics import bbox_diagonal, distortion
+from vhma.bench.metrics import bbox_diagonal, distortion
 
 __all__ = [
     "BenchSequence",

@@ -17,6 +17,11 @@ import platform
 import sys
 import time
 
+import vhma
+from vhma.basis.backend import BACKENDS, _opencl_context
+from vhma.cli.output import print_json
+from vhma.errors import UsageError
+
 __all__ = ["add_arguments", "run", "benchmark", "machine_info"]
 
 #: cages measured: name -> icosphere subdivision level
@@ -68,7 +73,6 @@ def machine_info() -> dict:
         info["pyopencl"] = pyopencl.VERSION_TEXT
     except Exception:  # pyopencl is optional
         return info
-    from vhma.backend import _opencl_context
 
     ctx, _ = _opencl_context()
     if ctx is not None:
@@ -79,7 +83,6 @@ def machine_info() -> dict:
 def _cage(subdivisions: int):
     import trimesh
 
-    import vhma
 
     mesh = trimesh.creation.icosphere(subdivisions=subdivisions)
     return vhma.Cage(mesh.vertices, mesh.faces)
@@ -126,7 +129,6 @@ def benchmark(
 
     A backend that is not available (OpenCL without a device) is skipped with a note.
     """
-    import vhma
 
     rows: list[dict] = []
     notes: list[str] = []
@@ -193,8 +195,6 @@ def _table(rows: list[dict], backends: list[str]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run the suite; prints a Markdown table (or ``--json``); returns the exit code."""
-    from vhma.backend import BACKENDS
-    from vhma.errors import UsageError
 
     backends = [b.strip().lower() for b in args.backends.split(",") if b.strip()]
     for b in backends:
@@ -207,7 +207,6 @@ def run(args: argparse.Namespace) -> int:
     rows, notes = benchmark(backends, cages, args.min_time, args.repeat, log=log)
     machine = machine_info()
     if args.json:
-        from vhma.cli.output import print_json
 
         speedup = {}
         rate = {(r["cage"], r["backend"], r["order"]): r["rate"] for r in rows}

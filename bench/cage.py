@@ -18,6 +18,12 @@ import sys
 import time
 import warnings
 
+import vhma
+from vhma.bench.basis import machine_info
+from vhma.cli.output import print_json
+from vhma.errors import UsageError
+from vhma.io.corpus import load_corpus_sequence
+
 __all__ = ["add_arguments", "run", "projection_error", "benchmark"]
 
 SEQUENCES = ("horse-gallop", "horse-poses", "cat-poses")
@@ -44,7 +50,6 @@ def projection_error(cage, reference, frames, backend: str | None = None) -> tup
     """
     import numpy as np
 
-    import vhma
 
     basis = vhma.HarmonicBasis(cage, backend=backend)
     phi = basis.values(reference)
@@ -62,8 +67,6 @@ def benchmark(sequences, budgets, corpus=None, save=None, log=None) -> list[dict
     """One row per (sequence, budget): cage size, time, mean and max projection error."""
     from pathlib import Path
 
-    import vhma
-    from vhma.io.corpus import load_corpus_sequence
 
     rows = []
     for name in sequences:
@@ -118,7 +121,6 @@ def _table(rows: list[dict]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run the suite; prints a Markdown table (or ``--json``); returns the exit code."""
-    from vhma.errors import UsageError
 
     sequences = [s.strip() for s in args.sequences.split(",") if s.strip()]
     try:
@@ -129,13 +131,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("give at least one sequence and face budgets of at least 4")
     log = None if args.json or not sys.stderr.isatty() else (lambda m: print(m, file=sys.stderr))
     rows = benchmark(sequences, budgets, args.corpus, args.save, log=log)
-    from vhma.bench.basis import machine_info
 
     machine = machine_info()
-    import vhma
 
     if args.json:
-        from vhma.cli.output import print_json
 
         print_json("bench.cage", {"unit": "percent of bbox diagonal", "machine": machine,
                                   "backend": vhma.backend(), "results": rows})

@@ -39,6 +39,14 @@ from pathlib import Path
 
 import numpy as np
 
+import vhma
+import vhma.decode
+import vhma.format.draco
+from vhma.cage.boxes import box_cage
+from vhma.decode import VhmaFile
+from vhma.errors import VhmaError
+from vhma.format.residuals import earlier_neighbours
+
 __all__ = [
     "seed_files",
     "split_chunks",
@@ -68,7 +76,6 @@ def _detail_sequence():
 
 def small_sequence(n_frames: int = 4, n_points: int = 40, seed: int = 0, faces: bool = False):
     """A tiny deforming point set (or triangle mesh) inside the box ``[-0.5, 0.5]^3``."""
-    import vhma
 
     rng = np.random.default_rng(seed)
     if faces:
@@ -91,7 +98,6 @@ def small_sequence(n_frames: int = 4, n_points: int = 40, seed: int = 0, faces: 
 
 def _low_rank_sequence(n_frames: int = 8, n_points: int = 24):
     """A breathing, swaying point set: two modes over time, so the low-rank coefficient model applies."""
-    import vhma
 
     rng = np.random.default_rng(3)
     pts = rng.uniform(-0.35, 0.35, (n_points, 3))
@@ -109,8 +115,6 @@ def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
     ``detail`` with its residual model context-coded); each is a few hundred bytes to 2 KB. Every
     cage is stored as a Draco mesh (format 1.2).
     """
-    import vhma
-    from vhma.synthetic import box_cage
 
     cage = box_cage(np.full(3, -1.0), np.full(3, 1.0), 1)
     out: dict[str, bytes] = {}
@@ -134,8 +138,6 @@ def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
 
 def _with_context_coding(data: bytes) -> bytes:
     """The file with its RBAS re-packed as context blocks (format 1.2; the same model and frames)."""
-    from vhma.decoder import VhmaFile
-    from vhma.quantize import earlier_neighbours
 
     f = VhmaFile(data)
     model = f._detail
@@ -316,8 +318,6 @@ def decode_everything(data: bytes) -> str:
     """
     import warnings
 
-    from vhma.decoder import VhmaFile
-    from vhma.errors import VhmaError
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a warning on a hostile file would be a second stderr line
@@ -432,8 +432,6 @@ def run_atheris(seeds: list[bytes], seconds: int, stats: _Stats, workdir: Path) 
                 out = fix_crcs(out)
         return out[:max_size]
 
-    import vhma.decoder  # noqa: F401  (loads every module the target reaches)
-    import vhma.draco_guard  # noqa: F401
 
     # the vhma modules are already imported (the seeds were encoded): instrument their code in place
     for name, module in list(sys.modules.items()):

@@ -31,7 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .baselines import BaselineResult, BenchSequence, all_baselines
+import vhma
+import vhma.synthetic as synthetic
+from vhma.bench.baselines import BaselineResult, BenchSequence, all_baselines, gltfpack_version
+from vhma.cage.boxes import box_cage
+from vhma.encoder.pipeline import _resolve_cage
+from vhma.errors import UsageError
 
 __all__ = ["add_arguments", "run", "main", "run_benchmark", "CORPUS_SEQUENCES", "SYNTHETIC_SEQUENCES"]
 
@@ -89,7 +94,6 @@ def library_versions() -> dict:
         out["vhma_backend"] = vhma.backend()
     except Exception as exc:  # the backend policy is informative only here
         out["vhma_backend"] = f"unavailable ({type(exc).__name__})"
-    from .baselines import gltfpack_version
 
     out["gltfpack"] = gltfpack_version()
     return out
@@ -126,7 +130,6 @@ def _default_corpus() -> Path:
 
 def load_sequences(names, corpus: Path, quick: bool) -> list[tuple[object, dict]]:
     """(vhma Sequence, source record) for each name; corpus ones skipped with a notice if absent."""
-    import vhma.synthetic as synthetic
 
     out = []
     for name in names:
@@ -165,7 +168,6 @@ def load_sequences(names, corpus: Path, quick: bool) -> list[tuple[object, dict]
 
 def vhma_available() -> str | None:
     """None when ``vhma.encode`` and ``vhma.open`` can be imported, else why not."""
-    import vhma
 
     try:
         vhma.encode  # noqa: B018  (lazy import of the encoder)
@@ -183,7 +185,6 @@ def run_vhma(seq, bench: BenchSequence, max_error_abs: float | None, workdir: Pa
     plays by (see :mod:`vhma.bench.baselines`); the decoded frames are mapped back to the input's
     order with the encoder's ``point_order`` only to measure them.
     """
-    import vhma
 
     path = workdir / f"{bench.name}.vhma"
     encode_options = {"vertex_order": "coder", **encode_options}
@@ -229,7 +230,6 @@ def run_vhma(seq, bench: BenchSequence, max_error_abs: float | None, workdir: Pa
 def quick_cage(seq):
     """A box cage around the reference, 10% of its diagonal away: ``--quick`` gives vhma this cage
     so the smoke run skips cage generation (the full benchmark always uses vhma's own cage)."""
-    from vhma.synthetic import box_cage
 
     ref = np.asarray(seq.reference, dtype=np.float64)
     lo, hi = ref.min(axis=0), ref.max(axis=0)
@@ -239,7 +239,6 @@ def quick_cage(seq):
 
 def vhma_cage(seq):
     """The cage ``vhma.encode`` would generate for this sequence (its own face budget and policy)."""
-    from vhma.encoder import _resolve_cage
 
     return _resolve_cage(None, seq, np.asarray(seq.reference, dtype=np.float64), None)
 
@@ -522,7 +521,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark for parsed arguments; returns the exit code."""
-    from vhma.errors import UsageError
 
     try:
         targets = [float(t.strip().rstrip("%")) for t in str(args.targets).split(",") if t.strip()]

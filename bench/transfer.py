@@ -25,6 +25,15 @@ import tempfile
 import time
 from pathlib import Path
 
+import vhma
+from vhma.bench.basis import machine_info
+from vhma.cage.boxes import box_cage
+from vhma.cage.policy import choose_cage
+from vhma.cli.output import print_json
+from vhma.encoder.pipeline import encode
+from vhma.errors import UsageError
+from vhma.io.corpus import corpus_dir, load_corpus_sequence
+
 __all__ = ["add_arguments", "run", "PAIRS", "ground_truth_error", "speed"]
 
 _LANDMARKS = Path(__file__).resolve().parent / "landmarks"
@@ -74,10 +83,7 @@ def _landmark_path(kind: str, rel: str, corpus: Path) -> Path:
 
 
 def _run_pair(name: str, corpus: Path, args) -> dict:
-    import vhma
-    from vhma.encoder import encode
-    from vhma.io.corpus import load_corpus_sequence
-    from vhma.transfer import DEFAULT_SAMPLES, DEFAULT_SMOOTHNESS, _run_transfer
+    from vhma.retarget.transfer import DEFAULT_SAMPLES, DEFAULT_SMOOTHNESS, _run_transfer
 
     src_name, tgt_name, (kind, rel) = PAIRS[name]
     t0 = time.perf_counter()
@@ -128,14 +134,13 @@ def _run_pair(name: str, corpus: Path, args) -> dict:
 
 def _cage(seq, name: str, args):
     """The cage of a corpus sequence: from ``--cage-cache`` when there, else generated (and cached)."""
-    import vhma
-    from vhma.transfer import target_cage_for
 
     cache = getattr(args, "cage_cache", None)
     path = Path(cache) / f"{name}-{args.cage_faces}.obj" if cache else None
     if path is not None and path.is_file():
         return vhma.Cage.load(path), f"cached {path.name}"
-    cage, generator = target_cage_for(seq, args.cage_faces, return_generator=True)
+    choice = choose_cage(seq, args.cage_faces)
+    cage, generator = choice.cage, choice.generator
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         cage.save(path)
@@ -147,8 +152,7 @@ def speed(op=None, batch: int = 1000, repeat: int = 5) -> dict:
     import numpy as np
 
     if op is None:
-        from vhma.synthetic import box_cage
-        from vhma.transfer import TransferOperator
+        from vhma.retarget.transfer import TransferOperator
 
         cage_S = box_cage([-1, -1, -1], [1, 1, 1], 6)  # 432 faces
         cage_T = box_cage([-1.5, -0.8, -1], [1.5, 0.8, 1], 7)  # 588 faces
@@ -181,8 +185,6 @@ def _timed(fn, loops: int = 1) -> float:
 
 def run(args: argparse.Namespace) -> int:
     """Run the suite; print a Markdown table (or JSON)."""
-    from vhma.errors import UsageError
-    from vhma.io.corpus import corpus_dir
 
     names = [n.strip() for n in args.pairs.split(",") if n.strip()]
     for n in names:
@@ -203,11 +205,9 @@ def run(args: argparse.Namespace) -> int:
         speed_result = speed(op)
     for r in results:
         r.pop("_operator", None)
-    from vhma.bench.basis import machine_info
 
     doc = {"pairs": results, "speed": speed_result, "skipped": skipped, "machine": machine_info()}
     if args.json:
-        from vhma.cli.output import print_json
 
         print_json("bench-transfer", json.loads(json.dumps(doc, default=str)))
         return 0

@@ -12,12 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
+import vhma
+from vhma.cage.boxes import box_cage
+from vhma.sequence import Sequence
+from vhma.synthetic import bending_tube, twisting_blocks
+
 VECTOR_DIR = Path(__file__).resolve().parent.parent / "format_spec" / "vectors"
 
 
 def _cases():
-    from vhma.sequence import Sequence
-    from vhma.synthetic import bending_tube, box_cage, twisting_blocks
 
     tube = bending_tube(n_frames=6, rings=6, segments=8)
     cage = box_cage([-1.0, -0.5, -0.3], [1.0, 0.5, 2.4], 1)
@@ -89,7 +92,6 @@ def write_vectors(folder: Path = VECTOR_DIR, rewrite: bool = False) -> list[Path
 
     ``source`` holds the encoded frames in the file's point order.
     """
-    import vhma
 
     folder.mkdir(parents=True, exist_ok=True)
     written = []

@@ -8,16 +8,19 @@ The public contract (see the README and ``format_spec/``)::
     vhma.encode(seq, path, max_error=..., cage=None) -> report
     f     = vhma.open(path)               # .info() .frame(i) .frames() .coefficients() .cage .reference
     vhma.transfer(source_path, target, landmarks, out_path, target_cage=None)
+
+Sub-packages, by concern: ``vhma.format`` (the bitstream, one module per spec section),
+``vhma.basis`` (basis evaluation and projection), ``vhma.cage`` (the cage type, generation, checks),
+``vhma.encode`` (search, quantization, stream coding), ``vhma.decode`` (the decoder),
+``vhma.retarget`` (landmarks and transfer), ``vhma.io`` (sequence formats). Every public name is
+imported on first use, so ``import vhma`` loads no numerical library.
 """
 
 from __future__ import annotations
 
 import importlib
 
-from .backend import backend
-from .basis import HarmonicBasis
-from .cage import Cage
-from .errors import (
+from vhma.errors import (
     CorruptDataError,
     DegenerateCageError,
     InvalidInputError,
@@ -31,19 +34,22 @@ from .errors import (
 
 __version__ = "0.1.0"
 
-# Names provided by heavier modules, imported on first use so `import vhma` stays fast.
+#: public name -> module that defines it, imported on first use
 _LAZY = {
-    "make_cage": ".cagegen",
-    "Sequence": ".sequence",
-    "load_sequence": ".sequence",
-    "save_sequence": ".sequence",
-    "encode": ".encoder",
-    "EncodeReport": ".encoder",
-    "open": ".decoder",
-    "VhmaFile": ".decoder",
-    "transfer": ".transfer",
-    "Landmarks": ".landmarks",
-    "load_landmarks": ".landmarks",
+    "backend": "vhma.basis.backend",
+    "HarmonicBasis": "vhma.basis.harmonic",
+    "Cage": "vhma.cage.cage",
+    "make_cage": "vhma.cage.generate",
+    "Sequence": "vhma.sequence",
+    "load_sequence": "vhma.io.registry",
+    "save_sequence": "vhma.io.registry",
+    "encode": "vhma.encoder.pipeline",
+    "EncodeReport": "vhma.encoder.pipeline",
+    "open": "vhma.decode",
+    "VhmaFile": "vhma.decode",
+    "transfer": "vhma.retarget.transfer",
+    "Landmarks": "vhma.retarget.landmarks",
+    "load_landmarks": "vhma.retarget.landmarks",
 }
 
 
@@ -51,15 +57,16 @@ def __getattr__(name: str):
     module = _LAZY.get(name)
     if module is None:
         raise AttributeError(f"module 'vhma' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module, __name__), name)
+    value = getattr(importlib.import_module(module), name)
     globals()[name] = value
     return value
 
 
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
+
 __all__ = [
-    "Cage",
-    "HarmonicBasis",
-    "backend",
     "VhmaError",
     "InvalidInputError",
     "CorruptDataError",

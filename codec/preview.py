@@ -29,7 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InvalidInputError, UnsupportedFeatureError
+from vhma.errors import InvalidInputError, UnsupportedFeatureError
+from vhma.io.atomic import atomic_write
+from vhma.io.registry import load_sequence
 
 __all__ = ["render_contact_sheet", "render_animation", "preview", "open_animation"]
 
@@ -107,11 +109,10 @@ def open_animation(path: str | PathLike, **options):
     path = Path(path)
     if path.suffix.lower() == ".vhma":
         try:
-            from .decoder import open as open_vhma
+            from vhma.decode import open as open_vhma
         except ImportError:  # pragma: no cover - the decoder ships with the package
             raise UnsupportedFeatureError("this build has no .vhma decoder") from None
         return open_vhma(path)
-    from .sequence import load_sequence
 
     return load_sequence(path, **options)
 
@@ -365,7 +366,6 @@ def render_contact_sheet(
 def _save_figure(fig, path: Path, dpi: int) -> Path:
     import io
 
-    from .atomic import atomic_write
 
     fmt = (path.suffix.lstrip(".") or "png").lower()
     buf = io.BytesIO()
@@ -449,7 +449,6 @@ def _write_gif(images: list[np.ndarray], path: Path, frame_ms: int) -> None:
 
     from PIL import Image
 
-    from .atomic import atomic_write
 
     frames = [Image.fromarray(im).convert("P", palette=Image.Palette.ADAPTIVE, colors=255) for im in images]
     buf = io.BytesIO()
@@ -468,7 +467,6 @@ def _write_mp4(images: list[np.ndarray], path: Path, fps: float) -> None:
         ) from None
     import tempfile
 
-    from .atomic import atomic_write
 
     with tempfile.TemporaryDirectory(prefix="vhma-mp4-") as tmp:
         out = Path(tmp) / "anim.mp4"

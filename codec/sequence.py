@@ -1,24 +1,20 @@
-"""Animation sequences in memory, and the format registry that reads and writes them.
+"""Animation sequences in memory.
 
 A :class:`Sequence` is a reference shape and ``F`` keyframes of the same ``m`` points, with optional
-connectivity: triangles, tetrahedra, general polygons, and a component layout. Formats register a
-reader and/or a writer with :func:`register_format`; :func:`load_sequence` and :func:`save_sequence`
-pick one by extension (or by an explicit ``format``).
+connectivity: triangles, tetrahedra, general polygons, and a component layout. Reading and writing
+files is :mod:`vhma.io.registry`'s job.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from dataclasses import dataclass, field
-from os import PathLike
-from pathlib import Path
 
 import numpy as np
 
-from .errors import InvalidInputError, UnsupportedFeatureError
+from vhma.errors import InvalidInputError
 
-__all__ = ["Sequence", "load_sequence", "save_sequence", "register_format", "formats"]
+__all__ = ["Sequence"]
 
 
 @dataclass
@@ -157,106 +153,3 @@ def _index_array(arr, width: int, m: int, name: str):
 
 
 # ---- format registry ------------------------------------------------------------------------------
-
-Reader = Callable[..., Sequence]
-Writer = Callable[..., None]
-
-
-@dataclass
-class _Format:
-    name: str
-    extensions: tuple[str, ...]
-    reader: Reader | None
-    writer: Writer | None
-    description: str
-
-
-_FORMATS: dict[str, _Format] = {}
-
-
-def register_format(
-    name: str,
-    extensions: tuple[str, ...],
-    reader: Reader | None = None,
-    writer: Writer | None = None,
-    description: str = "",
-) -> None:
-    """Register a sequence format: ``reader(path, **options) -> Sequence``, ``writer(seq, path, **options)``.
-
-    Extensions are matched case-insensitively against the end of the file name (``".tar.xz"`` works);
-    ``"/"`` stands for a folder.
-    """
-    _FORMATS[name] = _Format(name, tuple(e.lower() for e in extensions), reader, writer, description)
-
-
-def _ensure_registered() -> None:
-    from . import io  # noqa: F401  (importing registers the built-in formats)
-
-
-def formats() -> dict[str, _Format]:
-    """Registered formats by name."""
-    _ensure_registered()
-    return dict(_FORMATS)
-
-
-def _pick(path: Path, fmt: str | None, want: str) -> _Format:
-    _ensure_registered()
-    if fmt is not None:
-        f = _FORMATS.get(fmt.lower())
-        if f is None:
-            raise InvalidInputError(f"unknown format '{fmt}'; supported: {', '.join(sorted(_FORMATS))}")
-        return f
-    name = path.name.lower()
-    candidates = []
-    for f in _FORMATS.values():
-        if getattr(f, want) is None:
-            continue
-        for ext in f.extensions:
-            if ext == "/" and (path.is_dir() or (want == "writer" and str(path).endswith(("/", "\\")))):
-                candidates.append((1, f))
-            elif ext != "/" and name.endswith(ext):
-                candidates.append((len(ext), f))
-    if candidates:
-        return max(candidates, key=lambda c: c[0])[1]
-    if want == "reader" and any(ch in str(path) for ch in "*?["):
-        glob_fmt = _FORMATS.get("obj-sequence")
-        if glob_fmt is not None:
-            return glob_fmt
-    supported = sorted({e for f in _FORMATS.values() if getattr(f, want) for e in f.extensions})
-    verb = "read" if want == "reader" else "write"
-    raise UnsupportedFeatureError(
-        f"cannot {verb} '{path.name}': unknown format; supported: {', '.join(supported)} (or --format NAME)"
-    )
-
-
-def load_sequence(path: str | PathLike, format: str | None = None, **options) -> Sequence:
-    """Read an animation from ``path`` (format by extension unless ``format`` names one).
-
-    Parameters
-    ----------
-    path : str or path-like
-        A file, a folder or a glob pattern.
-    format : str, optional
-        A registered format name (see :func:`formats`) that overrides the extension.
-    **options
-        Passed to the format's reader (``reference=``, ``fps=``, ``animation=`` ...).
-    """
-    path = Path(path)
-    f = _pick(path, format, "reader")
-    if not any(ch in str(path) for ch in "*?[") and not path.exists():
-        raise InvalidInputError(f"input not found: {path}")
-    return f.reader(path, **options)
-
-
-def save_sequence(seq: Sequence, path: str | PathLike, format: str | None = None, **options) -> None:
-    """Write ``seq`` to ``path``, format chosen by extension unless ``format`` names one (atomic).
-
-    A path ending in ``/`` (or an existing folder) selects the folder writer (OBJ frames).
-    """
-    text = str(path)
-    wants_folder = text.endswith(("/", "\\"))
-    path = Path(path)
-    if wants_folder and format is None and not path.is_dir():
-        format = "obj-sequence"
-    f = _pick(path, format, "writer")
-    f.writer(seq, path, **options)

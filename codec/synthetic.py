@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cage import Cage
-from .sequence import Sequence
+from vhma.sequence import Sequence
 
-__all__ = ["bending_tube", "box_cage", "twisting_blocks"]
+__all__ = ["bending_tube", "twisting_blocks"]
 
 
 def _tube_mesh(length: float, radius: float, rings: int, segments: int) -> tuple[np.ndarray, np.ndarray]:
@@ -37,7 +36,7 @@ def bending_tube(n_frames: int = 24, rings: int = 40, segments: int = 24, seed: 
     """A capped tube (about 1000 points) that bends back and forth, with a small wobble.
 
     Deterministic for a given ``seed``. The tube spans z in [0, 2] with radius 0.25; every frame stays
-    inside :func:`box_cage` of the default size.
+    inside :func:`vhma.cage.boxes.box_cage` of the default size.
     """
     length, radius = 2.0, 0.25
     V, F = _tube_mesh(length, radius, rings, segments)
@@ -86,46 +85,3 @@ def twisting_blocks(n_frames: int = 12) -> Sequence:
         frames.append(P)
     return Sequence(np.asarray(frames), reference=V, faces=np.vstack(faces), components=np.asarray(offsets),
                     fps=12.0, metadata={"name": "twisting-blocks"})
-
-
-def box_cage(lo, hi, divisions: int = 3) -> Cage:
-    """An axis-aligned box from ``lo`` to ``hi`` whose sides are ``divisions`` x ``divisions`` grids.
-
-    Has ``6 divisions^2 + 2`` vertices and ``12 divisions^2`` faces, outward oriented.
-    """
-    lo = np.asarray(lo, dtype=np.float64)
-    hi = np.asarray(hi, dtype=np.float64)
-    n = int(divisions)
-    if n < 1:
-        raise ValueError("divisions must be at least 1")
-    grid = np.linspace(0.0, 1.0, n + 1)
-    verts: dict[tuple[int, int, int], int] = {}
-    V: list[np.ndarray] = []
-    F: list[list[int]] = []
-
-    def vid(ijk: tuple[int, int, int]) -> int:
-        if ijk not in verts:
-            verts[ijk] = len(V)
-            V.append(lo + (hi - lo) * np.array([grid[ijk[0]], grid[ijk[1]], grid[ijk[2]]]))
-        return verts[ijk]
-
-    # each side: fixed axis, value 0 or n, and two running axes ordered so the normal points outward
-    for axis in range(3):
-        u_ax, v_ax = [a for a in range(3) if a != axis]
-        for side in (0, n):
-            for i in range(n):
-                for j in range(n):
-                    def corner(di: int, dj: int, axis=axis, side=side, u_ax=u_ax, v_ax=v_ax, i=i, j=j) -> int:
-                        ijk = [0, 0, 0]
-                        ijk[axis] = side
-                        ijk[u_ax] = i + di
-                        ijk[v_ax] = j + dj
-                        return vid(tuple(ijk))
-
-                    q = [corner(0, 0), corner(1, 0), corner(1, 1), corner(0, 1)]
-                    # (u, v, axis) is right-handed for axis 0 and 2 and left-handed for axis 1
-                    outward = (side == n) == (axis != 1)
-                    if not outward:
-                        q = q[::-1]
-                    F += [[q[0], q[1], q[2]], [q[0], q[2], q[3]]]
-    return Cage(np.asarray(V), np.asarray(F, dtype=np.int64))

@@ -1,6 +1,6 @@
 """No partial outputs: atomic writes, interrupted encodes, stale temporaries.
 
-Policy under test (``vhma.atomic``): the final path only ever holds the previous file or the complete
+Policy under test (``vhma.io.atomic``): the final path only ever holds the previous file or the complete
 new one. Ctrl-C, SIGTERM and exceptions remove the temporary; SIGKILL cannot, so it may leave a hidden
 ``.NAME.XXXXXXXX.tmp`` beside the output, which nothing reads and which the next write of the same
 output removes once it is older than ``STALE_SECONDS``.
@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 import vhma
-from vhma.atomic import STALE_SECONDS, atomic_write, stale_temporaries
+from vhma.io.atomic import STALE_SECONDS, atomic_write, stale_temporaries
 
 TEMP = re.compile(r"\.out\.vhma\.[a-z0-9_]{8}\.tmp")
 
@@ -83,7 +83,7 @@ def test_stale_temporaries_are_removed_by_the_next_write(tmp_path):
 _SLOW_WRITER = textwrap.dedent(
     """
     import signal, sys, time
-    from vhma.atomic import atomic_write
+    from vhma.io.atomic import atomic_write
     from vhma.cli.main import _terminate
     signal.signal(signal.SIGTERM, _terminate)  # what the vhma command installs
     out, size = sys.argv[1], int(sys.argv[2])
@@ -132,9 +132,9 @@ def test_killed_mid_write_leaves_previous_file(tmp_path, sig):
 _SLOW_ENCODE = textwrap.dedent(
     """
     import contextlib, sys, time
-    import vhma, vhma.encoder, vhma.synthetic
+    import vhma, vhma.cage.boxes, vhma.encoder.pipeline
 
-    real = vhma.encoder.atomic_write
+    real = vhma.encoder.pipeline.atomic_write
 
     class Slow:
         def __init__(self, fh):
@@ -152,9 +152,9 @@ _SLOW_ENCODE = textwrap.dedent(
         with real(path) as fh:
             yield Slow(fh)
 
-    vhma.encoder.atomic_write = slow_atomic_write
+    vhma.encoder.pipeline.atomic_write = slow_atomic_write
     seq = vhma.load_sequence(sys.argv[1])
-    vhma.encode(seq, sys.argv[2], cage=vhma.synthetic.box_cage([-1.5] * 3, [1.5] * 3, 1), level=1)
+    vhma.encode(seq, sys.argv[2], cage=vhma.cage.boxes.box_cage([-1.5] * 3, [1.5] * 3, 1), level=1)
     print("done", flush=True)
     """
 )
@@ -163,7 +163,7 @@ _SLOW_ENCODE = textwrap.dedent(
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
 def test_encode_killed_mid_write(tmp_path, sig):
     """The real encoder, killed while its (slowed) write of the .vhma is under way."""
-    import vhma.synthetic
+    import vhma.cage.boxes
 
     rng = np.random.default_rng(3)
     pts = rng.uniform(-1, 1, (3000, 3))
@@ -171,7 +171,7 @@ def test_encode_killed_mid_write(tmp_path, sig):
     vhma.save_sequence(vhma.Sequence(frames), tmp_path / "in.npz")
     out = tmp_path / "out.vhma"
     previous = tmp_path / "in_previous.vhma"
-    vhma.encode(vhma.Sequence(frames[:2]), previous, cage=vhma.synthetic.box_cage([-1.5] * 3, [1.5] * 3, 1),
+    vhma.encode(vhma.Sequence(frames[:2]), previous, cage=vhma.cage.boxes.box_cage([-1.5] * 3, [1.5] * 3, 1),
                 level=1)
     out.write_bytes(previous.read_bytes())
     script = tmp_path / "in_encode.py"

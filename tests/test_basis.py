@@ -357,7 +357,7 @@ def test_api_shapes_and_errors():
 
 def test_chunking_is_invisible(monkeypatch):
     """Evaluating many points in several chunks equals point-by-point evaluation."""
-    import vhma.basis as basis_mod
+    import vhma.basis.harmonic as basis_mod
 
     basis = _basis("icosphere1")
     X = _inside("icosphere1")[:40]

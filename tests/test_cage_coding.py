@@ -9,11 +9,12 @@ import pytest
 
 import vhma
 from vhma.bench.fuzz import mutate_chunk, split_chunks
-from vhma.decoder import VhmaFile
-from vhma.encoder import encode
+from vhma.cage.boxes import box_cage
+from vhma.decode import VhmaFile
+from vhma.encoder.pipeline import encode
 from vhma.errors import CorruptDataError
-from vhma.header import CAGE_DRACO
-from vhma.synthetic import bending_tube, box_cage
+from vhma.format.cage_chunk import CAGE_DRACO
+from vhma.synthetic import bending_tube
 
 TUBE_CAGE = box_cage(np.array([-1.5, -1.5, -0.5]), np.array([1.5, 1.5, 2.5]), 3)
 
@@ -70,8 +71,8 @@ def test_unknown_cage_width_refused(tmp_path, tube):
 
 
 def test_qpar_integer_block_round_trip_and_refusals():
-    from vhma.entropy import encode_ints
-    from vhma.header import pack_qpar, unpack_qpar
+    from vhma.format.coefficients import pack_qpar, unpack_qpar
+    from vhma.format.integers import encode_ints
 
     class H:
         n_functions = 300

@@ -10,8 +10,8 @@ import pytest
 import trimesh
 
 import vhma
-from vhma.cage_checks import closest_faces, self_intersections, winding_numbers
-from vhma.cagegen import make_cage
+from vhma.cage.checks import closest_faces, self_intersections, winding_numbers
+from vhma.cage.generate import make_cage
 
 CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
 
@@ -40,7 +40,7 @@ def _diag(points: np.ndarray) -> float:
 
 def _check(shape, max_faces=120, **kw):
     cage, report = make_cage(shape, max_faces=max_faces, return_report=True, **kw)
-    points, _ = vhma.cagegen.shape_geometry(shape, kw.get("faces"), kw.get("tets"))
+    points, _ = vhma.cage.generate.shape_geometry(shape, kw.get("faces"), kw.get("tets"))
     assert_guarantees(cage, points, max_faces, report.clearance)
     return cage, report
 
@@ -63,7 +63,7 @@ def test_multi_component_mesh():
     # three well separated parts keep three separate cage components
     assert len(cage.to_trimesh().split(only_watertight=False)) == 3
     # a trimesh.Scene of the same parts is read as one shape
-    points, triangles = vhma.cagegen.shape_geometry(trimesh.Scene([a, b, c]))
+    points, triangles = vhma.cage.generate.shape_geometry(trimesh.Scene([a, b, c]))
     assert points.shape == mesh.vertices.shape and triangles.shape == mesh.faces.shape
 
 
@@ -221,7 +221,7 @@ def test_self_intersections_in_a_closed_mesh_with_coplanar_overlap():
 
 
 def test_triangle_pairs_intersect_shared_vertex_and_edge_cases():
-    from vhma.cage_checks import triangle_pairs_intersect
+    from vhma.cage.checks import triangle_pairs_intersect
 
     a = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
     pierce = np.array([[0.0, 0, 0], [0.3, 0.3, -1], [0.3, 0.3, 1]])  # shares vertex 0, cuts through a
@@ -274,7 +274,7 @@ def test_nearly_touching_legs_stay_valid():
 
 
 def test_envelope_keeps_thin_sheets_inside():
-    from vhma.cage_envelope import DistanceGrid, envelope_surface, sample_triangles
+    from vhma.cage.envelope import DistanceGrid, envelope_surface, sample_triangles
 
     u, v = np.meshgrid(np.linspace(0, 1, 25), np.linspace(0, 1, 25))
     P = np.stack([u, v, 0.3 * u + 0.05 * np.sin(6 * v)], -1).reshape(-1, 3)  # an open sheet
@@ -294,7 +294,7 @@ def test_envelope_keeps_thin_sheets_inside():
 
 
 def test_local_guard_refuses_intersections_and_escaping_points():
-    from vhma.cage_decimate import LocalGuard
+    from vhma.cage.decimate import LocalGuard
 
     # two unit tetrahedra side by side, and a point inside the first
     tet = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
@@ -317,8 +317,8 @@ def test_local_guard_refuses_intersections_and_escaping_points():
 
 
 def test_checked_decimation_keeps_points_inside_and_faces_apart():
-    from vhma.cage_checks import closest_faces
-    from vhma.cage_decimate import decimate
+    from vhma.cage.checks import closest_faces
+    from vhma.cage.decimate import decimate
 
     mesh = trimesh.creation.icosphere(subdivisions=4)
     V = np.asarray(mesh.vertices) * (1.0, 1.0, 0.25)  # a flat ellipsoid: decimation wants to cut in

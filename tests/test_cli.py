@@ -7,9 +7,9 @@ import json
 import numpy as np
 
 import vhma
+from vhma.cage.boxes import bounding_box_cage
 from vhma.cli.main import main
-from vhma.encoder import fallback_cage
-from vhma.sequence import load_sequence, save_sequence
+from vhma.io.registry import load_sequence, save_sequence
 from vhma.synthetic import bending_tube
 
 
@@ -18,7 +18,7 @@ def _tube_files(tmp_path, seq):
     src = tmp_path / "tube.npz"
     save_sequence(seq, src)
     cage = tmp_path / "cage.obj"
-    fallback_cage(seq.frames.reshape(-1, 3)).save(cage)
+    bounding_box_cage(seq.frames.reshape(-1, 3)).save(cage)
     return src, cage, tmp_path / "tube.vhma"
 
 

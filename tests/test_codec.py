@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 
 import vhma
-from vhma.encoder import encode, fallback_cage
+from vhma.cage.boxes import bounding_box_cage, box_cage
+from vhma.encoder.pipeline import encode
 from vhma.sequence import Sequence
-from vhma.synthetic import bending_tube, box_cage, twisting_blocks
+from vhma.synthetic import bending_tube, twisting_blocks
 
 
 def _check_roundtrip(seq: Sequence, path, cage=None, **options):
-    report = encode(seq, path, cage=cage if cage is not None else fallback_cage(seq.frames.reshape(-1, 3)),
+    report = encode(seq, path, cage=cage if cage is not None else bounding_box_cage(seq.frames.reshape(-1, 3)),
                     **options)
     f = vhma.open(path)
     decoded = f.frames()
@@ -98,7 +99,7 @@ def test_point_cloud(tmp_path):
 
 def test_no_residuals_is_the_harmonic_map(tmp_path):
     seq = bending_tube(n_frames=5)
-    cage = fallback_cage(seq.frames.reshape(-1, 3))
+    cage = bounding_box_cage(seq.frames.reshape(-1, 3))
     report = encode(seq, tmp_path / "a.vhma", cage=cage, residuals=False)
     f = vhma.open(tmp_path / "a.vhma")
     assert not f.header.has_residuals and f.info()["max_error"] is None
@@ -148,7 +149,7 @@ def test_duplicate_points_roundtrip(tmp_path):
 
 def test_external_reference(tmp_path):
     seq = bending_tube(n_frames=3, rings=8, segments=8)
-    encode(seq, tmp_path / "e.vhma", cage=fallback_cage(seq.frames.reshape(-1, 3)), external_reference=True)
+    encode(seq, tmp_path / "e.vhma", cage=bounding_box_cage(seq.frames.reshape(-1, 3)), external_reference=True)
     with pytest.raises(vhma.InvalidInputError, match="hash"):
         vhma.open(tmp_path / "e.vhma")
     with pytest.raises(vhma.InvalidInputError, match="does not match"):
@@ -159,7 +160,7 @@ def test_external_reference(tmp_path):
 
 def test_deterministic_output(tmp_path):
     seq = bending_tube(n_frames=4, rings=8, segments=8)
-    cage = fallback_cage(seq.frames.reshape(-1, 3))
+    cage = bounding_box_cage(seq.frames.reshape(-1, 3))
     encode(seq, tmp_path / "a.vhma", cage=cage)
     encode(seq, tmp_path / "b.vhma", cage=cage)
     assert (tmp_path / "a.vhma").read_bytes() == (tmp_path / "b.vhma").read_bytes()
@@ -175,7 +176,7 @@ def test_points_outside_cage_named(tmp_path):
 
 def test_info_reports_sizes(tmp_path):
     seq = bending_tube(n_frames=4, rings=8, segments=8)
-    report = encode(seq, tmp_path / "i.vhma", cage=fallback_cage(seq.frames.reshape(-1, 3)))
+    report = encode(seq, tmp_path / "i.vhma", cage=bounding_box_cage(seq.frames.reshape(-1, 3)))
     info = vhma.open(tmp_path / "i.vhma").info()
     assert info["bytes"] == report.bytes == sum(info["chunk_bytes"].values())
     assert info["frames"] == 4 and info["points"] == seq.n_points
@@ -186,7 +187,7 @@ def test_info_reports_sizes(tmp_path):
 @pytest.mark.parametrize("model", ["direct", "low-rank"])
 def test_coefficient_models_keep_the_bound(tmp_path, model):
     seq = bending_tube(n_frames=16, rings=12, segments=10)
-    cage = fallback_cage(seq.frames.reshape(-1, 3))
+    cage = bounding_box_cage(seq.frames.reshape(-1, 3))
     report = encode(seq, tmp_path / "m.vhma", cage=cage, max_error="0.02%", coefficient_model=model,
                     frames_per_group=6)
     f = vhma.open(tmp_path / "m.vhma")

@@ -7,10 +7,10 @@ import struct
 import numpy as np
 import pytest
 
-from vhma.context_coding import N_CLASSES, chain_neighbours, decode_rows, encode_rows
-from vhma.entropy import encode_ints
 from vhma.errors import CorruptDataError
-from vhma.quantize import earlier_neighbours
+from vhma.format.context import N_CLASSES, chain_neighbours, decode_rows, encode_rows
+from vhma.format.integers import encode_ints
+from vhma.format.residuals import earlier_neighbours
 
 
 def _grid_neighbours(nx: int, ny: int):
@@ -141,7 +141,7 @@ def test_one_class_fast_path_codes_what_row_by_row_coding_does():
 
 
 def test_sparse_integer_blocks_are_range_coded():
-    from vhma.entropy import decode_ints
+    from vhma.format.integers import decode_ints
 
     rng = np.random.default_rng(5)
     values = np.where(rng.random(200_000) < 0.002, rng.choice([-1, 1], 200_000), 0)
@@ -165,7 +165,7 @@ def test_counts_beyond_the_table_range_are_scaled_into_it(n):
 
 
 def test_row_limit_of_row_by_row_blocks():
-    from vhma.context_coding import MAX_ROWS
+    from vhma.format.context import MAX_ROWS
 
     with pytest.raises(ValueError, match="at most"):
         encode_rows(np.zeros((MAX_ROWS + 1, 2), dtype=np.int64), None)

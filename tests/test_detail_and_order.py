@@ -8,15 +8,17 @@ import numpy as np
 import pytest
 
 import vhma
-from vhma.analysis import Projector
+from vhma.basis.projection import Projector
 from vhma.bench.fuzz import mutate_chunk, split_chunks
-from vhma.container import FORMAT_MINOR
-from vhma.decoder import VhmaFile
-from vhma.encoder import encode
+from vhma.cage.boxes import box_cage
+from vhma.decode import VhmaFile
+from vhma.encoder.pipeline import encode
+from vhma.encoder.quantize import DetailFitter
 from vhma.errors import CorruptDataError, InvalidInputError
-from vhma.quantize import DetailFitter, DetailModel
+from vhma.format.container import FORMAT_MINOR
+from vhma.format.residual_model import DetailModel
 from vhma.sequence import Sequence
-from vhma.synthetic import bending_tube, box_cage
+from vhma.synthetic import bending_tube
 
 
 def _detail_sequence(n_frames: int = 24, n_points: int = 300, seed: int = 0) -> Sequence:
@@ -259,7 +261,7 @@ def test_loose_bounds_write_only_models_the_decoder_accepts(tmp_path, max_error)
 def test_trajectory_space_model_roundtrip_and_choice(tmp_path):
     """Per-point amplitudes of a few shared trajectories: the trajectory-space model is exact
     arithmetic, survives pack/unpack, and the encoder picks it where it is the smaller."""
-    from vhma.quantize import TRAJECTORY_SPACE
+    from vhma.format.residual_model import TRAJECTORY_SPACE
 
     rng = np.random.default_rng(8)
     F, m = 48, 200
@@ -283,7 +285,7 @@ def test_trajectory_space_model_roundtrip_and_choice(tmp_path):
 def test_mesh_neighbour_prediction_roundtrip_and_choice(tmp_path):
     """Per-point values predicted from earlier mesh neighbours decode exactly; a smooth detail field on
     a mesh chooses the prediction and keeps the bound."""
-    from vhma.quantize import earlier_neighbours, predict_residuals, unpredict
+    from vhma.format.residuals import earlier_neighbours, predict_residuals, unpredict
 
     seq = _irregular_tube(40)
     nb = earlier_neighbours(seq.n_points, seq.faces, None)
@@ -305,7 +307,7 @@ def test_mesh_neighbour_prediction_roundtrip_and_choice(tmp_path):
 
 def test_unpredict_refuses_values_growing_beyond_range():
     """Hostile residuals that add up along a chain of neighbours are refused, never wrap around."""
-    from vhma.quantize import earlier_neighbours, unpredict
+    from vhma.format.residuals import earlier_neighbours, unpredict
 
     n = 64
     chain = np.stack([np.arange(n - 2), np.arange(1, n - 1), np.arange(2, n)], axis=1)  # a strip
@@ -317,7 +319,7 @@ def test_unpredict_refuses_values_growing_beyond_range():
 
 @pytest.mark.parametrize("bound", [1e-5, 3e-4, 2e-3, 0.05, 1.0])
 def test_default_reference_bits_are_the_fewest_with_a_step_within_the_bound(bound):
-    from vhma.encoder import MAX_REFERENCE_BITS, MIN_REFERENCE_BITS, reference_bits_for
+    from vhma.encoder.pipeline import MAX_REFERENCE_BITS, MIN_REFERENCE_BITS, reference_bits_for
 
     ref = np.random.default_rng(1).uniform(-0.3, 0.7, (50, 3)) * [1.0, 2.0, 0.5]
     bits = reference_bits_for(ref, bound)

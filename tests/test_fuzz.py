@@ -35,12 +35,12 @@ from vhma.bench.fuzz import (
     small_sequence,
     split_chunks,
 )
-from vhma.container import SIGNATURE
-from vhma.decoder import VhmaFile
-from vhma.entropy import decode_ints, encode_ints
+from vhma.cage.boxes import box_cage
+from vhma.decode import VhmaFile
 from vhma.errors import CorruptDataError, TruncatedError, UnsupportedVersionError, VhmaError
-from vhma.header import Header
-from vhma.synthetic import box_cage
+from vhma.format.container import SIGNATURE
+from vhma.format.head import Header
+from vhma.format.integers import decode_ints, encode_ints
 
 REGRESSIONS = Path(__file__).parent / "regressions"
 EXAMPLES = int(os.environ.get("VHMA_FUZZ_EXAMPLES", "60"))
@@ -231,7 +231,7 @@ def test_context_coded_and_cage_payload_flips_behind_valid_crcs(seeds, budget):
 @pytest.mark.parametrize("rank, exponent", [(1024, 0), (1024, -64), (2, 64), (1025, 0), (0, 0)])
 def test_low_rank_model_declaring_big_rank(seeds, budget, rank, exponent):
     """A CBAS with width-0 (all-zero) blocks claiming the largest rank: bounded, then decoded or refused."""
-    from vhma.quantize import LowRankModel
+    from vhma.format.coefficients import LowRankModel
 
     data = seeds["lowrank"]
     header = Header.unpack(dict(split_chunks(data)[1])[b"HEAD"])
@@ -525,37 +525,37 @@ def _draco_payload(data: bytes) -> bytes:
 
 
 def test_draco_child_memory_limit_is_enforced(seeds, monkeypatch):
-    from vhma import draco_guard
+    from vhma.format import draco
 
     blob = _draco_payload(seeds["points"])
-    points, _ = draco_guard.decode(blob, draco_guard.POINT_CLOUD, draco_guard.SEQUENTIAL, 40)
+    points, _ = draco.decode(blob, draco.POINT_CLOUD, draco.SEQUENTIAL, 40)
     assert points.shape == (40, 3)
     # a decoder that believes a hostile count: 2 GB, against a 64 MB budget
-    monkeypatch.setattr(draco_guard, "_decode_here", lambda data, want: (np.ones((1 << 28, 1)), None))
-    monkeypatch.setattr(draco_guard, "CHILD_MEMORY_FLOOR", 64 << 20)
+    monkeypatch.setattr(draco, "_decode_here", lambda data, want: (np.ones((1 << 28, 1)), None))
+    monkeypatch.setattr(draco, "CHILD_MEMORY_FLOOR", 64 << 20)
     t = time.perf_counter()
     with pytest.raises(CorruptDataError, match="Draco decoder"):
-        draco_guard.decode(blob, draco_guard.POINT_CLOUD, draco_guard.SEQUENTIAL, 40)
+        draco.decode(blob, draco.POINT_CLOUD, draco.SEQUENTIAL, 40)
     assert time.perf_counter() - t < 5
 
 
 def test_draco_child_time_limit_is_enforced(seeds, monkeypatch):
-    from vhma import draco_guard
+    from vhma.format import draco
 
-    monkeypatch.setattr(draco_guard, "_decode_here", lambda data, want: time.sleep(60))
-    monkeypatch.setattr(draco_guard, "CHILD_SECONDS_FLOOR", 0.5)
+    monkeypatch.setattr(draco, "_decode_here", lambda data, want: time.sleep(60))
+    monkeypatch.setattr(draco, "CHILD_SECONDS_FLOOR", 0.5)
     t = time.perf_counter()
     with pytest.raises(CorruptDataError, match="longer than"):
-        draco_guard.decode(_draco_payload(seeds["points"]), draco_guard.POINT_CLOUD, draco_guard.SEQUENTIAL, 40)
+        draco.decode(_draco_payload(seeds["points"]), draco.POINT_CLOUD, draco.SEQUENTIAL, 40)
     assert time.perf_counter() - t < 5
 
 
 def test_draco_child_crash_is_corrupt_data(seeds, monkeypatch):
-    from vhma import draco_guard
+    from vhma.format import draco
 
-    monkeypatch.setattr(draco_guard, "_decode_here", lambda data, want: os.kill(os.getpid(), 11))
+    monkeypatch.setattr(draco, "_decode_here", lambda data, want: os.kill(os.getpid(), 11))
     with pytest.raises(CorruptDataError, match="crashed|failed"):
-        draco_guard.decode(_draco_payload(seeds["points"]), draco_guard.POINT_CLOUD, draco_guard.SEQUENTIAL, 40)
+        draco.decode(_draco_payload(seeds["points"]), draco.POINT_CLOUD, draco.SEQUENTIAL, 40)
 
 
 @pytest.mark.parametrize("edit, message", [
@@ -567,11 +567,11 @@ def test_draco_child_crash_is_corrupt_data(seeds, monkeypatch):
     (lambda b: b[:11] + struct.pack("<i", -1) + b[15:], "declares -1 points"),
 ])
 def test_draco_header_checks(seeds, edit, message, monkeypatch):
-    from vhma import draco_guard
+    from vhma.format import draco
 
     monkeypatch.setenv("VHMA_DRACO_SANDBOX", "0")  # the header is checked before any decoding
     with pytest.raises(CorruptDataError, match=message):
-        draco_guard.decode(edit(_draco_payload(seeds["points"])), draco_guard.POINT_CLOUD, draco_guard.SEQUENTIAL,
+        draco.decode(edit(_draco_payload(seeds["points"])), draco.POINT_CLOUD, draco.SEQUENTIAL,
                            40)
 
 

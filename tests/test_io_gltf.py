@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from vhma.errors import InvalidInputError, UnsupportedFeatureError
-from vhma.sequence import load_sequence
+from vhma.io.registry import load_sequence
 
 pygltflib = pytest.importorskip("pygltflib", reason="glTF needs pygltflib (pip install 'vhma[gltf]')")
 

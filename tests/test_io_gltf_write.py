@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from vhma.errors import InvalidInputError
-from vhma.sequence import Sequence, load_sequence, save_sequence
+from vhma.io.registry import load_sequence, save_sequence
+from vhma.sequence import Sequence
 
 pytest.importorskip("pygltflib", reason="reading glTF back needs pygltflib (pip install 'vhma[gltf]')")
 

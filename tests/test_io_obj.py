@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 
 from vhma.errors import InvalidInputError
-from vhma.io.obj import fan_triangulate, natural_key, parse_obj, read_obj_sequence
-from vhma.sequence import Sequence, load_sequence, save_sequence
+from vhma.geometry import fan_triangulate
+from vhma.io.obj import natural_key, parse_obj, read_obj_sequence
+from vhma.io.registry import load_sequence, save_sequence
+from vhma.sequence import Sequence
 
 QUAD_OBJ = b"""# a quad, a triangle and a pentagon sharing nothing: a polygon soup
 v 0 0 0

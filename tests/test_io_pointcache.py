@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from vhma.errors import InvalidInputError, TruncatedError
-from vhma.sequence import Sequence, load_sequence, save_sequence
+from vhma.io.registry import load_sequence, save_sequence
+from vhma.sequence import Sequence
 
 
 def _frames(f=3, m=4, seed=0):

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from vhma.errors import VhmaError
-from vhma.sequence import Sequence, load_sequence, save_sequence
+from vhma.io.registry import load_sequence, save_sequence
+from vhma.sequence import Sequence
 
 FORMATS = [".npz", ".pc2", ".mdd", ".glb", ".gltf", ".usda", ".usdc", ".vtu", ".vtk", ".msh", ".mesh", ".obj",
            ".tar.gz"]

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from vhma.sequence import load_sequence, save_sequence
-from vhma.synthetic import bending_tube, box_cage
+from vhma.cage.boxes import box_cage
+from vhma.io.registry import load_sequence, save_sequence
+from vhma.synthetic import bending_tube
 
 
 def test_vhma_round_trip_through_registry(tmp_path):

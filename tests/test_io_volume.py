@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from vhma.errors import InvalidInputError
-from vhma.sequence import Sequence, load_sequence, save_sequence
+from vhma.io.registry import load_sequence, save_sequence
+from vhma.sequence import Sequence
 
 pytest.importorskip("meshio", reason="volume meshes need meshio (pip install 'vhma[volume]')")
 
-from vhma.io.volume import tet_boundary  # noqa: E402
+from vhma.geometry import tet_boundary
 
 # two tets sharing the face (1, 2, 3), both positively oriented
 POINTS = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1], [5, 5, 5]], dtype=float)

@@ -11,7 +11,7 @@ import trimesh
 
 import vhma
 from vhma.errors import InvalidInputError
-from vhma.landmarks import Landmarks, Shape, load_landmarks, move_inside, propose_landmarks
+from vhma.retarget.landmarks import Landmarks, Shape, load_landmarks, move_inside, propose_landmarks
 
 CORPUS_MARKERS = Path(__file__).resolve().parents[2] / "shared" / "corpus" / "dt-markers-correspondences"
 
@@ -181,7 +181,7 @@ def test_open_surface_without_an_opposite_side_is_named():
 
 
 def test_tet_mesh_shape_uses_its_boundary():
-    from vhma.landmarks import shape_of
+    from vhma.retarget.landmarks import shape_of
 
     pts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
     seq = vhma.Sequence(pts[None], tets=np.array([[0, 1, 2, 3]]))
@@ -189,8 +189,8 @@ def test_tet_mesh_shape_uses_its_boundary():
 
 
 def test_landmark_outside_the_cage_is_named_in_a_transfer(tmp_path, cylinder):
-    from vhma.synthetic import box_cage
-    from vhma.transfer import operator_from_landmarks
+    from vhma.cage.boxes import box_cage
+    from vhma.retarget.transfer import operator_from_landmarks
 
     cage = box_cage([-0.3, -0.3, -1.1], [0.3, 0.3, 1.1], 2)
     lm = Landmarks.from_dict({"pairs": [{"source": [0, 0, 0], "target": [0, 0, 0]},

@@ -15,17 +15,17 @@ import pytest
 from cages import CAGES, exterior_points, interior_points
 
 import vhma
-from vhma.basis import CageGeometry
+from vhma.basis.tables import CageGeometry
 
-# the module (``vhma.backend`` the attribute is the function of the same name)
-backend_mod = importlib.import_module("vhma.backend")
+# the module (``vhma.basis.backend`` the attribute is the function of the same name)
+backend_mod = importlib.import_module("vhma.basis.backend")
 
 
 @functools.lru_cache(maxsize=1)
 def _context():
     """The OpenCL context, or the reason there is none."""
     try:
-        from vhma import opencl
+        from vhma.basis import opencl
     except Exception as exc:
         return None, f"pyopencl unavailable: {type(exc).__name__}: {exc}"
     try:
@@ -61,7 +61,7 @@ def _rel(a: np.ndarray, b: np.ndarray) -> float:
 @pytest.mark.parametrize("schedule", ["blocked", "wide"])
 @pytest.mark.parametrize("name", list(CAGES))
 def test_matches_numpy(cl_context, name, schedule):
-    from vhma.opencl import OpenCLEvaluator
+    from vhma.basis.opencl import OpenCLEvaluator
 
     X, ref = _reference(name)
     ev = OpenCLEvaluator(CageGeometry(_cage(name)), cl_context, schedule=schedule)
@@ -83,7 +83,7 @@ def test_matches_numpy(cl_context, name, schedule):
 @pytest.mark.parametrize("schedule", ["blocked", "wide"])
 def test_chunks_and_padding(cl_context, monkeypatch, schedule):
     """Many small chunks (and point counts that are not a multiple of the vector width)."""
-    from vhma import opencl
+    from vhma.basis import opencl
 
     X, ref = _reference("jittered2")
     ev = opencl.OpenCLEvaluator(CageGeometry(_cage("jittered2")), cl_context, schedule=schedule)
@@ -102,7 +102,7 @@ def test_chunk_bound(cl_context):
     """The device buffers of one chunk stay within the byte budget, for a big cage too."""
     import trimesh
 
-    from vhma import opencl
+    from vhma.basis import opencl
 
     m = trimesh.creation.icosphere(subdivisions=4)  # a = 7682: Hessians are 553 KB per point
     ev = opencl.OpenCLEvaluator(CageGeometry(vhma.Cage(m.vertices, m.faces)), cl_context)
@@ -140,14 +140,14 @@ def test_affine_reproduction_opencl(cl_context, monkeypatch):
 
 
 def test_unknown_schedule(cl_context):
-    from vhma.opencl import OpenCLEvaluator
+    from vhma.basis.opencl import OpenCLEvaluator
 
     with pytest.raises(vhma.UsageError, match="schedule"):
         OpenCLEvaluator(CageGeometry(_cage("cube")), cl_context, schedule="fast")
 
 
 def test_program_built_once(cl_context):
-    from vhma.opencl import OpenCLEvaluator
+    from vhma.basis.opencl import OpenCLEvaluator
 
     ev1 = OpenCLEvaluator(CageGeometry(_cage("cube")), cl_context)
     ev2 = OpenCLEvaluator(CageGeometry(_cage("l_prism")), cl_context)
@@ -185,7 +185,7 @@ def test_bad_backend_name(monkeypatch, fresh_policy):
 
 @pytest.mark.parametrize("requested", ["auto", "opencl"])
 def test_broken_opencl_falls_back(monkeypatch, capsys, fresh_policy, requested):
-    from vhma import opencl
+    from vhma.basis import opencl
 
     def broken():
         raise RuntimeError("clGetPlatformIDs failed")
@@ -202,7 +202,7 @@ def test_broken_opencl_falls_back(monkeypatch, capsys, fresh_policy, requested):
 
 
 def test_missing_pyopencl_falls_back(monkeypatch, capsys, fresh_policy):
-    monkeypatch.setitem(sys.modules, "vhma.opencl", None)  # import vhma.opencl -> ImportError
+    monkeypatch.setitem(sys.modules, "vhma.basis.opencl", None)  # import vhma.basis.opencl -> ImportError
     monkeypatch.delattr(vhma, "opencl", raising=False)
     monkeypatch.delenv("VHMA_BACKEND", raising=False)
     assert vhma.backend() == "numpy"
@@ -222,7 +222,7 @@ def test_concurrent_evaluations(cl_context):
     """Two threads evaluating two cages on one context get their own results."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from vhma.opencl import OpenCLEvaluator
+    from vhma.basis.opencl import OpenCLEvaluator
 
     names = ["stellated", "jittered2"]
     evs = [OpenCLEvaluator(CageGeometry(_cage(n)), cl_context) for n in names]

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from vhma.errors import InvalidInputError
-from vhma.sequence import Sequence, save_sequence
+from vhma.io.registry import save_sequence
+from vhma.sequence import Sequence
 
 PIL = pytest.importorskip("PIL", reason="previews are written with Pillow")
 from PIL import Image  # noqa: E402

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import vhma
+from vhma.cage.boxes import box_cage
 from vhma.errors import (
     CorruptDataError,
     DegenerateCageError,
@@ -19,7 +20,6 @@ from vhma.errors import (
     UsageError,
     VhmaError,
 )
-from vhma.synthetic import box_cage
 
 CAGE = box_cage(np.full(3, -1.0), np.full(3, 1.0), 1)
 
@@ -259,6 +259,6 @@ def test_errors_cross_a_process_pool():
 
 
 def _open_garbage():
-    from vhma.decoder import VhmaFile
+    from vhma.decode import VhmaFile
 
     VhmaFile(b"definitely not a vhma file")

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 import vhma
+from vhma.cage.boxes import box_cage
 from vhma.errors import InvalidInputError, OutsideCageError
-from vhma.synthetic import bending_tube, box_cage, twisting_blocks
-from vhma.transfer import TransferOperator, regularization_samples
+from vhma.retarget.transfer import TransferOperator, regularization_samples
+from vhma.synthetic import bending_tube, twisting_blocks
 
 SAMPLES = 300  # regularisation samples: enough for the small cages used here, and fast
 
@@ -131,7 +132,7 @@ def test_regularization_samples_are_covariant_and_inside():
 
 
 def test_surface_samples_are_covariant_inside_and_cover_thin_parts():
-    from vhma.transfer import surface_regularization_samples
+    from vhma.retarget.transfer import surface_regularization_samples
 
     # an L-shaped cage with a thin arm: every face gets samples, all strictly inside
     cage = box_cage([0, 0, 0], [2, 0.1, 0.1], 2)
@@ -224,7 +225,7 @@ def test_apply_checks_shapes(tube, tube_self):
 
 
 def test_file_pipeline_onto_another_tessellation(tmp_path, tube):
-    """encode -> vhma.transfer (target: the tube re-tessellated) -> open -> frames.
+    """encode -> vhma.retarget.transfer (target: the tube re-tessellated) -> open -> frames.
 
     The reference for the target's points is the source's harmonic map evaluated at them (what the
     source animation does to those points of space).

@@ -37,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from vhma.io.corpus import load_corpus_sequence
+
 #: computed but not used: see the module docstring
 EXCLUDED = ("head", "neck", "snout tip", "snout middle")
 
@@ -103,7 +105,6 @@ def landmarks_for(R: np.ndarray, belly: float, head_width: float) -> dict[str, n
 
 
 def main() -> None:
-    from vhma.io.corpus import load_corpus_sequence
 
     horse = load_corpus_sequence("horse-poses").reference
     eleph = load_corpus_sequence("elephant-poses").reference

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from vhma.cli.output import print_json
+from vhma.errors import UsageError
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -29,7 +32,6 @@ def register(sub) -> None:
 
 
 def _clearance(text: str | None, diag: float) -> float | None:
-    from vhma.errors import UsageError
 
     if text is None:
         return None
@@ -51,8 +53,7 @@ def run(args) -> int:
 
     import numpy as np
 
-    from vhma.cagegen import make_cage, shape_geometry
-    from vhma.errors import UsageError
+    from vhma.cage.generate import make_cage, shape_geometry
 
     if args.faces < 4:
         raise UsageError(f"--faces must be at least 4 (a tetrahedron), got {args.faces}")
@@ -91,7 +92,6 @@ def run(args) -> int:
         "seconds": seconds,
     }
     if args.json:
-        from vhma.cli.output import print_json
 
         print_json("cage", result)
     else:

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import vhma
+from vhma.cli.output import print_json
+from vhma.errors import UsageError
+
 
 def parse_range(text: str | None, n: int) -> tuple[int, int]:
     """``A:B`` (either side optional, negative counts from the end) -> (start, stop)."""
-    from vhma.errors import UsageError
 
     if text is None:
         return 0, n
@@ -41,8 +44,7 @@ def register(sub) -> None:
 def run(args) -> int:
     import time
 
-    import vhma
-    from vhma.sequence import save_sequence
+    from vhma.io.registry import save_sequence
 
     t0 = time.perf_counter()
     f = vhma.open(args.input, reference=args.reference)
@@ -59,7 +61,6 @@ def run(args) -> int:
     summary = {"input": args.input, "output": args.output, "frames": [start, stop], "points": f.n_points,
                "seconds": time.perf_counter() - t0}
     if args.json:
-        from vhma.cli.output import print_json
 
         print_json("decode", summary)
     else:

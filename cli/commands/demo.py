@@ -12,6 +12,9 @@ import tempfile
 import time
 from pathlib import Path
 
+import vhma
+from vhma.cli.output import print_json
+
 
 def register(sub) -> None:
     p = sub.add_parser("demo", help="encode, decode and retarget a built-in synthetic animation")
@@ -24,11 +27,10 @@ def _transfer_part(source_path: Path, seq, folder: Path) -> dict | None:
     """Retarget onto a point cloud of a differently proportioned tube, when transfer is available."""
     import numpy as np
 
-    import vhma
     from vhma.sequence import Sequence
     try:
-        from vhma.landmarks import Landmarks
-        from vhma.transfer import transfer
+        from vhma.retarget.landmarks import Landmarks
+        from vhma.retarget.transfer import transfer
     except ImportError:
         return None
     # a solid cylinder, thicker and shorter than the source tube, as a tetrahedral mesh
@@ -75,7 +77,6 @@ def _transfer_part(source_path: Path, seq, folder: Path) -> dict | None:
 def run(args) -> int:
     import numpy as np
 
-    import vhma
     from vhma.synthetic import bending_tube
 
     t0 = time.perf_counter()
@@ -113,7 +114,6 @@ def run(args) -> int:
         if args.out:
             result["files"] = str(folder)
     if args.json:
-        from vhma.cli.output import print_json
 
         print_json("demo", result)
     else:

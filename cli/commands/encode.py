@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from vhma.cli.output import print_json
+from vhma.errors import UsageError
+
 
 def register(sub) -> None:
     p = sub.add_parser("encode", help="compress an animation to .vhma",
@@ -35,9 +38,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from vhma.encoder import DEFAULT_FRAMES_PER_GROUP, DEFAULT_MAX_ERROR, encode
-    from vhma.errors import UsageError
-    from vhma.sequence import load_sequence
+    from vhma.encoder.pipeline import DEFAULT_FRAMES_PER_GROUP, DEFAULT_MAX_ERROR, encode
+    from vhma.io.registry import load_sequence
 
     if not 1 <= args.level <= 22:
         raise UsageError(f"--level must be within 1..22, got {args.level}")
@@ -56,7 +58,6 @@ def run(args) -> int:
         reference_bits=args.reference_bits, vertex_order="coder" if args.reorder else "input",
         cage_coding="exact" if args.exact_cage else "auto", level=args.level)
     if args.json:
-        from vhma.cli.output import print_json
 
         print_json("encode", report.to_dict())
     else:

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import vhma
+from vhma.cli.output import print_json
+from vhma.errors import InvalidInputError
+
 
 def register(sub) -> None:
     p = sub.add_parser("info", help="describe a .vhma file", description="Describe a .vhma file.")
@@ -18,7 +22,6 @@ def _point_order(stored, source_reference):
     import numpy as np
     from scipy.spatial import cKDTree
 
-    from vhma.errors import InvalidInputError
 
     k = min(8, len(source_reference))
     dist, idx = cKDTree(source_reference).query(stored, k=k)
@@ -37,8 +40,7 @@ def _point_order(stored, source_reference):
 def verify(f, source_path: str) -> dict:
     """Decode every frame and compare with ``source_path``: max / RMS / KG error."""
     from vhma.bench.metrics import distortion
-    from vhma.errors import InvalidInputError
-    from vhma.sequence import load_sequence
+    from vhma.io.registry import load_sequence
 
     source = load_sequence(source_path)
     src = source.frames
@@ -57,7 +59,6 @@ def verify(f, source_path: str) -> dict:
 
 
 def run(args) -> int:
-    import vhma
 
     f = vhma.open(args.input, reference=args.reference)
     info = f.info()
@@ -66,7 +67,6 @@ def run(args) -> int:
     if args.verify:
         info["verify"] = verify(f, args.verify)
     if args.json:
-        from vhma.cli.output import print_json
 
         print_json("info", info)
         return 0 if not args.verify or info["verify"]["within_bound"] is not False else 1

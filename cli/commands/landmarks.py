@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+from vhma.cli.output import print_json
+from vhma.errors import UsageError
+from vhma.io.atomic import atomic_write
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -20,30 +24,27 @@ def run(args) -> int:
     import json
     from pathlib import Path
 
-    from vhma.errors import UsageError
-    from vhma.landmarks import propose_landmarks
+    from vhma.retarget.landmarks import propose_landmarks
 
     if args.count < 1:
         raise UsageError("--count must be positive")
     if not 8 <= args.resolution <= 512:
         raise UsageError("--resolution must be within 8..512")
     if str(args.shape).lower().endswith(".vhma"):
-        from vhma.decoder import open as open_vhma
+        from vhma.decode import open as open_vhma
 
         shape = open_vhma(args.shape)
     else:
-        from vhma.sequence import load_sequence
+        from vhma.io.registry import load_sequence
 
         shape = load_sequence(args.shape)
     doc = propose_landmarks(shape, n=args.count, resolution=args.resolution)
     text = json.dumps(doc, indent=1) + "\n"
     if args.output:
-        from vhma.atomic import atomic_write
 
         with atomic_write(Path(args.output)) as fh:
             fh.write(text.encode())
     if args.json:
-        from vhma.cli.output import print_json
 
         print_json("landmarks", {"output": args.output, "count": len(doc["candidates"]), "voxel": doc["voxel"]})
     elif args.output:

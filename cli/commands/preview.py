@@ -10,6 +10,7 @@ Examples::
 
 from __future__ import annotations
 
+from vhma.cli.output import print_json
 from vhma.errors import UsageError
 
 
@@ -94,7 +95,6 @@ def run(args) -> int:
         render_contact_sheet(rows, out, frames=_frames(args.frames), max_columns=args.columns, **common)
     seconds = time.perf_counter() - t0
     if args.json:
-        from vhma.cli.output import print_json
 
         print_json("preview", {"input": args.input, "compare": args.compare, "output": str(out), "seconds": seconds})
     else:

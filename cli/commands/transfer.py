@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from vhma.cli.output import print_json
+from vhma.errors import UsageError
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -33,9 +36,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from vhma.errors import UsageError
-    from vhma.landmarks import load_landmarks
-    from vhma.transfer import DEFAULT_SAMPLES, DEFAULT_SMOOTHNESS, transfer
+    from vhma.retarget.landmarks import load_landmarks
+    from vhma.retarget.transfer import DEFAULT_SAMPLES, DEFAULT_SMOOTHNESS, transfer
 
     if args.anchor_scale == "auto":
         anchor_scale: float | str = "auto"
@@ -54,7 +56,6 @@ def run(args) -> int:
         anchor_scale=anchor_scale, target_cage_faces=args.target_cage_faces, decode=args.decode,
         regularization=args.regularization)
     if args.json:
-        from vhma.cli.output import print_json
 
         print_json("transfer", report.to_dict())
     else:

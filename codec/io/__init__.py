@@ -1,3 +1,2 @@
-"""Sequence formats. Importing this package registers every built-in reader and writer."""
-
-from . import gltf, npz, obj, pointcache, usd, vhma_format, volume  # noqa: F401
+"""Sequence formats: one module per file format, each declaring its ``FORMATS``; the registry
+(:mod:`vhma.io.registry`) imports them on first use."""

@@ -18,8 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InvalidInputError
-from ..sequence import Sequence
+from vhma.errors import InvalidInputError
+from vhma.io.gltf import read_gltf
+from vhma.io.obj import read_obj, read_obj_sequence
+from vhma.sequence import Sequence
 
 __all__ = ["corpus_dir", "load_corpus_sequence", "corpus_sequences", "CorpusEntry", "read_dmat"]
 
@@ -147,11 +149,9 @@ def load_corpus_sequence(name: str, corpus_dir: str | PathLike | None = None) ->
     if entry.kind == "lbs":
         seq = _bake_libigl_lbs(archive)
     elif entry.kind == "gltf":
-        from .gltf import read_gltf
 
         seq = read_gltf(archive, animation=entry.member or None, fps=30.0)
     else:
-        from .obj import read_obj_sequence
 
         seq = read_obj_sequence(archive, member=entry.member,
                                 reference=entry.reference if entry.reference else False)
@@ -183,7 +183,6 @@ def read_dmat(path: str | PathLike) -> np.ndarray:
 
 def _bake_libigl_lbs(mesh_path: Path) -> Sequence:
     """libigl's elephant: ``v' = sum_j w_ij [v 1] T_j(f)`` with T_j the 4x3 affine of bone j."""
-    from .obj import read_obj
 
     folder = mesh_path.parent
     rest = read_obj(mesh_path)

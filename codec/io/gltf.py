@@ -56,8 +56,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InvalidInputError, UnsupportedFeatureError
-from ..sequence import Sequence, register_format
+from vhma.errors import InvalidInputError, UnsupportedFeatureError, VhmaError
+from vhma.io.gltf_write import write_gltf
+from vhma.io.registry import load_sequence
+from vhma.sequence import Sequence
 
 __all__ = ["read_gltf", "GltfDocument", "sample_channel", "quaternion_matrices"]
 
@@ -633,7 +635,6 @@ def read_gltf(
         Frames (F, m, 3), faces, ``components`` (one per primitive) and metadata ``animation``,
         ``duration``, ``component_names``, ``up_axis`` ("Y", glTF's convention).
     """
-    from ..errors import VhmaError
 
     try:
         return _read_gltf(Path(path), animation, fps, reference, time_range)
@@ -807,22 +808,17 @@ def _reference(doc, scene: _Scene, prims, reference, frames) -> np.ndarray | Non
                 parts.append(_pose(doc, p, glob, None, 1)[0])
         return np.concatenate(parts)
     if isinstance(reference, str | PathLike):
-        from ..sequence import load_sequence
 
         return load_sequence(reference).reference
     return np.asarray(reference, dtype=np.float64)
 
 
 def _write_gltf(seq: Sequence, path, **options) -> None:
-    from .gltf_write import write_gltf
 
     write_gltf(seq, path, **options)
 
-
-register_format(
-    "gltf",
-    (".glb", ".gltf"),
-    read_gltf,
-    _write_gltf,
-    "glTF 2.0: read skins (LBS), morphs, node animation at fps=; write morph-target animation (max_error=)",
+#: the formats this module reads and writes: (name, extensions, reader, writer, description)
+FORMATS = (
+    ("gltf", (".glb", ".gltf"), read_gltf, _write_gltf,
+     "glTF 2.0: read skins (LBS), morphs, node animation at fps=; write morph-target animation (max_error=)"),
 )

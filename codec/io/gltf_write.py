@@ -33,9 +33,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_write
-from ..errors import InvalidInputError
-from ..sequence import Sequence
+from vhma.errors import InvalidInputError
+from vhma.geometry import tet_boundary
+from vhma.io.atomic import atomic_write
+from vhma.sequence import Sequence
 
 __all__ = ["write_gltf", "quantization_step"]
 
@@ -81,7 +82,6 @@ def _primitive_ranges(seq: Sequence) -> list[tuple[int, int, np.ndarray | None]]
     """``(start, stop, local triangles)`` per primitive: the components when faces stay inside them."""
     faces = seq.faces
     if faces is None and seq.tets is not None:
-        from .volume import tet_boundary
 
         faces = tet_boundary(seq.tets)
     comps = seq.components if seq.components is not None else np.array([0, seq.n_points])
@@ -281,7 +281,7 @@ def write_gltf(
 
 def _version() -> str:
     try:
-        from .. import __version__
+        from vhma import __version__
 
         return __version__
     except ImportError:  # pragma: no cover

@@ -12,9 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_write
-from ..errors import InvalidInputError
-from ..sequence import Sequence, register_format
+from vhma.errors import InvalidInputError
+from vhma.io.atomic import atomic_write
+from vhma.io.registry import load_sequence
+from vhma.sequence import Sequence
 
 _KEYS = ("frames", "reference", "faces", "tets", "fps", "polygon_indices", "polygon_offsets", "components",
          "metadata")
@@ -56,7 +57,6 @@ def read_npz(path: Path, reference=None, fps: float | None = None, **_options) -
 
 
 def _reference_from(path) -> np.ndarray:
-    from ..sequence import load_sequence
 
     return load_sequence(path).frames[0]
 
@@ -82,5 +82,7 @@ def write_npz(seq: Sequence, path: Path, **_options) -> None:
     with atomic_write(path) as fh:
         fh.write(buf.getvalue())
 
-
-register_format("npz", (".npz",), read_npz, write_npz, "numpy archive: frames (F, m, 3) + connectivity")
+#: the formats this module reads and writes: (name, extensions, reader, writer, description)
+FORMATS = (
+    ("npz", (".npz",), read_npz, write_npz, "numpy archive: frames (F, m, 3) + connectivity"),
+)

@@ -62,9 +62,11 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from ..atomic import atomic_write
-from ..errors import InvalidInputError
-from ..sequence import Sequence, register_format
+from vhma.errors import InvalidInputError
+from vhma.geometry import fan_triangulate, tet_boundary
+from vhma.io.atomic import atomic_write
+from vhma.io.registry import load_sequence
+from vhma.sequence import Sequence
 
 __all__ = [
     "MeshFrame",
@@ -501,7 +503,6 @@ def _reference_mesh(reference, path: Path) -> MeshFrame:
     if Path(ref).is_file():
         if _is_mesh(ref):
             return read_mesh_file(ref)
-        from ..sequence import load_sequence
 
         seq = load_sequence(ref)
         idx = seq.polygons[0] if seq.polygons is not None else (
@@ -540,16 +541,6 @@ def _sequence_from(mesh: MeshFrame, frames: np.ndarray, reference, fps) -> Seque
     )
 
 
-def fan_triangulate(indices: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """Fan triangles ``[p0, p_j, p_j+1]`` of every polygon, in polygon order (k_total - 2 per polygon)."""
-    counts = np.diff(offsets)
-    n_tri = counts - 2
-    poly = np.repeat(np.arange(counts.size), n_tri)
-    local = np.arange(n_tri.sum()) - np.repeat(np.cumsum(n_tri) - n_tri, n_tri)
-    start = offsets[:-1][poly]
-    return np.stack([indices[start], indices[start + local + 1], indices[start + local + 2]], axis=1)
-
-
 def read_obj(path: str | PathLike, reference=None, fps: float | None = None, **_options) -> Sequence:
     """A single ``.obj``/``.off`` file as a one-frame sequence (``reference=`` as for sequences).
 
@@ -582,7 +573,6 @@ def _face_block(seq: Sequence) -> bytes:
     elif seq.faces is not None:
         rows = [f"{a} {b} {c}" for a, b, c in (seq.faces + 1).tolist()]
     elif seq.tets is not None:  # OBJ has no tetrahedra: their boundary, so the shape can be looked at
-        from .volume import tet_boundary
 
         rows = [f"{a} {b} {c}" for a, b, c in (tet_boundary(seq.tets) + 1).tolist()]
     else:
@@ -672,13 +662,10 @@ def write_obj(seq: Sequence, path: str | PathLike, frame: int | None = None, **_
     with atomic_write(path) as fh:
         fh.write(_obj_bytes(seq.frames[frame], _face_block(seq)))
 
-
-register_format(
-    "obj-sequence",
-    ("/",) + _ARCHIVE_EXTS,
-    read_obj_sequence,
-    write_obj_sequence,
-    "folder, glob or tar archive of OBJ/OFF frames (natural order; ARCHIVE/inner/*.obj; member=, reference=)",
+#: the formats this module reads and writes: (name, extensions, reader, writer, description)
+FORMATS = (
+    ("obj-sequence", ("/",) + _ARCHIVE_EXTS, read_obj_sequence, write_obj_sequence,
+     "folder, glob or tar archive of OBJ/OFF frames (natural order; ARCHIVE/inner/*.obj; member=, reference=)"),
+    ("obj", (".obj",), read_obj, write_obj, "a single OBJ mesh (one frame)"),
+    ("off", (".off",), read_obj, None, "a single OFF mesh (one frame)"),
 )
-register_format("obj", (".obj",), read_obj, write_obj, "a single OBJ mesh (one frame)")
-register_format("off", (".off",), read_obj, None, "a single OFF mesh (one frame)")

@@ -43,9 +43,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_write
-from ..errors import InvalidInputError, TruncatedError
-from ..sequence import Sequence, register_format
+from vhma.errors import InvalidInputError, TruncatedError
+from vhma.io.atomic import atomic_write
+from vhma.io.registry import load_sequence
+from vhma.sequence import Sequence
 
 __all__ = ["read_pc2", "write_pc2", "read_mdd", "write_mdd", "PC2_SIGNATURE"]
 
@@ -57,7 +58,6 @@ _MAX_VALUES = 1 << 31
 
 def _connectivity(faces, reference, m: int, name: str) -> dict:
     """``faces``/``polygons``/``reference`` for a cache of ``m`` points from arrays or mesh files."""
-    from ..sequence import load_sequence
 
     out: dict = {}
     if reference is not None:
@@ -202,8 +202,8 @@ def write_mdd(seq: Sequence, path: str | PathLike, **_options) -> None:
         fh.write(times.astype(">f4").tobytes())
         fh.write(np.ascontiguousarray(seq.frames, dtype=">f4").tobytes())
 
-
-register_format("pc2", (".pc2",), read_pc2, write_pc2,
-                "Point Cache 2 (3ds Max/Blender): float32 points, no faces")
-register_format("mdd", (".mdd",), read_mdd, write_mdd,
-                "Motion Designer (LightWave/Blender): big-endian points")
+#: the formats this module reads and writes: (name, extensions, reader, writer, description)
+FORMATS = (
+    ("pc2", (".pc2",), read_pc2, write_pc2, "Point Cache 2 (3ds Max/Blender): float32 points, no faces"),
+    ("mdd", (".mdd",), read_mdd, write_mdd, "Motion Designer (LightWave/Blender): big-endian points"),
+)

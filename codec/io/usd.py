@@ -33,9 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_write
-from ..errors import InvalidInputError, UnsupportedFeatureError
-from ..sequence import Sequence, register_format
+from vhma.errors import InvalidInputError, UnsupportedFeatureError, VhmaError
+from vhma.geometry import fan_triangulate, tet_boundary
+from vhma.io.atomic import atomic_write
+from vhma.io.registry import load_sequence
+from vhma.sequence import Sequence
 
 __all__ = ["read_usd", "write_usd"]
 
@@ -94,7 +96,6 @@ def read_usd(path: str | PathLike, **options) -> Sequence:
     -------
     Sequence
     """
-    from ..errors import VhmaError
 
     try:
         return _read_usd(path, **options)
@@ -173,7 +174,6 @@ def _read_usd(
                 off = np.concatenate([[0], np.cumsum(counts)])
                 polygons.append((indices + offset, counts))
                 all_tri &= bool(np.all(counts == 3))
-                from .obj import fan_triangulate
 
                 faces.append(fan_triangulate(indices, off) + offset)
         elif hasattr(UsdGeom, "TetMesh") and p.IsA(UsdGeom.TetMesh):
@@ -198,7 +198,6 @@ def _read_usd(
     elif reference is None:
         ref = np.concatenate(parts_default) if all(d is not None for d in parts_default) else None
     elif isinstance(reference, str | PathLike):
-        from ..sequence import load_sequence
 
         ref = load_sequence(reference).reference
     else:
@@ -281,7 +280,6 @@ def write_usd(seq: Sequence, path: str | PathLike, start: float = 0.0, **_option
             if tets is not None and hasattr(UsdGeom, "TetMesh"):
                 geom = UsdGeom.TetMesh.Define(stage, prim_path)
                 geom.GetTetVertexIndicesAttr().Set(Vt.Vec4iArray.FromNumpy(tets.astype(np.int32)))
-                from .volume import tet_boundary
 
                 surface = faces if faces is not None else tet_boundary(tets)
                 geom.GetSurfaceFaceVertexIndicesAttr().Set(Vt.Vec3iArray.FromNumpy(surface.astype(np.int32)))
@@ -333,11 +331,8 @@ def _mesh_topology(seq: Sequence, a: int, b: int) -> tuple[np.ndarray, np.ndarra
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     return np.full(faces.shape[0], 3), faces.reshape(-1)
 
-
-register_format(
-    "usd",
-    (".usd", ".usda", ".usdc"),
-    read_usd,
-    write_usd,
-    "USD stage: Mesh/Points/TetMesh points time samples (usd-core)",
+#: the formats this module reads and writes: (name, extensions, reader, writer, description)
+FORMATS = (
+    ("usd", (".usd", ".usda", ".usdc"), read_usd, write_usd,
+     "USD stage: Mesh/Points/TetMesh points time samples (usd-core)"),
 )

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 from os import PathLike
 
-from ..sequence import Sequence, register_format
+from vhma.decode import open as open_vhma
+from vhma.encoder.pipeline import encode
+from vhma.sequence import Sequence
 
 __all__ = ["read_vhma", "write_vhma"]
 
@@ -17,7 +19,6 @@ def read_vhma(path: str | PathLike, reference=None, frames: tuple[int, int] | No
               **_options) -> Sequence:
     """Decode a ``.vhma`` file (``frames=(start, stop)`` for a range; ``reference=`` for files written
     with an external reference)."""
-    from ..decoder import open as open_vhma
 
     f = open_vhma(path, reference=reference)
     start, stop = frames if frames is not None else (0, None)
@@ -28,9 +29,10 @@ def read_vhma(path: str | PathLike, reference=None, frames: tuple[int, int] | No
 
 def write_vhma(seq: Sequence, path: str | PathLike, **options) -> None:
     """Encode ``seq`` to ``path`` with :func:`vhma.encode` (options such as ``max_error=``, ``cage=``)."""
-    from ..encoder import encode
 
     encode(seq, path, **options)
 
-
-register_format("vhma", (".vhma",), read_vhma, write_vhma, "vhma compressed animation (decode / encode)")
+#: the formats this module reads and writes: (name, extensions, reader, writer, description)
+FORMATS = (
+    ("vhma", (".vhma",), read_vhma, write_vhma, "vhma compressed animation (decode / encode)"),
+)

@@ -26,10 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InvalidInputError, UnsupportedFeatureError
-from ..sequence import Sequence, register_format
+from vhma.errors import InvalidInputError, UnsupportedFeatureError
+from vhma.geometry import fan_triangulate, tet_boundary
+from vhma.io.atomic import atomic_write
+from vhma.sequence import Sequence
 
-__all__ = ["read_volume", "write_volume", "tet_boundary"]
+__all__ = ["read_volume", "write_volume"]
 
 _VOLUME_CELLS_REFUSED = ("hexahedron", "wedge", "pyramid", "tetra10", "hexahedron20", "hexahedron27")
 _IGNORED_CELLS = ("line", "vertex", "line3")
@@ -70,21 +72,6 @@ def _read_mesh(path: Path):
                 return meshio.read(stripped, file_format="gmsh"), "$ElementData sections dropped"
         except (Exception, SystemExit) as exc:
             raise InvalidInputError(f"cannot read {path.name}: {type(exc).__name__}: {exc}") from None
-
-
-def tet_boundary(tets: np.ndarray) -> np.ndarray:
-    """Triangles that belong to exactly one tetrahedron, in tet order, oriented outward.
-
-    For a tet ``(a, b, c, d)`` with positive volume the outward faces are ``(b, c, d)``,
-    ``(a, d, c)``, ``(a, b, d)`` and ``(a, c, b)``.
-    """
-    tets = np.asarray(tets, dtype=np.int64)
-    faces = np.concatenate([tets[:, [1, 2, 3]], tets[:, [0, 3, 2]], tets[:, [0, 1, 3]], tets[:, [0, 2, 1]]])
-    key = np.sort(faces, axis=1)
-    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    once = counts[inverse.reshape(-1)] == 1
-    order = np.argsort(np.tile(np.arange(tets.shape[0]), 4), kind="stable")
-    return faces[order][once[order]]
 
 
 def read_volume(
@@ -138,7 +125,6 @@ def read_volume(
         counts = np.concatenate([np.full(len(p), p.shape[1]) for p in parts])
         polygons = (idx, np.concatenate([[0], np.cumsum(counts)]))
         if tris is None:
-            from .obj import fan_triangulate
 
             tris = fan_triangulate(*polygons)
         else:
@@ -154,7 +140,6 @@ def read_volume(
 def write_volume(seq: Sequence, path: str | PathLike, frame: int | None = None, **_options) -> None:
     """Write one frame of ``seq`` (``frame=``; required when it has several) with its tets and triangles."""
     meshio = _meshio()
-    from ..atomic import atomic_write
 
     path = Path(path)
     if frame is None:
@@ -190,8 +175,10 @@ def write_volume(seq: Sequence, path: str | PathLike, frame: int | None = None, 
     finally:
         tmp.unlink(missing_ok=True)
 
-
-register_format("medit", (".mesh",), read_volume, write_volume, "MEDIT tet mesh (meshio)")
-register_format("gmsh", (".msh",), read_volume, write_volume, "Gmsh mesh (meshio; written as 2.2 ASCII)")
-register_format("vtk", (".vtk",), read_volume, write_volume, "legacy VTK unstructured grid (meshio)")
-register_format("vtu", (".vtu",), read_volume, write_volume, "VTK XML unstructured grid (meshio)")
+#: the formats this module reads and writes: (name, extensions, reader, writer, description)
+FORMATS = (
+    ("medit", (".mesh",), read_volume, write_volume, "MEDIT tet mesh (meshio)"),
+    ("gmsh", (".msh",), read_volume, write_volume, "Gmsh mesh (meshio; written as 2.2 ASCII)"),
+    ("vtk", (".vtk",), read_volume, write_volume, "legacy VTK unstructured grid (meshio)"),
+    ("vtu", (".vtu",), read_volume, write_volume, "VTK XML unstructured grid (meshio)"),
+)

@@ -29,9 +29,9 @@ import struct
 
 import numpy as np
 
-from .container import Reader
-from .entropy import decode_ints, encode_ints
-from .errors import CorruptDataError
+from vhma.errors import CorruptDataError
+from vhma.format.container import Reader
+from vhma.format.zstd_blocks import decode_plain_ints, encode_plain_ints
 
 __all__ = ["encode_rows", "decode_rows", "chain_neighbours", "neighbour_sums", "N_CLASSES", "MAX_ROWS"]
 
@@ -161,7 +161,7 @@ def encode_rows(values: np.ndarray, neighbours=None, level: int = 19) -> bytes:
         has = np.flatnonzero(nbits > j)
         bits[start[has] + j] = (field[has] >> (nbits[has] - 1 - j)) & 1
     return (struct.pack("<BB", alphabet, N_CLASSES) + scale.astype("<f2").tobytes()
-            + encode_ints(table, level, range_coded=False) + struct.pack("<I", words.size) + words.tobytes()
+            + encode_plain_ints(table, level) + struct.pack("<I", words.size) + words.tobytes()
             + struct.pack("<I", total) + np.packbits(bits).tobytes())
 
 
@@ -210,7 +210,7 @@ def decode_rows(block: bytes, n: int, c: int, neighbours, what: str) -> tuple[np
     scale = np.frombuffer(r.take(2 * c), dtype="<f2").astype(np.float64)
     if not (np.all(np.isfinite(scale)) and np.all(scale >= 0)):
         raise CorruptDataError(f"{what}: invalid column scales")
-    table, used = decode_ints(r.data[r.pos:], N_CLASSES * alphabet, f"{what} table")
+    table, used = decode_plain_ints(r.data[r.pos:], N_CLASSES * alphabet, f"{what} table")
     r.take(used)
     if table.size and (table.min() < 0 or table.max() > _MAX_COUNT):
         raise CorruptDataError(f"{what}: probability table counts outside 0..{_MAX_COUNT}")

@@ -1,6 +1,6 @@
 """Geometric checks of a generated cage: containment, clearance, self-intersection, face quality.
 
-The cage generator (:mod:`vhma.cagegen`) calls these before it returns a cage. They are exact
+The cage generator (:mod:`vhma.cage.generate`) calls these before it returns a cage. They are exact
 (closed forms, no sampling) and vectorised; a cheap spatial pre-screen decides which (point,
 triangle) or (triangle, triangle) pairs need the exact test.
 """
@@ -27,7 +27,7 @@ def winding_numbers(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray)
 
     This is the exact sum of the vertex functions of the harmonic basis (their partition of unity):
     1 strictly inside a closed outward cage, 0 strictly outside. It uses the same closed form
-    (Van Oosterom and Strackee, with ``atan2``) as :mod:`vhma.basis`.
+    (Van Oosterom and Strackee, with ``atan2``) as :mod:`vhma.basis.harmonic`.
 
     Parameters
     ----------

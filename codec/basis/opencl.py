@@ -1,7 +1,7 @@
 """OpenCL backend of the harmonic basis (pyopencl; float64 through ``cl_khr_fp64``).
 
 The kernels (``kernels/basis.cl``) evaluate the same closed forms and stable forms as the numpy
-reference :func:`vhma.basis.evaluate_numpy` (relative vectors, atan2 solid angle, the log1p edge
+reference :func:`vhma.basis.harmonic.evaluate_numpy` (relative vectors, atan2 solid angle, the log1p edge
 form with the E switch, the compact Biot-Savart form), on blocks of 8 points held in double8 lanes.
 Per block: edge terms (I and 1/E per undirected edge), then face terms (solid angle, single layer,
 the three linear double layers and their derivatives, rebuilding grad I, K and Hess I of the face's
@@ -20,7 +20,7 @@ per evaluator.
 
 :func:`create_context` picks a device (``VHMA_OPENCL_DEVICE=<substring>`` selects by name; otherwise
 a GPU with float64 if there is one, else the first float64 device); the backend policy in
-:mod:`vhma.backend` caches the context for the process. ``VHMA_OPENCL_SCHEDULE=blocked|wide``
+:mod:`vhma.basis.backend` caches the context for the process. ``VHMA_OPENCL_SCHEDULE=blocked|wide``
 overrides the schedule.
 """
 
@@ -32,8 +32,8 @@ from importlib import resources
 import numpy as np
 import pyopencl as cl
 
-from .basis import CageGeometry
-from .errors import UsageError
+from vhma.basis.tables import CageGeometry
+from vhma.errors import UsageError
 
 __all__ = ["OpenCLContext", "OpenCLEvaluator", "create_context", "CHUNK_BYTES"]
 
@@ -188,7 +188,7 @@ class OpenCLEvaluator:
         -------
         tuple
             ``(values (N, a), gradients (N, a, 3) or None, hessians (N, a, 3, 3) or None)``, the
-            same layout and column order as :func:`vhma.basis.evaluate_numpy`.
+            same layout and column order as :func:`vhma.basis.harmonic.evaluate_numpy`.
         """
         X = np.ascontiguousarray(X, dtype=np.float64)
         g = self.geometry

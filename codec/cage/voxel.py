@@ -11,10 +11,11 @@ import warnings
 
 import numpy as np
 
-from .cage import Cage
-from .errors import DegenerateCageError, InvalidInputError
+from vhma.basis.harmonic import HarmonicBasis
+from vhma.cage.cage import Cage
+from vhma.errors import DegenerateCageError, InvalidInputError
 
-__all__ = ["fallback_cage"]
+__all__ = ["voxel_cage"]
 
 
 def _occupancy(points: np.ndarray, lo: np.ndarray, pitch: float, shape: tuple[int, int, int]) -> np.ndarray:
@@ -25,7 +26,7 @@ def _occupancy(points: np.ndarray, lo: np.ndarray, pitch: float, shape: tuple[in
     return occ
 
 
-def fallback_cage(points, faces=None, max_faces: int = 500, resolution: int = 48, margin: float = 0.02) -> Cage:
+def voxel_cage(points, faces=None, max_faces: int = 500, resolution: int = 48, margin: float = 0.02) -> Cage:
     """A closed cage of at most about ``max_faces`` triangles around ``points`` (m, 3).
 
     Tries a few voxel resolutions when decimation produces a non-manifold mesh; see :func:`_attempt`.
@@ -58,7 +59,6 @@ def _attempt(points, faces, max_faces: int, resolution: int, margin: float) -> C
     from scipy import ndimage
     from skimage.measure import marching_cubes
 
-    from .basis import HarmonicBasis
 
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     samples = P

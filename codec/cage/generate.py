@@ -14,7 +14,7 @@ robust:
 3. **Simplify.** Quadric decimation (``fast-simplification``) to a few thousand faces; where it
    pinches thin parts or narrow tunnels into non-manifold places or folds faces through each other,
    the envelope around them is kept and the rest decimated again. Then a topology-safe quadric edge
-   collapse (:mod:`vhma.cage_decimate`) to the face budget, constrained like a progressive hull
+   collapse (:mod:`vhma.cage.decimate`) to the face budget, constrained like a progressive hull
    (each new vertex stays outside the planes of the faces it replaces) and checked locally and
    exactly: no collapse may make faces intersect, let a point cross the surface or bring the surface
    within the clearance of a point; sliver faces are flipped away under the same checks.
@@ -41,8 +41,14 @@ from os import PathLike
 
 import numpy as np
 
-from .cage import Cage
-from .errors import DegenerateCageError, InvalidInputError, VhmaError
+from vhma.cage.cage import Cage
+from vhma.cage.checks import closest_faces, face_quality, self_intersections, winding_numbers
+from vhma.cage.decimate import decimate, flip_slivers
+from vhma.cage.envelope import DistanceGrid, envelope_surface, sample_triangles
+from vhma.errors import DegenerateCageError, InvalidInputError, UnsupportedFeatureError, VhmaError
+from vhma.geometry import face_normals, fan_triangulate, tet_boundary, vertex_normals
+from vhma.io.registry import load_sequence
+from vhma.sequence import Sequence
 
 __all__ = ["make_cage", "CageReport", "shape_geometry"]
 
@@ -62,7 +68,7 @@ _MAX_BALL_REACH = 8
 
 @dataclass
 class CageReport:
-    """What :func:`make_cage` did (returned with ``return_report=True``).
+    """What :func:`make_cage_with_report` did.
 
     Attributes
     ----------
@@ -81,27 +87,11 @@ class CageReport:
     clearance: float
     min_distance: float
     min_winding: float
+    #: True when no envelope cage met every guarantee and the padded bounding box was returned
+    bounding_box: bool = False
 
 
 # ---- input ---------------------------------------------------------------------------------------
-
-
-def _tet_boundary(tets: np.ndarray) -> np.ndarray:
-    """Triangles that belong to exactly one tetrahedron."""
-    T = np.asarray(tets, dtype=np.int64)
-    tri = np.concatenate([T[:, [0, 1, 2]], T[:, [0, 1, 3]], T[:, [0, 2, 3]], T[:, [1, 2, 3]]])
-    key = np.sort(tri, axis=1)
-    _, first, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
-    return tri[first[counts == 1]]
-
-
-def _fan_triangulate(indices: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    tris = []
-    for i in range(offsets.size - 1):
-        poly = indices[offsets[i] : offsets[i + 1]]
-        for k in range(1, poly.size - 1):
-            tris.append((poly[0], poly[k], poly[k + 1]))
-    return np.asarray(tris, dtype=np.int64).reshape(-1, 3)
 
 
 def shape_geometry(shape, faces=None, tets=None) -> tuple[np.ndarray, np.ndarray]:
@@ -119,7 +109,6 @@ def shape_geometry(shape, faces=None, tets=None) -> tuple[np.ndarray, np.ndarray
     points : (m, 3) float64
     triangles : (k, 3) int64, indexing ``points`` (possibly empty)
     """
-    from .sequence import Sequence
 
     triangles: list[np.ndarray] = []
     if isinstance(shape, (str, PathLike)):
@@ -129,9 +118,9 @@ def shape_geometry(shape, faces=None, tets=None) -> tuple[np.ndarray, np.ndarray
         if shape.faces is not None:
             triangles.append(shape.faces)
         if shape.tets is not None:
-            triangles.append(_tet_boundary(shape.tets))
+            triangles.append(tet_boundary(shape.tets))
         if shape.polygons is not None:
-            triangles.append(_fan_triangulate(*shape.polygons))
+            triangles.append(fan_triangulate(*shape.polygons))
     elif hasattr(shape, "to_geometry") and hasattr(shape, "geometry"):  # trimesh.Scene
         return shape_geometry(shape.to_geometry(), faces, tets)
     elif hasattr(shape, "vertices"):  # trimesh.Trimesh, PointCloud, or anything alike
@@ -157,7 +146,7 @@ def shape_geometry(shape, faces=None, tets=None) -> tuple[np.ndarray, np.ndarray
             continue
         if a.ndim != 2 or a.shape[1] != width or not np.issubdtype(a.dtype, np.integer):
             raise InvalidInputError(f"{name} must be integer indices of shape (k, {width}), got {a.shape}")
-        triangles.append(a.astype(np.int64) if width == 3 else _tet_boundary(a))
+        triangles.append(a.astype(np.int64) if width == 3 else tet_boundary(a))
     tri = np.concatenate(triangles) if triangles else np.zeros((0, 3), np.int64)
     if tri.size and (tri.min() < 0 or tri.max() >= m):
         raise InvalidInputError(f"shape connectivity indexes points outside 0..{m - 1}")
@@ -165,8 +154,6 @@ def shape_geometry(shape, faces=None, tets=None) -> tuple[np.ndarray, np.ndarray
 
 
 def _load_path(path):
-    from .errors import UnsupportedFeatureError
-    from .sequence import load_sequence
 
     try:
         return load_sequence(path)
@@ -182,22 +169,6 @@ def _load_path(path):
 
 
 # ---- geometry helpers ----------------------------------------------------------------------------
-
-
-def _vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Area-weighted vertex normals (unit)."""
-    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    vn = np.zeros_like(V)
-    for k in range(3):
-        np.add.at(vn, F[:, k], fn)
-    norm = np.linalg.norm(vn, axis=1, keepdims=True)
-    return vn / np.where(norm > 0, norm, 1.0)
-
-
-def _face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    norm = np.linalg.norm(fn, axis=1, keepdims=True)
-    return fn / np.where(norm > 0, norm, 1.0)
 
 
 def _enclose(
@@ -216,7 +187,6 @@ def _enclose(
     hull-constrained decimation, which keeps the envelope inside) points far from the cage are
     taken to be inside without computing their winding numbers; the caller's final check is exact.
     """
-    from .cage_checks import closest_faces, winding_numbers
 
     V = V.copy()
     target = 1.25 * clearance
@@ -250,8 +220,8 @@ def _enclose(
             return V, True
         idx = np.flatnonzero(violating)
         need = target - signed[idx]
-        vn = _vertex_normals(V, F)
-        fn = _face_normals(V, F)[face[idx]]
+        vn = vertex_normals(V, F)
+        fn = face_normals(V, F)[face[idx]]
         push = np.zeros(V.shape[0])
         for k in range(3):
             corner = F[face[idx], k]
@@ -442,7 +412,6 @@ def _quick_reduce(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.ndarra
     """
     from scipy.spatial import cKDTree
 
-    from .cage_checks import self_intersections
 
     if F.shape[0] <= handoff:
         return V, F
@@ -499,7 +468,6 @@ def _exact_winding(points: np.ndarray, cage: Cage, dist: np.ndarray, reach: floa
     than ``reach`` (``dist`` is ``inf`` for them) are binned in cubes of diagonal below ``reach``
     and each cube's first point is evaluated for all; nearer points are all evaluated.
     """
-    from .cage_checks import winding_numbers
 
     w = np.empty(points.shape[0])
     near = np.isfinite(dist)
@@ -516,7 +484,6 @@ def _exact_winding(points: np.ndarray, cage: Cage, dist: np.ndarray, reach: floa
 
 def _check(V, F, points, clearance, max_faces) -> tuple[Cage | None, str, float, float]:
     """Every guarantee, exactly. Returns ``(cage or None, reason, min distance, min winding)``."""
-    from .cage_checks import closest_faces, face_quality, self_intersections
 
     if F.shape[0] > max_faces:
         return None, f"{F.shape[0]} faces exceed the budget of {max_faces}", np.nan, np.nan
@@ -550,7 +517,15 @@ def _check(V, F, points, clearance, max_faces) -> tuple[Cage | None, str, float,
     return cage, "", float(dist.min()), float(w.min())
 
 
-def make_cage(
+def make_cage(shape, max_faces: int = 500, **options) -> Cage:
+    """A closed triangle cage with at most ``max_faces`` faces that strictly encloses a shape.
+
+    The cage of :func:`make_cage_with_report` (same parameters), without the report.
+    """
+    return make_cage_with_report(shape, max_faces, **options)[0]
+
+
+def make_cage_with_report(
     shape,
     max_faces: int = 500,
     *,
@@ -561,9 +536,9 @@ def make_cage(
     offset: float | None = None,
     separation: float = 0.6,
     max_attempts: int = 6,
-    return_report: bool = False,
-):
-    """A closed triangle cage with at most ``max_faces`` faces that strictly encloses a shape.
+) -> tuple[Cage, CageReport]:
+    """A closed triangle cage with at most ``max_faces`` faces that strictly encloses a shape, and
+    what it took to make it.
 
     Parameters
     ----------
@@ -588,13 +563,12 @@ def make_cage(
         the gap so the parts stay apart. 0 gives a uniform offset.
     max_attempts : int, default 6
         Rounds of the envelope-simplify-offset loop, each coarser and with a larger offset.
-    return_report : bool, default False
-        Also return a :class:`CageReport`.
 
     Returns
     -------
-    Cage
-        (and a :class:`CageReport` when ``return_report``).
+    cage : Cage
+    report : CageReport
+        Attempts, clearance, and whether the bounding-box fallback was used (``bounding_box``).
 
     Raises
     ------
@@ -613,8 +587,6 @@ def make_cage(
     >>> bool(vhma.HarmonicBasis(cage, backend="numpy").inside(mesh.vertices).all())
     True
     """
-    from .cage_decimate import decimate, flip_slivers
-    from .cage_envelope import DistanceGrid, envelope_surface, sample_triangles
 
     max_faces = int(max_faces)
     if max_faces < 4:
@@ -638,7 +610,7 @@ def make_cage(
         seconds = now - note.pop("_t0", now)
         attempts.append({**note, "faces": int(F.shape[0]), "refused": reason, "seconds": seconds})
 
-    result = None
+    result, boxed = None, False
     if max_faces < _MIN_ENVELOPE_FACES:
         V, F = (_box_cage(points, 2 * clearance) if max_faces >= 12 else _tetra_cage(points, 2 * clearance))
         cage, reason, dmin, wmin = finish(V, F, {"kind": "box" if max_faces >= 12 else "tetrahedron"})
@@ -710,13 +682,11 @@ def make_cage(
                     "bounding box",
                     stacklevel=2,
                 )
-                result = (cage, dmin, wmin)
+                result, boxed = (cage, dmin, wmin), True
     if result is None:
         raise DegenerateCageError(
             f"could not build a cage with at most {max_faces} faces that meets every guarantee: "
             f"{attempts[-1]['refused']}"
         )
     cage, dmin, wmin = result
-    if return_report:
-        return cage, CageReport(attempts, clearance, dmin, wmin)
-    return cage
+    return cage, CageReport(attempts, clearance, dmin, wmin, bounding_box=boxed)

@@ -18,35 +18,29 @@ from pathlib import Path
 
 import numpy as np
 
-from .basis import HarmonicBasis
-from .cage import Cage
-from .container import FORMAT_MAJOR, FORMAT_MINOR, Reader, read_container
-from .entropy import decode_ints
-from .errors import CorruptDataError, InvalidInputError
-from .header import (
-    FLAG_BCC_RESIDUALS,
-    MAX_MAGNITUDE,
-    RESIDUALS_DELTA,
-    RESIDUALS_NONE,
-    Header,
-    check_low_rank_work,
-    check_work,
-    coefficient_steps,
-    unpack_cage,
-    unpack_fgrp_prefix,
-    unpack_gidx,
-    unpack_qpar,
-)
-from .quantize import DetailModel, LowRankModel, bcc_points, earlier_neighbours
-from .refshape import Connectivity, decode_connectivity, decode_reference
-from .sequence import Sequence
+from vhma.basis.harmonic import HarmonicBasis
+from vhma.basis.projection import Projector
+from vhma.cage.cage import Cage
+from vhma.errors import CorruptDataError, InvalidInputError
+from vhma.format.cage_chunk import unpack_cage
+from vhma.format.coefficients import LowRankModel, coefficient_steps, unpack_qpar
+from vhma.format.container import FORMAT_MAJOR, FORMAT_MINOR, Reader, read_container
+from vhma.format.groups import unpack_fgrp_prefix, unpack_gidx
+from vhma.format.head import FLAG_BCC_RESIDUALS, RESIDUALS_DELTA, RESIDUALS_NONE, Header
+from vhma.format.integers import decode_ints
+from vhma.format.layout import check_order
+from vhma.format.limits import MAX_MAGNITUDE, check_low_rank_work, check_work
+from vhma.format.reference import Connectivity, decode_connectivity, decode_reference
+from vhma.format.residual_model import DetailModel
+from vhma.format.residuals import bcc_points, earlier_neighbours
+from vhma.io.atomic import atomic_write
+from vhma.io.registry import load_sequence
+from vhma.sequence import Sequence
 
 __all__ = ["open", "VhmaFile", "MAX_FILE_BYTES"]
 
 #: files larger than this are refused (they would not fit the decoder's memory model)
 MAX_FILE_BYTES = 1 << 34
-_CRITICAL_ORDER = ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS", "RBAS", "GIDX", "FGRP")
-_OPTIONAL = {"CONN", "CBAS", "RBAS"}
 _BASIS_CACHE_VERSION = b"vhma-basis-1"
 
 
@@ -74,7 +68,6 @@ def open(path: str | PathLike, reference=None, cache: bool | str | None = None) 
         raise CorruptDataError(f"{path.name} is {size} bytes, larger than this decoder accepts")
     data = path.read_bytes()
     if isinstance(reference, str | PathLike):
-        from .sequence import load_sequence
 
         reference = load_sequence(reference).reference
     return VhmaFile(data, name=path.name, reference=reference, cache=cache)
@@ -115,7 +108,7 @@ class VhmaFile:
                 self.ancillary[c.type] = c.payload
             else:
                 critical.append(c)
-        self._check_order(critical)
+        check_order(critical)
         by_type: dict[str, list] = {}
         for c in critical:
             by_type.setdefault(c.type, []).append(c)
@@ -176,24 +169,6 @@ class VhmaFile:
         self._cache = cache
 
     # -- structure ----------------------------------------------------------------------------------
-    @staticmethod
-    def _check_order(critical) -> None:
-        kinds = [c.type for c in critical]
-        if not kinds or kinds[0] != "HEAD":
-            raise CorruptDataError("the first chunk must be HEAD")
-        rank = {k: i for i, k in enumerate(_CRITICAL_ORDER)}
-        last = -1
-        for c in critical:
-            if c.type not in rank:
-                raise CorruptDataError(f"unknown critical chunk {c.type} at offset {c.offset}")
-            r = rank[c.type]
-            if r < last or (r == last and c.type != "FGRP"):
-                raise CorruptDataError(f"chunk {c.type} at offset {c.offset} is out of order or repeated")
-            last = r
-        for required in _CRITICAL_ORDER:
-            if required not in _OPTIONAL and required != "FGRP" and required not in kinds:
-                raise CorruptDataError(f"required chunk {required} is missing")
-
     def _json(self, kind: str):
         raw = self.ancillary.get(kind)
         if raw is None:
@@ -271,7 +246,6 @@ class VhmaFile:
                     raise CorruptDataError("the basis is not finite at the reference points "
                                            "(reference points on the cage?)")
                 if cache is not None:
-                    from .atomic import atomic_write
 
                     try:
                         cache.parent.mkdir(parents=True, exist_ok=True)
@@ -414,7 +388,6 @@ class VhmaFile:
         W = self.coefficients()
         if self._detail is None:
             return W
-        from .analysis import Projector
 
         Phi = self.basis_matrix
         projector = Projector(Phi, self.reference, self.basis.affine_coefficients)

@@ -1,7 +1,7 @@
 """Spatial deformation transfer as an affine operator between two cages' coefficient spaces.
 
 The method is Ben-Chen, Weber and Gotsman's *Spatial Deformation Transfer* (SCA 2009), sections 2-3
-and 5, on the harmonic basis of :mod:`vhma.basis`:
+and 5, on the harmonic basis of :mod:`vhma.basis.harmonic`:
 
 * **Analysis.** A source frame is its coefficients ``W_S`` (a_S, 3) on the source cage. Its Jacobian
   at a source landmark ``q_i`` is ``J_i = W_S^T G_S(q_i)`` with ``G_S`` the basis gradients (a_S, 3):
@@ -46,9 +46,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import sys
 import time
-import types
 from collections.abc import Sequence as SequenceABC
 from dataclasses import dataclass, field
 from os import PathLike
@@ -58,9 +56,15 @@ from typing import Any
 import numpy as np
 import scipy.linalg as sla
 
-from .basis import HarmonicBasis
-from .cage import Cage
-from .errors import InvalidInputError, OutsideCageError, UsageError
+from vhma.basis.harmonic import HarmonicBasis
+from vhma.cage.cage import Cage
+from vhma.cage.policy import choose_cage
+from vhma.decode import open as open_vhma
+from vhma.encoder.pipeline import encode_coefficients
+from vhma.errors import InvalidInputError, OutsideCageError, UsageError
+from vhma.io.registry import load_sequence, save_sequence
+from vhma.retarget.landmarks import Landmarks, _first_hit, load_landmarks, shape_of
+from vhma.sequence import Sequence
 
 __all__ = [
     "TransferOperator",
@@ -179,7 +183,6 @@ def surface_regularization_samples(
     points : ndarray, shape (N, 3)
     weights : ndarray, shape (N,)
     """
-    from .landmarks import _first_hit
 
     if n_samples < 1:
         raise InvalidInputError(f"n_samples must be positive, got {n_samples}")
@@ -306,10 +309,10 @@ class TransferOperator:
     Examples
     --------
     >>> import numpy as np, vhma
-    >>> from vhma.synthetic import box_cage
+    >>> from vhma.cage.boxes import box_cage
     >>> S = box_cage([-1, -1, -1], [1, 1, 1], 1); T = box_cage([-2, -1, -1], [2, 1, 1], 2)
     >>> q = np.array([[0.0, 0, 0], [0.5, 0.2, 0.1], [-0.4, 0.3, -0.2]]); r = q * [1.8, 0.9, 0.9]
-    >>> from vhma.transfer import TransferOperator
+    >>> from vhma.retarget.transfer import TransferOperator
     >>> op = TransferOperator(S, T, q, r, n_samples=200)
     >>> W = vhma.HarmonicBasis(S).affine_coefficients(2 * np.eye(3), [0, 0, 0])
     >>> bool(np.allclose(vhma.HarmonicBasis(T).gradients(r[:1])[0].T @ op.apply(W), 2 * np.eye(3)))
@@ -539,7 +542,6 @@ class TransferReport:
 
 def _load_target(target):
     """A :class:`vhma.Sequence` from a path, a Sequence, or an (m, 3) point array."""
-    from .sequence import Sequence, load_sequence
 
     if isinstance(target, Sequence):
         return target
@@ -548,45 +550,6 @@ def _load_target(target):
     if isinstance(target, np.ndarray):
         return Sequence(target[None] if target.ndim == 2 else target)
     raise UsageError(f"target must be a path, a vhma.Sequence or an (m, 3) array, not {type(target).__name__}")
-
-
-def target_cage_for(seq, max_faces: int = 500, return_generator: bool = False):
-    """A cage for the target reference: :func:`vhma.make_cage`, else the transfer fallback.
-
-    The fallback (:func:`vhma.transfer_cage.fallback_cage`) is used when ``make_cage`` is unavailable,
-    fails, or warns that it could only return a padded bounding box (a box is a valid cage but a poor
-    one for transfer: it couples parts that lie near each other).
-
-    Returns
-    -------
-    Cage, or ``(Cage, generator name)`` when ``return_generator``.
-    """
-    import warnings
-
-    from .errors import VhmaError
-    from .transfer_cage import fallback_cage
-
-    cage, generator = None, "make_cage"
-    try:
-        from .cagegen import make_cage
-    except ImportError:
-        make_cage = None
-    if make_cage is not None:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            try:
-                cage = make_cage(seq, max_faces=max_faces)
-            except VhmaError:
-                cage = None
-        if any("bounding box" in str(w.message) for w in caught):
-            cage = None
-        for w in caught:
-            if cage is not None:
-                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-    if cage is None:
-        faces = getattr(seq, "faces", None)
-        cage, generator = fallback_cage(seq.reference, faces, max_faces=max_faces), "transfer fallback"
-    return (cage, generator) if return_generator else cage
 
 
 def _sha256(path: Path) -> str:
@@ -619,7 +582,7 @@ def transfer(
     target : path, vhma.Sequence or ndarray
         The target shape (anything :func:`vhma.load_sequence` reads; its reference pose is used).
     landmarks : path or Landmarks
-        Landmark pairs (see :mod:`vhma.landmarks`).
+        Landmark pairs (see :mod:`vhma.retarget.landmarks`).
     out_path : path
         Where to write the transferred ``.vhma``.
     target_cage : Cage or path, optional
@@ -649,9 +612,6 @@ def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothn
                   target_cage_faces, decode, regularization: str = "surface",
                   ) -> tuple[TransferReport, TransferOperator]:
     """:func:`transfer`, also returning the operator (for benchmarks)."""
-    from .decoder import open as open_vhma
-    from .encoder import encode_coefficients
-    from .landmarks import Landmarks, load_landmarks
 
     t0 = time.perf_counter()
     source_path = Path(source_path)
@@ -665,12 +625,11 @@ def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothn
     else:
         raise UsageError("landmarks must be a path or a vhma.Landmarks")
     if target_cage is None:
-        cage_T = target_cage_for(tgt, target_cage_faces)
+        cage_T = choose_cage(tgt, target_cage_faces).cage
     elif isinstance(target_cage, Cage):
         cage_T = target_cage
     else:
         cage_T = Cage.load(target_cage)
-    from .landmarks import shape_of
 
     src_shape = shape_of(src)
     tgt_shape = shape_of(tgt)
@@ -700,7 +659,6 @@ def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothn
     encode_coefficients(tgt, cage_T, W_T, out_path, provenance=json.loads(json.dumps(provenance)))
     decoded = None
     if decode is not None:
-        from .sequence import Sequence, save_sequence
 
         Phi = op.target_basis.values(tgt.reference)
         frames = np.einsum("ma,fak->fmk", Phi, W_T)
@@ -732,9 +690,9 @@ def operator_from_landmarks(
     target_shape,
     **options,
 ) -> TransferOperator:
-    """Resolve :class:`~vhma.landmarks.Landmarks` on the two shapes and build the operator.
+    """Resolve :class:`~vhma.retarget.landmarks.Landmarks` on the two shapes and build the operator.
 
-    ``source_shape`` / ``target_shape`` are :class:`~vhma.landmarks.Shape` (reference points and
+    ``source_shape`` / ``target_shape`` are :class:`~vhma.retarget.landmarks.Shape` (reference points and
     surface triangles); ``options`` go to :class:`TransferOperator`.
     """
     resolved = landmarks.resolve(source_shape, target_shape)
@@ -750,14 +708,3 @@ def operator_from_landmarks(
         names=resolved.names,
         **options,
     )
-
-
-class _CallableModule(types.ModuleType):
-    """``vhma.transfer`` names both this module and :func:`transfer`; importing the submodule makes
-    Python bind the package attribute to the module, so the module forwards calls to the function."""
-
-    def __call__(self, *args, **kwargs) -> TransferReport:
-        return transfer(*args, **kwargs)
-
-
-sys.modules[__name__].__class__ = _CallableModule

@@ -21,6 +21,10 @@ import heapq
 
 import numpy as np
 
+from vhma.cage.checks import _cross as cross
+from vhma.cage.checks import _rowdot as dot
+from vhma.cage.checks import closest_faces, point_triangle_distances, triangle_pairs_intersect
+
 __all__ = ["decimate", "flip_slivers", "LocalGuard"]
 
 #: smallest (height / longest edge) a face may have after a collapse
@@ -35,8 +39,6 @@ def _cone_winding(P: np.ndarray, faces: np.ndarray, apex: np.ndarray) -> np.ndar
     For the closed surface made of ``faces`` and of triangles that all have ``apex`` as a corner
     (their cones are flat), this is its winding number at every point off the tetrahedra's sides.
     """
-    from .cage_checks import _cross as cross
-    from .cage_checks import _rowdot as dot
 
     a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
     x = np.broadcast_to(apex, a.shape)
@@ -64,8 +66,6 @@ def _cone_winding(P: np.ndarray, faces: np.ndarray, apex: np.ndarray) -> np.ndar
 def _near_pairs(Q: np.ndarray, tris: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
     """(point, triangle) index pairs that may be closer than ``reach``: within reach of the
     triangle's plane and of its bounding box."""
-    from .cage_checks import _cross as cross
-    from .cage_checks import _rowdot as dot
 
     n = cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
     n /= np.maximum(np.sqrt(dot(n, n)), 1e-300)[:, None]
@@ -86,7 +86,7 @@ class LocalGuard:
 
     * no new face intersects another new face or any live face outside the change (candidates
       are the faces whose bounding boxes meet the new faces'; exact tests of
-      :func:`vhma.cage_checks.triangle_pairs_intersect`, touching within ``1e-7`` of the diagonal
+      :func:`vhma.cage.checks.triangle_pairs_intersect`, touching within ``1e-7`` of the diagonal
       counts as intersecting);
     * no point changes side: the old faces and the reversed new ones bound the swept region, which
       must contain no point (its winding number, the signed count of the tetrahedra from a corner
@@ -129,7 +129,6 @@ class LocalGuard:
         if points is not None and len(points):
             from scipy.spatial import cKDTree
 
-            from .cage_checks import closest_faces
 
             self.points = np.ascontiguousarray(points, dtype=np.float64)
             self.tree = cKDTree(self.points)
@@ -177,7 +176,6 @@ class LocalGuard:
         ``apex`` is a corner that every new face has (the collapsed vertex, or an end of a flipped
         edge): the swept region is the signed union of the tetrahedra from it to the old faces.
         """
-        from .cage_checks import point_triangle_distances, triangle_pairs_intersect
 
         old_corners = self.corners[old]
         if self.points is not None:

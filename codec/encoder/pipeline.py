@@ -19,48 +19,38 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .analysis import DEFAULT_REGULARIZATION, Projector
-from .atomic import atomic_write
-from .basis import HarmonicBasis
-from .cage import Cage
-from .container import write_container
-from .entropy import encode_ints
-from .errors import CorruptDataError, InvalidInputError, OutsideCageError
-from .geometry import bounding_box_diagonal
-from .header import (
+from vhma import __version__
+from vhma.basis.harmonic import HarmonicBasis
+from vhma.basis.projection import DEFAULT_REGULARIZATION, Projector
+from vhma.cage.cage import Cage
+from vhma.cage.policy import choose_cage
+from vhma.encoder.quantize import DetailFitter, bcc_quantize, fit_low_rank, quantize_error_feedback
+from vhma.encoder.reference import draco_edgebreaker, encode_reference
+from vhma.errors import CorruptDataError, InvalidInputError, OutsideCageError
+from vhma.format.cage_chunk import pack_cage, pack_cage_draco
+from vhma.format.coefficients import coefficient_steps, pack_qpar
+from vhma.format.groups import pack_fgrp_prefix
+from vhma.format.head import (
     COEFFICIENTS_DIRECT,
     COEFFICIENTS_LOW_RANK,
     FLAG_BCC_RESIDUALS,
     FLAG_EXTERNAL_REFERENCE,
     FLAG_RESIDUALS,
-    MAX_FRAMES_PER_GROUP,
-    MAX_MAGNITUDE,
     RESIDUALS_ABSOLUTE,
     RESIDUALS_DELTA,
     RESIDUALS_NONE,
     Header,
-    check_work,
-    coefficient_steps,
-    pack_cage,
-    pack_fgrp_prefix,
-    pack_gidx,
-    pack_qpar,
 )
-from .quantize import (
-    BCC_COVERING_RADIUS,
-    SHAPE_SPACE,
-    TRAJECTORY_SPACE,
-    DetailFitter,
-    DetailModel,
-    bcc_points,
-    bcc_quantize,
-    earlier_neighbours,
-    fit_low_rank,
-    quantize_error_feedback,
-)
-from .refshape import Connectivity, encode_connectivity, encode_reference
-from .sequence import Sequence
+from vhma.format.integers import encode_ints
+from vhma.format.layout import lay_out
+from vhma.format.limits import MAX_FRAMES_PER_GROUP, MAX_MAGNITUDE, check_work
+from vhma.format.reference import Connectivity, encode_connectivity
+from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, DetailModel
+from vhma.format.residuals import BCC_COVERING_RADIUS, bcc_points, earlier_neighbours
+from vhma.geometry import bounding_box_diagonal
+from vhma.io.atomic import atomic_write
+from vhma.io.registry import load_sequence
+from vhma.sequence import Sequence
 
 __all__ = ["encode", "encode_coefficients", "EncodeReport", "parse_error_bound", "DEFAULT_MAX_ERROR"]
 
@@ -169,7 +159,6 @@ def _sequence_from(seq) -> Sequence:
     if isinstance(seq, Sequence):
         return seq
     if isinstance(seq, str | PathLike):
-        from .sequence import load_sequence
 
         return load_sequence(seq)
     return Sequence(seq)  # Sequence names the first frame whose shape differs
@@ -198,11 +187,7 @@ def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | 
     max_faces = int(cage_faces or default_cage_faces(reference.shape[0]))
     shape = Sequence(reference[None], reference=reference, faces=seq.faces, tets=seq.tets,
                      polygons=seq.polygons, components=seq.components)
-    # make_cage, or the voxel fallback where make_cage can only offer a bounding box (one policy
-    # for encode and transfer)
-    from .transfer import target_cage_for
-
-    return target_cage_for(shape, max_faces=max_faces)
+    return choose_cage(shape, max_faces=max_faces).cage
 
 
 def _code_reference(seq: Sequence, method: str, bits: int, order: str = "input"):
@@ -254,11 +239,9 @@ def _draco_cage(cage: Cage, reference: np.ndarray, backend: str | None):
 
     The basis is evaluated on the decoded cage, so the error bound is unaffected.
     """
-    from .header import pack_cage_draco
-    from .refshape import _draco_edgebreaker
 
     for bits in CAGE_DRACO_BITS:
-        coded = _draco_edgebreaker(cage.vertices, cage.faces, bits)  # None where Draco merged or dropped any
+        coded = draco_edgebreaker(cage.vertices, cage.faces, bits)  # None where Draco merged or dropped any
         if coded is None:
             continue
         data, verts, faces = coded[:3]
@@ -270,15 +253,6 @@ def _draco_cage(cage: Cage, reference: np.ndarray, backend: str | None):
         if basis.inside(reference).all():
             return stored, basis, pack_cage_draco(stored.n_vertices, stored.n_faces, data)
     return None
-
-
-def fallback_cage(points: np.ndarray, divisions: int = 4) -> Cage:
-    """A padded bounding box cage: always encloses ``points``, whatever their shape."""
-    from .synthetic import box_cage
-
-    lo, hi = points.min(0), points.max(0)
-    pad = 0.05 * float(np.linalg.norm(hi - lo)) + 1e-9 * (1.0 + float(np.abs(points).max()))
-    return box_cage(lo - pad, hi + pad, divisions)
 
 
 def check_inside(basis: HarmonicBasis, points: np.ndarray, what: str = "points") -> None:
@@ -372,10 +346,10 @@ def encode(
     coefficient_step : float, optional
         Base quantization step of the coefficients (length units); chosen from the bound by default.
     regularization : float
-        Relative Tikhonov parameter of the fit (see :mod:`vhma.analysis`); 0 is plain least squares.
+        Relative Tikhonov parameter of the fit (see :mod:`vhma.basis.projection`); 0 is plain least squares.
     coefficient_model : str
         ``auto`` (the smaller file), ``direct`` (integers per frame) or ``low-rank`` (a basis over
-        time, see :mod:`vhma.quantize`).
+        time, see :mod:`vhma.encoder.quantize`).
     residual_lattice : str
         ``bcc`` (body-centred cubic, the default: larger cells for the same bound) or ``cube``.
     residual_model : str or int
@@ -850,28 +824,16 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
         "detail_rank": best.detail_rank,
         "metadata": {k_: v for k_, v in seq.metadata.items() if isinstance(v, str | int | float)},
     }
-    chunks: list[tuple[str, bytes]] = [("HEAD", header.pack()), ("REFS", refs_payload)]
-    if not conn.empty():
-        chunks.append(("CONN", encode_connectivity(conn)))
-    chunks += [("CAGE", cage_chunk or pack_cage(cage_obj.vertices, cage_obj.faces)), ("QPAR", pack_qpar(exponents))]
-    if best.cbas is not None:
-        chunks.append(("CBAS", best.cbas))
-    if best.rbas is not None:
-        chunks.append(("RBAS", best.rbas))
-    chunks.append(("meta", json.dumps(meta, sort_keys=True, allow_nan=False).encode()))
+    critical = {
+        "HEAD": header.pack(), "REFS": refs_payload,
+        "CONN": None if conn.empty() else encode_connectivity(conn),
+        "CAGE": cage_chunk or pack_cage(cage_obj.vertices, cage_obj.faces), "QPAR": pack_qpar(exponents),
+        "CBAS": best.cbas, "RBAS": best.rbas,
+    }
+    ancillary = [("meta", json.dumps(meta, sort_keys=True, allow_nan=False).encode())]
     if provenance is not None:
-        chunks.append(("prov", json.dumps(provenance, sort_keys=True, allow_nan=False).encode()))
-    # GIDX offsets: absolute file offsets of the FGRP chunks, known once the prefix is laid out
-    prefix = write_container(chunks + [("GIDX", b"\0" * (20 * n_groups))])
-    offset = len(prefix) - 12  # minus the IEND chunk write_container appended
-    entries = []
-    for g, payload in enumerate(group_payloads):
-        f0 = g * G
-        entries.append((f0, min(G, F - f0), offset, len(payload)))
-        offset += 12 + len(payload)
-    chunks.append(("GIDX", pack_gidx(entries)))
-    chunks += [("FGRP", p) for p in group_payloads]
-    data = write_container(chunks)
+        ancillary.append(("prov", json.dumps(provenance, sort_keys=True, allow_nan=False).encode()))
+    data, chunks = lay_out(critical, ancillary, group_payloads, G, F)
     try:  # never write a file the decoder's work limits would refuse (degenerate, extremely compressible input)
         check_work(header, len(data))
     except CorruptDataError as exc:

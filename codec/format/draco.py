@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import CorruptDataError
+from vhma.errors import CorruptDataError
 
 __all__ = ["DracoHeader", "check_header", "decode"]
 

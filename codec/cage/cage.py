@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DegenerateCageError, InvalidInputError
+from vhma.errors import DegenerateCageError, InvalidInputError
+from vhma.io.atomic import atomic_write
 
 __all__ = ["Cage"]
 
@@ -252,7 +253,6 @@ class Cage:
 
     def save(self, path: str | PathLike) -> None:
         """Write the cage (format from the extension: .obj, .ply, .off, .stl), atomically."""
-        from .atomic import atomic_write
 
         path = Path(path)
         ext = path.suffix.lower().lstrip(".")

@@ -11,7 +11,7 @@ import functools
 import os
 import sys
 
-from .errors import UsageError
+from vhma.errors import UsageError
 
 __all__ = ["backend", "resolve_backend", "BACKENDS"]
 
@@ -37,7 +37,7 @@ def requested_backend(name: str | None = None) -> str:
 def _opencl_context():
     """An OpenCL context and queue, or the reason there is none."""
     try:
-        from . import opencl
+        from vhma.basis import opencl
     except Exception as exc:  # pyopencl missing or broken
         return None, f"OpenCL backend unavailable ({type(exc).__name__}: {exc}); using numpy"
     try:
@@ -63,7 +63,7 @@ def resolve_backend(name: str | None, geometry):
     chosen = backend(name)
     if chosen == "numpy":
         return "numpy", None
-    from . import opencl
+    from vhma.basis import opencl
 
     ctx, _ = _opencl_context()
     return "opencl", opencl.OpenCLEvaluator(geometry, ctx)

@@ -59,7 +59,9 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InvalidInputError
+from vhma.errors import InvalidInputError
+from vhma.geometry import tet_boundary, vertex_normals
+from vhma.io.atomic import atomic_write
 
 __all__ = [
     "Landmarks",
@@ -93,15 +95,6 @@ class Shape:
         return float(np.linalg.norm(self.points.max(0) - self.points.min(0)))
 
 
-def _tet_boundary(tets: np.ndarray) -> np.ndarray:
-    """Boundary triangles of a tet mesh, outward for positively oriented tets."""
-    local = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
-    tris = tets[:, local].reshape(-1, 3)
-    key = np.sort(tris, axis=1)
-    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    return tris[counts[inv.reshape(-1)] == 1]
-
-
 def shape_of(obj) -> Shape:
     """The :class:`Shape` of a :class:`vhma.Sequence`, an opened ``.vhma`` file, or a point array.
 
@@ -120,7 +113,7 @@ def shape_of(obj) -> Shape:
     if faces is not None and len(faces):
         tris = np.asarray(faces, dtype=np.int64)
     elif tets is not None and len(tets):
-        tris = _tet_boundary(np.asarray(tets, dtype=np.int64))
+        tris = tet_boundary(np.asarray(tets, dtype=np.int64))
     elif polygons is not None:
         idx, off = (np.asarray(x, dtype=np.int64) for x in polygons)
         out = []
@@ -130,15 +123,6 @@ def shape_of(obj) -> Shape:
                 out.append((poly[0], poly[j], poly[j + 1]))
         tris = np.asarray(out, dtype=np.int64).reshape(-1, 3) if out else None
     return Shape(points, tris)
-
-
-def _vertex_normals(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
-    fn = np.cross(points[tris[:, 1]] - points[tris[:, 0]], points[tris[:, 2]] - points[tris[:, 0]])
-    vn = np.zeros_like(points)
-    for k in range(3):
-        np.add.at(vn, tris[:, k], fn)
-    norm = np.linalg.norm(vn, axis=1, keepdims=True)
-    return np.divide(vn, norm, out=np.zeros_like(vn), where=norm > 0)
 
 
 def _first_hit(origin: np.ndarray, direction: np.ndarray, tri_pts: np.ndarray, skip: np.ndarray) -> float:
@@ -181,7 +165,7 @@ def move_inside(shape: Shape, vertices, names=None, what: str = "landmark") -> n
             "give interior points instead, or set \"inward\": \"none\""
         )
     P, tris = shape.points, shape.triangles
-    normals = _vertex_normals(P, tris)
+    normals = vertex_normals(P, tris)
     tri_pts = P[tris]
     eps = _RAY_OFFSET * shape.diagonal
     out = np.empty((idx.size, 3))
@@ -235,7 +219,7 @@ class Segment:
 
 @dataclass
 class ResolvedLandmarks:
-    """Landmarks as interior points, ready for :class:`vhma.transfer.TransferOperator`."""
+    """Landmarks as interior points, ready for :class:`vhma.retarget.transfer.TransferOperator`."""
 
     source: np.ndarray
     target: np.ndarray
@@ -367,7 +351,6 @@ class Landmarks:
 
     def save(self, path: str | PathLike) -> None:
         """Write the JSON schema form (atomically)."""
-        from .atomic import atomic_write
 
         with atomic_write(Path(path)) as fh:
             fh.write((json.dumps(self.to_dict(), indent=1) + "\n").encode())

@@ -19,7 +19,7 @@ import zlib
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from .errors import CorruptDataError, TruncatedError, UnsupportedVersionError
+from vhma.errors import CorruptDataError, TruncatedError, UnsupportedVersionError
 
 __all__ = [
     "SIGNATURE",

@@ -1,0 +1,189 @@
+"""Quantizers and model fitting of the encoder: coefficients (direct or low rank), residual lattices,
+the residual model.
+
+The coded forms are :mod:`vhma.format.coefficients`, :mod:`vhma.format.residuals` and
+:mod:`vhma.format.residual_model`. Summary of the coefficient representations:
+
+Coefficients are measured in *step units*: ``Z = (W - W_id) / q`` with ``q_j`` the per-function step
+(``QPAR``) and ``W_id`` the identity map's coefficients. Two representations:
+
+* **direct** (coefficient mode 0): ``K_t = round(Z_t)`` per frame, delta-coded along time.
+* **low-rank** (coefficient mode 1): ``Z_t ~ K_mean + sum_k (tau * c_tk) B_k`` with integer mean
+  ``K_mean`` (a, 3), integer basis ``B`` (r, a, 3) stored once in the ``CBAS`` chunk, and integer
+  weights ``c`` (F, r) per frame group. It costs ``(r + 1) 3a`` basis values plus ``r`` values per
+  frame instead of ``3a`` per frame, and decoding needs one small ``(n x r) (r x 3m)`` product per
+  group instead of the full ``Phi W``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from vhma.format.coefficients import LowRankModel
+from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, DetailModel
+
+__all__ = ["fit_low_rank", "quantize_error_feedback", "bcc_quantize", "DetailFitter"]
+
+def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: float = 0.25,
+                 max_rank: int = 64) -> tuple[LowRankModel, np.ndarray] | None:
+    """Fit the low-rank model to step-unit coefficients ``Z`` (F, a, 3).
+
+    The rank is the smallest whose discarded energy is at most ``discard`` times the energy of plain
+    rounding (1/12 per value). With ``Phi_steps`` (the basis matrix scaled by the steps), the integer
+    basis is rounded with error feedback and the weights are fitted to the positions rather than to
+    the coefficients. Returns ``(model, integer weights (F, r))``, or None when a low-rank model
+    cannot pay off (rank would not be below the frame count).
+    """
+    F = Z.shape[0]
+    shape = Z.shape[1:]
+    if F < 3:
+        return None
+    mean = np.round(Z.mean(axis=0))
+    Zc = (Z - mean).reshape(F, -1)
+    U, s, Vt = np.linalg.svd(Zc, full_matrices=False)
+    budget = discard * Zc.size / 12.0
+    tail = np.concatenate([np.cumsum((s**2)[::-1])[::-1], [0.0]])  # tail[r] = energy beyond rank r
+    rank = int(np.argmax(tail <= budget))
+    rank = max(1, min(rank, max_rank, F - 1))
+    if rank >= F - 1:
+        return None
+    C = U[:, :rank] * s[:rank]  # (F, r)
+    peak = np.abs(C).max(axis=0)
+    peak[peak == 0] = 1.0
+    scaled = (Vt[:rank] * peak[:, None]).reshape((rank,) + shape)  # (r, a, 3)
+    if Phi_steps is not None:
+        a = shape[0]
+        flat = quantize_error_feedback(scaled.transpose(1, 0, 2).reshape(a, -1), Phi_steps)
+        basis = flat.reshape(a, rank, 3).transpose(1, 0, 2)
+        # weights that best reproduce each frame's positions from the integer basis
+        M = np.einsum("ma,rak->mkr", Phi_steps, basis).reshape(-1, rank)
+        target = np.einsum("ma,fak->mkf", Phi_steps, Z - mean).reshape(-1, F)
+        w, *_ = np.linalg.lstsq(M, target, rcond=None)
+    else:
+        basis = np.round(scaled).astype(np.int64)
+        w, *_ = np.linalg.lstsq(basis.reshape(rank, -1).T.astype(float), Zc.T, rcond=None)
+    top = max(1.0, float(np.abs(basis).max()))
+    exponent = int(math.ceil(math.log2(top))) + 1
+    tau = math.ldexp(1.0, -exponent)
+    wi = np.round(w.T / tau).astype(np.int64)
+    return LowRankModel(mean.astype(np.int64), basis.astype(np.int64), exponent), wi
+
+def quantize_error_feedback(Z: np.ndarray, Phi_steps: np.ndarray, damping: float = 1e-2) -> np.ndarray:
+    """Round step-unit coefficients to integers while shaping the error away from the positions.
+
+    Coefficients are rounded one basis function at a time; after each rounding the still unrounded
+    coefficients are corrected to cancel, in the least-squares sense, the position error it caused
+    (the optimal-brain-quantization / GPTQ update with the Gram matrix ``H = Phi_q^T Phi_q``). On a
+    redundant, ill-conditioned basis this leaves a position error several times smaller than plain
+    rounding at the same step, so steps can be coarser for the same accuracy.
+
+    Parameters
+    ----------
+    Z : ndarray, shape (a, n)
+        Coefficients in step units, one column per right-hand side (frame and coordinate).
+    Phi_steps : ndarray, shape (m, a)
+        The basis matrix with column j multiplied by the step of function j.
+    damping : float
+        Relative diagonal loading of ``H`` (keeps the updates bounded on near-null directions).
+
+    Returns
+    -------
+    ndarray of int64, shape (a, n)
+    """
+    import scipy.linalg
+
+    a = Z.shape[0]
+    H = Phi_steps.T @ Phi_steps
+    H[np.diag_indices(a)] += damping * float(np.mean(np.diag(H)))
+    Hinv = scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), np.eye(a))
+    U = scipy.linalg.cholesky(Hinv, lower=False)
+    work = np.array(Z, dtype=np.float64, copy=True)
+    out = np.empty(work.shape, dtype=np.int64)
+    for j in range(a):
+        q = np.round(work[j])
+        out[j] = q
+        err = (work[j] - q) / U[j, j]
+        if j + 1 < a:
+            work[j + 1 :] -= np.outer(U[j, j + 1 :], err)
+    return out
+
+
+# ---- residual lattices ------------------------------------------------------------------------------
+#: covering radius of the body-centred cubic lattice with cubic cell side 1 (the deep holes)
+BCC_COVERING_RADIUS = math.sqrt(5.0) / 4.0
+
+
+def bcc_quantize(R: np.ndarray, cell: float) -> np.ndarray:
+    """Nearest points of the body-centred cubic lattice of cubic cell ``cell`` to vectors R (..., 3).
+
+    Returns integer coordinates ``n`` in the basis ``cell/2 * (-1, 1, 1), (1, -1, 1), (1, 1, -1)``. Every
+    vector lies within ``BCC_COVERING_RADIUS * cell`` of its lattice point, a cell 1.86 times larger
+    in volume than the cube lattice with the same Euclidean bound.
+    """
+    x = np.asarray(R, dtype=np.float64) / cell
+    even = np.round(x)  # the cube corners
+    odd = np.floor(x) + 0.5  # the cube centres
+    d_even = ((x - even) ** 2).sum(axis=-1)
+    d_odd = ((x - odd) ** 2).sum(axis=-1)
+    v = np.where((d_odd < d_even)[..., None], 2.0 * odd, 2.0 * even).astype(np.int64)  # same parity
+    return np.stack([(v[..., 1] + v[..., 2]) // 2, (v[..., 0] + v[..., 2]) // 2,
+                     (v[..., 0] + v[..., 1]) // 2], axis=-1)
+
+
+# ---- the residual model (RBAS) ----------------------------------------------------------------------
+
+
+class DetailFitter:
+    """Fits :class:`DetailModel` at several ranks and steps from one SVD of the remainder ``E`` (F, m, 3)."""
+
+    def __init__(self, E: np.ndarray, space: int = SHAPE_SPACE):
+        self.shape = E.shape
+        self.space = space
+        F, m, _ = E.shape
+        # samples: frames (shape space) or points' trajectories (trajectory space)
+        flat = E.reshape(F, -1) if space == SHAPE_SPACE else E.transpose(1, 0, 2).reshape(m, -1)
+        self.flat = flat
+        self.mu = flat.mean(axis=0)
+        U, s, Vt = np.linalg.svd(flat - self.mu, full_matrices=False)
+        self.U, self.s, self.Vt = U, s, Vt
+
+    def fit(self, rank: int, step: float, balanced: bool | None = None) -> DetailModel:
+        """The model at ``rank`` with basis step ``step`` (position units), weights refitted to it.
+
+        ``balanced`` (default: in trajectory space) gives each component the weight step that makes
+        its weight rounding cost about what its basis rounding does, on rows scaled to unit-RMS
+        weights; otherwise rows are scaled to weights within [-1, 1] and every weight gets the finest
+        step (cheap where weights are few: one per frame in shape space).
+        """
+        if balanced is None:
+            balanced = self.space == TRAJECTORY_SPACE
+        F, m, _ = self.shape
+        n_samples = self.flat.shape[0]
+        rank = int(min(rank, self.s.size))
+        C = self.U[:, :rank] * self.s[:rank]  # weights (samples, rank)
+        scale = np.sqrt(np.mean(C**2, axis=0)) if balanced else np.abs(C).max(axis=0)
+        scale[scale == 0] = 1.0
+        qmu = np.round(self.mu / step)
+        # rows scaled by their weights' RMS (balanced) or peak, every row rounded with the same step
+        qB = np.round(self.Vt[:rank] * scale[:, None] / step)
+        qB = qB[np.abs(qB).max(axis=1) > 0]
+        rank = qB.shape[0]
+        if balanced:  # per component: rounding a weight costs about what rounding a basis value does
+            row_rms = np.sqrt(np.mean(qB**2, axis=1)) if rank else np.zeros(0)
+            exponents = np.clip(np.round(np.log2(np.maximum(row_rms, 2.0**-64))), -64, 64).astype(np.int64)
+        else:  # one fine step: a weight's rounding moves no component by more than a quarter step
+            top = max(1.0, float(np.abs(qB).max(initial=1.0)))
+            exponents = np.full(rank, min(64, int(math.ceil(math.log2(top))) + 1), dtype=np.int64)
+        tau = np.ldexp(1.0, -exponents)
+        if rank:
+            w, *_ = np.linalg.lstsq((qB * step).T, (self.flat - qmu * step).T, rcond=None)
+            qw = np.round(w.T / tau).astype(np.int64)
+        else:
+            qw = np.zeros((n_samples, 0), dtype=np.int64)
+        if self.space == SHAPE_SPACE:
+            mean, basis = qmu.reshape(m, 3), qB.reshape(rank, m, 3)
+        else:
+            mean, basis = qmu.reshape(F, 3), qB.reshape(rank, F, 3)
+        return DetailModel(float(step), exponents, mean.astype(np.int64), basis.astype(np.int64), qw, self.space)

@@ -1,0 +1,227 @@
+"""The ``RBAS`` chunk: the residual model, a low-rank model of what the harmonic map leaves over.
+
+Its components run over the points (shape space) or over time (trajectory space); per-point values
+may be predicted from earlier mesh neighbours and range-coded under contexts (format 1.2).
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+from vhma.errors import CorruptDataError
+from vhma.format.coefficients import MAX_RANK
+from vhma.format.container import Reader
+from vhma.format.context import MAX_ROWS, chain_neighbours, decode_rows, encode_rows
+from vhma.format.integers import decode_ints, encode_ints
+from vhma.format.residuals import predict_residuals, unpredict
+
+__all__ = ["DetailModel", "SHAPE_SPACE", "TRAJECTORY_SPACE", "DETAIL_VALUES_PER_BYTE"]
+
+#: most basis values per payload byte a residual model may declare (zstd inflates long zero runs
+#: about this much; a coarse model at a loose bound measured 118 on horse-gallop)
+DETAIL_VALUES_PER_BYTE = 1024
+#: the two spaces of the residual trajectory model
+SHAPE_SPACE, TRAJECTORY_SPACE = 0, 1
+
+
+@dataclass
+class DetailModel:
+    """Low-rank model of what the harmonic map leaves over, in shape or trajectory space.
+
+    The remainder of a harmonic fit (fine detail the cage basis cannot express) is still strongly
+    correlated; a few dense components capture most of it, so the lattice residuals that remain are
+    smaller and cheaper. With ``s`` the step and ``tau_k = 2 ** -weight_exponents[k]`` (per component,
+    so that rounding a weight and rounding a basis value cost each component about the same error):
+
+    * shape space (0): ``E[t, i] = s mean[i] + sum_k weights[t, k] (s tau_k basis[k, i])``, ``mean``
+      (m, 3), ``basis`` (k, m, 3), ``weights`` (F, k): components over the points, weights per frame;
+    * trajectory space (1): ``E[t, i] = s mean[t] + sum_k weights[i, k] (s tau_k basis[k, t])``, ``mean``
+      (F, 3), ``basis`` (k, F, 3), ``weights`` (m, k): components over time, weights per point (a
+      point's x, y and z share them).
+    """
+
+    step: float
+    weight_exponents: np.ndarray  # (k,) int64
+    mean: np.ndarray  # int64
+    basis: np.ndarray  # int64
+    weights: np.ndarray  # int64
+    space: int = SHAPE_SPACE
+    #: 1: per-point values coded as differences from the mean of earlier mesh neighbours
+    prediction: int = 0
+    #: 1: basis and weights range-coded under neighbour contexts (:mod:`vhma.format.context`)
+    context: int = 0
+
+    def __post_init__(self) -> None:
+        self._parts: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def rank(self) -> int:
+        return int(self.basis.shape[0])
+
+    def parts(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(s * mean, s * tau_k * basis[k])`` as float64, each product exact (cached)."""
+        if self._parts is None:
+            scales = np.ldexp(self.step, -np.asarray(self.weight_exponents, dtype=np.int64))
+            with np.errstate(all="ignore"):
+                self._parts = (self.mean.astype(np.float64) * self.step,
+                               self.basis.astype(np.float64) * scales[:, None, None])
+        return self._parts
+
+    def positions(self, f0: int, f1: int) -> np.ndarray:
+        """The modelled detail of frames ``f0:f1``, (n, m, 3); the decoder computes exactly this."""
+        return self.positions_at(np.arange(f0, f1))
+
+    def positions_at(self, frames: np.ndarray) -> np.ndarray:
+        """The modelled detail of the given frames, (n, m, 3)."""
+        mean, comps = self.parts()
+        with np.errstate(all="ignore"):
+            if self.space == SHAPE_SPACE:
+                out = (self.weights[frames].astype(np.float64) @ comps.reshape(self.rank, mean.size)).reshape(
+                    len(frames), -1, 3)
+                out += mean
+                return out
+            out = np.einsum("ik,knc->nic", self.weights.astype(np.float64), comps[:, frames], optimize=False)
+            out += mean[frames, None, :]
+            return out
+
+    def scale(self) -> float:
+        """Bound on the magnitude of the terms summed per coordinate (for the rounding margin)."""
+        mean, comps = self.parts()
+        peak = np.abs(comps).reshape(self.rank, -1).max(axis=1) if self.rank else np.zeros(0)
+        return float(np.abs(mean).max(initial=0.0) + (np.abs(self.weights) @ peak).max(initial=0.0))
+
+    def within_bounds(self, payload_bytes: int) -> bool:
+        """Whether a decoder accepts this model from ``payload_bytes`` bytes (see :meth:`plausible`)."""
+        along, across = self.basis.shape[1], self.weights.shape[0]
+        return (self.plausible(self.rank, 3 * along, payload_bytes)
+                and self.plausible(self.rank, across, payload_bytes))
+
+    def pack(self, level: int, neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> bytes:
+        """The ``RBAS`` payload; ``neighbours`` (see :func:`earlier_neighbours`) are needed when
+        ``prediction`` is 1, and give the context coder its point contexts (``context`` 1)."""
+        if self.space == SHAPE_SPACE:
+            mean, basis, weights = self.mean, self.basis, np.diff(self.weights, axis=0, prepend=0)
+            if self.prediction:
+                mean = predict_residuals(mean, neighbours)
+                k, m, _ = basis.shape
+                basis = predict_residuals(basis.transpose(1, 0, 2).reshape(m, 3 * k), neighbours).reshape(
+                    m, k, 3).transpose(1, 0, 2)
+        else:  # trajectories are smooth in time: delta along it
+            mean = np.diff(self.mean, axis=0, prepend=0)
+            basis, weights = np.diff(self.basis, axis=1, prepend=0), self.weights
+            if self.prediction:
+                weights = predict_residuals(weights, neighbours)
+        head = struct.pack("<IBBd", self.rank, self.space, self.prediction | (self.context << 1), self.step)
+        exponents = np.asarray(self.weight_exponents, dtype="<i1").tobytes()
+        if not self.context:
+            return (head + exponents + encode_ints(mean, level) + encode_ints(basis, level)
+                    + encode_ints(weights, level))
+        return head + exponents + encode_ints(mean, level) + b"".join(
+            encode_rows(rows, nb, level) for rows, nb in self._context_rows(basis, weights, neighbours))
+
+    def _context_rows(self, basis: np.ndarray, weights: np.ndarray, neighbours):
+        """The basis and weights as the context coder's rows, each with its earlier-neighbour rows."""
+        k = self.rank
+        if self.space == SHAPE_SPACE:  # basis over the points, weights over time
+            m = basis.shape[1]
+            return ((basis.transpose(1, 0, 2).reshape(m, 3 * k), neighbours),
+                    (weights, chain_neighbours(weights.shape[0])))
+        F = basis.shape[1]  # basis over time, weights over the points
+        return ((basis.transpose(1, 0, 2).reshape(F, 3 * k), chain_neighbours(F)), (weights, neighbours))
+
+    def choose_coding(self, level: int, neighbours=None) -> int:
+        """Set ``prediction`` and ``context`` to the smallest coding; returns its payload size."""
+        rows = max(self.basis.shape[1], self.weights.shape[0])
+        contexts = (0, 1) if rows <= MAX_ROWS else (0,)  # the row-by-row decoder's limit
+        options = [(p, c) for p in ((0, 1) if neighbours is not None else (0,)) for c in contexts]
+        sizes = {}
+        for self.prediction, self.context in options:
+            sizes[(self.prediction, self.context)] = len(self.pack(level, neighbours))
+        (self.prediction, self.context), size = min(sizes.items(), key=lambda kv: (kv[1], kv[0]))
+        return size
+
+    @staticmethod
+    def plausible(rank: int, n_values: int, payload_bytes: int) -> bool:
+        """Whether ``rank x n_values`` values can come from ``payload_bytes`` bytes (the decoder's
+        allocation bound; the encoder writes no model beyond it)."""
+        return rank * n_values <= DETAIL_VALUES_PER_BYTE * payload_bytes + 4096
+
+    @classmethod
+    def unpack(cls, payload: bytes, n_points: int, n_frames: int,
+               neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> DetailModel:
+        r = Reader(payload, "RBAS")
+        rank, space, coding, step = r.unpack("IBBd")
+        if space not in (SHAPE_SPACE, TRAJECTORY_SPACE):
+            raise CorruptDataError(f"RBAS: unknown space {space}")
+        if coding not in (0, 1, 2, 3):
+            raise CorruptDataError(f"RBAS: unknown coding flags {coding}")
+        prediction, context = coding & 1, coding >> 1
+        if prediction and neighbours is None:
+            raise CorruptDataError("RBAS: mesh-neighbour prediction in a file without faces or tetrahedra")
+        along, across = (n_points, n_frames) if space == SHAPE_SPACE else (n_frames, n_points)
+        limit = min(MAX_RANK, across)
+        if rank > limit:
+            raise CorruptDataError(f"RBAS: rank {rank} outside 0..{limit}")
+        if not (math.isfinite(step) and 1e-30 <= step <= 1e30):
+            raise CorruptDataError(f"RBAS: step {step!r} outside 1e-30..1e30")
+        # a real basis is rounded data, never nearly free to code; a larger claim is hostile
+        if not (cls.plausible(rank, 3 * along, len(payload)) and cls.plausible(rank, across, len(payload))):
+            raise CorruptDataError(f"RBAS: rank {rank} over {along} x 3 values impossible for {len(payload)} bytes")
+        exponents = np.frombuffer(r.take(rank), dtype="<i1").astype(np.int64)
+        if exponents.size and np.abs(exponents).max() > 64:
+            raise CorruptDataError("RBAS: weight exponent out of -64..64")
+        mean, used = decode_ints(r.data[r.pos :], 3 * along, "RBAS mean")
+        r.take(used)
+        if context:
+            basis, w = cls._decode_context(r, rank, space, n_points, n_frames, neighbours)
+        else:
+            basis, used = decode_ints(r.data[r.pos :], rank * along * 3, "RBAS basis")
+            r.take(used)
+            w, used = decode_ints(r.data[r.pos :], across * rank, "RBAS weights")
+            r.take(used)
+        r.done()
+        for arr, what in ((mean, "mean"), (basis, "basis"), (w, "weights")):
+            if np.abs(arr).max(initial=0) >= 2**52:
+                raise CorruptDataError(f"RBAS: {what} beyond 2^52")
+        with np.errstate(over="ignore"):
+            if space == SHAPE_SPACE:
+                mean, basis = mean.reshape(n_points, 3), basis.reshape(rank, n_points, 3)
+                weights = np.cumsum(w.reshape(n_frames, rank), axis=0)
+                if prediction:
+                    mean = unpredict(mean, neighbours, "RBAS mean")
+                    basis = unpredict(basis.transpose(1, 0, 2).reshape(n_points, 3 * rank), neighbours,
+                                      "RBAS basis").reshape(n_points, rank, 3).transpose(1, 0, 2)
+            else:
+                mean = np.cumsum(mean.reshape(n_frames, 3), axis=0)
+                basis = np.cumsum(basis.reshape(rank, n_frames, 3), axis=1)
+                weights = w.reshape(n_points, rank)
+                if prediction:
+                    weights = unpredict(weights, neighbours, "RBAS weights")
+        for arr, what in ((mean, "mean"), (basis, "basis"), (weights, "weights")):
+            if np.abs(arr).max(initial=0) >= 2**52:
+                raise CorruptDataError(f"RBAS: {what} beyond 2^52")
+        return cls(step, exponents, np.ascontiguousarray(mean), np.ascontiguousarray(basis),
+                   np.ascontiguousarray(weights), space, prediction, context)
+
+    @staticmethod
+    def _decode_context(r: Reader, rank: int, space: int, n_points: int, n_frames: int, neighbours):
+        """Context-coded basis and weights, flattened as the integer blocks would hold them."""
+        if space == SHAPE_SPACE:
+            shapes = ((n_points, 3 * rank, neighbours, "RBAS basis"),
+                      (n_frames, rank, chain_neighbours(n_frames), "RBAS weights"))
+        else:
+            shapes = ((n_frames, 3 * rank, chain_neighbours(n_frames), "RBAS basis"),
+                      (n_points, rank, neighbours, "RBAS weights"))
+        out = []
+        for n, c, nb, what in shapes:
+            rows, used = decode_rows(r.data[r.pos :], n, c, nb, what)
+            r.take(used)
+            out.append(rows)
+        rows, w = out
+        # basis rows (along, rank x 3) back to (rank, along, 3)
+        basis = rows.reshape(rows.shape[0], rank, 3).transpose(1, 0, 2).reshape(-1)
+        return basis, w.reshape(-1)
