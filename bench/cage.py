@@ -20,6 +20,7 @@ import warnings
 
 import vhma
 from vhma.bench.basis import machine_info
+from vhma.cage.generate import make_cage_with_report
 from vhma.cli.output import print_json
 from vhma.errors import UsageError
 from vhma.io.corpus import load_corpus_sequence
@@ -75,7 +76,7 @@ def benchmark(sequences, budgets, corpus=None, save=None, log=None) -> list[dict
             t0 = time.perf_counter()
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
-                cage, report = vhma.make_cage(seq, max_faces=budget, return_report=True)
+                cage, report = make_cage_with_report(seq, max_faces=budget)
             seconds = time.perf_counter() - t0
             fallback = any("bounding box" in str(w.message) for w in caught)
             mean, worst = projection_error(cage, seq.reference, seq.frames)

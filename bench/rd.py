@@ -37,6 +37,7 @@ from vhma.bench.baselines import BaselineResult, BenchSequence, all_baselines, g
 from vhma.cage.boxes import box_cage
 from vhma.encoder.pipeline import _resolve_cage
 from vhma.errors import UsageError
+from vhma.io.corpus import corpus_dir
 
 __all__ = ["add_arguments", "run", "main", "run_benchmark", "CORPUS_SEQUENCES", "SYNTHETIC_SEQUENCES"]
 
@@ -122,10 +123,8 @@ def _corpus_checksums(corpus: Path, relative: str) -> dict:
 
 
 def _default_corpus() -> Path:
-    env = os.environ.get("VHMA_CORPUS")
-    if env:
-        return Path(env)
-    return Path(__file__).resolve().parent.parent.parent / "shared" / "corpus"
+    """The corpus folder :mod:`vhma.io.corpus` finds (``$VHMA_CORPUS``, else ``../shared/corpus``)."""
+    return corpus_dir() or Path("../shared/corpus")
 
 
 def load_sequences(names, corpus: Path, quick: bool) -> list[tuple[object, dict]]:

@@ -1,5 +1,5 @@
 """The ``vhma`` command line (``python -m vhma.cli`` or the ``vhma`` console script)."""
 
-from .main import main
+from vhma.cli.main import main
 
 __all__ = ["main"]

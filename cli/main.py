@@ -68,7 +68,11 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        # a sub-command that parses its own arguments (``vhma bench SUITE ...``) takes the rest
+        args, extra = parser.parse_known_args(argv)
+        if extra and not getattr(args, "takes_rest", False):
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        args.rest = extra
     except SystemExit as exc:  # --help, --version or usage error
         return int(exc.code or 0)
     if not getattr(args, "handler", None):

@@ -11,7 +11,7 @@ import trimesh
 
 import vhma
 from vhma.cage.checks import closest_faces, self_intersections, winding_numbers
-from vhma.cage.generate import make_cage
+from vhma.cage.generate import make_cage, make_cage_with_report
 
 CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "corpus"
 
@@ -39,7 +39,7 @@ def _diag(points: np.ndarray) -> float:
 
 
 def _check(shape, max_faces=120, **kw):
-    cage, report = make_cage(shape, max_faces=max_faces, return_report=True, **kw)
+    cage, report = make_cage_with_report(shape, max_faces=max_faces, **kw)
     points, _ = vhma.cage.generate.shape_geometry(shape, kw.get("faces"), kw.get("tets"))
     assert_guarantees(cage, points, max_faces, report.clearance)
     return cage, report
@@ -349,7 +349,7 @@ def test_too_many_parts_for_the_budget_fails_fast_with_the_reason():
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        cage, report = make_cage(mesh, max_faces=40, return_report=True)
+        cage, report = make_cage_with_report(mesh, max_faces=40)
     seconds = time.perf_counter() - t0
     assert cage.n_faces == 12  # the padded bounding box, which meets every guarantee
     assert_guarantees(cage, np.asarray(mesh.vertices), 40, report.clearance)
@@ -363,7 +363,7 @@ def test_corpus_shape_with_thin_parts_gets_a_real_cage(corpus, name, budget):
     from vhma.io.corpus import load_corpus_sequence
 
     seq = load_corpus_sequence(name, corpus)
-    cage, report = make_cage(seq, max_faces=budget, return_report=True)
+    cage, report = make_cage_with_report(seq, max_faces=budget)
     assert cage.n_faces > 12, report.attempts  # not the bounding-box fallback
     assert_guarantees(cage, seq.reference, budget, report.clearance)
 

@@ -26,19 +26,31 @@ _HELP = {
 
 
 def register(sub) -> None:
-    """Add ``vhma bench`` and one sub-command per suite."""
-    p = sub.add_parser("bench", help="run a benchmark suite", description="Run a benchmark suite.")
+    """Add ``vhma bench``; its suites' own options are parsed when it runs, so that listing the
+    commands never imports a benchmark."""
+    p = sub.add_parser("bench", help="run a benchmark suite", add_help=False,
+                       description="Run a benchmark suite.")
+    p.set_defaults(handler=run, takes_rest=True)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full ``vhma bench`` parser: one sub-command per suite, the default suite's options on it."""
+    p = argparse.ArgumentParser(prog="vhma bench", description="Run a benchmark suite.")
     importlib.import_module(SUITES[DEFAULT_SUITE]).add_arguments(p)
     suites = p.add_subparsers(dest="suite", metavar="SUITE", parser_class=type(p))
     for name, module_name in SUITES.items():
         sp = suites.add_parser(name, help=_HELP.get(name, f"the {name} benchmark"))
-        module = importlib.import_module(module_name)
-        module.add_arguments(sp)
+        importlib.import_module(module_name).add_arguments(sp)
         sp.set_defaults(suite_module=module_name)
-    p.set_defaults(handler=run, bench_parser=p)
+    return p
 
 
 def run(args: argparse.Namespace) -> int:
-    """Dispatch to the chosen suite's ``run``."""
-    module_name = getattr(args, "suite_module", None) or SUITES[DEFAULT_SUITE]
-    return int(importlib.import_module(module_name).run(args) or 0)
+    """Parse the suite's arguments and dispatch to its ``run``."""
+    parser = build_parser()
+    try:
+        suite_args = parser.parse_args(args.rest)
+    except SystemExit as exc:  # --help or a usage error (exit 2)
+        return int(exc.code or 0)
+    module_name = getattr(suite_args, "suite_module", None) or SUITES[DEFAULT_SUITE]
+    return int(importlib.import_module(module_name).run(suite_args) or 0)

@@ -53,7 +53,7 @@ def run(args) -> int:
 
     import numpy as np
 
-    from vhma.cage.generate import make_cage, shape_geometry
+    from vhma.cage.generate import make_cage_with_report, shape_geometry
 
     if args.faces < 4:
         raise UsageError(f"--faces must be at least 4 (a tetrahedron), got {args.faces}")
@@ -68,12 +68,11 @@ def run(args) -> int:
         options["separation"] = args.separation
     if args.resolution is not None:
         options["resolution"] = args.resolution
-    cage, report = make_cage(
+    cage, report = make_cage_with_report(
         points,
         args.faces,
         faces=triangles if triangles.size else None,
         clearance=_clearance(args.clearance, diag),
-        return_report=True,
         **options,
     )
     cage.save(out)

@@ -55,7 +55,7 @@ _SYM_TO_FULL = np.array([0, 1, 2, 1, 3, 4, 2, 4, 5])
 
 def kernel_source() -> str:
     """OpenCL C source of the program: the kernel body once per derivative order."""
-    body = resources.files("vhma").joinpath("kernels/basis.cl").read_text(encoding="utf-8")
+    body = resources.files("vhma.basis").joinpath("kernels/basis.cl").read_text(encoding="utf-8")
     parts = []
     for order in (0, 1, 2):
         parts.append(f"#undef ORDER\n#define ORDER {order}\n{body}\n")
