@@ -12,6 +12,7 @@ import hashlib
 import json
 import math
 import os
+import struct
 import warnings
 from os import PathLike
 from pathlib import Path
@@ -30,7 +31,7 @@ from vhma.format.head import FLAG_BCC_RESIDUALS, RESIDUALS_DELTA, RESIDUALS_NONE
 from vhma.format.integers import decode_ints
 from vhma.format.layout import check_order
 from vhma.format.limits import MAX_MAGNITUDE, check_low_rank_work, check_work
-from vhma.format.reference import Connectivity, decode_connectivity, decode_reference
+from vhma.format.reference import METHOD_NAMES, Connectivity, decode_connectivity, decode_reference
 from vhma.format.residual_model import DetailModel
 from vhma.format.residuals import bcc_points, earlier_neighbours
 from vhma.io.atomic import atomic_write
@@ -48,7 +49,8 @@ def _refuse_constant(name: str):
     raise ValueError(f"{name} is not JSON")
 
 
-def open(path: str | PathLike, reference=None, cache: bool | str | None = None) -> VhmaFile:  # noqa: A001
+def open(path: str | PathLike, reference=None, cache: bool | str | None = None,  # noqa: A001
+         deep: bool = True) -> VhmaFile:
     """Open a ``.vhma`` file for decoding.
 
     Parameters
@@ -59,6 +61,10 @@ def open(path: str | PathLike, reference=None, cache: bool | str | None = None) 
     cache : bool or str, optional
         Cache the basis matrix on disk (a folder, or True for ``$VHMA_CACHE_DIR`` /
         ``~/.cache/vhma``). Default: on when ``VHMA_CACHE_DIR`` is set.
+    deep : bool, default True
+        Decode and check every payload (reference, connectivity, cage, models) now. With False only
+        the container, its CRCs, ``HEAD`` and ``GIDX`` are read; payloads are decoded on first use
+        (``vhma info`` without ``--deep``).
     """
     path = Path(path)
     if not path.is_file():
@@ -70,7 +76,7 @@ def open(path: str | PathLike, reference=None, cache: bool | str | None = None) 
     if isinstance(reference, str | PathLike):
 
         reference = load_sequence(reference).reference
-    return VhmaFile(data, name=path.name, reference=reference, cache=cache)
+    return VhmaFile(data, name=path.name, reference=reference, cache=cache, deep=deep)
 
 
 class VhmaFile:
@@ -90,7 +96,12 @@ class VhmaFile:
         Hex digest of the file's bytes.
     """
 
-    def __init__(self, data: bytes, name: str = "<bytes>", reference=None, cache: bool | str | None = None) -> None:
+    #: attributes decoded from payloads, on first use unless the file was opened ``deep``
+    _PAYLOAD_ATTRIBUTES = frozenset({"reference", "reference_method", "faces", "tets", "polygons", "components",
+                                     "cage", "_exponents", "_steps", "_low_rank", "_detail"})
+
+    def __init__(self, data: bytes, name: str = "<bytes>", reference=None, cache: bool | str | None = None,
+                 deep: bool = True) -> None:
         self.name = name
         self.size = len(data)
         self.sha256 = hashlib.sha256(data).hexdigest()
@@ -115,6 +126,38 @@ class VhmaFile:
         self.header = Header.unpack(by_type["HEAD"][0].payload)
         h = self.header
         check_work(h, self.size)  # before anything proportional to the declared counts is decoded
+        entries = unpack_gidx(by_type["GIDX"][0].payload, h)
+        groups = by_type.get("FGRP", [])
+        if len(groups) != h.n_groups:
+            raise CorruptDataError(f"file holds {len(groups)} frame groups; HEAD declares {h.n_groups}")
+        for g, (entry, chunk) in enumerate(zip(entries, groups)):
+            if entry[2] != chunk.offset or entry[3] != len(chunk.payload):
+                raise CorruptDataError(f"GIDX entry {g} does not point at frame group {g}")
+        self._groups = [c.payload for c in groups]
+        self._entries = entries
+        self.meta = self._json("meta")
+        self.provenance = self._json("prov")
+        self._check_meta()
+        self._basis: HarmonicBasis | None = None
+        self._phi: np.ndarray | None = None
+        self._w_id: np.ndarray | None = None
+        self._lr_positions: tuple[np.ndarray, np.ndarray] | None = None
+        self._cache = cache
+        self._by_type = by_type
+        self._external = reference
+        if deep:
+            self._decode_payloads()
+
+    def __getattr__(self, name: str):
+        # payload attributes of a file opened without ``deep``: decode them all on first use
+        if name in VhmaFile._PAYLOAD_ATTRIBUTES and "_by_type" in self.__dict__ and "cage" not in self.__dict__:
+            self._decode_payloads()
+            return self.__dict__[name]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def _decode_payloads(self) -> None:
+        """Decode and check REFS, CONN, CAGE, QPAR, CBAS and RBAS."""
+        by_type, h, reference = self._by_type, self.header, self._external
         self.reference, draco_faces, self.reference_method = decode_reference(
             by_type["REFS"][0].payload, h.n_points, external=reference)
         if (self.reference_method == "external") != bool(h.flags & 2):
@@ -150,23 +193,6 @@ class VhmaFile:
             check_low_rank_work(h, self._detail.rank, self.size, "RBAS")
             if not all(np.all(np.isfinite(p)) for p in self._detail.parts()):
                 raise CorruptDataError("RBAS: the residual model's positions are not finite")
-        entries = unpack_gidx(by_type["GIDX"][0].payload, h)
-        groups = by_type.get("FGRP", [])
-        if len(groups) != h.n_groups:
-            raise CorruptDataError(f"file holds {len(groups)} frame groups; HEAD declares {h.n_groups}")
-        for g, (entry, chunk) in enumerate(zip(entries, groups)):
-            if entry[2] != chunk.offset or entry[3] != len(chunk.payload):
-                raise CorruptDataError(f"GIDX entry {g} does not point at frame group {g}")
-        self._groups = [c.payload for c in groups]
-        self._entries = entries
-        self.meta = self._json("meta")
-        self.provenance = self._json("prov")
-        self._check_meta()
-        self._basis: HarmonicBasis | None = None
-        self._phi: np.ndarray | None = None
-        self._w_id: np.ndarray | None = None
-        self._lr_positions: tuple[np.ndarray, np.ndarray] | None = None
-        self._cache = cache
 
     # -- structure ----------------------------------------------------------------------------------
     def _json(self, kind: str):
@@ -420,24 +446,44 @@ class VhmaFile:
         """Bytes per chunk type (payload + 12 bytes framing each), plus the 16-byte header."""
         return {"header": 16, **self._chunk_sizes, "IEND": 12}
 
+    @property
+    def payloads_decoded(self) -> bool:
+        """Whether the payloads (reference, connectivity, cage, models) have been decoded and checked."""
+        return "cage" in self.__dict__
+
+    def _model_summary(self) -> tuple[int | None, dict | None]:
+        """``(coefficient rank, residual model description)`` from the chunks' fixed prefixes alone."""
+        rank = None
+        if "CBAS" in self._by_type:
+            rank = struct.unpack_from("<I", self._by_type["CBAS"][0].payload)[0]
+        model = None
+        if "RBAS" in self._by_type:
+            r_rank, space, coding = struct.unpack_from("<IBB", self._by_type["RBAS"][0].payload)
+            model = {"space": "shape" if space == 0 else "trajectory", "rank": r_rank,
+                     "mesh_prediction": bool(coding & 1), "context_coded": bool(coding >> 1)}
+        return rank, model
+
     def info(self) -> dict:
-        """A summary of the file: counts, sizes, bounds, cage and basis."""
+        """A summary of the file: counts, sizes, bounds, cage and basis.
+
+        Reads no payload that the file was not opened to decode: the bounding box and the
+        connectivity counts are reported (not None) once the payloads are decoded (``deep``).
+        """
         h = self.header
         F, m = h.n_frames, h.n_points
-        lo, hi = self.reference.min(0), self.reference.max(0)
+        rank, model = self._model_summary()
+        deep = self.payloads_decoded
+        refs = self._by_type["REFS"][0].payload
+        method = METHOD_NAMES.get(refs[0]) if refs else None
         info = {
             "format_version": f"{self.version[0]}.{self.version[1]}",
             "decoder_format_version": f"{FORMAT_MAJOR}.{FORMAT_MINOR}",
             "encoder": (self.meta or {}).get("encoder"),
             "frames": F,
             "points": m,
-            "faces": None if self.faces is None else int(self.faces.shape[0]),
-            "tets": None if self.tets is None else int(self.tets.shape[0]),
-            "polygons": None if self.polygons is None else int(self.polygons[1].size - 1),
-            "components": None if self.components is None else int(self.components.size - 1),
+            "payloads_decoded": deep,
             "fps": h.fps,
             "duration_seconds": F / h.fps,
-            "reference_bounding_box": [lo.tolist(), hi.tolist()],
             "diagonal": h.diagonal,
             "cage_vertices": h.n_cage_vertices,
             "cage_faces": h.n_cage_faces,
@@ -449,13 +495,11 @@ class VhmaFile:
             "max_error_percent": 100 * h.max_error / h.diagonal if h.has_residuals else None,
             "residual_step": h.residual_step if h.has_residuals else None,
             "coefficient_step": h.coefficient_step,
-            "coefficient_model": "low-rank" if self._low_rank is not None else "direct",
-            "coefficient_rank": self._low_rank.rank if self._low_rank is not None else None,
-            "residual_model": None if self._detail is None else {
-                "space": "shape" if self._detail.space == 0 else "trajectory", "rank": self._detail.rank,
-                "mesh_prediction": bool(self._detail.prediction), "context_coded": bool(self._detail.context)},
+            "coefficient_model": "low-rank" if rank is not None else "direct",
+            "coefficient_rank": rank,
+            "residual_model": model,
             "jacobian_error": (self.meta or {}).get("jacobian_error"),
-            "reference_coding": self.reference_method,
+            "reference_coding": method,
             "bytes": self.size,
             "chunk_bytes": self.chunk_sizes(),
             "bpvf": 8.0 * self.size / (F * m),
@@ -464,4 +508,13 @@ class VhmaFile:
             "sha256": self.sha256,
             "transferred": self.provenance is not None,
         }
+        if deep:
+            lo, hi = self.reference.min(0), self.reference.max(0)
+            info.update({
+                "faces": None if self.faces is None else int(self.faces.shape[0]),
+                "tets": None if self.tets is None else int(self.tets.shape[0]),
+                "polygons": None if self.polygons is None else int(self.polygons[1].size - 1),
+                "components": None if self.components is None else int(self.components.size - 1),
+                "reference_bounding_box": [lo.tolist(), hi.tolist()],
+            })
         return info

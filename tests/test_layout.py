@@ -142,7 +142,7 @@ def test_info_loads_only_the_container_reader():
     vector = VECTORS / "sphere-draco-mesh.vhma"
     loaded = _loaded_after(f"from vhma.cli.main import main\nmain(['info', {str(vector)!r}, '--json'])")
     assert _heavy(loaded) == set()
-    assert not {m for m in loaded if m.startswith(("vhma.basis", "vhma.encoder", "vhma.cage.generate"))}
+    assert not {m for m in loaded if m.startswith(("vhma.encoder", "vhma.cage.generate", "vhma.retarget"))}
 
 
 def test_decode_loads_no_encoder_and_no_heavy_library_but_draco():
@@ -157,8 +157,7 @@ def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")
     proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
                            "-w", str(out), str(ROOT)], capture_output=True, text=True)
-    if proc.returncode != 0:
-        pytest.skip(f"cannot build a wheel here: {proc.stderr.strip().splitlines()[-1:]}")
+    assert proc.returncode == 0, f"pip wheel failed: {proc.stderr.strip()[-2000:]}"
     return next(out.glob("vhma-*.whl"))
 
 

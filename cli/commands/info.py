@@ -13,6 +13,9 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--verify", metavar="SOURCE", help="decode and measure the error against a source animation")
     p.add_argument("--reference", help="the reference shape, for files encoded with --external-reference")
+    p.add_argument("--deep", action="store_true",
+                   help="also decode and check every payload (reference, connectivity, cage, models): "
+                        "adds the bounding box and connectivity counts")
     p.set_defaults(handler=run)
 
 
@@ -60,10 +63,12 @@ def verify(f, source_path: str) -> dict:
 
 def run(args) -> int:
 
-    f = vhma.open(args.input, reference=args.reference)
+    deep = bool(args.deep or args.verify)
+    f = vhma.open(args.input, reference=args.reference, deep=deep)
     info = f.info()
     info["file"] = args.input
-    info["backend"] = vhma.backend()
+    if deep:
+        info["backend"] = vhma.backend()
     if args.verify:
         info["verify"] = verify(f, args.verify)
     if args.json:
@@ -74,12 +79,15 @@ def run(args) -> int:
         return "none" if v is None else f"{v:.4g}%"
 
     print(f"{args.input}: vhma format {info['format_version']} ({info['encoder']})")
-    conn = [f"{info[k]} {k}" for k in ("faces", "tets", "polygons", "components") if info[k]]
+    conn = [f"{info[k]} {k}" for k in ("faces", "tets", "polygons", "components") if info.get(k)]
     print(f"  {info['frames']} frames x {info['points']} points" + (f", {', '.join(conn)}" if conn else "")
           + f", {info['fps']:g} fps, {info['duration_seconds']:.3g} s")
-    lo, hi = info["reference_bounding_box"]
-    print(f"  bounding box {[round(v, 6) for v in lo]} .. {[round(v, 6) for v in hi]}, "
-          f"diagonal {info['diagonal']:.6g}")
+    if "reference_bounding_box" in info:
+        lo, hi = info["reference_bounding_box"]
+        print(f"  bounding box {[round(v, 6) for v in lo]} .. {[round(v, 6) for v in hi]}, "
+              f"diagonal {info['diagonal']:.6g}")
+    else:
+        print(f"  diagonal {info['diagonal']:.6g} (--deep decodes the reference: bounding box, connectivity)")
     print(f"  cage {info['cage_vertices']} vertices / {info['cage_faces']} faces, "
           f"{info['basis_functions']} basis functions")
     print(f"  error bound {pct(info['max_error_percent'])} of the diagonal"

@@ -34,6 +34,18 @@ def _edge_table(faces: np.ndarray, nv: int) -> tuple[np.ndarray, np.ndarray, np.
     return heads, tails, keys
 
 
+def _cycle_labels(successor: np.ndarray) -> np.ndarray:
+    """The smallest index on each element's cycle of the permutation ``successor`` (pointer doubling)."""
+    n = successor.size
+    if not np.array_equal(np.sort(successor), np.arange(n)):
+        raise DegenerateCageError("cage is not 2-manifold: an edge is used twice in the same direction")
+    labels, step = np.arange(n), successor.copy()
+    for _ in range(max(1, int(n).bit_length())):
+        labels = np.minimum(labels, labels[step])
+        step = step[step]
+    return labels
+
+
 class Cage:
     """A validated closed triangle cage.
 
@@ -158,9 +170,6 @@ class Cage:
         at the same vertex in the face across the incoming half-edge; the fans are the connected
         components of that corner graph, and a manifold vertex has exactly one.
         """
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-
         heads = faces.reshape(-1).astype(np.int64)
         tails = np.roll(faces, -1, axis=1).reshape(-1).astype(np.int64)
         prev = np.roll(faces, 1, axis=1).reshape(-1).astype(np.int64)
@@ -168,9 +177,7 @@ class Cage:
         order = np.argsort(half)
         pos = np.searchsorted(half[order], heads * nv + prev)
         neighbour = order[pos]
-        n = heads.size
-        graph = coo_matrix((np.ones(n), (np.arange(n), neighbour)), shape=(n, n))
-        _, labels = connected_components(graph, directed=False)
+        labels = _cycle_labels(neighbour)
         fans = np.unique(np.stack([heads, labels], 1), axis=0)[:, 0]
         fan_count = np.bincount(fans, minlength=nv)
         if (fan_count > 1).any():
