@@ -8,6 +8,9 @@ from __future__ import annotations
 
 import functools
 import importlib
+import json
+import os
+import subprocess
 import sys
 
 import numpy as np
@@ -262,3 +265,21 @@ def test_bench_usage(capsys):
     assert main(["bench", "basis", "--backends", "cuda"]) == 2
     assert "unknown backend 'cuda'" in capsys.readouterr().err
     assert main(["bench", "basis", "--cages", "teapot"]) == 2
+
+
+def test_second_run_compiles_no_kernel(tmp_path):
+    """The compiled program is cached on disk per device and source: a second process loads it."""
+    pytest.importorskip("pyopencl")
+    from vhma.basis.backend import backend
+
+    if backend("opencl") != "opencl":
+        pytest.skip("no OpenCL device")
+    code = ("import json; from vhma.basis.backend import resolve_backend; from vhma.basis import kernel_cache\n"
+            "from vhma.basis.backend import _opencl_context; _opencl_context()\n"
+            "print(json.dumps(kernel_cache.STATS))")
+    env = {**os.environ, "VHMA_CACHE_DIR": str(tmp_path), "VHMA_BACKEND": "opencl"}
+    runs = [json.loads(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                      check=True).stdout.strip().splitlines()[-1]) for _ in range(2)]
+    assert runs[0] == {"hits": 0, "misses": 1, "builds": 1}
+    assert runs[1] == {"hits": 1, "misses": 0, "builds": 0}
+    assert len(list((tmp_path / "opencl").glob("*.bin"))) == 1

@@ -32,6 +32,7 @@ from importlib import resources
 import numpy as np
 import pyopencl as cl
 
+from vhma.basis.kernel_cache import build_program
 from vhma.basis.tables import CageGeometry
 from vhma.errors import UsageError
 
@@ -96,7 +97,7 @@ class OpenCLContext:
         self.device = device if device is not None else _pick_device()
         self.context = cl.Context([self.device])
         self.queue = cl.CommandQueue(self.context)
-        self.program = cl.Program(self.context, kernel_source()).build(options=["-cl-mad-enable"])
+        self.program = build_program(self.context, self.device, kernel_source(), ["-cl-mad-enable"])
 
     @property
     def device_name(self) -> str:
