@@ -18,6 +18,7 @@ import pytest
 from cages import CAGES, exterior_points, interior_points
 
 import vhma
+import vhma.basis
 from vhma.basis.tables import CageGeometry
 
 # the module (``vhma.basis.backend`` the attribute is the function of the same name)
@@ -206,7 +207,7 @@ def test_broken_opencl_falls_back(monkeypatch, capsys, fresh_policy, requested):
 
 def test_missing_pyopencl_falls_back(monkeypatch, capsys, fresh_policy):
     monkeypatch.setitem(sys.modules, "vhma.basis.opencl", None)  # import vhma.basis.opencl -> ImportError
-    monkeypatch.delattr(vhma, "opencl", raising=False)
+    monkeypatch.delattr(vhma.basis, "opencl", raising=False)
     monkeypatch.delenv("VHMA_BACKEND", raising=False)
     assert vhma.backend() == "numpy"
     assert vhma.HarmonicBasis(_cage("cube")).backend == "numpy"

@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from vhma.basis.backend import resolve_backend
+from vhma.basis.backend import requested_backend, resolve_backend
 from vhma.basis.reference import evaluate_numpy
 from vhma.basis.tables import CageGeometry
 from vhma.cage.cage import Cage
@@ -27,6 +27,9 @@ __all__ = ["HarmonicBasis"]
 _FOUR_PI = 4.0 * math.pi
 #: float64 elements one chunk of points may hold per (point x primitive) temporary
 _CHUNK_ELEMENTS = 1 << 20
+#: with the ``auto`` backend, evaluations of fewer closed-form terms than this (points x primitives,
+#: times 6 for gradients and 30 for Hessians) run on numpy: setting up OpenCL costs more than they do
+SMALL_WORK = 1 << 19
 
 
 class HarmonicBasis:
@@ -61,7 +64,14 @@ class HarmonicBasis:
             cage = Cage(cage.vertices, cage.faces)
         self.cage = cage
         self.geometry = CageGeometry(cage)
-        self._backend_name, self._impl = resolve_backend(backend, self.geometry)
+        self._requested = requested_backend(backend)
+        self._resolved: tuple[str, object] | None = None
+
+    def _backend(self) -> tuple[str, object]:
+        """``(name, evaluator or None)``, resolved on first use (OpenCL is set up only when needed)."""
+        if self._resolved is None:
+            self._resolved = resolve_backend(self._requested, self.geometry)
+        return self._resolved
 
     # -- sizes ------------------------------------------------------------------------------------
     @property
@@ -71,8 +81,9 @@ class HarmonicBasis:
 
     @property
     def backend(self) -> str:
-        """Name of the backend evaluating this basis (``"numpy"`` or ``"opencl"``)."""
-        return self._backend_name
+        """Name of the backend evaluating this basis (``"numpy"`` or ``"opencl"``); with ``auto``,
+        evaluations smaller than :data:`SMALL_WORK` terms still run on numpy."""
+        return self._backend()[0]
 
     # -- evaluation -------------------------------------------------------------------------------
     def _points(self, X) -> np.ndarray:
@@ -96,8 +107,11 @@ class HarmonicBasis:
         if order not in (0, 1, 2):
             raise InvalidInputError(f"order must be 0, 1 or 2, got {order}")
         X = self._points(X)
-        if self._impl is not None:
-            return self._impl.evaluate(X, order)
+        work = X.shape[0] * (self.geometry.n_edges + self.geometry.n_faces) * (1, 6, 30)[order]
+        if not (self._requested == "auto" and work < SMALL_WORK):
+            impl = self._backend()[1]
+            if impl is not None:
+                return impl.evaluate(X, order)
         return self._evaluate_numpy(X, order)
 
     def _evaluate_numpy(self, X: np.ndarray, order: int):
