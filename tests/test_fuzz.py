@@ -105,13 +105,13 @@ class Budget:
         self.count += 1
         if traced:
             tracemalloc.start()
-        t = time.perf_counter()
+        t = time.process_time()  # CPU time: the work an input costs, steadier than wall time on a shared machine
         try:
             outcome = decode_everything(data)
         except Exception as exc:  # pragma: no cover - a finding
             raise AssertionError(f"{type(exc).__name__} escaped on a hostile input: {exc}") from exc
         finally:
-            dt = time.perf_counter() - t
+            dt = time.process_time() - t
             peak = tracemalloc.get_traced_memory()[1] if traced else 0
             if traced:
                 tracemalloc.stop()
@@ -334,13 +334,17 @@ def test_huge_counts_refused_before_allocation(seeds):
         VhmaFile(wide)
 
 
-def test_big_cage_refused_before_basis_evaluation(seeds):
+def test_big_cage_refused_before_basis_evaluation(seeds, monkeypatch):
     """A HEAD (and CAGE) claiming a 200k-face cage for this small file: the basis work is refused up front."""
+    import vhma.basis.harmonic
+
+    def never(*_args, **_kwargs):
+        raise AssertionError("the basis was evaluated before the work limit refused the file")
+
+    monkeypatch.setattr(vhma.basis.harmonic, "evaluate_numpy", never)
     big = _with_head(seeds["points"], n_cage_vertices=100_002, n_cage_faces=200_000)
-    t = time.perf_counter()
     with pytest.raises(CorruptDataError, match=r"evaluating 300002 basis functions at 40 points"):
         VhmaFile(big)
-    assert time.perf_counter() - t < 0.5
 
 
 def test_width_zero_block_declaring_huge_count():

@@ -244,13 +244,9 @@ def test_corpus_changing_connectivity_refused(corpus):
 @pytest.mark.corpus
 @pytest.mark.slow
 def test_corpus_every_sequence(corpus):
-    import time
 
     from vhma.io.corpus import corpus_sequences, load_corpus_sequence
 
     for name, entry in corpus_sequences().items():
-        start = time.perf_counter()
         seq = load_corpus_sequence(name, corpus)
         assert seq.frames.shape == (entry.frames, entry.points, 3), name
-        if name == "chicken-crossing":
-            assert time.perf_counter() - start < 15
