@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -173,3 +174,20 @@ def test_morph_target_glb_round_trip(tube):
     binary = glb[20 + json_len + 8 :]
     frames = bl._gltf_morph_frames(doc, binary, tube.n_frames, 30.0)
     np.testing.assert_allclose(frames, tube.frames, atol=1e-5 * tube.diagonal)
+
+
+def test_startup_bench_times_fresh_processes(tmp_path):
+    """``vhma bench startup`` runs each command in a fresh process and reports its CPU and wall time."""
+    import shutil
+
+    from vhma.bench.startup import measure
+
+    vectors = Path(__file__).resolve().parent.parent / "format_spec" / "vectors"
+    shutil.copy(vectors / "tube-no-residuals.vhma", tmp_path)
+    result = measure(tmp_path, [str(tmp_path / "tube-no-residuals.vhma")], repeat=1)
+    assert set(result["commands"]) == {"import vhma", "vhma --help", "info tube-no-residuals",
+                                       "decode tube-no-residuals"}
+    for row in result["commands"].values():
+        assert row["cpu_s"] > 0 and row["wall_s"] > 0
+    frames = result["files"]["tube-no-residuals.vhma"]
+    assert frames["frames"] == 6 and frames["first_frame_cpu"] > 0 and frames["frames_per_second_after_first"] > 0

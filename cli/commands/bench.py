@@ -14,6 +14,7 @@ SUITES: dict[str, str] = {
     "basis": "vhma.bench.basis",
     "cage": "vhma.bench.cage",
     "rd": "vhma.bench.rd",
+    "startup": "vhma.bench.startup",
     "transfer": "vhma.bench.transfer",
 }
 #: the suite a bare ``vhma bench`` runs (its options are accepted there too)
@@ -22,6 +23,7 @@ DEFAULT_SUITE = "rd"
 _HELP = {
     "basis": "throughput of the harmonic basis (values, gradients, Hessians) per backend",
     "rd": "rate-distortion of vhma against every baseline (the default suite)",
+    "startup": "start-up: import, --help, info and decode times, first frame",
 }
 
 

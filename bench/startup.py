@@ -1,0 +1,114 @@
+"""``vhma bench startup``: how quickly the command answers: CPU and wall time of ``import vhma``,
+``vhma --help``, ``vhma info`` and ``vhma decode`` on every test vector, and time to first frame and
+to all frames for given files (corpus encodes, say).
+
+Every figure is a fresh process, timed from outside: CPU seconds are the child's user + system time
+(its own children included, as the Draco sandbox's), the steadier figure on a shared machine; wall
+seconds are reported beside them. Each command runs ``--repeat`` times and the median is kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from vhma.bench.basis import machine_info
+from vhma.cli.output import print_json
+
+VECTORS = Path(__file__).resolve().parent.parent / "format_spec" / "vectors"
+
+#: time to first frame and to all frames, measured inside one process (printed as JSON)
+_FRAMES_SCRIPT = """
+import json, sys, time
+t0 = time.process_time(); w0 = time.perf_counter()
+import vhma
+f = vhma.open(sys.argv[1])
+f.frame(0)
+t1 = time.process_time(); w1 = time.perf_counter()
+f.frames()
+t2 = time.process_time(); w2 = time.perf_counter()
+print(json.dumps({"first_frame_cpu": t1 - t0, "first_frame_wall": w1 - w0, "all_frames_cpu": t2 - t1,
+                  "all_frames_wall": w2 - w1, "frames": f.n_frames, "points": f.n_points,
+                  "backend": vhma.backend()}))
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--files", nargs="*", default=[], metavar="FILE.vhma",
+                        help="also time first frame and all frames of these files")
+    parser.add_argument("--vectors", type=Path, default=VECTORS, help="folder of test vectors")
+    parser.add_argument("--repeat", type=int, default=3, help="runs per command (the median is kept)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _timed(argv: list[str], env: dict) -> tuple[float, float, str]:
+    """``(CPU seconds, wall seconds, stdout)`` of one fresh process."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    w = time.perf_counter()
+    proc = subprocess.run(argv, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - w
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(argv)} failed: {proc.stderr.strip()[-400:]}")
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return cpu, wall, proc.stdout
+
+
+def _median(argv: list[str], env: dict, repeat: int) -> dict:
+    runs = [_timed(argv, env) for _ in range(max(1, repeat))]
+    return {"cpu_s": statistics.median(r[0] for r in runs), "wall_s": statistics.median(r[1] for r in runs),
+            "command": " ".join(Path(a).name if os.sep in a else a for a in argv)}
+
+
+def measure(vectors: Path, files: list[str], repeat: int) -> dict:
+    """Every start-up figure, as a JSON-serialisable dict."""
+    env = dict(os.environ)
+    py, vhma_cmd = sys.executable, [sys.executable, "-m", "vhma.cli"]
+    rows = {"import vhma": _median([py, "-c", "import vhma"], env, repeat),
+            "vhma --help": _median([*vhma_cmd, "--help"], env, repeat)}
+    with tempfile.TemporaryDirectory() as tmp:
+        for vector in sorted(vectors.glob("*.vhma")):
+            rows[f"info {vector.stem}"] = _median([*vhma_cmd, "info", str(vector)], env, repeat)
+            rows[f"decode {vector.stem}"] = _median(
+                [*vhma_cmd, "decode", str(vector), "-o", str(Path(tmp) / "out.npz")], env, repeat)
+    frames = {}
+    for path in files:
+        runs = [json.loads(_timed([py, "-c", _FRAMES_SCRIPT, path], env)[2].strip().splitlines()[-1])
+                for _ in range(max(1, repeat))]
+        med = {k: statistics.median(r[k] for r in runs) for k in runs[0] if isinstance(runs[0][k], float)}
+        med.update({k: runs[0][k] for k in ("frames", "points", "backend")})
+        med["frames_per_second_after_first"] = med["frames"] / max(med["all_frames_wall"], 1e-9)
+        frames[Path(path).name] = med
+    return {"machine": machine_info(), "repeat": repeat, "commands": rows, "files": frames,
+            "environment": {k: v for k, v in os.environ.items() if k.startswith("VHMA_")}}
+
+
+def run(args: argparse.Namespace) -> int:
+    result = measure(args.vectors, args.files, args.repeat)
+    if args.json:
+        print_json("bench startup", result)
+        return 0
+    print(f"## vhma bench startup (median of {result['repeat']} fresh processes; CPU = user + system, "
+          "children included)\n")
+    print("| command | CPU s | wall s |")
+    print("|---|---:|---:|")
+    for name, row in result["commands"].items():
+        print(f"| {name} | {row['cpu_s']:.3f} | {row['wall_s']:.3f} |")
+    if result["files"]:
+        print("\n| file | frames x points | backend | first frame CPU s (wall) | all frames CPU s (wall) | frames/s |")
+        print("|---|---|---|---:|---:|---:|")
+        for name, r in result["files"].items():
+            print(f"| {name} | {r['frames']} x {r['points']} | {r['backend']} | {r['first_frame_cpu']:.3f} "
+                  f"({r['first_frame_wall']:.3f}) | {r['all_frames_cpu']:.3f} ({r['all_frames_wall']:.3f}) | "
+                  f"{r['frames_per_second_after_first']:.0f} |")
+    m = result["machine"]
+    print(f"\nmachine: {json.dumps(m, sort_keys=True)}")
+    return 0
