@@ -43,6 +43,30 @@ __all__ = ["open", "VhmaFile", "MAX_FILE_BYTES"]
 #: files larger than this are refused (they would not fit the decoder's memory model)
 MAX_FILE_BYTES = 1 << 34
 _BASIS_CACHE_VERSION = b"vhma-basis-1"
+#: with the default cache setting, bases of at least this many closed-form terms (points x cage
+#: edges and faces) are cached on disk: evaluating them costs seconds, reading them milliseconds
+CACHE_MIN_WORK = 1 << 22
+#: the cache folder is trimmed to this many bytes (least recently written first); ``VHMA_CACHE_MAX_BYTES``
+CACHE_MAX_BYTES = 2 << 30
+
+
+def _store_basis(path: Path, phi: np.ndarray) -> None:
+    """Write a cached basis atomically and trim the folder to ``VHMA_CACHE_MAX_BYTES``."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_write(path) as fh:
+            np.save(fh, phi, allow_pickle=False)
+        limit = int(os.environ.get("VHMA_CACHE_MAX_BYTES") or CACHE_MAX_BYTES)
+        entries = sorted(((e.stat().st_mtime, e.stat().st_size, e) for e in path.parent.glob("basis-*.npy")),
+                         key=lambda item: item[0])
+        total = sum(size for _, size, _ in entries)
+        for _, size, entry in entries:
+            if total <= limit or entry == path:
+                break
+            entry.unlink(missing_ok=True)
+            total -= size
+    except (OSError, ValueError):
+        pass  # a cache that cannot be written costs an evaluation next time, nothing else
 
 
 def _refuse_constant(name: str):
@@ -239,9 +263,11 @@ class VhmaFile:
         return self._basis
 
     def _cache_path(self) -> Path | None:
+        """Where this file's basis matrix is cached, or None (see :func:`open`'s ``cache``)."""
         cache = self._cache
-        if cache is None:
-            cache = os.environ.get("VHMA_CACHE_DIR") or False
+        if cache is None:  # the default: on for bases costly enough to be worth it, unless VHMA_CACHE=0
+            work = self.n_points * (self.cage.n_vertices + 2 * self.cage.n_faces)  # ~ edges + faces
+            cache = os.environ.get("VHMA_CACHE", "1") != "0" and work >= CACHE_MIN_WORK
         if not cache:
             return None
         folder = Path(cache) if isinstance(cache, str | PathLike) else Path(
@@ -272,13 +298,7 @@ class VhmaFile:
                     raise CorruptDataError("the basis is not finite at the reference points "
                                            "(reference points on the cage?)")
                 if cache is not None:
-
-                    try:
-                        cache.parent.mkdir(parents=True, exist_ok=True)
-                        with atomic_write(cache) as fh:
-                            np.save(fh, phi, allow_pickle=False)
-                    except OSError:
-                        pass
+                    _store_basis(cache, phi)
             self._phi = np.ascontiguousarray(phi)
         return self._phi
 

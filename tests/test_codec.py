@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -209,3 +212,27 @@ def test_large_polygon_soup_roundtrip(tmp_path):
                     faces=np.arange(corners.size).reshape(-1, 3))
     f, _, _ = _check_roundtrip(soup, tmp_path / "soup.vhma", max_error="0.1%")
     assert f.n_points == corners.size
+
+
+def test_basis_cache_default_policy(tmp_path, monkeypatch):
+    """Costly bases are cached on disk by default, read back instead of evaluated, and the folder trimmed."""
+    import vhma.decode
+
+    vectors = Path(__file__).resolve().parent.parent / "format_spec" / "vectors"
+    monkeypatch.setenv("VHMA_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("VHMA_CACHE", raising=False)
+    first = vhma.open(vectors / "tube-no-residuals.vhma").frames()
+    assert list(tmp_path.glob("basis-*.npy")) == []  # a cheap basis is not worth a file
+    monkeypatch.setattr(vhma.decode, "CACHE_MIN_WORK", 0)
+    (tmp_path / "basis-old.npy").write_bytes(b"x" * 4096)
+    os.utime(tmp_path / "basis-old.npy", (1, 1))
+    monkeypatch.setenv("VHMA_CACHE_MAX_BYTES", "1")  # only the newest entry survives the trim
+    assert np.array_equal(vhma.open(vectors / "tube-no-residuals.vhma").frames(), first)
+    assert [p.name.startswith("basis-") and p.name != "basis-old.npy" for p in tmp_path.glob("basis-*.npy")] == [True]
+    f = vhma.open(vectors / "tube-no-residuals.vhma")
+    monkeypatch.setattr(type(f.basis), "values", lambda *a: (_ for _ in ()).throw(AssertionError("evaluated")))
+    assert np.array_equal(f.frames(), first)
+    monkeypatch.setenv("VHMA_CACHE", "0")
+    g = vhma.open(vectors / "tube-no-residuals.vhma")
+    with pytest.raises(AssertionError, match="evaluated"):
+        g.frames()
