@@ -5,8 +5,8 @@ of a small alphabet, coded with a range coder (``constriction``) under the proba
 *class*; the sign and the low mantissa bits go to a raw bit stream. The class predicts the value's
 scale from what the decoder already has: the magnitudes of the same column in the row's *earlier
 neighbours* (mesh neighbours of a point, or the previous frame), blended with the column's mean
-magnitude. Values of one column of a point's neighbourhood share their scale, so this costs 10-20 %
-less than zstd on the residual model's weights (dance-pdance: 114 KB against 141 KB).
+magnitude. Values of one column of a point's neighbourhood share their scale, which zstd's
+order-0 literals cannot exploit (``vhma bench rd`` reports the sizes).
 
 Layout::
 
@@ -44,9 +44,9 @@ _MAX_COUNT = 65535
 _NEIGHBOUR_WEIGHT = 0.7
 #: class thresholds: sigma >= 2 ** (j / 2 - 3) for j = 0 .. N_CLASSES - 2 (exact: ldexp and sqrt)
 _THRESHOLDS = np.array([np.ldexp(np.sqrt(2.0) if j % 2 else 1.0, j // 2 - 3) for j in range(N_CLASSES - 1)])
-#: most rows of a block decoded row by row (dance-pdance's 7061 weight rows took 0.33 s, 47 us a row:
-#: about 12 s for 2^18 rows at that rate);
-#: a single column without neighbours is decoded in one call and has no such limit
+#: most rows of a block decoded row by row (each row costs a model look-up: this bounds the decoding
+#: time a block may demand); a single column without neighbours is decoded in one call and has no
+#: such limit
 MAX_ROWS = 1 << 18
 #: rows coded per range coder call by the encoder (bounds its probability table's memory)
 _ENCODE_CHUNK = 4096

@@ -1,7 +1,7 @@
 """Decoding untrusted Draco payloads with bounded memory and time.
 
-Draco (C++, through DracoPy) trusts the counts inside its bitstream: a 200-byte hostile payload was
-measured taking 20 s and 7 GB before failing. So the ``REFS`` decoder
+Draco (C++, through DracoPy) trusts the counts inside its bitstream: a small hostile payload can
+make it allocate gigabytes and run for many seconds before failing. So the ``REFS`` decoder
 
 1. checks the Draco header itself (:func:`check_header`): signature, bitstream version, geometry type
    and method against the ``REFS`` method byte, no metadata, and for the order-preserving

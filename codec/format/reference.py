@@ -13,7 +13,7 @@ The decoded reference has exactly the input's point count and order, duplicates 
 * ``DRACO_REORDERED`` (5): a Draco triangle mesh in Draco's own (edgebreaker) order and nothing else:
   the file's points and faces are in that order (format 1.1). Only written when the caller allows the
   coder to reorder the points (``order="coder"``), as Draco and glTF compressors do; it saves the maps
-  of method 4 (on horse-gallop, 27 of its 47 KB).
+  of method 4.
 
 The encoder (:mod:`vhma.encoder.reference`) tries the Draco variants that apply and keeps the
 smallest whose decoded point count and order match; connectivity Draco does not carry (tets,

@@ -22,7 +22,7 @@ from vhma.format.residuals import predict_residuals, unpredict
 __all__ = ["DetailModel", "SHAPE_SPACE", "TRAJECTORY_SPACE", "DETAIL_VALUES_PER_BYTE"]
 
 #: most basis values per payload byte a residual model may declare (zstd inflates long zero runs
-#: about this much; a coarse model at a loose bound measured 118 on horse-gallop)
+#: about this much; real coarse models stay well below it)
 DETAIL_VALUES_PER_BYTE = 1024
 #: the two spaces of the residual trajectory model
 SHAPE_SPACE, TRAJECTORY_SPACE = 0, 1
