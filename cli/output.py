@@ -1,4 +1,4 @@
-"""Shared output helpers for sub-commands: JSON on stdout with a schema version, human text."""
+"""Shared output helpers for sub-commands: JSON on stdout with a schema version, human text in plain words."""
 
 from __future__ import annotations
 
@@ -25,3 +25,27 @@ def print_json(kind: str, payload: dict) -> None:
     doc = {"schema_version": JSON_SCHEMA_VERSION, "kind": kind, **payload}
     json.dump(doc, sys.stdout, indent=2, default=_default, allow_nan=False)
     sys.stdout.write("\n")
+
+
+def say(args, text: str) -> None:
+    """Print a line of the human summary on stdout (nothing with ``-q``)."""
+    if int(getattr(args, "verbosity", 0) or 0) >= 0:
+        print(text)
+
+
+def warn(args, text: str) -> None:
+    """One warning line on stderr, ``vhma COMMAND: warning: ...`` (nothing with ``-q``)."""
+    if int(getattr(args, "verbosity", 0) or 0) >= 0:
+        print(f"vhma {getattr(args, 'command', '')}: warning: {text}", file=sys.stderr)
+
+
+def plural(count: int, word: str, many: str | None = None) -> str:
+    """``"1 group"``, ``"3 groups"``."""
+    return f"{count} {word if count == 1 else (many or word + 's')}"
+
+
+def size_words(n_bytes: int, ratio_float32: float) -> str:
+    """``"12345 bytes, 3.2% of the float32 size"``, or ``"... 1.4x larger than float32"`` when larger."""
+    if ratio_float32 >= 1.0:
+        return f"{n_bytes} bytes, {100.0 / ratio_float32:.3g}% of the float32 size"
+    return f"{n_bytes} bytes, {1.0 / ratio_float32:.3g}x larger than float32"

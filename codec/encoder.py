@@ -848,7 +848,8 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
         "reference_coding": {k: ref_stats[k] for k in ("method", "bits") if k in ref_stats},
         "coefficient_model": best.mode,
         "detail_rank": best.detail_rank,
-        "metadata": {k_: v for k_, v in seq.metadata.items() if isinstance(v, str | int | float)},
+        "metadata": {k_: Path(v).name if k_.endswith("source") and isinstance(v, str) else v  # no folders
+                     for k_, v in seq.metadata.items() if isinstance(v, str | int | float)},
     }
     chunks: list[tuple[str, bytes]] = [("HEAD", header.pack()), ("REFS", refs_payload)]
     if not conn.empty():

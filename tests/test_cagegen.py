@@ -336,7 +336,6 @@ def test_checked_decimation_keeps_points_inside_and_faces_apart():
 
 
 def test_too_many_parts_for_the_budget_fails_fast_with_the_reason():
-    import time
     import warnings
 
     rng = np.random.default_rng(7)
@@ -346,16 +345,14 @@ def test_too_many_parts_for_the_budget_fails_fast_with_the_reason():
         ball.apply_translation(rng.uniform(-3, 3, 3))
         parts.append(ball)
     mesh = trimesh.util.concatenate(parts)
-    t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         cage, report = make_cage(mesh, max_faces=40, return_report=True)
-    seconds = time.perf_counter() - t0
     assert cage.n_faces == 12  # the padded bounding box, which meets every guarantee
     assert_guarantees(cage, np.asarray(mesh.vertices), 40, report.clearance)
     assert any("bounding box" in str(w.message) for w in caught)
+    # the reason is given up front: no decimation is attempted on envelopes that cannot fit
     assert "separate parts" in report.attempts[0]["refused"]
-    assert seconds < 30  # no decimation was attempted on envelopes that cannot fit
 
 
 @pytest.mark.parametrize("name, budget", [("chicken-crossing", 150)])

@@ -24,6 +24,9 @@ def register(sub) -> None:
     p.add_argument("--separation", type=float, default=None,
                    help="offset in narrow gaps as a fraction of half the gap (default 0.6; 0: uniform)")
     p.add_argument("--resolution", type=int, default=None, help="envelope grid cells along the diagonal")
+    from vhma.cli.checks import add_overwrite_flags
+
+    add_overwrite_flags(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(handler=run)
 
@@ -59,6 +62,11 @@ def run(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() not in (".obj", ".ply", ".off", ".stl"):
         raise UsageError(f"output must end in .obj, .ply, .off or .stl, got '{out.name}'")
+    from vhma.cli.checks import check_output
+
+    check_output(args.output, inputs=(args.input,), overwrite=args.overwrite)
+    if args.clearance is not None:
+        _clearance(args.clearance, 1.0)  # the text checked before any work (the diagonal comes later)
     t0 = time.perf_counter()
     points, triangles = shape_geometry(args.input)
     diag = float(np.linalg.norm(points.max(0) - points.min(0)))
@@ -94,7 +102,7 @@ def run(args) -> int:
         from vhma.cli.output import print_json
 
         print_json("cage", result)
-    else:
+    elif args.verbosity >= 0:
         print(
             f"vhma cage: {out} ({cage.n_vertices} vertices, {cage.n_faces} faces <= {args.faces}) around "
             f"{points.shape[0]} points"

@@ -27,6 +27,8 @@ def parse_range(text: str | None, n: int) -> tuple[int, int]:
 
 
 def register(sub) -> None:
+    from vhma.cli.checks import add_overwrite_flags
+
     p = sub.add_parser("decode", help="decode a .vhma to frames",
                        description="Decode a .vhma file to .npz, a folder of OBJ frames, or another format.")
     p.add_argument("input", help=".vhma file")
@@ -34,17 +36,23 @@ def register(sub) -> None:
     p.add_argument("--frames", default=None, metavar="A:B", help="frame range to decode")
     p.add_argument("--format", help="output format name (overrides the extension)")
     p.add_argument("--reference", help="the reference shape, for files encoded with --external-reference")
+    add_overwrite_flags(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(handler=run)
 
 
 def run(args) -> int:
     import time
+    from pathlib import Path
 
     import vhma
-    from vhma.sequence import save_sequence
+    from vhma.cli.checks import check_output, writable_format
+    from vhma.sequence import formats, save_sequence
 
     t0 = time.perf_counter()
+    fmt = writable_format(args.output, args.format)
+    folder = "/" in formats()[fmt].extensions and not Path(args.output).suffix
+    check_output(args.output, inputs=(args.input, args.reference), overwrite=args.overwrite, folder=folder)
     f = vhma.open(args.input, reference=args.reference)
     start, stop = parse_range(args.frames, f.n_frames)
     seq = f.to_sequence(start, stop)
@@ -63,6 +71,8 @@ def run(args) -> int:
 
         print_json("decode", summary)
     else:
-        print(f"{args.output}: frames {start}:{stop} of {f.n_frames}, {f.n_points} points "
-              f"({summary['seconds']:.2f} s)")
+        from vhma.cli.output import say
+
+        say(args, f"{args.output}: frames {start}:{stop} of {f.n_frames}, {f.n_points} points "
+                  f"({summary['seconds']:.2f} s)")
     return 0

@@ -56,6 +56,25 @@ def verify(f, source_path: str) -> dict:
     }
 
 
+def clip_duration(metadata: dict, n_frames: int, fps: float) -> float:
+    """Seconds from the first to the last frame: the source clip's when recorded, else (F - 1) / fps."""
+    import json
+
+    try:
+        times = json.loads(metadata["frame_times"])
+        if isinstance(times, list) and len(times) == n_frames and n_frames:
+            return float(times[-1]) - float(times[0])
+    except (KeyError, TypeError, ValueError):
+        pass
+    try:
+        duration = float(metadata["duration"]) - float(metadata.get("start_time", 0.0))
+        if duration >= 0 and abs(duration * fps - (n_frames - 1)) <= 1.0:
+            return duration
+    except (KeyError, TypeError, ValueError):
+        pass
+    return (n_frames - 1) / fps if fps > 0 else 0.0
+
+
 def run(args) -> int:
     import vhma
 
@@ -63,6 +82,10 @@ def run(args) -> int:
     info = f.info()
     info["file"] = args.input
     info["backend"] = vhma.backend()
+    stored = dict((f.meta or {}).get("metadata", {}) or {})
+    info["animation"] = stored.get("animation") or None
+    info["animation_index"] = stored.get("animation_index") or None
+    info["clip_duration_seconds"] = clip_duration(stored, info["frames"], info["fps"])
     if args.verify:
         info["verify"] = verify(f, args.verify)
     if args.json:
@@ -70,31 +93,39 @@ def run(args) -> int:
 
         print_json("info", info)
         return 0 if not args.verify or info["verify"]["within_bound"] is not False else 1
+    from vhma.cli.output import plural, say, size_words
+
     def pct(v):
         return "none" if v is None else f"{v:.4g}%"
 
-    print(f"{args.input}: vhma format {info['format_version']} ({info['encoder']})")
-    conn = [f"{info[k]} {k}" for k in ("faces", "tets", "polygons", "components") if info[k]]
-    print(f"  {info['frames']} frames x {info['points']} points" + (f", {', '.join(conn)}" if conn else "")
-          + f", {info['fps']:g} fps, {info['duration_seconds']:.3g} s")
+    say(args, f"{args.input}: vhma format {info['format_version']} ({info['encoder']})")
+    if info.get("animation"):
+        say(args, f"  clip {info['animation']!r}" + (f" (index {info['animation_index']})"
+                                                     if info.get("animation_index") not in (None, "") else ""))
+    conn = [plural(info[k], k[:-1]) for k in ("faces", "tets", "polygons", "components") if info[k]]
+    say(args, f"  {plural(info['frames'], 'frame')} x {plural(info['points'], 'point')}"
+              + (f", {', '.join(conn)}" if conn else "")
+              + f", {info['fps']:g} frames per second, {info['clip_duration_seconds']:.4g} s")
     lo, hi = info["reference_bounding_box"]
-    print(f"  bounding box {[round(v, 6) for v in lo]} .. {[round(v, 6) for v in hi]}, "
-          f"diagonal {info['diagonal']:.6g}")
-    print(f"  cage {info['cage_vertices']} vertices / {info['cage_faces']} faces, "
-          f"{info['basis_functions']} basis functions")
-    print(f"  error bound {pct(info['max_error_percent'])} of the diagonal"
-          + (f" ({info['max_error']:.4g} absolute)" if info["max_error"] else " (no residuals)")
-          + f"; Jacobian error from quantization {info['jacobian_error']:.2e}"
-          if info["jacobian_error"] is not None else "")
-    print(f"  {info['bytes']} bytes, {info['bpvf']:.3f} bpvf, {info['ratio_float32']:.1f}x smaller than "
-          f"float32; {info['groups']} groups of {info['frames_per_group']} frames; CRC {info['crc']}")
-    print("  chunks: " + ", ".join(f"{k} {v}" for k, v in info["chunk_bytes"].items()))
+    say(args, f"  bounding box {[round(v, 6) for v in lo]} .. {[round(v, 6) for v in hi]}, "
+              f"diagonal {info['diagonal']:.6g}")
+    say(args, f"  cage {info['cage_vertices']} vertices / {info['cage_faces']} faces, "
+              f"{info['basis_functions']} basis functions")
+    say(args, f"  error bound {pct(info['max_error_percent'])} of the bounding-box diagonal"
+              + (f" ({info['max_error']:.4g} absolute)" if info["max_error"] else " (no residuals: no bound)"))
+    if args.verbosity > 0 and info["jacobian_error"] is not None:
+        say(args, f"  relative error of the local deformation (Jacobian) from quantizing the coefficients: "
+                  f"{info['jacobian_error']:.2e}")
+    say(args, f"  {size_words(info['bytes'], info['ratio_float32'])}, {info['bpvf']:.3f} bits per vertex per "
+              f"frame; {plural(info['groups'], 'group')} of up to {plural(info['frames_per_group'], 'frame')}; "
+              f"CRC {info['crc']}")
+    say(args, "  chunks (bytes): " + ", ".join(f"{k} {v}" for k, v in info["chunk_bytes"].items()))
     if info["transferred"]:
-        print("  transferred animation (provenance chunk present)")
+        say(args, "  transferred animation (provenance chunk present)")
     if args.verify:
         v = info["verify"]
         status = {None: "no bound stored", True: "within the bound", False: "EXCEEDS THE BOUND"}[v["within_bound"]]
-        print(f"  verify: max {pct(v['max_error_percent'])} rms {pct(v['rms_error_percent'])} "
-              f"KG {v['kg_error']:.4g}: {status}")
+        say(args, f"  verify: max {pct(v['max_error_percent'])}, rms {pct(v['rms_error_percent'])} of the "
+                  f"bounding-box diagonal, relative (Karni-Gotsman) error {v['kg_error']:.4g}%: {status}")
         return 0 if v["within_bound"] is not False else 1
     return 0

@@ -12,6 +12,9 @@ def register(sub) -> None:
     p.add_argument("-o", "--output", help="candidates JSON file (default: print to stdout)")
     p.add_argument("-n", "--count", type=int, default=40, help="number of candidates (default 40)")
     p.add_argument("--resolution", type=int, default=96, help="voxels along the longest side (default 96)")
+    from vhma.cli.checks import add_overwrite_flags
+
+    add_overwrite_flags(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(handler=run)
 
@@ -27,6 +30,12 @@ def run(args) -> int:
         raise UsageError("--count must be positive")
     if not 8 <= args.resolution <= 512:
         raise UsageError("--resolution must be within 8..512")
+    if args.output:
+        from vhma.cli.checks import check_output
+
+        if Path(args.output).suffix.lower() != ".json":
+            raise UsageError(f"-o must name a .json file, got '{Path(args.output).name}'")
+        check_output(args.output, inputs=(args.shape,), overwrite=args.overwrite)
     if str(args.shape).lower().endswith(".vhma"):
         from vhma.decoder import open as open_vhma
 
@@ -46,7 +55,7 @@ def run(args) -> int:
         from vhma.cli.output import print_json
 
         print_json("landmarks", {"output": args.output, "count": len(doc["candidates"]), "voxel": doc["voxel"]})
-    elif args.output:
+    elif args.output and args.verbosity >= 0:
         print(f"{args.output}: {len(doc['candidates'])} candidate landmarks (voxel {doc['voxel']:.4g})")
     else:
         print(text, end="")

@@ -33,6 +33,9 @@ def register(sub) -> None:
     p.add_argument("--azimuth", type=float, default=None, help="camera azimuth in degrees (default 30)")
     p.add_argument("--elevation", type=float, default=15.0, help="camera elevation in degrees")
     p.add_argument("--format", help="input format name (overrides the extension)")
+    from vhma.cli.checks import add_overwrite_flags
+
+    add_overwrite_flags(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(handler=run)
 
@@ -67,6 +70,10 @@ def run(args) -> int:
     ext = out.suffix.lower()
     if ext not in (".png", ".jpg", ".jpeg", ".svg", ".pdf", ".gif", ".mp4"):
         raise UsageError(f"-o must end in .png, .gif or .mp4 (or .jpg/.svg/.pdf), got '{out.name}'")
+    from vhma.cli.checks import check_output
+
+    check_output(args.output, inputs=(args.input, args.compare), overwrite=args.overwrite)
+    frames = _frames(args.frames)
     options = {"format": args.format} if args.format and not args.input.lower().endswith(".vhma") else {}
     rows = [open_animation(args.input, **options)]
     labels = [Path(args.input).name]
@@ -91,13 +98,13 @@ def run(args) -> int:
             raise UsageError("--frames applies to contact sheets; use --max-frames for animations")
         render_animation(rows, out, max_frames=args.max_frames, **common)
     else:
-        render_contact_sheet(rows, out, frames=_frames(args.frames), max_columns=args.columns, **common)
+        render_contact_sheet(rows, out, frames=frames, max_columns=args.columns, **common)
     seconds = time.perf_counter() - t0
     if args.json:
         from vhma.cli.output import print_json
 
         print_json("preview", {"input": args.input, "compare": args.compare, "output": str(out), "seconds": seconds})
-    else:
+    elif args.verbosity >= 0:
         print(
             f"{out}: preview of {args.input}"
             + (f" against {args.compare}" if args.compare else "")

@@ -28,6 +28,9 @@ def register(sub) -> None:
     p.add_argument("--index-base", type=int, choices=(0, 1), default=None,
                    help="vertex index base of marker files (default 0)")
     p.add_argument("--decode", metavar="OUT", help="also write the transferred frames (any writable format)")
+    from vhma.cli.checks import add_overwrite_flags
+
+    add_overwrite_flags(p)
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(handler=run)
 
@@ -46,6 +49,18 @@ def run(args) -> int:
             raise UsageError(f"--anchor-scale must be a number or 'auto', got {args.anchor_scale!r}") from None
     if args.target_cage_faces < 4:
         raise UsageError("--target-cage-faces must be at least 4")
+    from pathlib import Path
+
+    from vhma.cli.checks import check_output, writable_format
+
+    if Path(args.output).suffix.lower() != ".vhma":
+        raise UsageError(f"-o must name a .vhma file, got '{Path(args.output).name}'")
+    inputs = (args.source, args.target, args.landmarks, args.target_cage)
+    check_output(args.output, inputs=inputs, overwrite=args.overwrite)
+    if args.decode:
+        writable_format(args.decode)
+        check_output(args.decode, inputs=inputs + (args.output,), overwrite=args.overwrite, option="--decode",
+                     folder=not Path(args.decode).suffix)
     landmarks = load_landmarks(args.landmarks, index_base=args.index_base)
     report = transfer(
         args.source, args.target, landmarks, args.output, target_cage=args.target_cage,
@@ -57,7 +72,7 @@ def run(args) -> int:
         from vhma.cli.output import print_json
 
         print_json("transfer", report.to_dict())
-    else:
+    elif args.verbosity >= 0:
         print(f"{report.out_path}: {report.n_frames} frames transferred through {report.n_landmarks} landmarks")
         print(f"  cages: source {report.source_functions} -> target {report.target_functions} basis functions "
               f"(target cage {report.target_cage_faces} faces)")
