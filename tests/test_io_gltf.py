@@ -203,15 +203,16 @@ def test_skin_and_morph_components(tmp_path):
 def test_choose_animation_and_errors(tmp_path):
     f = _skinned_and_morphed(tmp_path)
     assert read_gltf(f, animation="bend").metadata["animation"] == "bend"
-    assert read_gltf(f, animation=0).n_frames == 31
+    assert read_gltf(f, animation=0).n_frames == 2  # the clip's own keys, 0 and 1 s
+    assert read_gltf(f, animation=0, fps=30).n_frames == 31
     with pytest.raises(InvalidInputError, match="no animation named 'walk'.*'bend'"):
         read_gltf(f, animation="walk")
     with pytest.raises(InvalidInputError, match="index 3"):
         read_gltf(f, animation=3)
     doc = json.loads(f.read_text())
-    doc["extensionsRequired"] = ["EXT_meshopt_compression"]
+    doc["extensionsRequired"] = ["EXT_example_geometry_codec"]
     (tmp_path / "ext.gltf").write_text(json.dumps(doc))
-    with pytest.raises(UnsupportedFeatureError, match="EXT_meshopt_compression"):
+    with pytest.raises(UnsupportedFeatureError, match="EXT_example_geometry_codec"):
         read_gltf(tmp_path / "ext.gltf")
     doc = json.loads(f.read_text())
     doc["accessors"][0]["count"] = 400
@@ -346,7 +347,9 @@ def test_corpus_fox_animations(corpus):
     for name, duration in (("Survey", 3.41), ("Walk", 0.70), ("Run", 1.15)):
         seq = read_gltf(path, animation=name, fps=30)
         assert float(seq.metadata["duration"]) == pytest.approx(duration, abs=0.02)
-        assert seq.n_frames == int(np.floor(float(seq.metadata["duration"]) * 30 + 1e-3)) + 1
+        # about 30 frames per second, a frame on the last key: the clip's duration is kept
+        assert seq.n_frames == int(round(float(seq.metadata["duration"]) * 30)) + 1
+        assert (seq.n_frames - 1) / seq.fps == pytest.approx(float(seq.metadata["duration"]), rel=1e-9)
         assert seq.n_points == 1728 and seq.faces.shape == (576, 3)
         assert np.array_equal(seq.faces.reshape(-1), np.arange(1728))  # non-indexed soup kept as stored
 
@@ -420,4 +423,4 @@ def _raw(path, g, index):
 @pytest.mark.slow
 def test_corpus_brainstem_full(corpus):
     seq = read_gltf(corpus / "gltf-skinned" / "BrainStem_threejs-reexport.glb", fps=30)
-    assert seq.n_frames == int(np.floor(34.88 * 30 + 1e-3)) + 1
+    assert seq.n_frames == int(round(34.88 * 30)) + 1

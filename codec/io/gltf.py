@@ -73,7 +73,8 @@ _TYPE_WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 
 _NORMALIZE = {5120: 127.0, 5121: 255.0, 5122: 32767.0, 5123: 65535.0}
 #: required extensions that do not change positions or connectivity (materials, textures, lights ...)
 _HARMLESS_PREFIXES = ("KHR_materials_", "KHR_texture_", "KHR_lights_", "EXT_texture_", "KHR_xmp")
-_SUPPORTED_REQUIRED = {"KHR_mesh_quantization", "KHR_draco_mesh_compression"}
+_SUPPORTED_REQUIRED = {"KHR_mesh_quantization", "KHR_draco_mesh_compression", "EXT_meshopt_compression",
+                       "KHR_meshopt_compression"}
 #: cap on the frames one read may sample (prevents a hostile duration from exhausting memory)
 _MAX_FRAMES = 1_000_000
 #: cap on values in one array the file's header alone sizes (zero accessors, baked frames): 2**31
@@ -106,6 +107,7 @@ class GltfDocument:
         if self.gltf is None:
             raise InvalidInputError(f"cannot read {path.name} as glTF")
         self._buffers: dict[int, bytes] = {}
+        self._decoded_views: dict[int, bytes] = {}
         required = set(self.gltf.extensionsRequired or [])
         bad = sorted(e for e in required - _SUPPORTED_REQUIRED if not e.startswith(_HARMLESS_PREFIXES))
         if bad:
@@ -147,11 +149,27 @@ class GltfDocument:
         return data
 
     def buffer_view(self, index: int) -> tuple[bytes, int, int, int | None]:
-        """``(buffer bytes, start offset, length, byteStride)`` of a buffer view, bounds-checked."""
+        """``(buffer bytes, start offset, length, byteStride)`` of a buffer view, bounds-checked.
+
+        A view compressed with ``EXT_meshopt_compression`` / ``KHR_meshopt_compression`` is decoded
+        (once) with meshoptimizer's decoder (:mod:`vhma.io.gltf_meshopt`).
+        """
         views = self.gltf.bufferViews or []
         if not 0 <= index < len(views):
             raise InvalidInputError(f"{self.path.name}: bufferView {index} does not exist")
         view = views[index]
+        ext = view.extensions or {}
+        compressed = ext.get("KHR_meshopt_compression") or ext.get("EXT_meshopt_compression")
+        if compressed is not None:
+            if index not in self._decoded_views:
+                from .gltf_meshopt import decode_view
+
+                self._decoded_views[index] = decode_view(self, index, compressed)
+            raw = self._decoded_views[index]
+            if view.byteLength is not None and len(raw) < view.byteLength:
+                raise InvalidInputError(f"{self.path.name}: meshopt bufferView {index} decodes to {len(raw)} of "
+                                        f"{view.byteLength} bytes")
+            return raw, 0, len(raw), view.byteStride
         data = self.buffer(view.buffer)
         start = view.byteOffset or 0
         if start + view.byteLength > len(data):
@@ -646,10 +664,63 @@ def read_gltf(
         ) from None
 
 
+#: key times of different channels closer than this (seconds) are one frame
+KEY_MERGE_SECONDS = 1e-4
+
+
+def clip_key_times(channels, t0: float, t1: float) -> np.ndarray:
+    """The union of the channels' key times within ``[t0, t1]``, both ends included, near-equal keys
+    (float32 times of different channels) merged."""
+    keys = [c[2] for c in channels] + [np.array([t0, t1])]
+    union = np.unique(np.concatenate(keys).astype(np.float64))
+    union = union[(union >= t0 - KEY_MERGE_SECONDS) & (union <= t1 + KEY_MERGE_SECONDS)]
+    kept = [t0]
+    for t in union:
+        if t - kept[-1] > KEY_MERGE_SECONDS:
+            kept.append(float(t))
+    if t1 - kept[-1] > KEY_MERGE_SECONDS:
+        kept.append(t1)
+    else:
+        kept[-1] = t1 if len(kept) > 1 else kept[-1]
+    return np.asarray(kept)
+
+
+def sample_times(channels, t0: float, t1: float, fps: float | None) -> tuple[np.ndarray, float, bool]:
+    """``(times, fps, uniform)`` of the frames read from one clip.
+
+    Without ``fps``: the clip's own key times (every channel's, merged), the last included. With
+    ``fps``: a uniform grid from ``t0`` to ``t1`` whose rate is the nearest to ``fps`` that puts a frame
+    on ``t1`` (so the clip's duration is kept). ``uniform`` tells whether the times are evenly spaced
+    (then ``fps`` is exact; otherwise it is the mean rate and the times must be kept).
+    """
+    duration = t1 - t0
+    if fps is not None:
+        intervals = max(int(round(duration * fps)), 1) if duration > 0 else 0
+        if intervals + 1 > _MAX_FRAMES:
+            raise InvalidInputError(f"{intervals + 1} frames at {fps} frames per second is more than {_MAX_FRAMES}")
+        if intervals == 0:
+            return np.array([t0]), float(fps), True
+        return t0 + duration * np.arange(intervals + 1) / intervals, intervals / duration, True
+    times = clip_key_times(channels, t0, t1)
+    if times.size > _MAX_FRAMES:
+        raise InvalidInputError(f"the clip has {times.size} key times, more than {_MAX_FRAMES}")
+    if times.size < 2:
+        return times, 30.0, True
+    steps = np.diff(times)
+    rate = (times.size - 1) / duration
+    uniform = bool(np.max(np.abs(steps - duration / (times.size - 1))) <= KEY_MERGE_SECONDS)
+    if uniform:  # a key rate such as 24 or 30 frames per second, float32 noise rounded off
+        nice = round(rate, 3)
+        rate = nice if abs(nice - rate) <= 1e-6 * rate + 1e-9 or abs(nice - rate) < 2e-3 else rate
+    return times, float(rate), uniform
+
+
 def _read_gltf(path: Path, animation, fps, reference, time_range) -> Sequence:
-    fps = 30.0 if fps is None else float(fps)
-    if not np.isfinite(fps) or fps <= 0:
-        raise InvalidInputError(f"fps must be positive, got {fps}")
+    requested_fps = fps
+    if fps is not None:
+        fps = float(fps)
+        if not np.isfinite(fps) or fps <= 0:
+            raise InvalidInputError(f"fps must be positive, got {fps}")
     doc = GltfDocument(path)
     scene = _Scene(doc)
     prims = scene.primitives()
@@ -663,17 +734,16 @@ def _read_gltf(path: Path, animation, fps, reference, time_range) -> Sequence:
         t0, t1 = float(time_range[0]), float(time_range[1])
         if not (np.isfinite(t0) and np.isfinite(t1) and t1 >= t0):
             raise InvalidInputError(f"time_range must be (start, end) with end >= start, got {time_range}")
-    # key times are float32: 13.3 s may be stored as 13.2999992; a thousandth of a frame of slack
-    n_frames = int(np.floor((t1 - t0) * fps + 1e-3)) + 1
-    if n_frames > _MAX_FRAMES:
-        raise InvalidInputError(f"{path.name}: {n_frames} frames at {fps} fps is more than {_MAX_FRAMES}")
+    times, rate, uniform = sample_times(channels, t0, t1, fps)
+    n_frames = times.size
     total_points = sum(p.positions.shape[0] for p in prims)
     if n_frames * total_points * 3 > _MAX_VALUES:
         raise InvalidInputError(
             f"{path.name}: {n_frames} frames x {total_points} points is too large to bake at once; "
             "use time_range= or a lower fps"
         )
-    times = t0 + np.arange(n_frames) / fps
+    fps = rate
+    _normalise_skin_weights(prims, path.name)
 
     frames = _evaluate(doc, scene, prims, channels, times)
     ref = _reference(doc, scene, prims, reference, frames)
@@ -692,16 +762,47 @@ def _read_gltf(path: Path, animation, fps, reference, time_range) -> Sequence:
     )
     seq.metadata.update(
         {
-            "source": str(path),
+            "source": path.name,
             "animation": "" if anim is None else (anim.name or f"#{anim_index}"),
             "animation_index": "" if anim_index is None else str(anim_index),
             "duration": repr(duration),
             "start_time": repr(t0),
             "component_names": json.dumps([p.name for p in prims]),
             "up_axis": "Y",
+            "sampling": "keys" if requested_fps is None else "fps",
         }
     )
+    if not uniform:
+        seq.metadata["frame_times"] = json.dumps([round(float(t), 7) for t in times])
     return seq
+
+
+#: a vertex whose skin weights sum this far from 1 is counted in the normalisation warning
+WEIGHT_SUM_TOLERANCE = 1e-2
+
+
+def _normalise_skin_weights(prims, name: str) -> int:
+    """Divide each skinned vertex's weights by their sum, as three.js does on load (a vertex with no
+    weight is bound to its first joint slot); warn naming the count of vertices whose weights summed
+    more than :data:`WEIGHT_SUM_TOLERANCE` away from 1 (integer storage explains less). Returns it."""
+    changed, worst = 0, 0.0
+    for p in prims:
+        if p.weights is None:
+            continue
+        total = np.abs(p.weights).sum(axis=1)
+        off = np.abs(total - 1.0)
+        bad = off > WEIGHT_SUM_TOLERANCE
+        changed += int(np.count_nonzero(bad))
+        worst = max(worst, float(off.max(initial=0.0)))
+        zero = total == 0
+        weights = p.weights / np.where(zero, 1.0, total)[:, None]
+        weights[zero] = 0.0
+        weights[zero, 0] = 1.0
+        p.weights = weights
+    if changed:
+        warnings.warn(f"{name}: the skin weights of {changed} vertices do not sum to 1 (off by up to "
+                      f"{worst:.3g}); normalised as viewers (three.js) do", stacklevel=4)
+    return changed
 
 
 def _animated_state(doc, scene: _Scene, prims, channels, times):
