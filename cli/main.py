@@ -29,7 +29,7 @@ from vhma import __version__
 from vhma.errors import UsageError, VhmaError
 
 #: sub-command modules, in the order ``vhma --help`` lists them
-COMMANDS = ("encode", "decode", "info", "cage", "transfer", "landmarks", "preview", "bench", "demo")
+COMMANDS = ("probe", "encode", "decode", "info", "cage", "transfer", "landmarks", "preview", "bench", "demo")
 
 
 class _ArgumentsRefused(Exception):
