@@ -36,6 +36,12 @@ def register(sub) -> None:
     p.add_argument("--frames", default=None, metavar="A:B", help="frame range to decode")
     p.add_argument("--format", help="output format name (overrides the extension)")
     p.add_argument("--reference", help="the reference shape, for files encoded with --external-reference")
+    p.add_argument("--like", metavar="SOURCE",
+                   help=".glb output: the glTF the file was encoded from; its normals, texture coordinates, "
+                        "colours, materials, textures and names are kept, and the exported frames are checked "
+                        "against its own bake")
+    p.add_argument("--compress", choices=("none", "meshopt"), default="none",
+                   help=".glb output: compress morph targets with EXT_meshopt_compression (default none)")
     add_overwrite_flags(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(handler=run)
@@ -47,25 +53,43 @@ def run(args) -> int:
 
     import vhma
     from vhma.cli.checks import check_output, writable_format
+    from vhma.errors import InvalidInputError, UsageError
     from vhma.sequence import formats, save_sequence
 
     t0 = time.perf_counter()
     fmt = writable_format(args.output, args.format)
     folder = "/" in formats()[fmt].extensions and not Path(args.output).suffix
-    check_output(args.output, inputs=(args.input, args.reference), overwrite=args.overwrite, folder=folder)
+    check_output(args.output, inputs=(args.input, args.reference, args.like), overwrite=args.overwrite,
+                 folder=folder)
+    glb = fmt == "gltf" and str(args.output).lower().endswith(".glb")
+    compress = None if args.compress == "none" else args.compress
+    if (args.like or compress) and not glb:
+        raise UsageError("--like and --compress apply to .glb output")
+    if args.like is not None:
+        if not str(args.like).lower().endswith((".glb", ".gltf")):
+            raise UsageError(f"--like takes the source glTF (.glb, .gltf), got '{Path(args.like).name}'")
+        if not Path(args.like).is_file():
+            raise InvalidInputError(f"--like: {args.like} not found")
+    from vhma.io.gltf_deliver import check_compress
+
+    check_compress(compress)
     f = vhma.open(args.input, reference=args.reference)
     start, stop = parse_range(args.frames, f.n_frames)
     seq = f.to_sequence(start, stop)
-    options = {}
-    fmt = (args.format or "").lower()
-    if fmt in ("gltf", "glb") or str(args.output).lower().endswith((".glb", ".gltf")):
-        # KHR_mesh_quantization adds at most a tenth of the file's bound on top of it (float32 when
-        # the file has no bound)
-        if f.header.has_residuals:
+    delivery = None
+    if glb:
+        delivery = _deliver(args, f, seq, start, stop, compress)
+    else:
+        options = {}
+        if fmt == "gltf" and f.header.has_residuals:
+            # KHR_mesh_quantization adds at most a tenth of the file's bound on top of it (float32 when
+            # the file has no bound)
             options["max_error"] = 0.1 * f.header.max_error
-    save_sequence(seq, args.output, format=args.format, **options)
+        save_sequence(seq, args.output, format=args.format, **options)
     summary = {"input": args.input, "output": args.output, "frames": [start, stop], "points": f.n_points,
                "seconds": time.perf_counter() - t0}
+    if delivery is not None:
+        summary["gltf"] = delivery.to_dict()
     if args.json:
         from vhma.cli.output import print_json
 
@@ -75,4 +99,55 @@ def run(args) -> int:
 
         say(args, f"{args.output}: frames {start}:{stop} of {f.n_frames}, {f.n_points} points "
                   f"({summary['seconds']:.2f} s)")
+        if delivery is not None:
+            from vhma.cli.output import plural
+
+            diag = f.header.diagonal or 1.0
+            say(args, f"  {plural(delivery.targets, 'morph target')} ({delivery.target_bits}-bit) with "
+                      f"{delivery.frames} x {delivery.targets} weights, {delivery.duration_seconds:.4g} s; every point "
+                      f"within {100 * delivery.max_error / diag:.4g}% of the bounding-box diagonal of the "
+                      f"{delivery.compared_with}" + (", normals kept" if delivery.normals else "")
+                      + (f", {plural(delivery.materials, 'material')}, {plural(delivery.images, 'image')}"
+                         if args.like else ""))
     return 0
+
+
+def frame_times(metadata: dict, n_frames: int, fps: float):
+    """Times (s) of a file's frames: the source clip's key times when recorded, else ``start + i / fps``."""
+    import json
+
+    import numpy as np
+
+    try:
+        times = np.asarray(json.loads(metadata["frame_times"]), dtype=np.float64)
+        if times.shape == (n_frames,) and np.all(np.diff(times) > 0):
+            return times
+    except (KeyError, TypeError, ValueError):
+        pass
+    try:
+        start = float(metadata.get("start_time", 0.0))
+    except (TypeError, ValueError):
+        start = 0.0
+    return start + np.arange(n_frames) / fps
+
+
+def _deliver(args, f, seq, start: int, stop: int, compress):
+    """The .glb deliverable: low-rank morph targets, the source's static parts with --like."""
+    from vhma.io.gltf_deliver import write_deliverable
+
+    stored = dict((f.meta or {}).get("metadata", {}) or {})
+    times = frame_times(stored, f.n_frames, f.header.fps)[start:stop]
+    animation = stored.get("animation_index")
+    animation = int(animation) if isinstance(animation, str) and animation.isdigit() else None
+    if f.header.has_residuals:
+        bound = f.header.max_error
+        tolerance = 0.1 * bound  # against the decoded frames, when no source is given
+    else:
+        bound = None
+        tolerance = 1e-6 * (f.header.diagonal or 1.0)
+    if f.reference_method == "draco-reordered" and args.like:
+        from vhma.errors import UsageError
+
+        raise UsageError("--like needs the source's point order; this file was encoded with --reorder")
+    return write_deliverable(seq, args.output, tolerance, like=args.like, animation=animation, times=times,
+                             bound=bound, compress=compress)

@@ -359,6 +359,8 @@ class _Primitive:
     weights: np.ndarray | None = None  # (n, J)
     skin: int | None = None
     extras: dict = field(default_factory=dict)
+    mesh: int | None = None  # the source mesh and primitive index (for writers that keep its attributes)
+    primitive: int | None = None
 
 
 def _triangles(mode: int, idx: np.ndarray, name: str) -> np.ndarray | None:
@@ -467,7 +469,9 @@ class _Scene:
                 extras = prim.extras if isinstance(prim.extras, dict) else {}
                 if isinstance(extras.get("name"), str):  # vhma's writer keeps component names here
                     label = extras["name"]
-                out.append(self._primitive(ni, node, mesh, prim, label))
+                result = self._primitive(ni, node, mesh, prim, label)
+                result.mesh, result.primitive = node.mesh, pi
+                out.append(result)
         return out
 
     def _primitive(self, ni, node, mesh, prim, label) -> _Primitive:

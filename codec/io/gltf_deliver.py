@@ -1,0 +1,586 @@
+"""glTF 2.0 export as a deliverable: the decoded animation as K low-rank morph targets, with the source's
+static parts (``vhma decode x.vhma -o y.glb --like SOURCE.glb``).
+
+Animation
+---------
+The frames' displacements from the reference, ``X = frames - reference`` (F, 3m), are factorised by
+an SVD, ``X ~ U_K S_K V_K^T``; the K rows of ``S_K V_K^T`` become K morph targets and ``U_K`` the
+F x K weights of one ``weights`` channel keyed at the frame times (the source clip's key times when
+the file records them, else ``i / fps``), so the file grows with F x K + K x m rather than F x F
+and F x m. Each target is stored as normalized 8- or 16-bit integers scaled to its own largest value
+(the scale goes into its weights), or float32 where integers cannot meet the tolerance; the base
+positions as float32. K is the smallest rank (and the fewest bits) for which every point of every
+frame, as a viewer computes it (float32 included), is within the tolerance of the frames compared
+with: the source's own bake at the same times, within the file's bound, when a source is given and
+the decoded frames are within the bound of it (the end-to-end guarantee); otherwise the decoded
+frames, within ``tolerance``.
+
+Static parts (``like=``)
+------------------------
+Given the glTF the animation was encoded from, each of its drawn primitives (one component of the
+decoded frames, in the reader's order) keeps its node and mesh names, material, texture
+coordinates, vertex colours and indices; materials, textures, samplers and images (embedded in the
+output) are copied. The skeleton is not: frames are world-space positions, so the nodes carry no
+transform but the shared quantization scale. Normals are the source's, posed per frame as a viewer
+poses them (skinning, morph normals, node rotation) and stored as morph normals on the same K weights
+(a least-squares fit, 8-bit). Tangents are left out (they would not follow the deformation).
+
+Writing needs no third-party package; ``compress="meshopt"`` compresses the morph targets and weights
+with ``EXT_meshopt_compression`` through the ``meshopt`` binding.
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import json
+import mimetypes
+import struct
+import warnings
+from os import PathLike
+from pathlib import Path
+from urllib.parse import unquote
+
+import numpy as np
+
+from ..atomic import atomic_write
+from ..errors import InvalidInputError, UnsupportedFeatureError
+from ..sequence import Sequence
+from .gltf import GltfDocument, _channels, _decode_draco, _evaluate, _normalise_skin_weights, _pick_animation, _pose
+from .gltf import _Scene as Scene
+from .gltf_write import _component_names, _primitive_ranges, _version
+
+__all__ = ["write_deliverable", "DeliveryReport", "low_rank_targets", "bake_at"]
+
+_ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
+_FLOAT, _BYTE, _SHORT, _UINT, _USHORT = 5126, 5120, 5122, 5125, 5123
+_GLB_MAGIC, _CHUNK_JSON, _CHUNK_BIN = 0x46546C67, 0x4E4F534A, 0x004E4942
+#: relative float32 rounding a viewer adds when it sums base and targets (a few ulps of the magnitude)
+_F32 = 4 * float(np.finfo(np.float32).eps)
+#: extensions of the source kept with its materials and textures
+_MATERIAL_PREFIXES = ("KHR_materials_", "KHR_texture_", "EXT_texture_")
+
+
+@dataclasses.dataclass
+class DeliveryReport:
+    """What :func:`write_deliverable` wrote."""
+
+    path: str
+    bytes: int
+    frames: int
+    points: int
+    targets: int
+    target_bits: int
+    max_error: float
+    tolerance: float
+    compared_with: str
+    normals: bool
+    materials: int
+    images: int
+    duration_seconds: float
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+# ---- the source -----------------------------------------------------------------------------------
+
+
+def bake_at(path: str | PathLike, animation, times: np.ndarray):
+    """``(frames (F, m, 3), normals (F, m, 3) or None, doc, prims)`` of a glTF clip at ``times`` (s).
+
+    The same evaluation as :func:`vhma.io.gltf.read_gltf` (skin weights normalised as viewers do),
+    at the given times; normals posed the same way (linear part only), unit length, where every
+    primitive has them.
+    """
+    doc = GltfDocument(Path(path))
+    scene = Scene(doc)
+    prims = scene.primitives()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _normalise_skin_weights(prims, doc.path.name)
+    _, anim = _pick_animation(doc, animation)
+    channels = _channels(doc, anim) if anim is not None else []
+    times = np.asarray(times, dtype=np.float64)
+    frames = _evaluate(doc, scene, prims, channels, times)
+    normals = _posed_normals(doc, scene, prims, channels, times)
+    return frames, normals, doc, prims
+
+
+def _source_attributes(doc: GltfDocument, p) -> dict[str, np.ndarray]:
+    """The primitive's vertex attributes other than positions and skinning, as float arrays."""
+    prim = doc.gltf.meshes[p.mesh].primitives[p.primitive]
+    draco = (prim.extensions or {}).get("KHR_draco_mesh_compression")
+    out: dict[str, np.ndarray] = {}
+    if draco is not None:
+        _, _, data = _decode_draco(doc, draco, f"{doc.path.name}: {p.name}")
+        for name, values in data.items():
+            out[name] = np.asarray(values, dtype=np.float64).reshape(p.positions.shape[0], -1)
+    else:
+        attrs = prim.attributes
+        names = ["NORMAL"] + [f"TEXCOORD_{i}" for i in range(8)] + [f"COLOR_{i}" for i in range(8)]
+        for name in names:
+            index = getattr(attrs, name, None)
+            if index is not None:
+                out[name] = doc.accessor(index)
+    return {k: v for k, v in out.items() if k == "NORMAL" or k.startswith(("TEXCOORD_", "COLOR_"))}
+
+
+def _normal_targets(doc, p) -> np.ndarray | None:
+    prim = doc.gltf.meshes[p.mesh].primitives[p.primitive]
+    if not prim.targets:
+        return None
+    out = []
+    for tgt in prim.targets:
+        index = tgt.get("NORMAL") if isinstance(tgt, dict) else getattr(tgt, "NORMAL", None)
+        out.append(np.zeros_like(p.positions) if index is None else doc.accessor(index))
+    return np.stack(out)
+
+
+def _posed_normals(doc, scene, prims, channels, times) -> np.ndarray | None:
+    from .gltf import _animated_state
+
+    normals = []
+    for p in prims:
+        if p.mesh is None:
+            return None
+        attrs = _source_attributes(doc, p)
+        if "NORMAL" not in attrs or attrs["NORMAL"].shape != p.positions.shape:
+            return None
+        normals.append((p, attrs["NORMAL"]))
+    t, r, s, anim_weights = _animated_state(doc, scene, prims, channels, times)
+    glob = scene.globals(t, r, s)
+    parts = []
+    for p, n in normals:
+        targets = _normal_targets(doc, p) if p.targets is not None else None
+        as_points = dataclasses.replace(p, positions=n, targets=targets)
+        origin = dataclasses.replace(p, positions=np.zeros_like(n),
+                                     targets=None if targets is None else np.zeros_like(targets))
+        w = anim_weights.get(p.node)
+        posed = _pose(doc, as_points, glob, w, times.size) - _pose(doc, origin, glob, w, times.size)
+        length = np.linalg.norm(posed, axis=2, keepdims=True)
+        parts.append(posed / np.where(length > 0, length, 1.0))
+    return np.concatenate(parts, axis=1)
+
+
+# ---- the factorisation ----------------------------------------------------------------------------
+
+
+def _quantized(values: np.ndarray, bits: int) -> tuple[np.ndarray, float]:
+    """Normalized signed integers of ``values`` and the scale they were divided by (the largest |value|);
+    ``bits=32``: float32 values, scale 1."""
+    if bits == 32:
+        return values.astype(np.float32), 1.0
+    scale = float(np.max(np.abs(values))) if values.size else 0.0
+    if scale == 0.0:
+        return np.zeros(values.shape, dtype=np.int8 if bits == 8 else np.int16), 0.0
+    limit = 2 ** (bits - 1) - 1
+    q = np.rint(values / scale * limit).astype(np.int8 if bits == 8 else np.int16)
+    return q, scale
+
+
+def _dequantized(q: np.ndarray, bits: int) -> np.ndarray:
+    """What a viewer reads: ``max(q / (2^(b-1) - 1), -1)`` for normalized integers, float32 as is."""
+    if bits == 32:
+        return q.astype(np.float64)
+    return np.maximum(q.astype(np.float64) / (2 ** (bits - 1) - 1), -1.0)
+
+
+def low_rank_targets(frames: np.ndarray, reference: np.ndarray, compare: np.ndarray, tolerance: float,
+                     max_rank: int | None = None):
+    """The smallest K (and target bits) whose quantized morph-target animation is within ``tolerance``.
+
+    Returns
+    -------
+    dict
+        ``rank``, ``bits`` (8 or 16: normalized integers; 32: float32), ``targets`` (K, m, 3),
+        ``scales`` (K,), ``weights`` (F, K) float32 (each target's scale folded in), ``base`` (m, 3)
+        float32, ``error`` (the largest distance of a reconstructed point from ``compare``).
+    """
+    n_frames, m = frames.shape[:2]
+    base = reference.astype(np.float32)
+    disp = (frames - base.astype(np.float64)[None]).reshape(n_frames, -1)
+    u, s, vt = np.linalg.svd(disp, full_matrices=False)
+    magnitude = float(np.max(np.abs(frames))) if frames.size else 0.0
+    slack = _F32 * magnitude
+    limit = min(max_rank or len(s), len(s))
+
+    def build(k: int, bits: int):
+        targets = (s[:k, None] * vt[:k]).reshape(k, m, 3)
+        qs, scales = zip(*(_quantized(t, bits) for t in targets)) if k else ((), ())
+        q = np.stack(qs) if k else np.zeros((0, m, 3), dtype=np.int16)
+        scales = np.asarray(scales, dtype=np.float64)
+        weights = (u[:, :k] * scales[None]).astype(np.float32)
+        recon = base.astype(np.float64)[None] + np.einsum(
+            "fk,knc->fnc", weights.astype(np.float64), _dequantized(q, bits)) if k else \
+            np.broadcast_to(base.astype(np.float64), frames.shape)
+        error = float(np.max(np.linalg.norm(recon - compare, axis=2))) + slack
+        return {"rank": k, "bits": bits, "targets": q, "scales": scales, "weights": weights, "base": base,
+                "error": error}
+
+    def fits(k: int):
+        for bits in (8, 16, 32):
+            result = build(k, bits)
+            if result["error"] <= tolerance:
+                return result
+        return None
+
+    if (found := fits(0)) is not None:
+        return found
+    lo, hi, best = 0, 1, None  # doubling, then bisection on the smallest rank that fits
+    while hi < limit and (best := fits(hi)) is None:
+        lo, hi = hi, min(2 * hi, limit)
+    if best is None:
+        best = fits(limit)
+        if best is None:
+            result = build(limit, 32)
+            raise InvalidInputError(
+                f"no morph-target animation of rank <= {limit} is within {tolerance:.4g} "
+                f"(the closest is {result['error']:.4g} away)")
+        lo, hi = lo, limit
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        result = fits(mid)
+        if result is not None:
+            best, hi = result, mid
+        else:
+            lo = mid
+    return best
+
+
+def _normal_fit(normals: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit base normals and K morph normals on ``weights``: ``N_f ~ N_base + sum_k w_fk T_k``, least
+    squares; ``N_base`` is the fit at zero weights (the reference pose), normalized as NORMAL must be."""
+    n_frames, m = normals.shape[:2]
+    k = weights.shape[1]
+    flat = normals.reshape(n_frames, -1)
+    design = np.column_stack([np.ones(n_frames), weights.astype(np.float64)])
+    coef, *_ = np.linalg.lstsq(design, flat, rcond=None)
+    base = coef[0].reshape(m, 3)
+    length = np.linalg.norm(base, axis=1, keepdims=True)
+    fallback = normals.mean(axis=0)
+    base = np.where(length > 1e-6, base / np.where(length > 0, length, 1.0), fallback)
+    length = np.linalg.norm(base, axis=1, keepdims=True)
+    base = np.where(length > 1e-6, base / np.where(length > 0, length, 1.0), [0.0, 0.0, 1.0])
+    if k == 0:
+        return base, np.zeros((0, m, 3))
+    fit, *_ = np.linalg.lstsq(weights.astype(np.float64), flat - base.reshape(1, -1), rcond=None)
+    return base, fit.reshape(k, m, 3)
+
+
+# ---- writing --------------------------------------------------------------------------------------
+
+
+class _Bin:
+    def __init__(self) -> None:
+        self.data = bytearray()
+        self.views: list[dict] = []
+
+    def add(self, raw: bytes, target: int | None = None, stride: int | None = None,
+            meshopt: tuple[int, int] | None = None) -> int:
+        while len(self.data) % 4:
+            self.data.append(0)
+        view = {"buffer": 0, "byteOffset": len(self.data), "byteLength": len(raw)}
+        if meshopt is not None:  # (count, stride): the bytes are meshopt-compressed into buffer 0
+            count, row = meshopt
+            view = {"buffer": 1, "byteLength": count * row, "byteStride": row,
+                    "extensions": {"EXT_meshopt_compression": {
+                        "buffer": 0, "byteOffset": len(self.data), "byteLength": len(raw), "byteStride": row,
+                        "count": count, "mode": "ATTRIBUTES"}}}
+        else:
+            if target is not None:
+                view["target"] = target
+            if stride is not None:
+                view["byteStride"] = stride
+        self.data += raw
+        self.views.append(view)
+        return len(self.views) - 1
+
+
+def _padded(values: np.ndarray, dtype: str) -> tuple[np.ndarray, int]:
+    """Rows of ``values`` padded to 4-byte elements (vertex attribute alignment)."""
+    width = values.shape[1]
+    item = np.dtype(dtype).itemsize
+    cols = width if (width * item) % 4 == 0 else width + (-(width * item) % 4) // item
+    out = np.zeros((values.shape[0], cols), dtype=dtype)
+    out[:, :width] = values
+    return out, cols * item
+
+
+def _embed_images(doc: GltfDocument | None, binary: _Bin) -> list[dict]:
+    if doc is None:
+        return []
+    images = []
+    for i, im in enumerate(doc.gltf.images or []):
+        entry = {k: v for k, v in (("name", im.name), ("mimeType", im.mimeType)) if v}
+        if im.bufferView is not None:
+            data, start, length, _ = doc.buffer_view(im.bufferView)
+            raw = bytes(data[start : start + length])
+        elif (im.uri or "").startswith("data:"):
+            head, _, payload = im.uri.partition(",")
+            raw = base64.b64decode(payload)
+            entry.setdefault("mimeType", head[5:].split(";")[0] or "image/png")
+        elif im.uri:
+            file = doc.path.parent / unquote(im.uri)
+            if not file.is_file():
+                raise InvalidInputError(f"{doc.path.name}: image {i} ({im.uri}) not found beside it")
+            raw = file.read_bytes()
+            entry.setdefault("mimeType", mimetypes.guess_type(file.name)[0] or "image/png")
+        else:
+            raise InvalidInputError(f"{doc.path.name}: image {i} has neither a bufferView nor a uri")
+        entry["bufferView"] = binary.add(raw)
+        images.append(entry)
+    return images
+
+
+def _copied(doc: GltfDocument | None, key: str) -> list:
+    if doc is None:
+        return []
+    raw = json.loads(doc.gltf.to_json()).get(key) or []
+    return raw
+
+
+def write_deliverable(
+    seq: Sequence,
+    path: str | PathLike,
+    tolerance: float,
+    like: str | PathLike | None = None,
+    animation=None,
+    times: np.ndarray | None = None,
+    bound: float | None = None,
+    compress: str | None = None,
+) -> DeliveryReport:
+    """Write ``seq`` as a ``.glb`` of K low-rank morph targets, with ``like``'s static parts (atomic).
+
+    Parameters
+    ----------
+    seq : Sequence
+        The decoded frames (components in the reader's order of ``like``'s primitives).
+    path : str or path-like
+        Output ``.glb``.
+    tolerance : float
+        Largest distance of an exported point from the decoded frames, when they are the reference.
+    like : str or path-like, optional
+        The glTF the frames were read from: its materials, textures, attributes and names are kept.
+    animation : str or int, optional
+        The clip of ``like`` the frames are (its index or name).
+    times : ndarray (F,), optional
+        Frame times in seconds (default ``i / fps``).
+    bound : float, optional
+        The file's error bound: when ``like`` is given and matches, every exported point is kept
+        within it of ``like``'s own bake at ``times`` (the end-to-end guarantee).
+    compress : {None, "meshopt"}
+        Compress morph targets and weights with EXT_meshopt_compression.
+    """
+    path = Path(path)
+    if path.suffix.lower() != ".glb":
+        raise InvalidInputError(f"the deliverable is a binary glTF (.glb), got '{path.name}'")
+    if compress not in (None, "meshopt"):
+        raise InvalidInputError(f"compress must be None or 'meshopt', got {compress!r}")
+    seq.validate_finite()
+    n_frames, m = seq.n_frames, seq.n_points
+    times = np.arange(n_frames) / seq.fps if times is None else np.asarray(times, dtype=np.float64)
+    if times.shape != (n_frames,) or np.any(np.diff(times) <= 0):
+        raise InvalidInputError("frame times must be increasing, one per frame")
+    doc = prims = normals = None
+    compare, limit, compared_with = seq.frames, tolerance, "decoded frames"
+    if like is not None:
+        bake, normals, doc, prims = bake_at(like, animation, times)
+        if bake.shape != seq.frames.shape:
+            raise InvalidInputError(f"{Path(like).name} bakes to {bake.shape[1]} points; the file decodes to {m} "
+                                    "(was it encoded from another clip, or with --reorder?)")
+        if bound is not None:
+            within = float(np.max(np.linalg.norm(seq.frames - bake, axis=2)))
+            if within <= bound:
+                compare, limit, compared_with = bake, bound, f"{Path(like).name} baked at the frame times"
+    try:
+        fit = low_rank_targets(seq.frames, seq.reference, compare, limit)
+    except InvalidInputError:
+        if compare is seq.frames:
+            raise
+        # the decoded frames use nearly all of the bound: keep within the tolerance of them instead
+        compare, limit, compared_with = seq.frames, tolerance, "decoded frames"
+        fit = low_rank_targets(seq.frames, seq.reference, compare, limit)
+    k, bits = fit["rank"], fit["bits"]
+    base, q, weights = fit["base"], fit["targets"], fit["weights"]
+    normal_base = normal_targets = None
+    sigma = 1.0  # the nodes' scale: mesh units are world units / sigma (keeps morph normals within [-1, 1])
+    if normals is not None:
+        normal_base, normal_targets = _normal_fit(normals, weights)
+        largest = float(np.max(np.abs(normal_targets))) if normal_targets.size else 0.0
+        if largest > 1.0:
+            sigma = 1.0 / largest
+            base = (base.astype(np.float64) / sigma).astype(np.float32)
+            weights = (weights.astype(np.float64) / sigma).astype(np.float32)
+            normal_targets = normal_targets * sigma
+
+    binary = _Bin()
+    accessors: list[dict] = []
+
+    def accessor(view, ctype, count, type_, lo=None, hi=None, normalized=False):
+        acc = {"bufferView": view, "componentType": ctype, "count": int(count), "type": type_}
+        if normalized:
+            acc["normalized"] = True
+        if lo is not None:
+            acc["min"], acc["max"] = lo, hi
+        accessors.append(acc)
+        return len(accessors) - 1
+
+    def vertex(values, dtype, ctype, type_, normalized=False, minmax=False, compressible=False):
+        rows, stride = _padded(np.ascontiguousarray(values), dtype)
+        width = values.shape[1]
+        lo = hi = None
+        if minmax:
+            lo, hi = rows[:, :width].min(0).tolist(), rows[:, :width].max(0).tolist()
+            if np.dtype(dtype).kind == "f":
+                lo, hi = [float(v) for v in lo], [float(v) for v in hi]
+        if compressible and compress == "meshopt":
+            import meshopt  # the writer's optional dependency, checked in write_deliverable's caller
+
+            view = binary.add(meshopt.encode_gltf_buffer(rows, "ATTRIBUTES"), meshopt=(rows.shape[0], stride))
+        else:
+            view = binary.add(rows.tobytes(), _ARRAY_BUFFER, stride)
+        return accessor(view, ctype, values.shape[0], type_, lo, hi, normalized)
+
+    tdtype, tctype = {8: ("<i1", _BYTE), 16: ("<i2", _SHORT), 32: ("<f4", _FLOAT)}[bits]
+    ranges = _primitive_ranges(seq) if prims is None else _like_ranges(prims)
+    names = _component_names(seq)
+    nodes, meshes = [], []
+    materials = _copied(doc, "materials")
+    for c, (a, b, faces) in enumerate(ranges):
+        p = None if prims is None else prims[c]
+        prim: dict = {"attributes": {"POSITION": vertex(base[a:b], "<f4", _FLOAT, "VEC3", minmax=True)}}
+        if normal_base is not None:
+            prim["attributes"]["NORMAL"] = vertex(normal_base[a:b].astype(np.float32), "<f4", _FLOAT, "VEC3")
+        if p is not None:
+            for name, values in _source_attributes(doc, p).items():
+                if name == "NORMAL":
+                    continue
+                if name.startswith("COLOR_") and values.shape[1] not in (3, 4):
+                    continue
+                width = {2: "VEC2", 3: "VEC3", 4: "VEC4"}.get(values.shape[1])
+                if width is None or name.startswith("TEXCOORD_") and values.shape[1] != 2:
+                    continue
+                prim["attributes"][name] = vertex(values.astype(np.float32), "<f4", _FLOAT, width)
+            src = doc.gltf.meshes[p.mesh].primitives[p.primitive]
+            if src.material is not None and 0 <= src.material < len(materials):
+                prim["material"] = src.material
+        if faces is not None:
+            big = b - a > 65535
+            idx = np.ascontiguousarray(faces.reshape(-1), dtype="<u4" if big else "<u2")
+            raw = idx.tobytes()
+            raw += b"\0" * (-len(raw) % 4)
+            prim["indices"] = accessor(binary.add(raw, _ELEMENT_ARRAY_BUFFER), _UINT if big else _USHORT,
+                                       idx.size, "SCALAR")
+            prim["mode"] = 4
+        else:
+            prim["mode"] = 0
+        if k:
+            prim["targets"] = []
+            for i in range(k):
+                target = {"POSITION": vertex(q[i, a:b], tdtype, tctype, "VEC3", normalized=bits != 32,
+                                             minmax=True, compressible=True)}
+                if normal_targets is not None:
+                    nq = np.rint(np.clip(normal_targets[i, a:b], -1.0, 1.0) * 127).astype(np.int8)
+                    target["NORMAL"] = vertex(nq, "<i1", _BYTE, "VEC3", normalized=True, compressible=True)
+                prim["targets"].append(target)
+        mesh_name = names.get((a, b))
+        node_name = None
+        if p is not None:
+            node_name = doc.gltf.nodes[p.node].name
+            mesh_name = doc.gltf.meshes[p.mesh].name or mesh_name
+        mesh = {"primitives": [prim]}
+        if mesh_name:
+            mesh["name"] = mesh_name
+        if k:
+            mesh["weights"] = [0.0] * k
+            mesh["extras"] = {"targetNames": [f"component_{i + 1:03d}" for i in range(k)]}
+        meshes.append(mesh)
+        node = {"mesh": len(meshes) - 1}
+        if sigma != 1.0:
+            node["scale"] = [sigma, sigma, sigma]
+        if node_name:
+            node["name"] = node_name
+        nodes.append(node)
+
+    doc_json: dict = {
+        "asset": {"version": "2.0", "generator": f"vhma {_version()}"},
+        "scene": 0,
+        "scenes": [{"nodes": list(range(len(nodes)))}],
+        "nodes": nodes,
+        "meshes": meshes,
+    }
+    images = _embed_images(doc, binary)
+    for key, value in (("materials", materials), ("textures", _copied(doc, "textures")),
+                       ("samplers", _copied(doc, "samplers")), ("images", images)):
+        if value:
+            doc_json[key] = value
+    if k and n_frames > 1:
+        t = times.astype("<f4")
+        t_acc = accessor(binary.add(t.tobytes()), _FLOAT, t.size, "SCALAR", [float(t[0])], [float(t[-1])])
+        w = np.ascontiguousarray(weights, dtype="<f4")
+        w_acc = accessor(binary.add(w.tobytes()), _FLOAT, w.size, "SCALAR")
+        clip = seq.metadata.get("animation") or "vhma"
+        doc_json["animations"] = [{
+            "name": clip,
+            "samplers": [{"input": t_acc, "output": w_acc, "interpolation": "LINEAR"} for _ in nodes],
+            "channels": [{"sampler": i, "target": {"node": i, "path": "weights"}} for i in range(len(nodes))],
+        }]
+    used = {"KHR_mesh_quantization"} if k else set()
+    if doc is not None:
+        used |= {e for e in (doc.gltf.extensionsUsed or []) if e.startswith(_MATERIAL_PREFIXES)}
+    required = set(used & {"KHR_mesh_quantization"})
+    if doc is not None:
+        required |= {e for e in (doc.gltf.extensionsRequired or []) if e in used}
+    if compress == "meshopt" and any("extensions" in v for v in binary.views):
+        used.add("EXT_meshopt_compression")
+        required.add("EXT_meshopt_compression")
+    if used:
+        doc_json["extensionsUsed"] = sorted(used)
+    if required:
+        doc_json["extensionsRequired"] = sorted(required)
+    doc_json["extras"] = {"vhma": {"frames": n_frames, "points": m, "morph_targets": k, "target_bits": bits,
+                                   "max_position_error": fit["error"], "compared_with": compared_with}}
+    doc_json["accessors"] = accessors
+    doc_json["bufferViews"] = binary.views
+    while len(binary.data) % 4:
+        binary.data.append(0)
+    doc_json["buffers"] = [{"byteLength": len(binary.data)}]
+    fallback = [v for v in binary.views if v["buffer"] == 1]
+    if fallback:
+        size = 0
+        for v in fallback:
+            size = (size + 3) // 4 * 4
+            v["byteOffset"] = size
+            size += v["byteLength"]
+        doc_json["buffers"].append({"byteLength": size, "extensions": {"EXT_meshopt_compression": {"fallback": True}}})
+    text = json.dumps(doc_json, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 4)
+    total = 12 + 8 + len(text) + 8 + len(binary.data)
+    with atomic_write(path) as fh:
+        fh.write(struct.pack("<III", _GLB_MAGIC, 2, total))
+        fh.write(struct.pack("<II", len(text), _CHUNK_JSON) + text)
+        fh.write(struct.pack("<II", len(binary.data), _CHUNK_BIN) + bytes(binary.data))
+    return DeliveryReport(
+        path=str(path), bytes=total, frames=n_frames, points=m, targets=k, target_bits=bits,
+        max_error=fit["error"], tolerance=limit, compared_with=compared_with, normals=normal_base is not None,
+        materials=len(materials), images=len(images), duration_seconds=float(times[-1] - times[0]))
+
+
+def _like_ranges(prims) -> list[tuple[int, int, np.ndarray | None]]:
+    out, offset = [], 0
+    for p in prims:
+        n = p.positions.shape[0]
+        out.append((offset, offset + n, p.faces))
+        offset += n
+    return out
+
+
+def check_compress(compress: str | None) -> None:
+    """Refuse ``compress="meshopt"`` without the ``meshopt`` binding (before any work)."""
+    if compress == "meshopt":
+        try:
+            import meshopt  # noqa: F401
+        except ImportError:
+            raise UnsupportedFeatureError('--compress meshopt needs meshoptimizer\'s encoder: pip install meshopt '
+                                          '(or pip install "vhma[gltf]")') from None

@@ -1,0 +1,307 @@
+"""glTF round trips worth shipping: clips, key times, weights, meshopt input, the low-rank deliverable."""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import shutil
+import subprocess
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import vhma
+from vhma.cli.main import main
+from vhma.encoder import fallback_cage
+from vhma.synthetic import bending_tube
+
+pytest.importorskip("pygltflib", reason="glTF needs pygltflib (pip install 'vhma[gltf]')")
+
+from vhma.io.gltf import read_gltf  # noqa: E402
+from vhma.io.gltf_deliver import bake_at, low_rank_targets  # noqa: E402
+
+#: uneven key times whose last is not a multiple of 1/30 s (the reader used to drop it)
+KEYS = np.array([0.0, 0.3, 0.7, 1.25], np.float32)
+
+
+class _Doc:
+    def __init__(self):
+        self.blob = bytearray()
+        self.doc = {"asset": {"version": "2.0"}, "bufferViews": [], "accessors": [], "scene": 0}
+
+    def view(self, raw: bytes, **extra) -> int:
+        while len(self.blob) % 4:
+            self.blob.append(0)
+        self.doc["bufferViews"].append({"buffer": 0, "byteOffset": len(self.blob), "byteLength": len(raw), **extra})
+        self.blob += raw
+        return len(self.doc["bufferViews"]) - 1
+
+    def accessor(self, array, kind, component=5126, **extra) -> int:
+        dtype = {5126: "<f4", 5123: "<u2", 5121: "u1"}[component]
+        arr = np.ascontiguousarray(array, dtype=dtype)
+        acc = {"bufferView": self.view(arr.tobytes()), "componentType": component,
+               "count": arr.shape[0] if kind != "SCALAR" else arr.size, "type": kind, **extra}
+        if kind == "VEC3" and component == 5126:
+            acc["min"], acc["max"] = arr.min(0).tolist(), arr.max(0).tolist()
+        if kind == "SCALAR" and component == 5126:
+            acc["min"], acc["max"] = [float(arr.min())], [float(arr.max())]
+        self.doc["accessors"].append(acc)
+        return len(self.doc["accessors"]) - 1
+
+    def write(self, path: Path) -> Path:
+        self.doc["buffers"] = [{"byteLength": len(self.blob),
+                                "uri": "data:application/octet-stream;base64," + base64.b64encode(self.blob).decode()}]
+        path.write_text(json.dumps(self.doc))
+        return path
+
+
+def _png() -> bytes:
+    from PIL import Image
+
+    out = io.BytesIO()
+    Image.new("RGB", (4, 4), (200, 80, 40)).save(out, format="PNG")
+    return out.getvalue()
+
+
+def _vertex_normals(points, faces):
+    n = np.zeros_like(points)
+    tri = points[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    for c in range(3):
+        np.add.at(n, faces[:, c], fn)
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def _tube_source(tmp_path, weight_scale=1.0, name="tube.gltf") -> Path:
+    """A morphing tube with normals (and morph normals), UVs, a textured material, two named clips."""
+    seq = bending_tube(n_frames=3, rings=8, segments=8)
+    base = seq.reference.astype(np.float32)
+    d = _Doc()
+    faces = seq.faces
+    targets = []
+    for f in (1, 2):
+        disp = (seq.frames[f] - seq.reference).astype(np.float32)
+        dn = (_vertex_normals(seq.frames[f], faces) - _vertex_normals(seq.reference, faces)).astype(np.float32)
+        targets.append({"POSITION": d.accessor(disp, "VEC3"), "NORMAL": d.accessor(dn, "VEC3")})
+    uv = np.column_stack([np.linspace(0, 1, len(base)), np.linspace(1, 0, len(base))]).astype(np.float32)
+    prim = {"attributes": {"POSITION": d.accessor(base, "VEC3"),
+                           "NORMAL": d.accessor(_vertex_normals(seq.reference, faces).astype(np.float32), "VEC3"),
+                           "TEXCOORD_0": d.accessor(uv, "VEC2")},
+            "indices": d.accessor(faces.reshape(-1), "SCALAR", 5123), "material": 0, "targets": targets}
+    d.doc["meshes"] = [{"name": "tube_mesh", "primitives": [prim], "weights": [0.0, 0.0]}]
+    d.doc["nodes"] = [{"name": "tube_node", "mesh": 0}]
+    d.doc["scenes"] = [{"nodes": [0]}]
+    d.doc["images"] = [{"bufferView": d.view(_png()), "mimeType": "image/png"}]
+    d.doc["samplers"] = [{"magFilter": 9729}]
+    d.doc["textures"] = [{"source": 0, "sampler": 0}]
+    d.doc["materials"] = [{"name": "skin", "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}]
+    w = np.array([[0, 0], [0.6, 0], [0.2, 0.9], [0, weight_scale]], np.float32)
+    keys = d.accessor(KEYS, "SCALAR")
+    keys2 = d.accessor(np.array([0.0, 0.5], np.float32), "SCALAR")
+    d.doc["animations"] = [
+        {"name": "bend", "samplers": [{"input": keys, "output": d.accessor(w.reshape(-1), "SCALAR")}],
+         "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}]},
+        {"name": "twitch", "samplers": [{"input": keys2, "output": d.accessor(np.array([0, 0, 1, 0], np.float32),
+                                                                               "SCALAR")}],
+         "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}]},
+    ]
+    return d.write(tmp_path / name)
+
+
+def _cage(tmp_path, src):
+    path = tmp_path / "cage.obj"
+    frames = np.concatenate([read_gltf(src, animation=i, fps=30).frames for i in (0, 1)])
+    fallback_cage(frames.reshape(-1, 3)).save(path)
+    return path
+
+
+# ---- reading --------------------------------------------------------------------------------------
+
+
+def test_default_keeps_the_clips_own_key_times_last_included(tmp_path):
+    src = _tube_source(tmp_path)
+    seq = read_gltf(src)
+    assert seq.n_frames == KEYS.size
+    times = json.loads(seq.metadata["frame_times"])
+    np.testing.assert_allclose(times, KEYS, atol=1e-6)
+    frames, _, _, _ = bake_at(src, 0, KEYS.astype(np.float64))
+    np.testing.assert_allclose(seq.frames, frames, atol=1e-9)
+    # --fps resamples explicitly, still ending on the last key: the duration is kept
+    at30 = read_gltf(src, fps=30)
+    assert (at30.n_frames - 1) / at30.fps == pytest.approx(1.25, abs=1e-6)
+    np.testing.assert_allclose(at30.frames[-1], seq.frames[-1], atol=1e-9)
+
+
+def test_skin_weights_normalised_with_a_warning_naming_the_count(tmp_path):
+    from test_io_gltf import _skinned_and_morphed
+
+    src = _skinned_and_morphed(tmp_path)
+    doc = json.loads(src.read_text())
+    good = read_gltf(src, fps=1)
+    blob = bytearray(base64.b64decode(doc["buffers"][0]["uri"].split(",", 1)[1]))
+    acc = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["WEIGHTS_0"]]
+    start = doc["bufferViews"][acc["bufferView"]]["byteOffset"]
+    weights = np.frombuffer(bytes(blob[start : start + 64]), "<f4").reshape(4, 4).copy()
+    weights[[1, 3]] *= 0.5  # two vertices whose weights sum to 0.5
+    blob[start : start + 64] = weights.astype("<f4").tobytes()
+    doc["buffers"][0]["uri"] = "data:application/octet-stream;base64," + base64.b64encode(bytes(blob)).decode()
+    bad = tmp_path / "bad_weights.gltf"
+    bad.write_text(json.dumps(doc))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        seq = read_gltf(bad, fps=1)
+    messages = [str(w.message) for w in caught]
+    assert any("2 vertices" in m and "normalised" in m for m in messages), messages
+    np.testing.assert_allclose(seq.frames, good.frames, atol=1e-6)  # what three.js shows
+
+
+def test_meshopt_compressed_views_read_as_the_plain_file(tmp_path):
+    meshopt = pytest.importorskip("meshopt")
+    src = _tube_source(tmp_path)
+    doc = json.loads(src.read_text())
+    blob = bytearray(base64.b64decode(doc["buffers"][0]["uri"].split(",", 1)[1]))
+    extra = bytearray()
+    for acc in doc["accessors"]:
+        if acc["type"] not in ("VEC3", "VEC2"):
+            continue
+        view = doc["bufferViews"][acc["bufferView"]]
+        raw = bytes(blob[view["byteOffset"] : view["byteOffset"] + view["byteLength"]])
+        stride = {"VEC3": 12, "VEC2": 8}[acc["type"]]
+        rows = np.frombuffer(raw, np.uint8).reshape(acc["count"], stride)
+        packed = meshopt.encode_gltf_buffer(rows, "ATTRIBUTES")
+        while len(extra) % 4:
+            extra.append(0)
+        view["extensions"] = {"EXT_meshopt_compression": {"buffer": 1, "byteOffset": len(extra),
+                                                           "byteLength": len(packed), "byteStride": stride,
+                                                           "count": acc["count"], "mode": "ATTRIBUTES"}}
+        view["byteStride"] = stride
+        extra += packed
+        blob[view["byteOffset"] : view["byteOffset"] + view["byteLength"]] = b"\0" * view["byteLength"]
+    doc["buffers"][0]["uri"] = "data:application/octet-stream;base64," + base64.b64encode(bytes(blob)).decode()
+    doc["buffers"].append({"byteLength": len(extra),
+                           "uri": "data:application/octet-stream;base64," + base64.b64encode(bytes(extra)).decode()})
+    doc["extensionsUsed"] = doc["extensionsRequired"] = ["EXT_meshopt_compression"]
+    packed_path = tmp_path / "packed.gltf"
+    packed_path.write_text(json.dumps(doc))
+    np.testing.assert_array_equal(read_gltf(packed_path).frames, read_gltf(src).frames)
+
+
+def test_clip_names_in_probe_and_info_and_every_clip_encoded(tmp_path, capsys):
+    src = _tube_source(tmp_path)
+    assert main(["probe", str(src), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [c["name"] for c in doc["clips"]] == ["bend", "twitch"]
+    assert doc["clips"][0]["keys"] == 4 and doc["clips"][0]["duration_seconds"] == pytest.approx(1.25)
+    assert doc["frames"] == 4 and doc["points"] == doc["components"][0]["points"] and doc["materials"] == 1
+    cage = _cage(tmp_path, src)
+    out = tmp_path / "tube.vhma"
+    assert main(["encode", str(src), "-o", str(out), "--cage", str(cage), "--animation", "all", "-q"]) == 0
+    assert sorted(p.name for p in tmp_path.glob("tube-*.vhma")) == ["tube-bend.vhma", "tube-twitch.vhma"]
+    assert main(["info", str(tmp_path / "tube-twitch.vhma")]) == 0
+    text = capsys.readouterr().out
+    assert "clip 'twitch'" in text and "0.5 s" in text
+    assert main(["info", str(tmp_path / "tube-bend.vhma"), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["animation"] == "bend" and info["clip_duration_seconds"] == pytest.approx(1.25)
+
+
+# ---- the deliverable ------------------------------------------------------------------------------
+
+
+def test_low_rank_targets_find_the_rank_and_keep_the_tolerance():
+    rng = np.random.default_rng(3)
+    ref = rng.normal(size=(50, 3))
+    modes = rng.normal(size=(3, 50, 3))
+    weights = rng.normal(size=(40, 3))
+    frames = ref[None] + np.einsum("fk,knc->fnc", weights, modes)
+    fit = low_rank_targets(frames, ref, frames, 1e-3)
+    assert fit["rank"] == 3 and fit["error"] <= 1e-3
+    recon = fit["base"].astype(np.float64)[None] + np.einsum(
+        "fk,knc->fnc", fit["weights"].astype(np.float64),
+        np.maximum(fit["targets"] / (2 ** (fit["bits"] - 1) - 1), -1.0))
+    assert np.linalg.norm(recon - frames, axis=2).max() <= 1e-3
+    noisy = frames + rng.normal(scale=1e-2, size=frames.shape)
+    loose = low_rank_targets(noisy, ref, noisy, 0.2)
+    tight = low_rank_targets(noisy, ref, noisy, 1e-4)
+    assert loose["rank"] < tight["rank"] <= 40 and tight["error"] <= 1e-4
+
+
+def _validator() -> list[str] | None:
+    node = shutil.which("node")
+    for root in (Path.cwd(), Path("/tmp/gv")):
+        if node and (root / "node_modules" / "gltf-validator").is_dir():
+            return [node, "-e", _VALIDATE, str(root / "node_modules" / "gltf-validator")]
+    return None
+
+
+_VALIDATE = """
+const v = require(process.argv[1]); const fs = require('fs');
+v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2]))).then(r => {
+  console.log(JSON.stringify({errors: r.issues.numErrors, warnings: r.issues.numWarnings,
+                              messages: r.issues.messages.filter(m => m.severity <= 1).map(m => m.code)}));
+});
+"""
+
+
+@pytest.mark.parametrize("compress", ["none", "meshopt"])
+def test_decode_like_source_is_a_deliverable(tmp_path, capsys, compress):
+    if compress == "meshopt":
+        pytest.importorskip("meshopt")
+    src = _tube_source(tmp_path)
+    cage = _cage(tmp_path, src)
+    out, glb = tmp_path / "a.vhma", tmp_path / "b.glb"
+    assert main(["encode", str(src), "-o", str(out), "--cage", str(cage), "--max-error", "0.05%", "-q"]) == 0
+    assert main(["decode", str(out), "-o", str(glb), "--like", str(src), "--compress", compress, "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)["gltf"]
+    f = vhma.open(out)
+    bound = f.header.max_error
+    # frames within the bound of the source's own bake at its key times (last key included)
+    back = read_gltf(glb)
+    bake, _, _, _ = bake_at(src, 0, KEYS.astype(np.float64))
+    assert back.n_frames == KEYS.size
+    assert np.linalg.norm(back.frames - bake, axis=2).max() <= bound
+    assert float(back.metadata["duration"]) == pytest.approx(1.25, abs=1e-6)
+    assert report["compared_with"].startswith("tube.gltf") and report["targets"] <= KEYS.size
+    # the source's attributes, material, texture and names are kept
+    doc = _glb_json(glb)
+    prim = doc["meshes"][0]["primitives"][0]
+    assert {"POSITION", "NORMAL", "TEXCOORD_0"} <= set(prim["attributes"]) and prim["material"] == 0
+    assert doc["materials"][0]["name"] == "skin" and len(doc["images"]) == 1 and len(doc["textures"]) == 1
+    assert doc["nodes"][0]["name"] == "tube_node" and doc["meshes"][0]["name"] == "tube_mesh"
+    assert doc["animations"][0]["name"] == "bend"
+    weights = doc["accessors"][doc["animations"][0]["samplers"][0]["output"]]
+    assert weights["count"] == KEYS.size * len(prim["targets"])  # F x K weights
+    # normals stay unit length in the reference pose and follow the deformation
+    validate = _validator()
+    if validate is not None:
+        result = json.loads(subprocess.run(validate + [str(glb)], capture_output=True, text=True, check=True,
+                                           timeout=120).stdout)
+        assert result["errors"] == 0 and result["warnings"] == 0, result
+
+
+def _glb_json(path: Path) -> dict:
+    import struct
+
+    data = path.read_bytes()
+    length = struct.unpack_from("<I", data, 12)[0]
+    return json.loads(data[20 : 20 + length])
+
+
+def test_like_refused_for_other_outputs_and_sources_before_decoding(tmp_path, capsys, monkeypatch):
+    src = _tube_source(tmp_path)
+    fake = tmp_path / "x.vhma"
+    fake.write_bytes(b"never read")
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("decoded before the arguments were checked")
+
+    monkeypatch.setattr(vhma, "open", forbidden)
+    assert main(["decode", str(fake), "-o", str(tmp_path / "y.npz"), "--like", str(src)]) == 2
+    assert main(["decode", str(fake), "-o", str(tmp_path / "y.glb"), "--like", str(tmp_path / "s.obj")]) == 2
+    assert main(["decode", str(fake), "-o", str(tmp_path / "y.glb"), "--like", str(tmp_path / "none.glb")]) == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tube.gltf", "x.vhma"]
