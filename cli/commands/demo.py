@@ -1,23 +1,46 @@
 """`vhma demo`: the main job on a built-in synthetic animation, no input files needed.
 
 Synthesizes a bending tube, generates its cage, encodes it within the default error bound, decodes
-it, checks the bound on every point of every frame and reports size, bpvf, ratio and errors; then
-retargets the animation onto a second built-in shape of another representation (a tetrahedral mesh
-of a thicker, shorter solid cylinder) and reports the transferred result.
+it, checks the bound on every point of every frame and reports size, bits per vertex per frame and
+errors; exports the decoded animation as a .glb and a preview PNG; then retargets the animation onto a
+second built-in shape of another representation (a tetrahedral mesh of a thicker, shorter solid
+cylinder). Each stage is announced on stderr as it starts; the files stay in the folder named at the
+end (``vhma-demo`` in the current folder unless ``-o`` names another; the demo replaces its own
+earlier files there).
 """
 
 from __future__ import annotations
 
-import tempfile
+import sys
 import time
 from pathlib import Path
 
+#: the demo's tube: small enough for the whole demo to take well under a minute on two cores
+DEMO_TUBE = {"n_frames": 24, "rings": 16, "segments": 12}
+DEMO_CAGE_FACES = 96
+DEFAULT_FOLDER = "vhma-demo"
+
 
 def register(sub) -> None:
-    p = sub.add_parser("demo", help="encode, decode and retarget a built-in synthetic animation")
-    p.add_argument("-o", "--out", default=None, help="folder for the demo's files (default: a temporary one)")
+    p = sub.add_parser("demo", help="encode, decode, export and retarget a built-in synthetic animation")
+    p.add_argument("-o", "--out", default=DEFAULT_FOLDER,
+                   help=f"folder for the demo's files, kept afterwards (default ./{DEFAULT_FOLDER})")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(handler=run)
+
+
+class _Stages:
+    """``[k/n] stage... (elapsed)`` lines on stderr as each stage starts (not with --json or -q)."""
+
+    def __init__(self, args, total: int) -> None:
+        self.show = not args.json and int(getattr(args, "verbosity", 0) or 0) >= 0
+        self.total, self.done, self.t0 = total, 0, time.perf_counter()
+
+    def __call__(self, text: str) -> None:
+        self.done += 1
+        if self.show:
+            print(f"vhma demo: [{self.done}/{self.total}] {text} ({time.perf_counter() - self.t0:.1f} s)",
+                  file=sys.stderr, flush=True)
 
 
 def _transfer_part(source_path: Path, seq, folder: Path) -> dict | None:
@@ -76,59 +99,91 @@ def run(args) -> int:
     import numpy as np
 
     import vhma
+    from vhma.cli.checks import check_output
+    from vhma.errors import UsageError
     from vhma.synthetic import bending_tube
 
+    folder = Path(args.out)
+    if folder.exists() and not folder.is_dir():
+        raise UsageError(f"-o {args.out} is not a folder")
+    if not folder.parent.is_dir() and str(folder.parent):
+        raise UsageError(f"-o {args.out}: folder {folder.parent} does not exist")
+    folder.mkdir(exist_ok=True)
+    for name in ("demo.vhma", "demo.glb", "demo-preview.png", "demo-transferred.vhma"):
+        check_output(str(folder / name))  # regular files or absent: nothing else is replaced
+    stage = _Stages(args, 6)
     t0 = time.perf_counter()
-    seq = bending_tube()
-    with tempfile.TemporaryDirectory() as tmp:
-        folder = Path(args.out) if args.out else Path(tmp)
-        folder.mkdir(parents=True, exist_ok=True)
-        path = folder / "demo.vhma"
-        report = vhma.encode(seq, path, max_error="0.02%", cage_faces=200)
-        f = vhma.open(path)
-        decoded = f.frames()
-        err = np.linalg.norm(decoded - seq.frames, axis=2)
-        diag = report.diagonal
-        centred = seq.frames - seq.frames.mean(axis=1, keepdims=True)
-        result = {
-            "sequence": seq.metadata.get("name"),
-            "frames": seq.n_frames,
-            "points": seq.n_points,
-            "backend": vhma.backend(),
-            "cage_faces": report.cage_faces,
-            "basis_functions": report.basis_functions,
-            "bytes": report.bytes,
-            "bpvf": report.bpvf,
-            "ratio_float32": report.ratio_float32,
-            "max_error_bound_percent": 100 * f.header.max_error / diag,
-            "max_error_percent": 100 * float(err.max()) / diag,
-            "rms_error_percent": 100 * float(np.sqrt((err**2).mean())) / diag,
-            "kg_error": 100 * float(np.linalg.norm(decoded - seq.frames) / np.linalg.norm(centred)),
-            "within_bound": bool(err.max() <= f.header.max_error),
-            "jacobian_error": report.jacobian_error,
-            "encode_seconds": report.encode_seconds,
-        }
-        result["transfer"] = _transfer_part(path, seq, folder)
-        result["seconds"] = time.perf_counter() - t0
-        if args.out:
-            result["files"] = str(folder)
+    seq = bending_tube(**DEMO_TUBE)
+    path = folder / "demo.vhma"
+    stage(f"generating a {DEMO_CAGE_FACES}-face cage and encoding {seq.n_frames} frames x {seq.n_points} points")
+    report = vhma.encode(seq, path, max_error="0.02%", cage_faces=DEMO_CAGE_FACES)
+    stage("decoding and checking every point against the bound")
+    f = vhma.open(path)
+    decoded = f.frames()
+    err = np.linalg.norm(decoded - seq.frames, axis=2)
+    diag = report.diagonal
+    centred = seq.frames - seq.frames.mean(axis=1, keepdims=True)
+    stage("exporting the decoded animation as glTF (demo.glb)")
+    from vhma.io.gltf_deliver import write_deliverable
+
+    glb = write_deliverable(f.to_sequence(), folder / "demo.glb", 0.1 * f.header.max_error)
+    stage("drawing a preview of decoded frames over the source (demo-preview.png)")
+    from vhma.preview import render_contact_sheet
+
+    render_contact_sheet([decoded_sequence(f), seq], folder / "demo-preview.png",
+                         frames=list(range(0, seq.n_frames, max(1, seq.n_frames // 6)))[:6],
+                         labels=["decoded", "source"], error_reference=1)
+    result = {
+        "sequence": seq.metadata.get("name"),
+        "frames": seq.n_frames,
+        "points": seq.n_points,
+        "backend": vhma.backend(),
+        "cage_faces": report.cage_faces,
+        "basis_functions": report.basis_functions,
+        "bytes": report.bytes,
+        "bpvf": report.bpvf,
+        "ratio_float32": report.ratio_float32,
+        "max_error_bound_percent": 100 * f.header.max_error / diag,
+        "max_error_percent": 100 * float(err.max()) / diag,
+        "rms_error_percent": 100 * float(np.sqrt((err**2).mean())) / diag,
+        "kg_error": 100 * float(np.linalg.norm(decoded - seq.frames) / np.linalg.norm(centred)),
+        "within_bound": bool(err.max() <= f.header.max_error),
+        "jacobian_error": report.jacobian_error,
+        "encode_seconds": report.encode_seconds,
+        "gltf": {"path": str(folder / "demo.glb"), "bytes": glb.bytes, "morph_targets": glb.targets},
+        "preview": str(folder / "demo-preview.png"),
+    }
+    stage("retargeting onto a tetrahedral solid of other proportions (demo-transferred.vhma)")
+    result["transfer"] = _transfer_part(path, seq, folder)
+    stage("done")
+    result["seconds"] = time.perf_counter() - t0
+    result["files"] = str(folder)
     if args.json:
         from vhma.cli.output import print_json
 
         print_json("demo", result)
-    else:
-        print(f"vhma demo: {result['sequence']}, {result['frames']} frames x {result['points']} points "
+        return 0 if result["within_bound"] else 1
+    from vhma.cli.output import say, size_words
+
+    say(args, f"vhma demo: {result['sequence']}, {result['frames']} frames x {result['points']} points "
               f"(backend {result['backend']})")
-        print(f"  cage: {result['cage_faces']} faces, {result['basis_functions']} basis functions")
-        print(f"  encoded: {result['bytes']} bytes, {result['bpvf']:.3f} bpvf, "
-              f"{result['ratio_float32']:.1f}x smaller than float32 ({result['encode_seconds']:.2f} s)")
-        print(f"  decoded: max error {result['max_error_percent']:.4f}% (bound "
-              f"{result['max_error_bound_percent']:.4f}%), rms {result['rms_error_percent']:.4f}%, "
-              f"KG {result['kg_error']:.4f}: {'within the bound' if result['within_bound'] else 'BOUND EXCEEDED'}")
-        tr = result["transfer"]
-        if tr is not None:
-            lo, hi = tr["lateral_extent_range"]
-            print(f"  transferred onto a {tr['target']} of {tr['target_points']} points: {tr['frames']} frames, "
+    say(args, f"  cage: {result['cage_faces']} faces, {result['basis_functions']} basis functions")
+    say(args, f"  encoded: {size_words(result['bytes'], result['ratio_float32'])}, {result['bpvf']:.3f} bits per "
+              f"vertex per frame ({result['encode_seconds']:.2f} s)")
+    say(args, f"  decoded: max error {result['max_error_percent']:.4f}% of the bounding-box diagonal (bound "
+              f"{result['max_error_bound_percent']:.4f}%), rms {result['rms_error_percent']:.4f}%: "
+              f"{'within the bound' if result['within_bound'] else 'BOUND EXCEEDED'}")
+    say(args, f"  glTF: {glb.bytes} bytes, {glb.targets} morph targets")
+    tr = result["transfer"]
+    if tr is not None:
+        lo, hi = tr["lateral_extent_range"]
+        say(args, f"  transferred onto a {tr['target']} of {tr['target_points']} points: {tr['frames']} frames, "
                   f"{tr['bytes']} bytes, lateral sway {lo:.3f}..{hi:.3f} ({tr['seconds']:.2f} s)")
-        print(f"  took {result['seconds']:.2f} s")
+    say(args, f"  took {result['seconds']:.1f} s; files in {folder}/: demo.vhma, demo.glb, demo-preview.png"
+              + (", demo-transferred.vhma" if tr is not None else ""))
     return 0 if result["within_bound"] else 1
+
+
+def decoded_sequence(f):
+    """The decoded frames of an open .vhma file as a Sequence (for the preview)."""
+    return f.to_sequence()
