@@ -219,9 +219,8 @@ def test_low_rank_targets_find_the_rank_and_keep_the_tolerance():
     frames = ref[None] + np.einsum("fk,knc->fnc", weights, modes)
     fit = low_rank_targets(frames, ref, frames, 1e-3)
     assert fit["rank"] == 3 and fit["error"] <= 1e-3
-    recon = fit["base"].astype(np.float64)[None] + np.einsum(
-        "fk,knc->fnc", fit["weights"].astype(np.float64),
-        np.maximum(fit["targets"] / (2 ** (fit["bits"] - 1) - 1), -1.0))
+    values = np.stack([np.maximum(q / (2 ** (b - 1) - 1), -1.0) for q, b in zip(fit["targets"], fit["bits"])])
+    recon = fit["base"].astype(np.float64)[None] + np.einsum("fk,knc->fnc", fit["weights"].astype(np.float64), values)
     assert np.linalg.norm(recon - frames, axis=2).max() <= 1e-3
     noisy = frames + rng.normal(scale=1e-2, size=frames.shape)
     loose = low_rank_targets(noisy, ref, noisy, 0.2)

@@ -103,7 +103,7 @@ def run(args) -> int:
             from vhma.cli.output import plural
 
             diag = f.header.diagonal or 1.0
-            say(args, f"  {plural(delivery.targets, 'morph target')} ({delivery.target_bits}-bit) with "
+            say(args, f"  {plural(delivery.targets, 'morph target')} ({delivery.targets_8bit} of them 8-bit) with "
                       f"{delivery.frames} x {delivery.targets} weights, {delivery.duration_seconds:.4g} s; every point "
                       f"within {100 * delivery.max_error / diag:.4g}% of the bounding-box diagonal of the "
                       f"{delivery.compared_with}" + (", normals kept" if delivery.normals else "")

@@ -70,7 +70,8 @@ class DeliveryReport:
     frames: int
     points: int
     targets: int
-    target_bits: int
+    target_bits: int  # the most bits a target value takes (8 or 16: normalized integers; 32: float32)
+    targets_8bit: int
     max_error: float
     tolerance: float
     compared_with: str
@@ -193,7 +194,7 @@ def low_rank_targets(frames: np.ndarray, reference: np.ndarray, compare: np.ndar
     Returns
     -------
     dict
-        ``rank``, ``bits`` (8 or 16: normalized integers; 32: float32), ``targets`` (K, m, 3),
+        ``rank``, ``bits`` per target (8 or 16: normalized integers; 32: float32), ``targets`` (K arrays (m, 3)),
         ``scales`` (K,), ``weights`` (F, K) float32 (each target's scale folded in), ``base`` (m, 3)
         float32, ``error`` (the largest distance of a reconstructed point from ``compare``).
     """
@@ -208,15 +209,14 @@ def low_rank_targets(frames: np.ndarray, reference: np.ndarray, compare: np.ndar
     def build(k: int, bits: int):
         targets = (s[:k, None] * vt[:k]).reshape(k, m, 3)
         qs, scales = zip(*(_quantized(t, bits) for t in targets)) if k else ((), ())
-        q = np.stack(qs) if k else np.zeros((0, m, 3), dtype=np.int16)
         scales = np.asarray(scales, dtype=np.float64)
         weights = (u[:, :k] * scales[None]).astype(np.float32)
         recon = base.astype(np.float64)[None] + np.einsum(
-            "fk,knc->fnc", weights.astype(np.float64), _dequantized(q, bits)) if k else \
+            "fk,knc->fnc", weights.astype(np.float64), np.stack([_dequantized(q, bits) for q in qs])) if k else \
             np.broadcast_to(base.astype(np.float64), frames.shape)
         error = float(np.max(np.linalg.norm(recon - compare, axis=2))) + slack
-        return {"rank": k, "bits": bits, "targets": q, "scales": scales, "weights": weights, "base": base,
-                "error": error}
+        return {"rank": k, "bits": [bits] * k, "targets": list(qs), "scales": scales, "weights": weights,
+                "base": base, "error": error, "recon": recon}
 
     def fits(k: int):
         for bits in (8, 16, 32):
@@ -225,7 +225,31 @@ def low_rank_targets(frames: np.ndarray, reference: np.ndarray, compare: np.ndar
                 return result
         return None
 
+    def fewer_bits(result):
+        """Targets with the smallest weights first, each stored in fewer bits while the tolerance holds."""
+        recon = np.array(result["recon"])
+        w = result["weights"].astype(np.float64)
+        for i in np.argsort(np.abs(w).max(axis=0)):
+            for bits in (8, 16):
+                if bits >= result["bits"][i]:
+                    break
+                values = (s[i] * vt[i]).reshape(m, 3)
+                q, scale = _quantized(values, bits)
+                weight = (u[:, i] * scale).astype(np.float32)
+                trial = recon + (weight.astype(np.float64)[:, None, None] * _dequantized(q, bits)[None]
+                                 - w[:, i, None, None] * _dequantized(result["targets"][i], result["bits"][i])[None])
+                error = float(np.max(np.linalg.norm(trial - compare, axis=2))) + slack
+                if error <= tolerance:
+                    recon, result["error"] = trial, error
+                    result["targets"][i], result["bits"][i] = q, bits
+                    result["weights"][:, i], w[:, i] = weight, weight
+                    result["scales"][i] = scale
+                    break
+        result.pop("recon")
+        return result
+
     if (found := fits(0)) is not None:
+        found.pop("recon")
         return found
     lo, hi, best = 0, 1, None  # doubling, then bisection on the smallest rank that fits
     while hi < limit and (best := fits(hi)) is None:
@@ -245,7 +269,7 @@ def low_rank_targets(frames: np.ndarray, reference: np.ndarray, compare: np.ndar
             best, hi = result, mid
         else:
             lo = mid
-    return best
+    return fewer_bits(best)
 
 
 def _normal_fit(normals: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -437,12 +461,14 @@ def write_deliverable(
         if compressible and compress == "meshopt":
             import meshopt  # the writer's optional dependency, checked in write_deliverable's caller
 
-            view = binary.add(meshopt.encode_gltf_buffer(rows, "ATTRIBUTES"), meshopt=(rows.shape[0], stride))
+            packed = meshopt.encode_gltf_buffer(rows, "ATTRIBUTES")
+        if compressible and compress == "meshopt" and len(packed) < rows.nbytes:  # only where it is smaller
+            view = binary.add(packed, meshopt=(rows.shape[0], stride))
         else:
             view = binary.add(rows.tobytes(), _ARRAY_BUFFER, stride)
         return accessor(view, ctype, values.shape[0], type_, lo, hi, normalized)
 
-    tdtype, tctype = {8: ("<i1", _BYTE), 16: ("<i2", _SHORT), 32: ("<f4", _FLOAT)}[bits]
+    storage = {8: ("<i1", _BYTE), 16: ("<i2", _SHORT), 32: ("<f4", _FLOAT)}
     ranges = _primitive_ranges(seq) if prims is None else _like_ranges(prims)
     names = _component_names(seq)
     nodes, meshes = [], []
@@ -478,7 +504,8 @@ def write_deliverable(
         if k:
             prim["targets"] = []
             for i in range(k):
-                target = {"POSITION": vertex(q[i, a:b], tdtype, tctype, "VEC3", normalized=bits != 32,
+                tdtype, tctype = storage[bits[i]]
+                target = {"POSITION": vertex(q[i][a:b], tdtype, tctype, "VEC3", normalized=bits[i] != 32,
                                              minmax=True, compressible=True)}
                 if normal_targets is not None:
                     nq = np.rint(np.clip(normal_targets[i, a:b], -1.0, 1.0) * 127).astype(np.int8)
@@ -562,7 +589,8 @@ def write_deliverable(
         fh.write(struct.pack("<II", len(text), _CHUNK_JSON) + text)
         fh.write(struct.pack("<II", len(binary.data), _CHUNK_BIN) + bytes(binary.data))
     return DeliveryReport(
-        path=str(path), bytes=total, frames=n_frames, points=m, targets=k, target_bits=bits,
+        path=str(path), bytes=total, frames=n_frames, points=m, targets=k, target_bits=max(bits, default=0),
+        targets_8bit=sum(b == 8 for b in bits),
         max_error=fit["error"], tolerance=limit, compared_with=compared_with, normals=normal_base is not None,
         materials=len(materials), images=len(images), duration_seconds=float(times[-1] - times[0]))
 
