@@ -225,3 +225,22 @@ def test_quiet_prints_nothing_on_success(tmp_path, encoded, capsys):
     captured = capsys.readouterr()
     assert captured.out == "" and captured.err == ""
     assert np.isfinite(vhma.load_sequence(tmp_path / "q.npz").frames).all()
+
+
+def test_probe_describes_other_formats_too(encoded, capsys):
+    folder, src, _, _ = encoded
+    assert main(["probe", str(src), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["frames"] == 4 and doc["points"] == vhma.load_sequence(src).n_points and doc["clips"] == []
+    assert main(["probe", str(src), "--animation", "walk"]) == 2  # clips are a glTF notion
+    assert capsys.readouterr().err.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_demo_leaves_its_files_in_the_folder_it_names(tmp_path, capsys):
+    folder = tmp_path / "demo"
+    assert main(["demo", "-o", str(folder)]) == 0
+    captured = capsys.readouterr()
+    assert {"demo.vhma", "demo.glb", "demo-preview.png"} <= {p.name for p in folder.iterdir()}
+    assert str(folder) in captured.out and "[1/6]" in captured.err  # the stages are announced
+    assert vhma.load_sequence(folder / "demo.glb").n_frames == vhma.open(folder / "demo.vhma").n_frames

@@ -547,9 +547,9 @@ def write_deliverable(
         t_acc = accessor(binary.add(t.tobytes()), _FLOAT, t.size, "SCALAR", [float(t[0])], [float(t[-1])])
         w = np.ascontiguousarray(weights, dtype="<f4")
         w_acc = accessor(binary.add(w.tobytes()), _FLOAT, w.size, "SCALAR")
-        clip = seq.metadata.get("animation") or "vhma"
+        clip = seq.metadata.get("animation") or ""
         doc_json["animations"] = [{
-            "name": clip,
+            **({"name": clip} if clip and not clip.startswith("#") else {}),  # "#i": the source's was unnamed
             "samplers": [{"input": t_acc, "output": w_acc, "interpolation": "LINEAR"} for _ in nodes],
             "channels": [{"sampler": i, "target": {"node": i, "path": "weights"}} for i in range(len(nodes))],
         }]
