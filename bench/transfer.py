@@ -8,6 +8,9 @@ compared with the target poses that Sumner and Popovic's deformation transfer pr
 correspondence). The error is the mean per-vertex distance after removing each frame's translation
 (both frames centred on their centroids), in % of the target reference's bounding-box diagonal,
 averaged over frames; next to it is the same error of leaving the target static (its reference pose).
+Below the table, :func:`breakdown` says where the error is: by region (legs, trunk, head, tail), by
+frame (split into the best global rotation onto the truth and the local shape error left after it),
+and at the landmarks (rotation and stretch of the local Jacobians against the truth's).
 
 Speed. On the cat -> lion operator (source cage of about 500 faces), or on synthetic box cages of
 about 500 faces when the corpus is absent: the one-time operator set-up (landmark gradients, Hessian
@@ -25,7 +28,8 @@ import tempfile
 import time
 from pathlib import Path
 
-__all__ = ["add_arguments", "run", "PAIRS", "ground_truth_error", "speed"]
+__all__ = ["add_arguments", "run", "PAIRS", "ground_truth_error", "speed", "breakdown", "regions_of",
+           "format_breakdown"]
 
 _LANDMARKS = Path(__file__).resolve().parent / "landmarks"
 
@@ -105,6 +109,7 @@ def _run_pair(name: str, corpus: Path, args) -> dict:
         frames = vhma.open(out_path).frames()
         t_decode = time.perf_counter() - t0
     err, static, per_frame = ground_truth_error(frames, tgt.frames, tgt.reference)
+    where = breakdown(frames, tgt.frames, tgt.reference, op.landmarks_target)
     return {
         "pair": name,
         "source": src_name,
@@ -119,6 +124,7 @@ def _run_pair(name: str, corpus: Path, args) -> dict:
         "error_percent": err,
         "static_error_percent": static,
         "per_frame_error_percent": per_frame,
+        "breakdown": where,
         "setup_seconds": op.setup_seconds,
         "seconds": {"load": t_load, "cages": t_cages, "encode_source": t_encode,
                     "transfer_total": report.total_seconds, "decode": t_decode},
@@ -221,6 +227,8 @@ def run(args: argparse.Namespace) -> int:
                   f"{r['static_error_percent']:.2f} | {r['setup_seconds']:.2f} |")
         print("\nerror: mean per-vertex distance to the Sumner-Popovic result after removing each frame's "
               "translation, % of the target's bounding-box diagonal; static: the target left in its rest pose")
+        for r in results:
+            print(format_breakdown(f"{r['source']} -> {r['target']}", r["breakdown"]))
     if speed_result:
         s = speed_result
         print(f"\nspeed (source cage {s['source_cage_faces']} faces, a_S={s['source_functions']}, "
@@ -228,3 +236,152 @@ def run(args: argparse.Namespace) -> int:
               f"{s['marginal_ms_per_pose']:.4f} ms per pose (batch of {s['batch']}), single-frame call "
               f"{s['single_frame_call_ms']:.4f} ms")
     return 0
+
+
+# ---- where the error is ---------------------------------------------------------------------------
+
+#: regions of a quadruped standing on y = 0 and facing +z (the corpus convention), by fractions of the
+#: target's bounding box: legs below ``legs`` of the height, head/neck ahead of ``head`` of the length,
+#: tail behind ``tail`` of the length
+_REGION_SPLIT = {"legs": 0.38, "head": 0.78, "tail": 0.12}
+REGIONS = ("legs", "trunk", "head", "tail")
+
+
+def regions_of(points, reference) -> list[str]:
+    """The region of each point, from its place in the reference's bounding box (see ``_REGION_SPLIT``)."""
+    import numpy as np
+
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    lo, hi = reference.min(0), reference.max(0)
+    u = (P - lo) / np.maximum(hi - lo, 1e-300)
+    out = []
+    for y, z in zip(u[:, 1], u[:, 2]):
+        if z >= _REGION_SPLIT["head"]:
+            out.append("head")
+        elif y < _REGION_SPLIT["legs"]:
+            out.append("legs")
+        elif z <= _REGION_SPLIT["tail"]:
+            out.append("tail")
+        else:
+            out.append("trunk")
+    return out
+
+
+def _kabsch(X, Y):
+    """Rotation R minimising |R X_i - Y_i| for centred point sets (rows)."""
+    import numpy as np
+
+    U, _, Vt = np.linalg.svd(Y.T @ X)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def _local_jacobians(rest, frame, centres, radius):
+    """Least-squares affine Jacobian of rest -> frame over the points near each centre.
+
+    The points within ``radius`` of the centre, or within twice its distance to the nearest point
+    where that is larger (a medial centre in a thick part then sees the surrounding surface).
+    """
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(rest)
+    out = np.full((len(centres), 3, 3), np.nan)
+    nearest = tree.query(centres, k=1)[0]
+    for i, c in enumerate(centres):
+        idx = tree.query_ball_point(c, max(radius, 2.0 * float(nearest[i])))
+        if len(idx) < 8:
+            idx = tree.query(c, k=8)[1]
+        X = rest[idx] - rest[idx].mean(0)
+        Y = frame[idx] - frame[idx].mean(0)
+        out[i] = np.linalg.lstsq(X, Y, rcond=None)[0].T
+    return out
+
+
+def _polar(J):
+    """Polar decomposition J = R S (R a rotation, S symmetric) of (k, 3, 3) matrices."""
+    import numpy as np
+
+    U, s, Vt = np.linalg.svd(J)
+    d = np.sign(np.linalg.det(U @ Vt))
+    U[:, :, 2] *= d[:, None]
+    s[:, 2] *= d
+    R = U @ Vt
+    S = np.einsum("kji,kj,kjl->kil", Vt, s, Vt)
+    return R, S
+
+
+def _angle_deg(R):
+    import numpy as np
+
+    c = (np.trace(R, axis1=-2, axis2=-1) - 1) / 2
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+def breakdown(transferred, truth, reference, landmarks_target=None, radius_fraction: float = 0.04) -> dict:
+    """Where the transfer error is: per region, per frame, global orientation, Jacobian rotation/stretch.
+
+    * **regions** (:func:`regions_of`): mean error (the :func:`ground_truth_error` measure, % of the
+      diagonal) over the vertices of each region, and the share of the total error it holds;
+    * **frames**: per frame the error, the error left after the best rotation of the whole frame onto
+      the ground truth (the *local shape* error) and that rotation's angle (the *global orientation*
+      error, degrees);
+    * **Jacobians** at the target landmarks: the local deformation gradient of the transferred and of
+      the true frame, each fitted by least squares to the vertices within ``radius_fraction`` of the
+      diagonal; compared by polar decomposition ``J = R S``: the angle between the two rotations
+      (degrees) and the relative difference of the stretches ``|S - S_true| / |S_true|``, per region.
+    """
+    import numpy as np
+
+    diag = float(np.linalg.norm(reference.max(0) - reference.min(0)))
+    reg = np.array(regions_of(reference, reference))
+    frames_out, per_vertex = [], []
+    for a, b in zip(transferred, truth):
+        A, B = a - a.mean(0), b - b.mean(0)
+        e = np.linalg.norm(A - B, axis=1) / diag * 100
+        per_vertex.append(e)
+        R = _kabsch(A, B)
+        local = float(np.linalg.norm(A @ R.T - B, axis=1).mean() / diag * 100)
+        frames_out.append({"error": float(e.mean()), "local_shape_error": local,
+                           "orientation_deg": float(_angle_deg(R))})
+    per_vertex = np.array(per_vertex)
+    total = per_vertex.mean()
+    regions = {}
+    for name in REGIONS:
+        m = reg == name
+        if m.any():
+            regions[name] = {"vertices": int(m.sum()), "error": float(per_vertex[:, m].mean()),
+                             "share": float(per_vertex[:, m].sum() / per_vertex.sum()) if total > 0 else 0.0}
+    out = {"regions": regions, "frames": frames_out}
+    if landmarks_target is not None and len(landmarks_target):
+        L = np.asarray(landmarks_target, dtype=np.float64).reshape(-1, 3)
+        lreg = np.array(regions_of(L, reference))
+        rot, stretch = [], []
+        for a, b in zip(transferred, truth):
+            Ra, Sa = _polar(_local_jacobians(reference, a, L, radius_fraction * diag))
+            Rb, Sb = _polar(_local_jacobians(reference, b, L, radius_fraction * diag))
+            rot.append(_angle_deg(np.einsum("kji,kjl->kil", Rb, Ra)))
+            stretch.append(np.linalg.norm(Sa - Sb, axis=(1, 2)) / np.linalg.norm(Sb, axis=(1, 2)))
+        rot, stretch = np.array(rot), np.array(stretch)  # (F, k)
+        jac = {"all": {"rotation_deg": float(rot.mean()), "stretch": float(stretch.mean())}}
+        for name in REGIONS:
+            m = lreg == name
+            if m.any():
+                jac[name] = {"landmarks": int(m.sum()), "rotation_deg": float(rot[:, m].mean()),
+                             "stretch": float(stretch[:, m].mean())}
+        out["jacobians"] = jac
+    return out
+
+
+def format_breakdown(name: str, b: dict) -> str:
+    """Markdown lines of a :func:`breakdown`."""
+    lines = [f"\n{name}: error by region (% diag, share of the total)"]
+    lines.append("  " + ", ".join(f"{k} {v['error']:.2f} ({100 * v['share']:.0f} %)" for k, v in b["regions"].items()))
+    lines.append("  per frame: error / local shape error after the best global rotation / that rotation (deg)")
+    lines.append("  " + "; ".join(f"{f['error']:.2f}/{f['local_shape_error']:.2f}/{f['orientation_deg']:.1f}"
+                                  for f in b["frames"]))
+    if "jacobians" in b:
+        j = b["jacobians"]
+        lines.append("  Jacobians at the target landmarks vs the truth: rotation error (deg) / relative stretch error")
+        lines.append("  " + ", ".join(f"{k} {v['rotation_deg']:.1f}/{v['stretch']:.3f}" for k, v in j.items()))
+    return "\n".join(lines)
