@@ -49,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--samples", type=int, default=None, help="regularisation samples (default: library)")
     parser.add_argument("--cage-cache", metavar="DIR",
                         help="reuse generated cages saved in DIR (written there on first use)")
+    parser.add_argument("--fix-contacts", action="store_true",
+                        help="also transfer with the feet held on the ground (vhma transfer --fix-contacts) and "
+                             "report the ground gaps and the error change")
     parser.add_argument("--no-speed", action="store_true", help="skip the speed measurement")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
 
@@ -108,6 +111,10 @@ def _run_pair(name: str, corpus: Path, args) -> dict:
         t0 = time.perf_counter()
         frames = vhma.open(out_path).frames()
         t_decode = time.perf_counter() - t0
+        contacts = None
+        if getattr(args, "fix_contacts", False):
+            contacts = _contacts(src_path, template, _landmark_path(kind, rel, corpus), Path(tmp), cage_T, args,
+                                 frames, tgt)
     err, static, per_frame = ground_truth_error(frames, tgt.frames, tgt.reference)
     where = breakdown(frames, tgt.frames, tgt.reference, op.landmarks_target)
     return {
@@ -125,11 +132,35 @@ def _run_pair(name: str, corpus: Path, args) -> dict:
         "static_error_percent": static,
         "per_frame_error_percent": per_frame,
         "breakdown": where,
+        "contacts": contacts,
         "setup_seconds": op.setup_seconds,
         "seconds": {"load": t_load, "cages": t_cages, "encode_source": t_encode,
                     "transfer_total": report.total_seconds, "decode": t_decode},
         "_operator": op,
     }
+
+
+def _contacts(src_path, template, landmarks, tmp: Path, cage_T, args, free_frames, tgt) -> dict:
+    """The pair transferred again with ``fix_contacts``: ground gaps with and without, error change."""
+    import vhma
+    from vhma.contacts import ground_contact_report
+    from vhma.transfer import DEFAULT_SAMPLES, DEFAULT_SMOOTHNESS, _run_transfer
+
+    out = tmp / "contacts.vhma"
+    report, op = _run_transfer(
+        src_path, template, landmarks, out, cage_T,
+        DEFAULT_SMOOTHNESS if args.smoothness is None else args.smoothness,
+        DEFAULT_SAMPLES if args.samples is None else args.samples, "auto", args.cage_faces, None,
+        fix_contacts=True)
+    frames = vhma.open(out).frames()
+    cc = op.contacts
+    active = cc.contacts(vhma.open(src_path).motion_coefficients())
+    err, _, _ = ground_truth_error(frames, tgt.frames, tgt.reference)
+    return {"held_sole_frames": int(active.sum()), "soles": cc.target_soles.n_soles,
+            "error_percent": err,
+            "free": ground_contact_report(free_frames, tgt.reference, cc.target_soles, active),
+            "fixed": ground_contact_report(frames, tgt.reference, cc.target_soles, active),
+            "apply_ms_per_pose": 1e3 * report.apply_seconds / max(report.n_frames, 1)}
 
 
 def _cage(seq, name: str, args):
@@ -229,6 +260,15 @@ def run(args: argparse.Namespace) -> int:
               "translation, % of the target's bounding-box diagonal; static: the target left in its rest pose")
         for r in results:
             print(format_breakdown(f"{r['source']} -> {r['target']}", r["breakdown"]))
+        for r in results:
+            c = r.get("contacts")
+            if c:
+                print(f"\n{r['source']} -> {r['target']} with --fix-contacts: {c['held_sole_frames']} (frame, sole) "
+                      f"contacts of {c['soles']} soles; ground gap max {c['free']['max_gap_percent']:.3f} % diag "
+                      f"free -> {c['fixed']['max_gap_percent']:.3f} % fixed "
+                      f"(mean {c['fixed']['mean_gap_percent']:.3f}); "
+                      f"error {r['error_percent']:.2f} -> {c['error_percent']:.2f} % diag "
+                      f"({100 * (c['error_percent'] / r['error_percent'] - 1):+.1f} %)")
     if speed_result:
         s = speed_result
         print(f"\nspeed (source cage {s['source_cage_faces']} faces, a_S={s['source_functions']}, "

@@ -441,6 +441,8 @@ class TransferOperator:
         # squared ratio of the Cholesky factor's extreme pivots: a cheap lower bound on cond(Q)
         pivots = np.abs(np.diag(factor[0]))
         self.condition_estimate = float((pivots.max() / pivots.min()) ** 2)
+        #: ground contacts applied by :func:`transfer` (a :class:`vhma.contacts.ContactConstraints`)
+        self.contacts = None
         self.setup_seconds = time.perf_counter() - t0
 
     # -- sizes ------------------------------------------------------------------------------------
@@ -451,6 +453,11 @@ class TransferOperator:
     @property
     def n_target_functions(self) -> int:
         return int(self.T.shape[0])
+
+    def solve_q(self, rhs) -> np.ndarray:
+        """``Q^{-1} rhs`` on the operator's Cholesky factor (``rhs`` (a_T,) or (a_T, n)); for further
+        constraints solved in the same factorisation (:mod:`vhma.contacts`)."""
+        return sla.cho_solve(self._factor, np.asarray(rhs, dtype=np.float64), check_finite=False)
 
     # -- application ------------------------------------------------------------------------------
     def apply(self, coefficients) -> np.ndarray:
@@ -609,6 +616,7 @@ def transfer(
     target_cage_faces: int = 500,
     decode: str | PathLike | None = None,
     regularization: str = "surface",
+    fix_contacts: bool = False,
 ) -> TransferReport:
     """Retarget the animation of a ``.vhma`` file onto another shape; write a new ``.vhma``.
 
@@ -636,17 +644,20 @@ def transfer(
         Also write the transferred frames there (any format :func:`vhma.save_sequence` writes).
     regularization : {"surface", "volume"}
         Where the Hessian energy is sampled (see :class:`TransferOperator`).
+    fix_contacts : bool
+        Keep the target's feet on its ground (the lowest points of its reference, up axis +y) in the
+        frames where the source's feet touch the source's ground (:mod:`vhma.contacts`).
 
     Returns
     -------
     TransferReport
     """
     return _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothness, n_samples,
-                         anchor_scale, target_cage_faces, decode, regularization)[0]
+                         anchor_scale, target_cage_faces, decode, regularization, fix_contacts)[0]
 
 
 def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothness, n_samples, anchor_scale,
-                  target_cage_faces, decode, regularization: str = "surface",
+                  target_cage_faces, decode, regularization: str = "surface", fix_contacts: bool = False,
                   ) -> tuple[TransferReport, TransferOperator]:
     """:func:`transfer`, also returning the operator (for benchmarks)."""
     from .decoder import open as open_vhma
@@ -678,11 +689,19 @@ def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothn
         landmarks, src.cage, cage_T, src_shape, tgt_shape,
         smoothness=smoothness, n_samples=n_samples, anchor_scale=anchor_scale, regularization=regularization,
     )
+    contacts = None
+    if fix_contacts:
+        from .contacts import contact_constraints
+
+        contacts = contact_constraints(op, src_shape, tgt_shape)
+        op.contacts = contacts
     W_S = src.motion_coefficients()  # with the motion a residual model holds
     t1 = time.perf_counter()
-    W_T = op.apply(W_S)
+    W_T = op.apply(W_S) if contacts is None else contacts.apply(W_S)
     apply_seconds = time.perf_counter() - t1
     params = op.parameters()
+    if contacts is not None:
+        params["contacts"] = contacts.parameters()
     provenance = {
         "kind": "transfer",
         "source_sha256": getattr(src, "sha256", None) or _sha256(source_path),

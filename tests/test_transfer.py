@@ -313,3 +313,66 @@ def test_cat_to_lion_beats_the_static_target():
     args = argparse.Namespace(cage_faces=500, smoothness=None, samples=None, cage_cache=None)
     r = _run_pair("cat-lion", corpus, args)
     assert r["error_percent"] < 0.5 * r["static_error_percent"]
+
+
+# ---- ground contacts ---------------------------------------------------------------------------------
+
+
+def _slab_points(lo, hi, n=7, n_sole=40):
+    """A coarse grid of a box and a dense grid of its bottom face (its sole)."""
+    axes = [np.linspace(lo[d], hi[d], n) for d in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    u, v = np.meshgrid(np.linspace(lo[0], hi[0], n_sole), np.linspace(lo[2], hi[2], n_sole), indexing="ij")
+    sole = np.column_stack([u.ravel(), np.full(u.size, lo[1]), v.ravel()])
+    return np.vstack([grid, sole])
+
+
+@pytest.fixture(scope="module")
+def grounded():
+    """A block standing on y = 0 (source) and a wider one (target), with landmarks along the middle."""
+    src = _slab_points([-0.5, 0.0, -0.5], [0.5, 1.0, 0.5])
+    tgt = _slab_points([-0.8, 0.0, -0.6], [0.8, 1.2, 0.6])
+    cage_S = box_cage([-0.7, -0.2, -0.7], [0.7, 1.2, 0.7], 2)
+    cage_T = box_cage([-1.0, -0.2, -0.8], [1.0, 1.4, 0.8], 2)
+    q = np.array([[0.0, 0.1, 0.0], [0.0, 0.5, 0.0], [0.0, 0.9, 0.0], [0.3, 0.5, 0.2]])
+    r = q * [1.6, 1.2, 1.2]
+    op = TransferOperator(cage_S, cage_T, q, r, anchor=1, n_samples=SAMPLES)
+    return src, tgt, op
+
+
+def test_contacts_hold_the_feet_on_the_ground_only_when_the_source_touches(grounded):
+    from vhma.contacts import contact_constraints
+
+    src, tgt, op = grounded
+    basis_S = vhma.HarmonicBasis(op.source_cage)
+    c, s = np.cos(0.3), np.sin(0.3)
+    tilt = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    W = np.stack([
+        basis_S.affine_coefficients(np.eye(3), [0.0, 0.0, 0.0]),  # standing
+        basis_S.affine_coefficients(np.eye(3), [0.0, 0.4, 0.0]),  # lifted: no contact
+        basis_S.affine_coefficients(np.diag([1.0, 0.8, 1.0]), [0.1, 0.0, 0.0]),  # squashed, still touching
+        basis_S.affine_coefficients(tilt, [0.0, 0.0, 0.0]),  # tilted about x: one edge touches
+    ])
+    cc = contact_constraints(op, src, tgt)
+    assert cc.target_soles.n_soles == 1
+    active = cc.contacts(W)[:, 0]
+    assert active.tolist() == [True, False, True, True]
+    free, fixed = op.apply(W), cc.apply(W)
+    np.testing.assert_allclose(fixed[1], free[1], atol=1e-12)  # no contact: the plain operator
+    h = vhma.HarmonicBasis(op.target_cage).values(cc.target_soles.points)
+    g = cc.target_soles.ground
+    diag = op.target_cage.diagonal
+    for f in (0, 2, 3):
+        y = h @ fixed[f][:, 1]
+        assert y.min() >= g - 2e-5 * diag  # no sampled sole point sinks
+        assert np.isclose(y, g, atol=1e-9).any()  # and some rest on the ground
+    # the other two coordinates are the operator's
+    np.testing.assert_allclose(fixed[:, :, [0, 2]], free[:, :, [0, 2]], atol=1e-12)
+
+
+def test_contacts_refuse_shapes_without_extent():
+    from vhma.contacts import find_soles
+
+    flat = np.column_stack([np.linspace(0, 1, 10), np.zeros(10), np.linspace(0, 1, 10)])
+    with pytest.raises(InvalidInputError, match="no extent along the up axis"):
+        find_soles(flat)

@@ -27,6 +27,8 @@ def register(sub) -> None:
                    help="factor from source to target displacements of the anchor ('auto': landmark spread ratio)")
     p.add_argument("--index-base", type=int, choices=(0, 1), default=None,
                    help="vertex index base of marker files (default 0)")
+    p.add_argument("--fix-contacts", action="store_true",
+                   help="keep the target's feet on its ground (+y up) in frames where the source's feet touch it")
     p.add_argument("--decode", metavar="OUT", help="also write the transferred frames (any writable format)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(handler=run)
@@ -52,7 +54,7 @@ def run(args) -> int:
         smoothness=DEFAULT_SMOOTHNESS if args.smoothness is None else args.smoothness,
         n_samples=DEFAULT_SAMPLES if args.samples is None else args.samples,
         anchor_scale=anchor_scale, target_cage_faces=args.target_cage_faces, decode=args.decode,
-        regularization=args.regularization)
+        regularization=args.regularization, fix_contacts=args.fix_contacts)
     if args.json:
         from vhma.cli.output import print_json
 
