@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InvalidInputError
+from .errors import InvalidInputError, OutsideCageError
 from .landmarks import Shape, shape_of
 
 __all__ = ["Soles", "find_soles", "ContactConstraints", "contact_constraints", "ground_contact_report"]
@@ -154,8 +154,6 @@ class ContactConstraints:
     def __init__(self, op, source_soles: Soles, target_soles: Soles, pairing=None,
                  tolerance: float = DEFAULT_TOLERANCE, flat_band: float = DEFAULT_FLAT_BAND,
                  rounds: int = 3) -> None:
-        from .transfer import check_inside
-
         if source_soles.up != target_soles.up:
             raise InvalidInputError("contacts: source and target soles use different up axes")
         if target_soles.n_soles == 0 or source_soles.n_soles == 0:
@@ -164,8 +162,13 @@ class ContactConstraints:
         self.op = op
         self.up = target_soles.up
         self.source_soles, self.target_soles = source_soles, target_soles
-        check_inside(op.source_basis, source_soles.points, "source contact point")
-        check_inside(op.target_basis, target_soles.points, "target contact point")
+        sides = ((op.source_basis, source_soles, "source"), (op.target_basis, target_soles, "target"))
+        for basis, soles, side in sides:
+            inside = basis.inside(soles.points, clearance=1e-6 * basis.cage.diagonal)
+            if not inside.all():
+                p = soles.points[int(np.flatnonzero(~inside)[0])]
+                raise OutsideCageError(f"contacts: {side} sole point ({p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}) is not "
+                                       f"strictly inside the {side} cage")
         if pairing is None:
             pairing = _pair_soles(source_soles, target_soles, op.landmarks_source, op.landmarks_target)
         self.pairing = np.asarray(pairing, dtype=np.int64)
