@@ -1,7 +1,9 @@
 """``vhma bench transfer``: deformation transfer against Sumner-Popovic ground truth, and its speed.
 
 Accuracy. For each pair (cat-poses -> lion-poses with the corpus marker file ``markers-cat-lion.yml``,
-horse-poses -> elephant-poses with the project's ``bench/landmarks/horse-elephant.json``) the source
+horse-poses -> elephant-poses with the project's ``bench/landmarks/horse-elephant.json``, chosen with
+the ground truth in view, and with ``horse-elephant-procedure.json``, made by the documented procedure
+of :mod:`vhma.quadruped_landmarks` without it) the source
 sequence is encoded to a ``.vhma`` on a generated cage (:func:`vhma.make_cage`), transferred through
 the whole file pipeline onto the target reference pose and a generated target cage, decoded, and
 compared with the target poses that Sumner and Popovic's deformation transfer produced (dense
@@ -38,6 +40,8 @@ _LANDMARKS = Path(__file__).resolve().parent / "landmarks"
 PAIRS = {
     "cat-lion": ("cat-poses", "lion-poses", ("corpus", "dt-markers-correspondences/markers-cat-lion.yml")),
     "horse-elephant": ("horse-poses", "elephant-poses", ("bench", "horse-elephant.json")),
+    # the same pair with the landmarks of the documented procedure (no ground truth used)
+    "horse-elephant-procedure": ("horse-poses", "elephant-poses", ("bench", "horse-elephant-procedure.json")),
 }
 
 

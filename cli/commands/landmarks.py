@@ -12,6 +12,11 @@ def register(sub) -> None:
     p.add_argument("-o", "--output", help="candidates JSON file (default: print to stdout)")
     p.add_argument("-n", "--count", type=int, default=40, help="number of candidates (default 40)")
     p.add_argument("--resolution", type=int, default=96, help="voxels along the longest side (default 96)")
+    p.add_argument("--pair", metavar="TARGET",
+                   help="instead of candidates, write a landmark file pairing SHAPE (source) with TARGET by the "
+                        "quadruped procedure (both standing on +y, facing +z; see vhma.quadruped_landmarks)")
+    p.add_argument("--cages", nargs=2, metavar=("SOURCE_CAGE", "TARGET_CAGE"),
+                   help="with --pair: drop pairs not strictly inside these cages")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(handler=run)
 
@@ -27,14 +32,9 @@ def run(args) -> int:
         raise UsageError("--count must be positive")
     if not 8 <= args.resolution <= 512:
         raise UsageError("--resolution must be within 8..512")
-    if str(args.shape).lower().endswith(".vhma"):
-        from vhma.decoder import open as open_vhma
-
-        shape = open_vhma(args.shape)
-    else:
-        from vhma.sequence import load_sequence
-
-        shape = load_sequence(args.shape)
+    shape = _load(args.shape)
+    if args.pair:
+        return _pair(args, shape)
     doc = propose_landmarks(shape, n=args.count, resolution=args.resolution)
     text = json.dumps(doc, indent=1) + "\n"
     if args.output:
@@ -50,4 +50,41 @@ def run(args) -> int:
         print(f"{args.output}: {len(doc['candidates'])} candidate landmarks (voxel {doc['voxel']:.4g})")
     else:
         print(text, end="")
+    return 0
+
+
+def _load(path):
+    if str(path).lower().endswith(".vhma"):
+        from vhma.decoder import open as open_vhma
+
+        return open_vhma(path)
+    from vhma.sequence import load_sequence
+
+    return load_sequence(path)
+
+
+def _pair(args, source) -> int:
+    from vhma.cage import Cage
+    from vhma.quadruped_landmarks import pair_quadrupeds
+
+    target = _load(args.pair)
+    cages = [Cage.load(c) for c in args.cages] if args.cages else [None, None]
+    lm, dropped = pair_quadrupeds(source, target, cages[0], cages[1])
+    if args.output:
+        lm.save(args.output)
+    else:
+        import json
+
+        print(json.dumps(lm.to_dict(), indent=1))
+    if args.json:
+        from vhma.cli.output import print_json
+
+        print_json("landmarks", {"output": args.output, "pairs": lm.n_pairs, "dropped": dropped,
+                                 "names": [p.name for p in lm.pairs]})
+    elif args.output:
+        print(f"{args.output}: {lm.n_pairs} landmark pairs by the quadruped procedure"
+              + (f"; dropped (outside a cage): {', '.join(dropped)}" if dropped else ""))
+        for p in lm.pairs:
+            print(f"  {p.name}: source ({', '.join(f'{x:.4g}' for x in p.source)}) -> "
+                  f"target ({', '.join(f'{x:.4g}' for x in p.target)})")
     return 0
