@@ -356,6 +356,16 @@ class TransferOperator:
                 raise InvalidInputError(f"fixed landmark {i} is not a pair index (0..{k - 1})")
         follow = list(dict.fromkeys(follow))
         pinned = np.zeros((0, 3)) if pinned is None else np.asarray(pinned, dtype=np.float64).reshape(-1, 3)
+        for side, pts in (("source", q), ("target", r)):
+            if k > 1:
+                from scipy.spatial import cKDTree
+
+                close = cKDTree(pts).query_pairs(1e-9 * float(np.linalg.norm(np.ptp(pts, axis=0)) or 1.0))
+                if close:
+                    i, j = sorted(min(close))
+                    raise InvalidInputError(
+                        f"degenerate landmarks: {side} landmarks {i} and {j} coincide "
+                        "(each pair needs its own point on both shapes)")
         w = np.ones(k) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
         if w.shape != (k,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
             raise InvalidInputError("landmark weights must be k non-negative numbers, not all zero")

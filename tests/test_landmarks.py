@@ -220,3 +220,69 @@ def test_cli_landmarks(tmp_path):
     doc = json.loads(out.read_text())
     assert len(doc["candidates"]) == 8
     assert main(["landmarks", str(shape), "-n", "0"]) == 2
+
+
+# ---- the quadruped procedure ---------------------------------------------------------------------------
+
+
+def _box_points(lo, hi, step=0.02):
+    axes = [np.linspace(lo[d], hi[d], int(np.ceil((hi[d] - lo[d]) / step)) + 1) for d in range(3)]
+    g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    inner = np.all((g > np.asarray(lo) + 1e-9) & (g < np.asarray(hi) - 1e-9), axis=1)
+    return g[~inner]  # the box's surface points
+
+
+def _quadruped(scale=1.0, shift=(0.0, 0.0, 0.0)):
+    """A box animal standing on y = 0, facing +z, symmetric in x: body, four legs, neck/head, tail."""
+    parts = [([-0.2, 0.5, -0.5], [0.2, 0.8, 0.5])]  # body
+    for x in (-0.15, 0.1):
+        for z in (-0.45, 0.35):
+            parts.append(([x, 0.0, z], [x + 0.05, 0.5, z + 0.08]))
+    parts.append(([-0.05, 0.7, 0.5], [0.05, 0.9, 0.8]))  # neck and head
+    parts.append(([-0.02, 0.6, -0.7], [0.02, 0.66, -0.5]))  # tail
+    P = np.vstack([_box_points(lo, hi) for lo, hi in parts])
+    return P * scale + np.asarray(shift)
+
+
+def test_quadruped_points_are_symmetric_and_named():
+    from vhma.quadruped_landmarks import FOOT_NAMES, LEG_FRACTIONS, quadruped_points
+
+    pts = quadruped_points(_quadruped())
+    for foot in FOOT_NAMES:
+        for f in LEG_FRACTIONS:
+            assert f"{foot} leg {int(f * 100)}%" in pts
+    for front_back in ("front", "hind"):
+        for f in LEG_FRACTIONS:
+            left, right = pts[f"{front_back} left leg {int(f * 100)}%"], pts[f"{front_back} right leg {int(f * 100)}%"]
+            np.testing.assert_allclose(left * [-1, 1, 1], right, atol=1e-9)
+    assert pts["hind left leg 5%"][2] < pts["front left leg 5%"][2]
+    assert pts["head 67%"][2] > pts["body 100%"][2] > pts["body 0%"][2] > pts["tail tip"][2]
+    for name in ("body 33%", "head 33%", "head 67%", "tail root", "tail tip"):
+        assert abs(pts[name][0]) <= 0.02  # on the symmetry plane, to the point spacing
+
+
+def test_quadruped_pairs_are_covariant_under_similarity():
+    from vhma.quadruped_landmarks import pair_quadrupeds
+
+    # jittered, so that no point lies on a slab boundary of the rules
+    P = _quadruped()
+    P = P + np.random.default_rng(1).uniform(-2e-3, 2e-3, P.shape)
+    lm, dropped = pair_quadrupeds(P, 2.0 * P + [0.5, 0.0, -2.0])
+    assert not dropped and lm.n_pairs == 24
+    for p in lm.pairs:
+        np.testing.assert_allclose(np.asarray(p.target), 2.0 * np.asarray(p.source) + [0.5, 0.0, -2.0], atol=1e-9)
+    assert lm.pairs[lm.anchor].name == "body 33%"
+
+
+def test_quadruped_procedure_refuses_what_is_not_a_quadruped():
+    from vhma.errors import InvalidInputError
+    from vhma.quadruped_landmarks import quadruped_points
+
+    one_leg = np.vstack([_box_points([-0.2, 0.5, -0.5], [0.2, 0.8, 0.5]), _box_points([0.1, 0, 0.3], [0.15, 0.5, 0.4])])
+    with pytest.raises(InvalidInputError, match="no vertices for the front right foot"):
+        quadruped_points(one_leg)
+    flat = np.column_stack([np.linspace(0, 1, 20), np.zeros(20), np.linspace(0, 1, 20)])
+    with pytest.raises(InvalidInputError, match="flat along an axis"):
+        quadruped_points(flat)
+    with pytest.raises(InvalidInputError, match="two different axes"):
+        quadruped_points(_quadruped(), up=1, forward=1)

@@ -376,3 +376,11 @@ def test_contacts_refuse_shapes_without_extent():
     flat = np.column_stack([np.linspace(0, 1, 10), np.zeros(10), np.linspace(0, 1, 10)])
     with pytest.raises(InvalidInputError, match="no extent along the up axis"):
         find_soles(flat)
+
+
+def test_coinciding_landmarks_are_refused_with_a_reason(tube):
+    _, cage, _, axis = tube
+    dup = axis.copy()
+    dup[5] = dup[2]
+    with pytest.raises(InvalidInputError, match="source landmarks 2 and 5 coincide"):
+        TransferOperator(cage, cage, dup, axis, n_samples=SAMPLES)
