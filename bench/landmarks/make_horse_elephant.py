@@ -1,5 +1,9 @@
 """Build ``horse-elephant.json``: interior landmark pairs for horse-poses -> elephant-poses.
 
+Superseded by ``make_horse_elephant_procedure.py`` (the documented procedure, no ground truth used;
+see README.md). This file's choice of landmarks was informed by the ground truth, as said below; it is
+kept as a reference point for the benchmark.
+
 The project's own correspondence (no marker file ships with the corpus for this pair). Each landmark
 is an anatomical medial point computed the same way on both reference shapes from simple, stated rules
 (both animals stand on y = 0, face +z, and are symmetric about x = 0):
