@@ -286,3 +286,19 @@ def test_quadruped_procedure_refuses_what_is_not_a_quadruped():
         quadruped_points(flat)
     with pytest.raises(InvalidInputError, match="two different axes"):
         quadruped_points(_quadruped(), up=1, forward=1)
+
+
+def test_cli_landmarks_pair_writes_a_loadable_file(tmp_path):
+    from vhma.cli.main import main
+
+    P = _quadruped()
+    src, tgt = tmp_path / "a.npz", tmp_path / "b.npz"
+    vhma.save_sequence(vhma.Sequence(P[None]), src)
+    vhma.save_sequence(vhma.Sequence((1.5 * P)[None]), tgt)
+    out = tmp_path / "pairs.json"
+    assert main(["landmarks", str(src), "--pair", str(tgt), "-o", str(out)]) == 0
+    lm = load_landmarks(out)
+    assert lm.n_pairs == 24 and lm.pairs[lm.anchor].name == "body 33%"
+    flat = tmp_path / "flat.npz"
+    vhma.save_sequence(vhma.Sequence(np.column_stack([np.arange(9.0), np.zeros(9), np.arange(9.0)])[None]), flat)
+    assert main(["landmarks", str(src), "--pair", str(flat), "-o", str(out)]) == 3

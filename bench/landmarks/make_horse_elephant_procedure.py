@@ -33,7 +33,8 @@ def main() -> None:
     lm, dropped = pair_quadrupeds(horse, eleph, cages[0], cages[1])
     path = Path(__file__).with_name("horse-elephant-procedure.json")
     lm.save(path)
-    print(f"wrote {lm.n_pairs} pairs to {path}" + (f" (dropped outside a cage: {', '.join(dropped)})" if dropped else ""))
+    note = f" (dropped outside a cage: {', '.join(dropped)})" if dropped else ""
+    print(f"wrote {lm.n_pairs} pairs to {path}{note}")
 
 
 if __name__ == "__main__":
