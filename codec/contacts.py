@@ -15,9 +15,10 @@ constraints on the feet. Here they are added frame by frame on top of a
   moved by the source harmonic map (read from the coefficients, no frame decoded), lies within
   ``tolerance`` times the source cage's diagonal of the source ground.
 * **Constraints.** In such a frame the up coordinate of the paired target sole's candidates that
-  rest on the ground in the reference pose (within ``flat_band`` of the height) is held at the
-  target's ground height; then, up to ``rounds`` times, every candidate of a held sole that the
-  solution puts below the ground is held too (an active set: no sampled sole point sinks).
+  form its flat bottom in the reference pose (within ``flat_band`` of the height above the sole's
+  lowest candidate) is held at the target's ground height; then, up to ``rounds`` times, every
+  candidate of a held sole that the solution puts below the ground is held too (an active set: no
+  sampled sole point sinks).
   Only the up column of the coefficients changes: the
   operator's minimiser ``x`` (which already meets the anchor and fixed constraints ``B``) is corrected
   by block elimination on the one Cholesky factor of ``Q``,
@@ -49,9 +50,11 @@ DEFAULT_GROUND_BAND = 0.02
 #: sole points closer than this fraction of the diagonal are one sole
 DEFAULT_CLUSTER_RADIUS = 0.03
 #: candidate contact points per sole (farthest-point samples of its band of vertices)
-DEFAULT_POINTS_PER_SOLE = 32
-#: candidates this fraction of the height above the ground rest on it
+DEFAULT_POINTS_PER_SOLE = 64
+#: candidates this fraction of the height above their sole's lowest one form its flat bottom
 DEFAULT_FLAT_BAND = 0.0025
+#: relative Tikhonov term of the held points' system (see :class:`ContactConstraints`)
+DEFAULT_RIDGE = 1e-6
 #: a source sole touches the ground within this fraction of the source cage diagonal
 DEFAULT_TOLERANCE = 0.01
 
@@ -146,14 +149,18 @@ class ContactConstraints:
     tolerance : float
         A source sole touches the ground within this fraction of the source cage diagonal.
     flat_band : float
-        Candidates this fraction of the target's height above the ground are held first.
+        Candidates this fraction of the target's height above their sole's lowest one are held first.
     rounds : int
         Active-set rounds adding candidates that sink below the ground.
+    ridge : float
+        Relative Tikhonov term on the held points' small system (nearby points make it nearly
+        singular); it turns the held equalities into very stiff springs, the same as adding their
+        penalty to ``Q`` by a Woodbury update of the one factorisation.
     """
 
     def __init__(self, op, source_soles: Soles, target_soles: Soles, pairing=None,
                  tolerance: float = DEFAULT_TOLERANCE, flat_band: float = DEFAULT_FLAT_BAND,
-                 rounds: int = 3) -> None:
+                 rounds: int = 3, ridge: float = DEFAULT_RIDGE) -> None:
         if source_soles.up != target_soles.up:
             raise InvalidInputError("contacts: source and target soles use different up axes")
         if target_soles.n_soles == 0 or source_soles.n_soles == 0:
@@ -184,8 +191,11 @@ class ContactConstraints:
         self._Zt = Z_K - Z_B @ (Sinv_B @ M_BK)  # (a_T, n_t)
         self._S = C_K.T @ Z_K - M_BK.T @ (Sinv_B @ M_BK)  # (n_t, n_t)
         self._groups = [np.flatnonzero(target_soles.sole == t) for t in range(target_soles.n_soles)]
-        self._flat = target_soles.points[:, self.up] <= target_soles.ground + flat_band * target_soles.height
+        heights = target_soles.points[:, self.up]
+        lowest = np.array([heights[g].min() for g in self._groups])[target_soles.sole]
+        self._flat = heights <= lowest + flat_band * target_soles.height
         self.rounds = int(rounds)
+        self.ridge = float(ridge)
 
     def contacts(self, coefficients) -> np.ndarray:
         """Which target soles are held, per frame: bool (F, n_target_soles)."""
@@ -215,7 +225,8 @@ class ContactConstraints:
                 if held.size:
                     resid = self._C_K[:, held].T @ x0 - g
                     S = self._S[np.ix_(held, held)]
-                    lam = np.linalg.lstsq(S, resid, rcond=None)[0]
+                    S = S + (self.ridge * np.trace(S) / held.size) * np.eye(held.size)
+                    lam = np.linalg.solve(S, resid)
                     x = x0 - self._Zt[:, held] @ lam
                 below = cand[self._C_K[:, cand].T @ x < g - slack]
                 below = np.setdiff1d(below, held)
