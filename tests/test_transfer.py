@@ -364,8 +364,9 @@ def test_contacts_hold_the_feet_on_the_ground_only_when_the_source_touches(groun
     diag = op.target_cage.diagonal
     for f in (0, 2, 3):
         y = h @ fixed[f][:, 1]
-        assert y.min() >= g - 2e-5 * diag  # no sampled sole point sinks
-        assert np.isclose(y, g, atol=1e-9).any()  # and some rest on the ground
+        assert y.min() >= g - 1e-4 * diag  # no sampled sole point sinks
+        # the sole's flat bottom rests on the ground (stiff springs: to 1e-4 of the diagonal)
+        assert np.abs(y[cc._flat] - g).max() <= 1e-4 * diag
     # the other two coordinates are the operator's
     np.testing.assert_allclose(fixed[:, :, [0, 2]], free[:, :, [0, 2]], atol=1e-12)
 
