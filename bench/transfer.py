@@ -164,7 +164,7 @@ def _contacts(src_path, template, landmarks, tmp: Path, cage_T, args, free_frame
             "error_percent": err,
             "free": ground_contact_report(free_frames, tgt.reference, cc.target_soles, active),
             "fixed": ground_contact_report(frames, tgt.reference, cc.target_soles, active),
-            "apply_ms_per_pose": 1e3 * report.apply_seconds / max(report.n_frames, 1)}
+            "apply_ms_per_pose": 1e3 * report.apply_seconds / max(report.n_frames, 1), "_constraints": cc}
 
 
 def _cage(seq, name: str, args):
@@ -183,8 +183,13 @@ def _cage(seq, name: str, args):
     return cage, generator
 
 
-def speed(op=None, batch: int = 1000, repeat: int = 5) -> dict:
-    """Set-up time and marginal cost per transferred pose of an operator (built here when ``op`` is None)."""
+def speed(op=None, batch: int = 1000, repeat: int = 5, contacts=None) -> dict:
+    """Set-up time and marginal cost per transferred pose of an operator (built here when ``op`` is None).
+
+    With ``contacts`` (a :class:`vhma.contacts.ContactConstraints` on ``op``), also the marginal cost
+    with the contacts applied, on coefficient frames with every sole in contact (the source's rest
+    coefficients plus small noise): the dearest case.
+    """
     import numpy as np
 
     if op is None:
@@ -202,7 +207,17 @@ def speed(op=None, batch: int = 1000, repeat: int = 5) -> dict:
     best_batch = min(_timed(lambda: op.apply(W)) for _ in range(repeat)) / batch
     one = W[0]
     best_one = min(_timed(lambda: op.apply(one), loops=50) for _ in range(repeat))
+    contact_ms = None
+    if contacts is not None:
+        W_rest = op.source_basis.affine_coefficients(np.eye(3), np.zeros(3))
+        Wc = W_rest + 1e-3 * op.source_cage.diagonal * rng.normal(size=(batch,) + W_rest.shape) / np.sqrt(
+            W_rest.shape[0])
+        contacts.apply(Wc[:2])
+        contact_ms = 1e3 * min(_timed(lambda: contacts.apply(Wc)) for _ in range(repeat)) / batch
+        held = contacts.contacts(Wc)
     return {
+        "contacts_marginal_ms_per_pose": contact_ms,
+        "contacts_held_fraction": None if contacts is None else float(held.mean()),
         "source_cage_faces": op.source_cage.n_faces,
         "source_functions": op.n_source_functions,
         "target_functions": op.n_target_functions,
@@ -241,9 +256,14 @@ def run(args: argparse.Namespace) -> int:
     speed_result = None
     if not args.no_speed:
         op = next((r["_operator"] for r in results if r["pair"] == "cat-lion"), None)
-        speed_result = speed(op)
+        cc = next(((r.get("contacts") or {}).get("_constraints") for r in results if r["pair"] == "cat-lion"), None)
+        if cc is not None and op is not None:
+            cc = type(cc)(op, cc.source_soles, cc.target_soles, cc.pairing)  # the same soles on this operator
+        speed_result = speed(op, contacts=cc)
     for r in results:
         r.pop("_operator", None)
+        if r.get("contacts"):
+            r["contacts"].pop("_constraints", None)
     from vhma.bench.basis import machine_info
 
     doc = {"pairs": results, "speed": speed_result, "skipped": skipped, "machine": machine_info()}
@@ -279,6 +299,9 @@ def run(args: argparse.Namespace) -> int:
               f"a_T={s['target_functions']}): set-up {s['setup_seconds']:.2f} s, marginal "
               f"{s['marginal_ms_per_pose']:.4f} ms per pose (batch of {s['batch']}), single-frame call "
               f"{s['single_frame_call_ms']:.4f} ms")
+        if s.get("contacts_marginal_ms_per_pose") is not None:
+            print(f"  with --fix-contacts: {s['contacts_marginal_ms_per_pose']:.4f} ms per pose "
+                  f"({100 * s['contacts_held_fraction']:.0f} % of (pose, sole) held)")
     return 0
 
 

@@ -39,6 +39,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg as sla
 
 from .errors import InvalidInputError, OutsideCageError
 from .landmarks import Shape, shape_of
@@ -196,6 +197,7 @@ class ContactConstraints:
         self._flat = heights <= lowest + flat_band * target_soles.height
         self.rounds = int(rounds)
         self.ridge = float(ridge)
+        self._factors: dict[bytes, tuple] = {}  # Cholesky factors of held sets seen
 
     def contacts(self, coefficients) -> np.ndarray:
         """Which target soles are held, per frame: bool (F, n_target_soles)."""
@@ -207,8 +209,25 @@ class ContactConstraints:
                           for s in range(self.source_soles.n_soles)], axis=1)  # (F, source soles)
         return touch[:, self.pairing]
 
+    def _held_solve(self, held: np.ndarray, x0: np.ndarray, g: float) -> np.ndarray:
+        """``x0`` (a_T, f) corrected so that the ``held`` points sit at height ``g`` (stiff springs)."""
+        key = held.tobytes()
+        factor = self._factors.get(key)
+        if factor is None:
+            S = self._S[np.ix_(held, held)]
+            S = S + (self.ridge * np.trace(S) / held.size) * np.eye(held.size)
+            factor = sla.cho_factor(S, check_finite=False)
+            if len(self._factors) < 64:
+                self._factors[key] = factor
+        lam = sla.cho_solve(factor, self._C_K[:, held].T @ x0 - g, check_finite=False)
+        return x0 - self._Zt[:, held] @ lam
+
     def apply(self, coefficients) -> np.ndarray:
-        """Target coefficients with the contacts held: like ``op.apply`` (same shapes)."""
+        """Target coefficients with the contacts held: like ``op.apply`` (same shapes).
+
+        Frames with the same held soles are solved together; a frame where a candidate still sinks
+        goes through the active-set rounds alone.
+        """
         W = np.asarray(coefficients, dtype=np.float64)
         single = W.ndim == 2
         W = W[None] if single else W
@@ -216,24 +235,27 @@ class ContactConstraints:
         active = self.contacts(W)
         g = self.target_soles.ground
         slack = 1e-5 * self.op.target_cage.diagonal
-        for f in np.flatnonzero(active.any(1)):
-            x0 = out[f, :, self.up]
-            cand = np.concatenate([self._groups[t] for t in np.flatnonzero(active[f])])
-            held = cand[self._flat[cand]]
-            x = x0
-            for _ in range(self.rounds + 1):
-                if held.size:
-                    resid = self._C_K[:, held].T @ x0 - g
-                    S = self._S[np.ix_(held, held)]
-                    S = S + (self.ridge * np.trace(S) / held.size) * np.eye(held.size)
-                    lam = np.linalg.solve(S, resid)
-                    x = x0 - self._Zt[:, held] @ lam
-                below = cand[self._C_K[:, cand].T @ x < g - slack]
-                below = np.setdiff1d(below, held)
-                if below.size == 0:
-                    break
-                held = np.concatenate([held, below])
-            out[f, :, self.up] = x
+        patterns, inverse = np.unique(active, axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        for p, pattern in enumerate(patterns):
+            if not pattern.any():
+                continue
+            frames = np.flatnonzero(inverse == p)
+            cand = np.concatenate([self._groups[t] for t in np.flatnonzero(pattern)])
+            flat = cand[self._flat[cand]]
+            x0 = out[frames, :, self.up].T  # (a_T, f)
+            X = self._held_solve(flat, x0, g) if flat.size else x0.copy()
+            sinks = (self._C_K[:, cand].T @ X < g - slack).any(0)
+            for j in np.flatnonzero(sinks):
+                held, x = flat, X[:, j]
+                for _ in range(self.rounds):
+                    below = np.setdiff1d(cand[self._C_K[:, cand].T @ x < g - slack], held)
+                    if below.size == 0:
+                        break
+                    held = np.concatenate([held, below])
+                    x = self._held_solve(held, x0[:, j], g)
+                X[:, j] = x
+            out[frames, :, self.up] = X.T
         return out[0] if single else out
 
     __call__ = apply

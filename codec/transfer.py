@@ -295,6 +295,10 @@ class TransferOperator:
         single landmark: the ratio of cage diagonals).
     source_basis, target_basis : HarmonicBasis, optional
         Precomputed bases (to share evaluation caches or pick a backend).
+    extra_gram : ndarray, shape (a_T, a_T), optional
+        A symmetric positive semi-definite matrix added to ``Q`` before it is factored: the Gram
+        matrix of further Jacobian terms whose right-hand sides a caller supplies per frame
+        (:class:`vhma.rotation_blend.RotationBlend`).
 
     Attributes
     ----------
@@ -334,6 +338,7 @@ class TransferOperator:
         source_basis: HarmonicBasis | None = None,
         target_basis: HarmonicBasis | None = None,
         names: SequenceABC[str] | None = None,
+        extra_gram: np.ndarray | None = None,
     ) -> None:
         t0 = time.perf_counter()
         q = np.asarray(source_points, dtype=np.float64).reshape(-1, 3)
@@ -408,6 +413,9 @@ class TransferOperator:
         Q = G_T @ G_T.T
         Q_H = _hessian_gram(bt, s_pts, s_w)
         Q += (smoothness * D * D) * Q_H
+        if extra_gram is not None:
+            # further quadratic terms of the same form (the rotation blend of vhma.rotation_blend)
+            Q += np.asarray(extra_gram, dtype=np.float64)
         # constraint rows: basis values at the constrained target points
         C_pts = np.vstack([r[follow], pinned])
         C = bt.values(C_pts).T  # (a_T, p)
