@@ -385,3 +385,31 @@ def test_coinciding_landmarks_are_refused_with_a_reason(tube):
     dup[5] = dup[2]
     with pytest.raises(InvalidInputError, match="source landmarks 2 and 5 coincide"):
         TransferOperator(cage, cage, dup, axis, n_samples=SAMPLES)
+
+
+def test_cli_transfer_fix_contacts(tmp_path, grounded):
+    from vhma.cli.main import main
+
+    src_pts, tgt_pts, op = grounded
+    c, s = np.cos(0.2), np.sin(0.2)
+    frames = np.stack([src_pts, src_pts + [0.0, 0.3, 0.0], src_pts @ np.array([[1, 0, 0], [0, c, s], [0, -s, c]])])
+    frames[2, :, 1] -= frames[2, :, 1].min()  # tilted, standing on one edge
+    src = tmp_path / "block.vhma"
+    vhma.encode(vhma.Sequence(frames, reference=src_pts), src, cage=op.source_cage)
+    target = tmp_path / "target.npz"
+    vhma.save_sequence(vhma.Sequence(tgt_pts[None]), target)
+    cage_path = tmp_path / "cage.obj"
+    op.target_cage.save(cage_path)
+    lm = tmp_path / "lm.json"
+    lm.write_text(json.dumps({"pairs": [{"source": a.tolist(), "target": b.tolist()}
+                                        for a, b in zip(op.landmarks_source, op.landmarks_target)], "anchor": 1}))
+    out, decoded = tmp_path / "out.vhma", tmp_path / "out.npz"
+    code = main(["transfer", str(src), "--target", str(target), "-l", str(lm), "-o", str(out), "--target-cage",
+                 str(cage_path), "--samples", str(SAMPLES), "--fix-contacts", "--decode", str(decoded)])
+    assert code == 0
+    y = vhma.load_sequence(decoded).frames[:, :, 1]
+    diag = np.linalg.norm(np.ptp(tgt_pts, axis=0))
+    ground = tgt_pts[:, 1].min()
+    assert abs(y[0].min() - ground) < 1e-3 * diag and abs(y[2].min() - ground) < 1e-3 * diag
+    assert y[1].min() > ground + 0.1  # lifted: not pulled down
+    assert vhma.open(out).provenance["operator"]["contacts"]["target_soles"] == 1
