@@ -16,6 +16,11 @@ def register(sub) -> None:
     p.add_argument("-o", "--output", help="candidates JSON file (default: print to stdout)")
     p.add_argument("-n", "--count", type=int, default=40, help="number of candidates (default 40)")
     p.add_argument("--resolution", type=int, default=96, help="voxels along the longest side (default 96)")
+    p.add_argument("--pair", metavar="TARGET",
+                   help="instead of candidates, write a landmark file pairing SHAPE (source) with TARGET by the "
+                        "quadruped procedure (both standing on +y, facing +z; see vhma.retarget.quadruped_landmarks)")
+    p.add_argument("--cages", nargs=2, metavar=("SOURCE_CAGE", "TARGET_CAGE"),
+                   help="with --pair: drop pairs not strictly inside these cages")
     from vhma.cli.checks import add_overwrite_flags
 
     add_overwrite_flags(p)
@@ -39,14 +44,9 @@ def run(args) -> int:
         if Path(args.output).suffix.lower() != ".json":
             raise UsageError(f"-o must name a .json file, got '{Path(args.output).name}'")
         check_output(args.output, inputs=(args.shape,), overwrite=args.overwrite)
-    if str(args.shape).lower().endswith(".vhma"):
-        from vhma.decode import open as open_vhma
-
-        shape = open_vhma(args.shape)
-    else:
-        from vhma.io.registry import load_sequence
-
-        shape = load_sequence(args.shape)
+    shape = _load(args.shape)
+    if args.pair:
+        return _pair(args, shape)
     doc = propose_landmarks(shape, n=args.count, resolution=args.resolution)
     text = json.dumps(doc, indent=1) + "\n"
     if args.output:
@@ -60,4 +60,41 @@ def run(args) -> int:
         print(f"{args.output}: {len(doc['candidates'])} candidate landmarks (voxel {doc['voxel']:.4g})")
     else:
         print(text, end="")
+    return 0
+
+
+def _load(path):
+    if str(path).lower().endswith(".vhma"):
+        from vhma.decode import open as open_vhma
+
+        return open_vhma(path)
+    from vhma.io.registry import load_sequence
+
+    return load_sequence(path)
+
+
+def _pair(args, source) -> int:
+    from vhma.cage.cage import Cage
+    from vhma.retarget.quadruped_landmarks import pair_quadrupeds
+
+    target = _load(args.pair)
+    cages = [Cage.load(c) for c in args.cages] if args.cages else [None, None]
+    lm, dropped = pair_quadrupeds(source, target, cages[0], cages[1])
+    if args.output:
+        lm.save(args.output)
+    else:
+        import json
+
+        print(json.dumps(lm.to_dict(), indent=1))
+    if args.json:
+        from vhma.cli.output import print_json
+
+        print_json("landmarks", {"output": args.output, "pairs": lm.n_pairs, "dropped": dropped,
+                                 "names": [p.name for p in lm.pairs]})
+    elif args.output:
+        print(f"{args.output}: {lm.n_pairs} landmark pairs by the quadruped procedure"
+              + (f"; dropped (outside a cage): {', '.join(dropped)}" if dropped else ""))
+        for p in lm.pairs:
+            print(f"  {p.name}: source ({', '.join(f'{x:.4g}' for x in p.source)}) -> "
+                  f"target ({', '.join(f'{x:.4g}' for x in p.target)})")
     return 0

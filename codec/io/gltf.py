@@ -57,6 +57,7 @@ from pathlib import Path
 import numpy as np
 
 from vhma.errors import InvalidInputError, UnsupportedFeatureError, VhmaError
+from vhma.io.gltf_meshopt import decode_view
 from vhma.io.gltf_write import write_gltf
 from vhma.io.registry import load_sequence
 from vhma.sequence import Sequence
@@ -164,7 +165,6 @@ class GltfDocument:
         compressed = ext.get("KHR_meshopt_compression") or ext.get("EXT_meshopt_compression")
         if compressed is not None:
             if index not in self._decoded_views:
-                from vhma.io.gltf_meshopt import decode_view
 
                 self._decoded_views[index] = decode_view(self, index, compressed)
             raw = self._decoded_views[index]

@@ -47,6 +47,7 @@ from vhma.errors import InvalidInputError, UnsupportedFeatureError
 from vhma.io.atomic import atomic_write
 from vhma.io.gltf import (
     GltfDocument,
+    _animated_state,
     _channels,
     _decode_draco,
     _evaluate,
@@ -147,7 +148,6 @@ def _normal_targets(doc, p) -> np.ndarray | None:
 
 
 def _posed_normals(doc, scene, prims, channels, times) -> np.ndarray | None:
-    from vhma.io.gltf import _animated_state
 
     normals = []
     for p in prims:

@@ -298,6 +298,10 @@ class TransferOperator:
         single landmark: the ratio of cage diagonals).
     source_basis, target_basis : HarmonicBasis, optional
         Precomputed bases (to share evaluation caches or pick a backend).
+    extra_gram : ndarray, shape (a_T, a_T), optional
+        A symmetric positive semi-definite matrix added to ``Q`` before it is factored: the Gram
+        matrix of further Jacobian terms whose right-hand sides a caller supplies per frame
+        (:class:`vhma.retarget.rotation_blend.RotationBlend`).
 
     Attributes
     ----------
@@ -337,6 +341,7 @@ class TransferOperator:
         source_basis: HarmonicBasis | None = None,
         target_basis: HarmonicBasis | None = None,
         names: SequenceABC[str] | None = None,
+        extra_gram: np.ndarray | None = None,
     ) -> None:
         t0 = time.perf_counter()
         q = np.asarray(source_points, dtype=np.float64).reshape(-1, 3)
@@ -359,6 +364,16 @@ class TransferOperator:
                 raise InvalidInputError(f"fixed landmark {i} is not a pair index (0..{k - 1})")
         follow = list(dict.fromkeys(follow))
         pinned = np.zeros((0, 3)) if pinned is None else np.asarray(pinned, dtype=np.float64).reshape(-1, 3)
+        for side, pts in (("source", q), ("target", r)):
+            if k > 1:
+                from scipy.spatial import cKDTree
+
+                close = cKDTree(pts).query_pairs(1e-9 * float(np.linalg.norm(np.ptp(pts, axis=0)) or 1.0))
+                if close:
+                    i, j = sorted(min(close))
+                    raise InvalidInputError(
+                        f"degenerate landmarks: {side} landmarks {i} and {j} coincide "
+                        "(each pair needs its own point on both shapes)")
         w = np.ones(k) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
         if w.shape != (k,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
             raise InvalidInputError("landmark weights must be k non-negative numbers, not all zero")
@@ -401,6 +416,9 @@ class TransferOperator:
         Q = G_T @ G_T.T
         Q_H = _hessian_gram(bt, s_pts, s_w)
         Q += (smoothness * D * D) * Q_H
+        if extra_gram is not None:
+            # further quadratic terms of the same form (the rotation blend of vhma.retarget.rotation_blend)
+            Q += np.asarray(extra_gram, dtype=np.float64)
         # constraint rows: basis values at the constrained target points
         C_pts = np.vstack([r[follow], pinned])
         C = bt.values(C_pts).T  # (a_T, p)
@@ -444,6 +462,8 @@ class TransferOperator:
         # squared ratio of the Cholesky factor's extreme pivots: a cheap lower bound on cond(Q)
         pivots = np.abs(np.diag(factor[0]))
         self.condition_estimate = float((pivots.max() / pivots.min()) ** 2)
+        #: ground contacts applied by :func:`transfer` (a :class:`vhma.retarget.contacts.ContactConstraints`)
+        self.contacts = None
         self.setup_seconds = time.perf_counter() - t0
 
     # -- sizes ------------------------------------------------------------------------------------
@@ -454,6 +474,11 @@ class TransferOperator:
     @property
     def n_target_functions(self) -> int:
         return int(self.T.shape[0])
+
+    def solve_q(self, rhs) -> np.ndarray:
+        """``Q^{-1} rhs`` on the operator's Cholesky factor (``rhs`` (a_T,) or (a_T, n)); for further
+        constraints solved in the same factorisation (:mod:`vhma.retarget.contacts`)."""
+        return sla.cho_solve(self._factor, np.asarray(rhs, dtype=np.float64), check_finite=False)
 
     # -- application ------------------------------------------------------------------------------
     def apply(self, coefficients) -> np.ndarray:
@@ -572,6 +597,7 @@ def transfer(
     target_cage_faces: int = 500,
     decode: str | PathLike | None = None,
     regularization: str = "surface",
+    fix_contacts: bool = False,
 ) -> TransferReport:
     """Retarget the animation of a ``.vhma`` file onto another shape; write a new ``.vhma``.
 
@@ -599,17 +625,20 @@ def transfer(
         Also write the transferred frames there (any format :func:`vhma.save_sequence` writes).
     regularization : {"surface", "volume"}
         Where the Hessian energy is sampled (see :class:`TransferOperator`).
+    fix_contacts : bool
+        Keep the target's feet on its ground (the lowest points of its reference, up axis +y) in the
+        frames where the source's feet touch the source's ground (:mod:`vhma.retarget.contacts`).
 
     Returns
     -------
     TransferReport
     """
     return _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothness, n_samples,
-                         anchor_scale, target_cage_faces, decode, regularization)[0]
+                         anchor_scale, target_cage_faces, decode, regularization, fix_contacts)[0]
 
 
 def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothness, n_samples, anchor_scale,
-                  target_cage_faces, decode, regularization: str = "surface",
+                  target_cage_faces, decode, regularization: str = "surface", fix_contacts: bool = False,
                   ) -> tuple[TransferReport, TransferOperator]:
     """:func:`transfer`, also returning the operator (for benchmarks)."""
 
@@ -637,11 +666,19 @@ def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothn
         landmarks, src.cage, cage_T, src_shape, tgt_shape,
         smoothness=smoothness, n_samples=n_samples, anchor_scale=anchor_scale, regularization=regularization,
     )
+    contacts = None
+    if fix_contacts:
+        from vhma.retarget.contacts import contact_constraints
+
+        contacts = contact_constraints(op, src_shape, tgt_shape)
+        op.contacts = contacts
     W_S = src.motion_coefficients()  # with the motion a residual model holds
     t1 = time.perf_counter()
-    W_T = op.apply(W_S)
+    W_T = op.apply(W_S) if contacts is None else contacts.apply(W_S)
     apply_seconds = time.perf_counter() - t1
     params = op.parameters()
+    if contacts is not None:
+        params["contacts"] = contacts.parameters()
     provenance = {
         "kind": "transfer",
         "source_sha256": getattr(src, "sha256", None) or _sha256(source_path),
