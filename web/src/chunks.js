@@ -1,0 +1,578 @@
+/**
+ * The critical chunks' payloads: HEAD (section 3), REFS (4), CONN (5), CAGE (6), QPAR (7), CBAS
+ * (7.1), RBAS (7.2), GIDX (8).
+ * @module chunks
+ */
+import { CorruptDataError, InvalidInputError } from './errors.js';
+import { Reader } from './reader.js';
+import { decodeInts, cumsum } from './intblock.js';
+import { decompress } from './zstd.js';
+import { decodeRows, chainNeighbours } from './context.js';
+import { checkHeader, decodeDraco, POINT_CLOUD, TRIANGULAR_MESH, SEQUENTIAL, EDGEBREAKER } from './draco.js';
+
+export const FLAG_RESIDUALS = 1;
+export const FLAG_EXTERNAL_REFERENCE = 2;
+export const FLAG_BCC_RESIDUALS = 4;
+const KNOWN_FLAGS = 7;
+export const MAX_MAGNITUDE = 1e30;
+const WORK_FLOOR = 2 ** 20;
+const WORK_PER_BYTE = 4096;
+const MAX_RANK = 1024;
+const TWO52 = 2 ** 52;
+
+/**
+ * @typedef {object} Header
+ * @property {number} nFrames
+ * @property {number} nPoints
+ * @property {number} framesPerGroup
+ * @property {number} nGroups
+ * @property {number} nCageVertices
+ * @property {number} nCageFaces
+ * @property {number} nFunctions
+ * @property {number} fps
+ * @property {number} maxError
+ * @property {number} residualStep
+ * @property {number} coefficientStep
+ * @property {number} diagonal
+ * @property {number} flags
+ * @property {boolean} hasResiduals
+ */
+
+/**
+ * @param {Uint8Array} payload
+ * @returns {Header}
+ */
+export function parseHead(payload) {
+  if (payload.length !== 72) throw new CorruptDataError(`HEAD chunk has ${payload.length} bytes, expected 72`);
+  const r = new Reader(payload, 'HEAD');
+  const [F, m, G, ng, nv, nf] = [r.u32(), r.u32(), r.u32(), r.u32(), r.u32(), r.u32()];
+  const [fps, maxError, rstep, cstep, diag] = [r.f64(), r.f64(), r.f64(), r.f64(), r.f64()];
+  const flags = r.u32();
+  const reserved = r.u32();
+  const bad = (msg) => { throw new CorruptDataError(`HEAD: ${msg}`); };
+  if (reserved !== 0) bad('reserved field must be 0');
+  if (flags & ~KNOWN_FLAGS) bad(`unknown flag bits ${flags & ~KNOWN_FLAGS}`);
+  if (!(F >= 1 && F <= 2 ** 24)) bad(`frame count ${F} outside 1..${2 ** 24}`);
+  if (!(m >= 1 && m <= 2 ** 26)) bad(`point count ${m} outside 1..${2 ** 26}`);
+  if (!(G >= 1 && G <= 4096)) bad(`frames per group ${G} outside 1..4096`);
+  if (ng !== Math.ceil(F / G)) bad(`${ng} groups cannot hold ${F} frames of ${G} per group`);
+  if (!(nv >= 4 && nv <= 2 ** 17) || !(nf >= 4 && nf <= 200000)) bad(`cage size ${nv} vertices / ${nf} faces is impossible`);
+  for (const [name, value] of [['fps', fps], ['coefficient step', cstep], ['diagonal', diag]]) {
+    if (!(Number.isFinite(value) && value >= 1 / MAX_MAGNITUDE && value <= MAX_MAGNITUDE)) {
+      bad(`${name} must be a positive number within 1e-30..1e30, got ${value}`);
+    }
+  }
+  const hasResiduals = Boolean(flags & FLAG_RESIDUALS);
+  for (const [name, value] of [['max error', maxError], ['residual step', rstep]]) {
+    if (!Number.isFinite(value) || value < 0 || (value > 0) !== hasResiduals) bad(`${name} ${value} is inconsistent with the residual flag`);
+    if (value && !(value >= 1 / MAX_MAGNITUDE && value <= MAX_MAGNITUDE)) bad(`${name} ${value} is outside 1e-30..1e30`);
+  }
+  return {
+    nFrames: F, nPoints: m, framesPerGroup: G, nGroups: ng, nCageVertices: nv, nCageFaces: nf, nFunctions: nv + nf,
+    fps, maxError, residualStep: rstep, coefficientStep: cstep, diagonal: diag, flags, hasResiduals,
+  };
+}
+
+/**
+ * Refuse a file whose basis evaluation or group decoding is more work than its size justifies.
+ * @param {Header} h
+ * @param {number} fileSize
+ */
+export function checkWork(h, fileSize) {
+  const allowed = WORK_FLOOR + WORK_PER_BYTE * fileSize;
+  const m = h.nPoints, a = h.nFunctions;
+  if (m * a > allowed) {
+    throw new CorruptDataError(`HEAD: evaluating ${a} basis functions at ${m} points is more work than a ${fileSize}-byte file can justify`);
+  }
+  const n = Math.min(h.framesPerGroup, h.nFrames);
+  if (3 * n * (m + a) > allowed) {
+    throw new CorruptDataError(`HEAD: a frame group of ${n} frames x ${m} points is more than a ${fileSize}-byte file can justify`);
+  }
+}
+
+/**
+ * @param {Header} h
+ * @param {number} rank
+ * @param {number} fileSize
+ * @param {string} chunk
+ */
+export function checkLowRankWork(h, rank, fileSize, chunk) {
+  if (3 * rank * (h.nPoints + h.nFunctions) > WORK_FLOOR + WORK_PER_BYTE * fileSize) {
+    throw new CorruptDataError(`${chunk}: a rank-${rank} model over ${h.nPoints} points is more than a ${fileSize}-byte file can justify`);
+  }
+}
+
+/** @param {ArrayLike<number>} arr @param {number} n @returns {boolean} */
+function isPermutation(arr, n) {
+  if (arr.length !== n) return false;
+  const seen = new Uint8Array(n);
+  for (let i = 0; i < n; i++) {
+    const v = arr[i];
+    if (!(v >= 0 && v < n) || seen[v]) return false;
+    seen[v] = 1;
+  }
+  return true;
+}
+
+/**
+ * SHA-256 of bytes (WebCrypto).
+ * @param {Uint8Array} bytes
+ * @returns {Promise<Uint8Array>}
+ */
+async function sha256(bytes) {
+  return new Uint8Array(await globalThis.crypto.subtle.digest('SHA-256', bytes));
+}
+
+export const METHOD_NAMES = ['raw', 'draco-mesh', 'draco-points', 'external', 'draco-mapped', 'draco-reordered'];
+
+/**
+ * Decode REFS to the reference points (and faces when the method carries them).
+ * @param {Uint8Array} payload
+ * @param {number} m
+ * @param {{draco?: any, reference?: Float64Array}} options
+ * @returns {Promise<{points: Float64Array, faces: Int32Array|null, method: string}>}
+ */
+export async function decodeReference(payload, m, options) {
+  const r = new Reader(payload, 'REFS');
+  const kind = r.u8();
+  const count = r.u32();
+  if (count !== m) throw new CorruptDataError(`REFS holds ${count} points but HEAD declares ${m}`);
+  let points;
+  let faces = null;
+  if (kind === 3) {
+    const digest = r.take(32);
+    r.done();
+    const ext = options.reference;
+    if (!ext) throw new InvalidInputError('this file stores only a hash of its reference shape; pass the reference');
+    if (ext.length !== 3 * m) throw new InvalidInputError(`the supplied reference has ${ext.length / 3} points; the file needs ${m}`);
+    const bytes = new Uint8Array(Float64Array.from(ext).buffer); // little-endian on every platform this runs on
+    const got = await sha256(bytes);
+    if (!got.every((b, i) => b === digest[i])) throw new InvalidInputError('the supplied reference does not match the hash stored in the file');
+    return { points: Float64Array.from(ext), faces: null, method: 'external' };
+  }
+  const data = r.blob();
+  if (kind === 0) {
+    r.done();
+    if (24 * m > 1024 * Math.max(data.length, 1)) throw new CorruptDataError(`REFS declares ${m} points but holds only ${data.length} bytes`);
+    const raw = decompress(data, 24 * m, 'REFS');
+    points = new Float64Array(3 * m);
+    const dv = new DataView(raw.buffer, raw.byteOffset, raw.byteLength);
+    for (let i = 0; i < 3 * m; i++) points[i] = dv.getFloat64(8 * i, true);
+  } else if (kind === 1 || kind === 2 || kind === 4 || kind === 5) {
+    if (m > 64 * Math.max(data.length, 1)) throw new CorruptDataError(`REFS declares ${m} points but holds only ${data.length} bytes of Draco data`);
+    const geometry = kind === 2 ? POINT_CLOUD : TRIANGULAR_MESH;
+    const methods = kind === 4 || kind === 5 ? [SEQUENTIAL, EDGEBREAKER] : [SEQUENTIAL];
+    checkHeader(data, geometry, methods, m, 'REFS');
+    const d = decodeDraco(options.draco, data, kind !== 2, 'REFS');
+    if (d.nPoints !== m) throw new CorruptDataError(`REFS Draco data holds ${d.nPoints} points, expected ${m}`);
+    points = d.points;
+    if (kind !== 2) {
+      faces = d.faces;
+      if (!faces || faces.length === 0) throw new CorruptDataError('REFS Draco mesh holds no faces');
+      for (let i = 0; i < faces.length; i++) {
+        if (faces[i] < 0 || faces[i] >= m) throw new CorruptDataError('REFS Draco mesh faces index points out of range');
+      }
+    }
+    if (kind === 4) {
+      const k = faces.length / 3;
+      const vals = [];
+      for (const [n, what] of [[m, 'vertex map'], [k, 'face map'], [k, 'corner rotations']]) {
+        const { values, used } = decodeInts(r.rest(), n, `REFS ${what}`);
+        r.take(used);
+        vals.push(values);
+      }
+      r.done();
+      const vmap = cumsum(vals[0], 'REFS vertex map');
+      const fmap = cumsum(vals[1], 'REFS face map');
+      const rot = vals[2];
+      if (!isPermutation(vmap, m)) throw new CorruptDataError('REFS vertex map is not a permutation');
+      if (!isPermutation(fmap, k)) throw new CorruptDataError('REFS face map is not a permutation');
+      for (let i = 0; i < k; i++) if (!(rot[i] >= 0 && rot[i] <= 2)) throw new CorruptDataError('REFS corner rotations must be 0, 1 or 2');
+      const inv = new Int32Array(m);
+      for (let i = 0; i < m; i++) inv[vmap[i]] = i;
+      const out = new Int32Array(3 * k);
+      for (let j = 0; j < k; j++) {
+        const t = fmap[j];
+        for (let c = 0; c < 3; c++) out[3 * j + c] = inv[faces[3 * t + ((c - rot[j] + 3) % 3)]];
+      }
+      faces = out;
+      const pts = new Float64Array(3 * m);
+      for (let i = 0; i < m; i++) for (let c = 0; c < 3; c++) pts[3 * i + c] = points[3 * vmap[i] + c];
+      points = pts;
+    } else {
+      r.done();
+    }
+  } else {
+    throw new CorruptDataError(`REFS: unknown reference coding method ${kind}`);
+  }
+  for (let i = 0; i < points.length; i++) {
+    if (!Number.isFinite(points[i])) throw new CorruptDataError('REFS: reference holds non-finite coordinates');
+    if (Math.abs(points[i]) > 1e30) throw new CorruptDataError('REFS: reference coordinates beyond +-1e30');
+  }
+  return { points, faces, method: METHOD_NAMES[kind] };
+}
+
+/**
+ * @typedef {object} Connectivity
+ * @property {Int32Array|null} faces
+ * @property {Int32Array|null} tets
+ * @property {{indices: Int32Array, offsets: Int32Array}|null} polygons
+ * @property {Int32Array|null} components offsets, m at the end
+ */
+
+/**
+ * @param {Uint8Array} payload
+ * @param {number} m
+ * @returns {Connectivity}
+ */
+export function decodeConnectivity(payload, m) {
+  const r = new Reader(payload, 'CONN');
+  const count = r.u8();
+  /** @type {Connectivity} */
+  const conn = { faces: null, tets: null, polygons: null, components: null };
+  const seen = new Set();
+  let polyIdx = null;
+  let polySizes = null;
+  for (let b = 0; b < count; b++) {
+    const tag = r.u8();
+    const rows = r.u32();
+    const width = r.u32();
+    if (seen.has(tag)) throw new CorruptDataError(`CONN: block ${tag} repeated`);
+    seen.add(tag);
+    if (!(tag >= 1 && tag <= 5)) throw new CorruptDataError(`CONN: unknown block tag ${tag}`);
+    const expectedWidth = tag === 1 ? 3 : tag === 2 ? 4 : 1;
+    const limit = 64 * m * width + 2 ** 16;
+    if (width !== expectedWidth || rows > 2 ** 28 || rows * width > limit) {
+      throw new CorruptDataError(`CONN: block ${tag} declares an impossible size (${rows} x ${width})`);
+    }
+    const { values, used } = decodeInts(r.rest(), rows * width, `CONN block ${tag}`);
+    r.take(used);
+    if (tag <= 3) {
+      const flat = cumsum(values, `CONN block ${tag}`);
+      for (let i = 0; i < flat.length; i++) {
+        if (flat[i] < 0 || flat[i] >= m) throw new CorruptDataError(`CONN: block ${tag} indexes points outside 0..${m - 1}`);
+      }
+      const ints = Int32Array.from(flat);
+      if (tag === 1) conn.faces = ints;
+      else if (tag === 2) conn.tets = ints;
+      else polyIdx = ints;
+    } else if (tag === 4) {
+      for (let i = 0; i < values.length; i++) if (values[i] < 1) throw new CorruptDataError('CONN: polygon sizes must be positive');
+      polySizes = values;
+    } else {
+      for (let i = 0; i < values.length; i++) if (values[i] < 0) throw new CorruptDataError('CONN: component sizes must not be negative');
+      const offsets = new Int32Array(values.length + 1);
+      let s = 0;
+      for (let i = 0; i < values.length; i++) {
+        s += values[i];
+        if (s > m) throw new CorruptDataError('CONN: components do not cover the points');
+        offsets[i + 1] = s;
+      }
+      if (s !== m) throw new CorruptDataError('CONN: components do not cover the points');
+      conn.components = offsets;
+    }
+  }
+  r.done();
+  if ((polyIdx === null) !== (polySizes === null)) throw new CorruptDataError('CONN: polygon indices and sizes must come together');
+  if (polyIdx) {
+    const offsets = new Int32Array(polySizes.length + 1);
+    let s = 0;
+    for (let i = 0; i < polySizes.length; i++) {
+      s += polySizes[i];
+      if (s > polyIdx.length) throw new CorruptDataError('CONN: polygon sizes do not add up to the index count');
+      offsets[i + 1] = s;
+    }
+    if (s !== polyIdx.length) throw new CorruptDataError('CONN: polygon sizes do not add up to the index count');
+    conn.polygons = { indices: polyIdx, offsets };
+  }
+  return conn;
+}
+
+/**
+ * @param {Uint8Array} payload
+ * @param {Header} h
+ * @param {any} draco
+ * @returns {{vertices: Float64Array, faces: Int32Array}}
+ */
+export function unpackCage(payload, h, draco) {
+  const r = new Reader(payload, 'CAGE');
+  const nv = r.u32();
+  const nf = r.u32();
+  if (nv !== h.nCageVertices || nf !== h.nCageFaces) {
+    throw new CorruptDataError(`CAGE holds ${nv}/${nf} vertices/faces; HEAD declares ${h.nCageVertices}/${h.nCageFaces}`);
+  }
+  const width = r.u8();
+  let vertices;
+  let faces;
+  if (width === 0) {
+    const data = r.blob();
+    r.done();
+    checkHeader(data, TRIANGULAR_MESH, [EDGEBREAKER], nv, 'CAGE');
+    const d = decodeDraco(draco, data, true, 'CAGE');
+    if (d.nPoints !== nv || !d.faces || d.nFaces !== nf) {
+      throw new CorruptDataError(`CAGE: the Draco mesh does not hold ${nv} vertices and ${nf} faces`);
+    }
+    vertices = d.points;
+    faces = d.faces;
+  } else {
+    if (width !== 4 && width !== 8) throw new CorruptDataError(`CAGE: vertex width ${width} must be 0 (Draco), 4 or 8 bytes`);
+    const vblob = r.blob();
+    if (3 * width * nv > 1024 * Math.max(vblob.length, 1)) throw new CorruptDataError('CAGE: vertex data too short for the declared size');
+    if (nf > 64 * payload.length) throw new CorruptDataError(`CAGE: ${nf} faces cannot fit in ${payload.length} bytes`);
+    const raw = decompress(vblob, 3 * width * nv, 'CAGE vertices');
+    const dv = new DataView(raw.buffer, raw.byteOffset, raw.byteLength);
+    vertices = new Float64Array(3 * nv);
+    for (let i = 0; i < 3 * nv; i++) vertices[i] = width === 4 ? dv.getFloat32(4 * i, true) : dv.getFloat64(8 * i, true);
+    const { values, used } = decodeInts(r.rest(), 3 * nf, 'CAGE faces');
+    r.take(used);
+    r.done();
+    faces = Int32Array.from(cumsum(values, 'CAGE faces').map((v) => (v >= 0 && v < nv ? v : -1)));
+  }
+  for (let i = 0; i < faces.length; i++) if (faces[i] < 0 || faces[i] >= nv) throw new CorruptDataError('CAGE: face indices out of range');
+  for (let i = 0; i < vertices.length; i++) {
+    if (!Number.isFinite(vertices[i])) throw new CorruptDataError('CAGE: non-finite vertex coordinates');
+    if (Math.abs(vertices[i]) > MAX_MAGNITUDE) throw new CorruptDataError('CAGE: vertex coordinates beyond +-1e30');
+  }
+  return { vertices, faces };
+}
+
+/**
+ * Per-function step exponents.
+ * @param {Uint8Array} payload
+ * @param {Header} h
+ * @returns {Float64Array}
+ */
+export function unpackQpar(payload, h) {
+  const a = h.nFunctions;
+  let e;
+  if (payload.length === a) {
+    e = Float64Array.from(new Int8Array(payload.buffer, payload.byteOffset, a));
+  } else {
+    const { values, used } = decodeInts(payload, a, 'QPAR');
+    if (used !== payload.length) throw new CorruptDataError(`QPAR: ${payload.length - used} bytes after its integer block`);
+    for (let i = 0; i < a; i++) if (Math.abs(values[i]) > 255) throw new CorruptDataError('QPAR: exponent steps outside -255..255');
+    e = cumsum(values, 'QPAR');
+    for (let i = 0; i < a; i++) if (Math.abs(e[i]) > 127) throw new CorruptDataError('QPAR: exponents outside -127..127');
+  }
+  for (let i = 0; i < a; i++) if (Math.abs(e[i]) > 100) throw new CorruptDataError('QPAR: step exponent out of range');
+  return e;
+}
+
+/**
+ * @typedef {object} LowRank
+ * @property {number} rank
+ * @property {number} weightStep
+ * @property {Float64Array} mean a x 3
+ * @property {Float64Array} basis rank x a x 3
+ */
+
+/**
+ * @param {Uint8Array} payload
+ * @param {number} a
+ * @returns {LowRank}
+ */
+export function unpackLowRank(payload, a) {
+  const r = new Reader(payload, 'CBAS');
+  const rank = r.u32();
+  const exponent = r.i32();
+  if (!(rank >= 1 && rank <= MAX_RANK)) throw new CorruptDataError(`CBAS: rank ${rank} outside 1..${MAX_RANK}`);
+  if (!(exponent >= -64 && exponent <= 64)) throw new CorruptDataError(`CBAS: weight exponent ${exponent} out of range`);
+  if (rank * a * 3 > 16 * payload.length + 4096) throw new CorruptDataError(`CBAS: rank ${rank} impossible for ${payload.length} bytes`);
+  const mean = decodeInts(r.rest(), 3 * a, 'CBAS mean');
+  r.take(mean.used);
+  const basis = decodeInts(r.rest(), rank * a * 3, 'CBAS basis');
+  r.take(basis.used);
+  r.done();
+  return { rank, weightStep: 2 ** -exponent, mean: mean.values, basis: basis.values };
+}
+
+/**
+ * For each point its mesh neighbours with lower indices, the highest first, at most 8 (null without
+ * faces or tetrahedra).
+ * @param {number} m
+ * @param {Int32Array|null} faces
+ * @param {Int32Array|null} tets
+ * @returns {import('./context.js').Neighbours|null}
+ */
+export function earlierNeighbours(m, faces, tets) {
+  const lists = new Map();
+  let any = false;
+  const add = (p, q) => {
+    if (p === q) return;
+    const hi = Math.max(p, q), lo = Math.min(p, q);
+    let s = lists.get(hi);
+    if (!s) { s = new Set(); lists.set(hi, s); }
+    s.add(lo);
+  };
+  if (faces && faces.length) {
+    any = true;
+    for (let f = 0; f < faces.length; f += 3) {
+      add(faces[f], faces[f + 1]); add(faces[f + 1], faces[f + 2]); add(faces[f + 2], faces[f]);
+    }
+  }
+  if (tets && tets.length) {
+    any = true;
+    for (let t = 0; t < tets.length; t += 4) {
+      for (const [a, b] of [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]) add(tets[t + a], tets[t + b]);
+    }
+  }
+  if (!any) return null;
+  const ptr = new Int32Array(m + 1);
+  const idx = [];
+  for (let i = 0; i < m; i++) {
+    const s = lists.get(i);
+    if (s) idx.push(...[...s].sort((x, y) => y - x).slice(0, 8));
+    ptr[i + 1] = idx.length;
+  }
+  return { ptr, idx: Int32Array.from(idx) };
+}
+
+/**
+ * Undo mesh prediction in place: rows (n x c) restored point by point in increasing index.
+ * @param {Float64Array} values n x c
+ * @param {number} c
+ * @param {import('./context.js').Neighbours} nb
+ * @param {string} what
+ */
+function unpredict(values, c, nb, what) {
+  const { ptr, idx } = nb;
+  const n = ptr.length - 1;
+  for (let i = 0; i < n; i++) {
+    const a = ptr[i], b = ptr[i + 1];
+    if (b <= a) continue;
+    for (let j = 0; j < c; j++) {
+      let s = 0;
+      for (let k = a; k < b; k++) s += values[idx[k] * c + j];
+      const v = values[i * c + j] + Math.floor(s / (b - a));
+      if (Math.abs(v) >= TWO52) throw new CorruptDataError(`${what}: predicted values beyond 2^52`);
+      values[i * c + j] = v;
+    }
+  }
+}
+
+/**
+ * @typedef {object} Detail
+ * @property {number} rank
+ * @property {number} space 0 shape, 1 trajectory
+ * @property {Float64Array} mean s * mean: space 0 (m x 3), space 1 (F x 3)
+ * @property {Float64Array} comps s * tau_k * basis: space 0 (k x m x 3), space 1 (k x F x 3)
+ * @property {Float64Array} weights space 0 (F x k), space 1 (m x k)
+ * @property {boolean} prediction
+ * @property {boolean} context
+ */
+
+/**
+ * @param {Uint8Array} payload
+ * @param {number} m
+ * @param {number} F
+ * @param {import('./context.js').Neighbours|null} nb
+ * @returns {Detail}
+ */
+export function unpackDetail(payload, m, F, nb) {
+  const r = new Reader(payload, 'RBAS');
+  const rank = r.u32();
+  const space = r.u8();
+  const coding = r.u8();
+  const step = r.f64();
+  if (space !== 0 && space !== 1) throw new CorruptDataError(`RBAS: unknown space ${space}`);
+  if (coding > 3) throw new CorruptDataError(`RBAS: unknown coding flags ${coding}`);
+  const prediction = Boolean(coding & 1);
+  const context = Boolean(coding & 2);
+  if (prediction && !nb) throw new CorruptDataError('RBAS: mesh-neighbour prediction in a file without faces or tetrahedra');
+  const [along, across] = space === 0 ? [m, F] : [F, m];
+  const limit = Math.min(MAX_RANK, across);
+  if (rank > limit) throw new CorruptDataError(`RBAS: rank ${rank} outside 0..${limit}`);
+  if (!(Number.isFinite(step) && step >= 1e-30 && step <= 1e30)) throw new CorruptDataError(`RBAS: step ${step} outside 1e-30..1e30`);
+  const plausible = (n) => rank * n <= 1024 * payload.length + 4096;
+  if (!(plausible(3 * along) && plausible(across))) throw new CorruptDataError(`RBAS: rank ${rank} impossible for ${payload.length} bytes`);
+  const exps = new Int8Array(r.take(rank).slice().buffer);
+  for (let k = 0; k < rank; k++) if (Math.abs(exps[k]) > 64) throw new CorruptDataError('RBAS: weight exponent out of -64..64');
+  const meanBlock = decodeInts(r.rest(), 3 * along, 'RBAS mean');
+  r.take(meanBlock.used);
+  let mean = meanBlock.values;
+  let basis;
+  let w;
+  if (context) {
+    let rows;
+    if (space === 0) {
+      rows = decodeRows(r.rest(), m, 3 * rank, nb, 'RBAS basis');
+      r.take(rows.used);
+      const wr = decodeRows(r.rest(), F, rank, chainNeighbours(F), 'RBAS weights');
+      r.take(wr.used);
+      w = wr.values;
+    } else {
+      rows = decodeRows(r.rest(), F, 3 * rank, chainNeighbours(F), 'RBAS basis');
+      r.take(rows.used);
+      const wr = decodeRows(r.rest(), m, rank, nb, 'RBAS weights');
+      r.take(wr.used);
+      w = wr.values;
+    }
+    // rows (along, rank x 3) back to (rank, along, 3)
+    basis = new Float64Array(rank * along * 3);
+    for (let i = 0; i < along; i++) {
+      for (let k = 0; k < rank; k++) {
+        for (let c = 0; c < 3; c++) basis[(k * along + i) * 3 + c] = rows.values[(i * rank + k) * 3 + c];
+      }
+    }
+  } else {
+    const b = decodeInts(r.rest(), rank * along * 3, 'RBAS basis');
+    r.take(b.used);
+    basis = b.values;
+    const wb = decodeInts(r.rest(), across * rank, 'RBAS weights');
+    r.take(wb.used);
+    w = wb.values;
+  }
+  r.done();
+  const check = (arr, what) => {
+    for (let i = 0; i < arr.length; i++) if (Math.abs(arr[i]) >= TWO52) throw new CorruptDataError(`RBAS: ${what} beyond 2^52`);
+  };
+  check(mean, 'mean'); check(basis, 'basis'); check(w, 'weights');
+  if (space === 0) {
+    // weights delta-coded over time, per component
+    for (let k = 0; k < rank; k++) for (let t = 1; t < F; t++) w[t * rank + k] += w[(t - 1) * rank + k];
+    if (prediction) {
+      unpredict(mean, 3, nb, 'RBAS mean');
+      // the basis as columns over the points: (m, 3 rank)
+      const cols = new Float64Array(m * 3 * rank);
+      for (let k = 0; k < rank; k++) for (let i = 0; i < m; i++) for (let c = 0; c < 3; c++) cols[(i * rank + k) * 3 + c] = basis[(k * m + i) * 3 + c];
+      unpredict(cols, 3 * rank, nb, 'RBAS basis');
+      for (let k = 0; k < rank; k++) for (let i = 0; i < m; i++) for (let c = 0; c < 3; c++) basis[(k * m + i) * 3 + c] = cols[(i * rank + k) * 3 + c];
+    }
+  } else {
+    for (let t = 1; t < F; t++) for (let c = 0; c < 3; c++) mean[t * 3 + c] += mean[(t - 1) * 3 + c];
+    for (let k = 0; k < rank; k++) {
+      for (let t = 1; t < F; t++) for (let c = 0; c < 3; c++) basis[(k * F + t) * 3 + c] += basis[(k * F + t - 1) * 3 + c];
+    }
+    if (prediction) unpredict(w, rank, nb, 'RBAS weights');
+  }
+  check(mean, 'mean'); check(basis, 'basis'); check(w, 'weights');
+  const sMean = mean.map((v) => v * step);
+  const comps = new Float64Array(basis.length);
+  const per = along * 3;
+  for (let k = 0; k < rank; k++) {
+    const sk = step * 2 ** -exps[k];
+    for (let i = 0; i < per; i++) comps[k * per + i] = basis[k * per + i] * sk;
+  }
+  for (let i = 0; i < comps.length; i++) if (!Number.isFinite(comps[i])) throw new CorruptDataError("RBAS: the residual model's positions are not finite");
+  for (let i = 0; i < sMean.length; i++) if (!Number.isFinite(sMean[i])) throw new CorruptDataError("RBAS: the residual model's positions are not finite");
+  return { rank, space, mean: sMean, comps, weights: w, prediction, context };
+}
+
+/**
+ * @param {Uint8Array} payload
+ * @param {Header} h
+ * @returns {{first: number, count: number, offset: number, length: number}[]}
+ */
+export function unpackGidx(payload, h) {
+  if (payload.length !== 20 * h.nGroups) throw new CorruptDataError(`GIDX has ${payload.length} bytes for ${h.nGroups} groups`);
+  const r = new Reader(payload, 'GIDX');
+  const out = [];
+  for (let g = 0; g < h.nGroups; g++) {
+    const first = r.u32(), count = r.u32(), offset = r.u64(), length = r.u32();
+    const ef = g * h.framesPerGroup;
+    const ec = Math.min(h.framesPerGroup, h.nFrames - ef);
+    if (first !== ef || count !== ec) throw new CorruptDataError(`GIDX entry ${g} covers frames ${first}+${count}, expected ${ef}+${ec}`);
+    out.push({ first, count, offset, length });
+  }
+  return out;
+}

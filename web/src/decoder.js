@@ -1,0 +1,437 @@
+/**
+ * The .vhma decoder: strict parsing of the whole container up front, the basis matrix on first
+ * use, and every frame group decoded on demand (random access through GIDX).
+ * @module decoder
+ */
+import { CorruptDataError, InvalidInputError } from './errors.js';
+import { readContainer } from './container.js';
+import { Reader } from './reader.js';
+import { decodeInts } from './intblock.js';
+import { checkCage } from './cage.js';
+import { cageGeometry, basisValues } from './basis.js';
+import {
+  FLAG_BCC_RESIDUALS, FLAG_EXTERNAL_REFERENCE, MAX_MAGNITUDE, checkLowRankWork, checkWork, decodeConnectivity,
+  decodeReference, earlierNeighbours, parseHead, unpackCage, unpackDetail, unpackGidx, unpackLowRank, unpackQpar,
+} from './chunks.js';
+
+const CRITICAL_ORDER = ['HEAD', 'REFS', 'CONN', 'CAGE', 'QPAR', 'CBAS', 'RBAS', 'GIDX', 'FGRP'];
+const OPTIONAL = new Set(['CONN', 'CBAS', 'RBAS']);
+
+/**
+ * Options of {@link openVhma}.
+ * @typedef {object} OpenOptions
+ * @property {any} [draco] a Draco decoder module, needed by files whose reference or cage is Draco-coded
+ * @property {Float64Array} [reference] the reference shape (m x 3), for files with an external reference
+ * @property {(start: number, stop: number) => Promise<Float64Array>} [basisRows] evaluates rows of the
+ *   basis matrix elsewhere (workers); default: in this thread
+ */
+
+/**
+ * Parse and check a whole .vhma file.
+ * @param {Uint8Array} bytes
+ * @param {OpenOptions} [options]
+ * @returns {Promise<VhmaFile>}
+ */
+export async function openVhma(bytes, options = {}) {
+  const file = new VhmaFile(bytes);
+  await file._parse(options);
+  return file;
+}
+
+export class VhmaFile {
+  /** @param {Uint8Array} bytes */
+  constructor(bytes) {
+    this.bytes = bytes;
+    this.size = bytes.length;
+  }
+
+  /** @param {OpenOptions} options */
+  async _parse(options) {
+    const { version, chunks } = readContainer(this.bytes);
+    this.version = version;
+    /** @type {Record<string, Uint8Array>} */
+    this.ancillary = {};
+    const critical = [];
+    for (const c of chunks) {
+      if (c.type[0] >= 'a') {
+        if (!critical.length) throw new CorruptDataError(`ancillary chunk ${c.type} before HEAD`);
+        if (c.type in this.ancillary) throw new CorruptDataError(`ancillary chunk ${c.type} repeated`);
+        this.ancillary[c.type] = c.payload;
+      } else {
+        critical.push(c);
+      }
+    }
+    checkOrder(critical);
+    /** @type {Record<string, import('./container.js').Chunk[]>} */
+    const by = {};
+    for (const c of critical) (by[c.type] ??= []).push(c);
+    const h = parseHead(by.HEAD[0].payload);
+    this.header = h;
+    checkWork(h, this.size);
+    const ref = await decodeReference(by.REFS[0].payload, h.nPoints, options);
+    if ((ref.method === 'external') !== Boolean(h.flags & FLAG_EXTERNAL_REFERENCE)) {
+      throw new CorruptDataError('REFS coding method disagrees with the HEAD external-reference flag');
+    }
+    this.reference = ref.points;
+    this.referenceMethod = ref.method;
+    const conn = by.CONN ? decodeConnectivity(by.CONN[0].payload, h.nPoints) : { faces: null, tets: null, polygons: null, components: null };
+    if (ref.faces && conn.faces) throw new CorruptDataError('faces stored twice (REFS Draco mesh and CONN)');
+    /** @type {Int32Array|null} triangle faces, flat */
+    this.faces = ref.faces ?? conn.faces;
+    this.tets = conn.tets;
+    this.polygons = conn.polygons;
+    this.components = conn.components;
+    const cage = unpackCage(by.CAGE[0].payload, h, options.draco);
+    checkCage(cage.vertices, cage.faces);
+    this.cage = cage;
+    const exps = unpackQpar(by.QPAR[0].payload, h);
+    /** per-function coefficient steps q_j */
+    this.steps = exps.map((e) => h.coefficientStep * 2 ** -e);
+    this.lowRank = null;
+    if (by.CBAS) {
+      this.lowRank = unpackLowRank(by.CBAS[0].payload, h.nFunctions);
+      checkLowRankWork(h, this.lowRank.rank, this.size, 'CBAS');
+    }
+    this.detail = null;
+    if (by.RBAS) {
+      const nb = earlierNeighbours(h.nPoints, this.faces, this.tets);
+      this.detail = unpackDetail(by.RBAS[0].payload, h.nPoints, h.nFrames, nb);
+      checkLowRankWork(h, this.detail.rank, this.size, 'RBAS');
+    }
+    const entries = unpackGidx(by.GIDX[0].payload, h);
+    const groups = by.FGRP ?? [];
+    if (groups.length !== h.nGroups) throw new CorruptDataError(`file holds ${groups.length} frame groups; HEAD declares ${h.nGroups}`);
+    entries.forEach((e, g) => {
+      if (e.offset !== groups[g].offset || e.length !== groups[g].payload.length) {
+        throw new CorruptDataError(`GIDX entry ${g} does not point at frame group ${g}`);
+      }
+    });
+    this.entries = entries;
+    this._groups = groups.map((c) => c.payload);
+    this.meta = this._json('meta');
+    this.provenance = this._json('prov');
+    const meta = this.meta ?? {};
+    if (meta.encoder != null && typeof meta.encoder !== 'string') throw new CorruptDataError("meta: 'encoder' must be a string");
+    const jac = meta.jacobian_error;
+    if (jac != null && !(typeof jac === 'number' && Number.isFinite(jac))) throw new CorruptDataError("meta: 'jacobian_error' must be a finite number");
+    if ('metadata' in meta && (typeof meta.metadata !== 'object' || meta.metadata === null || Array.isArray(meta.metadata))) {
+      throw new CorruptDataError("meta: 'metadata' must be an object");
+    }
+    this._basisRows = options.basisRows ?? null;
+    this._geometry = null;
+    /** @type {Float64Array|null} */
+    this._phi = null;
+  }
+
+  /** @param {string} kind */
+  _json(kind) {
+    const raw = this.ancillary[kind];
+    if (raw === undefined) return null;
+    let value;
+    try {
+      value = JSON.parse(new TextDecoder('utf-8', { fatal: true }).decode(raw));
+    } catch {
+      throw new CorruptDataError(`ancillary chunk ${kind} is not valid JSON`);
+    }
+    if (typeof value !== 'object' || value === null || Array.isArray(value)) throw new CorruptDataError(`ancillary chunk ${kind} must hold a JSON object`);
+    return value;
+  }
+
+  get nFrames() { return this.header.nFrames; }
+  get nPoints() { return this.header.nPoints; }
+  get nFunctions() { return this.header.nFunctions; }
+  get fps() { return this.header.fps; }
+  get nGroups() { return this.header.nGroups; }
+  get framesPerGroup() { return this.header.framesPerGroup; }
+
+  /** Per-cage constants of the basis. */
+  get geometry() {
+    if (!this._geometry) this._geometry = cageGeometry(this.cage.vertices, this.cage.faces);
+    return this._geometry;
+  }
+
+  /**
+   * The basis matrix `Phi` (m x a, row-major) at the reference points, evaluated once.
+   * @returns {Promise<Float64Array>}
+   */
+  async basisMatrix() {
+    if (!this._phi) {
+      const m = this.nPoints, a = this.nFunctions;
+      let phi;
+      if (this._basisRows) phi = await this._basisRows(0, m);
+      else {
+        phi = new Float64Array(m * a);
+        basisValues(this.geometry, this.reference, 0, m, phi);
+      }
+      for (let i = 0; i < phi.length; i++) {
+        if (!Number.isFinite(phi[i])) throw new CorruptDataError('the basis is not finite at the reference points (reference points on the cage?)');
+      }
+      this._phi = phi;
+    }
+    return this._phi;
+  }
+
+  /** Identity coefficients W_id (a x 3): cage vertices, then minus the outward face normals. */
+  identity() {
+    if (!this._wid) {
+      const { nv, nf, vertices, normal } = this.geometry;
+      const w = new Float64Array(3 * (nv + nf));
+      w.set(vertices, 0);
+      for (let i = 0; i < 3 * nf; i++) w[3 * nv + i] = -normal[i];
+      this._wid = w;
+    }
+    return this._wid;
+  }
+
+  /**
+   * Integers of group g: coefficient running sums and residual lattice triples (or null).
+   * @param {number} g
+   * @param {boolean} [wantResiduals=true]
+   */
+  _groupInts(g, wantResiduals = true) {
+    const h = this.header;
+    const n = this.entries[g].count;
+    const a = h.nFunctions, m = h.nPoints;
+    const r = new Reader(this._groups[g], `FGRP ${g}`);
+    const index = r.u32(), coefMode = r.u8(), resMode = r.u8(), reserved = r.u16();
+    if (index !== g) throw new CorruptDataError(`FGRP ${g} is labelled as group ${index}`);
+    const expected = this.lowRank ? 1 : 0;
+    if (coefMode !== expected || reserved !== 0) throw new CorruptDataError(`FGRP ${g}: coefficient mode ${coefMode} (expected ${expected}) or reserved bits set`);
+    const allowed = h.hasResiduals ? [1, 2] : [0];
+    if (!allowed.includes(resMode)) throw new CorruptDataError(`FGRP ${g}: residual mode ${resMode} not allowed here`);
+    const width = this.lowRank ? this.lowRank.rank : 3 * a;
+    const { values: k, used } = decodeInts(r.rest(), n * width, `FGRP ${g} coefficients`);
+    r.take(used);
+    runningSum(k, n, width, `FGRP ${g} coefficients`);
+    let res = null;
+    if (resMode !== 0) {
+      if (wantResiduals) {
+        const rv = decodeInts(r.rest(), n * m * 3, `FGRP ${g} residuals`);
+        r.take(rv.used);
+        res = rv.values;
+        if (resMode === 2) runningSum(res, n, 3 * m, `FGRP ${g} residuals`);
+      } else {
+        r.pos = r.bytes.length;
+      }
+    }
+    r.done();
+    return { n, k, res };
+  }
+
+  /**
+   * Harmonic coefficients W (n x a x 3) of a group from its integers.
+   * @param {Float64Array} k
+   * @param {number} n
+   */
+  _coefficientsOf(k, n) {
+    const a = this.nFunctions;
+    const wid = this.identity();
+    const q = this.steps;
+    const W = new Float64Array(n * a * 3);
+    if (this.lowRank) {
+      const { rank, weightStep, mean, basis } = this.lowRank;
+      const row = new Float64Array(3 * a);
+      for (let t = 0; t < n; t++) {
+        row.set(mean);
+        for (let c = 0; c < rank; c++) {
+          const w = k[t * rank + c] * weightStep;
+          if (w === 0) continue;
+          const off = c * 3 * a;
+          for (let i = 0; i < 3 * a; i++) row[i] += w * basis[off + i];
+        }
+        for (let j = 0; j < a; j++) for (let c = 0; c < 3; c++) W[(t * a + j) * 3 + c] = wid[3 * j + c] + row[3 * j + c] * q[j];
+      }
+    } else {
+      for (let t = 0; t < n; t++) {
+        for (let j = 0; j < a; j++) {
+          for (let c = 0; c < 3; c++) W[(t * a + j) * 3 + c] = wid[3 * j + c] + k[(t * a + j) * 3 + c] * q[j];
+        }
+      }
+    }
+    for (let i = 0; i < W.length; i++) {
+      if (!(Math.abs(W[i]) <= MAX_MAGNITUDE)) throw new CorruptDataError('coefficients beyond +-1e30 (or not finite)');
+    }
+    return W;
+  }
+
+  /**
+   * The harmonic coefficients of group g, (n x a x 3).
+   * @param {number} g
+   * @returns {Float64Array}
+   */
+  groupCoefficients(g) {
+    this._checkGroup(g);
+    const { n, k } = this._groupInts(g, false);
+    return this._coefficientsOf(k, n);
+  }
+
+  /**
+   * Harmonic coefficients of every frame (F x a x 3).
+   * @returns {Float64Array}
+   */
+  coefficients() {
+    const a = this.nFunctions;
+    const out = new Float64Array(this.nFrames * a * 3);
+    for (let g = 0; g < this.nGroups; g++) out.set(this.groupCoefficients(g), this.entries[g].first * a * 3);
+    return out;
+  }
+
+  /**
+   * Decoded frames of group g, (n x m x 3) float64.
+   * @param {number} g
+   * @returns {Promise<Float64Array>}
+   */
+  async groupFrames(g) {
+    this._checkGroup(g);
+    const h = this.header;
+    const m = h.nPoints, a = h.nFunctions;
+    const { n, k, res } = this._groupInts(g, true);
+    const W = this._coefficientsOf(k, n);
+    const phi = await this.basisMatrix();
+    const out = new Float64Array(n * m * 3);
+    // (m x a) times (a x 3n): W regrouped so that one row of Phi meets 3n contiguous values
+    const Wt = new Float64Array(a * 3 * n);
+    for (let t = 0; t < n; t++) for (let j = 0; j < a; j++) for (let c = 0; c < 3; c++) Wt[(j * n + t) * 3 + c] = W[(t * a + j) * 3 + c];
+    const acc = new Float64Array(3 * n);
+    for (let i = 0; i < m; i++) {
+      acc.fill(0);
+      const prow = i * a;
+      for (let j = 0; j < a; j++) {
+        const p = phi[prow + j];
+        const off = j * 3 * n;
+        for (let u = 0; u < 3 * n; u++) acc[u] += p * Wt[off + u];
+      }
+      for (let t = 0; t < n; t++) for (let c = 0; c < 3; c++) out[(t * m + i) * 3 + c] = acc[3 * t + c];
+    }
+    if (this.detail) this._addDetail(out, this.entries[g].first, n);
+    if (res) {
+      const step = h.residualStep;
+      if (h.flags & FLAG_BCC_RESIDUALS) {
+        const half = 0.5 * step;
+        for (let p = 0; p < n * m; p++) {
+          const r1 = res[3 * p], r2 = res[3 * p + 1], r3 = res[3 * p + 2];
+          out[3 * p] += (-r1 + r2 + r3) * half;
+          out[3 * p + 1] += (r1 - r2 + r3) * half;
+          out[3 * p + 2] += (r1 + r2 - r3) * half;
+        }
+      } else {
+        for (let i = 0; i < out.length; i++) out[i] += res[i] * step;
+      }
+    }
+    for (let i = 0; i < out.length; i++) if (!Number.isFinite(out[i])) throw new CorruptDataError(`FGRP ${g}: decoded positions are not finite`);
+    return out;
+  }
+
+  /**
+   * Add the residual model's detail of frames f0 .. f0 + n - 1 to `out` (n x m x 3).
+   * @param {Float64Array} out
+   * @param {number} f0
+   * @param {number} n
+   */
+  _addDetail(out, f0, n) {
+    const { rank, space, mean, comps, weights } = this.detail;
+    const m = this.nPoints, F = this.nFrames;
+    if (space === 0) {
+      for (let t = 0; t < n; t++) {
+        const base = t * m * 3;
+        for (let i = 0; i < 3 * m; i++) out[base + i] += mean[i];
+        for (let k = 0; k < rank; k++) {
+          const w = weights[(f0 + t) * rank + k];
+          if (w === 0) continue;
+          const off = k * m * 3;
+          for (let i = 0; i < 3 * m; i++) out[base + i] += w * comps[off + i];
+        }
+      }
+    } else {
+      for (let t = 0; t < n; t++) {
+        const f = f0 + t;
+        for (let i = 0; i < m; i++) {
+          for (let c = 0; c < 3; c++) {
+            let e = mean[f * 3 + c];
+            for (let k = 0; k < rank; k++) e += weights[i * rank + k] * comps[(k * F + f) * 3 + c];
+            out[(t * m + i) * 3 + c] += e;
+          }
+        }
+      }
+    }
+  }
+
+  /**
+   * Decoded frame i (m x 3); decodes only its group.
+   * @param {number} i
+   * @returns {Promise<Float64Array>}
+   */
+  async frame(i) {
+    if (!Number.isInteger(i)) throw new InvalidInputError(`frame index must be an integer, got ${i}`);
+    if (i < 0) i += this.nFrames;
+    if (!(i >= 0 && i < this.nFrames)) throw new InvalidInputError(`frame ${i} outside 0..${this.nFrames - 1}`);
+    const G = this.framesPerGroup;
+    const g = Math.floor(i / G);
+    const m3 = 3 * this.nPoints;
+    const block = await this.groupFrames(g);
+    return block.slice((i - g * G) * m3, (i - g * G + 1) * m3);
+  }
+
+  /**
+   * Every frame (F x m x 3).
+   * @returns {Promise<Float64Array>}
+   */
+  async frames() {
+    const m3 = 3 * this.nPoints;
+    const out = new Float64Array(this.nFrames * m3);
+    for (let g = 0; g < this.nGroups; g++) out.set(await this.groupFrames(g), this.entries[g].first * m3);
+    return out;
+  }
+
+  /** @param {number} g */
+  _checkGroup(g) {
+    if (!(Number.isInteger(g) && g >= 0 && g < this.nGroups)) throw new InvalidInputError(`group ${g} outside 0..${this.nGroups - 1}`);
+  }
+
+  /** A summary of the file (counts, sizes, bound). */
+  info() {
+    const h = this.header;
+    return {
+      formatVersion: `${this.version[0]}.${this.version[1]}`,
+      frames: h.nFrames, points: h.nPoints, fps: h.fps, groups: h.nGroups, framesPerGroup: h.framesPerGroup,
+      cageVertices: h.nCageVertices, cageFaces: h.nCageFaces, basisFunctions: h.nFunctions,
+      diagonal: h.diagonal, residuals: h.hasResiduals, maxError: h.hasResiduals ? h.maxError : null,
+      maxErrorPercent: h.hasResiduals ? (100 * h.maxError) / h.diagonal : null,
+      coefficientModel: this.lowRank ? 'low-rank' : 'direct', referenceCoding: this.referenceMethod,
+      faces: this.faces ? this.faces.length / 3 : null, bytes: this.size,
+      bpvf: (8 * this.size) / (h.nFrames * h.nPoints),
+    };
+  }
+}
+
+/**
+ * Running sums along time (rows of `width` values, `n` rows), in place.
+ * @param {Float64Array} v
+ * @param {number} n
+ * @param {number} width
+ * @param {string} what
+ */
+function runningSum(v, n, width, what) {
+  for (let t = 1; t < n; t++) {
+    const o = t * width, p = o - width;
+    for (let i = 0; i < width; i++) v[o + i] += v[p + i];
+  }
+  const lim = 2 ** 53;
+  for (let i = 0; i < n * width; i++) if (!(Math.abs(v[i]) < lim)) throw new CorruptDataError(`${what}: running sum beyond 2^53`);
+}
+
+/** @param {import('./container.js').Chunk[]} critical */
+function checkOrder(critical) {
+  const kinds = critical.map((c) => c.type);
+  if (!kinds.length || kinds[0] !== 'HEAD') throw new CorruptDataError('the first chunk must be HEAD');
+  let last = -1;
+  for (const c of critical) {
+    const r = CRITICAL_ORDER.indexOf(c.type);
+    if (r < 0) throw new CorruptDataError(`unknown critical chunk ${c.type} at offset ${c.offset}`);
+    if (r < last || (r === last && c.type !== 'FGRP')) throw new CorruptDataError(`chunk ${c.type} at offset ${c.offset} is out of order or repeated`);
+    last = r;
+  }
+  for (const req of CRITICAL_ORDER) {
+    if (!OPTIONAL.has(req) && req !== 'FGRP' && !kinds.includes(req)) throw new CorruptDataError(`required chunk ${req} is missing`);
+  }
+}
