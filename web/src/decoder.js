@@ -277,45 +277,72 @@ export class VhmaFile {
   }
 
   /**
-   * Decoded frames of group g, (n x m x 3) float64.
+   * Group g's coefficients and residual integers, decoded once (the two latest groups are kept).
    * @param {number} g
+   * @returns {{n: number, W: Float64Array, res: Float64Array|null}}
+   */
+  _groupData(g) {
+    this._cache ??= new Map();
+    let d = this._cache.get(g);
+    if (!d) {
+      const { n, k, res } = this._groupInts(g, true);
+      d = { n, W: this._coefficientsOf(k, n), res };
+      this._cache.set(g, d);
+      if (this._cache.size > 2) this._cache.delete(this._cache.keys().next().value);
+    }
+    return d;
+  }
+
+  /**
+   * Decoded frames t0 .. t1 - 1 of group g (local indices), ((t1 - t0) x m x 3) float64.
+   * @param {number} g
+   * @param {number} [t0=0]
+   * @param {number} [t1] default: the group's frame count
    * @returns {Promise<Float64Array>}
    */
-  async groupFrames(g) {
+  async groupFrames(g, t0 = 0, t1 = undefined) {
     this._checkGroup(g);
     const h = this.header;
     const m = h.nPoints, a = h.nFunctions;
-    const { n, k, res } = this._groupInts(g, true);
-    const W = this._coefficientsOf(k, n);
     const phi = await this.basisMatrix();
-    const out = new Float64Array(n * m * 3);
-    // (m x a) times (a x 3n): W regrouped so that one row of Phi meets 3n contiguous values
-    const Wt = new Float64Array(a * 3 * n);
-    for (let t = 0; t < n; t++) for (let j = 0; j < a; j++) for (let c = 0; c < 3; c++) Wt[(j * n + t) * 3 + c] = W[(t * a + j) * 3 + c];
-    const acc = new Float64Array(3 * n);
-    for (let i = 0; i < m; i++) {
-      acc.fill(0);
-      const prow = i * a;
-      for (let j = 0; j < a; j++) {
-        const p = phi[prow + j];
-        const off = j * 3 * n;
-        for (let u = 0; u < 3 * n; u++) acc[u] += p * Wt[off + u];
-      }
-      for (let t = 0; t < n; t++) for (let c = 0; c < 3; c++) out[(t * m + i) * 3 + c] = acc[3 * t + c];
+    const { n, W, res } = this._groupData(g);
+    t1 ??= n;
+    if (!(Number.isInteger(t0) && Number.isInteger(t1) && t0 >= 0 && t0 <= t1 && t1 <= n)) {
+      throw new InvalidInputError(`frames ${t0}:${t1} outside group ${g}'s 0:${n}`);
     }
-    if (this.detail) this._addDetail(out, this.entries[g].first, n);
+    const count = t1 - t0;
+    const out = new Float64Array(count * m * 3);
+    for (let t = t0; t < t1; t++) {
+      const w = W.subarray(t * a * 3, (t + 1) * a * 3);
+      const base = (t - t0) * m * 3;
+      for (let i = 0; i < m; i++) {
+        let x = 0, y = 0, z = 0;
+        const row = i * a;
+        for (let j = 0; j < a; j++) {
+          const p = phi[row + j];
+          x += p * w[3 * j];
+          y += p * w[3 * j + 1];
+          z += p * w[3 * j + 2];
+        }
+        out[base + 3 * i] = x;
+        out[base + 3 * i + 1] = y;
+        out[base + 3 * i + 2] = z;
+      }
+    }
+    if (this.detail) this._addDetail(out, this.entries[g].first + t0, count);
     if (res) {
       const step = h.residualStep;
+      const r0 = t0 * m * 3;
       if (h.flags & FLAG_BCC_RESIDUALS) {
         const half = 0.5 * step;
-        for (let p = 0; p < n * m; p++) {
-          const r1 = res[3 * p], r2 = res[3 * p + 1], r3 = res[3 * p + 2];
+        for (let p = 0; p < count * m; p++) {
+          const r1 = res[r0 + 3 * p], r2 = res[r0 + 3 * p + 1], r3 = res[r0 + 3 * p + 2];
           out[3 * p] += (-r1 + r2 + r3) * half;
           out[3 * p + 1] += (r1 - r2 + r3) * half;
           out[3 * p + 2] += (r1 + r2 - r3) * half;
         }
       } else {
-        for (let i = 0; i < out.length; i++) out[i] += res[i] * step;
+        for (let i = 0; i < out.length; i++) out[i] += res[r0 + i] * step;
       }
     }
     for (let i = 0; i < out.length; i++) if (!Number.isFinite(out[i])) throw new CorruptDataError(`FGRP ${g}: decoded positions are not finite`);
@@ -367,9 +394,7 @@ export class VhmaFile {
     if (!(i >= 0 && i < this.nFrames)) throw new InvalidInputError(`frame ${i} outside 0..${this.nFrames - 1}`);
     const G = this.framesPerGroup;
     const g = Math.floor(i / G);
-    const m3 = 3 * this.nPoints;
-    const block = await this.groupFrames(g);
-    return block.slice((i - g * G) * m3, (i - g * G + 1) * m3);
+    return this.groupFrames(g, i - g * G, i - g * G + 1);
   }
 
   /**

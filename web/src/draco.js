@@ -132,6 +132,9 @@ export function decodeDraco(M, data, wantFaces, what) {
       }
     }
     return { points, nPoints, faces, nFaces };
+  } catch (exc) {
+    if (exc instanceof CorruptDataError) throw exc;
+    throw new CorruptDataError(`${what}: invalid Draco data (${exc && exc.message})`);
   } finally {
     if (geom) M.destroy(geom);
     M.destroy(buffer);
