@@ -24,10 +24,15 @@ const isLetter = (b) => (b >= 0x41 && b <= 0x5a) || (b >= 0x61 && b <= 0x7a);
 
 /**
  * Parse the container strictly.
- * @param {Uint8Array} data the whole file
- * @returns {{version: [number, number], chunks: Chunk[]}} chunks without IEND
+ *
+ * With `partial` (a file still arriving), the bytes may end anywhere after the 16-byte header: the
+ * chunks complete so far come back (each CRC-checked) and `complete` tells whether IEND was reached.
+ * @param {Uint8Array} data the whole file (or, with `partial`, its first bytes)
+ * @param {{partial?: boolean}} [options]
+ * @returns {{version: [number, number], chunks: Chunk[], complete: boolean}} chunks without IEND
  */
-export function readContainer(data) {
+export function readContainer(data, options = {}) {
+  const partial = Boolean(options.partial);
   const n = data.length;
   if (n < SIGNATURE.length) {
     if (SIGNATURE.subarray(0, n).every((b, i) => data[i] === b)) {
@@ -42,6 +47,7 @@ export function readContainer(data) {
     }
     throw new CorruptDataError('not a vhma file (bad signature)');
   }
+  if (n < HEADER_SIZE && partial) throw new RangeError('a partial file needs its first 16 bytes');
   if (n < HEADER_SIZE) throw new TruncatedError(`file is truncated inside the header (${n} of ${HEADER_SIZE} bytes)`);
   const dv = new DataView(data.buffer, data.byteOffset, data.byteLength);
   const major = dv.getUint16(8, true);
@@ -57,6 +63,9 @@ export function readContainer(data) {
   const chunks = [];
   let pos = HEADER_SIZE;
   for (;;) {
+    if (partial && (n - pos < CHUNK_OVERHEAD || pos + 12 + dv.getUint32(pos + 4, true) > n)) {
+      return { version: [major, minor], chunks, complete: false };
+    }
     if (pos === n) throw new TruncatedError(`file is truncated: no IEND chunk after ${chunks.length} chunks`);
     if (n - pos < CHUNK_OVERHEAD) throw new TruncatedError(`file is truncated inside a chunk header at offset ${pos}`);
     const typeBytes = data.subarray(pos, pos + 4);
@@ -75,7 +84,7 @@ export function readContainer(data) {
     if (type === 'IEND') {
       if (length !== 0) throw new CorruptDataError('IEND chunk must be empty');
       if (end + 4 !== n) throw new CorruptDataError(`${n - end - 4} unexpected trailing bytes after IEND`);
-      return { version: [major, minor], chunks };
+      return { version: [major, minor], chunks, complete: true };
     }
     chunks.push({ type, payload, offset: pos });
     if (chunks.length > MAX_CHUNKS) throw new CorruptDataError('file holds more chunks than the format allows');

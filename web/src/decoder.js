@@ -38,6 +38,25 @@ export async function openVhma(bytes, options = {}) {
   return file;
 }
 
+/**
+ * Start decoding a file that is still arriving: null until the bytes hold every chunk up to and
+ * including GIDX; then a file whose groups become decodable as {@link VhmaFile#extend} brings them.
+ * Frames decoded before the whole file has arrived come from chunks whose CRCs and structure were
+ * checked; the checks that need the end of the file (IEND, nothing after it, the group count) run
+ * when the last bytes arrive, and {@link VhmaFile#extend} throws if they fail.
+ * @param {Uint8Array} bytes the bytes so far (at least 16)
+ * @param {OpenOptions} [options]
+ * @returns {Promise<VhmaFile|null>}
+ */
+export async function openPartial(bytes, options = {}) {
+  const { chunks, complete } = readContainer(bytes, { partial: true });
+  if (complete) return openVhma(bytes, options);
+  if (!chunks.some((c) => c.type === 'GIDX')) return null;
+  const file = new VhmaFile(bytes);
+  await file._parse(options, true);
+  return file;
+}
+
 export class VhmaFile {
   /** @param {Uint8Array} bytes */
   constructor(bytes) {
@@ -45,9 +64,14 @@ export class VhmaFile {
     this.size = bytes.length;
   }
 
-  /** @param {OpenOptions} options */
-  async _parse(options) {
-    const { version, chunks } = readContainer(this.bytes);
+  /**
+   * @param {OpenOptions} options
+   * @param {boolean} [partial=false]
+   */
+  async _parse(options, partial = false) {
+    const { version, chunks, complete } = readContainer(this.bytes, { partial });
+    /** whether the whole file has arrived and passed every check */
+    this.complete = complete;
     this.version = version;
     /** @type {Record<string, Uint8Array>} */
     this.ancillary = {};
@@ -61,7 +85,7 @@ export class VhmaFile {
         critical.push(c);
       }
     }
-    checkOrder(critical);
+    checkOrder(critical, !complete);
     /** @type {Record<string, import('./container.js').Chunk[]>} */
     const by = {};
     for (const c of critical) (by[c.type] ??= []).push(c);
@@ -98,16 +122,8 @@ export class VhmaFile {
       this.detail = unpackDetail(by.RBAS[0].payload, h.nPoints, h.nFrames, nb);
       checkLowRankWork(h, this.detail.rank, this.size, 'RBAS');
     }
-    const entries = unpackGidx(by.GIDX[0].payload, h);
-    const groups = by.FGRP ?? [];
-    if (groups.length !== h.nGroups) throw new CorruptDataError(`file holds ${groups.length} frame groups; HEAD declares ${h.nGroups}`);
-    entries.forEach((e, g) => {
-      if (e.offset !== groups[g].offset || e.length !== groups[g].payload.length) {
-        throw new CorruptDataError(`GIDX entry ${g} does not point at frame group ${g}`);
-      }
-    });
-    this.entries = entries;
-    this._groups = groups.map((c) => c.payload);
+    this.entries = unpackGidx(by.GIDX[0].payload, h);
+    this._setGroups(by.FGRP ?? [], complete);
     this.meta = this._json('meta');
     this.provenance = this._json('prov');
     const meta = this.meta ?? {};
@@ -121,6 +137,65 @@ export class VhmaFile {
     this._geometry = null;
     /** @type {Float64Array|null} */
     this._phi = null;
+  }
+
+  /**
+   * @param {import('./container.js').Chunk[]} groups
+   * @param {boolean} complete
+   */
+  _setGroups(groups, complete) {
+    const h = this.header;
+    if (groups.length > h.nGroups || (complete && groups.length !== h.nGroups)) {
+      throw new CorruptDataError(`file holds ${groups.length} frame groups; HEAD declares ${h.nGroups}`);
+    }
+    groups.forEach((c, g) => {
+      const e = this.entries[g];
+      if (e.offset !== c.offset || e.length !== c.payload.length) throw new CorruptDataError(`GIDX entry ${g} does not point at frame group ${g}`);
+    });
+    this._groups = groups.map((c) => c.payload);
+  }
+
+  /** How many groups have arrived (all of them once the file is complete). */
+  get groupsAvailable() {
+    return this._groups.length;
+  }
+
+  /**
+   * More bytes of a file opened with {@link openPartial}: the groups they complete become decodable.
+   * @param {Uint8Array} bytes all bytes so far (the earlier ones unchanged)
+   * @returns {boolean} whether the file is now complete (and passed every check)
+   */
+  extend(bytes) {
+    if (this.complete) return true;
+    const { chunks, complete } = readContainer(bytes, { partial: true });
+    const critical = [];
+    const ancillary = {};
+    for (const c of chunks) {
+      if (c.type[0] >= 'a') {
+        if (c.type in ancillary) throw new CorruptDataError(`ancillary chunk ${c.type} repeated`);
+        ancillary[c.type] = c.payload;
+      } else critical.push(c);
+    }
+    checkOrder(critical, !complete);
+    this._setGroups(critical.filter((c) => c.type === 'FGRP'), complete);
+    this.bytes = bytes;
+    this.size = bytes.length;
+    if (complete) {
+      readContainer(bytes); // the strict whole-file check
+      this.ancillary = ancillary;
+      this.meta = this._json('meta');
+      this.provenance = this._json('prov');
+      this.complete = true;
+    }
+    return complete;
+  }
+
+  /**
+   * The last bytes of a file opened with {@link openPartial}: every check of a whole file runs.
+   * @param {Uint8Array} bytes the whole file
+   */
+  finish(bytes) {
+    if (!this.extend(bytes)) readContainer(bytes); // throws: the file ends early
   }
 
   /** @param {string} kind */
@@ -411,6 +486,7 @@ export class VhmaFile {
   /** @param {number} g */
   _checkGroup(g) {
     if (!(Number.isInteger(g) && g >= 0 && g < this.nGroups)) throw new InvalidInputError(`group ${g} outside 0..${this.nGroups - 1}`);
+    if (g >= this._groups.length) throw new InvalidInputError(`group ${g} has not arrived yet`);
   }
 
   /** A summary of the file (counts, sizes, bound). */
@@ -445,8 +521,11 @@ function runningSum(v, n, width, what) {
   for (let i = 0; i < n * width; i++) if (!(Math.abs(v[i]) < lim)) throw new CorruptDataError(`${what}: running sum beyond 2^53`);
 }
 
-/** @param {import('./container.js').Chunk[]} critical */
-function checkOrder(critical) {
+/**
+ * @param {import('./container.js').Chunk[]} critical
+ * @param {boolean} [partial=false] a file still arriving: its later chunks may be missing
+ */
+function checkOrder(critical, partial = false) {
   const kinds = critical.map((c) => c.type);
   if (!kinds.length || kinds[0] !== 'HEAD') throw new CorruptDataError('the first chunk must be HEAD');
   let last = -1;
@@ -457,6 +536,7 @@ function checkOrder(critical) {
     last = r;
   }
   for (const req of CRITICAL_ORDER) {
+    if (partial && CRITICAL_ORDER.indexOf(req) > last) continue;
     if (!OPTIONAL.has(req) && req !== 'FGRP' && !kinds.includes(req)) throw new CorruptDataError(`required chunk ${req} is missing`);
   }
 }

@@ -2,7 +2,7 @@
  * vhma-web: a decoder for .vhma harmonic-cage animation files (format 1.0 to 1.2).
  * @module vhma-web
  */
-export { openVhma, VhmaFile } from './decoder.js';
+export { openVhma, openPartial, VhmaFile } from './decoder.js';
 export { VhmaError, CorruptDataError, TruncatedError, UnsupportedVersionError, InvalidInputError } from './errors.js';
 export { FORMAT_MAJOR, FORMAT_MINOR } from './container.js';
 export { basisValues, cageGeometry } from './basis.js';
