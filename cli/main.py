@@ -21,7 +21,7 @@ from vhma import __version__
 from vhma.errors import VhmaError
 
 #: sub-command modules, in the order ``vhma --help`` lists them
-COMMANDS = ("encode", "decode", "info", "cage", "transfer", "landmarks", "preview", "bench", "demo")
+COMMANDS = ("encode", "decode", "info", "cage", "transfer", "landmarks", "preview", "view", "bench", "demo")
 
 
 class _Parser(argparse.ArgumentParser):

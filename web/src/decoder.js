@@ -22,8 +22,8 @@ const OPTIONAL = new Set(['CONN', 'CBAS', 'RBAS']);
  * @typedef {object} OpenOptions
  * @property {any} [draco] a Draco decoder module, needed by files whose reference or cage is Draco-coded
  * @property {Float64Array} [reference] the reference shape (m x 3), for files with an external reference
- * @property {(start: number, stop: number) => Promise<Float64Array>} [basisRows] evaluates rows of the
- *   basis matrix elsewhere (workers); default: in this thread
+ * @property {(V: Float64Array, F: Int32Array, X: Float64Array) => Promise<Float64Array>} [basisEvaluator]
+ *   evaluates the basis matrix elsewhere (a worker pool's `evaluate`); default: in this thread
  */
 
 /**
@@ -133,7 +133,7 @@ export class VhmaFile {
     if ('metadata' in meta && (typeof meta.metadata !== 'object' || meta.metadata === null || Array.isArray(meta.metadata))) {
       throw new CorruptDataError("meta: 'metadata' must be an object");
     }
-    this._basisRows = options.basisRows ?? null;
+    this._basisEvaluator = options.basisEvaluator ?? null;
     this._geometry = null;
     /** @type {Float64Array|null} */
     this._phi = null;
@@ -233,7 +233,7 @@ export class VhmaFile {
     if (!this._phi) {
       const m = this.nPoints, a = this.nFunctions;
       let phi;
-      if (this._basisRows) phi = await this._basisRows(0, m);
+      if (this._basisEvaluator) phi = await this._basisEvaluator(this.cage.vertices, this.cage.faces, Float64Array.from(this.reference));
       else {
         phi = new Float64Array(m * a);
         basisValues(this.geometry, this.reference, 0, m, phi);

@@ -3,7 +3,10 @@
  * @module node
  */
 import { readFile } from 'node:fs/promises';
+import { availableParallelism } from 'node:os';
+import { Worker } from 'node:worker_threads';
 import { openVhma } from './decoder.js';
+import { createBasisPool } from './pool.js';
 
 let dracoModule = null;
 
@@ -28,4 +31,20 @@ export async function loadDracoDecoder() {
 export async function openFile(path, options = {}) {
   const bytes = new Uint8Array(await readFile(path));
   return openVhma(bytes, { draco: await loadDracoDecoder(), ...options });
+}
+
+/**
+ * A pool of worker threads evaluating the basis matrix (pass its `evaluate` as the
+ * `basisEvaluator` option; call `terminate` when done).
+ * @param {number} [size] default: the available cores
+ */
+export function nodeBasisPool(size = availableParallelism()) {
+  return createBasisPool(() => {
+    const w = new Worker(new URL('./node-basis-worker.js', import.meta.url));
+    return {
+      post: (msg, transfer) => w.postMessage(msg, transfer),
+      onMessage: (fn) => w.on('message', fn),
+      terminate: () => w.terminate(),
+    };
+  }, size);
 }

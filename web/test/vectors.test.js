@@ -57,3 +57,18 @@ for (const name of names) {
     assert.deepEqual(Array.from(one), Array.from(frames.subarray(i * m3, (i + 1) * m3)));
   });
 }
+
+test('the basis evaluated by a pool of worker threads equals the one evaluated here', async () => {
+  const { nodeBasisPool } = await import('../src/node.js');
+  const pool = nodeBasisPool(2);
+  try {
+    for (const name of names.slice(0, 4)) {
+      const bytes = new Uint8Array(readFileSync(`${dir}${name}.vhma`));
+      const here = await openVhma(bytes, { draco: await loadDracoDecoder() });
+      const there = await openVhma(bytes, { draco: await loadDracoDecoder(), basisEvaluator: pool.evaluate });
+      assert.deepEqual(Array.from(await there.basisMatrix()), Array.from(await here.basisMatrix()));
+    }
+  } finally {
+    pool.terminate();
+  }
+});

@@ -1,0 +1,116 @@
+// The example page: loads ?file=URL (default animation.vhma) with VhmaLoader and plays it.
+import * as THREE from 'three';
+import { OrbitControls } from 'three/examples/jsm/controls/OrbitControls.js';
+import { VhmaLoader } from '../src/three/VhmaLoader.js';
+
+const params = new URLSearchParams(location.search);
+const url = params.get('file') || 'animation.vhma';
+const $ = (id) => document.getElementById(id);
+const status = $('status');
+const timings = { start: performance.now() };
+/** what the page exposes to scripts (and the browser test) */
+const state = { player: null, file: null, timings, error: null, renders: 0, shown: 0 };
+window.vhma = state;
+let resolveFirst;
+state.firstFrame = new Promise((r) => { resolveFirst = r; });
+
+const view = $('view');
+const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+renderer.setPixelRatio(window.devicePixelRatio);
+view.appendChild(renderer.domElement);
+const scene = new THREE.Scene();
+scene.background = new THREE.Color(0x1d2127);
+scene.add(new THREE.HemisphereLight(0xffffff, 0x303040, 1.6));
+const sun = new THREE.DirectionalLight(0xffffff, 2.2);
+sun.position.set(1, 2, 1.5);
+scene.add(sun);
+const camera = new THREE.PerspectiveCamera(40, 1, 0.01, 1000);
+const controls = new OrbitControls(camera, renderer.domElement);
+
+function resize() {
+  const w = view.clientWidth, h = view.clientHeight;
+  renderer.setSize(w, h, false);
+  camera.aspect = w / h;
+  camera.updateProjectionMatrix();
+}
+window.addEventListener('resize', resize);
+resize();
+
+const fmtBytes = (n) => n.toLocaleString('en-US');
+
+function showReadout(file) {
+  const h = file.header;
+  const bound = h.hasResiduals ? `error bound ${((100 * h.maxError) / h.diagonal).toPrecision(3)}% of the diagonal (${h.maxError.toPrecision(4)})`
+    : 'no error bound (harmonic approximation only)';
+  $('readout').textContent = `${bound} · ${fmtBytes(file.size)} bytes · ${((8 * file.size) / (h.nFrames * h.nPoints)).toFixed(2)} bits per vertex per frame · ` +
+    `${h.nPoints.toLocaleString('en-US')} points · ${h.nFrames} frames at ${h.fps} fps · cage ${h.nCageFaces} faces`;
+}
+
+function frameCounter(player) {
+  $('counter').textContent = `frame ${player.currentFrame + 1} / ${player.frameCount}`;
+  $('timeline').value = String(player.currentFrame);
+}
+
+function frameCamera(object) {
+  const sphere = object.geometry.boundingSphere;
+  const d = sphere.radius / Math.sin(THREE.MathUtils.degToRad(camera.fov / 2));
+  camera.position.copy(sphere.center).add(new THREE.Vector3(0.55, 0.25, 1).normalize().multiplyScalar(d * 1.05));
+  camera.near = d / 100;
+  camera.far = d * 10;
+  camera.updateProjectionMatrix();
+  controls.target.copy(sphere.center);
+  controls.update();
+}
+
+const loader = new VhmaLoader()
+  .setDracoDecoderPath(new URL('./draco/', import.meta.url).href)
+  .setBasisWorker(new URL('./vhma-basis-worker.js', import.meta.url));
+
+loader.load(url, (player) => {
+  timings.headerReady = performance.now();
+  state.player = player;
+  state.file = player.file;
+  scene.add(player.object);
+  frameCamera(player.object);
+  showReadout(player.file);
+  const timeline = $('timeline');
+  timeline.max = String(player.frameCount - 1);
+  player.onFrame = () => { state.shown++; frameCounter(player); };
+  player.onError = (e) => fail(e);
+  player.onProgress = (n, total) => { status.textContent = n < total ? `decoded ${n} / ${total} frames` : ''; };
+  player.seek(0).then(() => {
+    renderer.render(scene, camera);
+    timings.firstFrame = performance.now();
+    status.textContent = `first frame in ${(timings.firstFrame - timings.firstByte).toFixed(0)} ms`;
+    $('play').disabled = false;
+    timeline.disabled = false;
+    resolveFirst(timings.firstFrame);
+    if (params.get('autoplay') !== '0') player.play();
+    player.decodeAll().then(() => { timings.allDecoded = performance.now(); });
+  }, fail);
+  $('play').onclick = () => { if (player.playing) player.pause(); else player.play(); };
+  timeline.oninput = () => { player.pause(); player.seek(Number(timeline.value)); };
+}, (e) => { timings.firstByte ??= performance.now(); timings.bytes = e.loaded; }, fail);
+
+function fail(e) {
+  state.error = String(e && e.message ? e.message : e);
+  status.textContent = state.error;
+  status.className = 'error';
+  resolveFirst(null);
+}
+
+let last = performance.now();
+function loop(now) {
+  const dt = (now - last) / 1000;
+  last = now;
+  const p = state.player;
+  if (p) {
+    p.update(dt);
+    $('play').textContent = p.playing ? 'Pause' : 'Play';
+  }
+  controls.update();
+  renderer.render(scene, camera);
+  state.renders++;
+  requestAnimationFrame(loop);
+}
+requestAnimationFrame(loop);

@@ -1,0 +1,271 @@
+/**
+ * three.js support: {@link VhmaLoader} (in the style of three.js loaders) loads a .vhma file, as it
+ * streams in, into a {@link VhmaPlayer}: a `Mesh` (or `Points` for files without faces) whose
+ * positions follow the decoded animation, with play / pause / seek.
+ * @module three/VhmaLoader
+ */
+import {
+  BufferAttribute, BufferGeometry, DoubleSide, Loader, Mesh, MeshStandardMaterial, Points, PointsMaterial,
+} from 'three';
+import { openPartial, openVhma } from '../decoder.js';
+import { loadDracoDecoderFrom } from '../browser/draco.js';
+import { webBasisPool } from '../browser/pool.js';
+
+/** Plays a decoded .vhma animation on a three.js object. */
+export class VhmaPlayer {
+  /**
+   * @param {import('../decoder.js').VhmaFile} file
+   * @param {{material?: import('three').Material}} [options]
+   */
+  constructor(file, options = {}) {
+    this.file = file;
+    const m = file.nPoints;
+    const geometry = new BufferGeometry();
+    this.positions = new Float32Array(3 * m);
+    this.positions.set(file.reference);
+    geometry.setAttribute('position', new BufferAttribute(this.positions, 3));
+    if (file.faces) {
+      geometry.setIndex(new BufferAttribute(Uint32Array.from(file.faces), 1));
+      geometry.computeVertexNormals();
+      /** @type {Mesh|Points} */
+      this.object = new Mesh(geometry, options.material ?? new MeshStandardMaterial({ color: 0xb0a090, roughness: 0.6, metalness: 0.05, side: DoubleSide }));
+    } else {
+      this.object = new Points(geometry, options.material ?? new PointsMaterial({ color: 0x406080, size: 0.01 * file.header.diagonal }));
+    }
+    geometry.computeBoundingSphere();
+    this.object.name = 'vhma';
+    /** decoded frames (float32, for display), by frame index */
+    this.frames = new Array(file.nFrames);
+    this.time = 0;
+    this.playing = false;
+    this.currentFrame = -1;
+    this.decoded = 0;
+    /** @type {((frame: number) => void)|null} called when a new frame is shown */
+    this.onFrame = null;
+    /** @type {((decoded: number, total: number) => void)|null} */
+    this.onProgress = null;
+    /** @type {((error: Error) => void)|null} */
+    this.onError = null;
+    this._decoding = null;
+    this._wake = null;
+  }
+
+  get frameCount() { return this.file.nFrames; }
+  get fps() { return this.file.fps; }
+  get duration() { return this.file.nFrames / this.file.fps; }
+
+  play() { this.playing = true; }
+  pause() { this.playing = false; }
+
+  /**
+   * Show frame `i` (decoding it first if needed) and hold the clock there.
+   * @param {number} i
+   * @returns {Promise<void>}
+   */
+  async seek(i) {
+    i = Math.min(Math.max(0, Math.floor(i)), this.frameCount - 1);
+    this.time = i / this.fps;
+    await this.ensure(i);
+    this._show(i);
+  }
+
+  /**
+   * Decode frame i for display (a no-op when it is done).
+   * @param {number} i
+   */
+  async ensure(i) {
+    if (this.frames[i]) return;
+    const G = this.file.framesPerGroup;
+    const g = Math.floor(i / G);
+    while (g >= this.file.groupsAvailable) await new Promise((r) => { this._wake = r; });
+    const f64 = await this.file.groupFrames(g, i - g * G, i - g * G + 1);
+    if (!this.frames[i]) {
+      this.frames[i] = Float32Array.from(f64);
+      this.decoded++;
+      this.onProgress?.(this.decoded, this.frameCount);
+    }
+  }
+
+  /** Groups arrived: let waiting decodes go on. */
+  _arrived() {
+    const w = this._wake;
+    this._wake = null;
+    w?.();
+  }
+
+  /**
+   * Decode every frame in the background, group by group as they arrive.
+   * @returns {Promise<void>}
+   */
+  decodeAll() {
+    this._decoding ??= (async () => {
+      try {
+        for (let i = 0; i < this.frameCount; i++) {
+          await this.ensure(i);
+          await new Promise((r) => setTimeout(r, 0)); // let the page draw between frames
+        }
+      } catch (e) {
+        this.onError?.(e);
+        throw e;
+      }
+    })();
+    return this._decoding;
+  }
+
+  /**
+   * Advance the clock by `dt` seconds when playing and show the frame due (call once per render).
+   * @param {number} dt
+   * @returns {boolean} whether a different frame is now shown
+   */
+  update(dt) {
+    if (this.playing) this.time = (this.time + dt) % this.duration;
+    const i = Math.min(this.frameCount - 1, Math.floor(this.time * this.fps + 1e-9));
+    if (i === this.currentFrame) return false;
+    if (!this.frames[i]) {
+      this.ensure(i).catch((e) => this.onError?.(e));
+      return false;
+    }
+    this._show(i);
+    return true;
+  }
+
+  /** @param {number} i */
+  _show(i) {
+    this.positions.set(this.frames[i]);
+    const geometry = this.object.geometry;
+    geometry.attributes.position.needsUpdate = true;
+    if (this.file.faces) geometry.computeVertexNormals();
+    this.currentFrame = i;
+    this.onFrame?.(i);
+  }
+
+  /** Free the GPU resources. */
+  dispose() {
+    this.object.geometry.dispose();
+    this.object.material.dispose();
+  }
+}
+
+/** Loads .vhma files into {@link VhmaPlayer}s. */
+export class VhmaLoader extends Loader {
+  /** @param {import('three').LoadingManager} [manager] */
+  constructor(manager) {
+    super(manager);
+    this.dracoPath = '';
+    this.draco = null;
+    this.workerUrl = null;
+    this.workers = 0;
+    this._pool = null;
+  }
+
+  /**
+   * Folder (URL, ending in '/') holding three.js's draco_wasm_wrapper.js and draco_decoder.wasm.
+   * @param {string} path
+   */
+  setDracoDecoderPath(path) { this.dracoPath = path; return this; }
+
+  /** @param {any} module a Draco decoder module to use as it is */
+  setDracoDecoder(module) { this.draco = module; return this; }
+
+  /**
+   * Evaluate the basis in Web Workers running the bundled basis worker script.
+   * @param {string|URL} url
+   * @param {number} [count] default: navigator.hardwareConcurrency
+   */
+  setBasisWorker(url, count) { this.workerUrl = url; this.workers = count; return this; }
+
+  async _options() {
+    const options = {};
+    options.draco = this.draco ?? (this.dracoPath ? await loadDracoDecoderFrom(this.dracoPath) : null);
+    if (this.workerUrl) {
+      this._pool ??= webBasisPool(this.workerUrl, this.workers || undefined);
+      options.basisEvaluator = this._pool.evaluate;
+    }
+    return options;
+  }
+
+  /**
+   * Load `url`, streaming: `onLoad(player)` is called as soon as the file's header chunks have
+   * arrived; its frame groups become playable as they arrive.
+   * @param {string} url
+   * @param {(player: VhmaPlayer) => void} onLoad
+   * @param {(event: {loaded: number, total: number}) => void} [onProgress]
+   * @param {(error: Error) => void} [onError]
+   */
+  load(url, onLoad, onProgress, onError) {
+    const fail = (e) => {
+      if (onError) onError(e);
+      else console.error(e);
+      this.manager.itemError(url);
+    };
+    this.manager.itemStart(url);
+    this._stream(this.manager.resolveURL((this.path || '') + url), onLoad, onProgress)
+      .then(() => this.manager.itemEnd(url), fail);
+  }
+
+  /**
+   * @param {string} url
+   * @param {(player: VhmaPlayer) => void} onLoad
+   * @param {(event: {loaded: number, total: number}) => void} [onProgress]
+   */
+  async _stream(url, onLoad, onProgress) {
+    const options = this._options();
+    const response = await fetch(url, { headers: this.requestHeader, credentials: this.withCredentials ? 'include' : 'same-origin' });
+    if (!response.ok) throw new Error(`${url}: HTTP ${response.status}`);
+    const total = Number(response.headers.get('Content-Length')) || 0;
+    let bytes = new Uint8Array(total || 1 << 16);
+    let loaded = 0;
+    let player = null;
+    const reader = response.body.getReader();
+    for (;;) {
+      const { done, value } = await reader.read();
+      if (done) break;
+      if (loaded + value.length > bytes.length) {
+        const grown = new Uint8Array(Math.max(2 * bytes.length, loaded + value.length));
+        grown.set(bytes.subarray(0, loaded));
+        bytes = grown;
+      }
+      bytes.set(value, loaded);
+      loaded += value.length;
+      onProgress?.({ loaded, total });
+      if (loaded < 16) continue;
+      const view = bytes.subarray(0, loaded);
+      if (!player) {
+        const file = await openPartial(view, await options);
+        if (file) {
+          player = new VhmaPlayer(file);
+          onLoad(player);
+        }
+      } else {
+        player.file.extend(view);
+        player._arrived();
+      }
+    }
+    const all = bytes.subarray(0, loaded);
+    if (!player) {
+      player = new VhmaPlayer(await openVhma(all, await options));
+      onLoad(player);
+    } else {
+      player.file.finish(all);
+      player._arrived();
+    }
+    return player;
+  }
+
+  /**
+   * A player for a whole file's bytes.
+   * @param {ArrayBuffer|Uint8Array} data
+   * @returns {Promise<VhmaPlayer>}
+   */
+  async parse(data) {
+    const bytes = data instanceof Uint8Array ? data : new Uint8Array(data);
+    return new VhmaPlayer(await openVhma(bytes, await this._options()));
+  }
+
+  /** Stop the basis workers. */
+  dispose() {
+    this._pool?.terminate();
+    this._pool = null;
+  }
+}
+
