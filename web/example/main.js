@@ -9,14 +9,15 @@ const $ = (id) => document.getElementById(id);
 const status = $('status');
 const timings = { start: performance.now() };
 /** what the page exposes to scripts (and the browser test) */
-const state = { player: null, file: null, timings, error: null, renders: 0, shown: 0 };
+const state = { player: null, file: null, timings, error: null, renders: 0, shown: 0, renderMs: 0 };
 window.vhma = state;
 let resolveFirst;
 state.firstFrame = new Promise((r) => { resolveFirst = r; });
 
 const view = $('view');
-const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
-renderer.setPixelRatio(window.devicePixelRatio);
+// antialiasing only where the device pixel ratio is 1 and asked for (software rasterizers pay 4x for it)
+const renderer = new THREE.WebGLRenderer({ antialias: params.get('aa') === '1', powerPreference: 'high-performance' });
+renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
 view.appendChild(renderer.domElement);
 const scene = new THREE.Scene();
 scene.background = new THREE.Color(0x1d2127);
@@ -62,9 +63,12 @@ function frameCamera(object) {
   controls.update();
 }
 
-const loader = new VhmaLoader()
-  .setDracoDecoderPath(new URL('./draco/', import.meta.url).href)
-  .setBasisWorker(new URL('./vhma-basis-worker.js', import.meta.url));
+const loader = new VhmaLoader().setDracoDecoderPath(new URL('./draco/', import.meta.url).href);
+// ?workers=N: the basis across N Web Workers (default: one per core; 0: on the page's thread)
+// (on two cores or fewer the page's own thread is faster: the workers would compete with it and the renderer)
+const cores = navigator.hardwareConcurrency || 1;
+const workers = params.has('workers') ? Number(params.get('workers')) : (cores > 2 ? cores - 1 : 0);
+if (workers > 0) loader.setBasisWorker(new URL('./vhma-basis-worker.js', import.meta.url), workers);
 
 loader.load(url, (player) => {
   timings.headerReady = performance.now();
@@ -78,6 +82,8 @@ loader.load(url, (player) => {
   player.onFrame = () => { state.shown++; frameCounter(player); };
   player.onError = (e) => fail(e);
   player.onProgress = (n, total) => { status.textContent = n < total ? `decoded ${n} / ${total} frames` : ''; };
+  const t0 = performance.now();
+  player.file.basisMatrix().then(() => { timings.basis = performance.now() - t0; });
   player.seek(0).then(() => {
     renderer.render(scene, camera);
     timings.firstFrame = performance.now();
@@ -109,8 +115,32 @@ function loop(now) {
     $('play').textContent = p.playing ? 'Pause' : 'Play';
   }
   controls.update();
+  const t0 = performance.now();
   renderer.render(scene, camera);
+  state.renderMs += performance.now() - t0;
   state.renders++;
   requestAnimationFrame(loop);
 }
 requestAnimationFrame(loop);
+
+/**
+ * Render now and read the canvas back: how many pixels differ from the background, and how many
+ * distinct colours they hold (a blank or broken render has next to none).
+ */
+state.canvasStats = () => {
+  renderer.render(scene, camera);
+  const gl = renderer.getContext();
+  const w = gl.drawingBufferWidth, h = gl.drawingBufferHeight;
+  const px = new Uint8Array(4 * w * h);
+  gl.readPixels(0, 0, w, h, gl.RGBA, gl.UNSIGNED_BYTE, px);
+  const bg = [px[0], px[1], px[2]];
+  let differ = 0;
+  const colours = new Set();
+  for (let i = 0; i < px.length; i += 4) {
+    if (Math.abs(px[i] - bg[0]) + Math.abs(px[i + 1] - bg[1]) + Math.abs(px[i + 2] - bg[2]) > 12) {
+      differ++;
+      colours.add((px[i] << 16) | (px[i + 1] << 8) | px[i + 2]);
+    }
+  }
+  return { width: w, height: h, foreground: differ / (w * h), colours: colours.size };
+};

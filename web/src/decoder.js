@@ -229,21 +229,29 @@ export class VhmaFile {
    * The basis matrix `Phi` (m x a, row-major) at the reference points, evaluated once.
    * @returns {Promise<Float64Array>}
    */
-  async basisMatrix() {
-    if (!this._phi) {
-      const m = this.nPoints, a = this.nFunctions;
-      let phi;
-      if (this._basisEvaluator) phi = await this._basisEvaluator(this.cage.vertices, this.cage.faces, Float64Array.from(this.reference));
-      else {
-        phi = new Float64Array(m * a);
-        basisValues(this.geometry, this.reference, 0, m, phi);
-      }
-      for (let i = 0; i < phi.length; i++) {
-        if (!Number.isFinite(phi[i])) throw new CorruptDataError('the basis is not finite at the reference points (reference points on the cage?)');
-      }
-      this._phi = phi;
+  basisMatrix() {
+    this._phiPromise ??= this._evaluateBasis().catch((e) => {
+      this._phiPromise = null;
+      throw e;
+    });
+    return this._phiPromise;
+  }
+
+  /** @returns {Promise<Float64Array>} */
+  async _evaluateBasis() {
+    const m = this.nPoints, a = this.nFunctions;
+    let phi;
+    if (this._basisEvaluator) phi = await this._basisEvaluator(this.cage.vertices, this.cage.faces, Float64Array.from(this.reference));
+    else {
+      phi = new Float64Array(m * a);
+      basisValues(this.geometry, this.reference, 0, m, phi);
     }
-    return this._phi;
+    if (phi.length !== m * a) throw new CorruptDataError('the basis evaluator returned a matrix of the wrong size');
+    for (let i = 0; i < phi.length; i++) {
+      if (!Number.isFinite(phi[i])) throw new CorruptDataError('the basis is not finite at the reference points (reference points on the cage?)');
+    }
+    this._phi = phi;
+    return phi;
   }
 
   /** Identity coefficients W_id (a x 3): cage vertices, then minus the outward face normals. */

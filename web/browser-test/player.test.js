@@ -1,0 +1,171 @@
+// The web player in a real browser: Debian's chromium driven by playwright-core (nothing downloaded).
+//
+// 1. Every conformance vector decodes in the page (the bundled decoder, three.js's Draco wasm) to its
+//    expected frames and coefficients.
+// 2. With VHMA_WEB_FILE (a .vhma file; web/ci.sh encodes horse-gallop at 0.05% from the corpus into
+//    it), the example page plays it: decoded frames pulled from the page equal the Python decoder's to
+//    1e-9 of the diagonal, the screenshot is not blank, and the time to first frame and the playback
+//    rate are measured and printed (one JSON line, "vhma-web-browser: {...}").
+//
+// Skips, saying why, when chromium, the build (web/dist) or the file is absent.
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { createServer } from 'node:http';
+import { existsSync, mkdirSync, mkdtempSync, readFileSync, readdirSync, rmSync, statSync, writeFileSync } from 'node:fs';
+import { spawnSync } from 'node:child_process';
+import { tmpdir } from 'node:os';
+import { extname, join } from 'node:path';
+import { fileURLToPath } from 'node:url';
+import { parseNpy, parseNpz } from '../test/npz.js';
+
+const web = fileURLToPath(new URL('..', import.meta.url));
+const dist = join(web, 'dist');
+const vectors = fileURLToPath(new URL('../../format_spec/vectors/', import.meta.url));
+const chromiumPath = process.env.CHROMIUM || '/usr/bin/chromium';
+const horse = process.env.VHMA_WEB_FILE || '';
+const outDir = join(web, 'test-output');
+const python = process.env.VHMA_PYTHON || (existsSync(join(web, '../.venv/bin/python')) ? join(web, '../.venv/bin/python') : 'python3');
+
+const why = !existsSync(chromiumPath) ? `no chromium at ${chromiumPath} (apt-get install chromium)`
+  : !existsSync(join(dist, 'vhma-player.js')) ? 'web/dist is not built (npm run build)' : null;
+
+const TYPES = { '.html': 'text/html', '.js': 'text/javascript', '.wasm': 'application/wasm', '.vhma': 'application/octet-stream', '.json': 'application/json' };
+
+/** A static server on 127.0.0.1: dist at /, the vectors at /vectors/, the file at /animation.vhma. */
+function serve() {
+  const server = createServer((req, res) => {
+    const path = decodeURIComponent(new URL(req.url, 'http://x').pathname);
+    let file = null;
+    if (path === '/animation.vhma' && horse) file = horse;
+    else if (path.startsWith('/vectors/')) file = join(vectors, path.slice(9));
+    else file = join(dist, path === '/' ? 'index.html' : path.slice(1));
+    if (!file || file.includes('..') || !existsSync(file) || !statSync(file).isFile()) {
+      res.writeHead(404).end();
+      return;
+    }
+    const body = readFileSync(file);
+    res.writeHead(200, { 'Content-Type': TYPES[extname(file)] ?? 'application/octet-stream', 'Content-Length': body.length }).end(body);
+  });
+  return new Promise((resolve) => server.listen(0, '127.0.0.1', () => resolve(server)));
+}
+
+async function launch() {
+  const { chromium } = await import('playwright-core');
+  const profile = mkdtempSync(join(tmpdir(), 'vhma-chromium-'));
+  const context = await chromium.launchPersistentContext(profile, {
+    executablePath: chromiumPath,
+    headless: true,
+    viewport: { width: 960, height: 640 },
+    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking',
+      '--disable-component-update', '--disable-sync'],
+  });
+  return { context, close: async () => { await context.close(); rmSync(profile, { recursive: true, force: true }); } };
+}
+
+const f64 = (b64) => { const b = Buffer.from(b64, 'base64'); return new Float64Array(b.buffer, b.byteOffset, b.length / 8); };
+
+test('every conformance vector decodes in the browser', { skip: why ?? false }, async () => {
+  const server = await serve();
+  const { context, close } = await launch();
+  try {
+    const page = await context.newPage();
+    const base = `http://127.0.0.1:${server.address().port}/`;
+    await page.goto(`${base}index.html?file=none.vhma`);
+    const names = readdirSync(vectors).filter((f) => f.endsWith('.vhma')).map((f) => f.slice(0, -5)).sort();
+    assert.ok(names.length >= 13);
+    for (const name of names) {
+      const got = await page.evaluate(async ([base, name]) => {
+        const lib = await import(`${base}vhma.min.js`);
+        const draco = await lib.loadDracoDecoderFrom(`${base}draco/`);
+        const bytes = new Uint8Array(await (await fetch(`${base}vectors/${name}.vhma`)).arrayBuffer());
+        const file = await lib.openVhma(bytes, { draco });
+        const b64 = (a) => { let s = ''; const u = new Uint8Array(a.buffer, a.byteOffset, a.byteLength); for (let i = 0; i < u.length; i += 8192) s += String.fromCharCode(...u.subarray(i, i + 8192)); return btoa(s); };
+        return { frames: b64(await file.frames()), coefficients: b64(file.coefficients()) };
+      }, [base, name]);
+      const expected = parseNpz(new Uint8Array(readFileSync(join(vectors, `${name}.expected.npz`))));
+      const frames = f64(got.frames), coef = f64(got.coefficients);
+      assert.equal(frames.length, expected.frames.data.length, name);
+      assert.equal(coef.length, expected.coefficients.data.length, name);
+      let scale = 0, cerr = 0, ferr = 0;
+      for (const v of expected.coefficients.data) scale = Math.max(scale, Math.abs(v));
+      expected.coefficients.data.forEach((v, i) => { cerr = Math.max(cerr, Math.abs(coef[i] - v)); });
+      expected.frames.data.forEach((v, i) => { ferr = Math.max(ferr, Math.abs(frames[i] - v)); });
+      const src = expected.source.data;
+      const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
+      src.forEach((v, i) => { lo[i % 3] = Math.min(lo[i % 3], v); hi[i % 3] = Math.max(hi[i % 3], v); });
+      const diag = Math.hypot(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]);
+      assert.ok(cerr <= 1e-12 * scale, `${name}: coefficients differ by ${cerr}`);
+      assert.ok(ferr <= 1e-9 * diag, `${name}: frames differ by ${ferr / diag} of the diagonal`);
+    }
+  } finally {
+    await close();
+    server.close();
+  }
+});
+
+const horseWhy = why ?? (!horse ? 'VHMA_WEB_FILE is not set (web/ci.sh sets it when the corpus is present)'
+  : !existsSync(horse) ? `${horse} does not exist` : null);
+
+test('the example page plays a corpus file as the Python decoder decodes it', { skip: horseWhy ?? false, timeout: 600000 }, async () => {
+  // the Python decoder's frames, the reference
+  const tmp = mkdtempSync(join(tmpdir(), 'vhma-web-'));
+  const ref = join(tmp, 'frames.npy');
+  const py = spawnSync(python, ['-c', 'import sys, numpy as np, vhma; np.save(sys.argv[2], vhma.open(sys.argv[1]).frames())', horse, ref], { encoding: 'utf8' });
+  assert.equal(py.status, 0, `the Python decoder failed: ${py.stderr}`);
+  const expected = parseNpy(new Uint8Array(readFileSync(ref)));
+  rmSync(tmp, { recursive: true, force: true });
+  const server = await serve();
+  const { context, close } = await launch();
+  try {
+    const page = await context.newPage();
+    const errors = [];
+    page.on('pageerror', (e) => errors.push(e.message));
+    await page.goto(`http://127.0.0.1:${server.address().port}/index.html?file=animation.vhma`);
+    const first = await page.evaluate(async () => { await window.vhma.firstFrame; return { ...window.vhma.timings, error: window.vhma.error }; });
+    assert.equal(first.error, null);
+    await page.waitForFunction(() => window.vhma.timings.allDecoded, null, { timeout: 300000 });
+    // playback rate once every frame is decoded (renders per second while playing)
+    const r0 = await page.evaluate(() => [window.vhma.renders, window.vhma.shown, performance.now()]);
+    await page.waitForTimeout(4000);
+    const r1 = await page.evaluate(() => [window.vhma.renders, window.vhma.shown, performance.now()]);
+    const seconds = (r1[2] - r0[2]) / 1000;
+    // every decoded frame, pulled from the page as float64 bytes
+    const info = await page.evaluate(() => ({ frames: window.vhma.file.nFrames, points: window.vhma.file.nPoints, diagonal: window.vhma.file.header.diagonal }));
+    let worst = 0;
+    for (let i = 0; i < info.frames; i++) {
+      const b64 = await page.evaluate(async (i) => {
+        const a = await window.vhma.file.frame(i);
+        let s = ''; const u = new Uint8Array(a.buffer);
+        for (let k = 0; k < u.length; k += 8192) s += String.fromCharCode(...u.subarray(k, k + 8192));
+        return btoa(s);
+      }, i);
+      const got = f64(b64);
+      const off = i * info.points * 3;
+      for (let k = 0; k < got.length; k++) worst = Math.max(worst, Math.abs(got[k] - expected.data[off + k]));
+    }
+    assert.deepEqual(expected.shape, [info.frames, info.points, 3]);
+    await page.evaluate(async () => { window.vhma.player.pause(); await window.vhma.player.seek(12); });
+    const canvas = await page.evaluate(() => window.vhma.canvasStats());
+    mkdirSync(outDir, { recursive: true });
+    const shot = join(outDir, 'player.png');
+    await page.screenshot({ path: shot });
+    const result = {
+      file: horse, bytes: statSync(horse).size, frames: info.frames, points: info.points,
+      first_frame_ms_from_first_byte: +(first.firstFrame - first.firstByte).toFixed(1),
+      first_frame_ms_from_navigation: +first.firstFrame.toFixed(1),
+      header_ms_from_first_byte: +(first.headerReady - first.firstByte).toFixed(1),
+      all_decoded_ms_from_first_byte: +(await page.evaluate(() => window.vhma.timings.allDecoded - window.vhma.timings.firstByte)).toFixed(1),
+      playback_fps: +((r1[0] - r0[0]) / seconds).toFixed(1), frames_shown_per_s: +((r1[1] - r0[1]) / seconds).toFixed(1),
+      max_deviation_vs_python_in_diagonals: worst / info.diagonal, canvas, screenshot: shot,
+    };
+    console.log(`vhma-web-browser: ${JSON.stringify(result)}`);
+    writeFileSync(join(outDir, 'browser-result.json'), JSON.stringify(result, null, 2));
+    assert.deepEqual(errors, []);
+    assert.ok(worst <= 1e-9 * info.diagonal, `decoded frames differ from Python's by ${worst / info.diagonal} of the diagonal`);
+    assert.ok(canvas.foreground > 0.01 && canvas.colours > 50, `the canvas looks blank: ${JSON.stringify(canvas)}`);
+    assert.ok(statSync(shot).size > 5000, 'the screenshot is suspiciously small');
+  } finally {
+    await close();
+    server.close();
+  }
+});
