@@ -33,7 +33,8 @@ def main() -> None:
         elif kind == "chain":
             nb = chain_neighbours(n)
         else:
-            lists = [sorted(set(rng.integers(0, i, size=min(i, 3)).tolist()), reverse=True) if i else [] for i in range(n)]
+            lists = [sorted(set(rng.integers(0, i, size=min(i, 3)).tolist()), reverse=True) if i else []
+                     for i in range(n)]
             ptr = np.concatenate([[0], np.cumsum([len(x) for x in lists])]).astype(np.int64)
             idx = np.array([j for x in lists for j in x], dtype=np.int64)
             nb = (ptr, idx)
@@ -42,7 +43,7 @@ def main() -> None:
                       "idx": None if nb is None else nb[1].tolist(), "values": v.reshape(-1).tolist(),
                       "block": block.hex()})
     ints = []
-    for case in range(6):
+    for _ in range(6):
         count = int(rng.integers(256, 3000))
         v = np.where(rng.random(count) < 0.9, 0, rng.integers(-40, 40, size=count)).astype(np.int64)
         block = encode_ints(v)
