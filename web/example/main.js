@@ -9,7 +9,7 @@ const $ = (id) => document.getElementById(id);
 const status = $('status');
 const timings = { start: performance.now() };
 /** what the page exposes to scripts (and the browser test) */
-const state = { player: null, file: null, timings, error: null, renders: 0, shown: 0, renderMs: 0 };
+const state = { player: null, file: null, timings, error: null, ticks: 0, onTime: 0, renders: 0, shown: 0, renderMs: 0 };
 window.vhma = state;
 let resolveFirst;
 state.firstFrame = new Promise((r) => { resolveFirst = r; });
@@ -17,7 +17,7 @@ state.firstFrame = new Promise((r) => { resolveFirst = r; });
 const view = $('view');
 // antialiasing only where the device pixel ratio is 1 and asked for (software rasterizers pay 4x for it)
 const renderer = new THREE.WebGLRenderer({ antialias: params.get('aa') === '1', powerPreference: 'high-performance' });
-renderer.setPixelRatio(Math.min(window.devicePixelRatio, 2));
+renderer.setPixelRatio(Number(params.get('scale')) || Math.min(window.devicePixelRatio, 2));
 view.appendChild(renderer.domElement);
 const scene = new THREE.Scene();
 scene.background = new THREE.Color(0x1d2127);
@@ -36,6 +36,15 @@ function resize() {
 }
 window.addEventListener('resize', resize);
 resize();
+
+/** Whether WebGL runs on a software rasterizer (SwiftShader, llvmpipe): no GPU. */
+function softwareRenderer() {
+  const gl = renderer.getContext();
+  const ext = gl.getExtension('WEBGL_debug_renderer_info');
+  const name = ext ? gl.getParameter(ext.UNMASKED_RENDERER_WEBGL) : gl.getParameter(gl.RENDERER);
+  state.glRenderer = String(name);
+  return /swiftshader|llvmpipe|softpipe|software/i.test(state.glRenderer);
+}
 
 const fmtBytes = (n) => n.toLocaleString('en-US');
 
@@ -73,6 +82,13 @@ if (workers > 0) loader.setBasisWorker(new URL('./vhma-basis-worker.js', import.
 loader.load(url, (player) => {
   timings.headerReady = performance.now();
   state.player = player;
+  // a software rasterizer (no GPU) gets the cheaper Lambert shading; ?material=standard|lambert overrides
+  const mat = params.get('material') || (softwareRenderer() ? 'lambert' : 'standard');
+  state.material = mat;
+  if (mat === 'lambert' && player.object.isMesh) {
+    player.object.material.dispose();
+    player.object.material = new THREE.MeshLambertMaterial({ color: 0xb0a090, side: THREE.DoubleSide });
+  }
   state.file = player.file;
   scene.add(player.object);
   frameCamera(player.object);
@@ -105,20 +121,31 @@ function fail(e) {
   resolveFirst(null);
 }
 
+// The loop runs at the display's rate; it renders when something changed (a new animation frame,
+// the camera, the window), so a 30 fps animation costs 30 renders a second at any refresh rate.
 let last = performance.now();
+let dirty = true;
+controls.addEventListener('change', () => { dirty = true; });
+window.addEventListener('resize', () => { dirty = true; });
 function loop(now) {
   const dt = (now - last) / 1000;
   last = now;
   const p = state.player;
   if (p) {
-    p.update(dt);
+    if (p.update(dt)) dirty = true;
     $('play').textContent = p.playing ? 'Pause' : 'Play';
+    // a tick is on time when the frame the clock asks for is the one on screen
+    if (p.currentFrame === Math.min(p.frameCount - 1, Math.floor(p.time * p.fps + 1e-9))) state.onTime++;
   }
   controls.update();
-  const t0 = performance.now();
-  renderer.render(scene, camera);
-  state.renderMs += performance.now() - t0;
-  state.renders++;
+  if (dirty || params.get('render') === 'always') {
+    const t0 = performance.now();
+    renderer.render(scene, camera);
+    state.renderMs += performance.now() - t0;
+    state.renders++;
+    dirty = false;
+  }
+  state.ticks++;
   requestAnimationFrame(loop);
 }
 requestAnimationFrame(loop);

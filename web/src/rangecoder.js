@@ -14,6 +14,7 @@ const MASK64 = (1n << 64n) - 1n;
 const MAX64 = MASK64;
 const WORD_THRESHOLD = 1n << 32n;
 const P = BigInt(PRECISION);
+const TOTAL_BIG = BigInt(TOTAL);
 
 /**
  * Cumulative boundaries `C[0..S]` of the quantized model of non-negative weights: `C[k] =
@@ -44,6 +45,10 @@ export function quantizedCdf(weights) {
 /** Decoder of one queue range-coded word stream. */
 export class RangeDecoder {
   /**
+   * The state is kept as `range` and `diff = point - lower` (mod 2^64; constriction's decoder
+   * keeps `lower` and `point`, whose every use is through that difference): decoding only ever
+   * subtracts from `diff` what fits, and shifts it left when `range` is below 2^32, where `diff`
+   * is too, so `diff` never wraps.
    * @param {Uint32Array} words the compressed words, in order
    * @param {string} what for error messages
    */
@@ -51,7 +56,6 @@ export class RangeDecoder {
     this.words = words;
     this.what = what;
     this.pos = 0;
-    this.lower = 0n;
     this.range = MAX64;
     let point = 0n;
     let read = 0;
@@ -60,7 +64,7 @@ export class RangeDecoder {
       read++;
     }
     if (read === 1) point <<= 32n;
-    this.point = point;
+    this.diff = point;
   }
 
   /**
@@ -70,8 +74,8 @@ export class RangeDecoder {
    */
   decode(cdf) {
     const scale = this.range >> P;
-    const quantile = ((this.point - this.lower) & MASK64) / scale;
-    if (quantile >= BigInt(TOTAL)) throw new CorruptDataError(`${this.what}: invalid range-coded data`);
+    const quantile = this.diff / scale;
+    if (quantile >= TOTAL_BIG) throw new CorruptDataError(`${this.what}: invalid range-coded data`);
     const q = Number(quantile);
     // the symbol s with cdf[s] <= q < cdf[s + 1]
     let lo = 0;
@@ -81,13 +85,12 @@ export class RangeDecoder {
       if (cdf[mid] <= q) lo = mid;
       else hi = mid;
     }
-    this.lower = (this.lower + scale * BigInt(cdf[lo])) & MASK64;
+    this.diff -= scale * BigInt(cdf[lo]);
     this.range = scale * BigInt(cdf[lo + 1] - cdf[lo]);
     if (this.range < WORD_THRESHOLD) {
-      this.lower = (this.lower << 32n) & MASK64;
       this.range <<= 32n;
-      this.point = (this.point << 32n) & MASK64;
-      if (this.pos < this.words.length) this.point |= BigInt(this.words[this.pos++]);
+      this.diff <<= 32n;
+      if (this.pos < this.words.length) this.diff |= BigInt(this.words[this.pos++]);
     }
     return lo;
   }
@@ -98,8 +101,6 @@ export class RangeDecoder {
    * @returns {boolean}
    */
   maybeExhausted() {
-    const maxDifference = (1n << 33n) - 1n;
-    return this.pos === this.words.length &&
-      (this.range === MAX64 || ((this.point - this.lower) & MASK64) < maxDifference);
+    return this.pos === this.words.length && (this.range === MAX64 || this.diff < (1n << 33n) - 1n);
   }
 }

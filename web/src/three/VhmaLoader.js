@@ -36,6 +36,9 @@ export class VhmaPlayer {
     this.object.name = 'vhma';
     /** decoded frames (float32, for display), by frame index */
     this.frames = new Array(file.nFrames);
+    /** their vertex normals (meshes only) and bounding spheres */
+    this.normals = new Array(file.nFrames);
+    this.spheres = new Array(file.nFrames);
     this.time = 0;
     this.playing = false;
     this.currentFrame = -1;
@@ -80,7 +83,19 @@ export class VhmaPlayer {
     while (g >= this.file.groupsAvailable) await new Promise((r) => { this._wake = r; });
     const f64 = await this.file.groupFrames(g, i - g * G, i - g * G + 1);
     if (!this.frames[i]) {
-      this.frames[i] = Float32Array.from(f64);
+      const positions = Float32Array.from(f64);
+      if (this.file.faces) {
+        // normals once per frame, when it is decoded, so that showing a frame is two copies
+        const scratch = this._scratch ??= new BufferGeometry().setIndex(this.object.geometry.index);
+        scratch.setAttribute('position', new BufferAttribute(positions, 3));
+        scratch.computeVertexNormals();
+        this.normals[i] = scratch.attributes.normal.array;
+        scratch.deleteAttribute('normal');
+      }
+      const sphere = new BufferGeometry().setAttribute('position', new BufferAttribute(positions, 3));
+      sphere.computeBoundingSphere();
+      this.spheres[i] = sphere.boundingSphere;
+      this.frames[i] = positions;
       this.decoded++;
       this.onProgress?.(this.decoded, this.frameCount);
     }
@@ -134,7 +149,11 @@ export class VhmaPlayer {
     this.positions.set(this.frames[i]);
     const geometry = this.object.geometry;
     geometry.attributes.position.needsUpdate = true;
-    if (this.file.faces) geometry.computeVertexNormals();
+    if (this.file.faces) {
+      geometry.attributes.normal.array.set(this.normals[i]);
+      geometry.attributes.normal.needsUpdate = true;
+    }
+    geometry.boundingSphere = this.spheres[i];
     this.currentFrame = i;
     this.onFrame?.(i);
   }
