@@ -13,7 +13,7 @@ import assert from 'node:assert/strict';
 import { createServer } from 'node:http';
 import { existsSync, mkdirSync, mkdtempSync, readFileSync, readdirSync, rmSync, statSync, writeFileSync } from 'node:fs';
 import { spawnSync } from 'node:child_process';
-import { tmpdir } from 'node:os';
+import { loadavg, tmpdir } from 'node:os';
 import { extname, join } from 'node:path';
 import { fileURLToPath } from 'node:url';
 import { parseNpy, parseNpz } from '../test/npz.js';
@@ -124,11 +124,13 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
     const first = await page.evaluate(async () => { await window.vhma.firstFrame; return { ...window.vhma.timings, error: window.vhma.error }; });
     assert.equal(first.error, null);
     await page.waitForFunction(() => window.vhma.timings.allDecoded, null, { timeout: 300000 });
-    // playback rate once every frame is decoded (renders per second while playing)
-    const r0 = await page.evaluate(() => [window.vhma.renders, window.vhma.shown, performance.now()]);
+    // playback once every frame is decoded: display-loop ticks, renders and animation frames shown per second
+    const sample = () => page.evaluate(() => [window.vhma.ticks, window.vhma.renders, window.vhma.shown, performance.now()]);
+    const r0 = await sample();
     await page.waitForTimeout(4000);
-    const r1 = await page.evaluate(() => [window.vhma.renders, window.vhma.shown, performance.now()]);
-    const seconds = (r1[2] - r0[2]) / 1000;
+    const r1 = await sample();
+    const seconds = (r1[3] - r0[3]) / 1000;
+    const rate = (k) => +((r1[k] - r0[k]) / seconds).toFixed(1);
     // every decoded frame, pulled from the page as float64 bytes
     const info = await page.evaluate(() => ({ frames: window.vhma.file.nFrames, points: window.vhma.file.nPoints, diagonal: window.vhma.file.header.diagonal }));
     let worst = 0;
@@ -155,7 +157,9 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
       first_frame_ms_from_navigation: +first.firstFrame.toFixed(1),
       header_ms_from_first_byte: +(first.headerReady - first.firstByte).toFixed(1),
       all_decoded_ms_from_first_byte: +(await page.evaluate(() => window.vhma.timings.allDecoded - window.vhma.timings.firstByte)).toFixed(1),
-      playback_fps: +((r1[0] - r0[0]) / seconds).toFixed(1), frames_shown_per_s: +((r1[1] - r0[1]) / seconds).toFixed(1),
+      display_loop_per_s: rate(0), renders_per_s: rate(1), animation_frames_shown_per_s: rate(2), animation_fps: await page.evaluate(() => window.vhma.file.fps),
+      gl_renderer: await page.evaluate(() => window.vhma.glRenderer), material: await page.evaluate(() => window.vhma.material),
+      load_average: loadavg().map((x) => +x.toFixed(2)),
       max_deviation_vs_python_in_diagonals: worst / info.diagonal, canvas, screenshot: shot,
     };
     console.log(`vhma-web-browser: ${JSON.stringify(result)}`);
