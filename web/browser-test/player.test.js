@@ -37,7 +37,14 @@ function serve() {
     const path = decodeURIComponent(new URL(req.url, 'http://x').pathname);
     let file = null;
     if (path === '/animation.vhma' && horse) file = horse;
-    else if (path.startsWith('/vectors/')) file = join(vectors, path.slice(9));
+    else if (path === '/baseline.html') {
+      // the display loop of an empty WebGL page of the same size: what the browser reaches at all
+      const html = '<!doctype html><body style="margin:0"><canvas id=c style="width:100vw;height:100vh;display:block"></canvas><script>' +
+        'const c=document.getElementById("c");c.width=innerWidth;c.height=innerHeight;const g=c.getContext("webgl2");window.ticks=0;' +
+        'function f(){g.clearColor(Math.random(),.2,.3,1);g.clear(g.COLOR_BUFFER_BIT);window.ticks++;requestAnimationFrame(f)}requestAnimationFrame(f)</script>';
+      res.writeHead(200, { 'Content-Type': 'text/html' }).end(html);
+      return;
+    } else if (path.startsWith('/vectors/')) file = join(vectors, path.slice(9));
     else file = join(dist, path === '/' ? 'index.html' : path.slice(1));
     if (!file || file.includes('..') || !existsSync(file) || !statSync(file).isFile()) {
       res.writeHead(404).end();
@@ -120,12 +127,20 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
     const page = await context.newPage();
     const errors = [];
     page.on('pageerror', (e) => errors.push(e.message));
-    await page.goto(`http://127.0.0.1:${server.address().port}/index.html?file=animation.vhma`);
+    const origin = `http://127.0.0.1:${server.address().port}`;
+    await page.goto(`${origin}/baseline.html`);
+    await page.waitForTimeout(500);
+    const b0 = await page.evaluate(() => [window.ticks, performance.now()]);
+    await page.waitForTimeout(3000);
+    const b1 = await page.evaluate(() => [window.ticks, performance.now()]);
+    const baseline = +((b1[0] - b0[0]) / ((b1[1] - b0[1]) / 1000)).toFixed(1);
+    await page.goto(`${origin}/index.html?file=animation.vhma`);
     const first = await page.evaluate(async () => { await window.vhma.firstFrame; return { ...window.vhma.timings, error: window.vhma.error }; });
     assert.equal(first.error, null);
     await page.waitForFunction(() => window.vhma.timings.allDecoded, null, { timeout: 300000 });
     // playback once every frame is decoded: display-loop ticks, renders and animation frames shown per second
     const sample = () => page.evaluate(() => [window.vhma.ticks, window.vhma.renders, window.vhma.shown, performance.now()]);
+    await page.waitForTimeout(2500); // let the dynamic resolution settle
     const r0 = await sample();
     await page.waitForTimeout(4000);
     const r1 = await sample();
@@ -159,6 +174,7 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
       all_decoded_ms_from_first_byte: +(await page.evaluate(() => window.vhma.timings.allDecoded - window.vhma.timings.firstByte)).toFixed(1),
       display_loop_per_s: rate(0), renders_per_s: rate(1), animation_frames_shown_per_s: rate(2), animation_fps: await page.evaluate(() => window.vhma.file.fps),
       gl_renderer: await page.evaluate(() => window.vhma.glRenderer), material: await page.evaluate(() => window.vhma.material),
+      baseline_webgl_display_loop_per_s: baseline, render_scale: await page.evaluate(() => window.vhma.renderScale),
       load_average: loadavg().map((x) => +x.toFixed(2)),
       max_deviation_vs_python_in_diagonals: worst / info.diagonal, canvas, screenshot: shot,
     };

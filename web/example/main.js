@@ -121,6 +121,24 @@ function fail(e) {
   resolveFirst(null);
 }
 
+// Dynamic resolution: while playing, when the display loop stays below 55 ticks a second (a
+// software rasterizer, a slow GPU), draw fewer pixels, down to half the resolution; ?adaptive=0 keeps it.
+let scale = renderer.getPixelRatio();
+state.renderScale = scale;
+let slow = 0;
+function adapt(dt) {
+  if (params.get('adaptive') === '0' || !state.player || !state.player.playing || dt <= 0 || dt > 0.5) return;
+  slow = dt > 1 / 55 ? slow + 1 : Math.max(0, slow - 1);
+  if (slow > 30 && scale > 0.5 * window.devicePixelRatio) {
+    scale = Math.max(0.5 * window.devicePixelRatio, scale - 0.125);
+    renderer.setPixelRatio(scale);
+    resize();
+    state.renderScale = scale;
+    slow = 0;
+    dirty = true;
+  }
+}
+
 // The loop runs at the display's rate; it renders when something changed (a new animation frame,
 // the camera, the window), so a 30 fps animation costs 30 renders a second at any refresh rate.
 let last = performance.now();
@@ -146,6 +164,7 @@ function loop(now) {
     dirty = false;
   }
   state.ticks++;
+  adapt(dt);
   requestAnimationFrame(loop);
 }
 requestAnimationFrame(loop);
