@@ -73,8 +73,9 @@ function frameCamera(object) {
 }
 
 const loader = new VhmaLoader().setDracoDecoderPath(new URL('./draco/', import.meta.url).href);
-// ?workers=N: the basis across N Web Workers (default: one per core; 0: on the page's thread)
-// (on two cores or fewer the page's own thread is faster: the workers would compete with it and the renderer)
+// ?workers=N: the basis across N Web Workers and the page's thread; 0: the page's thread alone.
+// Default: one worker per core beyond two. (On two cores, measured with the machine shared with other
+// work, workers made the first frame slower: they compete with the page, the renderer and the rest.)
 const cores = navigator.hardwareConcurrency || 1;
 const workers = params.has('workers') ? Number(params.get('workers')) : (cores > 2 ? cores - 1 : 0);
 if (workers > 0) loader.setBasisWorker(new URL('./vhma-basis-worker.js', import.meta.url), workers);

@@ -7,6 +7,7 @@ import { availableParallelism } from 'node:os';
 import { Worker } from 'node:worker_threads';
 import { openVhma } from './decoder.js';
 import { createBasisPool } from './pool.js';
+import * as basis from './basis.js';
 
 let dracoModule = null;
 
@@ -36,9 +37,10 @@ export async function openFile(path, options = {}) {
 /**
  * A pool of worker threads evaluating the basis matrix (pass its `evaluate` as the
  * `basisEvaluator` option; call `terminate` when done).
- * @param {number} [size] default: the available cores
+ * @param {number} [size] default: the available cores less one
+ * @param {boolean} [shareHere=true] evaluate a share on the calling thread too
  */
-export function nodeBasisPool(size = availableParallelism()) {
+export function nodeBasisPool(size = Math.max(1, availableParallelism() - 1), shareHere = true) {
   return createBasisPool(() => {
     const w = new Worker(new URL('./node-basis-worker.js', import.meta.url));
     return {
@@ -46,5 +48,5 @@ export function nodeBasisPool(size = availableParallelism()) {
       onMessage: (fn) => w.on('message', fn),
       terminate: () => w.terminate(),
     };
-  }, size);
+  }, size, shareHere ? basis : undefined);
 }

@@ -12,9 +12,11 @@
 /**
  * @param {() => PoolWorker} spawn makes one worker running the basis worker script
  * @param {number} size how many workers
+ * @param {typeof import('./basis.js')} [local] evaluate a share on the calling thread too (with
+ *   this module), while the workers compute theirs
  * @returns {{evaluate: (V: Float64Array, F: Int32Array, X: Float64Array) => Promise<Float64Array>, terminate: () => void}}
  */
-export function createBasisPool(spawn, size) {
+export function createBasisPool(spawn, size, local = undefined) {
   const workers = Array.from({ length: Math.max(1, size) }, spawn);
   let nextId = 0;
   const pending = new Map();
@@ -36,12 +38,19 @@ export function createBasisPool(spawn, size) {
       const m = X.length / 3;
       const a = V.length / 3 + F.length / 3;
       const out = new Float64Array(m * a);
-      const parts = Math.min(m, workers.length);
+      const parts = Math.min(m, workers.length + (local ? 1 : 0));
+      const bound = (k) => Math.floor((k * m) / parts);
       const jobs = [];
-      for (let k = 0; k < parts; k++) {
-        const start = Math.floor((k * m) / parts), stop = Math.floor(((k + 1) * m) / parts);
+      for (let k = 0; k < parts - (local ? 1 : 0); k++) {
+        const start = bound(k), stop = bound(k + 1);
         const Xk = X.slice(3 * start, 3 * stop);
         jobs.push(run(workers[k], { V, F, X: Xk }).then((rows) => out.set(new Float64Array(rows), start * a)));
+      }
+      if (local) {
+        // the last share here, written straight into the result
+        const start = bound(parts - 1);
+        const geom = local.cageGeometry(V, F);
+        local.basisValues(geom, X, start, m, out.subarray(start * a));
       }
       await Promise.all(jobs);
       return out;
