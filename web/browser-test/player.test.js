@@ -134,8 +134,14 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
     await page.waitForTimeout(3000);
     const b1 = await page.evaluate(() => [window.ticks, performance.now()]);
     const baseline = +((b1[0] - b0[0]) / ((b1[1] - b0[1]) / 1000)).toFixed(1);
+    // CPU time of the page's main thread and renderer process (immune to other work on the machine)
+    const cdp = await context.newCDPSession(page);
+    await cdp.send('Performance.enable');
+    const cpu = async () => Object.fromEntries((await cdp.send('Performance.getMetrics')).metrics.map((x) => [x.name, x.value]));
+    const cpu0 = await cpu();
     await page.goto(`${origin}/index.html?file=animation.vhma`);
     const first = await page.evaluate(async () => { await window.vhma.firstFrame; return { ...window.vhma.timings, error: window.vhma.error }; });
+    const cpu1 = await cpu();
     assert.equal(first.error, null);
     await page.waitForFunction(() => window.vhma.timings.allDecoded, null, { timeout: 300000 });
     // playback once every frame is decoded: display-loop ticks, renders and animation frames shown per second
@@ -146,6 +152,7 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
     const r1 = await sample();
     const seconds = (r1[3] - r0[3]) / 1000;
     const rate = (k) => +((r1[k] - r0[k]) / seconds).toFixed(1);
+    const renderScale = await page.evaluate(() => window.vhma.renderScale);
     // every decoded frame, pulled from the page as float64 bytes
     const info = await page.evaluate(() => ({ frames: window.vhma.file.nFrames, points: window.vhma.file.nPoints, diagonal: window.vhma.file.header.diagonal }));
     let worst = 0;
@@ -162,6 +169,7 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
     }
     assert.deepEqual(expected.shape, [info.frames, info.points, 3]);
     await page.evaluate(async () => { window.vhma.player.pause(); await window.vhma.player.seek(12); });
+    await page.waitForTimeout(200); // paused: back at full resolution
     const canvas = await page.evaluate(() => window.vhma.canvasStats());
     mkdirSync(outDir, { recursive: true });
     const shot = join(outDir, 'player.png');
@@ -170,11 +178,13 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
       file: horse, bytes: statSync(horse).size, frames: info.frames, points: info.points,
       first_frame_ms_from_first_byte: +(first.firstFrame - first.firstByte).toFixed(1),
       first_frame_ms_from_navigation: +first.firstFrame.toFixed(1),
+      first_frame_main_thread_cpu_ms_from_navigation: +((cpu1.ThreadTime - cpu0.ThreadTime) * 1000).toFixed(1),
+      first_frame_renderer_process_cpu_ms_from_navigation: +((cpu1.ProcessTime - cpu0.ProcessTime) * 1000).toFixed(1),
       header_ms_from_first_byte: +(first.headerReady - first.firstByte).toFixed(1),
       all_decoded_ms_from_first_byte: +(await page.evaluate(() => window.vhma.timings.allDecoded - window.vhma.timings.firstByte)).toFixed(1),
       display_loop_per_s: rate(0), renders_per_s: rate(1), animation_frames_shown_per_s: rate(2), animation_fps: await page.evaluate(() => window.vhma.file.fps),
       gl_renderer: await page.evaluate(() => window.vhma.glRenderer), material: await page.evaluate(() => window.vhma.material),
-      baseline_webgl_display_loop_per_s: baseline, render_scale: await page.evaluate(() => window.vhma.renderScale),
+      baseline_webgl_display_loop_per_s: baseline, render_scale_while_playing: renderScale,
       load_average: loadavg().map((x) => +x.toFixed(2)),
       max_deviation_vs_python_in_diagonals: worst / info.diagonal, canvas, screenshot: shot,
     };

@@ -50,10 +50,10 @@ const fmtBytes = (n) => n.toLocaleString('en-US');
 
 function showReadout(file) {
   const h = file.header;
-  const bound = h.hasResiduals ? `error bound ${((100 * h.maxError) / h.diagonal).toPrecision(3)}% of the diagonal (${h.maxError.toPrecision(4)})`
+  const bound = h.hasResiduals ? `error bound ${+((100 * h.maxError) / h.diagonal).toPrecision(3)}% of the diagonal (${h.maxError.toPrecision(4)})`
     : 'no error bound (harmonic approximation only)';
-  $('readout').textContent = `${bound} · ${fmtBytes(file.size)} bytes · ${((8 * file.size) / (h.nFrames * h.nPoints)).toFixed(2)} bits per vertex per frame · ` +
-    `${h.nPoints.toLocaleString('en-US')} points · ${h.nFrames} frames at ${h.fps} fps · cage ${h.nCageFaces} faces`;
+  $('readout').textContent = `${bound} · ${fmtBytes(file.size)} bytes (${((8 * file.size) / (h.nFrames * h.nPoints)).toFixed(2)} bits per point per frame) · ` +
+    `${h.nPoints.toLocaleString('en-US')} points · ${h.nFrames} frames at ${h.fps} fps`;
 }
 
 function frameCounter(player) {
@@ -127,7 +127,16 @@ function fail(e) {
 let scale = renderer.getPixelRatio();
 state.renderScale = scale;
 let slow = 0;
+const fullScale = scale;
 function adapt(dt) {
+  if (state.player && !state.player.playing && scale !== fullScale) {
+    // paused: the full resolution again
+    scale = fullScale;
+    renderer.setPixelRatio(scale);
+    resize();
+    state.renderScale = scale;
+    dirty = true;
+  }
   if (params.get('adaptive') === '0' || !state.player || !state.player.playing || dt <= 0 || dt > 0.5) return;
   slow = dt > 1 / 55 ? slow + 1 : Math.max(0, slow - 1);
   if (slow > 30 && scale > 0.5 * window.devicePixelRatio) {
