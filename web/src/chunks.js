@@ -395,36 +395,44 @@ export function unpackLowRank(payload, a) {
  * @returns {import('./context.js').Neighbours|null}
  */
 export function earlierNeighbours(m, faces, tets) {
-  const lists = new Map();
-  let any = false;
+  const nf = faces ? faces.length / 3 : 0;
+  const nt = tets ? tets.length / 4 : 0;
+  if (!nf && !nt) return null;
+  // every edge as the key hi * m + (m - 1 - lo): sorted, a point's neighbours come highest first
+  const keys = new Float64Array(3 * nf + 6 * nt);
+  let n = 0;
   const add = (p, q) => {
     if (p === q) return;
-    const hi = Math.max(p, q), lo = Math.min(p, q);
-    let s = lists.get(hi);
-    if (!s) { s = new Set(); lists.set(hi, s); }
-    s.add(lo);
+    const hi = p > q ? p : q, lo = p > q ? q : p;
+    keys[n++] = hi * m + (m - 1 - lo);
   };
-  if (faces && faces.length) {
-    any = true;
-    for (let f = 0; f < faces.length; f += 3) {
-      add(faces[f], faces[f + 1]); add(faces[f + 1], faces[f + 2]); add(faces[f + 2], faces[f]);
-    }
+  for (let f = 0; f < 3 * nf; f += 3) {
+    add(faces[f], faces[f + 1]); add(faces[f + 1], faces[f + 2]); add(faces[f + 2], faces[f]);
   }
-  if (tets && tets.length) {
-    any = true;
-    for (let t = 0; t < tets.length; t += 4) {
-      for (const [a, b] of [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]) add(tets[t + a], tets[t + b]);
-    }
+  for (let t = 0; t < 4 * nt; t += 4) {
+    add(tets[t], tets[t + 1]); add(tets[t], tets[t + 2]); add(tets[t], tets[t + 3]);
+    add(tets[t + 1], tets[t + 2]); add(tets[t + 1], tets[t + 3]); add(tets[t + 2], tets[t + 3]);
   }
-  if (!any) return null;
+  const sorted = keys.subarray(0, n).sort();
   const ptr = new Int32Array(m + 1);
-  const idx = [];
+  const idx = new Int32Array(Math.min(n, 8 * m));
+  let count = 0;
+  let k = 0;
   for (let i = 0; i < m; i++) {
-    const s = lists.get(i);
-    if (s) idx.push(...[...s].sort((x, y) => y - x).slice(0, 8));
-    ptr[i + 1] = idx.length;
+    let taken = 0;
+    let prev = -1;
+    while (k < n && Math.floor(sorted[k] / m) === i) {
+      const key = sorted[k++];
+      if (key === prev) continue;
+      prev = key;
+      if (taken < 8) {
+        idx[count++] = m - 1 - (key - i * m);
+        taken++;
+      }
+    }
+    ptr[i + 1] = count;
   }
-  return { ptr, idx: Int32Array.from(idx) };
+  return { ptr, idx: idx.slice(0, count) };
 }
 
 /**

@@ -10,11 +10,6 @@ import { CorruptDataError } from './errors.js';
 
 export const PRECISION = 24;
 const TOTAL = 1 << PRECISION;
-const MASK64 = (1n << 64n) - 1n;
-const MAX64 = MASK64;
-const WORD_THRESHOLD = 1n << 32n;
-const P = BigInt(PRECISION);
-const TOTAL_BIG = BigInt(TOTAL);
 
 /**
  * Cumulative boundaries `C[0..S]` of the quantized model of non-negative weights: `C[k] =
@@ -42,13 +37,42 @@ export function quantizedCdf(weights) {
   return cdf;
 }
 
-/** Decoder of one queue range-coded word stream. */
+const TWO32 = 4294967296;
+const TWO20 = 1048576;
+
+/**
+ * `a * b` as two base-2^32 limbs, exactly (a < 2^40, b <= 2^24: the product is below 2^64).
+ * @param {number} a
+ * @param {number} b
+ * @param {Float64Array} out receives [high, low]
+ */
+function mul(a, b, out) {
+  const a1 = Math.floor(a / TWO20);
+  const a0 = a - a1 * TWO20;
+  const t1 = a1 * b; // < 2^44: value = t1 * 2^20 + t0
+  const t0 = a0 * b; // < 2^44
+  const t1h = Math.floor(t1 / 4096);
+  const t0h = Math.floor(t0 / TWO32);
+  let lo = (t1 - t1h * 4096) * TWO20 + (t0 - t0h * TWO32);
+  let hi = t1h + t0h;
+  if (lo >= TWO32) {
+    lo -= TWO32;
+    hi += 1;
+  }
+  out[0] = hi;
+  out[1] = lo;
+}
+
+/**
+ * Decoder of one queue range-coded word stream.
+ *
+ * The 64-bit state is kept as `range` and `diff = point - lower` (constriction's decoder keeps
+ * `lower` and `point`, and uses them only through that difference), each as two exact base-2^32
+ * limbs in float64: decoding only subtracts from `diff` what fits, and shifts both left by a word
+ * when `range` is below 2^32, where `diff` is too, so nothing wraps.
+ */
 export class RangeDecoder {
   /**
-   * The state is kept as `range` and `diff = point - lower` (mod 2^64; constriction's decoder
-   * keeps `lower` and `point`, whose every use is through that difference): decoding only ever
-   * subtracts from `diff` what fits, and shifts it left when `range` is below 2^32, where `diff`
-   * is too, so `diff` never wraps.
    * @param {Uint32Array} words the compressed words, in order
    * @param {string} what for error messages
    */
@@ -56,15 +80,23 @@ export class RangeDecoder {
     this.words = words;
     this.what = what;
     this.pos = 0;
-    this.range = MAX64;
-    let point = 0n;
-    let read = 0;
-    while (read < 2 && this.pos < words.length) {
-      point = (point << 32n) | BigInt(words[this.pos++]);
-      read++;
+    // range = 2^64 - 1
+    this.rh = TWO32 - 1;
+    this.rl = TWO32 - 1;
+    this.full = true;
+    let dh = 0;
+    let dl = 0;
+    if (words.length >= 2) {
+      dh = words[0];
+      dl = words[1];
+      this.pos = 2;
+    } else if (words.length === 1) {
+      dh = words[0];
+      this.pos = 1;
     }
-    if (read === 1) point <<= 32n;
-    this.diff = point;
+    this.dh = dh;
+    this.dl = dl;
+    this._t = new Float64Array(2);
   }
 
   /**
@@ -73,10 +105,29 @@ export class RangeDecoder {
    * @returns {number}
    */
   decode(cdf) {
-    const scale = this.range >> P;
-    const quantile = this.diff / scale;
-    if (quantile >= TOTAL_BIG) throw new CorruptDataError(`${this.what}: invalid range-coded data`);
-    const q = Number(quantile);
+    const t = this._t;
+    const scale = this.rh * 256 + Math.floor(this.rl / 16777216); // range >> 24, below 2^40
+    // quantile = floor(diff / scale): a float64 estimate, then corrected with the exact remainder
+    let q = Math.floor((this.dh * TWO32 + this.dl) / scale);
+    mul(scale, q, t);
+    let rh = this.dh - t[0];
+    let rl = this.dl - t[1];
+    if (rl < 0) { rl += TWO32; rh -= 1; }
+    // rem = diff - q * scale, as rh * 2^32 + rl (rh may be negative)
+    while (rh < 0) {
+      q -= 1;
+      rl += scale % TWO32;
+      rh += Math.floor(scale / TWO32);
+      if (rl >= TWO32) { rl -= TWO32; rh += 1; }
+    }
+    while (rh * TWO32 + rl >= scale) {
+      // rem >= scale (rh is small here: rem < a few scales, below 2^42)
+      q += 1;
+      rl -= scale % TWO32;
+      rh -= Math.floor(scale / TWO32);
+      if (rl < 0) { rl += TWO32; rh -= 1; }
+    }
+    if (q >= TOTAL) throw new CorruptDataError(`${this.what}: invalid range-coded data`);
     // the symbol s with cdf[s] <= q < cdf[s + 1]
     let lo = 0;
     let hi = cdf.length - 1;
@@ -85,22 +136,35 @@ export class RangeDecoder {
       if (cdf[mid] <= q) lo = mid;
       else hi = mid;
     }
-    this.diff -= scale * BigInt(cdf[lo]);
-    this.range = scale * BigInt(cdf[lo + 1] - cdf[lo]);
-    if (this.range < WORD_THRESHOLD) {
-      this.range <<= 32n;
-      this.diff <<= 32n;
-      if (this.pos < this.words.length) this.diff |= BigInt(this.words[this.pos++]);
+    // diff -= scale * cdf[s]  ==  rem + scale * (q - cdf[s])
+    mul(scale, q - cdf[lo], t);
+    let dl = t[1] + rl;
+    let dh = t[0] + rh;
+    if (dl >= TWO32) { dl -= TWO32; dh += 1; }
+    // range = scale * (cdf[s + 1] - cdf[s])
+    mul(scale, cdf[lo + 1] - cdf[lo], t);
+    this.full = false;
+    if (t[0] === 0) {
+      // range below 2^32 (and diff below range): shift both left by one word
+      this.rh = t[1];
+      this.rl = 0;
+      this.dh = dl;
+      this.dl = this.pos < this.words.length ? this.words[this.pos++] : 0;
+    } else {
+      this.rh = t[0];
+      this.rl = t[1];
+      this.dh = dh;
+      this.dl = dl;
     }
     return lo;
   }
 
   /**
    * Whether the stream ends where the last decoded symbol ends: every word read, and the point
-   * within the final interval's sealing tolerance.
+   * within the final interval's sealing tolerance (`diff < 2^33 - 1`).
    * @returns {boolean}
    */
   maybeExhausted() {
-    return this.pos === this.words.length && (this.range === MAX64 || this.diff < (1n << 33n) - 1n);
+    return this.pos === this.words.length && (this.full || this.dh === 0 || (this.dh === 1 && this.dl < TWO32 - 1));
   }
 }

@@ -41,3 +41,29 @@ test('damaged context blocks are refused with a CorruptDataError, never a wrong 
   }
   assert.ok(refused > 50);
 });
+
+test('the float64 range decoder equals the BigInt one on random streams and models', async () => {
+  const { RangeDecoder, quantizedCdf } = await import('../src/rangecoder.js');
+  const { BigIntRangeDecoder } = await import('./bigint-rangecoder.js');
+  let seed = 99;
+  const rand = () => ((seed = (Math.imul(seed, 1664525) + 1013904223) >>> 0) / 2 ** 32);
+  let symbols = 0;
+  for (let trial = 0; trial < 400; trial++) {
+    const S = 2 + Math.floor(rand() * 104);
+    const models = Array.from({ length: 4 }, () => quantizedCdf(Float64Array.from({ length: S }, () => (rand() < 0.3 ? 0 : Math.floor(rand() ** 4 * 65536)) + (rand() < 0.05 ? 1 : 0) || 1)));
+    const words = Uint32Array.from({ length: Math.floor(rand() * 12) }, () => (rand() < 0.1 ? 0 : rand() < 0.1 ? 0xffffffff : Math.floor(rand() * 2 ** 32)));
+    const a = new RangeDecoder(words, 'a');
+    const b = new BigIntRangeDecoder(words, 'b');
+    for (let k = 0; k < 60; k++) {
+      const cdf = models[k % 4];
+      let x, y;
+      try { x = a.decode(cdf); } catch (e) { x = e.name; }
+      try { y = b.decode(cdf); } catch (e) { y = e.name; }
+      assert.equal(x, y, `trial ${trial} symbol ${k}`);
+      assert.equal(a.maybeExhausted(), b.maybeExhausted(), `trial ${trial} symbol ${k} exhausted`);
+      if (typeof x !== 'number') break;
+      symbols++;
+    }
+  }
+  assert.ok(symbols > 5000);
+});
