@@ -1,0 +1,316 @@
+"""The conformance suite of ``format_spec/``: the reference decoder passes every vector, the suite covers
+everything the specification defines, and the specification's pseudo-code decodes what the library does.
+
+* every positive vector decodes to its expected frames, coefficients, basis, reference, cage and
+  connectivity, within the tolerances the manifest (and section 12 of the specification) states;
+* every negative vector is refused with exactly the error class the manifest names, for the rule it
+  names (the message fragment);
+* the features the manifest lists are exactly those the format's constants define, every one is
+  exercised by some positive vector, and each vector exercises exactly what the manifest says (as the
+  decoder meets it);
+* the specification's table of the suite (section 12.3) lists every vector with its sections;
+* a context block decoder written from the pseudo-code of sections 2.3 and 2.4 alone (no
+  ``constriction``) reproduces every context block of every vector.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import vhma
+from vhma.bench import conformance
+from vhma.format import context as context_module
+from vhma.format import integers as integers_module
+from vhma.format import residual_model as residual_model_module
+
+SPEC = Path(__file__).resolve().parent.parent / "format_spec"
+MANIFEST = json.loads((SPEC / "conformance.json").read_text())
+POSITIVE = {e["name"]: e for e in MANIFEST["positive"]}
+NEGATIVE = {e["name"]: e for e in MANIFEST["negative"]}
+TOL = MANIFEST["tolerances"]
+
+
+def _open(entry: dict, expected: dict):
+    reference = expected["reference"] if entry.get("reference") == "expected:reference" else None
+    return vhma.open(SPEC / entry["file"], reference=reference), reference
+
+
+def test_manifest_lists_files_that_exist():
+    assert len(POSITIVE) >= 28 and len(NEGATIVE) >= 40
+    for entry in [*POSITIVE.values(), *NEGATIVE.values()]:
+        assert (SPEC / entry["file"]).is_file(), entry["file"]
+    for entry in POSITIVE.values():
+        for name in entry["expected"]:
+            assert (SPEC / name).is_file(), name
+    legacy = {p.stem for p in (SPEC / "vectors").glob("*.vhma")}
+    assert legacy <= set(POSITIVE), "every vector of format_spec/vectors is in the suite"
+
+
+@pytest.mark.parametrize("name", sorted(POSITIVE))
+def test_positive_vector(name):
+    entry = POSITIVE[name]
+    exp = conformance.load_expected(entry, SPEC)
+    f, _ = _open(entry, exp)
+    W = f.coefficients()
+    assert W.shape == exp["coefficients"].shape
+    assert np.abs(W - exp["coefficients"]).max() <= TOL["coefficients"] * np.abs(exp["coefficients"]).max()
+    frames = f.frames()
+    assert frames.shape == exp["frames"].shape
+    assert np.abs(frames - exp["frames"]).max() <= TOL["frames"] * f.header.diagonal
+    phi = f.basis_matrix[exp["basis_points"]]
+    assert np.abs(phi - exp["basis"]).max() <= TOL["basis"] * np.abs(exp["basis"]).max()
+    assert np.array_equal(f.reference, exp["reference"])
+    assert np.array_equal(f.cage.vertices, exp["cage_vertices"])
+    assert np.array_equal(f.cage.faces, exp["cage_faces"])
+    for key in ("faces", "tets", "components"):
+        got = getattr(f, key)
+        assert (got is None) == (key not in exp), key
+        if got is not None:
+            assert np.array_equal(got, exp[key]), key
+    assert (f.polygons is None) == ("polygon_indices" not in exp)
+    if f.polygons is not None:
+        assert np.array_equal(f.polygons[0], exp["polygon_indices"])
+        assert np.array_equal(f.polygons[1], exp["polygon_offsets"])
+
+
+@pytest.mark.parametrize("name", sorted(NEGATIVE))
+def test_negative_vector(name):
+    entry = NEGATIVE[name]
+    with pytest.raises(vhma.VhmaError) as info:
+        f = vhma.open(SPEC / entry["file"])
+        f.coefficients()
+        f.frames()
+    assert type(info.value).__name__ == entry["error"], str(info.value)
+    assert entry["message"].lower() in str(info.value).lower(), str(info.value)
+
+
+def test_error_classes_are_the_public_ones():
+    for entry in NEGATIVE.values():
+        assert issubclass(getattr(vhma, entry["error"]), vhma.CorruptDataError)
+
+
+def test_features_are_what_the_format_defines_and_all_covered():
+    defined = conformance.defined_features()
+    assert set(MANIFEST["features"]) == defined
+    covered = set().union(*(set(e["exercises"]) for e in POSITIVE.values()))
+    assert covered == defined, f"not exercised: {sorted(defined - covered)}"
+    # the constants the list is read from hold what the specification's tables define
+    assert {f for f in defined if f.startswith("refs-method:")} == {f"refs-method:{k}" for k in range(6)}
+    assert {f for f in defined if f.startswith("conn-tag:")} == {f"conn-tag:{k}" for k in range(1, 6)}
+    assert {f for f in defined if f.startswith("flag:")} == {"flag:0", "flag:1", "flag:2"}
+    assert {f for f in defined if f.startswith("chunk:")} == {
+        f"chunk:{k}" for k in "HEAD REFS CONN CAGE QPAR CBAS RBAS GIDX FGRP IEND".split()}
+
+
+@pytest.mark.parametrize("name", sorted(POSITIVE))
+def test_vector_exercises_what_the_manifest_says(name):
+    entry = POSITIVE[name]
+    exp = conformance.load_expected(entry, SPEC)
+    reference = exp["reference"] if entry.get("reference") else None
+    assert sorted(conformance.features(SPEC / entry["file"], reference=reference)) == entry["exercises"]
+    assert entry["sections"] == conformance.sections_of(entry["exercises"])
+
+
+def _spec_sections() -> set[str]:
+    text = (SPEC / "vhma-format.md").read_text()
+    return set(re.findall(r"^#{2,4} (\d+(?:\.\d+)*)\. ", text, flags=re.M))
+
+
+def test_spec_table_lists_every_vector_with_its_sections():
+    text = (SPEC / "vhma-format.md").read_text()
+    rows = {}
+    for line in text.splitlines():
+        m = re.match(r"\| `([^`]+\.vhma)` \| [^|]* \| ([^|]*) \|", line)
+        if m:
+            rows[m.group(1)] = [s.strip() for s in m.group(2).split(",")]
+    sections = _spec_sections()
+    for entry in [*POSITIVE.values(), *NEGATIVE.values()]:
+        assert entry["file"] in rows, f"{entry['file']} is not in the specification's table"
+        assert rows[entry["file"]] == entry["sections"], entry["file"]
+        assert set(entry["sections"]) <= sections, entry["sections"]
+
+
+def test_spec_is_self_contained():
+    """The specification points at nothing outside format_spec/ but the public standards it cites."""
+    text = (SPEC / "vhma-format.md").read_text()
+    for target in re.findall(r"\]\(([^)]+)\)", text):
+        if target.startswith(("https://", "#")):
+            continue
+        assert (SPEC / target.split("#")[0]).exists(), target
+    for word in ("constriction", "../shared", "vhm-basis.md", "DracoPy", "vhma.Cage", "codec/"):
+        hits = [line for line in text.splitlines() if word in line and "informative" not in line.lower()]
+        assert not hits, (word, hits[:2])
+
+
+# ---- the specification's context block decoder (sections 2.3 and 2.4), written from the text ------
+
+M64 = (1 << 64) - 1
+
+
+def _spec_cdf(weights: list[float]) -> list[int]:
+    S = len(weights)
+    if sum(weights) == 0:
+        weights = [1.0] * S
+    norm = 0.0
+    for w in weights:
+        norm += w
+    scale = (2.0 ** 24 - S) / norm
+    C, acc = [0], 0.0
+    for k in range(1, S):
+        acc += weights[k - 1]
+        C.append(math.floor(acc * scale) + k)
+    return C + [1 << 24]
+
+
+class _SpecRangeDecoder:
+    def __init__(self, words: list[int]) -> None:
+        self.words, self.pos = words, 0
+        self.lower, self.range = 0, M64
+        self.point = (self._next() << 32) | self._next()
+
+    def _next(self) -> int:
+        self.pos += 1
+        return self.words[self.pos - 1] if self.pos <= len(self.words) else 0
+
+    def decode(self, C: list[int]) -> int:
+        scale = self.range >> 24
+        q = ((self.point - self.lower) & M64) // scale
+        if q >= 1 << 24:
+            raise ValueError("invalid range-coded data")
+        s = max(i for i in range(len(C) - 1) if C[i] <= q)
+        self.lower = (self.lower + scale * C[s]) & M64
+        self.range = scale * (C[s + 1] - C[s])
+        if self.range < 1 << 32:
+            self.lower = (self.lower << 32) & M64
+            self.range = (self.range << 32) & M64
+            self.point = ((self.point << 32) & M64) | self._next()
+        return s
+
+    def exhausted(self) -> bool:
+        return self.pos >= len(self.words) and (
+            self.range == M64 or ((self.point - self.lower) & M64) < (1 << 33) - 1)
+
+
+def _spec_thresholds() -> list[float]:
+    return [math.ldexp(math.sqrt(2.0) if q % 2 else 1.0, q // 2 - 3) for q in range(31)]
+
+
+def _spec_decode_block(block: bytes, n: int, c: int, neighbours) -> np.ndarray:
+    """Decode a context block of ``n`` rows and ``c`` columns as sections 2.3 and 2.4 say."""
+    alphabet, classes = block[0], block[1]
+    assert classes == 32 and alphabet % 2 == 0 and 8 <= alphabet <= 106
+    scales = np.frombuffer(block[2:2 + 2 * c], "<f2").astype(np.float64).tolist()
+    pos = 2 + 2 * c
+    width, layout, count = struct.unpack_from("<BBI", block, pos)
+    assert count == 32 * alphabet and layout in (0, 1)
+    table, used = integers_module.decode_ints(block[pos:], count, "table")  # section 2.2, layouts 0/1
+    pos += used
+    table = table.reshape(32, alphabet).astype(np.float64).tolist()
+    cdfs = [_spec_cdf(row) for row in table]
+    (n_words,) = struct.unpack_from("<I", block, pos)
+    words = list(struct.unpack_from(f"<{n_words}I", block, pos + 4))
+    pos += 4 + 4 * n_words
+    (n_bits,) = struct.unpack_from("<I", block, pos)
+    raw = block[pos + 4:pos + 4 + -(-n_bits // 8)]
+    bit = 0
+
+    def take(k: int) -> int:
+        nonlocal bit
+        assert bit + k <= n_bits, "raw bits overrun"
+        v = 0
+        for _ in range(k):
+            v = (v << 1) | (raw[bit // 8] >> (7 - bit % 8)) & 1
+            bit += 1
+        return v
+
+    thresholds = _spec_thresholds()
+    coder = _SpecRangeDecoder(words)
+    out = np.zeros((n, c), dtype=np.int64)
+    c_weight = 1.0 - 0.7
+    for i in range(n):
+        earlier = [] if neighbours is None else neighbours[1][neighbours[0][i]:neighbours[0][i + 1]].tolist()
+        for j in range(c):
+            if earlier:
+                A = float(sum(abs(int(out[k, j])) for k in earlier))  # exact sum, one rounding
+                x = 0.7 * (A / len(earlier)) + c_weight * scales[j]
+            else:
+                x = scales[j]
+            q = sum(1 for t in thresholds if t <= x)
+            s = coder.decode(cdfs[q])
+            if s == 0:
+                continue
+            negative = take(1)
+            if s < 8:
+                a = s
+            else:
+                e = (s - 8) // 2 + 4
+                a = (1 << (e - 1)) | (((s - 8) & 1) << (e - 2)) | take(e - 2)
+            out[i, j] = -a if negative else a
+    assert bit == n_bits, "raw bits left over"
+    assert coder.exhausted(), "range-coded data does not end where it should"
+    return out
+
+
+def _context_blocks() -> list[tuple[str, bytes, int, int, object, np.ndarray]]:
+    """Every context block the reference decoder reads in the suite, with what it decoded."""
+    seen = []
+    original = context_module.decode_rows
+
+    def recording(block, n, c, neighbours, what):
+        values, used = original(block, n, c, neighbours, what)
+        seen.append((what, bytes(block[:used]), n, c, neighbours, values))
+        return values, used
+
+    mp = pytest.MonkeyPatch()
+    for module in (integers_module, residual_model_module):
+        mp.setattr(module, "decode_rows", recording)
+    try:
+        for entry in POSITIVE.values():
+            exp = conformance.load_expected(entry, SPEC)
+            f, _ = _open(entry, exp)
+            f.coefficients()
+            f.frames()
+    finally:
+        mp.undo()
+    return seen
+
+
+def test_spec_context_decoder_reproduces_every_block():
+    blocks = _context_blocks()
+    assert len(blocks) >= 10
+    kinds = {("chain" if nb is not None and nb[1].size == max(n - 1, 0) and np.array_equal(
+        nb[1], np.arange(max(n - 1, 0))) else "mesh") if nb is not None else "none"
+        for _, _, n, c, nb, _ in blocks}
+    assert kinds == {"none", "chain", "mesh"}
+    for what, block, n, c, nb, values in blocks:
+        got = _spec_decode_block(block, n, c, nb)
+        assert np.array_equal(got, values.reshape(n, c)), what
+
+
+def test_spec_range_decoder_matches_the_library_on_random_streams():
+    constriction = pytest.importorskip("constriction")
+    rng = np.random.default_rng(5)
+    for trial in range(200):
+        S = int(rng.integers(2, 30))
+        weights = rng.integers(0, 50, S).astype(np.float64)
+        weights[rng.integers(S)] += 1
+        symbols = rng.choice(S, size=int(rng.integers(0, 80)), p=weights / weights.sum()).astype(np.int32)
+        model = constriction.stream.model.Categorical(weights, perfect=False)
+        encoder = constriction.stream.queue.RangeEncoder()
+        if symbols.size:
+            encoder.encode(symbols, model)
+        words = [int(w) for w in encoder.get_compressed()]
+        for extra in ([], [1], [7, 9]):
+            d = _SpecRangeDecoder(words + extra)
+            assert [d.decode(_spec_cdf(weights.tolist())) for _ in symbols] == symbols.tolist()
+            lib = constriction.stream.queue.RangeDecoder(np.array(words + extra, dtype=np.uint32))
+            if symbols.size:
+                lib.decode(model, symbols.size)
+            assert d.exhausted() == lib.maybe_exhausted(), (trial, extra)
