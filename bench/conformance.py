@@ -972,8 +972,6 @@ def sections_of(exercised) -> list[str]:
             out |= {"2.3", "2.4"}
         if feature in ("refs-method:1", "refs-method:2", "refs-method:4", "refs-method:5", "cage-width:0"):
             out.add("4.1")
-        if feature == "refs-method:3":
-            out.add("11")
     return sorted(out, key=lambda v: tuple(int(x) for x in v.split(".")))
 
 
@@ -997,7 +995,7 @@ def write_suite(root: Path = ROOT) -> dict:
         positive.append({"name": name, "file": f"vectors/{name}.vhma",
                          "expected": [f"vectors/{name}.expected.npz", f"conformance/legacy/{name}.expected.npz"],
                          "format": ".".join(map(str, read_container(path.read_bytes())[0])),
-                         "exercises": ex, "sections": sections_of(ex)})
+                         "purpose": _LEGACY_INTENT.get(name, []), "exercises": ex, "sections": sections_of(ex)})
     for v in _positive():
         (suite / f"{v.name}.vhma").write_bytes(v.data)
         np.savez_compressed(suite / f"{v.name}.expected.npz", **v.expected)
@@ -1006,7 +1004,7 @@ def write_suite(root: Path = ROOT) -> dict:
                                        v.expected["reference"] if v.reference_supplied else None), v.exercises)
         entry = {"name": v.name, "file": f"conformance/{v.name}.vhma",
                  "expected": [f"conformance/{v.name}.expected.npz"], "format": "{}.{}".format(*SUITE_VERSION),
-                 "exercises": ex, "sections": sections_of(ex)}
+                 "purpose": list(v.exercises), "exercises": ex, "sections": sections_of(ex)}
         if v.reference_supplied:
             entry["reference"] = "expected:reference"
         positive.append(entry)
@@ -1028,10 +1026,10 @@ def write_suite(root: Path = ROOT) -> dict:
 
 def spec_table(manifest: dict) -> str:
     """The specification's table of the suite (section 12.3): every vector and the sections it exercises."""
-    lines = ["| vector | format | sections | exercises / must be refused with |", "|---|---|---|---|"]
+    lines = ["| vector | format | sections | built to exercise / must be refused with |", "|---|---|---|---|"]
     for e in manifest["positive"]:
         lines.append(f"| `{e['file']}` | {e['format']} | {', '.join(e['sections'])} | "
-                     f"{', '.join(e['exercises'])} |")
+                     f"{', '.join(e['purpose']) or 'the basic layout'} |")
     for e in manifest["negative"]:
         lines.append(f"| `{e['file']}` | - | {', '.join(e['sections'])} | `{e['error']}`: {e['what']} |")
     return "\n".join(lines) + "\n"

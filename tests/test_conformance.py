@@ -120,7 +120,7 @@ def test_vector_exercises_what_the_manifest_says(name):
 
 def _spec_sections() -> set[str]:
     text = (SPEC / "vhma-format.md").read_text()
-    return set(re.findall(r"^#{2,4} (\d+(?:\.\d+)*)\. ", text, flags=re.M))
+    return set(re.findall(r"^#{2,4} (\d+(?:\.\d+)*)\.? ", text, flags=re.M))
 
 
 def test_spec_table_lists_every_vector_with_its_sections():
