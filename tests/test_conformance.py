@@ -29,6 +29,7 @@ from vhma.bench import conformance
 from vhma.format import context as context_module
 from vhma.format import integers as integers_module
 from vhma.format import residual_model as residual_model_module
+from vhma.format.container import read_container
 
 SPEC = Path(__file__).resolve().parent.parent / "format_spec"
 MANIFEST = json.loads((SPEC / "conformance.json").read_text())
@@ -314,3 +315,104 @@ def test_spec_range_decoder_matches_the_library_on_random_streams():
             if symbols.size:
                 lib.decode(model, symbols.size)
             assert d.exhausted() == lib.maybe_exhausted(), (trial, extra)
+
+
+# ---- the basis of section 10.1 and the Draco header of section 4.1, written from the text ---------
+
+def _spec_basis(V: np.ndarray, F: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """``Phi`` (len(X), nv + nf) by the closed forms of section 10.1, face by face."""
+    nv, nf = V.shape[0], F.shape[0]
+    out = np.zeros((X.shape[0], nv + nf))
+    for i, x in enumerate(X):
+        A = V - x
+        R = np.linalg.norm(A, axis=1)
+
+        def edge(p: int, q: int, A=A, R=R) -> float:
+            a, b = A[p], A[q]
+            L, P, s = np.linalg.norm(V[q] - V[p]), R[p] * R[q], R[p] + R[q]
+            ab = a @ b
+            E = P + ab if ab >= 0 else np.cross(a, b) @ np.cross(a, b) / (P - ab)
+            return math.log1p(L * (s + L) / E)
+
+        for f, (c0, c1, c2) in enumerate(F):
+            c = (c0, c1, c2)
+            p = V[list(c)]
+            a = A[list(c)]
+            r = R[list(c)]
+            omega = 2 * math.atan2(a[0] @ np.cross(a[1], a[2]),
+                                   r[0] * r[1] * r[2] + (a[0] @ a[1]) * r[2] + (a[1] @ a[2]) * r[0]
+                                   + (a[2] @ a[0]) * r[1])
+            N = np.cross(p[1] - p[0], p[2] - p[0])
+            n = N / np.linalg.norm(N)
+            h = -(a[0] @ n)
+            lk = [p[(k + 1) % 3] - p[k] for k in range(3)]
+            m = [np.cross(lk[k] / np.linalg.norm(lk[k]), n) for k in range(3)]
+            I = [edge(c[k], c[(k + 1) % 3]) for k in range(3)]
+            S = sum((m[k] @ a[k]) * I[k] for k in range(3)) + h * omega
+            out[i, nv + f] = -S / (4 * math.pi)
+            for k in range(3):
+                g = np.cross(n, lk[(k + 1) % 3]) / np.linalg.norm(N)
+                phi = 1 - g @ a[k]
+                out[i, c[k]] += (phi * omega + h * sum((g @ m[e]) * I[e] for e in range(3))) / (4 * math.pi)
+    return out
+
+
+@pytest.mark.parametrize("name", ["widths-4-8", "cage-draco", "tube-low-rank-bcc", "sphere-draco-mapped"])
+def test_spec_basis_closed_forms_reproduce_the_expected_basis(name):
+    exp = conformance.load_expected(POSITIVE[name], SPEC)
+    rows = exp["basis_points"][:24]
+    phi = _spec_basis(exp["cage_vertices"], exp["cage_faces"], exp["reference"][rows])
+    assert np.abs(phi - exp["basis"][:24]).max() <= TOL["basis"] * np.abs(exp["basis"]).max()
+    assert np.abs(phi[:, :exp["cage_vertices"].shape[0]].sum(axis=1) - 1).max() < 1e-12  # partition of unity
+
+
+def _spec_draco_counts(data: bytes) -> tuple[int, int, int, int | None, int | None]:
+    """``(geometry, method, version, points, faces)`` from a Draco header as section 4.1 lays it out."""
+    assert data[:5] == b"DRACO" and (data[5], data[6]) in {(2, 0), (2, 1), (2, 2), (2, 3)}
+    assert struct.unpack_from("<H", data, 9)[0] == 0
+    geometry, method, version = data[7], data[8], (data[5], data[6])
+    points = faces = None
+    if method == 0 and geometry == 0:
+        (points,) = struct.unpack_from("<i", data, 11)
+    elif method == 0:
+        if version >= (2, 2):
+            pos, counts = 11, []
+            for _ in range(2):
+                value, shift = 0, 0
+                while True:
+                    byte = data[pos]
+                    pos += 1
+                    value |= (byte & 0x7F) << shift
+                    shift += 7
+                    if not byte & 0x80:
+                        break
+                counts.append(value)
+            faces, points = counts
+        else:
+            faces, points = struct.unpack_from("<II", data, 11)
+    return geometry, method, version, points, faces
+
+
+def test_spec_draco_header_layout_matches_every_draco_payload():
+    checked = 0
+    for entry in POSITIVE.values():
+        data = (SPEC / entry["file"]).read_bytes()
+        chunks = {c.type: c.payload for c in read_container(data)[1]}
+        m = struct.unpack_from("<I", chunks["HEAD"], 4)[0]
+        payloads = []
+        if chunks["REFS"][0] in (1, 2, 4, 5):
+            (length,) = struct.unpack_from("<I", chunks["REFS"], 5)
+            payloads.append((chunks["REFS"][9:9 + length], m, chunks["REFS"][0]))
+        if chunks["CAGE"][8] == 0:
+            (length,) = struct.unpack_from("<I", chunks["CAGE"], 9)
+            payloads.append((chunks["CAGE"][13:13 + length], struct.unpack_from("<I", chunks["CAGE"])[0], "cage"))
+        for bits, count, method in payloads:
+            geometry, coding, _, points, faces = _spec_draco_counts(bits)
+            assert geometry == (0 if method == 2 else 1)
+            assert coding == (0 if method in (1, 2) else coding) and (method != "cage" or coding == 1)
+            if points is not None:
+                assert points == count
+            if faces is not None:
+                assert 1 <= faces <= 1024 * len(bits) + 8 * count
+            checked += 1
+    assert checked >= 6
