@@ -35,7 +35,10 @@ import vhma
 from vhma.basis.harmonic import HarmonicBasis
 from vhma.cage.boxes import box_cage
 from vhma.cage.cage import Cage
+from vhma.format import context as ctx
 from vhma.format import integers as _integers
+from vhma.format import reference as refmod
+from vhma.format import residual_model as _residual_model
 from vhma.format import zstd_blocks as _zstd_blocks
 from vhma.format.cage_chunk import pack_cage, pack_cage_draco
 from vhma.format.coefficients import unpack_qpar
@@ -43,9 +46,15 @@ from vhma.format.container import SIGNATURE, read_container
 from vhma.format.context import encode_rows
 from vhma.format.groups import pack_fgrp_prefix
 from vhma.format.head import (
+    COEFFICIENTS_DIRECT,
+    COEFFICIENTS_LOW_RANK,
     FLAG_BCC_RESIDUALS,
     FLAG_EXTERNAL_REFERENCE,
     FLAG_RESIDUALS,
+    KNOWN_FLAGS,
+    RESIDUALS_ABSOLUTE,
+    RESIDUALS_DELTA,
+    RESIDUALS_NONE,
     Header,
 )
 from vhma.format.layout import CRITICAL_ORDER, lay_out
@@ -599,6 +608,34 @@ def _negative(bases: dict[str, bytes]) -> Iterator[tuple[str, bytes, str, str, l
            "a reference point on a cage vertex")
     yield ("conn-index-range", _conn_faces(base, 30), "CorruptDataError", "outside", ["5"],
            "a face index equal to the point count")
+    c2 = _split(base)
+    c2.insert(0, ["meta", b"{}"])
+    yield ("ancillary-before-head", _join(c2), "CorruptDataError", "before HEAD", ["2.1"],
+           "a meta chunk before HEAD")
+    c2 = _split(bases["rbas-space0-coding1"])
+    yield ("rbas-prediction-without-mesh", _join([c for c in c2 if c[0] != "CONN"]), "CorruptDataError",
+           "without faces", ["7.2"], "the prediction bit in a file without faces or tetrahedra")
+    # Draco headers (section 4.1): a sequential mesh of 162 points (REFS method 1), an edgebreaker cage
+    mesh = (LEGACY_VECTORS / "sphere-draco-mesh.vhma").read_bytes()
+    yield ("draco-flags", _draco_byte(mesh, "REFS", 9, 1), "CorruptDataError", "flags", ["4.1"],
+           "Draco header flags 1 (metadata)")
+    yield ("draco-geometry", _draco_byte(mesh, "REFS", 7, 0), "CorruptDataError", "does not match", ["4", "4.1"],
+           "a point cloud where REFS method 1 needs a triangular mesh")
+    yield ("draco-point-count", _draco_byte(mesh, "REFS", 13, 0xA3), "CorruptDataError", "declares 163 points",
+           ["4.1"], "a sequential Draco mesh header declaring 163 points where HEAD declares 162")
+    yield ("cage-draco-sequential", _draco_byte(bases["cage-draco"], "CAGE", 8, 0), "CorruptDataError",
+           "does not match", ["4.1", "6"], "a cage Draco mesh whose header says sequential, not edgebreaker")
+
+
+def _draco_byte(base: bytes, kind: str, offset: int, value: int) -> bytes:
+    """Byte ``offset`` of the Draco bitstream in ``REFS`` or ``CAGE`` set to ``value``."""
+    ch = _split(base)
+    p = _payload(ch, kind)
+    start = 9 if kind == "REFS" else 13
+    body = bytearray(p[1])
+    body[start + offset] = value
+    p[1] = bytes(body)
+    return _join(ch)
 
 
 def _refs_method(base: bytes, method: int) -> bytes:
@@ -783,16 +820,6 @@ def _conn_faces(base: bytes, bad: int) -> bytes:
 
 def defined_features() -> set[str]:
     """Every feature the specification defines, from the format's own constants."""
-    from vhma.format import reference as refmod
-    from vhma.format.head import (
-        COEFFICIENTS_DIRECT,
-        COEFFICIENTS_LOW_RANK,
-        KNOWN_FLAGS,
-        RESIDUALS_ABSOLUTE,
-        RESIDUALS_DELTA,
-        RESIDUALS_NONE,
-    )
-
     out = {f"chunk:{k}" for k in CRITICAL_ORDER} | {"chunk:IEND"}
     out |= {"ancillary:meta", "ancillary:prov", "ancillary:unknown"}
     out |= {f"refs-method:{k}" for k in METHOD_NAMES}
@@ -811,8 +838,6 @@ def defined_features() -> set[str]:
 @contextmanager
 def _recording(seen: set[str]):
     """Record the integer blocks and context blocks the reference decoder reads."""
-    from vhma.format import context as ctx
-
     orig_header, orig_rows = _zstd_blocks.read_block_header, ctx.decode_rows
 
     def header(block, expected_count, what, layouts=(0, 1, 2)):
@@ -833,9 +858,7 @@ def _recording(seen: set[str]):
 
     patched = [(_zstd_blocks, "read_block_header", header), (_integers, "read_block_header", header),
                (ctx, "decode_rows", rows), (_integers, "decode_rows", rows)]
-    from vhma.format import residual_model as rm
-
-    patched.append((rm, "decode_rows", rows))
+    patched.append((_residual_model, "decode_rows", rows))
     saved = [(mod, name, getattr(mod, name)) for mod, name, _ in patched]
     try:
         for mod, name, fn in patched:
