@@ -9,6 +9,8 @@ everything the specification defines, and the specification's pseudo-code decode
   exercised by some positive vector, and each vector exercises exactly what the manifest says (as the
   decoder meets it);
 * the specification's table of the suite (section 12.3) lists every vector with its sections;
+* a second decoder written from the specification alone (``tests/spec_decoder.py``: no ``vhma``
+  import) decodes every positive vector and refuses every negative one with the right class;
 * a context block decoder written from the pseudo-code of sections 2.3 and 2.4 alone (no
   ``constriction``) reproduces every context block of every vector.
 """
@@ -23,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import spec_decoder
 
 import vhma
 from vhma.bench import conformance
@@ -416,3 +419,48 @@ def test_spec_draco_header_layout_matches_every_draco_payload():
                 assert 1 <= faces <= 1024 * len(bits) + 8 * count
             checked += 1
     assert checked >= 6
+
+
+# ---- a second decoder written from the specification alone (tests/spec_decoder.py) ---------------
+
+@pytest.mark.parametrize("name", sorted(POSITIVE))
+def test_spec_decoder_decodes_every_positive_vector(name):
+    entry = POSITIVE[name]
+    exp = conformance.load_expected(entry, SPEC)
+    data = (SPEC / entry["file"]).read_bytes()
+    out = spec_decoder.decode(data, exp["reference"] if entry.get("reference") else None)
+    W, P = out["coefficients"], out["frames"]
+    assert np.abs(W - exp["coefficients"]).max() <= TOL["coefficients"] * np.abs(exp["coefficients"]).max()
+    diagonal = struct.unpack_from("<d", data, 16 + 8 + 56)[0]
+    assert np.abs(P - exp["frames"]).max() <= TOL["frames"] * diagonal
+    phi = out["basis"][exp["basis_points"]]
+    assert np.abs(phi - exp["basis"]).max() <= TOL["basis"] * np.abs(exp["basis"]).max()
+    for key in ("reference", "cage_vertices", "cage_faces"):
+        assert np.array_equal(out[key], exp[key]), key
+    for key in ("faces", "tets", "components"):
+        assert (out[key] is None) == (key not in exp), key
+        if out[key] is not None:
+            assert np.array_equal(out[key], exp[key]), key
+    assert (out["polygons"] is None) == ("polygon_indices" not in exp)
+    if out["polygons"] is not None:
+        assert np.array_equal(out["polygons"][0], exp["polygon_indices"])
+        assert np.array_equal(out["polygons"][1], exp["polygon_offsets"])
+
+
+@pytest.mark.parametrize("name", sorted(NEGATIVE))
+def test_spec_decoder_refuses_every_negative_vector(name):
+    entry = NEGATIVE[name]
+    with pytest.raises(spec_decoder.Corrupt) as info:
+        spec_decoder.decode((SPEC / entry["file"]).read_bytes())
+    assert info.value.name == entry["error"], str(info.value)
+
+
+def test_spec_decoder_imports_nothing_of_vhma():
+    import ast
+
+    tree = ast.parse(Path(spec_decoder.__file__).read_text())
+    names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    names += [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    assert not [n for n in names if n and n.split(".")[0] == "vhma"]
+    assert {n.split(".")[0] for n in names} <= {"__future__", "hashlib", "math", "struct", "zlib", "numpy",
+                                                 "zstandard", "DracoPy"}

@@ -1,0 +1,658 @@
+"""A second ``.vhma`` decoder, written from ``format_spec/vhma-format.md`` alone.
+
+It imports nothing of ``vhma``: only numpy, the public standards the specification cites (zstd through
+``zstandard``, Draco through ``DracoPy``, CRC-32 through ``zlib``, SHA-256 through ``hashlib``) and the
+specification's own pseudo-code (the range decoder and the context blocks of sections 2.3-2.4, the
+basis of section 10.1, the cage checks of section 6.1). ``tests/test_conformance.py`` runs it on the
+whole conformance suite: that is how the specification is checked to be complete, as far as a decoder
+written by the same team can check it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import struct
+import zlib
+
+import numpy as np
+
+SIGNATURE = b"\x89VHMA\r\n\x1a"
+M64 = (1 << 64) - 1
+
+
+class Corrupt(Exception):
+    """Section 1's ``CorruptDataError``."""
+
+    name = "CorruptDataError"
+
+
+class Truncated(Corrupt):
+    name = "TruncatedError"
+
+
+class Unsupported(Corrupt):
+    name = "UnsupportedVersionError"
+
+
+class MissingInput(Exception):
+    """A method-3 file decoded without its reference (section 4: not a corrupt file)."""
+
+
+def need(condition, message: str = "") -> None:
+    if not condition:
+        raise Corrupt(message)
+
+
+class Payload:
+    def __init__(self, data: bytes) -> None:
+        self.data, self.pos = data, 0
+
+    def take(self, n: int) -> bytes:
+        need(0 <= n <= len(self.data) - self.pos, "field overruns its chunk")
+        out = self.data[self.pos:self.pos + n]
+        self.pos += n
+        return out
+
+    def unpack(self, fmt: str):
+        return struct.unpack("<" + fmt, self.take(struct.calcsize("<" + fmt)))
+
+    def rest(self) -> bytes:
+        return self.data[self.pos:]
+
+    def done(self) -> None:
+        need(self.pos == len(self.data), "bytes after the chunk's last field")
+
+
+# ---- sections 2.3 and 2.4 --------------------------------------------------------------------------
+
+def cdf(weights: list[float]) -> list[int]:
+    S = len(weights)
+    if not any(weights):
+        weights = [1.0] * S
+    norm = 0.0
+    for w in weights:
+        norm += w
+    scale = (2.0 ** 24 - S) / norm
+    C, acc = [0], 0.0
+    for k in range(1, S):
+        acc += weights[k - 1]
+        C.append(math.floor(acc * scale) + k)
+    return C + [1 << 24]
+
+
+class RangeDecoder:
+    def __init__(self, words: list[int]) -> None:
+        self.words, self.read = words, 0
+        self.lower, self.range = 0, M64
+        self.point = (self.next() << 32) | self.next()
+
+    def next(self) -> int:
+        self.read += 1
+        return self.words[self.read - 1] if self.read <= len(self.words) else 0
+
+    def decode(self, C: list[int]) -> int:
+        step = self.range >> 24
+        t = ((self.point - self.lower) & M64) // step
+        need(t < 1 << 24, "invalid range-coded data")
+        lo, hi = 0, len(C) - 2
+        while lo < hi:  # the symbol with C[s] <= t < C[s + 1]
+            mid = (lo + hi + 1) // 2
+            if C[mid] <= t:
+                lo = mid
+            else:
+                hi = mid - 1
+        s = lo
+        self.lower = (self.lower + step * C[s]) & M64
+        self.range = step * (C[s + 1] - C[s])
+        if self.range < 1 << 32:
+            self.lower = (self.lower << 32) & M64
+            self.range = (self.range << 32) & M64
+            self.point = ((self.point << 32) & M64) | self.next()
+        return s
+
+    def exhausted(self) -> bool:
+        return self.read >= len(self.words) and (
+            self.range == M64 or ((self.point - self.lower) & M64) < (1 << 33) - 1)
+
+
+THRESHOLDS = [math.ldexp(math.sqrt(2.0) if r % 2 else 1.0, r // 2 - 3) for r in range(31)]
+
+
+def context_block(p: Payload, n: int, c: int, earlier) -> np.ndarray:
+    """Section 2.3: ``earlier(i)`` is row ``i``'s list of earlier neighbours."""
+    need(n <= 1 << 18 or (c == 1 and earlier is None), "context block too long")
+    S, classes = p.unpack("BB")
+    need(classes == 32 and S % 2 == 0 and 8 <= S <= 106, "alphabet or classes")
+    scales = np.frombuffer(p.take(2 * c), "<f2").astype(np.float64).tolist()
+    need(all(math.isfinite(x) and x >= 0 for x in scales), "scales")
+    table = int_block(p, 32 * S, layouts=(0, 1))
+    need(table.min(initial=0) >= 0 and table.max(initial=0) <= 65535, "table counts")
+    tables = [cdf(row) for row in table.reshape(32, S).astype(np.float64).tolist()]
+    (w,) = p.unpack("I")
+    words = list(struct.unpack(f"<{w}I", p.take(4 * w)))
+    (b,) = p.unpack("I")
+    raw = p.take(-(-b // 8))
+    bit = 0
+
+    def bits(k: int) -> int:
+        nonlocal bit
+        need(bit + k <= b, "raw bits overrun")
+        v = 0
+        for _ in range(k):
+            v = (v << 1) | (raw[bit >> 3] >> (7 - (bit & 7))) & 1
+            bit += 1
+        return v
+
+    coder = RangeDecoder(words)
+    out = [[0] * c for _ in range(n)]
+    K = 1.0 - 0.7
+    for i in range(n):
+        rows = earlier(i) if earlier is not None else []
+        for j in range(c):
+            if rows:
+                A = float(sum(abs(out[k][j]) for k in rows))
+                x = 0.7 * (A / len(rows)) + K * scales[j]
+            else:
+                x = scales[j]
+            s = coder.decode(tables[sum(1 for t in THRESHOLDS if t <= x)])
+            if s:
+                negative = bits(1)
+                if s < 8:
+                    a = s
+                else:
+                    e = (s - 8) // 2 + 4
+                    a = (1 << (e - 1)) + ((s - 8) & 1) * (1 << (e - 2)) + bits(e - 2)
+                out[i][j] = -a if negative else a
+    need(bit == b, "raw bits left over")
+    need(coder.exhausted(), "range-coded data does not end where it should")
+    return np.array(out, dtype=np.int64).reshape(n, c)
+
+
+# ---- section 2.2 -------------------------------------------------------------------------------------
+
+def zstd(frame: bytes, size: int) -> bytes:
+    import zstandard
+
+    try:
+        declared = zstandard.get_frame_parameters(frame).content_size
+        need(declared in (zstandard.CONTENTSIZE_UNKNOWN, size), "zstd frame declares another size")
+        out = zstandard.ZstdDecompressor().decompress(frame, max_output_size=size)
+    except zstandard.ZstdError:
+        raise Corrupt("invalid zstd frame") from None
+    need(len(out) == size, "zstd frame inflates to another size")
+    return out
+
+
+def unzigzag(z: np.ndarray) -> np.ndarray:
+    z = z.astype(np.uint64)
+    return ((z >> np.uint64(1)) ^ (np.uint64(0) - (z & np.uint64(1)))).view(np.int64)
+
+
+def int_block(p: Payload, count: int, layouts=(0, 1, 2)) -> np.ndarray:
+    width, layout, got = p.unpack("BBI")
+    need(got == count, "integer block count")
+    need(width in (0, 1, 2, 4, 8), "width")
+    if width == 0:
+        need(layout == 0, "layout")
+        return np.zeros(count, dtype=np.int64)
+    need(layout in layouts and not (layout == 1 and width == 1), "layout")
+    (zlen,) = p.unpack("I")
+    data = p.take(zlen)
+    if layout == 2:
+        q = Payload(data)
+        v = context_block(q, count, 1, None).reshape(-1)
+        q.done()
+        z = (v << 1) ^ (v >> 63)
+        need(width == 8 or z.astype(np.uint64).max(initial=0) < 1 << (8 * width), "value wider than width")
+        return v
+    raw = np.frombuffer(zstd(data, width * count), np.uint8)
+    if layout == 1:
+        raw = raw.reshape(width, count).T.copy()
+    return unzigzag(raw.view(f"<u{width}").reshape(-1))
+
+
+# ---- section 6.1 -------------------------------------------------------------------------------------
+
+def check_cage(V: np.ndarray, F: np.ndarray) -> None:
+    nv = V.shape[0]
+    need(np.all((F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])), "repeated corner")
+    need(np.unique(F).size == nv, "unreferenced vertex")
+    diag = float(np.linalg.norm(V.max(0) - V.min(0)))
+    need(diag > 0, "no extent")
+    p0, p1, p2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    need(np.all(np.linalg.norm(np.cross(p1 - p0, p2 - p0), axis=1) > 2e-12 * diag ** 2), "degenerate face")
+    directed = [(int(F[f, k]), int(F[f, (k + 1) % 3])) for f in range(F.shape[0]) for k in range(3)]
+    need(len(set(directed)) == len(directed), "an edge traversed twice in one direction")
+    undirected = {}
+    for a, b in directed:
+        undirected[frozenset((a, b))] = undirected.get(frozenset((a, b)), 0) + 1
+    need(all(v == 2 for v in undirected.values()), "not closed / not 2-manifold")
+    for v in range(nv):  # a single fan: faces at v connected through edges at v
+        faces = [f for f in range(F.shape[0]) if v in F[f]]
+        seen, todo = {faces[0]}, [faces[0]]
+        while todo:
+            f = todo.pop()
+            for g in faces:
+                if g not in seen and len(set(F[f].tolist()) & set(F[g].tolist())) == 2:
+                    seen.add(g)
+                    todo.append(g)
+        need(len(seen) == len(faces), "vertex is not manifold")
+    vol = float(np.einsum("ij,ij->", p0, np.cross(p1, p2))) / 6.0
+    need(abs(vol) > 1e-12 * diag ** 3, "zero volume")
+    need(vol > 0, "inward cage")
+
+
+# ---- section 10.1 ------------------------------------------------------------------------------------
+
+def basis(V: np.ndarray, F: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """``Phi`` at points ``X`` (n, 3), vectorised over the points, face by face."""
+    nv, nf = V.shape[0], F.shape[0]
+    A = V[None, :, :] - X[:, None, :]
+    R = np.linalg.norm(A, axis=2)
+    out = np.zeros((X.shape[0], nv + nf))
+
+    def dot(u, w):
+        return np.einsum("nd,nd->n", u, w)
+
+    def edge(i: int, j: int) -> np.ndarray:
+        a, b = A[:, i], A[:, j]
+        L = np.linalg.norm(V[j] - V[i])
+        P, s, ab = R[:, i] * R[:, j], R[:, i] + R[:, j], dot(a, b)
+        axb = np.cross(a, b)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            E = np.where(ab >= 0, P + ab, dot(axb, axb) / (P - ab))
+            return np.log1p(L * (s + L) / E)
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for f in range(nf):
+            c = [int(x) for x in F[f]]
+            p = V[c]
+            a = [A[:, k] for k in c]
+            r = [R[:, k] for k in c]
+            omega = 2 * np.arctan2(dot(a[0], np.cross(a[1], a[2])),
+                                   r[0] * r[1] * r[2] + dot(a[0], a[1]) * r[2] + dot(a[1], a[2]) * r[0]
+                                   + dot(a[2], a[0]) * r[1])
+            N = np.cross(p[1] - p[0], p[2] - p[0])
+            n = N / np.linalg.norm(N)
+            h = -(a[0] @ n)
+            lk = [p[(k + 1) % 3] - p[k] for k in range(3)]
+            m = [np.cross(lk[k] / np.linalg.norm(lk[k]), n) for k in range(3)]
+            I = [edge(c[k], c[(k + 1) % 3]) for k in range(3)]
+            out[:, nv + f] = -(sum((a[k] @ m[k]) * I[k] for k in range(3)) + h * omega) / (4 * math.pi)
+            for k in range(3):
+                g = np.cross(n, lk[(k + 1) % 3]) / np.linalg.norm(N)
+                W = (1 - a[k] @ g) * omega + h * sum((g @ m[e]) * I[e] for e in range(3))
+                out[:, c[k]] += W / (4 * math.pi)
+    return out
+
+
+# ---- section 4.1 -------------------------------------------------------------------------------------
+
+def draco(data: bytes, geometry: int, methods: tuple[int, ...], m: int):
+    need(len(data) >= 11 and data[:5] == b"DRACO", "Draco signature")
+    version = (data[5], data[6])
+    need(version in {(2, 0), (2, 1), (2, 2), (2, 3)}, "Draco version")
+    need(data[7] == geometry and data[8] in methods, "Draco geometry or method does not match")
+    need(struct.unpack_from("<H", data, 9)[0] == 0, "Draco flags")
+    if data[8] == 0 and geometry == 0:
+        need(len(data) >= 15 and struct.unpack_from("<i", data, 11)[0] == m, "Draco point count")
+    elif data[8] == 0:
+        if version >= (2, 2):
+            pos, counts = 11, []
+            for _ in range(2):
+                value, shift, used = 0, 0, 0
+                while True:
+                    need(pos < len(data) and used < 6, "Draco varint")
+                    byte = data[pos]
+                    pos, used = pos + 1, used + 1
+                    value |= (byte & 0x7F) << shift
+                    shift += 7
+                    if not byte & 0x80:
+                        break
+                counts.append(value)
+            faces, points = counts
+        else:
+            need(len(data) >= 19, "Draco header")
+            faces, points = struct.unpack_from("<II", data, 11)
+        need(points == m and 1 <= faces <= 1024 * len(data) + 8 * m, "Draco counts")
+    import DracoPy
+
+    try:
+        mesh = DracoPy.decode(data)
+    except Exception:  # noqa: BLE001 (any failure of the Draco decoder)
+        raise Corrupt("Draco data") from None
+    points = np.asarray(mesh.points, dtype=np.float32).astype(np.float64).reshape(-1, 3)
+    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    return points, faces
+
+
+# ---- the file ------------------------------------------------------------------------------------------
+
+ORDER = ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS", "RBAS", "GIDX", "FGRP")
+
+
+def chunks(data: bytes) -> list[tuple[str, bytes, int]]:
+    n = len(data)
+    if n < 8:
+        raise (Truncated if SIGNATURE.startswith(data) else Corrupt)("signature")
+    need(data[:8] == SIGNATURE, "signature")
+    if n < 16:
+        raise Truncated("header")
+    major, _minor, reserved = struct.unpack_from("<HHI", data, 8)
+    if major == 0 or major > 1:
+        raise Unsupported("major version")
+    need(reserved == 0, "reserved")
+    out, pos = [], 16
+    while True:
+        if n - pos < 12:
+            raise Truncated("chunk header or IEND missing")
+        kind = data[pos:pos + 4]
+        (length,) = struct.unpack_from("<I", data, pos + 4)
+        need(kind.isascii() and kind.isalpha(), "chunk type")
+        need(length < 1 << 31, "chunk length")
+        if pos + 12 + length > n:
+            raise Truncated("chunk payload")
+        payload = data[pos + 8:pos + 8 + length]
+        need(zlib.crc32(kind + payload) == struct.unpack_from("<I", data, pos + 8 + length)[0], "CRC")
+        if kind == b"IEND":
+            need(length == 0 and pos + 12 == n, "IEND")
+            return out
+        out.append((kind.decode(), payload, pos))
+        need(len(out) <= 1 << 20, "too many chunks")
+        pos += 12 + length
+
+
+def decode(data: bytes, reference: np.ndarray | None = None) -> dict:
+    """Everything section 12.1 says a decoder reproduces, as a dict of arrays (None where absent)."""
+    critical, ancillary = [], set()
+    for kind, payload, pos in chunks(data):
+        if kind[0].islower():
+            need(critical and kind not in ancillary, "ancillary before HEAD or repeated")
+            ancillary.add(kind)
+        else:
+            need(kind in ORDER, "unknown critical chunk")
+            critical.append((kind, payload, pos))
+    ranks = [ORDER.index(k) for k, _, _ in critical]
+    need(ranks and ranks[0] == 0, "HEAD first")
+    need(all(b > a or (a == b == 8) for a, b in zip(ranks, ranks[1:])), "order")
+    kinds = [k for k, _, _ in critical]
+    need(all(k in kinds for k in ("HEAD", "REFS", "CAGE", "QPAR", "GIDX")), "missing chunk")
+    one = {k: p for k, p, _ in critical if k != "FGRP"}
+    groups = [(p, pos) for k, p, pos in critical if k == "FGRP"]
+
+    head = one["HEAD"]
+    need(len(head) == 72, "HEAD size")
+    F, m, G, ng, nv, nf = struct.unpack_from("<6I", head)
+    fps, eps, delta, q, diag = struct.unpack_from("<5d", head, 24)
+    flags, reserved = struct.unpack_from("<2I", head, 64)
+    need(reserved == 0 and flags & ~7 == 0, "HEAD flags or reserved")
+    need(1 <= F <= 1 << 24 and 1 <= m <= 1 << 26 and 1 <= G <= 4096 and ng == -(-F // G), "HEAD counts")
+    need(4 <= nv <= 1 << 17 and 4 <= nf <= 200000, "cage size")
+    for v in (fps, q, diag):
+        need(math.isfinite(v) and 1e-30 <= v <= 1e30, "HEAD value")
+    residuals = bool(flags & 1)
+    for v in (eps, delta):
+        need(math.isfinite(v) and v >= 0 and (v > 0) == residuals, "inconsistent")
+        need(v == 0 or 1e-30 <= v <= 1e30, "HEAD value")
+    a = nv + nf
+    limit = (1 << 20) + 4096 * len(data)
+    need(m * a <= limit and 3 * min(G, F) * (m + a) <= limit, "work limits")
+
+    gidx = one["GIDX"]
+    need(len(gidx) == 20 * ng and len(groups) == ng, "GIDX size or group count")
+    for g in range(ng):
+        first, count, offset, length = struct.unpack_from("<IIQI", gidx, 20 * g)
+        need(first == g * G and count == min(G, F - g * G), "GIDX frames")
+        need(offset == groups[g][1] and length == len(groups[g][0]), "GIDX pointer")
+
+    # REFS
+    p = Payload(one["REFS"])
+    method, count = p.unpack("BI")
+    need(count == m, "REFS points")
+    need((method == 3) == bool(flags & 2), "external flag")
+    ref_faces = None
+    if method == 3:
+        digest = p.take(32)
+        p.done()
+        if reference is None:
+            raise MissingInput("reference")
+        ref = np.ascontiguousarray(reference, dtype="<f8")
+        if ref.shape != (m, 3) or hashlib.sha256(ref.tobytes()).digest() != digest:
+            raise MissingInput("reference")
+        ref = ref.astype(np.float64)
+    else:
+        need(method in (0, 1, 2, 4, 5), "REFS method")
+        (length,) = p.unpack("I")
+        blob = p.take(length)
+        if method == 0:
+            need(24 * m <= 1024 * max(length, 1), "REFS expansion")
+            ref = np.frombuffer(zstd(blob, 24 * m), "<f8").reshape(m, 3).astype(np.float64)
+        else:
+            need(m <= 64 * max(length, 1), "Draco expansion")
+            pts, dfaces = draco(blob, 0 if method == 2 else 1, (0,) if method in (1, 2) else (0, 1), m)
+            need(pts.shape[0] == m, "Draco point count")
+            ref = pts
+            if method != 2:
+                need(dfaces.size and dfaces.min() >= 0 and dfaces.max() < m, "Draco faces")
+                ref_faces = dfaces
+            if method == 4:
+                k = dfaces.shape[0]
+                vmap = np.cumsum(int_block(p, m))
+                fmap = np.cumsum(int_block(p, k))
+                rot = int_block(p, k)
+                for arr, size in ((vmap, m), (fmap, k)):
+                    need(np.array_equal(np.sort(arr), np.arange(size)), "map is not a permutation")
+                need(rot.min() >= 0 and rot.max() <= 2, "rotations")
+                inv = np.empty(m, dtype=np.int64)
+                inv[vmap] = np.arange(m)
+                T = dfaces[fmap]
+                rows = np.arange(k)
+                ref_faces = inv[np.stack([T[rows, (cc - rot) % 3] for cc in range(3)], axis=1)]
+                ref = pts[vmap]
+        p.done()
+        need(np.all(np.isfinite(ref)) and np.abs(ref).max() <= 1e30, "reference coordinates")
+
+    # CONN
+    faces, tets, polygons, components = ref_faces, None, None, None
+    if "CONN" in one:
+        p = Payload(one["CONN"])
+        seen, pidx, psizes = set(), None, None
+        for _ in range(p.unpack("B")[0]):
+            tag, rows, width = p.unpack("BII")
+            need(tag in (1, 2, 3, 4, 5) and tag not in seen, "CONN tag")
+            seen.add(tag)
+            need(width == {1: 3, 2: 4}.get(tag, 1) and rows <= 1 << 28
+                 and rows * width <= 64 * m * width + (1 << 16), "CONN size")
+            v = int_block(p, rows * width)
+            if tag in (1, 2, 3):
+                v = np.cumsum(v)
+                need(v.size == 0 or (v.min() >= 0 and v.max() < m), "CONN index outside")
+                if tag == 1:
+                    need(ref_faces is None, "faces twice")
+                    faces = v.reshape(rows, 3)
+                elif tag == 2:
+                    tets = v.reshape(rows, 4)
+                else:
+                    pidx = v
+            elif tag == 4:
+                need(v.min(initial=1) >= 1, "polygon size")
+                psizes = v
+            else:
+                need(v.min(initial=0) >= 0, "component size")
+                components = np.concatenate([[0], np.cumsum(v)])
+                need(components[-1] == m, "components")
+        p.done()
+        need((pidx is None) == (psizes is None), "polygons")
+        if pidx is not None:
+            offsets = np.concatenate([[0], np.cumsum(psizes)])
+            need(offsets[-1] == pidx.size, "polygon sizes")
+            polygons = (pidx, offsets)
+
+    # CAGE
+    p = Payload(one["CAGE"])
+    cnv, cnf, width = p.unpack("IIB")
+    need((cnv, cnf) == (nv, nf), "CAGE counts")
+    (length,) = p.unpack("I")
+    blob = p.take(length)
+    if width == 0:
+        p.done()
+        V, CF = draco(blob, 1, (1,), nv)
+        need(V.shape == (nv, 3) and CF.shape == (nf, 3), "Draco cage counts")
+    else:
+        need(width in (4, 8), "cage width")
+        need(3 * width * nv <= 1024 * max(length, 1) and nf <= 64 * len(one["CAGE"]), "CAGE expansion")
+        V = np.frombuffer(zstd(blob, 3 * width * nv), "<f4" if width == 4 else "<f8").reshape(nv, 3)
+        V = V.astype(np.float64)
+        CF = np.cumsum(int_block(p, 3 * nf)).reshape(nf, 3)
+        p.done()
+    need(CF.min() >= 0 and CF.max() < nv, "cage faces")
+    need(np.all(np.isfinite(V)) and np.abs(V).max() <= 1e30, "cage coordinates")
+    check_cage(V, CF)
+
+    # QPAR
+    qpar = one["QPAR"]
+    if len(qpar) == a:
+        e = np.frombuffer(qpar, np.int8).astype(np.int64)
+    else:
+        p = Payload(qpar)
+        d = int_block(p, a)
+        p.done()
+        need(np.abs(d).max(initial=0) <= 255, "QPAR steps")
+        e = np.cumsum(d)
+    need(np.abs(e).max(initial=0) <= 100, "QPAR exponent")
+    steps = (q * np.ldexp(1.0, -e))[:, None]
+
+    # CBAS
+    low_rank = None
+    if "CBAS" in one:
+        p = Payload(one["CBAS"])
+        r, s = p.unpack("Ii")
+        need(1 <= r <= 1024 and -64 <= s <= 64, "CBAS fields")
+        need(r * a * 3 <= 16 * len(one["CBAS"]) + 4096 and 3 * r * (m + a) <= limit, "CBAS size")
+        low_rank = (int_block(p, 3 * a).reshape(a, 3), int_block(p, 3 * r * a).reshape(r, a, 3), s)
+        p.done()
+
+    # RBAS
+    detail = None
+    if "RBAS" in one:
+        detail = residual_model(one["RBAS"], m, F, a, limit, faces, tets)
+
+    # GIDX/FGRP and section 10
+    n_v = V.shape[0]
+    N = np.cross(V[CF[:, 1]] - V[CF[:, 0]], V[CF[:, 2]] - V[CF[:, 0]])
+    w_id = np.concatenate([V, -N / np.linalg.norm(N, axis=1)[:, None]])
+    phi = basis(V, CF, ref)
+    need(np.all(np.isfinite(phi)), "the basis is not finite")
+    W_all, P_all = [], []
+    for g, (payload, _) in enumerate(groups):
+        n = min(G, F - g * G)
+        p = Payload(payload)
+        index, cmode, rmode, reserved = p.unpack("IBBH")
+        need(index == g and reserved == 0 and cmode == (1 if low_rank else 0), "FGRP prefix")
+        need(rmode in ((1, 2) if residuals else (0,)), "residual mode")
+        if low_rank:
+            mean, B, s = low_rank
+            cw = np.cumsum(int_block(p, n * B.shape[0]).reshape(n, B.shape[0]), axis=0)
+            Z = mean[None] + math.ldexp(1.0, -s) * np.einsum("tk,kac->tac", cw.astype(np.float64), B)
+        else:
+            Z = np.cumsum(int_block(p, n * a * 3).reshape(n, a, 3), axis=0).astype(np.float64)
+        with np.errstate(all="ignore"):
+            W = w_id[None] + Z * steps[None]
+        need(np.all(np.abs(W) <= 1e30), "coefficients beyond 1e30")
+        P = np.einsum("ma,tac->tmc", phi, W)
+        if detail is not None:
+            P = P + detail[g * G:g * G + n]
+        if rmode:
+            R = int_block(p, n * m * 3).reshape(n, m, 3)
+            if rmode == 2:
+                R = np.cumsum(R, axis=0)
+            if flags & 4:
+                R1, R2, R3 = R[..., 0], R[..., 1], R[..., 2]
+                P = P + (delta / 2) * np.stack([-R1 + R2 + R3, R1 - R2 + R3, R1 + R2 - R3], axis=-1)
+            else:
+                P = P + delta * R
+        p.done()
+        need(np.all(np.isfinite(P)), "positions")
+        W_all.append(W)
+        P_all.append(P)
+    assert n_v == nv
+    return {"frames": np.concatenate(P_all), "coefficients": np.concatenate(W_all), "basis": phi,
+            "reference": ref, "cage_vertices": V, "cage_faces": CF, "faces": faces, "tets": tets,
+            "polygons": polygons, "components": components}
+
+
+def earlier_lists(m: int, faces, tets) -> list[list[int]] | None:
+    """Section 7.2's ``E(i)``: the (at most) 8 largest ``j < i`` joined to ``i`` by an edge."""
+    pairs = set()
+    for arr, combos in ((faces, ((0, 1), (1, 2), (2, 0))),
+                        (tets, tuple((i, j) for i in range(4) for j in range(i + 1, 4)))):
+        if arr is None or not len(arr):
+            continue
+        for i, j in combos:
+            for u, v in zip(arr[:, i].tolist(), arr[:, j].tolist()):
+                if u != v:
+                    pairs.add((max(u, v), min(u, v)))
+    if not ((faces is not None and len(faces)) or (tets is not None and len(tets))):
+        return None
+    lists = [[] for _ in range(m)]
+    for hi, lo in pairs:
+        lists[hi].append(lo)
+    return [sorted(x, reverse=True)[:8] for x in lists]
+
+
+def residual_model(payload: bytes, m: int, F: int, a: int, limit: int, faces, tets) -> np.ndarray:
+    """Section 7.2: the modelled detail ``E`` (F, m, 3)."""
+    p = Payload(payload)
+    k, space, coding, s = p.unpack("IBBd")
+    need(space in (0, 1) and coding in (0, 1, 2, 3), "RBAS space or coding")
+    prediction, context = coding & 1, coding >> 1
+    E = earlier_lists(m, faces, tets)
+    need(not prediction or E is not None, "prediction without faces")
+    along, across = (m, F) if space == 0 else (F, m)
+    need(k <= min(1024, across), "RBAS rank")
+    need(math.isfinite(s) and 1e-30 <= s <= 1e30, "RBAS step")
+    need(3 * k * along <= 1024 * len(payload) + 4096 and k * across <= 1024 * len(payload) + 4096, "RBAS size")
+    need(3 * k * (m + a) <= limit, "RBAS work")
+    e = np.frombuffer(p.take(k), np.int8).astype(np.int64)
+    need(np.abs(e).max(initial=0) <= 64, "RBAS exponents")
+    mean = int_block(p, 3 * along).reshape(along, 3)
+    mesh = (lambda i: E[i]) if E is not None else None
+    chain = lambda i: [i - 1] if i else []  # noqa: E731
+    if context:
+        rows = context_block(p, along, 3 * k, mesh if space == 0 else chain)
+        basis_ = rows.reshape(along, k, 3).transpose(1, 0, 2)
+        w = context_block(p, across, k, chain if space == 0 else mesh)
+    else:
+        basis_ = int_block(p, 3 * k * along).reshape(k, along, 3)
+        w = int_block(p, k * across).reshape(across, k)
+    p.done()
+    for arr in (mean, basis_, w):
+        need(np.abs(arr).max(initial=0) < 2 ** 52, "beyond 2^52")
+
+    def restore(values: np.ndarray) -> np.ndarray:  # undo the prediction, point by point
+        out = values.copy()
+        for i in range(out.shape[0]):
+            if E[i]:
+                out[i] = out[i] + np.floor_divide(out[E[i]].sum(axis=0), len(E[i]))
+                need(np.abs(out[i]).max() < 2 ** 52, "beyond 2^52")
+        return out
+
+    if space == 0:
+        w = np.cumsum(w, axis=0)
+        if prediction:
+            mean = restore(mean)
+            basis_ = restore(basis_.transpose(1, 0, 2).reshape(m, 3 * k)).reshape(m, k, 3).transpose(1, 0, 2)
+    else:
+        mean, basis_ = np.cumsum(mean, axis=0), np.cumsum(basis_, axis=1)
+        if prediction:
+            w = restore(w)
+    for arr in (mean, basis_, w):
+        need(np.abs(arr).max(initial=0) < 2 ** 52, "beyond 2^52")
+    with np.errstate(all="ignore"):
+        sm = mean.astype(np.float64) * s
+        comps = basis_.astype(np.float64) * (s * np.ldexp(1.0, -e))[:, None, None]
+    need(np.all(np.isfinite(sm)) and np.all(np.isfinite(comps)), "RBAS not finite")
+    if space == 0:
+        return np.einsum("tk,kic->tic", w.astype(np.float64), comps) + sm[None]
+    return np.einsum("ik,ktc->tic", w.astype(np.float64), comps) + sm[:, None, :]
