@@ -581,7 +581,7 @@ def _negative(bases: dict[str, bytes]) -> Iterator[tuple[str, bytes, str, str, l
            ["9"], "coefficient mode 1 without CBAS")
     # overflow and ranges
     yield ("overflow-coefficients", _overflow(bases["widths-4-8"]), "CorruptDataError", "coefficients beyond",
-           ["9", "10"], "coefficient integers of magnitude 2^61 (coefficients beyond 1e30)")
+           ["9", "10"], "coefficient step 1e20 and integers of 2^51: coefficients beyond 1e30")
     yield ("overflow-residual-model", _rbas_mean(bases["rbas-space0-coding0"]), "CorruptDataError",
            "beyond 2^52", ["7.2"], "an RBAS mean value of 2^52")
     yield ("qpar-exponent-range", _qpar_exponent(base, 101), "CorruptDataError", "exponent", ["7"],
@@ -660,7 +660,7 @@ def _overflow(base: bytes) -> bytes:
     n = head.frames_per_group
     rest = g[1][8:]
     width, layout, count, zlen = struct.unpack_from("<BBII", rest)
-    values = np.full(n * a * 3, 1 << 61, dtype=np.int64)
+    values = np.full(n * a * 3, 1 << 51, dtype=np.int64)
     values[3:] = 0
     g[1] = g[1][:8] + int_block(values, 8, 0) + rest[10 + zlen:]
     return _join(ch)
