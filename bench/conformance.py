@@ -77,7 +77,6 @@ __all__ = ["SUITE_DIR", "MANIFEST", "LEGACY_DIR", "write_suite", "features", "de
 ROOT = Path(__file__).resolve().parent.parent / "format_spec"
 SUITE_DIR = ROOT / "conformance"
 LEGACY_DIR = SUITE_DIR / "legacy"
-LEGACY_VECTORS = ROOT / "vectors"
 MANIFEST = ROOT / "conformance.json"
 #: decoding tolerances the suite states (specification section 12)
 #: the format version the suite's vectors declare
@@ -495,7 +494,7 @@ def _edit_head(base: bytes, offset: int, fmt: str, value) -> bytes:
     return _join(ch)
 
 
-def _negative(bases: dict[str, bytes]) -> Iterator[tuple[str, bytes, str, str, list[str], str]]:
+def _negative(bases: dict[str, bytes], root: Path = ROOT) -> Iterator[tuple[str, bytes, str, str, list[str], str]]:
     """``(name, bytes, error class, message fragment, sections, what)`` of every negative vector."""
     base = bases["widths-4-8"]
     yield ("truncated-inside-chunk", base[: len(base) // 2], "TruncatedError", "truncated", ["2.1"],
@@ -616,7 +615,7 @@ def _negative(bases: dict[str, bytes]) -> Iterator[tuple[str, bytes, str, str, l
     yield ("rbas-prediction-without-mesh", _join([c for c in c2 if c[0] != "CONN"]), "CorruptDataError",
            "without faces", ["7.2"], "the prediction bit in a file without faces or tetrahedra")
     # Draco headers (section 4.1): a sequential mesh of 162 points (REFS method 1), an edgebreaker cage
-    mesh = (LEGACY_VECTORS / "sphere-draco-mesh.vhma").read_bytes()
+    mesh = (root / "vectors" / "sphere-draco-mesh.vhma").read_bytes()
     yield ("draco-flags", _draco_byte(mesh, "REFS", 9, 1), "CorruptDataError", "flags", ["4.1"],
            "Draco header flags 1 (metadata)")
     yield ("draco-geometry", _draco_byte(mesh, "REFS", 7, 0), "CorruptDataError", "does not match", ["4", "4.1"],
@@ -1005,46 +1004,73 @@ def _checked(name: str, scanned: set[str], intent) -> list[str]:
     return sorted(scanned)
 
 
-def write_suite(root: Path = ROOT) -> dict:
-    """Write every conformance vector and the manifest under ``root``; returns the manifest."""
+def _keep(path: Path, data: bytes, rewrite: bool) -> bytes:
+    """Write ``data`` to ``path`` unless the file exists (a released vector never changes); its bytes."""
+    if rewrite or not path.exists():
+        path.write_bytes(data)
+    return path.read_bytes()
+
+
+def write_suite(root: Path = ROOT, rewrite: bool = False) -> dict:
+    """Write the conformance vectors not yet present (all with ``rewrite``), the manifest, and the table
+    of section 12.3 into the specification under ``root``; returns the manifest.
+
+    The manifest is always rebuilt from the files as they are: what each vector exercises is what the
+    reference decoder meets decoding it. Negative vectors are derived from the positive files on disk.
+    """
     suite, legacy = root / "conformance", root / "conformance" / "legacy"
     suite.mkdir(parents=True, exist_ok=True)
     legacy.mkdir(parents=True, exist_ok=True)
     positive, bases = [], {}
     for name in sorted(p.stem for p in (root / "vectors").glob("*.vhma")):
         path = root / "vectors" / f"{name}.vhma"
-        np.savez_compressed(legacy / f"{name}.expected.npz", **_legacy_expected(path))
+        out = legacy / f"{name}.expected.npz"
+        if rewrite or not out.exists():
+            np.savez_compressed(out, **_legacy_expected(path))
         ex = _checked(name, features(path), _LEGACY_INTENT.get(name, []))
         positive.append({"name": name, "file": f"vectors/{name}.vhma",
                          "expected": [f"vectors/{name}.expected.npz", f"conformance/legacy/{name}.expected.npz"],
                          "format": ".".join(map(str, read_container(path.read_bytes())[0])),
                          "purpose": _LEGACY_INTENT.get(name, []), "exercises": ex, "sections": sections_of(ex)})
     for v in _positive():
-        (suite / f"{v.name}.vhma").write_bytes(v.data)
-        np.savez_compressed(suite / f"{v.name}.expected.npz", **v.expected)
-        bases[v.name] = v.data
-        ex = _checked(v.name, features(suite / f"{v.name}.vhma",
-                                       v.expected["reference"] if v.reference_supplied else None), v.exercises)
+        path = suite / f"{v.name}.vhma"
+        fresh = rewrite or not path.exists()
+        bases[v.name] = _keep(path, v.data, rewrite)
+        if fresh:
+            np.savez_compressed(suite / f"{v.name}.expected.npz", **v.expected)
+        reference = v.expected["reference"] if v.reference_supplied else None
+        ex = _checked(v.name, features(path, reference), v.exercises)
         entry = {"name": v.name, "file": f"conformance/{v.name}.vhma",
-                 "expected": [f"conformance/{v.name}.expected.npz"], "format": "{}.{}".format(*SUITE_VERSION),
+                 "expected": [f"conformance/{v.name}.expected.npz"],
+                 "format": ".".join(map(str, read_container(bases[v.name])[0])),
                  "purpose": list(v.exercises), "exercises": ex, "sections": sections_of(ex)}
         if v.reference_supplied:
             entry["reference"] = "expected:reference"
         positive.append(entry)
     negative = []
-    for name, data, error, fragment, sections, what in _negative(bases):
-        (suite / f"{name}.vhma").write_bytes(data)
+    for name, data, error, fragment, sections, what in _negative(bases, root):
+        _keep(suite / f"{name}.vhma", data, rewrite)
         negative.append({"name": name, "file": f"conformance/{name}.vhma", "error": error,
                          "message": fragment, "sections": sections, "what": what})
     manifest = {
-        "format": "vhma conformance suite for format 1.2",
+        "format": "vhma conformance suite (format_spec/vhma-format.md, section 12)",
         "tolerances": TOLERANCES,
         "features": sorted(defined_features()),
         "positive": positive,
         "negative": negative,
     }
     (root / "conformance.json").write_text(json.dumps(manifest, indent=1) + "\n")
+    spec = root / "vhma-format.md"
+    if spec.exists():
+        text = spec.read_text()
+        start, end = text.find(TABLE_START), text.find(TABLE_END)
+        if 0 <= start < end:
+            spec.write_text(text[:start + len(TABLE_START)] + "\n" + spec_table(manifest) + text[end:])
     return manifest
+
+
+#: the markers around the table of section 12.3 in the specification, which :func:`write_suite` rewrites
+TABLE_START, TABLE_END = "<!-- conformance table: python -m vhma.bench.conformance --write -->", "<!-- end -->"
 
 
 def spec_table(manifest: dict) -> str:
@@ -1060,7 +1086,10 @@ def spec_table(manifest: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--write", action="store_true", help="write the suite and its manifest")
+    parser.add_argument("--write", action="store_true",
+                        help="write the vectors not yet written, the manifest and the specification's table")
+    parser.add_argument("--rewrite", action="store_true",
+                        help="also rewrite the existing vectors (never for a released version)")
     parser.add_argument("--table", action="store_true", help="print the specification's table of the suite")
     parser.add_argument("--out", type=Path, default=ROOT, help="the format_spec folder to write into")
     args = parser.parse_args(argv)
@@ -1069,7 +1098,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not args.write:
         parser.error("pass --write to write the conformance suite (or --table to print its table)")
-    manifest = write_suite(args.out)
+    manifest = write_suite(args.out, rewrite=args.rewrite)
     print(f"{len(manifest['positive'])} positive and {len(manifest['negative'])} negative vectors")
     return 0
 
