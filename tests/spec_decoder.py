@@ -116,6 +116,44 @@ class RangeDecoder:
             self.range == M64 or ((self.point - self.lower) & M64) < (1 << 33) - 1)
 
 
+class RangeEncoder:
+    """The informative encoder of section 2.4."""
+
+    def __init__(self) -> None:
+        self.lower, self.range, self.words = 0, M64, []
+
+    def _carry(self) -> None:
+        i = len(self.words) - 1
+        while True:
+            self.words[i] = (self.words[i] + 1) & 0xFFFFFFFF
+            if self.words[i]:
+                return
+            i -= 1
+
+    def encode(self, s: int, C: list[int]) -> None:
+        step = self.range >> 24
+        lower = self.lower + step * C[s]
+        if lower > M64:
+            self._carry()
+        self.lower = lower & M64
+        self.range = step * (C[s + 1] - C[s])
+        if self.range < 1 << 32:
+            self.words.append(self.lower >> 32)
+            self.lower = (self.lower << 32) & M64
+            self.range = (self.range << 32) & M64
+
+    def finish(self) -> list[int]:
+        if self.range == M64:
+            return self.words
+        point = self.lower + (1 << 32) - 1
+        if point > M64:
+            self._carry()
+        self.words.append((point & M64) >> 32)
+        while self.words and self.words[-1] == 0:
+            self.words.pop()
+        return self.words
+
+
 THRESHOLDS = [math.ldexp(math.sqrt(2.0) if r % 2 else 1.0, r // 2 - 3) for r in range(31)]
 
 

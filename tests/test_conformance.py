@@ -464,3 +464,30 @@ def test_spec_decoder_imports_nothing_of_vhma():
     assert not [n for n in names if n and n.split(".")[0] == "vhma"]
     assert {n.split(".")[0] for n in names} <= {"__future__", "hashlib", "math", "struct", "zlib", "numpy",
                                                  "zstandard", "DracoPy"}
+
+
+def test_spec_range_encoder_output_decodes_with_both_decoders():
+    """The informative encoder of section 2.4: the spec's decoder and the library's decode its output."""
+    constriction = pytest.importorskip("constriction")
+    rng = np.random.default_rng(9)
+    for trial in range(300):
+        S = int(rng.integers(2, 40))
+        weights = rng.integers(0, 60, S).astype(np.float64)
+        weights[rng.integers(S)] += 1
+        if trial % 4 == 0:  # skewed: long runs without renormalisation, carries
+            weights[:] = 0
+            weights[:2] = (1e4, 1)
+        C = spec_decoder.cdf(weights.tolist())
+        symbols = rng.choice(S, size=int(rng.integers(0, 200)), p=weights / weights.sum())
+        encoder = spec_decoder.RangeEncoder()
+        for s in symbols:
+            encoder.encode(int(s), C)
+        words = encoder.finish()
+        decoder = spec_decoder.RangeDecoder(words)
+        assert [decoder.decode(C) for _ in symbols] == symbols.tolist()
+        assert decoder.exhausted()
+        lib = constriction.stream.queue.RangeDecoder(np.array(words, dtype=np.uint32))
+        if symbols.size:
+            model = constriction.stream.model.Categorical(weights, perfect=False)
+            assert lib.decode(model, symbols.size).tolist() == symbols.tolist()
+        assert lib.maybe_exhausted()
