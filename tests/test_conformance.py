@@ -8,7 +8,9 @@ everything the specification defines, and the specification's pseudo-code decode
 * the features the manifest lists are exactly those the format's constants define, every one is
   exercised by some positive vector, and each vector exercises exactly what the manifest says (as the
   decoder meets it);
-* the specification's table of the suite (section 12.3) lists every vector with its sections;
+* the specification's table of the suite (section 12.3) lists every vector with its sections, and its
+  own tables (chunks, methods, tags, flags, modes, widths, layouts, spaces, codings) define exactly
+  the manifest's features;
 * a second decoder written from the specification alone (``tests/spec_decoder.py``: no ``vhma``
   import) decodes every positive vector and refuses every negative one with the right class;
 * a context block decoder written from the pseudo-code of sections 2.3 and 2.4 alone (no
@@ -491,3 +493,51 @@ def test_spec_range_encoder_output_decodes_with_both_decoders():
             model = constriction.stream.model.Categorical(weights, perfect=False)
             assert lib.decode(model, symbols.size).tolist() == symbols.tolist()
         assert lib.maybe_exhausted()
+
+
+def _table_after(text: str, heading: str, first_column: str) -> list[list[str]]:
+    """Rows of the first markdown table after ``heading`` whose header starts with ``first_column``."""
+    part = text[text.index(heading):]
+    lines = part.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(f"| {first_column} |"))
+    rows = []
+    for line in lines[start + 2:]:
+        if not line.startswith("|"):
+            break
+        rows.append([c.strip() for c in line.strip("|").split("|")])
+    return rows
+
+
+def test_spec_tables_define_what_the_manifest_lists():
+    """The specification's own tables, the format's constants and the manifest's features agree."""
+    text = (SPEC / "vhma-format.md").read_text()
+    features = set(MANIFEST["features"])
+    chunks = {r[0].strip("`") for r in _table_after(text, "### 2.1 Chunks", "type")}
+    assert {f"chunk:{c}" for c in chunks} == {f for f in features if f.startswith("chunk:")}
+    methods = {r[0] for r in _table_after(text, "## 4. `REFS`", "method")}
+    assert {f"refs-method:{m}" for m in methods} == {f for f in features if f.startswith("refs-method:")}
+    tags = {r[0] for r in _table_after(text, "## 5. `CONN`", "tag")}
+    assert {f"conn-tag:{t}" for t in tags} == {f for f in features if f.startswith("conn-tag:")}
+    head = {r[2]: r[3] for r in _table_after(text, "## 3. `HEAD`", "offset")}
+    bits = set(re.findall(r"bit (\d+):", head["flags"]))
+    assert {f"flag:{b}" for b in bits} == {f for f in features if f.startswith("flag:")}
+    fgrp = {r[1]: r[2] for r in _table_after(text, "## 9. `FGRP`", "size")}
+    modes = set(re.findall(r"`(\d)` [a-z]", fgrp["coefficient mode"]))
+    assert {f"coefficient-mode:{m}" for m in modes} == {f for f in features if f.startswith("coefficient-mode:")}
+    modes = set(re.findall(r"`(\d)` [a-z]|; `?(\d)`? [a-z]", fgrp["residual mode"]))
+    assert {f"residual-mode:{a or b}" for a, b in modes} == {f for f in features if f.startswith("residual-mode:")}
+    blocks = {r[1]: r[2] for r in _table_after(text, "### 2.2 Integer blocks", "size")}
+    widths = set(re.findall(r"`(\d)`", blocks["width"]))
+    assert {f"int-width:{w}" for w in widths} == {f for f in features if f.startswith("int-width:")}
+    layouts = set(re.findall(r"`(\d)`", blocks["layout"]))
+    assert {f"int-layout:{v}" for v in layouts} == {f for f in features if f.startswith("int-layout:")}
+    rbas = {r[1]: r[2] for r in _table_after(text, "### 7.2 `RBAS`", "size")}
+    assert {f"rbas-space:{v}" for v in re.findall(r"`(\d)`", rbas["space"])} == {
+        f for f in features if f.startswith("rbas-space:")}
+    coding_bits = re.findall(r"bit (\d)", rbas["coding"])
+    assert {f"rbas-coding:{v}" for v in range(1 << len(set(coding_bits)))} == {
+        f for f in features if f.startswith("rbas-coding:")}
+    cage = {r[1]: r[1] for r in _table_after(text, "## 6. `CAGE`", "size")}
+    width_row = next(k for k in cage if k.startswith("vertex width"))
+    assert {f"cage-width:{v}" for v in re.findall(r"(\d) \(", width_row)} == {
+        f for f in features if f.startswith("cage-width:")}
