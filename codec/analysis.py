@@ -17,6 +17,7 @@ the Jacobians that transfer reads).
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 
 __all__ = ["Projector", "DEFAULT_REGULARIZATION"]
 
@@ -41,21 +42,37 @@ class Projector:
     """
 
     def __init__(self, Phi: np.ndarray, reference: np.ndarray, affine_coefficients,
-                 regularization: float = DEFAULT_REGULARIZATION) -> None:
+                 regularization: float = DEFAULT_REGULARIZATION, solver: str = "svd") -> None:
         Phi = np.asarray(Phi, dtype=np.float64)
         if not regularization >= 0:
             raise ValueError("regularization must be non-negative")
+        if solver not in ("svd", "gram"):
+            raise ValueError(f"unknown solver {solver!r} (svd or gram)")
         self.Phi = Phi
         norms = np.linalg.norm(Phi, axis=0)
         norms[norms == 0] = 1.0
         scale = 1.0 / norms
-        U, s, Vt = np.linalg.svd(Phi * scale, full_matrices=False)
+        self._U = self._solve = None
+        if solver == "gram" and regularization > 0:
+            # the same Tikhonov filter from the normal equations: (A^T A + mu I)^-1 A^T, A = Phi D;
+            # mu bounds their condition number by 1 / regularization^2, so Cholesky is accurate
+            A = Phi * scale
+            gram = A.T @ A
+            evals = scipy.linalg.eigvalsh(gram)
+            # (the smallest eigenvalues are only known to rounding: the condition number is then a
+            # lower estimate, saturating near 1 / sqrt(eps))
+            s = np.sqrt(np.maximum(evals[::-1], np.finfo(float).eps * max(float(evals[-1]), 1e-300)))
+            mu = (regularization * s[0]) ** 2
+            gram[np.diag_indices_from(gram)] += mu
+            self._solve = (scipy.linalg.cho_factor(gram), A, scale)
+        else:
+            U, s, Vt = np.linalg.svd(Phi * scale, full_matrices=False)
+            mu = (regularization * s[0]) ** 2
+            with np.errstate(divide="ignore"):
+                filt = np.where(s > 1e-12 * s[0], s / (s * s + mu), 0.0)
+            self._U = U
+            self._right = (Vt.T * filt) * scale[:, None]  # D V diag(filter)  (a, a)
         self.singular_values = s
-        mu = (regularization * s[0]) ** 2
-        with np.errstate(divide="ignore"):
-            filt = np.where(s > 1e-12 * s[0], s / (s * s + mu), 0.0)
-        self._U = U
-        self._right = (Vt.T * filt) * scale[:, None]  # D V diag(filter)  (a, a)
         self.regularization = regularization
         # affine part: least squares of [p 1] -> P, mapped to coefficients linearly
         m = reference.shape[0]
@@ -77,5 +94,9 @@ class Projector:
         Aff = (self._affine_solve @ flat).reshape(4, F, 3)
         W_aff = np.stack([self._affine_coefficients(Aff[:3, f].T, Aff[3, f]) for f in range(F)])  # (F, a, 3)
         residual = flat - self.Phi @ np.transpose(W_aff, (1, 0, 2)).reshape(-1, 3 * F)
-        dW = self._right @ (self._U.T @ residual)
+        if self._solve is not None:
+            factor, A, scale = self._solve
+            dW = scipy.linalg.cho_solve(factor, A.T @ residual) * scale[:, None]
+        else:
+            dW = self._right @ (self._U.T @ residual)
         return W_aff + np.transpose(dW.reshape(-1, F, 3), (1, 0, 2))

@@ -37,7 +37,8 @@ from .header import (
     unpack_gidx,
     unpack_qpar,
 )
-from .quantize import DetailModel, LowRankModel, bcc_points, earlier_neighbours
+from .quantize import DetailModel, LowRankModel, earlier_neighbours
+from .reconstruct import Reconstructor
 from .refshape import Connectivity, decode_connectivity, decode_reference
 from .sequence import Sequence
 
@@ -172,6 +173,7 @@ class VhmaFile:
         self._basis: HarmonicBasis | None = None
         self._phi: np.ndarray | None = None
         self._w_id: np.ndarray | None = None
+        self._recon: Reconstructor | None = None
         self._lr_positions: tuple[np.ndarray, np.ndarray] | None = None
         self._cache = cache
 
@@ -214,6 +216,9 @@ class VhmaFile:
         jac = meta.get("jacobian_error")
         if jac is not None and (isinstance(jac, bool) or not isinstance(jac, int | float) or not math.isfinite(jac)):
             raise CorruptDataError("meta: 'jacobian_error' must be a finite number")
+        effort = meta.get("effort", 9)
+        if isinstance(effort, bool) or not isinstance(effort, int) or not 1 <= effort <= 9:
+            raise CorruptDataError("meta: 'effort' must be an integer in 1..9")
         if not isinstance(meta.get("metadata", {}), dict):
             raise CorruptDataError("meta: 'metadata' must be an object")
 
@@ -333,45 +338,31 @@ class VhmaFile:
         k, res = self._decode_group_ints(g, want_residuals)
         return self._coefficients_of(k), res
 
+    def _reconstructor(self) -> Reconstructor:
+        """The one reconstruction routine (:mod:`vhma.reconstruct`), shared with the encoder's closed loop."""
+        if self._recon is None:
+            h = self.header
+            self._recon = Reconstructor(self.basis_matrix, self._identity(), self._steps, self._low_rank,
+                                        self._detail, h.residual_step, bool(h.flags & FLAG_BCC_RESIDUALS))
+        return self._recon
+
     def _low_rank_positions(self) -> tuple[np.ndarray, np.ndarray]:
         """``Phi`` applied to the low-rank model once: base (m, 3) and components (r, m*3)."""
         if self._lr_positions is None:
-            model = self._low_rank
-            Phi = self.basis_matrix
-            with np.errstate(all="ignore"):  # a hostile CBAS may overflow: refused just below
-                base = Phi @ (self._identity() + model.mean * self._steps)
-                comps = np.einsum("ma,rak->rmk", Phi, model.basis * self._steps) * model.weight_step
+            base, comps = self._reconstructor().factored()  # a hostile CBAS may overflow: refused here
             if not (np.all(np.isfinite(base)) and np.all(np.isfinite(comps))):
                 raise CorruptDataError("CBAS: the low-rank model's positions are not finite")
-            self._lr_positions = (base, comps.reshape(model.rank, -1))
+            self._lr_positions = (base, comps)
         return self._lr_positions
 
     def _frames_of_group(self, g: int) -> np.ndarray:
         k, res = self._decode_group_ints(g)
-        n = k.shape[0]
+        recon = self._reconstructor()
         if self._low_rank is not None:
-            # one (n x r) (r x 3m) product: the basis was applied to the model's components at start-up
-            base, comps = self._low_rank_positions()
-            with np.errstate(all="ignore"):
-                out = (k.astype(np.float64) @ comps).reshape(n, self.n_points, 3)
-                out += base
+            self._low_rank_positions()  # checked once
         else:
-            W = self._coefficients_of(k)
-            Phi = self.basis_matrix
-            with np.errstate(all="ignore"):
-                # one GEMM for the whole group: (m, a) @ (a, 3n)
-                out = (Phi @ W.transpose(1, 0, 2).reshape(Phi.shape[1], 3 * n)).reshape(self.n_points, n, 3)
-                out = np.ascontiguousarray(out.transpose(1, 0, 2))
-        if self._detail is not None:
-            f0 = g * self.header.frames_per_group
-            with np.errstate(all="ignore"):
-                out += self._detail.positions(f0, f0 + n)
-        if res is not None:
-            step = self.header.residual_step
-            bcc = bool(self.header.flags & FLAG_BCC_RESIDUALS)
-            with np.errstate(all="ignore"):
-                for t in range(n):  # frame by frame keeps the float temporaries small
-                    out[t] += bcc_points(res[t], step) if bcc else res[t] * step
+            self._coefficients_of(k)  # refuses coefficients beyond the format's magnitudes
+        out = recon.frames(k, res, g * self.header.frames_per_group)
         if not np.all(np.isfinite(out)):  # hostile coefficients or residuals overflowed
             raise CorruptDataError(f"FGRP {g}: decoded positions are not finite")
         return out
@@ -456,6 +447,8 @@ class VhmaFile:
             "format_version": f"{self.version[0]}.{self.version[1]}",
             "decoder_format_version": f"{FORMAT_MAJOR}.{FORMAT_MINOR}",
             "encoder": (self.meta or {}).get("encoder"),
+            # levels below 9 are recorded; files without one were written by the exhaustive search
+            "effort": (self.meta or {}).get("effort", 9) if self.meta is not None else None,
             "frames": F,
             "points": m,
             "faces": None if self.faces is None else int(self.faces.shape[0]),

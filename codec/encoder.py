@@ -25,6 +25,9 @@ from .atomic import atomic_write
 from .basis import HarmonicBasis
 from .cage import Cage
 from .container import write_container
+from .context_coding import MAX_ROWS
+from .encode_options import DEFAULT_EFFORT, MAX_EFFORT, EncodeOptions
+from .encode_search import entropy_bytes, estimate_residual_bytes, search_detail_modelled
 from .entropy import encode_ints
 from .errors import CorruptDataError, InvalidInputError, OutsideCageError
 from .geometry import bounding_box_diagonal
@@ -34,7 +37,6 @@ from .header import (
     FLAG_BCC_RESIDUALS,
     FLAG_EXTERNAL_REFERENCE,
     FLAG_RESIDUALS,
-    MAX_FRAMES_PER_GROUP,
     MAX_MAGNITUDE,
     RESIDUALS_ABSOLUTE,
     RESIDUALS_DELTA,
@@ -53,12 +55,13 @@ from .quantize import (
     TRAJECTORY_SPACE,
     DetailFitter,
     DetailModel,
-    bcc_points,
+    LowRankModel,
     bcc_quantize,
     earlier_neighbours,
     fit_low_rank,
     quantize_error_feedback,
 )
+from .reconstruct import Reconstructor
 from .refshape import Connectivity, encode_connectivity, encode_reference
 from .sequence import Sequence
 
@@ -120,6 +123,8 @@ class EncodeReport:
     reference: dict = field(default_factory=dict)
     #: with ``vertex_order="coder"``, the input index of each stored point (None: input order kept)
     point_order: np.ndarray | None = None
+    #: the effort level (1 fastest .. 9 most thorough)
+    effort: int = MAX_EFFORT
 
     def to_dict(self) -> dict:
         """JSON-ready fields (``point_order`` becomes a flag, ``reordered``)."""
@@ -187,7 +192,8 @@ def _check_magnitudes(seq: Sequence) -> None:
         raise InvalidInputError(f"fps {seq.fps} is outside {1 / MAX_MAGNITUDE:g}..{MAX_MAGNITUDE:g}")
 
 
-def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | None) -> Cage:
+def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | None,
+                  resolution: int | None = None) -> Cage:
     if isinstance(cage, Cage):
         return cage
     if isinstance(cage, str | PathLike):
@@ -202,6 +208,10 @@ def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | 
     # for encode and transfer)
     from .transfer import target_cage_for
 
+    if resolution is not None:  # a coarser envelope grid than the generator's default (lower efforts)
+        default = int(np.clip(7.0 * np.sqrt(max_faces), 90, 220))
+        if resolution < default:
+            return target_cage_for(shape, max_faces=max_faces, resolution=resolution)
     return target_cage_for(shape, max_faces=max_faces)
 
 
@@ -248,9 +258,9 @@ CAGE_DRACO_BITS = (14, 16)
 
 
 def _draco_cage(cage: Cage, reference: np.ndarray, backend: str | None):
-    """``(cage, basis, CAGE payload)`` with the cage as a Draco mesh where that keeps it valid and every
-    reference point inside (chicken-crossing: 903 B against 2424 B of exact float32 vertices); None
-    where it does not.
+    """``(cage, basis, CAGE payload, basis values at the reference)`` with the cage as a Draco mesh
+    where that keeps it valid and every reference point inside (chicken-crossing: 903 B against
+    2424 B of exact float32 vertices); None where it does not.
 
     The basis is evaluated on the decoded cage, so the error bound is unaffected.
     """
@@ -267,8 +277,9 @@ def _draco_cage(cage: Cage, reference: np.ndarray, backend: str | None):
         except InvalidInputError:
             continue
         basis = HarmonicBasis(stored, backend=backend)
-        if basis.inside(reference).all():
-            return stored, basis, pack_cage_draco(stored.n_vertices, stored.n_faces, data)
+        Phi = basis.values(reference)
+        if _inside(Phi, stored.n_vertices).all():
+            return stored, basis, pack_cage_draco(stored.n_vertices, stored.n_faces, data), Phi
     return None
 
 
@@ -281,9 +292,18 @@ def fallback_cage(points: np.ndarray, divisions: int = 4) -> Cage:
     return box_cage(lo - pad, hi + pad, divisions)
 
 
-def check_inside(basis: HarmonicBasis, points: np.ndarray, what: str = "points") -> None:
-    """Raise :class:`OutsideCageError` naming how many and which points are not strictly inside."""
-    inside = basis.inside(points)
+def _inside(values: np.ndarray, n_vertices: int) -> np.ndarray:
+    """:meth:`HarmonicBasis.inside` from the basis values: the vertex functions sum above 0.5."""
+    return values[:, :n_vertices].sum(axis=1) > 0.5
+
+
+def check_inside(basis: HarmonicBasis, points: np.ndarray, what: str = "points",
+                 values: np.ndarray | None = None) -> None:
+    """Raise :class:`OutsideCageError` naming how many and which points are not strictly inside.
+
+    ``values`` (the basis at ``points``, where already evaluated) spares a second evaluation.
+    """
+    inside = basis.inside(points) if values is None else _inside(values, basis.cage.n_vertices)
     if not inside.all():
         bad = np.flatnonzero(~inside)
         first = ", ".join(f"{int(i)} at {np.array2string(points[i], precision=4)}" for i in bad[:3])
@@ -337,6 +357,7 @@ def encode(
     vertex_order: str = "input",
     cage_coding: str = "auto",
     level: int = 19,
+    effort: int = DEFAULT_EFFORT,
     provenance: dict | None = None,
     backend: str | None = None,
 ) -> EncodeReport:
@@ -393,6 +414,12 @@ def encode(
         (float32 where exact).
     level : int
         zstd compression level.
+    effort : int
+        1 (fastest) .. 9 (most thorough), as zstd's and Draco's levels. 9 codes every candidate
+        (coefficient steps, coefficient models, residual models) and keeps the smallest file; 1-8
+        estimate candidates' sizes from their integers' entropy and code only the best, with a
+        cheaper cage grid and analysis at the lower levels (:mod:`vhma.encode_options`). Recorded
+        in the file's ``meta`` (levels below 9).
     provenance : dict, optional
         JSON-serialisable provenance stored in an ancillary ``prov`` chunk.
     backend : str, optional
@@ -403,85 +430,128 @@ def encode(
     EncodeReport
     """
     t_start = time.perf_counter()
+    options = EncodeOptions(
+        max_error=max_error, cage_faces=cage_faces, residuals=residuals, frames_per_group=frames_per_group,
+        external_reference=external_reference, reference_bits=reference_bits, reference_coding=reference_coding,
+        coefficient_step=coefficient_step, regularization=regularization, coefficient_model=coefficient_model,
+        residual_lattice=residual_lattice, residual_model=residual_model, vertex_order=vertex_order,
+        cage_coding=cage_coding, level=level, effort=effort, backend=backend)
+    timings: dict = {}
+    t = time.perf_counter()
     seq = _sequence_from(seq)
     seq.validate_finite()
     _check_magnitudes(seq)
+    timings["input"] = time.perf_counter() - t
+    prep, point_order = _prepare(seq, cage, options, provenance, timings, t_start)
+    bound = prep.bound
+    if bound is not None:
+        base_steps = [options.coefficient_step or r * bound for r in options.policy.step_ratios]
+    else:
+        base_steps = [options.coefficient_step or COEFFICIENT_STEP_NO_RESIDUALS * prep.diagonal]
+    for step in base_steps:
+        if not (math.isfinite(step) and step > 0):
+            raise InvalidInputError(f"coefficient step must be positive, got {step}")
+    if bound is None or options.coefficient_step is not None:
+        base_steps = base_steps[:1]
+    # rate-distortion choice of the coefficient step: code with each candidate, keep the smallest file;
+    # the rest-pose candidate does not depend on the step: tried with the first only
+    best = None
+    for i, step in enumerate(base_steps):
+        coded = _write(prep, options, step, try_rest=(i == 0))
+        if best is None or len(coded.data) < len(best.data):
+            best = coded
+    t = time.perf_counter()
+    with atomic_write(Path(path)) as fh:
+        fh.write(best.data)
+    timings["write"] = time.perf_counter() - t
+    report = best.report
+    report.path = str(Path(path))
+    report.point_order = point_order
+    report.encode_seconds = time.perf_counter() - t_start
+    report.timings = dict(timings)
+    return report
+
+
+@dataclass
+class _Prepared:
+    """What every candidate coding shares: the input in the file's point order, the coded reference,
+    the cage and its basis at the decoded reference, and the harmonic fit of every frame."""
+
+    seq: Sequence
+    reference: np.ndarray
+    refs_payload: bytes
+    ref_stats: dict
+    conn: Connectivity
+    cage: Cage
+    basis: HarmonicBasis
+    Phi: np.ndarray
+    projector: Projector | None
+    W: np.ndarray
+    bound: float | None
+    G: int
+    diagonal: float
+    cage_chunk: bytes | None
+    provenance: dict | None
+    external_reference: bool
+    timings: dict
+    t_start: float
+
+
+@dataclass
+class _Coded:
+    """One complete file: its bytes and its report."""
+
+    report: EncodeReport
+    data: bytes
+
+
+def _timed(timings: dict, key: str, t0: float) -> float:
+    """Add the time since ``t0`` to ``timings[key]``; returns now."""
+    now = time.perf_counter()
+    timings[key] = timings.get(key, 0.0) + now - t0
+    return now
+
+
+def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: dict, t_start: float):
+    """``(_Prepared, point order)``: reference coding, cage, basis and analysis."""
     frames = seq.frames
     F, m, _ = frames.shape
-    if not 1 <= int(frames_per_group) <= MAX_FRAMES_PER_GROUP:
-        raise InvalidInputError(f"frames per group must be in 1..{MAX_FRAMES_PER_GROUP}, got {frames_per_group}")
-    G = min(int(frames_per_group), F)
+    G = min(int(options.frames_per_group), F)
     diagonal = bounding_box_diagonal(frames)  # percentages are of the frames' box, as metrics report them
     if not diagonal >= 1 / MAX_MAGNITUDE:
         raise InvalidInputError("the sequence has zero extent (all points coincide)")
-    timings: dict = {}
+    policy = options.policy
 
     # reference shape: what the decoder will see
     t = time.perf_counter()
-    method = "external" if external_reference else reference_coding
-    bound = parse_error_bound(max_error, diagonal) if residuals else None
+    method = "external" if options.external_reference else options.reference_coding
+    bound = parse_error_bound(options.max_error, diagonal) if options.residuals else None
+    reference_bits = options.reference_bits
     if reference_bits is None:
-        reference_bits = reference_bits_for(seq.reference, bound) if residuals else 16
+        reference_bits = reference_bits_for(seq.reference, bound) if options.residuals else 16
     refs_payload, reference, conn, ref_stats, seq, point_order = _code_reference(
-        seq, method, reference_bits, vertex_order)
-    frames = seq.frames
-    timings["reference"] = time.perf_counter() - t
+        seq, method, reference_bits, options.vertex_order)
+    t = _timed(timings, "reference", t)
 
     # cage and basis
-    t = time.perf_counter()
-    cage_obj = _single_precision(_resolve_cage(cage, seq, reference, cage_faces))
-    timings["cage"] = time.perf_counter() - t
-    t = time.perf_counter()
-    if cage_coding not in ("auto", "exact"):
-        raise InvalidInputError(f"unknown cage coding '{cage_coding}' (auto or exact)")
-    compact = _draco_cage(cage_obj, reference, backend) if cage_coding == "auto" else None
+    cage_obj = _single_precision(_resolve_cage(cage, seq, reference, options.cage_faces, policy.cage_resolution))
+    t = _timed(timings, "cage", t)
+    compact = _draco_cage(cage_obj, reference, options.backend) if options.cage_coding == "auto" else None
     if compact is not None:
-        cage_obj, basis, cage_chunk = compact
+        cage_obj, basis, cage_chunk, Phi = compact
     else:
-        basis, cage_chunk = HarmonicBasis(cage_obj, backend=backend), None
-        check_inside(basis, reference, "reference points")
-    Phi = basis.values(reference)
-    timings["basis"] = time.perf_counter() - t
+        basis, cage_chunk = HarmonicBasis(cage_obj, backend=options.backend), None
+        Phi = basis.values(reference)
+        check_inside(basis, reference, "reference points", Phi)
+    t = _timed(timings, "basis", t)
 
     # analysis
-    t = time.perf_counter()
-    projector = Projector(Phi, reference, basis.affine_coefficients, regularization)
-    W = projector.solve_frames(frames)
-    timings["analysis"] = time.perf_counter() - t
-
-    if residuals:
-        base_step = coefficient_step or COEFFICIENT_STEP_RATIOS[0] * bound
-    else:
-        base_step = coefficient_step or COEFFICIENT_STEP_NO_RESIDUALS * diagonal
-    if coefficient_model not in ("auto", "direct", "low-rank"):
-        raise InvalidInputError(f"unknown coefficient model '{coefficient_model}' (auto, direct, low-rank)")
-    if not (math.isfinite(base_step) and base_step > 0):
-        raise InvalidInputError(f"coefficient step must be positive, got {base_step}")
-    args = (path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound)
-    rest = (G, diagonal, level, provenance, external_reference, timings, t_start, coefficient_model,
-            residual_lattice)
-    if isinstance(residual_model, bool) or not (
-            residual_model in ("auto", "none") or (isinstance(residual_model, int) and 0 <= residual_model <= 1024)):
-        raise InvalidInputError(f"unknown residual model {residual_model!r} (auto, none or a rank 0..1024)")
-    detail = residual_model != "none" and (residual_model if isinstance(residual_model, int) else True)
-    if bound is None or coefficient_step is not None:
-        report = _write(*args, base_step, *rest, detail_model=detail, cage_chunk=cage_chunk)
-        report.point_order = point_order
-        return report
-    # rate-distortion choice of the coefficient step: code with each candidate, keep the smallest file
-    best = None
-    memo: dict = {}
-    for ratio in COEFFICIENT_STEP_RATIOS:
-        report, data = _write(*args, ratio * bound, *rest, dry_run=True, detail_model=detail, memo=memo,
-                              cage_chunk=cage_chunk)
-        if best is None or len(data) < len(best[1]):
-            best = (report, data)
-    report, data = best
-    with atomic_write(Path(path)) as fh:
-        fh.write(data)
-    report.point_order = point_order
-    report.encode_seconds = time.perf_counter() - t_start
-    return report
+    projector = Projector(Phi, reference, basis.affine_coefficients, options.regularization, policy.analysis)
+    W = projector.solve_frames(seq.frames)
+    _timed(timings, "analysis", t)
+    prep = _Prepared(seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
+                     G, diagonal, cage_chunk, provenance, options.external_reference, timings, t_start)
+    return prep, point_order
 
 
 def encode_coefficients(
@@ -518,6 +588,8 @@ def encode_coefficients(
         raise InvalidInputError(f"coefficients must have shape (F, {cage.n_functions}, 3), got {W.shape}")
     if not np.all(np.isfinite(W)):
         raise InvalidInputError("coefficients hold non-finite values")
+    options = EncodeOptions(residuals=False, frames_per_group=frames_per_group, reference_bits=reference_bits,
+                            level=level, effort=MAX_EFFORT, backend=backend)
     timings: dict = {}
     refs_payload, reference, conn, ref_stats, template, _ = _code_reference(template, "auto", reference_bits)
     basis = HarmonicBasis(cage, backend=backend)
@@ -528,8 +600,13 @@ def encode_coefficients(
     diagonal = bounding_box_diagonal(frames) or 1.0
     base_step = coefficient_step or COEFFICIENT_STEP_NO_RESIDUALS * diagonal
     G = min(int(frames_per_group), W.shape[0])
-    return _write(path, seq, reference, refs_payload, ref_stats, conn, cage, basis, Phi, None, W, None,
-                  base_step, G, diagonal, level, provenance, False, timings, t_start)
+    prep = _Prepared(seq, reference, refs_payload, ref_stats, conn, cage, basis, Phi, None, W, None, G, diagonal,
+                     None, provenance, False, timings, t_start)
+    coded = _write(prep, options, base_step)
+    with atomic_write(Path(path)) as fh:
+        fh.write(coded.data)
+    coded.report.path = str(Path(path))
+    return coded.report
 
 
 @dataclass
@@ -582,9 +659,14 @@ def _lattice_ints(R: np.ndarray, step: float, bcc: bool) -> np.ndarray:
     return bcc_quantize(R, step) if bcc else np.round(R / step).astype(np.int64)
 
 
-def _residual_block(r: np.ndarray, level: int) -> tuple[int, bytes]:
+def _residual_block(r: np.ndarray, level: int, estimate: bool = False) -> tuple[int, bytes]:
     """``(residual mode, integer block)`` of a group's lattice integers: absolute or temporal delta,
-    the smaller."""
+    the smaller (with ``estimate``, the one of smaller order-0 entropy, coded alone)."""
+    if estimate and r.shape[0] >= 2:
+        delta = np.diff(r, axis=0, prepend=0)
+        if entropy_bytes(delta) < entropy_bytes(r):
+            return RESIDUALS_DELTA, encode_ints(delta, level)
+        return RESIDUALS_ABSOLUTE, encode_ints(r, level)
     absolute = encode_ints(r, level)
     if r.shape[0] < 2:
         return RESIDUALS_ABSOLUTE, absolute
@@ -597,45 +679,49 @@ def _residual_step(bound: float, margin: float, bcc: bool) -> float:
     return (bound - margin) / (BCC_COVERING_RADIUS if bcc else math.sqrt(3.0) / 2.0)
 
 
-def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertices, diagonal, level,
-                  show_progress, factored_scale: float = 0.0, bcc: bool = True,
-                  detail: DetailModel | None = None, neighbours=None) -> _Streams:
-    """Residuals against exactly what the decoder reconstructs (closed loop), all groups.
+def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level: int, show_progress: bool,
+                  bcc: bool = True, detail: DetailModel | None = None, neighbours=None,
+                  estimate_blocks: bool = False) -> _Streams:
+    """Residuals against exactly what the decoder reconstructs (closed loop, :mod:`vhma.reconstruct`),
+    all groups.
 
-    ``factored_scale`` bounds the magnitude of the terms the decoder sums when it evaluates a
-    low-rank model in factored form (its rounding joins the margin); ``detail`` is the residual
-    trajectory model (``RBAS``) added to the harmonic map before the lattice residuals.
+    ``cand.factored`` bounds the magnitude of the terms the decoder sums when it evaluates a low-rank
+    model in factored form, and ``detail`` (the residual trajectory model, ``RBAS``) adds its own: both
+    join the precision margin that covers other machines and backends. ``estimate_blocks`` picks a
+    group's residual mode (absolute or delta) by entropy instead of coding both.
     """
+    frames, bound, G = prep.seq.frames, prep.bound, prep.G
     F = frames.shape[0]
+    W_hat = cand.W_hat
     residual_step = margin = 0.0
     if bound is not None:
-        margin = _precision_margin(Phi, W_hat, frames, n_vertices, diagonal)
-        margin += 256 * np.finfo(float).eps * factored_scale
+        margin = _precision_margin(prep.Phi, W_hat, frames, prep.cage.n_vertices, prep.diagonal)
+        margin += 256 * np.finfo(float).eps * cand.factored
         if detail is not None:
             margin += 256 * np.finfo(float).eps * detail.scale()
         if margin >= 0.5 * bound:
             raise InvalidInputError(
                 f"error bound {bound:g} is too small for float64 at this scale (margin {margin:g})")
         residual_step = _residual_step(bound, margin, bcc)
-    coef_mode = COEFFICIENTS_LOW_RANK if mode == "low-rank" else COEFFICIENTS_DIRECT
+    recon.detail = detail
+    recon.residual_step = residual_step
+    recon.bcc = bcc
+    coef_mode = COEFFICIENTS_LOW_RANK if cand.mode == "low-rank" else COEFFICIENTS_DIRECT
     payloads = []
     max_err = sq_err = 0.0
     with _progress(F if show_progress else 0, "encode") as bar:
         for g in range(-(-F // G)):
             f0, f1 = g * G, min(F, (g + 1) * G)
-            coef_block = encode_ints(np.diff(coef_ints[f0:f1], axis=0, prepend=0), level)
-            approx = np.einsum("ma,fak->fmk", Phi, W_hat[f0:f1])
-            if detail is not None:
-                approx += detail.positions(f0, f1)
+            coef_block = encode_ints(np.diff(cand.ints[f0:f1], axis=0, prepend=0), level)
+            recon_g = recon.modelled(cand.ints[f0:f1], f0)
             if bound is not None:
-                r = _lattice_ints(frames[f0:f1] - approx, residual_step, bcc)
-                recon = approx + (bcc_points(r, residual_step) if bcc else r * residual_step)
-                res_mode, block = _residual_block(r, level)
+                r = _lattice_ints(frames[f0:f1] - recon_g, residual_step, bcc)
+                recon.add_residuals(recon_g, r)
+                res_mode, block = _residual_block(r, level, estimate_blocks)
                 payload = pack_fgrp_prefix(g, res_mode, coef_mode) + coef_block + block
             else:
-                recon = approx
                 payload = pack_fgrp_prefix(g, RESIDUALS_NONE, coef_mode) + coef_block
-            err = np.linalg.norm(recon - frames[f0:f1], axis=2)
+            err = np.linalg.norm(recon_g - frames[f0:f1], axis=2)
             max_err = max(max_err, float(err.max()))
             sq_err += float((err**2).sum())
             payloads.append(payload)
@@ -643,7 +729,7 @@ def _code_streams(mode, Phi, frames, W_hat, coef_ints, cbas, bound, G, n_vertice
     if bound is not None and max_err > bound - 0.5 * margin:
         raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
     rbas = detail.pack(level, neighbours) if detail is not None else None
-    return _Streams(mode, W_hat, payloads, cbas, residual_step, margin, max_err, sq_err, rbas, detail)
+    return _Streams(cand.mode, W_hat, payloads, cand.cbas, residual_step, margin, max_err, sq_err, rbas, detail)
 
 
 #: ranks of the residual trajectory model tried first (then refined around the best)
@@ -762,105 +848,194 @@ def _check_detail_round_trip(rbas: bytes, detail: DetailModel, m: int, F: int, n
         raise RuntimeError("internal error: the residual model does not decode to what was coded")
 
 
-def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
-           base_step, G, diagonal, level, provenance, external_reference, timings, t_start,
-           coefficient_model: str = "auto", residual_lattice: str = "bcc", dry_run: bool = False,
-           detail_model: bool | int = True, memo: dict | None = None, cage_chunk: bytes | None = None):
-    """Code and write the file; with ``dry_run`` return ``(report, bytes)`` and write nothing."""
-    frames = seq.frames
-    F, m, _ = frames.shape
-    a = cage_obj.n_functions
-    t = time.perf_counter()
+@dataclass
+class _Candidate:
+    """One quantized coefficient stream: a candidate for the file."""
+
+    mode: str  # direct, low-rank or rest
+    W_hat: np.ndarray  # (F, a, 3) what the decoder's coefficients are
+    ints: np.ndarray  # coefficient integers (direct k, or low-rank weights)
+    cbas: bytes | None
+    factored: float  # magnitude of the terms the factored low-rank evaluation sums
+    low_rank: LowRankModel | None = None
+
+
+def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: bool,
+                            level: int):
+    """``(exponents, steps, W_id, candidates)``: the quantized coefficient streams to choose from."""
+    W, Phi, basis = prep.W, prep.Phi, prep.basis
+    F = W.shape[0]
+    a = prep.cage.n_functions
+    policy = options.policy
     exponents = _coefficient_exponents(Phi)
     steps = coefficient_steps(base_step, exponents)[:, None]  # (a, 1)
     W_id = basis.affine_coefficients(np.eye(3), np.zeros(3))
     Z = (W - W_id) / steps
     if np.abs(Z).max(initial=0) >= 2**52:
         raise InvalidInputError("coefficients too large for the chosen step (coordinates far beyond the cage?)")
-    candidates = []
+    candidates: list[_Candidate] = []
     Phi_steps = Phi * steps[:, 0]
-    if residual_lattice not in ("bcc", "cube"):
-        raise InvalidInputError(f"unknown residual lattice '{residual_lattice}' (bcc or cube)")
-    bcc = residual_lattice == "bcc"
-    if coefficient_model in ("auto", "direct"):
+    model_choice = options.coefficient_model
+    if model_choice == "direct" or (model_choice == "auto" and "direct" in policy.models):
         flat = quantize_error_feedback(Z.transpose(1, 0, 2).reshape(a, -1), Phi_steps)
         k = flat.reshape(a, F, 3).transpose(1, 0, 2)
-        candidates.append(("direct", W_id + k * steps, k, None, 0.0))
-    if coefficient_model in ("auto", "low-rank"):
+        candidates.append(_Candidate("direct", W_id + k * steps, k, None, 0.0))
+    if model_choice == "low-rank" or (model_choice == "auto" and "low-rank" in policy.models):
         fitted = fit_low_rank(Z, Phi_steps)
         if fitted is not None:
             model, weights = fitted
             W_lr = W_id + model.reconstruct(weights) * steps
             comps = np.abs(np.einsum("ma,rak->rmk", Phi, model.basis * steps)).reshape(model.rank, -1)
             factored = float((np.abs(weights) * model.weight_step @ comps).max())
-            candidates.append(("low-rank", W_lr, weights, model.pack(level), factored))
-        elif coefficient_model == "low-rank":
+            candidates.append(_Candidate("low-rank", W_lr, weights, model.pack(level), factored, model))
+        elif model_choice == "low-rank":
             raise InvalidInputError("a low-rank coefficient model does not apply to so few frames")
-    if (coefficient_model == "auto" and bound is not None and detail_model is True and F >= REST_MIN_FRAMES
-            and not (memo or {}).get("rest_tried")):
-        if memo is not None:  # it does not depend on the coefficient step: one try per encode
-            memo["rest_tried"] = True
+    if (model_choice == "auto" and "rest" in policy.models and prep.bound is not None
+            and options.detail_model is True and F >= REST_MIN_FRAMES and try_rest):
         # the rest pose alone (all coefficient integers zero), every motion left to the residual
         # trajectory model: a PCA of the sequence, which long low-rank sequences can favour
-        candidates.append(("rest", np.broadcast_to(W_id, W.shape), np.zeros(W.shape, dtype=np.int64), None, 0.0))
-    timings["quantize"] = time.perf_counter() - t
-    t = time.perf_counter()
+        candidates.append(_Candidate("rest", np.broadcast_to(W_id, W.shape), np.zeros(W.shape, dtype=np.int64),
+                                     None, 0.0))
+    return exponents, steps, W_id, candidates
+
+
+def _forced_detail(remainder: np.ndarray, rank: int, bound: float, bcc: bool, level: int, neighbours):
+    """The residual model at a forced rank (None where a decoder would refuse it)."""
+    detail = DetailFitter(remainder).fit(rank, SHAPE_STEP_FRACTIONS[0] * _residual_step(bound, 0.0, bcc))
+    detail.choose_coding(level, neighbours)
+    return detail if detail.within_bounds(len(detail.pack(level, neighbours))) else None
+
+
+def _search_streams_exhaustive(prep, options, candidates, recons, neighbours, bcc, level) -> list[_Streams]:
+    """Effort 9: every candidate coded in full, its residual model searched by coding (the smallest wins)."""
+    frames, bound, G = prep.seq.frames, prep.bound, prep.G
+    detail_model = options.detail_model
     streams = []
-    neighbours = earlier_neighbours(m, seq.faces, seq.tets) if bound is not None and detail_model is not False \
-        else None
-    for i, (mode, W_hat, ints, cbas, factored) in enumerate(candidates):
+    for i, (cand, recon) in enumerate(zip(candidates, recons, strict=True)):
         detail = None
         if bound is not None and detail_model is not False:
-            remainder = frames - np.einsum("ma,fak->fmk", Phi, W_hat)
+            # (the search's input as it always was: today's sizes stay reachable byte for byte)
+            remainder = frames - np.einsum("ma,fak->fmk", prep.Phi, cand.W_hat)
             if detail_model is True:
                 detail = _search_detail(remainder, bound, G, bcc, level, neighbours)
             else:  # a forced rank
-                rank = int(detail_model)
-                detail = DetailFitter(remainder).fit(
-                    rank, SHAPE_STEP_FRACTIONS[0] * _residual_step(bound, 0.0, bcc))
-                detail.choose_coding(level, neighbours)
-                if not detail.within_bounds(len(detail.pack(level, neighbours))):
-                    detail = None
+                detail = _forced_detail(remainder, int(detail_model), bound, bcc, level, neighbours)
             del remainder
-        streams.append(_code_streams(mode, Phi, frames, W_hat, ints, cbas, bound, G, cage_obj.n_vertices,
-                                     diagonal, level, show_progress=(i == 0), factored_scale=factored, bcc=bcc,
-                                     detail=detail, neighbours=neighbours))
+        streams.append(_code_streams(prep, cand, recon, level, show_progress=(i == 0), bcc=bcc, detail=detail,
+                                     neighbours=neighbours))
+    return streams
+
+
+def _search_streams_modelled(prep, options, candidates, recons, neighbours, bcc, level) -> list[_Streams]:
+    """Effort 1-8: every candidate's size estimated (:mod:`vhma.encode_search`), the best few coded."""
+    frames, bound, G = prep.seq.frames, prep.bound, prep.G
+    policy = options.policy
+    detail_model = options.detail_model
+    ranked = []  # (estimated bytes, candidate index, residual model)
+    for i, (cand, recon) in enumerate(zip(candidates, recons, strict=True)):
+        coef = sum(len(encode_ints(np.diff(cand.ints[f0:f0 + G], axis=0, prepend=0), _SEARCH_LEVEL))
+                   for f0 in range(0, cand.ints.shape[0], G)) + (len(cand.cbas) if cand.cbas else 0)
+        if bound is None:
+            ranked.append((coef, i, None))
+            continue
+        remainder = frames - _modelled_frames(recon, cand.ints, G)
+        step = _residual_step(bound, 0.0, bcc)
+        if detail_model is True:
+            base, found = search_detail_modelled(remainder, step, G, bcc, policy, neighbours)
+            ranked += [(coef + base, i, None)] + [(coef + est, i, model) for est, model in found]
+        elif detail_model is False:
+            ranked.append((coef + estimate_residual_bytes(remainder, step, G, bcc), i, None))
+        else:
+            ranked.append((coef, i, _forced_detail(remainder, int(detail_model), bound, bcc, level, neighbours)))
+        del remainder
+    ranked.sort(key=lambda r: r[0])
+    streams = []
+    for n, (_, i, detail) in enumerate(ranked[:max(1, policy.coded_candidates)]):
+        if detail is not None and detail_model is True:
+            if policy.effort <= 4:  # no trial packing: mesh prediction where a mesh is, context coding
+                detail.prediction = int(neighbours is not None)
+                detail.context = int(max(detail.basis.shape[1], detail.weights.shape[0]) <= MAX_ROWS)
+            else:
+                detail.choose_coding(level, neighbours)
+            if not detail.within_bounds(len(detail.pack(level, neighbours))):
+                detail = None
+        streams.append(_code_streams(prep, candidates[i], recons[i], level, show_progress=(n == 0), bcc=bcc,
+                                     detail=detail, neighbours=neighbours, estimate_blocks=policy.effort <= 6))
+    return streams
+
+
+def _modelled_frames(recon: Reconstructor, ints: np.ndarray, G: int) -> np.ndarray:
+    """The decoder's harmonic positions (F, m, 3) of every frame (no residual model), group by group."""
+    return np.concatenate([recon.modelled(ints[f0:f0 + G], f0) for f0 in range(0, ints.shape[0], G)], axis=0)
+
+
+def _write(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: bool = True) -> _Coded:
+    """Search and code one file at coefficient step ``base_step`` (nothing is written)."""
+    timings = prep.timings
+    level = options.zstd_level
+    frames = prep.seq.frames
+    F, m, _ = frames.shape
+    t = time.perf_counter()
+    exponents, steps, W_id, candidates = _coefficient_candidates(prep, options, base_step, try_rest, level)
+    recons = [Reconstructor(prep.Phi, W_id, steps, c.low_rank if c.mode == "low-rank" else None)
+              for c in candidates]
+    t = _timed(timings, "quantize", t)
+    bcc = options.residual_lattice == "bcc"
+    neighbours = earlier_neighbours(m, prep.seq.faces, prep.seq.tets) \
+        if prep.bound is not None and options.detail_model is not False else None
+    search = _search_streams_exhaustive if options.policy.exhaustive else _search_streams_modelled
+    streams = search(prep, options, candidates, recons, neighbours, bcc, level)
     best = min(streams, key=lambda s: s.size)
     if best.rbas is not None:  # the decoder must read back exactly this model (never write what it refuses)
         _check_detail_round_trip(best.rbas, best.detail, m, F, neighbours)
-    timings["streams"] = time.perf_counter() - t
+    t = _timed(timings, "streams", t)
+    coded = _assemble(prep, options, base_step, exponents, best, bcc)
+    _timed(timings, "container", t)
+    return coded
+
+
+def _assemble(prep: _Prepared, options: EncodeOptions, base_step: float, exponents: np.ndarray,
+              best: _Streams, bcc: bool) -> _Coded:
+    """The container of the chosen streams, and its report."""
+    seq, cage_obj, bound = prep.seq, prep.cage, prep.bound
+    F, m, _ = seq.frames.shape
+    G, diagonal = prep.G, prep.diagonal
     W_hat = best.W_hat
     group_payloads = best.group_payloads
     residual_step = best.residual_step
     max_err, sq_err = best.max_err, best.sq_err
     n_groups = len(group_payloads)
-    jac_error = _jacobian_error(basis, reference, W, W_hat)
+    jac_error = _jacobian_error(prep.basis, prep.reference, prep.W, W_hat)
 
     flags = ((FLAG_RESIDUALS | (FLAG_BCC_RESIDUALS if bcc else 0) if bound is not None else 0)
-             | (FLAG_EXTERNAL_REFERENCE if external_reference else 0))
+             | (FLAG_EXTERNAL_REFERENCE if prep.external_reference else 0))
     header = Header(F, m, G, n_groups, cage_obj.n_vertices, cage_obj.n_faces, seq.fps,
                     bound or 0.0, residual_step, base_step, diagonal, flags)
+    projector = prep.projector
     meta = {
         "encoder": f"vhma {__version__}",
-        "backend": basis.backend,
+        "backend": prep.basis.backend,
         "jacobian_error": jac_error,
         "condition_number": projector.condition_number if projector is not None else None,
-        "reference_coding": {k: ref_stats[k] for k in ("method", "bits") if k in ref_stats},
+        "reference_coding": {k: prep.ref_stats[k] for k in ("method", "bits") if k in prep.ref_stats},
         "coefficient_model": best.mode,
         "detail_rank": best.detail_rank,
         "metadata": {k_: v for k_, v in seq.metadata.items() if isinstance(v, str | int | float)},
     }
-    chunks: list[tuple[str, bytes]] = [("HEAD", header.pack()), ("REFS", refs_payload)]
-    if not conn.empty():
-        chunks.append(("CONN", encode_connectivity(conn)))
-    chunks += [("CAGE", cage_chunk or pack_cage(cage_obj.vertices, cage_obj.faces)), ("QPAR", pack_qpar(exponents))]
+    if options.effort != MAX_EFFORT:  # files without it were written by the exhaustive search (level 9)
+        meta["effort"] = options.effort
+    chunks: list[tuple[str, bytes]] = [("HEAD", header.pack()), ("REFS", prep.refs_payload)]
+    if not prep.conn.empty():
+        chunks.append(("CONN", encode_connectivity(prep.conn)))
+    chunks += [("CAGE", prep.cage_chunk or pack_cage(cage_obj.vertices, cage_obj.faces)),
+               ("QPAR", pack_qpar(exponents))]
     if best.cbas is not None:
         chunks.append(("CBAS", best.cbas))
     if best.rbas is not None:
         chunks.append(("RBAS", best.rbas))
     chunks.append(("meta", json.dumps(meta, sort_keys=True, allow_nan=False).encode()))
-    if provenance is not None:
-        chunks.append(("prov", json.dumps(provenance, sort_keys=True, allow_nan=False).encode()))
+    if prep.provenance is not None:
+        chunks.append(("prov", json.dumps(prep.provenance, sort_keys=True, allow_nan=False).encode()))
     # GIDX offsets: absolute file offsets of the FGRP chunks, known once the prefix is laid out
     prefix = write_container(chunks + [("GIDX", b"\0" * (20 * n_groups))])
     offset = len(prefix) - 12  # minus the IEND chunk write_container appended
@@ -877,10 +1052,6 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
     except CorruptDataError as exc:
         raise InvalidInputError(f"this input would make a file the decoder refuses ({exc}); "
                                 "use fewer frames per group") from None
-    path = Path(path)
-    if not dry_run:
-        with atomic_write(path) as fh:
-            fh.write(data)
 
     chunk_bytes: dict = {}
     for kind, payload in chunks + [("IEND", b"")]:
@@ -888,12 +1059,12 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
     chunk_bytes["header"] = 16
     rms = math.sqrt(sq_err / (F * m))
     report = EncodeReport(
-        path=str(path), bytes=len(data), chunk_bytes=chunk_bytes, n_frames=F, n_points=m,
+        path="", bytes=len(data), chunk_bytes=chunk_bytes, n_frames=F, n_points=m,
         bpvf=8.0 * len(data) / (F * m), ratio_float32=(12.0 * F * m) / len(data), diagonal=diagonal,
         max_error_bound=bound, max_error=max_err, rms_error=rms,
         max_error_percent=100 * max_err / diagonal, rms_error_percent=100 * rms / diagonal,
-        cage_faces=cage_obj.n_faces, basis_functions=a,
+        cage_faces=cage_obj.n_faces, basis_functions=cage_obj.n_functions,
         condition_number=float(meta["condition_number"] or 0.0), jacobian_error=jac_error,
-        encode_seconds=time.perf_counter() - t_start, timings=timings, reference=ref_stats)
-    return (report, data) if dry_run else report
-
+        encode_seconds=time.perf_counter() - prep.t_start, timings=prep.timings, reference=prep.ref_stats,
+        effort=options.effort)
+    return _Coded(report, data)

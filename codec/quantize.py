@@ -467,6 +467,11 @@ class DetailFitter:
         U, s, Vt = np.linalg.svd(flat - self.mu, full_matrices=False)
         self.U, self.s, self.Vt = U, s, Vt
 
+    @staticmethod
+    def _solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        """Least-squares solution of ``A X ~ B`` (the weights refitted to the rounded basis)."""
+        return np.linalg.lstsq(A, B, rcond=None)[0]
+
     def fit(self, rank: int, step: float, balanced: bool | None = None) -> DetailModel:
         """The model at ``rank`` with basis step ``step`` (position units), weights refitted to it.
 
@@ -496,7 +501,7 @@ class DetailFitter:
             exponents = np.full(rank, min(64, int(math.ceil(math.log2(top))) + 1), dtype=np.int64)
         tau = np.ldexp(1.0, -exponents)
         if rank:
-            w, *_ = np.linalg.lstsq((qB * step).T, (self.flat - qmu * step).T, rcond=None)
+            w = self._solve((qB * step).T, (self.flat - qmu * step).T)
             qw = np.round(w.T / tau).astype(np.int64)
         else:
             qw = np.zeros((n_samples, 0), dtype=np.int64)

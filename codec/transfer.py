@@ -550,12 +550,14 @@ def _load_target(target):
     raise UsageError(f"target must be a path, a vhma.Sequence or an (m, 3) array, not {type(target).__name__}")
 
 
-def target_cage_for(seq, max_faces: int = 500, return_generator: bool = False):
+def target_cage_for(seq, max_faces: int = 500, return_generator: bool = False, **cage_options):
     """A cage for the target reference: :func:`vhma.make_cage`, else the transfer fallback.
 
     The fallback (:func:`vhma.transfer_cage.fallback_cage`) is used when ``make_cage`` is unavailable,
     fails, or warns that it could only return a padded bounding box (a box is a valid cage but a poor
     one for transfer: it couples parts that lie near each other).
+
+    ``cage_options`` (such as ``resolution``) go to ``make_cage``.
 
     Returns
     -------
@@ -575,7 +577,7 @@ def target_cage_for(seq, max_faces: int = 500, return_generator: bool = False):
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
-                cage = make_cage(seq, max_faces=max_faces)
+                cage = make_cage(seq, max_faces=max_faces, **cage_options)
             except VhmaError:
                 cage = None
         if any("bounding box" in str(w.message) for w in caught):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from vhma.encode_options import DEFAULT_EFFORT, MAX_EFFORT, MIN_EFFORT
+
 
 def register(sub) -> None:
     p = sub.add_parser("encode", help="compress an animation to .vhma",
@@ -30,6 +32,10 @@ def register(sub) -> None:
     p.add_argument("--format", help="input format name (overrides the extension)")
     p.add_argument("--fps", type=float, default=None, help="frames per second (overrides the input's)")
     p.add_argument("-l", "--level", type=int, default=19, help="zstd level (1-22)")
+    p.add_argument("-e", "--effort", type=int, default=None, metavar="N",
+                   help="search effort, 1 (fastest) .. 9 (most thorough: every candidate coded); default "
+                        f"{DEFAULT_EFFORT}")
+    p.add_argument("-v", "--verbose", action="store_true", help="also print the time of each stage")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(handler=run)
 
@@ -41,6 +47,9 @@ def run(args) -> int:
 
     if not 1 <= args.level <= 22:
         raise UsageError(f"--level must be within 1..22, got {args.level}")
+    effort = DEFAULT_EFFORT if args.effort is None else args.effort
+    if not MIN_EFFORT <= effort <= MAX_EFFORT:
+        raise UsageError(f"--effort must be within {MIN_EFFORT}..{MAX_EFFORT}, got {effort}")
     options = {}
     if args.reference:
         options["reference"] = args.reference
@@ -54,7 +63,7 @@ def run(args) -> int:
         cage_faces=args.cage_faces, residuals=not args.no_residuals,
         frames_per_group=args.group or DEFAULT_FRAMES_PER_GROUP, external_reference=args.external_reference,
         reference_bits=args.reference_bits, vertex_order="coder" if args.reorder else "input",
-        cage_coding="exact" if args.exact_cage else "auto", level=args.level)
+        cage_coding="exact" if args.exact_cage else "auto", level=args.level, effort=effort)
     if args.json:
         from vhma.cli.output import print_json
 
@@ -70,4 +79,8 @@ def run(args) -> int:
               f"Jacobian error {report.jacobian_error:.2e}, {report.encode_seconds:.2f} s")
         if report.point_order is not None:
             print("  points and faces stored in the coder's order (--reorder)")
+        if args.verbose:
+            vf = report.n_frames * report.n_points / max(report.encode_seconds, 1e-9)
+            print(f"  effort {report.effort}: " + ", ".join(f"{k} {v:.2f} s" for k, v in report.timings.items())
+                  + f"; {vf:.3g} vertex-frames/s")
     return 0

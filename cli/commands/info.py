@@ -73,7 +73,8 @@ def run(args) -> int:
     def pct(v):
         return "none" if v is None else f"{v:.4g}%"
 
-    print(f"{args.input}: vhma format {info['format_version']} ({info['encoder']})")
+    effort = f", effort {info['effort']}" if info.get("effort") is not None else ""
+    print(f"{args.input}: vhma format {info['format_version']} ({info['encoder']}{effort})")
     conn = [f"{info[k]} {k}" for k in ("faces", "tets", "polygons", "components") if info[k]]
     print(f"  {info['frames']} frames x {info['points']} points" + (f", {', '.join(conn)}" if conn else "")
           + f", {info['fps']:g} fps, {info['duration_seconds']:.3g} s")

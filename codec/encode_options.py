@@ -1,0 +1,135 @@
+"""The encoder's options, validated once, and what each effort level searches.
+
+:class:`EncodeOptions` holds every choice :func:`vhma.encode` takes besides the input, the output
+and the cage; it refuses an invalid one with :class:`InvalidInputError` before any expensive work.
+:class:`EffortPolicy` is what an effort level (1 fastest .. 9 most thorough) decides: which
+coefficient steps and models are candidates, how the residual model is searched, how many
+candidates are coded in full, the zstd level of the frame groups and the cage generator's grid.
+
+Level 9 is the exhaustive search (every candidate coded at the file's zstd level); levels 1-8
+predict candidates' coded sizes from their quantized values' order-0 entropy and code only the
+best (:mod:`vhma.encode_search`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .errors import InvalidInputError
+from .header import MAX_FRAMES_PER_GROUP
+
+__all__ = ["EncodeOptions", "EffortPolicy", "effort_policy", "DEFAULT_EFFORT", "MAX_EFFORT", "MIN_EFFORT"]
+
+MIN_EFFORT, MAX_EFFORT = 1, 9
+#: the default level (chosen by ``vhma bench encode``: fast, and close to level 9's sizes)
+DEFAULT_EFFORT = 5
+
+
+@dataclass(frozen=True)
+class EffortPolicy:
+    """What one effort level searches."""
+
+    effort: int
+    #: coefficient steps tried, as fractions of the error bound
+    step_ratios: tuple[float, ...]
+    #: coefficient models considered under ``coefficient_model="auto"``
+    models: tuple[str, ...]
+    #: residual-model search: "exhaustive" (every candidate coded) or "modelled" (sizes estimated)
+    detail_search: str
+    #: largest residual-model rank a modelled search considers
+    max_detail_rank: int
+    #: candidates (coefficient model with its residual model) coded in full after the estimate
+    coded_candidates: int
+    #: basis-step fractions a modelled search refines over at the chosen rank (a prefix of the list)
+    step_fractions: int
+    #: largest zstd level of the frame groups and models (None: the options' level)
+    max_zstd_level: int | None
+    #: the analysis' least-squares solver: "svd" (one SVD of the basis matrix) or "gram" (Cholesky of
+    #: the regularised normal equations of the column-scaled basis: the same filter, cheaper)
+    analysis: str
+    #: the cage generator's envelope grid: None (its default) or the largest resolution used
+    cage_resolution: int | None
+
+    @property
+    def exhaustive(self) -> bool:
+        return self.detail_search == "exhaustive"
+
+
+def effort_policy(effort: int) -> EffortPolicy:
+    """The :class:`EffortPolicy` of ``effort`` (1..9)."""
+    if effort >= 9:  # today's search: every candidate coded
+        return EffortPolicy(9, (0.25, 0.5), ("direct", "low-rank", "rest"), "exhaustive", 384, 0, 7, None,
+                            "svd", None)
+    if effort >= 7:
+        return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 192, 2, 7, None,
+                            "gram", None)
+    if effort >= 5:
+        return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 96, 1, 4, 9,
+                            "gram", 90)
+    if effort >= 3:
+        return EffortPolicy(effort, (0.25,), ("direct", "rest"), "modelled", 48, 1, 2, 6, "gram", 60)
+    return EffortPolicy(effort, (0.25,), ("direct",), "modelled", 16, 1, 1, 3, "gram", 60)
+
+
+@dataclass(frozen=True)
+class EncodeOptions:
+    """Every encoder option besides the input, output and cage, validated on construction.
+
+    The fields mirror :func:`vhma.encode`'s keyword arguments (see there).
+    """
+
+    max_error: object = "0.02%"
+    cage_faces: int | None = None
+    residuals: bool = True
+    frames_per_group: int = 32
+    external_reference: bool = False
+    reference_bits: int | None = None
+    reference_coding: str = "auto"
+    coefficient_step: float | None = None
+    regularization: float = 1e-3
+    coefficient_model: str = "auto"
+    residual_lattice: str = "bcc"
+    residual_model: str | int = "auto"
+    vertex_order: str = "input"
+    cage_coding: str = "auto"
+    level: int = 19
+    effort: int = DEFAULT_EFFORT
+    backend: str | None = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.effort, bool) or not isinstance(self.effort, int) or not (
+                MIN_EFFORT <= self.effort <= MAX_EFFORT):
+            raise InvalidInputError(f"effort must be an integer in {MIN_EFFORT}..{MAX_EFFORT}, got {self.effort!r}")
+        if isinstance(self.level, bool) or not isinstance(self.level, int) or not 1 <= self.level <= 22:
+            raise InvalidInputError(f"zstd level must be an integer in 1..22, got {self.level!r}")
+        if not 1 <= int(self.frames_per_group) <= MAX_FRAMES_PER_GROUP:
+            raise InvalidInputError(
+                f"frames per group must be in 1..{MAX_FRAMES_PER_GROUP}, got {self.frames_per_group}")
+        if self.cage_coding not in ("auto", "exact"):
+            raise InvalidInputError(f"unknown cage coding '{self.cage_coding}' (auto or exact)")
+        if self.coefficient_model not in ("auto", "direct", "low-rank"):
+            raise InvalidInputError(
+                f"unknown coefficient model '{self.coefficient_model}' (auto, direct, low-rank)")
+        if self.residual_lattice not in ("bcc", "cube"):
+            raise InvalidInputError(f"unknown residual lattice '{self.residual_lattice}' (bcc or cube)")
+        if self.vertex_order not in ("input", "coder"):
+            raise InvalidInputError(f"unknown vertex order '{self.vertex_order}' (input or coder)")
+        rm = self.residual_model
+        if isinstance(rm, bool) or not (rm in ("auto", "none") or (isinstance(rm, int) and 0 <= rm <= 1024)):
+            raise InvalidInputError(f"unknown residual model {rm!r} (auto, none or a rank 0..1024)")
+
+    @property
+    def policy(self) -> EffortPolicy:
+        return effort_policy(self.effort)
+
+    @property
+    def detail_model(self) -> bool | int:
+        """True: search the residual model; False: none; an integer: that rank."""
+        rm = self.residual_model
+        return rm != "none" and (rm if isinstance(rm, int) else True)
+
+    @property
+    def zstd_level(self) -> int:
+        """The zstd level of the frame groups and models at this effort."""
+        cap = self.policy.max_zstd_level
+        return self.level if cap is None else min(self.level, cap)

@@ -1,0 +1,229 @@
+"""The modelled search of effort levels 1-8: predict candidates' coded sizes, code only the best.
+
+Coding a candidate in full (context-coding its residual model, zstd at level 19 on every frame
+group) is what made the exhaustive search slow. Here a candidate's size is estimated from the
+order-0 entropy of the integers it would code:
+
+* the residual model's mean, basis and weights, as :meth:`DetailModel.pack` transforms them (mesh
+  prediction or temporal deltas), plus their exponents;
+* the lattice residuals of a few frame groups spread over the sequence (absolute or temporal delta,
+  the smaller), scaled to the whole sequence.
+
+The residual model is fitted from one eigendecomposition of the smaller Gram matrix of the
+remainder (shared by every rank and step), its weights refitted by the normal equations; ranks are
+tried from small to large and the search stops two ranks past the best estimate.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.linalg
+
+from .encode_options import EffortPolicy
+from .entropy import zigzag
+from .quantize import (
+    SHAPE_SPACE,
+    TRAJECTORY_SPACE,
+    DetailFitter,
+    DetailModel,
+    bcc_quantize,
+    predict_residuals,
+)
+
+__all__ = ["entropy_bytes", "GramDetailFitter", "estimate_residual_bytes", "estimate_model_bytes",
+           "search_detail_modelled", "SEARCH_GROUPS"]
+
+#: frame groups whose residuals the estimate reads (evenly spread)
+SEARCH_GROUPS = 4
+#: most points the residual estimate reads per frame (evenly spread; the rest extrapolated)
+SEARCH_POINTS = 4096
+#: ranks tried, smallest first
+MODELLED_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 192)
+DETAIL_STEP_FRACTIONS = (0.5, 0.25, 1.0, 2.0, 0.35, 0.7, 1.4)
+SHAPE_STEP_FRACTIONS = (0.25, 0.125, 0.5, 1.0)
+#: bytes an integer block or context block costs besides its entropy (headers, tables)
+_BLOCK_OVERHEAD = 24
+
+
+def entropy_bytes(values: np.ndarray) -> float:
+    """Order-0 entropy of an integer array, in bytes (what an ideal order-0 coder would need)."""
+    v = np.asarray(values, dtype=np.int64).reshape(-1)
+    n = v.size
+    if n == 0:
+        return 0.0
+    u = zigzag(v)
+    small = u < 4096
+    counts = np.bincount(u[small].astype(np.int64), minlength=1)
+    counts = counts[counts > 0]
+    p = counts / n
+    bits = float(-(counts * np.log2(p)).sum())
+    n_big = n - int(small.sum())
+    if n_big:  # escape: as if each large value cost its bit length plus its rarity
+        big = u[~small]
+        bits += float(np.log2(big.astype(np.float64) + 1.0).sum()) + n_big * (1.0 + math.log2(n / n_big))
+    return bits / 8.0 + _BLOCK_OVERHEAD
+
+
+def _lattice(R: np.ndarray, step: float, bcc: bool) -> np.ndarray:
+    return bcc_quantize(R, step) if bcc else np.round(R / step).astype(np.int64)
+
+
+def residual_block_bytes(r: np.ndarray) -> float:
+    """Estimated bytes of one group's lattice integers (n, m, 3): absolute or delta, the smaller."""
+    absolute = entropy_bytes(r)
+    if r.shape[0] < 2:
+        return absolute
+    return min(absolute, entropy_bytes(np.diff(r, axis=0, prepend=0)))
+
+
+class ResidualSample:
+    """Frames and points the residual estimates read: a few groups, at most ``SEARCH_POINTS`` points."""
+
+    def __init__(self, F: int, m: int, G: int) -> None:
+        starts = list(range(0, F, G))
+        if len(starts) > SEARCH_GROUPS:
+            starts = [starts[round(i * (len(starts) - 1) / (SEARCH_GROUPS - 1))] for i in range(SEARCH_GROUPS)]
+        self.lengths = [min(G, F - f0) for f0 in starts]
+        self.frames = np.concatenate([np.arange(f0, f0 + n) for f0, n in zip(starts, self.lengths, strict=True)])
+        self.points = np.unique(np.linspace(0, m - 1, min(m, SEARCH_POINTS)).round().astype(np.int64))
+        self.scale = (F / len(self.frames)) * (m / self.points.size)
+
+    def take(self, E: np.ndarray) -> np.ndarray:
+        """The sampled frames and points of (F, m, 3) values."""
+        return E[self.frames][:, self.points]
+
+    def bytes(self, R_sampled: np.ndarray, step: float, bcc: bool) -> float:
+        """Estimated residual bytes of the whole sequence from its sampled remainder."""
+        r = _lattice(R_sampled, step, bcc)
+        total, t0 = 0.0, 0
+        for n in self.lengths:
+            total += residual_block_bytes(r[t0:t0 + n])
+            t0 += n
+        return self.scale * total
+
+
+def estimate_residual_bytes(R: np.ndarray, step: float, G: int, bcc: bool) -> float:
+    """Estimated lattice-residual bytes of a remainder ``R`` (F, m, 3)."""
+    sample = ResidualSample(R.shape[0], R.shape[1], G)
+    return sample.bytes(sample.take(R), step, bcc)
+
+
+def estimate_model_bytes(model: DetailModel, neighbours) -> float:
+    """Estimated ``RBAS`` payload bytes: the entropy of what :meth:`DetailModel.pack` codes."""
+    prediction = neighbours is not None
+    if model.space == SHAPE_SPACE:
+        mean, basis = model.mean, model.basis
+        weights = np.diff(model.weights, axis=0, prepend=0)
+        if prediction:
+            k, m, _ = basis.shape
+            mean = predict_residuals(mean, neighbours)
+            basis = predict_residuals(basis.transpose(1, 0, 2).reshape(m, 3 * k), neighbours)
+    else:
+        mean = np.diff(model.mean, axis=0, prepend=0)
+        basis, weights = np.diff(model.basis, axis=1, prepend=0), model.weights
+        if prediction:
+            weights = predict_residuals(weights, neighbours)
+    return 14 + model.rank + entropy_bytes(mean) + entropy_bytes(basis) + entropy_bytes(weights)
+
+
+class GramDetailFitter(DetailFitter):
+    """:class:`DetailFitter` from the eigendecomposition of the smaller Gram matrix, truncated.
+
+    One factorisation serves every rank and step; the weights are refitted by the normal equations of
+    the rounded basis (rank x rank) instead of a least-squares solve over all values.
+    """
+
+    def __init__(self, E: np.ndarray, space: int = SHAPE_SPACE, max_rank: int = 192):
+        self.shape = E.shape
+        self.space = space
+        F, m, _ = E.shape
+        flat = E.reshape(F, -1) if space == SHAPE_SPACE else E.transpose(1, 0, 2).reshape(m, -1)
+        self.flat = flat
+        self.mu = flat.mean(axis=0)
+        X = flat - self.mu
+        S, D = X.shape
+        k = max(1, min(max_rank, S, D))
+        small = X @ X.T if S <= D else X.T @ X
+        n = small.shape[0]
+        evals, evecs = scipy.linalg.eigh(small, subset_by_index=(max(0, n - k), n - 1))
+        order = np.argsort(evals)[::-1]
+        evals, evecs = np.maximum(evals[order], 0.0), evecs[:, order]
+        s = np.sqrt(evals)
+        keep = s > 1e-12 * max(float(s[0]) if s.size else 0.0, 1e-300)
+        s, evecs = s[keep], evecs[:, keep]
+        if S <= D:
+            U = evecs
+            Vt = (U.T @ X) / s[:, None]
+        else:
+            Vt = evecs.T
+            U = (X @ evecs) / s[None, :]
+        self.U, self.s, self.Vt = U, s, Vt
+
+    @staticmethod
+    def _solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        AtA = A.T @ A
+        AtB = A.T @ B
+        try:
+            return scipy.linalg.solve(AtA, AtB, assume_a="pos")
+        except (np.linalg.LinAlgError, ValueError):
+            return np.linalg.lstsq(A, B, rcond=None)[0]
+
+
+def search_detail_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy: EffortPolicy,
+                           neighbours=None) -> tuple[float, list[tuple[float, DetailModel | None]]]:
+    """Estimated bytes of the best residual models of remainder ``E`` (F, m, 3).
+
+    Returns ``(estimate without a model, [(estimate, model), ...] best first)``: at most two models
+    (the best of each space), only those estimated smaller than none.
+    """
+    F, m, _ = E.shape
+    sample = ResidualSample(F, m, G)
+    E_s = sample.take(E)
+    base = sample.bytes(E_s, step, bcc)
+    if F < 4:
+        return base, []
+    found: list[tuple[float, DetailModel]] = []
+    for space in (SHAPE_SPACE, TRAJECTORY_SPACE):
+        fitter = GramDetailFitter(E, space, policy.max_detail_rank)
+        max_rank = min(fitter.flat.shape[0] - 1, fitter.s.size, policy.max_detail_rank)
+        cache: dict = {}
+
+        def cost(rank: int, fraction: float, fitter=fitter, cache=cache, space=space):
+            key = (rank, fraction)
+            if key not in cache:
+                base_step = step / math.sqrt(rank) if space == TRAJECTORY_SPACE else step
+                model = fitter.fit(rank, fraction * base_step)
+                if model.rank == 0:
+                    cache[key] = (math.inf, None, rank, fraction)
+                else:
+                    detail = model.positions_at(sample.frames)[:, sample.points]
+                    size = estimate_model_bytes(model, neighbours) + sample.bytes(E_s - detail, step, bcc)
+                    cache[key] = (size, model, rank, fraction)
+            return cache[key]
+
+        fractions = (DETAIL_STEP_FRACTIONS if space == TRAJECTORY_SPACE else SHAPE_STEP_FRACTIONS)
+        best = (base, None, 0, 0.0)
+        worse = 0
+        for rank in MODELLED_RANKS:
+            if rank > max_rank:
+                break
+            got = cost(rank, fractions[0])
+            if got[0] < best[0]:
+                best, worse = got, 0
+            elif best[1] is not None:
+                worse += 1
+                if worse >= 2:
+                    break
+        if best[1] is None:
+            continue
+        rank = best[2]
+        for f in fractions[1:policy.step_fractions]:
+            best = min(best, cost(rank, f), key=lambda c: c[0])
+        if policy.step_fractions > 2:
+            for r in sorted({max(1, round(rank * 0.75)), min(max_rank, round(rank * 1.33))} - {rank}):
+                best = min(best, cost(r, best[3]), key=lambda c: c[0])
+        found.append((best[0], best[1]))
+    found.sort(key=lambda c: c[0])
+    return base, found

@@ -1,0 +1,115 @@
+"""The decoded positions of a frame group: one routine for the decoder and the encoder's closed loop.
+
+A group's positions are the harmonic map of its coefficients, plus the residual model's detail
+(``RBAS``), plus the lattice residuals. The encoder quantizes its residuals against exactly what
+this module computes, and the decoder computes the frames with it, so the two agree bit for bit on
+one machine (the encoder's precision margin covers other machines and basis backends only).
+
+* direct coefficients: one GEMM per group, ``(m, a) @ (a, 3n)``;
+* low-rank coefficients: the basis applied once to the model's mean and components, then one small
+  ``(n, r) @ (r, 3m)`` product per group (factored form).
+
+Only numpy and format-level helpers are used here; overflow on hostile data is left to the callers'
+checks (every product runs under ``np.errstate(all="ignore")``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .quantize import DetailModel, LowRankModel, bcc_points
+
+__all__ = ["Reconstructor", "harmonic_positions", "lattice_positions"]
+
+
+def harmonic_positions(Phi: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """Positions (n, m, 3) of coefficients ``W`` (n, a, 3) at basis matrix ``Phi`` (m, a): one GEMM."""
+    m, a = Phi.shape
+    n = W.shape[0]
+    with np.errstate(all="ignore"):
+        out = (Phi @ np.transpose(W, (1, 0, 2)).reshape(a, 3 * n)).reshape(m, n, 3)
+    return np.ascontiguousarray(out.transpose(1, 0, 2))
+
+
+def lattice_positions(ints: np.ndarray, step: float, bcc: bool) -> np.ndarray:
+    """Positions of lattice integers ``ints`` (..., 3): body-centred cubic or cube lattice of ``step``."""
+    return bcc_points(ints, step) if bcc else ints * step
+
+
+class Reconstructor:
+    """What a decoder reconstructs from a file's integers, group by group.
+
+    Parameters
+    ----------
+    Phi : ndarray (m, a)
+        The basis at the decoded reference.
+    identity : ndarray (a, 3)
+        The identity map's coefficients.
+    steps : ndarray (a, 1)
+        Per-function coefficient steps.
+    low_rank : LowRankModel, optional
+        The coefficient model (``CBAS``); None: direct coefficients.
+    detail : DetailModel, optional
+        The residual model (``RBAS``).
+    residual_step : float
+        Lattice step of the residuals (0 without residuals).
+    bcc : bool
+        Body-centred cubic residual lattice (else cube).
+    """
+
+    def __init__(self, Phi: np.ndarray, identity: np.ndarray, steps: np.ndarray,
+                 low_rank: LowRankModel | None = None, detail: DetailModel | None = None,
+                 residual_step: float = 0.0, bcc: bool = True) -> None:
+        self.Phi = Phi
+        self.identity = identity
+        self.steps = steps
+        self.low_rank = low_rank
+        self.detail = detail
+        self.residual_step = residual_step
+        self.bcc = bcc
+        self._factored: tuple[np.ndarray, np.ndarray] | None = None
+
+    def coefficients(self, ints: np.ndarray) -> np.ndarray:
+        """Coefficients (n, a, 3) of a group's coefficient integers (``k`` direct, weights low-rank)."""
+        with np.errstate(all="ignore"):
+            if self.low_rank is not None:
+                return self.identity + self.low_rank.reconstruct(ints) * self.steps
+            return self.identity + ints * self.steps
+
+    def factored(self) -> tuple[np.ndarray, np.ndarray]:
+        """Low-rank model in position space: base (m, 3) and components (r, 3m) (computed once)."""
+        if self._factored is None:
+            model = self.low_rank
+            with np.errstate(all="ignore"):
+                base = self.Phi @ (self.identity + model.mean * self.steps)
+                comps = np.einsum("ma,rak->rmk", self.Phi, model.basis * self.steps) * model.weight_step
+            self._factored = (base, comps.reshape(model.rank, -1))
+        return self._factored
+
+    def modelled(self, ints: np.ndarray, f0: int) -> np.ndarray:
+        """Harmonic map plus the residual model's detail, (n, m, 3), of the group starting at ``f0``."""
+        n = ints.shape[0]
+        m = self.Phi.shape[0]
+        if self.low_rank is not None:
+            base, comps = self.factored()
+            with np.errstate(all="ignore"):
+                out = (ints.astype(np.float64) @ comps).reshape(n, m, 3)
+                out += base
+        else:
+            out = harmonic_positions(self.Phi, self.coefficients(ints))
+        if self.detail is not None:
+            with np.errstate(all="ignore"):
+                out += self.detail.positions(f0, f0 + n)
+        return out
+
+    def add_residuals(self, out: np.ndarray, residuals: np.ndarray) -> np.ndarray:
+        """``out`` (n, m, 3) plus the lattice positions of ``residuals``, in place, frame by frame."""
+        with np.errstate(all="ignore"):
+            for t in range(out.shape[0]):  # frame by frame keeps the float temporaries small
+                out[t] += lattice_positions(residuals[t], self.residual_step, self.bcc)
+        return out
+
+    def frames(self, ints: np.ndarray, residuals: np.ndarray | None, f0: int) -> np.ndarray:
+        """Decoded positions (n, m, 3) of a group from its coefficient and residual integers."""
+        out = self.modelled(ints, f0)
+        return out if residuals is None else self.add_residuals(out, residuals)
