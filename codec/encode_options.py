@@ -65,7 +65,7 @@ def effort_policy(effort: int) -> EffortPolicy:
                             "gram", None)
     if effort >= 5:
         return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 96, 1, 4, 9,
-                            "gram", 90)
+                            "gram", 60)
     if effort >= 3:
         return EffortPolicy(effort, (0.25,), ("direct", "rest"), "modelled", 48, 1, 2, 6, "gram", 60)
     return EffortPolicy(effort, (0.25,), ("direct",), "modelled", 16, 1, 1, 3, "gram", 60)

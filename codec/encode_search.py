@@ -128,6 +128,19 @@ def estimate_model_bytes(model: DetailModel, neighbours) -> float:
     return 14 + model.rank + entropy_bytes(mean) + entropy_bytes(basis) + entropy_bytes(weights)
 
 
+def _sampled_positions(model: DetailModel, sample: ResidualSample) -> np.ndarray:
+    """The model's detail at the sampled frames and points, (n, p, 3), by one small product."""
+    mean, comps = model.parts()
+    r = model.rank
+    if model.space == SHAPE_SPACE:
+        c = comps[:, sample.points].reshape(r, -1)
+        out = (model.weights[sample.frames].astype(np.float64) @ c).reshape(len(sample.frames), -1, 3)
+        return out + mean[sample.points]
+    c = comps[:, sample.frames].reshape(r, -1)
+    out = (model.weights[sample.points].astype(np.float64) @ c).reshape(len(sample.points), -1, 3)
+    return out.transpose(1, 0, 2) + mean[sample.frames, None, :]
+
+
 class GramDetailFitter(DetailFitter):
     """:class:`DetailFitter` from the eigendecomposition of the smaller Gram matrix, truncated.
 
@@ -198,7 +211,7 @@ def search_detail_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy
                 if model.rank == 0:
                     cache[key] = (math.inf, None, rank, fraction)
                 else:
-                    detail = model.positions_at(sample.frames)[:, sample.points]
+                    detail = _sampled_positions(model, sample)
                     size = estimate_model_bytes(model, neighbours) + sample.bytes(E_s - detail, step, bcc)
                     cache[key] = (size, model, rank, fraction)
             return cache[key]
@@ -221,7 +234,7 @@ def search_detail_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy
         rank = best[2]
         for f in fractions[1:policy.step_fractions]:
             best = min(best, cost(rank, f), key=lambda c: c[0])
-        if policy.step_fractions > 2:
+        if policy.step_fractions > 4:
             for r in sorted({max(1, round(rank * 0.75)), min(max_rank, round(rank * 1.33))} - {rank}):
                 best = min(best, cost(r, best[3]), key=lambda c: c[0])
         found.append((best[0], best[1]))

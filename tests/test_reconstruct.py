@@ -1,0 +1,82 @@
+"""The encoder's closed-loop reconstruction is the decoder's, bit for bit (one routine: vhma.reconstruct)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import vhma
+import vhma.encoder as encoder
+from vhma.reconstruct import Reconstructor
+from vhma.synthetic import bending_tube, box_cage
+
+
+def _closed_loop_frames(monkeypatch, seq, path, **options) -> np.ndarray:
+    """Encode ``seq`` and return the frames the encoder's closed loop reconstructed for the written file."""
+    per_stream: list = []
+    original_code, original_add = encoder._code_streams, Reconstructor.add_residuals
+    current: list = []
+
+    def add_residuals(self, out, residuals):
+        result = original_add(self, out, residuals)
+        current.append(result.copy())
+        return result
+
+    def code_streams(*args, **kwargs):
+        current.clear()
+        streams = original_code(*args, **kwargs)
+        per_stream.append((streams, list(current)))
+        return streams
+
+    chosen: list = []
+    original_assemble = encoder._assemble
+
+    def assemble(prep, options_, base_step, exponents, best, bcc):
+        coded = original_assemble(prep, options_, base_step, exponents, best, bcc)
+        chosen.append((coded.data, next(groups for s, groups in per_stream if s is best)))
+        return coded
+
+    monkeypatch.setattr(encoder, "_code_streams", code_streams)
+    monkeypatch.setattr(Reconstructor, "add_residuals", add_residuals)
+    monkeypatch.setattr(encoder, "_assemble", assemble)
+    vhma.encode(seq, path, **options)
+    written = path.read_bytes()
+    groups = next(g for data, g in chosen if data == written)
+    return np.concatenate(groups, axis=0)
+
+
+CAGE = box_cage([-1.0, -0.5, -0.3], [1.0, 0.5, 2.4], 1)
+
+
+@pytest.mark.parametrize("options", [
+    {"max_error": "0.05%", "coefficient_model": "direct", "residual_model": "none"},
+    {"max_error": "0.05%", "coefficient_model": "low-rank", "residual_model": "none"},
+    {"max_error": "0.02%", "residual_model": 3},
+    {"max_error": "0.1%", "residual_lattice": "cube", "coefficient_model": "low-rank", "residual_model": 2},
+    {"max_error": "0.05%", "effort": 1},
+    {"max_error": "0.05%", "effort": 9},
+])
+@pytest.mark.parametrize("backend", ["numpy", "auto"])
+def test_encoder_reconstruction_equals_decoded_frames(options, backend, tmp_path, monkeypatch):
+    """On one machine and backend (the margin covers the others), encoder and decoder agree exactly."""
+    monkeypatch.setenv("VHMA_BACKEND", backend)
+    seq = bending_tube(n_frames=24, rings=8, segments=8)
+    path = tmp_path / "r.vhma"
+    encoded = _closed_loop_frames(monkeypatch, seq, path, cage=CAGE, frames_per_group=8, **options)
+    decoded = vhma.open(path, cache=False).frames()
+    assert encoded.shape == decoded.shape
+    assert np.array_equal(encoded, decoded)  # bit for bit, not within a margin
+
+
+def test_reconstructor_direct_is_one_gemm_of_the_coefficients():
+    rng = np.random.default_rng(0)
+    Phi = rng.standard_normal((50, 12))
+    identity = rng.standard_normal((12, 3))
+    steps = np.full((12, 1), 0.01)
+    k = rng.integers(-50, 50, (5, 12, 3))
+    recon = Reconstructor(Phi, identity, steps, residual_step=0.1, bcc=False)
+    res = rng.integers(-3, 3, (5, 50, 3))
+    out = recon.frames(k, res, 0)
+    W = identity + k * steps
+    expected = np.einsum("ma,fak->fmk", Phi, W) + res * 0.1
+    assert np.allclose(out, expected, rtol=0, atol=1e-12)
