@@ -13,6 +13,7 @@ import importlib
 SUITES: dict[str, str] = {
     "basis": "vhma.bench.basis",
     "cage": "vhma.bench.cage",
+    "encode": "vhma.bench.encode",
     "rd": "vhma.bench.rd",
     "transfer": "vhma.bench.transfer",
 }
@@ -21,6 +22,7 @@ DEFAULT_SUITE = "rd"
 
 _HELP = {
     "basis": "throughput of the harmonic basis (values, gradients, Hessians) per backend",
+    "encode": "encoder time per stage, throughput and bpvf per effort level and bound; cost against m and F",
     "rd": "rate-distortion of vhma against every baseline (the default suite)",
 }
 
