@@ -25,6 +25,24 @@ __all__ = ["Projector", "DEFAULT_REGULARIZATION"]
 DEFAULT_REGULARIZATION = 1e-3
 
 
+def _largest_eigenvalue(gram: np.ndarray, iterations: int = 60) -> float:
+    """Largest eigenvalue of a symmetric positive semi-definite matrix by power iteration (an upper
+    estimate: the last Rayleigh quotient, raised by the residual's norm)."""
+    v = np.full(gram.shape[0], 1.0 / np.sqrt(gram.shape[0]))
+    value = 0.0
+    for _ in range(iterations):
+        w = gram @ v
+        value = float(v @ w)
+        norm = float(np.linalg.norm(w))
+        if norm == 0.0:
+            return 0.0
+        residual = float(np.linalg.norm(w - value * v))
+        v = w / norm
+        if residual <= 1e-6 * value:
+            break
+    return value + residual
+
+
 class Projector:
     """Regularised least-squares solver for ``Phi W ~ P`` with one factorisation for all frames.
 
@@ -58,11 +76,9 @@ class Projector:
             # mu bounds their condition number by 1 / regularization^2, so Cholesky is accurate
             A = Phi * scale
             gram = A.T @ A
-            evals = scipy.linalg.eigvalsh(gram)
-            # (the smallest eigenvalues are only known to rounding: the condition number is then a
-            # lower estimate, saturating near 1 / sqrt(eps))
-            s = np.sqrt(np.maximum(evals[::-1], np.finfo(float).eps * max(float(evals[-1]), 1e-300)))
-            mu = (regularization * s[0]) ** 2
+            top = _largest_eigenvalue(gram)
+            s = None  # the condition number is not computed (it would cost the SVD this solver avoids)
+            mu = regularization**2 * top
             gram[np.diag_indices_from(gram)] += mu
             self._solve = (scipy.linalg.cho_factor(gram), A, scale)
         else:
@@ -81,9 +97,11 @@ class Projector:
         self._affine_coefficients = affine_coefficients
 
     @property
-    def condition_number(self) -> float:
-        """Condition number of the column-scaled basis matrix."""
+    def condition_number(self) -> float | None:
+        """Condition number of the column-scaled basis matrix (None: not computed, ``solver="gram"``)."""
         s = self.singular_values
+        if s is None:
+            return None
         return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
 
     def solve_frames(self, frames: np.ndarray) -> np.ndarray:

@@ -33,7 +33,7 @@ from .quantize import (
 )
 
 __all__ = ["entropy_bytes", "GramDetailFitter", "estimate_residual_bytes", "estimate_model_bytes",
-           "search_detail_modelled", "SEARCH_GROUPS"]
+           "search_detail_modelled", "SEARCH_GROUPS", "ResidualSample"]
 
 #: frame groups whose residuals the estimate reads (evenly spread)
 SEARCH_GROUPS = 4
@@ -78,8 +78,13 @@ def residual_block_bytes(r: np.ndarray) -> float:
     return min(absolute, entropy_bytes(np.diff(r, axis=0, prepend=0)))
 
 
+#: contiguous blocks of points the estimates read (contiguous: most mesh neighbours stay inside)
+SEARCH_BLOCKS = 4
+
+
 class ResidualSample:
-    """Frames and points the residual estimates read: a few groups, at most ``SEARCH_POINTS`` points."""
+    """Frames and points the estimates read: a few groups, and at most ``SEARCH_POINTS`` points in a
+    few contiguous blocks (the search's cost then stops growing with the number of points)."""
 
     def __init__(self, F: int, m: int, G: int) -> None:
         starts = list(range(0, F, G))
@@ -87,15 +92,31 @@ class ResidualSample:
             starts = [starts[round(i * (len(starts) - 1) / (SEARCH_GROUPS - 1))] for i in range(SEARCH_GROUPS)]
         self.lengths = [min(G, F - f0) for f0 in starts]
         self.frames = np.concatenate([np.arange(f0, f0 + n) for f0, n in zip(starts, self.lengths, strict=True)])
-        self.points = np.unique(np.linspace(0, m - 1, min(m, SEARCH_POINTS)).round().astype(np.int64))
-        self.scale = (F / len(self.frames)) * (m / self.points.size)
+        if m <= SEARCH_POINTS:
+            self.points = np.arange(m)
+        else:
+            size = SEARCH_POINTS // SEARCH_BLOCKS
+            firsts = np.linspace(0, m - size, SEARCH_BLOCKS).round().astype(np.int64)
+            self.points = np.unique(np.concatenate([np.arange(f, f + size) for f in firsts]))
+        self.point_scale = m / self.points.size
+        self.scale = (F / len(self.frames)) * self.point_scale
 
-    def take(self, E: np.ndarray) -> np.ndarray:
-        """The sampled frames and points of (F, m, 3) values."""
-        return E[self.frames][:, self.points]
+    def neighbours(self, neighbours):
+        """The earlier-neighbour structure restricted to the sampled points (renumbered), or None."""
+        if neighbours is None or self.points.size == neighbours[0].size - 1:
+            return neighbours
+        ptr, idx = neighbours
+        new = np.full(ptr.size - 1, -1, dtype=np.int64)
+        new[self.points] = np.arange(self.points.size)
+        counts = np.diff(ptr)[self.points]
+        owner = np.repeat(np.arange(self.points.size), counts)
+        nb = new[np.concatenate([idx[ptr[i]:ptr[i + 1]] for i in self.points]) if counts.sum() else idx[:0]]
+        keep = nb >= 0
+        ptr_new = np.concatenate([[0], np.cumsum(np.bincount(owner[keep], minlength=self.points.size))])
+        return ptr_new.astype(np.int64), nb[keep]
 
     def bytes(self, R_sampled: np.ndarray, step: float, bcc: bool) -> float:
-        """Estimated residual bytes of the whole sequence from its sampled remainder."""
+        """Estimated residual bytes of the whole sequence from its sampled remainder (frames, points)."""
         r = _lattice(R_sampled, step, bcc)
         total, t0 = 0.0, 0
         for n in self.lengths:
@@ -107,11 +128,14 @@ class ResidualSample:
 def estimate_residual_bytes(R: np.ndarray, step: float, G: int, bcc: bool) -> float:
     """Estimated lattice-residual bytes of a remainder ``R`` (F, m, 3)."""
     sample = ResidualSample(R.shape[0], R.shape[1], G)
-    return sample.bytes(sample.take(R), step, bcc)
+    return sample.bytes(R[sample.frames][:, sample.points], step, bcc)
 
 
-def estimate_model_bytes(model: DetailModel, neighbours) -> float:
-    """Estimated ``RBAS`` payload bytes: the entropy of what :meth:`DetailModel.pack` codes."""
+def estimate_model_bytes(model: DetailModel, neighbours, point_scale: float = 1.0) -> float:
+    """Estimated ``RBAS`` payload bytes: the entropy of what :meth:`DetailModel.pack` codes.
+
+    ``point_scale`` extrapolates the per-point values of a model fitted to a sample of the points.
+    """
     prediction = neighbours is not None
     if model.space == SHAPE_SPACE:
         mean, basis = model.mean, model.basis
@@ -120,25 +144,28 @@ def estimate_model_bytes(model: DetailModel, neighbours) -> float:
             k, m, _ = basis.shape
             mean = predict_residuals(mean, neighbours)
             basis = predict_residuals(basis.transpose(1, 0, 2).reshape(m, 3 * k), neighbours)
+        per_point = entropy_bytes(mean) + entropy_bytes(basis)
+        other = entropy_bytes(weights)
     else:
         mean = np.diff(model.mean, axis=0, prepend=0)
         basis, weights = np.diff(model.basis, axis=1, prepend=0), model.weights
         if prediction:
             weights = predict_residuals(weights, neighbours)
-    return 14 + model.rank + entropy_bytes(mean) + entropy_bytes(basis) + entropy_bytes(weights)
+        per_point = entropy_bytes(weights)
+        other = entropy_bytes(mean) + entropy_bytes(basis)
+    return 14 + model.rank + point_scale * per_point + other
 
 
-def _sampled_positions(model: DetailModel, sample: ResidualSample) -> np.ndarray:
-    """The model's detail at the sampled frames and points, (n, p, 3), by one small product."""
+def _sampled_positions(model: DetailModel, frames: np.ndarray) -> np.ndarray:
+    """The model's detail at the given frames (all of its points), (n, p, 3), by one small product."""
     mean, comps = model.parts()
     r = model.rank
     if model.space == SHAPE_SPACE:
-        c = comps[:, sample.points].reshape(r, -1)
-        out = (model.weights[sample.frames].astype(np.float64) @ c).reshape(len(sample.frames), -1, 3)
-        return out + mean[sample.points]
-    c = comps[:, sample.frames].reshape(r, -1)
-    out = (model.weights[sample.points].astype(np.float64) @ c).reshape(len(sample.points), -1, 3)
-    return out.transpose(1, 0, 2) + mean[sample.frames, None, :]
+        out = (model.weights[frames].astype(np.float64) @ comps.reshape(r, -1)).reshape(len(frames), -1, 3)
+        return out + mean
+    c = comps[:, frames].reshape(r, -1)
+    out = (model.weights.astype(np.float64) @ c).reshape(model.weights.shape[0], -1, 3)
+    return out.transpose(1, 0, 2) + mean[frames, None, :]
 
 
 class GramDetailFitter(DetailFitter):
@@ -185,21 +212,25 @@ class GramDetailFitter(DetailFitter):
 
 
 def search_detail_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy: EffortPolicy,
-                           neighbours=None) -> tuple[float, list[tuple[float, DetailModel | None]]]:
+                           neighbours=None) -> tuple[float, list]:
     """Estimated bytes of the best residual models of remainder ``E`` (F, m, 3).
 
-    Returns ``(estimate without a model, [(estimate, model), ...] best first)``: at most two models
-    (the best of each space), only those estimated smaller than none.
+    Models are fitted and sized on the sampled points; the chosen ones are refitted to every point
+    on demand. Returns ``(estimate without a model, [(estimate, fit), ...] best first)`` where
+    ``fit()`` gives the :class:`DetailModel`: at most one per space, only those estimated smaller
+    than none.
     """
     F, m, _ = E.shape
     sample = ResidualSample(F, m, G)
-    E_s = sample.take(E)
+    E_p = np.ascontiguousarray(E[:, sample.points])
+    E_s = E_p[sample.frames]
     base = sample.bytes(E_s, step, bcc)
     if F < 4:
         return base, []
-    found: list[tuple[float, DetailModel]] = []
+    nb = sample.neighbours(neighbours)
+    found: list = []
     for space in (SHAPE_SPACE, TRAJECTORY_SPACE):
-        fitter = GramDetailFitter(E, space, policy.max_detail_rank)
+        fitter = GramDetailFitter(E_p, space, policy.max_detail_rank)
         max_rank = min(fitter.flat.shape[0] - 1, fitter.s.size, policy.max_detail_rank)
         cache: dict = {}
 
@@ -209,15 +240,16 @@ def search_detail_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy
                 base_step = step / math.sqrt(rank) if space == TRAJECTORY_SPACE else step
                 model = fitter.fit(rank, fraction * base_step)
                 if model.rank == 0:
-                    cache[key] = (math.inf, None, rank, fraction)
+                    cache[key] = (math.inf, rank, fraction)
                 else:
-                    detail = _sampled_positions(model, sample)
-                    size = estimate_model_bytes(model, neighbours) + sample.bytes(E_s - detail, step, bcc)
-                    cache[key] = (size, model, rank, fraction)
+                    detail = _sampled_positions(model, sample.frames)
+                    size = (estimate_model_bytes(model, nb, sample.point_scale)
+                            + sample.bytes(E_s - detail, step, bcc))
+                    cache[key] = (size, rank, fraction)
             return cache[key]
 
         fractions = (DETAIL_STEP_FRACTIONS if space == TRAJECTORY_SPACE else SHAPE_STEP_FRACTIONS)
-        best = (base, None, 0, 0.0)
+        best = (base, 0, 0.0)
         worse = 0
         for rank in MODELLED_RANKS:
             if rank > max_rank:
@@ -225,18 +257,25 @@ def search_detail_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy
             got = cost(rank, fractions[0])
             if got[0] < best[0]:
                 best, worse = got, 0
-            elif best[1] is not None:
+            elif best[1]:
                 worse += 1
                 if worse >= 2:
                     break
-        if best[1] is None:
+        if not best[1]:
             continue
-        rank = best[2]
+        rank = best[1]
         for f in fractions[1:policy.step_fractions]:
             best = min(best, cost(rank, f), key=lambda c: c[0])
         if policy.step_fractions > 4:
             for r in sorted({max(1, round(rank * 0.75)), min(max_rank, round(rank * 1.33))} - {rank}):
-                best = min(best, cost(r, best[3]), key=lambda c: c[0])
-        found.append((best[0], best[1]))
+                best = min(best, cost(r, best[2]), key=lambda c: c[0])
+        size, rank, fraction = best
+
+        def fit(space=space, rank=rank, fraction=fraction, fitter=fitter):
+            full = fitter if sample.points.size == m else GramDetailFitter(E, space, rank)
+            base_step = step / math.sqrt(rank) if space == TRAJECTORY_SPACE else step
+            return full.fit(rank, fraction * base_step)
+
+        found.append((size, fit))
     found.sort(key=lambda c: c[0])
     return base, found

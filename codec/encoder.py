@@ -881,11 +881,15 @@ def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: 
         k = flat.reshape(a, F, 3).transpose(1, 0, 2)
         candidates.append(_Candidate("direct", W_id + k * steps, k, None, 0.0))
     if model_choice == "low-rank" or (model_choice == "auto" and "low-rank" in policy.models):
-        fitted = fit_low_rank(Z, Phi_steps)
+        fitted = fit_low_rank(Z, Phi_steps, blas=not policy.exhaustive)
         if fitted is not None:
             model, weights = fitted
             W_lr = W_id + model.reconstruct(weights) * steps
-            comps = np.abs(np.einsum("ma,rak->rmk", Phi, model.basis * steps)).reshape(model.rank, -1)
+            if policy.exhaustive:
+                comps = np.abs(np.einsum("ma,rak->rmk", Phi, model.basis * steps)).reshape(model.rank, -1)
+            else:  # the same magnitudes by one matrix product
+                scaled = (model.basis * steps).transpose(1, 0, 2).reshape(a, -1)
+                comps = np.abs(Phi @ scaled).reshape(-1, model.rank, 3).transpose(1, 0, 2).reshape(model.rank, -1)
             factored = float((np.abs(weights) * model.weight_step @ comps).max())
             candidates.append(_Candidate("low-rank", W_lr, weights, model.pack(level), factored, model))
         elif model_choice == "low-rank":
@@ -942,7 +946,7 @@ def _search_streams_modelled(prep, options, candidates, recons, neighbours, bcc,
         step = _residual_step(bound, 0.0, bcc)
         if detail_model is True:
             base, found = search_detail_modelled(remainder, step, G, bcc, policy, neighbours)
-            ranked += [(coef + base, i, None)] + [(coef + est, i, model) for est, model in found]
+            ranked += [(coef + base, i, None)] + [(coef + est, i, fit) for est, fit in found]
         elif detail_model is False:
             ranked.append((coef + estimate_residual_bytes(remainder, step, G, bcc), i, None))
         else:
@@ -952,6 +956,7 @@ def _search_streams_modelled(prep, options, candidates, recons, neighbours, bcc,
     streams = []
     for n, (_, i, detail) in enumerate(ranked[:max(1, policy.coded_candidates)]):
         if detail is not None and detail_model is True:
+            detail = detail()  # the chosen model, fitted to every point
             if policy.effort <= 4:  # no trial packing: mesh prediction where a mesh is, context coding
                 detail.prediction = int(neighbours is not None)
                 detail.context = int(max(detail.basis.shape[1], detail.weights.shape[0]) <= MAX_ROWS)

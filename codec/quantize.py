@@ -78,14 +78,15 @@ class LowRankModel:
 
 
 def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: float = 0.25,
-                 max_rank: int = 64) -> tuple[LowRankModel, np.ndarray] | None:
+                 max_rank: int = 64, blas: bool = False) -> tuple[LowRankModel, np.ndarray] | None:
     """Fit the low-rank model to step-unit coefficients ``Z`` (F, a, 3).
 
     The rank is the smallest whose discarded energy is at most ``discard`` times the energy of plain
     rounding (1/12 per value). With ``Phi_steps`` (the basis matrix scaled by the steps), the integer
     basis is rounded with error feedback and the weights are fitted to the positions rather than to
     the coefficients. Returns ``(model, integer weights (F, r))``, or None when a low-rank model
-    cannot pay off (rank would not be below the frame count).
+    cannot pay off (rank would not be below the frame count). ``blas`` evaluates the position-space
+    products as matrix products (faster; rounding may differ in the last bits from the default).
     """
     F = Z.shape[0]
     shape = Z.shape[1:]
@@ -109,8 +110,12 @@ def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: fl
         flat = quantize_error_feedback(scaled.transpose(1, 0, 2).reshape(a, -1), Phi_steps)
         basis = flat.reshape(a, rank, 3).transpose(1, 0, 2)
         # weights that best reproduce each frame's positions from the integer basis
-        M = np.einsum("ma,rak->mkr", Phi_steps, basis).reshape(-1, rank)
-        target = np.einsum("ma,fak->mkf", Phi_steps, Z - mean).reshape(-1, F)
+        if blas:  # (m, a) @ (a, 3r) and (m, a) @ (a, 3F), laid out as the einsums below
+            M = (Phi_steps @ basis.transpose(1, 2, 0).reshape(a, -1).astype(np.float64)).reshape(-1, rank)
+            target = (Phi_steps @ (Z - mean).transpose(1, 2, 0).reshape(a, -1)).reshape(-1, F)
+        else:
+            M = np.einsum("ma,rak->mkr", Phi_steps, basis).reshape(-1, rank)
+            target = np.einsum("ma,fak->mkf", Phi_steps, Z - mean).reshape(-1, F)
         w, *_ = np.linalg.lstsq(M, target, rcond=None)
     else:
         basis = np.round(scaled).astype(np.int64)
