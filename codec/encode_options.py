@@ -61,10 +61,10 @@ def effort_policy(effort: int) -> EffortPolicy:
         return EffortPolicy(9, (0.25, 0.5), ("direct", "low-rank", "rest"), "exhaustive", 384, 0, 7, None,
                             "svd", None)
     if effort >= 7:
-        return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 192, 2, 7, None,
+        return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 192, 2, 7, None,
                             "gram", None)
     if effort >= 5:
-        return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 96, 1, 4, 9,
+        return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 96, 1, 4, 9,
                             "gram", 60)
     if effort >= 3:
         return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 6, "gram", 60)

@@ -17,12 +17,13 @@ tried from small to large and the search stops two ranks past the best estimate.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import scipy.linalg
 
 from .encode_options import EffortPolicy
-from .entropy import zigzag
+from .entropy import encode_ints, zigzag
 from .quantize import (
     SHAPE_SPACE,
     TRAJECTORY_SPACE,
@@ -43,6 +44,10 @@ SEARCH_POINTS = 4096
 MODELLED_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 192)
 DETAIL_STEP_FRACTIONS = (0.5, 0.25, 1.0, 2.0, 0.35, 0.7, 1.4)
 SHAPE_STEP_FRACTIONS = (0.25, 0.125, 0.5, 1.0)
+#: zstd level at which the finalists of a search are coded (on the sampled points and groups)
+CODED_LEVEL = 3
+#: finalists per space coded on the sample (levels with ``coded_candidates`` >= 1 and effort >= 5)
+CODED_FINALISTS = 2
 #: bytes an integer block or context block costs besides its entropy (headers, tables)
 _BLOCK_OVERHEAD = 24
 
@@ -115,12 +120,20 @@ class ResidualSample:
         ptr_new = np.concatenate([[0], np.cumsum(np.bincount(owner[keep], minlength=self.points.size))])
         return ptr_new.astype(np.int64), nb[keep]
 
-    def bytes(self, R_sampled: np.ndarray, step: float, bcc: bool) -> float:
-        """Estimated residual bytes of the whole sequence from its sampled remainder (frames, points)."""
+    def bytes(self, R_sampled: np.ndarray, step: float, bcc: bool, coded: bool = False) -> float:
+        """Estimated residual bytes of the whole sequence from its sampled remainder (frames, points):
+        from the entropy, or (``coded``) from coding the sampled groups at a fast zstd level."""
         r = _lattice(R_sampled, step, bcc)
         total, t0 = 0.0, 0
         for n in self.lengths:
-            total += residual_block_bytes(r[t0:t0 + n])
+            block = r[t0:t0 + n]
+            if coded:
+                sizes = [len(encode_ints(block, CODED_LEVEL))]
+                if n > 1:
+                    sizes.append(len(encode_ints(np.diff(block, axis=0, prepend=0), CODED_LEVEL)))
+                total += min(sizes)
+            else:
+                total += residual_block_bytes(block)
             t0 += n
         return self.scale * total
 
@@ -154,6 +167,15 @@ def estimate_model_bytes(model: DetailModel, neighbours, point_scale: float = 1.
         per_point = entropy_bytes(weights)
         other = entropy_bytes(mean) + entropy_bytes(basis)
     return 14 + model.rank + point_scale * per_point + other
+
+
+def _packed_bytes(model: DetailModel, neighbours) -> int:
+    """Bytes of the model context-coded (with and without mesh prediction, the smaller) at a fast level."""
+    sizes = []
+    for prediction in ((0, 1) if neighbours is not None else (0,)):
+        model.prediction, model.context = prediction, 1
+        sizes.append(len(model.pack(CODED_LEVEL, neighbours)))
+    return min(sizes)
 
 
 def _sampled_positions(model: DetailModel, frames: np.ndarray) -> np.ndarray:
@@ -205,10 +227,12 @@ class GramDetailFitter(DetailFitter):
     def _solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
         AtA = A.T @ A
         AtB = A.T @ B
-        try:
-            return scipy.linalg.solve(AtA, AtB, assume_a="pos")
-        except (np.linalg.LinAlgError, ValueError):
-            return np.linalg.lstsq(A, B, rcond=None)[0]
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", scipy.linalg.LinAlgWarning)
+            try:
+                return scipy.linalg.solve(AtA, AtB, assume_a="pos")
+            except (np.linalg.LinAlgError, ValueError, scipy.linalg.LinAlgWarning):
+                return np.linalg.lstsq(A, B, rcond=None)[0]  # ill-conditioned: the plain solve
 
 
 def search_detail_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy: EffortPolicy,
@@ -229,6 +253,7 @@ def search_detail_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy
         return base, []
     nb = sample.neighbours(neighbours)
     found: list = []
+    coded_bases: dict = {}
     for space in (SHAPE_SPACE, TRAJECTORY_SPACE):
         fitter = GramDetailFitter(E_p, space, policy.max_detail_rank)
         max_rank = min(fitter.flat.shape[0] - 1, fitter.s.size, policy.max_detail_rank)
@@ -269,6 +294,21 @@ def search_detail_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy
         if policy.step_fractions > 4:
             for r in sorted({max(1, round(rank * 0.75)), min(max_rank, round(rank * 1.33))} - {rank}):
                 best = min(best, cost(r, best[2]), key=lambda c: c[0])
+        if policy.effort >= 5:  # the finalists coded on the sample: the estimate only ranks them
+            finalists = sorted((c for c in cache.values() if math.isfinite(c[0])), key=lambda c: c[0])
+            coded = []
+            for _, r_, f_ in finalists[:CODED_FINALISTS]:
+                base_step = step / math.sqrt(r_) if space == TRAJECTORY_SPACE else step
+                model = fitter.fit(r_, f_ * base_step)
+                packed = _packed_bytes(model, nb)
+                per_frame = estimate_model_bytes(model, nb, 0.0)
+                size = (max(packed - per_frame, 0.0) * sample.point_scale + per_frame
+                        + sample.bytes(E_s - _sampled_positions(model, sample.frames), step, bcc, coded=True))
+                coded.append((size, r_, f_))
+            coded_base = coded_bases.setdefault("base", sample.bytes(E_s, step, bcc, coded=True))
+            best = min(coded, key=lambda c: c[0])
+            if best[0] >= coded_base:
+                continue
         size, rank, fraction = best
 
         def fit(space=space, rank=rank, fraction=fraction, fitter=fitter):
@@ -278,4 +318,6 @@ def search_detail_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy
 
         found.append((size, fit))
     found.sort(key=lambda c: c[0])
+    if policy.effort >= 5:  # sizes on one scale: the coded one
+        base = coded_bases.get("base", base) if found else sample.bytes(E_s, step, bcc, coded=True)
     return base, found

@@ -436,6 +436,35 @@ def encode(
         coefficient_step=coefficient_step, regularization=regularization, coefficient_model=coefficient_model,
         residual_lattice=residual_lattice, residual_model=residual_model, vertex_order=vertex_order,
         cage_coding=cage_coding, level=level, effort=effort, backend=backend)
+    with _blas_threads(options):
+        return _encode(seq, path, cage, options, provenance, t_start)
+
+
+#: BLAS threads of the encoder below level 9 (``VHMA_BLAS_THREADS`` overrides): the products of the
+#: search are small, and on a shared machine several BLAS threads per process mostly wait for each other
+ENCODE_BLAS_THREADS = 1
+
+
+def _blas_threads(options: EncodeOptions):
+    """A context limiting BLAS threads below level 9 (level 9 runs as it always did); threadpoolctl
+    does it where installed, otherwise nothing changes."""
+    import contextlib
+    import os
+
+    if options.policy.exhaustive:
+        return contextlib.nullcontext()
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    try:
+        threads = int(os.environ.get("VHMA_BLAS_THREADS", ENCODE_BLAS_THREADS))
+    except ValueError:
+        threads = ENCODE_BLAS_THREADS
+    return threadpool_limits(max(1, threads), user_api="blas")
+
+
+def _encode(seq, path, cage, options: EncodeOptions, provenance, t_start: float) -> EncodeReport:
     timings: dict = {}
     t = time.perf_counter()
     seq = _sequence_from(seq)
@@ -455,11 +484,15 @@ def encode(
         base_steps = base_steps[:1]
     # rate-distortion choice of the coefficient step: code with each candidate, keep the smallest file;
     # the rest-pose candidate does not depend on the step: tried with the first only
-    best = None
-    for i, step in enumerate(base_steps):
-        coded = _write(prep, options, step, try_rest=(i == 0))
-        if best is None or len(coded.data) < len(best.data):
-            best = coded
+    if options.policy.exhaustive:  # every step coded in full, the smallest file kept
+        best = None
+        for i, step in enumerate(base_steps):
+            coded = _write(prep, options, _plan(prep, options, step, try_rest=(i == 0)))
+            if best is None or len(coded.data) < len(best.data):
+                best = coded
+    else:  # every step estimated, the best coded
+        plans = [_plan(prep, options, step, try_rest=(i == 0)) for i, step in enumerate(base_steps)]
+        best = _write(prep, options, min(plans, key=lambda p: p.estimate))
     t = time.perf_counter()
     with atomic_write(Path(path)) as fh:
         fh.write(best.data)
@@ -602,7 +635,7 @@ def encode_coefficients(
     G = min(int(frames_per_group), W.shape[0])
     prep = _Prepared(seq, reference, refs_payload, ref_stats, conn, cage, basis, Phi, None, W, None, G, diagonal,
                      None, provenance, False, timings, t_start)
-    coded = _write(prep, options, base_step)
+    coded = _write(prep, options, _plan(prep, options, base_step))
     with atomic_write(Path(path)) as fh:
         fh.write(coded.data)
     coded.report.path = str(Path(path))
@@ -930,12 +963,13 @@ def _search_streams_exhaustive(prep, options, candidates, recons, neighbours, bc
     return streams
 
 
-def _search_streams_modelled(prep, options, candidates, recons, neighbours, bcc, level) -> list[_Streams]:
-    """Effort 1-8: every candidate's size estimated (:mod:`vhma.encode_search`), the best few coded."""
+def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level) -> list:
+    """Effort 1-8: every candidate's size estimated (:mod:`vhma.encode_search`); ``[(estimated bytes,
+    candidate index, residual model or its fit), ...]`` smallest first."""
     frames, bound, G = prep.seq.frames, prep.bound, prep.G
     policy = options.policy
     detail_model = options.detail_model
-    ranked = []  # (estimated bytes, candidate index, residual model)
+    ranked = []
     for i, (cand, recon) in enumerate(zip(candidates, recons, strict=True)):
         coef = sum(len(encode_ints(np.diff(cand.ints[f0:f0 + G], axis=0, prepend=0), _SEARCH_LEVEL))
                    for f0 in range(0, cand.ints.shape[0], G)) + (len(cand.cbas) if cand.cbas else 0)
@@ -953,6 +987,13 @@ def _search_streams_modelled(prep, options, candidates, recons, neighbours, bcc,
             ranked.append((coef, i, _forced_detail(remainder, int(detail_model), bound, bcc, level, neighbours)))
         del remainder
     ranked.sort(key=lambda r: r[0])
+    return ranked
+
+
+def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, level) -> list[_Streams]:
+    """The best ``coded_candidates`` of a modelled ranking, coded in full."""
+    policy = options.policy
+    detail_model = options.detail_model
     streams = []
     for n, (_, i, detail) in enumerate(ranked[:max(1, policy.coded_candidates)]):
         if detail is not None and detail_model is True:
@@ -974,27 +1015,60 @@ def _modelled_frames(recon: Reconstructor, ints: np.ndarray, G: int) -> np.ndarr
     return np.concatenate([recon.modelled(ints[f0:f0 + G], f0) for f0 in range(0, ints.shape[0], G)], axis=0)
 
 
-def _write(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: bool = True) -> _Coded:
-    """Search and code one file at coefficient step ``base_step`` (nothing is written)."""
+@dataclass
+class _Plan:
+    """The quantized candidates at one coefficient step (and, below level 9, their estimated ranking)."""
+
+    base_step: float
+    exponents: np.ndarray
+    candidates: list
+    recons: list
+    neighbours: object
+    ranked: list | None = None
+
+    @property
+    def estimate(self) -> float:
+        return self.ranked[0][0] if self.ranked else math.inf
+
+
+def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: bool = True) -> _Plan:
+    """Quantize the candidates at ``base_step``; below level 9 also rank them by estimated size."""
     timings = prep.timings
     level = options.zstd_level
-    frames = prep.seq.frames
-    F, m, _ = frames.shape
+    m = prep.seq.frames.shape[1]
     t = time.perf_counter()
     exponents, steps, W_id, candidates = _coefficient_candidates(prep, options, base_step, try_rest, level)
     recons = [Reconstructor(prep.Phi, W_id, steps, c.low_rank if c.mode == "low-rank" else None)
               for c in candidates]
     t = _timed(timings, "quantize", t)
-    bcc = options.residual_lattice == "bcc"
     neighbours = earlier_neighbours(m, prep.seq.faces, prep.seq.tets) \
         if prep.bound is not None and options.detail_model is not False else None
-    search = _search_streams_exhaustive if options.policy.exhaustive else _search_streams_modelled
-    streams = search(prep, options, candidates, recons, neighbours, bcc, level)
+    plan = _Plan(base_step, exponents, candidates, recons, neighbours)
+    if not options.policy.exhaustive:
+        plan.ranked = _rank_modelled(prep, options, candidates, recons, neighbours,
+                                     options.residual_lattice == "bcc", level)
+        _timed(timings, "search", t)
+    return plan
+
+
+def _write(prep: _Prepared, options: EncodeOptions, plan: _Plan) -> _Coded:
+    """Code one file from a plan: every candidate (level 9) or the best estimated (nothing is written)."""
+    timings = prep.timings
+    level = options.zstd_level
+    F, m, _ = prep.seq.frames.shape
+    t = time.perf_counter()
+    bcc = options.residual_lattice == "bcc"
+    if plan.ranked is None:
+        streams = _search_streams_exhaustive(prep, options, plan.candidates, plan.recons, plan.neighbours, bcc,
+                                             level)
+    else:
+        streams = _code_ranked(prep, options, plan.candidates, plan.recons, plan.ranked, plan.neighbours, bcc,
+                               level)
     best = min(streams, key=lambda s: s.size)
     if best.rbas is not None:  # the decoder must read back exactly this model (never write what it refuses)
-        _check_detail_round_trip(best.rbas, best.detail, m, F, neighbours)
+        _check_detail_round_trip(best.rbas, best.detail, m, F, plan.neighbours)
     t = _timed(timings, "streams", t)
-    coded = _assemble(prep, options, base_step, exponents, best, bcc)
+    coded = _assemble(prep, options, plan.base_step, plan.exponents, best, bcc)
     _timed(timings, "container", t)
     return coded
 
