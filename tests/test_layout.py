@@ -142,14 +142,16 @@ def test_info_loads_only_the_container_reader():
     vector = VECTORS / "sphere-draco-mesh.vhma"
     loaded = _loaded_after(f"from vhma.cli.main import main\nmain(['info', {str(vector)!r}, '--json'])")
     assert _heavy(loaded) == set()
-    assert not {m for m in loaded if m.startswith(("vhma.encoder", "vhma.cage.generate", "vhma.retarget"))}
+    assert not {m for m in loaded if m.startswith(("vhma.encoder.pipeline", "vhma.encoder.search", "vhma.cage.generate",
+                                                   "vhma.retarget"))}
 
 
 def test_decode_loads_no_encoder_and_no_heavy_library_but_draco():
     vector = VECTORS / "sphere-draco-mesh.vhma"
     loaded = _loaded_after(f"import vhma\nvhma.open({str(vector)!r}).frames()")
     assert _heavy(loaded) <= {"DracoPy"}
-    assert not {m for m in loaded if m.startswith(("vhma.encoder", "vhma.cage.generate", "vhma.retarget"))}
+    assert not {m for m in loaded if m.startswith(("vhma.encoder.pipeline", "vhma.encoder.search", "vhma.cage.generate",
+                                                   "vhma.retarget"))}
 
 
 @pytest.fixture(scope="module")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from vhma.cli.checks import add_overwrite_flags, check_output
 from vhma.cli.output import print_json
 from vhma.errors import UsageError
 
@@ -27,7 +28,6 @@ def register(sub) -> None:
     p.add_argument("--separation", type=float, default=None,
                    help="offset in narrow gaps as a fraction of half the gap (default 0.6; 0: uniform)")
     p.add_argument("--resolution", type=int, default=None, help="envelope grid cells along the diagonal")
-    from vhma.cli.checks import add_overwrite_flags
 
     add_overwrite_flags(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -63,7 +63,6 @@ def run(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() not in (".obj", ".ply", ".off", ".stl"):
         raise UsageError(f"output must end in .obj, .ply, .off or .stl, got '{out.name}'")
-    from vhma.cli.checks import check_output
 
     check_output(args.output, inputs=(args.input,), overwrite=args.overwrite)
     if args.clearance is not None:

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import vhma
+from vhma.cli.checks import add_overwrite_flags, check_output, writable_format
+from vhma.cli.output import plural, print_json, say
+from vhma.errors import InvalidInputError, UsageError
+
 
 def parse_range(text: str | None, n: int) -> tuple[int, int]:
     """``A:B`` (either side optional, negative counts from the end) -> (start, stop)."""
-    from vhma.errors import UsageError
 
     if text is None:
         return 0, n
@@ -27,7 +31,6 @@ def parse_range(text: str | None, n: int) -> tuple[int, int]:
 
 
 def register(sub) -> None:
-    from vhma.cli.checks import add_overwrite_flags
 
     p = sub.add_parser("decode", help="decode a .vhma to frames",
                        description="Decode a .vhma file to .npz, a folder of OBJ frames, or another format.")
@@ -51,9 +54,6 @@ def run(args) -> int:
     import time
     from pathlib import Path
 
-    import vhma
-    from vhma.cli.checks import check_output, writable_format
-    from vhma.errors import InvalidInputError, UsageError
     from vhma.io.registry import formats, save_sequence
 
     t0 = time.perf_counter()
@@ -91,16 +91,13 @@ def run(args) -> int:
     if delivery is not None:
         summary["gltf"] = delivery.to_dict()
     if args.json:
-        from vhma.cli.output import print_json
 
         print_json("decode", summary)
     else:
-        from vhma.cli.output import say
 
         say(args, f"{args.output}: frames {start}:{stop} of {f.n_frames}, {f.n_points} points "
                   f"({summary['seconds']:.2f} s)")
         if delivery is not None:
-            from vhma.cli.output import plural
 
             diag = f.header.diagonal or 1.0
             say(args, f"  {plural(delivery.targets, 'morph target')} ({delivery.targets_8bit} of them 8-bit) with "
@@ -146,7 +143,6 @@ def _deliver(args, f, seq, start: int, stop: int, compress):
         bound = None
         tolerance = 1e-6 * (f.header.diagonal or 1.0)
     if f.reference_method == "draco-reordered" and args.like:
-        from vhma.errors import UsageError
 
         raise UsageError("--like needs the source's point order; this file was encoded with --reorder")
     return write_deliverable(seq, args.output, tolerance, like=args.like, animation=animation, times=times,

@@ -15,6 +15,11 @@ import sys
 import time
 from pathlib import Path
 
+import vhma
+from vhma.cli.checks import check_output
+from vhma.cli.output import print_json, say, size_words
+from vhma.errors import UsageError
+
 #: the demo's tube: small enough for the whole demo to take well under a minute on two cores
 DEMO_TUBE = {"n_frames": 24, "rings": 16, "segments": 12}
 DEMO_CAGE_FACES = 96
@@ -47,7 +52,6 @@ def _transfer_part(source_path: Path, seq, folder: Path) -> dict | None:
     """Retarget onto a point cloud of a differently proportioned tube, when transfer is available."""
     import numpy as np
 
-    import vhma
     from vhma.sequence import Sequence
     try:
         from vhma.retarget.landmarks import Landmarks
@@ -98,9 +102,6 @@ def _transfer_part(source_path: Path, seq, folder: Path) -> dict | None:
 def run(args) -> int:
     import numpy as np
 
-    import vhma
-    from vhma.cli.checks import check_output
-    from vhma.errors import UsageError
     from vhma.synthetic import bending_tube
 
     folder = Path(args.out)
@@ -159,11 +160,9 @@ def run(args) -> int:
     result["seconds"] = time.perf_counter() - t0
     result["files"] = str(folder)
     if args.json:
-        from vhma.cli.output import print_json
 
         print_json("demo", result)
         return 0 if result["within_bound"] else 1
-    from vhma.cli.output import say, size_words
 
     say(args, f"vhma demo: {result['sequence']}, {result['frames']} frames x {result['points']} points "
               f"(backend {result['backend']})")

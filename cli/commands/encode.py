@@ -6,7 +6,10 @@ input is read and checked (exit 3) before the encoder starts.
 
 from __future__ import annotations
 
-from vhma.cli.checks import add_overwrite_flags, int_in, max_error_type, positive_float, positive_int
+from vhma.cli.checks import add_overwrite_flags, check_output, int_in, max_error_type, positive_float, positive_int
+from vhma.cli.output import print_json, say, size_words, warn
+from vhma.encoder.options import DEFAULT_EFFORT, MAX_EFFORT, MIN_EFFORT
+from vhma.errors import UsageError
 
 #: a bound above this fraction of the bounding-box diagonal is reported as coarse
 COARSE_BOUND_FRACTION = 0.05
@@ -60,6 +63,9 @@ def register(sub) -> None:
     p.add_argument("-l", "--level", type=int_in(1, 22), default=19,
                    help="zstd level (1-22, default 19)")
     add_overwrite_flags(p)
+    p.add_argument("-e", "--effort", type=int_in(MIN_EFFORT, MAX_EFFORT), default=DEFAULT_EFFORT, metavar="N",
+                   help=f"search effort, {MIN_EFFORT} (fastest) .. {MAX_EFFORT} (most thorough: every candidate "
+                        f"coded); default {DEFAULT_EFFORT}")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(handler=run)
 
@@ -68,7 +74,6 @@ def _outputs(args, clips: list[str] | None) -> list:
     """The output path per clip (one, unless --animation all)."""
     from pathlib import Path
 
-    from vhma.cli.checks import check_output
 
     base = Path(args.output)
     if clips is None:
@@ -102,7 +107,6 @@ def run(args) -> int:
     from pathlib import Path
 
     from vhma.encoder.pipeline import DEFAULT_FRAMES_PER_GROUP, DEFAULT_MAX_ERROR, encode
-    from vhma.errors import UsageError
     from vhma.geometry import bounding_box_diagonal
     from vhma.io.registry import load_sequence
 
@@ -136,7 +140,6 @@ def run(args) -> int:
             text = args.max_error
             value = float(text[:-1]) / 100.0 * diag if text.endswith("%") else float(text)
             if diag > 0 and value > COARSE_BOUND_FRACTION * diag:
-                from vhma.cli.output import warn
 
                 warn(args, f"--max-error {text} is {100.0 * value / diag:.3g}% of the bounding-box diagonal "
                            f"({diag:.4g}); points may move that far (give a percentage such as 0.02% for a "
@@ -146,10 +149,10 @@ def run(args) -> int:
             cage_faces=args.cage_faces, residuals=not args.no_residuals,
             frames_per_group=args.group or DEFAULT_FRAMES_PER_GROUP, external_reference=args.external_reference,
             reference_bits=args.reference_bits, vertex_order="coder" if args.reorder else "input",
-            cage_coding="exact" if args.exact_cage else "auto", level=args.level)
+            cage_coding="exact" if args.exact_cage else "auto", level=args.level,
+            effort=args.effort)
         reports.append((seq, report))
     if args.json:
-        from vhma.cli.output import print_json
 
         if clips is None:
             print_json("encode", reports[0][1].to_dict())
@@ -157,7 +160,6 @@ def run(args) -> int:
             print_json("encode", {"clips": [dict(r.to_dict(), animation=s.metadata.get("animation"))
                                             for s, r in reports]})
         return 0
-    from vhma.cli.output import say, size_words
 
     for seq, report in reports:
         bound = ("no bound (harmonic approximation only)" if report.max_error_bound is None
@@ -176,4 +178,8 @@ def run(args) -> int:
                       f"{report.jacobian_error:.2e}")
         if report.point_order is not None:
             say(args, "  points and faces stored in the coder's order (--reorder)")
+        if args.verbosity > 0:
+            vf = report.n_frames * report.n_points / max(report.encode_seconds, 1e-9)
+            say(args, f"  effort {report.effort}: " + ", ".join(f"{k} {v:.2f} s" for k, v in report.timings.items())
+                      + f"; {vf:.3g} vertex-frames per second")
     return 0

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import vhma
-from vhma.cli.output import print_json
+from vhma.cli.output import plural, print_json, say, size_words
 from vhma.errors import InvalidInputError
 
 
@@ -98,12 +98,12 @@ def run(args) -> int:
 
         print_json("info", info)
         return 0 if not args.verify or info["verify"]["within_bound"] is not False else 1
-    from vhma.cli.output import plural, say, size_words
 
     def pct(v):
         return "none" if v is None else f"{v:.4g}%"
 
-    say(args, f"{args.input}: vhma format {info['format_version']} ({info['encoder']})")
+    effort = f", effort {info['effort']}" if info.get("effort") is not None else ""
+    say(args, f"{args.input}: vhma format {info['format_version']} ({info['encoder']}{effort})")
     if info.get("animation"):
         say(args, f"  clip {info['animation']!r}" + (f" (index {info['animation_index']})"
                                                      if info.get("animation_index") not in (None, "") else ""))

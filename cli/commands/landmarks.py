@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from vhma.cli.checks import add_overwrite_flags, check_output
 from vhma.cli.output import print_json
 from vhma.errors import UsageError
 from vhma.io.atomic import atomic_write
@@ -21,7 +22,6 @@ def register(sub) -> None:
                         "quadruped procedure (both standing on +y, facing +z; see vhma.retarget.quadruped_landmarks)")
     p.add_argument("--cages", nargs=2, metavar=("SOURCE_CAGE", "TARGET_CAGE"),
                    help="with --pair: drop pairs not strictly inside these cages")
-    from vhma.cli.checks import add_overwrite_flags
 
     add_overwrite_flags(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary")
@@ -39,7 +39,6 @@ def run(args) -> int:
     if not 8 <= args.resolution <= 512:
         raise UsageError("--resolution must be within 8..512")
     if args.output:
-        from vhma.cli.checks import check_output
 
         if Path(args.output).suffix.lower() != ".json":
             raise UsageError(f"-o must name a .json file, got '{Path(args.output).name}'")
@@ -87,7 +86,6 @@ def _pair(args, source) -> int:
 
         print(json.dumps(lm.to_dict(), indent=1))
     if args.json:
-        from vhma.cli.output import print_json
 
         print_json("landmarks", {"output": args.output, "pairs": lm.n_pairs, "dropped": dropped,
                                  "names": [p.name for p in lm.pairs]})

@@ -10,6 +10,7 @@ Examples::
 
 from __future__ import annotations
 
+from vhma.cli.checks import add_overwrite_flags, check_output
 from vhma.cli.output import print_json
 from vhma.errors import UsageError
 
@@ -34,7 +35,6 @@ def register(sub) -> None:
     p.add_argument("--azimuth", type=float, default=None, help="camera azimuth in degrees (default 30)")
     p.add_argument("--elevation", type=float, default=15.0, help="camera elevation in degrees")
     p.add_argument("--format", help="input format name (overrides the extension)")
-    from vhma.cli.checks import add_overwrite_flags
 
     add_overwrite_flags(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary")
@@ -71,7 +71,6 @@ def run(args) -> int:
     ext = out.suffix.lower()
     if ext not in (".png", ".jpg", ".jpeg", ".svg", ".pdf", ".gif", ".mp4"):
         raise UsageError(f"-o must end in .png, .gif or .mp4 (or .jpg/.svg/.pdf), got '{out.name}'")
-    from vhma.cli.checks import check_output
 
     check_output(args.output, inputs=(args.input, args.compare), overwrite=args.overwrite)
     frames = _frames(args.frames)

@@ -7,6 +7,8 @@ parts a decoded ``.glb`` keeps, and warnings. Other formats: frames, points, com
 from __future__ import annotations
 
 from vhma.cli.checks import positive_float
+from vhma.cli.output import plural, print_json, say
+from vhma.errors import InvalidInputError, UsageError
 
 
 def register(sub) -> None:
@@ -47,8 +49,6 @@ def _generic(args) -> dict:
 def run(args) -> int:
     from pathlib import Path
 
-    from vhma.cli.output import plural, print_json, say
-    from vhma.errors import InvalidInputError, UsageError
 
     is_gltf = (args.format or "").lower() == "gltf" or str(args.input).lower().endswith((".glb", ".gltf"))
     if args.animation is not None and not is_gltf:

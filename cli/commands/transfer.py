@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from vhma.cli.checks import add_overwrite_flags, check_output, writable_format
 from vhma.cli.output import print_json
 from vhma.errors import UsageError
 
@@ -33,7 +34,6 @@ def register(sub) -> None:
     p.add_argument("--fix-contacts", action="store_true",
                    help="keep the target's feet on its ground (+y up) in frames where the source's feet touch it")
     p.add_argument("--decode", metavar="OUT", help="also write the transferred frames (any writable format)")
-    from vhma.cli.checks import add_overwrite_flags
 
     add_overwrite_flags(p)
     p.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -55,7 +55,6 @@ def run(args) -> int:
         raise UsageError("--target-cage-faces must be at least 4")
     from pathlib import Path
 
-    from vhma.cli.checks import check_output, writable_format
 
     if Path(args.output).suffix.lower() != ".vhma":
         raise UsageError(f"-o must name a .vhma file, got '{Path(args.output).name}'")

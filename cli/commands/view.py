@@ -11,6 +11,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from vhma.errors import InvalidInputError, UsageError, VhmaError
+from vhma.format.container import read_container
+
 #: where the web player's build lives in a source checkout (``cli/`` is beside ``web/``)
 _CHECKOUT_DIST = Path(__file__).resolve().parents[2] / "web" / "dist"
 #: the name the page loads the file by
@@ -38,7 +41,6 @@ def web_dist(assets: str | None = None) -> Path:
     VhmaError
         When it is missing or incomplete (the player has not been built).
     """
-    from vhma.errors import VhmaError
 
     folder = Path(assets or os.environ.get("VHMA_WEB_DIST") or _CHECKOUT_DIST)
     needed = ("index.html", "vhma-player.js", "vhma-basis-worker.js", "draco/draco_decoder.wasm")
@@ -97,8 +99,6 @@ def page_url(server) -> str:
 
 
 def run(args) -> int:
-    from vhma.errors import InvalidInputError, UsageError
-    from vhma.format.container import read_container
 
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port must be within 0..65535, got {args.port}")

@@ -24,6 +24,24 @@ __all__ = ["Projector", "DEFAULT_REGULARIZATION"]
 DEFAULT_REGULARIZATION = 1e-3
 
 
+def _largest_eigenvalue(gram: np.ndarray, iterations: int = 60) -> float:
+    """Largest eigenvalue of a symmetric positive semi-definite matrix by power iteration (an upper
+    estimate: the last Rayleigh quotient, raised by the residual's norm)."""
+    v = np.full(gram.shape[0], 1.0 / np.sqrt(gram.shape[0]))
+    value = 0.0
+    for _ in range(iterations):
+        w = gram @ v
+        value = float(v @ w)
+        norm = float(np.linalg.norm(w))
+        if norm == 0.0:
+            return 0.0
+        residual = float(np.linalg.norm(w - value * v))
+        v = w / norm
+        if residual <= 1e-6 * value:
+            break
+    return value + residual
+
+
 class Projector:
     """Regularised least-squares solver for ``Phi W ~ P`` with one factorisation for all frames.
 
@@ -41,21 +59,37 @@ class Projector:
     """
 
     def __init__(self, Phi: np.ndarray, reference: np.ndarray, affine_coefficients,
-                 regularization: float = DEFAULT_REGULARIZATION) -> None:
+                 regularization: float = DEFAULT_REGULARIZATION, solver: str = "svd") -> None:
         Phi = np.asarray(Phi, dtype=np.float64)
         if not regularization >= 0:
             raise ValueError("regularization must be non-negative")
+        if solver not in ("svd", "gram"):
+            raise ValueError(f"unknown solver {solver!r} (svd or gram)")
         self.Phi = Phi
         norms = np.linalg.norm(Phi, axis=0)
         norms[norms == 0] = 1.0
         scale = 1.0 / norms
-        U, s, Vt = np.linalg.svd(Phi * scale, full_matrices=False)
+        self._U = self._solve = None
+        if solver == "gram" and regularization > 0:
+            # the same Tikhonov filter from the normal equations: (A^T A + mu I)^-1 A^T, A = Phi D;
+            # mu bounds their condition number by 1 / regularization^2, so Cholesky is accurate
+            A = Phi * scale
+            gram = A.T @ A
+            top = _largest_eigenvalue(gram)
+            s = None  # the condition number is not computed (it would cost the SVD this solver avoids)
+            mu = regularization**2 * top
+            gram[np.diag_indices_from(gram)] += mu
+            import scipy.linalg  # heavy: imported where the projection is made, not by decoders
+
+            self._solve = (scipy.linalg.cho_factor(gram), A, scale)
+        else:
+            U, s, Vt = np.linalg.svd(Phi * scale, full_matrices=False)
+            mu = (regularization * s[0]) ** 2
+            with np.errstate(divide="ignore"):
+                filt = np.where(s > 1e-12 * s[0], s / (s * s + mu), 0.0)
+            self._U = U
+            self._right = (Vt.T * filt) * scale[:, None]  # D V diag(filter)  (a, a)
         self.singular_values = s
-        mu = (regularization * s[0]) ** 2
-        with np.errstate(divide="ignore"):
-            filt = np.where(s > 1e-12 * s[0], s / (s * s + mu), 0.0)
-        self._U = U
-        self._right = (Vt.T * filt) * scale[:, None]  # D V diag(filter)  (a, a)
         self.regularization = regularization
         # affine part: least squares of [p 1] -> P, mapped to coefficients linearly
         m = reference.shape[0]
@@ -64,9 +98,11 @@ class Projector:
         self._affine_coefficients = affine_coefficients
 
     @property
-    def condition_number(self) -> float:
-        """Condition number of the column-scaled basis matrix."""
+    def condition_number(self) -> float | None:
+        """Condition number of the column-scaled basis matrix (None: not computed, ``solver="gram"``)."""
         s = self.singular_values
+        if s is None:
+            return None
         return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
 
     def solve_frames(self, frames: np.ndarray) -> np.ndarray:
@@ -77,5 +113,11 @@ class Projector:
         Aff = (self._affine_solve @ flat).reshape(4, F, 3)
         W_aff = np.stack([self._affine_coefficients(Aff[:3, f].T, Aff[3, f]) for f in range(F)])  # (F, a, 3)
         residual = flat - self.Phi @ np.transpose(W_aff, (1, 0, 2)).reshape(-1, 3 * F)
-        dW = self._right @ (self._U.T @ residual)
+        if self._solve is not None:
+            factor, A, scale = self._solve
+            import scipy.linalg
+
+            dW = scipy.linalg.cho_solve(factor, A.T @ residual) * scale[:, None]
+        else:
+            dW = self._right @ (self._U.T @ residual)
         return W_aff + np.transpose(dW.reshape(-1, F, 3), (1, 0, 2))

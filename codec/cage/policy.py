@@ -30,7 +30,7 @@ class CageChoice:
     reason: str = ""
 
 
-def choose_cage(shape, max_faces: int = 500) -> CageChoice:
+def choose_cage(shape, max_faces: int = 500, **cage_options) -> CageChoice:
     """A cage for ``shape`` (a :class:`vhma.Sequence`: its reference, with its connectivity).
 
     Parameters
@@ -39,9 +39,11 @@ def choose_cage(shape, max_faces: int = 500) -> CageChoice:
         The shape; its reference points are enclosed.
     max_faces : int, default 500
         Face budget of either generator.
+    **cage_options
+        Passed to :func:`vhma.cage.generate.make_cage_with_report` (``resolution=`` ...).
     """
     try:
-        cage, report = make_cage_with_report(shape, max_faces=max_faces)
+        cage, report = make_cage_with_report(shape, max_faces=max_faces, **cage_options)
     except VhmaError as exc:
         cage, report, reason = None, None, f"make_cage failed: {exc}"
     else:

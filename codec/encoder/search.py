@@ -1,0 +1,318 @@
+"""The modelled search of effort levels 1-8: predict candidates' coded sizes, code only the best.
+
+Coding a candidate in full (context-coding its residual model, zstd at level 19 on every frame
+group) is what made the exhaustive search slow. Here a candidate's size is estimated from the
+order-0 entropy of the integers it would code:
+
+* the residual model's mean, basis and weights, as :meth:`DetailModel.pack` transforms them (mesh
+  prediction or temporal deltas), plus their exponents;
+* the lattice residuals of a few frame groups spread over the sequence (absolute or temporal delta,
+  the smaller), scaled to the whole sequence.
+
+The residual model is fitted from one eigendecomposition of the smaller Gram matrix of the
+remainder (shared by every rank and step), its weights refitted by the normal equations; ranks are
+tried from small to large and the search stops two ranks past the best estimate.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import scipy.linalg
+
+from vhma.encoder.options import EffortPolicy
+from vhma.encoder.quantize import DetailFitter, bcc_quantize
+from vhma.format.integers import encode_ints, zigzag
+from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, DetailModel
+from vhma.format.residuals import predict_residuals
+
+__all__ = ["entropy_bytes", "GramDetailFitter", "estimate_residual_bytes", "estimate_model_bytes",
+           "search_detail_modelled", "SEARCH_GROUPS", "ResidualSample"]
+
+#: frame groups whose residuals the estimate reads (evenly spread)
+SEARCH_GROUPS = 4
+#: most points the residual estimate reads per frame (evenly spread; the rest extrapolated)
+SEARCH_POINTS = 4096
+#: ranks tried, smallest first
+MODELLED_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 192)
+DETAIL_STEP_FRACTIONS = (0.5, 0.25, 1.0, 2.0, 0.35, 0.7, 1.4)
+SHAPE_STEP_FRACTIONS = (0.25, 0.125, 0.5, 1.0)
+#: zstd level at which the finalists of a search are coded (on the sampled points and groups)
+CODED_LEVEL = 3
+#: finalists per space coded on the sample (levels with ``coded_candidates`` >= 1 and effort >= 5)
+CODED_FINALISTS = 2
+#: bytes an integer block or context block costs besides its entropy (headers, tables)
+_BLOCK_OVERHEAD = 24
+
+
+def entropy_bytes(values: np.ndarray) -> float:
+    """Order-0 entropy of an integer array, in bytes (what an ideal order-0 coder would need)."""
+    v = np.asarray(values, dtype=np.int64).reshape(-1)
+    n = v.size
+    if n == 0:
+        return 0.0
+    u = zigzag(v)
+    small = u < 4096
+    counts = np.bincount(u[small].astype(np.int64), minlength=1)
+    counts = counts[counts > 0]
+    p = counts / n
+    bits = float(-(counts * np.log2(p)).sum())
+    n_big = n - int(small.sum())
+    if n_big:  # escape: as if each large value cost its bit length plus its rarity
+        big = u[~small]
+        bits += float(np.log2(big.astype(np.float64) + 1.0).sum()) + n_big * (1.0 + math.log2(n / n_big))
+    return bits / 8.0 + _BLOCK_OVERHEAD
+
+
+def _lattice(R: np.ndarray, step: float, bcc: bool) -> np.ndarray:
+    return bcc_quantize(R, step) if bcc else np.round(R / step).astype(np.int64)
+
+
+def residual_block_bytes(r: np.ndarray) -> float:
+    """Estimated bytes of one group's lattice integers (n, m, 3): absolute or delta, the smaller."""
+    absolute = entropy_bytes(r)
+    if r.shape[0] < 2:
+        return absolute
+    return min(absolute, entropy_bytes(np.diff(r, axis=0, prepend=0)))
+
+
+#: contiguous blocks of points the estimates read (contiguous: most mesh neighbours stay inside)
+SEARCH_BLOCKS = 4
+
+
+class ResidualSample:
+    """Frames and points the estimates read: a few groups, and at most ``SEARCH_POINTS`` points in a
+    few contiguous blocks (the search's cost then stops growing with the number of points)."""
+
+    def __init__(self, F: int, m: int, G: int) -> None:
+        starts = list(range(0, F, G))
+        if len(starts) > SEARCH_GROUPS:
+            starts = [starts[round(i * (len(starts) - 1) / (SEARCH_GROUPS - 1))] for i in range(SEARCH_GROUPS)]
+        self.lengths = [min(G, F - f0) for f0 in starts]
+        self.frames = np.concatenate([np.arange(f0, f0 + n) for f0, n in zip(starts, self.lengths, strict=True)])
+        if m <= SEARCH_POINTS:
+            self.points = np.arange(m)
+        else:
+            size = SEARCH_POINTS // SEARCH_BLOCKS
+            firsts = np.linspace(0, m - size, SEARCH_BLOCKS).round().astype(np.int64)
+            self.points = np.unique(np.concatenate([np.arange(f, f + size) for f in firsts]))
+        self.point_scale = m / self.points.size
+        self.scale = (F / len(self.frames)) * self.point_scale
+
+    def neighbours(self, neighbours):
+        """The earlier-neighbour structure restricted to the sampled points (renumbered), or None."""
+        if neighbours is None or self.points.size == neighbours[0].size - 1:
+            return neighbours
+        ptr, idx = neighbours
+        new = np.full(ptr.size - 1, -1, dtype=np.int64)
+        new[self.points] = np.arange(self.points.size)
+        counts = np.diff(ptr)[self.points]
+        owner = np.repeat(np.arange(self.points.size), counts)
+        nb = new[np.concatenate([idx[ptr[i]:ptr[i + 1]] for i in self.points]) if counts.sum() else idx[:0]]
+        keep = nb >= 0
+        ptr_new = np.concatenate([[0], np.cumsum(np.bincount(owner[keep], minlength=self.points.size))])
+        return ptr_new.astype(np.int64), nb[keep]
+
+    def bytes(self, R_sampled: np.ndarray, step: float, bcc: bool, coded: bool = False) -> float:
+        """Estimated residual bytes of the whole sequence from its sampled remainder (frames, points):
+        from the entropy, or (``coded``) from coding the sampled groups at a fast zstd level."""
+        r = _lattice(R_sampled, step, bcc)
+        total, t0 = 0.0, 0
+        for n in self.lengths:
+            block = r[t0:t0 + n]
+            if coded:
+                sizes = [len(encode_ints(block, CODED_LEVEL))]
+                if n > 1:
+                    sizes.append(len(encode_ints(np.diff(block, axis=0, prepend=0), CODED_LEVEL)))
+                total += min(sizes)
+            else:
+                total += residual_block_bytes(block)
+            t0 += n
+        return self.scale * total
+
+
+def estimate_residual_bytes(R: np.ndarray, step: float, G: int, bcc: bool) -> float:
+    """Estimated lattice-residual bytes of a remainder ``R`` (F, m, 3)."""
+    sample = ResidualSample(R.shape[0], R.shape[1], G)
+    return sample.bytes(R[sample.frames][:, sample.points], step, bcc)
+
+
+def estimate_model_bytes(model: DetailModel, neighbours, point_scale: float = 1.0) -> float:
+    """Estimated ``RBAS`` payload bytes: the entropy of what :meth:`DetailModel.pack` codes.
+
+    ``point_scale`` extrapolates the per-point values of a model fitted to a sample of the points.
+    """
+    prediction = neighbours is not None
+    if model.space == SHAPE_SPACE:
+        mean, basis = model.mean, model.basis
+        weights = np.diff(model.weights, axis=0, prepend=0)
+        if prediction:
+            k, m, _ = basis.shape
+            mean = predict_residuals(mean, neighbours)
+            basis = predict_residuals(basis.transpose(1, 0, 2).reshape(m, 3 * k), neighbours)
+        per_point = entropy_bytes(mean) + entropy_bytes(basis)
+        other = entropy_bytes(weights)
+    else:
+        mean = np.diff(model.mean, axis=0, prepend=0)
+        basis, weights = np.diff(model.basis, axis=1, prepend=0), model.weights
+        if prediction:
+            weights = predict_residuals(weights, neighbours)
+        per_point = entropy_bytes(weights)
+        other = entropy_bytes(mean) + entropy_bytes(basis)
+    return 14 + model.rank + point_scale * per_point + other
+
+
+def _packed_bytes(model: DetailModel, neighbours) -> int:
+    """Bytes of the model context-coded (with and without mesh prediction, the smaller) at a fast level."""
+    sizes = []
+    for prediction in ((0, 1) if neighbours is not None else (0,)):
+        model.prediction, model.context = prediction, 1
+        sizes.append(len(model.pack(CODED_LEVEL, neighbours)))
+    return min(sizes)
+
+
+def _sampled_positions(model: DetailModel, frames: np.ndarray) -> np.ndarray:
+    """The model's detail at the given frames (all of its points), (n, p, 3), by one small product."""
+    mean, comps = model.parts()
+    r = model.rank
+    if model.space == SHAPE_SPACE:
+        out = (model.weights[frames].astype(np.float64) @ comps.reshape(r, -1)).reshape(len(frames), -1, 3)
+        return out + mean
+    c = comps[:, frames].reshape(r, -1)
+    out = (model.weights.astype(np.float64) @ c).reshape(model.weights.shape[0], -1, 3)
+    return out.transpose(1, 0, 2) + mean[frames, None, :]
+
+
+class GramDetailFitter(DetailFitter):
+    """:class:`DetailFitter` from the eigendecomposition of the smaller Gram matrix, truncated.
+
+    One factorisation serves every rank and step; the weights are refitted by the normal equations of
+    the rounded basis (rank x rank) instead of a least-squares solve over all values.
+    """
+
+    def __init__(self, E: np.ndarray, space: int = SHAPE_SPACE, max_rank: int = 192):
+        self.shape = E.shape
+        self.space = space
+        F, m, _ = E.shape
+        flat = E.reshape(F, -1) if space == SHAPE_SPACE else E.transpose(1, 0, 2).reshape(m, -1)
+        self.flat = flat
+        self.mu = flat.mean(axis=0)
+        X = flat - self.mu
+        S, D = X.shape
+        k = max(1, min(max_rank, S, D))
+        small = X @ X.T if S <= D else X.T @ X
+        n = small.shape[0]
+        evals, evecs = scipy.linalg.eigh(small, subset_by_index=(max(0, n - k), n - 1))
+        order = np.argsort(evals)[::-1]
+        evals, evecs = np.maximum(evals[order], 0.0), evecs[:, order]
+        s = np.sqrt(evals)
+        keep = s > 1e-12 * max(float(s[0]) if s.size else 0.0, 1e-300)
+        s, evecs = s[keep], evecs[:, keep]
+        if S <= D:
+            U = evecs
+            Vt = (U.T @ X) / s[:, None]
+        else:
+            Vt = evecs.T
+            U = (X @ evecs) / s[None, :]
+        self.U, self.s, self.Vt = U, s, Vt
+
+    @staticmethod
+    def _solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+        AtA = A.T @ A
+        AtB = A.T @ B
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", scipy.linalg.LinAlgWarning)
+            try:
+                return scipy.linalg.solve(AtA, AtB, assume_a="pos")
+            except (np.linalg.LinAlgError, ValueError, scipy.linalg.LinAlgWarning):
+                return np.linalg.lstsq(A, B, rcond=None)[0]  # ill-conditioned: the plain solve
+
+
+def search_detail_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy: EffortPolicy,
+                           neighbours=None) -> tuple[float, list]:
+    """Estimated bytes of the best residual models of remainder ``E`` (F, m, 3).
+
+    Models are fitted and sized on the sampled points; the chosen ones are refitted to every point
+    on demand. Returns ``(estimate without a model, [(estimate, fit), ...] best first)`` where
+    ``fit()`` gives the :class:`DetailModel`: at most one per space, only those estimated smaller
+    than none.
+    """
+    F, m, _ = E.shape
+    sample = ResidualSample(F, m, G)
+    E_p = np.ascontiguousarray(E[:, sample.points])
+    E_s = E_p[sample.frames]
+    base = sample.bytes(E_s, step, bcc)
+    if F < 4:
+        return base, []
+    nb = sample.neighbours(neighbours)
+    found: list = []
+    coded_bases: dict = {}
+    for space in (SHAPE_SPACE, TRAJECTORY_SPACE):
+        fitter = GramDetailFitter(E_p, space, policy.max_detail_rank)
+        max_rank = min(fitter.flat.shape[0] - 1, fitter.s.size, policy.max_detail_rank)
+        cache: dict = {}
+
+        def cost(rank: int, fraction: float, fitter=fitter, cache=cache, space=space):
+            key = (rank, fraction)
+            if key not in cache:
+                base_step = step / math.sqrt(rank) if space == TRAJECTORY_SPACE else step
+                model = fitter.fit(rank, fraction * base_step)
+                if model.rank == 0:
+                    cache[key] = (math.inf, rank, fraction)
+                else:
+                    detail = _sampled_positions(model, sample.frames)
+                    size = (estimate_model_bytes(model, nb, sample.point_scale)
+                            + sample.bytes(E_s - detail, step, bcc))
+                    cache[key] = (size, rank, fraction)
+            return cache[key]
+
+        fractions = (DETAIL_STEP_FRACTIONS if space == TRAJECTORY_SPACE else SHAPE_STEP_FRACTIONS)
+        best = (base, 0, 0.0)
+        worse = 0
+        for rank in MODELLED_RANKS:
+            if rank > max_rank:
+                break
+            got = cost(rank, fractions[0])
+            if got[0] < best[0]:
+                best, worse = got, 0
+            elif best[1]:
+                worse += 1
+                if worse >= 2:
+                    break
+        if not best[1]:
+            continue
+        rank = best[1]
+        for f in fractions[1:policy.step_fractions]:
+            best = min(best, cost(rank, f), key=lambda c: c[0])
+        if policy.step_fractions > 4:
+            for r in sorted({max(1, round(rank * 0.75)), min(max_rank, round(rank * 1.33))} - {rank}):
+                best = min(best, cost(r, best[2]), key=lambda c: c[0])
+        if policy.effort >= 5:  # the finalists coded on the sample: the estimate only ranks them
+            finalists = sorted((c for c in cache.values() if math.isfinite(c[0])), key=lambda c: c[0])
+            coded = []
+            for _, r_, f_ in finalists[:CODED_FINALISTS]:
+                base_step = step / math.sqrt(r_) if space == TRAJECTORY_SPACE else step
+                model = fitter.fit(r_, f_ * base_step)
+                packed = _packed_bytes(model, nb)
+                per_frame = estimate_model_bytes(model, nb, 0.0)
+                size = (max(packed - per_frame, 0.0) * sample.point_scale + per_frame
+                        + sample.bytes(E_s - _sampled_positions(model, sample.frames), step, bcc, coded=True))
+                coded.append((size, r_, f_))
+            coded_base = coded_bases.setdefault("base", sample.bytes(E_s, step, bcc, coded=True))
+            best = min(coded, key=lambda c: c[0])
+            if best[0] >= coded_base:
+                continue
+        size, rank, fraction = best
+
+        def fit(space=space, rank=rank, fraction=fraction, fitter=fitter):
+            full = fitter if sample.points.size == m else GramDetailFitter(E, space, rank)
+            base_step = step / math.sqrt(rank) if space == TRAJECTORY_SPACE else step
+            return full.fit(rank, fraction * base_step)
+
+        found.append((size, fit))
+    found.sort(key=lambda c: c[0])
+    if policy.effort >= 5:  # sizes on one scale: the coded one
+        base = coded_bases.get("base", base) if found else sample.bytes(E_s, step, bcc, coded=True)
+    return base, found
