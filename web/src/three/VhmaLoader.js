@@ -50,7 +50,10 @@ export class VhmaPlayer {
     /** @type {((error: Error) => void)|null} */
     this.onError = null;
     this._decoding = null;
-    this._wake = null;
+    /** @type {{resolve: () => void, reject: (e: Error) => void}[]} decodes waiting for groups */
+    this._waiters = [];
+    /** @type {Error|null} */
+    this._failed = null;
   }
 
   get frameCount() { return this.file.nFrames; }
@@ -80,7 +83,10 @@ export class VhmaPlayer {
     if (this.frames[i]) return;
     const G = this.file.framesPerGroup;
     const g = Math.floor(i / G);
-    while (g >= this.file.groupsAvailable) await new Promise((r) => { this._wake = r; });
+    while (g >= this.file.groupsAvailable) {
+      if (this._failed) throw this._failed;
+      await new Promise((resolve, reject) => this._waiters.push({ resolve, reject }));
+    }
     const f64 = await this.file.groupFrames(g, i - g * G, i - g * G + 1);
     if (!this.frames[i]) {
       const positions = Float32Array.from(f64);
@@ -103,9 +109,18 @@ export class VhmaPlayer {
 
   /** Groups arrived: let waiting decodes go on. */
   _arrived() {
-    const w = this._wake;
-    this._wake = null;
-    w?.();
+    for (const w of this._waiters.splice(0)) w.resolve();
+  }
+
+  /**
+   * The rest of the file will not come (it failed a check, or the transfer did).
+   * @param {Error} error
+   */
+  _fail(error) {
+    this._failed = error;
+    for (const w of this._waiters.splice(0)) w.reject(error);
+    this.pause();
+    this.onError?.(error);
   }
 
   /**
@@ -228,6 +243,22 @@ export class VhmaLoader extends Loader {
    * @param {(event: {loaded: number, total: number}) => void} [onProgress]
    */
   async _stream(url, onLoad, onProgress) {
+    let player = null;
+    try {
+      return await this._read(url, onLoad, onProgress, (p) => { player = p; });
+    } catch (e) {
+      player?._fail(e);
+      throw e;
+    }
+  }
+
+  /**
+   * @param {string} url
+   * @param {(player: VhmaPlayer) => void} onLoad
+   * @param {((event: {loaded: number, total: number}) => void)|undefined} onProgress
+   * @param {(player: VhmaPlayer) => void} created
+   */
+  async _read(url, onLoad, onProgress, created) {
     const options = this._options();
     const response = await fetch(url, { headers: this.requestHeader, credentials: this.withCredentials ? 'include' : 'same-origin' });
     if (!response.ok) throw new Error(`${url}: HTTP ${response.status}`);
@@ -253,6 +284,7 @@ export class VhmaLoader extends Loader {
         const file = await openPartial(view, await options);
         if (file) {
           player = new VhmaPlayer(file);
+          created(player);
           onLoad(player);
         }
       } else {
