@@ -55,3 +55,15 @@ test('a frame of a group that has not arrived waits for it; a failed transfer re
   other._fail(new CorruptDataError('the transfer broke'));
   await assert.rejects(wait, CorruptDataError);
 });
+
+test('a frame asked for many times is decoded once', async () => {
+  const file = await openVhma(bytes, { draco });
+  const player = new VhmaPlayer(file);
+  let calls = 0;
+  const groupFrames = file.groupFrames.bind(file);
+  file.groupFrames = (...args) => { calls++; return groupFrames(...args); };
+  await Promise.all([player.ensure(0), player.ensure(0), player.seek(0), player.ensure(0)]);
+  for (let k = 0; k < 5; k++) player.update(0);
+  await player.ensure(0);
+  assert.equal(calls, 1);
+});

@@ -54,6 +54,8 @@ export class VhmaPlayer {
     this._waiters = [];
     /** @type {Error|null} */
     this._failed = null;
+    /** @type {Map<number, Promise<void>>} frames being decoded */
+    this._pending = new Map();
   }
 
   get frameCount() { return this.file.nFrames; }
@@ -78,9 +80,21 @@ export class VhmaPlayer {
   /**
    * Decode frame i for display (a no-op when it is done).
    * @param {number} i
+   * @returns {Promise<void>}
    */
-  async ensure(i) {
-    if (this.frames[i]) return;
+  ensure(i) {
+    if (this.frames[i]) return Promise.resolve();
+    // one decode per frame, however many callers (the render loop asks every tick)
+    let pending = this._pending.get(i);
+    if (!pending) {
+      pending = this._decodeFrame(i).finally(() => this._pending.delete(i));
+      this._pending.set(i, pending);
+    }
+    return pending;
+  }
+
+  /** @param {number} i */
+  async _decodeFrame(i) {
     const G = this.file.framesPerGroup;
     const g = Math.floor(i / G);
     while (g >= this.file.groupsAvailable) {
