@@ -1,5 +1,7 @@
 // The example page: loads ?file=URL (default animation.vhma) with VhmaLoader and plays it.
-import * as THREE from 'three';
+import {
+  Color, DirectionalLight, DoubleSide, HemisphereLight, MathUtils, MeshLambertMaterial, PerspectiveCamera, Scene, Vector3, WebGLRenderer,
+} from 'three';
 import { OrbitControls } from 'three/examples/jsm/controls/OrbitControls.js';
 import { VhmaLoader } from '../src/three/VhmaLoader.js';
 
@@ -16,16 +18,16 @@ state.firstFrame = new Promise((r) => { resolveFirst = r; });
 
 const view = $('view');
 // antialiasing only where the device pixel ratio is 1 and asked for (software rasterizers pay 4x for it)
-const renderer = new THREE.WebGLRenderer({ antialias: params.get('aa') === '1', powerPreference: 'high-performance' });
+const renderer = new WebGLRenderer({ antialias: params.get('aa') === '1', powerPreference: 'high-performance' });
 renderer.setPixelRatio(Number(params.get('scale')) || Math.min(window.devicePixelRatio, 2));
 view.appendChild(renderer.domElement);
-const scene = new THREE.Scene();
-scene.background = new THREE.Color(0x1d2127);
-scene.add(new THREE.HemisphereLight(0xffffff, 0x303040, 1.6));
-const sun = new THREE.DirectionalLight(0xffffff, 2.2);
+const scene = new Scene();
+scene.background = new Color(0x1d2127);
+scene.add(new HemisphereLight(0xffffff, 0x303040, 1.6));
+const sun = new DirectionalLight(0xffffff, 2.2);
 sun.position.set(1, 2, 1.5);
 scene.add(sun);
-const camera = new THREE.PerspectiveCamera(40, 1, 0.01, 1000);
+const camera = new PerspectiveCamera(40, 1, 0.01, 1000);
 const controls = new OrbitControls(camera, renderer.domElement);
 
 function resize() {
@@ -63,8 +65,8 @@ function frameCounter(player) {
 
 function frameCamera(object) {
   const sphere = object.geometry.boundingSphere;
-  const d = sphere.radius / Math.sin(THREE.MathUtils.degToRad(camera.fov / 2));
-  camera.position.copy(sphere.center).add(new THREE.Vector3(0.55, 0.25, 1).normalize().multiplyScalar(d * 1.05));
+  const d = sphere.radius / Math.sin(MathUtils.degToRad(camera.fov / 2));
+  camera.position.copy(sphere.center).add(new Vector3(0.55, 0.25, 1).normalize().multiplyScalar(d * 1.05));
   camera.near = d / 100;
   camera.far = d * 10;
   camera.updateProjectionMatrix();
@@ -88,7 +90,7 @@ loader.load(url, (player) => {
   state.material = mat;
   if (mat === 'lambert' && player.object.isMesh) {
     player.object.material.dispose();
-    player.object.material = new THREE.MeshLambertMaterial({ color: 0xb0a090, side: THREE.DoubleSide });
+    player.object.material = new MeshLambertMaterial({ color: 0xb0a090, side: DoubleSide });
   }
   state.file = player.file;
   scene.add(player.object);
