@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .basis import HarmonicBasis
 from .errors import InvalidInputError
 from .landmarks import LandmarkPair, Landmarks, shape_of
 
@@ -128,8 +129,6 @@ def pair_quadrupeds(source, target, source_cage=None, target_cage=None, up: int 
     -------
     (Landmarks, dropped names)
     """
-    from .basis import HarmonicBasis
-
     ps = quadruped_points(source, up, forward)
     pt = quadruped_points(target, up, forward)
     names = [n for n in ps if n in pt]

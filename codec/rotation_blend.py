@@ -32,8 +32,9 @@ import time
 
 import numpy as np
 
+from .basis import HarmonicBasis
 from .errors import InvalidInputError
-from .transfer import TransferOperator, _stack_gradients
+from .transfer import TransferOperator, _stack_gradients, check_inside
 
 __all__ = ["RotationBlend", "polar", "rotation_log", "rotation_exp", "blend_weights", "DEFAULT_BLEND_WEIGHT",
            "DEFAULT_BLEND_POINTS"]
@@ -144,9 +145,6 @@ class RotationBlend:
     def __init__(self, source_cage, target_cage, source_points, target_points, target_reference=None,
                  blend_points=None, n_blend: int = DEFAULT_BLEND_POINTS, blend_weight: float = DEFAULT_BLEND_WEIGHT,
                  **options) -> None:
-        from .basis import HarmonicBasis
-        from .transfer import check_inside
-
         t0 = time.perf_counter()
         if not np.isfinite(blend_weight) or blend_weight <= 0:
             raise InvalidInputError(f"blend_weight must be a positive number, got {blend_weight}")

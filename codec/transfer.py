@@ -60,6 +60,7 @@ import scipy.linalg as sla
 
 from .basis import HarmonicBasis
 from .cage import Cage
+from .contacts import contact_constraints
 from .errors import InvalidInputError, OutsideCageError, UsageError
 
 __all__ = [
@@ -709,8 +710,6 @@ def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothn
     )
     contacts = None
     if fix_contacts:
-        from .contacts import contact_constraints
-
         contacts = contact_constraints(op, src_shape, tgt_shape)
         op.contacts = contacts
     W_S = src.motion_coefficients()  # with the motion a residual model holds
