@@ -203,30 +203,30 @@ class ContactConstraints:
         """Which target soles are held, per frame: bool (F, n_target_soles)."""
         W = np.asarray(coefficients, dtype=np.float64)
         W = W[None] if W.ndim == 2 else W
-        heights = np.einsum("na,fa->fn", self._h_source, W[:, :, self.up])  # (F, n_s)
+        heights = W[:, :, self.up] @ self._h_source.T  # (F, n_s)
         near = heights - self.source_soles.ground <= self.tolerance
         touch = np.stack([near[:, self.source_soles.sole == s].any(1)
                           for s in range(self.source_soles.n_soles)], axis=1)  # (F, source soles)
         return touch[:, self.pairing]
 
-    def _held_solve(self, held: np.ndarray, x0: np.ndarray, g: float) -> np.ndarray:
-        """``x0`` (a_T, f) corrected so that the ``held`` points sit at height ``g`` (stiff springs)."""
+    def _multipliers(self, held: np.ndarray, h0: np.ndarray, g: float) -> np.ndarray:
+        """Multipliers (n_held, f) that put the ``held`` points (heights ``h0`` (n_held, f)) at ``g``."""
         key = held.tobytes()
         factor = self._factors.get(key)
         if factor is None:
             S = self._S[np.ix_(held, held)]
             S = S + (self.ridge * np.trace(S) / held.size) * np.eye(held.size)
             factor = sla.cho_factor(S, check_finite=False)
-            if len(self._factors) < 64:
+            if len(self._factors) < 256:
                 self._factors[key] = factor
-        lam = sla.cho_solve(factor, self._C_K[:, held].T @ x0 - g, check_finite=False)
-        return x0 - self._Zt[:, held] @ lam
+        return sla.cho_solve(factor, h0 - g, check_finite=False)
 
     def apply(self, coefficients) -> np.ndarray:
         """Target coefficients with the contacts held: like ``op.apply`` (same shapes).
 
-        Frames with the same held soles are solved together; a frame where a candidate still sinks
-        goes through the active-set rounds alone.
+        The heights of all candidates follow from the small matrix ``S`` (``C_K^T Z~_K = S_K``), so
+        the active-set rounds never touch the (a_T, n) matrices; frames with the same held soles
+        are solved together, and each frame's coefficients are corrected once at the end.
         """
         W = np.asarray(coefficients, dtype=np.float64)
         single = W.ndim == 2
@@ -244,17 +244,29 @@ class ContactConstraints:
             cand = np.concatenate([self._groups[t] for t in np.flatnonzero(pattern)])
             flat = cand[self._flat[cand]]
             x0 = out[frames, :, self.up].T  # (a_T, f)
-            X = self._held_solve(flat, x0, g) if flat.size else x0.copy()
-            sinks = (self._C_K[:, cand].T @ X < g - slack).any(0)
-            for j in np.flatnonzero(sinks):
-                held, x = flat, X[:, j]
+            H0 = self._C_K[:, cand].T @ x0  # candidate heights, (n_cand, f)
+            S_cc = self._S[np.ix_(cand, cand)]
+            pos = {int(c): i for i, c in enumerate(cand)}
+            flat_pos = np.array([pos[int(c)] for c in flat], dtype=np.int64)
+            if flat.size:
+                lam = self._multipliers(flat, H0[flat_pos], g)
+                H = H0 - S_cc[:, flat_pos] @ lam
+                X = x0 - self._Zt[:, flat] @ lam
+            else:
+                H, X = H0, x0.copy()
+            for j in np.flatnonzero((H < g - slack).any(0)):
+                held_pos, h = flat_pos, H[:, j]
+                lam_j = None
                 for _ in range(self.rounds):
-                    below = np.setdiff1d(cand[self._C_K[:, cand].T @ x < g - slack], held)
+                    below = np.setdiff1d(np.flatnonzero(h < g - slack), held_pos)
                     if below.size == 0:
                         break
-                    held = np.concatenate([held, below])
-                    x = self._held_solve(held, x0[:, j], g)
-                X[:, j] = x
+                    held_pos = np.concatenate([held_pos, below])
+                    held = cand[held_pos]
+                    lam_j = self._multipliers(held, H0[held_pos, j:j + 1], g)
+                    h = H0[:, j] - S_cc[:, held_pos] @ lam_j[:, 0]
+                if lam_j is not None:
+                    X[:, j] = x0[:, j] - self._Zt[:, cand[held_pos]] @ lam_j[:, 0]
             out[frames, :, self.up] = X.T
         return out[0] if single else out
 
