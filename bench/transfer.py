@@ -292,7 +292,8 @@ def run(args: argparse.Namespace) -> int:
                       f"free -> {c['fixed']['max_gap_percent']:.3f} % fixed "
                       f"(mean {c['fixed']['mean_gap_percent']:.3f}); "
                       f"error {r['error_percent']:.2f} -> {c['error_percent']:.2f} % diag "
-                      f"({100 * (c['error_percent'] / r['error_percent'] - 1):+.1f} %)")
+                      f"({100 * (c['error_percent'] / r['error_percent'] - 1):+.1f} %); applied in "
+                      f"{c['apply_ms_per_pose']:.2f} ms per pose")
     if speed_result:
         s = speed_result
         print(f"\nspeed (source cage {s['source_cage_faces']} faces, a_S={s['source_functions']}, "
