@@ -413,3 +413,23 @@ def test_cli_transfer_fix_contacts(tmp_path, grounded):
     assert abs(y[0].min() - ground) < 1e-3 * diag and abs(y[2].min() - ground) < 1e-3 * diag
     assert y[1].min() > ground + 0.1  # lifted: not pulled down
     assert vhma.open(out).provenance["operator"]["contacts"]["target_soles"] == 1
+
+
+@pytest.mark.slow
+@pytest.mark.corpus
+def test_horse_to_elephant_contacts_hold_the_feet():
+    """The issue's contact check: feet within 0.1 % of the diagonal of the ground where the source's
+    touch it, the mean error raised by at most 5 %."""
+    corpus = _corpus()
+    if corpus is None:
+        pytest.skip("the shared corpus (../shared/corpus) is absent")
+    import argparse
+
+    from vhma.bench.transfer import _run_pair
+
+    args = argparse.Namespace(cage_faces=500, smoothness=None, samples=None, cage_cache=None, fix_contacts=True)
+    r = _run_pair("horse-elephant", corpus, args)
+    c = r["contacts"]
+    assert c["held_sole_frames"] > 0
+    assert c["fixed"]["max_gap_percent"] < 0.1
+    assert c["error_percent"] <= 1.05 * r["error_percent"]
