@@ -129,7 +129,6 @@ def pair_quadrupeds(source, target, source_cage=None, target_cage=None, up: int 
     -------
     (Landmarks, dropped names)
     """
-
     ps = quadruped_points(source, up, forward)
     pt = quadruped_points(target, up, forward)
     names = [n for n in ps if n in pt]

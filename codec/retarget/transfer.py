@@ -59,6 +59,7 @@ import scipy.linalg as sla
 from vhma.basis.harmonic import HarmonicBasis
 from vhma.cage.cage import Cage
 from vhma.cage.policy import choose_cage
+from vhma.retarget.contacts import contact_constraints
 from vhma.decode import open as open_vhma
 from vhma.encoder.pipeline import encode_coefficients
 from vhma.errors import InvalidInputError, OutsideCageError, UsageError
@@ -668,8 +669,6 @@ def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothn
     )
     contacts = None
     if fix_contacts:
-        from vhma.retarget.contacts import contact_constraints
-
         contacts = contact_constraints(op, src_shape, tgt_shape)
         op.contacts = contacts
     W_S = src.motion_coefficients()  # with the motion a residual model holds
