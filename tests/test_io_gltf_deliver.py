@@ -229,10 +229,15 @@ def test_low_rank_targets_find_the_rank_and_keep_the_tolerance():
 
 
 def _validator() -> list[str] | None:
+    """``node -e SCRIPT MODULE`` running the Khronos validator (npm ``gltf-validator``), if installed."""
+    import os
+
     node = shutil.which("node")
-    for root in (Path.cwd(), Path("/tmp/gv")):
-        if node and (root / "node_modules" / "gltf-validator").is_dir():
-            return [node, "-e", _VALIDATE, str(root / "node_modules" / "gltf-validator")]
+    candidates = [Path(os.environ["VHMA_GLTF_VALIDATOR"])] if os.environ.get("VHMA_GLTF_VALIDATOR") else []
+    candidates.append(Path(__file__).resolve().parents[1] / "node_modules" / "gltf-validator")
+    for module in candidates:
+        if node and module.is_dir():
+            return [node, "-e", _VALIDATE, str(module)]
     return None
 
 
@@ -273,12 +278,25 @@ def test_decode_like_source_is_a_deliverable(tmp_path, capsys, compress):
     assert doc["animations"][0]["name"] == "bend"
     weights = doc["accessors"][doc["animations"][0]["samplers"][0]["output"]]
     assert weights["count"] == KEYS.size * len(prim["targets"])  # F x K weights
-    # normals stay unit length in the reference pose and follow the deformation
+    normals = np.concatenate([_accessor(glb, doc, prim["attributes"]["NORMAL"])])
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
+
+
+@pytest.mark.parametrize("compress", ["none", "meshopt"])
+def test_deliverable_passes_the_khronos_validator(tmp_path, capsys, compress):
     validate = _validator()
-    if validate is not None:
-        result = json.loads(subprocess.run(validate + [str(glb)], capture_output=True, text=True, check=True,
-                                           timeout=120).stdout)
-        assert result["errors"] == 0 and result["warnings"] == 0, result
+    if validate is None:
+        pytest.skip("the Khronos glTF validator is not installed (npm install gltf-validator; or set "
+                    "VHMA_GLTF_VALIDATOR to its folder)")
+    if compress == "meshopt":
+        pytest.importorskip("meshopt")
+    src = _tube_source(tmp_path)
+    out, glb = tmp_path / "a.vhma", tmp_path / "b.glb"
+    assert main(["encode", str(src), "-o", str(out), "--cage", str(_cage(tmp_path, src)), "-q"]) == 0
+    assert main(["decode", str(out), "-o", str(glb), "--like", str(src), "--compress", compress, "-q"]) == 0
+    result = json.loads(subprocess.run(validate + [str(glb)], capture_output=True, text=True, check=True,
+                                       timeout=120).stdout)
+    assert result["errors"] == 0 and result["warnings"] == 0, result
 
 
 def _glb_json(path: Path) -> dict:
@@ -287,6 +305,21 @@ def _glb_json(path: Path) -> dict:
     data = path.read_bytes()
     length = struct.unpack_from("<I", data, 12)[0]
     return json.loads(data[20 : 20 + length])
+
+
+def _accessor(path: Path, doc: dict, index: int) -> np.ndarray:
+    """A plain float32 VEC3 accessor of a .glb (the deliverable's base attributes are such)."""
+    import struct
+
+    data = path.read_bytes()
+    length = struct.unpack_from("<I", data, 12)[0]
+    binary = data[28 + length :]
+    acc = doc["accessors"][index]
+    view = doc["bufferViews"][acc["bufferView"]]
+    assert acc["componentType"] == 5126 and acc["type"] == "VEC3"
+    stride = view.get("byteStride", 12)
+    rows = np.frombuffer(binary, np.uint8, count=acc["count"] * stride, offset=view["byteOffset"])
+    return rows.reshape(acc["count"], stride)[:, :12].copy().view("<f4").reshape(acc["count"], 3)
 
 
 def test_like_refused_for_other_outputs_and_sources_before_decoding(tmp_path, capsys, monkeypatch):
