@@ -100,12 +100,17 @@ def run(args) -> int:
 
     say(args, f"{args.input}: vhma format {info['format_version']} ({info['encoder']})")
     if info.get("animation"):
-        say(args, f"  clip {info['animation']!r}" + (f" (index {info['animation_index']})"
-                                                     if info.get("animation_index") not in (None, "") else ""))
+        name = info["animation"]
+        index = info.get("animation_index")
+        if name.startswith("#"):
+            say(args, f"  clip {name[1:]} (unnamed)")
+        else:
+            say(args, f"  clip {name!r}" + (f" (index {index})" if index not in (None, "") else ""))
     conn = [plural(info[k], k[:-1]) for k in ("faces", "tets", "polygons", "components") if info[k]]
     say(args, f"  {plural(info['frames'], 'frame')} x {plural(info['points'], 'point')}"
               + (f", {', '.join(conn)}" if conn else "")
-              + f", {info['fps']:g} frames per second, {info['clip_duration_seconds']:.4g} s")
+              + f", {info['fps']:g} {'frame' if info['fps'] == 1 else 'frames'} per second, "
+              f"{info['clip_duration_seconds']:.4g} s")
     lo, hi = info["reference_bounding_box"]
     say(args, f"  bounding box {[round(v, 6) for v in lo]} .. {[round(v, 6) for v in hi]}, "
               f"diagonal {info['diagonal']:.6g}")
