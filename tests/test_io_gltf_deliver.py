@@ -16,6 +16,7 @@ import pytest
 import vhma
 from vhma.cli.main import main
 from vhma.encoder import fallback_cage
+from vhma.errors import InvalidInputError
 from vhma.synthetic import bending_tube
 
 pytest.importorskip("pygltflib", reason="glTF needs pygltflib (pip install 'vhma[gltf]')")
@@ -187,6 +188,12 @@ def test_meshopt_compressed_views_read_as_the_plain_file(tmp_path):
     packed_path = tmp_path / "packed.gltf"
     packed_path.write_text(json.dumps(doc))
     np.testing.assert_array_equal(read_gltf(packed_path).frames, read_gltf(src).frames)
+    # a hostile count is refused before anything that size is allocated
+    view = next(v for v in doc["bufferViews"] if "extensions" in v)
+    view["extensions"]["EXT_meshopt_compression"]["count"] = 10**8
+    (tmp_path / "hostile.gltf").write_text(json.dumps(doc))
+    with pytest.raises(InvalidInputError, match="out of range"):
+        read_gltf(tmp_path / "hostile.gltf")
 
 
 def test_clip_names_in_probe_and_info_and_every_clip_encoded(tmp_path, capsys):

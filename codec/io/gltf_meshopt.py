@@ -19,6 +19,9 @@ MODES = ("ATTRIBUTES", "TRIANGLES", "INDICES")
 FILTERS = ("NONE", "OCTAHEDRAL", "QUATERNION", "EXPONENTIAL", "COLOR")
 #: decoded views larger than this are refused (a hostile count would otherwise size the allocation)
 MAX_DECODED_BYTES = 1 << 31
+#: a decoded view may be at most this many times its compressed bytes (plus a block): meshoptimizer's
+#: codecs spend at least a few header bits per 16-byte group, so real data stays far below it
+MAX_EXPANSION = 1024
 
 
 def _meshopt():
@@ -55,7 +58,8 @@ def decode_view(doc, index: int, ext: dict) -> bytes:
     mode, filt = ext.get("mode", "ATTRIBUTES"), ext.get("filter", "NONE")
     if mode not in MODES or filt not in FILTERS:
         raise InvalidInputError(f"{where}: meshopt mode {mode!r} / filter {filt!r} is not one of {MODES} / {FILTERS}")
-    if min(offset, length, stride, count) < 0 or stride == 0 or count * stride > MAX_DECODED_BYTES:
+    too_big = count * stride > min(MAX_DECODED_BYTES, MAX_EXPANSION * length + 65536)
+    if min(offset, length, stride, count) < 0 or stride == 0 or too_big:
         raise InvalidInputError(f"{where}: meshopt sizes out of range (count {count}, byteStride {stride})")
     if mode == "ATTRIBUTES" and (stride % 4 or stride > 256):
         raise InvalidInputError(f"{where}: meshopt ATTRIBUTES byteStride {stride} is not a multiple of 4 up to 256")
