@@ -457,7 +457,7 @@ def write_deliverable(
         if minmax:
             lo, hi = rows[:, :width].min(0).tolist(), rows[:, :width].max(0).tolist()
             if np.dtype(dtype).kind == "f":
-                lo, hi = [float(v) for v in lo], [float(v) for v in hi]
+                lo, hi = [_short(v) for v in lo], [_short(v) for v in hi]
         if compressible and compress == "meshopt":
             import meshopt  # the writer's optional dependency, checked in write_deliverable's caller
 
@@ -521,7 +521,6 @@ def write_deliverable(
             mesh["name"] = mesh_name
         if k:
             mesh["weights"] = [0.0] * k
-            mesh["extras"] = {"targetNames": [f"component_{i + 1:03d}" for i in range(k)]}
         meshes.append(mesh)
         node = {"mesh": len(meshes) - 1}
         if sigma != 1.0:
@@ -544,7 +543,7 @@ def write_deliverable(
             doc_json[key] = value
     if k and n_frames > 1:
         t = times.astype("<f4")
-        t_acc = accessor(binary.add(t.tobytes()), _FLOAT, t.size, "SCALAR", [float(t[0])], [float(t[-1])])
+        t_acc = accessor(binary.add(t.tobytes()), _FLOAT, t.size, "SCALAR", [_short(t[0])], [_short(t[-1])])
         w = np.ascontiguousarray(weights, dtype="<f4")
         w_acc = accessor(binary.add(w.tobytes()), _FLOAT, w.size, "SCALAR")
         clip = seq.metadata.get("animation") or ""
@@ -566,8 +565,7 @@ def write_deliverable(
         doc_json["extensionsUsed"] = sorted(used)
     if required:
         doc_json["extensionsRequired"] = sorted(required)
-    doc_json["extras"] = {"vhma": {"frames": n_frames, "points": m, "morph_targets": k, "target_bits": bits,
-                                   "max_position_error": fit["error"], "compared_with": compared_with}}
+    doc_json["extras"] = {"vhma": {"max_position_error": float(f"{fit['error']:.4g}")}}
     doc_json["accessors"] = accessors
     doc_json["bufferViews"] = binary.views
     while len(binary.data) % 4:
@@ -593,6 +591,11 @@ def write_deliverable(
         targets_8bit=sum(b == 8 for b in bits),
         max_error=fit["error"], tolerance=limit, compared_with=compared_with, normals=normal_base is not None,
         materials=len(materials), images=len(images), duration_seconds=float(times[-1] - times[0]))
+
+
+def _short(value) -> float:
+    """A float32 value as the shortest decimal that reads back as the same float32 (short JSON)."""
+    return float(str(np.float32(value)))
 
 
 def _like_ranges(prims) -> list[tuple[int, int, np.ndarray | None]]:
