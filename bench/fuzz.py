@@ -45,6 +45,7 @@ import vhma.format.draco
 from vhma.cage.boxes import box_cage
 from vhma.decode import VhmaFile
 from vhma.errors import VhmaError
+from vhma.format.integrity import CHECK_SIZE, GROUP_CHECK_VERSION, seal_groups
 from vhma.format.residuals import earlier_neighbours
 
 __all__ = [
@@ -53,6 +54,7 @@ __all__ = [
     "join_chunks",
     "mutate_chunk",
     "fix_crcs",
+    "reseal",
     "random_mutation",
     "decode_everything",
     "main",
@@ -143,7 +145,23 @@ def _with_context_coding(data: bytes) -> bytes:
     model = f._detail
     neighbours = earlier_neighbours(f.n_points, f.faces, f.tets)
     model.context = 1
-    return mutate_chunk(data, "RBAS", lambda _: model.pack(3, neighbours))
+    return reseal(mutate_chunk(data, "RBAS", lambda _: model.pack(3, neighbours)))
+
+
+def reseal(data: bytes) -> bytes:
+    """A format 1.3 file whose chunks were changed, with every group check recomputed (and GIDX).
+
+    For making seed and test files by chunk surgery; a file of an older version is returned unchanged.
+    """
+    parsed = split_chunks(data)
+    if parsed is None or struct.unpack_from("<HH", data, 8) < GROUP_CHECK_VERSION:
+        return data
+    header, chunks = parsed
+    critical = [(k.decode("ascii"), p) for k, p in chunks if k[:1].isupper() and k not in (b"GIDX", b"FGRP", b"IEND")]
+    groups = [p[:-CHECK_SIZE] for k, p in chunks if k == b"FGRP"]
+    sealed = iter(seal_groups(critical, groups))
+    chunks = [(k, next(sealed) if k == b"FGRP" else p) for k, p in chunks]
+    return join_chunks(header, reindex(header, chunks))
 
 
 # ---- chunk surgery ---------------------------------------------------------------------------------

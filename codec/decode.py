@@ -29,16 +29,18 @@ from vhma.format.container import FORMAT_MAJOR, FORMAT_MINOR, Reader, read_conta
 from vhma.format.groups import unpack_fgrp_prefix, unpack_gidx
 from vhma.format.head import FLAG_BCC_RESIDUALS, RESIDUALS_DELTA, RESIDUALS_NONE, Header
 from vhma.format.integers import decode_ints
+from vhma.format.integrity import CHECK_SIZE, GROUP_CHECK_VERSION, model_check, verify_group
 from vhma.format.layout import check_order
-from vhma.format.limits import MAX_MAGNITUDE, check_low_rank_work, check_work
+from vhma.format.limits import MAX_MAGNITUDE, Limits, check_low_rank_work, check_work, critical_size
 from vhma.format.reference import METHOD_NAMES, Connectivity, decode_connectivity, decode_reference
 from vhma.format.residual_model import DetailModel
 from vhma.format.residuals import bcc_points, earlier_neighbours
+from vhma.format.sums import running_sum
 from vhma.io.atomic import atomic_write
 from vhma.io.registry import load_sequence
 from vhma.sequence import Sequence
 
-__all__ = ["open", "VhmaFile", "MAX_FILE_BYTES"]
+__all__ = ["open", "VhmaFile", "MAX_FILE_BYTES", "resolve_limits"]
 
 #: files larger than this are refused (they would not fit the decoder's memory model)
 MAX_FILE_BYTES = 1 << 34
@@ -49,8 +51,26 @@ def _refuse_constant(name: str):
     raise ValueError(f"{name} is not JSON")
 
 
+def resolve_limits(limits: Limits | dict | None) -> Limits:
+    """The decoder limits for ``limits``: a :class:`Limits`, overrides of the environment's (a dict of
+    field names, e.g. ``{"max_points": 1 << 24}``; 0 or None lifts one), or None (the environment's).
+
+    Raises
+    ------
+    InvalidInputError
+        An unknown limit, a value that is not a non-negative integer, or a bad ``VHMA_MAX_*`` setting.
+    """
+    if isinstance(limits, Limits):
+        return limits
+    try:
+        base = Limits.from_env()
+        return base if limits is None else base.updated(**dict(limits))
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"decoder limits: {exc}") from None
+
+
 def open(path: str | PathLike, reference=None, cache: bool | str | None = None,  # noqa: A001
-         deep: bool = True) -> VhmaFile:
+         deep: bool = True, limits: Limits | dict | None = None) -> VhmaFile:
     """Open a ``.vhma`` file for decoding.
 
     Parameters
@@ -65,7 +85,12 @@ def open(path: str | PathLike, reference=None, cache: bool | str | None = None, 
         Decode and check every payload (reference, connectivity, cage, models) now. With False only
         the container, its CRCs, ``HEAD`` and ``GIDX`` are read; payloads are decoded on first use
         (``vhma info`` without ``--deep``).
+    limits : Limits or dict, optional
+        What the decoder may spend on this file (points, frames, basis terms, memory): a
+        :class:`vhma.format.limits.Limits`, or overrides of the defaults and ``VHMA_MAX_*`` settings
+        (see :func:`resolve_limits`). A file beyond them is refused before anything is decoded.
     """
+    limits = resolve_limits(limits)
     path = Path(path)
     if not path.is_file():
         raise InvalidInputError(f"file not found: {path}")
@@ -76,7 +101,12 @@ def open(path: str | PathLike, reference=None, cache: bool | str | None = None, 
     if isinstance(reference, str | PathLike):
 
         reference = load_sequence(reference).reference
-    return VhmaFile(data, name=path.name, reference=reference, cache=cache, deep=deep)
+    return VhmaFile(data, name=path.name, reference=reference, cache=cache, deep=deep, limits=limits)
+
+
+def _in_range(residuals: np.ndarray, g: int) -> np.ndarray:
+    """Absolute residuals, refused where one is beyond the format's range of +-2^52."""
+    return running_sum(residuals.reshape(1, -1), 0, f"FGRP {g} residuals").reshape(residuals.shape)
 
 
 class VhmaFile:
@@ -101,7 +131,8 @@ class VhmaFile:
                                      "cage", "_exponents", "_steps", "_low_rank", "_detail"})
 
     def __init__(self, data: bytes, name: str = "<bytes>", reference=None, cache: bool | str | None = None,
-                 deep: bool = True) -> None:
+                 deep: bool = True, limits: Limits | dict | None = None) -> None:
+        limits = resolve_limits(limits)
         self.name = name
         self.size = len(data)
         self.sha256 = hashlib.sha256(data).hexdigest()
@@ -125,7 +156,12 @@ class VhmaFile:
             by_type.setdefault(c.type, []).append(c)
         self.header = Header.unpack(by_type["HEAD"][0].payload)
         h = self.header
-        check_work(h, self.size)  # before anything proportional to the declared counts is decoded
+        # before anything proportional to the declared counts is decoded; ancillary bytes buy no work
+        self._payload_size = critical_size(chunks)
+        check_work(h, self._payload_size)
+        limits.check(h)
+        self._checked = self.version >= GROUP_CHECK_VERSION
+        self._model_check = model_check(critical) if self._checked else 0
         entries = unpack_gidx(by_type["GIDX"][0].payload, h)
         groups = by_type.get("FGRP", [])
         if len(groups) != h.n_groups:
@@ -185,12 +221,12 @@ class VhmaFile:
         self._low_rank = None
         if "CBAS" in by_type:
             self._low_rank = LowRankModel.unpack(by_type["CBAS"][0].payload, h.n_functions)
-            check_low_rank_work(h, self._low_rank.rank, self.size)
+            check_low_rank_work(h, self._low_rank.rank, self._payload_size)
         self._detail = None
         if "RBAS" in by_type:
             self._detail = DetailModel.unpack(by_type["RBAS"][0].payload, h.n_points, h.n_frames,
                                               earlier_neighbours(h.n_points, self.faces, self.tets))
-            check_low_rank_work(h, self._detail.rank, self.size, "RBAS")
+            check_low_rank_work(h, self._detail.rank, self._payload_size, "RBAS")
             if not all(np.all(np.isfinite(p)) for p in self._detail.parts()):
                 raise CorruptDataError("RBAS: the residual model's positions are not finite")
 
@@ -299,23 +335,37 @@ class VhmaFile:
         h = self.header
         n = self._entries[g][1]
         a, m = h.n_functions, h.n_points
-        r = Reader(self._groups[g], f"FGRP {g}")
+        payload = self._groups[g]
+        if self._checked:  # format 1.3: the group check follows the last block
+            if len(payload) < CHECK_SIZE:
+                raise CorruptDataError(f"FGRP {g}: no room for its group check")
+            payload, stored = payload[:-CHECK_SIZE], payload[-CHECK_SIZE:]
+        r = Reader(payload, f"FGRP {g}")
         _, mode = unpack_fgrp_prefix(r, g, h, self._low_rank is not None)
+        prefix = payload[:r.pos]
         shape = (n, self._low_rank.rank) if self._low_rank is not None else (n, a, 3)
         dk, used = decode_ints(r.data[r.pos :], int(np.prod(shape)), f"FGRP {g} coefficients")
         r.take(used)
-        k = np.cumsum(dk.reshape(shape), axis=0)
+        blocks = [dk]
+        k = running_sum(dk.reshape(shape), 0, f"FGRP {g} coefficients")
         res = None
         if mode != RESIDUALS_NONE:
-            if want_residuals:
+            if want_residuals or self._checked:  # a 1.3 group is checked whole
                 rv, used = decode_ints(r.data[r.pos :], n * m * 3, f"FGRP {g} residuals")
                 r.take(used)
+                blocks.append(rv)
                 res = rv.reshape(n, m, 3)
                 if mode == RESIDUALS_DELTA:
-                    res = np.cumsum(res, axis=0)
+                    res = running_sum(res, 0, f"FGRP {g} residuals")
+                else:
+                    res = _in_range(res, g)
+                if not want_residuals:
+                    res = None
             else:
                 r.pos = len(r.data)
         r.done()
+        if self._checked:
+            verify_group(self._model_check, prefix, blocks, stored, g)
         return k, res
 
     def _coefficients_of(self, k: np.ndarray) -> np.ndarray:

@@ -158,8 +158,10 @@ def test_sparse_integer_blocks_are_range_coded():
 def test_counts_beyond_the_table_range_are_scaled_into_it(n):
     """Frequent symbols are counted far beyond 65535: the stored table is scaled, never refused."""
     rng = np.random.default_rng(n)
-    values = np.where(rng.random(n) < 0.01, rng.integers(-3, 4, n), 0)[:, None]
-    for neighbours in (None, chain_neighbours(n)):
+    sparse = np.where(rng.random(n) < 0.01, rng.integers(-3, 4, n), 0)[:, None]
+    # row by row (neighbours), a row must cost 2 bits on average: denser values, zeros still beyond 65535
+    dense = np.where(rng.random(n) < 0.5, rng.integers(-3, 4, n), 0)[:, None]
+    for values, neighbours in ((sparse, None), (dense, chain_neighbours(n))):
         block = encode_rows(values, neighbours)
         assert np.array_equal(decode_rows(block, n, 1, neighbours, "t")[0], values)
 

@@ -43,7 +43,7 @@ from vhma.format.head import (
 )
 from vhma.format.integers import encode_ints
 from vhma.format.layout import lay_out
-from vhma.format.limits import MAX_FRAMES_PER_GROUP, MAX_MAGNITUDE, check_work
+from vhma.format.limits import MAX_FRAMES_PER_GROUP, MAX_MAGNITUDE, check_work, critical_size
 from vhma.format.reference import Connectivity, encode_connectivity
 from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, DetailModel
 from vhma.format.residuals import BCC_COVERING_RADIUS, bcc_points, earlier_neighbours
@@ -835,7 +835,7 @@ def _write(path, seq, reference, refs_payload, ref_stats, conn, cage_obj, basis,
         ancillary.append(("prov", json.dumps(provenance, sort_keys=True, allow_nan=False).encode()))
     data, chunks = lay_out(critical, ancillary, group_payloads, G, F)
     try:  # never write a file the decoder's work limits would refuse (degenerate, extremely compressible input)
-        check_work(header, len(data))
+        check_work(header, critical_size(chunks))
     except CorruptDataError as exc:
         raise InvalidInputError(f"this input would make a file the decoder refuses ({exc}); "
                                 "use fewer frames per group") from None

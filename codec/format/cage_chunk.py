@@ -13,6 +13,7 @@ from vhma.format.container import Reader, pack_blob
 from vhma.format.head import Header
 from vhma.format.integers import compress, decode_ints, decompress, encode_ints
 from vhma.format.limits import MAX_MAGNITUDE
+from vhma.format.sums import running_sum
 
 
 def pack_cage(vertices: np.ndarray, faces: np.ndarray) -> bytes:
@@ -66,7 +67,7 @@ def unpack_cage(payload: bytes, header: Header) -> tuple[np.ndarray, np.ndarray]
     flat, used = decode_ints(r.data[r.pos :], 3 * nf, "CAGE faces")
     r.take(used)
     r.done()
-    faces = np.cumsum(flat).reshape(nf, 3)
+    faces = running_sum(flat, 0, "CAGE faces").reshape(nf, 3)
     if faces.min() < 0 or faces.max() >= nv:
         raise CorruptDataError("CAGE: face indices out of range")
     if not np.all(np.isfinite(verts)):

@@ -21,6 +21,7 @@ from vhma.errors import CorruptDataError
 from vhma.format.container import Reader
 from vhma.format.head import Header
 from vhma.format.integers import decode_ints, encode_ints
+from vhma.format.sums import running_sum
 
 __all__ = ["pack_qpar", "unpack_qpar", "coefficient_steps", "LowRankModel", "MAX_RANK"]
 
@@ -45,7 +46,7 @@ def unpack_qpar(payload: bytes, header: Header) -> np.ndarray:
         raise CorruptDataError(f"QPAR: {len(payload) - used} bytes after its integer block")
     if np.abs(deltas).max(initial=0) > 255:
         raise CorruptDataError("QPAR: exponent steps outside -255..255")
-    exponents = np.cumsum(deltas)
+    exponents = running_sum(deltas, 0, "QPAR")
     if np.abs(exponents).max(initial=0) > 127:
         raise CorruptDataError("QPAR: exponents outside -127..127")
     return exponents

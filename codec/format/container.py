@@ -33,7 +33,7 @@ __all__ = [
 
 SIGNATURE = b"\x89VHMA\r\n\x1a"
 FORMAT_MAJOR = 1
-FORMAT_MINOR = 2
+FORMAT_MINOR = 3
 HEADER_SIZE = 16
 CHUNK_OVERHEAD = 12
 #: the largest chunk payload a decoder accepts (a file can be larger: it holds many chunks)

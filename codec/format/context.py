@@ -33,7 +33,7 @@ from vhma.errors import CorruptDataError
 from vhma.format.container import Reader
 from vhma.format.zstd_blocks import decode_plain_ints, encode_plain_ints
 
-__all__ = ["encode_rows", "decode_rows", "chain_neighbours", "neighbour_sums", "N_CLASSES", "MAX_ROWS"]
+__all__ = ["encode_rows", "decode_rows", "chain_neighbours", "neighbour_sums", "N_CLASSES", "MAX_ROWS", "max_rows"]
 
 N_CLASSES = 32
 _DIRECT = 8
@@ -48,8 +48,19 @@ _THRESHOLDS = np.array([np.ldexp(np.sqrt(2.0) if j % 2 else 1.0, j // 2 - 3) for
 #: about 12 s for 2^18 rows at that rate);
 #: a single column without neighbours is decoded in one call and has no such limit
 MAX_ROWS = 1 << 18
+#: rows a block decoded row by row may hold beyond :data:`ROW_FLOOR`, per byte of its coded symbols and
+#: raw bits: a row costs at least 2 bits (the corpus's blocks use at least 20 bits a row), so a short
+#: payload cannot declare a long loop (an all-zero row under a skewed table costs almost nothing)
+ROWS_PER_CODED_BYTE = 4
+ROW_FLOOR = 4096
 #: rows coded per range coder call by the encoder (bounds its probability table's memory)
 _ENCODE_CHUNK = 4096
+
+
+def max_rows(coded_bytes: int) -> int:
+    """Most rows a context block decoded row by row may hold with ``coded_bytes`` bytes of range-coded
+    words and raw bits (at most :data:`MAX_ROWS`)."""
+    return min(MAX_ROWS, ROW_FLOOR + ROWS_PER_CODED_BYTE * coded_bytes)
 
 
 def chain_neighbours(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -149,6 +160,10 @@ def encode_rows(values: np.ndarray, neighbours=None, level: int = 19) -> bytes:
             s1 = min(sym.size, s0 + _ENCODE_CHUNK)
             encoder.encode(sym[s0:s1].astype(np.int32), model, probs[cls[s0:s1]])
     words = np.asarray(encoder.get_compressed(), dtype="<u4")
+    nbits_total = int((np.where(flat > 0, 1, 0) + np.where(big, e - 2, 0)).sum())
+    if not (c == 1 and neighbours is None) and n > max_rows(4 * words.size + -(-nbits_total // 8)):
+        raise ValueError(f"{n} rows in {4 * words.size} bytes of code: more rows than a decoder accepts "
+                         "for so little data")
     # raw bits: the sign of every non-zero value, then the mantissa below the top two bits
     nbits = np.where(flat > 0, 1, 0) + np.where(big, e - 2, 0)
     negative = (v.reshape(-1) < 0).astype(np.int64)
@@ -217,6 +232,9 @@ def decode_rows(block: bytes, n: int, c: int, neighbours, what: str) -> tuple[np
     probs = _probabilities(table.reshape(N_CLASSES, alphabet))
     words = np.frombuffer(r.take(4 * r.u32()), dtype="<u4").astype(np.uint32)
     total = r.u32()
+    if not (c == 1 and neighbours is None) and n > max_rows(4 * words.size + -(-total // 8)):
+        raise CorruptDataError(f"{what}: {n} rows cannot be coded in {4 * words.size + -(-total // 8)} bytes "
+                               f"(at most {max_rows(4 * words.size + -(-total // 8))})")
     raw = np.unpackbits(np.frombuffer(r.take(-(-total // 8)), dtype=np.uint8))[:total].astype(np.int64)
     try:
         decoder = constriction.stream.queue.RangeDecoder(words)

@@ -26,6 +26,19 @@ FLAG_EXTERNAL_REFERENCE = 1 << 1
 FLAG_BCC_RESIDUALS = 1 << 2
 KNOWN_FLAGS = FLAG_RESIDUALS | FLAG_EXTERNAL_REFERENCE | FLAG_BCC_RESIDUALS
 
+#: covering radius of the residual lattices per unit step: rounding to the cube lattice moves a point
+#: by at most sqrt(3)/2 steps, to the body-centred cubic lattice by at most sqrt(5)/4 cells
+CUBE_RADIUS = math.sqrt(3.0) / 2.0
+BCC_RADIUS = math.sqrt(5.0) / 4.0
+#: relative slack of the step check (the encoder's float64 rounding of the step)
+STEP_TOLERANCE = 1e-12
+
+
+def lattice_radius(flags: int) -> float:
+    """Covering radius per unit residual step of the lattice that ``flags`` select."""
+    return BCC_RADIUS if flags & FLAG_BCC_RESIDUALS else CUBE_RADIUS
+
+
 _HEAD = struct.Struct("<6I5d2I")
 HEAD_SIZE = _HEAD.size
 
@@ -94,4 +107,8 @@ class Header:
                 raise CorruptDataError(f"HEAD: {name} {value} is inconsistent with the residual flag")
             if value and not 1 / MAX_MAGNITUDE <= value <= MAX_MAGNITUDE:
                 raise CorruptDataError(f"HEAD: {name} {value} is outside {1 / MAX_MAGNITUDE:g}..{MAX_MAGNITUDE:g}")
+        if has_res and rstep * lattice_radius(flags) > max_error * (1 + STEP_TOLERANCE):
+            lattice = "body-centred cubic" if flags & FLAG_BCC_RESIDUALS else "cube"
+            raise CorruptDataError(f"HEAD: residual step {rstep!r} on the {lattice} lattice cannot keep the stated "
+                                   f"bound {max_error!r} (covering radius {rstep * lattice_radius(flags)!r})")
         return cls(F, m, G, ng, nv, nf, fps, max_error, rstep, cstep, diag, flags)

@@ -6,6 +6,7 @@ from __future__ import annotations
 from vhma.errors import CorruptDataError
 from vhma.format.container import CHUNK_OVERHEAD, Chunk, write_container
 from vhma.format.groups import GIDX_ENTRY_SIZE, pack_gidx
+from vhma.format.integrity import seal_groups
 
 __all__ = ["CRITICAL_ORDER", "OPTIONAL", "check_order", "lay_out"]
 
@@ -45,7 +46,8 @@ def lay_out(critical: dict[str, bytes | None], ancillary: list[tuple[str, bytes]
     ancillary : list of (type, payload)
         Written after the critical prefix, before ``GIDX``.
     groups : list of bytes
-        The ``FGRP`` payloads; ``GIDX`` is computed from their offsets.
+        The ``FGRP`` payloads without their checks (added here, format 1.3); ``GIDX`` is computed
+        from their offsets.
     """
     chunks: list[tuple[str, bytes]] = []
     for kind in CRITICAL_ORDER[:-2]:
@@ -55,6 +57,7 @@ def lay_out(critical: dict[str, bytes | None], ancillary: list[tuple[str, bytes]
                 raise ValueError(f"chunk {kind} is required")
             continue
         chunks.append((kind, payload))
+    groups = seal_groups(chunks, groups)  # format 1.3: every group ends with its check
     chunks += ancillary
     # GIDX offsets: absolute file offsets of the FGRP chunks, known once the prefix is laid out
     prefix = write_container(chunks + [("GIDX", b"\0" * (GIDX_ENTRY_SIZE * len(groups)))])

@@ -32,6 +32,7 @@ from vhma.errors import CorruptDataError, InvalidInputError
 from vhma.format import draco
 from vhma.format.container import Reader, pack_blob
 from vhma.format.integers import compress, decode_ints, decompress, encode_ints
+from vhma.format.sums import running_sum
 
 __all__ = ["pack_refs", "pack_raw", "pack_mapped", "pack_external", "decode_reference", "encode_connectivity",
            "decode_connectivity", "reference_digest", "Connectivity"]
@@ -147,7 +148,8 @@ def decode_reference(
                 r.take(used)
                 vals.append(v)
             r.done()
-            vmap, fmap, rotation = np.cumsum(vals[0]), np.cumsum(vals[1]), vals[2]
+            vmap = running_sum(vals[0], 0, "REFS vertex map")
+            fmap, rotation = running_sum(vals[1], 0, "REFS face map"), vals[2]
             for arr, n, what in ((vmap, m, "vertex map"), (fmap, k, "face map")):
                 if arr.min() < 0 or arr.max() >= n or np.unique(arr).size != n:
                     raise CorruptDataError(f"REFS {what} is not a permutation")
@@ -223,7 +225,7 @@ def decode_connectivity(payload: bytes, n_points: int) -> Connectivity:
         values, used = decode_ints(r.data[r.pos :], rows * width, f"CONN block {tag}")
         r.take(used)
         if tag in (_TAG_FACES, _TAG_TETS, _TAG_POLY_INDICES):
-            flat = np.cumsum(values)
+            flat = running_sum(values, 0, "CONN indices")
             if flat.size and (flat.min() < 0 or flat.max() >= n_points):
                 raise CorruptDataError(f"CONN: block {tag} indexes points outside 0..{n_points - 1}")
             if tag == _TAG_FACES:
@@ -239,7 +241,7 @@ def decode_connectivity(payload: bytes, n_points: int) -> Connectivity:
         else:
             if values.size and values.min() < 0:
                 raise CorruptDataError("CONN: component sizes must not be negative")
-            offsets = np.concatenate([[0], np.cumsum(values)])
+            offsets = np.concatenate([[0], running_sum(values, 0, "CONN component sizes")])
             if offsets[-1] != n_points:
                 raise CorruptDataError("CONN: components do not cover the points")
             conn.components = offsets
@@ -247,7 +249,7 @@ def decode_connectivity(payload: bytes, n_points: int) -> Connectivity:
     if (poly_idx is None) != (poly_sizes is None):
         raise CorruptDataError("CONN: polygon indices and sizes must come together")
     if poly_idx is not None:
-        offsets = np.concatenate([[0], np.cumsum(poly_sizes)])
+        offsets = np.concatenate([[0], running_sum(poly_sizes, 0, "CONN polygon sizes")])
         if offsets[-1] != poly_idx.size:
             raise CorruptDataError("CONN: polygon sizes do not add up to the index count")
         conn.polygons = (poly_idx, offsets)

@@ -18,6 +18,7 @@ from vhma.format.container import Reader
 from vhma.format.context import MAX_ROWS, chain_neighbours, decode_rows, encode_rows
 from vhma.format.integers import decode_ints, encode_ints
 from vhma.format.residuals import predict_residuals, unpredict
+from vhma.format.sums import running_sum
 
 __all__ = ["DetailModel", "SHAPE_SPACE", "TRAJECTORY_SPACE", "DETAIL_VALUES_PER_BYTE"]
 
@@ -140,7 +141,10 @@ class DetailModel:
         options = [(p, c) for p in ((0, 1) if neighbours is not None else (0,)) for c in contexts]
         sizes = {}
         for self.prediction, self.context in options:
-            sizes[(self.prediction, self.context)] = len(self.pack(level, neighbours))
+            try:
+                sizes[(self.prediction, self.context)] = len(self.pack(level, neighbours))
+            except ValueError:  # rows too cheap for a context block's row bound: integer blocks only
+                continue
         (self.prediction, self.context), size = min(sizes.items(), key=lambda kv: (kv[1], kv[0]))
         return size
 
@@ -190,14 +194,14 @@ class DetailModel:
         with np.errstate(over="ignore"):
             if space == SHAPE_SPACE:
                 mean, basis = mean.reshape(n_points, 3), basis.reshape(rank, n_points, 3)
-                weights = np.cumsum(w.reshape(n_frames, rank), axis=0)
+                weights = running_sum(w.reshape(n_frames, rank), 0, "RBAS weights")
                 if prediction:
                     mean = unpredict(mean, neighbours, "RBAS mean")
                     basis = unpredict(basis.transpose(1, 0, 2).reshape(n_points, 3 * rank), neighbours,
                                       "RBAS basis").reshape(n_points, rank, 3).transpose(1, 0, 2)
             else:
-                mean = np.cumsum(mean.reshape(n_frames, 3), axis=0)
-                basis = np.cumsum(basis.reshape(rank, n_frames, 3), axis=1)
+                mean = running_sum(mean.reshape(n_frames, 3), 0, "RBAS mean")
+                basis = running_sum(basis.reshape(rank, n_frames, 3), 1, "RBAS basis")
                 weights = w.reshape(n_points, rank)
                 if prediction:
                     weights = unpredict(weights, neighbours, "RBAS weights")

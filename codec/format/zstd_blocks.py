@@ -16,7 +16,7 @@ from vhma.errors import CorruptDataError
 
 __all__ = ["zigzag", "unzigzag", "compress", "decompress", "encode_zstd_block", "read_block_header",
            "decode_zstd_block", "encode_plain_ints",
-           "decode_plain_ints", "DEFAULT_LEVEL", "WIDTHS"]
+           "decode_plain_ints", "frame_length", "DEFAULT_LEVEL", "WIDTHS"]
 
 WIDTHS = (0, 1, 2, 4, 8)
 DEFAULT_LEVEL = 19
@@ -47,12 +47,53 @@ def compress(data: bytes, level: int = DEFAULT_LEVEL) -> bytes:
     return zstandard.ZstdCompressor(level=level, write_content_size=True).compress(data)
 
 
+_ZSTD_MAGIC = 0xFD2FB528
+#: zstd block types (RFC 8878, 3.1.1.2): raw, RLE, compressed; 3 is reserved
+_BLOCK_RAW, _BLOCK_RLE, _BLOCK_COMPRESSED = 0, 1, 2
+
+
+def frame_length(frame: bytes, what: str) -> int:
+    """Bytes of the one zstd frame at the start of ``frame`` (RFC 8878: header, blocks, checksum).
+
+    Walks the block headers only (nothing is inflated). Raises :class:`CorruptDataError` where the
+    frame is malformed or truncated.
+    """
+    try:
+        pos = zstandard.frame_header_size(frame)
+    except zstandard.ZstdError as exc:
+        raise CorruptDataError(f"{what}: invalid zstd frame ({exc})") from None
+    if len(frame) < 5 or int.from_bytes(frame[:4], "little") != _ZSTD_MAGIC:
+        raise CorruptDataError(f"{what}: not a zstd frame")
+    has_checksum = bool(frame[4] & 0x04)
+    n = len(frame)
+    while True:
+        if pos + 3 > n:
+            raise CorruptDataError(f"{what}: zstd frame truncated")
+        word = frame[pos] | (frame[pos + 1] << 8) | (frame[pos + 2] << 16)
+        last, kind, size = word & 1, (word >> 1) & 3, word >> 3
+        pos += 3 + (1 if kind == _BLOCK_RLE else size)
+        if kind not in (_BLOCK_RAW, _BLOCK_RLE, _BLOCK_COMPRESSED):
+            raise CorruptDataError(f"{what}: zstd block of reserved type")
+        if pos > n:
+            raise CorruptDataError(f"{what}: zstd frame truncated")
+        if last:
+            break
+    pos += 4 if has_checksum else 0
+    if pos > n:
+        raise CorruptDataError(f"{what}: zstd frame truncated")
+    return pos
+
+
 def decompress(frame: bytes, expected_size: int, what: str) -> bytes:
-    """Inflate one zstd frame that must produce exactly ``expected_size`` bytes."""
+    """Inflate one zstd frame that must produce exactly ``expected_size`` bytes and fill ``frame``
+    exactly (nothing may follow it: not a second frame, not a byte)."""
     try:
         params = zstandard.get_frame_parameters(frame)
     except zstandard.ZstdError as exc:
         raise CorruptDataError(f"{what}: invalid zstd frame ({exc})") from None
+    used = frame_length(frame, what)
+    if used != len(frame):
+        raise CorruptDataError(f"{what}: {len(frame) - used} bytes after the compressed frame")
     if params.content_size not in (zstandard.CONTENTSIZE_UNKNOWN, expected_size):
         raise CorruptDataError(
             f"{what}: compressed frame declares {params.content_size} bytes, expected {expected_size}"
