@@ -154,7 +154,9 @@ class Cage:
                 "by both of its faces"
             )
         Cage._check_vertex_manifold(faces, nv)
-        volume = float(np.einsum("ij,ij->", p0, np.cross(p1, p2))) / 6.0
+        # about the box centre, not the origin: far from it the products would cancel
+        centre = 0.5 * (vertices.min(0) + vertices.max(0))
+        volume = float(np.einsum("ij,ij->", p0 - centre, cross)) / 6.0
         if abs(volume) <= 1e-12 * diag**3:
             raise DegenerateCageError("cage encloses zero volume")
         if volume < 0:
@@ -220,7 +222,8 @@ class Cage:
     def volume(self) -> float:
         """Enclosed volume (positive for the stored outward orientation)."""
         p0, p1, p2 = (self._vertices[self._faces[:, k]] for k in range(3))
-        return float(np.einsum("ij,ij->", p0, np.cross(p1, p2))) / 6.0
+        centre = 0.5 * (self._vertices.min(0) + self._vertices.max(0))
+        return float(np.einsum("ij,ij->", p0 - centre, np.cross(p1 - p0, p2 - p0))) / 6.0
 
     def to_trimesh(self):
         """The cage as a ``trimesh.Trimesh`` (no processing, same vertex order)."""

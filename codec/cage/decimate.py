@@ -25,7 +25,7 @@ from vhma.cage.checks import _cross as cross
 from vhma.cage.checks import _rowdot as dot
 from vhma.cage.checks import closest_faces, point_triangle_distances, triangle_pairs_intersect
 
-__all__ = ["decimate", "flip_slivers", "LocalGuard"]
+__all__ = ["decimate", "flip_slivers", "LocalGuard", "unit_frame"]
 
 #: smallest (height / longest edge) a face may have after a collapse
 _MIN_QUALITY = 0.04
@@ -304,6 +304,21 @@ def _quadric_minimiser(q):
     )
 
 
+def unit_frame(vertices: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(centre, scale)`` of a point set: its bounding-box centre and diagonal (1 where it is 0).
+
+    The decimator and the flips work on ``(x - centre) / scale``: every tolerance they use is then
+    relative to the mesh's size and independent of its position (a mesh at 1e12 or 1e-9, or moved
+    to 1e7, is decimated as the same mesh at unit size would be).
+    """
+    V = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    if V.size == 0:
+        return np.zeros(3), 1.0
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    diag = float(np.linalg.norm(hi - lo))
+    return 0.5 * (lo + hi), (diag if np.isfinite(diag) and diag > 0 else 1.0)
+
+
 def decimate(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -337,14 +352,31 @@ def decimate(
     -------
     vertices, faces
         The decimated mesh (unused vertices removed). It may keep more than ``target_faces`` faces
-        when every remaining collapse would break a guarantee; the caller checks the count.
+        when every remaining collapse would break a guarantee; the caller checks the count. The work
+        is done in centred, unit-size coordinates (:func:`unit_frame`); vertices that were not moved
+        keep their input coordinates exactly.
     """
+    V_in = np.array(vertices, dtype=np.float64)
+    centre, scale = unit_frame(V_in)
+    unit_points = None if points is None else (np.asarray(points, dtype=np.float64) - centre) / scale
+    V, F, moved = _decimate_unit((V_in - centre) / scale, faces, target_faces,
+                                 None if hull_slack is None else hull_slack / scale, unit_points,
+                                 clearance / scale, intersections)
+    V = np.where(moved[:, None], V * scale + centre, V_in)
+    used = np.unique(F)
+    remap = np.full(V.shape[0], -1, dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    return V[used], remap[F]
+
+
+def _decimate_unit(V0, faces, target_faces, hull_slack, points, clearance, intersections):
+    """:func:`decimate` in unit coordinates: ``(all vertices, faces, moved mask)``, not compacted."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    V0 = np.array(vertices, dtype=np.float64)
     F0 = np.array(faces, dtype=np.int64)
     nv = V0.shape[0]
+    moved = np.zeros(nv, dtype=bool)
     K = _face_quadrics(V0, F0)
     Qa = np.zeros((nv, 10))
     for k in range(3):
@@ -523,6 +555,7 @@ def decimate(
             vfaces[u] |= vfaces[v]
             vfaces[v] = set()
             V[u] = x
+            moved[u] = True
             Q[u] = tuple(a + b for a, b in zip(Q[u], Q[v]))
             comp_vertices[label[u]] -= 1
             stamp[u] += 1
@@ -549,11 +582,7 @@ def decimate(
                 push(u, v)
         n_alive = _collapse(heap, n_alive, min_quality, min_normal_cos)
     Fk = np.asarray([F[f] for f in range(len(F)) if alive[f]], dtype=np.int64).reshape(-1, 3)
-    Vk = np.asarray(V, dtype=np.float64)
-    used = np.unique(Fk)
-    remap = np.full(nv, -1, dtype=np.int64)
-    remap[used] = np.arange(used.size)
-    return Vk[used], remap[Fk]
+    return np.asarray(V, dtype=np.float64).reshape(-1, 3), Fk, moved
 
 
 def flip_slivers(
@@ -582,7 +611,12 @@ def flip_slivers(
     (k, 3) int
         The new faces (same vertices).
     """
-    V = [tuple(r) for r in np.asarray(vertices, dtype=np.float64).tolist()]
+    centre, scale = unit_frame(vertices)  # relative tolerances: see decimate
+    vertices = (np.asarray(vertices, dtype=np.float64) - centre) / scale
+    if points is not None:
+        points = (np.asarray(points, dtype=np.float64) - centre) / scale
+    clearance = clearance / scale
+    V = [tuple(r) for r in vertices.tolist()]
     F = [list(r) for r in np.asarray(faces, dtype=np.int64).tolist()]
     guard = None
     if points is not None or intersections:

@@ -43,7 +43,7 @@ import numpy as np
 
 from vhma.cage.cage import Cage
 from vhma.cage.checks import closest_faces, face_quality, self_intersections, winding_numbers
-from vhma.cage.decimate import decimate, flip_slivers
+from vhma.cage.decimate import decimate, flip_slivers, unit_frame
 from vhma.cage.envelope import DistanceGrid, envelope_surface, sample_triangles
 from vhma.errors import DegenerateCageError, InvalidInputError, UnsupportedFeatureError, VhmaError
 from vhma.geometry import face_normals, fan_triangulate, tet_boundary, vertex_normals
@@ -409,12 +409,24 @@ def _quick_reduce(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.ndarra
     faces around those places are protected (kept as they are, and their border with them) and
     the rest decimated again; a few rounds find every such place. The topology-safe decimator then
     deals with the protected parts. Returns the envelope itself when no round succeeds.
+
+    The quadric decimation's tolerances are absolute, so it works on the envelope in centred,
+    unit-size coordinates (:func:`vhma.cage.decimate.unit_frame`), whatever the shape's scale and
+    position.
     """
-    from scipy.spatial import cKDTree
-
-
     if F.shape[0] <= handoff:
         return V, F
+    centre, scale = unit_frame(V)
+    V1, F1 = _quick_reduce_unit((V - centre) / scale, F, handoff)
+    if F1 is F:
+        return V, F
+    return V1 * scale + centre, F1
+
+
+def _quick_reduce_unit(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_quick_reduce` of an envelope of unit size."""
+    from scipy.spatial import cKDTree
+
     T = V[F]
     area = 0.5 * float(np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1).sum())
     # edge length of a mesh with the hand-off number of equilateral faces

@@ -25,7 +25,7 @@ from vhma.basis.projection import DEFAULT_REGULARIZATION, Projector
 from vhma.cage.cage import Cage
 from vhma.cage.policy import choose_cage
 from vhma.encoder.quantize import DetailFitter, bcc_quantize, fit_low_rank, quantize_error_feedback
-from vhma.encoder.reference import draco_edgebreaker, encode_reference
+from vhma.encoder.reference import draco_edgebreaker, encode_reference, float32_holds
 from vhma.errors import CorruptDataError, InvalidInputError, OutsideCageError
 from vhma.format.cage_chunk import pack_cage, pack_cage_draco
 from vhma.format.coefficients import coefficient_steps, pack_qpar
@@ -220,8 +220,8 @@ def _single_precision(cage: Cage) -> Cage:
     checked afterwards as for any cage.
     """
     rounded = cage.vertices.astype(np.float32).astype(np.float64)
-    if np.array_equal(rounded, cage.vertices):
-        return cage
+    if np.array_equal(rounded, cage.vertices) or not float32_holds(cage.vertices):
+        return cage  # exact already, or too far from the origin for its size to keep its shape
     try:
         return Cage(rounded, cage.faces)
     except InvalidInputError:

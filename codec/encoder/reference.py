@@ -25,11 +25,22 @@ from vhma.format.reference import (
     pack_refs,
 )
 
-__all__ = ["encode_reference", "draco_mesh", "draco_edgebreaker", "separate_coincident"]
+__all__ = ["encode_reference", "draco_mesh", "draco_edgebreaker", "separate_coincident", "float32_holds"]
+
+
+def float32_holds(points: np.ndarray) -> bool:
+    """Whether float32 (Draco's coordinates) keeps the points' shape: rounding moves none by more
+    than 1e-6 of their extent (it moves them by up to 6e-8 of their distance from the origin)."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    extent = float(np.linalg.norm(p.max(0) - p.min(0))) if p.size else 0.0
+    return extent > 0 and float(np.abs(p.astype(np.float32) - p).max()) <= 1e-6 * extent
 
 
 def draco_mesh(points: np.ndarray, faces: np.ndarray | None, bits: int) -> tuple[bytes, np.ndarray] | None:
     import DracoPy
+
+    if not float32_holds(points):  # far from the origin for its size: Draco would merge it into a point
+        return None
 
     try:
         if faces is not None:
@@ -59,6 +70,8 @@ def draco_edgebreaker(points: np.ndarray, faces: np.ndarray, bits: int):
     import DracoPy
     from scipy.spatial import cKDTree
 
+    if not float32_holds(points):
+        return None
     try:
         data = bytes(DracoPy.encode(points, faces, quantization_bits=bits, compression_level=7))
         decoded = DracoPy.decode(data)
