@@ -361,6 +361,68 @@ def save_finding(data: bytes, kind: str, folder: Path) -> Path:
     return path
 
 
+# ---- bit flips behind recomputed CRCs, judged against the stated bound -------------------------------
+
+#: critical chunks whose payload bits the sweep flips (GIDX and the ancillaries cannot change frames)
+FLIP_CHUNKS = (b"HEAD", b"REFS", b"CONN", b"CAGE", b"QPAR", b"CBAS", b"RBAS", b"FGRP")
+
+
+def flip_sites(data: bytes, stride: int = 1, sample: int | None = None, seed: int = 0) -> list[tuple[int, int, int]]:
+    """``(chunk index, byte, bit)`` of the single-bit flips a sweep makes in ``data``'s critical payloads.
+
+    Every ``stride``-th byte of every chunk of :data:`FLIP_CHUNKS`, bit ``byte mod 8`` (``stride`` 1:
+    every byte), or ``sample`` random ``(byte, bit)`` sites drawn over all of their bits.
+    """
+    _, chunks = split_chunks(data)
+    sites = [(i, b) for i, (kind, payload) in enumerate(chunks) if kind in FLIP_CHUNKS for b in range(len(payload))]
+    if sample is not None:
+        rng = random.Random(seed)
+        picks = rng.sample(range(8 * len(sites)), min(sample, 8 * len(sites)))
+        return sorted((sites[p // 8][0], sites[p // 8][1], p % 8) for p in picks)
+    return [(i, b, b % 8) for i, b in sites[::stride]]
+
+
+def flip_outcome(data: bytes, site: tuple[int, int, int], source: np.ndarray, expected: np.ndarray) -> str:
+    """Decode ``data`` with one bit flipped at ``site`` (chunk CRC recomputed, GIDX re-pointed):
+    ``"refused"`` (a :class:`VhmaError`), ``"within"`` (frames within the stated bound of ``source``;
+    for a file without residuals: its frames equal ``expected`` to 1e-9 of the diagonal) or ``"outside"``
+    (decoded without an error to frames beyond it: a silent wrong frame)."""
+    index, byte, bit = site
+    flipped = mutate_chunk(data, index, lambda p: p[:byte] + bytes([p[byte] ^ (1 << bit)]) + p[byte + 1:])
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            f = VhmaFile(flipped, name="flip")
+            frames = f.frames()
+    except VhmaError:
+        return "refused"
+    if frames.shape != source.shape:
+        return "outside"
+    diag = float(np.linalg.norm(source.max((0, 1)) - source.min((0, 1))))
+    if f.header.has_residuals:
+        ok = np.linalg.norm(frames - source, axis=2).max() <= f.header.max_error
+    else:
+        ok = np.abs(frames - expected).max() <= 1e-9 * diag
+    return "within" if ok else "outside"
+
+
+def bit_flip_sweep(folder: Path, stride: int = 1, sample: int | None = None, seed: int = 0) -> dict[str, dict]:
+    """:func:`flip_outcome` over :func:`flip_sites` of every test vector in ``folder``; per vector the
+    format version and the count of each outcome."""
+    report = {}
+    for path in sorted(Path(folder).glob("*.vhma")):
+        data = path.read_bytes()
+        expected = np.load(path.with_name(path.stem + ".expected.npz"))
+        counts = {"refused": 0, "within": 0, "outside": 0}
+        for site in flip_sites(data, stride, sample, seed):
+            counts[flip_outcome(data, site, expected["source"], expected["frames"])] += 1
+        version = "{}.{}".format(*struct.unpack_from("<HH", data, 8))
+        report[path.stem] = {"version": version, **counts}
+    return report
+
+
 # ---- engines ---------------------------------------------------------------------------------------
 
 class _Stats:
@@ -492,7 +554,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="fuzz-findings", help="folder for findings and fuzz-stats.json")
     parser.add_argument("--replay", metavar="FOLDER", help="replay saved inputs instead of fuzzing")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--bit-flips", metavar="FOLDER", nargs="?", const=str(Path(__file__).resolve().parent.parent
+                                                                            / "format_spec" / "vectors"),
+                        help="single-bit flips behind recomputed CRCs across the test vectors (default folder: "
+                             "format_spec/vectors): how many decode to frames outside their stated bound")
+    parser.add_argument("--stride", type=int, default=1, help="bit flips: every N-th payload byte")
+    parser.add_argument("--sample", type=int, default=None, help="bit flips: N random bits per file instead")
     args = parser.parse_args(argv)
+    if args.bit_flips:
+        report = bit_flip_sweep(Path(args.bit_flips), args.stride, args.sample, args.seed)
+        totals: dict[str, dict[str, int]] = {}
+        for name, row in report.items():
+            print(f"{name:32s} {row['version']}  refused {row['refused']:6d}  within {row['within']:6d}  "
+                  f"outside {row['outside']:6d}")
+            t = totals.setdefault(row["version"], {"refused": 0, "within": 0, "outside": 0})
+            for k in t:
+                t[k] += row[k]
+        print(json.dumps({"by_version": totals}, indent=2))
+        return 1 if any(row["outside"] for row in report.values() if row["version"] >= "1.3") else 0
     if args.replay:
         bad = 0
         for name, outcome in replay(Path(args.replay)):

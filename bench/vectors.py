@@ -85,6 +85,14 @@ def _cases():
     ctx = V[None] + np.einsum("ij,jtc->tic", amp3, paths3)
     yield "sphere-residual-context", Sequence(ctx, reference=V, faces=Fc, fps=25.0), scage, {
         "max_error": "0.005%", "frames_per_group": 16}
+    # (format 1.3) group checks (every FGRP ends with the CRC-32 of its decoded integers, seeded by
+    # the model chunks): residual mode 2 in three groups, the low-rank model, no residuals at all
+    yield "tube-checked-delta", tube, cage, {"max_error": "0.05%", "frames_per_group": 2}
+    yield "tube-checked-low-rank", long_tube, cage, {"max_error": "0.05%", "coefficient_model": "low-rank",
+                                                     "frames_per_group": 8}
+    yield "tube-checked-no-residuals", tube, cage, {"residuals": False, "frames_per_group": 4}
+    yield "sphere-checked-context", Sequence(ctx, reference=V, faces=Fc, fps=25.0), scage, {
+        "max_error": "0.005%", "frames_per_group": 8}
 
 
 def write_vectors(folder: Path = VECTOR_DIR, rewrite: bool = False) -> list[Path]:

@@ -22,7 +22,7 @@ import numpy as np
 from vhma.basis.harmonic import HarmonicBasis
 from vhma.basis.projection import Projector
 from vhma.cage.cage import Cage
-from vhma.errors import CorruptDataError, InvalidInputError
+from vhma.errors import CorruptDataError, InvalidInputError, UsageError
 from vhma.format.cage_chunk import unpack_cage
 from vhma.format.coefficients import LowRankModel, coefficient_steps, unpack_qpar
 from vhma.format.container import FORMAT_MAJOR, FORMAT_MINOR, Reader, read_container
@@ -40,7 +40,7 @@ from vhma.io.atomic import atomic_write
 from vhma.io.registry import load_sequence
 from vhma.sequence import Sequence
 
-__all__ = ["open", "VhmaFile", "MAX_FILE_BYTES", "resolve_limits"]
+__all__ = ["open", "VhmaFile", "MAX_FILE_BYTES", "resolve_limits", "parse_limit_options", "LIMIT_NAMES"]
 
 #: files larger than this are refused (they would not fit the decoder's memory model)
 MAX_FILE_BYTES = 1 << 34
@@ -67,6 +67,34 @@ def resolve_limits(limits: Limits | dict | None) -> Limits:
         return base if limits is None else base.updated(**dict(limits))
     except (TypeError, ValueError) as exc:
         raise InvalidInputError(f"decoder limits: {exc}") from None
+
+
+#: the ``NAME=N`` names of :func:`parse_limit_options` (the CLI's ``--limit``)
+LIMIT_NAMES = ("max-points", "max-frames", "max-basis-terms", "max-memory")
+
+
+def parse_limit_options(items: list[str] | None) -> dict:
+    """``{"max_points": N, ...}`` from ``NAME=N`` strings (the CLI's ``--limit``; ``0``: no limit).
+
+    Raises
+    ------
+    UsageError
+        An unknown name or a value that is not a non-negative integer.
+    """
+    out: dict[str, int | None] = {}
+    for item in items or ():
+        name, sep, value = item.partition("=")
+        name = name.strip().lower()
+        if not sep or name not in LIMIT_NAMES:
+            raise UsageError(f"--limit {item!r}: expected NAME=N with NAME one of {', '.join(LIMIT_NAMES)}")
+        try:
+            number = int(value.strip(), 0)
+        except ValueError:
+            raise UsageError(f"--limit {item!r}: {value!r} is not an integer") from None
+        if number < 0:
+            raise UsageError(f"--limit {item!r}: a limit cannot be negative")
+        out[name.replace("-", "_")] = number or None
+    return out
 
 
 def open(path: str | PathLike, reference=None, cache: bool | str | None = None,  # noqa: A001

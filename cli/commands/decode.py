@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import vhma
 from vhma.cli.output import print_json
+from vhma.decode import parse_limit_options
 from vhma.errors import UsageError
 
 
@@ -33,6 +34,8 @@ def register(sub) -> None:
     p = sub.add_parser("decode", help="decode a .vhma to frames",
                        description="Decode a .vhma file to .npz, a folder of OBJ frames, or another format.")
     p.add_argument("input", help=".vhma file")
+    p.add_argument("--limit", action="append", metavar="NAME=N",
+                   help="decoder limit (max-points, max-frames, max-basis-terms, max-memory in bytes; 0: none)")
     p.add_argument("-o", "--output", required=True, help="output (.npz, folder/ of OBJ, .glb, .pc2, ...)")
     p.add_argument("--frames", default=None, metavar="A:B", help="frame range to decode")
     p.add_argument("--format", help="output format name (overrides the extension)")
@@ -47,7 +50,7 @@ def run(args) -> int:
     from vhma.io.registry import save_sequence
 
     t0 = time.perf_counter()
-    f = vhma.open(args.input, reference=args.reference)
+    f = vhma.open(args.input, reference=args.reference, limits=parse_limit_options(args.limit))
     start, stop = parse_range(args.frames, f.n_frames)
     seq = f.to_sequence(start, stop)
     options = {}

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import vhma
 from vhma.cli.output import print_json
+from vhma.decode import parse_limit_options
 from vhma.errors import InvalidInputError
 
 
 def register(sub) -> None:
     p = sub.add_parser("info", help="describe a .vhma file", description="Describe a .vhma file.")
     p.add_argument("input", help=".vhma file")
+    p.add_argument("--limit", action="append", metavar="NAME=N",
+                   help="decoder limit (max-points, max-frames, max-basis-terms, max-memory in bytes; 0: none)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--verify", metavar="SOURCE", help="decode and measure the error against a source animation")
     p.add_argument("--reference", help="the reference shape, for files encoded with --external-reference")
@@ -64,7 +67,7 @@ def verify(f, source_path: str) -> dict:
 def run(args) -> int:
 
     deep = bool(args.deep or args.verify)
-    f = vhma.open(args.input, reference=args.reference, deep=deep)
+    f = vhma.open(args.input, reference=args.reference, deep=deep, limits=parse_limit_options(args.limit))
     info = f.info()
     info["file"] = args.input
     if deep:
