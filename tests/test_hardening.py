@@ -98,6 +98,32 @@ def test_ancillary_padding_buys_no_basis_work(no_basis, tmp_path, capsys):
     assert "critical chunks" in _cli_refuses(tmp_path, data, capsys)
 
 
+@pytest.mark.parametrize("pad", [50_000, 960_000])
+def test_padded_files_of_the_issue_are_refused(pad, no_basis):
+    """50 KB and 960 KB of padding (37 s / 1.9 GB and a 31.5 GB basis before): refused at once."""
+    with pytest.raises(CorruptDataError):
+        VhmaFile(_padded_bomb(pad=pad))
+
+
+def test_basis_work_beyond_the_fitted_constant_is_refused(no_basis):
+    """A small file asking for about 2800 terms per byte (the issue's 15 KB file: 4.2e7 terms, 84 s)."""
+    data = _vector("sphere-draco-mapped")
+    size = critical_size([(k.decode(), p) for k, p in split_chunks(data)[1]])
+    a = Header.unpack(_chunk(data, b"HEAD")[1]).n_functions
+    with pytest.raises(CorruptDataError, match="more work than"):
+        VhmaFile(_with_head(data, n_points=(BASIS_WORK_FLOOR + 2800 * size) // a))
+
+
+def test_encoder_refuses_a_bound_beyond_the_format_range(tmp_path):
+    from vhma.bench.fuzz import small_sequence
+    from vhma.cage.boxes import box_cage
+
+    with pytest.raises(InvalidInputError, match="outside the format's range"):
+        vhma.encode(small_sequence(2, 10), tmp_path / "x.vhma", cage=box_cage([-1] * 3, [1] * 3, 1),
+                    max_error=1e300)
+    assert not (tmp_path / "x.vhma").exists()
+
+
 def test_critical_size_leaves_ancillary_chunks_out():
     data = _vector("tube-residuals-delta")
     f = vhma.open(VECTORS / "tube-residuals-delta.vhma")

@@ -152,6 +152,9 @@ def parse_error_bound(value, diagonal: float) -> float:
         bound = float(value)
     if not math.isfinite(bound) or bound <= 0:
         raise InvalidInputError(f"the error bound must be positive, got {value!r}")
+    if not 1 / MAX_MAGNITUDE <= bound <= MAX_MAGNITUDE:
+        raise InvalidInputError(f"the error bound {value!r} is outside the format's range "
+                                f"{1 / MAX_MAGNITUDE:g}..{MAX_MAGNITUDE:g}")
     return bound
 
 
