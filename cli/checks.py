@@ -32,6 +32,8 @@ __all__ = [
     "add_overwrite_flags",
     "check_output",
     "int_in",
+    "parse_limit_options",
+    "LIMIT_NAMES",
     "max_error_type",
     "percent_or_positive",
     "positive_float",
@@ -222,3 +224,31 @@ def check_output(
     if overwrite is False:
         raise UsageError(f"{option} {output} exists (-n/--no-overwrite given)")
     return path
+
+
+#: the ``NAME=N`` names of :func:`parse_limit_options` (the CLI's ``--limit``)
+LIMIT_NAMES = ("max-points", "max-frames", "max-basis-terms", "max-memory")
+
+
+def parse_limit_options(items: list[str] | None) -> dict:
+    """``{"max_points": N, ...}`` from ``NAME=N`` strings (the CLI's ``--limit``; ``0``: no limit).
+
+    Raises
+    ------
+    UsageError
+        An unknown name or a value that is not a non-negative integer.
+    """
+    out: dict[str, int | None] = {}
+    for item in items or ():
+        name, sep, value = item.partition("=")
+        name = name.strip().lower()
+        if not sep or name not in LIMIT_NAMES:
+            raise UsageError(f"--limit {item!r}: expected NAME=N with NAME one of {', '.join(LIMIT_NAMES)}")
+        try:
+            number = int(value.strip(), 0)
+        except ValueError:
+            raise UsageError(f"--limit {item!r}: {value!r} is not an integer") from None
+        if number < 0:
+            raise UsageError(f"--limit {item!r}: a limit cannot be negative")
+        out[name.replace("-", "_")] = number or None
+    return out

@@ -16,21 +16,22 @@ from vhma.errors import InvalidInputError
 from vhma.synthetic import bending_tube
 
 #: sha256 of each test-vector source (bench/vectors.py) encoded with its options by the encoder as it
-#: was before effort levels (commit bbc01dc), on the numpy backend
+#: was before effort levels (commit bbc01dc) carried to format 1.3 (its group checks and payload work
+#: limits, merge of the hardening work), on the numpy backend
 PRE_EFFORT_SHA256 = {
-    "tube-residuals-delta": "9b937f96ae83880d97b8f67defc554828ba8f359b190ca1595f3884d37c0d49b",
-    "tube-cube-lattice": "cd1354d69ffbdf1e4b519029331d22439d2e8ce335a5230504ca31bcec3debac",
-    "tube-no-residuals": "cf2ee6b2aa37805aa13267630c778ef0c8d123fbb3dfa4f9591c0c80c479d094",
-    "blocks-components": "d29628beedebe400c703e6c9cc81b652d611f2e5677c0e2fe0fff0fad9bc4159",
-    "tets-raw-points": "5677de8617af4b589238f0cd656c5f9ff85d164cbb29b6ec66fb3c9bcff2924d",
-    "sphere-draco-mapped": "3f8ca1329be50fb5124ef07dd0a94391af32ee4dbb50b1ad6107281dd3ef2bfa",
-    "tube-low-rank-bcc": "6d777f513ad17595799a286eb2aac9342130e510cc316868665780f02307d3c8",
-    "sphere-draco-mesh": "102dc147def40d217ba400edef409d79cbc2865d1a572a0828205e2beca08c90",
-    "sphere-draco-reordered": "1d4eb95eb73822b6491f1634c700def0675de5a8a6ddf50de2c807c843ab6286",
-    "points-residual-model": "cb20d70d2fe27b56ca1f6d469eed09a0b5d0c21b6f6f61f73cdcbf2605584a69",
-    "sphere-residual-prediction": "c95dc31dd12683285d9756a32d4df24363af4343b31f1889c0f7d06c604a0c6c",
-    "points-trajectory-model": "2ad3276b7bc32913667dcec606f0821dfb2b13393700dc6162e62e251f023627",
-    "sphere-residual-context": "5e0f3876388bca58d10869082285898e1e6b13521e19aa307dd9280680c3c858",
+    "tube-residuals-delta": "b7fdc8ad6089cc1dec8c945ae904f0faa24160b2b8a319fbbcb57b91f00acd21",
+    "tube-cube-lattice": "c36b104292f1255ac6ca00e313472c44941676124d86e43b0df867d15a7e4d38",
+    "tube-no-residuals": "c20a6a6bba0fc03f5a3a9716a878c6bc8219679433583b21bbbcecb4a1615e48",
+    "blocks-components": "2380e1881fac25954be271a9e6a99671f39e98d47272d11d31fe3c41e49b2d45",
+    "tets-raw-points": "8d0537f99bc4b5e90a516adfdf967013f25b684d4b4cc233ac60af562a44dc3d",
+    "sphere-draco-mapped": "01438fe8215582a1ceec830e516d1564ef5d13603a3a04dda0c6543c5516f694",
+    "tube-low-rank-bcc": "32fb6ca7feb5daa0c98e66f574b0f193f80c6a8c76c2ea4645b0c3c6be262af1",
+    "sphere-draco-mesh": "2b49ebb5d78a2cee515fe32fdbfb28fe362d72786b630afd066f531beef69313",
+    "sphere-draco-reordered": "15a566dafaee4a19c698fc2b360183d3f4970c0550a41e82394ab5a694008aef",
+    "points-residual-model": "71e64d5598ed1c703be8533a009914b9d3f93a2b679c0e124ba3601c30d56e43",
+    "sphere-residual-prediction": "386d0d7bcc77eea739cf61aff20c5c834896d408cd685bf871f18fa221d63d76",
+    "points-trajectory-model": "8651e2ccf9a75e130c233a14afb32732ca5922a39c47bc2a50ed3d987a3c88ef",
+    "sphere-residual-context": "8bad812466985a073ed07ecd191f482565571471b003fca3b51ffd0be25fdfa7",
 }
 
 

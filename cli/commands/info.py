@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import vhma
+from vhma.cli.checks import parse_limit_options
 from vhma.cli.output import plural, print_json, say, size_words
 from vhma.errors import InvalidInputError
 
@@ -10,6 +11,8 @@ from vhma.errors import InvalidInputError
 def register(sub) -> None:
     p = sub.add_parser("info", help="describe a .vhma file", description="Describe a .vhma file.")
     p.add_argument("input", help=".vhma file")
+    p.add_argument("--limit", action="append", metavar="NAME=N",
+                   help="decoder limit (max-points, max-frames, max-basis-terms, max-memory in bytes; 0: none)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--verify", metavar="SOURCE", help="decode and measure the error against a source animation")
     p.add_argument("--reference", help="the reference shape, for files encoded with --external-reference")
@@ -83,7 +86,7 @@ def clip_duration(metadata: dict, n_frames: int, fps: float) -> float:
 def run(args) -> int:
 
     deep = bool(args.deep or args.verify)
-    f = vhma.open(args.input, reference=args.reference, deep=deep)
+    f = vhma.open(args.input, reference=args.reference, deep=deep, limits=parse_limit_options(args.limit))
     info = f.info()
     info["file"] = args.input
     if deep:

@@ -26,7 +26,7 @@ from vhma.cage.cage import Cage
 from vhma.cage.policy import choose_cage
 from vhma.encoder.options import DEFAULT_EFFORT, MAX_EFFORT, EncodeOptions
 from vhma.encoder.quantize import DetailFitter, bcc_quantize, fit_low_rank, quantize_error_feedback
-from vhma.encoder.reference import draco_edgebreaker, encode_reference
+from vhma.encoder.reference import draco_edgebreaker, encode_reference, float32_holds
 from vhma.encoder.search import entropy_bytes, estimate_residual_bytes, search_detail_modelled
 from vhma.errors import CorruptDataError, InvalidInputError, OutsideCageError
 from vhma.format.cage_chunk import pack_cage, pack_cage_draco
@@ -46,7 +46,7 @@ from vhma.format.head import (
 )
 from vhma.format.integers import encode_ints
 from vhma.format.layout import lay_out
-from vhma.format.limits import MAX_MAGNITUDE, check_work
+from vhma.format.limits import MAX_MAGNITUDE, check_work, critical_size
 from vhma.format.reference import Connectivity, encode_connectivity
 from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, DetailModel
 from vhma.format.residuals import BCC_COVERING_RADIUS, earlier_neighbours
@@ -158,6 +158,9 @@ def parse_error_bound(value, diagonal: float) -> float:
         bound = float(value)
     if not math.isfinite(bound) or bound <= 0:
         raise InvalidInputError(f"the error bound must be positive, got {value!r}")
+    if not 1 / MAX_MAGNITUDE <= bound <= MAX_MAGNITUDE:
+        raise InvalidInputError(f"the error bound {value!r} is outside the format's range "
+                                f"{1 / MAX_MAGNITUDE:g}..{MAX_MAGNITUDE:g}")
     return bound
 
 
@@ -231,8 +234,8 @@ def _single_precision(cage: Cage) -> Cage:
     checked afterwards as for any cage.
     """
     rounded = cage.vertices.astype(np.float32).astype(np.float64)
-    if np.array_equal(rounded, cage.vertices):
-        return cage
+    if np.array_equal(rounded, cage.vertices) or not float32_holds(cage.vertices):
+        return cage  # exact already, or too far from the origin for its size to keep its shape
     try:
         return Cage(rounded, cage.faces)
     except InvalidInputError:
@@ -1090,7 +1093,7 @@ def _assemble(prep: _Prepared, options: EncodeOptions, base_step: float, exponen
         ancillary.append(("prov", json.dumps(prep.provenance, sort_keys=True, allow_nan=False).encode()))
     data, chunks = lay_out(critical, ancillary, group_payloads, G, F)
     try:  # never write a file the decoder's work limits would refuse (degenerate, extremely compressible input)
-        check_work(header, len(data))
+        check_work(header, critical_size(chunks))
     except CorruptDataError as exc:
         raise InvalidInputError(f"this input would make a file the decoder refuses ({exc}); "
                                 "use fewer frames per group") from None

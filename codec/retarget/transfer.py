@@ -59,11 +59,11 @@ import scipy.linalg as sla
 from vhma.basis.harmonic import HarmonicBasis
 from vhma.cage.cage import Cage
 from vhma.cage.policy import choose_cage
-from vhma.retarget.contacts import contact_constraints
 from vhma.decode import open as open_vhma
 from vhma.encoder.pipeline import encode_coefficients
 from vhma.errors import InvalidInputError, OutsideCageError, UsageError
 from vhma.io.registry import load_sequence, save_sequence
+from vhma.retarget.contacts import contact_constraints
 from vhma.retarget.landmarks import Landmarks, _first_hit, load_landmarks, shape_of
 from vhma.sequence import Sequence
 
