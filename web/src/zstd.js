@@ -35,6 +35,29 @@ export function frameContentSize(frame, what) {
 }
 
 /**
+ * The length of the zstd frame at the start of `bytes`: frame header, every block up to the last,
+ * and the content checksum when the header says one follows (RFC 8878, section 3.1.1).
+ * @param {Uint8Array} bytes
+ * @param {string} what
+ * @returns {number} bytes of the frame; more than `bytes.length` when the frame is cut short
+ */
+export function frameLength(bytes, what) {
+  frameContentSize(bytes, what); // magic number, reserved bit, header present
+  const fhd = bytes[4];
+  const single = (fhd >> 5) & 1;
+  let pos = 5 + (single ? 0 : 1) + [0, 1, 2, 4][fhd & 3] + [single ? 1 : 0, 2, 4, 8][fhd >> 6];
+  for (;;) {
+    if (pos + 3 > bytes.length) return pos + 3;
+    const header = bytes[pos] | (bytes[pos + 1] << 8) | (bytes[pos + 2] << 16);
+    const type = (header >> 1) & 3;
+    if (type === 3) throw new CorruptDataError(`${what}: invalid zstd frame (reserved block type)`);
+    pos += 3 + (type === 1 ? 1 : header >>> 3);
+    if (header & 1) break;
+  }
+  return pos + ((fhd >> 2) & 1 ? 4 : 0);
+}
+
+/**
  * The window size a frame header declares (its content size for single-segment frames).
  * @param {Uint8Array} frame
  * @returns {number}
@@ -48,14 +71,22 @@ function windowSize(frame) {
 }
 
 /**
- * Inflate one zstd frame that must produce exactly `expected` bytes.
- * @param {Uint8Array} frame
+ * Inflate one zstd frame that must produce exactly `expected` bytes and fill `frame` exactly
+ * (spec section 1: nothing after the frame in its declared length, no second or skippable frame).
+ * @param {Uint8Array} frame the field of declared length that holds the frame
  * @param {number} expected
  * @param {string} what
  * @returns {Uint8Array}
  */
 export function decompress(frame, expected, what) {
   const declared = frameContentSize(frame, what);
+  const length = frameLength(frame, what);
+  if (length > frame.length) {
+    throw new CorruptDataError(`${what}: zstd frame overruns its declared ${frame.length} bytes`);
+  }
+  if (length < frame.length) {
+    throw new CorruptDataError(`${what}: ${frame.length - length} bytes after the zstd frame in its declared ${frame.length} bytes`);
+  }
   if (declared !== -1 && declared !== expected) {
     throw new CorruptDataError(`${what}: compressed frame declares ${declared} bytes, expected ${expected}`);
   }
