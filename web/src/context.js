@@ -15,6 +15,11 @@ const MAX_BITS = 52;
 const MAX_ALPHABET = DIRECT + 2 * (MAX_BITS - 3);
 const MAX_COUNT = 65535;
 export const MAX_ROWS = 1 << 18;
+/** rows a block decoded row by row may hold beyond those its code pays for (spec section 2.3) */
+export const ROW_FLOOR = 4096;
+/** rows per byte of range-coded words and raw bits (every row beyond the floor pays 2 bits) */
+const ROWS_PER_BYTE = 4;
+const EXACT = 2 ** 53;
 const NEIGHBOUR_WEIGHT = 0.7;
 const REST_WEIGHT = 1 - 0.7; // 0.30000000000000004, as the spec writes it
 /** class thresholds T_q = 2^(q div 2 - 3), times sqrt(2) for odd q */
@@ -51,6 +56,27 @@ export function halfToFloat(h) {
 }
 
 /**
+ * The exact integer sum of `values[idx[k] * c + j]` (or of their magnitudes) over `k` in `p0 .. p1 - 1`,
+ * rounded once to float64: for sums beyond 2^53, where adding in float64 may round more than once.
+ * @param {ArrayLike<number>} values exact integers
+ * @param {ArrayLike<number>} idx
+ * @param {number} p0
+ * @param {number} p1
+ * @param {number} c
+ * @param {number} j
+ * @param {boolean} magnitudes
+ * @returns {number}
+ */
+export function exactSum(values, idx, p0, p1, c, j, magnitudes) {
+  let s = 0n;
+  for (let k = p0; k < p1; k++) {
+    const v = values[idx[k] * c + j];
+    s += BigInt(magnitudes ? Math.abs(v) : v);
+  }
+  return Number(s);
+}
+
+/**
  * Earlier-neighbour structure: row `i`'s earlier rows are `idx[ptr[i] .. ptr[i + 1] - 1]`.
  * @typedef {{ptr: Int32Array, idx: Int32Array}} Neighbours
  */
@@ -77,10 +103,9 @@ export function chainNeighbours(n) {
  * @param {number} c columns
  * @param {Neighbours|null} neighbours earlier rows of each row (null: none)
  * @param {string} what for error messages
- * @param {number} [depth=0] nesting (a table may itself be range-coded)
  * @returns {{values: Float64Array, used: number}} values in row order
  */
-export function decodeRows(bytes, n, c, neighbours, what, depth = 0) {
+export function decodeRows(bytes, n, c, neighbours, what) {
   if (n > MAX_ROWS && !(c === 1 && neighbours === null)) {
     throw new CorruptDataError(`${what}: ${n} rows, more than a context block may hold (${MAX_ROWS})`);
   }
@@ -98,7 +123,7 @@ export function decodeRows(bytes, n, c, neighbours, what, depth = 0) {
     scale[j] = halfToFloat(scaleBytes[2 * j] | (scaleBytes[2 * j + 1] << 8));
     if (!(Number.isFinite(scale[j]) && scale[j] >= 0)) throw new CorruptDataError(`${what}: invalid column scales`);
   }
-  const { values: table, used } = decodeInts(r.rest(), N_CLASSES * alphabet, `${what} table`, depth);
+  const { values: table, used } = decodeInts(r.rest(), N_CLASSES * alphabet, `${what} table`, true);
   r.take(used);
   for (let i = 0; i < table.length; i++) {
     if (table[i] < 0 || table[i] > MAX_COUNT) {
@@ -112,6 +137,12 @@ export function decodeRows(bytes, n, c, neighbours, what, depth = 0) {
   for (let i = 0; i < nWords; i++) words[i] = wv.getUint32(4 * i, true);
   const totalBits = r.u32();
   const raw = r.take(Math.ceil(totalBits / 8));
+  // rows bounded by their code: a row of zeros under a skewed table costs almost no bits
+  const maxRows = ROW_FLOOR + ROWS_PER_BYTE * (4 * nWords + Math.ceil(totalBits / 8));
+  if (n > maxRows && !(c === 1 && neighbours === null)) {
+    throw new CorruptDataError(`${what}: ${n} rows cannot be coded in ${4 * nWords + Math.ceil(totalBits / 8)} bytes ` +
+      `(at most ${maxRows})`);
+  }
 
   /** @type {(Uint32Array|undefined)[]} models by class, built when first used */
   const models = new Array(N_CLASSES);
@@ -151,6 +182,7 @@ export function decodeRows(bytes, n, c, neighbours, what, depth = 0) {
       if (count > 0) {
         let A = 0;
         for (let k = p0; k < p1; k++) A += Math.abs(out[idx[k] * c + j]);
+        if (A >= EXACT) A = exactSum(out, idx, p0, p1, c, j, true);
         q = classOf(NEIGHBOUR_WEIGHT * (A / count) + REST_WEIGHT * scale[j]);
       }
       const s = decoder.decode(model(q));

@@ -2,8 +2,9 @@
  * Integer blocks (spec section 2.2): zigzagged values of 0, 1, 2, 4 or 8 bytes, in order or as byte
  * planes, in one bounded zstd frame, or (layout 2) range-coded as a one-column context block.
  *
- * Values come back as a Float64Array of exact integers: this decoder refuses values of 2^52 or
- * more in magnitude (no part of a valid file comes near them).
+ * Values come back as a Float64Array of exact integers. Every stored value and every running sum
+ * that restores a delta-coded stream must be below 2^52 in magnitude (spec section 1, "Integer
+ * range"): float64 holds such values, and sums of two of them, exactly.
  * @module intblock
  */
 import { CorruptDataError } from './errors.js';
@@ -12,9 +13,10 @@ import { decodeRows } from './context.js';
 
 const WIDTHS = new Set([0, 1, 2, 4, 8]);
 const TWO32 = 4294967296;
-/** zigzag codes from 2^53 on (magnitudes from 2^52) are beyond this decoder's exact integers */
-const MAX_ZIGZAG = 2 ** 53;
-const MAX_NESTING = 4;
+/** the integer range of spec section 1: every stored value and running sum v has |v| < 2^52 */
+export const MAX_INTEGER = 2 ** 52;
+/** the largest zigzag code of a value in range: zigzag(2^52 - 1) = 2^53 - 2 */
+const MAX_ZIGZAG = 2 ** 53 - 2;
 
 /**
  * Signed value of a zigzag code `u` (an exact integer below 2^53).
@@ -39,10 +41,11 @@ export function zigzag(v) {
  * @param {Uint8Array} bytes the block and whatever follows it
  * @param {number} expected the value count the context expects
  * @param {string} what for error messages
- * @param {number} [depth=0] nesting through context-block tables
+ * @param {boolean} [table=false] a context block's count table, which must be of layout 0 or 1
+ *   (spec section 2.3: a range-coded table would nest without bound)
  * @returns {{values: Float64Array, used: number}}
  */
-export function decodeInts(bytes, expected, what, depth = 0) {
+export function decodeInts(bytes, expected, what, table = false) {
   if (bytes.length < 6) throw new CorruptDataError(`${what}: integer block header truncated`);
   const dv = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength);
   const width = bytes[0];
@@ -62,8 +65,8 @@ export function decodeInts(bytes, expected, what, depth = 0) {
   }
   const data = bytes.subarray(10, 10 + zlen);
   if (layout === 2) {
-    if (depth >= MAX_NESTING) throw new CorruptDataError(`${what}: range-coded blocks nested too deeply`);
-    const { values, used } = decodeRows(data, count, 1, null, what, depth + 1);
+    if (table) throw new CorruptDataError(`${what}: a context block's count table must be of layout 0 or 1, not range-coded`);
+    const { values, used } = decodeRows(data, count, 1, null, what);
     if (used !== zlen) throw new CorruptDataError(`${what}: range-coded block ends ${zlen - used} bytes early`);
     if (width < 8) {
       const limit = 2 ** (8 * width);
@@ -84,7 +87,7 @@ export function decodeInts(bytes, expected, what, depth = 0) {
     else {
       for (let i = 0; i < count; i++) {
         const u = rv.getUint32(8 * i + 4, true) * TWO32 + rv.getUint32(8 * i, true);
-        if (u >= MAX_ZIGZAG) throw new CorruptDataError(`${what}: value beyond 2^52 in magnitude`);
+        if (u > MAX_ZIGZAG) throw new CorruptDataError(`${what}: value of magnitude 2^52 or more`);
         out[i] = unzigzag(u);
       }
     }
@@ -93,7 +96,7 @@ export function decodeInts(bytes, expected, what, depth = 0) {
     for (let i = 0; i < count; i++) {
       let u = 0;
       for (let b = width - 1; b >= 0; b--) u = u * 256 + raw[b * count + i];
-      if (u >= MAX_ZIGZAG) throw new CorruptDataError(`${what}: value beyond 2^52 in magnitude`);
+      if (u > MAX_ZIGZAG) throw new CorruptDataError(`${what}: value of magnitude 2^52 or more`);
       out[i] = unzigzag(u);
     }
   }
@@ -101,7 +104,8 @@ export function decodeInts(bytes, expected, what, depth = 0) {
 }
 
 /**
- * Running sum of `values` in place (delta coding), refusing sums beyond exact float64 integers.
+ * Running sum of `values` in place (delta coding), refusing any partial sum of magnitude 2^52 or
+ * more (spec section 1: every partial sum, not only the last).
  * @param {Float64Array} values
  * @param {string} what
  * @returns {Float64Array} the same array
@@ -110,7 +114,7 @@ export function cumsum(values, what) {
   let s = 0;
   for (let i = 0; i < values.length; i++) {
     s += values[i];
-    if (!(s < MAX_ZIGZAG && s > -MAX_ZIGZAG)) throw new CorruptDataError(`${what}: running sum beyond 2^53`);
+    if (!(s < MAX_INTEGER && s > -MAX_INTEGER)) throw new CorruptDataError(`${what}: running sum of magnitude 2^52 or more`);
     values[i] = s;
   }
   return values;
