@@ -7,7 +7,7 @@ import { CorruptDataError, InvalidInputError } from './errors.js';
 import { Reader } from './reader.js';
 import { decodeInts, cumsum } from './intblock.js';
 import { decompress } from './zstd.js';
-import { decodeRows, chainNeighbours } from './context.js';
+import { decodeRows, chainNeighbours, exactSum } from './context.js';
 import { checkHeader, decodeDraco, POINT_CLOUD, TRIANGULAR_MESH, SEQUENTIAL, EDGEBREAKER } from './draco.js';
 
 export const FLAG_RESIDUALS = 1;
@@ -16,7 +16,14 @@ export const FLAG_BCC_RESIDUALS = 4;
 const KNOWN_FLAGS = 7;
 export const MAX_MAGNITUDE = 1e30;
 const WORK_FLOOR = 2 ** 20;
-const WORK_PER_BYTE = 4096;
+/** basis terms m a a file may demand per byte of its payload size (spec section 3) */
+const BASIS_WORK_PER_BYTE = 1024;
+/** frame-group values 3 n (m + a) (and low-rank models' 3 r (m + a)) per byte of payload size */
+const GROUP_WORK_PER_BYTE = 4096;
+/** covering radius per unit step of the cube and body-centred cubic lattices (spec section 3) */
+const CUBE_RADIUS = Math.sqrt(3.0) / 2.0;
+const BCC_RADIUS = Math.sqrt(5.0) / 4.0;
+const STEP_TOLERANCE = 1e-12;
 const MAX_RANK = 1024;
 const TWO52 = 2 ** 52;
 
@@ -67,6 +74,14 @@ export function parseHead(payload) {
     if (!Number.isFinite(value) || value < 0 || (value > 0) !== hasResiduals) bad(`${name} ${value} is inconsistent with the residual flag`);
     if (value && !(value >= 1 / MAX_MAGNITUDE && value <= MAX_MAGNITUDE)) bad(`${name} ${value} is outside 1e-30..1e30`);
   }
+  if (hasResiduals) {
+    // the lattice must be able to keep the bound: its covering radius times the step within it
+    const radius = flags & FLAG_BCC_RESIDUALS ? BCC_RADIUS : CUBE_RADIUS;
+    if (rstep * radius > maxError * (1 + STEP_TOLERANCE)) {
+      bad(`residual step ${rstep} cannot keep the error bound ${maxError} on the ` +
+        `${flags & FLAG_BCC_RESIDUALS ? 'body-centred cubic' : 'cube'} lattice (covering radius ${rstep * radius})`);
+    }
+  }
   return {
     nFrames: F, nPoints: m, framesPerGroup: G, nGroups: ng, nCageVertices: nv, nCageFaces: nf, nFunctions: nv + nf,
     fps, maxError, residualStep: rstep, coefficientStep: cstep, diagonal: diag, flags, hasResiduals,
@@ -74,31 +89,33 @@ export function parseHead(payload) {
 }
 
 /**
- * Refuse a file whose basis evaluation or group decoding is more work than its size justifies.
+ * Refuse a file whose basis evaluation or group decoding is more work than its payload justifies
+ * (spec section 3, "Work limits"): `m a <= 2^20 + 1024 P` and `3 min(G, F) (m + a) <= 2^20 + 4096 P`.
  * @param {Header} h
- * @param {number} fileSize
+ * @param {number} payload the payload size `P` ({@link import('./container.js').payloadSize}):
+ *   ancillary chunks not counted
  */
-export function checkWork(h, fileSize) {
-  const allowed = WORK_FLOOR + WORK_PER_BYTE * fileSize;
+export function checkWork(h, payload) {
   const m = h.nPoints, a = h.nFunctions;
-  if (m * a > allowed) {
-    throw new CorruptDataError(`HEAD: evaluating ${a} basis functions at ${m} points is more work than a ${fileSize}-byte file can justify`);
+  if (m * a > WORK_FLOOR + BASIS_WORK_PER_BYTE * payload) {
+    throw new CorruptDataError(`HEAD: evaluating ${a} basis functions at ${m} points is more work than a payload of ${payload} bytes can justify`);
   }
   const n = Math.min(h.framesPerGroup, h.nFrames);
-  if (3 * n * (m + a) > allowed) {
-    throw new CorruptDataError(`HEAD: a frame group of ${n} frames x ${m} points is more than a ${fileSize}-byte file can justify`);
+  if (3 * n * (m + a) > WORK_FLOOR + GROUP_WORK_PER_BYTE * payload) {
+    throw new CorruptDataError(`HEAD: a frame group of ${n} frames x ${m} points is more than a payload of ${payload} bytes can justify`);
   }
 }
 
 /**
+ * The group work limit of spec section 3 for a low-rank model: `3 r (m + a) <= 2^20 + 4096 P`.
  * @param {Header} h
  * @param {number} rank
- * @param {number} fileSize
+ * @param {number} payload the payload size `P`
  * @param {string} chunk
  */
-export function checkLowRankWork(h, rank, fileSize, chunk) {
-  if (3 * rank * (h.nPoints + h.nFunctions) > WORK_FLOOR + WORK_PER_BYTE * fileSize) {
-    throw new CorruptDataError(`${chunk}: a rank-${rank} model over ${h.nPoints} points is more than a ${fileSize}-byte file can justify`);
+export function checkLowRankWork(h, rank, payload, chunk) {
+  if (3 * rank * (h.nPoints + h.nFunctions) > WORK_FLOOR + GROUP_WORK_PER_BYTE * payload) {
+    throw new CorruptDataError(`${chunk}: a rank-${rank} model over ${h.nPoints} points is more than a payload of ${payload} bytes can justify`);
   }
 }
 
@@ -450,8 +467,23 @@ function unpredict(values, c, nb, what) {
     if (b <= a) continue;
     for (let j = 0; j < c; j++) {
       let s = 0;
-      for (let k = a; k < b; k++) s += values[idx[k] * c + j];
-      const v = values[i * c + j] + Math.floor(s / (b - a));
+      let big = 0;
+      for (let k = a; k < b; k++) {
+        s += values[idx[k] * c + j];
+        big = Math.max(big, Math.abs(s));
+      }
+      let p;
+      if (big < 2 ** 53) p = Math.floor(s / (b - a)); // every partial sum exact
+      else {
+        // beyond 2^53 the float64 sum may have rounded: the exact sum and floor division
+        let t = 0n;
+        for (let k = a; k < b; k++) t += BigInt(values[idx[k] * c + j]);
+        const d = BigInt(b - a);
+        let q = t / d; // truncates toward zero
+        if (q * d !== t && t < 0n) q -= 1n;
+        p = Number(q);
+      }
+      const v = values[i * c + j] + p;
       if (Math.abs(v) >= TWO52) throw new CorruptDataError(`${what}: predicted values beyond 2^52`);
       values[i * c + j] = v;
     }

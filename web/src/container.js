@@ -7,7 +7,9 @@ import { crc32 } from './crc32.js';
 
 export const SIGNATURE = Uint8Array.from([0x89, 0x56, 0x48, 0x4d, 0x41, 0x0d, 0x0a, 0x1a]);
 export const FORMAT_MAJOR = 1;
-export const FORMAT_MINOR = 2;
+export const FORMAT_MINOR = 3;
+/** the first format version whose frame groups end with a group check (spec section 9.1) */
+export const GROUP_CHECK_VERSION = [1, 3];
 const HEADER_SIZE = 16;
 const CHUNK_OVERHEAD = 12;
 const MAX_CHUNK_BYTES = 2 ** 31;
@@ -19,6 +21,31 @@ const MAX_CHUNKS = 1 << 20;
  * @property {Uint8Array} payload a view into the file
  * @property {number} offset file offset of the chunk's type field
  */
+
+/**
+ * Whether files of `version` end every FGRP payload with a group check (format 1.3 on).
+ * @param {[number, number]} version
+ * @returns {boolean}
+ */
+export function hasGroupChecks(version) {
+  const [major, minor] = version;
+  return major > GROUP_CHECK_VERSION[0] || (major === GROUP_CHECK_VERSION[0] && minor >= GROUP_CHECK_VERSION[1]);
+}
+
+/**
+ * The payload size `P` of the work limits (spec section 3): the 16-byte file header, the IEND chunk
+ * and every critical chunk with its 12 bytes of framing; ancillary chunks are not counted.
+ * @param {{type: string, payload: {length: number}}[]} chunks the chunks (IEND among them or not)
+ * @returns {number}
+ */
+export function payloadSize(chunks) {
+  let total = HEADER_SIZE + CHUNK_OVERHEAD;
+  for (const c of chunks) {
+    const ch = c.type.charCodeAt(0);
+    if (ch >= 0x41 && ch <= 0x5a && c.type !== 'IEND') total += CHUNK_OVERHEAD + c.payload.length;
+  }
+  return total;
+}
 
 const isLetter = (b) => (b >= 0x41 && b <= 0x5a) || (b >= 0x61 && b <= 0x7a);
 

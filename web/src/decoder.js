@@ -4,9 +4,10 @@
  * @module decoder
  */
 import { CorruptDataError, InvalidInputError } from './errors.js';
-import { readContainer } from './container.js';
+import { hasGroupChecks, payloadSize, readContainer } from './container.js';
+import { CHECK_SIZE, groupCheck, modelCheck, verifyGroupCheck } from './groupcheck.js';
 import { Reader } from './reader.js';
-import { decodeInts } from './intblock.js';
+import { decodeInts, MAX_INTEGER } from './intblock.js';
 import { checkCage } from './cage.js';
 import { cageGeometry, basisValues } from './basis.js';
 import {
@@ -91,7 +92,23 @@ export class VhmaFile {
     for (const c of critical) (by[c.type] ??= []).push(c);
     const h = parseHead(by.HEAD[0].payload);
     this.header = h;
-    checkWork(h, this.size);
+    // the payload size P of the work limits: while the file arrives, GIDX declares the length of
+    // every group chunk still to come (each is checked against its entry when it arrives)
+    let P;
+    if (complete) P = payloadSize(chunks);
+    else {
+      this.entries = unpackGidx(by.GIDX[0].payload, h);
+      P = payloadSize(critical.filter((c) => c.type !== 'FGRP')) + this.entries.reduce((sum, e) => sum + 12 + e.length, 0);
+    }
+    /** the payload size of spec section 3 (ancillary chunks not counted) */
+    this.payloadSize = P;
+    checkWork(h, P);
+    this.entries ??= unpackGidx(by.GIDX[0].payload, h);
+    /** whether every group ends with a group check (format 1.3 on, spec section 9.1) */
+    this.groupChecks = hasGroupChecks(version);
+    this._model = this.groupChecks ? modelCheck(critical) : 0;
+    /** @type {Set<number>} groups whose check has been compared */
+    this._verified = new Set();
     const ref = await decodeReference(by.REFS[0].payload, h.nPoints, options);
     if ((ref.method === 'external') !== Boolean(h.flags & FLAG_EXTERNAL_REFERENCE)) {
       throw new CorruptDataError('REFS coding method disagrees with the HEAD external-reference flag');
@@ -114,15 +131,14 @@ export class VhmaFile {
     this.lowRank = null;
     if (by.CBAS) {
       this.lowRank = unpackLowRank(by.CBAS[0].payload, h.nFunctions);
-      checkLowRankWork(h, this.lowRank.rank, this.size, 'CBAS');
+      checkLowRankWork(h, this.lowRank.rank, P, 'CBAS');
     }
     this.detail = null;
     if (by.RBAS) {
       const nb = earlierNeighbours(h.nPoints, this.faces, this.tets);
       this.detail = unpackDetail(by.RBAS[0].payload, h.nPoints, h.nFrames, nb);
-      checkLowRankWork(h, this.detail.rank, this.size, 'RBAS');
+      checkLowRankWork(h, this.detail.rank, P, 'RBAS');
     }
-    this.entries = unpackGidx(by.GIDX[0].payload, h);
     this._setGroups(by.FGRP ?? [], complete);
     this.meta = this._json('meta');
     this.provenance = this._json('prov');
@@ -182,6 +198,9 @@ export class VhmaFile {
     this.size = bytes.length;
     if (complete) {
       readContainer(bytes); // the strict whole-file check
+      const P = payloadSize(chunks); // equal to the declared one: every group matched its GIDX entry
+      checkWork(this.header, P);
+      this.payloadSize = P;
       this.ancillary = ancillary;
       this.meta = this._json('meta');
       this.provenance = this._json('prov');
@@ -267,7 +286,8 @@ export class VhmaFile {
   }
 
   /**
-   * Integers of group g: coefficient running sums and residual lattice triples (or null).
+   * Integers of group g: coefficient running sums and residual lattice triples (or null). In a file
+   * with group checks the residuals are decoded (for the check) until the group has been verified.
    * @param {number} g
    * @param {boolean} [wantResiduals=true]
    */
@@ -275,7 +295,16 @@ export class VhmaFile {
     const h = this.header;
     const n = this.entries[g].count;
     const a = h.nFunctions, m = h.nPoints;
-    const r = new Reader(this._groups[g], `FGRP ${g}`);
+    let payload = this._groups[g];
+    let stored = 0;
+    if (this.groupChecks) {
+      if (payload.length < 8 + CHECK_SIZE) throw new CorruptDataError(`FGRP ${g}: payload of ${payload.length} bytes too short`);
+      const end = payload.length - CHECK_SIZE;
+      stored = new DataView(payload.buffer, payload.byteOffset + end, CHECK_SIZE).getUint32(0, true);
+      payload = payload.subarray(0, end);
+    }
+    const check = this.groupChecks && !this._verified.has(g);
+    const r = new Reader(payload, `FGRP ${g}`);
     const index = r.u32(), coefMode = r.u8(), resMode = r.u8(), reserved = r.u16();
     if (index !== g) throw new CorruptDataError(`FGRP ${g} is labelled as group ${index}`);
     const expected = this.lowRank ? 1 : 0;
@@ -285,19 +314,28 @@ export class VhmaFile {
     const width = this.lowRank ? this.lowRank.rank : 3 * a;
     const { values: k, used } = decodeInts(r.rest(), n * width, `FGRP ${g} coefficients`);
     r.take(used);
+    // the check runs over the values as stored, before the running sums
+    let crc = check ? groupCheck(this._model, payload.subarray(0, 8), [k]) : 0;
     runningSum(k, n, width, `FGRP ${g} coefficients`);
     let res = null;
     if (resMode !== 0) {
-      if (wantResiduals) {
+      if (wantResiduals || check) {
         const rv = decodeInts(r.rest(), n * m * 3, `FGRP ${g} residuals`);
         r.take(rv.used);
-        res = rv.values;
-        if (resMode === 2) runningSum(res, n, 3 * m, `FGRP ${g} residuals`);
+        if (check) crc = groupCheck(crc, new Uint8Array(0), [rv.values]);
+        if (wantResiduals) {
+          res = rv.values;
+          if (resMode === 2) runningSum(res, n, 3 * m, `FGRP ${g} residuals`);
+        }
       } else {
         r.pos = r.bytes.length;
       }
     }
     r.done();
+    if (check) {
+      verifyGroupCheck(stored, crc, g);
+      this._verified.add(g);
+    }
     return { n, k, res };
   }
 
@@ -525,8 +563,11 @@ function runningSum(v, n, width, what) {
     const o = t * width, p = o - width;
     for (let i = 0; i < width; i++) v[o + i] += v[p + i];
   }
-  const lim = 2 ** 53;
-  for (let i = 0; i < n * width; i++) if (!(Math.abs(v[i]) < lim)) throw new CorruptDataError(`${what}: running sum beyond 2^53`);
+  // every row is one partial sum of its column: all of them must lie in the integer range (spec
+  // section 1); the values and the sums of two in range are exact in float64
+  for (let i = 0; i < n * width; i++) {
+    if (!(Math.abs(v[i]) < MAX_INTEGER)) throw new CorruptDataError(`${what}: running sum of magnitude 2^52 or more`);
+  }
 }
 
 /**

@@ -1,5 +1,5 @@
 /**
- * vhma-web: a decoder for .vhma harmonic-cage animation files (format 1.0 to 1.2).
+ * vhma-web: a decoder for .vhma harmonic-cage animation files (format 1.0 to 1.3).
  * @module vhma-web
  */
 export { openVhma, openPartial, VhmaFile } from './decoder.js';
