@@ -1,0 +1,92 @@
+// The conformance suite as its manifest lists it (format_spec/conformance.json, spec section 12):
+// every positive vector reproduces its expected values within the manifest's tolerances, every
+// negative vector is refused with the error class the manifest names.
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { readFileSync } from 'node:fs';
+import { fileURLToPath } from 'node:url';
+import { openVhma } from '../src/index.js';
+import { loadDracoDecoder } from '../src/node.js';
+import { parseNpz } from './npz.js';
+
+const root = fileURLToPath(new URL('../../format_spec/', import.meta.url));
+const manifest = JSON.parse(readFileSync(`${root}conformance.json`, 'utf8'));
+const load = (path) => new Uint8Array(readFileSync(`${root}${path}`));
+const draco = await loadDracoDecoder();
+const { tolerances } = manifest;
+
+/** The expected arrays of a positive entry: the union of its .npz files. */
+function expectedOf(entry) {
+  const out = {};
+  for (const path of entry.expected) Object.assign(out, parseNpz(load(path)));
+  return out;
+}
+
+const maxAbs = (a) => a.reduce((m, v) => Math.max(m, Math.abs(v)), 0);
+const maxDiff = (a, b) => a.reduce((m, v, i) => Math.max(m, Math.abs(v - b[i])), 0);
+const ints = (a) => Array.from(a, Number);
+
+test('the manifest lists 31 positive and 47 negative vectors, formats 1.0 to 1.3', () => {
+  assert.equal(manifest.positive.length, 31);
+  assert.equal(manifest.negative.length, 47);
+  assert.deepEqual([...new Set(manifest.positive.map((e) => e.format))].sort(), ['1.0', '1.1', '1.2', '1.3']);
+});
+
+for (const entry of manifest.positive) {
+  test(`positive ${entry.file} (format ${entry.format})`, async () => {
+    const exp = expectedOf(entry);
+    const options = { draco };
+    if (entry.reference === 'expected:reference') options.reference = Float64Array.from(exp.reference.data);
+    const file = await openVhma(load(entry.file), options);
+    assert.equal(`${file.version[0]}.${file.version[1]}`, entry.format);
+    assert.equal(file.groupChecks, entry.format === '1.3');
+    const a = file.nFunctions, m = file.nPoints;
+
+    const coef = file.coefficients();
+    assert.deepEqual(exp.coefficients.shape, [file.nFrames, a, 3]);
+    const cerr = maxDiff(exp.coefficients.data, coef);
+    assert.ok(cerr <= tolerances.coefficients * maxAbs(exp.coefficients.data), `coefficients differ by ${cerr}`);
+
+    const frames = await file.frames();
+    assert.deepEqual(exp.frames.shape, [file.nFrames, m, 3]);
+    const ferr = maxDiff(exp.frames.data, frames);
+    assert.ok(ferr <= tolerances.frames * file.header.diagonal, `frames differ by ${ferr / file.header.diagonal} of the diagonal`);
+
+    if (exp.basis) {
+      const phi = await file.basisMatrix();
+      const points = ints(exp.basis_points.data);
+      assert.deepEqual(exp.basis.shape, [points.length, a]);
+      const rows = new Float64Array(points.length * a);
+      points.forEach((p, k) => rows.set(phi.subarray(p * a, (p + 1) * a), k * a));
+      const berr = maxDiff(exp.basis.data, rows);
+      assert.ok(berr <= tolerances.basis * maxAbs(exp.basis.data), `basis differs by ${berr}`);
+    }
+    if (exp.reference) assert.deepEqual(Array.from(file.reference), Array.from(exp.reference.data), 'reference');
+    if (exp.cage_vertices) assert.deepEqual(Array.from(file.cage.vertices), Array.from(exp.cage_vertices.data), 'cage vertices');
+    if (exp.cage_faces) assert.deepEqual(Array.from(file.cage.faces), ints(exp.cage_faces.data), 'cage faces');
+    if (exp.reference) {
+      // connectivity: present exactly when the file has it
+      assert.deepEqual(file.faces ? Array.from(file.faces) : null, exp.faces ? ints(exp.faces.data) : null, 'faces');
+      assert.deepEqual(file.tets ? Array.from(file.tets) : null, exp.tets ? ints(exp.tets.data) : null, 'tetrahedra');
+      assert.deepEqual(file.polygons ? Array.from(file.polygons.indices) : null,
+        exp.polygon_indices ? ints(exp.polygon_indices.data) : null, 'polygon indices');
+      assert.deepEqual(file.polygons ? Array.from(file.polygons.offsets) : null,
+        exp.polygon_offsets ? ints(exp.polygon_offsets.data) : null, 'polygon offsets');
+      assert.deepEqual(file.components ? Array.from(file.components) : null,
+        exp.components ? ints(exp.components.data) : null, 'components');
+    }
+  });
+}
+
+for (const entry of manifest.negative) {
+  test(`negative ${entry.file}: ${entry.error} (${entry.what})`, async () => {
+    await assert.rejects(async () => {
+      const file = await openVhma(load(entry.file), { draco });
+      file.coefficients();
+      await file.frames();
+    }, (e) => {
+      assert.equal(e.name, entry.error, `${entry.file}: ${e.name}: ${e.message}`);
+      return true;
+    });
+  });
+}
