@@ -65,7 +65,7 @@ HEADER_SIZE = 16
 
 # ---- seed files ----------------------------------------------------------------------------------
 
-def _detail_sequence():
+def _residual_model_sequence():
     """A small fan mesh whose points carry a smooth detail (mesh-neighbour prediction pays)."""
     base = small_sequence(2, 42, faces=True)
     ref = base.reference
@@ -112,9 +112,9 @@ def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
     """Small valid files covering the decoder's paths, by name.
 
     ``points`` (Draco point cloud, residuals), ``mesh`` (faces), ``nores`` (no residuals, one group
-    per frame), ``lowrank`` (low-rank coefficient model, CBAS chunk, raw reference), ``detail``
+    per frame), ``lowrank`` (low-rank coefficient model, CBAS chunk, raw reference), ``residual_model``
     (format 1.1: residual model, RBAS chunk, points in Draco's order) and ``context`` (format 1.2:
-    ``detail`` with its residual model context-coded); each is a few hundred bytes to 2 KB. Every
+    ``residual_model`` with its residual model context-coded); each is a few hundred bytes to 2 KB. Every
     cage is stored as a Draco mesh (format 1.2).
     """
 
@@ -128,13 +128,14 @@ def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
             "nores": (small_sequence(3, 24, seed=1), {"residuals": False, "frames_per_group": 1}),
             "lowrank": (_low_rank_sequence(), {"coefficient_model": "low-rank", "frames_per_group": 4,
                                                         "reference_coding": "raw"}),
-            "detail": (_detail_sequence(), {"residual_model": 2, "frames_per_group": 3, "vertex_order": "coder"}),
+            "residual-model": (_residual_model_sequence(),
+                               {"residual_model": 2, "frames_per_group": 3, "vertex_order": "coder"}),
         }
         for name, (seq, options) in specs.items():
             path = folder / f"{name}.vhma"
             vhma.encode(seq, path, cage=cage, level=3, **options)
             out[name] = path.read_bytes()
-    out["context"] = _with_context_coding(out["detail"])
+    out["context"] = _with_context_coding(out["residual-model"])
     return out
 
 
@@ -142,7 +143,7 @@ def _with_context_coding(data: bytes) -> bytes:
     """The file with its RBAS re-packed as context blocks (format 1.2; the same model and frames)."""
 
     f = VhmaFile(data)
-    model = f._detail
+    model = f._residual_model
     neighbours = earlier_neighbours(f.n_points, f.faces, f.tets)
     model.context = 1
     return reseal(mutate_chunk(data, "RBAS", lambda _: model.pack(3, neighbours)))

@@ -58,9 +58,9 @@ def _cases():
     rng = np.random.default_rng(11)
     ref = rng.uniform(-0.4, 0.4, (60, 3))
     modes = 0.01 * rng.standard_normal((2, 60, 3))
-    detail = np.stack([ref * (1 + 0.03 * k) + np.sin(0.7 * k) * modes[0] + np.cos(0.4 * k) * modes[1]
+    residual_model = np.stack([ref * (1 + 0.03 * k) + np.sin(0.7 * k) * modes[0] + np.cos(0.4 * k) * modes[1]
                        for k in range(8)])
-    yield "points-residual-model", Sequence(detail, reference=ref), box_cage([-0.6] * 3, [0.6] * 3, 1), {
+    yield "points-residual-model", Sequence(residual_model, reference=ref), box_cage([-0.6] * 3, [0.6] * 3, 1), {
         "max_error": "0.05%", "residual_model": 2, "frames_per_group": 3, "reference_coding": "raw"}
     # smooth per-point amplitudes on a mesh: the residual model with mesh-neighbour prediction
     amp2 = np.stack([np.sin(4 * V[:, 2]), np.cos(3 * V[:, 0])], axis=1)

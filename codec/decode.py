@@ -33,12 +33,12 @@ from vhma.format.integrity import CHECK_SIZE, GROUP_CHECK_VERSION, model_check, 
 from vhma.format.layout import check_order
 from vhma.format.limits import MAX_MAGNITUDE, Limits, check_low_rank_work, check_work, critical_size
 from vhma.format.reference import METHOD_NAMES, Connectivity, decode_connectivity, decode_reference
-from vhma.format.residual_model import DetailModel
+from vhma.format.residual_model import ResidualModel
 from vhma.format.residuals import earlier_neighbours
 from vhma.format.sums import running_sum
 from vhma.io.atomic import atomic_write
 from vhma.io.registry import load_sequence
-from vhma.reconstruct import Reconstructor
+from vhma.reconstruct import Reconstructor, harmonic_positions
 from vhma.sequence import Sequence
 
 __all__ = ["open", "VhmaFile", "MAX_FILE_BYTES", "resolve_limits"]
@@ -153,7 +153,7 @@ class VhmaFile:
 
     #: attributes decoded from payloads, on first use unless the file was opened ``deep``
     _PAYLOAD_ATTRIBUTES = frozenset({"reference", "reference_method", "faces", "tets", "polygons", "components",
-                                     "cage", "_exponents", "_steps", "_low_rank", "_detail"})
+                                     "cage", "_exponents", "_steps", "_low_rank", "_residual_model"})
 
     def __init__(self, data: bytes, name: str = "<bytes>", reference=None, cache: bool | str | None = None,
                  deep: bool = True, limits: Limits | dict | None = None) -> None:
@@ -248,12 +248,12 @@ class VhmaFile:
         if "CBAS" in by_type:
             self._low_rank = LowRankModel.unpack(by_type["CBAS"][0].payload, h.n_functions)
             check_low_rank_work(h, self._low_rank.rank, self._payload_size)
-        self._detail = None
+        self._residual_model = None
         if "RBAS" in by_type:
-            self._detail = DetailModel.unpack(by_type["RBAS"][0].payload, h.n_points, h.n_frames,
+            self._residual_model = ResidualModel.unpack(by_type["RBAS"][0].payload, h.n_points, h.n_frames,
                                               earlier_neighbours(h.n_points, self.faces, self.tets))
-            check_low_rank_work(h, self._detail.rank, self._payload_size, "RBAS")
-            if not all(np.all(np.isfinite(p)) for p in self._detail.parts()):
+            check_low_rank_work(h, self._residual_model.rank, self._payload_size, "RBAS")
+            if not all(np.all(np.isfinite(p)) for p in self._residual_model.parts()):
                 raise CorruptDataError("RBAS: the residual model's positions are not finite")
 
     # -- structure ----------------------------------------------------------------------------------
@@ -413,7 +413,7 @@ class VhmaFile:
         if self._recon is None:
             h = self.header
             self._recon = Reconstructor(self.basis_matrix, self._identity(), self._steps, self._low_rank,
-                                        self._detail, h.residual_step, bool(h.flags & FLAG_BCC_RESIDUALS))
+                                        self._residual_model, h.residual_step, bool(h.flags & FLAG_BCC_RESIDUALS))
         return self._recon
 
     def _low_rank_positions(self) -> tuple[np.ndarray, np.ndarray]:
@@ -473,7 +473,7 @@ class VhmaFile:
         (least squares, as the encoder fits frames) and added, so that a transfer carries it too.
         """
         W = self.coefficients()
-        if self._detail is None:
+        if self._residual_model is None:
             return W
 
         Phi = self.basis_matrix
@@ -482,7 +482,7 @@ class VhmaFile:
         out = np.empty_like(W)
         for f0 in range(0, self.n_frames, G):
             f1 = min(self.n_frames, f0 + G)
-            motion = np.einsum("ma,fak->fmk", Phi, W[f0:f1]) + self._detail.positions(f0, f1)
+            motion = harmonic_positions(Phi, W[f0:f1]) + self._residual_model.positions(f0, f1)
             out[f0:f1] = projector.solve_frames(motion)
         return out
 

@@ -6,8 +6,8 @@ this module computes, and the decoder computes the frames with it, so the two ag
 one machine (the encoder's precision margin covers other machines and basis backends only).
 
 * direct coefficients: one GEMM per group, ``(m, a) @ (a, 3n)``;
-* low-rank coefficients: the basis applied once to the model's mean and components, then one small
-  ``(n, r) @ (r, 3m)`` product per group (factored form).
+* low-rank coefficients: the basis applied once to the model's mean and components (one GEMM), then
+  one small ``(n, r) @ (r, 3m)`` product per group (factored form).
 
 Only numpy and format-level helpers are used here; overflow on hostile data is left to the callers'
 checks (every product runs under ``np.errstate(all="ignore")``).
@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from vhma.format.coefficients import LowRankModel
-from vhma.format.residual_model import DetailModel
+from vhma.format.residual_model import ResidualModel
 from vhma.format.residuals import bcc_points
 
 __all__ = ["Reconstructor", "harmonic_positions", "lattice_positions"]
@@ -51,7 +51,7 @@ class Reconstructor:
         Per-function coefficient steps.
     low_rank : LowRankModel, optional
         The coefficient model (``CBAS``); None: direct coefficients.
-    detail : DetailModel, optional
+    residual_model : ResidualModel, optional
         The residual model (``RBAS``).
     residual_step : float
         Lattice step of the residuals (0 without residuals).
@@ -60,13 +60,13 @@ class Reconstructor:
     """
 
     def __init__(self, Phi: np.ndarray, identity: np.ndarray, steps: np.ndarray,
-                 low_rank: LowRankModel | None = None, detail: DetailModel | None = None,
+                 low_rank: LowRankModel | None = None, residual_model: ResidualModel | None = None,
                  residual_step: float = 0.0, bcc: bool = True) -> None:
         self.Phi = Phi
         self.identity = identity
         self.steps = steps
         self.low_rank = low_rank
-        self.detail = detail
+        self.residual_model = residual_model
         self.residual_step = residual_step
         self.bcc = bcc
         self._factored: tuple[np.ndarray, np.ndarray] | None = None
@@ -84,8 +84,10 @@ class Reconstructor:
             model = self.low_rank
             with np.errstate(all="ignore"):
                 base = self.Phi @ (self.identity + model.mean * self.steps)
-                comps = np.einsum("ma,rak->rmk", self.Phi, model.basis * self.steps) * model.weight_step
-            self._factored = (base, comps.reshape(model.rank, -1))
+                m, a = self.Phi.shape
+                scaled = (model.basis * self.steps).transpose(1, 0, 2).reshape(a, 3 * model.rank)
+                comps = (self.Phi @ scaled).reshape(m, model.rank, 3).transpose(1, 0, 2) * model.weight_step
+            self._factored = (base, np.ascontiguousarray(comps).reshape(model.rank, -1))
         return self._factored
 
     def modelled(self, ints: np.ndarray, f0: int) -> np.ndarray:
@@ -99,9 +101,9 @@ class Reconstructor:
                 out += base
         else:
             out = harmonic_positions(self.Phi, self.coefficients(ints))
-        if self.detail is not None:
+        if self.residual_model is not None:
             with np.errstate(all="ignore"):
-                out += self.detail.positions(f0, f0 + n)
+                out += self.residual_model.positions(f0, f0 + n)
         return out
 
     def add_residuals(self, out: np.ndarray, residuals: np.ndarray) -> np.ndarray:

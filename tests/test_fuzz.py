@@ -202,7 +202,7 @@ def test_low_rank_payload_flips_behind_valid_crcs(seeds, budget):
 
 def test_residual_model_payload_flips_behind_valid_crcs(seeds, budget):
     """Every RBAS byte and every third REFS byte of the 1.1 file flipped (re-CRC'd): decoded or refused."""
-    data = seeds["detail"]
+    data = seeds["residual-model"]
     _, chunks = split_chunks(data)
     kinds = [k for k, _ in chunks]
     assert b"RBAS" in kinds
@@ -218,8 +218,8 @@ def test_context_coded_and_cage_payload_flips_behind_valid_crcs(seeds, budget):
     decoded or refused."""
     data = seeds["context"]
     f = VhmaFile(data)
-    assert f._detail.context == 1
-    assert np.array_equal(f.frames(), VhmaFile(seeds["detail"]).frames())
+    assert f._residual_model.context == 1
+    assert np.array_equal(f.frames(), VhmaFile(seeds["residual-model"]).frames())
     _, chunks = split_chunks(data)
     for index, (kind, payload) in enumerate(chunks):
         if kind not in (b"RBAS", b"CAGE"):
@@ -327,7 +327,7 @@ def test_head_declaring_huge_or_impossible_values(seeds, budget, changes):
 
 def test_huge_counts_refused_before_allocation(seeds):
     big = _with_head(seeds["points"], n_points=1 << 24)
-    with pytest.raises(CorruptDataError, match=r"more work than a \d+-byte file can justify"):
+    with pytest.raises(CorruptDataError, match=r"more work than \d+ bytes of critical chunks can justify"):
         VhmaFile(big)
     wide = _with_head(seeds["points"], n_points=1 << 18, frames_per_group=4096, n_frames=4096, n_groups=1)
     with pytest.raises(CorruptDataError, match="can justify"):

@@ -167,10 +167,10 @@ def test_context_row_bound_admits_real_rows_and_the_encoder_keeps_it():
 
 
 def test_residual_model_with_cheap_rows_falls_back_to_integer_blocks():
-    from vhma.format.residual_model import DetailModel
+    from vhma.format.residual_model import ResidualModel
 
     F, m = 6000, 4  # a rank-1 model whose weight deltas over 6000 frames are all zero: too cheap a row
-    model = DetailModel(1e-3, np.zeros(1, np.int64), np.zeros((m, 3), np.int64),
+    model = ResidualModel(1e-3, np.zeros(1, np.int64), np.zeros((m, 3), np.int64),
                         np.ones((1, m, 3), np.int64), np.zeros((F, 1), np.int64))
     model.choose_coding(3, None)
     assert model.context == 0
@@ -241,13 +241,13 @@ def test_running_sum_rule():
 def test_rbas_running_sums_are_checked():
     data = _vector("points-trajectory-model")  # trajectory space: mean and basis delta-coded over time
     f = VhmaFile(data)
-    model = f._detail
-    from vhma.format.residual_model import DetailModel
+    model = f._residual_model
+    from vhma.format.residual_model import ResidualModel
 
     model.mean = model.mean.copy()
     model.mean[:, 0] = np.arange(model.mean.shape[0]) * (1 << 49)  # the running sum passes 2^52
     with pytest.raises(CorruptDataError, match="2\\^52"):
-        DetailModel.unpack(model.pack(3), f.n_points, f.n_frames)
+        ResidualModel.unpack(model.pack(3), f.n_points, f.n_frames)
 
 
 # ---- nothing after a zstd frame ----------------------------------------------------------------------

@@ -1,8 +1,8 @@
 """Analysis: least-squares projection of frames onto a harmonic basis, factorised once.
 
-The basis matrix ``Phi = [h_j(p_i)]`` is ill-conditioned (column-scaled condition numbers measured:
-1.1e4 for cow-elastic-pcow in 290 faces, 1.8e9 for horse-gallop in 842, 4.9e13 for the synthetic tube in
-300, where the points fill little of the cage), so the fit never uses normal equations. With column scaling
+The basis matrix ``Phi = [h_j(p_i)]`` is ill-conditioned (its column-scaled condition number grows
+by orders of magnitude where the points fill little of the cage), so the fit never uses normal
+equations. With column scaling
 ``D`` (inverse column norms) and the SVD ``Phi D = U S V^T``, each frame is fitted as the best
 affine map plus a Tikhonov-filtered correction:
 

@@ -35,9 +35,9 @@ class EffortPolicy:
     #: coefficient models considered under ``coefficient_model="auto"``
     models: tuple[str, ...]
     #: residual-model search: "exhaustive" (every candidate coded) or "modelled" (sizes estimated)
-    detail_search: str
+    residual_model_search: str
     #: largest residual-model rank a modelled search considers
-    max_detail_rank: int
+    max_residual_model_rank: int
     #: candidates (coefficient model with its residual model) coded in full after the estimate
     coded_candidates: int
     #: basis-step fractions a modelled search refines over at the chosen rank (a prefix of the list)
@@ -52,7 +52,7 @@ class EffortPolicy:
 
     @property
     def exhaustive(self) -> bool:
-        return self.detail_search == "exhaustive"
+        return self.residual_model_search == "exhaustive"
 
 
 def effort_policy(effort: int) -> EffortPolicy:
@@ -123,7 +123,7 @@ class EncodeOptions:
         return effort_policy(self.effort)
 
     @property
-    def detail_model(self) -> bool | int:
+    def residual_model_choice(self) -> bool | int:
         """True: search the residual model; False: none; an integer: that rank."""
         rm = self.residual_model
         return rm != "none" and (rm if isinstance(rm, int) else True)

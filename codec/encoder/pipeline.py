@@ -25,9 +25,9 @@ from vhma.basis.projection import DEFAULT_REGULARIZATION, Projector
 from vhma.cage.cage import Cage
 from vhma.cage.policy import choose_cage
 from vhma.encoder.options import DEFAULT_EFFORT, MAX_EFFORT, EncodeOptions
-from vhma.encoder.quantize import DetailFitter, bcc_quantize, fit_low_rank, quantize_error_feedback
+from vhma.encoder.quantize import ResidualModelFitter, bcc_quantize, fit_low_rank, quantize_error_feedback
 from vhma.encoder.reference import draco_edgebreaker, encode_reference, float32_holds
-from vhma.encoder.search import entropy_bytes, estimate_residual_bytes, search_detail_modelled
+from vhma.encoder.search import entropy_bytes, estimate_residual_bytes, search_residual_model_modelled
 from vhma.errors import CorruptDataError, InvalidInputError, OutsideCageError
 from vhma.format.cage_chunk import pack_cage, pack_cage_draco
 from vhma.format.coefficients import LowRankModel, coefficient_steps, pack_qpar
@@ -48,7 +48,7 @@ from vhma.format.integers import encode_ints
 from vhma.format.layout import lay_out
 from vhma.format.limits import MAX_MAGNITUDE, check_work, critical_size
 from vhma.format.reference import Connectivity, encode_connectivity
-from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, DetailModel
+from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, ResidualModel
 from vhma.format.residuals import BCC_COVERING_RADIUS, earlier_neighbours
 from vhma.geometry import bounding_box_diagonal
 from vhma.io.atomic import atomic_write
@@ -70,20 +70,19 @@ def default_cage_faces(n_points: int) -> int:
     """Face budget of the generated cage for a shape of ``n_points`` points.
 
     More functions lower the residual cost and raise the coefficient cost; about one face per ten
-    points balanced them on horse-gallop (800 faces: 2.88 / 6.27 bpvf at 0.1% / 0.02%, against 3.13 / 6.56
-    with 500).
+    points balances them on the corpus (``vhma bench rd`` measures it).
     """
     floor = min(MIN_CAGE_FACES, max(12, n_points // 2))  # tiny shapes: no more functions than points
     return int(min(MAX_CAGE_FACES, max(floor, round(CAGE_FACES_PER_POINT * n_points))))
 #: coefficient steps tried, as fractions of the error bound (with residuals); the smallest file wins.
-#: 0.25 won on horse-gallop at every bound and on dance-pdance at 0.1%, 0.5 on dance-pdance at 0.02%.
+#: (``vhma bench rd`` reports which one each sequence and bound chooses)
 COEFFICIENT_STEP_RATIOS = (0.25, 0.5)
 #: coefficient step as a fraction of the bbox diagonal (without residuals)
 COEFFICIENT_STEP_NO_RESIDUALS = 2e-5
 #: frames from which the rest-pose candidate (no harmonic motion, all in the residual model) is tried
 REST_MIN_FRAMES = 32
-#: largest rank of the residual trajectory model the encoder tries
-MAX_DETAIL_RANK = 384
+#: largest rank of the residual model the encoder tries
+MAX_RESIDUAL_MODEL_RANK = 384
 #: relative disagreement allowed between basis evaluations on different machines and backends
 BASIS_RELATIVE_TOLERANCE = 1e-9
 
@@ -133,9 +132,8 @@ def reference_bits_for(reference: np.ndarray, bound: float) -> int:
     """Draco bits for the reference when residuals keep every point within ``bound``: the fewest whose
     step (the largest extent over ``2**bits - 1``) is at most ``REFERENCE_STEP_PER_BOUND * bound``.
 
-    A coarser reference costs residual bits, a finer one reference bits. At 0.1%, 10 bits beat 12 on
-    horse-gallop (1.477 against 1.540 bpvf) and on chicken-crossing (0.528 against 0.541; 11 bits:
-    0.532); at 0.02% chicken-crossing's 10 bits cost about 1% against 12 (1.001 against 0.99).
+    A coarser reference costs residual bits, a finer one reference bits; the constant balances them
+    on the corpus sequences (``vhma bench rd``).
     """
     extent = float(np.ptp(np.asarray(reference, dtype=np.float64), axis=0).max(initial=0.0))
     levels = extent / (REFERENCE_STEP_PER_BOUND * bound) + 1.0
@@ -248,8 +246,8 @@ CAGE_DRACO_BITS = (14, 16)
 
 def _draco_cage(cage: Cage, reference: np.ndarray, backend: str | None):
     """``(cage, basis, CAGE payload, basis values at the reference)`` with the cage as a Draco mesh
-    where that keeps it valid and every reference point inside (chicken-crossing: 903 B against
-    2424 B of exact float32 vertices); None where it does not.
+    where that keeps it valid and every reference point inside (usually a fraction of the exact
+    float32 vertices' bytes); None where it does not.
 
     The basis is evaluated on the decoded cage, so the error bound is unaffected.
     """
@@ -275,7 +273,7 @@ def _inside(values: np.ndarray, n_vertices: int) -> np.ndarray:
     return values[:, :n_vertices].sum(axis=1) > 0.5
 
 
-def check_inside(basis: HarmonicBasis, points: np.ndarray, what: str = "points",
+def check_reference_inside(basis: HarmonicBasis, points: np.ndarray, what: str = "points",
                  values: np.ndarray | None = None) -> None:
     """Raise :class:`OutsideCageError` naming how many and which points are not strictly inside.
 
@@ -384,7 +382,7 @@ def encode(
         ``input`` (default) keeps the input's point and face order. ``coder`` lets a triangle mesh's
         points and faces be stored in Draco's edgebreaker order, as Draco and glTF compressors do: the
         decoder then returns them in that order (``EncodeReport.point_order`` maps them back), and the
-        file saves the order maps (27 of the 47 KB of horse-gallop's reference).
+        file saves the order maps (a large part of a mesh reference's bytes).
     cage_coding : str
         ``auto`` (default) stores the cage as a Draco mesh (14-16 bit vertices, in Draco's order) where
         every reference point stays inside it; the file's cage (``vhma.open(path).cage``) is then that
@@ -553,7 +551,7 @@ def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: d
     else:
         basis, cage_chunk = HarmonicBasis(cage_obj, backend=options.backend), None
         Phi = basis.values(reference)
-        check_inside(basis, reference, "reference points", Phi)
+        check_reference_inside(basis, reference, "reference points", Phi)
     t = _timed(timings, "basis", t)
 
     # analysis
@@ -604,7 +602,7 @@ def encode_coefficients(
     timings: dict = {}
     refs_payload, reference, conn, ref_stats, template, _ = _code_reference(template, "auto", reference_bits)
     basis = HarmonicBasis(cage, backend=backend)
-    check_inside(basis, reference, "reference points")
+    check_reference_inside(basis, reference, "reference points")
     Phi = basis.values(reference)
     frames = np.einsum("ma,fak->fmk", Phi, W)
     seq = template.replace(frames=frames, reference=template.reference)
@@ -633,11 +631,11 @@ class _Streams:
     max_err: float
     sq_err: float
     rbas: bytes | None = None
-    detail: DetailModel | None = None
+    residual_model: ResidualModel | None = None
 
     @property
-    def detail_rank(self) -> int:
-        return self.detail.rank if self.detail is not None else -1
+    def residual_model_rank(self) -> int:
+        return self.residual_model.rank if self.residual_model is not None else -1
 
     @property
     def size(self) -> int:
@@ -691,13 +689,13 @@ def _residual_step(bound: float, margin: float, bcc: bool) -> float:
 
 
 def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level: int, show_progress: bool,
-                  bcc: bool = True, detail: DetailModel | None = None, neighbours=None,
+                  bcc: bool = True, residual_model: ResidualModel | None = None, neighbours=None,
                   estimate_blocks: bool = False) -> _Streams:
     """Residuals against exactly what the decoder reconstructs (closed loop, :mod:`vhma.reconstruct`),
     all groups.
 
     ``cand.factored`` bounds the magnitude of the terms the decoder sums when it evaluates a low-rank
-    model in factored form, and ``detail`` (the residual trajectory model, ``RBAS``) adds its own: both
+    model in factored form, and ``residual_model`` (the residual model, ``RBAS``) adds its own: both
     join the precision margin that covers other machines and backends. ``estimate_blocks`` picks a
     group's residual mode (absolute or delta) by entropy instead of coding both.
     """
@@ -708,13 +706,13 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
     if bound is not None:
         margin = _precision_margin(prep.Phi, W_hat, frames, prep.cage.n_vertices, prep.diagonal)
         margin += 256 * np.finfo(float).eps * cand.factored
-        if detail is not None:
-            margin += 256 * np.finfo(float).eps * detail.scale()
+        if residual_model is not None:
+            margin += 256 * np.finfo(float).eps * residual_model.scale()
         if margin >= 0.5 * bound:
             raise InvalidInputError(
                 f"error bound {bound:g} is too small for float64 at this scale (margin {margin:g})")
         residual_step = _residual_step(bound, margin, bcc)
-    recon.detail = detail
+    recon.residual_model = residual_model
     recon.residual_step = residual_step
     recon.bcc = bcc
     coef_mode = COEFFICIENTS_LOW_RANK if cand.mode == "low-rank" else COEFFICIENTS_DIRECT
@@ -739,15 +737,15 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
             bar.update(f1 - f0)
     if bound is not None and max_err > bound - 0.5 * margin:
         raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
-    rbas = detail.pack(level, neighbours) if detail is not None else None
-    return _Streams(cand.mode, W_hat, payloads, cand.cbas, residual_step, margin, max_err, sq_err, rbas, detail)
+    rbas = residual_model.pack(level, neighbours) if residual_model is not None else None
+    return _Streams(cand.mode, W_hat, payloads, cand.cbas, residual_step, margin, max_err, sq_err, rbas, residual_model)
 
 
-#: ranks of the residual trajectory model tried first (then refined around the best)
-DETAIL_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384)
+#: ranks of the residual model tried first (then refined around the best)
+RESIDUAL_MODEL_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384)
 #: basis steps of the residual model tried in trajectory space, as fractions of the lattice cell over
 #: sqrt(rank) (balanced components), and in shape space, as fractions of the cell
-DETAIL_STEP_FRACTIONS = (0.5, 0.25, 1.0, 2.0, 0.35, 0.7, 1.4)
+RESIDUAL_MODEL_STEP_FRACTIONS = (0.5, 0.25, 1.0, 2.0, 0.35, 0.7, 1.4)
 SHAPE_STEP_FRACTIONS = (0.25, 0.125, 0.5, 1.0)
 #: zstd level of the size estimates in the search
 _SEARCH_LEVEL = 3
@@ -766,9 +764,9 @@ def _residual_bytes(R: np.ndarray, step: float, G: int, bcc: bool, level: int, s
 _SEARCH_GROUPS = 4
 
 
-def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool, level: int = 19,
-                   neighbours=None) -> DetailModel | None:
-    """The residual trajectory model that minimises model plus lattice residual bytes (None: none pays).
+def _search_residual_model(E: np.ndarray, bound: float, G: int, bcc: bool, level: int = 19,
+                   neighbours=None) -> ResidualModel | None:
+    """The residual model that minimises model plus lattice residual bytes (None: none pays).
 
     ``E`` (F, m, 3) is what the harmonic map leaves; sizes are estimated at a fast zstd level.
     """
@@ -792,19 +790,19 @@ def _search_detail(E: np.ndarray, bound: float, G: int, bcc: bool, level: int = 
     base = residual_bytes(E_used)
     best_overall = (base, None)
     for space in (SHAPE_SPACE, TRAJECTORY_SPACE):
-        got = _search_detail_space(DetailFitter(E, space), E_used, frames_used, step, residual_bytes, base,
-                                   level, neighbours)
+        got = _search_residual_model_space(ResidualModelFitter(E, space), E_used, frames_used, step, residual_bytes,
+                                           base, level, neighbours)
         if got[0] < best_overall[0]:
             best_overall = got
     return best_overall[1]
 
 
-def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float, residual_bytes, base: float,
-                         level: int, neighbours=None):
+def _search_residual_model_space(fitter: ResidualModelFitter, E_used, frames_used, step: float, residual_bytes,
+                                 base: float, level: int, neighbours=None):
     """``(estimated bytes, model)`` of the best model in one space (model None: none beat no model)."""
     F, m, _ = fitter.shape
     samples = fitter.flat.shape[0]
-    max_rank = min(samples - 1, fitter.s.size, MAX_DETAIL_RANK)
+    max_rank = min(samples - 1, fitter.s.size, MAX_RESIDUAL_MODEL_RANK)
     cache: dict = {}
 
     def cost(rank: int, fraction: float):
@@ -826,8 +824,8 @@ def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float,
 
     best = (base, None, 0, 0.0)
     worse = 0
-    fractions = DETAIL_STEP_FRACTIONS if fitter.space == TRAJECTORY_SPACE else SHAPE_STEP_FRACTIONS
-    for rank in DETAIL_RANKS:
+    fractions = RESIDUAL_MODEL_STEP_FRACTIONS if fitter.space == TRAJECTORY_SPACE else SHAPE_STEP_FRACTIONS
+    for rank in RESIDUAL_MODEL_RANKS:
         if rank > max_rank:
             break
         got = cost(rank, fractions[0])
@@ -849,13 +847,13 @@ def _search_detail_space(fitter: DetailFitter, E_used, frames_used, step: float,
     return best[:2] if model.within_bounds(len(model.pack(level, neighbours))) else (base, None)
 
 
-def _check_detail_round_trip(rbas: bytes, detail: DetailModel, m: int, F: int, neighbours) -> None:
-    """Raise an internal error unless ``rbas`` decodes to exactly ``detail``'s integers."""
+def _check_residual_model_round_trip(rbas: bytes, residual_model: ResidualModel, m: int, F: int, neighbours) -> None:
+    """Raise an internal error unless ``rbas`` decodes to exactly ``residual_model``'s integers."""
     try:
-        back = DetailModel.unpack(rbas, m, F, neighbours)
+        back = ResidualModel.unpack(rbas, m, F, neighbours)
     except CorruptDataError as exc:
         raise RuntimeError(f"internal error: the residual model was coded unreadably ({exc})") from None
-    if not all(np.array_equal(getattr(back, k), getattr(detail, k)) for k in ("mean", "basis", "weights")):
+    if not all(np.array_equal(getattr(back, k), getattr(residual_model, k)) for k in ("mean", "basis", "weights")):
         raise RuntimeError("internal error: the residual model does not decode to what was coded")
 
 
@@ -906,7 +904,7 @@ def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: 
         elif model_choice == "low-rank":
             raise InvalidInputError("a low-rank coefficient model does not apply to so few frames")
     if (model_choice == "auto" and "rest" in policy.models and prep.bound is not None
-            and options.detail_model is True and F >= REST_MIN_FRAMES and try_rest):
+            and options.residual_model_choice is True and F >= REST_MIN_FRAMES and try_rest):
         # the rest pose alone (all coefficient integers zero), every motion left to the residual
         # trajectory model: a PCA of the sequence, which long low-rank sequences can favour
         candidates.append(_Candidate("rest", np.broadcast_to(W_id, W.shape), np.zeros(W.shape, dtype=np.int64),
@@ -914,29 +912,31 @@ def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: 
     return exponents, steps, W_id, candidates
 
 
-def _forced_detail(remainder: np.ndarray, rank: int, bound: float, bcc: bool, level: int, neighbours):
+def _forced_residual_model(remainder: np.ndarray, rank: int, bound: float, bcc: bool, level: int, neighbours):
     """The residual model at a forced rank (None where a decoder would refuse it)."""
-    detail = DetailFitter(remainder).fit(rank, SHAPE_STEP_FRACTIONS[0] * _residual_step(bound, 0.0, bcc))
-    detail.choose_coding(level, neighbours)
-    return detail if detail.within_bounds(len(detail.pack(level, neighbours))) else None
+    residual_model = ResidualModelFitter(remainder).fit(rank, SHAPE_STEP_FRACTIONS[0] * _residual_step(bound, 0.0, bcc))
+    residual_model.choose_coding(level, neighbours)
+    return residual_model if residual_model.within_bounds(len(residual_model.pack(level, neighbours))) else None
 
 
 def _search_streams_exhaustive(prep, options, candidates, recons, neighbours, bcc, level) -> list[_Streams]:
     """Effort 9: every candidate coded in full, its residual model searched by coding (the smallest wins)."""
     frames, bound, G = prep.seq.frames, prep.bound, prep.G
-    detail_model = options.detail_model
+    residual_model_choice = options.residual_model_choice
     streams = []
     for i, (cand, recon) in enumerate(zip(candidates, recons, strict=True)):
-        detail = None
-        if bound is not None and detail_model is not False:
+        residual_model = None
+        if bound is not None and residual_model_choice is not False:
             # (the search's input as it always was: today's sizes stay reachable byte for byte)
             remainder = frames - np.einsum("ma,fak->fmk", prep.Phi, cand.W_hat)
-            if detail_model is True:
-                detail = _search_detail(remainder, bound, G, bcc, level, neighbours)
+            if residual_model_choice is True:
+                residual_model = _search_residual_model(remainder, bound, G, bcc, level, neighbours)
             else:  # a forced rank
-                detail = _forced_detail(remainder, int(detail_model), bound, bcc, level, neighbours)
+                residual_model = _forced_residual_model(remainder, int(residual_model_choice), bound, bcc, level,
+                                                        neighbours)
             del remainder
-        streams.append(_code_streams(prep, cand, recon, level, show_progress=(i == 0), bcc=bcc, detail=detail,
+        streams.append(_code_streams(prep, cand, recon, level, show_progress=(i == 0), bcc=bcc,
+                                     residual_model=residual_model,
                                      neighbours=neighbours))
     return streams
 
@@ -946,7 +946,7 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level) ->
     candidate index, residual model or its fit), ...]`` smallest first."""
     frames, bound, G = prep.seq.frames, prep.bound, prep.G
     policy = options.policy
-    detail_model = options.detail_model
+    residual_model_choice = options.residual_model_choice
     ranked = []
     for i, (cand, recon) in enumerate(zip(candidates, recons, strict=True)):
         coef = sum(len(encode_ints(np.diff(cand.ints[f0:f0 + G], axis=0, prepend=0), _SEARCH_LEVEL))
@@ -956,13 +956,14 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level) ->
             continue
         remainder = frames - _modelled_frames(recon, cand.ints, G)
         step = _residual_step(bound, 0.0, bcc)
-        if detail_model is True:
-            base, found = search_detail_modelled(remainder, step, G, bcc, policy, neighbours)
+        if residual_model_choice is True:
+            base, found = search_residual_model_modelled(remainder, step, G, bcc, policy, neighbours)
             ranked += [(coef + base, i, None)] + [(coef + est, i, fit) for est, fit in found]
-        elif detail_model is False:
+        elif residual_model_choice is False:
             ranked.append((coef + estimate_residual_bytes(remainder, step, G, bcc), i, None))
         else:
-            ranked.append((coef, i, _forced_detail(remainder, int(detail_model), bound, bcc, level, neighbours)))
+            forced = _forced_residual_model(remainder, int(residual_model_choice), bound, bcc, level, neighbours)
+            ranked.append((coef, i, forced))
         del remainder
     ranked.sort(key=lambda r: r[0])
     return ranked
@@ -971,20 +972,22 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level) ->
 def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, level) -> list[_Streams]:
     """The best ``coded_candidates`` of a modelled ranking, coded in full."""
     policy = options.policy
-    detail_model = options.detail_model
+    residual_model_choice = options.residual_model_choice
     streams = []
-    for n, (_, i, detail) in enumerate(ranked[:max(1, policy.coded_candidates)]):
-        if detail is not None and detail_model is True:
-            detail = detail()  # the chosen model, fitted to every point
+    for n, (_, i, residual_model) in enumerate(ranked[:max(1, policy.coded_candidates)]):
+        if residual_model is not None and residual_model_choice is True:
+            residual_model = residual_model()  # the chosen model, fitted to every point
             if policy.effort <= 4:  # no trial packing: mesh prediction where a mesh is, context coding
-                detail.prediction = int(neighbours is not None)
-                detail.context = int(max(detail.basis.shape[1], detail.weights.shape[0]) <= MAX_ROWS)
+                residual_model.prediction = int(neighbours is not None)
+                rows = max(residual_model.basis.shape[1], residual_model.weights.shape[0])
+                residual_model.context = int(rows <= MAX_ROWS)
             else:
-                detail.choose_coding(level, neighbours)
-            if not detail.within_bounds(len(detail.pack(level, neighbours))):
-                detail = None
+                residual_model.choose_coding(level, neighbours)
+            if not residual_model.within_bounds(len(residual_model.pack(level, neighbours))):
+                residual_model = None
         streams.append(_code_streams(prep, candidates[i], recons[i], level, show_progress=(n == 0), bcc=bcc,
-                                     detail=detail, neighbours=neighbours, estimate_blocks=policy.effort <= 6))
+                                     residual_model=residual_model, neighbours=neighbours,
+                                     estimate_blocks=policy.effort <= 6))
     return streams
 
 
@@ -1020,7 +1023,7 @@ def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: b
               for c in candidates]
     t = _timed(timings, "quantize", t)
     neighbours = earlier_neighbours(m, prep.seq.faces, prep.seq.tets) \
-        if prep.bound is not None and options.detail_model is not False else None
+        if prep.bound is not None and options.residual_model_choice is not False else None
     plan = _Plan(base_step, exponents, candidates, recons, neighbours)
     if not options.policy.exhaustive:
         plan.ranked = _rank_modelled(prep, options, candidates, recons, neighbours,
@@ -1044,7 +1047,7 @@ def _write(prep: _Prepared, options: EncodeOptions, plan: _Plan) -> _Coded:
                                level)
     best = min(streams, key=lambda s: s.size)
     if best.rbas is not None:  # the decoder must read back exactly this model (never write what it refuses)
-        _check_detail_round_trip(best.rbas, best.detail, m, F, plan.neighbours)
+        _check_residual_model_round_trip(best.rbas, best.residual_model, m, F, plan.neighbours)
     t = _timed(timings, "streams", t)
     coded = _assemble(prep, options, plan.base_step, plan.exponents, best, bcc)
     _timed(timings, "container", t)
@@ -1076,7 +1079,7 @@ def _assemble(prep: _Prepared, options: EncodeOptions, base_step: float, exponen
         "condition_number": projector.condition_number if projector is not None else None,
         "reference_coding": {k: prep.ref_stats[k] for k in ("method", "bits") if k in prep.ref_stats},
         "coefficient_model": best.mode,
-        "detail_rank": best.detail_rank,
+        "detail_rank": best.residual_model_rank,
         "metadata": {k_: Path(v).name if k_.endswith("source") and isinstance(v, str) else v  # no folders
                      for k_, v in seq.metadata.items() if isinstance(v, str | int | float)},
     }

@@ -22,9 +22,9 @@ import math
 import numpy as np
 
 from vhma.format.coefficients import LowRankModel
-from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, DetailModel
+from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, ResidualModel
 
-__all__ = ["fit_low_rank", "quantize_error_feedback", "bcc_quantize", "DetailFitter"]
+__all__ = ["fit_low_rank", "quantize_error_feedback", "bcc_quantize", "ResidualModelFitter"]
 
 def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: float = 0.25,
                  max_rank: int = 64, blas: bool = False) -> tuple[LowRankModel, np.ndarray] | None:
@@ -140,8 +140,8 @@ def bcc_quantize(R: np.ndarray, cell: float) -> np.ndarray:
 # ---- the residual model (RBAS) ----------------------------------------------------------------------
 
 
-class DetailFitter:
-    """Fits :class:`DetailModel` at several ranks and steps from one SVD of the remainder ``E`` (F, m, 3)."""
+class ResidualModelFitter:
+    """Fits :class:`ResidualModel` at several ranks and steps from one SVD of the remainder ``E`` (F, m, 3)."""
 
     def __init__(self, E: np.ndarray, space: int = SHAPE_SPACE):
         self.shape = E.shape
@@ -159,7 +159,7 @@ class DetailFitter:
         """Least-squares solution of ``A X ~ B`` (the weights refitted to the rounded basis)."""
         return np.linalg.lstsq(A, B, rcond=None)[0]
 
-    def fit(self, rank: int, step: float, balanced: bool | None = None) -> DetailModel:
+    def fit(self, rank: int, step: float, balanced: bool | None = None) -> ResidualModel:
         """The model at ``rank`` with basis step ``step`` (position units), weights refitted to it.
 
         ``balanced`` (default: in trajectory space) gives each component the weight step that makes
@@ -196,4 +196,4 @@ class DetailFitter:
             mean, basis = qmu.reshape(m, 3), qB.reshape(rank, m, 3)
         else:
             mean, basis = qmu.reshape(F, 3), qB.reshape(rank, F, 3)
-        return DetailModel(float(step), exponents, mean.astype(np.int64), basis.astype(np.int64), qw, self.space)
+        return ResidualModel(float(step), exponents, mean.astype(np.int64), basis.astype(np.int64), qw, self.space)

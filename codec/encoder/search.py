@@ -4,7 +4,7 @@ Coding a candidate in full (context-coding its residual model, zstd at level 19 
 group) is what made the exhaustive search slow. Here a candidate's size is estimated from the
 order-0 entropy of the integers it would code:
 
-* the residual model's mean, basis and weights, as :meth:`DetailModel.pack` transforms them (mesh
+* the residual model's mean, basis and weights, as :meth:`ResidualModel.pack` transforms them (mesh
   prediction or temporal deltas), plus their exponents;
 * the lattice residuals of a few frame groups spread over the sequence (absolute or temporal delta,
   the smaller), scaled to the whole sequence.
@@ -23,13 +23,13 @@ import numpy as np
 import scipy.linalg
 
 from vhma.encoder.options import EffortPolicy
-from vhma.encoder.quantize import DetailFitter, bcc_quantize
+from vhma.encoder.quantize import ResidualModelFitter, bcc_quantize
 from vhma.format.integers import encode_ints, zigzag
-from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, DetailModel
+from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, ResidualModel
 from vhma.format.residuals import predict_residuals
 
-__all__ = ["entropy_bytes", "GramDetailFitter", "estimate_residual_bytes", "estimate_model_bytes",
-           "search_detail_modelled", "SEARCH_GROUPS", "ResidualSample"]
+__all__ = ["entropy_bytes", "GramResidualModelFitter", "estimate_residual_bytes", "estimate_model_bytes",
+           "search_residual_model_modelled", "SEARCH_GROUPS", "ResidualSample"]
 
 #: frame groups whose residuals the estimate reads (evenly spread)
 SEARCH_GROUPS = 4
@@ -37,7 +37,7 @@ SEARCH_GROUPS = 4
 SEARCH_POINTS = 4096
 #: ranks tried, smallest first
 MODELLED_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 192)
-DETAIL_STEP_FRACTIONS = (0.5, 0.25, 1.0, 2.0, 0.35, 0.7, 1.4)
+RESIDUAL_MODEL_STEP_FRACTIONS = (0.5, 0.25, 1.0, 2.0, 0.35, 0.7, 1.4)
 SHAPE_STEP_FRACTIONS = (0.25, 0.125, 0.5, 1.0)
 #: zstd level at which the finalists of a search are coded (on the sampled points and groups)
 CODED_LEVEL = 3
@@ -139,8 +139,8 @@ def estimate_residual_bytes(R: np.ndarray, step: float, G: int, bcc: bool) -> fl
     return sample.bytes(R[sample.frames][:, sample.points], step, bcc)
 
 
-def estimate_model_bytes(model: DetailModel, neighbours, point_scale: float = 1.0) -> float:
-    """Estimated ``RBAS`` payload bytes: the entropy of what :meth:`DetailModel.pack` codes.
+def estimate_model_bytes(model: ResidualModel, neighbours, point_scale: float = 1.0) -> float:
+    """Estimated ``RBAS`` payload bytes: the entropy of what :meth:`ResidualModel.pack` codes.
 
     ``point_scale`` extrapolates the per-point values of a model fitted to a sample of the points.
     """
@@ -164,7 +164,7 @@ def estimate_model_bytes(model: DetailModel, neighbours, point_scale: float = 1.
     return 14 + model.rank + point_scale * per_point + other
 
 
-def _packed_bytes(model: DetailModel, neighbours) -> int:
+def _packed_bytes(model: ResidualModel, neighbours) -> int:
     """Bytes of the model context-coded (with and without mesh prediction, the smaller) at a fast level."""
     sizes = []
     for prediction in ((0, 1) if neighbours is not None else (0,)):
@@ -173,7 +173,7 @@ def _packed_bytes(model: DetailModel, neighbours) -> int:
     return min(sizes)
 
 
-def _sampled_positions(model: DetailModel, frames: np.ndarray) -> np.ndarray:
+def _sampled_positions(model: ResidualModel, frames: np.ndarray) -> np.ndarray:
     """The model's detail at the given frames (all of its points), (n, p, 3), by one small product."""
     mean, comps = model.parts()
     r = model.rank
@@ -185,8 +185,8 @@ def _sampled_positions(model: DetailModel, frames: np.ndarray) -> np.ndarray:
     return out.transpose(1, 0, 2) + mean[frames, None, :]
 
 
-class GramDetailFitter(DetailFitter):
-    """:class:`DetailFitter` from the eigendecomposition of the smaller Gram matrix, truncated.
+class GramResidualModelFitter(ResidualModelFitter):
+    """:class:`ResidualModelFitter` from the eigendecomposition of the smaller Gram matrix, truncated.
 
     One factorisation serves every rank and step; the weights are refitted by the normal equations of
     the rounded basis (rank x rank) instead of a least-squares solve over all values.
@@ -230,13 +230,13 @@ class GramDetailFitter(DetailFitter):
                 return np.linalg.lstsq(A, B, rcond=None)[0]  # ill-conditioned: the plain solve
 
 
-def search_detail_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy: EffortPolicy,
+def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy: EffortPolicy,
                            neighbours=None) -> tuple[float, list]:
     """Estimated bytes of the best residual models of remainder ``E`` (F, m, 3).
 
     Models are fitted and sized on the sampled points; the chosen ones are refitted to every point
     on demand. Returns ``(estimate without a model, [(estimate, fit), ...] best first)`` where
-    ``fit()`` gives the :class:`DetailModel`: at most one per space, only those estimated smaller
+    ``fit()`` gives the :class:`ResidualModel`: at most one per space, only those estimated smaller
     than none.
     """
     F, m, _ = E.shape
@@ -250,8 +250,8 @@ def search_detail_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy
     found: list = []
     coded_bases: dict = {}
     for space in (SHAPE_SPACE, TRAJECTORY_SPACE):
-        fitter = GramDetailFitter(E_p, space, policy.max_detail_rank)
-        max_rank = min(fitter.flat.shape[0] - 1, fitter.s.size, policy.max_detail_rank)
+        fitter = GramResidualModelFitter(E_p, space, policy.max_residual_model_rank)
+        max_rank = min(fitter.flat.shape[0] - 1, fitter.s.size, policy.max_residual_model_rank)
         cache: dict = {}
 
         def cost(rank: int, fraction: float, fitter=fitter, cache=cache, space=space):
@@ -262,13 +262,13 @@ def search_detail_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy
                 if model.rank == 0:
                     cache[key] = (math.inf, rank, fraction)
                 else:
-                    detail = _sampled_positions(model, sample.frames)
+                    residual_model = _sampled_positions(model, sample.frames)
                     size = (estimate_model_bytes(model, nb, sample.point_scale)
-                            + sample.bytes(E_s - detail, step, bcc))
+                            + sample.bytes(E_s - residual_model, step, bcc))
                     cache[key] = (size, rank, fraction)
             return cache[key]
 
-        fractions = (DETAIL_STEP_FRACTIONS if space == TRAJECTORY_SPACE else SHAPE_STEP_FRACTIONS)
+        fractions = (RESIDUAL_MODEL_STEP_FRACTIONS if space == TRAJECTORY_SPACE else SHAPE_STEP_FRACTIONS)
         best = (base, 0, 0.0)
         worse = 0
         for rank in MODELLED_RANKS:
@@ -307,7 +307,7 @@ def search_detail_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy
         size, rank, fraction = best
 
         def fit(space=space, rank=rank, fraction=fraction, fitter=fitter):
-            full = fitter if sample.points.size == m else GramDetailFitter(E, space, rank)
+            full = fitter if sample.points.size == m else GramResidualModelFitter(E, space, rank)
             base_step = step / math.sqrt(rank) if space == TRAJECTORY_SPACE else step
             return full.fit(rank, fraction * base_step)
 

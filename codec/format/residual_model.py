@@ -20,17 +20,17 @@ from vhma.format.integers import decode_ints, encode_ints
 from vhma.format.residuals import predict_residuals, unpredict
 from vhma.format.sums import running_sum
 
-__all__ = ["DetailModel", "SHAPE_SPACE", "TRAJECTORY_SPACE", "DETAIL_VALUES_PER_BYTE"]
+__all__ = ["ResidualModel", "SHAPE_SPACE", "TRAJECTORY_SPACE", "RESIDUAL_MODEL_VALUES_PER_BYTE"]
 
 #: most basis values per payload byte a residual model may declare (zstd inflates long zero runs
 #: about this much; real coarse models stay well below it)
-DETAIL_VALUES_PER_BYTE = 1024
-#: the two spaces of the residual trajectory model
+RESIDUAL_MODEL_VALUES_PER_BYTE = 1024
+#: the two spaces of the residual model
 SHAPE_SPACE, TRAJECTORY_SPACE = 0, 1
 
 
 @dataclass
-class DetailModel:
+class ResidualModel:
     """Low-rank model of what the harmonic map leaves over, in shape or trajectory space.
 
     The remainder of a harmonic fit (fine detail the cage basis cannot express) is still strongly
@@ -152,11 +152,11 @@ class DetailModel:
     def plausible(rank: int, n_values: int, payload_bytes: int) -> bool:
         """Whether ``rank x n_values`` values can come from ``payload_bytes`` bytes (the decoder's
         allocation bound; the encoder writes no model beyond it)."""
-        return rank * n_values <= DETAIL_VALUES_PER_BYTE * payload_bytes + 4096
+        return rank * n_values <= RESIDUAL_MODEL_VALUES_PER_BYTE * payload_bytes + 4096
 
     @classmethod
     def unpack(cls, payload: bytes, n_points: int, n_frames: int,
-               neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> DetailModel:
+               neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> ResidualModel:
         r = Reader(payload, "RBAS")
         rank, space, coding, step = r.unpack("IBBd")
         if space not in (SHAPE_SPACE, TRAJECTORY_SPACE):

@@ -13,15 +13,15 @@ from vhma.bench.fuzz import mutate_chunk, split_chunks
 from vhma.cage.boxes import box_cage
 from vhma.decode import VhmaFile
 from vhma.encoder.pipeline import encode
-from vhma.encoder.quantize import DetailFitter
+from vhma.encoder.quantize import ResidualModelFitter
 from vhma.errors import CorruptDataError, InvalidInputError
 from vhma.format.container import FORMAT_MINOR
-from vhma.format.residual_model import DetailModel
+from vhma.format.residual_model import ResidualModel
 from vhma.sequence import Sequence
 from vhma.synthetic import bending_tube
 
 
-def _detail_sequence(n_frames: int = 24, n_points: int = 300, seed: int = 0) -> Sequence:
+def _residual_model_sequence(n_frames: int = 24, n_points: int = 300, seed: int = 0) -> Sequence:
     """Smooth motion plus per-point detail that no cage basis expresses but that is rank 3 over time."""
     rng = np.random.default_rng(seed)
     ref = rng.uniform(-0.4, 0.4, (n_points, 3))
@@ -104,8 +104,8 @@ def test_unknown_vertex_order_refused(tmp_path):
 # ---- the residual trajectory model ----------------------------------------------------------------
 
 
-def test_detail_model_pays_and_keeps_the_bound(tmp_path):
-    seq = _detail_sequence()
+def test_residual_model_pays_and_keeps_the_bound(tmp_path):
+    seq = _residual_model_sequence()
     plain = encode(seq, tmp_path / "plain.vhma", max_error="0.05%", cage=CAGE, residual_model="none")
     report = encode(seq, tmp_path / "detail.vhma", max_error="0.05%", cage=CAGE)
     assert "RBAS" not in plain.chunk_bytes
@@ -122,8 +122,8 @@ def test_detail_model_pays_and_keeps_the_bound(tmp_path):
 
 
 @pytest.mark.parametrize("rank", [0, 1, 5])
-def test_forced_detail_ranks_keep_the_bound(tmp_path, rank):
-    seq = _detail_sequence(n_frames=10, n_points=120, seed=rank)
+def test_forced_residual_model_ranks_keep_the_bound(tmp_path, rank):
+    seq = _residual_model_sequence(n_frames=10, n_points=120, seed=rank)
     report = encode(seq, tmp_path / "r.vhma", max_error="0.1%", cage=CAGE, residual_model=rank,
                     frames_per_group=3)
     f = vhma.open(tmp_path / "r.vhma")
@@ -131,25 +131,25 @@ def test_forced_detail_ranks_keep_the_bound(tmp_path, rank):
     assert np.linalg.norm(f.frames() - seq.frames, axis=2).max() <= report.max_error_bound
 
 
-def test_detail_model_reconstruction_is_exact_arithmetic():
+def test_residual_model_reconstruction_is_exact_arithmetic():
     """The integer model reproduces what it was fitted to within its quantization steps."""
     rng = np.random.default_rng(1)
     E = np.einsum("fk,kmc->fmc", rng.standard_normal((30, 4)), rng.standard_normal((4, 50, 3)))
-    model = DetailFitter(E).fit(4, 1e-4)
+    model = ResidualModelFitter(E).fit(4, 1e-4)
     got = model.positions(0, 30)
     assert np.abs(got - E).max() < 2e-3 * np.abs(E).max()
-    again = DetailModel.unpack(model.pack(3), 50, 30)
+    again = ResidualModel.unpack(model.pack(3), 50, 30)
     assert np.array_equal(again.positions(0, 30), got)
 
 
 @pytest.mark.parametrize("value", ["full", -1, True, 2000])
 def test_unknown_residual_model_refused(tmp_path, value):
     with pytest.raises(InvalidInputError, match="residual model"):
-        encode(_detail_sequence(n_frames=4, n_points=30), tmp_path / "x.vhma", cage=CAGE, residual_model=value)
+        encode(_residual_model_sequence(n_frames=4, n_points=30), tmp_path / "x.vhma", cage=CAGE, residual_model=value)
 
 
-def _detail_file(tmp_path) -> bytes:
-    seq = _detail_sequence(n_frames=6, n_points=40)
+def _residual_model_file(tmp_path) -> bytes:
+    seq = _residual_model_sequence(n_frames=6, n_points=40)
     encode(seq, tmp_path / "d.vhma", max_error="0.1%", cage=CAGE, residual_model=3, level=3,
            frames_per_group=2, reference_coding="raw")
     return (tmp_path / "d.vhma").read_bytes()
@@ -168,7 +168,7 @@ def _detail_file(tmp_path) -> bytes:
     ("prediction", 1, "RBAS: mesh-neighbour prediction in a file without"),
 ])
 def test_hostile_rbas_fields_refused(tmp_path, field, value, match):
-    data = _detail_file(tmp_path)
+    data = _residual_model_file(tmp_path)
 
     def change(payload: bytes) -> bytes:
         rank, space, prediction, step = struct.unpack_from("<IBBd", payload)
@@ -184,7 +184,7 @@ def test_hostile_rbas_fields_refused(tmp_path, field, value, match):
 
 
 def test_rbas_trailing_bytes_and_truncation_refused(tmp_path):
-    data = _detail_file(tmp_path)
+    data = _residual_model_file(tmp_path)
     with pytest.raises(CorruptDataError):
         VhmaFile(mutate_chunk(data, "RBAS", lambda p: p + b"\0"))
     with pytest.raises(CorruptDataError):
@@ -194,10 +194,10 @@ def test_rbas_trailing_bytes_and_truncation_refused(tmp_path):
 
 
 def test_rbas_weights_beyond_range_refused(tmp_path):
-    data = _detail_file(tmp_path)
+    data = _residual_model_file(tmp_path)
     f = VhmaFile(data)
-    model = f._detail
-    hostile = DetailModel(model.step, model.weight_exponents, model.mean, model.basis,
+    model = f._residual_model
+    hostile = ResidualModel(model.step, model.weight_exponents, model.mean, model.basis,
                           np.full_like(model.weights, 1 << 55))
     with pytest.raises(CorruptDataError, match="RBAS"):
         VhmaFile(mutate_chunk(data, "RBAS", lambda _: hostile.pack(3)))
@@ -223,7 +223,7 @@ def test_coder_order_with_coincident_points(tmp_path):
     assert np.array_equal(_face_set(f.faces), _face_set(_inverse(perm)[faces]))
 
 
-def test_rest_pose_candidate_for_long_pure_detail_sequences(tmp_path):
+def test_rest_pose_candidate_for_long_pure_residual_model_sequences(tmp_path):
     """With no motion a cage can express, the rest pose plus the residual model (a PCA) wins."""
     rng = np.random.default_rng(4)
     ref = rng.uniform(-0.4, 0.4, (150, 3))
@@ -249,13 +249,13 @@ def test_rest_pose_candidate_for_long_pure_detail_sequences(tmp_path):
 def test_loose_bounds_write_only_models_the_decoder_accepts(tmp_path, max_error):
     """At loose bounds a residual model is nearly all zeros (very compressible): the encoder keeps
     only what the decoder's allocation bound accepts, and the file always opens."""
-    seq = _detail_sequence(n_frames=12, n_points=4000, seed=2)
+    seq = _residual_model_sequence(n_frames=12, n_points=4000, seed=2)
     for model in ("auto", 5):
         report = encode(seq, tmp_path / "loose.vhma", max_error=max_error, cage=CAGE, residual_model=model)
         f = vhma.open(tmp_path / "loose.vhma")
         assert np.linalg.norm(f.frames() - seq.frames, axis=2).max() <= report.max_error_bound
-        if f._detail is not None:
-            assert DetailModel.plausible(f._detail.rank, seq.n_points, report.chunk_bytes["RBAS"] - 12)
+        if f._residual_model is not None:
+            assert ResidualModel.plausible(f._residual_model.rank, seq.n_points, report.chunk_bytes["RBAS"] - 12)
 
 
 def test_trajectory_space_model_roundtrip_and_choice(tmp_path):
@@ -268,17 +268,17 @@ def test_trajectory_space_model_roundtrip_and_choice(tmp_path):
     amp = rng.standard_normal((m, 3))
     paths = 0.01 * rng.standard_normal((3, F, 3)).cumsum(axis=1) / 4
     E = np.einsum("ij,jtc->tic", amp, paths)
-    model = DetailFitter(E, TRAJECTORY_SPACE).fit(3, 1e-4)
+    model = ResidualModelFitter(E, TRAJECTORY_SPACE).fit(3, 1e-4)
     assert model.space == TRAJECTORY_SPACE and model.basis.shape == (3, F, 3) and model.weights.shape == (m, 3)
     got = model.positions(0, F)
     assert np.abs(got - E).max() < 1e-2 * np.abs(E).max()
-    again = DetailModel.unpack(model.pack(3), m, F)
+    again = ResidualModel.unpack(model.pack(3), m, F)
     assert np.array_equal(again.positions(5, 20), got[5:20])
     ref = rng.uniform(-0.4, 0.4, (m, 3))
     seq = Sequence(ref[None] + E, reference=ref)
     report = encode(seq, tmp_path / "traj.vhma", max_error="0.05%", cage=CAGE)
     f = vhma.open(tmp_path / "traj.vhma")
-    assert f._detail is not None and f._detail.space == TRAJECTORY_SPACE
+    assert f._residual_model is not None and f._residual_model.space == TRAJECTORY_SPACE
     assert np.linalg.norm(f.frames() - seq.frames, axis=2).max() <= report.max_error_bound
 
 
@@ -301,7 +301,7 @@ def test_mesh_neighbour_prediction_roundtrip_and_choice(tmp_path):
     mesh = Sequence(frames, reference=ref, faces=seq.faces)
     report = encode(mesh, tmp_path / "p.vhma", max_error="0.02%", cage=TUBE_CAGE)
     f = vhma.open(tmp_path / "p.vhma")
-    assert f._detail is not None and f._detail.prediction == 1
+    assert f._residual_model is not None and f._residual_model.prediction == 1
     assert np.linalg.norm(f.frames() - frames, axis=2).max() <= report.max_error_bound
 
 
