@@ -26,9 +26,10 @@ const maxAbs = (a) => a.reduce((m, v) => Math.max(m, Math.abs(v)), 0);
 const maxDiff = (a, b) => a.reduce((m, v, i) => Math.max(m, Math.abs(v - b[i])), 0);
 const ints = (a) => Array.from(a, Number);
 
-test('the manifest lists 31 positive and 47 negative vectors, formats 1.0 to 1.3', () => {
-  assert.equal(manifest.positive.length, 31);
-  assert.equal(manifest.negative.length, 47);
+test('the manifest lists positive vectors of formats 1.0 to 1.3 and negative vectors', () => {
+  // 31 and 47 when format 1.3 was released; the suite only grows
+  assert.ok(manifest.positive.length >= 31, `${manifest.positive.length} positive vectors`);
+  assert.ok(manifest.negative.length >= 47, `${manifest.negative.length} negative vectors`);
   assert.deepEqual([...new Set(manifest.positive.map((e) => e.format))].sort(), ['1.0', '1.1', '1.2', '1.3']);
 });
 
