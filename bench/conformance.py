@@ -67,7 +67,7 @@ from vhma.format.reference import (
     pack_raw,
     pack_refs,
 )
-from vhma.format.residual_model import DetailModel
+from vhma.format.residual_model import ResidualModel
 from vhma.format.residuals import MAX_PREDICTORS, bcc_points, earlier_neighbours
 from vhma.format.zstd_blocks import WIDTHS, compress, zigzag
 
@@ -78,9 +78,11 @@ ROOT = Path(__file__).resolve().parent.parent / "format_spec"
 SUITE_DIR = ROOT / "conformance"
 LEGACY_DIR = SUITE_DIR / "legacy"
 MANIFEST = ROOT / "conformance.json"
-#: decoding tolerances the suite states (specification section 12)
-#: the format version the suite's vectors declare
+#: the format version the suite's vectors of formats 1.0-1.2 rules declare (1.2: no group checks)
 SUITE_VERSION = (1, 2)
+#: the first version whose frame groups end with a group check (section 9.1)
+CHECKED_VERSION = (1, 3)
+#: decoding tolerances the suite states (specification section 12)
 TOLERANCES = {"coefficients": 1e-12, "basis": 1e-10, "frames": 1e-9}
 _LEVEL = 19
 
@@ -168,7 +170,7 @@ class _Plan:
     residual_modes: list[int] | None = None  # per group: 1 absolute, 2 delta
     residual_step: float = 0.0
     bcc: bool = False
-    detail: DetailModel | None = None
+    residual_model: ResidualModel | None = None
     conn: Connectivity | None = None
     refs: bytes | None = None
     cage_payload: bytes | None = None
@@ -178,6 +180,8 @@ class _Plan:
     trailing_ancillary: list[tuple[str, bytes]] = field(default_factory=list)
     #: (width, layout) per block kind: "coefficients", "residuals", "cbas", "qpar"
     blocks: dict = field(default_factory=dict)
+    #: the version the file declares; before 1.3 its groups carry no check (section 9.1)
+    version: tuple[int, int] = SUITE_VERSION
 
 
 def _blk(plan: _Plan, kind: str, values) -> bytes:
@@ -185,16 +189,16 @@ def _blk(plan: _Plan, kind: str, values) -> bytes:
     return int_block(values, width, layout)
 
 
-def _detail_positions(detail: DetailModel, F: int) -> np.ndarray:
+def _residual_model_positions(residual_model: ResidualModel, F: int) -> np.ndarray:
     """Section 7.2's formula for the modelled detail, from the model's integers."""
-    s = detail.step
-    tau = np.array([math.ldexp(1.0, -int(e)) for e in detail.weight_exponents])
-    comps = detail.basis.astype(np.float64) * (s * tau)[:, None, None]
-    if detail.space == 0:
-        out = np.einsum("tk,kic->tic", detail.weights.astype(np.float64), comps)
-        return out + detail.mean.astype(np.float64)[None] * s
-    out = np.einsum("ik,ktc->tic", detail.weights.astype(np.float64), comps)
-    return out + (detail.mean.astype(np.float64) * s)[:, None, :]
+    s = residual_model.step
+    tau = np.array([math.ldexp(1.0, -int(e)) for e in residual_model.weight_exponents])
+    comps = residual_model.basis.astype(np.float64) * (s * tau)[:, None, None]
+    if residual_model.space == 0:
+        out = np.einsum("tk,kic->tic", residual_model.weights.astype(np.float64), comps)
+        return out + residual_model.mean.astype(np.float64)[None] * s
+    out = np.einsum("ik,ktc->tic", residual_model.weights.astype(np.float64), comps)
+    return out + (residual_model.mean.astype(np.float64) * s)[:, None, :]
 
 
 def _build(plan: _Plan) -> tuple[bytes, dict]:
@@ -213,8 +217,8 @@ def _build(plan: _Plan) -> tuple[bytes, dict]:
         Z = mean[None].astype(np.float64) + np.einsum("tk,kac->tac", c, basis.astype(np.float64))
         W = sc.w_id[None] + Z * steps[None]
     frames = np.einsum("ma,tac->tmc", sc.phi, W)
-    if plan.detail is not None:
-        frames = frames + _detail_positions(plan.detail, F)
+    if plan.residual_model is not None:
+        frames = frames + _residual_model_positions(plan.residual_model, F)
     if plan.residual_ints is not None:
         R = plan.residual_ints
         frames = frames + (bcc_points(R, plan.residual_step) if plan.bcc else R * plan.residual_step)
@@ -251,12 +255,15 @@ def _build(plan: _Plan) -> tuple[bytes, dict]:
     critical = {"HEAD": head.pack(), "REFS": refs, "CAGE": cage, "QPAR": qpar, "CBAS": cbas,
                 "CONN": encode_connectivity(plan.conn) if plan.conn is not None else None,
                 "RBAS": None}
-    if plan.detail is not None:
+    if plan.residual_model is not None:
         faces = plan.conn.faces if plan.conn is not None else None
         tets = plan.conn.tets if plan.conn is not None else None
-        critical["RBAS"] = plan.detail.pack(_LEVEL, earlier_neighbours(m, faces, tets))
-    data, _ = lay_out(critical, plan.ancillary, groups, G, F)
-    data = data[:8] + struct.pack("<HH", *SUITE_VERSION) + data[12:]  # a 1.2 file whatever this decoder's
+        critical["RBAS"] = plan.residual_model.pack(_LEVEL, earlier_neighbours(m, faces, tets))
+    data, _ = lay_out(critical, plan.ancillary, groups, G, F)  # 1.3: every group sealed with its check
+    if plan.version < CHECKED_VERSION:  # a 1.2 file whatever this encoder's: groups without their checks
+        data = _join([[k, p[:-4] if k == "FGRP" else p] for k, p in _split(data)], plan.version)
+    else:
+        data = data[:8] + struct.pack("<HH", *plan.version) + data[12:]
     if plan.trailing_ancillary:  # after the last FGRP: no GIDX offset moves
         data = _insert_before_iend(data, plan.trailing_ancillary)
     expected = {"frames": frames, "coefficients": W, "basis": sc.phi, "basis_points": np.arange(m),
@@ -434,10 +441,10 @@ def _rbas_vector(space: int, coding: int, box: Cage) -> _Vector:
     smooth = np.cumsum(rng.integers(-30, 31, (rank, along, 3)), axis=1)
     mean = np.cumsum(rng.integers(-30, 31, (along, 3)), axis=0)
     weights = np.cumsum(rng.integers(-40, 41, (across, rank)), axis=0)
-    detail = DetailModel(1e-4, rng.integers(-3, 6, rank), mean, smooth, weights, space, prediction, context)
-    plan = _Plan(sc, F, 4, 1e-3, _exponents(rng, sc.a), _coefficient_ints(rng, F, sc.a, 5), detail=detail,
-                 conn=conn, residual_ints=rng.integers(-1, 2, (F, m, 3)), residual_modes=[1, 2, 2],
-                 residual_step=1e-3, bcc=True)
+    residual_model = ResidualModel(1e-4, rng.integers(-3, 6, rank), mean, smooth, weights, space, prediction, context)
+    plan = _Plan(sc, F, 4, 1e-3, _exponents(rng, sc.a), _coefficient_ints(rng, F, sc.a, 5),
+                 residual_model=residual_model, conn=conn, residual_ints=rng.integers(-1, 2, (F, m, 3)),
+                 residual_modes=[1, 2, 2], residual_step=1e-3, bcc=True)
     data, exp = _build(plan)
     exercises = ["chunk:RBAS", f"rbas-space:{space}", f"rbas-coding:{coding}"]
     if mesh == "tets":
@@ -486,12 +493,16 @@ def _payload(chunks, kind: str, nth: int = 0) -> list:
     return [c for c in chunks if c[0] == kind][nth]
 
 
-def _edit_head(base: bytes, offset: int, fmt: str, value) -> bytes:
+def _edit_head(base: bytes, offset: int, fmt: str, value, version: tuple[int, int] = SUITE_VERSION) -> bytes:
     ch = _split(base)
     head = bytearray(_payload(ch, "HEAD")[1])
     struct.pack_into("<" + fmt, head, offset, value)
     _payload(ch, "HEAD")[1] = bytes(head)
-    return _join(ch)
+    return _join(ch, version)
+
+
+def _version(data: bytes) -> tuple[int, int]:
+    return struct.unpack_from("<HH", data, 8)
 
 
 def _negative(bases: dict[str, bytes], root: Path = ROOT) -> Iterator[tuple[str, bytes, str, str, list[str], str]]:
@@ -624,6 +635,136 @@ def _negative(bases: dict[str, bytes], root: Path = ROOT) -> Iterator[tuple[str,
            ["4.1"], "a sequential Draco mesh header declaring 163 points where HEAD declares 162")
     yield ("cage-draco-sequential", _draco_byte(bases["cage-draco"], "CAGE", 8, 0), "CorruptDataError",
            "does not match", ["4.1", "6"], "a cage Draco mesh whose header says sequential, not edgebreaker")
+    # format 1.3: the group check (section 9.1), on an encoder-written 1.3 vector
+    checked = (root / "vectors" / "tube-checked-delta.vhma").read_bytes()
+    assert _version(checked) >= CHECKED_VERSION
+    yield ("group-check-integer", _group_check_integer(checked), "CorruptDataError", "group check", ["9.1"],
+           "a coded coefficient of the first group changed by one (block re-coded, chunk CRC recomputed)")
+    yield ("group-check-model", _edit_head(checked, 24, "d", 30.0, _version(checked)), "CorruptDataError",
+           "group check", ["9.1"], "HEAD fps changed, chunk CRC recomputed (the model check differs)")
+    plain = (root / "vectors" / "tube-checked-no-residuals.vhma").read_bytes()
+    yield ("group-check-missing", _join([[k, p[:-4] if k == "FGRP" else p] for k, p in _split(plain)],
+                                        _version(plain)), "CorruptDataError", "overruns", ["9", "9.1"],
+           "a 1.3 file whose groups end without their checks")
+    # rules of 1.3 that apply to files of every version (sections 1, 2.3 and 3)
+    head = Header.unpack(_payload(_split(base), "HEAD")[1])
+    yield ("residual-step-bound", _edit_head(base, 40, "d", 1000 * head.residual_step), "CorruptDataError",
+           "cannot keep the stated bound", ["3"],
+           "residual step x1000: its covering radius exceeds max_error")
+    yield ("running-sum-range", _running_sum(base), "CorruptDataError", "running sum", ["1", "9", "10"],
+           "coefficient deltas 2^51, 2^51, -2^51 along a group: a partial sum of 2^52 (the last is 2^51)")
+    yield ("zstd-trailing-frame", _zstd_trailing(base), "CorruptDataError", "after the compressed frame",
+           ["1", "2.2"], "a skippable zstd frame after the frame of an integer block, inside its zlen")
+    yield ("padded-work", padded_work(), "CorruptDataError", "more work", ["3"],
+           "2^14 points and a 290-function cage in 1454 bytes of critical chunks, padded to 5562 by an "
+           "ancillary chunk (basis work limit)")
+    yield ("context-rows-unpaid", unpaid_rows(), "CorruptDataError", "rows cannot be coded", ["2.3", "7.2"],
+           "an RBAS weights block of 6000 rows in a few bytes of code (rows bounded by their code)")
+
+
+def _group_check_integer(base: bytes) -> bytes:
+    """The first group's coefficient block with one value changed by one, re-coded in its own width and
+    layout; the chunk CRC is recomputed, the group check is left as it was."""
+    ch = _split(base)
+    g = _payload(ch, "FGRP")
+    width, layout, count = struct.unpack_from("<BBI", g[1], 8)
+    values, used = _integers.decode_ints(g[1][8:], count, "coefficients")
+    values = values.copy()
+    k = int(np.argmin(np.abs(values)))  # a small value: the re-coded block keeps its width
+    values[k] += 1
+    g[1] = g[1][:8] + int_block(values, width, layout) + g[1][8 + used:]
+    return _join(ch, _version(base))
+
+
+def _running_sum(base: bytes) -> bytes:
+    """The first group (3 frames) with coefficient deltas 2^51, 2^51, -2^51 of one function: every
+    stored value and the last running sum are within 2^52, the second partial sum reaches it."""
+    ch = _split(base)
+    head = Header.unpack(_payload(ch, "HEAD")[1])
+    g = _payload(ch, "FGRP")
+    n, a = head.frames_per_group, head.n_functions
+    assert n == 3
+    width, layout, count = struct.unpack_from("<BBI", g[1], 8)
+    values, used = _integers.decode_ints(g[1][8:], count, "coefficients")
+    values = values.reshape(n, a, 3).copy()
+    values[:, 0, 0] = (1 << 51, 1 << 51, -(1 << 51))
+    g[1] = g[1][:8] + int_block(values, 8, layout) + g[1][8 + used:]
+    return _join(ch, _version(base))
+
+
+def _zstd_trailing(base: bytes) -> bytes:
+    """The first group's coefficient block with a skippable frame (RFC 8878, 3.1.2) after its zstd frame,
+    inside the block's ``zlen``: a decoder that inflates frames until the data ends accepts it."""
+    ch = _split(base)
+    g = _payload(ch, "FGRP")
+    width, layout, count, zlen = struct.unpack_from("<BBII", g[1], 8)
+    assert width and layout in (0, 1)
+    skippable = struct.pack("<II", 0x184D2A50, 4) + b"vhma"
+    frame = g[1][18:18 + zlen] + skippable
+    g[1] = g[1][:8] + struct.pack("<BBII", width, layout, count, len(frame)) + frame + g[1][18 + zlen:]
+    return _join(ch, _version(base))
+
+
+def padded_work(pad: int = 4096) -> bytes:
+    """A format 1.3 file whose basis work (``m a``) exceeds what its critical chunks justify, padded with
+    an ancillary chunk until the whole file would justify it; otherwise valid (section 3).
+
+    2^14 points, almost all at one spot (the raw ``REFS`` at nearly its 1024-fold expansion bound), a
+    box cage of 98 vertices and 192 faces, one frame of zero coefficients.
+    """
+    cage = box_cage([-1.0, -1.0, -1.0], [1.0, 1.0, 1.0], 4)
+    m, a = 1 << 14, cage.n_functions
+    rng = _rng(40)
+    for spread in range(8, 1024, 4):  # the fewest distinct points that keep REFS within its expansion bound
+        points = np.tile([0.1, -0.2, 0.3], (m, 1))
+        points[:spread] = _points_inside(rng, spread)
+        refs = pack_refs(RAW, m, pack_raw(points))
+        if 24 * m <= 1024 * (len(refs) - 9):
+            break
+    diag = float(np.linalg.norm(points.max(0) - points.min(0)))
+    head = Header(1, m, 1, 1, cage.n_vertices, cage.n_faces, 25.0, 0.0, 0.0, 1e-3, diag, 0)
+    critical = {"HEAD": head.pack(), "REFS": refs, "CAGE": pack_cage(cage.vertices, cage.faces),
+                "QPAR": bytes(a), "CONN": None, "CBAS": None, "RBAS": None}
+    group = pack_fgrp_prefix(0, RESIDUALS_NONE) + int_block(np.zeros(3 * a, dtype=np.int64))
+    data, chunks = lay_out(critical, [("pads", bytes(pad))], [group], 1, 1)
+    data = data[:8] + struct.pack("<HH", *CHECKED_VERSION) + data[12:]
+    payload = 16 + 12 + sum(12 + len(p) for k, p in chunks if k[0].isupper() and k != "IEND")
+    assert m * a > (1 << 20) + 1024 * payload, "the critical chunks must not justify the basis"
+    assert m * a <= (1 << 20) + 1024 * len(data), "the padded file would justify it"
+    return data
+
+
+def unpaid_rows(frames: int = 6000) -> bytes:
+    """A format 1.3 file whose ``RBAS`` weights (space 0, context bit) are a context block of ``frames``
+    rows of nearly all zero deltas: a few bytes of code for more rows than they pay for (section 2.3);
+    otherwise valid. The reference encoder refuses to write such a block, so its row bound is lifted
+    while the block is coded."""
+    rng = _rng(41)
+    cage, m, rank = _box(), 24, 1
+    points = _points_inside(rng, m)
+    a = cage.n_functions
+    weights = np.zeros((frames, rank), dtype=np.int64)
+    weights[frames // 3: frames // 3 + 7] = 5
+    basis = np.cumsum(rng.integers(-30, 31, (rank, m, 3)), axis=1)
+    saved = ctx.max_rows
+    ctx.max_rows = lambda coded_bytes: ctx.MAX_ROWS
+    try:
+        rows = encode_rows(basis.transpose(1, 0, 2).reshape(m, 3 * rank), None, _LEVEL)  # no mesh: no neighbours
+        deltas = encode_rows(np.diff(weights, axis=0, prepend=0), ctx.chain_neighbours(frames), _LEVEL)
+    finally:
+        ctx.max_rows = saved
+    rbas = (struct.pack("<IBBd", rank, 0, 2, 1e-4) + np.array([2], dtype="<i1").tobytes()
+            + int_block(rng.integers(-30, 31, (m, 3))) + rows + deltas)
+    G = frames // 2
+    diag = 2.0 * float(np.linalg.norm(points.max(0) - points.min(0)))  # informational
+    head = Header(frames, m, G, 2, cage.n_vertices, cage.n_faces, 25.0, 0.0, 0.0, 1e-3, diag, 0)
+    critical = {"HEAD": head.pack(), "REFS": pack_refs(RAW, m, pack_raw(points)),
+                "CAGE": pack_cage(cage.vertices, cage.faces), "QPAR": bytes(a), "CONN": None, "CBAS": None,
+                "RBAS": rbas}
+    groups = [pack_fgrp_prefix(g, RESIDUALS_NONE) + int_block(np.zeros(G * a * 3, dtype=np.int64))
+              for g in range(2)]
+    data, _ = lay_out(critical, [], groups, G, frames)
+    return data[:8] + struct.pack("<HH", *CHECKED_VERSION) + data[12:]
 
 
 def _draco_byte(base: bytes, kind: str, offset: int, value: int) -> bytes:
@@ -903,8 +1044,8 @@ def features(path: Path, reference=None) -> set[str]:
         if f.polygons is not None:
             seen |= {"conn-tag:3", "conn-tag:4"}
         assert payload  # every tag is counted from what the decoder returned
-    if f._detail is not None:
-        d = f._detail
+    if f._residual_model is not None:
+        d = f._residual_model
         seen |= {f"rbas-space:{d.space}", f"rbas-coding:{d.prediction | d.context << 1}"}
         if d.prediction and _over_cap(h.n_points, f.faces, f.tets):
             seen.add("neighbour-cap")

@@ -5,7 +5,11 @@ It imports nothing of ``vhma``: only numpy, the public standards the specificati
 specification's own pseudo-code (the range decoder and the context blocks of sections 2.3-2.4, the
 basis of section 10.1, the cage checks of section 6.1). ``tests/test_conformance.py`` runs it on the
 whole conformance suite: that is how the specification is checked to be complete, as far as a decoder
-written by the same team can check it.
+written by the same team can check it. It implements format 1.3: the group checks of section 9.1, the
+integer range of section 1 (every stored integer and every partial running sum below 2^52), zstd frames
+that fill their declared length (section 1, the frame walked as RFC 8878 lays it out), the residual
+step against the lattice's bound and the work limits over the payload size (section 3), and context
+blocks whose rows are bounded by their code (section 2.3).
 """
 
 from __future__ import annotations
@@ -19,6 +23,8 @@ import numpy as np
 
 SIGNATURE = b"\x89VHMA\r\n\x1a"
 M64 = (1 << 64) - 1
+#: section 1: every stored integer and every running sum is below this in magnitude
+RANGE = 1 << 52
 
 
 class Corrupt(Exception):
@@ -42,6 +48,22 @@ class MissingInput(Exception):
 def need(condition, message: str = "") -> None:
     if not condition:
         raise Corrupt(message)
+
+
+def in_range(values: np.ndarray, what: str = "integer") -> np.ndarray:
+    """Section 1's integer range: ``|v| < 2^52`` (compared both ways: ``abs`` of ``-2^63`` is negative)."""
+    v = np.asarray(values)
+    need(v.size == 0 or (int(v.max()) < RANGE and int(v.min()) > -RANGE), f"{what} beyond 2^52")
+    return v
+
+
+def running(values: np.ndarray, axis: int = 0, what: str = "running sum") -> np.ndarray:
+    """A running sum (section 1): every partial sum checked, not only the last.
+
+    The stored values are already below 2^52, so the first partial sum that leaves the range is below
+    2^53 and exact in int64: checking every int64 partial sum finds it before any could wrap.
+    """
+    return in_range(np.cumsum(in_range(np.asarray(values, dtype=np.int64), what), axis=axis), what)
 
 
 class Payload:
@@ -171,6 +193,11 @@ def context_block(p: Payload, n: int, c: int, earlier) -> np.ndarray:
     words = list(struct.unpack(f"<{w}I", p.take(4 * w)))
     (b,) = p.unpack("I")
     raw = p.take(-(-b // 8))
+    # rows bounded by their code (section 2.3), for a block decoded row by row: every block but the
+    # one column without earlier neighbours of integer-block layout 2 (the exception of the 2^18 rule;
+    # the text's "more than one column, or earlier neighbours" leaves out a block of zero columns)
+    if not (c == 1 and earlier is None):
+        need(n <= 4096 + 4 * (4 * w + -(-b // 8)), "context block rows exceed what its code can pay for")
     bit = 0
 
     def bits(k: int) -> int:
@@ -209,13 +236,38 @@ def context_block(p: Payload, n: int, c: int, earlier) -> np.ndarray:
 
 # ---- section 2.2 -------------------------------------------------------------------------------------
 
+def zstd_frame_length(data: bytes) -> int:
+    """The length of the Zstandard frame at the start of ``data``, from its header and block headers
+    (RFC 8878, sections 3.1.1-3.1.1.2): frame header, blocks, then the content checksum when flagged."""
+    need(len(data) >= 5 and data[:4] == b"\x28\xb5\x2f\xfd", "not a zstd frame")
+    fhd = data[4]
+    fcs_flag, single, reserved, checksum, dict_flag = fhd >> 6, fhd >> 5 & 1, fhd >> 3 & 1, fhd >> 2 & 1, fhd & 3
+    need(reserved == 0, "zstd frame header reserved bit")
+    pos = 5 + (0 if single else 1) + (0, 1, 2, 4)[dict_flag] + ((1 if single else 0), 2, 4, 8)[fcs_flag]
+    while True:
+        need(pos + 3 <= len(data), "zstd frame overruns its field")
+        header = int.from_bytes(data[pos:pos + 3], "little")
+        pos += 3
+        last, kind, size = header & 1, header >> 1 & 3, header >> 3
+        need(kind != 3, "zstd reserved block type")
+        pos += 1 if kind == 1 else size  # an RLE block stores one byte
+        need(pos <= len(data), "zstd frame overruns its field")
+        if last:
+            break
+    return pos + 4 * checksum
+
+
 def zstd(frame: bytes, size: int) -> bytes:
+    """Section 1: a zstd frame filling its declared length exactly, inflating to ``size`` bytes."""
     import zstandard
 
+    need(zstd_frame_length(frame) == len(frame), "bytes after the zstd frame in its declared length")
     try:
         declared = zstandard.get_frame_parameters(frame).content_size
         need(declared in (zstandard.CONTENTSIZE_UNKNOWN, size), "zstd frame declares another size")
-        out = zstandard.ZstdDecompressor().decompress(frame, max_output_size=size)
+        # never more than one byte beyond the expected size, with or without a declared content size
+        with zstandard.ZstdDecompressor().stream_reader(frame, read_across_frames=False) as reader:
+            out = reader.read(size + 1)
     except zstandard.ZstdError:
         raise Corrupt("invalid zstd frame") from None
     need(len(out) == size, "zstd frame inflates to another size")
@@ -247,7 +299,7 @@ def int_block(p: Payload, count: int, layouts=(0, 1, 2)) -> np.ndarray:
     raw = np.frombuffer(zstd(data, width * count), np.uint8)
     if layout == 1:
         raw = raw.reshape(width, count).T.copy()
-    return unzigzag(raw.view(f"<u{width}").reshape(-1))
+    return in_range(unzigzag(raw.view(f"<u{width}").reshape(-1)), "stored integer")
 
 
 # ---- section 6.1 -------------------------------------------------------------------------------------
@@ -370,14 +422,15 @@ def draco(data: bytes, geometry: int, methods: tuple[int, ...], m: int):
 ORDER = ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS", "RBAS", "GIDX", "FGRP")
 
 
-def chunks(data: bytes) -> list[tuple[str, bytes, int]]:
+def chunks(data: bytes) -> tuple[list[tuple[str, bytes, int]], int]:
+    """The chunks before ``IEND`` as ``(type, payload, offset)``, and the file's minor version."""
     n = len(data)
     if n < 8:
         raise (Truncated if SIGNATURE.startswith(data) else Corrupt)("signature")
     need(data[:8] == SIGNATURE, "signature")
     if n < 16:
         raise Truncated("header")
-    major, _minor, reserved = struct.unpack_from("<HHI", data, 8)
+    major, minor, reserved = struct.unpack_from("<HHI", data, 8)
     if major == 0 or major > 1:
         raise Unsupported("major version")
     need(reserved == 0, "reserved")
@@ -395,7 +448,7 @@ def chunks(data: bytes) -> list[tuple[str, bytes, int]]:
         need(zlib.crc32(kind + payload) == struct.unpack_from("<I", data, pos + 8 + length)[0], "CRC")
         if kind == b"IEND":
             need(length == 0 and pos + 12 == n, "IEND")
-            return out
+            return out, minor
         out.append((kind.decode(), payload, pos))
         need(len(out) <= 1 << 20, "too many chunks")
         pos += 12 + length
@@ -404,7 +457,8 @@ def chunks(data: bytes) -> list[tuple[str, bytes, int]]:
 def decode(data: bytes, reference: np.ndarray | None = None) -> dict:
     """Everything section 12.1 says a decoder reproduces, as a dict of arrays (None where absent)."""
     critical, ancillary = [], set()
-    for kind, payload, pos in chunks(data):
+    found, minor = chunks(data)
+    for kind, payload, pos in found:
         if kind[0].islower():
             need(critical and kind not in ancillary, "ancillary before HEAD or repeated")
             ancillary.add(kind)
@@ -433,9 +487,21 @@ def decode(data: bytes, reference: np.ndarray | None = None) -> dict:
     for v in (eps, delta):
         need(math.isfinite(v) and v >= 0 and (v > 0) == residuals, "inconsistent")
         need(v == 0 or 1e-30 <= v <= 1e30, "HEAD value")
+    if residuals:  # section 3: the lattice keeps the stated bound
+        rho = math.sqrt(5.0) / 4.0 if flags & 4 else math.sqrt(3.0) / 2.0
+        need(delta * rho <= eps * (1.0 + 1e-12), "residual step too large for the bound")
     a = nv + nf
-    limit = (1 << 20) + 4096 * len(data)
-    need(m * a <= limit and 3 * min(G, F) * (m + a) <= limit, "work limits")
+    # section 3: work limits over the payload size (file header, IEND, critical chunks with framing)
+    P = 16 + 12 + sum(12 + len(payload) for _, payload, _ in critical)
+    need(m * a <= (1 << 20) + 1024 * P, "basis work limit")
+    limit = (1 << 20) + 4096 * P  # the group work limit, also for the CBAS and RBAS ranks
+    need(3 * min(G, F) * (m + a) <= limit, "group work limit")
+    # section 9.1: the model check, over the critical chunks before GIDX in file order
+    checked = minor >= 3
+    model_check = 0
+    for kind, payload, _ in critical:
+        if kind in ORDER[:7]:
+            model_check = zlib.crc32(kind.encode() + struct.pack("<I", len(payload)) + payload, model_check)
 
     gidx = one["GIDX"]
     need(len(gidx) == 20 * ng and len(groups) == ng, "GIDX size or group count")
@@ -476,8 +542,8 @@ def decode(data: bytes, reference: np.ndarray | None = None) -> dict:
                 ref_faces = dfaces
             if method == 4:
                 k = dfaces.shape[0]
-                vmap = np.cumsum(int_block(p, m))
-                fmap = np.cumsum(int_block(p, k))
+                vmap = running(int_block(p, m), what="vertex map")
+                fmap = running(int_block(p, k), what="face map")
                 rot = int_block(p, k)
                 for arr, size in ((vmap, m), (fmap, k)):
                     need(np.array_equal(np.sort(arr), np.arange(size)), "map is not a permutation")
@@ -504,7 +570,7 @@ def decode(data: bytes, reference: np.ndarray | None = None) -> dict:
                  and rows * width <= 64 * m * width + (1 << 16), "CONN size")
             v = int_block(p, rows * width)
             if tag in (1, 2, 3):
-                v = np.cumsum(v)
+                v = running(v, what="CONN indices")
                 need(v.size == 0 or (v.min() >= 0 and v.max() < m), "CONN index outside")
                 if tag == 1:
                     need(ref_faces is None, "faces twice")
@@ -518,12 +584,12 @@ def decode(data: bytes, reference: np.ndarray | None = None) -> dict:
                 psizes = v
             else:
                 need(v.min(initial=0) >= 0, "component size")
-                components = np.concatenate([[0], np.cumsum(v)])
+                components = np.concatenate([[0], running(v, what="component sizes")])
                 need(components[-1] == m, "components")
         p.done()
         need((pidx is None) == (psizes is None), "polygons")
         if pidx is not None:
-            offsets = np.concatenate([[0], np.cumsum(psizes)])
+            offsets = np.concatenate([[0], running(psizes, what="polygon sizes")])
             need(offsets[-1] == pidx.size, "polygon sizes")
             polygons = (pidx, offsets)
 
@@ -542,7 +608,7 @@ def decode(data: bytes, reference: np.ndarray | None = None) -> dict:
         need(3 * width * nv <= 1024 * max(length, 1) and nf <= 64 * len(one["CAGE"]), "CAGE expansion")
         V = np.frombuffer(zstd(blob, 3 * width * nv), "<f4" if width == 4 else "<f8").reshape(nv, 3)
         V = V.astype(np.float64)
-        CF = np.cumsum(int_block(p, 3 * nf)).reshape(nf, 3)
+        CF = running(int_block(p, 3 * nf), what="cage faces").reshape(nf, 3)
         p.done()
     need(CF.min() >= 0 and CF.max() < nv, "cage faces")
     need(np.all(np.isfinite(V)) and np.abs(V).max() <= 1e30, "cage coordinates")
@@ -557,7 +623,7 @@ def decode(data: bytes, reference: np.ndarray | None = None) -> dict:
         d = int_block(p, a)
         p.done()
         need(np.abs(d).max(initial=0) <= 255, "QPAR steps")
-        e = np.cumsum(d)
+        e = running(d, what="QPAR exponents")
     need(np.abs(e).max(initial=0) <= 100, "QPAR exponent")
     steps = (q * np.ldexp(1.0, -e))[:, None]
 
@@ -586,31 +652,41 @@ def decode(data: bytes, reference: np.ndarray | None = None) -> dict:
     for g, (payload, _) in enumerate(groups):
         n = min(G, F - g * G)
         p = Payload(payload)
-        index, cmode, rmode, reserved = p.unpack("IBBH")
+        prefix = p.take(8)
+        index, cmode, rmode, reserved = struct.unpack("<IBBH", prefix)
         need(index == g and reserved == 0 and cmode == (1 if low_rank else 0), "FGRP prefix")
         need(rmode in ((1, 2) if residuals else (0,)), "residual mode")
         if low_rank:
             mean, B, s = low_rank
-            cw = np.cumsum(int_block(p, n * B.shape[0]).reshape(n, B.shape[0]), axis=0)
+            stored = int_block(p, n * B.shape[0])
+            cw = running(stored.reshape(n, B.shape[0]), axis=0, what="coefficient weights")
             Z = mean[None] + math.ldexp(1.0, -s) * np.einsum("tk,kac->tac", cw.astype(np.float64), B)
         else:
-            Z = np.cumsum(int_block(p, n * a * 3).reshape(n, a, 3), axis=0).astype(np.float64)
+            stored = int_block(p, n * a * 3)
+            Z = running(stored.reshape(n, a, 3), axis=0, what="coefficients").astype(np.float64)
+        group_check = zlib.crc32(stored.astype("<i8").tobytes(), zlib.crc32(prefix, model_check))
+        R = None
+        if rmode:
+            stored = int_block(p, n * m * 3)
+            group_check = zlib.crc32(stored.astype("<i8").tobytes(), group_check)
+            R = stored.reshape(n, m, 3)
+            if rmode == 2:
+                R = running(R, axis=0, what="residuals")
+        if checked:  # section 9.1, after the integer range
+            need(p.unpack("I")[0] == group_check, "group check mismatch")
+        p.done()
         with np.errstate(all="ignore"):
             W = w_id[None] + Z * steps[None]
         need(np.all(np.abs(W) <= 1e30), "coefficients beyond 1e30")
         P = np.einsum("ma,tac->tmc", phi, W)
         if detail is not None:
             P = P + detail[g * G:g * G + n]
-        if rmode:
-            R = int_block(p, n * m * 3).reshape(n, m, 3)
-            if rmode == 2:
-                R = np.cumsum(R, axis=0)
+        if R is not None:
             if flags & 4:
                 R1, R2, R3 = R[..., 0], R[..., 1], R[..., 2]
                 P = P + (delta / 2) * np.stack([-R1 + R2 + R3, R1 - R2 + R3, R1 + R2 - R3], axis=-1)
             else:
                 P = P + delta * R
-        p.done()
         need(np.all(np.isfinite(P)), "positions")
         W_all.append(W)
         P_all.append(P)
@@ -677,12 +753,12 @@ def residual_model(payload: bytes, m: int, F: int, a: int, limit: int, faces, te
         return out
 
     if space == 0:
-        w = np.cumsum(w, axis=0)
+        w = running(w, axis=0, what="RBAS weights")
         if prediction:
             mean = restore(mean)
             basis_ = restore(basis_.transpose(1, 0, 2).reshape(m, 3 * k)).reshape(m, k, 3).transpose(1, 0, 2)
     else:
-        mean, basis_ = np.cumsum(mean, axis=0), np.cumsum(basis_, axis=1)
+        mean, basis_ = running(mean, axis=0, what="RBAS mean"), running(basis_, axis=1, what="RBAS basis")
         if prediction:
             w = restore(w)
     for arr in (mean, basis_, w):

@@ -23,6 +23,7 @@ import json
 import math
 import re
 import struct
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +50,7 @@ def _open(entry: dict, expected: dict):
 
 
 def test_manifest_lists_files_that_exist():
-    assert len(POSITIVE) >= 28 and len(NEGATIVE) >= 40
+    assert len(POSITIVE) >= 31 and len(NEGATIVE) >= 55
     for entry in [*POSITIVE.values(), *NEGATIVE.values()]:
         assert (SPEC / entry["file"]).is_file(), entry["file"]
     for entry in POSITIVE.values():
@@ -455,6 +456,67 @@ def test_spec_decoder_refuses_every_negative_vector(name):
     with pytest.raises(spec_decoder.Corrupt) as info:
         spec_decoder.decode((SPEC / entry["file"]).read_bytes())
     assert info.value.name == entry["error"], str(info.value)
+
+
+#: format 1.3's negative vectors, with what lifts the one rule each breaks in the reference decoder
+_LIFTED = {
+    "group-check-integer": ("vhma.decode", "verify_group", lambda *args: None),
+    "group-check-model": ("vhma.decode", "verify_group", lambda *args: None),
+    "running-sum-range": ("vhma.decode", "running_sum", lambda values, axis, what: np.cumsum(values, axis=axis)),
+    "zstd-trailing-frame": ("vhma.format.zstd_blocks", "frame_length", lambda frame, what: len(frame)),
+    "padded-work": ("vhma.decode", "critical_size",
+                    lambda chunks: 16 + 12 + sum(12 + len(c.payload) for c in chunks if c.type != "IEND")),
+    "context-rows-unpaid": ("vhma.format.context", "max_rows", lambda coded_bytes: context_module.MAX_ROWS),
+}
+
+
+@pytest.mark.parametrize("name", sorted(_LIFTED))
+def test_1_3_negative_vector_breaks_only_its_rule(name, monkeypatch):
+    """Each 1.3 negative vector decodes once the reference decoder stops enforcing the one rule it breaks
+    (section 12.1: every negative vector breaks exactly one rule); the padding of ``padded-work`` would
+    pay for its basis if ancillary chunks counted."""
+    import importlib
+
+    assert name in NEGATIVE
+    module, attr, lifted = _LIFTED[name]
+    monkeypatch.setattr(importlib.import_module(module), attr, lifted)
+    f = vhma.open(SPEC / NEGATIVE[name]["file"])
+    assert np.all(np.isfinite(f.coefficients())) and np.all(np.isfinite(f.frames()))
+
+
+def test_1_3_rules_each_have_a_negative_vector():
+    sections = {name: entry["sections"] for name, entry in NEGATIVE.items()}
+    for name, section in (("group-check-integer", "9.1"), ("group-check-model", "9.1"),
+                          ("group-check-missing", "9.1"), ("residual-step-bound", "3"),
+                          ("running-sum-range", "1"), ("zstd-trailing-frame", "1"), ("padded-work", "3"),
+                          ("context-rows-unpaid", "2.3")):
+        assert section in sections[name], name
+        assert NEGATIVE[name]["error"] == "CorruptDataError"
+
+
+def test_spec_zstd_frame_length_walks_every_frame_kind():
+    """Section 1's exact frames: the spec decoder's RFC 8878 walk finds the end of frames of every shape
+    (content size or not, checksum or not, RLE, raw and compressed blocks, several blocks, empty)."""
+    import zstandard
+
+    rng = np.random.default_rng(3)
+    payloads = [b"", b"\0" * 5000, bytes(rng.integers(0, 256, 300_000, dtype=np.uint8)),
+                bytes(rng.integers(0, 4, 200_000, dtype=np.uint8)), b"abc" * 100_000]
+    for data in payloads:
+        for options in ({}, {"write_checksum": True}, {"write_content_size": False}, {"level": 1},
+                        {"level": 19, "write_checksum": True}):
+            frame = zstandard.ZstdCompressor(**options).compress(data)
+            assert spec_decoder.zstd_frame_length(frame + b"\x50\x2a\x4d\x18tail") == len(frame)
+            assert spec_decoder.zstd(frame, len(data)) == data
+            with pytest.raises(spec_decoder.Corrupt):
+                spec_decoder.zstd(frame + b"\0", len(data))
+            with pytest.raises(spec_decoder.Corrupt):
+                spec_decoder.zstd(frame[:-1], len(data))
+
+
+def test_spec_model_check_example():
+    """Section 9.1's example value, as the spec decoder computes the model check."""
+    assert zlib.crc32(b"HEAD" + struct.pack("<I", 72) + bytes(72)) == 0x420B9D00
 
 
 def test_spec_decoder_imports_nothing_of_vhma():
