@@ -78,8 +78,8 @@ export function parseHead(payload) {
     // the lattice must be able to keep the bound: its covering radius times the step within it
     const radius = flags & FLAG_BCC_RESIDUALS ? BCC_RADIUS : CUBE_RADIUS;
     if (rstep * radius > maxError * (1 + STEP_TOLERANCE)) {
-      bad(`residual step ${rstep} cannot keep the error bound ${maxError} on the ` +
-        `${flags & FLAG_BCC_RESIDUALS ? 'body-centred cubic' : 'cube'} lattice (covering radius ${rstep * radius})`);
+      bad(`residual step ${rstep} on the ${flags & FLAG_BCC_RESIDUALS ? 'body-centred cubic' : 'cube'} lattice ` +
+        `cannot keep the stated bound ${maxError} (covering radius ${rstep * radius})`);
     }
   }
   return {

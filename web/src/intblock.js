@@ -65,7 +65,7 @@ export function decodeInts(bytes, expected, what, table = false) {
   }
   const data = bytes.subarray(10, 10 + zlen);
   if (layout === 2) {
-    if (table) throw new CorruptDataError(`${what}: a context block's count table must be of layout 0 or 1, not range-coded`);
+    if (table) throw new CorruptDataError(`${what}: invalid layout 2 for a context block's count table (layout 0 or 1 only)`);
     const { values, used } = decodeRows(data, count, 1, null, what);
     if (used !== zlen) throw new CorruptDataError(`${what}: range-coded block ends ${zlen - used} bytes early`);
     if (width < 8) {

@@ -82,10 +82,10 @@ export function decompress(frame, expected, what) {
   const declared = frameContentSize(frame, what);
   const length = frameLength(frame, what);
   if (length > frame.length) {
-    throw new CorruptDataError(`${what}: zstd frame overruns its declared ${frame.length} bytes`);
+    throw new CorruptDataError(`${what}: compressed frame overruns its declared ${frame.length} bytes`);
   }
   if (length < frame.length) {
-    throw new CorruptDataError(`${what}: ${frame.length - length} bytes after the zstd frame in its declared ${frame.length} bytes`);
+    throw new CorruptDataError(`${what}: ${frame.length - length} bytes after the compressed frame in its declared ${frame.length} bytes`);
   }
   if (declared !== -1 && declared !== expected) {
     throw new CorruptDataError(`${what}: compressed frame declares ${declared} bytes, expected ${expected}`);

@@ -168,7 +168,7 @@ test('a residual step that the lattice cannot keep within the bound is refused (
     const h = parseHead(chunksOf(bytes)[0].payload);
     const eps = h.maxError;
     assert.ok(h.residualStep * rho <= eps * (1 + 1e-12), path);
-    await assert.rejects(openVhma(withStep(bytes, h.residualStep * 1000), { draco }), refused(/residual step .* cannot keep the error bound/), path);
+    await assert.rejects(openVhma(withStep(bytes, h.residualStep * 1000), { draco }), refused(/residual step .* cannot keep the stated bound/), path);
     await assert.rejects(openVhma(withStep(bytes, (eps * 1.000001) / rho), { draco }), refused(/residual step/), path);
     // the largest step the bound allows opens (1.0 files decode it; 1.3 files' model check then differs)
     await openVhma(withStep(bytes, eps / rho), { draco });
@@ -177,10 +177,10 @@ test('a residual step that the lattice cannot keep within the bound is refused (
   const bytes = load('vectors/tube-residuals-delta.vhma');
   const eps = parseHead(chunksOf(bytes)[0].payload).maxError;
   await openVhma(withStep(bytes, eps / bcc), { draco });
-  await assert.rejects(openVhma(withStep(bytes, (eps / bcc) * 1.000001), { draco }), refused(/on the body-centred cubic lattice/));
+  await assert.rejects(openVhma(withStep(bytes, (eps / bcc) * 1.000001), { draco }), refused(/on the body-centred cubic lattice cannot keep/));
   const cubeBytes = load('vectors/tube-cube-lattice.vhma');
   const epsCube = parseHead(chunksOf(cubeBytes)[0].payload).maxError;
-  await assert.rejects(openVhma(withStep(cubeBytes, epsCube / bcc), { draco }), refused(/on the cube lattice/));
+  await assert.rejects(openVhma(withStep(cubeBytes, epsCube / bcc), { draco }), refused(/on the cube lattice cannot keep/));
 });
 
 test('zstd frames fill their declared length exactly (section 1)', () => {
@@ -189,15 +189,15 @@ test('zstd frames fill their declared length exactly (section 1)', () => {
   assert.deepEqual(Array.from(decompress(frame, 300, 't')), Array.from(content));
   assert.equal(frameLength(frame, 't'), frame.length);
   assert.equal(frameLength(rawFrame(content, true), 't'), frame.length + 4); // the content checksum counts
-  assert.throws(() => decompress(concat([frame, Uint8Array.of(0)]), 300, 't'), refused(/1 bytes after the zstd frame/));
-  assert.throws(() => decompress(concat([frame, rawFrame(new Uint8Array(0))]), 300, 't'), refused(/after the zstd frame/));
+  assert.throws(() => decompress(concat([frame, Uint8Array.of(0)]), 300, 't'), refused(/1 bytes after the compressed frame/));
+  assert.throws(() => decompress(concat([frame, rawFrame(new Uint8Array(0))]), 300, 't'), refused(/after the compressed frame/));
   const skippable = Uint8Array.of(0x50, 0x2a, 0x4d, 0x18, 0, 0, 0, 0);
-  assert.throws(() => decompress(concat([frame, skippable]), 300, 't'), refused(/after the zstd frame/));
+  assert.throws(() => decompress(concat([frame, skippable]), 300, 't'), refused(/after the compressed frame/));
   assert.throws(() => decompress(frame.subarray(0, frame.length - 1), 300, 't'), refused(/overruns/));
   // an RLE block's one byte of content
   const rle = Uint8Array.of(0x28, 0xb5, 0x2f, 0xfd, 0x20, 10, (10 << 3) | 0b011, 0, 0, 7);
   assert.deepEqual(Array.from(decompress(rle, 10, 't')), Array(10).fill(7));
-  assert.throws(() => decompress(concat([rle, Uint8Array.of(7)]), 10, 't'), refused(/after the zstd frame/));
+  assert.throws(() => decompress(concat([rle, Uint8Array.of(7)]), 10, 't'), refused(/after the compressed frame/));
 });
 
 test('a zstd frame followed by a byte inside its declared length is refused in a file', async () => {
@@ -211,7 +211,7 @@ test('a zstd frame followed by a byte inside its declared length is refused in a
   const padded = concat([cage.subarray(0, 9), u32(len + 1), cage.subarray(13, 13 + len), Uint8Array.of(0), cage.subarray(13 + len)]);
   const mutated = chunks.slice();
   mutated[ci] = { type: 'CAGE', payload: padded };
-  await assert.rejects(openVhma(build(bytes, mutated), { draco }), refused(/CAGE vertices: 1 bytes after the zstd frame/));
+  await assert.rejects(openVhma(build(bytes, mutated), { draco }), refused(/CAGE vertices: 1 bytes after the compressed frame/));
   // and an integer block whose zlen covers one byte more than its frame
   const fi = chunks.findIndex((c) => c.type === 'FGRP');
   const file = await openVhma(bytes, { draco });
@@ -220,7 +220,7 @@ test('a zstd frame followed by a byte inside its declared length is refused in a
   new DataView(block.buffer).setUint32(6, block.length - 10 + 1, true);
   mutated[ci] = chunks[ci];
   mutated[fi] = { type: 'FGRP', payload: concat([parts.prefix, block, Uint8Array.of(0), intBlock(parts.res), parts.check]) };
-  await assert.rejects(decodeAll(build(bytes, mutated)), refused(/coefficients: 1 bytes after the zstd frame/));
+  await assert.rejects(decodeAll(build(bytes, mutated)), refused(/coefficients: 1 bytes after the compressed frame/));
 });
 
 test('integer range: stored values and every partial running sum below 2^52 (section 1)', () => {
