@@ -180,27 +180,54 @@ def encode_rows(values: np.ndarray, neighbours=None, level: int = 19) -> bytes:
             + struct.pack("<I", total) + np.packbits(bits).tobytes())
 
 
-def _values(sym: np.ndarray, raw: np.ndarray, bit: int, total: int, what: str) -> tuple[np.ndarray, int]:
-    """Signed values of magnitude symbols ``sym``, their raw bits read from ``raw[bit:]``."""
-    out = sym.copy()
+#: per magnitude symbol: raw bits it owns (sign and low mantissa bits), whether it is an
+#: exponent class (s >= 8), and the value of its two leading bits (s < 8: the value itself)
+_SYMBOLS = np.arange(_MAX_ALPHABET, dtype=np.int64)
+_BIG = _SYMBOLS >= _DIRECT
+_EXPONENT = np.where(_BIG, (_SYMBOLS - _DIRECT) // 2 + 4, 0)
+_RAW_BITS = np.where(_SYMBOLS > 0, 1 + np.where(_BIG, _EXPONENT - 2, 0), 0)
+_TOP = np.where(_BIG, (np.int64(1) << np.maximum(_EXPONENT - 1, 0))
+                | (((_SYMBOLS - _DIRECT) & 1) << np.maximum(_EXPONENT - 2, 0)), _SYMBOLS)
+
+
+class _RawBits:
+    """A context block's raw bit stream, read as fields of up to 51 bits by one gather per call.
+
+    ``words[q]`` holds the 8 bytes from byte ``q`` on as a big-endian integer, so the field of ``n``
+    bits at bit ``k`` (most significant bit first) is ``(words[k >> 3] << (k & 7)) >> (64 - n)``.
+    """
+
+    def __init__(self, data: bytes, total: int) -> None:
+        padded = np.zeros(len(data) + 8, dtype=np.uint64)
+        padded[:len(data)] = np.frombuffer(data, dtype=np.uint8)
+        n = len(data) + 1
+        words = np.zeros(n, dtype=np.uint64)
+        for i in range(8):
+            words |= padded[i:i + n] << np.uint64(56 - 8 * i)
+        self.words = words
+        self.total = total
+
+    def fields(self, start: np.ndarray, nbits: np.ndarray) -> np.ndarray:
+        """The fields of ``nbits`` (1..51) bits starting at bits ``start``, as int64."""
+        w = self.words[start >> 3] << (start & 7).astype(np.uint64)
+        return (w >> (64 - nbits).astype(np.uint64)).astype(np.int64)
+
+
+def _values(sym: np.ndarray, raw: _RawBits, bit: int, what: str) -> tuple[np.ndarray, int]:
+    """Signed values of magnitude symbols ``sym``, their raw bits read from bit ``bit`` on."""
     nz = np.flatnonzero(sym)
     if not nz.size:
-        return out, bit
+        return sym.copy(), bit
     s = sym[nz]
-    big = s >= _DIRECT
-    e = np.where(big, (s - _DIRECT) // 2 + 4, 0)
-    nbits = 1 + np.where(big, e - 2, 0)  # the sign, then the mantissa below the top two bits
-    width = int(nbits.sum())
-    if bit + width > total:
+    nbits = _RAW_BITS[s]  # the sign, then the mantissa below the top two bits
+    ends = np.cumsum(nbits)
+    width = int(ends[-1])
+    if bit + width > raw.total:
         raise CorruptDataError(f"{what}: raw bits overrun their stream")
-    start = bit + np.cumsum(nbits) - nbits
-    field = raw[start]
-    for j in range(1, int(nbits.max())):  # bit j of every field that long, most significant first
-        has = np.flatnonzero(nbits > j)
-        field[has] = (field[has] << 1) | raw[start[has] + j]
+    field = raw.fields(bit + ends - nbits, nbits)
     low = nbits - 1
-    top = (np.int64(1) << np.maximum(e - 1, 0)) | (((s - _DIRECT) & 1) << np.maximum(e - 2, 0))
-    a = np.where(big, top | (field & ((np.int64(1) << low) - 1)), s)
+    a = np.where(_BIG[s], _TOP[s] | (field & ((np.int64(1) << low) - 1)), s)
+    out = np.zeros(sym.shape, dtype=np.int64)
     out[nz] = np.where((field >> low) == 1, -a, a)
     return out, bit + width
 
@@ -235,7 +262,7 @@ def decode_rows(block: bytes, n: int, c: int, neighbours, what: str) -> tuple[np
     if not (c == 1 and neighbours is None) and n > max_rows(4 * words.size + -(-total // 8)):
         raise CorruptDataError(f"{what}: {n} rows cannot be coded in {4 * words.size + -(-total // 8)} bytes "
                                f"(at most {max_rows(4 * words.size + -(-total // 8))})")
-    raw = np.unpackbits(np.frombuffer(r.take(-(-total // 8)), dtype=np.uint8))[:total].astype(np.int64)
+    raw = _RawBits(r.take(-(-total // 8)), total)
     try:
         decoder = constriction.stream.queue.RangeDecoder(words)
     except Exception as exc:  # noqa: BLE001 (any failure of the coder on hostile data)
@@ -251,18 +278,29 @@ def decode_rows(block: bytes, n: int, c: int, neighbours, what: str) -> tuple[np
         cls = int(np.searchsorted(_THRESHOLDS, scale[0], side="right"))  # no neighbours: the scale's
         sym = decode(n, constriction.stream.model.Categorical(probs[cls], perfect=False), n) if n else \
             np.zeros(0, dtype=np.int64)
-        out, bit = _values(sym, raw, 0, total, what)
+        out, bit = _values(sym, raw, 0, what)
         out = out.reshape(n, 1)
     else:
         model = constriction.stream.model.Categorical(perfect=False)
         out = np.zeros((n, c), dtype=np.int64)
         mag = np.zeros((n, c), dtype=np.int64)
-        counts = np.diff(ptr)
+        counts = np.diff(ptr).tolist()
+        starts = ptr.tolist()
+        # the class arithmetic of _classes, row by row: (0.7 * (A / k)) + (1 - 0.7) * scale
+        lone = probs[_classes(scale, np.zeros(c, dtype=np.int64), np.zeros((), dtype=np.int64))]
+        tail = (1.0 - _NEIGHBOUR_WEIGHT) * scale
         bit = 0
         for i in range(n):
-            cls = _classes(scale, mag[idx[ptr[i]:ptr[i + 1]]].sum(axis=0), counts[i])
-            out[i], bit = _values(decode(c, model, probs[cls]), raw, bit, total, what)
-            mag[i] = np.abs(out[i])
+            k = counts[i]
+            if k:
+                total_mag = mag[idx[starts[i]:starts[i] + k]].sum(axis=0).astype(np.float64)
+                row_probs = probs[np.searchsorted(_THRESHOLDS, _NEIGHBOUR_WEIGHT * (total_mag / k) + tail,
+                                                  side="right")]
+            else:
+                row_probs = lone
+            row, bit = _values(decode(c, model, row_probs), raw, bit, what)
+            out[i] = row
+            mag[i] = np.abs(row)
     if bit != total:
         raise CorruptDataError(f"{what}: {total - bit} raw bits left over")
     if not decoder.maybe_exhausted():
