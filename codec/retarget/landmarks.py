@@ -34,6 +34,14 @@ File formats read by :func:`load_landmarks` (by extension):
 * ``index_base`` (0 or 1) says how vertex indices count; ``inward`` chooses how surface vertices are
   moved inside (``"ray"``, the default, or ``"none"`` to use them as they are).
 
+**Limits.** A landmark set holds at most :data:`MAX_LANDMARK_PAIRS` pairs after segment sampling (10^4,
+``VHMA_MAX_LANDMARKS`` overrides it: an integer, ``0`` or ``none`` for no limit) and as many ``fixed``
+entries; a landmark file larger than :func:`max_file_bytes` (4 MiB at the default) or JSON nested more
+than 16 deep is refused before it is parsed. :meth:`Landmarks.validate` refuses, before any expensive
+work, vertex indices outside the shapes, all-zero weights and landmarks that coincide on one shape;
+:func:`warn_if_degenerate` warns (:class:`DegenerateLandmarksWarning`) when the landmarks of a side have
+fewer than 4 affinely independent points (one pair, all on one line, all in one plane).
+
 ``.cons`` (Sumner's marker files): a first line with the count, then ``source, target`` vertex index
 pairs, one per line. ``.yml``/``.yaml``: a ``markers`` list of ``"source:target"`` strings (the
 format of mickare/Deformation-Transfer-for-Triangle-Meshes). Both are 0-based unless told otherwise.
@@ -52,6 +60,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import re
+import reprlib
+import warnings
 from dataclasses import dataclass, field
 from os import PathLike
 from pathlib import Path
@@ -73,11 +85,77 @@ __all__ = [
     "shape_of",
     "move_inside",
     "propose_landmarks",
+    "MAX_LANDMARK_PAIRS",
+    "max_landmark_pairs",
+    "max_file_bytes",
+    "affine_rank",
+    "degeneracy",
+    "warn_if_degenerate",
+    "DegenerateLandmarksWarning",
 ]
 
 SCHEMA_VERSION = 1
+#: default cap on landmark pairs (after segment sampling) and on ``fixed`` entries (VHMA_MAX_LANDMARKS)
+MAX_LANDMARK_PAIRS = 10_000
+#: a landmark file may hold this many bytes per allowed pair, and at least 4 MiB
+_FILE_BYTES_PER_PAIR = 400
+_MIN_FILE_BYTES = 4 << 20
+_YAML_BYTES_PER_PAIR = 100
+_MIN_YAML_BYTES = 256 << 10
+#: the largest weight of a pair's Jacobian term (beyond it the synthesis matrix overflows)
+MAX_WEIGHT = 1e6
+#: JSON nesting deeper than this is refused before parsing (the schema itself needs 5 levels)
+_MAX_JSON_DEPTH = 16
+#: two landmarks closer than this fraction of their set's extent coincide
+_COINCIDE = 1e-9
+#: singular values of the centred landmarks below this fraction of the largest count as zero
+_RANK_TOLERANCE = 1e-6
 #: rays start this fraction of the shape diagonal inside the surface (to leave their own faces)
 _RAY_OFFSET = 1e-7
+
+
+class DegenerateLandmarksWarning(UserWarning):
+    """Landmarks with fewer than 4 affinely independent points on a shape (see :func:`warn_if_degenerate`)."""
+
+
+def max_landmark_pairs(environ=None) -> int | None:
+    """The landmark cap: ``VHMA_MAX_LANDMARKS`` (an integer; ``0`` or ``none``: no limit) or
+    :data:`MAX_LANDMARK_PAIRS`."""
+    text = (os.environ if environ is None else environ).get("VHMA_MAX_LANDMARKS")
+    if text is None or not text.strip():
+        return MAX_LANDMARK_PAIRS
+    if text.strip().lower() in ("0", "none"):
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        raise InvalidInputError(f"VHMA_MAX_LANDMARKS must be an integer, 0 or 'none', got {text!r}") from None
+    if value < 0:
+        raise InvalidInputError(f"VHMA_MAX_LANDMARKS must not be negative, got {value}")
+    return value
+
+
+def max_file_bytes(environ=None, kind: str = "json") -> int | None:
+    """The largest landmark file read (None: no limit): for JSON and ``.cons`` 400 bytes per allowed pair and
+    at least 4 MiB; for YAML marker lists (slower to parse) 100 bytes per marker and at least 256 KiB."""
+    cap = max_landmark_pairs(environ)
+    if cap is None:
+        return None
+    if kind in (".yml", ".yaml", "yaml"):
+        return max(_MIN_YAML_BYTES, _YAML_BYTES_PER_PAIR * cap)
+    return max(_MIN_FILE_BYTES, _FILE_BYTES_PER_PAIR * cap)
+
+
+def _check_total(count: int, where: str, what: str = "landmark pairs") -> None:
+    cap = max_landmark_pairs()
+    if cap is not None and count > cap:
+        raise InvalidInputError(f"{where}: {count} {what}, more than the limit of {cap} "
+                                "(VHMA_MAX_LANDMARKS raises it)")
+
+
+def _show(value) -> str:
+    """A short ``repr`` for error messages (bounded, however big or deep the value)."""
+    return reprlib.repr(value)
 
 
 # ---- shapes -------------------------------------------------------------------------------------
@@ -257,33 +335,39 @@ class Landmarks:
         unknown = set(doc) - {"version", "pairs", "segments", "anchor", "fixed", "index_base", "inward",
                               "comment", "description", "source", "target"}
         if unknown:
-            raise InvalidInputError(f"{where}: unknown key(s) {sorted(unknown)}")
+            raise InvalidInputError(f"{where}: unknown key(s) {_show(sorted(unknown))}")
         version = doc.get("version", SCHEMA_VERSION)
         if version != SCHEMA_VERSION:
-            raise InvalidInputError(f"{where}: unsupported landmark schema version {version!r}")
+            raise InvalidInputError(f"{where}: unsupported landmark schema version {_show(version)}")
         base = doc.get("index_base", 0)
         if base not in (0, 1):
-            raise InvalidInputError(f"{where}: index_base must be 0 or 1, got {base!r}")
+            raise InvalidInputError(f"{where}: index_base must be 0 or 1, got {_show(base)}")
         inward = doc.get("inward", "ray")
         if inward not in ("ray", "none"):
-            raise InvalidInputError(f"{where}: inward must be \"ray\" or \"none\", got {inward!r}")
+            raise InvalidInputError(f"{where}: inward must be \"ray\" or \"none\", got {_show(inward)}")
         raw_pairs = doc.get("pairs", [])
         raw_segments = doc.get("segments", [])
         if not isinstance(raw_pairs, list) or not isinstance(raw_segments, list):
             raise InvalidInputError(f"{where}: 'pairs' and 'segments' must be lists")
+        _check_total(len(raw_pairs) + len(raw_segments), where, "landmark pairs and segments")
         pairs = [_parse_pair(p, base, f"{where}: pairs[{i}]") for i, p in enumerate(raw_pairs)]
-        segments = [_parse_segment(s, f"{where}: segments[{i}]") for i, s in enumerate(raw_segments)]
+        segments, total = [], len(pairs)
+        for i, raw in enumerate(raw_segments):
+            segments.append(_parse_segment(raw, f"{where}: segments[{i}]"))
+            total += segments[-1].samples
+            _check_total(total, where, f"landmark pairs (with the samples of segments 0..{i})")
         lm = cls(pairs=pairs, segments=segments, inward=inward)
         total = lm.n_pairs
         if total == 0:
             raise InvalidInputError(f"{where}: no landmark pairs (need 'pairs' or 'segments')")
         anchor = doc.get("anchor", 0)
         if isinstance(anchor, bool) or not isinstance(anchor, int) or not 0 <= anchor < total:
-            raise InvalidInputError(f"{where}: anchor must be a pair index in 0..{total - 1}, got {anchor!r}")
+            raise InvalidInputError(f"{where}: anchor must be a pair index in 0..{total - 1}, got {_show(anchor)}")
         lm.anchor = anchor
         raw_fixed = doc.get("fixed", [])
         if not isinstance(raw_fixed, list):
             raise InvalidInputError(f"{where}: 'fixed' must be a list")
+        _check_total(len(raw_fixed), where, "'fixed' entries")
         lm.fixed = [_parse_fixed(f, base, total, f"{where}: fixed[{i}]") for i, f in enumerate(raw_fixed)]
         return lm
 
@@ -293,6 +377,7 @@ class Landmarks:
         arr = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
         if arr.size == 0:
             raise InvalidInputError("no marker pairs")
+        _check_total(arr.shape[0], "markers", "marker pairs")
         if (arr < 0).any():
             raise InvalidInputError(f"marker pair {int(np.flatnonzero((arr < 0).any(1))[0])} has a negative index")
         lm = cls(pairs=[LandmarkPair(int(s), int(t), None if names is None else names[i])
@@ -354,6 +439,58 @@ class Landmarks:
 
         with atomic_write(Path(path)) as fh:
             fh.write((json.dumps(self.to_dict(), indent=1) + "\n").encode())
+
+    # -- checks -----------------------------------------------------------------------------------
+    def validate(self, source_shape, target_shape) -> None:
+        """Refuse landmarks that cannot make a transfer, cheaply and before any expensive work.
+
+        Checks the totals (:func:`max_landmark_pairs`), that some weight is positive, that every
+        vertex index (pairs and ``fixed``) lies on its shape, and that no two landmarks of a side
+        coincide (as given: surface vertices before they are moved inside). Affine degeneracy is only
+        warned about, on the resolved points (:func:`warn_if_degenerate`).
+
+        Raises
+        ------
+        InvalidInputError
+            Naming the first offending landmark and the reason.
+        """
+        total = self.n_pairs
+        if total == 0:
+            raise InvalidInputError("landmarks: no landmark pairs")
+        _check_total(total, "landmarks")
+        _check_total(len(self.fixed), "landmarks", "'fixed' entries")
+        if not 0 <= self.anchor < total:
+            raise InvalidInputError(f"landmarks: anchor {self.anchor} is not a pair index (0..{total - 1})")
+        weights = [p.weight for p in self.pairs] + [s.weight for s in self.segments]
+        if not any(w > 0 for w in weights):
+            raise InvalidInputError(
+                f"landmarks: all {total} landmark weights are 0 (at least one pair needs a positive weight)")
+        src, tgt = shape_of(source_shape), shape_of(target_shape)
+        names = [p.name or f"pair {i}" for i, p in enumerate(self.pairs)]
+        for j, seg in enumerate(self.segments):
+            names += [f"{seg.name or f'segment {j}'} sample {t}" for t in range(seg.samples)]
+        for side, shape in (("source", src), ("target", tgt)):
+            n_points = shape.points.shape[0]
+            rows = []
+            for i, p in enumerate(self.pairs):
+                value = getattr(p, side)
+                if isinstance(value, (int, np.integer)):
+                    if not 0 <= value < n_points:
+                        raise InvalidInputError(
+                            f"landmark {names[i]}: {side} vertex {int(value)} is out of range "
+                            f"(the {side} shape has {n_points} points)")
+                    rows.append(shape.points[int(value)])
+                else:
+                    rows.append(np.asarray(value, dtype=np.float64))
+            for seg in self.segments:
+                rows.extend(seg.sample()[0 if side == "source" else 1])
+            _refuse_coinciding(np.asarray(rows, dtype=np.float64).reshape(-1, 3), side, names)
+        for f in self.fixed:
+            if isinstance(f, tuple) and f[0] == "vertex" and not 0 <= f[1] < tgt.points.shape[0]:
+                raise InvalidInputError(f"fixed target vertex {f[1]} is out of range "
+                                        f"(the target shape has {tgt.points.shape[0]} points)")
+            if isinstance(f, int) and not 0 <= f < total:
+                raise InvalidInputError(f"fixed landmark {f} is not a pair index (0..{total - 1})")
 
     # -- resolution -----------------------------------------------------------------------------
     def resolve(self, source_shape, target_shape) -> ResolvedLandmarks:
@@ -426,19 +563,84 @@ class Landmarks:
         )
 
 
+def _refuse_coinciding(points: np.ndarray, side: str, names=None) -> None:
+    """Raise naming the first two of ``points`` that coincide (closer than 1e-9 of the set's extent)."""
+    if points.shape[0] < 2:
+        return
+    from scipy.spatial import cKDTree
+
+    extent = float(np.linalg.norm(np.ptp(points, axis=0))) or 1.0
+    close = cKDTree(points).query_pairs(_COINCIDE * extent, output_type="ndarray")
+    if close.size:
+        i, j = (int(v) for v in close[np.lexsort((close[:, 1], close[:, 0]))[0]])
+
+        def label(k):
+            name = names[k] if names is not None and k < len(names) else None
+            return f"{k} ({name})" if name and name != f"pair {k}" else f"{k}"
+        count = np.unique(close).size
+        more = f"; {count} landmarks coincide with another" if count > 2 else ""
+        raise InvalidInputError(f"degenerate landmarks: {side} landmarks {label(i)} and {label(j)} coincide "
+                                f"(each pair needs its own point on both shapes{more})")
+
+
+def affine_rank(points, rtol: float = _RANK_TOLERANCE) -> int:
+    """The dimension of the affine hull of ``points`` (k, 3): 0 (one point), 1 (a line), 2 (a plane) or 3.
+
+    Singular values of the centred points below ``rtol`` times the largest count as zero.
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if P.shape[0] < 2:
+        return 0
+    s = np.linalg.svd(P - P.mean(0), compute_uv=False)
+    if not np.isfinite(s).all() or s[0] == 0:
+        return 0
+    return int((s > rtol * s[0]).sum())
+
+
+_HULL = {0: "are a single point", 1: "lie on one line", 2: "lie in one plane"}
+
+
+def degeneracy(source, target) -> str | None:
+    """Why landmark sets ``source`` and ``target`` (k, 3) have fewer than 4 affinely independent points
+    on a side, or None."""
+    k = np.asarray(source).reshape(-1, 3).shape[0]
+    ranks = {side: affine_rank(pts) for side, pts in (("source", source), ("target", target))}
+    low = {side: r for side, r in ranks.items() if r < 3}
+    if not low:
+        return None
+    if k == 1:
+        what = "only 1 landmark pair"
+    elif len(set(low.values())) == 1:
+        sides = " and ".join(low)
+        what = f"the {k} {sides} landmarks {_HULL[next(iter(low.values()))]}"
+    else:
+        what = " and ".join(f"the {k} {side} landmarks {_HULL[r]}" for side, r in low.items())
+    advice = {0: "add pairs", 1: "add pairs off that line", 2: "add pairs off that plane"}[min(low.values())]
+    return (f"{what} (fewer than 4 affinely independent points): away from them the transfer is set by the "
+            f"smoothness term alone; {advice} unless this is meant (a limb's medial axis)")
+
+
+def warn_if_degenerate(source, target, stacklevel: int = 2) -> str | None:
+    """Warn (:class:`DegenerateLandmarksWarning`) when :func:`degeneracy` finds a reason; returns it."""
+    reason = degeneracy(source, target)
+    if reason is not None:
+        warnings.warn(f"degenerate landmarks: {reason}", DegenerateLandmarksWarning, stacklevel=stacklevel + 1)
+    return reason
+
+
 def _point(value, where: str) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InvalidInputError(f"{where} must be 3 numbers, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise InvalidInputError(f"{where} must be 3 numbers, got {_show(value)}") from None
     if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        raise InvalidInputError(f"{where} must be 3 finite numbers, got {value!r}")
+        raise InvalidInputError(f"{where} must be 3 finite numbers, got {_show(value)}")
     return arr
 
 
 def _index(value, base: int, where: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise InvalidInputError(f"{where} must be an integer vertex index, got {value!r}")
+        raise InvalidInputError(f"{where} must be an integer vertex index, got {_show(value)}")
     if value - base < 0:
         raise InvalidInputError(f"{where} = {value} is below index_base {base}")
     return value - base
@@ -449,7 +651,7 @@ def _parse_pair(p, base: int, where: str) -> LandmarkPair:
         raise InvalidInputError(f"{where} must be an object")
     unknown = set(p) - {"source", "target", "source_vertex", "target_vertex", "name", "weight"}
     if unknown:
-        raise InvalidInputError(f"{where}: unknown key(s) {sorted(unknown)}")
+        raise InvalidInputError(f"{where}: unknown key(s) {_show(sorted(unknown))}")
     sides = []
     for side in ("source", "target"):
         has_pt, has_v = side in p, f"{side}_vertex" in p
@@ -469,8 +671,12 @@ def _name(d: dict, where: str) -> str | None:
 
 def _weight(d: dict, where: str) -> float:
     w = d.get("weight", 1.0)
-    if isinstance(w, bool) or not isinstance(w, (int, float)) or not math.isfinite(w) or w < 0:
-        raise InvalidInputError(f"{where}.weight must be a non-negative number, got {w!r}")
+    try:
+        ok = not isinstance(w, bool) and isinstance(w, (int, float)) and 0 <= w <= MAX_WEIGHT
+    except OverflowError:  # an integer beyond float range
+        ok = False
+    if not ok:
+        raise InvalidInputError(f"{where}.weight must be a non-negative number up to {MAX_WEIGHT:g}, got {_show(w)}")
     return float(w)
 
 
@@ -479,7 +685,7 @@ def _parse_segment(s, where: str) -> Segment:
         raise InvalidInputError(f"{where} must be an object")
     unknown = set(s) - {"source", "target", "samples", "name", "weight"}
     if unknown:
-        raise InvalidInputError(f"{where}: unknown key(s) {sorted(unknown)}")
+        raise InvalidInputError(f"{where}: unknown key(s) {_show(sorted(unknown))}")
     ends = []
     for side in ("source", "target"):
         if side not in s:
@@ -490,7 +696,7 @@ def _parse_segment(s, where: str) -> Segment:
         ends.append(np.stack([_point(v[0], f"{where}.{side}[0]"), _point(v[1], f"{where}.{side}[1]")]))
     n = s.get("samples", 4)
     if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 10_000:
-        raise InvalidInputError(f"{where}.samples must be an integer in 1..10000, got {n!r}")
+        raise InvalidInputError(f"{where}.samples must be an integer in 1..10000, got {_show(n)}")
     return Segment(ends[0], ends[1], n, _name(s, where), _weight(s, where))
 
 
@@ -505,13 +711,25 @@ def _parse_fixed(f, base: int, total: int, where: str):
             return ("vertex", _index(f["target_vertex"], base, f"{where}.target_vertex"))
         else:
             raise InvalidInputError(f"{where} must be a pair index, {{'pair': i}}, {{'target': [x, y, z]}} "
-                                    f"or {{'target_vertex': j}}, got {f!r}")
+                                    f"or {{'target_vertex': j}}, got {_show(f)}")
     if isinstance(f, bool) or not isinstance(f, int) or not 0 <= f < total:
-        raise InvalidInputError(f"{where} must be a pair index in 0..{total - 1}, got {f!r}")
+        raise InvalidInputError(f"{where} must be a pair index in 0..{total - 1}, got {_show(f)}")
     return int(f)
 
 
 # ---- readers ------------------------------------------------------------------------------------
+
+_JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+
+
+def _json_depth(text: str) -> int:
+    """The deepest bracket nesting of JSON ``text`` (brackets inside strings ignored), without parsing it."""
+    if "[" not in text and "{" not in text:
+        return 0
+    raw = np.frombuffer(_JSON_STRING.sub("", text).encode("utf-8", "replace"), np.uint8)
+    step = (raw == ord("[")).astype(np.int32) + (raw == ord("{")) - (raw == ord("]")) - (raw == ord("}"))
+    return int(np.cumsum(step).max(initial=0))
+
 
 
 def _read_cons(text: str, base: int, where: str) -> Landmarks:
@@ -521,16 +739,19 @@ def _read_cons(text: str, base: int, where: str) -> Landmarks:
     try:
         count = int(lines[0])
     except ValueError:
-        raise InvalidInputError(f"{where}: the first line must be the marker count, got {lines[0]!r}") from None
+        raise InvalidInputError(f"{where}: the first line must be the marker count, got {_show(lines[0])}") from None
+    _check_total(max(count, len(lines) - 1), where, "markers")
     pairs = []
     for n, ln in enumerate(lines[1:], start=2):
         parts = ln.replace(",", " ").split()
         if len(parts) != 2:
-            raise InvalidInputError(f"{where}: line {n} must be 'source, target', got {ln!r}")
+            raise InvalidInputError(f"{where}: line {n} must be 'source, target', got {_show(ln)}")
         try:
             pairs.append((int(parts[0]) - base, int(parts[1]) - base))
         except ValueError:
-            raise InvalidInputError(f"{where}: line {n} holds a non-integer index: {ln!r}") from None
+            raise InvalidInputError(f"{where}: line {n} holds a non-integer index: {_show(ln)}") from None
+        if not all(abs(v) < 1 << 62 for v in pairs[-1]):
+            raise InvalidInputError(f"{where}: line {n} holds an index beyond any mesh: {_show(ln)}")
     if count != len(pairs):
         raise InvalidInputError(f"{where}: declares {count} markers but holds {len(pairs)}")
     return Landmarks.from_vertex_pairs(pairs)
@@ -539,21 +760,35 @@ def _read_cons(text: str, base: int, where: str) -> Landmarks:
 def _read_yaml(text: str, base: int, where: str) -> Landmarks:
     import yaml
 
+    cap = max_landmark_pairs()
+    items = text.count(",") + text.count("\n")  # at least one separator per marker
+    if cap is not None and items > 2 * cap + 64:
+        raise InvalidInputError(f"{where}: {items} lines or list items, more than the {cap} markers allowed "
+                                "(VHMA_MAX_LANDMARKS raises it)")
     try:
-        doc = yaml.safe_load(text)
+        # libyaml when PyYAML has it (ten times faster, and it bounds nesting itself)
+        doc = yaml.load(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     except yaml.YAMLError as exc:
         raise InvalidInputError(f"{where}: not valid YAML: {str(exc).splitlines()[0]}") from None
+    except RecursionError:
+        raise InvalidInputError(f"{where}: YAML nested too deeply for a marker list") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("markers"), list):
         raise InvalidInputError(f"{where}: expected a 'markers' list of \"source:target\" strings")
+    _check_total(len(doc["markers"]), where, "markers")
     pairs = []
     for i, m in enumerate(doc["markers"]):
-        parts = str(m).split(":")
+        if not isinstance(m, str):  # (str() of an aliased YAML structure could be enormous)
+            raise InvalidInputError(f"{where}: markers[{i}] must be a quoted \"source:target\" string, "
+                                    f"got {_show(m)}")
+        parts = m.split(":")
         try:
             if len(parts) != 2:
                 raise ValueError
             pairs.append((int(parts[0]) - base, int(parts[1]) - base))
+            if not all(abs(v) < 1 << 62 for v in pairs[-1]):
+                raise ValueError
         except ValueError:
-            raise InvalidInputError(f"{where}: markers[{i}] must be \"source:target\", got {m!r}") from None
+            raise InvalidInputError(f"{where}: markers[{i}] must be \"source:target\", got {_show(m)}") from None
     return Landmarks.from_vertex_pairs(pairs)
 
 
@@ -574,7 +809,13 @@ def load_landmarks(path: str | PathLike, index_base: int | None = None) -> Landm
     path = Path(path)
     if not path.is_file():
         raise InvalidInputError(f"landmark file not found: {path}")
+    limit = max_file_bytes(kind=path.suffix.lower())
     try:
+        size = path.stat().st_size
+        if limit is not None and size > limit:
+            raise InvalidInputError(
+                f"{path}: landmark file of {size} bytes, more than the limit of {limit} "
+                f"({max_landmark_pairs()} pairs; VHMA_MAX_LANDMARKS raises it)")
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise InvalidInputError(f"cannot read landmark file {path}: {exc}") from None
@@ -588,10 +829,14 @@ def load_landmarks(path: str | PathLike, index_base: int | None = None) -> Landm
         return _read_yaml(text, base, str(path))
     if ext != ".json":
         raise InvalidInputError(f"unknown landmark file type '{ext}' (use .json, .cons, .yml)")
+    depth = _json_depth(text)
+    if depth > _MAX_JSON_DEPTH:
+        raise InvalidInputError(f"{path}: JSON nested {depth} deep; a landmark file needs at most "
+                                f"{_MAX_JSON_DEPTH} levels")
     try:
         doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InvalidInputError(f"{path}: not valid JSON: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, or an integer of over 4300 digits
+        raise InvalidInputError(f"{path}: not valid JSON: {' '.join(str(exc).split())[:200]}") from None
     if index_base is not None and isinstance(doc, dict):
         doc = {**doc, "index_base": index_base}
     return Landmarks.from_dict(doc, where=str(path))

@@ -64,7 +64,14 @@ from vhma.encoder.pipeline import encode_coefficients
 from vhma.errors import InvalidInputError, OutsideCageError, UsageError
 from vhma.io.registry import load_sequence, save_sequence
 from vhma.retarget.contacts import contact_constraints
-from vhma.retarget.landmarks import Landmarks, _first_hit, load_landmarks, shape_of
+from vhma.retarget.landmarks import (
+    Landmarks,
+    _first_hit,
+    _refuse_coinciding,
+    load_landmarks,
+    shape_of,
+    warn_if_degenerate,
+)
 from vhma.sequence import Sequence
 
 __all__ = [
@@ -86,6 +93,8 @@ DEFAULT_SAMPLES = 1500
 DEFAULT_SAMPLE_CLEARANCE = 0.2
 #: landmarks must keep this fraction of the cage diagonal away from the cage ("strictly inside")
 LANDMARK_CLEARANCE = 1e-6
+#: positional constraints whose Schur complement is worse conditioned than this are dependent
+_MAX_CONSTRAINT_CONDITION = 1e12
 #: Hessian samples evaluated per chunk (bounds the (chunk, a, 3, 3) temporary)
 _HESSIAN_CHUNK = 128
 
@@ -365,16 +374,25 @@ class TransferOperator:
                 raise InvalidInputError(f"fixed landmark {i} is not a pair index (0..{k - 1})")
         follow = list(dict.fromkeys(follow))
         pinned = np.zeros((0, 3)) if pinned is None else np.asarray(pinned, dtype=np.float64).reshape(-1, 3)
+        if not np.isfinite(pinned).all():
+            raise InvalidInputError("pinned target points hold non-finite coordinates")
         for side, pts in (("source", q), ("target", r)):
-            if k > 1:
-                from scipy.spatial import cKDTree
+            _refuse_coinciding(pts, side, names)
+        constrained = np.vstack([r[follow], pinned])
+        if constrained.shape[0] > 1:
+            from scipy.spatial import cKDTree
 
-                close = cKDTree(pts).query_pairs(1e-9 * float(np.linalg.norm(np.ptp(pts, axis=0)) or 1.0))
-                if close:
-                    i, j = sorted(min(close))
-                    raise InvalidInputError(
-                        f"degenerate landmarks: {side} landmarks {i} and {j} coincide "
-                        "(each pair needs its own point on both shapes)")
+            extent = float(np.linalg.norm(np.ptp(constrained, axis=0))) or 1.0
+            close = cKDTree(constrained).query_pairs(1e-9 * extent)
+            if close:
+                def label(c: int) -> str:
+                    if c < len(follow):
+                        return f"the anchor (pair {follow[c]})" if c == 0 else f"fixed pair {follow[c]}"
+                    return f"pinned point {c - len(follow)}"
+                i, j = sorted(min(close))
+                raise InvalidInputError(
+                    f"degenerate constraints: {label(i)} and {label(j)} hold the same target point "
+                    "(the anchor, the fixed pairs and the pinned points need distinct points)")
         w = np.ones(k) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
         if w.shape != (k,) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
             raise InvalidInputError("landmark weights must be k non-negative numbers, not all zero")
@@ -384,6 +402,11 @@ class TransferOperator:
         self.source_basis = source_basis or HarmonicBasis(source_cage)
         self.target_basis = target_basis or HarmonicBasis(target_cage)
         bs, bt = self.source_basis, self.target_basis
+        if constrained.shape[0] > bt.n_functions:
+            raise InvalidInputError(
+                f"{constrained.shape[0]} positional constraints (the anchor, {len(follow) - 1} fixed pairs, "
+                f"{pinned.shape[0]} pinned points) for a target cage of {bt.n_functions} basis functions: "
+                f"give at most {bt.n_functions}")
         check_inside(bs, q, "source landmark", names)
         check_inside(bt, r, "target landmark", names)
         check_inside(bt, pinned, "pinned target point")
@@ -441,6 +464,10 @@ class TransferOperator:
         Y_lin = np.zeros((C.shape[1], a_S))
         Y_lin[:p_follow] = scale * bs.values(q[follow])
         y_const = np.vstack([r[follow] - scale * q[follow], pinned])  # (p, 3)
+        if not np.isfinite(Schur).all() or np.linalg.cond(Schur) > _MAX_CONSTRAINT_CONDITION:
+            raise InvalidInputError(
+                "the positional constraints (the anchor, fixed pairs, pinned points) are nearly dependent on "
+                "the target cage: use fewer of them, farther apart")
         S_inv = np.linalg.inv(Schur)
         self.T = X - Z @ (S_inv @ (C.T @ X - Y_lin))
         self.c = Z @ (S_inv @ y_const)
@@ -645,15 +672,19 @@ def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothn
 
     t0 = time.perf_counter()
     source_path = Path(source_path)
-    src = open_vhma(source_path)
-    tgt = _load_target(target)
-    if isinstance(landmarks, (str, PathLike)):
+    if isinstance(landmarks, (str, PathLike)):  # a malformed or oversized file is refused first
         lm_path = str(landmarks)
         landmarks = load_landmarks(landmarks)
     elif isinstance(landmarks, Landmarks):
         lm_path = None
     else:
         raise UsageError("landmarks must be a path or a vhma.Landmarks")
+    src = open_vhma(source_path)
+    tgt = _load_target(target)
+    src_shape = shape_of(src)
+    tgt_shape = shape_of(tgt)
+    # totals, indices, weights, coinciding landmarks: refused before the cage and the bases cost anything
+    landmarks.validate(src_shape, tgt_shape)
     if target_cage is None:
         cage_T = choose_cage(tgt, target_cage_faces).cage
     elif isinstance(target_cage, Cage):
@@ -661,8 +692,6 @@ def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothn
     else:
         cage_T = Cage.load(target_cage)
 
-    src_shape = shape_of(src)
-    tgt_shape = shape_of(tgt)
     op = operator_from_landmarks(
         landmarks, src.cage, cage_T, src_shape, tgt_shape,
         smoothness=smoothness, n_samples=n_samples, anchor_scale=anchor_scale, regularization=regularization,
@@ -729,9 +758,14 @@ def operator_from_landmarks(
     """Resolve :class:`~vhma.retarget.landmarks.Landmarks` on the two shapes and build the operator.
 
     ``source_shape`` / ``target_shape`` are :class:`~vhma.retarget.landmarks.Shape` (reference points and
-    surface triangles); ``options`` go to :class:`TransferOperator`.
+    surface triangles); ``options`` go to :class:`TransferOperator`. The landmarks are validated first
+    (:meth:`~vhma.retarget.landmarks.Landmarks.validate`); resolved landmarks with fewer than 4 affinely
+    independent points on a side are warned about
+    (:class:`~vhma.retarget.landmarks.DegenerateLandmarksWarning`).
     """
+    landmarks.validate(source_shape, target_shape)
     resolved = landmarks.resolve(source_shape, target_shape)
+    warn_if_degenerate(resolved.source, resolved.target, stacklevel=2)
     return TransferOperator(
         source_cage,
         target_cage,
