@@ -154,6 +154,17 @@ def test_decode_loads_no_encoder_and_no_heavy_library_but_draco():
                                                    "vhma.retarget"))}
 
 
+def test_cli_decode_to_npz_loads_no_encoder_and_no_heavy_library_but_draco(tmp_path):
+    vector = VECTORS / "sphere-draco-mesh.vhma"
+    out = tmp_path / "frames.npz"
+    loaded = _loaded_after(f"from vhma.cli.main import main\nmain(['decode', {str(vector)!r}, '-o', {str(out)!r}])")
+    assert _heavy(loaded) <= {"DracoPy"}
+    # (the CLI's encode options, a light dataclass, are loaded to register the sub-command)
+    assert not {m for m in loaded if m.startswith(("vhma.encoder.pipeline", "vhma.encoder.search",
+                                                   "vhma.encoder.quantize", "vhma.encoder.reference",
+                                                   "vhma.cage.generate", "vhma.retarget"))}
+
+
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("wheel")

@@ -9,7 +9,6 @@ from __future__ import annotations
 from os import PathLike
 
 from vhma.decode import open as open_vhma
-from vhma.encoder.pipeline import encode
 from vhma.sequence import Sequence
 
 __all__ = ["read_vhma", "write_vhma"]
@@ -29,6 +28,9 @@ def read_vhma(path: str | PathLike, reference=None, frames: tuple[int, int] | No
 
 def write_vhma(seq: Sequence, path: str | PathLike, **options) -> None:
     """Encode ``seq`` to ``path`` with :func:`vhma.encode` (options such as ``max_error=``, ``cage=``)."""
+    # imported here: the registry loads this module to list formats, and a decode must not load
+    # the encoder (scipy and the search) to write a .npz
+    from vhma.encoder.pipeline import encode
 
     encode(seq, path, **options)
 
