@@ -65,15 +65,24 @@ def predict_residuals(values: np.ndarray, neighbours) -> np.ndarray:
     return values - _predictions(values, neighbours)
 
 
+#: rows restored between two range checks of :func:`unpredict` (1024 * 2^52 < 2^63)
+_CHECK_ROWS = 1024
+
+
 def unpredict(residuals: np.ndarray, neighbours, what: str) -> np.ndarray:
     """Inverse of :func:`predict_residuals`, point by point (each needs its earlier neighbours)."""
     ptr, idx = neighbours
     out = np.array(residuals, dtype=np.int64)
+    starts = ptr.tolist()
+    # each restored row is at most its neighbours' largest magnitude plus a stored value (< 2^52),
+    # so rows checked every _CHECK_ROWS rows stay far inside int64 in between
+    checked = 0
     for i in range(out.shape[0]):
-        a, b = ptr[i], ptr[i + 1]
+        a, b = starts[i], starts[i + 1]
         if b > a:
-            row = out[i] + np.floor_divide(out[idx[a:b]].sum(axis=0), b - a)
-            if np.abs(row).max(initial=0) >= 2**52:
+            out[i] += out[idx[a:b]].sum(axis=0) // (b - a)
+        if i + 1 - checked == _CHECK_ROWS or i + 1 == out.shape[0]:
+            if np.abs(out[checked:i + 1]).max(initial=0) >= 2**52:
                 raise CorruptDataError(f"{what}: predicted values beyond 2^52")
-            out[i] = row
+            checked = i + 1
     return out
