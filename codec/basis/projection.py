@@ -56,10 +56,16 @@ class Projector:
     regularization : float
         Relative Tikhonov parameter; 0 gives the plain least-squares fit (singular values below
         1e-12 of the largest are then dropped).
+    solver : str
+        ``svd`` (one SVD of the column-scaled basis matrix) or ``gram`` (Cholesky of its regularised
+        normal equations; needs ``regularization > 0``).
+    gram : ndarray, shape (a, a), optional
+        ``Phi^T Phi`` where the caller has it (the ``gram`` solver then skips that product).
     """
 
     def __init__(self, Phi: np.ndarray, reference: np.ndarray, affine_coefficients,
-                 regularization: float = DEFAULT_REGULARIZATION, solver: str = "svd") -> None:
+                 regularization: float = DEFAULT_REGULARIZATION, solver: str = "svd",
+                 gram: np.ndarray | None = None) -> None:
         Phi = np.asarray(Phi, dtype=np.float64)
         if not regularization >= 0:
             raise ValueError("regularization must be non-negative")
@@ -74,7 +80,7 @@ class Projector:
             # the same Tikhonov filter from the normal equations: (A^T A + mu I)^-1 A^T, A = Phi D;
             # mu bounds their condition number by 1 / regularization^2, so Cholesky is accurate
             A = Phi * scale
-            gram = A.T @ A
+            gram = A.T @ A if gram is None else gram * np.outer(scale, scale)
             top = _largest_eigenvalue(gram)
             s = None  # the condition number is not computed (it would cost the SVD this solver avoids)
             mu = regularization**2 * top

@@ -25,7 +25,13 @@ from vhma.basis.projection import DEFAULT_REGULARIZATION, Projector
 from vhma.cage.cage import Cage
 from vhma.cage.policy import choose_cage
 from vhma.encoder.options import DEFAULT_EFFORT, MAX_EFFORT, EncodeOptions
-from vhma.encoder.quantize import ResidualModelFitter, bcc_quantize, fit_low_rank, quantize_error_feedback
+from vhma.encoder.quantize import (
+    ErrorFeedback,
+    ResidualModelFitter,
+    bcc_quantize,
+    fit_low_rank,
+    quantize_error_feedback,
+)
 from vhma.encoder.reference import draco_edgebreaker, encode_reference, float32_holds
 from vhma.encoder.search import entropy_bytes, estimate_residual_bytes, search_residual_model_modelled
 from vhma.errors import CorruptDataError, InvalidInputError, OutsideCageError
@@ -77,6 +83,8 @@ def default_cage_faces(n_points: int) -> int:
 #: coefficient steps tried, as fractions of the error bound (with residuals); the smallest file wins.
 #: (``vhma bench rd`` reports which one each sequence and bound chooses)
 COEFFICIENT_STEP_RATIOS = (0.25, 0.5)
+#: functions per run of the blocked error-feedback updates below the exhaustive level
+_FEEDBACK_BLOCK = 128
 #: coefficient step as a fraction of the bbox diagonal (without residuals)
 COEFFICIENT_STEP_NO_RESIDUALS = 2e-5
 #: frames from which the rest-pose candidate (no harmonic motion, all in the residual model) is tried
@@ -504,6 +512,8 @@ class _Prepared:
     external_reference: bool
     timings: dict
     t_start: float
+    #: ``Phi^T Phi`` below the exhaustive level (None at level 9)
+    gram: np.ndarray | None = None
 
 
 @dataclass
@@ -555,11 +565,14 @@ def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: d
     t = _timed(timings, "basis", t)
 
     # analysis
-    projector = Projector(Phi, reference, basis.affine_coefficients, options.regularization, policy.analysis)
+    # below the exhaustive level one Gram matrix serves the analysis and every error-feedback rounding
+    gram = None if policy.exhaustive else Phi.T @ Phi
+    projector = Projector(Phi, reference, basis.affine_coefficients, options.regularization, policy.analysis,
+                          gram=gram)
     W = projector.solve_frames(seq.frames)
     _timed(timings, "analysis", t)
     prep = _Prepared(seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
-                     G, diagonal, cage_chunk, provenance, options.external_reference, timings, t_start)
+                     G, diagonal, cage_chunk, provenance, options.external_reference, timings, t_start, gram)
     return prep, point_order
 
 
@@ -885,12 +898,19 @@ def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: 
     candidates: list[_Candidate] = []
     Phi_steps = Phi * steps[:, 0]
     model_choice = options.coefficient_model
+    if prep.gram is None:  # the exhaustive level: each rounding as it always was
+        feedback, block = None, None
+    else:  # one factorisation of the step-scaled Gram matrix for both roundings, blocked updates
+        feedback, block = ErrorFeedback(prep.gram * (steps @ steps.T)), _FEEDBACK_BLOCK
     if model_choice == "direct" or (model_choice == "auto" and "direct" in policy.models):
-        flat = quantize_error_feedback(Z.transpose(1, 0, 2).reshape(a, -1), Phi_steps)
+        if feedback is None:
+            flat = quantize_error_feedback(Z.transpose(1, 0, 2).reshape(a, -1), Phi_steps)
+        else:
+            flat = feedback.quantize(Z.transpose(1, 0, 2).reshape(a, -1), block)
         k = flat.reshape(a, F, 3).transpose(1, 0, 2)
         candidates.append(_Candidate("direct", W_id + k * steps, k, None, 0.0))
     if model_choice == "low-rank" or (model_choice == "auto" and "low-rank" in policy.models):
-        fitted = fit_low_rank(Z, Phi_steps, blas=not policy.exhaustive)
+        fitted = fit_low_rank(Z, Phi_steps, blas=not policy.exhaustive, feedback=feedback, block=block)
         if fitted is not None:
             model, weights = fitted
             W_lr = W_id + model.reconstruct(weights) * steps

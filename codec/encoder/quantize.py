@@ -24,10 +24,11 @@ import numpy as np
 from vhma.format.coefficients import LowRankModel
 from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, ResidualModel
 
-__all__ = ["fit_low_rank", "quantize_error_feedback", "bcc_quantize", "ResidualModelFitter"]
+__all__ = ["fit_low_rank", "quantize_error_feedback", "ErrorFeedback", "bcc_quantize", "ResidualModelFitter"]
 
 def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: float = 0.25,
-                 max_rank: int = 64, blas: bool = False) -> tuple[LowRankModel, np.ndarray] | None:
+                 max_rank: int = 64, blas: bool = False, feedback: ErrorFeedback | None = None,
+                 block: int | None = None) -> tuple[LowRankModel, np.ndarray] | None:
     """Fit the low-rank model to step-unit coefficients ``Z`` (F, a, 3).
 
     The rank is the smallest whose discarded energy is at most ``discard`` times the energy of plain
@@ -36,6 +37,8 @@ def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: fl
     the coefficients. Returns ``(model, integer weights (F, r))``, or None when a low-rank model
     cannot pay off (rank would not be below the frame count). ``blas`` evaluates the position-space
     products as matrix products (faster; rounding may differ in the last bits from the default).
+    ``feedback`` (the :class:`ErrorFeedback` of ``Phi_steps``, where already made) and ``block`` are
+    passed to the basis rounding.
     """
     F = Z.shape[0]
     shape = Z.shape[1:]
@@ -56,7 +59,8 @@ def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: fl
     scaled = (Vt[:rank] * peak[:, None]).reshape((rank,) + shape)  # (r, a, 3)
     if Phi_steps is not None:
         a = shape[0]
-        flat = quantize_error_feedback(scaled.transpose(1, 0, 2).reshape(a, -1), Phi_steps)
+        feedback = feedback if feedback is not None else ErrorFeedback.of_basis(Phi_steps)
+        flat = feedback.quantize(scaled.transpose(1, 0, 2).reshape(a, -1), block)
         basis = flat.reshape(a, rank, 3).transpose(1, 0, 2)
         # weights that best reproduce each frame's positions from the integer basis
         if blas:  # (m, a) @ (a, 3r) and (m, a) @ (a, 3F), laid out as the einsums below
@@ -75,8 +79,8 @@ def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: fl
     wi = np.round(w.T / tau).astype(np.int64)
     return LowRankModel(mean.astype(np.int64), basis.astype(np.int64), exponent), wi
 
-def quantize_error_feedback(Z: np.ndarray, Phi_steps: np.ndarray, damping: float = 1e-2) -> np.ndarray:
-    """Round step-unit coefficients to integers while shaping the error away from the positions.
+class ErrorFeedback:
+    """Error-feedback rounding of step-unit coefficients with one factorisation, reusable.
 
     Coefficients are rounded one basis function at a time; after each rounding the still unrounded
     coefficients are corrected to cancel, in the least-squares sense, the position error it caused
@@ -86,33 +90,65 @@ def quantize_error_feedback(Z: np.ndarray, Phi_steps: np.ndarray, damping: float
 
     Parameters
     ----------
-    Z : ndarray, shape (a, n)
-        Coefficients in step units, one column per right-hand side (frame and coordinate).
-    Phi_steps : ndarray, shape (m, a)
-        The basis matrix with column j multiplied by the step of function j.
+    gram : ndarray, shape (a, a)
+        ``Phi_q^T Phi_q``, the Gram matrix of the basis matrix with column j multiplied by the step of
+        function j (modified in place).
     damping : float
         Relative diagonal loading of ``H`` (keeps the updates bounded on near-null directions).
-
-    Returns
-    -------
-    ndarray of int64, shape (a, n)
     """
-    import scipy.linalg
 
-    a = Z.shape[0]
-    H = Phi_steps.T @ Phi_steps
-    H[np.diag_indices(a)] += damping * float(np.mean(np.diag(H)))
-    Hinv = scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), np.eye(a))
-    U = scipy.linalg.cholesky(Hinv, lower=False)
-    work = np.array(Z, dtype=np.float64, copy=True)
-    out = np.empty(work.shape, dtype=np.int64)
-    for j in range(a):
-        q = np.round(work[j])
-        out[j] = q
-        err = (work[j] - q) / U[j, j]
-        if j + 1 < a:
-            work[j + 1 :] -= np.outer(U[j, j + 1 :], err)
-    return out
+    def __init__(self, gram: np.ndarray, damping: float = 1e-2) -> None:
+        import scipy.linalg
+
+        a = gram.shape[0]
+        H = gram
+        H[np.diag_indices(a)] += damping * float(np.mean(np.diag(H)))
+        Hinv = scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), np.eye(a))
+        self.U = scipy.linalg.cholesky(Hinv, lower=False)
+
+    @classmethod
+    def of_basis(cls, Phi_steps: np.ndarray, damping: float = 1e-2) -> ErrorFeedback:
+        """The quantizer of the step-scaled basis matrix ``Phi_steps`` (m, a)."""
+        return cls(Phi_steps.T @ Phi_steps, damping)
+
+    def quantize(self, Z: np.ndarray, block: int | None = None) -> np.ndarray:
+        """Integers (a, n) for step-unit coefficients ``Z`` (a, n), one column per right-hand side.
+
+        ``block`` applies the updates of each run of ``block`` functions to the later ones by one
+        matrix product (the same values up to rounding, much faster); None: one function at a time.
+        """
+        U = self.U
+        a = Z.shape[0]
+        work = np.array(Z, dtype=np.float64, copy=True)
+        out = np.empty(work.shape, dtype=np.int64)
+        if block is None:
+            for j in range(a):
+                q = np.round(work[j])
+                out[j] = q
+                err = (work[j] - q) / U[j, j]
+                if j + 1 < a:
+                    work[j + 1 :] -= np.outer(U[j, j + 1 :], err)
+            return out
+        for j0 in range(0, a, block):
+            j1 = min(a, j0 + block)
+            run = work[j0:j1]
+            errs = np.empty_like(run)
+            for k in range(j1 - j0):
+                j = j0 + k
+                q = np.round(run[k])
+                out[j] = q
+                errs[k] = (run[k] - q) / U[j, j]
+                if j + 1 < j1:
+                    run[k + 1 :] -= np.outer(U[j, j + 1 : j1], errs[k])
+            if j1 < a:
+                work[j1:] -= U[j0:j1, j1:].T @ errs
+        return out
+
+
+def quantize_error_feedback(Z: np.ndarray, Phi_steps: np.ndarray, damping: float = 1e-2) -> np.ndarray:
+    """Round step-unit coefficients ``Z`` (a, n) to integers with error feedback (:class:`ErrorFeedback`)
+    on the step-scaled basis matrix ``Phi_steps`` (m, a); int64 (a, n)."""
+    return ErrorFeedback.of_basis(Phi_steps, damping).quantize(Z)
 
 
 # ---- residual lattices ------------------------------------------------------------------------------

@@ -140,10 +140,20 @@ class GltfDocument:
         else:
             from urllib.parse import unquote
 
-            file = (self.path.parent / unquote(uri)).resolve()
-            if not file.is_file():
-                raise InvalidInputError(f"{self.path.name}: buffer file {uri} not found beside it")
-            data = file.read_bytes()
+            file = None
+            try:  # no more than the buffer declares (a uri may name any file)
+                file = (self.path.parent / unquote(uri)).resolve()
+                if file.is_file():
+                    with open(file, "rb") as fh:
+                        size = file.stat().st_size
+                        data = fh.read(size if buf.byteLength is None else min(max(int(buf.byteLength), 0), size))
+                else:
+                    file = None
+            except (OSError, ValueError, TypeError, OverflowError) as exc:
+                raise InvalidInputError(f"{self.path.name}: cannot read buffer file {uri[:100]}: "
+                                        f"{type(exc).__name__}") from None
+            if file is None:
+                raise InvalidInputError(f"{self.path.name}: buffer file {uri[:100]} not found beside it")
         if len(data) < (buf.byteLength or 0):
             raise InvalidInputError(
                 f"{self.path.name}: buffer {index} holds {len(data)} of {buf.byteLength} bytes"
@@ -182,6 +192,9 @@ class GltfDocument:
         data, start, length, stride = self.buffer_view(view_index)
         item = np.dtype(dtype).itemsize * width
         stride = stride or item
+        if not isinstance(stride, int) or stride < item:  # (a negative stride would read outside the buffer)
+            raise InvalidInputError(f"{self.path.name}: bufferView {view_index} has byteStride {stride!r}, "
+                                    f"less than its {item}-byte elements")
         begin = start + (byte_offset or 0)
         need = (count - 1) * stride + item if count else 0
         if (byte_offset or 0) + need > length:
@@ -659,11 +672,13 @@ def read_gltf(
     """
 
     try:
-        return _read_gltf(Path(path), animation, fps, reference, time_range)
+        with np.errstate(all="ignore"):  # NaN or overflow from a hostile file: refused below, not warned about
+            return _read_gltf(Path(path), animation, fps, reference, time_range)
     except VhmaError:
         raise
-    except (TypeError, KeyError, AttributeError, IndexError, ValueError) as exc:
-        # a JSON document with fields missing or of the wrong type (pygltflib leaves them None)
+    except (TypeError, KeyError, AttributeError, IndexError, ValueError, OverflowError) as exc:
+        # a JSON document with fields missing or of the wrong type (pygltflib leaves them None), or
+        # numbers beyond what an offset or a count can be
         raise InvalidInputError(
             f"{Path(path).name}: malformed glTF ({type(exc).__name__}: {str(exc)[:120]})"
         ) from None
@@ -752,6 +767,9 @@ def _read_gltf(path: Path, animation, fps, reference, time_range) -> Sequence:
 
     frames = _evaluate(doc, scene, prims, channels, times)
     ref = _reference(doc, scene, prims, reference, frames)
+    if not np.isfinite(frames).all() or (ref is not None and not np.isfinite(ref).all()):
+        raise InvalidInputError(f"{path.name}: evaluates to non-finite coordinates (NaN or infinite values in "
+                                "its buffers, weights or transforms)")
     faces, comps, offset = [], [0], 0
     for p in prims:
         if p.faces is not None:

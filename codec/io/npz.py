@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import io
 import json
+import tokenize
 import zipfile
 import zlib
 from pathlib import Path
@@ -19,17 +20,70 @@ from vhma.sequence import Sequence
 
 _KEYS = ("frames", "reference", "faces", "tets", "fps", "polygon_indices", "polygon_offsets", "components",
          "metadata")
+_INDEX_KEYS = ("faces", "tets", "polygon_indices", "polygon_offsets", "components")
+#: deflate expands at most about 1032:1, so a member cannot hold more than this many bytes per stored byte
+_MAX_INFLATION = 1032
+
+
+def _check_sizes(npz, path: Path) -> None:
+    """Refuse members whose ``.npy`` header declares more data than the archive can hold, before numpy
+    allocates it (a 1 KB file declaring a 8 TiB array)."""
+    import math
+
+    for key in _KEYS:
+        name = f"{key}.npy"
+        if key not in npz.files or name not in npz.zip.namelist():
+            continue
+        info = npz.zip.getinfo(name)
+        with npz.zip.open(name) as fh:
+            version = np.lib.format.read_magic(fh)
+            if version == (1, 0):
+                shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
+            else:
+                shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
+        declared = math.prod(int(n) for n in shape) * dtype.itemsize
+        stored = info.compress_size if info.compress_type == zipfile.ZIP_STORED else _MAX_INFLATION * info.compress_size
+        if declared > min(info.file_size, stored):
+            raise InvalidInputError(f"cannot read {path.name}: '{key}' declares a {dtype} array of shape "
+                                    f"{tuple(shape)} ({declared} bytes); the archive holds {info.file_size}")
+
+
+def _check_values(arrays: dict, path: Path) -> None:
+    """Real numbers where coordinates are, integers (or integral floats) where indices are."""
+    for key in ("frames", "reference", "fps", *_INDEX_KEYS):
+        if key not in arrays:
+            continue
+        a = arrays[key]
+        kinds = "iuf" if key in _INDEX_KEYS else "biuf"
+        if a.dtype.kind not in kinds or a.dtype.itemsize > 8:  # (float128 would overflow float64)
+            raise InvalidInputError(f"{path.name}: '{key}' holds {a.dtype} values, not "
+                                    f"{'indices' if key in _INDEX_KEYS else 'real numbers'}")
+        b = a.astype(np.float64)  # (float16 would overflow comparing with 2^62)
+        if key in _INDEX_KEYS and a.dtype.kind == "f" and a.size and not (
+                np.isfinite(b).all() and np.abs(b).max() < 2.0**62 and np.all(b == np.round(b))):
+            raise InvalidInputError(f"{path.name}: '{key}' holds values that are not integer indices")
+    if "fps" in arrays and arrays["fps"].size != 1:
+        raise InvalidInputError(f"{path.name}: 'fps' must be one number, got an array of shape {arrays['fps'].shape}")
 
 
 def read_npz(path: Path, reference=None, fps: float | None = None, **_options) -> Sequence:
     """Read a ``.npz`` sequence (no pickled objects are ever loaded)."""
     try:
-        with np.load(path, allow_pickle=False) as data:
+        loaded = np.load(path, allow_pickle=False, mmap_mode="r")
+        if not isinstance(loaded, np.lib.npyio.NpzFile):  # a bare .npy (memory-mapped: nothing read yet)
+            raise InvalidInputError(f"{path.name} is a single .npy array, not an .npz archive of named arrays")
+        with loaded as data:
+            _check_sizes(data, path)
             arrays = {k: np.asarray(data[k]) for k in _KEYS if k in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error, NotImplementedError, KeyError) as exc:
+    except InvalidInputError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error, NotImplementedError, KeyError,
+            tokenize.TokenError, SyntaxError, OverflowError, RuntimeError) as exc:
+        # (numpy parsing a malformed .npy header or mapping a negative length; an encrypted member)
         raise InvalidInputError(f"cannot read {path.name}: {exc}") from None
     if "frames" not in arrays:
         raise InvalidInputError(f"{path.name} has no 'frames' array")
+    _check_values(arrays, path)
     polygons = None
     if "polygon_indices" in arrays and "polygon_offsets" in arrays:
         polygons = (arrays["polygon_indices"], arrays["polygon_offsets"])
@@ -40,7 +94,7 @@ def read_npz(path: Path, reference=None, fps: float | None = None, **_options) -
     if "metadata" in arrays:
         try:
             metadata = json.loads(str(arrays["metadata"]))
-        except ValueError:
+        except (ValueError, RecursionError):
             raise InvalidInputError(f"{path.name}: 'metadata' is not a JSON object") from None
         if not isinstance(metadata, dict):
             raise InvalidInputError(f"{path.name}: 'metadata' is not a JSON object")
@@ -52,7 +106,7 @@ def read_npz(path: Path, reference=None, fps: float | None = None, **_options) -
         tets=arrays.get("tets"),
         polygons=polygons,
         components=arrays.get("components"),
-        fps=float(fps if fps is not None else arrays.get("fps", 30.0)),
+        fps=float(fps if fps is not None else arrays["fps"].reshape(-1)[0] if "fps" in arrays else 30.0),
     )
 
 

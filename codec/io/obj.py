@@ -177,7 +177,7 @@ def _parse_faces(f_lines: list[bytes], nv: int, name: str) -> tuple[np.ndarray, 
     counts = np.fromiter((r.count(b" ") + r.count(b"\t") for r in rows), np.int64, len(rows))
     try:
         flat = np.array(block.split(), dtype=np.int64)
-    except ValueError:
+    except (ValueError, OverflowError):  # (an index beyond int64)
         raise InvalidInputError(f"{name}: a face ('f' record) holds a non-integer index") from None
     if counts.sum() + len(rows) != flat.size:  # irregular whitespace: count tokens per row exactly
         counts = np.fromiter((len(r.split()) for r in rows), np.int64, len(rows))
@@ -217,7 +217,7 @@ def parse_off(data: bytes, name: str = "<off>") -> MeshFrame:
         points = points.reshape(nv, 3)
         pos += 3 * nv
         rest = np.array(tokens[pos:], dtype=np.int64)
-    except (ValueError, IndexError):
+    except (ValueError, IndexError, OverflowError):
         raise InvalidInputError(f"{name}: malformed OFF (counts, vertices or faces)") from None
     indices, offsets, p = [], [0], 0
     for _ in range(nf):

@@ -102,6 +102,8 @@ _FILE_BYTES_PER_PAIR = 400
 _MIN_FILE_BYTES = 4 << 20
 _YAML_BYTES_PER_PAIR = 100
 _MIN_YAML_BYTES = 256 << 10
+#: landmark coordinates beyond this are refused (the encoder's limit on coordinates, too)
+MAX_COORDINATE = 1e30
 #: the largest weight of a pair's Jacobian term (beyond it the synthesis matrix overflows)
 MAX_WEIGHT = 1e6
 #: JSON nesting deeper than this is refused before parsing (the schema itself needs 5 levels)
@@ -340,7 +342,7 @@ class Landmarks:
         if version != SCHEMA_VERSION:
             raise InvalidInputError(f"{where}: unsupported landmark schema version {_show(version)}")
         base = doc.get("index_base", 0)
-        if base not in (0, 1):
+        if isinstance(base, bool) or not isinstance(base, int) or base not in (0, 1):
             raise InvalidInputError(f"{where}: index_base must be 0 or 1, got {_show(base)}")
         inward = doc.get("inward", "ray")
         if inward not in ("ray", "none"):
@@ -633,8 +635,8 @@ def _point(value, where: str) -> np.ndarray:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError, OverflowError):
         raise InvalidInputError(f"{where} must be 3 numbers, got {_show(value)}") from None
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        raise InvalidInputError(f"{where} must be 3 finite numbers, got {_show(value)}")
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)) or np.abs(arr).max() > MAX_COORDINATE:
+        raise InvalidInputError(f"{where} must be 3 finite numbers within +-{MAX_COORDINATE:g}, got {_show(value)}")
     return arr
 
 
