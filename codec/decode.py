@@ -4,6 +4,11 @@
 order, CRCs, every declared size) but decodes nothing heavy; the basis matrix is evaluated on first
 use (optionally cached on disk, keyed by the content hash of reference and cage) and each frame
 group is decoded on demand.
+
+Frames decode at one of three levels (:data:`vhma.reconstruct.LEVELS`): ``harmonic`` (the harmonic
+map of the stored coefficients), ``model`` (plus the residual model, ``RBAS``) and ``full`` (plus the
+lattice residuals: the file's error bound; the default). A level whose part the file lacks decodes
+to the level before it.
 """
 
 from __future__ import annotations
@@ -38,10 +43,10 @@ from vhma.format.residuals import earlier_neighbours
 from vhma.format.sums import running_sum
 from vhma.io.atomic import atomic_write
 from vhma.io.registry import load_sequence
-from vhma.reconstruct import Reconstructor, harmonic_positions
+from vhma.reconstruct import DEFAULT_LEVEL, LEVELS, Reconstructor, check_level, harmonic_positions
 from vhma.sequence import Sequence
 
-__all__ = ["open", "VhmaFile", "MAX_FILE_BYTES", "resolve_limits"]
+__all__ = ["open", "VhmaFile", "MAX_FILE_BYTES", "resolve_limits", "LEVELS"]
 
 #: files larger than this are refused (they would not fit the decoder's memory model)
 MAX_FILE_BYTES = 1 << 34
@@ -127,6 +132,14 @@ def open(path: str | PathLike, reference=None, cache: bool | str | None = None, 
 
         reference = load_sequence(reference).reference
     return VhmaFile(data, name=path.name, reference=reference, cache=cache, deep=deep, limits=limits)
+
+
+def _level(level: str) -> str:
+    """``level`` checked against :data:`LEVELS` (an :class:`InvalidInputError` otherwise)."""
+    try:
+        return check_level(level)
+    except ValueError as exc:
+        raise InvalidInputError(str(exc)) from None
 
 
 def _in_range(residuals: np.ndarray, g: int) -> np.ndarray:
@@ -425,26 +438,43 @@ class VhmaFile:
             self._lr_positions = (base, comps)
         return self._lr_positions
 
-    def _frames_of_group(self, g: int) -> np.ndarray:
-        k, res = self._decode_group_ints(g)
+    def _frames_of_group(self, g: int, level: str = DEFAULT_LEVEL) -> np.ndarray:
+        k, res = self._decode_group_ints(g, want_residuals=level == "full")
         recon = self._reconstructor()
         if self._low_rank is not None:
             self._low_rank_positions()  # checked once
         else:
             self._coefficients_of(k)  # refuses coefficients beyond the format's magnitudes
-        out = recon.frames(k, res, g * self.header.frames_per_group)
+        out = recon.frames(k, res, g * self.header.frames_per_group, level)
         if not np.all(np.isfinite(out)):  # hostile coefficients or residuals overflowed
             raise CorruptDataError(f"FGRP {g}: decoded positions are not finite")
         return out
 
-    def frame(self, i: int) -> np.ndarray:
-        """Decoded frame ``i`` (m, 3); decodes only its group."""
+    def frame(self, i: int, level: str = DEFAULT_LEVEL) -> np.ndarray:
+        """Decoded frame ``i`` (m, 3) at decoding ``level`` (see :meth:`frames`); decodes only its group."""
+        level = _level(level)
         i = self._check_frame(i)
         g = self._group_of(i)
-        return self._frames_of_group(g)[i - g * self.header.frames_per_group]
+        return self._frames_of_group(g, level)[i - g * self.header.frames_per_group]
 
-    def frames(self, start: int = 0, stop: int | None = None) -> np.ndarray:
-        """Decoded frames ``start:stop`` as (n, m, 3) float64."""
+    def frames(self, start: int = 0, stop: int | None = None, level: str = DEFAULT_LEVEL) -> np.ndarray:
+        """Decoded frames ``start:stop`` as (n, m, 3) float64.
+
+        Parameters
+        ----------
+        start, stop : int
+            The frame range (``stop`` None: to the last frame).
+        level : {"harmonic", "model", "full"}
+            ``harmonic``: the harmonic map of the stored coefficients alone; ``model``: plus the
+            residual model (``RBAS``); ``full`` (default): plus the lattice residuals, every point
+            within the file's error bound. A level whose part the file lacks equals the level before.
+
+        Raises
+        ------
+        InvalidInputError
+            A frame range outside the file or an unknown level.
+        """
+        level = _level(level)
         F = self.n_frames
         stop = F if stop is None else stop
         if not (0 <= start <= stop <= F):
@@ -454,7 +484,7 @@ class VhmaFile:
         G = self.header.frames_per_group
         parts = []
         for g in range(start // G, (stop - 1) // G + 1):
-            block = self._frames_of_group(g)
+            block = self._frames_of_group(g, level)
             lo = max(start - g * G, 0)
             hi = min(stop - g * G, block.shape[0])
             parts.append(block[lo:hi])
@@ -496,9 +526,10 @@ class VhmaFile:
             raise InvalidInputError(f"frame {i} outside 0..{self.n_frames - 1}")
         return i
 
-    def to_sequence(self, start: int = 0, stop: int | None = None) -> Sequence:
-        """The decoded frames as a :class:`Sequence` with the file's connectivity."""
-        return Sequence(self.frames(start, stop), reference=self.reference, faces=self.faces,
+    def to_sequence(self, start: int = 0, stop: int | None = None, level: str = DEFAULT_LEVEL) -> Sequence:
+        """The decoded frames (at decoding ``level``, see :meth:`frames`) as a :class:`Sequence` with the
+        file's connectivity."""
+        return Sequence(self.frames(start, stop, level), reference=self.reference, faces=self.faces,
                         tets=self.tets, polygons=self.polygons, components=self.components, fps=self.fps,
                         metadata=dict((self.meta or {}).get("metadata", {})))
 

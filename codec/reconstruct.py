@@ -1,9 +1,11 @@
 """The decoded positions of a frame group: one routine for the decoder and the encoder's closed loop.
 
 A group's positions are the harmonic map of its coefficients, plus the residual model's detail
-(``RBAS``), plus the lattice residuals. The encoder quantizes its residuals against exactly what
-this module computes, and the decoder computes the frames with it, so the two agree bit for bit on
-one machine (the encoder's precision margin covers other machines and basis backends only).
+(``RBAS``), plus the lattice residuals: the three decoding levels of :data:`LEVELS` stop after the
+first, the second or the third term (a term the file lacks adds nothing). The encoder quantizes its
+residuals against exactly what this module computes, and the decoder computes the frames with it, so
+the two agree bit for bit on one machine (the encoder's precision margin covers other machines and
+basis backends only).
 
 * direct coefficients: one GEMM per group, ``(m, a) @ (a, 3n)``;
 * low-rank coefficients: the basis applied once to the model's mean and components (one GEMM), then
@@ -21,7 +23,25 @@ from vhma.format.coefficients import LowRankModel
 from vhma.format.residual_model import ResidualModel
 from vhma.format.residuals import bcc_points
 
-__all__ = ["Reconstructor", "harmonic_positions", "lattice_positions"]
+__all__ = ["Reconstructor", "harmonic_positions", "lattice_positions", "LEVELS", "DEFAULT_LEVEL", "check_level"]
+
+#: decoding levels, coarsest first: the harmonic map of the stored coefficients; plus the residual
+#: model (``RBAS``); plus the lattice residuals (the file's error bound)
+LEVELS = ("harmonic", "model", "full")
+DEFAULT_LEVEL = "full"
+
+
+def check_level(level: str) -> str:
+    """``level`` if it is one of :data:`LEVELS`.
+
+    Raises
+    ------
+    ValueError
+        Any other value (the decoder reports it as an :class:`vhma.errors.InvalidInputError`).
+    """
+    if level not in LEVELS:
+        raise ValueError(f"unknown decoding level {level!r} (one of {', '.join(LEVELS)})")
+    return level
 
 
 def harmonic_positions(Phi: np.ndarray, W: np.ndarray) -> np.ndarray:
@@ -90,8 +110,11 @@ class Reconstructor:
             self._factored = (base, np.ascontiguousarray(comps).reshape(model.rank, -1))
         return self._factored
 
-    def modelled(self, ints: np.ndarray, f0: int) -> np.ndarray:
-        """Harmonic map plus the residual model's detail, (n, m, 3), of the group starting at ``f0``."""
+    def modelled(self, ints: np.ndarray, f0: int, detail: bool = True) -> np.ndarray:
+        """Harmonic map plus the residual model's detail, (n, m, 3), of the group starting at ``f0``.
+
+        With ``detail`` False, the harmonic map alone (the ``harmonic`` level).
+        """
         n = ints.shape[0]
         m = self.Phi.shape[0]
         if self.low_rank is not None:
@@ -101,7 +124,7 @@ class Reconstructor:
                 out += base
         else:
             out = harmonic_positions(self.Phi, self.coefficients(ints))
-        if self.residual_model is not None:
+        if detail and self.residual_model is not None:
             with np.errstate(all="ignore"):
                 out += self.residual_model.positions(f0, f0 + n)
         return out
@@ -113,7 +136,25 @@ class Reconstructor:
                 out[t] += lattice_positions(residuals[t], self.residual_step, self.bcc)
         return out
 
-    def frames(self, ints: np.ndarray, residuals: np.ndarray | None, f0: int) -> np.ndarray:
-        """Decoded positions (n, m, 3) of a group from its coefficient and residual integers."""
-        out = self.modelled(ints, f0)
-        return out if residuals is None else self.add_residuals(out, residuals)
+    def frames(self, ints: np.ndarray, residuals: np.ndarray | None, f0: int,
+               level: str = DEFAULT_LEVEL) -> np.ndarray:
+        """Decoded positions (n, m, 3) of a group from its coefficient and residual integers.
+
+        Parameters
+        ----------
+        ints : ndarray
+            The group's coefficient integers (``k`` (n, a, 3) direct, weights (n, r) low-rank).
+        residuals : ndarray (n, m, 3) or None
+            Its lattice integers; None without residuals (or where ``level`` does not read them).
+        f0 : int
+            The group's first frame.
+        level : {"harmonic", "model", "full"}
+            The decoding level (:data:`LEVELS`); ``full`` is what the file's error bound holds for.
+
+        Returns
+        -------
+        ndarray (n, m, 3)
+        """
+        check_level(level)
+        out = self.modelled(ints, f0, detail=level != "harmonic")
+        return out if residuals is None or level != "full" else self.add_residuals(out, residuals)

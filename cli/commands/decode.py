@@ -39,6 +39,10 @@ def register(sub) -> None:
                    help="decoder limit (max-points, max-frames, max-basis-terms, max-memory in bytes; 0: none)")
     p.add_argument("-o", "--output", required=True, help="output (.npz, folder/ of OBJ, .glb, .pc2, ...)")
     p.add_argument("--frames", default=None, metavar="A:B", help="frame range to decode")
+    p.add_argument("--level", choices=("harmonic", "model", "full"), default="full",
+                   help="decoding level: harmonic (the harmonic map of the stored coefficients alone), model "
+                        "(plus the residual model), full (plus the residuals: within the file's error bound; "
+                        "the default)")
     p.add_argument("--format", help="output format name (overrides the extension)")
     p.add_argument("--reference", help="the reference shape, for files encoded with --external-reference")
     p.add_argument("--like", metavar="SOURCE",
@@ -77,19 +81,19 @@ def run(args) -> int:
     check_compress(compress)
     f = vhma.open(args.input, reference=args.reference, limits=parse_limit_options(args.limit))
     start, stop = parse_range(args.frames, f.n_frames)
-    seq = f.to_sequence(start, stop)
+    seq = f.to_sequence(start, stop, level=args.level)
     delivery = None
     if glb:
         delivery = _deliver(args, f, seq, start, stop, compress)
     else:
         options = {}
-        if fmt == "gltf" and f.header.has_residuals:
+        if fmt == "gltf" and f.header.has_residuals and args.level == "full":
             # KHR_mesh_quantization adds at most a tenth of the file's bound on top of it (float32 when
             # the file has no bound)
             options["max_error"] = 0.1 * f.header.max_error
         save_sequence(seq, args.output, format=args.format, **options)
     summary = {"input": args.input, "output": args.output, "frames": [start, stop], "points": f.n_points,
-               "seconds": time.perf_counter() - t0}
+               "level": args.level, "seconds": time.perf_counter() - t0}
     if delivery is not None:
         summary["gltf"] = delivery.to_dict()
     if args.json:
@@ -97,7 +101,8 @@ def run(args) -> int:
         print_json("decode", summary)
     else:
 
-        say(args, f"{args.output}: frames {start}:{stop} of {f.n_frames}, {f.n_points} points "
+        level = "" if args.level == "full" else f", level {args.level}"
+        say(args, f"{args.output}: frames {start}:{stop} of {f.n_frames}, {f.n_points} points{level} "
                   f"({summary['seconds']:.2f} s)")
         if delivery is not None:
 
@@ -139,8 +144,9 @@ def _deliver(args, f, seq, start: int, stop: int, compress):
     animation = stored.get("animation_index")
     animation = int(animation) if isinstance(animation, str) and animation.isdigit() else None
     if f.header.has_residuals:
-        bound = f.header.max_error
-        tolerance = 0.1 * bound  # against the decoded frames, when no source is given
+        # the file's bound holds for the full level only; a coarser level is exported as decoded
+        bound = f.header.max_error if args.level == "full" else None
+        tolerance = 0.1 * f.header.max_error  # against the decoded frames, when no source is given
     else:
         bound = None
         tolerance = 1e-6 * (f.header.diagonal or 1.0)
