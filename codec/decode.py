@@ -31,7 +31,7 @@ from vhma.errors import CorruptDataError, InvalidInputError
 from vhma.format.cage_chunk import unpack_cage
 from vhma.format.coefficients import LowRankModel, coefficient_steps, unpack_qpar
 from vhma.format.container import FORMAT_MAJOR, FORMAT_MINOR, Reader, read_container
-from vhma.format.groups import unpack_fgrp_prefix, unpack_gidx
+from vhma.format.groups import fgrp_block_sizes, unpack_fgrp_prefix, unpack_gidx
 from vhma.format.head import FLAG_BCC_RESIDUALS, RESIDUALS_DELTA, RESIDUALS_NONE, Header
 from vhma.format.integers import decode_ints
 from vhma.format.integrity import CHECK_SIZE, GROUP_CHECK_VERSION, model_check, verify_group
@@ -537,6 +537,42 @@ class VhmaFile:
     def chunk_sizes(self) -> dict:
         """Bytes per chunk type (payload + 12 bytes framing each), plus the 16-byte header."""
         return {"header": 16, **self._chunk_sizes, "IEND": 12}
+
+    def levels(self) -> dict:
+        """What each decoding level reads, from the chunks and the block headers alone (no value decoded).
+
+        Returns
+        -------
+        dict
+            For each level of :data:`LEVELS`, in order: ``bytes`` (of the file: every byte except the
+            residual model's chunk ``RBAS`` and the groups' residual blocks for ``harmonic``, except the
+            residual blocks for ``model``, the whole file for ``full``; ancillary chunks, which no level
+            needs, are counted in each), ``bpvf`` (those bytes in bits per vertex per frame),
+            ``same_as`` (the coarser level it decodes equal to, where the file lacks its part, else None)
+            and ``reads`` (the critical chunks it reads, in file order, with ``FGRP`` split into its
+            ``FGRP coefficients`` and ``FGRP residuals`` blocks).
+        """
+        h = self.header
+        rank = struct.unpack_from("<I", self._by_type["CBAS"][0].payload)[0] if "CBAS" in self._by_type else None
+        residual_bytes = 0
+        for g, payload in enumerate(self._groups):
+            n = self._entries[g][1]
+            count = n * rank if rank is not None else n * h.n_functions * 3
+            residual_bytes += fgrp_block_sizes(payload, g, h, count, self._checked)[1]
+        rbas = self._chunk_sizes.get("RBAS", 0)
+        sizes = {"harmonic": self.size - rbas - residual_bytes, "model": self.size - residual_bytes,
+                 "full": self.size}
+        same = {"harmonic": None, "model": "harmonic" if "RBAS" not in self._by_type else None,
+                "full": None if h.has_residuals else "model"}
+        if same["full"] == "model" and same["model"] is not None:
+            same["full"] = same["model"]
+        models = [t for t in ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS") if t in self._by_type]
+        reads = {"harmonic": [*models, "GIDX", "FGRP coefficients", "IEND"]}
+        reads["model"] = [*models, *(["RBAS"] if "RBAS" in self._by_type else []), *reads["harmonic"][len(models):]]
+        reads["full"] = reads["model"][:-1] + (["FGRP residuals"] if h.has_residuals else []) + ["IEND"]
+        F, m = h.n_frames, h.n_points
+        return {level: {"bytes": sizes[level], "bpvf": 8.0 * sizes[level] / (F * m), "same_as": same[level],
+                        "reads": reads[level]} for level in LEVELS}
 
     @property
     def payloads_decoded(self) -> bool:

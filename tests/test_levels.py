@@ -13,6 +13,9 @@ from vhma.cage.boxes import box_cage
 from vhma.cli.main import main
 from vhma.encoder.pipeline import encode
 from vhma.errors import InvalidInputError
+from vhma.format.container import read_container
+from vhma.format.groups import FGRP_PREFIX
+from vhma.format.integers import decode_ints
 from vhma.io.registry import load_sequence, save_sequence
 from vhma.reconstruct import LEVELS, harmonic_positions
 from vhma.sequence import Sequence
@@ -92,9 +95,41 @@ def test_a_level_the_file_lacks_equals_the_one_before(files):
     f = vhma.open(paths["no-model"])
     assert f._residual_model is None
     assert np.array_equal(f.frames(level="model"), f.frames(level="harmonic"))
+    sizes = f.levels()
+    assert sizes["model"]["same_as"] == "harmonic" and sizes["model"]["bytes"] == sizes["harmonic"]["bytes"]
     f = vhma.open(paths["no-residuals"])
     assert not f.header.has_residuals
     assert np.array_equal(f.frames(level="full"), f.frames(level="model"))
+    sizes = f.levels()
+    coarsest = "model" if f._residual_model is not None else "harmonic"  # the coarsest level it equals
+    assert sizes["full"]["same_as"] == coarsest and sizes["full"]["bytes"] == sizes["model"]["bytes"] == f.size
+    assert "FGRP residuals" not in sizes["full"]["reads"]
+
+
+def test_level_bytes_are_the_file_less_what_a_level_does_not_read(files):
+    _, paths = files
+    for path in paths.values():
+        f = vhma.open(path)
+        data = path.read_bytes()
+        _, chunks = read_container(data)
+        rbas = sum(len(c.payload) + 12 for c in chunks if c.type == "RBAS")
+        residual_blocks = 0
+        cbas = [c for c in chunks if c.type == "CBAS"]
+        count = int(np.frombuffer(cbas[0].payload[:4], "<u4")[0]) if cbas else None  # the rank
+        for g, c in enumerate(ch for ch in chunks if ch.type == "FGRP"):
+            if c.payload[5] == 0:  # byte 5: the residual mode
+                continue
+            frames = f._entries[g][1]
+            values = frames * count if count is not None else frames * f.header.n_functions * 3
+            _, used = decode_ints(c.payload[FGRP_PREFIX:], values, "coefficients")
+            _, res = decode_ints(c.payload[FGRP_PREFIX + used:], frames * f.n_points * 3, "residuals")
+            residual_blocks += res
+        levels = f.levels()
+        assert list(levels) == list(LEVELS)
+        assert levels["full"]["bytes"] == f.size
+        assert levels["model"]["bytes"] == f.size - residual_blocks
+        assert levels["harmonic"]["bytes"] == f.size - residual_blocks - rbas
+        assert ("RBAS" in levels["model"]["reads"]) == (rbas > 0) and "RBAS" not in levels["harmonic"]["reads"]
 
 
 def test_unknown_level_refused(files):
@@ -106,7 +141,7 @@ def test_unknown_level_refused(files):
             call()
 
 
-def test_cli_decode_level(files, tmp_path, capsys):
+def test_cli_decode_level_and_info_levels(files, tmp_path, capsys):
     seq, paths = files
     src = tmp_path / "src.npz"
     save_sequence(seq, src)
@@ -118,6 +153,20 @@ def test_cli_decode_level(files, tmp_path, capsys):
         assert json.loads(capsys.readouterr().out)["level"] == level
         assert np.array_equal(load_sequence(out).frames, f.frames(level=level))
     assert main(["decode", str(path), "-o", str(tmp_path / "x.npz"), "--level", "coarse"]) == 2
+    capsys.readouterr()
+    assert main(["info", str(path), "--levels", str(src), "--verify", str(src), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    levels = info["levels"]
+    assert list(levels) == list(LEVELS)
+    assert levels["full"]["max_error_percent"] == info["verify"]["max_error_percent"]
+    assert levels["full"]["kg_error"] == info["verify"]["kg_error"]
+    assert levels["harmonic"]["kg_error"] > levels["model"]["kg_error"] >= levels["full"]["kg_error"]
+    assert levels["harmonic"]["bytes"] < levels["model"]["bytes"] < levels["full"]["bytes"] == info["bytes"]
+    for v in levels.values():
+        assert 0 <= v["mean_error_percent"] <= v["rms_error_percent"] <= v["max_error_percent"]
+    assert main(["info", str(path), "--levels", str(src)]) == 0
+    text = capsys.readouterr().out
+    assert all(level in text for level in LEVELS) and "KG" in text
 
 
 def test_cli_level_choices_are_the_decoder_levels():

@@ -7,6 +7,9 @@ from vhma.cli.checks import parse_limit_options
 from vhma.cli.output import plural, print_json, say, size_words
 from vhma.errors import InvalidInputError
 
+#: what a file lacks when a level decodes equal to the one before it
+_LACKS = {"model": "residual model", "full": "residuals"}
+
 
 def register(sub) -> None:
     p = sub.add_parser("info", help="describe a .vhma file", description="Describe a .vhma file.")
@@ -15,6 +18,9 @@ def register(sub) -> None:
                    help="decoder limit (max-points, max-frames, max-basis-terms, max-memory in bytes; 0: none)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--verify", metavar="SOURCE", help="decode and measure the error against a source animation")
+    p.add_argument("--levels", metavar="SOURCE",
+                   help="per decoding level (harmonic, model, full): the bytes it reads and its error against a "
+                        "source animation")
     p.add_argument("--reference", help="the reference shape, for files encoded with --external-reference")
     p.add_argument("--deep", action="store_true",
                    help="also decode and check every payload (reference, connectivity, cage, models): "
@@ -43,9 +49,8 @@ def _point_order(stored, source_reference):
     return order
 
 
-def verify(f, source_path: str) -> dict:
-    """Decode every frame and compare with ``source_path``: max / RMS / KG error."""
-    from vhma.bench.metrics import distortion
+def source_frames(f, source_path: str):
+    """The frames of ``source_path`` (F, m, 3) in the file's point order, checked against its counts."""
     from vhma.io.registry import load_sequence
 
     source = load_sequence(source_path)
@@ -55,6 +60,17 @@ def verify(f, source_path: str) -> dict:
                                 f"({f.n_frames}, {f.n_points}, 3)")
     if f.reference_method == "draco-reordered":  # the file keeps Draco's point order: match points
         src = src[:, _point_order(f.reference, source.reference)]
+    return src
+
+
+def verify(f, source_path: str, src=None) -> dict:
+    """Decode every frame and compare with ``source_path``: max / RMS / KG error.
+
+    ``src``: the source's frames as :func:`source_frames` returns them, when already loaded.
+    """
+    from vhma.bench.metrics import distortion
+
+    src = source_frames(f, source_path) if src is None else src
     d = distortion(src, f.frames())
     bound = f.header.max_error if f.header.has_residuals else None
     return {
@@ -62,6 +78,39 @@ def verify(f, source_path: str) -> dict:
         "max_error_percent": d.max_percent, "rms_error_percent": d.rms_percent, "kg_error": d.kg,
         "within_bound": None if bound is None else bool(d.max_abs <= bound),
     }
+
+
+def levels(f, source_path: str, src=None) -> dict:
+    """Per decoding level: what it reads (:meth:`vhma.decode.VhmaFile.levels`) and its error against the source.
+
+    Parameters
+    ----------
+    f : VhmaFile
+    source_path : str
+        The animation the file was encoded from.
+    src : ndarray (F, m, 3), optional
+        Its frames as :func:`source_frames` returns them, when already loaded.
+
+    Returns
+    -------
+    dict
+        For each level, in order (``harmonic``, ``model``, ``full``): ``bytes``, ``bpvf``, ``same_as`` and
+        ``reads`` as :meth:`VhmaFile.levels` gives them, plus ``max_error_percent``,
+        ``mean_error_percent`` and ``rms_error_percent`` (Euclidean point errors in % of the source's
+        bounding-box diagonal), ``kg_error`` (Karni-Gotsman, %) and ``max_error`` (absolute).
+    """
+    from vhma.bench.metrics import distortion, point_errors
+
+    src = source_frames(f, source_path) if src is None else src
+    out = {}
+    for level, entry in f.levels().items():
+        decoded = f.frames(level=level)
+        d = distortion(src, decoded)
+        mean = float(point_errors(src, decoded).mean())
+        out[level] = {**entry, "max_error": d.max_abs, "max_error_percent": d.max_percent,
+                      "mean_error_percent": 100.0 * mean / d.diagonal if d.diagonal > 0 else float("inf"),
+                      "rms_error_percent": d.rms_percent, "kg_error": d.kg}
+    return out
 
 
 def clip_duration(metadata: dict, n_frames: int, fps: float) -> float:
@@ -85,7 +134,7 @@ def clip_duration(metadata: dict, n_frames: int, fps: float) -> float:
 
 def run(args) -> int:
 
-    deep = bool(args.deep or args.verify)
+    deep = bool(args.deep or args.verify or args.levels)
     f = vhma.open(args.input, reference=args.reference, deep=deep, limits=parse_limit_options(args.limit))
     info = f.info()
     info["file"] = args.input
@@ -95,8 +144,17 @@ def run(args) -> int:
     info["animation"] = stored.get("animation") or None
     info["animation_index"] = stored.get("animation_index") or None
     info["clip_duration_seconds"] = clip_duration(stored, info["frames"], info["fps"])
+    loaded: dict = {}  # a source given to both --verify and --levels is read once
+
+    def frames_of(path):
+        if path not in loaded:
+            loaded[path] = source_frames(f, path)
+        return loaded[path]
+
     if args.verify:
-        info["verify"] = verify(f, args.verify)
+        info["verify"] = verify(f, args.verify, frames_of(args.verify))
+    if args.levels:
+        info["levels"] = levels(f, args.levels, frames_of(args.levels))
     if args.json:
 
         print_json("info", info)
@@ -139,6 +197,13 @@ def run(args) -> int:
     say(args, "  chunks (bytes): " + ", ".join(f"{k} {v}" for k, v in info["chunk_bytes"].items()))
     if info["transferred"]:
         say(args, "  transferred animation (provenance chunk present)")
+    if args.levels:
+        say(args, "  decoding levels (bytes each reads; error against the source in % of the bounding-box diagonal):")
+        for level, v in info["levels"].items():
+            same = f" (= {v['same_as']}: the file has no {_LACKS[level]})" if v["same_as"] else ""
+            say(args, f"    {level:<8} {v['bytes']:>10} bytes {v['bpvf']:8.4f} bpvf   "
+                      f"max {v['max_error_percent']:.4g}%  mean {v['mean_error_percent']:.4g}%  "
+                      f"KG {v['kg_error']:.4g}{same}")
     if args.verify:
         v = info["verify"]
         status = {None: "no bound stored", True: "within the bound", False: "EXCEEDS THE BOUND"}[v["within_bound"]]

@@ -14,6 +14,7 @@ from vhma.format.head import (
     RESIDUALS_NONE,
     Header,
 )
+from vhma.format.zstd_blocks import read_block_header
 
 _GIDX = struct.Struct("<IIQI")
 #: bytes of one GIDX entry: first frame, frame count, file offset of the FGRP chunk, its payload length
@@ -60,3 +61,43 @@ def unpack_fgrp_prefix(r: Reader, group: int, header: Header, low_rank: bool) ->
     if residual_mode not in allowed:
         raise CorruptDataError(f"FGRP {group}: residual mode {residual_mode} not allowed here")
     return coef_mode, residual_mode
+
+
+def fgrp_block_sizes(payload: bytes, group: int, header: Header, coefficient_count: int,
+                     checked: bool) -> tuple[int, int]:
+    """``(coefficient block bytes, residual block bytes)`` of an ``FGRP`` payload, from block headers alone.
+
+    Decodes no value: each integer block's size is its header (6 bytes at width 0, else 10) plus its
+    ``zlen``. The residual size is 0 in residual mode 0.
+
+    Parameters
+    ----------
+    payload : bytes
+        The group chunk's payload.
+    group : int
+        The group's index.
+    header : Header
+        The file's ``HEAD``.
+    coefficient_count : int
+        Values in the coefficient block (``n * a * 3`` direct, ``n * r`` low-rank).
+    checked : bool
+        Format 1.3 or later: the payload ends with the 4-byte group check.
+
+    Raises
+    ------
+    CorruptDataError
+        A block header that is malformed, declares another count, or overruns the payload.
+    """
+    what = f"FGRP {group}"
+    if len(payload) < FGRP_PREFIX + (4 if checked else 0):
+        raise CorruptDataError(f"{what}: shorter than its prefix")
+    body = payload[:-4] if checked else payload
+    _, _, residual_mode, _ = _FGRP.unpack_from(body, 0)
+    width, _, zlen = read_block_header(body[FGRP_PREFIX:], coefficient_count, f"{what} coefficients")
+    coefficient_bytes = 6 if width == 0 else 10 + zlen
+    if residual_mode == RESIDUALS_NONE:
+        return coefficient_bytes, 0
+    n = min(header.frames_per_group, header.n_frames - group * header.frames_per_group)
+    width, _, zlen = read_block_header(body[FGRP_PREFIX + coefficient_bytes:], n * header.n_points * 3,
+                                       f"{what} residuals")
+    return coefficient_bytes, 6 if width == 0 else 10 + zlen
