@@ -4,6 +4,11 @@
 order, CRCs, every declared size) but decodes nothing heavy; the basis matrix is evaluated on first
 use (optionally cached on disk, keyed by the content hash of reference and cage) and each frame
 group is decoded on demand.
+
+Frames decode at one of three levels (:data:`vhma.reconstruct.LEVELS`): ``harmonic`` (the harmonic
+map of the stored coefficients), ``model`` (plus the residual model, ``RBAS``) and ``full`` (plus the
+lattice residuals: the file's error bound; the default). A level whose part the file lacks decodes
+to the level before it.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ from vhma.errors import CorruptDataError, InvalidInputError
 from vhma.format.cage_chunk import unpack_cage
 from vhma.format.coefficients import LowRankModel, coefficient_steps, unpack_qpar
 from vhma.format.container import FORMAT_MAJOR, FORMAT_MINOR, Reader, read_container
-from vhma.format.groups import unpack_fgrp_prefix, unpack_gidx
+from vhma.format.groups import fgrp_block_sizes, unpack_fgrp_prefix, unpack_gidx
 from vhma.format.head import FLAG_BCC_RESIDUALS, RESIDUALS_DELTA, RESIDUALS_NONE, Header
 from vhma.format.integers import decode_ints
 from vhma.format.integrity import CHECK_SIZE, GROUP_CHECK_VERSION, model_check, verify_group
@@ -38,10 +43,10 @@ from vhma.format.residuals import earlier_neighbours
 from vhma.format.sums import running_sum
 from vhma.io.atomic import atomic_write
 from vhma.io.registry import load_sequence
-from vhma.reconstruct import Reconstructor, harmonic_positions
+from vhma.reconstruct import DEFAULT_LEVEL, LEVELS, Reconstructor, check_level, harmonic_positions
 from vhma.sequence import Sequence
 
-__all__ = ["open", "VhmaFile", "MAX_FILE_BYTES", "resolve_limits"]
+__all__ = ["open", "VhmaFile", "MAX_FILE_BYTES", "resolve_limits", "LEVELS"]
 
 #: files larger than this are refused (they would not fit the decoder's memory model)
 MAX_FILE_BYTES = 1 << 34
@@ -127,6 +132,14 @@ def open(path: str | PathLike, reference=None, cache: bool | str | None = None, 
 
         reference = load_sequence(reference).reference
     return VhmaFile(data, name=path.name, reference=reference, cache=cache, deep=deep, limits=limits)
+
+
+def _level(level: str) -> str:
+    """``level`` checked against :data:`LEVELS` (an :class:`InvalidInputError` otherwise)."""
+    try:
+        return check_level(level)
+    except ValueError as exc:
+        raise InvalidInputError(str(exc)) from None
 
 
 def _in_range(residuals: np.ndarray, g: int) -> np.ndarray:
@@ -425,26 +438,43 @@ class VhmaFile:
             self._lr_positions = (base, comps)
         return self._lr_positions
 
-    def _frames_of_group(self, g: int) -> np.ndarray:
-        k, res = self._decode_group_ints(g)
+    def _frames_of_group(self, g: int, level: str = DEFAULT_LEVEL) -> np.ndarray:
+        k, res = self._decode_group_ints(g, want_residuals=level == "full")
         recon = self._reconstructor()
         if self._low_rank is not None:
             self._low_rank_positions()  # checked once
         else:
             self._coefficients_of(k)  # refuses coefficients beyond the format's magnitudes
-        out = recon.frames(k, res, g * self.header.frames_per_group)
+        out = recon.frames(k, res, g * self.header.frames_per_group, level)
         if not np.all(np.isfinite(out)):  # hostile coefficients or residuals overflowed
             raise CorruptDataError(f"FGRP {g}: decoded positions are not finite")
         return out
 
-    def frame(self, i: int) -> np.ndarray:
-        """Decoded frame ``i`` (m, 3); decodes only its group."""
+    def frame(self, i: int, level: str = DEFAULT_LEVEL) -> np.ndarray:
+        """Decoded frame ``i`` (m, 3) at decoding ``level`` (see :meth:`frames`); decodes only its group."""
+        level = _level(level)
         i = self._check_frame(i)
         g = self._group_of(i)
-        return self._frames_of_group(g)[i - g * self.header.frames_per_group]
+        return self._frames_of_group(g, level)[i - g * self.header.frames_per_group]
 
-    def frames(self, start: int = 0, stop: int | None = None) -> np.ndarray:
-        """Decoded frames ``start:stop`` as (n, m, 3) float64."""
+    def frames(self, start: int = 0, stop: int | None = None, level: str = DEFAULT_LEVEL) -> np.ndarray:
+        """Decoded frames ``start:stop`` as (n, m, 3) float64.
+
+        Parameters
+        ----------
+        start, stop : int
+            The frame range (``stop`` None: to the last frame).
+        level : {"harmonic", "model", "full"}
+            ``harmonic``: the harmonic map of the stored coefficients alone; ``model``: plus the
+            residual model (``RBAS``); ``full`` (default): plus the lattice residuals, every point
+            within the file's error bound. A level whose part the file lacks equals the level before.
+
+        Raises
+        ------
+        InvalidInputError
+            A frame range outside the file or an unknown level.
+        """
+        level = _level(level)
         F = self.n_frames
         stop = F if stop is None else stop
         if not (0 <= start <= stop <= F):
@@ -454,7 +484,7 @@ class VhmaFile:
         G = self.header.frames_per_group
         parts = []
         for g in range(start // G, (stop - 1) // G + 1):
-            block = self._frames_of_group(g)
+            block = self._frames_of_group(g, level)
             lo = max(start - g * G, 0)
             hi = min(stop - g * G, block.shape[0])
             parts.append(block[lo:hi])
@@ -496,9 +526,10 @@ class VhmaFile:
             raise InvalidInputError(f"frame {i} outside 0..{self.n_frames - 1}")
         return i
 
-    def to_sequence(self, start: int = 0, stop: int | None = None) -> Sequence:
-        """The decoded frames as a :class:`Sequence` with the file's connectivity."""
-        return Sequence(self.frames(start, stop), reference=self.reference, faces=self.faces,
+    def to_sequence(self, start: int = 0, stop: int | None = None, level: str = DEFAULT_LEVEL) -> Sequence:
+        """The decoded frames (at decoding ``level``, see :meth:`frames`) as a :class:`Sequence` with the
+        file's connectivity."""
+        return Sequence(self.frames(start, stop, level), reference=self.reference, faces=self.faces,
                         tets=self.tets, polygons=self.polygons, components=self.components, fps=self.fps,
                         metadata=dict((self.meta or {}).get("metadata", {})))
 
@@ -506,6 +537,42 @@ class VhmaFile:
     def chunk_sizes(self) -> dict:
         """Bytes per chunk type (payload + 12 bytes framing each), plus the 16-byte header."""
         return {"header": 16, **self._chunk_sizes, "IEND": 12}
+
+    def levels(self) -> dict:
+        """What each decoding level reads, from the chunks and the block headers alone (no value decoded).
+
+        Returns
+        -------
+        dict
+            For each level of :data:`LEVELS`, in order: ``bytes`` (of the file: every byte except the
+            residual model's chunk ``RBAS`` and the groups' residual blocks for ``harmonic``, except the
+            residual blocks for ``model``, the whole file for ``full``; ancillary chunks, which no level
+            needs, are counted in each), ``bpvf`` (those bytes in bits per vertex per frame),
+            ``same_as`` (the coarser level it decodes equal to, where the file lacks its part, else None)
+            and ``reads`` (the critical chunks it reads, in file order, with ``FGRP`` split into its
+            ``FGRP coefficients`` and ``FGRP residuals`` blocks).
+        """
+        h = self.header
+        rank = struct.unpack_from("<I", self._by_type["CBAS"][0].payload)[0] if "CBAS" in self._by_type else None
+        residual_bytes = 0
+        for g, payload in enumerate(self._groups):
+            n = self._entries[g][1]
+            count = n * rank if rank is not None else n * h.n_functions * 3
+            residual_bytes += fgrp_block_sizes(payload, g, h, count, self._checked)[1]
+        rbas = self._chunk_sizes.get("RBAS", 0)
+        sizes = {"harmonic": self.size - rbas - residual_bytes, "model": self.size - residual_bytes,
+                 "full": self.size}
+        same = {"harmonic": None, "model": "harmonic" if "RBAS" not in self._by_type else None,
+                "full": None if h.has_residuals else "model"}
+        if same["full"] == "model" and same["model"] is not None:
+            same["full"] = same["model"]
+        models = [t for t in ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS") if t in self._by_type]
+        reads = {"harmonic": [*models, "GIDX", "FGRP coefficients", "IEND"]}
+        reads["model"] = [*models, *(["RBAS"] if "RBAS" in self._by_type else []), *reads["harmonic"][len(models):]]
+        reads["full"] = reads["model"][:-1] + (["FGRP residuals"] if h.has_residuals else []) + ["IEND"]
+        F, m = h.n_frames, h.n_points
+        return {level: {"bytes": sizes[level], "bpvf": 8.0 * sizes[level] / (F * m), "same_as": same[level],
+                        "reads": reads[level]} for level in LEVELS}
 
     @property
     def payloads_decoded(self) -> bool:
