@@ -69,8 +69,10 @@ def _check_values(arrays: dict, path: Path) -> None:
 def read_npz(path: Path, reference=None, fps: float | None = None, **_options) -> Sequence:
     """Read a ``.npz`` sequence (no pickled objects are ever loaded)."""
     try:
-        loaded = np.load(path, allow_pickle=False, mmap_mode="r")
-        if not isinstance(loaded, np.lib.npyio.NpzFile):  # a bare .npy (memory-mapped: nothing read yet)
+        with open(path, "rb") as fh:
+            bare = fh.read(6) == b"\x93NUMPY"
+        loaded = None if bare else np.load(path, allow_pickle=False)
+        if not isinstance(loaded, np.lib.npyio.NpzFile):
             raise InvalidInputError(f"{path.name} is a single .npy array, not an .npz archive of named arrays")
         with loaded as data:
             _check_sizes(data, path)
@@ -79,7 +81,7 @@ def read_npz(path: Path, reference=None, fps: float | None = None, **_options) -
         raise
     except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error, NotImplementedError, KeyError,
             tokenize.TokenError, SyntaxError, OverflowError, RuntimeError) as exc:
-        # (numpy parsing a malformed .npy header or mapping a negative length; an encrypted member)
+        # (numpy parsing a malformed .npy header; an encrypted member)
         raise InvalidInputError(f"cannot read {path.name}: {exc}") from None
     if "frames" not in arrays:
         raise InvalidInputError(f"{path.name} has no 'frames' array")
