@@ -17,24 +17,23 @@ import sys
 from pathlib import Path
 
 import vhma
+from vhma.cage.policy import choose_cage
 from vhma.io.corpus import load_corpus_sequence
 from vhma.retarget.quadruped_landmarks import pair_quadrupeds
 
 
 def main() -> None:
-    from vhma.retarget.transfer import target_cage_for
-
     horse = load_corpus_sequence("horse-poses")
     eleph = load_corpus_sequence("elephant-poses")
     horse, eleph = (s.replace(frames=s.reference[None]) for s in (horse, eleph))  # the rest poses only
     cages = []
     for name, seq in (("horse-poses", horse), ("elephant-poses", eleph)):
         cached = Path(sys.argv[1]) / f"{name}-500.obj" if len(sys.argv) > 1 else None
-        cages.append(vhma.Cage.load(cached) if cached and cached.is_file() else target_cage_for(seq, 500))
+        cages.append(vhma.Cage.load(cached) if cached and cached.is_file() else choose_cage(seq, 500).cage)
     lm, dropped = pair_quadrupeds(horse, eleph, cages[0], cages[1])
     path = Path(__file__).with_name("horse-elephant-procedure.json")
     lm.save(path)
-    note = f" (dropped outside a cage: {', '.join(dropped)})" if dropped else ""
+    note = f" (dropped: {', '.join(dropped)})" if dropped else ""
     print(f"wrote {lm.n_pairs} pairs to {path}{note}")
 
 

@@ -15,14 +15,26 @@ the reference shape:
   thin slabs at 5, 25, 50 and 80 % of the belly height, each slab searched near the previous middle;
 * **spine**: middles of cross-sections above the belly at the hind feet, one and two thirds of the
   way to the front feet, and at the front feet;
-* **head segment**: from the front of the spine to the frontmost vertex of the middle strip, the
-  middles of cross-sections at one and two thirds of the way, each searched near the previous middle;
+* **head segment**: from the front of the spine to the front of the head, the middles of
+  cross-sections at one and two thirds of the way, each searched near the previous middle. The front
+  of the head is the frontmost middle-strip vertex at or above the head's middle height, the middle of
+  the cross-section through the crown (the highest point of the strip's dorsal profile ahead of the
+  neck's dip, the dip being the profile's lowest point over the first third of the way from the front
+  feet to the front end). The frontmost vertex itself would be an elephant's trunk hanging to the
+  ground, and the segment would pair a horse's neck and head with an elephant's head and trunk root;
+* **head proportions** (:func:`pair_quadrupeds`): the head pairs are used only when the two head
+  segments, each relative to its spine (``body 0%`` to ``body 100%``), differ by at most a factor of
+  1.5 (``NECK_RATIO_LIMIT``). A long neck paired with a short one asks the short one for the long
+  one's rotations (a horse's head turns by 50-140 degrees against its rest pose in the corpus poses,
+  its shoulders by 5-25), which the smooth target map can only spread over the whole body; the head is
+  then left to the regulariser and follows the shoulders;
 * **tail segment**: the middle of the rearmost 4 % of the length (tail tip) and of the body above the
   belly 5-12 % of the length behind the hind feet (tail root).
 
 "Middle" is the centre of the points' axis-aligned extent: near the medial axis of a tubular part,
 where SDT transfers Jacobians. Points not strictly inside their cage (:func:`pair_quadrupeds` is
-given both cages) are dropped in pairs and listed, so the file is always usable.
+given both cages) are dropped in pairs and listed, so the file is always usable; so are head pairs
+failing the proportion rule, listed with the two proportions.
 """
 
 from __future__ import annotations
@@ -33,18 +45,54 @@ from vhma.basis.harmonic import HarmonicBasis
 from vhma.errors import InvalidInputError
 from vhma.retarget.landmarks import LandmarkPair, Landmarks, shape_of
 
-__all__ = ["quadruped_points", "pair_quadrupeds", "LEG_FRACTIONS", "FOOT_NAMES"]
+__all__ = ["quadruped_points", "pair_quadrupeds", "neck_ratio", "LEG_FRACTIONS", "FOOT_NAMES", "HEAD_NAMES",
+           "NECK_RATIO_LIMIT"]
 
 #: heights along each leg, as fractions of the belly height
 LEG_FRACTIONS = (0.05, 0.25, 0.5, 0.8)
 FOOT_NAMES = ("front left", "front right", "hind left", "hind right")
+HEAD_NAMES = ("head 33%", "head 67%")
+#: head pairs are dropped when one head segment is more than this many times the other, both
+#: relative to their spines (:func:`neck_ratio`)
+NECK_RATIO_LIMIT = 1.5
+
+
+def _pct(frac: float) -> str:
+    """A leg fraction as it appears in a landmark name: 0.05 -> "5", 0.375 -> "37.5"."""
+    return f"{100 * frac:.4g}"
 
 
 def _mid(P: np.ndarray) -> np.ndarray:
     return 0.5 * (P.min(0) + P.max(0))
 
 
-def quadruped_points(shape, up: int = 1, forward: int = 2) -> dict[str, np.ndarray]:
+def _head_front(X, strip, front_z, y_belly, sign, L, Wd, xc):
+    """The front of the head: the frontmost middle-strip vertex at or above the head's middle height.
+
+    The head's middle height is the middle of the cross-section through the crown (the highest point
+    of the middle strip's dorsal profile ahead of the neck's dip, the dip being the profile's lowest
+    point over the first third of the way from the front feet to the front end). A part hanging below
+    the head (an elephant's trunk, a lowered jaw) then does not pull the head segment down to it.
+    """
+    ahead = strip[sign * (strip[:, 2] - front_z) > 0]
+    if ahead.shape[0] == 0:
+        return strip[np.argmax(sign * strip[:, 2])]
+    d = sign * (ahead[:, 2] - front_z)
+    bins = np.floor(d / (0.02 * L)).astype(np.int64)
+    prof = np.array([ahead[bins == b][np.argmax(ahead[bins == b][:, 1])] for b in np.unique(bins)])
+    dp = sign * (prof[:, 2] - front_z)
+    first = prof[dp <= dp.max() / 3]
+    dip = first[np.argmin(first[:, 1])]
+    rest = prof[sign * (prof[:, 2] - dip[2]) >= 0]
+    crown = rest[np.argmax(rest[:, 1])]
+    m = (np.abs(X[:, 2] - crown[2]) < 0.02 * L) & (np.abs(X[:, 0] - xc) < 0.25 * Wd) & (X[:, 1] > y_belly)
+    y_head = 0.5 * (X[m, 1].min() + X[m, 1].max()) if m.any() else y_belly
+    high = strip[strip[:, 1] >= y_head]
+    return high[np.argmax(sign * high[:, 2])]
+
+
+def quadruped_points(shape, up: int = 1, forward: int = 2,
+                     leg_fractions: tuple[float, ...] = LEG_FRACTIONS) -> dict[str, np.ndarray]:
     """Named medial points of a quadruped (see the module docstring for the rules).
 
     Raises
@@ -89,18 +137,18 @@ def quadruped_points(shape, up: int = 1, forward: int = 2) -> dict[str, np.ndarr
     slab = 0.03 * belly
     for name, foot in feet.items():
         c = foot.copy()
-        for frac in LEG_FRACTIONS:
+        for frac in leg_fractions:
             y = lo[1] + frac * belly
             m = (np.abs(X[:, 1] - y) < slab) & (np.linalg.norm(X[:, [0, 2]] - c[[0, 2]], axis=1) < 0.12 * L)
             m &= np.sign(X[:, 0] - xc) == np.sign(foot[0] - xc)
-            c = _mid(need(X[m], f"{name} leg at {int(frac * 100)} %"))
-            out[f"{name} leg {int(frac * 100)}%"] = c
+            c = _mid(need(X[m], f"{name} leg at {_pct(frac)} %"))
+            out[f"{name} leg {_pct(frac)}%"] = c
     for u in (0.0, 1 / 3, 2 / 3, 1.0):
         z = z_hind + u * (z_front - z_hind)
         m = (np.abs(X[:, 2] - z) < 0.02 * L) & (X[:, 1] > lo[1] + belly)
         out[f"body {int(round(u * 100))}%"] = _mid(need(X[m], f"spine at {int(round(u * 100))} %"))
     sign = 1.0 if z_front > z_hind else -1.0
-    tip = strip[np.argmax(sign * strip[:, 2])]
+    tip = _head_front(X, strip, z_front, lo[1] + belly, sign, L, Wd, xc)
     c = out["body 100%"]
     start = c.copy()
     for u in (1 / 3, 2 / 3):
@@ -119,25 +167,38 @@ def quadruped_points(shape, up: int = 1, forward: int = 2) -> dict[str, np.ndarr
     return {k: v[back] for k, v in out.items()}
 
 
+def neck_ratio(points: dict[str, np.ndarray]) -> float:
+    """Length of the head segment (front of the spine to ``head 67%``) over the spine's length."""
+    spine = np.linalg.norm(points["body 100%"] - points["body 0%"])
+    return float(np.linalg.norm(points["head 67%"] - points["body 100%"]) / max(spine, 1e-300))
+
+
 def pair_quadrupeds(source, target, source_cage=None, target_cage=None, up: int = 1, forward: int = 2,
-                    anchor: str = "body 33%") -> tuple[Landmarks, list[str]]:
+                    anchor: str = "body 33%", leg_fractions: tuple[float, ...] = LEG_FRACTIONS,
+                    max_neck_ratio: float = NECK_RATIO_LIMIT) -> tuple[Landmarks, list[str]]:
     """Landmarks pairing :func:`quadruped_points` of two shapes by name.
 
-    Pairs with a point not strictly inside its cage (when the cages are given) are dropped.
+    Pairs with a point not strictly inside its cage (when the cages are given) are dropped, and so are
+    the head pairs when :func:`neck_ratio` of the two shapes differ by more than ``max_neck_ratio``.
 
     Returns
     -------
     (Landmarks, dropped names)
     """
-    ps = quadruped_points(source, up, forward)
-    pt = quadruped_points(target, up, forward)
+    ps = quadruped_points(source, up, forward, leg_fractions)
+    pt = quadruped_points(target, up, forward, leg_fractions)
     names = [n for n in ps if n in pt]
+    dropped_head = []
+    rs, rt = neck_ratio(ps), neck_ratio(pt)
+    if max(rs, rt) > max_neck_ratio * min(rs, rt):
+        dropped_head = [f"{n} (head segments {rs:.2f} and {rt:.2f} of the spine)" for n in HEAD_NAMES]
+        names = [n for n in names if n not in HEAD_NAMES]
     keep = np.ones(len(names), bool)
     for cage, pts in ((source_cage, ps), (target_cage, pt)):
         if cage is not None:
             inside = HarmonicBasis(cage).inside(np.array([pts[n] for n in names]), clearance=1e-6 * cage.diagonal)
             keep &= inside
-    dropped = [n for n, k in zip(names, keep) if not k]
+    dropped = dropped_head + [n for n, k in zip(names, keep) if not k]
     names = [n for n, k in zip(names, keep) if k]
     if len(names) < 4:
         raise InvalidInputError(f"only {len(names)} quadruped landmarks lie inside both cages; need at least 4")
