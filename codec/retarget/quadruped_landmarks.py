@@ -28,8 +28,11 @@ the reference shape:
   one's rotations (a horse's head turns by 50-140 degrees against its rest pose in the corpus poses,
   its shoulders by 5-25), which the smooth target map can only spread over the whole body; the head is
   then left to the regulariser and follows the shoulders;
-* **tail segment**: the middle of the rearmost 4 % of the length (tail tip) and of the body above the
-  belly 5-12 % of the length behind the hind feet (tail root).
+* **tail segment**: the tail tip is the middle of the rearmost 4 % of the length within 3 % of the
+  length of its lowest middle-strip vertex (the end of a hanging tail); the tail root is the middle of
+  the body above the belly 5-12 % of the length behind the hind feet. The middle of the whole rearmost
+  4 % would be no tail point where the tail hangs against the rump (the elephant: it lies in the gap
+  between the two, and the source tail's swings would be asked of the rump).
 
 "Middle" is the centre of the points' axis-aligned extent: near the medial axis of a tubular part,
 where SDT transfers Jacobians. Points not strictly inside their cage (:func:`pair_quadrupeds` is
@@ -158,7 +161,9 @@ def quadruped_points(shape, up: int = 1, forward: int = 2,
         c = _mid(need(X[m], f"head segment at {int(round(u * 100))} %"))
         out[f"head {int(round(u * 100))}%"] = c
     rear = X[X[:, 2] < lo[2] + 0.04 * L] if sign > 0 else X[X[:, 2] > hi[2] - 0.04 * L]
-    out["tail tip"] = _mid(need(rear, "tail tip"))
+    rear_strip = rear[np.abs(rear[:, 0] - xc) < 0.1 * Wd]
+    end = need(rear_strip, "tail tip")[np.argmin(rear_strip[:, 1])]
+    out["tail tip"] = _mid(rear[np.linalg.norm(rear - end, axis=1) < 0.03 * L])
     behind = sign * (z_hind - X[:, 2])
     root = X[(behind > 0.05 * L) & (behind < 0.12 * L) & (X[:, 1] > lo[1] + belly)]
     out["tail root"] = _mid(need(root, "tail root"))
