@@ -30,9 +30,11 @@ the reference shape:
   then left to the regulariser and follows the shoulders;
 * **tail segment**: the tail tip is the middle of the rearmost 4 % of the length within 3 % of the
   length of its lowest middle-strip vertex (the end of a hanging tail); the tail root is the middle of
-  the body above the belly 5-12 % of the length behind the hind feet. The middle of the whole rearmost
-  4 % would be no tail point where the tail hangs against the rump (the elephant: it lies in the gap
-  between the two, and the source tail's swings would be asked of the rump).
+  the middle strip above the belly in a thin cross-section 5 % of the length behind the hind feet (the
+  rump where the tail leaves it). The middle of the whole rearmost 4 % would be no tail point where
+  the tail hangs against the rump (the elephant: it lies in the gap between the two, and the source
+  tail's swings would be asked of the rump); the middle of everything above the belly 5-12 % of the
+  length behind the hind feet fell outside the horse, between its thighs under the tail.
 
 "Middle" is the centre of the points' axis-aligned extent: near the medial axis of a tubular part,
 where SDT transfers Jacobians. Points not strictly inside their cage (:func:`pair_quadrupeds` is
@@ -165,7 +167,7 @@ def quadruped_points(shape, up: int = 1, forward: int = 2,
     end = need(rear_strip, "tail tip")[np.argmin(rear_strip[:, 1])]
     out["tail tip"] = _mid(rear[np.linalg.norm(rear - end, axis=1) < 0.03 * L])
     behind = sign * (z_hind - X[:, 2])
-    root = X[(behind > 0.05 * L) & (behind < 0.12 * L) & (X[:, 1] > lo[1] + belly)]
+    root = X[(np.abs(behind - 0.05 * L) < 0.01 * L) & (X[:, 1] > lo[1] + belly) & (np.abs(X[:, 0] - xc) < 0.1 * Wd)]
     out["tail root"] = _mid(need(root, "tail root"))
     back = np.empty(3, dtype=np.int64)
     back[[side, up, forward]] = [0, 1, 2]
