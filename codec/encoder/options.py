@@ -68,7 +68,7 @@ def effort_policy(effort: int) -> EffortPolicy:
                             "gram", 60)
     if effort >= 3:
         return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 6, "gram", 60)
-    return EffortPolicy(effort, (0.25,), ("direct", "low-rank"), "modelled", 64, 1, 1, 3, "gram", 60)
+    return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 3, "gram", 60)
 
 
 @dataclass(frozen=True)
