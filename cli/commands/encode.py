@@ -11,11 +11,6 @@ from vhma.cli.output import print_json, say, size_words, warn
 from vhma.encoder.options import DEFAULT_EFFORT, MAX_EFFORT, MIN_EFFORT
 from vhma.errors import UsageError
 
-#: a bound above this fraction of the bounding-box diagonal is reported as coarse
-COARSE_BOUND_FRACTION = 0.05
-#: metadata keys ``--no-meta`` keeps (nothing that names the source, its clips or parts)
-ANONYMOUS_METADATA = ("duration", "start_time", "up_axis", "frame_times")
-
 
 def _cage_faces(text: str) -> int:
     import argparse
@@ -29,8 +24,12 @@ def _cage_faces(text: str) -> int:
 def register(sub) -> None:
     p = sub.add_parser("encode", help="compress an animation to .vhma",
                        description="Compress an animation (any supported sequence format) to a .vhma file.")
-    p.add_argument("input", help="animation: .npz, OBJ folder/glob/archive, .glb, .pc2, ...")
-    p.add_argument("-o", "--output", required=True, help="output .vhma file (written atomically)")
+    p.add_argument("input", nargs="+",
+                   help="animation: .npz, OBJ folder/glob/archive, .glb, .pc2, ...; several inputs, a folder of "
+                        "animations or a glob (quoted) with -o FOLDER/ encode a batch")
+    p.add_argument("-o", "--output", required=True,
+                   help="output .vhma file, or for a batch the folder of the outputs (FOLDER/STEM.vhma); "
+                        "written atomically")
     p.add_argument("--max-error", default=None, type=max_error_type,
                    help="error bound: absolute (0.001) or percent of the bbox diagonal (0.02%%; default)")
     group = p.add_mutually_exclusive_group()
@@ -66,6 +65,14 @@ def register(sub) -> None:
     p.add_argument("-e", "--effort", type=int_in(MIN_EFFORT, MAX_EFFORT), default=DEFAULT_EFFORT, metavar="N",
                    help=f"search effort, {MIN_EFFORT} (fastest) .. {MAX_EFFORT} (most thorough: every candidate "
                         f"coded); default {DEFAULT_EFFORT}")
+    p.add_argument("-j", "--jobs", type=positive_int, default=None, metavar="N",
+                   help="batch: encode N files at once, one process and one BLAS thread each (default 1); "
+                        "the bytes do not depend on N")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="batch: run on a dask.distributed scheduler (tcp://HOST:8786; workers started with "
+                        "--nthreads 1); needs vhma[batch]")
+    p.add_argument("--skip-existing", action="store_true",
+                   help="leave outputs that exist alone (re-running an interrupted batch redoes the missing ones)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(handler=run)
 
@@ -89,29 +96,38 @@ def _outputs(args, clips: list[str] | None) -> list:
     return paths
 
 
-def _portable_metadata(seq, anonymous: bool):
-    """No folder names in the metadata; with ``--no-meta`` nothing that names the source."""
+def _encode_options(args) -> dict:
+    """The encoder's keyword arguments from the command line (shared by single and batch runs)."""
+    from vhma.encoder.pipeline import DEFAULT_FRAMES_PER_GROUP, DEFAULT_MAX_ERROR
+
+    return dict(
+        max_error=args.max_error or DEFAULT_MAX_ERROR, cage=args.cage, cage_faces=args.cage_faces,
+        residuals=not args.no_residuals, frames_per_group=args.group or DEFAULT_FRAMES_PER_GROUP,
+        external_reference=args.external_reference, reference_bits=args.reference_bits,
+        vertex_order="coder" if args.reorder else "input", cage_coding="exact" if args.exact_cage else "auto",
+        level=args.level, effort=args.effort)
+
+
+def _is_batch(args) -> bool:
     from pathlib import Path
 
-    meta = {}
-    for key, value in seq.metadata.items():
-        if anonymous and key not in ANONYMOUS_METADATA:
-            continue
-        if key.endswith("source") and isinstance(value, str) and value not in ("", "none"):
-            value = Path(value).name
-        meta[key] = value
-    return seq.replace(metadata=meta)
+    return (len(args.input) > 1 or args.output.endswith(("/", "\\")) or Path(args.output).is_dir()
+            or args.jobs is not None or args.scheduler is not None)
 
 
 def run(args) -> int:
     from pathlib import Path
 
-    from vhma.encoder.pipeline import DEFAULT_FRAMES_PER_GROUP, DEFAULT_MAX_ERROR, encode
+    from vhma.batch import coarse_bound_warning, portable_metadata
+    from vhma.encoder.pipeline import encode
     from vhma.geometry import bounding_box_diagonal
     from vhma.io.registry import load_sequence
 
     if args.no_residuals and args.max_error is not None:
         raise UsageError("--max-error and --no-residuals exclude each other")
+    if _is_batch(args):
+        return _run_batch(args)
+    args.input = args.input[0]
     if Path(args.output).suffix.lower() != ".vhma" or args.output.endswith(("/", "\\")):
         raise UsageError(f"-o must name a .vhma file, got '{Path(args.output).name}' "
                          "(other formats: vhma decode IN.vhma -o OUT)")
@@ -124,6 +140,14 @@ def run(args) -> int:
 
         clips = clip_names(args.input)
     outputs = _outputs(args, clips)  # every output refused or accepted before any work
+    if args.skip_existing:
+        kept = [out for out in outputs if out.exists()]
+        for out in kept:
+            say(args, f"{out}: exists, skipped (--skip-existing)")
+        if len(kept) == len(outputs):
+            if args.json:
+                print_json("encode", {"skipped": [str(o) for o in kept]})
+            return 0
     options = {}
     if args.reference:
         options["reference"] = args.reference
@@ -131,26 +155,17 @@ def run(args) -> int:
         options["fps"] = args.fps
     reports = []
     for k, out in enumerate(outputs):
+        if args.skip_existing and out.exists():
+            continue
         if is_gltf and args.animation is not None:
             options["animation"] = k if clips is not None else args.animation
         seq = load_sequence(args.input, format=args.format, **options)
-        seq = _portable_metadata(seq, args.no_meta)
+        seq = portable_metadata(seq, args.no_meta)
         if args.max_error is not None and not args.no_residuals:
-            diag = bounding_box_diagonal(seq.frames)
-            text = args.max_error
-            value = float(text[:-1]) / 100.0 * diag if text.endswith("%") else float(text)
-            if diag > 0 and value > COARSE_BOUND_FRACTION * diag:
-
-                warn(args, f"--max-error {text} is {100.0 * value / diag:.3g}% of the bounding-box diagonal "
-                           f"({diag:.4g}); points may move that far (give a percentage such as 0.02% for a "
-                           "relative bound)")
-        report = encode(
-            seq, out, max_error=args.max_error or DEFAULT_MAX_ERROR, cage=args.cage,
-            cage_faces=args.cage_faces, residuals=not args.no_residuals,
-            frames_per_group=args.group or DEFAULT_FRAMES_PER_GROUP, external_reference=args.external_reference,
-            reference_bits=args.reference_bits, vertex_order="coder" if args.reorder else "input",
-            cage_coding="exact" if args.exact_cage else "auto", level=args.level,
-            effort=args.effort)
+            note = coarse_bound_warning(args.max_error, bounding_box_diagonal(seq.frames))
+            if note:
+                warn(args, note)
+        report = encode(seq, out, **_encode_options(args))
         reports.append((seq, report))
     if args.json:
 
@@ -183,3 +198,75 @@ def run(args) -> int:
             say(args, f"  effort {report.effort}: " + ", ".join(f"{k} {v:.2f} s" for k, v in report.timings.items())
                       + f"; {vf:.3g} vertex-frames per second")
     return 0
+
+
+def _run_batch(args) -> int:
+    """Several inputs (a list, a folder, a glob) to ``-o FOLDER/``: a process pool or a dask cluster."""
+    import sys
+    import time
+    from pathlib import Path
+
+    from vhma.batch import EncodeTask, expand_inputs, output_names, run_batch
+
+    if args.animation is not None and args.animation.lower() == "all":
+        raise UsageError("--animation all applies to a single input (a batch writes one file per input)")
+    if args.reference:
+        raise UsageError("--reference applies to a single input")
+    if args.jobs is not None and args.scheduler is not None:
+        raise UsageError("--jobs and --scheduler exclude each other (the cluster's workers set the parallelism)")
+    inputs = expand_inputs(args.input)
+    out = args.output
+    folder = out.endswith(("/", "\\")) or Path(out).is_dir()
+    if folder:
+        if not Path(out).is_dir():
+            raise UsageError(f"-o {out}: folder does not exist")
+        outputs = output_names(inputs, out)
+    elif len(inputs) == 1 and Path(out).suffix.lower() == ".vhma":
+        outputs = [Path(out)]
+    else:
+        raise UsageError(f"-o must name an existing folder for {len(inputs)} inputs, got '{out}'")
+    for inp, path in zip(inputs, outputs):  # every output refused or accepted before any work
+        if args.skip_existing and path.exists():
+            continue
+        check_output(str(path), inputs=(inp, args.cage), overwrite=args.overwrite)
+    load_options = {}
+    if args.format:
+        load_options["format"] = args.format
+    if args.fps is not None:
+        load_options["fps"] = args.fps
+    if args.animation is not None:
+        load_options["animation"] = args.animation
+    options = _encode_options(args)
+    tasks = [EncodeTask(str(i), str(o), load_options, options, args.no_meta) for i, o in zip(inputs, outputs)]
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    todo = sum(1 for t in tasks if not (args.skip_existing and Path(t.output).exists()))
+    with tqdm(total=todo, desc="encode", unit="file", disable=not sys.stderr.isatty(), leave=False) as bar:
+        def done(result) -> None:
+            bar.update(1)
+            if result.error:
+                bar.write(f"vhma encode: error: {result.input}: {result.error}", file=sys.stderr)
+
+        report = run_batch(tasks, jobs=args.jobs or 1, scheduler=args.scheduler,
+                           skip_existing=args.skip_existing, on_result=done)
+    seconds = time.perf_counter() - t0
+    for result in report.results:
+        for note in result.warnings:
+            warn(args, f"{result.input}: {note}")
+    if args.json:
+        print_json("encode", dict(report.to_dict(), seconds=seconds, jobs=args.jobs or 1,
+                                  scheduler=args.scheduler))
+    else:
+        for result in report.results:
+            if not result.error:
+                r = result.report
+                say(args, f"{r['path']}: {r['n_frames']} frames x {r['n_points']} points, "
+                          f"{size_words(r['bytes'], r['ratio_float32'])}, {r['bpvf']:.3f} bits per vertex per frame, "
+                          f"max error {r['max_error_percent']:.4g}%")
+        for path in report.skipped:
+            say(args, f"{path}: exists, skipped (--skip-existing)")
+        engine = f"on {args.scheduler}" if args.scheduler else f"{args.jobs or 1} job(s)"
+        say(args, f"{len(report.results) - len(report.failed)} encoded, {len(report.skipped)} skipped, "
+                  f"{len(report.failed)} failed; {seconds:.2f} s with {engine}")
+    return max((r.exit_code for r in report.failed), default=0)

@@ -9,11 +9,13 @@ the error bound -> integer streams entropy-coded -> container, written atomicall
 
 from __future__ import annotations
 
+import contextvars
 import json
 import math
 import sys
 import time
 from dataclasses import asdict, dataclass, field
+from dataclasses import fields as dataclass_fields
 from os import PathLike
 from pathlib import Path
 
@@ -28,7 +30,7 @@ from vhma.encoder.options import DEFAULT_EFFORT, MAX_EFFORT, EncodeOptions
 from vhma.encoder.quantize import ResidualModelFitter, bcc_quantize, fit_low_rank, quantize_error_feedback
 from vhma.encoder.reference import draco_edgebreaker, encode_reference, float32_holds
 from vhma.encoder.search import entropy_bytes, estimate_residual_bytes, search_residual_model_modelled
-from vhma.errors import CorruptDataError, InvalidInputError, OutsideCageError
+from vhma.errors import CorruptDataError, InvalidInputError, OutsideCageError, UsageError
 from vhma.format.cage_chunk import pack_cage, pack_cage_draco
 from vhma.format.coefficients import LowRankModel, coefficient_steps, pack_qpar
 from vhma.format.context import MAX_ROWS
@@ -56,7 +58,7 @@ from vhma.io.registry import load_sequence
 from vhma.reconstruct import Reconstructor
 from vhma.sequence import Sequence
 
-__all__ = ["encode", "encode_coefficients", "EncodeReport", "parse_error_bound", "DEFAULT_MAX_ERROR"]
+__all__ = ["encode", "encode_bytes", "encode_coefficients", "EncodeReport", "parse_error_bound", "DEFAULT_MAX_ERROR"]
 
 #: the default error bound: 0.02 % of the sequence's bounding-box diagonal
 DEFAULT_MAX_ERROR = "0.02%"
@@ -307,10 +309,16 @@ def _jacobian_error(basis: HarmonicBasis, reference: np.ndarray, W: np.ndarray, 
     return float(np.sqrt((dJ**2).sum()) / denom) if denom > 0 else 0.0
 
 
+#: whether the encoder's own per-frame progress bar may show (off in batch workers, whose parent
+#: shows one bar over all files)
+_SHOW_PROGRESS: contextvars.ContextVar[bool] = contextvars.ContextVar("vhma_encode_progress", default=True)
+
+
 def _progress(total: int, desc: str):
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="frame", disable=not sys.stderr.isatty(), leave=False)
+    disable = not (_SHOW_PROGRESS.get() and sys.stderr.isatty())
+    return tqdm(total=total, desc=desc, unit="frame", disable=disable, leave=False)
 
 
 def encode(
@@ -413,7 +421,62 @@ def encode(
         residual_lattice=residual_lattice, residual_model=residual_model, vertex_order=vertex_order,
         cage_coding=cage_coding, level=level, effort=effort, backend=backend)
     with _blas_threads(options):
-        return _encode(seq, path, cage, options, provenance, t_start)
+        return _encode(seq, path, cage, options, provenance, t_start)[0]
+
+
+def encode_bytes(
+    seq,
+    max_error=DEFAULT_MAX_ERROR,
+    cage=None,
+    *,
+    provenance: dict | None = None,
+    progress: bool = True,
+    **options,
+) -> tuple[bytes, EncodeReport]:
+    """Encode an animation to the bytes of a ``.vhma`` file, writing nothing.
+
+    The same encoder as :func:`encode`, for callers that place the bytes themselves (a batch whose
+    parent writes each file, :mod:`vhma.batch`). The bytes equal those :func:`encode` writes with the
+    same arguments under the same BLAS thread count.
+
+    Parameters
+    ----------
+    seq : Sequence, path or array (F, m, 3)
+        The animation.
+    max_error : float or str
+        As for :func:`encode`.
+    cage : Cage, path, (vertices, faces) or None
+        As for :func:`encode`.
+    provenance : dict, optional
+        As for :func:`encode`.
+    progress : bool
+        Allow the per-frame progress bar on a terminal (False in batch workers).
+    **options
+        Any other keyword argument of :func:`encode` (``cage_faces``, ``frames_per_group``, ``effort`` ...).
+
+    Returns
+    -------
+    (bytes, EncodeReport)
+        The file's bytes and its report (``path`` empty).
+
+    Raises
+    ------
+    UsageError
+        An option :func:`encode` does not take.
+    """
+    t_start = time.perf_counter()
+    known = {f.name for f in dataclass_fields(EncodeOptions)}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise UsageError(f"encode_bytes: unknown option {unknown[0]!r}")
+    opts = EncodeOptions(max_error=max_error, **options)
+    token = _SHOW_PROGRESS.set(bool(progress))
+    try:
+        with _blas_threads(opts):
+            report, data = _encode(seq, None, cage, opts, provenance, t_start)
+    finally:
+        _SHOW_PROGRESS.reset(token)
+    return data, report
 
 
 #: BLAS threads of the encoder below level 9 (``VHMA_BLAS_THREADS`` overrides): the products of the
@@ -440,7 +503,8 @@ def _blas_threads(options: EncodeOptions):
     return threadpool_limits(max(1, threads), user_api="blas")
 
 
-def _encode(seq, path, cage, options: EncodeOptions, provenance, t_start: float) -> EncodeReport:
+def _encode(seq, path, cage, options: EncodeOptions, provenance, t_start: float) -> tuple[EncodeReport, bytes]:
+    """The report and bytes of the smallest coding; written atomically to ``path`` unless it is None."""
     timings: dict = {}
     t = time.perf_counter()
     seq = _sequence_from(seq)
@@ -470,15 +534,16 @@ def _encode(seq, path, cage, options: EncodeOptions, provenance, t_start: float)
         plans = [_plan(prep, options, step, try_rest=(i == 0)) for i, step in enumerate(base_steps)]
         best = _write(prep, options, min(plans, key=lambda p: p.estimate))
     t = time.perf_counter()
-    with atomic_write(Path(path)) as fh:
-        fh.write(best.data)
-    timings["write"] = time.perf_counter() - t
+    if path is not None:
+        with atomic_write(Path(path)) as fh:
+            fh.write(best.data)
+        timings["write"] = time.perf_counter() - t
     report = best.report
-    report.path = str(Path(path))
+    report.path = "" if path is None else str(Path(path))
     report.point_order = point_order
     report.encode_seconds = time.perf_counter() - t_start
     report.timings = dict(timings)
-    return report
+    return report, best.data
 
 
 @dataclass
