@@ -67,7 +67,7 @@ from vhma.format.reference import (
     pack_raw,
     pack_refs,
 )
-from vhma.format.residual_model import DetailModel
+from vhma.format.residual_model import ResidualModel
 from vhma.format.residuals import MAX_PREDICTORS, bcc_points, earlier_neighbours
 from vhma.format.zstd_blocks import WIDTHS, compress, zigzag
 
@@ -168,7 +168,7 @@ class _Plan:
     residual_modes: list[int] | None = None  # per group: 1 absolute, 2 delta
     residual_step: float = 0.0
     bcc: bool = False
-    detail: DetailModel | None = None
+    detail: ResidualModel | None = None
     conn: Connectivity | None = None
     refs: bytes | None = None
     cage_payload: bytes | None = None
@@ -185,7 +185,7 @@ def _blk(plan: _Plan, kind: str, values) -> bytes:
     return int_block(values, width, layout)
 
 
-def _detail_positions(detail: DetailModel, F: int) -> np.ndarray:
+def _detail_positions(detail: ResidualModel, F: int) -> np.ndarray:
     """Section 7.2's formula for the modelled detail, from the model's integers."""
     s = detail.step
     tau = np.array([math.ldexp(1.0, -int(e)) for e in detail.weight_exponents])
@@ -434,7 +434,7 @@ def _rbas_vector(space: int, coding: int, box: Cage) -> _Vector:
     smooth = np.cumsum(rng.integers(-30, 31, (rank, along, 3)), axis=1)
     mean = np.cumsum(rng.integers(-30, 31, (along, 3)), axis=0)
     weights = np.cumsum(rng.integers(-40, 41, (across, rank)), axis=0)
-    detail = DetailModel(1e-4, rng.integers(-3, 6, rank), mean, smooth, weights, space, prediction, context)
+    detail = ResidualModel(1e-4, rng.integers(-3, 6, rank), mean, smooth, weights, space, prediction, context)
     plan = _Plan(sc, F, 4, 1e-3, _exponents(rng, sc.a), _coefficient_ints(rng, F, sc.a, 5), detail=detail,
                  conn=conn, residual_ints=rng.integers(-1, 2, (F, m, 3)), residual_modes=[1, 2, 2],
                  residual_step=1e-3, bcc=True)
@@ -903,8 +903,8 @@ def features(path: Path, reference=None) -> set[str]:
         if f.polygons is not None:
             seen |= {"conn-tag:3", "conn-tag:4"}
         assert payload  # every tag is counted from what the decoder returned
-    if f._detail is not None:
-        d = f._detail
+    if f._residual_model is not None:
+        d = f._residual_model
         seen |= {f"rbas-space:{d.space}", f"rbas-coding:{d.prediction | d.context << 1}"}
         if d.prediction and _over_cap(h.n_points, f.faces, f.tets):
             seen.add("neighbour-cap")
