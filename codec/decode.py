@@ -14,6 +14,7 @@ import math
 import os
 import struct
 import warnings
+from collections.abc import Iterator
 from os import PathLike
 from pathlib import Path
 
@@ -445,20 +446,32 @@ class VhmaFile:
 
     def frames(self, start: int = 0, stop: int | None = None) -> np.ndarray:
         """Decoded frames ``start:stop`` as (n, m, 3) float64."""
+        start, stop = self._check_range(start, stop)
+        if start == stop:
+            return np.zeros((0, self.n_points, 3))
+        return np.concatenate(list(self.iter_frames(start, stop)), axis=0)
+
+    def iter_frames(self, start: int = 0, stop: int | None = None) -> Iterator[np.ndarray]:
+        """Decoded frames ``start:stop``, one frame group at a time: (n, m, 3) float64 blocks in order.
+
+        The iterator keeps no reference to a block once it has yielded it, so a consumer that writes
+        each block and drops it holds at most one group of frames (``vhma decode`` does so). The
+        blocks concatenated equal :meth:`frames`.
+        """
+        start, stop = self._check_range(start, stop)
+        G = self.header.frames_per_group
+        for g in range(start // G, (stop - 1) // G + 1) if stop > start else ():
+            lo = max(start - g * G, 0)
+            hi = min(stop - g * G, G)
+            # no local name holds the group across the yield: the consumer's drop frees it
+            yield self._frames_of_group(g)[lo:hi]
+
+    def _check_range(self, start: int, stop: int | None) -> tuple[int, int]:
         F = self.n_frames
         stop = F if stop is None else stop
         if not (0 <= start <= stop <= F):
             raise InvalidInputError(f"frame range {start}:{stop} outside 0:{F}")
-        if start == stop:
-            return np.zeros((0, self.n_points, 3))
-        G = self.header.frames_per_group
-        parts = []
-        for g in range(start // G, (stop - 1) // G + 1):
-            block = self._frames_of_group(g)
-            lo = max(start - g * G, 0)
-            hi = min(stop - g * G, block.shape[0])
-            parts.append(block[lo:hi])
-        return np.concatenate(parts, axis=0)
+        return int(start), int(stop)
 
     def coefficients(self) -> np.ndarray:
         """Harmonic coefficients ``w`` of every frame, (F, a, 3): the map is ``x -> W^T h(x)``."""
@@ -498,7 +511,12 @@ class VhmaFile:
 
     def to_sequence(self, start: int = 0, stop: int | None = None) -> Sequence:
         """The decoded frames as a :class:`Sequence` with the file's connectivity."""
-        return Sequence(self.frames(start, stop), reference=self.reference, faces=self.faces,
+        return self.template().replace(frames=self.frames(start, stop))
+
+    def template(self) -> Sequence:
+        """A one-frame :class:`Sequence` (the reference) with the file's connectivity, rate and metadata:
+        what a frame-by-frame writer needs besides the frames (:func:`vhma.io.registry.save_frames`)."""
+        return Sequence(self.reference[None], reference=self.reference, faces=self.faces,
                         tets=self.tets, polygons=self.polygons, components=self.components, fps=self.fps,
                         metadata=dict((self.meta or {}).get("metadata", {})))
 

@@ -56,7 +56,7 @@ def run(args) -> int:
     import time
     from pathlib import Path
 
-    from vhma.io.registry import formats, save_sequence
+    from vhma.io.registry import formats, save_frames
 
     t0 = time.perf_counter()
     fmt = writable_format(args.output, args.format)
@@ -77,17 +77,18 @@ def run(args) -> int:
     check_compress(compress)
     f = vhma.open(args.input, reference=args.reference, limits=parse_limit_options(args.limit))
     start, stop = parse_range(args.frames, f.n_frames)
-    seq = f.to_sequence(start, stop)
     delivery = None
     if glb:
-        delivery = _deliver(args, f, seq, start, stop, compress)
+        delivery = _deliver(args, f, f.to_sequence(start, stop), start, stop, compress)
     else:
         options = {}
         if fmt == "gltf" and f.header.has_residuals:
             # KHR_mesh_quantization adds at most a tenth of the file's bound on top of it (float32 when
             # the file has no bound)
             options["max_error"] = 0.1 * f.header.max_error
-        save_sequence(seq, args.output, format=args.format, **options)
+        # group by group: formats with a frames writer (PC2, MDD, npz) never hold more than one group
+        save_frames(f.template(), f.iter_frames(start, stop), stop - start, args.output, format=args.format,
+                    **options)
     summary = {"input": args.input, "output": args.output, "frames": [start, stop], "points": f.n_points,
                "seconds": time.perf_counter() - t0}
     if delivery is not None:

@@ -8,6 +8,7 @@ import io
 import json
 import zipfile
 import zlib
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -63,7 +64,38 @@ def _reference_from(path) -> np.ndarray:
 
 def write_npz(seq: Sequence, path: Path, **_options) -> None:
     """Write ``seq`` as ``.npz`` (compressed), atomically."""
-    arrays = {"frames": seq.frames, "reference": seq.reference, "fps": np.float64(seq.fps)}
+    arrays = {"frames": seq.frames, **_other_arrays(seq)}
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    with atomic_write(path) as fh:
+        fh.write(buf.getvalue())
+
+
+def write_npz_frames(template: Sequence, blocks: Iterable[np.ndarray], n_frames: int, path: Path,
+                     **_options) -> None:
+    """Write ``n_frames`` frames arriving in blocks as ``.npz``, one block in memory at a time (atomic).
+
+    The ``frames`` member is deflated as it is written (a ``.npy`` header for (n_frames, m, 3) float64,
+    then the blocks); the other arrays come from ``template``. ``np.load`` reads it as any ``.npz``.
+    """
+    from numpy.lib import format as npy
+
+    header = {"descr": npy.dtype_to_descr(np.dtype("<f8")), "fortran_order": False,
+              "shape": (int(n_frames), template.n_points, 3)}
+    with atomic_write(path) as fh, zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        with archive.open("frames.npy", "w", force_zip64=True) as member:
+            npy.write_array_header_2_0(member, header)
+            for block in blocks:
+                member.write(np.ascontiguousarray(block, dtype="<f8").tobytes())
+                del block
+        for name, value in _other_arrays(template).items():
+            with archive.open(f"{name}.npy", "w", force_zip64=True) as member:
+                npy.write_array(member, np.asanyarray(value), allow_pickle=False)
+
+
+def _other_arrays(seq: Sequence) -> dict:
+    """Every array of the ``.npz`` layout but ``frames``."""
+    arrays = {"reference": seq.reference, "fps": np.float64(seq.fps)}
     if seq.faces is not None:
         arrays["faces"] = seq.faces
     if seq.tets is not None:
@@ -77,12 +109,9 @@ def write_npz(seq: Sequence, path: Path, **_options) -> None:
             arrays["metadata"] = np.array(json.dumps(seq.metadata, default=str))
         except (TypeError, ValueError):
             pass  # metadata that JSON cannot hold is not carried (the arrays are what matters)
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
-    with atomic_write(path) as fh:
-        fh.write(buf.getvalue())
+    return arrays
 
 #: the formats this module reads and writes: (name, extensions, reader, writer, description)
 FORMATS = (
-    ("npz", (".npz",), read_npz, write_npz, "numpy archive: frames (F, m, 3) + connectivity"),
+    ("npz", (".npz",), read_npz, write_npz, "numpy archive: frames (F, m, 3) + connectivity", write_npz_frames),
 )

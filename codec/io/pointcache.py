@@ -38,6 +38,7 @@ Positions are float32 in both formats: writing rounds float64 points to float32.
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterable
 from os import PathLike
 from pathlib import Path
 
@@ -48,7 +49,7 @@ from vhma.io.atomic import atomic_write
 from vhma.io.registry import load_sequence
 from vhma.sequence import Sequence
 
-__all__ = ["read_pc2", "write_pc2", "read_mdd", "write_mdd", "PC2_SIGNATURE"]
+__all__ = ["read_pc2", "write_pc2", "write_pc2_frames", "read_mdd", "write_mdd", "write_mdd_frames", "PC2_SIGNATURE"]
 
 PC2_SIGNATURE = b"POINTCACHE2\0"
 _PC2_HEADER = struct.Struct("<12siiffi")
@@ -138,12 +139,24 @@ def write_pc2(seq: Sequence, path: str | PathLike, start_frame: float | None = N
     ``start_frame`` and ``sample_rate`` default to the values in ``seq.metadata`` (from a PC2 read),
     else 0 and 1.
     """
-    start = float(seq.metadata.get("start_frame", 0.0) if start_frame is None else start_frame)
-    rate = float(seq.metadata.get("sample_rate", 1.0) if sample_rate is None else sample_rate)
-    header = _PC2_HEADER.pack(PC2_SIGNATURE, 1, seq.n_points, start, rate, seq.n_frames)
+    write_pc2_frames(seq, [seq.frames], seq.n_frames, path, start_frame=start_frame, sample_rate=sample_rate)
+
+
+def write_pc2_frames(template: Sequence, blocks: Iterable[np.ndarray], n_frames: int, path: str | PathLike,
+                     start_frame: float | None = None, sample_rate: float | None = None, **_options) -> None:
+    """Write ``n_frames`` frames arriving in blocks as a PC2 cache, one block in memory at a time (atomic).
+
+    ``template`` gives the point count and the metadata (``start_frame``, ``sample_rate``) as for
+    :func:`write_pc2`; :func:`vhma.io.registry.save_frames` checks the blocks' counts.
+    """
+    start = float(template.metadata.get("start_frame", 0.0) if start_frame is None else start_frame)
+    rate = float(template.metadata.get("sample_rate", 1.0) if sample_rate is None else sample_rate)
+    header = _PC2_HEADER.pack(PC2_SIGNATURE, 1, template.n_points, start, rate, n_frames)
     with atomic_write(path) as fh:
         fh.write(header)
-        fh.write(np.ascontiguousarray(seq.frames, dtype="<f4").tobytes())
+        for block in blocks:
+            fh.write(np.ascontiguousarray(block, dtype="<f4").tobytes())
+            del block
 
 
 # ---- MDD -------------------------------------------------------------------------------------------
@@ -196,14 +209,24 @@ def read_mdd(
 
 def write_mdd(seq: Sequence, path: str | PathLike, **_options) -> None:
     """Write ``seq.frames`` as MDD (big-endian float32; times ``i / fps`` seconds), atomically."""
-    times = np.arange(seq.n_frames, dtype=np.float64) / seq.fps
+    write_mdd_frames(seq, [seq.frames], seq.n_frames, path)
+
+
+def write_mdd_frames(template: Sequence, blocks: Iterable[np.ndarray], n_frames: int, path: str | PathLike,
+                     **_options) -> None:
+    """Write ``n_frames`` frames arriving in blocks as MDD, one block in memory at a time (atomic)."""
+    times = np.arange(n_frames, dtype=np.float64) / template.fps
     with atomic_write(path) as fh:
-        fh.write(struct.pack(">ii", seq.n_frames, seq.n_points))
+        fh.write(struct.pack(">ii", n_frames, template.n_points))
         fh.write(times.astype(">f4").tobytes())
-        fh.write(np.ascontiguousarray(seq.frames, dtype=">f4").tobytes())
+        for block in blocks:
+            fh.write(np.ascontiguousarray(block, dtype=">f4").tobytes())
+            del block
 
 #: the formats this module reads and writes: (name, extensions, reader, writer, description)
 FORMATS = (
-    ("pc2", (".pc2",), read_pc2, write_pc2, "Point Cache 2 (3ds Max/Blender): float32 points, no faces"),
-    ("mdd", (".mdd",), read_mdd, write_mdd, "Motion Designer (LightWave/Blender): big-endian points"),
+    ("pc2", (".pc2",), read_pc2, write_pc2, "Point Cache 2 (3ds Max/Blender): float32 points, no faces",
+     write_pc2_frames),
+    ("mdd", (".mdd",), read_mdd, write_mdd, "Motion Designer (LightWave/Blender): big-endian points",
+     write_mdd_frames),
 )

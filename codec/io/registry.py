@@ -1,7 +1,8 @@
 """The sequence-format registry: which module reads and writes which file names.
 
 Built-in formats are declared by the modules named in :data:`BUILTIN_MODULES`, each with a
-``FORMATS`` tuple of ``(name, extensions, reader, writer, description)``; they are imported on the
+``FORMATS`` tuple of ``(name, extensions, reader, writer, description)``, optionally followed by a
+frames writer (frames written group by group, see :func:`save_frames`); they are imported on the
 first look-up, so reading an ``.npz`` never costs a glTF or USD import at start-up. Other code may add
 formats with :func:`register_format`. :func:`load_sequence` and :func:`save_sequence` pick a format
 by extension (or by an explicit ``format``).
@@ -10,18 +11,22 @@ by extension (or by an explicit ``format``).
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
 
+import numpy as np
+
 from vhma.errors import InvalidInputError, UnsupportedFeatureError
 from vhma.sequence import Sequence
 
-__all__ = ["load_sequence", "save_sequence", "register_format", "formats", "BUILTIN_MODULES"]
+__all__ = ["load_sequence", "save_sequence", "save_frames", "register_format", "formats", "BUILTIN_MODULES"]
 
 Reader = Callable[..., Sequence]
 Writer = Callable[..., None]
+#: ``frames_writer(template, blocks, n_frames, path, **options)``: see :func:`save_frames`
+FramesWriter = Callable[..., None]
 
 #: modules whose ``FORMATS`` are registered on first use, in this order
 BUILTIN_MODULES = (
@@ -44,6 +49,7 @@ class Format:
     reader: Reader | None
     writer: Writer | None
     description: str
+    frames_writer: FramesWriter | None = None
 
 
 _FORMATS: dict[str, Format] = {}
@@ -56,13 +62,16 @@ def register_format(
     reader: Reader | None = None,
     writer: Writer | None = None,
     description: str = "",
+    frames_writer: FramesWriter | None = None,
 ) -> None:
     """Register a sequence format: ``reader(path, **options) -> Sequence``, ``writer(seq, path, **options)``.
 
     Extensions are matched case-insensitively against the end of the file name (``".tar.xz"`` works);
-    ``"/"`` stands for a folder.
+    ``"/"`` stands for a folder. ``frames_writer(template, blocks, n_frames, path, **options)``, where
+    given, writes frames as they come (:func:`save_frames`).
     """
-    _FORMATS[name] = Format(name, tuple(e.lower() for e in extensions), reader, writer, description)
+    _FORMATS[name] = Format(name, tuple(e.lower() for e in extensions), reader, writer, description,
+                            frames_writer)
 
 
 def _ensure_registered() -> None:
@@ -142,3 +151,67 @@ def save_sequence(seq: Sequence, path: str | PathLike, format: str | None = None
         format = "obj-sequence"
     f = _pick(path, format, "writer")
     f.writer(seq, path, **options)
+
+
+def save_frames(
+    template: Sequence,
+    blocks: Iterable[np.ndarray],
+    n_frames: int,
+    path: str | PathLike,
+    format: str | None = None,
+    **options,
+) -> None:
+    """Write ``n_frames`` frames arriving in blocks to ``path``, holding one block at a time (atomic).
+
+    Formats with a frames writer (PC2, MDD, ``.npz``) write each block as it comes and drop it; the
+    others gather the blocks and write the whole sequence (:func:`save_sequence`).
+
+    Parameters
+    ----------
+    template : Sequence
+        Everything but the frames: reference, connectivity, ``fps`` and ``metadata`` (its own frames
+        are ignored; :meth:`vhma.decode.VhmaFile.template`).
+    blocks : iterable of ndarray (n, m, 3)
+        The frames in order; their counts sum to ``n_frames``.
+    n_frames : int
+        How many frames the blocks hold (headers state it before the first block).
+    path : str or path-like
+        Output file (folder for OBJ frames).
+    format : str, optional
+        A registered format name that overrides the extension.
+    **options
+        Passed to the format's writer.
+
+    Raises
+    ------
+    InvalidInputError
+        The blocks hold another number of frames or points than declared (nothing is written).
+    """
+    text = str(path)
+    wants_folder = text.endswith(("/", "\\"))
+    path = Path(path)
+    if wants_folder and format is None and not path.is_dir():
+        format = "obj-sequence"
+    f = _pick(path, format, "writer")
+    checked = _checked_blocks(blocks, n_frames, template.n_points)
+    if f.frames_writer is not None:
+        f.frames_writer(template, checked, n_frames, path, **options)
+        return
+    frames = np.concatenate(list(checked), axis=0)
+    f.writer(template.replace(frames=frames), path, **options)
+
+
+def _checked_blocks(blocks: Iterable[np.ndarray], n_frames: int, n_points: int) -> Iterator[np.ndarray]:
+    """The blocks as float64 (n, m, 3), refusing a count other than declared (before the file is renamed)."""
+    seen = 0
+    for block in blocks:
+        block = np.asarray(block, dtype=np.float64)
+        if block.ndim != 3 or block.shape[1:] != (n_points, 3):
+            raise InvalidInputError(f"a block of frames has shape {block.shape}; expected (n, {n_points}, 3)")
+        seen += block.shape[0]
+        if seen > n_frames:
+            raise InvalidInputError(f"more than the {n_frames} frames declared")
+        yield block
+        del block  # not held while the next block is produced
+    if seen != n_frames:
+        raise InvalidInputError(f"{seen} frames given; {n_frames} declared")
