@@ -15,6 +15,7 @@ SUITES: dict[str, str] = {
     "cage": "vhma.bench.cage",
     "encode": "vhma.bench.encode",
     "rd": "vhma.bench.rd",
+    "scale": "vhma.bench.scale",
     "startup": "vhma.bench.startup",
     "transfer": "vhma.bench.transfer",
 }
@@ -25,6 +26,7 @@ _HELP = {
     "basis": "throughput of the harmonic basis (values, gradients, Hessians) per backend",
     "encode": "encoder time per stage, throughput and bpvf per effort level and bound; cost against m and F",
     "rd": "rate-distortion of vhma against every baseline (the default suite)",
+    "scale": "peak memory and time of encode and decode against m and F; the --jobs speed-up of a batch",
     "startup": "start-up: import, --help, info and decode times, first frame",
 }
 
