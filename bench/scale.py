@@ -2,9 +2,11 @@
 ``--jobs`` speed-up of a batch.
 
 Every point of the sweeps runs in a child process of its own (``python -m vhma.bench.scale --child``):
-its peak resident memory is the child's ``ru_maxrss`` from ``os.wait4`` (everything it held, the
-interpreter and libraries included), and the child reports the memory it held before the work began
-(``baseline``) and the wall and CPU time of the work itself (not the interpreter's start). Inputs are
+its peak resident memory is the child's own high-water mark since its ``exec`` (``VmHWM``: everything
+it held, the interpreter and libraries included; the ``ru_maxrss`` that ``os.wait4`` returns is kept
+too, but Linux folds the forking parent's size into it), and the child reports the memory it held
+before the work began (``baseline``) and the wall and CPU time of the work itself (not the
+interpreter's start); ``wait4`` gives its total CPU time. Inputs are
 synthetic bending tubes (:func:`vhma.synthetic.bending_tube`) in a fixed box cage (the same basis size
 throughout), written as an uncompressed ``.npz`` read as ``vhma encode`` reads it. The decode child
 writes a PC2 group by group (``vhma decode``'s path) and checks every decoded point of every group
@@ -130,9 +132,26 @@ def _child_decode(spec: dict) -> dict:
             "max_error": worst[0], "bound": f.header.max_error, "within_bound": worst[0] <= f.header.max_error}
 
 
+def _peak_rss() -> int | None:
+    """This process's peak resident bytes since its ``exec`` (``VmHWM``), or None without ``/proc``.
+
+    Not ``ru_maxrss``: Linux carries the high-water mark of the address space a process replaced
+    by ``exec`` into it, which for a child started by ``fork``/``vfork`` is its parent's.
+    """
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
 def _child(text: str) -> int:
     spec = json.loads(text)
     out = _child_encode(spec) if spec["kind"] == "encode" else _child_decode(spec)
+    out["peak_rss"] = _peak_rss()
     print(json.dumps(out))
     return 0
 
@@ -159,8 +178,10 @@ def run_child(spec: dict, timeout: float | None = None) -> dict:
         last = errors.strip().splitlines()[-1:] or [f"exit status {proc.returncode}"]
         return {"error": last[0], "peak_rss": peak}
     record = json.loads(text.strip().splitlines()[-1])
-    record["peak_rss"] = peak
-    record["peak_rss_above_baseline"] = max(peak - record["baseline"], 1)
+    record["ru_maxrss"] = peak  # at least the parent's resident size at the fork: see _peak_rss
+    if record.get("peak_rss") is None:
+        record["peak_rss"] = peak
+    record["peak_rss_above_baseline"] = max(record["peak_rss"] - record["baseline"], 1)
     record["child_cpu_seconds"] = usage.ru_utime + usage.ru_stime
     return record
 
@@ -427,7 +448,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         f"{','.join(map(str, SWEEP_FRAMES))}, at --points-at points)")
     parser.add_argument("--frames-at", type=int, default=None, help=f"frames of the m sweep (default {FRAMES_AT})")
     parser.add_argument("--points-at", type=int, default=None, help=f"points of the F sweep (default {POINTS_AT})")
-    parser.add_argument("--bound", default="0.1%", help="error bound of the sweeps (default 0.1%%)")
+    parser.add_argument("--bound", default="0.02%", help="error bound of the sweeps (default 0.02%%, the encoder's)")
     parser.add_argument("--effort", type=int, default=1, help="encoder effort of the sweeps and batch (default 1)")
     parser.add_argument("--group", type=int, default=32, help="frames per group (default 32)")
     parser.add_argument("--jobs", type=int, default=2, help="processes of the batch part (default 2)")

@@ -26,7 +26,8 @@ import stat
 from collections.abc import Iterable
 from pathlib import Path
 
-from vhma.errors import UsageError
+from vhma.errors import InvalidInputError, UsageError
+from vhma.sizes import parse_memory
 
 __all__ = [
     "add_overwrite_flags",
@@ -35,6 +36,7 @@ __all__ = [
     "parse_limit_options",
     "LIMIT_NAMES",
     "max_error_type",
+    "memory_size",
     "percent_or_positive",
     "positive_float",
     "positive_int",
@@ -103,6 +105,14 @@ def percent_or_positive(text: str) -> str:
 
 #: ``--max-error``'s type (the same rules as :func:`percent_or_positive`)
 max_error_type = percent_or_positive
+
+
+def memory_size(text: str) -> int:
+    """argparse type: a memory size in bytes (``2G``, ``512M``, ``1048576``)."""
+    try:
+        return parse_memory(text)
+    except InvalidInputError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 # ---- output paths --------------------------------------------------------------------------------

@@ -39,8 +39,9 @@ from vhma.format.residuals import earlier_neighbours
 from vhma.format.sums import running_sum
 from vhma.io.atomic import atomic_write
 from vhma.io.registry import load_sequence
-from vhma.reconstruct import Reconstructor, harmonic_positions
+from vhma.reconstruct import PointChunks, Reconstructor, harmonic_positions
 from vhma.sequence import Sequence
+from vhma.sizes import parse_memory
 
 __all__ = ["open", "VhmaFile", "MAX_FILE_BYTES", "resolve_limits"]
 
@@ -95,8 +96,28 @@ def resolve_limits(limits: Limits | dict | None) -> Limits:
         raise InvalidInputError(f"decoder limits: {exc}") from None
 
 
+def default_memory_budget() -> int:
+    """The decoder's memory budget in bytes: ``VHMA_MEMORY`` (``2G``, ``512M``, bytes) or a quarter of
+    the machine's physical memory (4 GiB where that is unknown)."""
+    text = os.environ.get("VHMA_MEMORY", "").strip()
+    if text:
+        try:
+            return parse_memory(text)
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"VHMA_MEMORY: {exc}") from None
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")) // 4
+    except (AttributeError, ValueError, OSError):
+        return 4 << 30
+
+
+#: the share of the memory budget the basis matrix may take; beyond it, the basis is evaluated and
+#: applied in chunks of points (never held whole), each chunk and its product within that share
+BASIS_MEMORY_SHARE = 0.25
+
+
 def open(path: str | PathLike, reference=None, cache: bool | str | None = None,  # noqa: A001
-         deep: bool = True, limits: Limits | dict | None = None) -> VhmaFile:
+         deep: bool = True, limits: Limits | dict | None = None, memory: int | str | None = None) -> VhmaFile:
     """Open a ``.vhma`` file for decoding.
 
     Parameters
@@ -115,6 +136,10 @@ def open(path: str | PathLike, reference=None, cache: bool | str | None = None, 
         What the decoder may spend on this file (points, frames, basis terms, memory): a
         :class:`vhma.format.limits.Limits`, or overrides of the defaults and ``VHMA_MAX_*`` settings
         (see :func:`resolve_limits`). A file beyond them is refused before anything is decoded.
+    memory : int or str, optional
+        The memory budget (bytes, or ``"2G"``); default :func:`default_memory_budget`. A basis matrix
+        beyond :data:`BASIS_MEMORY_SHARE` of it is evaluated and applied in chunks of points, never
+        held whole (slower: each group evaluates the basis again).
     """
     limits = resolve_limits(limits)
     path = Path(path)
@@ -127,7 +152,8 @@ def open(path: str | PathLike, reference=None, cache: bool | str | None = None, 
     if isinstance(reference, str | PathLike):
 
         reference = load_sequence(reference).reference
-    return VhmaFile(data, name=path.name, reference=reference, cache=cache, deep=deep, limits=limits)
+    return VhmaFile(data, name=path.name, reference=reference, cache=cache, deep=deep, limits=limits,
+                    memory=memory)
 
 
 def _in_range(residuals: np.ndarray, g: int) -> np.ndarray:
@@ -157,8 +183,9 @@ class VhmaFile:
                                      "cage", "_exponents", "_steps", "_low_rank", "_residual_model"})
 
     def __init__(self, data: bytes, name: str = "<bytes>", reference=None, cache: bool | str | None = None,
-                 deep: bool = True, limits: Limits | dict | None = None) -> None:
+                 deep: bool = True, limits: Limits | dict | None = None, memory: int | str | None = None) -> None:
         limits = resolve_limits(limits)
+        self.memory = default_memory_budget() if memory is None else parse_memory(memory)
         self.name = name
         self.size = len(data)
         self.sha256 = hashlib.sha256(data).hexdigest()
@@ -413,9 +440,28 @@ class VhmaFile:
         """The one reconstruction routine (:mod:`vhma.reconstruct`), shared with the encoder's closed loop."""
         if self._recon is None:
             h = self.header
-            self._recon = Reconstructor(self.basis_matrix, self._identity(), self._steps, self._low_rank,
+            self._recon = Reconstructor(self._basis_for_decoding(), self._identity(), self._steps, self._low_rank,
                                         self._residual_model, h.residual_step, bool(h.flags & FLAG_BCC_RESIDUALS))
         return self._recon
+
+    def _basis_for_decoding(self) -> np.ndarray | PointChunks:
+        """The basis matrix, or its point chunks when the whole matrix is beyond the memory budget's share."""
+        m, a = self.n_points, self.header.n_functions
+        share = BASIS_MEMORY_SHARE * self.memory
+        if self._phi is not None or 8 * m * a <= share:
+            return self.basis_matrix
+        # a chunk of the basis plus the product it makes with one group's coefficients, within the share
+        n = min(self.header.frames_per_group, self.n_frames)
+        chunk = int(share // (8 * (a + 3 * n)))
+        return PointChunks(self._basis_rows, (m, a), max(1, chunk))
+
+    def _basis_rows(self, lo: int, hi: int) -> np.ndarray:
+        """The basis at reference points ``lo:hi`` (the rows of :attr:`basis_matrix`)."""
+        with np.errstate(all="ignore"):
+            rows = self.basis.values(self.reference[lo:hi])
+        if not np.all(np.isfinite(rows)):
+            raise CorruptDataError("the basis is not finite at the reference points (reference points on the cage?)")
+        return rows
 
     def _low_rank_positions(self) -> tuple[np.ndarray, np.ndarray]:
         """``Phi`` applied to the low-rank model once: base (m, 3) and components (r, m*3)."""

@@ -9,11 +9,16 @@ one machine (the encoder's precision margin covers other machines and basis back
 * low-rank coefficients: the basis applied once to the model's mean and components (one GEMM), then
   one small ``(n, r) @ (r, 3m)`` product per group (factored form).
 
+A decoder under a memory budget passes a :class:`PointChunks` instead of the matrix: the same
+products, one per chunk of points, with only one chunk of the basis evaluated at a time.
+
 Only numpy and format-level helpers are used here; overflow on hostile data is left to the callers'
 checks (every product runs under ``np.errstate(all="ignore")``).
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -21,15 +26,52 @@ from vhma.format.coefficients import LowRankModel
 from vhma.format.residual_model import ResidualModel
 from vhma.format.residuals import bcc_points
 
-__all__ = ["Reconstructor", "harmonic_positions", "lattice_positions"]
+__all__ = ["Reconstructor", "PointChunks", "apply_basis", "harmonic_positions", "lattice_positions"]
 
 
-def harmonic_positions(Phi: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """Positions (n, m, 3) of coefficients ``W`` (n, a, 3) at basis matrix ``Phi`` (m, a): one GEMM."""
+class PointChunks:
+    """A basis matrix ``Phi`` (m, a) that is never held whole: its rows evaluated chunk by chunk on use.
+
+    Parameters
+    ----------
+    rows : callable
+        ``rows(lo, hi) -> ndarray (hi - lo, a)``: the basis at points ``lo:hi`` (the same values as
+        those rows of the whole matrix).
+    shape : (int, int)
+        ``(m, a)``.
+    chunk : int
+        Points per chunk (at least 1).
+    """
+
+    def __init__(self, rows: Callable[[int, int], np.ndarray], shape: tuple[int, int], chunk: int) -> None:
+        self.rows = rows
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.chunk = max(1, int(chunk))
+
+    def ranges(self) -> Iterator[tuple[int, int]]:
+        """``(lo, hi)`` of every chunk, in order."""
+        m = self.shape[0]
+        for lo in range(0, m, self.chunk):
+            yield lo, min(m, lo + self.chunk)
+
+
+def apply_basis(Phi: np.ndarray | PointChunks, B: np.ndarray) -> np.ndarray:
+    """``Phi @ B`` for ``B`` (a, k): one GEMM, or one per point chunk of a :class:`PointChunks`."""
+    with np.errstate(all="ignore"):
+        if not isinstance(Phi, PointChunks):
+            return Phi @ B
+        out = np.empty((Phi.shape[0], B.shape[1]), dtype=np.result_type(B.dtype, np.float64))
+        for lo, hi in Phi.ranges():
+            out[lo:hi] = Phi.rows(lo, hi) @ B
+        return out
+
+
+def harmonic_positions(Phi: np.ndarray | PointChunks, W: np.ndarray) -> np.ndarray:
+    """Positions (n, m, 3) of coefficients ``W`` (n, a, 3) at basis matrix ``Phi`` (m, a): one GEMM
+    (one per point chunk of a :class:`PointChunks`)."""
     m, a = Phi.shape
     n = W.shape[0]
-    with np.errstate(all="ignore"):
-        out = (Phi @ np.transpose(W, (1, 0, 2)).reshape(a, 3 * n)).reshape(m, n, 3)
+    out = apply_basis(Phi, np.transpose(W, (1, 0, 2)).reshape(a, 3 * n)).reshape(m, n, 3)
     return np.ascontiguousarray(out.transpose(1, 0, 2))
 
 
@@ -43,8 +85,8 @@ class Reconstructor:
 
     Parameters
     ----------
-    Phi : ndarray (m, a)
-        The basis at the decoded reference.
+    Phi : ndarray (m, a) or PointChunks
+        The basis at the decoded reference (whole, or evaluated in point chunks on use).
     identity : ndarray (a, 3)
         The identity map's coefficients.
     steps : ndarray (a, 1)
@@ -83,10 +125,10 @@ class Reconstructor:
         if self._factored is None:
             model = self.low_rank
             with np.errstate(all="ignore"):
-                base = self.Phi @ (self.identity + model.mean * self.steps)
+                base = apply_basis(self.Phi, self.identity + model.mean * self.steps)
                 m, a = self.Phi.shape
                 scaled = (model.basis * self.steps).transpose(1, 0, 2).reshape(a, 3 * model.rank)
-                comps = (self.Phi @ scaled).reshape(m, model.rank, 3).transpose(1, 0, 2) * model.weight_step
+                comps = apply_basis(self.Phi, scaled).reshape(m, model.rank, 3).transpose(1, 0, 2) * model.weight_step
             self._factored = (base, np.ascontiguousarray(comps).reshape(model.rank, -1))
         return self._factored
 

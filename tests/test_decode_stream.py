@@ -104,3 +104,27 @@ def test_frames_writers_refuse_a_wrong_count_and_write_nothing(tmp_path):
         with pytest.raises(InvalidInputError, match="declared"):
             save_frames(template, [block, block], 3, tmp_path / f"long{suffix}")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_small_memory_budget_decodes_in_point_chunks(encoded, tmp_path):
+    whole = vhma.open(encoded).frames()
+    f = vhma.open(encoded, memory="4k")  # far below the basis matrix: chunks of a few points
+    chunked = f.frames()
+    assert f._phi is None  # the basis matrix was never held whole
+    recon = f._reconstructor()
+    assert recon.Phi.chunk < f.n_points
+    np.testing.assert_allclose(chunked, whole, rtol=0, atol=1e-12)
+    out = tmp_path / "chunked.pc2"
+    assert main(["decode", str(encoded), "-o", str(out), "--memory", "4k"]) == 0
+    np.testing.assert_allclose(load_sequence(out).frames, whole.astype(np.float32), rtol=0, atol=1e-6)
+    assert main(["decode", str(encoded), "-o", str(out), "--memory", "lots"]) == 2
+
+
+def test_memory_sizes():
+    from vhma.sizes import parse_memory
+
+    assert parse_memory("2G") == 2 << 30 and parse_memory("512MiB") == 512 << 20 and parse_memory("64k") == 65536
+    assert parse_memory("1024") == 1024 and parse_memory(4096) == 4096
+    for bad in ("", "-1G", "0", "G", "x"):
+        with pytest.raises(InvalidInputError):
+            parse_memory(bad)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import vhma
-from vhma.cli.checks import add_overwrite_flags, check_output, parse_limit_options, writable_format
+from vhma.cli.checks import add_overwrite_flags, check_output, memory_size, parse_limit_options, writable_format
 from vhma.cli.output import plural, print_json, say
 from vhma.errors import InvalidInputError, UsageError
 
@@ -39,6 +39,9 @@ def register(sub) -> None:
                    help="decoder limit (max-points, max-frames, max-basis-terms, max-memory in bytes; 0: none)")
     p.add_argument("-o", "--output", required=True, help="output (.npz, folder/ of OBJ, .glb, .pc2, ...)")
     p.add_argument("--frames", default=None, metavar="A:B", help="frame range to decode")
+    p.add_argument("--memory", type=memory_size, default=None, metavar="SIZE",
+                   help="memory budget (2G, 512M; default VHMA_MEMORY or a quarter of the machine's): a basis "
+                        "matrix beyond a quarter of it is evaluated and applied in chunks of points")
     p.add_argument("--format", help="output format name (overrides the extension)")
     p.add_argument("--reference", help="the reference shape, for files encoded with --external-reference")
     p.add_argument("--like", metavar="SOURCE",
@@ -75,7 +78,7 @@ def run(args) -> int:
     from vhma.io.gltf_deliver import check_compress
 
     check_compress(compress)
-    f = vhma.open(args.input, reference=args.reference, limits=parse_limit_options(args.limit))
+    f = vhma.open(args.input, reference=args.reference, limits=parse_limit_options(args.limit), memory=args.memory)
     start, stop = parse_range(args.frames, f.n_frames)
     delivery = None
     if glb:
