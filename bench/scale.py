@@ -36,7 +36,17 @@ from pathlib import Path
 
 import numpy as np
 
+import vhma
+import vhma.decode  # noqa: F401  (what the children use, loaded before their baseline)
+import vhma.io.npz  # noqa: F401
+import vhma.io.pointcache  # noqa: F401
+from vhma.batch import EncodeTask, run_batch
+from vhma.cage.boxes import box_cage
+from vhma.encoder.pipeline import DEFAULT_MAX_ERROR
 from vhma.errors import UsageError
+from vhma.io.corpus import corpus_dir, load_corpus_sequence
+from vhma.io.registry import load_sequence, save_frames, save_sequence
+from vhma.synthetic import bending_tube
 
 #: points of the m sweep (about; tubes have rings x segments + 2 points) at :data:`FRAMES_AT` frames
 SWEEP_POINTS = (1000, 3000, 10000, 30000, 100000)
@@ -57,8 +67,6 @@ def _log(message: str) -> None:
 
 
 def _tube(n_points: int, n_frames: int):
-    from vhma.synthetic import bending_tube
-
     segments = max(8, int(round(math.sqrt(n_points / 2))))
     rings = max(4, int(round(n_points / segments)))
     return bending_tube(n_frames=n_frames, rings=rings, segments=segments)
@@ -92,12 +100,6 @@ def _npy_blocks(path: Path, n_points: int, sizes):
 
 
 def _child_encode(spec: dict) -> dict:
-    import vhma
-    import vhma.encoder.pipeline
-    import vhma.io.npz  # noqa: F401  (imported before the baseline: the libraries are not the work)
-    from vhma.cage.boxes import box_cage
-    from vhma.io.registry import load_sequence
-
     baseline = _rss_now()
     t0, c0 = time.perf_counter(), time.process_time()
     seq = load_sequence(spec["input"])
@@ -108,11 +110,6 @@ def _child_encode(spec: dict) -> dict:
 
 
 def _child_decode(spec: dict) -> dict:
-    import vhma
-    import vhma.decode
-    import vhma.io.pointcache  # noqa: F401  (imported before the baseline: the libraries are not the work)
-    from vhma.io.registry import save_frames
-
     baseline = _rss_now()
     t0, c0 = time.perf_counter(), time.process_time()
     f = vhma.open(spec["input"], cache=False)
@@ -269,9 +266,6 @@ def _line(row: dict) -> str:
 
 def _batch_inputs(folder: Path, corpus: Path | None, quick: bool) -> tuple[list[str], str | None]:
     """Write the batch's inputs; their names, or a reason the batch part is skipped."""
-    from vhma.io.corpus import load_corpus_sequence
-    from vhma.io.registry import save_sequence
-
     folder.mkdir(parents=True, exist_ok=True)
     names = []
     if quick:
@@ -310,8 +304,6 @@ def batch(work: Path, corpus: Path | None, jobs: int, effort: int, quick: bool) 
     common = ["--effort", str(effort), "-q"]
     cage = None
     if quick:  # a given cage: the quick batch measures the pool, not the cage generator
-        from vhma.cage.boxes import box_cage
-
         cage = work / "batch-cage.obj"
         box_cage(*CAGE_BOX).save(cage)
         common += ["--cage", str(cage)]
@@ -330,9 +322,6 @@ def batch(work: Path, corpus: Path | None, jobs: int, effort: int, quick: bool) 
     except ImportError:
         result["dask"] = "skipped: dask.distributed not installed (pip install 'vhma[batch]')"
         return result
-    from vhma.batch import EncodeTask, run_batch
-    from vhma.encoder.pipeline import DEFAULT_MAX_ERROR
-
     out = work / "batch-out-dask"
     out.mkdir()
     options = {"max_error": DEFAULT_MAX_ERROR, "effort": effort, **({"cage": str(cage)} if cage else {})}
@@ -461,7 +450,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from vhma.bench.rd import library_versions, machine_info
-    from vhma.io.corpus import corpus_dir
 
     if not 1 <= args.effort <= 9:
         raise UsageError(f"--effort must be within 1..9, got {args.effort}")
