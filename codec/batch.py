@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import glob
 import os
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -323,13 +324,32 @@ def _write(result: TaskResult) -> TaskResult:
                       error=result.error, exit_code=result.exit_code)
 
 
-def _worker_init() -> None:
-    """A pool worker: one BLAS thread for its whole life (the task's own limit then changes nothing)."""
+#: seconds between a pool worker's checks that the batch that started it is still alive
+PARENT_CHECK_SECONDS = 0.5
+
+
+def _worker_init(parent: int) -> None:
+    """A pool worker: one BLAS thread for its whole life (the task's own limit then changes nothing),
+    and an end when the batch's process ends (killed outright, nothing would take its results)."""
+    import threading
+
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="vhma-batch-parent").start()
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:  # pragma: no cover
         return
     threadpool_limits(BATCH_BLAS_THREADS, user_api="blas")
+
+
+def _watch_parent(parent: int) -> None:
+    while True:
+        time.sleep(PARENT_CHECK_SECONDS)
+        try:
+            os.kill(parent, 0)
+        except ProcessLookupError:
+            os._exit(1)
+        except PermissionError:  # the pid now belongs to someone else's process: ours is gone
+            os._exit(1)
 
 
 def _pool_results(tasks: list[EncodeTask], jobs: int):
@@ -340,7 +360,8 @@ def _pool_results(tasks: list[EncodeTask], jobs: int):
     # whose BLAS threads are running
     context = multiprocessing.get_context("forkserver")
     context.set_forkserver_preload(["vhma.batch", "vhma.encoder.pipeline"])
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_worker_init) as pool:
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_worker_init,
+                             initargs=(os.getpid(),)) as pool:
         futures = [pool.submit(encode_task, t) for t in tasks]
         try:
             for future in as_completed(futures):

@@ -124,6 +124,14 @@ def _run_cli(*args: str) -> subprocess.Popen:
                             stderr=subprocess.PIPE, start_new_session=True)
 
 
+def _group_alive(group: int) -> bool:
+    try:
+        os.killpg(group, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
 def test_sigkill_leaves_no_partial_file_and_a_rerun_redoes_the_missing(tmp_path):
     src, cage = _inputs(tmp_path, 8, frames=4)
     out = tmp_path / "out"
@@ -138,8 +146,12 @@ def test_sigkill_leaves_no_partial_file_and_a_rerun_redoes_the_missing(tmp_path)
             time.sleep(0.02)
         os.kill(proc.pid, signal.SIGKILL)  # the parent alone, mid-batch
         proc.wait()
+        # its pool workers see it gone and end, and the pool's helpers with them: nothing left running
+        deadline = time.monotonic() + 30
+        while _group_alive(proc.pid):
+            assert time.monotonic() < deadline, "pool processes outlived the killed batch"
+            time.sleep(0.1)
     finally:
-        # its pool workers (orphaned now) belong to the same session: end them too
         try:
             os.killpg(proc.pid, signal.SIGKILL)
         except ProcessLookupError:
