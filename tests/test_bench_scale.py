@@ -52,3 +52,16 @@ def test_bench_scale_quick_with_batch(tmp_path, capsys):
     assert batch["identical"] and batch["speedup"] > 0
     if isinstance(batch.get("dask"), dict):
         assert batch["dask"]["identical"]
+
+
+@pytest.mark.slow
+def test_a_large_smooth_shape_encodes_at_effort_1(tmp_path):
+    # found by `vhma bench scale`: a 30k-point tube at 0.1 % made a residual model whose context rows
+    # were too cheap for the format's row bound, and effort 1 raised instead of using integer blocks
+    import vhma
+    from vhma.bench.scale import CAGE_BOX, _tube
+    from vhma.cage.boxes import box_cage
+
+    seq = _tube(30000, 32)
+    report = vhma.encode(seq, tmp_path / "big.vhma", max_error="0.1%", cage=box_cage(*CAGE_BOX), effort=1)
+    assert report.max_error <= report.max_error_bound

@@ -1048,7 +1048,12 @@ def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, lev
                 residual_model.context = int(rows <= MAX_ROWS)
             else:
                 residual_model.choose_coding(level, neighbours)
-            if not residual_model.within_bounds(len(residual_model.pack(level, neighbours))):
+            try:
+                packed = residual_model.pack(level, neighbours)
+            except ValueError:  # rows too cheap for a context block's row bound: integer blocks, as
+                residual_model.context = 0  # choose_coding falls back (a large, smooth shape)
+                packed = residual_model.pack(level, neighbours)
+            if not residual_model.within_bounds(len(packed)):
                 residual_model = None
         streams.append(_code_streams(prep, candidates[i], recons[i], level, show_progress=(n == 0), bcc=bcc,
                                      residual_model=residual_model, neighbours=neighbours,
