@@ -287,10 +287,19 @@ def _batch_inputs(folder: Path, corpus: Path | None, quick: bool) -> tuple[list[
     return names, None if names else "no corpus sequence of the batch could be read"
 
 
-def _timed_cli(args: list[str]) -> float:
+def _timed_cli(args: list[str]) -> dict:
+    """Wall and CPU seconds (the command and every process under it) of one ``vhma`` run, and the
+    machine's load average around it (other users' work shows there)."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "vhma.cli", *args], check=True, stdout=subprocess.DEVNULL)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {"seconds": wall, "cpu_seconds": cpu, "load_before": load0, "load_after": os.getloadavg()[0]}
 
 
 def batch(work: Path, corpus: Path | None, jobs: int, effort: int, quick: bool) -> dict:
@@ -300,7 +309,7 @@ def batch(work: Path, corpus: Path | None, jobs: int, effort: int, quick: bool) 
     if reason:
         return {"skipped": reason}
     outs = {}
-    seconds = {}
+    runs: dict[int, dict] = {}
     common = ["--effort", str(effort), "-q"]
     cage = None
     if quick:  # a given cage: the quick batch measures the pool, not the cage generator
@@ -310,12 +319,14 @@ def batch(work: Path, corpus: Path | None, jobs: int, effort: int, quick: bool) 
     for n in (1, jobs):
         out = work / f"batch-out-{n}"
         out.mkdir()
-        seconds[n] = _timed_cli(["encode", str(inputs), "-o", str(out), "--jobs", str(n), *common])
+        runs[n] = _timed_cli(["encode", str(inputs), "-o", str(out), "--jobs", str(n), *common])
         outs[n] = {p.name: p.read_bytes() for p in sorted(out.iterdir())}
-        _log(f"batch: {len(names)} files with --jobs {n}: {seconds[n]:.1f} s")
+        _log(f"batch: {len(names)} files with --jobs {n}: {runs[n]['seconds']:.1f} s, "
+             f"{runs[n]['cpu_seconds']:.1f} CPU s, load average {runs[n]['load_before']:.1f}")
     result = {"files": names, "frames_each": BATCH_FRAMES if not quick else 6, "effort": effort,
-              "jobs": jobs, "seconds_jobs_1": seconds[1], "seconds_jobs_n": seconds[jobs],
-              "speedup": seconds[1] / seconds[jobs], "identical": outs[1] == outs[jobs],
+              "jobs": jobs, "seconds_jobs_1": runs[1]["seconds"], "seconds_jobs_n": runs[jobs]["seconds"],
+              "runs": {str(k): v for k, v in runs.items()}, "cpu_count": os.cpu_count(),
+              "speedup": runs[1]["seconds"] / runs[jobs]["seconds"], "identical": outs[1] == outs[jobs],
               "bytes": sum(len(b) for b in outs[1].values())}
     try:
         import distributed
@@ -395,8 +406,12 @@ def markdown(result: dict) -> str:
                          f"{_mb(e['peak_rss'])} | {_mb(e['peak_rss_above_baseline'])} | {d['seconds']:.2f} | "
                          f"{_mb(d['peak_rss'])} | {_mb(d['peak_rss_above_baseline'])} | "
                          f"{'yes' if d['within_bound'] else 'NO'} |")
+    if len(lines) == 2:  # no sweep (--no-sweep)
+        lines = []
     lines.append("")
     for key, name in (("points", "m"), ("frames", "F")):
+        if not result["sweep"][key]:
+            continue
         s = result["sweep"]["slopes_" + key]
         e, d = s["encode"], s["decode"]
         lines.append(f"log-log slopes against {name}: encode time {e['seconds']:.2f}, memory above baseline "
@@ -406,8 +421,11 @@ def markdown(result: dict) -> str:
     if "skipped" in b:
         lines.append(f"batch: skipped ({b['skipped']})")
     elif b:
-        lines.append(f"batch of {len(b['files'])} files: --jobs 1 {b['seconds_jobs_1']:.1f} s, --jobs {b['jobs']} "
-                     f"{b['seconds_jobs_n']:.1f} s: {b['speedup']:.2f}x, identical bytes: "
+        r1, rn = b["runs"]["1"], b["runs"][str(b["jobs"])]
+        lines.append(f"batch of {len(b['files'])} files: --jobs 1 {b['seconds_jobs_1']:.1f} s "
+                     f"({r1['cpu_seconds']:.1f} CPU s, load average {r1['load_before']:.1f}), --jobs {b['jobs']} "
+                     f"{b['seconds_jobs_n']:.1f} s ({rn['cpu_seconds']:.1f} CPU s, load average "
+                     f"{rn['load_before']:.1f}): {b['speedup']:.2f}x on {b['cpu_count']} cores, identical bytes: "
                      f"{'yes' if b['identical'] else 'NO'}")
         d = b.get("dask")
         if isinstance(d, dict):

@@ -9,7 +9,9 @@ complete and no partial file under an output name, and a re-run with ``skip_exis
 the missing ones.
 
 Every task runs with one BLAS thread (threadpoolctl), whatever the engine: the bytes of a file then
-do not depend on how many files run at once, nor on the machine's core count. On a dask cluster,
+do not depend on how many files run at once, nor on the machine's core count. Pool workers run on
+one thread altogether (BLAS, OpenMP and the CPU OpenCL device's threads), so N workers use N cores;
+``jobs=1`` runs in the calling process with the OpenCL device's own threads. On a dask cluster,
 start workers with one thread each (``dask worker ADDRESS --nthreads 1 --nworkers N``): the BLAS
 limit is per process, so tasks running side by side in threads of one worker would share it.
 
@@ -324,21 +326,26 @@ def _write(result: TaskResult) -> TaskResult:
                       error=result.error, exit_code=result.exit_code)
 
 
+#: thread counts a pool worker sets to one unless given (PoCL's CPU device: newer and older names)
+WORKER_THREAD_VARIABLES = ("POCL_CPU_MAX_CU_NUM", "POCL_MAX_PTHREAD_COUNT", "OMP_NUM_THREADS")
 #: seconds between a pool worker's checks that the batch that started it is still alive
 PARENT_CHECK_SECONDS = 0.5
 
 
 def _worker_init(parent: int) -> None:
-    """A pool worker: one BLAS thread for its whole life (the task's own limit then changes nothing),
-    and an end when the batch's process ends (killed outright, nothing would take its results)."""
+    """A pool worker: one thread for its whole life (BLAS and OpenMP pools, and the CPU OpenCL
+    device's, set before its first use; the task's own BLAS limit then changes nothing), and an end
+    when the batch's process ends (killed outright, nothing would take its results)."""
     import threading
 
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="vhma-batch-parent").start()
+    for name in WORKER_THREAD_VARIABLES:
+        os.environ.setdefault(name, "1")
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:  # pragma: no cover
         return
-    threadpool_limits(BATCH_BLAS_THREADS, user_api="blas")
+    threadpool_limits(BATCH_BLAS_THREADS)
 
 
 def _watch_parent(parent: int) -> None:
