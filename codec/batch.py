@@ -44,6 +44,7 @@ __all__ = [
     "EncodeTask",
     "TaskResult",
     "BatchReport",
+    "coarse_bound_warning",
     "encode_task",
     "expand_inputs",
     "output_names",
@@ -172,7 +173,19 @@ def portable_metadata(seq, anonymous: bool):
 
 
 def coarse_bound_warning(max_error, diagonal: float) -> str | None:
-    """The warning for an absolute bound above :data:`COARSE_BOUND_FRACTION` of the diagonal, else None."""
+    """The warning for a bound above :data:`COARSE_BOUND_FRACTION` of the diagonal, else None.
+
+    Parameters
+    ----------
+    max_error : float or str or None
+        The bound as given (``0.001`` or ``"0.02%"``).
+    diagonal : float
+        The frames' bounding-box diagonal.
+
+    Returns
+    -------
+    str or None
+    """
     if max_error is None:
         return None
     text = str(max_error).strip()

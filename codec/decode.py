@@ -503,6 +503,21 @@ class VhmaFile:
         The iterator keeps no reference to a block once it has yielded it, so a consumer that writes
         each block and drops it holds at most one group of frames (``vhma decode`` does so). The
         blocks concatenated equal :meth:`frames`.
+
+        Parameters
+        ----------
+        start, stop : int
+            The frame range (``stop`` None: the last frame).
+
+        Yields
+        ------
+        ndarray (n, m, 3)
+            The range's frames within one group (the first and last blocks may be partial).
+
+        Raises
+        ------
+        InvalidInputError
+            A range outside ``0:n_frames`` (on the first ``next``).
         """
         start, stop = self._check_range(start, stop)
         G = self.header.frames_per_group
