@@ -295,11 +295,15 @@ def _timed_cli(args: list[str]) -> dict:
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "vhma.cli", *args], check=True, stdout=subprocess.DEVNULL)
+    done = subprocess.run([sys.executable, "-m", "vhma.cli", *args, "--json"], check=True, capture_output=True)
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    # the command's own CPU (pool workers are reaped by the pool's server, not counted here) and its
+    # tasks' CPU as they report it
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return {"seconds": wall, "cpu_seconds": cpu, "load_before": load0, "load_after": os.getloadavg()[0]}
+    tasks = sum(f.get("cpu_seconds", 0.0) for f in json.loads(done.stdout)["files"])
+    return {"seconds": wall, "command_cpu_seconds": cpu, "cpu_seconds": tasks, "load_before": load0,
+            "load_after": os.getloadavg()[0]}
 
 
 def batch(work: Path, corpus: Path | None, jobs: int, effort: int, quick: bool) -> dict:
@@ -310,7 +314,7 @@ def batch(work: Path, corpus: Path | None, jobs: int, effort: int, quick: bool) 
         return {"skipped": reason}
     outs = {}
     runs: dict[int, dict] = {}
-    common = ["--effort", str(effort), "-q"]
+    common = ["--effort", str(effort)]
     cage = None
     if quick:  # a given cage: the quick batch measures the pool, not the cage generator
         cage = work / "batch-cage.obj"
@@ -322,7 +326,7 @@ def batch(work: Path, corpus: Path | None, jobs: int, effort: int, quick: bool) 
         runs[n] = _timed_cli(["encode", str(inputs), "-o", str(out), "--jobs", str(n), *common])
         outs[n] = {p.name: p.read_bytes() for p in sorted(out.iterdir())}
         _log(f"batch: {len(names)} files with --jobs {n}: {runs[n]['seconds']:.1f} s, "
-             f"{runs[n]['cpu_seconds']:.1f} CPU s, load average {runs[n]['load_before']:.1f}")
+             f"tasks' CPU {runs[n]['cpu_seconds']:.1f} s, load average {runs[n]['load_before']:.1f}")
     result = {"files": names, "frames_each": BATCH_FRAMES if not quick else 6, "effort": effort,
               "jobs": jobs, "seconds_jobs_1": runs[1]["seconds"], "seconds_jobs_n": runs[jobs]["seconds"],
               "runs": {str(k): v for k, v in runs.items()}, "cpu_count": os.cpu_count(),
@@ -422,9 +426,9 @@ def markdown(result: dict) -> str:
         lines.append(f"batch: skipped ({b['skipped']})")
     elif b:
         r1, rn = b["runs"]["1"], b["runs"][str(b["jobs"])]
-        lines.append(f"batch of {len(b['files'])} files: --jobs 1 {b['seconds_jobs_1']:.1f} s "
-                     f"({r1['cpu_seconds']:.1f} CPU s, load average {r1['load_before']:.1f}), --jobs {b['jobs']} "
-                     f"{b['seconds_jobs_n']:.1f} s ({rn['cpu_seconds']:.1f} CPU s, load average "
+        lines.append(f"batch of {len(b['files'])} files: --jobs 1 {b['seconds_jobs_1']:.1f} s (tasks' CPU "
+                     f"{r1['cpu_seconds']:.1f} s, load average {r1['load_before']:.1f}), --jobs {b['jobs']} "
+                     f"{b['seconds_jobs_n']:.1f} s (tasks' CPU {rn['cpu_seconds']:.1f} s, load average "
                      f"{rn['load_before']:.1f}): {b['speedup']:.2f}x on {b['cpu_count']} cores, identical bytes: "
                      f"{'yes' if b['identical'] else 'NO'}")
         d = b.get("dask")

@@ -11,7 +11,8 @@ the missing ones.
 Every task runs with one BLAS thread (threadpoolctl), whatever the engine: the bytes of a file then
 do not depend on how many files run at once, nor on the machine's core count. Pool workers run on
 one thread altogether (BLAS, OpenMP and the CPU OpenCL device's threads), so N workers use N cores;
-``jobs=1`` runs in the calling process with the OpenCL device's own threads. On a dask cluster,
+``jobs=1`` runs in the calling process with the OpenCL device's own threads. On a dask cluster the
+same limits are set in every worker process before the tasks are sent (``Client.run``). On a dask cluster,
 start workers with one thread each (``dask worker ADDRESS --nthreads 1 --nworkers N``): the BLAS
 limit is per process, so tasks running side by side in threads of one worker would share it.
 
@@ -220,6 +221,7 @@ def encode_task(task: EncodeTask) -> TaskResult:
         (other exceptions are bugs and propagate).
     """
 
+    cpu0 = time.process_time()
     try:
         options = dict(task.load_options)
         seq = load_sequence(task.input, **options)
@@ -239,6 +241,7 @@ def encode_task(task: EncodeTask) -> TaskResult:
     report.path = task.output
     summary = report.to_dict()
     summary.pop("timings", None)
+    summary["cpu_seconds"] = time.process_time() - cpu0  # the task's process runs one task at a time
     return TaskResult(task.input, task.output, data=data, report=summary, warnings=tuple(warnings))
 
 
@@ -352,6 +355,11 @@ def _worker_init(parent: int) -> None:
     import threading
 
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="vhma-batch-parent").start()
+    _one_thread()
+
+
+def _one_thread() -> None:
+    """This process on one thread: BLAS and OpenMP pools now, the CPU OpenCL device's on first use."""
     for name in WORKER_THREAD_VARIABLES:
         os.environ.setdefault(name, "1")
     try:
@@ -401,6 +409,7 @@ def _dask_results(tasks: list[EncodeTask], scheduler):
     own = not hasattr(scheduler, "submit")
     client = Client(scheduler) if own else scheduler
     try:
+        client.run(_one_thread)  # as pool workers: one core per worker process
         futures = client.map(encode_task, tasks, pure=False)
         for future in as_completed(futures):
             yield future.result()
