@@ -19,6 +19,7 @@ import math
 import os
 import struct
 import warnings
+from collections.abc import Iterator
 from os import PathLike
 from pathlib import Path
 
@@ -43,8 +44,9 @@ from vhma.format.residuals import earlier_neighbours
 from vhma.format.sums import running_sum
 from vhma.io.atomic import atomic_write
 from vhma.io.registry import load_sequence
-from vhma.reconstruct import DEFAULT_LEVEL, LEVELS, Reconstructor, check_level, harmonic_positions
+from vhma.reconstruct import DEFAULT_LEVEL, LEVELS, PointChunks, Reconstructor, check_level, harmonic_positions
 from vhma.sequence import Sequence
+from vhma.sizes import parse_memory
 
 __all__ = ["open", "VhmaFile", "MAX_FILE_BYTES", "resolve_limits", "LEVELS"]
 
@@ -99,8 +101,28 @@ def resolve_limits(limits: Limits | dict | None) -> Limits:
         raise InvalidInputError(f"decoder limits: {exc}") from None
 
 
+def default_memory_budget() -> int:
+    """The decoder's memory budget in bytes: ``VHMA_MEMORY`` (``2G``, ``512M``, bytes) or a quarter of
+    the machine's physical memory (4 GiB where that is unknown)."""
+    text = os.environ.get("VHMA_MEMORY", "").strip()
+    if text:
+        try:
+            return parse_memory(text)
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"VHMA_MEMORY: {exc}") from None
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")) // 4
+    except (AttributeError, ValueError, OSError):
+        return 4 << 30
+
+
+#: the share of the memory budget the basis matrix may take; beyond it, the basis is evaluated and
+#: applied in chunks of points (never held whole), each chunk and its product within that share
+BASIS_MEMORY_SHARE = 0.25
+
+
 def open(path: str | PathLike, reference=None, cache: bool | str | None = None,  # noqa: A001
-         deep: bool = True, limits: Limits | dict | None = None) -> VhmaFile:
+         deep: bool = True, limits: Limits | dict | None = None, memory: int | str | None = None) -> VhmaFile:
     """Open a ``.vhma`` file for decoding.
 
     Parameters
@@ -119,6 +141,10 @@ def open(path: str | PathLike, reference=None, cache: bool | str | None = None, 
         What the decoder may spend on this file (points, frames, basis terms, memory): a
         :class:`vhma.format.limits.Limits`, or overrides of the defaults and ``VHMA_MAX_*`` settings
         (see :func:`resolve_limits`). A file beyond them is refused before anything is decoded.
+    memory : int or str, optional
+        The memory budget (bytes, or ``"2G"``); default :func:`default_memory_budget`. A basis matrix
+        beyond :data:`BASIS_MEMORY_SHARE` of it is evaluated and applied in chunks of points, never
+        held whole (slower: each group evaluates the basis again).
     """
     limits = resolve_limits(limits)
     path = Path(path)
@@ -131,7 +157,8 @@ def open(path: str | PathLike, reference=None, cache: bool | str | None = None, 
     if isinstance(reference, str | PathLike):
 
         reference = load_sequence(reference).reference
-    return VhmaFile(data, name=path.name, reference=reference, cache=cache, deep=deep, limits=limits)
+    return VhmaFile(data, name=path.name, reference=reference, cache=cache, deep=deep, limits=limits,
+                    memory=memory)
 
 
 def _level(level: str) -> str:
@@ -169,8 +196,9 @@ class VhmaFile:
                                      "cage", "_exponents", "_steps", "_low_rank", "_residual_model"})
 
     def __init__(self, data: bytes, name: str = "<bytes>", reference=None, cache: bool | str | None = None,
-                 deep: bool = True, limits: Limits | dict | None = None) -> None:
+                 deep: bool = True, limits: Limits | dict | None = None, memory: int | str | None = None) -> None:
         limits = resolve_limits(limits)
+        self.memory = default_memory_budget() if memory is None else parse_memory(memory)
         self.name = name
         self.size = len(data)
         self.sha256 = hashlib.sha256(data).hexdigest()
@@ -425,9 +453,28 @@ class VhmaFile:
         """The one reconstruction routine (:mod:`vhma.reconstruct`), shared with the encoder's closed loop."""
         if self._recon is None:
             h = self.header
-            self._recon = Reconstructor(self.basis_matrix, self._identity(), self._steps, self._low_rank,
+            self._recon = Reconstructor(self._basis_for_decoding(), self._identity(), self._steps, self._low_rank,
                                         self._residual_model, h.residual_step, bool(h.flags & FLAG_BCC_RESIDUALS))
         return self._recon
+
+    def _basis_for_decoding(self) -> np.ndarray | PointChunks:
+        """The basis matrix, or its point chunks when the whole matrix is beyond the memory budget's share."""
+        m, a = self.n_points, self.header.n_functions
+        share = BASIS_MEMORY_SHARE * self.memory
+        if self._phi is not None or 8 * m * a <= share:
+            return self.basis_matrix
+        # a chunk of the basis plus the product it makes with one group's coefficients, within the share
+        n = min(self.header.frames_per_group, self.n_frames)
+        chunk = int(share // (8 * (a + 3 * n)))
+        return PointChunks(self._basis_rows, (m, a), max(1, chunk))
+
+    def _basis_rows(self, lo: int, hi: int) -> np.ndarray:
+        """The basis at reference points ``lo:hi`` (the rows of :attr:`basis_matrix`)."""
+        with np.errstate(all="ignore"):
+            rows = self.basis.values(self.reference[lo:hi])
+        if not np.all(np.isfinite(rows)):
+            raise CorruptDataError("the basis is not finite at the reference points (reference points on the cage?)")
+        return rows
 
     def _low_rank_positions(self) -> tuple[np.ndarray, np.ndarray]:
         """``Phi`` applied to the low-rank model once: base (m, 3) and components (r, m*3)."""
@@ -475,20 +522,51 @@ class VhmaFile:
             A frame range outside the file or an unknown level.
         """
         level = _level(level)
+        start, stop = self._check_range(start, stop)
+        if start == stop:
+            return np.zeros((0, self.n_points, 3))
+        return np.concatenate(list(self.iter_frames(start, stop, level)), axis=0)
+
+    def iter_frames(self, start: int = 0, stop: int | None = None, level: str = DEFAULT_LEVEL) -> Iterator[np.ndarray]:
+        """Decoded frames ``start:stop`` at decoding ``level``, one frame group at a time: (n, m, 3)
+        float64 blocks in order.
+
+        The iterator keeps no reference to a block once it has yielded it, so a consumer that writes
+        each block and drops it holds at most one group of frames (``vhma decode`` does so). The
+        blocks concatenated equal :meth:`frames`.
+
+        Parameters
+        ----------
+        start, stop : int
+            The frame range (``stop`` None: the last frame).
+        level : {"harmonic", "model", "full"}
+            As for :meth:`frames`.
+
+        Yields
+        ------
+        ndarray (n, m, 3)
+            The range's frames within one group (the first and last blocks may be partial).
+
+        Raises
+        ------
+        InvalidInputError
+            A range outside ``0:n_frames`` or an unknown level (on the first ``next``).
+        """
+        level = _level(level)
+        start, stop = self._check_range(start, stop)
+        G = self.header.frames_per_group
+        for g in range(start // G, (stop - 1) // G + 1) if stop > start else ():
+            lo = max(start - g * G, 0)
+            hi = min(stop - g * G, G)
+            # no local name holds the group across the yield: the consumer's drop frees it
+            yield self._frames_of_group(g, level)[lo:hi]
+
+    def _check_range(self, start: int, stop: int | None) -> tuple[int, int]:
         F = self.n_frames
         stop = F if stop is None else stop
         if not (0 <= start <= stop <= F):
             raise InvalidInputError(f"frame range {start}:{stop} outside 0:{F}")
-        if start == stop:
-            return np.zeros((0, self.n_points, 3))
-        G = self.header.frames_per_group
-        parts = []
-        for g in range(start // G, (stop - 1) // G + 1):
-            block = self._frames_of_group(g, level)
-            lo = max(start - g * G, 0)
-            hi = min(stop - g * G, block.shape[0])
-            parts.append(block[lo:hi])
-        return np.concatenate(parts, axis=0)
+        return int(start), int(stop)
 
     def coefficients(self) -> np.ndarray:
         """Harmonic coefficients ``w`` of every frame, (F, a, 3): the map is ``x -> W^T h(x)``."""
@@ -529,7 +607,12 @@ class VhmaFile:
     def to_sequence(self, start: int = 0, stop: int | None = None, level: str = DEFAULT_LEVEL) -> Sequence:
         """The decoded frames (at decoding ``level``, see :meth:`frames`) as a :class:`Sequence` with the
         file's connectivity."""
-        return Sequence(self.frames(start, stop, level), reference=self.reference, faces=self.faces,
+        return self.template().replace(frames=self.frames(start, stop, level))
+
+    def template(self) -> Sequence:
+        """A one-frame :class:`Sequence` (the reference) with the file's connectivity, rate and metadata:
+        what a frame-by-frame writer needs besides the frames (:func:`vhma.io.registry.save_frames`)."""
+        return Sequence(self.reference[None], reference=self.reference, faces=self.faces,
                         tets=self.tets, polygons=self.polygons, components=self.components, fps=self.fps,
                         metadata=dict((self.meta or {}).get("metadata", {})))
 

@@ -56,3 +56,18 @@ def test_leg_fractions_name_the_leg_points():
     legs = sorted(n for n in pts if " leg " in n)
     assert len(legs) == 12 and "front left leg 37.5%" in pts and "hind right leg 10%" in pts
     assert pts["front left leg 10%"][1] < pts["front left leg 37.5%"][1] < pts["front left leg 90%"][1]
+
+
+def test_head_rest_rotation_turns_the_target_head_chain_onto_the_source_one():
+    from vhma.retarget.quadruped_landmarks import head_rest_rotation
+
+    src = {"head 33%": np.array([0.0, 1.0, 0.5]), "head 67%": np.array([0.0, 2.0, 1.5])}  # rises 45 degrees
+    tgt = {"head 33%": np.array([0.0, 0.8, 0.5]), "head 67%": np.array([0.0, 0.8, 0.9])}  # level
+    C = head_rest_rotation(src, tgt)
+    np.testing.assert_allclose(C @ C.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(C) > 0
+    np.testing.assert_allclose(C @ [0.0, 0.0, 1.0], [0.0, np.sqrt(0.5), np.sqrt(0.5)], atol=1e-12)
+    np.testing.assert_allclose(C @ [1.0, 0.0, 0.0], [1.0, 0.0, 0.0], atol=1e-12)  # about the side axis
+    np.testing.assert_allclose(head_rest_rotation(src, src), np.eye(3), atol=1e-12)
+    back = {k: v * [1, 1, -1] for k, v in tgt.items()}  # facing the other way: a half turn
+    np.testing.assert_allclose(head_rest_rotation(tgt, back) @ [0.0, 0.0, -1.0], [0.0, 0.0, 1.0], atol=1e-12)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import vhma
-from vhma.cli.checks import add_overwrite_flags, check_output, parse_limit_options, writable_format
+from vhma.cli.checks import add_overwrite_flags, check_output, memory_size, parse_limit_options, writable_format
 from vhma.cli.output import plural, print_json, say
 from vhma.errors import InvalidInputError, UsageError
 
@@ -43,6 +43,9 @@ def register(sub) -> None:
                    help="decoding level: harmonic (the harmonic map of the stored coefficients alone), model "
                         "(plus the residual model), full (plus the residuals: within the file's error bound; "
                         "the default)")
+    p.add_argument("--memory", type=memory_size, default=None, metavar="SIZE",
+                   help="memory budget (2G, 512M; default VHMA_MEMORY or a quarter of the machine's): a basis "
+                        "matrix beyond a quarter of it is evaluated and applied in chunks of points")
     p.add_argument("--format", help="output format name (overrides the extension)")
     p.add_argument("--reference", help="the reference shape, for files encoded with --external-reference")
     p.add_argument("--like", metavar="SOURCE",
@@ -60,7 +63,7 @@ def run(args) -> int:
     import time
     from pathlib import Path
 
-    from vhma.io.registry import formats, save_sequence
+    from vhma.io.registry import formats, save_frames
 
     t0 = time.perf_counter()
     fmt = writable_format(args.output, args.format)
@@ -79,19 +82,21 @@ def run(args) -> int:
     from vhma.io.gltf_deliver import check_compress
 
     check_compress(compress)
-    f = vhma.open(args.input, reference=args.reference, limits=parse_limit_options(args.limit))
+    f = vhma.open(args.input, reference=args.reference, limits=parse_limit_options(args.limit), memory=args.memory)
     start, stop = parse_range(args.frames, f.n_frames)
-    seq = f.to_sequence(start, stop, level=args.level)
     delivery = None
     if glb:
-        delivery = _deliver(args, f, seq, start, stop, compress)
+        delivery = _deliver(args, f, f.to_sequence(start, stop, level=args.level), start, stop, compress)
     else:
         options = {}
         if fmt == "gltf" and f.header.has_residuals and args.level == "full":
             # KHR_mesh_quantization adds at most a tenth of the file's bound on top of it (float32 when
             # the file has no bound)
             options["max_error"] = 0.1 * f.header.max_error
-        save_sequence(seq, args.output, format=args.format, **options)
+        # group by group: formats with a frames writer (PC2, MDD, npz) never hold more than one group
+        save_frames(f.template(), f.iter_frames(start, stop, level=args.level), stop - start, args.output,
+                    format=args.format,
+                    **options)
     summary = {"input": args.input, "output": args.output, "frames": [start, stop], "points": f.n_points,
                "level": args.level, "seconds": time.perf_counter() - t0}
     if delivery is not None:

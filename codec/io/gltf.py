@@ -49,6 +49,9 @@ from __future__ import annotations
 
 import base64
 import json
+import os
+import re
+import struct
 import warnings
 from dataclasses import dataclass, field
 from os import PathLike
@@ -82,6 +85,44 @@ _SUPPORTED_REQUIRED = {"KHR_mesh_quantization", "KHR_draco_mesh_compression", "E
 _MAX_FRAMES = 1_000_000
 #: cap on values in one array the file's header alone sizes (zero accessors, baked frames): 2**31
 _MAX_VALUES = 1 << 31
+#: default cap on the JSON objects of a document (VHMA_MAX_GLTF_OBJECTS): pygltflib decodes about 0.3 ms
+#: per object, so a 20 KB file of empty objects would otherwise take seconds (the corpus's largest: 1887)
+MAX_GLTF_OBJECTS = 5000
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
+
+
+def max_gltf_objects(environ=None) -> int | None:
+    """``VHMA_MAX_GLTF_OBJECTS`` (an integer; ``0`` or ``none``: no limit), else :data:`MAX_GLTF_OBJECTS`."""
+    text = (os.environ if environ is None else environ).get("VHMA_MAX_GLTF_OBJECTS", "").strip().lower()
+    if not text:
+        return MAX_GLTF_OBJECTS
+    if text in ("0", "none"):
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise InvalidInputError(f"VHMA_MAX_GLTF_OBJECTS must be an integer, 0 or 'none', got {text!r}") from None
+
+
+def _check_object_count(path: Path) -> None:
+    """Refuse a document whose JSON holds more objects than :func:`max_gltf_objects`, before pygltflib
+    decodes them (counted without parsing: ``{`` outside strings)."""
+    cap = max_gltf_objects()
+    if cap is None:
+        return
+    try:
+        with open(path, "rb") as fh:
+            text = fh.read(20)
+            if text[:4] == b"glTF" and len(text) == 20:  # GLB: the first chunk is the JSON
+                text = fh.read(struct.unpack_from("<I", text, 12)[0])
+            else:
+                text += fh.read()
+    except OSError:
+        return  # pygltflib reports it
+    count = _JSON_STRING.sub(b"", text).count(b"{")
+    if count > cap:
+        raise InvalidInputError(f"{path.name}: its JSON holds {count} objects, more than the limit of {cap} "
+                                "(VHMA_MAX_GLTF_OBJECTS raises it; 0 or none: no limit)")
 
 
 def _pygltflib():
@@ -101,6 +142,7 @@ class GltfDocument:
     def __init__(self, path: Path) -> None:
         pygltflib = _pygltflib()
         self.path = path
+        _check_object_count(path)
         try:
             with warnings.catch_warnings():  # pygltflib warns (not raises) on unknown GLB chunks
                 warnings.simplefilter("ignore")

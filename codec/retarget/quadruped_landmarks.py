@@ -50,8 +50,8 @@ from vhma.basis.harmonic import HarmonicBasis
 from vhma.errors import InvalidInputError
 from vhma.retarget.landmarks import LandmarkPair, Landmarks, shape_of
 
-__all__ = ["quadruped_points", "pair_quadrupeds", "neck_ratio", "LEG_FRACTIONS", "FOOT_NAMES", "HEAD_NAMES",
-           "NECK_RATIO_LIMIT"]
+__all__ = ["quadruped_points", "pair_quadrupeds", "neck_ratio", "head_rest_rotation", "LEG_FRACTIONS",
+           "FOOT_NAMES", "HEAD_NAMES", "NECK_RATIO_LIMIT"]
 
 #: heights along each leg, as fractions of the belly height
 LEG_FRACTIONS = (0.05, 0.25, 0.5, 0.8)
@@ -178,6 +178,36 @@ def neck_ratio(points: dict[str, np.ndarray]) -> float:
     """Length of the head segment (front of the spine to ``head 67%``) over the spine's length."""
     spine = np.linalg.norm(points["body 100%"] - points["body 0%"])
     return float(np.linalg.norm(points["head 67%"] - points["body 100%"]) / max(spine, 1e-300))
+
+
+def _turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking the direction of ``a`` to that of ``b`` (3x3)."""
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    v, c = np.cross(a, b), float(a @ b)
+    if np.linalg.norm(v) < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        # half turn about any axis perpendicular to a
+        u = np.cross(a, np.eye(3)[np.argmin(np.abs(a))])
+        u /= np.linalg.norm(u)
+        return 2.0 * np.outer(u, u) - np.eye(3)
+    K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + K + K @ K / (1.0 + c)
+
+
+def head_rest_rotation(source_points: dict[str, np.ndarray], target_points: dict[str, np.ndarray]) -> np.ndarray:
+    """Rest-pose offset of the heads: the rotation ``C`` taking the target's head direction to the source's.
+
+    Deformation transfer assumes the two reference poses correspond; a horse holds its head up (its
+    head chain, ``head 33%`` to ``head 67%``, rises 60 degrees) where an elephant's is level (9), so
+    the horse's head Jacobians ``J`` measure turns from a raised head. ``J @ C`` (``C`` first turns the
+    target's rest head into the source's rest orientation) is the head Jacobian relative to a
+    corresponding rest pose. Uses only the two rest shapes' landmark chains. Not applied by
+    :func:`pair_quadrupeds`: the transfer has no per-pair rest rotation yet (issue 19 notes).
+    """
+    d_s = source_points["head 67%"] - source_points["head 33%"]
+    d_t = target_points["head 67%"] - target_points["head 33%"]
+    return _turn(d_t, d_s)
 
 
 def pair_quadrupeds(source, target, source_cage=None, target_cage=None, up: int = 1, forward: int = 2,
