@@ -152,3 +152,27 @@ def test_fuzz_command_line_readers_target(tmp_path, capsys):
     replayed = capsys.readouterr().out.splitlines()
     assert len(replayed) == len(_regression_files())
     assert all(line.endswith((": ok", ": rejected")) for line in replayed), replayed
+
+
+def test_gltf_object_count_is_capped_before_parsing(tmp_path, seeds, monkeypatch):
+    """pygltflib decodes about 0.3 ms per JSON object: a 20 KB file of empty objects cost seconds (the
+    long run's one slow input). Documents over VHMA_MAX_GLTF_OBJECTS (default 4096) are refused first."""
+    pytest.importorskip("pygltflib")
+    from vhma.errors import InvalidInputError
+    from vhma.io.gltf import MAX_GLTF_OBJECTS
+    from vhma.io.registry import load_sequence
+
+    _, text = unpack_reader_input(seeds["gltf-skin"])
+    doc = json.loads(text)
+    doc["scenes"] += [{}] * MAX_GLTF_OBJECTS
+    path = tmp_path / "many.gltf"
+    path.write_text(json.dumps(doc))
+    t = time.process_time()
+    with pytest.raises(InvalidInputError, match=f"objects, more than the limit of {MAX_GLTF_OBJECTS}"):
+        load_sequence(path)
+    assert time.process_time() - t < 0.5
+    monkeypatch.setenv("VHMA_MAX_GLTF_OBJECTS", "none")
+    assert load_sequence(path).n_frames == 3  # the extra scenes are unused: the limit alone refused it
+    monkeypatch.setenv("VHMA_MAX_GLTF_OBJECTS", "10")
+    with pytest.raises(InvalidInputError, match="limit of 10"):
+        load_sequence(path)

@@ -87,7 +87,7 @@ _MAX_FRAMES = 1_000_000
 _MAX_VALUES = 1 << 31
 #: default cap on the JSON objects of a document (VHMA_MAX_GLTF_OBJECTS): pygltflib decodes about 0.3 ms
 #: per object, so a 20 KB file of empty objects would otherwise take seconds (the corpus's largest: 1887)
-MAX_GLTF_OBJECTS = 5000
+MAX_GLTF_OBJECTS = 4096
 _JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
 
 
