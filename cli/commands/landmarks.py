@@ -91,7 +91,7 @@ def _pair(args, source) -> int:
                                  "names": [p.name for p in lm.pairs]})
     elif args.output:
         print(f"{args.output}: {lm.n_pairs} landmark pairs by the quadruped procedure"
-              + (f"; dropped (outside a cage): {', '.join(dropped)}" if dropped else ""))
+              + (f"; dropped: {', '.join(dropped)}" if dropped else ""))
         for p in lm.pairs:
             print(f"  {p.name}: source ({', '.join(f'{x:.4g}' for x in p.source)}) -> "
                   f"target ({', '.join(f'{x:.4g}' for x in p.target)})")

@@ -235,7 +235,7 @@ def pair_quadrupeds(source, target, source_cage=None, target_cage=None, up: int 
         if cage is not None:
             inside = HarmonicBasis(cage).inside(np.array([pts[n] for n in names]), clearance=1e-6 * cage.diagonal)
             keep &= inside
-    dropped = dropped_head + [n for n, k in zip(names, keep) if not k]
+    dropped = dropped_head + [f"{n} (outside a cage)" for n, k in zip(names, keep) if not k]
     names = [n for n, k in zip(names, keep) if k]
     if len(names) < 4:
         raise InvalidInputError(f"only {len(names)} quadruped landmarks lie inside both cages; need at least 4")
