@@ -73,14 +73,16 @@ def _transfer_part(source_path: Path, seq, folder: Path) -> dict | None:
     target_points = np.asarray(pts)
     tets = Delaunay(target_points).simplices
     target = Sequence(target_points[None], reference=target_points, tets=tets)
-    # landmarks along both tubes' axes (their medial axes), paired by relative height
+    # landmarks along both tubes' axes (their medial axes), paired by relative height, and two
+    # off the axis at half the radius (so they span the solid: not all on one line)
     src_len = float(seq.reference[:, 2].max())
     tgt_len = float(target_points[:, 2].max())
+    src_radius = float(np.hypot(seq.reference[:, 0], seq.reference[:, 1]).max())
     heights = np.linspace(0.1, 0.9, 5)
-    landmarks = Landmarks.from_dict({
-        "pairs": [{"source": [0.0, 0.0, h * src_len], "target": [0.0, 0.0, h * tgt_len]} for h in heights],
-        "anchor": 0,
-    })
+    pairs = [{"source": [0.0, 0.0, h * src_len], "target": [0.0, 0.0, h * tgt_len]} for h in heights]
+    pairs += [{"source": [0.5 * src_radius * dx, 0.5 * src_radius * dy, 0.5 * src_len],
+               "target": [0.5 * radius * dx, 0.5 * radius * dy, 0.5 * tgt_len]} for dx, dy in ((1, 0), (0, 1))]
+    landmarks = Landmarks.from_dict({"pairs": pairs, "anchor": 0})
     out = folder / "demo-transferred.vhma"
     t0 = time.perf_counter()
     transfer(source_path, target, landmarks, out)
