@@ -27,7 +27,7 @@ if [ -z "${VHMA_WEB_FILE:-}" ] && [ -f "$corpus" ] && "$py" -c "import vhma" 2>/
   file="$cache/horse-gallop-0.05.vhma"
   if [ ! -s "$file" ]; then
     echo "web/ci.sh: encoding horse-gallop at 0.05% for the browser test (once; minutes)"
-    nice -n 10 "$py" -m vhma.cli.main encode "$corpus" -o "$file" --max-error 0.05% > /dev/null
+    nice -n 10 "$py" -m vhma.cli encode "$corpus" -o "$file" --max-error 0.05% > /dev/null
   fi
   export VHMA_WEB_FILE="$file"
 fi
