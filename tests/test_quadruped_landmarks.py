@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from vhma.retarget.quadruped_landmarks import HEAD_NAMES, neck_ratio, pair_quadrupeds, quadruped_points
+from vhma.retarget.quadruped_landmarks import (
+    HEAD_NAMES,
+    head_rest_rotation,
+    neck_ratio,
+    pair_quadrupeds,
+    quadruped_points,
+)
 
 
 def _box_points(lo, hi, step=0.02):
@@ -37,16 +43,25 @@ def test_head_segment_ends_at_the_head_not_at_a_hanging_trunk():
     assert np.linalg.norm(pts["head 67%"] - plain["head 67%"]) < 0.1
 
 
-def test_head_pairs_dropped_when_the_head_proportions_differ():
+def test_head_pairs_when_the_head_proportions_differ():
+    """The neck pair is dropped and the head pair carries the rest heads' turn (or both are dropped)."""
     short, long = _animal(), _animal(head_end=1.4)
-    assert neck_ratio(quadruped_points(long)) > 1.5 * neck_ratio(quadruped_points(short))
+    ps, pt = quadruped_points(long), quadruped_points(short)
+    assert neck_ratio(ps) > 1.5 * neck_ratio(pt)
     lm, dropped = pair_quadrupeds(long, short)
-    names = [p.name for p in lm.pairs]
-    assert not set(HEAD_NAMES) & set(names)
-    assert [d.split(" (")[0] for d in dropped] == list(HEAD_NAMES) and "of the spine" in dropped[0]
+    by_name = {p.name: p for p in lm.pairs}
+    assert HEAD_NAMES[0] not in by_name and HEAD_NAMES[1] in by_name
+    C = np.asarray(by_name[HEAD_NAMES[1]].rest_rotation)
+    assert np.allclose(C, head_rest_rotation(ps, pt)) and np.allclose(C @ C.T, np.eye(3))
+    assert all(p.rest_rotation is None for p in lm.pairs if p.name != HEAD_NAMES[1])
+    assert [d.split(" (")[0] for d in dropped] == [HEAD_NAMES[0]] and "of the spine" in dropped[0]
     assert lm.pairs[lm.anchor].name == "body 33%"
-    lm, dropped = pair_quadrupeds(short, 1.7 * short)  # same proportions: kept
+    lm, dropped = pair_quadrupeds(long, short, head_rotation=False)
+    assert not set(HEAD_NAMES) & {p.name for p in lm.pairs}
+    assert [d.split(" (")[0] for d in dropped] == list(HEAD_NAMES)
+    lm, dropped = pair_quadrupeds(short, 1.7 * short)  # same proportions: kept, no rotation
     assert not dropped and set(HEAD_NAMES) <= {p.name for p in lm.pairs}
+    assert all(p.rest_rotation is None for p in lm.pairs)
     lm, dropped = pair_quadrupeds(long, short, max_neck_ratio=10.0)
     assert not dropped
 

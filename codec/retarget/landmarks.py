@@ -8,7 +8,8 @@ File formats read by :func:`load_landmarks` (by extension):
       "version": 1,
       "pairs": [
         {"source": [x, y, z], "target": [x, y, z], "name": "left knee", "weight": 1.0},
-        {"source_vertex": 2653, "target_vertex": 1316}
+        {"source_vertex": 2653, "target_vertex": 1316},
+        {"source": [x, y, z], "target": [x, y, z], "rest_rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}
       ],
       "segments": [
         {"source": [[x, y, z], [x, y, z]], "target": [[x, y, z], [x, y, z]], "samples": 4}
@@ -22,7 +23,10 @@ File formats read by :func:`load_landmarks` (by extension):
 * A pair names each side either by an interior point (``source`` / ``target``) or by a vertex of that
   side's reference shape (``source_vertex`` / ``target_vertex``, as in Sumner-Popovic marker files);
   the two kinds may be mixed within a pair. ``name`` and ``weight`` (of the pair's Jacobian term,
-  default 1) are optional.
+  default 1) are optional. ``rest_rotation`` (optional, a 3x3 rotation matrix ``C``) says that the two
+  reference poses differ there by a turn: the pair's source Jacobian ``J`` is transferred as
+  ``J C`` (``C`` turns the target's rest orientation into the source's), as for a head held
+  differently by the two shapes at rest.
 * A segment joins two points on each shape's medial axis (SDT section 4.2); it is sampled into
   ``samples`` point pairs at evenly spaced parameters including both ends (one sample: the midpoint).
   Segment samples are appended after the pairs, in file order.
@@ -278,6 +282,8 @@ class LandmarkPair:
     target: Any
     name: str | None = None
     weight: float = 1.0
+    #: the turn ``C`` (3, 3) between the two rest poses at this pair (None: they correspond)
+    rest_rotation: Any = None
 
 
 @dataclass
@@ -308,6 +314,8 @@ class ResolvedLandmarks:
     pinned: np.ndarray
     weights: np.ndarray
     names: list[str]
+    #: per landmark, the rest-pose turn ``C`` (k, 3, 3) applied to its source Jacobian (None: none)
+    rest_rotations: np.ndarray | None = None
 
 
 @dataclass
@@ -409,6 +417,8 @@ class Landmarks:
                 d["name"] = p.name
             if p.weight != 1.0:
                 d["weight"] = p.weight
+            if p.rest_rotation is not None:
+                d["rest_rotation"] = np.asarray(p.rest_rotation, dtype=np.float64).tolist()
             pairs.append(d)
         segs = []
         for s in self.segments:
@@ -508,11 +518,13 @@ class Landmarks:
         q_list: list[np.ndarray | None] = []
         r_list: list[np.ndarray | None] = []
         weights: list[float] = []
+        rotations: list[np.ndarray] = []
         vert_q: dict[int, int] = {}
         vert_r: dict[int, int] = {}
         for i, p in enumerate(self.pairs):
             names.append(p.name or f"pair {i}")
             weights.append(p.weight)
+            rotations.append(np.eye(3) if p.rest_rotation is None else np.asarray(p.rest_rotation, dtype=np.float64))
             for value, shape, lst, verts, side in ((p.source, src, q_list, vert_q, "source"),
                                                    (p.target, tgt, r_list, vert_r, "target")):
                 if isinstance(value, (int, np.integer)):
@@ -530,6 +542,7 @@ class Landmarks:
             for t in range(s.samples):
                 names.append(f"{s.name or f'segment {j}'} sample {t}")
                 weights.append(s.weight)
+                rotations.append(np.eye(3))
                 q_list.append(sq[t])
                 r_list.append(sr[t])
         for verts, shape, lst, side in ((vert_q, src, q_list, "source"), (vert_r, tgt, r_list, "target")):
@@ -562,6 +575,8 @@ class Landmarks:
             pinned=np.asarray(pinned, dtype=np.float64).reshape(-1, 3),
             weights=np.asarray(weights, dtype=np.float64),
             names=names,
+            rest_rotations=(np.stack(rotations) if any(p.rest_rotation is not None for p in self.pairs)
+                            else None),
         )
 
 
@@ -651,7 +666,7 @@ def _index(value, base: int, where: str) -> int:
 def _parse_pair(p, base: int, where: str) -> LandmarkPair:
     if not isinstance(p, dict):
         raise InvalidInputError(f"{where} must be an object")
-    unknown = set(p) - {"source", "target", "source_vertex", "target_vertex", "name", "weight"}
+    unknown = set(p) - {"source", "target", "source_vertex", "target_vertex", "name", "weight", "rest_rotation"}
     if unknown:
         raise InvalidInputError(f"{where}: unknown key(s) {_show(sorted(unknown))}")
     sides = []
@@ -661,7 +676,21 @@ def _parse_pair(p, base: int, where: str) -> LandmarkPair:
             raise InvalidInputError(f"{where} needs exactly one of '{side}' or '{side}_vertex'")
         sides.append(_point(p[side], f"{where}.{side}") if has_pt
                      else _index(p[f"{side}_vertex"], base, f"{where}.{side}_vertex"))
-    return LandmarkPair(sides[0], sides[1], _name(p, where), _weight(p, where))
+    rotation = _rotation(p["rest_rotation"], f"{where}.rest_rotation") if "rest_rotation" in p else None
+    return LandmarkPair(sides[0], sides[1], _name(p, where), _weight(p, where), rotation)
+
+
+def _rotation(value, where: str) -> list[list[float]]:
+    """A 3x3 rotation matrix (orthonormal within 1e-6, determinant +1) from a JSON value."""
+    try:
+        m = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        m = None
+    if m is None or m.shape != (3, 3) or not np.isfinite(m).all():
+        raise InvalidInputError(f"{where} must be a 3x3 matrix of numbers, got {_show(value)}")
+    if np.abs(m @ m.T - np.eye(3)).max() > 1e-6 or np.linalg.det(m) < 0:
+        raise InvalidInputError(f"{where} must be a rotation (orthonormal, determinant +1)")
+    return m.tolist()
 
 
 def _name(d: dict, where: str) -> str | None:

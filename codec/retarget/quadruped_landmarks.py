@@ -26,8 +26,12 @@ the reference shape:
   segments, each relative to its spine (``body 0%`` to ``body 100%``), differ by at most a factor of
   1.5 (``NECK_RATIO_LIMIT``). A long neck paired with a short one asks the short one for the long
   one's rotations (a horse's head turns by 50-140 degrees against its rest pose in the corpus poses,
-  its shoulders by 5-25), which the smooth target map can only spread over the whole body; the head is
-  then left to the regulariser and follows the shoulders;
+  its shoulders by 5-25), which the smooth target map can only spread over the whole body. Then only
+  the head itself is paired (``head 67%``; the neck point ``head 33%`` is dropped), with the turn
+  between the two rest heads as its ``rest_rotation`` (:func:`head_rest_rotation`: the two heads'
+  chains, ``head 33%`` to ``head 67%``, one raised and one level), so the target's head turns as the
+  source's does from a corresponding rest pose (``head_rotation=False``: both head pairs dropped,
+  the head left to the regulariser);
 * **tail segment**: the tail tip is the middle of the rearmost 4 % of the length within 3 % of the
   length of its lowest middle-strip vertex (the end of a hanging tail); the tail root is the middle of
   the middle strip above the belly in a thin cross-section 5 % of the length behind the hind feet (the
@@ -38,8 +42,8 @@ the reference shape:
 
 "Middle" is the centre of the points' axis-aligned extent: near the medial axis of a tubular part,
 where SDT transfers Jacobians. Points not strictly inside their cage (:func:`pair_quadrupeds` is
-given both cages) are dropped in pairs and listed, so the file is always usable; so are head pairs
-failing the proportion rule, listed with the two proportions.
+given both cages) are dropped in pairs and listed, so the file is always usable; so is the neck pair
+where the proportion rule applies, listed with the two proportions.
 """
 
 from __future__ import annotations
@@ -202,8 +206,8 @@ def head_rest_rotation(source_points: dict[str, np.ndarray], target_points: dict
     head chain, ``head 33%`` to ``head 67%``, rises 60 degrees) where an elephant's is level (9), so
     the horse's head Jacobians ``J`` measure turns from a raised head. ``J @ C`` (``C`` first turns the
     target's rest head into the source's rest orientation) is the head Jacobian relative to a
-    corresponding rest pose. Uses only the two rest shapes' landmark chains. Not applied by
-    :func:`pair_quadrupeds`: the transfer has no per-pair rest rotation yet (issue 19 notes).
+    corresponding rest pose. Uses only the two rest shapes' landmark chains; :func:`pair_quadrupeds`
+    stores it as the head pair's ``rest_rotation`` when the head proportions differ.
     """
     d_s = source_points["head 67%"] - source_points["head 33%"]
     d_t = target_points["head 67%"] - target_points["head 33%"]
@@ -212,11 +216,14 @@ def head_rest_rotation(source_points: dict[str, np.ndarray], target_points: dict
 
 def pair_quadrupeds(source, target, source_cage=None, target_cage=None, up: int = 1, forward: int = 2,
                     anchor: str = "body 33%", leg_fractions: tuple[float, ...] = LEG_FRACTIONS,
-                    max_neck_ratio: float = NECK_RATIO_LIMIT) -> tuple[Landmarks, list[str]]:
+                    max_neck_ratio: float = NECK_RATIO_LIMIT,
+                    head_rotation: bool = True) -> tuple[Landmarks, list[str]]:
     """Landmarks pairing :func:`quadruped_points` of two shapes by name.
 
-    Pairs with a point not strictly inside its cage (when the cages are given) are dropped, and so are
-    the head pairs when :func:`neck_ratio` of the two shapes differ by more than ``max_neck_ratio``.
+    Pairs with a point not strictly inside its cage (when the cages are given) are dropped. When
+    :func:`neck_ratio` of the two shapes differ by more than ``max_neck_ratio``, the neck pair
+    (``head 33%``) is dropped and the head pair (``head 67%``) carries :func:`head_rest_rotation` as
+    its ``rest_rotation`` (``head_rotation=False``: both are dropped).
 
     Returns
     -------
@@ -226,10 +233,14 @@ def pair_quadrupeds(source, target, source_cage=None, target_cage=None, up: int 
     pt = quadruped_points(target, up, forward, leg_fractions)
     names = [n for n in ps if n in pt]
     dropped_head = []
+    rotations: dict[str, np.ndarray] = {}
     rs, rt = neck_ratio(ps), neck_ratio(pt)
     if max(rs, rt) > max_neck_ratio * min(rs, rt):
-        dropped_head = [f"{n} (head segments {rs:.2f} and {rt:.2f} of the spine)" for n in HEAD_NAMES]
-        names = [n for n in names if n not in HEAD_NAMES]
+        gone = HEAD_NAMES[:1] if head_rotation else HEAD_NAMES
+        dropped_head = [f"{n} (head segments {rs:.2f} and {rt:.2f} of the spine)" for n in gone]
+        if head_rotation:
+            rotations[HEAD_NAMES[1]] = head_rest_rotation(ps, pt)
+        names = [n for n in names if n not in gone]
     keep = np.ones(len(names), bool)
     for cage, pts in ((source_cage, ps), (target_cage, pt)):
         if cage is not None:
@@ -239,6 +250,8 @@ def pair_quadrupeds(source, target, source_cage=None, target_cage=None, up: int 
     names = [n for n, k in zip(names, keep) if k]
     if len(names) < 4:
         raise InvalidInputError(f"only {len(names)} quadruped landmarks lie inside both cages; need at least 4")
-    lm = Landmarks(pairs=[LandmarkPair(ps[n].tolist(), pt[n].tolist(), n) for n in names])
+    lm = Landmarks(pairs=[LandmarkPair(ps[n].tolist(), pt[n].tolist(), n,
+                                       rest_rotation=rotations[n].tolist() if n in rotations else None)
+                          for n in names])
     lm.anchor = names.index(anchor) if anchor in names else 0
     return lm, dropped

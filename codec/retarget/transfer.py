@@ -292,6 +292,9 @@ class TransferOperator:
         Target points held at their rest position in every frame.
     weights : array_like, shape (k,), optional
         Per-pair weights of the Jacobian term (default 1).
+    rest_rotations : array_like, shape (k, 3, 3), optional
+        Per pair, the turn ``C`` between the two rest poses there: the source Jacobian ``J`` is
+        transferred as ``J C`` (identity: the rest poses correspond, the default).
     smoothness : float
         ``lambda``, the dimensionless weight of the Hessian energy.
     n_samples : int
@@ -343,6 +346,7 @@ class TransferOperator:
         fixed: SequenceABC[int] = (),
         pinned=None,
         weights=None,
+        rest_rotations=None,
         smoothness: float = DEFAULT_SMOOTHNESS,
         n_samples: int = DEFAULT_SAMPLES,
         samples: tuple[np.ndarray, np.ndarray] | None = None,
@@ -436,7 +440,13 @@ class TransferOperator:
         D = target_cage.diagonal
         a_S = bs.n_functions
         G_T = _stack_gradients(bt.gradients(r), w)  # (a_T, 3k)
-        G_S = _stack_gradients(bs.gradients(q), w)  # (a_S, 3k)
+        G_q = bs.gradients(q)  # (k, a_S, 3)
+        if rest_rotations is not None:
+            R = np.asarray(rest_rotations, dtype=np.float64)
+            if R.shape != (q.shape[0], 3, 3) or not np.isfinite(R).all():
+                raise InvalidInputError(f"rest_rotations must have shape ({q.shape[0]}, 3, 3), got {R.shape}")
+            G_q = G_q @ R  # J_i C_i = W_S^T (G_S(q_i) C_i)
+        G_S = _stack_gradients(G_q, w)  # (a_S, 3k)
         Q = G_T @ G_T.T
         Q_H = _hessian_gram(bt, s_pts, s_w)
         Q += (smoothness * D * D) * Q_H
@@ -775,6 +785,7 @@ def operator_from_landmarks(
         fixed=resolved.fixed,
         pinned=resolved.pinned,
         weights=resolved.weights,
+        rest_rotations=resolved.rest_rotations,
         names=resolved.names,
         **options,
     )
