@@ -22,12 +22,12 @@ the reference shape:
   neck's dip, the dip being the profile's lowest point over the first third of the way from the front
   feet to the front end). The frontmost vertex itself would be an elephant's trunk hanging to the
   ground, and the segment would pair a horse's neck and head with an elephant's head and trunk root;
-* **head proportions** (:func:`pair_quadrupeds`): the head pairs are used only when the two head
-  segments, each relative to its spine (``body 0%`` to ``body 100%``), differ by at most a factor of
-  1.5 (``NECK_RATIO_LIMIT``). A long neck paired with a short one asks the short one for the long
-  one's rotations (a horse's head turns by 50-140 degrees against its rest pose in the corpus poses,
-  its shoulders by 5-25), which the smooth target map can only spread over the whole body. Then only
-  the head itself is paired (``head 67%``; the neck point ``head 33%`` is dropped), with the turn
+* **head proportions** (:func:`pair_quadrupeds`): the head pairs are used as they are only when the
+  two head segments, each relative to its spine (``body 0%`` to ``body 100%``), differ by at most a
+  factor of 1.5 (``NECK_RATIO_LIMIT``). A long neck paired with a short one asks the short one for
+  the long one's rotations (a long-necked head turns far more against its rest pose than the
+  shoulders do), which the smooth target map can only spread over the whole body. Then only the
+  head itself is paired (``head 67%``; the neck point ``head 33%`` is dropped), with the turn
   between the two rest heads as its ``rest_rotation`` (:func:`head_rest_rotation`: the two heads'
   chains, ``head 33%`` to ``head 67%``, one raised and one level), so the target's head turns as the
   source's does from a corresponding rest pose (``head_rotation=False``: both head pairs dropped,
@@ -203,7 +203,7 @@ def head_rest_rotation(source_points: dict[str, np.ndarray], target_points: dict
     """Rest-pose offset of the heads: the rotation ``C`` taking the target's head direction to the source's.
 
     Deformation transfer assumes the two reference poses correspond; a horse holds its head up (its
-    head chain, ``head 33%`` to ``head 67%``, rises 60 degrees) where an elephant's is level (9), so
+    head chain, ``head 33%`` to ``head 67%``, rises steeply) where an elephant's is about level, so
     the horse's head Jacobians ``J`` measure turns from a raised head. ``J @ C`` (``C`` first turns the
     target's rest head into the source's rest orientation) is the head Jacobian relative to a
     corresponding rest pose. Uses only the two rest shapes' landmark chains; :func:`pair_quadrupeds`
