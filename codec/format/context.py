@@ -49,8 +49,8 @@ _THRESHOLDS = np.array([np.ldexp(np.sqrt(2.0) if j % 2 else 1.0, j // 2 - 3) for
 #: such limit
 MAX_ROWS = 1 << 18
 #: rows a block decoded row by row may hold beyond :data:`ROW_FLOOR`, per byte of its coded symbols and
-#: raw bits: a row costs at least 2 bits (the corpus's blocks use at least 20 bits a row), so a short
-#: payload cannot declare a long loop (an all-zero row under a skewed table costs almost nothing)
+#: raw bits: a row costs at least 2 bits (real blocks use many more), so a short payload cannot
+#: declare a long loop (an all-zero row under a skewed table costs almost nothing)
 ROWS_PER_CODED_BYTE = 4
 ROW_FLOOR = 4096
 #: rows coded per range coder call by the encoder (bounds its probability table's memory)

@@ -38,9 +38,9 @@ MAX_MAGNITUDE = 1e30
 #: below this in magnitude: float64 holds them exactly, and no int64 sum of them wraps
 MAX_INTEGER = 1 << 52
 #: basis evaluation (points x functions) a file may demand: a floor plus this much per byte of its
-#: critical chunks. A real file pays for its points (REFS, CONN) and for its functions (CAGE, QPAR):
-#: the corpus's encodes use at most about 200 terms per byte of those chunks alone, and fewer per
-#: byte of the whole payload; 1024 leaves a margin of five for sparser point and cage coding.
+#: critical chunks. A real file pays for its points (REFS, CONN) and for its functions (CAGE, QPAR),
+#: so legitimate files stay several times below this constant; padding with ancillary chunks buys
+#: nothing.
 BASIS_WORK_FLOOR = 1 << 20
 BASIS_WORK_PER_BYTE = 1024
 #: integers one frame group may decode to ((points + functions) x 3 per frame): a floor plus this many

@@ -85,8 +85,8 @@ _SUPPORTED_REQUIRED = {"KHR_mesh_quantization", "KHR_draco_mesh_compression", "E
 _MAX_FRAMES = 1_000_000
 #: cap on values in one array the file's header alone sizes (zero accessors, baked frames): 2**31
 _MAX_VALUES = 1 << 31
-#: default cap on the JSON objects of a document (VHMA_MAX_GLTF_OBJECTS): pygltflib decodes about 0.3 ms
-#: per object, so a 20 KB file of empty objects would otherwise take seconds (the corpus's largest: 1887)
+#: default cap on the JSON objects of a document (VHMA_MAX_GLTF_OBJECTS): pygltflib decodes objects
+#: slowly, so a small file of many empty objects would otherwise take seconds; real assets stay below
 MAX_GLTF_OBJECTS = 4096
 _JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
 
