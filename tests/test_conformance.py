@@ -20,7 +20,6 @@ everything the specification defines, and the specification's pseudo-code decode
 from __future__ import annotations
 
 import json
-import math
 import re
 import struct
 import zlib
@@ -158,113 +157,6 @@ def test_spec_is_self_contained():
 
 # ---- the specification's context block decoder (sections 2.3 and 2.4), written from the text ------
 
-M64 = (1 << 64) - 1
-
-
-def _spec_cdf(weights: list[float]) -> list[int]:
-    S = len(weights)
-    if sum(weights) == 0:
-        weights = [1.0] * S
-    norm = 0.0
-    for w in weights:
-        norm += w
-    scale = (2.0 ** 24 - S) / norm
-    C, acc = [0], 0.0
-    for k in range(1, S):
-        acc += weights[k - 1]
-        C.append(math.floor(acc * scale) + k)
-    return C + [1 << 24]
-
-
-class _SpecRangeDecoder:
-    def __init__(self, words: list[int]) -> None:
-        self.words, self.pos = words, 0
-        self.lower, self.range = 0, M64
-        self.point = (self._next() << 32) | self._next()
-
-    def _next(self) -> int:
-        self.pos += 1
-        return self.words[self.pos - 1] if self.pos <= len(self.words) else 0
-
-    def decode(self, C: list[int]) -> int:
-        scale = self.range >> 24
-        q = ((self.point - self.lower) & M64) // scale
-        if q >= 1 << 24:
-            raise ValueError("invalid range-coded data")
-        s = max(i for i in range(len(C) - 1) if C[i] <= q)
-        self.lower = (self.lower + scale * C[s]) & M64
-        self.range = scale * (C[s + 1] - C[s])
-        if self.range < 1 << 32:
-            self.lower = (self.lower << 32) & M64
-            self.range = (self.range << 32) & M64
-            self.point = ((self.point << 32) & M64) | self._next()
-        return s
-
-    def exhausted(self) -> bool:
-        return self.pos >= len(self.words) and (
-            self.range == M64 or ((self.point - self.lower) & M64) < (1 << 33) - 1)
-
-
-def _spec_thresholds() -> list[float]:
-    return [math.ldexp(math.sqrt(2.0) if q % 2 else 1.0, q // 2 - 3) for q in range(31)]
-
-
-def _spec_decode_block(block: bytes, n: int, c: int, neighbours) -> np.ndarray:
-    """Decode a context block of ``n`` rows and ``c`` columns as sections 2.3 and 2.4 say."""
-    alphabet, classes = block[0], block[1]
-    assert classes == 32 and alphabet % 2 == 0 and 8 <= alphabet <= 106
-    scales = np.frombuffer(block[2:2 + 2 * c], "<f2").astype(np.float64).tolist()
-    pos = 2 + 2 * c
-    width, layout, count = struct.unpack_from("<BBI", block, pos)
-    assert count == 32 * alphabet and layout in (0, 1)
-    table, used = integers_module.decode_ints(block[pos:], count, "table")  # section 2.2, layouts 0/1
-    pos += used
-    table = table.reshape(32, alphabet).astype(np.float64).tolist()
-    cdfs = [_spec_cdf(row) for row in table]
-    (n_words,) = struct.unpack_from("<I", block, pos)
-    words = list(struct.unpack_from(f"<{n_words}I", block, pos + 4))
-    pos += 4 + 4 * n_words
-    (n_bits,) = struct.unpack_from("<I", block, pos)
-    raw = block[pos + 4:pos + 4 + -(-n_bits // 8)]
-    bit = 0
-
-    def take(k: int) -> int:
-        nonlocal bit
-        assert bit + k <= n_bits, "raw bits overrun"
-        v = 0
-        for _ in range(k):
-            v = (v << 1) | (raw[bit // 8] >> (7 - bit % 8)) & 1
-            bit += 1
-        return v
-
-    thresholds = _spec_thresholds()
-    coder = _SpecRangeDecoder(words)
-    out = np.zeros((n, c), dtype=np.int64)
-    c_weight = 1.0 - 0.7
-    for i in range(n):
-        earlier = [] if neighbours is None else neighbours[1][neighbours[0][i]:neighbours[0][i + 1]].tolist()
-        for j in range(c):
-            if earlier:
-                A = float(sum(abs(int(out[k, j])) for k in earlier))  # exact sum, one rounding
-                x = 0.7 * (A / len(earlier)) + c_weight * scales[j]
-            else:
-                x = scales[j]
-            q = sum(1 for t in thresholds if t <= x)
-            s = coder.decode(cdfs[q])
-            if s == 0:
-                continue
-            negative = take(1)
-            if s < 8:
-                a = s
-            else:
-                e = (s - 8) // 2 + 4
-                a = (1 << (e - 1)) | (((s - 8) & 1) << (e - 2)) | take(e - 2)
-            out[i, j] = -a if negative else a
-    assert bit == n_bits, "raw bits left over"
-    assert coder.exhausted(), "range-coded data does not end where it should"
-    return out
-
-
 def _context_blocks() -> list[tuple[str, bytes, int, int, object, np.ndarray]]:
     """Every context block the reference decoder reads in the suite, with what it decoded."""
     seen = []
@@ -297,7 +189,10 @@ def test_spec_context_decoder_reproduces_every_block():
         for _, _, n, c, nb, _ in blocks}
     assert kinds == {"none", "chain", "mesh"}
     for what, block, n, c, nb, values in blocks:
-        got = _spec_decode_block(block, n, c, nb)
+        earlier = None if nb is None else (lambda i, nb=nb: nb[1][nb[0][i]:nb[0][i + 1]].tolist())
+        p = spec_decoder.Payload(block)
+        got = spec_decoder.context_block(p, n, c, earlier)
+        p.done()  # the block ends where the reference decoder's does
         assert np.array_equal(got, values.reshape(n, c)), what
 
 
@@ -315,8 +210,8 @@ def test_spec_range_decoder_matches_the_library_on_random_streams():
             encoder.encode(symbols, model)
         words = [int(w) for w in encoder.get_compressed()]
         for extra in ([], [1], [7, 9]):
-            d = _SpecRangeDecoder(words + extra)
-            assert [d.decode(_spec_cdf(weights.tolist())) for _ in symbols] == symbols.tolist()
+            d = spec_decoder.RangeDecoder(words + extra)
+            assert [d.decode(spec_decoder.cdf(weights.tolist())) for _ in symbols] == symbols.tolist()
             lib = constriction.stream.queue.RangeDecoder(np.array(words + extra, dtype=np.uint32))
             if symbols.size:
                 lib.decode(model, symbols.size)
@@ -325,78 +220,13 @@ def test_spec_range_decoder_matches_the_library_on_random_streams():
 
 # ---- the basis of section 10.1 and the Draco header of section 4.1, written from the text ---------
 
-def _spec_basis(V: np.ndarray, F: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """``Phi`` (len(X), nv + nf) by the closed forms of section 10.1, face by face."""
-    nv, nf = V.shape[0], F.shape[0]
-    out = np.zeros((X.shape[0], nv + nf))
-    for i, x in enumerate(X):
-        A = V - x
-        R = np.linalg.norm(A, axis=1)
-
-        def edge(p: int, q: int, A=A, R=R) -> float:
-            a, b = A[p], A[q]
-            L, P, s = np.linalg.norm(V[q] - V[p]), R[p] * R[q], R[p] + R[q]
-            ab = a @ b
-            E = P + ab if ab >= 0 else np.cross(a, b) @ np.cross(a, b) / (P - ab)
-            return math.log1p(L * (s + L) / E)
-
-        for f, (c0, c1, c2) in enumerate(F):
-            c = (c0, c1, c2)
-            p = V[list(c)]
-            a = A[list(c)]
-            r = R[list(c)]
-            omega = 2 * math.atan2(a[0] @ np.cross(a[1], a[2]),
-                                   r[0] * r[1] * r[2] + (a[0] @ a[1]) * r[2] + (a[1] @ a[2]) * r[0]
-                                   + (a[2] @ a[0]) * r[1])
-            N = np.cross(p[1] - p[0], p[2] - p[0])
-            n = N / np.linalg.norm(N)
-            h = -(a[0] @ n)
-            lk = [p[(k + 1) % 3] - p[k] for k in range(3)]
-            m = [np.cross(lk[k] / np.linalg.norm(lk[k]), n) for k in range(3)]
-            I = [edge(c[k], c[(k + 1) % 3]) for k in range(3)]
-            S = sum((m[k] @ a[k]) * I[k] for k in range(3)) + h * omega
-            out[i, nv + f] = -S / (4 * math.pi)
-            for k in range(3):
-                g = np.cross(n, lk[(k + 1) % 3]) / np.linalg.norm(N)
-                phi = 1 - g @ a[k]
-                out[i, c[k]] += (phi * omega + h * sum((g @ m[e]) * I[e] for e in range(3))) / (4 * math.pi)
-    return out
-
-
 @pytest.mark.parametrize("name", ["widths-4-8", "cage-draco", "tube-low-rank-bcc", "sphere-draco-mapped"])
 def test_spec_basis_closed_forms_reproduce_the_expected_basis(name):
     exp = conformance.load_expected(POSITIVE[name], SPEC)
     rows = exp["basis_points"][:24]
-    phi = _spec_basis(exp["cage_vertices"], exp["cage_faces"], exp["reference"][rows])
+    phi = spec_decoder.basis(exp["cage_vertices"], exp["cage_faces"], exp["reference"][rows])
     assert np.abs(phi - exp["basis"][:24]).max() <= TOL["basis"] * np.abs(exp["basis"]).max()
     assert np.abs(phi[:, :exp["cage_vertices"].shape[0]].sum(axis=1) - 1).max() < 1e-12  # partition of unity
-
-
-def _spec_draco_counts(data: bytes) -> tuple[int, int, int, int | None, int | None]:
-    """``(geometry, method, version, points, faces)`` from a Draco header as section 4.1 lays it out."""
-    assert data[:5] == b"DRACO" and (data[5], data[6]) in {(2, 0), (2, 1), (2, 2), (2, 3)}
-    assert struct.unpack_from("<H", data, 9)[0] == 0
-    geometry, method, version = data[7], data[8], (data[5], data[6])
-    points = faces = None
-    if method == 0 and geometry == 0:
-        (points,) = struct.unpack_from("<i", data, 11)
-    elif method == 0:
-        if version >= (2, 2):
-            pos, counts = 11, []
-            for _ in range(2):
-                value, shift = 0, 0
-                while True:
-                    byte = data[pos]
-                    pos += 1
-                    value |= (byte & 0x7F) << shift
-                    shift += 7
-                    if not byte & 0x80:
-                        break
-                counts.append(value)
-            faces, points = counts
-        else:
-            faces, points = struct.unpack_from("<II", data, 11)
-    return geometry, method, version, points, faces
 
 
 def test_spec_draco_header_layout_matches_every_draco_payload():
@@ -413,13 +243,10 @@ def test_spec_draco_header_layout_matches_every_draco_payload():
             (length,) = struct.unpack_from("<I", chunks["CAGE"], 9)
             payloads.append((chunks["CAGE"][13:13 + length], struct.unpack_from("<I", chunks["CAGE"])[0], "cage"))
         for bits, count, method in payloads:
-            geometry, coding, _, points, faces = _spec_draco_counts(bits)
-            assert geometry == (0 if method == 2 else 1)
-            assert coding == (0 if method in (1, 2) else coding) and (method != "cage" or coding == 1)
-            if points is not None:
-                assert points == count
-            if faces is not None:
-                assert 1 <= faces <= 1024 * len(bits) + 8 * count
+            # section 4.1's header checks (geometry, method, flags, the counts of a sequential mesh)
+            geometry = 0 if method == 2 else 1
+            methods = (0,) if method in (1, 2) else (1,) if method == "cage" else (0, 1)
+            spec_decoder.draco(bits, geometry, methods, count)
             checked += 1
     assert checked >= 6
 
