@@ -6,7 +6,7 @@ import { readFileSync, readdirSync } from 'node:fs';
 import { fileURLToPath } from 'node:url';
 import { openVhma, CorruptDataError, TruncatedError, UnsupportedVersionError, VhmaError } from '../src/index.js';
 import { loadDracoDecoder } from '../src/node.js';
-import { crc32 } from '../src/crc32.js';
+import { build as buildFixed, chunksOf } from './bytes.js';
 
 const dir = fileURLToPath(new URL('../../format_spec/vectors/', import.meta.url));
 const names = readdirSync(dir).filter((f) => f.endsWith('.vhma')).sort();
@@ -20,36 +20,8 @@ async function decodeAll(bytes) {
   return f;
 }
 
-/** The chunks of a valid file: [{type, payload}] including IEND. */
-function chunksOf(bytes) {
-  const dv = new DataView(bytes.buffer, bytes.byteOffset, bytes.byteLength);
-  const out = [];
-  for (let pos = 16; pos < bytes.length;) {
-    const len = dv.getUint32(pos + 4, true);
-    out.push({ type: String.fromCharCode(...bytes.subarray(pos, pos + 4)), payload: bytes.slice(pos + 8, pos + 8 + len) });
-    pos += 12 + len;
-  }
-  return out;
-}
-
-/** A container from chunks (CRC recomputed). */
-function build(head, chunks) {
-  const parts = [head.slice(0, 16)];
-  for (const { type, payload } of chunks) {
-    const t = Uint8Array.from(type, (ch) => ch.charCodeAt(0));
-    const b = new Uint8Array(12 + payload.length);
-    const dv = new DataView(b.buffer);
-    b.set(t, 0);
-    dv.setUint32(4, payload.length, true);
-    b.set(payload, 8);
-    dv.setUint32(8 + payload.length, crc32(payload, crc32(t)), true);
-    parts.push(b);
-  }
-  const out = new Uint8Array(parts.reduce((s, p) => s + p.length, 0));
-  let o = 0;
-  for (const p of parts) { out.set(p, o); o += p.length; }
-  return out;
-}
+/** A container from chunks (CRC recomputed; GIDX kept as it is). */
+const build = (head, chunks) => buildFixed(head, chunks, false);
 
 test('truncation at many offsets is refused as corrupt (TruncatedError inside the container)', async () => {
   for (const name of names) {
