@@ -180,15 +180,19 @@ class ResidualModelFitter:
     """Fits :class:`ResidualModel` at several ranks and steps from one SVD of the remainder ``E`` (F, m, 3)."""
 
     def __init__(self, E: np.ndarray, space: int = SHAPE_SPACE):
+        flat = self._samples(E, space)
+        U, s, Vt = np.linalg.svd(flat - self.mu, full_matrices=False)
+        self.U, self.s, self.Vt = U, s, Vt
+
+    def _samples(self, E: np.ndarray, space: int) -> np.ndarray:
+        """Set ``shape``, ``space``, ``flat`` (the samples: frames in shape space, points' trajectories
+        in trajectory space) and their mean ``mu``; returns ``flat``."""
         self.shape = E.shape
         self.space = space
         F, m, _ = E.shape
-        # samples: frames (shape space) or points' trajectories (trajectory space)
-        flat = E.reshape(F, -1) if space == SHAPE_SPACE else E.transpose(1, 0, 2).reshape(m, -1)
-        self.flat = flat
-        self.mu = flat.mean(axis=0)
-        U, s, Vt = np.linalg.svd(flat - self.mu, full_matrices=False)
-        self.U, self.s, self.Vt = U, s, Vt
+        self.flat = E.reshape(F, -1) if space == SHAPE_SPACE else E.transpose(1, 0, 2).reshape(m, -1)
+        self.mu = self.flat.mean(axis=0)
+        return self.flat
 
     @staticmethod
     def _solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:

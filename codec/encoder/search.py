@@ -193,13 +193,7 @@ class GramResidualModelFitter(ResidualModelFitter):
     """
 
     def __init__(self, E: np.ndarray, space: int = SHAPE_SPACE, max_rank: int = 192):
-        self.shape = E.shape
-        self.space = space
-        F, m, _ = E.shape
-        flat = E.reshape(F, -1) if space == SHAPE_SPACE else E.transpose(1, 0, 2).reshape(m, -1)
-        self.flat = flat
-        self.mu = flat.mean(axis=0)
-        X = flat - self.mu
+        X = self._samples(E, space) - self.mu
         S, D = X.shape
         k = max(1, min(max_rank, S, D))
         small = X @ X.T if S <= D else X.T @ X

@@ -144,13 +144,18 @@ def save_sequence(seq: Sequence, path: str | PathLike, format: str | None = None
 
     A path ending in ``/`` (or an existing folder) selects the folder writer (OBJ frames).
     """
-    text = str(path)
-    wants_folder = text.endswith(("/", "\\"))
+    path, f = _writer_for(path, format)
+    f.writer(seq, path, **options)
+
+
+def _writer_for(path: str | PathLike, format: str | None) -> tuple[Path, Format]:
+    """The output path and its format: by ``format``, else by extension; a path ending in ``/``
+    names the folder writer (OBJ frames) unless it is an existing folder."""
+    wants_folder = str(path).endswith(("/", "\\"))
     path = Path(path)
     if wants_folder and format is None and not path.is_dir():
         format = "obj-sequence"
-    f = _pick(path, format, "writer")
-    f.writer(seq, path, **options)
+    return path, _pick(path, format, "writer")
 
 
 def save_frames(
@@ -187,12 +192,7 @@ def save_frames(
     InvalidInputError
         The blocks hold another number of frames or points than declared (nothing is written).
     """
-    text = str(path)
-    wants_folder = text.endswith(("/", "\\"))
-    path = Path(path)
-    if wants_folder and format is None and not path.is_dir():
-        format = "obj-sequence"
-    f = _pick(path, format, "writer")
+    path, f = _writer_for(path, format)
     checked = _checked_blocks(blocks, n_frames, template.n_points)
     if f.frames_writer is not None:
         f.frames_writer(template, checked, n_frames, path, **options)
