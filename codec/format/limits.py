@@ -44,7 +44,8 @@ MAX_INTEGER = 1 << 52
 BASIS_WORK_FLOOR = 1 << 20
 BASIS_WORK_PER_BYTE = 1024
 #: integers one frame group may decode to ((points + functions) x 3 per frame): a floor plus this many
-#: per byte of the critical chunks (real files: about 11 at most; a static animation codes nearly free)
+#: per byte of the critical chunks (real files use a small fraction of it; a static animation codes
+#: nearly free)
 GROUP_VALUES_FLOOR = 1 << 20
 GROUP_VALUES_PER_BYTE = 4096
 #: bytes of memory per decoded float64 value the decoder holds for the basis and one frame group
