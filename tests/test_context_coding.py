@@ -57,6 +57,19 @@ def test_neighbour_contexts_beat_zstd_on_spatially_varying_scale():
     assert np.array_equal(decode_rows(encode_rows(values, nb), nx * ny, 8, nb, "t")[0], values)
 
 
+def test_mesh_neighbours_with_large_and_small_rows_round_trip():
+    """Rows holding values of 8 and more (whose raw bits the decoder reads inside its row loop) mixed
+    with small rows, under mesh neighbours: every later row's classes use their exact magnitudes."""
+    nx, ny = 23, 17
+    nb = _grid_neighbours(nx, ny)
+    rng = np.random.default_rng(8)
+    scales = rng.choice([0.0, 0.5, 2.0, 40.0, 3e5, 1e12], size=(nx * ny, 1))
+    values = np.round(rng.laplace(0.0, 1.0, (nx * ny, 6)) * scales).astype(np.int64)
+    block = encode_rows(values, nb)
+    decoded, used = decode_rows(block, nx * ny, 6, nb, "t")
+    assert used == len(block) and np.array_equal(decoded, values)
+
+
 def test_neighbours_must_match_the_rows():
     with pytest.raises(ValueError):
         encode_rows(np.zeros((5, 2), dtype=np.int64), chain_neighbours(4))

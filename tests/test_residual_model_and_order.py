@@ -305,6 +305,47 @@ def test_mesh_neighbour_prediction_roundtrip_and_choice(tmp_path):
     assert np.linalg.norm(f.frames() - frames, axis=2).max() <= report.max_error_bound
 
 
+def _unpredict_point_by_point(residuals, neighbours):
+    """The definition: point by point in order, each the stored value plus the floor of its earlier
+    neighbours' mean."""
+    ptr, idx = neighbours
+    out = np.array(residuals, dtype=np.int64)
+    for i in range(out.shape[0]):
+        a, b = ptr[i], ptr[i + 1]
+        if b > a:
+            out[i] += out[idx[a:b]].sum(axis=0) // (b - a)
+    return out
+
+
+@pytest.mark.parametrize("kind", ["triangles", "tets", "strip"])
+def test_unpredict_wave_by_wave_equals_point_by_point(kind):
+    """Restoring wave by wave (every point of a wave needing only earlier waves) gives exactly what the
+    point-by-point definition gives, negative values and floors included, on meshes whose point order
+    is shuffled (long and short waves)."""
+    from vhma.format.residuals import earlier_neighbours, prediction_schedule, unpredict
+
+    rng = np.random.default_rng(11)
+    if kind == "triangles":
+        n, faces, tets = _irregular_tube(40).n_points, _irregular_tube(40).faces, None
+    elif kind == "tets":
+        n, faces, tets = 300, None, rng.integers(0, 300, (500, 4))
+    else:
+        n = 200
+        faces, tets = np.stack([np.arange(n - 2), np.arange(1, n - 1), np.arange(2, n)], axis=1), None
+    perm = rng.permutation(n)  # a shuffled point order: waves of many independent points
+    nb = earlier_neighbours(n, None if faces is None else perm[faces], None if tets is None else perm[tets])
+    schedule = prediction_schedule(nb)
+    ptr, idx = nb
+    waves = np.zeros(n, dtype=np.int64)
+    for w, (points, _, _, _) in enumerate(schedule, start=1):
+        waves[points] = w
+    assert all((waves[idx[ptr[i]:ptr[i + 1]]] < waves[i]).all() for i in range(n))
+    stored = rng.integers(-(1 << 40), 1 << 40, (n, 7))
+    want = _unpredict_point_by_point(stored, nb)
+    assert np.array_equal(unpredict(stored, nb, "test"), want)
+    assert np.array_equal(unpredict(stored, nb, "test", schedule), want)
+
+
 def test_unpredict_refuses_values_growing_beyond_range():
     """Hostile residuals that add up along a chain of neighbours are refused, never wrap around."""
     from vhma.format.residuals import earlier_neighbours, unpredict

@@ -180,7 +180,8 @@ class Cage:
         pos = np.searchsorted(half[order], heads * nv + prev)
         neighbour = order[pos]
         labels = _cycle_labels(neighbour)
-        fans = np.unique(np.stack([heads, labels], 1), axis=0)[:, 0]
+        corners = np.int64(max(heads.size, 1))  # labels are corner numbers: one key per (vertex, fan)
+        fans = np.unique(heads * corners + labels) // corners
         fan_count = np.bincount(fans, minlength=nv)
         if (fan_count > 1).any():
             bad = int(np.flatnonzero(fan_count > 1)[0])

@@ -232,6 +232,60 @@ def _values(sym: np.ndarray, raw: _RawBits, bit: int, what: str) -> tuple[np.nda
     return out, bit + width
 
 
+def _decode_row_by_row(decoder, probs: np.ndarray, scale: np.ndarray, ptr: np.ndarray, idx: np.ndarray,
+                       raw: _RawBits, n: int, c: int, what: str) -> tuple[np.ndarray, int]:
+    """The values of a context block with neighbours, row by row; ``(values, raw bits used)``.
+
+    A row's classes need the exact magnitudes of its earlier neighbours. A symbol below 8 is its own
+    magnitude, so only rows holding a larger symbol read their raw bits inside the loop (at the bit
+    where the symbols before them end); the signed values of every row come from one pass over all
+    symbols at the end, in the same order the raw bits were written.
+    """
+    import constriction
+
+    model = constriction.stream.model.Categorical(perfect=False)
+    if c == 0:
+        return np.zeros((n, 0), dtype=np.int64), 0
+    # mag holds every row's magnitudes: its symbols, except in rows holding a symbol of 8 or more,
+    # whose symbols are kept aside until the values are read
+    mag = np.zeros((n, c), dtype=np.int64)
+    aside = {}
+    counts = np.diff(ptr).tolist()
+    neighbour_rows = np.split(idx, ptr[1:-1]) if n > 1 else [idx]
+    # the class arithmetic of _classes, row by row: (0.7 * (A / k)) + (1 - 0.7) * scale
+    lone = probs[_classes(scale, np.zeros(c, dtype=np.int64), np.zeros((), dtype=np.int64))]
+    tail = (1.0 - _NEIGHBOUR_WEIGHT) * scale
+    weight = _NEIGHBOUR_WEIGHT
+    classes_of = _THRESHOLDS.searchsorted
+    add = np.add.reduce
+    bit = 0  # raw bits owned by the symbols of rows [0, done)
+    done = 0
+    for i in range(n):
+        k = counts[i]
+        if k == 1:
+            row_probs = probs[classes_of(weight * (mag[neighbour_rows[i][0]] / 1) + tail, side="right")]
+        elif k:
+            row_probs = probs[classes_of(weight * (add(mag[neighbour_rows[i]], axis=0) / k) + tail, side="right")]
+        else:
+            row_probs = lone
+        try:
+            row = decoder.decode(model, row_probs)
+        except Exception as exc:  # noqa: BLE001 (any failure of the coder on hostile data)
+            raise CorruptDataError(f"{what}: invalid range-coded data ({exc})") from None
+        mag[i] = row
+        if row.max() >= _DIRECT:
+            bit += int(_RAW_BITS[mag[done:i]].sum())  # rows done..i-1 hold their symbols
+            symbols = mag[i].copy()
+            values, bit = _values(symbols, raw, bit, what)
+            aside[i] = symbols
+            done = i + 1
+            mag[i] = np.abs(values)
+    for i, symbols in aside.items():
+        mag[i] = symbols
+    out, bit = _values(mag.reshape(-1), raw, 0, what)
+    return out.reshape(n, c), bit
+
+
 def decode_rows(block: bytes, n: int, c: int, neighbours, what: str) -> tuple[np.ndarray, int]:
     """Decode a context block of ``(n, c)`` values from the start of ``block``; ``(values, bytes used)``.
 
@@ -281,26 +335,7 @@ def decode_rows(block: bytes, n: int, c: int, neighbours, what: str) -> tuple[np
         out, bit = _values(sym, raw, 0, what)
         out = out.reshape(n, 1)
     else:
-        model = constriction.stream.model.Categorical(perfect=False)
-        out = np.zeros((n, c), dtype=np.int64)
-        mag = np.zeros((n, c), dtype=np.int64)
-        counts = np.diff(ptr).tolist()
-        starts = ptr.tolist()
-        # the class arithmetic of _classes, row by row: (0.7 * (A / k)) + (1 - 0.7) * scale
-        lone = probs[_classes(scale, np.zeros(c, dtype=np.int64), np.zeros((), dtype=np.int64))]
-        tail = (1.0 - _NEIGHBOUR_WEIGHT) * scale
-        bit = 0
-        for i in range(n):
-            k = counts[i]
-            if k:
-                total_mag = mag[idx[starts[i]:starts[i] + k]].sum(axis=0).astype(np.float64)
-                row_probs = probs[np.searchsorted(_THRESHOLDS, _NEIGHBOUR_WEIGHT * (total_mag / k) + tail,
-                                                  side="right")]
-            else:
-                row_probs = lone
-            row, bit = _values(decode(c, model, row_probs), raw, bit, what)
-            out[i] = row
-            mag[i] = np.abs(row)
+        out, bit = _decode_row_by_row(decoder, probs, scale, ptr, idx, raw, n, c, what)
     if bit != total:
         raise CorruptDataError(f"{what}: {total - bit} raw bits left over")
     if not decoder.maybe_exhausted():

@@ -17,7 +17,7 @@ from vhma.format.coefficients import MAX_RANK
 from vhma.format.container import Reader
 from vhma.format.context import MAX_ROWS, chain_neighbours, decode_rows, encode_rows
 from vhma.format.integers import decode_ints, encode_ints
-from vhma.format.residuals import predict_residuals, unpredict
+from vhma.format.residuals import predict_residuals, prediction_schedule, unpredict
 from vhma.format.sums import running_sum
 
 __all__ = ["ResidualModel", "SHAPE_SPACE", "TRAJECTORY_SPACE", "RESIDUAL_MODEL_VALUES_PER_BYTE"]
@@ -196,9 +196,10 @@ class ResidualModel:
                 mean, basis = mean.reshape(n_points, 3), basis.reshape(rank, n_points, 3)
                 weights = running_sum(w.reshape(n_frames, rank), 0, "RBAS weights")
                 if prediction:
-                    mean = unpredict(mean, neighbours, "RBAS mean")
+                    schedule = prediction_schedule(neighbours)
+                    mean = unpredict(mean, neighbours, "RBAS mean", schedule)
                     basis = unpredict(basis.transpose(1, 0, 2).reshape(n_points, 3 * rank), neighbours,
-                                      "RBAS basis").reshape(n_points, rank, 3).transpose(1, 0, 2)
+                                      "RBAS basis", schedule).reshape(n_points, rank, 3).transpose(1, 0, 2)
             else:
                 mean = running_sum(mean.reshape(n_frames, 3), 0, "RBAS mean")
                 basis = running_sum(basis.reshape(rank, n_frames, 3), 1, "RBAS basis")

@@ -10,7 +10,7 @@ from vhma.errors import CorruptDataError
 from vhma.format.context import neighbour_sums
 
 __all__ = ["BCC_COVERING_RADIUS", "bcc_points", "earlier_neighbours", "predict_residuals", "unpredict",
-           "MAX_PREDICTORS"]
+           "prediction_schedule", "MAX_PREDICTORS"]
 
 #: covering radius of the body-centred cubic lattice with cubic cell side 1 (the deep holes)
 BCC_COVERING_RADIUS = math.sqrt(5.0) / 4.0
@@ -43,8 +43,9 @@ def earlier_neighbours(n_points: int, faces: np.ndarray | None, tets: np.ndarray
     e = np.concatenate(edges)
     e = e[e[:, 0] != e[:, 1]]
     hi, lo = e.max(axis=1), e.min(axis=1)
-    pairs = np.unique(np.stack([hi, -lo], axis=1), axis=0)  # by point, then highest neighbour first
-    point, nb = pairs[:, 0], -pairs[:, 1]
+    span = max(int(n_points), int(hi.max(initial=0)) + 1)
+    keys = np.unique(hi * span + (span - 1 - lo))  # by point, then highest neighbour first
+    point, nb = keys // span, span - 1 - keys % span
     starts = np.searchsorted(point, np.arange(n_points))
     rank_in = np.arange(point.size) - starts[point]
     keep = rank_in < MAX_PREDICTORS
@@ -65,24 +66,56 @@ def predict_residuals(values: np.ndarray, neighbours) -> np.ndarray:
     return values - _predictions(values, neighbours)
 
 
-#: rows restored between two range checks of :func:`unpredict` (1024 * 2^52 < 2^63)
-_CHECK_ROWS = 1024
+def prediction_schedule(neighbours) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """The order :func:`unpredict` restores points in: wave by wave, every point of a wave needing only
+    points of earlier waves.
 
-
-def unpredict(residuals: np.ndarray, neighbours, what: str) -> np.ndarray:
-    """Inverse of :func:`predict_residuals`, point by point (each needs its earlier neighbours)."""
+    ``neighbours`` are ``(ptr, idx)`` of :func:`earlier_neighbours` (every neighbour of point ``i`` is
+    below ``i``). A point's wave is one more than its neighbours' latest (0 without neighbours), so a
+    wave's points are independent of each other. Returns, per wave from the first one with neighbours:
+    its points, the indices of their neighbours in point order, where each point's neighbours start
+    in that list, and how many each has.
+    """
     ptr, idx = neighbours
-    out = np.array(residuals, dtype=np.int64)
-    starts = ptr.tolist()
-    # each restored row is at most its neighbours' largest magnitude plus a stored value (< 2^52),
-    # so rows checked every _CHECK_ROWS rows stay far inside int64 in between
-    checked = 0
-    for i in range(out.shape[0]):
+    n = ptr.size - 1
+    starts, nb = ptr.tolist(), idx.tolist()
+    wave = [0] * n
+    for i in range(n):
         a, b = starts[i], starts[i + 1]
         if b > a:
-            out[i] += out[idx[a:b]].sum(axis=0) // (b - a)
-        if i + 1 - checked == _CHECK_ROWS or i + 1 == out.shape[0]:
-            if np.abs(out[checked:i + 1]).max(initial=0) >= 2**52:
-                raise CorruptDataError(f"{what}: predicted values beyond 2^52")
-            checked = i + 1
+            wave[i] = 1 + max([wave[j] for j in nb[a:b]])
+    waves = np.asarray(wave, dtype=np.int64)
+    order = np.argsort(waves, kind="stable")
+    bounds = np.searchsorted(waves[order], np.arange(int(waves.max(initial=0)) + 2))
+    counts = np.diff(ptr)
+    schedule = []
+    for w in range(1, bounds.size - 1):
+        points = order[bounds[w]:bounds[w + 1]]
+        k = counts[points]
+        first = np.cumsum(k) - k
+        at = np.repeat(ptr[points] - first, k) + np.arange(int(k.sum()))
+        schedule.append((points, idx[at], first, k))
+    return schedule
+
+
+def unpredict(residuals: np.ndarray, neighbours, what: str, schedule=None) -> np.ndarray:
+    """Inverse of :func:`predict_residuals`: each point's value is its stored residual plus the floor of
+    its earlier neighbours' mean, restored wave by wave (:func:`prediction_schedule`; pass it to
+    restore several arrays of the same points without working it out again).
+
+    Raises :class:`CorruptDataError` where a restored value reaches 2^52 in magnitude (checked wave by
+    wave, so no sum overflows: the stored values are below 2^52 and a point averages at most
+    ``MAX_PREDICTORS`` checked neighbours).
+    """
+    out = np.array(residuals, dtype=np.int64)
+    if schedule is None:
+        schedule = prediction_schedule(neighbours)
+    flat = out.reshape(out.shape[0], -1)
+    if np.abs(flat[np.diff(neighbours[0]) == 0]).max(initial=0) >= 2**52:  # the first wave: as stored
+        raise CorruptDataError(f"{what}: predicted values beyond 2^52")
+    for points, nb, first, k in schedule:
+        restored = flat[points] + np.add.reduceat(flat[nb], first, axis=0) // k[:, None]
+        if np.abs(restored).max(initial=0) >= 2**52:
+            raise CorruptDataError(f"{what}: predicted values beyond 2^52")
+        flat[points] = restored
     return out
