@@ -181,7 +181,8 @@ class Cage:
         neighbour = order[pos]
         labels = _cycle_labels(neighbour)
         corners = np.int64(max(heads.size, 1))  # labels are corner numbers: one key per (vertex, fan)
-        fans = np.unique(heads * corners + labels) // corners
+        keys = np.sort(heads * corners + labels)
+        fans = keys[np.concatenate([[True], keys[1:] != keys[:-1]])] // corners
         fan_count = np.bincount(fans, minlength=nv)
         if (fan_count > 1).any():
             bad = int(np.flatnonzero(fan_count > 1)[0])

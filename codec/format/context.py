@@ -251,7 +251,8 @@ def _decode_row_by_row(decoder, probs: np.ndarray, scale: np.ndarray, ptr: np.nd
     mag = np.zeros((n, c), dtype=np.int64)
     aside = {}
     counts = np.diff(ptr).tolist()
-    neighbour_rows = np.split(idx, ptr[1:-1]) if n > 1 else [idx]
+    starts = ptr.tolist()
+    neighbour_rows = [idx[a:b] for a, b in zip(starts[:-1], starts[1:])]
     # the class arithmetic of _classes, row by row: (0.7 * (A / k)) + (1 - 0.7) * scale
     lone = probs[_classes(scale, np.zeros(c, dtype=np.int64), np.zeros((), dtype=np.int64))]
     tail = (1.0 - _NEIGHBOUR_WEIGHT) * scale

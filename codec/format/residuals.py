@@ -44,7 +44,8 @@ def earlier_neighbours(n_points: int, faces: np.ndarray | None, tets: np.ndarray
     e = e[e[:, 0] != e[:, 1]]
     hi, lo = e.max(axis=1), e.min(axis=1)
     span = max(int(n_points), int(hi.max(initial=0)) + 1)
-    keys = np.unique(hi * span + (span - 1 - lo))  # by point, then highest neighbour first
+    keys = np.sort(hi * span + (span - 1 - lo))  # by point, then highest neighbour first
+    keys = keys[np.concatenate([[True], keys[1:] != keys[:-1]])]  # each pair once
     point, nb = keys // span, span - 1 - keys % span
     starts = np.searchsorted(point, np.arange(n_points))
     rank_in = np.arange(point.size) - starts[point]
