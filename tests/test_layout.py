@@ -154,6 +154,14 @@ def test_decode_loads_no_encoder_and_no_heavy_library_but_draco():
                                                    "vhma.retarget"))}
 
 
+@pytest.mark.parametrize("vector", ["sphere-draco-mapped", "sphere-residual-context", "sphere-residual-prediction"])
+def test_decode_loads_no_masked_arrays(vector):
+    """Decoding loads no ``numpy.ma`` (``numpy.unique`` of a plain array imports it, a cost paid before
+    the first frame): the decoder's sets and permutation checks sort or count instead."""
+    loaded = _loaded_after(f"import vhma\nvhma.open({str(VECTORS / (vector + '.vhma'))!r}).frames()")
+    assert "numpy.ma" not in loaded
+
+
 def test_cli_decode_to_npz_loads_no_encoder_and_no_heavy_library_but_draco(tmp_path):
     vector = VECTORS / "sphere-draco-mesh.vhma"
     out = tmp_path / "frames.npz"

@@ -151,7 +151,7 @@ def decode_reference(
             vmap = running_sum(vals[0], 0, "REFS vertex map")
             fmap, rotation = running_sum(vals[1], 0, "REFS face map"), vals[2]
             for arr, n, what in ((vmap, m, "vertex map"), (fmap, k, "face map")):
-                if arr.min() < 0 or arr.max() >= n or np.unique(arr).size != n:
+                if arr.min() < 0 or arr.max() >= n or np.count_nonzero(np.bincount(arr, minlength=n)) != n:
                     raise CorruptDataError(f"REFS {what} is not a permutation")
             if rotation.min() < 0 or rotation.max() > 2:
                 raise CorruptDataError("REFS corner rotations must be 0, 1 or 2")
