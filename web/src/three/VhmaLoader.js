@@ -5,17 +5,28 @@
  * @module three/VhmaLoader
  */
 import {
-  BufferAttribute, BufferGeometry, DoubleSide, Loader, Mesh, MeshStandardMaterial, Points, PointsMaterial,
+  BackSide, BufferAttribute, BufferGeometry, DoubleSide, FrontSide, Loader, Mesh, MeshStandardMaterial, Points, PointsMaterial,
 } from 'three';
 import { openPartial, openVhma } from '../decoder.js';
+import { createAnimation } from './animation.js';
 import { loadDracoDecoderFrom } from '../browser/draco.js';
 import { webBasisPool } from '../browser/pool.js';
+import { visibleSide } from './sides.js';
+
+/**
+ * @typedef {object} VhmaPlayerOptions
+ * @property {import('three').Material} [material] the mesh's material (default: a MeshStandardMaterial
+ *   drawing the faces `side` says)
+ * @property {'auto'|'front'|'back'|'double'} [side] which faces the default material draws: `'auto'`
+ *   (the default) draws only the outward faces of a closed, consistently oriented surface (a back
+ *   face is then always hidden: half the triangles to rasterize) and both faces otherwise
+ */
 
 /** Plays a decoded .vhma animation on a three.js object. */
 export class VhmaPlayer {
   /**
    * @param {import('../decoder.js').VhmaFile} file
-   * @param {{material?: import('three').Material}} [options]
+   * @param {VhmaPlayerOptions} [options]
    */
   constructor(file, options = {}) {
     this.file = file;
@@ -27,8 +38,11 @@ export class VhmaPlayer {
     if (file.faces) {
       geometry.setIndex(new BufferAttribute(Uint32Array.from(file.faces), 1));
       geometry.computeVertexNormals();
+      /** which faces can be seen: front, back or both (see {@link visibleSide}) */
+      this.side = options.side && options.side !== 'auto' ? options.side : visibleSide(file.reference, file.faces, 0.001);
+      const side = { front: FrontSide, back: BackSide, double: DoubleSide }[this.side];
       /** @type {Mesh|Points} */
-      this.object = new Mesh(geometry, options.material ?? new MeshStandardMaterial({ color: 0xb0a090, roughness: 0.6, metalness: 0.05, side: DoubleSide }));
+      this.object = new Mesh(geometry, options.material ?? new MeshStandardMaterial({ color: 0xb0a090, roughness: 0.6, metalness: 0.05, side }));
     } else {
       this.object = new Points(geometry, options.material ?? new PointsMaterial({ color: 0x406080, size: 0.01 * file.header.diagonal }));
     }
@@ -187,6 +201,24 @@ export class VhmaPlayer {
     this.onFrame?.(i);
   }
 
+  /**
+   * The whole animation for three.js's animation system, once every frame is decoded: a new `Mesh`
+   * (or `Points`) holding each decoded frame as a morph target (float32 positions and vertex
+   * normals, in a float texture the vertex shader reads), and an `AnimationClip` of one
+   * `NumberKeyframeTrack` per frame on `.morphTargetInfluences[frameI]` (influence 1 at the
+   * frame's time, 0 at its neighbours', as `AnimationClip.CreateFromMorphTargetSequence`), which a
+   * standard `AnimationMixer` plays: at time `i / fps` the mesh shows decoded frame `i`; between two
+   * frames, their linear blend (`interpolation: 'discrete'`: the earlier frame). Nothing is uploaded
+   * per displayed frame but four frame indices and weights (see {@link module:three/animation}).
+   * The frames take `nFrames x nPoints x 32` bytes of GPU memory.
+   * @param {import('./animation.js').AnimationOptions} [options]
+   * @returns {Promise<ReturnType<typeof createAnimation>>}
+   */
+  async animation(options = {}) {
+    await this.decodeAll();
+    return createAnimation({ frames: this.frames, normals: this.normals, fps: this.fps, object: this.object }, options);
+  }
+
   /** Free the GPU resources. */
   dispose() {
     this.object.geometry.dispose();
@@ -204,7 +236,15 @@ export class VhmaLoader extends Loader {
     this.workerUrl = null;
     this.workers = 0;
     this._pool = null;
+    /** @type {VhmaPlayerOptions} */
+    this.playerOptions = {};
   }
+
+  /**
+   * Options of the players this loader makes.
+   * @param {VhmaPlayerOptions} options
+   */
+  setPlayerOptions(options) { this.playerOptions = options; return this; }
 
   /**
    * Folder (URL, ending in '/') holding three.js's draco_wasm_wrapper.js and draco_decoder.wasm.
@@ -297,7 +337,7 @@ export class VhmaLoader extends Loader {
       if (!player) {
         const file = await openPartial(view, await options);
         if (file) {
-          player = new VhmaPlayer(file);
+          player = new VhmaPlayer(file, this.playerOptions);
           created(player);
           onLoad(player);
         }
@@ -308,7 +348,7 @@ export class VhmaLoader extends Loader {
     }
     const all = bytes.subarray(0, loaded);
     if (!player) {
-      player = new VhmaPlayer(await openVhma(all, await options));
+      player = new VhmaPlayer(await openVhma(all, await options), this.playerOptions);
       onLoad(player);
     } else {
       player.file.finish(all);
@@ -324,7 +364,7 @@ export class VhmaLoader extends Loader {
    */
   async parse(data) {
     const bytes = data instanceof Uint8Array ? data : new Uint8Array(data);
-    return new VhmaPlayer(await openVhma(bytes, await this._options()));
+    return new VhmaPlayer(await openVhma(bytes, await this._options()), this.playerOptions);
   }
 
   /** Stop the basis workers. */
