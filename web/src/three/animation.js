@@ -58,15 +58,16 @@ uniform highp sampler2D vhmaFrames;
 uniform int vhmaStride;
 uniform ivec4 vhmaIndex;
 uniform vec4 vhmaWeight;
+uniform int vhmaCount;
 uniform float vhmaBase;
 vec3 vhmaBlend(vec3 base, int c) {
   int w = textureSize(vhmaFrames, 0).x;
   vec3 r = base * vhmaBase;
+  // a loop bound the same for every vertex: a software rasterizer's SIMD lanes leave it together
   for (int k = 0; k < ${MAX_BLEND}; k++) {
-    if (vhmaWeight[k] != 0.0) {
-      int i = vhmaIndex[k] * vhmaStride + 2 * gl_VertexID + c;
-      r += vhmaWeight[k] * texelFetch(vhmaFrames, ivec2(i % w, i / w), 0).xyz;
-    }
+    if (k >= vhmaCount) break;
+    int i = vhmaIndex[k] * vhmaStride + 2 * gl_VertexID + c;
+    r += vhmaWeight[k] * texelFetch(vhmaFrames, ivec2(i % w, i / w), 0).xyz;
   }
   return r;
 }
@@ -152,6 +153,7 @@ export function createAnimation(decoded, options = {}) {
     vhmaStride: { value: stride },
     vhmaIndex: { value: new Int32Array(MAX_BLEND) },
     vhmaWeight: { value: new Vector4() },
+    vhmaCount: { value: 0 },
     vhmaBase: { value: 1 },
   };
   const geometry = new BufferGeometry();
@@ -192,6 +194,7 @@ export function createAnimation(decoded, options = {}) {
       if (Math.abs(x) > Math.abs(w[k])) { index[k] = i; w[k] = x; }
     }
     for (let k = n; k < MAX_BLEND; k++) { index[k] = 0; w[k] = 0; }
+    uniforms.vhmaCount.value = n;
     for (let k = 0; k < MAX_BLEND; k++) sum += w[k];
     weight.set(w[0], w[1], w[2], w[3]);
     uniforms.vhmaBase.value = 1 - sum; // the rest position's share, as three.js's absolute morph targets
