@@ -4,24 +4,23 @@
 //    expected frames and coefficients.
 // 2. With VHMA_WEB_FILE (a .vhma file; web/ci.sh encodes horse-gallop at 0.05% from the corpus into
 //    it), the example page plays it: decoded frames pulled from the page equal the Python decoder's to
-//    1e-9 of the diagonal, the screenshot is not blank, and the time to first frame and the playback
-//    rate are measured and printed (one JSON line, "vhma-web-browser: {...}").
+//    1e-9 of the diagonal, the screenshot is not blank; then the page plays the file's AnimationClip
+//    with an AnimationMixer (?mode=mixer): at each frame's time the mesh is the Python decoder's frame
+//    to 1e-6 of the diagonal (float32). The time to first frame and the display loop's rate
+//    (requestAnimationFrame ticks per second over 4 s, renders and animation frames per second, CPU
+//    per render) of both are measured and printed, not asserted (one JSON line,
+//    "vhma-web-browser: {...}", and web/test-output/browser-result.json).
 //
 // Skips, saying why, when chromium, the build (web/dist) or the file is absent.
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { createServer } from 'node:http';
 import { existsSync, mkdirSync, mkdtempSync, readFileSync, readdirSync, rmSync, statSync, writeFileSync } from 'node:fs';
 import { spawnSync } from 'node:child_process';
 import { loadavg, tmpdir } from 'node:os';
-import { extname, join } from 'node:path';
-import { fileURLToPath } from 'node:url';
+import { join } from 'node:path';
 import { parseNpy, parseNpz } from '../test/npz.js';
+import { chromiumCpu, chromiumPath, dist, launch, serve as serveFiles, tickRate, vectors, web } from './harness.js';
 
-const web = fileURLToPath(new URL('..', import.meta.url));
-const dist = join(web, 'dist');
-const vectors = fileURLToPath(new URL('../../format_spec/vectors/', import.meta.url));
-const chromiumPath = process.env.CHROMIUM || '/usr/bin/chromium';
 const horse = process.env.VHMA_WEB_FILE || '';
 const outDir = join(web, 'test-output');
 const python = process.env.VHMA_PYTHON || (existsSync(join(web, '../.venv/bin/python')) ? join(web, '../.venv/bin/python') : 'python3');
@@ -29,45 +28,8 @@ const python = process.env.VHMA_PYTHON || (existsSync(join(web, '../.venv/bin/py
 const why = !existsSync(chromiumPath) ? `no chromium at ${chromiumPath} (apt-get install chromium)`
   : !existsSync(join(dist, 'vhma-player.js')) ? 'web/dist is not built (npm run build)' : null;
 
-const TYPES = { '.html': 'text/html', '.js': 'text/javascript', '.wasm': 'application/wasm', '.vhma': 'application/octet-stream', '.json': 'application/json' };
-
-/** A static server on 127.0.0.1: dist at /, the vectors at /vectors/, the file at /animation.vhma. */
-function serve() {
-  const server = createServer((req, res) => {
-    const path = decodeURIComponent(new URL(req.url, 'http://x').pathname);
-    let file = null;
-    if (path === '/animation.vhma' && horse) file = horse;
-    else if (path === '/baseline.html') {
-      // the display loop of an empty WebGL page of the same size: what the browser reaches at all
-      const html = '<!doctype html><body style="margin:0"><canvas id=c style="width:100vw;height:100vh;display:block"></canvas><script>' +
-        'const c=document.getElementById("c");c.width=innerWidth;c.height=innerHeight;const g=c.getContext("webgl2");window.ticks=0;' +
-        'function f(){g.clearColor(Math.random(),.2,.3,1);g.clear(g.COLOR_BUFFER_BIT);window.ticks++;requestAnimationFrame(f)}requestAnimationFrame(f)</script>';
-      res.writeHead(200, { 'Content-Type': 'text/html' }).end(html);
-      return;
-    } else if (path.startsWith('/vectors/')) file = join(vectors, path.slice(9));
-    else file = join(dist, path === '/' ? 'index.html' : path.slice(1));
-    if (!file || file.includes('..') || !existsSync(file) || !statSync(file).isFile()) {
-      res.writeHead(404).end();
-      return;
-    }
-    const body = readFileSync(file);
-    res.writeHead(200, { 'Content-Type': TYPES[extname(file)] ?? 'application/octet-stream', 'Content-Length': body.length }).end(body);
-  });
-  return new Promise((resolve) => server.listen(0, '127.0.0.1', () => resolve(server)));
-}
-
-async function launch() {
-  const { chromium } = await import('playwright-core');
-  const profile = mkdtempSync(join(tmpdir(), 'vhma-chromium-'));
-  const context = await chromium.launchPersistentContext(profile, {
-    executablePath: chromiumPath,
-    headless: true,
-    viewport: { width: 960, height: 640 },
-    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking',
-      '--disable-component-update', '--disable-sync'],
-  });
-  return { context, close: async () => { await context.close(); rmSync(profile, { recursive: true, force: true }); } };
-}
+/** dist at /, the vectors at /vectors/, the corpus file at /animation.vhma, an empty WebGL page at /baseline.html */
+const serve = () => serveFiles(horse);
 
 const f64 = (b64) => { const b = Buffer.from(b64, 'base64'); return new Float64Array(b.buffer, b.byteOffset, b.length / 8); };
 
@@ -113,6 +75,29 @@ test('every conformance vector decodes in the browser', { skip: why ?? false }, 
 const horseWhy = why ?? (!horse ? 'VHMA_WEB_FILE is not set (web/ci.sh sets it when the corpus is present)'
   : !existsSync(horse) ? `${horse} does not exist` : null);
 
+/**
+ * The display loop of the page now open, over `ms`: requestAnimationFrame ticks, renders and
+ * animation frames shown per second, the main thread's milliseconds per tick, and the chromium
+ * processes' CPU milliseconds per render (from /proc: less sensitive to other work than the rates).
+ */
+async function displayLoop(page, profile, ms) {
+  const sample = () => page.evaluate(() => { const s = window.vhma; return [s.ticks, s.renders, s.shown, s.onTime, s.loopMs, performance.now()]; });
+  const c0 = chromiumCpu(profile);
+  const a = await sample();
+  await page.waitForTimeout(ms);
+  const b = await sample();
+  const c1 = chromiumCpu(profile);
+  const seconds = (b[5] - a[5]) / 1000, ticks = b[0] - a[0], renders = Math.max(1, b[1] - a[1]);
+  const rate = (k) => +((b[k] - a[k]) / seconds).toFixed(1);
+  return {
+    display_loop_fps: rate(0), renders_per_s: rate(1), animation_frames_shown_per_s: rate(2),
+    ticks_on_time: +((b[3] - a[3]) / Math.max(1, ticks)).toFixed(3), main_thread_js_ms_per_tick: +((b[4] - a[4]) / Math.max(1, ticks)).toFixed(2),
+    cpu_ms_per_render: Object.fromEntries(Object.keys(c1).filter((k) => c1[k] - (c0[k] ?? 0) > 0).map((k) => [k, +((c1[k] - (c0[k] ?? 0)) / renders).toFixed(2)])),
+    seconds: +seconds.toFixed(2),
+    ...(await page.evaluate(() => ({ render_scale: window.vhma.renderScale, mode: window.vhma.mode, material: window.vhma.material, side: window.vhma.side }))),
+  };
+}
+
 test('the example page plays a corpus file as the Python decoder decodes it', { skip: horseWhy ?? false, timeout: 600000 }, async () => {
   // the Python decoder's frames, the reference
   const tmp = mkdtempSync(join(tmpdir(), 'vhma-web-'));
@@ -122,18 +107,17 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
   const expected = parseNpy(new Uint8Array(readFileSync(ref)));
   rmSync(tmp, { recursive: true, force: true });
   const server = await serve();
-  const { context, close } = await launch();
+  const { context, close, profile } = await launch();
   try {
     const page = await context.newPage();
     const errors = [];
     page.on('pageerror', (e) => errors.push(e.message));
+    // three.js reports shader errors on the console (the empty WebGL page has no icon: its 404 is no error)
+    page.on('console', (msg) => { if (msg.type() === 'error' && !msg.location().url.endsWith('/favicon.ico')) errors.push(`${msg.text()} (${msg.location().url})`); });
     const origin = `http://127.0.0.1:${server.address().port}`;
     await page.goto(`${origin}/baseline.html`);
     await page.waitForTimeout(500);
-    const b0 = await page.evaluate(() => [window.ticks, performance.now()]);
-    await page.waitForTimeout(3000);
-    const b1 = await page.evaluate(() => [window.ticks, performance.now()]);
-    const baseline = +((b1[0] - b0[0]) / ((b1[1] - b0[1]) / 1000)).toFixed(1);
+    const baseline = await tickRate(page, 3000);
     // CPU time of the page's main thread and renderer process (immune to other work on the machine)
     const cdp = await context.newCDPSession(page);
     await cdp.send('Performance.enable');
@@ -143,16 +127,12 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
     const first = await page.evaluate(async () => { await window.vhma.firstFrame; return { ...window.vhma.timings, error: window.vhma.error }; });
     const cpu1 = await cpu();
     assert.equal(first.error, null);
-    await page.waitForFunction(() => window.vhma.timings.allDecoded, null, { timeout: 300000 });
-    // playback once every frame is decoded: display-loop ticks, renders and animation frames shown per second
-    const sample = () => page.evaluate(() => [window.vhma.ticks, window.vhma.renders, window.vhma.shown, performance.now()]);
-    await page.waitForTimeout(2500); // let the dynamic resolution settle
-    const r0 = await sample();
-    await page.waitForTimeout(4000);
-    const r1 = await sample();
-    const seconds = (r1[3] - r0[3]) / 1000;
-    const rate = (k) => +((r1[k] - r0[k]) / seconds).toFixed(1);
-    const renderScale = await page.evaluate(() => window.vhma.renderScale);
+    await page.waitForFunction(() => window.vhma.timings.ready, null, { timeout: 300000 });
+    const allDecoded = await page.evaluate(() => window.vhma.timings.allDecoded - window.vhma.timings.firstByte);
+    // playback once every frame is decoded: the display loop (requestAnimationFrame) over 4 s, after
+    // 2.5 s for the dynamic resolution to settle
+    await page.waitForTimeout(2500);
+    const player = await displayLoop(page, profile, 4000);
     // every decoded frame, pulled from the page as float64 bytes
     const info = await page.evaluate(() => ({ frames: window.vhma.file.nFrames, points: window.vhma.file.nPoints, diagonal: window.vhma.file.header.diagonal }));
     let worst = 0;
@@ -174,6 +154,38 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
     mkdirSync(outDir, { recursive: true });
     const shot = join(outDir, 'player.png');
     await page.screenshot({ path: shot });
+
+    // the same file as an AnimationClip (morph targets) played by three.js's AnimationMixer
+    await page.goto(`${origin}/index.html?file=animation.vhma&mode=mixer`);
+    await page.waitForFunction(() => window.vhma.timings.ready || window.vhma.error, null, { timeout: 300000 });
+    assert.equal(await page.evaluate(() => window.vhma.error), null);
+    await page.waitForTimeout(2500);
+    const mixer = await displayLoop(page, profile, 4000);
+    // the mixer set to each frame's time: the mesh's vertices (the shader's blend, evaluated by
+    // getVertexPosition) against the Python decoder's frame, float32 positions
+    let mixerWorst = 0;
+    for (let i = 0; i < info.frames; i++) {
+      const b64 = await page.evaluate((i) => {
+        const { mixer, mesh, player, action } = window.vhma;
+        action.paused = true;
+        action.time = i / player.fps;
+        mixer.update(0);
+        const v = mesh.position.clone();
+        const a = new Float64Array(3 * player.file.nPoints);
+        for (let k = 0; k < player.file.nPoints; k++) { mesh.getVertexPosition(k, v); a[3 * k] = v.x; a[3 * k + 1] = v.y; a[3 * k + 2] = v.z; }
+        let s = ''; const u = new Uint8Array(a.buffer);
+        for (let k = 0; k < u.length; k += 8192) s += String.fromCharCode(...u.subarray(k, k + 8192));
+        return btoa(s);
+      }, i);
+      const got = f64(b64);
+      const off = i * info.points * 3;
+      for (let k = 0; k < got.length; k++) mixerWorst = Math.max(mixerWorst, Math.abs(got[k] - expected.data[off + k]));
+    }
+    await page.waitForTimeout(200);
+    const mixerCanvas = await page.evaluate(() => window.vhma.canvasStats());
+    const mixerShot = join(outDir, 'player-mixer.png');
+    await page.screenshot({ path: mixerShot });
+
     const result = {
       file: horse, bytes: statSync(horse).size, frames: info.frames, points: info.points,
       first_frame_ms_from_first_byte: +(first.firstFrame - first.firstByte).toFixed(1),
@@ -181,19 +193,24 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
       first_frame_main_thread_cpu_ms_from_navigation: +((cpu1.ThreadTime - cpu0.ThreadTime) * 1000).toFixed(1),
       first_frame_renderer_process_cpu_ms_from_navigation: +((cpu1.ProcessTime - cpu0.ProcessTime) * 1000).toFixed(1),
       header_ms_from_first_byte: +(first.headerReady - first.firstByte).toFixed(1),
-      all_decoded_ms_from_first_byte: +(await page.evaluate(() => window.vhma.timings.allDecoded - window.vhma.timings.firstByte)).toFixed(1),
-      display_loop_per_s: rate(0), renders_per_s: rate(1), animation_frames_shown_per_s: rate(2), animation_fps: await page.evaluate(() => window.vhma.file.fps),
-      gl_renderer: await page.evaluate(() => window.vhma.glRenderer), material: await page.evaluate(() => window.vhma.material),
-      baseline_webgl_display_loop_per_s: baseline, render_scale_while_playing: renderScale,
+      all_decoded_ms_from_first_byte: +allDecoded.toFixed(1),
+      animation_fps: await page.evaluate(() => window.vhma.file.fps),
+      display_loop_fps: player.display_loop_fps,
+      playback: player, mixer_playback: mixer,
+      baseline_webgl_display_loop_fps: baseline,
+      gl_renderer: await page.evaluate(() => window.vhma.glRenderer),
       load_average: loadavg().map((x) => +x.toFixed(2)),
-      max_deviation_vs_python_in_diagonals: worst / info.diagonal, canvas, screenshot: shot,
+      max_deviation_vs_python_in_diagonals: worst / info.diagonal,
+      mixer_max_deviation_vs_python_in_diagonals: mixerWorst / info.diagonal,
+      canvas, mixer_canvas: mixerCanvas, screenshot: shot, mixer_screenshot: mixerShot,
     };
     console.log(`vhma-web-browser: ${JSON.stringify(result)}`);
     writeFileSync(join(outDir, 'browser-result.json'), JSON.stringify(result, null, 2));
     assert.deepEqual(errors, []);
     assert.ok(worst <= 1e-9 * info.diagonal, `decoded frames differ from Python's by ${worst / info.diagonal} of the diagonal`);
-    assert.ok(canvas.foreground > 0.01 && canvas.colours > 50, `the canvas looks blank: ${JSON.stringify(canvas)}`);
-    assert.ok(statSync(shot).size > 5000, 'the screenshot is suspiciously small');
+    assert.ok(mixerWorst <= 1e-6 * info.diagonal, `the mixer's frames differ from Python's by ${mixerWorst / info.diagonal} of the diagonal`);
+    for (const c of [canvas, mixerCanvas]) assert.ok(c.foreground > 0.01 && c.colours > 50, `the canvas looks blank: ${JSON.stringify(c)}`);
+    for (const f of [shot, mixerShot]) assert.ok(statSync(f).size > 5000, `${f}: the screenshot is suspiciously small`);
   } finally {
     await close();
     server.close();

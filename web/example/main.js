@@ -1,6 +1,7 @@
 // The example page: loads ?file=URL (default animation.vhma) with VhmaLoader and plays it.
 import {
-  Color, DirectionalLight, DoubleSide, HemisphereLight, MathUtils, MeshLambertMaterial, PerspectiveCamera, Scene, Vector3, WebGLRenderer,
+  AnimationMixer, Color, DirectionalLight, HemisphereLight, MathUtils, MeshBasicMaterial, MeshLambertMaterial, MeshNormalMaterial,
+  MeshStandardMaterial, PerspectiveCamera, Scene, Vector3, WebGLRenderer,
 } from 'three';
 import { OrbitControls } from 'three/examples/jsm/controls/OrbitControls.js';
 import { VhmaLoader } from '../src/three/VhmaLoader.js';
@@ -11,7 +12,7 @@ const $ = (id) => document.getElementById(id);
 const status = $('status');
 const timings = { start: performance.now() };
 /** what the page exposes to scripts (and the browser test) */
-const state = { player: null, file: null, timings, error: null, ticks: 0, onTime: 0, renders: 0, shown: 0, renderMs: 0 };
+const state = { player: null, file: null, timings, error: null, ticks: 0, onTime: 0, renders: 0, shown: 0, renderMs: 0, loopMs: 0 };
 window.vhma = state;
 let resolveFirst;
 state.firstFrame = new Promise((r) => { resolveFirst = r; });
@@ -58,9 +59,10 @@ function showReadout(file) {
     `${h.nPoints.toLocaleString('en-US')} points · ${h.nFrames} frames at ${h.fps} fps`;
 }
 
-function frameCounter(player) {
-  $('counter').textContent = `frame ${player.currentFrame + 1} / ${player.frameCount}`;
-  $('timeline').value = String(player.currentFrame);
+/** @param {number} i @param {number} n */
+function frameCounter(i, n) {
+  $('counter').textContent = `frame ${i + 1} / ${n}`;
+  $('timeline').value = String(i);
 }
 
 function frameCamera(object) {
@@ -75,22 +77,33 @@ function frameCamera(object) {
 }
 
 const loader = new VhmaLoader().setDracoDecoderPath(new URL('./draco/', import.meta.url).href);
+// ?side=front|back|double: which faces to draw (default: what the player finds visible)
+if (params.get('side')) loader.setPlayerOptions({ side: params.get('side') });
 // ?workers=N: the basis across N Web Workers and the page's thread; 0: the page's thread alone.
 // Default: one worker per core beyond two. (On two cores, measured with the machine shared with other
 // work, workers made the first frame slower: they compete with the page, the renderer and the rest.)
 const cores = navigator.hardwareConcurrency || 1;
 const workers = params.has('workers') ? Number(params.get('workers')) : (cores > 2 ? cores - 1 : 0);
 if (workers > 0) loader.setBasisWorker(new URL('./vhma-basis-worker.js', import.meta.url), workers);
+// ?mode=mixer: once every frame is decoded, play the file's AnimationClip (morph targets) with
+// three.js's AnimationMixer instead of the player's clock (?interpolation=discrete: no blending)
+const mode = params.get('mode') === 'mixer' ? 'mixer' : 'player';
+state.mode = mode;
+
+/** @type {Record<string, typeof MeshLambertMaterial>} */
+const MATERIALS = { standard: MeshStandardMaterial, lambert: MeshLambertMaterial, basic: MeshBasicMaterial, normal: MeshNormalMaterial };
 
 loader.load(url, (player) => {
   timings.headerReady = performance.now();
   state.player = player;
-  // a software rasterizer (no GPU) gets the cheaper Lambert shading; ?material=standard|lambert overrides
+  // a software rasterizer (no GPU) gets the cheaper Lambert shading; ?material=standard|lambert|basic|normal overrides
   const mat = params.get('material') || (softwareRenderer() ? 'lambert' : 'standard');
   state.material = mat;
-  if (mat === 'lambert' && player.object.isMesh) {
+  state.side = player.side ?? null;
+  if (mat !== 'standard' && player.object.isMesh) {
+    const side = player.object.material.side; // the faces the player found visible (player.side)
     player.object.material.dispose();
-    player.object.material = new MeshLambertMaterial({ color: 0xb0a090, side: DoubleSide });
+    player.object.material = new (MATERIALS[mat] ?? MeshLambertMaterial)({ color: 0xb0a090, side });
   }
   state.file = player.file;
   scene.add(player.object);
@@ -98,7 +111,7 @@ loader.load(url, (player) => {
   showReadout(player.file);
   const timeline = $('timeline');
   timeline.max = String(player.frameCount - 1);
-  player.onFrame = () => { state.shown++; frameCounter(player); };
+  player.onFrame = (i) => { if (!state.mixer) { state.shown++; frameCounter(i, player.frameCount); } };
   player.onError = (e) => fail(e);
   player.onProgress = (n, total) => { status.textContent = n < total ? `decoded ${n} / ${total} frames` : ''; };
   const t0 = performance.now();
@@ -111,11 +124,48 @@ loader.load(url, (player) => {
     timeline.disabled = false;
     resolveFirst(timings.firstFrame);
     if (params.get('autoplay') !== '0') player.play();
-    player.decodeAll().then(() => { timings.allDecoded = performance.now(); });
+    player.decodeAll().then(async () => {
+      timings.allDecoded = performance.now();
+      if (mode === 'mixer') await startMixer(player);
+      timings.ready = performance.now();
+    }).catch(fail);
   }, fail);
-  $('play').onclick = () => { if (player.playing) player.pause(); else player.play(); };
-  timeline.oninput = () => { player.pause(); player.seek(Number(timeline.value)); };
+  $('play').onclick = () => {
+    if (state.action) state.action.paused = !state.action.paused;
+    else if (player.playing) player.pause();
+    else player.play();
+  };
+  timeline.oninput = () => {
+    const i = Number(timeline.value);
+    if (state.action) {
+      state.action.paused = true;
+      state.action.time = i / player.fps;
+      state.mixer.update(0);
+      dirty = true;
+    } else {
+      player.pause();
+      player.seek(i);
+    }
+  };
 }, (e) => { timings.firstByte ??= performance.now(); timings.bytes = e.loaded; }, fail);
+
+/**
+ * Swap the streaming player's mesh for the morph-target mesh of the file's AnimationClip, played by
+ * an AnimationMixer from where the player's clock stands.
+ * @param {import('../src/three/VhmaLoader.js').VhmaPlayer} player
+ */
+async function startMixer(player) {
+  const { mesh, clip } = await player.animation({ material: player.object.material, interpolation: params.get('interpolation') || 'linear' });
+  const mixer = new AnimationMixer(mesh);
+  const action = mixer.clipAction(clip).play();
+  action.paused = !player.playing;
+  action.time = player.time; // (mixer.setTime would not move a paused action)
+  mixer.update(0);
+  scene.remove(player.object);
+  scene.add(mesh);
+  Object.assign(state, { mixer, action, clip, mesh, influences: new Float64Array(mesh.morphTargetInfluences.length) });
+  dirty = true;
+}
 
 function fail(e) {
   state.error = String(e && e.message ? e.message : e);
@@ -130,8 +180,8 @@ let scale = renderer.getPixelRatio();
 state.renderScale = scale;
 let slow = 0;
 const fullScale = scale;
-function adapt(dt) {
-  if (state.player && !state.player.playing && scale !== fullScale) {
+function adapt(dt, playing) {
+  if (state.player && !playing && scale !== fullScale) {
     // paused: the full resolution again
     scale = fullScale;
     renderer.setPixelRatio(scale);
@@ -139,7 +189,7 @@ function adapt(dt) {
     state.renderScale = scale;
     dirty = true;
   }
-  if (params.get('adaptive') === '0' || !state.player || !state.player.playing || dt <= 0 || dt > 0.5) return;
+  if (params.get('adaptive') === '0' || !playing || dt <= 0 || dt > 0.5) return;
   slow = dt > 1 / 55 ? slow + 1 : Math.max(0, slow - 1);
   if (slow > 30 && scale > 0.5 * window.devicePixelRatio) {
     scale = Math.max(0.5 * window.devicePixelRatio, scale - 0.125);
@@ -157,16 +207,33 @@ let last = performance.now();
 let dirty = true;
 controls.addEventListener('change', () => { dirty = true; });
 window.addEventListener('resize', () => { dirty = true; });
+let playLabel = '';
 function loop(now) {
+  const tl = performance.now();
   const dt = (now - last) / 1000;
   last = now;
   const p = state.player;
-  if (p) {
+  let playing = false;
+  if (state.mixer) {
+    // the mixer: a new blend of two frames every tick while playing
+    playing = !state.action.paused;
+    if (playing) {
+      state.mixer.update(dt);
+      // render when the influences changed (every tick while blending; with discrete ones, at each frame)
+      const w = state.mesh.morphTargetInfluences, seen = state.influences;
+      for (let k = 0; k < w.length; k++) if (w[k] !== seen[k]) { seen.set(w); dirty = true; break; }
+    }
+    const i = Math.min(p.frameCount - 1, Math.floor(state.action.time * p.fps + 1e-9));
+    if (i !== state.frame) { state.frame = i; state.shown++; frameCounter(i, p.frameCount); }
+    state.onTime++;
+  } else if (p) {
+    playing = p.playing;
     if (p.update(dt)) dirty = true;
-    $('play').textContent = p.playing ? 'Pause' : 'Play';
     // a tick is on time when the frame the clock asks for is the one on screen
     if (p.currentFrame === Math.min(p.frameCount - 1, Math.floor(p.time * p.fps + 1e-9))) state.onTime++;
   }
+  const label = playing ? 'Pause' : 'Play';
+  if (label !== playLabel) { $('play').textContent = label; playLabel = label; } // no DOM write per tick
   controls.update();
   if (dirty || params.get('render') === 'always') {
     const t0 = performance.now();
@@ -176,7 +243,8 @@ function loop(now) {
     dirty = false;
   }
   state.ticks++;
-  adapt(dt);
+  adapt(dt, playing);
+  state.loopMs += performance.now() - tl;
   requestAnimationFrame(loop);
 }
 requestAnimationFrame(loop);
