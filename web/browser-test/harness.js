@@ -22,9 +22,10 @@ const BASELINE = '<!doctype html><body style="margin:0"><canvas id=c style="widt
  * A static server on 127.0.0.1: dist at /, the vectors at /vectors/, `animation` (a file path) at
  * /animation.vhma, an empty WebGL page at /baseline.html.
  * @param {string} [animation]
+ * @param {string} [root] the folder served at / (default web/dist)
  * @returns {Promise<import('node:http').Server>}
  */
-export function serve(animation = '') {
+export function serve(animation = '', root = dist) {
   const server = createServer((req, res) => {
     const path = decodeURIComponent(new URL(req.url, 'http://x').pathname);
     let file = null;
@@ -33,7 +34,7 @@ export function serve(animation = '') {
       res.writeHead(200, { 'Content-Type': 'text/html' }).end(BASELINE);
       return;
     } else if (path.startsWith('/vectors/')) file = join(vectors, path.slice(9));
-    else file = join(dist, path === '/' ? 'index.html' : path.slice(1));
+    else file = join(root, path === '/' ? 'index.html' : path.slice(1));
     if (!file || file.includes('..') || !existsSync(file) || !statSync(file).isFile()) {
       res.writeHead(404).end();
       return;
@@ -80,10 +81,12 @@ export async function tickRate(page, ms, expr = 'window.ticks') {
  * CPU milliseconds (user + system) used so far by the chromium launched with `profile`, per process
  * type (browser, renderer, gpu-process, utility...), from /proc (Linux; {} elsewhere). Less
  * sensitive than frame rates to other work on the machine.
+ * With `threads`, per process type and thread name (`gpu-process:Thread<00>`: SwiftShader's workers).
  * @param {string} profile
+ * @param {boolean} [threads]
  * @returns {Record<string, number>}
  */
-export function chromiumCpu(profile) {
+export function chromiumCpu(profile, threads = false) {
   const out = {};
   let pids;
   try { pids = readdirSync('/proc').filter((d) => /^\d+$/.test(d)); } catch { return out; }
@@ -107,7 +110,20 @@ export function chromiumCpu(profile) {
   for (const pid of ours) {
     const v = info.get(pid);
     const type = (v.cmd.find((a) => a.startsWith('--type=')) ?? '--type=browser').slice(7);
-    out[type] = (out[type] ?? 0) + v.cpu;
+    if (!threads) {
+      out[type] = (out[type] ?? 0) + v.cpu;
+      continue;
+    }
+    let tids = [];
+    try { tids = readdirSync(`/proc/${pid}/task`); } catch { /* gone */ }
+    for (const tid of tids) {
+      try {
+        const stat = readFileSync(`/proc/${pid}/task/${tid}/stat`, 'utf8');
+        const name = `${type}:${stat.slice(stat.indexOf('(') + 1, stat.lastIndexOf(')'))}`;
+        const f = stat.slice(stat.lastIndexOf(')') + 2).split(' ');
+        out[name] = (out[name] ?? 0) + (Number(f[11]) + Number(f[12])) * tick;
+      } catch { /* gone */ }
+    }
   }
   return out;
 }

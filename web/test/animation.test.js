@@ -4,6 +4,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { readFileSync } from 'node:fs';
+import { createServer } from 'node:http';
 import { fileURLToPath } from 'node:url';
 import { AnimationMixer, BackSide, DoubleSide, FrontSide, LoopOnce, Vector3 } from 'three';
 import { openVhma } from '../src/index.js';
@@ -137,4 +138,28 @@ test('VhmaLoader.parse gives a player whose animation an AnimationMixer plays', 
   mixer.clipAction(clip).play();
   mixer.setTime((F - 1) / fps);
   assert.ok(worst(positions(mesh), decoded[F - 1]) <= TOL);
+});
+
+test('VhmaLoader.loadAnimation fetches a file and gives the mesh, the clip and the player', async () => {
+  const server = createServer((req, res) => {
+    if (req.url !== '/tube.vhma') { res.writeHead(404).end(); return; }
+    res.writeHead(200, { 'Content-Length': bytes.length });
+    // in two parts, as a network delivers it
+    res.write(bytes.subarray(0, 500));
+    setTimeout(() => res.end(bytes.subarray(500)), 20);
+  });
+  await new Promise((r) => server.listen(0, '127.0.0.1', r));
+  try {
+    const loader = new VhmaLoader().setDracoDecoder(draco);
+    const { mesh, clip, animations, player } = await loader.loadAnimationAsync(`http://127.0.0.1:${server.address().port}/tube.vhma`);
+    assert.ok(player instanceof VhmaPlayer);
+    assert.deepEqual(animations, [clip]);
+    const mixer = new AnimationMixer(mesh);
+    mixer.clipAction(clip).play();
+    mixer.setTime(7 / fps);
+    assert.ok(worst(positions(mesh), decoded[7]) <= TOL);
+    await assert.rejects(loader.loadAnimationAsync(`http://127.0.0.1:${server.address().port}/missing.vhma`), /HTTP 404/);
+  } finally {
+    server.close();
+  }
 });

@@ -292,6 +292,41 @@ export class VhmaLoader extends Loader {
   }
 
   /**
+   * Load `url` for three.js's animation system: `onLoad({ mesh, clip, animations, player })` once
+   * every frame has arrived and is decoded, `mesh` and `clip` as {@link VhmaPlayer#animation} makes
+   * them (`new AnimationMixer(mesh).clipAction(clip).play()`); `player` is the streaming player
+   * (play / pause / seek on its own mesh, `player.object`).
+   * @param {string} url
+   * @param {(result: Awaited<ReturnType<VhmaPlayer['animation']>> & {player: VhmaPlayer}) => void} onLoad
+   * @param {(event: {loaded: number, total: number}) => void} [onProgress]
+   * @param {(error: Error) => void} [onError]
+   * @param {import('./animation.js').AnimationOptions} [options]
+   */
+  loadAnimation(url, onLoad, onProgress, onError, options) {
+    const fail = (e) => {
+      if (onError) onError(e);
+      else console.error(e);
+      this.manager.itemError(url);
+    };
+    this.manager.itemStart(url);
+    // (_stream settles once the whole file has arrived)
+    this._stream(this.manager.resolveURL((this.path || '') + url), () => {}, onProgress)
+      .then(async (player) => onLoad({ ...(await player.animation(options)), player }))
+      .then(() => this.manager.itemEnd(url), fail);
+  }
+
+  /**
+   * {@link VhmaLoader#loadAnimation} as a promise.
+   * @param {string} url
+   * @param {(event: {loaded: number, total: number}) => void} [onProgress]
+   * @param {import('./animation.js').AnimationOptions} [options]
+   * @returns {Promise<Awaited<ReturnType<VhmaPlayer['animation']>> & {player: VhmaPlayer}>}
+   */
+  loadAnimationAsync(url, onProgress, options) {
+    return new Promise((resolve, reject) => this.loadAnimation(url, resolve, onProgress, reject, options));
+  }
+
+  /**
    * @param {string} url
    * @param {(player: VhmaPlayer) => void} onLoad
    * @param {(event: {loaded: number, total: number}) => void} [onProgress]
