@@ -72,6 +72,32 @@ test('every conformance vector decodes in the browser', { skip: why ?? false }, 
   }
 });
 
+test('the example page plays a mesh and a point cloud as AnimationClips (the shaders compile)', { skip: why ?? false }, async () => {
+  const server = await serve();
+  const { context, close } = await launch({ width: 480, height: 360 });
+  try {
+    const page = await context.newPage();
+    const errors = [];
+    page.on('pageerror', (e) => errors.push(e.message));
+    page.on('console', (msg) => { if (msg.type() === 'error') errors.push(`${msg.text()} (${msg.location().url})`); });
+    const base = `http://127.0.0.1:${server.address().port}/`;
+    for (const [name, points] of [['tube-low-rank-bcc', false], ['points-trajectory-model', true]]) {
+      await page.goto(`${base}index.html?file=vectors/${name}.vhma&mode=mixer`);
+      await page.waitForFunction(() => window.vhma.timings.ready || window.vhma.error, null, { timeout: 60000 });
+      const got = await page.evaluate(() => ({ error: window.vhma.error, points: window.vhma.mesh.isPoints === true, renders: window.vhma.renders }));
+      await page.waitForTimeout(300);
+      assert.equal(got.error, null, name);
+      assert.equal(got.points, points, name);
+      const canvas = await page.evaluate(() => window.vhma.canvasStats());
+      assert.ok(canvas.foreground > 0.001, `${name}: nothing drawn: ${JSON.stringify(canvas)}`);
+    }
+    assert.deepEqual(errors, []);
+  } finally {
+    await close();
+    server.close();
+  }
+});
+
 const horseWhy = why ?? (!horse ? 'VHMA_WEB_FILE is not set (web/ci.sh sets it when the corpus is present)'
   : !existsSync(horse) ? `${horse} does not exist` : null);
 

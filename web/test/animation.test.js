@@ -163,3 +163,26 @@ test('VhmaLoader.loadAnimation fetches a file and gives the mesh, the clip and t
     server.close();
   }
 });
+
+test('every vector: the mixer at each frame time shows that decoded frame (meshes and point clouds)', async () => {
+  const { readdirSync } = await import('node:fs');
+  for (const name of readdirSync(dir).filter((f) => f.endsWith('.vhma'))) {
+    const f = await openVhma(new Uint8Array(readFileSync(`${dir}${name}`)), { draco });
+    const player = new VhmaPlayer(f);
+    const { mesh, clip } = await player.animation();
+    assert.equal(mesh.isPoints === true, !f.faces, name);
+    const mixer = new AnimationMixer(mesh);
+    mixer.clipAction(clip).play();
+    const v = new Vector3();
+    for (let i = 0; i < f.nFrames; i++) {
+      mixer.setTime(i / f.fps);
+      const want = await f.frame(i);
+      let d = 0;
+      for (let k = 0; k < f.nPoints; k++) {
+        mesh.getVertexPosition(k, v);
+        d = Math.max(d, Math.abs(v.x - want[3 * k]), Math.abs(v.y - want[3 * k + 1]), Math.abs(v.z - want[3 * k + 2]));
+      }
+      assert.ok(d <= 1e-6 * f.header.diagonal, `${name} frame ${i}: ${d / f.header.diagonal} of the diagonal`);
+    }
+  }
+});
