@@ -46,7 +46,8 @@ export function serve(animation = '', root = dist) {
 }
 
 /**
- * Headless chromium with a fresh profile.
+ * Headless chromium with a fresh profile. `--disable-gpu` (WebGL on SwiftShader, software
+ * compositing) unless VHMA_CHROMIUM_ARGS gives other flags (space-separated; '' for none).
  * @param {{width?: number, height?: number}} [size] the viewport (default 960 x 640)
  */
 export async function launch({ width = 960, height = 640 } = {}) {
