@@ -1,7 +1,9 @@
 /**
  * three.js support: {@link VhmaLoader} (in the style of three.js loaders) loads a .vhma file, as it
  * streams in, into a {@link VhmaPlayer}: a `Mesh` (or `Points` for files without faces) whose
- * positions follow the decoded animation, with play / pause / seek.
+ * positions follow the decoded animation, with play / pause / seek; once every frame is decoded,
+ * {@link VhmaPlayer#animation} (or {@link VhmaLoader#loadAnimation}) gives a morph-target mesh and an
+ * `AnimationClip` for three.js's `AnimationMixer`.
  * @module three/VhmaLoader
  */
 import {
