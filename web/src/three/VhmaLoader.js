@@ -205,14 +205,14 @@ export class VhmaPlayer {
 
   /**
    * The whole animation for three.js's animation system, once every frame is decoded: a new `Mesh`
-   * (or `Points`) holding each decoded frame as a morph target (float32 positions and vertex
-   * normals, in a float texture the vertex shader reads), and an `AnimationClip` of one
+   * (or `Points`) holding each decoded frame as a morph target (float32 positions and 16-bit
+   * octahedral vertex normals, in a texture the vertex shader reads), and an `AnimationClip` of one
    * `NumberKeyframeTrack` per frame on `.morphTargetInfluences[frameI]` (influence 1 at the
    * frame's time, 0 at its neighbours', as `AnimationClip.CreateFromMorphTargetSequence`), which a
    * standard `AnimationMixer` plays: at time `i / fps` the mesh shows decoded frame `i`; between two
    * frames, their linear blend (`interpolation: 'discrete'`: the earlier frame). Nothing is uploaded
    * per displayed frame but four frame indices and weights (see {@link module:three/animation}).
-   * The frames take `nFrames x nPoints x 32` bytes of GPU memory.
+   * The frames take `nFrames x nPoints x 16` bytes of GPU memory.
    * @param {import('./animation.js').AnimationOptions} [options]
    * @returns {Promise<ReturnType<typeof createAnimation>>}
    */

@@ -5,18 +5,19 @@
  *
  * three.js's own morph targets make every vertex loop over all the targets (one uniform and two
  * texture reads per target and vertex, whatever the influences): with one target per frame that is
- * the whole animation read per vertex per render. Here the frames (positions and vertex normals,
- * float32) sit in one float texture and the vertex shader reads only the frames whose influence is
- * not 0 (at most four: two while a clip blends two frames, four while two actions cross-fade), which
- * `onBeforeRender` picks from `morphTargetInfluences`. Nothing is uploaded per displayed frame but
+ * the whole animation read per vertex per render. Here the frames (float32 positions and octahedral
+ * 16-bit vertex normals: one 16-byte texel a point and frame) sit in one integer texture and the
+ * vertex shader reads only the frames whose influence is not 0 (at most four: two while a clip
+ * blends two frames, four while two actions cross-fade), which `onBeforeRender` picks from
+ * `morphTargetInfluences`. Nothing is uploaded per displayed frame but
  * those four indices and weights. The mesh's `getVertexPosition` (raycasting, tests) applies the same
  * influences on the CPU.
  * @module three/animation
  */
 import { InvalidInputError } from '../errors.js';
 import {
-  AnimationClip, BufferGeometry, DataTexture, FloatType, InterpolateDiscrete, Mesh, MeshDepthMaterial,
-  MeshDistanceMaterial, NearestFilter, NumberKeyframeTrack, Points, RGBAFormat, Sphere, Vector3, Vector4,
+  AnimationClip, BufferGeometry, DataTexture, InterpolateDiscrete, Mesh, MeshDepthMaterial, MeshDistanceMaterial,
+  NearestFilter, NumberKeyframeTrack, Points, RGBAIntegerFormat, Sphere, UnsignedIntType, Vector3, Vector4,
 } from 'three';
 
 /** The most frames the vertex shader blends at once. */
@@ -53,28 +54,69 @@ export function morphSequenceClip(name, F, fps, loop, discrete) {
   return new AnimationClip(name, loop ? F / fps : (F - 1) / fps, tracks);
 }
 
+// One texel per point and frame: the position's float32 bits in x, y, z (an integer texture keeps
+// every bit), the vertex normal in w (octahedral, two signed 16-bit halves).
 const VERTEX_PARS = /* glsl */`
-uniform highp sampler2D vhmaFrames;
+uniform highp usampler2D vhmaFrames;
 uniform int vhmaStride;
 uniform ivec4 vhmaIndex;
 uniform vec4 vhmaWeight;
 uniform int vhmaCount;
 uniform float vhmaBase;
-vec3 vhmaBlend(vec3 base, int c) {
+uvec4 vhmaTexel(int k) {
   int w = textureSize(vhmaFrames, 0).x;
+  int i = vhmaIndex[k] * vhmaStride + gl_VertexID;
+  return texelFetch(vhmaFrames, ivec2(i % w, i / w), 0);
+}
+vec3 vhmaNormal(uint bits) {
+  vec2 e = unpackSnorm2x16(bits);
+  vec3 n = vec3(e, 1.0 - abs(e.x) - abs(e.y));
+  float t = max(-n.z, 0.0);
+  n.x += n.x >= 0.0 ? -t : t;
+  n.y += n.y >= 0.0 ? -t : t;
+  return normalize(n);
+}
+// a loop bound the same for every vertex: a software rasterizer's SIMD lanes leave it together
+vec3 vhmaPosition(vec3 base) {
   vec3 r = base * vhmaBase;
-  // a loop bound the same for every vertex: a software rasterizer's SIMD lanes leave it together
   for (int k = 0; k < ${MAX_BLEND}; k++) {
     if (k >= vhmaCount) break;
-    int i = vhmaIndex[k] * vhmaStride + 2 * gl_VertexID + c;
-    r += vhmaWeight[k] * texelFetch(vhmaFrames, ivec2(i % w, i / w), 0).xyz;
+    r += vhmaWeight[k] * uintBitsToFloat(vhmaTexel(k).xyz);
   }
   return r;
+}
+void vhmaBlend(vec3 basePosition, vec3 baseNormal, out vec3 position, out vec3 normal) {
+  position = basePosition * vhmaBase;
+  normal = baseNormal * vhmaBase;
+  for (int k = 0; k < ${MAX_BLEND}; k++) {
+    if (k >= vhmaCount) break;
+    uvec4 t = vhmaTexel(k);
+    position += vhmaWeight[k] * uintBitsToFloat(t.xyz);
+    normal += vhmaWeight[k] * vhmaNormal(t.w);
+  }
 }
 `;
 
 /**
- * The material, drawing its vertices at the blend of frames the uniforms name.
+ * A unit vector as two signed 16-bit halves of its octahedral map (GLSL's packSnorm2x16 order:
+ * the first coordinate in the low half).
+ * @param {number} x @param {number} y @param {number} z
+ */
+function octahedral(x, y, z) {
+  const l1 = Math.abs(x) + Math.abs(y) + Math.abs(z) || 1;
+  let u = x / l1, v = y / l1;
+  if (z < 0) {
+    const pu = u;
+    u = (1 - Math.abs(v)) * (pu >= 0 ? 1 : -1);
+    v = (1 - Math.abs(pu)) * (v >= 0 ? 1 : -1);
+  }
+  const q = (t) => Math.round(Math.max(-1, Math.min(1, t)) * 32767) & 0xffff;
+  return (q(u) | (q(v) << 16)) >>> 0;
+}
+
+/**
+ * The material, drawing its vertices (and, with `normals`, its normals) at the blend of frames
+ * the uniforms name.
  * @template {import('three').Material} M
  * @param {M} material
  * @param {Record<string, {value: any}>} uniforms
@@ -87,13 +129,15 @@ function blending(material, uniforms, normals) {
   material.onBeforeCompile = (shader, renderer) => {
     previous.call(material, shader, renderer);
     Object.assign(shader.uniforms, uniforms);
-    shader.vertexShader = shader.vertexShader
-      .replace('#include <common>', `#include <common>\n${VERTEX_PARS}`)
-      .replace('#include <begin_vertex>', '#include <begin_vertex>\ntransformed = vhmaBlend(transformed, 0);');
+    let vs = shader.vertexShader.replace('#include <common>', `#include <common>\n${VERTEX_PARS}`);
+    // the normal chunk comes first (where the material has normals): one read per frame for both
     if (normals) {
-      shader.vertexShader = shader.vertexShader
-        .replace('#include <beginnormal_vertex>', '#include <beginnormal_vertex>\nobjectNormal = vhmaBlend(objectNormal, 1);');
+      vs = vs.replace('#include <beginnormal_vertex>',
+        '#include <beginnormal_vertex>\nvec3 vhmaP;\nvhmaBlend(vec3(position), objectNormal, vhmaP, objectNormal);\n#define VHMA_POSITION');
     }
+    vs = vs.replace('#include <begin_vertex>',
+      '#include <begin_vertex>\n#ifdef VHMA_POSITION\ntransformed = vhmaP;\n#else\ntransformed = vhmaPosition(transformed);\n#endif');
+    shader.vertexShader = vs;
   };
   material.customProgramCacheKey = () => `${previousKey.call(material)}|vhma-frames${normals ? '+normals' : ''}`;
   return material;
@@ -124,27 +168,29 @@ export function createAnimation(decoded, options = {}) {
   const F = frames.length;
   const m = frames[0].length / 3;
   const withNormals = object.isMesh === true;
-  // the frames as texels: (x, y, z, 0) then (nx, ny, nz, 0) per point, frame after frame
-  const stride = 2 * m;
+  // the frames as texels, one per point, frame after frame
+  const stride = m;
   const width = Math.min(TEXTURE_SIZE, stride * F);
   const height = Math.ceil((stride * F) / width);
   if (height > TEXTURE_SIZE) {
     throw new InvalidInputError(`${F} frames of ${m} points: more than a ${TEXTURE_SIZE} x ${TEXTURE_SIZE} texture holds (${Math.floor((TEXTURE_SIZE * TEXTURE_SIZE) / stride)} frames); play it with VhmaPlayer.update`);
   }
-  const texels = new Float32Array(4 * width * height);
+  const texels = new Uint32Array(4 * width * height);
+  const bits = new Float32Array(texels.buffer);
   const lo = new Vector3(Infinity, Infinity, Infinity), hi = new Vector3(-Infinity, -Infinity, -Infinity);
   for (let f = 0; f < F; f++) {
     const p = frames[f], n = normals[f];
     let o = 4 * f * stride;
-    for (let v = 0; v < m; v++, o += 8) {
+    for (let v = 0; v < m; v++, o += 4) {
       const x = p[3 * v], y = p[3 * v + 1], z = p[3 * v + 2];
-      texels[o] = x; texels[o + 1] = y; texels[o + 2] = z;
+      bits[o] = x; bits[o + 1] = y; bits[o + 2] = z;
       if (x < lo.x) lo.x = x; if (y < lo.y) lo.y = y; if (z < lo.z) lo.z = z;
       if (x > hi.x) hi.x = x; if (y > hi.y) hi.y = y; if (z > hi.z) hi.z = z;
-      if (withNormals) { texels[o + 4] = n[3 * v]; texels[o + 5] = n[3 * v + 1]; texels[o + 6] = n[3 * v + 2]; }
+      if (withNormals) texels[o + 3] = octahedral(n[3 * v], n[3 * v + 1], n[3 * v + 2]);
     }
   }
-  const texture = new DataTexture(texels, width, height, RGBAFormat, FloatType);
+  const texture = new DataTexture(texels, width, height, RGBAIntegerFormat, UnsignedIntType);
+  texture.internalFormat = 'RGBA32UI';
   texture.magFilter = texture.minFilter = NearestFilter;
   texture.needsUpdate = true;
 
