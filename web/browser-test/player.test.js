@@ -6,7 +6,7 @@
 //    it), the example page plays it: decoded frames pulled from the page equal the Python decoder's to
 //    1e-9 of the diagonal, the screenshot is not blank; then the page plays the file's AnimationClip
 //    with an AnimationMixer (?mode=mixer): at each frame's time the mesh is the Python decoder's frame
-//    to 1e-6 of the diagonal (float32). The time to first frame and the display loop's rate
+//    to 1e-6 of the diagonal (float32), and frame 12 renders as the player rendered it. The time to first frame and the display loop's rate
 //    (requestAnimationFrame ticks per second over 4 s, renders and animation frames per second, CPU
 //    per render) of both are measured and printed, not asserted (one JSON line,
 //    "vhma-web-browser: {...}", and web/test-output/browser-result.json).
@@ -177,6 +177,7 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
     await page.evaluate(async () => { window.vhma.player.pause(); await window.vhma.player.seek(12); });
     await page.waitForTimeout(200); // paused: back at full resolution
     const canvas = await page.evaluate(() => window.vhma.canvasStats());
+    const playerGrey = await page.evaluate(() => window.vhma.canvasGrey(2));
     mkdirSync(outDir, { recursive: true });
     const shot = join(outDir, 'player.png');
     await page.screenshot({ path: shot });
@@ -207,7 +208,14 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
       const off = i * info.points * 3;
       for (let k = 0; k < got.length; k++) mixerWorst = Math.max(mixerWorst, Math.abs(got[k] - expected.data[off + k]));
     }
+    // frame 12 again, as the player showed it: the same picture (the shader's positions and normals)
+    await page.evaluate(() => { const { mixer, player, action } = window.vhma; action.time = 12 / player.fps; mixer.update(0); });
     await page.waitForTimeout(200);
+    const mixerGrey = await page.evaluate(() => window.vhma.canvasGrey(2));
+    assert.equal(mixerGrey.grey.length, playerGrey.grey.length);
+    let greySum = 0, greyOff = 0;
+    mixerGrey.grey.forEach((g, k) => { const d = Math.abs(g - playerGrey.grey[k]); greySum += d; if (d > 16) greyOff++; });
+    const pictureDiff = { mean_grey_difference: +(greySum / mixerGrey.grey.length).toFixed(4), pixels_off_by_more_than_16: greyOff, pixels: mixerGrey.grey.length };
     const mixerCanvas = await page.evaluate(() => window.vhma.canvasStats());
     const mixerShot = join(outDir, 'player-mixer.png');
     await page.screenshot({ path: mixerShot });
@@ -228,13 +236,15 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
       load_average: loadavg().map((x) => +x.toFixed(2)),
       max_deviation_vs_python_in_diagonals: worst / info.diagonal,
       mixer_max_deviation_vs_python_in_diagonals: mixerWorst / info.diagonal,
-      canvas, mixer_canvas: mixerCanvas, screenshot: shot, mixer_screenshot: mixerShot,
+      canvas, mixer_canvas: mixerCanvas, mixer_vs_player_frame_12: pictureDiff, screenshot: shot, mixer_screenshot: mixerShot,
     };
     console.log(`vhma-web-browser: ${JSON.stringify(result)}`);
     writeFileSync(join(outDir, 'browser-result.json'), JSON.stringify(result, null, 2));
     assert.deepEqual(errors, []);
     assert.ok(worst <= 1e-9 * info.diagonal, `decoded frames differ from Python's by ${worst / info.diagonal} of the diagonal`);
     assert.ok(mixerWorst <= 1e-6 * info.diagonal, `the mixer's frames differ from Python's by ${mixerWorst / info.diagonal} of the diagonal`);
+    assert.ok(pictureDiff.mean_grey_difference < 0.5 && pictureDiff.pixels_off_by_more_than_16 < 0.001 * pictureDiff.pixels,
+      `the mixer draws frame 12 unlike the player: ${JSON.stringify(pictureDiff)}`);
     for (const c of [canvas, mixerCanvas]) assert.ok(c.foreground > 0.01 && c.colours > 50, `the canvas looks blank: ${JSON.stringify(c)}`);
     for (const f of [shot, mixerShot]) assert.ok(statSync(f).size > 5000, `${f}: the screenshot is suspiciously small`);
   } finally {

@@ -253,6 +253,17 @@ requestAnimationFrame(loop);
  * Render now and read the canvas back: how many pixels differ from the background, and how many
  * distinct colours they hold (a blank or broken render has next to none).
  */
+/** Render now and read the canvas back as grey levels, every `step`-th pixel of every `step`-th row. */
+state.canvasGrey = (step = 2) => {
+  renderer.render(scene, camera);
+  const gl = renderer.getContext();
+  const w = gl.drawingBufferWidth, h = gl.drawingBufferHeight;
+  const px = new Uint8Array(4 * w * h);
+  gl.readPixels(0, 0, w, h, gl.RGBA, gl.UNSIGNED_BYTE, px);
+  const out = [];
+  for (let y = 0; y < h; y += step) for (let x = 0; x < w; x += step) { const i = 4 * (y * w + x); out.push((px[i] + px[i + 1] + px[i + 2]) / 3); }
+  return { width: w, height: h, grey: out };
+};
 state.canvasStats = () => {
   renderer.render(scene, camera);
   const gl = renderer.getContext();
