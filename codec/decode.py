@@ -46,7 +46,7 @@ from vhma.io.atomic import atomic_write
 from vhma.io.registry import load_sequence
 from vhma.reconstruct import DEFAULT_LEVEL, LEVELS, PointChunks, Reconstructor, check_level, harmonic_positions
 from vhma.sequence import Sequence
-from vhma.sizes import parse_memory
+from vhma.sizes import default_memory_budget, parse_memory
 
 __all__ = ["open", "VhmaFile", "MAX_FILE_BYTES", "resolve_limits", "LEVELS"]
 
@@ -99,21 +99,6 @@ def resolve_limits(limits: Limits | dict | None) -> Limits:
         return base if limits is None else base.updated(**dict(limits))
     except (TypeError, ValueError) as exc:
         raise InvalidInputError(f"decoder limits: {exc}") from None
-
-
-def default_memory_budget() -> int:
-    """The decoder's memory budget in bytes: ``VHMA_MEMORY`` (``2G``, ``512M``, bytes) or a quarter of
-    the machine's physical memory (4 GiB where that is unknown)."""
-    text = os.environ.get("VHMA_MEMORY", "").strip()
-    if text:
-        try:
-            return parse_memory(text)
-        except InvalidInputError as exc:
-            raise InvalidInputError(f"VHMA_MEMORY: {exc}") from None
-    try:
-        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")) // 4
-    except (AttributeError, ValueError, OSError):
-        return 4 << 30
 
 
 #: the share of the memory budget the basis matrix may take; beyond it, the basis is evaluated and

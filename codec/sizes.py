@@ -1,11 +1,14 @@
 """Memory sizes as people write them (``2G``, ``512M``): the decoder's ``memory=`` and ``VHMA_MEMORY``, the
-CLI's ``--memory``. Standard library only, so the CLI checks it before any numerical import."""
+CLI's ``--memory``; the default budget of the decoder and the encoder. Standard library only, so the CLI
+checks it before any numerical import."""
 
 from __future__ import annotations
 
+import os
+
 from vhma.errors import InvalidInputError
 
-__all__ = ["parse_memory"]
+__all__ = ["parse_memory", "default_memory_budget"]
 
 _UNITS = {"": 1, "k": 1 << 10, "m": 1 << 20, "g": 1 << 30, "t": 1 << 40}
 
@@ -39,3 +42,18 @@ def parse_memory(text: str | int) -> int:
     if value <= 0:
         raise InvalidInputError(f"a memory budget must be positive, got {text!r}")
     return value
+
+
+def default_memory_budget() -> int:
+    """The memory budget of the decoder and the encoder in bytes: ``VHMA_MEMORY`` (``2G``, ``512M``,
+    bytes) or a quarter of the machine's physical memory (4 GiB where that is unknown)."""
+    text = os.environ.get("VHMA_MEMORY", "").strip()
+    if text:
+        try:
+            return parse_memory(text)
+        except InvalidInputError as exc:
+            raise InvalidInputError(f"VHMA_MEMORY: {exc}") from None
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")) // 4
+    except (AttributeError, ValueError, OSError):
+        return 4 << 30

@@ -14,7 +14,7 @@ import json
 import math
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from dataclasses import fields as dataclass_fields
 from os import PathLike
 from pathlib import Path
@@ -25,18 +25,42 @@ from vhma import __version__
 from vhma.basis.harmonic import HarmonicBasis
 from vhma.basis.projection import DEFAULT_REGULARIZATION, Projector
 from vhma.cage.cage import Cage
-from vhma.cage.policy import choose_cage
 from vhma.encoder.options import DEFAULT_EFFORT, MAX_EFFORT, EncodeOptions
 from vhma.encoder.quantize import (
     ErrorFeedback,
     ResidualModelFitter,
-    bcc_quantize,
     fit_low_rank,
     quantize_error_feedback,
 )
-from vhma.encoder.reference import draco_edgebreaker, encode_reference, float32_holds
+from vhma.encoder.reference import draco_edgebreaker
 from vhma.encoder.search import entropy_bytes, estimate_residual_bytes, search_residual_model_modelled
-from vhma.errors import CorruptDataError, InvalidInputError, OutsideCageError, UsageError
+from vhma.encoder.stages import (  # noqa: F401  (names the encoder's callers import from here)
+    BASIS_RELATIVE_TOLERANCE,
+    CAGE_DRACO_BITS,
+    CAGE_FACES_PER_POINT,
+    DEFAULT_FRAMES_PER_GROUP,
+    DEFAULT_MAX_ERROR,
+    MAX_CAGE_FACES,
+    MAX_REFERENCE_BITS,
+    MIN_CAGE_FACES,
+    MIN_REFERENCE_BITS,
+    REFERENCE_STEP_PER_BOUND,
+    EncodeReport,
+    _check_magnitudes,
+    _code_reference,
+    _coefficient_exponents,
+    _inside,
+    _jacobian_error,
+    _lattice_ints,
+    _residual_step,
+    _resolve_cage,
+    _single_precision,
+    check_reference_inside,
+    default_cage_faces,
+    parse_error_bound,
+    reference_bits_for,
+)
+from vhma.errors import CorruptDataError, InvalidInputError, UsageError
 from vhma.format.cage_chunk import pack_cage, pack_cage_draco
 from vhma.format.coefficients import LowRankModel, coefficient_steps, pack_qpar
 from vhma.format.context import MAX_ROWS
@@ -57,7 +81,7 @@ from vhma.format.layout import lay_out
 from vhma.format.limits import MAX_MAGNITUDE, check_work, critical_size
 from vhma.format.reference import Connectivity, encode_connectivity
 from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, ResidualModel
-from vhma.format.residuals import BCC_COVERING_RADIUS, earlier_neighbours
+from vhma.format.residuals import earlier_neighbours
 from vhma.geometry import bounding_box_diagonal
 from vhma.io.atomic import atomic_write
 from vhma.io.registry import load_sequence
@@ -66,22 +90,6 @@ from vhma.sequence import Sequence
 
 __all__ = ["encode", "encode_bytes", "encode_coefficients", "EncodeReport", "parse_error_bound", "DEFAULT_MAX_ERROR"]
 
-#: the default error bound: 0.02 % of the sequence's bounding-box diagonal
-DEFAULT_MAX_ERROR = "0.02%"
-DEFAULT_FRAMES_PER_GROUP = 32
-#: the generated cage's face budget: about one face per ten points, within these limits
-CAGE_FACES_PER_POINT = 0.1
-MIN_CAGE_FACES, MAX_CAGE_FACES = 100, 1000
-
-
-def default_cage_faces(n_points: int) -> int:
-    """Face budget of the generated cage for a shape of ``n_points`` points.
-
-    More functions lower the residual cost and raise the coefficient cost; about one face per ten
-    points balances them on the corpus (``vhma bench rd`` measures it).
-    """
-    floor = min(MIN_CAGE_FACES, max(12, n_points // 2))  # tiny shapes: no more functions than points
-    return int(min(MAX_CAGE_FACES, max(floor, round(CAGE_FACES_PER_POINT * n_points))))
 #: coefficient steps tried, as fractions of the error bound (with residuals); the smallest file wins.
 #: (``vhma bench rd`` reports which one each sequence and bound chooses)
 COEFFICIENT_STEP_RATIOS = (0.25, 0.5)
@@ -93,85 +101,6 @@ COEFFICIENT_STEP_NO_RESIDUALS = 2e-5
 REST_MIN_FRAMES = 32
 #: largest rank of the residual model the encoder tries
 MAX_RESIDUAL_MODEL_RANK = 384
-#: relative disagreement allowed between basis evaluations on different machines and backends
-BASIS_RELATIVE_TOLERANCE = 1e-9
-
-
-@dataclass
-class EncodeReport:
-    """What :func:`encode` wrote and measured."""
-
-    path: str
-    bytes: int
-    chunk_bytes: dict
-    n_frames: int
-    n_points: int
-    bpvf: float
-    ratio_float32: float
-    diagonal: float
-    max_error_bound: float | None
-    max_error: float
-    rms_error: float
-    max_error_percent: float
-    rms_error_percent: float
-    cage_faces: int
-    basis_functions: int
-    condition_number: float
-    jacobian_error: float
-    encode_seconds: float
-    timings: dict = field(default_factory=dict)
-    reference: dict = field(default_factory=dict)
-    #: with ``vertex_order="coder"``, the input index of each stored point (None: input order kept)
-    point_order: np.ndarray | None = None
-    #: the effort level (1 fastest .. 9 most thorough)
-    effort: int = MAX_EFFORT
-
-    def to_dict(self) -> dict:
-        """JSON-ready fields (``point_order`` becomes a flag, ``reordered``)."""
-        out = asdict(self)
-        out["reordered"] = out.pop("point_order") is not None
-        return out
-
-
-#: the default reference quantization step (Draco's, over the largest extent) as a fraction of the bound
-REFERENCE_STEP_PER_BOUND = 1.0
-MIN_REFERENCE_BITS, MAX_REFERENCE_BITS = 10, 16
-
-
-def reference_bits_for(reference: np.ndarray, bound: float) -> int:
-    """Draco bits for the reference when residuals keep every point within ``bound``: the fewest whose
-    step (the largest extent over ``2**bits - 1``) is at most ``REFERENCE_STEP_PER_BOUND * bound``.
-
-    A coarser reference costs residual bits, a finer one reference bits; the constant balances them
-    on the corpus sequences (``vhma bench rd``).
-    """
-    extent = float(np.ptp(np.asarray(reference, dtype=np.float64), axis=0).max(initial=0.0))
-    levels = extent / (REFERENCE_STEP_PER_BOUND * bound) + 1.0
-    bits = math.ceil(math.log2(levels)) if math.isfinite(levels) and levels > 1 else MIN_REFERENCE_BITS
-    return int(min(MAX_REFERENCE_BITS, max(MIN_REFERENCE_BITS, bits)))
-
-
-def parse_error_bound(value, diagonal: float) -> float:
-    """An absolute error bound from a float, or a string ``"0.02%"`` (of the bbox diagonal) or ``"0.001"``."""
-    if isinstance(value, str):
-        text = value.strip()
-        try:
-            if text.endswith("%"):
-                bound = float(text[:-1]) / 100.0 * diagonal
-            else:
-                bound = float(text)
-        except ValueError:
-            raise InvalidInputError(f"invalid error bound {value!r} (use e.g. 0.02% or 0.001)") from None
-    else:
-        bound = float(value)
-    if not math.isfinite(bound) or bound <= 0:
-        raise InvalidInputError(f"the error bound must be positive, got {value!r}")
-    if not 1 / MAX_MAGNITUDE <= bound <= MAX_MAGNITUDE:
-        raise InvalidInputError(f"the error bound {value!r} is outside the format's range "
-                                f"{1 / MAX_MAGNITUDE:g}..{MAX_MAGNITUDE:g}")
-    return bound
-
-
 def _sequence_from(seq) -> Sequence:
     if isinstance(seq, Sequence):
         return seq
@@ -179,79 +108,6 @@ def _sequence_from(seq) -> Sequence:
 
         return load_sequence(seq)
     return Sequence(seq)  # Sequence names the first frame whose shape differs
-
-
-def _check_magnitudes(seq: Sequence) -> None:
-    """Refuse what the format cannot store: coordinates beyond +-1e30, fps outside 1e-30..1e30."""
-    for name, arr in (("reference", seq.reference[None]), ("frames", seq.frames)):
-        big = np.abs(arr).max(axis=2) > MAX_MAGNITUDE
-        if big.any():
-            f, p = (int(v[0]) for v in np.nonzero(big))
-            where = f"point {p}" if name == "reference" else f"frame {f}, point {p}"
-            raise InvalidInputError(f"coordinate beyond +-{MAX_MAGNITUDE:g} in {name} at {where}")
-    if not 1 / MAX_MAGNITUDE <= seq.fps <= MAX_MAGNITUDE:
-        raise InvalidInputError(f"fps {seq.fps} is outside {1 / MAX_MAGNITUDE:g}..{MAX_MAGNITUDE:g}")
-
-
-def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | None,
-                  resolution: int | None = None) -> Cage:
-    if isinstance(cage, Cage):
-        return cage
-    if isinstance(cage, str | PathLike):
-        return Cage.load(cage)
-    if cage is not None:
-        vertices, faces = cage
-        return Cage(vertices, faces)
-    max_faces = int(cage_faces or default_cage_faces(reference.shape[0]))
-    shape = Sequence(reference[None], reference=reference, faces=seq.faces, tets=seq.tets,
-                     polygons=seq.polygons, components=seq.components)
-    if resolution is not None:  # a coarser envelope grid than the generator's default (lower efforts)
-        default = int(np.clip(7.0 * np.sqrt(max_faces), 90, 220))
-        if resolution < default:
-            return choose_cage(shape, max_faces=max_faces, resolution=resolution).cage
-    return choose_cage(shape, max_faces=max_faces).cage
-
-
-def _code_reference(seq: Sequence, method: str, bits: int, order: str = "input"):
-    """``(REFS payload, decoded reference, CONN connectivity, stats, seq, permutation)`` for a shape.
-
-    ``CONN`` carries whatever connectivity the chosen reference coding does not. With ``order="coder"``
-    and a plain triangle mesh, the points may come back in Draco's order: then ``seq`` is the input
-    with its points in that order (its faces Draco's) and ``permutation`` the input index of each
-    file point; otherwise ``seq`` is the input and ``permutation`` None.
-    """
-    if order not in ("input", "coder"):
-        raise InvalidInputError(f"unknown vertex order '{order}' (input or coder)")
-    plain_mesh = (seq.faces is not None and seq.tets is None and seq.polygons is None
-                  and seq.components is None)
-    payload, reference, faces_carried, stats, perm = encode_reference(
-        seq.reference, seq.faces, method=method, bits=bits, order=order if plain_mesh else "input")
-    if perm is not None:
-        inverse = np.empty_like(perm)
-        inverse[perm] = np.arange(perm.size)
-        seq = seq.replace(frames=seq.frames[:, perm], reference=seq.reference[perm], faces=inverse[seq.faces])
-    conn = Connectivity(faces=None if faces_carried else seq.faces, tets=seq.tets, polygons=seq.polygons,
-                        components=seq.components)
-    return payload, reference, conn, stats, seq, perm
-
-
-def _single_precision(cage: Cage) -> Cage:
-    """The cage with its vertices rounded to float32 (stored in half the bytes), when still valid.
-
-    The basis is evaluated at the rounded cage, so the error bound is unaffected; containment is
-    checked afterwards as for any cage.
-    """
-    rounded = cage.vertices.astype(np.float32).astype(np.float64)
-    if np.array_equal(rounded, cage.vertices) or not float32_holds(cage.vertices):
-        return cage  # exact already, or too far from the origin for its size to keep its shape
-    try:
-        return Cage(rounded, cage.faces)
-    except InvalidInputError:
-        return cage
-
-
-#: Draco quantization bits tried for the stored cage, coarsest first
-CAGE_DRACO_BITS = (14, 16)
 
 
 def _draco_cage(cage: Cage, reference: np.ndarray, backend: str | None):
@@ -276,45 +132,6 @@ def _draco_cage(cage: Cage, reference: np.ndarray, backend: str | None):
         if _inside(Phi, stored.n_vertices).all():
             return stored, basis, pack_cage_draco(stored.n_vertices, stored.n_faces, data), Phi
     return None
-
-
-def _inside(values: np.ndarray, n_vertices: int) -> np.ndarray:
-    """:meth:`HarmonicBasis.inside` from the basis values: the vertex functions sum above 0.5."""
-    return values[:, :n_vertices].sum(axis=1) > 0.5
-
-
-def check_reference_inside(basis: HarmonicBasis, points: np.ndarray, what: str = "points",
-                 values: np.ndarray | None = None) -> None:
-    """Raise :class:`OutsideCageError` naming how many and which points are not strictly inside.
-
-    ``values`` (the basis at ``points``, where already evaluated) spares a second evaluation.
-    """
-    inside = basis.inside(points) if values is None else _inside(values, basis.cage.n_vertices)
-    if not inside.all():
-        bad = np.flatnonzero(~inside)
-        first = ", ".join(f"{int(i)} at {np.array2string(points[i], precision=4)}" for i in bad[:3])
-        raise OutsideCageError(
-            f"{bad.size} of {points.shape[0]} {what} lie outside the cage (first: {first}); "
-            "use a larger cage or let vhma generate one (--cage-faces N)"
-        )
-
-
-def _coefficient_exponents(Phi: np.ndarray) -> np.ndarray:
-    """Per-function step exponents: step_j = base * 2**-e_j with 2**e_j ~ max_i |Phi_ij|."""
-    peak = np.abs(Phi).max(axis=0)
-    peak[peak == 0] = 1.0
-    return np.clip(np.round(np.log2(peak)), -100, 100).astype(np.int64)
-
-
-def _jacobian_error(basis: HarmonicBasis, reference: np.ndarray, W: np.ndarray, W_hat: np.ndarray) -> float:
-    """Relative RMS Jacobian error caused by coefficient quantization, at up to 256 reference points."""
-    idx = np.linspace(0, reference.shape[0] - 1, min(256, reference.shape[0])).astype(int)
-    G = basis.gradients(reference[idx])  # (n, a, 3)
-    frames = np.linspace(0, W.shape[0] - 1, min(8, W.shape[0])).astype(int)
-    J = np.einsum("naj,fak->fnkj", G, W[frames])
-    dJ = np.einsum("naj,fak->fnkj", G, W_hat[frames] - W[frames])
-    denom = float(np.sqrt((J**2).sum()))
-    return float(np.sqrt((dJ**2).sum()) / denom) if denom > 0 else 0.0
 
 
 #: whether the encoder's own per-frame progress bar may show (off in batch workers, whose parent
@@ -416,7 +233,6 @@ def encode(
         JSON-serialisable provenance stored in an ancillary ``prov`` chunk.
     backend : str, optional
         Basis backend (``numpy``, ``opencl``, ``auto``).
-
     Returns
     -------
     EncodeReport
@@ -741,11 +557,6 @@ def _precision_margin(Phi, W_hat, frames, n_vertices, diagonal) -> float:
             + 64 * np.finfo(float).eps * float(np.abs(centre).max()))
 
 
-def _lattice_ints(R: np.ndarray, step: float, bcc: bool) -> np.ndarray:
-    """Integer coordinates of the nearest lattice points (body-centred cubic or cube) to R (..., 3)."""
-    return bcc_quantize(R, step) if bcc else np.round(R / step).astype(np.int64)
-
-
 def _residual_block(r: np.ndarray, level: int, estimate: bool = False) -> tuple[int, bytes]:
     """``(residual mode, integer block)`` of a group's lattice integers: absolute or temporal delta,
     the smaller (with ``estimate``, the one of smaller order-0 entropy, coded alone)."""
@@ -759,11 +570,6 @@ def _residual_block(r: np.ndarray, level: int, estimate: bool = False) -> tuple[
         return RESIDUALS_ABSOLUTE, absolute
     delta = encode_ints(np.diff(r, axis=0, prepend=0), level)
     return (RESIDUALS_DELTA, delta) if len(delta) < len(absolute) else (RESIDUALS_ABSOLUTE, absolute)
-
-
-def _residual_step(bound: float, margin: float, bcc: bool) -> float:
-    # body-centred cubic lattice: covering radius sqrt(5)/4 of its cell; cube lattice: sqrt(3)/2
-    return (bound - margin) / (BCC_COVERING_RADIUS if bcc else math.sqrt(3.0) / 2.0)
 
 
 def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level: int, show_progress: bool,

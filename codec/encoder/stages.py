@@ -1,0 +1,257 @@
+"""The stages both encoders share: the error bound, the reference and the cage, the report.
+
+:mod:`vhma.encoder.pipeline` (the whole sequence in memory) and :mod:`vhma.encoder.bounded` (frames
+read group by group, the basis applied in point chunks, under a memory budget) code the reference,
+resolve the cage, turn a bound into a residual lattice step and report what they wrote the same way;
+those parts live here so that neither encoder imports the other.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from os import PathLike
+
+import numpy as np
+
+from vhma.basis.harmonic import HarmonicBasis
+from vhma.cage.cage import Cage
+from vhma.cage.policy import choose_cage
+from vhma.encoder.options import MAX_EFFORT
+from vhma.encoder.quantize import bcc_quantize
+from vhma.encoder.reference import encode_reference, float32_holds
+from vhma.errors import InvalidInputError, OutsideCageError
+from vhma.format.limits import MAX_MAGNITUDE
+from vhma.format.reference import Connectivity
+from vhma.format.residuals import BCC_COVERING_RADIUS
+from vhma.sequence import Sequence
+
+__all__ = ["DEFAULT_MAX_ERROR", "DEFAULT_FRAMES_PER_GROUP", "EncodeReport", "default_cage_faces",
+           "reference_bits_for", "parse_error_bound", "check_reference_inside", "BASIS_RELATIVE_TOLERANCE",
+           "CAGE_DRACO_BITS"]
+
+#: the default error bound: 0.02 % of the sequence's bounding-box diagonal
+DEFAULT_MAX_ERROR = "0.02%"
+DEFAULT_FRAMES_PER_GROUP = 32
+#: the generated cage's face budget: about one face per ten points, within these limits
+CAGE_FACES_PER_POINT = 0.1
+MIN_CAGE_FACES, MAX_CAGE_FACES = 100, 1000
+
+
+def default_cage_faces(n_points: int) -> int:
+    """Face budget of the generated cage for a shape of ``n_points`` points.
+
+    More functions lower the residual cost and raise the coefficient cost; about one face per ten
+    points balances them on the corpus (``vhma bench rd`` measures it).
+    """
+    floor = min(MIN_CAGE_FACES, max(12, n_points // 2))  # tiny shapes: no more functions than points
+    return int(min(MAX_CAGE_FACES, max(floor, round(CAGE_FACES_PER_POINT * n_points))))
+
+
+#: relative disagreement allowed between basis evaluations on different machines and backends
+BASIS_RELATIVE_TOLERANCE = 1e-9
+
+
+@dataclass
+class EncodeReport:
+    """What :func:`encode` wrote and measured."""
+
+    path: str
+    bytes: int
+    chunk_bytes: dict
+    n_frames: int
+    n_points: int
+    bpvf: float
+    ratio_float32: float
+    diagonal: float
+    max_error_bound: float | None
+    max_error: float
+    rms_error: float
+    max_error_percent: float
+    rms_error_percent: float
+    cage_faces: int
+    basis_functions: int
+    condition_number: float
+    jacobian_error: float
+    encode_seconds: float
+    timings: dict = field(default_factory=dict)
+    reference: dict = field(default_factory=dict)
+    #: with ``vertex_order="coder"``, the input index of each stored point (None: input order kept)
+    point_order: np.ndarray | None = None
+    #: the effort level (1 fastest .. 9 most thorough)
+    effort: int = MAX_EFFORT
+
+    def to_dict(self) -> dict:
+        """JSON-ready fields (``point_order`` becomes a flag, ``reordered``)."""
+        out = asdict(self)
+        out["reordered"] = out.pop("point_order") is not None
+        return out
+
+
+#: the default reference quantization step (Draco's, over the largest extent) as a fraction of the bound
+REFERENCE_STEP_PER_BOUND = 1.0
+MIN_REFERENCE_BITS, MAX_REFERENCE_BITS = 10, 16
+
+
+def reference_bits_for(reference: np.ndarray, bound: float) -> int:
+    """Draco bits for the reference when residuals keep every point within ``bound``: the fewest whose
+    step (the largest extent over ``2**bits - 1``) is at most ``REFERENCE_STEP_PER_BOUND * bound``.
+
+    A coarser reference costs residual bits, a finer one reference bits; the constant balances them
+    on the corpus sequences (``vhma bench rd``).
+    """
+    extent = float(np.ptp(np.asarray(reference, dtype=np.float64), axis=0).max(initial=0.0))
+    levels = extent / (REFERENCE_STEP_PER_BOUND * bound) + 1.0
+    bits = math.ceil(math.log2(levels)) if math.isfinite(levels) and levels > 1 else MIN_REFERENCE_BITS
+    return int(min(MAX_REFERENCE_BITS, max(MIN_REFERENCE_BITS, bits)))
+
+
+def parse_error_bound(value, diagonal: float) -> float:
+    """An absolute error bound from a float, or a string ``"0.02%"`` (of the bbox diagonal) or ``"0.001"``."""
+    if isinstance(value, str):
+        text = value.strip()
+        try:
+            if text.endswith("%"):
+                bound = float(text[:-1]) / 100.0 * diagonal
+            else:
+                bound = float(text)
+        except ValueError:
+            raise InvalidInputError(f"invalid error bound {value!r} (use e.g. 0.02% or 0.001)") from None
+    else:
+        bound = float(value)
+    if not math.isfinite(bound) or bound <= 0:
+        raise InvalidInputError(f"the error bound must be positive, got {value!r}")
+    if not 1 / MAX_MAGNITUDE <= bound <= MAX_MAGNITUDE:
+        raise InvalidInputError(f"the error bound {value!r} is outside the format's range "
+                                f"{1 / MAX_MAGNITUDE:g}..{MAX_MAGNITUDE:g}")
+    return bound
+
+
+def _check_magnitudes(seq: Sequence) -> None:
+    """Refuse what the format cannot store: coordinates beyond +-1e30, fps outside 1e-30..1e30."""
+    for name, arr in (("reference", seq.reference[None]), ("frames", seq.frames)):
+        big = np.abs(arr).max(axis=2) > MAX_MAGNITUDE
+        if big.any():
+            f, p = (int(v[0]) for v in np.nonzero(big))
+            where = f"point {p}" if name == "reference" else f"frame {f}, point {p}"
+            raise InvalidInputError(f"coordinate beyond +-{MAX_MAGNITUDE:g} in {name} at {where}")
+    if not 1 / MAX_MAGNITUDE <= seq.fps <= MAX_MAGNITUDE:
+        raise InvalidInputError(f"fps {seq.fps} is outside {1 / MAX_MAGNITUDE:g}..{MAX_MAGNITUDE:g}")
+
+
+def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | None,
+                  resolution: int | None = None) -> Cage:
+    if isinstance(cage, Cage):
+        return cage
+    if isinstance(cage, str | PathLike):
+        return Cage.load(cage)
+    if cage is not None:
+        vertices, faces = cage
+        return Cage(vertices, faces)
+    max_faces = int(cage_faces or default_cage_faces(reference.shape[0]))
+    shape = Sequence(reference[None], reference=reference, faces=seq.faces, tets=seq.tets,
+                     polygons=seq.polygons, components=seq.components)
+    if resolution is not None:  # a coarser envelope grid than the generator's default (lower efforts)
+        default = int(np.clip(7.0 * np.sqrt(max_faces), 90, 220))
+        if resolution < default:
+            return choose_cage(shape, max_faces=max_faces, resolution=resolution).cage
+    return choose_cage(shape, max_faces=max_faces).cage
+
+
+def _code_reference(seq: Sequence, method: str, bits: int, order: str = "input"):
+    """``(REFS payload, decoded reference, CONN connectivity, stats, seq, permutation)`` for a shape.
+
+    ``CONN`` carries whatever connectivity the chosen reference coding does not. With ``order="coder"``
+    and a plain triangle mesh, the points may come back in Draco's order: then ``seq`` is the input
+    with its points in that order (its faces Draco's) and ``permutation`` the input index of each
+    file point; otherwise ``seq`` is the input and ``permutation`` None.
+    """
+    if order not in ("input", "coder"):
+        raise InvalidInputError(f"unknown vertex order '{order}' (input or coder)")
+    plain_mesh = (seq.faces is not None and seq.tets is None and seq.polygons is None
+                  and seq.components is None)
+    payload, reference, faces_carried, stats, perm = encode_reference(
+        seq.reference, seq.faces, method=method, bits=bits, order=order if plain_mesh else "input")
+    if perm is not None:
+        inverse = np.empty_like(perm)
+        inverse[perm] = np.arange(perm.size)
+        seq = seq.replace(frames=seq.frames[:, perm], reference=seq.reference[perm], faces=inverse[seq.faces])
+    conn = Connectivity(faces=None if faces_carried else seq.faces, tets=seq.tets, polygons=seq.polygons,
+                        components=seq.components)
+    return payload, reference, conn, stats, seq, perm
+
+
+def _single_precision(cage: Cage) -> Cage:
+    """The cage with its vertices rounded to float32 (stored in half the bytes), when still valid.
+
+    The basis is evaluated at the rounded cage, so the error bound is unaffected; containment is
+    checked afterwards as for any cage.
+    """
+    rounded = cage.vertices.astype(np.float32).astype(np.float64)
+    if np.array_equal(rounded, cage.vertices) or not float32_holds(cage.vertices):
+        return cage  # exact already, or too far from the origin for its size to keep its shape
+    try:
+        return Cage(rounded, cage.faces)
+    except InvalidInputError:
+        return cage
+
+
+#: Draco quantization bits tried for the stored cage, coarsest first
+CAGE_DRACO_BITS = (14, 16)
+
+
+def _inside(values: np.ndarray, n_vertices: int) -> np.ndarray:
+    """:meth:`HarmonicBasis.inside` from the basis values: the vertex functions sum above 0.5."""
+    return values[:, :n_vertices].sum(axis=1) > 0.5
+
+
+def check_reference_inside(basis: HarmonicBasis, points: np.ndarray, what: str = "points",
+                 values: np.ndarray | None = None) -> None:
+    """Raise :class:`OutsideCageError` naming how many and which points are not strictly inside.
+
+    ``values`` (the basis at ``points``, where already evaluated) spares a second evaluation.
+    """
+    inside = basis.inside(points) if values is None else _inside(values, basis.cage.n_vertices)
+    if not inside.all():
+        bad = np.flatnonzero(~inside)
+        first = ", ".join(f"{int(i)} at {np.array2string(points[i], precision=4)}" for i in bad[:3])
+        raise OutsideCageError(
+            f"{bad.size} of {points.shape[0]} {what} lie outside the cage (first: {first}); "
+            "use a larger cage or let vhma generate one (--cage-faces N)"
+        )
+
+
+def _coefficient_exponents(Phi: np.ndarray) -> np.ndarray:
+    """Per-function step exponents: step_j = base * 2**-e_j with 2**e_j ~ max_i |Phi_ij|."""
+    return exponents_of_peaks(np.abs(Phi).max(axis=0))
+
+
+def exponents_of_peaks(peak: np.ndarray) -> np.ndarray:
+    """The step exponents of :func:`_coefficient_exponents` from each function's peak ``max_i |Phi_ij|``
+    (accumulated chunk by chunk where the matrix is never held whole)."""
+    peak = np.array(peak, dtype=np.float64)
+    peak[peak == 0] = 1.0
+    return np.clip(np.round(np.log2(peak)), -100, 100).astype(np.int64)
+
+
+def _jacobian_error(basis: HarmonicBasis, reference: np.ndarray, W: np.ndarray, W_hat: np.ndarray) -> float:
+    """Relative RMS Jacobian error caused by coefficient quantization, at up to 256 reference points."""
+    idx = np.linspace(0, reference.shape[0] - 1, min(256, reference.shape[0])).astype(int)
+    G = basis.gradients(reference[idx])  # (n, a, 3)
+    frames = np.linspace(0, W.shape[0] - 1, min(8, W.shape[0])).astype(int)
+    J = np.einsum("naj,fak->fnkj", G, W[frames])
+    dJ = np.einsum("naj,fak->fnkj", G, W_hat[frames] - W[frames])
+    denom = float(np.sqrt((J**2).sum()))
+    return float(np.sqrt((dJ**2).sum()) / denom) if denom > 0 else 0.0
+
+
+def _lattice_ints(R: np.ndarray, step: float, bcc: bool) -> np.ndarray:
+    """Integer coordinates of the nearest lattice points (body-centred cubic or cube) to R (..., 3)."""
+    return bcc_quantize(R, step) if bcc else np.round(R / step).astype(np.int64)
+
+
+def _residual_step(bound: float, margin: float, bcc: bool) -> float:
+    # body-centred cubic lattice: covering radius sqrt(5)/4 of its cell; cube lattice: sqrt(3)/2
+    return (bound - margin) / (BCC_COVERING_RADIUS if bcc else math.sqrt(3.0) / 2.0)
+
+
