@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 from vhma.errors import InvalidInputError
 from vhma.format.limits import MAX_FRAMES_PER_GROUP
+from vhma.sizes import parse_memory
 
 __all__ = ["EncodeOptions", "EffortPolicy", "effort_policy", "DEFAULT_EFFORT", "MAX_EFFORT", "MIN_EFFORT"]
 
@@ -95,8 +96,13 @@ class EncodeOptions:
     level: int = 19
     effort: int = DEFAULT_EFFORT
     backend: str | None = None
+    #: memory budget in bytes or as ``"4G"`` (None: :func:`vhma.sizes.default_memory_budget`); a
+    #: sequence whose in-memory encoding would need more is encoded by :mod:`vhma.encoder.bounded`
+    memory: int | str | None = None
 
     def __post_init__(self) -> None:
+        if self.memory is not None:
+            parse_memory(self.memory)  # refuses what is not a positive size
         if isinstance(self.effort, bool) or not isinstance(self.effort, int) or not (
                 MIN_EFFORT <= self.effort <= MAX_EFFORT):
             raise InvalidInputError(f"effort must be an integer in {MIN_EFFORT}..{MAX_EFFORT}, got {self.effort!r}")

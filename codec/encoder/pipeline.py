@@ -25,6 +25,7 @@ from vhma import __version__
 from vhma.basis.harmonic import HarmonicBasis
 from vhma.basis.projection import DEFAULT_REGULARIZATION, Projector
 from vhma.cage.cage import Cage
+from vhma.encoder.bounded import bounded_source, encode_bounded
 from vhma.encoder.options import DEFAULT_EFFORT, MAX_EFFORT, EncodeOptions
 from vhma.encoder.quantize import (
     ErrorFeedback,
@@ -169,13 +170,16 @@ def encode(
     effort: int = DEFAULT_EFFORT,
     provenance: dict | None = None,
     backend: str | None = None,
+    memory: int | str | None = None,
 ) -> EncodeReport:
     """Encode an animation to a ``.vhma`` file with every decoded point within ``max_error``.
 
     Parameters
     ----------
-    seq : Sequence, path or array (F, m, 3)
-        The animation; its ``reference`` is the rest pose the basis is evaluated at.
+    seq : Sequence, path, array (F, m, 3) or FrameSource
+        The animation; its ``reference`` is the rest pose the basis is evaluated at. A path or a
+        :class:`vhma.io.frame_source.FrameSource` lets a large input be read group by group (see
+        ``memory``).
     path : str or path-like
         Output file, written atomically.
     max_error : float or str
@@ -233,6 +237,14 @@ def encode(
         JSON-serialisable provenance stored in an ancillary ``prov`` chunk.
     backend : str, optional
         Basis backend (``numpy``, ``opencl``, ``auto``).
+    memory : int or str, optional
+        Memory budget (bytes, or ``"4G"``); default :func:`vhma.sizes.default_memory_budget`. Where
+        this encoder would need more for the whole sequence and basis matrix, the input is encoded by
+        :mod:`vhma.encoder.bounded` instead: frames read group by group (``.npz``, PC2 and MDD in
+        place), the basis applied in point chunks, fewer frames per group where a group would not
+        fit, and a smaller search (direct coefficients at the first step of the effort level, no
+        residual model). Its files meet the same bound and decode as any other.
+
     Returns
     -------
     EncodeReport
@@ -243,7 +255,7 @@ def encode(
         external_reference=external_reference, reference_bits=reference_bits, reference_coding=reference_coding,
         coefficient_step=coefficient_step, regularization=regularization, coefficient_model=coefficient_model,
         residual_lattice=residual_lattice, residual_model=residual_model, vertex_order=vertex_order,
-        cage_coding=cage_coding, level=level, effort=effort, backend=backend)
+        cage_coding=cage_coding, level=level, effort=effort, backend=backend, memory=memory)
     with _blas_threads(options):
         return _encode(seq, path, cage, options, provenance, t_start)[0]
 
@@ -329,6 +341,9 @@ def _blas_threads(options: EncodeOptions):
 
 def _encode(seq, path, cage, options: EncodeOptions, provenance, t_start: float) -> tuple[EncodeReport, bytes]:
     """The report and bytes of the smallest coding; written atomically to ``path`` unless it is None."""
+    source, seq = bounded_source(seq, cage, options)  # beyond the memory budget: the bounded encoder
+    if source is not None:
+        return encode_bounded(source, path, cage, options, provenance, t_start)
     timings: dict = {}
     t = time.perf_counter()
     seq = _sequence_from(seq)

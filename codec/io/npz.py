@@ -87,6 +87,12 @@ def read_npz(path: Path, reference=None, fps: float | None = None, **_options) -
     if "frames" not in arrays:
         raise InvalidInputError(f"{path.name} has no 'frames' array")
     _check_values(arrays, path)
+    return _sequence_of(arrays, arrays["frames"], path, reference, fps)
+
+
+def _sequence_of(arrays: dict, frames: np.ndarray, path: Path, reference, fps: float | None) -> Sequence:
+    """The :class:`Sequence` of an archive's checked ``arrays`` with ``frames`` (all of them, or a
+    stand-in for a reader that streams them)."""
     polygons = None
     if "polygon_indices" in arrays and "polygon_offsets" in arrays:
         polygons = (arrays["polygon_indices"], arrays["polygon_offsets"])
@@ -103,7 +109,7 @@ def read_npz(path: Path, reference=None, fps: float | None = None, **_options) -
             raise InvalidInputError(f"{path.name}: 'metadata' is not a JSON object")
     return Sequence(
         metadata=metadata,
-        frames=arrays["frames"],
+        frames=frames,
         reference=ref,
         faces=arrays.get("faces"),
         tets=arrays.get("tets"),
