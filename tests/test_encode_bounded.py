@@ -3,6 +3,8 @@ inputs; its files must decode with every point of every frame within the bound."
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -125,3 +127,18 @@ def test_plan_lowers_frames_per_group_and_chunks_within_the_budget():
     tight = BoundedPlan(4 << 30, 10**6, 64, 1500, 1500, 32, held=300 << 20)
     assert not tight.hold_basis  # 12 GB of basis rows: never held whole
     assert in_memory_bytes(10**6, 64, 74) > 4 << 30 > in_memory_bytes(1000, 16, 74)
+
+
+def test_cli_memory_budget_streams_the_input(tube, tmp_path, capsys):
+    from vhma.cli.main import main
+
+    src = _stored_npz(tube, tmp_path / "tube.npz")
+    box_cage(*CAGE_BOX).save(tmp_path / "cage.obj")
+    out = tmp_path / "cli.vhma"
+    assert main(["encode", str(src), "-o", str(out), "--cage", str(tmp_path / "cage.obj"), "--memory", "1M",
+                 "--effort", "1", "--max-error", "0.05%", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["max_error"] <= report["max_error_bound"]
+    f = _check(out, tube)
+    assert f.meta["memory_bounded"]["budget"] == 1 << 20
+    assert f.meta["metadata"] == {}  # nothing but the archive's own metadata (none here)

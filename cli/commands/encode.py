@@ -6,7 +6,15 @@ input is read and checked (exit 3) before the encoder starts.
 
 from __future__ import annotations
 
-from vhma.cli.checks import add_overwrite_flags, check_output, int_in, max_error_type, positive_float, positive_int
+from vhma.cli.checks import (
+    add_overwrite_flags,
+    check_output,
+    int_in,
+    max_error_type,
+    memory_size,
+    positive_float,
+    positive_int,
+)
 from vhma.cli.output import print_json, say, size_words, warn
 from vhma.encoder.options import DEFAULT_EFFORT, MAX_EFFORT, MIN_EFFORT
 from vhma.errors import UsageError
@@ -59,6 +67,11 @@ def register(sub) -> None:
                         "last key included; other formats: overrides the stored rate)")
     p.add_argument("--no-meta", action="store_true",
                    help="store no names of the source (file, clips, parts) in the file's metadata")
+    p.add_argument("--memory", type=memory_size, default=None, metavar="SIZE",
+                   help="memory budget (4G, 512M; default VHMA_MEMORY or a quarter of the machine's): an input "
+                        "whose in-memory encoding would need more is read group by group (.npz, .pc2, .mdd in "
+                        "place) with the basis applied in point chunks, a smaller search and, where needed, "
+                        "fewer frames per group")
     p.add_argument("-l", "--level", type=int_in(1, 22), default=19,
                    help="zstd level (1-22, default 19)")
     add_overwrite_flags(p)
@@ -105,7 +118,23 @@ def _encode_options(args) -> dict:
         residuals=not args.no_residuals, frames_per_group=args.group or DEFAULT_FRAMES_PER_GROUP,
         external_reference=args.external_reference, reference_bits=args.reference_bits,
         vertex_order="coder" if args.reorder else "input", cage_coding="exact" if args.exact_cage else "auto",
-        level=args.level, effort=args.effort)
+        level=args.level, effort=args.effort, memory=args.memory)
+
+
+def _streamed(args, load_options: dict, is_gltf: bool):
+    """The input as a :class:`vhma.io.frame_source.FrameSource` where the encoder would exceed its
+    memory budget reading it whole and a streaming reader applies; else None (read it whole)."""
+    if is_gltf or args.format is not None or set(load_options) - {"fps"}:
+        return None
+    from vhma.encoder.bounded import over_budget
+    from vhma.encoder.options import EncodeOptions
+    from vhma.io.frame_source import open_frames
+
+    options = _encode_options(args)
+    cage = options.pop("cage")
+    if not over_budget(args.input, cage, EncodeOptions(**options)):
+        return None
+    return open_frames(args.input, **load_options)
 
 
 def _is_batch(args) -> bool:
@@ -159,6 +188,16 @@ def run(args) -> int:
             continue
         if is_gltf and args.animation is not None:
             options["animation"] = k if clips is not None else args.animation
+        source = _streamed(args, options, is_gltf)
+        if source is not None:  # beyond the memory budget: read group by group by the encoder
+            source.template = portable_metadata(source.template, args.no_meta)
+            report = encode(source, out, **_encode_options(args))
+            if args.max_error is not None and not args.no_residuals:
+                note = coarse_bound_warning(args.max_error, report.diagonal)
+                if note:
+                    warn(args, note)
+            reports.append((source.template, report))
+            continue
         seq = load_sequence(args.input, format=args.format, **options)
         seq = portable_metadata(seq, args.no_meta)
         if args.max_error is not None and not args.no_residuals:
