@@ -45,14 +45,14 @@ from vhma.cage.boxes import box_cage
 from vhma.encoder.pipeline import DEFAULT_MAX_ERROR
 from vhma.errors import UsageError
 from vhma.io.corpus import corpus_dir, load_corpus_sequence
-from vhma.io.registry import load_sequence, save_frames, save_sequence
-from vhma.synthetic import bending_tube
+from vhma.io.registry import save_frames, save_sequence
+from vhma.synthetic import bending_tube, bending_tube_frames
 
 #: points of the m sweep (about; tubes have rings x segments + 2 points) at :data:`FRAMES_AT` frames
-SWEEP_POINTS = (1000, 3000, 10000, 30000, 100000)
+SWEEP_POINTS = (1000, 3000, 10000, 30000, 100000, 300000, 1000000)
 #: frames of the F sweep at :data:`POINTS_AT` points
-SWEEP_FRAMES = (16, 64, 256, 1024)
-FRAMES_AT, POINTS_AT = 32, 2000
+SWEEP_FRAMES = (16, 64, 256, 1024, 10000)
+FRAMES_AT, POINTS_AT = 64, 2000
 QUICK_POINTS, QUICK_FRAMES, QUICK_FRAMES_AT, QUICK_POINTS_AT = (150, 600), (6, 24), 6, 150
 #: corpus sequences of the batch part (first :data:`BATCH_FRAMES` frames of each)
 BATCH_SEQUENCES = ("lion-poses", "cat-poses", "horse-poses", "chicken-crossing", "cow-elastic-pcow",
@@ -66,10 +66,41 @@ def _log(message: str) -> None:
     print(f"vhma bench scale: {message}", file=sys.stderr, flush=True)
 
 
-def _tube(n_points: int, n_frames: int):
+def _tube_size(n_points: int) -> tuple[int, int]:
+    """``(rings, segments)`` of the tube of about ``n_points`` points."""
     segments = max(8, int(round(math.sqrt(n_points / 2))))
-    rings = max(4, int(round(n_points / segments)))
+    return max(4, int(round(n_points / segments))), segments
+
+
+def _tube(n_points: int, n_frames: int):
+    rings, segments = _tube_size(n_points)
     return bending_tube(n_frames=n_frames, rings=rings, segments=segments)
+
+
+def write_tube(n_points: int, n_frames: int, npz: Path, raw: Path) -> tuple[int, int]:
+    """Write the tube of :func:`_tube` frame by frame (never held whole) as an ``.npz`` whose frames
+    are stored uncompressed (``np.savez``'s layout) and as a raw ``(F, m, 3)`` float64 ``.npy``;
+    ``(points, frames)``."""
+    import zipfile
+
+    from numpy.lib import format as npy
+
+    rings, segments = _tube_size(n_points)
+    V, faces, frames = bending_tube_frames(n_frames, rings, segments)
+    header = {"descr": npy.dtype_to_descr(np.dtype("<f8")), "fortran_order": False,
+              "shape": (int(n_frames), int(V.shape[0]), 3)}
+    with zipfile.ZipFile(npz, "w", compression=zipfile.ZIP_STORED) as archive, open(raw, "wb") as out:
+        npy.write_array_header_2_0(out, header)
+        with archive.open("frames.npy", "w", force_zip64=True) as member:
+            npy.write_array_header_2_0(member, header)
+            for frame in frames:
+                data = np.ascontiguousarray(frame, dtype="<f8").tobytes()
+                member.write(data)
+                out.write(data)
+        for name, value in (("reference", V), ("faces", faces), ("fps", np.float64(24.0))):
+            with archive.open(f"{name}.npy", "w", force_zip64=True) as member:
+                npy.write_array(member, np.asanyarray(value), allow_pickle=False)
+    return int(V.shape[0]), int(n_frames)
 
 
 def _rss_now() -> int:
@@ -102,17 +133,21 @@ def _npy_blocks(path: Path, n_points: int, sizes):
 def _child_encode(spec: dict) -> dict:
     baseline = _rss_now()
     t0, c0 = time.perf_counter(), time.process_time()
-    seq = load_sequence(spec["input"])
-    report = vhma.encode(seq, spec["output"], max_error=spec["bound"], cage=box_cage(*CAGE_BOX),
-                         effort=spec["effort"], frames_per_group=spec["group"])
-    return {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0, "baseline": baseline,
-            "bytes": report.bytes, "bpvf": report.bpvf, "max_error": report.max_error}
+    # the path itself: the encoder reads it whole, or group by group beyond its memory budget
+    report = vhma.encode(spec["input"], spec["output"], max_error=spec["bound"], cage=box_cage(*CAGE_BOX),
+                         effort=spec["effort"], frames_per_group=spec["group"], memory=spec.get("memory"))
+    out = {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0, "baseline": baseline,
+           "bytes": report.bytes, "bpvf": report.bpvf, "max_error": report.max_error, "timings": report.timings}
+    written = vhma.open(spec["output"], deep=False, cache=False)  # (after the work: what the file says)
+    out["memory_bounded"] = written.meta.get("memory_bounded") is not None
+    out["frames_per_group"] = written.header.frames_per_group
+    return out
 
 
 def _child_decode(spec: dict) -> dict:
     baseline = _rss_now()
     t0, c0 = time.perf_counter(), time.process_time()
-    f = vhma.open(spec["input"], cache=False)
+    f = vhma.open(spec["input"], cache=False, memory=spec.get("memory"))
     sizes = [min(f.header.frames_per_group, f.n_frames - g) for g in range(0, f.n_frames, f.header.frames_per_group)]
     sources = _npy_blocks(Path(spec["source"]), f.n_points, sizes)
     worst = [0.0]
@@ -186,19 +221,18 @@ def run_child(spec: dict, timeout: float | None = None) -> dict:
 # ---- the sweeps -----------------------------------------------------------------------------------
 
 
-def measure(m: int, F: int, work: Path, bound: str, effort: int, group: int) -> dict:
-    """Encode and decode one tube of about ``m`` points and ``F`` frames, each in its own child."""
-    seq = _tube(m, F)
+def measure(m: int, F: int, work: Path, bound: str, effort: int, group: int, memory: str | None = None) -> dict:
+    """Encode and decode one tube of about ``m`` points and ``F`` frames, each in its own child
+    (``memory``: the budget both are given; None: their default)."""
     npz, raw = work / f"in-{m}-{F}.npz", work / f"in-{m}-{F}.npy"
-    np.savez(npz, frames=seq.frames, reference=seq.reference, faces=seq.faces, fps=np.float64(seq.fps))
-    np.save(raw, seq.frames)
-    row = {"points": seq.n_points, "frames": seq.n_frames}
-    del seq
+    points, frames = write_tube(m, F, npz, raw)
+    row = {"points": points, "frames": frames}
     vh, pc2 = work / "out.vhma", work / "out.pc2"
     row["encode"] = run_child({"kind": "encode", "input": str(npz), "output": str(vh), "bound": bound,
-                               "effort": effort, "group": group})
+                               "effort": effort, "group": group, "memory": memory})
     if "error" not in row["encode"]:
-        row["decode"] = run_child({"kind": "decode", "input": str(vh), "source": str(raw), "output": str(pc2)})
+        row["decode"] = run_child({"kind": "decode", "input": str(vh), "source": str(raw), "output": str(pc2),
+                                   "memory": memory})
     for p in (npz, raw, vh, pc2):
         p.unlink(missing_ok=True)
     return row
@@ -227,19 +261,19 @@ def slopes(rows: list[dict], key: str) -> dict:
 
 
 def sweep(points, frames, frames_at: int, points_at: int, work: Path, bound: str, effort: int,
-          group: int) -> dict:
+          group: int, memory: str | None = None) -> dict:
     """The m sweep (at ``frames_at`` frames) and the F sweep (at ``points_at`` points)."""
     done: dict[tuple[int, int], dict] = {}  # a point both sweeps share is measured once
 
     def point(m: int, F: int, name: str) -> dict:
         if (m, F) not in done:
-            done[m, F] = measure(m, F, work, bound, effort, group)
+            done[m, F] = measure(m, F, work, bound, effort, group, memory)
             _log(f"{name} sweep: {_line(done[m, F])}")
         return done[m, F]
 
     rows_m = [point(m, frames_at, "m") for m in points]
     rows_f = [point(points_at, F, "F") for F in frames]
-    return {"bound": bound, "effort": effort, "frames_per_group": group, "cage": "box, 2 divisions",
+    return {"bound": bound, "effort": effort, "frames_per_group": group, "cage": "box, 2 divisions", "memory": memory,
             "points": rows_m, "frames": rows_f, "slopes_points": slopes(rows_m, "points"),
             "slopes_frames": slopes(rows_f, "frames")}
 
@@ -398,18 +432,19 @@ def plot(result: dict, out_dir: Path) -> list[str]:
 def markdown(result: dict) -> str:
     """One table row per sweep point, then the slopes and the batch."""
     lines = ["| m | F | encode s | encode CPU s | encode peak MiB | above baseline | decode s | decode peak MiB "
-             "| above baseline | bound met |", "|" + "---|" * 10]
+             "| above baseline | bound met | encoder | frames per group |", "|" + "---|" * 12]
     for key in ("points", "frames"):
         for r in result["sweep"][key]:
             e, d = r.get("encode", {}), r.get("decode", {})
             if "error" in e or "error" in d or not d:
                 lines.append(f"| {r['points']} | {r['frames']} | failed: {e.get('error') or d.get('error')} |"
-                             + " |" * 7)
+                             + " |" * 9)
                 continue
             lines.append(f"| {r['points']} | {r['frames']} | {e['seconds']:.2f} | {e['cpu_seconds']:.2f} | "
                          f"{_mb(e['peak_rss'])} | {_mb(e['peak_rss_above_baseline'])} | {d['seconds']:.2f} | "
                          f"{_mb(d['peak_rss'])} | {_mb(d['peak_rss_above_baseline'])} | "
-                         f"{'yes' if d['within_bound'] else 'NO'} |")
+                         f"{'yes' if d['within_bound'] else 'NO'} | "
+                         f"{'bounded' if e.get('memory_bounded') else 'in memory'} | {e.get('frames_per_group', '')} |")
     if len(lines) == 2:  # no sweep (--no-sweep)
         lines = []
     lines.append("")
@@ -462,6 +497,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bound", default="0.02%", help="error bound of the sweeps (default 0.02%%, the encoder's)")
     parser.add_argument("--effort", type=int, default=1, help="encoder effort of the sweeps and batch (default 1)")
     parser.add_argument("--group", type=int, default=32, help="frames per group (default 32)")
+    parser.add_argument("--memory", metavar="SIZE", default=None,
+                        help="memory budget of the sweeps' encoder and decoder (e.g. 4G; default theirs)")
     parser.add_argument("--jobs", type=int, default=2, help="processes of the batch part (default 2)")
     parser.add_argument("--no-batch", action="store_true", help="skip the --jobs part")
     parser.add_argument("--no-sweep", action="store_true", help="skip the m and F sweeps")
@@ -489,7 +526,8 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         if not args.no_sweep:
-            result["sweep"] = sweep(points, frames, frames_at, points_at, work, args.bound, args.effort, args.group)
+            result["sweep"] = sweep(points, frames, frames_at, points_at, work, args.bound, args.effort, args.group,
+                                    args.memory)
             (out / "scale.json").write_text(json.dumps(result, indent=1, default=str))
         if not args.no_batch:
             corpus = Path(args.corpus) if args.corpus else corpus_dir()

@@ -6,7 +6,7 @@ import numpy as np
 
 from vhma.sequence import Sequence
 
-__all__ = ["bending_tube", "twisting_blocks"]
+__all__ = ["bending_tube", "bending_tube_frames", "twisting_blocks"]
 
 
 def _tube_mesh(length: float, radius: float, rings: int, segments: int) -> tuple[np.ndarray, np.ndarray]:
@@ -38,28 +38,37 @@ def bending_tube(n_frames: int = 24, rings: int = 40, segments: int = 24, seed: 
     Deterministic for a given ``seed``. The tube spans z in [0, 2] with radius 0.25; every frame stays
     inside :func:`vhma.cage.boxes.box_cage` of the default size.
     """
+    V, F, frames = bending_tube_frames(n_frames, rings, segments, seed)
+    return Sequence(np.asarray(list(frames)), reference=V, faces=F, fps=24.0, metadata={"name": "bending-tube"})
+
+
+def bending_tube_frames(n_frames: int = 24, rings: int = 40, segments: int = 24, seed: int = 0):
+    """``(reference (m, 3), faces, frames)`` of :func:`bending_tube`, the frames an iterator of
+    (m, 3) arrays made one at a time (a long or large tube never held whole)."""
     length, radius = 2.0, 0.25
     V, F = _tube_mesh(length, radius, rings, segments)
     rng = np.random.default_rng(seed)
     phase = rng.uniform(0, 2 * np.pi)
-    frames = []
-    for t in range(n_frames):
-        angle = 0.6 * np.sin(2 * np.pi * t / n_frames + phase)  # total bend angle
-        P = V.copy()
-        s = P[:, 2] / length  # 0..1 along the tube
-        curvature = angle / length
-        if abs(curvature) < 1e-12:
-            bent = P
-        else:
-            rad = 1.0 / curvature
-            th = s * angle
-            x = P[:, 0]
-            bent = P.copy()
-            bent[:, 0] = rad - (rad - x) * np.cos(th)
-            bent[:, 2] = (rad - x) * np.sin(th)
-        bent[:, 1] += 0.03 * np.sin(3 * np.pi * s + t * 0.4)
-        frames.append(bent)
-    return Sequence(np.asarray(frames), reference=V, faces=F, fps=24.0, metadata={"name": "bending-tube"})
+
+    def frames():
+        for t in range(n_frames):
+            angle = 0.6 * np.sin(2 * np.pi * t / n_frames + phase)  # total bend angle
+            P = V.copy()
+            s = P[:, 2] / length  # 0..1 along the tube
+            curvature = angle / length
+            if abs(curvature) < 1e-12:
+                bent = P
+            else:
+                rad = 1.0 / curvature
+                th = s * angle
+                x = P[:, 0]
+                bent = P.copy()
+                bent[:, 0] = rad - (rad - x) * np.cos(th)
+                bent[:, 2] = (rad - x) * np.sin(th)
+            bent[:, 1] += 0.03 * np.sin(3 * np.pi * s + t * 0.4)
+            yield bent
+
+    return V, F, frames()
 
 
 def twisting_blocks(n_frames: int = 12) -> Sequence:
