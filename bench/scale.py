@@ -135,7 +135,8 @@ def _child_encode(spec: dict) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     # the path itself: the encoder reads it whole, or group by group beyond its memory budget
     report = vhma.encode(spec["input"], spec["output"], max_error=spec["bound"], cage=box_cage(*CAGE_BOX),
-                         effort=spec["effort"], frames_per_group=spec["group"], memory=spec.get("memory"))
+                         effort=spec["effort"], frames_per_group=spec["group"], memory=spec.get("memory"),
+                         bounded=spec.get("bounded"))
     out = {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0, "baseline": baseline,
            "bytes": report.bytes, "bpvf": report.bpvf, "max_error": report.max_error, "timings": report.timings}
     written = vhma.open(spec["output"], deep=False, cache=False)  # (after the work: what the file says)
@@ -221,15 +222,18 @@ def run_child(spec: dict, timeout: float | None = None) -> dict:
 # ---- the sweeps -----------------------------------------------------------------------------------
 
 
-def measure(m: int, F: int, work: Path, bound: str, effort: int, group: int, memory: str | None = None) -> dict:
+def measure(m: int, F: int, work: Path, bound: str, effort: int, group: int, memory: str | None = None,
+            bounded: bool | None = None) -> dict:
     """Encode and decode one tube of about ``m`` points and ``F`` frames, each in its own child
-    (``memory``: the budget both are given; None: their default)."""
+    (``memory``: the budget both are given, None: their default; ``bounded``: the encoder's choice
+    of its memory-bounded path, None: by the budget)."""
     npz, raw = work / f"in-{m}-{F}.npz", work / f"in-{m}-{F}.npy"
     points, frames = write_tube(m, F, npz, raw)
     row = {"points": points, "frames": frames}
     vh, pc2 = work / "out.vhma", work / "out.pc2"
     row["encode"] = run_child({"kind": "encode", "input": str(npz), "output": str(vh), "bound": bound,
-                               "effort": effort, "group": group, "memory": memory})
+                               "effort": effort, "group": group, "memory": memory,
+                               "bounded": bounded})
     if "error" not in row["encode"]:
         row["decode"] = run_child({"kind": "decode", "input": str(vh), "source": str(raw), "output": str(pc2),
                                    "memory": memory})
@@ -261,19 +265,20 @@ def slopes(rows: list[dict], key: str) -> dict:
 
 
 def sweep(points, frames, frames_at: int, points_at: int, work: Path, bound: str, effort: int,
-          group: int, memory: str | None = None) -> dict:
+          group: int, memory: str | None = None, bounded: bool | None = None) -> dict:
     """The m sweep (at ``frames_at`` frames) and the F sweep (at ``points_at`` points)."""
     done: dict[tuple[int, int], dict] = {}  # a point both sweeps share is measured once
 
     def point(m: int, F: int, name: str) -> dict:
         if (m, F) not in done:
-            done[m, F] = measure(m, F, work, bound, effort, group, memory)
+            done[m, F] = measure(m, F, work, bound, effort, group, memory, bounded)
             _log(f"{name} sweep: {_line(done[m, F])}")
         return done[m, F]
 
     rows_m = [point(m, frames_at, "m") for m in points]
     rows_f = [point(points_at, F, "F") for F in frames]
     return {"bound": bound, "effort": effort, "frames_per_group": group, "cage": "box, 2 divisions", "memory": memory,
+            "bounded": bounded,
             "points": rows_m, "frames": rows_f, "slopes_points": slopes(rows_m, "points"),
             "slopes_frames": slopes(rows_f, "frames")}
 
@@ -499,6 +504,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--group", type=int, default=32, help="frames per group (default 32)")
     parser.add_argument("--memory", metavar="SIZE", default=None,
                         help="memory budget of the sweeps' encoder and decoder (e.g. 4G; default theirs)")
+    parser.add_argument("--bounded", action="store_true",
+                        help="the encoder's memory-bounded path at every sweep point (default: where the budget "
+                             "requires it)")
     parser.add_argument("--jobs", type=int, default=2, help="processes of the batch part (default 2)")
     parser.add_argument("--no-batch", action="store_true", help="skip the --jobs part")
     parser.add_argument("--no-sweep", action="store_true", help="skip the m and F sweeps")
@@ -527,7 +535,7 @@ def run(args: argparse.Namespace) -> int:
         work = Path(tmp)
         if not args.no_sweep:
             result["sweep"] = sweep(points, frames, frames_at, points_at, work, args.bound, args.effort, args.group,
-                                    args.memory)
+                                    args.memory, True if args.bounded else None)
             (out / "scale.json").write_text(json.dumps(result, indent=1, default=str))
         if not args.no_batch:
             corpus = Path(args.corpus) if args.corpus else corpus_dir()

@@ -142,3 +142,14 @@ def test_cli_memory_budget_streams_the_input(tube, tmp_path, capsys):
     f = _check(out, tube)
     assert f.meta["memory_bounded"]["budget"] == 1 << 20
     assert f.meta["metadata"] == {}  # nothing but the archive's own metadata (none here)
+
+
+def test_bounded_option_forces_either_path(tube, tmp_path):
+    cage = box_cage(*CAGE_BOX)
+    vhma.encode(tube, tmp_path / "f.vhma", cage=cage, effort=1, bounded=True, frames_per_group=4)
+    f = _check(tmp_path / "f.vhma", tube)
+    assert "memory_bounded" in f.meta and f.header.frames_per_group == 4  # a group fits the default budget
+    vhma.encode(tube, tmp_path / "m.vhma", cage=cage, effort=1, bounded=False, memory="1M")
+    assert "memory_bounded" not in vhma.open(tmp_path / "m.vhma").meta
+    with pytest.raises(InvalidInputError, match="bounded"):
+        EncodeOptions(bounded="yes")

@@ -151,6 +151,8 @@ def over_budget(seq, cage, options: EncodeOptions) -> bool:
     cage : Cage, path, (vertices, faces) or None
     options : EncodeOptions
     """
+    if options.bounded is not None:
+        return options.bounded
     counts = probe_counts(seq)
     if counts is None:
         return False
@@ -171,13 +173,15 @@ def bounded_source(seq, cage, options: EncodeOptions) -> tuple[FrameSource | Non
         Its cage argument (for the number of basis functions).
     options : EncodeOptions
     """
+    if options.bounded is False:
+        return None, seq
     budget = memory_budget(options)
     counts = probe_counts(seq)
     if counts is None:  # no header to read the size from: read it whole (once)
         seq = load_sequence(seq)
         counts = (seq.n_frames, seq.n_points)
     F, m = counts
-    if in_memory_bytes(m, F, _functions_of(cage, m, options)) <= budget:
+    if not options.bounded and in_memory_bytes(m, F, _functions_of(cage, m, options)) <= budget:
         if isinstance(seq, FrameSource):
             with seq:
                 return None, seq.sequence()

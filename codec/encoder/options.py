@@ -99,10 +99,14 @@ class EncodeOptions:
     #: memory budget in bytes or as ``"4G"`` (None: :func:`vhma.sizes.default_memory_budget`); a
     #: sequence whose in-memory encoding would need more is encoded by :mod:`vhma.encoder.bounded`
     memory: int | str | None = None
+    #: True: always the bounded encoder; False: never; None: by the budget
+    bounded: bool | None = None
 
     def __post_init__(self) -> None:
         if self.memory is not None:
             parse_memory(self.memory)  # refuses what is not a positive size
+        if self.bounded not in (None, True, False):
+            raise InvalidInputError(f"bounded must be True, False or None, got {self.bounded!r}")
         if isinstance(self.effort, bool) or not isinstance(self.effort, int) or not (
                 MIN_EFFORT <= self.effort <= MAX_EFFORT):
             raise InvalidInputError(f"effort must be an integer in {MIN_EFFORT}..{MAX_EFFORT}, got {self.effort!r}")

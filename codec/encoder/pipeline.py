@@ -171,6 +171,7 @@ def encode(
     provenance: dict | None = None,
     backend: str | None = None,
     memory: int | str | None = None,
+    bounded: bool | None = None,
 ) -> EncodeReport:
     """Encode an animation to a ``.vhma`` file with every decoded point within ``max_error``.
 
@@ -244,6 +245,9 @@ def encode(
         place), the basis applied in point chunks, fewer frames per group where a group would not
         fit, and a smaller search (direct coefficients at the first step of the effort level, no
         residual model). Its files meet the same bound and decode as any other.
+    bounded : bool, optional
+        True: the bounded encoder whatever the size (within ``memory``); False: never; None
+        (default): where the budget requires it.
 
     Returns
     -------
@@ -255,7 +259,8 @@ def encode(
         external_reference=external_reference, reference_bits=reference_bits, reference_coding=reference_coding,
         coefficient_step=coefficient_step, regularization=regularization, coefficient_model=coefficient_model,
         residual_lattice=residual_lattice, residual_model=residual_model, vertex_order=vertex_order,
-        cage_coding=cage_coding, level=level, effort=effort, backend=backend, memory=memory)
+        cage_coding=cage_coding, level=level, effort=effort, backend=backend, memory=memory,
+        bounded=bounded)
     with _blas_threads(options):
         return _encode(seq, path, cage, options, provenance, t_start)[0]
 
