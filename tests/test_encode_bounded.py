@@ -153,3 +153,16 @@ def test_bounded_option_forces_either_path(tube, tmp_path):
     assert "memory_bounded" not in vhma.open(tmp_path / "m.vhma").meta
     with pytest.raises(InvalidInputError, match="bounded"):
         EncodeOptions(bounded="yes")
+
+
+def test_bounded_encoder_fits_a_residual_model_where_it_pays(tmp_path):
+    seq = bending_tube(n_frames=24, rings=30, segments=16)
+    cage = box_cage(*CAGE_BOX)
+    vhma.encode(seq, tmp_path / "model.vhma", cage=cage, effort=1, bounded=True)
+    vhma.encode(seq, tmp_path / "none.vhma", cage=cage, effort=1, bounded=True, residual_model="none")
+    model, none = _check(tmp_path / "model.vhma", seq), _check(tmp_path / "none.vhma", seq)
+    assert model.meta["detail_rank"] > 0 and "RBAS" in model.chunk_sizes()
+    assert none.meta["detail_rank"] == -1 and "RBAS" not in none.chunk_sizes()
+    assert model.size < none.size
+    vhma.encode(seq, tmp_path / "forced.vhma", cage=cage, effort=1, bounded=True, residual_model=3)
+    assert _check(tmp_path / "forced.vhma", seq).meta["detail_rank"] == 3

@@ -17,8 +17,13 @@ O(F a) or O(m) (the reference, its connectivity and coded bytes):
    (the normal equations), solved as :class:`vhma.basis.projection.Projector`'s ``gram`` solver does
    (column scaling, Tikhonov filter, Cholesky);
 5. coefficients rounded group by group with error feedback on the same Gram matrix (the direct
-   coefficient model; the low-rank, rest-pose and residual-model candidates of the in-memory search
-   are not tried);
+   coefficient model; the low-rank and rest-pose candidates of the in-memory search are not tried);
+   then the residual model in shape space (:mod:`vhma.format.residual_model`): its rank chosen on a
+   sample of points and groups as the modelled search estimates sizes
+   (:class:`vhma.encoder.search.ResidualSample`), fitted to every point in two passes over point
+   chunks (the frames' Gram matrix, then the rounded basis with the weights' normal equations); not
+   where the F x F Gram matrix or the model's basis would not fit the budget, nor with the points
+   reordered;
 6. one pass over frame groups for the streams: each group's positions reconstructed exactly as the
    decoder does (:class:`vhma.reconstruct.Reconstructor` over :class:`vhma.reconstruct.PointChunks`),
    residuals on the lattice frame by frame, the error bound checked on every point of every frame,
@@ -47,7 +52,14 @@ from vhma.cage.cage import Cage
 from vhma.encoder.options import MAX_EFFORT, EncodeOptions
 from vhma.encoder.quantize import ErrorFeedback
 from vhma.encoder.reference import draco_edgebreaker
-from vhma.encoder.search import entropy_bytes
+from vhma.encoder.search import (
+    MODELLED_RANKS,
+    SHAPE_STEP_FRACTIONS,
+    GramResidualModelFitter,
+    ResidualSample,
+    entropy_bytes,
+    estimate_model_bytes,
+)
 from vhma.encoder.stages import (
     BASIS_RELATIVE_TOLERANCE,
     CAGE_DRACO_BITS,
@@ -67,6 +79,7 @@ from vhma.encoder.stages import (
 from vhma.errors import CorruptDataError, InvalidInputError, OutsideCageError
 from vhma.format.cage_chunk import pack_cage, pack_cage_draco
 from vhma.format.coefficients import coefficient_steps, pack_qpar
+from vhma.format.context import MAX_ROWS
 from vhma.format.groups import pack_fgrp_prefix
 from vhma.format.head import (
     COEFFICIENTS_DIRECT,
@@ -82,6 +95,8 @@ from vhma.format.integers import encode_ints
 from vhma.format.layout import lay_out
 from vhma.format.limits import MAX_MAGNITUDE, check_work, critical_size
 from vhma.format.reference import encode_connectivity
+from vhma.format.residual_model import SHAPE_SPACE, ResidualModel
+from vhma.format.residuals import earlier_neighbours
 from vhma.io.atomic import atomic_write
 from vhma.io.frame_source import ArrayFrames, FrameSource, open_frames, probe_counts
 from vhma.io.registry import load_sequence
@@ -111,6 +126,10 @@ _GROUP_SHARE = 0.4
 _EVALUATION_FLOATS = 48
 #: range coding of a residual block (many int64 temporaries per value) only up to this many values
 _RANGE_CODED_MAX_VALUES = 1 << 21
+#: the residual model's share of the budget: its integer and float basis and the coder's copies of it
+_MODEL_SHARE = 0.25
+#: copies of the residual model's basis (r, m, 3) held at once (integers, floats, mesh prediction, coding)
+_MODEL_COPIES = 6
 
 
 def memory_budget(options: EncodeOptions) -> int:
@@ -212,7 +231,7 @@ class BoundedPlan:
                  frames_per_group: int, held: int = 0) -> None:
         m, F, a = n_points, n_frames, n_functions
         free = max(budget - held, budget // 8)
-        self.budget = budget
+        self.budget, self.free = budget, free
         self.hold_basis = 8 * m * a <= _BASIS_SHARE * free
         per_point = 8 * (2 * a + _EVALUATION_FLOATS * n_cage_elements + 6 * min(F, frames_per_group))
         self.chunk = int(max(64, min(m, _CHUNK_SHARE * free // per_point)))
@@ -446,6 +465,150 @@ def _residual_block(r: np.ndarray, level: int, estimate: bool) -> tuple[int, byt
     return (RESIDUALS_DELTA, coded_delta) if len(coded_delta) < len(absolute) else (RESIDUALS_ABSOLUTE, absolute)
 
 
+def _remainder(source: FrameSource, rows: _BasisRows, W_flat: np.ndarray, lo: int, hi: int) -> np.ndarray:
+    """What the harmonic map of the quantized coefficients leaves at points ``lo:hi`` of every frame,
+    (F, hi - lo, 3); ``W_flat`` is the coefficients as (a, 3F)."""
+    F = source.n_frames
+    harmonic = (rows.rows(lo, hi) @ W_flat).reshape(hi - lo, F, 3).transpose(1, 0, 2)
+    return source.points(lo, hi) - harmonic
+
+
+def _model_rank(source: FrameSource, rows: _BasisRows, W_flat: np.ndarray, G: int, step: float, bcc: bool,
+                max_rank: int, neighbours) -> int:
+    """The shape-space rank of smallest estimated size on a sample of points and groups
+    (:class:`vhma.encoder.search.ResidualSample`), 0 where no model pays."""
+    F, m = source.n_frames, source.n_points
+    sample = ResidualSample(F, m, G)
+    idx = sample.points
+    runs = np.split(idx, np.flatnonzero(np.diff(idx) != 1) + 1)  # contiguous blocks of points
+    E_p = np.concatenate([_remainder(source, rows, W_flat, int(r[0]), int(r[-1]) + 1) for r in runs], axis=1)
+    E_s = E_p[sample.frames]
+    nb = sample.neighbours(neighbours)
+    best_size, best_rank, worse = sample.bytes(E_s, step, bcc), 0, 0
+    fitter = GramResidualModelFitter(E_p, SHAPE_SPACE, max_rank)
+    for rank in MODELLED_RANKS:
+        if rank > min(max_rank, fitter.s.size):
+            break
+        model = fitter.fit(rank, SHAPE_STEP_FRACTIONS[0] * step)
+        if model.rank == 0:
+            continue
+        mean, comps = model.parts()
+        positions = (model.weights[sample.frames].astype(np.float64) @ comps.reshape(model.rank, -1)).reshape(
+            len(sample.frames), -1, 3) + mean
+        size = estimate_model_bytes(model, nb, sample.point_scale) + sample.bytes(E_s - positions, step, bcc)
+        if size < best_size:
+            best_size, best_rank, worse = size, rank, 0
+        elif best_rank:
+            worse += 1
+            if worse >= 2:
+                break
+    return best_rank
+
+
+def _fit_model(source: FrameSource, rows: _BasisRows, W_flat: np.ndarray, rank: int, step: float,
+               chunk: int) -> ResidualModel | None:
+    """The shape-space residual model of ``rank`` fitted to every point, as
+    :class:`vhma.encoder.quantize.ResidualModelFitter` fits it, in two passes over point chunks: the
+    frames' Gram matrix (F x F), then the rounded basis chunk by chunk with the normal equations of
+    the weights (rank x rank and rank x F) accumulated."""
+    import scipy.linalg
+
+    F, m = source.n_frames, source.n_points
+    gram = np.zeros((F, F))
+    mu = np.empty(3 * m)
+    ranges = [(lo, min(m, lo + chunk)) for lo in range(0, m, chunk)]
+    for lo, hi in ranges:
+        X = _remainder(source, rows, W_flat, lo, hi).reshape(F, -1)
+        mu[3 * lo:3 * hi] = X.mean(axis=0)
+        X -= mu[3 * lo:3 * hi]
+        gram += X @ X.T
+        del X
+    k = max(1, min(rank, F))
+    evals, evecs = scipy.linalg.eigh(gram, subset_by_index=(F - k, F - 1))
+    order = np.argsort(evals)[::-1]
+    s, U = np.sqrt(np.maximum(evals[order], 0.0)), evecs[:, order]
+    keep = s > 1e-12 * max(float(s[0]) if s.size else 0.0, 1e-300)
+    s, U = s[keep], U[:, keep]
+    r = s.size
+    if r == 0:
+        return None
+    scale = np.abs(U * s).max(axis=0)  # shape space: rows scaled to weights within [-1, 1]
+    scale[scale == 0] = 1.0
+    qmu = np.round(mu / step)
+    qB = np.empty((r, 3 * m), dtype=np.int64)
+    AtB = np.zeros((r, F))
+    for lo, hi in ranges:
+        X = _remainder(source, rows, W_flat, lo, hi).reshape(F, -1)
+        Vt = (U.T @ (X - mu[3 * lo:3 * hi])) / s[:, None]
+        qB[:, 3 * lo:3 * hi] = np.round(Vt * scale[:, None] / step)
+        AtB += step * (qB[:, 3 * lo:3 * hi] @ (X - qmu[3 * lo:3 * hi] * step).T)
+        del X, Vt
+    nonzero = np.abs(qB).max(axis=1) > 0
+    qB, AtB = qB[nonzero], AtB[nonzero]
+    r = qB.shape[0]
+    if r == 0:
+        return None
+    Bf = qB.astype(np.float64)
+    AtA = step * step * (Bf @ Bf.T)
+    del Bf
+    try:
+        w = scipy.linalg.solve(AtA, AtB, assume_a="pos")
+    except (np.linalg.LinAlgError, ValueError):
+        w = np.linalg.lstsq(AtA, AtB, rcond=None)[0]
+    top = max(1.0, float(np.abs(qB).max(initial=1)))
+    exponents = np.full(r, min(64, int(math.ceil(math.log2(top))) + 1), dtype=np.int64)
+    tau = np.ldexp(1.0, -exponents)
+    weights = np.round(w.T / tau).astype(np.int64)
+    return ResidualModel(float(step), exponents, qmu.reshape(m, 3).astype(np.int64), qB.reshape(r, m, 3), weights,
+                         SHAPE_SPACE)
+
+
+def _residual_model(source: FrameSource, rows: _BasisRows, W_hat: np.ndarray, options: EncodeOptions,
+                    plan: BoundedPlan, step: float, bcc: bool, neighbours, level: int):
+    """``(residual model, RBAS payload)`` of the remainder in shape space, or ``(None, None)`` where
+    none pays, none fits the budget or the points were reordered (point chunks must be contiguous)."""
+    F, m = source.n_frames, source.n_points
+    choice = options.residual_model_choice
+    if choice is False or F < 4:
+        return None, None
+    free = plan.free
+    # the frames' Gram matrix and its eigendecomposition, and the model's basis in its copies
+    if 8 * 4 * F * F > _MODEL_SHARE * free:
+        return None, None
+    max_rank = int(min(F - 1, options.policy.max_residual_model_rank, _MODEL_SHARE * free // (_MODEL_COPIES * 24 * m)))
+    if max_rank < 1:
+        return None, None
+    a = W_hat.shape[1]
+    W_flat = np.ascontiguousarray(W_hat.transpose(1, 0, 2)).reshape(a, 3 * F)
+    per_point = 8 * (2 * 3 * F + a)
+    chunk = int(max(64, min(m, _CHUNK_SHARE * free // per_point)))
+    if choice is True:
+        rank = _model_rank(source, rows, W_flat, plan.frames_per_group, step, bcc, max_rank, neighbours)
+    else:
+        rank = min(int(choice), max_rank)
+    if rank < 1:
+        return None, None
+    model = _fit_model(source, rows, W_flat, rank, SHAPE_STEP_FRACTIONS[0] * step, chunk)
+    if model is None:
+        return None, None
+    model.prediction = int(neighbours is not None)
+    model.context = int(max(m, F) <= MAX_ROWS)
+    try:
+        packed = model.pack(level, neighbours)
+    except ValueError:  # rows too cheap for a context block's row bound: integer blocks
+        model.context = 0
+        packed = model.pack(level, neighbours)
+    if not model.within_bounds(len(packed)):
+        return None, None
+    try:  # the decoder must read back exactly this model
+        back = ResidualModel.unpack(packed, m, F, neighbours)
+    except CorruptDataError as exc:
+        raise RuntimeError(f"internal error: the residual model was coded unreadably ({exc})") from None
+    if not all(np.array_equal(getattr(back, k), getattr(model, k)) for k in ("mean", "basis", "weights")):
+        raise RuntimeError("internal error: the residual model does not decode to what was coded")
+    return model, packed
+
+
 def encode_bounded(source: FrameSource, path: str | PathLike | None, cage, options: EncodeOptions,
                    provenance: dict | None, t_start: float) -> tuple[EncodeReport, bytes]:
     """Encode ``source`` within the options' memory budget; the report and the file's bytes, written
@@ -461,7 +624,7 @@ def encode_bounded(source: FrameSource, path: str | PathLike | None, cage, optio
         As for :func:`vhma.encode`.
     options : EncodeOptions
         As for :func:`vhma.encode`; the search is the direct coefficient model at the first
-        coefficient step of the effort level, without a residual model.
+        coefficient step of the effort level, with a shape-space residual model where it pays.
     provenance : dict, optional
         Stored in the ancillary ``prov`` chunk.
     t_start : float
@@ -578,6 +741,14 @@ def _code(source, path, options, provenance, t_start, timings, plan, template, p
     W_hat = W_id + ints * steps
     t = _timed(timings, "quantize", t)
 
+    # the residual model (shape space), fitted to what the harmonic map leaves, where it pays
+    residual_model = rbas = None
+    if bound is not None and perm is None:
+        neighbours = earlier_neighbours(m, template.faces, template.tets)
+        residual_model, rbas = _residual_model(source, rows, W_hat, options, plan, _residual_step(bound, 0.0, bcc),
+                                               bcc, neighbours, level)
+        t = _timed(timings, "residual model", t)
+
     # the precision margin from each function's peak (an upper bound of the in-memory encoder's)
     residual_step = margin = 0.0
     if bound is not None:
@@ -588,10 +759,12 @@ def _code(source, path, options, provenance, t_start, timings, plan, template, p
             scale = max(scale, float((stats.peaks @ np.abs(Wc).transpose(1, 0, 2).reshape(a, -1)).max()))
         margin = (BASIS_RELATIVE_TOLERANCE * scale + 1e-12 * diagonal
                   + 64 * np.finfo(float).eps * float(np.abs(centre).max()))
+        if residual_model is not None:
+            margin += 256 * np.finfo(float).eps * residual_model.scale()
         if margin >= 0.5 * bound:
             raise InvalidInputError(f"error bound {bound:g} is too small for float64 at this scale (margin {margin:g})")
         residual_step = _residual_step(bound, margin, bcc)
-    recon = Reconstructor(rows.matrix(), W_id, steps, None, None, residual_step, bcc)
+    recon = Reconstructor(rows.matrix(), W_id, steps, None, residual_model, residual_step, bcc)
 
     # streams, group by group: the decoder's positions, lattice residuals, the bound on every point
     payloads = []
@@ -634,7 +807,7 @@ def _code(source, path, options, provenance, t_start, timings, plan, template, p
         "condition_number": None,
         "reference_coding": {k: ref_stats[k] for k in ("method", "bits") if k in ref_stats},
         "coefficient_model": "direct",
-        "detail_rank": -1,
+        "detail_rank": residual_model.rank if residual_model is not None else -1,
         "memory_bounded": {"budget": plan.budget, "basis_held": plan.hold_basis, "point_chunk": plan.chunk},
         "metadata": {k: Path(v).name if k.endswith("source") and isinstance(v, str) else v  # no folders
                      for k, v in template.metadata.items() if isinstance(v, str | int | float)},
@@ -645,7 +818,7 @@ def _code(source, path, options, provenance, t_start, timings, plan, template, p
         "HEAD": header.pack(), "REFS": refs_payload,
         "CONN": None if conn.empty() else encode_connectivity(conn),
         "CAGE": cage_chunk or pack_cage(cage_obj.vertices, cage_obj.faces), "QPAR": pack_qpar(exponents),
-        "CBAS": None, "RBAS": None,
+        "CBAS": None, "RBAS": rbas,
     }
     ancillary = [("meta", json.dumps(meta, sort_keys=True, allow_nan=False).encode())]
     if provenance is not None:

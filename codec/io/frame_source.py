@@ -57,6 +57,10 @@ class FrameSource:
         """Frames ``f0:f1`` as a float64 array (f1 - f0, m, 3) that the caller may keep or modify."""
         raise NotImplementedError
 
+    def points(self, lo: int, hi: int) -> np.ndarray:
+        """Points ``lo:hi`` of every frame as a float64 array (F, hi - lo, 3)."""
+        return np.concatenate([P[:, lo:hi] for _, P in self.blocks(32)], axis=0)
+
     def blocks(self, size: int):
         """``(f0, frames)`` of consecutive blocks of at most ``size`` frames, in order."""
         for f0 in range(0, self.n_frames, max(1, int(size))):
@@ -95,6 +99,9 @@ class ArrayFrames(FrameSource):
 
     def block(self, f0: int, f1: int) -> np.ndarray:
         return np.array(self.seq.frames[f0:f1], dtype=np.float64)
+
+    def points(self, lo: int, hi: int) -> np.ndarray:
+        return np.array(self.seq.frames[:, lo:hi], dtype=np.float64)
 
 
 class RawFrames(FrameSource):
@@ -136,6 +143,18 @@ class RawFrames(FrameSource):
         if values.size != n * per_frame:
             raise TruncatedError(f"{self.path.name}: frames {f0}:{f1} run past the end of the file")
         return values.reshape(n, self.n_points, 3).astype(np.float64)
+
+    def points(self, lo: int, hi: int) -> np.ndarray:
+        per_frame, n = self.n_points * 3, 3 * (int(hi) - int(lo))
+        out = np.empty((self.n_frames, n), dtype=self.dtype)
+        with open(self.path, "rb") as fh:
+            for f in range(self.n_frames):  # one run of values per frame
+                fh.seek(self.offset + (f * per_frame + 3 * int(lo)) * self.dtype.itemsize)
+                row = np.fromfile(fh, dtype=self.dtype, count=n)
+                if row.size != n:
+                    raise TruncatedError(f"{self.path.name}: frame {f} runs past the end of the file")
+                out[f] = row
+        return out.reshape(self.n_frames, -1, 3).astype(np.float64)
 
     def close(self) -> None:
         if self.temporary:
