@@ -304,7 +304,7 @@ def _timed(timings: dict, key: str, t0: float) -> float:
     return now
 
 
-def _scan(source: FrameSource, size: int, perm) -> tuple[np.ndarray, np.ndarray]:
+def _scan(source: FrameSource, size: int) -> tuple[np.ndarray, np.ndarray]:
     """``(low, high)`` corners of the frames' box; refuses non-finite and too large coordinates."""
     low, high = np.full(3, np.inf), np.full(3, -np.inf)
     for f0, P in source.blocks(size):
@@ -654,7 +654,7 @@ def _encode_bounded(source: FrameSource, path, cage, options: EncodeOptions, pro
 
     t = time.perf_counter()
     _check_shape(template)
-    low, high = _scan(source, scan_plan.read_frames, None)
+    low, high = _scan(source, scan_plan.read_frames)
     diagonal = float(np.linalg.norm(high - low))
     if not diagonal >= 1 / MAX_MAGNITUDE:
         raise InvalidInputError("the sequence has zero extent (all points coincide)")

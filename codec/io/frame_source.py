@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from vhma.errors import InvalidInputError, TruncatedError
+from vhma.io import npz, pointcache
 from vhma.sequence import Sequence
 
 __all__ = ["FrameSource", "ArrayFrames", "RawFrames", "open_frames", "probe_counts"]
@@ -177,8 +178,6 @@ def _member_data_offset(path: Path, info: zipfile.ZipInfo) -> int:
 
 def _npz_frames(path: Path, reference=None, fps: float | None = None) -> FrameSource:
     """The frames of an ``.npz`` (see the module docstring); its other arrays are read whole."""
-    from vhma.io import npz
-
     try:
         with open(path, "rb") as fh:
             if fh.read(6) == b"\x93NUMPY":
@@ -231,9 +230,9 @@ def _npz_frames(path: Path, reference=None, fps: float | None = None) -> FrameSo
 # ---- point caches -------------------------------------------------------------------------------
 
 
-def _pc2_frames(path: Path, faces=None, reference=None, fps: float | None = None) -> FrameSource:
-    from vhma.io import pointcache
-
+def _pc2_frames(path: Path, faces=None, reference=None, fps: float | None = None) -> FrameSource | None:
+    """The frames of a PC2 file in place (None where its header or size is wrong: the whole-file
+    reader then names what is)."""
     with open(path, "rb") as fh:
         head = fh.read(pointcache._PC2_HEADER.size)
     if len(head) < pointcache._PC2_HEADER.size:
@@ -255,8 +254,8 @@ def _pc2_frames(path: Path, faces=None, reference=None, fps: float | None = None
 
 
 def _mdd_frames(path: Path, faces=None, reference=None, fps: float | None = None) -> FrameSource | None:
-    from vhma.io import pointcache
-
+    """The frames of an MDD file in place (plain or with Blender's rest block; None where its size is
+    wrong)."""
     with open(path, "rb") as fh:
         head = fh.read(8)
         if len(head) < 8:
