@@ -194,6 +194,8 @@ def bounded_source(seq, cage, options: EncodeOptions) -> tuple[FrameSource | Non
     """
     if options.bounded is False:
         return None, seq
+    if not isinstance(seq, Sequence | FrameSource | str | PathLike):
+        seq = Sequence(seq)  # an array: checked as the in-memory encoder checks it
     budget = memory_budget(options)
     counts = probe_counts(seq)
     if counts is None:  # no header to read the size from: read it whole (once)

@@ -331,7 +331,10 @@ def probe_counts(source) -> tuple[int, int] | None:
     if isinstance(source, Sequence | FrameSource):
         return source.n_frames, source.n_points
     if not isinstance(source, str | PathLike):
-        shape = np.shape(source)
+        try:
+            shape = np.shape(source)
+        except ValueError:  # ragged
+            return None
         return (1, shape[0]) if len(shape) == 2 else ((shape[0], shape[1]) if len(shape) == 3 else None)
     path = Path(source)
     name = path.name.lower()
