@@ -119,6 +119,18 @@ def test_frame_source_reads_what_numpy_reads(tube, tmp_path):
             np.testing.assert_array_equal(source.template.faces, tube.faces)
             assert source.sequence().fps == tube.fps
     assert open_frames(tmp_path / "missing.obj") is None
+    frames32 = tube.frames.astype(np.float32).astype(np.float64)
+    for ext in ("pc2", "mdd"):
+        path = tmp_path / f"tube.{ext}"
+        save_sequence(tube, path)
+        whole = vhma.load_sequence(path)
+        assert probe_counts(path) == (tube.n_frames, tube.n_points)
+        with open_frames(path) as source:
+            np.testing.assert_array_equal(source.block(0, tube.n_frames), frames32)
+            np.testing.assert_array_equal(source.points(3, 9), frames32[:, 3:9])
+            assert source.template.fps == whole.fps and source.template.metadata == whole.metadata
+    with open_frames(stored) as source:
+        np.testing.assert_array_equal(source.points(3, 9), tube.frames[:, 3:9])
 
 
 def test_plan_lowers_frames_per_group_and_chunks_within_the_budget():
