@@ -178,3 +178,22 @@ def test_bounded_encoder_fits_a_residual_model_where_it_pays(tmp_path):
     assert model.size < none.size
     vhma.encode(seq, tmp_path / "forced.vhma", cage=cage, effort=1, bounded=True, residual_model=3)
     assert _check(tmp_path / "forced.vhma", seq).meta["detail_rank"] == 3
+
+
+def test_randomized_frame_components_match_the_gram_ones(tube):
+    """Long sequences (whose F x F Gram matrix would not fit) take the randomized range finder: its
+    leading components are the Gram matrix's."""
+    from vhma.encoder.bounded import _BasisRows, _frame_components
+    from vhma.io.frame_source import ArrayFrames
+
+    source = ArrayFrames(tube)
+    m, F = tube.n_points, tube.n_frames
+    rows = _BasisRows(m, 4, 50, hold=True)
+    rows.put(0, np.zeros((m, 4)))
+    W_flat = np.zeros((4, 3 * F))  # the remainder is then the frames themselves
+    ranges = [(lo, min(m, lo + 50)) for lo in range(0, m, 50)]
+    mu_g, U_g, s_g = _frame_components(source, rows, W_flat, 3, ranges, gram_fits=True)
+    mu_r, U_r, s_r = _frame_components(source, rows, W_flat, 3, ranges, gram_fits=False)
+    np.testing.assert_allclose(mu_r, mu_g)
+    np.testing.assert_allclose(s_r, s_g, rtol=1e-6)
+    np.testing.assert_allclose(np.abs(np.sum(U_r * U_g, axis=0)), 1.0, atol=1e-6)  # the same up to sign

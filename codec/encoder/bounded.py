@@ -476,18 +476,29 @@ def _remainder(source: FrameSource, rows: _BasisRows, W_flat: np.ndarray, lo: in
 
 
 def _model_rank(source: FrameSource, rows: _BasisRows, W_flat: np.ndarray, G: int, step: float, bcc: bool,
-                max_rank: int, neighbours) -> int:
+                max_rank: int, neighbours, share: float) -> int:
     """The shape-space rank of smallest estimated size on a sample of points and groups
-    (:class:`vhma.encoder.search.ResidualSample`), 0 where no model pays."""
+    (:class:`vhma.encoder.search.ResidualSample`), 0 where no model pays. The components are fitted
+    to every frame at the sampled points where those fit ``share`` bytes, else to the sampled groups."""
     F, m = source.n_frames, source.n_points
     sample = ResidualSample(F, m, G)
     idx = sample.points
     runs = np.split(idx, np.flatnonzero(np.diff(idx) != 1) + 1)  # contiguous blocks of points
-    E_p = np.concatenate([_remainder(source, rows, W_flat, int(r[0]), int(r[-1]) + 1) for r in runs], axis=1)
-    E_s = E_p[sample.frames]
+    if 4 * 24 * F * idx.size + 8 * F * F <= share:
+        E_fit = np.concatenate([_remainder(source, rows, W_flat, int(r[0]), int(r[-1]) + 1) for r in runs], axis=1)
+        E_s, at = E_fit[sample.frames], sample.frames
+    else:  # a long sequence: the sampled groups alone, read group by group
+        Phi_p = np.concatenate([rows.rows(int(r[0]), int(r[-1]) + 1) for r in runs], axis=0)
+        parts = []
+        for offset, n in zip(np.cumsum([0, *sample.lengths[:-1]]), sample.lengths, strict=True):
+            f0 = int(sample.frames[offset])  # the group's first frame
+            H = (Phi_p @ W_flat[:, 3 * f0:3 * (f0 + n)]).reshape(idx.size, n, 3).transpose(1, 0, 2)
+            parts.append(source.block(f0, f0 + n)[:, idx] - H)
+        E_fit = E_s = np.concatenate(parts, axis=0)
+        at = np.arange(E_s.shape[0])
     nb = sample.neighbours(neighbours)
     best_size, best_rank, worse = sample.bytes(E_s, step, bcc), 0, 0
-    fitter = GramResidualModelFitter(E_p, SHAPE_SPACE, max_rank)
+    fitter = GramResidualModelFitter(E_fit, SHAPE_SPACE, max_rank)
     for rank in MODELLED_RANKS:
         if rank > min(max_rank, fitter.s.size):
             break
@@ -495,8 +506,8 @@ def _model_rank(source: FrameSource, rows: _BasisRows, W_flat: np.ndarray, G: in
         if model.rank == 0:
             continue
         mean, comps = model.parts()
-        positions = (model.weights[sample.frames].astype(np.float64) @ comps.reshape(model.rank, -1)).reshape(
-            len(sample.frames), -1, 3) + mean
+        positions = (model.weights[at].astype(np.float64) @ comps.reshape(model.rank, -1)).reshape(
+            len(at), -1, 3) + mean
         size = estimate_model_bytes(model, nb, sample.point_scale) + sample.bytes(E_s - positions, step, bcc)
         if size < best_size:
             best_size, best_rank, worse = size, rank, 0
@@ -507,28 +518,70 @@ def _model_rank(source: FrameSource, rows: _BasisRows, W_flat: np.ndarray, G: in
     return best_rank
 
 
-def _fit_model(source: FrameSource, rows: _BasisRows, W_flat: np.ndarray, rank: int, step: float,
-               chunk: int) -> ResidualModel | None:
-    """The shape-space residual model of ``rank`` fitted to every point, as
-    :class:`vhma.encoder.quantize.ResidualModelFitter` fits it, in two passes over point chunks: the
-    frames' Gram matrix (F x F), then the rounded basis chunk by chunk with the normal equations of
-    the weights (rank x rank and rank x F) accumulated."""
+#: extra columns of the randomized range finder, and its power iterations
+_OVERSAMPLING, _POWER_ITERATIONS = 10, 1
+
+
+def _frame_components(source: FrameSource, rows: _BasisRows, W_flat: np.ndarray, k: int,
+                      ranges: list, gram_fits: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(mu (3m), U (F, k), s (k))``: the per-point mean of the remainder over the frames and its
+    leading left singular vectors and values, from the frames' Gram matrix (one pass over point
+    chunks) where it fits, else by a randomized range finder (``k + _OVERSAMPLING`` columns, one
+    pass per power iteration and two more), never more than O(F k) besides a chunk."""
     import scipy.linalg
 
     F, m = source.n_frames, source.n_points
-    gram = np.zeros((F, F))
     mu = np.empty(3 * m)
-    ranges = [(lo, min(m, lo + chunk)) for lo in range(0, m, chunk)]
-    for lo, hi in ranges:
-        X = _remainder(source, rows, W_flat, lo, hi).reshape(F, -1)
-        mu[3 * lo:3 * hi] = X.mean(axis=0)
-        X -= mu[3 * lo:3 * hi]
-        gram += X @ X.T
-        del X
-    k = max(1, min(rank, F))
-    evals, evecs = scipy.linalg.eigh(gram, subset_by_index=(F - k, F - 1))
+    if gram_fits:
+        gram = np.zeros((F, F))
+        for lo, hi in ranges:
+            X = _remainder(source, rows, W_flat, lo, hi).reshape(F, -1)
+            mu[3 * lo:3 * hi] = X.mean(axis=0)
+            X -= mu[3 * lo:3 * hi]
+            gram += X @ X.T
+            del X
+        k = max(1, min(k, F))
+        evals, U = scipy.linalg.eigh(gram, subset_by_index=(F - k, F - 1))
+    else:
+        width = min(F, k + _OVERSAMPLING)
+        rng = np.random.default_rng(0)  # the same bytes every run
+        Y = np.zeros((F, width))
+        for lo, hi in ranges:
+            X = _remainder(source, rows, W_flat, lo, hi).reshape(F, -1)
+            mu[3 * lo:3 * hi] = X.mean(axis=0)
+            X -= mu[3 * lo:3 * hi]
+            Y += X @ rng.standard_normal((X.shape[1], width))
+            del X
+        for _ in range(_POWER_ITERATIONS):
+            Q = np.linalg.qr(Y)[0]
+            Y = np.zeros_like(Q)
+            for lo, hi in ranges:
+                X = _remainder(source, rows, W_flat, lo, hi).reshape(F, -1) - mu[3 * lo:3 * hi]
+                Y += X @ (X.T @ Q)
+                del X
+        Q = np.linalg.qr(Y)[0]
+        small = np.zeros((Q.shape[1], Q.shape[1]))
+        for lo, hi in ranges:
+            B = Q.T @ (_remainder(source, rows, W_flat, lo, hi).reshape(F, -1) - mu[3 * lo:3 * hi])
+            small += B @ B.T
+            del B
+        evals, V = np.linalg.eigh(small)
+        evals, U = evals[-k:], Q @ V[:, -k:]
     order = np.argsort(evals)[::-1]
-    s, U = np.sqrt(np.maximum(evals[order], 0.0)), evecs[:, order]
+    return mu, U[:, order], np.sqrt(np.maximum(evals[order], 0.0))
+
+
+def _fit_model(source: FrameSource, rows: _BasisRows, W_flat: np.ndarray, rank: int, step: float,
+               chunk: int, gram_fits: bool) -> ResidualModel | None:
+    """The shape-space residual model of ``rank`` fitted to every point, as
+    :class:`vhma.encoder.quantize.ResidualModelFitter` fits it, over point chunks: the frames'
+    components (:func:`_frame_components`), then the rounded basis chunk by chunk with the normal
+    equations of the weights (rank x rank and rank x F) accumulated."""
+    import scipy.linalg
+
+    F, m = source.n_frames, source.n_points
+    ranges = [(lo, min(m, lo + chunk)) for lo in range(0, m, chunk)]
+    mu, U, s = _frame_components(source, rows, W_flat, rank, ranges, gram_fits)
     keep = s > 1e-12 * max(float(s[0]) if s.size else 0.0, 1e-300)
     s, U = s[keep], U[:, keep]
     r = s.size
@@ -574,9 +627,8 @@ def _residual_model(source: FrameSource, rows: _BasisRows, W_hat: np.ndarray, op
     if choice is False or F < 4:
         return None, None
     free = plan.free
-    # the frames' Gram matrix and its eigendecomposition, and the model's basis in its copies
-    if 8 * 4 * F * F > _MODEL_SHARE * free:
-        return None, None
+    # the frames' Gram matrix and its eigendecomposition where they fit, else a randomized range finder
+    gram_fits = 8 * 4 * F * F <= _MODEL_SHARE * free
     max_rank = int(min(F - 1, options.policy.max_residual_model_rank, _MODEL_SHARE * free // (_MODEL_COPIES * 24 * m)))
     if max_rank < 1:
         return None, None
@@ -585,12 +637,13 @@ def _residual_model(source: FrameSource, rows: _BasisRows, W_hat: np.ndarray, op
     per_point = 8 * (2 * 3 * F + a)
     chunk = int(max(64, min(m, _CHUNK_SHARE * free // per_point)))
     if choice is True:
-        rank = _model_rank(source, rows, W_flat, plan.frames_per_group, step, bcc, max_rank, neighbours)
+        rank = _model_rank(source, rows, W_flat, plan.frames_per_group, step, bcc, max_rank, neighbours,
+                           _MODEL_SHARE * free)
     else:
         rank = min(int(choice), max_rank)
     if rank < 1:
         return None, None
-    model = _fit_model(source, rows, W_flat, rank, SHAPE_STEP_FRACTIONS[0] * step, chunk)
+    model = _fit_model(source, rows, W_flat, rank, SHAPE_STEP_FRACTIONS[0] * step, chunk, gram_fits)
     if model is None:
         return None, None
     model.prediction = int(neighbours is not None)
