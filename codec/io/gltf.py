@@ -11,6 +11,11 @@ frame). Samplers follow the glTF 2.0 specification:
 * ``CUBICSPLINE``: cubic Hermite with the stored in/out tangents scaled by the key interval,
   rotations normalized afterwards.
 
+Quaternions are used as stored, as three.js uses them: one off unit length (the specification asks for
+unit ones; SimpleSkin's keys are rounded to three decimals) turns and slightly scales, and the reader
+warns, naming how many (a renormalised rotation would differ from what three.js shows by up to
+``2 |1 - |q||`` of the distance to the joint).
+
 Before the first and after the last keyframe the end values hold. Times run from 0 (the spec's time
 origin) to the last keyframe of the animation; ``time_range=(t0, t1)`` samples a part of it. The
 sequence's ``fps`` is the sampling rate and ``metadata["duration"]`` the animation's length in seconds.
@@ -297,9 +302,13 @@ class GltfDocument:
 
 
 def quaternion_matrices(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) of unit quaternions ``q`` (..., 4) stored as glTF does: x, y, z, w."""
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    x, y, z, w = np.moveaxis(q, -1, 0)
+    """Matrices (..., 3, 3) of quaternions ``q`` (..., 4) stored as glTF does: x, y, z, w.
+
+    The rotation of a unit quaternion. A quaternion off unit length (the specification requires unit
+    ones; some files store them rounded) is used as stored, as three.js composes it
+    (``Matrix4.compose``): what a viewer shows, not a renormalised rotation.
+    """
+    x, y, z, w = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
     return np.stack(
         [
             np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
@@ -319,18 +328,24 @@ def _trs_matrices(t, r, s) -> np.ndarray:
 
 
 def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Shortest-arc spherical interpolation as three.js computes it (``Quaternion.slerpFlat``): the keys
+    themselves at ``u`` = 0 and 1 (as stored, unit or not), a renormalised lerp for tiny steps."""
     dot = np.sum(q0 * q1, axis=-1, keepdims=True)
-    q1 = np.where(dot < 0, -q1, q1)  # shortest arc
-    dot = np.abs(dot)
+    sign = np.where(dot >= 0, 1.0, -1.0)  # shortest arc
     u = u[..., None]
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
-    sin = np.sin(theta)
-    small = sin < 1e-8
-    safe = np.where(small, 1.0, sin)
-    a = np.where(small, 1 - u, np.sin((1 - u) * theta) / safe)
-    b = np.where(small, u, np.sin(u * theta) / safe)
-    q = a * q0 + b * q1
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    sqr_sin = 1.0 - dot * dot
+    slerp = sqr_sin > np.finfo(np.float64).eps
+    sin = np.sqrt(np.where(slerp, sqr_sin, 1.0))
+    angle = np.arctan2(sin, dot * sign)
+    a = np.where(slerp, np.sin((1 - u) * angle) / sin, 1 - u)
+    b = np.where(slerp, np.sin(u * angle) / sin, u)
+    q = a * q0 + (b * sign) * q1
+    lerp = ~slerp
+    if np.any(lerp):
+        length = np.linalg.norm(q, axis=-1, keepdims=True)
+        q = np.where(lerp, q / np.where(length > 0, length, 1.0), q)
+    q = np.where(u <= 0, q0, q)
+    return np.where(u >= 1, q1, q)
 
 
 #: sample times this close to a keyframe time (seconds) are taken as the keyframe itself
@@ -806,6 +821,7 @@ def _read_gltf(path: Path, animation, fps, reference, time_range) -> Sequence:
         )
     fps = rate
     _normalise_skin_weights(prims, path.name)
+    _warn_non_unit_rotations(scene, channels, path.name)
 
     frames = _evaluate(doc, scene, prims, channels, times)
     ref = _reference(doc, scene, prims, reference, frames)
@@ -840,6 +856,26 @@ def _read_gltf(path: Path, animation, fps, reference, time_range) -> Sequence:
     if not uniform:
         seq.metadata["frame_times"] = json.dumps([round(float(t), 7) for t in times])
     return seq
+
+
+#: a stored rotation whose length is this far from 1 is counted in the non-unit warning (float32
+#: rounding of a unit quaternion is far below it)
+ROTATION_UNIT_TOLERANCE = 1e-5
+
+
+def _warn_non_unit_rotations(scene, channels, name: str) -> int:
+    """Warn naming how many stored rotations (node defaults, LINEAR and STEP keys of the clip) are off
+    unit length by more than :data:`ROTATION_UNIT_TOLERANCE`: they are used as stored, as three.js
+    uses them (CUBICSPLINE results are normalised, as three.js's glTF loader does). Returns the count."""
+    lengths = [np.linalg.norm(scene.default_trs[1], axis=1)]
+    lengths += [np.linalg.norm(values[:, :4], axis=1) for _, path_, _, values, interp in channels
+                if path_ == "rotation" and interp != "CUBICSPLINE"]
+    off = np.abs(np.concatenate(lengths) - 1.0)
+    count = int(np.count_nonzero(off > ROTATION_UNIT_TOLERANCE))
+    if count:
+        warnings.warn(f"{name}: {count} stored rotations are not unit quaternions (length off 1 by up to "
+                      f"{float(off.max()):.3g}); used as stored, as three.js does", stacklevel=4)
+    return count
 
 
 #: a vertex whose skin weights sum this far from 1 is counted in the normalisation warning

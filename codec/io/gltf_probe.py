@@ -21,6 +21,7 @@ from vhma.io.gltf import (
     _channels,
     _pick_animation,
     _Scene,
+    _warn_non_unit_rotations,
     clip_key_times,
     sample_times,
 )
@@ -97,6 +98,11 @@ def probe_gltf(path: str | PathLike, animation: str | int | None = None, fps: fl
         chosen = clips[index]
     elif animation is not None:
         _pick_animation(doc, animation)  # refuses with the list of clips (none)
+    if clips:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            _warn_non_unit_rotations(scene, _channels(doc, g.animations[index]), path.name)
+        notes += [str(w.message).split(": ", 1)[-1] for w in caught]
     images = g.images or []
     embedded = sum(1 for im in images if im.bufferView is not None or (im.uri or "").startswith("data:"))
     return {
