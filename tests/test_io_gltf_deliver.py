@@ -76,22 +76,26 @@ def _vertex_normals(points, faces):
     return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
-def _tube_source(tmp_path, weight_scale=1.0, name="tube.gltf") -> Path:
-    """A morphing tube with normals (and morph normals), UVs, a textured material, two named clips."""
+def _tube_source(tmp_path, weight_scale=1.0, name="tube.gltf", indexed=True) -> Path:
+    """A morphing tube with normals (and morph normals), UVs, a textured material, two named clips;
+    ``indexed=False``: every triangle corner its own vertex, as in Fox.glb."""
     seq = bending_tube(n_frames=3, rings=8, segments=8)
-    base = seq.reference.astype(np.float32)
-    d = _Doc()
     faces = seq.faces
+    corners = slice(None) if indexed else faces.reshape(-1)
+    base = seq.reference.astype(np.float32)[corners]
+    d = _Doc()
     targets = []
     for f in (1, 2):
-        disp = (seq.frames[f] - seq.reference).astype(np.float32)
+        disp = (seq.frames[f] - seq.reference).astype(np.float32)[corners]
         dn = (_vertex_normals(seq.frames[f], faces) - _vertex_normals(seq.reference, faces)).astype(np.float32)
-        targets.append({"POSITION": d.accessor(disp, "VEC3"), "NORMAL": d.accessor(dn, "VEC3")})
-    uv = np.column_stack([np.linspace(0, 1, len(base)), np.linspace(1, 0, len(base))]).astype(np.float32)
-    prim = {"attributes": {"POSITION": d.accessor(base, "VEC3"),
-                           "NORMAL": d.accessor(_vertex_normals(seq.reference, faces).astype(np.float32), "VEC3"),
-                           "TEXCOORD_0": d.accessor(uv, "VEC2")},
-            "indices": d.accessor(faces.reshape(-1), "SCALAR", 5123), "material": 0, "targets": targets}
+        targets.append({"POSITION": d.accessor(disp, "VEC3"), "NORMAL": d.accessor(dn[corners], "VEC3")})
+    n = seq.reference.shape[0]
+    uv = np.column_stack([np.linspace(0, 1, n), np.linspace(1, 0, n)]).astype(np.float32)[corners]
+    normals = _vertex_normals(seq.reference, faces).astype(np.float32)[corners]
+    prim = {"attributes": {"POSITION": d.accessor(base, "VEC3"), "NORMAL": d.accessor(normals, "VEC3"),
+                           "TEXCOORD_0": d.accessor(uv, "VEC2")}, "material": 0, "targets": targets}
+    if indexed:
+        prim["indices"] = d.accessor(faces.reshape(-1), "SCALAR", 5123)
     d.doc["meshes"] = [{"name": "tube_mesh", "primitives": [prim], "weights": [0.0, 0.0]}]
     d.doc["nodes"] = [{"name": "tube_node", "mesh": 0}]
     d.doc["scenes"] = [{"nodes": [0]}]
@@ -344,3 +348,39 @@ def test_like_refused_for_other_outputs_and_sources_before_decoding(tmp_path, ca
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tube.gltf", "x.vhma"]
+
+
+def test_identical_vertices_merged_within_the_bound_and_kept_with_no_weld(tmp_path, capsys):
+    from vhma.io.gltf_deliver import weld_index
+
+    src = _tube_source(tmp_path, indexed=False)
+    tube = bending_tube(n_frames=3, rings=8, segments=8)
+    cage = _cage(tmp_path, src)
+    out, glb, whole = tmp_path / "a.vhma", tmp_path / "b.glb", tmp_path / "c.glb"
+    assert main(["encode", str(src), "-o", str(out), "--cage", str(cage), "--max-error", "0.05%", "-q"]) == 0
+    assert main(["decode", str(out), "-o", str(glb), "--like", str(src), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)["gltf"]
+    corners = tube.faces.size
+    assert report["points"] == corners and report["points_written"] == tube.n_points
+    bound = vhma.open(out).header.max_error
+    bake, _, doc, prims = bake_at(src, 0, KEYS.astype(np.float64))
+    index = weld_index(doc, prims)
+    back = read_gltf(glb)
+    assert back.n_points == tube.n_points and np.linalg.norm(back.frames[:, index] - bake, axis=2).max() <= bound
+    # the same triangles: each source corner's triangle drawn on its merged vertex
+    assert (back.faces.reshape(-1) == index).all()
+    assert main(["decode", str(out), "-o", str(whole), "--like", str(src), "--no-weld", "-q"]) == 0
+    assert read_gltf(whole).n_points == corners and whole.stat().st_size > glb.stat().st_size
+
+
+def test_the_rank_fit_within_the_bound_of_a_bake_needs_fewer_targets_than_the_plain_fit():
+    rng = np.random.default_rng(5)
+    ref = rng.normal(size=(200, 3))
+    modes = rng.normal(size=(4, 200, 3))
+    bake = ref[None] + np.einsum("fk,knc->fnc", rng.normal(size=(30, 4)), modes)
+    noise = rng.normal(size=bake.shape)
+    bound = 0.05
+    decoded = bake + 0.97 * bound * noise / np.linalg.norm(noise, axis=2, keepdims=True)  # near the bound
+    fit = low_rank_targets(decoded, ref, bake, bound)
+    plain = low_rank_targets(decoded, ref, decoded, bound)  # within the bound of the decoded frames
+    assert fit["rank"] <= 6 < plain["rank"] and fit["error"] <= bound

@@ -54,6 +54,9 @@ def register(sub) -> None:
                         "against its own bake")
     p.add_argument("--compress", choices=("none", "meshopt"), default="none",
                    help=".glb output: compress morph targets with EXT_meshopt_compression (default none)")
+    p.add_argument("--no-weld", action="store_true",
+                   help=".glb output with --like: keep every source vertex (by default vertices equal in "
+                        "everything the source stores of them are merged, the triangles unchanged)")
     add_overwrite_flags(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(handler=run)
@@ -72,8 +75,8 @@ def run(args) -> int:
                  folder=folder)
     glb = fmt == "gltf" and str(args.output).lower().endswith(".glb")
     compress = None if args.compress == "none" else args.compress
-    if (args.like or compress) and not glb:
-        raise UsageError("--like and --compress apply to .glb output")
+    if (args.like or compress or args.no_weld) and not glb:
+        raise UsageError("--like, --compress and --no-weld apply to .glb output")
     if args.like is not None:
         if not str(args.like).lower().endswith((".glb", ".gltf")):
             raise UsageError(f"--like takes the source glTF (.glb, .gltf), got '{Path(args.like).name}'")
@@ -118,6 +121,12 @@ def run(args) -> int:
                       f"{delivery.compared_with}" + (", normals kept" if delivery.normals else "")
                       + (f", {plural(delivery.materials, 'material')}, {plural(delivery.images, 'image')}"
                          if args.like else ""))
+            if delivery.points_written < delivery.points:
+                say(args, f"  {delivery.points_written} of {delivery.points} vertices written (identical ones "
+                          "merged; --no-weld keeps them all)")
+            if delivery.normals:
+                say(args, f"  morph normals on {delivery.normal_targets} of the targets, every normal within "
+                          f"{delivery.normal_max_degrees:.2g} degrees of the source's")
     return 0
 
 
@@ -159,4 +168,4 @@ def _deliver(args, f, seq, start: int, stop: int, compress):
 
         raise UsageError("--like needs the source's point order; this file was encoded with --reorder")
     return write_deliverable(seq, args.output, tolerance, like=args.like, animation=animation, times=times,
-                             bound=bound, compress=compress)
+                             bound=bound, compress=compress, weld=not args.no_weld)

@@ -3,17 +3,28 @@ static parts (``vhma decode x.vhma -o y.glb --like SOURCE.glb``).
 
 Animation
 ---------
-The frames' displacements from the reference, ``X = frames - reference`` (F, 3m), are factorised by
-an SVD, ``X ~ U_K S_K V_K^T``; the K rows of ``S_K V_K^T`` become K morph targets and ``U_K`` the
-F x K weights of one ``weights`` channel keyed at the frame times (the source clip's key times when
-the file records them, else ``i / fps``), so the file grows with F x K + K x m rather than F x F
-and F x m. Each target is stored as normalized 8- or 16-bit integers scaled to its own largest value
-(the scale goes into its weights), or float32 where integers cannot meet the tolerance; the base
-positions as float32. K is the smallest rank (and the fewest bits) for which every point of every
-frame, as a viewer computes it (float32 included), is within the tolerance of the frames compared
-with: the source's own bake at the same times, within the file's bound, when a source is given and
-the decoded frames are within the bound of it (the end-to-end guarantee); otherwise the decoded
-frames, within ``tolerance``.
+The frames' displacements from the reference, ``X = frames - reference`` (F, 3m), are factorised as
+``X ~ U_K T_K``; the K rows of ``T_K`` become K morph targets and ``U_K`` the F x K weights of one
+``weights`` channel keyed at the frame times (the source clip's key times when the file records them,
+else ``i / fps``), so the file grows with F x K + K x m rather than F x F and F x m. Each target is
+stored as normalized 8- or 16-bit integers scaled to its own largest value (the scale goes into its
+weights), or float32 where integers cannot meet the tolerance; the base positions as float32. K is the
+smallest rank (and the fewest bits) for which every point of every frame, as a viewer computes it
+(float32 included), is within the tolerance of the frames compared with: the source's own bake at the
+same times, within the file's bound, when a source is given and the decoded frames are within the bound
+of it (the end-to-end guarantee); otherwise the decoded frames, within ``tolerance``.
+
+Against a source's bake the rank-K fit is not the plain truncated SVD of the decoded frames: those
+carry the residuals' quantization noise at nearly the full bound, which no low rank follows, so the
+plain fit needs K close to F. It is the rank-K displacement nearest the decoded frames whose every
+point lies within :data:`FIT_FRACTION` of the bound of the bake (alternating projections: the best
+rank-K fit, then the points beyond that radius moved back onto it, until every point is inside); the
+rest of the bound is left to the targets' quantization, and the result is checked as above.
+
+Vertices (``weld=True``, with a source): vertices equal in everything the source stores of them
+(position, morph targets, joints and weights, normals, texture coordinates, colours) are the same point
+of every frame and are written once, the triangles re-indexed onto them (a non-indexed source such as
+Fox.glb repeats every corner).
 
 Static parts (``like=``)
 ------------------------
@@ -22,8 +33,11 @@ decoded frames, in the reader's order) keeps its node and mesh names, material, 
 coordinates, vertex colours and indices; materials, textures, samplers and images (embedded in the
 output) are copied. The skeleton is not: frames are world-space positions, so the nodes carry no
 transform but the shared quantization scale. Normals are the source's, posed per frame as a viewer
-poses them (skinning, morph normals, node rotation) and stored as morph normals on the same K weights
-(a least-squares fit, 8-bit). Tangents are left out (they would not follow the deformation).
+poses them (skinning, morph normals, node rotation) and stored as morph normals on the first of the
+same K weights (a least-squares fit, 8-bit): the fewest leading targets that keep every normal of every
+frame within :data:`NORMAL_TOLERANCE_DEGREES` of the source's; the other targets' NORMAL is an accessor
+without a bufferView (all zero, no bytes). Tangents are left out (they would not follow the
+deformation).
 
 Writing needs no third-party package; ``compress="meshopt"`` compresses the morph targets and weights
 with ``EXT_meshopt_compression`` through the ``meshopt`` binding.
@@ -59,7 +73,7 @@ from vhma.io.gltf import _Scene as Scene
 from vhma.io.gltf_write import _component_names, _primitive_ranges, _version
 from vhma.sequence import Sequence
 
-__all__ = ["write_deliverable", "DeliveryReport", "low_rank_targets", "bake_at"]
+__all__ = ["write_deliverable", "DeliveryReport", "low_rank_targets", "bake_at", "weld_index"]
 
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
 _FLOAT, _BYTE, _SHORT, _UINT, _USHORT = 5126, 5120, 5122, 5125, 5123
@@ -78,6 +92,7 @@ class DeliveryReport:
     bytes: int
     frames: int
     points: int
+    points_written: int  # fewer than ``points`` where identical vertices were merged
     targets: int
     target_bits: int  # the most bits a target value takes (8 or 16: normalized integers; 32: float32)
     targets_8bit: int
@@ -85,6 +100,8 @@ class DeliveryReport:
     tolerance: float
     compared_with: str
     normals: bool
+    normal_targets: int  # morph targets that carry morph normals (the others' are all zero)
+    normal_max_degrees: float | None  # the largest angle of an exported normal from the source's posed one
     materials: int
     images: int
     duration_seconds: float
@@ -136,7 +153,7 @@ def _source_attributes(doc: GltfDocument, p) -> dict[str, np.ndarray]:
     return {k: v for k, v in out.items() if k == "NORMAL" or k.startswith(("TEXCOORD_", "COLOR_"))}
 
 
-def _normal_targets(doc, p) -> np.ndarray | None:
+def _normal_targets_of(doc, p) -> np.ndarray | None:
     prim = doc.gltf.meshes[p.mesh].primitives[p.primitive]
     if not prim.targets:
         return None
@@ -161,7 +178,7 @@ def _posed_normals(doc, scene, prims, channels, times) -> np.ndarray | None:
     glob = scene.globals(t, r, s)
     parts = []
     for p, n in normals:
-        targets = _normal_targets(doc, p) if p.targets is not None else None
+        targets = _normal_targets_of(doc, p) if p.targets is not None else None
         as_points = dataclasses.replace(p, positions=n, targets=targets)
         origin = dataclasses.replace(p, positions=np.zeros_like(n),
                                      targets=None if targets is None else np.zeros_like(targets))
@@ -195,9 +212,65 @@ def _dequantized(q: np.ndarray, bits: int) -> np.ndarray:
     return np.maximum(q.astype(np.float64) / (2 ** (bits - 1) - 1), -1.0)
 
 
+#: with a source bake to keep within, the low-rank fit is drawn into this fraction of the tolerance
+#: (the rest is left to the targets' quantization)
+FIT_FRACTION = 0.75
+#: most rounds of the fit's alternating projections (low rank / within the bound of the bake) per rank
+FIT_ROUNDS = 60
+
+
+def _leading(disp: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(U (F, k) orthonormal, T (k, n) = U^T disp)``: the best rank-``k`` approximation ``U T`` of
+    ``disp`` (F, n), from the F x F Gram matrix (F is the small side here)."""
+    if k == 0:
+        return np.zeros((disp.shape[0], 0)), np.zeros((0, disp.shape[1]))
+    values, vectors = np.linalg.eigh(disp @ disp.T)
+    u = vectors[:, np.argsort(values)[::-1][:k]]
+    return u, u.T @ disp
+
+
+def _within(frames, base, compare, k: int, radius: float):
+    """A rank-``k`` displacement ``(U, T)`` near ``frames`` whose every point is within ``radius`` of
+    ``compare``, by alternating projections (the best rank-``k`` fit; points beyond ``radius`` moved
+    back onto it), starting from ``frames``; the plain rank-``k`` fit of ``frames`` where the rounds
+    do not reach it."""
+    n_frames = frames.shape[0]
+    x = frames
+    first = None
+    for _ in range(FIT_ROUNDS):
+        u, t = _leading((x - base[None]).reshape(n_frames, -1), k)
+        first = (u, t) if first is None else first
+        fit = base[None] + (u @ t).reshape(frames.shape)
+        offset = fit - compare
+        dist = np.linalg.norm(offset, axis=2)
+        if float(dist.max()) <= radius:
+            return u, t
+        pull = np.where(dist > radius, 0.95 * radius / np.where(dist > 0, dist, 1.0), 1.0)
+        x = compare + offset * pull[..., None]
+    return first
+
+
+def _one_blas_thread():
+    """A context holding BLAS to one thread where threadpoolctl is installed: the fit's products are
+    small, and several threads on them mostly wait for each other."""
+    import contextlib
+
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(1, user_api="blas")
+
+
 def low_rank_targets(frames: np.ndarray, reference: np.ndarray, compare: np.ndarray, tolerance: float,
                      max_rank: int | None = None):
     """The smallest K (and target bits) whose quantized morph-target animation is within ``tolerance``.
+
+    The K targets are the best rank-K fit of ``frames``' displacements from ``reference``. When
+    ``compare`` is not ``frames`` (a source's bake), the fit is the rank-K one nearest ``frames`` with
+    every point within ``FIT_FRACTION * tolerance`` of ``compare`` where alternating projections find
+    one (the decoded frames carry their residuals' noise, which a low rank cannot follow; the bake
+    says where the bound leaves room to smooth it), else the plain fit.
 
     Returns
     -------
@@ -206,25 +279,41 @@ def low_rank_targets(frames: np.ndarray, reference: np.ndarray, compare: np.ndar
         ``scales`` (K,), ``weights`` (F, K) float32 (each target's scale folded in), ``base`` (m, 3)
         float32, ``error`` (the largest distance of a reconstructed point from ``compare``).
     """
+    with _one_blas_thread():
+        return _low_rank_targets(frames, reference, compare, tolerance, max_rank)
+
+
+def _low_rank_targets(frames, reference, compare, tolerance, max_rank):
     n_frames, m = frames.shape[:2]
     base = reference.astype(np.float32)
-    disp = (frames - base.astype(np.float64)[None]).reshape(n_frames, -1)
-    u, s, vt = np.linalg.svd(disp, full_matrices=False)
+    base64 = base.astype(np.float64)
+    disp = (frames - base64[None]).reshape(n_frames, -1)
+    projected = compare is not frames
     magnitude = float(np.max(np.abs(frames))) if frames.size else 0.0
     slack = _F32 * magnitude
-    limit = min(max_rank or len(s), len(s))
+    limit = min(max_rank or n_frames, n_frames, disp.shape[1])
+    cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def factors(k: int):
+        if k not in cache:
+            if projected and k:
+                cache[k] = _within(frames, base64, compare, k, FIT_FRACTION * tolerance)
+            else:
+                cache[k] = _leading(disp, k)
+        return cache[k]
 
     def build(k: int, bits: int):
-        targets = (s[:k, None] * vt[:k]).reshape(k, m, 3)
-        qs, scales = zip(*(_quantized(t, bits) for t in targets)) if k else ((), ())
+        u, t = factors(k)
+        targets = t.reshape(k, m, 3)
+        qs, scales = zip(*(_quantized(v, bits) for v in targets)) if k else ((), ())
         scales = np.asarray(scales, dtype=np.float64)
-        weights = (u[:, :k] * scales[None]).astype(np.float32)
-        recon = base.astype(np.float64)[None] + np.einsum(
+        weights = (u * scales[None]).astype(np.float32)
+        recon = base64[None] + np.einsum(
             "fk,knc->fnc", weights.astype(np.float64), np.stack([_dequantized(q, bits) for q in qs])) if k else \
-            np.broadcast_to(base.astype(np.float64), frames.shape)
+            np.broadcast_to(base64, frames.shape)
         error = float(np.max(np.linalg.norm(recon - compare, axis=2))) + slack
         return {"rank": k, "bits": [bits] * k, "targets": list(qs), "scales": scales, "weights": weights,
-                "base": base, "error": error, "recon": recon}
+                "base": base, "error": error, "recon": recon, "values": targets, "u": u}
 
     def fits(k: int):
         for bits in (8, 16, 32):
@@ -237,12 +326,12 @@ def low_rank_targets(frames: np.ndarray, reference: np.ndarray, compare: np.ndar
         """Targets with the smallest weights first, each stored in fewer bits while the tolerance holds."""
         recon = np.array(result["recon"])
         w = result["weights"].astype(np.float64)
+        values, u = result.pop("values"), result.pop("u")
         for i in np.argsort(np.abs(w).max(axis=0)):
             for bits in (8, 16):
                 if bits >= result["bits"][i]:
                     break
-                values = (s[i] * vt[i]).reshape(m, 3)
-                q, scale = _quantized(values, bits)
+                q, scale = _quantized(values[i], bits)
                 weight = (u[:, i] * scale).astype(np.float32)
                 trial = recon + (weight.astype(np.float64)[:, None, None] * _dequantized(q, bits)[None]
                                  - w[:, i, None, None] * _dequantized(result["targets"][i], result["bits"][i])[None])
@@ -257,7 +346,8 @@ def low_rank_targets(frames: np.ndarray, reference: np.ndarray, compare: np.ndar
         return result
 
     if (found := fits(0)) is not None:
-        found.pop("recon")
+        for key in ("recon", "values", "u"):
+            found.pop(key)
         return found
     lo, hi, best = 0, 1, None  # doubling, then bisection on the smallest rank that fits
     while hi < limit and (best := fits(hi)) is None:
@@ -298,6 +388,76 @@ def _normal_fit(normals: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, n
         return base, np.zeros((0, m, 3))
     fit, *_ = np.linalg.lstsq(weights.astype(np.float64), flat - base.reshape(1, -1), rcond=None)
     return base, fit.reshape(k, m, 3)
+
+
+#: morph normals go on the fewest leading targets for which every posed normal of every frame is within
+#: this many degrees of the source's (the others get an all-zero NORMAL, which costs no bytes)
+NORMAL_TOLERANCE_DEGREES = 3.0
+
+
+def _normal_targets(normals: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, float]:
+    """``(unit base normals (m, 3), morph normals (K, m, 3), how many are not zero, largest angle in
+    degrees)``: the fewest leading targets (of ``weights`` (F, K)) whose 8-bit morph normals keep every
+    posed normal within :data:`NORMAL_TOLERANCE_DEGREES` of ``normals`` (F, m, 3); all K otherwise."""
+    n_frames, m = normals.shape[:2]
+    k = weights.shape[1]
+    w = weights.astype(np.float64)
+    best = None
+    for used in range(k + 1):
+        base, fit = _normal_fit(normals, w[:, :used])
+        largest = float(np.max(np.abs(fit))) if fit.size else 0.0
+        sigma = 1.0 / largest if largest > 1.0 else 1.0
+        stored = np.rint(np.clip(fit * sigma, -1.0, 1.0) * 127) / 127
+        posed = base[None] + np.einsum("fk,knc->fnc", w[:, :used] / sigma, stored)
+        length = np.linalg.norm(posed, axis=2, keepdims=True)
+        cos = np.sum(posed / np.where(length > 0, length, 1.0) * normals, axis=2)
+        worst = float(np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0))))
+        if best is None or worst < best[3]:
+            targets = np.zeros((k, m, 3))
+            targets[:used] = fit
+            best = (base, targets, used, worst)
+        if worst <= NORMAL_TOLERANCE_DEGREES:
+            break
+    return best
+
+
+def _weld(doc: GltfDocument, prims) -> tuple[np.ndarray, np.ndarray]:
+    """``(kept, index)``: the vertices a viewer cannot tell apart merged, within each primitive.
+
+    Two vertices are merged when everything the source says of them is equal: position, morph
+    target displacements, joints and skin weights, and every attribute the deliverable keeps (normals
+    and their morph targets, texture coordinates, colours); so they are the same point in every frame
+    of the source's bake. ``kept`` are the first of each group (source order), ``index`` (m,) maps every
+    source vertex to its position in ``kept``.
+    """
+    kept, index, offset = [], [], 0
+    for p in prims:
+        n = p.positions.shape[0]
+        columns = [p.positions.reshape(n, -1)]
+        if p.targets is not None:
+            columns.append(np.moveaxis(p.targets, 0, 1).reshape(n, -1))
+        if p.joints is not None and p.weights is not None:
+            columns += [np.where(p.weights != 0, p.joints, -1).reshape(n, -1), p.weights.reshape(n, -1)]
+        if p.mesh is not None:
+            columns += [v.reshape(n, -1) for _, v in sorted(_source_attributes(doc, p).items())]
+            normal_targets = _normal_targets_of(doc, p)
+            if normal_targets is not None:
+                columns.append(np.moveaxis(normal_targets, 0, 1).reshape(n, -1))
+        rows = np.ascontiguousarray(np.concatenate([np.asarray(c, dtype=np.float64) for c in columns], axis=1))
+        keys = rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).reshape(-1)
+        _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+        order = np.argsort(first)  # groups in the order of their first vertex
+        rank = np.empty_like(order)
+        rank[order] = np.arange(order.size)
+        kept.append(offset + first[order])
+        index.append(sum(len(k) for k in kept[:-1]) + rank[inverse.reshape(-1)])
+        offset += n
+    return np.concatenate(kept), np.concatenate(index)
+
+
+def weld_index(doc: GltfDocument, prims) -> np.ndarray:
+    """(m,): the vertex of a welded deliverable each source vertex became (see :func:`_weld`)."""
+    return _weld(doc, prims)[1]
 
 
 # ---- writing --------------------------------------------------------------------------------------
@@ -381,6 +541,7 @@ def write_deliverable(
     times: np.ndarray | None = None,
     bound: float | None = None,
     compress: str | None = None,
+    weld: bool = True,
 ) -> DeliveryReport:
     """Write ``seq`` as a ``.glb`` of K low-rank morph targets, with ``like``'s static parts (atomic).
 
@@ -403,6 +564,11 @@ def write_deliverable(
         within it of ``like``'s own bake at ``times`` (the end-to-end guarantee).
     compress : {None, "meshopt"}
         Compress morph targets and weights with EXT_meshopt_compression.
+    weld : bool
+        With ``like`` (and its bake as the reference): merge the vertices a viewer cannot tell apart
+        (equal in everything the source stores of them, see :func:`_weld`; a non-indexed source such as
+        Fox.glb repeats each corner), so the file has fewer vertices and the same triangles. False keeps
+        every source vertex, in the source's order.
     """
     path = Path(path)
     if path.suffix.lower() != ".glb":
@@ -425,20 +591,39 @@ def write_deliverable(
             within = float(np.max(np.linalg.norm(seq.frames - bake, axis=2)))
             if within <= bound:
                 compare, limit, compared_with = bake, bound, f"{Path(like).name} baked at the frame times"
+    frames, reference, kept, index = seq.frames, seq.reference, None, None
+    if weld and compare is not seq.frames:
+        kept, index = _weld(doc, prims)
+        if kept.size < m:  # each merged vertex at the mean of its decoded copies (all within the bound)
+            counts = np.bincount(index, minlength=kept.size).astype(np.float64)
+            frames = np.zeros((n_frames, kept.size, 3))
+            np.add.at(frames, (slice(None), index), seq.frames)
+            frames /= counts[None, :, None]
+            reference = np.zeros((kept.size, 3))
+            np.add.at(reference, index, seq.reference)
+            reference /= counts[:, None]
+            compare = compare[:, kept]
+            normals = None if normals is None else normals[:, kept]
+        else:
+            kept = index = None
     try:
-        fit = low_rank_targets(seq.frames, seq.reference, compare, limit)
+        fit = low_rank_targets(frames, reference, compare, limit)
     except InvalidInputError:
         if compare is seq.frames:
             raise
         # the decoded frames use nearly all of the bound: keep within the tolerance of them instead
         compare, limit, compared_with = seq.frames, tolerance, "decoded frames"
-        fit = low_rank_targets(seq.frames, seq.reference, compare, limit)
+        frames, reference, kept, index = seq.frames, seq.reference, None, None
+        if normals is not None and normals.shape[1] != m:
+            normals = bake_at(like, animation, times)[1]
+        fit = low_rank_targets(frames, reference, compare, limit)
     k, bits = fit["rank"], fit["bits"]
     base, q, weights = fit["base"], fit["targets"], fit["weights"]
     normal_base = normal_targets = None
+    normals_used, normal_degrees = 0, None
     sigma = 1.0  # the nodes' scale: mesh units are world units / sigma (keeps morph normals within [-1, 1])
     if normals is not None:
-        normal_base, normal_targets = _normal_fit(normals, weights)
+        normal_base, normal_targets, normals_used, normal_degrees = _normal_targets(normals, weights)
         largest = float(np.max(np.abs(normal_targets))) if normal_targets.size else 0.0
         if largest > 1.0:
             sigma = 1.0 / largest
@@ -450,7 +635,9 @@ def write_deliverable(
     accessors: list[dict] = []
 
     def accessor(view, ctype, count, type_, lo=None, hi=None, normalized=False):
-        acc = {"bufferView": view, "componentType": ctype, "count": int(count), "type": type_}
+        acc = {"componentType": ctype, "count": int(count), "type": type_}
+        if view is not None:
+            acc = {"bufferView": view, **acc}
         if normalized:
             acc["normalized"] = True
         if lo is not None:
@@ -478,6 +665,14 @@ def write_deliverable(
 
     storage = {8: ("<i1", _BYTE), 16: ("<i2", _SHORT), 32: ("<f4", _FLOAT)}
     ranges = _primitive_ranges(seq) if prims is None else _like_ranges(prims)
+    rows: list[np.ndarray | None] = [None] * len(ranges)
+    if index is not None:  # the welded vertices of each primitive, its triangles on them
+        welded = []
+        for c, (a, b, faces) in enumerate(ranges):
+            rows[c] = kept[(kept >= a) & (kept < b)] - a
+            start = int(index[a]) if b > a else 0
+            welded.append((start, start + rows[c].size, None if faces is None else index[a:b][faces] - start))
+        ranges = welded
     names = _component_names(seq)
     nodes, meshes = [], []
     materials = _copied(doc, "materials")
@@ -490,6 +685,7 @@ def write_deliverable(
             for name, values in _source_attributes(doc, p).items():
                 if name == "NORMAL":
                     continue
+                values = values if rows[c] is None else values[rows[c]]
                 if name.startswith("COLOR_") and values.shape[1] not in (3, 4):
                     continue
                 width = {2: "VEC2", 3: "VEC3", 4: "VEC4"}.get(values.shape[1])
@@ -511,13 +707,18 @@ def write_deliverable(
             prim["mode"] = 0
         if k:
             prim["targets"] = []
+            zero_normals = None
             for i in range(k):
                 tdtype, tctype = storage[bits[i]]
                 target = {"POSITION": vertex(q[i][a:b], tdtype, tctype, "VEC3", normalized=bits[i] != 32,
                                              minmax=True, compressible=True)}
-                if normal_targets is not None:
+                if normal_targets is not None and i < normals_used:
                     nq = np.rint(np.clip(normal_targets[i, a:b], -1.0, 1.0) * 127).astype(np.int8)
                     target["NORMAL"] = vertex(nq, "<i1", _BYTE, "VEC3", normalized=True, compressible=True)
+                elif normal_targets is not None:  # all zero: an accessor without a bufferView, shared
+                    if zero_normals is None:
+                        zero_normals = accessor(None, _BYTE, b - a, "VEC3", normalized=True)
+                    target["NORMAL"] = zero_normals
                 prim["targets"].append(target)
         mesh_name = names.get((a, b))
         node_name = None
@@ -595,9 +796,11 @@ def write_deliverable(
         fh.write(struct.pack("<II", len(text), _CHUNK_JSON) + text)
         fh.write(struct.pack("<II", len(binary.data), _CHUNK_BIN) + bytes(binary.data))
     return DeliveryReport(
-        path=str(path), bytes=total, frames=n_frames, points=m, targets=k, target_bits=max(bits, default=0),
+        path=str(path), bytes=total, frames=n_frames, points=m, points_written=int(base.shape[0]), targets=k,
+        target_bits=max(bits, default=0),
         targets_8bit=sum(b == 8 for b in bits),
         max_error=fit["error"], tolerance=limit, compared_with=compared_with, normals=normal_base is not None,
+        normal_targets=normals_used, normal_max_degrees=None if normal_degrees is None else round(normal_degrees, 3),
         materials=len(materials), images=len(images), duration_seconds=float(times[-1] - times[0]))
 
 
