@@ -13,6 +13,7 @@ import importlib
 SUITES: dict[str, str] = {
     "basis": "vhma.bench.basis",
     "cage": "vhma.bench.cage",
+    "deliver": "vhma.bench.deliver",
     "encode": "vhma.bench.encode",
     "rd": "vhma.bench.rd",
     "scale": "vhma.bench.scale",
@@ -24,6 +25,7 @@ DEFAULT_SUITE = "rd"
 
 _HELP = {
     "basis": "throughput of the harmonic basis (values, gradients, Hessians) per backend",
+    "deliver": "glTF round trips: deliverable size against the .vhma plus the static parts, error against the bound",
     "encode": "encoder time per stage, throughput and bpvf per effort level and bound; cost against m and F",
     "rd": "rate-distortion of vhma against every baseline (the default suite)",
     "scale": "peak memory and time of encode and decode against m and F; the --jobs speed-up of a batch",

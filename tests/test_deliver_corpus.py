@@ -1,0 +1,29 @@
+"""Issue 20's must-show on the corpus glTF assets: ``vhma encode A.glb -o a.vhma && vhma decode a.vhma
+-o b.glb --like A.glb`` without --compress: b.glb within 2x of a.vhma plus the source's static parts
+(counted as exported and as in the source, :mod:`vhma.bench.deliver`) and within the bound of the
+source's bake at its own key times."""
+
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("pygltflib", reason="glTF needs pygltflib (pip install 'vhma[gltf]')")
+
+from vhma.bench.deliver import ASSETS, round_trip  # noqa: E402
+
+#: CesiumMan encodes in the longest time: run with -m slow
+QUICK = ["Fox", "SimpleSkin", "SimpleMorph", "AnimatedMorphCube"]
+
+
+@pytest.mark.corpus
+@pytest.mark.parametrize("name", QUICK + [pytest.param("CesiumMan", marks=pytest.mark.slow)])
+def test_round_trip_within_2x_and_the_bound(name, corpus, tmp_path):
+    source = corpus / ASSETS[name]
+    if not source.is_file():
+        pytest.skip(f"{source} not in the corpus")
+    r = round_trip(source, tmp_path)
+    print(f"{name}: a.vhma {r['vhma_bytes']} B, b.glb {r['glb_bytes']} B, "
+          f"{r['ratio_static_as_exported']:.3f}x (static as exported), {r['ratio_static_in_source']:.3f}x "
+          f"(static in source), error {r['error_over_bound']:.4f} of the bound")
+    assert r["ratio_static_as_exported"] <= 2.0 and r["ratio_static_in_source"] <= 2.0
+    assert r["error_over_bound"] <= 1.0
