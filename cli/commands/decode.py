@@ -87,9 +87,20 @@ def run(args) -> int:
     check_compress(compress)
     f = vhma.open(args.input, reference=args.reference, limits=parse_limit_options(args.limit), memory=args.memory)
     start, stop = parse_range(args.frames, f.n_frames)
+    from vhma.progress import Progress
+
+    def frames_shown(bar):
+        for block in f.iter_frames(start, stop, level=args.level):
+            yield block
+            bar.update(len(block))
+
     delivery = None
     if glb:
-        delivery = _deliver(args, f, f.to_sequence(start, stop, level=args.level), start, stop, compress)
+        import numpy as np
+
+        with Progress(stop - start, "decode", unit="frame") as bar:
+            frames = np.concatenate(list(frames_shown(bar)))  # the same frames as VhmaFile.frames
+        delivery = _deliver(args, f, f.template().replace(frames=frames), start, stop, compress)
     else:
         options = {}
         if fmt == "gltf" and f.header.has_residuals and args.level == "full":
@@ -97,9 +108,8 @@ def run(args) -> int:
             # the file has no bound)
             options["max_error"] = 0.1 * f.header.max_error
         # group by group: formats with a frames writer (PC2, MDD, npz) never hold more than one group
-        save_frames(f.template(), f.iter_frames(start, stop, level=args.level), stop - start, args.output,
-                    format=args.format,
-                    **options)
+        with Progress(stop - start, "decode", unit="frame") as bar:
+            save_frames(f.template(), frames_shown(bar), stop - start, args.output, format=args.format, **options)
     summary = {"input": args.input, "output": args.output, "frames": [start, stop], "points": f.n_points,
                "level": args.level, "seconds": time.perf_counter() - t0}
     if delivery is not None:

@@ -24,6 +24,7 @@ import numpy as np
 from vhma.cage.checks import _cross as cross
 from vhma.cage.checks import _rowdot as dot
 from vhma.cage.checks import closest_faces, point_triangle_distances, triangle_pairs_intersect
+from vhma.progress import Progress
 
 __all__ = ["decimate", "flip_slivers", "LocalGuard", "unit_frame"]
 
@@ -549,6 +550,7 @@ def _decimate_unit(V0, faces, target_faces, hull_slack, points, clearance, inter
                 for w in F[f]:
                     vfaces[w].discard(f)
             n_alive -= 2
+            bar.update(2)
             for f, new in changed:
                 F[f] = new
                 face_plane[f] = None
@@ -567,20 +569,24 @@ def _decimate_unit(V0, faces, target_faces, hull_slack, points, clearance, inter
         return n_alive
 
     min_quality, min_normal_cos = _MIN_QUALITY, _MIN_NORMAL_COS
-    for relax in range(4):
-        if relax:
-            # Collapses refused earlier are dropped from the heap: retry all edges, less strictly.
-            if n_alive <= target_faces:
-                break
-            # a little less strict each pass, but never allowing a face to turn by 90 degrees
-            min_quality = max(0.5 * min_quality, 0.01)
-            min_normal_cos = max(min_normal_cos - 0.1, 0.0)
-            live = {tuple(sorted((a, b))) for f in range(len(F)) if alive[f] for a, b in
-                    ((F[f][0], F[f][1]), (F[f][1], F[f][2]), (F[f][2], F[f][0]))}
-            heap = []
-            for u, v in sorted(live):
-                push(u, v)
-        n_alive = _collapse(heap, n_alive, min_quality, min_normal_cos)
+    bar = Progress(max(0, n_alive - target_faces), "cage: simplify", unit="face")  # updated by _collapse
+    try:
+        for relax in range(4):
+            if relax:
+                # Collapses refused earlier are dropped from the heap: retry all edges, less strictly.
+                if n_alive <= target_faces:
+                    break
+                # a little less strict each pass, but never allowing a face to turn by 90 degrees
+                min_quality = max(0.5 * min_quality, 0.01)
+                min_normal_cos = max(min_normal_cos - 0.1, 0.0)
+                live = {tuple(sorted((a, b))) for f in range(len(F)) if alive[f] for a, b in
+                        ((F[f][0], F[f][1]), (F[f][1], F[f][2]), (F[f][2], F[f][0]))}
+                heap = []
+                for u, v in sorted(live):
+                    push(u, v)
+            n_alive = _collapse(heap, n_alive, min_quality, min_normal_cos)
+    finally:
+        bar.close()
     Fk = np.asarray([F[f] for f in range(len(F)) if alive[f]], dtype=np.int64).reshape(-1, 3)
     return np.asarray(V, dtype=np.float64).reshape(-1, 3), Fk, moved
 

@@ -9,10 +9,8 @@ the error bound -> integer streams entropy-coded -> container, written atomicall
 
 from __future__ import annotations
 
-import contextvars
 import json
 import math
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from dataclasses import fields as dataclass_fields
@@ -317,16 +315,10 @@ def _jacobian_error(basis: HarmonicBasis, reference: np.ndarray, W: np.ndarray, 
     return float(np.sqrt((dJ**2).sum()) / denom) if denom > 0 else 0.0
 
 
-#: whether the encoder's own per-frame progress bar may show (off in batch workers, whose parent
-#: shows one bar over all files)
-_SHOW_PROGRESS: contextvars.ContextVar[bool] = contextvars.ContextVar("vhma_encode_progress", default=True)
-
-
 def _progress(total: int, desc: str):
-    from tqdm import tqdm
+    from vhma.progress import Progress
 
-    disable = not (_SHOW_PROGRESS.get() and sys.stderr.isatty())
-    return tqdm(total=total, desc=desc, unit="frame", disable=disable, leave=False)
+    return Progress(total, desc, unit="frame")
 
 
 def encode(
@@ -478,12 +470,10 @@ def encode_bytes(
     if unknown:
         raise UsageError(f"encode_bytes: unknown option {unknown[0]!r}")
     opts = EncodeOptions(max_error=max_error, **options)
-    token = _SHOW_PROGRESS.set(bool(progress))
-    try:
-        with _blas_threads(opts):
-            report, data = _encode(seq, None, cage, opts, provenance, t_start)
-    finally:
-        _SHOW_PROGRESS.reset(token)
+    from vhma.progress import allowed
+
+    with allowed(progress), _blas_threads(opts):
+        report, data = _encode(seq, None, cage, opts, provenance, t_start)
     return data, report
 
 
@@ -539,7 +529,13 @@ def _encode(seq, path, cage, options: EncodeOptions, provenance, t_start: float)
             if best is None or len(coded.data) < len(best.data):
                 best = coded
     else:  # every step estimated, the best coded
-        plans = [_plan(prep, options, step, try_rest=(i == 0)) for i, step in enumerate(base_steps)]
+        from vhma.progress import Progress
+
+        plans = []
+        with Progress(len(base_steps), "search", unit="step") as bar:
+            for i, step in enumerate(base_steps):
+                plans.append(_plan(prep, options, step, try_rest=(i == 0)))
+                bar.update()
         best = _write(prep, options, min(plans, key=lambda p: p.estimate))
     t = time.perf_counter()
     if path is not None:

@@ -71,6 +71,7 @@ from vhma.io.gltf import (
 )
 from vhma.io.gltf import _Scene as Scene
 from vhma.io.gltf_write import _component_names, _primitive_ranges, _version
+from vhma.progress import Progress
 from vhma.sequence import Sequence
 
 __all__ = ["write_deliverable", "DeliveryReport", "low_rank_targets", "bake_at", "weld_index"]
@@ -576,10 +577,17 @@ def write_deliverable(
     if compress not in (None, "meshopt"):
         raise InvalidInputError(f"compress must be None or 'meshopt', got {compress!r}")
     seq.validate_finite()
-    n_frames, m = seq.n_frames, seq.n_points
+    n_frames = seq.n_frames
     times = np.arange(n_frames) / seq.fps if times is None else np.asarray(times, dtype=np.float64)
     if times.shape != (n_frames,) or np.any(np.diff(times) <= 0):
         raise InvalidInputError("frame times must be increasing, one per frame")
+    with Progress(4, "glTF deliverable", unit="step") as bar:  # bake, fit, normals, write
+        return _write_deliverable(seq, path, tolerance, like, animation, times, bound, compress, weld, bar)
+
+
+def _write_deliverable(seq, path, tolerance, like, animation, times, bound, compress, weld, bar) -> DeliveryReport:
+    """:func:`write_deliverable` once its arguments are checked, its four steps shown on ``bar``."""
+    n_frames, m = seq.n_frames, seq.n_points
     doc = prims = normals = None
     compare, limit, compared_with = seq.frames, tolerance, "decoded frames"
     if like is not None:
@@ -591,6 +599,7 @@ def write_deliverable(
             within = float(np.max(np.linalg.norm(seq.frames - bake, axis=2)))
             if within <= bound:
                 compare, limit, compared_with = bake, bound, f"{Path(like).name} baked at the frame times"
+    bar.to(1)
     frames, reference, kept, index = seq.frames, seq.reference, None, None
     if weld and compare is not seq.frames:
         kept, index = _weld(doc, prims)
@@ -617,6 +626,7 @@ def write_deliverable(
         if normals is not None and normals.shape[1] != m:
             normals = bake_at(like, animation, times)[1]
         fit = low_rank_targets(frames, reference, compare, limit)
+    bar.to(2)
     k, bits = fit["rank"], fit["bits"]
     base, q, weights = fit["base"], fit["targets"], fit["weights"]
     normal_base = normal_targets = None
@@ -631,6 +641,7 @@ def write_deliverable(
             weights = (weights.astype(np.float64) / sigma).astype(np.float32)
             normal_targets = normal_targets * sigma
 
+    bar.to(3)
     binary = _Bin()
     accessors: list[dict] = []
 

@@ -1,0 +1,100 @@
+"""Progress with an ETA on a terminal only: the bar itself, and ``vhma cage`` / ``vhma encode`` under a
+pseudo-terminal (cage generation included), nothing with -q or on a pipe, ``--json`` unchanged."""
+
+from __future__ import annotations
+
+import fcntl
+import io
+import json
+import os
+import pty
+import struct
+import subprocess
+import sys
+import termios
+
+import numpy as np
+import pytest
+
+from vhma.progress import Progress, allowed
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_a_bar_shows_its_stage_and_remaining_time_on_a_terminal_only(monkeypatch):
+    tty = _Terminal()
+    monkeypatch.setattr(sys, "stderr", tty)
+    with Progress(10, "cage: simplify", unit="face") as bar:
+        assert bar.active
+        bar.update(4)
+        bar.to(6)
+    text = tty.getvalue()
+    assert "cage: simplify" in text and "<" in text and "face" in text  # elapsed<remaining, the unit
+    quiet = _Terminal()
+    monkeypatch.setattr(sys, "stderr", quiet)
+    with allowed(False), Progress(10, "encode") as bar:
+        bar.update(10)
+        assert not bar.active
+    assert quiet.getvalue() == ""
+    pipe = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", pipe)
+    with Progress(10, "encode") as bar:
+        bar.update(10)
+    assert pipe.getvalue() == ""
+
+
+def _run_on_pty(argv: list[str], cwd) -> tuple[int, str, str]:
+    """``(exit code, stdout, what the program wrote to its terminal stderr)``."""
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))  # a terminal 100 columns wide
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=slave, cwd=cwd)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 65536)
+        except OSError:  # the child closed its side
+            break
+        if not data:
+            break
+        chunks.append(data)
+    out = proc.stdout.read().decode()
+    proc.wait(timeout=300)
+    os.close(master)
+    return proc.returncode, out, b"".join(chunks).decode(errors="replace")
+
+
+@pytest.fixture
+def shape(tmp_path):
+    trimesh = pytest.importorskip("trimesh")
+    path = tmp_path / "ball.obj"
+    trimesh.creation.icosphere(subdivisions=3).export(path)
+    return path
+
+
+def test_cage_generation_shows_progress_on_a_terminal_and_none_with_q_or_a_pipe(shape, tmp_path):
+    vhma_cli = [sys.executable, "-m", "vhma.cli"]
+    rc, out, err = _run_on_pty(vhma_cli + ["cage", str(shape), "-o", str(tmp_path / "c.obj"), "--faces", "60"],
+                               tmp_path)
+    assert rc == 0 and "cage: simplify" in err and "<" in err
+    rc, out, err = _run_on_pty(vhma_cli + ["cage", str(shape), "-o", str(tmp_path / "d.obj"), "--faces", "60", "-q"],
+                               tmp_path)
+    assert rc == 0 and "cage: simplify" not in err and out == ""
+    piped = subprocess.run(vhma_cli + ["cage", str(shape), "-o", str(tmp_path / "e.obj"), "--faces", "60"],
+                           capture_output=True, text=True, cwd=tmp_path)
+    assert piped.returncode == 0 and "cage: simplify" not in piped.stderr
+
+
+def test_encode_json_on_a_terminal_is_one_json_object_on_stdout(shape, tmp_path):
+    from vhma.synthetic import bending_tube
+
+    seq = bending_tube(n_frames=6, rings=6, segments=6)
+    src = tmp_path / "tube.npz"
+    np.savez(src, frames=seq.frames, faces=seq.faces)
+    rc, out, err = _run_on_pty([sys.executable, "-m", "vhma.cli", "encode", str(src), "-o", str(tmp_path / "t.vhma"),
+                                "--cage-faces", "60", "--json"], tmp_path)
+    assert rc == 0 and json.loads(out)["kind"] == "encode"  # stdout: the JSON object alone
+    assert "cage: simplify" in err and "search" in err and "encode" in err  # the stages, on the terminal
