@@ -220,34 +220,46 @@ FIT_FRACTION = 0.75
 FIT_ROUNDS = 60
 
 
-def _leading(disp: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(U (F, k) orthonormal, T (k, n) = U^T disp)``: the best rank-``k`` approximation ``U T`` of
-    ``disp`` (F, n), from the F x F Gram matrix (F is the small side here)."""
-    if k == 0:
-        return np.zeros((disp.shape[0], 0)), np.zeros((0, disp.shape[1]))
-    values, vectors = np.linalg.eigh(disp @ disp.T)
-    u = vectors[:, np.argsort(values)[::-1][:k]]
-    return u, u.T @ disp
+class _Leading:
+    """The leading singular vectors of a displacement matrix ``disp`` (F, n), from its F x F Gram matrix
+    (F is the small side here), computed once for every rank asked."""
+
+    def __init__(self, disp: np.ndarray) -> None:
+        self.disp = disp
+        values, vectors = np.linalg.eigh(disp @ disp.T)
+        self.vectors = vectors[:, np.argsort(values)[::-1]]
+
+    def __call__(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(U (F, k) orthonormal, T (k, n) = U^T disp)``: the best rank-``k`` approximation ``U T``."""
+        u = self.vectors[:, :k]
+        return u, u.T @ self.disp
 
 
-def _within(frames, base, compare, k: int, radius: float):
+def _principal(u: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The same product ``U T`` with the rows of ``T`` along its principal axes, largest first."""
+    values, r = np.linalg.eigh(t @ t.T)
+    r = r[:, np.argsort(values)[::-1]]
+    return u @ r, r.T @ t
+
+
+def _within(frames, base, compare, leading: _Leading, k: int, radius: float):
     """A rank-``k`` displacement ``(U, T)`` near ``frames`` whose every point is within ``radius`` of
-    ``compare``, by alternating projections (the best rank-``k`` fit; points beyond ``radius`` moved
-    back onto it), starting from ``frames``; the plain rank-``k`` fit of ``frames`` where the rounds
-    do not reach it."""
+    ``compare``, by alternating projections (a rank-``k`` fit; points beyond ``radius`` moved back onto
+    it), starting from the best rank-``k`` fit of ``frames`` (``leading``); that plain fit where the
+    rounds do not reach it. Each round refines the subspace by one step of subspace iteration from the
+    last one (two products with the frames), so a round costs ``O(F n k)``, not a decomposition."""
     n_frames = frames.shape[0]
-    x = frames
-    first = None
+    u, t = first = leading(k)
     for _ in range(FIT_ROUNDS):
-        u, t = _leading((x - base[None]).reshape(n_frames, -1), k)
-        first = (u, t) if first is None else first
         fit = base[None] + (u @ t).reshape(frames.shape)
         offset = fit - compare
         dist = np.linalg.norm(offset, axis=2)
         if float(dist.max()) <= radius:
-            return u, t
+            return _principal(u, t)
         pull = np.where(dist > radius, 0.95 * radius / np.where(dist > 0, dist, 1.0), 1.0)
-        x = compare + offset * pull[..., None]
+        disp = (compare + offset * pull[..., None] - base[None]).reshape(n_frames, -1)
+        u, _ = np.linalg.qr(disp @ (disp.T @ u))
+        t = u.T @ disp
     return first
 
 
@@ -294,13 +306,14 @@ def _low_rank_targets(frames, reference, compare, tolerance, max_rank):
     slack = _F32 * magnitude
     limit = min(max_rank or n_frames, n_frames, disp.shape[1])
     cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    leading = _Leading(disp)
 
     def factors(k: int):
         if k not in cache:
             if projected and k:
-                cache[k] = _within(frames, base64, compare, k, FIT_FRACTION * tolerance)
+                cache[k] = _within(frames, base64, compare, leading, k, FIT_FRACTION * tolerance)
             else:
-                cache[k] = _leading(disp, k)
+                cache[k] = leading(k)
         return cache[k]
 
     def build(k: int, bits: int):
