@@ -39,6 +39,7 @@ ASSETS = {
     "SimpleMorph": "gltf-morph-assimp/SimpleMorph/glTF/SimpleMorph.gltf",
     "AnimatedMorphCube": "gltf-morph-assimp/AnimatedMorphCube/glTF/AnimatedMorphCube.gltf",
     "AnimatedMorphSphere": "gltf-morph-assimp/AnimatedMorphSphere/glTF/AnimatedMorphSphere.gltf",
+    "MorphStressTest": "gltf-morph-assimp/MorphStressTest/glTF/MorphStressTest.gltf",
 }
 
 
@@ -112,10 +113,13 @@ def source_static_bytes(path: str | Path) -> int:
         if uri and not uri.startswith("data:") and (path.parent / uri).is_file():
             total += (path.parent / uri).stat().st_size
     owners = _view_owners(doc)
-    moving = sum(_view_bytes(v) for i, v in enumerate(doc.get("bufferViews", []))
-                 if owners.get(i) and owners[i] <= {"target", "animation", "skin"})
-    if path.suffix.lower() == ".gltf":
-        moving = moving * 4 // 3  # data URIs carry base64 (4 characters per 3 bytes)
+    buffers = doc.get("buffers", [])
+    moving = 0
+    for i, v in enumerate(doc.get("bufferViews", [])):
+        if owners.get(i) and owners[i] <= {"target", "animation", "skin"}:
+            uri = buffers[v.get("buffer", 0)].get("uri", "") if v.get("buffer", 0) < len(buffers) else ""
+            # a data URI carries base64: 4 characters per 3 bytes
+            moving += _view_bytes(v) * 4 // 3 if uri.startswith("data:") else _view_bytes(v)
     return total - moving
 
 

@@ -11,12 +11,13 @@ pytest.importorskip("pygltflib", reason="glTF needs pygltflib (pip install 'vhma
 
 from vhma.bench.deliver import ASSETS, round_trip  # noqa: E402
 
-#: CesiumMan encodes in the longest time: run with -m slow
+#: the others take longest to encode: run with -m slow
 QUICK = ["Fox", "SimpleSkin", "SimpleMorph", "AnimatedMorphCube"]
+SLOW = ["CesiumMan", "AnimatedMorphSphere", "MorphStressTest"]
 
 
 @pytest.mark.corpus
-@pytest.mark.parametrize("name", QUICK + [pytest.param("CesiumMan", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("name", QUICK + [pytest.param(name, marks=pytest.mark.slow) for name in SLOW])
 def test_round_trip_within_2x_and_the_bound(name, corpus, tmp_path):
     source = corpus / ASSETS[name]
     if not source.is_file():
