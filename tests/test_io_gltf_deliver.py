@@ -384,3 +384,12 @@ def test_the_rank_fit_within_the_bound_of_a_bake_needs_fewer_targets_than_the_pl
     fit = low_rank_targets(decoded, ref, bake, bound)
     plain = low_rank_targets(decoded, ref, decoded, bound)  # within the bound of the decoded frames
     assert fit["rank"] <= 6 < plain["rank"] and fit["error"] <= bound
+
+
+def test_no_weld_refused_for_other_outputs_before_decoding(tmp_path, capsys):
+    fake = tmp_path / "x.vhma"
+    fake.write_bytes(b"never read")
+    assert main(["decode", str(fake), "-o", str(tmp_path / "y.npz"), "--no-weld"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--no-weld" in err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.vhma"]
