@@ -13,7 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vhma.progress import Progress
+
 __all__ = ["sample_triangles", "DistanceGrid", "envelope_surface"]
+
+#: grid nodes per nearest-sample query (the progress bar's step; each node's answer is its own)
+_QUERY_BLOCK = 1 << 16
 
 
 def sample_triangles(vertices: np.ndarray, triangles: np.ndarray, spacing: float) -> np.ndarray:
@@ -83,7 +88,13 @@ class DistanceGrid:
         ijk = np.argwhere(near)
         tree = cKDTree(samples, compact_nodes=False, balanced_tree=False)
         where = lo + step * ijk
-        dist, nearest = tree.query(where, k=1, distance_upper_bound=cutoff)
+        dist = np.empty(len(where))
+        nearest = np.empty(len(where), dtype=np.intp)
+        with Progress(len(where), "cage: envelope", unit="node") as bar:  # each node's query on its own
+            for a in range(0, len(where), _QUERY_BLOCK):
+                b = min(a + _QUERY_BLOCK, len(where))
+                dist[a:b], nearest[a:b] = tree.query(where[a:b], k=1, distance_upper_bound=cutoff)
+                bar.update(b - a)
         d = np.full(tuple(shape), float(cutoff))
         d[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = np.minimum(dist, cutoff)
         direction = np.zeros(tuple(shape) + (3,))
