@@ -79,11 +79,11 @@ function frameCamera(object) {
 const loader = new VhmaLoader().setDracoDecoderPath(new URL('./draco/', import.meta.url).href);
 // ?side=front|back|double: which faces to draw (default: what the player finds visible)
 if (params.get('side')) loader.setPlayerOptions({ side: params.get('side') });
-// ?workers=N: the basis across N Web Workers and the page's thread; 0: the page's thread alone.
-// Default: one worker per core beyond two. (On two cores, measured with the machine shared with other
-// work, workers made the first frame slower: they compete with the page, the renderer and the rest.)
+// ?workers=N: the basis evaluated (and the frames multiplied) in N Web Workers, started now, while the
+// file is fetched; they evaluate the basis while the page's thread decodes the rest of the file.
+// 0: everything on the page's thread. Default: one worker per core.
 const cores = navigator.hardwareConcurrency || 1;
-const workers = params.has('workers') ? Number(params.get('workers')) : (cores > 2 ? cores - 1 : 0);
+const workers = params.has('workers') ? Number(params.get('workers')) : cores;
 if (workers > 0) loader.setBasisWorker(new URL('./vhma-basis-worker.js', import.meta.url), workers);
 // ?mode=mixer: once every frame is decoded, play the file's AnimationClip (morph targets) with
 // three.js's AnimationMixer instead of the player's clock (?interpolation=discrete: no blending)
@@ -115,9 +115,11 @@ loader.load(url, (player) => {
   player.onError = (e) => fail(e);
   player.onProgress = (n, total) => { status.textContent = n < total ? `decoded ${n} / ${total} frames` : ''; };
   const t0 = performance.now();
-  player.file.basisMatrix().then(() => { timings.basis = performance.now() - t0; });
+  player.file.basisReady().then(() => { timings.basis = performance.now() - t0; });
   player.seek(0).then(() => {
+    const r0 = performance.now();
     renderer.render(scene, camera);
+    performance.measure('vhma:first render (upload, draw)', { start: r0, end: performance.now() });
     timings.firstFrame = performance.now();
     status.textContent = `first frame in ${(timings.firstFrame - timings.firstByte).toFixed(0)} ms`;
     $('play').disabled = false;

@@ -10,6 +10,7 @@ import { Reader } from './reader.js';
 import { decodeInts, MAX_INTEGER } from './intblock.js';
 import { checkCage } from './cage.js';
 import { cageGeometry, basisValues } from './basis.js';
+import { measure, now } from './marks.js';
 import {
   FLAG_BCC_RESIDUALS, FLAG_EXTERNAL_REFERENCE, MAX_MAGNITUDE, checkLowRankWork, checkWork, decodeConnectivity,
   decodeReference, earlierNeighbours, parseHead, unpackCage, unpackDetail, unpackGidx, unpackLowRank, unpackQpar,
@@ -25,6 +26,11 @@ const OPTIONAL = new Set(['CONN', 'CBAS', 'RBAS']);
  * @property {Float64Array} [reference] the reference shape (m x 3), for files with an external reference
  * @property {(V: Float64Array, F: Int32Array, X: Float64Array) => Promise<Float64Array>} [basisEvaluator]
  *   evaluates the basis matrix elsewhere (a worker pool's `evaluate`); default: in this thread
+ * @property {{prepare: (V: Float64Array, F: Int32Array, X: Float64Array) => import('./pool.js').BasisShards}} [basisPool]
+ *   a worker pool (`nodeBasisPool()`, `webBasisPool(url)`) that evaluates the basis as soon as the
+ *   cage and reference are decoded, while this thread decodes the rest of the file, keeps its rows
+ *   in the workers and multiplies frames there; the frames are the same float64 sums as on one
+ *   thread. Takes precedence over `basisEvaluator`.
  */
 
 /**
@@ -109,7 +115,9 @@ export class VhmaFile {
     this._model = this.groupChecks ? modelCheck(critical) : 0;
     /** @type {Set<number>} groups whose check has been compared */
     this._verified = new Set();
+    let t = now();
     const ref = await decodeReference(by.REFS[0].payload, h.nPoints, options);
+    measure('REFS', t);
     if ((ref.method === 'external') !== Boolean(h.flags & FLAG_EXTERNAL_REFERENCE)) {
       throw new CorruptDataError('REFS coding method disagrees with the HEAD external-reference flag');
     }
@@ -122,9 +130,44 @@ export class VhmaFile {
     this.tets = conn.tets;
     this.polygons = conn.polygons;
     this.components = conn.components;
+    t = now();
     const cage = unpackCage(by.CAGE[0].payload, h, options.draco);
     checkCage(cage.vertices, cage.faces);
     this.cage = cage;
+    measure('CAGE', t);
+    this._basisEvaluator = options.basisEvaluator ?? null;
+    this._geometry = null;
+    /** @type {Float64Array|null} */
+    this._phi = null;
+    /** @type {import('./pool.js').BasisShards|null} the basis rows in a pool's workers */
+    this._shards = null;
+    if (options.basisPool) {
+      // the workers evaluate the basis while this thread decodes the rest (and the first group)
+      this._shards = options.basisPool.prepare(cage.vertices, cage.faces, Float64Array.from(this.reference));
+      const t0 = now();
+      this._shardsReady = this._shards.ready.then((r) => {
+        measure('basis (workers)', t0);
+        if (!r.finite) throw new CorruptDataError('the basis is not finite at the reference points (reference points on the cage?)');
+        return r;
+      });
+      this._shardsReady.catch(() => {}); // (reported to whoever decodes a frame)
+    }
+    try {
+      await this._parseModel(by, h, P);
+    } catch (e) {
+      this._shards?.free();
+      throw e;
+    }
+  }
+
+  /**
+   * The chunks after CAGE.
+   * @param {Record<string, import('./container.js').Chunk[]>} by
+   * @param {import('./chunks.js').Header} h
+   * @param {number} P
+   */
+  async _parseModel(by, h, P) {
+    const complete = this.complete;
     const exps = unpackQpar(by.QPAR[0].payload, h);
     /** per-function coefficient steps q_j */
     this.steps = exps.map((e) => h.coefficientStep * 2 ** -e);
@@ -135,9 +178,11 @@ export class VhmaFile {
     }
     this.detail = null;
     if (by.RBAS) {
+      const t = now();
       const nb = earlierNeighbours(h.nPoints, this.faces, this.tets);
       this.detail = unpackDetail(by.RBAS[0].payload, h.nPoints, h.nFrames, nb);
       checkLowRankWork(h, this.detail.rank, P, 'RBAS');
+      measure('RBAS', t);
     }
     this._setGroups(by.FGRP ?? [], complete);
     this.meta = this._json('meta');
@@ -149,10 +194,6 @@ export class VhmaFile {
     if ('metadata' in meta && (typeof meta.metadata !== 'object' || meta.metadata === null || Array.isArray(meta.metadata))) {
       throw new CorruptDataError("meta: 'metadata' must be an object");
     }
-    this._basisEvaluator = options.basisEvaluator ?? null;
-    this._geometry = null;
-    /** @type {Float64Array|null} */
-    this._phi = null;
   }
 
   /**
@@ -256,11 +297,24 @@ export class VhmaFile {
     return this._phiPromise;
   }
 
+  /**
+   * Settles once the basis is evaluated (in a pool's workers, or here), without gathering it here.
+   * @returns {Promise<void>}
+   */
+  async basisReady() {
+    if (this._shards) await this._shardsReady;
+    else await this.basisMatrix();
+  }
+
   /** @returns {Promise<Float64Array>} */
   async _evaluateBasis() {
     const m = this.nPoints, a = this.nFunctions;
     let phi;
-    if (this._basisEvaluator) phi = await this._basisEvaluator(this.cage.vertices, this.cage.faces, Float64Array.from(this.reference));
+    const t = now();
+    if (this._shards) {
+      await this._shardsReady;
+      phi = await this._shards.matrix();
+    } else if (this._basisEvaluator) phi = await this._basisEvaluator(this.cage.vertices, this.cage.faces, Float64Array.from(this.reference));
     else {
       phi = new Float64Array(m * a);
       basisValues(this.geometry, this.reference, 0, m, phi);
@@ -270,6 +324,7 @@ export class VhmaFile {
       if (!Number.isFinite(phi[i])) throw new CorruptDataError('the basis is not finite at the reference points (reference points on the cage?)');
     }
     this._phi = phi;
+    measure('basis', t);
     return phi;
   }
 
@@ -406,8 +461,10 @@ export class VhmaFile {
     this._cache ??= new Map();
     let d = this._cache.get(g);
     if (!d) {
+      const t = now();
       const { n, k, res } = this._groupInts(g, true);
       d = { n, W: this._coefficientsOf(k, n), res };
+      measure(`FGRP ${g}`, t);
       this._cache.set(g, d);
       if (this._cache.size > 2) this._cache.delete(this._cache.keys().next().value);
     }
@@ -425,31 +482,27 @@ export class VhmaFile {
     this._checkGroup(g);
     const h = this.header;
     const m = h.nPoints, a = h.nFunctions;
-    const phi = await this.basisMatrix();
-    const { n, W, res } = this._groupData(g);
+    const n = this.entries[g].count;
     t1 ??= n;
     if (!(Number.isInteger(t0) && Number.isInteger(t1) && t0 >= 0 && t0 <= t1 && t1 <= n)) {
       throw new InvalidInputError(`frames ${t0}:${t1} outside group ${g}'s 0:${n}`);
     }
     const count = t1 - t0;
-    const out = new Float64Array(count * m * 3);
-    for (let t = t0; t < t1; t++) {
-      const w = W.subarray(t * a * 3, (t + 1) * a * 3);
-      const base = (t - t0) * m * 3;
-      for (let i = 0; i < m; i++) {
-        let x = 0, y = 0, z = 0;
-        const row = i * a;
-        for (let j = 0; j < a; j++) {
-          const p = phi[row + j];
-          x += p * w[3 * j];
-          y += p * w[3 * j + 1];
-          z += p * w[3 * j + 2];
-        }
-        out[base + 3 * i] = x;
-        out[base + 3 * i + 1] = y;
-        out[base + 3 * i + 2] = z;
-      }
+    // the group's integers first: with a pool, the workers evaluate the basis meanwhile
+    const { W, res } = this._groupData(g);
+    let out, t;
+    if (this._shards) {
+      await this._shardsReady;
+      t = now();
+      out = await this._shards.apply(W.slice(t0 * a * 3, t1 * a * 3), count);
+      measure(`frames ${t0}:${t1} of group ${g} (workers)`, t);
+    } else {
+      const phi = await this.basisMatrix();
+      t = now();
+      out = this._multiply(phi, W, t0, t1);
+      measure(`frames ${t0}:${t1} of group ${g}`, t);
     }
+    t = now();
     if (this.detail) this._addDetail(out, this.entries[g].first + t0, count);
     if (res) {
       const step = h.residualStep;
@@ -467,6 +520,37 @@ export class VhmaFile {
       }
     }
     for (let i = 0; i < out.length; i++) if (!Number.isFinite(out[i])) throw new CorruptDataError(`FGRP ${g}: decoded positions are not finite`);
+    measure(`detail and residuals, frames ${t0}:${t1} of group ${g}`, t);
+    return out;
+  }
+
+  /**
+   * `Phi W_t` for frames t0 .. t1 - 1 of a group's coefficients W.
+   * @param {Float64Array} phi
+   * @param {Float64Array} W
+   * @param {number} t0
+   * @param {number} t1
+   */
+  _multiply(phi, W, t0, t1) {
+    const m = this.nPoints, a = this.nFunctions;
+    const out = new Float64Array((t1 - t0) * m * 3);
+    for (let t = t0; t < t1; t++) {
+      const w = W.subarray(t * a * 3, (t + 1) * a * 3);
+      const base = (t - t0) * m * 3;
+      for (let i = 0; i < m; i++) {
+        let x = 0, y = 0, z = 0;
+        const row = i * a;
+        for (let j = 0; j < a; j++) {
+          const p = phi[row + j];
+          x += p * w[3 * j];
+          y += p * w[3 * j + 1];
+          z += p * w[3 * j + 2];
+        }
+        out[base + 3 * i] = x;
+        out[base + 3 * i + 1] = y;
+        out[base + 3 * i + 2] = z;
+      }
+    }
     return out;
   }
 
@@ -533,6 +617,11 @@ export class VhmaFile {
   _checkGroup(g) {
     if (!(Number.isInteger(g) && g >= 0 && g < this.nGroups)) throw new InvalidInputError(`group ${g} outside 0..${this.nGroups - 1}`);
     if (g >= this._groups.length) throw new InvalidInputError(`group ${g} has not arrived yet`);
+  }
+
+  /** Let a pool's workers drop this file's basis rows (decoding frames afterwards fails). */
+  dispose() {
+    this._shards?.free();
   }
 
   /** A summary of the file (counts, sizes, bound). */

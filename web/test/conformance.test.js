@@ -91,3 +91,35 @@ for (const entry of manifest.negative) {
     });
   });
 }
+
+test('with a worker pool (basisPool: the basis evaluated, kept and multiplied in workers) every positive vector decodes to the same float64 frames and every negative one is refused alike', async () => {
+  const { nodeBasisPool } = await import('../src/node.js');
+  const pool = nodeBasisPool(2);
+  try {
+    for (const entry of manifest.positive) {
+      const options = { draco };
+      if (entry.reference === 'expected:reference') options.reference = Float64Array.from(expectedOf(entry).reference.data);
+      const here = await openVhma(load(entry.file), options);
+      const there = await openVhma(load(entry.file), { ...options, basisPool: pool });
+      const a = await here.frames(), b = await there.frames();
+      assert.equal(b.length, a.length, entry.file);
+      for (let i = 0; i < a.length; i++) if (a[i] !== b[i]) assert.fail(`${entry.file}: value ${i} is ${b[i]}, ${a[i]} on one thread`);
+      const one = await there.frame(there.nFrames - 1);
+      assert.deepEqual(Array.from(one), Array.from(a.subarray(a.length - one.length)), `${entry.file}: the last frame alone`);
+      await there.basisReady();
+      assert.deepEqual(Array.from(await there.basisMatrix()), Array.from(await here.basisMatrix()), `${entry.file}: basis`);
+    }
+    for (const entry of manifest.negative) {
+      await assert.rejects(async () => {
+        const file = await openVhma(load(entry.file), { draco, basisPool: pool });
+        file.coefficients();
+        await file.frames();
+      }, (e) => {
+        assert.equal(e.name, entry.error, `${entry.file}: ${e.name}: ${e.message}`);
+        return true;
+      });
+    }
+  } finally {
+    pool.terminate();
+  }
+});

@@ -4,6 +4,8 @@
  * @module browser/draco
  */
 
+import { measure, now } from '../marks.js';
+
 const cache = new Map();
 
 /**
@@ -13,6 +15,7 @@ const cache = new Map();
 export function loadDracoDecoderFrom(path) {
   if (!cache.has(path)) {
     cache.set(path, (async () => {
+      const t = now();
       const [js, wasm] = await Promise.all([
         fetch(`${path}draco_wasm_wrapper.js`).then((r) => { if (!r.ok) throw new Error(`cannot load ${r.url}`); return r.text(); }),
         fetch(`${path}draco_decoder.wasm`).then((r) => { if (!r.ok) throw new Error(`cannot load ${r.url}`); return r.arrayBuffer(); }),
@@ -20,7 +23,7 @@ export function loadDracoDecoderFrom(path) {
       // the wrapper declares the global factory DracoDecoderModule
       const factory = new Function(`${js}; return DracoDecoderModule;`)();
       return new Promise((resolve) => {
-        factory({ wasmBinary: wasm, onModuleLoaded: (draco) => resolve(draco) });
+        factory({ wasmBinary: wasm, onModuleLoaded: (draco) => { measure('Draco module (fetch, compile)', t); resolve(draco); } });
       });
     })());
   }

@@ -14,6 +14,7 @@ import { createAnimation } from './animation.js';
 import { loadDracoDecoderFrom } from '../browser/draco.js';
 import { webBasisPool } from '../browser/pool.js';
 import { visibleSide } from './sides.js';
+import { measure, now } from '../marks.js';
 
 /**
  * @typedef {object} VhmaPlayerOptions
@@ -34,6 +35,7 @@ export class VhmaPlayer {
     this.file = file;
     const m = file.nPoints;
     const geometry = new BufferGeometry();
+    const t = now();
     this.positions = new Float32Array(3 * m);
     this.positions.set(file.reference);
     geometry.setAttribute('position', new BufferAttribute(this.positions, 3));
@@ -50,6 +52,7 @@ export class VhmaPlayer {
     }
     geometry.computeBoundingSphere();
     this.object.name = 'vhma';
+    measure('player (geometry, normals, visible side)', t);
     /** decoded frames (float32, for display), by frame index */
     this.frames = new Array(file.nFrames);
     /** their vertex normals (meshes only) and bounding spheres */
@@ -119,6 +122,7 @@ export class VhmaPlayer {
     }
     const f64 = await this.file.groupFrames(g, i - g * G, i - g * G + 1);
     if (!this.frames[i]) {
+      const t = now();
       const positions = Float32Array.from(f64);
       if (this.file.faces) {
         // normals once per frame, when it is decoded, so that showing a frame is two copies
@@ -132,6 +136,7 @@ export class VhmaPlayer {
       sphere.computeBoundingSphere();
       this.spheres[i] = sphere.boundingSphere;
       this.frames[i] = positions;
+      measure(`frame ${i} for display (float32, normals)`, t);
       this.decoded++;
       this.onProgress?.(this.decoded, this.frameCount);
     }
@@ -223,6 +228,7 @@ export class VhmaPlayer {
 
   /** Free the GPU resources. */
   dispose() {
+    this.file.dispose();
     this.object.geometry.dispose();
     this.object.material.dispose();
   }
@@ -258,19 +264,35 @@ export class VhmaLoader extends Loader {
   setDracoDecoder(module) { this.draco = module; return this; }
 
   /**
-   * Evaluate the basis in Web Workers running the bundled basis worker script.
+   * Evaluate the basis in Web Workers running the bundled basis worker script: they start at once
+   * (loading their script while the file is fetched), evaluate the basis as soon as the file's cage
+   * and reference have arrived, while the page's thread decodes the rest, keep it, and multiply the
+   * frames (see `basisPool` in {@link import('../decoder.js').OpenOptions}).
    * @param {string|URL} url
    * @param {number} [count] default: navigator.hardwareConcurrency
    */
-  setBasisWorker(url, count) { this.workerUrl = url; this.workers = count; return this; }
+  setBasisWorker(url, count) {
+    this.workerUrl = url;
+    this.workers = count;
+    this._pool?.terminate();
+    this._pool = null;
+    this._startWorkers();
+    return this;
+  }
+
+  _startWorkers() {
+    if (this.workerUrl && !this._pool && typeof Worker !== 'undefined') {
+      const cores = (globalThis.navigator && navigator.hardwareConcurrency) || 2;
+      this._pool = webBasisPool(this.workerUrl, this.workers || cores, false);
+    }
+  }
 
   async _options() {
     const options = {};
+    this._startWorkers();
+    if (this._pool) options.basisPool = this._pool;
+    // (the Draco module is fetched and compiled while the file is fetched)
     options.draco = this.draco ?? (this.dracoPath ? await loadDracoDecoderFrom(this.dracoPath) : null);
-    if (this.workerUrl) {
-      this._pool ??= webBasisPool(this.workerUrl, this.workers || undefined);
-      options.basisEvaluator = this._pool.evaluate;
-    }
     return options;
   }
 
@@ -372,7 +394,10 @@ export class VhmaLoader extends Loader {
       if (loaded < 16) continue;
       const view = bytes.subarray(0, loaded);
       if (!player) {
-        const file = await openPartial(view, await options);
+        const opts = await options;
+        const t = now();
+        const file = await openPartial(view, opts);
+        if (file) measure('open (header chunks)', t);
         if (file) {
           player = new VhmaPlayer(file, this.playerOptions);
           created(player);
