@@ -8,7 +8,7 @@ import { readFileSync } from 'node:fs';
 import { fileURLToPath } from 'node:url';
 import { openVhma, openPartial, CorruptDataError } from '../src/index.js';
 import { loadDracoDecoder } from '../src/node.js';
-import { crc32 } from '../src/crc32.js';
+import { crc32, crc32Int64, crc32Int64Bytewise } from '../src/crc32.js';
 import { modelCheck, groupCheck } from '../src/groupcheck.js';
 import { decodeInts, cumsum } from '../src/intblock.js';
 import { decompress, frameLength } from '../src/zstd.js';
@@ -65,6 +65,21 @@ test('CRC-32 parameters and the model-check example of section 9.1', () => {
   // the model check skips chunks from GIDX on and ancillary ones
   const head = { type: 'HEAD', payload: new Uint8Array(72) };
   assert.equal(modelCheck([head, { type: 'meta', payload: new Uint8Array(5) }, { type: 'GIDX', payload: new Uint8Array(20) }]), 0x420b9d00);
+});
+
+test('the CRC of int64 values four bytes at a time equals the CRC of their little-endian bytes', () => {
+  const edges = [0, -1, 1, 2 ** 31 - 1, -(2 ** 31), 2 ** 31, -(2 ** 31) - 1, 2 ** 32 - 1, 2 ** 32, -(2 ** 32), 2 ** 52 - 1, -(2 ** 52) + 1, 12345678901, -98765432109];
+  const values = new Float64Array(4000);
+  let x = 7;
+  for (let i = 0; i < values.length; i++) {
+    x = (x * 1103515245 + 12345) % 2147483648;
+    values[i] = i < edges.length ? edges[i] : (x % 3 === 0 ? (x % 41) - 20 : x % 3 === 1 ? (x - 2 ** 30) * 4099 : -(x * 2 ** 21 + (x % 1000)));
+  }
+  const bytes = new Uint8Array(new BigInt64Array(Array.from(values, (v) => BigInt(v))).buffer);
+  for (const seed of [0, 0xdeadbeef]) {
+    assert.equal(crc32Int64(values, seed), crc32(bytes, seed));
+    assert.equal(crc32Int64Bytewise(values, seed), crc32(bytes, seed));
+  }
 });
 
 test('1.3 vectors carry group checks; their checks are the CRC of the prefix and the int64 values', async () => {
