@@ -18,13 +18,11 @@ for (let r = 0; r < Number(repeats); r++) {
   const c0 = cpu(), w0 = performance.now();
   const file = await openVhma(bytes, { draco });
   const c1 = cpu();
-  await file.basisMatrix();
-  const c2 = cpu();
-  await file.frame(0);
+  await file.frame(0); // the basis, then frame 0 (made with the basis rows)
   const c3 = cpu(), w3 = performance.now();
   await file.frames();
   const c4 = cpu();
-  runs.push({ parse: c1 - c0, basis: c2 - c1, frame0: c3 - c2, firstFrameCpu: c3 - c0, firstFrameWall: w3 - w0, allFramesAfter: c4 - c3 });
+  runs.push({ parse: c1 - c0, basisAndFrame0: c3 - c1, firstFrameCpu: c3 - c0, firstFrameWall: w3 - w0, allFramesAfter: c4 - c3 });
 }
 const best = Object.fromEntries(Object.keys(runs[0]).map((k) => [k, +Math.min(...runs.map((x) => x[k])).toFixed(1)]));
 console.log(JSON.stringify({ file: path, bytes: bytes.length, cpu_ms_best_of: runs.length, ...best }));

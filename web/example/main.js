@@ -80,10 +80,14 @@ const loader = new VhmaLoader().setDracoDecoderPath(new URL('./draco/', import.m
 // ?side=front|back|double: which faces to draw (default: what the player finds visible)
 if (params.get('side')) loader.setPlayerOptions({ side: params.get('side') });
 // ?workers=N: the basis evaluated (and the frames multiplied) in N Web Workers, started now, while the
-// file is fetched; they evaluate the basis while the page's thread decodes the rest of the file.
-// 0: everything on the page's thread. Default: one worker per core.
+// file is fetched, and the page's thread; they evaluate the basis while the page's thread decodes the
+// rest of the file. 0: everything on the page's thread. Default: one worker per core beyond two. (On
+// this two-core machine, shared with other work, workers made the first frame slower: 2.0-2.6 s with
+// one or two against 1.3-1.8 s with none, interleaved, load 5-9. The machine had no idle core, and
+// Linux shares the CPU between sessions (autogroup), not threads: more threads got no more CPU, and
+// each worker compiled the basis code again.)
 const cores = navigator.hardwareConcurrency || 1;
-const workers = params.has('workers') ? Number(params.get('workers')) : cores;
+const workers = params.has('workers') ? Number(params.get('workers')) : (cores > 2 ? cores - 1 : 0);
 if (workers > 0) loader.setBasisWorker(new URL('./vhma-basis-worker.js', import.meta.url), workers);
 // ?mode=mixer: once every frame is decoded, play the file's AnimationClip (morph targets) with
 // three.js's AnimationMixer instead of the player's clock (?interpolation=discrete: no blending)
@@ -114,13 +118,15 @@ loader.load(url, (player) => {
   player.onFrame = (i) => { if (!state.mixer) { state.shown++; frameCounter(i, player.frameCount); } };
   player.onError = (e) => fail(e);
   player.onProgress = (n, total) => { status.textContent = n < total ? `decoded ${n} / ${total} frames` : ''; };
-  const t0 = performance.now();
-  player.file.basisReady().then(() => { timings.basis = performance.now() - t0; });
   player.seek(0).then(() => {
     const r0 = performance.now();
     renderer.render(scene, camera);
     performance.measure('vhma:first render (upload, draw)', { start: r0, end: performance.now() });
     timings.firstFrame = performance.now();
+    // the decoder's stages (performance.measure 'vhma:...'), milliseconds from the first byte + duration
+    timings.stages = Object.fromEntries(performance.getEntriesByType('measure').filter((e) => e.name.startsWith('vhma:'))
+      .map((e) => [e.name.slice(5), [+(e.startTime - timings.firstByte).toFixed(1), +e.duration.toFixed(1)]]));
+    timings.basis = timings.stages.basis?.[1] ?? timings.stages['basis (workers)']?.[1];
     status.textContent = `first frame in ${(timings.firstFrame - timings.firstByte).toFixed(0)} ms`;
     $('play').disabled = false;
     timeline.disabled = false;

@@ -151,6 +151,8 @@ export class VhmaFile {
         return r;
       });
       this._shardsReady.catch(() => {}); // (reported to whoever decodes a frame)
+      // this thread's share: rows no worker has taken yet, once a frame is wanted
+      this._shardsDone = () => this._shards.done().then(() => this._shardsReady);
     }
     try {
       await this._parseModel(by, h, P);
@@ -302,7 +304,7 @@ export class VhmaFile {
    * @returns {Promise<void>}
    */
   async basisReady() {
-    if (this._shards) await this._shardsReady;
+    if (this._shards) await this._shardsDone();
     else await this.basisMatrix();
   }
 
@@ -312,7 +314,7 @@ export class VhmaFile {
     let phi;
     const t = now();
     if (this._shards) {
-      await this._shardsReady;
+      await this._shardsDone();
       phi = await this._shards.matrix();
     } else if (this._basisEvaluator) phi = await this._basisEvaluator(this.cage.vertices, this.cage.faces, Float64Array.from(this.reference));
     else {
@@ -492,7 +494,7 @@ export class VhmaFile {
     const { W, res } = this._groupData(g);
     let out, t;
     if (this._shards) {
-      await this._shardsReady;
+      await this._shardsDone();
       t = now();
       out = await this._shards.apply(W.slice(t0 * a * 3, t1 * a * 3), count);
       measure(`frames ${t0}:${t1} of group ${g} (workers)`, t);

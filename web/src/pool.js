@@ -19,8 +19,10 @@
 /**
  * The basis rows held by a pool's workers (from {@link createBasisPool}'s `prepare`).
  * @typedef {object} BasisShards
- * @property {Promise<{finite: boolean, ms: number[]}>} ready settles once every worker has evaluated
- *   its rows: whether every value is finite, and each worker's milliseconds
+ * @property {Promise<{finite: boolean, ms: number[]}>} ready settles once every row is evaluated:
+ *   whether every value is finite, and each worker's milliseconds
+ * @property {() => Promise<{finite: boolean, ms: number[]}>} done `ready`, the calling thread
+ *   evaluating rows no worker has taken yet meanwhile (with a pool that shares work here)
  * @property {(W: Float64Array, n: number) => Promise<Float64Array>} apply positions (n x m x 3) of
  *   coefficients W (n x a x 3): `Phi W_t` for each t, each row summed over j in increasing order
  *   (the same float64 sums as on one thread)
@@ -81,34 +83,115 @@ export function createBasisPool(spawn, size, local = undefined) {
       const m = X.length / 3;
       const a = V.length / 3 + F.length / 3;
       const key = nextKey++;
-      const parts = Math.max(1, Math.min(m, workers.length));
-      const bounds = Array.from({ length: parts + 1 }, (_, k) => Math.floor((k * m) / parts));
-      const ready = Promise.all(bounds.slice(0, -1).map((start, k) => {
-        const Xk = X.slice(3 * start, 3 * bounds[k + 1]);
-        return run(workers[k], { op: 'keep', key, V, F, X: Xk }, [Xk.buffer]);
-      })).then((rs) => ({ finite: rs.every((r) => r.finite), ms: rs.map((r) => r.ms) }));
+      // the rows in chunks: first one large chunk per worker (half the rows between them: work for
+      // while the calling thread decodes the file), then small ones handed out as chunks finish,
+      // to the workers and, once it waits for the basis, to the calling thread (`help`)
+      const nw = workers.length;
+      const big = Math.floor(m / (2 * nw));
+      const chunks = [];
+      for (let k = 0; k < nw && big > 0; k++) chunks.push([k * big, (k + 1) * big]);
+      const small = Math.max(16, Math.min(64, Math.ceil((m - nw * big) / (8 * (nw + 1)))));
+      for (let r = nw * big; r < m; r += small) chunks.push([r, Math.min(m, r + small)]);
+      /** @type {number[][]} chunk indices held by each worker */
+      const held = workers.map(() => []);
+      /** @type {{start: number, count: number, rows: Float64Array}[]} chunks evaluated here */
+      const here = [];
+      let next = 0, done = 0, finite = true, failed = null;
+      const ms = workers.map(() => 0);
+      let settle;
+      const ready = new Promise((resolve, reject) => { settle = { resolve, reject }; });
+      const finish = () => {
+        if (failed) settle.reject(failed);
+        else if (done === chunks.length) settle.resolve({ finite, ms });
+      };
+      const sent = new Set();
+      const give = (k) => {
+        if (next >= chunks.length || failed) return;
+        const c = next++;
+        const [r0, r1] = chunks[c];
+        const Xc = X.slice(3 * r0, 3 * r1);
+        const first = !sent.has(k);
+        sent.add(k);
+        held[k].push(c);
+        run(workers[k], { op: 'chunk', key, start: r0, ...(first ? { V, F } : {}), X: Xc }, [Xc.buffer]).then((r) => {
+          done++;
+          finite &&= r.finite;
+          ms[k] += r.ms;
+          give(k);
+          finish();
+        }, (e) => { failed ??= e; finish(); });
+      };
+      // two chunks queued per worker: the next is there when one finishes
+      for (let k = 0; k < nw; k++) give(k);
+      for (let k = 0; k < nw; k++) give(k);
+      let geom = null;
+      const yieldNow = () => new Promise((resolve) => {
+        const ch = new MessageChannel();
+        ch.port1.onmessage = () => { ch.port1.close(); resolve(); };
+        ch.port2.postMessage(0);
+      });
+      let helping = null;
+      /** Evaluate chunks still unassigned here, between the workers' messages. */
+      const help = () => helping ??= (async () => {
+        if (!local) return;
+        while (next < chunks.length && !failed) {
+          const [r0, r1] = chunks[next++];
+          geom ??= local.cageGeometry(V, F);
+          const rows = new Float64Array((r1 - r0) * a);
+          local.basisValues(geom, X, r0, r1, rows);
+          for (let i = 0; i < rows.length; i++) if (!Number.isFinite(rows[i])) { finite = false; break; }
+          here.push({ start: r0, count: r1 - r0, rows });
+          done++;
+          finish();
+          await yieldNow(); // let the workers' replies in (they take the next chunks)
+        }
+      })();
+      const wait = async () => {
+        await help();
+        return ready;
+      };
       return {
         ready,
+        done: wait,
         async apply(W, n) {
-          await ready;
+          await wait();
           // (a view of a larger buffer would be cloned whole)
           if (W.byteOffset !== 0 || W.byteLength !== W.buffer.byteLength) W = W.slice();
           const out = new Float64Array(n * m * 3);
-          await Promise.all(bounds.slice(0, -1).map((start, k) => run(workers[k], { op: 'apply', key, W, n }).then((r) => {
-            const rows = bounds[k + 1] - start;
-            const part = new Float64Array(r.out);
-            for (let t = 0; t < n; t++) out.set(part.subarray(t * rows * 3, (t + 1) * rows * 3), (t * m + start) * 3);
-          })));
+          const place = (part, list) => {
+            // part: n x (rows of list's chunks, in order) x 3
+            const total = list.reduce((s, c) => s + c[1], 0);
+            let off = 0;
+            for (const [start, count] of list) {
+              for (let t = 0; t < n; t++) out.set(part.subarray((t * total + off) * 3, (t * total + off + count) * 3), (t * m + start) * 3);
+              off += count;
+            }
+          };
+          const jobs = workers.map((w, k) => held[k].length ? run(w, { op: 'apply', key, W, n }).then((r) => {
+            place(new Float64Array(r.out), held[k].map((c) => [chunks[c][0], chunks[c][1] - chunks[c][0]]));
+          }) : null).filter(Boolean);
+          for (const c of here) place(multiplyRows(c.rows, c.count, a, W, n), [[c.start, c.count]]);
+          await Promise.all(jobs);
           return out;
         },
         async matrix() {
-          await ready;
+          await wait();
           const out = new Float64Array(m * a);
-          await Promise.all(bounds.slice(0, -1).map((start, k) => run(workers[k], { op: 'rows', key }).then((r) => out.set(new Float64Array(r.out), start * a))));
+          await Promise.all(workers.map((w, k) => held[k].length ? run(w, { op: 'rows', key }).then((r) => {
+            const part = new Float64Array(r.out);
+            let off = 0;
+            for (const c of held[k]) {
+              const [r0, r1] = chunks[c];
+              out.set(part.subarray(off, off + (r1 - r0) * a), r0 * a);
+              off += (r1 - r0) * a;
+            }
+          }) : null).filter(Boolean));
+          for (const c of here) out.set(c.rows, c.start * a);
           return out;
         },
         free() {
-          for (let k = 0; k < parts; k++) workers[k].post({ id: -1, op: 'free', key });
+          here.length = 0;
+          for (let k = 0; k < nw; k++) if (held[k].length) workers[k].post({ id: -1, op: 'free', key });
         },
       };
     },
@@ -118,7 +201,7 @@ export function createBasisPool(spawn, size, local = undefined) {
   };
 }
 
-/** @type {Map<number, {rows: Float64Array, n: number, a: number}>} rows kept by this worker, by key */
+/** @type {Map<number, {geom: any, chunks: {start: number, count: number, rows: Float64Array}[]}>} rows kept by this worker, by key */
 const kept = new Map();
 
 /**
@@ -153,9 +236,9 @@ export function multiplyRows(phi, count, a, W, n) {
 }
 
 /**
- * The work of one basis worker: `values` (the rows of the points it was sent, sent back), `keep`
- * (evaluate and keep them), `apply` (kept rows times coefficients), `rows` (a copy of the kept rows),
- * `free`.
+ * The work of one basis worker: `values` (the rows of the points it was sent, sent back), `chunk`
+ * (evaluate rows and keep them), `apply` (kept rows times coefficients), `rows` (a copy of the kept
+ * rows), `free`.
  * @param {{id: number, op?: string, key?: number, V?: Float64Array, F?: Int32Array, X?: Float64Array, W?: Float64Array, n?: number}} msg
  * @param {(reply: any, transfer: Transferable[]) => void} reply
  * @param {typeof import('./basis.js')} basis
@@ -167,30 +250,51 @@ export function serveBasis(msg, reply, basis) {
       kept.delete(msg.key);
       return;
     }
-    if (op === 'values' || op === 'keep') {
-      const t0 = performance.now();
+    if (op === 'values') {
       const geom = basis.cageGeometry(msg.V, msg.F);
       const n = msg.X.length / 3;
-      const a = geom.nv + geom.nf;
-      const out = new Float64Array(n * a);
+      const out = new Float64Array(n * (geom.nv + geom.nf));
       basis.basisValues(geom, msg.X, 0, n, out);
-      if (op === 'values') {
-        reply({ id: msg.id, out: out.buffer }, [out.buffer]);
-        return;
+      reply({ id: msg.id, out: out.buffer }, [out.buffer]);
+      return;
+    }
+    if (op === 'chunk') {
+      // rows start .. start + n - 1 of the basis under `key`, evaluated and kept
+      const t0 = performance.now();
+      let k = kept.get(msg.key);
+      if (!k) {
+        if (!msg.V) throw new Error(`no cage sent for basis ${msg.key}`);
+        k = { geom: basis.cageGeometry(msg.V, msg.F), chunks: [] };
+        kept.set(msg.key, k);
       }
+      const n = msg.X.length / 3;
+      const out = new Float64Array(n * (k.geom.nv + k.geom.nf));
+      basis.basisValues(k.geom, msg.X, 0, n, out);
       let finite = true;
       for (let i = 0; i < out.length; i++) if (!Number.isFinite(out[i])) { finite = false; break; }
-      kept.set(msg.key, { rows: out, n, a });
+      k.chunks.push({ start: msg.start, count: n, rows: out });
       reply({ id: msg.id, finite, ms: performance.now() - t0 }, []);
       return;
     }
     const k = kept.get(msg.key);
     if (!k) throw new Error(`no basis rows kept under key ${msg.key}`);
+    const a = k.geom.nv + k.geom.nf;
     if (op === 'apply') {
-      const out = multiplyRows(k.rows, k.n, k.a, msg.W, msg.n);
+      // every kept chunk, in the order they came (the order the pool recorded)
+      const total = k.chunks.reduce((s, c) => s + c.count, 0);
+      const out = new Float64Array(msg.n * total * 3);
+      let off = 0;
+      for (const c of k.chunks) {
+        const part = multiplyRows(c.rows, c.count, a, msg.W, msg.n);
+        for (let t = 0; t < msg.n; t++) out.set(part.subarray(t * c.count * 3, (t + 1) * c.count * 3), (t * total + off) * 3);
+        off += c.count;
+      }
       reply({ id: msg.id, out: out.buffer }, [out.buffer]);
     } else if (op === 'rows') {
-      const out = k.rows.slice();
+      const total = k.chunks.reduce((s, c) => s + c.count, 0);
+      const out = new Float64Array(total * a);
+      let off = 0;
+      for (const c of k.chunks) { out.set(c.rows, off); off += c.rows.length; }
       reply({ id: msg.id, out: out.buffer }, [out.buffer]);
     } else throw new Error(`unknown basis worker request ${op}`);
   } catch (exc) {

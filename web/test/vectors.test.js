@@ -72,3 +72,19 @@ test('the basis evaluated by a pool of worker threads equals the one evaluated h
     pool.terminate();
   }
 });
+
+test('a frame decoded first (the basis evaluated for it) equals the same frame decoded with the rest', async () => {
+  for (const name of names) {
+    const bytes = new Uint8Array(readFileSync(`${dir}${name}.vhma`));
+    const whole = await openVhma(bytes, { draco: await loadDracoDecoder() });
+    const frames = await whole.frames();
+    const m3 = 3 * whole.nPoints;
+    for (const i of [0, whole.nFrames - 1]) {
+      const fresh = await openVhma(bytes, { draco: await loadDracoDecoder() });
+      const one = await fresh.frame(i);
+      assert.deepEqual(Array.from(one), Array.from(frames.subarray(i * m3, (i + 1) * m3)), `${name} frame ${i}`);
+      // and the basis made with it is the same
+      assert.deepEqual(Array.from(await fresh.basisMatrix()), Array.from(await whole.basisMatrix()), `${name} basis`);
+    }
+  }
+});

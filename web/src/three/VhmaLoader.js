@@ -283,7 +283,7 @@ export class VhmaLoader extends Loader {
   _startWorkers() {
     if (this.workerUrl && !this._pool && typeof Worker !== 'undefined') {
       const cores = (globalThis.navigator && navigator.hardwareConcurrency) || 2;
-      this._pool = webBasisPool(this.workerUrl, this.workers || cores, false);
+      this._pool = webBasisPool(this.workerUrl, this.workers || cores);
     }
   }
 
