@@ -6,7 +6,8 @@
 //    it), the example page plays it: decoded frames pulled from the page equal the Python decoder's to
 //    1e-9 of the diagonal, the screenshot is not blank; then the page plays the file's AnimationClip
 //    with an AnimationMixer (?mode=mixer): at each frame's time the mesh is the Python decoder's frame
-//    to 1e-6 of the diagonal (float32), and frame 12 renders as the player rendered it. The time to first frame and the display loop's rate
+//    to 1e-6 of the diagonal (float32), and frame 12 renders as the player rendered it. The time to first
+//    frame (three runs, two of them in fresh browsers, with the load average; the decoder's stages) and the display loop's rate
 //    (requestAnimationFrame ticks per second over 4 s, renders and animation frames per second, CPU
 //    per render) of both are measured and printed, not asserted (one JSON line,
 //    "vhma-web-browser: {...}", and web/test-output/browser-result.json).
@@ -152,6 +153,7 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
     await page.goto(`${origin}/index.html?file=animation.vhma`);
     const first = await page.evaluate(async () => { await window.vhma.firstFrame; return { ...window.vhma.timings, error: window.vhma.error }; });
     const cpu1 = await cpu();
+    const firstLoad = loadavg()[0];
     assert.equal(first.error, null);
     await page.waitForFunction(() => window.vhma.timings.ready, null, { timeout: 300000 });
     const allDecoded = await page.evaluate(() => window.vhma.timings.allDecoded - window.vhma.timings.firstByte);
@@ -220,9 +222,27 @@ test('the example page plays a corpus file as the Python decoder decodes it', { 
     const mixerShot = join(outDir, 'player-mixer.png');
     await page.screenshot({ path: mixerShot });
 
+    // the time to first frame again, each in a fresh browser (cold caches, as the first), unasserted
+    const firstFrameRuns = [{ ms: +(first.firstFrame - first.firstByte).toFixed(1), load_average_1min: +firstLoad.toFixed(2) }];
+    for (let run = 0; run < 2; run++) {
+      const fresh = await launch();
+      try {
+        const p2 = await fresh.context.newPage();
+        await p2.goto(`${origin}/index.html?file=animation.vhma`);
+        const t = await p2.evaluate(async () => { await window.vhma.firstFrame; return { ...window.vhma.timings, error: window.vhma.error }; });
+        assert.equal(t.error, null);
+        firstFrameRuns.push({ ms: +(t.firstFrame - t.firstByte).toFixed(1), load_average_1min: +loadavg()[0].toFixed(2) });
+      } finally {
+        await fresh.close();
+      }
+    }
+
     const result = {
       file: horse, bytes: statSync(horse).size, frames: info.frames, points: info.points,
       first_frame_ms_from_first_byte: +(first.firstFrame - first.firstByte).toFixed(1),
+      first_frame_runs_fresh_browser: firstFrameRuns,
+      // the decoder's stages of the first run: [start ms from the first byte, duration ms] (performance.measure)
+      first_frame_stages: first.stages,
       first_frame_ms_from_navigation: +first.firstFrame.toFixed(1),
       first_frame_main_thread_cpu_ms_from_navigation: +((cpu1.ThreadTime - cpu0.ThreadTime) * 1000).toFixed(1),
       first_frame_renderer_process_cpu_ms_from_navigation: +((cpu1.ProcessTime - cpu0.ProcessTime) * 1000).toFixed(1),
