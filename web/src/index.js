@@ -6,3 +6,4 @@ export { openVhma, openPartial, VhmaFile } from './decoder.js';
 export { VhmaError, CorruptDataError, TruncatedError, UnsupportedVersionError, InvalidInputError } from './errors.js';
 export { FORMAT_MAJOR, FORMAT_MINOR } from './container.js';
 export { basisValues, cageGeometry } from './basis.js';
+export { useZstdDecoder } from './zstd.js';

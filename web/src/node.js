@@ -6,6 +6,7 @@ import { readFile } from 'node:fs/promises';
 import { availableParallelism } from 'node:os';
 import { Worker } from 'node:worker_threads';
 import { openVhma } from './decoder.js';
+import { useZstdDecoder } from './zstd.js';
 import { createBasisPool } from './pool.js';
 import * as basis from './basis.js';
 
@@ -49,4 +50,21 @@ export function nodeBasisPool(size = Math.max(1, availableParallelism() - 1), sh
       terminate: () => w.terminate(),
     };
   }, size, shareHere ? basis : undefined);
+}
+
+let zstdReady = null;
+
+/**
+ * Inflate zstd frames with the reference zstd library in WebAssembly (three.js's zstddec) from now
+ * on, in this thread (see {@link import('./zstd.js').useZstdDecoder}).
+ * @returns {Promise<void>}
+ */
+export function loadZstdDecoder() {
+  zstdReady ??= (async () => {
+    const { ZSTDDecoder } = await import('three/examples/jsm/libs/zstddec.module.js');
+    const decoder = new ZSTDDecoder();
+    await decoder.init();
+    useZstdDecoder(decoder);
+  })();
+  return zstdReady;
 }

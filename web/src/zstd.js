@@ -1,9 +1,25 @@
 /**
- * One bounded Zstandard frame (RFC 8878), inflated with `fzstd`.
+ * One bounded Zstandard frame (RFC 8878), inflated with `fzstd`, or, once {@link useZstdDecoder} was
+ * given one, with the reference zstd library compiled to WebAssembly (three.js ships it as
+ * `examples/jsm/libs/zstddec.module.js`): no JIT warm-up for a cold page, several times faster.
+ * The frame's checks below are the same either way, and any frame the WebAssembly decoder does not
+ * inflate to exactly the expected size goes to `fzstd`, whose verdict (and error) stands.
  * @module zstd
  */
 import { Decompress } from 'fzstd';
 import { CorruptDataError } from './errors.js';
+
+/** @type {{decode: (frame: Uint8Array, size: number) => Uint8Array}|null} */
+let fast = null;
+
+/**
+ * Inflate zstd frames with `decoder` from now on (a `ZSTDDecoder` of three.js's zstddec whose
+ * `init()` has settled, or anything with its `decode(frame, size)`); null: `fzstd` alone.
+ * @param {{decode: (frame: Uint8Array, size: number) => Uint8Array}|null} decoder
+ */
+export function useZstdDecoder(decoder) {
+  fast = decoder;
+}
 
 const MAGIC = 0xfd2fb528;
 
@@ -92,6 +108,13 @@ export function decompress(frame, expected, what) {
   }
   if (windowSize(frame) > 4 * expected + (1 << 20)) {
     throw new CorruptDataError(`${what}: zstd window larger than its content can need`);
+  }
+  if (fast && expected > 0) {
+    let got = null;
+    try {
+      got = fast.decode(frame, expected);
+    } catch { /* fzstd decides */ }
+    if (got && got.length === expected) return got;
   }
   const out = new Uint8Array(expected);
   let total = 0;

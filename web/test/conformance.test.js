@@ -123,3 +123,47 @@ test('with a worker pool (basisPool: the basis evaluated, kept and multiplied in
     pool.terminate();
   }
 });
+
+test('with the WebAssembly zstd decoder (three.js zstddec) every positive vector decodes to the same values and every negative one is refused alike', async () => {
+  const { loadZstdDecoder } = await import('../src/node.js');
+  const { useZstdDecoder } = await import('../src/zstd.js');
+  const plain = [];
+  for (const entry of manifest.positive) {
+    const options = { draco };
+    if (entry.reference === 'expected:reference') options.reference = Float64Array.from(expectedOf(entry).reference.data);
+    const file = await openVhma(load(entry.file), options);
+    plain.push({ options, frames: await file.frames(), coef: file.coefficients() });
+  }
+  const refused = [];
+  for (const entry of manifest.negative) {
+    try {
+      const file = await openVhma(load(entry.file), { draco });
+      file.coefficients();
+      await file.frames();
+      refused.push(null);
+    } catch (e) {
+      refused.push(`${e.name}: ${e.message}`);
+    }
+  }
+  await loadZstdDecoder();
+  try {
+    for (const [k, entry] of manifest.positive.entries()) {
+      const file = await openVhma(load(entry.file), plain[k].options);
+      assert.deepEqual(Array.from(await file.frames()), Array.from(plain[k].frames), entry.file);
+      assert.deepEqual(Array.from(file.coefficients()), Array.from(plain[k].coef), entry.file);
+    }
+    for (const [k, entry] of manifest.negative.entries()) {
+      let got = null;
+      try {
+        const file = await openVhma(load(entry.file), { draco });
+        file.coefficients();
+        await file.frames();
+      } catch (e) {
+        got = `${e.name}: ${e.message}`;
+      }
+      assert.equal(got, refused[k], entry.file); // the same error, message included
+    }
+  } finally {
+    useZstdDecoder(null);
+  }
+});

@@ -6,3 +6,4 @@
 export * from '../index.js';
 export { loadDracoDecoderFrom } from './draco.js';
 export { webBasisPool } from './pool.js';
+export { loadZstdDecoder } from './zstd.js';

@@ -13,6 +13,7 @@ import { openPartial, openVhma } from '../decoder.js';
 import { createAnimation } from './animation.js';
 import { loadDracoDecoderFrom } from '../browser/draco.js';
 import { webBasisPool } from '../browser/pool.js';
+import { loadZstdDecoder } from '../browser/zstd.js';
 import { visibleSide } from './sides.js';
 import { measure, now } from '../marks.js';
 
@@ -242,6 +243,8 @@ export class VhmaLoader extends Loader {
     this.dracoPath = '';
     this.draco = null;
     this.workerUrl = null;
+    /** inflate zstd frames with three.js's zstddec (WebAssembly) instead of fzstd */
+    this.zstd = true;
     this.workers = 0;
     this._pool = null;
     /** @type {VhmaPlayerOptions} */
@@ -291,8 +294,10 @@ export class VhmaLoader extends Loader {
     const options = {};
     this._startWorkers();
     if (this._pool) options.basisPool = this._pool;
-    // (the Draco module is fetched and compiled while the file is fetched)
+    // (the Draco module and the WebAssembly zstd decoder are compiled while the file is fetched)
+    const zstd = this.zstd ? loadZstdDecoder().catch(() => {}) : null; // (without it: fzstd)
     options.draco = this.draco ?? (this.dracoPath ? await loadDracoDecoderFrom(this.dracoPath) : null);
+    await zstd;
     return options;
   }
 
