@@ -532,6 +532,8 @@ export function unpackDetail(payload, m, F, nb) {
   let mean = meanBlock.values;
   let basis;
   let w;
+  /** space 0, context-coded: the basis as decoded, point by point ((m, rank x 3)), not transposed until scaled */
+  let byPoint = null;
   if (context) {
     let rows;
     if (space === 0) {
@@ -547,11 +549,14 @@ export function unpackDetail(payload, m, F, nb) {
       r.take(wr.used);
       w = wr.values;
     }
-    // rows (along, rank x 3) back to (rank, along, 3)
-    basis = new Float64Array(rank * along * 3);
-    for (let i = 0; i < along; i++) {
-      for (let k = 0; k < rank; k++) {
-        for (let c = 0; c < 3; c++) basis[(k * along + i) * 3 + c] = rows.values[(i * rank + k) * 3 + c];
+    if (space === 0) byPoint = rows.values; // (the prediction is undone in this layout)
+    else {
+      // rows (along, rank x 3) back to (rank, along, 3)
+      basis = new Float64Array(rank * along * 3);
+      for (let i = 0; i < along; i++) {
+        for (let k = 0; k < rank; k++) {
+          for (let c = 0; c < 3; c++) basis[(k * along + i) * 3 + c] = rows.values[(i * rank + k) * 3 + c];
+        }
       }
     }
   } else {
@@ -566,11 +571,14 @@ export function unpackDetail(payload, m, F, nb) {
   const check = (arr, what) => {
     for (let i = 0; i < arr.length; i++) if (Math.abs(arr[i]) >= TWO52) throw new CorruptDataError(`RBAS: ${what} beyond 2^52`);
   };
-  check(mean, 'mean'); check(basis, 'basis'); check(w, 'weights');
+  check(mean, 'mean'); check(basis ?? byPoint, 'basis'); check(w, 'weights');
   if (space === 0) {
     // weights delta-coded over time, per component
     for (let k = 0; k < rank; k++) for (let t = 1; t < F; t++) w[t * rank + k] += w[(t - 1) * rank + k];
-    if (prediction) {
+    if (prediction && byPoint) {
+      unpredict(mean, 3, nb, 'RBAS mean');
+      unpredict(byPoint, 3 * rank, nb, 'RBAS basis');
+    } else if (prediction) {
       unpredict(mean, 3, nb, 'RBAS mean');
       // the basis as columns over the points: (m, 3 rank)
       const cols = new Float64Array(m * 3 * rank);
@@ -585,13 +593,26 @@ export function unpackDetail(payload, m, F, nb) {
     }
     if (prediction) unpredict(w, rank, nb, 'RBAS weights');
   }
-  check(mean, 'mean'); check(basis, 'basis'); check(w, 'weights');
+  check(mean, 'mean'); check(basis ?? byPoint, 'basis'); check(w, 'weights');
   const sMean = mean.map((v) => v * step);
-  const comps = new Float64Array(basis.length);
+  const comps = new Float64Array(rank * along * 3);
   const per = along * 3;
-  for (let k = 0; k < rank; k++) {
-    const sk = step * 2 ** -exps[k];
-    for (let i = 0; i < per; i++) comps[k * per + i] = basis[k * per + i] * sk;
+  if (byPoint) {
+    // (m, rank, 3) to (rank, m, 3), scaled on the way
+    const sk = Float64Array.from({ length: rank }, (_, k) => step * 2 ** -exps[k]);
+    for (let i = 0; i < along; i++) {
+      for (let k = 0; k < rank; k++) {
+        const o = k * per + 3 * i, q = (i * rank + k) * 3;
+        comps[o] = byPoint[q] * sk[k];
+        comps[o + 1] = byPoint[q + 1] * sk[k];
+        comps[o + 2] = byPoint[q + 2] * sk[k];
+      }
+    }
+  } else {
+    for (let k = 0; k < rank; k++) {
+      const sk = step * 2 ** -exps[k];
+      for (let i = 0; i < per; i++) comps[k * per + i] = basis[k * per + i] * sk;
+    }
   }
   for (let i = 0; i < comps.length; i++) if (!Number.isFinite(comps[i])) throw new CorruptDataError("RBAS: the residual model's positions are not finite");
   for (let i = 0; i < sMean.length; i++) if (!Number.isFinite(sMean[i])) throw new CorruptDataError("RBAS: the residual model's positions are not finite");
