@@ -47,6 +47,7 @@ test('every conformance vector decodes in the browser', { skip: why ?? false }, 
       const got = await page.evaluate(async ([base, name]) => {
         const lib = await import(`${base}vhma.min.js`);
         const draco = await lib.loadDracoDecoderFrom(`${base}draco/`);
+        await lib.loadZstdDecoder(); // as the player (the Node tests run fzstd and it)
         const bytes = new Uint8Array(await (await fetch(`${base}vectors/${name}.vhma`)).arrayBuffer());
         const file = await lib.openVhma(bytes, { draco });
         const b64 = (a) => { let s = ''; const u = new Uint8Array(a.buffer, a.byteOffset, a.byteLength); for (let i = 0; i < u.length; i += 8192) s += String.fromCharCode(...u.subarray(i, i + 8192)); return btoa(s); };
