@@ -95,18 +95,26 @@ export function cageGeometry(V, F) {
 /**
  * Basis values at points `X[start..stop)`, written to rows of `out` (row-major, `nv + nf` columns,
  * row 0 of `out` is point `start`).
+ *
+ * With `W` (a x 3 coefficients), the positions `Phi W` of those points are written to `pos`
+ * ((stop - start) x 3) as each row is made, while it is in cache: the sums of the decoder's frame
+ * product, in the same order, so the same float64 values.
  * @param {CageGeometry} geom
  * @param {Float64Array} X points (n x 3)
  * @param {number} start
  * @param {number} stop
  * @param {Float64Array} out (stop - start) x (nv + nf)
+ * @param {Float64Array} [W] a x 3
+ * @param {Float64Array} [pos] (stop - start) x 3
+ * @returns {boolean} whether every value written to `out` is finite
  */
-export function basisValues(geom, X, start, stop, out) {
+export function basisValues(geom, X, start, stop, out, W = undefined, pos = undefined) {
   const { nv, nf, ne, vertices: V, faces: F, edges, edgeLength, faceEdges, normal, edgeNormal, baryGradient, cornerEdge } = geom;
   const a = nv + nf;
   const A = new Float64Array(3 * nv);
   const R = new Float64Array(nv);
   const I = new Float64Array(ne);
+  let finite = true;
   for (let p = start; p < stop; p++) {
     const x = X[3 * p], y = X[3 * p + 1], z = X[3 * p + 2];
     for (let v = 0; v < nv; v++) {
@@ -164,5 +172,28 @@ export function basisValues(geom, X, start, stop, out) {
       out[row + c2] += phi2 * omega + h * cI2;
     }
     for (let k = 0; k < nv; k++) out[row + k] /= FOUR_PI;
+    // a sum over the row is finite when every value is (a non-finite value times anything, plus
+    // anything, is not); where it is not, the values are looked at one by one
+    let sum = 0;
+    if (W) {
+      let px = 0, py = 0, pz = 0;
+      for (let j = 0; j < a; j++) {
+        const v = out[row + j];
+        px += v * W[3 * j];
+        py += v * W[3 * j + 1];
+        pz += v * W[3 * j + 2];
+      }
+      const o = 3 * (p - start);
+      pos[o] = px;
+      pos[o + 1] = py;
+      pos[o + 2] = pz;
+      sum = px;
+    } else {
+      for (let k = 0; k < a; k++) sum += out[row + k];
+    }
+    if (!Number.isFinite(sum)) {
+      for (let k = 0; k < a; k++) if (!Number.isFinite(out[row + k])) finite = false;
+    }
   }
+  return finite;
 }

@@ -291,8 +291,8 @@ export class VhmaFile {
    * The basis matrix `Phi` (m x a, row-major) at the reference points, evaluated once.
    * @returns {Promise<Float64Array>}
    */
-  basisMatrix() {
-    this._phiPromise ??= this._evaluateBasis().catch((e) => {
+  basisMatrix(fused = undefined) {
+    this._phiPromise ??= this._evaluateBasis(fused).catch((e) => {
       this._phiPromise = null;
       throw e;
     });
@@ -308,8 +308,12 @@ export class VhmaFile {
     else await this.basisMatrix();
   }
 
-  /** @returns {Promise<Float64Array>} */
-  async _evaluateBasis() {
+  /**
+   * @param {{W: Float64Array, pos: Float64Array, done: boolean}} [fused] one frame's coefficients
+   *   (a x 3): its positions are made with the basis rows, into `pos` (on this thread only)
+   * @returns {Promise<Float64Array>}
+   */
+  async _evaluateBasis(fused = undefined) {
     const m = this.nPoints, a = this.nFunctions;
     let phi;
     const t = now();
@@ -319,11 +323,17 @@ export class VhmaFile {
     } else if (this._basisEvaluator) phi = await this._basisEvaluator(this.cage.vertices, this.cage.faces, Float64Array.from(this.reference));
     else {
       phi = new Float64Array(m * a);
-      basisValues(this.geometry, this.reference, 0, m, phi);
+      // (the rows' finiteness is checked as they are made)
+      if (!basisValues(this.geometry, this.reference, 0, m, phi, fused?.W, fused?.pos)) {
+        throw new CorruptDataError('the basis is not finite at the reference points (reference points on the cage?)');
+      }
+      if (fused) fused.done = true;
     }
     if (phi.length !== m * a) throw new CorruptDataError('the basis evaluator returned a matrix of the wrong size');
-    for (let i = 0; i < phi.length; i++) {
-      if (!Number.isFinite(phi[i])) throw new CorruptDataError('the basis is not finite at the reference points (reference points on the cage?)');
+    if (this._shards || this._basisEvaluator) {
+      for (let i = 0; i < phi.length; i++) {
+        if (!Number.isFinite(phi[i])) throw new CorruptDataError('the basis is not finite at the reference points (reference points on the cage?)');
+      }
     }
     this._phi = phi;
     measure('basis', t);
@@ -499,9 +509,12 @@ export class VhmaFile {
       out = await this._shards.apply(W.slice(t0 * a * 3, t1 * a * 3), count);
       measure(`frames ${t0}:${t1} of group ${g} (workers)`, t);
     } else {
-      const phi = await this.basisMatrix();
+      // the first frame asked for is made with the basis rows, while each is in cache
+      const fused = !this._phiPromise && !this._basisEvaluator && count === 1
+        ? { W: W.slice(t0 * a * 3, t1 * a * 3), pos: new Float64Array(3 * m), done: false } : undefined;
+      const phi = await this.basisMatrix(fused);
       t = now();
-      out = this._multiply(phi, W, t0, t1);
+      out = fused?.done ? fused.pos : this._multiply(phi, W, t0, t1);
       measure(`frames ${t0}:${t1} of group ${g}`, t);
     }
     t = now();

@@ -138,8 +138,7 @@ export function createBasisPool(spawn, size, local = undefined) {
           const [r0, r1] = chunks[next++];
           geom ??= local.cageGeometry(V, F);
           const rows = new Float64Array((r1 - r0) * a);
-          local.basisValues(geom, X, r0, r1, rows);
-          for (let i = 0; i < rows.length; i++) if (!Number.isFinite(rows[i])) { finite = false; break; }
+          if (!local.basisValues(geom, X, r0, r1, rows)) finite = false;
           here.push({ start: r0, count: r1 - r0, rows });
           done++;
           finish();
@@ -269,9 +268,7 @@ export function serveBasis(msg, reply, basis) {
       }
       const n = msg.X.length / 3;
       const out = new Float64Array(n * (k.geom.nv + k.geom.nf));
-      basis.basisValues(k.geom, msg.X, 0, n, out);
-      let finite = true;
-      for (let i = 0; i < out.length; i++) if (!Number.isFinite(out[i])) { finite = false; break; }
+      const finite = basis.basisValues(k.geom, msg.X, 0, n, out);
       k.chunks.push({ start: msg.start, count: n, rows: out });
       reply({ id: msg.id, finite, ms: performance.now() - t0 }, []);
       return;
