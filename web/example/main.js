@@ -49,14 +49,15 @@ function softwareRenderer() {
   return /swiftshader|llvmpipe|softpipe|software/i.test(state.glRenderer);
 }
 
-const fmtBytes = (n) => n.toLocaleString('en-US');
+// thousands separated by commas (not toLocaleString: its first call sets up Intl, 20 ms before the first frame)
+const fmtBytes = (n) => String(n).replace(/\B(?=(\d{3})+(?!\d))/g, ',');
 
 function showReadout(file) {
   const h = file.header;
   const bound = h.hasResiduals ? `error bound ${+((100 * h.maxError) / h.diagonal).toPrecision(3)}% of the diagonal (${h.maxError.toPrecision(4)})`
     : 'no error bound (harmonic approximation only)';
   $('readout').textContent = `${bound} · ${fmtBytes(file.size)} bytes (${((8 * file.size) / (h.nFrames * h.nPoints)).toFixed(2)} bits per point per frame) · ` +
-    `${h.nPoints.toLocaleString('en-US')} points · ${h.nFrames} frames at ${h.fps} fps`;
+    `${fmtBytes(h.nPoints)} points · ${h.nFrames} frames at ${h.fps} fps`;
 }
 
 /** @param {number} i @param {number} n */
