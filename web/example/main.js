@@ -49,14 +49,15 @@ function softwareRenderer() {
   return /swiftshader|llvmpipe|softpipe|software/i.test(state.glRenderer);
 }
 
-const fmtBytes = (n) => n.toLocaleString('en-US');
+// thousands separated by commas (not toLocaleString: its first call sets up Intl, 20 ms before the first frame)
+const fmtBytes = (n) => String(n).replace(/\B(?=(\d{3})+(?!\d))/g, ',');
 
 function showReadout(file) {
   const h = file.header;
   const bound = h.hasResiduals ? `error bound ${+((100 * h.maxError) / h.diagonal).toPrecision(3)}% of the diagonal (${h.maxError.toPrecision(4)})`
     : 'no error bound (harmonic approximation only)';
   $('readout').textContent = `${bound} · ${fmtBytes(file.size)} bytes (${((8 * file.size) / (h.nFrames * h.nPoints)).toFixed(2)} bits per point per frame) · ` +
-    `${h.nPoints.toLocaleString('en-US')} points · ${h.nFrames} frames at ${h.fps} fps`;
+    `${fmtBytes(h.nPoints)} points · ${h.nFrames} frames at ${h.fps} fps`;
 }
 
 /** @param {number} i @param {number} n */
@@ -79,9 +80,13 @@ function frameCamera(object) {
 const loader = new VhmaLoader().setDracoDecoderPath(new URL('./draco/', import.meta.url).href);
 // ?side=front|back|double: which faces to draw (default: what the player finds visible)
 if (params.get('side')) loader.setPlayerOptions({ side: params.get('side') });
-// ?workers=N: the basis across N Web Workers and the page's thread; 0: the page's thread alone.
-// Default: one worker per core beyond two. (On two cores, measured with the machine shared with other
-// work, workers made the first frame slower: they compete with the page, the renderer and the rest.)
+// ?workers=N: the basis evaluated (and the frames multiplied) in N Web Workers, started now, while the
+// file is fetched, and the page's thread; they evaluate the basis while the page's thread decodes the
+// rest of the file. 0: everything on the page's thread. Default: one worker per core beyond two. (On
+// this two-core machine, shared with other work, workers made the first frame slower: 2.0-2.6 s with
+// one or two against 1.3-1.8 s with none, interleaved, load 5-9. The machine had no idle core, and
+// Linux shares the CPU between sessions (autogroup), not threads: more threads got no more CPU, and
+// each worker compiled the basis code again.)
 const cores = navigator.hardwareConcurrency || 1;
 const workers = params.has('workers') ? Number(params.get('workers')) : (cores > 2 ? cores - 1 : 0);
 if (workers > 0) loader.setBasisWorker(new URL('./vhma-basis-worker.js', import.meta.url), workers);
@@ -114,11 +119,15 @@ loader.load(url, (player) => {
   player.onFrame = (i) => { if (!state.mixer) { state.shown++; frameCounter(i, player.frameCount); } };
   player.onError = (e) => fail(e);
   player.onProgress = (n, total) => { status.textContent = n < total ? `decoded ${n} / ${total} frames` : ''; };
-  const t0 = performance.now();
-  player.file.basisMatrix().then(() => { timings.basis = performance.now() - t0; });
   player.seek(0).then(() => {
+    const r0 = performance.now();
     renderer.render(scene, camera);
+    performance.measure('vhma:first render (upload, draw)', { start: r0, end: performance.now() });
     timings.firstFrame = performance.now();
+    // the decoder's stages (performance.measure 'vhma:...'), milliseconds from the first byte + duration
+    timings.stages = Object.fromEntries(performance.getEntriesByType('measure').filter((e) => e.name.startsWith('vhma:'))
+      .map((e) => [e.name.slice(5), [+(e.startTime - timings.firstByte).toFixed(1), +e.duration.toFixed(1)]]));
+    timings.basis = timings.stages.basis?.[1] ?? timings.stages['basis (workers)']?.[1];
     status.textContent = `first frame in ${(timings.firstFrame - timings.firstByte).toFixed(0)} ms`;
     $('play').disabled = false;
     timeline.disabled = false;
