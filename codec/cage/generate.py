@@ -423,6 +423,29 @@ def _quick_reduce(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.ndarra
     return V1 * scale + centre, F1
 
 
+def _quick_reduce_tiers(V: np.ndarray, F: np.ndarray, default: int, handoff: int | None):
+    """:func:`_quick_reduce` towards ``handoff`` faces and, where that stops far above the target
+    (the places it protects grow as the target shrinks), towards targets 1.5 times larger in turn,
+    up to ``default``: the first result within 1.5 times its target, else the one with the fewest
+    faces. Without ``handoff`` (or with one at least ``default``), :func:`_quick_reduce` towards
+    ``default``.
+    """
+    targets = [default]
+    if handoff is not None and int(handoff) < default:
+        targets = [max(int(handoff), 4)]
+        while 1.5 * targets[-1] < default:
+            targets.append(int(1.5 * targets[-1]))
+        targets.append(default)
+    best = None
+    for target in targets:
+        V1, F1 = _quick_reduce(V, F, target)
+        if best is None or F1.shape[0] < best[1].shape[0]:
+            best = (V1, F1)
+        if F1.shape[0] <= 1.5 * target:
+            break
+    return best
+
+
 def _quick_reduce_unit(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_quick_reduce` of an envelope of unit size."""
     from scipy.spatial import cKDTree
@@ -494,6 +517,24 @@ def _exact_winding(points: np.ndarray, cage: Cage, dist: np.ndarray, reach: floa
     return w
 
 
+def _point_distances(points: np.ndarray, cage: Cage, reach: float) -> tuple[np.ndarray, float]:
+    """``(distance, reach)``: every point's distance to the cage where below ``reach`` (``inf``
+    beyond), with ``reach`` doubled while no point lies within it.
+
+    So the nearest point's distance is always found, and where every point lies far from the cage
+    (a large envelope offset) the reach grows with it: :func:`_exact_winding` then evaluates one
+    point per larger cube.
+    """
+    dist, _ = closest_faces(points, cage.vertices, cage.faces, reach)
+    while not np.isfinite(dist).any():
+        dist, _ = closest_faces(points, cage.vertices, cage.faces, 2.0 * reach)
+        if np.isfinite(dist).any():
+            # the points found lie between reach and 2 reach; the others beyond 2 reach
+            return dist, 2.0 * reach
+        reach *= 2.0
+    return dist, reach
+
+
 def _check(V, F, points, clearance, max_faces) -> tuple[Cage | None, str, float, float]:
     """Every guarantee, exactly. Returns ``(cage or None, reason, min distance, min winding)``."""
 
@@ -511,16 +552,11 @@ def _check(V, F, points, clearance, max_faces) -> tuple[Cage | None, str, float,
     pairs = self_intersections(cage.vertices, cage.faces)
     if pairs.size:
         return None, f"{len(pairs)} pairs of faces intersect (first: {pairs[0].tolist()})", np.nan, np.nan
-    reach = 4 * clearance
-    dist, _ = closest_faces(points, cage.vertices, cage.faces, reach)
+    dist, reach = _point_distances(points, cage, 4 * clearance)
     w = _exact_winding(points, cage, dist, reach)
     if w.min() <= 0.5:
         i = int(w.argmin())
         return None, f"point {i} lies outside (winding number {w[i]:.3f})", np.nan, float(w.min())
-    if not np.isfinite(dist.min()):
-        import trimesh
-
-        _, dist, _ = trimesh.proximity.closest_point(cage.to_trimesh(), points)
     if dist.min() < clearance:
         i = int(dist.argmin())
         return None, f"point {i} lies {dist[i]:.3g} from the cage (< clearance {clearance:.3g})", float(
@@ -548,6 +584,7 @@ def make_cage_with_report(
     offset: float | None = None,
     separation: float = 0.6,
     max_attempts: int = 6,
+    handoff: int | None = None,
 ) -> tuple[Cage, CageReport]:
     """A closed triangle cage with at most ``max_faces`` faces that strictly encloses a shape, and
     what it took to make it.
@@ -575,6 +612,11 @@ def make_cage_with_report(
         the gap so the parts stay apart. 0 gives a uniform offset.
     max_attempts : int, default 6
         Rounds of the envelope-simplify-offset loop, each coarser and with a larger offset.
+    handoff : int, optional
+        Faces of the quick quadric decimation's output, from which the (slower) topology-safe
+        decimator goes on to the budget; default ``max(2500, 4 * max_faces)``. Closer to the budget
+        is faster; where the quick decimation cannot get near it without pinching the envelope,
+        larger targets are tried up to the default.
 
     Returns
     -------
@@ -662,8 +704,7 @@ def make_cage_with_report(
                 continue
             # Quick quadric decimation to the hand-off size, protecting the places where it would
             # break the manifold; the topology-safe decimator finishes.
-            handoff = max(_HANDOFF_FACES, 4 * max_faces)
-            V, F = _quick_reduce(V, F, handoff)
+            V, F = _quick_reduce_tiers(V, F, max(_HANDOFF_FACES, 4 * max_faces), handoff)
             if F.shape[0] > _MAX_SAFE_DECIMATION:
                 refuse(note, F, f"quick decimation kept no closed manifold below {_MAX_SAFE_DECIMATION} faces")
                 continue
