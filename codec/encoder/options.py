@@ -4,11 +4,15 @@
 and the cage; it refuses an invalid one with :class:`InvalidInputError` before any expensive work.
 :class:`EffortPolicy` is what an effort level (1 fastest .. 9 most thorough) decides: which
 coefficient steps and models are candidates, how the residual model is searched, how many
-candidates are coded in full, the zstd level of the frame groups and the cage generator's grid.
+candidates are coded in full, the zstd level of the frame groups and the cage generator's grid
+and quick-decimation hand-off.
 
 Level 9 is the exhaustive search (every candidate coded at the file's zstd level); levels 1-8
 predict candidates' coded sizes from their quantized values' order-0 entropy and code only the
-best (:mod:`vhma.encoder.search`).
+best (:mod:`vhma.encoder.search`). Below level 7 the estimates read fewer points, spread over more
+blocks, the cage generator hands a mesh close to the face budget to its topology-safe decimator,
+and (levels 5-6) the second coefficient step is searched only for the coefficient models that came
+close to the best at the first.
 """
 
 from __future__ import annotations
@@ -23,6 +27,12 @@ __all__ = ["EncodeOptions", "EffortPolicy", "effort_policy", "DEFAULT_EFFORT", "
 MIN_EFFORT, MAX_EFFORT = 1, 9
 #: the default level (chosen by ``vhma bench encode``: fast, and close to level 9's sizes)
 DEFAULT_EFFORT = 5
+#: below level 7: the cage generator's quick-decimation hand-off, as a multiple of the face budget
+CAGE_HANDOFF = 1.25
+#: below level 7: the points the modelled search reads per frame, in this many contiguous blocks
+FAST_SEARCH_POINTS, FAST_SEARCH_BLOCKS = 1024, 32
+#: levels 5-6: later coefficient steps searched for the models within this factor of the first's best
+STEP_PRUNE = 1.15
 
 
 @dataclass(frozen=True)
@@ -49,6 +59,15 @@ class EffortPolicy:
     analysis: str
     #: the cage generator's envelope grid: None (its default) or the largest resolution used
     cage_resolution: int | None
+    #: faces the cage generator's quick decimation hands to its topology-safe decimator, as a
+    #: multiple of the face budget: None (its default, several times the budget) or a smaller one
+    cage_handoff: float | None = None
+    #: a modelled search quantizes and searches the later coefficient steps only for the coefficient
+    #: models whose estimate at the first step came within this factor of the best (None: all)
+    step_prune: float | None = None
+    #: most points, and their contiguous blocks, a modelled search's estimates read per frame
+    search_points: int = 4096
+    search_blocks: int = 4
 
     @property
     def exhaustive(self) -> bool:
@@ -63,12 +82,14 @@ def effort_policy(effort: int) -> EffortPolicy:
     if effort >= 7:
         return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 192, 2, 7, None,
                             "gram", None)
+    fast = {"cage_handoff": CAGE_HANDOFF, "search_points": FAST_SEARCH_POINTS, "search_blocks": FAST_SEARCH_BLOCKS}
     if effort >= 5:
         return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 96, 1, 4, 9,
-                            "gram", 60)
+                            "gram", 60, step_prune=STEP_PRUNE, **fast)
     if effort >= 3:
-        return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 6, "gram", 60)
-    return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 3, "gram", 60)
+        return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 6, "gram", 60,
+                            **fast)
+    return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 3, "gram", 60, **fast)
 
 
 @dataclass(frozen=True)

@@ -194,7 +194,9 @@ def _check_magnitudes(seq: Sequence) -> None:
 
 
 def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | None,
-                  resolution: int | None = None) -> Cage:
+                  resolution: int | None = None, handoff: float | None = None) -> Cage:
+    """The cage given, or one generated for the reference (``resolution`` and ``handoff``: the
+    effort policy's ``cage_resolution`` and ``cage_handoff``)."""
     if isinstance(cage, Cage):
         return cage
     if isinstance(cage, str | PathLike):
@@ -205,11 +207,14 @@ def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | 
     max_faces = int(cage_faces or default_cage_faces(reference.shape[0]))
     shape = Sequence(reference[None], reference=reference, faces=seq.faces, tets=seq.tets,
                      polygons=seq.polygons, components=seq.components)
+    options: dict = {}
     if resolution is not None:  # a coarser envelope grid than the generator's default (lower efforts)
         default = int(np.clip(7.0 * np.sqrt(max_faces), 90, 220))
         if resolution < default:
-            return choose_cage(shape, max_faces=max_faces, resolution=resolution).cage
-    return choose_cage(shape, max_faces=max_faces).cage
+            options["resolution"] = resolution
+    if handoff is not None:  # a quick decimation closer to the budget (lower efforts)
+        options["handoff"] = int(np.ceil(handoff * max_faces))
+    return choose_cage(shape, max_faces=max_faces, **options).cage
 
 
 def _code_reference(seq: Sequence, method: str, bits: int, order: str = "input"):
@@ -539,7 +544,12 @@ def _encode(seq, path, cage, options: EncodeOptions, provenance, t_start: float)
             if best is None or len(coded.data) < len(best.data):
                 best = coded
     else:  # every step estimated, the best coded
-        plans = [_plan(prep, options, step, try_rest=(i == 0)) for i, step in enumerate(base_steps)]
+        plans: list[_Plan] = []
+        for i, step in enumerate(base_steps):
+            modes = None if not plans else _modes_worth_another_step(plans[0], options.policy.step_prune)
+            if modes is not None and not modes:
+                break  # only the rest-pose candidate (the same at every step) came near the best
+            plans.append(_plan(prep, options, step, try_rest=(i == 0), modes=modes))
         best = _write(prep, options, min(plans, key=lambda p: p.estimate))
     t = time.perf_counter()
     if path is not None:
@@ -618,7 +628,8 @@ def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: d
     t = _timed(timings, "reference", t)
 
     # cage and basis
-    cage_obj = _single_precision(_resolve_cage(cage, seq, reference, options.cage_faces, policy.cage_resolution))
+    cage_obj = _single_precision(_resolve_cage(cage, seq, reference, options.cage_faces, policy.cage_resolution,
+                                                 policy.cage_handoff))
     t = _timed(timings, "cage", t)
     compact = _draco_cage(cage_obj, reference, options.backend) if options.cage_coding == "auto" else None
     if compact is not None:
@@ -947,9 +958,19 @@ class _Candidate:
     low_rank: LowRankModel | None = None
 
 
+def _modes_worth_another_step(first: _Plan, ratio: float | None) -> set[str] | None:
+    """The coefficient models whose estimate at the first step came within ``ratio`` of the best one
+    (all, None, without a ratio): only those are quantized and searched again at the other steps."""
+    if ratio is None or not first.ranked:
+        return None
+    best = first.ranked[0][0]
+    return {first.candidates[i].mode for estimate, i, _ in first.ranked if estimate <= ratio * best} - {"rest"}
+
+
 def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: bool,
-                            level: int):
-    """``(exponents, steps, W_id, candidates)``: the quantized coefficient streams to choose from."""
+                            level: int, modes: set[str] | None = None):
+    """``(exponents, steps, W_id, candidates)``: the quantized coefficient streams to choose from
+    (``modes``: only these of the policy's coefficient models, where the choice is automatic)."""
     W, Phi, basis = prep.W, prep.Phi, prep.basis
     F = W.shape[0]
     a = prep.cage.n_functions
@@ -963,18 +984,19 @@ def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: 
     candidates: list[_Candidate] = []
     Phi_steps = Phi * steps[:, 0]
     model_choice = options.coefficient_model
+    models = policy.models if modes is None else tuple(mode for mode in policy.models if mode in modes)
     if prep.gram is None:  # the exhaustive level: each rounding as it always was
         feedback, block = None, None
     else:  # one factorisation of the step-scaled Gram matrix for both roundings, blocked updates
         feedback, block = ErrorFeedback(prep.gram * (steps @ steps.T)), _FEEDBACK_BLOCK
-    if model_choice == "direct" or (model_choice == "auto" and "direct" in policy.models):
+    if model_choice == "direct" or (model_choice == "auto" and "direct" in models):
         if feedback is None:
             flat = quantize_error_feedback(Z.transpose(1, 0, 2).reshape(a, -1), Phi_steps)
         else:
             flat = feedback.quantize(Z.transpose(1, 0, 2).reshape(a, -1), block)
         k = flat.reshape(a, F, 3).transpose(1, 0, 2)
         candidates.append(_Candidate("direct", W_id + k * steps, k, None, 0.0))
-    if model_choice == "low-rank" or (model_choice == "auto" and "low-rank" in policy.models):
+    if model_choice == "low-rank" or (model_choice == "auto" and "low-rank" in models):
         fitted = fit_low_rank(Z, Phi_steps, blas=not policy.exhaustive, feedback=feedback, block=block)
         if fitted is not None:
             model, weights = fitted
@@ -988,7 +1010,7 @@ def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: 
             candidates.append(_Candidate("low-rank", W_lr, weights, model.pack(level), factored, model))
         elif model_choice == "low-rank":
             raise InvalidInputError("a low-rank coefficient model does not apply to so few frames")
-    if (model_choice == "auto" and "rest" in policy.models and prep.bound is not None
+    if (model_choice == "auto" and "rest" in models and prep.bound is not None
             and options.residual_model_choice is True and F >= REST_MIN_FRAMES and try_rest):
         # the rest pose alone (all coefficient integers zero), every motion left to the residual
         # trajectory model: a PCA of the sequence, which long low-rank sequences can favour
@@ -1102,13 +1124,15 @@ class _Plan:
         return self.ranked[0][0] if self.ranked else math.inf
 
 
-def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: bool = True) -> _Plan:
-    """Quantize the candidates at ``base_step``; below level 9 also rank them by estimated size."""
+def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: bool = True,
+          modes: set[str] | None = None) -> _Plan:
+    """Quantize the candidates at ``base_step`` (``modes``: only these coefficient models); below
+    level 9 also rank them by estimated size."""
     timings = prep.timings
     level = options.zstd_level
     m = prep.seq.frames.shape[1]
     t = time.perf_counter()
-    exponents, steps, W_id, candidates = _coefficient_candidates(prep, options, base_step, try_rest, level)
+    exponents, steps, W_id, candidates = _coefficient_candidates(prep, options, base_step, try_rest, level, modes)
     recons = [Reconstructor(prep.Phi, W_id, steps, c.low_rank if c.mode == "low-rank" else None)
               for c in candidates]
     t = _timed(timings, "quantize", t)

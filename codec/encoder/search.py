@@ -83,20 +83,21 @@ SEARCH_BLOCKS = 4
 
 
 class ResidualSample:
-    """Frames and points the estimates read: a few groups, and at most ``SEARCH_POINTS`` points in a
-    few contiguous blocks (the search's cost then stops growing with the number of points)."""
+    """Frames and points the estimates read: a few groups, and at most ``max_points`` points in
+    ``blocks`` contiguous blocks spread over the point order (the search's cost then stops growing
+    with the number of points; more, smaller blocks cover more of the shape)."""
 
-    def __init__(self, F: int, m: int, G: int) -> None:
+    def __init__(self, F: int, m: int, G: int, max_points: int = SEARCH_POINTS, blocks: int = SEARCH_BLOCKS) -> None:
         starts = list(range(0, F, G))
         if len(starts) > SEARCH_GROUPS:
             starts = [starts[round(i * (len(starts) - 1) / (SEARCH_GROUPS - 1))] for i in range(SEARCH_GROUPS)]
         self.lengths = [min(G, F - f0) for f0 in starts]
         self.frames = np.concatenate([np.arange(f0, f0 + n) for f0, n in zip(starts, self.lengths, strict=True)])
-        if m <= SEARCH_POINTS:
+        if m <= max_points:
             self.points = np.arange(m)
         else:
-            size = SEARCH_POINTS // SEARCH_BLOCKS
-            firsts = np.linspace(0, m - size, SEARCH_BLOCKS).round().astype(np.int64)
+            size = max(1, max_points // blocks)
+            firsts = np.linspace(0, m - size, blocks).round().astype(np.int64)
             self.points = np.unique(np.concatenate([np.arange(f, f + size) for f in firsts]))
         self.point_scale = m / self.points.size
         self.scale = (F / len(self.frames)) * self.point_scale
@@ -234,7 +235,7 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
     than none.
     """
     F, m, _ = E.shape
-    sample = ResidualSample(F, m, G)
+    sample = ResidualSample(F, m, G, policy.search_points, policy.search_blocks)
     E_p = np.ascontiguousarray(E[:, sample.points])
     E_s = E_p[sample.frames]
     base = sample.bytes(E_s, step, bcc)
