@@ -164,13 +164,27 @@ def bcc_quantize(R: np.ndarray, cell: float) -> np.ndarray:
     in volume than the cube lattice with the same Euclidean bound.
     """
     x = np.asarray(R, dtype=np.float64) / cell
-    even = np.round(x)  # the cube corners
-    odd = np.floor(x) + 0.5  # the cube centres
-    d_even = ((x - even) ** 2).sum(axis=-1)
-    d_odd = ((x - odd) ** 2).sum(axis=-1)
-    v = np.where((d_odd < d_even)[..., None], 2.0 * odd, 2.0 * even).astype(np.int64)  # same parity
-    return np.stack([(v[..., 1] + v[..., 2]) // 2, (v[..., 0] + v[..., 2]) // 2,
-                     (v[..., 0] + v[..., 1]) // 2], axis=-1)
+    even = np.rint(x)  # the cube corners
+    odd = np.floor(x)
+    odd += 0.5  # the cube centres
+    # squared distances to both, summed x + y + z as a sum over the last axis adds them, in place
+    de = x - even
+    de *= de
+    do = x - odd
+    do *= do
+    d_even = de[..., 0] + de[..., 1]
+    d_even += de[..., 2]
+    d_odd = do[..., 0] + do[..., 1]
+    d_odd += do[..., 2]
+    v = np.where((d_odd < d_even)[..., None], odd, even)
+    v *= 2.0
+    v = v.astype(np.int64)  # same parity
+    out = np.empty(v.shape, dtype=np.int64)
+    np.add(v[..., 1], v[..., 2], out=out[..., 0])
+    np.add(v[..., 0], v[..., 2], out=out[..., 1])
+    np.add(v[..., 0], v[..., 1], out=out[..., 2])
+    out //= 2
+    return out
 
 
 # ---- the residual model (RBAS) ----------------------------------------------------------------------
