@@ -129,6 +129,27 @@ def test_clearance_parameter():
     assert report.clearance == 0.05
 
 
+def test_small_handoff_keeps_every_guarantee():
+    # the quick decimation taken close to the budget (the lower effort levels), on two plates with
+    # a narrow gap between them
+    a = trimesh.creation.box((1.0, 1.0, 0.2))
+    b = trimesh.creation.box((1.0, 1.0, 0.2))
+    b.apply_translation((0.0, 0.0, 0.3))
+    cage, _ = _check(trimesh.util.concatenate([a, b]), max_faces=200, handoff=250)
+    mid_gap = np.array([[0.0, 0.0, 0.15], [0.3, -0.3, 0.15]])
+    assert winding_numbers(mid_gap, cage.vertices, cage.faces).max() < 0.5  # kept apart
+
+
+def test_report_min_distance_is_exact_when_every_point_is_far():
+    # a large offset: every point lies far beyond four clearances, and the report still gives the
+    # nearest point's exact distance
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    cage, report = _check(mesh, max_faces=60, offset=0.3, resolution=40, handoff=80)
+    _, exact, _ = trimesh.proximity.closest_point(cage.to_trimesh(), np.asarray(mesh.vertices))
+    assert report.min_distance > 4 * report.clearance
+    assert report.min_distance == pytest.approx(float(exact.min()), rel=1e-9)
+
+
 def test_deterministic():
     rng = np.random.default_rng(3)
     mesh = trimesh.creation.icosphere(subdivisions=3)
