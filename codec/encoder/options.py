@@ -11,8 +11,9 @@ Level 9 is the exhaustive search (every candidate coded at the file's zstd level
 predict candidates' coded sizes from their quantized values' order-0 entropy and code only the
 best (:mod:`vhma.encoder.search`). Below level 7 the estimates read fewer points, spread over more
 blocks, the cage generator hands a mesh close to the face budget to its topology-safe decimator,
-and (levels 5-6) the second coefficient step is searched only for the coefficient models that came
-close to the best at the first.
+the residual-model searches start warm (the direct coefficients' among the low-rank ones' models, a
+second step's among the first's), and (levels 5-6) the second coefficient step is searched only for
+the coefficient models that came close to the best at the first.
 """
 
 from __future__ import annotations
@@ -68,6 +69,9 @@ class EffortPolicy:
     #: most points, and their contiguous blocks, a modelled search's estimates read per frame
     search_points: int = 4096
     search_blocks: int = 4
+    #: warm starts: the direct coefficients' residual models searched among the low-rank ones', and a
+    #: later step's among the first step's of the same coefficient model (not every rank and step)
+    warm_start: bool = False
 
     @property
     def exhaustive(self) -> bool:
@@ -82,7 +86,8 @@ def effort_policy(effort: int) -> EffortPolicy:
     if effort >= 7:
         return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 192, 2, 7, None,
                             "gram", None)
-    fast = {"cage_handoff": CAGE_HANDOFF, "search_points": FAST_SEARCH_POINTS, "search_blocks": FAST_SEARCH_BLOCKS}
+    fast = {"cage_handoff": CAGE_HANDOFF, "search_points": FAST_SEARCH_POINTS, "search_blocks": FAST_SEARCH_BLOCKS,
+            "warm_start": True}
     if effort >= 5:
         return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 96, 1, 4, 9,
                             "gram", 60, step_prune=STEP_PRUNE, **fast)

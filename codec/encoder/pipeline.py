@@ -549,7 +549,12 @@ def _encode(seq, path, cage, options: EncodeOptions, provenance, t_start: float)
             modes = None if not plans else _modes_worth_another_step(plans[0], options.policy.step_prune)
             if modes is not None and not modes:
                 break  # only the rest-pose candidate (the same at every step) came near the best
-            plans.append(_plan(prep, options, step, try_rest=(i == 0), modes=modes))
+            hints = None
+            if plans and options.policy.warm_start and options.residual_model_choice is True:
+                hints = {}  # the first step's models, per coefficient model
+                for _, j, fit in plans[0].ranked:
+                    hints.setdefault(plans[0].candidates[j].mode, []).extend([fit] if fit is not None else [])
+            plans.append(_plan(prep, options, step, try_rest=(i == 0), modes=modes, hints=hints))
         best = _write(prep, options, min(plans, key=lambda p: p.estimate))
     t = time.perf_counter()
     if path is not None:
@@ -1048,14 +1053,25 @@ def _search_streams_exhaustive(prep, options, candidates, recons, neighbours, bc
     return streams
 
 
-def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level) -> list:
+def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hints=None) -> list:
     """Effort 1-8: every candidate's size estimated (:mod:`vhma.encoder.search`); ``[(estimated bytes,
-    candidate index, residual model or its fit), ...]`` smallest first."""
+    candidate index, residual model or its fit), ...]`` smallest first.
+
+    With the policy's warm starts, the direct candidate's residual models are searched among those
+    found for the low-rank one, and a candidate whose coefficient model ``hints`` (coefficient model
+    -> the :class:`vhma.encoder.search.ModelledFit` found at an earlier step) names among those.
+    """
     frames, bound, G = prep.seq.frames, prep.bound, prep.G
     policy = options.policy
     residual_model_choice = options.residual_model_choice
+    warm = policy.warm_start and residual_model_choice is True
+    order = list(range(len(candidates)))
+    if warm:  # the low-rank candidate before the direct one: its models are the direct one's start
+        order.sort(key=lambda i: candidates[i].mode == "direct")
+    found_by_mode: dict = {}
     ranked = []
-    for i, (cand, recon) in enumerate(zip(candidates, recons, strict=True)):
+    for i in order:
+        cand, recon = candidates[i], recons[i]
         coef = sum(len(encode_ints(np.diff(cand.ints[f0:f0 + G], axis=0, prepend=0), _SEARCH_LEVEL))
                    for f0 in range(0, cand.ints.shape[0], G)) + (len(cand.cbas) if cand.cbas else 0)
         if bound is None:
@@ -1064,7 +1080,13 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level) ->
         remainder = frames - _modelled_frames(recon, cand.ints, G)
         step = _residual_step(bound, 0.0, bcc)
         if residual_model_choice is True:
-            base, found = search_residual_model_modelled(remainder, step, G, bcc, policy, neighbours)
+            start = None
+            if warm and hints is not None and cand.mode in hints:
+                start = hints[cand.mode]
+            elif warm and cand.mode == "direct" and "low-rank" in found_by_mode:
+                start = found_by_mode["low-rank"]
+            base, found = search_residual_model_modelled(remainder, step, G, bcc, policy, neighbours, start)
+            found_by_mode[cand.mode] = [fit for _, fit in found]
             ranked += [(coef + base, i, None)] + [(coef + est, i, fit) for est, fit in found]
         elif residual_model_choice is False:
             ranked.append((coef + estimate_residual_bytes(remainder, step, G, bcc), i, None))
@@ -1125,9 +1147,9 @@ class _Plan:
 
 
 def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: bool = True,
-          modes: set[str] | None = None) -> _Plan:
+          modes: set[str] | None = None, hints: dict | None = None) -> _Plan:
     """Quantize the candidates at ``base_step`` (``modes``: only these coefficient models); below
-    level 9 also rank them by estimated size."""
+    level 9 also rank them by estimated size (``hints``: see :func:`_rank_modelled`)."""
     timings = prep.timings
     level = options.zstd_level
     m = prep.seq.frames.shape[1]
@@ -1141,7 +1163,7 @@ def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: b
     plan = _Plan(base_step, exponents, candidates, recons, neighbours)
     if not options.policy.exhaustive:
         plan.ranked = _rank_modelled(prep, options, candidates, recons, neighbours,
-                                     options.residual_lattice == "bcc", level)
+                                     options.residual_lattice == "bcc", level, hints)
         _timed(timings, "search", t)
     return plan
 

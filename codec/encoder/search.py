@@ -29,7 +29,7 @@ from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, ResidualMo
 from vhma.format.residuals import predict_residuals
 
 __all__ = ["entropy_bytes", "GramResidualModelFitter", "estimate_residual_bytes", "estimate_model_bytes",
-           "search_residual_model_modelled", "SEARCH_GROUPS", "ResidualSample"]
+           "search_residual_model_modelled", "SEARCH_GROUPS", "ResidualSample", "ModelledFit"]
 
 #: frame groups whose residuals the estimate reads (evenly spread)
 SEARCH_GROUPS = 4
@@ -225,14 +225,37 @@ class GramResidualModelFitter(ResidualModelFitter):
                 return np.linalg.lstsq(A, B, rcond=None)[0]  # ill-conditioned: the plain solve
 
 
+class ModelledFit:
+    """A residual model a modelled search chose: ``fit()`` fits it to every point of the remainder.
+
+    ``space``, ``rank`` and ``fraction`` (of the basis step) name it, so a later search of a similar
+    remainder can start from it (``hints``).
+    """
+
+    def __init__(self, E: np.ndarray, fitter: GramResidualModelFitter, sampled_all: bool, space: int, rank: int,
+                 fraction: float, step: float) -> None:
+        self._E, self._fitter, self._sampled_all = E, fitter, sampled_all
+        self.space, self.rank, self.fraction, self._step = space, rank, fraction, step
+
+    def __call__(self) -> ResidualModel:
+        full = self._fitter if self._sampled_all else GramResidualModelFitter(self._E, self.space, self.rank)
+        base_step = self._step / math.sqrt(self.rank) if self.space == TRAJECTORY_SPACE else self._step
+        return full.fit(self.rank, self.fraction * base_step)
+
+
 def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy: EffortPolicy,
-                           neighbours=None) -> tuple[float, list]:
+                                   neighbours=None, hints=None) -> tuple[float, list]:
     """Estimated bytes of the best residual models of remainder ``E`` (F, m, 3).
 
     Models are fitted and sized on the sampled points; the chosen ones are refitted to every point
     on demand. Returns ``(estimate without a model, [(estimate, fit), ...] best first)`` where
-    ``fit()`` gives the :class:`ResidualModel`: at most one per space, only those estimated smaller
-    than none.
+    ``fit`` is a :class:`ModelledFit` (``fit()`` gives the :class:`ResidualModel`): at most one per
+    space, only those estimated smaller than none.
+
+    ``hints`` (:class:`ModelledFit` of a similar remainder: the same coefficient model at another
+    step, or another coefficient model at this step) replaces the search of ranks and steps by the
+    hinted models alone, in their spaces only; their estimates are made (and, from effort 5, coded
+    on the sample) as in the full search.
     """
     F, m, _ = E.shape
     sample = ResidualSample(F, m, G, policy.search_points, policy.search_blocks)
@@ -244,8 +267,12 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
     nb = sample.neighbours(neighbours)
     found: list = []
     coded_bases: dict = {}
+    hinted = None if hints is None else {(h.space, h.rank, h.fraction) for h in hints}
     for space in (SHAPE_SPACE, TRAJECTORY_SPACE):
-        fitter = GramResidualModelFitter(E_p, space, policy.max_residual_model_rank)
+        if hinted is not None and not any(h[0] == space for h in hinted):
+            continue
+        top = policy.max_residual_model_rank if hinted is None else max(h[1] for h in hinted if h[0] == space)
+        fitter = GramResidualModelFitter(E_p, space, top)
         max_rank = min(fitter.flat.shape[0] - 1, fitter.s.size, policy.max_residual_model_rank)
         cache: dict = {}
 
@@ -266,22 +293,28 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
         fractions = (RESIDUAL_MODEL_STEP_FRACTIONS if space == TRAJECTORY_SPACE else SHAPE_STEP_FRACTIONS)
         best = (base, 0, 0.0)
         worse = 0
-        for rank in MODELLED_RANKS:
-            if rank > max_rank:
-                break
-            got = cost(rank, fractions[0])
-            if got[0] < best[0]:
-                best, worse = got, 0
-            elif best[1]:
-                worse += 1
-                if worse >= 2:
+        if hinted is not None:  # a warm start: the hinted models alone
+            for _, r_, f_ in sorted(h for h in hinted if h[0] == space):
+                got = cost(min(r_, max_rank), f_)
+                if got[0] < best[0]:
+                    best = got
+        else:
+            for rank in MODELLED_RANKS:
+                if rank > max_rank:
                     break
+                got = cost(rank, fractions[0])
+                if got[0] < best[0]:
+                    best, worse = got, 0
+                elif best[1]:
+                    worse += 1
+                    if worse >= 2:
+                        break
         if not best[1]:
             continue
         rank = best[1]
-        for f in fractions[1:policy.step_fractions]:
+        for f in fractions[1:policy.step_fractions] if hinted is None else ():
             best = min(best, cost(rank, f), key=lambda c: c[0])
-        if policy.step_fractions > 4:
+        if policy.step_fractions > 4 and hinted is None:
             for r in sorted({max(1, round(rank * 0.75)), min(max_rank, round(rank * 1.33))} - {rank}):
                 best = min(best, cost(r, best[2]), key=lambda c: c[0])
         if policy.effort >= 5:  # the finalists coded on the sample: the estimate only ranks them
@@ -300,13 +333,7 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
             if best[0] >= coded_base:
                 continue
         size, rank, fraction = best
-
-        def fit(space=space, rank=rank, fraction=fraction, fitter=fitter):
-            full = fitter if sample.points.size == m else GramResidualModelFitter(E, space, rank)
-            base_step = step / math.sqrt(rank) if space == TRAJECTORY_SPACE else step
-            return full.fit(rank, fraction * base_step)
-
-        found.append((size, fit))
+        found.append((size, ModelledFit(E, fitter, sample.points.size == m, space, rank, fraction, step)))
     found.sort(key=lambda c: c[0])
     if policy.effort >= 5:  # sizes on one scale: the coded one
         base = coded_bases.get("base", base) if found else sample.bytes(E_s, step, bcc, coded=True)
