@@ -500,9 +500,13 @@ def _exact_winding(points: np.ndarray, cage: Cage, dist: np.ndarray, reach: floa
 
     A point at least ``reach`` from the cage has the same winding number as every point within
     ``reach`` of it (the segment between them stays in a ball free of the cage). So points farther
-    than ``reach`` (``dist`` is ``inf`` for them) are binned in cubes of diagonal below ``reach``
-    and each cube's first point is evaluated for all; nearer points are all evaluated.
+    than ``reach`` (``dist`` is ``inf`` for them) are joined to each other where they lie closer than
+    that (each to at most its eight nearest), and one point of each connected cluster is evaluated
+    for all; nearer points are all evaluated.
     """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
 
     w = np.empty(points.shape[0])
     near = np.isfinite(dist)
@@ -510,10 +514,15 @@ def _exact_winding(points: np.ndarray, cage: Cage, dist: np.ndarray, reach: floa
         w[near] = winding_numbers(points[near], cage.vertices, cage.faces)
     far = np.flatnonzero(~near)
     if far.size:
-        side = 0.99 * reach / np.sqrt(3.0)
-        cells = np.floor((points[far] - points.min(0)) / side).astype(np.int64)
-        _, first, inverse = np.unique(cells, axis=0, return_index=True, return_inverse=True)
-        w[far] = winding_numbers(points[far[first]], cage.vertices, cage.faces)[inverse.reshape(-1)]
+        k = min(9, far.size)  # each point and its eight nearest: memory bounded by the number of points
+        d, nb = cKDTree(points[far]).query(points[far], k=k, distance_upper_bound=0.99 * reach)
+        d, nb = d.reshape(far.size, k), nb.reshape(far.size, k)
+        joined = np.isfinite(d)
+        rows = np.broadcast_to(np.arange(far.size)[:, None], nb.shape)[joined]
+        graph = coo_matrix((np.ones(rows.size), (rows, nb[joined])), shape=(far.size, far.size))
+        _, label = connected_components(graph, directed=False)
+        _, first = np.unique(label, return_index=True)
+        w[far] = winding_numbers(points[far[first]], cage.vertices, cage.faces)[label]
     return w
 
 
