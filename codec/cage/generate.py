@@ -400,7 +400,7 @@ def _simplify_unprotected(
     return V2, F2
 
 
-def _quick_reduce(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.ndarray, np.ndarray]:
+def _quick_reduce(V: np.ndarray, F: np.ndarray, handoff: int, rounds: int = 6) -> tuple[np.ndarray, np.ndarray]:
     """Quadric decimation towards ``handoff`` faces that keeps a closed manifold free of
     self-intersections.
 
@@ -417,28 +417,30 @@ def _quick_reduce(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.ndarra
     if F.shape[0] <= handoff:
         return V, F
     centre, scale = unit_frame(V)
-    V1, F1 = _quick_reduce_unit((V - centre) / scale, F, handoff)
+    V1, F1 = _quick_reduce_unit((V - centre) / scale, F, handoff, rounds)
     if F1 is F:
         return V, F
     return V1 * scale + centre, F1
 
 
-def _quick_reduce_tiers(V: np.ndarray, F: np.ndarray, default: int, handoff: int | None):
+def _quick_reduce_tiers(V: np.ndarray, F: np.ndarray, default: int, handoff: int | None, last: bool = True,
+                        rounds: int = 6):
     """:func:`_quick_reduce` towards ``handoff`` faces and, where that stops far above the target
     (the places it protects grow as the target shrinks), towards targets 1.5 times larger in turn,
-    up to ``default``: the first result within 1.5 times its target, else the one with the fewest
-    faces. Without ``handoff`` (or with one at least ``default``), :func:`_quick_reduce` towards
-    ``default``.
+    up to three times ``handoff`` and (``last``) then ``default``: the first result within 1.5 times
+    its target, else the one with the fewest faces. Without ``handoff`` (or with one at least
+    ``default``), :func:`_quick_reduce` towards ``default``. ``rounds``: of protection at most.
     """
     targets = [default]
     if handoff is not None and int(handoff) < default:
         targets = [max(int(handoff), 4)]
-        while 1.5 * targets[-1] < default:
+        while 1.5 * targets[-1] < min(default, 3 * targets[0]):
             targets.append(int(1.5 * targets[-1]))
-        targets.append(default)
+        if last:
+            targets.append(default)
     best = None
     for target in targets:
-        V1, F1 = _quick_reduce(V, F, target)
+        V1, F1 = _quick_reduce(V, F, target, rounds)
         if best is None or F1.shape[0] < best[1].shape[0]:
             best = (V1, F1)
         if F1.shape[0] <= 1.5 * target:
@@ -446,8 +448,8 @@ def _quick_reduce_tiers(V: np.ndarray, F: np.ndarray, default: int, handoff: int
     return best
 
 
-def _quick_reduce_unit(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_quick_reduce` of an envelope of unit size."""
+def _quick_reduce_unit(V: np.ndarray, F: np.ndarray, handoff: int, rounds: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_quick_reduce` of an envelope of unit size (``rounds``: of protection at most)."""
     from scipy.spatial import cKDTree
 
     T = V[F]
@@ -457,7 +459,7 @@ def _quick_reduce_unit(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.n
     tree = cKDTree(T.mean(axis=1))
     protect = np.zeros(F.shape[0], bool)
     V1, F1 = _quick_decimate(V, F, handoff)
-    for _ in range(6):
+    for n in range(rounds):
         bad = _defect_vertices(V1, F1)
         if bad.size == 0:
             pairs = self_intersections(V1, F1)
@@ -466,8 +468,8 @@ def _quick_reduce_unit(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.n
             bad = np.unique(F1[pairs.reshape(-1)])
         hits = tree.query_ball_point(V1[bad], reach)
         protect[np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])] = True
-        if protect.mean() > 0.5:
-            break
+        if protect.mean() > 0.5 or n == rounds - 1:
+            break  # (a last re-simplification would go unchecked)
         V1, F1 = _simplify_unprotected(V, F, protect, handoff)
     return V, F
 
@@ -594,6 +596,7 @@ def make_cage_with_report(
     separation: float = 0.6,
     max_attempts: int = 6,
     handoff: int | None = None,
+    quick: bool = False,
 ) -> tuple[Cage, CageReport]:
     """A closed triangle cage with at most ``max_faces`` faces that strictly encloses a shape, and
     what it took to make it.
@@ -625,7 +628,12 @@ def make_cage_with_report(
         Faces of the quick quadric decimation's output, from which the (slower) topology-safe
         decimator goes on to the budget; default ``max(2500, 4 * max_faces)``. Closer to the budget
         is faster; where the quick decimation cannot get near it without pinching the envelope,
-        larger targets are tried up to the default.
+        targets up to three times larger are tried, and then (but at the last attempt) the next,
+        coarser attempt.
+    quick : bool, default False
+        With ``handoff``: an attempt whose quick decimation is not clean near the hand-off at once
+        (no places protected and decimated again) is refused, and no bounding box is offered when
+        every attempt is: a caller with a slower fallback (a coarser grid) tries that instead.
 
     Returns
     -------
@@ -713,7 +721,12 @@ def make_cage_with_report(
                 continue
             # Quick quadric decimation to the hand-off size, protecting the places where it would
             # break the manifold; the topology-safe decimator finishes.
-            V, F = _quick_reduce_tiers(V, F, max(_HANDOFF_FACES, 4 * max_faces), handoff)
+            last = attempt == max_attempts - 1 and not quick
+            V, F = _quick_reduce_tiers(V, F, max(_HANDOFF_FACES, 4 * max_faces), handoff, last, 1 if quick else 6)
+            if handoff is not None and not last and F.shape[0] > 4.5 * handoff:
+                # a quick cage was asked for: a coarser envelope rather than a long decimation
+                refuse(note, F, f"quick decimation stopped at {F.shape[0]} faces, far above the hand-off of {handoff}")
+                continue
             if F.shape[0] > _MAX_SAFE_DECIMATION:
                 refuse(note, F, f"quick decimation kept no closed manifold below {_MAX_SAFE_DECIMATION} faces")
                 continue
@@ -733,7 +746,7 @@ def make_cage_with_report(
             if cage is not None:
                 result = (cage, dmin, wmin)
                 break
-        if result is None and max_faces >= 12:
+        if result is None and max_faces >= 12 and not quick:
             # Last resort that always meets every guarantee: the padded bounding box.
             V, F = _box_cage(points, 2 * clearance)
             cage, reason, dmin, wmin = finish(V, F, {"kind": "box"})
