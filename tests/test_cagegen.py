@@ -140,6 +140,25 @@ def test_small_handoff_keeps_every_guarantee():
     assert winding_numbers(mid_gap, cage.vertices, cage.faces).max() < 0.5  # kept apart
 
 
+def test_quick_mode_gives_a_valid_cage_or_refuses():
+    # quick mode (the lower effort levels' first try): a valid cage, or DegenerateCageError, never
+    # the padded bounding box
+    a = trimesh.creation.box((1.0, 1.0, 0.2))
+    b = trimesh.creation.box((1.0, 1.0, 0.2)).apply_translation((0.0, 0.0, 0.3))
+    shapes = [(trimesh.util.concatenate([a, b]), 200), (trimesh.creation.capsule(height=2.0, radius=0.4), 100)]
+    outcomes = []
+    for shape, budget in shapes:
+        try:
+            _, report = _check(shape, max_faces=budget, handoff=int(1.25 * budget), quick=True, max_attempts=1)
+        except vhma.DegenerateCageError as exc:
+            assert "hand-off" in str(exc)
+            outcomes.append("refused")
+        else:
+            assert not report.bounding_box and len(report.attempts) == 1
+            outcomes.append("cage")
+    assert "cage" in outcomes
+
+
 def test_report_min_distance_is_exact_when_every_point_is_far():
     # a large offset: every point lies far beyond four clearances, and the report still gives the
     # nearest point's exact distance

@@ -30,6 +30,8 @@ MIN_EFFORT, MAX_EFFORT = 1, 9
 DEFAULT_EFFORT = 5
 #: below level 7: the cage generator's quick-decimation hand-off, as a multiple of the face budget
 CAGE_HANDOFF = 1.25
+#: below level 7: the finer envelope grid tried first in the cage generator's quick mode
+CAGE_QUICK_RESOLUTION = 120
 #: below level 7: the points the modelled search reads per frame, in this many contiguous blocks
 FAST_SEARCH_POINTS, FAST_SEARCH_BLOCKS = 1024, 32
 #: levels 5-6: later coefficient steps searched for the models within this factor of the first's best
@@ -63,6 +65,9 @@ class EffortPolicy:
     #: faces the cage generator's quick decimation hands to its topology-safe decimator, as a
     #: multiple of the face budget: None (its default, several times the budget) or a smaller one
     cage_handoff: float | None = None
+    #: with ``cage_handoff``: a finer envelope grid tried first in the generator's quick mode (one
+    #: attempt, refused where its quick decimation is not clean), before ``cage_resolution``
+    cage_quick_resolution: int | None = None
     #: a modelled search quantizes and searches the later coefficient steps only for the coefficient
     #: models whose estimate at the first step came within this factor of the best (None: all)
     step_prune: float | None = None
@@ -86,8 +91,8 @@ def effort_policy(effort: int) -> EffortPolicy:
     if effort >= 7:
         return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 192, 2, 7, None,
                             "gram", None)
-    fast = {"cage_handoff": CAGE_HANDOFF, "search_points": FAST_SEARCH_POINTS, "search_blocks": FAST_SEARCH_BLOCKS,
-            "warm_start": True}
+    fast = {"cage_handoff": CAGE_HANDOFF, "cage_quick_resolution": CAGE_QUICK_RESOLUTION,
+            "search_points": FAST_SEARCH_POINTS, "search_blocks": FAST_SEARCH_BLOCKS, "warm_start": True}
     if effort >= 5:
         return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 96, 1, 4, 9,
                             "gram", 60, step_prune=STEP_PRUNE, **fast)

@@ -25,6 +25,7 @@ from vhma import __version__
 from vhma.basis.harmonic import HarmonicBasis
 from vhma.basis.projection import DEFAULT_REGULARIZATION, Projector
 from vhma.cage.cage import Cage
+from vhma.cage.generate import make_cage_with_report
 from vhma.cage.policy import choose_cage
 from vhma.encoder.options import DEFAULT_EFFORT, MAX_EFFORT, EncodeOptions
 from vhma.encoder.quantize import (
@@ -36,7 +37,7 @@ from vhma.encoder.quantize import (
 )
 from vhma.encoder.reference import draco_edgebreaker, encode_reference, float32_holds
 from vhma.encoder.search import entropy_bytes, estimate_residual_bytes, search_residual_model_modelled
-from vhma.errors import CorruptDataError, InvalidInputError, OutsideCageError, UsageError
+from vhma.errors import CorruptDataError, InvalidInputError, OutsideCageError, UsageError, VhmaError
 from vhma.format.cage_chunk import pack_cage, pack_cage_draco
 from vhma.format.coefficients import LowRankModel, coefficient_steps, pack_qpar
 from vhma.format.context import MAX_ROWS
@@ -194,9 +195,11 @@ def _check_magnitudes(seq: Sequence) -> None:
 
 
 def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | None,
-                  resolution: int | None = None, handoff: float | None = None) -> Cage:
-    """The cage given, or one generated for the reference (``resolution`` and ``handoff``: the
-    effort policy's ``cage_resolution`` and ``cage_handoff``)."""
+                  resolution: int | None = None, handoff: float | None = None,
+                  quick_resolution: int | None = None) -> Cage:
+    """The cage given, or one generated for the reference (``resolution``, ``handoff`` and
+    ``quick_resolution``: the effort policy's ``cage_resolution``, ``cage_handoff`` and
+    ``cage_quick_resolution``)."""
     if isinstance(cage, Cage):
         return cage
     if isinstance(cage, str | PathLike):
@@ -214,6 +217,15 @@ def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | 
             options["resolution"] = resolution
     if handoff is not None:  # a quick decimation closer to the budget (lower efforts)
         options["handoff"] = int(np.ceil(handoff * max_faces))
+        if quick_resolution is not None:  # a finer grid first, where it decimates quickly
+            try:
+                quick, report = make_cage_with_report(shape, max_faces=max_faces, resolution=quick_resolution,
+                                                      handoff=options["handoff"], quick=True, max_attempts=1)
+            except VhmaError:
+                pass
+            else:
+                if not report.bounding_box:
+                    return quick
     return choose_cage(shape, max_faces=max_faces, **options).cage
 
 
@@ -634,7 +646,7 @@ def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: d
 
     # cage and basis
     cage_obj = _single_precision(_resolve_cage(cage, seq, reference, options.cage_faces, policy.cage_resolution,
-                                                 policy.cage_handoff))
+                                                 policy.cage_handoff, policy.cage_quick_resolution))
     t = _timed(timings, "cage", t)
     compact = _draco_cage(cage_obj, reference, options.backend) if options.cage_coding == "auto" else None
     if compact is not None:
