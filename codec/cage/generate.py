@@ -400,7 +400,7 @@ def _simplify_unprotected(
     return V2, F2
 
 
-def _quick_reduce(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.ndarray, np.ndarray]:
+def _quick_reduce(V: np.ndarray, F: np.ndarray, handoff: int, rounds: int = 6) -> tuple[np.ndarray, np.ndarray]:
     """Quadric decimation towards ``handoff`` faces that keeps a closed manifold free of
     self-intersections.
 
@@ -417,14 +417,39 @@ def _quick_reduce(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.ndarra
     if F.shape[0] <= handoff:
         return V, F
     centre, scale = unit_frame(V)
-    V1, F1 = _quick_reduce_unit((V - centre) / scale, F, handoff)
+    V1, F1 = _quick_reduce_unit((V - centre) / scale, F, handoff, rounds)
     if F1 is F:
         return V, F
     return V1 * scale + centre, F1
 
 
-def _quick_reduce_unit(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_quick_reduce` of an envelope of unit size."""
+def _quick_reduce_tiers(V: np.ndarray, F: np.ndarray, default: int, handoff: int | None, last: bool = True,
+                        rounds: int = 6):
+    """:func:`_quick_reduce` towards ``handoff`` faces and, where that stops far above the target
+    (the places it protects grow as the target shrinks), towards targets 1.5 times larger in turn,
+    up to three times ``handoff`` and (``last``) then ``default``: the first result within 1.5 times
+    its target, else the one with the fewest faces. Without ``handoff`` (or with one at least
+    ``default``), :func:`_quick_reduce` towards ``default``. ``rounds``: of protection at most.
+    """
+    targets = [default]
+    if handoff is not None and int(handoff) < default:
+        targets = [max(int(handoff), 4)]
+        while 1.5 * targets[-1] < min(default, 3 * targets[0]):
+            targets.append(int(1.5 * targets[-1]))
+        if last:
+            targets.append(default)
+    best = None
+    for target in targets:
+        V1, F1 = _quick_reduce(V, F, target, rounds)
+        if best is None or F1.shape[0] < best[1].shape[0]:
+            best = (V1, F1)
+        if F1.shape[0] <= 1.5 * target:
+            break
+    return best
+
+
+def _quick_reduce_unit(V: np.ndarray, F: np.ndarray, handoff: int, rounds: int = 6) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_quick_reduce` of an envelope of unit size (``rounds``: of protection at most)."""
     from scipy.spatial import cKDTree
 
     T = V[F]
@@ -434,7 +459,7 @@ def _quick_reduce_unit(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.n
     tree = cKDTree(T.mean(axis=1))
     protect = np.zeros(F.shape[0], bool)
     V1, F1 = _quick_decimate(V, F, handoff)
-    for _ in range(6):
+    for n in range(rounds):
         bad = _defect_vertices(V1, F1)
         if bad.size == 0:
             pairs = self_intersections(V1, F1)
@@ -443,8 +468,8 @@ def _quick_reduce_unit(V: np.ndarray, F: np.ndarray, handoff: int) -> tuple[np.n
             bad = np.unique(F1[pairs.reshape(-1)])
         hits = tree.query_ball_point(V1[bad], reach)
         protect[np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])] = True
-        if protect.mean() > 0.5:
-            break
+        if protect.mean() > 0.5 or n == rounds - 1:
+            break  # (a last re-simplification would go unchecked)
         V1, F1 = _simplify_unprotected(V, F, protect, handoff)
     return V, F
 
@@ -477,9 +502,13 @@ def _exact_winding(points: np.ndarray, cage: Cage, dist: np.ndarray, reach: floa
 
     A point at least ``reach`` from the cage has the same winding number as every point within
     ``reach`` of it (the segment between them stays in a ball free of the cage). So points farther
-    than ``reach`` (``dist`` is ``inf`` for them) are binned in cubes of diagonal below ``reach``
-    and each cube's first point is evaluated for all; nearer points are all evaluated.
+    than ``reach`` (``dist`` is ``inf`` for them) are joined to each other where they lie closer than
+    that (each to at most its eight nearest), and one point of each connected cluster is evaluated
+    for all; nearer points are all evaluated.
     """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
 
     w = np.empty(points.shape[0])
     near = np.isfinite(dist)
@@ -487,11 +516,34 @@ def _exact_winding(points: np.ndarray, cage: Cage, dist: np.ndarray, reach: floa
         w[near] = winding_numbers(points[near], cage.vertices, cage.faces)
     far = np.flatnonzero(~near)
     if far.size:
-        side = 0.99 * reach / np.sqrt(3.0)
-        cells = np.floor((points[far] - points.min(0)) / side).astype(np.int64)
-        _, first, inverse = np.unique(cells, axis=0, return_index=True, return_inverse=True)
-        w[far] = winding_numbers(points[far[first]], cage.vertices, cage.faces)[inverse.reshape(-1)]
+        k = min(9, far.size)  # each point and its eight nearest: memory bounded by the number of points
+        d, nb = cKDTree(points[far]).query(points[far], k=k, distance_upper_bound=0.99 * reach)
+        d, nb = d.reshape(far.size, k), nb.reshape(far.size, k)
+        joined = np.isfinite(d)
+        rows = np.broadcast_to(np.arange(far.size)[:, None], nb.shape)[joined]
+        graph = coo_matrix((np.ones(rows.size), (rows, nb[joined])), shape=(far.size, far.size))
+        _, label = connected_components(graph, directed=False)
+        _, first = np.unique(label, return_index=True)
+        w[far] = winding_numbers(points[far[first]], cage.vertices, cage.faces)[label]
     return w
+
+
+def _point_distances(points: np.ndarray, cage: Cage, reach: float) -> tuple[np.ndarray, float]:
+    """``(distance, reach)``: every point's distance to the cage where below ``reach`` (``inf``
+    beyond), with ``reach`` doubled while no point lies within it.
+
+    So the nearest point's distance is always found, and where every point lies far from the cage
+    (a large envelope offset) the reach grows with it: :func:`_exact_winding` then evaluates one
+    point per larger cube.
+    """
+    dist, _ = closest_faces(points, cage.vertices, cage.faces, reach)
+    while not np.isfinite(dist).any():
+        dist, _ = closest_faces(points, cage.vertices, cage.faces, 2.0 * reach)
+        if np.isfinite(dist).any():
+            # the points found lie between reach and 2 reach; the others beyond 2 reach
+            return dist, 2.0 * reach
+        reach *= 2.0
+    return dist, reach
 
 
 def _check(V, F, points, clearance, max_faces) -> tuple[Cage | None, str, float, float]:
@@ -511,16 +563,11 @@ def _check(V, F, points, clearance, max_faces) -> tuple[Cage | None, str, float,
     pairs = self_intersections(cage.vertices, cage.faces)
     if pairs.size:
         return None, f"{len(pairs)} pairs of faces intersect (first: {pairs[0].tolist()})", np.nan, np.nan
-    reach = 4 * clearance
-    dist, _ = closest_faces(points, cage.vertices, cage.faces, reach)
+    dist, reach = _point_distances(points, cage, 4 * clearance)
     w = _exact_winding(points, cage, dist, reach)
     if w.min() <= 0.5:
         i = int(w.argmin())
         return None, f"point {i} lies outside (winding number {w[i]:.3f})", np.nan, float(w.min())
-    if not np.isfinite(dist.min()):
-        import trimesh
-
-        _, dist, _ = trimesh.proximity.closest_point(cage.to_trimesh(), points)
     if dist.min() < clearance:
         i = int(dist.argmin())
         return None, f"point {i} lies {dist[i]:.3g} from the cage (< clearance {clearance:.3g})", float(
@@ -548,6 +595,8 @@ def make_cage_with_report(
     offset: float | None = None,
     separation: float = 0.6,
     max_attempts: int = 6,
+    handoff: int | None = None,
+    quick: bool = False,
 ) -> tuple[Cage, CageReport]:
     """A closed triangle cage with at most ``max_faces`` faces that strictly encloses a shape, and
     what it took to make it.
@@ -575,6 +624,16 @@ def make_cage_with_report(
         the gap so the parts stay apart. 0 gives a uniform offset.
     max_attempts : int, default 6
         Rounds of the envelope-simplify-offset loop, each coarser and with a larger offset.
+    handoff : int, optional
+        Faces of the quick quadric decimation's output, from which the (slower) topology-safe
+        decimator goes on to the budget; default ``max(2500, 4 * max_faces)``. Closer to the budget
+        is faster; where the quick decimation cannot get near it without pinching the envelope,
+        targets up to three times larger are tried, and then (but at the last attempt) the next,
+        coarser attempt.
+    quick : bool, default False
+        With ``handoff``: an attempt whose quick decimation is not clean near the hand-off at once
+        (no places protected and decimated again) is refused, and no bounding box is offered when
+        every attempt is: a caller with a slower fallback (a coarser grid) tries that instead.
 
     Returns
     -------
@@ -662,8 +721,12 @@ def make_cage_with_report(
                 continue
             # Quick quadric decimation to the hand-off size, protecting the places where it would
             # break the manifold; the topology-safe decimator finishes.
-            handoff = max(_HANDOFF_FACES, 4 * max_faces)
-            V, F = _quick_reduce(V, F, handoff)
+            last = attempt == max_attempts - 1 and not quick
+            V, F = _quick_reduce_tiers(V, F, max(_HANDOFF_FACES, 4 * max_faces), handoff, last, 1 if quick else 6)
+            if handoff is not None and not last and F.shape[0] > 4.5 * handoff:
+                # a quick cage was asked for: a coarser envelope rather than a long decimation
+                refuse(note, F, f"quick decimation stopped at {F.shape[0]} faces, far above the hand-off of {handoff}")
+                continue
             if F.shape[0] > _MAX_SAFE_DECIMATION:
                 refuse(note, F, f"quick decimation kept no closed manifold below {_MAX_SAFE_DECIMATION} faces")
                 continue
@@ -683,7 +746,7 @@ def make_cage_with_report(
             if cage is not None:
                 result = (cage, dmin, wmin)
                 break
-        if result is None and max_faces >= 12:
+        if result is None and max_faces >= 12 and not quick:
             # Last resort that always meets every guarantee: the padded bounding box.
             V, F = _box_cage(points, 2 * clearance)
             cage, reason, dmin, wmin = finish(V, F, {"kind": "box"})

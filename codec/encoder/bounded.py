@@ -725,7 +725,8 @@ def _encode_bounded(source: FrameSource, path, cage, options: EncodeOptions, pro
         template, method, reference_bits, options.vertex_order)
     t = _timed(timings, "reference", t)
 
-    cage_obj = _single_precision(_resolve_cage(cage, template, reference, options.cage_faces, policy.cage_resolution))
+    cage_obj = _single_precision(_resolve_cage(cage, template, reference, options.cage_faces, policy.cage_resolution,
+                                               policy.cage_handoff, policy.cage_quick_resolution))
     t = _timed(timings, "cage", t)
     plan = BoundedPlan(budget, m, F, cage_obj.n_functions, cage_obj.n_vertices + cage_obj.n_faces,
                        options.frames_per_group, held)

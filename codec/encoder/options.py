@@ -4,11 +4,16 @@
 and the cage; it refuses an invalid one with :class:`InvalidInputError` before any expensive work.
 :class:`EffortPolicy` is what an effort level (1 fastest .. 9 most thorough) decides: which
 coefficient steps and models are candidates, how the residual model is searched, how many
-candidates are coded in full, the zstd level of the frame groups and the cage generator's grid.
+candidates are coded in full, the zstd level of the frame groups and the cage generator's grid
+and quick-decimation hand-off.
 
 Level 9 is the exhaustive search (every candidate coded at the file's zstd level); levels 1-8
 predict candidates' coded sizes from their quantized values' order-0 entropy and code only the
-best (:mod:`vhma.encoder.search`).
+best (:mod:`vhma.encoder.search`). Below level 7 the estimates read fewer points, spread over more
+blocks, the cage generator hands a mesh close to the face budget to its topology-safe decimator,
+the residual-model searches start warm (the direct coefficients' among the low-rank ones' models, a
+second step's among the first's), and (levels 5-6) the second coefficient step is searched only for
+the coefficient models that came close to the best at the first.
 """
 
 from __future__ import annotations
@@ -24,6 +29,14 @@ __all__ = ["EncodeOptions", "EffortPolicy", "effort_policy", "DEFAULT_EFFORT", "
 MIN_EFFORT, MAX_EFFORT = 1, 9
 #: the default level (chosen by ``vhma bench encode``: fast, and close to level 9's sizes)
 DEFAULT_EFFORT = 5
+#: below level 7: the cage generator's quick-decimation hand-off, as a multiple of the face budget
+CAGE_HANDOFF = 1.25
+#: below level 7: the finer envelope grid tried first in the cage generator's quick mode
+CAGE_QUICK_RESOLUTION = 120
+#: below level 7: the points the modelled search reads per frame, in this many contiguous blocks
+FAST_SEARCH_POINTS, FAST_SEARCH_BLOCKS = 1024, 32
+#: levels 5-6: later coefficient steps searched for the models within this factor of the first's best
+STEP_PRUNE = 1.15
 
 
 @dataclass(frozen=True)
@@ -50,6 +63,21 @@ class EffortPolicy:
     analysis: str
     #: the cage generator's envelope grid: None (its default) or the largest resolution used
     cage_resolution: int | None
+    #: faces the cage generator's quick decimation hands to its topology-safe decimator, as a
+    #: multiple of the face budget: None (its default, several times the budget) or a smaller one
+    cage_handoff: float | None = None
+    #: with ``cage_handoff``: a finer envelope grid tried first in the generator's quick mode (one
+    #: attempt, refused where its quick decimation is not clean), before ``cage_resolution``
+    cage_quick_resolution: int | None = None
+    #: a modelled search quantizes and searches the later coefficient steps only for the coefficient
+    #: models whose estimate at the first step came within this factor of the best (None: all)
+    step_prune: float | None = None
+    #: most points, and their contiguous blocks, a modelled search's estimates read per frame
+    search_points: int = 4096
+    search_blocks: int = 4
+    #: warm starts: the direct coefficients' residual models searched among the low-rank ones', and a
+    #: later step's among the first step's of the same coefficient model (not every rank and step)
+    warm_start: bool = False
 
     @property
     def exhaustive(self) -> bool:
@@ -64,12 +92,15 @@ def effort_policy(effort: int) -> EffortPolicy:
     if effort >= 7:
         return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 192, 2, 7, None,
                             "gram", None)
+    fast = {"cage_handoff": CAGE_HANDOFF, "cage_quick_resolution": CAGE_QUICK_RESOLUTION,
+            "search_points": FAST_SEARCH_POINTS, "search_blocks": FAST_SEARCH_BLOCKS, "warm_start": True}
     if effort >= 5:
         return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 96, 1, 4, 9,
-                            "gram", 60)
+                            "gram", 60, step_prune=STEP_PRUNE, **fast)
     if effort >= 3:
-        return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 6, "gram", 60)
-    return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 3, "gram", 60)
+        return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 6, "gram", 60,
+                            **fast)
+    return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 3, "gram", 60, **fast)
 
 
 @dataclass(frozen=True)

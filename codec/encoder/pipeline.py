@@ -369,10 +369,18 @@ def _encode(seq, path, cage, options: EncodeOptions, provenance, t_start: float)
     else:  # every step estimated, the best coded
         from vhma.progress import Progress
 
-        plans = []
+        plans: list[_Plan] = []
         with Progress(len(base_steps), "search", unit="step") as bar:
             for i, step in enumerate(base_steps):
-                plans.append(_plan(prep, options, step, try_rest=(i == 0)))
+                modes = None if not plans else _modes_worth_another_step(plans[0], options.policy.step_prune)
+                if modes is not None and not modes:
+                    break  # only the rest-pose candidate (the same at every step) came near the best
+                hints = None
+                if plans and options.policy.warm_start and options.residual_model_choice is True:
+                    hints = {}  # the first step's models, per coefficient model
+                    for _, j, fit in plans[0].ranked:
+                        hints.setdefault(plans[0].candidates[j].mode, []).extend([fit] if fit is not None else [])
+                plans.append(_plan(prep, options, step, try_rest=(i == 0), modes=modes, hints=hints))
                 bar.update()
         best = _write(prep, options, min(plans, key=lambda p: p.estimate))
     t = time.perf_counter()
@@ -452,7 +460,8 @@ def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: d
     t = _timed(timings, "reference", t)
 
     # cage and basis
-    cage_obj = _single_precision(_resolve_cage(cage, seq, reference, options.cage_faces, policy.cage_resolution))
+    cage_obj = _single_precision(_resolve_cage(cage, seq, reference, options.cage_faces, policy.cage_resolution,
+                                                 policy.cage_handoff, policy.cage_quick_resolution))
     t = _timed(timings, "cage", t)
     compact = _draco_cage(cage_obj, reference, options.backend) if options.cage_coding == "auto" else None
     if compact is not None:
@@ -771,9 +780,19 @@ class _Candidate:
     low_rank: LowRankModel | None = None
 
 
+def _modes_worth_another_step(first: _Plan, ratio: float | None) -> set[str] | None:
+    """The coefficient models whose estimate at the first step came within ``ratio`` of the best one
+    (all, None, without a ratio): only those are quantized and searched again at the other steps."""
+    if ratio is None or not first.ranked:
+        return None
+    best = first.ranked[0][0]
+    return {first.candidates[i].mode for estimate, i, _ in first.ranked if estimate <= ratio * best} - {"rest"}
+
+
 def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: bool,
-                            level: int):
-    """``(exponents, steps, W_id, candidates)``: the quantized coefficient streams to choose from."""
+                            level: int, modes: set[str] | None = None):
+    """``(exponents, steps, W_id, candidates)``: the quantized coefficient streams to choose from
+    (``modes``: only these of the policy's coefficient models, where the choice is automatic)."""
     W, Phi, basis = prep.W, prep.Phi, prep.basis
     F = W.shape[0]
     a = prep.cage.n_functions
@@ -787,18 +806,19 @@ def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: 
     candidates: list[_Candidate] = []
     Phi_steps = Phi * steps[:, 0]
     model_choice = options.coefficient_model
+    models = policy.models if modes is None else tuple(mode for mode in policy.models if mode in modes)
     if prep.gram is None:  # the exhaustive level: each rounding as it always was
         feedback, block = None, None
     else:  # one factorisation of the step-scaled Gram matrix for both roundings, blocked updates
         feedback, block = ErrorFeedback(prep.gram * (steps @ steps.T)), _FEEDBACK_BLOCK
-    if model_choice == "direct" or (model_choice == "auto" and "direct" in policy.models):
+    if model_choice == "direct" or (model_choice == "auto" and "direct" in models):
         if feedback is None:
             flat = quantize_error_feedback(Z.transpose(1, 0, 2).reshape(a, -1), Phi_steps)
         else:
             flat = feedback.quantize(Z.transpose(1, 0, 2).reshape(a, -1), block)
         k = flat.reshape(a, F, 3).transpose(1, 0, 2)
         candidates.append(_Candidate("direct", W_id + k * steps, k, None, 0.0))
-    if model_choice == "low-rank" or (model_choice == "auto" and "low-rank" in policy.models):
+    if model_choice == "low-rank" or (model_choice == "auto" and "low-rank" in models):
         fitted = fit_low_rank(Z, Phi_steps, blas=not policy.exhaustive, feedback=feedback, block=block)
         if fitted is not None:
             model, weights = fitted
@@ -812,7 +832,7 @@ def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: 
             candidates.append(_Candidate("low-rank", W_lr, weights, model.pack(level), factored, model))
         elif model_choice == "low-rank":
             raise InvalidInputError("a low-rank coefficient model does not apply to so few frames")
-    if (model_choice == "auto" and "rest" in policy.models and prep.bound is not None
+    if (model_choice == "auto" and "rest" in models and prep.bound is not None
             and options.residual_model_choice is True and F >= REST_MIN_FRAMES and try_rest):
         # the rest pose alone (all coefficient integers zero), every motion left to the residual
         # trajectory model: a PCA of the sequence, which long low-rank sequences can favour
@@ -850,14 +870,25 @@ def _search_streams_exhaustive(prep, options, candidates, recons, neighbours, bc
     return streams
 
 
-def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level) -> list:
+def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hints=None) -> list:
     """Effort 1-8: every candidate's size estimated (:mod:`vhma.encoder.search`); ``[(estimated bytes,
-    candidate index, residual model or its fit), ...]`` smallest first."""
+    candidate index, residual model or its fit), ...]`` smallest first.
+
+    With the policy's warm starts, the direct candidate's residual models are searched among those
+    found for the low-rank one, and a candidate whose coefficient model ``hints`` (coefficient model
+    -> the :class:`vhma.encoder.search.ModelledFit` found at an earlier step) names among those.
+    """
     frames, bound, G = prep.seq.frames, prep.bound, prep.G
     policy = options.policy
     residual_model_choice = options.residual_model_choice
+    warm = policy.warm_start and residual_model_choice is True
+    order = list(range(len(candidates)))
+    if warm:  # the low-rank candidate before the direct one: its models are the direct one's start
+        order.sort(key=lambda i: candidates[i].mode == "direct")
+    found_by_mode: dict = {}
     ranked = []
-    for i, (cand, recon) in enumerate(zip(candidates, recons, strict=True)):
+    for i in order:
+        cand, recon = candidates[i], recons[i]
         coef = sum(len(encode_ints(np.diff(cand.ints[f0:f0 + G], axis=0, prepend=0), _SEARCH_LEVEL))
                    for f0 in range(0, cand.ints.shape[0], G)) + (len(cand.cbas) if cand.cbas else 0)
         if bound is None:
@@ -866,7 +897,13 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level) ->
         remainder = frames - _modelled_frames(recon, cand.ints, G)
         step = _residual_step(bound, 0.0, bcc)
         if residual_model_choice is True:
-            base, found = search_residual_model_modelled(remainder, step, G, bcc, policy, neighbours)
+            start = None
+            if warm and hints is not None and cand.mode in hints:
+                start = hints[cand.mode]
+            elif warm and cand.mode == "direct" and "low-rank" in found_by_mode:
+                start = found_by_mode["low-rank"]
+            base, found = search_residual_model_modelled(remainder, step, G, bcc, policy, neighbours, start)
+            found_by_mode[cand.mode] = [fit for _, fit in found]
             ranked += [(coef + base, i, None)] + [(coef + est, i, fit) for est, fit in found]
         elif residual_model_choice is False:
             ranked.append((coef + estimate_residual_bytes(remainder, step, G, bcc), i, None))
@@ -926,13 +963,15 @@ class _Plan:
         return self.ranked[0][0] if self.ranked else math.inf
 
 
-def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: bool = True) -> _Plan:
-    """Quantize the candidates at ``base_step``; below level 9 also rank them by estimated size."""
+def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: bool = True,
+          modes: set[str] | None = None, hints: dict | None = None) -> _Plan:
+    """Quantize the candidates at ``base_step`` (``modes``: only these coefficient models); below
+    level 9 also rank them by estimated size (``hints``: see :func:`_rank_modelled`)."""
     timings = prep.timings
     level = options.zstd_level
     m = prep.seq.frames.shape[1]
     t = time.perf_counter()
-    exponents, steps, W_id, candidates = _coefficient_candidates(prep, options, base_step, try_rest, level)
+    exponents, steps, W_id, candidates = _coefficient_candidates(prep, options, base_step, try_rest, level, modes)
     recons = [Reconstructor(prep.Phi, W_id, steps, c.low_rank if c.mode == "low-rank" else None)
               for c in candidates]
     t = _timed(timings, "quantize", t)
@@ -941,7 +980,7 @@ def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: b
     plan = _Plan(base_step, exponents, candidates, recons, neighbours)
     if not options.policy.exhaustive:
         plan.ranked = _rank_modelled(prep, options, candidates, recons, neighbours,
-                                     options.residual_lattice == "bcc", level)
+                                     options.residual_lattice == "bcc", level, hints)
         _timed(timings, "search", t)
     return plan
 

@@ -16,11 +16,12 @@ import numpy as np
 
 from vhma.basis.harmonic import HarmonicBasis
 from vhma.cage.cage import Cage
+from vhma.cage.generate import make_cage_with_report
 from vhma.cage.policy import choose_cage
 from vhma.encoder.options import MAX_EFFORT
 from vhma.encoder.quantize import bcc_quantize
 from vhma.encoder.reference import encode_reference, float32_holds
-from vhma.errors import InvalidInputError, OutsideCageError
+from vhma.errors import InvalidInputError, OutsideCageError, VhmaError
 from vhma.format.limits import MAX_MAGNITUDE
 from vhma.format.reference import Connectivity
 from vhma.format.residuals import BCC_COVERING_RADIUS
@@ -140,7 +141,11 @@ def _check_magnitudes(seq: Sequence) -> None:
 
 
 def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | None,
-                  resolution: int | None = None) -> Cage:
+                  resolution: int | None = None, handoff: float | None = None,
+                  quick_resolution: int | None = None) -> Cage:
+    """The cage given, or one generated for the reference (``resolution``, ``handoff`` and
+    ``quick_resolution``: the effort policy's ``cage_resolution``, ``cage_handoff`` and
+    ``cage_quick_resolution``)."""
     if isinstance(cage, Cage):
         return cage
     if isinstance(cage, str | PathLike):
@@ -151,11 +156,23 @@ def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | 
     max_faces = int(cage_faces or default_cage_faces(reference.shape[0]))
     shape = Sequence(reference[None], reference=reference, faces=seq.faces, tets=seq.tets,
                      polygons=seq.polygons, components=seq.components)
+    options: dict = {}
     if resolution is not None:  # a coarser envelope grid than the generator's default (lower efforts)
         default = int(np.clip(7.0 * np.sqrt(max_faces), 90, 220))
         if resolution < default:
-            return choose_cage(shape, max_faces=max_faces, resolution=resolution).cage
-    return choose_cage(shape, max_faces=max_faces).cage
+            options["resolution"] = resolution
+    if handoff is not None:  # a quick decimation closer to the budget (lower efforts)
+        options["handoff"] = int(np.ceil(handoff * max_faces))
+        if quick_resolution is not None:  # a finer grid first, where it decimates quickly
+            try:
+                quick, report = make_cage_with_report(shape, max_faces=max_faces, resolution=quick_resolution,
+                                                      handoff=options["handoff"], quick=True, max_attempts=1)
+            except VhmaError:
+                pass
+            else:
+                if not report.bounding_box:
+                    return quick
+    return choose_cage(shape, max_faces=max_faces, **options).cage
 
 
 def _code_reference(seq: Sequence, method: str, bits: int, order: str = "input"):
