@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from vhma.bench.basis import machine_info
+from vhma.cli.main import OPENBLAS_THREAD_TIMEOUT
 from vhma.cli.output import print_json
 
 VECTORS = Path(__file__).resolve().parent.parent / "format_spec" / "vectors"
@@ -79,14 +80,24 @@ def measure(vectors: Path, files: list[str], repeat: int) -> dict:
             rows[f"info {vector.stem}"] = _median([*vhma_cmd, "info", str(vector)], env, repeat)
             rows[f"decode {vector.stem}"] = _median(
                 [*vhma_cmd, "decode", str(vector), "-o", str(Path(tmp) / "out.npz")], env, repeat)
+    # the library as a script calls it, with the environment given (OpenBLAS's defaults unless set),
+    # and with the OpenBLAS setting the ``vhma`` command makes for its own process
+    settings = {"environment as given": env,
+                "as the vhma command sets OpenBLAS": {"OPENBLAS_THREAD_TIMEOUT": OPENBLAS_THREAD_TIMEOUT, **env}}
     frames = {}
     for path in files:
-        runs = [json.loads(_timed([py, "-c", _FRAMES_SCRIPT, path], env)[2].strip().splitlines()[-1])
-                for _ in range(max(1, repeat))]
-        med = {k: statistics.median(r[k] for r in runs) for k in runs[0] if isinstance(runs[0][k], float)}
-        med.update({k: runs[0][k] for k in ("frames", "points", "backend")})
-        med["frames_per_second_after_first"] = med["frames"] / max(med["all_frames_wall"], 1e-9)
-        frames[Path(path).name] = med
+        for setting, setting_env in settings.items():
+            runs = [json.loads(_timed([py, "-c", _FRAMES_SCRIPT, path], setting_env)[2].strip().splitlines()[-1])
+                    for _ in range(max(1, repeat))]
+            med = {k: statistics.median(r[k] for r in runs) for k in runs[0] if isinstance(runs[0][k], float)}
+            med.update({k: runs[0][k] for k in ("frames", "points", "backend")})
+            med["frames_per_second_after_first"] = med["frames"] / max(med["all_frames_wall"], 1e-9)
+            med["setting"] = setting
+            med["openblas_thread_timeout"] = setting_env.get("OPENBLAS_THREAD_TIMEOUT")
+            frames[f"{Path(path).name}, {setting}"] = med
+        with tempfile.TemporaryDirectory() as tmp:
+            rows[f"decode {Path(path).name} --frames 0:1"] = _median(
+                [*vhma_cmd, "decode", path, "--frames", "0:1", "-o", str(Path(tmp) / "first.npz"), "-y"], env, repeat)
     return {"machine": machine_info(), "repeat": repeat, "commands": rows, "files": frames,
             "environment": {k: v for k, v in os.environ.items() if k.startswith("VHMA_")}}
 

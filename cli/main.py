@@ -154,8 +154,17 @@ def _terminate(signum, frame) -> None:
     raise SystemExit(128 + signum)
 
 
+#: OpenBLAS's worker threads wait 2^n cycles for work before sleeping (its default, 28, is about a
+#: tenth of a second of a core after start-up and after every parallel call: CPU a short command
+#: burns for nothing on a shared machine). 16 is a few microseconds; the parallel products stay.
+#: Set for the command's own process (and its children) only, before NumPy loads, unless the user
+#: set it.
+OPENBLAS_THREAD_TIMEOUT = "16"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the ``vhma`` command line; returns the process exit code."""
+    os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", OPENBLAS_THREAD_TIMEOUT)
     if threading.current_thread() is not threading.main_thread():
         return _main(argv)
     previous = signal.signal(signal.SIGTERM, _terminate)

@@ -186,8 +186,12 @@ def test_startup_bench_times_fresh_processes(tmp_path):
     shutil.copy(vectors / "tube-no-residuals.vhma", tmp_path)
     result = measure(tmp_path, [str(tmp_path / "tube-no-residuals.vhma")], repeat=1)
     assert set(result["commands"]) == {"import vhma", "vhma --help", "info tube-no-residuals",
-                                       "decode tube-no-residuals"}
+                                       "decode tube-no-residuals", "decode tube-no-residuals.vhma --frames 0:1"}
     for row in result["commands"].values():
         assert row["cpu_s"] > 0 and row["wall_s"] > 0
-    frames = result["files"]["tube-no-residuals.vhma"]
-    assert frames["frames"] == 6 and frames["first_frame_cpu"] > 0 and frames["frames_per_second_after_first"] > 0
+    # the library with the environment as given, and with the OpenBLAS setting the command makes
+    assert len(result["files"]) == 2
+    for name, frames in result["files"].items():
+        assert name.startswith("tube-no-residuals.vhma, ")
+        assert frames["frames"] == 6 and frames["first_frame_cpu"] > 0 and frames["frames_per_second_after_first"] > 0
+    assert {f["openblas_thread_timeout"] for f in result["files"].values()} >= {"16"}

@@ -73,3 +73,18 @@ def test_exact_cage_flag_keeps_the_given_cage(tmp_path, capsys):
     f = vhma.open(out)
     assert np.array_equal(f.cage.faces, given.faces)
     assert np.allclose(f.cage.vertices, given.vertices, rtol=0, atol=1e-6 * np.abs(given.vertices).max())
+
+
+def test_command_shortens_openblas_spin_unless_the_user_set_it(monkeypatch, capsys):
+    """The ``vhma`` command sets OpenBLAS's thread timeout for its own process (before NumPy loads),
+    keeping a value the user set."""
+    import os
+
+    from vhma.cli.main import OPENBLAS_THREAD_TIMEOUT, main
+
+    monkeypatch.delenv("OPENBLAS_THREAD_TIMEOUT", raising=False)
+    assert main(["--help"]) == 0
+    assert os.environ["OPENBLAS_THREAD_TIMEOUT"] == OPENBLAS_THREAD_TIMEOUT
+    monkeypatch.setenv("OPENBLAS_THREAD_TIMEOUT", "24")
+    assert main(["--help"]) == 0
+    assert os.environ["OPENBLAS_THREAD_TIMEOUT"] == "24"
