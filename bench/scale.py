@@ -303,7 +303,8 @@ def _line(row: dict) -> str:
 # ---- the batch ------------------------------------------------------------------------------------
 
 
-def _batch_inputs(folder: Path, corpus: Path | None, quick: bool) -> tuple[list[str], str | None]:
+def _batch_inputs(folder: Path, corpus: Path | None, quick: bool,
+                  frames: int = BATCH_FRAMES) -> tuple[list[str], str | None]:
     """Write the batch's inputs; their names, or a reason the batch part is skipped."""
     folder.mkdir(parents=True, exist_ok=True)
     names = []
@@ -321,7 +322,7 @@ def _batch_inputs(folder: Path, corpus: Path | None, quick: bool) -> tuple[list[
         except Exception as exc:  # a missing archive: leave that sequence out, say why
             _log(f"batch: {name} left out ({exc})")
             continue
-        save_sequence(seq.replace(frames=seq.frames[:BATCH_FRAMES]), folder / f"{name}.npz")
+        save_sequence(seq.replace(frames=seq.frames[:frames]), folder / f"{name}.npz")
         names.append(name)
     return names, None if names else "no corpus sequence of the batch could be read"
 
@@ -345,10 +346,11 @@ def _timed_cli(args: list[str]) -> dict:
             "load_after": os.getloadavg()[0]}
 
 
-def batch(work: Path, corpus: Path | None, jobs: int, effort: int, quick: bool) -> dict:
+def batch(work: Path, corpus: Path | None, jobs: int, effort: int, quick: bool,
+          frames: int = BATCH_FRAMES) -> dict:
     """``--jobs 1`` against ``--jobs N`` (and a dask LocalCluster) on the same inputs: times and bytes."""
     inputs = work / "batch-in"
-    names, reason = _batch_inputs(inputs, corpus, quick)
+    names, reason = _batch_inputs(inputs, corpus, quick, frames)
     if reason:
         return {"skipped": reason}
     outs = {}
@@ -366,7 +368,7 @@ def batch(work: Path, corpus: Path | None, jobs: int, effort: int, quick: bool) 
         outs[n] = {p.name: p.read_bytes() for p in sorted(out.iterdir())}
         _log(f"batch: {len(names)} files with --jobs {n}: {runs[n]['seconds']:.1f} s, "
              f"tasks' CPU {runs[n]['cpu_seconds']:.1f} s, load average {runs[n]['load_before']:.1f}")
-    result = {"files": names, "frames_each": BATCH_FRAMES if not quick else 6, "effort": effort,
+    result = {"files": names, "frames_each": frames if not quick else 6, "effort": effort,
               "jobs": jobs, "seconds_jobs_1": runs[1]["seconds"], "seconds_jobs_n": runs[jobs]["seconds"],
               "runs": {str(k): v for k, v in runs.items()}, "cpu_count": os.cpu_count(),
               "speedup": runs[1]["seconds"] / runs[jobs]["seconds"], "identical": outs[1] == outs[jobs],
@@ -508,6 +510,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the encoder's memory-bounded path at every sweep point (default: where the budget "
                              "requires it)")
     parser.add_argument("--jobs", type=int, default=2, help="processes of the batch part (default 2)")
+    parser.add_argument("--batch-frames", type=int, default=BATCH_FRAMES, metavar="F",
+                        help=f"first frames of each corpus sequence in the batch part (default {BATCH_FRAMES})")
     parser.add_argument("--no-batch", action="store_true", help="skip the --jobs part")
     parser.add_argument("--no-sweep", action="store_true", help="skip the m and F sweeps")
     parser.add_argument("--corpus", metavar="DIR", help="corpus folder (default: ../shared/corpus)")
@@ -539,7 +543,7 @@ def run(args: argparse.Namespace) -> int:
             (out / "scale.json").write_text(json.dumps(result, indent=1, default=str))
         if not args.no_batch:
             corpus = Path(args.corpus) if args.corpus else corpus_dir()
-            result["batch"] = batch(work, corpus, args.jobs, args.effort, args.quick)
+            result["batch"] = batch(work, corpus, args.jobs, args.effort, args.quick, args.batch_frames)
     if "sweep" in result:
         result["plots"] = plot(result["sweep"], out)
     else:

@@ -380,6 +380,17 @@ def _watch_parent(parent: int) -> None:
             os._exit(1)
 
 
+def _input_bytes(task: EncodeTask) -> int:
+    """The input's size on disk (a folder's files summed; 0 where it cannot be read)."""
+    path = Path(task.input)
+    try:
+        if path.is_dir():
+            return sum(p.stat().st_size for p in path.iterdir() if p.is_file())
+        return path.stat().st_size
+    except OSError:
+        return 0
+
+
 def _pool_results(tasks: list[EncodeTask], jobs: int):
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -390,7 +401,9 @@ def _pool_results(tasks: list[EncodeTask], jobs: int):
     context.set_forkserver_preload(["vhma.batch", "vhma.encoder.pipeline"])
     with ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_worker_init,
                              initargs=(os.getpid(),)) as pool:
-        futures = [pool.submit(encode_task, t) for t in tasks]
+        # the largest inputs first (their size stands for their work): the last file to finish is then
+        # a small one, so no worker idles long at the end of the batch
+        futures = [pool.submit(encode_task, t) for t in sorted(tasks, key=_input_bytes, reverse=True)]
         try:
             for future in as_completed(futures):
                 yield future.result()
