@@ -57,7 +57,7 @@ QUICK_POINTS, QUICK_FRAMES, QUICK_FRAMES_AT, QUICK_POINTS_AT = (150, 600), (6, 2
 #: corpus sequences of the batch part (first :data:`BATCH_FRAMES` frames of each)
 BATCH_SEQUENCES = ("lion-poses", "cat-poses", "horse-poses", "chicken-crossing", "cow-elastic-pcow",
                    "dance-pdance", "elephant-lbs", "cesium-man")
-BATCH_FRAMES = 16
+BATCH_FRAMES = 400
 #: the box cage of the sweeps (every tube frame stays inside it), as ``box_cage(lo, hi, divisions)``
 CAGE_BOX = ([-1.0, -0.5, -0.3], [1.0, 0.5, 2.4], 2)
 
