@@ -82,8 +82,11 @@ def measure(vectors: Path, files: list[str], repeat: int) -> dict:
                 [*vhma_cmd, "decode", str(vector), "-o", str(Path(tmp) / "out.npz")], env, repeat)
     # the library as a script calls it, with the environment given (OpenBLAS's defaults unless set),
     # and with the OpenBLAS setting the ``vhma`` command makes for its own process
-    settings = {"environment as given": env,
-                "as the vhma command sets OpenBLAS": {"OPENBLAS_THREAD_TIMEOUT": OPENBLAS_THREAD_TIMEOUT, **env}}
+    given = dict(env)
+    if sys.modules["vhma.cli.main"].openblas_timeout_set_by_command:  # run by the command: not its setting
+        given.pop("OPENBLAS_THREAD_TIMEOUT", None)
+    settings = {"environment as given": given,
+                "as the vhma command sets OpenBLAS": {"OPENBLAS_THREAD_TIMEOUT": OPENBLAS_THREAD_TIMEOUT, **given}}
     frames = {}
     for path in files:
         for setting, setting_env in settings.items():

@@ -160,11 +160,16 @@ def _terminate(signum, frame) -> None:
 #: Set for the command's own process (and its children) only, before NumPy loads, unless the user
 #: set it.
 OPENBLAS_THREAD_TIMEOUT = "16"
+#: whether :func:`main` set ``OPENBLAS_THREAD_TIMEOUT`` (False: the user's value, or not run yet)
+openblas_timeout_set_by_command = False
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the ``vhma`` command line; returns the process exit code."""
-    os.environ.setdefault("OPENBLAS_THREAD_TIMEOUT", OPENBLAS_THREAD_TIMEOUT)
+    global openblas_timeout_set_by_command
+    if "OPENBLAS_THREAD_TIMEOUT" not in os.environ:
+        os.environ["OPENBLAS_THREAD_TIMEOUT"] = OPENBLAS_THREAD_TIMEOUT
+        openblas_timeout_set_by_command = True
     if threading.current_thread() is not threading.main_thread():
         return _main(argv)
     previous = signal.signal(signal.SIGTERM, _terminate)
