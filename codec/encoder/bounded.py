@@ -64,18 +64,16 @@ from vhma.encoder.stages import (
     BASIS_RELATIVE_TOLERANCE,
     CAGE_DRACO_BITS,
     EncodeReport,
-    _code_reference,
     _inside,
     _jacobian_error,
     _lattice_ints,
     _residual_step,
-    _resolve_cage,
-    _single_precision,
     default_cage_faces,
     exponents_of_peaks,
     parse_error_bound,
-    reference_bits_for,
+    reference_and_cage,
 )
+from vhma.encoder.stages import timed as _timed
 from vhma.errors import CorruptDataError, InvalidInputError, OutsideCageError
 from vhma.format.cage_chunk import pack_cage, pack_cage_draco
 from vhma.format.coefficients import coefficient_steps, pack_qpar
@@ -300,10 +298,6 @@ def _rss_now() -> int:
         return 0
 
 
-def _timed(timings: dict, key: str, t0: float) -> float:
-    now = time.perf_counter()
-    timings[key] = timings.get(key, 0.0) + now - t0
-    return now
 
 
 def _scan(source: FrameSource, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -700,7 +694,6 @@ def _encode_bounded(source: FrameSource, path, cage, options: EncodeOptions, pro
     budget = memory_budget(options)
     F, m = source.n_frames, source.n_points
     template = source.template
-    policy = options.policy
     level = options.zstd_level
     bcc = options.residual_lattice == "bcc"
     held = _rss_now() + 8 * 24 * m  # the process now, and the reference, connectivity and maps it keeps
@@ -716,18 +709,9 @@ def _encode_bounded(source: FrameSource, path, cage, options: EncodeOptions, pro
     centre = 0.5 * (low + high)
     t = _timed(timings, "input", t)
 
-    method = "external" if options.external_reference else options.reference_coding
     bound = parse_error_bound(options.max_error, diagonal) if options.residuals else None
-    reference_bits = options.reference_bits
-    if reference_bits is None:
-        reference_bits = reference_bits_for(template.reference, bound) if options.residuals else 16
-    refs_payload, reference, conn, ref_stats, template, point_order = _code_reference(
-        template, method, reference_bits, options.vertex_order)
-    t = _timed(timings, "reference", t)
-
-    cage_obj = _single_precision(_resolve_cage(cage, template, reference, options.cage_faces, policy.cage_resolution,
-                                               policy.cage_handoff, policy.cage_quick_resolution))
-    t = _timed(timings, "cage", t)
+    refs_payload, reference, conn, ref_stats, template, point_order, cage_obj, t = reference_and_cage(
+        template, cage, options, bound, timings, t)
     plan = BoundedPlan(budget, m, F, cage_obj.n_functions, cage_obj.n_vertices + cage_obj.n_faces,
                        options.frames_per_group, held)
     ref_centre = reference.mean(axis=0)

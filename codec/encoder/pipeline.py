@@ -57,8 +57,10 @@ from vhma.encoder.stages import (  # noqa: F401  (names the encoder's callers im
     check_reference_inside,
     default_cage_faces,
     parse_error_bound,
+    reference_and_cage,
     reference_bits_for,
 )
+from vhma.encoder.stages import timed as _timed
 from vhma.errors import CorruptDataError, InvalidInputError, UsageError
 from vhma.format.cage_chunk import pack_cage, pack_cage_draco
 from vhma.format.coefficients import LowRankModel, coefficient_steps, pack_qpar
@@ -431,11 +433,6 @@ class _Coded:
     data: bytes
 
 
-def _timed(timings: dict, key: str, t0: float) -> float:
-    """Add the time since ``t0`` to ``timings[key]``; returns now."""
-    now = time.perf_counter()
-    timings[key] = timings.get(key, 0.0) + now - t0
-    return now
 
 
 def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: dict, t_start: float):
@@ -448,21 +445,11 @@ def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: d
         raise InvalidInputError("the sequence has zero extent (all points coincide)")
     policy = options.policy
 
-    # reference shape: what the decoder will see
+    # reference shape (what the decoder will see), cage and basis
     t = time.perf_counter()
-    method = "external" if options.external_reference else options.reference_coding
     bound = parse_error_bound(options.max_error, diagonal) if options.residuals else None
-    reference_bits = options.reference_bits
-    if reference_bits is None:
-        reference_bits = reference_bits_for(seq.reference, bound) if options.residuals else 16
-    refs_payload, reference, conn, ref_stats, seq, point_order = _code_reference(
-        seq, method, reference_bits, options.vertex_order)
-    t = _timed(timings, "reference", t)
-
-    # cage and basis
-    cage_obj = _single_precision(_resolve_cage(cage, seq, reference, options.cage_faces, policy.cage_resolution,
-                                                 policy.cage_handoff, policy.cage_quick_resolution))
-    t = _timed(timings, "cage", t)
+    refs_payload, reference, conn, ref_stats, seq, point_order, cage_obj, t = reference_and_cage(
+        seq, cage, options, bound, timings, t)
     compact = _draco_cage(cage_obj, reference, options.backend) if options.cage_coding == "auto" else None
     if compact is not None:
         cage_obj, basis, cage_chunk, Phi = compact

@@ -9,6 +9,7 @@ those parts live here so that neither encoder imports the other.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import asdict, dataclass, field
 from os import PathLike
 
@@ -196,6 +197,34 @@ def _code_reference(seq: Sequence, method: str, bits: int, order: str = "input")
     conn = Connectivity(faces=None if faces_carried else seq.faces, tets=seq.tets, polygons=seq.polygons,
                         components=seq.components)
     return payload, reference, conn, stats, seq, perm
+
+
+def timed(timings: dict, key: str, t0: float) -> float:
+    """Add the time since ``t0`` to ``timings[key]``; returns now."""
+    now = time.perf_counter()
+    timings[key] = timings.get(key, 0.0) + now - t0
+    return now
+
+
+def reference_and_cage(seq: Sequence, cage, options, bound: float | None, timings: dict, t0: float):
+    """The reference as the decoder will see it, then the cage (both encoders' first stages).
+
+    Returns ``(refs_payload, reference, conn, ref_stats, seq, point_order, cage, now)``: what
+    :func:`_code_reference` returns, the single-precision cage :func:`_resolve_cage` settles on, and
+    the time its stage ended (``timings`` gains ``reference`` and ``cage``).
+    """
+    method = "external" if options.external_reference else options.reference_coding
+    reference_bits = options.reference_bits
+    if reference_bits is None:
+        reference_bits = reference_bits_for(seq.reference, bound) if options.residuals else 16
+    refs_payload, reference, conn, ref_stats, seq, point_order = _code_reference(
+        seq, method, reference_bits, options.vertex_order)
+    t = timed(timings, "reference", t0)
+    policy = options.policy
+    cage_obj = _single_precision(_resolve_cage(cage, seq, reference, options.cage_faces, policy.cage_resolution,
+                                               policy.cage_handoff, policy.cage_quick_resolution))
+    t = timed(timings, "cage", t)
+    return refs_payload, reference, conn, ref_stats, seq, point_order, cage_obj, t
 
 
 def _single_precision(cage: Cage) -> Cage:
