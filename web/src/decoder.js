@@ -11,6 +11,7 @@ import { decodeInts, MAX_INTEGER } from './intblock.js';
 import { checkCage } from './cage.js';
 import { cageGeometry, basisValues } from './basis.js';
 import { measure, now } from './marks.js';
+import { multiplyRows } from './pool.js';
 import {
   FLAG_BCC_RESIDUALS, FLAG_EXTERNAL_REFERENCE, MAX_MAGNITUDE, checkLowRankWork, checkWork, decodeConnectivity,
   decodeReference, earlierNeighbours, parseHead, unpackCage, unpackDetail, unpackGidx, unpackLowRank, unpackQpar,
@@ -547,26 +548,8 @@ export class VhmaFile {
    * @param {number} t1
    */
   _multiply(phi, W, t0, t1) {
-    const m = this.nPoints, a = this.nFunctions;
-    const out = new Float64Array((t1 - t0) * m * 3);
-    for (let t = t0; t < t1; t++) {
-      const w = W.subarray(t * a * 3, (t + 1) * a * 3);
-      const base = (t - t0) * m * 3;
-      for (let i = 0; i < m; i++) {
-        let x = 0, y = 0, z = 0;
-        const row = i * a;
-        for (let j = 0; j < a; j++) {
-          const p = phi[row + j];
-          x += p * w[3 * j];
-          y += p * w[3 * j + 1];
-          z += p * w[3 * j + 2];
-        }
-        out[base + 3 * i] = x;
-        out[base + 3 * i + 1] = y;
-        out[base + 3 * i + 2] = z;
-      }
-    }
-    return out;
+    const a = this.nFunctions;
+    return multiplyRows(phi, this.nPoints, a, W.subarray(t0 * a * 3, t1 * a * 3), t1 - t0);
   }
 
   /**
