@@ -17,21 +17,24 @@ from vhma.synthetic import bending_tube
 
 #: sha256 of each test-vector source (bench/vectors.py) encoded with its options by the encoder as it
 #: was before effort levels (commit bbc01dc) carried to format 1.3 (its group checks and payload work
-#: limits, merge of the hardening work), on the numpy backend
+#: limits, merge of the hardening work), on the numpy backend. Recomputed once when ``meta``'s
+#: diagnostics became rounded to four significant digits (their last bits had depended on the CPU's
+#: BLAS kernels): the encoder of that commit (ce865b9) wrote the earlier hashes, and since then the
+#: files differ from those only in ``meta``'s two diagnostics and in GIDX's offsets after them.
 PRE_EFFORT_SHA256 = {
-    "tube-residuals-delta": "b7fdc8ad6089cc1dec8c945ae904f0faa24160b2b8a319fbbcb57b91f00acd21",
-    "tube-cube-lattice": "c36b104292f1255ac6ca00e313472c44941676124d86e43b0df867d15a7e4d38",
-    "tube-no-residuals": "c20a6a6bba0fc03f5a3a9716a878c6bc8219679433583b21bbbcecb4a1615e48",
-    "blocks-components": "2380e1881fac25954be271a9e6a99671f39e98d47272d11d31fe3c41e49b2d45",
-    "tets-raw-points": "8d0537f99bc4b5e90a516adfdf967013f25b684d4b4cc233ac60af562a44dc3d",
-    "sphere-draco-mapped": "01438fe8215582a1ceec830e516d1564ef5d13603a3a04dda0c6543c5516f694",
-    "tube-low-rank-bcc": "32fb6ca7feb5daa0c98e66f574b0f193f80c6a8c76c2ea4645b0c3c6be262af1",
-    "sphere-draco-mesh": "2b49ebb5d78a2cee515fe32fdbfb28fe362d72786b630afd066f531beef69313",
-    "sphere-draco-reordered": "15a566dafaee4a19c698fc2b360183d3f4970c0550a41e82394ab5a694008aef",
-    "points-residual-model": "71e64d5598ed1c703be8533a009914b9d3f93a2b679c0e124ba3601c30d56e43",
-    "sphere-residual-prediction": "386d0d7bcc77eea739cf61aff20c5c834896d408cd685bf871f18fa221d63d76",
-    "points-trajectory-model": "8651e2ccf9a75e130c233a14afb32732ca5922a39c47bc2a50ed3d987a3c88ef",
-    "sphere-residual-context": "8bad812466985a073ed07ecd191f482565571471b003fca3b51ffd0be25fdfa7",
+    "tube-residuals-delta": "3de96e15ec0efd7e82b714aba7deb0a3f098acf6089c0606daa8131190150a05",
+    "tube-cube-lattice": "30490b386bb1f6bcb58d313ccdc1f4c4cf142be80be0a9193fc75a889da91d77",
+    "tube-no-residuals": "02b5bfbbdf286e1d14b969d9db5549d136d1be280d3febccc4add4ad10c9afdb",
+    "blocks-components": "416f55f9505b487ff37f891c7413f0c01ed51f091f4271785f73f2274e234c81",
+    "tets-raw-points": "92c82c0cd86b21dd23410a838641048a7be32672f177e3ffa3d477ba14ed1f55",
+    "sphere-draco-mapped": "8e6893058336a4701e52ed45492abcc5f8d6ba158b7261d887b877929c7ec297",
+    "tube-low-rank-bcc": "e956d062e1775b9b9032f881c700216f6ae217ee09c35a06b175300eb2f73558",
+    "sphere-draco-mesh": "699ca0915fe9e06dace05d6e05abc6874ef8336fb96f7f4e66941ee72e189ea9",
+    "sphere-draco-reordered": "dc5a93a99fc7bec3774aed1a7f53080096d1c83961cc7b19cedaa2a724fd75de",
+    "points-residual-model": "4a0aa9b9076848f06aca55520da4d8eec2864bfd1ebdc683f1c4fce8e2b9e768",
+    "sphere-residual-prediction": "4400925cb1cd35ed461adf4bd7dde7ec671ea126024c1d2a4689ffef2acea615",
+    "points-trajectory-model": "ade7fed05fd00f15557afca29f77029217bda664e7066397edfd3759769af7d1",
+    "sphere-residual-context": "aedcaf36983250836baf4a991c2ec15eb56d1113f3e38a8b716353bd2c8788b9",
 }
 
 

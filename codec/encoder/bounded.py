@@ -69,6 +69,7 @@ from vhma.encoder.stages import (
     _lattice_ints,
     _residual_step,
     default_cage_faces,
+    diagnostic,
     exponents_of_peaks,
     parse_error_bound,
     reference_and_cage,
@@ -843,7 +844,7 @@ def _code(source, path, options, provenance, t_start, timings, plan, template, p
     meta = {
         "encoder": f"vhma {__version__}",
         "backend": basis.backend,
-        "jacobian_error": jac_error,
+        "jacobian_error": diagnostic(jac_error),
         "condition_number": None,
         "reference_coding": {k: ref_stats[k] for k in ("method", "bits") if k in ref_stats},
         "coefficient_model": "direct",

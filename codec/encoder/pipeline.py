@@ -56,6 +56,7 @@ from vhma.encoder.stages import (  # noqa: F401  (names the encoder's callers im
     _single_precision,
     check_reference_inside,
     default_cage_faces,
+    diagnostic,
     parse_error_bound,
     reference_and_cage,
     reference_bits_for,
@@ -1015,8 +1016,8 @@ def _assemble(prep: _Prepared, options: EncodeOptions, base_step: float, exponen
     meta = {
         "encoder": f"vhma {__version__}",
         "backend": prep.basis.backend,
-        "jacobian_error": jac_error,
-        "condition_number": projector.condition_number if projector is not None else None,
+        "jacobian_error": diagnostic(jac_error),
+        "condition_number": diagnostic(projector.condition_number if projector is not None else None),
         "reference_coding": {k: prep.ref_stats[k] for k in ("method", "bits") if k in prep.ref_stats},
         "coefficient_model": best.mode,
         "detail_rank": best.residual_model_rank,

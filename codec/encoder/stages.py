@@ -280,6 +280,30 @@ def exponents_of_peaks(peak: np.ndarray) -> np.ndarray:
     return np.clip(np.round(np.log2(peak)), -100, 100).astype(np.int64)
 
 
+#: significant digits kept of the diagnostics a file's ``meta`` records (condition number, Jacobian error)
+DIAGNOSTIC_DIGITS = 4
+
+
+def diagnostic(value: float | None) -> float | None:
+    """A diagnostic figure as ``meta`` stores it: rounded to :data:`DIAGNOSTIC_DIGITS` significant digits.
+
+    The figures come from floating-point reductions whose last bits depend on the BLAS kernels of the
+    machine that encodes (they differ between CPUs at about 1e-10 relative); rounded, the same input
+    gives the same file bytes on every machine, as the rest of the file already is.
+
+    Parameters
+    ----------
+    value : float or None
+        The figure; ``None`` stays ``None``.
+
+    Returns
+    -------
+    float or None
+        ``value`` rounded to :data:`DIAGNOSTIC_DIGITS` significant digits.
+    """
+    return None if value is None else float(f"{float(value):.{DIAGNOSTIC_DIGITS}g}")
+
+
 def _jacobian_error(basis: HarmonicBasis, reference: np.ndarray, W: np.ndarray, W_hat: np.ndarray) -> float:
     """Relative RMS Jacobian error caused by coefficient quantization, at up to 256 reference points."""
     idx = np.linspace(0, reference.shape[0] - 1, min(256, reference.shape[0])).astype(int)
