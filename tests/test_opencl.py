@@ -205,6 +205,66 @@ def test_broken_opencl_falls_back(monkeypatch, capsys, fresh_policy, requested):
     assert err[0].startswith("vhma: ") and "clGetPlatformIDs failed" in err[0] and "numpy" in err[0]
 
 
+_BUILD_FAILURE = ("clBuildProgram failed: BUILD_PROGRAM_FAILURE - clBuildProgram failed\n\n"
+                  "Build on <pyopencl.Device 'pthread-X' at 0x1>:\n\nerror: unknown target CPU 'generic'\n"
+                  "Device pthread-X failed to build the program\n\n(options: -cl-mad-enable)")
+
+
+def test_a_refused_build_is_remembered_and_not_compiled_again(monkeypatch, tmp_path):
+    """A compiler that refuses the kernels is asked once per device, driver and source: the error line
+    is kept beside the cached binaries and later builds raise at once, without compiling."""
+    pytest.importorskip("pyopencl")
+    from vhma.basis import kernel_cache
+
+    def refuse(program, options):
+        raise RuntimeError(_BUILD_FAILURE)
+
+    monkeypatch.setenv("VHMA_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(kernel_cache, "_key", lambda device, source, options: "k")
+    monkeypatch.setattr(kernel_cache.cl, "Program", lambda *args: object())
+    monkeypatch.setattr(kernel_cache, "_quiet_build", refuse)
+    monkeypatch.setattr(kernel_cache, "STATS", {"hits": 0, "misses": 0, "builds": 0, "known_failures": 0})
+    with pytest.raises(kernel_cache.KernelBuildError) as first:
+        kernel_cache.build_program(None, None, "source", [])
+    assert not first.value.known and str(first.value) == "error: unknown target CPU 'generic'"
+    assert (tmp_path / "opencl" / "k.failed").read_text() == "error: unknown target CPU 'generic'"
+    with pytest.raises(kernel_cache.KernelBuildError) as second:
+        kernel_cache.build_program(None, None, "source", [])
+    assert second.value.known and str(second.value) == str(first.value)
+    assert kernel_cache.STATS == {"hits": 0, "misses": 1, "builds": 1, "known_failures": 1}
+
+
+@pytest.mark.parametrize("requested, known, notices", [("auto", False, 1), ("auto", True, 0),
+                                                       ("opencl", True, 1)])
+def test_refused_kernels_fall_back_with_one_line(monkeypatch, capsys, fresh_policy, requested, known, notices):
+    """The process that finds the compiler refusing says so in one line (the error line, not the build
+    log); later ones fall back silently unless OpenCL was asked for by name."""
+    pytest.importorskip("pyopencl")
+    from vhma.basis import opencl
+    from vhma.basis.kernel_cache import KernelBuildError
+
+    def refused():
+        raise KernelBuildError("error: unknown target CPU 'generic'", known=known)
+
+    monkeypatch.setattr(opencl, "create_context", refused)
+    monkeypatch.setenv("VHMA_BACKEND", requested)
+    monkeypatch.delenv("VHMA_VERBOSE", raising=False)
+    assert vhma.backend() == "numpy" and vhma.HarmonicBasis(_cage("cube")).backend == "numpy"
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == notices
+    if notices:
+        assert err[0].startswith("vhma: OpenCL kernels do not build") and "unknown target CPU" in err[0]
+
+
+def test_build_error_line_is_one_line():
+    pytest.importorskip("pyopencl")
+    from vhma.basis.kernel_cache import build_error_line
+
+    assert build_error_line(RuntimeError(_BUILD_FAILURE)) == "error: unknown target CPU 'generic'"
+    assert build_error_line(RuntimeError("clGetPlatformIDs failed\nmore")) == "clGetPlatformIDs failed"
+    assert len(build_error_line(RuntimeError("x" * 500))) == 200
+
+
 def test_missing_pyopencl_falls_back(monkeypatch, capsys, fresh_policy):
     monkeypatch.setitem(sys.modules, "vhma.basis.opencl", None)  # import vhma.basis.opencl -> ImportError
     monkeypatch.delattr(vhma.basis, "opencl", raising=False)

@@ -2,7 +2,10 @@
 
 ``auto`` (the default) uses OpenCL when pyopencl finds a device and falls back to the numpy
 reference with a one-line notice otherwise; ``numpy`` forces the reference; ``opencl`` asks for
-OpenCL and still falls back, with the notice, when no device is available.
+OpenCL and still falls back, with the notice, when no device is available. Where the device's
+compiler refuses the kernels, the notice is given by the process that finds it out; later processes
+(which skip the compiler, see :mod:`vhma.basis.kernel_cache`) fall back silently under ``auto``,
+and say so under ``opencl`` or with ``VHMA_VERBOSE``.
 """
 
 from __future__ import annotations
@@ -17,6 +20,12 @@ __all__ = ["backend", "resolve_backend", "BACKENDS"]
 
 BACKENDS = ("auto", "numpy", "opencl")
 _notified: set[str] = set()
+
+
+class _Reason(str):
+    """Why OpenCL is not used; ``known`` when an earlier process found and announced it."""
+
+    known = False
 
 
 def _notice(message: str) -> None:
@@ -40,10 +49,17 @@ def _opencl_context():
         from vhma.basis import opencl
     except Exception as exc:  # pyopencl missing or broken
         return None, f"OpenCL backend unavailable ({type(exc).__name__}: {exc}); using numpy"
+    from vhma.basis.kernel_cache import KernelBuildError, build_error_line
+
     try:
         return opencl.create_context(), None
+    except KernelBuildError as exc:
+        when = "known from an earlier run" if exc.known else "compiler"
+        reason = _Reason(f"OpenCL kernels do not build on this device ({when}: {exc}); using numpy")
+        reason.known = exc.known
+        return None, reason
     except Exception as exc:
-        return None, f"no OpenCL device ({type(exc).__name__}: {exc}); using numpy"
+        return None, f"no OpenCL device ({type(exc).__name__}: {build_error_line(exc)}); using numpy"
 
 
 def backend(name: str | None = None) -> str:
@@ -53,7 +69,9 @@ def backend(name: str | None = None) -> str:
         return "numpy"
     ctx, reason = _opencl_context()
     if ctx is None:
-        _notice(reason)
+        known = getattr(reason, "known", False)
+        if choice == "opencl" or not known or os.environ.get("VHMA_VERBOSE", "0") not in ("", "0"):
+            _notice(reason)
         return "numpy"
     return "opencl"
 

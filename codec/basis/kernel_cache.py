@@ -1,10 +1,13 @@
 """On-disk cache of compiled OpenCL programs, per device and source hash.
 
 A program is compiled from source once per device, driver and source; later processes load its
-binary (no compiler run, no build log). The cache lives in ``$VHMA_CACHE_DIR/opencl`` (default
+binary (no compiler run, no build log). A program the device's compiler refuses is remembered too
+(a ``.failed`` file holding the compiler's error line): later processes on that device, driver and
+source raise :class:`KernelBuildError` at once instead of compiling again (a new driver, pyopencl or
+source is a new key, and is tried). The cache lives in ``$VHMA_CACHE_DIR/opencl`` (default
 ``~/.cache/vhma/opencl``); ``VHMA_KERNEL_CACHE=0`` turns it off. Writes are atomic, and an
 unreadable or rejected binary is rebuilt from source and replaced. :data:`STATS` counts hits,
-misses and builds in this process.
+misses, builds and remembered failures in this process.
 """
 
 from __future__ import annotations
@@ -19,11 +22,28 @@ import pyopencl as cl
 
 from vhma.io.atomic import atomic_write
 
-__all__ = ["build_program", "cache_dir", "STATS"]
+__all__ = ["build_program", "cache_dir", "KernelBuildError", "build_error_line", "STATS"]
 
 #: this process's cache events: ``hits`` (loaded from a binary), ``misses`` (not in the cache),
-#: ``builds`` (compiled from source)
-STATS = {"hits": 0, "misses": 0, "builds": 0}
+#: ``builds`` (compiled from source), ``known_failures`` (refused at once: a build that failed before)
+STATS = {"hits": 0, "misses": 0, "builds": 0, "known_failures": 0}
+
+
+class KernelBuildError(RuntimeError):
+    """The device's compiler refuses the program; ``known`` when an earlier process found it so."""
+
+    def __init__(self, message: str, known: bool = False) -> None:
+        super().__init__(message)
+        self.known = known
+
+
+def build_error_line(exc: BaseException) -> str:
+    """One line saying why a build failed: the compiler's first ``error:`` line, else the message's
+    first line (pyopencl's messages carry the whole build log)."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    errors = [line for line in lines if line.lower().startswith("error:")]
+    line = (errors or lines or [type(exc).__name__])[0]
+    return line if len(line) <= 200 else line[:197] + "..."
 
 
 def cache_dir() -> Path | None:
@@ -53,9 +73,22 @@ def _quiet_build(program: cl.Program, options: list[str]) -> cl.Program:
         return program.build(options=options)
 
 
-def _from_source(context: cl.Context, source: str, options: list[str]) -> cl.Program:
+def _from_source(context: cl.Context, source: str, options: list[str], failed: Path | None = None) -> cl.Program:
     STATS["builds"] += 1
-    program = _quiet_build(cl.Program(context, source), options)
+    try:
+        program = _quiet_build(cl.Program(context, source), options)
+    except (cl.Error, RuntimeError) as exc:
+        line = build_error_line(exc)
+        if failed is not None:
+            try:
+                failed.parent.mkdir(parents=True, exist_ok=True)
+                with atomic_write(failed) as fh:
+                    fh.write(line.encode("utf-8", "replace"))
+            except OSError:
+                pass  # not remembered: the next process tries again
+        if _verbose():
+            print(f"vhma: OpenCL build failed:\n{exc}", file=sys.stderr)
+        raise KernelBuildError(line) from exc
     if _verbose():
         log = program.get_build_info(context.devices[0], cl.program_build_info.LOG).strip()
         if log:
@@ -68,7 +101,15 @@ def build_program(context: cl.Context, device: cl.Device, source: str, options: 
     folder = cache_dir()
     if folder is None:
         return _from_source(context, source, options)
-    path = folder / f"{_key(device, source, options)}.bin"
+    key = _key(device, source, options)
+    path, failed = folder / f"{key}.bin", folder / f"{key}.failed"
+    if failed.is_file() and not path.is_file():
+        try:
+            line = failed.read_text(encoding="utf-8", errors="replace").strip() or "an earlier build failed"
+        except OSError:
+            line = "an earlier build failed"
+        STATS["known_failures"] += 1
+        raise KernelBuildError(line, known=True)
     if path.is_file():
         try:
             binary = path.read_bytes()
@@ -78,7 +119,7 @@ def build_program(context: cl.Context, device: cl.Device, source: str, options: 
         except (OSError, cl.Error):
             pass  # stale or damaged: rebuilt and replaced below
     STATS["misses"] += 1
-    program = _from_source(context, source, options)
+    program = _from_source(context, source, options, failed)
     try:
         binary = program.get_info(cl.program_info.BINARIES)[0]
         folder.mkdir(parents=True, exist_ok=True)
