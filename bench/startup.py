@@ -85,18 +85,26 @@ def measure(vectors: Path, files: list[str], repeat: int) -> dict:
     given = dict(env)
     if sys.modules["vhma.cli.main"].openblas_timeout_set_by_command:  # run by the command: not its setting
         given.pop("OPENBLAS_THREAD_TIMEOUT", None)
-    settings = {"environment as given": given,
-                "as the vhma command sets OpenBLAS": {"OPENBLAS_THREAD_TIMEOUT": OPENBLAS_THREAD_TIMEOUT, **given}}
+    command_env = {"OPENBLAS_THREAD_TIMEOUT": OPENBLAS_THREAD_TIMEOUT, **given}
+    # the last: the first decode of a file on a machine, with an empty basis cache (every run its own)
+    settings = {"environment as given": given, "as the vhma command sets OpenBLAS": command_env,
+                "as the command sets OpenBLAS, no basis cache yet": None}
     frames = {}
     for path in files:
         for setting, setting_env in settings.items():
-            runs = [json.loads(_timed([py, "-c", _FRAMES_SCRIPT, path], setting_env)[2].strip().splitlines()[-1])
-                    for _ in range(max(1, repeat))]
+            runs = []
+            for _ in range(max(1, repeat)):
+                with tempfile.TemporaryDirectory() as cache:
+                    used_env = setting_env if setting_env is not None else {**command_env, "VHMA_CACHE_DIR": cache}
+                    out = _timed([py, "-c", _FRAMES_SCRIPT, path], used_env)[2]
+                runs.append(json.loads(out.strip().splitlines()[-1]))
             med = {k: statistics.median(r[k] for r in runs) for k in runs[0] if isinstance(runs[0][k], float)}
             med.update({k: runs[0][k] for k in ("frames", "points", "backend")})
+            # wall time is the figure a viewer waits for; CPU time the steadier one on a shared machine
             med["frames_per_second_after_first"] = med["frames"] / max(med["all_frames_wall"], 1e-9)
+            med["frames_per_cpu_second_after_first"] = med["frames"] / max(med["all_frames_cpu"], 1e-9)
             med["setting"] = setting
-            med["openblas_thread_timeout"] = setting_env.get("OPENBLAS_THREAD_TIMEOUT")
+            med["openblas_thread_timeout"] = used_env.get("OPENBLAS_THREAD_TIMEOUT")
             frames[f"{Path(path).name}, {setting}"] = med
         with tempfile.TemporaryDirectory() as tmp:
             rows[f"decode {Path(path).name} --frames 0:1"] = _median(
@@ -117,12 +125,13 @@ def run(args: argparse.Namespace) -> int:
     for name, row in result["commands"].items():
         print(f"| {name} | {row['cpu_s']:.3f} | {row['wall_s']:.3f} |")
     if result["files"]:
-        print("\n| file | frames x points | backend | first frame CPU s (wall) | all frames CPU s (wall) | frames/s |")
+        print("\n| file | frames x points | backend | first frame CPU s (wall) | all frames CPU s (wall) | "
+              "frames/s after the first (per CPU s) |")
         print("|---|---|---|---:|---:|---:|")
         for name, r in result["files"].items():
             print(f"| {name} | {r['frames']} x {r['points']} | {r['backend']} | {r['first_frame_cpu']:.3f} "
                   f"({r['first_frame_wall']:.3f}) | {r['all_frames_cpu']:.3f} ({r['all_frames_wall']:.3f}) | "
-                  f"{r['frames_per_second_after_first']:.0f} |")
+                  f"{r['frames_per_second_after_first']:.0f} ({r['frames_per_cpu_second_after_first']:.0f}) |")
     m = result["machine"]
     print(f"\nmachine: {json.dumps(m, sort_keys=True)}")
     return 0

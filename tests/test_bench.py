@@ -189,9 +189,12 @@ def test_startup_bench_times_fresh_processes(tmp_path):
                                        "decode tube-no-residuals", "decode tube-no-residuals.vhma --frames 0:1"}
     for row in result["commands"].values():
         assert row["cpu_s"] > 0 and row["wall_s"] > 0
-    # the library with the environment as given, and with the OpenBLAS setting the command makes
-    assert len(result["files"]) == 2
+    # the library with the environment as given, with the OpenBLAS setting the command makes, and with
+    # that setting and an empty basis cache (the first decode on a machine)
+    assert len(result["files"]) == 3
+    assert any(name.endswith("no basis cache yet") for name in result["files"])
     for name, frames in result["files"].items():
         assert name.startswith("tube-no-residuals.vhma, ")
         assert frames["frames"] == 6 and frames["first_frame_cpu"] > 0 and frames["frames_per_second_after_first"] > 0
+        assert frames["frames_per_cpu_second_after_first"] > 0
     assert {f["openblas_thread_timeout"] for f in result["files"].values()} >= {"16"}
