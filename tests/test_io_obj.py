@@ -136,12 +136,46 @@ def test_same_faces_written_differently_accepted(tmp_path):
         ("v 0 0 0\nv 1 0 x\nv 0 1 0\n", "vertex 2"),
         ("f 1 2 3\n", "no vertices"),
         ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\n", "face 1 has 2 vertices"),
+        # the right number of coordinates in all, but not three on every line
+        ("v 0 0 0 0\nv 1 0\nv 0 1 0\n", "vertex 2 is not three numbers"),
     ],
 )
 def test_bad_obj_refused(tmp_path, text, match):
     (tmp_path / "bad.obj").write_text(text)
     with pytest.raises(InvalidInputError, match=match):
         load_sequence(tmp_path / "bad.obj")
+
+
+def test_parse_records_interleaved_and_line_endings():
+    """v and f records mixed with other records, CRLF, tabs and blank lines read as the plain layout."""
+    plain = parse_obj(b"v 1 2 3\nv 4 5 6\nv 7 8 9.5\nf 1 2 3\nf 3 2 1\n")
+    mixed = parse_obj(
+        b"# c\r\nv\t1 2 3\r\nvn 0 0 1\r\n\r\nv 4  5\t6 \r\nvt 0 0\r\nv 7 8 9.5\r\n"
+        b"f 1/1/1 2/1/1 3/1/1\r\ns off\r\nf 3 2 1"
+    )
+    np.testing.assert_array_equal(mixed.points, plain.points)
+    np.testing.assert_array_equal(mixed.indices, plain.indices)
+    np.testing.assert_array_equal(mixed.offsets, plain.offsets)
+    w = parse_obj(b"v 1 2 3 1\nv 4 5 6 1\nv 7 8 9.5 1\n")  # a w component is dropped
+    np.testing.assert_array_equal(w.points, plain.points)
+
+
+def test_archive_reference_member_read_in_the_frames_pass(tmp_path, monkeypatch):
+    from vhma.io import obj
+
+    rng = np.random.default_rng(5)
+    faces = np.array([[0, 1, 2]])
+    files = {f"a/f/{i}.obj": _obj(rng.normal(size=(3, 3)), faces) for i in range(3)}
+    ref = rng.normal(size=(3, 3))
+    files["a/rest.obj"] = _obj(ref, faces)
+    archive = tmp_path / "x.tar.gz"
+    _make_archive(archive, files)
+    passes = []
+    real = obj._read_archive
+    monkeypatch.setattr(obj, "_read_archive", lambda *a: passes.append(1) or real(*a))
+    seq = read_obj_sequence(archive, member="a/f/", reference="a/rest.obj")
+    np.testing.assert_array_equal(seq.reference, ref)
+    assert seq.n_frames == 3 and len(passes) == 1
 
 
 def test_empty_folder_refused(tmp_path):

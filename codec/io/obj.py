@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import fnmatch
 import glob as globmod
+import io
 import re
 import tarfile
 from os import PathLike
@@ -119,6 +120,9 @@ _SLASH_TAIL = re.compile(rb"/[^\s]*")
 def parse_obj(data: bytes, name: str = "<obj>", like: MeshFrame | None = None) -> MeshFrame:
     """Parse OBJ text: ``v`` records in file order and ``f`` records (polygons of any size).
 
+    The records are picked out with array operations on the bytes and all coordinates are parsed in
+    one call, so the cost per file is a few passes over its bytes rather than a Python loop per line.
+
     Parameters
     ----------
     data : bytes
@@ -132,29 +136,73 @@ def parse_obj(data: bytes, name: str = "<obj>", like: MeshFrame | None = None) -
     -------
     MeshFrame
     """
-    lines = data.replace(b"\r", b"").split(b"\n")
-    v_lines = [ln[2:] for ln in lines if ln[:2] == b"v " or ln[:2] == b"v\t"]
-    f_lines = [ln[2:] for ln in lines if ln[:2] == b"f " or ln[:2] == b"f\t"]
-    nv = len(v_lines)
+    if b"\r" in data:
+        data = data.replace(b"\r", b"")
+    raw, starts, ends, kind = _records(data)
+    is_v, is_f = kind == ord("v"), kind == ord("f")
+    nv = int(np.count_nonzero(is_v))
     if nv == 0:
         raise InvalidInputError(f"{name}: no vertices ('v' records)")
-    points = _parse_points(v_lines, name)
-    face_key = b"\n".join(f_lines)
+    points = _parse_points(_gather(raw, starts, ends, is_v), nv, name)
+    face_key = _gather(raw, starts, ends, is_f)
     if like is not None and like.face_key == face_key and like.points.shape[0] == nv:
         return MeshFrame(points, like.indices, like.offsets, face_key, name)
+    f_lines = [ln[2:] for ln in face_key.split(b"\n")] if face_key else []
     indices, offsets = _parse_faces(f_lines, nv, name)
     return MeshFrame(points, indices, offsets, face_key, name)
 
 
-def _parse_points(v_lines: list[bytes], name: str) -> np.ndarray:
-    nv = len(v_lines)
+def _records(data: bytes) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The bytes as an array, each line's start and end (newline excluded) and its record letter.
+
+    A line's record letter is its first byte when the second is a space or a tab (``v 1 2 3``,
+    ``f 1 2 3``), else 0 (``vn``, ``vt``, comments, blank lines).
+    """
+    raw = np.frombuffer(data, np.uint8)
+    newlines = np.flatnonzero(raw == 10)
+    starts = np.empty(newlines.size + 1, np.int64)
+    starts[0] = 0
+    starts[1:] = newlines + 1
+    ends = np.empty_like(starts)
+    ends[:-1] = newlines
+    ends[-1] = raw.size
+    padded = np.zeros(raw.size + 2, np.uint8)
+    padded[: raw.size] = raw
+    second = padded[starts + 1]
+    kind = np.where((second == 32) | (second == 9), padded[starts], 0)
+    kind[ends - starts < 2] = 0
+    return raw, starts, ends, kind
+
+
+def _gather(raw: np.ndarray, starts: np.ndarray, ends: np.ndarray, selected: np.ndarray) -> bytes:
+    """The selected lines, whole (record letter included), joined by newlines."""
+    rows = np.flatnonzero(selected)
+    if rows.size == 0:
+        return b""
+    first, last = int(rows[0]), int(rows[-1])
+    if last - first + 1 == rows.size:  # one run of lines (the usual layout: all v, then all f)
+        return raw[starts[first] : ends[last]].tobytes()
+    marks = np.zeros(raw.size + 2, np.int64)  # +1 where a selected line starts, -1 after its newline
+    marks[starts[rows]] += 1
+    marks[ends[rows] + 1] -= 1
+    keep = np.cumsum(marks[: raw.size]) > 0
+    return raw[keep].tobytes().rstrip(b"\n")
+
+
+def _parse_points(block: bytes, nv: int, name: str) -> np.ndarray:
+    """The coordinates of ``nv`` ``v`` records (``block``: the records joined by newlines)."""
+    text = np.frombuffer(block, np.uint8).copy()
+    line_starts = np.flatnonzero(text == 10) + 1
+    text[0] = 32  # the record letters become blanks: what is left is numbers and whitespace
+    text[line_starts] = 32
     try:
-        flat = np.array(b" ".join(v_lines).split(), dtype=np.float64)
+        points = np.loadtxt(io.BytesIO(text.tobytes()), dtype=np.float64, comments=None, ndmin=2)
     except ValueError:
-        flat = None
-    if flat is not None and flat.size == 3 * nv:
-        return flat.reshape(nv, 3)
+        points = None
+    if points is not None and points.shape == (nv, 3):
+        return points
     # Slow path: 4-component (w) or coloured vertices; keep x y z.
+    v_lines = [ln[2:] for ln in block.split(b"\n")]
     points = np.empty((nv, 3))
     for i, ln in enumerate(v_lines):
         tok = ln.split()
@@ -307,11 +355,15 @@ def _is_reference_name(name: str) -> bool:
     return stem == "reference" or stem.endswith(("-reference", "_reference", ".reference"))
 
 
-def _collect(path: Path, member: str | None) -> tuple[list[tuple[str, bytes | Path]], dict, str]:
+def _collect(
+    path: Path, member: str | None, also: str | None = None
+) -> tuple[list[tuple[str, bytes | Path]], dict, str, dict[str, bytes]]:
     """Frame sources as ``(display name, bytes or file path)`` in natural order, plus reference candidates.
 
-    Returns ``(frames, reference_candidates, source_description)``; ``reference_candidates`` maps
-    member names (or paths) to their bytes (or path) for the automatic reference rule.
+    Returns ``(frames, reference_candidates, source_description, extra)``; ``reference_candidates`` maps
+    member names (or paths) to their bytes (or path) for the automatic reference rule. In an archive,
+    the member named ``also`` (an explicitly named reference) is read in the same pass and returned in
+    ``extra`` (a solid ``.tar.xz`` costs a whole decompression per pass).
     """
     text = str(path)
     archive, inner = None, member
@@ -323,7 +375,7 @@ def _collect(path: Path, member: str | None) -> tuple[list[tuple[str, bytes | Pa
             archive, inner_from_path = split
             inner = inner_from_path if member is None else f"{inner_from_path.rstrip('/')}/{member}"
     if archive is not None:
-        return _collect_archive(archive, inner)
+        return _collect_archive(archive, inner, also)
     if member is not None:
         raise InvalidInputError(f"member= needs a tar archive; {path} is not one")
     if path.is_dir():
@@ -341,11 +393,11 @@ def _collect(path: Path, member: str | None) -> tuple[list[tuple[str, bytes | Pa
     frames = sorted((p for p in files if str(p) not in refs), key=lambda p: natural_key(p.name))
     if not frames:
         raise InvalidInputError(f"no .obj or .off frames in {where}")
-    return [(p.name, p) for p in frames], refs, where
+    return [(p.name, p) for p in frames], refs, where, {}
 
 
-def _collect_archive(archive: Path, inner: str | None):
-    """Select the frames (and reference candidates) of a tar archive in one pass."""
+def _collect_archive(archive: Path, inner: str | None, also: str | None = None):
+    """Select the frames (and reference candidates, and the member ``also``) of a tar archive in one pass."""
     if inner:
         exact = _is_mesh(inner) or any(ch in inner for ch in _GLOB_CHARS)  # a member file or a glob
         pattern = inner if exact else inner.rstrip("/") + "/*"
@@ -362,7 +414,10 @@ def _collect_archive(archive: Path, inner: str | None):
         def wanted(name: str) -> bool:
             return _is_mesh(name)
 
-    found = _read_archive(archive, wanted)
+    found = _read_archive(archive, lambda name: wanted(name) or name == also)
+    extra = {also: found[also]} if also in found else {}
+    if also in found and not wanted(also):
+        del found[also]
     if inner:
         selected = [n for n in found if fnmatch.fnmatchcase(n, pattern) and n.count("/") == depth]
         folder = str(PurePosixPath(pattern).parent)
@@ -382,7 +437,7 @@ def _collect_archive(archive: Path, inner: str | None):
     frames = sorted((n for n in selected if n not in refs), key=natural_key)
     if not frames:
         raise InvalidInputError(f"no .obj or .off frames in {where}")
-    return [(f"{archive.name}/{n}", found[n]) for n in frames], refs, where
+    return [(f"{archive.name}/{n}", found[n]) for n in frames], refs, where, extra
 
 
 def _sibling_reference(name: str, pattern: str) -> bool:
@@ -425,7 +480,12 @@ def read_obj_sequence(
         No frames, unparsable files, or a frame whose point count or faces differ from the first.
     """
     path = Path(path)
-    sources, ref_candidates, where = _collect(path, member)
+    also = None
+    if isinstance(reference, str | PathLike):  # a member of the archive: read it in the frames' pass
+        ref = str(reference)
+        if not Path(ref).is_file() and _split_archive_path(ref) is None:
+            also = ref.lstrip("/")
+    sources, ref_candidates, where, extra = _collect(path, member, also)
     first = None
     frames = np.empty((len(sources), 0, 3))
     for i, (name, src) in enumerate(sources):
@@ -438,7 +498,7 @@ def read_obj_sequence(
             _check_same(first, mesh)
         frames[i] = mesh.points
     assert first is not None
-    ref_points, ref_source = _resolve_reference(reference, ref_candidates, path, first)
+    ref_points, ref_source = _resolve_reference(reference, ref_candidates, path, first, extra)
     seq = _sequence_from(first, frames, ref_points, fps)
     seq.metadata.update({"source": where, "reference_source": ref_source, "first_frame": sources[0][0]})
     return seq
@@ -469,7 +529,7 @@ def _first_different_face(a: MeshFrame, b: MeshFrame) -> int:
     return int(np.searchsorted(a.offsets, pos, side="right") - 1)
 
 
-def _resolve_reference(reference, candidates: dict, path: Path, first: MeshFrame):
+def _resolve_reference(reference, candidates: dict, path: Path, first: MeshFrame, extra: dict | None = None):
     m = first.points.shape[0]
     if reference is False:
         return None, "first frame"
@@ -483,7 +543,7 @@ def _resolve_reference(reference, candidates: dict, path: Path, first: MeshFrame
         mesh = _parse(src.read_bytes() if isinstance(src, Path) else src, str(name))
         label = str(name)
     elif isinstance(reference, str | PathLike):
-        mesh, label = _reference_mesh(reference, path), str(reference)
+        mesh, label = _reference_mesh(reference, path, extra or {}), str(reference)
     else:
         ref = np.asarray(reference, dtype=np.float64)
         if ref.shape != (m, 3):
@@ -498,7 +558,7 @@ def _resolve_reference(reference, candidates: dict, path: Path, first: MeshFrame
     return mesh.points, label
 
 
-def _reference_mesh(reference, path: Path) -> MeshFrame:
+def _reference_mesh(reference, path: Path, extra: dict[str, bytes]) -> MeshFrame:
     ref = str(reference)
     if Path(ref).is_file():
         if _is_mesh(ref):
@@ -516,8 +576,8 @@ def _reference_mesh(reference, path: Path) -> MeshFrame:
     if archive is None:
         split = _split_archive_path(str(path))
         archive = split[0] if split else None
-    if archive is not None:  # a member name of the same archive
-        found = _read_archive(archive, lambda n: n == ref.lstrip("/"))
+    if archive is not None:  # a member name of the same archive (read with the frames when it was there)
+        found = extra if ref.lstrip("/") in extra else _read_archive(archive, lambda n: n == ref.lstrip("/"))
         if found:
             return _parse(next(iter(found.values())), f"{archive.name}/{ref}")
     raise InvalidInputError(f"reference not found: {ref}")
@@ -617,8 +677,6 @@ def _write_obj_archive(seq: Sequence, path: Path) -> None:
     Members are ``<stem>/frame_0001.obj``... and ``<stem>/reference.obj`` (stem: the archive name
     without its extension), so the archive reads back through the automatic layout rules.
     """
-    import io
-
     lower = path.name.lower()
     ext = next(e for e in sorted(_ARCHIVE_EXTS, key=len, reverse=True) if lower.endswith(e))
     mode = {".tar": "w", ".tar.gz": "w:gz", ".tgz": "w:gz", ".tar.xz": "w:xz", ".txz": "w:xz",
