@@ -125,6 +125,16 @@ def test_partition_of_unity(name):
 
 
 @names
+def test_values_alone_match_the_full_evaluation(name):
+    """The values-only path (order 0, per-coordinate arrays) agrees with the values of the general one."""
+    cage = _cage(name)
+    X = np.concatenate([_inside(name), exterior_points(cage, 20, seed=3)])
+    alone = _basis(name).evaluate(X, 0)[0]
+    full = _basis(name).evaluate(X, 1)[0]
+    np.testing.assert_allclose(alone, full, rtol=0, atol=1e-14 * np.abs(full).max())
+
+
+@names
 def test_hessians_symmetric_traceless(name):
     H = _basis(name).hessians(_inside(name))
     scale = np.abs(H).max(axis=(2, 3))  # per point and function

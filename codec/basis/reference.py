@@ -20,11 +20,36 @@ def corner_sums(values: np.ndarray, corner_vertex: np.ndarray, n_vertices: int) 
     """``out[:, v] = sum of values[:, c]`` over the corners ``c`` at vertex ``v``, in ascending corner order.
 
     The summation order is fixed (each vertex's corners in ascending order, from 0.0), so the result
-    is the same bit for bit wherever it is computed.
+    is the same bit for bit wherever it is computed. It is summed in rounds, round ``j`` adding every
+    vertex's ``j``-th corner at once (as many rounds as the largest valence), not corner by corner.
+
+    Parameters
+    ----------
+    values : ndarray, shape (n, corners)
+    corner_vertex : ndarray of int, shape (corners,)
+        The vertex at each corner.
+    n_vertices : int
+
+    Returns
+    -------
+    ndarray, shape (n, n_vertices)
     """
-    out = np.zeros((n_vertices, values.shape[0]))
-    np.add.at(out, corner_vertex, values.T)
-    return out.T
+    out = np.zeros((values.shape[0], n_vertices))
+    for vertices, corners in _corner_rounds(corner_vertex, n_vertices):
+        out[:, vertices] += values[:, corners]
+    return out
+
+
+def _corner_rounds(corner_vertex: np.ndarray, n_vertices: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``[(vertices, corners), ...]``: round ``j`` pairs each vertex of valence above ``j`` with its
+    ``j``-th corner in ascending order."""
+    order = np.argsort(corner_vertex, kind="stable")
+    at = corner_vertex[order]
+    counts = np.bincount(at, minlength=n_vertices)
+    first = np.zeros(n_vertices + 1, np.int64)
+    np.cumsum(counts, out=first[1:])
+    rank = np.arange(at.size) - first[at]
+    return [(at[rank == j], order[rank == j]) for j in range(int(counts.max(initial=0)))]
 
 
 def _outer(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -52,6 +77,8 @@ def evaluate_numpy(geom: CageGeometry, X: np.ndarray, order: int):
 
     Returns ``(values (n, a), gradients (n, a, 3) or None, hessians (n, a, 3, 3) or None)``.
     """
+    if order == 0:
+        return _values(geom, X), None, None
     V, F = geom.vertices, geom.faces
     nv, nf = geom.n_vertices, geom.n_faces
     n = X.shape[0]
@@ -167,3 +194,63 @@ def evaluate_numpy(geom: CageGeometry, X: np.ndarray, order: int):
     hess[:, :nv] = _symmetrize(hv.reshape(n, nv, 3, 3)) / _FOUR_PI
     hess[:, nv:] = -HS / _FOUR_PI
     return values, grads, hess
+
+
+def _values(geom: CageGeometry, X: np.ndarray) -> np.ndarray:
+    """The basis values alone (order 0): the closed forms above, one coordinate array per axis.
+
+    Vectors are kept as three (n, k) arrays instead of (n, k, 3) ones, and the dot products of the
+    face corners are the edges' (``a1 . a2`` is the dot product of the edge from corner 1 to 2). Each
+    sum of three terms is written in the order numpy's ``einsum`` adds them in :func:`evaluate_numpy`
+    (``(x + z) + y`` over coordinates, ``(0 + 1) + 2`` over a face's edges), so on the machines
+    measured the two give the same values bit for bit (the backends' tolerance covers any other).
+    """
+    V, F = geom.vertices, geom.faces
+    nv, nf = geom.n_vertices, geom.n_faces
+    n = X.shape[0]
+    Ax = V[None, :, 0] - X[:, 0, None]  # a_v = p_v - x, by coordinate
+    Ay = V[None, :, 1] - X[:, 1, None]
+    Az = V[None, :, 2] - X[:, 2, None]
+    R = np.sqrt((Ax * Ax + Az * Az) + Ay * Ay)
+
+    # ---- edges ----
+    ei, ej = geom.edges[:, 0], geom.edges[:, 1]
+    ax, ay, az = Ax[:, ei], Ay[:, ei], Az[:, ei]
+    bx, by, bz = Ax[:, ej], Ay[:, ej], Az[:, ej]
+    Ra, Rb = R[:, ei], R[:, ej]
+    L = geom.edge_length[None, :]
+    ab = (ax * bx + az * bz) + ay * by
+    cx = ay * bz - az * by  # a x b
+    cy = az * bx - ax * bz
+    cz = ax * by - ay * bx
+    P = Ra * Rb
+    with np.errstate(divide="ignore", invalid="ignore"):
+        E = np.where(ab >= 0, P + ab, ((cx * cx + cz * cz) + cy * cy) / (P - ab))
+    I_edge = np.log1p(L * ((Ra + Rb) + L) / E)
+
+    # ---- faces ----
+    c0, c1, c2 = F[:, 0], F[:, 1], F[:, 2]
+    corners = [(Ax[:, c], Ay[:, c], Az[:, c]) for c in (c0, c1, c2)]
+    (a1x, a1y, a1z), (a2x, a2y, a2z), (a3x, a3y, a3z) = corners
+    R1, R2, R3 = R[:, c0], R[:, c1], R[:, c2]
+    num = (a1x * (a2y * a3z - a2z * a3y) + a1z * (a2x * a3y - a2y * a3x)) + a1y * (a2z * a3x - a2x * a3z)
+    fe = geom.face_edges
+    den = R1 * R2 * R3 + ab[:, fe[:, 0]] * R3 + ab[:, fe[:, 1]] * R1 + ab[:, fe[:, 2]] * R2
+    Omega = 2.0 * np.arctan2(num, den)
+    nrm = geom.normal
+    h = -((a1x * nrm[:, 0] + a1z * nrm[:, 2]) + a1y * nrm[:, 1])  # n . (x - p1)
+    If = [I_edge[:, fe[:, e]] for e in range(3)]
+    m = geom.edge_normal
+    d = [(m[:, e, 0] * px + m[:, e, 2] * pz) + m[:, e, 1] * py for e, (px, py, pz) in enumerate(corners)]
+    S = ((d[0] * If[0] + d[1] * If[1]) + d[2] * If[2]) + h * Omega
+    ce, g = geom.corner_edge, geom.bary_gradient
+    Wc = np.empty((n, nf, 3))
+    for k, (px, py, pz) in enumerate(corners):
+        cI = (ce[:, k, 0] * If[0] + ce[:, k, 1] * If[1]) + ce[:, k, 2] * If[2]
+        phi = 1.0 - ((g[:, k, 0] * px + g[:, k, 2] * pz) + g[:, k, 1] * py)
+        Wc[:, :, k] = phi * Omega + h * cI
+
+    values = np.empty((n, nv + nf))
+    values[:, :nv] = corner_sums(Wc.reshape(n, 3 * nf), geom.corner_vertex, nv) / _FOUR_PI
+    values[:, nv:] = -S / _FOUR_PI
+    return values
