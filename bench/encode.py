@@ -2,11 +2,11 @@
 
 For every corpus sequence, effort level and error bound: the time of each stage (reading the input,
 reference coding, cage, basis, analysis, quantization, stream search and coding, container, write),
-the total, the throughput in vertex-frames per second (overall, and once the input is read and the
-cage is made), the bits per vertex per frame, and whether every decoded point meets the bound
-(checked by decoding the file). Then the cost against the number of points ``m`` and of frames
-``F`` on synthetic tubes at one effort level, with the log-log slopes and PNG plots, and the
-machine and library versions.
+the total (wall and CPU seconds, both with reading the input), the throughput in vertex-frames per
+second (overall, and once the input is read and the cage is made), the bits per vertex per frame,
+and whether every decoded point meets the bound (checked by decoding the file). Then the cost
+against the number of points ``m`` and of frames ``F`` on synthetic tubes at one effort level, with
+the log-log slopes and PNG plots, and the machine and library versions.
 
 ``--quick`` runs small synthetic sequences only (for the tests).
 """
@@ -42,15 +42,20 @@ def _log(message: str) -> None:
     print(f"vhma bench encode: {message}", file=sys.stderr, flush=True)
 
 
-def measure(seq, bound: str, effort: int, workdir: Path, cage=None, load_seconds: float = 0.0) -> dict:
-    """Encode ``seq`` once at ``effort`` and ``bound``; the record of one row (bound checked by decoding)."""
+def measure(seq, bound: str, effort: int, workdir: Path, cage=None, load_seconds: float = 0.0,
+            load_cpu_seconds: float = 0.0) -> dict:
+    """Encode ``seq`` once at ``effort`` and ``bound``; the record of one row (bound checked by decoding).
+
+    ``load_seconds`` and ``load_cpu_seconds`` (the wall and CPU time of reading the input) are added
+    to the row's totals, so ``seconds`` and ``cpu_seconds`` include reading the input.
+    """
 
     path = workdir / "bench.vhma"
     t0 = time.perf_counter()
     cpu0 = time.process_time()
     report = vhma.encode(seq, path, max_error=bound, cage=cage, effort=effort)
     wall = time.perf_counter() - t0 + load_seconds
-    cpu = time.process_time() - cpu0
+    cpu = time.process_time() - cpu0 + load_cpu_seconds
     f = vhma.open(path, cache=False)
     t1 = time.perf_counter()
     frames = f.frames()
@@ -137,7 +142,7 @@ def plot(sweep: dict, out_dir: Path) -> list[str]:
 def markdown(rows: list[dict]) -> str:
     """The per-sequence table: one row per sequence, bound and effort."""
     stages = ("input", "reference", "cage", "basis", "analysis", "quantize", "streams", "container", "write")
-    head = ("| sequence | bound | effort | bpvf | vs 9 | total s | " + " | ".join(stages)
+    head = ("| sequence | bound | effort | bpvf | vs 9 | total s | CPU s | " + " | ".join(stages)
             + " | vf/s | vf/s after cage | bound met |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     thorough = {(r["sequence"], r["bound"]): r["bpvf"] for r in rows if r["effort"] == 9}
@@ -145,7 +150,8 @@ def markdown(rows: list[dict]) -> str:
         ref = thorough.get((r["sequence"], r["bound"]))
         rel = f"{r['bpvf'] / ref:.3f}" if ref else "-"
         lines.append(f"| {r['sequence']} | {r['bound']} | {r['effort']} | {r['bpvf']:.3f} | {rel} | "
-                     f"{r['seconds']:.2f} | " + " | ".join(f"{r['timings'].get(s, 0.0):.2f}" for s in stages)
+                     f"{r['seconds']:.2f} | {r.get('cpu_seconds', 0.0):.2f} | "
+                     + " | ".join(f"{r['timings'].get(s, 0.0):.2f}" for s in stages)
                      + f" | {r['vertex_frames_per_second']:.3g} | {r['vertex_frames_per_second_after_cage']:.3g}"
                      f" | {'yes' if r['within_bound'] else 'NO'} |")
     return "\n".join(lines)
@@ -200,12 +206,13 @@ def run(args: argparse.Namespace) -> int:
                     if root is None:
                         _log(f"skipping {name}: corpus not found")
                         continue
-                    t = time.perf_counter()
+                    t, c = time.perf_counter(), time.process_time()
                     seq = load_corpus_sequence(name, corpus_dir=root)
-                    load = time.perf_counter() - t
+                    load, load_cpu = time.perf_counter() - t, time.process_time() - c
                     for bound in bounds:
                         for effort in efforts:
-                            row = {"sequence": name, **measure(seq, bound, effort, work, load_seconds=load)}
+                            row = {"sequence": name, **measure(seq, bound, effort, work, load_seconds=load,
+                                                                   load_cpu_seconds=load_cpu)}
                             results["rows"].append(row)
                             _log(f"{name} {bound} effort {effort}: {row['bpvf']:.3f} bpvf, {row['seconds']:.1f} s")
                             (out / "encode.json").write_text(json.dumps(results, indent=1, default=str))
