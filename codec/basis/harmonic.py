@@ -27,6 +27,9 @@ __all__ = ["HarmonicBasis"]
 _FOUR_PI = 4.0 * math.pi
 #: float64 elements one chunk of points may hold per (point x primitive) temporary
 _CHUNK_ELEMENTS = 1 << 20
+#: for the values alone (order 0), elements of one (point x edge) temporary: the numpy path makes
+#: dozens of passes over such arrays, fastest while a few of them stay in a core's cache (256 KiB each)
+_VALUES_CHUNK_ELEMENTS = 1 << 15
 #: with the ``auto`` backend, evaluations of fewer closed-form terms than this (points x primitives,
 #: times 6 for gradients and 30 for Hessians) run on numpy: setting up OpenCL costs more than they do
 SMALL_WORK = 1 << 19
@@ -120,8 +123,10 @@ class HarmonicBasis:
         values = np.empty((N, a))
         grads = np.empty((N, a, 3)) if order >= 1 else None
         hess = np.empty((N, a, 3, 3)) if order >= 2 else None
-        per_point = (geom.n_edges + 3 * geom.n_faces) * (1, 6, 30)[order]
-        chunk = max(1, _CHUNK_ELEMENTS // per_point)
+        if order == 0:
+            chunk = max(1, _VALUES_CHUNK_ELEMENTS // max(geom.n_edges, geom.n_faces))
+        else:
+            chunk = max(1, _CHUNK_ELEMENTS // ((geom.n_edges + 3 * geom.n_faces) * (6, 30)[order - 1]))
         for start in range(0, N, chunk):
             sl = slice(start, min(N, start + chunk))
             v, g, H = evaluate_numpy(geom, X[sl], order)
