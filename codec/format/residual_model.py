@@ -29,6 +29,35 @@ RESIDUAL_MODEL_VALUES_PER_BYTE = 1024
 SHAPE_SPACE, TRAJECTORY_SPACE = 0, 1
 
 
+#: elements of the block of output rows that :func:`_weighted_sum` accumulates at a time (it stays
+#: in cache while every component is added)
+_SUM_BLOCK = 32768
+
+
+def _weighted_sum(weights: np.ndarray, comps: np.ndarray) -> np.ndarray:
+    """``weights @ comps`` for integer ``weights`` (p, k) and float ``comps`` (k, q), summed in order.
+
+    Each value is ``((w_0 c_0 + w_1 c_1) + w_2 c_2) + ...``: products and sums rounded one at a time,
+    component by component, as a plain loop over ``k`` computes them (no fused multiply-add and no
+    reordering by a BLAS), block by block of output rows.
+    """
+    k, q = comps.shape
+    p = weights.shape[0]
+    out = np.zeros((p, q))
+    if not (k and p and q):
+        return out
+    rows = max(1, _SUM_BLOCK // q)
+    w = np.ascontiguousarray(weights.T, dtype=np.float64)  # (k, p): one component's weights together
+    tmp = np.empty((min(rows, p), q))
+    for lo in range(0, p, rows):
+        hi = min(p, lo + rows)
+        block, t = out[lo:hi], tmp[:hi - lo]
+        for j in range(k):
+            np.multiply(w[j, lo:hi, None], comps[j], out=t)
+            block += t
+    return out
+
+
 @dataclass
 class ResidualModel:
     """Low-rank model of what the harmonic map leaves over, in shape or trajectory space.
@@ -85,9 +114,9 @@ class ResidualModel:
                     len(frames), -1, 3)
                 out += mean
                 return out
-            out = np.einsum("ik,knc->nic", self.weights.astype(np.float64), comps[:, frames], optimize=False)
-            out += mean[frames, None, :]
-            return out
+            n, m = len(frames), self.weights.shape[0]
+            out = _weighted_sum(self.weights, comps[:, frames].reshape(self.rank, 3 * n))
+            return np.add(out.reshape(m, n, 3).transpose(1, 0, 2), mean[frames, None, :], out=np.empty((n, m, 3)))
 
     def scale(self) -> float:
         """Bound on the magnitude of the terms summed per coordinate (for the rounding margin)."""
