@@ -27,6 +27,8 @@ __all__ = ["ResidualModel", "SHAPE_SPACE", "TRAJECTORY_SPACE", "RESIDUAL_MODEL_V
 RESIDUAL_MODEL_VALUES_PER_BYTE = 1024
 #: the two spaces of the residual model
 SHAPE_SPACE, TRAJECTORY_SPACE = 0, 1
+#: the parts of the payload after the weight exponents, in order
+_PARTS = ("mean", "basis", "weights")
 
 
 #: elements of the block of output rows that :func:`_weighted_sum` accumulates at a time (it stays
@@ -87,6 +89,8 @@ class ResidualModel:
 
     def __post_init__(self) -> None:
         self._parts: tuple[np.ndarray, np.ndarray] | None = None
+        self._blocks: dict = {}
+        self._blocks_for = None
 
     @property
     def rank(self) -> int:
@@ -132,36 +136,59 @@ class ResidualModel:
 
     def pack(self, level: int, neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> bytes:
         """The ``RBAS`` payload; ``neighbours`` (see :func:`earlier_neighbours`) are needed when
-        ``prediction`` is 1, and give the context coder its point contexts (``context`` 1)."""
-        if self.space == SHAPE_SPACE:
-            mean, basis, weights = self.mean, self.basis, np.diff(self.weights, axis=0, prepend=0)
-            if self.prediction:
-                mean = predict_residuals(mean, neighbours)
-                k, m, _ = basis.shape
-                basis = predict_residuals(basis.transpose(1, 0, 2).reshape(m, 3 * k), neighbours).reshape(
-                    m, k, 3).transpose(1, 0, 2)
-        else:  # trajectories are smooth in time: delta along it
-            mean = np.diff(self.mean, axis=0, prepend=0)
-            basis, weights = np.diff(self.basis, axis=1, prepend=0), self.weights
-            if self.prediction:
-                weights = predict_residuals(weights, neighbours)
+        ``prediction`` is 1, and give the context coder its point contexts (``context`` 1).
+
+        Each part's block is kept (per coding it depends on, level and ``neighbours`` object), so
+        packing again, or under another coding that shares a part, codes only what differs; the
+        model's arrays are never changed once made (as :meth:`parts` assumes too).
+        """
         head = struct.pack("<IBBd", self.rank, self.space, self.prediction | (self.context << 1), self.step)
         exponents = np.asarray(self.weight_exponents, dtype="<i1").tobytes()
-        if not self.context:
-            return (head + exponents + encode_ints(mean, level) + encode_ints(basis, level)
-                    + encode_ints(weights, level))
-        return head + exponents + encode_ints(mean, level) + b"".join(
-            encode_rows(rows, nb, level) for rows, nb in self._context_rows(basis, weights, neighbours))
+        if self._blocks_for is not neighbours:
+            self._blocks, self._blocks_for = {}, neighbours
+        return head + exponents + b"".join(self._block(part, level, neighbours) for part in _PARTS)
 
-    def _context_rows(self, basis: np.ndarray, weights: np.ndarray, neighbours):
-        """The basis and weights as the context coder's rows, each with its earlier-neighbour rows."""
-        k = self.rank
-        if self.space == SHAPE_SPACE:  # basis over the points, weights over time
-            m = basis.shape[1]
-            return ((basis.transpose(1, 0, 2).reshape(m, 3 * k), neighbours),
-                    (weights, chain_neighbours(weights.shape[0])))
-        F = basis.shape[1]  # basis over time, weights over the points
-        return ((basis.transpose(1, 0, 2).reshape(F, 3 * k), chain_neighbours(F)), (weights, neighbours))
+    def _block(self, part: str, level: int, neighbours) -> bytes:
+        """The coded block of one part (``mean``, ``basis`` or ``weights``) under the current coding."""
+        predicted = self.prediction if (part == "weights") == (self.space == TRAJECTORY_SPACE) else 0
+        context = self.context if part != "mean" else 0
+        key = (part, predicted, context, level)
+        block = self._blocks.get(key)
+        if block is None:
+            values = self._values(part, predicted, neighbours)
+            if context:
+                block = encode_rows(*self._context_rows(part, values, neighbours), level)
+            else:
+                block = encode_ints(values, level)
+            self._blocks[key] = block
+        return block
+
+    def _values(self, part: str, predicted: int, neighbours) -> np.ndarray:
+        """The integers of one part as they are coded: deltas along time, mesh predictions."""
+        if self.space == SHAPE_SPACE:
+            if part == "weights":
+                return np.diff(self.weights, axis=0, prepend=0)
+            if part == "mean":
+                return predict_residuals(self.mean, neighbours) if predicted else self.mean
+            if not predicted:
+                return self.basis
+            k, m, _ = self.basis.shape
+            return predict_residuals(self.basis.transpose(1, 0, 2).reshape(m, 3 * k), neighbours).reshape(
+                m, k, 3).transpose(1, 0, 2)
+        # trajectories are smooth in time: delta along it
+        if part == "mean":
+            return np.diff(self.mean, axis=0, prepend=0)
+        if part == "basis":
+            return np.diff(self.basis, axis=1, prepend=0)
+        return predict_residuals(self.weights, neighbours) if predicted else self.weights
+
+    def _context_rows(self, part: str, values: np.ndarray, neighbours):
+        """The basis or weights as the context coder's rows, with their earlier-neighbour rows."""
+        if part == "weights":  # shape space: over time; trajectory space: over the points
+            return values, chain_neighbours(values.shape[0]) if self.space == SHAPE_SPACE else neighbours
+        k, n, _ = values.shape  # shape space: over the points; trajectory space: over time
+        return (values.transpose(1, 0, 2).reshape(n, 3 * k),
+                neighbours if self.space == SHAPE_SPACE else chain_neighbours(n))
 
     def choose_coding(self, level: int, neighbours=None) -> int:
         """Set ``prediction`` and ``context`` to the smallest coding; returns its payload size."""
