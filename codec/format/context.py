@@ -90,9 +90,11 @@ def neighbour_sums(values: np.ndarray, neighbours) -> tuple[np.ndarray, np.ndarr
     """``(sums, counts)``: per row, the sum of ``values`` (n, c) over its earlier neighbours, and how many."""
     ptr, idx = neighbours
     counts = np.diff(ptr)
-    owner = np.repeat(np.arange(counts.size), counts)
     sums = np.zeros(values.shape, dtype=np.int64)
-    np.add.at(sums, owner, values[idx])
+    has = np.flatnonzero(counts)  # rows with neighbours: their runs of idx, summed run by run
+    if has.size:
+        gathered = np.asarray(values, dtype=np.int64)[idx[:ptr[-1]]]
+        sums[has] = np.add.reduceat(gathered, ptr[has], axis=0)
     return sums, counts
 
 
@@ -144,8 +146,8 @@ def encode_rows(values: np.ndarray, neighbours=None, level: int = 19) -> bytes:
     sym = np.where(big, _DIRECT + 2 * (e - 4) + ((flat >> np.maximum(e - 2, 0)) & 1), flat)
     alphabet = int(max(_DIRECT, sym.max(initial=0) + 1))
     alphabet += alphabet % 2  # symbols above the direct ones come in pairs
-    table = np.zeros((N_CLASSES, alphabet), dtype=np.int64)
-    np.add.at(table, (cls, sym), 1)
+    table = np.bincount(cls * alphabet + sym, minlength=N_CLASSES * alphabet).astype(np.int64).reshape(
+        N_CLASSES, alphabet)
     peak = table.max(axis=1, keepdims=True)
     scaled = np.where(peak > _MAX_COUNT, (table * _MAX_COUNT) // np.maximum(peak, 1), table)  # exact integers
     table = np.where(table > 0, np.maximum(scaled, 1), 0).astype(np.int64)
