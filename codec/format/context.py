@@ -190,6 +190,8 @@ _EXPONENT = np.where(_BIG, (_SYMBOLS - _DIRECT) // 2 + 4, 0)
 _RAW_BITS = np.where(_SYMBOLS > 0, 1 + np.where(_BIG, _EXPONENT - 2, 0), 0)
 _TOP = np.where(_BIG, (np.int64(1) << np.maximum(_EXPONENT - 1, 0))
                 | (((_SYMBOLS - _DIRECT) & 1) << np.maximum(_EXPONENT - 2, 0)), _SYMBOLS)
+#: per raw field width ``k``: the mask of its ``k - 1`` bits below the sign
+_LOW_MASK = (np.int64(1) << np.maximum(np.arange(64, dtype=np.int64) - 1, 0)) - 1
 
 
 class _RawBits:
@@ -231,6 +233,21 @@ def _values(sym: np.ndarray, raw: _RawBits, bit: int, what: str) -> tuple[np.nda
     a = np.where(_BIG[s], _TOP[s] | (field & ((np.int64(1) << low) - 1)), s)
     out = np.zeros(sym.shape, dtype=np.int64)
     out[nz] = np.where((field >> low) == 1, -a, a)
+    return out, bit + width
+
+
+def _magnitudes(sym: np.ndarray, raw: _RawBits, bit: int, what: str) -> tuple[np.ndarray, int]:
+    """Magnitudes of one row's symbols ``sym`` (some of them 8 or more), their raw bits read from bit
+    ``bit`` on: the absolute values of :func:`_values`, the signs skipped."""
+    nbits = _RAW_BITS[sym]  # the sign, then the mantissa below the top two bits
+    ends = nbits.cumsum()
+    width = int(ends[-1])
+    if bit + width > raw.total:
+        raise CorruptDataError(f"{what}: raw bits overrun their stream")
+    big = (sym >= _DIRECT).nonzero()[0]
+    s, k = sym[big], nbits[big]
+    out = sym.copy()
+    out[big] = _TOP[s] | (raw.fields(bit + ends[big] - k, k) & _LOW_MASK[k])
     return out, bit + width
 
 
@@ -279,10 +296,9 @@ def _decode_row_by_row(decoder, probs: np.ndarray, scale: np.ndarray, ptr: np.nd
         if row.max() >= _DIRECT:
             bit += int(_RAW_BITS[mag[done:i]].sum())  # rows done..i-1 hold their symbols
             symbols = mag[i].copy()
-            values, bit = _values(symbols, raw, bit, what)
+            mag[i], bit = _magnitudes(symbols, raw, bit, what)
             aside[i] = symbols
             done = i + 1
-            mag[i] = np.abs(values)
     for i, symbols in aside.items():
         mag[i] = symbols
     out, bit = _values(mag.reshape(-1), raw, 0, what)
