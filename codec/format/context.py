@@ -141,13 +141,24 @@ def encode_rows(values: np.ndarray, neighbours=None, level: int = 19) -> bytes:
         sums, counts = neighbour_sums(a, (ptr, idx))
         cls = _classes(scale.astype(np.float64)[None, :], sums, counts).reshape(-1)
     flat = a.reshape(-1)
-    e = _bit_length(flat)
-    big = flat >= _DIRECT
-    sym = np.where(big, _DIRECT + 2 * (e - 4) + ((flat >> np.maximum(e - 2, 0)) & 1), flat)
+    # magnitudes below 8 are their own symbols and own one raw bit (the sign) where non-zero; only
+    # the larger ones (few in real blocks) need their bit length
+    big = np.flatnonzero(flat >= _DIRECT)
+    fb = flat[big]
+    e = _bit_length(fb)
+    sym = flat.copy()
+    sym[big] = _DIRECT + 2 * (e - 4) + ((fb >> (e - 2)) & 1)
+    nbits = (flat > 0).astype(np.int64)  # the sign, then (large magnitudes) the mantissa below the top two bits
+    nbits[big] = e - 1
     alphabet = int(max(_DIRECT, sym.max(initial=0) + 1))
     alphabet += alphabet % 2  # symbols above the direct ones come in pairs
-    table = np.bincount(cls * alphabet + sym, minlength=N_CLASSES * alphabet).astype(np.int64).reshape(
-        N_CLASSES, alphabet)
+    if neighbours is None and c == 1:  # one class
+        table = np.zeros((N_CLASSES, alphabet), dtype=np.int64)
+        if n:
+            table[cls[0]] = np.bincount(sym, minlength=alphabet)
+    else:
+        table = np.bincount(cls * alphabet + sym, minlength=N_CLASSES * alphabet).astype(np.int64).reshape(
+            N_CLASSES, alphabet)
     peak = table.max(axis=1, keepdims=True)
     scaled = np.where(peak > _MAX_COUNT, (table * _MAX_COUNT) // np.maximum(peak, 1), table)  # exact integers
     table = np.where(table > 0, np.maximum(scaled, 1), 0).astype(np.int64)
@@ -162,19 +173,20 @@ def encode_rows(values: np.ndarray, neighbours=None, level: int = 19) -> bytes:
             s1 = min(sym.size, s0 + _ENCODE_CHUNK)
             encoder.encode(sym[s0:s1].astype(np.int32), model, probs[cls[s0:s1]])
     words = np.asarray(encoder.get_compressed(), dtype="<u4")
-    nbits_total = int((np.where(flat > 0, 1, 0) + np.where(big, e - 2, 0)).sum())
-    if not (c == 1 and neighbours is None) and n > max_rows(4 * words.size + -(-nbits_total // 8)):
+    total = int(nbits.sum())
+    if not (c == 1 and neighbours is None) and n > max_rows(4 * words.size + -(-total // 8)):
         raise ValueError(f"{n} rows in {4 * words.size} bytes of code: more rows than a decoder accepts "
                          "for so little data")
     # raw bits: the sign of every non-zero value, then the mantissa below the top two bits
-    nbits = np.where(flat > 0, 1, 0) + np.where(big, e - 2, 0)
-    negative = (v.reshape(-1) < 0).astype(np.int64)
-    low = np.maximum(nbits - 1, 0)
-    field = (negative << low) | (flat & ((np.int64(1) << low) - 1))
-    total = int(nbits.sum())
+    field = (v.reshape(-1) < 0).astype(np.int64)
+    low = e - 2
+    field[big] = (field[big] << low) | (fb & ((np.int64(1) << low) - 1))
     bits = np.zeros(total, dtype=np.uint8)
     start = np.cumsum(nbits) - nbits
-    for j in range(int(nbits.max(initial=0))):  # bit j of every field that long, most significant first
+    signed = np.flatnonzero(nbits)
+    bits[start[signed]] = (field[signed] >> (nbits[signed] - 1)) & 1  # every field's first bit
+    start, field, nbits = start[big], field[big], nbits[big]  # only large magnitudes own more
+    for j in range(1, int(nbits.max(initial=0))):  # bit j of every field that long, most significant first
         has = np.flatnonzero(nbits > j)
         bits[start[has] + j] = (field[has] >> (nbits[has] - 1 - j)) & 1
     return (struct.pack("<BB", alphabet, N_CLASSES) + scale.astype("<f2").tobytes()
