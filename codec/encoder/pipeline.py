@@ -424,6 +424,8 @@ class _Prepared:
     t_start: float
     #: ``Phi^T Phi`` below the exhaustive level (None at level 9)
     gram: np.ndarray | None = None
+    #: centre of the frames' bounding box (None: worked out where needed)
+    centre: np.ndarray | None = None
 
 
 @dataclass
@@ -441,7 +443,10 @@ def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: d
     frames = seq.frames
     F, m, _ = frames.shape
     G = min(int(options.frames_per_group), F)
-    diagonal = bounding_box_diagonal(frames)  # percentages are of the frames' box, as metrics report them
+    # percentages are of the frames' box, as metrics report them (bounding_box_diagonal's arithmetic);
+    # its centre serves the precision margin
+    low, high = frames.reshape(-1, 3).min(axis=0), frames.reshape(-1, 3).max(axis=0)
+    diagonal = float(np.linalg.norm(high - low))
     if not diagonal >= 1 / MAX_MAGNITUDE:
         raise InvalidInputError("the sequence has zero extent (all points coincide)")
     policy = options.policy
@@ -468,7 +473,8 @@ def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: d
     W = projector.solve_frames(seq.frames)
     _timed(timings, "analysis", t)
     prep = _Prepared(seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
-                     G, diagonal, cage_chunk, provenance, options.external_reference, timings, t_start, gram)
+                     G, diagonal, cage_chunk, provenance, options.external_reference, timings, t_start, gram,
+                     0.5 * (low + high))
     return prep, point_order
 
 
@@ -552,15 +558,16 @@ class _Streams:
                 + (len(self.rbas) + 12 if self.rbas else 0))
 
 
-def _precision_margin(Phi, W_hat, frames, n_vertices, diagonal) -> float:
+def _precision_margin(Phi, W_hat, frames, n_vertices, diagonal, centre=None) -> float:
     """Bound on the float64 disagreement of ``Phi W`` between machines and backends.
 
     Backends agree on each basis value to BASIS_RELATIVE_TOLERANCE, and every backend keeps the
     partition of unity to rounding, so a common translation costs no margin: the coefficient magnitude
-    is measured relative to the frames' centre.
+    is measured relative to the frames' centre (that of their bounding box; given, or worked out).
     """
     F, a, _ = W_hat.shape
-    centre = 0.5 * (frames.min(axis=(0, 1)) + frames.max(axis=(0, 1)))
+    if centre is None:
+        centre = 0.5 * (frames.min(axis=(0, 1)) + frames.max(axis=(0, 1)))
     absphi = np.abs(Phi)
     scale = 0.0
     for f0 in range(0, F, 64):
@@ -603,7 +610,7 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
     W_hat = cand.W_hat
     residual_step = margin = 0.0
     if bound is not None:
-        margin = _precision_margin(prep.Phi, W_hat, frames, prep.cage.n_vertices, prep.diagonal)
+        margin = _precision_margin(prep.Phi, W_hat, frames, prep.cage.n_vertices, prep.diagonal, prep.centre)
         margin += 256 * np.finfo(float).eps * cand.factored
         if residual_model is not None:
             margin += 256 * np.finfo(float).eps * residual_model.scale()
