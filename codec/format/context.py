@@ -142,14 +142,17 @@ def encode_rows(values: np.ndarray, neighbours=None, level: int = 19) -> bytes:
         cls = _classes(scale.astype(np.float64)[None, :], sums, counts).reshape(-1)
     flat = a.reshape(-1)
     # magnitudes below 8 are their own symbols and own one raw bit (the sign) where non-zero; only
-    # the larger ones (few in real blocks) need their bit length
-    big = np.flatnonzero(flat >= _DIRECT)
+    # the larger ones (few in real blocks) need their bit length. Raw bits are worked out for the
+    # non-zero values alone (``signed``; ``wide``: those of them of 8 or more)
+    signed = np.flatnonzero(flat)
+    wide = np.flatnonzero(flat[signed] >= _DIRECT)
+    big = signed[wide]
     fb = flat[big]
     e = _bit_length(fb)
-    sym = flat.copy()
+    sym = flat.astype(np.int32)  # (values of 2**31 or more wrap here, and are all replaced)
     sym[big] = _DIRECT + 2 * (e - 4) + ((fb >> (e - 2)) & 1)
-    nbits = (flat > 0).astype(np.int64)  # the sign, then (large magnitudes) the mantissa below the top two bits
-    nbits[big] = e - 1
+    nbits = np.ones(signed.size, dtype=np.int64)  # the sign, then the mantissa below the top two bits
+    nbits[wide] = e - 1
     alphabet = int(max(_DIRECT, sym.max(initial=0) + 1))
     alphabet += alphabet % 2  # symbols above the direct ones come in pairs
     if neighbours is None and c == 1:  # one class
@@ -166,26 +169,25 @@ def encode_rows(values: np.ndarray, neighbours=None, level: int = 19) -> bytes:
     encoder = constriction.stream.queue.RangeEncoder()
     if c == 1 and neighbours is None:  # one class for every value: one fixed model (the same coding)
         if sym.size:
-            encoder.encode(sym.astype(np.int32), constriction.stream.model.Categorical(probs[cls[0]], perfect=False))
+            encoder.encode(sym, constriction.stream.model.Categorical(probs[cls[0]], perfect=False))
     else:
         model = constriction.stream.model.Categorical(perfect=False)
         for s0 in range(0, sym.size, _ENCODE_CHUNK):
             s1 = min(sym.size, s0 + _ENCODE_CHUNK)
-            encoder.encode(sym[s0:s1].astype(np.int32), model, probs[cls[s0:s1]])
+            encoder.encode(sym[s0:s1], model, probs[cls[s0:s1]])
     words = np.asarray(encoder.get_compressed(), dtype="<u4")
     total = int(nbits.sum())
     if not (c == 1 and neighbours is None) and n > max_rows(4 * words.size + -(-total // 8)):
         raise ValueError(f"{n} rows in {4 * words.size} bytes of code: more rows than a decoder accepts "
                          "for so little data")
     # raw bits: the sign of every non-zero value, then the mantissa below the top two bits
-    field = (v.reshape(-1) < 0).astype(np.int64)
+    field = (v.reshape(-1)[signed] < 0).astype(np.int64)
     low = e - 2
-    field[big] = (field[big] << low) | (fb & ((np.int64(1) << low) - 1))
+    field[wide] = (field[wide] << low) | (fb & ((np.int64(1) << low) - 1))
     bits = np.zeros(total, dtype=np.uint8)
     start = np.cumsum(nbits) - nbits
-    signed = np.flatnonzero(nbits)
-    bits[start[signed]] = (field[signed] >> (nbits[signed] - 1)) & 1  # every field's first bit
-    start, field, nbits = start[big], field[big], nbits[big]  # only large magnitudes own more
+    bits[start] = (field >> (nbits - 1)) & 1  # every field's first bit
+    start, field, nbits = start[wide], field[wide], nbits[wide]  # only large magnitudes own more
     for j in range(1, int(nbits.max(initial=0))):  # bit j of every field that long, most significant first
         has = np.flatnonzero(nbits > j)
         bits[start[has] + j] = (field[has] >> (nbits[has] - 1 - j)) & 1
