@@ -54,12 +54,16 @@ def entropy_bytes(values: np.ndarray) -> float:
     if n == 0:
         return 0.0
     u = zigzag(v)
-    small = u < 4096
-    counts = np.bincount(u[small].astype(np.int64), minlength=1)
+    if int(u.max()) < 4096:  # every value counted (the usual case: no mask to apply)
+        n_big = 0
+        counts = np.bincount(u.view(np.int64), minlength=1)
+    else:
+        small = u < 4096
+        counts = np.bincount(u[small].astype(np.int64), minlength=1)
+        n_big = n - int(small.sum())
     counts = counts[counts > 0]
     p = counts / n
     bits = float(-(counts * np.log2(p)).sum())
-    n_big = n - int(small.sum())
     if n_big:  # escape: as if each large value cost its bit length plus its rarity
         big = u[~small]
         bits += float(np.log2(big.astype(np.float64) + 1.0).sum()) + n_big * (1.0 + math.log2(n / n_big))

@@ -25,7 +25,7 @@ DEFAULT_LEVEL = 19
 def zigzag(values: np.ndarray) -> np.ndarray:
     """Map signed integers to unsigned: 0, -1, 1, -2, ... -> 0, 1, 2, 3, ..."""
     v = np.asarray(values, dtype=np.int64)
-    return ((v << 1) ^ (v >> 63)).astype(np.uint64)
+    return ((v << 1) ^ (v >> 63)).view(np.uint64)
 
 
 def unzigzag(values: np.ndarray) -> np.ndarray:
