@@ -15,7 +15,7 @@ import numpy as np
 
 from vhma.progress import Progress
 
-__all__ = ["sample_triangles", "DistanceGrid", "envelope_surface"]
+__all__ = ["sample_triangles", "DistanceGrid", "envelope_surface", "fill_holes"]
 
 #: grid nodes per nearest-sample query (the progress bar's step; each node's answer is its own)
 _QUERY_BLOCK = 1 << 16
@@ -44,6 +44,57 @@ def sample_triangles(vertices: np.ndarray, triangles: np.ndarray, spacing: float
         group = T[steps == n]  # (g, 3, 3)
         out.append(np.einsum("sk,gkd->gsd", bary, group).reshape(-1, 3))
     return np.concatenate(out)
+
+
+def fill_holes(mask: np.ndarray) -> np.ndarray:
+    """``scipy.ndimage.binary_fill_holes(mask)`` (6-connected background), from one labelling.
+
+    The background components (6-connected) that touch the array's boundary are the outside; every
+    other background node is a hole and is filled. The same array as SciPy's, which instead grows
+    the outside from the boundary one layer per pass.
+
+    Parameters
+    ----------
+    mask : bool array
+        The solid.
+
+    Returns
+    -------
+    bool array of ``mask``'s shape
+        The solid with its enclosed cavities filled.
+    """
+    from scipy import ndimage
+
+    mask = np.asarray(mask, dtype=bool)
+    if mask.ndim == 0 or mask.size == 0:
+        return mask.copy()
+    labels, n = ndimage.label(~mask)
+    border = [np.take(labels, i, axis=axis).reshape(-1) for axis in range(mask.ndim) for i in (0, -1)]
+    outside = np.zeros(n + 1, bool)
+    outside[np.concatenate(border)] = True
+    outside[0] = False  # label 0: the solid
+    return ~outside[labels]
+
+
+def _distinct_rows(X: np.ndarray) -> np.ndarray:
+    """The rows of ``X`` without exact repeats (bitwise equal coordinates), first occurrences in order.
+
+    Rows are grouped by a hash of their bits and a row equal to its predecessor in that order is
+    dropped; a repeat that a hash collision separates from its twin is kept (harmless).
+    """
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    if X.shape[0] < 2:
+        return X
+    bits = X.view(np.uint64)
+    h = bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)
+    h ^= bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)
+    h ^= bits[:, 2] * np.uint64(0x165667B19E3779F9)
+    order = np.argsort(h, kind="stable")
+    b = bits[order]
+    repeat = (h[order[1:]] == h[order[:-1]]) & (b[1:] == b[:-1]).all(axis=1)
+    keep = np.ones(X.shape[0], bool)
+    keep[order[1:][repeat]] = False
+    return X[keep]
 
 
 @dataclass
@@ -77,16 +128,20 @@ class DistanceGrid:
         lo = samples.min(axis=0) - margin - 2 * step
         hi = samples.max(axis=0) + margin + 2 * step
         shape = np.ceil((hi - lo) / step).astype(np.int64) + 1
-        # Only nodes near a sample can be closer than the cutoff: query that narrow band.
+        # Only nodes near a sample can be closer than the cutoff: query that narrow band. A node within
+        # the cutoff of a sample lies within ``cutoff / step + sqrt(3)`` (grid units) of the sample's
+        # cell, so the band is a Euclidean distance transform's sublevel set (the rest stays empty).
         from scipy import ndimage
 
         cell = np.floor((samples - lo) / step).astype(np.int64)
-        near = np.zeros(tuple(shape), bool)
-        near[cell[:, 0], cell[:, 1], cell[:, 2]] = True
-        reach = int(np.ceil(cutoff / step)) + 1
-        near = ndimage.binary_dilation(near, structure=np.ones((3, 3, 3), bool), iterations=reach)
-        ijk = np.argwhere(near)
-        tree = cKDTree(samples, compact_nodes=False, balanced_tree=False)
+        occupied = np.ones(tuple(shape), bool)
+        occupied[cell[:, 0], cell[:, 1], cell[:, 2]] = False
+        band = ndimage.distance_transform_edt(occupied) <= cutoff / step + np.sqrt(3.0) + 1e-6
+        ijk = np.argwhere(band)
+        # repeated samples (corners shared by triangles, the points among the samples) change no
+        # distance: the tree holds each coordinate once
+        tree = cKDTree(_distinct_rows(samples), compact_nodes=False, balanced_tree=False)
+        unique = tree.data
         where = lo + step * ijk
         dist = np.empty(len(where))
         nearest = np.empty(len(where), dtype=np.intp)
@@ -99,7 +154,7 @@ class DistanceGrid:
         d[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = np.minimum(dist, cutoff)
         direction = np.zeros(tuple(shape) + (3,))
         found = np.isfinite(dist) & (dist > 0)
-        u = where[found] - samples[nearest[found]]
+        u = where[found] - unique[nearest[found]]
         sel = ijk[found]
         direction[sel[:, 0], sel[:, 1], sel[:, 2]] = u / dist[found, None]
         return cls(lo, float(step), d, float(cutoff), direction)
@@ -154,7 +209,7 @@ def envelope_surface(
             c = cell + np.array(corner)
             stamp[c[:, 0], c[:, 1], c[:, 2]] = True
         field = np.where(stamp, np.minimum(field, -grid.step), field)
-    solid = ndimage.binary_fill_holes(field <= 0)
+    solid = fill_holes(field <= 0)
     # Filled cavities must not produce a level set of their own: make them negative. Nodes exactly
     # on the level would give zero-area triangles, so nudge them inside.
     level = np.where(solid & (field > 0), -grid.step, field)
@@ -164,7 +219,7 @@ def envelope_surface(
     if stamp is not None:
         # the blur must not thin the stamped cells away, nor leave cavities behind them
         level[stamp] = np.minimum(level[stamp], -grid.step)
-        cavity = ndimage.binary_fill_holes(level <= 0) & (level > 0)
+        cavity = fill_holes(level <= 0) & (level > 0)
         level[cavity] = -0.5 * grid.step
         solid |= stamp | cavity
     level[level == 0] = -1e-9 * grid.step
