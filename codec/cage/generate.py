@@ -44,7 +44,7 @@ import numpy as np
 from vhma.cage.cage import Cage
 from vhma.cage.checks import closest_faces, face_quality, self_intersections, winding_numbers
 from vhma.cage.decimate import decimate, flip_slivers, unit_frame
-from vhma.cage.envelope import DistanceGrid, envelope_surface, sample_triangles
+from vhma.cage.envelope import DistanceGrid, envelope_surface, fill_holes, sample_triangles
 from vhma.errors import DegenerateCageError, InvalidInputError, UnsupportedFeatureError, VhmaError
 from vhma.geometry import face_normals, fan_triangulate, tet_boundary, vertex_normals
 from vhma.io.registry import load_sequence
@@ -252,42 +252,77 @@ def _offset_field(grid, base: float, separation: float, floor: float) -> np.ndar
     offset = np.full(d.shape, base)
     if separation <= 0:
         return offset
-    U = grid.direction
-    # nearest shape point of every node, in grid units
-    idx = np.indices(d.shape).transpose(1, 2, 3, 0).astype(np.float64)
-    foot = idx - (d / grid.step)[..., None] * U
-    ridge = np.full(d.shape, np.inf)
+    # Only nodes with a nearest point within reach have a direction (zero vectors never face): the
+    # tests run on those nodes and their neighbours along each axis.
+    U = grid.direction.reshape(-1, 3)
+    has = np.flatnonzero(np.any(U != 0.0, axis=1))
+    position = np.full(d.size, -1, dtype=np.int64)
+    position[has] = np.arange(has.size)
+    ijk = np.stack(np.unravel_index(has, d.shape), axis=1)
+    Uh, dh = U[has], d.reshape(-1)[has]
+    # nearest shape point of every such node, in grid units
+    foot = ijk.astype(np.float64) - (dh / grid.step)[:, None] * Uh
+    ridge = np.full(d.size, np.inf)
+    strides = (d.shape[1] * d.shape[2], d.shape[2], 1)
     for axis in range(3):
-        lo = [slice(None)] * 3
-        hi = [slice(None)] * 3
-        lo[axis] = slice(0, -1)
-        hi[axis] = slice(1, None)
-        lo, hi = tuple(lo), tuple(hi)
-        facing = np.einsum("...k,...k->...", U[lo], U[hi]) < -0.5
+        first = np.flatnonzero(ijk[:, axis] < d.shape[axis] - 1)
+        second = position[has[first] + strides[axis]]
+        pair = second >= 0
+        i, j = first[pair], second[pair]
+        facing = np.einsum("ij,ij->i", Uh[i], Uh[j]) < -0.5
         # ... and far apart: two nodes on either side of one surface have the same nearest point
-        apart = foot[lo] - foot[hi]
-        facing &= np.einsum("...k,...k->...", apart, apart) > 1.5**2
-        # both nodes must have a nearest point within reach (zero vectors never face)
-        value = np.where(facing, np.minimum(d[lo], d[hi]), np.inf)
-        ridge[lo] = np.minimum(ridge[lo], value)
-        ridge[hi] = np.minimum(ridge[hi], value)
+        apart = foot[i] - foot[j]
+        facing &= np.einsum("ij,ij->i", apart, apart) > 1.5**2
+        i, j = i[facing], j[facing]
+        value = np.minimum(dh[i], dh[j])
+        np.minimum.at(ridge, has[i], value)
+        np.minimum.at(ridge, has[j], value)
+    ridge = ridge.reshape(d.shape)
     ridge[ridge >= base / separation] = np.inf
     # Only gaps outside the shape count: the shape's own medial surface (inside a closed part)
     # would shrink the offset of every thin part.
-    ridge[ndimage.binary_fill_holes(d <= 0.87 * grid.step)] = np.inf
+    ridge[fill_holes(d <= 0.87 * grid.step)] = np.inf
     if not np.isfinite(ridge).any():
         return offset
     reach = int(np.ceil(base / grid.step)) + 1
     if reach <= _MAX_BALL_REACH:
         zz, yy, xx = np.mgrid[-reach : reach + 1, -reach : reach + 1, -reach : reach + 1]
         ball = zz * zz + yy * yy + xx * xx <= reach * reach
-        nearby = ndimage.minimum_filter(ridge, footprint=ball, mode="constant", cval=np.inf)
+        nearby = _sparse_minimum_filter(ridge, ball)
+        if nearby is None:
+            nearby = ndimage.minimum_filter(ridge, footprint=ball, mode="constant", cval=np.inf)
     else:
         # a ball this large costs its volume per node: the enclosing cube is separable (and only
         # shrinks the offset a little farther out)
         nearby = ndimage.minimum_filter(ridge, size=2 * reach + 1, mode="constant", cval=np.inf)
     local = np.clip(separation * nearby, floor, base)
     return np.where(np.isfinite(nearby), local, offset)
+
+
+def _sparse_minimum_filter(values: np.ndarray, footprint: np.ndarray, chunk: int = 4096) -> np.ndarray | None:
+    """``ndimage.minimum_filter(values, footprint=footprint, mode="constant", cval=inf)`` where few
+    values are finite: each finite node lowers the nodes its (centred, symmetric) footprint reaches.
+
+    The same array exactly (a minimum is exact), at a cost proportional to the finite nodes rather
+    than to the grid; None where they are too many for that to pay (the caller filters densely).
+    """
+    finite = np.flatnonzero(np.isfinite(values))
+    if finite.size * 16 > values.size:
+        return None
+    shape = np.array(values.shape)
+    offsets = np.argwhere(footprint) - np.array(footprint.shape) // 2  # (b, 3)
+    strides = np.array([shape[1] * shape[2], shape[2], 1])
+    out = np.full(values.size, np.inf)
+    flat_values = values.reshape(-1)
+    for a in range(0, finite.size, chunk):
+        nodes = finite[a : a + chunk]
+        ijk = np.stack(np.unravel_index(nodes, values.shape), axis=1)
+        target = ijk[:, None, :] + offsets[None]  # (k, b, 3)
+        inside = np.all((target >= 0) & (target < shape), axis=2)
+        flat = target[inside] @ strides
+        v = np.broadcast_to(flat_values[nodes][:, None], inside.shape)[inside]
+        np.minimum.at(out, flat, v)
+    return out.reshape(values.shape)
 
 
 # ---- the generator -------------------------------------------------------------------------------
