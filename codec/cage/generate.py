@@ -190,20 +190,25 @@ def _enclose(
 
     V = V.copy()
     target = 1.25 * clearance
+    first = None
     if hull:
         inside = np.ones(points.shape[0], bool)
-        dist, _ = closest_faces(points, V, F, 2.0 * target)
+        first = closest_faces(points, V, F, 2.0 * target)  # (the first round's distances too)
+        dist = first[0]
         near = np.isfinite(dist)
-        inside[near] = winding_numbers(points[near], V, F) > 0.5
+        inside[near] = _near_winding(points[near], V, F, dist[near]) > 0.5
     else:
         inside = winding_numbers(points, V, F) > 0.5
     moved = np.inf
     for _ in range(max_rounds):
         radius = max(2.0 * target, 1.5 * moved) if np.isfinite(moved) else 2.0 * target
-        dist, face = closest_faces(points, V, F, radius)
+        if first is not None:
+            (dist, face), first = first, None
+        else:
+            dist, face = closest_faces(points, V, F, radius)
         near = np.isfinite(dist)
         if np.isfinite(moved) and near.any():
-            inside[near] = winding_numbers(points[near], V, F) > 0.5
+            inside[near] = _near_winding(points[near], V, F, dist[near]) > 0.5
         outside = ~inside
         if outside.any():
             # outside points may be far from every face: measure them with a wider reach
@@ -230,6 +235,32 @@ def _enclose(
         V += push[:, None] * vn
         moved = float(push.max())
     return V, False
+
+
+def _near_winding(points: np.ndarray, V: np.ndarray, F: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Winding numbers of points whose distances ``dist`` to the surface ``(V, F)`` are known.
+
+    A point has the winding number of every point closer to it than its own distance to the
+    surface (the segment between them stays in a ball free of the surface). So each point is
+    joined to those of its eight nearest that lie closer than its distance, and the exact
+    solid-angle sum is evaluated at one point of each connected cluster (points on the surface,
+    at distance 0, are evaluated on their own).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    n = points.shape[0]
+    if n < 32:
+        return winding_numbers(points, V, F)
+    k = min(9, n)
+    d, nb = cKDTree(points).query(points, k=k)
+    joined = d < 0.99 * dist[:, None]
+    rows = np.broadcast_to(np.arange(n)[:, None], nb.shape)[joined]
+    graph = coo_matrix((np.ones(rows.size), (rows, nb[joined])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    _, first = np.unique(label, return_index=True)
+    return winding_numbers(points[first], V, F)[label]
 
 
 # ---- envelope offsets ----------------------------------------------------------------------------
@@ -548,7 +579,7 @@ def _exact_winding(points: np.ndarray, cage: Cage, dist: np.ndarray, reach: floa
     w = np.empty(points.shape[0])
     near = np.isfinite(dist)
     if near.any():
-        w[near] = winding_numbers(points[near], cage.vertices, cage.faces)
+        w[near] = _near_winding(points[near], cage.vertices, cage.faces, dist[near])
     far = np.flatnonzero(~near)
     if far.size:
         k = min(9, far.size)  # each point and its eight nearest: memory bounded by the number of points
