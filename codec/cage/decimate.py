@@ -408,10 +408,12 @@ def _decimate_unit(V0, faces, target_faces, hull_slack, points, clearance, inter
         out.discard(u)
         return out
 
-    face_plane: list = [None] * len(F)  # cached (unit normal, offset) or False for a degenerate face
+    # cached per face: (unit normal, offset less the hull slack) as four floats, or False for a
+    # degenerate face
+    face_plane: list = [None] * len(F)
 
-    def planes(u: int, v: int) -> list[tuple[tuple, float]]:
-        """Unit normal and offset of every face around the edge (the hull constraints)."""
+    def planes(u: int, v: int) -> list[tuple[float, float, float, float]]:
+        """Unit normal and offset (less the slack) of every face around the edge (the hull constraints)."""
         out = []
         for f in sorted(vfaces[u] | vfaces[v]):
             plane = face_plane[f]
@@ -421,7 +423,7 @@ def _decimate_unit(V0, faces, target_faces, hull_slack, points, clearance, inter
                 norm = _dot(n, n) ** 0.5
                 if norm > 0:
                     n = (n[0] / norm, n[1] / norm, n[2] / norm)
-                    plane = (n, _dot(n, a))
+                    plane = (n[0], n[1], n[2], _dot(n, a) - hull_slack)
                 else:
                     plane = False
                 face_plane[f] = plane
@@ -429,19 +431,20 @@ def _decimate_unit(V0, faces, target_faces, hull_slack, points, clearance, inter
                 out.append(plane)
         return out
 
-    def outside_all(x, constraints, slack: float):
-        """``x`` moved onto the outer side of every plane (within ``slack``), or None."""
+    def outside_all(x, constraints):
+        """``x`` moved onto the outer side of every plane (within the slack), or None."""
         x0, x1, x2 = x
         for _ in range(12):
-            worst, worst_n = 0.0, None
-            for n, off in constraints:
-                gap = off - slack - (n[0] * x0 + n[1] * x1 + n[2] * x2)
+            worst, worst_plane = 0.0, None
+            for plane in constraints:
+                n0, n1, n2, limit = plane
+                gap = limit - (n0 * x0 + n1 * x1 + n2 * x2)
                 if gap > worst:
-                    worst, worst_n = gap, n
-            if worst_n is None:
+                    worst, worst_plane = gap, plane
+            if worst_plane is None:
                 return (x0, x1, x2)
             step = worst * 1.0001 + 1e-15
-            x0, x1, x2 = x0 + step * worst_n[0], x1 + step * worst_n[1], x2 + step * worst_n[2]
+            x0, x1, x2 = x0 + step * worst_plane[0], x1 + step * worst_plane[1], x2 + step * worst_plane[2]
         return None
 
     def placement(u: int, v: int) -> tuple[float, tuple]:
@@ -465,7 +468,7 @@ def _decimate_unit(V0, faces, target_faces, hull_slack, points, clearance, inter
             # progressive hull: the new vertex stays outside the planes of the faces it replaces,
             # so the coarse mesh keeps enclosing the envelope (and the shape inside it)
             constraints = planes(u, v)
-            moved = [outside_all(x, constraints, hull_slack) for x in candidates]
+            moved = [outside_all(x, constraints) for x in candidates]
             candidates = [x for x in moved if x is not None]
         # among equal-cost (flat) collapses prefer short edges
         options = [(max(_quadric_cost(q, x), 0.0) + 1e-12 * length2, k, x) for k, x in enumerate(candidates)]

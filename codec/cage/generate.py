@@ -518,12 +518,8 @@ def _quick_reduce_unit(V: np.ndarray, F: np.ndarray, handoff: int, rounds: int =
     """:func:`_quick_reduce` of an envelope of unit size (``rounds``: of protection at most)."""
     from scipy.spatial import cKDTree
 
-    T = V[F]
-    area = 0.5 * float(np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1).sum())
-    # edge length of a mesh with the hand-off number of equilateral faces
-    reach = 2.0 * np.sqrt(4.0 * area / (np.sqrt(3.0) * handoff))
-    tree = cKDTree(T.mean(axis=1))
     protect = np.zeros(F.shape[0], bool)
+    tree = None  # of the envelope's face centres, made when a first place needs protecting
     V1, F1 = _quick_decimate(V, F, handoff)
     for n in range(rounds):
         bad = _defect_vertices(V1, F1)
@@ -532,6 +528,12 @@ def _quick_reduce_unit(V: np.ndarray, F: np.ndarray, handoff: int, rounds: int =
             if pairs.size == 0:
                 return V1, F1
             bad = np.unique(F1[pairs.reshape(-1)])
+        if tree is None:
+            T = V[F]
+            area = 0.5 * float(np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1).sum())
+            # edge length of a mesh with the hand-off number of equilateral faces
+            reach = 2.0 * np.sqrt(4.0 * area / (np.sqrt(3.0) * handoff))
+            tree = cKDTree(T.mean(axis=1))
         hits = tree.query_ball_point(V1[bad], reach)
         protect[np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])] = True
         if protect.mean() > 0.5 or n == rounds - 1:
