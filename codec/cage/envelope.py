@@ -129,14 +129,15 @@ class DistanceGrid:
         hi = samples.max(axis=0) + margin + 2 * step
         shape = np.ceil((hi - lo) / step).astype(np.int64) + 1
         # Only nodes near a sample can be closer than the cutoff: query that narrow band. A node within
-        # the cutoff of a sample lies within ``cutoff / step + sqrt(3)`` (grid units) of the sample's
-        # cell, so the band is a Euclidean distance transform's sublevel set (the rest stays empty).
+        # the cutoff of a sample lies within ``cutoff / step + sqrt(3) / 2`` (grid units) of the
+        # sample's nearest node, so the band is a Euclidean distance transform's sublevel set (the
+        # rest stays empty).
         from scipy import ndimage
 
-        cell = np.floor((samples - lo) / step).astype(np.int64)
+        node = np.clip(np.rint((samples - lo) / step).astype(np.int64), 0, shape - 1)
         occupied = np.ones(tuple(shape), bool)
-        occupied[cell[:, 0], cell[:, 1], cell[:, 2]] = False
-        band = ndimage.distance_transform_edt(occupied) <= cutoff / step + np.sqrt(3.0) + 1e-6
+        occupied[node[:, 0], node[:, 1], node[:, 2]] = False
+        band = ndimage.distance_transform_edt(occupied) <= cutoff / step + 0.5 * np.sqrt(3.0) + 1e-6
         ijk = np.argwhere(band)
         # repeated samples (corners shared by triangles, the points among the samples) change no
         # distance: the tree holds each coordinate once
