@@ -411,3 +411,42 @@ def test_corpus_shape_with_thin_parts_gets_a_real_cage(corpus, name, budget):
 )
 def test_corpus_shapes_with_thin_parts_get_real_cages_slow(corpus, name, budget):
     test_corpus_shape_with_thin_parts_gets_a_real_cage(corpus, name, budget)
+
+
+def test_distance_grid_matches_brute_force():
+    from vhma.cage.envelope import DistanceGrid
+
+    rng = np.random.default_rng(3)
+    samples = rng.random((300, 3)) * [1.0, 0.6, 0.3]
+    samples = np.concatenate([samples, samples[:50]])  # repeated samples change nothing
+    step, cutoff = 0.05, 0.12
+    grid = DistanceGrid.build(samples, step, margin=cutoff, cutoff=cutoff)
+    nodes = grid.nodes_to_world(np.indices(grid.distance.shape).reshape(3, -1).T)
+    d = np.sqrt(((nodes[:, None, :] - samples[None]) ** 2).sum(axis=2)).min(axis=1)
+    expected = np.where(d < cutoff, d, cutoff).reshape(grid.distance.shape)
+    assert np.allclose(grid.distance, expected, rtol=0, atol=1e-12)
+    found = expected < cutoff
+    assert np.allclose(np.linalg.norm(grid.direction[found & (expected > 0)], axis=-1), 1.0)
+    assert not grid.direction[~found].any()
+
+
+def test_fill_holes_and_sparse_minimum_match_scipy():
+    from scipy import ndimage
+
+    from vhma.cage.envelope import fill_holes
+    from vhma.cage.generate import _sparse_minimum_filter
+
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        shape = tuple(int(v) for v in rng.integers(2, 25, 3))
+        solid = ndimage.gaussian_filter(rng.random(shape), 1.5) > 0.5
+        assert np.array_equal(fill_holes(solid), ndimage.binary_fill_holes(solid))
+        values = np.full(shape, np.inf)
+        idx = rng.integers(0, values.size, max(1, values.size // 40))
+        values.reshape(-1)[idx] = rng.random(idx.size)
+        r = int(rng.integers(1, 5))
+        zz, yy, xx = np.mgrid[-r : r + 1, -r : r + 1, -r : r + 1]
+        ball = zz * zz + yy * yy + xx * xx <= r * r
+        sparse = _sparse_minimum_filter(values, ball)
+        dense = ndimage.minimum_filter(values, footprint=ball, mode="constant", cval=np.inf)
+        assert sparse is not None and np.array_equal(sparse, dense)
