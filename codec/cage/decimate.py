@@ -78,6 +78,17 @@ def _near_pairs(Q: np.ndarray, tris: np.ndarray, reach: float) -> tuple[np.ndarr
     return np.nonzero(inside)
 
 
+_PAIRS_BELOW: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _pairs_below(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.triu_indices(k, 1)``, kept per ``k`` (the guard asks for the same few sizes again and again)."""
+    pairs = _PAIRS_BELOW.get(k)
+    if pairs is None:
+        pairs = _PAIRS_BELOW[k] = np.triu_indices(k, 1)
+    return pairs
+
+
 class LocalGuard:
     """Exact local checks that keep a changing mesh free of self-intersections and around its points.
 
@@ -166,7 +177,7 @@ class LocalGuard:
         idx = np.concatenate(parts)
         idx = idx[self.alive[idx]]
         lo, hi = self.lo[idx], self.hi[idx]
-        meet = np.all(lo <= qhi, axis=1) & np.all(hi >= qlo, axis=1)
+        meet = (lo <= qhi).all(axis=1) & (hi >= qlo).all(axis=1)
         return np.sort(idx[meet])
 
     def allows(
@@ -186,7 +197,7 @@ class LocalGuard:
             idx = self.tree.query_ball_point(0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo)) + c)
             if idx:
                 P = self.points[idx]
-                box = np.all((P >= lo - c) & (P <= hi + c), axis=1)
+                box = ((P >= lo - c) & (P <= hi + c)).all(axis=1)
                 strict = self.strict[idx][box]
                 P = P[box]
                 if P.shape[0] and np.abs(_cone_winding(P, old_corners, apex)).max() > 0.5:
@@ -203,15 +214,15 @@ class LocalGuard:
             qlo, qhi = nlo.min(axis=0), nhi.max(axis=0)
             cand = self._nearby_faces(qlo, qhi)
             if cand.size:
-                cand = cand[~np.isin(cand, old)]
+                cand = cand[(cand[:, None] != np.asarray(old)[None, :]).all(axis=1)]
             NF = np.asarray(new_faces, dtype=np.int64)
             k = NF.shape[0]
-            ia, ib = np.triu_indices(k, 1)
+            ia, ib = _pairs_below(k)
             A_list, B_list, FA_list, FB_list = [new_corners[ia]], [new_corners[ib]], [NF[ia]], [NF[ib]]
             if cand.size:
-                meet = np.all(nlo[:, None, :] <= self.hi[cand][None], axis=2) & np.all(
-                    nhi[:, None, :] >= self.lo[cand][None], axis=2
-                )
+                meet = (nlo[:, None, :] <= self.hi[cand][None]).all(axis=2) & (
+                    nhi[:, None, :] >= self.lo[cand][None]
+                ).all(axis=2)
                 pa, pb = np.nonzero(meet)
                 if pa.size:
                     A_list.append(new_corners[pa])
