@@ -25,9 +25,9 @@ def sample_triangles(vertices: np.ndarray, triangles: np.ndarray, spacing: float
     """Deterministic samples of triangles on a barycentric lattice no coarser than ``spacing``.
 
     Every point of every triangle lies within about ``spacing`` of a sample or of a triangle corner
-    (triangles smaller than ``spacing`` give only their centroid: callers add the corners, which are
-    the shape's points). Triangles are grouped by their lattice size so each group is one
-    vectorised product.
+    (the lattices leave their corners out and triangles smaller than ``spacing`` give only their
+    centroid: callers add the corners, which are the shape's points). Triangles are grouped by their
+    lattice size so each group is one vectorised product.
     """
     V = np.asarray(vertices, dtype=np.float64)
     T = V[np.asarray(triangles, dtype=np.int64)]
@@ -39,6 +39,7 @@ def sample_triangles(vertices: np.ndarray, triangles: np.ndarray, spacing: float
     for n in np.unique(steps[steps > 1]):
         i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
         keep = i + j <= n
+        keep[0, 0] = keep[n, 0] = keep[0, n] = False  # the corners: the shape's points
         b1, b2 = i[keep] / n, j[keep] / n
         bary = np.stack([1 - b1 - b2, b1, b2], axis=1)  # (s, 3)
         group = T[steps == n]  # (g, 3, 3)
