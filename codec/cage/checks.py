@@ -135,7 +135,7 @@ def closest_faces(
     centre = T.mean(axis=1)
     reach = np.linalg.norm(T - centre[:, None], axis=2).max(axis=1) + radius
     tree = cKDTree(X)
-    hits = tree.query_ball_point(centre, reach)
+    hits = tree.query_ball_point(centre, reach, return_sorted=False)  # (pairs are sorted below)
     counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
     dist = np.full(X.shape[0], np.inf)
     nearest = np.full(X.shape[0], -1, dtype=np.int64)
@@ -267,7 +267,7 @@ def _box_pairs(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     found = [tree.query_pairs(2.0 * small * (1 + 1e-9), output_type="ndarray")]
     big = np.flatnonzero(half > small)
     if big.size:
-        hits = tree.query_ball_point(centre[big], (half[big] + half.max()) * (1 + 1e-9))
+        hits = tree.query_ball_point(centre[big], (half[big] + half.max()) * (1 + 1e-9), return_sorted=False)
         counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=big.size)
         if counts.sum():
             other = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if h])
