@@ -205,6 +205,30 @@ def test_broken_opencl_falls_back(monkeypatch, capsys, fresh_policy, requested):
     assert err[0].startswith("vhma: ") and "clGetPlatformIDs failed" in err[0] and "numpy" in err[0]
 
 
+_BUILD_FAILURE = ("clBuildProgram failed: BUILD_PROGRAM_FAILURE - clBuildProgram failed: BUILD_PROGRAM_FAILURE\n\n"
+                  "Build on <pyopencl.Device 'pthread'>:\n\nerror: unknown target CPU 'generic'\n"
+                  "266 warnings generated.")
+
+
+@pytest.mark.parametrize("verbose", [False, True])
+def test_a_failed_build_is_one_line_its_log_only_with_v(monkeypatch, capsys, fresh_policy, verbose):
+    from vhma.basis import opencl
+
+    def broken():
+        raise RuntimeError(_BUILD_FAILURE)
+
+    monkeypatch.setattr(opencl, "create_context", broken)
+    monkeypatch.setenv("VHMA_BACKEND", "auto")
+    if verbose:
+        monkeypatch.setenv("VHMA_VERBOSE", "1")
+    else:
+        monkeypatch.delenv("VHMA_VERBOSE", raising=False)
+    assert vhma.backend() == "numpy"
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0] == "vhma: no OpenCL device (RuntimeError: clBuildProgram failed: BUILD_PROGRAM_FAILURE); using numpy"
+    assert (len(err) > 1 and "unknown target CPU" in err[-2]) if verbose else len(err) == 1
+
+
 def test_missing_pyopencl_falls_back(monkeypatch, capsys, fresh_policy):
     monkeypatch.setitem(sys.modules, "vhma.basis.opencl", None)  # import vhma.basis.opencl -> ImportError
     monkeypatch.delattr(vhma.basis, "opencl", raising=False)

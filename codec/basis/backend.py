@@ -1,7 +1,8 @@
 """Backend policy for basis evaluation: ``VHMA_BACKEND=auto|numpy|opencl``.
 
 ``auto`` (the default) uses OpenCL when pyopencl finds a device and falls back to the numpy
-reference with a one-line notice otherwise; ``numpy`` forces the reference; ``opencl`` asks for
+reference with a one-line notice otherwise (the first line of the reason: a failed build's log only
+with ``vhma -v``, i.e. ``VHMA_VERBOSE`` set); ``numpy`` forces the reference; ``opencl`` asks for
 OpenCL and still falls back, with the notice, when no device is available.
 """
 
@@ -25,6 +26,18 @@ def _notice(message: str) -> None:
         print(f"vhma: {message}", file=sys.stderr)
 
 
+def _reason(what: str, exc: Exception) -> str:
+    """``what (Error: first line of the message); using numpy``: an OpenCL build log (many lines) is
+    kept for ``vhma -v`` (``VHMA_VERBOSE``), where it follows on the next lines."""
+    text = str(exc).strip()
+    first = text.splitlines()[0].strip() if text else ""
+    first = " - ".join(dict.fromkeys(first.split(" - ")))  # pyopencl repeats one reason, " - " between
+    detail = ""
+    if os.environ.get("VHMA_VERBOSE") and "\n" in text:
+        detail = "\n" + text
+    return f"{what} ({type(exc).__name__}: {first}); using numpy{detail}"
+
+
 def requested_backend(name: str | None = None) -> str:
     """The backend asked for, by argument or ``VHMA_BACKEND``, validated."""
     name = (name or os.environ.get("VHMA_BACKEND") or "auto").strip().lower()
@@ -39,11 +52,11 @@ def _opencl_context():
     try:
         from vhma.basis import opencl
     except Exception as exc:  # pyopencl missing or broken
-        return None, f"OpenCL backend unavailable ({type(exc).__name__}: {exc}); using numpy"
+        return None, _reason("OpenCL backend unavailable", exc)
     try:
         return opencl.create_context(), None
     except Exception as exc:
-        return None, f"no OpenCL device ({type(exc).__name__}: {exc}); using numpy"
+        return None, _reason("no OpenCL device", exc)
 
 
 def backend(name: str | None = None) -> str:
