@@ -98,3 +98,26 @@ def test_encode_json_on_a_terminal_is_one_json_object_on_stdout(shape, tmp_path)
                                 "--cage-faces", "60", "--json"], tmp_path)
     assert rc == 0 and json.loads(out)["kind"] == "encode"  # stdout: the JSON object alone
     assert "cage: simplify" in err and "search" in err and "encode" in err  # the stages, on the terminal
+
+
+def test_a_long_basis_evaluation_shows_progress_on_a_terminal_with_the_same_result(monkeypatch):
+    trimesh = pytest.importorskip("trimesh")
+    import vhma
+    from vhma.basis import harmonic
+    from vhma.cage.cage import Cage
+
+    ball = trimesh.creation.icosphere(subdivisions=1)
+    basis = vhma.HarmonicBasis(Cage(2 * ball.vertices, ball.faces), backend="numpy")
+    X = np.random.default_rng(0).normal(scale=0.3, size=(300, 3))
+    plain = basis.evaluate(X, 1)
+    monkeypatch.setattr(harmonic, "LONG_WORK", 1000)  # this evaluation counts as long
+    tty = _Terminal()
+    monkeypatch.setattr(sys, "stderr", tty)
+    shown = basis.evaluate(X, 1)
+    assert "basis: gradients" in tty.getvalue() and "point" in tty.getvalue()
+    for a, b in zip(plain, shown):
+        np.testing.assert_array_equal(a, b)
+    pipe = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", pipe)
+    basis.evaluate(X, 0)
+    assert pipe.getvalue() == ""

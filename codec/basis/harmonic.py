@@ -21,6 +21,7 @@ from vhma.basis.tables import CageGeometry
 from vhma.cage.cage import Cage
 from vhma.errors import InvalidInputError
 from vhma.geometry import point_triangle_distance
+from vhma.progress import Progress, shown
 
 __all__ = ["HarmonicBasis"]
 
@@ -30,6 +31,11 @@ _CHUNK_ELEMENTS = 1 << 20
 #: with the ``auto`` backend, evaluations of fewer closed-form terms than this (points x primitives,
 #: times 6 for gradients and 30 for Hessians) run on numpy: setting up OpenCL costs more than they do
 SMALL_WORK = 1 << 19
+#: evaluations of more terms than this take seconds (on numpy): on a terminal they show a progress bar
+#: over the points (:mod:`vhma.progress`)
+LONG_WORK = 1 << 25
+#: pieces a long evaluation is split into for its progress bar
+_PROGRESS_PIECES = 50
 
 
 class HarmonicBasis:
@@ -108,11 +114,34 @@ class HarmonicBasis:
             raise InvalidInputError(f"order must be 0, 1 or 2, got {order}")
         X = self._points(X)
         work = X.shape[0] * (self.geometry.n_edges + self.geometry.n_faces) * (1, 6, 30)[order]
+        run = self._evaluate_numpy
         if not (self._requested == "auto" and work < SMALL_WORK):
             impl = self._backend()[1]
             if impl is not None:
-                return impl.evaluate(X, order)
-        return self._evaluate_numpy(X, order)
+                run = impl.evaluate
+        if work > LONG_WORK and shown():
+            return self._evaluate_shown(run, X, order)
+        return run(X, order)
+
+    def _evaluate_shown(self, run, X: np.ndarray, order: int):
+        """``run(X, order)`` in pieces of points, with a progress bar (ETA) over them."""
+        N, a = X.shape[0], self.n_functions
+        values = np.empty((N, a))
+        grads = np.empty((N, a, 3)) if order >= 1 else None
+        hess = np.empty((N, a, 3, 3)) if order >= 2 else None
+        piece = -(-N // _PROGRESS_PIECES)
+        what = ("values", "gradients", "Hessians")[order]
+        with Progress(N, f"basis: {what}", unit="point") as bar:
+            for start in range(0, N, piece):
+                sl = slice(start, min(N, start + piece))
+                v, g, H = run(X[sl], order)
+                values[sl] = v
+                if grads is not None:
+                    grads[sl] = g
+                if hess is not None:
+                    hess[sl] = H
+                bar.update(sl.stop - sl.start)
+        return values, grads, hess
 
     def _evaluate_numpy(self, X: np.ndarray, order: int):
         geom = self.geometry
