@@ -213,6 +213,14 @@ def _dequantized(q: np.ndarray, bits: int) -> np.ndarray:
     return np.maximum(q.astype(np.float64) / (2 ** (bits - 1) - 1), -1.0)
 
 
+def _combine(weights: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """``sum_k weights[f, k] targets[k]`` (F, m, 3) in float64, as one matrix product (einsum's own
+    loop for this contraction does not use BLAS: tens of times slower on clips of thousands of frames)."""
+    k, m = targets.shape[:2]
+    w = np.asarray(weights, dtype=np.float64)
+    return (w @ np.asarray(targets, dtype=np.float64).reshape(k, m * 3)).reshape(w.shape[0], m, 3)
+
+
 #: with a source bake to keep within, the low-rank fit is drawn into this fraction of the tolerance
 #: (the rest is left to the targets' quantization)
 FIT_FRACTION = 0.75
@@ -322,8 +330,7 @@ def _low_rank_targets(frames, reference, compare, tolerance, max_rank):
         qs, scales = zip(*(_quantized(v, bits) for v in targets)) if k else ((), ())
         scales = np.asarray(scales, dtype=np.float64)
         weights = (u * scales[None]).astype(np.float32)
-        recon = base64[None] + np.einsum(
-            "fk,knc->fnc", weights.astype(np.float64), np.stack([_dequantized(q, bits) for q in qs])) if k else \
+        recon = base64[None] + _combine(weights, np.stack([_dequantized(q, bits) for q in qs])) if k else \
             np.broadcast_to(base64, frames.shape)
         error = float(np.max(np.linalg.norm(recon - compare, axis=2))) + slack
         return {"rank": k, "bits": [bits] * k, "targets": list(qs), "scales": scales, "weights": weights,
@@ -422,7 +429,7 @@ def _normal_targets(normals: np.ndarray, weights: np.ndarray) -> tuple[np.ndarra
         largest = float(np.max(np.abs(fit))) if fit.size else 0.0
         sigma = 1.0 / largest if largest > 1.0 else 1.0
         stored = np.rint(np.clip(fit * sigma, -1.0, 1.0) * 127) / 127
-        posed = base[None] + np.einsum("fk,knc->fnc", w[:, :used] / sigma, stored)
+        posed = base[None] + _combine(w[:, :used] / sigma, stored)
         length = np.linalg.norm(posed, axis=2, keepdims=True)
         cos = np.sum(posed / np.where(length > 0, length, 1.0) * normals, axis=2)
         worst = float(np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0))))
