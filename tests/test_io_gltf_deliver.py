@@ -5,8 +5,6 @@ from __future__ import annotations
 import base64
 import io
 import json
-import shutil
-import subprocess
 import warnings
 from pathlib import Path
 
@@ -14,6 +12,7 @@ import numpy as np
 import pytest
 
 import vhma
+from vhma.bench.deliver import validate, validator
 from vhma.cage.boxes import bounding_box_cage
 from vhma.cli.main import main
 from vhma.errors import InvalidInputError
@@ -124,6 +123,19 @@ def _cage(tmp_path, src):
 
 
 # ---- reading --------------------------------------------------------------------------------------
+
+
+def test_evenly_spaced_keys_off_the_rate_s_grid_are_recorded():
+    """Keys at 37.5 per second but tens of microseconds off i / 37.5 (as BrainStem's are): a decoder that
+    assumed the grid would pose a fast motion off by more than a tight bound, so the times are kept."""
+    from vhma.io.gltf import on_grid, sample_times
+
+    grid = np.arange(1309) / 37.5
+    exact = grid.astype(np.float32).astype(np.float64)  # float32 rounding only
+    noisy = exact + 3e-5 * np.sin(np.arange(1309))
+    for keys, kept in ((exact, True), (noisy, False)):
+        times, rate, uniform = sample_times([(None, None, keys)], 0.0, float(keys[-1]), None)
+        assert uniform and rate == 37.5 and on_grid(times, rate) is kept
 
 
 def test_default_keeps_the_clips_own_key_times_last_included(tmp_path):
@@ -239,28 +251,6 @@ def test_low_rank_targets_find_the_rank_and_keep_the_tolerance():
     assert loose["rank"] < tight["rank"] <= 40 and tight["error"] <= 1e-4
 
 
-def _validator() -> list[str] | None:
-    """``node -e SCRIPT MODULE`` running the Khronos validator (npm ``gltf-validator``), if installed."""
-    import os
-
-    node = shutil.which("node")
-    candidates = [Path(os.environ["VHMA_GLTF_VALIDATOR"])] if os.environ.get("VHMA_GLTF_VALIDATOR") else []
-    candidates.append(Path(__file__).resolve().parents[1] / "node_modules" / "gltf-validator")
-    for module in candidates:
-        if node and module.is_dir():
-            return [node, "-e", _VALIDATE, str(module)]
-    return None
-
-
-_VALIDATE = """
-const v = require(process.argv[1]); const fs = require('fs');
-v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2]))).then(r => {
-  console.log(JSON.stringify({errors: r.issues.numErrors, warnings: r.issues.numWarnings,
-                              messages: r.issues.messages.filter(m => m.severity <= 1).map(m => m.code)}));
-});
-"""
-
-
 @pytest.mark.parametrize("compress", ["none", "meshopt"])
 def test_decode_like_source_is_a_deliverable(tmp_path, capsys, compress):
     if compress == "meshopt":
@@ -295,18 +285,17 @@ def test_decode_like_source_is_a_deliverable(tmp_path, capsys, compress):
 
 @pytest.mark.parametrize("compress", ["none", "meshopt"])
 def test_deliverable_passes_the_khronos_validator(tmp_path, capsys, compress):
-    validate = _validator()
-    if validate is None:
-        pytest.skip("the Khronos glTF validator is not installed (npm install gltf-validator; or set "
-                    "VHMA_GLTF_VALIDATOR to its folder)")
+    command = validator()
+    if command is None:
+        pytest.skip("the Khronos glTF validator is not installed (npm ci in web/; or set VHMA_GLTF_VALIDATOR "
+                    "to its folder)")
     if compress == "meshopt":
         pytest.importorskip("meshopt")
     src = _tube_source(tmp_path)
     out, glb = tmp_path / "a.vhma", tmp_path / "b.glb"
     assert main(["encode", str(src), "-o", str(out), "--cage", str(_cage(tmp_path, src)), "-q"]) == 0
     assert main(["decode", str(out), "-o", str(glb), "--like", str(src), "--compress", compress, "-q"]) == 0
-    result = json.loads(subprocess.run(validate + [str(glb)], capture_output=True, text=True, check=True,
-                                       timeout=120).stdout)
+    result = validate(glb, command)
     assert result["errors"] == 0 and result["warnings"] == 0, result
 
 

@@ -853,9 +853,22 @@ def _read_gltf(path: Path, animation, fps, reference, time_range) -> Sequence:
             "sampling": "keys" if requested_fps is None else "fps",
         }
     )
-    if not uniform:
+    if not on_grid(times, rate):
         seq.metadata["frame_times"] = json.dumps([round(float(t), 7) for t in times])
     return seq
+
+
+def on_grid(times: np.ndarray, fps: float) -> bool:
+    """Whether frame times are ``times[0] + i / fps`` but for float32 rounding of the key times (what
+    a decoder assumes without recorded times). Evenly spaced keys (:func:`sample_times`) may still be
+    off that grid by more than float32 rounding (times an exporter accumulated or rounded): a pose that
+    moves fast differs over that time by more than a tight bound, so such times are recorded."""
+    times = np.asarray(times, dtype=np.float64)
+    if times.size < 2:
+        return True
+    grid = times[0] + np.arange(times.size) / fps
+    tolerance = 2 * float(np.finfo(np.float32).eps) * float(np.max(np.abs(times))) + 1e-9
+    return bool(np.max(np.abs(times - grid)) <= tolerance)
 
 
 #: a stored rotation whose length is this far from 1 is counted in the non-unit warning (float32
