@@ -12,14 +12,19 @@ source's static parts counted two ways (:func:`glb_parts`, :func:`source_static_
 
 The must-show asks for at most 2x. Next to it the largest distance of a point of ``b.glb`` (read back
 with :func:`vhma.io.gltf.read_gltf`, merged vertices expanded) from the source's bake at its own key
-times, as a fraction of the file's bound.
+times, as a fraction of the file's bound, and the Khronos glTF validator's count of errors and
+warnings on ``b.glb`` where it is installed (:func:`validator`: the npm package ``gltf-validator``,
+a development dependency of ``web/``, run by ``node``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
 import struct
+import subprocess
 import sys
 import tempfile
 import warnings
@@ -29,7 +34,8 @@ import numpy as np
 
 from vhma.cli.output import print_json
 
-__all__ = ["add_arguments", "run", "ASSETS", "glb_parts", "source_static_bytes", "round_trip"]
+__all__ = ["add_arguments", "run", "ASSETS", "glb_parts", "source_static_bytes", "round_trip", "validator",
+           "validate"]
 
 #: asset name -> its path in the corpus
 ASSETS = {
@@ -41,6 +47,48 @@ ASSETS = {
     "AnimatedMorphSphere": "gltf-morph-assimp/AnimatedMorphSphere/glTF/AnimatedMorphSphere.gltf",
     "MorphStressTest": "gltf-morph-assimp/MorphStressTest/glTF/MorphStressTest.gltf",
 }
+
+
+_VALIDATE = """
+const v = require(process.argv[1]); const fs = require('fs');
+v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[2]))).then(r => {
+  console.log(JSON.stringify({errors: r.issues.numErrors, warnings: r.issues.numWarnings,
+                              messages: r.issues.messages.filter(m => m.severity <= 1).map(m => m.code)}));
+});
+"""
+
+
+def validator() -> list[str] | None:
+    """``[node, -e, SCRIPT, MODULE]`` running the Khronos glTF validator (npm ``gltf-validator``), or None.
+
+    The module is looked for in ``$VHMA_GLTF_VALIDATOR`` (its folder), under
+    ``$VHMA_GLTF_VALIDATOR_DIR/node_modules``, then in the checkout's ``web/node_modules`` (``npm ci``
+    in ``web/`` installs it) and ``node_modules``.
+    """
+    node = shutil.which("node")
+    if node is None:
+        return None
+    root = Path(__file__).resolve().parents[1]
+    candidates = []
+    if os.environ.get("VHMA_GLTF_VALIDATOR"):
+        candidates.append(Path(os.environ["VHMA_GLTF_VALIDATOR"]))
+    if os.environ.get("VHMA_GLTF_VALIDATOR_DIR"):
+        candidates.append(Path(os.environ["VHMA_GLTF_VALIDATOR_DIR"]) / "node_modules" / "gltf-validator")
+    candidates += [root / "web" / "node_modules" / "gltf-validator", root / "node_modules" / "gltf-validator"]
+    for module in candidates:
+        if (module / "package.json").is_file():
+            return [node, "-e", _VALIDATE, str(module)]
+    return None
+
+
+def validate(path: str | Path, command: list[str] | None = None) -> dict | None:
+    """The Khronos validator's ``{"errors", "warnings", "messages"}`` (codes of the errors and warnings)
+    on a ``.glb``/``.gltf``; None where it is not installed (:func:`validator`)."""
+    command = command or validator()
+    if command is None:
+        return None
+    out = subprocess.run(command + [str(path)], capture_output=True, text=True, check=True, timeout=600)
+    return json.loads(out.stdout)
 
 
 def _document(path: Path) -> dict:
@@ -147,13 +195,14 @@ def round_trip(source: Path, folder: Path, max_error: str = "0.02%") -> dict:
     parts = glb_parts(glb)
     vhma_bytes = out.stat().st_size
     static_source = source_static_bytes(source)
+    checked = validate(glb)
     return {"asset": source.name, "vhma_bytes": vhma_bytes, "glb_bytes": parts["total"],
             "glb_animation_bytes": parts["animation"], "static_as_exported": parts["static"],
             "static_in_source": static_source,
             "ratio_static_as_exported": parts["total"] / (vhma_bytes + parts["static"]),
             "ratio_static_in_source": parts["total"] / (vhma_bytes + static_source),
             "points": int(bake.shape[1]), "points_written": int(back.n_points),
-            "error_over_bound": error / f.header.max_error}
+            "error_over_bound": error / f.header.max_error, "validator": checked}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -187,10 +236,17 @@ def run(args: argparse.Namespace) -> int:
         print_json("bench deliver", {"assets": rows})
         return 0
     print("| asset | a.vhma B | b.glb B | points (written) | ratio, static as exported | ratio, static in source "
-          "| error / bound |")
-    print("|---|---|---|---|---|---|---|")
+          "| error / bound | validator errors, warnings |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['name']} | {r['vhma_bytes']} | {r['glb_bytes']} | {r['points']} ({r['points_written']}) | "
               f"{r['ratio_static_as_exported']:.3f}x | {r['ratio_static_in_source']:.3f}x | "
-              f"{r['error_over_bound']:.4f} |")
+              f"{r['error_over_bound']:.4f} | {_checked(r['validator'])} |")
     return 0
+
+
+def _checked(result: dict | None) -> str:
+    if result is None:
+        return "not installed"
+    codes = ", ".join(sorted(set(result["messages"])))
+    return f"{result['errors']}, {result['warnings']}" + (f" ({codes})" if codes else "")

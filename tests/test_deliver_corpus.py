@@ -1,7 +1,8 @@
 """Issue 20's must-show on the corpus glTF assets: ``vhma encode A.glb -o a.vhma && vhma decode a.vhma
 -o b.glb --like A.glb`` without --compress: b.glb within 2x of a.vhma plus the source's static parts
-(counted as exported and as in the source, :mod:`vhma.bench.deliver`) and within the bound of the
-source's bake at its own key times."""
+(counted as exported and as in the source, :mod:`vhma.bench.deliver`), within the bound of the
+source's bake at its own key times, and with no error or warning from the Khronos validator where it is
+installed (``npm ci`` in ``web/``)."""
 
 from __future__ import annotations
 
@@ -28,3 +29,5 @@ def test_round_trip_within_2x_and_the_bound(name, corpus, tmp_path):
           f"(static in source), error {r['error_over_bound']:.4f} of the bound")
     assert r["ratio_static_as_exported"] <= 2.0 and r["ratio_static_in_source"] <= 2.0
     assert r["error_over_bound"] <= 1.0
+    if r["validator"] is not None:
+        assert r["validator"]["errors"] == 0 and r["validator"]["warnings"] == 0, r["validator"]

@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import struct
-import subprocess
 
 import numpy as np
 import pytest
 
+from vhma.bench.deliver import validate, validator
 from vhma.errors import InvalidInputError
 from vhma.io.registry import load_sequence, save_sequence
 from vhma.sequence import Sequence
@@ -112,39 +110,15 @@ def test_bad_options(tmp_path):
         save_sequence(_wave(), tmp_path / "x.glb", max_error=-1)
 
 
-def _validator():
-    """``node`` and the npm ``gltf-validator`` package under $VHMA_GLTF_VALIDATOR_DIR/node_modules."""
-    folder = os.environ.get("VHMA_GLTF_VALIDATOR_DIR")
-    node = shutil.which("node")
-    if not folder or not node or not os.path.isdir(os.path.join(folder, "node_modules", "gltf-validator")):
-        pytest.skip(
-            "Khronos glTF validator not configured (npm install gltf-validator; VHMA_GLTF_VALIDATOR_DIR)"
-        )
-    return node, folder
-
-
-_VALIDATE_JS = """
-const v = require('gltf-validator'); const fs = require('fs');
-v.validateBytes(new Uint8Array(fs.readFileSync(process.argv[1]))).then(r => console.log(JSON.stringify(
-  {errors: r.issues.numErrors, warnings: r.issues.numWarnings,
-   messages: r.issues.messages.map(m => m.code)})));
-"""
-
-
 def test_khronos_validator(tmp_path):
-    node, folder = _validator()
+    command = validator()
+    if command is None:
+        pytest.skip("the Khronos glTF validator is not installed (npm ci in web/; or set VHMA_GLTF_VALIDATOR "
+                    "to its folder)")
     seq = _wave()
     for name, opts in (("f.glb", {}), ("q.glb", {"max_error": 1e-3}), ("s.gltf", {"interpolation": "STEP"})):
         save_sequence(seq, tmp_path / name, **opts)
-        out = subprocess.run(
-            [node, "-e", _VALIDATE_JS, str(tmp_path / name)],
-            cwd=folder,
-            capture_output=True,
-            text=True,
-            timeout=60,
-            check=True,
-        )
-        report = json.loads(out.stdout)
+        report = validate(tmp_path / name, command)
         assert report["errors"] == 0 and report["warnings"] == 0, report
 
 
