@@ -121,3 +121,45 @@ def test_a_long_basis_evaluation_shows_progress_on_a_terminal_with_the_same_resu
     monkeypatch.setattr(sys, "stderr", pipe)
     basis.evaluate(X, 0)
     assert pipe.getvalue() == ""
+
+
+def _tube_transfer_files(tmp_path) -> list[str]:
+    """``vhma transfer`` arguments retargeting a bending tube onto itself through another cage."""
+    import vhma
+    from vhma.cage.boxes import box_cage
+    from vhma.synthetic import bending_tube
+
+    seq = bending_tube(n_frames=4)
+    src = tmp_path / "tube.vhma"
+    vhma.encode(seq, src, cage=box_cage([-0.6, -0.6, -0.3], [0.6, 0.6, 2.3], 2))
+    target = tmp_path / "target.npz"
+    vhma.save_sequence(seq.replace(frames=seq.reference[None]), target)
+    cage = tmp_path / "cage.obj"
+    box_cage([-0.45, -0.5, -0.2], [0.5, 0.45, 2.2], 3).save(cage)
+    ends = [[0.0, 0.0, 0.15], [0.0, 0.0, 1.85]]
+    lm = tmp_path / "lm.json"
+    lm.write_text(json.dumps({"segments": [{"source": ends, "target": ends, "samples": 9}]}))
+    return ["transfer", str(src), "--target", str(target), "-l", str(lm), "--target-cage", str(cage),
+            "--samples", "300"]
+
+
+def test_transfer_shows_its_stages_on_a_terminal_and_none_with_q_or_a_pipe(tmp_path):
+    vhma_cli = [sys.executable, "-m", "vhma.cli"]
+    args = _tube_transfer_files(tmp_path)
+    rc, out, err = _run_on_pty(vhma_cli + args + ["-o", str(tmp_path / "a.vhma")], tmp_path)
+    assert rc == 0 and "transfer: Hessian energy" in err and "transfer:" in err and "<" in err
+    rc, out, err = _run_on_pty(vhma_cli + args + ["-o", str(tmp_path / "b.vhma"), "-q"], tmp_path)
+    assert rc == 0 and "transfer" not in err and out == ""
+    piped = subprocess.run(vhma_cli + args + ["-o", str(tmp_path / "c.vhma")], capture_output=True, text=True,
+                           cwd=tmp_path)
+    assert piped.returncode == 0 and "Hessian energy" not in piped.stderr
+
+
+def test_landmarks_show_their_stages_on_a_terminal_and_none_with_q_or_a_pipe(shape, tmp_path):
+    vhma_cli = [sys.executable, "-m", "vhma.cli", "landmarks", str(shape), "--resolution", "32"]
+    rc, out, err = _run_on_pty(vhma_cli + ["-o", str(tmp_path / "a.json")], tmp_path)
+    assert rc == 0 and "landmarks:" in err and "step" in err
+    rc, out, err = _run_on_pty(vhma_cli + ["-o", str(tmp_path / "b.json"), "-q"], tmp_path)
+    assert rc == 0 and "landmarks:" not in err and out == ""
+    piped = subprocess.run(vhma_cli + ["-o", str(tmp_path / "c.json")], capture_output=True, text=True, cwd=tmp_path)
+    assert piped.returncode == 0 and "landmarks:" not in piped.stderr and json.loads((tmp_path / "c.json").read_text())

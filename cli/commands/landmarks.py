@@ -55,10 +55,10 @@ def run(args) -> int:
     if args.json:
 
         print_json("landmarks", {"output": args.output, "count": len(doc["candidates"]), "voxel": doc["voxel"]})
-    elif args.output and args.verbosity >= 0:
-        print(f"{args.output}: {len(doc['candidates'])} candidate landmarks (voxel {doc['voxel']:.4g})")
-    else:
+    elif not args.output:  # the candidates themselves are the output
         print(text, end="")
+    elif args.verbosity >= 0:
+        print(f"{args.output}: {len(doc['candidates'])} candidate landmarks (voxel {doc['voxel']:.4g})")
     return 0
 
 
@@ -89,7 +89,7 @@ def _pair(args, source) -> int:
 
         print_json("landmarks", {"output": args.output, "pairs": lm.n_pairs, "dropped": dropped,
                                  "names": [p.name for p in lm.pairs]})
-    elif args.output:
+    elif args.output and args.verbosity >= 0:
         print(f"{args.output}: {lm.n_pairs} landmark pairs by the quadruped procedure"
               + (f"; dropped: {', '.join(dropped)}" if dropped else ""))
         for p in lm.pairs:

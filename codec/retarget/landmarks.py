@@ -78,6 +78,7 @@ import numpy as np
 from vhma.errors import InvalidInputError
 from vhma.geometry import tet_boundary, vertex_normals
 from vhma.io.atomic import atomic_write
+from vhma.progress import Progress
 
 __all__ = [
     "Landmarks",
@@ -882,7 +883,17 @@ def propose_landmarks(shape, n: int = 40, resolution: int = 96) -> dict:
     The shape is voxelised (surface samples, closing, hole filling), its voxel skeleton computed with
     :func:`skimage.morphology.skeletonize` (or, where thinning leaves fewer than ``n`` voxels, the
     ridge of the distance transform), and ``n`` skeleton voxels chosen by farthest-point sampling.
-    Each candidate carries its medial radius (distance to the voxelised surface).
+    Each candidate carries its medial radius (distance to the voxelised surface). On a terminal the
+    stages show as a progress bar (:mod:`vhma.progress`).
+
+    Parameters
+    ----------
+    shape : Sequence, VhmaFile, ndarray or path
+        The shape (its reference pose).
+    n : int
+        Number of candidates.
+    resolution : int
+        Voxels along the longest side of the bounding box.
 
     Returns
     -------
@@ -890,13 +901,20 @@ def propose_landmarks(shape, n: int = 40, resolution: int = 96) -> dict:
         ``{"version": 1, "candidates": [{"point": [x, y, z], "radius": r}, ...], "voxel": pitch}``,
         JSON-serialisable.
     """
-    from scipy import ndimage
-    from skimage.morphology import skeletonize
-
     shp = shape_of(shape)
     P = shp.points
     if P.shape[0] < 4:
         raise InvalidInputError("need at least 4 points to propose landmarks")
+    # the stages: surface samples, voxels (closing, hole filling), distance transform, skeleton, sampling
+    with Progress(5, "landmarks", unit="step") as bar:
+        return _propose(shp, P, n, resolution, bar)
+
+
+def _propose(shp, P: np.ndarray, n: int, resolution: int, bar: Progress) -> dict:
+    """:func:`propose_landmarks` once the shape is read, its stages shown on ``bar``."""
+    from scipy import ndimage
+    from skimage.morphology import skeletonize
+
     samples = P
     if shp.triangles is not None and len(shp.triangles):
         T = shp.triangles
@@ -911,6 +929,7 @@ def propose_landmarks(shape, n: int = 40, resolution: int = 96) -> dict:
         u[flip] = 1 - u[flip]
         tri = P[T[pick]]
         samples = np.vstack([P, tri[:, 0] + u[:, :1] * (tri[:, 1] - tri[:, 0]) + u[:, 1:] * (tri[:, 2] - tri[:, 0])])
+    bar.to(1)
     lo, hi = P.min(0), P.max(0)
     pitch = float((hi - lo).max()) / resolution
     if pitch <= 0:
@@ -923,7 +942,9 @@ def propose_landmarks(shape, n: int = 40, resolution: int = 96) -> dict:
     occ[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = True
     occ = ndimage.binary_closing(occ, iterations=1)
     occ = ndimage.binary_fill_holes(occ)
+    bar.to(2)
     dist = ndimage.distance_transform_edt(occ) * pitch
+    bar.to(3)
     skel = skeletonize(occ) > 0
     method = "voxel skeleton (skimage.morphology.skeletonize)"
     if skel.sum() < n:
@@ -932,6 +953,7 @@ def propose_landmarks(shape, n: int = 40, resolution: int = 96) -> dict:
         # vanish
         skel = occ & (dist >= ndimage.maximum_filter(dist, size=3)) & (dist > 0)
         method = "ridge of the voxel distance transform (the skeleton was too small)"
+    bar.to(4)
     pts_idx = np.argwhere(skel)
     if pts_idx.shape[0] == 0:
         raise InvalidInputError("the voxelised shape has no interior (too thin for the resolution?)")

@@ -63,6 +63,7 @@ from vhma.decode import open as open_vhma
 from vhma.encoder.pipeline import encode_coefficients
 from vhma.errors import InvalidInputError, OutsideCageError, UsageError
 from vhma.io.registry import load_sequence, save_sequence
+from vhma.progress import Progress
 from vhma.retarget.contacts import contact_constraints
 from vhma.retarget.landmarks import (
     Landmarks,
@@ -251,13 +252,15 @@ def _hessian_gram(basis: HarmonicBasis, samples: np.ndarray, weights: np.ndarray
     """``sum_k w_k sum_bc H_k,bc H_k,bc^T`` (a, a) accumulated over chunks of samples."""
     a = basis.n_functions
     gram = np.zeros((a, a))
-    for start in range(0, samples.shape[0], _HESSIAN_CHUNK):
-        sl = slice(start, start + _HESSIAN_CHUNK)
-        H = basis.hessians(samples[sl])  # (n, a, 3, 3)
-        n = H.shape[0]
-        Hm = np.sqrt(weights[sl])[:, None, None, None] * H
-        Hm = Hm.transpose(1, 0, 2, 3).reshape(a, n * 9)
-        gram += Hm @ Hm.T
+    with Progress(samples.shape[0], "transfer: Hessian energy", unit="sample") as bar:
+        for start in range(0, samples.shape[0], _HESSIAN_CHUNK):
+            sl = slice(start, start + _HESSIAN_CHUNK)
+            H = basis.hessians(samples[sl])  # (n, a, 3, 3)
+            n = H.shape[0]
+            Hm = np.sqrt(weights[sl])[:, None, None, None] * H
+            Hm = Hm.transpose(1, 0, 2, 3).reshape(a, n * 9)
+            gram += Hm @ Hm.T
+            bar.update(n)
     return gram
 
 
@@ -695,52 +698,57 @@ def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothn
     tgt_shape = shape_of(tgt)
     # totals, indices, weights, coinciding landmarks: refused before the cage and the bases cost anything
     landmarks.validate(src_shape, tgt_shape)
-    if target_cage is None:
-        cage_T = choose_cage(tgt, target_cage_faces).cage
-    elif isinstance(target_cage, Cage):
-        cage_T = target_cage
-    else:
-        cage_T = Cage.load(target_cage)
+    # the stages: target cage, operator (bases, Hessian energy, factorisation), apply and write, decode
+    with Progress(3 + (decode is not None), "transfer", unit="step") as bar:
+        if target_cage is None:
+            cage_T = choose_cage(tgt, target_cage_faces).cage
+        elif isinstance(target_cage, Cage):
+            cage_T = target_cage
+        else:
+            cage_T = Cage.load(target_cage)
+        bar.to(1)
 
-    op = operator_from_landmarks(
-        landmarks, src.cage, cage_T, src_shape, tgt_shape,
-        smoothness=smoothness, n_samples=n_samples, anchor_scale=anchor_scale, regularization=regularization,
-    )
-    contacts = None
-    if fix_contacts:
-        contacts = contact_constraints(op, src_shape, tgt_shape)
-        op.contacts = contacts
-    W_S = src.motion_coefficients()  # with the motion a residual model holds
-    t1 = time.perf_counter()
-    W_T = op.apply(W_S) if contacts is None else contacts.apply(W_S)
-    apply_seconds = time.perf_counter() - t1
-    params = op.parameters()
-    if contacts is not None:
-        params["contacts"] = contacts.parameters()
-    provenance = {
-        "kind": "transfer",
-        "source_sha256": getattr(src, "sha256", None) or _sha256(source_path),
-        "source_file": source_path.name,
-        "landmarks": landmarks.to_dict(),
-        "landmarks_file": Path(lm_path).name if lm_path else None,
-        "landmarks_resolved": {
-            "source": op.landmarks_source.tolist(),
-            "target": op.landmarks_target.tolist(),
-        },
-        "lambda": op.smoothness,
-        "operator": params,
-    }
-    out_path = Path(out_path)
-    encode_coefficients(tgt, cage_T, W_T, out_path, provenance=json.loads(json.dumps(provenance)))
-    decoded = None
-    if decode is not None:
+        op = operator_from_landmarks(
+            landmarks, src.cage, cage_T, src_shape, tgt_shape,
+            smoothness=smoothness, n_samples=n_samples, anchor_scale=anchor_scale, regularization=regularization,
+        )
+        contacts = None
+        if fix_contacts:
+            contacts = contact_constraints(op, src_shape, tgt_shape)
+            op.contacts = contacts
+        bar.to(2)
+        W_S = src.motion_coefficients()  # with the motion a residual model holds
+        t1 = time.perf_counter()
+        W_T = op.apply(W_S) if contacts is None else contacts.apply(W_S)
+        apply_seconds = time.perf_counter() - t1
+        params = op.parameters()
+        if contacts is not None:
+            params["contacts"] = contacts.parameters()
+        provenance = {
+            "kind": "transfer",
+            "source_sha256": getattr(src, "sha256", None) or _sha256(source_path),
+            "source_file": source_path.name,
+            "landmarks": landmarks.to_dict(),
+            "landmarks_file": Path(lm_path).name if lm_path else None,
+            "landmarks_resolved": {
+                "source": op.landmarks_source.tolist(),
+                "target": op.landmarks_target.tolist(),
+            },
+            "lambda": op.smoothness,
+            "operator": params,
+        }
+        out_path = Path(out_path)
+        encode_coefficients(tgt, cage_T, W_T, out_path, provenance=json.loads(json.dumps(provenance)))
+        decoded = None
+        bar.to(3)
+        if decode is not None:
 
-        Phi = op.target_basis.values(tgt.reference)
-        frames = np.einsum("ma,fak->fmk", Phi, W_T)
-        seq = Sequence(frames, reference=tgt.reference, faces=tgt.faces, tets=tgt.tets,
-                       polygons=tgt.polygons, components=tgt.components, fps=float(getattr(src, "fps", 30.0)))
-        save_sequence(seq, decode)
-        decoded = str(decode)
+            Phi = op.target_basis.values(tgt.reference)
+            frames = Phi[None] @ W_T  # (F, m, 3), one product per frame (BLAS)
+            seq = Sequence(frames, reference=tgt.reference, faces=tgt.faces, tets=tgt.tets,
+                           polygons=tgt.polygons, components=tgt.components, fps=float(getattr(src, "fps", 30.0)))
+            save_sequence(seq, decode)
+            decoded = str(decode)
     report = TransferReport(
         out_path=str(out_path),
         n_frames=int(W_T.shape[0]),
