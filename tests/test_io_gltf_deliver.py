@@ -322,6 +322,24 @@ def _accessor(path: Path, doc: dict, index: int) -> np.ndarray:
     return rows.reshape(acc["count"], stride)[:, :12].copy().view("<f4").reshape(acc["count"], 3)
 
 
+def test_glb_output_takes_the_recorded_source_beside_the_file_by_default(tmp_path, capsys):
+    src = _tube_source(tmp_path)
+    out = tmp_path / "a.vhma"
+    assert main(["encode", str(src), "-o", str(out), "--cage", str(_cage(tmp_path, src)), "-q"]) == 0
+    assert main(["decode", str(out), "-o", str(tmp_path / "b.glb"), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)["gltf"]
+    assert report["compared_with"].startswith("tube.gltf") and report["materials"] == 1 and report["images"] == 1
+    assert main(["decode", str(out), "-o", str(tmp_path / "c.glb")]) == 0
+    assert "the source the file records" in capsys.readouterr().out
+    # elsewhere (the source not beside it): the decoded frames alone
+    away = tmp_path / "away"
+    away.mkdir()
+    (away / "a.vhma").write_bytes(out.read_bytes())
+    assert main(["decode", str(away / "a.vhma"), "-o", str(away / "b.glb"), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)["gltf"]
+    assert report["compared_with"] == "decoded frames" and report["materials"] == 0
+
+
 def test_like_refused_for_other_outputs_and_sources_before_decoding(tmp_path, capsys, monkeypatch):
     src = _tube_source(tmp_path)
     fake = tmp_path / "x.vhma"

@@ -51,7 +51,8 @@ def register(sub) -> None:
     p.add_argument("--like", metavar="SOURCE",
                    help=".glb output: the glTF the file was encoded from; its normals, texture coordinates, "
                         "colours, materials, textures and names are kept, and the exported frames are checked "
-                        "against its own bake")
+                        "against its own bake (default: the source the file records, when that file is beside "
+                        "the input)")
     p.add_argument("--compress", choices=("none", "meshopt"), default="none",
                    help=".glb output: compress morph targets with EXT_meshopt_compression (default none)")
     p.add_argument("--no-weld", action="store_true",
@@ -87,6 +88,8 @@ def run(args) -> int:
     check_compress(compress)
     f = vhma.open(args.input, reference=args.reference, limits=parse_limit_options(args.limit), memory=args.memory)
     start, stop = parse_range(args.frames, f.n_frames)
+    if args.like and f.reference_method == "draco-reordered":  # before decoding anything
+        raise UsageError("--like needs the source's point order; this file was encoded with --reorder")
     from vhma.progress import Progress
 
     def frames_shown(bar):
@@ -98,9 +101,10 @@ def run(args) -> int:
     if glb:
         import numpy as np
 
+        like = args.like if args.like is not None else recorded_source(args.input, f, args.output)
         with Progress(stop - start, "decode", unit="frame") as bar:
             frames = np.concatenate(list(frames_shown(bar)))  # the same frames as VhmaFile.frames
-        delivery = _deliver(args, f, f.template().replace(frames=frames), start, stop, compress)
+        delivery = _deliver(args, f, f.template().replace(frames=frames), start, stop, compress, like)
     else:
         options = {}
         if fmt == "gltf" and f.header.has_residuals and args.level == "full":
@@ -123,14 +127,16 @@ def run(args) -> int:
         say(args, f"{args.output}: frames {start}:{stop} of {f.n_frames}, {f.n_points} points{level} "
                   f"({summary['seconds']:.2f} s)")
         if delivery is not None:
-
+            if args.like is None and like is not None:
+                say(args, f"  static parts and bake from {Path(like).name}, the source the file records "
+                          "(--like names another)")
             diag = f.header.diagonal or 1.0
             say(args, f"  {plural(delivery.targets, 'morph target')} ({delivery.targets_8bit} of them 8-bit) with "
                       f"{delivery.frames} x {delivery.targets} weights, {delivery.duration_seconds:.4g} s; every point "
                       f"within {100 * delivery.max_error / diag:.4g}% of the bounding-box diagonal of the "
                       f"{delivery.compared_with}" + (", normals kept" if delivery.normals else "")
                       + (f", {plural(delivery.materials, 'material')}, {plural(delivery.images, 'image')}"
-                         if args.like else ""))
+                         if like else ""))
             if delivery.points_written < delivery.points:
                 say(args, f"  {delivery.points_written} of {delivery.points} vertices written (identical ones "
                           "merged; --no-weld keeps them all)")
@@ -159,7 +165,26 @@ def frame_times(metadata: dict, n_frames: int, fps: float):
     return start + np.arange(n_frames) / fps
 
 
-def _deliver(args, f, seq, start: int, stop: int, compress):
+def recorded_source(path, f, output):
+    """The glTF source a ``.vhma`` file records (``meta`` ``source``, a file name), when that file is
+    beside ``path``, is not ``output``, and the file keeps the source's point order; else None."""
+    from pathlib import Path
+
+    name = str(dict((f.meta or {}).get("metadata", {}) or {}).get("source") or "")
+    if not name.lower().endswith((".glb", ".gltf")) or Path(name).name != name:
+        return None
+    candidate = Path(path).parent / name
+    if not candidate.is_file() or f.reference_method == "draco-reordered":
+        return None
+    try:
+        if candidate.resolve() == Path(output).resolve():
+            return None
+    except OSError:
+        return None
+    return str(candidate)
+
+
+def _deliver(args, f, seq, start: int, stop: int, compress, like):
     """The .glb deliverable: low-rank morph targets, the source's static parts with --like."""
     from vhma.io.gltf_deliver import write_deliverable
 
@@ -174,8 +199,5 @@ def _deliver(args, f, seq, start: int, stop: int, compress):
     else:
         bound = None
         tolerance = 1e-6 * (f.header.diagonal or 1.0)
-    if f.reference_method == "draco-reordered" and args.like:
-
-        raise UsageError("--like needs the source's point order; this file was encoded with --reorder")
-    return write_deliverable(seq, args.output, tolerance, like=args.like, animation=animation, times=times,
+    return write_deliverable(seq, args.output, tolerance, like=like, animation=animation, times=times,
                              bound=bound, compress=compress, weld=not args.no_weld)
