@@ -9,17 +9,21 @@ The frames' displacements from the reference, ``X = frames - reference`` (F, 3m)
 else ``i / fps``), so the file grows with F x K + K x m rather than F x F and F x m. Each target is
 stored as normalized 8- or 16-bit integers scaled to its own largest value (the scale goes into its
 weights), or float32 where integers cannot meet the tolerance; the base positions as float32. K is the
-smallest rank (and the fewest bits) for which every point of every frame, as a viewer computes it
-(float32 included), is within the tolerance of the frames compared with: the source's own bake at the
-same times, within the file's bound, when a source is given and the decoded frames are within the bound
-of it (the end-to-end guarantee); otherwise the decoded frames, within ``tolerance``.
+smallest rank (within :data:`RANK_PRECISION`; and the fewest bits) for which every point of every
+frame, as a viewer computes it (float32 included), is within the tolerance of the frames compared
+with: the source's own bake at the same times, within the file's bound, when a source is given and the
+decoded frames are within the bound of it (the end-to-end guarantee); otherwise the decoded frames,
+within ``tolerance``.
 
 Against a source's bake the rank-K fit is not the plain truncated SVD of the decoded frames: those
 carry the residuals' quantization noise at nearly the full bound, which no low rank follows, so the
 plain fit needs K close to F. It is the rank-K displacement nearest the decoded frames whose every
 point lies within :data:`FIT_FRACTION` of the bound of the bake (alternating projections: the best
 rank-K fit, then the points beyond that radius moved back onto it, until every point is inside); the
-rest of the bound is left to the targets' quantization, and the result is checked as above.
+rest of the bound is left to the targets' quantization, and the result is checked as above. The
+search over K skips the ranks that provably cannot fit (their best fit of the frames is farther, in
+the Frobenius norm, than every point within the bound allows) and gives a rank up once its worst point
+stops coming in fast enough to reach the bound in the rounds left.
 
 Vertices (``weld=True``, with a source): vertices equal in everything the source stores of them
 (position, morph targets, joints and weights, normals, texture coordinates, colours) are the same point
@@ -226,6 +230,12 @@ def _combine(weights: np.ndarray, targets: np.ndarray) -> np.ndarray:
 FIT_FRACTION = 0.75
 #: most rounds of the fit's alternating projections (low rank / within the bound of the bake) per rank
 FIT_ROUNDS = 60
+#: the rank search stops once the rank that fits is within this fraction of the highest that does not
+#: (1/16: exact below 32 targets; each further bisection step of a long clip costs a fit of its own)
+RANK_PRECISION = 16
+#: the rounds over which the fit's pace is judged: a rank whose worst point would not come within the
+#: radius in the rounds left at that pace is given up
+STALL_ROUNDS = 5
 
 
 class _Leading:
@@ -235,7 +245,11 @@ class _Leading:
     def __init__(self, disp: np.ndarray) -> None:
         self.disp = disp
         values, vectors = np.linalg.eigh(disp @ disp.T)
-        self.vectors = vectors[:, np.argsort(values)[::-1]]
+        order = np.argsort(values)[::-1]
+        self.vectors = vectors[:, order]
+        energy = np.maximum(values[order], 0.0)
+        #: ``tails[k]``: the Frobenius norm of ``disp`` less its best rank-``k`` approximation (k = 0..F)
+        self.tails = np.sqrt(np.maximum(np.concatenate([np.cumsum(energy[::-1])[::-1], [0.0]]), 0.0))
 
     def __call__(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """``(U (F, k) orthonormal, T (k, n) = U^T disp)``: the best rank-``k`` approximation ``U T``."""
@@ -250,25 +264,38 @@ def _principal(u: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u @ r, r.T @ t
 
 
-def _within(frames, base, compare, leading: _Leading, k: int, radius: float):
+def _within(frames, base, compare, leading: _Leading, k: int, radius: float, start=None):
     """A rank-``k`` displacement ``(U, T)`` near ``frames`` whose every point is within ``radius`` of
     ``compare``, by alternating projections (a rank-``k`` fit; points beyond ``radius`` moved back onto
     it), starting from the best rank-``k`` fit of ``frames`` (``leading``); that plain fit where the
     rounds do not reach it. Each round refines the subspace by one step of subspace iteration from the
-    last one (two products with the frames), so a round costs ``O(F n k)``, not a decomposition."""
+    last one (two products with the frames), so a round costs ``O(F n k)``, not a decomposition.
+    ``start``: a fit of a higher rank that reached the radius, whose leading ``k`` principal rows (and
+    columns) the rounds start from instead (nearer a fit of rank ``k`` than the frames' own). Returns
+    ``(U, T, whether every point is within the radius)``."""
     n_frames = frames.shape[0]
     u, t = first = leading(k)
-    for _ in range(FIT_ROUNDS):
+    if start is not None:
+        u, t = start[0][:, :k], start[1][:k]
+    history: list[float] = []
+    for done in range(FIT_ROUNDS):
         fit = base[None] + (u @ t).reshape(frames.shape)
         offset = fit - compare
         dist = np.linalg.norm(offset, axis=2)
-        if float(dist.max()) <= radius:
-            return _principal(u, t)
+        history.append(float(dist.max()))
+        if history[-1] <= radius:
+            return (*_principal(u, t), True)
+        if len(history) > STALL_ROUNDS:
+            # the largest distance at its pace over the last rounds would not reach the radius in the
+            # rounds left: this rank does not fit (rounds that barely move the worst point cost alike)
+            pace = (history[-1 - STALL_ROUNDS] - history[-1]) / STALL_ROUNDS
+            if history[-1] - pace * (FIT_ROUNDS - done - 1) > radius:
+                break
         pull = np.where(dist > radius, 0.95 * radius / np.where(dist > 0, dist, 1.0), 1.0)
         disp = (compare + offset * pull[..., None] - base[None]).reshape(n_frames, -1)
         u, _ = np.linalg.qr(disp @ (disp.T @ u))
         t = u.T @ disp
-    return first
+    return (*first, False)
 
 
 def _one_blas_thread():
@@ -315,11 +342,25 @@ def _low_rank_targets(frames, reference, compare, tolerance, max_rank):
     limit = min(max_rank or n_frames, n_frames, disp.shape[1])
     cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     leading = _Leading(disp)
+    # a rank-k animation within ``tolerance`` of every point of ``compare`` is within sqrt(F m) tolerance of
+    # it in the Frobenius norm, so within that plus |frames - compare| of the frames: no rank whose best
+    # fit of the frames is farther can fit (ranks below the first that may are not tried)
+    apart = float(np.linalg.norm(frames - compare)) if projected else 0.0
+    reach = np.sqrt(n_frames * m) * tolerance + apart
+    possible = np.flatnonzero(leading.tails[: limit + 1] <= reach)
+    first = int(possible[0]) if possible.size else limit + 1
+
+    reached: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # ranks whose rounds reached the radius
 
     def factors(k: int):
         if k not in cache:
             if projected and k:
-                cache[k] = _within(frames, base64, compare, leading, k, FIT_FRACTION * tolerance)
+                above = [j for j in reached if j > k]
+                start = reached[min(above)] if above else None
+                u, t, inside = _within(frames, base64, compare, leading, k, FIT_FRACTION * tolerance, start)
+                cache[k] = u, t
+                if inside:
+                    reached[k] = u, t
             else:
                 cache[k] = leading(k)
         return cache[k]
@@ -337,6 +378,8 @@ def _low_rank_targets(frames, reference, compare, tolerance, max_rank):
                 "base": base, "error": error, "recon": recon, "values": targets, "u": u}
 
     def fits(k: int):
+        if k < first:
+            return None
         for bits in (8, 16, 32):
             result = build(k, bits)
             if result["error"] <= tolerance:
@@ -370,7 +413,8 @@ def _low_rank_targets(frames, reference, compare, tolerance, max_rank):
         for key in ("recon", "values", "u"):
             found.pop(key)
         return found
-    lo, hi, best = 0, 1, None  # doubling, then bisection on the smallest rank that fits
+    # doubling from the first rank that may fit, then bisection on the smallest rank that fits
+    lo, hi, best = max(first - 1, 0), max(first, 1), None
     while hi < limit and (best := fits(hi)) is None:
         lo, hi = hi, min(2 * hi, limit)
     if best is None:
@@ -381,7 +425,7 @@ def _low_rank_targets(frames, reference, compare, tolerance, max_rank):
                 f"no morph-target animation of rank <= {limit} is within {tolerance:.4g} "
                 f"(the closest is {result['error']:.4g} away)")
         lo, hi = lo, limit
-    while hi - lo > 1:
+    while hi - lo > max(1, hi // RANK_PRECISION):
         mid = (lo + hi) // 2
         result = fits(mid)
         if result is not None:
@@ -423,8 +467,10 @@ def _normal_targets(normals: np.ndarray, weights: np.ndarray) -> tuple[np.ndarra
     n_frames, m = normals.shape[:2]
     k = weights.shape[1]
     w = weights.astype(np.float64)
-    best = None
-    for used in range(k + 1):
+    tried: dict[int, tuple] = {}
+
+    def attempt(used: int) -> bool:
+        """Fit on the first ``used`` targets; whether every normal is within the tolerance."""
         base, fit = _normal_fit(normals, w[:, :used])
         largest = float(np.max(np.abs(fit))) if fit.size else 0.0
         sigma = 1.0 / largest if largest > 1.0 else 1.0
@@ -433,13 +479,31 @@ def _normal_targets(normals: np.ndarray, weights: np.ndarray) -> tuple[np.ndarra
         length = np.linalg.norm(posed, axis=2, keepdims=True)
         cos = np.sum(posed / np.where(length > 0, length, 1.0) * normals, axis=2)
         worst = float(np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0))))
-        if best is None or worst < best[3]:
-            targets = np.zeros((k, m, 3))
-            targets[:used] = fit
-            best = (base, targets, used, worst)
-        if worst <= NORMAL_TOLERANCE_DEGREES:
-            break
-    return best
+        tried[used] = (base, fit, used, worst)
+        fitting = [u for u, r in tried.items() if r[3] <= NORMAL_TOLERANCE_DEGREES]
+        keep = {min(fitting)} if fitting else {min(tried, key=lambda u: tried[u][3])}
+        for u in tried:  # the arrays of the one that may be chosen only (the others' angle alone)
+            if u not in keep:
+                tried[u] = (None, None, u, tried[u][3])
+        return worst <= NORMAL_TOLERANCE_DEGREES
+
+    # the fewest leading targets that keep the normals within the tolerance: doubling, then bisection
+    # (more targets fit the normals no worse); all K, the closest fit, where none does
+    lo, hi = -1, 0
+    while not attempt(hi) and hi < k:
+        lo, hi = hi, min(k, max(1, 2 * hi))
+    while hi - lo > 1 and tried[hi][3] <= NORMAL_TOLERANCE_DEGREES:
+        mid = (lo + hi) // 2
+        if attempt(mid):
+            hi = mid
+        else:
+            lo = mid
+    fitting = [u for u, r in tried.items() if r[3] <= NORMAL_TOLERANCE_DEGREES]
+    chosen = min(fitting) if fitting else min(tried, key=lambda u: tried[u][3])
+    base, fit, used, worst = tried[chosen]
+    targets = np.zeros((k, m, 3))
+    targets[:used] = fit
+    return base, targets, used, worst
 
 
 def _weld(doc: GltfDocument, prims) -> tuple[np.ndarray, np.ndarray]:
