@@ -46,6 +46,10 @@ ASSETS = {
     "AnimatedMorphCube": "gltf-morph-assimp/AnimatedMorphCube/glTF/AnimatedMorphCube.gltf",
     "AnimatedMorphSphere": "gltf-morph-assimp/AnimatedMorphSphere/glTF/AnimatedMorphSphere.gltf",
     "MorphStressTest": "gltf-morph-assimp/MorphStressTest/glTF/MorphStressTest.gltf",
+    # a multi-part skinned character, 1309 keys: one mesh of 59 Draco primitives, and three.js's re-export
+    # of it as 59 meshes
+    "BrainStem": "gltf-skinned/BrainStem_draco.glb",
+    "BrainStem-threejs": "gltf-skinned/BrainStem_threejs-reexport.glb",
 }
 
 
