@@ -201,8 +201,11 @@ def _main(argv: list[str] | None) -> int:
     verbosity = int(getattr(args, "verbosity", 0) or 0)
     args.verbosity = verbosity
     stderr = sys.stderr
+    quiet_set = verbosity < 0 and "VHMA_QUIET" not in os.environ
     if verbosity < 0:
         sys.stderr = _NotATerminal(stderr)
+    if quiet_set:  # library notices (the basis backend's) stay off too
+        os.environ["VHMA_QUIET"] = "1"
     if verbosity > 0:
         os.environ.setdefault("VHMA_VERBOSE", str(verbosity))
     try:
@@ -232,6 +235,8 @@ def _main(argv: list[str] | None) -> int:
         return 1
     finally:
         sys.stderr = stderr
+        if quiet_set:
+            os.environ.pop("VHMA_QUIET", None)
 
 
 if __name__ == "__main__":

@@ -244,3 +244,18 @@ def test_demo_leaves_its_files_in_the_folder_it_names(tmp_path, capsys):
     assert {"demo.vhma", "demo.glb", "demo-preview.png"} <= {p.name for p in folder.iterdir()}
     assert str(folder) in captured.out and "[1/6]" in captured.err  # the stages are announced
     assert vhma.load_sequence(folder / "demo.glb").n_frames == vhma.open(folder / "demo.vhma").n_frames
+
+
+def test_quiet_hides_the_backend_notice_too(tmp_path, encoded):
+    """The numpy fallback's notice is a warning: shown normally, not under -q (``VHMA_QUIET``)."""
+    import subprocess
+    import sys
+
+    _, _, _, out = encoded
+    env = {**os.environ, "VHMA_BACKEND": "opencl", "VHMA_OPENCL_DEVICE": "no-such-device"}
+    env.pop("VHMA_QUIET", None)
+    argv = [sys.executable, "-m", "vhma.cli", "decode", str(out), "-o"]
+    loud = subprocess.run(argv + [str(tmp_path / "a.npz")], capture_output=True, text=True, env=env)
+    assert loud.returncode == 0 and "using numpy" in loud.stderr and len(loud.stderr.strip().splitlines()) == 1
+    quiet = subprocess.run(argv + [str(tmp_path / "b.npz"), "-q"], capture_output=True, text=True, env=env)
+    assert quiet.returncode == 0 and quiet.stderr == "" and quiet.stdout == ""

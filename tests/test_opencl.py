@@ -229,6 +229,19 @@ def test_a_failed_build_is_one_line_its_log_only_with_v(monkeypatch, capsys, fre
     assert (len(err) > 1 and "unknown target CPU" in err[-2]) if verbose else len(err) == 1
 
 
+def test_the_notice_is_not_printed_under_quiet(monkeypatch, capsys, fresh_policy):
+    from vhma.basis import opencl
+
+    def broken():
+        raise RuntimeError("clGetPlatformIDs failed")
+
+    monkeypatch.setattr(opencl, "create_context", broken)
+    monkeypatch.setenv("VHMA_BACKEND", "auto")
+    monkeypatch.setenv("VHMA_QUIET", "1")  # what ``vhma -q`` sets for the command
+    assert vhma.backend() == "numpy"
+    assert capsys.readouterr().err == ""
+
+
 def test_missing_pyopencl_falls_back(monkeypatch, capsys, fresh_policy):
     monkeypatch.setitem(sys.modules, "vhma.basis.opencl", None)  # import vhma.basis.opencl -> ImportError
     monkeypatch.delattr(vhma.basis, "opencl", raising=False)

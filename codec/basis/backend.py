@@ -2,8 +2,9 @@
 
 ``auto`` (the default) uses OpenCL when pyopencl finds a device and falls back to the numpy
 reference with a one-line notice otherwise (the first line of the reason: a failed build's log only
-with ``vhma -v``, i.e. ``VHMA_VERBOSE`` set); ``numpy`` forces the reference; ``opencl`` asks for
-OpenCL and still falls back, with the notice, when no device is available.
+with ``vhma -v``, i.e. ``VHMA_VERBOSE`` set; none under ``vhma -q``, i.e. ``VHMA_QUIET`` set);
+``numpy`` forces the reference; ``opencl`` asks for OpenCL and still falls back, with the notice,
+when no device is available.
 """
 
 from __future__ import annotations
@@ -21,9 +22,11 @@ _notified: set[str] = set()
 
 
 def _notice(message: str) -> None:
+    """Print ``message`` once per process (not under ``vhma -q``, which sets ``VHMA_QUIET``)."""
     if message not in _notified:
         _notified.add(message)
-        print(f"vhma: {message}", file=sys.stderr)
+        if not os.environ.get("VHMA_QUIET"):
+            print(f"vhma: {message}", file=sys.stderr)
 
 
 def _reason(what: str, exc: Exception) -> str:
