@@ -163,3 +163,19 @@ def test_landmarks_show_their_stages_on_a_terminal_and_none_with_q_or_a_pipe(sha
     assert rc == 0 and "landmarks:" not in err and out == ""
     piped = subprocess.run(vhma_cli + ["-o", str(tmp_path / "c.json")], capture_output=True, text=True, cwd=tmp_path)
     assert piped.returncode == 0 and "landmarks:" not in piped.stderr and json.loads((tmp_path / "c.json").read_text())
+
+
+def test_the_deliverable_fit_shows_its_rounds_on_a_terminal_when_long(monkeypatch):
+    from vhma.io import gltf_deliver
+
+    rng = np.random.default_rng(1)
+    ref = rng.normal(size=(30, 3))
+    frames = ref[None] + np.einsum("fk,knc->fnc", rng.normal(size=(12, 2)), rng.normal(size=(2, 30, 3)))
+    bake = frames + rng.normal(scale=1e-4, size=frames.shape)
+    tty = _Terminal()
+    monkeypatch.setattr(sys, "stderr", tty)
+    gltf_deliver.low_rank_targets(frames, ref, bake, 1e-3)
+    assert "glTF deliverable: rank" not in tty.getvalue()  # a small fit: no bar
+    monkeypatch.setattr(gltf_deliver, "_LONG_FIT", 0)
+    fit = gltf_deliver.low_rank_targets(frames, ref, bake, 1e-3)
+    assert "glTF deliverable: rank" in tty.getvalue() and fit["error"] <= 1e-3

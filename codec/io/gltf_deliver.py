@@ -233,6 +233,8 @@ FIT_ROUNDS = 60
 #: the rank search stops once the rank that fits is within this fraction of the highest that does not
 #: (1/16: exact below 32 targets; each further bisection step of a long clip costs a fit of its own)
 RANK_PRECISION = 16
+#: fits of more than this many values times rank (frames x points x 3 x K) show their rounds on a terminal
+_LONG_FIT = 1 << 30
 #: the rounds over which the fit's pace is judged: a rank whose worst point would not come within the
 #: radius in the rounds left at that pace is given up
 STALL_ROUNDS = 5
@@ -278,23 +280,27 @@ def _within(frames, base, compare, leading: _Leading, k: int, radius: float, sta
     if start is not None:
         u, t = start[0][:, :k], start[1][:k]
     history: list[float] = []
-    for done in range(FIT_ROUNDS):
-        fit = base[None] + (u @ t).reshape(frames.shape)
-        offset = fit - compare
-        dist = np.linalg.norm(offset, axis=2)
-        history.append(float(dist.max()))
-        if history[-1] <= radius:
-            return (*_principal(u, t), True)
-        if len(history) > STALL_ROUNDS:
-            # the largest distance at its pace over the last rounds would not reach the radius in the
-            # rounds left: this rank does not fit (rounds that barely move the worst point cost alike)
-            pace = (history[-1 - STALL_ROUNDS] - history[-1]) / STALL_ROUNDS
-            if history[-1] - pace * (FIT_ROUNDS - done - 1) > radius:
-                break
-        pull = np.where(dist > radius, 0.95 * radius / np.where(dist > 0, dist, 1.0), 1.0)
-        disp = (compare + offset * pull[..., None] - base[None]).reshape(n_frames, -1)
-        u, _ = np.linalg.qr(disp @ (disp.T @ u))
-        t = u.T @ disp
+    # a long clip's rounds take seconds each: on a terminal, a bar over them (its ETA the most they take)
+    shown = frames.size * k > _LONG_FIT
+    with Progress(FIT_ROUNDS if shown else 0, f"glTF deliverable: rank {k}", unit="round") as bar:
+        for done in range(FIT_ROUNDS):
+            fit = base[None] + (u @ t).reshape(frames.shape)
+            offset = fit - compare
+            dist = np.linalg.norm(offset, axis=2)
+            history.append(float(dist.max()))
+            if history[-1] <= radius:
+                return (*_principal(u, t), True)
+            if len(history) > STALL_ROUNDS:
+                # the largest distance at its pace over the last rounds would not reach the radius in the
+                # rounds left: this rank does not fit (rounds that barely move the worst point cost alike)
+                pace = (history[-1 - STALL_ROUNDS] - history[-1]) / STALL_ROUNDS
+                if history[-1] - pace * (FIT_ROUNDS - done - 1) > radius:
+                    break
+            pull = np.where(dist > radius, 0.95 * radius / np.where(dist > 0, dist, 1.0), 1.0)
+            disp = (compare + offset * pull[..., None] - base[None]).reshape(n_frames, -1)
+            u, _ = np.linalg.qr(disp @ (disp.T @ u))
+            t = u.T @ disp
+            bar.update()
     return (*first, False)
 
 
