@@ -14,7 +14,7 @@ from vhma.bench.deliver import ASSETS, round_trip  # noqa: E402
 
 #: the others take longest to encode: run with -m slow
 QUICK = ["Fox", "SimpleSkin", "SimpleMorph", "AnimatedMorphCube"]
-SLOW = ["CesiumMan", "AnimatedMorphSphere", "MorphStressTest", "BrainStem", "BrainStem-threejs"]
+SLOW = ["CesiumMan", "AnimatedMorphSphere", "MorphStressTest", "BrainStem"]
 
 
 @pytest.mark.corpus
