@@ -265,6 +265,43 @@ def test_build_error_line_is_one_line():
     assert len(build_error_line(RuntimeError("x" * 500))) == 200
 
 
+_RAW_BUILD_FAILURE = ("clBuildProgram failed: BUILD_PROGRAM_FAILURE - clBuildProgram failed: BUILD_PROGRAM_FAILURE\n\n"
+                  "Build on <pyopencl.Device 'pthread'>:\n\nerror: unknown target CPU 'generic'\n"
+                  "266 warnings generated.")
+
+
+@pytest.mark.parametrize("verbose", [False, True])
+def test_a_failed_build_is_one_line_its_log_only_with_v(monkeypatch, capsys, fresh_policy, verbose):
+    from vhma.basis import opencl
+
+    def broken():
+        raise RuntimeError(_RAW_BUILD_FAILURE)
+
+    monkeypatch.setattr(opencl, "create_context", broken)
+    monkeypatch.setenv("VHMA_BACKEND", "auto")
+    if verbose:
+        monkeypatch.setenv("VHMA_VERBOSE", "1")
+    else:
+        monkeypatch.delenv("VHMA_VERBOSE", raising=False)
+    assert vhma.backend() == "numpy"
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0] == "vhma: no OpenCL device (RuntimeError: clBuildProgram failed: BUILD_PROGRAM_FAILURE); using numpy"
+    assert (len(err) > 1 and "unknown target CPU" in err[-2]) if verbose else len(err) == 1
+
+
+def test_the_notice_is_not_printed_under_quiet(monkeypatch, capsys, fresh_policy):
+    from vhma.basis import opencl
+
+    def broken():
+        raise RuntimeError("clGetPlatformIDs failed")
+
+    monkeypatch.setattr(opencl, "create_context", broken)
+    monkeypatch.setenv("VHMA_BACKEND", "auto")
+    monkeypatch.setenv("VHMA_QUIET", "1")  # what ``vhma -q`` sets for the command
+    assert vhma.backend() == "numpy"
+    assert capsys.readouterr().err == ""
+
+
 def test_missing_pyopencl_falls_back(monkeypatch, capsys, fresh_policy):
     monkeypatch.setitem(sys.modules, "vhma.basis.opencl", None)  # import vhma.basis.opencl -> ImportError
     monkeypatch.delattr(vhma.basis, "opencl", raising=False)

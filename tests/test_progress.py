@@ -98,3 +98,84 @@ def test_encode_json_on_a_terminal_is_one_json_object_on_stdout(shape, tmp_path)
                                 "--cage-faces", "60", "--json"], tmp_path)
     assert rc == 0 and json.loads(out)["kind"] == "encode"  # stdout: the JSON object alone
     assert "cage: simplify" in err and "search" in err and "encode" in err  # the stages, on the terminal
+
+
+def test_a_long_basis_evaluation_shows_progress_on_a_terminal_with_the_same_result(monkeypatch):
+    trimesh = pytest.importorskip("trimesh")
+    import vhma
+    from vhma.basis import harmonic
+    from vhma.cage.cage import Cage
+
+    ball = trimesh.creation.icosphere(subdivisions=1)
+    basis = vhma.HarmonicBasis(Cage(2 * ball.vertices, ball.faces), backend="numpy")
+    X = np.random.default_rng(0).normal(scale=0.3, size=(300, 3))
+    plain = basis.evaluate(X, 1)
+    monkeypatch.setattr(harmonic, "LONG_WORK", 1000)  # this evaluation counts as long
+    tty = _Terminal()
+    monkeypatch.setattr(sys, "stderr", tty)
+    shown = basis.evaluate(X, 1)
+    assert "basis: gradients" in tty.getvalue() and "point" in tty.getvalue()
+    for a, b in zip(plain, shown):
+        np.testing.assert_array_equal(a, b)
+    pipe = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", pipe)
+    basis.evaluate(X, 0)
+    assert pipe.getvalue() == ""
+
+
+def _tube_transfer_files(tmp_path) -> list[str]:
+    """``vhma transfer`` arguments retargeting a bending tube onto itself through another cage."""
+    import vhma
+    from vhma.cage.boxes import box_cage
+    from vhma.synthetic import bending_tube
+
+    seq = bending_tube(n_frames=4)
+    src = tmp_path / "tube.vhma"
+    vhma.encode(seq, src, cage=box_cage([-0.6, -0.6, -0.3], [0.6, 0.6, 2.3], 2))
+    target = tmp_path / "target.npz"
+    vhma.save_sequence(seq.replace(frames=seq.reference[None]), target)
+    cage = tmp_path / "cage.obj"
+    box_cage([-0.45, -0.5, -0.2], [0.5, 0.45, 2.2], 3).save(cage)
+    ends = [[0.0, 0.0, 0.15], [0.0, 0.0, 1.85]]
+    lm = tmp_path / "lm.json"
+    lm.write_text(json.dumps({"segments": [{"source": ends, "target": ends, "samples": 9}]}))
+    return ["transfer", str(src), "--target", str(target), "-l", str(lm), "--target-cage", str(cage),
+            "--samples", "300"]
+
+
+def test_transfer_shows_its_stages_on_a_terminal_and_none_with_q_or_a_pipe(tmp_path):
+    vhma_cli = [sys.executable, "-m", "vhma.cli"]
+    args = _tube_transfer_files(tmp_path)
+    rc, out, err = _run_on_pty(vhma_cli + args + ["-o", str(tmp_path / "a.vhma")], tmp_path)
+    assert rc == 0 and "transfer: Hessian energy" in err and "transfer:" in err and "<" in err
+    rc, out, err = _run_on_pty(vhma_cli + args + ["-o", str(tmp_path / "b.vhma"), "-q"], tmp_path)
+    assert rc == 0 and "transfer" not in err and out == ""
+    piped = subprocess.run(vhma_cli + args + ["-o", str(tmp_path / "c.vhma")], capture_output=True, text=True,
+                           cwd=tmp_path)
+    assert piped.returncode == 0 and "Hessian energy" not in piped.stderr
+
+
+def test_landmarks_show_their_stages_on_a_terminal_and_none_with_q_or_a_pipe(shape, tmp_path):
+    vhma_cli = [sys.executable, "-m", "vhma.cli", "landmarks", str(shape), "--resolution", "32"]
+    rc, out, err = _run_on_pty(vhma_cli + ["-o", str(tmp_path / "a.json")], tmp_path)
+    assert rc == 0 and "landmarks:" in err and "step" in err
+    rc, out, err = _run_on_pty(vhma_cli + ["-o", str(tmp_path / "b.json"), "-q"], tmp_path)
+    assert rc == 0 and "landmarks:" not in err and out == ""
+    piped = subprocess.run(vhma_cli + ["-o", str(tmp_path / "c.json")], capture_output=True, text=True, cwd=tmp_path)
+    assert piped.returncode == 0 and "landmarks:" not in piped.stderr and json.loads((tmp_path / "c.json").read_text())
+
+
+def test_the_deliverable_fit_shows_its_rounds_on_a_terminal_when_long(monkeypatch):
+    from vhma.io import gltf_deliver
+
+    rng = np.random.default_rng(1)
+    ref = rng.normal(size=(30, 3))
+    frames = ref[None] + np.einsum("fk,knc->fnc", rng.normal(size=(12, 2)), rng.normal(size=(2, 30, 3)))
+    bake = frames + rng.normal(scale=1e-4, size=frames.shape)
+    tty = _Terminal()
+    monkeypatch.setattr(sys, "stderr", tty)
+    gltf_deliver.low_rank_targets(frames, ref, bake, 1e-3)
+    assert "glTF deliverable: rank" not in tty.getvalue()  # a small fit: no bar
+    monkeypatch.setattr(gltf_deliver, "_LONG_FIT", 0)
+    fit = gltf_deliver.low_rank_targets(frames, ref, bake, 1e-3)
+    assert "glTF deliverable: rank" in tty.getvalue() and fit["error"] <= 1e-3

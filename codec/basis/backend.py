@@ -1,11 +1,12 @@
 """Backend policy for basis evaluation: ``VHMA_BACKEND=auto|numpy|opencl``.
 
 ``auto`` (the default) uses OpenCL when pyopencl finds a device and falls back to the numpy
-reference with a one-line notice otherwise; ``numpy`` forces the reference; ``opencl`` asks for
-OpenCL and still falls back, with the notice, when no device is available. Where the device's
-compiler refuses the kernels, the notice is given by the process that finds it out; later processes
-(which skip the compiler, see :mod:`vhma.basis.kernel_cache`) fall back silently under ``auto``,
-and say so under ``opencl`` or with ``VHMA_VERBOSE``.
+reference with a one-line notice otherwise (a failed build's log only with ``vhma -v``, i.e.
+``VHMA_VERBOSE`` set; no notice under ``vhma -q``, i.e. ``VHMA_QUIET`` set); ``numpy`` forces the
+reference; ``opencl`` asks for OpenCL and still falls back, with the notice, when no device is
+available. Where the device's compiler refuses the kernels, the notice is given by the process that
+finds it out; later processes (which skip the compiler, see :mod:`vhma.basis.kernel_cache`) fall
+back silently under ``auto``, and say so under ``opencl`` or with ``VHMA_VERBOSE``.
 """
 
 from __future__ import annotations
@@ -29,9 +30,23 @@ class _Reason(str):
 
 
 def _notice(message: str) -> None:
+    """Print ``message`` once per process (not under ``vhma -q``, which sets ``VHMA_QUIET``)."""
     if message not in _notified:
         _notified.add(message)
-        print(f"vhma: {message}", file=sys.stderr)
+        if not os.environ.get("VHMA_QUIET"):
+            print(f"vhma: {message}", file=sys.stderr)
+
+
+def _reason(what: str, exc: Exception) -> str:
+    """``what (Error: first line of the message); using numpy``: an OpenCL build log (many lines) is
+    kept for ``vhma -v`` (``VHMA_VERBOSE``), where it follows on the next lines."""
+    text = str(exc).strip()
+    first = text.splitlines()[0].strip() if text else ""
+    first = " - ".join(dict.fromkeys(first.split(" - ")))  # pyopencl repeats one reason, " - " between
+    detail = ""
+    if os.environ.get("VHMA_VERBOSE") and "\n" in text:
+        detail = "\n" + text
+    return f"{what} ({type(exc).__name__}: {first}); using numpy{detail}"
 
 
 def requested_backend(name: str | None = None) -> str:
@@ -48,8 +63,8 @@ def _opencl_context():
     try:
         from vhma.basis import opencl
     except Exception as exc:  # pyopencl missing or broken
-        return None, f"OpenCL backend unavailable ({type(exc).__name__}: {exc}); using numpy"
-    from vhma.basis.kernel_cache import KernelBuildError, build_error_line
+        return None, _reason("OpenCL backend unavailable", exc)
+    from vhma.basis.kernel_cache import KernelBuildError
 
     try:
         return opencl.create_context(), None
@@ -59,7 +74,7 @@ def _opencl_context():
         reason.known = exc.known
         return None, reason
     except Exception as exc:
-        return None, f"no OpenCL device ({type(exc).__name__}: {build_error_line(exc)}); using numpy"
+        return None, _reason("no OpenCL device", exc)
 
 
 def backend(name: str | None = None) -> str:
