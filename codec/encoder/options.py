@@ -37,6 +37,9 @@ CAGE_QUICK_RESOLUTION = 120
 FAST_SEARCH_POINTS, FAST_SEARCH_BLOCKS = 1024, 32
 #: levels 5-6: later coefficient steps searched for the models within this factor of the first's best
 STEP_PRUNE = 1.15
+#: levels 3-8: candidates whose estimated size is within this fraction of the best's are coded too
+#: (near ties the estimate cannot order), at most MAX_CLOSE_CANDIDATES in all
+CLOSE_ESTIMATE, MAX_CLOSE_CANDIDATES = 0.10, 3
 
 
 @dataclass(frozen=True)
@@ -78,6 +81,10 @@ class EffortPolicy:
     #: warm starts: the direct coefficients' residual models searched among the low-rank ones', and a
     #: later step's among the first step's of the same coefficient model (not every rank and step)
     warm_start: bool = False
+    #: a modelled search also codes in full the next candidates (up to :data:`MAX_CLOSE_CANDIDATES` in
+    #: all) whose estimate comes within this fraction of the best's: the estimate cannot tell such
+    #: candidates apart (None: only ``coded_candidates``)
+    close_estimate: float | None = None
 
     @property
     def exhaustive(self) -> bool:
@@ -91,15 +98,17 @@ def effort_policy(effort: int) -> EffortPolicy:
                             "svd", None)
     if effort >= 7:
         return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 192, 2, 7, None,
-                            "gram", None)
-    fast = {"cage_handoff": CAGE_HANDOFF, "cage_quick_resolution": CAGE_QUICK_RESOLUTION,
-            "search_points": FAST_SEARCH_POINTS, "search_blocks": FAST_SEARCH_BLOCKS, "warm_start": True}
+                            "gram", None, close_estimate=CLOSE_ESTIMATE)
+    fast = {"close_estimate": CLOSE_ESTIMATE, "cage_handoff": CAGE_HANDOFF,
+            "cage_quick_resolution": CAGE_QUICK_RESOLUTION, "search_points": FAST_SEARCH_POINTS,
+            "search_blocks": FAST_SEARCH_BLOCKS, "warm_start": True}
     if effort >= 5:
         return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 96, 1, 4, 9,
                             "gram", 60, step_prune=STEP_PRUNE, **fast)
     if effort >= 3:
         return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 6, "gram", 60,
                             **fast)
+    fast["close_estimate"] = None  # the fastest levels code one candidate
     return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 3, "gram", 60, **fast)
 
 

@@ -24,7 +24,7 @@ from vhma.basis.harmonic import HarmonicBasis
 from vhma.basis.projection import DEFAULT_REGULARIZATION, Projector
 from vhma.cage.cage import Cage
 from vhma.encoder.bounded import bounded_source, encode_bounded
-from vhma.encoder.options import DEFAULT_EFFORT, MAX_EFFORT, EncodeOptions
+from vhma.encoder.options import DEFAULT_EFFORT, MAX_CLOSE_CANDIDATES, MAX_EFFORT, EncodeOptions
 from vhma.encoder.quantize import (
     ErrorFeedback,
     ResidualModelFitter,
@@ -915,7 +915,11 @@ def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, lev
     policy = options.policy
     residual_model_choice = options.residual_model_choice
     streams = []
-    for n, (_, i, residual_model) in enumerate(ranked[:max(1, policy.coded_candidates)]):
+    count = max(1, policy.coded_candidates)
+    if policy.close_estimate is not None and ranked:  # near ties: the estimate cannot tell them apart
+        close = sum(1 for r in ranked if r[0] <= ranked[0][0] * (1.0 + policy.close_estimate))
+        count = max(count, min(close, MAX_CLOSE_CANDIDATES))
+    for n, (_, i, residual_model) in enumerate(ranked[:count]):
         if residual_model is not None and residual_model_choice is True:
             residual_model = residual_model()  # the chosen model, fitted to every point
             if policy.effort <= 4:  # no trial packing: mesh prediction where a mesh is, context coding
