@@ -258,11 +258,12 @@ def test_refused_kernels_fall_back_with_one_line(monkeypatch, capsys, fresh_poli
 
 def test_build_error_line_is_one_line():
     pytest.importorskip("pyopencl")
-    from vhma.basis.kernel_cache import build_error_line
+    from vhma.basis.notices import error_line
 
-    assert build_error_line(RuntimeError(_BUILD_FAILURE)) == "error: unknown target CPU 'generic'"
-    assert build_error_line(RuntimeError("clGetPlatformIDs failed\nmore")) == "clGetPlatformIDs failed"
-    assert len(build_error_line(RuntimeError("x" * 500))) == 200
+    assert error_line(RuntimeError(_BUILD_FAILURE)) == "error: unknown target CPU 'generic'"
+    assert error_line(RuntimeError("clGetPlatformIDs failed\nmore")) == "clGetPlatformIDs failed"
+    assert error_line(RuntimeError("a: B - a: B - a: B\n\nlog")) == "a: B"
+    assert len(error_line(RuntimeError("x" * 500))) == 200
 
 
 _RAW_BUILD_FAILURE = ("clBuildProgram failed: BUILD_PROGRAM_FAILURE - clBuildProgram failed: BUILD_PROGRAM_FAILURE\n\n"
@@ -285,7 +286,7 @@ def test_a_failed_build_is_one_line_its_log_only_with_v(monkeypatch, capsys, fre
         monkeypatch.delenv("VHMA_VERBOSE", raising=False)
     assert vhma.backend() == "numpy"
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[0] == "vhma: no OpenCL device (RuntimeError: clBuildProgram failed: BUILD_PROGRAM_FAILURE); using numpy"
+    assert err[0] == "vhma: no OpenCL device (RuntimeError: error: unknown target CPU 'generic'); using numpy"
     assert (len(err) > 1 and "unknown target CPU" in err[-2]) if verbose else len(err) == 1
 
 

@@ -15,6 +15,7 @@ import functools
 import os
 import sys
 
+from vhma.basis.notices import error_line, verbose
 from vhma.errors import UsageError
 
 __all__ = ["backend", "resolve_backend", "BACKENDS"]
@@ -38,15 +39,11 @@ def _notice(message: str) -> None:
 
 
 def _reason(what: str, exc: Exception) -> str:
-    """``what (Error: first line of the message); using numpy``: an OpenCL build log (many lines) is
-    kept for ``vhma -v`` (``VHMA_VERBOSE``), where it follows on the next lines."""
+    """``what (Error: its one line); using numpy``: the whole message (a build log) follows on the next
+    lines with ``vhma -v`` (``VHMA_VERBOSE``)."""
     text = str(exc).strip()
-    first = text.splitlines()[0].strip() if text else ""
-    first = " - ".join(dict.fromkeys(first.split(" - ")))  # pyopencl repeats one reason, " - " between
-    detail = ""
-    if os.environ.get("VHMA_VERBOSE") and "\n" in text:
-        detail = "\n" + text
-    return f"{what} ({type(exc).__name__}: {first}); using numpy{detail}"
+    detail = "\n" + text if verbose() and "\n" in text else ""
+    return f"{what} ({type(exc).__name__}: {error_line(exc)}); using numpy{detail}"
 
 
 def requested_backend(name: str | None = None) -> str:
@@ -84,8 +81,7 @@ def backend(name: str | None = None) -> str:
         return "numpy"
     ctx, reason = _opencl_context()
     if ctx is None:
-        known = getattr(reason, "known", False)
-        if choice == "opencl" or not known or os.environ.get("VHMA_VERBOSE", "0") not in ("", "0"):
+        if choice == "opencl" or not getattr(reason, "known", False) or verbose():
             _notice(reason)
         return "numpy"
     return "opencl"

@@ -128,43 +128,36 @@ class HarmonicBasis:
 
     def _evaluate_shown(self, run, X: np.ndarray, order: int):
         """``run(X, order)`` in pieces of points, with a progress bar (ETA) over them."""
-        N, a = X.shape[0], self.n_functions
-        values = np.empty((N, a))
-        grads = np.empty((N, a, 3)) if order >= 1 else None
-        hess = np.empty((N, a, 3, 3)) if order >= 2 else None
-        piece = -(-N // _PROGRESS_PIECES)
         what = ("values", "gradients", "Hessians")[order]
-        with Progress(N, f"basis: {what}", unit="point") as bar:
-            for start in range(0, N, piece):
-                sl = slice(start, min(N, start + piece))
-                v, g, H = run(X[sl], order)
-                values[sl] = v
-                if grads is not None:
-                    grads[sl] = g
-                if hess is not None:
-                    hess[sl] = H
-                bar.update(sl.stop - sl.start)
-        return values, grads, hess
+        with Progress(X.shape[0], f"basis: {what}", unit="point") as bar:
+            return self._in_pieces(run, X, order, -(-X.shape[0] // _PROGRESS_PIECES), bar.update)
 
-    def _evaluate_numpy(self, X: np.ndarray, order: int):
-        geom = self.geometry
+    def _in_pieces(self, run, X: np.ndarray, order: int, piece: int, done=None):
+        """``run(X, order)`` evaluated ``piece`` points at a time into whole arrays (``done(count)``
+        after each piece)."""
         N, a = X.shape[0], self.n_functions
         values = np.empty((N, a))
         grads = np.empty((N, a, 3)) if order >= 1 else None
         hess = np.empty((N, a, 3, 3)) if order >= 2 else None
-        if order == 0:
-            chunk = max(1, _VALUES_CHUNK_ELEMENTS // max(geom.n_edges, geom.n_faces))
-        else:
-            chunk = max(1, _CHUNK_ELEMENTS // ((geom.n_edges + 3 * geom.n_faces) * (6, 30)[order - 1]))
-        for start in range(0, N, chunk):
-            sl = slice(start, min(N, start + chunk))
-            v, g, H = evaluate_numpy(geom, X[sl], order)
+        for start in range(0, N, piece):
+            sl = slice(start, min(N, start + piece))
+            v, g, H = run(X[sl], order)
             values[sl] = v
             if grads is not None:
                 grads[sl] = g
             if hess is not None:
                 hess[sl] = H
+            if done is not None:
+                done(sl.stop - sl.start)
         return values, grads, hess
+
+    def _evaluate_numpy(self, X: np.ndarray, order: int):
+        geom = self.geometry
+        if order == 0:
+            chunk = max(1, _VALUES_CHUNK_ELEMENTS // max(geom.n_edges, geom.n_faces))
+        else:
+            chunk = max(1, _CHUNK_ELEMENTS // ((geom.n_edges + 3 * geom.n_faces) * (6, 30)[order - 1]))
+        return self._in_pieces(lambda Y, o: evaluate_numpy(geom, Y, o), X, order, chunk)
 
     def values(self, X) -> np.ndarray:
         """Basis values at points ``X`` (N, 3) -> (N, a)."""

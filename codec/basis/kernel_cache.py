@@ -20,9 +20,10 @@ from pathlib import Path
 
 import pyopencl as cl
 
+from vhma.basis.notices import error_line, verbose
 from vhma.io.atomic import atomic_write
 
-__all__ = ["build_program", "cache_dir", "KernelBuildError", "build_error_line", "STATS"]
+__all__ = ["build_program", "cache_dir", "KernelBuildError", "STATS"]
 
 #: this process's cache events: ``hits`` (loaded from a binary), ``misses`` (not in the cache),
 #: ``builds`` (compiled from source), ``known_failures`` (refused at once: a build that failed before)
@@ -35,15 +36,6 @@ class KernelBuildError(RuntimeError):
     def __init__(self, message: str, known: bool = False) -> None:
         super().__init__(message)
         self.known = known
-
-
-def build_error_line(exc: BaseException) -> str:
-    """One line saying why a build failed: the compiler's first ``error:`` line, else the message's
-    first line (pyopencl's messages carry the whole build log)."""
-    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
-    errors = [line for line in lines if line.lower().startswith("error:")]
-    line = (errors or lines or [type(exc).__name__])[0]
-    return line if len(line) <= 200 else line[:197] + "..."
 
 
 def cache_dir() -> Path | None:
@@ -62,13 +54,9 @@ def _key(device: cl.Device, source: str, options: list[str]) -> str:
     return h.hexdigest()
 
 
-def _verbose() -> bool:
-    return os.environ.get("VHMA_VERBOSE", "0") not in ("", "0")
-
-
 def _quiet_build(program: cl.Program, options: list[str]) -> cl.Program:
     with warnings.catch_warnings():
-        if not _verbose():  # the compiler's build log is noise unless asked for (-v)
+        if not verbose():  # the compiler's build log is noise unless asked for (-v)
             warnings.simplefilter("ignore", cl.CompilerWarning)
         return program.build(options=options)
 
@@ -78,7 +66,7 @@ def _from_source(context: cl.Context, source: str, options: list[str], failed: P
     try:
         program = _quiet_build(cl.Program(context, source), options)
     except (cl.Error, RuntimeError) as exc:
-        line = build_error_line(exc)
+        line = error_line(exc)
         if failed is not None:
             try:
                 failed.parent.mkdir(parents=True, exist_ok=True)
@@ -86,10 +74,10 @@ def _from_source(context: cl.Context, source: str, options: list[str], failed: P
                     fh.write(line.encode("utf-8", "replace"))
             except OSError:
                 pass  # not remembered: the next process tries again
-        if _verbose():
+        if verbose():
             print(f"vhma: OpenCL build failed:\n{exc}", file=sys.stderr)
         raise KernelBuildError(line) from exc
-    if _verbose():
+    if verbose():
         log = program.get_build_info(context.devices[0], cl.program_build_info.LOG).strip()
         if log:
             print(f"vhma: OpenCL build log:\n{log}", file=sys.stderr)

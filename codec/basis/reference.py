@@ -16,7 +16,7 @@ __all__ = ["evaluate_numpy", "corner_sums"]
 _FOUR_PI = 4.0 * math.pi
 
 
-def corner_sums(values: np.ndarray, corner_vertex: np.ndarray, n_vertices: int) -> np.ndarray:
+def corner_sums(values: np.ndarray, rounds: list[tuple[np.ndarray, np.ndarray]], n_vertices: int) -> np.ndarray:
     """``out[:, v] = sum of values[:, c]`` over the corners ``c`` at vertex ``v``, in ascending corner order.
 
     The summation order is fixed (each vertex's corners in ascending order, from 0.0), so the result
@@ -26,8 +26,8 @@ def corner_sums(values: np.ndarray, corner_vertex: np.ndarray, n_vertices: int) 
     Parameters
     ----------
     values : ndarray, shape (n, corners)
-    corner_vertex : ndarray of int, shape (corners,)
-        The vertex at each corner.
+    rounds : list of (vertices, corners)
+        The cage's :attr:`CageGeometry.corner_rounds` (:func:`vhma.basis.tables.corner_rounds`).
     n_vertices : int
 
     Returns
@@ -35,21 +35,9 @@ def corner_sums(values: np.ndarray, corner_vertex: np.ndarray, n_vertices: int) 
     ndarray, shape (n, n_vertices)
     """
     out = np.zeros((values.shape[0], n_vertices))
-    for vertices, corners in _corner_rounds(corner_vertex, n_vertices):
+    for vertices, corners in rounds:
         out[:, vertices] += values[:, corners]
     return out
-
-
-def _corner_rounds(corner_vertex: np.ndarray, n_vertices: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``[(vertices, corners), ...]``: round ``j`` pairs each vertex of valence above ``j`` with its
-    ``j``-th corner in ascending order."""
-    order = np.argsort(corner_vertex, kind="stable")
-    at = corner_vertex[order]
-    counts = np.bincount(at, minlength=n_vertices)
-    first = np.zeros(n_vertices + 1, np.int64)
-    np.cumsum(counts, out=first[1:])
-    rank = np.arange(at.size) - first[at]
-    return [(at[rank == j], order[rank == j]) for j in range(int(counts.max(initial=0)))]
 
 
 def _outer(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -121,7 +109,7 @@ def evaluate_numpy(geom: CageGeometry, X: np.ndarray, order: int):
     Wc = phi * Omega[..., None] + h[..., None] * cI  # (n, nf, 3)
 
     values = np.empty((n, nv + nf))
-    values[:, :nv] = corner_sums(Wc.reshape(n, 3 * nf), geom.corner_vertex, nv) / _FOUR_PI
+    values[:, :nv] = corner_sums(Wc.reshape(n, 3 * nf), geom.corner_rounds, nv) / _FOUR_PI
     values[:, nv:] = -S / _FOUR_PI
     if order == 0:
         return values, None, None
@@ -150,7 +138,7 @@ def evaluate_numpy(geom: CageGeometry, X: np.ndarray, order: int):
     grads = np.empty((n, nv + nf, 3))
     gWflat = gW.reshape(n, 3 * nf, 3)
     for dim in range(3):
-        grads[:, :nv, dim] = corner_sums(gWflat[:, :, dim], geom.corner_vertex, nv)
+        grads[:, :nv, dim] = corner_sums(gWflat[:, :, dim], geom.corner_rounds, nv)
     grads[:, :nv] /= _FOUR_PI
     grads[:, nv:] = -gS / _FOUR_PI
     if order == 1:
@@ -190,7 +178,7 @@ def evaluate_numpy(geom: CageGeometry, X: np.ndarray, order: int):
     HWflat = HW.reshape(n, 3 * nf, 9)
     hv = np.empty((n, nv, 9))
     for k in range(9):
-        hv[:, :, k] = corner_sums(HWflat[:, :, k], geom.corner_vertex, nv)
+        hv[:, :, k] = corner_sums(HWflat[:, :, k], geom.corner_rounds, nv)
     hess[:, :nv] = _symmetrize(hv.reshape(n, nv, 3, 3)) / _FOUR_PI
     hess[:, nv:] = -HS / _FOUR_PI
     return values, grads, hess
@@ -251,6 +239,6 @@ def _values(geom: CageGeometry, X: np.ndarray) -> np.ndarray:
         Wc[:, :, k] = phi * Omega + h * cI
 
     values = np.empty((n, nv + nf))
-    values[:, :nv] = corner_sums(Wc.reshape(n, 3 * nf), geom.corner_vertex, nv) / _FOUR_PI
+    values[:, :nv] = corner_sums(Wc.reshape(n, 3 * nf), geom.corner_rounds, nv) / _FOUR_PI
     values[:, nv:] = -S / _FOUR_PI
     return values

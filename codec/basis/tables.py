@@ -62,6 +62,8 @@ class CageGeometry:
         self.corner_edge = np.einsum("fkd,fed->fke", g, m)
         #: the vertex at each face corner, corners in face order (3 nf,)
         self.corner_vertex = np.ascontiguousarray(heads, dtype=np.int64)
+        #: the corners grouped for per-vertex sums (:func:`corner_rounds`)
+        self.corner_rounds = corner_rounds(self.corner_vertex, nv)
 
     @property
     def n_vertices(self) -> int:
@@ -74,3 +76,15 @@ class CageGeometry:
     @property
     def n_edges(self) -> int:
         return int(self.edges.shape[0])
+
+
+def corner_rounds(corner_vertex: np.ndarray, n_vertices: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``[(vertices, corners), ...]``: round ``j`` pairs each vertex of valence above ``j`` with its
+    ``j``-th corner in ascending order (what :func:`vhma.basis.reference.corner_sums` adds per round)."""
+    order = np.argsort(corner_vertex, kind="stable")
+    at = corner_vertex[order]
+    counts = np.bincount(at, minlength=n_vertices)
+    first = np.zeros(n_vertices + 1, np.int64)
+    np.cumsum(counts, out=first[1:])
+    rank = np.arange(at.size) - first[at]
+    return [(at[rank == j], order[rank == j]) for j in range(int(counts.max(initial=0)))]
