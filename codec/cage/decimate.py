@@ -17,6 +17,7 @@ nothing new to refuse. Candidate positions of a collapse are tried cheapest firs
 
 from __future__ import annotations
 
+import functools
 import heapq
 
 import numpy as np
@@ -78,15 +79,10 @@ def _near_pairs(Q: np.ndarray, tris: np.ndarray, reach: float) -> tuple[np.ndarr
     return np.nonzero(inside)
 
 
-_PAIRS_BELOW: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-
+@functools.lru_cache(maxsize=64)
 def _pairs_below(k: int) -> tuple[np.ndarray, np.ndarray]:
     """``np.triu_indices(k, 1)``, kept per ``k`` (the guard asks for the same few sizes again and again)."""
-    pairs = _PAIRS_BELOW.get(k)
-    if pairs is None:
-        pairs = _PAIRS_BELOW[k] = np.triu_indices(k, 1)
-    return pairs
+    return np.triu_indices(k, 1)
 
 
 class LocalGuard:

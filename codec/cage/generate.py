@@ -238,24 +238,32 @@ def _enclose(
 
 
 def _near_winding(points: np.ndarray, V: np.ndarray, F: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """Winding numbers of points whose distances ``dist`` to the surface ``(V, F)`` are known.
+    """Winding numbers of points whose distances ``dist`` to the surface ``(V, F)`` are known: each
+    point shares its winding number with every point closer to it than its own distance
+    (:func:`_clustered_winding`; points on the surface, at distance 0, are evaluated on their own)."""
+    if points.shape[0] < 32:
+        return winding_numbers(points, V, F)
+    return _clustered_winding(points, V, F, dist)
 
-    A point has the winding number of every point closer to it than its own distance to the
-    surface (the segment between them stays in a ball free of the surface). So each point is
-    joined to those of its eight nearest that lie closer than its distance, and the exact
-    solid-angle sum is evaluated at one point of each connected cluster (points on the surface,
-    at distance 0, are evaluated on their own).
+
+def _clustered_winding(points: np.ndarray, V: np.ndarray, F: np.ndarray, radius) -> np.ndarray:
+    """Winding numbers of ``points``, the exact solid-angle sum evaluated at one point per cluster.
+
+    A point ``p`` whose ball of ``radius`` (per point, or one for all) holds none of the surface has
+    the winding number of every point in that ball (the segment between them stays in it). So each
+    point is joined to those of its eight nearest that lie closer than its radius, and one point of
+    each connected cluster is evaluated for all (memory bounded by the number of points).
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
     n = points.shape[0]
-    if n < 32:
-        return winding_numbers(points, V, F)
+    radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (n,))
     k = min(9, n)
-    d, nb = cKDTree(points).query(points, k=k)
-    joined = d < 0.99 * dist[:, None]
+    d, nb = cKDTree(points).query(points, k=k, distance_upper_bound=0.99 * float(radius.max()))
+    d, nb = d.reshape(n, k), nb.reshape(n, k)
+    joined = d < 0.99 * radius[:, None]
     rows = np.broadcast_to(np.arange(n)[:, None], nb.shape)[joined]
     graph = coo_matrix((np.ones(rows.size), (rows, nb[joined])), shape=(n, n))
     _, label = connected_components(graph, directed=False)
@@ -570,29 +578,16 @@ def _exact_winding(points: np.ndarray, cage: Cage, dist: np.ndarray, reach: floa
 
     A point at least ``reach`` from the cage has the same winding number as every point within
     ``reach`` of it (the segment between them stays in a ball free of the cage). So points farther
-    than ``reach`` (``dist`` is ``inf`` for them) are joined to each other where they lie closer than
-    that (each to at most its eight nearest), and one point of each connected cluster is evaluated
-    for all; nearer points are all evaluated.
+    than ``reach`` (``dist`` is ``inf`` for them) are clustered with that radius, and nearer points
+    with their own distances (:func:`_clustered_winding`).
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
-
     w = np.empty(points.shape[0])
     near = np.isfinite(dist)
     if near.any():
         w[near] = _near_winding(points[near], cage.vertices, cage.faces, dist[near])
     far = np.flatnonzero(~near)
     if far.size:
-        k = min(9, far.size)  # each point and its eight nearest: memory bounded by the number of points
-        d, nb = cKDTree(points[far]).query(points[far], k=k, distance_upper_bound=0.99 * reach)
-        d, nb = d.reshape(far.size, k), nb.reshape(far.size, k)
-        joined = np.isfinite(d)
-        rows = np.broadcast_to(np.arange(far.size)[:, None], nb.shape)[joined]
-        graph = coo_matrix((np.ones(rows.size), (rows, nb[joined])), shape=(far.size, far.size))
-        _, label = connected_components(graph, directed=False)
-        _, first = np.unique(label, return_index=True)
-        w[far] = winding_numbers(points[far[first]], cage.vertices, cage.faces)[label]
+        w[far] = _clustered_winding(points[far], cage.vertices, cage.faces, reach)
     return w
 
 
