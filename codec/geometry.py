@@ -8,10 +8,16 @@ __all__ = ["point_triangle_distance", "bounding_box_diagonal", "tet_boundary", "
            "face_normals"]
 
 
+def bounding_box(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)``: the corners of the axis-aligned bounding box of points (..., 3)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    return pts.min(0), pts.max(0)
+
+
 def bounding_box_diagonal(points: np.ndarray) -> float:
     """Length of the axis-aligned bounding-box diagonal of points (..., 3)."""
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    return float(np.linalg.norm(pts.max(0) - pts.min(0)))
+    low, high = bounding_box(points)
+    return float(np.linalg.norm(high - low))
 
 
 def point_triangle_distance(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -99,16 +99,15 @@ def effort_policy(effort: int) -> EffortPolicy:
     if effort >= 7:
         return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 192, 2, 7, None,
                             "gram", None, close_estimate=CLOSE_ESTIMATE)
-    fast = {"close_estimate": CLOSE_ESTIMATE, "cage_handoff": CAGE_HANDOFF,
-            "cage_quick_resolution": CAGE_QUICK_RESOLUTION, "search_points": FAST_SEARCH_POINTS,
-            "search_blocks": FAST_SEARCH_BLOCKS, "warm_start": True}
+    fast = {"cage_handoff": CAGE_HANDOFF, "cage_quick_resolution": CAGE_QUICK_RESOLUTION,
+            "search_points": FAST_SEARCH_POINTS, "search_blocks": FAST_SEARCH_BLOCKS, "warm_start": True}
     if effort >= 5:
         return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 96, 1, 4, 9,
-                            "gram", 60, step_prune=STEP_PRUNE, **fast)
+                            "gram", 60, step_prune=STEP_PRUNE, close_estimate=CLOSE_ESTIMATE, **fast)
     if effort >= 3:
         return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 6, "gram", 60,
-                            **fast)
-    fast["close_estimate"] = None  # the fastest levels code one candidate
+                            close_estimate=CLOSE_ESTIMATE, **fast)
+    # the fastest levels code one candidate
     return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 3, "gram", 60, **fast)
 
 

@@ -84,7 +84,7 @@ from vhma.format.limits import MAX_MAGNITUDE, check_work, critical_size
 from vhma.format.reference import Connectivity, encode_connectivity
 from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, ResidualModel
 from vhma.format.residuals import earlier_neighbours
-from vhma.geometry import bounding_box_diagonal
+from vhma.geometry import bounding_box, bounding_box_diagonal
 from vhma.io.atomic import atomic_write
 from vhma.io.registry import load_sequence
 from vhma.reconstruct import Reconstructor
@@ -424,7 +424,7 @@ class _Prepared:
     t_start: float
     #: ``Phi^T Phi`` below the exhaustive level (None at level 9)
     gram: np.ndarray | None = None
-    #: centre of the frames' bounding box (None: worked out where needed)
+    #: centre of the frames' bounding box (for the precision margin; None where there is no bound)
     centre: np.ndarray | None = None
 
 
@@ -443,9 +443,8 @@ def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: d
     frames = seq.frames
     F, m, _ = frames.shape
     G = min(int(options.frames_per_group), F)
-    # percentages are of the frames' box, as metrics report them (bounding_box_diagonal's arithmetic);
-    # its centre serves the precision margin
-    low, high = frames.reshape(-1, 3).min(axis=0), frames.reshape(-1, 3).max(axis=0)
+    # percentages are of the frames' box, as metrics report them; its centre serves the precision margin
+    low, high = bounding_box(frames)
     diagonal = float(np.linalg.norm(high - low))
     if not diagonal >= 1 / MAX_MAGNITUDE:
         raise InvalidInputError("the sequence has zero extent (all points coincide)")
@@ -558,16 +557,14 @@ class _Streams:
                 + (len(self.rbas) + 12 if self.rbas else 0))
 
 
-def _precision_margin(Phi, W_hat, frames, n_vertices, diagonal, centre=None) -> float:
+def _precision_margin(Phi, W_hat, centre, n_vertices, diagonal) -> float:
     """Bound on the float64 disagreement of ``Phi W`` between machines and backends.
 
     Backends agree on each basis value to BASIS_RELATIVE_TOLERANCE, and every backend keeps the
     partition of unity to rounding, so a common translation costs no margin: the coefficient magnitude
-    is measured relative to the frames' centre (that of their bounding box; given, or worked out).
+    is measured relative to ``centre``, the centre of the frames' bounding box.
     """
     F, a, _ = W_hat.shape
-    if centre is None:
-        centre = 0.5 * (frames.min(axis=(0, 1)) + frames.max(axis=(0, 1)))
     absphi = np.abs(Phi)
     scale = 0.0
     for f0 in range(0, F, 64):
@@ -610,7 +607,7 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
     W_hat = cand.W_hat
     residual_step = margin = 0.0
     if bound is not None:
-        margin = _precision_margin(prep.Phi, W_hat, frames, prep.cage.n_vertices, prep.diagonal, prep.centre)
+        margin = _precision_margin(prep.Phi, W_hat, prep.centre, prep.cage.n_vertices, prep.diagonal)
         margin += 256 * np.finfo(float).eps * cand.factored
         if residual_model is not None:
             margin += 256 * np.finfo(float).eps * residual_model.scale()

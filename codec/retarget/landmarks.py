@@ -907,14 +907,15 @@ def propose_landmarks(shape, n: int = 40, resolution: int = 96) -> dict:
         raise InvalidInputError("need at least 4 points to propose landmarks")
     # the stages: surface samples, voxels (closing, hole filling), distance transform, skeleton, sampling
     with Progress(5, "landmarks", unit="step") as bar:
-        return _propose(shp, P, n, resolution, bar)
+        return _propose(shp, n, resolution, bar)
 
 
-def _propose(shp, P: np.ndarray, n: int, resolution: int, bar: Progress) -> dict:
+def _propose(shp, n: int, resolution: int, bar: Progress) -> dict:
     """:func:`propose_landmarks` once the shape is read, its stages shown on ``bar``."""
     from scipy import ndimage
     from skimage.morphology import skeletonize
 
+    P = shp.points
     samples = P
     if shp.triangles is not None and len(shp.triangles):
         T = shp.triangles

@@ -64,6 +64,7 @@ from vhma.encoder.pipeline import encode_coefficients
 from vhma.errors import InvalidInputError, OutsideCageError, UsageError
 from vhma.io.registry import load_sequence, save_sequence
 from vhma.progress import Progress
+from vhma.reconstruct import harmonic_positions
 from vhma.retarget.contacts import contact_constraints
 from vhma.retarget.landmarks import (
     Landmarks,
@@ -744,7 +745,7 @@ def _run_transfer(source_path, target, landmarks, out_path, target_cage, smoothn
         if decode is not None:
 
             Phi = op.target_basis.values(tgt.reference)
-            frames = Phi[None] @ W_T  # (F, m, 3), one product per frame (BLAS)
+            frames = harmonic_positions(Phi, W_T)
             seq = Sequence(frames, reference=tgt.reference, faces=tgt.faces, tets=tgt.tets,
                            polygons=tgt.polygons, components=tgt.components, fps=float(getattr(src, "fps", 30.0)))
             save_sequence(seq, decode)
