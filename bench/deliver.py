@@ -193,17 +193,7 @@ def round_trip(source: Path, folder: Path, max_error: str = "0.02%") -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         bake, _, doc, prims = bake_at(source, None, times)
-        # b.glb is this run's own output: a multi-part clip's K targets per part exceed the reader's
-        # default cap on JSON objects (a guard against hostile input), so it is read without the cap
-        previous = os.environ.get("VHMA_MAX_GLTF_OBJECTS")
-        os.environ["VHMA_MAX_GLTF_OBJECTS"] = "none"
-        try:
-            back = read_gltf(glb)
-        finally:
-            if previous is None:
-                os.environ.pop("VHMA_MAX_GLTF_OBJECTS", None)
-            else:
-                os.environ["VHMA_MAX_GLTF_OBJECTS"] = previous
+        back = read_gltf(glb)
     index = weld_index(doc, prims) if back.n_points != bake.shape[1] else np.arange(bake.shape[1])
     error = float(np.linalg.norm(back.frames[:, index] - bake, axis=2).max())
     parts = glb_parts(glb)

@@ -177,3 +177,29 @@ def test_gltf_object_count_is_capped_before_parsing(tmp_path, seeds, monkeypatch
     monkeypatch.setenv("VHMA_MAX_GLTF_OBJECTS", "10")
     with pytest.raises(InvalidInputError, match="limit of 10"):
         load_sequence(path)
+
+
+def test_gltf_object_cap_grows_with_the_file(tmp_path, seeds, monkeypatch):
+    """By default a document may hold one object per GLTF_BYTES_PER_OBJECT bytes of its file beyond
+    MAX_GLTF_OBJECTS (a many-part deliverable), so the cost stays in proportion to the input."""
+    pytest.importorskip("pygltflib")
+    from vhma.errors import InvalidInputError
+    from vhma.io.gltf import GLTF_BYTES_PER_OBJECT, MAX_GLTF_OBJECTS, max_gltf_objects
+    from vhma.io.registry import load_sequence
+
+    monkeypatch.delenv("VHMA_MAX_GLTF_OBJECTS", raising=False)
+    assert max_gltf_objects(file_bytes=0) == MAX_GLTF_OBJECTS
+    assert max_gltf_objects(file_bytes=100 * MAX_GLTF_OBJECTS * GLTF_BYTES_PER_OBJECT) == 100 * MAX_GLTF_OBJECTS
+    assert max_gltf_objects({"VHMA_MAX_GLTF_OBJECTS": "10"}, file_bytes=10**9) == 10  # a set cap is the cap
+    _, text = unpack_reader_input(seeds["gltf-skin"])
+    doc = json.loads(text)
+    extra = MAX_GLTF_OBJECTS + 100
+    doc["scenes"] += [{}] * extra
+    small = tmp_path / "small.gltf"
+    small.write_text(json.dumps(doc))
+    with pytest.raises(InvalidInputError, match="more than the limit of"):
+        load_sequence(small)
+    doc["asset"]["extras"] = {"padding": "x" * (GLTF_BYTES_PER_OBJECT * (extra + 200))}  # data, as buffers are
+    large = tmp_path / "large.gltf"
+    large.write_text(json.dumps(doc))
+    assert load_sequence(large).n_frames == 3

@@ -92,15 +92,20 @@ _MAX_FRAMES = 1_000_000
 _MAX_VALUES = 1 << 31
 #: default cap on the JSON objects of a document (VHMA_MAX_GLTF_OBJECTS): pygltflib decodes objects
 #: slowly, so a small file of many empty objects would otherwise take seconds; real assets stay below
+#: it, or below one object per GLTF_BYTES_PER_OBJECT bytes of their file (a many-part deliverable's
+#: accessors each own a buffer view of data), which the default also allows
 MAX_GLTF_OBJECTS = 4096
+GLTF_BYTES_PER_OBJECT = 256
 _JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
 
 
-def max_gltf_objects(environ=None) -> int | None:
-    """``VHMA_MAX_GLTF_OBJECTS`` (an integer; ``0`` or ``none``: no limit), else :data:`MAX_GLTF_OBJECTS`."""
+def max_gltf_objects(environ=None, file_bytes: int = 0) -> int | None:
+    """``VHMA_MAX_GLTF_OBJECTS`` (an integer; ``0`` or ``none``: no limit), else :data:`MAX_GLTF_OBJECTS`
+    or one object per :data:`GLTF_BYTES_PER_OBJECT` of a file of ``file_bytes``, the larger (the cost
+    pygltflib may spend stays in proportion to the input)."""
     text = (os.environ if environ is None else environ).get("VHMA_MAX_GLTF_OBJECTS", "").strip().lower()
     if not text:
-        return MAX_GLTF_OBJECTS
+        return max(MAX_GLTF_OBJECTS, int(file_bytes) // GLTF_BYTES_PER_OBJECT)
     if text in ("0", "none"):
         return None
     try:
@@ -112,7 +117,10 @@ def max_gltf_objects(environ=None) -> int | None:
 def _check_object_count(path: Path) -> None:
     """Refuse a document whose JSON holds more objects than :func:`max_gltf_objects`, before pygltflib
     decodes them (counted without parsing: ``{`` outside strings)."""
-    cap = max_gltf_objects()
+    try:
+        cap = max_gltf_objects(file_bytes=path.stat().st_size)
+    except OSError:
+        return  # pygltflib reports it
     if cap is None:
         return
     try:
