@@ -473,10 +473,14 @@ def _normal_targets(normals: np.ndarray, weights: np.ndarray) -> tuple[np.ndarra
     n_frames, m = normals.shape[:2]
     k = weights.shape[1]
     w = weights.astype(np.float64)
-    tried: dict[int, tuple] = {}
+    best = None  # (base, fit, used, worst): the fewest targets within the tolerance, else the closest
+
+    def rank(r) -> tuple:
+        return (0, r[2]) if r[3] <= NORMAL_TOLERANCE_DEGREES else (1, r[3])
 
     def attempt(used: int) -> bool:
         """Fit on the first ``used`` targets; whether every normal is within the tolerance."""
+        nonlocal best
         base, fit = _normal_fit(normals, w[:, :used])
         largest = float(np.max(np.abs(fit))) if fit.size else 0.0
         sigma = 1.0 / largest if largest > 1.0 else 1.0
@@ -484,29 +488,23 @@ def _normal_targets(normals: np.ndarray, weights: np.ndarray) -> tuple[np.ndarra
         posed = base[None] + _combine(w[:, :used] / sigma, stored)
         length = np.linalg.norm(posed, axis=2, keepdims=True)
         cos = np.sum(posed / np.where(length > 0, length, 1.0) * normals, axis=2)
-        worst = float(np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0))))
-        tried[used] = (base, fit, used, worst)
-        fitting = [u for u, r in tried.items() if r[3] <= NORMAL_TOLERANCE_DEGREES]
-        keep = {min(fitting)} if fitting else {min(tried, key=lambda u: tried[u][3])}
-        for u in tried:  # the arrays of the one that may be chosen only (the others' angle alone)
-            if u not in keep:
-                tried[u] = (None, None, u, tried[u][3])
-        return worst <= NORMAL_TOLERANCE_DEGREES
+        result = (base, fit, used, float(np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0)))))
+        if best is None or rank(result) < rank(best):
+            best = result
+        return result[3] <= NORMAL_TOLERANCE_DEGREES
 
     # the fewest leading targets that keep the normals within the tolerance: doubling, then bisection
     # (more targets fit the normals no worse); all K, the closest fit, where none does
     lo, hi = -1, 0
-    while not attempt(hi) and hi < k:
+    while not (fitting := attempt(hi)) and hi < k:
         lo, hi = hi, min(k, max(1, 2 * hi))
-    while hi - lo > 1 and tried[hi][3] <= NORMAL_TOLERANCE_DEGREES:
+    while fitting and hi - lo > 1:
         mid = (lo + hi) // 2
         if attempt(mid):
             hi = mid
         else:
             lo = mid
-    fitting = [u for u, r in tried.items() if r[3] <= NORMAL_TOLERANCE_DEGREES]
-    chosen = min(fitting) if fitting else min(tried, key=lambda u: tried[u][3])
-    base, fit, used, worst = tried[chosen]
+    base, fit, used, worst = best
     targets = np.zeros((k, m, 3))
     targets[:used] = fit
     return base, targets, used, worst
