@@ -34,10 +34,9 @@ from vhma.retarget.landmarks import (
     warn_if_degenerate,
 )
 from vhma.retarget.transfer import TransferOperator
-from vhma.synthetic import bending_tube
 
 SAMPLES = 300
-#: every refusal here must come within this many seconds and this many bytes of allocation
+#: every refusal here must come within this many CPU seconds and this many bytes of allocation
 MAX_SECONDS = 2.0
 MAX_BYTES = 500 << 20
 AXIS = np.column_stack([0.05 * np.sin(np.arange(6)), 0.05 * np.cos(np.arange(6)), np.linspace(0.15, 1.85, 6)])
@@ -56,32 +55,24 @@ def _pairs(points) -> list[dict]:
 def _refused(call, message: str) -> InvalidInputError:
     """``call()`` raises InvalidInputError matching ``message``, within the time and memory bounds."""
     tracemalloc.start()
-    t = time.perf_counter()
+    t = time.process_time()
     try:
         with pytest.raises(InvalidInputError, match=message) as info:
             call()
     finally:
-        dt = time.perf_counter() - t
+        dt = time.process_time() - t
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
-    assert dt < MAX_SECONDS, f"refusal took {dt:.1f} s"
+    assert dt < MAX_SECONDS, f"refusal took {dt:.1f} CPU s"
     assert peak < MAX_BYTES, f"refusal allocated {peak / 2**20:.0f} MiB"
     assert "\n" not in str(info.value)
     return info.value
 
 
 @pytest.fixture(scope="module")
-def tube(tmp_path_factory):
+def tube(transfer_tube):
     """A bending tube encoded on a box cage, its rest pose as a target file and a target cage."""
-    folder = tmp_path_factory.mktemp("lm-hardening")
-    seq = bending_tube(n_frames=3)
-    src = folder / "tube.vhma"
-    vhma.encode(seq, src, cage=box_cage([-0.6, -0.6, -0.3], [0.6, 0.6, 2.3], 2))
-    target = folder / "target.npz"
-    vhma.save_sequence(seq.replace(frames=seq.reference[None]), target)
-    cage = folder / "cage.obj"
-    box_cage([-0.45, -0.5, -0.2], [0.5, 0.45, 2.2], 3).save(cage)
-    return seq, src, target, cage
+    return transfer_tube
 
 
 # ---- totals, size, nesting -------------------------------------------------------------------------
@@ -309,9 +300,9 @@ def test_cli_refuses_hostile_landmarks_with_exit_code_3(tmp_path, tube, capsys):
     }
     for name, doc in files.items():
         out = tmp_path / f"{name}.vhma"
-        t = time.perf_counter()
+        t = time.process_time()
         code = main(_cli_args(tube, _write(tmp_path, doc, name), out))
-        dt = time.perf_counter() - t
+        dt = time.process_time() - t
         err = capsys.readouterr().err
         assert code == 3, (name, err)
         assert len(err.strip().splitlines()) == 1 and err.startswith("vhma transfer: error: "), (name, err)

@@ -123,19 +123,9 @@ def test_a_long_basis_evaluation_shows_progress_on_a_terminal_with_the_same_resu
     assert pipe.getvalue() == ""
 
 
-def _tube_transfer_files(tmp_path) -> list[str]:
+def _tube_transfer_files(transfer_tube, tmp_path) -> list[str]:
     """``vhma transfer`` arguments retargeting a bending tube onto itself through another cage."""
-    import vhma
-    from vhma.cage.boxes import box_cage
-    from vhma.synthetic import bending_tube
-
-    seq = bending_tube(n_frames=4)
-    src = tmp_path / "tube.vhma"
-    vhma.encode(seq, src, cage=box_cage([-0.6, -0.6, -0.3], [0.6, 0.6, 2.3], 2))
-    target = tmp_path / "target.npz"
-    vhma.save_sequence(seq.replace(frames=seq.reference[None]), target)
-    cage = tmp_path / "cage.obj"
-    box_cage([-0.45, -0.5, -0.2], [0.5, 0.45, 2.2], 3).save(cage)
+    _, src, target, cage = transfer_tube
     ends = [[0.0, 0.0, 0.15], [0.0, 0.0, 1.85]]
     lm = tmp_path / "lm.json"
     lm.write_text(json.dumps({"segments": [{"source": ends, "target": ends, "samples": 9}]}))
@@ -143,9 +133,9 @@ def _tube_transfer_files(tmp_path) -> list[str]:
             "--samples", "300"]
 
 
-def test_transfer_shows_its_stages_on_a_terminal_and_none_with_q_or_a_pipe(tmp_path):
+def test_transfer_shows_its_stages_on_a_terminal_and_none_with_q_or_a_pipe(transfer_tube, tmp_path):
     vhma_cli = [sys.executable, "-m", "vhma.cli"]
-    args = _tube_transfer_files(tmp_path)
+    args = _tube_transfer_files(transfer_tube, tmp_path)
     rc, out, err = _run_on_pty(vhma_cli + args + ["-o", str(tmp_path / "a.vhma")], tmp_path)
     assert rc == 0 and "transfer: Hessian energy" in err and "transfer:" in err and "<" in err
     rc, out, err = _run_on_pty(vhma_cli + args + ["-o", str(tmp_path / "b.vhma"), "-q"], tmp_path)
