@@ -256,6 +256,31 @@ def test_refused_kernels_fall_back_with_one_line(monkeypatch, capsys, fresh_poli
         assert err[0].startswith("vhma: OpenCL kernels do not build") and "unknown target CPU" in err[0]
 
 
+def test_a_device_whose_compiler_refuses_gives_way_to_the_next(monkeypatch):
+    """Two drivers for one processor (a wheel's PoCL that does not know the CPU, the system's that
+    does): the context is made on the first device whose compiler builds the program; when every one
+    refuses, the first refusal is raised."""
+    pytest.importorskip("pyopencl")
+    from vhma.basis import opencl
+    from vhma.basis.kernel_cache import KernelBuildError
+
+    tried = []
+
+    class Context:
+        def __init__(self, device):
+            tried.append(device)
+            if device != "system":
+                raise KernelBuildError(f"error: {device} refuses")
+            self.device = device
+
+    monkeypatch.setattr(opencl, "OpenCLContext", Context)
+    monkeypatch.setattr(opencl, "_candidate_devices", lambda: ["wheel", "system"])
+    assert opencl.create_context().device == "system" and tried == ["wheel", "system"]
+    monkeypatch.setattr(opencl, "_candidate_devices", lambda: ["wheel", "other"])
+    with pytest.raises(KernelBuildError, match="wheel refuses"):
+        opencl.create_context()
+
+
 def test_build_error_line_is_one_line():
     pytest.importorskip("pyopencl")
     from vhma.basis.notices import error_line
@@ -379,6 +404,6 @@ def test_second_run_compiles_no_kernel(tmp_path):
     env = {**os.environ, "VHMA_CACHE_DIR": str(tmp_path), "VHMA_BACKEND": "opencl"}
     runs = [json.loads(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                                       check=True).stdout.strip().splitlines()[-1]) for _ in range(2)]
-    assert runs[0] == {"hits": 0, "misses": 1, "builds": 1}
-    assert runs[1] == {"hits": 1, "misses": 0, "builds": 0}
+    assert runs[0] == {"hits": 0, "misses": 1, "builds": 1, "known_failures": 0}
+    assert runs[1] == {"hits": 1, "misses": 0, "builds": 0, "known_failures": 0}
     assert len(list((tmp_path / "opencl").glob("*.bin"))) == 1

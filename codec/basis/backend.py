@@ -67,7 +67,8 @@ def _opencl_context():
         return opencl.create_context(), None
     except KernelBuildError as exc:
         when = "known from an earlier run" if exc.known else "compiler"
-        reason = _Reason(f"OpenCL kernels do not build on this device ({when}: {exc}); using numpy")
+        reason = _Reason(f"OpenCL kernels do not build on this device ({when}: {exc}); using numpy "
+                         "(a newer OpenCL driver may know it: on Debian or Ubuntu, apt install pocl-opencl-icd)")
         reason.known = exc.known
         return None, reason
     except Exception as exc:

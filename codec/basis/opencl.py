@@ -19,7 +19,8 @@ processed in chunks sized so that the buffers of one chunk stay below :data:`CHU
 per evaluator.
 
 :func:`create_context` picks a device (``VHMA_OPENCL_DEVICE=<substring>`` selects by name; otherwise
-a GPU with float64 if there is one, else the first float64 device); the backend policy in
+a GPU with float64 if there is one, else the first float64 device, going on to the next one whose
+compiler builds the program when a device's compiler refuses it); the backend policy in
 :mod:`vhma.basis.backend` caches the context for the process. ``VHMA_OPENCL_SCHEDULE=blocked|wide``
 overrides the schedule.
 """
@@ -32,7 +33,7 @@ from importlib import resources
 import numpy as np
 import pyopencl as cl
 
-from vhma.basis.kernel_cache import build_program
+from vhma.basis.kernel_cache import KernelBuildError, build_program
 from vhma.basis.tables import CageGeometry
 from vhma.errors import UsageError
 
@@ -63,7 +64,9 @@ def kernel_source() -> str:
     return "".join(parts)
 
 
-def _pick_device() -> cl.Device:
+def _candidate_devices() -> list[cl.Device]:
+    """The float64 devices in the order they are tried: GPUs first, then the others, each in platform
+    order (``VHMA_OPENCL_DEVICE`` keeps only those whose device or platform name contains it)."""
     wanted = os.environ.get("VHMA_OPENCL_DEVICE", "").strip().lower()
     candidates = []
     for platform in cl.get_platforms():
@@ -80,8 +83,11 @@ def _pick_device() -> cl.Device:
     if not candidates:
         extra = f" matching VHMA_OPENCL_DEVICE={wanted!r}" if wanted else ""
         raise RuntimeError(f"no OpenCL device with float64 (cl_khr_fp64){extra}")
-    gpus = [d for d in candidates if d.type & cl.device_type.GPU]
-    return (gpus or candidates)[0]
+    return sorted(candidates, key=lambda d: not d.type & cl.device_type.GPU)
+
+
+def _pick_device() -> cl.Device:
+    return _candidate_devices()[0]
 
 
 class OpenCLContext:
@@ -111,14 +117,23 @@ class OpenCLContext:
 
 
 def create_context() -> OpenCLContext:
-    """Create an OpenCL context with the compiled basis program.
+    """Create an OpenCL context with the compiled basis program, on the first device whose compiler
+    builds it (two OpenCL drivers may offer the same processor, one whose compiler refuses it).
 
     Raises
     ------
+    KernelBuildError
+        If every float64 device refuses the program (the first device's reason).
     RuntimeError
-        If no OpenCL platform offers a float64 device (or the program does not build).
+        If no OpenCL platform offers a float64 device.
     """
-    return OpenCLContext()
+    first = None
+    for device in _candidate_devices():
+        try:
+            return OpenCLContext(device)
+        except KernelBuildError as exc:
+            first = first or exc
+    raise first
 
 
 class OpenCLEvaluator:
