@@ -1,6 +1,8 @@
 """``vhma bench startup``: how quickly the command answers: CPU and wall time of ``import vhma``,
 ``vhma --help``, ``vhma info`` and ``vhma decode`` on every test vector, and time to first frame and
-to all frames for given files (corpus encodes, say).
+to all frames for given files (corpus encodes, say): with the caches as they are, with an empty basis
+cache (the first decode of a file: the basis is evaluated) and with nothing cached (the first run on a
+machine: the OpenCL kernels are compiled too).
 
 Every figure is a fresh process, timed from outside: CPU seconds are the child's user + system time
 (its own children included, as the Draco sandbox's), the steadier figure on a shared machine; wall
@@ -13,6 +15,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -69,6 +72,21 @@ def _median(argv: list[str], env: dict, repeat: int) -> dict:
             "command": " ".join(Path(a).name if os.sep in a else a for a in argv)}
 
 
+def _kernel_cache() -> Path | None:
+    """This machine's folder of compiled OpenCL kernels, after one run has filled it (None without
+    pyopencl or a cache)."""
+    try:
+        from vhma.basis.kernel_cache import cache_dir
+    except ImportError:
+        return None
+    folder = cache_dir()
+    if folder is None:
+        return None
+    subprocess.run([sys.executable, "-c", "from vhma.basis.backend import backend; backend()"],
+                   capture_output=True, check=False)
+    return folder if folder.is_dir() else None
+
+
 def measure(vectors: Path, files: list[str], repeat: int) -> dict:
     """Every start-up figure, as a JSON-serialisable dict."""
     env = dict(os.environ)
@@ -86,16 +104,25 @@ def measure(vectors: Path, files: list[str], repeat: int) -> dict:
     if sys.modules["vhma.cli.main"].openblas_timeout_set_by_command:  # run by the command: not its setting
         given.pop("OPENBLAS_THREAD_TIMEOUT", None)
     command_env = {"OPENBLAS_THREAD_TIMEOUT": OPENBLAS_THREAD_TIMEOUT, **given}
-    # the last: the first decode of a file on a machine, with an empty basis cache (every run its own)
+    # then the first decode of a file, with an empty basis cache (every run its own): on a machine that
+    # has run vhma before (its compiled OpenCL kernels kept), and on one that has not (nothing cached)
     settings = {"environment as given": given, "as the vhma command sets OpenBLAS": command_env,
-                "as the command sets OpenBLAS, no basis cache yet": None}
+                "as the command sets OpenBLAS, no basis cache yet": "kernels",
+                "as the command sets OpenBLAS, nothing cached yet": "empty"}
+    kernels = _kernel_cache()
     frames = {}
     for path in files:
         for setting, setting_env in settings.items():
             runs = []
             for _ in range(max(1, repeat)):
                 with tempfile.TemporaryDirectory() as cache:
-                    used_env = setting_env if setting_env is not None else {**command_env, "VHMA_CACHE_DIR": cache}
+                    used_env = setting_env
+                    if isinstance(setting_env, str):
+                        used_env = {**command_env, "VHMA_CACHE_DIR": cache}
+                        if setting_env == "kernels" and kernels is not None:
+                            shutil.copytree(kernels, Path(cache) / kernels.name)
+                        else:  # PoCL's own cache of compiled kernels empty too
+                            used_env["POCL_CACHE_DIR"] = str(Path(cache) / "pocl")
                     out = _timed([py, "-c", _FRAMES_SCRIPT, path], used_env)[2]
                 runs.append(json.loads(out.strip().splitlines()[-1]))
             med = {k: statistics.median(r[k] for r in runs) for k in runs[0] if isinstance(runs[0][k], float)}

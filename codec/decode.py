@@ -18,6 +18,7 @@ import json
 import math
 import os
 import struct
+import threading
 import warnings
 from collections.abc import Iterator
 from os import PathLike
@@ -58,6 +59,28 @@ _BASIS_CACHE_VERSION = b"vhma-basis-1"
 CACHE_MIN_WORK = 1 << 22
 #: the cache folder is trimmed to this many bytes (least recently written first); ``VHMA_CACHE_MAX_BYTES``
 CACHE_MAX_BYTES = 2 << 30
+
+
+#: cache writes still running (:func:`wait_for_cache_writes`)
+_PENDING_WRITES: list[threading.Thread] = []
+
+
+def _store_basis_later(path: Path, phi: np.ndarray) -> None:
+    """Write a cached basis in a thread of its own, so that the first frame does not wait for it.
+
+    The thread is not a daemon: the interpreter finishes the write before it exits (and the write is
+    atomic, so an interrupted one leaves no partial entry).
+    """
+    _PENDING_WRITES[:] = [t for t in _PENDING_WRITES if t.is_alive()]
+    writer = threading.Thread(target=_store_basis, args=(path, phi), name="vhma-basis-cache")
+    writer.start()
+    _PENDING_WRITES.append(writer)
+
+
+def wait_for_cache_writes() -> None:
+    """Wait until every basis-cache write started by this process is on disk."""
+    while _PENDING_WRITES:
+        _PENDING_WRITES.pop().join()
 
 
 def _store_basis(path: Path, phi: np.ndarray) -> None:
@@ -365,7 +388,7 @@ class VhmaFile:
                     raise CorruptDataError("the basis is not finite at the reference points "
                                            "(reference points on the cage?)")
                 if cache is not None:
-                    _store_basis(cache, phi)
+                    _store_basis_later(cache, phi)
             self._phi = np.ascontiguousarray(phi)
         return self._phi
 

@@ -190,9 +190,11 @@ def test_startup_bench_times_fresh_processes(tmp_path):
     for row in result["commands"].values():
         assert row["cpu_s"] > 0 and row["wall_s"] > 0
     # the library with the environment as given, with the OpenBLAS setting the command makes, and with
-    # that setting and an empty basis cache (the first decode on a machine)
-    assert len(result["files"]) == 3
+    # that setting and an empty basis cache (the first decode of a file), and with nothing cached (the
+    # first run on a machine)
+    assert len(result["files"]) == 4
     assert any(name.endswith("no basis cache yet") for name in result["files"])
+    assert any(name.endswith("nothing cached yet") for name in result["files"])
     for name, frames in result["files"].items():
         assert name.startswith("tube-no-residuals.vhma, ")
         assert frames["frames"] == 6 and frames["first_frame_cpu"] > 0 and frames["frames_per_second_after_first"] > 0

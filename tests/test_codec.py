@@ -228,6 +228,7 @@ def test_basis_cache_default_policy(tmp_path, monkeypatch):
     os.utime(tmp_path / "basis-old.npy", (1, 1))
     monkeypatch.setenv("VHMA_CACHE_MAX_BYTES", "1")  # only the newest entry survives the trim
     assert np.array_equal(vhma.open(vectors / "tube-no-residuals.vhma").frames(), first)
+    vhma.decode.wait_for_cache_writes()  # written beside the decode, not before its first frame
     assert [p.name.startswith("basis-") and p.name != "basis-old.npy" for p in tmp_path.glob("basis-*.npy")] == [True]
     f = vhma.open(vectors / "tube-no-residuals.vhma")
     monkeypatch.setattr(type(f.basis), "values", lambda *a: (_ for _ in ()).throw(AssertionError("evaluated")))
