@@ -54,6 +54,16 @@ def _cpu_model() -> str | None:
     return None
 
 
+def _sys_setting(path: str) -> str | None:
+    """The selected value of a kernel setting file (``always [madvise] never`` -> ``madvise``)."""
+    try:
+        text = open(path, encoding="ascii").read()
+    except OSError:
+        return None
+    start, end = text.find("["), text.find("]")
+    return text[start + 1:end] if 0 <= start < end else text.strip() or None
+
+
 def machine_info() -> dict:
     """CPU count, platform, library versions and the OpenCL device (if any)."""
     import numpy as np
@@ -66,6 +76,11 @@ def machine_info() -> dict:
         "numpy": np.__version__,
         "pyopencl": None,
         "opencl_device": None,
+        # what shapes large-array and BLAS timings: NumPy's huge-page requests, OpenBLAS's spin time
+        "environment": {k: os.environ.get(k) for k in ("NUMPY_MADVISE_HUGEPAGE", "OPENBLAS_THREAD_TIMEOUT",
+                                                        "VHMA_BLAS_THREADS")},
+        "transparent_hugepage": _sys_setting("/sys/kernel/mm/transparent_hugepage/enabled"),
+        "transparent_hugepage_defrag": _sys_setting("/sys/kernel/mm/transparent_hugepage/defrag"),
     }
     try:
         import pyopencl

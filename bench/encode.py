@@ -141,7 +141,7 @@ def plot(sweep: dict, out_dir: Path) -> list[str]:
 
 def markdown(rows: list[dict]) -> str:
     """The per-sequence table: one row per sequence, bound and effort."""
-    stages = ("input", "reference", "cage", "basis", "analysis", "quantize", "streams", "container", "write")
+    stages = ("input", "reference", "cage", "basis", "analysis", "quantize", "search", "streams", "container", "write")
     head = ("| sequence | bound | effort | bpvf | vs 9 | total s | CPU s | " + " | ".join(stages)
             + " | vf/s | vf/s after cage | bound met |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]

@@ -162,6 +162,12 @@ def _terminate(signum, frame) -> None:
 OPENBLAS_THREAD_TIMEOUT = "16"
 #: whether :func:`main` set ``OPENBLAS_THREAD_TIMEOUT`` (False: the user's value, or not run yet)
 openblas_timeout_set_by_command = False
+#: NumPy asks Linux for transparent huge pages on every large array (``madvise``); where the kernel
+#: compacts memory on such a fault (``defrag`` set to ``madvise``, the default of many distributions),
+#: the first touch of a fresh basis-sized array stalls on compaction, longer than the array's work.
+#: The command turns the request off for its own process (``NUMPY_MADVISE_HUGEPAGE=0``, before NumPy
+#: loads) unless the user set it; ``vhma bench encode`` records the setting.
+NUMPY_MADVISE_HUGEPAGE = "0"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -170,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     if "OPENBLAS_THREAD_TIMEOUT" not in os.environ:
         os.environ["OPENBLAS_THREAD_TIMEOUT"] = OPENBLAS_THREAD_TIMEOUT
         openblas_timeout_set_by_command = True
+    os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", NUMPY_MADVISE_HUGEPAGE)
     if threading.current_thread() is not threading.main_thread():
         return _main(argv)
     previous = signal.signal(signal.SIGTERM, _terminate)

@@ -72,22 +72,26 @@ class Projector:
         if solver not in ("svd", "gram"):
             raise ValueError(f"unknown solver {solver!r} (svd or gram)")
         self.Phi = Phi
-        norms = np.linalg.norm(Phi, axis=0)
+        normal = solver == "gram" and regularization > 0
+        if normal and gram is None:
+            gram = Phi.T @ Phi
+        # the column norms: from the normal equations' diagonal where they are formed (no pass over Phi)
+        norms = np.sqrt(np.diag(gram)) if normal else np.linalg.norm(Phi, axis=0)
         norms[norms == 0] = 1.0
         scale = 1.0 / norms
         self._U = self._solve = None
-        if solver == "gram" and regularization > 0:
-            # the same Tikhonov filter from the normal equations: (A^T A + mu I)^-1 A^T, A = Phi D;
-            # mu bounds their condition number by 1 / regularization^2, so Cholesky is accurate
-            A = Phi * scale
-            gram = A.T @ A if gram is None else gram * np.outer(scale, scale)
+        if normal:
+            # the same Tikhonov filter from the normal equations: (A^T A + mu I)^-1 A^T, A = Phi D
+            # (never formed: A^T r = D Phi^T r); mu bounds their condition number by 1 / regularization^2,
+            # so Cholesky is accurate
+            gram = gram * np.outer(scale, scale)
             top = _largest_eigenvalue(gram)
             s = None  # the condition number is not computed (it would cost the SVD this solver avoids)
             mu = regularization**2 * top
             gram[np.diag_indices_from(gram)] += mu
             import scipy.linalg  # heavy: imported where the projection is made, not by decoders
 
-            self._solve = (scipy.linalg.cho_factor(gram), A, scale)
+            self._solve = (scipy.linalg.cho_factor(gram), scale)
         else:
             U, s, Vt = np.linalg.svd(Phi * scale, full_matrices=False)
             mu = (regularization * s[0]) ** 2
@@ -120,10 +124,10 @@ class Projector:
         W_aff = np.stack([self._affine_coefficients(Aff[:3, f].T, Aff[3, f]) for f in range(F)])  # (F, a, 3)
         residual = flat - self.Phi @ np.transpose(W_aff, (1, 0, 2)).reshape(-1, 3 * F)
         if self._solve is not None:
-            factor, A, scale = self._solve
+            factor, scale = self._solve
             import scipy.linalg
 
-            dW = scipy.linalg.cho_solve(factor, A.T @ residual) * scale[:, None]
+            dW = scipy.linalg.cho_solve(factor, (self.Phi.T @ residual) * scale[:, None]) * scale[:, None]
         else:
             dW = self._right @ (self._U.T @ residual)
         return W_aff + np.transpose(dW.reshape(-1, F, 3), (1, 0, 2))

@@ -339,6 +339,22 @@ def _blas_threads(options: EncodeOptions):
     return threadpool_limits(max(1, threads), user_api="blas")
 
 
+def _large_products(options: EncodeOptions):
+    """A context giving BLAS every core for the few products of basis size (``Phi^T Phi``, the
+    projection): large enough to divide well, where the search's small products do not
+    (``VHMA_BLAS_THREADS`` still holds them, where set; level 9 runs as it always did)."""
+    import contextlib
+    import os
+
+    if options.policy.exhaustive or "VHMA_BLAS_THREADS" in os.environ:
+        return contextlib.nullcontext()
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext()
+    return threadpool_limits(max(1, os.cpu_count() or 1), user_api="blas")
+
+
 def _encode(seq, path, cage, options: EncodeOptions, provenance, t_start: float) -> tuple[EncodeReport, bytes]:
     """The report and bytes of the smallest coding; written atomically to ``path`` unless it is None."""
     source, seq = bounded_source(seq, cage, options)  # beyond the memory budget: the bounded encoder
@@ -426,6 +442,15 @@ class _Prepared:
     gram: np.ndarray | None = None
     #: centre of the frames' bounding box (for the precision margin; None where there is no bound)
     centre: np.ndarray | None = None
+    #: per-function step exponents of ``Phi`` (:func:`_coefficient_exponents`), found once
+    _exponents: np.ndarray | None = None
+
+    @property
+    def exponents(self) -> np.ndarray:
+        """The step exponents of the basis functions (from their peaks over the reference points)."""
+        if self._exponents is None:
+            self._exponents = _coefficient_exponents(self.Phi)
+        return self._exponents
 
 
 @dataclass
@@ -466,10 +491,11 @@ def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: d
 
     # analysis
     # below the exhaustive level one Gram matrix serves the analysis and every error-feedback rounding
-    gram = None if policy.exhaustive else Phi.T @ Phi
-    projector = Projector(Phi, reference, basis.affine_coefficients, options.regularization, policy.analysis,
-                          gram=gram)
-    W = projector.solve_frames(seq.frames)
+    with _large_products(options):
+        gram = None if policy.exhaustive else Phi.T @ Phi
+        projector = Projector(Phi, reference, basis.affine_coefficients, options.regularization, policy.analysis,
+                              gram=gram)
+        W = projector.solve_frames(seq.frames)
     _timed(timings, "analysis", t)
     prep = _Prepared(seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
                      G, diagonal, cage_chunk, provenance, options.external_reference, timings, t_start, gram,
@@ -557,6 +583,10 @@ class _Streams:
                 + (len(self.rbas) + 12 if self.rbas else 0))
 
 
+#: elements of the block of ``|Phi|`` rows the precision margin holds at a time
+_MARGIN_ELEMENTS = 1 << 21
+
+
 def _precision_margin(Phi, W_hat, centre, n_vertices, diagonal) -> float:
     """Bound on the float64 disagreement of ``Phi W`` between machines and backends.
 
@@ -565,13 +595,17 @@ def _precision_margin(Phi, W_hat, centre, n_vertices, diagonal) -> float:
     is measured relative to ``centre``, the centre of the frames' bounding box.
     """
     F, a, _ = W_hat.shape
-    absphi = np.abs(Phi)
+    m = Phi.shape[0]
+    rows = max(1, min(m, _MARGIN_ELEMENTS // max(a, 1)))
+    absphi = np.empty((rows, a))  # |Phi| a block of rows at a time: no copy of the whole matrix
     scale = 0.0
     for f0 in range(0, F, 64):
         Wc = W_hat[f0:f0 + 64].copy()
         Wc[:, :n_vertices] -= centre
-        mag = absphi @ np.abs(Wc).transpose(1, 0, 2).reshape(a, -1)
-        scale = max(scale, float(mag.max()))
+        right = np.abs(Wc).transpose(1, 0, 2).reshape(a, -1)
+        for r0 in range(0, m, rows):
+            block = np.abs(Phi[r0:r0 + rows], out=absphi[:min(rows, m - r0)])
+            scale = max(scale, float((block @ right).max()))
     return (BASIS_RELATIVE_TOLERANCE * scale + 1e-12 * diagonal
             + 64 * np.finfo(float).eps * float(np.abs(centre).max()))
 
@@ -789,14 +823,15 @@ def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: 
     F = W.shape[0]
     a = prep.cage.n_functions
     policy = options.policy
-    exponents = _coefficient_exponents(Phi)
+    exponents = prep.exponents
     steps = coefficient_steps(base_step, exponents)[:, None]  # (a, 1)
     W_id = basis.affine_coefficients(np.eye(3), np.zeros(3))
     Z = (W - W_id) / steps
     if np.abs(Z).max(initial=0) >= 2**52:
         raise InvalidInputError("coefficients too large for the chosen step (coordinates far beyond the cage?)")
     candidates: list[_Candidate] = []
-    Phi_steps = Phi * steps[:, 0]
+    # the step-scaled basis matrix, at the exhaustive level only (below it the steps scale small factors)
+    Phi_steps = Phi * steps[:, 0] if prep.gram is None else None
     model_choice = options.coefficient_model
     models = policy.models if modes is None else tuple(mode for mode in policy.models if mode in modes)
     if prep.gram is None:  # the exhaustive level: each rounding as it always was
@@ -811,7 +846,8 @@ def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: 
         k = flat.reshape(a, F, 3).transpose(1, 0, 2)
         candidates.append(_Candidate("direct", W_id + k * steps, k, None, 0.0))
     if model_choice == "low-rank" or (model_choice == "auto" and "low-rank" in models):
-        fitted = fit_low_rank(Z, Phi_steps, blas=not policy.exhaustive, feedback=feedback, block=block)
+        fitted = fit_low_rank(Z, Phi_steps, blas=not policy.exhaustive, feedback=feedback, block=block,
+                              basis_and_steps=None if Phi_steps is not None else (Phi, steps[:, 0]))
         if fitted is not None:
             model, weights = fitted
             W_lr = W_id + model.reconstruct(weights) * steps

@@ -28,7 +28,8 @@ __all__ = ["fit_low_rank", "quantize_error_feedback", "ErrorFeedback", "bcc_quan
 
 def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: float = 0.25,
                  max_rank: int = 64, blas: bool = False, feedback: ErrorFeedback | None = None,
-                 block: int | None = None) -> tuple[LowRankModel, np.ndarray] | None:
+                 block: int | None = None, basis_and_steps: tuple[np.ndarray, np.ndarray] | None = None,
+                 ) -> tuple[LowRankModel, np.ndarray] | None:
     """Fit the low-rank model to step-unit coefficients ``Z`` (F, a, 3).
 
     The rank is the smallest whose discarded energy is at most ``discard`` times the energy of plain
@@ -38,7 +39,9 @@ def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: fl
     cannot pay off (rank would not be below the frame count). ``blas`` evaluates the position-space
     products as matrix products (faster; rounding may differ in the last bits from the default).
     ``feedback`` (the :class:`ErrorFeedback` of ``Phi_steps``, where already made) and ``block`` are
-    passed to the basis rounding.
+    passed to the basis rounding. ``basis_and_steps`` (``Phi`` and the steps (a,)) stands for
+    ``Phi_steps`` with ``blas`` and ``feedback``: the steps then scale the small factors of the
+    products, and the scaled basis matrix is never formed.
     """
     F = Z.shape[0]
     shape = Z.shape[1:]
@@ -57,7 +60,17 @@ def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: fl
     peak = np.abs(C).max(axis=0)
     peak[peak == 0] = 1.0
     scaled = (Vt[:rank] * peak[:, None]).reshape((rank,) + shape)  # (r, a, 3)
-    if Phi_steps is not None:
+    if basis_and_steps is not None and blas and feedback is not None:
+        a = shape[0]
+        Phi, steps = basis_and_steps
+        flat = feedback.quantize(scaled.transpose(1, 0, 2).reshape(a, -1), block)
+        basis = flat.reshape(a, rank, 3).transpose(1, 0, 2)
+        # the products below, with the steps applied to their right-hand factors
+        right = basis.transpose(1, 2, 0).reshape(a, -1).astype(np.float64) * steps[:, None]
+        M = (Phi @ right).reshape(-1, rank)
+        target = (Phi @ ((Z - mean).transpose(1, 2, 0).reshape(a, -1) * steps[:, None])).reshape(-1, F)
+        w, *_ = np.linalg.lstsq(M, target, rcond=None)
+    elif Phi_steps is not None:
         a = shape[0]
         feedback = feedback if feedback is not None else ErrorFeedback.of_basis(Phi_steps)
         flat = feedback.quantize(scaled.transpose(1, 0, 2).reshape(a, -1), block)

@@ -268,8 +268,11 @@ def check_reference_inside(basis: HarmonicBasis, points: np.ndarray, what: str =
 
 
 def _coefficient_exponents(Phi: np.ndarray) -> np.ndarray:
-    """Per-function step exponents: step_j = base * 2**-e_j with 2**e_j ~ max_i |Phi_ij|."""
-    return exponents_of_peaks(np.abs(Phi).max(axis=0))
+    """Per-function step exponents: step_j = base * 2**-e_j with 2**e_j ~ max_i |Phi_ij|.
+
+    The peak is ``max(max_i Phi_ij, -min_i Phi_ij)``: two reductions, no copy of ``Phi``.
+    """
+    return exponents_of_peaks(np.maximum(Phi.max(axis=0), -Phi.min(axis=0)))
 
 
 def exponents_of_peaks(peak: np.ndarray) -> np.ndarray:
