@@ -320,6 +320,11 @@ def encode_bytes(
 ENCODE_BLAS_THREADS = 1
 
 
+#: threads the modelled search runs its independent candidates on (below level 9; the chain of warm
+#: starts stays in one)
+SEARCH_THREADS = 2
+
+
 def _blas_threads(options: EncodeOptions):
     """A context limiting BLAS threads below level 9 (level 9 runs as it always did); threadpoolctl
     does it where installed, otherwise nothing changes."""
@@ -905,6 +910,8 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hi
     With the policy's warm starts, the direct candidate's residual models are searched among those
     found for the low-rank one, and a candidate whose coefficient model ``hints`` (coefficient model
     -> the :class:`vhma.encoder.search.ModelledFit` found at an earlier step) names among those.
+    The candidates no other one starts from (the rest pose's) are searched in a second thread beside
+    that chain (:data:`SEARCH_THREADS`); the ranking is the same as one after the other.
     """
     frames, bound, G = prep.seq.frames, prep.bound, prep.G
     policy = options.policy
@@ -914,14 +921,13 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hi
     if warm:  # the low-rank candidate before the direct one: its models are the direct one's start
         order.sort(key=lambda i: candidates[i].mode == "direct")
     found_by_mode: dict = {}
-    ranked = []
-    for i in order:
+
+    def entries(i: int) -> list:
         cand, recon = candidates[i], recons[i]
         coef = sum(len(encode_ints(np.diff(cand.ints[f0:f0 + G], axis=0, prepend=0), _SEARCH_LEVEL))
                    for f0 in range(0, cand.ints.shape[0], G)) + (len(cand.cbas) if cand.cbas else 0)
         if bound is None:
-            ranked.append((coef, i, None))
-            continue
+            return [(coef, i, None)]
         remainder = frames - _modelled_frames(recon, cand.ints, G)
         step = _residual_step(bound, 0.0, bcc)
         if residual_model_choice is True:
@@ -932,27 +938,46 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hi
                 start = found_by_mode["low-rank"]
             base, found = search_residual_model_modelled(remainder, step, G, bcc, policy, neighbours, start)
             found_by_mode[cand.mode] = [fit for _, fit in found]
-            ranked += [(coef + base, i, None)] + [(coef + est, i, fit) for est, fit in found]
-        elif residual_model_choice is False:
-            ranked.append((coef + estimate_residual_bytes(remainder, step, G, bcc), i, None))
-        else:
-            forced = _forced_residual_model(remainder, int(residual_model_choice), bound, bcc, level, neighbours)
-            ranked.append((coef, i, forced))
-        del remainder
+            return [(coef + base, i, None)] + [(coef + est, i, fit) for est, fit in found]
+        if residual_model_choice is False:
+            return [(coef + estimate_residual_bytes(remainder, step, G, bcc), i, None)]
+        forced = _forced_residual_model(remainder, int(residual_model_choice), bound, bcc, level, neighbours)
+        return [(coef, i, forced)]
+
+    # the chain (low-rank, then direct from its models) here; a candidate outside it beside the chain
+    aside = [i for i in order if candidates[i].mode == "rest"] if SEARCH_THREADS > 1 and bound is not None else []
+    by_candidate: dict = {}
+    if aside and len(aside) < len(order):
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="vhma-search") as pool:
+            pending = {i: pool.submit(entries, i) for i in aside}
+            for i in order:
+                if i not in pending:
+                    by_candidate[i] = entries(i)
+            for i, future in pending.items():
+                by_candidate[i] = future.result()
+    else:
+        for i in order:
+            by_candidate[i] = entries(i)
+    ranked = [entry for i in order for entry in by_candidate[i]]
     ranked.sort(key=lambda r: r[0])
     return ranked
 
 
 def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, level) -> list[_Streams]:
-    """The best ``coded_candidates`` of a modelled ranking, coded in full."""
+    """The best ``coded_candidates`` of a modelled ranking, coded in full (several at once on
+    :data:`SEARCH_THREADS` threads, each on its own copy of its candidate's reconstructor)."""
+    import copy
+
     policy = options.policy
     residual_model_choice = options.residual_model_choice
-    streams = []
     count = max(1, policy.coded_candidates)
     if policy.close_estimate is not None and ranked:  # near ties: the estimate cannot tell them apart
         close = sum(1 for r in ranked if r[0] <= ranked[0][0] * (1.0 + policy.close_estimate))
         count = max(count, min(close, MAX_CLOSE_CANDIDATES))
-    for n, (_, i, residual_model) in enumerate(ranked[:count]):
+
+    def code(n: int, i: int, residual_model) -> _Streams:
         if residual_model is not None and residual_model_choice is True:
             residual_model = residual_model()  # the chosen model, fitted to every point
             if policy.effort <= 4:  # no trial packing: mesh prediction where a mesh is, context coding
@@ -968,10 +993,21 @@ def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, lev
                 packed = residual_model.pack(level, neighbours)
             if not residual_model.within_bounds(len(packed)):
                 residual_model = None
-        streams.append(_code_streams(prep, candidates[i], recons[i], level, show_progress=(n == 0), bcc=bcc,
-                                     residual_model=residual_model, neighbours=neighbours,
-                                     estimate_blocks=policy.effort <= 6))
-    return streams
+        recon = copy.copy(recons[i])  # each coding sets its own residual model and step on it
+        return _code_streams(prep, candidates[i], recon, level, show_progress=(n == 0), bcc=bcc,
+                             residual_model=residual_model, neighbours=neighbours,
+                             estimate_blocks=policy.effort <= 6)
+
+    jobs = [(n, i, residual_model) for n, (_, i, residual_model) in enumerate(ranked[:count])]
+    for i in {i for _, i, _ in jobs}:
+        if recons[i].low_rank is not None:
+            recons[i].factored()  # computed once, before the copies share it
+    if len(jobs) < 2 or SEARCH_THREADS < 2:
+        return [code(*job) for job in jobs]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=SEARCH_THREADS, thread_name_prefix="vhma-code") as pool:
+        return list(pool.map(lambda job: code(*job), jobs))
 
 
 def _modelled_frames(recon: Reconstructor, ints: np.ndarray, G: int) -> np.ndarray:
