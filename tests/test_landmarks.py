@@ -222,6 +222,20 @@ def test_cli_landmarks(tmp_path):
     assert main(["landmarks", str(shape), "-n", "0"]) == 2
 
 
+def test_cli_landmarks_json_without_output_is_one_document(tmp_path, capsys):
+    """``--json`` without ``-o``: stdout is one JSON document, the summary with the candidates in it."""
+    from vhma.cli.main import main
+
+    mesh = trimesh.creation.capsule(height=1.0, radius=0.2)
+    shape = tmp_path / "capsule.obj"
+    mesh.export(shape)
+    capsys.readouterr()
+    assert main(["landmarks", str(shape), "-n", "5", "--resolution", "32", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["output"] is None and doc["count"] == 5 and len(doc["candidates"]) == 5
+    assert all(len(c["point"]) == 3 and c["radius"] > 0 for c in doc["candidates"])
+
+
 # ---- the quadruped procedure ---------------------------------------------------------------------------
 
 
@@ -302,3 +316,16 @@ def test_cli_landmarks_pair_writes_a_loadable_file(tmp_path):
     flat = tmp_path / "flat.npz"
     vhma.save_sequence(vhma.Sequence(np.column_stack([np.arange(9.0), np.zeros(9), np.arange(9.0)])[None]), flat)
     assert main(["landmarks", str(src), "--pair", str(flat), "-o", str(out)]) == 3
+
+
+def test_cli_landmarks_pair_json_without_output_is_one_document(tmp_path, capsys):
+    from vhma.cli.main import main
+
+    P = _quadruped()
+    src, tgt = tmp_path / "a.npz", tmp_path / "b.npz"
+    vhma.save_sequence(vhma.Sequence(P[None]), src)
+    vhma.save_sequence(vhma.Sequence((1.5 * P)[None]), tgt)
+    capsys.readouterr()
+    assert main(["landmarks", str(src), "--pair", str(tgt), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["pairs"] == 24 and len(doc["landmarks"]["pairs"]) == 24

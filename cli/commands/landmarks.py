@@ -54,7 +54,10 @@ def run(args) -> int:
             fh.write(text.encode())
     if args.json:
 
-        print_json("landmarks", {"output": args.output, "count": len(doc["candidates"]), "voxel": doc["voxel"]})
+        summary = {"output": args.output, "count": len(doc["candidates"]), "voxel": doc["voxel"]}
+        if not args.output:  # one JSON document on stdout: the summary with the candidates in it
+            summary["candidates"] = doc["candidates"]
+        print_json("landmarks", summary)
     elif not args.output:  # the candidates themselves are the output
         print(text, end="")
     elif args.verbosity >= 0:
@@ -81,14 +84,16 @@ def _pair(args, source) -> int:
     lm, dropped = pair_quadrupeds(source, target, cages[0], cages[1])
     if args.output:
         lm.save(args.output)
-    else:
+    elif not args.json:
         import json
 
         print(json.dumps(lm.to_dict(), indent=1))
     if args.json:
-
-        print_json("landmarks", {"output": args.output, "pairs": lm.n_pairs, "dropped": dropped,
-                                 "names": [p.name for p in lm.pairs]})
+        summary = {"output": args.output, "pairs": lm.n_pairs, "dropped": dropped,
+                   "names": [p.name for p in lm.pairs]}
+        if not args.output:  # one JSON document on stdout: the summary with the landmark file in it
+            summary["landmarks"] = lm.to_dict()
+        print_json("landmarks", summary)
     elif args.output and args.verbosity >= 0:
         print(f"{args.output}: {lm.n_pairs} landmark pairs by the quadruped procedure"
               + (f"; dropped: {', '.join(dropped)}" if dropped else ""))
