@@ -88,3 +88,20 @@ def test_command_shortens_openblas_spin_unless_the_user_set_it(monkeypatch, caps
     monkeypatch.setenv("OPENBLAS_THREAD_TIMEOUT", "24")
     assert main(["--help"]) == 0
     assert os.environ["OPENBLAS_THREAD_TIMEOUT"] == "24"
+
+
+def test_command_turns_off_numpy_huge_page_requests_unless_the_user_set_it(monkeypatch):
+    """In a fresh process the ``vhma`` command's NumPy makes no huge-page requests, unless the user
+    asked for them."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("from vhma.cli.main import main; main(['--version']); import numpy as np; "
+            "print(np._core.multiarray._get_madvise_hugepage())")
+    for given, expected in ((None, "False"), ("1", "True")):
+        env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+        if given is not None:
+            env["NUMPY_MADVISE_HUGEPAGE"] = given
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+        assert out.stdout.strip().splitlines()[-1] == expected
