@@ -400,3 +400,54 @@ def test_no_weld_refused_for_other_outputs_before_decoding(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--no-weld" in err[0]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.vhma"]
+
+
+def test_each_mesh_has_its_own_targets_and_weights(tmp_path):
+    """Two parts, one still and one bending: the still one gets no morph targets (a joint fit would give
+    it the bending one's), the moving one its own; every point stays within the tolerance and the file
+    validates."""
+    from vhma.bench.deliver import _document
+    from vhma.io.gltf_deliver import write_deliverable
+    from vhma.sequence import Sequence
+
+    tube = bending_tube(n_frames=12)
+    still = tube.reference + np.array([3.0, 0.0, 0.0])
+    m = tube.n_points
+    frames = np.concatenate([np.broadcast_to(still, tube.frames.shape), tube.frames], axis=1)
+    seq = Sequence(frames, reference=np.concatenate([still, tube.reference]),
+                   faces=np.concatenate([tube.faces, tube.faces + m]), components=np.array([0, m, 2 * m]))
+    tolerance = 2e-3 * float(np.ptp(frames.reshape(-1, 3), axis=0).max())
+    report = write_deliverable(seq, tmp_path / "two.glb", tolerance)
+    doc = _document(tmp_path / "two.glb")
+    counts = [len(mesh["primitives"][0].get("targets", [])) for mesh in doc["meshes"]]
+    assert counts[0] == 0 and counts[1] > 0 and report.targets == counts[1] and report.meshes_animated == 1
+    assert [ch["target"]["node"] for ch in doc["animations"][0]["channels"]] == [1]
+    back = read_gltf(tmp_path / "two.glb")
+    assert back.frames.shape == frames.shape
+    assert np.linalg.norm(back.frames - frames, axis=2).max() <= tolerance
+    checked = validate(tmp_path / "two.glb")
+    if checked is not None:
+        assert checked["errors"] == 0 and checked["warnings"] == 0, checked
+
+
+def test_a_part_that_turns_in_place_gets_targets_for_its_normals():
+    """A small ring turning a quarter turn about its axis moves its points by less than the tolerance
+    (no position target needed) but turns its normals by 90 degrees: it gets normal-only targets until
+    its morph normals are within the normal tolerance."""
+    from vhma.io.gltf_deliver import NORMAL_TOLERANCE_DEGREES, _fit_normals, _Part
+
+    angles = np.linspace(0.0, np.pi / 2, 16)
+    around = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)
+    ring = np.column_stack([np.cos(around), np.sin(around), np.zeros_like(around)])
+    turn = np.stack([np.column_stack([np.cos(around + a), np.sin(around + a), np.zeros_like(around)])
+                     for a in angles])
+    frames, reference, normals = 0.01 * turn, 0.01 * ring, turn
+    part = _Part(0, ring.shape[0], None, None, low_rank_targets(frames, reference, frames, 0.02))
+    assert part.k == 0
+    _fit_normals(part, normals)
+    assert part.j > 0 and part.normal_degrees <= NORMAL_TOLERANCE_DEGREES
+    posed = part.normal_base[None] + np.einsum("fj,jmc->fmc", part.normal_only_weights.astype(np.float64),
+                                               part.normal_only / 127.0)
+    posed /= np.linalg.norm(posed, axis=2, keepdims=True)
+    worst = np.degrees(np.arccos(np.clip(np.sum(posed * normals, axis=2), -1, 1))).max()
+    assert worst <= NORMAL_TOLERANCE_DEGREES + 1e-9

@@ -131,8 +131,11 @@ def run(args) -> int:
                 say(args, f"  static parts and bake from {Path(like).name}, the source the file records "
                           "(--like names another)")
             diag = f.header.diagonal or 1.0
-            say(args, f"  {plural(delivery.targets, 'morph target')} ({delivery.targets_8bit} of them 8-bit) with "
-                      f"{delivery.frames} x {delivery.targets} weights, {delivery.duration_seconds:.4g} s; every point "
+            weights = (f"over {plural(delivery.meshes_animated, 'mesh', 'meshes')} (each its own targets and "
+                       f"weights), {delivery.frames} frames" if delivery.meshes_animated > 1
+                       else f"with {delivery.frames} x {delivery.targets} weights")
+            say(args, f"  {plural(delivery.targets, 'morph target')} ({delivery.targets_8bit} of them 8-bit) "
+                      f"{weights}, {delivery.duration_seconds:.4g} s; every point "
                       f"within {100 * delivery.max_error / diag:.4g}% of the bounding-box diagonal of the "
                       f"{delivery.compared_with}" + (", normals kept" if delivery.normals else "")
                       + (f", {plural(delivery.materials, 'material')}, {plural(delivery.images, 'image')}"

@@ -98,7 +98,7 @@ class DeliveryReport:
     frames: int
     points: int
     points_written: int  # fewer than ``points`` where identical vertices were merged
-    targets: int
+    targets: int  # morph targets of all meshes together
     target_bits: int  # the most bits a target value takes (8 or 16: normalized integers; 32: float32)
     targets_8bit: int
     max_error: float
@@ -110,6 +110,8 @@ class DeliveryReport:
     materials: int
     images: int
     duration_seconds: float
+    meshes_animated: int = 1  # meshes with morph targets (each primitive its own targets and weights)
+    normal_only_targets: int = 0  # targets that move no point, for the normals the others leave off
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -317,8 +319,9 @@ def _one_blas_thread():
 
 
 def low_rank_targets(frames: np.ndarray, reference: np.ndarray, compare: np.ndarray, tolerance: float,
-                     max_rank: int | None = None):
-    """The smallest K (and target bits) whose quantized morph-target animation is within ``tolerance``.
+                     max_rank: int | None = None, min_rank: int = 0):
+    """The smallest K (at least ``min_rank``, and target bits) whose quantized morph-target animation is
+    within ``tolerance``.
 
     The K targets are the best rank-K fit of ``frames``' displacements from ``reference``. When
     ``compare`` is not ``frames`` (a source's bake), the fit is the rank-K one nearest ``frames`` with
@@ -334,10 +337,10 @@ def low_rank_targets(frames: np.ndarray, reference: np.ndarray, compare: np.ndar
         float32, ``error`` (the largest distance of a reconstructed point from ``compare``).
     """
     with _one_blas_thread():
-        return _low_rank_targets(frames, reference, compare, tolerance, max_rank)
+        return _low_rank_targets(frames, reference, compare, tolerance, max_rank, min_rank)
 
 
-def _low_rank_targets(frames, reference, compare, tolerance, max_rank):
+def _low_rank_targets(frames, reference, compare, tolerance, max_rank, min_rank=0):
     n_frames, m = frames.shape[:2]
     base = reference.astype(np.float32)
     base64 = base.astype(np.float64)
@@ -355,6 +358,7 @@ def _low_rank_targets(frames, reference, compare, tolerance, max_rank):
     reach = np.sqrt(n_frames * m) * tolerance + apart
     possible = np.flatnonzero(leading.tails[: limit + 1] <= reach)
     first = int(possible[0]) if possible.size else limit + 1
+    first = max(first, min(int(min_rank), limit))
 
     reached: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # ranks whose rounds reached the radius
 
@@ -415,7 +419,7 @@ def _low_rank_targets(frames, reference, compare, tolerance, max_rank):
         result.pop("recon")
         return result
 
-    if (found := fits(0)) is not None:
+    if first == 0 and (found := fits(0)) is not None:
         for key in ("recon", "values", "u"):
             found.pop(key)
         return found
@@ -632,7 +636,10 @@ def write_deliverable(
     compress: str | None = None,
     weld: bool = True,
 ) -> DeliveryReport:
-    """Write ``seq`` as a ``.glb`` of K low-rank morph targets, with ``like``'s static parts (atomic).
+    """Write ``seq`` as a ``.glb`` of low-rank morph targets, with ``like``'s static parts (atomic).
+
+    Each primitive is its own mesh with its own K targets, the fewest that keep its points within the
+    tolerance, and its own weights (a part that barely moves needs few, whatever the others need).
 
     Parameters
     ----------
@@ -673,6 +680,102 @@ def write_deliverable(
         return _write_deliverable(seq, path, tolerance, like, animation, times, bound, compress, weld, bar)
 
 
+@dataclasses.dataclass
+class _Part:
+    """One primitive's morph-target animation: its own K targets (fitted to its own points) and weights."""
+
+    a: int  # its vertices ``a:b`` of the written vertices
+    b: int
+    faces: np.ndarray | None
+    rows: np.ndarray | None  # where vertices were merged: the kept source vertices of the primitive
+    fit: dict  # :func:`low_rank_targets` of its points
+    normal_base: np.ndarray | None = None
+    normal_targets: np.ndarray | None = None
+    normals_used: int = 0
+    normal_degrees: float | None = None
+    sigma: float = 1.0  # its node's scale: mesh units are world units / sigma (morph normals in [-1, 1])
+    normal_only: np.ndarray | None = None  # (J, n, 3) int8 morph normals of targets that move no point
+    normal_only_weights: np.ndarray | None = None  # (F, J) their weights
+
+    @property
+    def j(self) -> int:
+        return 0 if self.normal_only is None else self.normal_only.shape[0]
+
+    @property
+    def k(self) -> int:
+        return self.fit["rank"]
+
+
+def _part_ranges(seq, prims, kept, index) -> tuple[list, list]:
+    """``(ranges, rows)``: each written primitive's vertices ``(a, b, faces)`` and, where vertices were
+    merged (``kept``, ``index`` of :func:`_weld`), the kept source vertices of each primitive."""
+    ranges = _primitive_ranges(seq) if prims is None else _like_ranges(prims)
+    rows: list[np.ndarray | None] = [None] * len(ranges)
+    if index is None:
+        return ranges, rows
+    welded = []  # the welded vertices of each primitive, its triangles on them
+    for c, (a, b, faces) in enumerate(ranges):
+        rows[c] = kept[(kept >= a) & (kept < b)] - a
+        start = int(index[a]) if b > a else 0
+        welded.append((start, start + rows[c].size, None if faces is None else index[a:b][faces] - start))
+    return welded, rows
+
+
+def _fit_parts(frames, reference, compare, limit, ranges, rows) -> list[_Part]:
+    """Each primitive's own low-rank fit (a part that barely moves needs few targets, whatever the
+    others need); every point within ``limit`` of ``compare`` as one fit of all of them would be."""
+    return [_Part(a, b, faces, row, low_rank_targets(frames[:, a:b], reference[a:b], compare[:, a:b], limit))
+            for (a, b, faces), row in zip(ranges, rows, strict=True)]
+
+
+#: most normal-only morph targets a part gets (targets whose POSITION is all zero, an accessor without
+#: data, and whose NORMAL carries what the position targets' morph normals leave over)
+NORMAL_ONLY_LIMIT = 64
+
+
+def _angles(posed: np.ndarray, normals: np.ndarray) -> float:
+    """The largest angle (degrees) between the posed normals a viewer normalizes and ``normals``."""
+    length = np.linalg.norm(posed, axis=2, keepdims=True)
+    cos = np.sum(posed / np.where(length > 0, length, 1.0) * normals, axis=2)
+    return float(np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0))))
+
+
+def _fit_normals(part: _Part, normals: np.ndarray) -> None:
+    """The part's morph normals on its position targets (:func:`_normal_targets`); where they stay off
+    by more than :data:`NORMAL_TOLERANCE_DEGREES` (skinned normals are not linear in the positions'
+    weights, and a small part turning in place needs no position target at all), normal-only targets:
+    the leading components of what is left over, the fewest (doubling, up to
+    :data:`NORMAL_ONLY_LIMIT`) that bring every normal within the tolerance, else the closest."""
+    weights = part.fit["weights"]
+    base, targets, used, worst = _normal_targets(normals, weights)
+    part.normal_base, part.normal_targets, part.normals_used, part.normal_degrees = base, targets, used, worst
+    n_frames, m = normals.shape[:2]
+    if worst <= NORMAL_TOLERANCE_DEGREES or n_frames < 2:
+        return
+    w = weights.astype(np.float64)
+    scale = float(np.max(np.abs(targets))) if targets.size else 0.0
+    sigma = 1.0 / scale if scale > 1.0 else 1.0  # as the writer stores them (node scale)
+    stored = np.rint(np.clip(targets * sigma, -1.0, 1.0) * 127) / 127
+    posed = base[None] + _combine(w / sigma, stored) if targets.shape[0] else np.broadcast_to(base, normals.shape)
+    left = (normals - posed).reshape(n_frames, -1)
+    U, S, Vt = np.linalg.svd(left, full_matrices=False)
+    best = (worst, 0, None, None)
+    j = 1
+    while True:
+        comps = Vt[:j] * S[:j, None]  # (j, 3m), weights U[:, :j]
+        peak = np.maximum(np.abs(comps).max(axis=1), 1e-30)
+        q = np.rint(comps / peak[:, None] * 127).astype(np.int8)
+        extra_w = (U[:, :j] * peak[None]).astype(np.float32)
+        trial = posed + _combine(extra_w, q.reshape(j, m, 3) / 127.0)
+        angle = _angles(trial, normals)
+        if angle < best[0]:
+            best = (angle, j, q.reshape(j, m, 3), extra_w)
+        if angle <= NORMAL_TOLERANCE_DEGREES or j >= min(NORMAL_ONLY_LIMIT, S.size):
+            break
+        j = min(2 * j, NORMAL_ONLY_LIMIT, S.size)
+    part.normal_degrees, count, part.normal_only, part.normal_only_weights = best
+
+
 def _write_deliverable(seq, path, tolerance, like, animation, times, bound, compress, weld, bar) -> DeliveryReport:
     """:func:`write_deliverable` once its arguments are checked, its four steps shown on ``bar``."""
     n_frames, m = seq.n_frames, seq.n_points
@@ -704,7 +807,7 @@ def _write_deliverable(seq, path, tolerance, like, animation, times, bound, comp
         else:
             kept = index = None
     try:
-        fit = low_rank_targets(frames, reference, compare, limit)
+        parts = _fit_parts(frames, reference, compare, limit, *_part_ranges(seq, prims, kept, index))
     except InvalidInputError:
         if compare is seq.frames:
             raise
@@ -713,21 +816,18 @@ def _write_deliverable(seq, path, tolerance, like, animation, times, bound, comp
         frames, reference, kept, index = seq.frames, seq.reference, None, None
         if normals is not None and normals.shape[1] != m:
             normals = bake_at(like, animation, times)[1]
-        fit = low_rank_targets(frames, reference, compare, limit)
+        parts = _fit_parts(frames, reference, compare, limit, *_part_ranges(seq, prims, None, None))
     bar.to(2)
-    k, bits = fit["rank"], fit["bits"]
-    base, q, weights = fit["base"], fit["targets"], fit["weights"]
-    normal_base = normal_targets = None
-    normals_used, normal_degrees = 0, None
-    sigma = 1.0  # the nodes' scale: mesh units are world units / sigma (keeps morph normals within [-1, 1])
     if normals is not None:
-        normal_base, normal_targets, normals_used, normal_degrees = _normal_targets(normals, weights)
-        largest = float(np.max(np.abs(normal_targets))) if normal_targets.size else 0.0
-        if largest > 1.0:
-            sigma = 1.0 / largest
-            base = (base.astype(np.float64) / sigma).astype(np.float32)
-            weights = (weights.astype(np.float64) / sigma).astype(np.float32)
-            normal_targets = normal_targets * sigma
+        for part in parts:
+            _fit_normals(part, normals[:, part.a:part.b])
+            fit = part.fit
+            largest = float(np.max(np.abs(part.normal_targets))) if part.normal_targets.size else 0.0
+            if largest > 1.0:
+                part.sigma = 1.0 / largest
+                fit["base"] = (fit["base"].astype(np.float64) / part.sigma).astype(np.float32)
+                fit["weights"] = (fit["weights"].astype(np.float64) / part.sigma).astype(np.float32)
+                part.normal_targets = part.normal_targets * part.sigma
 
     bar.to(3)
     binary = _Bin()
@@ -763,28 +863,21 @@ def _write_deliverable(seq, path, tolerance, like, animation, times, bound, comp
         return accessor(view, ctype, values.shape[0], type_, lo, hi, normalized)
 
     storage = {8: ("<i1", _BYTE), 16: ("<i2", _SHORT), 32: ("<f4", _FLOAT)}
-    ranges = _primitive_ranges(seq) if prims is None else _like_ranges(prims)
-    rows: list[np.ndarray | None] = [None] * len(ranges)
-    if index is not None:  # the welded vertices of each primitive, its triangles on them
-        welded = []
-        for c, (a, b, faces) in enumerate(ranges):
-            rows[c] = kept[(kept >= a) & (kept < b)] - a
-            start = int(index[a]) if b > a else 0
-            welded.append((start, start + rows[c].size, None if faces is None else index[a:b][faces] - start))
-        ranges = welded
     names = _component_names(seq)
     nodes, meshes = [], []
     materials = _copied(doc, "materials")
-    for c, (a, b, faces) in enumerate(ranges):
+    for c, part in enumerate(parts):
+        a, b, faces, k = part.a, part.b, part.faces, part.k
+        base, q, bits = part.fit["base"], part.fit["targets"], part.fit["bits"]
         p = None if prims is None else prims[c]
-        prim: dict = {"attributes": {"POSITION": vertex(base[a:b], "<f4", _FLOAT, "VEC3", minmax=True)}}
-        if normal_base is not None:
-            prim["attributes"]["NORMAL"] = vertex(normal_base[a:b].astype(np.float32), "<f4", _FLOAT, "VEC3")
+        prim: dict = {"attributes": {"POSITION": vertex(base, "<f4", _FLOAT, "VEC3", minmax=True)}}
+        if part.normal_base is not None:
+            prim["attributes"]["NORMAL"] = vertex(part.normal_base.astype(np.float32), "<f4", _FLOAT, "VEC3")
         if p is not None:
             for name, values in _source_attributes(doc, p).items():
                 if name == "NORMAL":
                     continue
-                values = values if rows[c] is None else values[rows[c]]
+                values = values if part.rows is None else values[part.rows]
                 if name.startswith("COLOR_") and values.shape[1] not in (3, 4):
                     continue
                 width = {2: "VEC2", 3: "VEC3", 4: "VEC4"}.get(values.shape[1])
@@ -809,16 +902,22 @@ def _write_deliverable(seq, path, tolerance, like, animation, times, bound, comp
             zero_normals = None
             for i in range(k):
                 tdtype, tctype = storage[bits[i]]
-                target = {"POSITION": vertex(q[i][a:b], tdtype, tctype, "VEC3", normalized=bits[i] != 32,
+                target = {"POSITION": vertex(q[i], tdtype, tctype, "VEC3", normalized=bits[i] != 32,
                                              minmax=True, compressible=True)}
-                if normal_targets is not None and i < normals_used:
-                    nq = np.rint(np.clip(normal_targets[i, a:b], -1.0, 1.0) * 127).astype(np.int8)
+                if part.normal_targets is not None and i < part.normals_used:
+                    nq = np.rint(np.clip(part.normal_targets[i], -1.0, 1.0) * 127).astype(np.int8)
                     target["NORMAL"] = vertex(nq, "<i1", _BYTE, "VEC3", normalized=True, compressible=True)
-                elif normal_targets is not None:  # all zero: an accessor without a bufferView, shared
+                elif part.normal_targets is not None:  # all zero: an accessor without a bufferView, shared
                     if zero_normals is None:
                         zero_normals = accessor(None, _BYTE, b - a, "VEC3", normalized=True)
                     target["NORMAL"] = zero_normals
                 prim["targets"].append(target)
+        if part.j:
+            prim.setdefault("targets", [])
+            still = accessor(None, _FLOAT, b - a, "VEC3", [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])  # no data: all zero
+            for i in range(part.j):
+                prim["targets"].append({"POSITION": still, "NORMAL": vertex(
+                    part.normal_only[i], "<i1", _BYTE, "VEC3", normalized=True, compressible=True)})
         mesh_name = names.get((a, b))
         node_name = None
         if p is not None:
@@ -827,12 +926,12 @@ def _write_deliverable(seq, path, tolerance, like, animation, times, bound, comp
         mesh = {"primitives": [prim]}
         if mesh_name:
             mesh["name"] = mesh_name
-        if k:
-            mesh["weights"] = [0.0] * k
+        if k + part.j:
+            mesh["weights"] = [0.0] * (k + part.j)
         meshes.append(mesh)
         node = {"mesh": len(meshes) - 1}
-        if sigma != 1.0:
-            node["scale"] = [sigma, sigma, sigma]
+        if part.sigma != 1.0:
+            node["scale"] = [part.sigma, part.sigma, part.sigma]
         if node_name:
             node["name"] = node_name
         nodes.append(node)
@@ -849,18 +948,31 @@ def _write_deliverable(seq, path, tolerance, like, animation, times, bound, comp
                        ("samplers", _copied(doc, "samplers")), ("images", images)):
         if value:
             doc_json[key] = value
-    if k and n_frames > 1:
+    animated = [c for c, part in enumerate(parts) if part.k + part.j]
+    if animated and n_frames > 1:
         t = times.astype("<f4")
         t_acc = accessor(binary.add(t.tobytes()), _FLOAT, t.size, "SCALAR", [_short(t[0])], [_short(t[-1])])
-        w = np.ascontiguousarray(weights, dtype="<f4")
-        w_acc = accessor(binary.add(w.tobytes()), _FLOAT, w.size, "SCALAR")
+        samplers, channels, shared = [], [], {}
+        for c in animated:  # one weights sampler per part (parts fitted together share theirs)
+            w = parts[c].fit["weights"]
+            if parts[c].j:
+                w = np.hstack([w, parts[c].normal_only_weights])
+            w = np.ascontiguousarray(w, dtype="<f4")
+            key = w.tobytes()
+            if key not in shared:
+                w_acc = accessor(binary.add(key), _FLOAT, w.size, "SCALAR")
+                samplers.append({"input": t_acc, "output": w_acc, "interpolation": "LINEAR"})
+                shared[key] = len(samplers) - 1
+            channels.append({"sampler": shared[key], "target": {"node": c, "path": "weights"}})
         clip = seq.metadata.get("animation") or ""
         doc_json["animations"] = [{
             **({"name": clip} if clip and not clip.startswith("#") else {}),  # "#i": the source's was unnamed
-            "samplers": [{"input": t_acc, "output": w_acc, "interpolation": "LINEAR"} for _ in nodes],
-            "channels": [{"sampler": i, "target": {"node": i, "path": "weights"}} for i in range(len(nodes))],
+            "samplers": samplers,
+            "channels": channels,
         }]
-    used = {"KHR_mesh_quantization"} if k else set()
+    all_bits = [bits for part in parts for bits in part.fit["bits"]]
+    max_error = max(part.fit["error"] for part in parts)
+    used = {"KHR_mesh_quantization"} if all_bits or any(part.j for part in parts) else set()
     if doc is not None:
         used |= {e for e in (doc.gltf.extensionsUsed or []) if e.startswith(_MATERIAL_PREFIXES)}
     required = set(used & {"KHR_mesh_quantization"})
@@ -873,7 +985,7 @@ def _write_deliverable(seq, path, tolerance, like, animation, times, bound, comp
         doc_json["extensionsUsed"] = sorted(used)
     if required:
         doc_json["extensionsRequired"] = sorted(required)
-    doc_json["extras"] = {"vhma": {"max_position_error": float(f"{fit['error']:.4g}")}}
+    doc_json["extras"] = {"vhma": {"max_position_error": float(f"{max_error:.4g}")}}
     doc_json["accessors"] = accessors
     doc_json["bufferViews"] = binary.views
     while len(binary.data) % 4:
@@ -894,13 +1006,18 @@ def _write_deliverable(seq, path, tolerance, like, animation, times, bound, comp
         fh.write(struct.pack("<III", _GLB_MAGIC, 2, total))
         fh.write(struct.pack("<II", len(text), _CHUNK_JSON) + text)
         fh.write(struct.pack("<II", len(binary.data), _CHUNK_BIN) + bytes(binary.data))
+    degrees = [part.normal_degrees for part in parts if part.normal_degrees is not None]
     return DeliveryReport(
-        path=str(path), bytes=total, frames=n_frames, points=m, points_written=int(base.shape[0]), targets=k,
-        target_bits=max(bits, default=0),
-        targets_8bit=sum(b == 8 for b in bits),
-        max_error=fit["error"], tolerance=limit, compared_with=compared_with, normals=normal_base is not None,
-        normal_targets=normals_used, normal_max_degrees=None if normal_degrees is None else round(normal_degrees, 3),
-        materials=len(materials), images=len(images), duration_seconds=float(times[-1] - times[0]))
+        path=str(path), bytes=total, frames=n_frames, points=m,
+        points_written=sum(part.b - part.a for part in parts), targets=len(all_bits) + sum(part.j for part in parts),
+        target_bits=max(all_bits, default=0), targets_8bit=sum(b == 8 for b in all_bits),
+        max_error=max_error, tolerance=limit, compared_with=compared_with,
+        normals=any(part.normal_base is not None for part in parts),
+        normal_targets=sum(part.normals_used + part.j for part in parts),
+        normal_only_targets=sum(part.j for part in parts),
+        normal_max_degrees=round(max(degrees), 3) if degrees else None,
+        materials=len(materials), images=len(images), duration_seconds=float(times[-1] - times[0]),
+        meshes_animated=len(animated))
 
 
 def _short(value) -> float:
