@@ -12,19 +12,14 @@ pytest.importorskip("pygltflib", reason="glTF needs pygltflib (pip install 'vhma
 
 from vhma.bench.deliver import ASSETS, round_trip  # noqa: E402
 
-#: the others take longest to encode: run with -m slow
+#: the others take longest to encode: run with -m slow (BrainStem, 59 meshes x 1309 frames, the slowest
+#: and largest asset by far: a quarter of an hour and about 7 GB)
 QUICK = ["Fox", "SimpleSkin", "SimpleMorph", "AnimatedMorphCube"]
-SLOW = ["CesiumMan", "AnimatedMorphSphere", "MorphStressTest"]
-#: known to miss the 2x (its b.glb's morph targets, about 118 per mesh, are too large): strict, so the
-#: test says so when a fit that meets it lands; the slowest and largest asset by far
-SHORT_OF_2X = ["BrainStem"]
+SLOW = ["CesiumMan", "AnimatedMorphSphere", "MorphStressTest", "BrainStem"]
 
 
 @pytest.mark.corpus
-@pytest.mark.parametrize("name", QUICK + [pytest.param(name, marks=pytest.mark.slow) for name in SLOW]
-                         + [pytest.param(name, marks=[pytest.mark.slow, pytest.mark.xfail(
-                             strict=True, reason="b.glb over 2x of a.vhma plus the static parts")])
-                            for name in SHORT_OF_2X])
+@pytest.mark.parametrize("name", QUICK + [pytest.param(name, marks=pytest.mark.slow) for name in SLOW])
 def test_round_trip_within_2x_and_the_bound(name, corpus, tmp_path):
     source = corpus / ASSETS[name]
     if not source.is_file():

@@ -150,7 +150,7 @@ class DistanceGrid:
         with Progress(len(where), "cage: envelope", unit="node") as bar:  # each node's query on its own
             for a in range(0, len(where), _QUERY_BLOCK):
                 b = min(a + _QUERY_BLOCK, len(where))
-                dist[a:b], nearest[a:b] = tree.query(where[a:b], k=1, distance_upper_bound=cutoff)
+                dist[a:b], nearest[a:b] = tree.query(where[a:b], k=1, distance_upper_bound=cutoff, workers=-1)
                 bar.update(b - a)
         d = np.full(tuple(shape), float(cutoff))
         d[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = np.minimum(dist, cutoff)

@@ -261,7 +261,7 @@ def _clustered_winding(points: np.ndarray, V: np.ndarray, F: np.ndarray, radius)
     n = points.shape[0]
     radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (n,))
     k = min(9, n)
-    d, nb = cKDTree(points).query(points, k=k, distance_upper_bound=0.99 * float(radius.max()))
+    d, nb = cKDTree(points).query(points, k=k, distance_upper_bound=0.99 * float(radius.max()), workers=-1)
     d, nb = d.reshape(n, k), nb.reshape(n, k)
     joined = d < 0.99 * radius[:, None]
     rows = np.broadcast_to(np.arange(n)[:, None], nb.shape)[joined]

@@ -81,7 +81,7 @@ def draco_edgebreaker(points: np.ndarray, faces: np.ndarray, bits: int):
     dfaces = np.asarray(decoded.faces, dtype=np.int64).reshape(-1, 3)
     if dpts.shape[0] != points.shape[0] or dfaces.shape[0] != faces.shape[0]:
         return None  # Draco merged points or dropped faces: the order cannot be restored
-    _, vmap = cKDTree(dpts).query(points)
+    _, vmap = cKDTree(dpts).query(points, workers=-1)
     vmap = np.asarray(vmap, dtype=np.int64)
     if np.unique(vmap).size != vmap.size:
         return None
