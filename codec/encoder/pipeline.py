@@ -852,7 +852,7 @@ def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: 
         candidates.append(_Candidate("direct", W_id + k * steps, k, None, 0.0))
     if model_choice == "low-rank" or (model_choice == "auto" and "low-rank" in models):
         fitted = fit_low_rank(Z, Phi_steps, blas=not policy.exhaustive, feedback=feedback, block=block,
-                              basis_and_steps=None if Phi_steps is not None else (Phi, steps[:, 0]))
+                              gram_steps=None if Phi_steps is not None else prep.gram * (steps @ steps.T))
         if fitted is not None:
             model, weights = fitted
             W_lr = W_id + model.reconstruct(weights) * steps

@@ -28,7 +28,7 @@ __all__ = ["fit_low_rank", "quantize_error_feedback", "ErrorFeedback", "bcc_quan
 
 def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: float = 0.25,
                  max_rank: int = 64, blas: bool = False, feedback: ErrorFeedback | None = None,
-                 block: int | None = None, basis_and_steps: tuple[np.ndarray, np.ndarray] | None = None,
+                 block: int | None = None, gram_steps: np.ndarray | None = None,
                  ) -> tuple[LowRankModel, np.ndarray] | None:
     """Fit the low-rank model to step-unit coefficients ``Z`` (F, a, 3).
 
@@ -39,9 +39,9 @@ def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: fl
     cannot pay off (rank would not be below the frame count). ``blas`` evaluates the position-space
     products as matrix products (faster; rounding may differ in the last bits from the default).
     ``feedback`` (the :class:`ErrorFeedback` of ``Phi_steps``, where already made) and ``block`` are
-    passed to the basis rounding. ``basis_and_steps`` (``Phi`` and the steps (a,)) stands for
-    ``Phi_steps`` with ``blas`` and ``feedback``: the steps then scale the small factors of the
-    products, and the scaled basis matrix is never formed.
+    passed to the basis rounding. ``gram_steps`` (``Phi_steps^T Phi_steps``, (a, a)) stands for
+    ``Phi_steps`` with ``blas`` and ``feedback``: the weights then come from the normal equations of
+    the same fit, and no product runs over the points.
     """
     F = Z.shape[0]
     shape = Z.shape[1:]
@@ -60,16 +60,22 @@ def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: fl
     peak = np.abs(C).max(axis=0)
     peak[peak == 0] = 1.0
     scaled = (Vt[:rank] * peak[:, None]).reshape((rank,) + shape)  # (r, a, 3)
-    if basis_and_steps is not None and blas and feedback is not None:
+    if gram_steps is not None and blas and feedback is not None:
         a = shape[0]
-        Phi, steps = basis_and_steps
         flat = feedback.quantize(scaled.transpose(1, 0, 2).reshape(a, -1), block)
         basis = flat.reshape(a, rank, 3).transpose(1, 0, 2)
-        # the products below, with the steps applied to their right-hand factors
-        right = basis.transpose(1, 2, 0).reshape(a, -1).astype(np.float64) * steps[:, None]
-        M = (Phi @ right).reshape(-1, rank)
-        target = (Phi @ ((Z - mean).transpose(1, 2, 0).reshape(a, -1) * steps[:, None])).reshape(-1, F)
-        w, *_ = np.linalg.lstsq(M, target, rcond=None)
+        # the same least squares by its normal equations, from H = Phi_steps^T Phi_steps (a x a): with
+        # M the positions of the integer basis and T those of the frames, per coordinate c,
+        # M^T M = sum_c B_c^T H B_c and M^T T = sum_c B_c^T H Z_c, no product over the points
+        Zc3 = Z - mean
+        MtM = np.zeros((rank, rank))
+        MtT = np.zeros((rank, F))
+        for c in range(3):
+            Bc = basis[:, :, c].T.astype(np.float64)  # (a, r)
+            HB = gram_steps @ Bc
+            MtM += Bc.T @ HB
+            MtT += HB.T @ Zc3[:, :, c].T
+        w, *_ = np.linalg.lstsq(MtM, MtT, rcond=None)
     elif Phi_steps is not None:
         a = shape[0]
         feedback = feedback if feedback is not None else ErrorFeedback.of_basis(Phi_steps)
