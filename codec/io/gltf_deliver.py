@@ -319,9 +319,8 @@ def _one_blas_thread():
 
 
 def low_rank_targets(frames: np.ndarray, reference: np.ndarray, compare: np.ndarray, tolerance: float,
-                     max_rank: int | None = None, min_rank: int = 0):
-    """The smallest K (at least ``min_rank``, and target bits) whose quantized morph-target animation is
-    within ``tolerance``.
+                     max_rank: int | None = None):
+    """The smallest K (and target bits) whose quantized morph-target animation is within ``tolerance``.
 
     The K targets are the best rank-K fit of ``frames``' displacements from ``reference``. When
     ``compare`` is not ``frames`` (a source's bake), the fit is the rank-K one nearest ``frames`` with
@@ -337,10 +336,10 @@ def low_rank_targets(frames: np.ndarray, reference: np.ndarray, compare: np.ndar
         float32, ``error`` (the largest distance of a reconstructed point from ``compare``).
     """
     with _one_blas_thread():
-        return _low_rank_targets(frames, reference, compare, tolerance, max_rank, min_rank)
+        return _low_rank_targets(frames, reference, compare, tolerance, max_rank)
 
 
-def _low_rank_targets(frames, reference, compare, tolerance, max_rank, min_rank=0):
+def _low_rank_targets(frames, reference, compare, tolerance, max_rank):
     n_frames, m = frames.shape[:2]
     base = reference.astype(np.float32)
     base64 = base.astype(np.float64)
@@ -358,7 +357,6 @@ def _low_rank_targets(frames, reference, compare, tolerance, max_rank, min_rank=
     reach = np.sqrt(n_frames * m) * tolerance + apart
     possible = np.flatnonzero(leading.tails[: limit + 1] <= reach)
     first = int(possible[0]) if possible.size else limit + 1
-    first = max(first, min(int(min_rank), limit))
 
     reached: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # ranks whose rounds reached the radius
 
@@ -470,6 +468,27 @@ def _normal_fit(normals: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, n
 NORMAL_TOLERANCE_DEGREES = 3.0
 
 
+def _normal_sigma(targets: np.ndarray) -> float:
+    """The node scale that keeps morph normals ``targets`` within [-1, 1] (their weights divided by it)."""
+    largest = float(np.max(np.abs(targets))) if targets.size else 0.0
+    return 1.0 / largest if largest > 1.0 else 1.0
+
+
+def _viewer_normals(base: np.ndarray, targets: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """The normals (F, m, 3) a viewer poses, before normalizing them, from base normals and morph normals
+    ``targets`` (K, m, 3) as the writer stores them: 8-bit, scaled by :func:`_normal_sigma`."""
+    sigma = _normal_sigma(targets)
+    stored = np.rint(np.clip(targets * sigma, -1.0, 1.0) * 127) / 127
+    return base[None] + _combine(np.asarray(weights, dtype=np.float64) / sigma, stored)
+
+
+def _angles(posed: np.ndarray, normals: np.ndarray) -> float:
+    """The largest angle (degrees) between the posed normals a viewer normalizes and ``normals``."""
+    length = np.linalg.norm(posed, axis=2, keepdims=True)
+    cos = np.sum(posed / np.where(length > 0, length, 1.0) * normals, axis=2)
+    return float(np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0))))
+
+
 def _normal_targets(normals: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, float]:
     """``(unit base normals (m, 3), morph normals (K, m, 3), how many are not zero, largest angle in
     degrees)``: the fewest leading targets (of ``weights`` (F, K)) whose 8-bit morph normals keep every
@@ -486,13 +505,7 @@ def _normal_targets(normals: np.ndarray, weights: np.ndarray) -> tuple[np.ndarra
         """Fit on the first ``used`` targets; whether every normal is within the tolerance."""
         nonlocal best
         base, fit = _normal_fit(normals, w[:, :used])
-        largest = float(np.max(np.abs(fit))) if fit.size else 0.0
-        sigma = 1.0 / largest if largest > 1.0 else 1.0
-        stored = np.rint(np.clip(fit * sigma, -1.0, 1.0) * 127) / 127
-        posed = base[None] + _combine(w[:, :used] / sigma, stored)
-        length = np.linalg.norm(posed, axis=2, keepdims=True)
-        cos = np.sum(posed / np.where(length > 0, length, 1.0) * normals, axis=2)
-        result = (base, fit, used, float(np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0)))))
+        result = (base, fit, used, _angles(_viewer_normals(base, fit, w[:, :used]), normals))
         if best is None or rank(result) < rank(best):
             best = result
         return result[3] <= NORMAL_TOLERANCE_DEGREES
@@ -733,13 +746,6 @@ def _fit_parts(frames, reference, compare, limit, ranges, rows) -> list[_Part]:
 NORMAL_ONLY_LIMIT = 64
 
 
-def _angles(posed: np.ndarray, normals: np.ndarray) -> float:
-    """The largest angle (degrees) between the posed normals a viewer normalizes and ``normals``."""
-    length = np.linalg.norm(posed, axis=2, keepdims=True)
-    cos = np.sum(posed / np.where(length > 0, length, 1.0) * normals, axis=2)
-    return float(np.degrees(np.arccos(np.clip(cos.min(), -1.0, 1.0))))
-
-
 def _fit_normals(part: _Part, normals: np.ndarray) -> None:
     """The part's morph normals on its position targets (:func:`_normal_targets`); where they stay off
     by more than :data:`NORMAL_TOLERANCE_DEGREES` (skinned normals are not linear in the positions'
@@ -752,14 +758,10 @@ def _fit_normals(part: _Part, normals: np.ndarray) -> None:
     n_frames, m = normals.shape[:2]
     if worst <= NORMAL_TOLERANCE_DEGREES or n_frames < 2:
         return
-    w = weights.astype(np.float64)
-    scale = float(np.max(np.abs(targets))) if targets.size else 0.0
-    sigma = 1.0 / scale if scale > 1.0 else 1.0  # as the writer stores them (node scale)
-    stored = np.rint(np.clip(targets * sigma, -1.0, 1.0) * 127) / 127
-    posed = base[None] + _combine(w / sigma, stored) if targets.shape[0] else np.broadcast_to(base, normals.shape)
+    posed = _viewer_normals(base, targets, weights)
     left = (normals - posed).reshape(n_frames, -1)
     U, S, Vt = np.linalg.svd(left, full_matrices=False)
-    best = (worst, 0, None, None)
+    best = (worst, None, None)
     j = 1
     while True:
         comps = Vt[:j] * S[:j, None]  # (j, 3m), weights U[:, :j]
@@ -769,11 +771,11 @@ def _fit_normals(part: _Part, normals: np.ndarray) -> None:
         trial = posed + _combine(extra_w, q.reshape(j, m, 3) / 127.0)
         angle = _angles(trial, normals)
         if angle < best[0]:
-            best = (angle, j, q.reshape(j, m, 3), extra_w)
+            best = (angle, q.reshape(j, m, 3), extra_w)
         if angle <= NORMAL_TOLERANCE_DEGREES or j >= min(NORMAL_ONLY_LIMIT, S.size):
             break
         j = min(2 * j, NORMAL_ONLY_LIMIT, S.size)
-    part.normal_degrees, count, part.normal_only, part.normal_only_weights = best
+    part.normal_degrees, part.normal_only, part.normal_only_weights = best
 
 
 def _write_deliverable(seq, path, tolerance, like, animation, times, bound, compress, weld, bar) -> DeliveryReport:
@@ -822,9 +824,8 @@ def _write_deliverable(seq, path, tolerance, like, animation, times, bound, comp
         for part in parts:
             _fit_normals(part, normals[:, part.a:part.b])
             fit = part.fit
-            largest = float(np.max(np.abs(part.normal_targets))) if part.normal_targets.size else 0.0
-            if largest > 1.0:
-                part.sigma = 1.0 / largest
+            part.sigma = _normal_sigma(part.normal_targets)
+            if part.sigma != 1.0:
                 fit["base"] = (fit["base"].astype(np.float64) / part.sigma).astype(np.float32)
                 fit["weights"] = (fit["weights"].astype(np.float64) / part.sigma).astype(np.float32)
                 part.normal_targets = part.normal_targets * part.sigma
@@ -952,18 +953,15 @@ def _write_deliverable(seq, path, tolerance, like, animation, times, bound, comp
     if animated and n_frames > 1:
         t = times.astype("<f4")
         t_acc = accessor(binary.add(t.tobytes()), _FLOAT, t.size, "SCALAR", [_short(t[0])], [_short(t[-1])])
-        samplers, channels, shared = [], [], {}
-        for c in animated:  # one weights sampler per part (parts fitted together share theirs)
+        samplers, channels = [], []
+        for c in animated:  # one weights sampler per animated part: its position, then normal-only targets
             w = parts[c].fit["weights"]
             if parts[c].j:
                 w = np.hstack([w, parts[c].normal_only_weights])
             w = np.ascontiguousarray(w, dtype="<f4")
-            key = w.tobytes()
-            if key not in shared:
-                w_acc = accessor(binary.add(key), _FLOAT, w.size, "SCALAR")
-                samplers.append({"input": t_acc, "output": w_acc, "interpolation": "LINEAR"})
-                shared[key] = len(samplers) - 1
-            channels.append({"sampler": shared[key], "target": {"node": c, "path": "weights"}})
+            w_acc = accessor(binary.add(w.tobytes()), _FLOAT, w.size, "SCALAR")
+            channels.append({"sampler": len(samplers), "target": {"node": c, "path": "weights"}})
+            samplers.append({"input": t_acc, "output": w_acc, "interpolation": "LINEAR"})
         clip = seq.metadata.get("animation") or ""
         doc_json["animations"] = [{
             **({"name": clip} if clip and not clip.startswith("#") else {}),  # "#i": the source's was unnamed
