@@ -325,39 +325,38 @@ ENCODE_BLAS_THREADS = 1
 SEARCH_THREADS = 2
 
 
-def _blas_threads(options: EncodeOptions):
-    """A context limiting BLAS threads below level 9 (level 9 runs as it always did); threadpoolctl
-    does it where installed, otherwise nothing changes."""
+def _blas_limit(options: EncodeOptions, threads: int | None):
+    """A context holding BLAS to ``threads`` below level 9 (level 9 runs as it always did; None: no
+    change); threadpoolctl does it where installed, otherwise nothing changes."""
     import contextlib
-    import os
 
-    if options.policy.exhaustive:
+    if options.policy.exhaustive or threads is None:
         return contextlib.nullcontext()
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:
         return contextlib.nullcontext()
+    return threadpool_limits(max(1, threads), user_api="blas")
+
+
+def _blas_threads(options: EncodeOptions):
+    """:func:`_blas_limit` to ``VHMA_BLAS_THREADS``, else :data:`ENCODE_BLAS_THREADS`."""
+    import os
+
     try:
         threads = int(os.environ.get("VHMA_BLAS_THREADS", ENCODE_BLAS_THREADS))
     except ValueError:
         threads = ENCODE_BLAS_THREADS
-    return threadpool_limits(max(1, threads), user_api="blas")
+    return _blas_limit(options, threads)
 
 
 def _large_products(options: EncodeOptions):
-    """A context giving BLAS every core for the few products of basis size (``Phi^T Phi``, the
+    """:func:`_blas_limit` to every core, for the few products of basis size (``Phi^T Phi``, the
     projection): large enough to divide well, where the search's small products do not
-    (``VHMA_BLAS_THREADS`` still holds them, where set; level 9 runs as it always did)."""
-    import contextlib
+    (``VHMA_BLAS_THREADS`` still holds them, where set)."""
     import os
 
-    if options.policy.exhaustive or "VHMA_BLAS_THREADS" in os.environ:
-        return contextlib.nullcontext()
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        return contextlib.nullcontext()
-    return threadpool_limits(max(1, os.cpu_count() or 1), user_api="blas")
+    return _blas_limit(options, None if "VHMA_BLAS_THREADS" in os.environ else os.cpu_count() or 1)
 
 
 def _encode(seq, path, cage, options: EncodeOptions, provenance, t_start: float) -> tuple[EncodeReport, bytes]:
@@ -603,13 +602,15 @@ def _precision_margin(Phi, W_hat, centre, n_vertices, diagonal) -> float:
     m = Phi.shape[0]
     rows = max(1, min(m, _MARGIN_ELEMENTS // max(a, 1)))
     absphi = np.empty((rows, a))  # |Phi| a block of rows at a time: no copy of the whole matrix
-    scale = 0.0
+    rights = []  # |W - centre| in chunks of 64 frames, (a, 3 x 64) each
     for f0 in range(0, F, 64):
         Wc = W_hat[f0:f0 + 64].copy()
         Wc[:, :n_vertices] -= centre
-        right = np.abs(Wc).transpose(1, 0, 2).reshape(a, -1)
-        for r0 in range(0, m, rows):
-            block = np.abs(Phi[r0:r0 + rows], out=absphi[:min(rows, m - r0)])
+        rights.append(np.abs(Wc).transpose(1, 0, 2).reshape(a, -1))
+    scale = 0.0
+    for r0 in range(0, m, rows):
+        block = np.abs(Phi[r0:r0 + rows], out=absphi[:min(rows, m - r0)])
+        for right in rights:
             scale = max(scale, float((block @ right).max()))
     return (BASIS_RELATIVE_TOLERANCE * scale + 1e-12 * diagonal
             + 64 * np.finfo(float).eps * float(np.abs(centre).max()))
@@ -842,7 +843,8 @@ def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: 
     if prep.gram is None:  # the exhaustive level: each rounding as it always was
         feedback, block = None, None
     else:  # one factorisation of the step-scaled Gram matrix for both roundings, blocked updates
-        feedback, block = ErrorFeedback(prep.gram * (steps @ steps.T)), _FEEDBACK_BLOCK
+        gram_steps = prep.gram * (steps @ steps.T)
+        feedback, block = ErrorFeedback(gram_steps.copy()), _FEEDBACK_BLOCK  # (it loads its copy's diagonal)
     if model_choice == "direct" or (model_choice == "auto" and "direct" in models):
         if feedback is None:
             flat = quantize_error_feedback(Z.transpose(1, 0, 2).reshape(a, -1), Phi_steps)
@@ -852,7 +854,7 @@ def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: 
         candidates.append(_Candidate("direct", W_id + k * steps, k, None, 0.0))
     if model_choice == "low-rank" or (model_choice == "auto" and "low-rank" in models):
         fitted = fit_low_rank(Z, Phi_steps, blas=not policy.exhaustive, feedback=feedback, block=block,
-                              gram_steps=None if Phi_steps is not None else prep.gram * (steps @ steps.T))
+                              gram_steps=None if Phi_steps is not None else gram_steps)
         if fitted is not None:
             model, weights = fitted
             W_lr = W_id + model.reconstruct(weights) * steps

@@ -39,9 +39,9 @@ def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: fl
     cannot pay off (rank would not be below the frame count). ``blas`` evaluates the position-space
     products as matrix products (faster; rounding may differ in the last bits from the default).
     ``feedback`` (the :class:`ErrorFeedback` of ``Phi_steps``, where already made) and ``block`` are
-    passed to the basis rounding. ``gram_steps`` (``Phi_steps^T Phi_steps``, (a, a)) stands for
-    ``Phi_steps`` with ``blas`` and ``feedback``: the weights then come from the normal equations of
-    the same fit, and no product runs over the points.
+    passed to the basis rounding. ``gram_steps`` (``Phi_steps^T Phi_steps``, (a, a)) may stand for
+    ``Phi_steps``: the weights then come from the normal equations of the same fit, and no product
+    runs over the points.
     """
     F = Z.shape[0]
     shape = Z.shape[1:]
@@ -60,35 +60,23 @@ def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: fl
     peak = np.abs(C).max(axis=0)
     peak[peak == 0] = 1.0
     scaled = (Vt[:rank] * peak[:, None]).reshape((rank,) + shape)  # (r, a, 3)
-    if gram_steps is not None and blas and feedback is not None:
+    if Phi_steps is not None or gram_steps is not None:
         a = shape[0]
-        flat = feedback.quantize(scaled.transpose(1, 0, 2).reshape(a, -1), block)
-        basis = flat.reshape(a, rank, 3).transpose(1, 0, 2)
-        # the same least squares by its normal equations, from H = Phi_steps^T Phi_steps (a x a): with
-        # M the positions of the integer basis and T those of the frames, per coordinate c,
-        # M^T M = sum_c B_c^T H B_c and M^T T = sum_c B_c^T H Z_c, no product over the points
-        Zc3 = Z - mean
-        MtM = np.zeros((rank, rank))
-        MtT = np.zeros((rank, F))
-        for c in range(3):
-            Bc = basis[:, :, c].T.astype(np.float64)  # (a, r)
-            HB = gram_steps @ Bc
-            MtM += Bc.T @ HB
-            MtT += HB.T @ Zc3[:, :, c].T
-        w, *_ = np.linalg.lstsq(MtM, MtT, rcond=None)
-    elif Phi_steps is not None:
-        a = shape[0]
-        feedback = feedback if feedback is not None else ErrorFeedback.of_basis(Phi_steps)
+        if feedback is None:
+            feedback = ErrorFeedback.of_basis(Phi_steps) if Phi_steps is not None else ErrorFeedback(gram_steps.copy())
         flat = feedback.quantize(scaled.transpose(1, 0, 2).reshape(a, -1), block)
         basis = flat.reshape(a, rank, 3).transpose(1, 0, 2)
         # weights that best reproduce each frame's positions from the integer basis
-        if blas:  # (m, a) @ (a, 3r) and (m, a) @ (a, 3F), laid out as the einsums below
-            M = (Phi_steps @ basis.transpose(1, 2, 0).reshape(a, -1).astype(np.float64)).reshape(-1, rank)
-            target = (Phi_steps @ (Z - mean).transpose(1, 2, 0).reshape(a, -1)).reshape(-1, F)
+        if gram_steps is not None:
+            w = _weights_by_normal_equations(gram_steps, basis, Z - mean)
         else:
-            M = np.einsum("ma,rak->mkr", Phi_steps, basis).reshape(-1, rank)
-            target = np.einsum("ma,fak->mkf", Phi_steps, Z - mean).reshape(-1, F)
-        w, *_ = np.linalg.lstsq(M, target, rcond=None)
+            if blas:  # (m, a) @ (a, 3r) and (m, a) @ (a, 3F), laid out as the einsums below
+                M = (Phi_steps @ basis.transpose(1, 2, 0).reshape(a, -1).astype(np.float64)).reshape(-1, rank)
+                target = (Phi_steps @ (Z - mean).transpose(1, 2, 0).reshape(a, -1)).reshape(-1, F)
+            else:
+                M = np.einsum("ma,rak->mkr", Phi_steps, basis).reshape(-1, rank)
+                target = np.einsum("ma,fak->mkf", Phi_steps, Z - mean).reshape(-1, F)
+            w, *_ = np.linalg.lstsq(M, target, rcond=None)
     else:
         basis = np.round(scaled).astype(np.int64)
         w, *_ = np.linalg.lstsq(basis.reshape(rank, -1).T.astype(float), Zc.T, rcond=None)
@@ -97,6 +85,21 @@ def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: fl
     tau = math.ldexp(1.0, -exponent)
     wi = np.round(w.T / tau).astype(np.int64)
     return LowRankModel(mean.astype(np.int64), basis.astype(np.int64), exponent), wi
+
+def _weights_by_normal_equations(H: np.ndarray, basis: np.ndarray, Zc: np.ndarray) -> np.ndarray:
+    """The least-squares weights (r, F) of the positions of integer ``basis`` (r, a, 3) against those of
+    ``Zc`` (F, a, 3), by the normal equations from ``H = Phi_steps^T Phi_steps`` (a, a): per coordinate
+    ``c``, ``M^T M = sum_c B_c^T H B_c`` and ``M^T T = sum_c B_c^T H Z_c``, no product over the points."""
+    rank, F = basis.shape[0], Zc.shape[0]
+    MtM = np.zeros((rank, rank))
+    MtT = np.zeros((rank, F))
+    for c in range(3):
+        Bc = basis[:, :, c].T.astype(np.float64)  # (a, r)
+        HB = H @ Bc
+        MtM += Bc.T @ HB
+        MtT += HB.T @ Zc[:, :, c].T
+    return np.linalg.lstsq(MtM, MtT, rcond=None)[0]
+
 
 class ErrorFeedback:
     """Error-feedback rounding of step-unit coefficients with one factorisation, reusable.
