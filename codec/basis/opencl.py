@@ -86,21 +86,17 @@ def _candidate_devices() -> list[cl.Device]:
     return sorted(candidates, key=lambda d: not d.type & cl.device_type.GPU)
 
 
-def _pick_device() -> cl.Device:
-    return _candidate_devices()[0]
-
-
 class OpenCLContext:
     """An OpenCL context, its in-order queue and the compiled basis program.
 
     Parameters
     ----------
-    device : pyopencl.Device, optional
-        Device to use; by default the one :func:`create_context` would pick.
+    device : pyopencl.Device
+        Device to use (:func:`create_context` tries them in its order).
     """
 
-    def __init__(self, device: cl.Device | None = None) -> None:
-        self.device = device if device is not None else _pick_device()
+    def __init__(self, device: cl.Device) -> None:
+        self.device = device
         self.context = cl.Context([self.device])
         self.queue = cl.CommandQueue(self.context)
         self.program = build_program(self.context, self.device, kernel_source(), ["-cl-mad-enable"])
