@@ -233,7 +233,10 @@ def test_cli_landmarks_json_without_output_is_one_document(tmp_path, capsys):
     assert main(["landmarks", str(shape), "-n", "5", "--resolution", "32", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["output"] is None and doc["count"] == 5 and len(doc["candidates"]) == 5
-    assert all(len(c["point"]) == 3 and c["radius"] > 0 for c in doc["candidates"])
+    # the same candidates as the file -o writes
+    out = tmp_path / "candidates.json"
+    assert main(["landmarks", str(shape), "-n", "5", "--resolution", "32", "-o", str(out), "-q"]) == 0
+    assert doc["candidates"] == json.loads(out.read_text())["candidates"]
 
 
 # ---- the quadruped procedure ---------------------------------------------------------------------------
@@ -329,3 +332,7 @@ def test_cli_landmarks_pair_json_without_output_is_one_document(tmp_path, capsys
     assert main(["landmarks", str(src), "--pair", str(tgt), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["pairs"] == 24 and len(doc["landmarks"]["pairs"]) == 24
+    # the same landmark file as -o writes
+    out = tmp_path / "pairs.json"
+    assert main(["landmarks", str(src), "--pair", str(tgt), "-o", str(out), "-q"]) == 0
+    assert doc["landmarks"] == json.loads(out.read_text())
