@@ -13,6 +13,7 @@ to the level before it.
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import json
 import math
@@ -63,24 +64,46 @@ CACHE_MAX_BYTES = 2 << 30
 
 #: cache writes still running (:func:`wait_for_cache_writes`)
 _PENDING_WRITES: list[threading.Thread] = []
+#: cache writes waiting for the frames that asked for them (:func:`_start_cache_writes`)
+_QUEUED_WRITES: list[tuple[Path, np.ndarray]] = []
 
 
-def _store_basis_later(path: Path, phi: np.ndarray) -> None:
+def _store_basis_later(path: Path, phi: np.ndarray, defer: bool = False) -> None:
     """Write a cached basis in a thread of its own, so that the first frame does not wait for it.
 
-    The thread is not a daemon: the interpreter finishes the write before it exits (and the write is
-    atomic, so an interrupted one leaves no partial entry).
+    With ``defer`` the thread starts only at :func:`_start_cache_writes` (a decoder calls it once the
+    frames that needed the basis are made, so the write's work does not compete with them), or at
+    interpreter exit. The thread is not a daemon: the interpreter finishes the write before it exits
+    (and the write is atomic, so an interrupted one leaves no partial entry).
     """
+    _QUEUED_WRITES.append((path, phi))
+    if not defer:
+        _start_cache_writes()
+
+
+def _start_cache_writes() -> None:
+    """Start every queued basis-cache write (each in its own thread)."""
     _PENDING_WRITES[:] = [t for t in _PENDING_WRITES if t.is_alive()]
-    writer = threading.Thread(target=_store_basis, args=(path, phi), name="vhma-basis-cache")
-    writer.start()
-    _PENDING_WRITES.append(writer)
+    while _QUEUED_WRITES:
+        path, phi = _QUEUED_WRITES.pop(0)
+        writer = threading.Thread(target=_store_basis, args=(path, phi), name="vhma-basis-cache")
+        writer.start()
+        _PENDING_WRITES.append(writer)
 
 
 def wait_for_cache_writes() -> None:
-    """Wait until every basis-cache write started by this process is on disk."""
+    """Wait until every basis-cache write asked for by this process is on disk."""
+    _start_cache_writes()
     while _PENDING_WRITES:
         _PENDING_WRITES.pop().join()
+
+
+@atexit.register
+def _write_queued_at_exit() -> None:
+    """Queued writes whose frames never came (the interpreter waits for started threads before its
+    exit handlers run, so these are written here, in this thread)."""
+    while _QUEUED_WRITES:
+        _store_basis(*_QUEUED_WRITES.pop(0))
 
 
 def _store_basis(path: Path, phi: np.ndarray) -> None:
@@ -371,6 +394,11 @@ class VhmaFile:
     @property
     def basis_matrix(self) -> np.ndarray:
         """``Phi`` (m, a): the basis at the reference points (evaluated once, optionally cached)."""
+        return self._basis_matrix(defer_cache=False)
+
+    def _basis_matrix(self, defer_cache: bool) -> np.ndarray:
+        """:attr:`basis_matrix`; with ``defer_cache`` its cache write waits for
+        :func:`_start_cache_writes` (the frames being decoded come first)."""
         if self._phi is None:
             cache = self._cache_path()
             phi = None
@@ -388,7 +416,7 @@ class VhmaFile:
                     raise CorruptDataError("the basis is not finite at the reference points "
                                            "(reference points on the cage?)")
                 if cache is not None:
-                    _store_basis_later(cache, phi)
+                    _store_basis_later(cache, phi, defer=defer_cache)
             self._phi = np.ascontiguousarray(phi)
         return self._phi
 
@@ -470,7 +498,7 @@ class VhmaFile:
         m, a = self.n_points, self.header.n_functions
         share = BASIS_MEMORY_SHARE * self.memory
         if self._phi is not None or 8 * m * a <= share:
-            return self.basis_matrix
+            return self._basis_matrix(defer_cache=True)
         # a chunk of the basis plus the product it makes with one group's coefficients, within the share
         n = min(self.header.frames_per_group, self.n_frames)
         chunk = int(share // (8 * (a + 3 * n)))
@@ -501,6 +529,7 @@ class VhmaFile:
         else:
             self._coefficients_of(k)  # refuses coefficients beyond the format's magnitudes
         out = recon.frames(k, res, g * self.header.frames_per_group, level)
+        _start_cache_writes()  # the basis this group needed is written once its frames are made
         if not np.all(np.isfinite(out)):  # hostile coefficients or residuals overflowed
             raise CorruptDataError(f"FGRP {g}: decoded positions are not finite")
         return out

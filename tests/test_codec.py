@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -212,6 +214,32 @@ def test_large_polygon_soup_roundtrip(tmp_path):
                     faces=np.arange(corners.size).reshape(-1, 3))
     f, _, _ = _check_roundtrip(soup, tmp_path / "soup.vhma", max_error="0.1%")
     assert f.n_points == corners.size
+
+
+def test_basis_cache_is_written_after_the_first_frames(tmp_path, monkeypatch):
+    """A decode's cache write starts once the frames that needed the basis are made (its work does not
+    compete with them); one whose frames never come is written at exit."""
+    import vhma.decode
+    import vhma.reconstruct
+
+    vectors = Path(__file__).resolve().parent.parent / "format_spec" / "vectors"
+    monkeypatch.setenv("VHMA_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("VHMA_CACHE", raising=False)
+    monkeypatch.setattr(vhma.decode, "CACHE_MIN_WORK", 0)
+    events = []
+    frames, store = vhma.reconstruct.Reconstructor.frames, vhma.decode._store_basis
+    monkeypatch.setattr(vhma.reconstruct.Reconstructor, "frames",
+                        lambda self, *a, **k: (events.append("frames"), frames(self, *a, **k))[1])
+    monkeypatch.setattr(vhma.decode, "_store_basis", lambda *a: (events.append("write"), store(*a)))
+    vhma.open(vectors / "tube-no-residuals.vhma").frame(0)
+    vhma.decode.wait_for_cache_writes()
+    assert events == ["frames", "write"] and len(list(tmp_path.glob("basis-*.npy"))) == 1
+    other = tmp_path / "exit"
+    script = "import sys, vhma; vhma.open(sys.argv[1], cache=True)._basis_matrix(defer_cache=True)"
+    env = {**os.environ, "VHMA_CACHE_DIR": str(other)}
+    subprocess.run([sys.executable, "-c", script, str(vectors / "sphere-residual-context.vhma")], env=env,
+                   check=True)
+    assert len(list(other.glob("basis-*.npy"))) == 1
 
 
 def test_basis_cache_default_policy(tmp_path, monkeypatch):

@@ -122,6 +122,9 @@ def test_chunk_bound(cl_context):
             + a * opencl._OUTPUT_COMPONENTS[order]
         )
         assert device <= opencl.CHUNK_BYTES
+        if ev.schedule == "blocked":  # a CPU's chunks: a few dozen blocks per core, not the whole budget
+            units = ev.context.device.max_compute_units
+            assert c <= opencl.BLOCKS_PER_COMPUTE_UNIT * opencl.VECTOR_WIDTH * max(1, units)
 
 
 def test_affine_reproduction_opencl(cl_context, monkeypatch):

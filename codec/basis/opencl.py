@@ -41,6 +41,10 @@ __all__ = ["OpenCLContext", "OpenCLEvaluator", "create_context", "CHUNK_BYTES"]
 
 #: upper bound on the device (and temporary host) bytes one chunk of points uses
 CHUNK_BYTES = 96 * 1024 * 1024
+#: on CPU devices (the blocked schedule), at most this many blocks of points per compute unit in
+#: one chunk: enough work items to keep every core busy, and scratch buffers small enough to be
+#: reused from cache chunk after chunk rather than faulted in fresh
+BLOCKS_PER_COMPUTE_UNIT = 32
 #: points per work item (the double8 lanes of the kernels); chunks are padded to a multiple
 VECTOR_WIDTH = 8
 #: work-group size along the cage-element dimension of the wide (GPU) schedule
@@ -190,6 +194,8 @@ class OpenCLEvaluator:
             + 2 * a * _OUTPUT_COMPONENTS[order]  # device outputs + the host copy they land in
         )
         n = max(1, CHUNK_BYTES // per_point)
+        if self.schedule == "blocked":
+            n = min(n, BLOCKS_PER_COMPUTE_UNIT * VECTOR_WIDTH * max(1, self.context.device.max_compute_units))
         n = max(VECTOR_WIDTH, n // VECTOR_WIDTH * VECTOR_WIDTH)
         return int(min(n, 1 << 16))
 
