@@ -166,6 +166,8 @@ class Reconstructor:
             with np.errstate(all="ignore"):
                 out = (ints.astype(np.float64) @ comps).reshape(n, m, 3)
                 out += base
+        elif n > 1 and not (ints != ints[:1]).any():  # one pose for the whole group (the rest pose's files)
+            out = np.repeat(harmonic_positions(self.Phi, self.coefficients(ints[:1])), n, axis=0)
         else:
             out = harmonic_positions(self.Phi, self.coefficients(ints))
         if with_residual_model and self.residual_model is not None:

@@ -81,3 +81,28 @@ def test_reconstructor_direct_is_one_gemm_of_the_coefficients():
     W = identity + k * steps
     expected = np.einsum("ma,fak->fmk", Phi, W) + res * 0.1
     assert np.allclose(out, expected, rtol=0, atol=1e-12)
+
+
+def test_a_group_of_one_pose_is_one_product(monkeypatch):
+    """Coefficients that do not change within a group (the rest pose's files) cost one frame's product,
+    and every frame gets the very same harmonic positions."""
+    import vhma.reconstruct as reconstruct
+
+    rng = np.random.default_rng(1)
+    Phi = rng.standard_normal((300, 40))
+    identity = rng.standard_normal((40, 3))
+    steps = np.full((40, 1), 0.01)
+    recon = Reconstructor(Phi, identity, steps)
+    products = []
+    original = reconstruct.harmonic_positions
+    monkeypatch.setattr(reconstruct, "harmonic_positions",
+                        lambda P, W: (products.append(W.shape[0]), original(P, W))[1])
+    still = np.broadcast_to(rng.integers(-50, 50, (1, 40, 3)), (16, 40, 3))
+    out = recon.modelled(still, 0)
+    assert products == [1]
+    assert out.shape == (16, 300, 3) and out.flags.writeable and all(np.array_equal(out[t], out[0]) for t in range(16))
+    assert np.allclose(out[0], Phi @ (identity + still[0] * steps), rtol=0, atol=1e-12)
+    moving = still.copy()
+    moving[3, 0, 0] += 1  # one change: the product of every frame
+    assert np.allclose(recon.modelled(moving, 0)[3], Phi @ (identity + moving[3] * steps), rtol=0, atol=1e-12)
+    assert products == [1, 16]

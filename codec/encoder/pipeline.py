@@ -647,7 +647,7 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
     W_hat = cand.W_hat
     residual_step = margin = 0.0
     if bound is not None:
-        margin = _precision_margin(prep.Phi, W_hat, prep.centre, prep.cage.n_vertices, prep.diagonal)
+        margin = cand.margin(prep)
         margin += 256 * np.finfo(float).eps * cand.factored
         if residual_model is not None:
             margin += 256 * np.finfo(float).eps * residual_model.scale()
@@ -810,6 +810,17 @@ class _Candidate:
     cbas: bytes | None
     factored: float  # magnitude of the terms the factored low-rank evaluation sums
     low_rank: LowRankModel | None = None
+    #: :func:`_precision_margin` of ``W_hat`` (found once: every coding of the candidate shares it)
+    basis_margin: float | None = None
+
+    def margin(self, prep: _Prepared) -> float:
+        """The precision margin of this candidate's harmonic map (:func:`_precision_margin`), found once."""
+        if self.basis_margin is None:
+            W = self.W_hat
+            if W.ndim == 3 and W.shape[0] > 1 and W.strides[0] == 0:  # one pose for every frame (rest)
+                W = W[:1]
+            self.basis_margin = _precision_margin(prep.Phi, W, prep.centre, prep.cage.n_vertices, prep.diagonal)
+        return self.basis_margin
 
 
 def _modes_worth_another_step(first: _Plan, ratio: float | None) -> set[str] | None:
@@ -1004,6 +1015,8 @@ def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, lev
     for i in {i for _, i, _ in jobs}:
         if recons[i].low_rank is not None:
             recons[i].factored()  # computed once, before the copies share it
+        if prep.bound is not None:
+            candidates[i].margin(prep)  # likewise: the codings of one candidate share its margin
     if len(jobs) < 2 or SEARCH_THREADS < 2:
         return [code(*job) for job in jobs]
     from concurrent.futures import ThreadPoolExecutor
