@@ -130,3 +130,23 @@ def test_cli_effort_recorded_and_stage_times(tmp_path, capsys):
     assert main(["info", str(out), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["effort"] == 2
     assert main(["encode", str(src), "-o", str(out), "--effort", "12"]) == 2
+
+
+def test_a_candidate_whose_coefficients_cost_more_than_a_found_file_is_not_searched(tmp_path, monkeypatch):
+    """The search skips the residual model of a candidate whose coefficient bytes alone exceed
+    COEFFICIENT_PRUNE times a whole-file estimate found before it, and writes the same file."""
+    import vhma.encoder.pipeline as pipeline
+
+    seq = bending_tube(n_frames=24, rings=12, segments=12)
+    searched = []
+    original = pipeline.search_residual_model_modelled
+    monkeypatch.setattr(pipeline, "search_residual_model_modelled",
+                        lambda *a, **k: (searched.append(1), original(*a, **k))[1])
+    files = {}
+    for prune in (pipeline.COEFFICIENT_PRUNE, float("inf")):
+        monkeypatch.setattr(pipeline, "COEFFICIENT_PRUNE", prune)
+        searched.clear()
+        vhma.encode(seq, tmp_path / "p.vhma", max_error="0.05%", effort=DEFAULT_EFFORT)
+        files[prune] = ((tmp_path / "p.vhma").read_bytes(), len(searched))
+    (pruned, n_pruned), (full, n_full) = files.values()
+    assert pruned == full and n_pruned < n_full

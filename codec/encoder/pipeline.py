@@ -690,6 +690,9 @@ RESIDUAL_MODEL_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384)
 #: sqrt(rank) (balanced components), and in shape space, as fractions of the cell
 RESIDUAL_MODEL_STEP_FRACTIONS = (0.5, 0.25, 1.0, 2.0, 0.35, 0.7, 1.4)
 SHAPE_STEP_FRACTIONS = (0.25, 0.125, 0.5, 1.0)
+#: a candidate whose coefficient bytes alone exceed this multiple of the smallest whole-file estimate
+#: found before it is not searched further (beyond the estimates' spread and the step search's prune)
+COEFFICIENT_PRUNE = 1.3
 #: zstd level of the size estimates in the search
 _SEARCH_LEVEL = 3
 
@@ -935,12 +938,14 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hi
         order.sort(key=lambda i: candidates[i].mode == "direct")
     found_by_mode: dict = {}
 
-    def entries(i: int) -> list:
+    def entries(i: int, ceiling: float = math.inf) -> list:
         cand, recon = candidates[i], recons[i]
         coef = sum(len(encode_ints(np.diff(cand.ints[f0:f0 + G], axis=0, prepend=0), _SEARCH_LEVEL))
                    for f0 in range(0, cand.ints.shape[0], G)) + (len(cand.cbas) if cand.cbas else 0)
         if bound is None:
             return [(coef, i, None)]
+        if residual_model_choice is True and coef > ceiling:  # its coefficients alone cost more than a
+            return [(coef, i, None)]  # whole file found before it: a lower bound, never searched further
         remainder = frames - _modelled_frames(recon, cand.ints, G)
         step = _residual_step(bound, 0.0, bcc)
         if residual_model_choice is True:
@@ -957,6 +962,8 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hi
         forced = _forced_residual_model(remainder, int(residual_model_choice), bound, bcc, level, neighbours)
         return [(coef, i, forced)]
 
+    # whole-file estimates (the residual model searched) bound the candidates searched after them
+    prune = bound is not None and residual_model_choice is True
     # the chain (low-rank, then direct from its models) here; a candidate outside it beside the chain
     aside = [i for i in order if candidates[i].mode == "rest"] if SEARCH_THREADS > 1 and bound is not None else []
     by_candidate: dict = {}
@@ -967,15 +974,24 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hi
             pending = {i: pool.submit(entries, i) for i in aside}
             for i in order:
                 if i not in pending:
-                    by_candidate[i] = entries(i)
+                    found = [*by_candidate.values(), *(f.result() for f in pending.values() if f.done())]
+                    by_candidate[i] = entries(i, _ceiling(found) if prune else math.inf)
             for i, future in pending.items():
                 by_candidate[i] = future.result()
     else:
         for i in order:
-            by_candidate[i] = entries(i)
+            by_candidate[i] = entries(i, _ceiling(list(by_candidate.values())) if prune else math.inf)
     ranked = [entry for i in order for entry in by_candidate[i]]
     ranked.sort(key=lambda r: r[0])
     return ranked
+
+
+def _ceiling(found: list[list]) -> float:
+    """Coefficient bytes beyond which a candidate is not searched further: :data:`COEFFICIENT_PRUNE`
+    times the smallest whole-file estimate in ``found`` (the entry lists of the candidates whose
+    residual model was searched; a pruned candidate's single entry is only a lower bound)."""
+    estimates = [e for entries in found if len(entries) > 1 for e, _, _ in entries]
+    return COEFFICIENT_PRUNE * min(estimates) if estimates else math.inf
 
 
 def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, level) -> list[_Streams]:
