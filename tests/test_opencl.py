@@ -410,3 +410,46 @@ def test_second_run_compiles_no_kernel(tmp_path):
     assert runs[0] == {"hits": 0, "misses": 1, "builds": 1, "known_failures": 0}
     assert runs[1] == {"hits": 1, "misses": 0, "builds": 0, "known_failures": 0}
     assert len(list((tmp_path / "opencl").glob("*.bin"))) == 1
+
+
+def test_the_kernels_atan2_and_log1p_agree_with_the_library(cl_context):
+    """The kernels' own atan2 (every quadrant, signed zeros, x = y = 0) and log1p (z >= 0, from below
+    the rounding of 1 + z to beyond 2^52) against numpy, to a few ulps."""
+    import pyopencl as cl
+
+    from vhma.basis import opencl
+
+    body = opencl.kernel_source().split("#undef ORDER\n#define ORDER 1\n")[0]
+    source = body + """
+__kernel void functions(__global const double *y, __global const double *x, __global const double *z,
+                        __global double *angle, __global double *log)
+{
+    const int i = get_global_id(0);
+    vstore8(atan2_closed(vload8(i, y), vload8(i, x)), i, angle);
+    vstore8(log1p_nonnegative(vload8(i, z)), i, log);
+}
+"""
+    program = cl.Program(cl_context.context, source).build()
+    rng = np.random.default_rng(3)
+    special = [(0.0, 0.0), (-0.0, 0.0), (0.0, -0.0), (-0.0, -0.0), (0.0, -1.0), (-0.0, -1.0), (0.0, 1.0),
+               (-0.0, 1.0), (1.0, 0.0), (-1.0, -0.0), (1.0, 1.0), (-1.0, -1.0), (1e-300, -1.0), (1.0, 1e-300),
+               (0.41421356237309503, 1.0), (0.41421356237309515, 1.0), (1.0, 0.41421356237309503)]
+    y = np.concatenate([[s[0] for s in special], rng.standard_normal(4000) * 10.0 ** rng.uniform(-8, 8, 4000)])
+    x = np.concatenate([[s[1] for s in special], rng.standard_normal(4000) * 10.0 ** rng.uniform(-8, 8, 4000)])
+    z = np.concatenate([[0.0, 5e-324, 1e-300, 1e-17, 2.0**-53, 1e-8, 0.5, 1.0, 2.0**52, 1e300],
+                        10.0 ** rng.uniform(-20, 20, y.size - 10)])
+    n = -(-y.size // 8) * 8
+    pad = lambda v: np.ascontiguousarray(np.concatenate([v, np.ones(n - v.size)]))  # noqa: E731
+    y, x, z = pad(y), pad(x), pad(z)
+    mf = cl.mem_flags
+    bufs = [cl.Buffer(cl_context.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=v) for v in (y, x, z)]
+    angle_d, log_d = (cl.Buffer(cl_context.context, mf.WRITE_ONLY, 8 * n) for _ in range(2))
+    program.functions(cl_context.queue, (n // 8,), None, *bufs, angle_d, log_d)
+    angle, log = np.empty(n), np.empty(n)
+    cl.enqueue_copy(cl_context.queue, angle, angle_d)
+    cl.enqueue_copy(cl_context.queue, log, log_d)
+    eps = np.finfo(float).eps
+    want_angle, want_log = np.arctan2(y, x), np.log1p(z)
+    assert np.all(np.abs(angle - want_angle) <= 4 * eps * np.abs(want_angle))
+    assert np.array_equal(np.signbit(angle), np.signbit(want_angle))  # +-0 and +-pi as the library's
+    assert np.all(np.abs(log - want_log) <= 4 * eps * np.abs(want_log))

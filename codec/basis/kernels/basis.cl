@@ -7,7 +7,9 @@
  *
  * Explicit SIMD: every element body evaluates one cage element (edge, face or vertex) for a block
  * of VW = 8 consecutive points held in double8 lanes (CPU OpenCL implementations such as PoCL do
- * not vectorize the math built-ins across work items, but do implement them on double8).
+ * not vectorize the math built-ins across work items, but do implement them on double8). atan2
+ * and log1p are this file's own (atan2_closed, log1p_nonnegative): a few ulps, at a fraction of
+ * the built-ins' cost.
  *
  *   edge_terms    I and 1/E (the log1p edge form with the E switch)          -> edge scratch ES
  *   face_terms    Omega, S, W_k and their derivatives, with grad I, K (Biot-Savart), Hess I of
@@ -69,6 +71,75 @@ inline void v3_store(__global double *p, int stride, v3 a)
     vstore8(a.x, 0, p);
     vstore8(a.y, 0, p + stride);
     vstore8(a.z, 0, p + 2 * stride);
+}
+
+/* The two transcendental functions of the closed forms, written out: the OpenCL library's atan2
+ * and log1p are correctly rounded to within an ulp or so at many times the cost, and the forms
+ * need only a few ulps (section 10.1's accuracy is 10^-10 of the basis's magnitude). */
+
+/* atan t for |t| <= tan(pi/8): one angle halving (|u| <= tan(pi/16)), then the alternating series
+ * sum_k (-1)^k u^(2k+1) / (2k+1) to k = 12 (the first term left out is below 2^-60 u) */
+inline real atan_reduced(real t)
+{
+    const real u = t / (1.0 + sqrt(1.0 + t * t));
+    const real w = u * u;
+    real p = 1.0 / 25.0;
+    p = fma(p, w, -1.0 / 23.0);
+    p = fma(p, w, 1.0 / 21.0);
+    p = fma(p, w, -1.0 / 19.0);
+    p = fma(p, w, 1.0 / 17.0);
+    p = fma(p, w, -1.0 / 15.0);
+    p = fma(p, w, 1.0 / 13.0);
+    p = fma(p, w, -1.0 / 11.0);
+    p = fma(p, w, 1.0 / 9.0);
+    p = fma(p, w, -1.0 / 7.0);
+    p = fma(p, w, 1.0 / 5.0);
+    p = fma(p, w, -1.0 / 3.0);
+    p = fma(p, w, 1.0);
+    return 2.0 * u * p;
+}
+
+/* atan2(y, x) with range (-pi, pi], the sign of a zero y kept (atan2(+-0, x < 0) = +-pi) */
+inline real atan2_closed(real y, real x)
+{
+    const real ax = fabs(x), ay = fabs(y);
+    const real hi = fmax(ax, ay);
+    const real t = fmin(ax, ay) / hi; /* in [0, 1]; NaN where x = y = 0, replaced below */
+    const long8 far = isgreater(t, (real)(0.41421356237309503)); /* beyond tan(pi/8) */
+    real r = atan_reduced(select(t, (t - 1.0) / (t + 1.0), far)) + select((real)(0.0), (real)(M_PI_4), far);
+    r = select(r, M_PI_2 - r, isgreater(ay, ax));
+    r = select(r, M_PI - r, signbit(x));
+    r = select(r, select((real)(0.0), (real)(M_PI), signbit(x)), hi == 0.0);
+    return copysign(r, y);
+}
+
+/* log(1 + z) for z >= 0: u = 1 + z rounded and its rounding error restored to first order; log u
+ * from its binary exponent and the series 2 atanh s = 2 sum_k s^(2k+1) / (2k+1) of its mantissa f in
+ * [sqrt(1/2), sqrt 2), s = (f - 1) / (f + 1), to k = 11 (|s| <= 3 - 2 sqrt 2) */
+inline real log1p_nonnegative(real z)
+{
+    const real u = 1.0 + z;
+    const real lost = (z - (u - 1.0)) / u;
+    int8 e;
+    real f = frexp(u, &e); /* u = f 2^e, f in [1/2, 1) */
+    const long8 low = isless(f, (real)(M_SQRT1_2));
+    f = select(f, 2.0 * f, low);
+    const real k = convert_double8(e) - select((real)(0.0), (real)(1.0), low);
+    const real s = (f - 1.0) / (f + 1.0);
+    const real w = s * s;
+    real p = 1.0 / 23.0;
+    p = fma(p, w, 1.0 / 21.0);
+    p = fma(p, w, 1.0 / 19.0);
+    p = fma(p, w, 1.0 / 17.0);
+    p = fma(p, w, 1.0 / 15.0);
+    p = fma(p, w, 1.0 / 13.0);
+    p = fma(p, w, 1.0 / 11.0);
+    p = fma(p, w, 1.0 / 9.0);
+    p = fma(p, w, 1.0 / 7.0);
+    p = fma(p, w, 1.0 / 5.0);
+    p = fma(p, w, 1.0 / 3.0);
+    p = fma(p, w, 1.0);
+    return fma(k, M_LN2, 2.0 * s * p) + lost;
 }
 
 /* symmetric 3x3 as 6 entries: xx xy xz yy yz zz */
@@ -219,7 +290,7 @@ inline void CAT(edge_terms, ORDER)(v3 x, int e, __global const double *V, __glob
     const double L = EL[e];
     const real iE = 1.0 / E;
     const real LE = L * iE;
-    vstore8(log1p(LE * (s + L)), 0, out);
+    vstore8(log1p_nonnegative(LE * (s + L)), 0, out);
 #if ORDER >= 1
     vstore8(iE, 0, out + cs); /* the faces rebuild grad I, K, Hess I from 1/E and their corners */
 #endif
@@ -246,7 +317,7 @@ inline void CAT(face_terms, ORDER)(v3 x, int t, __global const double *V, __glob
     /* van Oosterom-Strackee solid angle with atan2 */
     const real num = v3_dot(a1, v3_cross(a2, a3));
     const real den = R1 * R2 * R3 + v3_dot(a1, a2) * R3 + v3_dot(a2, a3) * R1 + v3_dot(a3, a1) * R2;
-    const real Omega = 2.0 * atan2(num, den);
+    const real Omega = 2.0 * atan2_closed(num, den);
     const v3 n = v3_const(FN + 3 * t);
     const real h = -v3_dot(a1, n); /* n . (x - p1) */
     const v3 m1 = v3_const(FM + 9 * t), m2 = v3_const(FM + 9 * t + 3), m3 = v3_const(FM + 9 * t + 6);
