@@ -7,6 +7,8 @@ triangle) or (triangle, triangle) pairs need the exact test.
 
 from __future__ import annotations
 
+from itertools import chain
+
 import numpy as np
 
 __all__ = [
@@ -135,13 +137,15 @@ def closest_faces(
     centre = T.mean(axis=1)
     reach = np.linalg.norm(T - centre[:, None], axis=2).max(axis=1) + radius
     tree = cKDTree(X)
-    hits = tree.query_ball_point(centre, reach, return_sorted=False)  # (pairs are sorted below)
+    # (each face's ball on its own, whichever thread asks; the pairs are sorted below)
+    hits = tree.query_ball_point(centre, reach, return_sorted=False, workers=-1)
     counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
     dist = np.full(X.shape[0], np.inf)
     nearest = np.full(X.shape[0], -1, dtype=np.int64)
-    if counts.sum() == 0:
+    total = int(counts.sum())
+    if total == 0:
         return dist, nearest
-    pts = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if h])
+    pts = np.fromiter(chain.from_iterable(hits), dtype=np.int64, count=total)
     tri = np.repeat(np.arange(T.shape[0]), counts)
     # cheap second screen: a point farther than the radius from a face's plane is farther from it
     n = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
@@ -270,7 +274,7 @@ def _box_pairs(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         hits = tree.query_ball_point(centre[big], (half[big] + half.max()) * (1 + 1e-9), return_sorted=False)
         counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=big.size)
         if counts.sum():
-            other = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if h])
+            other = np.fromiter(chain.from_iterable(hits), dtype=np.int64, count=int(counts.sum()))
             found.append(np.stack([np.repeat(big, counts), other], axis=1))
     P = np.concatenate(found).astype(np.int64)
     P = np.stack([P.min(axis=1), P.max(axis=1)], axis=1)
