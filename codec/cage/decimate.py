@@ -634,9 +634,8 @@ def flip_slivers(
     clearance = clearance / scale
     V = [tuple(r) for r in vertices.tolist()]
     F = [list(r) for r in np.asarray(faces, dtype=np.int64).tolist()]
-    guard = None
-    if points is not None or intersections:
-        guard = LocalGuard(vertices, faces, points, clearance, intersections)
+    guarded = points is not None or intersections
+    guard = None  # made at the first flip it is asked about: no flip is made before, so the same guard
     edge_faces: dict[tuple[int, int], list[int]] = {}
     for f, tri in enumerate(F):
         for k in range(3):
@@ -672,7 +671,9 @@ def flip_slivers(
             mm = (_dot(nf, nf) * _dot(ng, ng)) ** 0.5
             if nn <= 0 or mm <= 0 or _dot(nf, ng) < 0.5 * mm:
                 continue  # the flip would fold the surface
-            if guard is not None:
+            if guarded:
+                if guard is None:
+                    guard = LocalGuard(vertices, faces, points, clearance, intersections)
                 corners = np.array([[V[t] for t in new_f], [V[t] for t in new_g]])
                 if not guard.allows(sorted((f, g)), [new_f, new_g], corners, np.asarray(V[o1])):
                     continue
