@@ -56,8 +56,12 @@ from __future__ import annotations
 import fnmatch
 import glob as globmod
 import io
+import lzma
 import re
 import tarfile
+import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from os import PathLike
 from pathlib import Path, PurePosixPath
 
@@ -67,6 +71,7 @@ from vhma.errors import InvalidInputError
 from vhma.geometry import fan_triangulate, tet_boundary
 from vhma.io.atomic import atomic_write
 from vhma.io.registry import load_sequence
+from vhma.io.xz_stream import XzReader, is_xz
 from vhma.sequence import Sequence
 
 __all__ = [
@@ -300,7 +305,7 @@ def read_mesh_file(path: str | PathLike) -> MeshFrame:
         archive, inner = split
         found = _read_archive(archive, lambda n: n == inner)
         if inner in found:
-            return _parse(found[inner], f"{archive.name}/{inner}")
+            return _mesh(found[inner], f"{archive.name}/{inner}")
         raise InvalidInputError(f"{archive.name} has no member '{inner}'")
     raise InvalidInputError(f"mesh file not found: {path}")
 
@@ -330,22 +335,72 @@ def _split_archive_path(text: str) -> tuple[Path, str] | None:
     return None
 
 
-def _read_archive(archive: Path, wanted) -> dict[str, bytes]:
-    """Stream through a tar archive once, returning the bytes of the members whose name ``wanted`` accepts.
+class _ArchiveMesh:
+    """A mesh member of an archive, parsed as soon as it was read (while the rest is decompressed).
 
-    A solid ``.tar.xz`` cannot seek, so one sequential pass is the fast way; members are read as they
-    come and ordered later.
+    ``mesh`` is the parse; when the parse failed, ``data`` keeps the member's bytes instead, so that the
+    member is parsed again where it is used, under the name it is used with: the error is the one a
+    parse at that point gives, raised only for a member that is used and in the order members are used.
     """
-    out: dict[str, bytes] = {}
-    try:
+
+    __slots__ = ("mesh", "data")
+
+    def __init__(self, data: bytes, name: str, like: MeshFrame | None) -> None:
+        try:
+            self.mesh: MeshFrame | None = _parse(data, name, like)
+            self.data = b""
+        except Exception:  # not yet an error: the member may not be used
+            self.mesh, self.data = None, data
+
+
+def _mesh(src: bytes | Path | _ArchiveMesh, name: str, like: MeshFrame | None = None) -> MeshFrame:
+    """The mesh of a frame source (bytes, a file, or an archive member parsed on reading), named ``name``."""
+    if isinstance(src, _ArchiveMesh):
+        if src.mesh is not None:
+            m = src.mesh
+            return MeshFrame(m.points, m.indices, m.offsets, m.face_key, name)
+        src = src.data
+    elif isinstance(src, Path):
+        src = src.read_bytes()
+    return _parse(src, name, like)
+
+
+#: bytes tarfile asks its stream for at a time (the archive's decompressed contents)
+_TAR_PIECE = 1 << 18
+
+
+@contextmanager
+def _open_tar(archive: Path) -> Iterator[tarfile.TarFile]:
+    """The archive as a :class:`tarfile.TarFile` to iterate once; ``.xz`` decompressed in a thread."""
+    if not is_xz(archive):
         with tarfile.open(archive, "r:*") as tf:
+            yield tf
+        return
+    with XzReader(archive) as fh, tarfile.open(fileobj=fh, mode="r|", bufsize=_TAR_PIECE) as tf:
+        yield tf
+
+
+def _read_archive(archive: Path, wanted) -> dict[str, _ArchiveMesh]:
+    """Stream through a tar archive once, parsing the members whose name ``wanted`` accepts.
+
+    A solid ``.tar.xz`` cannot seek, so one sequential pass is the fast way; members are parsed as they
+    come (an ``.xz`` archive's next part is decompressed meanwhile, see :mod:`vhma.io.xz_stream`) and
+    ordered later. Only the parsed meshes are kept, not the members' text.
+    """
+    out: dict[str, _ArchiveMesh] = {}
+    like: MeshFrame | None = None  # the last OBJ parsed: its faces are reused when the records match
+    try:
+        with _open_tar(archive) as tf:
             for member in tf:
                 if not member.isfile() or not wanted(member.name):
                     continue
                 fh = tf.extractfile(member)
-                if fh is not None:
-                    out[member.name] = fh.read()
-    except (tarfile.TarError, OSError, EOFError) as exc:
+                if fh is None:
+                    continue
+                entry = out[member.name] = _ArchiveMesh(fh.read(), member.name, like)
+                if entry.mesh is not None and not member.name.lower().endswith(".off"):
+                    like = entry.mesh
+    except (tarfile.TarError, OSError, EOFError, lzma.LZMAError, zlib.error) as exc:
         raise InvalidInputError(f"cannot read archive {archive.name}: {exc}") from None
     return out
 
@@ -357,11 +412,13 @@ def _is_reference_name(name: str) -> bool:
 
 def _collect(
     path: Path, member: str | None, also: str | None = None
-) -> tuple[list[tuple[str, bytes | Path]], dict, str, dict[str, bytes]]:
-    """Frame sources as ``(display name, bytes or file path)`` in natural order, plus reference candidates.
+) -> tuple[list[tuple[str, Path | _ArchiveMesh]], dict, str, dict[str, _ArchiveMesh]]:
+    """Frame sources as ``(display name, file path or archive member)`` in natural order, plus reference
+    candidates.
 
     Returns ``(frames, reference_candidates, source_description, extra)``; ``reference_candidates`` maps
-    member names (or paths) to their bytes (or path) for the automatic reference rule. In an archive,
+    member names (or paths) to their members (or path) for the automatic reference rule (an archive
+    member is an :class:`_ArchiveMesh`, parsed as it was read). In an archive,
     the member named ``also`` (an explicitly named reference) is read in the same pass and returned in
     ``extra`` (a solid ``.tar.xz`` costs a whole decompression per pass).
     """
@@ -489,8 +546,7 @@ def read_obj_sequence(
     first = None
     frames = np.empty((len(sources), 0, 3))
     for i, (name, src) in enumerate(sources):
-        data = src.read_bytes() if isinstance(src, Path) else src
-        mesh = _parse(data, name, first)
+        mesh = _mesh(src, name, first)
         if first is None:
             first = mesh
             frames = np.empty((len(sources), mesh.points.shape[0], 3))
@@ -540,7 +596,7 @@ def _resolve_reference(reference, candidates: dict, path: Path, first: MeshFrame
         if not candidates:
             return None, "first frame"
         (name, src), = candidates.items()
-        mesh = _parse(src.read_bytes() if isinstance(src, Path) else src, str(name))
+        mesh = _mesh(src, str(name))
         label = str(name)
     elif isinstance(reference, str | PathLike):
         mesh, label = _reference_mesh(reference, path, extra or {}), str(reference)
@@ -558,7 +614,7 @@ def _resolve_reference(reference, candidates: dict, path: Path, first: MeshFrame
     return mesh.points, label
 
 
-def _reference_mesh(reference, path: Path, extra: dict[str, bytes]) -> MeshFrame:
+def _reference_mesh(reference, path: Path, extra: dict[str, _ArchiveMesh]) -> MeshFrame:
     ref = str(reference)
     if Path(ref).is_file():
         if _is_mesh(ref):
@@ -579,7 +635,7 @@ def _reference_mesh(reference, path: Path, extra: dict[str, bytes]) -> MeshFrame
     if archive is not None:  # a member name of the same archive (read with the frames when it was there)
         found = extra if ref.lstrip("/") in extra else _read_archive(archive, lambda n: n == ref.lstrip("/"))
         if found:
-            return _parse(next(iter(found.values())), f"{archive.name}/{ref}")
+            return _mesh(next(iter(found.values())), f"{archive.name}/{ref}")
     raise InvalidInputError(f"reference not found: {ref}")
 
 
