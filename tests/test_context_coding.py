@@ -9,7 +9,7 @@ import pytest
 
 from vhma.errors import CorruptDataError
 from vhma.format.context import N_CLASSES, chain_neighbours, decode_rows, encode_rows
-from vhma.format.integers import encode_ints
+from vhma.format.integers import decode_ints, encode_ints
 from vhma.format.residuals import earlier_neighbours
 
 
@@ -188,3 +188,16 @@ def test_row_limit_of_row_by_row_blocks():
         decode_rows(encode_rows(np.zeros((4, 2), dtype=np.int64), None), MAX_ROWS + 1, 2, None, "t")
     one = np.zeros((MAX_ROWS + 1, 1), dtype=np.int64)  # one column, no neighbours: one call, no limit
     assert np.array_equal(decode_rows(encode_rows(one, None), MAX_ROWS + 1, 1, None, "t")[0], one)
+
+
+def test_large_integer_blocks_compress_their_layouts_at_once_to_the_same_bytes(monkeypatch):
+    """Both layouts of a large block are compressed in two threads; the block is the one a single
+    thread makes (and decodes back)."""
+    import vhma.format.zstd_blocks as zstd_blocks
+
+    rng = np.random.default_rng(5)
+    values = (rng.standard_normal(40000) * 3000).astype(np.int64)
+    threaded = encode_ints(values)
+    monkeypatch.setattr(zstd_blocks, "PARALLEL_BYTES", 1 << 62)
+    assert encode_ints(values) == threaded
+    assert np.array_equal(decode_ints(threaded, values.size, "test")[0], values)

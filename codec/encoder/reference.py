@@ -146,6 +146,44 @@ def separate_coincident(points: np.ndarray, bits: int) -> np.ndarray:
     return out
 
 
+def _draco_candidates(points: np.ndarray, faces: np.ndarray | None, bits: int, order: str, candidates: list,
+                      stats: dict) -> np.ndarray | None:
+    """Add the Draco codings of the reference to ``candidates`` (their sizes to ``stats``); returns the
+    input index of each point in Draco's order where ``order`` is ``coder`` and that coding exists."""
+    m = points.shape[0]
+    permutation = None
+    if faces is not None and faces.shape[0] > 0:
+        got = draco_mesh(points, faces, bits)
+        if got is not None:
+            candidates.append((DRACO_MESH, pack_blob(got[0]), got[1], True))
+            stats["draco_mesh_bytes"] = len(got[0])
+        got = draco_edgebreaker(points, faces, bits)
+        if got is not None:
+            data, dpts, _, vmap, fmap, rotation = got
+            mapped = pack_mapped(data, vmap, fmap, rotation)
+            candidates.append((DRACO_MAPPED, mapped, dpts[vmap], True))
+            stats["draco_mapped_bytes"] = len(mapped)
+        if order == "coder":
+            separated = separate_coincident(points, bits)
+            if separated is not points:
+                got = draco_edgebreaker(separated, faces, bits)
+            if got is not None:
+                data, dpts, _, vmap, _, _ = got
+                candidates.append((DRACO_REORDERED, pack_blob(data), dpts, True))
+                stats["draco_reordered_bytes"] = len(data) + 4
+                permutation = np.empty(m, dtype=np.int64)
+                permutation[vmap] = np.arange(m)
+    got = draco_mesh(points, None, bits)
+    if got is not None:
+        extra = 0
+        if faces is not None and faces.shape[0] > 0:
+            extra = len(encode_connectivity(Connectivity(faces=faces)))
+        candidates.append((DRACO_POINTS, pack_blob(got[0]), got[1], False))
+        stats["draco_points_bytes"] = len(got[0]) + extra
+        stats["draco_points_faces_bytes"] = extra
+    return permutation
+
+
 def encode_reference(
     points: np.ndarray, faces: np.ndarray | None, method: str = "auto", bits: int = 16, order: str = "input"
 ) -> tuple[bytes, np.ndarray, bool, dict, np.ndarray | None]:
@@ -192,39 +230,17 @@ def encode_reference(
         raise InvalidInputError(f"unknown point order '{order}' (input or coder)")
     if method == "draco-reordered" and order != "coder":
         raise InvalidInputError("reference coding 'draco-reordered' needs the coder's point order (order='coder')")
-    permutation = None
-    if method != "raw":
-        if faces is not None and faces.shape[0] > 0:
-            got = draco_mesh(points, faces, bits)
-            if got is not None:
-                candidates.append((DRACO_MESH, pack_blob(got[0]), got[1], True))
-                stats["draco_mesh_bytes"] = len(got[0])
-            got = draco_edgebreaker(points, faces, bits)
-            if got is not None:
-                data, dpts, _, vmap, fmap, rotation = got
-                mapped = pack_mapped(data, vmap, fmap, rotation)
-                candidates.append((DRACO_MAPPED, mapped, dpts[vmap], True))
-                stats["draco_mapped_bytes"] = len(mapped)
-            if order == "coder":
-                separated = separate_coincident(points, bits)
-                if separated is not points:
-                    got = draco_edgebreaker(separated, faces, bits)
-                if got is not None:
-                    data, dpts, _, vmap, _, _ = got
-                    candidates.append((DRACO_REORDERED, pack_blob(data), dpts, True))
-                    stats["draco_reordered_bytes"] = len(data) + 4
-                    permutation = np.empty(m, dtype=np.int64)
-                    permutation[vmap] = np.arange(m)
-        got = draco_mesh(points, None, bits)
-        if got is not None:
-            extra = 0
-            if faces is not None and faces.shape[0] > 0:
-                extra = len(encode_connectivity(Connectivity(faces=faces)))
-            candidates.append((DRACO_POINTS, pack_blob(got[0]), got[1], False))
-            stats["draco_points_bytes"] = len(got[0]) + extra
-            stats["draco_points_faces_bytes"] = extra
+    raw_coding = None  # the raw candidate (auto, raw), compressed in a thread beside Draco's candidates
+    if method in ("auto", "raw"):
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="vhma-refs") as pool:
+            raw_coding = pool.submit(pack_raw, points)
+            permutation = _draco_candidates(points, faces, bits, order, candidates, stats) if method != "raw" else None
+    else:
+        permutation = _draco_candidates(points, faces, bits, order, candidates, stats)
     if method in ("auto", "raw") or (method == "draco" and not candidates):
-        raw = pack_raw(points)
+        raw = raw_coding.result() if raw_coding is not None else pack_raw(points)
         candidates.append((RAW, raw, points.copy(), False))
         stats["raw_bytes"] = len(raw)
 
@@ -233,7 +249,10 @@ def encode_reference(
         if kind == DRACO_POINTS:
             return stats["draco_points_bytes"]
         if kind == RAW and faces is not None and faces.shape[0] > 0 and method == "auto":
-            return len(data) + len(encode_connectivity(Connectivity(faces=faces)))
+            faces_bytes = stats.get("draco_points_faces_bytes")  # the faces' CONN bytes, if found already
+            if faces_bytes is None:
+                faces_bytes = len(encode_connectivity(Connectivity(faces=faces)))
+            return len(data) + faces_bytes
         return len(data)
 
     if method in METHOD_NAMES.values() and method not in ("raw", "external"):

@@ -20,6 +20,8 @@ __all__ = ["zigzag", "unzigzag", "compress", "decompress", "encode_zstd_block", 
 
 WIDTHS = (0, 1, 2, 4, 8)
 DEFAULT_LEVEL = 19
+#: layouts of at least this many bytes are compressed at once, each in its own thread
+PARALLEL_BYTES = 1 << 16
 
 
 def zigzag(values: np.ndarray) -> np.ndarray:
@@ -114,16 +116,19 @@ def encode_zstd_block(flat: np.ndarray, level: int = DEFAULT_LEVEL) -> tuple[int
     top = int(u.max())
     width = next(w for w in WIDTHS[1:] if top < (1 << (8 * w)))
     raw = u.astype(f"<u{width}")
-    best = None
-    for layout in (0, 1) if width > 1 else (0,):
-        if layout == 1:
-            payload = raw.view(np.uint8).reshape(count, width).T.tobytes()
-        else:
-            payload = raw.tobytes()
-        frame = compress(payload, level)
-        if best is None or len(frame) < len(best[1]):
-            best = (layout, frame)
-    return width, best[0], best[1]
+    payloads = [raw.tobytes()]
+    if width > 1:  # layout 1: byte planes
+        payloads.append(raw.view(np.uint8).reshape(count, width).T.tobytes())
+    if len(payloads) > 1 and len(payloads[0]) >= PARALLEL_BYTES:  # zstd lets go of the GIL: both at once
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="vhma-zstd") as pool:
+            second = pool.submit(compress, payloads[1], level)
+            frames = [compress(payloads[0], level), second.result()]
+    else:
+        frames = [compress(payload, level) for payload in payloads]
+    layout = min(range(len(frames)), key=lambda i: (len(frames[i]), i))
+    return width, layout, frames[layout]
 
 
 def encode_plain_ints(values: np.ndarray, level: int = DEFAULT_LEVEL) -> bytes:
