@@ -66,6 +66,8 @@ CACHE_MAX_BYTES = 2 << 30
 _PENDING_WRITES: list[threading.Thread] = []
 #: cache writes waiting for the frames that asked for them (:func:`_start_cache_writes`)
 _QUEUED_WRITES: list[tuple[Path, np.ndarray]] = []
+#: guards both lists (files may be decoded from several threads)
+_WRITES_LOCK = threading.Lock()
 
 
 def _store_basis_later(path: Path, phi: np.ndarray, defer: bool = False) -> None:
@@ -76,34 +78,42 @@ def _store_basis_later(path: Path, phi: np.ndarray, defer: bool = False) -> None
     interpreter exit. The thread is not a daemon: the interpreter finishes the write before it exits
     (and the write is atomic, so an interrupted one leaves no partial entry).
     """
-    _QUEUED_WRITES.append((path, phi))
+    with _WRITES_LOCK:
+        _QUEUED_WRITES.append((path, phi))
     if not defer:
         _start_cache_writes()
 
 
 def _start_cache_writes() -> None:
     """Start every queued basis-cache write (each in its own thread)."""
-    _PENDING_WRITES[:] = [t for t in _PENDING_WRITES if t.is_alive()]
-    while _QUEUED_WRITES:
-        path, phi = _QUEUED_WRITES.pop(0)
-        writer = threading.Thread(target=_store_basis, args=(path, phi), name="vhma-basis-cache")
-        writer.start()
-        _PENDING_WRITES.append(writer)
+    with _WRITES_LOCK:
+        _PENDING_WRITES[:] = [t for t in _PENDING_WRITES if t.is_alive()]
+        while _QUEUED_WRITES:
+            path, phi = _QUEUED_WRITES.pop(0)
+            writer = threading.Thread(target=_store_basis, args=(path, phi), name="vhma-basis-cache")
+            writer.start()
+            _PENDING_WRITES.append(writer)
 
 
 def wait_for_cache_writes() -> None:
     """Wait until every basis-cache write asked for by this process is on disk."""
     _start_cache_writes()
-    while _PENDING_WRITES:
-        _PENDING_WRITES.pop().join()
+    with _WRITES_LOCK:
+        writers = list(_PENDING_WRITES)
+        _PENDING_WRITES.clear()
+    for writer in writers:
+        writer.join()
 
 
 @atexit.register
 def _write_queued_at_exit() -> None:
     """Queued writes whose frames never came (the interpreter waits for started threads before its
     exit handlers run, so these are written here, in this thread)."""
-    while _QUEUED_WRITES:
-        _store_basis(*_QUEUED_WRITES.pop(0))
+    with _WRITES_LOCK:
+        queued = list(_QUEUED_WRITES)
+        _QUEUED_WRITES.clear()
+    for path, phi in queued:
+        _store_basis(path, phi)
 
 
 def _store_basis(path: Path, phi: np.ndarray) -> None:

@@ -242,6 +242,24 @@ def test_basis_cache_is_written_after_the_first_frames(tmp_path, monkeypatch):
     assert len(list(other.glob("basis-*.npy"))) == 1
 
 
+def test_basis_cache_writes_from_several_threads(tmp_path, monkeypatch):
+    """Files decoded at once in several threads queue, start and finish their cache writes safely."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import vhma.decode
+
+    vectors = Path(__file__).resolve().parent.parent / "format_spec" / "vectors"
+    monkeypatch.setenv("VHMA_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("VHMA_CACHE", raising=False)
+    monkeypatch.setattr(vhma.decode, "CACHE_MIN_WORK", 0)
+    names = ["tube-no-residuals", "sphere-residual-context", "tube-low-rank-bcc", "tets-raw-points"] * 2
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        firsts = list(pool.map(lambda n: vhma.open(vectors / f"{n}.vhma").frame(0), names))
+    vhma.decode.wait_for_cache_writes()
+    assert all(np.array_equal(a, b) for a, b in zip(firsts[:4], firsts[4:], strict=True))
+    assert len(list(tmp_path.glob("basis-*.npy"))) == 4
+
+
 def test_basis_cache_default_policy(tmp_path, monkeypatch):
     """Costly bases are cached on disk by default, read back instead of evaluated, and the folder trimmed."""
     import vhma.decode
