@@ -117,21 +117,38 @@ class ErrorFeedback:
         function j (modified in place).
     damping : float
         Relative diagonal loading of ``H`` (keeps the updates bounded on near-null directions).
+    factor : {"flipped", "inverse"}
+        How the upper Cholesky factor ``U`` of ``H^-1`` (``H^-1 = U^T U``) is found. ``flipped``: from
+        the Cholesky factor ``L`` of ``H`` with its rows and columns reversed (``J H J = L L^T`` gives
+        ``U = J L^-1 J``), one factorisation and one triangular inverse. ``inverse``: ``H^-1`` by
+        solving against the identity, then its Cholesky factor, about four times the work; the
+        exhaustive level keeps it, so its files stay byte for byte what they were. The two agree to
+        rounding.
     """
 
-    def __init__(self, gram: np.ndarray, damping: float = 1e-2) -> None:
+    def __init__(self, gram: np.ndarray, damping: float = 1e-2, factor: str = "flipped") -> None:
         import scipy.linalg
 
         a = gram.shape[0]
         H = gram
         H[np.diag_indices(a)] += damping * float(np.mean(np.diag(H)))
-        Hinv = scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), np.eye(a))
-        self.U = scipy.linalg.cholesky(Hinv, lower=False)
+        if factor == "inverse":
+            Hinv = scipy.linalg.cho_solve(scipy.linalg.cho_factor(H), np.eye(a))
+            self.U = scipy.linalg.cholesky(Hinv, lower=False)
+            return
+        if factor != "flipped":
+            raise ValueError(f"unknown factor {factor!r}")
+        L = scipy.linalg.cholesky(H[::-1, ::-1], lower=True)
+        Linv, info = scipy.linalg.lapack.dtrtri(L, lower=1)
+        if info != 0:
+            raise np.linalg.LinAlgError("singular Cholesky factor")
+        self.U = np.ascontiguousarray(Linv[::-1, ::-1])
 
     @classmethod
     def of_basis(cls, Phi_steps: np.ndarray, damping: float = 1e-2) -> ErrorFeedback:
-        """The quantizer of the step-scaled basis matrix ``Phi_steps`` (m, a)."""
-        return cls(Phi_steps.T @ Phi_steps, damping)
+        """The quantizer of the step-scaled basis matrix ``Phi_steps`` (m, a), as the exhaustive level
+        has always made it (``factor="inverse"``)."""
+        return cls(Phi_steps.T @ Phi_steps, damping, factor="inverse")
 
     def quantize(self, Z: np.ndarray, block: int | None = None) -> np.ndarray:
         """Integers (a, n) for step-unit coefficients ``Z`` (a, n), one column per right-hand side.
