@@ -819,9 +819,7 @@ class _Candidate:
     def margin(self, prep: _Prepared) -> float:
         """The precision margin of this candidate's harmonic map (:func:`_precision_margin`), found once."""
         if self.basis_margin is None:
-            W = self.W_hat
-            if W.ndim == 3 and W.shape[0] > 1 and W.strides[0] == 0:  # one pose for every frame (rest)
-                W = W[:1]
+            W = self.W_hat[:1] if self.mode == "rest" else self.W_hat  # the rest pose: one pose for every frame
             self.basis_margin = _precision_margin(prep.Phi, W, prep.centre, prep.cage.n_vertices, prep.diagonal)
         return self.basis_margin
 
@@ -937,14 +935,22 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hi
     if warm:  # the low-rank candidate before the direct one: its models are the direct one's start
         order.sort(key=lambda i: candidates[i].mode == "direct")
     found_by_mode: dict = {}
+    # the smallest whole-file estimate of each candidate whose residual model was searched: they bound
+    # the candidates searched after them (appended by the thread that searched it)
+    searched: list[float] = []
 
-    def entries(i: int, ceiling: float = math.inf) -> list:
+    def ceiling() -> float:
+        """Coefficient bytes beyond which a candidate is not searched further: :data:`COEFFICIENT_PRUNE`
+        times the smallest whole-file estimate found so far."""
+        return COEFFICIENT_PRUNE * min(searched, default=math.inf)
+
+    def entries(i: int) -> list:
         cand, recon = candidates[i], recons[i]
         coef = sum(len(encode_ints(np.diff(cand.ints[f0:f0 + G], axis=0, prepend=0), _SEARCH_LEVEL))
                    for f0 in range(0, cand.ints.shape[0], G)) + (len(cand.cbas) if cand.cbas else 0)
         if bound is None:
             return [(coef, i, None)]
-        if residual_model_choice is True and coef > ceiling:  # its coefficients alone cost more than a
+        if residual_model_choice is True and coef > ceiling():  # its coefficients alone cost more than a
             return [(coef, i, None)]  # whole file found before it: a lower bound, never searched further
         remainder = frames - _modelled_frames(recon, cand.ints, G)
         step = _residual_step(bound, 0.0, bcc)
@@ -956,14 +962,13 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hi
                 start = found_by_mode["low-rank"]
             base, found = search_residual_model_modelled(remainder, step, G, bcc, policy, neighbours, start)
             found_by_mode[cand.mode] = [fit for _, fit in found]
+            searched.append(coef + min([base] + [est for est, _ in found]))
             return [(coef + base, i, None)] + [(coef + est, i, fit) for est, fit in found]
         if residual_model_choice is False:
             return [(coef + estimate_residual_bytes(remainder, step, G, bcc), i, None)]
         forced = _forced_residual_model(remainder, int(residual_model_choice), bound, bcc, level, neighbours)
         return [(coef, i, forced)]
 
-    # whole-file estimates (the residual model searched) bound the candidates searched after them
-    prune = bound is not None and residual_model_choice is True
     # the chain (low-rank, then direct from its models) here; a candidate outside it beside the chain
     aside = [i for i in order if candidates[i].mode == "rest"] if SEARCH_THREADS > 1 and bound is not None else []
     by_candidate: dict = {}
@@ -974,24 +979,15 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hi
             pending = {i: pool.submit(entries, i) for i in aside}
             for i in order:
                 if i not in pending:
-                    found = [*by_candidate.values(), *(f.result() for f in pending.values() if f.done())]
-                    by_candidate[i] = entries(i, _ceiling(found) if prune else math.inf)
+                    by_candidate[i] = entries(i)
             for i, future in pending.items():
                 by_candidate[i] = future.result()
     else:
         for i in order:
-            by_candidate[i] = entries(i, _ceiling(list(by_candidate.values())) if prune else math.inf)
+            by_candidate[i] = entries(i)
     ranked = [entry for i in order for entry in by_candidate[i]]
     ranked.sort(key=lambda r: r[0])
     return ranked
-
-
-def _ceiling(found: list[list]) -> float:
-    """Coefficient bytes beyond which a candidate is not searched further: :data:`COEFFICIENT_PRUNE`
-    times the smallest whole-file estimate in ``found`` (the entry lists of the candidates whose
-    residual model was searched; a pruned candidate's single entry is only a lower bound)."""
-    estimates = [e for entries in found if len(entries) > 1 for e, _, _ in entries]
-    return COEFFICIENT_PRUNE * min(estimates) if estimates else math.inf
 
 
 def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, level) -> list[_Streams]:
