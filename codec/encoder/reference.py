@@ -230,14 +230,15 @@ def encode_reference(
         raise InvalidInputError(f"unknown point order '{order}' (input or coder)")
     if method == "draco-reordered" and order != "coder":
         raise InvalidInputError("reference coding 'draco-reordered' needs the coder's point order (order='coder')")
-    raw_coding = None  # the raw candidate (auto, raw), compressed in a thread beside Draco's candidates
-    if method in ("auto", "raw"):
+    raw_coding = None  # with auto, the raw candidate is compressed in a thread beside Draco's candidates
+    permutation = None
+    if method == "auto":
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(max_workers=1, thread_name_prefix="vhma-refs") as pool:
             raw_coding = pool.submit(pack_raw, points)
-            permutation = _draco_candidates(points, faces, bits, order, candidates, stats) if method != "raw" else None
-    else:
+            permutation = _draco_candidates(points, faces, bits, order, candidates, stats)
+    elif method != "raw":
         permutation = _draco_candidates(points, faces, bits, order, candidates, stats)
     if method in ("auto", "raw") or (method == "draco" and not candidates):
         raw = raw_coding.result() if raw_coding is not None else pack_raw(points)
