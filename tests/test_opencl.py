@@ -438,9 +438,8 @@ __kernel void functions(__global const double *y, __global const double *x, __gl
     x = np.concatenate([[s[1] for s in special], rng.standard_normal(4000) * 10.0 ** rng.uniform(-8, 8, 4000)])
     z = np.concatenate([[0.0, 5e-324, 1e-300, 1e-17, 2.0**-53, 1e-8, 0.5, 1.0, 2.0**52, 1e300],
                         10.0 ** rng.uniform(-20, 20, y.size - 10)])
-    n = -(-y.size // 8) * 8
-    pad = lambda v: np.ascontiguousarray(np.concatenate([v, np.ones(n - v.size)]))  # noqa: E731
-    y, x, z = pad(y), pad(x), pad(z)
+    n = -(-y.size // 8) * 8  # whole blocks of 8 lanes, padded with ones
+    y, x, z = (np.ascontiguousarray(np.concatenate([v, np.ones(n - v.size)])) for v in (y, x, z))
     mf = cl.mem_flags
     bufs = [cl.Buffer(cl_context.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=v) for v in (y, x, z)]
     angle_d, log_d = (cl.Buffer(cl_context.context, mf.WRITE_ONLY, 8 * n) for _ in range(2))

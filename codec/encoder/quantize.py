@@ -86,6 +86,7 @@ def fit_low_rank(Z: np.ndarray, Phi_steps: np.ndarray | None = None, discard: fl
     wi = np.round(w.T / tau).astype(np.int64)
     return LowRankModel(mean.astype(np.int64), basis.astype(np.int64), exponent), wi
 
+
 def _weights_by_normal_equations(H: np.ndarray, basis: np.ndarray, Zc: np.ndarray) -> np.ndarray:
     """The least-squares weights (r, F) of the positions of integer ``basis`` (r, a, 3) against those of
     ``Zc`` (F, a, 3), by the normal equations from ``H = Phi_steps^T Phi_steps`` (a, a): per coordinate
