@@ -312,10 +312,15 @@ def _jacobian_error(basis: HarmonicBasis, reference: np.ndarray, W: np.ndarray, 
     idx = np.linspace(0, reference.shape[0] - 1, min(256, reference.shape[0])).astype(int)
     G = basis.gradients(reference[idx])  # (n, a, 3)
     frames = np.linspace(0, W.shape[0] - 1, min(8, W.shape[0])).astype(int)
-    J = np.einsum("naj,fak->fnkj", G, W[frames])
-    dJ = np.einsum("naj,fak->fnkj", G, W_hat[frames] - W[frames])
-    denom = float(np.sqrt((J**2).sum()))
-    return float(np.sqrt((dJ**2).sum()) / denom) if denom > 0 else 0.0
+    # the Jacobians J[f, n, k, j] = sum_a G[n, a, j] W[f, a, k] as one product: rows (n, j), columns (f, k)
+    n, a, _ = G.shape
+    rows = np.ascontiguousarray(G.transpose(0, 2, 1)).reshape(3 * n, a)
+
+    def columns(V: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(V.transpose(1, 0, 2)).reshape(a, -1)
+
+    denom = float(np.linalg.norm(rows @ columns(W[frames])))
+    return float(np.linalg.norm(rows @ columns(W_hat[frames] - W[frames])) / denom) if denom > 0 else 0.0
 
 
 def _lattice_ints(R: np.ndarray, step: float, bcc: bool) -> np.ndarray:
