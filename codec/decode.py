@@ -625,14 +625,15 @@ class VhmaFile:
 
         The same as :meth:`coefficients` unless the file has a residual model (``RBAS``): the motion it
         holds (a rest-pose file keeps all of its motion there) is then projected onto the cage basis
-        (least squares, as the encoder fits frames) and added, so that a transfer carries it too.
+        (regularised least squares by the normal equations, as the encoder's default level fits frames)
+        and added, so that a transfer carries it too.
         """
         W = self.coefficients()
         if self._residual_model is None:
             return W
 
         Phi = self.basis_matrix
-        projector = Projector(Phi, self.reference, self.basis.affine_coefficients)
+        projector = Projector(Phi, self.reference, self.basis.affine_coefficients, solver="gram")
         G = self.header.frames_per_group
         out = np.empty_like(W)
         for f0 in range(0, self.n_frames, G):

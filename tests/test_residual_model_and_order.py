@@ -245,6 +245,26 @@ def test_rest_pose_candidate_for_long_pure_residual_model_sequences(tmp_path):
     assert np.abs(motion - fitted).max() <= 0.1 * np.abs(fitted - fitted[:1]).max()
 
 
+@pytest.mark.parametrize("effort", [5, 9])
+def test_a_coefficient_stream_is_written_at_the_level_asked(tmp_path, effort):
+    """What transfer writes (``encode_coefficients``): the harmonic map of the given coefficients,
+    quantized at the same step at every level, the level recorded in the file."""
+    from vhma.encoder.pipeline import encode_coefficients
+
+    rng = np.random.default_rng(8)
+    ref = rng.uniform(-0.4, 0.4, (120, 3))
+    seq = Sequence(ref[None], reference=ref)
+    basis = vhma.HarmonicBasis(CAGE)
+    identity = basis.affine_coefficients(np.eye(3), np.zeros(3))
+    t = np.arange(12)[:, None, None]
+    W = identity + 0.01 * np.sin(0.4 * t + rng.uniform(0, 6, (1, identity.shape[0], 3)))
+    encode_coefficients(seq, CAGE, W, tmp_path / "w.vhma", effort=effort)
+    f = vhma.open(tmp_path / "w.vhma")
+    assert f.meta.get("effort", 9) == effort  # (no entry: the most thorough level)
+    exact = np.einsum("ma,fak->fmk", basis.values(f.reference), W)
+    assert np.abs(f.frames() - exact).max() <= 1e-3 * np.ptp(exact, axis=(0, 1)).max()
+
+
 @pytest.mark.parametrize("max_error", ["0.5%", "2%"])
 def test_loose_bounds_write_only_models_the_decoder_accepts(tmp_path, max_error):
     """At loose bounds a residual model is nearly all zeros (very compressible): the encoder keeps

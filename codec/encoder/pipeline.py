@@ -87,7 +87,7 @@ from vhma.format.residuals import earlier_neighbours
 from vhma.geometry import bounding_box, bounding_box_diagonal
 from vhma.io.atomic import atomic_write
 from vhma.io.registry import load_sequence
-from vhma.reconstruct import Reconstructor
+from vhma.reconstruct import Reconstructor, harmonic_positions
 from vhma.sequence import Sequence
 
 __all__ = ["encode", "encode_bytes", "encode_coefficients", "EncodeReport", "parse_error_bound", "DEFAULT_MAX_ERROR"]
@@ -519,6 +519,7 @@ def encode_coefficients(
     reference_bits: int = 16,
     level: int = 19,
     backend: str | None = None,
+    effort: int = DEFAULT_EFFORT,
 ) -> EncodeReport:
     """Write a ``.vhma`` whose frames are the harmonic map of ``coefficients`` at ``template.reference``.
 
@@ -534,6 +535,9 @@ def encode_coefficients(
     path : str or path-like
     provenance : dict, optional
         Stored in the ancillary ``prov`` chunk.
+    effort : int, default :data:`DEFAULT_EFFORT`
+        How thoroughly the coefficient stream is coded (as :func:`encode`'s ``effort``; the
+        coefficients are quantized at the same step at every level).
     """
     t_start = time.perf_counter()
     W = np.asarray(coefficients, dtype=np.float64)
@@ -542,13 +546,13 @@ def encode_coefficients(
     if not np.all(np.isfinite(W)):
         raise InvalidInputError("coefficients hold non-finite values")
     options = EncodeOptions(residuals=False, frames_per_group=frames_per_group, reference_bits=reference_bits,
-                            level=level, effort=MAX_EFFORT, backend=backend)
+                            level=level, effort=effort, backend=backend)
     timings: dict = {}
     refs_payload, reference, conn, ref_stats, template, _ = _code_reference(template, "auto", reference_bits)
     basis = HarmonicBasis(cage, backend=backend)
     check_reference_inside(basis, reference, "reference points")
     Phi = basis.values(reference)
-    frames = np.einsum("ma,fak->fmk", Phi, W)
+    frames = harmonic_positions(Phi, W)
     seq = template.replace(frames=frames, reference=template.reference)
     diagonal = bounding_box_diagonal(frames) or 1.0
     base_step = coefficient_step or COEFFICIENT_STEP_NO_RESIDUALS * diagonal
