@@ -154,14 +154,18 @@ class Reconstructor:
             self._factored = (base, np.ascontiguousarray(comps).reshape(model.rank, -1))
         return self._factored
 
-    def modelled(self, ints: np.ndarray, f0: int, with_residual_model: bool = True) -> np.ndarray:
+    def modelled(self, ints: np.ndarray, f0: int, with_residual_model: bool = True,
+                 harmonic: np.ndarray | None = None) -> np.ndarray:
         """Harmonic map plus the residual model's positions, (n, m, 3), of the group starting at ``f0``.
 
         With ``with_residual_model`` False, the harmonic map alone (the ``harmonic`` level).
+        ``harmonic``: that map of these ``ints``, as this method made it before (copied, not recomputed).
         """
         n = ints.shape[0]
         m = self.Phi.shape[0]
-        if self.low_rank is not None:
+        if harmonic is not None:
+            out = np.array(harmonic, dtype=np.float64, copy=True)
+        elif self.low_rank is not None:
             base, comps = self.factored()
             with np.errstate(all="ignore"):
                 out = (ints.astype(np.float64) @ comps).reshape(n, m, 3)

@@ -106,3 +106,26 @@ def test_a_group_of_one_pose_is_one_product(monkeypatch):
     moving[3, 0, 0] += 1  # one change: the product of every frame
     assert np.allclose(recon.modelled(moving, 0)[3], Phi @ (identity + moving[3] * steps), rtol=0, atol=1e-12)
     assert products == [1, 16]
+
+
+def test_kept_harmonic_positions_reconstruct_the_same_bits(monkeypatch):
+    """The encoder's codings reuse a direct candidate's harmonic positions from its search: given
+    them, ``modelled`` makes no product and returns exactly what it computes without them (the
+    residual model's detail added the same way), leaving the kept array as it was."""
+    import vhma.reconstruct as reconstruct
+    from vhma.format.residual_model import TRAJECTORY_SPACE, ResidualModel
+
+    rng = np.random.default_rng(2)
+    Phi = rng.standard_normal((200, 30))
+    recon = Reconstructor(Phi, rng.standard_normal((30, 3)), np.full((30, 1), 0.01))
+    ints = rng.integers(-40, 40, (6, 30, 3))
+    kept = recon.modelled(ints, 0)  # no residual model yet: the harmonic map alone
+    recon.residual_model = ResidualModel(0.01, np.array([3, 4]), rng.integers(-9, 9, (6, 3)),
+                                         rng.integers(-9, 9, (2, 6, 3)), rng.integers(-9, 9, (200, 2)),
+                                         space=TRAJECTORY_SPACE)
+    expected = recon.modelled(ints, 0)
+    before = kept.copy()
+    monkeypatch.setattr(reconstruct, "harmonic_positions", lambda *a: pytest.fail("recomputed"))
+    got = recon.modelled(ints, 0, harmonic=kept)
+    assert np.array_equal(got, expected) and np.array_equal(kept, before)
+    assert not np.array_equal(got, kept)  # the residual model's detail is in it

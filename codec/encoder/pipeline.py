@@ -669,7 +669,8 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
         for g in range(-(-F // G)):
             f0, f1 = g * G, min(F, (g + 1) * G)
             coef_block = encode_ints(np.diff(cand.ints[f0:f1], axis=0, prepend=0), level)
-            recon_g = recon.modelled(cand.ints[f0:f1], f0)
+            kept = None if cand.harmonic is None else cand.harmonic[f0:f1]
+            recon_g = recon.modelled(cand.ints[f0:f1], f0, harmonic=kept)
             if bound is not None:
                 r = _lattice_ints(frames[f0:f1] - recon_g, residual_step, bcc)
                 recon.add_residuals(recon_g, r)
@@ -699,6 +700,8 @@ SHAPE_STEP_FRACTIONS = (0.25, 0.125, 0.5, 1.0)
 COEFFICIENT_PRUNE = 1.3
 #: zstd level of the size estimates in the search
 _SEARCH_LEVEL = 3
+#: largest harmonic-position array (bytes) a direct candidate keeps from the search for its codings
+KEEP_HARMONIC_BYTES = 64 << 20
 
 
 def _residual_bytes(R: np.ndarray, step: float, G: int, bcc: bool, level: int, starts=None) -> int:
@@ -819,6 +822,9 @@ class _Candidate:
     low_rank: LowRankModel | None = None
     #: :func:`_precision_margin` of ``W_hat`` (found once: every coding of the candidate shares it)
     basis_margin: float | None = None
+    #: the decoder's harmonic positions (F, m, 3) of a direct candidate, kept from the search for its
+    #: codings (where at most :data:`KEEP_HARMONIC_BYTES`)
+    harmonic: np.ndarray | None = None
 
     def margin(self, prep: _Prepared) -> float:
         """The precision margin of this candidate's harmonic map (:func:`_precision_margin`), found once."""
@@ -956,7 +962,11 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hi
             return [(coef, i, None)]
         if residual_model_choice is True and coef > ceiling():  # its coefficients alone cost more than a
             return [(coef, i, None)]  # whole file found before it: a lower bound, never searched further
-        remainder = frames - _modelled_frames(recon, cand.ints, G)
+        harmonic = _modelled_frames(recon, cand.ints, G)
+        if cand.mode == "direct" and harmonic.nbytes <= KEEP_HARMONIC_BYTES:
+            cand.harmonic = harmonic  # a basis-sized product per frame: the coding reuses it
+        remainder = frames - harmonic
+        del harmonic
         step = _residual_step(bound, 0.0, bcc)
         if residual_model_choice is True:
             start = None
