@@ -1004,6 +1004,35 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hi
     return ranked
 
 
+#: near ties whose residual models were measured on every point (:func:`_refine_near_ties`) are all
+#: coded where within this fraction of the best one's refined estimate
+REFINED_CLOSE_ESTIMATE = 0.06
+
+
+def _refine_near_ties(tied: list, neighbours) -> list | None:
+    """Near ties of a modelled ranking with their residual models' bytes measured on every point
+    (:meth:`vhma.encoder.search.ModelledFit.refined_estimate`), smallest first; None where one of them
+    has no such measure (no residual model, or one sized on every point already)."""
+    from vhma.encoder.search import ModelledFit
+
+    fits = [fit for _, _, fit in tied]
+    if not all(isinstance(fit, ModelledFit) and math.isfinite(fit.model_part) for fit in fits):
+        return None
+
+    def refined(entry):
+        estimate, i, fit = entry
+        return (estimate - fit.estimate + fit.refined_estimate(neighbours), i, fit)
+
+    if SEARCH_THREADS < 2:
+        out = [refined(entry) for entry in tied]
+    else:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=SEARCH_THREADS, thread_name_prefix="vhma-refine") as pool:
+            out = list(pool.map(refined, tied))
+    return sorted(out, key=lambda r: r[0])
+
+
 def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, level) -> list[_Streams]:
     """The best ``coded_candidates`` of a modelled ranking, coded in full (several at once on
     :data:`SEARCH_THREADS` threads, each on its own copy of its candidate's reconstructor)."""
@@ -1013,8 +1042,16 @@ def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, lev
     residual_model_choice = options.residual_model_choice
     count = max(1, policy.coded_candidates)
     if policy.close_estimate is not None and ranked:  # near ties: the estimate cannot tell them apart
-        close = sum(1 for r in ranked if r[0] <= ranked[0][0] * (1.0 + policy.close_estimate))
-        count = max(count, min(close, MAX_CLOSE_CANDIDATES))
+        close = min(MAX_CLOSE_CANDIDATES,
+                    sum(1 for r in ranked if r[0] <= ranked[0][0] * (1.0 + policy.close_estimate)))
+        # more ties than threads to code them at once: their models measured on every point, and only
+        # those still near the best coded
+        if close > max(count, SEARCH_THREADS):
+            tied = _refine_near_ties(ranked[:close], neighbours)
+            if tied is not None:
+                ranked = tied + ranked[close:]
+                close = sum(1 for r in tied if r[0] <= tied[0][0] * (1.0 + REFINED_CLOSE_ESTIMATE))
+        count = max(count, close)
 
     def code(n: int, i: int, residual_model) -> _Streams:
         if residual_model is not None and residual_model_choice is True:

@@ -16,6 +16,7 @@ tried from small to large and the search stops two ranks past the best estimate.
 
 from __future__ import annotations
 
+import copy
 import math
 import warnings
 
@@ -217,6 +218,22 @@ class GramResidualModelFitter(ResidualModelFitter):
             U = (X @ evecs) / s[None, :]
         self.U, self.s, self.Vt = U, s, Vt
 
+    def extended(self, E: np.ndarray) -> GramResidualModelFitter:
+        """This factorisation applied to every point of ``E`` (F, m, 3), the remainder whose sampled
+        points it was made from: in trajectory space the same components, with every point's weights
+        fitted by :meth:`fit`; in shape space the same per-frame weights, with every point's components
+        and mean (no second eigendecomposition)."""
+        other = copy.copy(self)
+        F, m, _ = E.shape
+        other.shape = E.shape
+        if self.space == SHAPE_SPACE:
+            other.flat = E.reshape(F, -1)
+            other.mu = other.flat.mean(axis=0)
+            other.Vt = (self.U.T @ (other.flat - other.mu)) / self.s[:, None]
+        else:
+            other.flat = E.transpose(1, 0, 2).reshape(m, -1)
+        return other
+
     @staticmethod
     def _solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
         AtA = A.T @ A
@@ -237,9 +254,23 @@ class ModelledFit:
     """
 
     def __init__(self, E: np.ndarray, fitter: GramResidualModelFitter, sampled_all: bool, space: int, rank: int,
-                 fraction: float, step: float) -> None:
+                 fraction: float, step: float, estimate: float = math.nan, model_part: float = math.nan) -> None:
         self._E, self._fitter, self._sampled_all = E, fitter, sampled_all
         self.space, self.rank, self.fraction, self._step = space, rank, fraction, step
+        #: the search's estimate of the model's and the residuals' bytes, and the model's part of it
+        #: (extrapolated from the sampled points; NaN where not made)
+        self.estimate, self.model_part = estimate, model_part
+
+    def refined_estimate(self, neighbours=None) -> float:
+        """:attr:`estimate` with the model's part measured on every point: the sample's factorisation
+        extended to all of them (:meth:`GramResidualModelFitter.extended`) and context-coded at
+        :data:`CODED_LEVEL`, as the search coded it on the sample (unchanged where the sample is every
+        point or the part was not made)."""
+        if self._sampled_all or not math.isfinite(self.model_part):
+            return self.estimate
+        base_step = self._step / math.sqrt(self.rank) if self.space == TRAJECTORY_SPACE else self._step
+        model = self._fitter.extended(self._E).fit(self.rank, self.fraction * base_step)
+        return self.estimate - self.model_part + _packed_bytes(model, neighbours)
 
     def __call__(self) -> ResidualModel:
         full = self._fitter if self._sampled_all else GramResidualModelFitter(self._E, self.space, self.rank)
@@ -329,15 +360,18 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
                 model = fitter.fit(r_, f_ * base_step)
                 packed = _packed_bytes(model, nb)
                 per_frame = estimate_model_bytes(model, nb, 0.0)
-                size = (max(packed - per_frame, 0.0) * sample.point_scale + per_frame
-                        + sample.bytes(E_s - _sampled_positions(model, sample.frames), step, bcc, coded=True))
-                coded.append((size, r_, f_))
+                model_part = max(packed - per_frame, 0.0) * sample.point_scale + per_frame
+                size = model_part + sample.bytes(E_s - _sampled_positions(model, sample.frames), step, bcc,
+                                                 coded=True)
+                coded.append((size, r_, f_, model_part))
             coded_base = coded_bases.setdefault("base", sample.bytes(E_s, step, bcc, coded=True))
             best = min(coded, key=lambda c: c[0])
             if best[0] >= coded_base:
                 continue
-        size, rank, fraction = best
-        found.append((size, ModelledFit(E, fitter, sample.points.size == m, space, rank, fraction, step)))
+        size, rank, fraction = best[:3]
+        model_part = best[3] if len(best) > 3 else math.nan
+        found.append((size, ModelledFit(E, fitter, sample.points.size == m, space, rank, fraction, step, size,
+                                        model_part)))
     found.sort(key=lambda c: c[0])
     if policy.effort >= 5:  # sizes on one scale: the coded one
         base = coded_bases.get("base", base) if found else sample.bytes(E_s, step, bcc, coded=True)

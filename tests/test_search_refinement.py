@@ -1,0 +1,70 @@
+"""The modelled search's sample factorisation extended to every point, and the near ties it re-ranks."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import vhma.encoder.pipeline as pipeline
+from vhma.encoder.search import GramResidualModelFitter, ModelledFit
+from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE
+
+
+def _remainder(F: int = 24, m: int = 600, rank: int = 3, seed: int = 0) -> np.ndarray:
+    """A remainder (F, m, 3) of ``rank`` smooth components plus a little noise."""
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 1.0, F)[:, None, None]
+    comps = rng.standard_normal((rank, 1, m, 3))
+    out = sum(np.sin((k + 1) * np.pi * t) * comps[k] for k in range(rank))
+    return 0.01 * out + 1e-4 * rng.standard_normal((F, m, 3))
+
+
+@pytest.mark.parametrize("space", [SHAPE_SPACE, TRAJECTORY_SPACE])
+def test_a_fitter_extended_to_its_own_points_fits_the_same_model(space):
+    E = _remainder()
+    fitter = GramResidualModelFitter(E, space, 8)
+    a, b = fitter.fit(3, 1e-4), fitter.extended(E).fit(3, 1e-4)
+    for part in ("mean", "basis", "weights", "weight_exponents"):
+        assert np.array_equal(getattr(a, part), getattr(b, part)), part
+
+
+@pytest.mark.parametrize("space, rank", [(SHAPE_SPACE, 3), (TRAJECTORY_SPACE, 9)])
+def test_a_sample_factorisation_extends_to_the_points_it_did_not_see(space, rank):
+    """Fitted on every fourth point, extended to all: a model of every point whose error there is
+    about that of a model fitted to all of them (and far below the remainder itself). (Trajectory
+    space shares a point's weights between x, y and z: three components per shape component.)"""
+    E = _remainder()
+    F, m, _ = E.shape
+    sampled = GramResidualModelFitter(np.ascontiguousarray(E[:, ::4]), space, 16)
+    extended = sampled.extended(E).fit(rank, 1e-4)
+    full = GramResidualModelFitter(E, space, 16).fit(rank, 1e-4)
+    assert extended.basis.shape == full.basis.shape and extended.weights.shape == full.weights.shape
+
+    def error(model):
+        return float(np.abs(model.positions(0, F) - E).max())
+
+    assert error(extended) <= 2.0 * error(full) + 1e-4 < 0.1 * float(np.abs(E).max())
+
+
+class _Fit(ModelledFit):
+    """A fit whose measured estimate is given (what :meth:`refined_estimate` would measure)."""
+
+    def __init__(self, estimate, model_part, measured):
+        self.estimate, self.model_part, self._measured = estimate, model_part, measured
+
+    def refined_estimate(self, neighbours=None):
+        return self._measured
+
+
+def test_near_ties_are_ranked_again_by_their_measured_models(monkeypatch):
+    monkeypatch.setattr(pipeline, "SEARCH_THREADS", 1)
+    # the search's estimates: A (100) just ahead of B (101); measured on every point, B's model is smaller
+    a = (100.0, 0, _Fit(80.0, 60.0, 85.0))  # coefficients 20 + measured 85 = 105
+    b = (101.0, 1, _Fit(90.0, 70.0, 70.0))  # coefficients 11 + measured 70 = 81
+    tied = pipeline._refine_near_ties([a, b], None)
+    assert [i for _, i, _ in tied] == [1, 0] and [r[0] for r in tied] == [81.0, 105.0]
+    # a tie with a fit the search could not measure (or no residual model) keeps the search's order
+    assert pipeline._refine_near_ties([a, (101.0, 1, _Fit(90.0, math.nan, 70.0))], None) is None
+    assert pipeline._refine_near_ties([a, (101.0, 1, None)], None) is None
