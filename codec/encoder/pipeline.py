@@ -32,7 +32,7 @@ from vhma.encoder.quantize import (
     quantize_error_feedback,
 )
 from vhma.encoder.reference import draco_edgebreaker
-from vhma.encoder.search import entropy_bytes, estimate_residual_bytes, search_residual_model_modelled
+from vhma.encoder.search import basis_step, entropy_bytes, estimate_residual_bytes, search_residual_model_modelled
 from vhma.encoder.stages import (  # noqa: F401  (names the encoder's callers import from here)
     BASIS_RELATIVE_TOLERANCE,
     CAGE_DRACO_BITS,
@@ -763,9 +763,7 @@ def _search_residual_model_space(fitter: ResidualModelFitter, E_used, frames_use
         (every component adds its rounding error)."""
         key = (rank, fraction)
         if key not in cache:
-            # balanced components (trajectory space) each add their rounding error: step over sqrt(rank)
-            base_step = step / math.sqrt(rank) if fitter.space == TRAJECTORY_SPACE else step
-            model = fitter.fit(rank, fraction * base_step)
+            model = fitter.fit(rank, fraction * basis_step(step, fitter.space, rank))
             # mesh prediction of per-point values and context coding, where smaller
             packed = model.choose_coding(_SEARCH_LEVEL, neighbours)
             if not model.within_bounds(packed):
@@ -1009,10 +1007,21 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hi
 REFINED_CLOSE_ESTIMATE = 0.06
 
 
+def _on_search_threads(fn, items: list, name: str) -> list:
+    """``[fn(item) for item in items]``, on :data:`SEARCH_THREADS` threads where there are two or more
+    items (in order)."""
+    if len(items) < 2 or SEARCH_THREADS < 2:
+        return [fn(item) for item in items]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=SEARCH_THREADS, thread_name_prefix=name) as pool:
+        return list(pool.map(fn, items))
+
+
 def _refine_near_ties(tied: list, neighbours) -> list | None:
     """Near ties of a modelled ranking with their residual models' bytes measured on every point
     (:meth:`vhma.encoder.search.ModelledFit.refined_estimate`), smallest first; None where one of them
-    has no such measure (no residual model, or one sized on every point already)."""
+    has no such measure (no residual model, or a model part the search did not code on its sample)."""
     from vhma.encoder.search import ModelledFit
 
     fits = [fit for _, _, fit in tied]
@@ -1023,14 +1032,7 @@ def _refine_near_ties(tied: list, neighbours) -> list | None:
         estimate, i, fit = entry
         return (estimate - fit.estimate + fit.refined_estimate(neighbours), i, fit)
 
-    if SEARCH_THREADS < 2:
-        out = [refined(entry) for entry in tied]
-    else:
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(max_workers=SEARCH_THREADS, thread_name_prefix="vhma-refine") as pool:
-            out = list(pool.map(refined, tied))
-    return sorted(out, key=lambda r: r[0])
+    return sorted(_on_search_threads(refined, tied, "vhma-refine"), key=lambda r: r[0])
 
 
 def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, level) -> list[_Streams]:
@@ -1080,12 +1082,7 @@ def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, lev
             recons[i].factored()  # computed once, before the copies share it
         if prep.bound is not None:
             candidates[i].margin(prep)  # likewise: the codings of one candidate share its margin
-    if len(jobs) < 2 or SEARCH_THREADS < 2:
-        return [code(*job) for job in jobs]
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(max_workers=SEARCH_THREADS, thread_name_prefix="vhma-code") as pool:
-        return list(pool.map(lambda job: code(*job), jobs))
+    return _on_search_threads(lambda job: code(*job), jobs, "vhma-code")
 
 
 def _modelled_frames(recon: Reconstructor, ints: np.ndarray, G: int) -> np.ndarray:

@@ -30,7 +30,8 @@ from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, ResidualMo
 from vhma.format.residuals import predict_residuals
 
 __all__ = ["entropy_bytes", "GramResidualModelFitter", "estimate_residual_bytes", "estimate_model_bytes",
-           "search_residual_model_modelled", "SEARCH_GROUPS", "ResidualSample", "ModelledFit"]
+           "search_residual_model_modelled", "SEARCH_GROUPS", "ResidualSample", "ModelledFit",
+           "basis_step"]
 
 #: frame groups whose residuals the estimate reads (evenly spread)
 SEARCH_GROUPS = 4
@@ -46,6 +47,12 @@ CODED_LEVEL = 3
 CODED_FINALISTS = 2
 #: bytes an integer block or context block costs besides its entropy (headers, tables)
 _BLOCK_OVERHEAD = 24
+
+
+def basis_step(step: float, space: int, rank: int) -> float:
+    """The residual model's base basis step for lattice step ``step``: in trajectory space the balanced
+    components each add their rounding error, so ``step / sqrt(rank)``; in shape space ``step``."""
+    return step / math.sqrt(rank) if space == TRAJECTORY_SPACE else step
 
 
 def entropy_bytes(values: np.ndarray) -> float:
@@ -268,14 +275,13 @@ class ModelledFit:
         point or the part was not made)."""
         if self._sampled_all or not math.isfinite(self.model_part):
             return self.estimate
-        base_step = self._step / math.sqrt(self.rank) if self.space == TRAJECTORY_SPACE else self._step
-        model = self._fitter.extended(self._E).fit(self.rank, self.fraction * base_step)
+        step = self.fraction * basis_step(self._step, self.space, self.rank)
+        model = self._fitter.extended(self._E).fit(self.rank, step)
         return self.estimate - self.model_part + _packed_bytes(model, neighbours)
 
     def __call__(self) -> ResidualModel:
         full = self._fitter if self._sampled_all else GramResidualModelFitter(self._E, self.space, self.rank)
-        base_step = self._step / math.sqrt(self.rank) if self.space == TRAJECTORY_SPACE else self._step
-        return full.fit(self.rank, self.fraction * base_step)
+        return full.fit(self.rank, self.fraction * basis_step(self._step, self.space, self.rank))
 
 
 def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool, policy: EffortPolicy,
@@ -302,6 +308,8 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
     nb = sample.neighbours(neighbours)
     found: list = []
     coded_bases: dict = {}
+    # (rank, fraction) -> the model's part of a finalist's size, as coded on the sample (effort 5 on)
+    model_parts: dict = {}
     hinted = None if hints is None else {(h.space, h.rank, h.fraction) for h in hints}
     for space in (SHAPE_SPACE, TRAJECTORY_SPACE):
         if hinted is not None and not any(h[0] == space for h in hinted):
@@ -314,8 +322,7 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
         def cost(rank: int, fraction: float, fitter=fitter, cache=cache, space=space):
             key = (rank, fraction)
             if key not in cache:
-                base_step = step / math.sqrt(rank) if space == TRAJECTORY_SPACE else step
-                model = fitter.fit(rank, fraction * base_step)
+                model = fitter.fit(rank, fraction * basis_step(step, space, rank))
                 if model.rank == 0:
                     cache[key] = (math.inf, rank, fraction)
                 else:
@@ -356,22 +363,20 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
             finalists = sorted((c for c in cache.values() if math.isfinite(c[0])), key=lambda c: c[0])
             coded = []
             for _, r_, f_ in finalists[:CODED_FINALISTS]:
-                base_step = step / math.sqrt(r_) if space == TRAJECTORY_SPACE else step
-                model = fitter.fit(r_, f_ * base_step)
+                model = fitter.fit(r_, f_ * basis_step(step, space, r_))
                 packed = _packed_bytes(model, nb)
                 per_frame = estimate_model_bytes(model, nb, 0.0)
-                model_part = max(packed - per_frame, 0.0) * sample.point_scale + per_frame
-                size = model_part + sample.bytes(E_s - _sampled_positions(model, sample.frames), step, bcc,
-                                                 coded=True)
-                coded.append((size, r_, f_, model_part))
+                model_parts[r_, f_] = max(packed - per_frame, 0.0) * sample.point_scale + per_frame
+                size = model_parts[r_, f_] + sample.bytes(E_s - _sampled_positions(model, sample.frames), step,
+                                                          bcc, coded=True)
+                coded.append((size, r_, f_))
             coded_base = coded_bases.setdefault("base", sample.bytes(E_s, step, bcc, coded=True))
             best = min(coded, key=lambda c: c[0])
             if best[0] >= coded_base:
                 continue
-        size, rank, fraction = best[:3]
-        model_part = best[3] if len(best) > 3 else math.nan
+        size, rank, fraction = best
         found.append((size, ModelledFit(E, fitter, sample.points.size == m, space, rank, fraction, step, size,
-                                        model_part)))
+                                        model_parts.get((rank, fraction), math.nan))))
     found.sort(key=lambda c: c[0])
     if policy.effort >= 5:  # sizes on one scale: the coded one
         base = coded_bases.get("base", base) if found else sample.bytes(E_s, step, bcc, coded=True)
