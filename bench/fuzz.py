@@ -134,7 +134,8 @@ def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
     ``points`` (Draco point cloud, residuals), ``mesh`` (faces), ``nores`` (no residuals, one group
     per frame), ``lowrank`` (low-rank coefficient model, CBAS chunk, raw reference), ``residual_model``
     (format 1.1: residual model, RBAS chunk, points in Draco's order) and ``context`` (format 1.2:
-    ``residual_model`` with its residual model context-coded); each is a few hundred bytes to 2 KB. Every
+    ``residual_model`` with its residual model context-coded) and ``levels`` (format 1.4: the
+    ``residual_model`` file level-ordered, FRES chunks); each is a few hundred bytes to 2 KB. Every
     cage is stored as a Draco mesh (format 1.2).
     """
 
@@ -150,6 +151,8 @@ def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
                                                         "reference_coding": "raw"}),
             "residual-model": (_residual_model_sequence(),
                                {"residual_model": 2, "frames_per_group": 3, "vertex_order": "coder"}),
+            "levels": (_residual_model_sequence(),
+                       {"residual_model": 2, "frames_per_group": 3, "vertex_order": "coder", "progressive": True}),
         }
         for name, (seq, options) in specs.items():
             path = folder / f"{name}.vhma"
@@ -172,10 +175,11 @@ def _with_context_coding(data: bytes) -> bytes:
 def reseal(data: bytes) -> bytes:
     """A format 1.3 file whose chunks were changed, with every group check recomputed (and GIDX).
 
-    For making seed and test files by chunk surgery; a file of an older version is returned unchanged.
+    For making seed and test files by chunk surgery; a file of an older version, or a level-ordered
+    one (format 1.4, whose residual checks this does not recompute), is returned unchanged.
     """
     parsed = split_chunks(data)
-    if parsed is None or struct.unpack_from("<HH", data, 8) < GROUP_CHECK_VERSION:
+    if parsed is None or struct.unpack_from("<HH", data, 8) != GROUP_CHECK_VERSION:
         return data
     header, chunks = parsed
     critical = [(k.decode("ascii"), p) for k, p in chunks if k[:1].isupper() and k not in (b"GIDX", b"FGRP", b"IEND")]
@@ -218,24 +222,40 @@ def join_chunks(header: bytes, chunks: list[tuple[bytes, bytes]]) -> bytes:
 
 
 def reindex(header: bytes, chunks: list[tuple[bytes, bytes]]) -> list[tuple[bytes, bytes]]:
-    """``chunks`` with the ``GIDX`` offsets and lengths rewritten to point at the ``FGRP`` chunks.
+    """``chunks`` with the ``GIDX`` offsets and lengths rewritten to point at the ``FGRP`` chunks (and in
+    a level-ordered file, format 1.4, at the ``FRES`` chunks, with the level ends after the last
+    ``FGRP`` and after ``RBAS``).
 
     Lets a mutation change an earlier chunk's length without the frame index giving it away.
     """
-    offsets, pos = [], len(header)
+    offsets: dict[bytes, list] = {b"FGRP": [], b"FRES": []}
+    pos, harmonic_end, model_end = len(header), None, None
     for kind, payload in chunks:
-        if kind == b"FGRP":
-            offsets.append((pos, len(payload)))
+        if kind in offsets:
+            offsets[kind].append((pos, len(payload)))
         pos += 12 + len(payload)
+        if kind == b"FGRP":
+            harmonic_end = model_end = pos
+        elif kind == b"RBAS" and harmonic_end is not None:
+            model_end = pos
+    groups, residuals = offsets[b"FGRP"], offsets[b"FRES"]
     out = []
     for kind, payload in chunks:
-        if kind == b"GIDX" and len(payload) == 20 * len(offsets):
-            entries = bytearray(payload)
-            for g, (offset, length) in enumerate(offsets):
-                struct.pack_into("<QI", entries, 20 * g + 8, offset, length)
-            payload = bytes(entries)
+        if kind == b"GIDX" and len(payload) == 20 * len(groups):
+            payload = _with_entries(payload, 0, groups)
+        elif kind == b"GIDX" and harmonic_end is not None and len(payload) == 16 + 20 * (len(groups) + len(residuals)):
+            payload = _with_entries(payload, 16, groups + residuals)
+            payload = struct.pack("<QQ", harmonic_end, model_end) + payload[16:]
         out.append((kind, payload))
     return out
+
+
+def _with_entries(payload: bytes, start: int, offsets: list) -> bytes:
+    """A GIDX payload with the (offset, length) of its entries from ``start`` on replaced."""
+    entries = bytearray(payload)
+    for g, (offset, length) in enumerate(offsets):
+        struct.pack_into("<QI", entries, start + 20 * g + 8, offset, length)
+    return bytes(entries)
 
 
 def fix_crcs(data: bytes) -> bytes:

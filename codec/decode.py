@@ -30,14 +30,21 @@ import numpy as np
 from vhma.basis.harmonic import HarmonicBasis
 from vhma.basis.projection import Projector
 from vhma.cage.cage import Cage
-from vhma.errors import CorruptDataError, InvalidInputError
+from vhma.errors import CorruptDataError, InvalidInputError, TruncatedError
 from vhma.format.cage_chunk import unpack_cage
 from vhma.format.coefficients import LowRankModel, coefficient_steps, unpack_qpar
-from vhma.format.container import FORMAT_MAJOR, FORMAT_MINOR, Reader, read_container
-from vhma.format.groups import fgrp_block_sizes, unpack_fgrp_prefix, unpack_gidx
-from vhma.format.head import FLAG_BCC_RESIDUALS, RESIDUALS_DELTA, RESIDUALS_NONE, Header
+from vhma.format.container import CHUNK_OVERHEAD, FORMAT_MAJOR, FORMAT_MINOR, Reader, read_container_prefix
+from vhma.format.groups import (
+    FRES_PREFIX,
+    fgrp_block_sizes,
+    unpack_fgrp_prefix,
+    unpack_fres_prefix,
+    unpack_gidx,
+    unpack_level_gidx,
+)
+from vhma.format.head import FLAG_BCC_RESIDUALS, FLAG_LEVEL_ORDER, RESIDUALS_DELTA, RESIDUALS_NONE, Header
 from vhma.format.integers import decode_ints
-from vhma.format.integrity import CHECK_SIZE, GROUP_CHECK_VERSION, model_check, verify_group
+from vhma.format.integrity import CHECK_SIZE, GROUP_CHECK_VERSION, model_check, residual_model_check, verify_group
 from vhma.format.layout import check_order
 from vhma.format.limits import MAX_MAGNITUDE, Limits, check_low_rank_work, check_work, critical_size
 from vhma.format.reference import METHOD_NAMES, Connectivity, decode_connectivity, decode_reference
@@ -215,6 +222,16 @@ def _in_range(residuals: np.ndarray, g: int) -> np.ndarray:
     return running_sum(residuals.reshape(1, -1), 0, f"FGRP {g} residuals").reshape(residuals.shape)
 
 
+def _may_be_level_prefix(critical: list) -> bool:
+    """Whether data that ends before ``IEND`` starts with a ``HEAD`` of a level-ordered file (format
+    1.4), so that it may be a level prefix (its ``GIDX`` decides); any other such data is truncated."""
+    if not critical or critical[0].type != "HEAD" or len(critical[0].payload) < 68:
+        return False
+    if not any(c.type == "GIDX" for c in critical):  # a level prefix holds at least the index
+        return False
+    return bool(struct.unpack_from("<I", critical[0].payload, 64)[0] & FLAG_LEVEL_ORDER)
+
+
 class VhmaFile:
     """A parsed ``.vhma`` file.
 
@@ -243,7 +260,7 @@ class VhmaFile:
         self.name = name
         self.size = len(data)
         self.sha256 = hashlib.sha256(data).hexdigest()
-        self.version, chunks = read_container(data)
+        self.version, chunks, complete = read_container_prefix(data)
         self._chunk_sizes: dict[str, int] = {}
         self.ancillary: dict[str, bytes] = {}
         critical = []
@@ -257,19 +274,34 @@ class VhmaFile:
                 self.ancillary[c.type] = c.payload
             else:
                 critical.append(c)
-        check_order(critical)
+        if not complete and not _may_be_level_prefix(critical):
+            raise TruncatedError(f"file is truncated: no IEND chunk after {len(chunks)} chunks")
+        if not critical or critical[0].type != "HEAD":
+            check_order(critical)  # refuses it
+        self.header = Header.unpack(critical[0].payload)
+        h = self.header
+        h.check_version(self.version)
+        check_order(critical, h.level_ordered)
         by_type: dict[str, list] = {}
         for c in critical:
             by_type.setdefault(c.type, []).append(c)
-        self.header = Header.unpack(by_type["HEAD"][0].payload)
-        h = self.header
         # before anything proportional to the declared counts is decoded; ancillary bytes buy no work
         self._payload_size = critical_size(chunks)
         check_work(h, self._payload_size)
         limits.check(h)
         self._checked = self.version >= GROUP_CHECK_VERSION
         self._model_check = model_check(critical) if self._checked else 0
-        entries = unpack_gidx(by_type["GIDX"][0].payload, h)
+        #: the finest decoding level the bytes hold: "full" for a whole file, the level of a level prefix
+        self.held_level = "full"
+        #: a level-ordered file's (harmonic end, model end) from GIDX, else None
+        self.level_ends: tuple[int, int] | None = None
+        self._residual_chunks: list[bytes] = []
+        if h.level_ordered:
+            entries, self.held_level = self._check_levels(by_type, h, complete)
+            self._residual_check = residual_model_check(
+                self._model_check, by_type["RBAS"][0].payload if "RBAS" in by_type else None)
+        else:
+            entries = unpack_gidx(by_type["GIDX"][0].payload, h)
         groups = by_type.get("FGRP", [])
         if len(groups) != h.n_groups:
             raise CorruptDataError(f"file holds {len(groups)} frame groups; HEAD declares {h.n_groups}")
@@ -291,6 +323,53 @@ class VhmaFile:
         self._external = reference
         if deep:
             self._decode_payloads()
+
+    def _check_levels(self, by_type: dict, h: Header, complete: bool) -> tuple[list, str]:
+        """The ``FGRP`` entries of a level-ordered file's ``GIDX`` (format 1.4), its level ends and
+        ``FRES`` chunks checked against the chunks; returns them with the level the bytes hold."""
+        harmonic_end, model_end, entries, residual_entries = unpack_level_gidx(by_type["GIDX"][0].payload, h)
+        groups, residuals = by_type.get("FGRP", []), by_type.get("FRES", [])
+        rbas = by_type.get("RBAS")
+        held = "full"
+        if not complete:  # a level prefix (spec 9.3) ends exactly at a level's end, or is truncated
+            if self.size == model_end and len(groups) == h.n_groups and not residuals:
+                held = "model"
+            elif self.size == harmonic_end and len(groups) == h.n_groups and rbas is None:
+                held = "harmonic" if model_end > harmonic_end else "model"
+            else:
+                chunks = sum(len(v) for v in by_type.values())
+                raise TruncatedError(f"file is truncated: no IEND chunk after {chunks} critical chunks, and "
+                                     f"not at a level's end (the harmonic level ends at byte {harmonic_end}, "
+                                     f"the model level at {model_end})")
+        elif h.has_residuals and len(residuals) != h.n_groups:
+            raise CorruptDataError(f"file holds {len(residuals)} FRES chunks; HEAD declares {h.n_groups} groups")
+        end_of = lambda c: c.offset + CHUNK_OVERHEAD + len(c.payload)  # noqa: E731
+        if groups and harmonic_end != end_of(groups[-1]):
+            raise CorruptDataError(f"GIDX: the harmonic level ends at {harmonic_end}, not after the last FGRP "
+                                   f"({end_of(groups[-1])})")
+        if rbas is not None and model_end != end_of(rbas[0]):
+            raise CorruptDataError(f"GIDX: the model level ends at {model_end}, not after RBAS ({end_of(rbas[0])})")
+        if complete and rbas is None and model_end != harmonic_end:
+            raise CorruptDataError(f"GIDX: the model level ends at {model_end}; without RBAS it ends with the "
+                                   f"harmonic level ({harmonic_end})")
+        if residuals and not h.has_residuals:
+            raise CorruptDataError("FRES chunks in a file without residuals (HEAD flags bit 0 clear)")
+        for g, (entry, chunk) in enumerate(zip(residual_entries, residuals)):
+            if entry[2] != chunk.offset or entry[3] != len(chunk.payload):
+                raise CorruptDataError(f"GIDX FRES entry {g} does not point at the residuals of group {g}")
+        self.level_ends = (harmonic_end, model_end)
+        self._residual_chunks = [c.payload for c in residuals]
+        return entries, held
+
+    def _require(self, level: str) -> str:
+        """``level`` checked against :data:`LEVELS` and against the level the bytes hold (a level
+        prefix of a level-ordered file holds only the coarser ones: :class:`TruncatedError`)."""
+        level = _level(level)
+        if LEVELS.index(level) > LEVELS.index(self.held_level):
+            raise TruncatedError(f"{self.name} is a level prefix holding the {self.held_level} level only "
+                                 f"(its first {self.size} bytes): decode it at level {self.held_level}; the {level} level needs "
+                                 "the rest of the file")
+        return level
 
     def __getattr__(self, name: str):
         # payload attributes of a file opened without ``deep``: decode them all on first use
@@ -461,6 +540,10 @@ class VhmaFile:
         blocks = [dk]
         k = running_sum(dk.reshape(shape), 0, f"FGRP {g} coefficients")
         res = None
+        if self.header.level_ordered:
+            r.done()
+            verify_group(self._model_check, prefix, blocks, stored, g)
+            return k, (self._decode_residuals(g, n) if want_residuals and self.header.has_residuals else None)
         if mode != RESIDUALS_NONE:
             if want_residuals or self._checked:  # a 1.3 group is checked whole
                 rv, used = decode_ints(r.data[r.pos :], n * m * 3, f"FGRP {g} residuals")
@@ -479,6 +562,21 @@ class VhmaFile:
         if self._checked:
             verify_group(self._model_check, prefix, blocks, stored, g)
         return k, res
+
+    def _decode_residuals(self, g: int, n: int) -> np.ndarray:
+        """The residual integers (n, m, 3) of group g of a level-ordered file, from its ``FRES`` chunk."""
+        payload = self._residual_chunks[g]
+        if len(payload) < CHECK_SIZE:
+            raise CorruptDataError(f"FRES {g}: no room for its residual check")
+        payload, stored = payload[:-CHECK_SIZE], payload[-CHECK_SIZE:]
+        r = Reader(payload, f"FRES {g}")
+        mode = unpack_fres_prefix(r, g)
+        rv, used = decode_ints(r.data[r.pos:], n * self.header.n_points * 3, f"FRES {g} residuals")
+        r.take(used)
+        r.done()
+        verify_group(self._residual_check, payload[:FRES_PREFIX], [rv], stored, g, "FRES", "residual check")
+        res = rv.reshape(n, self.header.n_points, 3)
+        return running_sum(res, 0, f"FRES {g} residuals") if mode == RESIDUALS_DELTA else _in_range(res, g)
 
     def _coefficients_of(self, k: np.ndarray) -> np.ndarray:
         with np.errstate(all="ignore"):  # hostile integers may overflow: refused just below
@@ -546,7 +644,7 @@ class VhmaFile:
 
     def frame(self, i: int, level: str = DEFAULT_LEVEL) -> np.ndarray:
         """Decoded frame ``i`` (m, 3) at decoding ``level`` (see :meth:`frames`); decodes only its group."""
-        level = _level(level)
+        level = self._require(level)
         i = self._check_frame(i)
         g = self._group_of(i)
         return self._frames_of_group(g, level)[i - g * self.header.frames_per_group]
@@ -567,8 +665,10 @@ class VhmaFile:
         ------
         InvalidInputError
             A frame range outside the file or an unknown level.
+        TruncatedError
+            A level beyond the one a level prefix holds (:attr:`held_level`).
         """
-        level = _level(level)
+        level = self._require(level)
         start, stop = self._check_range(start, stop)
         if start == stop:
             return np.zeros((0, self.n_points, 3))
@@ -598,8 +698,10 @@ class VhmaFile:
         ------
         InvalidInputError
             A range outside ``0:n_frames`` or an unknown level (on the first ``next``).
+        TruncatedError
+            A level beyond the one a level prefix holds (:attr:`held_level`), on the first ``next``.
         """
-        level = _level(level)
+        level = self._require(level)
         start, stop = self._check_range(start, stop)
         G = self.header.frames_per_group
         for g in range(start // G, (stop - 1) // G + 1) if stop > start else ():
@@ -626,8 +728,10 @@ class VhmaFile:
         The same as :meth:`coefficients` unless the file has a residual model (``RBAS``): the motion it
         holds (a rest-pose file keeps all of its motion there) is then projected onto the cage basis
         (regularised least squares by the normal equations, as the encoder's default level fits frames)
-        and added, so that a transfer carries it too.
+        and added, so that a transfer carries it too. A level prefix must hold the ``model`` level
+        (:class:`TruncatedError` otherwise).
         """
+        self._require("model")
         W = self.coefficients()
         if self._residual_model is None:
             return W
@@ -684,26 +788,39 @@ class VhmaFile:
             ``FGRP coefficients`` and ``FGRP residuals`` blocks).
         """
         h = self.header
-        rank = struct.unpack_from("<I", self._by_type["CBAS"][0].payload)[0] if "CBAS" in self._by_type else None
-        residual_bytes = 0
-        for g, payload in enumerate(self._groups):
-            n = self._entries[g][1]
-            count = n * rank if rank is not None else n * h.n_functions * 3
-            residual_bytes += fgrp_block_sizes(payload, g, h, count, self._checked)[1]
-        rbas = self._chunk_sizes.get("RBAS", 0)
-        sizes = {"harmonic": self.size - rbas - residual_bytes, "model": self.size - residual_bytes,
-                 "full": self.size}
-        same = {"harmonic": None, "model": "harmonic" if "RBAS" not in self._by_type else None,
+        if self.level_ends is not None:  # level order: each level is the prefix up to its end
+            harmonic_end, model_end = self.level_ends
+            full = self.size if self.held_level == "full" else None
+            sizes = {"harmonic": harmonic_end, "model": model_end, "full": full}
+            has_rbas = model_end > harmonic_end
+        else:
+            rank = struct.unpack_from("<I", self._by_type["CBAS"][0].payload)[0] if "CBAS" in self._by_type else None
+            residual_bytes = 0
+            for g, payload in enumerate(self._groups):
+                n = self._entries[g][1]
+                count = n * rank if rank is not None else n * h.n_functions * 3
+                residual_bytes += fgrp_block_sizes(payload, g, h, count, self._checked)[1]
+            rbas = self._chunk_sizes.get("RBAS", 0)
+            sizes = {"harmonic": self.size - rbas - residual_bytes, "model": self.size - residual_bytes,
+                     "full": self.size}
+            has_rbas = "RBAS" in self._by_type
+        same = {"harmonic": None, "model": "harmonic" if not has_rbas else None,
                 "full": None if h.has_residuals else "model"}
         if same["full"] == "model" and same["model"] is not None:
             same["full"] = same["model"]
         models = [t for t in ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS") if t in self._by_type]
-        reads = {"harmonic": [*models, "GIDX", "FGRP coefficients", "IEND"]}
-        reads["model"] = [*models, *(["RBAS"] if "RBAS" in self._by_type else []), *reads["harmonic"][len(models):]]
-        reads["full"] = reads["model"][:-1] + (["FGRP residuals"] if h.has_residuals else []) + ["IEND"]
+        if self.level_ends is not None:
+            reads = {"harmonic": [*models, "GIDX", "FGRP"]}
+            reads["model"] = reads["harmonic"] + (["RBAS"] if has_rbas else [])
+            reads["full"] = reads["model"] + (["FRES"] if h.has_residuals else []) + ["IEND"]
+        else:
+            reads = {"harmonic": [*models, "GIDX", "FGRP coefficients", "IEND"]}
+            reads["model"] = [*models, *(["RBAS"] if has_rbas else []), *reads["harmonic"][len(models):]]
+            reads["full"] = reads["model"][:-1] + (["FGRP residuals"] if h.has_residuals else []) + ["IEND"]
         F, m = h.n_frames, h.n_points
-        return {level: {"bytes": sizes[level], "bpvf": 8.0 * sizes[level] / (F * m), "same_as": same[level],
-                        "reads": reads[level]} for level in LEVELS}
+        return {level: {"bytes": sizes[level], "bpvf": None if sizes[level] is None else 8.0 * sizes[level] / (F * m),
+                        "same_as": same[level], "reads": reads[level],
+                        "held": LEVELS.index(level) <= LEVELS.index(self.held_level)} for level in LEVELS}
 
     @property
     def payloads_decoded(self) -> bool:
@@ -752,6 +869,9 @@ class VhmaFile:
             "frames_per_group": h.frames_per_group,
             "groups": h.n_groups,
             "residuals": h.has_residuals,
+            "layout": "level-ordered" if h.level_ordered else "group-ordered",
+            "level_ends": None if self.level_ends is None else dict(zip(("harmonic", "model"), self.level_ends)),
+            "held_level": self.held_level,
             "max_error": h.max_error if h.has_residuals else None,
             "max_error_percent": 100 * h.max_error / h.diagonal if h.has_residuals else None,
             "residual_step": h.residual_step if h.has_residuals else None,

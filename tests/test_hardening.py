@@ -27,7 +27,7 @@ from vhma.cli.main import main
 from vhma.decode import VhmaFile
 from vhma.errors import CorruptDataError, InvalidInputError
 from vhma.format import context
-from vhma.format.container import FORMAT_MINOR
+from vhma.format.container import BASE_MINOR
 from vhma.format.context import chain_neighbours, decode_rows, encode_rows, max_rows
 from vhma.format.head import BCC_RADIUS, CUBE_RADIUS, FLAG_BCC_RESIDUALS, Header
 from vhma.format.integers import encode_ints
@@ -283,7 +283,7 @@ def test_encoder_writes_format_1_3_with_group_checks(tmp_path):
     vhma.encode(small_sequence(5, 20), path, cage=box_cage([-1] * 3, [1] * 3, 1), frames_per_group=2,
                 level=3, reference_coding="raw")
     f = vhma.open(path)
-    assert FORMAT_MINOR == 3 and f.version == (1, 3) and f._checked
+    assert BASE_MINOR == 3 and f.version == (1, 3) and f._checked  # a file that needs nothing of 1.4
     data = path.read_bytes()
     _, chunks = split_chunks(data)
     model = model_check([(k.decode(), p) for k, p in chunks if k in (b"HEAD", b"REFS", b"CONN", b"CAGE", b"QPAR")])

@@ -15,7 +15,7 @@ from vhma.decode import VhmaFile
 from vhma.encoder.pipeline import encode
 from vhma.encoder.quantize import ResidualModelFitter
 from vhma.errors import CorruptDataError, InvalidInputError
-from vhma.format.container import FORMAT_MINOR
+from vhma.format.container import BASE_MINOR
 from vhma.format.residual_model import ResidualModel
 from vhma.sequence import Sequence
 from vhma.synthetic import bending_tube
@@ -74,7 +74,7 @@ def test_coder_order_bound_faces_and_size(tmp_path):
     assert not np.array_equal(perm, np.arange(seq.n_points))  # Draco did reorder
     f = vhma.open(tmp_path / "coder.vhma")
     assert f.reference_method == "draco-reordered"
-    assert f.version == (1, FORMAT_MINOR)
+    assert f.version == (1, BASE_MINOR)
     decoded = f.frames()
     err = np.linalg.norm(decoded - seq.frames[:, perm], axis=2)
     assert err.max() <= f.header.max_error

@@ -58,6 +58,11 @@ def register(sub) -> None:
     p.add_argument("--exact-cage", action="store_true",
                    help="store the cage's vertices as given (default: a Draco mesh, its vertices rounded to 14-16 "
                         "bits and in Draco's order, where every point stays inside it)")
+    p.add_argument("--progressive", action="store_true",
+                   help="level-ordered file (format 1.4): every frame's harmonic coefficients first, then the "
+                        "residual model, then the residuals, so that the first bytes up to a level's end (`vhma "
+                        "info` shows them) decode that level alone, as a preview that streams first; a 1.3 "
+                        "decoder refuses it")
     p.add_argument("--format", help="input format name (overrides the extension)")
     p.add_argument("--animation", metavar="NAME|INDEX|all",
                    help="glTF: the clip to encode, by name or index (default the first; 'all': every clip, "
@@ -118,7 +123,7 @@ def _encode_options(args) -> dict:
         residuals=not args.no_residuals, frames_per_group=args.group or DEFAULT_FRAMES_PER_GROUP,
         external_reference=args.external_reference, reference_bits=args.reference_bits,
         vertex_order="coder" if args.reorder else "input", cage_coding="exact" if args.exact_cage else "auto",
-        level=args.level, effort=args.effort, memory=args.memory)
+        level=args.level, effort=args.effort, memory=args.memory, progressive=args.progressive)
 
 
 def _streamed(args, load_options: dict, is_gltf: bool):

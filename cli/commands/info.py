@@ -97,13 +97,18 @@ def levels(f, source_path: str, src=None) -> dict:
         For each level, in order (``harmonic``, ``model``, ``full``): ``bytes``, ``bpvf``, ``same_as`` and
         ``reads`` as :meth:`VhmaFile.levels` gives them, plus ``max_error_percent``,
         ``mean_error_percent`` and ``rms_error_percent`` (Euclidean point errors in % of the source's
-        bounding-box diagonal), ``kg_error`` (Karni-Gotsman, %) and ``max_error`` (absolute).
+        bounding-box diagonal), ``kg_error`` (Karni-Gotsman, %) and ``max_error`` (absolute); the
+        errors are None for a level that a level prefix does not hold.
     """
     from vhma.bench.metrics import distortion, point_errors
 
     src = source_frames(f, source_path) if src is None else src
     out = {}
     for level, entry in f.levels().items():
+        if not entry["held"]:
+            out[level] = {**entry, "max_error": None, "max_error_percent": None, "mean_error_percent": None,
+                          "rms_error_percent": None, "kg_error": None}
+            continue
         decoded = f.frames(level=level)
         d = distortion(src, decoded)
         mean = float(point_errors(src, decoded).mean())
@@ -195,11 +200,20 @@ def run(args) -> int:
               f"frame; {plural(info['groups'], 'group')} of up to {plural(info['frames_per_group'], 'frame')}; "
               f"CRC {info['crc']}")
     say(args, "  chunks (bytes): " + ", ".join(f"{k} {v}" for k, v in info["chunk_bytes"].items()))
+    if info["level_ends"] is not None:
+        ends = info["level_ends"]
+        say(args, f"  level-ordered (format 1.4): the first {ends['harmonic']} bytes decode the harmonic level, "
+                  f"the first {ends['model']} the model level"
+                  + ("" if info["held_level"] == "full" else f"; this is a level prefix: it holds the "
+                     f"{info['held_level']} level"))
     if info["transferred"]:
         say(args, "  transferred animation (provenance chunk present)")
     if args.levels:
         say(args, "  decoding levels (bytes each reads; error against the source in % of the bounding-box diagonal):")
         for level, v in info["levels"].items():
+            if not v["held"]:
+                say(args, f"    {level:<8} not in this level prefix")
+                continue
             same = f" (= {v['same_as']}: the file has no {_LACKS[level]})" if v["same_as"] else ""
             say(args, f"    {level:<8} {v['bytes']:>10} bytes {v['bpvf']:8.4f} bpvf   "
                       f"max {v['max_error_percent']:.4g}%  mean {v['mean_error_percent']:.4g}%  "

@@ -82,13 +82,11 @@ from vhma.format.context import MAX_ROWS
 from vhma.format.groups import pack_fgrp_prefix
 from vhma.format.head import (
     COEFFICIENTS_DIRECT,
-    FLAG_BCC_RESIDUALS,
-    FLAG_EXTERNAL_REFERENCE,
-    FLAG_RESIDUALS,
     RESIDUALS_ABSOLUTE,
     RESIDUALS_DELTA,
     RESIDUALS_NONE,
     Header,
+    header_flags,
 )
 from vhma.format.integers import encode_ints
 from vhma.format.layout import lay_out
@@ -837,8 +835,7 @@ def _code(source, path, options, provenance, t_start, timings, plan, template, p
 
     # container
     jac_error = _jacobian_error(basis, reference, W, W_hat)
-    flags = ((FLAG_RESIDUALS | (FLAG_BCC_RESIDUALS if bcc else 0) if bound is not None else 0)
-             | (FLAG_EXTERNAL_REFERENCE if options.external_reference else 0))
+    flags = header_flags(bound is not None, bcc, options.external_reference, options.progressive)
     header = Header(F, m, G, len(payloads), cage_obj.n_vertices, cage_obj.n_faces, template.fps,
                     bound or 0.0, residual_step, base_step, diagonal, flags)
     meta = {

@@ -140,6 +140,9 @@ class EncodeOptions:
     memory: int | str | None = None
     #: True: always the bounded encoder; False: never; None: by the budget
     bounded: bool | None = None
+    #: format 1.4 level order: every group's coefficients, then the residual model, then every group's
+    #: residuals, so that the file's prefix up to a level's end decodes that level (streaming by level)
+    progressive: bool = False
 
     def __post_init__(self) -> None:
         if self.memory is not None:

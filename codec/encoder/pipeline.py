@@ -70,13 +70,11 @@ from vhma.format.groups import pack_fgrp_prefix
 from vhma.format.head import (
     COEFFICIENTS_DIRECT,
     COEFFICIENTS_LOW_RANK,
-    FLAG_BCC_RESIDUALS,
-    FLAG_EXTERNAL_REFERENCE,
-    FLAG_RESIDUALS,
     RESIDUALS_ABSOLUTE,
     RESIDUALS_DELTA,
     RESIDUALS_NONE,
     Header,
+    header_flags,
 )
 from vhma.format.integers import encode_ints
 from vhma.format.layout import lay_out
@@ -169,6 +167,7 @@ def encode(
     backend: str | None = None,
     memory: int | str | None = None,
     bounded: bool | None = None,
+    progressive: bool = False,
 ) -> EncodeReport:
     """Encode an animation to a ``.vhma`` file with every decoded point within ``max_error``.
 
@@ -245,6 +244,11 @@ def encode(
     bounded : bool, optional
         True: the bounded encoder whatever the size (within ``memory``); False: never; None
         (default): where the budget requires it.
+    progressive : bool
+        Write a level-ordered file (format 1.4): the coefficients of every group, then the residual
+        model, then the residuals, so that the first bytes up to a level's end (``vhma info``:
+        ``level_ends``) decode that level alone: a preview streams first. The same frames as the
+        default layout, a few bytes per group larger; a 1.3 decoder refuses it.
 
     Returns
     -------
@@ -257,7 +261,7 @@ def encode(
         coefficient_step=coefficient_step, regularization=regularization, coefficient_model=coefficient_model,
         residual_lattice=residual_lattice, residual_model=residual_model, vertex_order=vertex_order,
         cage_coding=cage_coding, level=level, effort=effort, backend=backend, memory=memory,
-        bounded=bounded)
+        bounded=bounded, progressive=progressive)
     with _blas_threads(options):
         return _encode(seq, path, cage, options, provenance, t_start)[0]
 
@@ -1163,8 +1167,7 @@ def _assemble(prep: _Prepared, options: EncodeOptions, base_step: float, exponen
     n_groups = len(group_payloads)
     jac_error = _jacobian_error(prep.basis, prep.reference, prep.W, W_hat)
 
-    flags = ((FLAG_RESIDUALS | (FLAG_BCC_RESIDUALS if bcc else 0) if bound is not None else 0)
-             | (FLAG_EXTERNAL_REFERENCE if prep.external_reference else 0))
+    flags = header_flags(bound is not None, bcc, prep.external_reference, options.progressive)
     header = Header(F, m, G, n_groups, cage_obj.n_vertices, cage_obj.n_faces, seq.fps,
                     bound or 0.0, residual_step, base_step, diagonal, flags)
     projector = prep.projector

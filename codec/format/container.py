@@ -28,12 +28,17 @@ __all__ = [
     "Chunk",
     "write_container",
     "read_container",
+    "read_container_prefix",
     "Reader",
 ]
 
 SIGNATURE = b"\x89VHMA\r\n\x1a"
 FORMAT_MAJOR = 1
-FORMAT_MINOR = 3
+#: the newest minor version this decoder reads
+FORMAT_MINOR = 4
+#: the minor version of a file that uses nothing newer than format 1.3 (a writer writes the lowest
+#: version that defines what its file uses, from 1.3 on: a 1.3 decoder reads it)
+BASE_MINOR = 3
 HEADER_SIZE = 16
 CHUNK_OVERHEAD = 12
 #: the largest chunk payload a decoder accepts (a file can be larger: it holds many chunks)
@@ -71,9 +76,9 @@ def encode_chunk(kind: str, payload: bytes) -> bytes:
     return raw + struct.pack("<I", len(payload)) + payload + struct.pack("<I", crc)
 
 
-def write_container(chunks: Iterable[tuple[str, bytes]]) -> bytes:
-    """The bytes of a ``.vhma`` file holding ``chunks`` (``IEND`` is appended)."""
-    parts = [SIGNATURE, struct.pack("<HHI", FORMAT_MAJOR, FORMAT_MINOR, 0)]
+def write_container(chunks: Iterable[tuple[str, bytes]], minor: int = BASE_MINOR) -> bytes:
+    """The bytes of a ``.vhma`` file holding ``chunks`` (``IEND`` is appended), of format ``1.minor``."""
+    parts = [SIGNATURE, struct.pack("<HHI", FORMAT_MAJOR, minor, 0)]
     for kind, payload in chunks:
         if kind == "IEND":
             raise ValueError("IEND is written by write_container")
@@ -91,6 +96,26 @@ def read_container(data: bytes, verify_crc: bool = True) -> tuple[tuple[int, int
         Bad signature, reserved field, chunk type, CRC, or bytes after ``IEND``.
     TruncatedError
         The data ends inside the header or a chunk, or before ``IEND``.
+    UnsupportedVersionError
+        A major version newer than this decoder's.
+    """
+    version, chunks, complete = read_container_prefix(data, verify_crc)
+    if not complete:
+        raise TruncatedError(f"file is truncated: no IEND chunk after {len(chunks)} chunks")
+    return version, chunks
+
+
+def read_container_prefix(data: bytes, verify_crc: bool = True) -> tuple[tuple[int, int], list[Chunk], bool]:
+    """As :func:`read_container`, also for data that ends at a chunk boundary before ``IEND`` (a
+    level prefix, format 1.4, is such data): returns ``((major, minor), chunks, complete)`` with
+    ``complete`` False there. Whether such data is a level prefix is the caller's to decide.
+
+    Raises
+    ------
+    CorruptDataError
+        Bad signature, reserved field, chunk type, CRC, or bytes after ``IEND``.
+    TruncatedError
+        The data ends inside the header or a chunk.
     UnsupportedVersionError
         A major version newer than this decoder's.
     """
@@ -123,7 +148,7 @@ def read_container(data: bytes, verify_crc: bool = True) -> tuple[tuple[int, int
     pos = HEADER_SIZE
     while True:
         if pos == n:
-            raise TruncatedError(f"file is truncated: no IEND chunk after {len(chunks)} chunks")
+            return (major, minor), chunks, False
         if n - pos < CHUNK_OVERHEAD:
             raise TruncatedError(f"file is truncated inside a chunk header at offset {pos}")
         raw_type = bytes(data[pos : pos + 4])
@@ -148,7 +173,7 @@ def read_container(data: bytes, verify_crc: bool = True) -> tuple[tuple[int, int
                 raise CorruptDataError("IEND chunk must be empty")
             if end + 4 != n:
                 raise CorruptDataError(f"{n - end - 4} unexpected trailing bytes after IEND")
-            return (major, minor), chunks
+            return (major, minor), chunks, True
         chunks.append(Chunk(kind, payload, pos))
         if len(chunks) > MAX_CHUNKS:
             raise CorruptDataError("file holds more chunks than the format allows")

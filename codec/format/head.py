@@ -24,7 +24,12 @@ FLAG_RESIDUALS = 1 << 0
 FLAG_EXTERNAL_REFERENCE = 1 << 1
 #: residuals are points of the body-centred cubic lattice (cell = residual step), not the cube lattice
 FLAG_BCC_RESIDUALS = 1 << 2
-KNOWN_FLAGS = FLAG_RESIDUALS | FLAG_EXTERNAL_REFERENCE | FLAG_BCC_RESIDUALS
+#: format 1.4: the file is level-ordered (every group's coefficients, then RBAS, then every group's
+#: residuals in FRES chunks), so its prefixes up to a level's end decode that level
+FLAG_LEVEL_ORDER = 1 << 3
+KNOWN_FLAGS = FLAG_RESIDUALS | FLAG_EXTERNAL_REFERENCE | FLAG_BCC_RESIDUALS | FLAG_LEVEL_ORDER
+#: the first format version that defines each flag beyond those of format 1.0
+FLAG_VERSIONS = {FLAG_LEVEL_ORDER: (1, 4)}
 
 #: covering radius of the residual lattices per unit step: rounding to the cube lattice moves a point
 #: by at most sqrt(3)/2 steps, to the body-centred cubic lattice by at most sqrt(5)/4 cells
@@ -32,6 +37,13 @@ CUBE_RADIUS = math.sqrt(3.0) / 2.0
 BCC_RADIUS = math.sqrt(5.0) / 4.0
 #: relative slack of the step check (the encoder's float64 rounding of the step)
 STEP_TOLERANCE = 1e-12
+
+
+def header_flags(residuals: bool, bcc: bool, external_reference: bool, level_ordered: bool) -> int:
+    """The ``HEAD`` flags of a file: residuals present (and on the body-centred cubic lattice), an
+    external reference, level order (format 1.4)."""
+    return ((FLAG_RESIDUALS | (FLAG_BCC_RESIDUALS if bcc else 0) if residuals else 0)
+            | (FLAG_EXTERNAL_REFERENCE if external_reference else 0) | (FLAG_LEVEL_ORDER if level_ordered else 0))
 
 
 def lattice_radius(flags: int) -> float:
@@ -66,6 +78,18 @@ class Header:
     @property
     def has_residuals(self) -> bool:
         return bool(self.flags & FLAG_RESIDUALS)
+
+    @property
+    def level_ordered(self) -> bool:
+        """Format 1.4 level order (flags bit 3): coefficients, then ``RBAS``, then residuals."""
+        return bool(self.flags & FLAG_LEVEL_ORDER)
+
+    def check_version(self, version: tuple[int, int]) -> None:
+        """Refuse flag bits that the file's format version does not define."""
+        for flag, since in FLAG_VERSIONS.items():
+            if self.flags & flag and tuple(version) < since:
+                raise CorruptDataError(f"HEAD: flags bit {flag.bit_length() - 1} (defined from format "
+                                       f"{since[0]}.{since[1]}) in a format {version[0]}.{version[1]} file")
 
     @property
     def n_functions(self) -> int:

@@ -12,6 +12,10 @@ section 9.1)::
             its coefficient block and of its residual block (when present) as decoded, each value
             an int64 little-endian
 
+In a level-ordered file (format 1.4) ``RBAS`` follows ``GIDX``: the group checks cover the
+coefficients only, and each group's ``FRES`` chunk ends with a *residual check*, the CRC-32 continuing
+from the model check extended over ``RBAS``, of the FRES prefix and its residual values.
+
 CRC-32 is ISO-HDLC (zlib's and PNG's, the chunks' own). A decoder of a 1.3 file compares the check
 of every group it decodes and refuses the file on a mismatch.
 """
@@ -30,7 +34,8 @@ from vhma.format.groups import FGRP_PREFIX
 from vhma.format.head import RESIDUALS_NONE, Header
 from vhma.format.integers import decode_ints
 
-__all__ = ["CHECK_SIZE", "model_check", "group_check", "seal_groups", "verify_group", "GROUP_CHECK_VERSION"]
+__all__ = ["CHECK_SIZE", "model_check", "residual_model_check", "group_check", "seal_groups", "seal_residuals",
+           "verify_group", "GROUP_CHECK_VERSION"]
 
 #: bytes of the group check at the end of a 1.3 FGRP payload
 CHECK_SIZE = 4
@@ -44,15 +49,27 @@ def model_check(chunks: Iterable) -> int:
     """CRC-32 of the critical chunks before ``GIDX``: type, u32 length and payload of each, in order.
 
     ``chunks`` holds :class:`vhma.format.container.Chunk` objects or ``(type, payload)`` pairs in file
-    order (other chunk types are skipped).
+    order (other chunk types are skipped; the check ends at ``GIDX``).
     """
     crc = 0
     for c in chunks:
         kind, payload = (c.type, c.payload) if hasattr(c, "type") else c
+        if kind == "GIDX":
+            break
         if kind in _MODEL_CHUNKS:
-            crc = zlib.crc32(kind.encode("ascii") + struct.pack("<I", len(payload)), crc)
-            crc = zlib.crc32(payload, crc)
+            crc = _chunk_crc(kind, payload, crc)
     return crc & 0xFFFFFFFF
+
+
+def _chunk_crc(kind: str, payload: bytes, crc: int) -> int:
+    crc = zlib.crc32(kind.encode("ascii") + struct.pack("<I", len(payload)), crc)
+    return zlib.crc32(payload, crc)
+
+
+def residual_model_check(model: int, rbas: bytes | None) -> int:
+    """The seed of a level-ordered file's residual checks: ``model`` continued over the ``RBAS`` chunk
+    (type, u32 length, payload) where the file has one."""
+    return model if rbas is None else _chunk_crc("RBAS", rbas, model) & 0xFFFFFFFF
 
 
 def group_check(model: int, prefix: bytes, blocks: Sequence[np.ndarray]) -> int:
@@ -97,10 +114,25 @@ def seal_groups(critical: Sequence[tuple[str, bytes]], groups: Sequence[bytes]) 
     return out
 
 
-def verify_group(model: int, prefix: bytes, blocks: Sequence[np.ndarray], stored: bytes, g: int) -> None:
-    """Refuse a group whose stored check (4 bytes) differs from the check of what was decoded."""
+def seal_residuals(model_r: int, payloads: Sequence[bytes], header: Header) -> list[bytes]:
+    """The ``FRES`` payloads of a level-ordered file: each of ``payloads`` (prefix and residual block)
+    with its residual check, seeded by ``model_r`` (:func:`residual_model_check`)."""
+    out = []
+    for g, payload in enumerate(payloads):
+        n = min(header.frames_per_group, header.n_frames - g * header.frames_per_group)
+        values, used = decode_ints(payload[FGRP_PREFIX:], n * header.n_points * 3, f"FRES {g} residuals")
+        if FGRP_PREFIX + used != len(payload):
+            raise ValueError(f"FRES {g}: {len(payload) - FGRP_PREFIX - used} bytes after its residual block")
+        out.append(payload + struct.pack("<I", group_check(model_r, payload[:FGRP_PREFIX], [values])))
+    return out
+
+
+def verify_group(model: int, prefix: bytes, blocks: Sequence[np.ndarray], stored: bytes, g: int,
+                 chunk: str = "FGRP", what: str = "group check") -> None:
+    """Refuse a group whose stored check (4 bytes) differs from the check of what was decoded
+    (``chunk``, ``what``: ``"FRES"`` and ``"residual check"`` for a level-ordered file's residuals)."""
     (expected,) = struct.unpack("<I", stored)
     actual = group_check(model, prefix, blocks)
     if actual != expected:
-        raise CorruptDataError(f"FGRP {g}: group check {actual:08x} does not match the stored {expected:08x} "
+        raise CorruptDataError(f"{chunk} {g}: {what} {actual:08x} does not match the stored {expected:08x} "
                                "(the decoded integers or the model chunks differ from what was written)")
