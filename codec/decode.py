@@ -367,8 +367,8 @@ class VhmaFile:
         level = _level(level)
         if LEVELS.index(level) > LEVELS.index(self.held_level):
             raise TruncatedError(f"{self.name} is a level prefix holding the {self.held_level} level only "
-                                 f"(its first {self.size} bytes): decode it at level {self.held_level}; the {level} level needs "
-                                 "the rest of the file")
+                                 f"(its first {self.size} bytes): decode it at level {self.held_level}; "
+                                 f"the {level} level needs the rest of the file")
         return level
 
     def __getattr__(self, name: str):
@@ -876,7 +876,9 @@ class VhmaFile:
             "max_error_percent": 100 * h.max_error / h.diagonal if h.has_residuals else None,
             "residual_step": h.residual_step if h.has_residuals else None,
             "coefficient_step": h.coefficient_step,
-            "coefficient_model": "low-rank" if rank is not None else "direct",
+            # "rest" (as the encoder's metadata records it): direct coefficients of the rest pose alone
+            "coefficient_model": ("low-rank" if rank is not None else
+                                  "rest" if (self.meta or {}).get("coefficient_model") == "rest" else "direct"),
             "coefficient_rank": rank,
             "residual_model": model,
             "jacobian_error": (self.meta or {}).get("jacobian_error"),

@@ -133,7 +133,7 @@ def test_a_harmonic_prefix_does_not_carry_a_residual_model_into_transfer(pairs):
 
 
 def test_every_other_cut_is_truncated(pairs):
-    for name, (_, plain, ordered) in pairs.items():
+    for _, plain, ordered in pairs.values():
         data = ordered.read_bytes()
         ends = set(vhma.open(ordered).level_ends)
         boundaries = {c.offset for c in _chunks(data)} | {len(data) - CHUNK_OVERHEAD}

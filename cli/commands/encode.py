@@ -58,6 +58,10 @@ def register(sub) -> None:
     p.add_argument("--exact-cage", action="store_true",
                    help="store the cage's vertices as given (default: a Draco mesh, its vertices rounded to 14-16 "
                         "bits and in Draco's order, where every point stays inside it)")
+    p.add_argument("--coefficient-model", choices=("auto", "direct", "low-rank", "rest"), default="auto",
+                   help="how the harmonic coefficients carry the motion: auto (default: the smallest file; from "
+                        "32 frames it may be rest), direct (per frame), low-rank (a basis over time), rest (no "
+                        "harmonic motion: every motion in the residual model)")
     p.add_argument("--progressive", action="store_true",
                    help="level-ordered file (format 1.4): every frame's harmonic coefficients first, then the "
                         "residual model, then the residuals, so that the first bytes up to a level's end (`vhma "
@@ -123,7 +127,8 @@ def _encode_options(args) -> dict:
         residuals=not args.no_residuals, frames_per_group=args.group or DEFAULT_FRAMES_PER_GROUP,
         external_reference=args.external_reference, reference_bits=args.reference_bits,
         vertex_order="coder" if args.reorder else "input", cage_coding="exact" if args.exact_cage else "auto",
-        level=args.level, effort=args.effort, memory=args.memory, progressive=args.progressive)
+        level=args.level, effort=args.effort, memory=args.memory, progressive=args.progressive,
+        coefficient_model=args.coefficient_model)
 
 
 def _streamed(args, load_options: dict, is_gltf: bool):
@@ -237,6 +242,9 @@ def run(args) -> int:
                       f"{report.jacobian_error:.2e}")
         if report.point_order is not None:
             say(args, "  points and faces stored in the coder's order (--reorder)")
+        if report.coefficient_model == "rest":
+            say(args, "  coefficients: the rest pose in every frame, all motion in the residual model (the "
+                      "smallest file; --coefficient-model low-rank keeps the motion in the harmonic coefficients)")
         if args.verbosity > 0:
             vf = report.n_frames * report.n_points / max(report.encode_seconds, 1e-9)
             say(args, f"  effort {report.effort}: " + ", ".join(f"{k} {v:.2f} s" for k, v in report.timings.items())

@@ -118,6 +118,17 @@ def levels(f, source_path: str, src=None) -> dict:
     return out
 
 
+def _models_line(info: dict) -> str:
+    """Where the file keeps its motion: the coefficient model and the residual model."""
+    coefficients = {"direct": "direct coefficients per frame",
+                    "low-rank": f"low-rank coefficients (rank {info['coefficient_rank']})",
+                    "rest": "the rest pose's coefficients in every frame (no harmonic motion)"}
+    model = info["residual_model"]
+    residual = ("no residual model" if model is None
+                else f"a residual model ({model['space']} space, rank {model['rank']})")
+    return f"motion: {coefficients[info['coefficient_model']]}, {residual}"
+
+
 def clip_duration(metadata: dict, n_frames: int, fps: float) -> float:
     """Seconds from the first to the last frame: the source clip's when recorded, else (F - 1) / fps."""
     import json
@@ -200,6 +211,7 @@ def run(args) -> int:
               f"frame; {plural(info['groups'], 'group')} of up to {plural(info['frames_per_group'], 'frame')}; "
               f"CRC {info['crc']}")
     say(args, "  chunks (bytes): " + ", ".join(f"{k} {v}" for k, v in info["chunk_bytes"].items()))
+    say(args, "  " + _models_line(info))
     if info["level_ends"] is not None:
         ends = info["level_ends"]
         say(args, f"  level-ordered (format 1.4): the first {ends['harmonic']} bytes decode the harmonic level, "

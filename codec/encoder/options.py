@@ -111,6 +111,12 @@ def effort_policy(effort: int) -> EffortPolicy:
     return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 3, "gram", 60, **fast)
 
 
+#: the coefficient models a caller may ask for: ``auto`` (the smallest file of the effort level's
+#: candidates), ``direct`` and ``low-rank`` (the motion in the harmonic coefficients), ``rest`` (no
+#: harmonic motion: the rest pose's coefficients in every frame, every motion in the residual model)
+COEFFICIENT_MODELS = ("auto", "direct", "low-rank", "rest")
+
+
 @dataclass(frozen=True)
 class EncodeOptions:
     """Every encoder option besides the input, output and cage, validated on construction.
@@ -159,9 +165,12 @@ class EncodeOptions:
                 f"frames per group must be in 1..{MAX_FRAMES_PER_GROUP}, got {self.frames_per_group}")
         if self.cage_coding not in ("auto", "exact"):
             raise InvalidInputError(f"unknown cage coding '{self.cage_coding}' (auto or exact)")
-        if self.coefficient_model not in ("auto", "direct", "low-rank"):
+        if self.coefficient_model not in COEFFICIENT_MODELS:
             raise InvalidInputError(
-                f"unknown coefficient model '{self.coefficient_model}' (auto, direct, low-rank)")
+                f"unknown coefficient model '{self.coefficient_model}' ({', '.join(COEFFICIENT_MODELS)})")
+        if self.coefficient_model == "rest" and (not self.residuals or self.residual_model == "none"):
+            raise InvalidInputError("the rest-pose coefficient model keeps every motion in the residual model: "
+                                    "it needs residuals and a residual model")
         if self.residual_lattice not in ("bcc", "cube"):
             raise InvalidInputError(f"unknown residual lattice '{self.residual_lattice}' (bcc or cube)")
         if self.vertex_order not in ("input", "coder"):

@@ -205,8 +205,10 @@ def encode(
     regularization : float
         Relative Tikhonov parameter of the fit (see :mod:`vhma.basis.projection`); 0 is plain least squares.
     coefficient_model : str
-        ``auto`` (the smaller file), ``direct`` (integers per frame) or ``low-rank`` (a basis over
-        time, see :mod:`vhma.encoder.quantize`).
+        ``auto`` (the smaller file), ``direct`` (integers per frame), ``low-rank`` (a basis over
+        time, see :mod:`vhma.encoder.quantize`) or ``rest`` (the rest pose's coefficients in every
+        frame, all motion in the residual model; needs residuals). ``auto`` considers ``rest`` for
+        sequences of 32 frames or more; the report's ``coefficient_model`` says which was chosen.
     residual_lattice : str
         ``bcc`` (body-centred cubic, the default: larger cells for the same bound) or ``cube``.
     residual_model : str or int
@@ -383,8 +385,8 @@ def _encode(seq, path, cage, options: EncodeOptions, provenance, t_start: float)
     for step in base_steps:
         if not (math.isfinite(step) and step > 0):
             raise InvalidInputError(f"coefficient step must be positive, got {step}")
-    if bound is None or options.coefficient_step is not None:
-        base_steps = base_steps[:1]
+    if bound is None or options.coefficient_step is not None or options.coefficient_model == "rest":
+        base_steps = base_steps[:1]  # (the rest pose's coefficients do not depend on the step)
     # rate-distortion choice of the coefficient step: code with each candidate, keep the smallest file;
     # the rest-pose candidate does not depend on the step: tried with the first only
     if options.policy.exhaustive:  # every step coded in full, the smallest file kept
@@ -891,8 +893,8 @@ def _coefficient_candidates(prep: _Prepared, options: EncodeOptions, base_step: 
             candidates.append(_Candidate("low-rank", W_lr, weights, model.pack(level), factored, model))
         elif model_choice == "low-rank":
             raise InvalidInputError("a low-rank coefficient model does not apply to so few frames")
-    if (model_choice == "auto" and "rest" in models and prep.bound is not None
-            and options.residual_model_choice is True and F >= REST_MIN_FRAMES and try_rest):
+    if model_choice == "rest" or (model_choice == "auto" and "rest" in models and prep.bound is not None
+                                  and options.residual_model_choice is True and F >= REST_MIN_FRAMES and try_rest):
         # the rest pose alone (all coefficient integers zero), every motion left to the residual
         # trajectory model: a PCA of the sequence, which long low-rank sequences can favour
         candidates.append(_Candidate("rest", np.broadcast_to(W_id, W.shape), np.zeros(W.shape, dtype=np.int64),
@@ -1213,5 +1215,5 @@ def _assemble(prep: _Prepared, options: EncodeOptions, base_step: float, exponen
         cage_faces=cage_obj.n_faces, basis_functions=cage_obj.n_functions,
         condition_number=float(meta["condition_number"] or 0.0), jacobian_error=jac_error,
         encode_seconds=time.perf_counter() - prep.t_start, timings=prep.timings, reference=prep.ref_stats,
-        effort=options.effort)
+        effort=options.effort, coefficient_model=best.mode)
     return _Coded(report, data)

@@ -82,6 +82,8 @@ class EncodeReport:
     point_order: np.ndarray | None = None
     #: the effort level (1 fastest .. 9 most thorough)
     effort: int = MAX_EFFORT
+    #: the coefficient model of the file: ``direct``, ``low-rank`` or ``rest`` (no harmonic motion)
+    coefficient_model: str = "direct"
 
     def to_dict(self) -> dict:
         """JSON-ready fields (``point_order`` becomes a flag, ``reordered``)."""
