@@ -34,6 +34,7 @@ import numpy as np
 import vhma
 import vhma.synthetic as synthetic
 from vhma.bench.baselines import BaselineResult, BenchSequence, all_baselines, gltfpack_version
+from vhma.bench.metrics import distortion
 from vhma.cage.boxes import box_cage
 from vhma.encoder.pipeline import _resolve_cage
 from vhma.errors import UsageError
@@ -201,12 +202,26 @@ def run_vhma(seq, bench: BenchSequence, max_error_abs: float | None, workdir: Pa
     decoded = np.asarray(f.frames(), dtype=np.float64)
     decode = time.perf_counter() - t0
     order = getattr(report, "point_order", None)
-    if order is not None:
-        restored = np.empty_like(decoded)
-        restored[:, order] = decoded
-        decoded = restored
+
+    def in_input_order(frames: np.ndarray) -> np.ndarray:
+        if order is None:
+            return frames
+        restored = np.empty_like(frames)
+        restored[:, order] = frames
+        return restored
+
+    decoded = in_input_order(decoded)
     params = {k: (v if isinstance(v, (int, float, str, bool)) else type(v).__name__)
               for k, v in encode_options.items()}
+    params["coefficient_model"] = getattr(report, "coefficient_model", None)
+    # the coarser decoding levels (spec 10.2): the bytes each reads and its error against the input
+    params["levels"] = {}
+    for level, entry in f.levels().items():
+        if level == "full":
+            continue
+        d = distortion(bench.frames, in_input_order(f.frames(level=level)), bench.diagonal)
+        params["levels"][level] = {"bytes": entry["bytes"], "bpvf": entry["bpvf"], "kg": d.kg,
+                                   "max_percent": d.max_percent}
     to_dict = getattr(report, "to_dict", None)
     if callable(to_dict):
         info = to_dict()
@@ -398,6 +413,19 @@ def markdown(results: dict) -> str:
         for label, err in seq["errors"].items():
             lines.append(f"| {label} | failed: {err} | | | | | | | |")
         lines.append("")
+        levels = [r for r in seq["results"] if r["method"] == VHMA and r["params"].get("levels")]
+        if levels:
+            lines.append("vhma's decoding levels (bytes each reads; KG and max error of each alone):")
+            lines.append("")
+            lines.append("| target max % | coefficients | harmonic bpvf | harmonic KG | model bpvf | model KG | "
+                         "full bpvf | full KG |")
+            lines.append("|---|---|---|---|---|---|---|---|")
+            for r in levels:
+                h, m = r["params"]["levels"]["harmonic"], r["params"]["levels"]["model"]
+                lines.append(f"| {_fmt(r['target_percent'], '.3g')} | {r['params'].get('coefficient_model')} | "
+                             f"{_fmt(h['bpvf'], '.3f')} | {_fmt(h['kg'], '.3g')} | {_fmt(m['bpvf'], '.3f')} | "
+                             f"{_fmt(m['kg'], '.3g')} | {_fmt(r['bpvf'], '.3f')} | {_fmt(r['kg'], '.3g')} |")
+            lines.append("")
     lines.extend(summary_table(results))
     if results["notices"]:
         lines.append("")

@@ -154,6 +154,11 @@ def test_vhma_bench_quick_json(capsys):
         assert r["bpvf"] > 0 and r["max_percent"] >= 0
         if r["met"]:
             assert r["max_percent"] <= r["target_percent"] * (1 + 1e-9)
+    # vhma's rows carry its coarser decoding levels: fewer bytes, no smaller error than the full file
+    for r in (r for r in rows if r["method"] == "vhma"):
+        levels = r["params"]["levels"]
+        assert levels["harmonic"]["bytes"] <= levels["model"]["bytes"] <= r["bytes"]
+        assert levels["harmonic"]["kg"] >= r["kg"] * (1 - 1e-9)
 
 
 def test_gltfpack_decodes_within_its_bound(tube):
