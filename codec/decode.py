@@ -501,7 +501,9 @@ class VhmaFile:
             if phi is None:
                 with np.errstate(all="ignore"):
                     phi = self.basis.values(self.reference)
-                if not np.all(np.isfinite(phi)):
+                # one sum instead of a mask of the whole matrix: a NaN or an infinity makes it non-finite
+                # (and so, rarely, does overflow of finite values: then every value is looked at)
+                if not np.isfinite(phi.sum()) and not np.all(np.isfinite(phi)):
                     raise CorruptDataError("the basis is not finite at the reference points "
                                            "(reference points on the cage?)")
                 if cache is not None:
