@@ -13,8 +13,15 @@ read back from the decoder, so that the decoder is checked against the text. The
 ``Phi`` is the reference evaluation's. Negative vectors are positive ones with bytes edited, every
 CRC recomputed except where the CRC itself is the defect.
 
-The vectors of ``format_spec/vectors/`` (format 1.0 to 1.2) stay as they are; their manifest entries
-point at them, with expected connectivity and basis in ``format_spec/conformance/legacy/``.
+The vectors of ``format_spec/vectors/`` (format 1.0 to 1.4, written by the encoder) stay as they are;
+their manifest entries point at them, with expected connectivity and basis in
+``format_spec/conformance/legacy/``.
+
+Format 1.4's level-ordered vectors (section 9.2) are laid out here from the text (``_lay_out_levels``),
+not by the library's writer, and its level prefixes (section 9.3) are cut from them at the level ends
+their ``GIDX`` states; a prefix's manifest entry names the vector it is cut from (``prefix_of``) and
+the levels it holds (``levels``), and its expected values hold ``frames_LEVEL`` for each of those
+levels instead of ``frames``.
 """
 
 from __future__ import annotations
@@ -42,7 +49,7 @@ from vhma.format import residual_model as _residual_model
 from vhma.format import zstd_blocks as _zstd_blocks
 from vhma.format.cage_chunk import pack_cage, pack_cage_draco
 from vhma.format.coefficients import unpack_qpar
-from vhma.format.container import SIGNATURE, read_container
+from vhma.format.container import SIGNATURE, read_container, read_container_prefix
 from vhma.format.context import encode_rows
 from vhma.format.groups import pack_fgrp_prefix
 from vhma.format.head import (
@@ -57,7 +64,7 @@ from vhma.format.head import (
     RESIDUALS_NONE,
     Header,
 )
-from vhma.format.layout import CRITICAL_ORDER, lay_out
+from vhma.format.layout import CRITICAL_ORDER, LEVEL_ORDER, lay_out
 from vhma.format.reference import (
     METHOD_NAMES,
     RAW,
@@ -70,6 +77,7 @@ from vhma.format.reference import (
 from vhma.format.residual_model import ResidualModel
 from vhma.format.residuals import MAX_PREDICTORS, bcc_points, earlier_neighbours
 from vhma.format.zstd_blocks import WIDTHS, compress, zigzag
+from vhma.reconstruct import LEVELS
 
 __all__ = ["SUITE_DIR", "MANIFEST", "LEGACY_DIR", "write_suite", "features", "defined_features", "int_block",
            "load_expected", "sections_of", "spec_table"]
@@ -82,6 +90,13 @@ MANIFEST = ROOT / "conformance.json"
 SUITE_VERSION = (1, 2)
 #: the first version whose frame groups end with a group check (section 9.1)
 CHECKED_VERSION = (1, 3)
+#: the version of a level-ordered file (section 9.2: HEAD flags bit 3, FRES chunks, the longer GIDX)
+LEVEL_VERSION = (1, 4)
+#: HEAD flags bit 3 (section 3): level order
+_LEVEL_FLAG = 1 << 3
+#: the decoding levels of section 10.2, coarsest first; a level prefix (section 9.3) ends at the end
+#: of one of the first two
+_LEVELS = ("harmonic", "model", "full")
 #: decoding tolerances the suite states (specification section 12)
 TOLERANCES = {"coefficients": 1e-12, "basis": 1e-10, "frames": 1e-9}
 _LEVEL = 19
@@ -122,6 +137,11 @@ class _Vector:
     #: features it was built to exercise (the suite checks that it does)
     exercises: list[str]
     reference_supplied: bool = False
+    #: a level prefix (section 9.3): the name of the whole vector and the level end (0 harmonic, 1
+    #: model) it is cut at; ``data`` is then cut from the whole vector as written
+    prefix_of: tuple[str, int] | None = None
+    #: the decoding levels a level prefix holds (its expected values hold ``frames_LEVEL`` of each)
+    levels: list[str] | None = None
 
 
 @dataclass
@@ -182,6 +202,10 @@ class _Plan:
     blocks: dict = field(default_factory=dict)
     #: the version the file declares; before 1.3 its groups carry no check (section 9.1)
     version: tuple[int, int] = SUITE_VERSION
+    #: format 1.4: laid out by level (section 9.2); ``version`` is then 1.4
+    level_order: bool = False
+    #: (level order) ancillary chunks after the last FGRP, before RBAS: inside the model level only
+    between_ancillary: list[tuple[str, bytes]] = field(default_factory=list)
 
 
 def _blk(plan: _Plan, kind: str, values) -> bytes:
@@ -217,11 +241,14 @@ def _build(plan: _Plan) -> tuple[bytes, dict]:
         Z = mean[None].astype(np.float64) + np.einsum("tk,kac->tac", c, basis.astype(np.float64))
         W = sc.w_id[None] + Z * steps[None]
     frames = np.einsum("ma,tac->tmc", sc.phi, W)
+    levels = {"harmonic": frames}  # section 10.2
     if plan.residual_model is not None:
         frames = frames + _residual_model_positions(plan.residual_model, F)
+    levels["model"] = frames
     if plan.residual_ints is not None:
         R = plan.residual_ints
         frames = frames + (bcc_points(R, plan.residual_step) if plan.bcc else R * plan.residual_step)
+    levels["full"] = frames
     groups = []
     for g in range(n_groups):
         f0, f1 = g * G, min(F, (g + 1) * G)
@@ -234,7 +261,7 @@ def _build(plan: _Plan) -> tuple[bytes, dict]:
             body += _blk(plan, "residuals", R if mode == 1 else np.diff(R, axis=0, prepend=0))
         groups.append(body)
     diag = float(np.linalg.norm(frames.max((0, 1)) - frames.min((0, 1))))
-    flags = 0
+    flags = _LEVEL_FLAG if plan.level_order else 0
     if plan.residual_ints is not None:
         flags |= FLAG_RESIDUALS | (FLAG_BCC_RESIDUALS if plan.bcc else 0)
     if plan.external:
@@ -259,13 +286,17 @@ def _build(plan: _Plan) -> tuple[bytes, dict]:
         faces = plan.conn.faces if plan.conn is not None else None
         tets = plan.conn.tets if plan.conn is not None else None
         critical["RBAS"] = plan.residual_model.pack(_LEVEL, earlier_neighbours(m, faces, tets))
-    data, _ = lay_out(critical, plan.ancillary, groups, G, F)  # 1.3: every group sealed with its check
-    if plan.version < CHECKED_VERSION:  # a 1.2 file whatever this encoder's: groups without their checks
-        data = _join([[k, p[:-4] if k == "FGRP" else p] for k, p in _split(data)], plan.version)
+    if plan.level_order:  # 1.4: written here from the text of section 9.2, not by the library's layout
+        assert plan.version >= LEVEL_VERSION
+        data = _lay_out_levels(plan, critical, head)
     else:
-        data = data[:8] + struct.pack("<HH", *plan.version) + data[12:]
-    if plan.trailing_ancillary:  # after the last FGRP: no GIDX offset moves
-        data = _insert_before_iend(data, plan.trailing_ancillary)
+        data, _ = lay_out(critical, plan.ancillary, groups, G, F)  # 1.3: every group sealed with its check
+        if plan.version < CHECKED_VERSION:  # a 1.2 file whatever this encoder's: groups without their checks
+            data = _join([[k, p[:-4] if k == "FGRP" else p] for k, p in _split(data)], plan.version)
+        else:
+            data = data[:8] + struct.pack("<HH", *plan.version) + data[12:]
+        if plan.trailing_ancillary:  # after the last FGRP: no GIDX offset moves
+            data = _insert_before_iend(data, plan.trailing_ancillary)
     expected = {"frames": frames, "coefficients": W, "basis": sc.phi, "basis_points": np.arange(m),
                 "reference": sc.reference,
                 "cage_vertices": np.asarray(sc.cage.vertices), "cage_faces": np.asarray(sc.cage.faces)}
@@ -278,7 +309,81 @@ def _build(plan: _Plan) -> tuple[bytes, dict]:
         expected["polygon_indices"], expected["polygon_offsets"] = conn.polygons
     if conn.components is not None:
         expected["components"] = conn.components
+    if plan.level_order:  # the frames of the coarser levels, for the level prefixes (section 9.3)
+        expected.update({f"frames_{level}": levels[level] for level in _LEVELS[:2]})
     return data, expected
+
+
+def _check(seed: int, prefix: bytes, values: np.ndarray) -> bytes:
+    """A group check (section 9.1) or residual check (section 9.2): CRC-32 from ``seed`` over the
+    8-byte prefix and the stored values as int64 little-endian."""
+    crc = zlib.crc32(np.ascontiguousarray(values, dtype="<i8").tobytes(), zlib.crc32(prefix, seed))
+    return struct.pack("<I", crc & 0xFFFFFFFF)
+
+
+def _chunks_crc(chunks, seed: int = 0) -> int:
+    """CRC-32 from ``seed`` over the type, u32 length and payload of each of ``chunks`` (section 9.1)."""
+    for kind, payload in chunks:
+        seed = zlib.crc32(payload, zlib.crc32(kind.encode("ascii") + struct.pack("<I", len(payload)), seed))
+    return seed & 0xFFFFFFFF
+
+
+def _lay_out_levels(plan: _Plan, critical: dict, head: Header) -> bytes:
+    """A level-ordered file (format 1.4, section 9.2) of the plan, written here from the text: HEAD ..
+    CBAS, the ancillary chunks, GIDX (level ends, FGRP entries, FRES entries), every FGRP (prefix with
+    residual mode 0, coefficient block, group check from the model check M over HEAD .. CBAS), the
+    ancillary chunks between the levels, RBAS, every FRES (prefix, residual block, residual check from
+    M continued over RBAS), the trailing ancillary chunks, IEND."""
+    F, G = plan.n_frames, plan.per_group
+    models = [(k, critical[k]) for k in ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS") if critical.get(k) is not None]
+    model = _chunks_crc(models)
+    rbas = critical.get("RBAS")
+    model_r = _chunks_crc([("RBAS", rbas)], model) if rbas is not None else model
+    fgrp, fres = [], []
+    for g in range(head.n_groups):
+        f0, f1 = g * G, min(F, (g + 1) * G)
+        stored = np.diff(plan.coefficient_ints[f0:f1], axis=0, prepend=0)
+        prefix = pack_fgrp_prefix(g, RESIDUALS_NONE, 1 if plan.low_rank is not None else 0)
+        fgrp.append(prefix + _blk(plan, "coefficients", stored) + _check(model, prefix, stored))
+        if plan.residual_ints is not None:
+            mode, R = plan.residual_modes[g], plan.residual_ints[f0:f1]
+            stored = R if mode == 1 else np.diff(R, axis=0, prepend=0)
+            prefix = struct.pack("<IBBH", g, mode, 0, 0)
+            fres.append(prefix + _blk(plan, "residuals", stored) + _check(model_r, prefix, stored))
+    gidx = bytes(16 + 20 * head.n_groups * (2 if fres else 1))
+    chunks = [[k, p] for k, p in [*models, *plan.ancillary, ("GIDX", gidx), *(("FGRP", p) for p in fgrp),
+                                   *plan.between_ancillary, *([("RBAS", rbas)] if rbas is not None else []),
+                                   *(("FRES", p) for p in fres), *plan.trailing_ancillary, ("IEND", b"")]]
+    return _join_levels(chunks, plan.version)
+
+
+def _join_levels(chunks: list[list], version: tuple[int, int] = LEVEL_VERSION,
+                 edit: Callable[[bytearray], None] | None = None) -> bytes:
+    """A level-ordered file of ``chunks`` (``IEND`` included) with every CRC computed and its GIDX
+    filled from the chunks (section 8): the harmonic end (past the last FGRP), the model end (past
+    RBAS, else the harmonic end), the FGRP entries and the FRES entries, as far as the GIDX chunk's
+    length holds them; ``edit`` then changes the GIDX payload."""
+    head = Header.unpack(_payload(chunks, "HEAD")[1])
+    G, F = head.frames_per_group, head.n_frames
+    pos, where = 16, []
+    for _, payload in chunks:
+        where.append(pos)
+        pos += 12 + len(payload)
+    ends = {k: [(where[i], len(c[1])) for i, c in enumerate(chunks) if c[0] == k] for k in ("FGRP", "RBAS", "FRES")}
+    harmonic_end = ends["FGRP"][-1][0] + 12 + ends["FGRP"][-1][1]
+    model_end = ends["RBAS"][0][0] + 12 + ends["RBAS"][0][1] if ends["RBAS"] else harmonic_end
+    full = struct.pack("<QQ", harmonic_end, model_end)
+    for kind in ("FGRP", "FRES"):
+        for g, (offset, length) in enumerate(ends[kind]):
+            full += struct.pack("<IIQI", g * G, min(G, F - g * G), offset, length)
+    g = _payload(chunks, "GIDX")
+    gidx = bytearray(g[1])
+    n = min(len(gidx), len(full))
+    gidx[:n] = full[:n]
+    if edit is not None:
+        edit(gidx)
+    g[1] = bytes(gidx)
+    return _join(chunks, version, gidx=False)
 
 
 def _chunk(kind: str, payload: bytes, crc: int | None = None) -> bytes:
@@ -421,6 +526,74 @@ def _positive() -> Iterator[_Vector]:
     for space in (0, 1):
         for coding in (0, 1, 2, 3):
             yield _rbas_vector(space, coding, box)
+
+    # 8. format 1.4: the level order (section 9.2) and level prefixes (section 9.3)
+    yield from _level_vectors(box)
+
+
+def _whole(expected: dict) -> dict:
+    """The expected values of a whole file: its frames (section 12.1), not those of the coarser levels."""
+    return {k: v for k, v in expected.items() if not k.startswith("frames_")}
+
+
+def _prefix(expected: dict, levels: list[str]) -> dict:
+    """The expected values of a level prefix holding ``levels``: ``frames_LEVEL`` of each, no ``frames``."""
+    drop = {"frames"} | {f"frames_{level}" for level in _LEVELS if level not in levels}
+    return {k: v for k, v in expected.items() if k not in drop}
+
+
+def _level_vectors(box: Cage) -> Iterator[_Vector]:
+    """Level-ordered files (format 1.4), chunk by chunk, and their prefixes at the level ends."""
+    # a. residuals (modes 1 and 2, the BCC lattice) and RBAS, ancillary chunks before GIDX, between the
+    #    harmonic and model levels and before IEND; three groups (4 + 4 + 1 frames)
+    rng = _rng(30)
+    m, F, rank = 36, 9, 2
+    sc = _Scene(_points_inside(rng, m), box)
+    residual_model = ResidualModel(1e-4, rng.integers(-3, 6, rank), np.cumsum(rng.integers(-30, 31, (m, 3)), 0),
+                                   np.cumsum(rng.integers(-30, 31, (rank, m, 3)), axis=1),
+                                   np.cumsum(rng.integers(-40, 41, (F, rank)), axis=0), 0, 0, 0)
+    meta = json.dumps({"encoder": "vhma conformance", "metadata": {"case": "level order"}}).encode()
+    plan = _Plan(sc, F, 4, 1e-3, _exponents(rng, sc.a), _coefficient_ints(rng, F, sc.a, 5),
+                 residual_model=residual_model, residual_ints=rng.integers(-1, 2, (F, m, 3)),
+                 residual_modes=[1, 2, 2], residual_step=1e-3, bcc=True, version=LEVEL_VERSION, level_order=True,
+                 ancillary=[("meta", meta)], between_ancillary=[("lvLs", b"between the harmonic and model levels")],
+                 trailing_ancillary=[("zzzz", b"after the last FRES")])
+    data, exp = _build(plan)
+    yield _Vector("level-order-residuals", data, _whole(exp),
+                  ["flag:3", "chunk:FRES", "chunk:RBAS", "residual-mode:1", "residual-mode:2", "lattice:bcc",
+                   "ancillary:unknown"])
+    yield _Vector("level-prefix-harmonic", b"", _prefix(exp, ["harmonic"]), ["flag:3", "level-prefix:harmonic"],
+                  prefix_of=("level-order-residuals", 0), levels=["harmonic"])
+    yield _Vector("level-prefix-model", b"", _prefix(exp, ["harmonic", "model"]),
+                  ["flag:3", "level-prefix:model", "chunk:RBAS", "ancillary:unknown"],
+                  prefix_of=("level-order-residuals", 1), levels=["harmonic", "model"])
+
+    # b. no residuals and no RBAS: GIDX without FRES entries, three groups (2 + 2 + 1 frames)
+    rng = _rng(31)
+    sc = _Scene(_points_inside(rng, 20), box)
+    F = 5
+    plan = _Plan(sc, F, 2, 1e-3, _exponents(rng, sc.a), _coefficient_ints(rng, F, sc.a, 10),
+                 version=LEVEL_VERSION, level_order=True)
+    data, exp = _build(plan)
+    yield _Vector("level-order-no-residuals", data, _whole(exp), ["flag:3", "residual-mode:0"])
+
+    # c. the low-rank coefficient model (CBAS, before GIDX) and residuals on the cube lattice without
+    #    RBAS: the harmonic and model ends at one offset, so its prefix there holds both levels
+    rng = _rng(32)
+    m, F, r = 30, 7, 2
+    sc = _Scene(_points_inside(rng, m), box)
+    mean = rng.integers(-50, 51, (sc.a, 3))
+    basis = rng.integers(-300, 301, (r, sc.a, 3))
+    c = np.cumsum(rng.integers(-20, 21, (F, r)), axis=0)
+    plan = _Plan(sc, F, 4, 1e-3, _exponents(rng, sc.a), c, low_rank=(mean, basis, 6),
+                 residual_ints=rng.integers(-2, 3, (F, m, 3)), residual_modes=[2, 1], residual_step=1e-3,
+                 version=LEVEL_VERSION, level_order=True)
+    data, exp = _build(plan)
+    yield _Vector("level-order-low-rank", data, _whole(exp),
+                  ["flag:3", "chunk:CBAS", "coefficient-mode:1", "chunk:FRES", "lattice:cube"])
+    yield _Vector("level-prefix-shared-end", b"", _prefix(exp, ["harmonic", "model"]),
+                  ["flag:3", "chunk:CBAS", "level-prefix:harmonic", "level-prefix:model"],
+                  prefix_of=("level-order-low-rank", 0), levels=["harmonic", "model"])
 
 
 def _rbas_vector(space: int, coding: int, box: Cage) -> _Vector:
@@ -660,6 +833,162 @@ def _negative(bases: dict[str, bytes], root: Path = ROOT) -> Iterator[tuple[str,
            "ancillary chunk (basis work limit)")
     yield ("context-rows-unpaid", unpaid_rows(), "CorruptDataError", "rows cannot be coded", ["2.3", "7.2"],
            "an RBAS weights block of 6000 rows in a few bytes of code (rows bounded by their code)")
+    yield from _level_negative(bases)
+
+
+def _level_negative(bases: dict[str, bytes]) -> Iterator[tuple[str, bytes, str, str, list[str], str]]:
+    """Format 1.4's negative vectors: level-ordered files (section 9.2) and level prefixes (section 9.3),
+    each breaking one rule; every check and CRC recomputed except where it is the defect."""
+    base = bases["level-order-residuals"]
+    plain = bases["level-order-no-residuals"]
+    ch = _split(base)
+    ng = Header.unpack(_payload(ch, "HEAD")[1]).n_groups
+    yield ("level-order-minor-3", _join_levels(_split(base), CHECKED_VERSION), "CorruptDataError", "flags bit 3",
+           ["2", "3"], "a level-ordered file (flags bit 3) of minor version 3")
+    yield ("fres-check-integer", _fres_integer(base), "CorruptDataError", "residual check", ["9.2"],
+           "a coded residual of the first FRES changed by one (block re-coded, GIDX and chunk CRC recomputed)")
+    yield ("fres-check-model", _rbas_step(base), "CorruptDataError", "residual check", ["9.2"],
+           "the RBAS step doubled, chunk CRC recomputed: the residual checks' seed differs (the group "
+           "checks, which RBAS does not seed here, still match)")
+    yield ("fres-group-index", _sealed(base, "FRES", 1, 0, struct.pack("<I", 0)), "CorruptDataError",
+           "labelled as group", ["9.2"], "the second FRES labelled as group 0 (residual check recomputed)")
+    yield ("fres-residual-mode", _sealed(base, "FRES", 0, 4, b"\0"), "CorruptDataError", "residual mode",
+           ["9.2"], "an FRES of residual mode 0 (residual check recomputed)")
+    yield ("level-order-fgrp-residual-mode", _sealed(base, "FGRP", 0, 5, b"\1"), "CorruptDataError",
+           "residual mode", ["9", "9.2"], "an FGRP of residual mode 1 in a level-ordered file (group check "
+           "recomputed)")
+    last_fgrp = 16 + 20 * (ng - 1) + 8  # GIDX: the offset field of the last FGRP entry
+    yield ("gidx-harmonic-end",
+           _join_levels(_split(base), edit=lambda g: g.__setitem__(slice(0, 8), g[last_fgrp:last_fgrp + 8])),
+           "CorruptDataError", "harmonic level ends", ["8"],
+           "GIDX's harmonic end at the start of the last FGRP, not past it")
+    yield ("gidx-model-end", _join_levels(_split(base), edit=lambda g: g.__setitem__(slice(8, 16), g[0:8])),
+           "CorruptDataError", "model level ends", ["8"], "GIDX's model end equal to its harmonic end in a file "
+           "with RBAS")
+    c2 = _split(base)
+    _payload(c2, "GIDX")[1] = bytes(16 + 20 * ng)
+    yield ("gidx-level-length", _join_levels(c2), "CorruptDataError", "GIDX has", ["8"],
+           "a GIDX of 16 + 20 n_groups bytes (no FRES entries) in a level-ordered file with residuals")
+    fres_at = 16 + 20 * ng + 8  # GIDX: the offset field of the first FRES entry
+    yield ("gidx-fres-offset",
+           _join_levels(_split(base), edit=lambda g: g.__setitem__(slice(fres_at, fres_at + 8),
+                                                                    g[fres_at + 20:fres_at + 28])),
+           "CorruptDataError", "FRES entry", ["8"], "GIDX's first FRES entry points at the second FRES chunk")
+    c2 = _split(base)
+    i = [k for k, _ in c2].index("RBAS")
+    c2.insert([k for k, _ in c2].index("GIDX"), c2.pop(i))
+    yield ("level-order-rbas-before-gidx",
+           _join_levels(_reseal(c2), edit=lambda g: g.__setitem__(slice(8, 16), g[0:8])), "CorruptDataError",
+           "out of order", ["2.1", "9.2"],
+           "RBAS before GIDX (its place in group order) in a level-ordered file (model end = harmonic end, "
+           "checks recomputed with RBAS in the model check)")
+    c2 = _split(plain)
+    head = Header.unpack(_payload(c2, "HEAD")[1])
+    n = min(head.frames_per_group, head.n_frames)
+    prefix = struct.pack("<IBBH", 0, 1, 0, 0)
+    zeros = np.zeros(n * head.n_points * 3, dtype=np.int64)
+    fres = prefix + int_block(zeros) + _check(_level_seeds(c2)[1], prefix, zeros)
+    c2.insert(len(c2) - 1, ["FRES", fres])
+    yield ("fres-without-residuals", _join_levels(c2), "CorruptDataError", "without residuals", ["8", "9.2"],
+           "an FRES chunk (group 0, residual mode 1, its check valid) in a level-ordered file without residuals")
+    c2 = _split(bases["qpar-block-low-rank"])
+    c2.insert(len(c2) - 1, ["FRES", fres])
+    yield ("fres-without-level-order", _join(c2, _version(bases["qpar-block-low-rank"])), "CorruptDataError",
+           "unknown critical", ["2.1", "9.2"], "an FRES chunk in a file that is not level-ordered")
+    c2 = _split(base)
+    i = [k for k, _ in c2].index("RBAS")
+    c2[i][0] = "rbaZ"  # the residual model renamed to an ancillary chunk of the same size
+    past = 16 + sum(12 + len(p) for _, p in c2[:i + 1])
+    whole = _join_levels(_reseal(c2), edit=lambda g: g.__setitem__(slice(8, 16), struct.pack("<Q", past)))
+    yield ("prefix-model-end-without-rbas", whole[:past], "CorruptDataError", "model level ends", ["8", "9.3"],
+           "a prefix cut at a model end that lies past an ancillary chunk, with no RBAS before it (without RBAS "
+           "the model end is the harmonic end)")
+    # section 9.3: data that ends before IEND, but not at a level end
+    ends = [16]
+    for _, payload in ch:
+        ends.append(ends[-1] + 12 + len(payload))
+    kinds = [k for k, _ in ch]
+    yield ("prefix-cut-in-groups", base[:ends[kinds.index("FGRP") + 1]], "TruncatedError", "truncated", ["9.3"],
+           "a level-ordered file cut after its first FGRP (a chunk boundary before the harmonic end)")
+    yield ("prefix-cut-in-residuals", base[:ends[kinds.index("FRES") + 1]], "TruncatedError", "truncated",
+           ["9.3"], "a level-ordered file cut after its first FRES (a chunk boundary past the model end)")
+    yield ("prefix-work", prefix_work(), "CorruptDataError", "more work", ["3", "9.3"],
+           "the harmonic prefix of a level-ordered file of 2^14 points and a 290-function cage: its payload "
+           "size of 1490 bytes does not justify the basis, the whole file's (with its FRES) would (basis "
+           "work limit over the chunks a prefix holds)")
+
+
+def _level_seeds(chunks) -> tuple[int, int]:
+    """``(M, M_R)`` of a level-ordered file's chunks (section 9.2): the model check over the critical
+    chunks before GIDX, and it continued over RBAS where the file has one."""
+    kinds = [k for k, _ in chunks]
+    models = [(k, p) for k, p in chunks[:kinds.index("GIDX")] if k[0].isupper()]
+    model = _chunks_crc(models)
+    rbas = [(k, p) for k, p in chunks[kinds.index("GIDX"):] if k == "RBAS"]
+    return model, _chunks_crc(rbas, model)
+
+
+def _reseal(chunks) -> list:
+    """Every FGRP and FRES check of a level-ordered file's chunks recomputed from their payloads."""
+    head = Header.unpack(_payload(chunks, "HEAD")[1])
+    model, model_r = _level_seeds(chunks)
+    cbas = [p for k, p in chunks if k == "CBAS"]
+    for kind in ("FGRP", "FRES"):
+        for g, c in enumerate(c for c in chunks if c[0] == kind):
+            n = min(head.frames_per_group, head.n_frames - g * head.frames_per_group)
+            if kind == "FRES":
+                count, seed = n * head.n_points * 3, model_r
+            else:
+                count = n * struct.unpack_from("<I", cbas[0])[0] if cbas else n * head.n_functions * 3
+                seed = model
+            values, used = _integers.decode_ints(c[1][8:], count, kind)
+            c[1] = c[1][:8 + used] + _check(seed, c[1][:8], values)
+    return chunks
+
+
+def _sealed(base: bytes, kind: str, nth: int, offset: int, value: bytes) -> bytes:
+    """The ``nth`` ``kind`` chunk (FGRP or FRES) of a level-ordered file with ``value`` written at
+    ``offset`` of its prefix, and its check recomputed (the chunk still decodes to its integers)."""
+    ch = _split(base)
+    head = Header.unpack(_payload(ch, "HEAD")[1])
+    g = _payload(ch, kind, nth)
+    n = min(head.frames_per_group, head.n_frames - nth * head.frames_per_group)
+    if kind == "FRES":
+        count, seed = n * head.n_points * 3, _level_seeds(ch)[1]
+    else:
+        cbas = [p for k, p in ch if k == "CBAS"]
+        count = n * struct.unpack_from("<I", cbas[0])[0] if cbas else n * head.n_functions * 3
+        seed = _level_seeds(ch)[0]
+    prefix = bytearray(g[1][:8])
+    prefix[offset:offset + len(value)] = value
+    values, used = _integers.decode_ints(g[1][8:], count, kind)
+    g[1] = bytes(prefix) + g[1][8:8 + used] + _check(seed, bytes(prefix), values)
+    return _join_levels(ch)
+
+
+def _fres_integer(base: bytes) -> bytes:
+    """The first FRES's residual block with one value changed by one, re-coded in its own width and
+    layout; GIDX and the chunk CRC recomputed, the residual check left as it was."""
+    ch = _split(base)
+    head = Header.unpack(_payload(ch, "HEAD")[1])
+    g = _payload(ch, "FRES")
+    width, layout, count = struct.unpack_from("<BBI", g[1], 8)
+    values, used = _integers.decode_ints(g[1][8:], count, "residuals")
+    assert count == min(head.frames_per_group, head.n_frames) * head.n_points * 3
+    values = values.copy()
+    values[int(np.argmin(np.abs(values)))] += 1  # a small value: the re-coded block keeps its width
+    g[1] = g[1][:8] + int_block(values, width, layout) + g[1][8 + used:]
+    return _join_levels(ch)
+
+
+def _rbas_step(base: bytes) -> bytes:
+    """A level-ordered file whose RBAS step (an f64 after rank, space and coding) is doubled."""
+    ch = _split(base)
+    p = _payload(ch, "RBAS")
+    body = bytearray(p[1])
+    struct.pack_into("<d", body, 6, 2 * struct.unpack_from("<d", body, 6)[0])
+    p[1] = bytes(body)
+    return _join_levels(ch)
 
 
 def _group_check_integer(base: bytes) -> bytes:
@@ -703,6 +1032,37 @@ def _zstd_trailing(base: bytes) -> bytes:
     frame = g[1][18:18 + zlen] + skippable
     g[1] = g[1][:8] + struct.pack("<BBII", width, layout, count, len(frame)) + frame + g[1][18 + zlen:]
     return _join(ch, _version(base))
+
+
+def prefix_work() -> bytes:
+    """The harmonic prefix (section 9.3) of a level-ordered file whose basis work (``m a``) its critical
+    chunks justify only with its ``FRES`` chunk: the points and cage of :func:`padded_work`, one frame
+    of zero coefficients and incompressible residuals (section 3: a prefix's payload size counts the
+    critical chunks it holds, and IEND's 12 bytes)."""
+    cage = box_cage([-1.0, -1.0, -1.0], [1.0, 1.0, 1.0], 4)
+    m, a = 1 << 14, cage.n_functions
+    rng = _rng(42)
+    for spread in range(8, 1024, 4):  # as padded_work: REFS within its expansion bound, few distinct points
+        points = np.tile([0.1, -0.2, 0.3], (m, 1))
+        points[:spread] = _points_inside(rng, spread)
+        refs = pack_refs(RAW, m, pack_raw(points))
+        if 24 * m <= 1024 * (len(refs) - 9):
+            break
+    diag = float(np.linalg.norm(points.max(0) - points.min(0)))
+    step = 1e-6
+    head = Header(1, m, 1, 1, cage.n_vertices, cage.n_faces, 25.0, 1.001 * math.sqrt(3.0) / 2.0 * step, step,
+                  1e-3, diag, FLAG_RESIDUALS | _LEVEL_FLAG)
+    residuals = rng.integers(-1, 2, (m, 3))
+    chunks = [["HEAD", head.pack()], ["REFS", refs], ["CAGE", pack_cage(cage.vertices, cage.faces)],
+              ["QPAR", bytes(a)], ["GIDX", bytes(16 + 40)],
+              ["FGRP", pack_fgrp_prefix(0, RESIDUALS_NONE) + int_block(np.zeros(3 * a, dtype=np.int64)) + bytes(4)],
+              ["FRES", struct.pack("<IBBH", 0, 1, 0, 0) + int_block(residuals) + bytes(4)], ["IEND", b""]]
+    data = _join_levels(_reseal(chunks))
+    harmonic_end = level_ends(data)[0]
+    held = harmonic_end + 12  # the file header and HEAD .. FGRP, and IEND's 12 bytes
+    assert m * a > (1 << 20) + 1024 * held, "the prefix's critical chunks must not justify the basis"
+    assert m * a <= (1 << 20) + 1024 * len(data), "the whole file's would"
+    return data[:harmonic_end]
 
 
 def padded_work(pad: int = 4096) -> bytes:
@@ -972,6 +1332,8 @@ def defined_features() -> set[str]:
     out |= {f"flag:{b}" for b in range(32) if KNOWN_FLAGS >> b & 1} | {"lattice:cube", "lattice:bcc"}
     out |= {"rbas-space:0", "rbas-space:1"} | {f"rbas-coding:{c}" for c in range(4)}
     out |= {"context:none", "context:chain", "context:mesh", "neighbour-cap"}
+    out |= {f"chunk:{k}" for k in LEVEL_ORDER}  # format 1.4: FRES
+    out |= {f"level-prefix:{level}" for level in LEVELS[:-1]}  # section 9.3: cut at the harmonic or model end
     return out
 
 
@@ -1012,19 +1374,24 @@ def _recording(seen: set[str]):
 def features(path: Path, reference=None) -> set[str]:
     """The features of the specification a file uses, as the reference decoder meets them decoding it."""
     data = Path(path).read_bytes()
-    _, chunks = read_container(data)
-    seen: set[str] = {"chunk:IEND"}
+    read_container_prefix(data)  # the container checks (a level prefix ends before IEND)
+    chunks = _split(data)
+    held = held_levels(data)
+    seen: set[str] = set()
+    if held != _LEVELS:  # a level prefix (section 9.3): cut at the harmonic end, the model end or both
+        ends = level_ends(data)
+        seen |= {f"level-prefix:{level}" for level, end in zip(_LEVELS, ends) if end == len(data)}
     with _recording(seen):
         f = vhma.open(path, reference=reference)
         f.coefficients()
-        f.frames()
+        f.frames(level=held[-1])
     by_type = {}
-    for c in chunks:
-        by_type.setdefault(c.type, []).append(c.payload)
-        if c.ancillary:
-            seen.add(f"ancillary:{c.type}" if c.type in ("meta", "prov") else "ancillary:unknown")
+    for kind, payload in chunks:
+        by_type.setdefault(kind, []).append(payload)
+        if kind[0].islower():
+            seen.add(f"ancillary:{kind}" if kind in ("meta", "prov") else "ancillary:unknown")
         else:
-            seen.add(f"chunk:{c.type}")
+            seen.add(f"chunk:{kind}")
     h = f.header
     seen.add(f"refs-method:{by_type['REFS'][0][0]}")
     seen.add(f"cage-width:{by_type['CAGE'][0][8]}")
@@ -1034,6 +1401,8 @@ def features(path: Path, reference=None) -> set[str]:
         seen.add("lattice:bcc" if h.flags & FLAG_BCC_RESIDUALS else "lattice:cube")
     for g in by_type["FGRP"]:
         seen |= {f"coefficient-mode:{g[4]}", f"residual-mode:{g[5]}"}
+    for g in by_type.get("FRES", []):  # format 1.4: a level-ordered file's residuals
+        seen.add(f"residual-mode:{g[4]}")
     if "CONN" in by_type:
         payload = by_type["CONN"][0]
         if f.faces is not None and by_type["REFS"][0][0] in (0, 2, 3):
@@ -1050,6 +1419,24 @@ def features(path: Path, reference=None) -> set[str]:
         if d.prediction and _over_cap(h.n_points, f.faces, f.tets):
             seen.add("neighbour-cap")
     return seen
+
+
+def level_ends(data: bytes) -> tuple[int, int] | None:
+    """``(harmonic end, model end)`` from the GIDX of a level-ordered file or prefix (section 8), else None."""
+    chunks = _split(data)
+    head = Header.unpack(_payload(chunks, "HEAD")[1])
+    if not head.flags & _LEVEL_FLAG:
+        return None
+    return struct.unpack_from("<QQ", _payload(chunks, "GIDX")[1])
+
+
+def held_levels(data: bytes) -> tuple[str, ...]:
+    """The decoding levels ``data`` holds: all of them for a whole file (it ends with IEND); for a level
+    prefix (section 9.3), ``harmonic``, and ``model`` when it ends at the model end."""
+    if _split(data)[-1][0] == "IEND":
+        return _LEVELS
+    ends = level_ends(data)
+    return _LEVELS[:2] if ends is not None and len(data) == ends[1] else _LEVELS[:1]
 
 
 def _over_cap(m: int, faces, tets) -> bool:
@@ -1113,6 +1500,7 @@ _LEGACY_INTENT = {
     "sphere-residual-prediction": ["chunk:RBAS", "rbas-coding:1"],
     "points-trajectory-model": ["rbas-space:1", "rbas-coding:0"],
     "sphere-residual-context": ["rbas-space:1", "rbas-coding:3", "context:mesh", "context:chain"],
+    "tube-level-ordered": ["flag:3", "chunk:FRES", "chunk:RBAS"],
 }
 
 #: the specification's section for each feature (every vector also exercises 1, 2, 2.1, 10, 10.1, 12)
@@ -1122,6 +1510,7 @@ _SECTION_OF = {
     "ancillary": "2.1", "refs-method": "4", "conn-tag": "5", "cage-width": "6", "qpar": "7",
     "int-width": "2.2", "int-layout": "2.2", "coefficient-mode": "9", "residual-mode": "9", "flag": "3",
     "lattice": "10", "rbas-space": "7.2", "rbas-coding": "7.2", "context": "2.3", "neighbour-cap": "7.2",
+    "chunk:FRES": "9.2", "level-prefix": "9.3",
 }
 _BASE_SECTIONS = ("1", "2", "2.1", "6.1", "10", "10.1", "12")
 
@@ -1135,6 +1524,10 @@ def sections_of(exercised) -> list[str]:
             out |= {"2.3", "2.4"}
         if feature in ("refs-method:1", "refs-method:2", "refs-method:4", "refs-method:5", "cage-width:0"):
             out.add("4.1")
+        if feature == "flag:3":  # the level order
+            out.add("9.2")
+        if feature.startswith("level-prefix:"):
+            out.add("10.2")
     return sorted(out, key=lambda v: tuple(int(x) for x in v.split(".")))
 
 
@@ -1176,6 +1569,9 @@ def write_suite(root: Path = ROOT, rewrite: bool = False) -> dict:
     for v in _positive():
         path = suite / f"{v.name}.vhma"
         fresh = rewrite or not path.exists()
+        if v.prefix_of is not None:  # cut from the whole vector as written
+            whole = bases[v.prefix_of[0]]
+            v.data = whole[:level_ends(whole)[v.prefix_of[1]]]
         bases[v.name] = _keep(path, v.data, rewrite)
         if fresh:
             np.savez_compressed(suite / f"{v.name}.expected.npz", **v.expected)
@@ -1183,10 +1579,14 @@ def write_suite(root: Path = ROOT, rewrite: bool = False) -> dict:
         ex = _checked(v.name, features(path, reference), v.exercises)
         entry = {"name": v.name, "file": f"conformance/{v.name}.vhma",
                  "expected": [f"conformance/{v.name}.expected.npz"],
-                 "format": ".".join(map(str, read_container(bases[v.name])[0])),
+                 "format": ".".join(map(str, _version(bases[v.name]))),
                  "purpose": list(v.exercises), "exercises": ex, "sections": sections_of(ex)}
         if v.reference_supplied:
             entry["reference"] = "expected:reference"
+        if v.prefix_of is not None:
+            assert list(held_levels(bases[v.name])) == v.levels, v.name
+            entry["prefix_of"] = f"conformance/{v.prefix_of[0]}.vhma"
+            entry["levels"] = list(v.levels)
         positive.append(entry)
     negative = []
     for name, data, error, fragment, sections, what in _negative(bases, root):

@@ -93,10 +93,21 @@ def _cases():
     yield "tube-checked-no-residuals", tube, cage, {"residuals": False, "frames_per_group": 4}
     yield "sphere-checked-context", Sequence(ctx, reference=V, faces=Fc, fps=25.0), scage, {
         "max_error": "0.005%", "frames_per_group": 8}
+    # (format 1.4) the level order: every group's coefficients (FGRP), then RBAS, then every group's
+    # residuals (FRES), so that the file's first bytes up to a level end decode that level; the tube
+    # with per-point detail of rank 2 over time, which the residual model captures
+    rng = np.random.default_rng(14)
+    detail = 0.01 * rng.standard_normal((2, tube.n_points, 3))
+    t = np.arange(tube.n_frames)
+    weights = np.stack([np.sin(0.9 * t), np.cos(0.6 * t)], axis=1)
+    detailed = tube.replace(frames=tube.frames + np.einsum("tk,kic->tic", weights, detail))
+    yield "tube-level-ordered", detailed, cage, {"max_error": "0.05%", "frames_per_group": 2, "residual_model": 2,
+                                                 "progressive": True}
 
 
-def write_vectors(folder: Path = VECTOR_DIR, rewrite: bool = False) -> list[Path]:
-    """Encode every case not yet written (every case with ``rewrite``) and store its decoded values.
+def write_vectors(folder: Path = VECTOR_DIR, rewrite: bool = False, only: list[str] | None = None) -> list[Path]:
+    """Encode every case not yet written (every case with ``rewrite``; of those named in ``only``, when
+    given) and store its decoded values.
 
     ``source`` holds the encoded frames in the file's point order.
     """
@@ -104,6 +115,8 @@ def write_vectors(folder: Path = VECTOR_DIR, rewrite: bool = False) -> list[Path
     folder.mkdir(parents=True, exist_ok=True)
     written = []
     for name, seq, cage, options in _cases():
+        if only is not None and name not in only:
+            continue
         path = folder / f"{name}.vhma"
         if path.exists() and not rewrite:
             continue
@@ -123,10 +136,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rewrite", action="store_true",
                         help="also rewrite the existing ones (never for a released version)")
     parser.add_argument("--out", type=Path, default=VECTOR_DIR)
+    parser.add_argument("--only", nargs="+", metavar="NAME", help="only these vectors")
     args = parser.parse_args(argv)
     if not args.write:
         parser.error("pass --write to regenerate the vectors")
-    for p in write_vectors(args.out, rewrite=args.rewrite):
+    for p in write_vectors(args.out, rewrite=args.rewrite, only=args.only):
         print(p, p.stat().st_size, "bytes")
     return 0
 

@@ -349,7 +349,8 @@ class VhmaFile:
                                    f"({end_of(groups[-1])})")
         if rbas is not None and model_end != end_of(rbas[0]):
             raise CorruptDataError(f"GIDX: the model level ends at {model_end}, not after RBAS ({end_of(rbas[0])})")
-        if complete and rbas is None and model_end != harmonic_end:
+        if rbas is None and model_end != harmonic_end and held != "harmonic":  # the ends of a file, or a
+            # prefix cut at its model end, that holds no RBAS
             raise CorruptDataError(f"GIDX: the model level ends at {model_end}; without RBAS it ends with the "
                                    f"harmonic level ({harmonic_end})")
         if residuals and not h.has_residuals:

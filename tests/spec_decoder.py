@@ -5,11 +5,14 @@ It imports nothing of ``vhma``: only numpy, the public standards the specificati
 specification's own pseudo-code (the range decoder and the context blocks of sections 2.3-2.4, the
 basis of section 10.1, the cage checks of section 6.1). ``tests/test_conformance.py`` runs it on the
 whole conformance suite: that is how the specification is checked to be complete, as far as a decoder
-written by the same team can check it. It implements format 1.3: the group checks of section 9.1, the
+written by the same team can check it. It implements format 1.4: the group checks of section 9.1, the
 integer range of section 1 (every stored integer and every partial running sum below 2^52), zstd frames
 that fill their declared length (section 1, the frame walked as RFC 8878 lays it out), the residual
-step against the lattice's bound and the work limits over the payload size (section 3), and context
-blocks whose rows are bounded by their code (section 2.3).
+step against the lattice's bound and the work limits over the payload size (section 3), context
+blocks whose rows are bounded by their code (section 2.3), the decoding levels of section 10.2
+(``decode(..., level=)``), and the level order of section 9.2 (HEAD flags bit 3 from minor version 4,
+the longer ``GIDX`` of section 8, ``FRES`` chunks and their residual checks) with its level prefixes
+(section 9.3), which decode at the levels they hold.
 """
 
 from __future__ import annotations
@@ -420,10 +423,17 @@ def draco(data: bytes, geometry: int, methods: tuple[int, ...], m: int):
 # ---- the file ------------------------------------------------------------------------------------------
 
 ORDER = ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS", "RBAS", "GIDX", "FGRP")
+#: section 9.2: the order of a level-ordered file (flags bit 3); FGRP and FRES repeat
+LEVEL_ORDER = ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS", "GIDX", "FGRP", "RBAS", "FRES")
+#: section 10.2's decoding levels, coarsest first
+LEVELS = ("harmonic", "model", "full")
+FLAG_LEVEL_ORDER = 8
 
 
-def chunks(data: bytes) -> tuple[list[tuple[str, bytes, int]], int]:
-    """The chunks before ``IEND`` as ``(type, payload, offset)``, and the file's minor version."""
+def chunks(data: bytes) -> tuple[list[tuple[str, bytes, int]], int, bool]:
+    """The chunks before ``IEND`` as ``(type, payload, offset)``, the file's minor version, and whether
+    ``IEND`` ends the data (False: the data ends at a chunk boundary before ``IEND``, which only a level
+    prefix of section 9.3 may do; the caller decides)."""
     n = len(data)
     if n < 8:
         raise (Truncated if SIGNATURE.startswith(data) else Corrupt)("signature")
@@ -436,8 +446,10 @@ def chunks(data: bytes) -> tuple[list[tuple[str, bytes, int]], int]:
     need(reserved == 0, "reserved")
     out, pos = [], 16
     while True:
+        if pos == n:
+            return out, minor, False
         if n - pos < 12:
-            raise Truncated("chunk header or IEND missing")
+            raise Truncated("inside a chunk header")
         kind = data[pos:pos + 4]
         (length,) = struct.unpack_from("<I", data, pos + 4)
         need(kind.isascii() and kind.isalpha(), "chunk type")
@@ -448,37 +460,69 @@ def chunks(data: bytes) -> tuple[list[tuple[str, bytes, int]], int]:
         need(zlib.crc32(kind + payload) == struct.unpack_from("<I", data, pos + 8 + length)[0], "CRC")
         if kind == b"IEND":
             need(length == 0 and pos + 12 == n, "IEND")
-            return out, minor
+            return out, minor, True
         out.append((kind.decode(), payload, pos))
         need(len(out) <= 1 << 20, "too many chunks")
         pos += 12 + length
 
 
-def decode(data: bytes, reference: np.ndarray | None = None) -> dict:
-    """Everything section 12.1 says a decoder reproduces, as a dict of arrays (None where absent)."""
+def _prefix_ends(critical, size: int) -> tuple[int, int] | None:
+    """Section 9.3: ``(harmonic end, model end)`` where the data (``size`` bytes, ending at a chunk
+    boundary before ``IEND``) is a level prefix that has its ``GIDX``; None where it is not one."""
+    if not critical or critical[0][0] != "HEAD" or len(critical[0][1]) != 72:
+        return None
+    flags = struct.unpack_from("<I", critical[0][1], 64)[0]
+    gidx = [(payload, pos) for kind, payload, pos in critical if kind == "GIDX"]
+    if not flags & FLAG_LEVEL_ORDER or not gidx or len(gidx[0][0]) < 16:
+        return None
+    harmonic_end, model_end = struct.unpack_from("<QQ", gidx[0][0])
+    arrived = gidx[0][1] + 12 + len(gidx[0][0])
+    if harmonic_end < arrived or size not in (harmonic_end, model_end):
+        return None
+    return harmonic_end, model_end
+
+
+def decode(data: bytes, reference: np.ndarray | None = None, level: str = "full") -> dict:
+    """Everything section 12.1 says a decoder reproduces, as a dict of arrays (None where absent), with
+    ``frames`` at decoding ``level`` (section 10.2) and ``levels``, the levels the data holds (all
+    three for a whole file; a level prefix, section 9.3, holds ``harmonic``, and ``model`` when it
+    reaches the model end). Every chunk present is checked whatever the level."""
+    need(level in LEVELS, "unknown level")
     critical, ancillary = [], set()
-    found, minor = chunks(data)
+    found, minor, complete = chunks(data)
     for kind, payload, pos in found:
         if kind[0].islower():
             need(critical and kind not in ancillary, "ancillary before HEAD or repeated")
             ancillary.add(kind)
         else:
-            need(kind in ORDER, "unknown critical chunk")
             critical.append((kind, payload, pos))
-    ranks = [ORDER.index(k) for k, _, _ in critical]
-    need(ranks and ranks[0] == 0, "HEAD first")
-    need(all(b > a or (a == b == 8) for a, b in zip(ranks, ranks[1:])), "order")
-    kinds = [k for k, _, _ in critical]
-    need(all(k in kinds for k in ("HEAD", "REFS", "CAGE", "QPAR", "GIDX")), "missing chunk")
-    one = {k: p for k, p, _ in critical if k != "FGRP"}
-    groups = [(p, pos) for k, p, pos in critical if k == "FGRP"]
-
-    head = one["HEAD"]
+    ends = None
+    if not complete:  # section 9.3: a level prefix, or a file that ends before IEND
+        ends = _prefix_ends(critical, len(data))
+        if ends is None:
+            raise Truncated("the data ends before IEND, not at a level end")
+    held = LEVELS if complete else (("harmonic", "model") if len(data) == ends[1] else ("harmonic",))
+    need(critical and critical[0][0] == "HEAD", "HEAD first")
+    head = critical[0][1]
     need(len(head) == 72, "HEAD size")
     F, m, G, ng, nv, nf = struct.unpack_from("<6I", head)
     fps, eps, delta, q, diag = struct.unpack_from("<5d", head, 24)
     flags, reserved = struct.unpack_from("<2I", head, 64)
-    need(reserved == 0 and flags & ~7 == 0, "HEAD flags or reserved")
+    need(reserved == 0 and flags & ~15 == 0, "HEAD flags or reserved")
+    need(not flags & FLAG_LEVEL_ORDER or minor >= 4, "flags bit 3 (level order) in a file of minor version below 4")
+    level_ordered = bool(flags & FLAG_LEVEL_ORDER)
+    order = LEVEL_ORDER if level_ordered else ORDER
+    repeated = ("FGRP", "FRES") if level_ordered else ("FGRP",)
+    for kind, _, _ in critical:
+        need(kind in order, "unknown critical chunk")
+    ranks = [order.index(k) for k, _, _ in critical]
+    need(all(b > a or (a == b and order[a] in repeated) for a, b in zip(ranks, ranks[1:])), "order")
+    kinds = [k for k, _, _ in critical]
+    need(all(k in kinds for k in ("HEAD", "REFS", "CAGE", "QPAR", "GIDX")), "missing chunk")
+    one = {k: p for k, p, _ in critical if k not in repeated}
+    groups = [(p, pos) for k, p, pos in critical if k == "FGRP"]
+    fres = [(p, pos) for k, p, pos in critical if k == "FRES"]
+
     need(1 <= F <= 1 << 24 and 1 <= m <= 1 << 26 and 1 <= G <= 4096 and ng == -(-F // G), "HEAD counts")
     need(4 <= nv <= 1 << 17 and 4 <= nf <= 200000, "cage size")
     for v in (fps, q, diag):
@@ -491,24 +535,57 @@ def decode(data: bytes, reference: np.ndarray | None = None) -> dict:
         rho = math.sqrt(5.0) / 4.0 if flags & 4 else math.sqrt(3.0) / 2.0
         need(delta * rho <= eps * (1.0 + 1e-12), "residual step too large for the bound")
     a = nv + nf
-    # section 3: work limits over the payload size (file header, IEND, critical chunks with framing)
+    # section 3: work limits over the payload size (file header, IEND, critical chunks with framing;
+    # of a level prefix the critical chunks it holds, and IEND's 12 bytes all the same)
     P = 16 + 12 + sum(12 + len(payload) for _, payload, _ in critical)
     need(m * a <= (1 << 20) + 1024 * P, "basis work limit")
     limit = (1 << 20) + 4096 * P  # the group work limit, also for the CBAS and RBAS ranks
     need(3 * min(G, F) * (m + a) <= limit, "group work limit")
-    # section 9.1: the model check, over the critical chunks before GIDX in file order
+    # section 9.1: the model check, over the critical chunks before GIDX in file order; section 9.2:
+    # the residual checks' seed M_R continues it over RBAS (which follows GIDX in a level-ordered file)
     checked = minor >= 3
     model_check = 0
     for kind, payload, _ in critical:
-        if kind in ORDER[:7]:
-            model_check = zlib.crc32(kind.encode() + struct.pack("<I", len(payload)) + payload, model_check)
+        if kind == "GIDX":
+            break
+        model_check = zlib.crc32(kind.encode() + struct.pack("<I", len(payload)) + payload, model_check)
+    residual_seed = model_check
+    if level_ordered and "RBAS" in one:
+        residual_seed = zlib.crc32(b"RBAS" + struct.pack("<I", len(one["RBAS"])) + one["RBAS"], model_check)
 
     gidx = one["GIDX"]
-    need(len(gidx) == 20 * ng and len(groups) == ng, "GIDX size or group count")
+    base = 0
+    if level_ordered:  # section 8: the level ends, the FGRP entries, then with residuals the FRES entries
+        need(len(gidx) == 16 + 20 * ng * (2 if residuals else 1), "GIDX size")
+        harmonic_end, model_end = struct.unpack_from("<QQ", gidx)
+        base = 16
+    else:
+        need(len(gidx) == 20 * ng, "GIDX size")
+    need(len(groups) == ng, "FGRP count")
     for g in range(ng):
-        first, count, offset, length = struct.unpack_from("<IIQI", gidx, 20 * g)
+        first, count, offset, length = struct.unpack_from("<IIQI", gidx, base + 20 * g)
         need(first == g * G and count == min(G, F - g * G), "GIDX frames")
         need(offset == groups[g][1] and length == len(groups[g][0]), "GIDX pointer")
+    if level_ordered:
+        last = groups[-1][1] + 12 + len(groups[-1][0])
+        need(harmonic_end == last, "GIDX harmonic end")
+        rbas_at = [pos + 12 + len(p) for k, p, pos in critical if k == "RBAS"]
+        if complete or len(data) == model_end:
+            need(model_end == (rbas_at[0] if rbas_at else harmonic_end), "GIDX model end")
+        else:  # a prefix at the harmonic end of a file with RBAS: what follows is not here
+            need(model_end > harmonic_end, "GIDX model end")
+        if complete:
+            need(len(fres) == (ng if residuals else 0), "FRES count")
+        else:
+            need(not fres, "FRES in a level prefix")
+        if residuals:
+            for g in range(ng):
+                first, count, offset, length = struct.unpack_from("<IIQI", gidx, base + 20 * (ng + g))
+                need(first == g * G and count == min(G, F - g * G), "GIDX FRES frames")
+                if complete:
+                    need(offset == fres[g][1] and length == len(fres[g][0]), "GIDX FRES pointer")
+    else:
+        need(not fres, "FRES in a file that is not level-ordered")
 
     # REFS
     p = Payload(one["REFS"])
@@ -642,6 +719,28 @@ def decode(data: bytes, reference: np.ndarray | None = None) -> dict:
     if "RBAS" in one:
         detail = residual_model(one["RBAS"], m, F, a, limit, faces, tets)
 
+    def residual_block(p: Payload, n: int, rmode: int, check: int) -> tuple[np.ndarray, int]:
+        """A group's residual block (sections 9 and 10, step 4): ``R`` (n, m, 3) and the check continued."""
+        stored = int_block(p, n * m * 3)
+        check = zlib.crc32(stored.astype("<i8").tobytes(), check)
+        R = stored.reshape(n, m, 3)
+        if rmode == 2:
+            R = running(R, axis=0, what="residuals")
+        return R, check
+
+    # section 9.2: the FRES chunks of a level-ordered file
+    fres_residuals = []
+    for g, (payload, _) in enumerate(fres):
+        n = min(G, F - g * G)
+        p = Payload(payload)
+        prefix = p.take(8)
+        index, rmode, reserved8, reserved16 = struct.unpack("<IBBH", prefix)
+        need(index == g and rmode in (1, 2) and reserved8 == 0 and reserved16 == 0, "FRES prefix")
+        R, check = residual_block(p, n, rmode, zlib.crc32(prefix, residual_seed))
+        need(p.unpack("I")[0] == check, "residual check mismatch")
+        p.done()
+        fres_residuals.append(R)
+
     # GIDX/FGRP and section 10
     n_v = V.shape[0]
     N = np.cross(V[CF[:, 1]] - V[CF[:, 0]], V[CF[:, 2]] - V[CF[:, 0]])
@@ -655,7 +754,7 @@ def decode(data: bytes, reference: np.ndarray | None = None) -> dict:
         prefix = p.take(8)
         index, cmode, rmode, reserved = struct.unpack("<IBBH", prefix)
         need(index == g and reserved == 0 and cmode == (1 if low_rank else 0), "FGRP prefix")
-        need(rmode in ((1, 2) if residuals else (0,)), "residual mode")
+        need(rmode in ((1, 2) if residuals and not level_ordered else (0,)), "residual mode")
         if low_rank:
             mean, B, s = low_rank
             stored = int_block(p, n * B.shape[0])
@@ -667,11 +766,9 @@ def decode(data: bytes, reference: np.ndarray | None = None) -> dict:
         group_check = zlib.crc32(stored.astype("<i8").tobytes(), zlib.crc32(prefix, model_check))
         R = None
         if rmode:
-            stored = int_block(p, n * m * 3)
-            group_check = zlib.crc32(stored.astype("<i8").tobytes(), group_check)
-            R = stored.reshape(n, m, 3)
-            if rmode == 2:
-                R = running(R, axis=0, what="residuals")
+            R, group_check = residual_block(p, n, rmode, group_check)
+        elif fres_residuals:
+            R = fres_residuals[g]
         if checked:  # section 9.1, after the integer range
             need(p.unpack("I")[0] == group_check, "group check mismatch")
         p.done()
@@ -679,21 +776,27 @@ def decode(data: bytes, reference: np.ndarray | None = None) -> dict:
             W = w_id[None] + Z * steps[None]
         need(np.all(np.abs(W) <= 1e30), "coefficients beyond 1e30")
         P = np.einsum("ma,tac->tmc", phi, W)
+        positions = {"harmonic": P}
         if detail is not None:
             P = P + detail[g * G:g * G + n]
+        positions["model"] = P
         if R is not None:
             if flags & 4:
                 R1, R2, R3 = R[..., 0], R[..., 1], R[..., 2]
                 P = P + (delta / 2) * np.stack([-R1 + R2 + R3, R1 - R2 + R3, R1 + R2 - R3], axis=-1)
             else:
                 P = P + delta * R
-        need(np.all(np.isfinite(P)), "positions")
+        positions["full"] = P
+        for v in positions.values():  # every level a decoder may be asked for
+            need(np.all(np.isfinite(v)), "positions")
         W_all.append(W)
-        P_all.append(P)
+        P_all.append(positions)
     assert n_v == nv
-    return {"frames": np.concatenate(P_all), "coefficients": np.concatenate(W_all), "basis": phi,
-            "reference": ref, "cage_vertices": V, "cage_faces": CF, "faces": faces, "tets": tets,
-            "polygons": polygons, "components": components}
+    if level not in held:
+        raise Truncated(f"a level prefix holds {', '.join(held)}, not {level}")
+    return {"frames": np.concatenate([x[level] for x in P_all]), "coefficients": np.concatenate(W_all),
+            "basis": phi, "reference": ref, "cage_vertices": V, "cage_faces": CF, "faces": faces,
+            "tets": tets, "polygons": polygons, "components": components, "levels": held}
 
 
 def earlier_lists(m: int, faces, tets) -> list[list[int]] | None:

@@ -11,6 +11,8 @@ everything the specification defines, and the specification's pseudo-code decode
 * the specification's table of the suite (section 12.3) lists every vector with its sections, and its
   own tables (chunks, methods, tags, flags, modes, widths, layouts, spaces, codings) define exactly
   the manifest's features;
+* a level prefix (format 1.4, section 9.3) is the whole vector's bytes up to a level end, decodes at
+  the levels it holds (``levels``: its expected ``frames_LEVEL``) and refuses the others as truncated;
 * a second decoder written from the specification alone (``tests/spec_decoder.py``: no ``vhma``
   import) decodes every positive vector and refuses every negative one with the right class;
 * a context block decoder written from the pseudo-code of sections 2.3 and 2.4 alone (no
@@ -34,7 +36,7 @@ from vhma.bench import conformance
 from vhma.format import context as context_module
 from vhma.format import integers as integers_module
 from vhma.format import residual_model as residual_model_module
-from vhma.format.container import read_container
+from vhma.format.container import read_container_prefix
 
 SPEC = Path(__file__).resolve().parent.parent / "format_spec"
 MANIFEST = json.loads((SPEC / "conformance.json").read_text())
@@ -43,13 +45,36 @@ NEGATIVE = {e["name"]: e for e in MANIFEST["negative"]}
 TOL = MANIFEST["tolerances"]
 
 
+LEVELS = ("harmonic", "model", "full")
+
+
 def _open(entry: dict, expected: dict):
     reference = expected["reference"] if entry.get("reference") == "expected:reference" else None
     return vhma.open(SPEC / entry["file"], reference=reference), reference
 
 
+def _held(entry: dict) -> list[str]:
+    """The decoding levels a positive vector holds: those of a level prefix, else all of them."""
+    return entry.get("levels", list(LEVELS))
+
+
+def _frames_checked(entry: dict, expected: dict, decode, diagonal: float) -> None:
+    """The frames of every level the vector pins (``frames`` of a whole file, ``frames_LEVEL`` of each level
+    a level prefix holds) within the manifest's tolerance; ``decode(level)`` decodes them; a level beyond
+    those a prefix holds is refused by ``decode`` (the caller's ``pytest.raises``)."""
+    held = _held(entry)
+    for level in held:
+        key = "frames" if level == "full" else f"frames_{level}"
+        if key not in expected:
+            continue
+        frames = decode(level)
+        assert frames.shape == expected[key].shape, level
+        assert np.abs(frames - expected[key]).max() <= TOL["frames"] * diagonal, level
+    assert "frames" in expected or "levels" in entry, entry["name"]
+
+
 def test_manifest_lists_files_that_exist():
-    assert len(POSITIVE) >= 31 and len(NEGATIVE) >= 55
+    assert len(POSITIVE) >= 38 and len(NEGATIVE) >= 70
     for entry in [*POSITIVE.values(), *NEGATIVE.values()]:
         assert (SPEC / entry["file"]).is_file(), entry["file"]
     for entry in POSITIVE.values():
@@ -67,9 +92,10 @@ def test_positive_vector(name):
     W = f.coefficients()
     assert W.shape == exp["coefficients"].shape
     assert np.abs(W - exp["coefficients"]).max() <= TOL["coefficients"] * np.abs(exp["coefficients"]).max()
-    frames = f.frames()
-    assert frames.shape == exp["frames"].shape
-    assert np.abs(frames - exp["frames"]).max() <= TOL["frames"] * f.header.diagonal
+    _frames_checked(entry, exp, lambda level: f.frames(level=level), f.header.diagonal)
+    for level in LEVELS[len(_held(entry)):]:  # a level prefix holds the coarser levels only (section 9.3)
+        with pytest.raises(vhma.TruncatedError):
+            f.frames(level=level)
     phi = f.basis_matrix[exp["basis_points"]]
     assert np.abs(phi - exp["basis"]).max() <= TOL["basis"] * np.abs(exp["basis"]).max()
     assert np.array_equal(f.reference, exp["reference"])
@@ -110,9 +136,10 @@ def test_features_are_what_the_format_defines_and_all_covered():
     # the constants the list is read from hold what the specification's tables define
     assert {f for f in defined if f.startswith("refs-method:")} == {f"refs-method:{k}" for k in range(6)}
     assert {f for f in defined if f.startswith("conn-tag:")} == {f"conn-tag:{k}" for k in range(1, 6)}
-    assert {f for f in defined if f.startswith("flag:")} == {"flag:0", "flag:1", "flag:2"}
+    assert {f for f in defined if f.startswith("flag:")} == {"flag:0", "flag:1", "flag:2", "flag:3"}
     assert {f for f in defined if f.startswith("chunk:")} == {
-        f"chunk:{k}" for k in "HEAD REFS CONN CAGE QPAR CBAS RBAS GIDX FGRP IEND".split()}
+        f"chunk:{k}" for k in "HEAD REFS CONN CAGE QPAR CBAS RBAS GIDX FGRP FRES IEND".split()}
+    assert {f for f in defined if f.startswith("level-prefix:")} == {"level-prefix:harmonic", "level-prefix:model"}
 
 
 @pytest.mark.parametrize("name", sorted(POSITIVE))
@@ -175,7 +202,7 @@ def _context_blocks() -> list[tuple[str, bytes, int, int, object, np.ndarray]]:
             exp = conformance.load_expected(entry, SPEC)
             f, _ = _open(entry, exp)
             f.coefficients()
-            f.frames()
+            f.frames(level=_held(entry)[-1])
     finally:
         mp.undo()
     return seen
@@ -233,7 +260,7 @@ def test_spec_draco_header_layout_matches_every_draco_payload():
     checked = 0
     for entry in POSITIVE.values():
         data = (SPEC / entry["file"]).read_bytes()
-        chunks = {c.type: c.payload for c in read_container(data)[1]}
+        chunks = {c.type: c.payload for c in read_container_prefix(data)[1]}  # level prefixes too
         m = struct.unpack_from("<I", chunks["HEAD"], 4)[0]
         payloads = []
         if chunks["REFS"][0] in (1, 2, 4, 5):
@@ -258,11 +285,17 @@ def test_spec_decoder_decodes_every_positive_vector(name):
     entry = POSITIVE[name]
     exp = conformance.load_expected(entry, SPEC)
     data = (SPEC / entry["file"]).read_bytes()
-    out = spec_decoder.decode(data, exp["reference"] if entry.get("reference") else None)
-    W, P = out["coefficients"], out["frames"]
+    reference = exp["reference"] if entry.get("reference") else None
+    held = _held(entry)
+    out = spec_decoder.decode(data, reference, level=held[-1])
+    assert list(out["levels"]) == held
+    W = out["coefficients"]
     assert np.abs(W - exp["coefficients"]).max() <= TOL["coefficients"] * np.abs(exp["coefficients"]).max()
     diagonal = struct.unpack_from("<d", data, 16 + 8 + 56)[0]
-    assert np.abs(P - exp["frames"]).max() <= TOL["frames"] * diagonal
+    _frames_checked(entry, exp, lambda level: spec_decoder.decode(data, reference, level=level)["frames"], diagonal)
+    for level in LEVELS[len(held):]:
+        with pytest.raises(spec_decoder.Truncated):
+            spec_decoder.decode(data, reference, level=level)
     phi = out["basis"][exp["basis_points"]]
     assert np.abs(phi - exp["basis"]).max() <= TOL["basis"] * np.abs(exp["basis"]).max()
     for key in ("reference", "cage_vertices", "cage_faces"):
@@ -309,6 +342,117 @@ def test_1_3_negative_vector_breaks_only_its_rule(name, monkeypatch):
     monkeypatch.setattr(importlib.import_module(module), attr, lifted)
     f = vhma.open(SPEC / NEGATIVE[name]["file"])
     assert np.all(np.isfinite(f.coefficients())) and np.all(np.isfinite(f.frames()))
+
+
+#: format 1.4's negative vectors whose rule the reference decoder can be made to stop enforcing, and the
+#: finest level each then decodes at
+_LIFTED_1_4 = {
+    "fres-check-integer": ("vhma.decode", "verify_group", lambda *args: None, "full"),
+    "fres-check-model": ("vhma.decode", "verify_group", lambda *args: None, "full"),
+    "prefix-work": ("vhma.decode", "check_work", lambda *args: None, "harmonic"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(_LIFTED_1_4))
+def test_1_4_negative_vector_breaks_only_its_rule(name, monkeypatch):
+    """The residual-check vectors decode at every level once the checks are not compared (and their
+    coarser levels, which no residual check covers, decode as they are); the prefix whose chunks do not
+    pay for its basis decodes its level once the work limit is lifted."""
+    import importlib
+
+    entry = NEGATIVE[name]
+    module, attr, lifted, level = _LIFTED_1_4[name]
+    if level == "full":
+        f = vhma.open(SPEC / entry["file"])
+        assert np.all(np.isfinite(f.frames(level="model")))  # FGRP checks (seeded without RBAS) hold
+    monkeypatch.setattr(importlib.import_module(module), attr, lifted)
+    f = vhma.open(SPEC / entry["file"])
+    assert np.all(np.isfinite(f.coefficients())) and np.all(np.isfinite(f.frames(level=level)))
+
+
+def test_1_4_rules_each_have_a_negative_vector():
+    """Sections 2, 3, 8, 9.2 and 9.3 of format 1.4: each new rule is broken by some negative vector."""
+    for name, section, error in (
+            ("unknown-flag", "3", "CorruptDataError"),  # flags bit 3 in a minor-2 file (the minor-version rule)
+            ("level-order-minor-3", "3", "CorruptDataError"),
+            ("fres-check-integer", "9.2", "CorruptDataError"), ("fres-check-model", "9.2", "CorruptDataError"),
+            ("fres-group-index", "9.2", "CorruptDataError"), ("fres-residual-mode", "9.2", "CorruptDataError"),
+            ("level-order-fgrp-residual-mode", "9.2", "CorruptDataError"),
+            ("gidx-harmonic-end", "8", "CorruptDataError"), ("gidx-model-end", "8", "CorruptDataError"),
+            ("gidx-level-length", "8", "CorruptDataError"), ("gidx-fres-offset", "8", "CorruptDataError"),
+            ("level-order-rbas-before-gidx", "9.2", "CorruptDataError"),
+            ("fres-without-residuals", "9.2", "CorruptDataError"),
+            ("fres-without-level-order", "9.2", "CorruptDataError"),
+            ("prefix-cut-in-groups", "9.3", "TruncatedError"), ("prefix-cut-in-residuals", "9.3", "TruncatedError"),
+            ("prefix-work", "9.3", "CorruptDataError")):
+        assert section in NEGATIVE[name]["sections"], name
+        assert NEGATIVE[name]["error"] == error, name
+    # the cuts are of a positive vector's bytes, at chunk boundaries that are not level ends
+    whole = (SPEC / POSITIVE["level-order-residuals"]["file"]).read_bytes()
+    for name in ("prefix-cut-in-groups", "prefix-cut-in-residuals"):
+        cut = (SPEC / NEGATIVE[name]["file"]).read_bytes()
+        assert whole.startswith(cut) and len(cut) not in _level_ends(whole), name
+
+
+def _level_ends(data: bytes) -> tuple[int, int]:
+    """``(harmonic end, model end)`` of a level-ordered file, from its GIDX (section 8)."""
+    chunks = {c.type: c.payload for c in read_container_prefix(data)[1]}
+    return struct.unpack_from("<QQ", chunks["GIDX"])
+
+
+@pytest.mark.parametrize("name", sorted(n for n, e in POSITIVE.items() if "prefix_of" in e))
+def test_level_prefix_is_its_vector_cut_at_a_level_end(name):
+    """Section 9.3: a level prefix's bytes are its whole vector's up to the level end it holds, and it
+    decodes those levels as the whole file does (reference and specification decoder)."""
+    entry = POSITIVE[name]
+    whole_entry = next(e for e in POSITIVE.values() if e["file"] == entry["prefix_of"])
+    whole = (SPEC / whole_entry["file"]).read_bytes()
+    data = (SPEC / entry["file"]).read_bytes()
+    harmonic_end, model_end = _level_ends(whole)
+    assert len(data) in (harmonic_end, model_end) and whole[:len(data)] == data
+    assert entry["levels"] == (["harmonic", "model"] if len(data) == model_end else ["harmonic"])
+    prefix, full = vhma.open(SPEC / entry["file"]), vhma.open(SPEC / whole_entry["file"])
+    assert prefix.held_level == entry["levels"][-1] and full.held_level == "full"
+    assert np.array_equal(prefix.coefficients(), full.coefficients())
+    diagonal = full.header.diagonal
+    for level in entry["levels"]:
+        got, want = prefix.frames(level=level), full.frames(level=level)
+        assert np.abs(got - want).max() <= TOL["frames"] * diagonal, level
+        spec = spec_decoder.decode(data, level=level)["frames"]
+        assert np.abs(spec - want).max() <= TOL["frames"] * diagonal, level
+    # the prefix with IEND appended is no whole file: what lies past its end (RBAS, FRES) is missing
+    iend = whole[-12:]
+    with pytest.raises(vhma.CorruptDataError):
+        vhma.VhmaFile(data + iend).frames(level=entry["levels"][-1])
+    with pytest.raises(spec_decoder.Corrupt):
+        spec_decoder.decode(data + iend, level=entry["levels"][-1])
+
+
+@pytest.mark.parametrize("name", ["level-order-residuals", "level-order-low-rank", "level-order-no-residuals",
+                                  "rbas-space0-coding0", "rbas-space1-coding3", "points-residual-model",
+                                  "widths-4-8"])
+def test_spec_decoder_levels_agree_with_the_reference(name):
+    """Section 10.2's levels of whole files, level-ordered or not, from both decoders."""
+    entry = POSITIVE[name]
+    data = (SPEC / entry["file"]).read_bytes()
+    f = vhma.open(SPEC / entry["file"])
+    for level in LEVELS:
+        want = f.frames(level=level)
+        got = spec_decoder.decode(data, level=level)["frames"]
+        assert np.abs(got - want).max() <= TOL["frames"] * f.header.diagonal, level
+
+
+def test_newer_minor_version_that_uses_only_known_features_decodes():
+    """Section 2: a decoder does not refuse a file for its minor number alone: a level-ordered file that
+    declares minor version 5 decodes (flags bit 3 is defined from 1.4), with both decoders."""
+    data = bytearray((SPEC / POSITIVE["level-order-residuals"]["file"]).read_bytes())
+    struct.pack_into("<H", data, 10, 5)
+    exp = conformance.load_expected(POSITIVE["level-order-residuals"], SPEC)
+    diagonal = struct.unpack_from("<d", data, 16 + 8 + 56)[0]
+    out = spec_decoder.decode(bytes(data))
+    assert np.abs(out["frames"] - exp["frames"]).max() <= TOL["frames"] * diagonal
+    f = vhma.VhmaFile(bytes(data))
+    assert np.abs(f.frames() - exp["frames"]).max() <= TOL["frames"] * diagonal
 
 
 def test_1_3_rules_each_have_a_negative_vector():
@@ -402,13 +546,15 @@ def test_spec_tables_define_what_the_manifest_lists():
     text = (SPEC / "vhma-format.md").read_text()
     features = set(MANIFEST["features"])
     chunks = {r[0].strip("`") for r in _table_after(text, "### 2.1 Chunks", "type")}
+    # section 9.2's table of a level-ordered file adds FRES (its first row stands for HEAD .. CBAS)
+    chunks |= {r[0].strip("`") for r in _table_after(text, "### 9.2 Level order", "type") if "..." not in r[0]}
     assert {f"chunk:{c}" for c in chunks} == {f for f in features if f.startswith("chunk:")}
     methods = {r[0] for r in _table_after(text, "## 4. `REFS`", "method")}
     assert {f"refs-method:{m}" for m in methods} == {f for f in features if f.startswith("refs-method:")}
     tags = {r[0] for r in _table_after(text, "## 5. `CONN`", "tag")}
     assert {f"conn-tag:{t}" for t in tags} == {f for f in features if f.startswith("conn-tag:")}
     head = {r[2]: r[3] for r in _table_after(text, "## 3. `HEAD`", "offset")}
-    bits = set(re.findall(r"bit (\d+):", head["flags"]))
+    bits = set(re.findall(r"bit (\d+)(?: \(format [\d.]+\))?:", head["flags"]))
     assert {f"flag:{b}" for b in bits} == {f for f in features if f.startswith("flag:")}
     fgrp = {r[1]: r[2] for r in _table_after(text, "## 9. `FGRP`", "size")}
     modes = set(re.findall(r"`(\d)` [a-z]", fgrp["coefficient mode"]))
