@@ -13,7 +13,11 @@ import { checkHeader, decodeDraco, POINT_CLOUD, TRIANGULAR_MESH, SEQUENTIAL, EDG
 export const FLAG_RESIDUALS = 1;
 export const FLAG_EXTERNAL_REFERENCE = 2;
 export const FLAG_BCC_RESIDUALS = 4;
-const KNOWN_FLAGS = 7;
+/** HEAD flags bit 3 (format 1.4): the level-ordered layout of spec section 9.2 */
+export const FLAG_LEVEL_ORDER = 8;
+const KNOWN_FLAGS = 15;
+/** the first format version that defines flags bit 3 (level order, spec section 9.2) */
+export const LEVEL_ORDER_VERSION = [1, 4];
 export const MAX_MAGNITUDE = 1e30;
 const WORK_FLOOR = 2 ** 20;
 /** basis terms m a a file may demand per byte of its payload size (spec section 3) */
@@ -43,13 +47,16 @@ const TWO52 = 2 ** 52;
  * @property {number} diagonal
  * @property {number} flags
  * @property {boolean} hasResiduals
+ * @property {boolean} levelOrdered flags bit 3 (format 1.4): the level order of spec section 9.2
  */
 
 /**
  * @param {Uint8Array} payload
+ * @param {[number, number]} [version] the file header's version: flags bit 3 is corrupt below 1.4
+ *   (default: a 1.4 file)
  * @returns {Header}
  */
-export function parseHead(payload) {
+export function parseHead(payload, version = LEVEL_ORDER_VERSION) {
   if (payload.length !== 72) throw new CorruptDataError(`HEAD chunk has ${payload.length} bytes, expected 72`);
   const r = new Reader(payload, 'HEAD');
   const [F, m, G, ng, nv, nf] = [r.u32(), r.u32(), r.u32(), r.u32(), r.u32(), r.u32()];
@@ -59,6 +66,11 @@ export function parseHead(payload) {
   const bad = (msg) => { throw new CorruptDataError(`HEAD: ${msg}`); };
   if (reserved !== 0) bad('reserved field must be 0');
   if (flags & ~KNOWN_FLAGS) bad(`unknown flag bits ${flags & ~KNOWN_FLAGS}`);
+  const levelOrdered = Boolean(flags & FLAG_LEVEL_ORDER);
+  const [major, minor] = version;
+  if (levelOrdered && major === LEVEL_ORDER_VERSION[0] && minor < LEVEL_ORDER_VERSION[1]) {
+    bad(`flags bit 3 (level order) in a format ${major}.${minor} file (it needs format 1.4)`);
+  }
   if (!(F >= 1 && F <= 2 ** 24)) bad(`frame count ${F} outside 1..${2 ** 24}`);
   if (!(m >= 1 && m <= 2 ** 26)) bad(`point count ${m} outside 1..${2 ** 26}`);
   if (!(G >= 1 && G <= 4096)) bad(`frames per group ${G} outside 1..4096`);
@@ -84,7 +96,7 @@ export function parseHead(payload) {
   }
   return {
     nFrames: F, nPoints: m, framesPerGroup: G, nGroups: ng, nCageVertices: nv, nCageFaces: nf, nFunctions: nv + nf,
-    fps, maxError, residualStep: rstep, coefficientStep: cstep, diagonal: diag, flags, hasResiduals,
+    fps, maxError, residualStep: rstep, coefficientStep: cstep, diagonal: diag, flags, hasResiduals, levelOrdered,
   };
 }
 
@@ -620,20 +632,56 @@ export function unpackDetail(payload, m, F, nb) {
 }
 
 /**
+ * @typedef {object} GidxEntry
+ * @property {number} first first frame of the group
+ * @property {number} count its frame count
+ * @property {number} offset file offset of its chunk (of the type field)
+ * @property {number} length that chunk's payload length
+ */
+
+/**
+ * The GIDX entries (spec section 8): one per group, for its FGRP chunk. In a level-ordered file
+ * (flags bit 3, section 9.2) GIDX starts with the harmonic end and the model end (u64 each) and,
+ * with residuals, ends with one entry per group for its FRES chunk; the array then carries them as
+ * `harmonicEnd`, `modelEnd` and `residuals` (FRES entries, empty without residuals). The ends are
+ * checked here against the FGRP entries as far as the index alone allows (the harmonic end just past
+ * the last FGRP entry's chunk, the model end not before it, the FRES chunks after it), and against
+ * the chunks by the caller.
  * @param {Uint8Array} payload
  * @param {Header} h
- * @returns {{first: number, count: number, offset: number, length: number}[]}
+ * @returns {GidxEntry[] & {harmonicEnd?: number, modelEnd?: number, residuals?: GidxEntry[]}}
  */
 export function unpackGidx(payload, h) {
-  if (payload.length !== 20 * h.nGroups) throw new CorruptDataError(`GIDX has ${payload.length} bytes for ${h.nGroups} groups`);
+  const ng = h.nGroups;
+  const fres = h.levelOrdered && h.hasResiduals;
+  const expected = h.levelOrdered ? 16 + (fres ? 40 : 20) * ng : 20 * ng;
+  if (payload.length !== expected) throw new CorruptDataError(`GIDX has ${payload.length} bytes for ${ng} groups, expected ${expected}`);
   const r = new Reader(payload, 'GIDX');
-  const out = [];
-  for (let g = 0; g < h.nGroups; g++) {
-    const first = r.u32(), count = r.u32(), offset = r.u64(), length = r.u32();
-    const ef = g * h.framesPerGroup;
-    const ec = Math.min(h.framesPerGroup, h.nFrames - ef);
-    if (first !== ef || count !== ec) throw new CorruptDataError(`GIDX entry ${g} covers frames ${first}+${count}, expected ${ef}+${ec}`);
-    out.push({ first, count, offset, length });
+  let harmonicEnd = 0, modelEnd = 0;
+  if (h.levelOrdered) {
+    harmonicEnd = r.u64();
+    modelEnd = r.u64();
   }
-  return out;
+  /** @param {string} what */
+  const entries = (what) => {
+    const out = [];
+    for (let g = 0; g < ng; g++) {
+      const first = r.u32(), count = r.u32(), offset = r.u64(), length = r.u32();
+      const ef = g * h.framesPerGroup;
+      const ec = Math.min(h.framesPerGroup, h.nFrames - ef);
+      if (first !== ef || count !== ec) throw new CorruptDataError(`GIDX ${what}entry ${g} covers frames ${first}+${count}, expected ${ef}+${ec}`);
+      out.push({ first, count, offset, length });
+    }
+    return out;
+  };
+  const out = entries('');
+  if (!h.levelOrdered) return out;
+  const residuals = fres ? entries('FRES ') : [];
+  const last = out[ng - 1];
+  if (harmonicEnd !== last.offset + 12 + last.length) {
+    throw new CorruptDataError(`GIDX: harmonic end ${harmonicEnd} is not the end of the last FGRP chunk (${last.offset + 12 + last.length})`);
+  }
+  if (modelEnd < harmonicEnd) throw new CorruptDataError(`GIDX: model end ${modelEnd} before the harmonic end ${harmonicEnd}`);
+  if (fres && residuals[0].offset < modelEnd) throw new CorruptDataError(`GIDX: FRES entry 0 points before the model end ${modelEnd}`);
+  return Object.assign(out, { harmonicEnd, modelEnd, residuals });
 }

@@ -7,7 +7,8 @@ import { crc32 } from './crc32.js';
 
 export const SIGNATURE = Uint8Array.from([0x89, 0x56, 0x48, 0x4d, 0x41, 0x0d, 0x0a, 0x1a]);
 export const FORMAT_MAJOR = 1;
-export const FORMAT_MINOR = 3;
+/** the newest minor version this decoder reads (format 1.4: level order, spec section 9.2) */
+export const FORMAT_MINOR = 4;
 /** the first format version whose frame groups end with a group check (spec section 9.1) */
 export const GROUP_CHECK_VERSION = [1, 3];
 const HEADER_SIZE = 16;
@@ -47,6 +48,16 @@ export function payloadSize(chunks) {
   return total;
 }
 
+/**
+ * The error of a file that ends at a chunk boundary before IEND (and is not a level prefix).
+ * @param {number} count the chunks it holds
+ * @param {string} [why] what else the message should say
+ * @returns {TruncatedError}
+ */
+export function truncatedBeforeIend(count, why = '') {
+  return new TruncatedError(`file is truncated: no IEND chunk after ${count} chunks${why}`);
+}
+
 const isLetter = (b) => (b >= 0x41 && b <= 0x5a) || (b >= 0x61 && b <= 0x7a);
 
 /**
@@ -54,12 +65,17 @@ const isLetter = (b) => (b >= 0x41 && b <= 0x5a) || (b >= 0x61 && b <= 0x7a);
  *
  * With `partial` (a file still arriving), the bytes may end anywhere after the 16-byte header: the
  * chunks complete so far come back (each CRC-checked) and `complete` tells whether IEND was reached.
+ * With `boundary` (bytes that may be a level prefix, spec section 9.3), bytes that end exactly at a
+ * chunk boundary before IEND come back with `complete` false instead of a TruncatedError (see
+ * {@link truncatedBeforeIend}: whether they are a level prefix is the caller's to decide); bytes
+ * that end anywhere else are refused as without it.
  * @param {Uint8Array} data the whole file (or, with `partial`, its first bytes)
- * @param {{partial?: boolean}} [options]
+ * @param {{partial?: boolean, boundary?: boolean}} [options]
  * @returns {{version: [number, number], chunks: Chunk[], complete: boolean}} chunks without IEND
  */
 export function readContainer(data, options = {}) {
   const partial = Boolean(options.partial);
+  const boundary = Boolean(options.boundary);
   const n = data.length;
   if (n < SIGNATURE.length) {
     if (SIGNATURE.subarray(0, n).every((b, i) => data[i] === b)) {
@@ -93,7 +109,10 @@ export function readContainer(data, options = {}) {
     if (partial && (n - pos < CHUNK_OVERHEAD || pos + 12 + dv.getUint32(pos + 4, true) > n)) {
       return { version: [major, minor], chunks, complete: false };
     }
-    if (pos === n) throw new TruncatedError(`file is truncated: no IEND chunk after ${chunks.length} chunks`);
+    if (pos === n) {
+      if (boundary) return { version: [major, minor], chunks, complete: false };
+      throw truncatedBeforeIend(chunks.length);
+    }
     if (n - pos < CHUNK_OVERHEAD) throw new TruncatedError(`file is truncated inside a chunk header at offset ${pos}`);
     const typeBytes = data.subarray(pos, pos + 4);
     const length = dv.getUint32(pos + 4, true);

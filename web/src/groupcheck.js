@@ -1,7 +1,8 @@
 /**
  * Format 1.3 group checks (spec section 9.1): a CRC-32 of each frame group's decoded integers,
  * continuing from a CRC-32 of the model chunks. Chunk CRCs protect the bytes; the group check
- * protects what they decode to.
+ * protects what they decode to. Format 1.4's level-ordered files (section 9.2) add the residual
+ * check of each FRES chunk, continuing from the model check extended over RBAS.
  * @module groupcheck
  */
 import { CorruptDataError } from './errors.js';
@@ -14,21 +15,34 @@ const MODEL_CHUNKS = new Set(['HEAD', 'REFS', 'CONN', 'CAGE', 'QPAR', 'CBAS', 'R
 
 /**
  * The model check `M`: CRC-32 from 0 over every critical chunk before GIDX, in file order, each as
- * its 4 type bytes, its length as a u32 (little-endian) and its payload. Other chunks are skipped.
+ * its 4 type bytes, its length as a u32 (little-endian) and its payload. Other chunks are skipped,
+ * and nothing from GIDX on counts (in a level-ordered file RBAS follows GIDX: see
+ * {@link extendCheck}).
  * @param {{type: string, payload: Uint8Array}[]} chunks in file order
  * @returns {number} unsigned 32-bit CRC
  */
 export function modelCheck(chunks) {
   let crc = 0;
-  const frame = new Uint8Array(8);
-  const dv = new DataView(frame.buffer);
   for (const c of chunks) {
-    if (!MODEL_CHUNKS.has(c.type)) continue;
-    for (let i = 0; i < 4; i++) frame[i] = c.type.charCodeAt(i);
-    dv.setUint32(4, c.payload.length, true);
-    crc = crc32(c.payload, crc32(frame, crc));
+    if (c.type === 'GIDX') break;
+    if (MODEL_CHUNKS.has(c.type)) crc = extendCheck(crc, c);
   }
   return crc;
+}
+
+/**
+ * A check continued over one chunk: its 4 type bytes, its length as a u32 and its payload. The
+ * residual checks of a level-ordered file start from `M_R = extendCheck(M, RBAS)` where the file
+ * has RBAS (spec section 9.2), else from `M`.
+ * @param {number} crc
+ * @param {{type: string, payload: Uint8Array}} chunk
+ * @returns {number}
+ */
+export function extendCheck(crc, chunk) {
+  const frame = new Uint8Array(8);
+  for (let i = 0; i < 4; i++) frame[i] = chunk.type.charCodeAt(i);
+  new DataView(frame.buffer).setUint32(4, chunk.payload.length, true);
+  return crc32(chunk.payload, crc32(frame, crc));
 }
 
 /**
@@ -52,11 +66,13 @@ export function groupCheck(model, prefix, blocks) {
  * @param {number} stored the u32 after the group's last block
  * @param {number} actual {@link groupCheck} of the decoded group
  * @param {number} g the group index
+ * @param {'FGRP'|'FRES'} [chunk='FGRP'] the chunk: FRES holds a residual check (spec section 9.2)
  */
-export function verifyGroupCheck(stored, actual, g) {
+export function verifyGroupCheck(stored, actual, g, chunk = 'FGRP') {
   if (stored !== actual) {
     const hex = (v) => v.toString(16).padStart(8, '0');
-    throw new CorruptDataError(`FGRP ${g}: group check ${hex(actual)} does not match the stored ${hex(stored)} ` +
-      '(the decoded integers or the model chunks differ from what was written)');
+    const what = chunk === 'FRES' ? 'residual check' : 'group check';
+    throw new CorruptDataError(`${chunk} ${g}: ${what} ${hex(actual)} does not match the stored ${hex(stored)} ` +
+      `(the decoded integers or the model chunks${chunk === 'FRES' ? ' and RBAS' : ''} differ from what was written)`);
   }
 }

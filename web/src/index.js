@@ -1,8 +1,8 @@
 /**
- * vhma-web: a decoder for .vhma harmonic-cage animation files (format 1.0 to 1.3).
+ * vhma-web: a decoder for .vhma harmonic-cage animation files (format 1.0 to 1.4).
  * @module vhma-web
  */
-export { openVhma, openPartial, VhmaFile } from './decoder.js';
+export { openVhma, openPartial, VhmaFile, LEVELS, DEFAULT_LEVEL } from './decoder.js';
 export { VhmaError, CorruptDataError, TruncatedError, UnsupportedVersionError, InvalidInputError } from './errors.js';
 export { FORMAT_MAJOR, FORMAT_MINOR } from './container.js';
 export { basisValues, cageGeometry } from './basis.js';

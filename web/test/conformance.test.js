@@ -26,12 +26,32 @@ const maxAbs = (a) => a.reduce((m, v) => Math.max(m, Math.abs(v)), 0);
 const maxDiff = (a, b) => a.reduce((m, v, i) => Math.max(m, Math.abs(v - b[i])), 0);
 const ints = (a) => Array.from(a, Number);
 
-test('the manifest lists positive vectors of formats 1.0 to 1.3 and negative vectors', () => {
+test('the manifest lists positive vectors of formats 1.0 to 1.3 (1.4 once written) and negative vectors', () => {
   // 31 and 47 when format 1.3 was released; the suite only grows
   assert.ok(manifest.positive.length >= 31, `${manifest.positive.length} positive vectors`);
   assert.ok(manifest.negative.length >= 47, `${manifest.negative.length} negative vectors`);
-  assert.deepEqual([...new Set(manifest.positive.map((e) => e.format))].sort(), ['1.0', '1.1', '1.2', '1.3']);
+  const formats = [...new Set(manifest.positive.map((e) => e.format))].sort();
+  for (const f of ['1.0', '1.1', '1.2', '1.3']) assert.ok(formats.includes(f), f);
+  for (const f of formats) assert.ok(['1.0', '1.1', '1.2', '1.3', '1.4'].includes(f), `a vector of format ${f}`);
 });
+
+/** The minor version of a manifest format `1.x`. */
+const minorOf = (format) => Number(format.split('.')[1]);
+
+/**
+ * The expected frames of each decoding level an entry's expected values hold (`frames_harmonic`,
+ * `frames_model`, `frames_full` or `<level>_frames`; `frames` is `full`, or the level a level
+ * prefix holds).
+ */
+function levelFrames(exp, file) {
+  const out = {};
+  for (const level of ['harmonic', 'model', 'full']) {
+    const e = exp[`frames_${level}`] ?? exp[`${level}_frames`];
+    if (e) out[level] = e;
+  }
+  if (exp.frames) out[file.heldLevel] ??= exp.frames;
+  return out;
+}
 
 for (const entry of manifest.positive) {
   test(`positive ${entry.file} (format ${entry.format})`, async () => {
@@ -40,7 +60,14 @@ for (const entry of manifest.positive) {
     if (entry.reference === 'expected:reference') options.reference = Float64Array.from(exp.reference.data);
     const file = await openVhma(load(entry.file), options);
     assert.equal(`${file.version[0]}.${file.version[1]}`, entry.format);
-    assert.equal(file.groupChecks, entry.format === '1.3');
+    assert.equal(file.groupChecks, minorOf(entry.format) >= 3);
+    // a level prefix (format 1.4): the levels it holds, and the first bytes of its file
+    assert.deepEqual(file.levels, entry.levels ?? ['harmonic', 'model', 'full']);
+    if (entry.prefix_of) {
+      const bytes = load(entry.file), whole = load(entry.prefix_of);
+      assert.ok(bytes.length < whole.length && bytes.every((b, i) => b === whole[i]), `${entry.file} is a prefix of ${entry.prefix_of}`);
+      assert.ok(file.prefix);
+    }
     const a = file.nFunctions, m = file.nPoints;
 
     const coef = file.coefficients();
@@ -48,10 +75,13 @@ for (const entry of manifest.positive) {
     const cerr = maxDiff(exp.coefficients.data, coef);
     assert.ok(cerr <= tolerances.coefficients * maxAbs(exp.coefficients.data), `coefficients differ by ${cerr}`);
 
-    const frames = await file.frames();
-    assert.deepEqual(exp.frames.shape, [file.nFrames, m, 3]);
-    const ferr = maxDiff(exp.frames.data, frames);
-    assert.ok(ferr <= tolerances.frames * file.header.diagonal, `frames differ by ${ferr / file.header.diagonal} of the diagonal`);
+    // every level the expected values hold (a level prefix: the levels it holds)
+    for (const [level, e] of Object.entries(levelFrames(exp, file))) {
+      const frames = await file.frames({ level });
+      assert.deepEqual(e.shape, [file.nFrames, m, 3]);
+      const ferr = maxDiff(e.data, frames);
+      assert.ok(ferr <= tolerances.frames * file.header.diagonal, `${level} frames differ by ${ferr / file.header.diagonal} of the diagonal`);
+    }
 
     if (exp.basis) {
       const phi = await file.basisMatrix();
@@ -84,7 +114,8 @@ for (const entry of manifest.negative) {
     await assert.rejects(async () => {
       const file = await openVhma(load(entry.file), { draco });
       file.coefficients();
-      await file.frames();
+      for (const level of file.levels) await file.frames({ level });
+      await file.frames(); // (the full level: a level prefix refuses it)
     }, (e) => {
       assert.equal(e.name, entry.error, `${entry.file}: ${e.name}: ${e.message}`);
       return true;
@@ -101,10 +132,11 @@ test('with a worker pool (basisPool: the basis evaluated, kept and multiplied in
       if (entry.reference === 'expected:reference') options.reference = Float64Array.from(expectedOf(entry).reference.data);
       const here = await openVhma(load(entry.file), options);
       const there = await openVhma(load(entry.file), { ...options, basisPool: pool });
-      const a = await here.frames(), b = await there.frames();
+      const level = here.heldLevel;
+      const a = await here.frames({ level }), b = await there.frames({ level });
       assert.equal(b.length, a.length, entry.file);
       for (let i = 0; i < a.length; i++) if (a[i] !== b[i]) assert.fail(`${entry.file}: value ${i} is ${b[i]}, ${a[i]} on one thread`);
-      const one = await there.frame(there.nFrames - 1);
+      const one = await there.frame(there.nFrames - 1, { level });
       assert.deepEqual(Array.from(one), Array.from(a.subarray(a.length - one.length)), `${entry.file}: the last frame alone`);
       await there.basisReady();
       assert.deepEqual(Array.from(await there.basisMatrix()), Array.from(await here.basisMatrix()), `${entry.file}: basis`);
@@ -113,6 +145,7 @@ test('with a worker pool (basisPool: the basis evaluated, kept and multiplied in
       await assert.rejects(async () => {
         const file = await openVhma(load(entry.file), { draco, basisPool: pool });
         file.coefficients();
+        for (const level of file.levels) await file.frames({ level });
         await file.frames();
       }, (e) => {
         assert.equal(e.name, entry.error, `${entry.file}: ${e.name}: ${e.message}`);
@@ -132,13 +165,14 @@ test('with the WebAssembly zstd decoder (three.js zstddec) every positive vector
     const options = { draco };
     if (entry.reference === 'expected:reference') options.reference = Float64Array.from(expectedOf(entry).reference.data);
     const file = await openVhma(load(entry.file), options);
-    plain.push({ options, frames: await file.frames(), coef: file.coefficients() });
+    plain.push({ options, frames: await file.frames({ level: file.heldLevel }), coef: file.coefficients() });
   }
   const refused = [];
   for (const entry of manifest.negative) {
     try {
       const file = await openVhma(load(entry.file), { draco });
       file.coefficients();
+      for (const level of file.levels) await file.frames({ level });
       await file.frames();
       refused.push(null);
     } catch (e) {
@@ -149,7 +183,7 @@ test('with the WebAssembly zstd decoder (three.js zstddec) every positive vector
   try {
     for (const [k, entry] of manifest.positive.entries()) {
       const file = await openVhma(load(entry.file), plain[k].options);
-      assert.deepEqual(Array.from(await file.frames()), Array.from(plain[k].frames), entry.file);
+      assert.deepEqual(Array.from(await file.frames({ level: file.heldLevel })), Array.from(plain[k].frames), entry.file);
       assert.deepEqual(Array.from(file.coefficients()), Array.from(plain[k].coef), entry.file);
     }
     for (const [k, entry] of manifest.negative.entries()) {
@@ -157,6 +191,7 @@ test('with the WebAssembly zstd decoder (three.js zstddec) every positive vector
       try {
         const file = await openVhma(load(entry.file), { draco });
         file.coefficients();
+        for (const level of file.levels) await file.frames({ level });
         await file.frames();
       } catch (e) {
         got = `${e.name}: ${e.message}`;

@@ -3,13 +3,15 @@
  * streams in, into a {@link VhmaPlayer}: a `Mesh` (or `Points` for files without faces) whose
  * positions follow the decoded animation, with play / pause / seek; once every frame is decoded,
  * {@link VhmaPlayer#animation} (or {@link VhmaLoader#loadAnimation}) gives a morph-target mesh and an
- * `AnimationClip` for three.js's `AnimationMixer`.
+ * `AnimationClip` for three.js's `AnimationMixer`. A level-ordered file (format 1.4) plays at the
+ * finest decoding level that has arrived: every frame at the `harmonic` level once the bytes reach
+ * the harmonic end, each frame replaced by its finer levels as they arrive.
  * @module three/VhmaLoader
  */
 import {
   BackSide, BufferAttribute, BufferGeometry, DoubleSide, FrontSide, Loader, Mesh, MeshStandardMaterial, Points, PointsMaterial,
 } from 'three';
-import { openPartial, openVhma } from '../decoder.js';
+import { LEVELS, openPartial, openVhma } from '../decoder.js';
 import { createAnimation } from './animation.js';
 import { loadDracoDecoderFrom } from '../browser/draco.js';
 import { webBasisPool } from '../browser/pool.js';
@@ -26,7 +28,15 @@ import { measure, now } from '../marks.js';
  *   face is then always hidden: half the triangles to rasterize) and both faces otherwise
  */
 
-/** Plays a decoded .vhma animation on a three.js object. */
+const rank = (level) => (level == null ? -1 : LEVELS.indexOf(level));
+
+/**
+ * Plays a decoded .vhma animation on a three.js object. Each frame is shown at the finest decoding
+ * level its group has with the bytes here ({@link import('../decoder.js').VhmaFile#groupLevel}):
+ * in a file in group order always `full`; in a level-ordered file (format 1.4) first `harmonic`,
+ * then, as `RBAS` and the group's `FRES` chunk arrive, decoded again at `model` and `full`
+ * ({@link VhmaPlayer#frameLevels}).
+ */
 export class VhmaPlayer {
   /**
    * @param {import('../decoder.js').VhmaFile} file
@@ -56,6 +66,8 @@ export class VhmaPlayer {
     measure('player (geometry, normals, visible side)', t);
     /** decoded frames (float32, for display), by frame index */
     this.frames = new Array(file.nFrames);
+    /** @type {import('../decoder.js').Level[]} the decoding level of each decoded frame */
+    this.frameLevels = new Array(file.nFrames);
     /** their vertex normals (meshes only) and bounding spheres */
     this.normals = new Array(file.nFrames);
     this.spheres = new Array(file.nFrames);
@@ -98,31 +110,61 @@ export class VhmaPlayer {
   }
 
   /**
-   * Decode frame i for display (a no-op when it is done).
+   * Whether frame i is decoded at the finest level its group has now (and, with `final`, at the
+   * finest it will ever have: `full`, or all a level prefix holds).
    * @param {number} i
+   * @param {boolean} [final=false]
+   */
+  _upToDate(i, final = false) {
+    if (!this.frames[i]) return false;
+    const level = this.frameLevels[i];
+    if (rank(level) < rank(this.file.groupLevel(Math.floor(i / this.file.framesPerGroup)))) return false;
+    return !final || this._final(level);
+  }
+
+  /** @param {import('../decoder.js').Level|null} level whether no finer level of a group will come */
+  _final(level) {
+    return level === 'full' || (level !== null && (this.file.complete || this.file.prefix !== null));
+  }
+
+  /**
+   * Decode frame i for display (a no-op when it is done), at the finest level its group has now
+   * (waiting for the group's first chunk); with `final`, at the finest it will have (waiting for
+   * the rest of a level-ordered file).
+   * @param {number} i
+   * @param {boolean} [final=false]
    * @returns {Promise<void>}
    */
-  ensure(i) {
-    if (this.frames[i]) return Promise.resolve();
+  ensure(i, final = false) {
+    if (this._upToDate(i, final)) return Promise.resolve();
     // one decode per frame, however many callers (the render loop asks every tick)
-    let pending = this._pending.get(i);
+    const key = final ? -1 - i : i;
+    let pending = this._pending.get(key);
     if (!pending) {
-      pending = this._decodeFrame(i).finally(() => this._pending.delete(i));
-      this._pending.set(i, pending);
+      pending = this._decodeFrame(i, final).finally(() => this._pending.delete(key));
+      this._pending.set(key, pending);
     }
     return pending;
   }
 
-  /** @param {number} i */
-  async _decodeFrame(i) {
+  /**
+   * @param {number} i
+   * @param {boolean} final
+   */
+  async _decodeFrame(i, final) {
     const G = this.file.framesPerGroup;
     const g = Math.floor(i / G);
-    while (g >= this.file.groupsAvailable) {
+    let level;
+    for (;;) {
       if (this._failed) throw this._failed;
+      level = this.file.groupLevel(g);
+      if (level !== null && (!final || this._final(level))) break;
       await new Promise((resolve, reject) => this._waiters.push({ resolve, reject }));
     }
-    const f64 = await this.file.groupFrames(g, i - g * G, i - g * G + 1);
-    if (!this.frames[i]) {
+    if (this.frames[i] && rank(this.frameLevels[i]) >= rank(level)) return;
+    const f64 = await this.file.groupFrames(g, i - g * G, i - g * G + 1, { level });
+    if (rank(this.frameLevels[i]) < rank(level)) {
+      const first = !this.frames[i];
       const t = now();
       const positions = Float32Array.from(f64);
       if (this.file.faces) {
@@ -137,9 +179,14 @@ export class VhmaPlayer {
       sphere.computeBoundingSphere();
       this.spheres[i] = sphere.boundingSphere;
       this.frames[i] = positions;
+      this.frameLevels[i] = level;
       measure(`frame ${i} for display (float32, normals)`, t);
-      this.decoded++;
-      this.onProgress?.(this.decoded, this.frameCount);
+      if (first) {
+        this.decoded++;
+        this.onProgress?.(this.decoded, this.frameCount);
+      } else if (i === this.currentFrame) {
+        this.currentFrame = -1; // a finer level of the frame on screen: the next update shows it
+      }
     }
   }
 
@@ -160,14 +207,15 @@ export class VhmaPlayer {
   }
 
   /**
-   * Decode every frame in the background, group by group as they arrive.
+   * Decode every frame in the background, group by group as they arrive, each at the finest level
+   * it will have (a level-ordered file: once its residuals have arrived).
    * @returns {Promise<void>}
    */
   decodeAll() {
     this._decoding ??= (async () => {
       try {
         for (let i = 0; i < this.frameCount; i++) {
-          await this.ensure(i);
+          await this.ensure(i, true);
           await new Promise((r) => setTimeout(r, 0)); // let the page draw between frames
         }
       } catch (e) {
@@ -186,11 +234,9 @@ export class VhmaPlayer {
   update(dt) {
     if (this.playing) this.time = (this.time + dt) % this.duration;
     const i = Math.min(this.frameCount - 1, Math.floor(this.time * this.fps + 1e-9));
-    if (i === this.currentFrame) return false;
-    if (!this.frames[i]) {
-      this.ensure(i).catch((e) => this.onError?.(e));
-      return false;
-    }
+    const stale = !this._upToDate(i);
+    if (stale) this.ensure(i).catch((e) => this.onError?.(e)); // (a finer level has arrived: decoded meanwhile)
+    if (i === this.currentFrame || !this.frames[i]) return false;
     this._show(i);
     return true;
   }
