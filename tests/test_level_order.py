@@ -78,6 +78,8 @@ def test_level_order_decodes_the_same_frames_at_every_level(pairs):
         assert a.version == (1, 3) and b.version == (1, 4), name
         assert b.header.flags & FLAG_LEVEL_ORDER and not a.header.flags & FLAG_LEVEL_ORDER
         assert np.array_equal(a.coefficients(), b.coefficients()), name
+        # what transfer carries (the coefficients, plus the residual model's motion projected)
+        assert np.array_equal(a.motion_coefficients(), b.motion_coefficients()), name
         for level in LEVELS:
             assert np.array_equal(a.frames(level=level), b.frames(level=level)), (name, level)
         if b.header.has_residuals:  # the bound holds on every point of every frame
