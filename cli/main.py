@@ -29,7 +29,8 @@ from vhma import __version__
 from vhma.errors import UsageError, VhmaError
 
 #: sub-command modules, in the order ``vhma --help`` lists them
-COMMANDS = ("probe", "encode", "decode", "info", "cage", "transfer", "landmarks", "preview", "view", "bench", "demo")
+COMMANDS = ("probe", "encode", "decode", "info", "remux", "cage", "transfer", "landmarks", "preview", "view", "bench",
+            "demo")
 
 
 class _ArgumentsRefused(Exception):

@@ -406,10 +406,7 @@ class VhmaFile:
         if np.abs(self._exponents).max(initial=0) > 100:
             raise CorruptDataError("QPAR: step exponent out of range")
         self._steps = coefficient_steps(h.coefficient_step, self._exponents)[:, None]
-        self._low_rank = None
-        if "CBAS" in by_type:
-            self._low_rank = LowRankModel.unpack(by_type["CBAS"][0].payload, h.n_functions)
-            check_low_rank_work(h, self._low_rank.rank, self._payload_size)
+        self._low_rank = self._unpack_cbas()
         self._residual_model = None
         if "RBAS" in by_type:
             self._residual_model = ResidualModel.unpack(by_type["RBAS"][0].payload, h.n_points, h.n_frames,
@@ -417,6 +414,28 @@ class VhmaFile:
             check_low_rank_work(h, self._residual_model.rank, self._payload_size, "RBAS")
             if not all(np.all(np.isfinite(p)) for p in self._residual_model.parts()):
                 raise CorruptDataError("RBAS: the residual model's positions are not finite")
+
+    def _unpack_cbas(self) -> LowRankModel | None:
+        """The low-rank coefficient model (``CBAS``), checked against the work limits, or None."""
+        if "CBAS" not in self._by_type:
+            return None
+        model = LowRankModel.unpack(self._by_type["CBAS"][0].payload, self.header.n_functions)
+        check_low_rank_work(self.header, model.rank, self._payload_size)
+        return model
+
+    def check_groups(self) -> None:
+        """Decode every group's integers and compare their checks (format 1.3 on), without the basis,
+        the reference or the other payloads: what :mod:`vhma.remux` verifies before it moves blocks.
+
+        Raises
+        ------
+        CorruptDataError
+            A block that does not decode, a running sum out of range or a check that does not match.
+        """
+        if "_low_rank" not in self.__dict__:
+            self._low_rank = self._unpack_cbas()
+        for g in range(self.header.n_groups):
+            self._decode_group_ints(g, want_residuals=self.held_level == "full")
 
     # -- structure ----------------------------------------------------------------------------------
     def _json(self, kind: str):
