@@ -1042,12 +1042,7 @@ def prefix_work() -> bytes:
     cage = box_cage([-1.0, -1.0, -1.0], [1.0, 1.0, 1.0], 4)
     m, a = 1 << 14, cage.n_functions
     rng = _rng(42)
-    for spread in range(8, 1024, 4):  # as padded_work: REFS within its expansion bound, few distinct points
-        points = np.tile([0.1, -0.2, 0.3], (m, 1))
-        points[:spread] = _points_inside(rng, spread)
-        refs = pack_refs(RAW, m, pack_raw(points))
-        if 24 * m <= 1024 * (len(refs) - 9):
-            break
+    points, refs = _crowded_refs(m, rng)
     diag = float(np.linalg.norm(points.max(0) - points.min(0)))
     step = 1e-6
     head = Header(1, m, 1, 1, cage.n_vertices, cage.n_faces, 25.0, 1.001 * math.sqrt(3.0) / 2.0 * step, step,
@@ -1065,6 +1060,18 @@ def prefix_work() -> bytes:
     return data[:harmonic_end]
 
 
+def _crowded_refs(m: int, rng) -> tuple[np.ndarray, bytes]:
+    """``(points, raw REFS payload)``: ``m`` points almost all at one spot, with the fewest distinct
+    points that keep the raw ``REFS`` within its 1024-fold expansion bound (section 4)."""
+    for spread in range(8, 1024, 4):
+        points = np.tile([0.1, -0.2, 0.3], (m, 1))
+        points[:spread] = _points_inside(rng, spread)
+        refs = pack_refs(RAW, m, pack_raw(points))
+        if 24 * m <= 1024 * (len(refs) - 9):
+            break
+    return points, refs
+
+
 def padded_work(pad: int = 4096) -> bytes:
     """A format 1.3 file whose basis work (``m a``) exceeds what its critical chunks justify, padded with
     an ancillary chunk until the whole file would justify it; otherwise valid (section 3).
@@ -1074,13 +1081,7 @@ def padded_work(pad: int = 4096) -> bytes:
     """
     cage = box_cage([-1.0, -1.0, -1.0], [1.0, 1.0, 1.0], 4)
     m, a = 1 << 14, cage.n_functions
-    rng = _rng(40)
-    for spread in range(8, 1024, 4):  # the fewest distinct points that keep REFS within its expansion bound
-        points = np.tile([0.1, -0.2, 0.3], (m, 1))
-        points[:spread] = _points_inside(rng, spread)
-        refs = pack_refs(RAW, m, pack_raw(points))
-        if 24 * m <= 1024 * (len(refs) - 9):
-            break
+    points, refs = _crowded_refs(m, _rng(40))
     diag = float(np.linalg.norm(points.max(0) - points.min(0)))
     head = Header(1, m, 1, 1, cage.n_vertices, cage.n_faces, 25.0, 0.0, 0.0, 1e-3, diag, 0)
     critical = {"HEAD": head.pack(), "REFS": refs, "CAGE": pack_cage(cage.vertices, cage.faces),

@@ -78,14 +78,7 @@ def lay_out(critical: dict[str, bytes | None], ancillary: list[tuple[str, bytes]
     """
     if Header.unpack(critical["HEAD"]).level_ordered:
         return _lay_out_levels(critical, ancillary, groups)
-    chunks: list[tuple[str, bytes]] = []
-    for kind in CRITICAL_ORDER[:-2]:
-        payload = critical.get(kind)
-        if payload is None:
-            if kind not in OPTIONAL:
-                raise ValueError(f"chunk {kind} is required")
-            continue
-        chunks.append((kind, payload))
+    chunks = _present(critical, CRITICAL_ORDER[:-2])
     groups = seal_groups(chunks, groups)  # format 1.3: every group ends with its check
     chunks += ancillary
     # GIDX offsets: absolute file offsets of the FGRP chunks, known once the prefix is laid out
@@ -101,6 +94,20 @@ def lay_out(critical: dict[str, bytes | None], ancillary: list[tuple[str, bytes]
     return write_container(chunks), chunks
 
 
+def _present(critical: dict[str, bytes | None], kinds: tuple[str, ...]) -> list[tuple[str, bytes]]:
+    """``(type, payload)`` of those of ``kinds`` that ``critical`` holds, in order; a required one missing
+    is a ValueError."""
+    chunks = []
+    for kind in kinds:
+        payload = critical.get(kind)
+        if payload is None:
+            if kind not in OPTIONAL:
+                raise ValueError(f"chunk {kind} is required")
+            continue
+        chunks.append((kind, payload))
+    return chunks
+
+
 def _lay_out_levels(critical: dict[str, bytes | None], ancillary: list[tuple[str, bytes]],
                     groups: list[bytes]) -> tuple[bytes, list[tuple[str, bytes]]]:
     """:func:`lay_out` of a level-ordered file (format 1.4): ``HEAD`` .. ``CBAS``, the ancillary
@@ -108,14 +115,7 @@ def _lay_out_levels(critical: dict[str, bytes | None], ancillary: list[tuple[str
     ``RBAS``, every ``FRES`` (its residuals)."""
     header = Header.unpack(critical["HEAD"])
     rbas = critical.get("RBAS")
-    models: list[tuple[str, bytes]] = []
-    for kind in LEVEL_ORDER[:LEVEL_ORDER.index("GIDX")]:
-        payload = critical.get(kind)
-        if payload is None:
-            if kind not in OPTIONAL:
-                raise ValueError(f"chunk {kind} is required")
-            continue
-        models.append((kind, payload))
+    models = _present(critical, LEVEL_ORDER[:LEVEL_ORDER.index("GIDX")])
     cbas = critical.get("CBAS")
     rank = struct.unpack_from("<I", cbas)[0] if cbas else None
     coefficient_parts, residual_parts = [], []
