@@ -68,3 +68,38 @@ def test_near_ties_are_ranked_again_by_their_measured_models(monkeypatch):
     # a tie with a fit the search could not measure (or no residual model) keeps the search's order
     assert pipeline._refine_near_ties([a, (101.0, 1, _Fit(90.0, math.nan, 70.0))], None) is None
     assert pipeline._refine_near_ties([a, (101.0, 1, None)], None) is None
+
+
+def test_ranks_are_searched_at_each_of_the_policys_first_step_fractions(monkeypatch):
+    """Rank and step interact (a finer step can favour a lower rank): the default level searches the
+    ranks at its first two step fractions, a level with ``rank_search_fractions=1`` at the first only
+    (then the other fractions at the best rank alone)."""
+    import dataclasses
+
+    from vhma.encoder import search
+    from vhma.encoder.options import effort_policy
+
+    calls: list[tuple[int, float]] = []
+    fit = GramResidualModelFitter.fit
+
+    def spy(self, rank, step):
+        calls.append((rank, step))
+        return fit(self, rank, step)
+
+    monkeypatch.setattr(GramResidualModelFitter, "fit", spy)
+    E = _remainder(F=40, m=800, rank=6)
+    policy = effort_policy(5)
+    assert policy.rank_search_fractions == 2
+    tried = {}
+    for n in (1, 2):
+        calls.clear()
+        search.search_residual_model_modelled(E, 1e-4, 8, True, dataclasses.replace(policy, rank_search_fractions=n))
+        tried[n] = set(calls)
+    for n, pairs in tried.items():
+        for space, fractions in ((SHAPE_SPACE, search.SHAPE_STEP_FRACTIONS),
+                                 (TRAJECTORY_SPACE, search.RESIDUAL_MODEL_STEP_FRACTIONS)):
+            ranks_at = [{r for r, s in pairs if math.isclose(s, f * search.basis_step(1e-4, space, r))}
+                        for f in fractions[:2]]
+            # a rank loop visits several ranks; the second fraction sees them only where searched there
+            assert len(ranks_at[0]) >= 3, (n, space)
+            assert (len(ranks_at[1]) >= 3) == (n == 2), (n, space, ranks_at)

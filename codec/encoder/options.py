@@ -85,6 +85,9 @@ class EffortPolicy:
     #: all) whose estimate comes within this fraction of the best's: the estimate cannot tell such
     #: candidates apart (None: only ``coded_candidates``)
     close_estimate: float | None = None
+    #: a modelled search picks the rank at each of this many first step fractions (rank and step
+    #: interact: a finer step can favour a lower rank), then the other fractions at the best rank
+    rank_search_fractions: int = 1
 
     @property
     def exhaustive(self) -> bool:
@@ -102,8 +105,9 @@ def effort_policy(effort: int) -> EffortPolicy:
     fast = {"cage_handoff": CAGE_HANDOFF, "cage_quick_resolution": CAGE_QUICK_RESOLUTION,
             "search_points": FAST_SEARCH_POINTS, "search_blocks": FAST_SEARCH_BLOCKS, "warm_start": True}
     if effort >= 5:
-        return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 96, 1, 4, 9,
-                            "gram", 60, step_prune=STEP_PRUNE, close_estimate=CLOSE_ESTIMATE, **fast)
+        return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 128, 1, 4, 9,
+                            "gram", 60, step_prune=STEP_PRUNE, close_estimate=CLOSE_ESTIMATE,
+                            rank_search_fractions=2, **fast)
     if effort >= 3:
         return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 6, "gram", 60,
                             close_estimate=CLOSE_ESTIMATE, **fast)

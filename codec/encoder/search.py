@@ -341,16 +341,19 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
                 if got[0] < best[0]:
                     best = got
         else:
-            for rank in MODELLED_RANKS:
-                if rank > max_rank:
-                    break
-                got = cost(rank, fractions[0])
-                if got[0] < best[0]:
-                    best, worse = got, 0
-                elif best[1]:
-                    worse += 1
-                    if worse >= 2:
+            for fraction in fractions[:policy.rank_search_fractions]:  # the rank at each of the first fractions
+                lead, worse = (base, 0, 0.0), 0  # the best at this fraction: two worse ranks after it stop
+                for rank in MODELLED_RANKS:
+                    if rank > max_rank:
                         break
+                    got = cost(rank, fraction)
+                    best = min(best, got, key=lambda c: c[0])
+                    if got[0] < lead[0]:
+                        lead, worse = got, 0
+                    elif lead[1]:
+                        worse += 1
+                        if worse >= 2:
+                            break
         if not best[1]:
             continue
         rank = best[1]
