@@ -42,7 +42,7 @@ from vhma.format.groups import (
     unpack_gidx,
     unpack_level_gidx,
 )
-from vhma.format.head import FLAG_BCC_RESIDUALS, FLAG_LEVEL_ORDER, RESIDUALS_DELTA, RESIDUALS_NONE, Header
+from vhma.format.head import FLAG_BCC_RESIDUALS, FLAG_LEVEL_ORDER, RESIDUALS_DELTA, RESIDUALS_NONE, Header, peek_flags
 from vhma.format.integers import decode_ints
 from vhma.format.integrity import CHECK_SIZE, GROUP_CHECK_VERSION, model_check, residual_model_check, verify_group
 from vhma.format.layout import check_order
@@ -225,11 +225,10 @@ def _in_range(residuals: np.ndarray, g: int) -> np.ndarray:
 def _may_be_level_prefix(critical: list) -> bool:
     """Whether data that ends before ``IEND`` starts with a ``HEAD`` of a level-ordered file (format
     1.4), so that it may be a level prefix (its ``GIDX`` decides); any other such data is truncated."""
-    if not critical or critical[0].type != "HEAD" or len(critical[0].payload) < 68:
-        return False
-    if not any(c.type == "GIDX" for c in critical):  # a level prefix holds at least the index
-        return False
-    return bool(struct.unpack_from("<I", critical[0].payload, 64)[0] & FLAG_LEVEL_ORDER)
+    if not critical or critical[0].type != "HEAD" or not any(c.type == "GIDX" for c in critical):
+        return False  # a level prefix holds at least the index
+    flags = peek_flags(critical[0].payload)
+    return flags is not None and bool(flags & FLAG_LEVEL_ORDER)
 
 
 class VhmaFile:
@@ -261,6 +260,8 @@ class VhmaFile:
         self.size = len(data)
         self.sha256 = hashlib.sha256(data).hexdigest()
         self.version, chunks, complete = read_container_prefix(data)
+        #: every chunk but IEND, in file order, as read (CRCs checked)
+        self.chunks = chunks
         self._chunk_sizes: dict[str, int] = {}
         self.ancillary: dict[str, bytes] = {}
         critical = []
@@ -335,7 +336,7 @@ class VhmaFile:
             if self.size == model_end and len(groups) == h.n_groups and not residuals:
                 held = "model"
             elif self.size == harmonic_end and len(groups) == h.n_groups and rbas is None:
-                held = "harmonic" if model_end > harmonic_end else "model"
+                held = "harmonic"  # (where the two ends coincide the branch above holds the model level)
             else:
                 chunks = sum(len(v) for v in by_type.values())
                 raise TruncatedError(f"file is truncated: no IEND chunk after {chunks} critical chunks, and "
@@ -810,11 +811,15 @@ class VhmaFile:
             ``FGRP coefficients`` and ``FGRP residuals`` blocks).
         """
         h = self.header
+        models = [t for t in ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS") if t in self._by_type]
         if self.level_ends is not None:  # level order: each level is the prefix up to its end
             harmonic_end, model_end = self.level_ends
             full = self.size if self.held_level == "full" else None
             sizes = {"harmonic": harmonic_end, "model": model_end, "full": full}
             has_rbas = model_end > harmonic_end
+            reads = {"harmonic": [*models, "GIDX", "FGRP"]}
+            reads["model"] = reads["harmonic"] + (["RBAS"] if has_rbas else [])
+            reads["full"] = reads["model"] + (["FRES"] if h.has_residuals else []) + ["IEND"]
         else:
             rank = struct.unpack_from("<I", self._by_type["CBAS"][0].payload)[0] if "CBAS" in self._by_type else None
             residual_bytes = 0
@@ -826,19 +831,13 @@ class VhmaFile:
             sizes = {"harmonic": self.size - rbas - residual_bytes, "model": self.size - residual_bytes,
                      "full": self.size}
             has_rbas = "RBAS" in self._by_type
+            reads = {"harmonic": [*models, "GIDX", "FGRP coefficients", "IEND"]}
+            reads["model"] = [*models, *(["RBAS"] if has_rbas else []), *reads["harmonic"][len(models):]]
+            reads["full"] = reads["model"][:-1] + (["FGRP residuals"] if h.has_residuals else []) + ["IEND"]
         same = {"harmonic": None, "model": "harmonic" if not has_rbas else None,
                 "full": None if h.has_residuals else "model"}
         if same["full"] == "model" and same["model"] is not None:
             same["full"] = same["model"]
-        models = [t for t in ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS") if t in self._by_type]
-        if self.level_ends is not None:
-            reads = {"harmonic": [*models, "GIDX", "FGRP"]}
-            reads["model"] = reads["harmonic"] + (["RBAS"] if has_rbas else [])
-            reads["full"] = reads["model"] + (["FRES"] if h.has_residuals else []) + ["IEND"]
-        else:
-            reads = {"harmonic": [*models, "GIDX", "FGRP coefficients", "IEND"]}
-            reads["model"] = [*models, *(["RBAS"] if has_rbas else []), *reads["harmonic"][len(models):]]
-            reads["full"] = reads["model"][:-1] + (["FGRP residuals"] if h.has_residuals else []) + ["IEND"]
         F, m = h.n_frames, h.n_points
         return {level: {"bytes": sizes[level], "bpvf": None if sizes[level] is None else 8.0 * sizes[level] / (F * m),
                         "same_as": same[level], "reads": reads[level],

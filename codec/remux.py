@@ -16,10 +16,9 @@ from pathlib import Path
 
 from vhma.decode import VhmaFile
 from vhma.errors import InvalidInputError
-from vhma.format.container import read_container
-from vhma.format.groups import FGRP_PREFIX
+from vhma.format.groups import FGRP_PREFIX, FRES_PREFIX, pack_fgrp_prefix
 from vhma.format.head import FLAG_LEVEL_ORDER, Header
-from vhma.format.integrity import CHECK_SIZE
+from vhma.format.integrity import CHECK_SIZE, GROUP_CHECK_VERSION
 from vhma.format.layout import CRITICAL_ORDER, lay_out
 from vhma.io.atomic import atomic_write
 
@@ -59,20 +58,18 @@ def remux(data: bytes, level_order: bool, name: str = "<bytes>") -> bytes:
         raise InvalidInputError(f"{name} is a level prefix (it holds the {f.held_level} level): only a whole "
                                 "file can be remuxed")
     f.check_groups()  # every block decodes and every check matches, or the file is refused
-    chunks = read_container(data)[1]
-    critical: dict[str, bytes | None] = {c.type: c.payload for c in chunks if c.type in _MODEL_CHUNKS}
+    critical: dict[str, bytes | None] = {c.type: c.payload for c in f.chunks if c.type in _MODEL_CHUNKS}
     header = Header.unpack(critical["HEAD"])
     header.flags = (header.flags | FLAG_LEVEL_ORDER) if level_order else (header.flags & ~FLAG_LEVEL_ORDER)
     critical["HEAD"] = header.pack()
-    ancillary = [(c.type, c.payload) for c in chunks if c.ancillary]
-    checked = f.version >= (1, 3)
-    groups = [c.payload[:-CHECK_SIZE] if checked else c.payload for c in chunks if c.type == "FGRP"]
-    if f.header.level_ordered:  # each group's residuals back behind its coefficients, with their mode
-        residuals = [c.payload[:-CHECK_SIZE] for c in chunks if c.type == "FRES"]
-        if residuals:
-            groups = [g[:5] + r[4:5] + g[6:] + r[FGRP_PREFIX:] for g, r in zip(groups, residuals, strict=True)]
-    h = f.header
-    return lay_out(critical, ancillary, groups, h.frames_per_group, h.n_frames)[0]
+    ancillary = [(c.type, c.payload) for c in f.chunks if c.ancillary]
+    groups = [c.payload[:-CHECK_SIZE] if f.version >= GROUP_CHECK_VERSION else c.payload
+              for c in f.chunks if c.type == "FGRP"]
+    residuals = [c.payload[:-CHECK_SIZE] for c in f.chunks if c.type == "FRES"]
+    if residuals:  # level order: each group's residuals back behind its coefficients, with their mode
+        groups = [pack_fgrp_prefix(g, r[4], p[4]) + p[FGRP_PREFIX:] + r[FRES_PREFIX:]
+                  for g, (p, r) in enumerate(zip(groups, residuals, strict=True))]
+    return lay_out(critical, ancillary, groups, f.header.frames_per_group, f.header.n_frames)[0]
 
 
 def remux_file(source: str | PathLike, output: str | PathLike, level_order: bool) -> int:

@@ -131,7 +131,7 @@ def test_a_harmonic_prefix_does_not_carry_a_residual_model_into_transfer(pairs):
     harmonic_end, model_end = vhma.open(ordered).level_ends
     with pytest.raises(TruncatedError):
         VhmaFile(data[:harmonic_end]).motion_coefficients()
-    assert VhmaFile(data[:model_end]).motion_coefficients().shape[0] == 20
+    assert np.array_equal(VhmaFile(data[:model_end]).motion_coefficients(), vhma.open(ordered).motion_coefficients())
 
 
 def test_every_other_cut_is_truncated(pairs):

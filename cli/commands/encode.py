@@ -16,7 +16,7 @@ from vhma.cli.checks import (
     positive_int,
 )
 from vhma.cli.output import print_json, say, size_words, warn
-from vhma.encoder.options import DEFAULT_EFFORT, MAX_EFFORT, MIN_EFFORT
+from vhma.encoder.options import COEFFICIENT_MODELS, DEFAULT_EFFORT, MAX_EFFORT, MIN_EFFORT
 from vhma.errors import UsageError
 
 
@@ -58,7 +58,7 @@ def register(sub) -> None:
     p.add_argument("--exact-cage", action="store_true",
                    help="store the cage's vertices as given (default: a Draco mesh, its vertices rounded to 14-16 "
                         "bits and in Draco's order, where every point stays inside it)")
-    p.add_argument("--coefficient-model", choices=("auto", "direct", "low-rank", "rest"), default="auto",
+    p.add_argument("--coefficient-model", choices=COEFFICIENT_MODELS, default="auto",
                    help="how the harmonic coefficients carry the motion: auto (default: the smallest file; from "
                         "32 frames it may be rest), direct (per frame), low-rank (a basis over time), rest (no "
                         "harmonic motion: every motion in the residual model)")

@@ -32,7 +32,14 @@ from vhma.encoder.quantize import (
     quantize_error_feedback,
 )
 from vhma.encoder.reference import draco_edgebreaker
-from vhma.encoder.search import basis_step, entropy_bytes, estimate_residual_bytes, search_residual_model_modelled
+from vhma.encoder.search import (
+    RESIDUAL_MODEL_STEP_FRACTIONS,
+    SHAPE_STEP_FRACTIONS,
+    basis_step,
+    entropy_bytes,
+    estimate_residual_bytes,
+    search_residual_model_modelled,
+)
 from vhma.encoder.stages import (  # noqa: F401  (names the encoder's callers import from here)
     BASIS_RELATIVE_TOLERANCE,
     CAGE_DRACO_BITS,
@@ -250,7 +257,7 @@ def encode(
         Write a level-ordered file (format 1.4): the coefficients of every group, then the residual
         model, then the residuals, so that the first bytes up to a level's end (``vhma info``:
         ``level_ends``) decode that level alone: a preview streams first. The same frames as the
-        default layout, a few bytes per group larger; a 1.3 decoder refuses it.
+        default layout, with a second chunk per group and a longer index; a 1.3 decoder refuses it.
 
     Returns
     -------
@@ -697,10 +704,6 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
 
 #: ranks of the residual model tried first (then refined around the best)
 RESIDUAL_MODEL_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384)
-#: basis steps of the residual model tried in trajectory space, as fractions of the lattice cell over
-#: sqrt(rank) (balanced components), and in shape space, as fractions of the cell
-RESIDUAL_MODEL_STEP_FRACTIONS = (0.5, 0.25, 1.0, 2.0, 0.35, 0.7, 1.4)
-SHAPE_STEP_FRACTIONS = (0.25, 0.125, 0.5, 1.0)
 #: a candidate whose coefficient bytes alone exceed this multiple of the smallest whole-file estimate
 #: found before it is not searched further (beyond the estimates' spread and the step search's prune)
 COEFFICIENT_PRUNE = 1.3

@@ -31,7 +31,7 @@ from vhma.format.residuals import predict_residuals
 
 __all__ = ["entropy_bytes", "GramResidualModelFitter", "estimate_residual_bytes", "estimate_model_bytes",
            "search_residual_model_modelled", "SEARCH_GROUPS", "ResidualSample", "ModelledFit",
-           "basis_step"]
+           "basis_step", "RESIDUAL_MODEL_STEP_FRACTIONS", "SHAPE_STEP_FRACTIONS"]
 
 #: frame groups whose residuals the estimate reads (evenly spread)
 SEARCH_GROUPS = 4
@@ -39,6 +39,9 @@ SEARCH_GROUPS = 4
 SEARCH_POINTS = 4096
 #: ranks tried, smallest first
 MODELLED_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 192)
+#: basis steps of the residual model tried in trajectory space, as fractions of the lattice cell over
+#: sqrt(rank) (balanced components), and in shape space, as fractions of the cell (the exhaustive
+#: search of :mod:`vhma.encoder.pipeline` tries the same)
 RESIDUAL_MODEL_STEP_FRACTIONS = (0.5, 0.25, 1.0, 2.0, 0.35, 0.7, 1.4)
 SHAPE_STEP_FRACTIONS = (0.25, 0.125, 0.5, 1.0)
 #: zstd level at which the finalists of a search are coded (on the sampled points and groups)

@@ -46,6 +46,13 @@ def header_flags(residuals: bool, bcc: bool, external_reference: bool, level_ord
             | (FLAG_EXTERNAL_REFERENCE if external_reference else 0) | (FLAG_LEVEL_ORDER if level_ordered else 0))
 
 
+def peek_flags(payload: bytes) -> int | None:
+    """The flags field of a ``HEAD`` payload, or None where it is too short to hold one (nothing else
+    is checked: for deciding how to read the rest before :meth:`Header.unpack`)."""
+    offset = _HEAD.size - 8  # flags and reserved are its last two u32
+    return struct.unpack_from("<I", payload, offset)[0] if len(payload) >= offset + 4 else None
+
+
 def lattice_radius(flags: int) -> float:
     """Covering radius per unit residual step of the lattice that ``flags`` select."""
     return BCC_RADIUS if flags & FLAG_BCC_RESIDUALS else CUBE_RADIUS

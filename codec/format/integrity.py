@@ -30,7 +30,7 @@ import numpy as np
 
 from vhma.errors import CorruptDataError
 from vhma.format.container import Reader
-from vhma.format.groups import FGRP_PREFIX
+from vhma.format.groups import FGRP_PREFIX, FRES_PREFIX
 from vhma.format.head import RESIDUALS_NONE, Header
 from vhma.format.integers import decode_ints
 
@@ -120,10 +120,10 @@ def seal_residuals(model_r: int, payloads: Sequence[bytes], header: Header) -> l
     out = []
     for g, payload in enumerate(payloads):
         n = min(header.frames_per_group, header.n_frames - g * header.frames_per_group)
-        values, used = decode_ints(payload[FGRP_PREFIX:], n * header.n_points * 3, f"FRES {g} residuals")
-        if FGRP_PREFIX + used != len(payload):
-            raise ValueError(f"FRES {g}: {len(payload) - FGRP_PREFIX - used} bytes after its residual block")
-        out.append(payload + struct.pack("<I", group_check(model_r, payload[:FGRP_PREFIX], [values])))
+        values, used = decode_ints(payload[FRES_PREFIX:], n * header.n_points * 3, f"FRES {g} residuals")
+        if FRES_PREFIX + used != len(payload):
+            raise ValueError(f"FRES {g}: {len(payload) - FRES_PREFIX - used} bytes after its residual block")
+        out.append(payload + struct.pack("<I", group_check(model_r, payload[:FRES_PREFIX], [values])))
     return out
 
 

@@ -21,7 +21,7 @@ from vhma.format.groups import (
     pack_gidx,
     pack_level_gidx,
 )
-from vhma.format.head import Header
+from vhma.format.head import FLAG_LEVEL_ORDER, FLAG_VERSIONS, Header
 from vhma.format.integrity import model_check, residual_model_check, seal_groups, seal_residuals
 
 __all__ = ["CRITICAL_ORDER", "LEVEL_ORDER", "LEVEL_ORDER_MINOR", "OPTIONAL", "check_order", "lay_out"]
@@ -30,8 +30,8 @@ __all__ = ["CRITICAL_ORDER", "LEVEL_ORDER", "LEVEL_ORDER_MINOR", "OPTIONAL", "ch
 CRITICAL_ORDER = ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS", "RBAS", "GIDX", "FGRP")
 #: the same in a level-ordered file (format 1.4): ``FGRP`` and ``FRES`` repeat, once per group
 LEVEL_ORDER = ("HEAD", "REFS", "CONN", "CAGE", "QPAR", "CBAS", "GIDX", "FGRP", "RBAS", "FRES")
-#: the minor version of a level-ordered file
-LEVEL_ORDER_MINOR = 4
+#: the minor version of a level-ordered file (the version that defines its flag)
+LEVEL_ORDER_MINOR = FLAG_VERSIONS[FLAG_LEVEL_ORDER][1]
 #: critical chunks a file may omit (``FRES`` only in a file without residuals, or a level prefix)
 OPTIONAL = frozenset({"CONN", "CBAS", "RBAS"})
 _REPEATED = frozenset({"FGRP", "FRES"})
