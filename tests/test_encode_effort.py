@@ -116,6 +116,29 @@ def test_options_validated_once():
     assert effort_policy(9).step_ratios == (0.25, 0.5)
 
 
+def test_the_default_level_codes_the_frame_groups_at_the_options_level_and_the_residual_model_faster(
+        tmp_path, monkeypatch):
+    """Level 5: the frame groups at the options' zstd level (their sparse residuals gain most at the
+    slowest levels), the residual model's coding chosen and written at a capped one; level 9 codes
+    both at the options' level."""
+    from vhma.format.residual_model import ResidualModel
+
+    assert (EncodeOptions(effort=5).zstd_level, EncodeOptions(effort=5).model_zstd_level) == (19, 9)
+    assert (EncodeOptions(effort=5, level=6).zstd_level, EncodeOptions(effort=5, level=6).model_zstd_level) == (6, 6)
+    assert (EncodeOptions(effort=9).zstd_level, EncodeOptions(effort=9).model_zstd_level) == (19, 19)
+    levels: set[int] = set()
+    choose = ResidualModel.choose_coding
+
+    def spy(self, level, neighbours=None):
+        levels.add(level)
+        return choose(self, level, neighbours)
+
+    monkeypatch.setattr(ResidualModel, "choose_coding", spy)
+    seq, cage = _tube()
+    vhma.encode(seq, tmp_path / "t.vhma", cage=cage, max_error="0.05%", residual_model=4)
+    assert levels == {9}
+
+
 def test_cli_effort_recorded_and_stage_times(tmp_path, capsys):
     from vhma.cli.main import main
 

@@ -103,3 +103,36 @@ def test_ranks_are_searched_at_each_of_the_policys_first_step_fractions(monkeypa
             # a rank loop visits several ranks; the second fraction sees them only where searched there
             assert len(ranks_at[0]) >= 3, (n, space)
             assert (len(ranks_at[1]) >= 3) == (n == 2), (n, space, ranks_at)
+
+
+def test_the_modelled_ranks_end_at_the_largest_rank_the_remainder_allows():
+    """The rank list steps over a remainder's largest rank (few frames: 3 F trajectory values per point);
+    that rank is tried itself (a complete basis can be the best model), and none above it."""
+    from vhma.encoder.search import MODELLED_RANKS, modelled_ranks
+
+    assert modelled_ranks(27) == [2, 4, 8, 16, 24, 27]
+    assert modelled_ranks(64) == [r for r in MODELLED_RANKS if r <= 64]
+    assert modelled_ranks(1) == [1]
+    for top in range(1, 300):
+        ranks = modelled_ranks(top)
+        assert ranks[-1] == top and ranks == sorted(set(ranks))
+
+
+def test_a_few_frames_remainder_is_searched_up_to_its_complete_trajectory_basis(monkeypatch):
+    """Nine frames: the trajectory space has 27 values a point; rank 27 is among the ranks tried."""
+    from vhma.encoder import search
+    from vhma.encoder.options import effort_policy
+
+    ranks: set[int] = set()
+    fit = GramResidualModelFitter.fit
+
+    def spy(self, rank, step):
+        if self.space == TRAJECTORY_SPACE:
+            ranks.add(rank)
+        return fit(self, rank, step)
+
+    monkeypatch.setattr(GramResidualModelFitter, "fit", spy)
+    rng = np.random.default_rng(3)
+    E = 0.01 * rng.standard_normal((9, 700, 3))  # full-rank trajectories: every rank pays
+    search.search_residual_model_modelled(E, 1e-3, 9, True, effort_policy(5))
+    assert 27 in ranks and max(ranks) == 27

@@ -53,12 +53,12 @@ from vhma.encoder.options import MAX_EFFORT, EncodeOptions
 from vhma.encoder.quantize import ErrorFeedback
 from vhma.encoder.reference import draco_edgebreaker
 from vhma.encoder.search import (
-    MODELLED_RANKS,
     SHAPE_STEP_FRACTIONS,
     GramResidualModelFitter,
     ResidualSample,
     entropy_bytes,
     estimate_model_bytes,
+    modelled_ranks,
 )
 from vhma.encoder.stages import (
     BASIS_RELATIVE_TOLERANCE,
@@ -492,9 +492,7 @@ def _model_rank(source: FrameSource, rows: _BasisRows, W_flat: np.ndarray, G: in
     nb = sample.neighbours(neighbours)
     best_size, best_rank, worse = sample.bytes(E_s, step, bcc), 0, 0
     fitter = GramResidualModelFitter(E_fit, SHAPE_SPACE, max_rank)
-    for rank in MODELLED_RANKS:
-        if rank > min(max_rank, fitter.s.size):
-            break
+    for rank in modelled_ranks(min(max_rank, fitter.s.size)):
         model = fitter.fit(rank, SHAPE_STEP_FRACTIONS[0] * step)
         if model.rank == 0:
             continue
@@ -785,7 +783,7 @@ def _code(source, path, options, provenance, t_start, timings, plan, template, p
     if bound is not None and perm is None:
         neighbours = earlier_neighbours(m, template.faces, template.tets)
         residual_model, rbas = _residual_model(source, rows, W_hat, options, plan, _residual_step(bound, 0.0, bcc),
-                                               bcc, neighbours, level)
+                                               bcc, neighbours, options.model_zstd_level)
         t = _timed(timings, "residual model", t)
 
     # the precision margin from each function's peak (an upper bound of the in-memory encoder's)

@@ -4,8 +4,8 @@
 and the cage; it refuses an invalid one with :class:`InvalidInputError` before any expensive work.
 :class:`EffortPolicy` is what an effort level (1 fastest .. 9 most thorough) decides: which
 coefficient steps and models are candidates, how the residual model is searched, how many
-candidates are coded in full, the zstd level of the frame groups and the cage generator's grid
-and quick-decimation hand-off.
+candidates are coded in full, the zstd levels of the frame groups and of the residual model, and the
+cage generator's grid and quick-decimation hand-off.
 
 Level 9 is the exhaustive search (every candidate coded at the file's zstd level); levels 1-8
 predict candidates' coded sizes from their quantized values' order-0 entropy and code only the
@@ -59,7 +59,7 @@ class EffortPolicy:
     coded_candidates: int
     #: basis-step fractions a modelled search refines over at the chosen rank (a prefix of the list)
     step_fractions: int
-    #: largest zstd level of the frame groups and models (None: the options' level)
+    #: largest zstd level of the frame groups and the coefficient basis (None: the options' level)
     max_zstd_level: int | None
     #: the analysis' least-squares solver: "svd" (one SVD of the basis matrix) or "gram" (Cholesky of
     #: the regularised normal equations of the column-scaled basis: the same filter, cheaper)
@@ -88,6 +88,10 @@ class EffortPolicy:
     #: a modelled search picks the rank at each of this many first step fractions (rank and step
     #: interact: a finer step can favour a lower rank), then the other fractions at the best rank
     rank_search_fractions: int = 1
+    #: largest zstd level of the residual model (``RBAS``), its coding chosen at that level too
+    #: (None: :attr:`max_zstd_level`); a large model's blocks cost far more time at the slowest zstd
+    #: levels than they gain there, where the frame groups' sparse residuals gain most
+    max_model_zstd_level: int | None = None
 
     @property
     def exhaustive(self) -> bool:
@@ -105,9 +109,9 @@ def effort_policy(effort: int) -> EffortPolicy:
     fast = {"cage_handoff": CAGE_HANDOFF, "cage_quick_resolution": CAGE_QUICK_RESOLUTION,
             "search_points": FAST_SEARCH_POINTS, "search_blocks": FAST_SEARCH_BLOCKS, "warm_start": True}
     if effort >= 5:
-        return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 128, 1, 4, 9,
+        return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 192, 1, 4, None,
                             "gram", 60, step_prune=STEP_PRUNE, close_estimate=CLOSE_ESTIMATE,
-                            rank_search_fractions=2, **fast)
+                            rank_search_fractions=2, max_model_zstd_level=9, **fast)
     if effort >= 3:
         return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 6, "gram", 60,
                             close_estimate=CLOSE_ESTIMATE, **fast)
@@ -195,6 +199,12 @@ class EncodeOptions:
 
     @property
     def zstd_level(self) -> int:
-        """The zstd level of the frame groups and models at this effort."""
+        """The zstd level of the frame groups and the coefficient basis at this effort."""
         cap = self.policy.max_zstd_level
         return self.level if cap is None else min(self.level, cap)
+
+    @property
+    def model_zstd_level(self) -> int:
+        """The zstd level of the residual model at this effort."""
+        cap = self.policy.max_model_zstd_level
+        return self.zstd_level if cap is None else min(self.zstd_level, cap)

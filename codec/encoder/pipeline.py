@@ -650,14 +650,15 @@ def _residual_block(r: np.ndarray, level: int, estimate: bool = False) -> tuple[
 
 def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level: int, show_progress: bool,
                   bcc: bool = True, residual_model: ResidualModel | None = None, neighbours=None,
-                  estimate_blocks: bool = False) -> _Streams:
+                  estimate_blocks: bool = False, model_level: int | None = None) -> _Streams:
     """Residuals against exactly what the decoder reconstructs (closed loop, :mod:`vhma.reconstruct`),
     all groups.
 
     ``cand.factored`` bounds the magnitude of the terms the decoder sums when it evaluates a low-rank
     model in factored form, and ``residual_model`` (the residual model, ``RBAS``) adds its own: both
     join the precision margin that covers other machines and backends. ``estimate_blocks`` picks a
-    group's residual mode (absolute or delta) by entropy instead of coding both.
+    group's residual mode (absolute or delta) by entropy instead of coding both. ``model_level``: the
+    residual model's zstd level (default ``level``).
     """
     frames, bound, G = prep.seq.frames, prep.bound, prep.G
     F = frames.shape[0]
@@ -698,7 +699,8 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
             bar.update(f1 - f0)
     if bound is not None and max_err > bound - 0.5 * margin:
         raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
-    rbas = residual_model.pack(level, neighbours) if residual_model is not None else None
+    model_level = level if model_level is None else model_level
+    rbas = residual_model.pack(model_level, neighbours) if residual_model is not None else None
     return _Streams(cand.mode, W_hat, payloads, cand.cbas, residual_step, margin, max_err, sq_err, rbas, residual_model)
 
 
@@ -934,7 +936,7 @@ def _search_streams_exhaustive(prep, options, candidates, recons, neighbours, bc
     return streams
 
 
-def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hints=None) -> list:
+def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, model_level, hints=None) -> list:
     """Effort 1-8: every candidate's size estimated (:mod:`vhma.encoder.search`); ``[(estimated bytes,
     candidate index, residual model or its fit), ...]`` smallest first.
 
@@ -987,7 +989,8 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, level, hi
             return [(coef + base, i, None)] + [(coef + est, i, fit) for est, fit in found]
         if residual_model_choice is False:
             return [(coef + estimate_residual_bytes(remainder, step, G, bcc), i, None)]
-        forced = _forced_residual_model(remainder, int(residual_model_choice), bound, bcc, level, neighbours)
+        forced = _forced_residual_model(remainder, int(residual_model_choice), bound, bcc, model_level,
+                                        neighbours)
         return [(coef, i, forced)]
 
     # the chain (low-rank, then direct from its models) here; a candidate outside it beside the chain
@@ -1046,11 +1049,13 @@ def _refine_near_ties(tied: list, neighbours) -> list | None:
 
 def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, level) -> list[_Streams]:
     """The best ``coded_candidates`` of a modelled ranking, coded in full (several at once on
-    :data:`SEARCH_THREADS` threads, each on its own copy of its candidate's reconstructor)."""
+    :data:`SEARCH_THREADS` threads, each on its own copy of its candidate's reconstructor); the
+    residual models at the options' :attr:`~vhma.encoder.options.EncodeOptions.model_zstd_level`."""
     import copy
 
     policy = options.policy
     residual_model_choice = options.residual_model_choice
+    model_level = options.model_zstd_level
     count = max(1, policy.coded_candidates)
     if policy.close_estimate is not None and ranked:  # near ties: the estimate cannot tell them apart
         close = min(MAX_CLOSE_CANDIDATES,
@@ -1072,18 +1077,18 @@ def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, lev
                 rows = max(residual_model.basis.shape[1], residual_model.weights.shape[0])
                 residual_model.context = int(rows <= MAX_ROWS)
             else:
-                residual_model.choose_coding(level, neighbours)
+                residual_model.choose_coding(model_level, neighbours)
             try:
-                packed = residual_model.pack(level, neighbours)
+                packed = residual_model.pack(model_level, neighbours)
             except ValueError:  # rows too cheap for a context block's row bound: integer blocks, as
                 residual_model.context = 0  # choose_coding falls back (a large, smooth shape)
-                packed = residual_model.pack(level, neighbours)
+                packed = residual_model.pack(model_level, neighbours)
             if not residual_model.within_bounds(len(packed)):
                 residual_model = None
         recon = copy.copy(recons[i])  # each coding sets its own residual model and step on it
         return _code_streams(prep, candidates[i], recon, level, show_progress=(n == 0), bcc=bcc,
                              residual_model=residual_model, neighbours=neighbours,
-                             estimate_blocks=policy.effort <= 6)
+                             estimate_blocks=policy.effort <= 6, model_level=model_level)
 
     jobs = [(n, i, residual_model) for n, (_, i, residual_model) in enumerate(ranked[:count])]
     for i in {i for _, i, _ in jobs}:
@@ -1132,7 +1137,7 @@ def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: b
     plan = _Plan(base_step, exponents, candidates, recons, neighbours)
     if not options.policy.exhaustive:
         plan.ranked = _rank_modelled(prep, options, candidates, recons, neighbours,
-                                     options.residual_lattice == "bcc", level, hints)
+                                     options.residual_lattice == "bcc", options.model_zstd_level, hints)
         _timed(timings, "search", t)
     return plan
 

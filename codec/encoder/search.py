@@ -30,7 +30,7 @@ from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, ResidualMo
 from vhma.format.residuals import predict_residuals
 
 __all__ = ["entropy_bytes", "GramResidualModelFitter", "estimate_residual_bytes", "estimate_model_bytes",
-           "search_residual_model_modelled", "SEARCH_GROUPS", "ResidualSample", "ModelledFit",
+           "search_residual_model_modelled", "modelled_ranks", "SEARCH_GROUPS", "ResidualSample", "ModelledFit",
            "basis_step", "RESIDUAL_MODEL_STEP_FRACTIONS", "SHAPE_STEP_FRACTIONS"]
 
 #: frame groups whose residuals the estimate reads (evenly spread)
@@ -39,6 +39,14 @@ SEARCH_GROUPS = 4
 SEARCH_POINTS = 4096
 #: ranks tried, smallest first
 MODELLED_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 192)
+
+
+def modelled_ranks(max_rank: int) -> list[int]:
+    """The ranks a modelled search tries below ``max_rank``, smallest first: :data:`MODELLED_RANKS`,
+    and ``max_rank`` itself where the list steps over it (a complete basis of few frames' trajectories
+    can be the best model)."""
+    ranks = [rank for rank in MODELLED_RANKS if rank < max_rank]
+    return ranks + [max_rank] if max_rank >= 1 else ranks
 #: basis steps of the residual model tried in trajectory space, as fractions of the lattice cell over
 #: sqrt(rank) (balanced components), and in shape space, as fractions of the cell (the exhaustive
 #: search of :mod:`vhma.encoder.pipeline` tries the same)
@@ -47,7 +55,7 @@ SHAPE_STEP_FRACTIONS = (0.25, 0.125, 0.5, 1.0)
 #: zstd level at which the finalists of a search are coded (on the sampled points and groups)
 CODED_LEVEL = 3
 #: finalists per space coded on the sample (levels with ``coded_candidates`` >= 1 and effort >= 5)
-CODED_FINALISTS = 2
+CODED_FINALISTS = 3
 #: bytes an integer block or context block costs besides its entropy (headers, tables)
 _BLOCK_OVERHEAD = 24
 
@@ -346,9 +354,7 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
         else:
             for fraction in fractions[:policy.rank_search_fractions]:  # the rank at each of the first fractions
                 lead, worse = (base, 0, 0.0), 0  # the best at this fraction: two worse ranks after it stop
-                for rank in MODELLED_RANKS:
-                    if rank > max_rank:
-                        break
+                for rank in modelled_ranks(max_rank):
                     got = cost(rank, fraction)
                     best = min(best, got, key=lambda c: c[0])
                     if got[0] < lead[0]:
