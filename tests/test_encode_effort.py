@@ -116,27 +116,41 @@ def test_options_validated_once():
     assert effort_policy(9).step_ratios == (0.25, 0.5)
 
 
-def test_the_default_level_codes_the_frame_groups_at_the_options_level_and_the_residual_model_faster(
-        tmp_path, monkeypatch):
-    """Level 5: the frame groups at the options' zstd level (their sparse residuals gain most at the
-    slowest levels), the residual model's coding chosen and written at a capped one; level 9 codes
-    both at the options' level."""
+def test_the_default_level_codes_small_sequences_frame_groups_at_the_options_level(tmp_path, monkeypatch):
+    """Level 5: the residual model at a capped zstd level (its coding chosen there); the frame groups of a
+    sequence of at most ``FULL_LEVEL_VALUES`` coordinates at the options' level, of a larger one at
+    the cap. Level 9 codes everything at the options' level."""
+    import vhma.encoder.pipeline as pipeline
+    from vhma.encoder.options import FULL_LEVEL_VALUES
     from vhma.format.residual_model import ResidualModel
 
-    assert (EncodeOptions(effort=5).zstd_level, EncodeOptions(effort=5).model_zstd_level) == (19, 9)
-    assert (EncodeOptions(effort=5, level=6).zstd_level, EncodeOptions(effort=5, level=6).model_zstd_level) == (6, 6)
-    assert (EncodeOptions(effort=9).zstd_level, EncodeOptions(effort=9).model_zstd_level) == (19, 19)
-    levels: set[int] = set()
-    choose = ResidualModel.choose_coding
+    five, nine = EncodeOptions(effort=5), EncodeOptions(effort=9)
+    assert five.zstd_level == 9 and nine.zstd_level == 19
+    assert five.group_zstd_level(FULL_LEVEL_VALUES) == 19 and five.group_zstd_level(FULL_LEVEL_VALUES + 1) == 9
+    assert EncodeOptions(effort=5, level=6).group_zstd_level(1) == 6
+    assert nine.group_zstd_level(10 * FULL_LEVEL_VALUES) == 19
+    assert EncodeOptions(effort=1).group_zstd_level(1) == EncodeOptions(effort=1).zstd_level
+    model_levels: set[int] = set()
+    group_levels: set[int] = set()
+    choose, block = ResidualModel.choose_coding, pipeline._residual_block
 
-    def spy(self, level, neighbours=None):
-        levels.add(level)
+    def spy_model(self, level, neighbours=None):
+        model_levels.add(level)
         return choose(self, level, neighbours)
 
-    monkeypatch.setattr(ResidualModel, "choose_coding", spy)
+    def spy_block(r, level, estimate=False):
+        group_levels.add(level)
+        return block(r, level, estimate)
+
+    monkeypatch.setattr(ResidualModel, "choose_coding", spy_model)
+    monkeypatch.setattr(pipeline, "_residual_block", spy_block)
     seq, cage = _tube()
     vhma.encode(seq, tmp_path / "t.vhma", cage=cage, max_error="0.05%", residual_model=4)
-    assert levels == {9}
+    assert model_levels == {9} and group_levels == {19}
+    monkeypatch.setattr(EncodeOptions, "group_zstd_level", lambda self, n: 9 if n > 100 else 19)
+    group_levels.clear()
+    vhma.encode(seq, tmp_path / "t.vhma", cage=cage, max_error="0.05%", residual_model=4)
+    assert group_levels == {9}
 
 
 def test_cli_effort_recorded_and_stage_times(tmp_path, capsys):

@@ -731,6 +731,7 @@ def _code(source, path, options, provenance, t_start, timings, plan, template, p
     G = plan.frames_per_group
     policy = options.policy
     perm = point_order
+    group_level = options.group_zstd_level(3 * F * m)  # the frame groups' (``level``: the models')
 
     def frames_of(f0: int, f1: int) -> np.ndarray:
         P = source.block(f0, f1)
@@ -783,7 +784,7 @@ def _code(source, path, options, provenance, t_start, timings, plan, template, p
     if bound is not None and perm is None:
         neighbours = earlier_neighbours(m, template.faces, template.tets)
         residual_model, rbas = _residual_model(source, rows, W_hat, options, plan, _residual_step(bound, 0.0, bcc),
-                                               bcc, neighbours, options.model_zstd_level)
+                                               bcc, neighbours, level)
         t = _timed(timings, "residual model", t)
 
     # the precision margin from each function's peak (an upper bound of the in-memory encoder's)
@@ -808,7 +809,7 @@ def _code(source, path, options, provenance, t_start, timings, plan, template, p
     max_err = sq_err = 0.0
     for g, f0 in enumerate(range(0, F, G)):
         f1 = min(F, f0 + G)
-        coef_block = encode_ints(np.diff(ints[f0:f1], axis=0, prepend=0), level)
+        coef_block = encode_ints(np.diff(ints[f0:f1], axis=0, prepend=0), group_level)
         out = recon.modelled(ints[f0:f1], f0)
         P = frames_of(f0, f1)
         if bound is not None:
@@ -822,7 +823,7 @@ def _code(source, path, options, provenance, t_start, timings, plan, template, p
             sq_err += float((err**2).sum())
         del out, P
         if bound is not None:
-            res_mode, block = _residual_block(r, level, policy.effort <= 6)
+            res_mode, block = _residual_block(r, group_level, policy.effort <= 6)
             del r
             payloads.append(pack_fgrp_prefix(g, res_mode, COEFFICIENTS_DIRECT) + coef_block + block)
         else:

@@ -4,8 +4,8 @@
 and the cage; it refuses an invalid one with :class:`InvalidInputError` before any expensive work.
 :class:`EffortPolicy` is what an effort level (1 fastest .. 9 most thorough) decides: which
 coefficient steps and models are candidates, how the residual model is searched, how many
-candidates are coded in full, the zstd levels of the frame groups and of the residual model, and the
-cage generator's grid and quick-decimation hand-off.
+candidates are coded in full, the zstd levels of the residual model and of the coefficient streams,
+and the cage generator's grid and quick-decimation hand-off.
 
 Level 9 is the exhaustive search (every candidate coded at the file's zstd level); levels 1-8
 predict candidates' coded sizes from their quantized values' order-0 entropy and code only the
@@ -37,6 +37,11 @@ CAGE_QUICK_RESOLUTION = 120
 FAST_SEARCH_POINTS, FAST_SEARCH_BLOCKS = 1024, 32
 #: levels 5-6: later coefficient steps searched for the models within this factor of the first's best
 STEP_PRUNE = 1.15
+#: levels 5-6: the coefficient streams (frame groups, coefficient basis) of a sequence of at most this
+#: many coordinates (frames x points x 3) are coded at the options' zstd level, above the policy's
+#: cap: the slowest levels code their sparse residuals markedly smaller, at a cost that grows with the
+#: coordinates (the residual model stays at the cap: it gains little there and costs most)
+FULL_LEVEL_VALUES = 1 << 21
 #: levels 3-8: candidates whose estimated size is within this fraction of the best's are coded too
 #: (near ties the estimate cannot order), at most MAX_CLOSE_CANDIDATES in all
 CLOSE_ESTIMATE, MAX_CLOSE_CANDIDATES = 0.10, 3
@@ -59,7 +64,8 @@ class EffortPolicy:
     coded_candidates: int
     #: basis-step fractions a modelled search refines over at the chosen rank (a prefix of the list)
     step_fractions: int
-    #: largest zstd level of the frame groups and the coefficient basis (None: the options' level)
+    #: largest zstd level of the residual model and of the coefficient streams (frame groups,
+    #: coefficient basis) (None: the options' level)
     max_zstd_level: int | None
     #: the analysis' least-squares solver: "svd" (one SVD of the basis matrix) or "gram" (Cholesky of
     #: the regularised normal equations of the column-scaled basis: the same filter, cheaper)
@@ -88,10 +94,9 @@ class EffortPolicy:
     #: a modelled search picks the rank at each of this many first step fractions (rank and step
     #: interact: a finer step can favour a lower rank), then the other fractions at the best rank
     rank_search_fractions: int = 1
-    #: largest zstd level of the residual model (``RBAS``), its coding chosen at that level too
-    #: (None: :attr:`max_zstd_level`); a large model's blocks cost far more time at the slowest zstd
-    #: levels than they gain there, where the frame groups' sparse residuals gain most
-    max_model_zstd_level: int | None = None
+    #: the coefficient streams of a sequence of at most this many coordinates are coded at the
+    #: options' zstd level, beyond ``max_zstd_level`` (0: never)
+    full_level_values: int = 0
 
     @property
     def exhaustive(self) -> bool:
@@ -109,9 +114,9 @@ def effort_policy(effort: int) -> EffortPolicy:
     fast = {"cage_handoff": CAGE_HANDOFF, "cage_quick_resolution": CAGE_QUICK_RESOLUTION,
             "search_points": FAST_SEARCH_POINTS, "search_blocks": FAST_SEARCH_BLOCKS, "warm_start": True}
     if effort >= 5:
-        return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 192, 1, 4, None,
+        return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 192, 1, 4, 9,
                             "gram", 60, step_prune=STEP_PRUNE, close_estimate=CLOSE_ESTIMATE,
-                            rank_search_fractions=2, max_model_zstd_level=9, **fast)
+                            rank_search_fractions=2, full_level_values=FULL_LEVEL_VALUES, **fast)
     if effort >= 3:
         return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 6, "gram", 60,
                             close_estimate=CLOSE_ESTIMATE, **fast)
@@ -199,12 +204,11 @@ class EncodeOptions:
 
     @property
     def zstd_level(self) -> int:
-        """The zstd level of the frame groups and the coefficient basis at this effort."""
+        """The zstd level of the residual model at this effort."""
         cap = self.policy.max_zstd_level
         return self.level if cap is None else min(self.level, cap)
 
-    @property
-    def model_zstd_level(self) -> int:
-        """The zstd level of the residual model at this effort."""
-        cap = self.policy.max_model_zstd_level
-        return self.zstd_level if cap is None else min(self.zstd_level, cap)
+    def group_zstd_level(self, n_values: int) -> int:
+        """The zstd level of the coefficient streams (frame groups, coefficient basis) of a sequence of
+        ``n_values`` coordinates."""
+        return self.level if n_values <= self.policy.full_level_values else self.zstd_level

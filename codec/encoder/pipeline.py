@@ -1049,13 +1049,13 @@ def _refine_near_ties(tied: list, neighbours) -> list | None:
 
 def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, level) -> list[_Streams]:
     """The best ``coded_candidates`` of a modelled ranking, coded in full (several at once on
-    :data:`SEARCH_THREADS` threads, each on its own copy of its candidate's reconstructor); the
-    residual models at the options' :attr:`~vhma.encoder.options.EncodeOptions.model_zstd_level`."""
+    :data:`SEARCH_THREADS` threads, each on its own copy of its candidate's reconstructor); the frame
+    groups at zstd ``level``, the residual models at the options' :attr:`zstd_level`."""
     import copy
 
     policy = options.policy
     residual_model_choice = options.residual_model_choice
-    model_level = options.model_zstd_level
+    model_level = options.zstd_level
     count = max(1, policy.coded_candidates)
     if policy.close_estimate is not None and ranked:  # near ties: the estimate cannot tell them apart
         close = min(MAX_CLOSE_CANDIDATES,
@@ -1126,9 +1126,10 @@ def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: b
     level 9 also rank them by estimated size (``hints``: see :func:`_rank_modelled`)."""
     timings = prep.timings
     level = options.zstd_level
-    m = prep.seq.frames.shape[1]
+    F, m, _ = prep.seq.frames.shape
     t = time.perf_counter()
-    exponents, steps, W_id, candidates = _coefficient_candidates(prep, options, base_step, try_rest, level, modes)
+    exponents, steps, W_id, candidates = _coefficient_candidates(prep, options, base_step, try_rest,
+                                                                 options.group_zstd_level(3 * F * m), modes)
     recons = [Reconstructor(prep.Phi, W_id, steps, c.low_rank if c.mode == "low-rank" else None)
               for c in candidates]
     t = _timed(timings, "quantize", t)
@@ -1137,7 +1138,7 @@ def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: b
     plan = _Plan(base_step, exponents, candidates, recons, neighbours)
     if not options.policy.exhaustive:
         plan.ranked = _rank_modelled(prep, options, candidates, recons, neighbours,
-                                     options.residual_lattice == "bcc", options.model_zstd_level, hints)
+                                     options.residual_lattice == "bcc", level, hints)
         _timed(timings, "search", t)
     return plan
 
@@ -1154,7 +1155,7 @@ def _write(prep: _Prepared, options: EncodeOptions, plan: _Plan) -> _Coded:
                                              level)
     else:
         streams = _code_ranked(prep, options, plan.candidates, plan.recons, plan.ranked, plan.neighbours, bcc,
-                               level)
+                               options.group_zstd_level(3 * F * m))
     best = min(streams, key=lambda s: s.size)
     if best.rbas is not None:  # the decoder must read back exactly this model (never write what it refuses)
         _check_residual_model_round_trip(best.rbas, best.residual_model, m, F, plan.neighbours)
