@@ -167,6 +167,34 @@ def test_sparse_integer_blocks_are_range_coded():
     assert encode_ints(dense)[1] in (0, 1)
 
 
+def test_a_trial_level_weighs_the_layouts_there_and_codes_the_zstd_ones_at_the_level(monkeypatch):
+    """``trial_level``: layout 2 is coded and weighed at the trial level; where it wins, that block is
+    the one kept; where the zstd layouts win, they are coded again at the level asked. Both decode."""
+    import vhma.format.integers as integers
+
+    rng = np.random.default_rng(8)
+    sparse = np.where(rng.random(100_000) < 0.003, rng.choice([-1, 1], 100_000), 0)
+    repeated = np.tile(rng.integers(-3, 4, 997), 60)  # long repeats: zstd's matches win
+    levels: list[int] = []
+    compress = integers.encode_zstd_block
+
+    def spy(flat, level):
+        levels.append(level)
+        return compress(flat, level)
+
+    monkeypatch.setattr(integers, "encode_zstd_block", spy)
+    kept = encode_ints(sparse, 19, trial_level=3)
+    assert kept[1] == 2 and kept == encode_ints(sparse, 3) and levels == [3, 3]
+    levels.clear()
+    coded = encode_ints(repeated, 19, trial_level=3)
+    assert coded[1] in (0, 1) and levels == [3, 19]
+    assert coded == encode_ints(repeated, 19, range_coded=False)
+    for block, values in ((kept, sparse), (coded, repeated)):
+        decoded, used = decode_ints(block, values.size, "t")
+        assert used == len(block) and np.array_equal(decoded, values)
+    assert encode_ints(repeated, 9, trial_level=9) == encode_ints(repeated, 9)
+
+
 @pytest.mark.parametrize("n", [65535, 65536, 70001, 131071, 196608 + 7, 250_000])
 def test_counts_beyond_the_table_range_are_scaled_into_it(n):
     """Frequent symbols are counted far beyond 65535: the stored table is scaled, never refused."""

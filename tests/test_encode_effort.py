@@ -138,9 +138,10 @@ def test_the_default_level_codes_small_sequences_frame_groups_at_the_options_lev
         model_levels.add(level)
         return choose(self, level, neighbours)
 
-    def spy_block(r, level, estimate=False):
+    def spy_block(r, level, estimate=False, trial_level=None):
         group_levels.add(level)
-        return block(r, level, estimate)
+        assert trial_level == 9  # the layouts weighed at the models' level
+        return block(r, level, estimate, trial_level)
 
     monkeypatch.setattr(ResidualModel, "choose_coding", spy_model)
     monkeypatch.setattr(pipeline, "_residual_block", spy_block)

@@ -442,21 +442,22 @@ class _Analysis:
         return W_aff + np.transpose(dW.reshape(a, n, 3), (1, 0, 2))
 
 
-def _residual_block(r: np.ndarray, level: int, estimate: bool) -> tuple[int, bytes]:
+def _residual_block(r: np.ndarray, level: int, estimate: bool, trial_level: int | None = None) -> tuple[int, bytes]:
     """``(residual mode, integer block)``: absolute or temporal delta, the smaller (by order-0
-    entropy with ``estimate``); range coding only for blocks small enough for its temporaries."""
+    entropy with ``estimate``); range coding only for blocks small enough for its temporaries
+    (``trial_level``: see :func:`vhma.format.integers.encode_ints`)."""
     range_coded = r.size <= _RANGE_CODED_MAX_VALUES
     if r.shape[0] < 2:
-        return RESIDUALS_ABSOLUTE, encode_ints(r, level, range_coded)
+        return RESIDUALS_ABSOLUTE, encode_ints(r, level, range_coded, trial_level)
     delta = np.diff(r, axis=0, prepend=0)
     if estimate:
         if entropy_bytes(delta) < entropy_bytes(r):
-            return RESIDUALS_DELTA, encode_ints(delta, level, range_coded)
+            return RESIDUALS_DELTA, encode_ints(delta, level, range_coded, trial_level)
         del delta
-        return RESIDUALS_ABSOLUTE, encode_ints(r, level, range_coded)
-    coded_delta = encode_ints(delta, level, range_coded)
+        return RESIDUALS_ABSOLUTE, encode_ints(r, level, range_coded, trial_level)
+    coded_delta = encode_ints(delta, level, range_coded, trial_level)
     del delta
-    absolute = encode_ints(r, level, range_coded)
+    absolute = encode_ints(r, level, range_coded, trial_level)
     return (RESIDUALS_DELTA, coded_delta) if len(coded_delta) < len(absolute) else (RESIDUALS_ABSOLUTE, absolute)
 
 
@@ -809,7 +810,7 @@ def _code(source, path, options, provenance, t_start, timings, plan, template, p
     max_err = sq_err = 0.0
     for g, f0 in enumerate(range(0, F, G)):
         f1 = min(F, f0 + G)
-        coef_block = encode_ints(np.diff(ints[f0:f1], axis=0, prepend=0), group_level)
+        coef_block = encode_ints(np.diff(ints[f0:f1], axis=0, prepend=0), group_level, trial_level=level)
         out = recon.modelled(ints[f0:f1], f0)
         P = frames_of(f0, f1)
         if bound is not None:
@@ -823,7 +824,7 @@ def _code(source, path, options, provenance, t_start, timings, plan, template, p
             sq_err += float((err**2).sum())
         del out, P
         if bound is not None:
-            res_mode, block = _residual_block(r, group_level, policy.effort <= 6)
+            res_mode, block = _residual_block(r, group_level, policy.effort <= 6, level)
             del r
             payloads.append(pack_fgrp_prefix(g, res_mode, COEFFICIENTS_DIRECT) + coef_block + block)
         else:

@@ -633,18 +633,20 @@ def _precision_margin(Phi, W_hat, centre, n_vertices, diagonal) -> float:
             + 64 * np.finfo(float).eps * float(np.abs(centre).max()))
 
 
-def _residual_block(r: np.ndarray, level: int, estimate: bool = False) -> tuple[int, bytes]:
+def _residual_block(r: np.ndarray, level: int, estimate: bool = False,
+                    trial_level: int | None = None) -> tuple[int, bytes]:
     """``(residual mode, integer block)`` of a group's lattice integers: absolute or temporal delta,
-    the smaller (with ``estimate``, the one of smaller order-0 entropy, coded alone)."""
+    the smaller (with ``estimate``, the one of smaller order-0 entropy, coded alone); ``trial_level``:
+    see :func:`vhma.format.integers.encode_ints`."""
     if estimate and r.shape[0] >= 2:
         delta = np.diff(r, axis=0, prepend=0)
         if entropy_bytes(delta) < entropy_bytes(r):
-            return RESIDUALS_DELTA, encode_ints(delta, level)
-        return RESIDUALS_ABSOLUTE, encode_ints(r, level)
-    absolute = encode_ints(r, level)
+            return RESIDUALS_DELTA, encode_ints(delta, level, trial_level=trial_level)
+        return RESIDUALS_ABSOLUTE, encode_ints(r, level, trial_level=trial_level)
+    absolute = encode_ints(r, level, trial_level=trial_level)
     if r.shape[0] < 2:
         return RESIDUALS_ABSOLUTE, absolute
-    delta = encode_ints(np.diff(r, axis=0, prepend=0), level)
+    delta = encode_ints(np.diff(r, axis=0, prepend=0), level, trial_level=trial_level)
     return (RESIDUALS_DELTA, delta) if len(delta) < len(absolute) else (RESIDUALS_ABSOLUTE, absolute)
 
 
@@ -658,10 +660,12 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
     model in factored form, and ``residual_model`` (the residual model, ``RBAS``) adds its own: both
     join the precision margin that covers other machines and backends. ``estimate_blocks`` picks a
     group's residual mode (absolute or delta) by entropy instead of coding both. ``model_level``: the
-    residual model's zstd level (default ``level``).
+    residual model's zstd level, and the one at which the groups' blocks weigh their layouts
+    (:func:`vhma.format.integers.encode_ints`'s ``trial_level``; default ``level``).
     """
     frames, bound, G = prep.seq.frames, prep.bound, prep.G
     F = frames.shape[0]
+    model_level = level if model_level is None else model_level
     W_hat = cand.W_hat
     residual_step = margin = 0.0
     if bound is not None:
@@ -682,13 +686,13 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
     with _progress(F if show_progress else 0, "encode") as bar:
         for g in range(-(-F // G)):
             f0, f1 = g * G, min(F, (g + 1) * G)
-            coef_block = encode_ints(np.diff(cand.ints[f0:f1], axis=0, prepend=0), level)
+            coef_block = encode_ints(np.diff(cand.ints[f0:f1], axis=0, prepend=0), level, trial_level=model_level)
             kept = None if cand.harmonic is None else cand.harmonic[f0:f1]
             recon_g = recon.modelled(cand.ints[f0:f1], f0, harmonic=kept)
             if bound is not None:
                 r = _lattice_ints(frames[f0:f1] - recon_g, residual_step, bcc)
                 recon.add_residuals(recon_g, r)
-                res_mode, block = _residual_block(r, level, estimate_blocks)
+                res_mode, block = _residual_block(r, level, estimate_blocks, model_level)
                 payload = pack_fgrp_prefix(g, res_mode, coef_mode) + coef_block + block
             else:
                 payload = pack_fgrp_prefix(g, RESIDUALS_NONE, coef_mode) + coef_block
@@ -699,7 +703,6 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
             bar.update(f1 - f0)
     if bound is not None and max_err > bound - 0.5 * margin:
         raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
-    model_level = level if model_level is None else model_level
     rbas = residual_model.pack(model_level, neighbours) if residual_model is not None else None
     return _Streams(cand.mode, W_hat, payloads, cand.cbas, residual_step, margin, max_err, sq_err, rbas, residual_model)
 

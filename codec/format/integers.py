@@ -46,20 +46,27 @@ RANGE_CODED_GAIN = 0.9
 RANGE_CODED_MIN_COUNT = 256
 
 
-def encode_ints(values: np.ndarray, level: int = DEFAULT_LEVEL, range_coded: bool = True) -> bytes:
+def encode_ints(values: np.ndarray, level: int = DEFAULT_LEVEL, range_coded: bool = True,
+                trial_level: int | None = None) -> bytes:
     """Code a signed integer array (any shape, C order) as one integer block.
 
     ``range_coded`` allows layout 2 where it pays (values must then be below 2**52 in magnitude).
+    ``trial_level`` (default ``level``): the zstd level at which layout 2 is coded and weighed against
+    the zstd layouts; where those are kept they are coded again at ``level`` (a slow level then costs
+    only the blocks it codes, and never turns a block that layout 2 codes well into a larger zstd one).
     """
     flat = np.ascontiguousarray(values, dtype=np.int64).reshape(-1)
     count = flat.size
     if count == 0 or not flat.any():
         return struct.pack("<BBI", 0, 0, count)
-    width, layout, frame = encode_zstd_block(flat, level)
+    trial = level if trial_level is None else trial_level
+    width, layout, frame = encode_zstd_block(flat, trial)
     if range_coded and count >= RANGE_CODED_MIN_COUNT and int(np.abs(flat).max()) < (1 << 52):
-        coded = encode_rows(flat[:, None], None, level)
+        coded = encode_rows(flat[:, None], None, trial)
         if len(coded) <= RANGE_CODED_GAIN * len(frame):
-            layout, frame = 2, coded
+            return struct.pack("<BBII", width, 2, count, len(coded)) + coded
+    if trial != level:
+        width, layout, frame = encode_zstd_block(flat, level)
     return struct.pack("<BBII", width, layout, count, len(frame)) + frame
 
 
