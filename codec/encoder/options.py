@@ -39,9 +39,10 @@ FAST_SEARCH_POINTS, FAST_SEARCH_BLOCKS = 1024, 32
 STEP_PRUNE = 1.15
 #: levels 5-6: the coefficient streams (frame groups, coefficient basis) of a sequence of at most this
 #: many coordinates (frames x points x 3) are coded at the options' zstd level, above the policy's
-#: cap: the slowest levels code their sparse residuals markedly smaller, at a cost that grows with the
-#: coordinates (the residual model stays at the cap: it gains little there and costs most)
-FULL_LEVEL_VALUES = 1 << 21
+#: cap (their layouts weighed at the cap): the slowest levels code sparse residuals markedly smaller,
+#: at a cost that grows with the coordinates, so a larger sequence (the bounded encoder's) stays at
+#: the cap; the residual model stays at the cap too: it gains little there and costs most
+FULL_LEVEL_VALUES = 1 << 23
 #: levels 3-8: candidates whose estimated size is within this fraction of the best's are coded too
 #: (near ties the estimate cannot order), at most MAX_CLOSE_CANDIDATES in all
 CLOSE_ESTIMATE, MAX_CLOSE_CANDIDATES = 0.10, 3
