@@ -184,7 +184,8 @@ def test_a_trial_level_weighs_the_layouts_there_and_codes_the_zstd_ones_at_the_l
 
     monkeypatch.setattr(integers, "encode_zstd_block", spy)
     kept = encode_ints(sparse, 19, trial_level=3)
-    assert kept[1] == 2 and kept == encode_ints(sparse, 3) and levels == [3, 3]
+    assert levels == [3]  # layout 2 won at the trial level: no zstd coding at 19
+    assert kept[1] == 2 and kept == encode_ints(sparse, 3)
     levels.clear()
     coded = encode_ints(repeated, 19, trial_level=3)
     assert coded[1] in (0, 1) and levels == [3, 19]

@@ -56,7 +56,6 @@ from vhma.encoder.search import (
     SHAPE_STEP_FRACTIONS,
     GramResidualModelFitter,
     ResidualSample,
-    entropy_bytes,
     estimate_model_bytes,
     modelled_ranks,
 )
@@ -67,6 +66,7 @@ from vhma.encoder.stages import (
     _inside,
     _jacobian_error,
     _lattice_ints,
+    _residual_block,
     _residual_step,
     default_cage_faces,
     diagnostic,
@@ -82,8 +82,6 @@ from vhma.format.context import MAX_ROWS
 from vhma.format.groups import pack_fgrp_prefix
 from vhma.format.head import (
     COEFFICIENTS_DIRECT,
-    RESIDUALS_ABSOLUTE,
-    RESIDUALS_DELTA,
     RESIDUALS_NONE,
     Header,
     header_flags,
@@ -440,25 +438,6 @@ class _Analysis:
         rhs = ptp - self.gram @ np.transpose(W_aff, (1, 0, 2)).reshape(a, 3 * n)
         dW = self.scale[:, None] * self._solve(self.scale[:, None] * rhs)
         return W_aff + np.transpose(dW.reshape(a, n, 3), (1, 0, 2))
-
-
-def _residual_block(r: np.ndarray, level: int, estimate: bool, trial_level: int | None = None) -> tuple[int, bytes]:
-    """``(residual mode, integer block)``: absolute or temporal delta, the smaller (by order-0
-    entropy with ``estimate``); range coding only for blocks small enough for its temporaries
-    (``trial_level``: see :func:`vhma.format.integers.encode_ints`)."""
-    range_coded = r.size <= _RANGE_CODED_MAX_VALUES
-    if r.shape[0] < 2:
-        return RESIDUALS_ABSOLUTE, encode_ints(r, level, range_coded, trial_level)
-    delta = np.diff(r, axis=0, prepend=0)
-    if estimate:
-        if entropy_bytes(delta) < entropy_bytes(r):
-            return RESIDUALS_DELTA, encode_ints(delta, level, range_coded, trial_level)
-        del delta
-        return RESIDUALS_ABSOLUTE, encode_ints(r, level, range_coded, trial_level)
-    coded_delta = encode_ints(delta, level, range_coded, trial_level)
-    del delta
-    absolute = encode_ints(r, level, range_coded, trial_level)
-    return (RESIDUALS_DELTA, coded_delta) if len(coded_delta) < len(absolute) else (RESIDUALS_ABSOLUTE, absolute)
 
 
 def _remainder(source: FrameSource, rows: _BasisRows, W_flat: np.ndarray, lo: int, hi: int) -> np.ndarray:
@@ -824,7 +803,8 @@ def _code(source, path, options, provenance, t_start, timings, plan, template, p
             sq_err += float((err**2).sum())
         del out, P
         if bound is not None:
-            res_mode, block = _residual_block(r, group_level, policy.effort <= 6, level)
+            res_mode, block = _residual_block(r, group_level, policy.effort <= 6, level,
+                                              r.size <= _RANGE_CODED_MAX_VALUES)
             del r
             payloads.append(pack_fgrp_prefix(g, res_mode, COEFFICIENTS_DIRECT) + coef_block + block)
         else:

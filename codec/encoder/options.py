@@ -40,8 +40,8 @@ STEP_PRUNE = 1.15
 #: levels 5-6: the coefficient streams (frame groups, coefficient basis) of a sequence of at most this
 #: many coordinates (frames x points x 3) are coded at the options' zstd level, above the policy's
 #: cap (their layouts weighed at the cap): the slowest levels code sparse residuals markedly smaller,
-#: at a cost that grows with the coordinates, so a larger sequence (the bounded encoder's) stays at
-#: the cap; the residual model stays at the cap too: it gains little there and costs most
+#: at a cost that grows with the coordinates, so a larger sequence (a million-point shape's) stays
+#: at the cap; the residual model stays at the cap too: it gains little there and costs most
 FULL_LEVEL_VALUES = 1 << 23
 #: levels 3-8: candidates whose estimated size is within this fraction of the best's are coded too
 #: (near ties the estimate cannot order), at most MAX_CLOSE_CANDIDATES in all

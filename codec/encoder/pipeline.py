@@ -36,7 +36,6 @@ from vhma.encoder.search import (
     RESIDUAL_MODEL_STEP_FRACTIONS,
     SHAPE_STEP_FRACTIONS,
     basis_step,
-    entropy_bytes,
     estimate_residual_bytes,
     search_residual_model_modelled,
 )
@@ -58,6 +57,7 @@ from vhma.encoder.stages import (  # noqa: F401  (names the encoder's callers im
     _inside,
     _jacobian_error,
     _lattice_ints,
+    _residual_block,
     _residual_step,
     _resolve_cage,
     _single_precision,
@@ -77,8 +77,6 @@ from vhma.format.groups import pack_fgrp_prefix
 from vhma.format.head import (
     COEFFICIENTS_DIRECT,
     COEFFICIENTS_LOW_RANK,
-    RESIDUALS_ABSOLUTE,
-    RESIDUALS_DELTA,
     RESIDUALS_NONE,
     Header,
     header_flags,
@@ -631,23 +629,6 @@ def _precision_margin(Phi, W_hat, centre, n_vertices, diagonal) -> float:
             scale = max(scale, float((block @ right).max()))
     return (BASIS_RELATIVE_TOLERANCE * scale + 1e-12 * diagonal
             + 64 * np.finfo(float).eps * float(np.abs(centre).max()))
-
-
-def _residual_block(r: np.ndarray, level: int, estimate: bool = False,
-                    trial_level: int | None = None) -> tuple[int, bytes]:
-    """``(residual mode, integer block)`` of a group's lattice integers: absolute or temporal delta,
-    the smaller (with ``estimate``, the one of smaller order-0 entropy, coded alone); ``trial_level``:
-    see :func:`vhma.format.integers.encode_ints`."""
-    if estimate and r.shape[0] >= 2:
-        delta = np.diff(r, axis=0, prepend=0)
-        if entropy_bytes(delta) < entropy_bytes(r):
-            return RESIDUALS_DELTA, encode_ints(delta, level, trial_level=trial_level)
-        return RESIDUALS_ABSOLUTE, encode_ints(r, level, trial_level=trial_level)
-    absolute = encode_ints(r, level, trial_level=trial_level)
-    if r.shape[0] < 2:
-        return RESIDUALS_ABSOLUTE, absolute
-    delta = encode_ints(np.diff(r, axis=0, prepend=0), level, trial_level=trial_level)
-    return (RESIDUALS_DELTA, delta) if len(delta) < len(absolute) else (RESIDUALS_ABSOLUTE, absolute)
 
 
 def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level: int, show_progress: bool,

@@ -39,14 +39,6 @@ SEARCH_GROUPS = 4
 SEARCH_POINTS = 4096
 #: ranks tried, smallest first
 MODELLED_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 192)
-
-
-def modelled_ranks(max_rank: int) -> list[int]:
-    """The ranks a modelled search tries below ``max_rank``, smallest first: :data:`MODELLED_RANKS`,
-    and ``max_rank`` itself where the list steps over it (a complete basis of few frames' trajectories
-    can be the best model)."""
-    ranks = [rank for rank in MODELLED_RANKS if rank < max_rank]
-    return ranks + [max_rank] if max_rank >= 1 else ranks
 #: basis steps of the residual model tried in trajectory space, as fractions of the lattice cell over
 #: sqrt(rank) (balanced components), and in shape space, as fractions of the cell (the exhaustive
 #: search of :mod:`vhma.encoder.pipeline` tries the same)
@@ -58,6 +50,14 @@ CODED_LEVEL = 3
 CODED_FINALISTS = 3
 #: bytes an integer block or context block costs besides its entropy (headers, tables)
 _BLOCK_OVERHEAD = 24
+
+
+def modelled_ranks(max_rank: int) -> list[int]:
+    """The ranks a modelled search tries below ``max_rank``, smallest first: :data:`MODELLED_RANKS`,
+    and ``max_rank`` itself where the list steps over it (a complete basis of few frames' trajectories
+    can be the best model)."""
+    ranks = [rank for rank in MODELLED_RANKS if rank < max_rank]
+    return ranks + [max_rank] if max_rank >= 1 else ranks
 
 
 def basis_step(step: float, space: int, rank: int) -> float:

@@ -22,7 +22,10 @@ from vhma.cage.policy import choose_cage
 from vhma.encoder.options import MAX_EFFORT
 from vhma.encoder.quantize import bcc_quantize
 from vhma.encoder.reference import encode_reference, float32_holds
+from vhma.encoder.search import entropy_bytes
 from vhma.errors import InvalidInputError, OutsideCageError, VhmaError
+from vhma.format.head import RESIDUALS_ABSOLUTE, RESIDUALS_DELTA
+from vhma.format.integers import encode_ints
 from vhma.format.limits import MAX_MAGNITUDE
 from vhma.format.reference import Connectivity
 from vhma.format.residuals import BCC_COVERING_RADIUS
@@ -199,6 +202,25 @@ def _code_reference(seq: Sequence, method: str, bits: int, order: str = "input")
     conn = Connectivity(faces=None if faces_carried else seq.faces, tets=seq.tets, polygons=seq.polygons,
                         components=seq.components)
     return payload, reference, conn, stats, seq, perm
+
+
+def _residual_block(r: np.ndarray, level: int, estimate: bool = False, trial_level: int | None = None,
+                    range_coded: bool = True) -> tuple[int, bytes]:
+    """``(residual mode, integer block)`` of a group's lattice integers (n, m, 3): absolute or temporal
+    delta, the smaller (with ``estimate``, the one of smaller order-0 entropy, coded alone);
+    ``trial_level`` and ``range_coded``: see :func:`vhma.format.integers.encode_ints`."""
+    if r.shape[0] < 2:
+        return RESIDUALS_ABSOLUTE, encode_ints(r, level, range_coded, trial_level)
+    delta = np.diff(r, axis=0, prepend=0)
+    if estimate:
+        if entropy_bytes(delta) < entropy_bytes(r):
+            return RESIDUALS_DELTA, encode_ints(delta, level, range_coded, trial_level)
+        del delta
+        return RESIDUALS_ABSOLUTE, encode_ints(r, level, range_coded, trial_level)
+    coded_delta = encode_ints(delta, level, range_coded, trial_level)
+    del delta
+    absolute = encode_ints(r, level, range_coded, trial_level)
+    return (RESIDUALS_DELTA, coded_delta) if len(coded_delta) < len(absolute) else (RESIDUALS_ABSOLUTE, absolute)
 
 
 def timed(timings: dict, key: str, t0: float) -> float:
