@@ -188,3 +188,21 @@ def test_a_candidate_whose_coefficients_cost_more_than_a_found_file_is_not_searc
         files[prune] = ((tmp_path / "p.vhma").read_bytes(), len(searched))
     (pruned, n_pruned), (full, n_full) = files.values()
     assert pruned == full and n_pruned < n_full
+
+
+def test_later_steps_search_only_the_models_near_the_first_steps_best():
+    """A later coefficient step re-plans only the step-dependent models whose first-step estimate came
+    within the policy's prune factor of the best (the rest pose is the same at every step)."""
+    from types import SimpleNamespace
+
+    from vhma.encoder.pipeline import _modes_worth_another_step
+
+    modes = ("rest", "low-rank", "low-rank", "direct")
+    ranked = [(100.0, 0, None), (104.0, 1, None), (110.0, 2, None), (130.0, 3, None)]
+    first = SimpleNamespace(ranked=ranked, candidates=[SimpleNamespace(mode=m) for m in modes])
+    prune = effort_policy(DEFAULT_EFFORT).step_prune
+    assert 1.04 <= prune < 1.3
+    assert _modes_worth_another_step(first, prune) == {"low-rank"}
+    assert _modes_worth_another_step(first, 1.01) == set()  # only the rest pose came near: no later step
+    assert _modes_worth_another_step(first, 1.5) == {"low-rank", "direct"}
+    assert _modes_worth_another_step(first, None) is None  # no prune: every model at every step

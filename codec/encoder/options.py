@@ -36,7 +36,9 @@ CAGE_QUICK_RESOLUTION = 120
 #: below level 7: the points the modelled search reads per frame, in this many contiguous blocks
 FAST_SEARCH_POINTS, FAST_SEARCH_BLOCKS = 1024, 32
 #: levels 5-6: later coefficient steps searched for the models within this factor of the first's best
-STEP_PRUNE = 1.15
+#: (on the corpus a model's estimate moved by at most a few percent from one step to the next where
+#: the later step won, so a model further behind than this does not catch up)
+STEP_PRUNE = 1.05
 #: levels 5-6: the coefficient streams (frame groups, coefficient basis) of a sequence of at most this
 #: many coordinates (frames x points x 3) are coded at the options' zstd level, above the policy's
 #: cap (their layouts weighed at the cap): the slowest levels code sparse residuals markedly smaller,
