@@ -90,3 +90,25 @@ def test_qpar_integer_block_round_trip_and_refusals():
         unpack_qpar(encode_ints(np.full(300, 1)), H)
     with pytest.raises(CorruptDataError):
         unpack_qpar(packed[:-2], H)
+
+
+def test_a_cage_with_nearly_coincident_vertices_is_still_draco_coded(tmp_path, tube):
+    """Where the coarse quantizations merge two cage vertices (a point a few 1e-6 of the extent from a
+    corner), the cage is Draco-coded at a finer one, not stored exact."""
+    from vhma.cage.cage import Cage
+
+    V, Fc = TUBE_CAGE.vertices, TUBE_CAGE.faces
+    corner = int(np.flatnonzero((V == V.min(axis=0)).all(axis=1))[0])
+    face = next(i for i in range(len(Fc)) if corner in Fc[i])
+    a, b, c = np.roll(Fc[face], -list(Fc[face]).index(corner))
+    p = V[a] + 0.8e-5 * ((V[b] - V[a]) + (V[c] - V[a]))  # inside the face, next to the corner
+    n = len(V)
+    faces = np.vstack([np.delete(Fc, face, axis=0), [[a, b, n], [b, c, n], [c, a, n]]])
+    near = Cage(np.vstack([V, p]), faces)
+    report = encode(tube, tmp_path / "n.vhma", max_error="0.05%", cage=near)
+    exact = encode(tube, tmp_path / "x.vhma", max_error="0.05%", cage=near, cage_coding="exact")
+    assert _cage_width(tmp_path / "n.vhma") == CAGE_DRACO
+    assert report.chunk_bytes["CAGE"] < exact.chunk_bytes["CAGE"]
+    f = vhma.open(tmp_path / "n.vhma")
+    assert f.cage.n_vertices == n + 1
+    assert np.linalg.norm(f.frames() - tube.frames, axis=2).max() <= report.max_error_bound

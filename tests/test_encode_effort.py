@@ -206,3 +206,16 @@ def test_later_steps_search_only_the_models_near_the_first_steps_best():
     assert _modes_worth_another_step(first, 1.01) == set()  # only the rest pose came near: no later step
     assert _modes_worth_another_step(first, 1.5) == {"low-rank", "direct"}
     assert _modes_worth_another_step(first, None) is None  # no prune: every model at every step
+
+
+def test_the_quick_cage_grid_grows_with_the_face_budget():
+    """Below level 7 the quick mode's first envelope grid is chosen by the cage's face budget (the
+    last step the budget reaches); level 9 has none (the generator's own grid)."""
+    policy = effort_policy(DEFAULT_EFFORT)
+    steps = policy.cage_quick_resolution
+    assert steps and steps[0][0] == 0 and list(steps) == sorted(steps)
+    for (_, resolution), (next_faces, next_resolution) in zip(steps, steps[1:]):
+        assert policy.quick_cage_resolution(next_faces - 1) == resolution
+        assert policy.quick_cage_resolution(next_faces) == next_resolution > resolution
+    assert policy.quick_cage_resolution(10**6) == steps[-1][1]
+    assert effort_policy(9).quick_cage_resolution(1000) is None

@@ -31,8 +31,10 @@ MIN_EFFORT, MAX_EFFORT = 1, 9
 DEFAULT_EFFORT = 5
 #: below level 7: the cage generator's quick-decimation hand-off, as a multiple of the face budget
 CAGE_HANDOFF = 1.25
-#: below level 7: the finer envelope grid tried first in the cage generator's quick mode
-CAGE_QUICK_RESOLUTION = 120
+#: below level 7: the finer envelope grid tried first in the cage generator's quick mode, by face
+#: budget: ``(faces, resolution)`` steps, the last whose ``faces`` the budget reaches applies (a larger
+#: cage follows finer detail of the shape, which a finer grid resolves)
+CAGE_QUICK_RESOLUTION = ((0, 120), (800, 160))
 #: below level 7: the points the modelled search reads per frame, in this many contiguous blocks
 FAST_SEARCH_POINTS, FAST_SEARCH_BLOCKS = 1024, 32
 #: levels 5-6: later coefficient steps searched for the models within this factor of the first's best
@@ -79,8 +81,9 @@ class EffortPolicy:
     #: multiple of the face budget: None (its default, several times the budget) or a smaller one
     cage_handoff: float | None = None
     #: with ``cage_handoff``: a finer envelope grid tried first in the generator's quick mode (one
-    #: attempt, refused where its quick decimation is not clean), before ``cage_resolution``
-    cage_quick_resolution: int | None = None
+    #: attempt, refused where its quick decimation is not clean), before ``cage_resolution``, as
+    #: ``(faces, resolution)`` steps by face budget (see :meth:`quick_cage_resolution`)
+    cage_quick_resolution: tuple[tuple[int, int], ...] = ()
     #: a modelled search quantizes and searches the later coefficient steps only for the coefficient
     #: models whose estimate at the first step came within this factor of the best (None: all)
     step_prune: float | None = None
@@ -104,6 +107,14 @@ class EffortPolicy:
     @property
     def exhaustive(self) -> bool:
         return self.residual_model_search == "exhaustive"
+
+    def quick_cage_resolution(self, max_faces: int) -> int | None:
+        """The quick mode's first envelope grid for a cage of ``max_faces`` faces (None: no quick grid)."""
+        chosen = None
+        for faces, resolution in self.cage_quick_resolution:
+            if max_faces >= faces:
+                chosen = resolution
+        return chosen
 
 
 def effort_policy(effort: int) -> EffortPolicy:

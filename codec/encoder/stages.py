@@ -19,7 +19,7 @@ from vhma.basis.harmonic import HarmonicBasis
 from vhma.cage.cage import Cage
 from vhma.cage.generate import make_cage_with_report
 from vhma.cage.policy import choose_cage
-from vhma.encoder.options import MAX_EFFORT
+from vhma.encoder.options import MAX_EFFORT, EffortPolicy
 from vhma.encoder.quantize import bcc_quantize
 from vhma.encoder.reference import encode_reference, float32_holds
 from vhma.encoder.search import entropy_bytes
@@ -147,11 +147,9 @@ def _check_magnitudes(seq: Sequence) -> None:
 
 
 def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | None,
-                  resolution: int | None = None, handoff: float | None = None,
-                  quick_resolution: int | None = None) -> Cage:
-    """The cage given, or one generated for the reference (``resolution``, ``handoff`` and
-    ``quick_resolution``: the effort policy's ``cage_resolution``, ``cage_handoff`` and
-    ``cage_quick_resolution``)."""
+                  policy: EffortPolicy | None = None) -> Cage:
+    """The cage given, or one generated for the reference (``policy``: the effort policy's
+    ``cage_resolution``, ``cage_handoff`` and quick grid; None: the generator's defaults)."""
     if isinstance(cage, Cage):
         return cage
     if isinstance(cage, str | PathLike):
@@ -163,6 +161,9 @@ def _resolve_cage(cage, seq: Sequence, reference: np.ndarray, cage_faces: int | 
     shape = Sequence(reference[None], reference=reference, faces=seq.faces, tets=seq.tets,
                      polygons=seq.polygons, components=seq.components)
     options: dict = {}
+    resolution = None if policy is None else policy.cage_resolution
+    handoff = None if policy is None else policy.cage_handoff
+    quick_resolution = None if policy is None else policy.quick_cage_resolution(max_faces)
     if resolution is not None:  # a coarser envelope grid than the generator's default (lower efforts)
         default = int(np.clip(7.0 * np.sqrt(max_faces), 90, 220))
         if resolution < default:
@@ -244,9 +245,7 @@ def reference_and_cage(seq: Sequence, cage, options, bound: float | None, timing
     refs_payload, reference, conn, ref_stats, seq, point_order = _code_reference(
         seq, method, reference_bits, options.vertex_order)
     t = timed(timings, "reference", t0)
-    policy = options.policy
-    cage_obj = _single_precision(_resolve_cage(cage, seq, reference, options.cage_faces, policy.cage_resolution,
-                                               policy.cage_handoff, policy.cage_quick_resolution))
+    cage_obj = _single_precision(_resolve_cage(cage, seq, reference, options.cage_faces, options.policy))
     t = timed(timings, "cage", t)
     return refs_payload, reference, conn, ref_stats, seq, point_order, cage_obj, t
 
@@ -267,7 +266,7 @@ def _single_precision(cage: Cage) -> Cage:
 
 
 #: Draco quantization bits tried for the stored cage, coarsest first
-CAGE_DRACO_BITS = (14, 16)
+CAGE_DRACO_BITS = (14, 16, 18, 20)
 
 
 def _inside(values: np.ndarray, n_vertices: int) -> np.ndarray:
