@@ -32,9 +32,12 @@ DEFAULT_EFFORT = 5
 #: below level 7: the cage generator's quick-decimation hand-off, as a multiple of the face budget
 CAGE_HANDOFF = 1.25
 #: below level 7: the finer envelope grid tried first in the cage generator's quick mode, by face
-#: budget: ``(faces, resolution)`` steps, the last whose ``faces`` the budget reaches applies (a larger
-#: cage follows finer detail of the shape, which a finer grid resolves)
-CAGE_QUICK_RESOLUTION = ((0, 120), (800, 160))
+#: budget: ``(faces, resolution)`` steps, the last whose ``faces`` the budget reaches applies; levels
+#: 5-6 a finer one for large cages (a larger cage follows finer detail of the shape, which a finer grid
+#: resolves; the fastest levels, coding one estimated candidate, keep the coarser grid they were
+#: measured with)
+CAGE_QUICK_RESOLUTION = ((0, 120),)
+CAGE_QUICK_RESOLUTION_DEFAULT = ((0, 120), (800, 160))
 #: below level 7: the points the modelled search reads per frame, in this many contiguous blocks
 FAST_SEARCH_POINTS, FAST_SEARCH_BLOCKS = 1024, 32
 #: levels 5-6: later coefficient steps searched for the models within this factor of the first's best
@@ -130,7 +133,8 @@ def effort_policy(effort: int) -> EffortPolicy:
     if effort >= 5:
         return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 192, 1, 4, 9,
                             "gram", 60, step_prune=STEP_PRUNE, close_estimate=CLOSE_ESTIMATE,
-                            rank_search_fractions=2, full_level_values=FULL_LEVEL_VALUES, **fast)
+                            rank_search_fractions=2, full_level_values=FULL_LEVEL_VALUES,
+                            **(fast | {"cage_quick_resolution": CAGE_QUICK_RESOLUTION_DEFAULT}))
     if effort >= 3:
         return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 6, "gram", 60,
                             close_estimate=CLOSE_ESTIMATE, **fast)
