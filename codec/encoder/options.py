@@ -50,6 +50,8 @@ STEP_PRUNE = 1.05
 #: at a cost that grows with the coordinates, so a larger sequence (a million-point shape's) stays
 #: at the cap; the residual model stays at the cap too: it gains little there and costs most
 FULL_LEVEL_VALUES = 1 << 23
+#: levels 5-8: residual models per space coded on the search's sampled points (the best estimated)
+SAMPLED_FINALISTS = 3
 #: levels 3-8: candidates whose estimated size is within this fraction of the best's are coded too
 #: (near ties the estimate cannot order), at most MAX_CLOSE_CANDIDATES in all
 CLOSE_ESTIMATE, MAX_CLOSE_CANDIDATES = 0.10, 3
@@ -100,6 +102,9 @@ class EffortPolicy:
     #: all) whose estimate comes within this fraction of the best's: the estimate cannot tell such
     #: candidates apart (None: only ``coded_candidates``)
     close_estimate: float | None = None
+    #: residual models per space a modelled search codes on its sampled points, the best estimated
+    #: first (the estimate only ranks them; 0: the estimate decides)
+    sampled_finalists: int = 0
     #: a modelled search picks the rank at each of this many first step fractions (rank and step
     #: interact: a finer step can favour a lower rank), then the other fractions at the best rank
     rank_search_fractions: int = 1
@@ -127,13 +132,14 @@ def effort_policy(effort: int) -> EffortPolicy:
                             "svd", None)
     if effort >= 7:
         return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 192, 2, 7, None,
-                            "gram", None, close_estimate=CLOSE_ESTIMATE)
+                            "gram", None, close_estimate=CLOSE_ESTIMATE, sampled_finalists=SAMPLED_FINALISTS)
     fast = {"cage_handoff": CAGE_HANDOFF, "cage_quick_resolution": CAGE_QUICK_RESOLUTION,
             "search_points": FAST_SEARCH_POINTS, "search_blocks": FAST_SEARCH_BLOCKS, "warm_start": True}
     if effort >= 5:
         return EffortPolicy(effort, (0.25, 0.5), ("direct", "low-rank", "rest"), "modelled", 192, 1, 4, 9,
                             "gram", 60, step_prune=STEP_PRUNE, close_estimate=CLOSE_ESTIMATE,
-                            rank_search_fractions=2, full_level_values=FULL_LEVEL_VALUES,
+                            sampled_finalists=SAMPLED_FINALISTS, rank_search_fractions=2,
+                            full_level_values=FULL_LEVEL_VALUES,
                             **(fast | {"cage_quick_resolution": CAGE_QUICK_RESOLUTION_DEFAULT}))
     if effort >= 3:
         return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 6, "gram", 60,

@@ -46,8 +46,6 @@ RESIDUAL_MODEL_STEP_FRACTIONS = (0.5, 0.25, 1.0, 2.0, 0.35, 0.7, 1.4)
 SHAPE_STEP_FRACTIONS = (0.25, 0.125, 0.5, 1.0)
 #: zstd level at which the finalists of a search are coded (on the sampled points and groups)
 CODED_LEVEL = 3
-#: finalists per space coded on the sample (levels with ``coded_candidates`` >= 1 and effort >= 5)
-CODED_FINALISTS = 3
 #: bytes an integer block or context block costs besides its entropy (headers, tables)
 _BLOCK_OVERHEAD = 24
 
@@ -306,8 +304,8 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
 
     ``hints`` (:class:`ModelledFit` of a similar remainder: the same coefficient model at another
     step, or another coefficient model at this step) replaces the search of ranks and steps by the
-    hinted models alone, in their spaces only; their estimates are made (and, from effort 5, coded
-    on the sample) as in the full search.
+    hinted models alone, in their spaces only; their estimates are made (and, with the policy's
+    ``sampled_finalists``, coded on the sample) as in the full search.
     """
     F, m, _ = E.shape
     sample = ResidualSample(F, m, G, policy.search_points, policy.search_blocks)
@@ -319,7 +317,7 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
     nb = sample.neighbours(neighbours)
     found: list = []
     coded_bases: dict = {}
-    # (rank, fraction) -> the model's part of a finalist's size, as coded on the sample (effort 5 on)
+    # (rank, fraction) -> the model's part of a finalist's size, as coded on the sample (sampled finalists)
     model_parts: dict = {}
     hinted = None if hints is None else {(h.space, h.rank, h.fraction) for h in hints}
     for space in (SHAPE_SPACE, TRAJECTORY_SPACE):
@@ -371,10 +369,10 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
         if policy.step_fractions > 4 and hinted is None:
             for r in sorted({max(1, round(rank * 0.75)), min(max_rank, round(rank * 1.33))} - {rank}):
                 best = min(best, cost(r, best[2]), key=lambda c: c[0])
-        if policy.effort >= 5:  # the finalists coded on the sample: the estimate only ranks them
+        if policy.sampled_finalists:  # the finalists coded on the sample: the estimate only ranks them
             finalists = sorted((c for c in cache.values() if math.isfinite(c[0])), key=lambda c: c[0])
             coded = []
-            for _, r_, f_ in finalists[:CODED_FINALISTS]:
+            for _, r_, f_ in finalists[:policy.sampled_finalists]:
                 model = fitter.fit(r_, f_ * basis_step(step, space, r_))
                 packed = _packed_bytes(model, nb)
                 per_frame = estimate_model_bytes(model, nb, 0.0)
@@ -390,6 +388,6 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
         found.append((size, ModelledFit(E, fitter, sample.points.size == m, space, rank, fraction, step, size,
                                         model_parts.get((rank, fraction), math.nan))))
     found.sort(key=lambda c: c[0])
-    if policy.effort >= 5:  # sizes on one scale: the coded one
+    if policy.sampled_finalists:  # sizes on one scale: the coded one
         base = coded_bases.get("base", base) if found else sample.bytes(E_s, step, bcc, coded=True)
     return base, found
