@@ -136,3 +136,23 @@ def test_a_few_frames_remainder_is_searched_up_to_its_complete_trajectory_basis(
     E = 0.01 * rng.standard_normal((9, 700, 3))  # full-rank trajectories: every rank pays
     search.search_residual_model_modelled(E, 1e-3, 9, True, effort_policy(5))
     assert 27 in ranks and max(ranks) == 27
+
+
+def test_a_rank_scan_stops_two_ranks_after_its_best():
+    """The rank scan keeps the smallest size below the no-model size and stops once two ranks after
+    its best are worse; with nothing below, the no-model entry comes back."""
+    from vhma.encoder.search import _scan_ranks
+
+    sizes = {2: 90.0, 4: 80.0, 8: 70.0, 16: 75.0, 24: 76.0, 32: 10.0}
+    seen = []
+
+    def cost(rank):
+        seen.append(rank)
+        return (sizes[rank], rank, 0.5)
+
+    assert _scan_ranks(list(sizes), cost, 100.0) == (70.0, 8, 0.5)
+    assert seen == [2, 4, 8, 16, 24]  # 32 (smaller still) is never reached: the scan stopped
+    seen.clear()
+    assert _scan_ranks([8, 4, 2], cost, 100.0) == (70.0, 8, 0.5)  # downwards from a start
+    assert seen == [8, 4, 2]
+    assert _scan_ranks(list(sizes), cost, 5.0) == (5.0, 0, 0.0)

@@ -58,6 +58,21 @@ def modelled_ranks(max_rank: int) -> list[int]:
     return ranks + [max_rank] if max_rank >= 1 else ranks
 
 
+def _scan_ranks(ranks, cost, base: float) -> tuple:
+    """The best ``(size, rank, fraction)`` of ``cost`` over ``ranks`` in order (``(base, 0, 0.0)``
+    where none is below ``base``), stopping once two ranks after the best so far are worse."""
+    lead, worse = (base, 0, 0.0), 0
+    for rank in ranks:
+        got = cost(rank)
+        if got[0] < lead[0]:
+            lead, worse = got, 0
+        elif lead[1]:
+            worse += 1
+            if worse >= 2:
+                break
+    return lead
+
+
 def basis_step(step: float, space: int, rank: int) -> float:
     """The residual model's base basis step for lattice step ``step``: in trajectory space the balanced
     components each add their rounding error, so ``step / sqrt(rank)``; in shape space ``step``."""
@@ -343,24 +358,23 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
 
         fractions = (RESIDUAL_MODEL_STEP_FRACTIONS if space == TRAJECTORY_SPACE else SHAPE_STEP_FRACTIONS)
         best = (base, 0, 0.0)
-        worse = 0
         if hinted is not None:  # a warm start: the hinted models alone
             for _, r_, f_ in sorted(h for h in hinted if h[0] == space):
                 got = cost(min(r_, max_rank), f_)
                 if got[0] < best[0]:
                     best = got
         else:
+            ranks = modelled_ranks(max_rank)
+            start = None  # the previous fraction's best rank: later fractions search around it
             for fraction in fractions[:policy.rank_search_fractions]:  # the rank at each of the first fractions
-                lead, worse = (base, 0, 0.0), 0  # the best at this fraction: two worse ranks after it stop
-                for rank in modelled_ranks(max_rank):
-                    got = cost(rank, fraction)
-                    best = min(best, got, key=lambda c: c[0])
-                    if got[0] < lead[0]:
-                        lead, worse = got, 0
-                    elif lead[1]:
-                        worse += 1
-                        if worse >= 2:
-                            break
+                if start is None:  # every rank from the smallest: two worse ranks after the best stop
+                    lead = _scan_ranks(ranks, lambda r, f=fraction: cost(r, f), base)
+                else:  # down and up from the previous best, each way until two ranks are worse
+                    at = ranks.index(start)
+                    lead = min(_scan_ranks(ranks[at::-1], lambda r, f=fraction: cost(r, f), base),
+                               _scan_ranks(ranks[at:], lambda r, f=fraction: cost(r, f), base), key=lambda c: c[0])
+                best = min(best, lead, key=lambda c: c[0])
+                start = lead[1] or start
         if not best[1]:
             continue
         rank = best[1]
