@@ -31,12 +31,12 @@ MIN_EFFORT, MAX_EFFORT = 1, 9
 DEFAULT_EFFORT = 5
 #: below level 7: the cage generator's quick-decimation hand-off, as a multiple of the face budget
 CAGE_HANDOFF = 1.25
-#: below level 7: the finer envelope grid tried first in the cage generator's quick mode, by face
-#: budget: ``(faces, resolution)`` steps, the last whose ``faces`` the budget reaches applies; levels
-#: 5-6 a finer one for large cages (a larger cage follows finer detail of the shape, which a finer grid
-#: resolves; the fastest levels, coding one estimated candidate, keep the coarser grid they were
-#: measured with)
+#: levels 1-4: the finer envelope grid tried first in the cage generator's quick mode, by face
+#: budget: ``(faces, resolution)`` steps, the last whose ``faces`` the budget reaches applies (these
+#: levels code one estimated candidate and keep the grid they were measured with)
 CAGE_QUICK_RESOLUTION = ((0, 120),)
+#: levels 5-6: the same, finer for large cages (a larger cage follows finer detail of the shape,
+#: which a finer grid resolves)
 CAGE_QUICK_RESOLUTION_DEFAULT = ((0, 120), (800, 160))
 #: below level 7: the points the modelled search reads per frame, in this many contiguous blocks
 FAST_SEARCH_POINTS, FAST_SEARCH_BLOCKS = 1024, 32
