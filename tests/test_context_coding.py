@@ -190,6 +190,10 @@ def test_a_trial_level_weighs_the_layouts_there_and_codes_the_zstd_ones_at_the_l
     coded = encode_ints(repeated, 19, trial_level=3)
     assert coded[1] in (0, 1) and levels == [3, 19]
     assert coded == encode_ints(repeated, 19, range_coded=False)
+    levels.clear()  # layout 2 not allowed: nothing to weigh, the zstd layouts coded once, at the level
+    assert encode_ints(repeated, 19, range_coded=False, trial_level=3) == coded and levels == [19]
+    levels.clear()
+    assert encode_ints(repeated[:100], 19, trial_level=3) == encode_ints(repeated[:100], 19) and levels == [19, 19]
     for block, values in ((kept, sparse), (coded, repeated)):
         decoded, used = decode_ints(block, values.size, "t")
         assert used == len(block) and np.array_equal(decoded, values)

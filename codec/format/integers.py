@@ -59,9 +59,10 @@ def encode_ints(values: np.ndarray, level: int = DEFAULT_LEVEL, range_coded: boo
     count = flat.size
     if count == 0 or not flat.any():
         return struct.pack("<BBI", 0, 0, count)
-    trial = level if trial_level is None else trial_level
+    contender = range_coded and count >= RANGE_CODED_MIN_COUNT and int(np.abs(flat).max()) < (1 << 52)
+    trial = level if trial_level is None or not contender else trial_level  # (nothing to weigh: no trial)
     width, layout, frame = encode_zstd_block(flat, trial)
-    if range_coded and count >= RANGE_CODED_MIN_COUNT and int(np.abs(flat).max()) < (1 << 52):
+    if contender:
         coded = encode_rows(flat[:, None], None, trial)
         if len(coded) <= RANGE_CODED_GAIN * len(frame):
             return struct.pack("<BBII", width, 2, count, len(coded)) + coded
