@@ -209,13 +209,20 @@ def test_later_steps_search_only_the_models_near_the_first_steps_best():
 
 
 def test_the_quick_cage_grid_grows_with_the_face_budget():
-    """Below level 7 the quick mode's first envelope grid is chosen by the cage's face budget (the
-    last step the budget reaches); level 9 has none (the generator's own grid)."""
+    """The default level's quick mode tries a finer first envelope grid for large cages (the last
+    step the face budget reaches); levels 1-4 keep one grid at every budget; level 9 has none (the
+    generator's own grid)."""
+    from vhma.encoder.options import CAGE_QUICK_RESOLUTION, CAGE_QUICK_RESOLUTION_DEFAULT
+
     policy = effort_policy(DEFAULT_EFFORT)
     steps = policy.cage_quick_resolution
-    assert steps and steps[0][0] == 0 and list(steps) == sorted(steps)
+    assert steps == CAGE_QUICK_RESOLUTION_DEFAULT and len(steps) >= 2
+    assert steps[0][0] == 0 and list(steps) == sorted(steps)
     for (_, resolution), (next_faces, next_resolution) in zip(steps, steps[1:]):
         assert policy.quick_cage_resolution(next_faces - 1) == resolution
         assert policy.quick_cage_resolution(next_faces) == next_resolution > resolution
     assert policy.quick_cage_resolution(10**6) == steps[-1][1]
+    (only,) = CAGE_QUICK_RESOLUTION
+    for effort in (1, 3):
+        assert {effort_policy(effort).quick_cage_resolution(f) for f in (12, 799, 800, 1000)} == {only[1]}
     assert effort_policy(9).quick_cage_resolution(1000) is None
