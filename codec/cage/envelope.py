@@ -142,7 +142,9 @@ class DistanceGrid:
         ijk = np.argwhere(band)
         # repeated samples (corners shared by triangles, the points among the samples) change no
         # distance: the tree holds each coordinate once
-        tree = cKDTree(_distinct_rows(samples), compact_nodes=False, balanced_tree=False)
+        # (leaves of 64 points: the queries are nearest-neighbour searches among dense samples, where
+        # larger leaves visit fewer nodes; the distances do not depend on the leaf size)
+        tree = cKDTree(_distinct_rows(samples), leafsize=64, compact_nodes=False, balanced_tree=False)
         unique = tree.data
         where = lo + step * ijk
         dist = np.empty(len(where))
