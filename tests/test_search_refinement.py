@@ -156,3 +156,32 @@ def test_a_rank_scan_stops_two_ranks_after_its_best():
     assert _scan_ranks([8, 4, 2], cost, 100.0) == (70.0, 8, 0.5)  # downwards from a start
     assert seen == [8, 4, 2]
     assert _scan_ranks(list(sizes), cost, 5.0) == (5.0, 0, 0.0)
+
+
+def test_levels_two_and_four_check_the_estimates_of_the_levels_below_on_the_sample(monkeypatch):
+    """Level 2 codes on the sampled points the residual model level 1 takes on the estimate alone (one
+    per space), level 4 the two best of each space, from ranks above level 3's largest."""
+    from vhma.encoder import search
+    from vhma.encoder.options import effort_policy
+
+    one, two, three, four = (effort_policy(e) for e in (1, 2, 3, 4))
+    assert (one.sampled_finalists, two.sampled_finalists) == (0, 1)
+    assert (three.sampled_finalists, four.sampled_finalists) == (0, 2)
+    assert four.max_residual_model_rank > three.max_residual_model_rank == one.max_residual_model_rank
+    packed = search._packed_bytes
+    coded: list[int] = []
+
+    def spy(model, nb):
+        coded.append(model.rank)
+        return packed(model, nb)
+
+    monkeypatch.setattr(search, "_packed_bytes", spy)
+    E = _remainder(F=40, m=800, rank=6)
+    counts = {}
+    for effort, policy in ((1, one), (2, two), (3, three), (4, four)):
+        coded.clear()
+        base, found = search.search_residual_model_modelled(E, 1e-4, 8, True, policy)
+        counts[effort] = len(coded)
+        assert found and all(math.isfinite(size) for size, _ in found)
+    assert counts[1] == counts[3] == 0
+    assert 1 <= counts[2] <= 2 and counts[2] < counts[4] <= 4  # per space searched: one, then two

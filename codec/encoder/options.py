@@ -13,7 +13,10 @@ best (:mod:`vhma.encoder.search`). Below level 7 the estimates read fewer points
 blocks, the cage generator hands a mesh close to the face budget to its topology-safe decimator,
 the residual-model searches start warm (the direct coefficients' among the low-rank ones' models, a
 second step's among the first's), and (levels 5-6) the second coefficient step is searched only for
-the coefficient models that came close to the best at the first.
+the coefficient models that came close to the best at the first. Each even level below 5 checks the
+estimate of the level below it on the search's sampled points: level 2 codes there the residual model
+level 1 would pick, of each space, and level 4 considers higher residual-model ranks than level 3 and
+codes its two best of each space there.
 """
 
 from __future__ import annotations
@@ -52,6 +55,9 @@ STEP_PRUNE = 1.05
 FULL_LEVEL_VALUES = 1 << 23
 #: levels 5-8: residual models per space coded on the search's sampled points (the best estimated)
 SAMPLED_FINALISTS = 3
+#: level 4: the largest residual-model rank, and the models per space coded on the sample (the
+#: estimate alone misranks the higher ranks' models; long sequences at tight bounds need them)
+LEVEL_4_RESIDUAL_MODEL_RANK, LEVEL_4_SAMPLED_FINALISTS = 128, 2
 #: levels 3-8: candidates whose estimated size is within this fraction of the best's are coded too
 #: (near ties the estimate cannot order), at most MAX_CLOSE_CANDIDATES in all
 CLOSE_ESTIMATE, MAX_CLOSE_CANDIDATES = 0.10, 3
@@ -141,11 +147,14 @@ def effort_policy(effort: int) -> EffortPolicy:
                             sampled_finalists=SAMPLED_FINALISTS, rank_search_fractions=2,
                             full_level_values=FULL_LEVEL_VALUES,
                             **(fast | {"cage_quick_resolution": CAGE_QUICK_RESOLUTION_DEFAULT}))
-    if effort >= 3:
-        return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 6, "gram", 60,
-                            close_estimate=CLOSE_ESTIMATE, **fast)
-    # the fastest levels code one candidate
-    return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 3, "gram", 60, **fast)
+    if effort >= 3:  # level 4: higher residual-model ranks, their estimates checked on the sample
+        wider = {"sampled_finalists": LEVEL_4_SAMPLED_FINALISTS} if effort == 4 else {}
+        return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled",
+                            LEVEL_4_RESIDUAL_MODEL_RANK if effort == 4 else 64, 1, 2, 6, "gram", 60,
+                            close_estimate=CLOSE_ESTIMATE, **wider, **fast)
+    # the fastest levels code one candidate (level 2: its residual model's estimate checked on the sample)
+    return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 3, "gram", 60,
+                        sampled_finalists=int(effort == 2), **fast)
 
 
 #: the coefficient models a caller may ask for: ``auto`` (the smallest file of the effort level's
