@@ -158,16 +158,25 @@ def test_a_rank_scan_stops_two_ranks_after_its_best():
     assert _scan_ranks(list(sizes), cost, 5.0) == (5.0, 0, 0.0)
 
 
-def test_levels_two_and_four_check_the_estimates_of_the_levels_below_on_the_sample(monkeypatch):
-    """Level 2 codes on the sampled points the residual model level 1 takes on the estimate alone (one
-    per space), level 4 the two best of each space, from ranks above level 3's largest."""
-    from vhma.encoder import search
-    from vhma.encoder.options import effort_policy
+def test_levels_one_to_four_each_add_one_thing_to_the_level_below(monkeypatch):
+    """Levels 1-4 code the best estimated residual model of each space on the sampled points (level 4:
+    the two best), level 2 adds the near ties, level 3 a higher zstd level; all four read more frame
+    groups than the default level's estimates and search ranks above 64."""
+    import dataclasses
 
-    one, two, three, four = (effort_policy(e) for e in (1, 2, 3, 4))
-    assert (one.sampled_finalists, two.sampled_finalists) == (0, 1)
-    assert (three.sampled_finalists, four.sampled_finalists) == (0, 2)
-    assert four.max_residual_model_rank > three.max_residual_model_rank == one.max_residual_model_rank
+    from vhma.encoder import search
+    from vhma.encoder.options import LOW_LEVEL_RESIDUAL_MODEL_RANK, LOW_LEVEL_SEARCH_GROUPS, effort_policy
+
+    levels = {e: effort_policy(e) for e in (1, 2, 3, 4, 5)}
+    assert [levels[e].sampled_finalists for e in (1, 2, 3, 4)] == [1, 1, 1, 2]
+    assert [levels[e].close_estimate is not None for e in (1, 2, 3, 4)] == [False, True, True, True]
+    assert [levels[e].max_zstd_level for e in (1, 2, 3, 4)] == [3, 3, 6, 6]
+    assert all(levels[e].search_groups == LOW_LEVEL_SEARCH_GROUPS > levels[5].search_groups for e in (1, 2, 3, 4))
+    assert all(levels[e].max_residual_model_rank == LOW_LEVEL_RESIDUAL_MODEL_RANK > 64 for e in (1, 2, 3, 4))
+    # (each difference in one field: replacing it gives the level below)
+    assert dataclasses.replace(levels[2], effort=1, close_estimate=None) == levels[1]
+    assert dataclasses.replace(levels[3], effort=2, max_zstd_level=3) == levels[2]
+    assert dataclasses.replace(levels[4], effort=3, sampled_finalists=1) == levels[3]
     packed = search._packed_bytes
     coded: list[int] = []
 
@@ -178,10 +187,25 @@ def test_levels_two_and_four_check_the_estimates_of_the_levels_below_on_the_samp
     monkeypatch.setattr(search, "_packed_bytes", spy)
     E = _remainder(F=40, m=800, rank=6)
     counts = {}
-    for effort, policy in ((1, one), (2, two), (3, three), (4, four)):
+    for effort in (1, 4):
         coded.clear()
-        base, found = search.search_residual_model_modelled(E, 1e-4, 8, True, policy)
+        base, found = search.search_residual_model_modelled(E, 1e-4, 8, True, levels[effort])
         counts[effort] = len(coded)
         assert found and all(math.isfinite(size) for size, _ in found)
-    assert counts[1] == counts[3] == 0
-    assert 1 <= counts[2] <= 2 and counts[2] < counts[4] <= 4  # per space searched: one, then two
+    assert 1 <= counts[1] <= 2 and counts[1] < counts[4] <= 4  # per space searched: one, then two
+    coded.clear()
+    search.search_residual_model_modelled(E, 1e-4, 8, True, dataclasses.replace(levels[1], sampled_finalists=0))
+    assert not coded
+
+
+def test_the_estimates_read_the_policys_count_of_frame_groups_spread_over_the_sequence():
+    from vhma.encoder.search import SEARCH_GROUPS, ResidualSample
+
+    for groups in (SEARCH_GROUPS, 8):
+        sample = ResidualSample(400, 3000, 32, groups=groups)
+        starts = sample.frames[np.cumsum([0] + sample.lengths[:-1])]
+        assert len(sample.lengths) == groups and starts[0] == 0 and starts[-1] == 384
+        assert np.all(np.diff(starts) > 0) and np.all(starts % 32 == 0)  # distinct groups, whole ones
+        assert sample.scale == (400 / sample.frames.size) * sample.point_scale
+    short = ResidualSample(64, 3000, 32, groups=8)  # fewer groups than asked: all of them
+    assert short.frames.tolist() == list(range(64))

@@ -13,10 +13,10 @@ best (:mod:`vhma.encoder.search`). Below level 7 the estimates read fewer points
 blocks, the cage generator hands a mesh close to the face budget to its topology-safe decimator,
 the residual-model searches start warm (the direct coefficients' among the low-rank ones' models, a
 second step's among the first's), and (levels 5-6) the second coefficient step is searched only for
-the coefficient models that came close to the best at the first. Each even level below 5 checks the
-estimate of the level below it on the search's sampled points: level 2 codes there the residual model
-level 1 would pick, of each space, and level 4 considers higher residual-model ranks than level 3 and
-codes its two best of each space there.
+the coefficient models that came close to the best at the first. Levels 1-4 try one coefficient step
+and code the best estimated residual model of each space on the search's sampled points; level 2 also
+codes the near ties, level 3 codes at a higher zstd level, and level 4 codes the two best models of
+each space on the sample.
 """
 
 from __future__ import annotations
@@ -55,10 +55,11 @@ STEP_PRUNE = 1.05
 FULL_LEVEL_VALUES = 1 << 23
 #: levels 5-8: residual models per space coded on the search's sampled points (the best estimated)
 SAMPLED_FINALISTS = 3
-#: level 4: the largest residual-model rank, and the models per space coded on the sample (the
-#: estimate alone misranks the higher ranks' models; long sequences at tight bounds need them)
-LEVEL_4_RESIDUAL_MODEL_RANK, LEVEL_4_SAMPLED_FINALISTS = 128, 2
-#: levels 3-8: candidates whose estimated size is within this fraction of the best's are coded too
+#: levels 1-4: the largest residual-model rank (long sequences at tight bounds need high ranks) and
+#: the frame groups the estimates read (on four, the residuals of a model at a coarse step, on a long
+#: sequence whose motion changes over time, were underestimated by half)
+LOW_LEVEL_RESIDUAL_MODEL_RANK, LOW_LEVEL_SEARCH_GROUPS = 128, 8
+#: levels 2-8: candidates whose estimated size is within this fraction of the best's are coded too
 #: (near ties the estimate cannot order), at most MAX_CLOSE_CANDIDATES in all
 CLOSE_ESTIMATE, MAX_CLOSE_CANDIDATES = 0.10, 3
 
@@ -101,6 +102,8 @@ class EffortPolicy:
     #: most points, and their contiguous blocks, a modelled search's estimates read per frame
     search_points: int = 4096
     search_blocks: int = 4
+    #: frame groups a modelled search's estimates read, evenly spread (at least 2)
+    search_groups: int = 4
     #: warm starts: the direct coefficients' residual models searched among the low-rank ones', and a
     #: later step's among the first step's of the same coefficient model (not every rank and step)
     warm_start: bool = False
@@ -147,14 +150,14 @@ def effort_policy(effort: int) -> EffortPolicy:
                             sampled_finalists=SAMPLED_FINALISTS, rank_search_fractions=2,
                             full_level_values=FULL_LEVEL_VALUES,
                             **(fast | {"cage_quick_resolution": CAGE_QUICK_RESOLUTION_DEFAULT}))
-    if effort >= 3:  # level 4: higher residual-model ranks, their estimates checked on the sample
-        wider = {"sampled_finalists": LEVEL_4_SAMPLED_FINALISTS} if effort == 4 else {}
-        return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled",
-                            LEVEL_4_RESIDUAL_MODEL_RANK if effort == 4 else 64, 1, 2, 6, "gram", 60,
-                            close_estimate=CLOSE_ESTIMATE, **wider, **fast)
-    # the fastest levels code one candidate (level 2: its residual model's estimate checked on the sample)
-    return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", 64, 1, 2, 3, "gram", 60,
-                        sampled_finalists=int(effort == 2), **fast)
+    # levels 1-4: one coefficient step; each level adds one thing to the level below it
+    low = fast | {"sampled_finalists": 1, "search_groups": LOW_LEVEL_SEARCH_GROUPS}
+    if effort >= 2:  # near ties coded too
+        low |= {"close_estimate": CLOSE_ESTIMATE}
+    if effort >= 4:  # the two best residual models of each space coded on the sample
+        low |= {"sampled_finalists": 2}
+    return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", LOW_LEVEL_RESIDUAL_MODEL_RANK,
+                        1, 2, 6 if effort >= 3 else 3, "gram", 60, **low)
 
 
 #: the coefficient models a caller may ask for: ``auto`` (the smallest file of the effort level's

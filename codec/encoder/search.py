@@ -123,10 +123,11 @@ class ResidualSample:
     ``blocks`` contiguous blocks spread over the point order (the search's cost then stops growing
     with the number of points; more, smaller blocks cover more of the shape)."""
 
-    def __init__(self, F: int, m: int, G: int, max_points: int = SEARCH_POINTS, blocks: int = SEARCH_BLOCKS) -> None:
+    def __init__(self, F: int, m: int, G: int, max_points: int = SEARCH_POINTS, blocks: int = SEARCH_BLOCKS,
+                 groups: int = SEARCH_GROUPS) -> None:
         starts = list(range(0, F, G))
-        if len(starts) > SEARCH_GROUPS:
-            starts = [starts[round(i * (len(starts) - 1) / (SEARCH_GROUPS - 1))] for i in range(SEARCH_GROUPS)]
+        if len(starts) > groups:
+            starts = [starts[round(i * (len(starts) - 1) / (groups - 1))] for i in range(groups)]
         self.lengths = [min(G, F - f0) for f0 in starts]
         self.frames = np.concatenate([np.arange(f0, f0 + n) for f0, n in zip(starts, self.lengths, strict=True)])
         if m <= max_points:
@@ -323,7 +324,7 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
     ``sampled_finalists``, coded on the sample) as in the full search.
     """
     F, m, _ = E.shape
-    sample = ResidualSample(F, m, G, policy.search_points, policy.search_blocks)
+    sample = ResidualSample(F, m, G, policy.search_points, policy.search_blocks, policy.search_groups)
     E_p = np.ascontiguousarray(E[:, sample.points])
     E_s = E_p[sample.frames]
     base = sample.bytes(E_s, step, bcc)
