@@ -56,8 +56,8 @@ FULL_LEVEL_VALUES = 1 << 23
 #: levels 5-8: residual models per space coded on the search's sampled points (the best estimated)
 SAMPLED_FINALISTS = 3
 #: levels 1-4: the largest residual-model rank (long sequences at tight bounds need high ranks) and
-#: the frame groups the estimates read (on four, the residuals of a model at a coarse step, on a long
-#: sequence whose motion changes over time, were underestimated by half)
+#: the frame groups the estimates read (four groups of a long sequence whose motion changes over time
+#: can miss where a model at a coarse step leaves large residuals, and the estimate then prefers it)
 LOW_LEVEL_RESIDUAL_MODEL_RANK, LOW_LEVEL_SEARCH_GROUPS = 128, 8
 #: levels 2-8: candidates whose estimated size is within this fraction of the best's are coded too
 #: (near ties the estimate cannot order), at most MAX_CLOSE_CANDIDATES in all

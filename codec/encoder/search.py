@@ -126,6 +126,7 @@ class ResidualSample:
     def __init__(self, F: int, m: int, G: int, max_points: int = SEARCH_POINTS, blocks: int = SEARCH_BLOCKS,
                  groups: int = SEARCH_GROUPS) -> None:
         starts = list(range(0, F, G))
+        groups = max(2, groups)  # (the first and the last group at least)
         if len(starts) > groups:
             starts = [starts[round(i * (len(starts) - 1) / (groups - 1))] for i in range(groups)]
         self.lengths = [min(G, F - f0) for f0 in starts]
