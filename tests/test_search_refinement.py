@@ -199,6 +199,8 @@ def test_levels_one_to_four_each_add_one_thing_to_the_level_below(monkeypatch):
 
 
 def test_the_estimates_read_the_policys_count_of_frame_groups_spread_over_the_sequence():
+    """400 frames in groups of 32: 13 groups, the last of 16 frames; the estimate reads the asked count
+    of whole groups, the first and the last among them, and scales their bytes up to 400 frames."""
     from vhma.encoder.search import SEARCH_GROUPS, ResidualSample
 
     for groups in (SEARCH_GROUPS, 8):
@@ -206,6 +208,8 @@ def test_the_estimates_read_the_policys_count_of_frame_groups_spread_over_the_se
         starts = sample.frames[np.cumsum([0] + sample.lengths[:-1])]
         assert len(sample.lengths) == groups and starts[0] == 0 and starts[-1] == 384
         assert np.all(np.diff(starts) > 0) and np.all(starts % 32 == 0)  # distinct groups, whole ones
-        assert sample.scale == (400 / sample.frames.size) * sample.point_scale
+        assert sample.lengths == [32] * (groups - 1) + [16]
+        assert sample.point_scale == 1.0 and sample.scale == 400 / (32 * (groups - 1) + 16)
     short = ResidualSample(64, 3000, 32, groups=8)  # fewer groups than asked: all of them
     assert short.frames.tolist() == list(range(64))
+    assert ResidualSample(400, 3000, 32, groups=1).lengths == [32, 16]  # never fewer than the two ends

@@ -36,7 +36,8 @@ DEFAULT_EFFORT = 5
 CAGE_HANDOFF = 1.25
 #: levels 1-4: the finer envelope grid tried first in the cage generator's quick mode, by face
 #: budget: ``(faces, resolution)`` steps, the last whose ``faces`` the budget reaches applies (these
-#: levels code one estimated candidate and keep the grid they were measured with)
+#: levels keep the grid they were measured with: at level 1 the default level's finer grid for large
+#: cages made face-poses' file larger)
 CAGE_QUICK_RESOLUTION = ((0, 120),)
 #: levels 5-6: the same, finer for large cages (a larger cage follows finer detail of the shape,
 #: which a finer grid resolves)
@@ -156,8 +157,9 @@ def effort_policy(effort: int) -> EffortPolicy:
         low |= {"close_estimate": CLOSE_ESTIMATE}
     if effort >= 4:  # the two best residual models of each space coded on the sample
         low |= {"sampled_finalists": 2}
+    zstd_cap = 6 if effort >= 3 else 3  # level 3: the streams coded at a higher zstd level
     return EffortPolicy(effort, (0.25,), ("direct", "low-rank", "rest"), "modelled", LOW_LEVEL_RESIDUAL_MODEL_RANK,
-                        1, 2, 6 if effort >= 3 else 3, "gram", 60, **low)
+                        1, 2, zstd_cap, "gram", 60, **low)
 
 
 #: the coefficient models a caller may ask for: ``auto`` (the smallest file of the effort level's

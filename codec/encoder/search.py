@@ -17,6 +17,7 @@ tried from small to large and the search stops two ranks past the best estimate.
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import warnings
 
@@ -369,12 +370,13 @@ def search_residual_model_modelled(E: np.ndarray, step: float, G: int, bcc: bool
             ranks = modelled_ranks(max_rank)
             start = None  # the previous fraction's best rank: later fractions search around it
             for fraction in fractions[:policy.rank_search_fractions]:  # the rank at each of the first fractions
+                at_fraction = functools.partial(cost, fraction=fraction)
                 if start is None:  # every rank from the smallest: two worse ranks after the best stop
-                    lead = _scan_ranks(ranks, lambda r, f=fraction: cost(r, f), base)
+                    lead = _scan_ranks(ranks, at_fraction, base)
                 else:  # down and up from the previous best, each way until two ranks are worse
                     at = ranks.index(start)
-                    lead = min(_scan_ranks(ranks[at::-1], lambda r, f=fraction: cost(r, f), base),
-                               _scan_ranks(ranks[at:], lambda r, f=fraction: cost(r, f), base), key=lambda c: c[0])
+                    lead = min((_scan_ranks(way, at_fraction, base) for way in (ranks[at::-1], ranks[at:])),
+                               key=lambda c: c[0])
                 best = min(best, lead, key=lambda c: c[0])
                 start = lead[1] or start
         if not best[1]:
