@@ -92,6 +92,8 @@ SUITE_VERSION = (1, 2)
 CHECKED_VERSION = (1, 3)
 #: the version of a level-ordered file (section 9.2: HEAD flags bit 3, FRES chunks, the longer GIDX)
 LEVEL_VERSION = (1, 4)
+#: the version of the geometric-prediction vectors (section 7.2, coding bit 2)
+GEOMETRIC_VERSION = (1, 5)
 #: HEAD flags bit 3 (section 3): level order
 _LEVEL_FLAG = 1 << 3
 #: the decoding levels of section 10.2, coarsest first; a level prefix (section 9.3) ends at the end
@@ -204,6 +206,8 @@ class _Plan:
     version: tuple[int, int] = SUITE_VERSION
     #: format 1.4: laid out by level (section 9.2); ``version`` is then 1.4
     level_order: bool = False
+    #: a change to the ``RBAS`` payload as packed (a negative vector: the groups are sealed after it)
+    rbas_edit: object = None
     #: (level order) ancillary chunks after the last FGRP, before RBAS: inside the model level only
     between_ancillary: list[tuple[str, bytes]] = field(default_factory=list)
 
@@ -285,7 +289,9 @@ def _build(plan: _Plan) -> tuple[bytes, dict]:
     if plan.residual_model is not None:
         faces = plan.conn.faces if plan.conn is not None else None
         tets = plan.conn.tets if plan.conn is not None else None
-        critical["RBAS"] = plan.residual_model.pack(_LEVEL, earlier_neighbours(m, faces, tets))
+        critical["RBAS"] = plan.residual_model.pack(_LEVEL, earlier_neighbours(m, faces, tets, sc.reference))
+        if plan.rbas_edit is not None:
+            critical["RBAS"] = plan.rbas_edit(critical["RBAS"])
     if plan.level_order:  # 1.4: written here from the text of section 9.2, not by the library's layout
         assert plan.version >= LEVEL_VERSION
         data = _lay_out_levels(plan, critical, head)
@@ -530,6 +536,10 @@ def _positive() -> Iterator[_Vector]:
     # 8. format 1.4: the level order (section 9.2) and level prefixes (section 9.3)
     yield from _level_vectors(box)
 
+    # 9. format 1.5: the geometric prediction of the residual model (section 7.2, coding bit 2)
+    for space in (0, 1):
+        yield _geometric_vector(space, box)
+
 
 def _whole(expected: dict) -> dict:
     """The expected values of a whole file: its frames (section 12.1), not those of the coarser levels."""
@@ -629,6 +639,83 @@ def _rbas_vector(space: int, coding: int, box: Cage) -> _Vector:
     if context:
         exercises += ["context:chain", "context:mesh" if mesh else "context:none"]
     return _Vector(f"rbas-space{space}-coding{coding}", data, exp, exercises)
+
+
+def _geometric_plan(space: int, box: Cage, version: tuple[int, int] = GEOMETRIC_VERSION, rbas_edit=None) -> _Plan:
+    """A residual model whose per-point values are smooth in the reference positions plus noise, coded
+    with the geometric prediction: space 1 on triangle faces (context coded), space 0 on tetrahedra
+    (integer blocks). Some points have one earlier neighbour, and two points sit on one spot (their
+    later neighbour's fit is degenerate), so the mean prediction's fallback is exercised too."""
+    rng = _rng(40 + space)
+    m, F, rank = 64, 9, 3
+    pts = _points_inside(rng, m)
+    pts[5] = pts[4]  # two points on one spot
+    if space == 1:  # point 7's fit reads only the two points on one spot: the mean prediction
+        faces = _random_faces(rng, m, 90)
+        faces = np.concatenate([faces[~np.any(np.isin(faces, (4, 5, 7)), axis=1)], [[4, 5, 7], [7, 40, 50]]])
+        conn = Connectivity(faces=faces)
+    else:
+        conn = Connectivity(tets=_tets(pts))
+    sc = _Scene(pts, box)
+    along, across = (m, F) if space == 0 else (F, m)
+
+    def smooth(count: int) -> np.ndarray:  # affine and quadratic in the position, plus noise, as integers
+        a = rng.normal(0.0, 4000.0, (count, 3))
+        q = rng.normal(0.0, 900.0, count)
+        field = pts @ a.T + q * (pts**2).sum(axis=1)[:, None] + rng.normal(0.0, 3.0, (m, count))
+        return np.round(field).astype(np.int64)
+
+    if space == 1:
+        weights = smooth(rank)
+        mean = np.cumsum(rng.integers(-30, 31, (F, 3)), axis=0)
+        basis = np.cumsum(rng.integers(-30, 31, (rank, F, 3)), axis=1)
+    else:
+        weights = np.cumsum(rng.integers(-40, 41, (F, rank)), axis=0)
+        mean = smooth(3)
+        basis = smooth(3 * rank).reshape(m, rank, 3).transpose(1, 0, 2)
+    residual_model = ResidualModel(1e-4, rng.integers(-3, 6, rank), mean, basis, weights, space, 1, space,
+                                   geometry=4 + space)
+    return _Plan(sc, F, 4, 1e-3, _exponents(rng, sc.a), _coefficient_ints(rng, F, sc.a, 5),
+                 residual_model=residual_model, conn=conn, residual_ints=rng.integers(-1, 2, (F, m, 3)),
+                 residual_modes=[1, 2, 2], residual_step=1e-3, bcc=True, version=version, rbas_edit=rbas_edit)
+
+
+def _geometric_vector(space: int, box: Cage) -> _Vector:
+    data, exp = _build(_geometric_plan(space, box))
+    coding = 5 | (space << 1)
+    exercises = ["chunk:RBAS", f"rbas-space:{space}", f"rbas-coding:{coding}", "rbas-geometric",
+                 "conn-tag:1" if space == 1 else "conn-tag:2"]
+    if space == 1:
+        exercises += ["context:chain", "context:mesh"]
+    return _Vector(f"rbas-geometric-space{space}", data, exp, exercises)
+
+
+def _geometric_negative() -> Iterator[tuple[str, bytes, str, str, list[str], str]]:
+    """Negative vectors of the geometric prediction (format 1.5): each a whole file whose groups are
+    sealed over its edited ``RBAS``, so the edit is what a decoder meets."""
+    box = _box()
+    yield ("rbas-geometric-in-1.4", _build(_geometric_plan(1, box, version=LEVEL_VERSION))[0], "CorruptDataError",
+           "unknown coding", ["2", "7.2"], "RBAS coding bit 2 in a file of format 1.4")
+    yield ("rbas-geometric-without-prediction", _build(_geometric_plan(1, box, rbas_edit=_rbas_coding_edit(6)))[0],
+           "CorruptDataError", "unknown coding", ["7.2"], "RBAS coding 6: bit 2 without bit 0")
+    for ridge in (0, 41):
+        yield (f"rbas-ridge-exponent-{ridge}",
+               _build(_geometric_plan(0, box, rbas_edit=_rbas_coding_edit(ridge=ridge)))[0],
+               "CorruptDataError", "ridge exponent", ["7.2"], f"an RBAS ridge exponent of {ridge} (1..40)")
+
+
+def _rbas_coding_edit(coding: int | None = None, ridge: int | None = None):
+    """An ``RBAS`` edit that sets its coding byte and/or its ridge exponent byte (after the exponents)."""
+
+    def edit(payload: bytes) -> bytes:
+        body = bytearray(payload)
+        if coding is not None:
+            body[5] = coding
+        if ridge is not None:
+            body[14 + struct.unpack_from("<I", payload)[0]] = ridge
+        return bytes(body)
+
+    return edit
 
 
 # ---- negative vectors -----------------------------------------------------------------------------
@@ -834,6 +921,7 @@ def _negative(bases: dict[str, bytes], root: Path = ROOT) -> Iterator[tuple[str,
     yield ("context-rows-unpaid", unpaid_rows(), "CorruptDataError", "rows cannot be coded", ["2.3", "7.2"],
            "an RBAS weights block of 6000 rows in a few bytes of code (rows bounded by their code)")
     yield from _level_negative(bases)
+    yield from _geometric_negative()
 
 
 def _level_negative(bases: dict[str, bytes]) -> Iterator[tuple[str, bytes, str, str, list[str], str]]:
@@ -1331,7 +1419,8 @@ def defined_features() -> set[str]:
     out |= {f"coefficient-mode:{k}" for k in (COEFFICIENTS_DIRECT, COEFFICIENTS_LOW_RANK)}
     out |= {f"residual-mode:{k}" for k in (RESIDUALS_NONE, RESIDUALS_ABSOLUTE, RESIDUALS_DELTA)}
     out |= {f"flag:{b}" for b in range(32) if KNOWN_FLAGS >> b & 1} | {"lattice:cube", "lattice:bcc"}
-    out |= {"rbas-space:0", "rbas-space:1"} | {f"rbas-coding:{c}" for c in range(4)}
+    out |= {"rbas-space:0", "rbas-space:1"} | {f"rbas-coding:{c}" for c in (0, 1, 2, 3, 5, 7)}
+    out |= {"rbas-geometric"}  # format 1.5
     out |= {"context:none", "context:chain", "context:mesh", "neighbour-cap"}
     out |= {f"chunk:{k}" for k in LEVEL_ORDER}  # format 1.4: FRES
     out |= {f"level-prefix:{level}" for level in LEVELS[:-1]}  # section 9.3: cut at the harmonic or model end
@@ -1416,7 +1505,10 @@ def features(path: Path, reference=None) -> set[str]:
         assert payload  # every tag is counted from what the decoder returned
     if f._residual_model is not None:
         d = f._residual_model
-        seen |= {f"rbas-space:{d.space}", f"rbas-coding:{d.prediction | d.context << 1}"}
+        geometric = bool(d.prediction and d.geometry)
+        seen |= {f"rbas-space:{d.space}", f"rbas-coding:{d.prediction | d.context << 1 | geometric << 2}"}
+        if geometric:
+            seen.add("rbas-geometric")
         if d.prediction and _over_cap(h.n_points, f.faces, f.tets):
             seen.add("neighbour-cap")
     return seen
@@ -1511,6 +1603,7 @@ _SECTION_OF = {
     "ancillary": "2.1", "refs-method": "4", "conn-tag": "5", "cage-width": "6", "qpar": "7",
     "int-width": "2.2", "int-layout": "2.2", "coefficient-mode": "9", "residual-mode": "9", "flag": "3",
     "lattice": "10", "rbas-space": "7.2", "rbas-coding": "7.2", "context": "2.3", "neighbour-cap": "7.2",
+    "rbas-geometric": "7.2",
     "chunk:FRES": "9.2", "level-prefix": "9.3",
 }
 _BASE_SECTIONS = ("1", "2", "2.1", "6.1", "10", "10.1", "12")

@@ -61,6 +61,7 @@ import vhma.format.draco
 from vhma.cage.boxes import box_cage
 from vhma.decode import VhmaFile
 from vhma.errors import VhmaError
+from vhma.format.head import FLAG_LEVEL_ORDER
 from vhma.format.integrity import CHECK_SIZE, GROUP_CHECK_VERSION, seal_groups
 from vhma.format.residuals import earlier_neighbours
 
@@ -135,7 +136,8 @@ def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
     per frame), ``lowrank`` (low-rank coefficient model, CBAS chunk, raw reference), ``residual_model``
     (format 1.1: residual model, RBAS chunk, points in Draco's order) and ``context`` (format 1.2:
     ``residual_model`` with its residual model context-coded) and ``levels`` (format 1.4: the
-    ``residual_model`` file level-ordered, FRES chunks); each is a few hundred bytes to 2 KB. Every
+    ``residual_model`` file level-ordered, FRES chunks) and ``geometric`` (format 1.5: ``context``
+    with the geometric prediction); each is a few hundred bytes to 2 KB. Every
     cage is stored as a Draco mesh (format 1.2).
     """
 
@@ -158,30 +160,41 @@ def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
             path = folder / f"{name}.vhma"
             vhma.encode(seq, path, cage=cage, level=3, **options)
             out[name] = path.read_bytes()
-    out["context"] = _with_context_coding(out["residual-model"])
+    out["context"] = _repacked(out["residual-model"], context=1, geometry=0)
+    out["geometric"] = _repacked(out["residual-model"], context=1, geometry=5)
     return out
 
 
-def _with_context_coding(data: bytes) -> bytes:
-    """The file with its RBAS re-packed as context blocks (format 1.2; the same model and frames)."""
+def _repacked(data: bytes, context: int, geometry: int) -> bytes:
+    """The file with its RBAS re-packed: context blocks (format 1.2) or not, and (``geometry`` > 0) the
+    geometric prediction at that ridge exponent (format 1.5; the version set to match); the same model
+    and frames, the group checks recomputed."""
 
     f = VhmaFile(data)
     model = f._residual_model
-    neighbours = earlier_neighbours(f.n_points, f.faces, f.tets)
-    model.context = 1
-    return reseal(mutate_chunk(data, "RBAS", lambda _: model.pack(3, neighbours)))
+    neighbours = earlier_neighbours(f.n_points, f.faces, f.tets, f.reference)
+    model.context, model.geometry = context, geometry
+    if geometry:
+        model.prediction = 1
+    minor = max(3, model.minor_version)
+    out = mutate_chunk(data, "RBAS", lambda _: model.pack(3, neighbours))
+    return reseal(out[:8] + struct.pack("<HH", 1, minor) + out[12:])
 
 
 def reseal(data: bytes) -> bytes:
-    """A format 1.3 file whose chunks were changed, with every group check recomputed (and GIDX).
+    """A file of format 1.3 or later whose chunks were changed, with every group check recomputed (and
+    GIDX).
 
     For making seed and test files by chunk surgery; a file of an older version, or a level-ordered
     one (format 1.4, whose residual checks this does not recompute), is returned unchanged.
     """
     parsed = split_chunks(data)
-    if parsed is None or struct.unpack_from("<HH", data, 8) != GROUP_CHECK_VERSION:
+    if parsed is None or struct.unpack_from("<HH", data, 8) < GROUP_CHECK_VERSION:
         return data
     header, chunks = parsed
+    head = next((p for k, p in chunks if k == b"HEAD"), b"")
+    if len(head) < 68 or struct.unpack_from("<I", head, 64)[0] & FLAG_LEVEL_ORDER:
+        return data
     critical = [(k.decode("ascii"), p) for k, p in chunks if k[:1].isupper() and k not in (b"GIDX", b"FGRP", b"IEND")]
     groups = [p[:-CHECK_SIZE] for k, p in chunks if k == b"FGRP"]
     sealed = iter(seal_groups(critical, groups))

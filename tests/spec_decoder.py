@@ -5,14 +5,15 @@ It imports nothing of ``vhma``: only numpy, the public standards the specificati
 specification's own pseudo-code (the range decoder and the context blocks of sections 2.3-2.4, the
 basis of section 10.1, the cage checks of section 6.1). ``tests/test_conformance.py`` runs it on the
 whole conformance suite: that is how the specification is checked to be complete, as far as a decoder
-written by the same team can check it. It implements format 1.4: the group checks of section 9.1, the
+written by the same team can check it. It implements format 1.5: the group checks of section 9.1, the
 integer range of section 1 (every stored integer and every partial running sum below 2^52), zstd frames
 that fill their declared length (section 1, the frame walked as RFC 8878 lays it out), the residual
 step against the lattice's bound and the work limits over the payload size (section 3), context
 blocks whose rows are bounded by their code (section 2.3), the decoding levels of section 10.2
 (``decode(..., level=)``), and the level order of section 9.2 (HEAD flags bit 3 from minor version 4,
 the longer ``GIDX`` of section 8, ``FRES`` chunks and their residual checks) with its level prefixes
-(section 9.3), which decode at the levels they hold.
+(section 9.3), which decode at the levels they hold, and the geometric prediction of ``RBAS``
+(section 7.2, coding bit 2, minor version 5), one scalar IEEE operation at a time.
 """
 
 from __future__ import annotations
@@ -717,7 +718,7 @@ def decode(data: bytes, reference: np.ndarray | None = None, level: str = "full"
     # RBAS
     detail = None
     if "RBAS" in one:
-        detail = residual_model(one["RBAS"], m, F, a, limit, faces, tets)
+        detail = residual_model(one["RBAS"], m, F, a, limit, faces, tets, ref, minor)
 
     def residual_block(p: Payload, n: int, rmode: int, check: int) -> tuple[np.ndarray, int]:
         """A group's residual block (sections 9 and 10, step 4): ``R`` (n, m, 3) and the check continued."""
@@ -799,9 +800,9 @@ def decode(data: bytes, reference: np.ndarray | None = None, level: str = "full"
             "tets": tets, "polygons": polygons, "components": components, "levels": held}
 
 
-def earlier_lists(m: int, faces, tets) -> list[list[int]] | None:
-    """Section 7.2's ``E(i)``: the (at most) 8 largest ``j < i`` joined to ``i`` by an edge."""
-    pairs = set()
+def mesh_pairs(faces, tets):
+    """Section 7.2's edges: ``(f0, f1), (f1, f2), (f2, f0)`` of every triangle face and the six pairs of
+    every tetrahedron, pairs of equal indices dropped (repeats kept)."""
     for arr, combos in ((faces, ((0, 1), (1, 2), (2, 0))),
                         (tets, tuple((i, j) for i in range(4) for j in range(i + 1, 4)))):
         if arr is None or not len(arr):
@@ -809,7 +810,12 @@ def earlier_lists(m: int, faces, tets) -> list[list[int]] | None:
         for i, j in combos:
             for u, v in zip(arr[:, i].tolist(), arr[:, j].tolist()):
                 if u != v:
-                    pairs.add((max(u, v), min(u, v)))
+                    yield u, v
+
+
+def earlier_lists(m: int, faces, tets) -> list[list[int]] | None:
+    """Section 7.2's ``E(i)``: the (at most) 8 largest ``j < i`` joined to ``i`` by an edge."""
+    pairs = {(max(u, v), min(u, v)) for u, v in mesh_pairs(faces, tets)}
     if not ((faces is not None and len(faces)) or (tets is not None and len(tets))):
         return None
     lists = [[] for _ in range(m)]
@@ -818,12 +824,74 @@ def earlier_lists(m: int, faces, tets) -> list[list[int]] | None:
     return [sorted(x, reverse=True)[:8] for x in lists]
 
 
-def residual_model(payload: bytes, m: int, F: int, a: int, limit: int, faces, tets) -> np.ndarray:
-    """Section 7.2: the modelled detail ``E`` (F, m, 3)."""
+def fit_lists(m: int, faces, tets) -> list[list[int]]:
+    """Section 7.2's ``R(i)``: the points ``j < i`` paired with ``i`` and the points ``l < i`` paired with
+    such a ``j``, the (at most) 12 largest, in decreasing order."""
+    adjacent = [set() for _ in range(m)]
+    for u, v in mesh_pairs(faces, tets):
+        adjacent[u].add(v)
+        adjacent[v].add(u)
+    out = []
+    for i in range(m):
+        ring = {j for j in adjacent[i] if j < i}
+        for j in list(ring):
+            ring |= {k for k in adjacent[j] if k < i}
+        out.append(sorted(ring, reverse=True)[:12])
+    return out
+
+
+def geometric_weights(X: np.ndarray, nbrs: list[int], i: int, g: int) -> list[float] | None:
+    """Section 7.2, geometric prediction, steps 1-9: the weights ``c_s`` of point ``i`` (None where the
+    point is not geometric), one IEEE double operation at a time in the order the text gives."""
+    n = len(nbrs)
+    if n < 2:
+        return None
+    xi = [float(X[i, c]) for c in range(3)]
+    d = [[float(X[j, c]) - xi[c] for c in range(3)] for j in nbrs]
+    b = []
+    for c in range(3):
+        acc = d[0][c]
+        for s_ in range(1, n):
+            acc = acc + d[s_][c]
+        b.append(acc / n)
+    e = [[d[s_][c] - b[c] for c in range(3)] for s_ in range(n)]
+    S = {}
+    for a_, b_ in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)):
+        acc = e[0][a_] * e[0][b_]
+        for s_ in range(1, n):
+            acc = acc + e[s_][a_] * e[s_][b_]
+        S[a_, b_] = acc
+    t = (S[0, 0] + S[1, 1]) + S[2, 2]
+    if not (math.isfinite(t) and t > 0):
+        return None
+    lam = math.ldexp(t, -g)
+    M00, M11, M22 = S[0, 0] + lam, S[1, 1] + lam, S[2, 2] + lam
+    M01, M02, M12 = S[0, 1], S[0, 2], S[1, 2]
+    A00 = M11 * M22 - M12 * M12
+    A01 = M02 * M12 - M01 * M22
+    A02 = M01 * M12 - M02 * M11
+    A11 = M00 * M22 - M02 * M02
+    A12 = M01 * M02 - M00 * M12
+    A22 = M00 * M11 - M01 * M01
+    delta = (M00 * A00 + M01 * A01) + M02 * A02
+    if not (math.isfinite(delta) and delta > 0):
+        return None
+    r0, r1, r2 = -b[0], -b[1], -b[2]
+    g0 = ((A00 * r0 + A01 * r1) + A02 * r2) / delta
+    g1 = ((A01 * r0 + A11 * r1) + A12 * r2) / delta
+    g2 = ((A02 * r0 + A12 * r1) + A22 * r2) / delta
+    c = [(1.0 / n) + ((g0 * e[s_][0] + g1 * e[s_][1]) + g2 * e[s_][2]) for s_ in range(n)]
+    return c if all(math.isfinite(x) for x in c) else None
+
+
+def residual_model(payload: bytes, m: int, F: int, a: int, limit: int, faces, tets, X: np.ndarray,
+                   minor: int) -> np.ndarray:
+    """Section 7.2: the modelled detail ``E`` (F, m, 3); ``X`` the reference points (section 4)."""
     p = Payload(payload)
     k, space, coding, s = p.unpack("IBBd")
-    need(space in (0, 1) and coding in (0, 1, 2, 3), "RBAS space or coding")
-    prediction, context = coding & 1, coding >> 1
+    need(space in (0, 1) and coding in (0, 1, 2, 3, 5, 7), "RBAS space or coding")
+    need(not coding & 4 or minor >= 5, "RBAS coding bit 2 in a file of minor version below 5")
+    prediction, context, geometric = coding & 1, (coding >> 1) & 1, coding >> 2
     E = earlier_lists(m, faces, tets)
     need(not prediction or E is not None, "prediction without faces")
     along, across = (m, F) if space == 0 else (F, m)
@@ -833,6 +901,10 @@ def residual_model(payload: bytes, m: int, F: int, a: int, limit: int, faces, te
     need(3 * k * (m + a) <= limit, "RBAS work")
     e = np.frombuffer(p.take(k), np.int8).astype(np.int64)
     need(np.abs(e).max(initial=0) <= 64, "RBAS exponents")
+    g = 0
+    if geometric:
+        (g,) = p.unpack("B")
+        need(1 <= g <= 40, "RBAS ridge exponent")
     mean = int_block(p, 3 * along).reshape(along, 3)
     mesh = (lambda i: E[i]) if E is not None else None
     chain = lambda i: [i - 1] if i else []  # noqa: E731
@@ -847,10 +919,22 @@ def residual_model(payload: bytes, m: int, F: int, a: int, limit: int, faces, te
     for arr in (mean, basis_, w):
         need(np.abs(arr).max(initial=0) < 2 ** 52, "beyond 2^52")
 
+    R = fit_lists(m, faces, tets) if geometric else None
+    weights_of = [geometric_weights(X, R[i], i, g) for i in range(m)] if geometric else None
+
     def restore(values: np.ndarray) -> np.ndarray:  # undo the prediction, point by point
         out = values.copy()
         for i in range(out.shape[0]):
-            if E[i]:
+            c = weights_of[i] if weights_of is not None else None
+            if c is not None:
+                for col in range(out.shape[1]):
+                    q = c[0] * float(out[R[i][0], col])
+                    for s_ in range(1, len(c)):
+                        q = q + c[s_] * float(out[R[i][s_], col])
+                    need(math.isfinite(q) and abs(q) < 2.0**53, "geometric prediction beyond 2^53")
+                    out[i, col] = out[i, col] + int(math.floor(q + 0.5))
+                need(np.abs(out[i]).max() < 2 ** 52, "beyond 2^52")
+            elif E[i]:
                 out[i] = out[i] + np.floor_divide(out[E[i]].sum(axis=0), len(E[i]))
                 need(np.abs(out[i]).max() < 2 ** 52, "beyond 2^52")
         return out

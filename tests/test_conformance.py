@@ -570,7 +570,8 @@ def test_spec_tables_define_what_the_manifest_lists():
     assert {f"rbas-space:{v}" for v in re.findall(r"`(\d)`", rbas["space"])} == {
         f for f in features if f.startswith("rbas-space:")}
     coding_bits = re.findall(r"bit (\d)", rbas["coding"])
-    assert {f"rbas-coding:{v}" for v in range(1 << len(set(coding_bits)))} == {
+    assert "bit 0 must be set" in rbas["coding"]  # bit 2 (geometric) qualifies bit 0's prediction
+    assert {f"rbas-coding:{v}" for v in range(1 << len(set(coding_bits))) if v & 5 != 4} == {
         f for f in features if f.startswith("rbas-coding:")}
     cage = {r[1]: r[1] for r in _table_after(text, "## 6. `CAGE`", "size")}
     width_row = next(k for k in cage if k.startswith("vertex width"))

@@ -48,7 +48,9 @@ def _cases():
 def test_effort_9_writes_the_pre_effort_bytes(name, tmp_path):
     seq, cage, options = _cases()[name]
     path = tmp_path / f"{name}.vhma"
-    report = vhma.encode(seq, path, cage=cage, backend="numpy", effort=9, **options)
+    # format 1.4 (no geometric prediction of the residual model, format 1.5): the search of level 9
+    # is the pre-effort one, byte for byte
+    report = vhma.encode(seq, path, cage=cage, backend="numpy", effort=9, format_version="1.4", **options)
     assert report.effort == 9
     assert hashlib.sha256(path.read_bytes()).hexdigest() == PRE_EFFORT_SHA256[name]
 

@@ -16,6 +16,7 @@ from vhma.encoder.pipeline import encode
 from vhma.encoder.quantize import ResidualModelFitter
 from vhma.errors import CorruptDataError, InvalidInputError
 from vhma.format.container import BASE_MINOR
+from vhma.format.geometric_prediction import GEOMETRIC_MINOR
 from vhma.format.residual_model import ResidualModel
 from vhma.sequence import Sequence
 from vhma.synthetic import bending_tube
@@ -74,7 +75,8 @@ def test_coder_order_bound_faces_and_size(tmp_path):
     assert not np.array_equal(perm, np.arange(seq.n_points))  # Draco did reorder
     f = vhma.open(tmp_path / "coder.vhma")
     assert f.reference_method == "draco-reordered"
-    assert f.version == (1, BASE_MINOR)
+    geometric = f._residual_model is not None and f._residual_model.geometry > 0
+    assert f.version == (1, GEOMETRIC_MINOR if geometric else BASE_MINOR)  # the lowest that defines it
     decoded = f.frames()
     err = np.linalg.norm(decoded - seq.frames[:, perm], axis=2)
     assert err.max() <= f.header.max_error

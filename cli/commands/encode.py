@@ -16,7 +16,14 @@ from vhma.cli.checks import (
     positive_int,
 )
 from vhma.cli.output import print_json, say, size_words, warn
-from vhma.encoder.options import COEFFICIENT_MODELS, DEFAULT_EFFORT, MAX_EFFORT, MIN_EFFORT
+from vhma.encoder.options import (
+    COEFFICIENT_MODELS,
+    DEFAULT_EFFORT,
+    FORMAT_VERSIONS,
+    LATEST_FORMAT_VERSION,
+    MAX_EFFORT,
+    MIN_EFFORT,
+)
 from vhma.errors import UsageError
 
 
@@ -67,6 +74,10 @@ def register(sub) -> None:
                         "residual model, then the residuals, so that the first bytes up to a level's end (`vhma "
                         "info` shows them) decode that level alone, as a preview that streams first; a 1.3 "
                         "decoder refuses it")
+    p.add_argument("--format-version", choices=FORMAT_VERSIONS, default=LATEST_FORMAT_VERSION,
+                   help="the newest .vhma format version the file may use, for older decoders: 1.5 (default), "
+                        "1.4 (no geometric prediction of the residual model), 1.3 (no level order either); "
+                        "a file is written as the oldest version that defines what it uses")
     p.add_argument("--format", help="input format name (overrides the extension)")
     p.add_argument("--animation", metavar="NAME|INDEX|all",
                    help="glTF: the clip to encode, by name or index (default the first; 'all': every clip, "
@@ -128,7 +139,7 @@ def _encode_options(args) -> dict:
         external_reference=args.external_reference, reference_bits=args.reference_bits,
         vertex_order="coder" if args.reorder else "input", cage_coding="exact" if args.exact_cage else "auto",
         level=args.level, effort=args.effort, memory=args.memory, progressive=args.progressive,
-        coefficient_model=args.coefficient_model)
+        coefficient_model=args.coefficient_model, format_version=args.format_version)
 
 
 def _streamed(args, load_options: dict, is_gltf: bool):

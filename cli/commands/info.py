@@ -125,7 +125,8 @@ def _models_line(info: dict) -> str:
                     "rest": "the rest pose's coefficients in every frame (no harmonic motion)"}
     model = info["residual_model"]
     residual = ("no residual model" if model is None
-                else f"a residual model ({model['space']} space, rank {model['rank']})")
+                else f"a residual model ({model['space']} space, rank {model['rank']}"
+                + (", geometric prediction" if model.get("geometric_prediction") else "") + ")")
     return f"motion: {coefficients[info['coefficient_model']]}, {residual}"
 
 

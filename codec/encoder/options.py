@@ -27,7 +27,13 @@ from vhma.errors import InvalidInputError
 from vhma.format.limits import MAX_FRAMES_PER_GROUP
 from vhma.sizes import parse_memory
 
-__all__ = ["EncodeOptions", "EffortPolicy", "effort_policy", "DEFAULT_EFFORT", "MAX_EFFORT", "MIN_EFFORT"]
+__all__ = ["EncodeOptions", "EffortPolicy", "effort_policy", "DEFAULT_EFFORT", "MAX_EFFORT", "MIN_EFFORT",
+           "FORMAT_VERSIONS", "LATEST_FORMAT_VERSION"]
+
+#: the format versions an encoder may be asked to stay within (the oldest that group checks allow
+#: first), and the newest, the default
+FORMAT_VERSIONS = ("1.3", "1.4", "1.5")
+LATEST_FORMAT_VERSION = FORMAT_VERSIONS[-1]
 
 MIN_EFFORT, MAX_EFFORT = 1, 9
 #: the default level (chosen by ``vhma bench encode``: fast, and close to level 9's sizes)
@@ -200,6 +206,9 @@ class EncodeOptions:
     #: format 1.4 level order: every group's coefficients, then the residual model, then every group's
     #: residuals, so that the file's prefix up to a level's end decodes that level (streaming by level)
     progressive: bool = False
+    #: the newest format version the file may use ("1.3", "1.4" or "1.5"): for decoders of an older
+    #: version (1.4: no geometric prediction of the residual model; 1.3: no level order either)
+    format_version: str = LATEST_FORMAT_VERSION
 
     def __post_init__(self) -> None:
         if self.memory is not None:
@@ -226,9 +235,19 @@ class EncodeOptions:
             raise InvalidInputError(f"unknown residual lattice '{self.residual_lattice}' (bcc or cube)")
         if self.vertex_order not in ("input", "coder"):
             raise InvalidInputError(f"unknown vertex order '{self.vertex_order}' (input or coder)")
+        if self.format_version not in FORMAT_VERSIONS:
+            raise InvalidInputError(f"unknown format version {self.format_version!r} "
+                                    f"({', '.join(FORMAT_VERSIONS)})")
+        if self.progressive and self.format_minor < 4:
+            raise InvalidInputError("a progressive (level-ordered) file needs format 1.4 or later")
         rm = self.residual_model
         if isinstance(rm, bool) or not (rm in ("auto", "none") or (isinstance(rm, int) and 0 <= rm <= 1024)):
             raise InvalidInputError(f"unknown residual model {rm!r} (auto, none or a rank 0..1024)")
+
+    @property
+    def format_minor(self) -> int:
+        """The minor version of :attr:`format_version`."""
+        return int(self.format_version.split(".")[1])
 
     @property
     def policy(self) -> EffortPolicy:

@@ -24,7 +24,13 @@ from vhma.basis.harmonic import HarmonicBasis
 from vhma.basis.projection import DEFAULT_REGULARIZATION, Projector
 from vhma.cage.cage import Cage
 from vhma.encoder.bounded import bounded_source, encode_bounded
-from vhma.encoder.options import DEFAULT_EFFORT, MAX_CLOSE_CANDIDATES, MAX_EFFORT, EncodeOptions
+from vhma.encoder.options import (
+    DEFAULT_EFFORT,
+    LATEST_FORMAT_VERSION,
+    MAX_CLOSE_CANDIDATES,
+    MAX_EFFORT,
+    EncodeOptions,
+)
 from vhma.encoder.quantize import (
     ErrorFeedback,
     ResidualModelFitter,
@@ -73,6 +79,7 @@ from vhma.errors import CorruptDataError, InvalidInputError, UsageError
 from vhma.format.cage_chunk import pack_cage, pack_cage_draco
 from vhma.format.coefficients import LowRankModel, coefficient_steps, pack_qpar
 from vhma.format.context import MAX_ROWS
+from vhma.format.geometric_prediction import GEOMETRIC_MINOR
 from vhma.format.groups import pack_fgrp_prefix
 from vhma.format.head import (
     COEFFICIENTS_DIRECT,
@@ -85,7 +92,13 @@ from vhma.format.integers import encode_ints
 from vhma.format.layout import lay_out
 from vhma.format.limits import MAX_MAGNITUDE, check_work, critical_size
 from vhma.format.reference import Connectivity, encode_connectivity
-from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, ResidualModel
+from vhma.format.residual_model import (
+    RIDGE_EXPONENTS,
+    SEARCH_RIDGE_EXPONENTS,
+    SHAPE_SPACE,
+    TRAJECTORY_SPACE,
+    ResidualModel,
+)
 from vhma.format.residuals import earlier_neighbours
 from vhma.geometry import bounding_box, bounding_box_diagonal
 from vhma.io.atomic import atomic_write
@@ -173,6 +186,7 @@ def encode(
     memory: int | str | None = None,
     bounded: bool | None = None,
     progressive: bool = False,
+    format_version: str = LATEST_FORMAT_VERSION,
 ) -> EncodeReport:
     """Encode an animation to a ``.vhma`` file with every decoded point within ``max_error``.
 
@@ -256,6 +270,10 @@ def encode(
         model, then the residuals, so that the first bytes up to a level's end (``vhma info``:
         ``level_ends``) decode that level alone: a preview streams first. The same frames as the
         default layout, with a second chunk per group and a longer index; a 1.3 decoder refuses it.
+    format_version : str
+        The newest format version the file may use: "1.5" (default), "1.4" (no geometric prediction
+        of the residual model: a 1.4 decoder reads the file) or "1.3" (nor a level order). A file is
+        written as the oldest version that defines what it uses, within this.
 
     Returns
     -------
@@ -268,7 +286,7 @@ def encode(
         coefficient_step=coefficient_step, regularization=regularization, coefficient_model=coefficient_model,
         residual_lattice=residual_lattice, residual_model=residual_model, vertex_order=vertex_order,
         cage_coding=cage_coding, level=level, effort=effort, backend=backend, memory=memory,
-        bounded=bounded, progressive=progressive)
+        bounded=bounded, progressive=progressive, format_version=format_version)
     with _blas_threads(options):
         return _encode(seq, path, cage, options, provenance, t_start)[0]
 
@@ -760,7 +778,8 @@ def _search_residual_model_space(fitter: ResidualModelFitter, E_used, frames_use
         if key not in cache:
             model = fitter.fit(rank, fraction * basis_step(step, fitter.space, rank))
             # mesh prediction of per-point values and context coding, where smaller
-            packed = model.choose_coding(_SEARCH_LEVEL, neighbours)
+            packed = model.choose_coding(_SEARCH_LEVEL, neighbours, ridge_exponents=SEARCH_RIDGE_EXPONENTS,
+                                         thorough=False)
             if not model.within_bounds(packed):
                 cache[key] = (math.inf, None, rank, fraction)  # more compressible than a decoder accepts
             else:
@@ -1056,16 +1075,21 @@ def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, lev
     def code(n: int, i: int, residual_model) -> _Streams:
         if residual_model is not None and residual_model_choice is True:
             residual_model = residual_model()  # the chosen model, fitted to every point
-            if policy.effort <= 4:  # no trial packing: mesh prediction where a mesh is, context coding
-                residual_model.prediction = int(neighbours is not None)
+            if policy.effort <= 4:  # no trial packing: mesh prediction where a mesh is (geometric where the
+                residual_model.prediction = int(neighbours is not None)  # reference is known), context coding
+                if neighbours is not None and getattr(neighbours, "positions", None) is not None:
+                    residual_model.geometry = SEARCH_RIDGE_EXPONENTS[0]
                 rows = max(residual_model.basis.shape[1], residual_model.weights.shape[0])
                 residual_model.context = int(rows <= MAX_ROWS)
-            else:
-                residual_model.choose_coding(model_level, neighbours)
+            else:  # levels 5-6 the search's ridge alone, 7-9 its neighbours too where it wins
+                residual_model.choose_coding(model_level, neighbours, thorough=policy.exhaustive,
+                                             ridge_exponents=RIDGE_EXPONENTS if policy.effort >= 7
+                                             else SEARCH_RIDGE_EXPONENTS)
             try:
                 packed = residual_model.pack(model_level, neighbours)
             except ValueError:  # rows too cheap for a context block's row bound: integer blocks, as
                 residual_model.context = 0  # choose_coding falls back (a large, smooth shape)
+                residual_model.geometry = 0
                 packed = residual_model.pack(model_level, neighbours)
             if not residual_model.within_bounds(len(packed)):
                 residual_model = None
@@ -1117,7 +1141,8 @@ def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: b
     recons = [Reconstructor(prep.Phi, W_id, steps, c.low_rank if c.mode == "low-rank" else None)
               for c in candidates]
     t = _timed(timings, "quantize", t)
-    neighbours = earlier_neighbours(m, prep.seq.faces, prep.seq.tets) \
+    positions = prep.reference if options.format_minor >= GEOMETRIC_MINOR else None  # geometric prediction
+    neighbours = earlier_neighbours(m, prep.seq.faces, prep.seq.tets, positions) \
         if prep.bound is not None and options.residual_model_choice is not False else None
     plan = _Plan(base_step, exponents, candidates, recons, neighbours)
     if not options.policy.exhaustive:

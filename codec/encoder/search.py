@@ -26,9 +26,10 @@ import scipy.linalg
 
 from vhma.encoder.options import EffortPolicy
 from vhma.encoder.quantize import ResidualModelFitter, bcc_quantize
+from vhma.format.geometric_prediction import predict_geometric, predictor_for
 from vhma.format.integers import encode_ints, zigzag
-from vhma.format.residual_model import SHAPE_SPACE, TRAJECTORY_SPACE, ResidualModel
-from vhma.format.residuals import predict_residuals
+from vhma.format.residual_model import SEARCH_RIDGE_EXPONENTS, SHAPE_SPACE, TRAJECTORY_SPACE, ResidualModel
+from vhma.format.residuals import PointNeighbours, predict_residuals
 
 __all__ = ["entropy_bytes", "GramResidualModelFitter", "estimate_residual_bytes", "estimate_model_bytes",
            "search_residual_model_modelled", "modelled_ranks", "SEARCH_GROUPS", "ResidualSample", "ModelledFit",
@@ -142,10 +143,19 @@ class ResidualSample:
         self.scale = (F / len(self.frames)) * self.point_scale
 
     def neighbours(self, neighbours):
-        """The earlier-neighbour structure restricted to the sampled points (renumbered), or None."""
+        """The earlier-neighbour structure restricted to the sampled points (renumbered), or None; it
+        carries the sampled points' positions and geometric-fit lists where ``neighbours`` does."""
         if neighbours is None or self.points.size == neighbours[0].size - 1:
             return neighbours
-        ptr, idx = neighbours
+        positions = getattr(neighbours, "positions", None)
+        fit = getattr(neighbours, "fit", None) if positions is not None else None
+        return PointNeighbours(*self._restricted(neighbours),
+                               None if positions is None else np.ascontiguousarray(positions[self.points]),
+                               fit=None if fit is None else self._restricted(fit))
+
+    def _restricted(self, lists) -> tuple[np.ndarray, np.ndarray]:
+        """``(ptr, idx)`` lists of every point restricted to the sampled points, renumbered."""
+        ptr, idx = lists
         new = np.full(ptr.size - 1, -1, dtype=np.int64)
         new[self.points] = np.arange(self.points.size)
         counts = np.diff(ptr)[self.points]
@@ -185,31 +195,49 @@ def estimate_model_bytes(model: ResidualModel, neighbours, point_scale: float = 
     ``point_scale`` extrapolates the per-point values of a model fitted to a sample of the points.
     """
     prediction = neighbours is not None
+    positions = getattr(neighbours, "positions", None)
+
+    def predict(values: np.ndarray) -> np.ndarray:
+        if positions is None:
+            return predict_residuals(values, neighbours)
+        try:  # the geometric prediction at the search's ridge, as the coding will mostly pick it
+            return predict_geometric(values, neighbours, predictor_for(neighbours, SEARCH_RIDGE_EXPONENTS[0]))
+        except ValueError:
+            return predict_residuals(values, neighbours)
+
     if model.space == SHAPE_SPACE:
         mean, basis = model.mean, model.basis
         weights = np.diff(model.weights, axis=0, prepend=0)
         if prediction:
             k, m, _ = basis.shape
-            mean = predict_residuals(mean, neighbours)
-            basis = predict_residuals(basis.transpose(1, 0, 2).reshape(m, 3 * k), neighbours)
+            mean = predict(mean)
+            basis = predict(basis.transpose(1, 0, 2).reshape(m, 3 * k))
         per_point = entropy_bytes(mean) + entropy_bytes(basis)
         other = entropy_bytes(weights)
     else:
         mean = np.diff(model.mean, axis=0, prepend=0)
         basis, weights = np.diff(model.basis, axis=1, prepend=0), model.weights
         if prediction:
-            weights = predict_residuals(weights, neighbours)
+            weights = predict(weights)
         per_point = entropy_bytes(weights)
         other = entropy_bytes(mean) + entropy_bytes(basis)
     return 14 + model.rank + point_scale * per_point + other
 
 
 def _packed_bytes(model: ResidualModel, neighbours) -> int:
-    """Bytes of the model context-coded (with and without mesh prediction, the smaller) at a fast level."""
+    """Bytes of the model context-coded (without mesh prediction, and with it: geometric where the
+    neighbours carry positions, else the mean; the smaller) at a fast level."""
+    options = [(0, 0)]
+    if neighbours is not None:  # the geometric prediction in place of the mean one where it applies
+        geometric = getattr(neighbours, "positions", None) is not None
+        options += [(1, g) for g in SEARCH_RIDGE_EXPONENTS] if geometric else [(1, 0)]
     sizes = []
-    for prediction in ((0, 1) if neighbours is not None else (0,)):
-        model.prediction, model.context = prediction, 1
-        sizes.append(len(model.pack(CODED_LEVEL, neighbours)))
+    for model.prediction, model.geometry in options:
+        model.context = 1
+        try:
+            sizes.append(len(model.pack(CODED_LEVEL, neighbours)))
+        except ValueError:  # a geometric prediction out of a decoder's range
+            continue
     return min(sizes)
 
 

@@ -10,7 +10,8 @@ from __future__ import annotations
 import struct
 
 from vhma.errors import CorruptDataError
-from vhma.format.container import CHUNK_OVERHEAD, Chunk, write_container
+from vhma.format.container import BASE_MINOR, CHUNK_OVERHEAD, Chunk, write_container
+from vhma.format.geometric_prediction import GEOMETRIC_MINOR
 from vhma.format.groups import (
     FGRP_PREFIX,
     GIDX_ENTRY_SIZE,
@@ -35,6 +36,8 @@ LEVEL_ORDER_MINOR = FLAG_VERSIONS[FLAG_LEVEL_ORDER][1]
 #: critical chunks a file may omit (``FRES`` only in a file without residuals, or a level prefix)
 OPTIONAL = frozenset({"CONN", "CBAS", "RBAS"})
 _REPEATED = frozenset({"FGRP", "FRES"})
+#: offset of the coding byte in an ``RBAS`` payload (after the u32 rank and the u8 space)
+_RBAS_CODING = 5
 
 
 def check_order(critical: list[Chunk], level_ordered: bool = False) -> None:
@@ -78,6 +81,7 @@ def lay_out(critical: dict[str, bytes | None], ancillary: list[tuple[str, bytes]
     """
     if Header.unpack(critical["HEAD"]).level_ordered:
         return _lay_out_levels(critical, ancillary, groups)
+    minor = _minor(critical, BASE_MINOR)
     chunks = _present(critical, CRITICAL_ORDER[:-2])
     groups = seal_groups(chunks, groups)  # format 1.3: every group ends with its check
     chunks += ancillary
@@ -91,7 +95,16 @@ def lay_out(critical: dict[str, bytes | None], ancillary: list[tuple[str, bytes]
         offset += CHUNK_OVERHEAD + len(payload)
     chunks.append(("GIDX", pack_gidx(entries)))
     chunks += [("FGRP", p) for p in groups]
-    return write_container(chunks), chunks
+    return write_container(chunks, minor), chunks
+
+
+def _minor(critical: dict[str, bytes | None], floor: int) -> int:
+    """The lowest minor version at or above ``floor`` that defines what the chunks use (format 1.5: an
+    ``RBAS`` geometric prediction, coding bit 2)."""
+    rbas = critical.get("RBAS")
+    if rbas is not None and len(rbas) > _RBAS_CODING and rbas[_RBAS_CODING] & 4:
+        return max(floor, GEOMETRIC_MINOR)
+    return floor
 
 
 def _present(critical: dict[str, bytes | None], kinds: tuple[str, ...]) -> list[tuple[str, bytes]]:
@@ -155,7 +168,7 @@ def _lay_out_levels(critical: dict[str, bytes | None], ancillary: list[tuple[str
     if rbas is not None:
         chunks.append(("RBAS", rbas))
     chunks += [("FRES", p) for p in fres]
-    data = write_container(chunks, LEVEL_ORDER_MINOR)
+    data = write_container(chunks, _minor(critical, LEVEL_ORDER_MINOR))
     if len(data) != offset + CHUNK_OVERHEAD:
         raise RuntimeError("level-ordered layout: the offsets disagree with the bytes")
     return data, chunks

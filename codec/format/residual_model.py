@@ -16,11 +16,21 @@ from vhma.errors import CorruptDataError
 from vhma.format.coefficients import MAX_RANK
 from vhma.format.container import Reader
 from vhma.format.context import MAX_ROWS, chain_neighbours, decode_rows, encode_rows
+from vhma.format.geometric_prediction import (
+    GEOMETRIC_MINOR,
+    MAX_RIDGE_EXPONENT,
+    MIN_RIDGE_EXPONENT,
+    geometric_schedule,
+    predict_geometric,
+    predictor_for,
+    unpredict_geometric,
+)
 from vhma.format.integers import decode_ints, encode_ints
-from vhma.format.residuals import predict_residuals, prediction_schedule, unpredict
+from vhma.format.residuals import PointNeighbours, predict_residuals, prediction_schedule, unpredict
 from vhma.format.sums import running_sum
 
-__all__ = ["ResidualModel", "SHAPE_SPACE", "TRAJECTORY_SPACE", "RESIDUAL_MODEL_VALUES_PER_BYTE"]
+__all__ = ["ResidualModel", "SHAPE_SPACE", "TRAJECTORY_SPACE", "RESIDUAL_MODEL_VALUES_PER_BYTE",
+           "RIDGE_EXPONENTS", "SEARCH_RIDGE_EXPONENTS"]
 
 #: most basis values per payload byte a residual model may declare (zstd inflates long zero runs
 #: about this much; real coarse models stay well below it)
@@ -29,6 +39,16 @@ RESIDUAL_MODEL_VALUES_PER_BYTE = 1024
 SHAPE_SPACE, TRAJECTORY_SPACE = 0, 1
 #: the parts of the payload after the weight exponents, in order
 _PARTS = ("mean", "basis", "weights")
+#: ridge exponents of the geometric prediction that :meth:`ResidualModel.choose_coding` tries by
+#: default (the first, then the others where it won), and the one a search tries (each costs a
+#: coding of the per-point values)
+RIDGE_EXPONENTS = (9, 7, 11)
+SEARCH_RIDGE_EXPONENTS = (9,)
+def _with_positions(neighbours, positions):
+    """``neighbours`` (a :class:`PointNeighbours`) carrying ``positions``."""
+    if getattr(neighbours, "positions", None) is positions:
+        return neighbours
+    return PointNeighbours(neighbours[0], neighbours[1], positions, fit=getattr(neighbours, "fit", None))
 
 
 #: elements of the block of output rows that :func:`_weighted_sum` accumulates at a time (it stays
@@ -86,6 +106,9 @@ class ResidualModel:
     prediction: int = 0
     #: 1: basis and weights range-coded under neighbour contexts (:mod:`vhma.format.context`)
     context: int = 0
+    #: with ``prediction``: 0, the mean of the earlier neighbours; else the geometric prediction's
+    #: ridge exponent ``g`` (:mod:`vhma.format.geometric_prediction`, format 1.5)
+    geometry: int = 0
 
     def __post_init__(self) -> None:
         self._parts: tuple[np.ndarray, np.ndarray] | None = None
@@ -134,28 +157,45 @@ class ResidualModel:
         return (self.plausible(self.rank, 3 * along, payload_bytes)
                 and self.plausible(self.rank, across, payload_bytes))
 
-    def pack(self, level: int, neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> bytes:
+    def pack(self, level: int, neighbours: tuple[np.ndarray, np.ndarray] | None = None,
+             positions: np.ndarray | None = None) -> bytes:
         """The ``RBAS`` payload; ``neighbours`` (see :func:`earlier_neighbours`) are needed when
-        ``prediction`` is 1, and give the context coder its point contexts (``context`` 1).
+        ``prediction`` is 1, and give the context coder its point contexts (``context`` 1);
+        ``positions`` (the decoded reference, m x 3) when ``geometry`` is set.
 
         Each part's block is kept (per coding it depends on, level and ``neighbours`` object), so
         packing again, or under another coding that shares a part, codes only what differs; the
         model's arrays are never changed once made (as :meth:`parts` assumes too).
         """
-        head = struct.pack("<IBBd", self.rank, self.space, self.prediction | (self.context << 1), self.step)
+        if positions is None:
+            positions = getattr(neighbours, "positions", None)
+        geometric = bool(self.prediction and self.geometry)
+        if geometric and positions is None:
+            raise ValueError("geometric prediction needs the reference positions")
+        coding = self.prediction | (self.context << 1) | (int(geometric) << 2)
+        head = struct.pack("<IBBd", self.rank, self.space, coding, self.step)
         exponents = np.asarray(self.weight_exponents, dtype="<i1").tobytes()
+        if geometric:
+            exponents += struct.pack("<B", self.geometry)
         if self._blocks_for is not neighbours:
             self._blocks, self._blocks_for = {}, neighbours
-        return head + exponents + b"".join(self._block(part, level, neighbours) for part in _PARTS)
+        return head + exponents + b"".join(self._block(part, level, neighbours, positions) for part in _PARTS)
 
-    def _block(self, part: str, level: int, neighbours) -> bytes:
+    @property
+    def minor_version(self) -> int:
+        """The lowest format minor version that defines this model's coding (0: any from 1.2 on)."""
+        return GEOMETRIC_MINOR if self.prediction and self.geometry else 0
+
+    def _block(self, part: str, level: int, neighbours, positions) -> bytes:
         """The coded block of one part (``mean``, ``basis`` or ``weights``) under the current coding."""
         predicted = self.prediction if (part == "weights") == (self.space == TRAJECTORY_SPACE) else 0
+        if predicted and self.geometry:
+            predicted = ("geometric", self.geometry)
         context = self.context if part != "mean" else 0
         key = (part, predicted, context, level)
         block = self._blocks.get(key)
         if block is None:
-            values = self._values(part, predicted, neighbours)
+            values = self._values(part, predicted, neighbours, positions)
             if context:
                 block = encode_rows(*self._context_rows(part, values, neighbours), level)
             else:
@@ -163,24 +203,31 @@ class ResidualModel:
             self._blocks[key] = block
         return block
 
-    def _values(self, part: str, predicted: int, neighbours) -> np.ndarray:
-        """The integers of one part as they are coded: deltas along time, mesh predictions."""
+    def _values(self, part: str, predicted, neighbours, positions) -> np.ndarray:
+        """The integers of one part as they are coded: deltas along time, mesh predictions (``predicted``
+        0, 1, or ``("geometric", g)``)."""
+
+        def by_point(values: np.ndarray) -> np.ndarray:
+            if isinstance(predicted, tuple):
+                predictor = predictor_for(_with_positions(neighbours, positions), predicted[1])
+                return predict_geometric(values, neighbours, predictor)
+            return predict_residuals(values, neighbours)
+
         if self.space == SHAPE_SPACE:
             if part == "weights":
                 return np.diff(self.weights, axis=0, prepend=0)
             if part == "mean":
-                return predict_residuals(self.mean, neighbours) if predicted else self.mean
+                return by_point(self.mean) if predicted else self.mean
             if not predicted:
                 return self.basis
             k, m, _ = self.basis.shape
-            return predict_residuals(self.basis.transpose(1, 0, 2).reshape(m, 3 * k), neighbours).reshape(
-                m, k, 3).transpose(1, 0, 2)
+            return by_point(self.basis.transpose(1, 0, 2).reshape(m, 3 * k)).reshape(m, k, 3).transpose(1, 0, 2)
         # trajectories are smooth in time: delta along it
         if part == "mean":
             return np.diff(self.mean, axis=0, prepend=0)
         if part == "basis":
             return np.diff(self.basis, axis=1, prepend=0)
-        return predict_residuals(self.weights, neighbours) if predicted else self.weights
+        return by_point(self.weights) if predicted else self.weights
 
     def _context_rows(self, part: str, values: np.ndarray, neighbours):
         """The basis or weights as the context coder's rows, with their earlier-neighbour rows."""
@@ -190,18 +237,45 @@ class ResidualModel:
         return (values.transpose(1, 0, 2).reshape(n, 3 * k),
                 neighbours if self.space == SHAPE_SPACE else chain_neighbours(n))
 
-    def choose_coding(self, level: int, neighbours=None) -> int:
-        """Set ``prediction`` and ``context`` to the smallest coding; returns its payload size."""
+    def choose_coding(self, level: int, neighbours=None, positions: np.ndarray | None = None,
+                      ridge_exponents: tuple[int, ...] = RIDGE_EXPONENTS, thorough: bool = True) -> int:
+        """Set ``prediction``, ``context`` and ``geometry`` to the smallest coding; returns its payload
+        size.
+
+        Without prediction, under each context coding a decoder allows; with the mean prediction (where
+        there are ``neighbours``; only if ``thorough`` where a geometric one can be tried); and with the
+        geometric prediction where ``positions`` are given (or carried by ``neighbours``), under the
+        context coding where allowed, at ``ridge_exponents[0]`` and then at the next two only where the
+        first one won: the second, and the third only if the second did not improve on the first.
+        """
+        if positions is None:
+            positions = getattr(neighbours, "positions", None)
         rows = max(self.basis.shape[1], self.weights.shape[0])
         contexts = (0, 1) if rows <= MAX_ROWS else (0,)  # the row-by-row decoder's limit
-        options = [(p, c) for p in ((0, 1) if neighbours is not None else (0,)) for c in contexts]
+        geometric = neighbours is not None and positions is not None and bool(ridge_exponents)
+        options = [(0, c, 0) for c in contexts]
+        if neighbours is not None and (thorough or not geometric):
+            options += [(1, c, 0) for c in contexts]
         sizes = {}
-        for self.prediction, self.context in options:
+
+        def attempt(option) -> int | None:
+            self.prediction, self.context, self.geometry = option
             try:
-                sizes[(self.prediction, self.context)] = len(self.pack(level, neighbours))
-            except ValueError:  # rows too cheap for a context block's row bound: integer blocks only
-                continue
-        (self.prediction, self.context), size = min(sizes.items(), key=lambda kv: (kv[1], kv[0]))
+                sizes[option] = len(self.pack(level, neighbours, positions))
+            except ValueError:  # rows too cheap for a context block's row bound (integer blocks only), or
+                return None  # a geometric prediction out of a decoder's range
+            return sizes[option]
+
+        for option in options:
+            attempt(option)
+        if geometric:
+            best = min(sizes.values(), default=math.inf)
+            first = attempt((1, contexts[-1], ridge_exponents[0]))
+            if first is not None and first < best:
+                second = attempt((1, contexts[-1], ridge_exponents[1])) if len(ridge_exponents) > 1 else None
+                if len(ridge_exponents) > 2 and not (second is not None and second < first):
+                    attempt((1, contexts[-1], ridge_exponents[2]))
+        (self.prediction, self.context, self.geometry), size = min(sizes.items(), key=lambda kv: (kv[1], kv[0]))
         return size
 
     @staticmethod
@@ -212,16 +286,24 @@ class ResidualModel:
 
     @classmethod
     def unpack(cls, payload: bytes, n_points: int, n_frames: int,
-               neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> ResidualModel:
+               neighbours: tuple[np.ndarray, np.ndarray] | None = None, positions: np.ndarray | None = None,
+               minor: int = GEOMETRIC_MINOR) -> ResidualModel:
+        """The model of an ``RBAS`` payload of a format ``1.minor`` file; ``positions`` are the decoded
+        reference (needed by a geometric prediction; by default those ``neighbours`` carry)."""
+        if positions is None:
+            positions = getattr(neighbours, "positions", None)
         r = Reader(payload, "RBAS")
         rank, space, coding, step = r.unpack("IBBd")
         if space not in (SHAPE_SPACE, TRAJECTORY_SPACE):
             raise CorruptDataError(f"RBAS: unknown space {space}")
-        if coding not in (0, 1, 2, 3):
-            raise CorruptDataError(f"RBAS: unknown coding flags {coding}")
-        prediction, context = coding & 1, coding >> 1
+        if coding not in (0, 1, 2, 3, 5, 7) or (coding & 4 and minor < GEOMETRIC_MINOR):
+            raise CorruptDataError(f"RBAS: unknown coding flags {coding}"
+                                   + (f" (bit 2 is format 1.{GEOMETRIC_MINOR})" if coding in (5, 7) else ""))
+        prediction, context, geometric = coding & 1, (coding >> 1) & 1, coding >> 2
         if prediction and neighbours is None:
             raise CorruptDataError("RBAS: mesh-neighbour prediction in a file without faces or tetrahedra")
+        if geometric and (positions is None or getattr(neighbours, "fit", None) is None):
+            raise ValueError("RBAS: a geometric prediction needs the reference positions and the mesh")
         along, across = (n_points, n_frames) if space == SHAPE_SPACE else (n_frames, n_points)
         limit = min(MAX_RANK, across)
         if rank > limit:
@@ -234,6 +316,12 @@ class ResidualModel:
         exponents = np.frombuffer(r.take(rank), dtype="<i1").astype(np.int64)
         if exponents.size and np.abs(exponents).max() > 64:
             raise CorruptDataError("RBAS: weight exponent out of -64..64")
+        geometry = 0
+        if geometric:
+            (geometry,) = r.unpack("B")
+            if not MIN_RIDGE_EXPONENT <= geometry <= MAX_RIDGE_EXPONENT:
+                raise CorruptDataError(f"RBAS: ridge exponent {geometry} outside "
+                                       f"{MIN_RIDGE_EXPONENT}..{MAX_RIDGE_EXPONENT}")
         mean, used = decode_ints(r.data[r.pos :], 3 * along, "RBAS mean")
         r.take(used)
         if context:
@@ -252,21 +340,31 @@ class ResidualModel:
                 mean, basis = mean.reshape(n_points, 3), basis.reshape(rank, n_points, 3)
                 weights = running_sum(w.reshape(n_frames, rank), 0, "RBAS weights")
                 if prediction:
-                    schedule = prediction_schedule(neighbours)
-                    mean = unpredict(mean, neighbours, "RBAS mean", schedule)
-                    basis = unpredict(basis.transpose(1, 0, 2).reshape(n_points, 3 * rank), neighbours,
-                                      "RBAS basis", schedule).reshape(n_points, rank, 3).transpose(1, 0, 2)
+                    by_point = basis.transpose(1, 0, 2).reshape(n_points, 3 * rank)
+                    if geometry:
+                        predictor = predictor_for(_with_positions(neighbours, positions), geometry)
+                        schedule = geometric_schedule(neighbours, predictor)
+                        mean = unpredict_geometric(mean, neighbours, predictor, "RBAS mean", schedule)
+                        by_point = unpredict_geometric(by_point, neighbours, predictor, "RBAS basis", schedule)
+                    else:
+                        schedule = prediction_schedule(neighbours)
+                        mean = unpredict(mean, neighbours, "RBAS mean", schedule)
+                        by_point = unpredict(by_point, neighbours, "RBAS basis", schedule)
+                    basis = by_point.reshape(n_points, rank, 3).transpose(1, 0, 2)
             else:
                 mean = running_sum(mean.reshape(n_frames, 3), 0, "RBAS mean")
                 basis = running_sum(basis.reshape(rank, n_frames, 3), 1, "RBAS basis")
                 weights = w.reshape(n_points, rank)
-                if prediction:
+                if prediction and geometry:
+                    predictor = predictor_for(_with_positions(neighbours, positions), geometry)
+                    weights = unpredict_geometric(weights, neighbours, predictor, "RBAS weights")
+                elif prediction:
                     weights = unpredict(weights, neighbours, "RBAS weights")
         for arr, what in ((mean, "mean"), (basis, "basis"), (weights, "weights")):
             if np.abs(arr).max(initial=0) >= 2**52:
                 raise CorruptDataError(f"RBAS: {what} beyond 2^52")
         return cls(step, exponents, np.ascontiguousarray(mean), np.ascontiguousarray(basis),
-                   np.ascontiguousarray(weights), space, prediction, context)
+                   np.ascontiguousarray(weights), space, prediction, context, geometry)
 
     @staticmethod
     def _decode_context(r: Reader, rank: int, space: int, n_points: int, n_frames: int, neighbours):

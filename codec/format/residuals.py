@@ -9,8 +9,9 @@ import numpy as np
 from vhma.errors import CorruptDataError
 from vhma.format.context import neighbour_sums
 
-__all__ = ["BCC_COVERING_RADIUS", "bcc_points", "earlier_neighbours", "predict_residuals", "unpredict",
-           "prediction_schedule", "MAX_PREDICTORS"]
+__all__ = ["BCC_COVERING_RADIUS", "bcc_points", "earlier_neighbours", "fit_neighbours", "predict_residuals",
+           "unpredict", "prediction_schedule", "schedule_of_waves", "mesh_edges", "MAX_PREDICTORS",
+           "MAX_FIT_NEIGHBOURS", "PointNeighbours"]
 
 #: covering radius of the body-centred cubic lattice with cubic cell side 1 (the deep holes)
 BCC_COVERING_RADIUS = math.sqrt(5.0) / 4.0
@@ -25,11 +26,32 @@ def bcc_points(n: np.ndarray, cell: float) -> np.ndarray:
 
 #: earlier neighbours a point's prediction averages at most (the highest-numbered ones)
 MAX_PREDICTORS = 8
+#: most neighbours a geometric fit reads (the highest-numbered of the earlier one- and two-ring)
+MAX_FIT_NEIGHBOURS = 12
 
 
-def earlier_neighbours(n_points: int, faces: np.ndarray | None, tets: np.ndarray | None):
-    """``(ptr, idx)``: for point ``i``, ``idx[ptr[i]:ptr[i + 1]]`` are its mesh neighbours ``j < i``
-    (edges of the triangles and tetrahedra), the highest-numbered first, at most ``MAX_PREDICTORS``.
+class PointNeighbours(tuple):
+    """``(ptr, idx)`` of :func:`earlier_neighbours` that also carries what a geometric prediction needs:
+    the points' reference ``positions`` (m, 3, or None) and :attr:`fit`, the lists of
+    :func:`fit_neighbours` (worked out from the mesh when first asked for)."""
+
+    def __new__(cls, ptr: np.ndarray, idx: np.ndarray, positions: np.ndarray | None = None,
+                mesh: tuple | None = None, fit: tuple[np.ndarray, np.ndarray] | None = None) -> PointNeighbours:
+        self = super().__new__(cls, (ptr, idx))
+        self.positions, self._mesh, self._fit = positions, mesh, fit
+        return self
+
+    @property
+    def fit(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The geometric fit's lists (:func:`fit_neighbours`), or None where neither they nor the mesh
+        were given."""
+        if self._fit is None and self._mesh is not None:
+            self._fit = fit_neighbours(self[0].size - 1, *self._mesh)
+        return self._fit
+
+
+def mesh_edges(faces: np.ndarray | None, tets: np.ndarray | None) -> np.ndarray | None:
+    """The edges (k, 2) of the triangles and tetrahedra, pairs of equal points dropped (repeats kept);
     None without faces or tetrahedra."""
     edges = []
     if faces is not None and len(faces):
@@ -41,7 +63,18 @@ def earlier_neighbours(n_points: int, faces: np.ndarray | None, tets: np.ndarray
     if not edges:
         return None
     e = np.concatenate(edges)
-    e = e[e[:, 0] != e[:, 1]]
+    return e[e[:, 0] != e[:, 1]]
+
+
+def earlier_neighbours(n_points: int, faces: np.ndarray | None, tets: np.ndarray | None,
+                       positions: np.ndarray | None = None) -> PointNeighbours | None:
+    """``(ptr, idx)``: for point ``i``, ``idx[ptr[i]:ptr[i + 1]]`` are its mesh neighbours ``j < i``
+    (edges of the triangles and tetrahedra), the highest-numbered first, at most ``MAX_PREDICTORS``,
+    carrying ``positions`` (the decoded reference) and the mesh, for a geometric prediction. None
+    without faces or tetrahedra."""
+    e = mesh_edges(faces, tets)
+    if e is None:
+        return None
     hi, lo = e.max(axis=1), e.min(axis=1)
     span = max(int(n_points), int(hi.max(initial=0)) + 1)
     keys = np.sort(hi * span + (span - 1 - lo))  # by point, then highest neighbour first
@@ -52,7 +85,46 @@ def earlier_neighbours(n_points: int, faces: np.ndarray | None, tets: np.ndarray
     keep = rank_in < MAX_PREDICTORS
     point, nb = point[keep], nb[keep]
     ptr = np.concatenate([[0], np.cumsum(np.bincount(point, minlength=n_points))])
-    return ptr, nb
+    return PointNeighbours(ptr, nb, positions, (faces, tets))
+
+
+def _sorted_unique(keys: np.ndarray) -> np.ndarray:
+    """The distinct values of ``keys``, ascending (one sort)."""
+    keys = np.sort(keys)
+    return keys[np.concatenate([[True], keys[1:] != keys[:-1]])] if keys.size else keys
+
+
+def fit_neighbours(n_points: int, faces: np.ndarray | None,
+                   tets: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(ptr, idx)``: for point ``i``, ``idx[ptr[i]:ptr[i + 1]]`` are the points a geometric fit reads,
+    highest-numbered first, at most :data:`MAX_FIT_NEIGHBOURS`: the points ``j < i`` joined to ``i``
+    by an edge, and the points ``l < i`` joined by an edge to such a ``j`` (the two-ring through
+    earlier points). None without faces or tetrahedra."""
+    e = mesh_edges(faces, tets)
+    if e is None:
+        return None
+    span = max(int(n_points), int(e.max(initial=0)) + 1)
+    both = np.concatenate([e, e[:, ::-1]])
+    key = _sorted_unique(both[:, 0] * span + both[:, 1])  # each directed edge once, by source then target
+    src, dst = key // span, key % span
+    starts = np.searchsorted(src, np.arange(span + 1))
+    lower = dst < src  # the earlier one-ring: (i, j), j < i
+    i1, j1 = src[lower], dst[lower]
+    # the two-ring through them: (i, l) for every edge (j, l), kept where l < i
+    counts = starts[j1 + 1] - starts[j1]
+    i2 = np.repeat(i1, counts)
+    at = np.repeat(starts[j1] - np.cumsum(counts) + counts, counts) + np.arange(int(counts.sum()))
+    l2 = dst[at]
+    keep = l2 < i2
+    # by point, then highest neighbour first (one sort), each pair once
+    keys = _sorted_unique(np.concatenate([i1 * span + (span - 1 - j1), i2[keep] * span + (span - 1 - l2[keep])]))
+    point, nb = keys // span, span - 1 - keys % span
+    first = np.searchsorted(point, np.arange(n_points))
+    rank_in = np.arange(point.size) - first[point]
+    keep = rank_in < MAX_FIT_NEIGHBOURS
+    point, nb = point[keep], nb[keep]
+    ptr = np.concatenate([[0], np.cumsum(np.bincount(point, minlength=n_points))])
+    return ptr.astype(np.int64), nb.astype(np.int64)
 
 
 def _predictions(values: np.ndarray, neighbours) -> np.ndarray:
@@ -85,7 +157,14 @@ def prediction_schedule(neighbours) -> list[tuple[np.ndarray, np.ndarray, np.nda
         a, b = starts[i], starts[i + 1]
         if b > a:
             wave[i] = 1 + max([wave[j] for j in nb[a:b]])
-    waves = np.asarray(wave, dtype=np.int64)
+    return schedule_of_waves(np.asarray(wave, dtype=np.int64), neighbours)
+
+
+def schedule_of_waves(waves: np.ndarray, neighbours) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """The schedule of :func:`prediction_schedule` for points in the given ``waves`` (wave 0: no
+    neighbours, not listed): per later wave, its points, their earlier neighbours in point order,
+    where each point's start and how many."""
+    ptr, idx = neighbours
     order = np.argsort(waves, kind="stable")
     bounds = np.searchsorted(waves[order], np.arange(int(waves.max(initial=0)) + 2))
     counts = np.diff(ptr)

@@ -1,6 +1,6 @@
 /**
  * The critical chunks' payloads: HEAD (section 3), REFS (4), CONN (5), CAGE (6), QPAR (7), CBAS
- * (7.1), RBAS (7.2), GIDX (8).
+ * (7.1), RBAS (7.2, with the geometric prediction of format 1.5), GIDX (8).
  * @module chunks
  */
 import { CorruptDataError, InvalidInputError } from './errors.js';
@@ -18,6 +18,11 @@ export const FLAG_LEVEL_ORDER = 8;
 const KNOWN_FLAGS = 15;
 /** the first format version that defines flags bit 3 (level order, spec section 9.2) */
 export const LEVEL_ORDER_VERSION = [1, 4];
+/** the first format version that defines RBAS coding bit 2 (geometric prediction, spec section 7.2) */
+export const GEOMETRIC_VERSION = [1, 5];
+/** the ridge exponents `g` an RBAS geometric prediction may state (`lambda = t 2^-g`, spec section 7.2) */
+export const MIN_RIDGE_EXPONENT = 1;
+export const MAX_RIDGE_EXPONENT = 40;
 export const MAX_MAGNITUDE = 1e30;
 const WORK_FLOOR = 2 ** 20;
 /** basis terms m a a file may demand per byte of its payload size (spec section 3) */
@@ -30,6 +35,9 @@ const BCC_RADIUS = Math.sqrt(5.0) / 4.0;
 const STEP_TOLERANCE = 1e-12;
 const MAX_RANK = 1024;
 const TWO52 = 2 ** 52;
+const TWO53 = 2 ** 53;
+/** RBAS coding byte bits (spec section 7.2): 0 prediction, 1 context, 2 geometric (format 1.5) */
+const RBAS_CODINGS = new Set([0, 1, 2, 3, 5, 7]);
 
 /**
  * @typedef {object} Header
@@ -416,6 +424,26 @@ export function unpackLowRank(payload, a) {
 }
 
 /**
+ * Call `add(p, q)` for every edge of spec section 7.2, in order: (f0, f1), (f1, f2), (f2, f0) of every
+ * triangle face, then the six pairs of every tetrahedron (pairs of equal points included: callers skip
+ * them).
+ * @param {Int32Array|null} faces
+ * @param {Int32Array|null} tets
+ * @param {(p: number, q: number) => void} add
+ */
+function forEachEdge(faces, tets, add) {
+  const nf = faces ? faces.length / 3 : 0;
+  const nt = tets ? tets.length / 4 : 0;
+  for (let f = 0; f < 3 * nf; f += 3) {
+    add(faces[f], faces[f + 1]); add(faces[f + 1], faces[f + 2]); add(faces[f + 2], faces[f]);
+  }
+  for (let t = 0; t < 4 * nt; t += 4) {
+    add(tets[t], tets[t + 1]); add(tets[t], tets[t + 2]); add(tets[t], tets[t + 3]);
+    add(tets[t + 1], tets[t + 2]); add(tets[t + 1], tets[t + 3]); add(tets[t + 2], tets[t + 3]);
+  }
+}
+
+/**
  * For each point its mesh neighbours with lower indices, the highest first, at most 8 (null without
  * faces or tetrahedra).
  * @param {number} m
@@ -435,13 +463,7 @@ export function earlierNeighbours(m, faces, tets) {
     const hi = p > q ? p : q, lo = p > q ? q : p;
     keys[n++] = hi * m + (m - 1 - lo);
   };
-  for (let f = 0; f < 3 * nf; f += 3) {
-    add(faces[f], faces[f + 1]); add(faces[f + 1], faces[f + 2]); add(faces[f + 2], faces[f]);
-  }
-  for (let t = 0; t < 4 * nt; t += 4) {
-    add(tets[t], tets[t + 1]); add(tets[t], tets[t + 2]); add(tets[t], tets[t + 3]);
-    add(tets[t + 1], tets[t + 2]); add(tets[t + 1], tets[t + 3]); add(tets[t + 2], tets[t + 3]);
-  }
+  forEachEdge(faces, tets, add);
   const sorted = keys.subarray(0, n).sort();
   const ptr = new Int32Array(m + 1);
   const idx = new Int32Array(Math.min(n, 8 * m));
@@ -464,17 +486,231 @@ export function earlierNeighbours(m, faces, tets) {
   return { ptr, idx: idx.slice(0, count) };
 }
 
+/** the most points a geometric fit reads (spec section 7.2: the highest-numbered of `R(i)`) */
+export const MAX_FIT_NEIGHBOURS = 12;
+
 /**
- * Undo mesh prediction in place: rows (n x c) restored point by point in increasing index.
+ * For each point `i` the points its geometric fit reads, `R(i)` of spec section 7.2 (RBAS coding
+ * bit 2, format 1.5): the points `j < i` paired with `i` by an edge of a triangle face or a
+ * tetrahedron, and the points `l < i` paired with any such `j` (the two-ring through earlier
+ * points), each once; of these the (at most) 12 with the highest indices, highest first. Every one
+ * is below `i`. Null without faces or tetrahedra.
+ *
+ * Only the 12 highest points below `i` of each such `j`'s neighbours can be among the 12 highest of
+ * the union, so each `j` contributes at most 12 (found by bisection in its sorted neighbour list):
+ * the work is bounded by the edges times 12, however the degrees are spread.
+ * @param {number} m
+ * @param {Int32Array|null} faces
+ * @param {Int32Array|null} tets
+ * @returns {import('./context.js').Neighbours|null}
+ */
+export function fitNeighbours(m, faces, tets) {
+  const nf = faces ? faces.length / 3 : 0;
+  const nt = tets ? tets.length / 4 : 0;
+  if (!nf && !nt) return null;
+  // every edge in both directions as the key p * m + q: sorted, each point's neighbours in increasing order
+  const keys = new Float64Array(2 * (3 * nf + 6 * nt));
+  let n = 0;
+  const add = (p, q) => {
+    if (p === q) return;
+    keys[n++] = p * m + q;
+    keys[n++] = q * m + p;
+  };
+  forEachEdge(faces, tets, add);
+  const sorted = keys.subarray(0, n).sort();
+  // the adjacency, each unordered pair once: adj[start[p] .. start[p + 1]) increasing
+  const start = new Int32Array(m + 1);
+  const adj = new Int32Array(n);
+  let count = 0;
+  let prev = -1;
+  for (let k = 0; k < n; k++) {
+    const key = sorted[k];
+    if (key === prev) continue;
+    prev = key;
+    const p = Math.floor(key / m);
+    adj[count++] = key - p * m;
+    start[p + 1]++;
+  }
+  for (let p = 0; p < m; p++) start[p + 1] += start[p];
+  /** the position in adj[start[p] .. start[p + 1]) of the first neighbour of p not below i */
+  const below = (p, i) => {
+    let lo = start[p], hi = start[p + 1];
+    while (lo < hi) {
+      const mid = (lo + hi) >>> 1;
+      if (adj[mid] < i) lo = mid + 1;
+      else hi = mid;
+    }
+    return lo;
+  };
+  const ptr = new Int32Array(m + 1);
+  let out = new Int32Array(Math.min(MAX_FIT_NEIGHBOURS * m, n) + 16);
+  let used = 0;
+  const seen = new Int32Array(m).fill(-1); // seen[l] === i: l is already in R(i)
+  let ring = new Int32Array(64);
+  let r = 0;
+  const put = (l, i) => {
+    if (seen[l] === i) return;
+    seen[l] = i;
+    if (r === ring.length) {
+      const grown = new Int32Array(2 * ring.length);
+      grown.set(ring);
+      ring = grown;
+    }
+    ring[r++] = l;
+  };
+  for (let i = 0; i < m; i++) {
+    r = 0;
+    const end = below(i, i);
+    for (let a = start[i]; a < end; a++) {
+      const j = adj[a];
+      put(j, i);
+      const stop = below(j, i);
+      for (let b = stop - 1; b >= start[j] && b >= stop - MAX_FIT_NEIGHBOURS; b--) put(adj[b], i);
+    }
+    const kept = Math.min(r, MAX_FIT_NEIGHBOURS);
+    const chosen = ring.subarray(0, r).sort().subarray(r - kept).reverse(); // the highest, highest first
+    if (used + kept > out.length) {
+      const grown = new Int32Array(2 * out.length + kept);
+      grown.set(out.subarray(0, used));
+      out = grown;
+    }
+    out.set(chosen, used);
+    used += kept;
+    ptr[i + 1] = used;
+  }
+  return { ptr, idx: out.slice(0, used) };
+}
+
+/**
+ * @typedef {object} GeometricPredictor
+ * @property {import('./context.js').Neighbours} fit the points each fit reads, `R(i)` ({@link fitNeighbours})
+ * @property {Float64Array} weights the prediction weight `c_s` of each point the fit reads, aligned
+ *   with `fit.idx` (zero where the point is not geometric)
+ * @property {Uint8Array} geometric 1 where the point is geometric, 0 where it keeps the mean prediction
+ */
+
+/**
+ * The geometric prediction's weights (RBAS coding bit 2, format 1.5, spec section 7.2): for each
+ * point `i` whose fit reads `R(i) = j_0 .. j_(n-1)` (highest index first, {@link fitNeighbours}),
+ * the weights `c_s` of the affine function of the reference position fitted to those points by
+ * least squares with a ridge `lambda = t 2^-g` on the gradient, evaluated at `X[i]`. Every operation
+ * is the spec's, in its order (float64, each rounded once, sums from their first term up); they
+ * depend on the reference and `g` only, so they are worked out once per file. A point is geometric
+ * when `n >= 2`, `t` and the determinant `delta` are finite and positive and every weight is finite.
+ * @param {Float64Array} X the decoded reference points, m x 3
+ * @param {import('./context.js').Neighbours} fit the lists `R(i)` ({@link fitNeighbours}; at most
+ *   {@link MAX_FIT_NEIGHBOURS} a point, all below it)
+ * @param {number} g the ridge exponent, 1..40
+ * @returns {GeometricPredictor}
+ */
+export function geometricPredictor(X, fit, g) {
+  if (!(Number.isInteger(g) && g >= MIN_RIDGE_EXPONENT && g <= MAX_RIDGE_EXPONENT)) {
+    throw new RangeError(`ridge exponent ${g} outside ${MIN_RIDGE_EXPONENT}..${MAX_RIDGE_EXPONENT}`);
+  }
+  const { ptr, idx } = fit;
+  const m = ptr.length - 1;
+  const weights = new Float64Array(idx.length);
+  const geometric = new Uint8Array(m);
+  const ridge = 2 ** -g; // exact: lambda = t * ridge is t scaled by a power of two, as ldexp
+  let most = 0;
+  for (let i = 0; i < m; i++) most = Math.max(most, ptr[i + 1] - ptr[i]);
+  const e = new Float64Array(3 * most);
+  const c = new Float64Array(most);
+  for (let i = 0; i < m; i++) {
+    const a = ptr[i], n = ptr[i + 1] - a;
+    if (n < 2) continue;
+    const x0 = X[3 * i], x1 = X[3 * i + 1], x2 = X[3 * i + 2];
+    // 1-3: d_s = X[j_s] - X[i], b = (sum_s d_s) / n, e_s = d_s - b
+    for (let s = 0; s < n; s++) {
+      const j = 3 * idx[a + s];
+      e[3 * s] = X[j] - x0;
+      e[3 * s + 1] = X[j + 1] - x1;
+      e[3 * s + 2] = X[j + 2] - x2;
+    }
+    let b0 = e[0], b1 = e[1], b2 = e[2];
+    for (let s = 1; s < n; s++) {
+      b0 = b0 + e[3 * s];
+      b1 = b1 + e[3 * s + 1];
+      b2 = b2 + e[3 * s + 2];
+    }
+    b0 = b0 / n; b1 = b1 / n; b2 = b2 / n;
+    for (let s = 0; s < n; s++) {
+      e[3 * s] = e[3 * s] - b0;
+      e[3 * s + 1] = e[3 * s + 1] - b1;
+      e[3 * s + 2] = e[3 * s + 2] - b2;
+    }
+    // 4: S_ab = sum_s e_sa e_sb
+    let s00 = e[0] * e[0], s01 = e[0] * e[1], s02 = e[0] * e[2];
+    let s11 = e[1] * e[1], s12 = e[1] * e[2], s22 = e[2] * e[2];
+    for (let s = 1; s < n; s++) {
+      const e0 = e[3 * s], e1 = e[3 * s + 1], e2 = e[3 * s + 2];
+      s00 = s00 + e0 * e0; s01 = s01 + e0 * e1; s02 = s02 + e0 * e2;
+      s11 = s11 + e1 * e1; s12 = s12 + e1 * e2; s22 = s22 + e2 * e2;
+    }
+    // 5-6: t, lambda and M = S + lambda I
+    const t = (s00 + s11) + s22;
+    if (!(Number.isFinite(t) && t > 0)) continue;
+    const lambda = t * ridge;
+    const m00 = s00 + lambda, m11 = s11 + lambda, m22 = s22 + lambda;
+    const m01 = s01, m02 = s02, m12 = s12;
+    // 7: cofactors and determinant
+    const a00 = m11 * m22 - m12 * m12;
+    const a01 = m02 * m12 - m01 * m22;
+    const a02 = m01 * m12 - m02 * m11;
+    const a11 = m00 * m22 - m02 * m02;
+    const a12 = m01 * m02 - m00 * m12;
+    const a22 = m00 * m11 - m01 * m01;
+    const delta = (m00 * a00 + m01 * a01) + m02 * a02;
+    if (!(Number.isFinite(delta) && delta > 0)) continue;
+    // 8: the gradient's weights gamma = M^-1 (-b)
+    const r0 = -b0, r1 = -b1, r2 = -b2;
+    const g0 = ((a00 * r0 + a01 * r1) + a02 * r2) / delta;
+    const g1 = ((a01 * r0 + a11 * r1) + a12 * r2) / delta;
+    const g2 = ((a02 * r0 + a12 * r1) + a22 * r2) / delta;
+    // 9: c_s = 1 / n + gamma . e_s
+    const inverse = 1 / n;
+    let finite = true;
+    for (let s = 0; s < n; s++) {
+      c[s] = inverse + ((g0 * e[3 * s] + g1 * e[3 * s + 1]) + g2 * e[3 * s + 2]);
+      if (!Number.isFinite(c[s])) finite = false;
+    }
+    if (!finite) continue;
+    weights.set(c.subarray(0, n), a);
+    geometric[i] = 1;
+  }
+  return { fit, weights, geometric };
+}
+
+/**
+ * Undo mesh prediction in place: rows (n x c) restored point by point in increasing index. With a
+ * geometric predictor (RBAS coding bit 2), its geometric points are predicted by
+ * `floor(sum_s c_s v[j_s] + 0.5)` over the points their fit reads, `R(i)` (the sum in float64 from
+ * its first term, highest index first), the others by the floor of the mean over their earlier
+ * neighbours `E(i)`. Both lists hold points below `i` only, restored before `i`.
  * @param {Float64Array} values n x c
  * @param {number} c
- * @param {import('./context.js').Neighbours} nb
+ * @param {import('./context.js').Neighbours} nb the earlier neighbours `E(i)` ({@link earlierNeighbours})
  * @param {string} what
+ * @param {GeometricPredictor|null} [predictor=null]
  */
-function unpredict(values, c, nb, what) {
+export function unpredict(values, c, nb, what, predictor = null) {
   const { ptr, idx } = nb;
   const n = ptr.length - 1;
   for (let i = 0; i < n; i++) {
+    if (predictor && predictor.geometric[i]) {
+      const w = predictor.weights;
+      const fidx = predictor.fit.idx;
+      const a = predictor.fit.ptr[i], b = predictor.fit.ptr[i + 1];
+      for (let j = 0; j < c; j++) {
+        let q = w[a] * values[fidx[a] * c + j];
+        for (let k = a + 1; k < b; k++) q = q + w[k] * values[fidx[k] * c + j];
+        if (!(Math.abs(q) < TWO53)) throw new CorruptDataError(`${what}: a geometric prediction beyond 2^53`); // NaN too
+        const v = values[i * c + j] + Math.floor(q + 0.5);
+        if (Math.abs(v) >= TWO52) throw new CorruptDataError(`${what}: predicted values beyond 2^52`);
+        values[i * c + j] = v;
+      }
+      continue;
+    }
     const a = ptr[i], b = ptr[i + 1];
     if (b <= a) continue;
     for (let j = 0; j < c; j++) {
@@ -511,6 +747,8 @@ function unpredict(values, c, nb, what) {
  * @property {Float64Array} weights space 0 (F x k), space 1 (m x k)
  * @property {boolean} prediction
  * @property {boolean} context
+ * @property {number} geometry the geometric prediction's ridge exponent `g` (coding bit 2, format
+ *   1.5), 0 for the mean prediction or none
  */
 
 /**
@@ -518,18 +756,31 @@ function unpredict(values, c, nb, what) {
  * @param {number} m
  * @param {number} F
  * @param {import('./context.js').Neighbours|null} nb
+ * @param {Float64Array|null} [points=null] the decoded reference points (m x 3), which a geometric
+ *   prediction (coding bit 2) needs
+ * @param {[number, number]} [version] the file header's version: coding bit 2 is corrupt below 1.5
+ *   (default: a 1.5 file)
+ * @param {import('./context.js').Neighbours|(() => import('./context.js').Neighbours|null)|null} [fit=null]
+ *   the lists `R(i)` a geometric prediction's fits read ({@link fitNeighbours}), or a function that
+ *   works them out (called only when the RBAS uses coding bit 2)
  * @returns {Detail}
  */
-export function unpackDetail(payload, m, F, nb) {
+export function unpackDetail(payload, m, F, nb, points = null, version = GEOMETRIC_VERSION, fit = null) {
   const r = new Reader(payload, 'RBAS');
   const rank = r.u32();
   const space = r.u8();
   const coding = r.u8();
   const step = r.f64();
   if (space !== 0 && space !== 1) throw new CorruptDataError(`RBAS: unknown space ${space}`);
-  if (coding > 3) throw new CorruptDataError(`RBAS: unknown coding flags ${coding}`);
+  const [major, minor] = version;
+  const before15 = major === GEOMETRIC_VERSION[0] && minor < GEOMETRIC_VERSION[1];
+  if (!RBAS_CODINGS.has(coding) || (coding & 4 && before15)) {
+    throw new CorruptDataError(`RBAS: unknown coding flags ${coding}` +
+      (coding & 4 && coding & 1 ? ` (bit 2 is format ${GEOMETRIC_VERSION.join('.')}, the file is ${major}.${minor})` : ''));
+  }
   const prediction = Boolean(coding & 1);
   const context = Boolean(coding & 2);
+  const geometric = Boolean(coding & 4);
   if (prediction && !nb) throw new CorruptDataError('RBAS: mesh-neighbour prediction in a file without faces or tetrahedra');
   const [along, across] = space === 0 ? [m, F] : [F, m];
   const limit = Math.min(MAX_RANK, across);
@@ -539,6 +790,16 @@ export function unpackDetail(payload, m, F, nb) {
   if (!(plausible(3 * along) && plausible(across))) throw new CorruptDataError(`RBAS: rank ${rank} impossible for ${payload.length} bytes`);
   const exps = new Int8Array(r.take(rank).slice().buffer);
   for (let k = 0; k < rank; k++) if (Math.abs(exps[k]) > 64) throw new CorruptDataError('RBAS: weight exponent out of -64..64');
+  let geometry = 0;
+  if (geometric) {
+    geometry = r.u8();
+    if (!(geometry >= MIN_RIDGE_EXPONENT && geometry <= MAX_RIDGE_EXPONENT)) {
+      throw new CorruptDataError(`RBAS: ridge exponent ${geometry} outside ${MIN_RIDGE_EXPONENT}..${MAX_RIDGE_EXPONENT}`);
+    }
+    if (!points || points.length !== 3 * m) throw new InvalidInputError('RBAS: a geometric prediction needs the decoded reference points');
+    if (typeof fit === 'function') fit = fit();
+    if (!fit || fit.ptr.length !== m + 1) throw new InvalidInputError("RBAS: a geometric prediction needs the fits' lists R(i) of the mesh");
+  }
   const meanBlock = decodeInts(r.rest(), 3 * along, 'RBAS mean');
   r.take(meanBlock.used);
   let mean = meanBlock.values;
@@ -584,18 +845,20 @@ export function unpackDetail(payload, m, F, nb) {
     for (let i = 0; i < arr.length; i++) if (Math.abs(arr[i]) >= TWO52) throw new CorruptDataError(`RBAS: ${what} beyond 2^52`);
   };
   check(mean, 'mean'); check(basis ?? byPoint, 'basis'); check(w, 'weights');
+  // the geometric prediction's weights: once per file, for every column it predicts
+  const predictor = geometry ? geometricPredictor(points, fit, geometry) : null;
   if (space === 0) {
     // weights delta-coded over time, per component
     for (let k = 0; k < rank; k++) for (let t = 1; t < F; t++) w[t * rank + k] += w[(t - 1) * rank + k];
     if (prediction && byPoint) {
-      unpredict(mean, 3, nb, 'RBAS mean');
-      unpredict(byPoint, 3 * rank, nb, 'RBAS basis');
+      unpredict(mean, 3, nb, 'RBAS mean', predictor);
+      unpredict(byPoint, 3 * rank, nb, 'RBAS basis', predictor);
     } else if (prediction) {
-      unpredict(mean, 3, nb, 'RBAS mean');
+      unpredict(mean, 3, nb, 'RBAS mean', predictor);
       // the basis as columns over the points: (m, 3 rank)
       const cols = new Float64Array(m * 3 * rank);
       for (let k = 0; k < rank; k++) for (let i = 0; i < m; i++) for (let c = 0; c < 3; c++) cols[(i * rank + k) * 3 + c] = basis[(k * m + i) * 3 + c];
-      unpredict(cols, 3 * rank, nb, 'RBAS basis');
+      unpredict(cols, 3 * rank, nb, 'RBAS basis', predictor);
       for (let k = 0; k < rank; k++) for (let i = 0; i < m; i++) for (let c = 0; c < 3; c++) basis[(k * m + i) * 3 + c] = cols[(i * rank + k) * 3 + c];
     }
   } else {
@@ -603,7 +866,7 @@ export function unpackDetail(payload, m, F, nb) {
     for (let k = 0; k < rank; k++) {
       for (let t = 1; t < F; t++) for (let c = 0; c < 3; c++) basis[(k * F + t) * 3 + c] += basis[(k * F + t - 1) * 3 + c];
     }
-    if (prediction) unpredict(w, rank, nb, 'RBAS weights');
+    if (prediction) unpredict(w, rank, nb, 'RBAS weights', predictor);
   }
   check(mean, 'mean'); check(basis ?? byPoint, 'basis'); check(w, 'weights');
   const sMean = mean.map((v) => v * step);
@@ -628,7 +891,7 @@ export function unpackDetail(payload, m, F, nb) {
   }
   for (let i = 0; i < comps.length; i++) if (!Number.isFinite(comps[i])) throw new CorruptDataError("RBAS: the residual model's positions are not finite");
   for (let i = 0; i < sMean.length; i++) if (!Number.isFinite(sMean[i])) throw new CorruptDataError("RBAS: the residual model's positions are not finite");
-  return { rank, space, mean: sMean, comps, weights: w, prediction, context };
+  return { rank, space, mean: sMean, comps, weights: w, prediction, context, geometry };
 }
 
 /**

@@ -3,7 +3,8 @@
  * use, and every frame group decoded on demand (random access through GIDX), at one of three
  * decoding levels (spec section 10.2): `harmonic` (the harmonic map `Phi W`), `model` (plus the
  * RBAS residual model) and `full` (plus the lattice residuals: the file's error bound; the
- * default). Level-ordered files (format 1.4, spec section 9.2) and their level prefixes (9.3) too.
+ * default). Level-ordered files (format 1.4, spec section 9.2) and their level prefixes (9.3) too,
+ * and RBAS's geometric prediction (format 1.5, spec section 7.2).
  * @module decoder
  */
 import { CorruptDataError, InvalidInputError, TruncatedError } from './errors.js';
@@ -17,8 +18,8 @@ import { measure, now } from './marks.js';
 import { multiplyRows } from './pool.js';
 import {
   FLAG_BCC_RESIDUALS, FLAG_EXTERNAL_REFERENCE, FLAG_LEVEL_ORDER, MAX_MAGNITUDE, checkLowRankWork, checkWork,
-  decodeConnectivity, decodeReference, earlierNeighbours, parseHead, unpackCage, unpackDetail, unpackGidx, unpackLowRank,
-  unpackQpar,
+  decodeConnectivity, decodeReference, earlierNeighbours, fitNeighbours, parseHead, unpackCage, unpackDetail, unpackGidx,
+  unpackLowRank, unpackQpar,
 } from './chunks.js';
 
 const CRITICAL_ORDER = ['HEAD', 'REFS', 'CONN', 'CAGE', 'QPAR', 'CBAS', 'RBAS', 'GIDX', 'FGRP'];
@@ -305,7 +306,10 @@ export class VhmaFile {
     const h = this.header;
     const t = now();
     const nb = earlierNeighbours(h.nPoints, this.faces, this.tets);
-    this.detail = unpackDetail(chunk.payload, h.nPoints, h.nFrames, nb);
+    // a geometric prediction (format 1.5) predicts from the decoded reference points, each point's
+    // fit reading R(i), its earlier one- and two-ring (worked out only for a file that needs it)
+    const fit = () => fitNeighbours(h.nPoints, this.faces, this.tets);
+    this.detail = unpackDetail(chunk.payload, h.nPoints, h.nFrames, nb, this.reference, this.version, fit);
     checkLowRankWork(h, this.detail.rank, this.payloadSize, 'RBAS');
     if (h.levelOrdered && this.groupChecks) this._modelR = extendCheck(this._model, chunk);
     measure('RBAS', t);

@@ -44,8 +44,8 @@ async function decodeAll(bytes) {
   return f;
 }
 
-test('the decoder is of format 1.4 and names the three levels', () => {
-  assert.equal(FORMAT_MINOR, 4);
+test('the decoder is of format 1.5 (it reads 1.4 files) and names the three levels', () => {
+  assert.equal(FORMAT_MINOR, 5);
   assert.deepEqual([...LEVELS], ['harmonic', 'model', 'full']);
 });
 
