@@ -171,3 +171,16 @@ def test_an_older_format_version_is_kept_when_asked(tmp_path):
         vhma.encode(seq, tmp_path / "p.vhma", progressive=True, format_version="1.3")
     with pytest.raises(vhma.InvalidInputError, match="unknown format version"):
         vhma.encode(seq, tmp_path / "p.vhma", format_version="2.0")
+
+
+@pytest.mark.parametrize("hub", [0, 59])
+def test_the_fit_lists_of_a_point_of_high_degree_are_the_specs(hub):
+    """A fan around one point (joined to every other): each point's two-ring through the hub is cut to
+    the highest twelve without listing all of the hub's neighbours."""
+    m = 60
+    others = [i for i in range(m) if i != hub]
+    faces = np.array([[hub, a, b] for a, b in zip(others[:-1], others[1:], strict=True)])
+    ptr, idx = fit_neighbours(m, faces, None)
+    lists = spec_decoder.fit_lists(m, faces, None)
+    assert [idx[ptr[i]:ptr[i + 1]].tolist() for i in range(m)] == lists
+    assert max(len(x) for x in lists) == 12

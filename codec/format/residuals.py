@@ -110,14 +110,16 @@ def fit_neighbours(n_points: int, faces: np.ndarray | None,
     starts = np.searchsorted(src, np.arange(span + 1))
     lower = dst < src  # the earlier one-ring: (i, j), j < i
     i1, j1 = src[lower], dst[lower]
-    # the two-ring through them: (i, l) for every edge (j, l), kept where l < i
-    counts = starts[j1 + 1] - starts[j1]
+    # the two-ring through them: (i, l) for the edges (j, l) with l < i, of each j only the
+    # MAX_FIT_NEIGHBOURS highest (no others can be among i's; so a point of high degree costs no more)
+    below = np.searchsorted(key, j1 * span + i1)  # j's targets below i end here (its row is ascending)
+    first = np.maximum(starts[j1], below - MAX_FIT_NEIGHBOURS)
+    counts = below - first
     i2 = np.repeat(i1, counts)
-    at = np.repeat(starts[j1] - np.cumsum(counts) + counts, counts) + np.arange(int(counts.sum()))
+    at = np.repeat(first - np.cumsum(counts) + counts, counts) + np.arange(int(counts.sum()))
     l2 = dst[at]
-    keep = l2 < i2
     # by point, then highest neighbour first (one sort), each pair once
-    keys = _sorted_unique(np.concatenate([i1 * span + (span - 1 - j1), i2[keep] * span + (span - 1 - l2[keep])]))
+    keys = _sorted_unique(np.concatenate([i1 * span + (span - 1 - j1), i2 * span + (span - 1 - l2)]))
     point, nb = keys // span, span - 1 - keys % span
     first = np.searchsorted(point, np.arange(n_points))
     rank_in = np.arange(point.size) - first[point]
