@@ -13,7 +13,7 @@ read back from the decoder, so that the decoder is checked against the text. The
 ``Phi`` is the reference evaluation's. Negative vectors are positive ones with bytes edited, every
 CRC recomputed except where the CRC itself is the defect.
 
-The vectors of ``format_spec/vectors/`` (format 1.0 to 1.4, written by the encoder) stay as they are;
+The vectors of ``format_spec/vectors/`` (format 1.0 to 1.5, written by the encoder) stay as they are;
 their manifest entries point at them, with expected connectivity and basis in
 ``format_spec/conformance/legacy/``.
 
@@ -1594,6 +1594,7 @@ _LEGACY_INTENT = {
     "points-trajectory-model": ["rbas-space:1", "rbas-coding:0"],
     "sphere-residual-context": ["rbas-space:1", "rbas-coding:3", "context:mesh", "context:chain"],
     "tube-level-ordered": ["flag:3", "chunk:FRES", "chunk:RBAS"],
+    "sphere-geometric-prediction": ["chunk:RBAS", "rbas-space:1", "rbas-coding:7", "rbas-geometric"],
 }
 
 #: the specification's section for each feature (every vector also exercises 1, 2, 2.1, 10, 10.1, 12)

@@ -103,6 +103,16 @@ def _cases():
     detailed = tube.replace(frames=tube.frames + np.einsum("tk,kic->tic", weights, detail))
     yield "tube-level-ordered", detailed, cage, {"max_error": "0.05%", "frames_per_group": 2, "residual_model": 2,
                                                  "progressive": True}
+    # (format 1.5) the geometric prediction of the residual model's per-point values (RBAS coding bit 2):
+    # the context-coded sphere's amplitudes on a finer sphere, where they vary smoothly from point to
+    # point (and the cage cannot follow them)
+    fine = trimesh.creation.icosphere(3, radius=0.5)
+    V5, F5 = np.asarray(fine.vertices), np.asarray(fine.faces)
+    amp5 = np.exp(2.0 * np.sin(3 * V5[:, :1])) * np.stack(
+        [np.sin(5 * V5[:, 0] + j) * np.cos(4 * V5[:, 1] - j) for j in range(8)], axis=1)
+    geo = V5[None] + np.einsum("ij,jtc->tic", amp5, paths3)
+    yield "sphere-geometric-prediction", Sequence(geo, reference=V5, faces=F5, fps=25.0), scage, {
+        "max_error": "0.005%", "frames_per_group": 8}
 
 
 def write_vectors(folder: Path = VECTOR_DIR, rewrite: bool = False, only: list[str] | None = None) -> list[Path]:

@@ -1,6 +1,6 @@
 """Rewriting a ``.vhma`` file in the other chunk layout without re-encoding (as ``ffmpeg -c copy``).
 
-A file in group order (formats 1.0-1.3: each ``FGRP`` holds a group's coefficients and residuals)
+A file in group order (no HEAD flags bit 3: each ``FGRP`` holds a group's coefficients and residuals)
 becomes level-ordered (format 1.4: every group's coefficients, then ``RBAS``, then every group's
 residuals in ``FRES`` chunks, so that a prefix decodes the coarser levels), or back. The coded blocks
 are moved, not re-coded: the frames decode to the same values. Every group is decoded first (its

@@ -53,7 +53,9 @@ def test_every_vector_remuxes_to_the_same_frames_at_every_level():
         for level_order in (True, False):
             other = VhmaFile(remux(data, level_order))
             assert other.header.level_ordered == level_order, path.name
-            assert other.version == ((1, 4) if level_order else (1, 3)), path.name  # 1.0-1.2 gain checks
+            geometric = whole.version >= (1, 5)  # a geometric RBAS keeps the file at 1.5 in both layouts
+            floor = (1, 4) if level_order else (1, 3)  # 1.0-1.2 gain checks
+            assert other.version == ((1, 5) if geometric else floor), path.name
             for level in LEVELS:
                 assert np.array_equal(other.frames(level=level), whole.frames(level=level)), (path.name, level)
 

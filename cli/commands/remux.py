@@ -13,13 +13,14 @@ def register(sub) -> None:
         description="Rewrite a .vhma file in the other chunk layout without re-encoding it: --progressive "
                     "lays it out by level (format 1.4: every frame's harmonic coefficients, then the residual "
                     "model, then the residuals, so that its first bytes up to a level's end decode that "
-                    "level), --group-order by frame group (format 1.3, what a 1.3 decoder reads). The frames "
+                    "level), --group-order by frame group (format 1.3, what a 1.3 decoder reads; 1.5 where the "
+                    "residual model is predicted geometrically). The frames "
                     "decode to the same values; every group's integers and checks are verified first.")
     p.add_argument("input", help=".vhma file")
     p.add_argument("-o", "--output", required=True, help="output .vhma file (written atomically)")
     layout = p.add_mutually_exclusive_group(required=True)
-    layout.add_argument("--progressive", action="store_true", help="level order (format 1.4)")
-    layout.add_argument("--group-order", action="store_true", help="group order (format 1.3)")
+    layout.add_argument("--progressive", action="store_true", help="level order (format 1.4 or later)")
+    layout.add_argument("--group-order", action="store_true", help="group order (format 1.3 or later)")
     add_overwrite_flags(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(handler=run)
@@ -35,7 +36,9 @@ def run(args) -> int:
 
     size = remux_file(args.input, out, level_order=args.progressive)
     before = Path(args.input).stat().st_size
-    layout = "level-ordered (format 1.4)" if args.progressive else "group-ordered (format 1.3)"
+    with open(out, "rb") as fh:  # the version the written file states (1.5 where its RBAS needs it)
+        minor = int.from_bytes(fh.read(12)[10:12], "little")
+    layout = f"{'level' if args.progressive else 'group'}-ordered (format 1.{minor})"
     if args.json:
         print_json("remux", {"input": args.input, "output": str(out), "layout": layout.split()[0],
                              "input_bytes": before, "output_bytes": size})

@@ -1,7 +1,7 @@
 """The chunk layout of a ``.vhma`` file, known in one place: which critical chunks, in what order,
 which are optional, where ancillary chunks go, and how ``GIDX`` points at the ``FGRP`` chunks.
 
-Two layouts: group order (formats 1.0-1.3: each ``FGRP`` holds a group's coefficients and residuals)
+Two layouts: group order (every file without HEAD flags bit 3: each ``FGRP`` holds a group's coefficients and residuals)
 and level order (format 1.4, HEAD flags bit 3: every group's coefficients, then ``RBAS``, then every
 group's residuals in its ``FRES`` chunk), whose prefixes up to a level's end decode that level."""
 

@@ -128,7 +128,7 @@ export async function openVhma(bytes, options = {}) {
  * checked; the checks that need the end of the file (IEND, nothing after it, the group count) run
  * when the last bytes arrive, and {@link VhmaFile#extend} throws if they fail.
  *
- * A group of a file in group order (formats 1.0-1.3) decodes at every level once its FGRP chunk has
+ * A group of a file in group order (no flags bit 3) decodes at every level once its FGRP chunk has
  * arrived. A level-ordered file (format 1.4) arrives level by level: group g decodes at `harmonic`
  * once its FGRP chunk has arrived (so every frame does once the bytes reach the harmonic end), at
  * `model` once RBAS has too (the model end), and at `full` once its FRES chunk has
@@ -367,7 +367,7 @@ export class VhmaFile {
 
   /**
    * The finest level group g decodes at with the bytes here, or null before its FGRP chunk has
-   * arrived. Group order (formats 1.0-1.3): `'full'` as soon as its chunk has arrived. Level order
+   * arrived. Group order (no flags bit 3): `'full'` as soon as its chunk has arrived. Level order
    * (1.4): `'harmonic'` with its FGRP chunk, `'model'` once RBAS has arrived (or the file has
    * none), `'full'` once its FRES chunk has (or the file has no residuals); a level prefix holds
    * no more than its level ({@link VhmaFile#prefix}).

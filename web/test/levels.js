@@ -20,7 +20,7 @@ export const u32 = (v) => { const b = new Uint8Array(4); new DataView(b.buffer).
  */
 
 /**
- * A file in group order (formats 1.0-1.3) taken apart.
+ * A file in group order (no flags bit 3) taken apart.
  * @param {Uint8Array} bytes
  * @returns {{header: Uint8Array, chunks: {type: string, payload: Uint8Array}[], groups: Group[]}} the
  *   16-byte file header, every chunk but GIDX, FGRP and IEND in file order, and the groups
