@@ -411,8 +411,8 @@ class VhmaFile:
         self._residual_model = None
         if "RBAS" in by_type:
             self._residual_model = ResidualModel.unpack(by_type["RBAS"][0].payload, h.n_points, h.n_frames,
-                                                        earlier_neighbours(h.n_points, self.faces, self.tets),
-                                                        self.reference, self.version[1])
+                                                        earlier_neighbours(h.n_points, self.faces, self.tets,
+                                                                           self.reference), self.version[1])
             check_low_rank_work(h, self._residual_model.rank, self._payload_size, "RBAS")
             if not all(np.all(np.isfinite(p)) for p in self._residual_model.parts()):
                 raise CorruptDataError("RBAS: the residual model's positions are not finite")

@@ -11,6 +11,7 @@ in group order comes out as 1.3, with group checks.
 
 from __future__ import annotations
 
+import struct
 from os import PathLike
 from pathlib import Path
 
@@ -72,10 +73,11 @@ def remux(data: bytes, level_order: bool, name: str = "<bytes>") -> bytes:
     return lay_out(critical, ancillary, groups, f.header.frames_per_group, f.header.n_frames)[0]
 
 
-def remux_file(source: str | PathLike, output: str | PathLike, level_order: bool) -> int:
-    """Write ``source`` remuxed (:func:`remux`) to ``output``, atomically; returns the bytes written."""
+def remux_file(source: str | PathLike, output: str | PathLike, level_order: bool) -> tuple[int, tuple[int, int]]:
+    """Write ``source`` remuxed (:func:`remux`) to ``output``, atomically; returns the bytes written and
+    the format version ``(major, minor)`` they state."""
     source = Path(source)
     out = remux(source.read_bytes(), level_order, source.name)
     with atomic_write(Path(output)) as fh:
         fh.write(out)
-    return len(out)
+    return len(out), struct.unpack_from("<HH", out, 8)

@@ -139,34 +139,23 @@ def test_the_residual_model_round_trips_and_chooses_the_geometric_prediction_whe
         ResidualModel.unpack(bytes(bad), len(pts), 7, nb)
 
 
-def test_an_encoded_file_uses_it_is_format_1_5_and_decodes_within_its_bound(tmp_path):
-    seq = bending_tube(n_frames=24)
-    out = tmp_path / "tube.vhma"
-    report = vhma.encode(seq, out, max_error="0.05%")
-    f = vhma.open(out)
-    frames = f.frames()
-    err = np.linalg.norm(frames - seq.frames, axis=2).max()
-    assert err <= report.max_error_bound
-    model = f._residual_model
-    if model is not None and model.prediction and model.geometry:
-        assert f.version == (1, 5)
-        payload = f._by_type["RBAS"][0].payload
-        assert payload[5] & 4 and struct.unpack_from("<B", payload, 14 + model.rank)[0] == model.geometry
-    else:
-        assert f.version in ((1, 3), (1, 4))
-
-
-def test_an_older_format_version_is_kept_when_asked(tmp_path):
-    """``format_version="1.4"``: no geometric prediction, a file a 1.4 decoder reads (and the same
-    frames within the bound); 1.3 refuses a progressive file."""
+def test_the_encoder_predicts_geometrically_where_it_pays_and_keeps_older_versions_when_asked(tmp_path):
+    """The bending tube's trajectory weights are smooth over the mesh: the default encoding predicts
+    them geometrically (format 1.5, coding bit 2 and the ridge byte) within its bound, and is smaller
+    than the same encoding held to format 1.4 (the mean prediction, a file a 1.4 decoder reads)."""
     seq = bending_tube(n_frames=24)
     new, old = tmp_path / "new.vhma", tmp_path / "old.vhma"
-    vhma.encode(seq, new, max_error="0.05%")
+    report = vhma.encode(seq, new, max_error="0.05%")
     vhma.encode(seq, old, max_error="0.05%", format_version="1.4")
-    f = vhma.open(old)
-    assert f.version[1] <= 4
-    assert f._residual_model is None or not f._residual_model.geometry
-    assert np.linalg.norm(f.frames() - seq.frames, axis=2).max() <= f.header.max_error
+    f, g = vhma.open(new), vhma.open(old)
+    assert np.linalg.norm(f.frames() - seq.frames, axis=2).max() <= report.max_error_bound
+    assert np.linalg.norm(g.frames() - seq.frames, axis=2).max() <= g.header.max_error
+    model, kept = f._residual_model, g._residual_model
+    assert f.version == (1, 5) and model.prediction == 1 and model.geometry in RIDGE_EXPONENTS
+    payload = f._by_type["RBAS"][0].payload
+    assert payload[5] & 4 and struct.unpack_from("<B", payload, 14 + model.rank)[0] == model.geometry
+    assert g.version == (1, 3) and kept.prediction == 1 and kept.geometry == 0
+    assert new.stat().st_size < old.stat().st_size
     with pytest.raises(vhma.InvalidInputError, match="format 1.4 or later"):
         vhma.encode(seq, tmp_path / "p.vhma", progressive=True, format_version="1.3")
     with pytest.raises(vhma.InvalidInputError, match="unknown format version"):

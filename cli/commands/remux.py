@@ -34,11 +34,9 @@ def run(args) -> int:
     out = check_output(args.output, inputs=(args.input,), overwrite=args.overwrite)
     from vhma.remux import remux_file
 
-    size = remux_file(args.input, out, level_order=args.progressive)
+    size, (major, minor) = remux_file(args.input, out, level_order=args.progressive)
     before = Path(args.input).stat().st_size
-    with open(out, "rb") as fh:  # the version the written file states (1.5 where its RBAS needs it)
-        minor = int.from_bytes(fh.read(12)[10:12], "little")
-    layout = f"{'level' if args.progressive else 'group'}-ordered (format 1.{minor})"
+    layout = f"{'level' if args.progressive else 'group'}-ordered (format {major}.{minor})"
     if args.json:
         print_json("remux", {"input": args.input, "output": str(out), "layout": layout.split()[0],
                              "input_bytes": before, "output_bytes": size})

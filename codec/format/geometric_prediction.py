@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vhma.errors import CorruptDataError
-from vhma.format.residuals import MAX_FIT_NEIGHBOURS, predict_residuals, schedule_of_waves
+from vhma.format.residuals import MAX_FIT_NEIGHBOURS, predict_residuals, schedule_of_waves, waves_of
 
 __all__ = ["GeometricPredictor", "geometric_predictor", "predictor_for", "geometric_schedule", "predict_geometric",
            "unpredict_geometric",
@@ -108,25 +108,17 @@ def geometric_predictor(positions: np.ndarray, fit, exponent: int) -> GeometricP
     return GeometricPredictor(np.ascontiguousarray(weights), slots, geometric, counts.astype(np.int64))
 
 
-#: predictors worked out in this process, by the identity of their positions and neighbours
-_PREDICTORS: dict = {}
-
-
 def predictor_for(neighbours, exponent: int) -> GeometricPredictor:
     """:func:`geometric_predictor` of the positions and fit lists that ``neighbours`` (a
-    :class:`~vhma.format.residuals.PointNeighbours`) carries, kept for the last few (an encoder's
-    search codes many models over the same points)."""
+    :class:`~vhma.format.residuals.PointNeighbours`) carries, worked out once per exponent and kept on
+    them (an encoder's search codes many models over the same points)."""
     positions, fit = neighbours.positions, neighbours.fit
     if positions is None or fit is None:
         raise ValueError("a geometric prediction needs the reference positions and the mesh")
-    key = (id(positions), id(fit[0]), exponent)
-    got = _PREDICTORS.get(key)
-    if got is None or got[0] is not positions or got[1] is not fit[0]:
-        if len(_PREDICTORS) >= 8:
-            _PREDICTORS.clear()
-        got = (positions, fit[0], geometric_predictor(positions, fit, exponent))
-        _PREDICTORS[key] = got
-    return got[2]
+    key = ("geometric predictor", exponent)
+    if key not in neighbours.derived:
+        neighbours.derived[key] = geometric_predictor(positions, fit, exponent)
+    return neighbours.derived[key]
 
 
 def geometric_schedule(neighbours, predictor: GeometricPredictor) -> list:
@@ -136,22 +128,14 @@ def geometric_schedule(neighbours, predictor: GeometricPredictor) -> list:
     :func:`vhma.format.residuals.prediction_schedule`)."""
     ptr, idx = neighbours
     n = ptr.size - 1
-    counts = np.diff(ptr)
     # what each point reads: its earlier neighbours, and (geometric points) its fit's points, each once
     fitted = np.where(predictor.geometric, predictor.counts, 0)
     used = np.arange(predictor.slots.shape[1])[None, :] < fitted[:, None]
-    reader = np.concatenate([np.repeat(np.arange(n), counts), np.nonzero(used)[0]])
+    reader = np.concatenate([np.repeat(np.arange(n), np.diff(ptr)), np.nonzero(used)[0]])
     read = np.concatenate([idx[:ptr[-1]], predictor.slots[used]])
     keys = np.unique(reader * n + read) if reader.size else reader
-    reads = (keys % n).tolist()
-    bounds = np.searchsorted(keys // n, np.arange(n + 1)).tolist()
-    wave = [0] * n
-    wave_of = wave.__getitem__
-    for i in range(n):
-        a, b = bounds[i], bounds[i + 1]
-        if b > a:
-            wave[i] = 1 + max(map(wave_of, reads[a:b]))
-    return schedule_of_waves(np.asarray(wave, dtype=np.int64), neighbours)
+    bounds = np.searchsorted(keys // n, np.arange(n + 1))
+    return schedule_of_waves(waves_of(bounds, keys % n), neighbours)
 
 
 def _weighted(values: np.ndarray, predictor: GeometricPredictor, points: np.ndarray, what: str) -> np.ndarray:

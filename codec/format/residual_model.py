@@ -26,7 +26,7 @@ from vhma.format.geometric_prediction import (
     unpredict_geometric,
 )
 from vhma.format.integers import decode_ints, encode_ints
-from vhma.format.residuals import PointNeighbours, predict_residuals, prediction_schedule, unpredict
+from vhma.format.residuals import predict_residuals, prediction_schedule, unpredict
 from vhma.format.sums import running_sum
 
 __all__ = ["ResidualModel", "SHAPE_SPACE", "TRAJECTORY_SPACE", "RESIDUAL_MODEL_VALUES_PER_BYTE",
@@ -44,13 +44,6 @@ _PARTS = ("mean", "basis", "weights")
 #: coding of the per-point values)
 RIDGE_EXPONENTS = (9, 7, 11)
 SEARCH_RIDGE_EXPONENTS = (9,)
-def _with_positions(neighbours, positions):
-    """``neighbours`` (a :class:`PointNeighbours`) carrying ``positions``."""
-    if getattr(neighbours, "positions", None) is positions:
-        return neighbours
-    return PointNeighbours(neighbours[0], neighbours[1], positions, fit=getattr(neighbours, "fit", None))
-
-
 #: elements of the block of output rows that :func:`_weighted_sum` accumulates at a time (it stays
 #: in cache while every component is added)
 _SUM_BLOCK = 32768
@@ -157,20 +150,17 @@ class ResidualModel:
         return (self.plausible(self.rank, 3 * along, payload_bytes)
                 and self.plausible(self.rank, across, payload_bytes))
 
-    def pack(self, level: int, neighbours: tuple[np.ndarray, np.ndarray] | None = None,
-             positions: np.ndarray | None = None) -> bytes:
+    def pack(self, level: int, neighbours: tuple[np.ndarray, np.ndarray] | None = None) -> bytes:
         """The ``RBAS`` payload; ``neighbours`` (see :func:`earlier_neighbours`) are needed when
-        ``prediction`` is 1, and give the context coder its point contexts (``context`` 1);
-        ``positions`` (the decoded reference, m x 3) when ``geometry`` is set.
+        ``prediction`` is 1, and give the context coder its point contexts (``context`` 1); with
+        ``geometry`` set they must carry the decoded reference's positions.
 
         Each part's block is kept (per coding it depends on, level and ``neighbours`` object), so
         packing again, or under another coding that shares a part, codes only what differs; the
         model's arrays are never changed once made (as :meth:`parts` assumes too).
         """
-        if positions is None:
-            positions = getattr(neighbours, "positions", None)
         geometric = bool(self.prediction and self.geometry)
-        if geometric and positions is None:
+        if geometric and getattr(neighbours, "positions", None) is None:
             raise ValueError("geometric prediction needs the reference positions")
         coding = self.prediction | (self.context << 1) | (int(geometric) << 2)
         head = struct.pack("<IBBd", self.rank, self.space, coding, self.step)
@@ -179,23 +169,22 @@ class ResidualModel:
             exponents += struct.pack("<B", self.geometry)
         if self._blocks_for is not neighbours:
             self._blocks, self._blocks_for = {}, neighbours
-        return head + exponents + b"".join(self._block(part, level, neighbours, positions) for part in _PARTS)
+        return head + exponents + b"".join(self._block(part, level, neighbours) for part in _PARTS)
 
     @property
     def minor_version(self) -> int:
         """The lowest format minor version that defines this model's coding (0: any from 1.2 on)."""
         return GEOMETRIC_MINOR if self.prediction and self.geometry else 0
 
-    def _block(self, part: str, level: int, neighbours, positions) -> bytes:
+    def _block(self, part: str, level: int, neighbours) -> bytes:
         """The coded block of one part (``mean``, ``basis`` or ``weights``) under the current coding."""
         predicted = self.prediction if (part == "weights") == (self.space == TRAJECTORY_SPACE) else 0
-        if predicted and self.geometry:
-            predicted = ("geometric", self.geometry)
+        geometry = self.geometry if predicted else 0
         context = self.context if part != "mean" else 0
-        key = (part, predicted, context, level)
+        key = (part, predicted, geometry, context, level)
         block = self._blocks.get(key)
         if block is None:
-            values = self._values(part, predicted, neighbours, positions)
+            values = self._values(part, predicted, geometry, neighbours)
             if context:
                 block = encode_rows(*self._context_rows(part, values, neighbours), level)
             else:
@@ -203,14 +192,13 @@ class ResidualModel:
             self._blocks[key] = block
         return block
 
-    def _values(self, part: str, predicted, neighbours, positions) -> np.ndarray:
-        """The integers of one part as they are coded: deltas along time, mesh predictions (``predicted``
-        0, 1, or ``("geometric", g)``)."""
+    def _values(self, part: str, predicted: int, geometry: int, neighbours) -> np.ndarray:
+        """The integers of one part as they are coded: deltas along time, mesh predictions (with
+        ``predicted``: geometric at ridge exponent ``geometry``, or the mean where it is 0)."""
 
         def by_point(values: np.ndarray) -> np.ndarray:
-            if isinstance(predicted, tuple):
-                predictor = predictor_for(_with_positions(neighbours, positions), predicted[1])
-                return predict_geometric(values, neighbours, predictor)
+            if geometry:
+                return predict_geometric(values, neighbours, predictor_for(neighbours, geometry))
             return predict_residuals(values, neighbours)
 
         if self.space == SHAPE_SPACE:
@@ -237,33 +225,31 @@ class ResidualModel:
         return (values.transpose(1, 0, 2).reshape(n, 3 * k),
                 neighbours if self.space == SHAPE_SPACE else chain_neighbours(n))
 
-    def choose_coding(self, level: int, neighbours=None, positions: np.ndarray | None = None,
-                      ridge_exponents: tuple[int, ...] = RIDGE_EXPONENTS, thorough: bool = True) -> int:
+    def choose_coding(self, level: int, neighbours=None, ridge_exponents: tuple[int, ...] = RIDGE_EXPONENTS,
+                      thorough: bool = True) -> int:
         """Set ``prediction``, ``context`` and ``geometry`` to the smallest coding; returns its payload
         size.
 
         Without prediction, under each context coding a decoder allows; with the mean prediction (where
         there are ``neighbours``; only if ``thorough`` where a geometric one can be tried); and with the
-        geometric prediction where ``positions`` are given (or carried by ``neighbours``), under the
-        context coding where allowed, at ``ridge_exponents[0]`` and then at the next two only where the
-        first one won: the second, and the third only if the second did not improve on the first.
+        geometric prediction where ``neighbours`` carry the reference positions, under the context
+        coding where allowed: at ``ridge_exponents[0]``, and, where that won, at the next ones in turn
+        until one improves on it.
         """
-        if positions is None:
-            positions = getattr(neighbours, "positions", None)
         rows = max(self.basis.shape[1], self.weights.shape[0])
         contexts = (0, 1) if rows <= MAX_ROWS else (0,)  # the row-by-row decoder's limit
-        geometric = neighbours is not None and positions is not None and bool(ridge_exponents)
+        geometric = getattr(neighbours, "positions", None) is not None and bool(ridge_exponents)
         options = [(0, c, 0) for c in contexts]
         if neighbours is not None and (thorough or not geometric):
             options += [(1, c, 0) for c in contexts]
         sizes = {}
 
-        def attempt(option) -> int | None:
+        def attempt(option) -> float:
             self.prediction, self.context, self.geometry = option
             try:
-                sizes[option] = len(self.pack(level, neighbours, positions))
+                sizes[option] = len(self.pack(level, neighbours))
             except ValueError:  # rows too cheap for a context block's row bound (integer blocks only), or
-                return None  # a geometric prediction out of a decoder's range
+                return math.inf  # a geometric prediction out of a decoder's range
             return sizes[option]
 
         for option in options:
@@ -271,10 +257,10 @@ class ResidualModel:
         if geometric:
             best = min(sizes.values(), default=math.inf)
             first = attempt((1, contexts[-1], ridge_exponents[0]))
-            if first is not None and first < best:
-                second = attempt((1, contexts[-1], ridge_exponents[1])) if len(ridge_exponents) > 1 else None
-                if len(ridge_exponents) > 2 and not (second is not None and second < first):
-                    attempt((1, contexts[-1], ridge_exponents[2]))
+            if first < best:
+                for g in ridge_exponents[1:]:
+                    if attempt((1, contexts[-1], g)) < first:
+                        break
         (self.prediction, self.context, self.geometry), size = min(sizes.items(), key=lambda kv: (kv[1], kv[0]))
         return size
 
@@ -286,12 +272,9 @@ class ResidualModel:
 
     @classmethod
     def unpack(cls, payload: bytes, n_points: int, n_frames: int,
-               neighbours: tuple[np.ndarray, np.ndarray] | None = None, positions: np.ndarray | None = None,
-               minor: int = GEOMETRIC_MINOR) -> ResidualModel:
-        """The model of an ``RBAS`` payload of a format ``1.minor`` file; ``positions`` are the decoded
-        reference (needed by a geometric prediction; by default those ``neighbours`` carry)."""
-        if positions is None:
-            positions = getattr(neighbours, "positions", None)
+               neighbours: tuple[np.ndarray, np.ndarray] | None = None, minor: int = GEOMETRIC_MINOR) -> ResidualModel:
+        """The model of an ``RBAS`` payload of a format ``1.minor`` file; a geometric prediction needs
+        ``neighbours`` that carry the decoded reference's positions."""
         r = Reader(payload, "RBAS")
         rank, space, coding, step = r.unpack("IBBd")
         if space not in (SHAPE_SPACE, TRAJECTORY_SPACE):
@@ -302,7 +285,7 @@ class ResidualModel:
         prediction, context, geometric = coding & 1, (coding >> 1) & 1, coding >> 2
         if prediction and neighbours is None:
             raise CorruptDataError("RBAS: mesh-neighbour prediction in a file without faces or tetrahedra")
-        if geometric and (positions is None or getattr(neighbours, "fit", None) is None):
+        if geometric and (getattr(neighbours, "positions", None) is None or neighbours.fit is None):
             raise ValueError("RBAS: a geometric prediction needs the reference positions and the mesh")
         along, across = (n_points, n_frames) if space == SHAPE_SPACE else (n_frames, n_points)
         limit = min(MAX_RANK, across)
@@ -342,7 +325,7 @@ class ResidualModel:
                 if prediction:
                     by_point = basis.transpose(1, 0, 2).reshape(n_points, 3 * rank)
                     if geometry:
-                        predictor = predictor_for(_with_positions(neighbours, positions), geometry)
+                        predictor = predictor_for(neighbours, geometry)
                         schedule = geometric_schedule(neighbours, predictor)
                         mean = unpredict_geometric(mean, neighbours, predictor, "RBAS mean", schedule)
                         by_point = unpredict_geometric(by_point, neighbours, predictor, "RBAS basis", schedule)
@@ -356,7 +339,7 @@ class ResidualModel:
                 basis = running_sum(basis.reshape(rank, n_frames, 3), 1, "RBAS basis")
                 weights = w.reshape(n_points, rank)
                 if prediction and geometry:
-                    predictor = predictor_for(_with_positions(neighbours, positions), geometry)
+                    predictor = predictor_for(neighbours, geometry)
                     weights = unpredict_geometric(weights, neighbours, predictor, "RBAS weights")
                 elif prediction:
                     weights = unpredict(weights, neighbours, "RBAS weights")

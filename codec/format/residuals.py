@@ -10,7 +10,7 @@ from vhma.errors import CorruptDataError
 from vhma.format.context import neighbour_sums
 
 __all__ = ["BCC_COVERING_RADIUS", "bcc_points", "earlier_neighbours", "fit_neighbours", "predict_residuals",
-           "unpredict", "prediction_schedule", "schedule_of_waves", "mesh_edges", "MAX_PREDICTORS",
+           "unpredict", "prediction_schedule", "schedule_of_waves", "waves_of", "mesh_edges", "MAX_PREDICTORS",
            "MAX_FIT_NEIGHBOURS", "PointNeighbours"]
 
 #: covering radius of the body-centred cubic lattice with cubic cell side 1 (the deep holes)
@@ -39,6 +39,8 @@ class PointNeighbours(tuple):
                 mesh: tuple | None = None, fit: tuple[np.ndarray, np.ndarray] | None = None) -> PointNeighbours:
         self = super().__new__(cls, (ptr, idx))
         self.positions, self._mesh, self._fit = positions, mesh, fit
+        #: what predictions over these points worked out once (by :mod:`vhma.format.geometric_prediction`)
+        self.derived: dict = {}
         return self
 
     @property
@@ -77,15 +79,19 @@ def earlier_neighbours(n_points: int, faces: np.ndarray | None, tets: np.ndarray
         return None
     hi, lo = e.max(axis=1), e.min(axis=1)
     span = max(int(n_points), int(hi.max(initial=0)) + 1)
-    keys = np.sort(hi * span + (span - 1 - lo))  # by point, then highest neighbour first
-    keys = keys[np.concatenate([[True], keys[1:] != keys[:-1]])]  # each pair once
+    keys = _sorted_unique(hi * span + (span - 1 - lo))  # by point, then highest neighbour first, each once
+    return PointNeighbours(*_highest_lists(keys, span, n_points, MAX_PREDICTORS), positions, (faces, tets))
+
+
+def _highest_lists(keys: np.ndarray, span: int, n_points: int, cap: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(ptr, idx)`` from sorted distinct keys ``point * span + (span - 1 - neighbour)`` (by point, the
+    highest neighbour first), at most ``cap`` per point."""
     point, nb = keys // span, span - 1 - keys % span
-    starts = np.searchsorted(point, np.arange(n_points))
-    rank_in = np.arange(point.size) - starts[point]
-    keep = rank_in < MAX_PREDICTORS
+    first = np.searchsorted(point, np.arange(n_points))
+    keep = np.arange(point.size) - first[point] < cap
     point, nb = point[keep], nb[keep]
     ptr = np.concatenate([[0], np.cumsum(np.bincount(point, minlength=n_points))])
-    return PointNeighbours(ptr, nb, positions, (faces, tets))
+    return ptr.astype(np.int64), nb.astype(np.int64)
 
 
 def _sorted_unique(keys: np.ndarray) -> np.ndarray:
@@ -120,13 +126,7 @@ def fit_neighbours(n_points: int, faces: np.ndarray | None,
     l2 = dst[at]
     # by point, then highest neighbour first (one sort), each pair once
     keys = _sorted_unique(np.concatenate([i1 * span + (span - 1 - j1), i2 * span + (span - 1 - l2)]))
-    point, nb = keys // span, span - 1 - keys % span
-    first = np.searchsorted(point, np.arange(n_points))
-    rank_in = np.arange(point.size) - first[point]
-    keep = rank_in < MAX_FIT_NEIGHBOURS
-    point, nb = point[keep], nb[keep]
-    ptr = np.concatenate([[0], np.cumsum(np.bincount(point, minlength=n_points))])
-    return ptr.astype(np.int64), nb.astype(np.int64)
+    return _highest_lists(keys, span, n_points, MAX_FIT_NEIGHBOURS)
 
 
 def _predictions(values: np.ndarray, neighbours) -> np.ndarray:
@@ -151,15 +151,20 @@ def prediction_schedule(neighbours) -> list[tuple[np.ndarray, np.ndarray, np.nda
     its points, the indices of their neighbours in point order, where each point's neighbours start
     in that list, and how many each has.
     """
-    ptr, idx = neighbours
-    n = ptr.size - 1
-    starts, nb = ptr.tolist(), idx.tolist()
-    wave = [0] * n
-    for i in range(n):
+    return schedule_of_waves(waves_of(*neighbours), neighbours)
+
+
+def waves_of(ptr: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Each point's wave: 0 where it reads no point, else one more than the latest wave among the
+    points ``idx[ptr[i]:ptr[i + 1]]`` it reads (all below it)."""
+    starts, reads = ptr.tolist(), idx.tolist()
+    wave = [0] * (len(starts) - 1)
+    wave_of = wave.__getitem__
+    for i in range(len(wave)):
         a, b = starts[i], starts[i + 1]
         if b > a:
-            wave[i] = 1 + max([wave[j] for j in nb[a:b]])
-    return schedule_of_waves(np.asarray(wave, dtype=np.int64), neighbours)
+            wave[i] = 1 + max(map(wave_of, reads[a:b]))
+    return np.asarray(wave, dtype=np.int64)
 
 
 def schedule_of_waves(waves: np.ndarray, neighbours) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
