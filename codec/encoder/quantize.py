@@ -196,34 +196,57 @@ def quantize_error_feedback(Z: np.ndarray, Phi_steps: np.ndarray, damping: float
 BCC_COVERING_RADIUS = math.sqrt(5.0) / 4.0
 
 
+#: a vector whose summed rounding distances lie within this of the tie between the lattice's two
+#: cosets (or with a coordinate beyond :data:`_BCC_EXACT`) is decided by the squared distances
+_BCC_TIE = 2.0**-30
+#: coordinates (in cells) below which half-cell centres and their differences are exact
+_BCC_EXACT = 2.0**50
+
+
 def bcc_quantize(R: np.ndarray, cell: float) -> np.ndarray:
     """Nearest points of the body-centred cubic lattice of cubic cell ``cell`` to vectors R (..., 3).
 
     Returns integer coordinates ``n`` in the basis ``cell/2 * (-1, 1, 1), (1, -1, 1), (1, 1, -1)``. Every
     vector lies within ``BCC_COVERING_RADIUS * cell`` of its lattice point, a cell 1.86 times larger
     in volume than the cube lattice with the same Euclidean bound.
+
+    Notes
+    -----
+    The lattice is the cube corners (integer cells) and the cube centres (half-integer cells). A
+    vector's nearest centre is nearer than its nearest corner exactly when its distances to the
+    nearest integer, summed over the three coordinates, exceed 3/4: per coordinate at distance ``g``
+    from the nearest integer, the squared distance to the nearest half-integer is the corner's
+    ``g**2`` plus ``1/4 - g``. That sum decides; the few vectors within :data:`_BCC_TIE` of the tie
+    (or too large for exact half-cells) are decided by comparing the two squared distances, so the
+    result is the same as computing both for every vector.
     """
     x = np.asarray(R, dtype=np.float64) / cell
     even = np.rint(x)  # the cube corners
-    odd = np.floor(x)
-    odd += 0.5  # the cube centres
-    # squared distances to both, summed x + y + z as a sum over the last axis adds them, in place
-    de = x - even
-    de *= de
-    do = x - odd
-    do *= do
-    d_even = de[..., 0] + de[..., 1]
-    d_even += de[..., 2]
-    d_odd = do[..., 0] + do[..., 1]
-    d_odd += do[..., 2]
-    v = np.where((d_odd < d_even)[..., None], odd, even)
+    g = np.abs(x - even)  # (exact: a float's distance to its nearest integer is representable)
+    s = g[..., 0] + g[..., 1]
+    s += g[..., 2]
+    del g
+    odd = s > 0.75
+    unsure = np.abs(s - 0.75) <= _BCC_TIE
+    if not np.abs(x).max(initial=0.0) < _BCC_EXACT:  # (NaN too) rare: each such vector checked
+        unsure |= ~(np.abs(x) < _BCC_EXACT).all(axis=-1)
+    v = np.floor(x)  # twice the nearer of the cube's centre and its nearest corner
     v *= 2.0
-    v = v.astype(np.int64)  # same parity
-    out = np.empty(v.shape, dtype=np.int64)
-    np.add(v[..., 1], v[..., 2], out=out[..., 0])
-    np.add(v[..., 0], v[..., 2], out=out[..., 1])
-    np.add(v[..., 0], v[..., 1], out=out[..., 2])
-    out //= 2
+    v += 1.0
+    even *= 2.0
+    np.copyto(v, even, where=~odd[..., None])
+    del even
+    if unsure.any():  # both squared distances, as the definition compares them
+        xu = x[unsure]
+        corner, centre = np.rint(xu), np.floor(xu) + 0.5
+        nearer = ((xu - centre) ** 2).sum(axis=-1) < ((xu - corner) ** 2).sum(axis=-1)
+        v[unsure] = 2.0 * np.where(nearer[:, None], centre, corner)
+    n = v.astype(np.int64)  # same parity
+    out = np.empty(n.shape, dtype=np.int64)
+    np.add(n[..., 1], n[..., 2], out=out[..., 0])
+    np.add(n[..., 0], n[..., 2], out=out[..., 1])
+    np.add(n[..., 0], n[..., 1], out=out[..., 2])
+    out >>= 1  # (an even sum: the shift divides exactly)
     return out
 
 
