@@ -213,3 +213,29 @@ def test_the_estimates_read_the_policys_count_of_frame_groups_spread_over_the_se
     short = ResidualSample(64, 3000, 32, groups=8)  # fewer groups than asked: all of them
     assert short.frames.tolist() == list(range(64))
     assert ResidualSample(400, 3000, 32, groups=1).lengths == [32, 16]  # never fewer than the two ends
+
+
+def test_a_model_too_cheap_for_a_context_block_is_sized_as_integer_blocks():
+    """Many rows that code into a few bytes exceed a context block's row bound (a large, smooth
+    model): the estimate of its bytes, on every point, is then that of the integer blocks the
+    encoder codes it as (it failed with no size at all before)."""
+    from vhma.encoder.search import CODED_LEVEL, _packed_bytes
+    from vhma.format.residual_model import ResidualModel
+    from vhma.format.residuals import earlier_neighbours
+
+    m, F = 20000, 8
+    weights = np.zeros((m, 1), dtype=np.int64)
+    weights[::997] = 1
+    basis = np.ones((1, F, 3), dtype=np.int64)
+    model = ResidualModel(1e-3, np.zeros(1, dtype=np.int64), np.zeros((F, 3), dtype=np.int64), basis, weights,
+                          TRAJECTORY_SPACE)
+    faces = np.stack([np.arange(m - 2), np.arange(1, m - 1), np.arange(2, m)], axis=1)
+    neighbours = earlier_neighbours(m, faces, None)
+    model.prediction, model.context, model.geometry = 0, 1, 0
+    with pytest.raises(ValueError):
+        model.pack(CODED_LEVEL, neighbours)
+    expected = []
+    for model.prediction in (0, 1):
+        model.context = 0
+        expected.append(len(model.pack(CODED_LEVEL, neighbours)))
+    assert _packed_bytes(model, neighbours) == min(expected)

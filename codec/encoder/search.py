@@ -226,18 +226,24 @@ def estimate_model_bytes(model: ResidualModel, neighbours, point_scale: float = 
 
 def _packed_bytes(model: ResidualModel, neighbours) -> int:
     """Bytes of the model context-coded (without mesh prediction, and with it: geometric where the
-    neighbours carry positions, else the mean; the smaller) at a fast level."""
+    neighbours carry positions, else the mean; the smaller) at a fast level.
+
+    A coding the context block refuses (rows too cheap for its row bound: a large, smooth model) is
+    sized as integer blocks instead, as the encoder then codes it; one whose geometric prediction is
+    out of a decoder's range is left out.
+    """
     options = [(0, 0)]
     if neighbours is not None:  # the geometric prediction in place of the mean one where it applies
         geometric = getattr(neighbours, "positions", None) is not None
         options += [(1, g) for g in SEARCH_RIDGE_EXPONENTS] if geometric else [(1, 0)]
     sizes = []
     for model.prediction, model.geometry in options:
-        model.context = 1
-        try:
-            sizes.append(len(model.pack(CODED_LEVEL, neighbours)))
-        except ValueError:  # a geometric prediction out of a decoder's range
-            continue
+        for model.context in (1, 0):
+            try:
+                sizes.append(len(model.pack(CODED_LEVEL, neighbours)))
+            except ValueError:
+                continue
+            break
     return min(sizes)
 
 
