@@ -173,3 +173,19 @@ def test_the_fit_lists_of_a_point_of_high_degree_are_the_specs(hub):
     lists = spec_decoder.fit_lists(m, faces, None)
     assert [idx[ptr[i]:ptr[i + 1]].tolist() for i in range(m)] == lists
     assert max(len(x) for x in lists) == 12
+
+
+def test_the_mean_prediction_of_some_points_is_that_of_all_points_there():
+    """predictions_at (the mean prediction of the points a geometric prediction leaves to it) agrees
+    with the prediction of every point, on points with and without earlier neighbours."""
+    from vhma.format.residuals import _predictions, earlier_neighbours, predictions_at
+
+    rng = np.random.default_rng(5)
+    m = 300
+    faces = rng.integers(0, m, size=(700, 3))
+    neighbours = earlier_neighbours(m, faces, None)
+    values = rng.integers(-10**6, 10**6, size=(m, 7))
+    whole = _predictions(values, neighbours)
+    for rows in (np.arange(m), np.sort(rng.choice(m, 40, replace=False)), np.array([0]), np.zeros(0, np.int64)):
+        np.testing.assert_array_equal(predictions_at(values, neighbours, rows), whole[rows])
+    np.testing.assert_array_equal(predictions_at(values[:, 0], neighbours, np.arange(m)), whole[:, 0])

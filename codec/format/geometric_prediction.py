@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vhma.errors import CorruptDataError
-from vhma.format.residuals import MAX_FIT_NEIGHBOURS, predict_residuals, schedule_of_waves, waves_of
+from vhma.format.residuals import MAX_FIT_NEIGHBOURS, predictions_at, schedule_of_waves, waves_of
 
 __all__ = ["GeometricPredictor", "geometric_predictor", "predictor_for", "geometric_schedule", "predict_geometric",
            "unpredict_geometric",
@@ -160,8 +160,10 @@ def predict_geometric(values: np.ndarray, neighbours, predictor: GeometricPredic
     prediction where a point is not geometric). Raises ValueError where a prediction would leave the
     range a decoder accepts (the encoder then keeps the mean prediction)."""
     v = np.asarray(values, dtype=np.int64)
-    out = predict_residuals(v, neighbours)
     points = np.flatnonzero(predictor.geometric)
+    others = np.flatnonzero(~predictor.geometric)  # the mean prediction, worked out for these alone
+    out = np.empty_like(v)
+    out[others] = v[others] - predictions_at(v, neighbours, others)
     if points.size:
         try:
             out[points] = v[points] - _weighted(v.astype(np.float64), predictor, points, "geometric prediction")

@@ -10,8 +10,8 @@ from vhma.errors import CorruptDataError
 from vhma.format.context import neighbour_sums
 
 __all__ = ["BCC_COVERING_RADIUS", "bcc_points", "earlier_neighbours", "fit_neighbours", "predict_residuals",
-           "unpredict", "prediction_schedule", "schedule_of_waves", "waves_of", "mesh_edges", "MAX_PREDICTORS",
-           "MAX_FIT_NEIGHBOURS", "PointNeighbours"]
+           "predictions_at", "unpredict", "prediction_schedule", "schedule_of_waves", "waves_of", "mesh_edges",
+           "MAX_PREDICTORS", "MAX_FIT_NEIGHBOURS", "PointNeighbours"]
 
 #: covering radius of the body-centred cubic lattice with cubic cell side 1 (the deep holes)
 BCC_COVERING_RADIUS = math.sqrt(5.0) / 4.0
@@ -133,6 +133,22 @@ def _predictions(values: np.ndarray, neighbours) -> np.ndarray:
     """``floor(mean of values at the earlier neighbours)`` per point (0 without any), from known values."""
     sums, counts = neighbour_sums(values, neighbours)
     return np.where(counts[:, None] > 0, np.floor_divide(sums, np.maximum(counts, 1)[:, None]), 0)
+
+
+def predictions_at(values: np.ndarray, neighbours, rows: np.ndarray) -> np.ndarray:
+    """:func:`_predictions` of the points ``rows`` alone (ascending indices), from known values."""
+    ptr, idx = neighbours
+    values = np.asarray(values, dtype=np.int64)
+    counts = ptr[rows + 1] - ptr[rows]
+    out = np.zeros((rows.size,) + values.shape[1:], dtype=np.int64)
+    has = np.flatnonzero(counts)
+    if has.size:
+        k = counts[has]
+        first = np.cumsum(k) - k  # where each row's neighbours start among the gathered ones
+        at = np.repeat(ptr[rows[has]] - first, k) + np.arange(int(k.sum()))
+        sums = np.add.reduceat(values[idx[at]], first, axis=0)
+        out[has] = np.floor_divide(sums, k.reshape((-1,) + (1,) * (values.ndim - 1)))
+    return out
 
 
 def predict_residuals(values: np.ndarray, neighbours) -> np.ndarray:
