@@ -6,9 +6,7 @@ the total (wall and CPU seconds, both with reading the input), the throughput in
 second (overall, and once the input is read and the cage is made), the bits per vertex per frame,
 and whether every decoded point meets the bound (checked by decoding the file). Then the cost
 against the number of points ``m`` and of frames ``F`` on synthetic tubes at one effort level, with
-the log-log slopes and PNG plots, and the machine and library versions. Each row also records a
-calibration: the time of a fixed piece of work just before it (:func:`calibration_seconds`), by
-which times measured while the machine ran at another speed can be compared.
+the log-log slopes and PNG plots, and the machine and library versions.
 
 ``--quick`` runs small synthetic sequences only (for the tests).
 """
@@ -40,32 +38,8 @@ SWEEP_POINTS = (1000, 3000, 10000, 30000, 100000)
 SWEEP_FRAMES = (16, 64, 256, 1024)
 
 
-#: additions of the calibration's Python loop, and values of its NumPy sort
-CALIBRATION_LOOP, CALIBRATION_SORT = 1_000_000, 1 << 20
-
-
 def _log(message: str) -> None:
     print(f"vhma bench encode: {message}", file=sys.stderr, flush=True)
-
-
-def calibration_seconds(repeats: int = 3) -> float:
-    """Seconds a fixed piece of work takes now, the best of ``repeats``: a Python loop and a NumPy
-    sort, the encoder's two kinds of work.
-
-    The work is the same on every run and row, so its time says how fast the machine ran when a row
-    was measured: rows (and runs) measured at different calibrations compare only after dividing
-    by it, where a shared machine's speed changes from hour to hour.
-    """
-    values = np.random.default_rng(0).random(CALIBRATION_SORT)
-    best = math.inf
-    for _ in range(repeats):
-        t = time.perf_counter()
-        total = 0
-        for i in range(CALIBRATION_LOOP):
-            total += i
-        np.sort(values)
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def measure(seq, bound: str, effort: int, workdir: Path, cage=None, load_seconds: float = 0.0,
@@ -77,7 +51,6 @@ def measure(seq, bound: str, effort: int, workdir: Path, cage=None, load_seconds
     """
 
     path = workdir / "bench.vhma"
-    calibration = calibration_seconds()
     t0 = time.perf_counter()
     cpu0 = time.process_time()
     report = vhma.encode(seq, path, max_error=bound, cage=cage, effort=effort)
@@ -100,7 +73,6 @@ def measure(seq, bound: str, effort: int, workdir: Path, cage=None, load_seconds
         "max_error": err, "max_error_bound": f.header.max_error, "within_bound": err <= f.header.max_error,
         "cage_faces": report.cage_faces, "decode_frames_per_second": seq.n_frames / max(decode_seconds, 1e-9),
         "residual_model": f.info()["residual_model"], "coefficient_model": f.info()["coefficient_model"],
-        "calibration_seconds": calibration,
     }
 
 
@@ -170,7 +142,7 @@ def plot(sweep: dict, out_dir: Path) -> list[str]:
 def markdown(rows: list[dict]) -> str:
     """The per-sequence table: one row per sequence, bound and effort."""
     stages = ("input", "reference", "cage", "basis", "analysis", "quantize", "search", "streams", "container", "write")
-    head = ("| sequence | bound | effort | bpvf | vs 9 | total s | CPU s | calibration s | " + " | ".join(stages)
+    head = ("| sequence | bound | effort | bpvf | vs 9 | total s | CPU s | " + " | ".join(stages)
             + " | vf/s | vf/s after cage | bound met |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     thorough = {(r["sequence"], r["bound"]): r["bpvf"] for r in rows if r["effort"] == 9}
@@ -179,7 +151,6 @@ def markdown(rows: list[dict]) -> str:
         rel = f"{r['bpvf'] / ref:.3f}" if ref else "-"
         lines.append(f"| {r['sequence']} | {r['bound']} | {r['effort']} | {r['bpvf']:.3f} | {rel} | "
                      f"{r['seconds']:.2f} | {r.get('cpu_seconds', 0.0):.2f} | "
-                     f"{r.get('calibration_seconds', math.nan):.3f} | "
                      + " | ".join(f"{r['timings'].get(s, 0.0):.2f}" for s in stages)
                      + f" | {r['vertex_frames_per_second']:.3g} | {r['vertex_frames_per_second_after_cage']:.3g}"
                      f" | {'yes' if r['within_bound'] else 'NO'} |")

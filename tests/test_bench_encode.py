@@ -17,7 +17,6 @@ def test_bench_encode_quick(tmp_path, capsys):
     assert all(r["within_bound"] for r in results["rows"])
     for r in results["rows"]:
         assert r["bpvf"] > 0 and r["vertex_frames_per_second"] > 0 and "streams" in r["timings"]
-        assert r["calibration_seconds"] > 0  # the machine's speed when the row ran
     assert (out / "encode-cost-vs-points.png").stat().st_size > 0
     assert results["machine"]["cpu_count"] and results["versions"]["numpy"]
 
