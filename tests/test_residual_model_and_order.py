@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import struct
 
 import numpy as np
@@ -339,12 +340,20 @@ def _unpredict_point_by_point(residuals, neighbours):
     return out
 
 
-@pytest.mark.parametrize("kind", ["triangles", "tets", "strip"])
+@pytest.mark.parametrize("kind", ["triangles", "tets", "strip", "strip in order"])
 def test_unpredict_wave_by_wave_equals_point_by_point(kind):
     """Restoring wave by wave (every point of a wave needing only earlier waves) gives exactly what the
     point-by-point definition gives, negative values and floors included, on meshes whose point order
-    is shuffled (long and short waves)."""
-    from vhma.format.residuals import earlier_neighbours, prediction_schedule, unpredict
+    is shuffled (long and short waves) or runs along a strip (a wave per point); so does the
+    restoration one point at a time that a schedule of thin waves chooses."""
+    from vhma.format.residuals import (
+        POINT_ORDER,
+        earlier_neighbours,
+        prediction_schedule,
+        schedule_of_waves,
+        unpredict,
+        waves_of,
+    )
 
     rng = np.random.default_rng(11)
     if kind == "triangles":
@@ -354,30 +363,41 @@ def test_unpredict_wave_by_wave_equals_point_by_point(kind):
     else:
         n = 200
         faces, tets = np.stack([np.arange(n - 2), np.arange(1, n - 1), np.arange(2, n)], axis=1), None
-    perm = rng.permutation(n)  # a shuffled point order: waves of many independent points
+    # a shuffled point order: waves of many independent points
+    perm = np.arange(n) if kind == "strip in order" else rng.permutation(n)
     nb = earlier_neighbours(n, None if faces is None else perm[faces], None if tets is None else perm[tets])
-    schedule = prediction_schedule(nb)
+    by_waves = schedule_of_waves(waves_of(*nb), nb)
     ptr, idx = nb
     waves = np.zeros(n, dtype=np.int64)
-    for w, (points, _, _, _) in enumerate(schedule, start=1):
+    for w, (points, _, _, _) in enumerate(by_waves, start=1):
         waves[points] = w
     assert all((waves[idx[ptr[i]:ptr[i + 1]]] < waves[i]).all() for i in range(n))
-    stored = rng.integers(-(1 << 40), 1 << 40, (n, 7))
-    want = _unpredict_point_by_point(stored, nb)
-    assert np.array_equal(unpredict(stored, nb, "test"), want)
-    assert np.array_equal(unpredict(stored, nb, "test", schedule), want)
+    assert (prediction_schedule(nb) == POINT_ORDER) == (kind == "strip in order")
+    for columns in (7, 1, 30):  # (short rows are restored on Python integers, long ones in NumPy)
+        stored = rng.integers(-(1 << 40), 1 << 40, (n, columns))
+        want = _unpredict_point_by_point(stored, nb)
+        assert np.array_equal(unpredict(stored, nb, "test"), want)
+        for schedule in (prediction_schedule(nb), by_waves, POINT_ORDER):
+            assert np.array_equal(unpredict(stored, nb, "test", schedule), want)
+    assert np.array_equal(unpredict(stored[:, 0], nb, "test", POINT_ORDER), want[:, 0])
 
 
 def test_unpredict_refuses_values_growing_beyond_range():
     """Hostile residuals that add up along a chain of neighbours are refused, never wrap around."""
-    from vhma.format.residuals import earlier_neighbours, unpredict
+    from vhma.format.residuals import POINT_ORDER, earlier_neighbours, schedule_of_waves, unpredict, waves_of
 
-    n = 64
-    chain = np.stack([np.arange(n - 2), np.arange(1, n - 1), np.arange(2, n)], axis=1)  # a strip
-    nb = earlier_neighbours(n, chain, None)
-    hostile = np.full((n, 2), 1 << 50, dtype=np.int64)
-    with pytest.raises(CorruptDataError, match="beyond 2"):
-        unpredict(hostile, nb, "RBAS weights")
+    for n in (64, 1000):  # one point-by-point run of range checks, and many
+        chain = np.stack([np.arange(n - 2), np.arange(1, n - 1), np.arange(2, n)], axis=1)  # a strip
+        nb = earlier_neighbours(n, chain, None)
+        for schedule, columns in itertools.product((None, schedule_of_waves(waves_of(*nb), nb), POINT_ORDER), (2, 30)):
+            hostile = np.full((n, columns), 1 << 50, dtype=np.int64)
+            with pytest.raises(CorruptDataError, match="beyond 2"):
+                unpredict(hostile, nb, "RBAS weights", schedule)
+            late = np.zeros((n, columns), dtype=np.int64)  # in range until the last point's sum
+            late[-1] = (1 << 52) - 1
+            late[-2] = 1 << 51
+            with pytest.raises(CorruptDataError, match="beyond 2"):
+                unpredict(late, nb, "RBAS weights", schedule)
 
 
 @pytest.mark.parametrize("bound", [1e-5, 3e-4, 2e-3, 0.05, 1.0])

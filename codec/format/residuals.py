@@ -10,8 +10,8 @@ from vhma.errors import CorruptDataError
 from vhma.format.context import neighbour_sums
 
 __all__ = ["BCC_COVERING_RADIUS", "bcc_points", "earlier_neighbours", "fit_neighbours", "predict_residuals",
-           "predictions_at", "unpredict", "prediction_schedule", "schedule_of_waves", "waves_of", "mesh_edges",
-           "MAX_PREDICTORS", "MAX_FIT_NEIGHBOURS", "PointNeighbours"]
+           "predictions_at", "unpredict", "POINT_ORDER", "THIN_WAVES", "prediction_schedule", "schedule_of_waves",
+           "waves_of", "mesh_edges", "MAX_PREDICTORS", "MAX_FIT_NEIGHBOURS", "PointNeighbours"]
 
 #: covering radius of the body-centred cubic lattice with cubic cell side 1 (the deep holes)
 BCC_COVERING_RADIUS = math.sqrt(5.0) / 4.0
@@ -157,17 +157,24 @@ def predict_residuals(values: np.ndarray, neighbours) -> np.ndarray:
     return values - _predictions(values, neighbours)
 
 
-def prediction_schedule(neighbours) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+def prediction_schedule(neighbours) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] | str:
     """The order :func:`unpredict` restores points in: wave by wave, every point of a wave needing only
     points of earlier waves.
 
     ``neighbours`` are ``(ptr, idx)`` of :func:`earlier_neighbours` (every neighbour of point ``i`` is
-    below ``i``). A point's wave is one more than its neighbours' latest (0 without neighbours), so a
+    below ``i``). A point's wave is one more than its neighbours' latest (0 without any), so a
     wave's points are independent of each other. Returns, per wave from the first one with neighbours:
     its points, the indices of their neighbours in point order, where each point's neighbours start
-    in that list, and how many each has.
+    in that list, and how many each has. Where the waves hold fewer than :data:`THIN_WAVES` points
+    on average (a mesh whose point order runs along a strip, as rings of a tube numbered ring by
+    ring: nearly every point waits for the one before it), returns :data:`POINT_ORDER` instead: the
+    points are then restored one by one, which costs less than one step per wave.
     """
-    return schedule_of_waves(waves_of(*neighbours), neighbours)
+    waves = waves_of(*neighbours)
+    later = int(np.count_nonzero(waves))
+    if later and later < THIN_WAVES * int(waves.max()):
+        return POINT_ORDER
+    return schedule_of_waves(waves, neighbours)
 
 
 def waves_of(ptr: np.ndarray, idx: np.ndarray) -> np.ndarray:
@@ -204,11 +211,12 @@ def schedule_of_waves(waves: np.ndarray, neighbours) -> list[tuple[np.ndarray, n
 def unpredict(residuals: np.ndarray, neighbours, what: str, schedule=None) -> np.ndarray:
     """Inverse of :func:`predict_residuals`: each point's value is its stored residual plus the floor of
     its earlier neighbours' mean, restored wave by wave (:func:`prediction_schedule`; pass it to
-    restore several arrays of the same points without working it out again).
+    restore several arrays of the same points without working it out again), or point by point
+    where the schedule is :data:`POINT_ORDER`.
 
     Raises :class:`CorruptDataError` where a restored value reaches 2^52 in magnitude (checked wave by
-    wave, so no sum overflows: the stored values are below 2^52 and a point averages at most
-    ``MAX_PREDICTORS`` checked neighbours).
+    wave, or every :data:`_CHECKED_RUN` points, so no sum overflows: the stored values are below 2^52
+    and a point averages at most ``MAX_PREDICTORS`` neighbours).
     """
     out = np.array(residuals, dtype=np.int64)
     if schedule is None:
@@ -216,9 +224,64 @@ def unpredict(residuals: np.ndarray, neighbours, what: str, schedule=None) -> np
     flat = out.reshape(out.shape[0], -1)
     if np.abs(flat[np.diff(neighbours[0]) == 0]).max(initial=0) >= 2**52:  # the first wave: as stored
         raise CorruptDataError(f"{what}: predicted values beyond 2^52")
+    if isinstance(schedule, str):
+        _unpredict_point_by_point(flat, neighbours, what)
+        return out
     for points, nb, first, k in schedule:
         restored = flat[points] + np.add.reduceat(flat[nb], first, axis=0) // k[:, None]
         if np.abs(restored).max(initial=0) >= 2**52:
             raise CorruptDataError(f"{what}: predicted values beyond 2^52")
         flat[points] = restored
     return out
+
+
+#: the schedule of :func:`prediction_schedule` where points are restored one by one
+POINT_ORDER = "point order"
+#: fewest points per wave, on average, that :func:`unpredict` restores wave by wave
+THIN_WAVES = 4
+#: longest rows :func:`unpredict` restores one by one on Python integers (NumPy per row beyond)
+_SHORT_ROW = 12
+#: points restored one by one between range checks: values below 2^52 before the run stay below
+#: 2^52 * (run + 1) in it, so a sum of ``MAX_PREDICTORS`` of them stays within int64
+_CHECKED_RUN = 64
+
+
+def _unpredict_point_by_point(flat: np.ndarray, neighbours, what: str) -> None:
+    """:func:`unpredict`'s restoration in point order, in place on ``flat`` (m, c): on Python integers
+    where rows are short (no overflow, so the range is checked once at the end), else row by row in
+    NumPy with the range checked every :data:`_CHECKED_RUN` points."""
+    ptr, idx = neighbours
+    starts, reads = ptr.tolist(), idx.tolist()
+    n = len(starts) - 1
+    if flat.shape[1] <= _SHORT_ROW:
+        rows = flat.tolist()
+        for i in range(n):
+            a, b = starts[i], starts[i + 1]
+            k = b - a
+            if k == 1:  # the floor of one value's mean is the value
+                rows[i] = [x + y for x, y in zip(rows[i], rows[reads[a]], strict=True)]
+            elif k == 2:
+                pair = zip(rows[i], rows[reads[a]], rows[reads[a + 1]], strict=True)
+                rows[i] = [x + (y + z) // 2 for x, y, z in pair]
+            elif k:
+                sums = [sum(column) for column in zip(*[rows[j] for j in reads[a:b]], strict=True)]
+                rows[i] = [x + y // k for x, y in zip(rows[i], sums, strict=True)]
+        try:
+            restored = np.array(rows, dtype=np.int64).reshape(flat.shape)
+        except OverflowError:  # (Python integers do not wrap: beyond int64 is beyond 2^52 too)
+            restored = None
+        if restored is None or np.abs(restored).max(initial=0) >= 2**52:
+            raise CorruptDataError(f"{what}: predicted values beyond 2^52")
+        flat[:] = restored
+        return
+    checked = 0  # points [0, checked) are known to be below 2^52
+    for i in range(n):
+        a, b = starts[i], starts[i + 1]
+        if b - a == 1:
+            flat[i] += flat[reads[a]]
+        elif b > a:
+            flat[i] += flat[reads[a:b]].sum(axis=0) // (b - a)
+        if i + 1 - checked == _CHECKED_RUN or i + 1 == n:
+            if np.abs(flat[checked:i + 1]).max(initial=0) >= 2**52:
+                raise CorruptDataError(f"{what}: predicted values beyond 2^52")
+            checked = i + 1
