@@ -105,8 +105,11 @@ def test_a_prediction_beyond_the_range_is_corrupt():
     assert predictor.geometric[2]
     residuals = np.array([[2**51], [-(2**51)], [0]], dtype=np.int64)
     assert np.abs(predictor.weights[2, :2]).max() > 1e3
-    with pytest.raises(CorruptDataError, match="beyond 2\\^5"):
-        unpredict_geometric(residuals, nb, predictor, "test")
+    from vhma.format.residuals import POINT_ORDER
+
+    for schedule, columns in ((None, 1), (POINT_ORDER, 1), (POINT_ORDER, 30)):  # (short rows, long rows)
+        with pytest.raises(CorruptDataError, match="geometric prediction beyond 2\\^53"):
+            unpredict_geometric(np.repeat(residuals, columns, axis=1), nb, predictor, "test", schedule)
 
 
 def _trajectory_model(pts: np.ndarray, rng) -> ResidualModel:
@@ -189,3 +192,43 @@ def test_the_mean_prediction_of_some_points_is_that_of_all_points_there():
     for rows in (np.arange(m), np.sort(rng.choice(m, 40, replace=False)), np.array([0]), np.zeros(0, np.int64)):
         np.testing.assert_array_equal(predictions_at(values, neighbours, rows), whole[rows])
     np.testing.assert_array_equal(predictions_at(values[:, 0], neighbours, np.arange(m)), whole[:, 0])
+
+
+@pytest.mark.parametrize("columns", [5, 40])
+def test_a_tube_numbered_ring_by_ring_is_restored_point_by_point_as_wave_by_wave(columns):
+    """A tube whose points run ring by ring has nearly a wave per point: its schedule is the point
+    order, and restoring one point at a time (Python numbers for short rows, NumPy for long ones)
+    gives exactly what the wave-by-wave restoration gives, and refuses what it refuses."""
+    from vhma.format.geometric_prediction import geometric_schedule
+    from vhma.format.residuals import POINT_ORDER, schedule_of_waves
+
+    seq = bending_tube(n_frames=2, rings=30, segments=10)
+    m = seq.n_points
+    nb = earlier_neighbours(m, seq.faces, None, seq.reference)
+    predictor = geometric_predictor(seq.reference, nb.fit, 9)
+    assert predictor.geometric.mean() > 0.8 and (~predictor.geometric[1:]).any()  # both predictions
+    assert geometric_schedule(nb, predictor) == POINT_ORDER
+    shuffled = np.random.default_rng(1).permutation(m)
+    other = earlier_neighbours(m, shuffled[seq.faces], None, seq.reference[np.argsort(shuffled)])
+    assert geometric_schedule(other, geometric_predictor(other.positions, other.fit, 9)) != POINT_ORDER
+    # the waves as the wave-by-wave restoration would run them
+    ptr, idx = nb
+    fitted = np.where(predictor.geometric, predictor.counts, 0)
+    reads = [set(idx[ptr[i]:ptr[i + 1]].tolist()) | set(predictor.slots[i, :fitted[i]].tolist()) for i in range(m)]
+    wave = np.zeros(m, dtype=np.int64)
+    for i in range(m):
+        wave[i] = 1 + max((wave[j] for j in reads[i]), default=-1) if reads[i] else 0
+    by_waves = schedule_of_waves(wave, nb)
+    rng = np.random.default_rng(columns)
+    values = np.round(seq.reference[:, :1] * 1e4 + rng.normal(0, 50, (m, columns))).astype(np.int64)
+    residuals = predict_geometric(values, nb, predictor)
+    for schedule in (POINT_ORDER, by_waves, None):
+        assert np.array_equal(unpredict_geometric(residuals, nb, predictor, "test", schedule), values)
+    hostile = np.full((m, columns), 1 << 50, dtype=np.int64)  # values growing beyond the range
+    late = predict_geometric(values + 10**5, nb, predictor)  # a restored value beyond 2^52, sums within
+    last = int(np.flatnonzero(predictor.geometric)[-1])
+    late[last] = (1 << 52) - 1
+    for schedule in (POINT_ORDER, by_waves):
+        for bad, message in ((hostile, "beyond 2\\^5"), (late, "beyond 2\\^52")):
+            with pytest.raises(CorruptDataError, match=message):
+                unpredict_geometric(bad, nb, predictor, "test", schedule)

@@ -22,12 +22,20 @@ in order) with one IEEE double rounding per operation, so every decoder computes
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from vhma.errors import CorruptDataError
-from vhma.format.residuals import MAX_FIT_NEIGHBOURS, predictions_at, schedule_of_waves, waves_of
+from vhma.format.residuals import (
+    MAX_FIT_NEIGHBOURS,
+    POINT_ORDER,
+    THIN_WAVES,
+    predictions_at,
+    schedule_of_waves,
+    waves_of,
+)
 
 __all__ = ["GeometricPredictor", "geometric_predictor", "predictor_for", "geometric_schedule", "predict_geometric",
            "unpredict_geometric",
@@ -125,7 +133,8 @@ def geometric_schedule(neighbours, predictor: GeometricPredictor) -> list:
     """The order :func:`unpredict_geometric` restores points in: wave by wave, a point's wave one more
     than the latest of its earlier neighbours and of the points its fit reads. Per wave: its points,
     their earlier neighbours in point order, where each point's start and how many (as
-    :func:`vhma.format.residuals.prediction_schedule`)."""
+    :func:`vhma.format.residuals.prediction_schedule`); or, where the waves are thin,
+    :data:`~vhma.format.residuals.POINT_ORDER` (the points restored one by one)."""
     ptr, idx = neighbours
     n = ptr.size - 1
     # what each point reads: its earlier neighbours, and (geometric points) its fit's points, each once
@@ -135,7 +144,11 @@ def geometric_schedule(neighbours, predictor: GeometricPredictor) -> list:
     read = np.concatenate([idx[:ptr[-1]], predictor.slots[used]])
     keys = np.unique(reader * n + read) if reader.size else reader
     bounds = np.searchsorted(keys // n, np.arange(n + 1))
-    return schedule_of_waves(waves_of(bounds, keys % n), neighbours)
+    waves = waves_of(bounds, keys % n)
+    later = int(np.count_nonzero(waves))
+    if later and later < THIN_WAVES * int(waves.max()):  # nearly a wave per point: one by one
+        return POINT_ORDER
+    return schedule_of_waves(waves, neighbours)
 
 
 def _weighted(values: np.ndarray, predictor: GeometricPredictor, points: np.ndarray, what: str) -> np.ndarray:
@@ -176,7 +189,8 @@ def predict_geometric(values: np.ndarray, neighbours, predictor: GeometricPredic
 
 def unpredict_geometric(residuals: np.ndarray, neighbours, predictor: GeometricPredictor, what: str,
                         schedule=None) -> np.ndarray:
-    """Inverse of :func:`predict_geometric`, wave by wave (:func:`geometric_schedule`).
+    """Inverse of :func:`predict_geometric`, wave by wave (:func:`geometric_schedule`), or point by
+    point where the schedule is :data:`~vhma.format.residuals.POINT_ORDER`.
 
     Raises :class:`CorruptDataError` where a restored value reaches 2^52 in magnitude or a prediction's
     sum is not finite or reaches 2^53.
@@ -188,6 +202,9 @@ def unpredict_geometric(residuals: np.ndarray, neighbours, predictor: GeometricP
     if np.abs(flat[np.diff(neighbours[0]) == 0]).max(initial=0) >= 2**52:  # the first wave: as stored
         raise CorruptDataError(f"{what}: predicted values beyond 2^52")
     values = flat.astype(np.float64)
+    if isinstance(schedule, str):
+        _unpredict_geometric_point_by_point(flat, values, neighbours, predictor, what)
+        return out
     for points, nb, first, k in schedule:
         mean = np.add.reduceat(flat[nb], first, axis=0) // k[:, None]
         geometric = predictor.geometric[points]
@@ -201,3 +218,61 @@ def unpredict_geometric(residuals: np.ndarray, neighbours, predictor: GeometricP
         flat[points] = restored
         values[points] = restored
     return out
+
+
+#: longest rows :func:`unpredict_geometric` restores one by one on Python numbers (NumPy beyond)
+_SHORT_ROW = 24
+
+
+def _unpredict_geometric_point_by_point(flat: np.ndarray, values: np.ndarray, neighbours,
+                                        predictor: GeometricPredictor, what: str) -> None:
+    """:func:`unpredict_geometric`'s restoration in point order, in place on ``flat`` (m, c) and its
+    float64 copy ``values``: each sum slot by slot as :func:`_weighted` adds them (one IEEE product
+    and one IEEE sum at a time, on Python floats for short rows), the mean prediction on integers."""
+    ptr, idx = neighbours
+    starts, reads = ptr.tolist(), idx.tolist()
+    geometric, counts = predictor.geometric.tolist(), predictor.counts.tolist()
+    n, c = flat.shape
+    short = c <= _SHORT_ROW
+    rows = flat.tolist() if short else flat
+    reals = values.tolist() if short else values
+    weights, slots = predictor.weights, predictor.slots
+    for i in range(n):
+        if geometric[i]:
+            w, j = weights[i].tolist(), slots[i].tolist()
+            if short:
+                acc = [0.0] * c
+                for s in range(counts[i]):
+                    ws, src = w[s], reals[j[s]]
+                    acc = [a + ws * x for a, x in zip(acc, src, strict=True)]
+                if not all(abs(a) < _SUM_LIMIT for a in acc):  # (NaN too)
+                    raise CorruptDataError(f"{what}: a geometric prediction beyond 2^53")
+                restored = [x + math.floor(a + 0.5) for x, a in zip(rows[i], acc, strict=True)]
+            else:
+                acc = np.zeros(c)
+                for s in range(counts[i]):
+                    acc += w[s] * values[j[s]]
+                if not np.all(np.abs(acc) < _SUM_LIMIT):
+                    raise CorruptDataError(f"{what}: a geometric prediction beyond 2^53")
+                restored = flat[i] + np.floor(acc + 0.5).astype(np.int64)
+        else:
+            a, b = starts[i], starts[i + 1]
+            if b == a:
+                continue
+            if short:
+                sums = [sum(column) for column in zip(*[rows[r] for r in reads[a:b]], strict=True)]
+                restored = [x + y // (b - a) for x, y in zip(rows[i], sums, strict=True)]
+            else:
+                restored = flat[i] + flat[reads[a:b]].sum(axis=0) // (b - a)
+        if short:
+            if not all(abs(x) < 2**52 for x in restored):
+                raise CorruptDataError(f"{what}: predicted values beyond 2^52")
+            rows[i] = restored
+            reals[i] = [float(x) for x in restored]
+        else:
+            if np.abs(restored).max(initial=0) >= 2**52:
+                raise CorruptDataError(f"{what}: predicted values beyond 2^52")
+            flat[i] = restored
+            values[i] = restored
+    if short:
+        flat[:] = np.array(rows, dtype=np.int64).reshape(flat.shape)
