@@ -450,3 +450,31 @@ def test_fill_holes_and_sparse_minimum_match_scipy():
         sparse = _sparse_minimum_filter(values, ball)
         dense = ndimage.minimum_filter(values, footprint=ball, mode="constant", cval=np.inf)
         assert sparse is not None and np.array_equal(sparse, dense)
+
+
+def test_enclose_gives_up_once_its_pushes_stop_mending(monkeypatch):
+    """Pushes that mend no violation (here every point is taken to stay outside whatever the cage
+    does) end after ENCLOSE_PATIENCE rounds without fewer violating points, not after max_rounds;
+    a cage the pushes can mend is still enclosed, in a few rounds."""
+    import vhma.cage.generate as generate
+
+    rounds = []
+    real = generate.closest_faces
+
+    def counted(*args, **kwargs):
+        rounds.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(generate, "closest_faces", counted)
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])  # outward
+    points = np.random.default_rng(0).uniform(0.05, 0.2, (40, 3))
+    V2, ok = generate._enclose(0.2 * V, F, points, 0.01, max_rounds=60)  # too small: pushed out
+    assert ok and 1 < len(rounds) <= generate.ENCLOSE_PATIENCE
+    assert (winding_numbers(points, V2, F) > 0.5).all()
+    rounds.clear()
+    with monkeypatch.context() as m:
+        m.setattr(generate, "winding_numbers", lambda p, *_: np.zeros(len(p)))
+        m.setattr(generate, "_near_winding", lambda p, *_: np.zeros(len(p)))
+        _, ok = generate._enclose(V, F, points, 0.01, max_rounds=60)
+    assert not ok and len(rounds) == generate.ENCLOSE_PATIENCE + 1

@@ -171,6 +171,10 @@ def _load_path(path):
 # ---- geometry helpers ----------------------------------------------------------------------------
 
 
+#: rounds of :func:`_enclose` without fewer violating points than ever before, after which it gives up
+ENCLOSE_PATIENCE = 6
+
+
 def _enclose(
     V: np.ndarray,
     F: np.ndarray,
@@ -186,6 +190,8 @@ def _enclose(
     recomputed only for points the moving surface came near. With ``hull`` (the cage came from the
     hull-constrained decimation, which keeps the envelope inside) points far from the cage are
     taken to be inside without computing their winding numbers; the caller's final check is exact.
+    It gives up (returns ``ok`` False) after ``max_rounds``, or once :data:`ENCLOSE_PATIENCE` rounds
+    in a row have not brought the count of violating points below its fewest so far.
     """
 
     V = V.copy()
@@ -200,6 +206,7 @@ def _enclose(
     else:
         inside = winding_numbers(points, V, F) > 0.5
     moved = np.inf
+    fewest, stalled = np.inf, 0  # the fewest violating points so far, and the rounds since
     for _ in range(max_rounds):
         radius = max(2.0 * target, 1.5 * moved) if np.isfinite(moved) else 2.0 * target
         if first is not None:
@@ -224,6 +231,12 @@ def _enclose(
         if not violating.any():
             return V, True
         idx = np.flatnonzero(violating)
+        if idx.size < fewest:
+            fewest, stalled = idx.size, 0
+        else:  # the pushes make as many violations as they mend: the caller's other ways take over
+            stalled += 1
+            if stalled >= ENCLOSE_PATIENCE:
+                return V, False
         need = target - signed[idx]
         vn = vertex_normals(V, F)
         fn = face_normals(V, F)[face[idx]]
