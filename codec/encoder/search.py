@@ -26,10 +26,10 @@ import scipy.linalg
 
 from vhma.encoder.options import EffortPolicy
 from vhma.encoder.quantize import ResidualModelFitter, bcc_quantize
-from vhma.format.geometric_prediction import predict_geometric, predictor_for
+from vhma.format.geometric_prediction import predict_per_point
 from vhma.format.integers import encode_ints, zigzag
 from vhma.format.residual_model import SEARCH_RIDGE_EXPONENTS, SHAPE_SPACE, TRAJECTORY_SPACE, ResidualModel
-from vhma.format.residuals import PointNeighbours, predict_residuals
+from vhma.format.residuals import PointNeighbours
 
 __all__ = ["entropy_bytes", "GramResidualModelFitter", "estimate_residual_bytes", "estimate_model_bytes",
            "search_residual_model_modelled", "modelled_ranks", "SEARCH_GROUPS", "ResidualSample", "ModelledFit",
@@ -198,12 +198,12 @@ def estimate_model_bytes(model: ResidualModel, neighbours, point_scale: float = 
     positions = getattr(neighbours, "positions", None)
 
     def predict(values: np.ndarray) -> np.ndarray:
-        if positions is None:
-            return predict_residuals(values, neighbours)
-        try:  # the geometric prediction at the search's ridge, as the coding will mostly pick it
-            return predict_geometric(values, neighbours, predictor_for(neighbours, SEARCH_RIDGE_EXPONENTS[0]))
-        except ValueError:
-            return predict_residuals(values, neighbours)
+        # the geometric prediction at the search's ridge where it applies, as the coding mostly picks it
+        geometry = SEARCH_RIDGE_EXPONENTS[0] if positions is not None else 0
+        try:
+            return predict_per_point(values, neighbours, geometry)
+        except ValueError:  # out of a decoder's range: the mean prediction, as the coding then keeps
+            return predict_per_point(values, neighbours, 0)
 
     if model.space == SHAPE_SPACE:
         mean, basis = model.mean, model.basis

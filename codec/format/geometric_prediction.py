@@ -32,13 +32,16 @@ from vhma.format.residuals import (
     MAX_FIT_NEIGHBOURS,
     POINT_ORDER,
     THIN_WAVES,
+    predict_residuals,
+    prediction_schedule,
     predictions_at,
     schedule_of_waves,
+    unpredict,
     waves_of,
 )
 
 __all__ = ["GeometricPredictor", "geometric_predictor", "predictor_for", "geometric_schedule", "predict_geometric",
-           "unpredict_geometric",
+           "unpredict_geometric", "predict_per_point", "per_point_schedule", "unpredict_per_point",
            "MIN_RIDGE_EXPONENT", "MAX_RIDGE_EXPONENT", "GEOMETRIC_MINOR"]
 
 #: the minor format version that defines geometric prediction
@@ -236,10 +239,10 @@ def _unpredict_geometric_point_by_point(flat: np.ndarray, values: np.ndarray, ne
     short = c <= _SHORT_ROW
     rows = flat.tolist() if short else flat
     reals = values.tolist() if short else values
-    weights, slots = predictor.weights, predictor.slots
+    weights, slots = predictor.weights.tolist(), predictor.slots.tolist()
     for i in range(n):
         if geometric[i]:
-            w, j = weights[i].tolist(), slots[i].tolist()
+            w, j = weights[i], slots[i]
             if short:
                 acc = [0.0] * c
                 for s in range(counts[i]):
@@ -276,3 +279,28 @@ def _unpredict_geometric_point_by_point(flat: np.ndarray, values: np.ndarray, ne
             values[i] = restored
     if short:
         flat[:] = np.array(rows, dtype=np.int64).reshape(flat.shape)
+
+
+# ---- either prediction, by the ridge exponent (0: the mean prediction) ------------------------------
+
+
+def predict_per_point(values: np.ndarray, neighbours, geometry: int) -> np.ndarray:
+    """Per-point values (m, c) as differences from their prediction: geometric at ridge exponent
+    ``geometry`` (``neighbours`` must carry the positions), or the mean prediction where it is 0."""
+    if geometry:
+        return predict_geometric(values, neighbours, predictor_for(neighbours, geometry))
+    return predict_residuals(values, neighbours)
+
+
+def per_point_schedule(neighbours, geometry: int):
+    """The restoration schedule of :func:`unpredict_per_point` (one for several arrays of the points)."""
+    if geometry:
+        return geometric_schedule(neighbours, predictor_for(neighbours, geometry))
+    return prediction_schedule(neighbours)
+
+
+def unpredict_per_point(residuals: np.ndarray, neighbours, geometry: int, what: str, schedule=None) -> np.ndarray:
+    """Inverse of :func:`predict_per_point` (``schedule``: :func:`per_point_schedule`, or worked out)."""
+    if geometry:
+        return unpredict_geometric(residuals, neighbours, predictor_for(neighbours, geometry), what, schedule)
+    return unpredict(residuals, neighbours, what, schedule)

@@ -20,13 +20,11 @@ from vhma.format.geometric_prediction import (
     GEOMETRIC_MINOR,
     MAX_RIDGE_EXPONENT,
     MIN_RIDGE_EXPONENT,
-    geometric_schedule,
-    predict_geometric,
-    predictor_for,
-    unpredict_geometric,
+    per_point_schedule,
+    predict_per_point,
+    unpredict_per_point,
 )
 from vhma.format.integers import decode_ints, encode_ints
-from vhma.format.residuals import predict_residuals, prediction_schedule, unpredict
 from vhma.format.sums import running_sum
 
 __all__ = ["ResidualModel", "SHAPE_SPACE", "TRAJECTORY_SPACE", "RESIDUAL_MODEL_VALUES_PER_BYTE",
@@ -197,9 +195,7 @@ class ResidualModel:
         ``predicted``: geometric at ridge exponent ``geometry``, or the mean where it is 0)."""
 
         def by_point(values: np.ndarray) -> np.ndarray:
-            if geometry:
-                return predict_geometric(values, neighbours, predictor_for(neighbours, geometry))
-            return predict_residuals(values, neighbours)
+            return predict_per_point(values, neighbours, geometry)
 
         if self.space == SHAPE_SPACE:
             if part == "weights":
@@ -324,25 +320,16 @@ class ResidualModel:
                 weights = running_sum(w.reshape(n_frames, rank), 0, "RBAS weights")
                 if prediction:
                     by_point = basis.transpose(1, 0, 2).reshape(n_points, 3 * rank)
-                    if geometry:
-                        predictor = predictor_for(neighbours, geometry)
-                        schedule = geometric_schedule(neighbours, predictor)
-                        mean = unpredict_geometric(mean, neighbours, predictor, "RBAS mean", schedule)
-                        by_point = unpredict_geometric(by_point, neighbours, predictor, "RBAS basis", schedule)
-                    else:
-                        schedule = prediction_schedule(neighbours)
-                        mean = unpredict(mean, neighbours, "RBAS mean", schedule)
-                        by_point = unpredict(by_point, neighbours, "RBAS basis", schedule)
+                    schedule = per_point_schedule(neighbours, geometry)
+                    mean = unpredict_per_point(mean, neighbours, geometry, "RBAS mean", schedule)
+                    by_point = unpredict_per_point(by_point, neighbours, geometry, "RBAS basis", schedule)
                     basis = by_point.reshape(n_points, rank, 3).transpose(1, 0, 2)
             else:
                 mean = running_sum(mean.reshape(n_frames, 3), 0, "RBAS mean")
                 basis = running_sum(basis.reshape(rank, n_frames, 3), 1, "RBAS basis")
                 weights = w.reshape(n_points, rank)
-                if prediction and geometry:
-                    predictor = predictor_for(neighbours, geometry)
-                    weights = unpredict_geometric(weights, neighbours, predictor, "RBAS weights")
-                elif prediction:
-                    weights = unpredict(weights, neighbours, "RBAS weights")
+                if prediction:
+                    weights = unpredict_per_point(weights, neighbours, geometry, "RBAS weights")
         for arr, what in ((mean, "mean"), (basis, "basis"), (weights, "weights")):
             if np.abs(arr).max(initial=0) >= 2**52:
                 raise CorruptDataError(f"RBAS: {what} beyond 2^52")
