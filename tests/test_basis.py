@@ -377,6 +377,31 @@ def test_chunking_is_invisible(monkeypatch):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-14 * np.abs(a).max())
 
 
+def test_threads_give_the_values_of_one_thread(monkeypatch):
+    """The numpy evaluation on several threads returns the single-threaded arrays bit for bit, at
+    every order, and reports every point to a progress callback exactly once."""
+    import vhma.basis.harmonic as basis_mod
+
+    basis = _basis("stellated")
+    X = _inside("stellated")
+    monkeypatch.setattr(basis_mod, "_VALUES_CHUNK_ELEMENTS", 1)  # one point per chunk: many chunks
+    monkeypatch.setattr(basis_mod, "_CHUNK_ELEMENTS", 1)
+    monkeypatch.setenv("VHMA_BASIS_THREADS", "1")
+    assert basis_mod.numpy_threads() == 1
+    alone = basis.evaluate(X, 2)
+    monkeypatch.setenv("VHMA_BASIS_THREADS", "3")
+    assert basis_mod.numpy_threads() == 3
+    for one, several in zip(alone, basis.evaluate(X, 2)):
+        assert np.array_equal(one, several)
+    counted = []
+    values, _, _ = basis._in_pieces(lambda Y, o: (basis.values(Y), None, None), X, 0, 7, counted.append, threads=3)
+    monkeypatch.setenv("VHMA_BASIS_THREADS", "1")
+    assert np.array_equal(values, basis.values(X))
+    assert sum(counted) == len(X) and len(counted) == -(-len(X) // 7)
+    monkeypatch.setenv("VHMA_BASIS_THREADS", "not a number")
+    assert 1 <= basis_mod.numpy_threads() <= basis_mod.MAX_NUMPY_THREADS
+
+
 def test_inside_mask():
     cage, basis = _cage("stellated"), _basis("stellated")
     X, Y = _inside("stellated")[:50], exterior_points(cage, 50)

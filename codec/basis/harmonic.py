@@ -12,6 +12,9 @@ The cage tables are :mod:`vhma.basis.tables`, the numpy reference evaluation
 from __future__ import annotations
 
 import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -39,6 +42,25 @@ SMALL_WORK = 1 << 19
 LONG_WORK = 1 << 25
 #: pieces a long evaluation is split into for its progress bar
 _PROGRESS_PIECES = 50
+#: most threads the numpy evaluation runs on (each takes every ``threads``-th chunk of points: numpy
+#: releases the interpreter lock inside its array operations, so they run on separate cores)
+MAX_NUMPY_THREADS = 4
+#: fewest chunks per thread worth a thread pool (a small evaluation runs on the calling thread)
+_CHUNKS_PER_THREAD = 4
+
+
+def numpy_threads() -> int:
+    """Threads for the numpy evaluation: ``VHMA_BASIS_THREADS`` where set (1: on the calling thread
+    alone), else the cores this process may run on, at most :data:`MAX_NUMPY_THREADS`."""
+    try:
+        return max(1, int(os.environ["VHMA_BASIS_THREADS"]))
+    except (KeyError, ValueError):
+        pass
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(1, min(MAX_NUMPY_THREADS, cores))
 
 
 class HarmonicBasis:
@@ -132,23 +154,40 @@ class HarmonicBasis:
         with Progress(X.shape[0], f"basis: {what}", unit="point") as bar:
             return self._in_pieces(run, X, order, -(-X.shape[0] // _PROGRESS_PIECES), bar.update)
 
-    def _in_pieces(self, run, X: np.ndarray, order: int, piece: int, done=None):
+    def _in_pieces(self, run, X: np.ndarray, order: int, piece: int, done=None, threads: int = 1):
         """``run(X, order)`` evaluated ``piece`` points at a time into whole arrays (``done(count)``
-        after each piece)."""
+        after each piece).
+
+        With ``threads`` > 1 (where there are enough pieces), thread ``j`` evaluates pieces ``j``,
+        ``j + threads``, ...: the same pieces as on one thread, and so the same values.
+        """
         N, a = X.shape[0], self.n_functions
         values = np.empty((N, a))
         grads = np.empty((N, a, 3)) if order >= 1 else None
         hess = np.empty((N, a, 3, 3)) if order >= 2 else None
-        for start in range(0, N, piece):
-            sl = slice(start, min(N, start + piece))
-            v, g, H = run(X[sl], order)
-            values[sl] = v
-            if grads is not None:
-                grads[sl] = g
-            if hess is not None:
-                hess[sl] = H
-            if done is not None:
-                done(sl.stop - sl.start)
+        starts = range(0, N, piece)
+        lock = threading.Lock()
+
+        def evaluate(first: int, stride: int) -> None:
+            for start in starts[first::stride]:
+                sl = slice(start, min(N, start + piece))
+                v, g, H = run(X[sl], order)
+                values[sl] = v
+                if grads is not None:
+                    grads[sl] = g
+                if hess is not None:
+                    hess[sl] = H
+                if done is not None:
+                    with lock:
+                        done(sl.stop - sl.start)
+
+        threads = max(1, min(threads, len(starts) // _CHUNKS_PER_THREAD))
+        if threads == 1:
+            evaluate(0, 1)
+        else:
+            with ThreadPoolExecutor(threads, thread_name_prefix="vhma-basis") as pool:
+                for job in [pool.submit(evaluate, j, threads) for j in range(threads)]:
+                    job.result()
         return values, grads, hess
 
     def _evaluate_numpy(self, X: np.ndarray, order: int):
@@ -157,7 +196,7 @@ class HarmonicBasis:
             chunk = max(1, _VALUES_CHUNK_ELEMENTS // max(geom.n_edges, geom.n_faces))
         else:
             chunk = max(1, _CHUNK_ELEMENTS // ((geom.n_edges + 3 * geom.n_faces) * (6, 30)[order - 1]))
-        return self._in_pieces(lambda Y, o: evaluate_numpy(geom, Y, o), X, order, chunk)
+        return self._in_pieces(lambda Y, o: evaluate_numpy(geom, Y, o), X, order, chunk, threads=numpy_threads())
 
     def values(self, X) -> np.ndarray:
         """Basis values at points ``X`` (N, 3) -> (N, a)."""
