@@ -94,6 +94,8 @@ CHECKED_VERSION = (1, 3)
 LEVEL_VERSION = (1, 4)
 #: the version of the geometric-prediction vectors (section 7.2, coding bit 2)
 GEOMETRIC_VERSION = (1, 5)
+#: the version of the harmonic-weights vectors (section 7.2, coding bit 3)
+HARMONIC_VERSION = (1, 6)
 #: HEAD flags bit 3 (section 3): level order
 _LEVEL_FLAG = 1 << 3
 #: the decoding levels of section 10.2, coarsest first; a level prefix (section 9.3) ends at the end
@@ -229,6 +231,19 @@ def _residual_model_positions(residual_model: ResidualModel, F: int) -> np.ndarr
     return out + (residual_model.mean.astype(np.float64) * s)[:, None, :]
 
 
+def _harmonic_coefficients(residual_model: ResidualModel, n_vertices: int) -> np.ndarray:
+    """Section 7.2's ``W_h - W`` from the model's integers: ``s mean[t]`` on every vertex function and
+    ``(sigma_k H[j, k]) (s tau_k D[k, t, c])`` summed over the harmonic components."""
+    s = residual_model.step
+    tau = np.array([math.ldexp(1.0, -int(e)) for e in residual_model.weight_exponents])
+    sigma = np.array([math.ldexp(1.0, -int(e)) for e in residual_model.harmonic_exponents])
+    r = min(residual_model.harmonic.shape[1], residual_model.rank)  # (a negative vector's rank may exceed k)
+    comps = residual_model.basis[:r].astype(np.float64) * (s * tau[:r])[:, None, None]  # (r, F, 3)
+    out = np.einsum("jk,ktc->tjc", residual_model.harmonic[:, :r].astype(np.float64) * sigma[:r], comps)
+    out[:, :n_vertices] += (residual_model.mean.astype(np.float64) * s)[:, None, :]
+    return out
+
+
 def _build(plan: _Plan) -> tuple[bytes, dict]:
     sc = plan.scene
     F, G, a = plan.n_frames, plan.per_group, sc.a
@@ -248,6 +263,9 @@ def _build(plan: _Plan) -> tuple[bytes, dict]:
     levels = {"harmonic": frames}  # section 10.2
     if plan.residual_model is not None:
         frames = frames + _residual_model_positions(plan.residual_model, F)
+        if plan.residual_model.harmonic is not None and plan.residual_model.space == 1:  # 1.6: W_h (section 7.2)
+            W = W + _harmonic_coefficients(plan.residual_model, sc.cage.n_vertices)
+            levels["harmonic"] = np.einsum("ma,tac->tmc", sc.phi, W)
     levels["model"] = frames
     if plan.residual_ints is not None:
         R = plan.residual_ints
@@ -540,6 +558,9 @@ def _positive() -> Iterator[_Vector]:
     for space in (0, 1):
         yield _geometric_vector(space, box)
 
+    # 10. format 1.6: the harmonic weights of a trajectory-space residual model (section 7.2, bit 3)
+    yield _harmonic_vector(box)
+
 
 def _whole(expected: dict) -> dict:
     """The expected values of a whole file: its frames (section 12.1), not those of the coarser levels."""
@@ -688,6 +709,47 @@ def _geometric_vector(space: int, box: Cage) -> _Vector:
     if space == 1:
         exercises += ["context:chain", "context:mesh"]
     return _Vector(f"rbas-geometric-space{space}", data, exp, exercises)
+
+
+def _harmonic_plan(box: Cage, version: tuple[int, int] = HARMONIC_VERSION, space: int = 1, rank: int | None = None,
+                   exponent: int | None = None, level_order: bool = False) -> _Plan:
+    """The geometric plan with harmonic weights: ``rank`` columns (default: two of its three
+    components) of integers, their exponents (``exponent``: the first one's, where given)."""
+    plan = _geometric_plan(space, box, version=version)
+    model = plan.residual_model
+    rng = _rng(60 + space)
+    r = 2 if rank is None else rank
+    model.harmonic = rng.integers(-900, 901, (plan.scene.a, r))
+    model.harmonic_exponents = rng.integers(2, 9, r)
+    if exponent is not None:
+        model.harmonic_exponents[0] = exponent
+    if level_order:
+        plan.level_order = True
+    return plan
+
+
+def _harmonic_vector(box: Cage) -> _Vector:
+    data, exp = _build(_harmonic_plan(box))
+    return _Vector("rbas-harmonic-weights", data, exp,
+                   ["chunk:RBAS", "rbas-space:1", "rbas-coding:7", "rbas-geometric", "rbas-harmonic",
+                    "conn-tag:1", "context:chain", "context:mesh"])
+
+
+def _harmonic_negative() -> Iterator[tuple[str, bytes, str, str, list[str], str]]:
+    """Negative vectors of the harmonic weights (format 1.6), each breaking one rule of section 7.2."""
+    box = _box()
+    yield ("rbas-harmonic-in-1.5", _build(_harmonic_plan(box, version=GEOMETRIC_VERSION))[0], "CorruptDataError",
+           "unknown coding", ["2", "7.2"], "RBAS coding bit 3 in a file of format 1.5")
+    yield ("rbas-harmonic-space0", _build(_harmonic_plan(box, space=0))[0], "CorruptDataError", "shape space",
+           ["7.2"], "RBAS harmonic weights in shape space")
+    yield ("rbas-harmonic-rank-0", _build(_harmonic_plan(box, rank=0))[0], "CorruptDataError", "harmonic rank",
+           ["7.2"], "an RBAS harmonic rank of 0")
+    yield ("rbas-harmonic-rank-above-k", _build(_harmonic_plan(box, rank=4))[0], "CorruptDataError",
+           "harmonic rank", ["7.2"], "an RBAS harmonic rank of 4 for a model of rank 3")
+    yield ("rbas-harmonic-exponent-65", _build(_harmonic_plan(box, exponent=65))[0], "CorruptDataError",
+           "harmonic exponent", ["7.2"], "an RBAS harmonic exponent of 65 (-64..64)")
+    yield ("rbas-harmonic-level-ordered", _build(_harmonic_plan(box, level_order=True))[0], "CorruptDataError",
+           "level-ordered", ["7.2", "9.2"], "RBAS harmonic weights in a level-ordered file")
 
 
 def _geometric_negative() -> Iterator[tuple[str, bytes, str, str, list[str], str]]:
@@ -922,6 +984,7 @@ def _negative(bases: dict[str, bytes], root: Path = ROOT) -> Iterator[tuple[str,
            "an RBAS weights block of 6000 rows in a few bytes of code (rows bounded by their code)")
     yield from _level_negative(bases)
     yield from _geometric_negative()
+    yield from _harmonic_negative()
 
 
 def _level_negative(bases: dict[str, bytes]) -> Iterator[tuple[str, bytes, str, str, list[str], str]]:
@@ -1421,6 +1484,7 @@ def defined_features() -> set[str]:
     out |= {f"flag:{b}" for b in range(32) if KNOWN_FLAGS >> b & 1} | {"lattice:cube", "lattice:bcc"}
     out |= {"rbas-space:0", "rbas-space:1"} | {f"rbas-coding:{c}" for c in (0, 1, 2, 3, 5, 7)}
     out |= {"rbas-geometric"}  # format 1.5
+    out |= {"rbas-harmonic"}  # format 1.6
     out |= {"context:none", "context:chain", "context:mesh", "neighbour-cap"}
     out |= {f"chunk:{k}" for k in LEVEL_ORDER}  # format 1.4: FRES
     out |= {f"level-prefix:{level}" for level in LEVELS[:-1]}  # section 9.3: cut at the harmonic or model end
@@ -1509,6 +1573,8 @@ def features(path: Path, reference=None) -> set[str]:
         seen |= {f"rbas-space:{d.space}", f"rbas-coding:{d.prediction | d.context << 1 | geometric << 2}"}
         if geometric:
             seen.add("rbas-geometric")
+        if d.harmonic is not None:
+            seen.add("rbas-harmonic")
         if d.prediction and _over_cap(h.n_points, f.faces, f.tets):
             seen.add("neighbour-cap")
     return seen
@@ -1595,6 +1661,7 @@ _LEGACY_INTENT = {
     "sphere-residual-context": ["rbas-space:1", "rbas-coding:3", "context:mesh", "context:chain"],
     "tube-level-ordered": ["flag:3", "chunk:FRES", "chunk:RBAS"],
     "sphere-geometric-prediction": ["chunk:RBAS", "rbas-space:1", "rbas-coding:7", "rbas-geometric"],
+    "sphere-harmonic-weights": ["chunk:RBAS", "rbas-space:1", "rbas-coding:7", "rbas-geometric", "rbas-harmonic"],
 }
 
 #: the specification's section for each feature (every vector also exercises 1, 2, 2.1, 10, 10.1, 12)
@@ -1604,7 +1671,7 @@ _SECTION_OF = {
     "ancillary": "2.1", "refs-method": "4", "conn-tag": "5", "cage-width": "6", "qpar": "7",
     "int-width": "2.2", "int-layout": "2.2", "coefficient-mode": "9", "residual-mode": "9", "flag": "3",
     "lattice": "10", "rbas-space": "7.2", "rbas-coding": "7.2", "context": "2.3", "neighbour-cap": "7.2",
-    "rbas-geometric": "7.2",
+    "rbas-geometric": "7.2", "rbas-harmonic": "7.2",
     "chunk:FRES": "9.2", "level-prefix": "9.3",
 }
 _BASE_SECTIONS = ("1", "2", "2.1", "6.1", "10", "10.1", "12")

@@ -113,6 +113,11 @@ def _cases():
     geo = V5[None] + np.einsum("ij,jtc->tic", amp5, paths3)
     yield "sphere-geometric-prediction", Sequence(geo, reference=V5, faces=F5, fps=25.0), scage, {
         "max_error": "0.005%", "frames_per_group": 8}
+    # (format 1.6) the harmonic weights of a trajectory-space residual model (RBAS coding bit 3): the
+    # same motion on the rest pose's coefficients, all of it in the residual model, whose leading
+    # components' weight fields the cage basis also carries (the harmonic level and the coefficients)
+    yield "sphere-harmonic-weights", Sequence(geo, reference=V5, faces=F5, fps=25.0), scage, {
+        "max_error": "0.005%", "frames_per_group": 8, "coefficient_model": "rest"}
 
 
 def write_vectors(folder: Path = VECTOR_DIR, rewrite: bool = False, only: list[str] | None = None) -> list[Path]:

@@ -48,12 +48,12 @@ from vhma.format.integrity import CHECK_SIZE, GROUP_CHECK_VERSION, model_check, 
 from vhma.format.layout import check_order
 from vhma.format.limits import MAX_MAGNITUDE, Limits, check_low_rank_work, check_work, critical_size
 from vhma.format.reference import METHOD_NAMES, Connectivity, decode_connectivity, decode_reference
-from vhma.format.residual_model import ResidualModel
+from vhma.format.residual_model import HARMONIC_BIT, ResidualModel
 from vhma.format.residuals import earlier_neighbours
 from vhma.format.sums import running_sum
 from vhma.io.atomic import atomic_write
 from vhma.io.registry import load_sequence
-from vhma.reconstruct import DEFAULT_LEVEL, LEVELS, PointChunks, Reconstructor, check_level, harmonic_positions
+from vhma.reconstruct import DEFAULT_LEVEL, LEVELS, PointChunks, Reconstructor, check_level
 from vhma.sequence import Sequence
 from vhma.sizes import default_memory_budget, parse_memory
 
@@ -412,7 +412,10 @@ class VhmaFile:
         if "RBAS" in by_type:
             self._residual_model = ResidualModel.unpack(by_type["RBAS"][0].payload, h.n_points, h.n_frames,
                                                         earlier_neighbours(h.n_points, self.faces, self.tets,
-                                                                           self.reference), self.version[1])
+                                                                           self.reference), self.version[1],
+                                                        h.n_functions)
+            if self._residual_model.harmonic is not None and h.flags & FLAG_LEVEL_ORDER:
+                raise CorruptDataError("RBAS: harmonic weights (coding bit 3) in a level-ordered file")
             check_low_rank_work(h, self._residual_model.rank, self._payload_size, "RBAS")
             if not all(np.all(np.isfinite(p)) for p in self._residual_model.parts()):
                 raise CorruptDataError("RBAS: the residual model's positions are not finite")
@@ -613,16 +616,25 @@ class VhmaFile:
         return W
 
     def _decode_group(self, g: int, want_residuals: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-        """``(coefficients (n, a, 3), residual integers (n, m, 3) or None)`` of group g."""
+        """``(coefficients (n, a, 3), residual integers (n, m, 3) or None)`` of group g: ``W``, or
+        ``W_h`` where the residual model has harmonic weights (format 1.6, spec section 7.2)."""
         k, res = self._decode_group_ints(g, want_residuals)
-        return self._coefficients_of(k), res
+        W = self._coefficients_of(k)
+        model = self._residual_model
+        if model is not None and model.harmonic is not None:
+            f0 = g * self.header.frames_per_group
+            W = W + model.harmonic_coefficients(np.arange(f0, f0 + W.shape[0]), self.header.n_cage_vertices)
+            if not np.all(np.abs(W) <= MAX_MAGNITUDE):
+                raise CorruptDataError(f"RBAS: harmonic coefficients beyond +-{MAX_MAGNITUDE:g} (or not finite)")
+        return W, res
 
     def _reconstructor(self) -> Reconstructor:
         """The one reconstruction routine (:mod:`vhma.reconstruct`), shared with the encoder's closed loop."""
         if self._recon is None:
             h = self.header
             self._recon = Reconstructor(self._basis_for_decoding(), self._identity(), self._steps, self._low_rank,
-                                        self._residual_model, h.residual_step, bool(h.flags & FLAG_BCC_RESIDUALS))
+                                        self._residual_model, h.residual_step, bool(h.flags & FLAG_BCC_RESIDUALS),
+                                        h.n_cage_vertices)
         return self._recon
 
     def _basis_for_decoding(self) -> np.ndarray | PointChunks:
@@ -749,25 +761,26 @@ class VhmaFile:
     def motion_coefficients(self) -> np.ndarray:
         """Harmonic coefficients of the file's whole modelled motion, (F, a, 3): what transfer carries.
 
-        The same as :meth:`coefficients` unless the file has a residual model (``RBAS``): the motion it
-        holds (a rest-pose file keeps all of its motion there) is then projected onto the cage basis
-        (regularised least squares by the normal equations, as the encoder's default level fits frames)
-        and added, so that a transfer carries it too. A level prefix must hold the ``model`` level
-        (:class:`TruncatedError` otherwise).
+        The same as :meth:`coefficients` unless the file has a residual model (``RBAS``): the ``model``
+        level's frames (the stored coefficients' map plus the motion the model holds; a rest-pose file
+        keeps all of its motion there) are then projected onto the cage basis (regularised least
+        squares by the normal equations, as the encoder's default level fits frames), so that a
+        transfer carries that motion too. (Harmonic weights, format 1.6, give :meth:`coefficients` the
+        model's leading components already; the projection carries all of it.) A level prefix must
+        hold the ``model`` level (:class:`TruncatedError` otherwise).
         """
         self._require("model")
-        W = self.coefficients()
         if self._residual_model is None:
-            return W
+            return self.coefficients()
 
         Phi = self.basis_matrix
         projector = Projector(Phi, self.reference, self.basis.affine_coefficients, solver="gram")
         G = self.header.frames_per_group
-        out = np.empty_like(W)
-        for f0 in range(0, self.n_frames, G):
-            f1 = min(self.n_frames, f0 + G)
-            motion = harmonic_positions(Phi, W[f0:f1]) + self._residual_model.positions(f0, f1)
-            out[f0:f1] = projector.solve_frames(motion)
+        out = np.empty((self.n_frames, self.header.n_functions, 3))
+        for g, f0 in enumerate(range(0, self.n_frames, G)):
+            # the model level (the stored coefficients W plus the model), never the harmonic
+            # coefficients W_h of harmonic weights, which hold part of the same model
+            out[f0:f0 + G] = projector.solve_frames(self._frames_of_group(g, "model"))
         return out
 
     def _check_frame(self, i) -> int:
@@ -829,11 +842,14 @@ class VhmaFile:
                 count = n * rank if rank is not None else n * h.n_functions * 3
                 residual_bytes += fgrp_block_sizes(payload, g, h, count, self._checked)[1]
             rbas = self._chunk_sizes.get("RBAS", 0)
-            sizes = {"harmonic": self.size - rbas - residual_bytes, "model": self.size - residual_bytes,
-                     "full": self.size}
             has_rbas = "RBAS" in self._by_type
-            reads = {"harmonic": [*models, "GIDX", "FGRP coefficients", "IEND"]}
-            reads["model"] = [*models, *(["RBAS"] if has_rbas else []), *reads["harmonic"][len(models):]]
+            # harmonic weights (RBAS coding bit 3, format 1.6): the harmonic level reads RBAS too
+            harmonic_rbas = has_rbas and bool(self._by_type["RBAS"][0].payload[5:6] and
+                                              self._by_type["RBAS"][0].payload[5] & HARMONIC_BIT)
+            sizes = {"harmonic": self.size - (0 if harmonic_rbas else rbas) - residual_bytes,
+                     "model": self.size - residual_bytes, "full": self.size}
+            reads = {"harmonic": [*models, *(["RBAS"] if harmonic_rbas else []), "GIDX", "FGRP coefficients", "IEND"]}
+            reads["model"] = [*models, *(["RBAS"] if has_rbas else []), "GIDX", "FGRP coefficients", "IEND"]
             reads["full"] = reads["model"][:-1] + (["FGRP residuals"] if h.has_residuals else []) + ["IEND"]
         same = {"harmonic": None, "model": "harmonic" if not has_rbas else None,
                 "full": None if h.has_residuals else "model"}
@@ -859,7 +875,7 @@ class VhmaFile:
             r_rank, space, coding = struct.unpack_from("<IBB", self._by_type["RBAS"][0].payload)
             model = {"space": "shape" if space == 0 else "trajectory", "rank": r_rank,
                      "mesh_prediction": bool(coding & 1), "context_coded": bool(coding >> 1 & 1),
-                     "geometric_prediction": bool(coding >> 2 & 1)}
+                     "geometric_prediction": bool(coding >> 2 & 1), "harmonic_weights": bool(coding & HARMONIC_BIT)}
         return rank, model
 
     def info(self) -> dict:

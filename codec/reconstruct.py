@@ -120,11 +120,14 @@ class Reconstructor:
         Lattice step of the residuals (0 without residuals).
     bcc : bool
         Body-centred cubic residual lattice (else cube).
+    n_vertices : int
+        Cage vertices (the vertex functions come first): the harmonic level of a residual model's
+        harmonic weights adds its mean to them (format 1.6).
     """
 
     def __init__(self, Phi: np.ndarray, identity: np.ndarray, steps: np.ndarray,
                  low_rank: LowRankModel | None = None, residual_model: ResidualModel | None = None,
-                 residual_step: float = 0.0, bcc: bool = True) -> None:
+                 residual_step: float = 0.0, bcc: bool = True, n_vertices: int = 0) -> None:
         self.Phi = Phi
         self.identity = identity
         self.steps = steps
@@ -132,6 +135,8 @@ class Reconstructor:
         self.residual_model = residual_model
         self.residual_step = residual_step
         self.bcc = bcc
+        self.n_vertices = n_vertices
+        self._fields: tuple[ResidualModel, np.ndarray] | None = None
         self._factored: tuple[np.ndarray, np.ndarray] | None = None
 
     def coefficients(self, ints: np.ndarray) -> np.ndarray:
@@ -174,10 +179,21 @@ class Reconstructor:
             out = np.repeat(harmonic_positions(self.Phi, self.coefficients(ints[:1])), n, axis=0)
         else:
             out = harmonic_positions(self.Phi, self.coefficients(ints))
-        if with_residual_model and self.residual_model is not None:
+        model = self.residual_model
+        if model is not None:
             with np.errstate(all="ignore"):
-                out += self.residual_model.positions(f0, f0 + n)
+                if with_residual_model:
+                    out += model.positions(f0, f0 + n)
+                elif model.harmonic is not None:  # the harmonic level of harmonic weights (format 1.6)
+                    out += model.harmonic_positions(self._harmonic_fields(model), np.arange(f0, f0 + n))
         return out
+
+    def _harmonic_fields(self, model: ResidualModel) -> np.ndarray:
+        """The basis times ``model``'s :meth:`~ResidualModel.harmonic_right` (computed once per model)."""
+        if self._fields is None or self._fields[0] is not model:
+            with np.errstate(all="ignore"):
+                self._fields = (model, apply_basis(self.Phi, model.harmonic_right(self.Phi.shape[1], self.n_vertices)))
+        return self._fields[1]
 
     def add_residuals(self, out: np.ndarray, residuals: np.ndarray) -> np.ndarray:
         """``out`` (n, m, 3) plus the lattice positions of ``residuals``, in place, frame by frame."""

@@ -6,7 +6,9 @@ residuals in ``FRES`` chunks, so that a prefix decodes the coarser levels), or b
 are moved, not re-coded: the frames decode to the same values. Every group is decoded first (its
 integers and checks, no basis), so a damaged file is refused instead of being re-sealed; the checks of
 the output are computed afresh (:func:`vhma.format.layout.lay_out`). A file of format 1.0-1.2 written
-in group order comes out as 1.3, with group checks.
+in group order comes out as 1.3, with group checks. The level order cannot hold a residual model's
+harmonic weights (format 1.6, spec section 7.2): laid out by level, a file loses them (its model and
+full levels unchanged, its harmonic level that of the rest pose).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from vhma.format.groups import FGRP_PREFIX, FRES_PREFIX, pack_fgrp_prefix
 from vhma.format.head import FLAG_LEVEL_ORDER, Header
 from vhma.format.integrity import CHECK_SIZE, GROUP_CHECK_VERSION
 from vhma.format.layout import CRITICAL_ORDER, lay_out
+from vhma.format.residual_model import HARMONIC_BIT, ResidualModel
 from vhma.io.atomic import atomic_write
 
 __all__ = ["remux", "remux_file"]
@@ -63,6 +66,10 @@ def remux(data: bytes, level_order: bool, name: str = "<bytes>") -> bytes:
     header = Header.unpack(critical["HEAD"])
     header.flags = (header.flags | FLAG_LEVEL_ORDER) if level_order else (header.flags & ~FLAG_LEVEL_ORDER)
     critical["HEAD"] = header.pack()
+    rbas = critical.get("RBAS")
+    if level_order and rbas is not None and len(rbas) > 5 and rbas[5] & HARMONIC_BIT:
+        # the level order's harmonic level ends before RBAS (spec section 7.2): no harmonic weights
+        critical["RBAS"] = ResidualModel.without_harmonic(rbas, f._residual_model.harmonic_start)
     ancillary = [(c.type, c.payload) for c in f.chunks if c.ancillary]
     groups = [c.payload[:-CHECK_SIZE] if f.version >= GROUP_CHECK_VERSION else c.payload
               for c in f.chunks if c.type == "FGRP"]

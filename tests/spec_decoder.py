@@ -5,15 +5,18 @@ It imports nothing of ``vhma``: only numpy, the public standards the specificati
 specification's own pseudo-code (the range decoder and the context blocks of sections 2.3-2.4, the
 basis of section 10.1, the cage checks of section 6.1). ``tests/test_conformance.py`` runs it on the
 whole conformance suite: that is how the specification is checked to be complete, as far as a decoder
-written by the same team can check it. It implements format 1.5: the group checks of section 9.1, the
+written by the same team can check it. It implements format 1.6: the group checks of section 9.1, the
 integer range of section 1 (every stored integer and every partial running sum below 2^52), zstd frames
 that fill their declared length (section 1, the frame walked as RFC 8878 lays it out), the residual
 step against the lattice's bound and the work limits over the payload size (section 3), context
 blocks whose rows are bounded by their code (section 2.3), the decoding levels of section 10.2
 (``decode(..., level=)``), and the level order of section 9.2 (HEAD flags bit 3 from minor version 4,
 the longer ``GIDX`` of section 8, ``FRES`` chunks and their residual checks) with its level prefixes
-(section 9.3), which decode at the levels they hold, and the geometric prediction of ``RBAS``
-(section 7.2, coding bit 2, minor version 5), one scalar IEEE operation at a time.
+(section 9.3), which decode at the levels they hold, the geometric prediction of ``RBAS``
+(section 7.2, coding bit 2, minor version 5), one scalar IEEE operation at a time, and the harmonic
+weights of a trajectory-space ``RBAS`` (section 7.2, coding bit 3, minor version 6), whose harmonic
+coefficients ``W_h`` are the coefficients it reports and the map of its ``harmonic`` level (section
+10.2).
 """
 
 from __future__ import annotations
@@ -716,9 +719,11 @@ def decode(data: bytes, reference: np.ndarray | None = None, level: str = "full"
         p.done()
 
     # RBAS
-    detail = None
+    detail, harmonic = None, None
     if "RBAS" in one:
-        detail = residual_model(one["RBAS"], m, F, a, limit, faces, tets, ref, minor)
+        detail, harmonic = residual_model(one["RBAS"], m, F, a, limit, faces, tets, ref, minor, level_ordered)
+    #: section 7.2, harmonic weights: ``V_j``, 1 for a vertex function and 0 for a face function
+    vertex_functions = (np.arange(a) < nv).astype(np.float64)
 
     def residual_block(p: Payload, n: int, rmode: int, check: int) -> tuple[np.ndarray, int]:
         """A group's residual block (sections 9 and 10, step 4): ``R`` (n, m, 3) and the check continued."""
@@ -777,7 +782,16 @@ def decode(data: bytes, reference: np.ndarray | None = None, level: str = "full"
             W = w_id[None] + Z * steps[None]
         need(np.all(np.abs(W) <= 1e30), "coefficients beyond 1e30")
         P = np.einsum("ma,tac->tmc", phi, W)
-        positions = {"harmonic": P}
+        W_h = W
+        if harmonic is not None:  # section 7.2: W_h[t] = W[t] + V s D̄[t] + sum_{k<r} (σ_k H[:, k]) (s τ_k D[k, t])
+            sm, comps, sigma_h = harmonic
+            frames = slice(g * G, g * G + n)
+            with np.errstate(all="ignore"):
+                W_h = (W + vertex_functions[None, :, None] * sm[frames][:, None, :]
+                       + np.einsum("jk,ktc->tjc", sigma_h, comps[:, frames]))
+            need(np.all(np.isfinite(W_h)) and np.all(np.abs(W_h) <= 1e30), "harmonic coefficients beyond 1e30")
+        # section 10.2: the harmonic level is the map of W_h (W without harmonic weights); model and full use W
+        positions = {"harmonic": P if harmonic is None else np.einsum("ma,tac->tmc", phi, W_h)}
         if detail is not None:
             P = P + detail[g * G:g * G + n]
         positions["model"] = P
@@ -790,7 +804,7 @@ def decode(data: bytes, reference: np.ndarray | None = None, level: str = "full"
         positions["full"] = P
         for v in positions.values():  # every level a decoder may be asked for
             need(np.all(np.isfinite(v)), "positions")
-        W_all.append(W)
+        W_all.append(W_h)  # sections 10, step 3, and 10.2: the coefficients reported are W_h with harmonic weights
         P_all.append(positions)
     assert n_v == nv
     if level not in held:
@@ -885,13 +899,45 @@ def geometric_weights(X: np.ndarray, nbrs: list[int], i: int, g: int) -> list[fl
 
 
 def residual_model(payload: bytes, m: int, F: int, a: int, limit: int, faces, tets, X: np.ndarray,
-                   minor: int) -> np.ndarray:
-    """Section 7.2: the modelled detail ``E`` (F, m, 3); ``X`` the reference points (section 4)."""
+                   minor: int, level_ordered: bool = False):
+    """Section 7.2: the modelled detail and the harmonic weights of an ``RBAS`` payload.
+
+    Parameters
+    ----------
+    payload : bytes
+        The ``RBAS`` payload (``L`` bytes).
+    m, F, a : int
+        Points, frames and basis functions (``a = nv + nf``).
+    limit : int
+        The group work limit of section 3.
+    faces, tets : numpy.ndarray or None
+        The file's triangle faces and tetrahedra (section 7.2's edges).
+    X : numpy.ndarray
+        The decoded reference points (section 4), for the geometric prediction.
+    minor : int
+        The file's minor version (coding bit 2 needs 5, bit 3 needs 6; section 2).
+    level_ordered : bool
+        HEAD flags bit 3 (section 9.2), where coding bit 3 is corrupt.
+
+    Returns
+    -------
+    E : numpy.ndarray
+        The modelled detail ``E`` (F, m, 3).
+    harmonic : tuple or None
+        With coding bit 3, ``(s D̄ (F, 3), s τ_k D[k] of the first r components (r, F, 3), σ_k H (a, r))``,
+        the factors of section 7.2's harmonic coefficients
+        ``W_h[t, j, c] = W[t, j, c] + V_j s D̄[t, c] + sum_{k < r} (σ_k H[j, k]) (s τ_k D[k, t, c])``;
+        else None.
+    """
     p = Payload(payload)
     k, space, coding, s = p.unpack("IBBd")
-    need(space in (0, 1) and coding in (0, 1, 2, 3, 5, 7), "RBAS space or coding")
+    need(space in (0, 1) and coding & 7 in (0, 1, 2, 3, 5, 7) and not coding & ~15, "RBAS space or coding")
     need(not coding & 4 or minor >= 5, "RBAS coding bit 2 in a file of minor version below 5")
-    prediction, context, geometric = coding & 1, (coding >> 1) & 1, coding >> 2
+    # section 7.2, harmonic weights (format 1.6): trajectory space only, minor 6, not level-ordered
+    need(not coding & 8 or space == 1, "RBAS coding bit 3 (harmonic weights) in shape space")
+    need(not coding & 8 or minor >= 6, "RBAS coding bit 3 in a file of minor version below 6")
+    need(not coding & 8 or not level_ordered, "RBAS coding bit 3 in a level-ordered file")
+    prediction, context, geometric, harmonic = coding & 1, (coding >> 1) & 1, (coding >> 2) & 1, (coding >> 3) & 1
     E = earlier_lists(m, faces, tets)
     need(not prediction or E is not None, "prediction without faces")
     along, across = (m, F) if space == 0 else (F, m)
@@ -915,6 +961,15 @@ def residual_model(payload: bytes, m: int, F: int, a: int, limit: int, faces, te
     else:
         basis_ = int_block(p, 3 * k * along).reshape(k, along, 3)
         w = int_block(p, k * across).reshape(across, k)
+    r, sigma, H = 0, None, None
+    if harmonic:  # section 7.2: u32 rank r, r i8 exponents, an integer block of a * r values H[j, k]
+        (r,) = p.unpack("I")
+        need(1 <= r <= k, "RBAS harmonic rank")
+        need(a * r <= 1024 * len(payload) + 4096, "RBAS harmonic weights size")
+        eh = np.frombuffer(p.take(r), np.int8).astype(np.int64)
+        need(np.abs(eh).max(initial=0) <= 64, "RBAS harmonic exponents")
+        sigma = np.ldexp(1.0, -eh)
+        H = in_range(int_block(p, a * r), "RBAS harmonic weights").reshape(a, r)  # C order: H[j, 0..r-1]
     p.done()
     for arr in (mean, basis_, w):
         need(np.abs(arr).max(initial=0) < 2 ** 52, "beyond 2^52")
@@ -955,5 +1010,9 @@ def residual_model(payload: bytes, m: int, F: int, a: int, limit: int, faces, te
         comps = basis_.astype(np.float64) * (s * np.ldexp(1.0, -e))[:, None, None]
     need(np.all(np.isfinite(sm)) and np.all(np.isfinite(comps)), "RBAS not finite")
     if space == 0:
-        return np.einsum("tk,kic->tic", w.astype(np.float64), comps) + sm[None]
-    return np.einsum("ik,ktc->tic", w.astype(np.float64), comps) + sm[:, None, :]
+        return np.einsum("tk,kic->tic", w.astype(np.float64), comps) + sm[None], None
+    detail = np.einsum("ik,ktc->tic", w.astype(np.float64), comps) + sm[:, None, :]
+    if not harmonic:
+        return detail, None
+    # σ_k H[j, k]: an exact scaling by a power of two (|H| < 2^52, |e'| <= 64)
+    return detail, (sm, comps[:r], H.astype(np.float64) * sigma[None, :])

@@ -19,7 +19,9 @@ TUBE_CAGE = box_cage(np.array([-1.5, -1.5, -0.5]), np.array([1.5, 1.5, 2.5]), 2)
 def test_rest_model_holds_the_rest_pose_and_the_bound(tmp_path, effort):
     seq = bending_tube(n_frames=12, rings=8, segments=8)  # fewer frames than auto would try it on
     path = tmp_path / "rest.vhma"
-    report = encode(seq, path, max_error="0.05%", cage=TUBE_CAGE, coefficient_model="rest", effort=effort)
+    # format 1.5: no harmonic weights, so no harmonic motion at all
+    report = encode(seq, path, max_error="0.05%", cage=TUBE_CAGE, coefficient_model="rest", effort=effort,
+                    format_version="1.5")
     assert report.coefficient_model == "rest"
     f = vhma.open(path)
     assert f.meta["coefficient_model"] == "rest" and f.info()["residual_model"] is not None
@@ -27,6 +29,18 @@ def test_rest_model_holds_the_rest_pose_and_the_bound(tmp_path, effort):
     assert np.array_equal(W, np.broadcast_to(W[0], W.shape))  # no harmonic motion
     assert np.allclose(f.frames(level="harmonic"), f.reference[None], atol=1e-9 * f.header.diagonal)
     assert np.linalg.norm(f.frames() - seq.frames, axis=2).max() <= f.header.max_error
+    # format 1.6 (the default): a trajectory-space model's harmonic weights put its motion in the
+    # coefficients, and the harmonic level follows the frames closer than the rest pose does
+    encode(seq, tmp_path / "rest16.vhma", max_error="0.05%", cage=TUBE_CAGE, coefficient_model="rest",
+           effort=effort)
+    g = vhma.open(tmp_path / "rest16.vhma")
+    model = g.info()["residual_model"]
+    assert model["harmonic_weights"] == (model["space"] == "trajectory")
+    if model["harmonic_weights"]:
+        assert g.version == (1, 6) and np.abs(np.diff(g.coefficients(), axis=0)).max() > 0
+        still = np.linalg.norm(f.frames(level="harmonic") - seq.frames)
+        assert np.linalg.norm(g.frames(level="harmonic") - seq.frames) < 0.5 * still
+    assert np.linalg.norm(g.frames() - seq.frames, axis=2).max() <= g.header.max_error
     auto = encode(seq, tmp_path / "auto.vhma", max_error="0.05%", cage=TUBE_CAGE, effort=effort)
     assert auto.coefficient_model in ("direct", "low-rank")
 

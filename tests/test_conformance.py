@@ -442,6 +442,35 @@ def test_spec_decoder_levels_agree_with_the_reference(name):
         assert np.abs(got - want).max() <= TOL["frames"] * f.header.diagonal, level
 
 
+def _has_harmonic_weights(entry: dict) -> bool:
+    """Whether a vector's ``RBAS`` has harmonic weights (coding bit 3, format 1.6, section 7.2), from its
+    bytes (the spec decoder's chunk walk)."""
+    path = SPEC / entry["file"]
+    if not path.is_file():  # test_manifest_lists_files_that_exist reports it
+        return False
+    found, _, _ = spec_decoder.chunks(path.read_bytes())
+    rbas = [payload for kind, payload, _ in found if kind == "RBAS"]
+    return bool(rbas) and len(rbas[0]) > 5 and bool(rbas[0][5] & 8)
+
+
+@pytest.mark.parametrize("name", sorted(n for n, e in POSITIVE.items() if _has_harmonic_weights(e)))
+def test_spec_decoder_harmonic_weights_agree_with_the_reference(name):
+    """Format 1.6 (section 7.2, coding bit 3; section 10.2): both decoders report the harmonic coefficients
+    ``W_h`` and map them at the ``harmonic`` level, and agree on the ``model`` and ``full`` levels, which
+    keep ``W``; the coefficients reported are those the harmonic level maps."""
+    entry = POSITIVE[name]
+    data = (SPEC / entry["file"]).read_bytes()
+    f = vhma.open(SPEC / entry["file"])
+    out = {level: spec_decoder.decode(data, level=level) for level in LEVELS}
+    W = out["full"]["coefficients"]
+    assert np.abs(W - f.coefficients()).max() <= TOL["coefficients"] * np.abs(f.coefficients()).max()
+    for level in LEVELS:
+        want = f.frames(level=level)
+        assert np.abs(out[level]["frames"] - want).max() <= TOL["frames"] * f.header.diagonal, level
+    harmonic = np.einsum("ma,tac->tmc", out["full"]["basis"], W)  # the harmonic level is Phi W_h
+    assert np.abs(out["harmonic"]["frames"] - harmonic).max() <= TOL["frames"] * f.header.diagonal
+
+
 def test_newer_minor_version_that_uses_only_known_features_decodes():
     """Section 2: a decoder does not refuse a file for its minor number alone: a level-ordered file that
     declares minor version 5 decodes (flags bit 3 is defined from 1.4), with both decoders."""
@@ -569,9 +598,13 @@ def test_spec_tables_define_what_the_manifest_lists():
     rbas = {r[1]: r[2] for r in _table_after(text, "### 7.2 `RBAS`", "size")}
     assert {f"rbas-space:{v}" for v in re.findall(r"`(\d)`", rbas["space"])} == {
         f for f in features if f.startswith("rbas-space:")}
-    coding_bits = re.findall(r"bit (\d)", rbas["coding"])
+    coding_bits = set(re.findall(r"bit (\d)", rbas["coding"]))
     assert "bit 0 must be set" in rbas["coding"]  # bit 2 (geometric) qualifies bit 0's prediction
-    assert {f"rbas-coding:{v}" for v in range(1 << len(set(coding_bits))) if v & 5 != 4} == {
+    # bit 3 (harmonic weights, format 1.6) adds a block after the others whatever the low bits say: the
+    # feature rbas-harmonic, not eight more coding values
+    assert "3" in coding_bits and "rbas-harmonic" in features
+    low_bits = len(coding_bits - {"3"})
+    assert {f"rbas-coding:{v}" for v in range(1 << low_bits) if v & 5 != 4} == {
         f for f in features if f.startswith("rbas-coding:")}
     cage = {r[1]: r[1] for r in _table_after(text, "## 6. `CAGE`", "size")}
     width_row = next(k for k in cage if k.startswith("vertex width"))

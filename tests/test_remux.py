@@ -54,10 +54,14 @@ def test_every_vector_remuxes_to_the_same_frames_at_every_level():
             other = VhmaFile(remux(data, level_order))
             assert other.header.level_ordered == level_order, path.name
             geometric = whole.version >= (1, 5)  # a geometric RBAS keeps the file at 1.5 in both layouts
+            harmonic = whole.version >= (1, 6)  # harmonic weights: 1.6 in group order, none by level
             floor = (1, 4) if level_order else (1, 3)  # 1.0-1.2 gain checks
-            assert other.version == ((1, 5) if geometric else floor), path.name
+            want = (1, 6) if harmonic and not level_order else (1, 5) if geometric else floor
+            assert other.version == want, path.name
             for level in LEVELS:
-                assert np.array_equal(other.frames(level=level), whole.frames(level=level)), (path.name, level)
+                same = np.array_equal(other.frames(level=level), whole.frames(level=level))
+                # by level, a file's harmonic weights go: its harmonic level becomes the rest pose's
+                assert same != (harmonic and level_order and level == "harmonic"), (path.name, level)
 
 
 def test_damaged_groups_and_prefixes_are_refused():

@@ -75,8 +75,9 @@ def register(sub) -> None:
                         "info` shows them) decode that level alone, as a preview that streams first; a 1.3 "
                         "decoder refuses it")
     p.add_argument("--format-version", choices=FORMAT_VERSIONS, default=LATEST_FORMAT_VERSION,
-                   help="the newest .vhma format version the file may use, for older decoders: 1.5 (default), "
-                        "1.4 (no geometric prediction of the residual model), 1.3 (no level order either); "
+                   help="the newest .vhma format version the file may use, for older decoders: 1.6 (default), "
+                        "1.5 (no harmonic weights of a rest-pose file's residual model), 1.4 (no geometric "
+                        "prediction of the residual model either), 1.3 (no level order either); "
                         "a file is written as the oldest version that defines what it uses")
     p.add_argument("--format", help="input format name (overrides the extension)")
     p.add_argument("--animation", metavar="NAME|INDEX|all",

@@ -124,9 +124,14 @@ def _models_line(info: dict) -> str:
                     "low-rank": f"low-rank coefficients (rank {info['coefficient_rank']})",
                     "rest": "the rest pose's coefficients in every frame (no harmonic motion)"}
     model = info["residual_model"]
+    harmonic = model is not None and model.get("harmonic_weights")
+    if harmonic:  # format 1.6: the residual model's leading components carried by the cage basis too
+        coefficients["rest"] = ("the rest pose's coefficients in every frame, the residual model's motion "
+                                "carried by the cage basis through its harmonic weights")
     residual = ("no residual model" if model is None
                 else f"a residual model ({model['space']} space, rank {model['rank']}"
-                + (", geometric prediction" if model.get("geometric_prediction") else "") + ")")
+                + (", geometric prediction" if model.get("geometric_prediction") else "")
+                + (", harmonic weights" if harmonic else "") + ")")
     return f"motion: {coefficients[info['coefficient_model']]}, {residual}"
 
 

@@ -32,7 +32,7 @@ __all__ = ["EncodeOptions", "EffortPolicy", "effort_policy", "DEFAULT_EFFORT", "
 
 #: the format versions an encoder may be asked to stay within (the oldest that group checks allow
 #: first), and the newest, the default
-FORMAT_VERSIONS = ("1.3", "1.4", "1.5")
+FORMAT_VERSIONS = ("1.3", "1.4", "1.5", "1.6")
 LATEST_FORMAT_VERSION = FORMAT_VERSIONS[-1]
 
 MIN_EFFORT, MAX_EFFORT = 1, 9
@@ -206,8 +206,9 @@ class EncodeOptions:
     #: format 1.4 level order: every group's coefficients, then the residual model, then every group's
     #: residuals, so that the file's prefix up to a level's end decodes that level (streaming by level)
     progressive: bool = False
-    #: the newest format version the file may use ("1.3", "1.4" or "1.5"): for decoders of an older
-    #: version (1.4: no geometric prediction of the residual model; 1.3: no level order either)
+    #: the newest format version the file may use ("1.3" .. "1.6"): for decoders of an older version
+    #: (1.5: no harmonic weights of the residual model; 1.4: no geometric prediction either; 1.3: no
+    #: level order either)
     format_version: str = LATEST_FORMAT_VERSION
 
     def __post_init__(self) -> None:

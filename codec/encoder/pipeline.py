@@ -24,6 +24,7 @@ from vhma.basis.harmonic import HarmonicBasis
 from vhma.basis.projection import DEFAULT_REGULARIZATION, Projector
 from vhma.cage.cage import Cage
 from vhma.encoder.bounded import bounded_source, encode_bounded
+from vhma.encoder.harmonic_weights import fit_harmonic_weights, motion_norm
 from vhma.encoder.options import (
     DEFAULT_EFFORT,
     LATEST_FORMAT_VERSION,
@@ -93,6 +94,7 @@ from vhma.format.layout import lay_out
 from vhma.format.limits import MAX_MAGNITUDE, check_work, critical_size
 from vhma.format.reference import Connectivity, encode_connectivity
 from vhma.format.residual_model import (
+    HARMONIC_MINOR,
     RIDGE_EXPONENTS,
     SEARCH_RIDGE_EXPONENTS,
     SHAPE_SPACE,
@@ -271,9 +273,10 @@ def encode(
         ``level_ends``) decode that level alone: a preview streams first. The same frames as the
         default layout, with a second chunk per group and a longer index; a 1.3 decoder refuses it.
     format_version : str
-        The newest format version the file may use: "1.5" (default), "1.4" (no geometric prediction
-        of the residual model: a 1.4 decoder reads the file) or "1.3" (nor a level order). A file is
-        written as the oldest version that defines what it uses, within this.
+        The newest format version the file may use: "1.6" (default), "1.5" (no harmonic weights of
+        a rest-pose file's residual model: a 1.5 decoder reads the file), "1.4" (no geometric
+        prediction of the residual model either) or "1.3" (nor a level order). A file is written as
+        the oldest version that defines what it uses, within this.
 
     Returns
     -------
@@ -651,7 +654,7 @@ def _precision_margin(Phi, W_hat, centre, n_vertices, diagonal) -> float:
 
 def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level: int, show_progress: bool,
                   bcc: bool = True, residual_model: ResidualModel | None = None, neighbours=None,
-                  estimate_blocks: bool = False, model_level: int | None = None) -> _Streams:
+                  estimate_blocks: bool = False, model_level: int | None = None, harmonic: bool = False) -> _Streams:
     """Residuals against exactly what the decoder reconstructs (closed loop, :mod:`vhma.reconstruct`),
     all groups.
 
@@ -660,7 +663,9 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
     join the precision margin that covers other machines and backends. ``estimate_blocks`` picks a
     group's residual mode (absolute or delta) by entropy instead of coding both. ``model_level``: the
     residual model's zstd level, and the one at which the groups' blocks weigh their layouts
-    (:func:`vhma.format.integers.encode_ints`'s ``trial_level``; default ``level``).
+    (:func:`vhma.format.integers.encode_ints`'s ``trial_level``; default ``level``). ``harmonic``: a
+    rest-pose candidate's trajectory-space residual model gets harmonic weights (format 1.6,
+    :mod:`vhma.encoder.harmonic_weights`), which no position of the closed loop depends on.
     """
     frames, bound, G = prep.seq.frames, prep.bound, prep.G
     F = frames.shape[0]
@@ -702,6 +707,8 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
             bar.update(f1 - f0)
     if bound is not None and max_err > bound - 0.5 * margin:
         raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
+    if harmonic and residual_model is not None and cand.mode == "rest":
+        fit_harmonic_weights(residual_model, prep.Phi, motion_norm(frames), prep.gram)
     rbas = residual_model.pack(model_level, neighbours) if residual_model is not None else None
     return _Streams(cand.mode, W_hat, payloads, cand.cbas, residual_step, margin, max_err, sq_err, rbas, residual_model)
 
@@ -812,13 +819,15 @@ def _search_residual_model_space(fitter: ResidualModelFitter, E_used, frames_use
     return best[:2] if model.within_bounds(len(model.pack(level, neighbours))) else (base, None)
 
 
-def _check_residual_model_round_trip(rbas: bytes, residual_model: ResidualModel, m: int, F: int, neighbours) -> None:
+def _check_residual_model_round_trip(rbas: bytes, residual_model: ResidualModel, m: int, F: int, neighbours,
+                                     n_functions: int | None = None) -> None:
     """Raise an internal error unless ``rbas`` decodes to exactly ``residual_model``'s integers."""
     try:
-        back = ResidualModel.unpack(rbas, m, F, neighbours)
+        back = ResidualModel.unpack(rbas, m, F, neighbours, n_functions=n_functions)
     except CorruptDataError as exc:
         raise RuntimeError(f"internal error: the residual model was coded unreadably ({exc})") from None
-    if not all(np.array_equal(getattr(back, k), getattr(residual_model, k)) for k in ("mean", "basis", "weights")):
+    parts = ("mean", "basis", "weights", "harmonic", "harmonic_exponents")
+    if not all(np.array_equal(getattr(back, k), getattr(residual_model, k)) for k in parts):
         raise RuntimeError("internal error: the residual model does not decode to what was coded")
 
 
@@ -917,6 +926,12 @@ def _forced_residual_model(remainder: np.ndarray, rank: int, bound: float, bcc: 
     return residual_model if residual_model.within_bounds(len(residual_model.pack(level, neighbours))) else None
 
 
+def _harmonic_weights_allowed(options: EncodeOptions) -> bool:
+    """Whether a rest-pose file's residual model may carry harmonic weights: format 1.6 allowed, and a
+    layout in which its harmonic level can read them (not the level order, spec section 7.2)."""
+    return options.format_minor >= HARMONIC_MINOR and not options.progressive
+
+
 def _search_streams_exhaustive(prep, options, candidates, recons, neighbours, bcc, level) -> list[_Streams]:
     """Effort 9: every candidate coded in full, its residual model searched by coding (the smallest wins)."""
     frames, bound, G = prep.seq.frames, prep.bound, prep.G
@@ -935,7 +950,7 @@ def _search_streams_exhaustive(prep, options, candidates, recons, neighbours, bc
             del remainder
         streams.append(_code_streams(prep, cand, recon, level, show_progress=(i == 0), bcc=bcc,
                                      residual_model=residual_model,
-                                     neighbours=neighbours))
+                                     neighbours=neighbours, harmonic=_harmonic_weights_allowed(options)))
     return streams
 
 
@@ -1096,7 +1111,8 @@ def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, lev
         recon = copy.copy(recons[i])  # each coding sets its own residual model and step on it
         return _code_streams(prep, candidates[i], recon, level, show_progress=(n == 0), bcc=bcc,
                              residual_model=residual_model, neighbours=neighbours,
-                             estimate_blocks=policy.effort <= 6, model_level=model_level)
+                             estimate_blocks=policy.effort <= 6, model_level=model_level,
+                             harmonic=_harmonic_weights_allowed(options))
 
     jobs = [(n, i, residual_model) for n, (_, i, residual_model) in enumerate(ranked[:count])]
     for i in {i for _, i, _ in jobs}:
@@ -1138,7 +1154,8 @@ def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: b
     t = time.perf_counter()
     exponents, steps, W_id, candidates = _coefficient_candidates(prep, options, base_step, try_rest,
                                                                  options.group_zstd_level(3 * F * m), modes)
-    recons = [Reconstructor(prep.Phi, W_id, steps, c.low_rank if c.mode == "low-rank" else None)
+    recons = [Reconstructor(prep.Phi, W_id, steps, c.low_rank if c.mode == "low-rank" else None,
+                            n_vertices=prep.basis.cage.n_vertices)
               for c in candidates]
     t = _timed(timings, "quantize", t)
     positions = prep.reference if options.format_minor >= GEOMETRIC_MINOR else None  # geometric prediction
@@ -1167,7 +1184,8 @@ def _write(prep: _Prepared, options: EncodeOptions, plan: _Plan) -> _Coded:
                                options.group_zstd_level(3 * F * m))
     best = min(streams, key=lambda s: s.size)
     if best.rbas is not None:  # the decoder must read back exactly this model (never write what it refuses)
-        _check_residual_model_round_trip(best.rbas, best.residual_model, m, F, plan.neighbours)
+        _check_residual_model_round_trip(best.rbas, best.residual_model, m, F, plan.neighbours,
+                                         prep.basis.n_functions)
     t = _timed(timings, "streams", t)
     coded = _assemble(prep, options, plan.base_step, plan.exponents, best, bcc)
     _timed(timings, "container", t)

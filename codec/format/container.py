@@ -35,7 +35,7 @@ __all__ = [
 SIGNATURE = b"\x89VHMA\r\n\x1a"
 FORMAT_MAJOR = 1
 #: the newest minor version this decoder reads
-FORMAT_MINOR = 5
+FORMAT_MINOR = 6
 #: the minor version of a file that uses nothing newer than format 1.3 (a writer writes the lowest
 #: version that defines what its file uses, from 1.3 on: a 1.3 decoder reads it)
 BASE_MINOR = 3

@@ -24,6 +24,7 @@ from vhma.format.groups import (
 )
 from vhma.format.head import FLAG_LEVEL_ORDER, FLAG_VERSIONS, Header
 from vhma.format.integrity import model_check, residual_model_check, seal_groups, seal_residuals
+from vhma.format.residual_model import HARMONIC_BIT, HARMONIC_MINOR
 
 __all__ = ["CRITICAL_ORDER", "LEVEL_ORDER", "LEVEL_ORDER_MINOR", "OPTIONAL", "check_order", "lay_out"]
 
@@ -100,10 +101,13 @@ def lay_out(critical: dict[str, bytes | None], ancillary: list[tuple[str, bytes]
 
 def _minor(critical: dict[str, bytes | None], floor: int) -> int:
     """The lowest minor version at or above ``floor`` that defines what the chunks use (format 1.5: an
-    ``RBAS`` geometric prediction, coding bit 2)."""
+    ``RBAS`` geometric prediction, coding bit 2; format 1.6: its harmonic weights, coding bit 3)."""
     rbas = critical.get("RBAS")
-    if rbas is not None and len(rbas) > _RBAS_CODING and rbas[_RBAS_CODING] & 4:
-        return max(floor, GEOMETRIC_MINOR)
+    if rbas is not None and len(rbas) > _RBAS_CODING:
+        if rbas[_RBAS_CODING] & HARMONIC_BIT:
+            return max(floor, HARMONIC_MINOR)
+        if rbas[_RBAS_CODING] & 4:
+            return max(floor, GEOMETRIC_MINOR)
     return floor
 
 

@@ -28,7 +28,7 @@ from vhma.format.integers import decode_ints, encode_ints
 from vhma.format.sums import running_sum
 
 __all__ = ["ResidualModel", "SHAPE_SPACE", "TRAJECTORY_SPACE", "RESIDUAL_MODEL_VALUES_PER_BYTE",
-           "RIDGE_EXPONENTS", "SEARCH_RIDGE_EXPONENTS"]
+           "RIDGE_EXPONENTS", "SEARCH_RIDGE_EXPONENTS", "HARMONIC_MINOR", "HARMONIC_BIT"]
 
 #: most basis values per payload byte a residual model may declare (zstd inflates long zero runs
 #: about this much; real coarse models stay well below it)
@@ -37,6 +37,12 @@ RESIDUAL_MODEL_VALUES_PER_BYTE = 1024
 SHAPE_SPACE, TRAJECTORY_SPACE = 0, 1
 #: the parts of the payload after the weight exponents, in order
 _PARTS = ("mean", "basis", "weights")
+#: the coding byte's low bits a decoder accepts (bit 0 prediction, 1 context, 2 geometric)
+_CODINGS = (0, 1, 2, 3, 5, 7)
+#: coding bit 3 (format 1.6, trajectory space): harmonic weights follow the weights
+HARMONIC_BIT = 8
+#: the first format minor version that defines the harmonic weights
+HARMONIC_MINOR = 6
 #: ridge exponents of the geometric prediction that :meth:`ResidualModel.choose_coding` tries by
 #: default (the first, then the others where it won), and the one a search tries (each costs a
 #: coding of the per-point values)
@@ -100,11 +106,17 @@ class ResidualModel:
     #: with ``prediction``: 0, the mean of the earlier neighbours; else the geometric prediction's
     #: ridge exponent ``g`` (:mod:`vhma.format.geometric_prediction`, format 1.5)
     geometry: int = 0
+    #: trajectory space, format 1.6 (coding bit 3): the cage-basis coefficients ``H`` (a, r) of the
+    #: first ``r`` components' weight fields, in steps ``2 ** -harmonic_exponents[k]``; None: none
+    harmonic: np.ndarray | None = None
+    harmonic_exponents: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self._parts: tuple[np.ndarray, np.ndarray] | None = None
         self._blocks: dict = {}
         self._blocks_for = None
+        #: where the harmonic weights begin in the payload this model was unpacked from (None: none)
+        self.harmonic_start: int | None = None
 
     @property
     def rank(self) -> int:
@@ -161,17 +173,72 @@ class ResidualModel:
         if geometric and getattr(neighbours, "positions", None) is None:
             raise ValueError("geometric prediction needs the reference positions")
         coding = self.prediction | (self.context << 1) | (int(geometric) << 2)
+        if self.harmonic is not None:
+            coding |= HARMONIC_BIT
         head = struct.pack("<IBBd", self.rank, self.space, coding, self.step)
         exponents = np.asarray(self.weight_exponents, dtype="<i1").tobytes()
         if geometric:
             exponents += struct.pack("<B", self.geometry)
         if self._blocks_for is not neighbours:
             self._blocks, self._blocks_for = {}, neighbours
-        return head + exponents + b"".join(self._block(part, level, neighbours) for part in _PARTS)
+        return (head + exponents + b"".join(self._block(part, level, neighbours) for part in _PARTS)
+                + self._harmonic_part(level))
+
+    def _harmonic_part(self, level: int) -> bytes:
+        """The harmonic weights' rank, exponents and block (format 1.6), or nothing."""
+        if self.harmonic is None:
+            return b""
+        r = self.harmonic.shape[1]
+        return (struct.pack("<I", r) + np.asarray(self.harmonic_exponents, dtype="<i1").tobytes()
+                + encode_ints(np.ascontiguousarray(self.harmonic, dtype=np.int64).reshape(-1), level))
+
+    @property
+    def harmonic_rank(self) -> int:
+        """The number of components with harmonic weights (0: none)."""
+        return 0 if self.harmonic is None else int(self.harmonic.shape[1])
+
+    def harmonic_steps(self) -> np.ndarray:
+        """``sigma_k = 2 ** -harmonic_exponents[k]``, (r,)."""
+        return np.ldexp(1.0, -np.asarray(self.harmonic_exponents, dtype=np.int64))
+
+    def harmonic_coefficients(self, frames: np.ndarray, n_vertices: int) -> np.ndarray:
+        """What the harmonic weights add to the coefficients of ``frames``, (n, a, 3) (format 1.6).
+
+        ``s mean[t]`` on every vertex function (they sum to one inside the cage) plus, per component
+        ``k < r``, ``(sigma_k H[:, k]) (s tau_k basis[k, t])``: section 7.2's ``W_h - W``.
+        """
+        mean, comps = self.parts()
+        r = self.harmonic_rank
+        scaled = self.harmonic * self.harmonic_steps()  # (a, r), each product exact
+        with np.errstate(all="ignore"):
+            out = np.einsum("jk,ktc->tjc", scaled, comps[:r, frames])
+            out[:, :n_vertices] += mean[frames, None, :]
+        return out
+
+    def harmonic_right(self, n_functions: int, n_vertices: int) -> np.ndarray:
+        """(a, 1 + r): the vertex functions' indicator, then ``sigma_k H[:, k]``: the basis times it
+        gives :meth:`harmonic_positions` its fields."""
+        right = np.zeros((n_functions, self.harmonic_rank + 1))
+        right[:n_vertices, 0] = 1.0
+        right[:, 1:] = self.harmonic * self.harmonic_steps()
+        return right
+
+    def harmonic_positions(self, fields: np.ndarray, frames: np.ndarray) -> np.ndarray:
+        """The basis times :meth:`harmonic_coefficients`, (n, m, 3), in factored form from ``fields``
+        = ``Phi @ harmonic_right(...)`` (m, 1 + r): the vertex functions' sum at each point times
+        ``s mean[t]``, plus each weight field ``Phi sigma_k H[:, k]`` times its component."""
+        mean, comps = self.parts()
+        n, r = len(frames), self.harmonic_rank
+        with np.errstate(all="ignore"):
+            out = (fields[:, 1:] @ comps[:r, frames].reshape(r, 3 * n)).reshape(-1, n, 3).transpose(1, 0, 2)
+            out += fields[None, :, :1] * mean[frames, None, :]
+        return out
 
     @property
     def minor_version(self) -> int:
         """The lowest format minor version that defines this model's coding (0: any from 1.2 on)."""
+        if self.harmonic is not None:
+            return HARMONIC_MINOR
         return GEOMETRIC_MINOR if self.prediction and self.geometry else 0
 
     def _block(self, part: str, level: int, neighbours) -> bytes:
@@ -268,17 +335,27 @@ class ResidualModel:
 
     @classmethod
     def unpack(cls, payload: bytes, n_points: int, n_frames: int,
-               neighbours: tuple[np.ndarray, np.ndarray] | None = None, minor: int = GEOMETRIC_MINOR) -> ResidualModel:
+               neighbours: tuple[np.ndarray, np.ndarray] | None = None, minor: int = HARMONIC_MINOR,
+               n_functions: int | None = None) -> ResidualModel:
         """The model of an ``RBAS`` payload of a format ``1.minor`` file; a geometric prediction needs
-        ``neighbours`` that carry the decoded reference's positions."""
+        ``neighbours`` that carry the decoded reference's positions, harmonic weights (coding bit 3)
+        the number of basis functions ``n_functions``."""
         r = Reader(payload, "RBAS")
         rank, space, coding, step = r.unpack("IBBd")
         if space not in (SHAPE_SPACE, TRAJECTORY_SPACE):
             raise CorruptDataError(f"RBAS: unknown space {space}")
-        if coding not in (0, 1, 2, 3, 5, 7) or (coding & 4 and minor < GEOMETRIC_MINOR):
+        harmonic = bool(coding & HARMONIC_BIT)
+        low = coding & ~HARMONIC_BIT
+        if low not in _CODINGS or (coding & 4 and minor < GEOMETRIC_MINOR):
             raise CorruptDataError(f"RBAS: unknown coding flags {coding}"
-                                   + (f" (bit 2 is format 1.{GEOMETRIC_MINOR})" if coding in (5, 7) else ""))
-        prediction, context, geometric = coding & 1, (coding >> 1) & 1, coding >> 2
+                                   + (f" (bit 2 is format 1.{GEOMETRIC_MINOR})" if low in (5, 7) else ""))
+        if harmonic and minor < HARMONIC_MINOR:
+            raise CorruptDataError(f"RBAS: unknown coding flags {coding} (bit 3 is format 1.{HARMONIC_MINOR})")
+        if harmonic and space != TRAJECTORY_SPACE:
+            raise CorruptDataError("RBAS: harmonic weights (coding bit 3) in shape space")
+        if harmonic and n_functions is None:
+            raise ValueError("RBAS: harmonic weights need the number of basis functions")
+        prediction, context, geometric = low & 1, (low >> 1) & 1, low >> 2
         if prediction and neighbours is None:
             raise CorruptDataError("RBAS: mesh-neighbour prediction in a file without faces or tetrahedra")
         if geometric and (getattr(neighbours, "positions", None) is None or neighbours.fit is None):
@@ -310,6 +387,10 @@ class ResidualModel:
             r.take(used)
             w, used = decode_ints(r.data[r.pos :], across * rank, "RBAS weights")
             r.take(used)
+        harmonic_weights = harmonic_exponents = None
+        start = r.pos
+        if harmonic:
+            harmonic_weights, harmonic_exponents = cls._unpack_harmonic(r, rank, int(n_functions), len(payload))
         r.done()
         for arr, what in ((mean, "mean"), (basis, "basis"), (w, "weights")):
             if np.abs(arr).max(initial=0) >= 2**52:
@@ -333,8 +414,36 @@ class ResidualModel:
         for arr, what in ((mean, "mean"), (basis, "basis"), (weights, "weights")):
             if np.abs(arr).max(initial=0) >= 2**52:
                 raise CorruptDataError(f"RBAS: {what} beyond 2^52")
-        return cls(step, exponents, np.ascontiguousarray(mean), np.ascontiguousarray(basis),
-                   np.ascontiguousarray(weights), space, prediction, context, geometry)
+        model = cls(step, exponents, np.ascontiguousarray(mean), np.ascontiguousarray(basis),
+                    np.ascontiguousarray(weights), space, prediction, context, geometry,
+                    harmonic_weights, harmonic_exponents)
+        model.harmonic_start = start if harmonic else None
+        return model
+
+    @staticmethod
+    def without_harmonic(payload: bytes, harmonic_start: int) -> bytes:
+        """An ``RBAS`` payload with its harmonic weights (coding bit 3, from ``harmonic_start`` on) taken
+        out: the same model, whose harmonic level is that of format 1.5."""
+        body = bytearray(payload[:harmonic_start])
+        body[5] &= ~HARMONIC_BIT & 0xFF
+        return bytes(body)
+
+    @classmethod
+    def _unpack_harmonic(cls, r: Reader, rank: int, a: int, payload_bytes: int) -> tuple[np.ndarray, np.ndarray]:
+        """The harmonic weights ``H`` (a, r) and their exponents after the weights (coding bit 3)."""
+        (h_rank,) = r.unpack("I")
+        if not 1 <= h_rank <= rank:
+            raise CorruptDataError(f"RBAS: harmonic rank {h_rank} outside 1..{rank}")
+        if not cls.plausible(h_rank, a, payload_bytes):
+            raise CorruptDataError(f"RBAS: {a} x {h_rank} harmonic weights impossible for {payload_bytes} bytes")
+        exponents = np.frombuffer(r.take(h_rank), dtype="<i1").astype(np.int64)
+        if np.abs(exponents).max() > 64:
+            raise CorruptDataError("RBAS: harmonic exponent out of -64..64")
+        values, used = decode_ints(r.data[r.pos :], a * h_rank, "RBAS harmonic weights")
+        r.take(used)
+        if np.abs(values).max(initial=0) >= 2**52:
+            raise CorruptDataError("RBAS: harmonic weights beyond 2^52")
+        return np.ascontiguousarray(values.reshape(a, h_rank)), exponents
 
     @staticmethod
     def _decode_context(r: Reader, rank: int, space: int, n_points: int, n_frames: int, neighbours):

@@ -1,6 +1,7 @@
 /**
  * The critical chunks' payloads: HEAD (section 3), REFS (4), CONN (5), CAGE (6), QPAR (7), CBAS
- * (7.1), RBAS (7.2, with the geometric prediction of format 1.5), GIDX (8).
+ * (7.1), RBAS (7.2, with the geometric prediction of format 1.5 and the harmonic weights of format
+ * 1.6), GIDX (8).
  * @module chunks
  */
 import { CorruptDataError, InvalidInputError } from './errors.js';
@@ -20,6 +21,10 @@ const KNOWN_FLAGS = 15;
 export const LEVEL_ORDER_VERSION = [1, 4];
 /** the first format version that defines RBAS coding bit 2 (geometric prediction, spec section 7.2) */
 export const GEOMETRIC_VERSION = [1, 5];
+/** the first format version that defines RBAS coding bit 3 (harmonic weights, spec section 7.2) */
+export const HARMONIC_VERSION = [1, 6];
+/** RBAS coding bit 3 (format 1.6, trajectory space only): harmonic weights follow the weights */
+export const RBAS_HARMONIC = 8;
 /** the ridge exponents `g` an RBAS geometric prediction may state (`lambda = t 2^-g`, spec section 7.2) */
 export const MIN_RIDGE_EXPONENT = 1;
 export const MAX_RIDGE_EXPONENT = 40;
@@ -36,7 +41,11 @@ const STEP_TOLERANCE = 1e-12;
 const MAX_RANK = 1024;
 const TWO52 = 2 ** 52;
 const TWO53 = 2 ** 53;
-/** RBAS coding byte bits (spec section 7.2): 0 prediction, 1 context, 2 geometric (format 1.5) */
+/**
+ * RBAS coding byte bits (spec section 7.2): 0 prediction, 1 context, 2 geometric (format 1.5): the
+ * values bits 0-2 may take; bit 3 (harmonic weights, format 1.6, {@link RBAS_HARMONIC}) may be set
+ * beside any of them
+ */
 const RBAS_CODINGS = new Set([0, 1, 2, 3, 5, 7]);
 
 /**
@@ -749,6 +758,21 @@ export function unpredict(values, c, nb, what, predictor = null) {
  * @property {boolean} context
  * @property {number} geometry the geometric prediction's ridge exponent `g` (coding bit 2, format
  *   1.5), 0 for the mean prediction or none
+ * @property {Harmonic|null} harmonic the harmonic weights (coding bit 3, format 1.6, trajectory
+ *   space), null without them
+ */
+
+/**
+ * The harmonic weights of a trajectory-space RBAS (coding bit 3, format 1.6, spec section 7.2): for
+ * the first `r` components, the cage-basis coefficients `sigma_k H[j, k]` of their per-point weight
+ * fields. With the detail's `mean` (`s Dbar`) and `comps` (`s tau_k D`) they give the harmonic
+ * coefficients `W_h[t, j, c] = W[t, j, c] + V_j s Dbar[t, c] + sum_{k < r} (sigma_k H[j, k]) (s tau_k D[k, t, c])`
+ * (section 10.2: the `harmonic` level and the coefficients a decoder reports).
+ * @typedef {object} Harmonic
+ * @property {number} rank `r`, 1..k
+ * @property {Int8Array} exponents the `r` exponents `e'_k` (`sigma_k = 2^(-e'_k)`)
+ * @property {Float64Array} weights `sigma_k H[j, k]` (a x r, C order: function `j`'s `r` values
+ *   together), each product exact (a scaling by a power of two)
  */
 
 /**
@@ -758,14 +782,17 @@ export function unpredict(values, c, nb, what, predictor = null) {
  * @param {import('./context.js').Neighbours|null} nb
  * @param {Float64Array|null} [points=null] the decoded reference points (m x 3), which a geometric
  *   prediction (coding bit 2) needs
- * @param {[number, number]} [version] the file header's version: coding bit 2 is corrupt below 1.5
- *   (default: a 1.5 file)
+ * @param {[number, number]} [version] the file header's version: coding bit 2 is corrupt below 1.5,
+ *   bit 3 below 1.6 (default: a 1.6 file)
  * @param {import('./context.js').Neighbours|(() => import('./context.js').Neighbours|null)|null} [fit=null]
  *   the lists `R(i)` a geometric prediction's fits read ({@link fitNeighbours}), or a function that
  *   works them out (called only when the RBAS uses coding bit 2)
+ * @param {{nFunctions: number, levelOrdered: boolean}|null} [layout=null] the file's basis function
+ *   count `a = nv + nf` and whether it is level-ordered (HEAD flags bit 3), which harmonic weights
+ *   (coding bit 3, format 1.6) need: they hold `a * r` values, and are corrupt in a level-ordered file
  * @returns {Detail}
  */
-export function unpackDetail(payload, m, F, nb, points = null, version = GEOMETRIC_VERSION, fit = null) {
+export function unpackDetail(payload, m, F, nb, points = null, version = HARMONIC_VERSION, fit = null, layout = null) {
   const r = new Reader(payload, 'RBAS');
   const rank = r.u32();
   const space = r.u8();
@@ -774,13 +801,22 @@ export function unpackDetail(payload, m, F, nb, points = null, version = GEOMETR
   if (space !== 0 && space !== 1) throw new CorruptDataError(`RBAS: unknown space ${space}`);
   const [major, minor] = version;
   const before15 = major === GEOMETRIC_VERSION[0] && minor < GEOMETRIC_VERSION[1];
-  if (!RBAS_CODINGS.has(coding) || (coding & 4 && before15)) {
-    throw new CorruptDataError(`RBAS: unknown coding flags ${coding}` +
-      (coding & 4 && coding & 1 ? ` (bit 2 is format ${GEOMETRIC_VERSION.join('.')}, the file is ${major}.${minor})` : ''));
+  const before16 = major === HARMONIC_VERSION[0] && minor < HARMONIC_VERSION[1];
+  const low = coding & ~RBAS_HARMONIC;
+  if (!RBAS_CODINGS.has(low) || (coding & 4 && before15) || (coding & RBAS_HARMONIC && before16)) {
+    const newer = coding & RBAS_HARMONIC && before16 ? `bit 3 is format ${HARMONIC_VERSION.join('.')}`
+      : coding & 4 && coding & 1 && before15 ? `bit 2 is format ${GEOMETRIC_VERSION.join('.')}` : '';
+    throw new CorruptDataError(`RBAS: unknown coding flags ${coding}` + (newer && RBAS_CODINGS.has(low) ? ` (${newer}, the file is ${major}.${minor})` : ''));
   }
   const prediction = Boolean(coding & 1);
   const context = Boolean(coding & 2);
   const geometric = Boolean(coding & 4);
+  const harmonic = Boolean(coding & RBAS_HARMONIC);
+  if (harmonic && space !== 1) throw new CorruptDataError('RBAS: harmonic weights (coding bit 3) in shape space (space 0)');
+  if (harmonic && !layout) throw new InvalidInputError('RBAS: harmonic weights need the basis function count and the file layout');
+  if (harmonic && layout.levelOrdered) {
+    throw new CorruptDataError('RBAS: harmonic weights (coding bit 3) in a level-ordered file (HEAD flags bit 3: its harmonic level ends before RBAS)');
+  }
   if (prediction && !nb) throw new CorruptDataError('RBAS: mesh-neighbour prediction in a file without faces or tetrahedra');
   const [along, across] = space === 0 ? [m, F] : [F, m];
   const limit = Math.min(MAX_RANK, across);
@@ -840,6 +876,7 @@ export function unpackDetail(payload, m, F, nb, points = null, version = GEOMETR
     r.take(wb.used);
     w = wb.values;
   }
+  const harmonicWeights = harmonic ? unpackHarmonic(r, rank, layout.nFunctions, payload.length) : null;
   r.done();
   const check = (arr, what) => {
     for (let i = 0; i < arr.length; i++) if (Math.abs(arr[i]) >= TWO52) throw new CorruptDataError(`RBAS: ${what} beyond 2^52`);
@@ -891,7 +928,33 @@ export function unpackDetail(payload, m, F, nb, points = null, version = GEOMETR
   }
   for (let i = 0; i < comps.length; i++) if (!Number.isFinite(comps[i])) throw new CorruptDataError("RBAS: the residual model's positions are not finite");
   for (let i = 0; i < sMean.length; i++) if (!Number.isFinite(sMean[i])) throw new CorruptDataError("RBAS: the residual model's positions are not finite");
-  return { rank, space, mean: sMean, comps, weights: w, prediction, context, geometry };
+  return { rank, space, mean: sMean, comps, weights: w, prediction, context, geometry, harmonic: harmonicWeights };
+}
+
+/**
+ * The harmonic weights after an RBAS chunk's weights (coding bit 3, format 1.6, spec section 7.2):
+ * u32 rank `r` (1..k), `r` i8 exponents `e'_k` (-64..64), an integer block of `a * r` values
+ * `H[j, k]` (C order), each below 2^52 in magnitude; `a * r` at most `1024 L + 4096`.
+ * @param {Reader} r the RBAS payload's reader, just past the weights
+ * @param {number} rank the RBAS rank `k`
+ * @param {number} a the basis function count `nv + nf`
+ * @param {number} length the RBAS payload length `L`
+ * @returns {Harmonic}
+ */
+function unpackHarmonic(r, rank, a, length) {
+  const hr = r.u32();
+  if (!(hr >= 1 && hr <= rank)) throw new CorruptDataError(`RBAS: harmonic rank ${hr} outside 1..${rank}`);
+  if (a * hr > 1024 * length + 4096) throw new CorruptDataError(`RBAS: ${a} x ${hr} harmonic weights impossible for ${length} bytes`);
+  const exponents = new Int8Array(r.take(hr).slice().buffer);
+  for (let k = 0; k < hr; k++) if (Math.abs(exponents[k]) > 64) throw new CorruptDataError('RBAS: harmonic exponent out of -64..64');
+  const block = decodeInts(r.rest(), a * hr, 'RBAS harmonic weights');
+  r.take(block.used);
+  const weights = block.values;
+  for (let i = 0; i < weights.length; i++) if (Math.abs(weights[i]) >= TWO52) throw new CorruptDataError('RBAS: harmonic weights beyond 2^52');
+  // sigma_k H[j, k]: exact (|H| < 2^52 and |e'_k| <= 64 stay far inside float64's range)
+  const sigma = Float64Array.from(exponents, (e) => 2 ** -e);
+  for (let j = 0; j < a; j++) for (let k = 0; k < hr; k++) weights[j * hr + k] *= sigma[k];
+  return { rank: hr, exponents, weights };
 }
 
 /**

@@ -8,10 +8,10 @@ import { crc32 } from './crc32.js';
 export const SIGNATURE = Uint8Array.from([0x89, 0x56, 0x48, 0x4d, 0x41, 0x0d, 0x0a, 0x1a]);
 export const FORMAT_MAJOR = 1;
 /**
- * the newest minor version this decoder reads (format 1.5: RBAS's geometric prediction, spec section
- * 7.2; 1.4: level order, section 9.2)
+ * the newest minor version this decoder reads (format 1.6: RBAS's harmonic weights, spec section
+ * 7.2; 1.5: RBAS's geometric prediction, section 7.2; 1.4: level order, section 9.2)
  */
-export const FORMAT_MINOR = 5;
+export const FORMAT_MINOR = 6;
 /** the first format version whose frame groups end with a group check (spec section 9.1) */
 export const GROUP_CHECK_VERSION = [1, 3];
 const HEADER_SIZE = 16;

@@ -4,7 +4,8 @@
  * decoding levels (spec section 10.2): `harmonic` (the harmonic map `Phi W`), `model` (plus the
  * RBAS residual model) and `full` (plus the lattice residuals: the file's error bound; the
  * default). Level-ordered files (format 1.4, spec section 9.2) and their level prefixes (9.3) too,
- * and RBAS's geometric prediction (format 1.5, spec section 7.2).
+ * RBAS's geometric prediction (format 1.5, spec section 7.2) and its harmonic weights (format 1.6,
+ * section 7.2: the harmonic level is then `Phi W_h`, and the coefficients reported are `W_h`).
  * @module decoder
  */
 import { CorruptDataError, InvalidInputError, TruncatedError } from './errors.js';
@@ -309,7 +310,9 @@ export class VhmaFile {
     // a geometric prediction (format 1.5) predicts from the decoded reference points, each point's
     // fit reading R(i), its earlier one- and two-ring (worked out only for a file that needs it)
     const fit = () => fitNeighbours(h.nPoints, this.faces, this.tets);
-    this.detail = unpackDetail(chunk.payload, h.nPoints, h.nFrames, nb, this.reference, this.version, fit);
+    // harmonic weights (format 1.6) hold a * r values, and are corrupt in a level-ordered file
+    const layout = { nFunctions: h.nFunctions, levelOrdered: h.levelOrdered };
+    this.detail = unpackDetail(chunk.payload, h.nPoints, h.nFrames, nb, this.reference, this.version, fit, layout);
     checkLowRankWork(h, this.detail.rank, this.payloadSize, 'RBAS');
     if (h.levelOrdered && this.groupChecks) this._modelR = extendCheck(this._model, chunk);
     measure('RBAS', t);
@@ -715,18 +718,59 @@ export class VhmaFile {
   }
 
   /**
-   * The harmonic coefficients of group g, (n x a x 3).
+   * The harmonic coefficients `W_h` (n x a x 3) of frames f0 .. f0 + n - 1 from their coefficients
+   * `W`, in a file whose RBAS has harmonic weights (coding bit 3, format 1.6, spec section 7.2):
+   * `W_h[t, j, c] = W[t, j, c] + V_j s Dbar[t, c] + sum_{k < r} (sigma_k H[j, k]) (s tau_k D[k, t, c])`,
+   * `V_j` 1 for a vertex function (`j < nv`) and 0 for a face function. Without harmonic weights,
+   * `W` itself.
+   * @param {Float64Array} W
+   * @param {number} f0 the first frame's index in the file
+   * @param {number} n
+   * @returns {Float64Array}
+   */
+  _harmonicOf(W, f0, n) {
+    const hw = this.detail?.harmonic;
+    if (!hw) return W;
+    const a = this.nFunctions, nv = this.header.nCageVertices, F = this.nFrames;
+    const { mean, comps } = this.detail;
+    const { rank: r, weights } = hw;
+    const Wh = new Float64Array(n * a * 3);
+    for (let t = 0; t < n; t++) {
+      const f = f0 + t;
+      for (let j = 0; j < a; j++) {
+        for (let c = 0; c < 3; c++) {
+          // the components' sum first, then the mean on the vertex functions, then W (the Python
+          // decoder's order; the spec's tolerance of section 12.1 allows any)
+          let e = 0;
+          for (let k = 0; k < r; k++) e += weights[j * r + k] * comps[(k * F + f) * 3 + c];
+          if (j < nv) e += mean[f * 3 + c];
+          const i = (t * a + j) * 3 + c;
+          Wh[i] = W[i] + e;
+        }
+      }
+    }
+    for (let i = 0; i < Wh.length; i++) {
+      if (!(Math.abs(Wh[i]) <= MAX_MAGNITUDE)) throw new CorruptDataError('RBAS: harmonic coefficients beyond +-1e30 (or not finite)');
+    }
+    return Wh;
+  }
+
+  /**
+   * The coefficients of group g that a decoder reports, (n x a x 3): the harmonic coefficients `W`
+   * (spec section 10, step 3), or `W_h` in a file whose RBAS has harmonic weights (format 1.6,
+   * section 10.2).
    * @param {number} g
    * @returns {Float64Array}
    */
   groupCoefficients(g) {
     this._checkGroup(g, 'harmonic');
     const { n, k } = this._groupInts(g, false);
-    return this._coefficientsOf(k, n);
+    return this._harmonicOf(this._coefficientsOf(k, n), this.entries[g].first, n);
   }
 
   /**
-   * Harmonic coefficients of every frame (F x a x 3).
+   * Harmonic coefficients of every frame (F x a x 3): `W`, or `W_h` with harmonic weights (format
+   * 1.6, {@link VhmaFile#groupCoefficients}).
    * @returns {Float64Array}
    */
   coefficients() {
@@ -738,10 +782,12 @@ export class VhmaFile {
 
   /**
    * Group g's coefficients and (for the full level) residual integers, decoded once (the two
-   * latest groups are kept).
+   * latest groups are kept), and the coefficients `Wh` the harmonic level maps: `W_h` in a file
+   * with harmonic weights (format 1.6; made, and so checked, at every level: a harmonic
+   * coefficient beyond 1e30 is corrupt whichever level is decoded), else `W` itself.
    * @param {number} g
    * @param {Level} [level='full']
-   * @returns {{n: number, W: Float64Array, res: Float64Array|null}}
+   * @returns {{n: number, W: Float64Array, Wh: Float64Array, res: Float64Array|null}}
    */
   _groupData(g, level = DEFAULT_LEVEL) {
     this._cache ??= new Map();
@@ -750,7 +796,8 @@ export class VhmaFile {
     if (!d) {
       const t = now();
       const { n, k, res } = this._groupInts(g, full);
-      d = { n, W: this._coefficientsOf(k, n), res };
+      const W = this._coefficientsOf(k, n);
+      d = { n, W, Wh: this._harmonicOf(W, this.entries[g].first, n), res };
       measure(`FGRP ${g}`, t);
       this._cache.set(g, d);
       if (this._cache.size > 2) this._cache.delete(this._cache.keys().next().value);
@@ -790,8 +837,11 @@ export class VhmaFile {
     }
     const count = t1 - t0;
     // the group's integers first: with a pool, the workers evaluate the basis meanwhile
-    const { W, res: ints } = this._groupData(g, level);
-    const res = level === 'full' ? ints : null;
+    // the harmonic level maps W_h where the file has harmonic weights (format 1.6, spec section
+    // 10.2); model and full map W and add E, which keeps the weights w
+    const data = this._groupData(g, level);
+    const W = level === 'harmonic' ? data.Wh : data.W;
+    const res = level === 'full' ? data.res : null;
     let out, t;
     if (this._shards) {
       await this._shardsDone();
@@ -940,6 +990,13 @@ export class VhmaFile {
       bpvf: (8 * this.size) / (h.nFrames * h.nPoints),
       layout: h.levelOrdered ? 'level-ordered' : 'group-ordered', levelEnds: this.levelEnds,
       heldLevel: this.heldLevel, prefix: this.prefix,
+      // the RBAS residual model (spec section 7.2); harmonicWeights: the rank r of its harmonic
+      // weights (format 1.6), 0 without them
+      residualModel: this.detail ? {
+        space: this.detail.space === 0 ? 'shape' : 'trajectory', rank: this.detail.rank,
+        meshPrediction: this.detail.prediction, contextCoded: this.detail.context,
+        geometricPrediction: this.detail.geometry > 0, harmonicWeights: this.detail.harmonic?.rank ?? 0,
+      } : null,
     };
   }
 }

@@ -1,5 +1,5 @@
 /**
- * vhma-web: a decoder for .vhma harmonic-cage animation files (format 1.0 to 1.5).
+ * vhma-web: a decoder for .vhma harmonic-cage animation files (format 1.0 to 1.6).
  * @module vhma-web
  */
 export { openVhma, openPartial, VhmaFile, LEVELS, DEFAULT_LEVEL } from './decoder.js';

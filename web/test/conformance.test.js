@@ -26,13 +26,13 @@ const maxAbs = (a) => a.reduce((m, v) => Math.max(m, Math.abs(v)), 0);
 const maxDiff = (a, b) => a.reduce((m, v, i) => Math.max(m, Math.abs(v - b[i])), 0);
 const ints = (a) => Array.from(a, Number);
 
-test('the manifest lists positive vectors of formats 1.0 to 1.5 and negative vectors', () => {
+test('the manifest lists positive vectors of formats 1.0 to 1.6 and negative vectors', () => {
   // 31 and 47 when format 1.3 was released; the suite only grows
   assert.ok(manifest.positive.length >= 31, `${manifest.positive.length} positive vectors`);
   assert.ok(manifest.negative.length >= 47, `${manifest.negative.length} negative vectors`);
   const formats = [...new Set(manifest.positive.map((e) => e.format))].sort();
   for (const f of ['1.0', '1.1', '1.2', '1.3']) assert.ok(formats.includes(f), f);
-  for (const f of formats) assert.ok(['1.0', '1.1', '1.2', '1.3', '1.4', '1.5'].includes(f), `a vector of format ${f}`);
+  for (const f of formats) assert.ok(['1.0', '1.1', '1.2', '1.3', '1.4', '1.5', '1.6'].includes(f), `a vector of format ${f}`);
 });
 
 /** The minor version of a manifest format `1.x`. */

@@ -44,8 +44,8 @@ async function decodeAll(bytes) {
   return f;
 }
 
-test('the decoder is of format 1.5 (it reads 1.4 files) and names the three levels', () => {
-  assert.equal(FORMAT_MINOR, 5);
+test('the decoder is of format 1.6 (it reads 1.4 files) and names the three levels', () => {
+  assert.equal(FORMAT_MINOR, 6);
   assert.deepEqual([...LEVELS], ['harmonic', 'model', 'full']);
 });
 
