@@ -16,7 +16,8 @@ def register(sub) -> None:
                     "level), --group-order by frame group (format 1.3, what a 1.3 decoder reads; 1.5 where the "
                     "residual model is predicted geometrically, 1.6 where it has harmonic weights). The frames "
                     "decode to the same values (--progressive drops a rest-pose file's harmonic weights, "
-                    "which a level-ordered file cannot hold: its harmonic level is then the rest pose); every group's integers and checks are verified first.")
+                    "which a level-ordered file cannot hold: its harmonic level is then the rest pose); "
+                    "every group's integers and checks are verified first.")
     p.add_argument("input", help=".vhma file")
     p.add_argument("-o", "--output", required=True, help="output .vhma file (written atomically)")
     layout = p.add_mutually_exclusive_group(required=True)
