@@ -13,6 +13,7 @@ import {
   earlierNeighbours, fitNeighbours, geometricPredictor, unpredict, GEOMETRIC_VERSION, MIN_RIDGE_EXPONENT,
   MAX_RIDGE_EXPONENT, MAX_FIT_NEIGHBOURS,
 } from '../src/chunks.js';
+import { random } from './random.js';
 
 const root = fileURLToPath(new URL('../../format_spec/', import.meta.url));
 
@@ -112,18 +113,6 @@ function fitLists(m, faces, tets) {
 /** The lists of {@link fitNeighbours} as arrays, one per point. */
 function lists(nb) {
   return Array.from({ length: nb.ptr.length - 1 }, (_, i) => Array.from(nb.idx.subarray(nb.ptr[i], nb.ptr[i + 1])));
-}
-
-/** A deterministic pseudo-random generator (mulberry32), values in [0, 1). */
-function random(seed) {
-  let a = seed >>> 0;
-  return () => {
-    a = (a + 0x6d2b79f5) >>> 0;
-    let t = a;
-    t = Math.imul(t ^ (t >>> 15), t | 1);
-    t ^= t + Math.imul(t ^ (t >>> 7), t | 61);
-    return ((t ^ (t >>> 14)) >>> 0) / 4294967296;
-  };
 }
 
 test('format 1.5 defines the geometric prediction, ridge exponents 1..40, fits of at most 12 points', () => {

@@ -17,23 +17,12 @@ import { groupCheck, modelCheck } from '../src/groupcheck.js';
 import { build, chunksOf, concat, intBlock } from './bytes.js';
 import { parseNpz } from './npz.js';
 import { levelOrdered, takeApart, u32 } from './levels.js';
+import { random } from './random.js';
 
 const root = fileURLToPath(new URL('../../format_spec/', import.meta.url));
 const load = (path) => new Uint8Array(readFileSync(`${root}${path}`));
 const draco = await loadDracoDecoder();
 const refused = (pattern) => (e) => e instanceof CorruptDataError && pattern.test(e.message);
-
-/** A deterministic pseudo-random generator (mulberry32), values in [0, 1). */
-function random(seed) {
-  let a = seed >>> 0;
-  return () => {
-    a = (a + 0x6d2b79f5) >>> 0;
-    let t = a;
-    t = Math.imul(t ^ (t >>> 15), t | 1);
-    t ^= t + Math.imul(t ^ (t >>> 7), t | 61);
-    return ((t ^ (t >>> 14)) >>> 0) / 4294967296;
-  };
-}
 
 /**
  * @typedef {object} HarmonicPart
