@@ -27,9 +27,9 @@ __all__ = ["HARMONIC_RANKS", "HARMONIC_LEVELS", "HARMONIC_RIDGE", "HARMONIC_TARG
 
 #: the numbers of leading components tried (the residual model's components come in the order of
 #: their singular values)
-HARMONIC_RANKS = (2, 4, 8, 16, 32)
+HARMONIC_RANKS = (2, 3, 4, 6, 8, 12, 16, 24, 32)
 #: the precisions tried: a component's largest fitted coefficient spans this many steps
-HARMONIC_LEVELS = (4, 8, 16, 32)
+HARMONIC_LEVELS = (4, 6, 8, 12, 16, 24, 32)
 #: ridge of the least-squares fit, relative to the mean diagonal of ``Phi^T Phi``: it keeps the
 #: coefficients of functions that barely reach the points from growing without bound
 HARMONIC_RIDGE = 1e-3
