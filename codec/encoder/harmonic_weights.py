@@ -34,7 +34,7 @@ HARMONIC_LEVELS = (4, 6, 8, 12, 16, 24, 32)
 #: coefficients of functions that barely reach the points from growing without bound
 HARMONIC_RIDGE = 1e-3
 #: the harmonic level's error against the model's motion that a choice must reach (KG, per cent)
-HARMONIC_TARGET = 4.0
+HARMONIC_TARGET = 4.5
 #: where none reaches the target: the fewest bytes within this factor of the smallest error found
 NEAR_BEST = 1.25
 #: zstd level at which the choices' blocks are weighed
@@ -42,7 +42,7 @@ _TRIAL_LEVEL = 3
 
 
 def fit_harmonic_weights(model: ResidualModel, Phi: np.ndarray, motion_norm: float,
-                         gram: np.ndarray | None = None) -> ResidualModel:
+                         gram: np.ndarray | None = None, n_vertices: int | None = None) -> ResidualModel:
     """Give a trajectory-space ``model`` harmonic weights, in place.
 
     Parameters
@@ -55,6 +55,9 @@ def fit_harmonic_weights(model: ResidualModel, Phi: np.ndarray, motion_norm: flo
         The scale of the error (:func:`motion_norm` of the frames); 0: returned unchanged.
     gram : ndarray (a, a), optional
         ``Phi^T Phi`` where the caller has it.
+    n_vertices : int, optional
+        Cage vertices (the vertex functions come first): fields fitted by the vertex functions alone
+        (the face functions' weights zero, which code to almost nothing) are tried too.
 
     Returns
     -------
@@ -66,22 +69,40 @@ def fit_harmonic_weights(model: ResidualModel, Phi: np.ndarray, motion_norm: flo
     a, K = Phi.shape[1], model.rank
     top = min(max(HARMONIC_RANKS), K)
     G = Phi.T @ Phi if gram is None else gram
-    ridge = HARMONIC_RIDGE * float(np.trace(G)) / a
     w = model.weights.astype(np.float64)  # (m, K)
-    fitted = scipy.linalg.solve(G + ridge * np.eye(a), Phi.T @ w[:, :top], assume_a="pos")  # (a, top)
     _, comps = model.parts()
     c = comps.reshape(K, -1)
     C = c @ c.T  # (K, K): the components' inner products over frames and coordinates
     WtW = w.T @ w
-    peak = np.abs(fitted).max(axis=0)
-    best = None
     choices = []
+    for used in sorted({a, a if n_vertices is None else int(n_vertices)}):
+        sub = Phi[:, :used]
+        Gs = G[:used, :used]
+        ridge = HARMONIC_RIDGE * float(np.trace(Gs)) / used
+        fitted = np.zeros((a, top))
+        fitted[:used] = scipy.linalg.solve(Gs + ridge * np.eye(used), sub.T @ w[:, :top], assume_a="pos")
+        choices += _choices(fitted, sub, used, w, WtW, C, top, motion_norm)
+    best = min(x[0] for x in choices)
+    reached = [x for x in choices if x[0] <= HARMONIC_TARGET]
+    pool = reached or [x for x in choices if x[0] <= NEAR_BEST * best]
+    _, _, H, exponents = min(pool, key=lambda x: (x[1], x[0]))
+    model.harmonic = np.ascontiguousarray(H)
+    model.harmonic_exponents = np.ascontiguousarray(exponents)
+    return model
+
+
+def _choices(fitted: np.ndarray, sub: np.ndarray, used: int, w: np.ndarray, WtW: np.ndarray, C: np.ndarray,
+             top: int, motion_norm: float) -> list[tuple]:
+    """``(error %, trial bytes, H, exponents)`` of every rank and precision for fitted fields (a, top)
+    of which the first ``used`` functions are non-zero (``sub``: those columns of the basis)."""
+    peak = np.abs(fitted).max(axis=0)
+    out = []
     for levels in HARMONIC_LEVELS:
         exponents = np.zeros(top, dtype=np.int64)
         live = peak > 0
         exponents[live] = np.clip(-np.round(np.log2(peak[live] / levels)), -64, 64).astype(np.int64)
         H = np.rint(fitted * np.ldexp(1.0, exponents)).astype(np.int64)
-        h = Phi @ (H * np.ldexp(1.0, -exponents))  # (m, top): the weight fields the decoder makes
+        h = sub @ (H[:used] * np.ldexp(1.0, -exponents))  # (m, top): the weight fields the decoder makes
         Wth, hth = w.T @ h, h.T @ h  # (K, top), (top, top)
         for r in sorted({min(x, top) for x in HARMONIC_RANKS}):
             # |model - harmonic|^2 = sum_kl <w_k - h_k, w_l - h_l> C_kl, with h_k = 0 for k >= r
@@ -91,14 +112,8 @@ def fit_harmonic_weights(model: ResidualModel, Phi: np.ndarray, motion_norm: flo
             D[:r, :r] += hth[:r, :r]
             kg = 100.0 * float(np.sqrt(max(float((D * C).sum()), 0.0))) / motion_norm
             size = len(encode_ints(H[:, :r], level=_TRIAL_LEVEL))
-            choices.append((kg, size, r, levels, H[:, :r], exponents[:r]))
-            best = kg if best is None else min(best, kg)
-    reached = [x for x in choices if x[0] <= HARMONIC_TARGET]
-    pool = reached or [x for x in choices if x[0] <= NEAR_BEST * best]
-    _, _, _, _, H, exponents = min(pool, key=lambda x: (x[1], x[0]))
-    model.harmonic = np.ascontiguousarray(H)
-    model.harmonic_exponents = np.ascontiguousarray(exponents)
-    return model
+            out.append((kg, size, H[:, :r], exponents[:r]))
+    return out
 
 
 def motion_norm(frames: np.ndarray) -> float:

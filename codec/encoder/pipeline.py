@@ -708,7 +708,7 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
     if bound is not None and max_err > bound - 0.5 * margin:
         raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
     if harmonic and residual_model is not None and cand.mode == "rest":
-        fit_harmonic_weights(residual_model, prep.Phi, motion_norm(frames), prep.gram)
+        fit_harmonic_weights(residual_model, prep.Phi, motion_norm(frames), prep.gram, prep.basis.cage.n_vertices)
     rbas = residual_model.pack(model_level, neighbours) if residual_model is not None else None
     return _Streams(cand.mode, W_hat, payloads, cand.cbas, residual_step, margin, max_err, sq_err, rbas, residual_model)
 
