@@ -97,6 +97,18 @@ def _residual_model_sequence():
     return base.replace(frames=frames)
 
 
+def _trajectory_sequence():
+    """Points whose amplitudes, smooth over them, follow three shared trajectories: on the rest pose's
+    coefficients the residual model is over time, with harmonic weights (format 1.6)."""
+    rng = np.random.default_rng(9)
+    m, F = 60, 16
+    ref = rng.uniform(-0.5, 0.5, (m, 3))
+    amp = np.stack([ref[:, 0], ref[:, 1] * ref[:, 2], 1 + ref[:, 1]], axis=1)
+    paths = 0.02 * np.stack([np.stack([np.sin(0.3 * k * (j + 1) + j * np.arange(3)) for k in range(F)])
+                             for j in range(3)])
+    return vhma.Sequence(ref[None] + np.einsum("ij,jtc->tic", amp, paths), reference=ref)
+
+
 def small_sequence(n_frames: int = 4, n_points: int = 40, seed: int = 0, faces: bool = False):
     """A tiny deforming point set (or triangle mesh) inside the box ``[-0.5, 0.5]^3``."""
 
@@ -136,8 +148,9 @@ def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
     per frame), ``lowrank`` (low-rank coefficient model, CBAS chunk, raw reference), ``residual_model``
     (format 1.1: residual model, RBAS chunk, points in Draco's order) and ``context`` (format 1.2:
     ``residual_model`` with its residual model context-coded) and ``levels`` (format 1.4: the
-    ``residual_model`` file level-ordered, FRES chunks) and ``geometric`` (format 1.5: ``context``
-    with the geometric prediction); each is a few hundred bytes to 2 KB. Every
+    ``residual_model`` file level-ordered, FRES chunks), ``geometric`` (format 1.5: ``context``
+    with the geometric prediction) and ``harmonic`` (format 1.6: a rest-pose file whose residual model
+    over time has harmonic weights); each is a few hundred bytes to 2 KB. Every
     cage is stored as a Draco mesh (format 1.2).
     """
 
@@ -155,6 +168,7 @@ def seed_files(folder: str | os.PathLike | None = None) -> dict[str, bytes]:
                                {"residual_model": 2, "frames_per_group": 3, "vertex_order": "coder"}),
             "levels": (_residual_model_sequence(),
                        {"residual_model": 2, "frames_per_group": 3, "vertex_order": "coder", "progressive": True}),
+            "harmonic": (_trajectory_sequence(), {"coefficient_model": "rest", "frames_per_group": 4}),
         }
         for name, (seq, options) in specs.items():
             path = folder / f"{name}.vhma"
