@@ -48,7 +48,7 @@ from vhma.format.integrity import CHECK_SIZE, GROUP_CHECK_VERSION, model_check, 
 from vhma.format.layout import check_order
 from vhma.format.limits import MAX_MAGNITUDE, Limits, check_low_rank_work, check_work, critical_size
 from vhma.format.reference import METHOD_NAMES, Connectivity, decode_connectivity, decode_reference
-from vhma.format.residual_model import HARMONIC_BIT, ResidualModel
+from vhma.format.residual_model import HARMONIC_BIT, ResidualModel, coding_of
 from vhma.format.residuals import earlier_neighbours
 from vhma.format.sums import running_sum
 from vhma.io.atomic import atomic_write
@@ -619,14 +619,19 @@ class VhmaFile:
         """``(coefficients (n, a, 3), residual integers (n, m, 3) or None)`` of group g: ``W``, or
         ``W_h`` where the residual model has harmonic weights (format 1.6, spec section 7.2)."""
         k, res = self._decode_group_ints(g, want_residuals)
-        W = self._coefficients_of(k)
+        return self._harmonic_of(self._coefficients_of(k), g), res
+
+    def _harmonic_of(self, W: np.ndarray, g: int) -> np.ndarray:
+        """Group g's harmonic coefficients ``W_h`` from its coefficients ``W`` where the residual model
+        has harmonic weights (checked against the format's magnitudes, spec section 7.2), else ``W``."""
         model = self._residual_model
-        if model is not None and model.harmonic is not None:
-            f0 = g * self.header.frames_per_group
-            W = W + model.harmonic_coefficients(np.arange(f0, f0 + W.shape[0]), self.header.n_cage_vertices)
-            if not np.all(np.abs(W) <= MAX_MAGNITUDE):
-                raise CorruptDataError(f"RBAS: harmonic coefficients beyond +-{MAX_MAGNITUDE:g} (or not finite)")
-        return W, res
+        if model is None or model.harmonic is None:
+            return W
+        f0 = g * self.header.frames_per_group
+        W = W + model.harmonic_coefficients(np.arange(f0, f0 + W.shape[0]), self.header.n_cage_vertices)
+        if not np.all(np.abs(W) <= MAX_MAGNITUDE):
+            raise CorruptDataError(f"RBAS: harmonic coefficients beyond +-{MAX_MAGNITUDE:g} (or not finite)")
+        return W
 
     def _reconstructor(self) -> Reconstructor:
         """The one reconstruction routine (:mod:`vhma.reconstruct`), shared with the encoder's closed loop."""
@@ -672,6 +677,8 @@ class VhmaFile:
             self._low_rank_positions()  # checked once
         else:
             self._coefficients_of(k)  # refuses coefficients beyond the format's magnitudes
+        if self._residual_model is not None and self._residual_model.harmonic is not None:
+            self._harmonic_of(self._coefficients_of(k), g)  # W_h is checked at every level (section 7.2)
         out = recon.frames(k, res, g * self.header.frames_per_group, level)
         _start_cache_writes()  # the basis this group needed is written once its frames are made
         if not np.all(np.isfinite(out)):  # hostile coefficients or residuals overflowed
@@ -844,8 +851,7 @@ class VhmaFile:
             rbas = self._chunk_sizes.get("RBAS", 0)
             has_rbas = "RBAS" in self._by_type
             # harmonic weights (RBAS coding bit 3, format 1.6): the harmonic level reads RBAS too
-            harmonic_rbas = has_rbas and bool(self._by_type["RBAS"][0].payload[5:6] and
-                                              self._by_type["RBAS"][0].payload[5] & HARMONIC_BIT)
+            harmonic_rbas = has_rbas and bool(coding_of(self._by_type["RBAS"][0].payload) & HARMONIC_BIT)
             sizes = {"harmonic": self.size - (0 if harmonic_rbas else rbas) - residual_bytes,
                      "model": self.size - residual_bytes, "full": self.size}
             reads = {"harmonic": [*models, *(["RBAS"] if harmonic_rbas else []), "GIDX", "FGRP coefficients", "IEND"]}

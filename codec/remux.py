@@ -23,7 +23,7 @@ from vhma.format.groups import FGRP_PREFIX, FRES_PREFIX, pack_fgrp_prefix
 from vhma.format.head import FLAG_LEVEL_ORDER, Header
 from vhma.format.integrity import CHECK_SIZE, GROUP_CHECK_VERSION
 from vhma.format.layout import CRITICAL_ORDER, lay_out
-from vhma.format.residual_model import HARMONIC_BIT, ResidualModel
+from vhma.format.residual_model import HARMONIC_BIT, ResidualModel, coding_of
 from vhma.io.atomic import atomic_write
 
 __all__ = ["remux", "remux_file"]
@@ -67,7 +67,7 @@ def remux(data: bytes, level_order: bool, name: str = "<bytes>") -> bytes:
     header.flags = (header.flags | FLAG_LEVEL_ORDER) if level_order else (header.flags & ~FLAG_LEVEL_ORDER)
     critical["HEAD"] = header.pack()
     rbas = critical.get("RBAS")
-    if level_order and rbas is not None and len(rbas) > 5 and rbas[5] & HARMONIC_BIT:
+    if level_order and rbas is not None and coding_of(rbas) & HARMONIC_BIT:
         # the level order's harmonic level ends before RBAS (spec section 7.2): no harmonic weights
         critical["RBAS"] = ResidualModel.without_harmonic(rbas, f._residual_model.harmonic_start)
     ancillary = [(c.type, c.payload) for c in f.chunks if c.ancillary]

@@ -179,3 +179,16 @@ def test_remux_by_level_takes_the_harmonic_weights_out(tmp_dir):
     back = vhma.VhmaFile(remux(data, level_order=False))  # group order keeps them
     assert back.info()["residual_model"]["harmonic_weights"]
     assert np.array_equal(back.coefficients(), f.coefficients())
+
+
+@pytest.mark.parametrize("level", ["harmonic", "model", "full"])
+def test_harmonic_coefficients_beyond_the_format_limit_are_refused_at_every_level(tmp_dir, level):
+    """Section 7.2: a W_h beyond 1e30 makes the file corrupt whichever level a decoder is asked for."""
+    f, _ = _encoded(tmp_dir)
+    hostile = vhma.open(f"{tmp_dir}/default.vhma")
+    hostile._residual_model.harmonic = np.full_like(f._residual_model.harmonic, 2**50)
+    hostile._residual_model.harmonic_exponents = np.full_like(f._residual_model.harmonic_exponents, -64)
+    with pytest.raises(vhma.CorruptDataError, match="harmonic coefficients beyond"):
+        hostile.frames(level=level)
+    with pytest.raises(vhma.CorruptDataError, match="harmonic coefficients beyond"):
+        hostile.coefficients()

@@ -10,7 +10,8 @@ do not use them: they cost only the bytes of ``H`` and change no position the er
 How many components and how fine a step: the fewest bytes whose harmonic level is within
 :data:`HARMONIC_TARGET` per cent (of the Karni-Gotsman denominator, or of the motion where that is
 smaller, :func:`motion_norm`) of the model's motion, by an exact expression of that error in the
-components' Gram matrices; where no choice reaches it (a cage
+components' Gram matrices, the fields fitted by every basis function or by the vertex functions alone
+(the face functions' weights zero, which code to almost nothing); where no choice reaches it (a cage
 that cannot follow the motion), the fewest bytes within :data:`NEAR_BEST` of the best error reached.
 """
 
@@ -74,14 +75,14 @@ def fit_harmonic_weights(model: ResidualModel, Phi: np.ndarray, motion_norm: flo
     c = comps.reshape(K, -1)
     C = c @ c.T  # (K, K): the components' inner products over frames and coordinates
     WtW = w.T @ w
+    rhs = Phi.T @ w[:, :top]  # (a, top); the vertex functions' fit reads its first rows
     choices = []
     for used in sorted({a, a if n_vertices is None else int(n_vertices)}):
-        sub = Phi[:, :used]
         Gs = G[:used, :used]
         ridge = HARMONIC_RIDGE * float(np.trace(Gs)) / used
         fitted = np.zeros((a, top))
-        fitted[:used] = scipy.linalg.solve(Gs + ridge * np.eye(used), sub.T @ w[:, :top], assume_a="pos")
-        choices += _choices(fitted, sub, used, w, WtW, C, top, motion_norm)
+        fitted[:used] = scipy.linalg.solve(Gs + ridge * np.eye(used), rhs[:used], assume_a="pos")
+        choices += _choices(fitted, Phi[:, :used], used, w, WtW, C, top, motion_norm)
     best = min(x[0] for x in choices)
     reached = [x for x in choices if x[0] <= HARMONIC_TARGET]
     pool = reached or [x for x in choices if x[0] <= NEAR_BEST * best]

@@ -480,6 +480,8 @@ class _Prepared:
     centre: np.ndarray | None = None
     #: per-function step exponents of ``Phi`` (:func:`_coefficient_exponents`), found once
     _exponents: np.ndarray | None = None
+    #: the scale of a harmonic level's error (:func:`vhma.encoder.harmonic_weights.motion_norm`), found once
+    _motion_norm: float | None = None
 
     @property
     def exponents(self) -> np.ndarray:
@@ -487,6 +489,13 @@ class _Prepared:
         if self._exponents is None:
             self._exponents = _coefficient_exponents(self.Phi)
         return self._exponents
+
+    @property
+    def motion_norm(self) -> float:
+        """The frames' :func:`~vhma.encoder.harmonic_weights.motion_norm` (every rest-pose coding shares it)."""
+        if self._motion_norm is None:
+            self._motion_norm = motion_norm(self.seq.frames)
+        return self._motion_norm
 
 
 @dataclass
@@ -708,7 +717,7 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
     if bound is not None and max_err > bound - 0.5 * margin:
         raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
     if harmonic and residual_model is not None and cand.mode == "rest":
-        fit_harmonic_weights(residual_model, prep.Phi, motion_norm(frames), prep.gram, prep.basis.cage.n_vertices)
+        fit_harmonic_weights(residual_model, prep.Phi, prep.motion_norm, prep.gram, prep.basis.cage.n_vertices)
     rbas = residual_model.pack(model_level, neighbours) if residual_model is not None else None
     return _Streams(cand.mode, W_hat, payloads, cand.cbas, residual_step, margin, max_err, sq_err, rbas, residual_model)
 

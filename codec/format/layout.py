@@ -24,7 +24,7 @@ from vhma.format.groups import (
 )
 from vhma.format.head import FLAG_LEVEL_ORDER, FLAG_VERSIONS, Header
 from vhma.format.integrity import model_check, residual_model_check, seal_groups, seal_residuals
-from vhma.format.residual_model import HARMONIC_BIT, HARMONIC_MINOR
+from vhma.format.residual_model import HARMONIC_BIT, HARMONIC_MINOR, coding_of
 
 __all__ = ["CRITICAL_ORDER", "LEVEL_ORDER", "LEVEL_ORDER_MINOR", "OPTIONAL", "check_order", "lay_out"]
 
@@ -37,8 +37,6 @@ LEVEL_ORDER_MINOR = FLAG_VERSIONS[FLAG_LEVEL_ORDER][1]
 #: critical chunks a file may omit (``FRES`` only in a file without residuals, or a level prefix)
 OPTIONAL = frozenset({"CONN", "CBAS", "RBAS"})
 _REPEATED = frozenset({"FGRP", "FRES"})
-#: offset of the coding byte in an ``RBAS`` payload (after the u32 rank and the u8 space)
-_RBAS_CODING = 5
 
 
 def check_order(critical: list[Chunk], level_ordered: bool = False) -> None:
@@ -103,11 +101,11 @@ def _minor(critical: dict[str, bytes | None], floor: int) -> int:
     """The lowest minor version at or above ``floor`` that defines what the chunks use (format 1.5: an
     ``RBAS`` geometric prediction, coding bit 2; format 1.6: its harmonic weights, coding bit 3)."""
     rbas = critical.get("RBAS")
-    if rbas is not None and len(rbas) > _RBAS_CODING:
-        if rbas[_RBAS_CODING] & HARMONIC_BIT:
-            return max(floor, HARMONIC_MINOR)
-        if rbas[_RBAS_CODING] & 4:
-            return max(floor, GEOMETRIC_MINOR)
+    coding = 0 if rbas is None else coding_of(rbas)
+    if coding & HARMONIC_BIT:
+        return max(floor, HARMONIC_MINOR)
+    if coding & 4:
+        return max(floor, GEOMETRIC_MINOR)
     return floor
 
 

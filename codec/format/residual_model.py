@@ -28,7 +28,7 @@ from vhma.format.integers import decode_ints, encode_ints
 from vhma.format.sums import running_sum
 
 __all__ = ["ResidualModel", "SHAPE_SPACE", "TRAJECTORY_SPACE", "RESIDUAL_MODEL_VALUES_PER_BYTE",
-           "RIDGE_EXPONENTS", "SEARCH_RIDGE_EXPONENTS", "HARMONIC_MINOR", "HARMONIC_BIT"]
+           "RIDGE_EXPONENTS", "SEARCH_RIDGE_EXPONENTS", "HARMONIC_MINOR", "HARMONIC_BIT", "coding_of"]
 
 #: most basis values per payload byte a residual model may declare (zstd inflates long zero runs
 #: about this much; real coarse models stay well below it)
@@ -43,6 +43,14 @@ _CODINGS = (0, 1, 2, 3, 5, 7)
 HARMONIC_BIT = 8
 #: the first format minor version that defines the harmonic weights
 HARMONIC_MINOR = 6
+#: offset of the coding byte in an ``RBAS`` payload (after the u32 rank and the u8 space)
+CODING_OFFSET = 5
+
+
+def coding_of(payload: bytes) -> int:
+    """The coding byte of an ``RBAS`` payload, read from its fixed prefix alone (0 for a payload too
+    short to hold one, which unpacking refuses)."""
+    return payload[CODING_OFFSET] if len(payload) > CODING_OFFSET else 0
 #: ridge exponents of the geometric prediction that :meth:`ResidualModel.choose_coding` tries by
 #: default (the first, then the others where it won), and the one a search tries (each costs a
 #: coding of the per-point values)
@@ -197,9 +205,10 @@ class ResidualModel:
         """The number of components with harmonic weights (0: none)."""
         return 0 if self.harmonic is None else int(self.harmonic.shape[1])
 
-    def harmonic_steps(self) -> np.ndarray:
-        """``sigma_k = 2 ** -harmonic_exponents[k]``, (r,)."""
-        return np.ldexp(1.0, -np.asarray(self.harmonic_exponents, dtype=np.int64))
+    def scaled_harmonic(self) -> np.ndarray:
+        """``sigma_k H[:, k]``, (a, r), with ``sigma_k = 2 ** -harmonic_exponents[k]`` (each product
+        exact)."""
+        return self.harmonic * np.ldexp(1.0, -np.asarray(self.harmonic_exponents, dtype=np.int64))
 
     def harmonic_coefficients(self, frames: np.ndarray, n_vertices: int) -> np.ndarray:
         """What the harmonic weights add to the coefficients of ``frames``, (n, a, 3) (format 1.6).
@@ -209,9 +218,8 @@ class ResidualModel:
         """
         mean, comps = self.parts()
         r = self.harmonic_rank
-        scaled = self.harmonic * self.harmonic_steps()  # (a, r), each product exact
         with np.errstate(all="ignore"):
-            out = np.einsum("jk,ktc->tjc", scaled, comps[:r, frames])
+            out = np.einsum("jk,ktc->tjc", self.scaled_harmonic(), comps[:r, frames])
             out[:, :n_vertices] += mean[frames, None, :]
         return out
 
@@ -220,7 +228,7 @@ class ResidualModel:
         gives :meth:`harmonic_positions` its fields."""
         right = np.zeros((n_functions, self.harmonic_rank + 1))
         right[:n_vertices, 0] = 1.0
-        right[:, 1:] = self.harmonic * self.harmonic_steps()
+        right[:, 1:] = self.scaled_harmonic()
         return right
 
     def harmonic_positions(self, fields: np.ndarray, frames: np.ndarray) -> np.ndarray:
@@ -425,7 +433,7 @@ class ResidualModel:
         """An ``RBAS`` payload with its harmonic weights (coding bit 3, from ``harmonic_start`` on) taken
         out: the same model, whose harmonic level is that of format 1.5."""
         body = bytearray(payload[:harmonic_start])
-        body[5] &= ~HARMONIC_BIT & 0xFF
+        body[CODING_OFFSET] &= ~HARMONIC_BIT & 0xFF
         return bytes(body)
 
     @classmethod
