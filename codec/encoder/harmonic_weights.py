@@ -75,27 +75,31 @@ def fit_harmonic_weights(model: ResidualModel, Phi: np.ndarray, motion_norm: flo
     c = comps.reshape(K, -1)
     C = c @ c.T  # (K, K): the components' inner products over frames and coordinates
     WtW = w.T @ w
-    rhs = Phi.T @ w[:, :top]  # (a, top); the vertex functions' fit reads its first rows
+    PtW = Phi.T @ w  # (a, K): every inner product of a weight field with a basis function
     choices = []
     for used in sorted({a, a if n_vertices is None else int(n_vertices)}):
         Gs = G[:used, :used]
         ridge = HARMONIC_RIDGE * float(np.trace(Gs)) / used
         fitted = np.zeros((a, top))
-        fitted[:used] = scipy.linalg.solve(Gs + ridge * np.eye(used), rhs[:used], assume_a="pos")
-        choices += _choices(fitted, Phi[:, :used], used, w, WtW, C, top, motion_norm)
+        fitted[:used] = scipy.linalg.solve(Gs + ridge * np.eye(used), PtW[:used, :top], assume_a="pos")
+        choices += _choices(fitted, used, PtW, Gs, WtW, C, top, motion_norm)
     best = min(x[0] for x in choices)
     reached = [x for x in choices if x[0] <= HARMONIC_TARGET]
     pool = reached or [x for x in choices if x[0] <= NEAR_BEST * best]
-    _, _, H, exponents = min(pool, key=lambda x: (x[1], x[0]))
+    # only the choices that qualify are weighed in bytes
+    _, _, H, exponents = min(((len(encode_ints(H, level=_TRIAL_LEVEL)), kg, H, e) for kg, H, e in pool),
+                             key=lambda x: (x[0], x[1]))
     model.harmonic = np.ascontiguousarray(H)
     model.harmonic_exponents = np.ascontiguousarray(exponents)
     return model
 
 
-def _choices(fitted: np.ndarray, sub: np.ndarray, used: int, w: np.ndarray, WtW: np.ndarray, C: np.ndarray,
+def _choices(fitted: np.ndarray, used: int, PtW: np.ndarray, G: np.ndarray, WtW: np.ndarray, C: np.ndarray,
              top: int, motion_norm: float) -> list[tuple]:
-    """``(error %, trial bytes, H, exponents)`` of every rank and precision for fitted fields (a, top)
-    of which the first ``used`` functions are non-zero (``sub``: those columns of the basis)."""
+    """``(error %, H, exponents)`` of every rank and precision for fitted fields (a, top) of which the
+    first ``used`` functions are non-zero (``G``: those functions' Gram matrix), the error from inner
+    products alone: with ``h = Phi sigma H``, ``w^T h = (Phi^T w)^T sigma H`` and
+    ``h^T h = (sigma H)^T (Phi^T Phi) (sigma H)``."""
     peak = np.abs(fitted).max(axis=0)
     out = []
     for levels in HARMONIC_LEVELS:
@@ -103,8 +107,8 @@ def _choices(fitted: np.ndarray, sub: np.ndarray, used: int, w: np.ndarray, WtW:
         live = peak > 0
         exponents[live] = np.clip(-np.round(np.log2(peak[live] / levels)), -64, 64).astype(np.int64)
         H = np.rint(fitted * np.ldexp(1.0, exponents)).astype(np.int64)
-        h = sub @ (H[:used] * np.ldexp(1.0, -exponents))  # (m, top): the weight fields the decoder makes
-        Wth, hth = w.T @ h, h.T @ h  # (K, top), (top, top)
+        scaled = H[:used] * np.ldexp(1.0, -exponents)  # (used, top): the fields' coefficients
+        Wth, hth = PtW[:used].T @ scaled, scaled.T @ (G @ scaled)  # (K, top), (top, top)
         for r in sorted({min(x, top) for x in HARMONIC_RANKS}):
             # |model - harmonic|^2 = sum_kl <w_k - h_k, w_l - h_l> C_kl, with h_k = 0 for k >= r
             D = WtW.copy()
@@ -112,8 +116,7 @@ def _choices(fitted: np.ndarray, sub: np.ndarray, used: int, w: np.ndarray, WtW:
             D[:r, :] -= Wth[:, :r].T
             D[:r, :r] += hth[:r, :r]
             kg = 100.0 * float(np.sqrt(max(float((D * C).sum()), 0.0))) / motion_norm
-            size = len(encode_ints(H[:, :r], level=_TRIAL_LEVEL))
-            out.append((kg, size, H[:, :r], exponents[:r]))
+            out.append((kg, H[:, :r], exponents[:r]))
     return out
 
 
