@@ -70,6 +70,7 @@ import numpy as np
 from vhma.errors import InvalidInputError
 from vhma.geometry import fan_triangulate, tet_boundary
 from vhma.io.atomic import atomic_write
+from vhma.io.float_text import parse_float_rows
 from vhma.io.registry import load_sequence
 from vhma.io.xz_stream import XzReader, is_xz
 from vhma.sequence import Sequence
@@ -196,11 +197,14 @@ def _gather(raw: np.ndarray, starts: np.ndarray, ends: np.ndarray, selected: np.
 
 def _parse_points(block: bytes, nv: int, name: str) -> np.ndarray:
     """The coordinates of ``nv`` ``v`` records (``block``: the records joined by newlines)."""
+    points = parse_float_rows(block, nv, 3, tag=b"v")  # the usual layout: "v x y z", single spaces
+    if points is not None:
+        return points
     text = np.frombuffer(block, np.uint8).copy()
     line_starts = np.flatnonzero(text == 10) + 1
     text[0] = 32  # the record letters become blanks: what is left is numbers and whitespace
     text[line_starts] = 32
-    try:
+    try:  # the layouts and numbers the fast parser leaves (tabs, +1, .5, nan, -0, 4 coordinates)
         points = np.loadtxt(io.BytesIO(text.tobytes()), dtype=np.float64, comments=None, ndmin=2)
     except ValueError:
         points = None
