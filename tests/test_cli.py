@@ -65,6 +65,28 @@ def test_reordered_encode_and_verify(tmp_path, capsys):
     assert info["verify"]["within_bound"] is True and info["verify"]["max_error_percent"] <= 0.05
 
 
+def test_reordered_verify_tells_apart_points_of_one_quantization_cell(tmp_path, capsys):
+    """A coarse reference puts points of one quantization cell at one place: ``info --verify`` matches
+    the file's points to the source's by their motion too, so a triangle sitting on three tube points
+    in the reference (and still while the tube bends away) is matched to itself, not to them."""
+    from vhma.cli.commands.info import source_frames
+    from vhma.encoder.pipeline import encode
+
+    tube = bending_tube(n_frames=12, rings=20, segments=12)
+    m = tube.reference.shape[0]
+    still = tube.reference[[5, 50, 100]] + 1e-6
+    reference = np.concatenate([tube.reference, still])
+    frames = np.concatenate([tube.frames, np.repeat(still[None], tube.n_frames, axis=0)], axis=1)
+    seq = tube.replace(frames=frames, reference=reference, faces=np.concatenate([tube.faces, [[m, m + 1, m + 2]]]))
+    src, cage, out = _tube_files(tmp_path, seq)
+    report = encode(seq, out, max_error="1%", vertex_order="coder", reference_bits=8, cage=vhma.Cage.load(cage))
+    f = vhma.open(out)
+    assert f.reference_method == "draco-reordered"
+    assert np.array_equal(source_frames(f, str(src)), seq.frames[:, report.point_order])
+    assert main(["info", str(out), "--verify", str(src), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["verify"]["within_bound"] is True
+
+
 def test_exact_cage_flag_keeps_the_given_cage(tmp_path, capsys):
     seq = bending_tube(n_frames=3, rings=8, segments=8)
     src, cage, out = _tube_files(tmp_path, seq)

@@ -29,28 +29,48 @@ def register(sub) -> None:
 
 
 def _point_order(stored, source_reference):
-    """Source index of each stored point of a reordered file: the nearest unclaimed source point
-    (coincident source points were stored a few quantization steps apart)."""
+    """Source index of each stored point of a reordered file: the one-to-one matching of least total
+    distance among each stored point's nearest source points.
+
+    ``stored`` and ``source_reference`` are per-point features, (m, d): the reference and a few
+    decoded frames against the source's same frames, so that points the reference's quantization
+    cannot tell apart (two within one cell) are told apart by their motion. The candidates widen
+    until a one-to-one matching exists."""
     import numpy as np
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import min_weight_full_bipartite_matching
     from scipy.spatial import cKDTree
 
+    n = len(source_reference)
+    if len(stored) != n:
+        raise InvalidInputError("cannot match the file's points to the source's (is it the same shape?)")
+    tree = cKDTree(source_reference)
+    scale = float(np.ptp(source_reference, axis=0).max(initial=0.0)) or 1.0
+    k = min(8, n)
+    while True:
+        dist, idx = tree.query(stored, k=k)
+        dist, idx = dist.reshape(n, k), idx.reshape(n, k)
+        # (a coincident pair has distance 0: an explicit weight above it keeps the edge)
+        graph = csr_matrix((dist.reshape(-1) + 1e-9 * scale, idx.reshape(-1), np.arange(0, n * k + 1, k)),
+                           shape=(n, n))
+        try:
+            _, order = min_weight_full_bipartite_matching(graph)
+            return order
+        except ValueError:  # no one-to-one matching among these candidates
+            if k == n:
+                raise InvalidInputError("cannot match the file's points to the source's (is it the same shape?)"
+                                        ) from None
+            k = min(4 * k, n)
 
-    k = min(8, len(source_reference))
-    dist, idx = cKDTree(source_reference).query(stored, k=k)
-    dist, idx = dist.reshape(len(stored), k), idx.reshape(len(stored), k)
-    order = np.full(len(stored), -1)
-    taken = np.zeros(len(source_reference), dtype=bool)
-    for i in np.argsort(dist[:, 0], kind="stable"):
-        free = [j for j in idx[i] if not taken[j]]
-        if not free:
-            raise InvalidInputError("cannot match the file's points to the source's (is it the same shape?)")
-        order[i] = free[0]
-        taken[free[0]] = True
-    return order
+
+#: frames whose decoded points (with the reference) match a reordered file's points to the source's
+MATCH_FRAMES = 64
 
 
 def source_frames(f, source_path: str):
     """The frames of ``source_path`` (F, m, 3) in the file's point order, checked against its counts."""
+    import numpy as np
+
     from vhma.io.registry import load_sequence
 
     source = load_sequence(source_path)
@@ -59,7 +79,12 @@ def source_frames(f, source_path: str):
         raise InvalidInputError(f"source has shape {src.shape}; the file decodes to "
                                 f"({f.n_frames}, {f.n_points}, 3)")
     if f.reference_method == "draco-reordered":  # the file keeps Draco's point order: match points
-        src = src[:, _point_order(f.reference, source.reference)]
+        # by their trajectories: the reference and a few frames of the finest level the file holds
+        picked = np.unique(np.linspace(0, f.n_frames - 1, min(MATCH_FRAMES, f.n_frames)).round().astype(int))
+        decoded = np.stack([f.frame(int(i), level=f.held_level) for i in picked])
+        stored = np.concatenate([f.reference[None], decoded]).transpose(1, 0, 2).reshape(f.n_points, -1)
+        wanted = np.concatenate([source.reference[None], src[picked]]).transpose(1, 0, 2).reshape(f.n_points, -1)
+        src = src[:, _point_order(stored, wanted)]
     return src
 
 
