@@ -251,14 +251,16 @@ def quick_cage(seq):
     return box_cage(lo - pad, hi + pad, divisions=2)
 
 
-def vhma_cage(seq):
-    """The cage ``vhma.encode`` would generate for this sequence (its own face budget and policy)."""
+def vhma_cage(seq, max_faces: int | None = None):
+    """The cage ``vhma.encode`` would generate for this sequence (its own policy; its own face budget,
+    or ``max_faces``)."""
 
-    return _resolve_cage(None, seq, np.asarray(seq.reference, dtype=np.float64), None)
+    return _resolve_cage(None, seq, np.asarray(seq.reference, dtype=np.float64), max_faces)
 
 
 def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool = True,
-                  include_vhma: bool = True, quick: bool = False, on_sequence=None) -> dict:
+                  include_vhma: bool = True, quick: bool = False, on_sequence=None,
+                  vhma_cage_faces: int | None = None, vhma_reference_bits: int | None = None) -> dict:
     """Run every coder on every sequence at every target.
 
     Parameters
@@ -276,6 +278,9 @@ def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool 
         Give vhma a box cage (:func:`quick_cage`) instead of generating one.
     on_sequence : callable, optional
         Called with the results so far after each sequence (to save partial results).
+    vhma_cage_faces, vhma_reference_bits : int, optional
+        vhma's cage face budget and reference bits (``vhma encode --cage-faces``,
+        ``--reference-bits``) instead of the encoder's defaults.
 
     Returns
     -------
@@ -332,7 +337,9 @@ def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool 
                     if label == VHMA:
                         # one cage per sequence, made by the encoder's own policy, shared by every run
                         t0 = time.perf_counter()
-                        vhma_options = {"cage": quick_cage(seq) if quick else vhma_cage(seq)}
+                        vhma_options = {"cage": quick_cage(seq) if quick else vhma_cage(seq, vhma_cage_faces)}
+                        if vhma_reference_bits is not None:
+                            vhma_options["reference_bits"] = int(vhma_reference_bits)
                         entry["vhma_cage_seconds"] = time.perf_counter() - t0
                         entry["vhma_cage_faces"] = int(vhma_options["cage"].n_faces)
                     for pct in targets:
@@ -544,6 +551,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated max errors, %% of the bbox diagonal (default: 0.1,0.05,0.02)")
     parser.add_argument("--methods", metavar="NAMES", help="comma-separated coders (default: all)")
     parser.add_argument("--no-sweep", action="store_true", help="targets only, no rate sweeps for the plots")
+    parser.add_argument("--vhma-cage-faces", type=int, metavar="N",
+                        help="vhma's cage face budget (vhma encode --cage-faces; default: the encoder's)")
+    parser.add_argument("--vhma-reference-bits", type=int, metavar="BITS",
+                        help="vhma's reference quantization bits (vhma encode --reference-bits; default: the "
+                             "encoder's)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -570,8 +582,14 @@ def run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
         (out / "results.partial.json").write_text(json.dumps(json_ready(partial), indent=1) + "\n", encoding="utf-8")
 
+    faces, bits = getattr(args, "vhma_cage_faces", None), getattr(args, "vhma_reference_bits", None)
+    if faces is not None and faces < 4:
+        raise UsageError(f"--vhma-cage-faces must be at least 4, got {faces}")
+    if bits is not None and not 1 <= bits <= 30:
+        raise UsageError(f"--vhma-reference-bits must be in 1..30, got {bits}")
     results = run_benchmark(sequences, targets, methods, sweep=not (args.quick or args.no_sweep),
-                            quick=args.quick, on_sequence=save_partial if out else None)
+                            quick=args.quick, on_sequence=save_partial if out else None,
+                            vhma_cage_faces=faces, vhma_reference_bits=bits)
     results["corpus"] = str(corpus)
     text = markdown(results)
     if out is not None:

@@ -205,3 +205,15 @@ def test_startup_bench_times_fresh_processes(tmp_path):
         assert frames["frames"] == 6 and frames["first_frame_cpu"] > 0 and frames["frames_per_second_after_first"] > 0
         assert frames["frames_per_cpu_second_after_first"] > 0
     assert {f["openblas_thread_timeout"] for f in result["files"].values()} >= {"16"}
+
+
+def test_vhma_bench_passes_the_reference_bits_and_refuses_bad_ones(capsys):
+    from vhma.cli.main import main
+
+    code = main(["bench", "rd", "--quick", "--json", "--methods", "vhma", "--sequences", "bending-tube",
+                 "--vhma-reference-bits", "12"])
+    assert code == 0
+    rows = json.loads(capsys.readouterr().out)["sequences"][0]["results"]
+    assert rows and all(r["params"]["reference_bits"] == 12 for r in rows)
+    assert main(["bench", "rd", "--quick", "--vhma-reference-bits", "0"]) != 0
+    assert main(["bench", "rd", "--quick", "--vhma-cage-faces", "3"]) != 0
