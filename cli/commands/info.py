@@ -28,43 +28,56 @@ def register(sub) -> None:
     p.set_defaults(handler=run)
 
 
-def _point_order(stored, source_reference):
-    """Source index of each stored point of a reordered file: the one-to-one matching of least total
-    distance among each stored point's nearest source points.
+#: most values (points x frames x 3) of the trajectories that match a reordered file's points to the
+#: source's, and the most frames
+MATCH_VALUES, MATCH_FRAMES = 1 << 24, 64
+#: dimensions of the trajectories' random projection in which each point's candidates are searched
+MATCH_DIMENSIONS = 24
+#: points whose candidates' distances are worked out at once
+MATCH_ROWS = 4096
 
-    ``stored`` and ``source_reference`` are per-point features, (m, d): the reference and a few
-    decoded frames against the source's same frames, so that points the reference's quantization
-    cannot tell apart (two within one cell) are told apart by their motion. The candidates widen
-    until a one-to-one matching exists."""
+
+def _point_order(stored, source):
+    """Source index of each stored point of a reordered file, from the points' trajectories.
+
+    ``stored`` and ``source`` are (m, d): each point's reference position and its positions in a few
+    decoded frames, against the source's. A quantized point lies near its source point in each, but
+    at a coarse bound several lie within the bound of one another in any one frame; over several frames
+    they part. Each point's candidates are its nearest source trajectories (searched in a fixed random
+    projection of them when they are long), and the one-to-one matching of least total distance among
+    them is the order (the candidates widen until one exists).
+    """
     import numpy as np
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import min_weight_full_bipartite_matching
     from scipy.spatial import cKDTree
 
-    n = len(source_reference)
-    if len(stored) != n:
+    m, d = source.shape
+    if stored.shape != source.shape:
         raise InvalidInputError("cannot match the file's points to the source's (is it the same shape?)")
-    tree = cKDTree(source_reference)
-    scale = float(np.ptp(source_reference, axis=0).max(initial=0.0)) or 1.0
-    k = min(8, n)
+    if d > MATCH_DIMENSIONS:  # (a Johnson-Lindenstrauss projection keeps distances nearly)
+        project = np.random.default_rng(0).normal(size=(d, MATCH_DIMENSIONS)) / np.sqrt(MATCH_DIMENSIONS)
+        tree, query = cKDTree(source @ project), stored @ project
+    else:
+        tree, query = cKDTree(source), stored
+    scale = float(np.abs(source).max(initial=0.0)) or 1.0
+    k = min(8, m)
     while True:
-        dist, idx = tree.query(stored, k=k)
-        dist, idx = dist.reshape(n, k), idx.reshape(n, k)
+        cand = tree.query(query, k=k)[1].reshape(m, k)
+        dist = np.empty((m, k))
+        for a in range(0, m, MATCH_ROWS):  # exact distances over the whole trajectories
+            gap = stored[a:a + MATCH_ROWS, None] - source[cand[a:a + MATCH_ROWS]]
+            dist[a:a + MATCH_ROWS] = np.sqrt(np.einsum("pkc,pkc->pk", gap, gap))
         # (a coincident pair has distance 0: an explicit weight above it keeps the edge)
-        graph = csr_matrix((dist.reshape(-1) + 1e-9 * scale, idx.reshape(-1), np.arange(0, n * k + 1, k)),
-                           shape=(n, n))
+        graph = csr_matrix((dist.reshape(-1) + 1e-9 * scale, cand.reshape(-1), np.arange(0, m * k + 1, k)),
+                           shape=(m, m))
         try:
-            _, order = min_weight_full_bipartite_matching(graph)
-            return order
+            return min_weight_full_bipartite_matching(graph)[1]
         except ValueError:  # no one-to-one matching among these candidates
-            if k == n:
+            if k == m:
                 raise InvalidInputError("cannot match the file's points to the source's (is it the same shape?)"
                                         ) from None
-            k = min(4 * k, n)
-
-
-#: frames whose decoded points (with the reference) match a reordered file's points to the source's
-MATCH_FRAMES = 64
+            k = min(4 * k, m)
 
 
 def source_frames(f, source_path: str):
@@ -80,11 +93,14 @@ def source_frames(f, source_path: str):
                                 f"({f.n_frames}, {f.n_points}, 3)")
     if f.reference_method == "draco-reordered":  # the file keeps Draco's point order: match points
         # by their trajectories: the reference and a few frames of the finest level the file holds
-        picked = np.unique(np.linspace(0, f.n_frames - 1, min(MATCH_FRAMES, f.n_frames)).round().astype(int))
+        frames = max(1, min(MATCH_FRAMES, f.n_frames, MATCH_VALUES // (3 * f.n_points)))
+        picked = np.unique(np.linspace(0, f.n_frames - 1, frames).round().astype(int))
         decoded = np.stack([f.frame(int(i), level=f.held_level) for i in picked])
-        stored = np.concatenate([f.reference[None], decoded]).transpose(1, 0, 2).reshape(f.n_points, -1)
-        wanted = np.concatenate([source.reference[None], src[picked]]).transpose(1, 0, 2).reshape(f.n_points, -1)
-        src = src[:, _point_order(stored, wanted)]
+
+        def trajectories(reference, frames):
+            return np.concatenate([reference[None], frames]).transpose(1, 0, 2).reshape(f.n_points, -1)
+
+        src = src[:, _point_order(trajectories(f.reference, decoded), trajectories(source.reference, src[picked]))]
     return src
 
 
