@@ -28,62 +28,73 @@ def register(sub) -> None:
     p.set_defaults(handler=run)
 
 
-#: most values (points x frames x 3) of the trajectories that match a reordered file's points to the
-#: source's, and the most frames
-MATCH_VALUES, MATCH_FRAMES = 1 << 24, 64
-#: dimensions of the trajectories' random projection in which each point's candidates are searched
-MATCH_DIMENSIONS = 24
-#: points whose candidates' distances are worked out at once
-MATCH_ROWS = 4096
+#: Draco quantization bits tried, nearest the encoder's default for the file's bound first, to
+#: re-derive a reordered file's point order from its source
+ORDER_BITS_TRIED = 6
 
 
-def _point_order(stored, source):
-    """Source index of each stored point of a reordered file, from the points' trajectories.
-
-    ``stored`` and ``source`` are (m, d): each point's reference position and its positions in a few
-    decoded frames, against the source's. A quantized point lies near its source point in each, but
-    at a coarse bound several lie within the bound of one another in any one frame; over several frames
-    they part. Each point's candidates are its nearest source trajectories (searched in a fixed random
-    projection of them when they are long), and the one-to-one matching of least total distance among
-    them is the order (the candidates widen until one exists).
-    """
+def _coder_order(f, source):
+    """A reordered file's point order (the source index of each stored point), exactly: Draco's
+    edgebreaker order of the source mesh at the file's reference bits, as the encoder made it, found
+    where its decoded points are the file's reference bit for bit; None where no tried bits give it
+    (another Draco, or a source that is not the file's)."""
     import numpy as np
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import min_weight_full_bipartite_matching
+
+    from vhma.encoder.reference import draco_edgebreaker, separate_coincident
+    from vhma.encoder.stages import reference_bits_for
+
+    if source.faces is None or len(source.faces) == 0:
+        return None
+    points = np.ascontiguousarray(source.reference, dtype=np.float64)
+    bound = f.header.max_error if f.header.has_residuals else None
+    first = reference_bits_for(points, bound) if bound else 16
+    for bits in sorted(range(4, 31), key=lambda b: (abs(b - first), b))[:ORDER_BITS_TRIED]:
+        got = draco_edgebreaker(separate_coincident(points, bits), source.faces, bits)
+        if got is None:
+            continue
+        _, decoded, _, vmap, _, _ = got
+        if decoded.shape == f.reference.shape and np.array_equal(decoded, f.reference):
+            order = np.empty(len(points), dtype=np.int64)
+            order[vmap] = np.arange(len(points))
+            return order
+    return None
+
+
+def _nearest_order(stored, source_reference):
+    """Source index of each stored point of a reordered file, where :func:`_coder_order` finds none:
+    the nearest unclaimed source point (coincident source points were stored a few quantization steps
+    apart; a point whose nearest are claimed looks further). At a coarse bound points of one
+    quantization cell can be taken for each other."""
+    import numpy as np
     from scipy.spatial import cKDTree
 
-    m, d = source.shape
-    if stored.shape != source.shape:
+    n = len(source_reference)
+    if len(stored) != n:
         raise InvalidInputError("cannot match the file's points to the source's (is it the same shape?)")
-    if d > MATCH_DIMENSIONS:  # (a Johnson-Lindenstrauss projection keeps distances nearly)
-        project = np.random.default_rng(0).normal(size=(d, MATCH_DIMENSIONS)) / np.sqrt(MATCH_DIMENSIONS)
-        tree, query = cKDTree(source @ project), stored @ project
-    else:
-        tree, query = cKDTree(source), stored
-    scale = float(np.abs(source).max(initial=0.0)) or 1.0
-    k = min(8, m)
-    while True:
-        cand = tree.query(query, k=k)[1].reshape(m, k)
-        dist = np.empty((m, k))
-        for a in range(0, m, MATCH_ROWS):  # exact distances over the whole trajectories
-            gap = stored[a:a + MATCH_ROWS, None] - source[cand[a:a + MATCH_ROWS]]
-            dist[a:a + MATCH_ROWS] = np.sqrt(np.einsum("pkc,pkc->pk", gap, gap))
-        # (a coincident pair has distance 0: an explicit weight above it keeps the edge)
-        graph = csr_matrix((dist.reshape(-1) + 1e-9 * scale, cand.reshape(-1), np.arange(0, m * k + 1, k)),
-                           shape=(m, m))
-        try:
-            return min_weight_full_bipartite_matching(graph)[1]
-        except ValueError:  # no one-to-one matching among these candidates
-            if k == m:
-                raise InvalidInputError("cannot match the file's points to the source's (is it the same shape?)"
-                                        ) from None
-            k = min(4 * k, m)
+    tree = cKDTree(source_reference)
+    order = np.full(n, -1)
+    taken = np.zeros(n, dtype=bool)
+    left = np.arange(n)
+    k = min(8, n)
+    while left.size:
+        dist, idx = tree.query(stored[left], k=k)
+        dist, idx = dist.reshape(left.size, k), idx.reshape(left.size, k)
+        missed = []
+        for row in np.argsort(dist[:, 0], kind="stable"):
+            free = [j for j in idx[row] if not taken[j]]
+            if free:
+                order[left[row]] = free[0]
+                taken[free[0]] = True
+            else:
+                missed.append(left[row])
+        if missed and k == n:
+            raise InvalidInputError("cannot match the file's points to the source's (is it the same shape?)")
+        left, k = np.asarray(missed, dtype=np.int64), min(4 * k, n)
+    return order
 
 
 def source_frames(f, source_path: str):
     """The frames of ``source_path`` (F, m, 3) in the file's point order, checked against its counts."""
-    import numpy as np
-
     from vhma.io.registry import load_sequence
 
     source = load_sequence(source_path)
@@ -92,15 +103,8 @@ def source_frames(f, source_path: str):
         raise InvalidInputError(f"source has shape {src.shape}; the file decodes to "
                                 f"({f.n_frames}, {f.n_points}, 3)")
     if f.reference_method == "draco-reordered":  # the file keeps Draco's point order: match points
-        # by their trajectories: the reference and a few frames of the finest level the file holds
-        frames = max(1, min(MATCH_FRAMES, f.n_frames, MATCH_VALUES // (3 * f.n_points)))
-        picked = np.unique(np.linspace(0, f.n_frames - 1, frames).round().astype(int))
-        decoded = np.stack([f.frame(int(i), level=f.held_level) for i in picked])
-
-        def trajectories(reference, frames):
-            return np.concatenate([reference[None], frames]).transpose(1, 0, 2).reshape(f.n_points, -1)
-
-        src = src[:, _point_order(trajectories(f.reference, decoded), trajectories(source.reference, src[picked]))]
+        order = _coder_order(f, source)
+        src = src[:, _nearest_order(f.reference, source.reference) if order is None else order]
     return src
 
 

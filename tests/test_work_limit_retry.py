@@ -1,0 +1,44 @@
+"""The basis work limit at encode time: a generated cage too large for a small file is made smaller."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import vhma
+import vhma.encoder.pipeline as pipeline
+import vhma.format.limits as limits
+from vhma.errors import InvalidInputError
+from vhma.synthetic import bending_tube
+
+
+@pytest.fixture
+def strict_limit(monkeypatch):
+    """A basis work limit of 2 terms per critical byte and no floor (the format's is 1024 and 2^20):
+    a small tube then meets it as a large shape at a coarse bound meets the real one."""
+    for module in (limits, pipeline):
+        monkeypatch.setattr(module, "BASIS_WORK_FLOOR", 0)
+        monkeypatch.setattr(module, "BASIS_WORK_PER_BYTE", 2)
+
+
+def test_a_generated_cage_is_made_again_smaller(strict_limit, tmp_path):
+    seq = bending_tube(n_frames=4, rings=24, segments=12)
+    path = tmp_path / "tube.vhma"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        report = vhma.encode(seq, path, max_error="1%")
+    assert any("cage of at most" in str(w.message) for w in caught)
+    f = vhma.open(path)  # the decoder, under the same limit, reads it
+    critical = sum(size for kind, size in f.chunk_sizes().items() if kind == "header" or kind[0].isupper())
+    assert f.n_points * f.header.n_functions <= 2 * critical
+    assert np.linalg.norm(f.frames() - seq.frames, axis=2).max() <= report.max_error_bound
+    assert report.cage_faces < pipeline.default_cage_faces(seq.n_points)
+
+
+def test_a_cage_the_user_chose_is_refused_with_advice(strict_limit, tmp_path):
+    seq = bending_tube(n_frames=4, rings=24, segments=12)
+    with pytest.raises(InvalidInputError, match="smaller cage"):
+        vhma.encode(seq, tmp_path / "tube.vhma", max_error="1%", cage_faces=pipeline.default_cage_faces(seq.n_points))
+    assert not (tmp_path / "tube.vhma").exists()
