@@ -400,17 +400,19 @@ def test_unpredict_refuses_values_growing_beyond_range():
                 unpredict(late, nb, "RBAS weights", schedule)
 
 
-@pytest.mark.parametrize("bound", [1e-5, 3e-4, 2e-3, 0.05, 1.0])
+@pytest.mark.parametrize("bound", [1e-5, 3e-4, 2e-3, 0.01, 0.05, 1.0])
 def test_default_reference_bits_are_the_fewest_with_a_step_within_the_bound(bound):
     from vhma.encoder.pipeline import MAX_REFERENCE_BITS, MIN_REFERENCE_BITS, reference_bits_for
+    from vhma.encoder.stages import COARSE_LEVELS, COARSE_MIN_REFERENCE_BITS
 
     ref = np.random.default_rng(1).uniform(-0.3, 0.7, (50, 3)) * [1.0, 2.0, 0.5]
     bits = reference_bits_for(ref, bound)
     extent = np.ptp(ref, axis=0).max()
-    assert MIN_REFERENCE_BITS <= bits <= MAX_REFERENCE_BITS
-    if MIN_REFERENCE_BITS < bits < MAX_REFERENCE_BITS:
+    floor = COARSE_MIN_REFERENCE_BITS if extent <= COARSE_LEVELS * bound else MIN_REFERENCE_BITS
+    assert floor <= bits <= MAX_REFERENCE_BITS
+    if floor < bits < MAX_REFERENCE_BITS:
         assert extent / (2**bits - 1) <= bound < extent / (2 ** (bits - 1) - 1)
-    elif bits == MIN_REFERENCE_BITS:
+    elif bits == floor:
         assert extent / (2**bits - 1) <= bound
     else:  # capped: fewer bits would not do
         assert extent / (2 ** (bits - 1) - 1) > bound

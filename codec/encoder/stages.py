@@ -98,11 +98,18 @@ class EncodeReport:
 #: the default reference quantization step (Draco's, over the largest extent) as a fraction of the bound
 REFERENCE_STEP_PER_BOUND = 1.0
 MIN_REFERENCE_BITS, MAX_REFERENCE_BITS = 10, 16
+#: at a coarse bound, at least this many reference extents' worth of the bound (``extent / bound``
+#: at most ``COARSE_LEVELS``), the floor is ``COARSE_MIN_REFERENCE_BITS`` (a step of at most an
+#: eighth of the bound): the reference's bytes are then a large part of a small file (measured on
+#: the corpus at coarse bounds, where 9 bits beat 10 on most files; at finer bounds they cost more in
+#: residuals than they save, and 8 bits moves too many points of one quantization cell apart)
+COARSE_LEVELS, COARSE_MIN_REFERENCE_BITS = 64, 9
 
 
 def reference_bits_for(reference: np.ndarray, bound: float) -> int:
     """Draco bits for the reference when residuals keep every point within ``bound``: the fewest whose
-    step (the largest extent over ``2**bits - 1``) is at most ``REFERENCE_STEP_PER_BOUND * bound``.
+    step (the largest extent over ``2**bits - 1``) is at most ``REFERENCE_STEP_PER_BOUND * bound``,
+    and at least :data:`MIN_REFERENCE_BITS` (:data:`COARSE_MIN_REFERENCE_BITS` at a coarse bound).
 
     A coarser reference costs residual bits, a finer one reference bits; the constant balances them
     on the corpus sequences (``vhma bench rd``).
@@ -110,7 +117,8 @@ def reference_bits_for(reference: np.ndarray, bound: float) -> int:
     extent = float(np.ptp(np.asarray(reference, dtype=np.float64), axis=0).max(initial=0.0))
     levels = extent / (REFERENCE_STEP_PER_BOUND * bound) + 1.0
     bits = math.ceil(math.log2(levels)) if math.isfinite(levels) and levels > 1 else MIN_REFERENCE_BITS
-    return int(min(MAX_REFERENCE_BITS, max(MIN_REFERENCE_BITS, bits)))
+    floor = COARSE_MIN_REFERENCE_BITS if extent <= COARSE_LEVELS * bound else MIN_REFERENCE_BITS
+    return int(min(MAX_REFERENCE_BITS, max(floor, bits)))
 
 
 def parse_error_bound(value, diagonal: float) -> float:
