@@ -58,7 +58,7 @@ def register(sub) -> None:
                    help="store only a hash of the reference; decoding needs --reference")
     p.add_argument("--reference-bits", type=int_in(1, 30), default=None, metavar="BITS",
                    help="Draco quantization bits of the reference (default: with residuals, the fewest whose step is "
-                        "at most the error bound, 10-16; 16 without)")
+                        "at most the error bound, 10-16 (9 at a coarse bound); 16 without)")
     p.add_argument("--reorder", action="store_true",
                    help="store a triangle mesh's points and faces in the coder's (Draco's) order, as Draco and "
                         "glTF compressors do: smaller files; decoded points then come in that order")
