@@ -42,3 +42,30 @@ def test_a_cage_the_user_chose_is_refused_with_advice(strict_limit, tmp_path):
     with pytest.raises(InvalidInputError, match="smaller cage"):
         vhma.encode(seq, tmp_path / "tube.vhma", max_error="1%", cage_faces=pipeline.default_cage_faces(seq.n_points))
     assert not (tmp_path / "tube.vhma").exists()
+
+
+def test_the_cage_is_made_smaller_again_while_the_file_still_needs_it(tmp_path, monkeypatch):
+    """A retry's smaller cage makes a smaller file, which may justify less: the next retry goes on from
+    the budget the retry set (it is not the caller's), each from the latest refusal."""
+    real = pipeline._encode_in_memory
+    # two refusals as a 20,000-point shape would meet them: on 100 faces (150 functions, 1,000 bytes),
+    # then on the retry's cage (120 functions, 800 bytes)
+    refusals = [pipeline._BasisWorkRefused("refused", 20000, 150, 100, 1000)]
+    refusals.append(pipeline._BasisWorkRefused("refused", 20000, 120, refusals[0].smaller_budget(), 800))
+    budgets = []
+
+    def refused_twice(seq, path, cage, options, provenance, t_start):
+        budgets.append(options.cage_faces)
+        if len(budgets) <= len(refusals):
+            raise refusals[len(budgets) - 1]
+        return real(seq, path, cage, options, provenance, t_start)
+
+    monkeypatch.setattr(pipeline, "_encode_in_memory", refused_twice)
+    seq = bending_tube(n_frames=3, rings=10, segments=8)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        vhma.encode(seq, tmp_path / "tube.vhma", max_error="1%")
+    assert budgets == [None, refusals[0].smaller_budget(), refusals[1].smaller_budget()]
+    assert 4 <= budgets[2] < budgets[1] < 100
+    assert sum("cage of at most" in str(w.message) for w in caught) == 2
+    vhma.open(tmp_path / "tube.vhma").frames()

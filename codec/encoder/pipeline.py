@@ -424,12 +424,13 @@ def _encode(seq, path, cage, options: EncodeOptions, provenance, t_start: float)
     source, seq = bounded_source(seq, cage, options)  # beyond the memory budget: the bounded encoder
     if source is not None:
         return encode_bounded(source, path, cage, options, provenance, t_start)
+    chosen = cage is not None or options.cage_faces is not None  # the caller's cage or budget: kept
     for attempt in range(WORK_RETRIES + 1):
         try:
             return _encode_in_memory(seq, path, cage, options, provenance, t_start)
         except _BasisWorkRefused as exc:
             budget = exc.smaller_budget()
-            if cage is not None or options.cage_faces is not None or attempt == WORK_RETRIES or budget < 4:
+            if chosen or attempt == WORK_RETRIES or budget < 4:
                 raise InvalidInputError(str(exc)) from None
             warnings.warn(f"a {exc.cage_faces}-face cage needs more basis work than this file's {exc.payload} "
                           f"bytes justify to a decoder: a cage of at most {budget} faces instead", stacklevel=3)
