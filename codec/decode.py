@@ -673,12 +673,14 @@ class VhmaFile:
     def _frames_of_group(self, g: int, level: str = DEFAULT_LEVEL) -> np.ndarray:
         k, res = self._decode_group_ints(g, want_residuals=level == "full")
         recon = self._reconstructor()
+        W = None
         if self._low_rank is not None:
             self._low_rank_positions()  # checked once
         else:
-            self._coefficients_of(k)  # refuses coefficients beyond the format's magnitudes
+            W = self._coefficients_of(k)  # refuses coefficients beyond the format's magnitudes
         if self._residual_model is not None and self._residual_model.harmonic is not None:
-            self._harmonic_of(self._coefficients_of(k), g)  # W_h is checked at every level (section 7.2)
+            # W_h is checked at every level (section 7.2)
+            self._harmonic_of(self._coefficients_of(k) if W is None else W, g)
         out = recon.frames(k, res, g * self.header.frames_per_group, level)
         _start_cache_writes()  # the basis this group needed is written once its frames are made
         if not np.all(np.isfinite(out)):  # hostile coefficients or residuals overflowed
