@@ -18,9 +18,8 @@ from vhma.synthetic import bending_tube
 def strict_limit(monkeypatch):
     """A basis work limit of 2 terms per critical byte and no floor (the format's is 1024 and 2^20):
     a small tube then meets it as a large shape at a coarse bound meets the real one."""
-    for module in (limits, pipeline):
-        monkeypatch.setattr(module, "BASIS_WORK_FLOOR", 0)
-        monkeypatch.setattr(module, "BASIS_WORK_PER_BYTE", 2)
+    monkeypatch.setattr(limits, "BASIS_WORK_FLOOR", 0)  # (the decoder's check and the encoder's retry
+    monkeypatch.setattr(limits, "BASIS_WORK_PER_BYTE", 2)  # read the limit in one place)
 
 
 def test_a_generated_cage_is_made_again_smaller(strict_limit, tmp_path):

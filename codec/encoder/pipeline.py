@@ -93,7 +93,7 @@ from vhma.format.head import (
 )
 from vhma.format.integers import encode_ints
 from vhma.format.layout import lay_out
-from vhma.format.limits import BASIS_WORK_FLOOR, BASIS_WORK_PER_BYTE, MAX_MAGNITUDE, check_work, critical_size
+from vhma.format.limits import MAX_MAGNITUDE, basis_work_allowed, check_work, critical_size
 from vhma.format.reference import Connectivity, encode_connectivity
 from vhma.format.residual_model import (
     HARMONIC_MINOR,
@@ -404,7 +404,7 @@ class _BasisWorkRefused(InvalidInputError):
     def smaller_budget(self) -> int:
         """A cage face budget whose functions the same payload would justify, with a margin (the
         functions grow with the faces, about in proportion)."""
-        allowed = (BASIS_WORK_FLOOR + BASIS_WORK_PER_BYTE * self.payload) / self.n_points
+        allowed = basis_work_allowed(self.payload) / self.n_points
         return int(WORK_RETRY_MARGIN * self.cage_faces * allowed / self.n_functions)
 
 
@@ -1290,7 +1290,7 @@ def _assemble(prep: _Prepared, options: EncodeOptions, base_step: float, exponen
     try:  # never write a file the decoder's work limits would refuse (degenerate, extremely compressible input)
         check_work(header, payload)
     except CorruptDataError as exc:
-        if header.n_points * header.n_functions > BASIS_WORK_FLOOR + BASIS_WORK_PER_BYTE * payload:
+        if header.n_points * header.n_functions > basis_work_allowed(payload):
             raise _BasisWorkRefused(f"this input would make a file the decoder refuses ({exc}); use a smaller "
                                     "cage (--cage-faces) or a tighter error bound", header.n_points,
                                     header.n_functions, cage_obj.n_faces, payload) from None

@@ -21,8 +21,8 @@ from typing import Protocol
 
 from vhma.errors import CorruptDataError
 
-__all__ = ["Limits", "check_work", "check_low_rank_work", "critical_size", "MAX_FRAMES", "MAX_POINTS",
-           "MAX_FRAMES_PER_GROUP", "MAX_CAGE_VERTICES", "MAX_CAGE_FACES", "MAX_MAGNITUDE", "MAX_INTEGER",
+__all__ = ["Limits", "check_work", "check_low_rank_work", "basis_work_allowed", "critical_size", "MAX_FRAMES",
+           "MAX_POINTS", "MAX_FRAMES_PER_GROUP", "MAX_CAGE_VERTICES", "MAX_CAGE_FACES", "MAX_MAGNITUDE", "MAX_INTEGER",
            "BASIS_WORK_FLOOR", "BASIS_WORK_PER_BYTE", "GROUP_VALUES_FLOOR", "GROUP_VALUES_PER_BYTE"]
 
 # Sanity limits a decoder enforces before allocating anything.
@@ -170,6 +170,12 @@ def critical_size(chunks: Iterable) -> int:
     return total
 
 
+def basis_work_allowed(payload_size: int) -> int:
+    """The basis evaluation (points x functions) ``payload_size`` bytes of critical chunks justify
+    (spec section 3): :data:`BASIS_WORK_FLOOR` plus :data:`BASIS_WORK_PER_BYTE` per byte."""
+    return BASIS_WORK_FLOOR + BASIS_WORK_PER_BYTE * payload_size
+
+
 def check_work(header: Counts, payload_size: int) -> None:
     """Refuse a file whose basis evaluation or frame-group decoding exceeds what its payload justifies.
 
@@ -183,7 +189,7 @@ def check_work(header: Counts, payload_size: int) -> None:
     """
     m, a = header.n_points, header.n_functions
     work = m * a
-    allowed = BASIS_WORK_FLOOR + BASIS_WORK_PER_BYTE * payload_size
+    allowed = basis_work_allowed(payload_size)
     if work > allowed:
         raise CorruptDataError(
             f"HEAD: evaluating {a} basis functions at {m} points ({work:.3g} terms) is more work than "
