@@ -40,7 +40,7 @@ def _coder_order(f, source):
     (another Draco, or a source that is not the file's)."""
     import numpy as np
 
-    from vhma.encoder.reference import draco_edgebreaker, separate_coincident
+    from vhma.encoder.reference import draco_reordered
     from vhma.encoder.stages import reference_bits_for
 
     if source.faces is None or len(source.faces) == 0:
@@ -49,14 +49,9 @@ def _coder_order(f, source):
     bound = f.header.max_error if f.header.has_residuals else None
     first = reference_bits_for(points, bound) if bound else 16
     for bits in sorted(range(4, 31), key=lambda b: (abs(b - first), b))[:ORDER_BITS_TRIED]:
-        got = draco_edgebreaker(separate_coincident(points, bits), source.faces, bits)
-        if got is None:
-            continue
-        _, decoded, _, vmap, _, _ = got
-        if decoded.shape == f.reference.shape and np.array_equal(decoded, f.reference):
-            order = np.empty(len(points), dtype=np.int64)
-            order[vmap] = np.arange(len(points))
-            return order
+        got = draco_reordered(points, source.faces, bits)
+        if got is not None and got[1].shape == f.reference.shape and np.array_equal(got[1], f.reference):
+            return got[2]
     return None
 
 

@@ -25,7 +25,8 @@ from vhma.format.reference import (
     pack_refs,
 )
 
-__all__ = ["encode_reference", "draco_mesh", "draco_edgebreaker", "separate_coincident", "float32_holds"]
+__all__ = ["encode_reference", "draco_mesh", "draco_edgebreaker", "draco_reordered", "separate_coincident",
+           "float32_holds"]
 
 
 def float32_holds(points: np.ndarray) -> bool:
@@ -146,11 +147,29 @@ def separate_coincident(points: np.ndarray, bits: int) -> np.ndarray:
     return out
 
 
+def draco_reordered(points: np.ndarray, faces: np.ndarray, bits: int, edgebreaker=None):
+    """The reference coding in Draco's own order (method 5): ``(bitstream, decoded points, permutation)``
+    with ``permutation[i]`` the input index of the file's point ``i``, or None where Draco fails.
+
+    Points that share a quantization cell are first moved apart (:func:`separate_coincident`);
+    ``edgebreaker`` is :func:`draco_edgebreaker` of the unmoved points where the caller has it (it
+    serves when none moved).
+    """
+    separated = separate_coincident(points, bits)
+    if separated is not points or edgebreaker is None:
+        edgebreaker = draco_edgebreaker(separated, faces, bits)
+    if edgebreaker is None:
+        return None
+    data, decoded, _, vmap, _, _ = edgebreaker
+    permutation = np.empty(points.shape[0], dtype=np.int64)
+    permutation[vmap] = np.arange(points.shape[0])
+    return data, decoded, permutation
+
+
 def _draco_candidates(points: np.ndarray, faces: np.ndarray | None, bits: int, order: str, candidates: list,
                       stats: dict) -> np.ndarray | None:
     """Add the Draco codings of the reference to ``candidates`` (their sizes to ``stats``); returns the
     input index of each point in Draco's order where ``order`` is ``coder`` and that coding exists."""
-    m = points.shape[0]
     permutation = None
     if faces is not None and faces.shape[0] > 0:
         got = draco_mesh(points, faces, bits)
@@ -164,15 +183,11 @@ def _draco_candidates(points: np.ndarray, faces: np.ndarray | None, bits: int, o
             candidates.append((DRACO_MAPPED, mapped, dpts[vmap], True))
             stats["draco_mapped_bytes"] = len(mapped)
         if order == "coder":
-            separated = separate_coincident(points, bits)
-            if separated is not points:
-                got = draco_edgebreaker(separated, faces, bits)
-            if got is not None:
-                data, dpts, _, vmap, _, _ = got
+            reordered = draco_reordered(points, faces, bits, got)
+            if reordered is not None:
+                data, dpts, permutation = reordered
                 candidates.append((DRACO_REORDERED, pack_blob(data), dpts, True))
                 stats["draco_reordered_bytes"] = len(data) + 4
-                permutation = np.empty(m, dtype=np.int64)
-                permutation[vmap] = np.arange(m)
     got = draco_mesh(points, None, bits)
     if got is not None:
         extra = 0
