@@ -20,6 +20,23 @@ import { levelOrdered, takeApart, u32 } from './levels.js';
 import { random } from './random.js';
 
 const root = fileURLToPath(new URL('../../format_spec/', import.meta.url));
+
+/** The largest difference between the frames `Phi W` (the basis `phi` (m x a) times coefficients `W`
+ * (F x a x 3)) and decoded frames (F x m x 3) of `file`. */
+function mapError(phi, W, frames, file) {
+  const m = file.nPoints, a = file.nFunctions;
+  let worst = 0;
+  for (let t = 0; t < file.nFrames; t++) {
+    for (let i = 0; i < m; i++) {
+      for (let c = 0; c < 3; c++) {
+        let p = 0;
+        for (let j = 0; j < a; j++) p += phi[i * a + j] * W[(t * a + j) * 3 + c];
+        worst = Math.max(worst, Math.abs(p - frames[(t * m + i) * 3 + c]));
+      }
+    }
+  }
+  return worst;
+}
 const load = (path) => new Uint8Array(readFileSync(`${root}${path}`));
 const draco = await loadDracoDecoder();
 const refused = (pattern) => (e) => e instanceof CorruptDataError && pattern.test(e.message);
@@ -178,18 +195,9 @@ test('harmonic weights beside every coding: coefficients() and the harmonic leve
       }
       // the harmonic level is Phi W_h (the basis as the file without harmonic weights has it)
       const phi = await plain.basisMatrix();
-      const m = file.nPoints, a = file.nFunctions;
+      const m = file.nPoints;
       const harmonic = await file.frames({ level: 'harmonic' });
-      let worst = 0;
-      for (let t = 0; t < file.nFrames; t++) {
-        for (let i = 0; i < m; i++) {
-          for (let c = 0; c < 3; c++) {
-            let p = 0;
-            for (let j = 0; j < a; j++) p += phi[i * a + j] * expected[(t * a + j) * 3 + c];
-            worst = Math.max(worst, Math.abs(p - harmonic[(t * m + i) * 3 + c]));
-          }
-        }
-      }
+      const worst = mapError(phi, expected, harmonic, file);
       assert.ok(worst <= 1e-9 * file.header.diagonal, `${path} r = ${r}: harmonic frames differ by ${worst / file.header.diagonal} of the diagonal`);
       // the model and full levels use W: bit for bit those of the file without harmonic weights
       for (const level of ['model', 'full']) {
@@ -460,19 +468,7 @@ test('the positive vectors of format 1.6: coefficients W_h as expected, and the 
     const err = maxDiff(coef, exp.coefficients.data);
     assert.ok(err <= manifest.tolerances.coefficients * maxAbs(exp.coefficients.data), `${entry.file}: coefficients differ by ${err}`);
     const phi = await file.basisMatrix();
-    const m = file.nPoints, a = file.nFunctions;
-    const harmonic = await file.frames({ level: 'harmonic' });
-    const W = exp.coefficients.data;
-    let worst = 0;
-    for (let t = 0; t < file.nFrames; t++) {
-      for (let i = 0; i < m; i++) {
-        for (let c = 0; c < 3; c++) {
-          let p = 0;
-          for (let j = 0; j < a; j++) p += phi[i * a + j] * W[(t * a + j) * 3 + c];
-          worst = Math.max(worst, Math.abs(p - harmonic[(t * m + i) * 3 + c]));
-        }
-      }
-    }
+    const worst = mapError(phi, exp.coefficients.data, await file.frames({ level: 'harmonic' }), file);
     assert.ok(worst <= manifest.tolerances.frames * file.header.diagonal, `${entry.file}: harmonic frames differ by ${worst / file.header.diagonal} of the diagonal`);
     // the full level is the expected frames (the model level's E keeps the weights w)
     const ferr = maxDiff(await file.frames(), exp.frames.data);
