@@ -1,11 +1,11 @@
-"""Tables of decimal numbers in text (OBJ and OFF coordinates), parsed by a fast exact number parser.
+"""Tables of decimal numbers in text (OBJ coordinates), parsed by a fast exact number parser.
 
 Text meshes store coordinates as decimals, often with 17 significant digits. The parsers of numpy
-(``loadtxt``, ``fromstring``) and Python's ``float`` round such digits correctly but slowly, and
-reading the coordinates was then the largest part of encoding a long OBJ sequence.
+(``loadtxt``, ``fromstring``) and Python's ``float`` round such digits correctly but slowly: a
+large part of reading a long OBJ sequence (``vhma bench encode`` reports the input stage).
 :func:`parse_float_rows` hands a table of numbers (lines of single-space separated numbers, the
 layout exporters write) to orjson's number parser, which rounds correctly, so the values are bit for
-bit those of ``float()`` (the tests check it), as one JSON array per line. It takes only what both
+bit those of ``float()`` (the tests check it), as one JSON array. It takes only what both
 grammars read alike: digits, ``.``, ``-``, ``e``/``E``, ``+`` in exponents; anything else (``+1``,
 ``.5``, ``nan``, a bare ``-0``, an infinite value, tabs or runs of spaces) makes it return ``None``,
 and the caller uses its general parser.
