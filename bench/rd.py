@@ -37,6 +37,7 @@ from vhma.bench.baselines import BaselineResult, BenchSequence, all_baselines, g
 from vhma.bench.metrics import distortion
 from vhma.cage.boxes import box_cage
 from vhma.encoder.pipeline import _resolve_cage
+from vhma.encoder.stages import default_cage_faces
 from vhma.errors import UsageError
 from vhma.io.corpus import corpus_dir
 
@@ -251,11 +252,33 @@ def quick_cage(seq):
     return box_cage(lo - pad, hi + pad, divisions=2)
 
 
-def vhma_cage(seq, max_faces: int | None = None):
-    """The cage ``vhma.encode`` would generate for this sequence (its own policy; its own face budget,
-    or ``max_faces``)."""
+def vhma_cage(seq, max_faces: int | None = None, relative_bound: float | None = None):
+    """The cage ``vhma.encode`` would generate for this sequence (its own policy; its own face budget
+    at ``relative_bound``, the bound over the bbox diagonal, or ``max_faces``)."""
 
-    return _resolve_cage(None, seq, np.asarray(seq.reference, dtype=np.float64), max_faces)
+    faces = max_faces or default_cage_faces(seq.n_points, relative_bound)
+    return _resolve_cage(None, seq, np.asarray(seq.reference, dtype=np.float64), faces)
+
+
+class _CagesByBudget:
+    """vhma's cages for one sequence, one per face budget (the budget depends on the bound), each
+    generated once and shared by every run with that budget."""
+
+    def __init__(self, seq, max_faces: int | None, quick: bool) -> None:
+        self.seq, self.max_faces, self.quick = seq, max_faces, quick
+        self.cages: dict = {}
+        self.seconds = 0.0
+
+    def __call__(self, relative_bound: float | None):
+        if self.quick:
+            key = "quick"
+        else:
+            key = self.max_faces or default_cage_faces(self.seq.n_points, relative_bound)
+        if key not in self.cages:
+            t0 = time.perf_counter()
+            self.cages[key] = quick_cage(self.seq) if self.quick else vhma_cage(self.seq, key)
+            self.seconds += time.perf_counter() - t0
+        return self.cages[key]
 
 
 def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool = True,
@@ -331,22 +354,18 @@ def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool 
                 "errors": {},
             }
             vhma_options: dict = {}
+            # vhma's cages, made by the encoder's own policy: one per face budget, shared by the runs
+            cages = _CagesByBudget(seq, vhma_cage_faces, quick)
             for coder in coders + ([VHMA] if use_vhma else []):
                 label = coder if isinstance(coder, str) else coder.name
                 try:
-                    if label == VHMA:
-                        # one cage per sequence, made by the encoder's own policy, shared by every run
-                        t0 = time.perf_counter()
-                        vhma_options = {"cage": quick_cage(seq) if quick else vhma_cage(seq, vhma_cage_faces)}
-                        if vhma_reference_bits is not None:
-                            vhma_options["reference_bits"] = int(vhma_reference_bits)
-                        entry["vhma_cage_seconds"] = time.perf_counter() - t0
-                        entry["vhma_cage_faces"] = int(vhma_options["cage"].n_faces)
+                    if label == VHMA and vhma_reference_bits is not None:
+                        vhma_options["reference_bits"] = int(vhma_reference_bits)
                     for pct in targets:
                         bound = pct / 100.0 * bench.diagonal
                         t0 = time.perf_counter()
                         if label == VHMA:
-                            r = run_vhma(seq, bench, bound, Path(tmp), **vhma_options)
+                            r = run_vhma(seq, bench, bound, Path(tmp), cage=cages(pct / 100.0), **vhma_options)
                         else:
                             r = coder.encode(bench, bound)
                         row = r.summary(bench)
@@ -354,12 +373,15 @@ def run_benchmark(sequences, targets=DEFAULT_TARGETS, methods=None, sweep: bool 
                         _log(f"{name} {label} @ {pct:g}%: {row['bpvf']:.2f} bpvf, max {row['max_percent']:.4f}%"
                              f"{'' if row['met'] else ' (target not met)'} ({time.perf_counter() - t0:.1f} s)")
                     if sweep:
-                        points = (_vhma_sweep(seq, bench, Path(tmp), **vhma_options) if label == VHMA
+                        points = (_vhma_sweep(seq, bench, Path(tmp), cages, **vhma_options) if label == VHMA
                                   else coder.sweep(bench))
                         entry["sweep"].extend(p.summary(bench) for p in points)
                 except Exception as exc:  # one coder failing must not lose the others' results
                     entry["errors"][label] = f"{type(exc).__name__}: {exc}"
                     _log(f"{name} {label} failed: {type(exc).__name__}: {exc}")
+            if cages.cages:
+                entry["vhma_cage_seconds"] = cages.seconds
+                entry["vhma_cage_faces"] = sorted({int(c.n_faces) for c in cages.cages.values()})
             results["sequences"].append(entry)
             if on_sequence is not None:
                 on_sequence(results)
@@ -383,10 +405,12 @@ def json_ready(value):
 SWEEP_BOUNDS = (2.0, 1.0, 0.5, 0.3)
 
 
-def _vhma_sweep(seq, bench: BenchSequence, workdir: Path, **options) -> list[BaselineResult]:
-    """vhma at looser bounds and without residuals (the low-rate end)."""
-    points = [run_vhma(seq, bench, pct / 100.0 * bench.diagonal, workdir, **options) for pct in SWEEP_BOUNDS]
-    points.append(run_vhma(seq, bench, None, workdir, residuals=False, **options))
+def _vhma_sweep(seq, bench: BenchSequence, workdir: Path, cages, **options) -> list[BaselineResult]:
+    """vhma at looser bounds and without residuals (the low-rate end); ``cages(relative_bound)`` gives
+    the cage of each."""
+    points = [run_vhma(seq, bench, pct / 100.0 * bench.diagonal, workdir, cage=cages(pct / 100.0), **options)
+              for pct in SWEEP_BOUNDS]
+    points.append(run_vhma(seq, bench, None, workdir, residuals=False, cage=cages(None), **options))
     return points
 
 

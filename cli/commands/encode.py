@@ -49,7 +49,9 @@ def register(sub) -> None:
                    help="error bound: absolute (0.001) or percent of the bbox diagonal (0.02%%; default)")
     group = p.add_mutually_exclusive_group()
     group.add_argument("--cage", help="cage mesh file (closed, outward triangle mesh enclosing the shape)")
-    group.add_argument("--cage-faces", type=_cage_faces, default=None, help="face budget of the generated cage")
+    group.add_argument("--cage-faces", type=_cage_faces, default=None,
+                       help="face budget of the generated cage (default: about one face per ten points, at most 1000; "
+                            "fewer above a 0.1%% bound)")
     p.add_argument("--no-residuals", action="store_true", help="store the harmonic approximation only (no bound)")
     p.add_argument("--group", type=positive_int, default=None, metavar="N",
                    help="frames per independently decodable group (default 32)")

@@ -151,7 +151,7 @@ def _functions_of(cage, n_points: int, options: EncodeOptions) -> int:
     if cage is not None:
         vertices, faces = cage
         return len(vertices) + len(faces)
-    faces = int(options.cage_faces or default_cage_faces(n_points))
+    faces = int(options.cage_faces or default_cage_faces(n_points))  # (the most: a coarse bound's is smaller)
     return faces + faces // 2 + 2  # a closed triangle mesh: |V| = |F| / 2 + 2
 
 
@@ -688,7 +688,7 @@ def _encode_bounded(source: FrameSource, path, cage, options: EncodeOptions, pro
 
     bound = parse_error_bound(options.max_error, diagonal) if options.residuals else None
     refs_payload, reference, conn, ref_stats, template, point_order, cage_obj, t = reference_and_cage(
-        template, cage, options, bound, timings, t)
+        template, cage, options, bound, diagonal, timings, t)
     plan = BoundedPlan(budget, m, F, cage_obj.n_functions, cage_obj.n_vertices + cage_obj.n_faces,
                        options.frames_per_group, held)
     ref_centre = reference.mean(axis=0)

@@ -208,7 +208,7 @@ def encode(
     cage : Cage, path, (vertices, faces) or None
         The cage; generated with ``make_cage(reference, max_faces=cage_faces)`` when None.
     cage_faces : int, optional
-        Face budget of the generated cage (default: :func:`default_cage_faces`).
+        Face budget of the generated cage (default: :func:`default_cage_faces` at the bound).
     residuals : bool
         Store residuals that guarantee the bound (default). False stores the harmonic
         approximation alone.
@@ -569,7 +569,7 @@ def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: d
     t = time.perf_counter()
     bound = parse_error_bound(options.max_error, diagonal) if options.residuals else None
     refs_payload, reference, conn, ref_stats, seq, point_order, cage_obj, t = reference_and_cage(
-        seq, cage, options, bound, timings, t)
+        seq, cage, options, bound, diagonal, timings, t)
     compact = _draco_cage(cage_obj, reference, options.backend) if options.cage_coding == "auto" else None
     if compact is not None:
         cage_obj, basis, cage_chunk, Phi = compact

@@ -41,16 +41,31 @@ DEFAULT_FRAMES_PER_GROUP = 32
 #: the generated cage's face budget: about one face per ten points, within these limits
 CAGE_FACES_PER_POINT = 0.1
 MIN_CAGE_FACES, MAX_CAGE_FACES = 100, 1000
+#: above this error bound (a fraction of the bbox diagonal) the budget shrinks as
+#: ``(COARSE_CAGE_BOUND / bound) ** COARSE_CAGE_EXPONENT``, to at least ``COARSE_CAGE_FLOOR`` of it
+COARSE_CAGE_BOUND, COARSE_CAGE_EXPONENT, COARSE_CAGE_FLOOR = 1e-3, 0.6, 0.45
 
 
-def default_cage_faces(n_points: int) -> int:
+def default_cage_faces(n_points: int, relative_bound: float | None = None) -> int:
     """Face budget of the generated cage for a shape of ``n_points`` points.
 
     More functions lower the residual cost and raise the coefficient cost; about one face per ten
-    points balances them on the corpus (``vhma bench rd`` measures it).
+    points balances them on the corpus at the usual bounds (``vhma bench rd`` measures it). At a
+    coarse bound the residuals cost little and the coefficients most, so fewer functions make the
+    smaller file: above :data:`COARSE_CAGE_BOUND` the budget shrinks (see its comment).
+
+    Parameters
+    ----------
+    n_points : int
+        Points of the shape.
+    relative_bound : float, optional
+        The error bound over the frames' bbox diagonal (None: no bound, the full budget).
     """
     floor = min(MIN_CAGE_FACES, max(12, n_points // 2))  # tiny shapes: no more functions than points
-    return int(min(MAX_CAGE_FACES, max(floor, round(CAGE_FACES_PER_POINT * n_points))))
+    faces = min(MAX_CAGE_FACES, CAGE_FACES_PER_POINT * n_points)
+    if relative_bound is not None and relative_bound > COARSE_CAGE_BOUND:
+        faces *= max(COARSE_CAGE_FLOOR, (COARSE_CAGE_BOUND / relative_bound) ** COARSE_CAGE_EXPONENT)
+    return int(max(floor, round(faces)))
 
 
 #: relative disagreement allowed between basis evaluations on different machines and backends
@@ -239,7 +254,8 @@ def timed(timings: dict, key: str, t0: float) -> float:
     return now
 
 
-def reference_and_cage(seq: Sequence, cage, options, bound: float | None, timings: dict, t0: float):
+def reference_and_cage(seq: Sequence, cage, options, bound: float | None, diagonal: float, timings: dict,
+                       t0: float):
     """The reference as the decoder will see it, then the cage (both encoders' first stages).
 
     Returns ``(refs_payload, reference, conn, ref_stats, seq, point_order, cage, now)``: what
@@ -253,7 +269,10 @@ def reference_and_cage(seq: Sequence, cage, options, bound: float | None, timing
     refs_payload, reference, conn, ref_stats, seq, point_order = _code_reference(
         seq, method, reference_bits, options.vertex_order)
     t = timed(timings, "reference", t0)
-    cage_obj = _single_precision(_resolve_cage(cage, seq, reference, options.cage_faces, options.policy))
+    faces = options.cage_faces
+    if faces is None and cage is None:  # the generated cage's budget, for this bound
+        faces = default_cage_faces(reference.shape[0], None if bound is None else bound / diagonal)
+    cage_obj = _single_precision(_resolve_cage(cage, seq, reference, faces, options.policy))
     t = timed(timings, "cage", t)
     return refs_payload, reference, conn, ref_stats, seq, point_order, cage_obj, t
 
