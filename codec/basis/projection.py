@@ -105,8 +105,7 @@ class Projector:
         m = reference.shape[0]
         X = np.hstack([reference, np.ones((m, 1))])
         self._affine_solve = np.linalg.pinv(X)  # (4, m)
-        # the affine functions against the basis the residual is fitted in: Phi^T X, or U^T X
-        self._basis_affine = (self.Phi.T if self._U is None else self._U.T) @ X  # (a, 4)
+        self._points_affine = X  # (m, 4): [p 1]
         self._affine_coefficients = affine_coefficients
 
     @property
@@ -125,13 +124,13 @@ class Projector:
         Aff = (self._affine_solve @ flat).reshape(4, F, 3)
         W_aff = np.stack([self._affine_coefficients(Aff[:3, f].T, Aff[3, f]) for f in range(F)])  # (F, a, 3)
         # the residual P - Phi W_affine is P - X Aff, since the basis reproduces affine maps (to
-        # rounding), so its products are (Phi^T P) - (Phi^T X) Aff: one product with the basis, not two
+        # rounding): formed from the points (X Aff), it needs one product with the basis, not two
+        residual = flat - self._points_affine @ Aff.reshape(4, 3 * F)
         if self._solve is not None:
             factor, scale = self._solve
             import scipy.linalg
 
-            rhs = self.Phi.T @ flat - self._basis_affine @ Aff.reshape(4, 3 * F)
-            dW = scipy.linalg.cho_solve(factor, rhs * scale[:, None]) * scale[:, None]
+            dW = scipy.linalg.cho_solve(factor, (self.Phi.T @ residual) * scale[:, None]) * scale[:, None]
         else:
-            dW = self._right @ (self._U.T @ flat - self._basis_affine @ Aff.reshape(4, 3 * F))
+            dW = self._right @ (self._U.T @ residual)
         return W_aff + np.transpose(dW.reshape(-1, F, 3), (1, 0, 2))
