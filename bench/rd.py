@@ -448,12 +448,13 @@ def markdown(results: dict) -> str:
         if levels:
             lines.append("vhma's decoding levels (bytes each reads; KG and max error of each alone):")
             lines.append("")
-            lines.append("| target max % | coefficients | harmonic bpvf | harmonic KG | model bpvf | model KG | "
-                         "full bpvf | full KG |")
-            lines.append("|---|---|---|---|---|---|---|---|")
+            lines.append("| target max % | cage faces | coefficients | harmonic bpvf | harmonic KG | model bpvf | "
+                         "model KG | full bpvf | full KG |")
+            lines.append("|---|---|---|---|---|---|---|---|---|")
             for r in levels:
                 h, m = r["params"]["levels"]["harmonic"], r["params"]["levels"]["model"]
-                lines.append(f"| {_fmt(r['target_percent'], '.3g')} | {r['params'].get('coefficient_model')} | "
+                lines.append(f"| {_fmt(r['target_percent'], '.3g')} | {_fmt(r['params'].get('cage_faces'), 'd')} | "
+                             f"{r['params'].get('coefficient_model')} | "
                              f"{_fmt(h['bpvf'], '.3f')} | {_fmt(h['kg'], '.3g')} | {_fmt(m['bpvf'], '.3f')} | "
                              f"{_fmt(m['kg'], '.3g')} | {_fmt(r['bpvf'], '.3f')} | {_fmt(r['kg'], '.3g')} |")
             lines.append("")
