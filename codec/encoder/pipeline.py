@@ -448,6 +448,16 @@ def _encode_in_memory(seq, path, cage, options: EncodeOptions, provenance, t_sta
     _check_magnitudes(seq)
     timings["input"] = time.perf_counter() - t
     prep, point_order = _prepare(seq, cage, options, provenance, timings, t_start)
+    try:
+        return _encode_prepared(prep, point_order, path, options, timings, t_start)
+    finally:
+        if prep.rest_search is not None:
+            prep.rest_search.close()
+
+
+def _encode_prepared(prep: _Prepared, point_order, path, options: EncodeOptions, timings: dict, t_start: float
+                     ) -> tuple[EncodeReport, bytes]:
+    """:func:`_encode_in_memory` from its prepared stages on: the search, the coding and the write."""
     bound = prep.bound
     if bound is not None:
         base_steps = [options.coefficient_step or r * bound for r in options.policy.step_ratios]
@@ -523,6 +533,8 @@ class _Prepared:
     gram: np.ndarray | None = None
     #: centre of the frames' bounding box (for the precision margin; None where there is no bound)
     centre: np.ndarray | None = None
+    #: the rest-pose candidate's residual-model search, begun beside the cage (None: not begun)
+    rest_search: _RestPoseSearch | None = None
     #: per-function step exponents of ``Phi`` (:func:`_coefficient_exponents`), found once
     _exponents: np.ndarray | None = None
     #: the scale of a harmonic level's error (:func:`vhma.encoder.harmonic_weights.motion_norm`), found once
@@ -568,28 +580,39 @@ def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: d
     # reference shape (what the decoder will see), cage and basis
     t = time.perf_counter()
     bound = parse_error_bound(options.max_error, diagonal) if options.residuals else None
-    refs_payload, reference, conn, ref_stats, seq, point_order, cage_obj, t = reference_and_cage(
-        seq, cage, options, bound, diagonal, timings, t)
-    compact = _draco_cage(cage_obj, reference, options.backend) if options.cage_coding == "auto" else None
-    if compact is not None:
-        cage_obj, basis, cage_chunk, Phi = compact
-    else:
-        basis, cage_chunk = HarmonicBasis(cage_obj, backend=options.backend), None
-        Phi = basis.values(reference)
-        check_reference_inside(basis, reference, "reference points", Phi)
-    t = _timed(timings, "basis", t)
+    rest_search: list = []  # the rest-pose candidate's search, begun beside the cage where it applies
 
-    # analysis
-    # below the exhaustive level one Gram matrix serves the analysis and every error-feedback rounding
-    with _large_products(options):
-        gram = None if policy.exhaustive else Phi.T @ Phi
-        projector = Projector(Phi, reference, basis.affine_coefficients, options.regularization, policy.analysis,
-                              gram=gram)
-        W = projector.solve_frames(seq.frames)
-    _timed(timings, "analysis", t)
+    def begin_rest_search(seq_coded: Sequence, reference: np.ndarray) -> None:
+        if _RestPoseSearch.applies(options, bound, F):
+            rest_search.append(_RestPoseSearch(seq_coded, reference, options, bound, G))
+
+    try:
+        refs_payload, reference, conn, ref_stats, seq, point_order, cage_obj, t = reference_and_cage(
+            seq, cage, options, bound, diagonal, timings, t, on_reference=begin_rest_search)
+        compact = _draco_cage(cage_obj, reference, options.backend) if options.cage_coding == "auto" else None
+        if compact is not None:
+            cage_obj, basis, cage_chunk, Phi = compact
+        else:
+            basis, cage_chunk = HarmonicBasis(cage_obj, backend=options.backend), None
+            Phi = basis.values(reference)
+            check_reference_inside(basis, reference, "reference points", Phi)
+        t = _timed(timings, "basis", t)
+
+        # analysis
+        # below the exhaustive level one Gram matrix serves the analysis and every error-feedback rounding
+        with _large_products(options):
+            gram = None if policy.exhaustive else Phi.T @ Phi
+            projector = Projector(Phi, reference, basis.affine_coefficients, options.regularization,
+                                  policy.analysis, gram=gram)
+            W = projector.solve_frames(seq.frames)
+        _timed(timings, "analysis", t)
+    except BaseException:
+        for search in rest_search:
+            search.close()
+        raise
     prep = _Prepared(seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
                      G, diagonal, cage_chunk, provenance, options.external_reference, timings, t_start, gram,
-                     0.5 * (low + high))
+                     0.5 * (low + high), rest_search=rest_search[0] if rest_search else None)
     return prep, point_order
 
 
@@ -1008,6 +1031,53 @@ def _search_streams_exhaustive(prep, options, candidates, recons, neighbours, bc
     return streams
 
 
+def _search_neighbours(seq: Sequence, reference: np.ndarray, options: EncodeOptions, bound: float | None):
+    """The earlier-neighbour structure the residual models are predicted and context-coded with (with
+    the decoded reference's positions where the format has geometric prediction), or None."""
+    if bound is None or options.residual_model_choice is False:
+        return None
+    positions = reference if options.format_minor >= GEOMETRIC_MINOR else None
+    return earlier_neighbours(seq.n_points, seq.faces, seq.tets, positions)
+
+
+class _RestPoseSearch:
+    """The rest-pose candidate's residual-model search (levels 1-8), begun on a thread once the
+    reference is coded, so that it runs beside the cage generation, the basis and the analysis.
+
+    The rest pose's coefficients reconstruct the decoded reference (the basis reproduces affine maps
+    to rounding), so its remainder is the frames less the reference, known before the cage is. The
+    search is the one :func:`_rank_modelled` would make (the same arguments; no warm start applies to
+    this candidate), and the coding later closes the loop on what the decoder reconstructs.
+    """
+
+    @staticmethod
+    def applies(options: EncodeOptions, bound: float | None, n_frames: int) -> bool:
+        """Whether the first coefficient step will have a rest-pose candidate searched by the model."""
+        policy = options.policy
+        if policy.exhaustive or bound is None or options.residual_model_choice is not True or SEARCH_THREADS < 2:
+            return False
+        choice = options.coefficient_model
+        return choice == "rest" or (choice == "auto" and "rest" in policy.models and n_frames >= REST_MIN_FRAMES)
+
+    def __init__(self, seq: Sequence, reference: np.ndarray, options: EncodeOptions, bound: float, G: int) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        bcc = options.residual_lattice == "bcc"
+        self.neighbours = _search_neighbours(seq, reference, options, bound)
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vhma-rest")
+        self._future = self._pool.submit(search_residual_model_modelled, seq.frames - reference,
+                                         _residual_step(bound, 0.0, bcc), G, bcc, options.policy, self.neighbours)
+
+    def result(self) -> tuple[float, list]:
+        """``(estimate without a model, [(estimate, fit), ...])``: what
+        :func:`~vhma.encoder.search.search_residual_model_modelled` returned."""
+        return self._future.result()
+
+    def close(self) -> None:
+        """Wait for the thread (an encode that stops early never leaves it running)."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, model_level, hints=None) -> list:
     """Effort 1-8: every candidate's size estimated (:mod:`vhma.encoder.search`); ``[(estimated bytes,
     candidate index, residual model or its fit), ...]`` smallest first.
@@ -1016,7 +1086,8 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, model_lev
     found for the low-rank one, and a candidate whose coefficient model ``hints`` (coefficient model
     -> the :class:`vhma.encoder.search.ModelledFit` found at an earlier step) names among those.
     The candidates no other one starts from (the rest pose's) are searched in a second thread beside
-    that chain (:data:`SEARCH_THREADS`); the ranking is the same as one after the other.
+    that chain (:data:`SEARCH_THREADS`); the ranking is the same as one after the other. The rest
+    pose's search, where :attr:`_Prepared.rest_search` began it beside the cage, is that one's result.
     """
     frames, bound, G = prep.seq.frames, prep.bound, prep.G
     policy = options.policy
@@ -1043,6 +1114,11 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, model_lev
             return [(coef, i, None)]
         if residual_model_choice is True and coef > ceiling():  # its coefficients alone cost more than a
             return [(coef, i, None)]  # whole file found before it: a lower bound, never searched further
+        if cand.mode == "rest" and prep.rest_search is not None and residual_model_choice is True:
+            base, found = prep.rest_search.result()  # (searched beside the cage, the basis and the analysis)
+            found_by_mode[cand.mode] = [fit for _, fit in found]
+            searched.append(coef + min([base] + [est for est, _ in found]))
+            return [(coef + base, i, None)] + [(coef + est, i, fit) for est, fit in found]
         harmonic = _modelled_frames(recon, cand.ints, G)
         if cand.mode == "direct" and harmonic.nbytes <= KEEP_HARMONIC_BYTES:
             cand.harmonic = harmonic  # a basis-sized product per frame: the coding reuses it
@@ -1212,9 +1288,10 @@ def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: b
                             n_vertices=prep.basis.cage.n_vertices)
               for c in candidates]
     t = _timed(timings, "quantize", t)
-    positions = prep.reference if options.format_minor >= GEOMETRIC_MINOR else None  # geometric prediction
-    neighbours = earlier_neighbours(m, prep.seq.faces, prep.seq.tets, positions) \
-        if prep.bound is not None and options.residual_model_choice is not False else None
+    if prep.rest_search is not None:  # (made as below, by the search begun beside the cage)
+        neighbours = prep.rest_search.neighbours
+    else:
+        neighbours = _search_neighbours(prep.seq, prep.reference, options, prep.bound)
     plan = _Plan(base_step, exponents, candidates, recons, neighbours)
     if not options.policy.exhaustive:
         plan.ranked = _rank_modelled(prep, options, candidates, recons, neighbours,

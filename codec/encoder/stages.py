@@ -255,12 +255,14 @@ def timed(timings: dict, key: str, t0: float) -> float:
 
 
 def reference_and_cage(seq: Sequence, cage, options, bound: float | None, diagonal: float, timings: dict,
-                       t0: float):
+                       t0: float, on_reference=None):
     """The reference as the decoder will see it, then the cage (both encoders' first stages).
 
     Returns ``(refs_payload, reference, conn, ref_stats, seq, point_order, cage, now)``: what
     :func:`_code_reference` returns, the single-precision cage :func:`_resolve_cage` settles on, and
-    the time its stage ended (``timings`` gains ``reference`` and ``cage``).
+    the time its stage ended (``timings`` gains ``reference`` and ``cage``). ``on_reference(seq,
+    reference)``, where given, is called between the two (with the sequence in the file's point order
+    and the decoded reference): work that needs no cage can begin there.
     """
     method = "external" if options.external_reference else options.reference_coding
     reference_bits = options.reference_bits
@@ -269,6 +271,8 @@ def reference_and_cage(seq: Sequence, cage, options, bound: float | None, diagon
     refs_payload, reference, conn, ref_stats, seq, point_order = _code_reference(
         seq, method, reference_bits, options.vertex_order)
     t = timed(timings, "reference", t0)
+    if on_reference is not None:
+        on_reference(seq, reference)
     faces = options.cage_faces
     if faces is None and cage is None:  # the generated cage's budget, for this bound
         faces = default_cage_faces(reference.shape[0], None if bound is None else bound / diagonal)

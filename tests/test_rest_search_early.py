@@ -1,0 +1,71 @@
+"""The rest-pose candidate's residual-model search, begun beside the cage: the same file, no thread left."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+import vhma
+import vhma.encoder.pipeline as pipeline
+from vhma.synthetic import bending_tube
+
+
+@pytest.fixture(scope="module")
+def tube():
+    return bending_tube(n_frames=40, rings=30, segments=12)  # at least REST_MIN_FRAMES: a rest candidate
+
+
+def _rest_threads() -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if t.name.startswith("vhma-rest")]
+
+
+def _decoded(data: bytes, tmp_path, name: str):
+    path = tmp_path / name
+    path.write_bytes(data)
+    return vhma.open(path)
+
+
+def test_the_early_search_makes_the_search_s_file(tube, monkeypatch, tmp_path):
+    """Its remainder is the frames less the decoded reference, which the rest pose's coefficients
+    reconstruct to rounding: the same model, a file of the same size to a few bytes (a value at a
+    rounding boundary may go either way), every point within the bound, the same bytes every time."""
+    begun = []
+    real = pipeline._RestPoseSearch.__init__
+
+    def recording(self, *args, **kwargs):
+        begun.append(self)
+        real(self, *args, **kwargs)
+
+    monkeypatch.setattr(pipeline._RestPoseSearch, "__init__", recording)
+    early, report = pipeline.encode_bytes(tube, max_error="0.05%")
+    assert len(begun) == 1  # (it ran)
+    assert pipeline.encode_bytes(tube, max_error="0.05%")[0] == early
+    monkeypatch.setattr(pipeline._RestPoseSearch, "applies", staticmethod(lambda *args: False))
+    late, _ = pipeline.encode_bytes(tube, max_error="0.05%")
+    assert not _rest_threads()
+    f, g = _decoded(early, tmp_path, "early.vhma"), _decoded(late, tmp_path, "late.vhma")
+    assert f.info()["coefficient_model"] == g.info()["coefficient_model"] == "rest"
+    assert f.info()["residual_model"] == g.info()["residual_model"]
+    assert abs(len(early) - len(late)) <= 0.01 * len(late)
+    assert np.linalg.norm(f.frames() - tube.frames, axis=2).max() <= report.max_error_bound
+
+
+@pytest.mark.parametrize("options", [{"effort": 9}, {"coefficient_model": "direct"}, {"residuals": False}])
+def test_it_begins_only_where_the_rest_candidate_is_searched_by_the_model(tube, options):
+    assert not pipeline._RestPoseSearch.applies(pipeline.EncodeOptions(**options), 1.0 if options.get(
+        "residuals", True) else None, tube.n_frames)
+    assert pipeline._RestPoseSearch.applies(pipeline.EncodeOptions(), 1.0, tube.n_frames)
+    assert not pipeline._RestPoseSearch.applies(pipeline.EncodeOptions(), 1.0, pipeline.REST_MIN_FRAMES - 1)
+
+
+def test_an_encode_that_fails_after_the_reference_leaves_no_thread(tube, monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("the basis failed")
+
+    monkeypatch.setattr(pipeline, "_draco_cage", broken)
+    monkeypatch.setattr(pipeline, "HarmonicBasis", broken)
+    with pytest.raises(RuntimeError, match="the basis failed"):
+        pipeline.encode_bytes(tube, max_error="0.05%")
+    assert not _rest_threads()
