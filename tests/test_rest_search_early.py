@@ -69,3 +69,28 @@ def test_an_encode_that_fails_after_the_reference_leaves_no_thread(tube, monkeyp
     with pytest.raises(RuntimeError, match="the basis failed"):
         pipeline.encode_bytes(tube, max_error="0.05%")
     assert not _rest_threads()
+
+
+def test_a_model_fitted_ahead_is_the_one_a_call_fits(tube, monkeypatch):
+    from vhma.encoder.options import effort_policy
+    from vhma.encoder.quantize import ResidualModelFitter
+    from vhma.encoder.search import search_residual_model_modelled
+
+    def best_fit():
+        _, found = search_residual_model_modelled(tube.frames - tube.reference, 1e-3, 32, True, effort_policy(5))
+        assert found
+        return found[0][1]
+
+    ahead, fresh = best_fit(), best_fit()  # (the search is deterministic: two equal fits)
+    ahead.prefit()
+    fits = []
+    real = ResidualModelFitter.fit
+    monkeypatch.setattr(ResidualModelFitter, "fit", lambda self, *a, **k: fits.append(1) or real(self, *a, **k))
+    first = ahead()
+    assert not fits  # the call fitted nothing: it took the model fitted ahead
+    direct = fresh()
+    assert fits
+    for name in ("mean", "basis", "weights", "weight_exponents"):
+        assert np.array_equal(getattr(first, name), getattr(direct, name))
+    second = ahead()  # only the first call takes the model fitted ahead
+    assert second is not first and np.array_equal(second.weights, first.weights)

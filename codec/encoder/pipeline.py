@@ -1047,7 +1047,8 @@ class _RestPoseSearch:
     The rest pose's coefficients reconstruct the decoded reference (the basis reproduces affine maps
     to rounding), so its remainder is the frames less the reference, known before the cage is. The
     search is the one :func:`_rank_modelled` would make (the same arguments; no warm start applies to
-    this candidate), and the coding later closes the loop on what the decoder reconstructs.
+    this candidate), and the coding later closes the loop on what the decoder reconstructs. The
+    thread then fits the best model to every point, which the coding needs if this candidate wins.
     """
 
     @staticmethod
@@ -1060,17 +1061,30 @@ class _RestPoseSearch:
         return choice == "rest" or (choice == "auto" and "rest" in policy.models and n_frames >= REST_MIN_FRAMES)
 
     def __init__(self, seq: Sequence, reference: np.ndarray, options: EncodeOptions, bound: float, G: int) -> None:
-        from concurrent.futures import ThreadPoolExecutor
+        from concurrent.futures import Future, ThreadPoolExecutor
 
         bcc = options.residual_lattice == "bcc"
         self.neighbours = _search_neighbours(seq, reference, options, bound)
+        self._future: Future = Future()
+        remainder, step = seq.frames - reference, _residual_step(bound, 0.0, bcc)
+
+        def work() -> None:
+            try:
+                found = search_residual_model_modelled(remainder, step, G, bcc, options.policy, self.neighbours)
+            except BaseException as exc:
+                self._future.set_exception(exc)
+                return
+            self._future.set_result(found)
+            if found[1]:  # the best model fitted to every point while the other candidates are searched
+                found[1][0][1].prefit()
+
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vhma-rest")
-        self._future = self._pool.submit(search_residual_model_modelled, seq.frames - reference,
-                                         _residual_step(bound, 0.0, bcc), G, bcc, options.policy, self.neighbours)
+        self._pool.submit(work)
 
     def result(self) -> tuple[float, list]:
         """``(estimate without a model, [(estimate, fit), ...])``: what
-        :func:`~vhma.encoder.search.search_residual_model_modelled` returned."""
+        :func:`~vhma.encoder.search.search_residual_model_modelled` returned (the first fit is then
+        fitted ahead, :meth:`~vhma.encoder.search.ModelledFit.prefit`)."""
         return self._future.result()
 
     def close(self) -> None:

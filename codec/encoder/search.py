@@ -19,6 +19,7 @@ from __future__ import annotations
 import copy
 import functools
 import math
+import threading
 import warnings
 
 import numpy as np
@@ -328,6 +329,10 @@ class ModelledFit:
         #: the search's estimate of the model's and the residuals' bytes, and the model's part of it
         #: (extrapolated from the sampled points; NaN where not made)
         self.estimate, self.model_part = estimate, model_part
+        # the model fitted ahead of the call (:meth:`prefit`), until the first call takes it
+        self._lock = threading.Lock()
+        self._ahead: ResidualModel | None = None
+        self._called = False
 
     def refined_estimate(self, neighbours=None) -> float:
         """:attr:`estimate` with the model's part measured on every point: the sample's factorisation
@@ -340,7 +345,20 @@ class ModelledFit:
         model = self._fitter.extended(self._E).fit(self.rank, step)
         return self.estimate - self.model_part + _packed_bytes(model, neighbours)
 
+    def prefit(self) -> None:
+        """Fit the model ahead, on a thread with time to spare: the first call then returns it (a call
+        while this runs waits for it; after a call this does nothing)."""
+        with self._lock:
+            if self._ahead is None and not self._called:
+                self._ahead = self._fit()
+
     def __call__(self) -> ResidualModel:
+        with self._lock:
+            self._called = True
+            model, self._ahead = self._ahead, None
+        return model if model is not None else self._fit()
+
+    def _fit(self) -> ResidualModel:
         full = self._fitter if self._sampled_all else GramResidualModelFitter(self._E, self.space, self.rank)
         return full.fit(self.rank, self.fraction * basis_step(self._step, self.space, self.rank))
 
