@@ -533,6 +533,8 @@ class _Prepared:
     gram: np.ndarray | None = None
     #: centre of the frames' bounding box (for the precision margin; None where there is no bound)
     centre: np.ndarray | None = None
+    #: the earlier-neighbour structure of the residual models (:func:`_search_neighbours`), or None
+    neighbours: object = None
     #: the rest-pose candidate's residual-model search, begun beside the cage (None: not begun)
     rest_search: _RestPoseSearch | None = None
     #: per-function step exponents of ``Phi`` (:func:`_coefficient_exponents`), found once
@@ -580,11 +582,15 @@ def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: d
     # reference shape (what the decoder will see), cage and basis
     t = time.perf_counter()
     bound = parse_error_bound(options.max_error, diagonal) if options.residuals else None
-    rest_search: list = []  # the rest-pose candidate's search, begun beside the cage where it applies
+    # once the reference is coded: the residual models' neighbour structure (every coefficient step's),
+    # and the rest-pose candidate's search, begun beside the cage where it applies
+    neighbours = rest_search = None
 
     def begin_rest_search(seq_coded: Sequence, reference: np.ndarray) -> None:
+        nonlocal neighbours, rest_search
+        neighbours = _search_neighbours(seq_coded, reference, options, bound)
         if _RestPoseSearch.applies(options, bound, F):
-            rest_search.append(_RestPoseSearch(seq_coded, reference, options, bound, G))
+            rest_search = _RestPoseSearch(seq_coded, reference, options, bound, G, neighbours)
 
     try:
         refs_payload, reference, conn, ref_stats, seq, point_order, cage_obj, t = reference_and_cage(
@@ -607,12 +613,12 @@ def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: d
             W = projector.solve_frames(seq.frames)
         _timed(timings, "analysis", t)
     except BaseException:
-        for search in rest_search:
-            search.close()
+        if rest_search is not None:
+            rest_search.close()
         raise
     prep = _Prepared(seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
                      G, diagonal, cage_chunk, provenance, options.external_reference, timings, t_start, gram,
-                     0.5 * (low + high), rest_search=rest_search[0] if rest_search else None)
+                     0.5 * (low + high), neighbours=neighbours, rest_search=rest_search)
     return prep, point_order
 
 
@@ -1060,32 +1066,27 @@ class _RestPoseSearch:
         choice = options.coefficient_model
         return choice == "rest" or (choice == "auto" and "rest" in policy.models and n_frames >= REST_MIN_FRAMES)
 
-    def __init__(self, seq: Sequence, reference: np.ndarray, options: EncodeOptions, bound: float, G: int) -> None:
-        from concurrent.futures import Future, ThreadPoolExecutor
+    def __init__(self, seq: Sequence, reference: np.ndarray, options: EncodeOptions, bound: float, G: int,
+                 neighbours) -> None:
+        from concurrent.futures import ThreadPoolExecutor
 
         bcc = options.residual_lattice == "bcc"
-        self.neighbours = _search_neighbours(seq, reference, options, bound)
-        self._future: Future = Future()
-        remainder, step = seq.frames - reference, _residual_step(bound, 0.0, bcc)
-
-        def work() -> None:
-            try:
-                found = search_residual_model_modelled(remainder, step, G, bcc, options.policy, self.neighbours)
-            except BaseException as exc:
-                self._future.set_exception(exc)
-                return
-            self._future.set_result(found)
-            if found[1]:  # the best model fitted to every point while the other candidates are searched
-                found[1][0][1].prefit()
-
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vhma-rest")
-        self._pool.submit(work)
+        self._search = self._pool.submit(search_residual_model_modelled, seq.frames - reference,
+                                         _residual_step(bound, 0.0, bcc), G, bcc, options.policy, neighbours)
+        self._pool.submit(self._fit_ahead)  # (one worker: after the search)
+
+    def _fit_ahead(self) -> None:
+        """The best model fitted to every point while the other candidates are searched."""
+        found = self._search.result()[1]
+        if found:
+            found[0][1].prefit()
 
     def result(self) -> tuple[float, list]:
         """``(estimate without a model, [(estimate, fit), ...])``: what
         :func:`~vhma.encoder.search.search_residual_model_modelled` returned (the first fit is then
         fitted ahead, :meth:`~vhma.encoder.search.ModelledFit.prefit`)."""
-        return self._future.result()
+        return self._search.result()
 
     def close(self) -> None:
         """Wait for the thread (an encode that stops early never leaves it running)."""
@@ -1128,24 +1129,24 @@ def _rank_modelled(prep, options, candidates, recons, neighbours, bcc, model_lev
             return [(coef, i, None)]
         if residual_model_choice is True and coef > ceiling():  # its coefficients alone cost more than a
             return [(coef, i, None)]  # whole file found before it: a lower bound, never searched further
-        if cand.mode == "rest" and prep.rest_search is not None and residual_model_choice is True:
-            base, found = prep.rest_search.result()  # (searched beside the cage, the basis and the analysis)
-            found_by_mode[cand.mode] = [fit for _, fit in found]
-            searched.append(coef + min([base] + [est for est, _ in found]))
-            return [(coef + base, i, None)] + [(coef + est, i, fit) for est, fit in found]
-        harmonic = _modelled_frames(recon, cand.ints, G)
-        if cand.mode == "direct" and harmonic.nbytes <= KEEP_HARMONIC_BYTES:
-            cand.harmonic = harmonic  # a basis-sized product per frame: the coding reuses it
-        remainder = frames - harmonic
-        del harmonic
-        step = _residual_step(bound, 0.0, bcc)
+        early = cand.mode == "rest" and prep.rest_search is not None and residual_model_choice is True
+        if early:  # searched beside the cage, the basis and the analysis
+            base, found = prep.rest_search.result()
+        else:
+            harmonic = _modelled_frames(recon, cand.ints, G)
+            if cand.mode == "direct" and harmonic.nbytes <= KEEP_HARMONIC_BYTES:
+                cand.harmonic = harmonic  # a basis-sized product per frame: the coding reuses it
+            remainder = frames - harmonic
+            del harmonic
+            step = _residual_step(bound, 0.0, bcc)
         if residual_model_choice is True:
-            start = None
-            if warm and hints is not None and cand.mode in hints:
-                start = hints[cand.mode]
-            elif warm and cand.mode == "direct" and "low-rank" in found_by_mode:
-                start = found_by_mode["low-rank"]
-            base, found = search_residual_model_modelled(remainder, step, G, bcc, policy, neighbours, start)
+            if not early:
+                start = None
+                if warm and hints is not None and cand.mode in hints:
+                    start = hints[cand.mode]
+                elif warm and cand.mode == "direct" and "low-rank" in found_by_mode:
+                    start = found_by_mode["low-rank"]
+                base, found = search_residual_model_modelled(remainder, step, G, bcc, policy, neighbours, start)
             found_by_mode[cand.mode] = [fit for _, fit in found]
             searched.append(coef + min([base] + [est for est, _ in found]))
             return [(coef + base, i, None)] + [(coef + est, i, fit) for est, fit in found]
@@ -1302,10 +1303,7 @@ def _plan(prep: _Prepared, options: EncodeOptions, base_step: float, try_rest: b
                             n_vertices=prep.basis.cage.n_vertices)
               for c in candidates]
     t = _timed(timings, "quantize", t)
-    if prep.rest_search is not None:  # (made as below, by the search begun beside the cage)
-        neighbours = prep.rest_search.neighbours
-    else:
-        neighbours = _search_neighbours(prep.seq, prep.reference, options, prep.bound)
+    neighbours = prep.neighbours
     plan = _Plan(base_step, exponents, candidates, recons, neighbours)
     if not options.policy.exhaustive:
         plan.ranked = _rank_modelled(prep, options, candidates, recons, neighbours,
