@@ -252,12 +252,11 @@ def quick_cage(seq):
     return box_cage(lo - pad, hi + pad, divisions=2)
 
 
-def vhma_cage(seq, max_faces: int | None = None, relative_bound: float | None = None):
+def vhma_cage(seq, max_faces: int | None = None):
     """The cage ``vhma.encode`` would generate for this sequence (its own policy; its own face budget
-    at ``relative_bound``, the bound over the bbox diagonal, or ``max_faces``)."""
+    without a bound, or ``max_faces``)."""
 
-    faces = max_faces or default_cage_faces(seq.n_points, relative_bound)
-    return _resolve_cage(None, seq, np.asarray(seq.reference, dtype=np.float64), faces)
+    return _resolve_cage(None, seq, np.asarray(seq.reference, dtype=np.float64), max_faces)
 
 
 class _CagesByBudget:
