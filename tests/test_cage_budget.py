@@ -17,10 +17,11 @@ from vhma.encoder.stages import (
 from vhma.synthetic import bending_tube
 
 
-@pytest.mark.parametrize("n_points", [30, 250, 3030, 8431, 29299, 10**6])
-def test_the_budget_at_usual_bounds_is_one_face_per_ten_points(n_points):
-    expected = int(min(MAX_CAGE_FACES, max(min(MIN_CAGE_FACES, max(12, n_points // 2)),
-                                           round(CAGE_FACES_PER_POINT * n_points))))
+@pytest.mark.parametrize("n_points, expected", [(30, 15), (250, 100), (3030, 303), (8431, 843), (29299, 1000),
+                                                (10**6, 1000)])
+def test_the_budget_at_usual_bounds_is_one_face_per_ten_points(n_points, expected):
+    """One face per ten points, at least 100 (half the points on a tiny shape), at most 1,000."""
+    assert (CAGE_FACES_PER_POINT, MIN_CAGE_FACES, MAX_CAGE_FACES) == (0.1, 100, 1000)
     assert default_cage_faces(n_points) == expected
     for bound in (1e-5, 2e-4, 5e-4, COARSE_CAGE_BOUND):
         assert default_cage_faces(n_points, bound) == expected

@@ -27,7 +27,7 @@ def _decoded(data: bytes, tmp_path, name: str):
     return vhma.open(path)
 
 
-def test_the_early_search_makes_the_search_s_file(tube, monkeypatch, tmp_path):
+def test_the_early_search_makes_the_same_model_within_the_bound(tube, monkeypatch, tmp_path):
     """Its remainder is the frames less the decoded reference, which the rest pose's coefficients
     reconstruct to rounding: the same model, a file of the same size to a few bytes (a value at a
     rounding boundary may go either way), every point within the bound, the same bytes every time."""
@@ -61,13 +61,22 @@ def test_it_begins_only_where_the_rest_candidate_is_searched_by_the_model(tube, 
 
 
 def test_an_encode_that_fails_after_the_reference_leaves_no_thread(tube, monkeypatch):
+    begun = []
+    real = pipeline._RestPoseSearch.__init__
+
+    def recording(self, *args, **kwargs):
+        begun.append(self)
+        real(self, *args, **kwargs)
+
     def broken(*args, **kwargs):
         raise RuntimeError("the basis failed")
 
+    monkeypatch.setattr(pipeline._RestPoseSearch, "__init__", recording)
     monkeypatch.setattr(pipeline, "_draco_cage", broken)
     monkeypatch.setattr(pipeline, "HarmonicBasis", broken)
     with pytest.raises(RuntimeError, match="the basis failed"):
         pipeline.encode_bytes(tube, max_error="0.05%")
+    assert len(begun) == 1  # (the search had begun when the basis failed)
     assert not _rest_threads()
 
 
