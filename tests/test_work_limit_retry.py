@@ -49,8 +49,8 @@ def test_the_cage_is_made_smaller_again_while_the_file_still_needs_it(tmp_path, 
     real = pipeline._encode_in_memory
     # two refusals as a 20,000-point shape would meet them: on 100 faces (150 functions, 1,000 bytes),
     # then on the retry's cage (120 functions, 800 bytes)
-    refusals = [pipeline._BasisWorkRefused("refused", 20000, 150, 100, 1000)]
-    refusals.append(pipeline._BasisWorkRefused("refused", 20000, 120, refusals[0].smaller_budget(), 800))
+    refusals = [pipeline.BasisWorkRefused("refused", 20000, 150, 100, 1000)]
+    refusals.append(pipeline.BasisWorkRefused("refused", 20000, 120, refusals[0].smaller_budget(), 800))
     budgets = []
 
     def refused_twice(seq, path, cage, options, provenance, t_start):
@@ -68,3 +68,33 @@ def test_the_cage_is_made_smaller_again_while_the_file_still_needs_it(tmp_path, 
     assert 4 <= budgets[2] < budgets[1] < 100
     assert sum("cage of at most" in str(w.message) for w in caught) == 2
     vhma.open(tmp_path / "tube.vhma").frames()
+
+
+def test_the_memory_bounded_encoder_makes_its_generated_cage_smaller_too(strict_limit, tmp_path):
+    """The encoder for inputs beyond the memory budget meets the same limit the same way: a generated
+    cage is made again with fewer faces (with the warning, at the caller's line), a chosen one refused."""
+    seq = bending_tube(n_frames=4, rings=24, segments=12)
+    path = tmp_path / "tube.vhma"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        report = vhma.encode(seq, path, max_error="1%", bounded=True)
+    retries = [w for w in caught if "cage of at most" in str(w.message)]
+    assert retries and all(w.filename == __file__ for w in retries)
+    assert report.cage_faces < pipeline.default_cage_faces(seq.n_points)
+    f = vhma.open(path)
+    critical = sum(size for kind, size in f.chunk_sizes().items() if kind == "header" or kind[0].isupper())
+    assert f.n_points * f.header.n_functions <= 2 * critical
+    assert np.linalg.norm(f.frames() - seq.frames, axis=2).max() <= report.max_error_bound
+    with pytest.raises(InvalidInputError, match="smaller cage"):
+        vhma.encode(seq, tmp_path / "chosen.vhma", max_error="1%", bounded=True,
+                    cage_faces=pipeline.default_cage_faces(seq.n_points))
+    assert not (tmp_path / "chosen.vhma").exists()
+
+
+def test_the_in_memory_retry_warns_at_the_callers_line(strict_limit, tmp_path):
+    seq = bending_tube(n_frames=4, rings=24, segments=12)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        vhma.encode(seq, tmp_path / "tube.vhma", max_error="1%")
+    retries = [w for w in caught if "cage of at most" in str(w.message)]
+    assert retries and all(w.filename == __file__ for w in retries)

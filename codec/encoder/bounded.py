@@ -68,11 +68,13 @@ from vhma.encoder.stages import (
     _lattice_ints,
     _residual_block,
     _residual_step,
+    check_decoder_work,
     default_cage_faces,
     diagnostic,
     exponents_of_peaks,
     parse_error_bound,
     reference_and_cage,
+    with_smaller_cages,
 )
 from vhma.encoder.stages import timed as _timed
 from vhma.errors import CorruptDataError, InvalidInputError, OutsideCageError
@@ -88,7 +90,7 @@ from vhma.format.head import (
 )
 from vhma.format.integers import encode_ints
 from vhma.format.layout import lay_out
-from vhma.format.limits import MAX_MAGNITUDE, check_work, critical_size
+from vhma.format.limits import MAX_MAGNITUDE, critical_size
 from vhma.format.reference import encode_connectivity
 from vhma.format.residual_model import SHAPE_SPACE, ResidualModel
 from vhma.format.residuals import earlier_neighbours
@@ -660,8 +662,9 @@ def encode_bounded(source: FrameSource, path: str | PathLike | None, cage, optio
     -------
     (EncodeReport, bytes)
     """
-    try:
-        return _encode_bounded(source, path, cage, options, provenance, t_start)
+    try:  # a generated cage the file's payload does not justify to a decoder: made again smaller
+        return with_smaller_cages(lambda opts: _encode_bounded(source, path, cage, opts, provenance, t_start),
+                                  options, cage, stacklevel=5)
     finally:
         source.close()
 
@@ -843,11 +846,7 @@ def _code(source, path, options, provenance, t_start, timings, plan, template, p
         ancillary.append(("prov", json.dumps(provenance, sort_keys=True, allow_nan=False).encode()))
     data, chunks = lay_out(critical, ancillary, payloads, G, F)
     del payloads
-    try:
-        check_work(header, critical_size(chunks))
-    except CorruptDataError as exc:
-        raise InvalidInputError(f"this input would make a file the decoder refuses ({exc}); "
-                                "use fewer frames per group") from None
+    check_decoder_work(header, critical_size(chunks), cage_obj.n_faces)
     chunk_bytes: dict = {}
     for kind, payload in chunks + [("IEND", b"")]:
         chunk_bytes[kind] = chunk_bytes.get(kind, 0) + len(payload) + 12

@@ -12,10 +12,8 @@ from __future__ import annotations
 import json
 import math
 import time
-import warnings
 from dataclasses import dataclass
 from dataclasses import fields as dataclass_fields
-from dataclasses import replace as dataclass_replace
 from os import PathLike
 from pathlib import Path
 
@@ -59,6 +57,7 @@ from vhma.encoder.stages import (  # noqa: F401  (names the encoder's callers im
     MIN_CAGE_FACES,
     MIN_REFERENCE_BITS,
     REFERENCE_STEP_PER_BOUND,
+    BasisWorkRefused,
     EncodeReport,
     _check_magnitudes,
     _code_reference,
@@ -70,12 +69,14 @@ from vhma.encoder.stages import (  # noqa: F401  (names the encoder's callers im
     _residual_step,
     _resolve_cage,
     _single_precision,
+    check_decoder_work,
     check_reference_inside,
     default_cage_faces,
     diagnostic,
     parse_error_bound,
     reference_and_cage,
     reference_bits_for,
+    with_smaller_cages,
 )
 from vhma.encoder.stages import timed as _timed
 from vhma.errors import CorruptDataError, InvalidInputError, UsageError
@@ -93,7 +94,7 @@ from vhma.format.head import (
 )
 from vhma.format.integers import encode_ints
 from vhma.format.layout import lay_out
-from vhma.format.limits import MAX_MAGNITUDE, basis_work_allowed, check_work, critical_size
+from vhma.format.limits import MAX_MAGNITUDE, critical_size
 from vhma.format.reference import Connectivity, encode_connectivity
 from vhma.format.residual_model import (
     HARMONIC_MINOR,
@@ -393,49 +394,18 @@ def _large_products(options: EncodeOptions):
     return _blas_limit(options, None if "VHMA_BLAS_THREADS" in os.environ else os.cpu_count() or 1)
 
 
-class _BasisWorkRefused(InvalidInputError):
-    """A file whose basis evaluation (points x functions) its critical bytes do not justify (spec 3):
-    a small file of many points on a large cage, as a coarse bound makes."""
-
-    def __init__(self, message: str, n_points: int, n_functions: int, cage_faces: int, payload: int) -> None:
-        super().__init__(message)
-        self.n_points, self.n_functions, self.cage_faces, self.payload = n_points, n_functions, cage_faces, payload
-
-    def smaller_budget(self) -> int:
-        """A cage face budget whose functions the same payload would justify, with a margin (the
-        functions grow with the faces, about in proportion)."""
-        allowed = basis_work_allowed(self.payload) / self.n_points
-        return int(WORK_RETRY_MARGIN * self.cage_faces * allowed / self.n_functions)
-
-
-#: a generated cage too large for the basis work limit is made again at this fraction of the face
-#: budget the file's payload would justify (the smaller file of a smaller cage justifies less)
-WORK_RETRY_MARGIN = 0.85
-#: and at most this many times
-WORK_RETRIES = 3
-
-
 def _encode(seq, path, cage, options: EncodeOptions, provenance, t_start: float) -> tuple[EncodeReport, bytes]:
     """The report and bytes of the smallest coding; written atomically to ``path`` unless it is None.
 
     Where a generated cage makes a file the decoder's basis work limit refuses (many points, a coarse
-    bound: a small file for a large basis), the cage is generated again with fewer faces.
+    bound: a small file for a large basis), the cage is generated again with fewer faces
+    (:func:`vhma.encoder.stages.with_smaller_cages`).
     """
     source, seq = bounded_source(seq, cage, options)  # beyond the memory budget: the bounded encoder
     if source is not None:
         return encode_bounded(source, path, cage, options, provenance, t_start)
-    chosen = cage is not None or options.cage_faces is not None  # the caller's cage or budget: kept
-    for attempt in range(WORK_RETRIES + 1):
-        try:
-            return _encode_in_memory(seq, path, cage, options, provenance, t_start)
-        except _BasisWorkRefused as exc:
-            budget = exc.smaller_budget()
-            if chosen or attempt == WORK_RETRIES or budget < 4:
-                raise InvalidInputError(str(exc)) from None
-            warnings.warn(f"a {exc.cage_faces}-face cage needs more basis work than this file's {exc.payload} "
-                          f"bytes justify to a decoder: a cage of at most {budget} faces instead", stacklevel=3)
-            options = dataclass_replace(options, cage_faces=budget)
-    raise AssertionError("unreachable")
+    return with_smaller_cages(lambda opts: _encode_in_memory(seq, path, cage, opts, provenance, t_start),
+                              options, cage, stacklevel=4)
 
 
 def _encode_in_memory(seq, path, cage, options: EncodeOptions, provenance, t_start: float
@@ -1376,15 +1346,7 @@ def _assemble(prep: _Prepared, options: EncodeOptions, base_step: float, exponen
         ancillary.append(("prov", json.dumps(prep.provenance, sort_keys=True, allow_nan=False).encode()))
     data, chunks = lay_out(critical, ancillary, group_payloads, G, F)
     payload = critical_size(chunks)
-    try:  # never write a file the decoder's work limits would refuse (degenerate, extremely compressible input)
-        check_work(header, payload)
-    except CorruptDataError as exc:
-        if header.n_points * header.n_functions > basis_work_allowed(payload):
-            raise _BasisWorkRefused(f"this input would make a file the decoder refuses ({exc}); use a smaller "
-                                    "cage (--cage-faces) or a tighter error bound", header.n_points,
-                                    header.n_functions, cage_obj.n_faces, payload) from None
-        raise InvalidInputError(f"this input would make a file the decoder refuses ({exc}); "
-                                "use fewer frames per group") from None
+    check_decoder_work(header, payload, cage_obj.n_faces)  # never write a file a decoder would refuse
 
     chunk_bytes: dict = {}
     for kind, payload in chunks + [("IEND", b"")]:

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+import warnings
+from dataclasses import asdict, dataclass, field, replace
 from os import PathLike
 
 import numpy as np
@@ -23,17 +24,18 @@ from vhma.encoder.options import MAX_EFFORT, EffortPolicy
 from vhma.encoder.quantize import bcc_quantize
 from vhma.encoder.reference import encode_reference, float32_holds
 from vhma.encoder.search import entropy_bytes
-from vhma.errors import InvalidInputError, OutsideCageError, VhmaError
+from vhma.errors import CorruptDataError, InvalidInputError, OutsideCageError, VhmaError
 from vhma.format.head import RESIDUALS_ABSOLUTE, RESIDUALS_DELTA
 from vhma.format.integers import encode_ints
-from vhma.format.limits import MAX_MAGNITUDE
+from vhma.format.limits import MAX_MAGNITUDE, basis_work_allowed, check_work
 from vhma.format.reference import Connectivity
 from vhma.format.residuals import BCC_COVERING_RADIUS
 from vhma.sequence import Sequence
 
 __all__ = ["DEFAULT_MAX_ERROR", "DEFAULT_FRAMES_PER_GROUP", "EncodeReport", "default_cage_faces",
            "reference_bits_for", "parse_error_bound", "check_reference_inside", "BASIS_RELATIVE_TOLERANCE",
-           "CAGE_DRACO_BITS"]
+           "CAGE_DRACO_BITS", "BasisWorkRefused", "check_decoder_work", "with_smaller_cages", "WORK_RETRIES",
+           "WORK_RETRY_MARGIN"]
 
 #: the default error bound: 0.02 % of the sequence's bounding-box diagonal
 DEFAULT_MAX_ERROR = "0.02%"
@@ -387,3 +389,60 @@ def _residual_step(bound: float, margin: float, bcc: bool) -> float:
     return (bound - margin) / (BCC_COVERING_RADIUS if bcc else math.sqrt(3.0) / 2.0)
 
 
+
+
+class BasisWorkRefused(InvalidInputError):
+    """A file whose basis evaluation (points x functions) its critical bytes do not justify (spec 3):
+    a small file of many points on a large cage, as a coarse bound makes."""
+
+    def __init__(self, message: str, n_points: int, n_functions: int, cage_faces: int, payload: int) -> None:
+        super().__init__(message)
+        self.n_points, self.n_functions, self.cage_faces, self.payload = n_points, n_functions, cage_faces, payload
+
+    def smaller_budget(self) -> int:
+        """A cage face budget whose functions the same payload would justify, with a margin (the
+        functions grow with the faces, about in proportion)."""
+        allowed = basis_work_allowed(self.payload) / self.n_points
+        return int(WORK_RETRY_MARGIN * self.cage_faces * allowed / self.n_functions)
+
+
+#: a generated cage too large for the basis work limit is made again at this fraction of the face
+#: budget the file's payload would justify (the smaller file of a smaller cage justifies less)
+WORK_RETRY_MARGIN = 0.85
+#: and at most this many times
+WORK_RETRIES = 3
+
+
+def check_decoder_work(header, payload: int, cage_faces: int) -> None:
+    """Refuse a file a decoder's work limits would refuse (spec 3; degenerate, extremely compressible
+    input): :class:`BasisWorkRefused` where the basis evaluation is what they refuse (a smaller cage
+    mends it), :class:`InvalidInputError` otherwise (fewer frames per group)."""
+    try:
+        check_work(header, payload)
+    except CorruptDataError as exc:
+        if header.n_points * header.n_functions > basis_work_allowed(payload):
+            raise BasisWorkRefused(f"this input would make a file the decoder refuses ({exc}); use a smaller "
+                                   "cage (--cage-faces) or a tighter error bound", header.n_points,
+                                   header.n_functions, cage_faces, payload) from None
+        raise InvalidInputError(f"this input would make a file the decoder refuses ({exc}); "
+                                "use fewer frames per group") from None
+
+
+def with_smaller_cages(encode_once, options, cage, stacklevel: int = 2):
+    """``encode_once(options)``, again with a smaller generated cage while the decoder's basis work
+    limit refuses its file (:class:`BasisWorkRefused`), each retry's budget from the latest refusal,
+    at most :data:`WORK_RETRIES` times, each with a one-line warning (``stacklevel`` names the
+    caller's frame). A cage the caller gave or sized is kept: its refusal is the error."""
+    chosen = cage is not None or options.cage_faces is not None
+    for attempt in range(WORK_RETRIES + 1):
+        try:
+            return encode_once(options)
+        except BasisWorkRefused as exc:
+            budget = exc.smaller_budget()
+            if chosen or attempt == WORK_RETRIES or budget < 4:
+                raise InvalidInputError(str(exc)) from None
+            warnings.warn(f"a {exc.cage_faces}-face cage needs more basis work than this file's {exc.payload} "
+                          f"bytes justify to a decoder: a cage of at most {budget} faces instead",
+                          stacklevel=stacklevel)
+            options = replace(options, cage_faces=budget)
+    raise AssertionError("unreachable")
