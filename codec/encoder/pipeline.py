@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass
 from dataclasses import fields as dataclass_fields
 from os import PathLike
@@ -707,7 +708,8 @@ def _precision_margin(Phi, W_hat, centre, n_vertices, diagonal) -> float:
 
 def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level: int, show_progress: bool,
                   bcc: bool = True, residual_model: ResidualModel | None = None, neighbours=None,
-                  estimate_blocks: bool = False, model_level: int | None = None, harmonic: bool = False) -> _Streams:
+                  estimate_blocks: bool = False, model_level: int | None = None, harmonic: bool = False,
+                  threads: int = 1) -> _Streams:
     """Residuals against exactly what the decoder reconstructs (closed loop, :mod:`vhma.reconstruct`),
     all groups.
 
@@ -719,6 +721,7 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
     (:func:`vhma.format.integers.encode_ints`'s ``trial_level``; default ``level``). ``harmonic``: a
     rest-pose candidate's trajectory-space residual model gets harmonic weights (format 1.6,
     :mod:`vhma.encoder.harmonic_weights`), which no position of the closed loop depends on.
+    ``threads``: groups coded at once (see :data:`PARALLEL_GROUP_BYTES`).
     """
     frames, bound, G = prep.seq.frames, prep.bound, prep.G
     F = frames.shape[0]
@@ -738,26 +741,42 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
     recon.residual_step = residual_step
     recon.bcc = bcc
     coef_mode = COEFFICIENTS_LOW_RANK if cand.mode == "low-rank" else COEFFICIENTS_DIRECT
+
+    def code_group(g: int) -> tuple[bytes, float, float]:
+        """Group ``g``'s payload, largest error and sum of squared errors (groups are independent)."""
+        f0, f1 = g * G, min(F, (g + 1) * G)
+        coef_block = encode_ints(np.diff(cand.ints[f0:f1], axis=0, prepend=0), level, trial_level=model_level)
+        kept = None if cand.harmonic is None else cand.harmonic[f0:f1]
+        recon_g = recon.modelled(cand.ints[f0:f1], f0, harmonic=kept)
+        if bound is not None:
+            r = _lattice_ints(frames[f0:f1] - recon_g, residual_step, bcc)
+            recon.add_residuals(recon_g, r)
+            res_mode, block = _residual_block(r, level, estimate_blocks, model_level)
+            payload = pack_fgrp_prefix(g, res_mode, coef_mode) + coef_block + block
+        else:
+            payload = pack_fgrp_prefix(g, RESIDUALS_NONE, coef_mode) + coef_block
+        err = np.linalg.norm(recon_g - frames[f0:f1], axis=2)
+        return payload, float(err.max()), float((err**2).sum())
+
+    n_groups = -(-F // G)
+    # two groups at a time where their temporaries are small (their zstd and most of their numpy
+    # work release the interpreter); the payloads are the same bytes in the same order
+    workers = threads if n_groups > 1 and G * frames.shape[1] * 3 * 8 <= PARALLEL_GROUP_BYTES else 1
     payloads = []
     max_err = sq_err = 0.0
-    with _progress(F if show_progress else 0, "encode") as bar:
-        for g in range(-(-F // G)):
-            f0, f1 = g * G, min(F, (g + 1) * G)
-            coef_block = encode_ints(np.diff(cand.ints[f0:f1], axis=0, prepend=0), level, trial_level=model_level)
-            kept = None if cand.harmonic is None else cand.harmonic[f0:f1]
-            recon_g = recon.modelled(cand.ints[f0:f1], f0, harmonic=kept)
-            if bound is not None:
-                r = _lattice_ints(frames[f0:f1] - recon_g, residual_step, bcc)
-                recon.add_residuals(recon_g, r)
-                res_mode, block = _residual_block(r, level, estimate_blocks, model_level)
-                payload = pack_fgrp_prefix(g, res_mode, coef_mode) + coef_block + block
-            else:
-                payload = pack_fgrp_prefix(g, RESIDUALS_NONE, coef_mode) + coef_block
-            err = np.linalg.norm(recon_g - frames[f0:f1], axis=2)
-            max_err = max(max_err, float(err.max()))
-            sq_err += float((err**2).sum())
+    with _progress(F if show_progress else 0, "encode") as bar, ExitStack() as stack:
+        if workers > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            pool = stack.enter_context(ThreadPoolExecutor(max_workers=workers, thread_name_prefix="vhma-group"))
+            coded = pool.map(code_group, range(n_groups))
+        else:
+            coded = map(code_group, range(n_groups))
+        for g, (payload, group_max, group_sq) in enumerate(coded):
+            max_err = max(max_err, group_max)
+            sq_err += group_sq
             payloads.append(payload)
-            bar.update(f1 - f0)
+            bar.update(min(F, (g + 1) * G) - g * G)
     if bound is not None and max_err > bound - 0.5 * margin:
         raise RuntimeError(f"internal error: closed-loop error {max_err:g} exceeds the bound {bound:g}")
     if harmonic and residual_model is not None and cand.mode == "rest":
@@ -766,6 +785,8 @@ def _code_streams(prep: _Prepared, cand: _Candidate, recon: Reconstructor, level
     return _Streams(cand.mode, W_hat, payloads, cand.cbas, residual_step, margin, max_err, sq_err, rbas, residual_model)
 
 
+#: largest positions array (bytes) of one frame group that :func:`_code_streams` codes beside another
+PARALLEL_GROUP_BYTES = 64 << 20
 #: ranks of the residual model tried first (then refined around the best)
 RESIDUAL_MODEL_RANKS = (2, 4, 8, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384)
 #: a candidate whose coefficient bytes alone exceed this multiple of the smallest whole-file estimate
@@ -1227,7 +1248,8 @@ def _code_ranked(prep, options, candidates, recons, ranked, neighbours, bcc, lev
         return _code_streams(prep, candidates[i], recon, level, show_progress=(n == 0), bcc=bcc,
                              residual_model=residual_model, neighbours=neighbours,
                              estimate_blocks=policy.effort <= 6, model_level=model_level,
-                             harmonic=_harmonic_weights_allowed(options))
+                             harmonic=_harmonic_weights_allowed(options),
+                             threads=SEARCH_THREADS if len(jobs) == 1 else 1)
 
     jobs = [(n, i, residual_model) for n, (_, i, residual_model) in enumerate(ranked[:count])]
     for i in {i for _, i, _ in jobs}:
