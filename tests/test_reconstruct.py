@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 
@@ -16,17 +18,25 @@ def _closed_loop_frames(monkeypatch, seq, path, **options) -> np.ndarray:
     """Encode ``seq`` and return the frames the encoder's closed loop reconstructed for the written file."""
     per_stream: list = []
     original_code, original_add = encoder._code_streams, Reconstructor.add_residuals
+    original_modelled = Reconstructor.modelled
     current: list = []
+    # groups may be coded two at a time: each one's first frame, kept per thread from its modelled
+    # positions to its residuals (the same thread), orders them
+    group = threading.local()
+
+    def modelled(self, ints, f0, *args, **kwargs):
+        group.f0 = f0
+        return original_modelled(self, ints, f0, *args, **kwargs)
 
     def add_residuals(self, out, residuals):
         result = original_add(self, out, residuals)
-        current.append(result.copy())
+        current.append((group.f0, result.copy()))
         return result
 
     def code_streams(*args, **kwargs):
         current.clear()
         streams = original_code(*args, **kwargs)
-        per_stream.append((streams, list(current)))
+        per_stream.append((streams, [frames for _, frames in sorted(current, key=lambda c: c[0])]))
         return streams
 
     chosen: list = []
@@ -39,6 +49,7 @@ def _closed_loop_frames(monkeypatch, seq, path, **options) -> np.ndarray:
 
     monkeypatch.setattr(encoder, "_code_streams", code_streams)
     monkeypatch.setattr(Reconstructor, "add_residuals", add_residuals)
+    monkeypatch.setattr(Reconstructor, "modelled", modelled)
     monkeypatch.setattr(encoder, "_assemble", assemble)
     vhma.encode(seq, path, **options)
     written = path.read_bytes()
