@@ -68,12 +68,13 @@ from vhma.encoder.stages import (
     _lattice_ints,
     _residual_block,
     _residual_step,
+    cage_for,
     check_decoder_work,
+    coded_reference,
     default_cage_faces,
     diagnostic,
     exponents_of_peaks,
     parse_error_bound,
-    reference_and_cage,
     with_smaller_cages,
 )
 from vhma.encoder.stages import timed as _timed
@@ -662,9 +663,8 @@ def encode_bounded(source: FrameSource, path: str | PathLike | None, cage, optio
     -------
     (EncodeReport, bytes)
     """
-    try:  # a generated cage the file's payload does not justify to a decoder: made again smaller
-        return with_smaller_cages(lambda opts: _encode_bounded(source, path, cage, opts, provenance, t_start),
-                                  options, cage, stacklevel=5)
+    try:
+        return _encode_bounded(source, path, cage, options, provenance, t_start)
     finally:
         source.close()
 
@@ -690,19 +690,27 @@ def _encode_bounded(source: FrameSource, path, cage, options: EncodeOptions, pro
     t = _timed(timings, "input", t)
 
     bound = parse_error_bound(options.max_error, diagonal) if options.residuals else None
-    refs_payload, reference, conn, ref_stats, template, point_order, cage_obj, t = reference_and_cage(
-        template, cage, options, bound, diagonal, timings, t)
-    plan = BoundedPlan(budget, m, F, cage_obj.n_functions, cage_obj.n_vertices + cage_obj.n_faces,
-                       options.frames_per_group, held)
+    refs_payload, reference, conn, ref_stats, template, point_order, _ = coded_reference(
+        template, options, bound, timings, t)
     ref_centre = reference.mean(axis=0)
-    cage_obj, basis, cage_chunk, rows, stats = _cage_and_basis(cage_obj, reference, ref_centre, options, plan)
-    try:
-        t = _timed(timings, "basis", t)
-        return _code(source, path, options, provenance, t_start, timings, plan, template, point_order, reference,
-                     refs_payload, ref_stats, conn, cage_obj, basis, cage_chunk, rows, stats, ref_centre, bound,
-                     diagonal, centre, level, bcc)
-    finally:
-        rows.close()
+
+    def from_the_cage(opts: EncodeOptions):
+        """The stages from the cage on: what a smaller cage makes again (the scan and the reference stay)."""
+        cage_obj, t_cage = cage_for(template, reference, cage, opts, bound, diagonal, timings, time.perf_counter())
+        plan = BoundedPlan(budget, m, F, cage_obj.n_functions, cage_obj.n_vertices + cage_obj.n_faces,
+                           opts.frames_per_group, held)
+        cage_obj, basis, cage_chunk, rows, stats = _cage_and_basis(cage_obj, reference, ref_centre, opts, plan)
+        try:
+            _timed(timings, "basis", t_cage)
+            return _code(source, path, opts, provenance, t_start, timings, plan, template, point_order, reference,
+                         refs_payload, ref_stats, conn, cage_obj, basis, cage_chunk, rows, stats, ref_centre,
+                         bound, diagonal, centre, level, bcc)
+        finally:
+            rows.close()
+
+    # a generated cage whose basis work the file's payload does not justify to a decoder: made again
+    # smaller
+    return with_smaller_cages(from_the_cage, options, cage, stacklevel=6)
 
 
 def _code(source, path, options, provenance, t_start, timings, plan, template, point_order, reference,

@@ -70,12 +70,13 @@ from vhma.encoder.stages import (  # noqa: F401  (names the encoder's callers im
     _residual_step,
     _resolve_cage,
     _single_precision,
+    cage_for,
     check_decoder_work,
     check_reference_inside,
+    coded_reference,
     default_cage_faces,
     diagnostic,
     parse_error_bound,
-    reference_and_cage,
     reference_bits_for,
     with_smaller_cages,
 )
@@ -405,25 +406,27 @@ def _encode(seq, path, cage, options: EncodeOptions, provenance, t_start: float)
     source, seq = bounded_source(seq, cage, options)  # beyond the memory budget: the bounded encoder
     if source is not None:
         return encode_bounded(source, path, cage, options, provenance, t_start)
-    return with_smaller_cages(lambda opts: _encode_in_memory(seq, path, cage, opts, provenance, t_start),
-                              options, cage, stacklevel=4)
+    return _encode_in_memory(seq, path, cage, options, provenance, t_start)
 
 
 def _encode_in_memory(seq, path, cage, options: EncodeOptions, provenance, t_start: float
                       ) -> tuple[EncodeReport, bytes]:
-    """:func:`_encode` of a sequence held in memory, on one cage."""
+    """:func:`_encode` of a sequence held in memory: the reference coded once, then everything from the
+    cage on, again on a smaller generated cage where a decoder would refuse the file's basis work."""
     timings: dict = {}
     t = time.perf_counter()
     seq = _sequence_from(seq)
     seq.validate_finite()
     _check_magnitudes(seq)
     timings["input"] = time.perf_counter() - t
-    prep, point_order = _prepare(seq, cage, options, provenance, timings, t_start)
+    coded = _coded_reference(seq, options, timings)
     try:
-        return _encode_prepared(prep, point_order, path, options, timings, t_start)
+        return with_smaller_cages(
+            lambda opts: _encode_prepared(*_prepare(coded, cage, opts, provenance, timings, t_start), path, opts,
+                                          timings, t_start), options, cage, stacklevel=5)
     finally:
-        if prep.rest_search is not None:
-            prep.rest_search.close()
+        if coded.rest_search is not None:
+            coded.rest_search.close()
 
 
 def _encode_prepared(prep: _Prepared, point_order, path, options: EncodeOptions, timings: dict, t_start: float
@@ -538,59 +541,77 @@ class _Coded:
 
 
 
-def _prepare(seq: Sequence, cage, options: EncodeOptions, provenance, timings: dict, t_start: float):
-    """``(_Prepared, point order)``: reference coding, cage, basis and analysis."""
-    frames = seq.frames
-    F, m, _ = frames.shape
-    G = min(int(options.frames_per_group), F)
+@dataclass
+class _CodedReference:
+    """What an in-memory encoding makes before the cage, and keeps where a smaller cage is made."""
+
+    #: the sequence in the file's point order
+    seq: Sequence
+    #: the reference as the decoder sees it, its ``REFS`` payload, stats, ``CONN`` and point order
+    reference: np.ndarray
+    refs_payload: bytes | None
+    ref_stats: dict
+    conn: Connectivity
+    point_order: np.ndarray | None
+    bound: float | None
+    diagonal: float
+    #: centre of the frames' bounding box (for the precision margin)
+    centre: np.ndarray
+    #: the residual models' neighbour structure (:func:`_search_neighbours`), or None
+    neighbours: object
+    #: the rest-pose candidate's residual-model search, begun here (None: not begun)
+    rest_search: _RestPoseSearch | None
+
+
+def _coded_reference(seq: Sequence, options: EncodeOptions, timings: dict) -> _CodedReference:
+    """The reference coded, and the rest-pose candidate's search begun on a thread where it applies (it
+    needs no cage, so it runs beside the cage, the basis and the analysis)."""
+    F = seq.frames.shape[0]
     # percentages are of the frames' box, as metrics report them; its centre serves the precision margin
-    low, high = bounding_box(frames)
+    low, high = bounding_box(seq.frames)
     diagonal = float(np.linalg.norm(high - low))
     if not diagonal >= 1 / MAX_MAGNITUDE:
         raise InvalidInputError("the sequence has zero extent (all points coincide)")
-    policy = options.policy
-
-    # reference shape (what the decoder will see), cage and basis
-    t = time.perf_counter()
     bound = parse_error_bound(options.max_error, diagonal) if options.residuals else None
-    # once the reference is coded: the residual models' neighbour structure (every coefficient step's),
-    # and the rest-pose candidate's search, begun beside the cage where it applies
-    neighbours = rest_search = None
+    refs_payload, reference, conn, ref_stats, seq, point_order, t = coded_reference(
+        seq, options, bound, timings, time.perf_counter())
+    neighbours = _search_neighbours(seq, reference, options, bound)
+    _timed(timings, "reference", t)  # (the neighbour structure: the reference's mesh)
+    rest_search = None
+    if _RestPoseSearch.applies(options, bound, F):
+        rest_search = _RestPoseSearch(seq, reference, options, bound, min(int(options.frames_per_group), F),
+                                      neighbours)
+    return _CodedReference(seq, reference, refs_payload, ref_stats, conn, point_order, bound, diagonal,
+                           0.5 * (low + high), neighbours, rest_search)
 
-    def begin_rest_search(seq_coded: Sequence, reference: np.ndarray) -> None:
-        nonlocal neighbours, rest_search
-        neighbours = _search_neighbours(seq_coded, reference, options, bound)
-        if _RestPoseSearch.applies(options, bound, F):
-            rest_search = _RestPoseSearch(seq_coded, reference, options, bound, G, neighbours)
 
-    try:
-        refs_payload, reference, conn, ref_stats, seq, point_order, cage_obj, t = reference_and_cage(
-            seq, cage, options, bound, diagonal, timings, t, on_reference=begin_rest_search)
-        compact = _draco_cage(cage_obj, reference, options.backend) if options.cage_coding == "auto" else None
-        if compact is not None:
-            cage_obj, basis, cage_chunk, Phi = compact
-        else:
-            basis, cage_chunk = HarmonicBasis(cage_obj, backend=options.backend), None
-            Phi = basis.values(reference)
-            check_reference_inside(basis, reference, "reference points", Phi)
-        t = _timed(timings, "basis", t)
+def _prepare(coded: _CodedReference, cage, options: EncodeOptions, provenance, timings: dict, t_start: float):
+    """``(_Prepared, point order)``: the cage, the basis and the analysis, for the coded reference."""
+    seq, reference, bound = coded.seq, coded.reference, coded.bound
+    G = min(int(options.frames_per_group), seq.frames.shape[0])
+    policy = options.policy
+    cage_obj, t = cage_for(seq, reference, cage, options, bound, coded.diagonal, timings, time.perf_counter())
+    compact = _draco_cage(cage_obj, reference, options.backend) if options.cage_coding == "auto" else None
+    if compact is not None:
+        cage_obj, basis, cage_chunk, Phi = compact
+    else:
+        basis, cage_chunk = HarmonicBasis(cage_obj, backend=options.backend), None
+        Phi = basis.values(reference)
+        check_reference_inside(basis, reference, "reference points", Phi)
+    t = _timed(timings, "basis", t)
 
-        # analysis
-        # below the exhaustive level one Gram matrix serves the analysis and every error-feedback rounding
-        with _large_products(options):
-            gram = None if policy.exhaustive else Phi.T @ Phi
-            projector = Projector(Phi, reference, basis.affine_coefficients, options.regularization,
-                                  policy.analysis, gram=gram)
-            W = projector.solve_frames(seq.frames)
-        _timed(timings, "analysis", t)
-    except BaseException:
-        if rest_search is not None:
-            rest_search.close()
-        raise
-    prep = _Prepared(seq, reference, refs_payload, ref_stats, conn, cage_obj, basis, Phi, projector, W, bound,
-                     G, diagonal, cage_chunk, provenance, options.external_reference, timings, t_start, gram,
-                     0.5 * (low + high), neighbours=neighbours, rest_search=rest_search)
-    return prep, point_order
+    # analysis
+    # below the exhaustive level one Gram matrix serves the analysis and every error-feedback rounding
+    with _large_products(options):
+        gram = None if policy.exhaustive else Phi.T @ Phi
+        projector = Projector(Phi, reference, basis.affine_coefficients, options.regularization,
+                              policy.analysis, gram=gram)
+        W = projector.solve_frames(seq.frames)
+    _timed(timings, "analysis", t)
+    prep = _Prepared(seq, reference, coded.refs_payload, coded.ref_stats, coded.conn, cage_obj, basis, Phi, projector,
+                     W, bound, G, coded.diagonal, cage_chunk, provenance, options.external_reference, timings,
+                     t_start, gram, coded.centre, neighbours=coded.neighbours, rest_search=coded.rest_search)
+    return prep, coded.point_order
 
 
 def encode_coefficients(

@@ -35,7 +35,7 @@ from vhma.sequence import Sequence
 __all__ = ["DEFAULT_MAX_ERROR", "DEFAULT_FRAMES_PER_GROUP", "EncodeReport", "default_cage_faces",
            "reference_bits_for", "parse_error_bound", "check_reference_inside", "BASIS_RELATIVE_TOLERANCE",
            "CAGE_DRACO_BITS", "BasisWorkRefused", "check_decoder_work", "with_smaller_cages", "WORK_RETRIES",
-           "WORK_RETRY_MARGIN"]
+           "WORK_RETRY_MARGIN", "coded_reference", "cage_for"]
 
 #: the default error bound: 0.02 % of the sequence's bounding-box diagonal
 DEFAULT_MAX_ERROR = "0.02%"
@@ -256,31 +256,30 @@ def timed(timings: dict, key: str, t0: float) -> float:
     return now
 
 
-def reference_and_cage(seq: Sequence, cage, options, bound: float | None, diagonal: float, timings: dict,
-                       t0: float, on_reference=None):
-    """The reference as the decoder will see it, then the cage (both encoders' first stages).
-
-    Returns ``(refs_payload, reference, conn, ref_stats, seq, point_order, cage, now)``: what
-    :func:`_code_reference` returns, the single-precision cage :func:`_resolve_cage` settles on, and
-    the time its stage ended (``timings`` gains ``reference`` and ``cage``). ``on_reference(seq,
-    reference)``, where given, is called between the two (with the sequence in the file's point order
-    and the decoded reference): work that needs no cage can begin there.
-    """
+def coded_reference(seq: Sequence, options, bound: float | None, timings: dict, t0: float):
+    """``(refs_payload, reference, conn, ref_stats, seq, point_order, now)``: what
+    :func:`_code_reference` returns at the options' method and bits (``timings`` gains ``reference``)."""
     method = "external" if options.external_reference else options.reference_coding
     reference_bits = options.reference_bits
     if reference_bits is None:
         reference_bits = reference_bits_for(seq.reference, bound) if options.residuals else 16
-    refs_payload, reference, conn, ref_stats, seq, point_order = _code_reference(
-        seq, method, reference_bits, options.vertex_order)
-    t = timed(timings, "reference", t0)
-    if on_reference is not None:
-        on_reference(seq, reference)
+    coded = _code_reference(seq, method, reference_bits, options.vertex_order)
+    return (*coded, timed(timings, "reference", t0))
+
+
+def cage_for(seq: Sequence, reference: np.ndarray, cage, options, bound: float | None, diagonal: float,
+             timings: dict, t0: float) -> tuple[Cage, float]:
+    """``(cage, now)``: the single-precision cage :func:`_resolve_cage` settles on for the decoded
+    ``reference`` (a generated one at the options' budget, or this bound's) (``timings`` gains ``cage``).
+
+    Both encoders code the reference (:func:`coded_reference`) and then make the cage; work that
+    needs no cage can begin between the two.
+    """
     faces = options.cage_faces
     if faces is None and cage is None:  # the generated cage's budget, for this bound
         faces = default_cage_faces(reference.shape[0], None if bound is None else bound / diagonal)
     cage_obj = _single_precision(_resolve_cage(cage, seq, reference, faces, options.policy))
-    t = timed(timings, "cage", t)
-    return refs_payload, reference, conn, ref_stats, seq, point_order, cage_obj, t
+    return cage_obj, timed(timings, "cage", t0)
 
 
 def _single_precision(cage: Cage) -> Cage:
@@ -387,8 +386,6 @@ def _lattice_ints(R: np.ndarray, step: float, bcc: bool) -> np.ndarray:
 def _residual_step(bound: float, margin: float, bcc: bool) -> float:
     # body-centred cubic lattice: covering radius sqrt(5)/4 of its cell; cube lattice: sqrt(3)/2
     return (bound - margin) / (BCC_COVERING_RADIUS if bcc else math.sqrt(3.0) / 2.0)
-
-
 
 
 class BasisWorkRefused(InvalidInputError):
